@@ -1,0 +1,249 @@
+"""The ``World`` type and its file format.
+
+Grid convention: ``heights[i, j]`` is the terrain height (m) at
+``x = x_min + j * cell_m``, ``y = y_min + i * cell_m`` (row index grows
+north, column index grows east); the world is centred on the origin, so
+``x_min = y_min = -size_m / 2`` with ``size_m = (n - 1) * cell_m``.
+Surface parameters live on a coarser grid of square patches of ``patch_m``
+(8 m by default): patch ``(pi, pj)`` covers ``x in [x_min + pj * patch_m, ...)``
+with the remainder of the world edge folded into the last patch.
+
+File format (``*.world.npz``, an uncompressed-safe numpy archive loaded with
+``allow_pickle=False``): arrays ``heights`` (n, n) float32, ``patch_class``
+(P, P) uint8, ``patch_friction`` (P, P) float32, ``patch_hardness`` (P, P)
+int8 (see ``Hardness``), ``start_goal`` (G, 2, 3) float32 (start / goal
+xyz pairs), and ``meta`` — a JSON string with ``schema``, ``name``, ``level``,
+``seed``, ``kind``, ``cell_m``, ``patch_m``, ``source`` and free ``metadata``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from ..errors import InputError
+from .classes import IS_DEFORMABLE, NUM_CLASSES, Hardness
+
+SCHEMA = "vertiadaptor.world/1"
+LEVELS = ("low", "medium", "high")
+KINDS = ("rigid", "deformable", "mixed")
+Level = Literal["low", "medium", "high"]
+Kind = Literal["rigid", "deformable", "mixed"]
+SUFFIX = ".world.npz"
+
+
+@dataclass(eq=False)
+class World:
+    """A terrain world: heights, surface patches, level, seed, start/goal pairs."""
+
+    heights: np.ndarray  # (n, n) float32, metres
+    patch_class: np.ndarray  # (P, P) uint8 class ids
+    patch_friction: np.ndarray  # (P, P) float32 sliding friction
+    patch_hardness: np.ndarray  # (P, P) int8 Hardness values, -1 on rigid patches
+    level: str
+    seed: int
+    name: str
+    kind: str
+    cell_m: float = 0.1
+    patch_m: float = 8.0
+    source: str = "procedural"
+    start_goal: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 3), np.float32))
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.heights = np.ascontiguousarray(self.heights, dtype=np.float32)
+        self.patch_class = np.ascontiguousarray(self.patch_class, dtype=np.uint8)
+        self.patch_friction = np.ascontiguousarray(self.patch_friction, dtype=np.float32)
+        self.patch_hardness = np.ascontiguousarray(self.patch_hardness, dtype=np.int8)
+        self.start_goal = np.asarray(self.start_goal, dtype=np.float32).reshape(-1, 2, 3)
+        self.validate()
+
+    def validate(self, path: str | Path | None = None) -> None:
+        """Raise InputError (naming ``path`` when given) if the world is inconsistent."""
+        h = self.heights
+        if h.ndim != 2 or h.shape[0] != h.shape[1]:
+            raise InputError(f"height map must be square, got shape {h.shape}", path)
+        if h.shape[0] < 3:
+            raise InputError(f"height map too small: {h.shape}", path)
+        if not np.isfinite(h).all():
+            raise InputError(f"height map has {int((~np.isfinite(h)).sum())} NaN/inf cells", path)
+        if not (self.cell_m > 0 and self.patch_m > 0):
+            raise InputError(f"cell_m and patch_m must be positive (got {self.cell_m}, {self.patch_m})", path)
+        p = self.patch_class.shape
+        if len(p) != 2 or p[0] != p[1] or self.patch_friction.shape != p or self.patch_hardness.shape != p:
+            raise InputError(
+                f"patch arrays must be square and of one shape, got class {p}, friction "
+                f"{self.patch_friction.shape}, hardness {self.patch_hardness.shape}", path)
+        bad = self.patch_class >= NUM_CLASSES
+        if bad.any():
+            raise InputError(f"unknown class id(s) {sorted(set(self.patch_class[bad].tolist()))}; "
+                             f"ids are 0..{NUM_CLASSES - 1}", path)
+        deform = IS_DEFORMABLE[self.patch_class]
+        if (self.patch_hardness[deform] < 0).any() or (self.patch_hardness[~deform] != Hardness.RIGID).any():
+            raise InputError("patch_hardness must be 0/1/2 on deformable patches and -1 on rigid ones", path)
+        if not np.isfinite(self.patch_friction).all() or (self.patch_friction <= 0).any():
+            raise InputError("patch_friction must be finite and positive", path)
+        if self.level not in LEVELS:
+            raise InputError(f"level must be one of {LEVELS}, got {self.level!r}", path)
+        if self.kind not in KINDS:
+            raise InputError(f"kind must be one of {KINDS}, got {self.kind!r}", path)
+
+    # ---- geometry -------------------------------------------------------
+    @property
+    def n(self) -> int:
+        return self.heights.shape[0]
+
+    @property
+    def size_m(self) -> float:
+        return (self.n - 1) * self.cell_m
+
+    @property
+    def half_m(self) -> float:
+        return self.size_m / 2
+
+    @property
+    def num_patches(self) -> int:
+        return self.patch_class.shape[0]
+
+    def height_at(self, xy: np.ndarray) -> np.ndarray:
+        """Bilinear height (m) at world points ``xy`` (..., 2); clamped at the edge."""
+        xy = np.asarray(xy, dtype=np.float64)
+        g = (xy + self.half_m) / self.cell_m
+        g = np.clip(g, 0, self.n - 1)
+        j0 = np.minimum(np.floor(g[..., 0]).astype(np.int64), self.n - 2)
+        i0 = np.minimum(np.floor(g[..., 1]).astype(np.int64), self.n - 2)
+        fx, fy = g[..., 0] - j0, g[..., 1] - i0
+        h = self.heights
+        return ((1 - fy) * ((1 - fx) * h[i0, j0] + fx * h[i0, j0 + 1])
+                + fy * ((1 - fx) * h[i0 + 1, j0] + fx * h[i0 + 1, j0 + 1]))
+
+    def patch_index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Patch (row, col) of world points ``xy`` (..., 2), clipped to the grid."""
+        xy = np.asarray(xy, dtype=np.float64)
+        k = np.floor((xy + self.half_m) / self.patch_m).astype(np.int64)
+        k = np.clip(k, 0, self.num_patches - 1)
+        return k[..., 1], k[..., 0]
+
+    def surface_at(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(class id, friction, hardness) under world points ``xy`` (..., 2)."""
+        r, c = self.patch_index(xy)
+        return self.patch_class[r, c], self.patch_friction[r, c], self.patch_hardness[r, c]
+
+    @cached_property
+    def class_map(self) -> np.ndarray:
+        """(n, n) uint8 class id at every height cell."""
+        coords = np.arange(self.n) * self.cell_m
+        k = np.clip(np.floor(coords / self.patch_m).astype(np.int64), 0, self.num_patches - 1)
+        return self.patch_class[np.ix_(k, k)]
+
+    def slope_deg(self) -> np.ndarray:
+        """(n, n) terrain slope in degrees from central differences at cell resolution."""
+        gy, gx = np.gradient(self.heights.astype(np.float64), self.cell_m)
+        return np.degrees(np.arctan(np.hypot(gx, gy)))
+
+    def slope_stats(self) -> dict[str, float]:
+        """Slope statistics in degrees: mean, median, p95, max."""
+        s = self.slope_deg()
+        return {"slope_mean_deg": float(s.mean()), "slope_p50_deg": float(np.median(s)),
+                "slope_p95_deg": float(np.percentile(s, 95)), "slope_max_deg": float(s.max())}
+
+    def content_hash(self) -> str:
+        """sha256 over the arrays and the physical metadata (hex, 16 chars)."""
+        h = hashlib.sha256()
+        for a in (self.heights, self.patch_class, self.patch_friction, self.patch_hardness, self.start_goal):
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+        h.update(json.dumps([self.cell_m, self.patch_m, self.level, self.kind]).encode())
+        return h.hexdigest()[:16]
+
+    def summary(self) -> dict:
+        """JSON-able description: name, level, kind, size, classes present, slopes."""
+        classes, counts = np.unique(self.patch_class, return_counts=True)
+        return {"name": self.name, "level": self.level, "kind": self.kind, "seed": self.seed,
+                "source": self.source, "size_m": self.size_m, "cell_m": self.cell_m,
+                "height_range_m": float(np.ptp(self.heights)),
+                "class_fraction": {int(c): float(k / counts.sum()) for c, k in zip(classes, counts)},
+                "start_goal_pairs": int(len(self.start_goal)), **self.slope_stats()}
+
+    # ---- file format ----------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Write atomically to ``path`` (``.world.npz`` appended if missing)."""
+        path = Path(path)
+        if not path.name.endswith(SUFFIX):
+            path = path.with_name(path.name + SUFFIX)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"schema": SCHEMA, "name": self.name, "level": self.level, "seed": int(self.seed),
+                "kind": self.kind, "cell_m": float(self.cell_m), "patch_m": float(self.patch_m),
+                "source": self.source, "metadata": self.metadata}
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez_compressed(
+                    f, heights=self.heights, patch_class=self.patch_class,
+                    patch_friction=self.patch_friction, patch_hardness=self.patch_hardness,
+                    start_goal=self.start_goal, meta=np.array(json.dumps(meta)))
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "World":
+        """Read a ``.world.npz`` file; InputError naming the file on any problem."""
+        path = Path(path)
+        if not path.is_file():
+            raise InputError("no such world file", path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except Exception as e:  # zipfile / numpy format errors
+            raise InputError(f"not a readable world file ({type(e).__name__}: {e})", path) from None
+        missing = {"heights", "patch_class", "patch_friction", "patch_hardness", "start_goal", "meta"} - set(arrays)
+        if missing:
+            raise InputError(f"world file lacks arrays {sorted(missing)}", path)
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except json.JSONDecodeError as e:
+            raise InputError(f"world metadata is not JSON: {e}", path) from None
+        if meta.get("schema") != SCHEMA:
+            raise InputError(f"unsupported world schema {meta.get('schema')!r} (expected {SCHEMA})", path)
+        try:
+            return cls(heights=arrays["heights"], patch_class=arrays["patch_class"],
+                       patch_friction=arrays["patch_friction"], patch_hardness=arrays["patch_hardness"],
+                       start_goal=arrays["start_goal"], level=meta["level"], seed=meta["seed"],
+                       name=meta["name"], kind=meta["kind"], cell_m=meta["cell_m"],
+                       patch_m=meta["patch_m"], source=meta["source"], metadata=meta.get("metadata", {}))
+        except InputError as e:
+            raise InputError(e.problem, path) from None
+        except KeyError as e:
+            raise InputError(f"world metadata lacks key {e}", path) from None
+
+
+def load_worlds(directory: str | Path) -> list[World]:
+    """All worlds in ``directory`` (sorted by file name); InputError if none."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise InputError("no such world directory", directory)
+    files = sorted(directory.glob("*" + SUFFIX))
+    if not files:
+        raise InputError(f"no *{SUFFIX} files", directory)
+    return [World.load(f) for f in files]
+
+
+def resolve_world(path: str | Path) -> Path:
+    """Accept a world file with or without the ``.world.npz`` suffix."""
+    p = Path(path)
+    if not p.exists() and not p.name.endswith(SUFFIX):
+        q = p.with_name(p.name + SUFFIX)
+        if q.exists():
+            return q
+    return p
