@@ -38,7 +38,8 @@ class Command:
     help: str
 
 
-# group -> (module, help). Each module defines COMMANDS: dict[str, Command].
+# group -> (module, help). Each module defines COMMANDS: dict[str, Command]; a
+# group whose only command has the group's name runs it directly.
 GROUPS: dict[str, tuple[str, str]] = {
     "worlds": ("vertiadaptor.worlds.commands", "generate, import and show terrain worlds"),
     "sim": ("vertiadaptor.sim.commands", "drive the MuJoCo vehicle on a world"),
@@ -97,10 +98,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown group {group!r}\n{_usage()}", file=sys.stderr)
         return 2
     commands = _group_commands(group)
-    if not rest or rest[0] in ("-h", "--help"):
+    if list(commands) == [group]:  # a single-command group: ``vertiadaptor train ...``
+        name = group
+    elif not rest or rest[0] in ("-h", "--help"):
         print(_group_usage(group))
         return 0 if rest else 2
-    name, rest = rest[0], rest[1:]
+    else:
+        name, rest = rest[0], rest[1:]
     if name not in commands:
         print(f"error: unknown command {group} {name!r}\n{_group_usage(group)}", file=sys.stderr)
         return 2
