@@ -54,6 +54,7 @@ RIGID_IDS: tuple[int, ...] = tuple(c.id for c in CLASSES if not c.deformable)
 DEFORMABLE_IDS: tuple[int, ...] = tuple(c.id for c in CLASSES if c.deformable)
 PALETTE = np.array([c.rgb for c in CLASSES], dtype=np.uint8)  # (10, 3)
 IS_DEFORMABLE = np.array([c.deformable for c in CLASSES])  # (10,)
+FRICTION_MEAN = np.array([c.friction_mean for c in CLASSES], dtype=np.float32)  # (10,)
 
 
 def class_id(name: str) -> int:
@@ -64,8 +65,9 @@ def class_id(name: str) -> int:
         raise ValueError(f"unknown terrain class {name!r}; known: {', '.join(CLASS_NAMES)}") from None
 
 
-def sample_rigid_friction(class_ids: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Per-patch friction for rigid class ids (any shape) ~ N(mean, sd) clipped."""
+def sample_friction(class_ids: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Per-patch friction for class ids (any shape) ~ N(mean, sd) clipped to
+    FRICTION_RANGE; deformable classes have sd 0, so they get their mean."""
     mean = np.array([c.friction_mean for c in CLASSES])[class_ids]
     sd = np.array([c.friction_sd for c in CLASSES])[class_ids]
     return np.clip(rng.normal(mean, sd), *FRICTION_RANGE).astype(np.float32)

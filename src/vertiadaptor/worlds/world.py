@@ -4,9 +4,12 @@ Grid convention: ``heights[i, j]`` is the terrain height (m) at
 ``x = x_min + j * cell_m``, ``y = y_min + i * cell_m`` (row index grows
 north, column index grows east); the world is centred on the origin, so
 ``x_min = y_min = -size_m / 2`` with ``size_m = (n - 1) * cell_m``.
-Surface parameters live on a coarser grid of square patches of ``patch_m``
-(8 m by default): patch ``(pi, pj)`` covers ``x in [x_min + pj * patch_m, ...)``
-with the remainder of the world edge folded into the last patch.
+Surface parameters live on a coarser P x P grid of square patches of
+``patch_m`` (8 m by default), also centred on the origin: patch ``(pi, pj)``
+covers ``x in [-P * patch_m / 2 + pj * patch_m, ... + patch_m)`` (same for y
+with ``pi``); points beyond the grid (a world edge margin) take the nearest
+edge patch. Verti-Bench's 16 x 16 patches of 8 m on its 129 m worlds are
+exactly such a grid.
 
 File format (``*.world.npz``, an uncompressed-safe numpy archive loaded with
 ``allow_pickle=False``): arrays ``heights`` (n, n) float32, ``patch_class``
@@ -128,7 +131,7 @@ class World:
     def patch_index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Patch (row, col) of world points ``xy`` (..., 2), clipped to the grid."""
         xy = np.asarray(xy, dtype=np.float64)
-        k = np.floor((xy + self.half_m) / self.patch_m).astype(np.int64)
+        k = np.floor(xy / self.patch_m + self.num_patches / 2).astype(np.int64)
         k = np.clip(k, 0, self.num_patches - 1)
         return k[..., 1], k[..., 0]
 
@@ -140,8 +143,8 @@ class World:
     @cached_property
     def class_map(self) -> np.ndarray:
         """(n, n) uint8 class id at every height cell."""
-        coords = np.arange(self.n) * self.cell_m
-        k = np.clip(np.floor(coords / self.patch_m).astype(np.int64), 0, self.num_patches - 1)
+        coords = np.arange(self.n) * self.cell_m - self.half_m
+        k = np.clip(np.floor(coords / self.patch_m + self.num_patches / 2).astype(np.int64), 0, self.num_patches - 1)
         return self.patch_class[np.ix_(k, k)]
 
     def slope_deg(self) -> np.ndarray:

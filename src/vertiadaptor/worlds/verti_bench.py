@@ -1,0 +1,208 @@
+"""Import worlds from a Verti-Bench checkout.
+
+Reads Verti-Bench's own layout (``envs/data/BenchMaps/sampled_maps`` in its
+repository): ``Worlds/N.bmp`` (8-bit height image, row 0 = north) and
+``Configs/Final/configN_LEVEL.yaml`` (terrain size and height range, 16 x 16
+surface patches with class and friction, rock obstacles, 10 start/goal
+pairs), with ``labelsN_LEVEL.npy`` (1 m class map) used as a cross-check.
+
+Scaling. Verti-Bench sizes its worlds for a full-size vehicle and shrinks
+terrain and obstacles for small ones. Here ``terrain_scale`` scales the
+terrain uniformly (horizontal extent, heights and start/goal positions, so
+slopes are unchanged) and ``rock_scale`` scales the rocks alone. Defaults:
+terrain 1.0 (129 m x 129 m at 0.1 m, as in the paper) and rocks 0.1 (the
+~4.4 m full-size boulders become ~0.4 m, about the size of the 1/10-scale
+vehicle, as on a physical rock testbed). Rocks are baked into the height map
+as raised-cosine bumps. Verti-Bench's configs hold no soil parameters for
+deformable patches; their hardness is drawn per patch from a generator
+seeded by the world id (recorded in the metadata).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import yaml
+from PIL import Image
+from scipy.ndimage import map_coordinates
+
+from ..errors import InputError
+from .classes import FRICTION_MEAN, IS_DEFORMABLE, Hardness, class_id
+from .world import World
+
+LEVEL_NAMES = {"low": "low", "mid": "medium", "medium": "medium", "high": "high"}
+FULL_SIZE_ROCK_M = 4.4
+ROCK_HEIGHT_FRACTION = 0.5  # a baked rock rises half its footprint diameter
+_CONFIG_RE = re.compile(r"^config(\d+)_(low|mid|medium|high)\.yaml$")
+
+
+def find_worlds(src: str | Path) -> dict[int, tuple[Path, Path]]:
+    """World id -> (height image, config) for every world in a Verti-Bench folder."""
+    src = Path(src)
+    worlds_dir, config_dir = src / "Worlds", src / "Configs" / "Final"
+    for d in (src, worlds_dir, config_dir):
+        if not d.is_dir():
+            raise InputError("not a Verti-Bench folder: expected subfolders Worlds/ and Configs/Final/", d)
+    found: dict[int, tuple[Path, Path]] = {}
+    for cfg in sorted(config_dir.glob("config*.yaml")):
+        m = _CONFIG_RE.match(cfg.name)
+        if m:
+            found[int(m.group(1))] = (worlds_dir / f"{m.group(1)}.bmp", cfg)
+    if not found:
+        raise InputError("no configN_LEVEL.yaml files", config_dir)
+    return dict(sorted(found.items()))
+
+
+def _read_config(path: Path) -> dict:
+    try:
+        cfg = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise InputError(f"cannot read YAML: {e}", path) from None
+    for key in ("terrain", "textures", "positions"):
+        if not isinstance(cfg, dict) or key not in cfg:
+            raise InputError(f"config lacks the '{key}' section", path)
+    return cfg
+
+
+def _read_height_image(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise InputError("height image missing", path)
+    try:
+        img = np.asarray(Image.open(path).convert("L"), dtype=np.float64)
+    except OSError as e:
+        raise InputError(f"cannot read height image: {e}", path) from None
+    if img.ndim != 2 or img.shape[0] != img.shape[1]:
+        raise InputError(f"height image must be square, got {img.shape}", path)
+    return img[::-1]  # row 0 = south, as World expects
+
+
+def _patch_grid(cfg: dict, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P, P) class ids, friction and deformable flag from the textures list, row 0 = south."""
+    textures = cfg["textures"]
+    idx = np.array([t["index"] for t in textures], dtype=np.int64)
+    p = int(idx.max()) + 1
+    if len(textures) != p * p or idx.min() < 0:
+        raise InputError(f"textures must form a full square grid, got {len(textures)} entries for {p}x{p}", path)
+    cls = np.zeros((p, p), np.uint8)
+    fric = np.full((p, p), np.nan, np.float32)
+    for t, (r, c) in zip(textures, idx):
+        try:
+            cls[r, c] = class_id(t["terrain_type"])
+        except ValueError as e:
+            raise InputError(f"patch {r},{c}: {e}", path) from None
+        if "friction" in t:
+            fric[r, c] = t["friction"]
+        if bool(t.get("is_deformable", False)) != bool(IS_DEFORMABLE[cls[r, c]]):
+            raise InputError(f"patch {r},{c}: is_deformable disagrees with class {t['terrain_type']}", path)
+    return cls[::-1], fric[::-1], IS_DEFORMABLE[cls[::-1]]
+
+
+def _patch_size(cfg: dict) -> float:
+    """Patch edge (m) from the spacing of neighbouring texture centres (8 m in Verti-Bench)."""
+    centres = {tuple(t["index"]): t.get("center_position") for t in cfg["textures"]}
+    a, b = centres.get((0, 0)), centres.get((0, 1))
+    if a and b:
+        return abs(float(b["x"]) - float(a["x"]))
+    return 2 * float(cfg["terrain"]["length"]) / (int(len(cfg["textures"]) ** 0.5))
+
+
+def _bake_rocks(heights: np.ndarray, cell_m: float, rocks: list[dict], rock_scale: float,
+                terrain_scale: float) -> int:
+    """Raise raised-cosine bumps at each rock into ``heights`` (n, n) in place; returns the count."""
+    n = heights.shape[0]
+    half = (n - 1) * cell_m / 2
+    for rock in rocks:
+        pos, s = rock["position"], float(rock.get("scale", 1.0))
+        cx, cy = pos["x"] * terrain_scale + half, pos["y"] * terrain_scale + half
+        r = 0.5 * FULL_SIZE_ROCK_M * s * rock_scale
+        j0, j1 = max(0, int((cx - r) / cell_m)), min(n, int((cx + r) / cell_m) + 2)
+        i0, i1 = max(0, int((cy - r) / cell_m)), min(n, int((cy + r) / cell_m) + 2)
+        if j0 >= j1 or i0 >= i1:
+            continue
+        yy, xx = np.mgrid[i0:i1, j0:j1] * cell_m
+        d = np.minimum(np.hypot(xx - cx, yy - cy) / r, 1.0)
+        region = heights[i0:i1, j0:j1]
+        base = float(np.median(region[d < 1])) if (d < 1).any() else float(region.mean())
+        bump = base + ROCK_HEIGHT_FRACTION * 2 * r * 0.5 * (1 + np.cos(np.pi * d))
+        heights[i0:i1, j0:j1] = np.where(d < 1, np.maximum(region, bump), region)
+    return len(rocks)
+
+
+def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, rock_scale: float = 0.1,
+                 cell_m: float = 0.1) -> World:
+    """One Verti-Bench world as a World at ``cell_m`` resolution."""
+    if not (terrain_scale > 0 and rock_scale >= 0 and cell_m > 0):
+        raise InputError(f"scales and cell size must be positive (terrain_scale={terrain_scale}, "
+                         f"rock_scale={rock_scale}, cell_m={cell_m})")
+    worlds = find_worlds(src)
+    if world_id not in worlds:
+        raise InputError(f"world {world_id} not found; available ids: {_ranges(list(worlds))}", src)
+    image_path, cfg_path = worlds[world_id]
+    cfg = _read_config(cfg_path)
+    level = LEVEL_NAMES[_CONFIG_RE.match(cfg_path.name).group(2)]
+    terrain = cfg["terrain"]
+    try:
+        half = float(terrain["length"]) * terrain_scale
+        h_min, h_max = float(terrain["min_height"]), float(terrain["max_height"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(f"terrain section lacks length/min_height/max_height ({e})", cfg_path) from None
+    img = _read_height_image(image_path)
+    src_heights = (h_min + img / 255.0 * (h_max - h_min)) * terrain_scale
+    m = img.shape[0]
+    n = int(round(2 * half / cell_m)) + 1
+    coords = (np.arange(n) * cell_m) / (2 * half) * (m - 1)  # output node -> source pixel coordinate
+    gi, gj = np.meshgrid(coords, coords, indexing="ij")
+    heights = map_coordinates(src_heights, [gi, gj], order=3, mode="nearest")
+    rocks = (cfg.get("obstacles") or {}).get("rocks") or []
+    num_rocks = _bake_rocks(heights, cell_m, rocks, rock_scale, terrain_scale) if rock_scale > 0 else 0
+
+    patch_class, friction, deform = _patch_grid(cfg, cfg_path)
+    if np.isnan(friction[~deform]).any():
+        raise InputError("a rigid patch lacks its friction", cfg_path)
+    friction = np.where(deform, FRICTION_MEAN[patch_class], friction)
+    rng = np.random.default_rng([world_id, 0xB0])
+    hardness = np.where(deform, rng.integers(int(Hardness.HARD), int(Hardness.SOFT) + 1, patch_class.shape),
+                        int(Hardness.RIGID))
+    pairs = []
+    for k, pair in enumerate(cfg["positions"]):
+        try:
+            pairs.append([pair["start"][:2], pair["goal"][:2]])
+        except (KeyError, TypeError):
+            raise InputError(f"positions[{k}] lacks start/goal", cfg_path) from None
+    world = World(heights=heights.astype(np.float32), patch_class=patch_class, patch_friction=friction,
+                  patch_hardness=hardness, level=level, seed=world_id, kind=str(cfg.get("terrain_type", "rigid")),
+                  cell_m=cell_m, patch_m=_patch_size(cfg) * terrain_scale, source="verti-bench",
+                  name=f"vb-{world_id:03d}-{level}",
+                  metadata={"verti_bench_id": world_id, "config": cfg_path.name, "terrain_scale": terrain_scale,
+                            "rock_scale": rock_scale, "rocks_baked": num_rocks,
+                            "obstacle_density": cfg.get("obstacle_density"),
+                            "deformable_hardness": "sampled per patch, seed = world id (not in Verti-Bench config)"})
+    xy = np.asarray(pairs, dtype=np.float64) * terrain_scale  # (G, 2, 2)
+    world.start_goal = np.concatenate([xy, world.height_at(xy)[..., None]], -1)
+    return world
+
+
+def read_label_map(src: str | Path, world_id: int) -> np.ndarray | None:
+    """Verti-Bench's own (129, 129) class map of a world, row 0 = south, or None if
+    absent. Pixel (i, j) is the 1 m cell whose centre lies at x = -63.5 + j,
+    y = -64.5 + i metres (the original image's pixel (r, c) has its north-west
+    corner at x = -64 + c, y = 64 - r)."""
+    _, cfg_path = find_worlds(src)[world_id]
+    path = cfg_path.with_name(cfg_path.name.replace("config", "labels").replace(".yaml", ".npy"))
+    if not path.is_file():
+        return None
+    return np.load(path, allow_pickle=False)[::-1]
+
+
+def _ranges(ids: list[int]) -> str:
+    """Sorted ids as compact ranges: [1, 2, 3, 5] -> '1-3,5'."""
+    runs: list[str] = []
+    start = prev = ids[0]
+    for i in ids[1:] + [None]:
+        if i is None or i != prev + 1:
+            runs.append(f"{start}-{prev}" if prev != start else f"{start}")
+            start = i
+        prev = i
+    return ",".join(runs)
