@@ -43,6 +43,8 @@ class Command:
 GROUPS: dict[str, tuple[str, str]] = {
     "worlds": ("vertiadaptor.worlds.commands", "generate, import and show terrain worlds"),
     "sim": ("vertiadaptor.sim.commands", "drive the MuJoCo vehicle on a world"),
+    "collect": ("vertiadaptor.collect.commands", "collect exploration data into a dataset store"),
+    "dataset": ("vertiadaptor.dataset.commands", "inspect and split dataset stores"),
 }
 
 

@@ -96,8 +96,8 @@ def _box_inertia(m: float, sx: float, sy: float, sz: float) -> list[float]:
 def build_spec(world, vehicle: VehicleConfig, options: dict) -> tuple[mujoco.MjSpec, float]:
     """MjSpec of ``world``'s height field plus the vehicle. Returns (spec, hfield base z).
 
-    ``options``: timestep, iterations, ls_iterations (solver: Newton, integrator
-    implicitfast, elliptic cone are fixed). The hfield's elevation data is
+    ``options``: timestep, iterations, ls_iterations, cone ("elliptic" default or
+    "pyramidal"); solver Newton and integrator implicitfast are fixed. The hfield's elevation data is
     written after compiling (see :func:`build_model`).
     """
     v = vehicle
@@ -108,7 +108,9 @@ def build_spec(world, vehicle: VehicleConfig, options: dict) -> tuple[mujoco.MjS
     opt.timestep = options["timestep"]
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
-    opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    opt.cone = (mujoco.mjtCone.mjCONE_PYRAMIDAL if options.get("cone") == "pyramidal"
+                else mujoco.mjtCone.mjCONE_ELLIPTIC)
+    opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_ISLAND  # one vehicle: islands only cost time
     opt.iterations = int(options["iterations"])
     opt.ls_iterations = int(options["ls_iterations"])
     opt.gravity = [0.0, 0.0, -GRAVITY]
@@ -128,7 +130,7 @@ def build_spec(world, vehicle: VehicleConfig, options: dict) -> tuple[mujoco.MjS
         name="terrain", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="terrain",
         pos=[0.0, 0.0, hmin], contype=1, conaffinity=0, priority=0, material="terrain",
         friction=[0.8, 0.005, 0.0])
-    spec.worldbody.add_light(pos=[0, 0, hmax + 30.0], dir=[0, 0, -1], directional=True)
+    spec.worldbody.add_light(pos=[0, 0, hmax + 30.0], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
 
     # ---- vehicle ----
     sx, sy, sz = v.chassis_size_m

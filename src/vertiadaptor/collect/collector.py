@@ -1,0 +1,124 @@
+"""Sinusoidal random exploration over many worlds into one dataset store.
+
+The plan (which episodes exist, with which seeds and start poses) is a pure
+function of the worlds and the config, so a re-run of the same command skips
+the episodes already in the store: a killed collection resumes without
+losing or duplicating episodes. Workers simulate; the parent process is the
+only writer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from ..dataset.store import DatasetStore, Episode
+from ..errors import InputError
+from ..sim import SimConfig, Simulator, drive
+from ..worlds.world import World
+from .exploration import SinusoidExploration
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    episodes_per_world: int = 4
+    seconds: float = 60.0
+    seed: int = 0
+    start_margin_m: float = 8.0
+    """start positions are drawn at least this far inside the world edge"""
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    episode_id: str
+    world_path: str
+    world_hash: str
+    seed: int
+    seconds: float
+    start: tuple[float, float, float]
+
+
+def episode_seed(base_seed: int, world_hash: str, index: int) -> int:
+    """A 63-bit seed per (collection seed, world, episode index)."""
+    digest = hashlib.sha256(f"{base_seed}/{world_hash}/{index}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") >> 1
+
+
+def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig) -> list[EpisodeTask]:
+    """Every episode of the collection, in world order (deterministic)."""
+    if cfg.episodes_per_world < 1 or not cfg.seconds > 0:
+        raise InputError(f"episodes per world must be >= 1 and seconds > 0 (got {cfg.episodes_per_world}, "
+                         f"{cfg.seconds})")
+    tasks = []
+    for path, world in worlds:
+        key = world.content_hash()
+        margin = min(cfg.start_margin_m, 0.4 * world.half_m)
+        for k in range(cfg.episodes_per_world):
+            seed = episode_seed(cfg.seed, key, k)
+            rng = np.random.default_rng([seed, 1])
+            x, y = rng.uniform(-world.half_m + margin, world.half_m - margin, 2)
+            tasks.append(EpisodeTask(f"{world.name}-{key[:8]}-{k:04d}", str(path), key, seed, cfg.seconds,
+                                     (float(x), float(y), float(rng.uniform(-np.pi, np.pi)))))
+    return tasks
+
+
+_SIM_CACHE: dict[str, Simulator] = {}
+
+
+def run_episode(task: EpisodeTask) -> tuple[Episode, float]:
+    """Simulate one episode (in a worker). Returns the episode and the wall seconds it took.
+    Never raises on a bad episode: failures become its outcome."""
+    t0 = time.perf_counter()
+    sim = _SIM_CACHE.get(task.world_path)
+    if sim is None:
+        _SIM_CACHE.clear()  # one world per worker at a time: tasks arrive grouped by world
+        sim = _SIM_CACHE[task.world_path] = Simulator(World.load(task.world_path), SimConfig())
+    policy = SinusoidExploration.sample(np.random.default_rng([task.seed, 0]))
+    try:
+        traj = drive(sim.world, policy, task.seconds, start=task.start, sim=sim)
+        outcome, detail = traj.outcome, traj.detail
+    except Exception as e:  # a simulator failure must not end the collection
+        traj, outcome, detail = None, "diverged", f"{type(e).__name__}: {e}"
+    if traj is None:
+        empty = np.zeros((0,))
+        arrays = dict(time_s=np.zeros(1), pose=np.full((1, 6), np.nan), control=np.zeros((0, 2), np.float32),
+                      speed_cmd_mps=empty.astype(np.float32), speed_mps=np.zeros(1, np.float32))
+    else:
+        arrays = dict(time_s=traj.time_s.astype(np.float64), pose=traj.pose.astype(np.float64),
+                      control=traj.control.astype(np.float32), speed_cmd_mps=traj.speed_cmd_mps.astype(np.float32),
+                      speed_mps=traj.speed_mps.astype(np.float32))
+    world = sim.world
+    attrs = {"world_name": world.name, "level": world.level, "kind": world.kind, "outcome": outcome,
+             "detail": detail, "seed": task.seed, "start": list(task.start),
+             "steps": int(len(arrays["control"])), "policy": dataclasses.asdict(policy)}
+    return Episode(id=task.episode_id, world=task.world_hash, attrs=attrs, **arrays), time.perf_counter() - t0
+
+
+def collect(store: DatasetStore, worlds: list[tuple[Path, World]], cfg: CollectConfig, executor,
+            progress: bool = True) -> Iterator[dict]:
+    """Run the missing episodes of the plan, writing each as it finishes.
+
+    Yields a progress dict after each episode: done, total, sim_s, wall_s, outcomes.
+    """
+    for _, world in worlds:
+        store.add_world(world)
+    plan = plan_episodes(worlds, cfg)
+    have = set(store.episode_ids())
+    todo = [t for t in plan if t.episode_id not in have]
+    outcomes: dict[str, int] = {}
+    for a in store.episode_attrs().values():
+        outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
+    done, sim_s, t0 = len(plan) - len(todo), 0.0, time.perf_counter()
+    for episode, _ in executor.imap_unordered(run_episode, todo):
+        store.write_episode(episode)
+        done += 1
+        sim_s += episode.num_transitions * store.attrs["dt_s"]
+        outcomes[episode.outcome] = outcomes.get(episode.outcome, 0) + 1
+        yield {"done": done, "total": len(plan), "new": done - (len(plan) - len(todo)), "sim_s": sim_s,
+               "wall_s": time.perf_counter() - t0, "outcomes": dict(outcomes)}

@@ -1,0 +1,67 @@
+"""CLI: ``vertiadaptor collect`` (exploration data into a dataset store)."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from tqdm import tqdm
+
+from ..cli import Command, OutputOptions
+from ..dataset.store import DatasetStore
+from ..errors import InputError
+from ..worlds.world import SUFFIX, World
+from .collector import CollectConfig, collect
+from .executors import make_executor
+
+
+@dataclass
+class CollectCommand(OutputOptions):
+    """Drive every world with sinusoidal random exploration; log 10 Hz data into a Zarr store.
+    Re-running the same command resumes a killed collection."""
+
+    worlds: Path
+    """directory of *.world.npz files"""
+    out: Path
+    """dataset store directory (created if missing)"""
+    episodes_per_world: int = 4
+    seconds: float = 60.0
+    """simulated seconds per episode (episodes end early on flip / stuck / out of bounds)"""
+    workers: int = 1
+    executor: Literal["local", "ray"] = "local"
+    ray_address: str | None = None
+    """Ray cluster address (executor ray); default starts a local Ray"""
+    seed: int = 0
+    progress: bool = True
+
+
+def run_collect(cmd: CollectCommand) -> dict:
+    if not cmd.worlds.is_dir():
+        raise InputError("no such world directory", cmd.worlds)
+    files = sorted(cmd.worlds.glob("*" + SUFFIX))
+    if not files:
+        raise InputError(f"no *{SUFFIX} files", cmd.worlds)
+    worlds = [(f, World.load(f)) for f in files]
+    cfg = CollectConfig(cmd.episodes_per_world, cmd.seconds, cmd.seed)
+    store = DatasetStore(cmd.out, create=True, attrs={"collect": {"seconds": cfg.seconds, "seed": cfg.seed}})
+    previous = store.attrs.get("collect", {})
+    if previous and (previous.get("seconds"), previous.get("seed")) != (cfg.seconds, cfg.seed):
+        raise InputError(f"store was collected with seconds={previous.get('seconds')}, seed={previous.get('seed')}; "
+                         f"resume with the same values or use a new --out", cmd.out)
+    executor = make_executor(cmd.executor, cmd.workers, cmd.ray_address)
+    last = {"done": len(store.episode_ids()), "sim_s": 0.0, "wall_s": 0.0, "outcomes": {}}
+    total = len(worlds) * cfg.episodes_per_world
+    with tqdm(total=total, initial=min(last["done"], total), unit="ep", disable=not cmd.progress,
+              file=sys.stderr, desc="collect") as bar:
+        for last in collect(store, worlds, cfg, executor):
+            bar.update(1)
+            rate = last["sim_s"] / max(last["wall_s"], 1e-9)
+            bar.set_postfix_str(f"{rate:.0f} sim-s/s " + " ".join(f"{k}={v}" for k, v in last["outcomes"].items()))
+    info = store.info()
+    return {**info, "new_sim_s": last["sim_s"], "wall_s": last["wall_s"],
+            "sim_s_per_wall_s": last["sim_s"] / last["wall_s"] if last["wall_s"] else 0.0}
+
+
+COMMANDS = {"collect": Command(CollectCommand, run_collect, "collect exploration data into a dataset store")}

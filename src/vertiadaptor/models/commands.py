@@ -1,0 +1,71 @@
+"""``vertiadaptor train``: the models stage's CLI (a single-command group).
+
+The lead registers it in ``cli.GROUPS`` as
+``"train": ("vertiadaptor.models.commands", "train a kinodynamic model (VA; baselines later)")``.
+Baseline methods add a trainer to ``METHODS``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Callable, Literal
+
+from ..cli import Command, OutputOptions
+from ..errors import InputError
+from .data import SamplerSplits, open_sampler
+from .training import TrainConfig, preset, train
+
+
+@dataclasses.dataclass(kw_only=True)
+class TrainCommand(OutputOptions):
+    """Train a model on a dataset (or the synthetic family) and write the run directory."""
+
+    out: Path
+    """run directory (model.safetensors/json, trainer state, tensorboard/, metrics.jsonl, result.json)"""
+    method: str = "va"
+    """va (baselines register in vertiadaptor.models.commands.METHODS)"""
+    data: str = "synthetic"
+    """dataset path, or 'synthetic' / 'synthetic:TRAIN,VAL' for the synthetic family"""
+    preset: Literal["tiny", "demo", "paper"] = "demo"
+    steps: int | None = None
+    """override the preset's optimizer steps"""
+    k: int | None = None
+    """override the number of basis functions (hidden width follows floor(64 sqrt k))"""
+    grad_accum: int | None = None
+    use_elevation: bool = True
+    use_semantic: bool = True
+    device: str = "auto"
+    seed: int = 0
+    resume: bool = False
+    """continue the run in --out from its last checkpoint"""
+    progress: bool = True
+
+
+def _va(cmd: TrainCommand, data: SamplerSplits) -> dict:
+    cfg = preset(cmd.preset)
+    if cmd.steps is not None:
+        cfg.steps = cmd.steps
+    if cmd.k is not None:
+        cfg.model = dataclasses.replace(cfg.model, k=cmd.k, hidden=None)
+    if cmd.grad_accum is not None:
+        cfg.grad_accum = cmd.grad_accum
+    cfg.model = dataclasses.replace(cfg.model, use_elevation=cmd.use_elevation, use_semantic=cmd.use_semantic,
+                                    seed=cmd.seed)
+    cfg.seed, cfg.device = cmd.seed, cmd.device
+    result = train(cfg, data, cmd.out, resume=cmd.resume, progress=cmd.progress)
+    result["data"] = {"arg": cmd.data, **data.description}
+    result["preset"] = cmd.preset
+    return result
+
+
+METHODS: dict[str, Callable[[TrainCommand, SamplerSplits], dict]] = {"va": _va}
+
+
+def run_train(cmd: TrainCommand) -> dict:
+    if cmd.method not in METHODS:
+        raise InputError(f"unknown method {cmd.method!r} (known: {', '.join(METHODS)})")
+    return METHODS[cmd.method](cmd, open_sampler(cmd.data, seed=cmd.seed))
+
+
+COMMANDS = {"train": Command(TrainCommand, run_train, "train a kinodynamic model (VA) on a dataset")}

@@ -1,0 +1,57 @@
+import pytest
+import torch
+
+from vertiadaptor.models import VA, VAConfig
+from vertiadaptor.models.basis import StackedMLP
+
+
+def test_stacked_equals_separate_linear_mlps():
+    torch.manual_seed(0)
+    st = StackedMLP(5, [24, 13, 13, 6])
+    nets = st.to_sequentials()
+    x = torch.randn(7, 24)
+    out = st(x)
+    assert out.shape == (5, 7, 6)
+    for i, net in enumerate(nets):
+        torch.testing.assert_close(out[i], net(x), atol=1e-6, rtol=1e-5)
+    xs = torch.randn(5, 7, 24)  # a different input per network
+    out = st(xs)
+    for i, net in enumerate(nets):
+        torch.testing.assert_close(out[i], net(xs[i]), atol=1e-6, rtol=1e-5)
+
+
+def test_from_independent_sequentials_round_trip():
+    torch.manual_seed(1)
+    nets = [torch.nn.Sequential(torch.nn.Linear(4, 9), torch.nn.ReLU(), torch.nn.Linear(9, 2)) for _ in range(3)]
+    st = StackedMLP.from_sequentials(nets)
+    x = torch.randn(11, 4)
+    for i, net in enumerate(nets):
+        torch.testing.assert_close(st(x)[i], net(x))
+
+
+def test_split_first_layer_equals_full_input():
+    torch.manual_seed(2)
+    st = StackedMLP(4, [24, 10, 6])
+    s, ctx = torch.randn(4, 8, 6), torch.randn(8, 18)
+    full = st(torch.cat([s, ctx.expand(4, 8, 18)], -1))
+    split = st(s, first_pre=st.first_layer_partial(ctx, 6))
+    torch.testing.assert_close(split, full, atol=1e-6, rtol=1e-5)
+
+
+def test_paper_sizes_and_parameter_count():
+    cfg = VAConfig()
+    assert cfg.hidden_dim == 313 and cfg.layer_sizes == [24, 313, 313, 313, 313, 6]
+    m = VA(cfg)
+    per_net = 24 * 313 + 313 + 3 * (313 * 313 + 313) + 313 * 6 + 6
+    comp = 64 * 64 + 64 + 64 * 64 + 64 + 64 * 8 + 8
+    assert m.num_parameters() == 24 * per_net + 2 * comp
+    assert VA(VAConfig(k=4, use_semantic=False)).num_parameters() == VA.expected_num_parameters(
+        VAConfig(k=4, use_semantic=False))
+
+
+def test_shape_errors():
+    st = StackedMLP(3, [5, 4, 2])
+    with pytest.raises(ValueError):
+        st(torch.randn(2, 6))
+    with pytest.raises(ValueError):
+        st(torch.randn(4, 2, 5))

@@ -1,0 +1,119 @@
+import math
+
+import pytest
+import torch
+
+from vertiadaptor.frames import compose_body_delta
+from vertiadaptor.models import NonFiniteDataError, Transitions, VA, VAConfig
+from vertiadaptor.models.least_squares import GramAccumulator, ridge_coefficients, solve_ridge
+
+
+def _problem(M=37, k=5, D=6, seed=0, lead=()):
+    g = torch.Generator().manual_seed(seed)
+    G = torch.randn(*lead, M, k, D, generator=g, dtype=torch.float64)
+    y = torch.randn(*lead, M, D, generator=g, dtype=torch.float64)
+    return G, y
+
+
+@pytest.mark.parametrize("ridge", [1e-3, 0.5])
+def test_matches_lstsq_on_augmented_system(ridge):
+    G, y = _problem()
+    M, k, D = G.shape
+    # mean over samples: every residual row is scaled by 1/sqrt(M); ridge rows sqrt(lambda) I
+    A = G.permute(0, 2, 1).reshape(M * D, k) / math.sqrt(M)
+    b = y.reshape(M * D) / math.sqrt(M)
+    A_aug = torch.cat([A, math.sqrt(ridge) * torch.eye(k, dtype=A.dtype)])
+    b_aug = torch.cat([b, torch.zeros(k, dtype=b.dtype)])
+    expect = torch.linalg.lstsq(A_aug, b_aug[:, None]).solution[:, 0]
+    got = ridge_coefficients(G, y, ridge)
+    torch.testing.assert_close(got, expect, atol=1e-5, rtol=0)
+    assert (got - expect).abs().max() < 1e-10  # float64: far tighter than the required 1e-5
+
+
+def test_batched_problems_are_independent():
+    G, y = _problem(lead=(3,))
+    got = ridge_coefficients(G, y, 1e-3)
+    for f in range(3):
+        torch.testing.assert_close(got[f], ridge_coefficients(G[f], y[f], 1e-3))
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 36, 256])
+def test_minibatch_accumulation_equals_one_shot(chunk):
+    G, y = _problem(M=300)
+    torch.testing.assert_close(ridge_coefficients(G, y, 1e-3, batch_size=chunk),
+                               ridge_coefficients(G, y, 1e-3, batch_size=None), atol=1e-12, rtol=0)
+
+
+def test_recovers_coefficients_when_target_is_in_span():
+    G, _ = _problem(M=50, k=6)
+    alpha = torch.tensor([0.5, -1.0, 2.0, 0.0, 0.3, -0.7], dtype=torch.float64)
+    y = torch.einsum("mkd,k->md", G, alpha)
+    torch.testing.assert_close(ridge_coefficients(G, y, 1e-12), alpha, atol=1e-8, rtol=0)
+    # the paper's ridge biases alpha by O(lambda / eigenvalue): still close
+    torch.testing.assert_close(ridge_coefficients(G, y, 1e-3), alpha, atol=1e-2, rtol=0)
+
+
+def test_va_adaptation_recovers_a_model_in_its_span(stats, batch):
+    model = VA(VAConfig(k=4, hidden=16, embed_hidden=16, ridge=1e-9, seed=1), stats).double()
+    ex = batch.transitions()
+    pose, u, e = ex.pose[0].double(), ex.control[0].double(), ex.embedding[0].double()
+    alpha = torch.tensor([0.9, -0.4, 1.3, 0.2], dtype=torch.float64)
+    with torch.no_grad():
+        nxt = compose_body_delta(pose, model.predict_delta(pose, u, e, alpha))
+    adapted = model.adapt(Transitions(pose, u, e, nxt), batch_size=7)
+    torch.testing.assert_close(adapted.alpha, alpha, atol=1e-6, rtol=0)
+    torch.testing.assert_close(adapted.predict(pose, u, e), nxt, atol=1e-9, rtol=0)
+
+
+def test_gradient_flows_through_the_solve():
+    G, y = _problem(M=6, k=3, D=2)
+    G.requires_grad_(True)
+    y.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda G, y: ridge_coefficients(G, y, 1e-2, batch_size=4), (G, y))
+
+
+def test_gradient_through_va_coefficients(stats, batch):
+    model = VA(VAConfig(k=3, hidden=6, embed_hidden=4, seed=2), stats).double()
+    ex = batch.transitions()
+    pose, u, nxt = ex.pose[0, :5].double(), ex.control[0, :5].double(), ex.next_pose[0, :5].double()
+    emb = ex.embedding[0, :5].double().requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda e: model.coefficients(Transitions(pose, u, e, nxt), batch_size=2), (emb,), atol=1e-6)
+    # and the weights receive gradient
+    model.coefficients(Transitions(pose, u, emb.detach(), nxt)).sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
+
+
+def test_degenerate_buffers(small_model, batch):
+    ex = batch.transitions()
+    one = ex.slice(slice(0, 1))
+    one = Transitions(one.pose[0], one.control[0], one.embedding[0], one.next_pose[0])
+    a1 = small_model.adapt(one)  # a single sample
+    assert torch.isfinite(a1.alpha).all()
+    same = Transitions(*(t.expand(50, -1) for t in (one.pose, one.control, one.embedding, one.next_pose)))
+    a50 = small_model.adapt(same)  # all-identical samples: rank-1 Gram, ridge keeps it PD
+    assert torch.isfinite(a50.alpha).all()
+    torch.testing.assert_close(a50.alpha, a1.alpha, atol=1e-5, rtol=1e-4)  # same mean inner products
+
+
+def test_non_finite_examples_raise_value_error(small_model, batch):
+    ex = batch.transitions()
+    emb = ex.embedding.clone()
+    emb[1, 3, 7] = float("nan")
+    with pytest.raises(ValueError, match="embedding"):
+        small_model.adapt(Transitions(ex.pose, ex.control, emb, ex.next_pose))
+    with pytest.raises(NonFiniteDataError, match="next_pose"):
+        nxt = ex.next_pose.clone()
+        nxt[0, 0, 0] = float("inf")
+        small_model.adapt(Transitions(ex.pose, ex.control, ex.embedding, nxt))
+    with pytest.raises(ValueError, match="at least one"):
+        small_model.adapt(ex.slice(slice(0, 0)))
+
+
+def test_singular_without_ridge_is_an_error_not_nan():
+    G = torch.zeros(4, 3, 6, dtype=torch.float64)
+    with pytest.raises(ValueError, match="positive definite"):
+        solve_ridge(torch.zeros(3, 3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64), 0.0)
+    acc = GramAccumulator()
+    acc.add(G, torch.zeros(4, 6, dtype=torch.float64))
+    assert torch.equal(acc.solve(1e-3), torch.zeros(3, dtype=torch.float64))
