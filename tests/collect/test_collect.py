@@ -159,3 +159,17 @@ def test_cli_collect_info_split(world_dir, tmp_path, capsys):
     assert "resume with the same values" in capsys.readouterr().err
     assert main(["dataset", "info", str(tmp_path / "missing")]) == 2
     assert "not a dataset" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ray_executor_gives_the_same_episodes(world_dir, full_store, tmp_path):
+    ray = pytest.importorskip("ray")
+    from vertiadaptor.collect.executors import RayExecutor
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        path = tmp_path / "ray.zarr"
+        list(collect(DatasetStore(path, create=True), _worlds(world_dir), CFG, RayExecutor()))
+    finally:
+        ray.shutdown()
+    assert _files(path) == _files(full_store)

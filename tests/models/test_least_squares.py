@@ -76,12 +76,16 @@ def test_gradient_through_va_coefficients(stats, batch):
     model = VA(VAConfig(k=3, hidden=6, embed_hidden=4, seed=2), stats).double()
     ex = batch.transitions()
     pose, u, nxt = ex.pose[0, :5].double(), ex.control[0, :5].double(), ex.next_pose[0, :5].double()
-    emb = ex.embedding[0, :5].double().requires_grad_(True)
+    emb = ex.embedding[0, :5].double()
+    # through RK4 (roll/pitch enter the ODE state), the controls and the targets
     assert torch.autograd.gradcheck(
-        lambda e: model.coefficients(Transitions(pose, u, e, nxt), batch_size=2), (emb,), atol=1e-6)
-    # and the weights receive gradient
-    model.coefficients(Transitions(pose, u, emb.detach(), nxt)).sum().backward()
-    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
+        lambda p, c, n: model.coefficients(Transitions(p, c, emb, n), batch_size=2),
+        (pose.clone().requires_grad_(True), u.clone().requires_grad_(True), nxt.clone().requires_grad_(True)),
+        atol=1e-6)
+    # and every weight (bases and embedding compressors) receives a gradient
+    model.coefficients(Transitions(pose, u, emb, nxt)).sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0
+               for p in model.parameters())
 
 
 def test_degenerate_buffers(small_model, batch):

@@ -32,6 +32,8 @@ class CollectConfig:
     seed: int = 0
     start_margin_m: float = 8.0
     """start positions are drawn at least this far inside the world edge"""
+    episodes_per_task: int = 4
+    """episodes of one world a worker runs per task (the simulator is built once a task)"""
 
 
 @dataclass(frozen=True)
@@ -68,17 +70,26 @@ def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig) -> list[
     return tasks
 
 
-_SIM_CACHE: dict[str, Simulator] = {}
+def chunk_tasks(tasks: list[EpisodeTask], per_task: int) -> list[tuple[EpisodeTask, ...]]:
+    """Consecutive episodes of the same world, at most ``per_task`` a chunk."""
+    chunks: list[list[EpisodeTask]] = []
+    for t in tasks:
+        if chunks and chunks[-1][0].world_path == t.world_path and len(chunks[-1]) < per_task:
+            chunks[-1].append(t)
+        else:
+            chunks.append([t])
+    return [tuple(c) for c in chunks]
 
 
-def run_episode(task: EpisodeTask) -> tuple[Episode, float]:
-    """Simulate one episode (in a worker). Returns the episode and the wall seconds it took.
+def run_chunk(chunk: tuple[EpisodeTask, ...]) -> list[Episode]:
+    """Simulate a chunk of one world's episodes (in a worker), building the simulator once."""
+    sim = Simulator(World.load(chunk[0].world_path), SimConfig())
+    return [run_episode(task, sim) for task in chunk]
+
+
+def run_episode(task: EpisodeTask, sim: Simulator) -> Episode:
+    """Simulate one episode on ``sim`` (built for the task's world).
     Never raises on a bad episode: failures become its outcome."""
-    t0 = time.perf_counter()
-    sim = _SIM_CACHE.get(task.world_path)
-    if sim is None:
-        _SIM_CACHE.clear()  # one world per worker at a time: tasks arrive grouped by world
-        sim = _SIM_CACHE[task.world_path] = Simulator(World.load(task.world_path), SimConfig())
     policy = SinusoidExploration.sample(np.random.default_rng([task.seed, 0]))
     try:
         traj = drive(sim.world, policy, task.seconds, start=task.start, sim=sim)
@@ -97,7 +108,7 @@ def run_episode(task: EpisodeTask) -> tuple[Episode, float]:
     attrs = {"world_name": world.name, "level": world.level, "kind": world.kind, "outcome": outcome,
              "detail": detail, "seed": task.seed, "start": list(task.start),
              "steps": int(len(arrays["control"])), "policy": dataclasses.asdict(policy)}
-    return Episode(id=task.episode_id, world=task.world_hash, attrs=attrs, **arrays), time.perf_counter() - t0
+    return Episode(id=task.episode_id, world=task.world_hash, attrs=attrs, **arrays)
 
 
 def collect(store: DatasetStore, worlds: list[tuple[Path, World]], cfg: CollectConfig, executor,
@@ -115,10 +126,12 @@ def collect(store: DatasetStore, worlds: list[tuple[Path, World]], cfg: CollectC
     for a in store.episode_attrs().values():
         outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
     done, sim_s, t0 = len(plan) - len(todo), 0.0, time.perf_counter()
-    for episode, _ in executor.imap_unordered(run_episode, todo):
-        store.write_episode(episode)
-        done += 1
-        sim_s += episode.num_transitions * store.attrs["dt_s"]
-        outcomes[episode.outcome] = outcomes.get(episode.outcome, 0) + 1
-        yield {"done": done, "total": len(plan), "new": done - (len(plan) - len(todo)), "sim_s": sim_s,
-               "wall_s": time.perf_counter() - t0, "outcomes": dict(outcomes)}
+    dt_s = store.attrs["dt_s"]
+    for episodes in executor.imap_unordered(run_chunk, chunk_tasks(todo, cfg.episodes_per_task)):
+        for episode in episodes:
+            store.write_episode(episode)
+            done += 1
+            sim_s += episode.num_transitions * dt_s
+            outcomes[episode.outcome] = outcomes.get(episode.outcome, 0) + 1
+            yield {"done": done, "total": len(plan), "new": done - (len(plan) - len(todo)), "sim_s": sim_s,
+                   "wall_s": time.perf_counter() - t0, "outcomes": dict(outcomes)}

@@ -214,12 +214,14 @@ def _save_trainer(out: Path, step: int, cfg: TrainConfig, model: VA, opt, sched,
 
 
 def train(cfg: TrainConfig, data: SamplerSplits, out: str | Path, resume: bool = False,
-          progress: bool = True) -> dict:
+          progress: bool = True, stop_after: int | None = None) -> dict:
     """Train a VA per ``cfg`` on ``data.train``, validating on ``data.validation``; write the run to ``out``.
 
     ``resume=True`` continues a run in ``out`` from its last checkpoint
     (weights, optimizer, scheduler, sampler RNG; the saved config wins over
-    ``cfg`` except for ``steps``). Returns a JSON-able summary.
+    ``cfg`` except for ``steps``). ``stop_after`` ends the run early at that
+    step (with a checkpoint) as if interrupted; the schedule is still the one
+    of ``cfg.steps``. Returns a JSON-able summary.
     """
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
@@ -257,7 +259,8 @@ def train(cfg: TrainConfig, data: SamplerSplits, out: str | Path, resume: bool =
     writer = SummaryWriter(str(out / "tensorboard"), purge_step=start if resume else None)
     t0 = time.perf_counter()
     loss_ema = None
-    bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, disable=not progress,
+    end = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
+    bar = tqdm(range(start, end), initial=start, total=cfg.steps, disable=not progress,
                file=sys.stderr, desc="train va", dynamic_ncols=True)
     step = start
     for step in bar:
@@ -293,10 +296,10 @@ def train(cfg: TrainConfig, data: SamplerSplits, out: str | Path, resume: bool =
                 writer.add_scalar(f"val/{k}", v, done)
             with (out / "metrics.jsonl").open("a") as f:
                 f.write(json.dumps(history[-1]) + "\n")
-        if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+        if done % cfg.checkpoint_every == 0 or done == end:
             _save_trainer(out, done, cfg, model, opt, sched, gen, {"history": history})
     writer.close()
-    if start >= cfg.steps:  # nothing to do: already trained that far
+    if start >= end:  # nothing to do: already trained that far
         step = start - 1
     result = {"method": "va", "out": str(out), "device": str(device), "steps": step + 1,
               "resumed_from": start if resume else None, "wall_s": time.perf_counter() - t0,

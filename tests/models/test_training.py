@@ -1,0 +1,114 @@
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from vertiadaptor import cli
+from vertiadaptor.errors import InputError
+from vertiadaptor.models import SamplerSplits, TrainConfig, Transitions, VAConfig, evaluate, load_model, open_sampler, save_model, train
+from vertiadaptor.models.training import preset
+
+
+def _cfg(steps=4, **kw):
+    return TrainConfig(model=VAConfig(k=3, hidden=12, embed_hidden=8, seed=1), steps=steps, num_worlds=3,
+                       num_trajectories=5, num_examples=2, trajectory_length=10, validate_every=2,
+                       validation_batches=1, checkpoint_every=2, stats_batches=1, **kw)
+
+
+def test_checkpoint_round_trip_gives_identical_predictions(small_model, batch, tmp_path):
+    with torch.no_grad():
+        small_model.alpha_prior.copy_(torch.tensor([0.1, 0.2, 0.3, 0.4]))
+    save_model(small_model, tmp_path, step=7)
+    loaded = load_model(tmp_path)
+    full = batch.transitions()
+    ex = Transitions(full.pose[0], full.control[0], full.embedding[0], full.next_pose[0])
+    a, b = small_model.adapt(ex), loaded.adapt(ex)
+    assert torch.equal(a.alpha, b.alpha)
+    x0, u, e = batch.pose[0, :, 0], batch.control[0], batch.embedding[0]
+    with torch.no_grad():
+        assert torch.equal(a.rollout(x0, u, e), b.rollout(x0, u, e))
+    assert torch.equal(loaded.prior().alpha, small_model.prior().alpha)
+    assert loaded.stats() == small_model.stats()
+    meta = json.loads((tmp_path / "model.json").read_text())
+    assert meta["step"] == 7 and meta["model"]["k"] == 4
+    # a safetensors file from another step is detected
+    save_model(small_model, tmp_path / "other", step=8)
+    (tmp_path / "model.safetensors").write_bytes((tmp_path / "other" / "model.safetensors").read_bytes())
+    with pytest.raises(InputError, match="step"):
+        load_model(tmp_path)
+
+
+def test_resume_continues_from_saved_step(splits, tmp_path):
+    data = SamplerSplits(*splits)
+    full = train(_cfg(steps=4), data, tmp_path / "full", progress=False)
+    part = train(_cfg(steps=4), data, tmp_path / "part", progress=False, stop_after=2)  # "interrupted"
+    assert part["steps"] == 2
+    with pytest.raises(InputError, match="resume"):
+        train(_cfg(steps=4), data, tmp_path / "part", progress=False)
+    resumed = train(_cfg(steps=4), data, tmp_path / "part", resume=True, progress=False)
+    assert resumed["resumed_from"] == 2 and resumed["steps"] == 4
+    a, b = load_model(tmp_path / "full"), load_model(tmp_path / "part")
+    for (n, p), (_, q) in zip(a.state_dict().items(), b.state_dict().items()):
+        torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5, msg=n)
+    assert full["train_loss"] == pytest.approx(resumed["train_loss"], rel=1e-4)
+    state = json.loads((tmp_path / "part" / "trainer.json").read_text())
+    assert state["step"] == 4 and state["scheduler"]["last_epoch"] == 4
+    assert [h["step"] for h in state["history"]] == [2, 4]
+    assert (tmp_path / "part" / "tensorboard").is_dir()
+
+
+def test_training_reduces_the_validation_loss(splits, tmp_path):
+    cfg = _cfg(steps=40, lr=3e-3)
+    cfg.model, cfg.validate_every, cfg.validation_batches = VAConfig(k=4, hidden=32, embed_hidden=16), 5, 2
+    r = train(cfg, SamplerSplits(*splits), tmp_path, progress=False)
+    hist = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert hist[-1]["val_loss"] < 0.7 * hist[0]["val_loss"], [h["val_loss"] for h in hist]
+    assert r["steps"] == 40
+
+
+def _va_vs_fixed(splits, family, tmp_path, steps, hidden):
+    data = SamplerSplits(*splits)
+    unseen = family.sampler(range(1000, 1032))  # never in train/validation
+    results = {}
+    for adaptive in (True, False):
+        cfg = preset("tiny")
+        cfg.steps, cfg.validate_every, cfg.checkpoint_every = steps, 10 ** 6, 10 ** 6
+        cfg.model = dataclasses.replace(cfg.model, hidden=hidden, adaptive=adaptive)
+        train(cfg, data, tmp_path / str(adaptive), progress=False)
+        cfg.validation_batches = 4
+        results[adaptive] = evaluate(load_model(tmp_path / str(adaptive)), unseen, cfg, seed=7)
+    return results[True], results[False]
+
+
+def test_tiny_va_beats_fixed_model_on_unseen_worlds(splits, family, tmp_path):
+    va, fixed = _va_vs_fixed(splits, family, tmp_path, steps=60, hidden=32)
+    assert va["loss"] < fixed["loss"], (va, fixed)
+    assert va["loss"] < va["loss_prior"]  # adaptation itself helps
+
+
+@pytest.mark.slow
+def test_va_beats_fixed_model_by_a_margin(splits, family, tmp_path):
+    va, fixed = _va_vs_fixed(splits, family, tmp_path, steps=400, hidden=48)
+    assert va["loss"] < 0.7 * fixed["loss"], (va, fixed)
+    assert va["pos_err_m"] < fixed["pos_err_m"]
+
+
+def test_cli_train_command(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(cli.GROUPS, "train", ("vertiadaptor.models.commands", "train a model"))
+    out = tmp_path / "run"
+    rc = cli.main(["train", "--method", "va", "--data", "synthetic:8,4", "--out", str(out), "--preset", "tiny",
+                   "--steps", "3", "--no-progress", "--json"])
+    assert rc == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["steps"] == 3 and (out / "model.safetensors").exists() and (out / "result.json").exists()
+    rc = cli.main(["train", "--data", "/nonexistent/ds", "--out", str(tmp_path / "x"), "--preset", "tiny"])
+    assert rc == 2
+    assert "/nonexistent/ds" in capsys.readouterr().err
+
+
+def test_open_sampler_hook():
+    s = open_sampler("synthetic:5,3")
+    assert s.train.num_worlds == 5 and s.validation.num_worlds == 3
+    with pytest.raises(InputError):
+        open_sampler("synthetic:x")

@@ -1,0 +1,101 @@
+import torch
+
+from vertiadaptor.frames import world_to_body_delta, wrap_angle
+from vertiadaptor.models import (DeltaPredictor, OnlineAdapter, Predictor, TrajectoryBatch, Transitions, VA,
+                                 VAConfig)
+from vertiadaptor.models.data import RAW_EMBED_DIM
+
+
+class _TrueDeltas(DeltaPredictor):
+    """Returns the logged body-frame deltas, step by step."""
+
+    def __init__(self, deltas):
+        self.deltas, self.t = deltas, 0
+
+    def predict_delta(self, state, control, embedding):
+        d = self.deltas[:, self.t]
+        self.t += 1
+        return d
+
+
+def test_rollout_of_true_deltas_reproduces_logged_trajectory(batch):
+    pose = batch.pose.reshape(-1, batch.length + 1, 6).double()
+    deltas = world_to_body_delta(pose[:, :-1], pose[:, 1:])
+    pred = _TrueDeltas(deltas)
+    out = pred.rollout(pose[:, 0], batch.control.reshape(-1, batch.length, 2).double(),
+                       batch.embedding.reshape(-1, batch.length, RAW_EMBED_DIM).double())
+    assert out.shape == pose.shape
+    err = out - pose
+    err[..., 5] = wrap_angle(err[..., 5])
+    assert err.abs().max() < 1e-9
+
+
+def test_adapted_predictor_interface(small_model, batch):
+    ex = batch.transitions()
+    flat = Transitions(*(t.reshape(-1, t.shape[-1]) for t in (ex.pose, ex.control, ex.embedding, ex.next_pose)))
+    p = small_model.adapt(flat)
+    assert isinstance(p, Predictor) and p.alpha.shape == (4,)
+    B, T = 5, 7
+    x0 = batch.pose[0, :B, 0]
+    u, e = batch.control[0, :B, :T], batch.embedding[0, :B, :T]
+    with torch.no_grad():
+        traj = p.rollout(x0, u, e)
+        assert traj.shape == (B, T + 1, 6)
+        torch.testing.assert_close(traj[:, 0], x0)
+        torch.testing.assert_close(traj[:, 1], p.predict(x0, u[:, 0], e[:, 0]))
+        # per-world coefficients broadcast over each world's batch
+        pw = small_model.adapt(ex)
+        assert pw.alpha.shape == (3, 4)
+        out = pw.rollout(batch.pose[:, :, 0], batch.control[:, :, :T], batch.embedding[:, :, :T])
+        assert out.shape == (3, 6, T + 1, 6)
+        torch.testing.assert_close(out[1], small_model.adapt(Transitions(
+            ex.pose[1], ex.control[1], ex.embedding[1], ex.next_pose[1])).rollout(
+            batch.pose[1, :, 0], batch.control[1, :, :T], batch.embedding[1, :, :T]), atol=1e-5, rtol=1e-5)
+        # bf16 autocast stays close to fp32
+        d32 = p.predict_delta(x0, u[:, 0], e[:, 0])
+        d16 = p.with_bf16().predict_delta(x0, u[:, 0], e[:, 0])
+        assert d16.dtype == torch.float32
+        assert (d16 - d32).abs().max() < 0.05 * d32.abs().max() + 1e-3
+
+
+def test_modality_switches_drop_inputs(stats, batch):
+    pose, u = batch.pose[0, :4, 0], batch.control[0, :4, 0]
+    e = batch.embedding[0, :4, 0]
+    e2 = e.clone()
+    e2[:, :64] += 1.0  # change elevation only
+    e3 = e.clone()
+    e3[:, 64:] += 1.0  # change semantics only
+    for use_e, use_s in [(False, True), (True, False), (False, False), (True, True)]:
+        m = VA(VAConfig(k=2, hidden=8, embed_hidden=8, use_elevation=use_e, use_semantic=use_s), stats)
+        with torch.no_grad():
+            g, g2, g3 = (m.basis_increments(pose, u, x) for x in (e, e2, e3))
+        assert torch.equal(g, g2) == (not use_e)
+        assert torch.equal(g, g3) == (not use_s)
+
+
+def test_online_adapter_windows_and_period(small_model, batch):
+    ex = batch.transitions()
+    pose, u, e, nxt = (t[0] for t in (ex.pose, ex.control, ex.embedding, ex.next_pose))
+    oa = OnlineAdapter(small_model, window=8, period=5, min_samples=3)
+    torch.testing.assert_close(oa.predictor.alpha, small_model.alpha_prior)
+    flags = [oa.observe(pose[i], u[i], e[i], nxt[i]) for i in range(20)]
+    assert [i for i, f in enumerate(flags) if f] == [2, 7, 12, 17]
+    expect = small_model.adapt(Transitions(pose[10:18], u[10:18], e[10:18], nxt[10:18])).alpha
+    torch.testing.assert_close(oa.predictor.alpha, expect)
+    bad = e[0].clone()
+    bad[0] = float("nan")
+    assert not oa.observe(pose[0], u[0], bad, nxt[0]) and oa.skipped == 1
+
+
+def test_sampler_contract(splits):
+    train, val = splits
+    assert set(train.world_ids).isdisjoint(val.world_ids)
+    b1 = train.sample(4, 3, 9, torch.Generator().manual_seed(1))
+    b2 = train.sample(4, 3, 9, torch.Generator().manual_seed(1))
+    assert isinstance(b1, TrajectoryBatch)
+    assert b1.pose.shape == (4, 3, 10, 6) and b1.control.shape == (4, 3, 9, 2)
+    assert b1.embedding.shape == (4, 3, 9, 128) and b1.pose.dtype == torch.float32
+    assert len(set(b1.world_ids.tolist())) == 4
+    assert torch.equal(b1.pose, b2.pose) and torch.equal(b1.embedding, b2.embedding)
+    assert (b1.pose[..., 5].abs() <= torch.pi + 1e-6).all()
+    assert ((b1.control[..., 0].abs() <= 1) & (b1.control[..., 1] >= 0) & (b1.control[..., 1] <= 3.0001)).all()

@@ -1,0 +1,59 @@
+"""``vertiadaptor sim drive`` and the trajectory plot."""
+
+import json
+
+import numpy as np
+import pytest
+
+from vertiadaptor.cli import main
+from vertiadaptor.errors import InputError
+from vertiadaptor.sim.commands import DriveConfig, run_drive
+from vertiadaptor.worlds.synthetic import plane_world
+
+
+@pytest.fixture(scope="module")
+def world_file(tmp_path_factory):
+    w = plane_world(16.0, 0.1)
+    w.start_goal = np.array([[[-3.0, -3.0, 0.0], [3.0, 3.0, 0.0]]], np.float32)
+    return w.save(tmp_path_factory.mktemp("worlds") / "flat")
+
+
+def test_drive_prints_summary_json(world_file, tmp_path, capsys):
+    plot = tmp_path / "run.png"
+    rc = main(["sim", "drive", "--world", str(world_file).removesuffix(".world.npz"), "--seconds", "3",
+               "--policy", "constant", "--speed", "1.0", "--plot", str(plot), "--json"])
+    assert rc == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    res = json.loads(out[-1])
+    assert res["outcome"] == "ok" and res["sim_seconds"] == pytest.approx(3.0)
+    assert res["start"] == pytest.approx([-3.0, -3.0, np.pi / 4])  # first start, facing its goal
+    assert 2.0 < res["distance_m"] < 3.2
+    assert plot.is_file() and plot.stat().st_size > 10_000
+
+
+def test_sinusoid_is_seeded(world_file):
+    a = run_drive(DriveConfig(world=world_file, seconds=2.0, seed=5, start_x=0.0, start_y=0.0))
+    b = run_drive(DriveConfig(world=world_file, seconds=2.0, seed=5, start_x=0.0, start_y=0.0))
+    c = run_drive(DriveConfig(world=world_file, seconds=2.0, seed=6, start_x=0.0, start_y=0.0))
+    assert a["distance_m"] == b["distance_m"] and a["policy"] == b["policy"]
+    assert a["policy"] != c["policy"]
+
+
+@pytest.mark.parametrize("kw,msg", [({"policy": "random"}, "unknown policy"), ({"seconds": -1.0}, "seconds"),
+                                    ({"video": "out.avi"}, ".gif or .mp4")])
+def test_bad_values_are_input_errors(world_file, kw, msg):
+    from pathlib import Path
+
+    kw = {k: Path(v) if k == "video" else v for k, v in kw.items()}
+    with pytest.raises(InputError, match=msg):
+        run_drive(DriveConfig(world=world_file, **kw))
+
+
+def test_missing_world_is_one_line_error(tmp_path, capsys):
+    assert main(["sim", "drive", "--world", str(tmp_path / "nope")]) == 2
+    assert "no such world file" in capsys.readouterr().err
+
+
+def test_start_outside_world_is_input_error(world_file):
+    with pytest.raises(InputError, match="outside the world"):
+        run_drive(DriveConfig(world=world_file, seconds=1.0, start_x=50.0, start_y=0.0))
