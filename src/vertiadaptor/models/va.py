@@ -187,7 +187,9 @@ class VA(nn.Module):
             return self.fixed_alpha.expand(*examples.pose.shape[:-2], self.config.k)
         if len(examples) < 1:
             raise ValueError("adaptation needs at least one example transition")
-        step = batch_size or self.config.example_batch_size
+        cap = batch_size or self.config.example_batch_size
+        chunks = -(-len(examples) // cap)
+        step = -(-len(examples) // chunks)  # balanced chunks of at most ``cap`` samples (281 -> 141 + 140)
         acc = GramAccumulator()
         for s in range(0, len(examples), step):
             ex = examples.slice(slice(s, s + step))
