@@ -207,3 +207,18 @@ def test_huge_velocity_diverges_or_recovers_without_raising(flat_sim):
     flat_sim.data.qvel[2] = 1e12
     info = flat_sim.step(np.array([0.0, 1.0]))
     assert info.outcome in ("diverged", "out_of_bounds")
+
+
+def test_diverged_step_is_not_logged(flat_sim):
+    class Blowup:
+        """Drives normally, then corrupts the state before the 4th command."""
+
+        def __call__(self, t):
+            if t > 0.25:
+                flat_sim.data.qvel[:] = np.nan
+            return np.array([0.0, 1.0])
+
+    traj = drive(flat_sim.world, Blowup(), 2.0, start=(0.0, 0.0, 0.0), sim=flat_sim)
+    assert traj.outcome == "diverged"
+    assert traj.control.shape == (3, 2) and traj.pose.shape == (4, 6)
+    assert np.abs(np.diff(traj.pose[:, 0])).max() < 0.2  # no jump to a made-up pose

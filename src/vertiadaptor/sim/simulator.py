@@ -372,7 +372,9 @@ def drive(world, policy: Policy, seconds: float, start: tuple[float, float, floa
     t0 = time.perf_counter()
     for k in range(n if outcome is None else 0):
         info = sim.step(np.asarray(policy(k * cfg.control_dt_s), dtype=np.float64))
-        if sim.applied is None:  # command rejected (non-finite): the car did not move
+        if sim.applied is None or info.outcome == "diverged":
+            # a rejected command (the car did not move) or a step into a non-finite state:
+            # that transition is not physical, so it is not logged
             outcome, detail = info.outcome, info.detail
             break
         controls.append(sim.applied.copy())
