@@ -55,3 +55,15 @@ def test_shape_errors():
         st(torch.randn(2, 6))
     with pytest.raises(ValueError):
         st(torch.randn(4, 2, 5))
+
+
+def test_tiled_inference_equals_untiled(monkeypatch):
+    torch.manual_seed(3)
+    st = StackedMLP(3, [24, 10, 6])
+    x, s, ctx = torch.randn(23, 24), torch.randn(3, 23, 6), torch.randn(23, 18)
+    with torch.enable_grad():
+        ref, ref_split = st(x).detach(), st(s, first_pre=st.first_layer_partial(ctx, 6)).detach()
+    monkeypatch.setattr(st, "inference_tile", 5)
+    with torch.no_grad():
+        torch.testing.assert_close(st(x), ref)
+        torch.testing.assert_close(st(s, first_pre=st.first_layer_partial(ctx, 6)), ref_split)

@@ -21,8 +21,8 @@ import torch
 def random_projections(dim: int, num: int, generator: torch.Generator | None = None,
                        device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """(dim, num) projections drawn uniformly on the unit sphere S^{dim-1} (columns unit norm)."""
-    theta = torch.randn(dim, num, generator=generator, device=device if generator is None else generator.device,
-                        dtype=dtype).to(device)
+    gen_device = generator.device if generator is not None else device
+    theta = torch.randn(dim, num, generator=generator, device=gen_device, dtype=dtype).to(device)
     return theta / theta.norm(dim=0, keepdim=True)
 
 

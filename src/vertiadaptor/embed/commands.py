@@ -1,0 +1,176 @@
+"""CLI: ``vertiadaptor embed train|encode|show``."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..cli import Command, OutputOptions
+from ..dataset.patches import PatchConfig
+from ..dataset.store import DatasetStore
+from ..errors import InputError
+
+
+def _device(preference: str) -> torch.device:
+    from ..models.training import select_device
+
+    return select_device(preference)
+
+
+@dataclass
+class TrainCommand(OutputOptions):
+    """Train one SWAE (elevation or semantic) on patches cut at random logged poses of the
+    train-split worlds; validation on the 'val' split (or one held-out world). Re-running
+    with the same --out resumes (raise --steps to train further)."""
+
+    data: Path
+    """dataset store (``vertiadaptor collect --out``)"""
+    modality: Literal["elevation", "semantic"]
+    out: Path
+    """checkpoint directory: model.safetensors + model.json (+ trainer state, tb/ logs)"""
+    steps: int = 2000
+    batch: int = 64
+    patch_size: int = 128
+    cell_m: float = 0.1
+    lr: float = 1e-3
+    lr_min: float = 1e-4
+    sw_weight: float = 1.0
+    num_projections: int = 128
+    latent_dim: int = 64
+    val_every: int = 100
+    val_samples: int = 256
+    checkpoint_every: int = 500
+    seed: int = 0
+    device: str = "auto"
+    """auto (CUDA when present), cpu, cuda, cuda:1, ..."""
+    progress: bool = True
+    tensorboard: bool = True
+
+
+def run_train(cmd: TrainCommand) -> dict:
+    from .training import TrainConfig, train
+
+    cfg = TrainConfig(modality=cmd.modality, patch=PatchConfig(size=cmd.patch_size, cell_m=cmd.cell_m),
+                      latent_dim=cmd.latent_dim, steps=cmd.steps, batch=cmd.batch, lr=cmd.lr, lr_min=cmd.lr_min,
+                      sw_weight=cmd.sw_weight, num_projections=cmd.num_projections, val_every=cmd.val_every,
+                      val_samples=cmd.val_samples, checkpoint_every=cmd.checkpoint_every, seed=cmd.seed)
+    cfg.model_config()  # validate the architecture for this patch size before loading data
+    return train(DatasetStore(cmd.data), cfg, cmd.out, progress=cmd.progress, device=_device(cmd.device),
+                 tensorboard=cmd.tensorboard)
+
+
+@dataclass
+class EncodeCommand(OutputOptions):
+    """Encode every logged pose (all T+1 poses of each episode) with both SWAEs and cache the
+    (T+1, 128) codes in the dataset under a key hashed from both checkpoints. Resumable:
+    episodes already cached under the key are skipped."""
+
+    data: Path
+    elevation: Path
+    """elevation SWAE checkpoint directory"""
+    semantic: Path
+    """semantic SWAE checkpoint directory"""
+    batch: int = 256
+    bf16: bool = False
+    """bfloat16 autocast for the networks (faster on AMX CPUs; its own cache key)"""
+    device: str = "cpu"
+    progress: bool = True
+
+
+def run_encode(cmd: EncodeCommand) -> dict:
+    import time
+
+    from .encoding import TerrainEncoder, encode_dataset
+
+    store = DatasetStore(cmd.data)
+    encoder = TerrainEncoder(cmd.elevation, cmd.semantic, _device(cmd.device), cmd.bf16, cmd.batch)
+    t0 = time.perf_counter()
+    progress = encode_dataset(store, encoder)
+    state = next(progress)
+    with tqdm(total=state["total"], initial=state["skipped"], unit="ep", disable=not cmd.progress,
+              file=sys.stderr, desc=f"embed encode {encoder.key}") as bar:
+        for state in progress:
+            bar.update(1)
+            bar.set_postfix(poses_per_s=f"{state['poses'] / max(time.perf_counter() - t0, 1e-9):.0f}")
+    wall = time.perf_counter() - t0
+    return {"key": encoder.key, "episodes": state["total"], "written": state["written"],
+            "skipped": state["skipped"], "poses": state["poses"], "wall_s": wall,
+            "poses_per_s": state["poses"] / wall if wall > 0 else 0.0,
+            "precision": "bf16" if cmd.bf16 else "fp32", "dataset": str(store.path)}
+
+
+@dataclass
+class ShowCommand(OutputOptions):
+    """Figures: patches at random logged poses beside their reconstructions (both
+    modalities) at --out, and a 2-D PCA of the codes coloured by world level, slope and the
+    class under the vehicle at OUT_codes.png."""
+
+    data: Path
+    elevation: Path
+    semantic: Path
+    out: Path = Path("embeddings.png")
+    examples: int = 6
+    samples: int = 600
+    """logged poses in the PCA"""
+    seed: int = 0
+    device: str = "cpu"
+
+
+def run_show(cmd: ShowCommand) -> dict:
+    from .encoding import TerrainEncoder
+    from .plots import plot_code_pca, plot_reconstructions
+
+    store = DatasetStore(cmd.data)
+    encoder = TerrainEncoder(cmd.elevation, cmd.semantic, _device(cmd.device))
+    rng = np.random.default_rng(cmd.seed)
+    attrs = store.episode_attrs()
+    if not attrs:
+        raise InputError("dataset has no episodes", store.path)
+    per_world: dict[str, list[np.ndarray]] = {}
+    for eid, a in attrs.items():
+        p = store.episode(eid).pose
+        per_world.setdefault(a["world"], []).append(p[np.isfinite(p).all(-1)])
+    worlds = sorted(per_world)
+    pools = {w: np.concatenate(v) for w, v in per_world.items()}
+    counts = np.array([len(pools[w]) for w in worlds], dtype=float)
+    which = rng.choice(len(worlds), cmd.samples, p=counts / counts.sum())
+    codes, classes, levels, slopes, ex_e, ex_s = [], [], [], [], [], []
+    for k in np.unique(which):
+        w = worlds[k]
+        world = store.world(w)
+        poses = pools[w][rng.integers(0, len(pools[w]), int((which == k).sum()))]
+        elev, rgb = encoder.patches(world, torch.from_numpy(poses))
+        codes.append(encoder.encode_patches(elev, rgb).cpu().numpy())
+        ce, cs = encoder.cutters(world)
+        lab = (cs or ce).classes(poses)
+        c = lab.shape[-1] // 2
+        classes.append(lab[:, c, c].cpu().numpy())
+        levels += [world.level] * len(poses)
+        gy, gx = np.gradient(elev.cpu().numpy().astype(np.float64), encoder.elevation.config.patch.cell_m, axis=(1, 2))
+        slopes.append(np.degrees(np.arctan(np.hypot(gx, gy))).mean((1, 2)))
+        ex_e.append(elev[: cmd.examples].cpu())
+        ex_s.append(rgb[: cmd.examples].cpu())
+        encoder._cutters.clear()
+    codes_a = np.concatenate(codes)
+    pick = np.linspace(0, sum(len(e) for e in ex_e) - 1, min(cmd.examples, sum(len(e) for e in ex_e))).astype(int)
+    e_all, s_all = torch.cat(ex_e)[pick], torch.cat(ex_s)[pick]
+    rec = plot_reconstructions(encoder, e_all, s_all, cmd.out,
+                               f"SWAE reconstructions on {store.path.name} (elevation step {encoder.elevation.step}, "
+                               f"semantic step {encoder.semantic.step}; heading to the right)")
+    pca_path = cmd.out.with_name(cmd.out.stem + "_codes" + (cmd.out.suffix or ".png"))
+    pca = plot_code_pca(codes_a, np.concatenate(classes), levels, np.concatenate(slopes), pca_path,
+                        f"PCA of terrain codes at {len(codes_a)} logged poses of {store.path.name}")
+    return {"reconstructions": str(rec), "codes": str(pca), "samples": len(codes_a), "key": encoder.key}
+
+
+COMMANDS = {
+    "train": Command(TrainCommand, run_train, "train an elevation or semantic SWAE on a dataset"),
+    "encode": Command(EncodeCommand, run_encode, "cache 64 + 64 terrain codes for every logged pose"),
+    "show": Command(ShowCommand, run_show, "figures: reconstructions and a PCA of the codes"),
+}

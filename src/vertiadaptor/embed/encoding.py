@@ -1,0 +1,150 @@
+"""Terrain codes at poses: ``TerrainEncoder`` and the dataset's embedding cache.
+
+``TerrainEncoder(elevation_ckpt, semantic_ckpt).encode_poses(world, poses)``
+cuts both patches at poses (B, 6) and returns codes (B, 128) float32: the 64
+elevation floats, then the 64 semantic floats (``models.data.RAW_EMBED_DIM``).
+Non-finite poses give NaN rows. The elevation code does not depend on the
+pose z (swae.py: the patch is centred on its own centre height).
+
+``encode_dataset`` writes the codes of every logged pose (all T+1 of each
+episode) to ``embeddings/<key>/<episode id>`` of the store. ``key`` is a
+short hash of both checkpoints' bytes, their patch configs and the precision,
+so a different checkpoint gives a new key and never overwrites; episodes
+already cached under the key are skipped (resumable). The key group's
+attributes record the checkpoint paths and hashes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import torch
+
+from ..dataset.patches import PatchCutter
+from ..dataset.store import DatasetStore
+from ..errors import InputError
+from ..worlds.world import World
+from .swae import SWAE, checkpoint_hash, load_swae
+
+SCHEMA = "vertiadaptor.embed/1"
+CODE_DIM = 128
+
+
+def cache_key(elevation_hash: str, semantic_hash: str, patches: tuple[dict, dict], bf16: bool) -> str:
+    """16 hex chars of sha256 over both checkpoint hashes, patch configs and precision."""
+    blob = json.dumps({"schema": SCHEMA, "elevation": elevation_hash, "semantic": semantic_hash,
+                       "patch": list(patches), "precision": "bf16" if bf16 else "fp32"}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+class TerrainEncoder:
+    """Both SWAE encoders plus per-world patch cutters (the planner's and the cache's API).
+
+    ``bf16``: run the networks under bfloat16 autocast (about 2x faster on
+    AMX CPUs; codes differ slightly, see docs/embeddings.md, and get their own
+    cache key). ``batch_size`` bounds the memory of one forward pass.
+    """
+
+    def __init__(self, elevation_ckpt: str | Path, semantic_ckpt: str | Path, device: str | torch.device = "cpu",
+                 bf16: bool = False, batch_size: int = 256, max_cutters: int = 2):
+        self.device = torch.device(device)
+        self.elevation_ckpt, self.semantic_ckpt = Path(elevation_ckpt), Path(semantic_ckpt)
+        self.elevation: SWAE = load_swae(self.elevation_ckpt, self.device)
+        self.semantic: SWAE = load_swae(self.semantic_ckpt, self.device)
+        for name, m, want in (("elevation", self.elevation, "elevation"), ("semantic", self.semantic, "semantic")):
+            if m.config.modality != want:
+                raise InputError(f"the {name} checkpoint is a {m.config.modality} model",
+                                 getattr(self, f"{name}_ckpt"))
+        self.bf16 = bool(bf16)
+        self.batch_size = int(batch_size)
+        self.max_cutters = max(1, int(max_cutters))
+        self.hashes = {"elevation": checkpoint_hash(self.elevation_ckpt),
+                       "semantic": checkpoint_hash(self.semantic_ckpt)}
+        self.key = cache_key(self.hashes["elevation"], self.hashes["semantic"],
+                             (self.elevation.config.patch.to_dict(), self.semantic.config.patch.to_dict()), self.bf16)
+        self._cutters: dict[int, tuple[World, PatchCutter, PatchCutter | None]] = {}
+
+    @property
+    def dim(self) -> int:
+        return self.elevation.config.latent_dim + self.semantic.config.latent_dim
+
+    def attrs(self) -> dict:
+        """What the cache key stands for (stored as the key group's attributes)."""
+        return {"schema": SCHEMA, "layout": "elevation code then semantic code",
+                "dims": [self.elevation.config.latent_dim, self.semantic.config.latent_dim],
+                "precision": "bf16" if self.bf16 else "fp32",
+                "elevation": {"path": str(self.elevation_ckpt.resolve()), "sha256": self.hashes["elevation"],
+                              "step": self.elevation.step, "patch": self.elevation.config.patch.to_dict()},
+                "semantic": {"path": str(self.semantic_ckpt.resolve()), "sha256": self.hashes["semantic"],
+                             "step": self.semantic.step, "patch": self.semantic.config.patch.to_dict()}}
+
+    def cutters(self, world: World) -> tuple[PatchCutter, PatchCutter | None]:
+        """(elevation cutter, semantic cutter or None when both share one patch config)."""
+        entry = self._cutters.get(id(world))
+        if entry is None or entry[0] is not world:
+            while len(self._cutters) >= self.max_cutters:
+                self._cutters.pop(next(iter(self._cutters)))
+            pe, ps = self.elevation.config.patch, self.semantic.config.patch
+            ce = PatchCutter(world, pe, self.device, max_batch=self.batch_size)
+            cs = None if ps == pe else PatchCutter(world, ps, self.device, max_batch=self.batch_size)
+            entry = self._cutters[id(world)] = (world, ce, cs)
+        return entry[1], entry[2]
+
+    def patches(self, world: World, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw (elevation (B, S, S) float32, RGB (B, S', S', 3) uint8) at finite poses (B, 6)."""
+        ce, cs = self.cutters(world)
+        if cs is None:
+            return ce.both(poses)
+        return ce.elevation(poses), cs.semantic(poses)
+
+    @torch.no_grad()
+    def encode_patches(self, elevation: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
+        """Raw patches -> codes (B, 128) float32 [elevation 64 | semantic 64]."""
+        return torch.cat([self.elevation.encode_patches(elevation.to(self.device), self.bf16),
+                          self.semantic.encode_patches(rgb.to(self.device), self.bf16)], -1)
+
+    @torch.no_grad()
+    def encode_poses(self, world: World, poses) -> torch.Tensor:
+        """Poses (B, 6) [x, y, z, roll, pitch, yaw] (numpy or torch) -> codes (B, 128)
+        float32 on ``device``; rows of non-finite poses are NaN."""
+        poses = torch.as_tensor(poses, dtype=torch.float64)
+        if poses.ndim != 2 or poses.shape[1] != 6:
+            raise ValueError(f"poses must be (B, 6), got {tuple(poses.shape)}")
+        ok = torch.isfinite(poses).all(-1)
+        safe = torch.where(ok[:, None], poses, torch.zeros_like(poses))
+        out = torch.empty(len(poses), self.dim, device=self.device)
+        for start in range(0, len(poses), self.batch_size):
+            part = safe[start:start + self.batch_size]
+            out[start:start + len(part)] = self.encode_patches(*self.patches(world, part))
+        out[~ok.to(self.device)] = float("nan")
+        return out
+
+
+def encode_dataset(store: DatasetStore, encoder: TerrainEncoder) -> Iterator[dict]:
+    """Encode every episode not yet cached under ``encoder.key``; yields progress
+    ``{"episode", "written", "skipped", "total", "poses"}`` after each episode (and
+    once at the start, so callers learn the totals)."""
+    store.embedding_group(encoder.key, encoder.attrs())
+    attrs = store.episode_attrs()
+    todo = [e for e in attrs if not store.has_embeddings(encoder.key, e)]
+    state = {"episode": None, "key": encoder.key, "written": 0, "skipped": len(attrs) - len(todo),
+             "total": len(attrs), "poses": 0}
+    yield dict(state)
+    by_world: dict[str, list[str]] = {}
+    for e in todo:
+        by_world.setdefault(attrs[e]["world"], []).append(e)
+    for world_key in sorted(by_world):
+        world = store.world(world_key)
+        for eid in by_world[world_key]:
+            pose = store.episode(eid).pose
+            codes = encoder.encode_poses(world, pose).cpu().numpy().astype(np.float32)
+            if codes.shape != (len(pose), encoder.dim):
+                raise AssertionError(f"codes {codes.shape} for {len(pose)} poses")
+            store.write_embeddings(encoder.key, eid, codes)
+            state.update(episode=eid, written=state["written"] + 1, poses=state["poses"] + len(pose))
+            yield dict(state)
+        encoder._cutters.clear()  # one world's maps in memory at a time
