@@ -41,14 +41,15 @@ from vertiadaptor.embed.swae import SWAE, SWAEConfig, save_swae  # noqa: E402
 PAPER_SAMPLES = 600_000
 
 
-def _median_rate(fn, batches, repeats: int) -> float:
-    fn(batches[0])  # warm-up
+def _median_rate(fn, batches, repeats: int, n: int) -> float:
+    """``n`` items per call / median seconds of ``fn(batches[1 + k])`` after a warm-up call."""
+    fn(batches[0])
     times = []
     for k in range(repeats):
         t = time.perf_counter()
         fn(batches[1 + k])
         times.append(time.perf_counter() - t)
-    return len(batches[0]) / statistics.median(times)
+    return n / statistics.median(times)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -84,12 +85,12 @@ def main(argv: list[str] | None = None) -> dict:
     for bf16 in (False, True):
         enc = TerrainEncoder(args.elevation, args.semantic, bf16=bf16, batch_size=args.batch)
         sfx = "_bf16" if bf16 else ""
-        res["patches_per_s" + sfx] = _median_rate(lambda p: enc.encode_poses(world, p), batches, args.repeats)
+        res["patches_per_s" + sfx] = _median_rate(lambda p: enc.encode_poses(world, p), batches, args.repeats, args.batch)
         pre = [enc.patches(world, p) for p in batches]
-        res["encode_only_per_s" + sfx] = _median_rate(lambda ab: enc.encode_patches(*ab), pre, args.repeats)
+        res["encode_only_per_s" + sfx] = _median_rate(lambda ab: enc.encode_patches(*ab), pre, args.repeats, args.batch)
         if not bf16:
             cutter = enc.cutters(world)[0]
-            res["cut_only_per_s"] = _median_rate(cutter.both, batches, args.repeats)
+            res["cut_only_per_s"] = _median_rate(cutter.both, batches, args.repeats, args.batch)
             fp32_codes = enc.encode_patches(*pre[0])
         else:
             bf_codes = enc.encode_patches(*pre[0])

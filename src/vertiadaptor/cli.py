@@ -45,6 +45,8 @@ GROUPS: dict[str, tuple[str, str]] = {
     "sim": ("vertiadaptor.sim.commands", "drive the MuJoCo vehicle on a world"),
     "collect": ("vertiadaptor.collect.commands", "collect exploration data into a dataset store"),
     "dataset": ("vertiadaptor.dataset.commands", "inspect and split dataset stores"),
+    "embed": ("vertiadaptor.embed.commands", "train SWAE terrain embeddings and encode datasets"),
+    "train": ("vertiadaptor.models.commands", "train a kinodynamic model (VA)"),
 }
 
 

@@ -94,8 +94,7 @@ def test_va_beats_fixed_model_by_a_margin(splits, family, tmp_path):
     assert va["pos_err_m"] < fixed["pos_err_m"]
 
 
-def test_cli_train_command(tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(cli.GROUPS, "train", ("vertiadaptor.models.commands", "train a model"))
+def test_cli_train_command(tmp_path, capsys):
     out = tmp_path / "run"
     rc = cli.main(["train", "--method", "va", "--data", "synthetic:8,4", "--out", str(out), "--preset", "tiny",
                    "--steps", "3", "--no-progress", "--json"])

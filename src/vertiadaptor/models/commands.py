@@ -1,9 +1,5 @@
 """``vertiadaptor train``: the models stage's CLI (a single-command group).
-
-The lead registers it in ``cli.GROUPS`` as
-``"train": ("vertiadaptor.models.commands", "train a kinodynamic model (VA; baselines later)")``.
-Baseline methods add a trainer to ``METHODS``.
-"""
+Baseline methods add a trainer to ``METHODS``."""
 
 from __future__ import annotations
 
@@ -27,6 +23,8 @@ class TrainCommand(OutputOptions):
     """va (baselines register in vertiadaptor.models.commands.METHODS)"""
     data: str = "synthetic"
     """dataset path, or 'synthetic' / 'synthetic:TRAIN,VAL' for the synthetic family"""
+    embeddings: str = "auto"
+    """embedding cache of the dataset: a key from `embed encode`, auto (the only one) or none (zeros)"""
     preset: Literal["tiny", "demo", "paper"] = "demo"
     steps: int | None = None
     """override the preset's optimizer steps"""
@@ -65,7 +63,7 @@ METHODS: dict[str, Callable[[TrainCommand, SamplerSplits], dict]] = {"va": _va}
 def run_train(cmd: TrainCommand) -> dict:
     if cmd.method not in METHODS:
         raise InputError(f"unknown method {cmd.method!r} (known: {', '.join(METHODS)})")
-    return METHODS[cmd.method](cmd, open_sampler(cmd.data, seed=cmd.seed))
+    return METHODS[cmd.method](cmd, open_sampler(cmd.data, seed=cmd.seed, embeddings=cmd.embeddings))
 
 
 COMMANDS = {"train": Command(TrainCommand, run_train, "train a kinodynamic model (VA) on a dataset")}

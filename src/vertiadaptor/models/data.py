@@ -142,13 +142,14 @@ class SamplerSplits:
     description: dict = dataclasses.field(default_factory=dict)
 
 
-def open_sampler(data: str, seed: int = 0) -> SamplerSplits:
+def open_sampler(data: str, seed: int = 0, embeddings: str = "auto") -> SamplerSplits:
     """Map a ``--data`` argument to train/validation samplers.
 
     ``"synthetic"`` (optionally ``"synthetic:TRAIN,VAL"`` world counts) gives
-    the synthetic family of ``synthetic.py``. A path to a dataset is the
-    dataset stage's job: it should return samplers over that dataset's train
-    and validation world splits (never splitting one world's samples).
+    the synthetic family of ``synthetic.py``. Otherwise ``data`` is a dataset
+    store: samplers over its 'train' and 'val' world splits, with terrain codes
+    from the embedding cache ``embeddings`` ("auto": the store's only cache;
+    "none": zeros, for models trained without terrain input).
     """
     if data == "synthetic" or data.startswith("synthetic:"):
         from .synthetic import SyntheticFamily
@@ -163,5 +164,29 @@ def open_sampler(data: str, seed: int = 0) -> SamplerSplits:
         train, val = family.splits(n_train, n_val)
         return SamplerSplits(train, val, {"source": "synthetic", "seed": seed, "train_worlds": n_train,
                                           "validation_worlds": n_val})
-    raise InputError("reading recorded datasets is not implemented yet (dataset stage); "
-                     "use --data synthetic", path=data)
+    from ..dataset.sampler import DatasetSampler
+    from ..dataset.store import DatasetStore
+
+    store = DatasetStore(data)
+    key = resolve_embedding_key(store, embeddings)
+    if not store.splits()["val"]:
+        raise InputError("dataset has no validation worlds; run `vertiadaptor dataset split` first", data)
+    train, val = DatasetSampler(store, "train", key), DatasetSampler(store, "val", key)
+    return SamplerSplits(train, val, {"source": "dataset", "path": str(data), "embeddings": key,
+                                      "train_worlds": train.num_worlds, "validation_worlds": val.num_worlds})
+
+
+def resolve_embedding_key(store, embeddings: str) -> str | None:
+    """The embedding cache to read: a key, "auto" (the only cache) or "none" (zeros)."""
+    if embeddings == "none":
+        return None
+    keys = store.embedding_keys()
+    if embeddings == "auto":
+        if len(keys) == 1:
+            return keys[0]
+        raise InputError(
+            "no embedding cache; run `vertiadaptor embed encode` (or pass --embeddings none)" if not keys else
+            f"several embedding caches ({', '.join(keys)}); choose one with --embeddings", store.path)
+    if embeddings not in keys:
+        raise InputError(f"no embedding cache {embeddings!r}; have {', '.join(keys) or 'none'}", store.path)
+    return embeddings
