@@ -85,9 +85,11 @@ def main(argv: list[str] | None = None) -> dict:
     for bf16 in (False, True):
         enc = TerrainEncoder(args.elevation, args.semantic, bf16=bf16, batch_size=args.batch)
         sfx = "_bf16" if bf16 else ""
-        res["patches_per_s" + sfx] = _median_rate(lambda p: enc.encode_poses(world, p), batches, args.repeats, args.batch)
+        res["patches_per_s" + sfx] = _median_rate(lambda p: enc.encode_poses(world, p), batches, args.repeats,
+                                                  args.batch)
         pre = [enc.patches(world, p) for p in batches]
-        res["encode_only_per_s" + sfx] = _median_rate(lambda ab: enc.encode_patches(*ab), pre, args.repeats, args.batch)
+        res["encode_only_per_s" + sfx] = _median_rate(lambda ab: enc.encode_patches(*ab), pre, args.repeats,
+                                                      args.batch)
         if not bf16:
             cutter = enc.cutters(world)[0]
             res["cut_only_per_s"] = _median_rate(cutter.both, batches, args.repeats, args.batch)
