@@ -8,6 +8,8 @@ must be a module-level function (picklable).
 from __future__ import annotations
 
 import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterable, Iterator, Protocol
 
 from ..errors import InputError
@@ -18,7 +20,12 @@ class Executor(Protocol):
 
 
 class LocalExecutor:
-    """``workers`` processes (``workers=1`` runs in this process: easiest to debug)."""
+    """``workers`` spawned processes (``workers=1`` runs in this process: easiest to debug).
+
+    A worker that dies (or cannot start, e.g. when the main program came from
+    stdin, which spawned processes cannot re-import) raises an InputError
+    instead of hanging the collection.
+    """
 
     def __init__(self, workers: int = 1):
         if workers < 1:
@@ -31,8 +38,17 @@ class LocalExecutor:
             yield from map(fn, tasks)
             return
         ctx = mp.get_context("spawn")  # MuJoCo and torch state is never forked
-        with ctx.Pool(self.workers, maxtasksperchild=None) as pool:
-            yield from pool.imap_unordered(fn, tasks, chunksize=1)
+        with ProcessPoolExecutor(self.workers, mp_context=ctx) as pool:
+            futures = [pool.submit(fn, t) for t in tasks]
+            try:
+                for future in as_completed(futures):
+                    yield future.result()
+            except BrokenProcessPool as e:
+                raise InputError(f"a worker process died ({e}); run with --workers 1 to see why, or "
+                                 "start Python from a file rather than stdin") from None
+            finally:
+                for f in futures:
+                    f.cancel()
 
 
 class RayExecutor:
