@@ -139,7 +139,7 @@ class EmbeddingField:
 
     # ---- files: safetensors, metadata as JSON in its header -------------------------
     def save(self, path: str | Path) -> Path:
-        from ..models.checkpoint import write_tensors
+        from ..files import write_tensors
 
         path = Path(path)
         write_tensors(path, {"codes": self.codes}, {"format": FORMAT, "meta": json.dumps(
@@ -150,7 +150,7 @@ class EmbeddingField:
     def load(cls, path: str | Path, device: str | torch.device = "cpu") -> "EmbeddingField":
         from safetensors import safe_open
 
-        from ..models.checkpoint import read_tensors
+        from ..files import read_tensors
 
         codes = read_tensors(Path(path))["codes"]
         with safe_open(str(path), framework="pt") as f:

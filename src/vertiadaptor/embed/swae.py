@@ -213,7 +213,7 @@ WEIGHTS, META = "model.safetensors", "model.json"
 def save_swae(model: SWAE, ckpt_dir: str | Path, step: int = 0, extra: dict | None = None) -> Path:
     """Write ``ckpt_dir/model.safetensors`` then ``ckpt_dir/model.json`` (each atomically,
     tmp + os.replace; the JSON last, both carry the step)."""
-    from ..models.checkpoint import write_json, write_tensors
+    from ..files import write_json, write_tensors
 
     ckpt_dir = Path(ckpt_dir)
     state = {k: v.contiguous() for k, v in model.state_dict().items()}
@@ -238,7 +238,7 @@ def normalization_info(c: SWAEConfig) -> dict:
 
 def load_swae(ckpt_dir: str | Path, map_location: str | torch.device = "cpu") -> SWAE:
     """The SWAE of a checkpoint directory written by :func:`save_swae` (eval mode)."""
-    from ..models.checkpoint import read_json, read_tensors
+    from ..files import read_json, read_tensors
 
     ckpt_dir = Path(ckpt_dir)
     if not ckpt_dir.is_dir():

@@ -35,8 +35,8 @@ import torch
 
 from ..errors import InputError
 from ..frames import compose_body_delta, wrap_angle
-from .checkpoint import (optimizer_from_flat, optimizer_to_flat, read_json, read_tensors, save_model,
-                         write_json, write_tensors, load_model)
+from ..files import optimizer_from_flat, optimizer_to_flat, read_json, read_tensors, write_json, write_tensors
+from .checkpoint import load_model, save_model
 from .data import SamplerSplits, TrajectoryBatch, TrajectorySampler
 from .normalization import estimate_stats
 from .va import VA, VAConfig

@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -33,6 +31,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError
+from ..files import atomic_write
 from .classes import IS_DEFORMABLE, NUM_CLASSES, Hardness
 
 SCHEMA = "vertiadaptor.world/1"
@@ -186,17 +185,14 @@ class World:
         meta = {"schema": SCHEMA, "name": self.name, "level": self.level, "seed": int(self.seed),
                 "kind": self.kind, "cell_m": float(self.cell_m), "patch_m": float(self.patch_m),
                 "source": self.source, "metadata": self.metadata}
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez_compressed(
-                    f, heights=self.heights, patch_class=self.patch_class,
-                    patch_friction=self.patch_friction, patch_hardness=self.patch_hardness,
-                    start_goal=self.start_goal, meta=np.array(json.dumps(meta)))
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        arrays = dict(heights=self.heights, patch_class=self.patch_class, patch_friction=self.patch_friction,
+                      patch_hardness=self.patch_hardness, start_goal=self.start_goal, meta=np.array(json.dumps(meta)))
+
+        def write(tmp: str) -> None:
+            with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a path
+                np.savez_compressed(f, **arrays)
+
+        atomic_write(path, write)
         return path
 
     @classmethod
