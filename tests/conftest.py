@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
+
+from vertiadaptor.collect.collector import CollectConfig, collect
+from vertiadaptor.collect.executors import LocalExecutor
+from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.worlds import generate_world
 
 VERTI_BENCH = Path(__file__).resolve().parents[2] / "shared" / "verti_bench"
 
@@ -15,3 +21,21 @@ def verti_bench_dir() -> Path:
     if not (VERTI_BENCH / "Configs" / "Final").is_dir():
         pytest.skip("no ../shared/verti_bench beside this checkout")
     return VERTI_BENCH
+
+
+@pytest.fixture(scope="session")
+def _recorded_dataset_dir(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("recorded")
+    worlds = []
+    for k, level in enumerate(("low", "medium", "high", "low", "medium", "high")):
+        w = generate_world(level, "mixed", k, size_m=20.0)
+        worlds.append((w.save(root / "worlds" / w.name), w))
+    store = DatasetStore(root / "data.zarr", create=True)
+    list(collect(store, worlds, CollectConfig(2, 4.0, seed=0, start_margin_m=4.0), LocalExecutor(1)))
+    return root / "data.zarr"
+
+
+@pytest.fixture
+def recorded_dataset(_recorded_dataset_dir, tmp_path) -> DatasetStore:
+    """A fresh copy of a small recorded dataset: 6 worlds of 20 m (2 per level), 2 episodes of 4 s each."""
+    return DatasetStore(shutil.copytree(_recorded_dataset_dir, tmp_path / "data.zarr"))

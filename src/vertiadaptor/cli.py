@@ -47,6 +47,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "dataset": ("vertiadaptor.dataset.commands", "inspect and split dataset stores"),
     "embed": ("vertiadaptor.embed.commands", "train SWAE terrain embeddings and encode datasets"),
     "train": ("vertiadaptor.models.commands", "train a kinodynamic model (VA)"),
+    "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
 }
 
 

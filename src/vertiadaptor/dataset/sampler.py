@@ -68,6 +68,13 @@ class DatasetSampler:
     def num_worlds(self) -> int:
         return len(self.world_keys)
 
+    def subset(self, worlds: list[str]) -> "DatasetSampler":
+        """A sampler over some of this sampler's worlds (episodes shared, not reloaded)."""
+        sub = object.__new__(DatasetSampler)
+        sub.split, sub.episodes = self.split, {k: self.episodes[k] for k in worlds}
+        sub.world_keys = sorted(sub.episodes)
+        return sub
+
     def sample(self, num_worlds: int, num_trajectories: int, length: int,
                generator: torch.Generator) -> TrajectoryBatch:
         """TrajectoryBatch of pose (F, N, L+1, 6), control (F, N, L, 2), embedding (F, N, L, E)."""

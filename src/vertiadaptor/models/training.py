@@ -197,7 +197,7 @@ def _config_to_json(cfg: TrainConfig) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def _config_from_json(d: dict) -> TrainConfig:
+def train_config_from_json(d: dict) -> TrainConfig:
     d = dict(d)
     d["model"] = VAConfig(**d["model"])
     return TrainConfig(**d)
@@ -234,7 +234,7 @@ def train(cfg: TrainConfig, data: SamplerSplits, out: str | Path, resume: bool =
     if resume:
         state = read_json(out / "trainer.json")
         steps = cfg.steps
-        cfg = _config_from_json(state["config"])
+        cfg = train_config_from_json(state["config"])
         cfg.steps = max(steps, cfg.steps)
         model = load_model(out)
         start = int(state["step"])
