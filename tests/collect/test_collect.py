@@ -153,6 +153,9 @@ def test_cli_collect_info_split(world_dir, tmp_path, capsys):
     assert main(["dataset", "split", str(out), "--test-worlds", "high-mixed-0002", "--json"]) == 0
     split = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert split["worlds"]["test"] == ["high-mixed-0002"] and split["train"] == 1
+    assert main(["dataset", "show", str(out), "--out", str(tmp_path / "ep.png"), "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (tmp_path / "ep.png").stat().st_size > 10_000 and shown["steps"] == 20
     assert main(["dataset", "split", str(out), "--test-worlds", "nope"]) == 2
     assert "unknown world 'nope'" in capsys.readouterr().err
     assert main(["collect", "--worlds", str(world_dir), "--out", str(out), "--seconds", "5", "--no-progress"]) == 2

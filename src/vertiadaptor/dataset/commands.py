@@ -11,6 +11,7 @@ import tyro
 
 from ..cli import Command, OutputOptions
 from ..errors import InputError
+from .patches import plot_patches
 from .store import DatasetStore
 
 
@@ -73,7 +74,34 @@ def run_split(cmd: SplitCommand) -> dict:
             "worlds": {s: [names[k] for k in v] for s, v in splits.items()}}
 
 
+@dataclass
+class ShowCommand(OutputOptions):
+    """Draw a logged episode on its world with the elevation and RGB patches at a few poses."""
+
+    dataset: Annotated[Path, tyro.conf.Positional]
+    out: Path
+    """PNG to write"""
+    episode: str = ""
+    """episode id (default: the first episode of the store)"""
+    patches: int = 3
+    """number of poses whose patches are shown"""
+
+
+def run_show(cmd: ShowCommand) -> dict:
+    store = DatasetStore(cmd.dataset)
+    ids = store.episode_ids()
+    if not ids:
+        raise InputError("dataset has no episodes", store.path)
+    episode = store.episode(cmd.episode or ids[0])
+    world = store.world(episode.world)
+    path = plot_patches(world, episode.pose, cmd.out, num_show=cmd.patches,
+                        title=f"{episode.id} on {world.name} ({world.level}, {episode.outcome})")
+    return {"figure": str(path), "episode": episode.id, "world": world.name, "steps": episode.num_transitions,
+            "outcome": episode.outcome}
+
+
 COMMANDS = {
     "info": Command(InfoCommand, run_info, "summarise a dataset store"),
     "split": Command(SplitCommand, run_split, "world-level train/val/test split"),
+    "show": Command(ShowCommand, run_show, "draw an episode with its terrain patches"),
 }
