@@ -132,7 +132,7 @@ def test_cli_train_encode_show(dataset, tmp_path, monkeypatch, capsys):
     shutil.copytree(dataset, data)
     for m in ("elevation", "semantic"):
         rc = cli.main(["embed", "train", "--data", str(data), "--modality", m, "--out", str(tmp_path / m),
-                       "--steps", "4", "--batch", "8", "--patch-size", "32", "--val-every", "2",
+                       "--steps", "4", "--batch", "8", "--patch.size", "32", "--val-every", "2",
                        "--val-samples", "16", "--no-progress", "--json"])
         assert rc == 0
         res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -154,4 +154,4 @@ def test_cli_train_encode_show(dataset, tmp_path, monkeypatch, capsys):
                      "--semantic", str(tmp_path / "semantic"), "--no-progress"]) == 2
     assert "no such checkpoint" in capsys.readouterr().err
     assert cli.main(["embed", "train", "--data", str(data), "--modality", "elevation", "--out",
-                     str(tmp_path / "x"), "--patch-size", "48", "--no-progress"]) == 2
+                     str(tmp_path / "x"), "--patch.size", "48", "--no-progress"]) == 2

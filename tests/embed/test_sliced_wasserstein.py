@@ -1,6 +1,3 @@
-import math
-
-import numpy as np
 import ot
 import pytest
 import torch

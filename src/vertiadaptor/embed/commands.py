@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated
 
 import numpy as np
 import torch
+import tyro
 from tqdm import tqdm
 
 from ..cli import Command, OutputOptions
-from ..dataset.patches import PatchConfig
 from ..dataset.store import DatasetStore
 from ..errors import InputError
+from .training import TrainConfig, train
 
 
 def _device(preference: str) -> torch.device:
@@ -31,22 +32,9 @@ class TrainCommand(OutputOptions):
 
     data: Path
     """dataset store (``vertiadaptor collect --out``)"""
-    modality: Literal["elevation", "semantic"]
     out: Path
     """checkpoint directory: model.safetensors + model.json (+ trainer state, tb/ logs)"""
-    steps: int = 2000
-    batch: int = 64
-    patch_size: int = 128
-    cell_m: float = 0.1
-    lr: float = 1e-3
-    lr_min: float = 1e-4
-    sw_weight: float = 1.0
-    num_projections: int = 128
-    latent_dim: int = 64
-    val_every: int = 100
-    val_samples: int = 256
-    checkpoint_every: int = 500
-    seed: int = 0
+    train: Annotated[TrainConfig, tyro.conf.arg(name="")] = field(default_factory=TrainConfig)
     device: str = "auto"
     """auto (CUDA when present), cpu, cuda, cuda:1, ..."""
     progress: bool = True
@@ -54,14 +42,8 @@ class TrainCommand(OutputOptions):
 
 
 def run_train(cmd: TrainCommand) -> dict:
-    from .training import TrainConfig, train
-
-    cfg = TrainConfig(modality=cmd.modality, patch=PatchConfig(size=cmd.patch_size, cell_m=cmd.cell_m),
-                      latent_dim=cmd.latent_dim, steps=cmd.steps, batch=cmd.batch, lr=cmd.lr, lr_min=cmd.lr_min,
-                      sw_weight=cmd.sw_weight, num_projections=cmd.num_projections, val_every=cmd.val_every,
-                      val_samples=cmd.val_samples, checkpoint_every=cmd.checkpoint_every, seed=cmd.seed)
-    cfg.model_config()  # validate the architecture for this patch size before loading data
-    return train(DatasetStore(cmd.data), cfg, cmd.out, progress=cmd.progress, device=_device(cmd.device),
+    cmd.train.model_config()  # validate the architecture for this patch size before loading data
+    return train(DatasetStore(cmd.data), cmd.train, cmd.out, progress=cmd.progress, device=_device(cmd.device),
                  tensorboard=cmd.tensorboard)
 
 

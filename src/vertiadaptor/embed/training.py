@@ -39,8 +39,7 @@ import torch
 from ..dataset.patches import PatchConfig, PatchCutter
 from ..dataset.store import DatasetStore
 from ..errors import InputError
-from ..files import (optimizer_from_flat, optimizer_to_flat, read_json, read_tensors, write_json,
-                                 write_tensors)
+from ..files import optimizer_from_flat, optimizer_to_flat, read_json, read_tensors, write_json, write_tensors
 from .swae import SWAE, SWAEConfig, centre_height, save_swae, swae_loss
 
 TRAINER_WEIGHTS, TRAINER_META = "trainer.safetensors", "trainer.json"

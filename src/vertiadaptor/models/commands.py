@@ -10,7 +10,7 @@ from typing import Callable, Literal
 from ..cli import Command, OutputOptions
 from ..errors import InputError
 from .data import SamplerSplits, open_sampler
-from .training import TrainConfig, preset, train
+from .training import preset, train
 
 
 @dataclasses.dataclass(kw_only=True)
