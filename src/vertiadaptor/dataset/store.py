@@ -32,6 +32,7 @@ import numpy as np
 import zarr
 
 from ..errors import InputError
+from ..worlds.classes import CLASS_NAMES, NUM_CLASSES
 from ..worlds.world import SCHEMA as WORLD_SCHEMA
 from ..worlds.world import World
 
@@ -218,7 +219,8 @@ class DatasetStore:
 
     # ---- summary --------------------------------------------------------
     def info(self) -> dict:
-        """Worlds, episodes, samples, hours, outcomes, levels and classes seen."""
+        """Worlds, episodes, samples, hours, outcomes, levels, classes of the worlds
+        (``classes_seen``) and logged samples per class under the vehicle."""
         attrs = self.episode_attrs()
         samples = sum(int(a.get("steps", 0)) for a in attrs.values())
         outcomes: dict[str, int] = {}
@@ -231,7 +233,14 @@ class DatasetStore:
             meta = self.world_meta(key)
             levels[meta["level"]] = levels.get(meta["level"], 0) + 1
             classes |= set(np.unique(self.root["worlds"][key]["patch_class"][...]).tolist())
+        driven = np.zeros(NUM_CLASSES, np.int64)
+        for eid in attrs:
+            ep = self.episode(eid)
+            pose = ep.pose[:-1][np.isfinite(ep.pose[:-1]).all(-1)]
+            if len(pose):
+                driven += np.bincount(self.world(ep.world).surface_at(pose[:, :2])[0], minlength=NUM_CLASSES)
         return {"path": str(self.path), "worlds": len(worlds), "episodes": len(attrs), "samples": samples,
                 "hours": samples * DT_S / 3600.0, "outcomes": dict(sorted(outcomes.items())),
                 "levels": levels, "classes_seen": sorted(classes),
+                "samples_per_class": {CLASS_NAMES[c]: int(n) for c, n in enumerate(driven) if n},
                 "splits": {k: len(v) for k, v in self.splits().items()}}
