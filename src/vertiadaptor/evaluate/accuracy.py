@@ -2,8 +2,10 @@
 
 For each level present in the split: adapt on example windows of a world,
 roll out the query windows ``horizon`` steps, and report the errors of the
-adapted model beside those of its unadapted prior (``*_prior``), as
-``models.training.evaluate`` computes them.
+adapted model beside those of its unadapted prior (``*_prior``), and the
+adaptation cost (``adapt_s``, ``adapt_steps``), as ``models.training.evaluate``
+computes them for any method (VA or a baseline: ``load_model`` reads the method
+recorded in the run's model.json).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ def evaluate_run(run: str | Path, data: str | Path, split: str = "test", embeddi
     levels: dict[str, list[str]] = {}
     for k in sampler.world_keys:
         levels.setdefault(store.world_meta(k)["level"], []).append(k)
-    result = {"run": str(run), "data": str(data), "split": split, "embeddings": key, "batches": batches,
+    result = {"run": str(run), "method": getattr(model, "method", "va"), "data": str(data), "split": split, "embeddings": key, "batches": batches,
               "horizon": cfg.horizon, "worlds": sampler.num_worlds, "all": evaluate(model, sampler, cfg, seed)}
     for level, keys in sorted(levels.items()):
         result[level] = {"worlds": len(keys), **evaluate(model, sampler.subset(keys), cfg, seed)}

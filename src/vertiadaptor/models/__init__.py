@@ -1,4 +1,4 @@
-"""Kinodynamic models: VertiAdaptor (VA) and the interface every method shares.
+"""Kinodynamic models: VertiAdaptor (VA), its baselines and the interface every method shares.
 
 Public surface::
 
@@ -10,11 +10,13 @@ Public surface::
     TrainConfig, preset, train, evaluate, select_device   Algorithm 1
     save_model, load_model        safetensors + JSON checkpoints
     SyntheticFamily               a synthetic family of dynamics for development and tests
+    Baseline, BaselineConfig      the paper's baselines (mlp, node, maml): adapt(examples) -> AdaptedBaseline
 
 Implementation modules (``rk4``, ``basis``, ``least_squares``, ...) are importable
 but not part of the stable surface.
 """
 
+from .baselines import AdaptedBaseline, Baseline, BaselineConfig
 from .checkpoint import load_model, save_model
 from .data import SamplerSplits, TrajectoryBatch, TrajectorySampler, Transitions, open_sampler
 from .least_squares import NonFiniteDataError
@@ -28,5 +30,5 @@ __all__ = [
     "VA", "VAConfig", "AdaptedVA", "OnlineAdapter", "Predictor", "Adaptable", "DeltaPredictor",
     "Transitions", "TrajectoryBatch", "TrajectorySampler", "SamplerSplits", "open_sampler",
     "TrainConfig", "preset", "train", "evaluate", "select_device", "save_model", "load_model",
-    "SyntheticFamily", "NormalizerStats", "NonFiniteDataError",
+    "SyntheticFamily", "NormalizerStats", "NonFiniteDataError", "Baseline", "BaselineConfig", "AdaptedBaseline",
 ]

@@ -3,7 +3,8 @@
 A run directory holds
 
     model.safetensors   model state (weights + normaliser buffers + alpha prior)
-    model.json          {"format", "version", "step", "model": VAConfig, "stats": NormalizerStats}
+    model.json          {"format", "version", "method", "step", "model": VAConfig | BaselineConfig,
+                         "stats": NormalizerStats}   ("method" absent in old runs: "va")
     trainer.safetensors optimizer moments, RNG state            (training only)
     trainer.json        step, TrainConfig, optimizer param groups, scheduler state
 
@@ -29,22 +30,34 @@ FORMAT = "vertiadaptor.va"
 VERSION = 1
 
 
-def save_model(model: VA, run_dir: str | Path, step: int = 0) -> None:
+def save_model(model, run_dir: str | Path, step: int = 0) -> None:
+    """Write a VA or a ``baselines.Baseline`` (its ``method`` recorded in model.json)."""
     run_dir = Path(run_dir)
     write_tensors(run_dir / "model.safetensors", model.state_dict(), {"step": str(step), "format": FORMAT})
-    write_json(run_dir / "model.json", {"format": FORMAT, "version": VERSION, "step": step,
+    write_json(run_dir / "model.json", {"format": FORMAT, "version": VERSION,
+                                         "method": getattr(model, "method", "va"), "step": step,
                                          "model": dataclasses.asdict(model.config),
                                          "stats": dataclasses.asdict(model.stats())})
 
 
-def load_model(run_dir: str | Path, map_location: str | torch.device = "cpu") -> VA:
-    """The model of a run directory (or of a directory holding model.json + model.safetensors)."""
+def load_model(run_dir: str | Path, map_location: str | torch.device = "cpu"):
+    """The model of a run directory (or of a directory holding model.json + model.safetensors):
+    a VA, or a ``baselines.Baseline`` if model.json names another method."""
     run_dir = Path(run_dir)
     meta = read_json(run_dir / "model.json")
     if meta.get("format") != FORMAT or meta.get("version") != VERSION:
         raise InputError(f"not a {FORMAT} v{VERSION} model (format {meta.get('format')}, "
                          f"version {meta.get('version')})", run_dir / "model.json")
-    model = VA(VAConfig(**meta["model"]), NormalizerStats(**meta["stats"]))
+    method = meta.get("method", "va")
+    if method == "va":
+        model = VA(VAConfig(**meta["model"]), NormalizerStats(**meta["stats"]))
+    else:
+        from .baselines import BASELINES, Baseline, BaselineConfig
+
+        if method not in BASELINES or meta["model"].get("method") != method:
+            raise InputError(f"unknown method {method!r} (config says {meta['model'].get('method')!r})",
+                             run_dir / "model.json")
+        model = Baseline(BaselineConfig(**meta["model"]), NormalizerStats(**meta["stats"]))
     state = read_tensors(run_dir / "model.safetensors", meta["step"])
     try:
         model.load_state_dict(state)

@@ -1,9 +1,11 @@
 """``vertiadaptor train``: the models stage's CLI (a single-command group).
-Baseline methods add a trainer to ``METHODS``."""
+``METHODS`` maps --method to a trainer."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from pathlib import Path
 from typing import Callable, Literal
 
@@ -20,7 +22,7 @@ class TrainCommand(OutputOptions):
     out: Path
     """run directory (model.safetensors/json, trainer state, tensorboard/, metrics.jsonl, result.json)"""
     method: str = "va"
-    """va (baselines register in vertiadaptor.models.commands.METHODS)"""
+    """va | mlp | maml | node (the baselines of models/baselines.py)"""
     data: str = "synthetic"
     """dataset path, or 'synthetic' / 'synthetic:TRAIN,VAL' for the synthetic family"""
     embeddings: str = "auto"
@@ -29,10 +31,13 @@ class TrainCommand(OutputOptions):
     steps: int | None = None
     """override the preset's optimizer steps"""
     k: int | None = None
-    """override the number of basis functions (hidden width follows floor(64 sqrt k))"""
+    """override the number of basis functions (hidden width follows floor(64 sqrt k)); for a baseline:
+    the width of one VA basis at this k"""
     grad_accum: int | None = None
     use_elevation: bool = True
     use_semantic: bool = True
+    adapt_steps: int | None = None
+    """baselines: override the preset's adaptation step budget (paper: mlp 40000, maml 20000, node 500)"""
     device: str = "auto"
     seed: int = 0
     resume: bool = False
@@ -57,7 +62,31 @@ def _va(cmd: TrainCommand, data: SamplerSplits) -> dict:
     return result
 
 
-METHODS: dict[str, Callable[[TrainCommand, SamplerSplits], dict]] = {"va": _va}
+def _baseline(method: str, cmd: TrainCommand, data: SamplerSplits) -> dict:
+    from .baselines import baseline_preset, train_baseline
+
+    if cmd.resume:
+        raise InputError(f"--resume is not supported for method {method!r}")
+    cfg = baseline_preset(cmd.preset, method)
+    if cmd.steps is not None:
+        cfg.steps = cmd.steps
+    if cmd.k is not None:
+        cfg.model = dataclasses.replace(cfg.model, hidden=int(math.floor(64 * math.sqrt(cmd.k))))
+    if cmd.grad_accum is not None:
+        cfg.grad_accum = cmd.grad_accum
+    if cmd.adapt_steps is not None:
+        cfg.model = dataclasses.replace(cfg.model, adapt_steps=cmd.adapt_steps)
+    cfg.model = dataclasses.replace(cfg.model, use_elevation=cmd.use_elevation, use_semantic=cmd.use_semantic,
+                                    seed=cmd.seed)
+    cfg.seed, cfg.device = cmd.seed, cmd.device
+    result = train_baseline(cfg, data, cmd.out, progress=cmd.progress)
+    result["data"] = {"arg": cmd.data, **data.description}
+    result["preset"] = cmd.preset
+    return result
+
+
+METHODS: dict[str, Callable[[TrainCommand, SamplerSplits], dict]] = {
+    "va": _va, **{m: functools.partial(_baseline, m) for m in ("mlp", "maml", "node")}}
 
 
 def run_train(cmd: TrainCommand) -> dict:
@@ -66,4 +95,4 @@ def run_train(cmd: TrainCommand) -> dict:
     return METHODS[cmd.method](cmd, open_sampler(cmd.data, seed=cmd.seed, embeddings=cmd.embeddings))
 
 
-COMMANDS = {"train": Command(TrainCommand, run_train, "train a kinodynamic model (VA) on a dataset")}
+COMMANDS = {"train": Command(TrainCommand, run_train, "train a kinodynamic model (va, mlp, maml, node) on a dataset")}

@@ -36,7 +36,7 @@ from ..errors import InputError
 from ..frames import compose_body_delta, wrap_angle
 from ..files import optimizer_from_flat, optimizer_to_flat, read_json, read_tensors, write_json, write_tensors
 from .checkpoint import load_model, save_model
-from .data import SamplerSplits, TrajectoryBatch, TrajectorySampler
+from .data import SamplerSplits, TrajectoryBatch, TrajectorySampler, Transitions
 from .normalization import estimate_stats
 from .va import VA, VAConfig
 
@@ -159,27 +159,56 @@ def batch_loss(model: VA, batch: TrajectoryBatch, cfg: TrainConfig, generator: t
     return weighted_loss(model, rollout_errors(model, alpha, *windows)), alpha
 
 
+def _adapt_all(model, examples: Transitions) -> list:
+    """Adapted predictors for the F worlds of ``examples`` ``(F, M, ·)``: one batched predictor for VA
+    (coefficients ``(F, k)``), else one per world."""
+    if isinstance(model, VA):
+        return [model.adapt(examples)]
+    return [model.adapt(Transitions(examples.pose[f], examples.control[f], examples.embedding[f],
+                                    examples.next_pose[f])) for f in range(examples.pose.shape[0])]
+
+
+def predictor_errors(preds: list, poses: torch.Tensor, controls: torch.Tensor,
+                     embeddings: torch.Tensor) -> torch.Tensor:
+    """Pose errors ``(F, B, T, 6)`` of ``pred.rollout`` from ``poses[:, :, 0]``; ``preds`` holds one
+    predictor for all F worlds or one per world."""
+    if len(preds) == 1:
+        traj = preds[0].rollout(poses[:, :, 0], controls, embeddings)
+    else:
+        traj = torch.stack([p.rollout(poses[f, :, 0], controls[f], embeddings[f]) for f, p in enumerate(preds)])
+    return pose_error(traj[:, :, 1:], poses[:, :, 1:])
+
+
 @torch.no_grad()
-def evaluate(model: VA, sampler: TrajectorySampler, cfg: TrainConfig, seed: int = 1234,
+def evaluate(model, sampler: TrajectorySampler, cfg: TrainConfig, seed: int = 1234,
              device: torch.device | str = "cpu") -> dict:
     """Adapt on examples, roll out T_pred steps on queries (offset 0) of held-out worlds.
 
+    ``model`` is any method with ``adapt(examples) -> Predictor`` and ``prior()`` (VA or a
+    ``baselines.Baseline``); the rollouts go through the predictors' ``rollout``.
     Returns means over ``cfg.validation_batches`` batches: ``loss`` / ``loss_prior``
-    (weighted, as in training, adapted / prior coefficients), ``pos_err_m``
+    (weighted, as in training, adapted / prior model), ``pos_err_m``
     (planar+vertical position error at the last step), ``yaw_err_rad``,
-    ``rp_err_rad`` (roll/pitch, RMS) and the same for the prior.
+    ``rp_err_rad`` (roll/pitch, RMS) and the same for the prior; ``adapt_s``
+    (wall seconds of adaptation per world) and ``adapt_steps`` (gradient steps
+    per world; 0 for VA).
     """
     gen = torch.Generator().manual_seed(seed)
     was_training = model.training
     model.eval()
     sums: dict[str, float] = {}
     nw = min(cfg.num_worlds, sampler.num_worlds)
+    adapt_s = adapt_steps = 0.0
     for _ in range(cfg.validation_batches):
         batch = sampler.sample(nw, cfg.num_trajectories, cfg.trajectory_length, gen).to(device)
         examples = batch.select(slice(0, cfg.num_examples)).transitions()
         windows = query_windows(batch.select(slice(cfg.num_examples, None)), cfg.horizon, 1, None)
-        for tag, alpha in (("", model.adapt(examples).alpha), ("_prior", model.prior().alpha)):
-            err = rollout_errors(model, alpha, *windows)
+        t0 = time.perf_counter()
+        adapted = _adapt_all(model, examples)
+        adapt_s += time.perf_counter() - t0
+        adapt_steps += sum(getattr(p, "adapt_steps", 0) for p in adapted)
+        for tag, preds in (("", adapted), ("_prior", [model.prior()])):
+            err = predictor_errors(preds, *windows)
             last = err[:, :, -1]
             vals = {"loss": float(weighted_loss(model, err)),
                     "pos_err_m": float(last[..., :3].norm(dim=-1).mean()),
@@ -187,6 +216,8 @@ def evaluate(model: VA, sampler: TrajectorySampler, cfg: TrainConfig, seed: int 
                     "rp_err_rad": float(last[..., 3:5].pow(2).mean().sqrt())}
             for k, v in vals.items():
                 sums[k + tag] = sums.get(k + tag, 0.0) + v / cfg.validation_batches
+    n_adapt = max(cfg.validation_batches * nw, 1)
+    sums["adapt_s"], sums["adapt_steps"] = adapt_s / n_adapt, adapt_steps / n_adapt
     model.train(was_training)
     return sums
 
@@ -197,8 +228,14 @@ def _config_to_json(cfg: TrainConfig) -> dict:
 
 
 def train_config_from_json(d: dict) -> TrainConfig:
+    """The TrainConfig of a trainer.json; ``model`` is a VAConfig, or a BaselineConfig if it names a method."""
     d = dict(d)
-    d["model"] = VAConfig(**d["model"])
+    if "method" in d["model"]:
+        from .baselines import BaselineConfig
+
+        d["model"] = BaselineConfig(**d["model"])
+    else:
+        d["model"] = VAConfig(**d["model"])
     return TrainConfig(**d)
 
 
