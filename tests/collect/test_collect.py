@@ -14,6 +14,7 @@ from vertiadaptor.collect.collector import CollectConfig, collect, plan_episodes
 from vertiadaptor.collect.executors import LocalExecutor
 from vertiadaptor.dataset.sampler import DatasetSampler
 from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.errors import InputError
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.worlds import World, generate_world
 
@@ -79,12 +80,25 @@ def test_sigkill_mid_collection_then_rerun(world_dir, full_store, tmp_path):
            "--episodes-per-world", "3", "--seconds", "3", "--seed", "11", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     episodes = path / "episodes"
-    while proc.poll() is None and not (episodes.is_dir() and any(episodes.iterdir())):
+    while proc.poll() is None and not (episodes.is_dir() and any(p.is_dir() for p in episodes.iterdir())):
         pass  # wait for the first finished episode, then kill without warning
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    rerun = subprocess.run(cmd, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr
     assert _files(path).keys() == _files(full_store).keys()
+
+
+def test_store_killed_during_creation_still_opens(world_dir, full_store, tmp_path):
+    path = tmp_path / "half.zarr"
+    DatasetStore(path, create=True)
+    (path / "episodes" / "zarr.json").unlink()  # as a kill between zarr's metadata writes left it
+    (path / "episodes" / "zarr.abc.partial").write_text("{")
+    list(collect(DatasetStore(path, create=True), _worlds(world_dir), CFG, LocalExecutor(1)))
+    assert DatasetStore(path).info()["episodes"] == 6
+    assert {k for k in _files(path) if "partial" not in k} == set(_files(full_store))
+    with pytest.raises(InputError, match="not a dataset store"):
+        DatasetStore(world_dir, create=True)
 
 
 def test_plan_and_policy_parameters(world_dir):

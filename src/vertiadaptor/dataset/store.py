@@ -71,10 +71,7 @@ class DatasetStore:
     def __init__(self, path: str | Path, create: bool = False, attrs: dict | None = None):
         self.path = Path(path)
         if create and not (self.path / "zarr.json").exists():
-            self.path.mkdir(parents=True, exist_ok=True)
-            root = zarr.open_group(self.path, mode="w", attributes={"schema": SCHEMA, "dt_s": DT_S, **(attrs or {})})
-            root.require_group("worlds")
-            root.require_group("episodes")
+            self._create(attrs or {})
         elif not (self.path / "zarr.json").exists():
             raise InputError("not a dataset (no zarr.json); create one with `vertiadaptor collect`", self.path)
         try:
@@ -85,7 +82,25 @@ class DatasetStore:
         if schema != SCHEMA:
             raise InputError(f"unsupported dataset schema {schema!r} (expected {SCHEMA})", self.path)
         shutil.rmtree(self.path / ".staging", ignore_errors=True)
+        for name in ("worlds", "episodes"):  # stores made before creation was atomic may lack these
+            if not (self.path / name / "zarr.json").exists():
+                self.root.require_group(name)
         self._world_cache: dict[str, World] = {}
+
+    def _create(self, attrs: dict) -> None:
+        """Write the empty store beside ``path`` and rename it into place, so a store
+        killed while being created is either absent or whole."""
+        if self.path.exists() and any(self.path.iterdir()):
+            raise InputError("exists and is not a dataset store (no zarr.json); choose another path", self.path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f".{self.path.name}.creating-{os.getpid()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        root = zarr.open_group(tmp, mode="w", attributes={"schema": SCHEMA, "dt_s": DT_S, **attrs})
+        root.require_group("worlds")
+        root.require_group("episodes")
+        if self.path.exists():
+            self.path.rmdir()  # an empty directory the user made
+        os.replace(tmp, self.path)
 
     # ---- attributes -----------------------------------------------------
     @property
