@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Iterable
 
 import tyro
 
@@ -21,6 +21,12 @@ def _csv(text: str, name: str) -> list[str]:
     if not items:
         raise InputError(f"--{name} is empty")
     return items
+
+
+def _save_all(worlds: Iterable[World], out: Path) -> dict:
+    """Save each world (as it is made) into ``out``; the command's result."""
+    saved = [{"path": str(w.save(out / w.name)), **w.summary()} for w in worlds]
+    return {"out": str(out), "worlds": saved, "count": len(saved)}
 
 
 @dataclass
@@ -52,13 +58,9 @@ def run_generate(cfg: GenerateConfig) -> dict:
         raise InputError(f"--kind: unknown kind {cfg.kind!r}; choose from {', '.join(KINDS)}")
     if cfg.count < 1:
         raise InputError(f"--count must be >= 1 (got {cfg.count})")
-    worlds = []
-    for level in levels:
-        for k in range(cfg.count):
-            world = generate_world(level, cfg.kind, cfg.seed + k, cfg.size_m, cfg.cell_m)
-            path = world.save(cfg.out / world.name)
-            worlds.append({"path": str(path), **world.summary()})
-    return {"out": str(cfg.out), "worlds": worlds, "count": len(worlds)}
+    worlds = (generate_world(level, cfg.kind, cfg.seed + k, cfg.size_m, cfg.cell_m)
+              for level in levels for k in range(cfg.count))
+    return _save_all(worlds, cfg.out)
 
 
 @dataclass
@@ -86,12 +88,7 @@ def run_import(cfg: ImportConfig) -> dict:
             ids = [int(t) for t in _csv(cfg.ids, "ids")]
         except ValueError:
             raise InputError(f"--ids must be comma-separated integers or 'all', got {cfg.ids!r}") from None
-    worlds = []
-    for world_id in ids:
-        world = import_world(cfg.src, world_id, cfg.terrain_scale, cfg.rock_scale)
-        path = world.save(cfg.out / world.name)
-        worlds.append({"path": str(path), **world.summary()})
-    return {"out": str(cfg.out), "worlds": worlds, "count": len(worlds)}
+    return _save_all((import_world(cfg.src, i, cfg.terrain_scale, cfg.rock_scale) for i in ids), cfg.out)
 
 
 @dataclass
