@@ -366,7 +366,7 @@ def train_baseline(cfg, data: SamplerSplits, out: str | Path, progress: bool = T
     from tqdm import tqdm
 
     from .checkpoint import save_model
-    from .training import _config_to_json, evaluate, select_device
+    from .training import evaluate, select_device
 
     out = Path(out)
     if (out / "trainer.json").exists():
@@ -409,7 +409,7 @@ def train_baseline(cfg, data: SamplerSplits, out: str | Path, progress: bool = T
         if done % cfg.checkpoint_every == 0 or done == cfg.steps:
             save_model(model, out, done)
             write_json(out / "trainer.json", {"step": done, "method": model.method,
-                                              "config": _config_to_json(cfg), "history": history})
+                                              "config": dataclasses.asdict(cfg), "history": history})
     result = {"method": model.method, "out": str(out), "device": str(device), "steps": cfg.steps,
               "resumed_from": None, "wall_s": time.perf_counter() - t0, "num_parameters": model.num_parameters(),
               "adapt_budget": model.config.adapt_budget, "train_loss_ema": loss_ema,

@@ -223,10 +223,6 @@ def evaluate(model, sampler: TrajectorySampler, cfg: TrainConfig, seed: int = 12
 
 
 # ---------------------------------------------------------------------- the loop
-def _config_to_json(cfg: TrainConfig) -> dict:
-    return dataclasses.asdict(cfg)
-
-
 def train_config_from_json(d: dict) -> TrainConfig:
     """The TrainConfig of a trainer.json; ``model`` is a VAConfig, or a BaselineConfig if it names a method."""
     d = dict(d)
@@ -245,7 +241,7 @@ def _save_trainer(out: Path, step: int, cfg: TrainConfig, model: VA, opt, sched,
     tensors, opt_rest = optimizer_to_flat(opt)
     tensors["rng.sampler"] = gen.get_state()
     write_tensors(out / "trainer.safetensors", tensors, {"step": str(step)})
-    write_json(out / "trainer.json", {"step": step, "config": _config_to_json(cfg), "optimizer": opt_rest,
+    write_json(out / "trainer.json", {"step": step, "config": dataclasses.asdict(cfg), "optimizer": opt_rest,
                                       "scheduler": sched.state_dict(), **extra})
 
 
