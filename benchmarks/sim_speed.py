@@ -21,8 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vertiadaptor.collect.exploration import SinusoidExploration
-from vertiadaptor.sim import SimConfig, Simulator, drive
+from vertiadaptor.sim import SimConfig, SinusoidExploration, Simulator, drive
 from vertiadaptor.worlds.synthetic import plane_world
 
 NOISE_M = {"low": 0.05, "medium": 0.15, "high": 0.3}

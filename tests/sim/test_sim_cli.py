@@ -1,13 +1,14 @@
 """``vertiadaptor sim drive`` and the trajectory plot."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from vertiadaptor.cli import main
-from vertiadaptor.errors import InputError
-from vertiadaptor.sim.commands import DriveConfig, run_drive
+from vertiadaptor.errors import ConfigError, InputError
+from vertiadaptor.sim.commands import DriveCommand, DriveConfig, run_drive
 from vertiadaptor.worlds.synthetic import plane_world
 
 
@@ -32,21 +33,25 @@ def test_drive_prints_summary_json(world_file, tmp_path, capsys):
 
 
 def test_sinusoid_is_seeded(world_file):
-    a = run_drive(DriveConfig(world=world_file, seconds=2.0, seed=5, start_x=0.0, start_y=0.0))
-    b = run_drive(DriveConfig(world=world_file, seconds=2.0, seed=5, start_x=0.0, start_y=0.0))
-    c = run_drive(DriveConfig(world=world_file, seconds=2.0, seed=6, start_x=0.0, start_y=0.0))
+    def run(seed):
+        return run_drive(DriveCommand(world=world_file, drive=DriveConfig(seconds=2.0, seed=seed, start_x=0.0,
+                                                                          start_y=0.0)))
+
+    a, b, c = run(5), run(5), run(6)
     assert a["distance_m"] == b["distance_m"] and a["policy"] == b["policy"]
     assert a["policy"] != c["policy"]
 
 
-@pytest.mark.parametrize("kw,msg", [({"policy": "random"}, "unknown policy"), ({"seconds": -1.0}, "seconds"),
-                                    ({"video": "out.avi"}, ".gif or .mp4")])
-def test_bad_values_are_input_errors(world_file, kw, msg):
-    from pathlib import Path
+@pytest.mark.parametrize("kw,msg", [({"seconds": -1.0}, "seconds"), ({"settle_s": float("nan")}, "settle"),
+                                    ({"speed": float("inf")}, "finite")])
+def test_bad_values_are_config_errors(kw, msg):
+    with pytest.raises(ConfigError, match=msg):
+        DriveConfig(**kw)
 
-    kw = {k: Path(v) if k == "video" else v for k, v in kw.items()}
-    with pytest.raises(InputError, match=msg):
-        run_drive(DriveConfig(world=world_file, **kw))
+
+def test_bad_video_suffix_is_config_error(world_file):
+    with pytest.raises(ConfigError, match=".gif or .mp4"):
+        DriveCommand(world=world_file, video=Path("out.avi"))
 
 
 def test_missing_world_is_one_line_error(tmp_path, capsys):
@@ -56,4 +61,4 @@ def test_missing_world_is_one_line_error(tmp_path, capsys):
 
 def test_start_outside_world_is_input_error(world_file):
     with pytest.raises(InputError, match="outside the world"):
-        run_drive(DriveConfig(world=world_file, seconds=1.0, start_x=50.0, start_y=0.0))
+        run_drive(DriveCommand(world=world_file, drive=DriveConfig(seconds=1.0, start_x=50.0, start_y=0.0)))

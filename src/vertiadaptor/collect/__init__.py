@@ -1,5 +1,1 @@
-"""Data collection: exploration policies driving the simulator (DESIGN.md section 5)."""
-
-from .exploration import ConstantPolicy, SinusoidExploration
-
-__all__ = ["ConstantPolicy", "SinusoidExploration"]
+"""Data collection: exploration episodes on many worlds into one dataset store (DESIGN.md section 5)."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,21 +20,36 @@ from typing import Iterator
 import numpy as np
 
 from ..dataset.store import DatasetStore, Episode
-from ..errors import InputError
+from ..errors import ConfigError
 from ..sim import SimConfig, Simulator, drive
+from ..sim.exploration import SinusoidExploration
 from ..worlds.world import World
-from .exploration import SinusoidExploration
 
 
 @dataclass(frozen=True)
 class CollectConfig:
+    """The collection plan: how many episodes a world, how long, from which seed."""
+
     episodes_per_world: int = 4
+    """episodes driven on each world"""
     seconds: float = 60.0
+    """simulated seconds per episode (episodes end early on flip / stuck / out of bounds)"""
     seed: int = 0
+    """collection seed; each episode's policy and start derive from it, the world and the episode index"""
     start_margin_m: float = 8.0
     """start positions are drawn at least this far inside the world edge"""
     episodes_per_task: int = 4
     """episodes of one world a worker runs per task (the simulator is built once a task)"""
+
+    def __post_init__(self):
+        if self.episodes_per_world < 1:
+            raise ConfigError(f"--episodes-per-world must be >= 1, got {self.episodes_per_world}")
+        if not (math.isfinite(self.seconds) and self.seconds > 0):
+            raise ConfigError(f"--seconds must be a positive number, got {self.seconds}")
+        if not (math.isfinite(self.start_margin_m) and self.start_margin_m >= 0):
+            raise ConfigError(f"--start-margin-m must be >= 0, got {self.start_margin_m}")
+        if self.episodes_per_task < 1:
+            raise ConfigError(f"--episodes-per-task must be >= 1, got {self.episodes_per_task}")
 
 
 @dataclass(frozen=True)
@@ -54,9 +70,6 @@ def episode_seed(base_seed: int, world_hash: str, index: int) -> int:
 
 def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig) -> list[EpisodeTask]:
     """Every episode of the collection, in world order (deterministic)."""
-    if cfg.episodes_per_world < 1 or not cfg.seconds > 0:
-        raise InputError(f"episodes per world must be >= 1 and seconds > 0 (got {cfg.episodes_per_world}, "
-                         f"{cfg.seconds})")
     tasks = []
     for path, world in worlds:
         key = world.content_hash()

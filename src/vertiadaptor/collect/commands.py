@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
+import tyro
 from tqdm import tqdm
 
 from ..cli import Command, OutputOptions
@@ -15,6 +16,9 @@ from ..errors import InputError
 from ..worlds.world import SUFFIX, World
 from .collector import CollectConfig, collect
 from .executors import make_executor
+
+RESUME_KEYS = ("seconds", "seed", "start_margin_m")
+"""config fields that shape the episodes already in a store: a resume must repeat them"""
 
 
 @dataclass
@@ -26,15 +30,15 @@ class CollectCommand(OutputOptions):
     """directory of *.world.npz files"""
     out: Path
     """dataset store directory (created if missing)"""
-    episodes_per_world: int = 4
-    seconds: float = 60.0
-    """simulated seconds per episode (episodes end early on flip / stuck / out of bounds)"""
+    collect: Annotated[CollectConfig, tyro.conf.arg(name="")] = field(default_factory=CollectConfig)
     workers: int = 1
+    """worker processes (local), or the CPUs of a Ray started here (ray without --ray-address)"""
     executor: Literal["local", "ray"] = "local"
+    """local: spawned processes on this machine; ray: a Ray cluster"""
     ray_address: str | None = None
     """Ray cluster address (executor ray); default starts a local Ray"""
-    seed: int = 0
     progress: bool = True
+    """show a progress bar on stderr"""
 
 
 def run_collect(cmd: CollectCommand) -> dict:
@@ -44,13 +48,15 @@ def run_collect(cmd: CollectCommand) -> dict:
     if not files:
         raise InputError(f"no *{SUFFIX} files", cmd.worlds)
     worlds = [(f, World.load(f)) for f in files]
-    cfg = CollectConfig(cmd.episodes_per_world, cmd.seconds, cmd.seed)
-    store = DatasetStore(cmd.out, create=True, attrs={"collect": {"seconds": cfg.seconds, "seed": cfg.seed}})
-    previous = store.attrs.get("collect", {})
-    if previous and (previous.get("seconds"), previous.get("seed")) != (cfg.seconds, cfg.seed):
-        raise InputError(f"store was collected with seconds={previous.get('seconds')}, seed={previous.get('seed')}; "
-                         f"resume with the same values or use a new --out", cmd.out)
+    cfg = cmd.collect
     executor = make_executor(cmd.executor, cmd.workers, cmd.ray_address)
+    plan = {k: getattr(cfg, k) for k in RESUME_KEYS}
+    store = DatasetStore(cmd.out, create=True, attrs={"collect": plan})
+    recorded = store.attrs.get("collect") or plan
+    recorded = {k: recorded.get(k, getattr(CollectConfig(), k)) for k in RESUME_KEYS}  # older stores: the default
+    if recorded != plan:
+        raise InputError(f"store was collected with {', '.join(f'{k}={v}' for k, v in recorded.items())}; "
+                         f"resume with the same values or use a new --out", cmd.out)
     last = {"done": len(store.episode_ids()), "sim_s": 0.0, "wall_s": 0.0, "outcomes": {}}
     total = len(worlds) * cfg.episodes_per_world
     with tqdm(total=total, initial=min(last["done"], total), unit="ep", disable=not cmd.progress,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
 
@@ -10,7 +10,7 @@ import numpy as np
 import tyro
 
 from ..cli import Command, OutputOptions
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from .patches import plot_patches
 from .store import DatasetStore
 
@@ -20,23 +20,41 @@ class InfoCommand(OutputOptions):
     """Worlds, episodes, samples, hours, outcome counts, levels and classes of a dataset."""
 
     dataset: Annotated[Path, tyro.conf.Positional]
+    """dataset store directory"""
 
 
 def run_info(cmd: InfoCommand) -> dict:
     return DatasetStore(cmd.dataset).info()
 
 
+@dataclass(kw_only=True)
+class SplitConfig:
+    """Which worlds go to test and val: named ones, else a seeded random fraction; the rest train."""
+
+    test_worlds: str = ""
+    """comma-separated test worlds (names or content hashes); default: a random --test-fraction"""
+    val_worlds: str = ""
+    """comma-separated validation worlds (names or content hashes); default: a random --val-fraction"""
+    test_fraction: float = 0.2
+    """share of the worlds held out for test when --test-worlds is not given"""
+    val_fraction: float = 0.1
+    """share of the worlds held out for validation when --val-worlds is not given"""
+    seed: int = 0
+    """seed of the random world order the fractions are taken from"""
+
+    def __post_init__(self):
+        for flag, value in (("--test-fraction", self.test_fraction), ("--val-fraction", self.val_fraction)):
+            if not 0 <= value <= 1:
+                raise ConfigError(f"{flag} must be in [0, 1], got {value}")
+
+
 @dataclass
 class SplitCommand(OutputOptions):
-    """World-level train/val/test split. Worlds are named by name or content hash
-    (comma-separated); without --test-worlds a seeded random fraction is held out."""
+    """World-level train/val/test split, stored in the dataset."""
 
     dataset: Annotated[Path, tyro.conf.Positional]
-    test_worlds: str = ""
-    val_worlds: str = ""
-    test_fraction: float = 0.2
-    val_fraction: float = 0.1
-    seed: int = 0
+    """dataset store directory"""
+    split: Annotated[SplitConfig, tyro.conf.arg(name="")] = field(default_factory=SplitConfig)
 
 
 def _resolve(store: DatasetStore, names: str) -> list[str]:
@@ -51,19 +69,20 @@ def _resolve(store: DatasetStore, names: str) -> list[str]:
 
 
 def run_split(cmd: SplitCommand) -> dict:
+    cfg = cmd.split
     store = DatasetStore(cmd.dataset)
     keys = store.world_hashes()
     if not keys:
         raise InputError("dataset has no worlds", store.path)
-    rng = np.random.default_rng(cmd.seed)
-    test = _resolve(store, cmd.test_worlds)
-    val = _resolve(store, cmd.val_worlds)
+    rng = np.random.default_rng(cfg.seed)
+    test = _resolve(store, cfg.test_worlds)
+    val = _resolve(store, cfg.val_worlds)
     rest = [k for k in rng.permutation(keys).tolist() if k not in test and k not in val]
-    if not cmd.test_worlds:
-        n = int(round(cmd.test_fraction * len(keys)))
+    if not cfg.test_worlds:
+        n = int(round(cfg.test_fraction * len(keys)))
         test, rest = rest[:n], rest[n:]
-    if not cmd.val_worlds:
-        n = int(round(cmd.val_fraction * len(keys)))
+    if not cfg.val_worlds:
+        n = int(round(cfg.val_fraction * len(keys)))
         val, rest = rest[:n], rest[n:]
     if not rest:
         raise InputError("split leaves no training worlds", store.path)
@@ -79,6 +98,7 @@ class ShowCommand(OutputOptions):
     """Draw a logged episode on its world with the elevation and RGB patches at a few poses."""
 
     dataset: Annotated[Path, tyro.conf.Positional]
+    """dataset store directory"""
     out: Path
     """PNG to write"""
     episode: str = ""

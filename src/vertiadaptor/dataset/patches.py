@@ -38,7 +38,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..errors import InputError
+from ..errors import ConfigError
 from ..worlds.classes import NUM_CLASSES, PALETTE, Hardness
 from ..worlds.world import World
 
@@ -67,24 +67,22 @@ _TEXTURE_RECIPES: tuple[tuple[float, float, tuple[int, int], float], ...] = (
 
 @dataclass(frozen=True)
 class PatchConfig:
-    """Patch geometry and semantic rendering (serialise with ``asdict``).
-
-    size: S, cells per side. cell_m: sample spacing in metres (independent of
-    the world's cell size; heights are interpolated). texture: per-class
-    texture on the RGB patch. hardness_shading: darken medium (x0.85) and
-    soft (x0.7) deformable patches.
-    """
+    """Patch geometry and semantic rendering (serialise with ``asdict``)."""
 
     size: int = 128
+    """S, cells per side"""
     cell_m: float = 0.1
+    """sample spacing in metres (independent of the world's cell size; heights are interpolated)"""
     texture: bool = True
+    """per-class texture on the RGB patch"""
     hardness_shading: bool = True
+    """darken medium (x0.85) and soft (x0.7) deformable patches"""
 
     def __post_init__(self):
         if not (isinstance(self.size, int) and self.size >= 1):
-            raise InputError(f"patch size must be a positive integer, got {self.size!r}")
+            raise ConfigError(f"patch size must be a positive integer, got {self.size!r}")
         if not (self.cell_m > 0 and math.isfinite(self.cell_m)):
-            raise InputError(f"patch cell_m must be positive, got {self.cell_m!r}")
+            raise ConfigError(f"patch cell_m must be positive, got {self.cell_m!r}")
 
     @property
     def extent_m(self) -> float:

@@ -14,14 +14,9 @@ from tqdm import tqdm
 
 from ..cli import Command, OutputOptions
 from ..dataset.store import DatasetStore
-from ..errors import InputError
+from ..devices import select_device
+from ..errors import ConfigError, InputError
 from .training import TrainConfig, train
-
-
-def _device(preference: str) -> torch.device:
-    from ..models.training import select_device
-
-    return select_device(preference)
 
 
 @dataclass
@@ -36,15 +31,17 @@ class TrainCommand(OutputOptions):
     """checkpoint directory: model.safetensors + model.json (+ trainer state, tb/ logs)"""
     train: Annotated[TrainConfig, tyro.conf.arg(name="")] = field(default_factory=TrainConfig)
     device: str = "auto"
-    """auto (CUDA when present), cpu, cuda, cuda:1, ..."""
+    """compute device: auto (CUDA when present), cpu, cuda, cuda:1, ..."""
     progress: bool = True
+    """show a progress bar on stderr"""
     tensorboard: bool = True
+    """write TensorBoard logs to OUT/tb"""
 
 
 def run_train(cmd: TrainCommand) -> dict:
     cmd.train.model_config()  # validate the architecture for this patch size before loading data
-    return train(DatasetStore(cmd.data), cmd.train, cmd.out, progress=cmd.progress, device=_device(cmd.device),
-                 tensorboard=cmd.tensorboard)
+    return train(DatasetStore(cmd.data), cmd.train, cmd.out, progress=cmd.progress,
+                 device=select_device(cmd.device), tensorboard=cmd.tensorboard)
 
 
 @dataclass
@@ -54,15 +51,23 @@ class EncodeCommand(OutputOptions):
     episodes already cached under the key are skipped."""
 
     data: Path
+    """dataset store whose logged poses are encoded"""
     elevation: Path
     """elevation SWAE checkpoint directory"""
     semantic: Path
     """semantic SWAE checkpoint directory"""
     batch: int = 256
+    """patches per forward pass (bounds memory)"""
     bf16: bool = False
     """bfloat16 autocast for the networks (faster on AMX CPUs; its own cache key)"""
     device: str = "cpu"
+    """compute device: cpu, auto (CUDA when present), cuda, cuda:1, ..."""
     progress: bool = True
+    """show a progress bar on stderr"""
+
+    def __post_init__(self):
+        if self.batch < 1:
+            raise ConfigError(f"--batch must be >= 1, got {self.batch}")
 
 
 def run_encode(cmd: EncodeCommand) -> dict:
@@ -71,7 +76,7 @@ def run_encode(cmd: EncodeCommand) -> dict:
     from .encoding import TerrainEncoder, encode_dataset
 
     store = DatasetStore(cmd.data)
-    encoder = TerrainEncoder(cmd.elevation, cmd.semantic, _device(cmd.device), cmd.bf16, cmd.batch)
+    encoder = TerrainEncoder(cmd.elevation, cmd.semantic, select_device(cmd.device), cmd.bf16, cmd.batch)
     t0 = time.perf_counter()
     progress = encode_dataset(store, encoder)
     state = next(progress)
@@ -94,14 +99,25 @@ class ShowCommand(OutputOptions):
     class under the vehicle at OUT_codes.png."""
 
     data: Path
+    """dataset store the poses are drawn from"""
     elevation: Path
+    """elevation SWAE checkpoint directory"""
     semantic: Path
+    """semantic SWAE checkpoint directory"""
     out: Path = Path("embeddings.png")
+    """reconstruction figure (PNG); the PCA goes beside it as OUT_codes.png"""
     examples: int = 6
+    """patches shown beside their reconstructions"""
     samples: int = 600
     """logged poses in the PCA"""
     seed: int = 0
+    """seed of the pose sample"""
     device: str = "cpu"
+    """compute device: cpu, auto (CUDA when present), cuda, cuda:1, ..."""
+
+    def __post_init__(self):
+        if self.examples < 1 or self.samples < 1:
+            raise ConfigError(f"--examples and --samples must be >= 1, got {self.examples}, {self.samples}")
 
 
 def run_show(cmd: ShowCommand) -> dict:
@@ -109,7 +125,7 @@ def run_show(cmd: ShowCommand) -> dict:
     from .plots import plot_code_pca, plot_reconstructions
 
     store = DatasetStore(cmd.data)
-    encoder = TerrainEncoder(cmd.elevation, cmd.semantic, _device(cmd.device))
+    encoder = TerrainEncoder(cmd.elevation, cmd.semantic, select_device(cmd.device))
     rng = np.random.default_rng(cmd.seed)
     attrs = store.episode_attrs()
     if not attrs:

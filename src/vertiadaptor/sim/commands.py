@@ -3,40 +3,75 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
+import tyro
 
 from ..cli import Command, OutputOptions
-from ..errors import InputError
+from ..errors import ConfigError
 from ..worlds.world import World, resolve_world
-
-POLICIES = ("sinusoid", "constant")
+from .exploration import ConstantPolicy, SinusoidExploration
+from .simulator import SimConfig, Simulator, drive
 
 
 @dataclass(kw_only=True)
-class DriveConfig(OutputOptions):
-    """Drive the four-wheeler on a world with an exploration or constant policy."""
+class DriveConfig:
+    """One drive: the policy and its parameters, the start pose and the simulator options."""
 
-    world: Path
-    """world file (.world.npz, suffix optional)"""
     seconds: float = 20.0
     """simulated seconds to drive (stops early on flipped / stuck / out_of_bounds / diverged)"""
-    policy: str = "sinusoid"
+    policy: Literal["sinusoid", "constant"] = "sinusoid"
     """sinusoid (the paper's exploration, sampled from --seed) or constant (--steer, --speed)"""
     seed: int = 0
+    """sinusoid policy: seed its frequencies, minimum speed and phases are drawn from"""
     speed: float = 1.5
     """constant policy: speed command, m/s"""
     steer: float = 0.0
     """constant policy: steering command in [-1, 1] (fraction of 30 deg, positive = left)"""
     start_x: float | None = None
+    """start x (m); default: the world's first start of its start/goal pairs, else the centre"""
     start_y: float | None = None
+    """start y (m); default as --start-x"""
     start_yaw: float | None = None
-    """start pose (m, m, rad); default: the world's first start of its start/goal pairs, else the centre"""
+    """start heading (rad); default: facing the first goal, else 0 (east)"""
     settle_s: float = 1.0
+    """seconds the vehicle settles on its suspension before driving"""
     cone: Literal["elliptic", "pyramidal"] = "elliptic"
+    """friction cone: elliptic (accurate) or pyramidal (faster, approximate)"""
+
+    def __post_init__(self):
+        if not (math.isfinite(self.seconds) and self.seconds > 0):
+            raise ConfigError(f"--seconds must be a positive number, got {self.seconds}")
+        if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
+            raise ConfigError(f"--settle-s must be >= 0, got {self.settle_s}")
+        if not (math.isfinite(self.speed) and math.isfinite(self.steer)):
+            raise ConfigError("--speed and --steer must be finite numbers")
+
+    def make_policy(self) -> SinusoidExploration | ConstantPolicy:
+        if self.policy == "sinusoid":
+            return SinusoidExploration.sample(np.random.default_rng(self.seed))
+        return ConstantPolicy(self.steer, self.speed)
+
+    def start(self, world: World) -> tuple[float, float, float]:
+        """``(x, y, yaw)``: the given values, the rest from the world's first start/goal pair (else the centre)."""
+        x, y, yaw = 0.0, 0.0, 0.0
+        if len(world.start_goal):
+            (sx, sy, _), (gx, gy, _) = world.start_goal[0].tolist()
+            x, y, yaw = sx, sy, math.atan2(gy - sy, gx - sx)
+        return (x if self.start_x is None else self.start_x, y if self.start_y is None else self.start_y,
+                yaw if self.start_yaw is None else self.start_yaw)
+
+
+@dataclass(kw_only=True)
+class DriveCommand(OutputOptions):
+    """Drive the four-wheeler on a world with an exploration or constant policy."""
+
+    world: Path
+    """world file (.world.npz, suffix optional)"""
+    drive: Annotated[DriveConfig, tyro.conf.arg(name="")] = field(default_factory=DriveConfig)
     plot: Path | None = None
     """write a top-down trajectory plot (PNG)"""
     frames: Path | None = None
@@ -44,57 +79,38 @@ class DriveConfig(OutputOptions):
     video: Path | None = None
     """write an animation (.gif via Pillow, .mp4 if imageio-ffmpeg is installed)"""
 
-
-def _start(world: World, cfg: DriveConfig) -> tuple[float, float, float]:
-    x, y, yaw = 0.0, 0.0, 0.0
-    if len(world.start_goal):
-        (sx, sy, _), (gx, gy, _) = world.start_goal[0].tolist()
-        x, y, yaw = sx, sy, math.atan2(gy - sy, gx - sx)
-    return (x if cfg.start_x is None else cfg.start_x, y if cfg.start_y is None else cfg.start_y,
-            yaw if cfg.start_yaw is None else cfg.start_yaw)
+    def __post_init__(self):
+        if self.video is not None and self.video.suffix.lower() not in (".gif", ".mp4"):
+            raise ConfigError("--video must end in .gif or .mp4", self.video)
 
 
-def run_drive(cfg: DriveConfig) -> dict:
-    from ..collect.exploration import ConstantPolicy, SinusoidExploration
-    from .simulator import SimConfig, Simulator, drive
-
-    if cfg.policy not in POLICIES:
-        raise InputError(f"unknown policy {cfg.policy!r}; choose one of {', '.join(POLICIES)}")
-    if not (math.isfinite(cfg.seconds) and cfg.seconds > 0):
-        raise InputError(f"--seconds must be a positive number, got {cfg.seconds}")
-    if not (math.isfinite(cfg.settle_s) and cfg.settle_s >= 0):
-        raise InputError(f"--settle-s must be >= 0, got {cfg.settle_s}")
-    if cfg.policy == "constant" and not (math.isfinite(cfg.speed) and math.isfinite(cfg.steer)):
-        raise InputError("--speed and --steer must be finite numbers")
-    for name, p in (("--video", cfg.video),):
-        if p is not None and p.suffix.lower() not in (".gif", ".mp4"):
-            raise InputError(f"{name} must end in .gif or .mp4", p)
-    world = World.load(resolve_world(cfg.world))
-    policy = (SinusoidExploration.sample(np.random.default_rng(cfg.seed)) if cfg.policy == "sinusoid"
-              else ConstantPolicy(cfg.steer, cfg.speed))
-    start = _start(world, cfg)
+def run_drive(cmd: DriveCommand) -> dict:
+    cfg = cmd.drive
+    world = World.load(resolve_world(cmd.world))
+    policy = cfg.make_policy()
+    start = cfg.start(world)
     sim = Simulator(world, SimConfig(settle_s=cfg.settle_s, cone=cfg.cone))
     traj = drive(world, policy, cfg.seconds, start=start, sim=sim,
-                 record_state=cfg.frames is not None or cfg.video is not None)
+                 record_state=cmd.frames is not None or cmd.video is not None)
     result = {"world": world.name, "policy": policy.to_dict(), "start": list(start), **traj.summary()}
     if traj.detail:
         result["detail"] = traj.detail
-    if cfg.plot is not None:
+    if cmd.plot is not None:
         from .render import plot_trajectory
 
         result["plot"] = str(plot_trajectory(
-            world, traj, cfg.plot, title=f"{world.name}: {cfg.policy} policy (seed {cfg.seed}), "
+            world, traj, cmd.plot, title=f"{world.name}: {cfg.policy} policy (seed {cfg.seed}), "
                                          f"{traj.sim_seconds:.1f} s, {traj.outcome}"))
-    if cfg.frames is not None or cfg.video is not None:
+    if cmd.frames is not None or cmd.video is not None:
         from .render import render_frames, save_frame_strip, save_video
 
         frames = render_frames(sim, traj, every=1)
-        if cfg.frames is not None:
-            result["frames"] = str(save_frame_strip(frames, cfg.frames))
-        if cfg.video is not None:
-            result["video"] = str(save_video(frames, cfg.video, fps=1.0 / sim.config.control_dt_s))
-    result["config"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+        if cmd.frames is not None:
+            result["frames"] = str(save_frame_strip(frames, cmd.frames))
+        if cmd.video is not None:
+            result["video"] = str(save_video(frames, cmd.video, fps=1.0 / sim.config.control_dt_s))
+    result["config"] = {"world": str(cmd.world), **asdict(cfg)}
     return result
 
 
-COMMANDS = {"drive": Command(DriveConfig, run_drive, "drive the vehicle on a world; prints a run summary")}
+COMMANDS = {"drive": Command(DriveCommand, run_drive, "drive the vehicle on a world; prints a run summary")}

@@ -2,24 +2,24 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Iterable
 
 import tyro
 
 from ..cli import Command, OutputOptions
-from ..errors import InputError
+from ..errors import ConfigError
 from .generate import generate_world
 from .plot import plot_world
 from .verti_bench import find_worlds, import_world
-from .world import KINDS, LEVELS, World, resolve_world
+from .world import LEVELS, Kind, World, resolve_world
 
 
-def _csv(text: str, name: str) -> list[str]:
+def _csv(text: str, flag: str) -> list[str]:
     items = [t.strip() for t in text.split(",") if t.strip()]
     if not items:
-        raise InputError(f"--{name} is empty")
+        raise ConfigError(f"{flag} is empty")
     return items
 
 
@@ -29,17 +29,15 @@ def _save_all(worlds: Iterable[World], out: Path) -> dict:
     return {"out": str(out), "worlds": saved, "count": len(saved)}
 
 
-@dataclass
-class GenerateConfig(OutputOptions):
-    """Generate procedural worlds: COUNT worlds per level."""
+@dataclass(kw_only=True)
+class GenerateConfig:
+    """Which procedural worlds to make: COUNT worlds per level, one surface kind."""
 
-    out: Path
-    """output directory for *.world.npz files"""
     count: int = 1
     """worlds per level"""
     levels: str = "low,medium,high"
     """comma-separated levels among low, medium, high"""
-    kind: str = "rigid"
+    kind: Kind = "rigid"
     """surface kind: rigid, deformable or mixed"""
     seed: int = 0
     """base seed; world k of a level uses seed + k"""
@@ -48,29 +46,38 @@ class GenerateConfig(OutputOptions):
     cell_m: float = 0.1
     """height-map cell size in metres"""
 
+    def __post_init__(self):
+        for level in self.level_names:
+            if level not in LEVELS:
+                raise ConfigError(f"--levels: unknown level {level!r}; choose from {', '.join(LEVELS)}")
+        if self.count < 1:
+            raise ConfigError(f"--count must be >= 1 (got {self.count})")
 
-def run_generate(cfg: GenerateConfig) -> dict:
-    levels = _csv(cfg.levels, "levels")
-    for level in levels:
-        if level not in LEVELS:
-            raise InputError(f"--levels: unknown level {level!r}; choose from {', '.join(LEVELS)}")
-    if cfg.kind not in KINDS:
-        raise InputError(f"--kind: unknown kind {cfg.kind!r}; choose from {', '.join(KINDS)}")
-    if cfg.count < 1:
-        raise InputError(f"--count must be >= 1 (got {cfg.count})")
-    worlds = (generate_world(level, cfg.kind, cfg.seed + k, cfg.size_m, cfg.cell_m)
-              for level in levels for k in range(cfg.count))
-    return _save_all(worlds, cfg.out)
+    @property
+    def level_names(self) -> list[str]:
+        return _csv(self.levels, "--levels")
 
 
 @dataclass
-class ImportConfig(OutputOptions):
-    """Import worlds from a Verti-Bench folder (Worlds/, Configs/Final/)."""
+class GenerateCommand(OutputOptions):
+    """Generate procedural worlds: COUNT worlds per level."""
 
-    src: Annotated[Path, tyro.conf.Positional]
-    """Verti-Bench folder, e.g. verti-bench/envs/data/BenchMaps/sampled_maps"""
     out: Path
     """output directory for *.world.npz files"""
+    generate: Annotated[GenerateConfig, tyro.conf.arg(name="")] = field(default_factory=GenerateConfig)
+
+
+def run_generate(cmd: GenerateCommand) -> dict:
+    cfg = cmd.generate
+    worlds = (generate_world(level, cfg.kind, cfg.seed + k, cfg.size_m, cfg.cell_m)
+              for level in cfg.level_names for k in range(cfg.count))
+    return _save_all(worlds, cmd.out)
+
+
+@dataclass(kw_only=True)
+class ImportConfig:
+    """Which Verti-Bench worlds to import and how to scale them."""
+
     ids: str = "all"
     """comma-separated world ids (e.g. 1,2,5) or 'all'"""
     terrain_scale: float = 1.0
@@ -78,21 +85,38 @@ class ImportConfig(OutputOptions):
     rock_scale: float = 0.1
     """scale of Verti-Bench's full-size rocks (0 drops rocks)"""
 
+    def __post_init__(self):
+        self.world_ids(())  # rejects a malformed --ids before anything is read
 
-def run_import(cfg: ImportConfig) -> dict:
-    available = find_worlds(cfg.src)
-    if cfg.ids == "all":
-        ids = list(available)
-    else:
+    def world_ids(self, available: Iterable[int]) -> list[int]:
+        """The ids to import: all of ``available``, or the listed ones."""
+        if self.ids == "all":
+            return list(available)
         try:
-            ids = [int(t) for t in _csv(cfg.ids, "ids")]
+            return [int(t) for t in _csv(self.ids, "--ids")]
         except ValueError:
-            raise InputError(f"--ids must be comma-separated integers or 'all', got {cfg.ids!r}") from None
-    return _save_all((import_world(cfg.src, i, cfg.terrain_scale, cfg.rock_scale) for i in ids), cfg.out)
+            raise ConfigError(f"--ids must be comma-separated integers or 'all', got {self.ids!r}") from None
 
 
 @dataclass
-class ShowConfig(OutputOptions):
+class ImportCommand(OutputOptions):
+    """Import worlds from a Verti-Bench folder (Worlds/, Configs/Final/)."""
+
+    src: Annotated[Path, tyro.conf.Positional]
+    """Verti-Bench folder, e.g. verti-bench/envs/data/BenchMaps/sampled_maps"""
+    out: Path
+    """output directory for *.world.npz files"""
+    import_: Annotated[ImportConfig, tyro.conf.arg(name="")] = field(default_factory=ImportConfig)
+
+
+def run_import(cmd: ImportCommand) -> dict:
+    cfg = cmd.import_
+    ids = cfg.world_ids(find_worlds(cmd.src))
+    return _save_all((import_world(cmd.src, i, cfg.terrain_scale, cfg.rock_scale) for i in ids), cmd.out)
+
+
+@dataclass
+class ShowCommand(OutputOptions):
     """Draw a world: height map, class map with legend, start/goal markers."""
 
     world: Annotated[Path, tyro.conf.Positional]
@@ -101,26 +125,26 @@ class ShowConfig(OutputOptions):
     """PNG to write"""
 
 
-def run_show(cfg: ShowConfig) -> dict:
-    world = World.load(resolve_world(cfg.world))
-    return {"figure": str(plot_world(world, cfg.out)), **world.summary()}
+def run_show(cmd: ShowCommand) -> dict:
+    world = World.load(resolve_world(cmd.world))
+    return {"figure": str(plot_world(world, cmd.out)), **world.summary()}
 
 
 @dataclass
-class InfoConfig(OutputOptions):
+class InfoCommand(OutputOptions):
     """Print a world's level, kind, size, classes and slope statistics."""
 
     world: Annotated[Path, tyro.conf.Positional]
     """a *.world.npz file"""
 
 
-def run_info(cfg: InfoConfig) -> dict:
-    return World.load(resolve_world(cfg.world)).summary()
+def run_info(cmd: InfoCommand) -> dict:
+    return World.load(resolve_world(cmd.world)).summary()
 
 
 COMMANDS = {
-    "generate": Command(GenerateConfig, run_generate, "generate procedural worlds"),
-    "import-verti-bench": Command(ImportConfig, run_import, "import worlds from a Verti-Bench folder"),
-    "show": Command(ShowConfig, run_show, "draw a world to PNG"),
-    "info": Command(InfoConfig, run_info, "summarise a world"),
+    "generate": Command(GenerateCommand, run_generate, "generate procedural worlds"),
+    "import-verti-bench": Command(ImportCommand, run_import, "import worlds from a Verti-Bench folder"),
+    "show": Command(ShowCommand, run_show, "draw a world to PNG"),
+    "info": Command(InfoCommand, run_info, "summarise a world"),
 }

@@ -1,4 +1,4 @@
-"""Exploration policies for data collection (the paper's sinusoidal exploration).
+"""Driving policies: the paper's sinusoidal exploration (data collection) and a constant command.
 
 Steering ``sin(2 pi f_s t + phi_s)`` with ``f_s ~ U(0.1, 0.5)`` Hz; speed
 ``v_c + A sin(2 pi f_v t + phi_v)`` with ``f_v ~ U(0.1, 2.5)`` Hz, the minimum

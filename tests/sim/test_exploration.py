@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from vertiadaptor.collect import ConstantPolicy, SinusoidExploration
+from vertiadaptor.sim import ConstantPolicy, SinusoidExploration
 
 
 @pytest.fixture(scope="module")

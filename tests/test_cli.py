@@ -1,0 +1,117 @@
+"""The one CLI pattern: user errors are one ``error:`` line and exit 2, every option has a help line,
+usage lines name the command once."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import importlib
+import inspect
+import textwrap
+import types
+import typing
+
+import pytest
+
+from vertiadaptor import cli
+
+
+# a sample of commands, each given one value a user could get wrong ({missing}: a path that does not exist)
+USER_ERRORS = {
+    "sim drive --policy": ["sim", "drive", "--world", "{missing}", "--policy", "random"],
+    "worlds generate --levels": ["worlds", "generate", "--out", "{missing}", "--levels", "low,steep"],
+    "collect --seconds": ["collect", "--worlds", "{missing}", "--out", "{missing}", "--seconds", "0"],
+    "dataset split --test-worlds": ["dataset", "split", "{dataset}", "--test-worlds", "atlantis"],
+    "embed train --modality": ["embed", "train", "--data", "{dataset}", "--out", "{missing}", "--modality", "lidar"],
+    "worlds info (missing file)": ["worlds", "info", "{missing}.world.npz"],
+    "train --k": ["train", "--data", "synthetic", "--out", "{missing}", "--k", "0"],
+    "evaluate --run": ["evaluate", "--run", "{missing}", "--data", "{dataset}"],
+}
+
+
+@pytest.mark.parametrize("case", list(USER_ERRORS))
+def test_user_error_is_one_line_and_exit_2(case, tmp_path, recorded_dataset, capsys):
+    argv = [a.format(missing=tmp_path / "nope", dataset=recorded_dataset.path) for a in USER_ERRORS[case]]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and err.count("\n") == 1 and err.endswith("\n"), err
+
+
+def _resolve(hint: typing.Any, subst: dict) -> typing.Any:
+    """``hint`` with type variables replaced from ``subst`` (unbound ones by their bound)."""
+    if isinstance(hint, typing.TypeVar):
+        return subst.get(hint, hint.__bound__ or typing.Any)
+    params = getattr(hint, "__parameters__", ())
+    return hint[tuple(_resolve(p, subst) for p in params)] if params else hint
+
+
+def _type_vars(tp: typing.Any) -> dict:
+    """Type variable -> argument for a (possibly parametrised) generic dataclass and its generic bases."""
+    origin = typing.get_origin(tp) or tp
+    subst = dict(zip(getattr(origin, "__parameters__", ()), typing.get_args(tp)))
+    for base in getattr(origin, "__orig_bases__", ()):
+        if typing.get_origin(base) not in (None, typing.Generic):
+            subst.update({k: _resolve(v, subst) for k, v in _type_vars(base).items()})
+    return subst
+
+
+def _dataclasses_in(hint: typing.Any) -> list[typing.Any]:
+    """The dataclass types a field type nests: ``X``, ``X | None``, ``Annotated[X, ...]``, unions."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Annotated:
+        return _dataclasses_in(typing.get_args(hint)[0])
+    if origin in (typing.Union, types.UnionType):
+        return [c for a in typing.get_args(hint) for c in _dataclasses_in(a)]
+    return [hint] if dataclasses.is_dataclass(origin or hint) else []
+
+
+def _has_docstring(cls: type) -> dict[str, bool]:
+    """Field name -> whether a string literal follows its annotation (in the most derived class defining it)."""
+    found: dict[str, bool] = {}
+    for base in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(base):
+            continue
+        body = ast.parse(textwrap.dedent(inspect.getsource(base))).body[0].body
+        for node, nxt in zip(body, [*body[1:], None]):
+            if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+                found[node.target.id] = (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                                         and isinstance(nxt.value.value, str))
+    return found
+
+
+def _undocumented(tp: typing.Any, prefix: str = "") -> list[str]:
+    """Fields of dataclass ``tp`` and the dataclasses it nests that have no help line."""
+    origin = typing.get_origin(tp) or tp
+    subst = _type_vars(tp)
+    hints = typing.get_type_hints(origin, include_extras=True)
+    documented = _has_docstring(origin)
+    missing = []
+    for f in dataclasses.fields(origin):
+        if not f.init:
+            continue
+        nested = _dataclasses_in(_resolve(hints[f.name], subst))
+        for inner in nested:  # a group of options, each with its own help line
+            missing += _undocumented(inner, f"{prefix}{f.name}.")
+        if not nested and not documented.get(f.name, False):
+            missing.append(f"{prefix}{f.name} ({origin.__qualname__})")
+    return missing
+
+
+@pytest.mark.parametrize("group", list(cli.GROUPS))
+def test_every_option_has_a_help_line(group):
+    commands = importlib.import_module(cli.GROUPS[group][0]).COMMANDS
+    missing = []
+    for name, cmd in commands.items():
+        config_type = cmd.defaults([])[0] if cmd.defaults else cmd.config
+        missing += [f"{group} {name}: {field}" for field in _undocumented(config_type)]
+    assert not missing, "options without a docstring help line:\n" + "\n".join(missing)
+
+
+@pytest.mark.parametrize("argv,usage", [
+    (["train"], "usage: vertiadaptor train [-h]"),
+    (["evaluate"], "usage: vertiadaptor evaluate [-h]"),
+    (["sim", "drive"], "usage: vertiadaptor sim drive [-h]"),
+])
+def test_usage_line_names_the_command_once(argv, usage, capsys):
+    assert cli.main([*argv, "--help"]) == 0
+    assert capsys.readouterr().out.splitlines()[0].startswith(usage)
