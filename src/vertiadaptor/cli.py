@@ -1,16 +1,30 @@
 """The ``vertiadaptor`` command line: ``vertiadaptor GROUP COMMAND [options]``.
 
-Each command is a dataclass config (parsed by tyro) and a function that takes
-it and returns a JSON-able dict. The CLI prints a human summary (unless
-``--json``) and always the result as one JSON object on the last stdout line;
-``--json-out FILE`` also writes it to a file. Errors caused by input become one
-``error: ...`` line on stderr and exit code 2.
+Every command follows one pattern: a command dataclass that subclasses
+:class:`OutputOptions`, holds the command's own inputs and outputs (paths,
+progress) and nests its stage's config dataclass (flags flattened, so
+``--steps`` rather than ``--train.steps``). A command with presets gives
+:class:`Command` a ``defaults`` hook that builds the preset's complete config
+*before* parsing; tyro then applies the flags on top of it, so a config's
+``__post_init__`` validation always sees the final values. The ``run``
+function takes the parsed command and returns a JSON-able dict.
+
+The CLI prints a human summary (unless ``--json``) and always the result as
+one JSON object on the last stdout line; ``--json-out FILE`` also writes it
+(atomically) to a file. Every error a user can cause (a bad flag value, an
+impossible config, a missing or malformed file, a training loss that stops
+being finite) becomes one ``error: ...`` line on stderr and exit code 2.
+
+Stages register their commands below by module path (``GROUPS``), so this
+module imports no stage.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
+import io
 import json
 import sys
 from pathlib import Path
@@ -19,6 +33,7 @@ from typing import Any, Callable
 import tyro
 
 from .errors import VertiAdaptorError
+from .files import write_text
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -33,9 +48,29 @@ class OutputOptions:
 
 @dataclasses.dataclass(frozen=True)
 class Command:
+    """A CLI command: its dataclass, the function that runs it, a one-line help.
+
+    ``defaults(argv) -> (dataclass type, default instance)``, when given, picks
+    the type and the preset defaults from the raw arguments before tyro parses
+    them (e.g. ``--method`` and ``--preset`` of ``train``); it raises
+    ``InputError`` for an unknown choice.
+    """
+
     config: type
     run: Callable[[Any], dict]
     help: str
+    defaults: Callable[[list[str]], tuple[type, Any]] | None = None
+
+
+def option_value(argv: list[str], flag: str, default: str) -> str:
+    """The value of ``--flag VALUE`` / ``--flag=VALUE`` in ``argv`` (the last one wins), else ``default``."""
+    value = default
+    for i, a in enumerate(argv):
+        if a == flag and i + 1 < len(argv):
+            value = argv[i + 1]
+        elif a.startswith(flag + "="):
+            value = a.split("=", 1)[1]
+    return value
 
 
 # group -> (module, help). Each module defines COMMANDS: dict[str, Command]; a
@@ -89,8 +124,36 @@ def emit(result: dict, options: OutputOptions) -> None:
                 print(f"{k}: {v}")
     print(line, flush=True)
     if options.json_out is not None:
-        options.json_out.parent.mkdir(parents=True, exist_ok=True)
-        options.json_out.write_text(line + "\n")
+        write_text(options.json_out, line + "\n")
+
+
+_BOX = str.maketrans("", "", "╭╮╰╯│─")
+
+
+def _parse_error_line(text: str) -> str:
+    """tyro's boxed parse error as one line: the message above the box's first rule."""
+    lines = []
+    for raw in text.splitlines()[1:]:
+        if raw.strip().startswith("│ ─") or raw.strip().startswith("╰"):
+            break
+        lines.append(raw.translate(_BOX).strip())
+    return " ".join(x for x in lines if x) or text.strip()
+
+
+def parse(cmd: Command, args: list[str], prog: str) -> Any:
+    """The parsed command dataclass; a rejected flag or config raises ``SystemExit(2)`` after one
+    ``error: ...`` line on stderr (tyro's own box is captured)."""
+    config_type, default = cmd.defaults(args) if cmd.defaults else (cmd.config, tyro.MISSING_NONPROP)
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            return tyro.cli(config_type, args=args, prog=prog, description=cmd.help, default=default)
+    except SystemExit as e:
+        if e.code not in (0, None):
+            print(f"error: {prog}: {_parse_error_line(captured.getvalue())} (see {prog} --help)", file=sys.stderr)
+        else:
+            sys.stderr.write(captured.getvalue())
+        raise
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -114,7 +177,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown command {group} {name!r}\n{_group_usage(group)}", file=sys.stderr)
         return 2
     cmd = commands[name]
-    config = tyro.cli(cmd.config, args=rest, prog=f"vertiadaptor {group} {name}", description=cmd.help)
+    prog = f"vertiadaptor {group}" if name == group else f"vertiadaptor {group} {name}"
+    try:
+        config = parse(cmd, rest, prog)
+    except SystemExit as e:
+        return 0 if e.code in (0, None) else 2
+    except VertiAdaptorError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     try:
         result = cmd.run(config)
     except VertiAdaptorError as e:

@@ -16,3 +16,11 @@ class InputError(VertiAdaptorError):
         self.path = None if path is None else Path(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}" if self.path is not None else problem)
+
+
+class ConfigError(InputError, ValueError):
+    """A config whose values cannot work together (raised by ``__post_init__`` validation)."""
+
+
+class DivergedError(VertiAdaptorError, FloatingPointError):
+    """A training or adaptation loss stopped being finite (usually bad data or a too large step size)."""

@@ -1,7 +1,8 @@
 import pytest
 import torch
 
-from vertiadaptor.models import SyntheticFamily, VA, VAConfig
+from vertiadaptor.dataset import SyntheticFamily
+from vertiadaptor.models import VA, VAConfig
 from vertiadaptor.models.normalization import estimate_stats
 
 
@@ -22,7 +23,8 @@ def stats(splits):
 
 @pytest.fixture
 def small_model(stats):
-    return VA(VAConfig(k=4, hidden=16, embed_hidden=16, seed=3), stats)
+    torch.manual_seed(3)
+    return VA(VAConfig(k=4, hidden=16, embed_hidden=16), stats)
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from vertiadaptor.frames import compose_body_delta
-from vertiadaptor.models import NonFiniteDataError, Transitions, VA, VAConfig
+from vertiadaptor.dataset import NonFiniteDataError, Transitions
+from vertiadaptor.models import VA, VAConfig
 from vertiadaptor.models.least_squares import GramAccumulator, ridge_coefficients, solve_ridge
 
 
@@ -54,7 +55,8 @@ def test_recovers_coefficients_when_target_is_in_span():
 
 
 def test_va_adaptation_recovers_a_model_in_its_span(stats, batch):
-    model = VA(VAConfig(k=4, hidden=16, embed_hidden=16, ridge=1e-9, seed=1), stats).double()
+    torch.manual_seed(1)
+    model = VA(VAConfig(k=4, hidden=16, embed_hidden=16, ridge=1e-9), stats).double()
     ex = batch.transitions()
     pose, u, e = ex.pose[0].double(), ex.control[0].double(), ex.embedding[0].double()
     alpha = torch.tensor([0.9, -0.4, 1.3, 0.2], dtype=torch.float64)
@@ -73,7 +75,8 @@ def test_gradient_flows_through_the_solve():
 
 
 def test_gradient_through_va_coefficients(stats, batch):
-    model = VA(VAConfig(k=3, hidden=6, embed_hidden=4, seed=2), stats).double()
+    torch.manual_seed(2)
+    model = VA(VAConfig(k=3, hidden=6, embed_hidden=4), stats).double()
     ex = batch.transitions()
     pose, u, nxt = ex.pose[0, :5].double(), ex.control[0, :5].double(), ex.next_pose[0, :5].double()
     emb = ex.embedding[0, :5].double()

@@ -43,12 +43,13 @@ def test_matches_torchdiffeq_rk4():
 
 def test_va_increment_is_rk4_of_each_basis_separately(stats, batch):
     """Oracle: per basis and per sample, classic RK4 on the separate nn.Sequential network."""
-    model = VA(VAConfig(k=3, hidden=8, embed_hidden=8, seed=4), stats).double()
+    torch.manual_seed(4)
+    model = VA(VAConfig(k=3, hidden=8, embed_hidden=8), stats).double()
     ex = batch.transitions()
     pose, u, e = ex.pose[0, :4].double(), ex.control[0, :4].double(), ex.embedding[0, :4].double()
     with torch.no_grad():
         G = model.basis_increments(pose, u, e) * model.delta_scale  # (4, k, 6) physical
-        ctx = model.context(u, e)
+        ctx = model.conditioning.held_inputs(u, e)
         nets = model.basis.to_sequentials()
         scale = model.delta_scale / 0.1
         for m in range(4):

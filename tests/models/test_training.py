@@ -4,16 +4,18 @@ import json
 import pytest
 import torch
 
-from vertiadaptor import cli
+from vertiadaptor import checkpoints, cli
+from vertiadaptor.dataset import SamplerSplits, Transitions, open_sampler
 from vertiadaptor.errors import InputError
-from vertiadaptor.models import SamplerSplits, TrainConfig, Transitions, VAConfig, evaluate, load_model, open_sampler, save_model, train
-from vertiadaptor.models.training import preset
+from vertiadaptor.models import RolloutProtocol, TrainConfig, VAConfig, evaluate, load_model, load_run, save_model, train
+
+SMALL = VAConfig(k=3, hidden=12, embed_hidden=8)
 
 
 def _cfg(steps=4, **kw):
-    return TrainConfig(model=VAConfig(k=3, hidden=12, embed_hidden=8, seed=1), steps=steps, num_worlds=3,
-                       num_trajectories=5, num_examples=2, trajectory_length=10, validate_every=2,
-                       validation_batches=1, checkpoint_every=2, stats_batches=1, **kw)
+    return TrainConfig(**{**dict(steps=steps, num_worlds=3, num_trajectories=5, num_examples=2, trajectory_length=10,
+                                 validate_every=2, validation_batches=1, checkpoint_every=2, stats_batches=1),
+                          **kw})
 
 
 def test_checkpoint_round_trip_gives_identical_predictions(small_model, batch, tmp_path):
@@ -29,7 +31,7 @@ def test_checkpoint_round_trip_gives_identical_predictions(small_model, batch, t
     with torch.no_grad():
         assert torch.equal(a.rollout(x0, u, e), b.rollout(x0, u, e))
     assert torch.equal(loaded.prior().alpha, small_model.prior().alpha)
-    assert loaded.stats() == small_model.stats()
+    assert loaded.conditioning.stats() == small_model.conditioning.stats()
     meta = json.loads((tmp_path / "model.json").read_text())
     assert meta["step"] == 7 and meta["model"]["k"] == 4
     # a safetensors file from another step is detected
@@ -41,27 +43,72 @@ def test_checkpoint_round_trip_gives_identical_predictions(small_model, batch, t
 
 def test_resume_continues_from_saved_step(splits, tmp_path):
     data = SamplerSplits(*splits)
-    full = train(_cfg(steps=4), data, tmp_path / "full", progress=False)
-    part = train(_cfg(steps=4), data, tmp_path / "part", progress=False, stop_after=2)  # "interrupted"
+    full = train(SMALL, _cfg(steps=4), data, tmp_path / "full", progress=False)
+    part = train(SMALL, _cfg(steps=4), data, tmp_path / "part", progress=False, stop_after=2)  # "interrupted"
     assert part["steps"] == 2
     with pytest.raises(InputError, match="resume"):
-        train(_cfg(steps=4), data, tmp_path / "part", progress=False)
-    resumed = train(_cfg(steps=4), data, tmp_path / "part", resume=True, progress=False)
+        train(SMALL, _cfg(steps=4), data, tmp_path / "part", progress=False)
+    resumed = train(SMALL, _cfg(steps=4), data, tmp_path / "part", resume=True, progress=False)
     assert resumed["resumed_from"] == 2 and resumed["steps"] == 4
     a, b = load_model(tmp_path / "full"), load_model(tmp_path / "part")
     for (n, p), (_, q) in zip(a.state_dict().items(), b.state_dict().items()):
         torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5, msg=n)
     assert full["train_loss"] == pytest.approx(resumed["train_loss"], rel=1e-4)
-    state = json.loads((tmp_path / "part" / "trainer.json").read_text())
-    assert state["step"] == 4 and state["scheduler"]["last_epoch"] == 4
-    assert [h["step"] for h in state["history"]] == [2, 4]
+    ckpt = checkpoints.load_latest(tmp_path / "part")
+    assert ckpt.step == 4 and ckpt.trainer_state["scheduler"]["last_epoch"] == 4
+    assert [h["step"] for h in ckpt.trainer_state["history"]] == [2, 4]
+    assert [json.loads(line)["step"] for line in (tmp_path / "part" / "metrics.jsonl").read_text().splitlines()] \
+        == [2, 4]
+    assert [p.name for p in (tmp_path / "part").glob("trainer-*")] == ["trainer-00000004.safetensors"]
     assert (tmp_path / "part" / "tensorboard").is_dir()
 
 
+@pytest.mark.parametrize("crash_after", [1, 2])
+def test_resume_after_a_crash_between_checkpoint_writes(splits, tmp_path, monkeypatch, crash_after):
+    """A kill after the trainer state (1) or after the weights (2) of step 4: resuming continues exactly."""
+    data = SamplerSplits(*splits)
+    full = train(SMALL, _cfg(steps=6), data, tmp_path / "full", progress=False)
+    writes = {"n": 0}
+
+    def dying(real, step_of):
+        def write(path, obj, *rest):
+            if step_of(obj, *rest) == 4:
+                writes["n"] += 1
+                if writes["n"] > crash_after:
+                    raise KeyboardInterrupt("killed")
+            real(path, obj, *rest)
+        return write
+
+    monkeypatch.setattr(checkpoints, "write_tensors", dying(checkpoints.write_tensors, lambda t, m: int(m["step"])))
+    monkeypatch.setattr(checkpoints, "write_json", dying(checkpoints.write_json, lambda obj: obj["step"]))
+    with pytest.raises(KeyboardInterrupt):
+        train(SMALL, _cfg(steps=6), data, tmp_path / "part", progress=False)
+    monkeypatch.undo()
+    meta = json.loads((tmp_path / "part" / "model.json").read_text())
+    assert meta["step"] == 2  # model.json of step 4 was never written
+    resumed = train(SMALL, _cfg(steps=6), data, tmp_path / "part", resume=True, progress=False)
+    assert resumed["resumed_from"] == (2 if crash_after == 1 else 4)
+    a, b = load_model(tmp_path / "full"), load_model(tmp_path / "part")
+    for (n, p), (_, q) in zip(a.state_dict().items(), b.state_dict().items()):
+        torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5, msg=n)
+    assert full["train_loss"] == pytest.approx(resumed["train_loss"], rel=1e-4)
+
+
+def test_resume_refuses_a_trainer_state_of_other_weights(splits, tmp_path):
+    data = SamplerSplits(*splits)
+    train(SMALL, _cfg(steps=2), data, tmp_path / "a", progress=False)
+    train(SMALL, _cfg(steps=2, seed=5), data, tmp_path / "b", progress=False)
+    (tmp_path / "a" / "model.safetensors").write_bytes((tmp_path / "b" / "model.safetensors").read_bytes())
+    with pytest.raises(InputError, match="does not belong"):
+        train(SMALL, _cfg(steps=4), data, tmp_path / "a", resume=True, progress=False)
+    (tmp_path / "a" / "trainer-00000002.safetensors").unlink()
+    with pytest.raises(InputError, match="optimizer state"):
+        train(SMALL, _cfg(steps=4), data, tmp_path / "a", resume=True, progress=False)
+
+
 def test_training_reduces_the_validation_loss(splits, tmp_path):
-    cfg = _cfg(steps=40, lr=3e-3)
-    cfg.model, cfg.validate_every, cfg.validation_batches = VAConfig(k=4, hidden=32, embed_hidden=16), 5, 2
-    r = train(cfg, SamplerSplits(*splits), tmp_path, progress=False)
+    cfg = _cfg(steps=40, lr=3e-3, validate_every=5, validation_batches=2)
+    r = train(VAConfig(k=4, hidden=32, embed_hidden=16), cfg, SamplerSplits(*splits), tmp_path, progress=False)
     hist = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert hist[-1]["val_loss"] < 0.7 * hist[0]["val_loss"], [h["val_loss"] for h in hist]
     assert r["steps"] == 40
@@ -72,12 +119,12 @@ def _va_vs_fixed(splits, family, tmp_path, steps, hidden):
     unseen = family.sampler(range(1000, 1032))  # never in train/validation
     results = {}
     for adaptive in (True, False):
-        cfg = preset("tiny")
-        cfg.steps, cfg.validate_every, cfg.checkpoint_every = steps, 10 ** 6, 10 ** 6
-        cfg.model = dataclasses.replace(cfg.model, hidden=hidden, adaptive=adaptive)
-        train(cfg, data, tmp_path / str(adaptive), progress=False)
-        cfg.validation_batches = 4
-        results[adaptive] = evaluate(load_model(tmp_path / str(adaptive)), unseen, cfg, seed=7)
+        cfg = dataclasses.replace(TrainConfig.preset("tiny"), steps=steps, validate_every=10 ** 6,
+                                  checkpoint_every=10 ** 6)
+        model = dataclasses.replace(VAConfig.preset("tiny"), hidden=hidden, adaptive=adaptive)
+        train(model, cfg, data, tmp_path / str(adaptive), progress=False)
+        run = load_run(tmp_path / str(adaptive))
+        results[adaptive] = evaluate(run.model, unseen, RolloutProtocol.of_training(run.training, 4, 7))
     return results[True], results[False]
 
 

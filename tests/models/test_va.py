@@ -1,9 +1,8 @@
 import torch
 
 from vertiadaptor.frames import world_to_body_delta, wrap_angle
-from vertiadaptor.models import (DeltaPredictor, OnlineAdapter, Predictor, TrajectoryBatch, Transitions, VA,
-                                 VAConfig)
-from vertiadaptor.models.data import RAW_EMBED_DIM
+from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch, Transitions
+from vertiadaptor.models import DeltaPredictor, OnlineAdapter, Predictor, VA, VAConfig
 
 
 class _TrueDeltas(DeltaPredictor):

@@ -1,4 +1,5 @@
-"""Training samples from a dataset store: the ``TrajectorySampler`` of the models.
+"""Training samples from a dataset store: the ``TrajectorySampler`` of the models
+(``contract.py``), and ``open_sampler``, which maps a ``--data`` argument to samplers.
 
 Episodes are read once into memory (poses and controls are small), trimmed at
 the first non-finite pose, and grouped by world. ``sample`` draws F distinct
@@ -17,8 +18,9 @@ import torch
 
 from ..errors import InputError
 from ..frames import world_to_body_delta
-from ..models.data import RAW_EMBED_DIM, TrajectoryBatch
+from .contract import RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
 from .store import DatasetStore
+from .synthetic import SyntheticFamily
 
 
 @dataclass
@@ -113,3 +115,30 @@ class DatasetSampler:
         return {"state": state, "control": np.concatenate([e.control for e in eps]),
                 "embedding": np.concatenate([e.embedding[:-1] for e in eps]),
                 "target": world_to_body_delta(pose, nxt)}
+
+
+def open_sampler(data: str, seed: int = 0, embeddings: str = "auto") -> SamplerSplits:
+    """Map a ``--data`` argument to train/validation samplers with disjoint world sets.
+
+    ``"synthetic"`` (optionally ``"synthetic:TRAIN,VAL"`` world counts) gives
+    the synthetic family of ``synthetic.py``. Otherwise ``data`` is a dataset
+    store: samplers over its 'train' and 'val' world splits, with terrain codes
+    from the embedding cache ``embeddings`` (``DatasetStore.resolve_embedding_key``).
+    """
+    if data == "synthetic" or data.startswith("synthetic:"):
+        n_train, n_val = 64, 16
+        if ":" in data:
+            try:
+                n_train, n_val = (int(v) for v in data.split(":", 1)[1].split(","))
+            except ValueError as e:
+                raise InputError(f"expected synthetic:TRAIN,VAL world counts, got {data!r}") from e
+        train, val = SyntheticFamily(seed=seed).splits(n_train, n_val)
+        return SamplerSplits(train, val, {"source": "synthetic", "seed": seed, "train_worlds": n_train,
+                                          "validation_worlds": n_val})
+    store = DatasetStore(data)
+    key = store.resolve_embedding_key(embeddings)
+    if not store.splits()["val"]:
+        raise InputError("dataset has no validation worlds; run `vertiadaptor dataset split` first", data)
+    train, val = DatasetSampler(store, "train", key), DatasetSampler(store, "val", key)
+    return SamplerSplits(train, val, {"source": "dataset", "path": str(data), "embeddings": key,
+                                      "train_worlds": train.num_worlds, "validation_worlds": val.num_worlds})

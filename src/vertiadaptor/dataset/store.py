@@ -196,6 +196,22 @@ class DatasetStore:
             return emb.create_group(key, attributes=attrs or {})
         return emb[key]
 
+    def resolve_embedding_key(self, embeddings: str) -> str | None:
+        """The embedding cache to read: a key, ``auto`` (the only cache) or ``none`` (None: zeros,
+        for models trained without terrain input)."""
+        if embeddings == "none":
+            return None
+        keys = self.embedding_keys()
+        if embeddings == "auto":
+            if len(keys) == 1:
+                return keys[0]
+            raise InputError(
+                "no embedding cache; run `vertiadaptor embed encode` (or pass --embeddings none)" if not keys
+                else f"several embedding caches ({', '.join(keys)}); choose one with --embeddings", self.path)
+        if embeddings not in keys:
+            raise InputError(f"no embedding cache {embeddings!r}; have {', '.join(keys) or 'none'}", self.path)
+        return embeddings
+
     def has_embeddings(self, key: str, episode_id: str) -> bool:
         return (self.path / "embeddings" / key / episode_id / "zarr.json").exists()
 

@@ -2,7 +2,7 @@
 
 ``TerrainEncoder(elevation_ckpt, semantic_ckpt).encode_poses(world, poses)``
 cuts both patches at poses (B, 6) and returns codes (B, 128) float32: the 64
-elevation floats, then the 64 semantic floats (``models.data.RAW_EMBED_DIM``).
+elevation floats, then the 64 semantic floats (``dataset.contract.RAW_EMBED_DIM``).
 Non-finite poses give NaN rows. The elevation code does not depend on the
 pose z (swae.py: the patch is centred on its own centre height).
 

@@ -210,22 +210,28 @@ VERSION = 1
 WEIGHTS, META = "model.safetensors", "model.json"
 
 
+def swae_files(model: SWAE, extra: dict | None = None) -> tuple[dict[str, torch.Tensor], dict]:
+    """The tensors and the JSON (without step and hash) of a checkpoint of ``model``."""
+    c = model.config
+    meta = {"format": FORMAT, "version": VERSION, "modality": c.modality, "latent_dim": c.latent_dim,
+            "patch": c.patch.to_dict(), "normalization": normalization_info(c), "architecture": {
+                "channels": list(c.channels[: 1 + c.num_stages]), "stem_stride": c.stem_stride,
+                "final_size": c.final_size, "parameters": model.num_parameters},
+            "config": c.to_dict(), **(extra or {})}
+    return {k: v.contiguous() for k, v in model.state_dict().items()}, meta
+
+
 def save_swae(model: SWAE, ckpt_dir: str | Path, step: int = 0, extra: dict | None = None) -> Path:
-    """Write ``ckpt_dir/model.safetensors`` then ``ckpt_dir/model.json`` (each atomically,
-    tmp + os.replace; the JSON last, both carry the step)."""
+    """Write ``ckpt_dir/model.safetensors`` then ``ckpt_dir/model.json`` (a model alone; training
+    checkpoints go through ``vertiadaptor.checkpoints.save``)."""
+    from ..checkpoints import tensors_digest
     from ..files import write_json, write_tensors
 
     ckpt_dir = Path(ckpt_dir)
-    state = {k: v.contiguous() for k, v in model.state_dict().items()}
-    write_tensors(ckpt_dir / WEIGHTS, state, {"step": str(step), "format": FORMAT})
-    c = model.config
-    write_json(ckpt_dir / META, {
-        "format": FORMAT, "version": VERSION, "step": int(step), "modality": c.modality,
-        "latent_dim": c.latent_dim, "patch": c.patch.to_dict(),
-        "normalization": normalization_info(c), "architecture": {
-            "channels": list(c.channels[: 1 + c.num_stages]), "stem_stride": c.stem_stride,
-            "final_size": c.final_size, "parameters": model.num_parameters},
-        "config": c.to_dict(), **(extra or {})})
+    state, meta = swae_files(model, extra)
+    digest = tensors_digest(state)
+    write_tensors(ckpt_dir / WEIGHTS, state, {"step": str(step), "sha256": digest, "format": FORMAT})
+    write_json(ckpt_dir / META, {**meta, "step": int(step), "sha256": digest})
     return ckpt_dir
 
 

@@ -16,9 +16,11 @@
 4. every ``val_every`` steps: reconstruction MSE on fixed validation patches,
    also relative to the MSE of the mean validation patch (1.0 = no better
    than predicting the mean), and SW_2^2 of their codes to the prior;
-5. TensorBoard scalars in ``out_dir/tb``; checkpoints (swae.save_swae plus
-   ``trainer.safetensors`` / ``trainer.json`` with the Adam state) every
-   ``checkpoint_every`` steps and at the end.
+5. TensorBoard scalars in ``out_dir/tb``; checkpoints every
+   ``checkpoint_every`` steps and at the end, through ``vertiadaptor.checkpoints``
+   (the Adam state and the train config in ``trainer-<step>.safetensors``
+   first, the model's ``model.safetensors`` + ``model.json`` last; a resume
+   checks that they belong together).
 
 All randomness of step t comes from generators seeded with (seed, t), so a
 resumed run (same ``out_dir``) continues exactly as the uninterrupted one.
@@ -38,11 +40,10 @@ import torch
 
 from ..dataset.patches import PatchConfig, PatchCutter
 from ..dataset.store import DatasetStore
-from ..errors import InputError
-from ..files import optimizer_from_flat, optimizer_to_flat, read_json, read_tensors, write_json, write_tensors
-from .swae import SWAE, SWAEConfig, centre_height, save_swae, swae_loss
-
-TRAINER_WEIGHTS, TRAINER_META = "trainer.safetensors", "trainer.json"
+from .. import checkpoints
+from ..errors import DivergedError, InputError
+from ..files import optimizer_from_flat, optimizer_to_flat
+from .swae import FORMAT, SWAE, SWAEConfig, centre_height, swae_files, swae_loss
 
 
 @dataclasses.dataclass
@@ -203,7 +204,7 @@ def fit(model: SWAE, sample: Callable[[int], torch.Tensor], cfg: TrainConfig, ou
 
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start = 0
-    if out_dir is not None and (out_dir / TRAINER_META).exists():
+    if out_dir is not None and checkpoints.exists(out_dir):
         start = _resume(model, opt, out_dir)
     model.train()
     last: dict[str, float] = {}
@@ -222,7 +223,7 @@ def fit(model: SWAE, sample: Callable[[int], torch.Tensor], cfg: TrainConfig, ou
         opt.step()
         last = {k: float(v.detach()) for k, v in losses.items()}
         if not all(map(math.isfinite, last.values())):
-            raise InputError(f"non-finite loss at step {step}: {last}")
+            raise DivergedError(f"non-finite loss at step {step}: {last}")
         done = step + 1
         if log is not None:
             for k, v in last.items():
@@ -246,25 +247,22 @@ def fit(model: SWAE, sample: Callable[[int], torch.Tensor], cfg: TrainConfig, ou
 
 def save_checkpoint(model: SWAE, opt: torch.optim.Optimizer, out_dir: Path, step: int, cfg: TrainConfig,
                     extra_meta: dict | None = None) -> None:
-    """Trainer state first, then the model (JSON last): a reader sees a consistent model."""
+    """Trainer state first, then the model (``vertiadaptor.checkpoints``)."""
     tensors, rest = optimizer_to_flat(opt)
-    write_tensors(out_dir / TRAINER_WEIGHTS, tensors, {"step": str(step)})
-    write_json(out_dir / TRAINER_META, {"step": step, "train": cfg.to_dict(), "optimizer": rest})
-    save_swae(model, out_dir, step, {"training": {"step": step, **cfg.to_dict()}, **(extra_meta or {})})
+    checkpoints.save(out_dir, step, *swae_files(model, {"training": {"step": step, **cfg.to_dict()},
+                                                        **(extra_meta or {})}),
+                     tensors, {"train": cfg.to_dict(), "optimizer": rest}, FORMAT)
 
 
 def _resume(model: SWAE, opt: torch.optim.Optimizer, out_dir: Path) -> int:
-    from .swae import WEIGHTS
-
-    meta = read_json(out_dir / TRAINER_META)
-    step = int(meta["step"])
-    state = read_tensors(out_dir / WEIGHTS, step)
+    ckpt = checkpoints.load_latest(out_dir)
     try:
-        model.load_state_dict(state)
+        model.load_state_dict(ckpt.model_tensors)
     except RuntimeError as e:
-        raise InputError(f"cannot resume: weights do not match the config ({e})", out_dir / WEIGHTS) from e
-    optimizer_from_flat(opt, read_tensors(out_dir / TRAINER_WEIGHTS, step), meta["optimizer"])
-    return step
+        raise InputError(f"cannot resume: weights do not match the config ({e})",
+                         out_dir / checkpoints.MODEL_WEIGHTS) from e
+    optimizer_from_flat(opt, ckpt.trainer_tensors, ckpt.trainer_state["optimizer"])
+    return ckpt.step
 
 
 def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, progress: bool = False,
@@ -277,14 +275,15 @@ def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, progress: 
     val_src = PoseSource(store, val_w, cfg.patch, cfg.modality, device, 2)
 
     scale = 1.0
-    if (out_dir / TRAINER_META).exists():  # resuming: the config must match, the scale is the saved one
-        saved = read_json(out_dir / TRAINER_META)["train"]
+    if checkpoints.exists(out_dir):  # resuming: the config must match, the scale is the saved one
+        ckpt = checkpoints.load_latest(out_dir)
+        saved = ckpt.trainer_state["train"]
         mine = cfg.to_dict()
         diff = {k for k in mine if k not in ("steps", "val_every", "checkpoint_every") and saved.get(k) != mine[k]}
         if diff:
             raise InputError(f"cannot resume: options {sorted(diff)} differ from the saved run "
-                             f"(use a new --out)", out_dir / TRAINER_META)
-        scale = read_json(out_dir / "model.json")["config"]["elevation_scale_m"]
+                             f"(use a new --out)", out_dir)
+        scale = ckpt.model_meta["config"]["elevation_scale_m"]
     elif cfg.modality == "elevation":
         scale = estimate_elevation_scale(src, cfg.scale_samples, cfg.seed)
     model = SWAE(cfg.model_config(scale), seed=cfg.seed).to(device).to(memory_format=torch.channels_last)

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
 from pathlib import Path
+from typing import Annotated
+
+import tyro
 
 from ..cli import Command, OutputOptions
-from .accuracy import evaluate_run
+from .accuracy import EvaluateConfig, evaluate_run
 
 
-@dataclass
+@dataclasses.dataclass(kw_only=True)
 class EvaluateCommand(OutputOptions):
     """Adapt on examples and roll out queries on a split's worlds, per elevation level;
     reports adapted and unadapted-prior errors."""
@@ -18,15 +21,11 @@ class EvaluateCommand(OutputOptions):
     """run directory of `vertiadaptor train`"""
     data: Path
     """dataset store"""
-    split: str = "test"
-    embeddings: str = "auto"
-    """embedding cache key, auto or none (must match what the run was trained with)"""
-    batches: int = 20
-    seed: int = 1234
+    evaluate: Annotated[EvaluateConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=EvaluateConfig)
 
 
 def run_evaluate(cmd: EvaluateCommand) -> dict:
-    return evaluate_run(cmd.run, cmd.data, cmd.split, cmd.embeddings, cmd.batches, cmd.seed)
+    return evaluate_run(cmd.run, cmd.data, cmd.evaluate)
 
 
 COMMANDS = {"evaluate": Command(EvaluateCommand, run_evaluate, "accuracy of a trained run on held-out worlds")}

@@ -2,33 +2,38 @@
 
 Public surface::
 
-    VA, VAConfig                  the model (k neural-ODE bases + embedding compressors)
-    model.adapt(examples)         -> AdaptedVA: predict / predict_delta / rollout (VA*)
-    OnlineAdapter                 periodic re-adaptation from the last 5 s (VA-dagger)
-    Predictor, Adaptable, DeltaPredictor   the method-agnostic interface
-    Transitions, TrajectoryBatch, TrajectorySampler, SamplerSplits, open_sampler   data contract
-    TrainConfig, preset, train, evaluate, select_device   Algorithm 1
-    save_model, load_model        safetensors + JSON checkpoints
-    SyntheticFamily               a synthetic family of dynamics for development and tests
-    Baseline, BaselineConfig      the paper's baselines (mlp, node, maml): adapt(examples) -> AdaptedBaseline
+    METHODS, get_method           the method registry (name -> config, model, objective)
+    VA, VAConfig                  the model (k neural-ODE bases + the shared conditioning)
+    model.adapt(examples)         -> Predictor: predict / rollout (VA*: one least-squares solve)
+    model.prior()                 -> Predictor before any adaptation data
+    OnlineAdapter                 periodic re-adaptation from the last 5 s (VA-dagger), any method
+    Predictor, Adaptable, DeltaPredictor, PerProblem   the method-agnostic interface
+    Baseline, MLPConfig, NODEConfig, MAMLConfig        the paper's baselines
+    TrainConfig, train            the one training loop (per-method objectives)
+    RolloutProtocol, evaluate     adapt-then-roll-out accuracy on held-out worlds
+    save_model, load_model, load_run   safetensors + JSON model files
 
-Implementation modules (``rk4``, ``basis``, ``least_squares``, ...) are importable
-but not part of the stable surface.
+The data contract (``Transitions``, ``TrajectoryBatch``, samplers) lives in
+``vertiadaptor.dataset``. Implementation modules (``rk4``, ``basis``,
+``least_squares``, ``losses``, ...) are importable but not part of the
+stable surface.
 """
 
-from .baselines import AdaptedBaseline, Baseline, BaselineConfig
-from .checkpoint import load_model, save_model
-from .data import SamplerSplits, TrajectoryBatch, TrajectorySampler, Transitions, open_sampler
-from .least_squares import NonFiniteDataError
+from .baselines import AdaptedBaseline, Baseline, BaselineConfig, MAMLConfig, MLPConfig, NODEConfig
+from .checkpoint import Run, load_model, load_run, save_model
+from .conditioning import Conditioning
+from .config import TrainConfig
+from .evaluation import RolloutProtocol, evaluate
 from .normalization import NormalizerStats
-from .predictor import Adaptable, DeltaPredictor, Predictor
-from .synthetic import SyntheticFamily
-from .training import TrainConfig, evaluate, preset, select_device, train
-from .va import VA, AdaptedVA, OnlineAdapter, VAConfig
+from .online import OnlineAdapter
+from .predictor import Adaptable, DeltaPredictor, PerProblem, Predictor
+from .registry import METHODS, Method, get_method
+from .training import train
+from .va import VA, AdaptedVA, VAConfig
 
 __all__ = [
-    "VA", "VAConfig", "AdaptedVA", "OnlineAdapter", "Predictor", "Adaptable", "DeltaPredictor",
-    "Transitions", "TrajectoryBatch", "TrajectorySampler", "SamplerSplits", "open_sampler",
-    "TrainConfig", "preset", "train", "evaluate", "select_device", "save_model", "load_model",
-    "SyntheticFamily", "NormalizerStats", "NonFiniteDataError", "Baseline", "BaselineConfig", "AdaptedBaseline",
+    "METHODS", "Method", "get_method", "VA", "VAConfig", "AdaptedVA", "OnlineAdapter", "Predictor", "Adaptable",
+    "DeltaPredictor", "PerProblem", "Baseline", "BaselineConfig", "MLPConfig", "NODEConfig", "MAMLConfig",
+    "AdaptedBaseline", "Conditioning", "NormalizerStats", "TrainConfig", "train", "RolloutProtocol", "evaluate",
+    "Run", "save_model", "load_model", "load_run",
 ]

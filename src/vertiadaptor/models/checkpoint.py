@@ -1,17 +1,16 @@
-"""Checkpoints: safetensors for tensors, JSON for everything else; never pickle.
+"""Model files: safetensors for tensors, JSON for everything else; never pickle.
 
 A run directory holds
 
-    model.safetensors   model state (weights + normaliser buffers + alpha prior)
-    model.json          {"format", "version", "method", "step", "model": VAConfig | BaselineConfig,
-                         "stats": NormalizerStats}   ("method" absent in old runs: "va")
-    trainer.safetensors optimizer moments, RNG state            (training only)
-    trainer.json        step, TrainConfig, optimizer param groups, scheduler state
+    model.safetensors   model state (weights + normaliser buffers + alpha prior), with step and sha256
+    model.json          {"format", "version", "method", "step", "sha256", "model": the method's config,
+                         "stats": NormalizerStats, "training": TrainConfig | null, "data": {...}}
+    trainer-<S>.safetensors   optimizer moments, RNG, history (training only; ``vertiadaptor.checkpoints``)
 
-Every file is written atomically (``vertiadaptor.files``). The JSON files are written
-last and each safetensors file carries the step in its metadata, so a reader
-can detect a checkpoint interrupted between files (``load_*`` raise
-``InputError`` naming the file).
+``vertiadaptor.checkpoints`` owns the write order and the consistency check
+(trainer state first, model last; resume checks step and hash). The method
+named in model.json is looked up in the registry. Version 1 files (before
+the shared conditioning module) are read by renaming their tensors.
 """
 
 from __future__ import annotations
@@ -21,46 +20,92 @@ from pathlib import Path
 
 import torch
 
+from ..checkpoints import MODEL_META, MODEL_WEIGHTS, tensors_digest
 from ..errors import InputError
 from ..files import read_json, read_tensors, write_json, write_tensors
+from .config import TrainConfig
 from .normalization import NormalizerStats
-from .va import VA, VAConfig
+from .registry import get_method, method_of
 
 FORMAT = "vertiadaptor.va"
-VERSION = 1
+VERSION = 2
+_V1_CONDITIONING = ("elevation_encoder.", "semantic_encoder.", "embedding_mean", "embedding_std", "control_mean",
+                    "control_std", "delta_scale")
 
 
-def save_model(model, run_dir: str | Path, step: int = 0) -> None:
-    """Write a VA or a ``baselines.Baseline`` (its ``method`` recorded in model.json)."""
+@dataclasses.dataclass
+class Run:
+    """A trained run read back: its model, the method's name, and the loop settings it was trained with."""
+
+    model: torch.nn.Module
+    method: str
+    step: int
+    training: TrainConfig | None
+    meta: dict
+
+
+def model_files(model: torch.nn.Module, training: TrainConfig | None = None,
+                extra: dict | None = None) -> tuple[dict[str, torch.Tensor], dict]:
+    """The tensors and the JSON (without step and hash) that describe ``model``."""
+    meta = {"format": FORMAT, "version": VERSION, "method": method_of(model.config),
+            "model": dataclasses.asdict(model.config),
+            "stats": dataclasses.asdict(model.conditioning.stats()),
+            "training": None if training is None else dataclasses.asdict(training), **(extra or {})}
+    return dict(model.state_dict()), meta
+
+
+def save_model(model: torch.nn.Module, run_dir: str | Path, step: int = 0,
+               training: TrainConfig | None = None) -> None:
+    """Write model.safetensors then model.json (a model alone, e.g. exported; the trainer writes its
+    checkpoints through ``vertiadaptor.checkpoints.save``)."""
     run_dir = Path(run_dir)
-    write_tensors(run_dir / "model.safetensors", model.state_dict(), {"step": str(step), "format": FORMAT})
-    write_json(run_dir / "model.json", {"format": FORMAT, "version": VERSION,
-                                         "method": getattr(model, "method", "va"), "step": step,
-                                         "model": dataclasses.asdict(model.config),
-                                         "stats": dataclasses.asdict(model.stats())})
+    tensors, meta = model_files(model, training)
+    digest = tensors_digest(tensors)
+    write_tensors(run_dir / MODEL_WEIGHTS, tensors, {"step": str(step), "sha256": digest, "format": FORMAT})
+    write_json(run_dir / MODEL_META, {**meta, "step": step, "sha256": digest})
 
 
-def load_model(run_dir: str | Path, map_location: str | torch.device = "cpu"):
-    """The model of a run directory (or of a directory holding model.json + model.safetensors):
-    a VA, or a ``baselines.Baseline`` if model.json names another method."""
-    run_dir = Path(run_dir)
-    meta = read_json(run_dir / "model.json")
-    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
-        raise InputError(f"not a {FORMAT} v{VERSION} model (format {meta.get('format')}, "
-                         f"version {meta.get('version')})", run_dir / "model.json")
+def _upgrade_v1(run_dir: Path, meta: dict, state: dict[str, torch.Tensor]) -> tuple[dict, dict[str, torch.Tensor]]:
+    """A version 1 model: config fields that moved, tensors renamed, the loop settings from trainer.json."""
     method = meta.get("method", "va")
-    if method == "va":
-        model = VA(VAConfig(**meta["model"]), NormalizerStats(**meta["stats"]))
-    else:
-        from .baselines import BASELINES, Baseline, BaselineConfig
+    config = {k: v for k, v in meta["model"].items() if k not in ("seed", "method")}
+    if method != "maml":
+        config.pop("inner_steps", None)
+    if config.get("adapt_steps", 0) is None:
+        config.pop("adapt_steps")
+    state = {("conditioning." + k if k.startswith(_V1_CONDITIONING) else k): v for k, v in state.items()}
+    training = None
+    if (run_dir / "trainer.json").exists():
+        training = {k: v for k, v in read_json(run_dir / "trainer.json")["config"].items() if k != "model"}
+    return {**meta, "method": method, "model": config, "training": training}, state
 
-        if method not in BASELINES or meta["model"].get("method") != method:
-            raise InputError(f"unknown method {method!r} (config says {meta['model'].get('method')!r})",
-                             run_dir / "model.json")
-        model = Baseline(BaselineConfig(**meta["model"]), NormalizerStats(**meta["stats"]))
-    state = read_tensors(run_dir / "model.safetensors", meta["step"])
+
+def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> Run:
+    """The model of a run directory (or of a directory holding model.json + model.safetensors)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise InputError("no such run directory (train one with `vertiadaptor train`)", run_dir)
+    meta = read_json(run_dir / MODEL_META)
+    if meta.get("format") != FORMAT or meta.get("version") not in (1, VERSION):
+        raise InputError(f"not a {FORMAT} v{VERSION} model (format {meta.get('format')}, "
+                         f"version {meta.get('version')})", run_dir / MODEL_META)
+    state = read_tensors(run_dir / MODEL_WEIGHTS, meta["step"])
+    if meta["version"] == 1:
+        meta, state = _upgrade_v1(run_dir, meta, state)
+    method = get_method(meta["method"])
+    try:
+        config = method.config(**meta["model"])
+    except TypeError as e:
+        raise InputError(f"model config does not fit method {meta['method']!r} ({e})", run_dir / MODEL_META) from e
+    model = method.model(config, NormalizerStats(**meta["stats"]))
     try:
         model.load_state_dict(state)
     except RuntimeError as e:
-        raise InputError(f"weights do not match the config ({e})", run_dir / "model.safetensors") from e
-    return model.to(map_location)
+        raise InputError(f"weights do not match the config ({e})", run_dir / MODEL_WEIGHTS) from e
+    training = None if meta.get("training") is None else TrainConfig(**meta["training"])
+    return Run(model.to(map_location), meta["method"], int(meta["step"]), training, meta)
+
+
+def load_model(run_dir: str | Path, map_location: str | torch.device = "cpu") -> torch.nn.Module:
+    """The model of a run directory: any registered method."""
+    return load_run(run_dir, map_location).model

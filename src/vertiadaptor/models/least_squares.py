@@ -17,20 +17,6 @@ from __future__ import annotations
 
 import torch
 
-from ..errors import InputError
-
-
-class NonFiniteDataError(InputError, ValueError):
-    """Adaptation data (or the basis outputs on it) contain NaN or Inf."""
-
-
-def check_finite(name: str, x: torch.Tensor) -> None:
-    """Raise :class:`NonFiniteDataError` naming ``name`` if ``x`` has NaN/Inf."""
-    bad = ~torch.isfinite(x)
-    if bool(bad.any()):
-        raise NonFiniteDataError(
-            f"{name} contains {int(bad.sum())} non-finite value(s) (NaN/Inf) out of {x.numel()}; "
-            "drop those samples before adapting")
 
 
 class GramAccumulator:

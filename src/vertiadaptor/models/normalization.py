@@ -26,7 +26,7 @@ import dataclasses
 import torch
 
 from ..frames import world_to_body_delta
-from .data import TrajectorySampler
+from ..dataset.contract import TrajectorySampler
 
 
 @dataclasses.dataclass

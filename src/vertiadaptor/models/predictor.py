@@ -1,27 +1,36 @@
 """The interface every method (VA and the baselines) offers the planner and the evaluation.
 
-    model.adapt(examples: Transitions) -> Predictor
+    model.adapt(examples: Transitions) -> Predictor     examples (M, ·), or (P, M, ·) for P problems
+    model.prior() -> Predictor                          the model before any adaptation data
+    model.delta_scale                                   target scale sigma (6,) the losses are measured in
     predictor.predict(state (B, 6), control (B, 2), embedding (B, 128)) -> next world pose (B, 6)
     predictor.rollout(x0 (B, 6), controls (B, T, 2), embeddings (B, T, 128)) -> world poses (B, T+1, 6)
+    predictor.adapt_steps                               gradient steps adaptation took (0: closed form)
 
-A method that predicts body-frame deltas subclasses :class:`DeltaPredictor`
-and implements ``predict_delta`` only; composition with the current pose
-(``frames.compose_body_delta``) and the autoregressive rollout are shared.
+Examples with a leading problem dim P (e.g. F worlds) give one predictor for
+all P problems, applied to states ``(P, B, 6)``. A method that predicts
+body-frame deltas subclasses :class:`DeltaPredictor` and implements
+``predict_delta`` only; composition with the current pose
+(``frames.compose_body_delta``) and the autoregressive rollout are shared. A
+method that can only adapt to one problem at a time wraps its per-problem
+predictors in :class:`PerProblem`.
 """
 
 from __future__ import annotations
 
 import abc
-from typing import Protocol, runtime_checkable
+from typing import Protocol, Sequence, runtime_checkable
 
 import torch
 
+from ..dataset.contract import Transitions
 from ..frames import compose_body_delta
-from .data import Transitions
 
 
 @runtime_checkable
 class Predictor(Protocol):
+    adapt_steps: int
+
     def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
         """Next world pose ``(B, 6)`` from world pose, control and terrain embedding."""
         ...
@@ -33,12 +42,26 @@ class Predictor(Protocol):
 
 @runtime_checkable
 class Adaptable(Protocol):
+    delta_scale: torch.Tensor
+
     def adapt(self, examples: Transitions) -> Predictor:
         ...
+
+    def prior(self) -> Predictor:
+        ...
+
+
+def _check_rollout_shapes(x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor) -> None:
+    if x0.shape[-1] != 6 or controls.shape[:-2] != x0.shape[:-1] or controls.shape[-1] != 2 \
+            or embeddings.shape[:-1] != controls.shape[:-1]:
+        raise ValueError(f"rollout expects x0 (B, 6), controls (B, T, 2), embeddings (B, T, E); got "
+                         f"{tuple(x0.shape)}, {tuple(controls.shape)}, {tuple(embeddings.shape)}")
 
 
 class DeltaPredictor(abc.ABC):
     """Predictor from a body-frame delta model (DESIGN.md section 2)."""
+
+    adapt_steps: int = 0
 
     @abc.abstractmethod
     def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
@@ -48,11 +71,28 @@ class DeltaPredictor(abc.ABC):
         return compose_body_delta(state, self.predict_delta(state, control, embedding))
 
     def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor) -> torch.Tensor:
-        if x0.shape[-1] != 6 or controls.shape[:-2] != x0.shape[:-1] or controls.shape[-1] != 2 \
-                or embeddings.shape[:-1] != controls.shape[:-1]:
-            raise ValueError(f"rollout expects x0 (B, 6), controls (B, T, 2), embeddings (B, T, E); got "
-                             f"{tuple(x0.shape)}, {tuple(controls.shape)}, {tuple(embeddings.shape)}")
+        _check_rollout_shapes(x0, controls, embeddings)
         poses = [x0]
         for t in range(controls.shape[-2]):
             poses.append(self.predict(poses[-1], controls[..., t, :], embeddings[..., t, :]))
         return torch.stack(poses, dim=-2)
+
+
+class PerProblem:
+    """P predictors, one per leading problem index: states ``(P, B..., 6)``; ``adapt_steps`` is their sum."""
+
+    def __init__(self, predictors: Sequence[Predictor]):
+        self.predictors = list(predictors)
+        self.adapt_steps = sum(p.adapt_steps for p in self.predictors)
+
+    def _check(self, x: torch.Tensor) -> None:
+        if x.shape[0] != len(self.predictors):
+            raise ValueError(f"states lead with {x.shape[0]} problems, predictor has {len(self.predictors)}")
+
+    def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+        self._check(state)
+        return torch.stack([p.predict(state[i], control[i], embedding[i]) for i, p in enumerate(self.predictors)])
+
+    def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor) -> torch.Tensor:
+        self._check(x0)
+        return torch.stack([p.rollout(x0[i], controls[i], embeddings[i]) for i, p in enumerate(self.predictors)])

@@ -23,33 +23,38 @@ droll.
 Networks output rates in units of sigma/dt (``normalization.py``), so G_i/sigma
 is O(1); least squares and the training loss work on G/sigma and y/sigma.
 
-Embeddings: raw 128 floats (64 elevation, then 64 semantic) are normalised and
-compressed per modality by a 3-layer MLP 64 -> h_e -> h_e -> 8, trained with
-the bases. ``use_elevation=False`` / ``use_semantic=False`` drop a modality by
-feeding zeros in its 8 inputs (the compressor is not built); the input stays
-24-wide so the architecture and the FLOPs are identical across ablations.
+Embeddings, controls and the target scale go through the
+:class:`~.conditioning.Conditioning` member that VA shares with the baselines.
+
+Training (:class:`VAObjective`, paper Algorithm 1): per world of a batch,
+alpha* from all one-step transitions of the first N_ex windows
+(differentiable ridge least squares), then S rollouts of T_pred steps on each
+of the N_q remaining windows with alpha*, loss = the sigma-weighted pose error
+(``losses.py``; the paper sums, the mean keeps the learning rate independent
+of F, N_q, S). Controls and embeddings of a rollout are the logged ones (the
+terrain cannot be re-queried at a predicted pose from a dataset). After each
+optimizer step the prior coefficients move towards the mean alpha* of the
+step's worlds (running mean, rate 0.05).
 """
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 
 import torch
 from torch import nn
 
-from ..frames import world_to_body_delta
+from ..dataset.contract import TrajectoryBatch, Transitions, check_finite
+from ..errors import ConfigError
 from .basis import StackedMLP
-from .data import EMBED_DIM, RAW_EMBED_DIM, Transitions
-from .least_squares import GramAccumulator, check_finite
+from .conditioning import INPUT_DIM, STATE_DIM, Conditioning
+from .config import TrainConfig
+from .least_squares import GramAccumulator
+from .losses import Objective, query_windows, rollout_errors, weighted_loss
 from .normalization import NormalizerStats
 from .predictor import DeltaPredictor
 from .rk4 import rk4_increment
-
-STATE_DIM = 6
-COMPRESSED_DIM = 8
-INPUT_DIM = STATE_DIM + 2 * COMPRESSED_DIM + 2  # 24
 
 
 @dataclasses.dataclass
@@ -61,19 +66,38 @@ class VAConfig:
     hidden: int | None = None
     """hidden width; None: floor(64 sqrt(k)) (313 for k = 24)"""
     hidden_layers: int = 4
+    """hidden layers of each basis network"""
     embed_hidden: int = 64
     """hidden width of the 64 -> 8 embedding compressors"""
     use_elevation: bool = True
+    """condition on the elevation code (off: zeros, the ablation)"""
     use_semantic: bool = True
+    """condition on the semantic code (off: zeros, the ablation)"""
     dt_s: float = 0.1
+    """model step, s (one RK4 step)"""
     ridge: float = 1e-3
     """lambda of the ridge least squares"""
     example_batch_size: int = 256
     """samples per chunk when accumulating the Gram matrix"""
     adaptive: bool = True
     """False: no-adaptation ablation, coefficients are one trained vector (a single neural ODE)"""
-    seed: int = 0
-    """initialisation seed"""
+
+    def __post_init__(self) -> None:
+        if self.k < 1 or self.dt_s <= 0 or self.ridge < 0 or self.hidden_layers < 1 or self.embed_hidden < 1 \
+                or (self.hidden is not None and self.hidden < 1) or self.example_batch_size < 1:
+            raise ConfigError(f"invalid VAConfig: need k, hidden, hidden_layers, embed_hidden, "
+                              f"example_batch_size >= 1, dt_s > 0, ridge >= 0; got {self}")
+
+    @classmethod
+    def preset(cls, name: str) -> "VAConfig":
+        """``paper``: k = 24 (h = 313). ``demo``: k = 12 (h = 221). ``tiny``: k = 6, h = 48."""
+        if name == "paper":
+            return cls()
+        if name == "demo":
+            return cls(k=12)
+        if name == "tiny":
+            return cls(k=6, hidden=48, embed_hidden=32)
+        raise ConfigError(f"unknown preset {name!r} (tiny, demo, paper)")
 
     @property
     def hidden_dim(self) -> int:
@@ -82,11 +106,6 @@ class VAConfig:
     @property
     def layer_sizes(self) -> list[int]:
         return [INPUT_DIM] + [self.hidden_dim] * self.hidden_layers + [STATE_DIM]
-
-
-def _compressor(hidden: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(EMBED_DIM, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                         nn.Linear(hidden, COMPRESSED_DIM))
 
 
 class VA(nn.Module):
@@ -100,22 +119,11 @@ class VA(nn.Module):
     def __init__(self, config: VAConfig | None = None, stats: NormalizerStats | None = None):
         super().__init__()
         self.config = config = config or VAConfig()
-        if config.k < 1 or config.dt_s <= 0 or config.ridge < 0:
-            raise ValueError(f"invalid VAConfig {config}")
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(config.seed)
-            self.basis = StackedMLP(config.k, config.layer_sizes)
-            self.elevation_encoder = _compressor(config.embed_hidden) if config.use_elevation else None
-            self.semantic_encoder = _compressor(config.embed_hidden) if config.use_semantic else None
+        self.basis = StackedMLP(config.k, config.layer_sizes)
+        self.conditioning = Conditioning(config.embed_hidden, config.use_elevation, config.use_semantic, stats)
         self.fixed_alpha = None if config.adaptive else nn.Parameter(torch.ones(config.k))
-        self.register_buffer("embedding_mean", torch.zeros(RAW_EMBED_DIM))
-        self.register_buffer("embedding_std", torch.ones(RAW_EMBED_DIM))
-        self.register_buffer("control_mean", torch.zeros(2))
-        self.register_buffer("control_std", torch.ones(2))
-        self.register_buffer("delta_scale", torch.ones(STATE_DIM))
         self.register_buffer("alpha_prior", torch.full((config.k,), 1.0 / config.k))
         """coefficients used before any adaptation data: running mean of the training worlds' alphas"""
-        self.set_stats(stats or NormalizerStats.identity(RAW_EMBED_DIM))
         expected = self.expected_num_parameters(config)
         if self.num_parameters() != expected:  # parameter counts checked at construction (STYLE.md)
             raise AssertionError(f"VA has {self.num_parameters()} parameters, expected {expected}")
@@ -125,50 +133,25 @@ class VA(nn.Module):
     def expected_num_parameters(config: VAConfig) -> int:
         s = config.layer_sizes
         n = config.k * sum(i * o + o for i, o in zip(s[:-1], s[1:]))
-        h = config.embed_hidden
-        comp = EMBED_DIM * h + h + h * h + h + h * COMPRESSED_DIM + COMPRESSED_DIM
-        n += comp * (int(config.use_elevation) + int(config.use_semantic))
+        n += Conditioning.expected_num_parameters(config.embed_hidden, config.use_elevation, config.use_semantic)
         return n + (0 if config.adaptive else config.k)
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
-    def set_stats(self, stats: NormalizerStats) -> None:
-        with torch.no_grad():
-            for name in ("embedding_mean", "embedding_std", "control_mean", "control_std", "delta_scale"):
-                buf = getattr(self, name)
-                buf.copy_(torch.tensor(getattr(stats, name), dtype=buf.dtype))
-
-    def stats(self) -> NormalizerStats:
-        return NormalizerStats(*(getattr(self, n).tolist() for n in (
-            "embedding_mean", "embedding_std", "control_mean", "control_std", "delta_scale")))
+    @property
+    def delta_scale(self) -> torch.Tensor:
+        """Target scale sigma ``(6,)``."""
+        return self.conditioning.delta_scale
 
     # ----------------------------------------------------------------- forward pieces
-    def context(self, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
-        """Held inputs ``(..., 18)`` = [e_elev (8), e_sem (8), steer, speed] (normalised)."""
-        if embedding.shape[-1] != RAW_EMBED_DIM or control.shape[-1] != 2:
-            raise ValueError(f"expected control (..., 2) and embedding (..., {RAW_EMBED_DIM}), got "
-                             f"{tuple(control.shape)}, {tuple(embedding.shape)}")
-        e = (embedding - self.embedding_mean) / self.embedding_std
-        zeros = e.new_zeros(*e.shape[:-1], COMPRESSED_DIM)
-        ee = self.elevation_encoder(e[..., :EMBED_DIM]) if self.elevation_encoder is not None else zeros
-        es = self.semantic_encoder(e[..., EMBED_DIM:]) if self.semantic_encoder is not None else zeros
-        u = (control - self.control_mean) / self.control_std
-        return torch.cat([ee, es, u], dim=-1)
-
     def basis_increments(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
         """G_i / sigma for every basis: pose ``(..., 6)``, control ``(..., 2)``, embedding ``(..., 128)``
         -> ``(..., k, 6)`` (one RK4 step of each g_i, in units of the target scale)."""
-        lead = pose.shape[:-1]
-        if pose.shape[-1] != STATE_DIM or control.shape[:-1] != lead or embedding.shape[:-1] != lead:
-            raise ValueError(f"pose {tuple(pose.shape)}, control {tuple(control.shape)}, embedding "
-                             f"{tuple(embedding.shape)} do not share leading dims")
         k, dt = self.config.k, self.config.dt_s
-        ctx = self.context(control, embedding).reshape(-1, INPUT_DIM - STATE_DIM)  # (B, 18)
-        B = ctx.shape[0]
-        pre = self.basis.first_layer_partial(ctx, STATE_DIM)  # (k, B, h): held inputs, computed once
-        s0 = pose.new_zeros(B, STATE_DIM)
-        s0[:, 3:5] = pose.reshape(B, STATE_DIM)[:, 3:5]
+        lead, held, s0 = self.conditioning.inputs(pose, control, embedding)  # (B, 18), (B, 6)
+        B = held.shape[0]
+        pre = self.basis.first_layer_partial(held, STATE_DIM)  # (k, B, h): held inputs, computed once
         rate_scale = self.delta_scale / dt
 
         def g(s: torch.Tensor) -> torch.Tensor:  # (k, B, 6) -> ds/dt (k, B, 6)
@@ -176,10 +159,6 @@ class VA(nn.Module):
 
         G = rk4_increment(g, s0.expand(k, B, STATE_DIM), dt) / self.delta_scale  # (k, B, 6)
         return G.transpose(0, 1).reshape(*lead, k, STATE_DIM)
-
-    def normalized_targets(self, pose: torch.Tensor, next_pose: torch.Tensor) -> torch.Tensor:
-        """y / sigma: the body-frame delta between world poses, ``(..., 6)``."""
-        return world_to_body_delta(pose, next_pose) / self.delta_scale
 
     def coefficients(self, examples: Transitions, batch_size: int | None = None) -> torch.Tensor:
         """alpha* ``(..., k)`` from examples ``(..., M, ·)`` (differentiable; chunked over M)."""
@@ -194,7 +173,7 @@ class VA(nn.Module):
         for s in range(0, len(examples), step):
             ex = examples.slice(slice(s, s + step))
             acc.add(self.basis_increments(ex.pose, ex.control, ex.embedding),
-                    self.normalized_targets(ex.pose, ex.next_pose))
+                    self.conditioning.normalized_targets(ex.pose, ex.next_pose))
         return acc.solve(self.config.ridge)
 
     def predict_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
@@ -215,7 +194,8 @@ class VA(nn.Module):
     # ----------------------------------------------------------------- adaptation
     @torch.no_grad()
     def adapt(self, examples: Transitions, batch_size: int | None = None) -> "AdaptedVA":
-        """VA*: coefficients from ``examples`` (any M >= 1), as an :class:`AdaptedVA`.
+        """VA*: coefficients from ``examples`` ``(M, ·)`` (any M >= 1), or ``(P, M, ·)`` for P problems
+        at once (alpha ``(P, k)``), as an :class:`AdaptedVA`.
 
         Raises ``ValueError`` (``NonFiniteDataError``) if an example field is
         non-finite and ``ValueError`` if the basis outputs on them are. A
@@ -254,49 +234,26 @@ class AdaptedVA(DeltaPredictor):
         return out.to(state.dtype if state.is_floating_point() else torch.float32)
 
 
-class OnlineAdapter:
-    """VA-dagger: re-adapt periodically from the most recent samples.
+class VAObjective(Objective):
+    """Algorithm 1 (module docstring): rollouts of the query windows with the coefficients of the examples."""
 
-    ``observe`` one transition at a time (10 Hz); every ``period`` observations
-    alpha is recomputed from the last ``window`` samples (defaults: 50 and 50,
-    i.e. the last 5 s every 5 s). Before the first adaptation -- which happens
-    as soon as ``min_samples`` are buffered -- ``predictor`` is ``model.prior()``.
-    A transition with NaN/Inf is dropped (counted in ``skipped``) rather than
-    raising inside a control loop; ``VA.adapt`` itself raises on such data.
-    """
+    def __init__(self, model: VA, cfg: TrainConfig):
+        super().__init__(model, cfg)
+        self._alphas: list[torch.Tensor] = []
 
-    def __init__(self, model: VA, window: int = 50, period: int = 50, min_samples: int = 10):
-        if window < 1 or period < 1 or not 1 <= min_samples <= window:
-            raise ValueError(f"need window >= 1, period >= 1, 1 <= min_samples <= window; got "
-                             f"{window}, {period}, {min_samples}")
-        self.model, self.window, self.period, self.min_samples = model, window, period, min_samples
-        self.buffer: collections.deque = collections.deque(maxlen=window)
-        self.predictor: AdaptedVA = model.prior()
-        self.adaptations = 0
-        self.skipped = 0
-        self._since = 0
+    def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
+        model, cfg = self.model, self.cfg
+        alpha = model.coefficients(batch.select(slice(0, cfg.num_examples)).transitions())  # (F, k)
+        self._alphas.append(alpha.detach().reshape(-1, model.config.k))
+        windows = query_windows(batch.select(slice(cfg.num_examples, None)), cfg.horizon, cfg.rollouts_per_query,
+                                generator)
+        errors = rollout_errors(lambda x, u, e: model.predict_delta(x, u, e, alpha), *windows)
+        return weighted_loss(errors, model.delta_scale)
 
-    def observe(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                next_pose: torch.Tensor) -> bool:
-        """Add one transition ((6,), (2,), (128,), (6,)); returns True if alpha was recomputed."""
-        sample = tuple(torch.as_tensor(t, dtype=torch.float32).reshape(-1) for t in
-                       (pose, control, embedding, next_pose))
-        if not all(bool(torch.isfinite(t).all()) for t in sample):
-            self.skipped += 1
-            return False
-        self.buffer.append(sample)
-        self._since += 1
-        due = self._since >= self.period if self.adaptations else len(self.buffer) >= self.min_samples
-        if due:
-            self.readapt()
-        return due
-
-    def examples(self) -> Transitions:
-        cols = list(zip(*self.buffer))
-        return Transitions(*(torch.stack(c) for c in cols))
-
-    def readapt(self) -> AdaptedVA:
-        self.predictor = self.model.adapt(self.examples())
-        self.adaptations += 1
-        self._since = 0
-        return self.predictor
+    @torch.no_grad()
+    def end_step(self, step: int) -> None:
+        mean_alpha = torch.cat(self._alphas).mean(0)
+        self._alphas.clear()
+        if self.model.config.adaptive:
+            prior = self.model.alpha_prior
+            prior.copy_(mean_alpha if step == 0 else 0.95 * prior + 0.05 * mean_alpha)

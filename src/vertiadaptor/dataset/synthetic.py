@@ -33,7 +33,7 @@ import math
 import torch
 
 from ..frames import wrap_angle
-from .data import EMBED_DIM, TrajectoryBatch
+from .contract import EMBED_DIM, TrajectoryBatch
 
 WHEELBASE_M = 0.32
 MAX_STEER_RAD = math.radians(30.0)
@@ -179,7 +179,7 @@ class SyntheticFamily:
 
 @dataclasses.dataclass(frozen=True)
 class SyntheticSampler:
-    """A :class:`~vertiadaptor.models.data.TrajectorySampler` over fixed world ids."""
+    """A :class:`~vertiadaptor.dataset.contract.TrajectorySampler` over fixed world ids."""
 
     family: SyntheticFamily
     world_ids: list[int]

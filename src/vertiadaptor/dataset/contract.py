@@ -17,8 +17,9 @@ come from different episodes of that world. All tensors float32 on the CPU;
 the trainer moves them to its device. The ``generator`` is the only source of
 randomness, so a sampler must be deterministic given its state.
 
-``open_sampler`` maps a ``--data`` argument to train/validation samplers with
-disjoint world sets; the dataset stage fills in its non-synthetic branch.
+Implementations: ``sampler.DatasetSampler`` (a dataset store) and
+``synthetic.SyntheticSampler`` (a synthetic family); ``sampler.open_sampler``
+maps a ``--data`` argument to either.
 """
 
 from __future__ import annotations
@@ -29,12 +30,24 @@ from typing import Protocol, runtime_checkable
 import torch
 
 from ..errors import InputError
-from .least_squares import check_finite
 
 EMBED_DIM = 64
 """Raw embedding floats per modality (SWAE latent size)."""
 RAW_EMBED_DIM = 2 * EMBED_DIM
 """Raw embedding floats per sample: elevation (first 64) then semantic (last 64)."""
+
+
+class NonFiniteDataError(InputError, ValueError):
+    """Adaptation or training data (or a model's outputs on it) contain NaN or Inf."""
+
+
+def check_finite(name: str, x: torch.Tensor) -> None:
+    """Raise :class:`NonFiniteDataError` naming ``name`` if ``x`` has NaN/Inf."""
+    bad = ~torch.isfinite(x)
+    if bool(bad.any()):
+        raise NonFiniteDataError(
+            f"{name} contains {int(bad.sum())} non-finite value(s) (NaN/Inf) out of {x.numel()}; "
+            "drop those samples before adapting")
 
 
 @dataclasses.dataclass
@@ -140,53 +153,3 @@ class SamplerSplits:
     train: TrajectorySampler
     validation: TrajectorySampler
     description: dict = dataclasses.field(default_factory=dict)
-
-
-def open_sampler(data: str, seed: int = 0, embeddings: str = "auto") -> SamplerSplits:
-    """Map a ``--data`` argument to train/validation samplers.
-
-    ``"synthetic"`` (optionally ``"synthetic:TRAIN,VAL"`` world counts) gives
-    the synthetic family of ``synthetic.py``. Otherwise ``data`` is a dataset
-    store: samplers over its 'train' and 'val' world splits, with terrain codes
-    from the embedding cache ``embeddings`` ("auto": the store's only cache;
-    "none": zeros, for models trained without terrain input).
-    """
-    if data == "synthetic" or data.startswith("synthetic:"):
-        from .synthetic import SyntheticFamily
-
-        n_train, n_val = 64, 16
-        if ":" in data:
-            try:
-                n_train, n_val = (int(v) for v in data.split(":", 1)[1].split(","))
-            except ValueError as e:
-                raise InputError(f"expected synthetic:TRAIN,VAL world counts, got {data!r}") from e
-        family = SyntheticFamily(seed=seed)
-        train, val = family.splits(n_train, n_val)
-        return SamplerSplits(train, val, {"source": "synthetic", "seed": seed, "train_worlds": n_train,
-                                          "validation_worlds": n_val})
-    from ..dataset.sampler import DatasetSampler
-    from ..dataset.store import DatasetStore
-
-    store = DatasetStore(data)
-    key = resolve_embedding_key(store, embeddings)
-    if not store.splits()["val"]:
-        raise InputError("dataset has no validation worlds; run `vertiadaptor dataset split` first", data)
-    train, val = DatasetSampler(store, "train", key), DatasetSampler(store, "val", key)
-    return SamplerSplits(train, val, {"source": "dataset", "path": str(data), "embeddings": key,
-                                      "train_worlds": train.num_worlds, "validation_worlds": val.num_worlds})
-
-
-def resolve_embedding_key(store, embeddings: str) -> str | None:
-    """The embedding cache to read: a key, "auto" (the only cache) or "none" (zeros)."""
-    if embeddings == "none":
-        return None
-    keys = store.embedding_keys()
-    if embeddings == "auto":
-        if len(keys) == 1:
-            return keys[0]
-        raise InputError(
-            "no embedding cache; run `vertiadaptor embed encode` (or pass --embeddings none)" if not keys else
-            f"several embedding caches ({', '.join(keys)}); choose one with --embeddings", store.path)
-    if embeddings not in keys:
-        raise InputError(f"no embedding cache {embeddings!r}; have {', '.join(keys) or 'none'}", store.path)
-    return embeddings

@@ -1,0 +1,128 @@
+"""Training checkpoints: one write order and one consistency check for every trainer (embed, models).
+
+A checkpoint at step S is three atomic writes, in this order:
+
+1. ``trainer-<S>.safetensors``: the trainer state (optimizer moments, RNG
+   states as tensors; the JSON-able rest, the model's JSON and the sha256 of
+   the model tensors in its metadata) -- one file, so it is whole or absent;
+2. ``model.safetensors``: the model tensors, with the step and their sha256;
+3. ``model.json``: the model's config and metadata, with the same step and sha256.
+
+Only then are older ``trainer-*.safetensors`` removed. The model files are
+what inference reads (``model.json`` last, so a reader that sees it sees
+matching weights); the weights file is what a resume trusts: it continues
+from the trainer state whose step *and* model hash match
+``model.safetensors``. A kill between any two writes therefore resumes
+exactly: before (2) the previous trainer state still matches the previous
+weights; between (2) and (3) the new trainer state matches the new weights
+and ``model.json`` is rewritten from the copy in that state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+import torch
+from safetensors import safe_open
+
+from .errors import InputError
+from .files import read_json, read_tensors, write_json, write_tensors
+
+MODEL_WEIGHTS, MODEL_META = "model.safetensors", "model.json"
+_TRAINER_GLOB = "trainer-*.safetensors"
+
+
+def trainer_file(run_dir: Path, step: int) -> Path:
+    return Path(run_dir) / f"trainer-{step:08d}.safetensors"
+
+
+def tensors_digest(tensors: dict[str, torch.Tensor]) -> str:
+    """sha256 (hex) over names, dtypes, shapes and bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().contiguous().cpu()
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
+@dataclasses.dataclass
+class Checkpoint:
+    """A consistent checkpoint read back by :func:`load_latest`."""
+
+    step: int
+    model_tensors: dict[str, torch.Tensor]
+    model_meta: dict
+    trainer_tensors: dict[str, torch.Tensor]
+    trainer_state: dict
+
+
+def exists(run_dir: str | Path) -> bool:
+    """True if ``run_dir`` holds a checkpoint (complete or interrupted)."""
+    run_dir = Path(run_dir)
+    return (run_dir / MODEL_WEIGHTS).exists() or any(run_dir.glob(_TRAINER_GLOB))
+
+
+def save(run_dir: str | Path, step: int, model_tensors: dict[str, torch.Tensor], model_meta: dict,
+         trainer_tensors: dict[str, torch.Tensor], trainer_state: dict, weights_format: str) -> None:
+    """Write a checkpoint at ``step`` in the order of the module docstring.
+
+    ``model_meta`` is the model's JSON (``step`` and ``sha256`` are added);
+    ``trainer_state`` any JSON-able trainer state; ``weights_format`` goes in
+    the model weights' metadata.
+    """
+    run_dir = Path(run_dir)
+    digest = tensors_digest(model_tensors)
+    model_json = {**model_meta, "step": int(step), "sha256": digest}
+    this = trainer_file(run_dir, step)
+    write_tensors(this, trainer_tensors, {"step": str(step), "model_sha256": digest,
+                                          "state": json.dumps(trainer_state), "model_json": json.dumps(model_json)})
+    write_tensors(run_dir / MODEL_WEIGHTS, model_tensors, {"step": str(step), "sha256": digest,
+                                                           "format": weights_format})
+    write_json(run_dir / MODEL_META, model_json)
+    for old in run_dir.glob(_TRAINER_GLOB):
+        if old != this:
+            old.unlink(missing_ok=True)
+
+
+def _metadata(path: Path) -> dict:
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return f.metadata() or {}
+    except Exception as e:  # safetensors raises its own error types
+        raise InputError(f"not a readable safetensors file ({e})", path) from None
+
+
+def load_latest(run_dir: str | Path) -> Checkpoint:
+    """The last consistent checkpoint of ``run_dir`` (module docstring); repairs an interrupted
+    ``model.json`` and removes trainer states that belong to no weights. ``InputError`` says what to do
+    when nothing consistent is left."""
+    run_dir = Path(run_dir)
+    weights = run_dir / MODEL_WEIGHTS
+    if not weights.exists():
+        raise InputError("no checkpoint to resume (model.safetensors is missing); start the run again "
+                         "with a new --out", run_dir)
+    step = int(_metadata(weights).get("step", -1))
+    model_tensors = read_tensors(weights, step)
+    digest = tensors_digest(model_tensors)
+    trainer = trainer_file(run_dir, step)
+    if not trainer.exists():
+        raise InputError(f"model.safetensors is at step {step} but {trainer.name} is missing, so the "
+                         "optimizer state of these weights is lost; the model itself is usable, but to "
+                         "train further start a new --out", run_dir)
+    meta = _metadata(trainer)
+    if meta.get("model_sha256") != digest or meta.get("step") != str(step):
+        raise InputError(f"{trainer.name} does not belong to model.safetensors (step {meta.get('step')} vs "
+                         f"{step}, model hash differs: the files come from different runs?); start a new --out",
+                         run_dir)
+    model_meta = json.loads(meta["model_json"])
+    on_disk = read_json(run_dir / MODEL_META) if (run_dir / MODEL_META).exists() else {}
+    if on_disk.get("step") != step or on_disk.get("sha256") != digest:
+        write_json(run_dir / MODEL_META, model_meta)
+    for other in run_dir.glob(_TRAINER_GLOB):
+        if other != trainer:
+            other.unlink(missing_ok=True)
+    return Checkpoint(step, model_tensors, model_meta, read_tensors(trainer, step), json.loads(meta["state"]))

@@ -1,0 +1,107 @@
+"""What every method conditions on, held as one member by VA and the baselines alike.
+
+The model input (24, DESIGN.md section 2) is ``[s (6), held (18)]``, where the
+ODE state / pose part ``s`` starts at ``[0, 0, 0, roll_t, pitch_t, 0]`` and the
+held inputs are ``[e_elev (8), e_sem (8), steer, speed]``, constant over a
+step. :class:`Conditioning` turns raw inputs into those pieces:
+
+* the raw 128 embedding floats (64 elevation, then 64 semantic) are
+  standardised and compressed per modality by a 3-layer MLP
+  ``64 -> h_e -> h_e -> 8`` (trained with the model); a modality switched off
+  feeds zeros in its 8 inputs and builds no compressor, so the input stays 24
+  wide and architectures and FLOPs are identical across ablations;
+* the controls are standardised;
+* targets and losses are measured in units of the target scale sigma
+  (``delta_scale``, see ``normalization.py``).
+
+The normaliser statistics are buffers (they travel in the safetensors
+checkpoint) and plain numbers in the model's JSON (:meth:`Conditioning.stats`).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ..dataset.contract import EMBED_DIM, RAW_EMBED_DIM
+from ..frames import world_to_body_delta
+from .normalization import NormalizerStats
+
+STATE_DIM = 6
+"""ODE state / pose part of the input, and the output: ``[dx, dy, dz, droll, dpitch, dyaw]``"""
+COMPRESSED_DIM = 8
+"""compressed embedding floats per modality"""
+HELD_DIM = 2 * COMPRESSED_DIM + 2
+"""held inputs: [e_elev (8), e_sem (8), steer, speed]"""
+INPUT_DIM = STATE_DIM + HELD_DIM
+"""24"""
+
+_STAT_BUFFERS = ("embedding_mean", "embedding_std", "control_mean", "control_std", "delta_scale")
+
+
+def compressor_parameters(embed_hidden: int) -> int:
+    """Parameters of one ``64 -> h -> h -> 8`` compressor."""
+    h = embed_hidden
+    return EMBED_DIM * h + h + h * h + h + h * COMPRESSED_DIM + COMPRESSED_DIM
+
+
+def _compressor(hidden: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(EMBED_DIM, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, COMPRESSED_DIM))
+
+
+class Conditioning(nn.Module):
+    """Embedding compressors + normaliser: raw (pose, control, embedding) -> the network's inputs."""
+
+    def __init__(self, embed_hidden: int, use_elevation: bool = True, use_semantic: bool = True,
+                 stats: NormalizerStats | None = None):
+        super().__init__()
+        self.elevation_encoder = _compressor(embed_hidden) if use_elevation else None
+        self.semantic_encoder = _compressor(embed_hidden) if use_semantic else None
+        for name, size, value in (("embedding_mean", RAW_EMBED_DIM, 0.0), ("embedding_std", RAW_EMBED_DIM, 1.0),
+                                  ("control_mean", 2, 0.0), ("control_std", 2, 1.0),
+                                  ("delta_scale", STATE_DIM, 1.0)):
+            self.register_buffer(name, torch.full((size,), value))
+        self.set_stats(stats or NormalizerStats.identity(RAW_EMBED_DIM))
+
+    @staticmethod
+    def expected_num_parameters(embed_hidden: int, use_elevation: bool, use_semantic: bool) -> int:
+        return compressor_parameters(embed_hidden) * (int(use_elevation) + int(use_semantic))
+
+    def set_stats(self, stats: NormalizerStats) -> None:
+        with torch.no_grad():
+            for name in _STAT_BUFFERS:
+                buf = getattr(self, name)
+                buf.copy_(torch.tensor(getattr(stats, name), dtype=buf.dtype))
+
+    def stats(self) -> NormalizerStats:
+        return NormalizerStats(*(getattr(self, n).tolist() for n in _STAT_BUFFERS))
+
+    def held_inputs(self, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+        """``(..., 18)`` = [e_elev (8), e_sem (8), steer, speed] (normalised) from control ``(..., 2)``
+        and raw embedding ``(..., 128)``."""
+        if embedding.shape[-1] != RAW_EMBED_DIM or control.shape[-1] != 2:
+            raise ValueError(f"expected control (..., 2) and embedding (..., {RAW_EMBED_DIM}), got "
+                             f"{tuple(control.shape)}, {tuple(embedding.shape)}")
+        e = (embedding - self.embedding_mean) / self.embedding_std
+        zeros = e.new_zeros(*e.shape[:-1], COMPRESSED_DIM)
+        ee = self.elevation_encoder(e[..., :EMBED_DIM]) if self.elevation_encoder is not None else zeros
+        es = self.semantic_encoder(e[..., EMBED_DIM:]) if self.semantic_encoder is not None else zeros
+        u = (control - self.control_mean) / self.control_std
+        return torch.cat([ee, es, u], dim=-1)
+
+    def inputs(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor):
+        """Flattened network inputs for poses ``(..., 6)``: returns the leading shape ``...``, the held
+        inputs ``(B, 18)`` and the start state ``s(0) = [0, 0, 0, roll, pitch, 0]`` ``(B, 6)``."""
+        lead = pose.shape[:-1]
+        if pose.shape[-1] != STATE_DIM or control.shape[:-1] != lead or embedding.shape[:-1] != lead:
+            raise ValueError(f"pose {tuple(pose.shape)}, control {tuple(control.shape)}, embedding "
+                             f"{tuple(embedding.shape)} do not share leading dims")
+        held = self.held_inputs(control, embedding).reshape(-1, HELD_DIM)
+        s0 = pose.new_zeros(held.shape[0], STATE_DIM)
+        s0[:, 3:5] = pose.reshape(-1, STATE_DIM)[:, 3:5]
+        return lead, held, s0
+
+    def normalized_targets(self, pose: torch.Tensor, next_pose: torch.Tensor) -> torch.Tensor:
+        """y / sigma: the body-frame delta between world poses, ``(..., 6)``."""
+        return world_to_body_delta(pose, next_pose) / self.delta_scale

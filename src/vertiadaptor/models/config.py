@@ -1,0 +1,75 @@
+"""Settings of the one training loop (``training.py``), shared by every method, and its presets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from ..errors import ConfigError
+
+PRESETS = ("tiny", "demo", "paper")
+"""``paper``: Table I. ``demo``: ~15 min on 2 CPU cores. ``tiny``: CI, well under a minute."""
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """Batches, optimizer, schedule and bookkeeping (defaults: the paper's Table I)."""
+
+    steps: int = 1000
+    """optimizer steps"""
+    lr: float = 1e-3
+    """Adam learning rate at the start of the cosine schedule"""
+    lr_min: float = 1e-5
+    """learning rate at the end of the cosine schedule"""
+    num_worlds: int = 5
+    """F: environments per batch"""
+    num_trajectories: int = 10
+    """N: windows per environment"""
+    num_examples: int = 4
+    """N_ex: the first N_ex windows give the coefficients, the other N_q = N - N_ex are queries"""
+    rollouts_per_query: int = 2
+    """S: rollouts per query window, from random start offsets"""
+    horizon: int = 8
+    """T_pred: rollout steps"""
+    trajectory_length: int = 32
+    """L: transitions per sampled window (>= horizon)"""
+    grad_accum: int = 1
+    """micro-batches (of F worlds each) per optimizer step"""
+    grad_clip: float | None = None
+    """clip the gradient norm (None: off, as in the paper)"""
+    validate_every: int = 100
+    """optimizer steps between validations on the validation worlds"""
+    validation_batches: int = 4
+    """batches of F worlds per validation"""
+    checkpoint_every: int = 100
+    """optimizer steps between checkpoints (and at the end)"""
+    stats_batches: int = 8
+    """training batches used to estimate the normaliser"""
+    seed: int = 0
+    """seed of the initial weights, the sampler and the rollout offsets"""
+    device: str = "auto"
+    """auto | cpu | cuda | cuda:N"""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.num_examples < self.num_trajectories:
+            raise ConfigError(f"need 1 <= num_examples < num_trajectories, got {self.num_examples}, "
+                              f"{self.num_trajectories}")
+        if not 1 <= self.horizon <= self.trajectory_length:
+            raise ConfigError(f"horizon {self.horizon} must be in [1, trajectory_length={self.trajectory_length}]")
+        positive = ("steps", "num_worlds", "rollouts_per_query", "grad_accum", "validate_every",
+                    "validation_batches", "checkpoint_every", "stats_batches")
+        bad = [f for f in positive if getattr(self, f) < 1]
+        if bad or not 0 < self.lr_min <= self.lr or (self.grad_clip is not None and self.grad_clip <= 0):
+            raise ConfigError(f"need positive {', '.join(positive)}, 0 < lr_min <= lr and grad_clip > 0 "
+                              f"(or None); got {self}")
+
+    @classmethod
+    def preset(cls, name: str) -> "TrainConfig":
+        """The loop settings of a preset (the same for every method)."""
+        if name == "paper":
+            return cls()
+        if name == "demo":
+            return cls(steps=1000, trajectory_length=16, validate_every=100, checkpoint_every=100)
+        if name == "tiny":
+            return cls(steps=150, num_worlds=4, trajectory_length=12, validate_every=50, validation_batches=2,
+                       checkpoint_every=50, stats_batches=2)
+        raise ConfigError(f"unknown preset {name!r} ({', '.join(PRESETS)})")

@@ -1,0 +1,91 @@
+"""The multi-step rollout loss every method trains on (paper Algorithm 1, DESIGN.md section 6).
+
+From a window of consecutive samples, S rollout windows of T_pred steps start
+at random offsets; a model rolls out autoregressively from the first pose,
+composing its body-frame deltas into world poses, and the loss is the squared
+world-pose error in units of the target scale sigma, summed over steps and
+dimensions, averaged over windows.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Callable
+
+import torch
+from torch import nn
+
+from ..dataset.contract import TrajectoryBatch
+from ..frames import compose_body_delta, wrap_angle
+from .config import TrainConfig
+
+DeltaFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+"""(pose (..., 6), control (..., 2), embedding (..., E)) -> body-frame delta (..., 6)"""
+
+
+def pose_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """World-pose error ``(..., 6)`` with the yaw difference wrapped to (-pi, pi]."""
+    d = pred - target
+    return torch.cat([d[..., :5], wrap_angle(d[..., 5:])], dim=-1)
+
+
+def query_windows(batch: TrajectoryBatch, horizon: int, rollouts: int, generator: torch.Generator | None):
+    """Rollout windows from ``batch`` ``(F, Nq, ...)``: start offsets uniform in [0, L - T] (or 0 if
+    ``generator`` is None). Returns poses ``(F, Nq*S, T+1, 6)``, controls ``(F, Nq*S, T, 2)``,
+    embeddings ``(F, Nq*S, T, E)``."""
+    F, Nq, L = batch.control.shape[:3]
+    if generator is None:
+        off = torch.zeros(F, Nq, rollouts, dtype=torch.long)
+    else:
+        off = torch.randint(0, L - horizon + 1, (F, Nq, rollouts), generator=generator)
+    off = off.to(batch.pose.device)
+    ar = torch.arange(horizon + 1, device=off.device)
+
+    def take(x: torch.Tensor, n: int) -> torch.Tensor:
+        idx = (off[..., None] + ar[:n])[..., None].expand(F, Nq, rollouts, n, x.shape[-1])
+        src = x[:, :, None].expand(F, Nq, rollouts, *x.shape[2:])
+        return torch.gather(src, 3, idx).reshape(F, Nq * rollouts, n, x.shape[-1])
+
+    return take(batch.pose, horizon + 1), take(batch.control, horizon), take(batch.embedding, horizon)
+
+
+def rollout_errors(delta: DeltaFn, poses: torch.Tensor, controls: torch.Tensor,
+                   embeddings: torch.Tensor) -> torch.Tensor:
+    """Autoregressive rollout of ``delta`` from ``poses[..., 0, :]``; poses ``(..., T+1, 6)``, controls
+    ``(..., T, 2)``, embeddings ``(..., T, E)``. Returns the world-pose errors ``(..., T, 6)``."""
+    x = poses[..., 0, :]
+    errs = []
+    for t in range(controls.shape[-2]):
+        x = compose_body_delta(x, delta(x, controls[..., t, :], embeddings[..., t, :]))
+        errs.append(pose_error(x, poses[..., t + 1, :]))
+    return torch.stack(errs, -2)
+
+
+def weighted_loss(errors: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """Sum over steps and dims of (error / sigma)^2, mean over everything else; errors ``(..., T, 6)``."""
+    return ((errors / scale) ** 2).sum(dim=(-1, -2)).mean()
+
+
+def rollout_loss(delta: DeltaFn, scale: torch.Tensor, batch: TrajectoryBatch, horizon: int, rollouts: int,
+                 generator: torch.Generator | None) -> torch.Tensor:
+    """The weighted loss of S = ``rollouts`` rollouts of T = ``horizon`` steps on every window of ``batch``."""
+    return weighted_loss(rollout_errors(delta, *query_windows(batch, horizon, rollouts, generator)), scale)
+
+
+class Objective(abc.ABC):
+    """What a method minimises in the one training loop (``training.train``).
+
+    The loop calls ``loss(batch, generator)`` on every micro-batch (and
+    ``backward`` on the result) and ``end_step(step)`` after every optimizer
+    step; the generator is the loop's only source of randomness.
+    """
+
+    def __init__(self, model: nn.Module, cfg: TrainConfig):
+        self.model, self.cfg = model, cfg
+
+    @abc.abstractmethod
+    def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
+        """Scalar loss of a batch ``(F, N, ...)``, differentiable in the model's parameters."""
+
+    def end_step(self, step: int) -> None:
+        """Bookkeeping after optimizer step ``step`` (0-based)."""
