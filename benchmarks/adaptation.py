@@ -17,7 +17,8 @@ import time
 
 import torch
 
-from vertiadaptor.models import SyntheticFamily, VA, VAConfig
+from vertiadaptor.dataset import SyntheticFamily
+from vertiadaptor.models import VA, VAConfig
 from vertiadaptor.models.normalization import estimate_stats
 
 

@@ -33,7 +33,7 @@ $VA embed encode --data "$OUT/data.zarr" --elevation "$OUT/swae-elevation" --sem
 $VA embed show --data "$OUT/data.zarr" --elevation "$OUT/swae-elevation" --semantic "$OUT/swae-semantic" --out "$OUT/embeddings.png" --json > /dev/null
 
 echo "== train VA (demo preset) and evaluate it on the unseen test worlds"
-RESUME=""; [ -f "$OUT/va/trainer.json" ] && RESUME="--resume"
+RESUME=""; [ -f "$OUT/va/model.safetensors" ] && RESUME="--resume"
 $VA train --method va --data "$OUT/data.zarr" --out "$OUT/va" --preset demo ${VA_STEPS:+--steps $VA_STEPS} $RESUME --json > "$OUT/train.json"
 $VA evaluate --run "$OUT/va" --data "$OUT/data.zarr" --split test --json | tee "$OUT/evaluate.json"
 

@@ -1,25 +1,34 @@
 """Baselines (MLP, neural ODE, first-order MAML) under VA's interface."""
 
+import copy
 import json
 
 import pytest
 import torch
 
 from vertiadaptor import cli
-from vertiadaptor.models import Transitions, evaluate, load_model, save_model
-from vertiadaptor.models.baselines import Baseline, BaselineConfig, baseline_preset, batch_loss
-from vertiadaptor.models.training import TrainConfig, query_windows, rollout_errors, weighted_loss
+from vertiadaptor.dataset import Transitions
+from vertiadaptor.models import METHODS as REGISTRY
+from vertiadaptor.models import RolloutProtocol, TrainConfig, evaluate, load_model, save_model
+from vertiadaptor.models.baselines import Baseline, MAMLConfig, MLPConfig, NODEConfig
+from vertiadaptor.models.losses import query_windows, rollout_errors, weighted_loss
 
 METHODS = ("mlp", "node", "maml")
 
 
 def _model(stats, method, **kw):
-    return Baseline(BaselineConfig(method=method, hidden=16, embed_hidden=8, seed=2, inner_steps=2, **kw), stats)
+    torch.manual_seed(2)
+    extra = {"inner_steps": 2} if method == "maml" else {}
+    return Baseline(REGISTRY[method].config(hidden=16, embed_hidden=8, **extra, **kw), stats)
 
 
-def _cfg(model_cfg=None):
-    return TrainConfig(model=model_cfg, steps=5, num_worlds=3, num_trajectories=6, num_examples=3,
-                       trajectory_length=10, horizon=4, validation_batches=1)
+def _cfg():
+    return TrainConfig(steps=5, num_worlds=3, num_trajectories=6, num_examples=3, trajectory_length=10, horizon=4,
+                       validation_batches=1)
+
+
+def _protocol(batches=1):
+    return RolloutProtocol.of_training(_cfg(), batches, 5)
 
 
 def _world(batch, f=0):
@@ -30,14 +39,13 @@ def _world(batch, f=0):
 @pytest.mark.parametrize("method", METHODS)
 def test_training_reduces_the_loss_on_a_fixed_batch(stats, batch, method):
     model = _model(stats, method)
-    cfg = _cfg(model.config)
+    objective = REGISTRY[method].objective(model, _cfg())
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     losses = []
     for _ in range(20):
         opt.zero_grad()
-        loss = batch_loss(model, batch, cfg, torch.Generator().manual_seed(0))
-        if loss.requires_grad:
-            loss.backward()
+        loss = objective.loss(batch, torch.Generator().manual_seed(0))
+        loss.backward()
         assert all(p.grad is not None for p in model.parameters())
         opt.step()
         losses.append(float(loss.detach()))
@@ -57,8 +65,35 @@ def test_adaptation_reduces_the_example_loss_and_stops_early(stats, batch, metho
     for n, p in model.state_dict().items():  # the model itself is untouched
         assert torch.equal(p, before[n]), n
     assert model.adapt(ex, max_steps=7).adapt_steps == 7
-    with pytest.raises(ValueError, match="one world"):
-        model.adapt(batch.transitions())
+    per_world = model.adapt(batch.transitions(), max_steps=7)  # (F, M, ·): one fine-tuned copy per world
+    assert len(per_world.predictors) == batch.pose.shape[0] and per_world.adapt_steps == 7 * batch.pose.shape[0]
+    x0, u, e = batch.pose[:, :, 0], batch.control, batch.embedding
+    with torch.no_grad():
+        torch.testing.assert_close(per_world.rollout(x0, u, e)[1],
+                                   model.adapt(_world(batch, 1), max_steps=7).rollout(x0[1], u[1], e[1]))
+
+
+def test_first_order_maml_gradient_is_the_query_gradient_at_the_fast_weights(stats, batch):
+    """Oracle: the inner SGD written out by hand on a copy, then the query loss's gradient at the copy."""
+    model = _model(stats, "maml")
+    cfg = _cfg()
+    world = type(batch)(batch.pose[:1], batch.control[:1], batch.embedding[:1])
+    model.zero_grad()
+    REGISTRY["maml"].objective(model, cfg).loss(world, torch.Generator().manual_seed(3)).backward()
+    got = {n: p.grad.clone() for n, p in model.named_parameters()}
+    fast = copy.deepcopy(model)
+    inner = torch.optim.SGD(fast.parameters(), lr=model.config.adapt_lr)
+    ex = _world(world.select(slice(0, cfg.num_examples)), 0)
+    for _ in range(model.config.inner_steps):
+        inner.zero_grad()
+        fast.example_loss(ex).backward()
+        inner.step()
+    fast.zero_grad()
+    windows = query_windows(world.select(slice(cfg.num_examples, None)), cfg.horizon, cfg.rollouts_per_query,
+                            torch.Generator().manual_seed(3))
+    weighted_loss(rollout_errors(fast.predict_delta, *windows), fast.delta_scale).backward()
+    for n, p in fast.named_parameters():
+        torch.testing.assert_close(got[n], p.grad, msg=n)
 
 
 def test_mlp_fine_tuning_changes_only_the_last_layer(stats, batch):
@@ -86,7 +121,7 @@ def test_node_is_rk4_of_its_network(stats, batch):
     pose, u, e = batch.pose[0, :, 0].double(), batch.control[0, :, 0].double(), batch.embedding[0, :, 0].double()
     with torch.no_grad():
         got = model.predict_delta(pose, u, e)
-        ctx = model.context(u, e)
+        ctx = model.conditioning.held_inputs(u, e)
         sigma, dt = model.delta_scale, model.config.dt_s
         for i in range(pose.shape[0]):  # per sample, on an independent nn.Sequential copy
             s0 = torch.zeros(6, dtype=torch.float64)
@@ -97,7 +132,7 @@ def test_node_is_rk4_of_its_network(stats, batch):
     with torch.no_grad():
         s0 = torch.zeros(pose.shape[0], 6, dtype=torch.float64)
         s0[:, 3:5] = pose[:, 3:5]
-        want = mlp.net.to_sequentials()[0](torch.cat([s0, mlp.context(u, e)], -1)) * mlp.delta_scale
+        want = mlp.net.to_sequentials()[0](torch.cat([s0, mlp.conditioning.held_inputs(u, e)], -1)) * mlp.delta_scale
         torch.testing.assert_close(mlp.predict_delta(pose, u, e), want)
 
 
@@ -115,52 +150,50 @@ def test_checkpoint_round_trip_gives_identical_predictions(stats, batch, method,
         assert torch.equal(model.adapt(ex).rollout(x0, u, e), loaded.adapt(ex).rollout(x0, u, e))
 
 
-def _old_evaluate(model, sampler, cfg, seed):
-    """``training.evaluate`` as it was before the baselines (VA only), the oracle for VA's numbers."""
-    gen = torch.Generator().manual_seed(seed)
+def _reference_evaluate(model, sampler, protocol):
+    """The validation numbers written out for VA alone (coefficients by hand, no predictor interface)."""
+    gen = torch.Generator().manual_seed(protocol.seed)
     sums = {}
-    nw = min(cfg.num_worlds, sampler.num_worlds)
+    nw = min(protocol.num_worlds, sampler.num_worlds)
     with torch.no_grad():
-        for _ in range(cfg.validation_batches):
-            b = sampler.sample(nw, cfg.num_trajectories, cfg.trajectory_length, gen)
-            examples = b.select(slice(0, cfg.num_examples)).transitions()
-            windows = query_windows(b.select(slice(cfg.num_examples, None)), cfg.horizon, 1, None)
-            for tag, alpha in (("", model.adapt(examples).alpha), ("_prior", model.prior().alpha)):
-                err = rollout_errors(model, alpha, *windows)
+        for _ in range(protocol.batches):
+            b = sampler.sample(nw, protocol.num_trajectories, protocol.trajectory_length, gen)
+            examples = b.select(slice(0, protocol.num_examples)).transitions()
+            windows = query_windows(b.select(slice(protocol.num_examples, None)), protocol.horizon, 1, None)
+            for tag, alpha in (("", model.coefficients(examples)), ("_prior", model.alpha_prior)):
+                err = rollout_errors(lambda x, u, e: model.predict_delta(x, u, e, alpha), *windows)
                 last = err[:, :, -1]
-                vals = {"loss": float(weighted_loss(model, err)),
+                vals = {"loss": float(weighted_loss(err, model.delta_scale)),
                         "pos_err_m": float(last[..., :3].norm(dim=-1).mean()),
                         "yaw_err_rad": float(last[..., 5].abs().mean()),
                         "rp_err_rad": float(last[..., 3:5].pow(2).mean().sqrt())}
                 for k, v in vals.items():
-                    sums[k + tag] = sums.get(k + tag, 0.0) + v / cfg.validation_batches
+                    sums[k + tag] = sums.get(k + tag, 0.0) + v / protocol.batches
     return sums
 
 
 def test_evaluate_gives_vas_numbers_unchanged(small_model, splits):
     with torch.no_grad():
         small_model.alpha_prior.copy_(torch.tensor([0.4, 0.3, 0.2, 0.1]))
-    cfg = _cfg()
-    cfg.validation_batches = 2
-    new = evaluate(small_model, splits[1], cfg, seed=5)
-    old = _old_evaluate(small_model, splits[1], cfg, seed=5)
+    new = evaluate(small_model, splits[1], _protocol(2))
+    ref = _reference_evaluate(small_model, splits[1], _protocol(2))
     assert new.pop("adapt_steps") == 0 and new.pop("adapt_s") > 0
-    assert new == old  # bit-identical
+    assert new == ref  # bit-identical
 
 
 def test_evaluate_a_baseline(stats, splits):
     model = _model(stats, "node", adapt_steps=30)
-    res = evaluate(model, splits[1], _cfg(model.config), seed=5)
+    res = evaluate(model, splits[1], _protocol())
     assert res["adapt_steps"] == 30 and res["adapt_s"] > 0
     assert res["loss"] < res["loss_prior"]  # fine-tuning on the examples helps the untrained network
 
 
 def test_presets_keep_the_paper_budgets():
-    for m, n in (("mlp", 40_000), ("maml", 20_000), ("node", 500)):
-        paper = baseline_preset("paper", m)
-        assert paper.model.adapt_budget == n and paper.model.hidden == 313 and paper.steps == 1000
-        assert baseline_preset("tiny", m).model.adapt_budget < n
-    assert BaselineConfig(method="node").adapt_budget == 500
+    for config, n in ((MLPConfig, 40_000), (MAMLConfig, 20_000), (NODEConfig, 500)):
+        paper = config.preset("paper")
+        assert paper.adapt_steps == config().adapt_steps == n and paper.hidden == 313
+        assert config.preset("demo").hidden == 221 and config.preset("tiny").adapt_steps < n
+    assert MAMLConfig.preset("tiny").inner_steps == 2 and TrainConfig.preset("paper").steps == 1000
 
 
 def test_cli_train_node_and_evaluate(recorded_dataset, tmp_path, capsys):

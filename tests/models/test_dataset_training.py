@@ -6,7 +6,7 @@ import pytest
 
 from vertiadaptor import cli
 from vertiadaptor.errors import InputError
-from vertiadaptor.models import open_sampler
+from vertiadaptor.dataset import open_sampler
 
 
 def test_open_sampler_needs_split_and_embeddings(recorded_dataset):
