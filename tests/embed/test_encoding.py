@@ -25,7 +25,7 @@ def test_trained_checkpoints_record_config(checkpoints):
         assert meta["modality"] == m and meta["latent_dim"] == 64 and meta["step"] == 12
         assert meta["patch"]["size"] == 32 and meta["training"]["steps"] == 12
         assert meta["validation"] == "one train world held out" and len(meta["val_worlds"]) == 1
-        assert (checkpoints[m] / "trainer.safetensors").exists()
+        assert [p.name for p in checkpoints[m].glob("trainer-*")] == ["trainer-00000012.safetensors"]
     assert json.loads((checkpoints["elevation"] / "model.json").read_text())["normalization"]["scale_m"] > 0
 
 
@@ -124,6 +124,41 @@ def test_training_resumes_exactly(dataset, tmp_path, tiny_config, monkeypatch):
         assert torch.allclose(v, w, atol=1e-6), k
     with pytest.raises(InputError, match="differ"):
         train(store, tiny_config("elevation", steps=9, batch=8), tmp_path / "part", tensorboard=False)
+
+
+@pytest.mark.parametrize("crash_after", [1, 2])
+def test_training_resumes_after_a_crash_between_checkpoint_writes(dataset, tmp_path, tiny_config, monkeypatch,
+                                                                   crash_after):
+    """A kill after the trainer state (1) or after the weights (2) of step 4: re-running resumes exactly."""
+    from vertiadaptor import checkpoints as ckpt_io
+
+    store = DatasetStore(dataset)
+    cfg = tiny_config("elevation", steps=6, checkpoint_every=2)
+    train(store, cfg, tmp_path / "full", tensorboard=False)
+    writes = {"n": 0}
+
+    def dying(real, step_of):
+        def write(path, obj, *rest):
+            if step_of(obj, *rest) == 4:
+                writes["n"] += 1
+                if writes["n"] > crash_after:
+                    raise KeyboardInterrupt("killed")
+            real(path, obj, *rest)
+        return write
+
+    monkeypatch.setattr(ckpt_io, "write_tensors", dying(ckpt_io.write_tensors, lambda t, meta: int(meta["step"])))
+    monkeypatch.setattr(ckpt_io, "write_json", dying(ckpt_io.write_json, lambda obj: obj["step"]))
+    with pytest.raises(KeyboardInterrupt):
+        train(store, cfg, tmp_path / "part", tensorboard=False)
+    monkeypatch.undo()
+    assert json.loads((tmp_path / "part" / "model.json").read_text())["step"] == 2  # step 4's never written
+    resumed = train(store, cfg, tmp_path / "part", tensorboard=False)
+    assert resumed["resumed_from"] == (2 if crash_after == 1 else 4)
+    assert [p.name for p in (tmp_path / "part").glob("trainer-*")] == ["trainer-00000006.safetensors"]
+    a, b = load_swae(tmp_path / "full"), load_swae(tmp_path / "part")
+    assert b.step == 6
+    for (k, v), (_, w) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(v, w), k
 
 
 def test_cli_train_encode_show(dataset, tmp_path, monkeypatch, capsys):

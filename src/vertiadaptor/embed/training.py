@@ -38,9 +38,9 @@ from typing import Callable, Literal
 import numpy as np
 import torch
 
+from .. import checkpoints
 from ..dataset.patches import PatchConfig, PatchCutter
 from ..dataset.store import DatasetStore
-from .. import checkpoints
 from ..errors import DivergedError, InputError
 from ..files import optimizer_from_flat, optimizer_to_flat
 from .swae import FORMAT, SWAE, SWAEConfig, centre_height, swae_files, swae_loss
@@ -51,24 +51,40 @@ class TrainConfig:
     """SWAE training hyperparameters (``vertiadaptor embed train`` flags)."""
 
     modality: Literal["elevation", "semantic"] = "elevation"
+    """input of this SWAE: elevation (height patches) or semantic (RGB patches)"""
     patch: PatchConfig = dataclasses.field(default_factory=PatchConfig)
     latent_dim: int = 64
+    """size of the code per patch"""
     channels: tuple[int, ...] = (16, 32, 64, 128)
+    """conv channels: c0 (stem) then one entry per stride-2 stage; extra entries are unused for small patches"""
     stem_stride: int = 4
+    """kernel = stride of the first (patchify) conv; a power of two"""
     steps: int = 2000
+    """total optimizer steps (raise it and re-run with the same --out to train further)"""
     batch: int = 64
+    """patches per step"""
     lr: float = 1e-3
+    """Adam learning rate at step 0 (cosine schedule down to --lr-min)"""
     lr_min: float = 1e-4
+    """learning rate at the last step"""
     sw_weight: float = 1.0
     """weight of SW_2^2(codes, N(0, I)) against the per-pixel MSE"""
     num_projections: int = 128
+    """random unit projections per sliced-Wasserstein estimate"""
     val_every: int = 100
+    """steps between validation passes (also run at the last step)"""
     val_samples: int = 256
+    """fixed validation patches"""
     checkpoint_every: int = 500
+    """steps between checkpoints (also written at the last step)"""
     scale_samples: int = 1024
+    """elevation only: random training patches for estimating elevation_scale_m"""
     max_worlds_in_memory: int = 8
+    """at most this many worlds' patch cutters resident at once (bounds memory)"""
     refresh_steps: int = 200
+    """steps between redraws of the resident worlds (when there are more than --max-worlds-in-memory)"""
     seed: int = 0
+    """seed of the initial weights, the held-out validation world and every step's sampling"""
 
     def model_config(self, elevation_scale_m: float = 1.0) -> SWAEConfig:
         return SWAEConfig(modality=self.modality, patch=self.patch, latent_dim=self.latent_dim,
