@@ -104,3 +104,15 @@ def test_tensors_digest_sees_every_value_and_ignores_dict_order():
     assert checkpoints.tensors_digest(changed) != digest
     assert checkpoints.tensors_digest({**tensors, "a": tensors["a"].double()}) != digest
     assert checkpoints.tensors_digest({**tensors, "a": tensors["a"].reshape(3, 2)}) != digest
+
+
+def test_a_crash_during_the_first_checkpoint_leaves_nothing_to_resume_and_a_new_run_starts(tmp_path, crash_on):
+    crash_on(2)  # step 1: trainer state written, the weights not
+    with pytest.raises(KeyboardInterrupt):
+        _save(tmp_path, 1)
+    assert _trainer_files(tmp_path) == ["trainer-00000001.safetensors"] and not checkpoints.exists(tmp_path)
+    with pytest.raises(InputError, match="without --resume"):
+        checkpoints.load_latest(tmp_path)
+    _save(tmp_path, 2)
+    assert checkpoints.load_latest(tmp_path).step == 2
+    assert _trainer_files(tmp_path) == ["trainer-00000002.safetensors"]

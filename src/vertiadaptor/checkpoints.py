@@ -61,9 +61,9 @@ class Checkpoint:
 
 
 def exists(run_dir: str | Path) -> bool:
-    """True if ``run_dir`` holds a checkpoint (complete or interrupted)."""
-    run_dir = Path(run_dir)
-    return (run_dir / MODEL_WEIGHTS).exists() or any(run_dir.glob(_TRAINER_GLOB))
+    """True if ``run_dir`` holds model weights to resume from. A trainer state alone is what a kill
+    during the run's first checkpoint leaves: nothing to resume (a new run there overwrites it)."""
+    return (Path(run_dir) / MODEL_WEIGHTS).exists()
 
 
 def save(run_dir: str | Path, step: int, model_tensors: dict[str, torch.Tensor], model_meta: dict,
@@ -103,8 +103,8 @@ def load_latest(run_dir: str | Path) -> Checkpoint:
     run_dir = Path(run_dir)
     weights = run_dir / MODEL_WEIGHTS
     if not weights.exists():
-        raise InputError("no checkpoint to resume (model.safetensors is missing); start the run again "
-                         "with a new --out", run_dir)
+        raise InputError("no checkpoint to resume (model.safetensors is missing; the run was stopped before "
+                         "its first checkpoint was complete): start it again without --resume", run_dir)
     step = int(_metadata(weights).get("step", -1))
     model_tensors = read_tensors(weights, step)
     digest = tensors_digest(model_tensors)
