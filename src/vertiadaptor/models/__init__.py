@@ -20,6 +20,7 @@ stable surface.
 """
 
 from .baselines import AdaptedBaseline, Baseline, BaselineConfig, MAMLConfig, MLPConfig, NODEConfig
+from .bicycle import AdaptedBicycle, KinematicBicycle
 from .checkpoint import Run, load_model, load_run, save_model
 from .conditioning import Conditioning
 from .config import TrainConfig
@@ -35,5 +36,5 @@ __all__ = [
     "METHODS", "Method", "get_method", "VA", "VAConfig", "AdaptedVA", "OnlineAdapter", "Predictor", "Adaptable",
     "DeltaPredictor", "PerProblem", "Baseline", "BaselineConfig", "MLPConfig", "NODEConfig", "MAMLConfig",
     "AdaptedBaseline", "Conditioning", "NormalizerStats", "TrainConfig", "train", "RolloutProtocol", "evaluate",
-    "Run", "save_model", "load_model", "load_run",
+    "Run", "save_model", "load_model", "load_run", "KinematicBicycle", "AdaptedBicycle",
 ]
