@@ -35,6 +35,6 @@ $VA embed show --data "$OUT/data.zarr" --elevation "$OUT/swae-elevation" --seman
 echo "== train VA (demo preset) and evaluate it on the unseen test worlds"
 RESUME=""; [ -f "$OUT/va/model.safetensors" ] && RESUME="--resume"
 $VA train --method va --data "$OUT/data.zarr" --out "$OUT/va" --preset demo ${VA_STEPS:+--steps $VA_STEPS} $RESUME --json > "$OUT/train.json"
-$VA evaluate --run "$OUT/va" --data "$OUT/data.zarr" --split test --json | tee "$OUT/evaluate.json"
+$VA evaluate --runs "$OUT/va" --data "$OUT/data.zarr" --split test --out "$OUT/evaluation" --json | tee "$OUT/evaluate.json"
 
 echo "demo outputs in $OUT"

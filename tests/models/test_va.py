@@ -98,3 +98,21 @@ def test_sampler_contract(splits):
     assert torch.equal(b1.pose, b2.pose) and torch.equal(b1.embedding, b2.embedding)
     assert (b1.pose[..., 5].abs() <= torch.pi + 1e-6).all()
     assert ((b1.control[..., 0].abs() <= 1) & (b1.control[..., 1] >= 0) & (b1.control[..., 1] <= 3.0001)).all()
+
+
+def test_prior_is_the_least_squares_fit_on_pooled_training_transitions(small_model, splits):
+    """Oracle: the ridge normal equations written out in float64 with numpy on the same pooled samples."""
+    import numpy as np
+
+    alpha = small_model.fit_prior(splits[0], torch.Generator().manual_seed(4), 2, 3, 4, 6).clone()
+    pools = [splits[0].sample(3, 4, 6, g).transitions() for g in [torch.Generator().manual_seed(4)] for _ in range(2)]
+    ex = Transitions(*(torch.cat([getattr(t, f).reshape(-1, getattr(t, f).shape[-1]) for t in pools])
+                       for f in ("pose", "control", "embedding", "next_pose")))
+    with torch.no_grad():
+        G = small_model.basis_increments(ex.pose, ex.control, ex.embedding).double().numpy()  # (M, k, 6)
+        y = small_model.conditioning.normalized_targets(ex.pose, ex.next_pose).double().numpy()  # (M, 6)
+    M, k = G.shape[:2]
+    A = np.einsum("mid,mjd->ij", G, G) / M + small_model.config.ridge * np.eye(k)
+    want = np.linalg.solve(A, np.einsum("mid,md->i", G, y) / M)
+    np.testing.assert_allclose(alpha.double().numpy(), want, rtol=1e-4, atol=1e-6)
+    assert torch.equal(small_model.prior().alpha, alpha)

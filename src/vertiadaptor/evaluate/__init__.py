@@ -1,5 +1,6 @@
-"""Evaluation on held-out worlds (DESIGN.md section 1: splits by world)."""
+"""Evaluation on unseen worlds (DESIGN.md section 6b): the protocol, the metrics, results.json."""
 
-from .accuracy import evaluate_run
+from .protocol import EvalProtocol, EvalWorld, load_eval_worlds
+from .results import EvaluateConfig, evaluate_runs
 
-__all__ = ["evaluate_run"]
+__all__ = ["EvalProtocol", "EvalWorld", "load_eval_worlds", "EvaluateConfig", "evaluate_runs"]

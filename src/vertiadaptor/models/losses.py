@@ -15,7 +15,7 @@ from typing import Callable
 import torch
 from torch import nn
 
-from ..dataset.contract import TrajectoryBatch
+from ..dataset.contract import TrajectoryBatch, TrajectorySampler
 from ..frames import compose_body_delta, wrap_angle
 from .config import TrainConfig
 
@@ -24,9 +24,9 @@ DeltaFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 def pose_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """World-pose error ``(..., 6)`` with the yaw difference wrapped to (-pi, pi]."""
+    """World-pose error ``(..., 6)`` with the roll, pitch and yaw differences wrapped to (-pi, pi]."""
     d = pred - target
-    return torch.cat([d[..., :5], wrap_angle(d[..., 5:])], dim=-1)
+    return torch.cat([d[..., :3], wrap_angle(d[..., 3:])], dim=-1)
 
 
 def query_windows(batch: TrajectoryBatch, horizon: int, rollouts: int, generator: torch.Generator | None):
@@ -76,8 +76,8 @@ class Objective(abc.ABC):
     """What a method minimises in the one training loop (``training.train``).
 
     The loop calls ``loss(batch, generator)`` on every micro-batch (and
-    ``backward`` on the result) and ``end_step(step)`` after every optimizer
-    step; the generator is the loop's only source of randomness.
+    ``backward`` on the result) and ``refresh(train_sampler)`` before every
+    validation; the generator is the loop's only source of randomness.
     """
 
     def __init__(self, model: nn.Module, cfg: TrainConfig):
@@ -87,5 +87,6 @@ class Objective(abc.ABC):
     def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
         """Scalar loss of a batch ``(F, N, ...)``, differentiable in the model's parameters."""
 
-    def end_step(self, step: int) -> None:
-        """Bookkeeping after optimizer step ``step`` (0-based)."""
+    def refresh(self, train: TrajectorySampler) -> None:
+        """Bring what the model derives from the training data up to date (called before every
+        validation, so also at the end of training); deterministic, independent of the loop's RNG."""

@@ -4,10 +4,10 @@ Per optimizer step (times ``grad_accum`` micro-batches): sample F worlds x N
 windows of L transitions from the training sampler, take the method's
 objective (``losses.Objective``: Algorithm 1 for VA, the rollout loss for
 NODE / MLP, inner adaptation then the query loss for MAML), backpropagate;
-then gradient-norm clipping (optional; the norm is logged either way), Adam,
-cosine annealing lr -> lr_min over ``steps``, and the objective's
-``end_step``. Every ``validate_every`` steps the model is adapted and rolled
-out on the validation worlds (``evaluation.evaluate``); every
+then gradient-norm clipping (optional; the norm is logged either way), Adam
+and cosine annealing lr -> lr_min over ``steps``. Every ``validate_every`` steps (and at the end) the objective
+refreshes what the model derives from the training data (VA: its prior
+coefficients) and the model is adapted and rolled out on the validation worlds (``evaluation.evaluate``); every
 ``checkpoint_every`` steps and at the end a checkpoint is written
 (``vertiadaptor.checkpoints``: trainer state first, model last). TensorBoard
 scalars go to ``out/tensorboard``, validation rows to ``out/metrics.jsonl``.
@@ -80,7 +80,8 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
         if checkpoints.exists(out):
             raise InputError("a run already exists here; pass --resume or choose another --out", out)
         stats = estimate_stats(data.train, torch.Generator().manual_seed(cfg.seed + 777), cfg.stats_batches,
-                               num_worlds=max(cfg.num_worlds, 8), length=cfg.trajectory_length)
+                               num_worlds=max(cfg.num_worlds, 8), num_trajectories=cfg.num_trajectories,
+                               length=cfg.trajectory_length)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             model = get_method(method_of(model_config)).model(model_config, stats)
@@ -127,7 +128,6 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip or float("inf"))
             opt.step()
             sched.step()
-            objective.end_step(step)
             loss_ema = total if loss_ema is None else 0.9 * loss_ema + 0.1 * total
             writer.add_scalar("train/loss", total, step + 1)
             writer.add_scalar("train/lr", opt.param_groups[0]["lr"], step + 1)
@@ -135,6 +135,7 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
             bar.set_postfix(loss=f"{loss_ema:.3g}")
             done = step + 1
             if done % cfg.validate_every == 0 or done == cfg.steps:
+                objective.refresh(data.train)
                 val = evaluate(model, data.validation, _validation_protocol(cfg), device)
                 history.append({"step": done, "train_loss": total, **{f"val_{k}": v for k, v in val.items()}})
                 for k, v in val.items():

@@ -32,9 +32,10 @@ alpha* from all one-step transitions of the first N_ex windows
 of the N_q remaining windows with alpha*, loss = the sigma-weighted pose error
 (``losses.py``; the paper sums, the mean keeps the learning rate independent
 of F, N_q, S). Controls and embeddings of a rollout are the logged ones (the
-terrain cannot be re-queried at a predicted pose from a dataset). After each
-optimizer step the prior coefficients move towards the mean alpha* of the
-step's worlds (running mean, rate 0.05).
+terrain cannot be re-queried at a predicted pose from a dataset). Before
+every validation (so also at the end of training) the prior coefficients
+are refitted by least squares on pooled transitions of the training worlds
+(:meth:`VA.fit_prior`).
 """
 
 from __future__ import annotations
@@ -45,11 +46,10 @@ import math
 import torch
 from torch import nn
 
-from ..dataset.contract import TrajectoryBatch, Transitions, check_finite
+from ..dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
 from ..errors import ConfigError
 from .basis import StackedMLP
 from .conditioning import INPUT_DIM, STATE_DIM, Conditioning
-from .config import TrainConfig
 from .least_squares import GramAccumulator
 from .losses import Objective, query_windows, rollout_errors, weighted_loss
 from .normalization import NormalizerStats
@@ -123,7 +123,7 @@ class VA(nn.Module):
         self.conditioning = Conditioning(config.embed_hidden, config.use_elevation, config.use_semantic, stats)
         self.fixed_alpha = None if config.adaptive else nn.Parameter(torch.ones(config.k))
         self.register_buffer("alpha_prior", torch.full((config.k,), 1.0 / config.k))
-        """coefficients used before any adaptation data: running mean of the training worlds' alphas"""
+        """coefficients used before any adaptation data: least squares on pooled training transitions"""
         expected = self.expected_num_parameters(config)
         if self.num_parameters() != expected:  # parameter counts checked at construction (STYLE.md)
             raise AssertionError(f"VA has {self.num_parameters()} parameters, expected {expected}")
@@ -208,6 +208,22 @@ class VA(nn.Module):
         check_finite("coefficients (basis outputs on the examples are non-finite)", alpha)
         return AdaptedVA(self, alpha)
 
+    @torch.no_grad()
+    def fit_prior(self, sampler: TrajectorySampler, generator: torch.Generator, num_batches: int, num_worlds: int,
+                  num_trajectories: int, length: int) -> torch.Tensor:
+        """Set the prior coefficients ``(k,)`` to the least-squares fit on the transitions of
+        ``num_batches`` batches of training worlds, pooled into one problem (the best single model
+        of the training distribution). Returns them."""
+        if self.fixed_alpha is not None:
+            return self.fixed_alpha.detach()
+        dev = self.delta_scale.device
+        pools = [sampler.sample(min(num_worlds, sampler.num_worlds), num_trajectories, length, generator)
+                 .transitions() for _ in range(num_batches)]
+        pooled = Transitions(*(torch.cat([getattr(t, f).reshape(-1, getattr(t, f).shape[-1]) for t in pools]).to(dev)
+                               for f in ("pose", "control", "embedding", "next_pose")))
+        self.alpha_prior.copy_(self.coefficients(pooled))
+        return self.alpha_prior
+
     def prior(self) -> "AdaptedVA":
         """The predictor before any adaptation data (mean coefficients of the training worlds)."""
         alpha = self.fixed_alpha.detach() if self.fixed_alpha is not None else self.alpha_prior
@@ -235,25 +251,18 @@ class AdaptedVA(DeltaPredictor):
 
 
 class VAObjective(Objective):
-    """Algorithm 1 (module docstring): rollouts of the query windows with the coefficients of the examples."""
-
-    def __init__(self, model: VA, cfg: TrainConfig):
-        super().__init__(model, cfg)
-        self._alphas: list[torch.Tensor] = []
+    """Algorithm 1 (module docstring): rollouts of the query windows with the coefficients of the examples;
+    ``refresh`` refits the prior coefficients (:meth:`VA.fit_prior`) on the training worlds."""
 
     def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
         model, cfg = self.model, self.cfg
         alpha = model.coefficients(batch.select(slice(0, cfg.num_examples)).transitions())  # (F, k)
-        self._alphas.append(alpha.detach().reshape(-1, model.config.k))
         windows = query_windows(batch.select(slice(cfg.num_examples, None)), cfg.horizon, cfg.rollouts_per_query,
                                 generator)
         errors = rollout_errors(lambda x, u, e: model.predict_delta(x, u, e, alpha), *windows)
         return weighted_loss(errors, model.delta_scale)
 
-    @torch.no_grad()
-    def end_step(self, step: int) -> None:
-        mean_alpha = torch.cat(self._alphas).mean(0)
-        self._alphas.clear()
-        if self.model.config.adaptive:
-            prior = self.model.alpha_prior
-            prior.copy_(mean_alpha if step == 0 else 0.95 * prior + 0.05 * mean_alpha)
+    def refresh(self, train: TrajectorySampler) -> None:
+        cfg = self.cfg
+        self.model.fit_prior(train, torch.Generator().manual_seed(cfg.seed + 999), cfg.stats_batches,
+                             max(cfg.num_worlds, 8), cfg.num_trajectories, cfg.trajectory_length)

@@ -1,0 +1,104 @@
+"""The test protocol, the metrics and results.json on a small recorded dataset."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from vertiadaptor import cli
+from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
+from vertiadaptor.evaluate.metrics import accuracy
+from vertiadaptor.evaluate.protocol import _query_windows
+from vertiadaptor.frames import wrap_angle
+from vertiadaptor.models import DeltaPredictor
+
+SMALL = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3, max_queries=20)
+
+
+def _split(store, capsys):
+    assert cli.main(["dataset", "split", str(store.path), "--test-fraction", "0.34", "--val-fraction", "0.17",
+                     "--json"]) == 0
+    capsys.readouterr()
+
+
+def test_no_query_step_is_in_the_adaptation_buffer(recorded_dataset):
+    worlds, skipped = load_eval_worlds(recorded_dataset, recorded_dataset.world_hashes(), None, SMALL)
+    assert len(worlds) + len(skipped) == 6 and worlds
+    for w in worlds:
+        assert not w.buffer_steps(SMALL.examples) & w.query_steps(), w.name
+        assert len(w.buffer(SMALL.examples)) == SMALL.examples and len(w.queries) <= SMALL.max_queries
+        ep = w.episodes[w.buffer_episode]  # the buffer is the episode's first transitions, unaltered
+        torch.testing.assert_close(w.buffer(SMALL.examples).pose.double(), torch.from_numpy(ep.pose[:12]),
+                                   atol=1e-5, rtol=0)
+    q = _query_windows(worlds[0].episodes[:1], 0, SMALL)  # a single episode: queries only after the buffer
+    assert len(q) and (q.source[:, 1] >= SMALL.examples).all()
+
+
+class _StandStill(DeltaPredictor):
+    def predict_delta(self, state, control, embedding):
+        return torch.zeros_like(state)
+
+
+def test_metrics_against_numpy(recorded_dataset):
+    w = load_eval_worlds(recorded_dataset, recorded_dataset.world_hashes(), None, SMALL)[0][0]
+    got = accuracy(_StandStill(), w.queries, SMALL.horizon, torch.ones(6))
+    pose = w.queries.pose.double().numpy()  # standing still: the error at step t is pose_0 - pose_t
+    err = pose[:, :1] - pose[:, 1:]
+    err[..., 3:] = wrap_angle(err[..., 3:])
+    np.testing.assert_allclose(got["mse"], (err[:, :4] ** 2).mean(), rtol=1e-5)
+    np.testing.assert_allclose(got["loss"], (err[:, :4] ** 2).sum((1, 2)).mean(), rtol=1e-5)
+    np.testing.assert_allclose(got["pos_err_m"], np.linalg.norm(err[..., :3], axis=-1).mean(0), rtol=1e-5)
+    one = pose[:, :-1] - pose[:, 1:]
+    one[..., 3:] = wrap_angle(one[..., 3:])
+    np.testing.assert_allclose(got["one_step_rmse"], np.sqrt((one.reshape(-1, 6) ** 2).mean(0)), rtol=1e-5)
+
+
+def test_evaluate_writes_results_for_runs_and_the_reference(recorded_dataset, tmp_path, capsys):
+    _split(recorded_dataset, capsys)
+    runs = []
+    for method, seed, extra in (("va", 0, []), ("va", 1, []), ("node", 0, ["--adapt-steps", "3"])):
+        run = tmp_path / f"{method}{seed}"
+        assert cli.main(["train", "--method", method, "--data", str(recorded_dataset.path), "--embeddings", "none",
+                         "--out", str(run), "--preset", "tiny", "--steps", "2", "--seed", str(seed),
+                         "--num-trajectories", "5", "--num-examples", "2", "--no-progress", *extra]) == 0
+        runs.append(str(run))
+    capsys.readouterr()
+    out = tmp_path / "eval"
+    assert cli.main(["evaluate", "--runs", *runs, "--data", str(recorded_dataset.path), "--out", str(out),
+                     "--embeddings", "none", "--examples", "12", "--horizon", "4", "--max-horizon", "8",
+                     "--query-stride", "3", "--examples-sweep", "6", "0", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    res = json.loads((out / "results.json").read_text())
+    assert summary["results"] == str(out / "results.json") and res["schema"] == "vertiadaptor.results/1"
+    assert set(res["methods"]) == {"va", "node", "bicycle"} and res["seeds"]["va"] == ["0", "1"]
+    levels = {w["level"] for w in res["worlds"]}
+    for label in ("va", "node", "bicycle"):
+        for lv in levels | {"all"}:
+            assert np.isfinite(res["mse"][label][lv]["mean"]) and res["mse"][label][lv]["n"] >= 1
+            assert len(res["mse_per_dof_one_step"][label][lv]) == 6
+            assert len(res["error_vs_step"][label][lv]["pos_err_m"]["mean"]) == 8
+            assert set(res["examples_sweep"][label][lv]) == {"6", "0"}
+    assert res["mse"]["va"]["all"]["n"] == 2 * len(res["worlds"])  # seeds x worlds
+    assert res["adapt_steps"]["node"]["mean"] == 3 and res["adapt_steps"]["va"]["mean"] == 0
+    assert set(res["paired_vs_va"]) == {"node", "bicycle"} and set(res["ablation"]) == {"va"}
+    assert all(set(row) >= {"mse", "prior", "adapt_s", "sweep"} for row in res["per_world"]["va"]["0"].values())
+
+
+def test_evaluate_refuses_a_seed_given_twice(recorded_dataset, tmp_path, capsys):
+    _split(recorded_dataset, capsys)
+    run = tmp_path / "va"
+    assert cli.main(["train", "--data", str(recorded_dataset.path), "--embeddings", "none", "--out", str(run),
+                     "--preset", "tiny", "--steps", "1", "--num-trajectories", "5", "--num-examples", "2",
+                     "--no-progress"]) == 0
+    capsys.readouterr()
+    assert cli.main(["evaluate", "--runs", str(run), str(run), "--data", str(recorded_dataset.path),
+                     "--out", str(tmp_path / "e"), "--embeddings", "none", "--examples", "12",
+                     "--max-horizon", "8"]) == 2
+    assert "seed 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad", [["--examples", "0"], ["--horizon", "9", "--max-horizon", "8"]])
+def test_impossible_protocols_are_one_error_line(bad, tmp_path, capsys):
+    assert cli.main(["evaluate", "--runs", "x", "--data", "y", "--out", str(tmp_path), *bad]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
