@@ -3,7 +3,10 @@
 Pose ``[x, y, z, roll, pitch, yaw]`` in the world frame (x east, y north, z up),
 ZYX Euler angles in radians, yaw wrapped to (-pi, pi]. The model works in the
 gravity-aligned body frame: world deltas rotated by ``-yaw`` only; roll and
-pitch keep their world values. Works on numpy arrays and torch tensors alike.
+pitch keep their world values. Angle deltas (roll, pitch, yaw) are wrapped to
+(-pi, pi] and composed angles are wrapped back, so a roll going from +3.1 to
+-3.1 rad is a +0.083 rad step, not -6.2. Works on numpy arrays and torch
+tensors alike.
 """
 
 from __future__ import annotations
@@ -30,28 +33,32 @@ def world_to_body_delta(pose_t: Array, pose_next: Array) -> Array:
     """Body-frame delta between consecutive world poses.
 
     pose_t, pose_next: (..., 6). Returns (..., 6) ``[dx, dy, dz, droll, dpitch,
-    dyaw]`` with (dx, dy) the world translation rotated by ``-yaw_t``.
+    dyaw]`` with (dx, dy) the world translation rotated by ``-yaw_t`` and the
+    three angle differences wrapped to (-pi, pi].
     """
     lib = _lib(pose_t)
     d = pose_next - pose_t
     c, s = lib.cos(pose_t[..., 5]), lib.sin(pose_t[..., 5])
     dx = c * d[..., 0] + s * d[..., 1]
     dy = -s * d[..., 0] + c * d[..., 1]
-    dyaw = wrap_angle(d[..., 5])
-    return lib.stack([dx, dy, d[..., 2], d[..., 3], d[..., 4], dyaw], -1)
+    return lib.stack([dx, dy, d[..., 2], wrap_angle(d[..., 3]), wrap_angle(d[..., 4]), wrap_angle(d[..., 5])], -1)
 
 
 def compose_body_delta(pose_t: Array, delta: Array) -> Array:
     """Next world pose from the current pose and a body-frame delta (inverse of
-    :func:`world_to_body_delta`). pose_t, delta: (..., 6) -> (..., 6)."""
+    :func:`world_to_body_delta`). pose_t, delta: (..., 6) -> (..., 6).
+
+    Roll, pitch and yaw of the result are wrapped to (-pi, pi] (for a valid
+    ZYX pose the pitch is in [-pi/2, pi/2] and its wrap is the identity; it is
+    wrapped anyway so that the wrapped pitch delta of two such poses composes
+    back exactly)."""
     lib = _lib(pose_t)
     c, s = lib.cos(pose_t[..., 5]), lib.sin(pose_t[..., 5])
     x = pose_t[..., 0] + c * delta[..., 0] - s * delta[..., 1]
     y = pose_t[..., 1] + s * delta[..., 0] + c * delta[..., 1]
-    yaw = wrap_angle(pose_t[..., 5] + delta[..., 5])
     return lib.stack(
-        [x, y, pose_t[..., 2] + delta[..., 2], pose_t[..., 3] + delta[..., 3],
-         pose_t[..., 4] + delta[..., 4], yaw], -1)
+        [x, y, pose_t[..., 2] + delta[..., 2], wrap_angle(pose_t[..., 3] + delta[..., 3]),
+         wrap_angle(pose_t[..., 4] + delta[..., 4]), wrap_angle(pose_t[..., 5] + delta[..., 5])], -1)
 
 
 def quat_to_euler_zyx(q: Array) -> Array:

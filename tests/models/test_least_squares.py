@@ -124,3 +124,75 @@ def test_singular_without_ridge_is_an_error_not_nan():
     acc = GramAccumulator()
     acc.add(G, torch.zeros(4, 6, dtype=torch.float64))
     assert torch.equal(acc.solve(1e-3), torch.zeros(3, dtype=torch.float64))
+
+
+def _ill_conditioned(M: int, k: int = 8, D: int = 6, seed: int = 0):
+    """float32 G ``(M, k, D)`` whose k bases are nearly collinear (a shared offset and a shared
+    per-sample part, plus 1% of independent noise): cond(<G, G> + 1e-3 I) ~ 3e5; y in their span
+    (plus noise)."""
+    g = torch.Generator().manual_seed(seed)
+    shared = torch.randn(M, 1, D, generator=g, dtype=torch.float64)
+    G = 3.0 + shared + 1e-2 * torch.randn(M, k, D, generator=g, dtype=torch.float64)
+    alpha = torch.randn(k, generator=g, dtype=torch.float64)
+    y = torch.einsum("mkd,k->md", G, alpha) + 1e-3 * torch.randn(M, D, generator=g, dtype=torch.float64)
+    return G.float(), y.float()
+
+
+def _fp64_oracle(G: torch.Tensor, y: torch.Tensor, ridge: float) -> torch.Tensor:
+    """The ridge solution of the float32 data, computed entirely in float64 (LU solve, no chunks)."""
+    Gd, yd, M, k = G.double(), y.double(), G.shape[-3], G.shape[-2]
+    A = torch.einsum("mid,mjd->ij", Gd, Gd) / M + ridge * torch.eye(k, dtype=torch.float64)
+    return torch.linalg.solve(A, torch.einsum("mid,md->i", Gd, yd) / M)
+
+
+def test_float64_accumulation_keeps_the_digits_float32_loses():
+    G, y = _ill_conditioned(M=20000)
+    ridge, M, k = 1e-3, G.shape[0], G.shape[1]
+    oracle = _fp64_oracle(G, y, ridge)
+    # what float32 accumulation and solve give (chunks of 256, as the model does)
+    gram, cross = torch.zeros(k, k), torch.zeros(k)
+    for s in range(0, M, 256):
+        gram += torch.einsum("mid,mjd->ij", G[s:s + 256], G[s:s + 256])
+        cross += torch.einsum("mid,md->i", G[s:s + 256], y[s:s + 256])
+    chol = torch.linalg.cholesky(gram / M + ridge * torch.eye(k))
+    fp32 = torch.cholesky_solve((cross / M)[:, None], chol)[:, 0]
+    assert (fp32.double() - oracle).abs().max() > 1e-3  # visibly wrong in float32
+    got = ridge_coefficients(G, y, ridge, batch_size=256)
+    assert got.dtype == torch.float32  # alpha in the dtype of the inputs
+    assert (got.double() - oracle).abs().max() < 1e-6  # float32 rounding of the float64 answer
+    acc = GramAccumulator()
+    acc.add(G, y)
+    assert acc.gram.dtype == acc.cross.dtype == torch.float64
+    # solve_ridge alone also factorises in float64 and answers in its inputs' dtype
+    alpha = solve_ridge((acc.gram / M).float(), (acc.cross / M).float(), ridge)
+    assert alpha.dtype == torch.float32
+
+
+def test_float32_inputs_stay_differentiable_through_the_float64_solve():
+    G, y = _ill_conditioned(M=40, k=4, D=3, seed=1)
+    G.requires_grad_(True)
+    y.requires_grad_(True)
+    alpha = ridge_coefficients(G, y, 1e-2, batch_size=16)
+    w = torch.arange(1.0, 5.0)
+    (alpha * w).sum().backward()
+    assert G.grad.dtype == torch.float32 and y.grad.dtype == torch.float32
+    # the same gradient in float64 end to end
+    G64, y64 = G.detach().double().requires_grad_(True), y.detach().double().requires_grad_(True)
+    (ridge_coefficients(G64, y64, 1e-2, batch_size=16) * w.double()).sum().backward()
+    torch.testing.assert_close(G.grad.double(), G64.grad, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(y.grad.double(), y64.grad, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_float64_accumulation_on_cuda():
+    G, y = _ill_conditioned(M=4096)
+    oracle = _fp64_oracle(G, y, 1e-3)
+    acc = GramAccumulator()
+    for s in range(0, 4096, 256):
+        acc.add(G[s:s + 256].cuda(), y[s:s + 256].cuda())
+    assert acc.gram.device.type == "cuda" and acc.gram.dtype == torch.float64
+    alpha = acc.solve(1e-3)
+    assert alpha.device.type == "cuda" and alpha.dtype == torch.float32
+    assert (alpha.double().cpu() - oracle).abs().max() < 1e-6
+    with torch.autocast("cuda", dtype=torch.bfloat16):  # autocast never lowers float64 sums
+        assert (ridge_coefficients(G.cuda(), y.cuda(), 1e-3).double().cpu() - oracle).abs().max() < 1e-6

@@ -13,7 +13,10 @@ world and L = length transitions per window. ``pose[f, n, t]`` is the world pose
 ``embedding[f, n, t]`` is the terrain code at pose t (64 elevation floats, then
 64 semantic floats), held over the step. Windows of one world must come from
 the same physical conditions (that is what adaptation assumes); windows may
-come from different episodes of that world. All tensors float32 on the CPU;
+come from different episodes of that world, and the N windows of one world are
+pairwise disjoint in time: no transition (step t -> t+1 of an episode) is in
+two of them, so the first N_ex windows (examples) and the others (queries)
+never share a step (two windows may meet at one pose). All tensors float32 on the CPU;
 the trainer moves them to its device. The ``generator`` is the only source of
 randomness, so a sampler must be deterministic given its state.
 
@@ -134,7 +137,14 @@ class Transitions:
 
 @runtime_checkable
 class TrajectorySampler(Protocol):
-    """Anything that draws :class:`TrajectoryBatch` windows (module docstring)."""
+    """Anything that draws :class:`TrajectoryBatch` windows (module docstring).
+
+    Guarantees of ``sample(F, N, L, generator)``: F distinct worlds; N windows
+    of L consecutive transitions each, pairwise disjoint in time within a world
+    (no shared transition; a sampler that cannot find N disjoint windows in
+    enough worlds raises ``InputError`` naming its split and the worlds);
+    deterministic given the generator's state, which is the only randomness.
+    """
 
     @property
     def num_worlds(self) -> int:

@@ -2,11 +2,14 @@
 (``contract.py``), and ``open_sampler``, which maps a ``--data`` argument to samplers.
 
 Episodes are read once into memory (poses and controls are small), trimmed at
-the first non-finite pose, and grouped by world. ``sample`` draws F distinct
-worlds and N windows of L transitions from each (windows may come from
-different episodes of a world). Embeddings come from a cache written by the
-embed stage (``embeddings/<key>``), or are zeros with ``embeddings=None``
-(for models without terrain input).
+the onset of a flip (the first pose that is non-finite or tilted beyond the
+simulator's flip threshold, :func:`upright_prefix`), and grouped by world.
+``sample`` draws F distinct worlds and N pairwise disjoint windows of L
+transitions from each (windows may come from different episodes of a world;
+no two windows of a world share a transition, so example and query windows
+never overlap). Embeddings come from a cache written by the embed stage
+(``embeddings/<key>``), or are zeros with ``embeddings=None`` (for models
+without terrain input).
 """
 
 from __future__ import annotations
@@ -18,9 +21,14 @@ import torch
 
 from ..errors import InputError
 from ..frames import world_to_body_delta
+from ..sim.simulator import SimConfig
 from .contract import RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
 from .store import DatasetStore
 from .synthetic import SyntheticFamily
+
+
+FLIP_TILT_DEG = SimConfig.flip_tilt_deg
+"""Tilt (angle between body z and world z) beyond which the simulator counts a pose as flipping."""
 
 
 @dataclass
@@ -28,34 +36,53 @@ class EpisodeArrays:
     pose: np.ndarray  # (T+1, 6) float64
     control: np.ndarray  # (T, 2) float32
     embedding: np.ndarray  # (T+1, E) float32
+    world_name: str = ""
 
 
-def _trim_finite(pose: np.ndarray) -> int:
-    """Number of leading poses that are finite."""
-    bad = ~np.isfinite(pose).all(-1)
+def upright_prefix(pose: np.ndarray, flip_tilt_deg: float = FLIP_TILT_DEG) -> int:
+    """Number of leading poses ``(T+1, 6)`` that are finite and not tilted beyond ``flip_tilt_deg``.
+
+    The tilt is the angle between the body z axis and world z: ``cos(tilt) =
+    cos(roll) cos(pitch)`` (ZYX Euler). A pose counts as tilted exactly when
+    the simulator's flip check counts it (``cos(tilt) < cos(flip_tilt_deg)``),
+    so an episode is cut at the onset of a flip, not ~1 s later when the
+    simulator ends it, and not only at its first NaN.
+    """
+    pose = np.asarray(pose, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        cos_tilt = np.cos(pose[:, 3]) * np.cos(pose[:, 4])
+        bad = ~np.isfinite(pose).all(-1) | ~(cos_tilt >= np.cos(np.radians(flip_tilt_deg)))
     return int(np.argmax(bad)) if bad.any() else len(pose)
 
 
 def load_world_episodes(store: DatasetStore, worlds: list[str], embeddings: str | None,
                         min_transitions: int = 1) -> dict[str, list[EpisodeArrays]]:
-    """World hash -> its episodes with at least ``min_transitions`` finite transitions."""
+    """World hash -> its episodes with at least ``min_transitions`` transitions before a flip
+    (episodes trimmed by :func:`upright_prefix`)."""
     wanted = set(worlds)
     out: dict[str, list[EpisodeArrays]] = {w: [] for w in worlds}
     for eid, attrs in store.episode_attrs().items():
         if attrs["world"] not in wanted:
             continue
         ep = store.episode(eid)
-        n = _trim_finite(ep.pose)
+        n = upright_prefix(ep.pose)
         if n - 1 < min_transitions:
             continue
         emb = (store.read_embeddings(embeddings, eid)[:n] if embeddings
                else np.zeros((n, RAW_EMBED_DIM), np.float32))
-        out[attrs["world"]].append(EpisodeArrays(ep.pose[:n], ep.control[: n - 1], emb))
+        out[attrs["world"]].append(EpisodeArrays(ep.pose[:n], ep.control[: n - 1], emb,
+                                                 str(attrs.get("world_name", ""))))
     return {w: eps for w, eps in out.items() if eps}
 
 
 class DatasetSampler:
-    """Windows of consecutive transitions from the worlds of one split."""
+    """Windows of consecutive transitions from the worlds of one split.
+
+    ``sample`` gives F distinct worlds x N windows of L transitions; the N
+    windows of a world are pairwise disjoint in time (no shared transition;
+    two windows may meet at one pose, the last of one being the first of the
+    next). Only worlds with room for N disjoint windows are drawn.
+    """
 
     def __init__(self, store: DatasetStore, split: str = "train", embeddings: str | None = None,
                  min_length: int = 1):
@@ -77,31 +104,50 @@ class DatasetSampler:
         sub.world_keys = sorted(sub.episodes)
         return sub
 
+    def room(self, world: str, length: int) -> int:
+        """The most pairwise disjoint windows of ``length`` transitions that ``world`` holds."""
+        return sum(len(e.control) // length for e in self.episodes[world])
+
+    def _world_label(self, world: str) -> str:
+        name = next((e.world_name for e in self.episodes[world] if e.world_name), "")
+        return f"{name} ({world})" if name else world
+
     def sample(self, num_worlds: int, num_trajectories: int, length: int,
                generator: torch.Generator) -> TrajectoryBatch:
-        """TrajectoryBatch of pose (F, N, L+1, 6), control (F, N, L, 2), embedding (F, N, L, E)."""
-        eligible = [k for k in self.world_keys if any(len(e.control) >= length for e in self.episodes[k])]
+        """TrajectoryBatch of pose (F, N, L+1, 6), control (F, N, L, 2), embedding (F, N, L, E).
+
+        F distinct worlds (uniformly, among those with room for N disjoint
+        windows), then N pairwise disjoint windows of each (:func:`disjoint_windows`).
+        ``world_ids[f]`` indexes ``world_keys``. Raises ``InputError`` (naming
+        the split and the worlds without room) if fewer than F worlds have room.
+        """
+        if length < 1 or num_trajectories < 1:
+            raise InputError(f"need length >= 1 and num_trajectories >= 1, got {length}, {num_trajectories}")
+        rooms = {k: self.room(k, length) for k in self.world_keys}
+        eligible = [k for k in self.world_keys if rooms[k] >= num_trajectories]
         if len(eligible) < num_worlds:
-            raise InputError(f"split {self.split!r} has {len(eligible)} worlds with episodes of >= {length} "
-                             f"transitions; {num_worlds} requested")
+            short = ", ".join(f"{self._world_label(k)}: {rooms[k]}" for k in self.world_keys
+                              if rooms[k] < num_trajectories)
+            raise InputError(
+                f"split {self.split!r} has {len(eligible)} worlds with room for {num_trajectories} disjoint "
+                f"windows of {length} transitions; {num_worlds} requested (worlds without room, and the windows "
+                f"they hold: {short or 'none'})")
         order = torch.randperm(len(eligible), generator=generator)[:num_worlds].tolist()
         poses, controls, embs = [], [], []
         for w in order:
-            eps = [e for e in self.episodes[eligible[w]] if len(e.control) >= length]
-            weights = torch.tensor([len(e.control) - length + 1 for e in eps], dtype=torch.float64)
-            picks = torch.multinomial(weights, num_trajectories, replacement=True, generator=generator)
-            for p in picks.tolist():
-                e = eps[p]
-                t0 = int(torch.randint(0, len(e.control) - length + 1, (1,), generator=generator))
+            eps = self.episodes[eligible[w]]
+            for i, t0 in disjoint_windows([len(e.control) for e in eps], num_trajectories, length, generator):
+                e = eps[i]
                 poses.append(e.pose[t0:t0 + length + 1])
                 controls.append(e.control[t0:t0 + length])
                 embs.append(e.embedding[t0:t0 + length])
         F, N, L = num_worlds, num_trajectories, length
+        index = {k: i for i, k in enumerate(self.world_keys)}
         return TrajectoryBatch(
             pose=torch.from_numpy(np.stack(poses).astype(np.float32)).view(F, N, L + 1, 6),
             control=torch.from_numpy(np.stack(controls).astype(np.float32)).view(F, N, L, 2),
             embedding=torch.from_numpy(np.stack(embs).astype(np.float32)).view(F, N, L, -1),
-            world_ids=torch.tensor(order))
+            world_ids=torch.tensor([index[eligible[w]] for w in order]))
 
     def transitions(self, world: str) -> dict[str, np.ndarray]:
         """All one-step samples of a world in the gravity-aligned body frame:
@@ -115,6 +161,51 @@ class DatasetSampler:
         return {"state": state, "control": np.concatenate([e.control for e in eps]),
                 "embedding": np.concatenate([e.embedding[:-1] for e in eps]),
                 "target": world_to_body_delta(pose, nxt)}
+
+
+def disjoint_windows(lengths: list[int], count: int, length: int,
+                     generator: torch.Generator) -> list[tuple[int, int]]:
+    """``count`` pairwise disjoint windows ``(episode, start)`` of ``length`` transitions
+    in episodes of ``lengths`` transitions: window ``(i, t0)`` covers transitions
+    ``t0 .. t0 + length - 1`` of episode ``i``.
+
+    Each window is uniform over the (episode, start) pairs that overlap no window
+    drawn before it and leave room for the windows still to draw (when there is
+    slack, that is rejection sampling of uniform starts, episodes weighted by
+    their number of start positions); so it never fails when the episodes hold
+    ``count`` disjoint windows, and raises ``ValueError`` when they do not.
+    One ``torch.randint`` on ``generator`` per window: deterministic given it.
+    """
+    free = [[(0, n)] for n in lengths]  # per episode: free stretches [a, b) of transitions
+    room = sum(n // length for n in lengths)
+    if room < count:
+        raise ValueError(f"episodes of {lengths} transitions hold {room} disjoint windows of {length}; "
+                         f"{count} requested")
+    out = []
+    for j in range(count):
+        needed_after = count - j - 1
+        cands = []  # (episode, stretch index, allowed starts)
+        for i, stretches in enumerate(free):
+            for si, (a, b) in enumerate(stretches):
+                if b - a < length:
+                    continue
+                t0 = np.arange(a, b - length + 1)
+                left = room - (b - a) // length + (t0 - a) // length + (b - t0 - length) // length
+                ok = t0[left >= needed_after]
+                if len(ok):
+                    cands.append((i, si, ok))
+        total = sum(len(c[2]) for c in cands)
+        pick = int(torch.randint(0, total, (1,), generator=generator))
+        for i, si, ok in cands:
+            if pick < len(ok):
+                break
+            pick -= len(ok)
+        t0 = int(ok[pick])
+        a, b = free[i][si]
+        room += (t0 - a) // length + (b - t0 - length) // length - (b - a) // length
+        free[i][si:si + 1] = [(a, t0), (t0 + length, b)]
+        out.append((i, t0))
+    return out
 
 
 def open_sampler(data: str, seed: int = 0, embeddings: str = "auto") -> SamplerSplits:
