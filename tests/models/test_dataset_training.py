@@ -23,7 +23,8 @@ def test_train_va_on_dataset(recorded_dataset, tmp_path, capsys):
     splits = open_sampler(str(recorded_dataset.path), embeddings="none")
     assert splits.train.num_worlds == 4 and splits.validation.num_worlds == 1
     rc = cli.main(["train", "--data", str(recorded_dataset.path), "--embeddings", "none", "--out", str(tmp_path / "run"),
-                   "--preset", "tiny", "--steps", "2", "--no-progress", "--json"])
+                   "--preset", "tiny", "--steps", "2", "--num-trajectories", "5", "--num-examples", "2",
+                   "--no-progress", "--json"])  # the fixture's 4 s episodes hold 5-6 disjoint windows of 12 steps
     assert rc == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["steps"] == 2 and result["data"]["source"] == "dataset"
