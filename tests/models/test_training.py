@@ -158,3 +158,31 @@ def test_open_sampler_hook():
     assert s.train.num_worlds == 5 and s.validation.num_worlds == 3
     with pytest.raises(InputError):
         open_sampler("synthetic:x")
+
+
+def test_loss_weighting_and_the_basis_norm_regulariser(small_model, batch):
+    """Oracles: both losses from rollout errors composed by hand (sigma-weighted and with unit weights);
+    the regulariser adds weight * mean (diag<G, G> - 1)^2 computed from the basis increments."""
+    import dataclasses as dc
+
+    from vertiadaptor.models.losses import query_windows, rollout_errors, weighted_loss
+    from vertiadaptor.models.va import VAObjective
+
+    cfg = _cfg(num_trajectories=6, num_examples=3, horizon=4)
+    with torch.no_grad():
+        ex = batch.select(slice(0, 3)).transitions()
+        alpha = small_model.coefficients(ex)
+        windows = query_windows(batch.select(slice(3, None)), 4, cfg.rollouts_per_query, torch.Generator().manual_seed(1))
+        err = rollout_errors(lambda x, u, e: small_model.predict_delta(x, u, e, alpha), *windows)
+        for weighting, scale in (("sigma", small_model.delta_scale), ("unweighted", torch.ones(6))):
+            objective = VAObjective(small_model, dc.replace(cfg, loss_weighting=weighting))
+            torch.testing.assert_close(objective.loss(batch, torch.Generator().manual_seed(1)),
+                                       weighted_loss(err, scale))
+        scalars = objective.scalars()
+        assert scalars["gram_cond"] >= 1 and scalars["gram_diag_min"] <= scalars["gram_diag_mean"]
+        plain = objective.loss(batch, torch.Generator().manual_seed(1))
+        small_model.config = dc.replace(small_model.config, basis_norm_reg=0.5)
+        regularised = objective.loss(batch, torch.Generator().manual_seed(1))
+        G = small_model.basis_increments(ex.pose, ex.control, ex.embedding).double()  # (F, M, k, 6)
+        diag = (G ** 2).sum(-1).mean(-2)  # <G_i, G_i>: mean over samples, sum over outputs
+    torch.testing.assert_close(regularised - plain, 0.5 * (diag - 1).pow(2).mean().float(), rtol=1e-4, atol=1e-6)

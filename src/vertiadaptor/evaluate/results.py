@@ -56,11 +56,16 @@ class EvaluateConfig:
 
 
 def label_of(run: Run) -> str:
-    """The method plus its ablation flags: ``va``, ``va-fixed`` (adaptive=False), ``-noelev``, ``-nosem``."""
-    c = run.model.config
+    """The method plus its ablation flags: ``va``, ``va-fixed`` (adaptive=False), ``-noelev``, ``-nosem``,
+    ``-normreg`` (basis-norm regulariser), ``-unweighted`` (the paper's loss), ``-clip`` (gradient clipping)."""
+    c, t = run.model.config, run.training
     parts = [run.method] + (["fixed"] if getattr(c, "adaptive", True) is False else [])
     parts += [] if c.use_elevation else ["noelev"]
     parts += [] if c.use_semantic else ["nosem"]
+    parts += ["normreg"] if getattr(c, "basis_norm_reg", 0.0) else []
+    if t is not None:
+        parts += ["unweighted"] if t.loss_weighting == "unweighted" else []
+        parts += ["clip"] if t.grad_clip else []
     return "-".join(parts)
 
 

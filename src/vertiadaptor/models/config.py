@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 from ..errors import ConfigError
 
@@ -35,7 +36,9 @@ class TrainConfig:
     grad_accum: int = 1
     """micro-batches (of F worlds each) per optimizer step"""
     grad_clip: float | None = None
-    """clip the gradient norm (None: off, as in the paper)"""
+    """clip the gradient norm (None: off, as in the paper; FunctionEncoder clips at 1)"""
+    loss_weighting: Literal["sigma", "unweighted"] = "sigma"
+    """rollout loss per DoF: in units of the target scale sigma, or unweighted m^2 + rad^2 (the paper)"""
     validate_every: int = 100
     """optimizer steps between validations on the validation worlds"""
     validation_batches: int = 4

@@ -76,12 +76,24 @@ class Objective(abc.ABC):
     """What a method minimises in the one training loop (``training.train``).
 
     The loop calls ``loss(batch, generator)`` on every micro-batch (and
-    ``backward`` on the result) and ``refresh(train_sampler)`` before every
-    validation; the generator is the loop's only source of randomness.
+    ``backward`` on the result), logs ``scalars()`` after every step and
+    calls ``refresh(train_sampler)`` before every validation; the generator is
+    the loop's only source of randomness. Losses are measured in units of
+    ``scale``.
     """
 
     def __init__(self, model: nn.Module, cfg: TrainConfig):
         self.model, self.cfg = model, cfg
+
+    @property
+    def scale(self) -> torch.Tensor:
+        """Per-DoF unit of the rollout loss ``(6,)``: sigma, or ones for ``loss_weighting='unweighted'``."""
+        sigma = self.model.delta_scale
+        return sigma if self.cfg.loss_weighting == "sigma" else torch.ones_like(sigma)
+
+    def scalars(self) -> dict[str, float]:
+        """Diagnostics of the last ``loss`` call, logged by the loop as ``train/<name>``."""
+        return {}
 
     @abc.abstractmethod
     def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:

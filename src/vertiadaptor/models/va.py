@@ -50,6 +50,7 @@ from ..dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, 
 from ..errors import ConfigError
 from .basis import StackedMLP
 from .conditioning import INPUT_DIM, STATE_DIM, Conditioning
+from .config import TrainConfig
 from .least_squares import GramAccumulator
 from .losses import Objective, query_windows, rollout_errors, weighted_loss
 from .normalization import NormalizerStats
@@ -81,12 +82,15 @@ class VAConfig:
     """samples per chunk when accumulating the Gram matrix"""
     adaptive: bool = True
     """False: no-adaptation ablation, coefficients are one trained vector (a single neural ODE)"""
+    basis_norm_reg: float = 0.0
+    """weight of the FunctionEncoder library's basis-norm regulariser, mean_i (<G_i, G_i> - 1)^2 (0: off)"""
 
     def __post_init__(self) -> None:
         if self.k < 1 or self.dt_s <= 0 or self.ridge < 0 or self.hidden_layers < 1 or self.embed_hidden < 1 \
-                or (self.hidden is not None and self.hidden < 1) or self.example_batch_size < 1:
+                or (self.hidden is not None and self.hidden < 1) or self.example_batch_size < 1 \
+                or self.basis_norm_reg < 0:
             raise ConfigError(f"invalid VAConfig: need k, hidden, hidden_layers, embed_hidden, "
-                              f"example_batch_size >= 1, dt_s > 0, ridge >= 0; got {self}")
+                              f"example_batch_size >= 1, dt_s > 0, ridge, basis_norm_reg >= 0; got {self}")
 
     @classmethod
     def preset(cls, name: str) -> "VAConfig":
@@ -164,6 +168,10 @@ class VA(nn.Module):
         """alpha* ``(..., k)`` from examples ``(..., M, ·)`` (differentiable; chunked over M)."""
         if self.fixed_alpha is not None:
             return self.fixed_alpha.expand(*examples.pose.shape[:-2], self.config.k)
+        return self.inner_products(examples, batch_size).solve(self.config.ridge)
+
+    def inner_products(self, examples: Transitions, batch_size: int | None = None) -> GramAccumulator:
+        """<G, G> and <G, y> of examples ``(..., M, ·)``, accumulated in chunks of at most ``batch_size``."""
         if len(examples) < 1:
             raise ValueError("adaptation needs at least one example transition")
         cap = batch_size or self.config.example_batch_size
@@ -174,7 +182,7 @@ class VA(nn.Module):
             ex = examples.slice(slice(s, s + step))
             acc.add(self.basis_increments(ex.pose, ex.control, ex.embedding),
                     self.conditioning.normalized_targets(ex.pose, ex.next_pose))
-        return acc.solve(self.config.ridge)
+        return acc
 
     def predict_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
                       alpha: torch.Tensor) -> torch.Tensor:
@@ -254,13 +262,34 @@ class VAObjective(Objective):
     """Algorithm 1 (module docstring): rollouts of the query windows with the coefficients of the examples;
     ``refresh`` refits the prior coefficients (:meth:`VA.fit_prior`) on the training worlds."""
 
+    def __init__(self, model: VA, cfg: TrainConfig):
+        super().__init__(model, cfg)
+        self._scalars: dict[str, float] = {}
+
     def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
         model, cfg = self.model, self.cfg
-        alpha = model.coefficients(batch.select(slice(0, cfg.num_examples)).transitions())  # (F, k)
+        examples = batch.select(slice(0, cfg.num_examples)).transitions()
+        reg = None
+        if model.fixed_alpha is not None:
+            alpha = model.coefficients(examples)
+        else:
+            products = model.inner_products(examples)
+            alpha = products.solve(model.config.ridge)  # (F, k)
+            gram = products.gram / products.count  # (F, k, k), float64
+            diag = torch.diagonal(gram, dim1=-2, dim2=-1)
+            eig = torch.linalg.eigvalsh(gram.detach())
+            self._scalars = {"gram_diag_mean": float(diag.mean()), "gram_diag_min": float(diag.min()),
+                             "gram_cond": float((eig[..., -1] / eig[..., 0].clamp_min(1e-300)).max())}
+            if model.config.basis_norm_reg:
+                reg = model.config.basis_norm_reg * (diag - 1).pow(2).mean().to(alpha.dtype)
         windows = query_windows(batch.select(slice(cfg.num_examples, None)), cfg.horizon, cfg.rollouts_per_query,
                                 generator)
-        errors = rollout_errors(lambda x, u, e: model.predict_delta(x, u, e, alpha), *windows)
-        return weighted_loss(errors, model.delta_scale)
+        loss = weighted_loss(rollout_errors(lambda x, u, e: model.predict_delta(x, u, e, alpha), *windows),
+                             self.scale)
+        return loss if reg is None else loss + reg
+
+    def scalars(self) -> dict[str, float]:
+        return self._scalars
 
     def refresh(self, train: TrajectorySampler) -> None:
         cfg = self.cfg
