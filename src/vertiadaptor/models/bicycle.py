@@ -145,8 +145,9 @@ class AdaptedBicycle(DeltaPredictor):
         _check_rollout_shapes(x0, controls, embeddings)
         a, b, k = self._gains(x0)
         poses = [x0]
+        v = a * controls[..., 0, 1]  # v_{-1} = a speed_0, so v_0 = a speed_0
         for t in range(controls.shape[-2]):
             u = controls[..., t, :]
-            v = a * u[..., 1] if t == 0 else v + (a * u[..., 1] - v) * k  # v_{-1} = a speed_0: v_0 = a speed_0
+            v = v + (a * u[..., 1] - v) * k
             poses.append(compose_body_delta(poses[-1], self._delta(v, u[..., 0], b)))
         return torch.stack(poses, dim=-2)
