@@ -21,6 +21,7 @@ from typing import Annotated
 
 import numpy as np
 import scipy.stats
+import torch
 import tyro
 
 from ..dataset.store import DatasetStore
@@ -84,11 +85,14 @@ def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig) -> dict
     and the sweep's MSE per buffer size."""
     p = cfg.protocol
     model.eval()
+    device = model.delta_scale.device
     model.adapt(worlds[0].buffer(p.examples))  # warm-up, untimed
     out = {}
     for w in worlds:
         t0 = time.perf_counter()
         adapted = model.adapt(w.buffer(p.examples))
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
         adapt_s = time.perf_counter() - t0
         row = {**accuracy(adapted, w.queries, p.horizon, model.delta_scale), "adapt_s": adapt_s,
                "adapt_steps": adapted.adapt_steps,
