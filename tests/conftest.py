@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from vertiadaptor import checkpoints
 from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.collect.executors import LocalExecutor
 from vertiadaptor.dataset.store import DatasetStore
@@ -39,3 +40,24 @@ def _recorded_dataset_dir(tmp_path_factory) -> Path:
 def recorded_dataset(_recorded_dataset_dir, tmp_path) -> DatasetStore:
     """A fresh copy of a small recorded dataset: 6 worlds of 20 m (2 per level), 2 episodes of 4 s each."""
     return DatasetStore(shutil.copytree(_recorded_dataset_dir, tmp_path / "data.zarr"))
+
+
+@pytest.fixture
+def kill_checkpoint(monkeypatch):
+    """``kill_checkpoint(step, writes)``: the checkpoint of ``step`` is killed (``KeyboardInterrupt``) after
+    ``writes`` of its three file writes (trainer state, weights, model.json); ``monkeypatch.undo()`` disarms."""
+    def arm(step: int, writes: int) -> None:
+        done = {"n": 0}
+
+        def dying(real, step_of):
+            def write(path, obj, *rest):
+                if step_of(obj, *rest) == step:
+                    done["n"] += 1
+                    if done["n"] == writes + 1:  # the kill happens once
+                        raise KeyboardInterrupt("killed")
+                real(path, obj, *rest)
+            return write
+
+        monkeypatch.setattr(checkpoints, "write_tensors", dying(checkpoints.write_tensors, lambda t, m: int(m["step"])))
+        monkeypatch.setattr(checkpoints, "write_json", dying(checkpoints.write_json, lambda obj: obj["step"]))
+    return arm

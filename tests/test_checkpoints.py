@@ -23,25 +23,6 @@ def _trainer_files(run_dir) -> list[str]:
     return sorted(p.name for p in run_dir.glob("trainer-*.safetensors"))
 
 
-@pytest.fixture
-def crash_on(monkeypatch):
-    """``crash_on(n)``: the n-th file write from now on (1 = the trainer state) raises KeyboardInterrupt."""
-    def arm(n: int) -> None:
-        count = {"writes": 0}
-
-        def dying(real):
-            def write(*args):
-                count["writes"] += 1
-                if count["writes"] == n:
-                    raise KeyboardInterrupt("killed")
-                real(*args)
-            return write
-
-        monkeypatch.setattr(checkpoints, "write_tensors", dying(checkpoints.write_tensors))
-        monkeypatch.setattr(checkpoints, "write_json", dying(checkpoints.write_json))
-    return arm
-
-
 def test_save_then_load_latest_round_trips(tmp_path):
     assert not checkpoints.exists(tmp_path)
     _save(tmp_path, 1)
@@ -56,9 +37,9 @@ def test_save_then_load_latest_round_trips(tmp_path):
     assert json.loads((tmp_path / "model.json").read_text()) == ckpt.model_meta
 
 
-def test_a_crash_after_the_trainer_write_resumes_from_the_previous_step(tmp_path, crash_on):
+def test_a_crash_after_the_trainer_write_resumes_from_the_previous_step(tmp_path, kill_checkpoint):
     _save(tmp_path, 1)
-    crash_on(2)  # step 2: trainer state written, the weights not
+    kill_checkpoint(2, 1)  # step 2: trainer state written, the weights not
     with pytest.raises(KeyboardInterrupt):
         _save(tmp_path, 2)
     assert len(_trainer_files(tmp_path)) == 2
@@ -67,9 +48,9 @@ def test_a_crash_after_the_trainer_write_resumes_from_the_previous_step(tmp_path
     assert _trainer_files(tmp_path) == ["trainer-00000001.safetensors"]
 
 
-def test_a_crash_after_the_weights_write_repairs_model_json(tmp_path, crash_on):
+def test_a_crash_after_the_weights_write_repairs_model_json(tmp_path, kill_checkpoint):
     _save(tmp_path, 1)
-    crash_on(3)  # step 2: trainer state and weights written, model.json not
+    kill_checkpoint(2, 2)  # step 2: trainer state and weights written, model.json not
     with pytest.raises(KeyboardInterrupt):
         _save(tmp_path, 2)
     assert json.loads((tmp_path / "model.json").read_text())["step"] == 1
@@ -106,8 +87,8 @@ def test_tensors_digest_sees_every_value_and_ignores_dict_order():
     assert checkpoints.tensors_digest({**tensors, "a": tensors["a"].reshape(3, 2)}) != digest
 
 
-def test_a_crash_during_the_first_checkpoint_leaves_nothing_to_resume_and_a_new_run_starts(tmp_path, crash_on):
-    crash_on(2)  # step 1: trainer state written, the weights not
+def test_a_crash_during_the_first_checkpoint_leaves_nothing_to_resume_and_a_new_run_starts(tmp_path, kill_checkpoint):
+    kill_checkpoint(1, 1)  # step 1: trainer state written, the weights not
     with pytest.raises(KeyboardInterrupt):
         _save(tmp_path, 1)
     assert _trainer_files(tmp_path) == ["trainer-00000001.safetensors"] and not checkpoints.exists(tmp_path)

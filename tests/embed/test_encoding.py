@@ -128,26 +128,12 @@ def test_training_resumes_exactly(dataset, tmp_path, tiny_config, monkeypatch):
 
 @pytest.mark.parametrize("crash_after", [1, 2])
 def test_training_resumes_after_a_crash_between_checkpoint_writes(dataset, tmp_path, tiny_config, monkeypatch,
-                                                                   crash_after):
+                                                                   kill_checkpoint, crash_after):
     """A kill after the trainer state (1) or after the weights (2) of step 4: re-running resumes exactly."""
-    from vertiadaptor import checkpoints as ckpt_io
-
     store = DatasetStore(dataset)
     cfg = tiny_config("elevation", steps=6, checkpoint_every=2)
     train(store, cfg, tmp_path / "full", tensorboard=False)
-    writes = {"n": 0}
-
-    def dying(real, step_of):
-        def write(path, obj, *rest):
-            if step_of(obj, *rest) == 4:
-                writes["n"] += 1
-                if writes["n"] > crash_after:
-                    raise KeyboardInterrupt("killed")
-            real(path, obj, *rest)
-        return write
-
-    monkeypatch.setattr(ckpt_io, "write_tensors", dying(ckpt_io.write_tensors, lambda t, meta: int(meta["step"])))
-    monkeypatch.setattr(ckpt_io, "write_json", dying(ckpt_io.write_json, lambda obj: obj["step"]))
+    kill_checkpoint(4, crash_after)
     with pytest.raises(KeyboardInterrupt):
         train(store, cfg, tmp_path / "part", tensorboard=False)
     monkeypatch.undo()

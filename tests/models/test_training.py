@@ -64,23 +64,11 @@ def test_resume_continues_from_saved_step(splits, tmp_path):
 
 
 @pytest.mark.parametrize("crash_after", [1, 2])
-def test_resume_after_a_crash_between_checkpoint_writes(splits, tmp_path, monkeypatch, crash_after):
+def test_resume_after_a_crash_between_checkpoint_writes(splits, tmp_path, monkeypatch, kill_checkpoint, crash_after):
     """A kill after the trainer state (1) or after the weights (2) of step 4: resuming continues exactly."""
     data = SamplerSplits(*splits)
     full = train(SMALL, _cfg(steps=6), data, tmp_path / "full", progress=False)
-    writes = {"n": 0}
-
-    def dying(real, step_of):
-        def write(path, obj, *rest):
-            if step_of(obj, *rest) == 4:
-                writes["n"] += 1
-                if writes["n"] > crash_after:
-                    raise KeyboardInterrupt("killed")
-            real(path, obj, *rest)
-        return write
-
-    monkeypatch.setattr(checkpoints, "write_tensors", dying(checkpoints.write_tensors, lambda t, m: int(m["step"])))
-    monkeypatch.setattr(checkpoints, "write_json", dying(checkpoints.write_json, lambda obj: obj["step"]))
+    kill_checkpoint(4, crash_after)
     with pytest.raises(KeyboardInterrupt):
         train(SMALL, _cfg(steps=6), data, tmp_path / "part", progress=False)
     monkeypatch.undo()

@@ -278,7 +278,8 @@ class VAObjective(Objective):
             gram = products.gram / products.count  # (F, k, k), float64
             diag = torch.diagonal(gram, dim1=-2, dim2=-1)
             eig = torch.linalg.eigvalsh(gram.detach())
-            self._scalars = {"gram_diag_mean": float(diag.mean()), "gram_diag_min": float(diag.min()),
+            seen = diag.detach()
+            self._scalars = {"gram_diag_mean": float(seen.mean()), "gram_diag_min": float(seen.min()),
                              "gram_cond": float((eig[..., -1] / eig[..., 0].clamp_min(1e-300)).max())}
             if model.config.basis_norm_reg:
                 reg = model.config.basis_norm_reg * (diag - 1).pow(2).mean().to(alpha.dtype)
