@@ -25,10 +25,10 @@ train() { # name, flags...
   $VA train --data "$D" --out "$R/$name" --preset demo --no-progress $resume "$@" --json > "$R/$name.train.json"
 }
 train va --method va
-train va-fixed --method va --no-adaptive
 train mlp --method mlp
 train node --method node
 train maml --method maml
+train va-fixed --method va --no-adaptive
 train va-nosem --method va --no-use-semantic
 train va-noelev --method va --no-use-elevation
 
