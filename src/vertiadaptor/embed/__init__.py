@@ -8,15 +8,20 @@ Public surface::
     TrainConfig, train                              train one SWAE on a dataset
     SWAE, SWAEConfig, load_swae, save_swae          the model and its checkpoints
     sliced_wasserstein                              SW_p^p between two samples (differentiable)
+    probe_embeddings(store, encoder, ProbeConfig()) quality check: linear probes of the codes on unseen
+                                                    worlds, reconstruction error per class
+    fit_linear_probe, probe_report                  the probe (multinomial logistic regression, L-BFGS)
 
-CLI: ``vertiadaptor embed train|encode|show`` (``vertiadaptor.embed.commands``).
+CLI: ``vertiadaptor embed train|encode|show|probe`` (``vertiadaptor.embed.commands``).
 """
 
 from .encoding import TerrainEncoder, encode_dataset
 from .field import EmbeddingField, FieldConfig
+from .probe import ProbeConfig, fit_linear_probe, probe_embeddings, probe_report
 from .sliced_wasserstein import sliced_wasserstein
 from .swae import SWAE, SWAEConfig, load_swae, save_swae
 from .training import TrainConfig, train
 
 __all__ = ["TerrainEncoder", "encode_dataset", "EmbeddingField", "FieldConfig", "sliced_wasserstein", "SWAE",
-           "SWAEConfig", "load_swae", "save_swae", "TrainConfig", "train"]
+           "SWAEConfig", "load_swae", "save_swae", "TrainConfig", "train", "ProbeConfig", "fit_linear_probe",
+           "probe_embeddings", "probe_report"]

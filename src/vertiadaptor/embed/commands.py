@@ -1,4 +1,4 @@
-"""CLI: ``vertiadaptor embed train|encode|show``."""
+"""CLI: ``vertiadaptor embed train|encode|show|probe``."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from ..cli import Command, OutputOptions
 from ..dataset.store import DatasetStore
 from ..devices import select_device
 from ..errors import ConfigError, InputError
+from .probe import ProbeConfig
 from .training import TrainConfig, train
 
 
@@ -167,8 +168,50 @@ def run_show(cmd: ShowCommand) -> dict:
     return {"reconstructions": str(rec), "codes": str(pca), "samples": len(codes_a), "key": encoder.key}
 
 
+@dataclass
+class ProbeCommand(OutputOptions):
+    """Embedding quality check: linear probes from the semantic code to the class under the vehicle
+    (and to the hardness of mud, sand and snow) and from the elevation code to the class, fitted on
+    poses of the train-split worlds and scored on unseen worlds (test, else val split), plus the
+    SWAEs' reconstruction error per class (docs/embeddings.md, "Quality check")."""
+
+    data: Path
+    """dataset store the poses are drawn from (its split layout chooses train and unseen worlds)"""
+    elevation: Path
+    """elevation SWAE checkpoint directory"""
+    semantic: Path
+    """semantic SWAE checkpoint directory"""
+    probe: Annotated[ProbeConfig, tyro.conf.arg(name="")] = field(default_factory=ProbeConfig)
+    out: Path | None = None
+    """write the full result (probe tables, confusion matrices, per-class errors) to this JSON file"""
+    batch: int = 256
+    """patches per forward pass (bounds memory)"""
+    device: str = "cpu"
+    """compute device: cpu, auto (CUDA when present), cuda, cuda:1, ..."""
+
+    def __post_init__(self):
+        if self.batch < 1:
+            raise ConfigError(f"--batch must be >= 1, got {self.batch}")
+
+
+def run_probe(cmd: ProbeCommand) -> dict:
+    from ..files import write_json
+    from .encoding import TerrainEncoder
+    from .probe import probe_embeddings
+
+    store = DatasetStore(cmd.data)
+    encoder = TerrainEncoder(cmd.elevation, cmd.semantic, select_device(cmd.device), batch_size=cmd.batch)
+    result = probe_embeddings(store, encoder, cmd.probe)
+    if cmd.out is not None:
+        write_json(cmd.out, result)
+        result = {**result, "out": str(cmd.out)}
+    return result
+
+
 COMMANDS = {
     "train": Command(TrainCommand, run_train, "train an elevation or semantic SWAE on a dataset"),
     "encode": Command(EncodeCommand, run_encode, "cache 64 + 64 terrain codes for every logged pose"),
     "show": Command(ShowCommand, run_show, "figures: reconstructions and a PCA of the codes"),
+    "probe": Command(ProbeCommand, run_probe, "quality check: linear probes of the codes, reconstruction error "
+                                              "per class"),
 }
