@@ -207,3 +207,16 @@ def test_plot_patches_writes_png(world, tmp_path):
     poses[:, 5] = np.arctan2(np.gradient(poses[:, 1]), np.gradient(poses[:, 0]))
     out = plot_patches(world, poses, tmp_path / "fig" / "patches.png", PatchConfig(size=48), num_show=3)
     assert out.is_file() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_semantic_classes_agree_with_the_physics_when_patches_overhang_the_map():
+    """A 20 m world with 8 m patches: the centred patch grid (24 m) overhangs the map, as on the 129 m
+    worlds (16 x 8 m). The class under every sample must be the simulator's (World.surface_at)."""
+    world = _random_world(n=201, patch_m=8.0, seed=3)
+    assert world.num_patches * world.patch_m != world.size_m
+    rng = np.random.default_rng(1)
+    poses = np.column_stack([rng.uniform(-9, 9, (20, 2)), np.zeros(20), np.zeros((20, 2)), rng.uniform(-3, 3, 20)])
+    cfg = PatchConfig(size=32, cell_m=0.1)
+    cls = PatchCutter(world, cfg).classes(poses).numpy()
+    ref = world.surface_at(sample_points(poses, cfg))[0]
+    assert (cls != ref).mean() < 1e-3

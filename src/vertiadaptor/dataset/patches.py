@@ -263,15 +263,16 @@ def render_semantic_map(world: World, config: PatchConfig | None = None) -> tupl
     (W, W) uint8 class ids, W = ceil(size_m / TEXTURE_TEXEL_M) + 1.
 
     Texel ``[a, b]`` covers ``x in [x_min + b t, x_min + (b + 1) t)``, ``y`` likewise
-    with ``a`` (t = TEXTURE_TEXEL_M); its class is that of the patch holding its
-    centre (``World.patch_index``), its colour ``PALETTE[class] * shade(hardness)
+    with ``a`` (t = TEXTURE_TEXEL_M, x_min = -half_m); its class is that of the patch
+    holding its centre, by ``World.patch_index`` (the simulator's own lookup, so the
+    image and the physics agree), its colour ``PALETTE[class] * shade(hardness)
     * (1 + texture[class, a mod TILE, b mod TILE])``, clipped and rounded.
     """
     config = config or PatchConfig()
     t, k = TEXTURE_TEXEL_M, TEXTURE_TILE
     w = int(math.ceil(world.size_m / t - 1e-9)) + 1
-    centres = (np.arange(w) + 0.5) * t
-    pk = np.clip(np.floor(centres / world.patch_m).astype(np.int64), 0, world.num_patches - 1)
+    centres = -world.half_m + (np.arange(w) + 0.5) * t
+    pk = world.patch_index(np.stack([centres, centres], -1))[1]  # the grid is the same along x and y
     key = world.patch_class.astype(np.int64) * _NUM_SHADES + (world.patch_hardness.astype(np.int64) + 1)
     tk = np.arange(w) % k
     idx = (key[np.ix_(pk, pk)] * k + tk[:, None]) * k + tk[None, :]
