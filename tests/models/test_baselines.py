@@ -1,6 +1,7 @@
 """Baselines (MLP, neural ODE, first-order MAML) under VA's interface."""
 
 import copy
+import dataclasses
 import json
 
 import pytest
@@ -8,9 +9,11 @@ import torch
 
 from vertiadaptor import cli
 from vertiadaptor.dataset import Transitions
+from vertiadaptor.errors import ConfigError
 from vertiadaptor.models import METHODS as REGISTRY
 from vertiadaptor.models import RolloutProtocol, TrainConfig, evaluate, load_model, save_model
-from vertiadaptor.models.baselines import Baseline, MAMLConfig, MLPConfig, NODEConfig
+from vertiadaptor.models.baselines import (RIDGE_LAMBDAS, Baseline, MAMLConfig, MLPConfig, NODEConfig, ridge_cv,
+                                           ridge_solve)
 from vertiadaptor.models.losses import query_windows, rollout_errors, weighted_loss
 
 METHODS = ("mlp", "node", "maml")
@@ -219,3 +222,177 @@ def test_cli_train_other_baselines(method, tmp_path, capsys):
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["method"] == method and result["val_adapt_steps"] == 5
     assert isinstance(load_model(out), Baseline)
+
+
+# ---------------------------------------------------------------------- the tuned configuration's options
+def _trajectory(family, world_id, length, seed=0):
+    """One contiguous trajectory of ``length`` transitions in one synthetic world, ``(length, ·)``."""
+    b = family.sampler([world_id]).sample(1, 1, length, torch.Generator().manual_seed(seed))
+    return _world(b)
+
+
+def _cat(*parts):
+    return Transitions(*(torch.cat([getattr(p, f) for p in parts]) for f in ("pose", "control", "embedding",
+                                                                            "next_pose")))
+
+
+def _heldout_loss_by_hand(model, held, horizon):
+    """Sigma-weighted rollout loss from every step of a contiguous ``held`` with ``horizon`` steps left."""
+    poses = torch.cat([held.pose, held.next_pose[-1:]])
+    starts = range(len(held) - horizon + 1)
+    windows = (torch.stack([poses[t:t + horizon + 1] for t in starts]),
+               torch.stack([held.control[t:t + horizon] for t in starts]),
+               torch.stack([held.embedding[t:t + horizon] for t in starts]))
+    with torch.no_grad():
+        return float(weighted_loss(rollout_errors(model.predict_delta, *windows), model.delta_scale))
+
+
+def test_new_adaptation_options_are_validated():
+    for bad in ({"adapt_holdout": 1.0}, {"adapt_holdout": -0.1}, {"adapt_holdout_horizon": 0},
+                {"adapt_patience": 0}, {"adapt_pull": -1.0}, {"adapt_pull": float("inf")}):
+        for config in (MLPConfig, NODEConfig, MAMLConfig):
+            with pytest.raises(ConfigError):
+                config(**bad)
+    with pytest.raises(ConfigError):
+        MLPConfig(adapt_solver="sgd")
+    for config in (MLPConfig, NODEConfig, MAMLConfig):  # defaults: the paper's adaptation, nothing held out
+        c = config()
+        assert (c.adapt_holdout, c.adapt_pull, c.adapt_freeze_conditioning) == (0.0, 0.0, False)
+    assert MLPConfig().adapt_solver == "adam"
+
+
+def test_ridge_solve_is_the_augmented_least_squares():
+    g = torch.Generator().manual_seed(0)
+    M, d, o = 40, 9, 6
+    F = torch.randn(M, d, generator=g, dtype=torch.float64)
+    Y = torch.randn(M, o, generator=g, dtype=torch.float64)
+    W0 = torch.randn(d, o, generator=g, dtype=torch.float64)
+    lam = 0.3
+    # ||F W - Y||^2 / M + lam ||W - W0||^2  ==  (1/M) || [F; sqrt(M lam) I] W - [Y; sqrt(M lam) W0] ||^2
+    r = (M * lam) ** 0.5
+    want = torch.linalg.lstsq(torch.cat([F, r * torch.eye(d, dtype=torch.float64)]),
+                              torch.cat([Y, r * W0])).solution
+    torch.testing.assert_close(ridge_solve(F, Y, W0, lam), want, atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(ridge_solve(F, Y, W0, 1e-12), torch.linalg.lstsq(F, Y).solution, atol=1e-8,
+                               rtol=1e-8)  # lam -> 0: plain least squares
+    assert torch.equal(ridge_solve(F, Y, W0, float("inf")), W0)
+    # cross-validation over contiguous folds, against a loop with lstsq on each fold's complement
+    lambdas = (1e-3, 1.0, float("inf"))
+    lam_cv, cv = ridge_cv(F, Y, W0, lambdas, folds=4)
+    want_cv = []
+    for lam in lambdas:
+        err = 0.0
+        for k in range(4):
+            val = torch.zeros(M, dtype=torch.bool)
+            val[k * 10:(k + 1) * 10] = True
+            Ft, Yt, m = F[~val], Y[~val], int((~val).sum())
+            if lam == float("inf"):
+                W = W0
+            else:
+                r = (m * lam) ** 0.5
+                W = torch.linalg.lstsq(torch.cat([Ft, r * torch.eye(d, dtype=torch.float64)]),
+                                       torch.cat([Yt, r * W0])).solution
+            err += float((F[val] @ W - Y[val]).pow(2).sum())
+        want_cv.append(err / M)
+    assert cv == pytest.approx(want_cv, rel=1e-9) and lam_cv == lambdas[min(range(3), key=want_cv.__getitem__)]
+
+
+def test_ridge_last_layer_adaptation(stats, family):
+    model = _model(stats, "mlp", adapt_solver="ridge")
+    ex = _trajectory(family, 40, 60)
+    pred = model.adapt(ex)
+    assert pred.adapt_steps == 0 and pred.steps_run == 0 and pred.fit.ridge_lambda in RIDGE_LAMBDAS
+    assert len(pred.fit.ridge_cv) == len(RIDGE_LAMBDAS)
+    with torch.no_grad():
+        feats = model.features(ex.pose, ex.control, ex.embedding).double()
+        feats = torch.cat([feats, torch.ones(len(ex), 1, dtype=torch.float64)], 1)
+        y = model.conditioning.normalized_targets(ex.pose, ex.next_pose).double()
+        w, b = model.last_layer()
+        w0 = torch.cat([w[0], b[0]]).double()
+        want = ridge_solve(feats, y, w0, pred.fit.ridge_lambda)
+    got_w, got_b = pred.model.last_layer()
+    torch.testing.assert_close(torch.cat([got_w[0], got_b[0]]).double(), want, atol=1e-5, rtol=1e-5)
+    a, c = model.state_dict(), pred.model.state_dict()  # everything else is the trained model's
+    n_last = model.net.num_layers - 1
+    for n in a:
+        if n not in (f"net.weights.{n_last}", f"net.biases.{n_last}"):
+            assert torch.equal(a[n], c[n]), n
+    with torch.no_grad():  # the CV's choice fits the buffer no worse than the trained layer
+        assert float(pred.model.example_loss(ex)) <= float(model.example_loss(ex)) + 1e-6
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_holdout_from_another_world_never_returns_worse_than_the_prior(stats, family, method):
+    model = _model(stats, method, adapt_holdout=0.2, adapt_holdout_horizon=4, adapt_lr=5e-3, adapt_steps=200,
+                   adapt_window=10, adapt_patience=2)
+    held = _trajectory(family, 45, 10, seed=1)  # the last 20 % of the buffer: another world
+    ex = _cat(_trajectory(family, 40, 40), held)
+    pred = model.adapt(ex)
+    prior_loss = _heldout_loss_by_hand(model, held, 4)
+    got = _heldout_loss_by_hand(pred.model, held, 4)
+    assert pred.holdout_steps[0] == 0 and pred.holdout_losses[0] == pytest.approx(prior_loss, rel=1e-5)
+    assert got <= prior_loss * (1 + 1e-6)
+    best = min(range(len(pred.holdout_losses)), key=pred.holdout_losses.__getitem__)
+    assert got == pytest.approx(pred.holdout_losses[best], rel=1e-5)
+    assert pred.adapt_steps == pred.holdout_steps[best] <= pred.steps_run
+
+
+def _driven_by(model, drive):
+    """The transitions ``model`` itself predicts under the controls / embeddings of ``drive`` (contiguous)."""
+    with torch.no_grad():
+        poses = model.prior().rollout(drive.pose[:1], drive.control[None], drive.embedding[None])[0]
+    return Transitions(poses[:-1], drive.control, drive.embedding, poses[1:])
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_holdout_keeps_the_prior_where_it_is_exact(stats, family, method):
+    """Held-out transitions that the prior predicts exactly: any adapted weights are worse there."""
+    model = _model(stats, method, adapt_holdout=0.25, adapt_lr=3e-3, adapt_steps=60, adapt_window=10)
+    buffer = _cat(_trajectory(family, 41, 30), _driven_by(model, _trajectory(family, 40, 10, seed=2)))
+    pred = model.adapt(buffer)
+    assert pred.holdout_losses[0] < 1e-8 and all(h > 1e-6 for h in pred.holdout_losses[1:])
+    assert pred.steps_run > 0 and pred.adapt_steps == 0
+    for n, p in model.state_dict().items():
+        assert torch.equal(pred.model.state_dict()[n], p), n
+    no_holdout = model.with_adaptation(dataclasses.replace(model.config, adapt_holdout=0.0)).adapt(buffer)
+    assert no_holdout.adapt_steps > 0  # without the holdout the same buffer changes the weights
+    if method == "mlp":  # the ridge layer is rejected the same way
+        ridge = model.with_adaptation(dataclasses.replace(model.config, adapt_solver="ridge")).adapt(buffer)
+        assert ridge.holdout_losses[0] < 1e-8 < ridge.holdout_losses[1]
+        assert torch.equal(ridge.model.last_layer()[0], model.last_layer()[0])
+
+
+def _max_change(a, b, prefix="net."):
+    return max(float((a[n] - b[n]).abs().max()) for n in a if n.startswith(prefix))
+
+
+def test_a_strong_pull_keeps_the_pretrained_weights(stats, family):
+    ex = _trajectory(family, 40, 40)
+    free = _model(stats, "node", adapt_lr=1e-3, adapt_steps=40, adapt_tol=0.0)
+    pulled = _model(stats, "node", adapt_lr=1e-3, adapt_steps=40, adapt_tol=0.0, adapt_pull=1e6)
+    w0 = free.state_dict()
+    moved = _max_change(free.adapt(ex).model.state_dict(), w0)
+    kept = _max_change(pulled.adapt(ex).model.state_dict(), w0)
+    assert moved > 1e-2 and kept < 0.1 * moved, (moved, kept)
+
+
+def test_frozen_conditioning_is_not_adapted(stats, family):
+    ex = _trajectory(family, 40, 40)
+    for freeze in (True, False):
+        model = _model(stats, "node", adapt_steps=10, adapt_freeze_conditioning=freeze)
+        before = model.state_dict()
+        after = model.adapt(ex).model.state_dict()
+        cond = [n for n in before if n.startswith("conditioning.") and "encoder" in n]
+        assert cond and all(torch.equal(before[n], after[n]) for n in cond) == freeze
+        assert _max_change(after, before) > 0  # the network itself is adapted either way
+
+
+def test_maml_adapts_with_its_inner_step_count(stats, family):
+    model = _model(stats, "maml")
+    tuned = model.with_adaptation(dataclasses.replace(model.config, adapt_steps=model.config.inner_steps,
+                                                      adapt_holdout=0.2))
+    assert tuned.net is model.net and tuned.config.adapt_steps == 2 and model.config.adapt_steps == 20_000
+    pred = tuned.adapt(_trajectory(family, 40, 40))
+    assert pred.steps_run == 2 and pred.holdout_steps == [0, 2] and pred.adapt_steps in (0, 2)
+    with pytest.raises(ConfigError):
+        model.with_adaptation(dataclasses.replace(model.config, hidden=8))

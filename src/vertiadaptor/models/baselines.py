@@ -20,9 +20,28 @@ scale sigma, so losses compare with VA's):
 
 Adaptation minimises the one-step loss on the examples: mean over samples,
 sum over the six outputs, of ``(pred/sigma - y/sigma)^2`` (the residual that
-VA's least squares minimises). It stops early when the mean loss over a
-window of ``adapt_window`` steps improves on the previous window's by less
-than ``adapt_tol`` (relative); the adapted predictor reports the steps taken.
+VA's least squares minimises), plus ``adapt_pull * sum ||p - p_trained||^2``
+over the adapted weights. It stops early when the mean loss over a window of
+``adapt_window`` steps improves on the previous window's by less than
+``adapt_tol`` (relative); the adapted predictor reports the steps taken.
+
+Two configurations (docs/models.md, ``evaluate/tuning.py``): the paper's (the
+defaults above) and a *tuned* one. Its options, each off by default:
+
+* ``adapt_holdout > 0``: the last, contiguous part of the buffer is held out;
+  adaptation trains on the rest and, every ``adapt_window`` steps, measures
+  the held-out rollout loss (``adapt_holdout_horizon``-step rollouts from
+  every held-out step, sigma-weighted as in training); it stops after
+  ``adapt_patience`` checks without improvement and returns the best weights
+  seen, the unadapted model being candidate 0 (so the result is never worse
+  than the prior on the held-out part);
+* ``adapt_solver = "ridge"`` (``mlp``): the last layer in closed form,
+  ``W = argmin ||F W - Y||^2 / M + lam ||W - W_trained||^2`` (bias row
+  included, float64, Cholesky), ``lam`` by contiguous K-fold cross-validation
+  over :data:`RIDGE_LAMBDAS` (``inf``, the trained layer, included);
+* ``adapt_pull``, ``adapt_freeze_conditioning`` (the embedding compressors
+  are not adapted);
+* ``maml``: a budget of ``inner_steps``, the step count it was meta-trained for.
 
 Training uses VA's multi-step rollout loss (``losses.py``: S rollouts of
 T_pred steps, sigma-weighted pose error) on all N windows of each world for
@@ -36,7 +55,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from typing import Callable, ClassVar
+from typing import Callable, ClassVar, Literal
 
 import torch
 from torch import nn
@@ -47,7 +66,7 @@ from ..errors import ConfigError, DivergedError
 from .basis import StackedMLP
 from .conditioning import INPUT_DIM, STATE_DIM, Conditioning
 from .config import TrainConfig
-from .losses import Objective, rollout_loss
+from .losses import Objective, rollout_errors, rollout_loss, weighted_loss
 from .normalization import NormalizerStats
 from .predictor import DeltaPredictor, PerProblem
 from .rk4 import rk4_increment
@@ -81,12 +100,29 @@ class BaselineConfig:
     """early stop: compare the mean example loss of consecutive windows of this many steps"""
     adapt_tol: float = 1e-3
     """early stop when a window's mean loss improves on the previous one's by less than this fraction"""
+    adapt_holdout: float = 0.0
+    """fraction of the buffer (its last, contiguous part) held out: > 0 trains on the rest, checks the held-out
+    rollout loss every adapt_window steps and returns the best weights seen (the unadapted model included)"""
+    adapt_holdout_horizon: int = 8
+    """steps of the held-out rollouts (one from every held-out step; shorter if the held-out part is)"""
+    adapt_patience: int = 3
+    """with a holdout: stop after this many checks in a row without a held-out improvement"""
+    adapt_pull: float = 0.0
+    """L2 pull towards the trained weights: adds adapt_pull * sum ||p - p_trained||^2 over the adapted weights"""
+    adapt_freeze_conditioning: bool = False
+    """do not adapt the embedding compressors (conditioning.*)"""
 
     def __post_init__(self) -> None:
         if self.hidden < 1 or self.hidden_layers < 1 or self.embed_hidden < 1 or self.dt_s <= 0 \
                 or self.adapt_lr <= 0 or self.adapt_window < 1 or self.adapt_tol < 0 or self.adapt_steps < 0:
             raise ConfigError(f"invalid {type(self).__name__}: need hidden, hidden_layers, embed_hidden, "
                               f"adapt_window >= 1, dt_s, adapt_lr > 0, adapt_tol, adapt_steps >= 0; got {self}")
+        if not 0.0 <= self.adapt_holdout < 1.0 or self.adapt_holdout_horizon < 1 or self.adapt_patience < 1 \
+                or not 0.0 <= self.adapt_pull < math.inf:
+            raise ConfigError(f"invalid {type(self).__name__}: need 0 <= adapt_holdout < 1, adapt_holdout_horizon, "
+                              f"adapt_patience >= 1 and a finite adapt_pull >= 0; got adapt_holdout="
+                              f"{self.adapt_holdout}, adapt_holdout_horizon={self.adapt_holdout_horizon}, "
+                              f"adapt_patience={self.adapt_patience}, adapt_pull={self.adapt_pull}")
 
     @property
     def layer_sizes(self) -> list[int]:
@@ -113,6 +149,15 @@ class MLPConfig(BaselineConfig):
     """MLP: one step maps to the delta; adaptation fine-tunes the last layer."""
 
     method: ClassVar[str] = "mlp"
+
+    adapt_solver: Literal["adam", "ridge"] = "adam"
+    """last-layer adaptation: adam (gradient steps) or ridge (closed form towards the trained layer, lambda by
+    cross-validation over contiguous folds of the buffer)"""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.adapt_solver not in ("adam", "ridge"):
+            raise ConfigError(f"adapt_solver must be adam or ridge, got {self.adapt_solver!r}")
 
 
 @dataclasses.dataclass
@@ -221,8 +266,22 @@ class Baseline(nn.Module):
         return (pred - self.conditioning.normalized_targets(examples.pose, examples.next_pose)).pow(2).sum(-1).mean()
 
     # ----------------------------------------------------------------- adaptation
+    def with_adaptation(self, config: BaselineConfig) -> "Baseline":
+        """This model (weights shared, not copied) adapting per ``config``, which may differ from the
+        model's own config in adaptation settings (``adapt_*``) only."""
+        if type(config) is not type(self.config):
+            raise ConfigError(f"{type(self).__name__} of {type(self.config).__name__} cannot adapt with a "
+                              f"{type(config).__name__}")
+        differ = [f.name for f in dataclasses.fields(config) if not f.name.startswith("adapt_")
+                  and getattr(config, f.name) != getattr(self.config, f.name)]
+        if differ:
+            raise ConfigError(f"with_adaptation changes adaptation settings only, not {', '.join(differ)}")
+        view = copy.copy(self)  # a new module object over the same parameter and buffer dicts
+        view.config = config
+        return view
+
     def adapt(self, examples: Transitions, max_steps: int | None = None) -> "AdaptedBaseline | PerProblem":
-        """Fine-tune on ``examples`` per the method; returns a new predictor (the model is unchanged).
+        """Fine-tune on ``examples`` per the method and config; returns a new predictor (the model is unchanged).
 
         Examples ``(M, ·)`` give an :class:`AdaptedBaseline`; ``(P, M, ·)`` fine-tune P copies, one per
         problem, as a ``PerProblem``. ``max_steps`` overrides the config's budget.
@@ -236,48 +295,140 @@ class Baseline(nn.Module):
         if len(examples) < 1:
             raise ValueError("adaptation needs at least one example transition")
         examples.check_finite()
-        ex = examples.to(self.delta_scale.device)
-        budget = self.config.adapt_steps if max_steps is None else max_steps
+        cfg = self.config
+        train, held = split_holdout(examples.to(self.delta_scale.device), cfg.adapt_holdout)
+        budget = cfg.adapt_steps if max_steps is None else max_steps
         fast = copy.deepcopy(self).eval()
         for p in fast.parameters():
             p.requires_grad_(False)
-        with torch.enable_grad():
-            if self.config.method == "mlp":  # last layer only: features are fixed, computed once
-                with torch.no_grad():
-                    feats = fast.features(ex.pose, ex.control, ex.embedding)
-                    y = fast.conditioning.normalized_targets(ex.pose, ex.next_pose)
-                w, b = fast.last_layer()
-                params = [w, b]
-                loss_fn = lambda: (torch.matmul(feats, w[0]) + b[0] - y).pow(2).sum(-1).mean()  # noqa: E731
-            else:
-                params = list(fast.parameters())
-                loss_fn = lambda: fast.example_loss(ex)  # noqa: E731
-            for p in params:
-                p.requires_grad_(True)
-            opt = self.config.adapt_optimizer(params, lr=self.config.adapt_lr)
-            steps, first, last = fit(loss_fn, opt, budget, self.config.adapt_window, self.config.adapt_tol)
-        for p in fast.parameters():
-            p.requires_grad_(False)
-        return AdaptedBaseline(fast, steps, first, last)
+        holdout = None if held is None else lambda: holdout_loss(fast, held, cfg.adapt_holdout_horizon)  # noqa: E731
+        if cfg.method == "mlp":  # last layer only: features are fixed, computed once
+            with torch.no_grad():
+                feats = fast.features(train.pose, train.control, train.embedding)
+                y = fast.conditioning.normalized_targets(train.pose, train.next_pose)
+            w, b = fast.last_layer()
+            params = [w, b]
+            loss_fn = lambda: (torch.matmul(feats, w[0]) + b[0] - y).pow(2).sum(-1).mean()  # noqa: E731
+        else:
+            params = [p for n, p in fast.named_parameters()
+                      if not (cfg.adapt_freeze_conditioning and n.startswith("conditioning."))]
+            loss_fn = lambda: fast.example_loss(train)  # noqa: E731
+        if getattr(cfg, "adapt_solver", "adam") == "ridge":
+            result = ridge_last_layer(feats, y, w, b, holdout)
+        else:
+            if cfg.adapt_pull > 0:
+                anchors = [p.detach().clone() for p in params]
+                data_loss = loss_fn
+                loss_fn = lambda: data_loss() + cfg.adapt_pull * sum(  # noqa: E731
+                    (p - a).pow(2).sum() for p, a in zip(params, anchors))
+            with torch.enable_grad():
+                for p in params:
+                    p.requires_grad_(True)
+                result = fit(loss_fn, cfg.adapt_optimizer(params, lr=cfg.adapt_lr), budget, cfg.adapt_window,
+                             cfg.adapt_tol, holdout, cfg.adapt_patience)
+                for p in params:
+                    p.requires_grad_(False)
+        return AdaptedBaseline(fast, result)
 
     def prior(self) -> "AdaptedBaseline":
         """The trained (meta-)model without adaptation."""
-        return AdaptedBaseline(self, 0, float("nan"), float("nan"))
+        return AdaptedBaseline(self, FitResult(0, 0, float("nan"), float("nan")))
+
+
+# ---------------------------------------------------------------------- adaptation helpers
+@dataclasses.dataclass
+class FitResult:
+    """What an adaptation did. ``steps``: gradient steps behind the returned weights (0: the prior won, or a
+    closed form); ``steps_run``: gradient steps computed; ``loss_first`` / ``loss_last``: adaptation loss at the
+    first step and mean over the last early-stop window; ``holdout_steps`` / ``holdout_losses``: the held-out
+    checks (step 0 = the unadapted model; empty without a holdout); ``ridge_lambda``: the lambda chosen by
+    cross-validation (ridge only) and ``ridge_cv`` its CV loss per :data:`RIDGE_LAMBDAS` entry."""
+
+    steps: int
+    steps_run: int
+    loss_first: float
+    loss_last: float
+    holdout_steps: list[int] = dataclasses.field(default_factory=list)
+    holdout_losses: list[float] = dataclasses.field(default_factory=list)
+    diverged: bool = False
+    ridge_lambda: float | None = None
+    ridge_cv: list[float] = dataclasses.field(default_factory=list)
+
+
+def split_holdout(examples: Transitions, fraction: float) -> tuple[Transitions, Transitions | None]:
+    """(training part, held-out part = the last ``round(fraction * M)`` transitions, at least one); no holdout
+    (None) for ``fraction = 0``."""
+    if fraction <= 0:
+        return examples, None
+    m = len(examples)
+    n_held = max(1, round(fraction * m))
+    if m - n_held < 1:
+        raise ValueError(f"adapt_holdout {fraction} leaves no training example in a buffer of {m} transitions")
+    return examples.slice(slice(0, m - n_held)), examples.slice(slice(m - n_held, None))
+
+
+def holdout_windows(held: Transitions, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rollout windows of ``held`` ``(n, ·)``: one from every step whose next ``T`` transitions are contiguous
+    (``next_pose[t] == pose[t + 1]``), ``T = horizon``, or shorter where no window of that length exists.
+    Returns poses ``(W, T+1, 6)``, controls ``(W, T, 2)``, embeddings ``(W, T, E)``."""
+    n = len(held)
+    joined = torch.isclose(held.next_pose[:-1], held.pose[1:], rtol=1e-6, atol=1e-6).all(-1)
+    run = torch.cat([joined.new_zeros(1, dtype=torch.long), (~joined).long().cumsum(0)])  # segment id per step
+    for T in range(min(horizon, n), 0, -1):
+        starts = torch.nonzero(run[:n - T + 1] == run[T - 1:]).flatten()
+        if len(starts):
+            break
+    idx = starts[:, None] + torch.arange(T, device=starts.device)
+    poses = torch.cat([held.pose[idx], held.next_pose[idx[:, -1:]]], dim=1)
+    return poses, held.control[idx], held.embedding[idx]
+
+
+@torch.no_grad()
+def holdout_loss(model: Baseline, held: Transitions, horizon: int) -> float:
+    """Sigma-weighted rollout loss (``losses.weighted_loss``: sum over steps and DoFs, mean over windows) of
+    ``model`` on the :func:`holdout_windows` of ``held``."""
+    return float(weighted_loss(rollout_errors(model.predict_delta, *holdout_windows(held, horizon)),
+                               model.delta_scale))
 
 
 def fit(loss_fn: Callable[[], torch.Tensor], opt: torch.optim.Optimizer, budget: int, window: int,
-        tol: float) -> tuple[int, float, float]:
+        tol: float, holdout: Callable[[], float] | None = None, patience: int = 3) -> FitResult:
     """Minimise ``loss_fn`` with ``opt`` for at most ``budget`` steps, stopping early when the mean loss
     of a window of ``window`` steps improves on the previous window's by less than ``tol`` (relative).
-    Returns (steps taken, first loss, mean loss of the last window)."""
-    steps, first, prev, acc, n = 0, float("nan"), None, 0.0, 0
+
+    With ``holdout`` (a held-out loss of the current weights): it is checked before the first step, at the
+    end of every window and after the last step; adaptation also stops after ``patience`` checks in a row
+    without a strict improvement, or at a non-finite loss (instead of raising), and the weights of the best
+    check are written back into the optimizer's parameters (ties go to the earlier check, so to the prior)."""
+    params = [p for group in opt.param_groups for p in group["params"]]
+    checks_steps: list[int] = []
+    checks: list[float] = []
+    best: tuple[float, int, list[torch.Tensor]] | None = None
+
+    def check(step: int) -> bool:
+        nonlocal best
+        value = float(holdout())
+        value = value if math.isfinite(value) else math.inf
+        checks_steps.append(step)
+        checks.append(value)
+        if best is None or value < best[0]:
+            best = (value, step, [p.detach().clone() for p in params])
+            return True
+        return False
+
+    steps, first, prev, acc, n, stale, diverged = 0, float("nan"), None, 0.0, 0, 0, False
     last = float("nan")
+    if holdout is not None:
+        check(0)
     while steps < budget:
         opt.zero_grad(set_to_none=True)
         loss = loss_fn()
         value = float(loss.detach())
         if not math.isfinite(value):
-            raise DivergedError(f"adaptation loss is {value} at step {steps}")
+            if holdout is None:
+                raise DivergedError(f"adaptation loss is {value} at step {steps}")
+            diverged = True
+            break
         loss.backward()
         opt.step()
         if steps == 0:
@@ -286,23 +437,101 @@ def fit(loss_fn: Callable[[], torch.Tensor], opt: torch.optim.Optimizer, budget:
         acc, n = acc + value, n + 1
         if n == window:
             last = acc / n
-            if prev is not None and prev - last < tol * prev:
+            stop = prev is not None and prev - last < tol * prev
+            if holdout is not None:
+                stale = 0 if check(steps) else stale + 1
+                stop = stop or stale >= patience
+            if stop:
                 break
             prev, acc, n = last, 0.0, 0
     if n and (last != last or n < window):  # partial last window
         last = acc / n
-    return steps, first, last
+    if holdout is None:
+        return FitResult(steps, steps, first, last)
+    if not diverged and checks_steps[-1] != steps:
+        check(steps)
+    with torch.no_grad():
+        for p, v in zip(params, best[2]):
+            p.copy_(v)
+    return FitResult(best[1], steps, first, last, checks_steps, checks, diverged)
+
+
+RIDGE_LAMBDAS = (*(10.0 ** e for e in range(-6, 4)), math.inf)
+"""lambda grid of the ridge last layer: 1e-6 .. 1e3, one per decade, and inf (= the trained layer)"""
+RIDGE_FOLDS = 5
+"""contiguous cross-validation folds of the buffer (fewer if it has fewer transitions)"""
+
+
+def ridge_solve(feats: torch.Tensor, y: torch.Tensor, w0: torch.Tensor, lam: float) -> torch.Tensor:
+    """``argmin_W ||feats W - y||^2 / M + lam ||W - w0||^2`` for feats ``(M, d)``, y ``(M, o)``, w0 ``(d, o)``
+    (float64; Cholesky of ``feats^T feats / M + lam I``, no inverse); ``lam = inf`` gives ``w0``."""
+    if math.isinf(lam):
+        return w0.clone()
+    eye = torch.eye(feats.shape[1], dtype=feats.dtype, device=feats.device)
+    m = feats.shape[0]
+    chol = torch.linalg.cholesky(feats.T @ feats / m + lam * eye)
+    return torch.cholesky_solve(feats.T @ y / m + lam * w0, chol)
+
+
+def ridge_cv(feats: torch.Tensor, y: torch.Tensor, w0: torch.Tensor, lambdas=RIDGE_LAMBDAS,
+             folds: int = RIDGE_FOLDS) -> tuple[float, list[float]]:
+    """The lambda of ``lambdas`` with the lowest K-fold cross-validated loss (mean over held-out samples, sum
+    over outputs, of the squared error; folds contiguous, ``K = min(folds, M)``), and every lambda's CV loss
+    (ties: the larger lambda, the one closer to the trained layer). With one example: the largest finite lambda."""
+    m = feats.shape[0]
+    k = min(folds, m)
+    if k < 2:
+        finite = [lam for lam in lambdas if math.isfinite(lam)]
+        return max(finite) if finite else math.inf, []
+    cv = []
+    for lam in lambdas:
+        err = 0.0
+        for idx in torch.arange(m, device=feats.device).tensor_split(k):
+            keep = torch.ones(m, dtype=torch.bool, device=feats.device)
+            keep[idx] = False
+            w = ridge_solve(feats[keep], y[keep], w0, lam)
+            err += float((feats[idx] @ w - y[idx]).pow(2).sum())
+        cv.append(err / m)
+    best = min(range(len(cv)), key=lambda i: (cv[i], -lambdas[i]))
+    return lambdas[best], cv
+
+
+def ridge_last_layer(feats: torch.Tensor, y: torch.Tensor, w: nn.Parameter, b: nn.Parameter,
+                     holdout: Callable[[], float] | None) -> FitResult:
+    """Write the ridge last layer (:func:`ridge_solve` at the :func:`ridge_cv` lambda, bias as a ones column)
+    into ``w`` ``(1, h, o)`` / ``b`` ``(1, 1, o)``; with ``holdout``, keep the trained layer if the ridge one is not
+    strictly better on it."""
+    fa = torch.cat([feats, feats.new_ones(feats.shape[0], 1)], dim=1).double()
+    w0 = torch.cat([w[0], b[0]], dim=0).double()
+    lam, cv = ridge_cv(fa, y.double(), w0)
+    sol = ridge_solve(fa, y.double(), w0, lam).to(w.dtype)
+    losses = [holdout()] if holdout is not None else []
+    with torch.no_grad():
+        w[0].copy_(sol[:-1])
+        b[0].copy_(sol[-1:])
+        if holdout is not None:
+            losses.append(holdout())
+            if not losses[1] < losses[0]:  # the prior wins
+                w[0].copy_(w0[:-1].to(w.dtype))
+                b[0].copy_(w0[-1:].to(b.dtype))
+    return FitResult(0, 0, float("nan"), float("nan"), [0, 0] if losses else [], losses, ridge_lambda=lam,
+                     ridge_cv=cv)
 
 
 class AdaptedBaseline(DeltaPredictor):
     """A fine-tuned (or the unadapted) baseline network: ``predict`` / ``rollout`` of the shared interface.
 
-    ``adapt_steps``: gradient steps taken; ``loss_first`` / ``loss_last``: example loss at the first step
-    and mean over the last early-stop window.
+    ``adapt_steps``: gradient steps behind the returned weights (0: the unadapted model won on the held-out
+    part, or a closed form); ``steps_run``: gradient steps computed (the cost); ``loss_first`` / ``loss_last``:
+    adaptation loss at the first step and mean over the last early-stop window; ``holdout_steps`` /
+    ``holdout_losses``: the held-out checks (step 0: the unadapted model); ``fit``: all of it (:class:`FitResult`).
     """
 
-    def __init__(self, model: Baseline, adapt_steps: int, loss_first: float, loss_last: float):
-        self.model, self.adapt_steps, self.loss_first, self.loss_last = model, adapt_steps, loss_first, loss_last
+    def __init__(self, model: Baseline, fit: FitResult):
+        self.model, self.fit = model, fit
+        self.adapt_steps, self.steps_run = fit.steps, fit.steps_run
+        self.loss_first, self.loss_last = fit.loss_first, fit.loss_last
+        self.holdout_steps, self.holdout_losses = fit.holdout_steps, fit.holdout_losses
 
     def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
         dev = self.model.delta_scale.device
@@ -314,7 +543,7 @@ class RolloutObjective(Objective):
     """mlp / node: the rollout loss on all N windows of every world (nothing is adapted in training)."""
 
     def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
-        return rollout_loss(self.model.predict_delta, self.model.delta_scale, batch, self.cfg.horizon,
+        return rollout_loss(self.model.predict_delta, self.scale, batch, self.cfg.horizon,
                             self.cfg.rollouts_per_query, generator)
 
 
@@ -350,6 +579,6 @@ class MAMLObjective(Objective):
                         for (n, p), g in zip(fast.items(), grads)}
             at_fast = {n: meta[n] + (fast[n] - meta[n]).detach() for n in meta}
             delta = lambda x, u, e: model.predict_delta(x, u, e, at_fast)  # noqa: E731
-            total = total + rollout_loss(delta, model.delta_scale, world.select(slice(cfg.num_examples, None)),
+            total = total + rollout_loss(delta, self.scale, world.select(slice(cfg.num_examples, None)),
                                          cfg.horizon, cfg.rollouts_per_query, generator) / F
         return total
