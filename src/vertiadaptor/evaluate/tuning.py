@@ -28,10 +28,10 @@ Grids (a list is a set of candidates, anything else a fixed value, a
   2.20e-3 at pull 0 / 1e-3 / 1e-2 / 1e-1 with lr 3e-4 (prior 1.12e-2; lr 1e-3
   worse at every pull, held-out best at ~230 of 500 steps, ~490 at lr 3e-4):
   1e-3 costs nothing where adaptation helps and bounds the drift where it
-  does not (the holdout is the main guard there). Cost: a demo-width NODE
-  step on 281 transitions took ~50 ms on the 2 cores when idle (over 1 s
-  when shared with other jobs); at most 1,800 steps per validation world,
-  fewer with the held-out stop.
+  does not (the holdout is the main guard there). Cost: at most 1,800 steps
+  per validation world, fewer with the held-out stop; a demo-width NODE step
+  on 281 transitions takes 20-50 ms (1 torch thread, or 2 on an idle 2-core
+  machine; with 2 threads on cores shared with other jobs, 1.5 s).
 * ``maml``: the meta-trained inner loop as a budget (``adapt_steps =
   inner_steps``: what MAML was meta-trained to do), 20% holdout (the prior
   and the adapted weights are the two candidates), SGD lr in {2.5e-3, 5e-3,

@@ -465,12 +465,15 @@ RIDGE_FOLDS = 5
 def ridge_solve(feats: torch.Tensor, y: torch.Tensor, w0: torch.Tensor, lam: float) -> torch.Tensor:
     """``argmin_W ||feats W - y||^2 / M + lam ||W - w0||^2`` for feats ``(M, d)``, y ``(M, o)``, w0 ``(d, o)``
     (float64; Cholesky of ``feats^T feats / M + lam I``, no inverse); ``lam = inf`` gives ``w0``."""
+    return _ridge_from_sums(feats.T @ feats, feats.T @ y, feats.shape[0], w0, lam)
+
+
+def _ridge_from_sums(gram: torch.Tensor, cross: torch.Tensor, m: int, w0: torch.Tensor, lam: float) -> torch.Tensor:
+    """:func:`ridge_solve` from ``gram = F^T F`` ``(d, d)`` and ``cross = F^T y`` ``(d, o)`` over ``m`` samples."""
     if math.isinf(lam):
         return w0.clone()
-    eye = torch.eye(feats.shape[1], dtype=feats.dtype, device=feats.device)
-    m = feats.shape[0]
-    chol = torch.linalg.cholesky(feats.T @ feats / m + lam * eye)
-    return torch.cholesky_solve(feats.T @ y / m + lam * w0, chol)
+    a = gram / m + lam * torch.eye(gram.shape[0], dtype=gram.dtype, device=gram.device)
+    return torch.cholesky_solve(cross / m + lam * w0, torch.linalg.cholesky(a))
 
 
 def ridge_cv(feats: torch.Tensor, y: torch.Tensor, w0: torch.Tensor, lambdas=RIDGE_LAMBDAS,
@@ -483,14 +486,15 @@ def ridge_cv(feats: torch.Tensor, y: torch.Tensor, w0: torch.Tensor, lambdas=RID
     if k < 2:
         finite = [lam for lam in lambdas if math.isfinite(lam)]
         return max(finite) if finite else math.inf, []
+    parts = [(feats[idx], y[idx]) for idx in torch.arange(m, device=feats.device).tensor_split(k)]
+    sums = [(f.T @ f, f.T @ t) for f, t in parts]  # per fold, so each complement is total - fold
+    gram, cross = sum(g for g, _ in sums), sum(c for _, c in sums)
     cv = []
     for lam in lambdas:
         err = 0.0
-        for idx in torch.arange(m, device=feats.device).tensor_split(k):
-            keep = torch.ones(m, dtype=torch.bool, device=feats.device)
-            keep[idx] = False
-            w = ridge_solve(feats[keep], y[keep], w0, lam)
-            err += float((feats[idx] @ w - y[idx]).pow(2).sum())
+        for (f, t), (g, c) in zip(parts, sums):
+            w = _ridge_from_sums(gram - g, cross - c, m - f.shape[0], w0, lam)
+            err += float((f @ w - t).pow(2).sum())
         cv.append(err / m)
     best = min(range(len(cv)), key=lambda i: (cv[i], -lambdas[i]))
     return lambdas[best], cv
