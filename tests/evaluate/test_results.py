@@ -71,9 +71,11 @@ def test_evaluate_writes_results_for_runs_and_the_reference(recorded_dataset, tm
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     res = json.loads((out / "results.json").read_text())
     assert summary["results"] == str(out / "results.json") and res["schema"] == "vertiadaptor.results/1"
-    assert set(res["methods"]) == {"va", "node", "bicycle"} and res["seeds"]["va"] == ["0", "1"]
+    assert set(res["methods"]) == {"va", "node", "node-tuned", "bicycle"} and res["seeds"]["va"] == ["0", "1"]
+    tuned = res["tuning"]["node-tuned"]["0"]  # chosen on the validation world: the best row of its table
+    assert tuned["overrides"] == min(tuned["table"], key=lambda row: row["mse"])["overrides"]
     levels = {w["level"] for w in res["worlds"]}
-    for label in ("va", "node", "bicycle"):
+    for label in ("va", "node", "node-tuned", "bicycle"):
         for lv in levels | {"all"}:
             assert np.isfinite(res["mse"][label][lv]["mean"]) and res["mse"][label][lv]["n"] >= 1
             assert len(res["mse_per_dof_one_step"][label][lv]) == 6
@@ -81,7 +83,7 @@ def test_evaluate_writes_results_for_runs_and_the_reference(recorded_dataset, tm
             assert set(res["examples_sweep"][label][lv]) == {"6", "0"}
     assert res["mse"]["va"]["all"]["n"] == 2 * len(res["worlds"])  # seeds x worlds
     assert res["adapt_steps"]["node"]["mean"] == 3 and res["adapt_steps"]["va"]["mean"] == 0
-    assert set(res["paired_vs_va"]) == {"node", "bicycle"} and set(res["ablation"]) == {"va"}
+    assert set(res["paired_vs_va"]) == {"node", "node-tuned", "bicycle"} and set(res["ablation"]) == {"va"}
     assert all(set(row) >= {"mse", "prior", "adapt_s", "sweep"} for row in res["per_world"]["va"]["0"].values())
 
 

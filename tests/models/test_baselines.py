@@ -203,15 +203,17 @@ def test_cli_train_node_and_evaluate(recorded_dataset, tmp_path, capsys):
     cli.main(["dataset", "split", str(recorded_dataset.path), "--test-fraction", "0.34", "--val-fraction", "0.17"])
     run = tmp_path / "run"
     assert cli.main(["train", "--method", "node", "--data", str(recorded_dataset.path), "--embeddings", "none",
-                     "--out", str(run), "--preset", "tiny", "--steps", "2", "--adapt-steps", "5", "--no-progress",
-                     "--json"]) == 0
+                     "--out", str(run), "--preset", "tiny", "--steps", "2", "--adapt-steps", "5",
+                     "--num-trajectories", "5", "--num-examples", "2", "--no-progress", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["method"] == "node" and result["steps"] == 2
     assert json.loads((run / "model.json").read_text())["method"] == "node"
-    assert cli.main(["evaluate", "--run", str(run), "--data", str(recorded_dataset.path), "--embeddings", "none",
-                     "--batches", "1", "--json"]) == 0
-    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert res["method"] == "node" and res["all"]["adapt_steps"] == 5 and res["all"]["pos_err_m"] > 0
+    assert cli.main(["evaluate", "--runs", str(run), "--data", str(recorded_dataset.path), "--embeddings", "none",
+                     "--out", str(tmp_path / "eval"), "--examples", "12", "--max-horizon", "8", "--horizon", "4",
+                     "--no-reference", "--json"]) == 0
+    res = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert set(res["methods"]) == {"node"} and res["adapt_steps"]["node"]["mean"] == 5
+    assert res["mse"]["node"]["all"]["mean"] > 0
 
 
 @pytest.mark.parametrize("method", ("mlp", "maml"))

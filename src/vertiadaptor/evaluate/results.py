@@ -1,7 +1,9 @@
 """Evaluate trained runs (and the no-learning reference) on unseen worlds; aggregate into ``results.json``.
 
 Every run is adapted on each test world's buffer and rolled out on its queries
-(``protocol.py``, ``metrics.py``), beside its own unadapted prior. Runs are
+(``protocol.py``, ``metrics.py``), beside its own unadapted prior; every
+baseline also in its tuned adaptation configuration (label ``<label>-tuned``,
+settings chosen on the validation worlds, ``tuning.py``). Runs are
 grouped by *label* (the method plus its ablation flags, e.g. ``va``,
 ``va-nosem``, ``va-fixed``); runs of one label are seeds. Per label and
 level: mean, spread (std) and count over seeds x worlds; paired differences
@@ -30,6 +32,7 @@ from ..models import Run, load_run
 from ..models.bicycle import KinematicBicycle
 from .metrics import accuracy
 from .protocol import EvalProtocol, EvalWorld, load_eval_worlds
+from .tuning import TUNED_GRIDS, tune_adaptation, tuned_config
 
 SCHEMA = "vertiadaptor.results/1"
 LEVELS = ("low", "medium", "high")
@@ -50,10 +53,18 @@ class EvaluateConfig:
     """also adapt on the first M transitions of the buffer episode for each M given (0: the whole episode)"""
     reference: bool = True
     """include the calibrated kinematic bicycle"""
+    tuned: bool = True
+    """also evaluate every baseline in its tuned adaptation configuration (tuning.py), chosen on the
+    worlds of --tuning-split"""
+    tuning_split: str = "val"
+    """the split whose worlds choose the tuned settings (never the evaluated split)"""
 
     def __post_init__(self) -> None:
         if any(m < 0 for m in self.examples_sweep):
             raise ConfigError(f"--examples-sweep values must be >= 0 (0: the whole episode), got {self.examples_sweep}")
+        if self.tuned and self.tuning_split == self.split:
+            raise ConfigError(f"--tuning-split must differ from --split ({self.split!r}): settings are never "
+                              "chosen on the evaluated worlds")
 
 
 def label_of(run: Run) -> str:
@@ -95,7 +106,7 @@ def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig) -> dict
             torch.cuda.synchronize(device)
         adapt_s = time.perf_counter() - t0
         row = {**accuracy(adapted, w.queries, p.horizon, model.delta_scale), "adapt_s": adapt_s,
-               "adapt_steps": adapted.adapt_steps,
+               "adapt_steps": adapted.adapt_steps, "adapt_steps_run": getattr(adapted, "steps_run", adapted.adapt_steps),
                "prior": accuracy(model.prior(), w.queries, p.horizon, model.delta_scale)}
         row["sweep"] = {str(m): accuracy(model.adapt(w.buffer(m or None)), w.queries, p.horizon,
                                          model.delta_scale)["mse"] for m in cfg.examples_sweep}
@@ -119,7 +130,7 @@ def _aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...])
     levels = {lv: [w.name for w in worlds if w.level == lv] for lv in LEVELS}
     levels = {lv: names for lv, names in levels.items() if names} | {"all": [w.name for w in worlds]}
     out = {k: {} for k in ("mse", "mse_prior", "loss", "mse_per_dof_one_step", "error_vs_step", "adapt_s",
-                           "adapt_steps", "paired_vs_va", "examples_sweep")}
+                           "adapt_steps", "adapt_steps_run", "paired_vs_va", "examples_sweep")}
     for label, seeds in per_world.items():
         def units(names, get):
             return [get(seeds[s][n]) for s in seeds for n in names]
@@ -134,6 +145,7 @@ def _aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...])
             for lv, names in levels.items()}
         out["adapt_s"][label] = _summary(units(levels["all"], lambda r: r["adapt_s"]))
         out["adapt_steps"][label] = _summary(units(levels["all"], lambda r: r["adapt_steps"]))
+        out["adapt_steps_run"][label] = _summary(units(levels["all"], lambda r: r["adapt_steps_run"]))
         out["examples_sweep"][label] = {lv: {str(m): float(np.mean(units(names, lambda r: r["sweep"][str(m)])))
                                              for m in sweep} for lv, names in levels.items()}
     if "va" in per_world:
@@ -161,6 +173,13 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     worlds, skipped = load_eval_worlds(store, splits[cfg.split], key, cfg.protocol)
     if not worlds:
         raise InputError(f"no world of split {cfg.split!r} fits the protocol: {skipped}", store.path)
+    tuning_worlds = []
+    if cfg.tuned and any(run.method in TUNED_GRIDS for _, run in trained):
+        tuning_worlds, _ = load_eval_worlds(store, splits.get(cfg.tuning_split, []), key, cfg.protocol)
+        if not tuning_worlds:
+            raise InputError(f"no world of split {cfg.tuning_split!r} fits the protocol to tune the baselines on "
+                             "(or pass --no-tuned)", store.path)
+    tuning: dict[str, dict] = {}
     methods: dict[str, dict] = {}
     per_world: dict[str, dict] = {}
     for path, run in trained:
@@ -173,6 +192,15 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
         entry["runs"].append(str(path))
         entry["seeds"].append(seed)
         per_world.setdefault(label, {})[seed] = _evaluate_model(run.model, worlds, cfg)
+        if tuning_worlds and run.method in TUNED_GRIDS:
+            overrides, table = tune_adaptation(run.model, tuning_worlds, cfg.protocol, TUNED_GRIDS[run.method])
+            tuned_label = f"{label}-tuned"
+            methods.setdefault(tuned_label, {"method": run.method, "runs": [], "seeds": []})
+            methods[tuned_label]["runs"].append(str(path))
+            methods[tuned_label]["seeds"].append(seed)
+            tuning.setdefault(tuned_label, {})[seed] = {"overrides": overrides, "table": table}
+            tuned = run.model.with_adaptation(tuned_config(run.model.config, overrides))
+            per_world.setdefault(tuned_label, {})[seed] = _evaluate_model(tuned, worlds, cfg)
     if cfg.reference:
         methods[REFERENCE] = {"method": REFERENCE, "runs": [], "seeds": ["0"]}
         per_world[REFERENCE] = {"0": _evaluate_model(KinematicBicycle(), worlds, cfg)}
@@ -180,7 +208,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
         "schema": SCHEMA, "protocol": dataclasses.asdict(cfg.protocol), "versions": _versions(), "data": str(data), "split": cfg.split, "embeddings": key,
         "worlds": [{"name": w.name, "level": w.level, "kind": w.kind, "buffer_episode": w.buffer_episode,
                     "episodes": len(w.episodes), "queries": len(w.queries)} for w in worlds],
-        "skipped_worlds": skipped, "methods": methods,
+        "skipped_worlds": skipped, "methods": methods, "tuning": tuning,
         "seeds": {label: m["seeds"] for label, m in methods.items()},
         **_aggregate(per_world, worlds, cfg.examples_sweep), "per_world": per_world,
     }
