@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from vertiadaptor.dataset.sampler import (FLIP_TILT_DEG, DatasetSampler, EpisodeArrays, disjoint_windows,
+from vertiadaptor.dataset.sampler import (FLIP_TILT_DEG, DatasetSampler, disjoint_windows,
                                           upright_prefix)
 from vertiadaptor.errors import InputError
 from vertiadaptor.sim.simulator import SimConfig
