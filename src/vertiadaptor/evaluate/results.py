@@ -72,8 +72,8 @@ def label_of(run: Run) -> str:
     ``-normreg`` (basis-norm regulariser), ``-unweighted`` (the paper's loss), ``-clip`` (gradient clipping)."""
     c, t = run.model.config, run.training
     parts = [run.method] + (["fixed"] if getattr(c, "adaptive", True) is False else [])
-    parts += [] if c.use_elevation else ["noelev"]
-    parts += [] if c.use_semantic else ["nosem"]
+    parts += [] if getattr(c, "use_elevation", True) else ["noelev"]
+    parts += [] if getattr(c, "use_semantic", True) else ["nosem"]
     parts += ["normreg"] if getattr(c, "basis_norm_reg", 0.0) else []
     if t is not None:
         parts += ["unweighted"] if t.loss_weighting == "unweighted" else []
