@@ -210,7 +210,7 @@ def test_cli_train_node_and_evaluate(recorded_dataset, tmp_path, capsys):
     assert json.loads((run / "model.json").read_text())["method"] == "node"
     assert cli.main(["evaluate", "--runs", str(run), "--data", str(recorded_dataset.path), "--embeddings", "none",
                      "--out", str(tmp_path / "eval"), "--examples", "12", "--max-horizon", "8", "--horizon", "4",
-                     "--no-reference", "--json"]) == 0
+                     "--no-reference", "--no-tuned", "--json"]) == 0
     res = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert set(res["methods"]) == {"node"} and res["adapt_steps"]["node"]["mean"] == 5
     assert res["mse"]["node"]["all"]["mean"] > 0
