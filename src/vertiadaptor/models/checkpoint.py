@@ -92,6 +92,13 @@ def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> R
     state = read_tensors(run_dir / MODEL_WEIGHTS, meta["step"])
     if meta["version"] == 1:
         meta, state = _upgrade_v1(run_dir, meta, state)
+    return run_from(meta, state, run_dir, map_location)
+
+
+def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
+             map_location: str | torch.device = "cpu") -> Run:
+    """The run described by a model.json ``meta`` (current version) and its tensors ``state``
+    (``run_dir`` names the files in errors)."""
     method = get_method(meta["method"])
     try:
         config = method.config(**meta["model"])

@@ -34,7 +34,7 @@ from ..dataset.contract import SamplerSplits
 from ..devices import select_device
 from ..errors import DivergedError, InputError
 from ..files import optimizer_from_flat, optimizer_to_flat, write_json, write_text
-from .checkpoint import FORMAT, load_run, model_files
+from .checkpoint import FORMAT, model_files, run_from
 from .config import TrainConfig
 from .evaluation import RolloutProtocol, evaluate
 from .normalization import estimate_stats
@@ -69,7 +69,7 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
     start = 0
     if resume:
         ckpt = checkpoints.load_latest(out)
-        run = load_run(out)
+        run = run_from(ckpt.model_meta, ckpt.model_tensors, out)
         if run.training is None:
             raise InputError("the model was saved without its training settings; it cannot be resumed", out)
         cfg = dataclasses.replace(run.training, steps=max(cfg.steps, run.training.steps))
