@@ -1,3 +1,4 @@
+import itertools
 import json
 
 import numpy as np
@@ -8,6 +9,7 @@ from vertiadaptor.cli import main
 from vertiadaptor.errors import InputError
 from vertiadaptor.worlds import World, generate_world, import_world
 from vertiadaptor.worlds.classes import CLASSES, FRICTION_RANGE, IS_DEFORMABLE, Hardness, sample_friction
+from vertiadaptor.worlds.generate import world_classes
 from vertiadaptor.worlds.synthetic import plane_world
 from vertiadaptor.worlds.verti_bench import read_label_map
 
@@ -52,6 +54,26 @@ def test_full_size_high_world_reaches_target_tail():
     assert w.n == 1291 and w.size_m == pytest.approx(129.0)
     s = w.slope_stats()
     assert s["slope_mean_deg"] == pytest.approx(18.0, abs=0.2) and s["slope_p95_deg"] > 30
+
+
+@pytest.mark.parametrize("kind,window", [("mixed", 3), ("rigid", 3), ("deformable", 2)])
+def test_consecutive_worlds_cover_every_class_of_their_kind(kind, window):
+    pool = {"mixed": set(range(len(CLASSES))), "rigid": set(np.flatnonzero(~IS_DEFORMABLE)),
+            "deformable": set(np.flatnonzero(IS_DEFORMABLE))}[kind]
+    for level in ("low", "medium", "high"):
+        for first in range(12):
+            covered = set().union(*(world_classes(kind, first + k, level) for k in range(window)))
+            assert covered == pool, (level, first)
+    for level, seed in itertools.product(("low", "medium", "high"), range(12)):
+        chosen = world_classes(kind, seed, level)
+        assert len(set(chosen)) == len(chosen)
+        if kind == "mixed":
+            assert IS_DEFORMABLE[chosen].any() and not IS_DEFORMABLE[chosen].all()
+
+
+def test_a_world_holds_the_classes_it_was_given():
+    w = generate_world("medium", "mixed", 5, size_m=64.0)
+    assert set(np.unique(w.patch_class)) <= set(world_classes("mixed", 5, "medium"))
 
 
 @pytest.mark.parametrize("kind", ["rigid", "deformable", "mixed"])

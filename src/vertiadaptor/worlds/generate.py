@@ -6,8 +6,11 @@ small-scale roughness. The hill amplitude is then solved for by bisection so
 that the mean slope at cell resolution hits the level's target (low 3 deg,
 medium 8 deg, high 18 deg): levels are *defined* by their slope statistics,
 not by a hand-picked amplitude. Surface classes follow Verti-Bench's layout:
-square patches (8 m) grouped into Voronoi clusters of a few classes; rigid
-patches draw friction ~ N(mean, sd), deformable patches a hardness.
+square patches (8 m) grouped into Voronoi clusters of a few classes, which
+walk through a fixed cycle with the seed so that a handful of consecutive
+worlds covers every class (a training set that misses a class cannot learn
+it); rigid patches draw friction ~ N(mean, sd), deformable patches a
+hardness.
 """
 
 from __future__ import annotations
@@ -102,21 +105,31 @@ def _solve_amplitude(hills: np.ndarray, rest: np.ndarray, cell_m: float, target_
     return 0.5 * (lo + hi)
 
 
-def _class_layout(num_patches: int, kind: str, rng: np.random.Generator) -> np.ndarray:
-    """(P, P) class ids: Voronoi clusters over patch centres, 2-4 classes a world."""
-    if kind == "rigid":
-        pool = list(RIGID_IDS)
-    elif kind == "deformable":
-        pool = list(DEFORMABLE_IDS)
-    else:
-        pool = list(RIGID_IDS) + list(DEFORMABLE_IDS)
-    num_classes = int(rng.integers(2, min(4, len(pool)) + 1))
-    chosen = list(rng.choice(pool, size=num_classes, replace=False))
-    if kind == "mixed" and not (set(chosen) & set(DEFORMABLE_IDS) and set(chosen) & set(RIGID_IDS)):
-        other = DEFORMABLE_IDS if not set(chosen) & set(DEFORMABLE_IDS) else RIGID_IDS
-        chosen[-1] = int(rng.choice(other))
-    num_sites = max(num_classes, int(rng.integers(4, 11)))
-    site_class = np.array(chosen + list(rng.choice(chosen, size=num_sites - num_classes)))
+# Class order each kind's worlds walk through: rigid and deformable ids
+# interleaved so that every 4 consecutive mixed classes hold both kinds.
+CLASS_CYCLE: dict[str, tuple[int, ...]] = {
+    "rigid": RIGID_IDS,
+    "deformable": DEFORMABLE_IDS,
+    "mixed": (0, 1, 7, 2, 3, 8, 4, 5, 9, 6),
+}
+CLASSES_PER_WORLD: dict[str, int] = {"rigid": 3, "deformable": 2, "mixed": 4}
+
+
+def world_classes(kind: str, seed: int, level: str) -> list[int]:
+    """The class ids of world ``seed`` of ``level``: the next CLASSES_PER_WORLD
+    classes of CLASS_CYCLE[kind], so any ceil(|cycle| / per world) consecutive
+    seeds of one level (3 mixed, 3 rigid, 2 deformable) cover every class of
+    the kind; levels start one window apart."""
+    cycle, per_world = CLASS_CYCLE[kind], CLASSES_PER_WORLD[kind]
+    start = (seed + LEVELS.index(level)) * per_world
+    return [cycle[(start + i) % len(cycle)] for i in range(per_world)]
+
+
+def _class_layout(num_patches: int, chosen: list[int], rng: np.random.Generator) -> np.ndarray:
+    """(P, P) class ids: Voronoi clusters over patch centres, each chosen class
+    owning at least one site."""
+    num_sites = max(len(chosen), int(rng.integers(4, 11)))
+    site_class = np.array(chosen + list(rng.choice(chosen, size=num_sites - len(chosen))))
     sites = rng.uniform(0, num_patches, size=(num_sites, 2))
     centres = np.stack(np.meshgrid(np.arange(num_patches) + 0.5, np.arange(num_patches) + 0.5, indexing="ij"), -1)
     nearest = np.argmin(((centres[:, :, None, :] - sites[None, None]) ** 2).sum(-1), -1)
@@ -155,7 +168,7 @@ def generate_world(level: str, kind: str = "rigid", seed: int = 0, size_m: float
     heights -= heights.min()
 
     num_patches = max(1, int(math.floor((n - 1) * cell_m / patch_m)))
-    patch_class = _class_layout(num_patches, kind, rng)
+    patch_class = _class_layout(num_patches, world_classes(kind, seed, level), rng)
     deform = IS_DEFORMABLE[patch_class]
     friction = sample_friction(patch_class, rng)
     hardness = np.where(deform, rng.integers(int(Hardness.HARD), int(Hardness.SOFT) + 1, patch_class.shape),
@@ -163,7 +176,7 @@ def generate_world(level: str, kind: str = "rigid", seed: int = 0, size_m: float
     world = World(heights=heights.astype(np.float32), patch_class=patch_class, patch_friction=friction,
                   patch_hardness=hardness, level=level, seed=seed, kind=kind, cell_m=cell_m, patch_m=patch_m,
                   source="procedural", name=name or f"{level}-{kind}-{seed:04d}",
-                  metadata={"hill_amplitude_m": amp, "generator": "spectral-hills+bumps/1"})
+                  metadata={"hill_amplitude_m": amp, "generator": "spectral-hills+bumps/2"})
     world.start_goal = start_goal_ring(world.half_m, world.height_at)
     return world
 
