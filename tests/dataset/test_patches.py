@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -10,9 +11,9 @@ import torch
 from scipy.ndimage import gaussian_filter
 
 from vertiadaptor.dataset import PatchConfig, PatchCutter, cut_patches, plot_patches, sample_points
-from vertiadaptor.dataset.patches import class_textures, render_semantic_map
+from vertiadaptor.dataset.patches import HARDNESS_SHADE, class_textures, render_semantic_map
 from vertiadaptor.errors import InputError
-from vertiadaptor.worlds.classes import IS_DEFORMABLE, NUM_CLASSES, PALETTE, Hardness
+from vertiadaptor.worlds.classes import CLASS_NAMES, IS_DEFORMABLE, NUM_CLASSES, PALETTE, Hardness
 from vertiadaptor.worlds.synthetic import plane_world
 from vertiadaptor.worlds.world import World
 
@@ -134,10 +135,20 @@ def test_semantic_centre_matches_class_under_vehicle(world):
     cut = PatchCutter(world, cfg)
     np.testing.assert_array_equal(cut.classes(poses).numpy()[:, 16, 16], cls_true)
     rgb = cut.semantic(poses).numpy()[:, 16, 16].astype(float)
-    shade = np.array([{-1: 1.0, 0: 1.0, 1: 0.85, 2: 0.7}[int(h)] for h in hard])
+    shade = np.array([{-1: 1.0, 0: 1.0, 1: 0.9, 2: 0.8}[int(h)] for h in hard])
     expect = PALETTE[cls_true] * shade[:, None]
     tex_max = np.abs(class_textures()).max((1, 2))[cls_true]  # largest texture modulation per class
     assert (np.abs(rgb - expect) <= expect * tex_max[:, None] + 0.5).all()
+
+
+def test_hardness_shading_never_brings_two_classes_nearer_than_the_palette_does():
+    palette = PALETTE.astype(float)
+    closest_pair = min(np.linalg.norm(palette[i] - palette[j]) for i, j in itertools.combinations(range(NUM_CLASSES), 2))
+    colours = [(c, palette[c] * HARDNESS_SHADE[h]) for c in range(NUM_CLASSES)
+               for h in ((Hardness.HARD, Hardness.MEDIUM, Hardness.SOFT) if IS_DEFORMABLE[c] else (Hardness.RIGID,))]
+    for (a, rgb_a), (b, rgb_b) in itertools.combinations(colours, 2):
+        if a != b:
+            assert np.linalg.norm(rgb_a - rgb_b) >= closest_pair - 1e-9, (CLASS_NAMES[a], rgb_a, CLASS_NAMES[b], rgb_b)
 
 
 def test_semantic_uniform_class_has_palette_mean_and_texture():
@@ -167,7 +178,7 @@ def test_textures_are_world_anchored_and_distinct(world):
 def test_soft_patches_are_darker():
     soft = PatchCutter(plane_world(surface="sand", hardness=Hardness.SOFT)).semantic(_pose(0, 0)).numpy()
     hard = PatchCutter(plane_world(surface="sand", hardness=Hardness.HARD)).semantic(_pose(0, 0)).numpy()
-    np.testing.assert_allclose(soft.mean(), 0.7 * hard.mean(), rtol=0.02)
+    np.testing.assert_allclose(soft.mean(), 0.8 * hard.mean(), rtol=0.02)
 
 
 def test_batch_equals_per_pose_and_dtypes(world):

@@ -45,7 +45,10 @@ from ..worlds.world import World
 TEXTURE_TEXEL_M = 0.05  # texture resolution in world metres (fixed: textures are world-anchored)
 TEXTURE_TILE = 64  # texels per tile side: tiles repeat every 3.2 m in x and y
 # Multiplicative shade per Hardness (RIGID, HARD, MEDIUM, SOFT): soft patches darker.
-HARDNESS_SHADE = {Hardness.RIGID: 1.0, Hardness.HARD: 1.0, Hardness.MEDIUM: 0.85, Hardness.SOFT: 0.7}
+# Chosen so that no shaded colour comes nearer another class's colour than the
+# palette's own closest pair (dirt / wood, 40.9 RGB units); 0.7 for soft made
+# soft snow (167, 169, 175) the colour of concrete (168, 168, 168).
+HARDNESS_SHADE = {Hardness.RIGID: 1.0, Hardness.HARD: 1.0, Hardness.MEDIUM: 0.9, Hardness.SOFT: 0.8}
 _NUM_SHADES = 4  # table row = class * 4 + (hardness + 1)
 
 # Per-class texture recipe: (noise blur sd in texels, noise amplitude, stripe wave
@@ -76,7 +79,7 @@ class PatchConfig:
     texture: bool = True
     """per-class texture on the RGB patch"""
     hardness_shading: bool = True
-    """darken medium (x0.85) and soft (x0.7) deformable patches"""
+    """darken medium (x0.9) and soft (x0.8) deformable patches"""
 
     def __post_init__(self):
         if not (isinstance(self.size, int) and self.size >= 1):
