@@ -1,0 +1,183 @@
+"""Batched MPPI (model predictive path integral control) over any predictor of the shared interface.
+
+One planning step (:meth:`MPPI.act`), K samples x H steps, all samples at once:
+
+1. nominal plan U ``(H, 2)``: the previous optimised plan shifted by one step, its last control
+   repeated (after :meth:`MPPI.reset`: zeros clamped to the control bounds);
+2. noise eps ``(K, H, 2)``: standard normal, optionally low-passed along the horizon
+   (:func:`smooth_noise`), times the per-channel sigma; sample 0 gets no noise, so the nominal plan
+   is always one of the candidates;
+3. controls v_k = clamp(U + eps_k, control_min, control_max);
+4. rollout: poses_{t+1} = predictor.predict(poses_t, v_t, terrain(poses_t)), the terrain codes
+   looked up at the *predicted* poses (without terrain: the predictor's own ``rollout`` with zero
+   codes, so a model that carries state across steps, like the bicycle's speed lag, keeps it);
+   the predictors compose their body-frame deltas into world poses (``frames.compose_body_delta``);
+5. costs c_k (``costs.trajectory_cost``), weights w_k = exp(-(c_k - min c) / lambda) / sum;
+6. new plan = sum_k w_k v_k (a convex combination, so inside the bounds); apply its first control.
+
+The information-theoretic control term of Williams et al. (lambda U^T Sigma^-1 eps) is not used
+(gamma = 0); control effort and smoothness are explicit cost terms instead. Everything runs under
+``torch.inference_mode``; ``bf16`` runs the rollouts under bfloat16 autocast (world poses and costs
+stay float32).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import torch
+
+from ..dataset.contract import RAW_EMBED_DIM
+from ..errors import ConfigError, DivergedError
+from ..models.predictor import Predictor
+from ..sim.simulator import SimConfig
+from .costs import CostConfig, trajectory_cost
+
+Terrain = Callable[[torch.Tensor], torch.Tensor]
+"""poses ``(..., 6)`` -> terrain codes ``(..., E)`` (e.g. ``embed.field.EmbeddingField``)"""
+
+_SPEED_RANGE = SimConfig().speed_range_mps
+
+
+@dataclasses.dataclass(frozen=True)
+class MPPIConfig:
+    """Sampling and optimisation settings; controls are ``[steer, speed]`` (steer in [-1, 1], m/s)."""
+
+    samples: int = 512
+    """K, candidate control sequences per planning step (one of them the unperturbed nominal)"""
+    horizon: int = 20
+    """H, steps of dt = 0.1 s each"""
+    noise_sigma: tuple[float, float] = (0.5, 1.0)
+    """standard deviation of the control noise, [steer, speed (m/s)]"""
+    temperature: float = 1.0
+    """lambda: the cost difference (cost units) that makes a sample e times less likely"""
+    control_min: tuple[float, float] = (-1.0, _SPEED_RANGE[0])
+    """lower control bounds [steer, speed]; default the simulator's"""
+    control_max: tuple[float, float] = (1.0, _SPEED_RANGE[1])
+    """upper control bounds [steer, speed]; default the simulator's"""
+    smoothing: float = 0.0
+    """in [0, 1): AR(1) correlation of the noise between consecutive steps (0: white noise)"""
+    bf16: bool = False
+    """roll out under bfloat16 autocast"""
+    seed: int = 0
+    """seed of the noise generator (re-seeded by ``reset``)"""
+    costs: CostConfig = dataclasses.field(default_factory=CostConfig)
+
+    def __post_init__(self) -> None:
+        if self.samples < 1 or self.horizon < 1:
+            raise ConfigError(f"MPPI needs samples >= 1 and horizon >= 1, got {self.samples}, {self.horizon}")
+        if len(self.noise_sigma) != 2 or not all(math.isfinite(s) and s >= 0 for s in self.noise_sigma):
+            raise ConfigError(f"noise_sigma must be two finite values >= 0, got {self.noise_sigma}")
+        if not (math.isfinite(self.temperature) and self.temperature > 0):
+            raise ConfigError(f"temperature must be finite and > 0, got {self.temperature}")
+        if len(self.control_min) != 2 or len(self.control_max) != 2 \
+                or not all(lo <= hi for lo, hi in zip(self.control_min, self.control_max)):
+            raise ConfigError(f"control bounds must be two values each with min <= max, got "
+                              f"{self.control_min}, {self.control_max}")
+        if not 0 <= self.smoothing < 1:
+            raise ConfigError(f"smoothing must be in [0, 1), got {self.smoothing}")
+
+
+def smooth_noise(noise: torch.Tensor, smoothing: float) -> torch.Tensor:
+    """AR(1) low-pass of white noise ``(..., H, C)`` along H: n_0 = e_0, n_t = s n_{t-1} + sqrt(1 - s^2) e_t.
+
+    Each step keeps unit variance for unit-variance input, and consecutive steps correlate by s."""
+    if smoothing == 0:
+        return noise
+    gain = math.sqrt(1 - smoothing * smoothing)
+    steps = [noise[..., 0, :]]
+    for t in range(1, noise.shape[-2]):
+        steps.append(smoothing * steps[-1] + gain * noise[..., t, :])
+    return torch.stack(steps, -2)
+
+
+class MPPI:
+    """The planner (module docstring). ``act(pose, goal)`` returns the control to apply now and leaves
+    ``plan`` ``(H, 2)`` (the optimised nominal sequence), ``last_cost`` (its cost, a float) and
+    ``rollouts`` ``(H+1, 6)`` (its predicted poses) for inspection.
+
+    predictor: any ``models.predictor.Predictor``; terrain: poses ``(..., 6)`` -> codes ``(..., E)``, or
+    None for models that ignore the terrain (zeros of width ``RAW_EMBED_DIM`` are passed); bounds:
+    ``(x_min, x_max, y_min, y_max)`` of the map in metres."""
+
+    def __init__(self, predictor: Predictor, terrain: Terrain | None, bounds: tuple[float, float, float, float],
+                 config: MPPIConfig = MPPIConfig(), device: str | torch.device = "cpu"):
+        if len(bounds) != 4 or not (bounds[0] < bounds[1] and bounds[2] < bounds[3]):
+            raise ConfigError(f"bounds must be (x_min, x_max, y_min, y_max) with min < max, got {bounds}")
+        self.config, self.device = config, torch.device(device)
+        self.predictor, self.terrain = predictor, terrain
+        self.bounds = tuple(float(b) for b in bounds)
+        self._sigma = torch.tensor(config.noise_sigma, device=self.device)
+        self._min = torch.tensor(config.control_min, device=self.device)
+        self._max = torch.tensor(config.control_max, device=self.device)
+        self._generator = torch.Generator(device=self.device)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start and the last control, and restart the noise stream from the seed."""
+        self._generator.manual_seed(self.config.seed)
+        self._nominal = torch.zeros(self.config.horizon, 2, device=self.device).clamp(self._min, self._max)
+        self._previous_control: torch.Tensor | None = None
+        self.plan = self._nominal.clone()
+        self.rollouts: torch.Tensor | None = None
+        self.last_cost = math.nan
+
+    def set_predictor(self, predictor: Predictor) -> None:
+        """Plan with ``predictor`` from now on (e.g. re-adapted); the warm start is kept."""
+        self.predictor = predictor
+
+    def sample_noise(self) -> torch.Tensor:
+        """Control noise ``(K, H, 2)`` from the planner's generator: smoothed, times sigma."""
+        c = self.config
+        white = torch.randn(c.samples, c.horizon, 2, generator=self._generator, device=self.device)
+        return smooth_noise(white, c.smoothing) * self._sigma
+
+    def act(self, pose: torch.Tensor, goal: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """One planning step from world pose ``(6,)`` towards goal ``(2,)`` or ``(3,)`` (world xy(z), m):
+        the control ``(2,)`` [steer, speed] to apply now, on the CPU. ``noise`` ``(K, H, 2)`` replaces the
+        sampled noise (its sample 0 is ignored: that one is the nominal). Raises ``DivergedError`` when
+        every candidate's cost is non-finite."""
+        c = self.config
+        with torch.inference_mode():
+            x0 = torch.as_tensor(pose, dtype=torch.float32).to(self.device).reshape(-1)
+            target = torch.as_tensor(goal, dtype=torch.float32).to(self.device).reshape(-1)
+            if x0.shape != (6,) or target.shape not in ((2,), (3,)):
+                raise ValueError(f"act expects pose (6,) and goal (2,) or (3,), got {tuple(x0.shape)}, "
+                                 f"{tuple(target.shape)}")
+            eps = self.sample_noise() if noise is None else noise.to(self.device, torch.float32).clone()
+            if eps.shape != (c.samples, c.horizon, 2):
+                raise ValueError(f"noise must be (K, H, 2) = ({c.samples}, {c.horizon}, 2), got {tuple(eps.shape)}")
+            eps[0] = 0
+            controls = (self._nominal + eps).clamp(self._min, self._max)
+            poses = self._rollout(x0.expand(c.samples, 6), controls)
+            cost = self._cost(poses, controls, target)
+            cost = torch.where(torch.isfinite(cost), cost, torch.full_like(cost, math.inf))
+            best = cost.min()
+            if not torch.isfinite(best):
+                raise DivergedError("every MPPI candidate has a non-finite cost (the predictor diverged)")
+            weights = torch.exp(-(cost - best) / c.temperature)
+            plan = torch.einsum("k,khc->hc", weights / weights.sum(), controls)
+            path = self._rollout(x0[None], plan[None])
+            plan_cost = self._cost(path, plan[None], target)[0]
+        self.plan, self.rollouts, self.last_cost = plan.clone(), path[0].clone(), float(plan_cost)
+        self._previous_control = self.plan[0].clone()
+        self._nominal = torch.cat([self.plan[1:], self.plan[-1:]])
+        return self.plan[0].cpu().clone()
+
+    def _cost(self, poses: torch.Tensor, controls: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        return trajectory_cost(poses, controls, goal, self.bounds, self.config.costs, self._previous_control)
+
+    def _rollout(self, x0: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
+        """World poses ``(B, H+1, 6)`` (float32) from ``x0`` ``(B, 6)`` under controls ``(B, H, 2)``."""
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
+            if self.terrain is None:
+                codes = torch.zeros(*controls.shape[:-1], RAW_EMBED_DIM, device=self.device)
+                return self.predictor.rollout(x0, controls, codes).float()
+            poses = [x0]
+            for t in range(controls.shape[-2]):
+                codes = self.terrain(poses[-1]).to(self.device)
+                # world poses stay float32: bf16 would round metres to ~0.25 m at 60 m from the origin
+                poses.append(self.predictor.predict(poses[-1], controls[:, t], codes).float())
+            return torch.stack(poses, -2)
