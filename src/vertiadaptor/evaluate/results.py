@@ -9,7 +9,10 @@ grouped by *label* (the method plus its ablation flags, e.g. ``va``,
 level: mean, spread (std) and count over seeds x worlds; paired differences
 against ``va`` per world (seed-averaged) with a 95% t interval. The results
 file records the protocol, the versions, the seeds and every per-world
-number, and is the only input of the report.
+number, and is the only input of the report. ``trajectories`` holds one
+query of one high-level test world (ground truth and every label's predicted
+poses, with a crop of the world's height map) for the report's trajectory
+figure.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import scipy.stats
 import torch
 import tyro
 
-from ..dataset.store import DatasetStore
+from ..dataset.store import DT_S, DatasetStore
 from ..errors import ConfigError, InputError
 from ..models import Run, load_run
 from ..models.bicycle import KinematicBicycle
@@ -38,6 +41,10 @@ SCHEMA = "vertiadaptor.results/1"
 LEVELS = ("low", "medium", "high")
 REFERENCE = "bicycle"
 """label of the calibrated kinematic bicycle (no learning; gains fitted on each buffer)"""
+TERRAIN_MAX_CELLS = 160
+"""the trajectories' height-map crop is thinned to at most this many cells a side"""
+TERRAIN_MIN_SIDE_M = 6.0
+"""the crop is at least this wide, centred on the shown query's ground truth"""
 
 
 @dataclasses.dataclass
@@ -91,9 +98,11 @@ def _versions() -> dict:
     return out
 
 
-def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig) -> dict:
+def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig,
+                    shown: tuple[str, int]) -> tuple[dict, list]:
     """Per world: adapted and prior accuracy, adaptation wall time (after one warm-up adaptation) and steps,
-    and the sweep's MSE per buffer size."""
+    and the sweep's MSE per buffer size; and the adapted rollout ``(H+1, 6)`` of the ``shown`` (world name,
+    query index) query."""
     p = cfg.protocol
     model.eval()
     device = model.delta_scale.device
@@ -111,7 +120,52 @@ def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig) -> dict
         row["sweep"] = {str(m): accuracy(model.adapt(w.buffer(m or None)), w.queries, p.horizon,
                                          model.delta_scale)["mse"] for m in cfg.examples_sweep}
         out[w.name] = row
-    return out
+        if w.name == shown[0]:
+            q = slice(shown[1], shown[1] + 1)
+            with torch.no_grad():
+                poses = adapted.rollout(w.queries.pose[q, 0], w.queries.control[q], w.queries.embedding[q])[0]
+    return out, poses.tolist()
+
+
+def _shown_query(worlds: list[EvalWorld]) -> tuple[str, int]:
+    """(world name, query index) of the trajectory figure's query: on the highest level present, the query
+    whose ground truth drives the longest path."""
+    level = max((w.level for w in worlds), key=LEVELS.index)
+
+    def path_m(candidate: tuple[EvalWorld, int]) -> float:
+        w, i = candidate
+        xy = w.queries.pose[i, :, :2]
+        return float((xy[1:] - xy[:-1]).norm(dim=-1).sum())
+
+    world, index = max(((w, i) for w in worlds if w.level == level for i in range(len(w.queries))), key=path_m)
+    return world.name, index
+
+
+def _terrain_crop(world, xy: np.ndarray) -> dict:
+    """The height map around the points ``xy`` ``(N, 2)``: a square of at least ``TERRAIN_MIN_SIDE_M`` with
+    a 50% margin, clipped to the world, thinned to at most ``TERRAIN_MAX_CELLS`` a side; ``heights[i][j]``
+    lies at ``x = x_min + j * cell_m``, ``y = y_min + i * cell_m``."""
+    centre = (xy.min(0) + xy.max(0)) / 2
+    half = max(TERRAIN_MIN_SIDE_M, 1.5 * float((xy.max(0) - xy.min(0)).max())) / 2
+    lo = np.clip(np.floor((centre - half + world.half_m) / world.cell_m).astype(int), 0, world.n - 1)
+    hi = np.clip(np.ceil((centre + half + world.half_m) / world.cell_m).astype(int), 0, world.n - 1)
+    step = max(1, -(-int((hi - lo).max() + 1) // TERRAIN_MAX_CELLS))
+    heights = world.heights[lo[1]:hi[1] + 1:step, lo[0]:hi[0] + 1:step]
+    return {"x_min": float(lo[0] * world.cell_m - world.half_m), "y_min": float(lo[1] * world.cell_m - world.half_m),
+            "cell_m": float(world.cell_m * step), "heights": heights.astype(float).round(3).tolist()}
+
+
+def _trajectories(store: DatasetStore, worlds: list[EvalWorld], shown: tuple[str, int], predicted: dict) -> dict:
+    """The ``trajectories`` section: the shown query's ground truth, each label's first seed's prediction
+    (world poses ``(H+1, 6)``) and the terrain crop under them."""
+    world = next(w for w in worlds if w.name == shown[0])
+    episode, start = (int(v) for v in world.queries.source[shown[1]])
+    truth = world.queries.pose[shown[1]]
+    return {"world": world.name, "world_key": world.key, "level": world.level, "kind": world.kind,
+            "episode": episode, "start": start, "dt_s": DT_S, "ground_truth": truth.tolist(),
+            "predicted": {label: poses for label, (_, poses) in predicted.items()},
+            "seed": {label: seed for label, (seed, _) in predicted.items()},
+            "terrain": _terrain_crop(store.world(world.key), truth[:, :2].numpy())}
 
 
 def _summary(values: list[float]) -> dict:
@@ -162,6 +216,7 @@ def _aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...])
 def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None = None) -> dict:
     """The results (module docstring) of ``runs`` on the ``cfg.split`` worlds of ``data``."""
     cfg = cfg or EvaluateConfig()
+    started = time.perf_counter()
     if not runs:
         raise InputError("no runs given (--runs RUN [RUN ...])")
     trained = [(Path(r), load_run(r)) for r in runs]
@@ -182,6 +237,12 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     tuning: dict[str, dict] = {}
     methods: dict[str, dict] = {}
     per_world: dict[str, dict] = {}
+    shown = _shown_query(worlds)
+    predicted: dict[str, tuple[str, list]] = {}  # label -> (seed, rollout of the shown query)
+
+    def evaluate(label: str, seed: str, model) -> None:
+        per_world.setdefault(label, {})[seed], poses = _evaluate_model(model, worlds, cfg, shown)
+        predicted.setdefault(label, (seed, poses))
     for path, run in trained:
         label = label_of(run)
         seed = str(run.training.seed if run.training is not None else 0)
@@ -191,7 +252,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
                              f"and {path}); give each seed once", path)
         entry["runs"].append(str(path))
         entry["seeds"].append(seed)
-        per_world.setdefault(label, {})[seed] = _evaluate_model(run.model, worlds, cfg)
+        evaluate(label, seed, run.model)
         if tuning_worlds and run.method in TUNED_GRIDS:
             overrides, table = tune_adaptation(run.model, tuning_worlds, cfg.protocol, TUNED_GRIDS[run.method])
             tuned_label = f"{label}-tuned"
@@ -200,10 +261,10 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
             methods[tuned_label]["seeds"].append(seed)
             tuning.setdefault(tuned_label, {})[seed] = {"overrides": overrides, "table": table}
             tuned = run.model.with_adaptation(tuned_config(run.model.config, overrides))
-            per_world.setdefault(tuned_label, {})[seed] = _evaluate_model(tuned, worlds, cfg)
+            evaluate(tuned_label, seed, tuned)
     if cfg.reference:
         methods[REFERENCE] = {"method": REFERENCE, "runs": [], "seeds": ["0"]}
-        per_world[REFERENCE] = {"0": _evaluate_model(KinematicBicycle(), worlds, cfg)}
+        evaluate(REFERENCE, "0", KinematicBicycle())
     return {
         "schema": SCHEMA, "protocol": dataclasses.asdict(cfg.protocol), "versions": _versions(), "data": str(data), "split": cfg.split, "embeddings": key,
         "worlds": [{"name": w.name, "level": w.level, "kind": w.kind, "buffer_episode": w.buffer_episode,
@@ -211,4 +272,5 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
         "skipped_worlds": skipped, "methods": methods, "tuning": tuning,
         "seeds": {label: m["seeds"] for label, m in methods.items()},
         **_aggregate(per_world, worlds, cfg.examples_sweep), "per_world": per_world,
+        "trajectories": _trajectories(store, worlds, shown, predicted), "wall_s": time.perf_counter() - started,
     }
