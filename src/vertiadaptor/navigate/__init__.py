@@ -1,0 +1,23 @@
+"""Navigation benchmark: MPPI over the adapted models drives routes of unseen worlds in the simulator.
+
+Public surface::
+
+    world_routes(world, count, RouteConfig())      start/goal routes (Verti-Bench pairs or across the hardest region)
+    explore(sim, route, seconds, seed, encode)     the exploration drive and its adaptation examples
+    run_trial(sim, route, planner, predictor, TrialConfig(), online, terrain)   one trial -> record
+    NavMethod, AdaptMode, bicycle_method           a model plus when it adapts (once, every:Ns, none)
+    run_benchmark(worlds, methods, make_planner, terrain, out, BenchmarkConfig(), settings)
+                                                   every trial, resumable -> navigation.json
+    navigation_table(records)                      the paper's table per level
+
+CLI: ``vertiadaptor navigate`` (``vertiadaptor.navigate.commands``); rules in docs/navigation.md.
+"""
+
+from .benchmark import BenchmarkConfig, run_benchmark
+from .methods import AdaptMode, NavMethod, bicycle_method
+from .routes import Route, RouteConfig, world_routes
+from .table import navigation_table
+from .trial import TrialConfig, explore, run_trial
+
+__all__ = ["BenchmarkConfig", "run_benchmark", "AdaptMode", "NavMethod", "bicycle_method", "Route", "RouteConfig",
+           "world_routes", "navigation_table", "TrialConfig", "explore", "run_trial"]

@@ -1,0 +1,160 @@
+"""The benchmark loop: every method on every route of every world, trial by trial, resumable.
+
+Per world (of the chosen levels) and trial k: route k (``routes.world_routes``), one exploration
+drive shared by every method (``trial.explore``, seed ``[world seed, k]``), then one trial per method.
+Each finished trial is written at once, atomically, to ``OUT/trials/<world>/<method>/trial-<k>.json``
+(with the replayable MuJoCo state beside it, ``trial-<k>.qpos.npy``) and never redone: a rerun
+reads it back, after checking that it was run with the same settings. ``navigation.json`` holds the
+table (``table.py``) and every trial's summary (the driven path stays in the trial's file).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import ConfigError, InputError
+from ..files import atomic_write, read_json, write_json
+from ..models.predictor import Predictor
+from ..sim.simulator import SimConfig, Simulator, Trajectory
+from ..worlds.world import LEVELS, World
+from .methods import NavMethod
+from .routes import Route, RouteConfig, world_routes
+from .table import navigation_table
+from .terrain import FieldSettings, RouteTerrain
+from .trial import Exploration, Planner, Terrain, TrialConfig, TrialResult, explore, run_trial, zero_terrain
+
+SCHEMA = "vertiadaptor.navigation/1"
+DETAIL_KEYS = ("path", "control", "speed_mps", "plan_ms_per_step", "adapt_ms")
+"""per-step lists kept in the trial files only"""
+
+PlannerFactory = Callable[[Predictor, "Terrain | None", tuple[float, float, float, float]], Planner]
+"""(predictor, terrain codes or None, map bounds (x_min, x_max, y_min, y_max)) -> a fresh planner"""
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchmarkConfig:
+    """Which worlds and how many trials, and the rules of routes, trials and terrain fields."""
+
+    levels: tuple[str, ...] = LEVELS
+    trials: int = 5
+    trial: TrialConfig = dataclasses.field(default_factory=TrialConfig)
+    routes: RouteConfig = dataclasses.field(default_factory=RouteConfig)
+    field: FieldSettings = dataclasses.field(default_factory=FieldSettings)
+    sim: SimConfig = dataclasses.field(default_factory=SimConfig)
+    """the simulator (its stuck, rollover and edge rules end a trial)"""
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise ConfigError(f"--trials must be >= 1, got {self.trials}")
+        unknown = [lv for lv in self.levels if lv not in LEVELS]
+        if unknown or not self.levels:
+            raise ConfigError(f"--levels: unknown or no level {unknown} (choose from {', '.join(LEVELS)})")
+
+
+def method_slug(name: str) -> str:
+    """A file-name form of a method name: ``va*`` -> ``va-star``."""
+    return name.replace("*", "-star")
+
+
+def trial_path(out: Path, world: str, method: str, k: int) -> Path:
+    return Path(out) / "trials" / world / method_slug(method) / f"trial-{k:02d}.json"
+
+
+def _save_qpos(path: Path, qpos: np.ndarray) -> None:
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.save would append ".npy" to a path
+            np.save(f, qpos)
+
+    atomic_write(path, write)
+
+
+def load_trajectory(trial_file: Path) -> tuple[dict, Trajectory]:
+    """A finished trial's record and its driven run (with MuJoCo's qpos, for rendering)."""
+    record = read_json(trial_file)
+    qpos_file = trial_file.with_suffix(".qpos.npy")
+    qpos = np.load(qpos_file, allow_pickle=False) if qpos_file.exists() else None
+    pose, control = np.array(record["path"]), np.array(record["control"]).reshape(-1, 2)
+    dt = record["sim_s"] / max(len(control), 1)
+    traj = Trajectory(np.arange(len(pose)) * dt, pose, control, control[:, 1].copy(), np.array(record["speed_mps"]),
+                      record["failure"] or "ok", record["detail"], world_name=record["world"], qpos=qpos)
+    return record, traj
+
+
+def _finished(path: Path, settings: dict) -> dict | None:
+    if not path.exists():
+        return None
+    record = read_json(path)
+    if record.get("settings") != settings:
+        raise InputError("this trial was run with other settings (runs, planner, rules); use another --out "
+                         "or delete it", path)
+    return record
+
+
+def _method_trial(sim: Simulator, route: Route, method: NavMethod, exploration: Exploration,
+                  field: Terrain | None, make_planner: PlannerFactory,
+                  config: BenchmarkConfig) -> tuple[TrialResult, dict]:
+    t0 = time.perf_counter()
+    predictor = method.initial_predictor(exploration.examples)
+    adapt_once_ms = 1e3 * (time.perf_counter() - t0)
+    terrain = field if method.uses_terrain else None
+    h = sim.world.half_m
+    planner = make_planner(predictor, terrain, (-h, h, -h, h))
+    result = run_trial(sim, route, planner, predictor, config.trial,
+                       method.online_adapter(config.sim.control_dt_s), terrain or zero_terrain)
+    return result, {"adapt_once_ms": adapt_once_ms if method.mode.kind != "none" else 0.0}
+
+
+def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: PlannerFactory,
+                  terrain: RouteTerrain, out: Path, config: BenchmarkConfig, settings: dict,
+                  progress: Callable[[dict], None] | None = None) -> dict:
+    """Run (or read back) every trial; write and return ``OUT/navigation.json``'s content. ``settings``
+    (JSON-able) describes everything that shapes a trial; it is stored in each trial file and a
+    finished trial is reused only under the same settings."""
+    out = Path(out)
+    chosen = [w for w in worlds if w.level in config.levels]
+    if not chosen:
+        raise InputError(f"no world of levels {', '.join(config.levels)} among the {len(worlds)} given")
+    if not methods:
+        raise InputError("no method to run (give --run RUN, or keep the bicycle reference)")
+    names = [m.name for m in methods]
+    if len(set(names)) != len(names):
+        raise InputError(f"two methods share a name: {names} (give each run once)")
+    records, described, ran = [], [], 0
+    for world in chosen:
+        routes = world_routes(world, config.trials, config.routes)
+        described.append({"name": world.name, "level": world.level, "source": world.source, "kind": world.kind,
+                          "routes": [r.to_dict() for r in routes]})
+        sim = None
+        for k, route in enumerate(routes):
+            paths = {m.name: trial_path(out, world.name, m.name, k) for m in methods}
+            done = {m.name: _finished(paths[m.name], settings) for m in methods}
+            todo = [m for m in methods if done[m.name] is None]
+            if todo:
+                sim = sim or Simulator(world, config.sim)
+                exploration = explore(sim, route, config.trial.explore_s, [int(world.seed), k], terrain.exact(world))
+                field = terrain.field(world, route) if any(m.uses_terrain for m in todo) else None
+                for m in todo:
+                    result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config)
+                    record = {"method": m.name, "trial": k, **result.record, **extra,
+                              "exploration": exploration.summary(), "settings": settings}
+                    _save_qpos(paths[m.name].with_suffix(".qpos.npy"), result.trajectory.qpos)
+                    write_json(paths[m.name], record)
+                    done[m.name] = record
+                    ran += 1
+                    if progress is not None:
+                        progress({"world": world.name, "trial": k, "method": m.name, "success": record["success"],
+                                  "failure": record["failure"], "time_s": record["time_s"],
+                                  "plan_ms": record["plan_ms"]["mean"]})
+            for m in methods:
+                summary = {k_: v for k_, v in done[m.name].items() if k_ not in DETAIL_KEYS and k_ != "settings"}
+                records.append({**summary, "file": str(paths[m.name].relative_to(out))})
+    result = {"schema": SCHEMA, "settings": settings, "methods": {m.name: m.describe() for m in methods},
+              "worlds": described, "table": navigation_table(records), "trials_run": ran,
+              "trials_reused": len(records) - ran, "trials": records}
+    write_json(out / "navigation.json", result)
+    return result

@@ -1,0 +1,152 @@
+"""CLI: ``vertiadaptor navigate`` (drive unseen worlds with MPPI and the adapted models; docs/navigation.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from ..cli import Command, OutputOptions
+from ..devices import select_device
+from ..embed.encoding import TerrainEncoder
+from ..errors import ConfigError, InputError
+from ..evaluate.results import label_of
+from ..models.checkpoint import load_run
+from ..plan import MPPI, MPPIConfig
+from ..worlds.world import load_worlds
+from .benchmark import BenchmarkConfig, run_benchmark, trial_path
+from .methods import AdaptMode, NavMethod, bicycle_method
+from .routes import RouteConfig
+from .table import table_markdown
+from .terrain import FieldSettings, RouteTerrain, check_run_codes
+from .trial import TrialConfig
+
+
+@dataclasses.dataclass(kw_only=True)
+class NavigateCommand(OutputOptions):
+    """Drive the routes of every world of the chosen levels with MPPI over each run (adapted per --adapt)
+    and the calibrated kinematic bicycle; write OUT/navigation.json (the table per level and every trial),
+    the trials' files and figures. Resumable: finished trials are never redone."""
+
+    run: list[Path] = dataclasses.field(default_factory=list)
+    """run directories of `vertiadaptor train` (each one is a method per --adapt mode)"""
+    worlds: Path
+    """directory of *.world.npz worlds (procedural or imported from Verti-Bench)"""
+    out: Path
+    """output directory (navigation.json, trials/, fields/, figures/)"""
+    levels: str = "low,medium,high"
+    """comma-separated levels among low, medium, high"""
+    trials: int = 5
+    """trials (routes) per world"""
+    adapt: tuple[str, ...] = ("once",)
+    """adaptation modes, each run once per mode: once (VA*, MAML*), every:5s (VA-dagger), none (the prior)"""
+    reference: bool = True
+    """also drive the calibrated kinematic bicycle (no learning, fitted on the exploration drive)"""
+    elevation: Path | None = None
+    """elevation SWAE checkpoint (the one the runs were trained with)"""
+    semantic: Path | None = None
+    """semantic SWAE checkpoint (the one the runs were trained with)"""
+    device: str = "cpu"
+    """device of the models and the planner: auto, cpu, cuda, cuda:N"""
+    figures: bool = True
+    """draw the driven paths per world and a frame strip of one trial (OUT/figures/)"""
+    trial: Annotated[TrialConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=TrialConfig)
+    routes: Annotated[RouteConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RouteConfig)
+    field: FieldSettings = dataclasses.field(default_factory=FieldSettings)
+    mppi: MPPIConfig = dataclasses.field(default_factory=MPPIConfig)
+
+    def __post_init__(self) -> None:
+        if not self.run and not self.reference:
+            raise ConfigError("nothing to drive: give --run RUN or keep the bicycle reference")
+        self.modes, self.benchmark  # noqa: B018 -- validates --adapt, --levels and --trials at parse time
+
+    @property
+    def modes(self) -> list[AdaptMode]:
+        return [AdaptMode.parse(a) for a in self.adapt]
+
+    @property
+    def benchmark(self) -> BenchmarkConfig:
+        levels = tuple(lv.strip() for lv in self.levels.split(",") if lv.strip())
+        return BenchmarkConfig(levels, self.trials, self.trial, self.routes, self.field)
+
+
+def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> tuple[list[NavMethod], list[dict]]:
+    methods, runs = [], []
+    for path in cmd.run:
+        run = load_run(path, device)
+        check_run_codes(run.meta, encoder, path)
+        run.model.eval()
+        label = label_of(run)
+        runs.append({"path": str(path), "label": label, "method": run.method, "step": run.step,
+                     "sha256": run.meta.get("sha256")})
+        methods += [NavMethod(label + mode.suffix, run.model, mode) for mode in cmd.modes]
+    if cmd.reference:
+        methods.append(bicycle_method())
+    return methods, runs
+
+
+def _figures(cmd: NavigateCommand, worlds, result: dict) -> dict:
+    from .figures import frame_strip, plot_paths
+
+    out, by_world = {"paths": []}, {}
+    for t in result["trials"]:
+        by_world.setdefault(t["world"], []).append(t)
+    for world in worlds:
+        if world.name in by_world:
+            out["paths"].append(str(plot_paths(world, by_world[world.name], cmd.out,
+                                               cmd.out / "figures" / f"paths-{world.name}.png")))
+    first = result["trials"][0]
+    world = next(w for w in worlds if w.name == first["world"])
+    strip = cmd.out / "figures" / f"frames-{first['world']}-{first['method'].replace('*', '-star')}.png"
+    try:
+        out["frames"] = str(frame_strip(world, trial_path(cmd.out, first["world"], first["method"], first["trial"]),
+                                        strip))
+    except InputError as e:  # no OpenGL backend: the table and the paths are still written
+        out["frames_error"] = str(e)
+    return out
+
+
+def _progress(line: dict) -> None:
+    status = "reached" if line["success"] else line["failure"]
+    time_s = f" in {line['time_s']:.1f} s" if line["time_s"] is not None else ""
+    print(f"{line['world']} trial {line['trial']} {line['method']}: {status}{time_s}, "
+          f"{line['plan_ms']:.0f} ms/plan", file=sys.stderr, flush=True)
+
+
+def run_navigate(cmd: NavigateCommand) -> dict:
+    device = select_device(cmd.device)
+    worlds = load_worlds(cmd.worlds)
+    encoder = None
+    if (cmd.elevation is None) != (cmd.semantic is None):
+        raise ConfigError("give both --elevation and --semantic, or neither")
+    if cmd.elevation is not None:
+        encoder = TerrainEncoder(cmd.elevation, cmd.semantic, device)
+    methods, runs = _methods(cmd, encoder, device)
+    settings = {"runs": runs, "methods": {m.name: m.describe() for m in methods},
+                "trial": dataclasses.asdict(cmd.trial), "routes": dataclasses.asdict(cmd.routes),
+                "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(cmd.mppi),
+                "encoder": None if encoder is None else encoder.key}
+    terrain = RouteTerrain(encoder, cmd.field, cmd.out / "fields")
+
+    def make_planner(predictor, codes, bounds):
+        return MPPI(predictor, codes, bounds, cmd.mppi, device)
+
+    result = run_benchmark(worlds, methods, make_planner, terrain, cmd.out, cmd.benchmark, settings,
+                           None if cmd.json else _progress)
+    summary = {"navigation": str(cmd.out / "navigation.json"), "trials_run": result["trials_run"],
+               "trials_reused": result["trials_reused"],
+               "table": {lv: {m: {"success": r["success_of"], "time_s": r["time_s"] and round(r["time_s"]["mean"], 2),
+                                  "plan_ms": r["plan_ms"] and round(r["plan_ms"], 1)} for m, r in rows.items()}
+                         for lv, rows in result["table"].items()}}
+    if not cmd.json:
+        print(table_markdown(result["table"]))
+    if cmd.figures:
+        summary["figures"] = _figures(cmd, worlds, result)
+    return summary
+
+
+COMMANDS = {"navigate": Command(NavigateCommand, run_navigate,
+                                "drive unseen worlds with MPPI over the adapted models: navigation.json")}

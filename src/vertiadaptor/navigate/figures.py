@@ -1,0 +1,66 @@
+"""Figures of the benchmark: every method's driven paths on each world's terrain, a frame strip of one trial."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..errors import InputError  # noqa: E402
+from ..sim.render import render_frames, save_frame_strip  # noqa: E402
+from ..sim.simulator import Simulator  # noqa: E402
+from ..worlds.plot import draw_heights  # noqa: E402
+from ..worlds.world import World  # noqa: E402
+from .benchmark import load_trajectory  # noqa: E402
+
+
+def plot_paths(world: World, trials: list[dict], out_dir: Path, path: Path) -> Path:
+    """Hillshaded terrain of ``world`` with the driven path of every trial in ``trials`` (summaries
+    of navigation.json, files under ``out_dir``), one colour per method; ends marked by outcome."""
+    fig, ax = plt.subplots(figsize=(8.5, 7), constrained_layout=True)
+    draw_heights(ax, world)
+    methods = list(dict.fromkeys(t["method"] for t in trials))
+    colours = {m: plt.cm.tab10(i % 10) for i, m in enumerate(methods)}
+    drawn = set()
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+    for t in trials:
+        record, traj = load_trajectory(out_dir / t["file"])
+        xy = traj.pose[:, :2]
+        label = None if t["method"] in drawn else t["method"]
+        drawn.add(t["method"])
+        ax.plot(xy[:, 0], xy[:, 1], color=colours[t["method"]], lw=1.4, label=label)
+        ax.plot(*xy[-1], "o" if record["success"] else "x", color=colours[t["method"]], ms=6, mec="k")
+        route = record["route"]
+        ax.plot(*route["start"], "o", color="lime", mec="k", ms=7)
+        ax.plot(*route["goal"], "*", color="red", mec="k", ms=13)
+        ends = np.array([route["start"], route["goal"]])
+        lo, hi = np.minimum(lo, np.vstack([xy, ends]).min(0)), np.maximum(hi, np.vstack([xy, ends]).max(0))
+    if np.isfinite(lo).all():
+        pad, h = 4.0, world.half_m
+        ax.set_xlim(max(-h, lo[0] - pad), min(h, hi[0] + pad))
+        ax.set_ylim(max(-h, lo[1] - pad), min(h, hi[1] + pad))
+    ax.legend(loc="upper left", bbox_to_anchor=(1.25, 1.0), fontsize=8, title="method (o reached, x failed)")
+    ax.set_xlabel("x (east) [m]")
+    ax.set_ylabel("y (north) [m]")
+    wins = {m: sum(t["success"] for t in trials if t["method"] == m) for m in methods}
+    per = {m: sum(t["method"] == m for t in trials) for m in methods}
+    ax.set_title(f"{world.name} ({world.level}): driven paths; success "
+                 + ", ".join(f"{m} {wins[m]}/{per[m]}" for m in methods), fontsize=9)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def frame_strip(world: World, trial_file: Path, path: Path, count: int = 6) -> Path:
+    """``count`` frames of one trial, replayed from its recorded MuJoCo state, side by side (PNG).
+    Raises InputError when offscreen rendering is unavailable."""
+    _, traj = load_trajectory(trial_file)
+    if traj.qpos is None:
+        raise InputError("trial has no recorded state (qpos file missing)", trial_file)
+    frames = render_frames(Simulator(world), traj, every=max(1, len(traj.qpos) // (4 * count)))
+    return save_frame_strip(frames, path, count)

@@ -1,0 +1,85 @@
+"""The methods of the benchmark: a model of the shared interface plus when it adapts.
+
+Adaptation modes (``--adapt``):
+
+* ``once`` (VA*, MAML*): adapted once on the exploration drive before the trial;
+* ``every:Ns`` (VA-dagger for N = 5): adapted once like ``once``, then re-adapted every N simulated
+  seconds from its own driving of the last N seconds (``models.OnlineAdapter``, window = period);
+* ``none``: the model's unadapted prior.
+
+The calibrated kinematic bicycle (``models.KinematicBicycle``, gains fitted on the exploration
+drive) is the no-learning reference; it plans without terrain codes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+from ..dataset.contract import Transitions
+from ..errors import ConfigError
+from ..models.bicycle import KinematicBicycle
+from ..models.online import OnlineAdapter
+from ..models.predictor import Adaptable, Predictor
+
+REFERENCE = "bicycle"
+_EVERY = re.compile(r"^every:(\d+(?:\.\d+)?)s$")
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptMode:
+    """``kind`` once / every / none; ``period_s`` for every."""
+
+    kind: str
+    period_s: float | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> "AdaptMode":
+        """``once``, ``none`` or ``every:Ns`` (N > 0 seconds); ConfigError otherwise."""
+        if text in ("once", "none"):
+            return cls(text)
+        m = _EVERY.match(text)
+        if m and float(m.group(1)) > 0:
+            return cls("every", float(m.group(1)))
+        raise ConfigError(f"--adapt: {text!r} is not once, none or every:Ns (e.g. every:5s)")
+
+    @property
+    def suffix(self) -> str:
+        """The table's name suffix: ``*`` (once), ``-dagger`` (every 5 s), ``-every<N>s``, ``-prior``."""
+        if self.kind == "once":
+            return "*"
+        if self.kind == "none":
+            return "-prior"
+        return "-dagger" if self.period_s == 5.0 else f"-every{self.period_s:g}s"
+
+
+@dataclasses.dataclass
+class NavMethod:
+    """A named method: ``model`` adapting per ``mode``; ``uses_terrain`` gives its planner the codes."""
+
+    name: str
+    model: Adaptable
+    mode: AdaptMode
+    uses_terrain: bool = True
+
+    def initial_predictor(self, examples: Transitions) -> Predictor:
+        """The predictor the trial starts with: the prior for ``none`` or without examples, else adapted."""
+        if self.mode.kind == "none" or len(examples) == 0:
+            return self.model.prior()
+        return self.model.adapt(examples)
+
+    def online_adapter(self, control_dt_s: float) -> OnlineAdapter | None:
+        """For ``every``: re-adapt from the last period's transitions every period (the first time one
+        period into the trial)."""
+        if self.mode.kind != "every":
+            return None
+        steps = max(1, int(round(self.mode.period_s / control_dt_s)))
+        return OnlineAdapter(self.model, window=steps, period=steps, min_samples=steps)
+
+    def describe(self) -> dict:
+        return {"mode": self.mode.kind, "readapt_period_s": self.mode.period_s, "uses_terrain": self.uses_terrain}
+
+
+def bicycle_method() -> NavMethod:
+    """The calibrated kinematic bicycle, fitted on the exploration drive, without terrain codes."""
+    return NavMethod(REFERENCE, KinematicBicycle(), AdaptMode("once"), uses_terrain=False)

@@ -1,0 +1,184 @@
+"""One navigation trial: an exploration drive, then the planner drives the route in the simulator.
+
+The simulator steps at 10 Hz and stands still while the planner thinks, so a
+trial's outcome does not depend on CPU speed; the wall time of every planning
+step (and of every online re-adaptation) is recorded beside it.
+
+Per control step: if the vehicle is within ``goal_radius_m`` of the goal the
+trial succeeds (traversal time = simulated seconds so far); at
+``timeout_s`` it fails with ``timeout``; otherwise the planner acts, the
+simulator steps, and a simulator outcome ends the trial as a failure
+(``flipped`` -> ``rollover``, ``stuck`` -> ``stuck``, ``out_of_bounds`` ->
+``left_map``, ``diverged`` -> ``diverged``; rules of ``sim.SimConfig``); a planner that raises
+``DivergedError`` (every candidate's cost non-finite) also ends it as ``diverged``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable, Protocol
+
+import numpy as np
+import torch
+
+from ..dataset.contract import RAW_EMBED_DIM, Transitions
+from ..dataset.sampler import upright_prefix
+from ..errors import ConfigError, DivergedError
+from ..models.online import OnlineAdapter
+from ..models.predictor import Predictor
+from ..sim.exploration import SinusoidExploration
+from ..sim.simulator import Simulator, Trajectory, drive
+from .routes import Route
+
+FAILURES = {"flipped": "rollover", "stuck": "stuck", "out_of_bounds": "left_map", "diverged": "diverged"}
+"""simulator outcome -> failure cause of a trial (besides "timeout")"""
+
+Terrain = Callable[[torch.Tensor], torch.Tensor]
+"""poses (..., 6) -> terrain codes (..., E)"""
+
+
+def zero_terrain(poses: torch.Tensor) -> torch.Tensor:
+    """Zero codes (..., 128) for models without terrain input (the bicycle, the tests' stand-ins)."""
+    return torch.zeros(*poses.shape[:-1], RAW_EMBED_DIM)
+
+
+class Planner(Protocol):
+    """What a trial needs of a planner (``plan.MPPI`` or a test's stand-in)."""
+
+    def reset(self) -> None:
+        ...
+
+    def set_predictor(self, predictor: Predictor) -> None:
+        ...
+
+    def act(self, pose: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Command (2,) [steer, speed] for world pose (6,) and goal (2,)."""
+        ...
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialConfig:
+    """The rules of one trial (docs/navigation.md)."""
+
+    goal_radius_m: float = 1.5
+    """the goal counts as reached within this distance (xy)"""
+    timeout_s: float = 60.0
+    """simulated seconds before a trial fails with "timeout" """
+    explore_s: float = 28.1
+    """seconds of sinusoidal exploration before the trial (the adaptation buffer: 281 transitions, as in
+    the evaluation protocol), the same drive for every method"""
+
+    def __post_init__(self) -> None:
+        if not (self.goal_radius_m > 0 and self.timeout_s > 0 and self.explore_s >= 0):
+            raise ConfigError(f"need goal_radius_m > 0, timeout_s > 0, explore_s >= 0; got {self.goal_radius_m}, "
+                              f"{self.timeout_s}, {self.explore_s}")
+
+
+@dataclasses.dataclass
+class Exploration:
+    """The exploration drive before a trial and its adaptation examples ``(M, ·)``."""
+
+    trajectory: Trajectory
+    examples: Transitions
+
+    def summary(self) -> dict:
+        return {"seconds": self.trajectory.sim_seconds, "transitions": len(self.examples),
+                "outcome": self.trajectory.outcome}
+
+
+def explore(sim: Simulator, route: Route, seconds: float, seed: int | list[int], encode: Terrain = zero_terrain) -> Exploration:
+    """Sinusoidal exploration (``sim.SinusoidExploration`` drawn from ``seed``) from the route's start,
+    facing the goal; its transitions with codes from ``encode`` (poses (N, 6) -> codes (N, E)), trimmed
+    at the onset of a flip (``dataset.sampler.upright_prefix``)."""
+    policy = SinusoidExploration.sample(np.random.default_rng(seed))
+    traj = drive(sim.world, policy, seconds, start=(*route.start, route.start_yaw), sim=sim)
+    n = upright_prefix(traj.pose)
+    pose = torch.from_numpy(traj.pose[:n].astype(np.float32))
+    codes = torch.as_tensor(encode(torch.from_numpy(traj.pose[:n])), dtype=torch.float32).cpu()
+    control = torch.from_numpy(traj.control[:max(n - 1, 0)].astype(np.float32))
+    return Exploration(traj, Transitions(pose[:-1], control, codes[:-1], pose[1:]))
+
+
+@dataclasses.dataclass
+class TrialResult:
+    """``record``: the JSON-able per-trial result; ``trajectory``: the driven run with MuJoCo's qpos."""
+
+    record: dict
+    trajectory: Trajectory
+
+
+def _abs_stats(values: np.ndarray) -> dict:
+    a = np.abs(values)
+    return {"mean": float(a.mean()), "std": float(a.std()), "n": int(a.size)}
+
+
+def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predictor, config: TrialConfig,
+              online: OnlineAdapter | None = None, terrain: Terrain = zero_terrain) -> TrialResult:
+    """Drive ``route`` with ``planner`` starting from ``predictor``; ``online`` (with ``terrain`` for
+    the codes of the observed poses) re-adapts from the vehicle's own driving and hands each new
+    predictor to the planner. Returns the record of the module docstring's rules."""
+    cfg = sim.config
+    pose = sim.reset(*route.start, route.start_yaw)
+    planner.reset()
+    planner.set_predictor(predictor)
+    goal = torch.tensor(route.goal, dtype=torch.float32)
+    poses, controls, speeds, qpos = [pose], [], [0.0], [sim.data.qpos.copy()]
+    plan_ms, adapt_ms = [], []
+    failure, detail, time_s = None, "", None
+    steps_max = int(round(config.timeout_s / cfg.control_dt_s))
+    while True:
+        if math.hypot(pose[0] - route.goal[0], pose[1] - route.goal[1]) <= config.goal_radius_m:
+            time_s = len(controls) * cfg.control_dt_s
+            break
+        if len(controls) >= steps_max:
+            failure, detail = "timeout", f"goal not reached in {config.timeout_s} s"
+            break
+        t0 = time.perf_counter()
+        try:
+            u = planner.act(torch.as_tensor(pose, dtype=torch.float32), goal)
+        except DivergedError as e:
+            failure, detail = FAILURES["diverged"], f"planner: {e}"
+            break
+        plan_ms.append(1e3 * (time.perf_counter() - t0))
+        info = sim.step(np.asarray(torch.as_tensor(u, dtype=torch.float64).detach().cpu()))
+        if sim.applied is None:
+            failure, detail = FAILURES["diverged"], info.detail
+            break
+        controls.append(sim.applied.copy())
+        poses.append(info.pose)
+        speeds.append(info.speed_mps)
+        qpos.append(sim.data.qpos.copy())
+        if online is not None:
+            code = terrain(torch.as_tensor(pose, dtype=torch.float32)[None])[0]
+            t0 = time.perf_counter()
+            if online.observe(torch.as_tensor(pose), torch.as_tensor(sim.applied), code, torch.as_tensor(info.pose)):
+                planner.set_predictor(online.predictor)
+                adapt_ms.append(1e3 * (time.perf_counter() - t0))
+        pose = info.pose
+        if info.outcome is not None:
+            failure, detail = FAILURES[info.outcome], info.detail
+            break
+    path = np.array(poses)
+    control = np.array(controls, dtype=np.float64).reshape(-1, 2)
+    traj = Trajectory(time_s=np.arange(len(path)) * cfg.control_dt_s, pose=path, control=control,
+                      speed_cmd_mps=control[:, 1].copy(), speed_mps=np.array(speeds),
+                      outcome="ok" if failure is None else failure, detail=detail,
+                      world_name=sim.world.name, qpos=np.array(qpos))
+    ms = np.array(plan_ms) if plan_ms else np.zeros(1)
+    record = {
+        "world": sim.world.name, "level": sim.world.level, "route": route.to_dict(),
+        "success": failure is None, "failure": failure, "detail": detail,
+        "time_s": time_s, "sim_s": len(controls) * cfg.control_dt_s,
+        "distance_to_goal_m": float(math.hypot(path[-1, 0] - route.goal[0], path[-1, 1] - route.goal[1])),
+        "path_length_m": float(np.hypot(*np.diff(path[:, :2], axis=0).T).sum()) if len(path) > 1 else 0.0,
+        "abs_roll_rad": _abs_stats(path[:, 3]), "abs_pitch_rad": _abs_stats(path[:, 4]),
+        "plan_ms": {"mean": float(ms.mean()), "p50": float(np.median(ms)), "max": float(ms.max()),
+                    "steps": len(plan_ms)},
+        "plan_ms_per_step": [round(v, 3) for v in plan_ms],
+        "adaptations": len(adapt_ms), "adapt_ms": [round(v, 3) for v in adapt_ms],
+        "path": np.round(path, 4).tolist(), "control": np.round(control, 4).tolist(),
+        "speed_mps": np.round(np.array(speeds), 4).tolist(),
+    }
+    return TrialResult(record, traj)

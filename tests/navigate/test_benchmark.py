@@ -1,0 +1,107 @@
+"""The benchmark loop (resume, settings check), the table against hand-computed values, the CLI's user errors."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from vertiadaptor import cli
+from vertiadaptor.errors import InputError
+from vertiadaptor.models.bicycle import KinematicBicycle
+from vertiadaptor.navigate import benchmark as bench
+from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark, trial_path
+from vertiadaptor.navigate.methods import AdaptMode, NavMethod, bicycle_method
+from vertiadaptor.navigate.table import navigation_table, pooled
+from vertiadaptor.navigate.terrain import FieldSettings, RouteTerrain
+from vertiadaptor.navigate.trial import TrialConfig
+
+
+@pytest.fixture
+def small_benchmark(flat_world, stand_in, tmp_path):
+    worlds = [flat_world(24.0, name="flat-low", level="low"), flat_world(24.0, name="flat-high", level="high")]
+    methods = [bicycle_method(), NavMethod("bicycle-prior", KinematicBicycle(), AdaptMode("none"), uses_terrain=False)]
+    config = BenchmarkConfig(levels=("low",), trials=2, trial=TrialConfig(timeout_s=15.0, explore_s=1.0))
+
+    def run(settings=None):
+        return run_benchmark(worlds, methods, lambda predictor, terrain, bounds: stand_in(2.0),
+                             RouteTerrain(None, FieldSettings()), tmp_path, config, settings or {"case": 1})
+    return run, tmp_path
+
+
+def test_resume_never_redoes_a_finished_trial(small_benchmark, monkeypatch):
+    run, out = small_benchmark
+    first = run()
+    assert first["trials_run"] == 4 and first["trials_reused"] == 0
+    assert [t["world"] for t in first["trials"]] == ["flat-low"] * 4  # --levels low: the high world is left out
+    assert all(t["success"] for t in first["trials"])
+    files = {p: p.stat().st_mtime_ns for p in (out / "trials").rglob("*.json")}
+    assert len(files) == 4 and trial_path(out, "flat-low", "bicycle*", 1).name == "trial-01.json"
+
+    def no_trial(*args, **kwargs):
+        raise AssertionError("a finished trial was run again")
+
+    monkeypatch.setattr(bench, "run_trial", no_trial)
+    again = run()
+    assert again["trials_run"] == 0 and again["trials_reused"] == 4
+    assert {p: p.stat().st_mtime_ns for p in files} == files
+    assert again["table"] == first["table"]
+    assert json.loads((out / "navigation.json").read_text())["table"] == json.loads(json.dumps(first["table"]))
+    monkeypatch.undo()
+    trial_path(out, "flat-low", "bicycle", 1).unlink()
+    assert run()["trials_run"] == 1
+    with pytest.raises(InputError, match="other settings"):
+        run({"case": 2})
+
+
+def _trial(method, level, success, time_s, roll, pitch, failure=None, steps=10, plan_ms=2.0):
+    roll, pitch = np.abs(np.asarray(roll, float)), np.abs(np.asarray(pitch, float))
+    return {"method": method, "level": level, "success": success, "time_s": time_s, "failure": failure,
+            "abs_roll_rad": {"mean": roll.mean(), "std": roll.std(), "n": roll.size},
+            "abs_pitch_rad": {"mean": pitch.mean(), "std": pitch.std(), "n": pitch.size},
+            "plan_ms": {"mean": plan_ms, "steps": steps}}
+
+
+def test_the_table_against_hand_computed_values():
+    r1, r2, r3 = [0.1, -0.2, 0.3], [0.0, 0.4], [0.05, 0.05, -0.05, 0.05]
+    trials = [_trial("va*", "medium", True, 20.0, r1, [0.1, 0.1, 0.1], plan_ms=2.0, steps=10),
+              _trial("va*", "medium", True, 26.0, r2, [0.2, 0.0], plan_ms=5.0, steps=30),
+              _trial("va*", "medium", False, None, r3, [0.0] * 4, failure="rollover"),
+              _trial("maml*", "medium", False, None, [0.5], [0.5], failure="stuck"),
+              _trial("va*", "low", True, 10.0, [0.0], [0.0])]
+    table = navigation_table(trials)
+    assert list(table) == ["low", "medium"] and list(table["medium"]) == ["va*", "maml*"]
+    va = table["medium"]["va*"]
+    assert va["success"] == 2 and va["trials"] == 3 and va["success_of"] == "2/3"
+    assert va["time_s"]["mean"] == pytest.approx(23.0) and va["time_s"]["std"] == pytest.approx(math.sqrt(18.0))
+    every_roll = np.degrees(np.abs(np.array(r1 + r2 + r3)))  # all 9 poses of the three trials
+    assert va["roll_deg"]["mean"] == pytest.approx(every_roll.mean())
+    assert va["roll_deg"]["std"] == pytest.approx(every_roll.std())
+    assert va["pitch_deg"]["mean"] == pytest.approx(math.degrees(0.5 / 9))
+    assert va["plan_ms"] == pytest.approx((2.0 * 10 + 5.0 * 30 + 2.0 * 10) / 50)
+    assert va["failures"] == {"rollover": 1}
+    maml = table["medium"]["maml*"]
+    assert maml["success_of"] == "0/1" and maml["time_s"] is None and maml["failures"] == {"stuck": 1}
+    assert pooled([]) == {"mean": None, "std": None, "n": 0}
+
+
+USER_ERRORS = {
+    "missing worlds": ["navigate", "--worlds", "{missing}", "--out", "{out}"],
+    "bad --adapt": ["navigate", "--worlds", "{missing}", "--out", "{out}", "--adapt", "sometimes"],
+    "bad --levels": ["navigate", "--worlds", "{missing}", "--out", "{out}", "--levels", "low,steep"],
+    "missing run": ["navigate", "--run", "{missing}", "--worlds", "{worlds}", "--out", "{out}"],
+    "half the SWAEs": ["navigate", "--worlds", "{worlds}", "--out", "{out}", "--elevation", "{missing}"],
+}
+
+
+@pytest.mark.parametrize("case", list(USER_ERRORS))
+def test_cli_user_errors_are_one_line_and_exit_2(case, flat_world, tmp_path, capsys):
+    flat_world(20.0).save(tmp_path / "worlds" / "flat")
+    argv = [a.format(missing=tmp_path / "nope", out=tmp_path / "out", worlds=tmp_path / "worlds")
+            for a in USER_ERRORS[case]]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and err.count("\n") == 1, err
+    assert not (tmp_path / "out" / "navigation.json").exists()
