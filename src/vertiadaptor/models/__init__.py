@@ -7,6 +7,7 @@ Public surface::
     model.adapt(examples)         -> Predictor: predict / rollout (VA*: one least-squares solve)
     model.prior()                 -> Predictor before any adaptation data
     OnlineAdapter                 periodic re-adaptation from the last 5 s (VA-dagger), any method
+    RLSAdapter, RLSConfig         recursive least squares on VA's coefficients per transition (VA-double-dagger)
     Predictor, Adaptable, DeltaPredictor, PerProblem   the method-agnostic interface
     Baseline, MLPConfig, NODEConfig, MAMLConfig        the paper's baselines
     TrainConfig, train            the one training loop (per-method objectives)
@@ -29,6 +30,7 @@ from .normalization import NormalizerStats
 from .online import OnlineAdapter
 from .predictor import Adaptable, DeltaPredictor, PerProblem, Predictor
 from .registry import METHODS, Method, get_method
+from .rls import RecursiveLeastSquares, RLSAdapter, RLSConfig
 from .training import train
 from .va import VA, AdaptedVA, VAConfig
 
@@ -36,5 +38,6 @@ __all__ = [
     "METHODS", "Method", "get_method", "VA", "VAConfig", "AdaptedVA", "OnlineAdapter", "Predictor", "Adaptable",
     "DeltaPredictor", "PerProblem", "Baseline", "BaselineConfig", "MLPConfig", "NODEConfig", "MAMLConfig",
     "AdaptedBaseline", "Conditioning", "NormalizerStats", "TrainConfig", "train", "RolloutProtocol", "evaluate",
-    "Run", "save_model", "load_model", "load_run", "KinematicBicycle", "AdaptedBicycle",
+    "Run", "save_model", "load_model", "load_run", "KinematicBicycle", "AdaptedBicycle", "RLSAdapter", "RLSConfig",
+    "RecursiveLeastSquares",
 ]
