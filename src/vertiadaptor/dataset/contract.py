@@ -20,6 +20,15 @@ never share a step (two windows may meet at one pose). All tensors float32 on th
 the trainer moves them to its device. The ``generator`` is the only source of
 randomness, so a sampler must be deterministic given its state.
 
+Velocity-aware methods (``va-vel``, ``node-vel``) also read the motion of the
+step *before* each transition, ``world_to_body_delta(pose_{t-1}, pose_t)``. Inside
+a window that is in the window; for its first pose a batch may carry
+``previous_pose`` ``(F, N, 6)``: the pose one step before ``pose[:, :, 0]``, or
+``pose[:, :, 0]`` itself where the window starts an episode (the vehicle starts
+at rest). A sampler that does not provide it leaves it None, and
+:meth:`TrajectoryBatch.with_previous_pose` then spends the first pose of each
+window as the previous one. Pose-only methods ignore it.
+
 Implementations: ``sampler.DatasetSampler`` (a dataset store) and
 ``synthetic.SyntheticSampler`` (a synthetic family); ``sampler.open_sampler``
 maps a ``--data`` argument to either.
@@ -61,14 +70,18 @@ class TrajectoryBatch:
     control: torch.Tensor  # (F, N, L, 2)
     embedding: torch.Tensor  # (F, N, L, 128)
     world_ids: torch.Tensor | None = None  # (F,) optional, for logging
+    previous_pose: torch.Tensor | None = None  # (F, N, 6) optional: the pose one step before pose[:, :, 0]
 
     def __post_init__(self) -> None:
         F, N, L1, six = self.pose.shape
         if six != 6 or self.control.shape != (F, N, L1 - 1, 2) or \
-                self.embedding.shape[:3] != (F, N, L1 - 1) or self.embedding.dim() != 4:
+                self.embedding.shape[:3] != (F, N, L1 - 1) or self.embedding.dim() != 4 or \
+                (self.previous_pose is not None and self.previous_pose.shape != (F, N, 6)):
             raise ValueError(
                 f"TrajectoryBatch shapes pose {tuple(self.pose.shape)}, control {tuple(self.control.shape)}, "
-                f"embedding {tuple(self.embedding.shape)} do not match (F,N,L+1,6), (F,N,L,2), (F,N,L,E)")
+                f"embedding {tuple(self.embedding.shape)}, previous_pose "
+                f"{None if self.previous_pose is None else tuple(self.previous_pose.shape)} do not match "
+                "(F,N,L+1,6), (F,N,L,2), (F,N,L,E), (F,N,6)")
 
     @property
     def length(self) -> int:
@@ -76,20 +89,36 @@ class TrajectoryBatch:
 
     def to(self, device: torch.device | str) -> "TrajectoryBatch":
         return TrajectoryBatch(self.pose.to(device), self.control.to(device), self.embedding.to(device),
-                               None if self.world_ids is None else self.world_ids.to(device))
+                               None if self.world_ids is None else self.world_ids.to(device),
+                               None if self.previous_pose is None else self.previous_pose.to(device))
 
     def select(self, trajectories: slice) -> "TrajectoryBatch":
         return TrajectoryBatch(self.pose[:, trajectories], self.control[:, trajectories],
-                               self.embedding[:, trajectories], self.world_ids)
+                               self.embedding[:, trajectories], self.world_ids,
+                               None if self.previous_pose is None else self.previous_pose[:, trajectories])
+
+    def with_previous_pose(self) -> "TrajectoryBatch":
+        """This batch if it has ``previous_pose``; else the windows without their first transition, whose
+        first pose becomes ``previous_pose`` (L - 1 transitions per window; needs L >= 2)."""
+        if self.previous_pose is not None:
+            return self
+        if self.length < 2:
+            raise ValueError("windows of one transition have no previous pose to spare")
+        return TrajectoryBatch(self.pose[:, :, 1:], self.control[:, :, 1:], self.embedding[:, :, 1:],
+                               self.world_ids, self.pose[:, :, 0])
 
     def transitions(self) -> "Transitions":
-        """All one-step transitions, per world: fields shaped ``(F, N*L, ·)``."""
+        """All one-step transitions, per world: fields shaped ``(F, N*L, ·)`` (with ``previous_pose`` when
+        the batch has it)."""
         F, N, L = self.control.shape[:3]
+        previous = None if self.previous_pose is None else \
+            torch.cat([self.previous_pose[:, :, None], self.pose[:, :, :-2]], dim=2).reshape(F, N * L, 6)
         return Transitions(
             pose=self.pose[:, :, :-1].reshape(F, N * L, 6),
             control=self.control.reshape(F, N * L, 2),
             embedding=self.embedding.reshape(F, N * L, -1),
             next_pose=self.pose[:, :, 1:].reshape(F, N * L, 6),
+            previous_pose=previous,
         )
 
 
@@ -98,7 +127,9 @@ class Transitions:
     """One-step samples ``(x_t, u_t, e_t, x_{t+1})`` for adaptation.
 
     pose, next_pose ``(..., M, 6)`` world poses; control ``(..., M, 2)``;
-    embedding ``(..., M, 128)``. Leading dims ``...`` are independent problems
+    embedding ``(..., M, 128)``; optional previous_pose ``(..., M, 6)``: the
+    world pose one step before ``pose`` (equal to it at an episode start), for
+    velocity-aware methods. Leading dims ``...`` are independent problems
     (e.g. worlds): each gets its own coefficients.
     """
 
@@ -106,30 +137,53 @@ class Transitions:
     control: torch.Tensor
     embedding: torch.Tensor
     next_pose: torch.Tensor
+    previous_pose: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         lead = self.pose.shape[:-1]
         if (self.pose.shape[-1] != 6 or self.next_pose.shape != self.pose.shape
-                or self.control.shape != (*lead, 2) or self.embedding.shape[:-1] != lead):
+                or self.control.shape != (*lead, 2) or self.embedding.shape[:-1] != lead
+                or (self.previous_pose is not None and self.previous_pose.shape != self.pose.shape)):
             raise ValueError(
                 f"Transitions shapes pose {tuple(self.pose.shape)}, control {tuple(self.control.shape)}, "
-                f"embedding {tuple(self.embedding.shape)}, next_pose {tuple(self.next_pose.shape)} do not "
-                "match (..., M, 6), (..., M, 2), (..., M, E), (..., M, 6)")
+                f"embedding {tuple(self.embedding.shape)}, next_pose {tuple(self.next_pose.shape)}, previous_pose "
+                f"{None if self.previous_pose is None else tuple(self.previous_pose.shape)} do not "
+                "match (..., M, 6), (..., M, 2), (..., M, E), (..., M, 6), (..., M, 6)")
 
     def __len__(self) -> int:
         return self.pose.shape[-2]
 
+    def _map(self, fn) -> "Transitions":
+        return Transitions(fn(self.pose), fn(self.control), fn(self.embedding), fn(self.next_pose),
+                           None if self.previous_pose is None else fn(self.previous_pose))
+
     def check_finite(self) -> None:
         """Raise ``NonFiniteDataError`` (a ``ValueError``) naming the first non-finite field."""
-        for name in ("pose", "control", "embedding", "next_pose"):
-            check_finite(f"adaptation examples: {name}", getattr(self, name))
+        for name in ("pose", "control", "embedding", "next_pose", "previous_pose"):
+            if getattr(self, name) is not None:
+                check_finite(f"adaptation examples: {name}", getattr(self, name))
 
     def to(self, device: torch.device | str) -> "Transitions":
-        return Transitions(*(getattr(self, f).to(device) for f in ("pose", "control", "embedding", "next_pose")))
+        return self._map(lambda t: t.to(device))
 
     def slice(self, s: slice) -> "Transitions":
-        return Transitions(self.pose[..., s, :], self.control[..., s, :], self.embedding[..., s, :],
-                           self.next_pose[..., s, :])
+        return self._map(lambda t: t[..., s, :])
+
+    def reshape(self, *lead: int) -> "Transitions":
+        """The same samples with leading shape ``lead`` (e.g. ``(-1,)`` pools every problem into one)."""
+        return self._map(lambda t: t.reshape(*lead, t.shape[-1]))
+
+    def problem(self, index: int) -> "Transitions":
+        """The samples of one problem of ``(P, M, ·)`` transitions, ``(M, ·)``."""
+        return self._map(lambda t: t[index])
+
+    @classmethod
+    def cat(cls, parts: list["Transitions"]) -> "Transitions":
+        """Samples of ``parts`` concatenated along M (previous poses kept only if every part has them)."""
+        fields = ["pose", "control", "embedding", "next_pose"]
+        if all(p.previous_pose is not None for p in parts):
+            fields.append("previous_pose")
+        return cls(*(torch.cat([getattr(p, f) for p in parts], dim=-2) for f in fields))
 
     def last(self, n: int) -> "Transitions":
         return self.slice(slice(max(len(self) - n, 0), None))
