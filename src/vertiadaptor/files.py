@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Any, Callable
@@ -13,6 +14,18 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from .errors import InputError
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+"""names that become file or folder names (worlds, episodes, runs, embedding keys): letters, digits,
+``.``, ``_``, ``-``, starting with a letter or digit (so never ``..``, a path separator or a hidden file)"""
+
+
+def check_name(name: object, what: str, path: str | Path | None = None) -> str:
+    """``name`` if it matches :data:`NAME_PATTERN`, else an InputError naming ``path`` and ``what`` it is."""
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        raise InputError(f"{what} {name!r} is not a safe name (1-128 letters, digits, '.', '_', '-', "
+                         "starting with a letter or digit)", path)
+    return name
 
 
 def atomic_write(path: Path, write: Callable[[str], None]) -> None:

@@ -63,14 +63,14 @@ def test_interrupted_collection_resumes_without_loss_or_duplicates(world_dir, fu
     gen = collect(DatasetStore(path, create=True), _worlds(world_dir), CFG, LocalExecutor(1))
     next(gen), next(gen)
     gen.close()  # interrupted after two episodes
-    # a kill in the middle of a write leaves a partial episode in staging
-    (path / ".staging" / "low-partial").mkdir(parents=True)
-    (path / ".staging" / "low-partial" / "zarr.json").write_text("{trunc")
+    # a kill in the middle of a write leaves a partial episode in the writer's staging
+    (path / ".staging" / "12345" / "low-partial").mkdir(parents=True)
+    (path / ".staging" / "12345" / "low-partial" / "zarr.json").write_text("{trunc")
     store = DatasetStore(path)
-    assert len(store.episode_ids()) == 2 and not (path / ".staging").exists()
+    assert len(store.episode_ids()) == 2 and (path / ".staging").exists()  # a reader changes nothing
     progress = list(collect(store, _worlds(world_dir), CFG, LocalExecutor(1)))
     assert progress[-1]["new"] == 4 and progress[-1]["done"] == 6
-    assert _files(path) == _files(full_store)
+    assert _files(path) == _files(full_store) and not (path / ".staging" / "12345").exists()
 
 
 @pytest.mark.slow

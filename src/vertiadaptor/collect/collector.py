@@ -126,25 +126,32 @@ def run_episode(task: EpisodeTask, sim: Simulator) -> Episode:
 
 def collect(store: DatasetStore, worlds: list[tuple[Path, World]], cfg: CollectConfig, executor,
             progress: bool = True) -> Iterator[dict]:
-    """Run the missing episodes of the plan, writing each as it finishes.
+    """Run the missing episodes of the plan, writing each as it finishes, holding the store's writer
+    lock throughout. Incomplete episode folders (a writer killed mid-rename, a damaged copy) are
+    written again.
 
-    Yields a progress dict after each episode: done, total, sim_s, wall_s, outcomes.
+    Yields a progress dict after each episode: done, total, new, replaced (incomplete folders
+    written again so far), sim_s, wall_s, outcomes.
     """
-    for _, world in worlds:
-        store.add_world(world)
-    plan = plan_episodes(worlds, cfg)
-    have = set(store.episode_ids())
-    todo = [t for t in plan if t.episode_id not in have]
-    outcomes: dict[str, int] = {}
-    for a in store.episode_attrs().values():
-        outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
-    done, sim_s, t0 = len(plan) - len(todo), 0.0, time.perf_counter()
-    dt_s = store.attrs["dt_s"]
-    for episodes in executor.imap_unordered(run_chunk, chunk_tasks(todo, cfg.episodes_per_task)):
-        for episode in episodes:
-            store.write_episode(episode)
-            done += 1
-            sim_s += episode.num_transitions * dt_s
-            outcomes[episode.outcome] = outcomes.get(episode.outcome, 0) + 1
-            yield {"done": done, "total": len(plan), "new": done - (len(plan) - len(todo)), "sim_s": sim_s,
-                   "wall_s": time.perf_counter() - t0, "outcomes": dict(outcomes)}
+    with store.writing():
+        for _, world in worlds:
+            store.add_world(world)
+        plan = plan_episodes(worlds, cfg)
+        have = set(store.episode_ids())
+        incomplete = set(store.incomplete_episodes())
+        todo = [t for t in plan if t.episode_id not in have]
+        outcomes: dict[str, int] = {}
+        for a in store.episode_attrs().values():
+            outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
+        done, replaced, sim_s, t0 = len(plan) - len(todo), 0, 0.0, time.perf_counter()
+        dt_s = store.attrs["dt_s"]
+        for episodes in executor.imap_unordered(run_chunk, chunk_tasks(todo, cfg.episodes_per_task)):
+            for episode in episodes:
+                store.write_episode(episode)
+                done += 1
+                replaced += episode.id in incomplete
+                sim_s += episode.num_transitions * dt_s
+                outcomes[episode.outcome] = outcomes.get(episode.outcome, 0) + 1
+                yield {"done": done, "total": len(plan), "new": done - (len(plan) - len(todo)),
+                       "replaced": replaced, "sim_s": sim_s, "wall_s": time.perf_counter() - t0,
+                       "outcomes": dict(outcomes)}

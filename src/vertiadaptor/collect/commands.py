@@ -57,7 +57,7 @@ def run_collect(cmd: CollectCommand) -> dict:
     if recorded != plan:
         raise InputError(f"store was collected with {', '.join(f'{k}={v}' for k, v in recorded.items())}; "
                          f"resume with the same values or use a new --out", cmd.out)
-    last = {"done": len(store.episode_ids()), "sim_s": 0.0, "wall_s": 0.0, "outcomes": {}}
+    last = {"done": len(store.episode_ids()), "replaced": 0, "sim_s": 0.0, "wall_s": 0.0, "outcomes": {}}
     total = len(worlds) * cfg.episodes_per_world
     with tqdm(total=total, initial=min(last["done"], total), unit="ep", disable=not cmd.progress,
               file=sys.stderr, desc="collect") as bar:
@@ -66,7 +66,7 @@ def run_collect(cmd: CollectCommand) -> dict:
             rate = last["sim_s"] / max(last["wall_s"], 1e-9)
             bar.set_postfix_str(f"{rate:.0f} sim-s/s " + " ".join(f"{k}={v}" for k, v in last["outcomes"].items()))
     info = store.info()
-    return {**info, "new_sim_s": last["sim_s"], "wall_s": last["wall_s"],
+    return {**info, "replaced_incomplete": last["replaced"], "new_sim_s": last["sim_s"], "wall_s": last["wall_s"],
             "sim_s_per_wall_s": last["sim_s"] / last["wall_s"] if last["wall_s"] else 0.0}
 
 

@@ -12,26 +12,48 @@ Layout::
         control (T, 2) f4 [steer, speed], speed_cmd_mps (T,) f4, speed_mps (T+1,) f4
         attrs: world (hash), world_name, level, kind, outcome, seed, start, policy
       embeddings/<key>/<episode id>  (T+1, 128) f4 terrain codes (the embed stage)
-      .staging/                  episodes being written (removed on open)
+      writer.lock                the pid of the process writing the store (an flock held while it writes)
+      .staging/<pid>/            what that writer is writing
 
-An episode is written into ``.staging/`` and then renamed into ``episodes/``
-(an atomic directory rename on a local filesystem), so a store killed at any
-moment holds whole episodes only. Nothing time-dependent is stored: the same
-collection config gives byte-identical episode files.
+Rules (docs/data.md):
+
+- Readers never modify the store. One writer at a time: every write takes
+  the ``writer.lock`` flock (a second writer gets an error naming the
+  holder's pid; the kernel drops the lock of a killed process, so a stale
+  lock file is simply taken over).
+- A group is written into the writer's own ``.staging/<pid>/``, its
+  attributes last (an episode's ``arrays`` attribute, its shapes, is the
+  completeness mark), then renamed into place (an atomic directory rename
+  on a local filesystem). Only complete episodes are listed; incomplete or
+  inconsistent folders are reported on open and replaced by the next
+  ``collect``.
+- Every chunk carries a crc32c checksum; reading a missing, truncated or
+  altered chunk is an error naming the episode (or world) and the array.
+- Names that become folders (episode ids, embedding keys) are checked with
+  ``files.check_name``; world names are unique in a store.
+
+Nothing time-dependent is stored: the same collection config gives
+byte-identical episode files.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import zarr
+from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from ..errors import InputError
+from ..files import check_name
 from ..worlds.classes import CLASS_NAMES, NUM_CLASSES
 from ..worlds.world import SCHEMA as WORLD_SCHEMA
 from ..worlds.world import World
@@ -40,6 +62,56 @@ SCHEMA = "vertiadaptor.dataset/1"
 DT_S = 0.1
 EPISODE_ARRAYS = ("time_s", "pose", "control", "speed_cmd_mps", "speed_mps")
 _WORLD_ARRAYS = ("heights", "patch_class", "patch_friction", "patch_hardness", "start_goal")
+LOCK_FILE = "writer.lock"
+STAGING = ".staging"
+_CODECS = (ZstdCodec(level=0), Crc32cCodec())
+"""every chunk: zstd, then a crc32c of the compressed bytes"""
+
+
+def _create_array(group, name: str, data: np.ndarray, chunks: tuple[int, ...] | None = None) -> None:
+    """``data`` as array ``name`` of ``group``, checksummed (one chunk unless ``chunks``)."""
+    data = np.ascontiguousarray(data)
+    chunks = tuple(max(1, min(c, s)) for c, s in zip(chunks or data.shape, data.shape))
+    group.create_array(name, data=data, chunks=chunks, compressors=_CODECS)
+
+
+def read_whole(array, what: str, path: Path) -> np.ndarray:
+    """Every value of the zarr ``array``: InputError naming ``what`` (the episode or world and the array) and
+    ``path`` if a chunk is missing (zarr would return its fill value) or unreadable (truncated, checksum)."""
+    if array.nchunks_initialized != array.nchunks:
+        raise InputError(f"{what}: {array.nchunks - array.nchunks_initialized} of {array.nchunks} chunks are "
+                         "missing (run `vertiadaptor dataset verify --repair`, then `collect` again)", path)
+    try:
+        return array[...]
+    except Exception as e:  # zstd, crc32c and JSON errors of a damaged chunk
+        raise InputError(f"{what}: unreadable chunk ({type(e).__name__}: {e}); run `vertiadaptor dataset verify "
+                         "--repair`, then `collect` again", path) from None
+
+
+def _metadata(folder: Path) -> dict | None:
+    """The parsed ``zarr.json`` of a group or array folder, None if missing or not JSON."""
+    try:
+        return json.loads((folder / "zarr.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _episode_problem(folder: Path) -> str | None:
+    """Why the episode folder is not a complete episode (metadata only), or None."""
+    meta = _metadata(folder)
+    if meta is None:
+        return "no readable zarr.json"
+    attrs = meta.get("attributes") or {}
+    shapes = attrs.get("arrays")
+    if not isinstance(shapes, dict) or "outcome" not in attrs or "world" not in attrs:
+        return "metadata incomplete (no arrays / outcome / world attribute)"
+    for name in EPISODE_ARRAYS:
+        array_meta = _metadata(folder / name)
+        if array_meta is None:
+            return f"array {name} has no readable zarr.json"
+        if array_meta.get("shape") != shapes.get(name):
+            return f"array {name} has shape {array_meta.get('shape')}, the episode says {shapes.get(name)}"
+    return None
 
 
 @dataclass
@@ -69,11 +141,14 @@ class DatasetStore:
     """Read/append access to a dataset directory (see the module docstring)."""
 
     def __init__(self, path: str | Path, create: bool = False, attrs: dict | None = None):
+        """Open the store at ``path`` (``create``: make it with root ``attrs`` if missing). Opening writes
+        nothing; it reports incomplete episode folders on stderr (``incomplete_episodes``)."""
         self.path = Path(path)
         if create and not (self.path / "zarr.json").exists():
             self._create(attrs or {})
         elif not (self.path / "zarr.json").exists():
-            raise InputError("not a dataset (no zarr.json); create one with `vertiadaptor collect`", self.path)
+            raise InputError("not a dataset (no zarr.json); create one with `vertiadaptor collect`"
+                             if not self.path.is_file() else "is a file, not a dataset store directory", self.path)
         try:
             self.root = zarr.open_group(self.path, mode="a")
         except Exception as e:  # zarr raises several types on corrupt metadata
@@ -81,11 +156,13 @@ class DatasetStore:
         schema = self.root.attrs.get("schema")
         if schema != SCHEMA:
             raise InputError(f"unsupported dataset schema {schema!r} (expected {SCHEMA})", self.path)
-        shutil.rmtree(self.path / ".staging", ignore_errors=True)
-        for name in ("worlds", "episodes"):  # stores made before creation was atomic may lack these
-            if not (self.path / name / "zarr.json").exists():
-                self.root.require_group(name)
         self._world_cache: dict[str, World] = {}
+        self._lock_fd: int | None = None
+        self._lock_depth = 0
+        incomplete = self.incomplete_episodes()
+        if incomplete:
+            print(f"warning: {self.path}: {len(incomplete)} incomplete episode folder(s) ({', '.join(incomplete)}); "
+                  "the next `vertiadaptor collect` replaces them", file=sys.stderr)
 
     def _create(self, attrs: dict) -> None:
         """Write the empty store beside ``path`` and rename it into place, so a store
@@ -93,6 +170,8 @@ class DatasetStore:
         if self.path.exists() and any(self.path.iterdir()):
             raise InputError("exists and is not a dataset store (no zarr.json); choose another path", self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.is_file():
+            raise InputError("is a file, not a dataset store directory", self.path)
         tmp = self.path.with_name(f".{self.path.name}.creating-{os.getpid()}")
         shutil.rmtree(tmp, ignore_errors=True)
         root = zarr.open_group(tmp, mode="w", attributes={"schema": SCHEMA, "dt_s": DT_S, **attrs})
@@ -102,83 +181,173 @@ class DatasetStore:
             self.path.rmdir()  # an empty directory the user made
         os.replace(tmp, self.path)
 
+    # ---- the writer lock ------------------------------------------------
+    @contextlib.contextmanager
+    def writing(self) -> Iterator["DatasetStore"]:
+        """Hold the store's writer lock (re-entrant) while the block runs; InputError naming the holder's
+        pid if another process writes. On taking the lock, staging left by dead writers is removed."""
+        if self._lock_depth == 0:
+            self._acquire()
+        self._lock_depth += 1
+        try:
+            yield self
+        finally:
+            self._lock_depth -= 1
+            if self._lock_depth == 0:
+                shutil.rmtree(self._staging(), ignore_errors=True)
+                os.close(self._lock_fd)
+                self._lock_fd = None
+
+    def _acquire(self) -> None:
+        lock = self.path / LOCK_FILE
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise InputError(f"another process (pid {holder}) is writing this store ({LOCK_FILE}); wait until "
+                             "it ends: one writer at a time", self.path) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._lock_fd = fd
+        shutil.rmtree(self.path / STAGING, ignore_errors=True)  # no other writer is alive: its staging is dead
+
+    def _staging(self) -> Path:
+        return self.path / STAGING / str(os.getpid())
+
+    def _stage(self, name: str) -> Path:
+        """An empty staging folder of this writer for ``name``."""
+        folder = self._staging() / name
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        return folder
+
     # ---- attributes -----------------------------------------------------
     @property
     def attrs(self) -> dict:
         return dict(self.root.attrs)
 
     def update_attrs(self, **values) -> None:
-        self.root.attrs.update(values)
+        with self.writing():
+            self.root.attrs.update(values)
 
     # ---- worlds ---------------------------------------------------------
     def world_hashes(self) -> list[str]:
-        return sorted(self.root["worlds"].group_keys())
+        return sorted(self.root["worlds"].group_keys()) if "worlds" in self.root else []
 
     def add_world(self, world: World) -> str:
-        """Store ``world`` under its content hash (no-op if present); returns the hash."""
+        """Store ``world`` under its content hash (no-op if present); returns the hash. A different world
+        with the same name is refused: names identify worlds in splits and reports."""
         key = world.content_hash()
-        if key in self.world_hashes():
+        known = self.world_hashes()
+        if key in known:
             return key
-        staging = self.path / ".staging" / f"world-{key}"
-        shutil.rmtree(staging, ignore_errors=True)
+        check_name(world.name, "world name")
+        same_name = [k for k in known if self.world_meta(k)["name"] == world.name]
+        if same_name:
+            raise InputError(f"the store already holds a different world named {world.name!r} (hash {same_name[0]}, "
+                             f"this one {key}; regenerated?): give it another name or collect into a new --out",
+                             self.path)
         meta = {"schema": WORLD_SCHEMA, "name": world.name, "level": world.level, "seed": int(world.seed),
                 "kind": world.kind, "cell_m": float(world.cell_m), "patch_m": float(world.patch_m),
                 "source": world.source, "metadata": world.metadata}
-        g = zarr.open_group(staging, mode="w", attributes=meta)
-        for name in _WORLD_ARRAYS:
-            data = getattr(world, name)
-            chunks = (512, 512) if name == "heights" else data.shape
-            g.create_array(name, data=data, chunks=tuple(min(c, s) for c, s in zip(chunks, data.shape)))
-        os.replace(staging, self.path / "worlds" / key)
+        with self.writing():
+            staging = self._stage(f"world-{key}")
+            g = zarr.open_group(staging, mode="w")
+            for name in _WORLD_ARRAYS:
+                _create_array(g, name, getattr(world, name), (512, 512) if name == "heights" else None)
+            g.attrs.update(meta)
+            self.root.require_group("worlds")
+            os.replace(staging, self.path / "worlds" / key)
         return key
 
     def world(self, key: str) -> World:
         if key not in self._world_cache:
-            try:
-                g = self.root["worlds"][key]
-            except KeyError:
-                raise InputError(f"world {key} not in the store", self.path) from None
-            m = dict(g.attrs)
-            self._world_cache[key] = World(**{n: g[n][...] for n in _WORLD_ARRAYS}, level=m["level"], seed=m["seed"],
-                                           name=m["name"], kind=m["kind"], cell_m=m["cell_m"],
-                                           patch_m=m["patch_m"], source=m["source"], metadata=m["metadata"])
+            g, m = self._world_group(key)
+            arrays = {n: read_whole(g[n], f"world {m['name']} ({key}) array {n}", self.path / "worlds" / key / n)
+                      for n in _WORLD_ARRAYS}
+            self._world_cache[key] = World(**arrays, level=m["level"], seed=m["seed"], name=m["name"],
+                                           kind=m["kind"], cell_m=m["cell_m"], patch_m=m["patch_m"],
+                                           source=m["source"], metadata=m["metadata"])
         return self._world_cache[key]
 
+    def _world_group(self, key: str):
+        """The zarr group of world ``key`` and its attributes; InputError if absent or damaged."""
+        if key not in self.world_hashes():
+            raise InputError(f"world {key} not in the store", self.path)
+        folder = self.path / "worlds" / key
+        meta = _metadata(folder)
+        if meta is None or "name" not in meta.get("attributes", {}):
+            raise InputError(f"world {key}: metadata missing or unreadable", folder / "zarr.json")
+        return self.root["worlds"][key], meta["attributes"]
+
     def world_meta(self, key: str) -> dict:
-        return dict(self.root["worlds"][key].attrs)
+        return dict(self._world_group(key)[1])
 
     # ---- episodes -------------------------------------------------------
-    def episode_ids(self) -> list[str]:
+    def _episode_folders(self) -> list[Path]:
         directory = self.path / "episodes"
-        return sorted(p.name for p in directory.iterdir() if (p / "zarr.json").exists())
+        return sorted(p for p in directory.iterdir() if p.is_dir()) if directory.is_dir() else []
+
+    def episode_ids(self) -> list[str]:
+        """The complete episodes (metadata checked; chunks are checked when read)."""
+        return [p.name for p in self._episode_folders() if _episode_problem(p) is None]
+
+    def incomplete_episodes(self) -> dict[str, str]:
+        """Episode folder -> what is wrong with it, for folders that are not complete episodes."""
+        problems = {p.name: _episode_problem(p) for p in self._episode_folders()}
+        return {name: why for name, why in problems.items() if why is not None}
+
+    def remove_episode(self, episode_id: str) -> None:
+        """Drop an episode and its cached embeddings, so the next ``collect`` writes it again."""
+        check_name(episode_id, "episode id", self.path)
+        with self.writing():
+            for folder in [self.path / "episodes" / episode_id,
+                           *(self.path / "embeddings" / k / episode_id for k in self.embedding_keys())]:
+                if folder.exists():
+                    trash = self._stage(f"removed-{folder.parent.name}-{episode_id}")
+                    os.replace(folder, trash)  # out of sight at once, deleted with the staging
 
     def write_episode(self, episode: Episode) -> None:
-        """Write ``episode`` atomically; an existing episode of that id is left as is."""
+        """Write ``episode`` atomically; a complete episode of that id is left as is, an incomplete
+        folder of that id is replaced."""
+        check_name(episode.id, "episode id", self.path)
         final = self.path / "episodes" / episode.id
-        if final.exists():
-            return
-        staging = self.path / ".staging" / episode.id
-        shutil.rmtree(staging, ignore_errors=True)
-        g = zarr.open_group(staging, mode="w", attributes={"world": episode.world, **episode.attrs})
-        for name in EPISODE_ARRAYS:
-            data = np.ascontiguousarray(getattr(episode, name))
-            g.create_array(name, data=data, chunks=data.shape if data.size else None)
-        os.replace(staging, final)
+        with self.writing():
+            if final.exists():
+                if _episode_problem(final) is None:
+                    return
+                self.remove_episode(episode.id)
+            staging = self._stage(episode.id)
+            g = zarr.open_group(staging, mode="w")
+            for name in EPISODE_ARRAYS:
+                _create_array(g, name, getattr(episode, name))
+            shapes = {name: list(getattr(episode, name).shape) for name in EPISODE_ARRAYS}
+            g.attrs.update({"world": episode.world, **episode.attrs, "arrays": shapes})  # last: the mark
+            self.root.require_group("episodes")
+            os.replace(staging, final)
 
     def episode(self, episode_id: str) -> Episode:
-        try:
-            g = self.root["episodes"][episode_id]
-        except KeyError:
-            raise InputError(f"episode {episode_id} not in the store", self.path) from None
+        check_name(episode_id, "episode id", self.path)
+        folder = self.path / "episodes" / episode_id
+        if not folder.is_dir():
+            raise InputError(f"episode {episode_id} not in the store", self.path)
+        problem = _episode_problem(folder)
+        if problem is not None:
+            raise InputError(f"episode {episode_id} is incomplete ({problem}); the next `vertiadaptor collect` "
+                             "replaces it", folder)
+        g = zarr.open_group(folder, mode="r")
         attrs = dict(g.attrs)
-        return Episode(id=episode_id, world=attrs["world"], attrs=attrs, **{n: g[n][...] for n in EPISODE_ARRAYS})
+        arrays = {n: read_whole(g[n], f"episode {episode_id} array {n}", folder / n) for n in EPISODE_ARRAYS}
+        return Episode(id=episode_id, world=attrs["world"], attrs=attrs, **arrays)
 
     def episode_attrs(self) -> dict[str, dict]:
-        """Episode id -> attributes, read from each episode's metadata only."""
+        """Episode id -> attributes of the complete episodes, read from each episode's metadata only."""
         out = {}
-        for eid in self.episode_ids():
-            with open(self.path / "episodes" / eid / "zarr.json") as f:
-                out[eid] = json.load(f).get("attributes", {})
+        for folder in self._episode_folders():
+            if _episode_problem(folder) is None:
+                out[folder.name] = _metadata(folder)["attributes"]
         return out
 
     def episodes(self, world: str | None = None) -> list[Episode]:
@@ -191,10 +360,11 @@ class DatasetStore:
 
     def embedding_group(self, key: str, attrs: dict | None = None):
         """The cache group ``embeddings/<key>`` (created with ``attrs`` if missing)."""
-        emb = self.root.require_group("embeddings")
-        if key not in emb:
-            return emb.create_group(key, attributes=attrs or {})
-        return emb[key]
+        check_name(key, "embedding key", self.path)
+        if key in self.embedding_keys():
+            return self.root["embeddings"][key]
+        with self.writing():
+            return self.root.require_group("embeddings").create_group(key, attributes=attrs or {})
 
     def resolve_embedding_key(self, embeddings: str) -> str | None:
         """The embedding cache to read: a key, ``auto`` (the only cache) or ``none`` (None: zeros,
@@ -213,22 +383,27 @@ class DatasetStore:
         return embeddings
 
     def has_embeddings(self, key: str, episode_id: str) -> bool:
+        check_name(key, "embedding key", self.path)
+        check_name(episode_id, "episode id", self.path)
         return (self.path / "embeddings" / key / episode_id / "zarr.json").exists()
 
     def write_embeddings(self, key: str, episode_id: str, codes: np.ndarray) -> None:
         """Cache ``codes`` (T+1, E) float32 for an episode, atomically."""
-        self.embedding_group(key)
-        staging = self.path / ".staging" / f"emb-{key}-{episode_id}"
-        shutil.rmtree(staging, ignore_errors=True)
-        codes = np.ascontiguousarray(codes, dtype=np.float32)
-        zarr.create_array(staging, data=codes, chunks=codes.shape)
-        os.replace(staging, self.path / "embeddings" / key / episode_id)
+        check_name(episode_id, "episode id", self.path)
+        with self.writing():
+            self.embedding_group(key)
+            staging = self._stage(f"emb-{key}-{episode_id}")
+            codes = np.ascontiguousarray(codes, dtype=np.float32)
+            zarr.create_array(staging, data=codes, chunks=tuple(max(1, n) for n in codes.shape),
+                              compressors=_CODECS)
+            os.replace(staging, self.path / "embeddings" / key / episode_id)
 
     def read_embeddings(self, key: str, episode_id: str) -> np.ndarray:
         if not self.has_embeddings(key, episode_id):
             raise InputError(f"no cached embeddings {key} for episode {episode_id}; run `vertiadaptor embed "
                              f"encode`", self.path)
-        return zarr.open_array(self.path / "embeddings" / key / episode_id, mode="r")[...]
+        folder = self.path / "embeddings" / key / episode_id
+        return read_whole(zarr.open_array(folder, mode="r"), f"embeddings {key} of episode {episode_id}", folder)
 
     # ---- splits ---------------------------------------------------------
     def splits(self) -> dict[str, list[str]]:
@@ -248,6 +423,46 @@ class DatasetStore:
             seen |= set(keys)
         self.update_attrs(splits=splits)
 
+    def world_classes(self, key: str) -> set[int]:
+        """The surface class ids (``worlds.classes``) of world ``key``'s patches."""
+        return set(np.unique(self.world(key).patch_class).tolist())
+
+    # ---- integrity ------------------------------------------------------
+    def verify(self) -> dict[str, dict[str, str]]:
+        """Read every world, episode and cached embedding in full (checksums, missing chunks);
+        ``{"worlds" | "episodes" | "embeddings": {name: problem}}`` of what is damaged (embeddings as
+        ``key/episode``)."""
+        damaged: dict[str, dict[str, str]] = {"worlds": {}, "episodes": {}, "embeddings": {}}
+        for kind, names, read in (
+                ("worlds", self.world_hashes(), self.world),
+                ("episodes", [p.name for p in self._episode_folders()], self.episode),
+                ("embeddings", [f"{k}/{p.name}" for k in self.embedding_keys()
+                                for p in sorted((self.path / "embeddings" / k).iterdir()) if p.is_dir()],
+                 lambda name: self.read_embeddings(*name.split("/")))):
+            for name in names:
+                try:
+                    read(name)
+                except InputError as e:
+                    damaged[kind][name] = e.problem
+                except Exception as e:  # zarr's own errors on broken metadata
+                    damaged[kind][name] = f"{type(e).__name__}: {e}"
+        self._world_cache.clear()
+        return damaged
+
+    def repair(self, damaged: dict[str, dict[str, str]]) -> None:
+        """Drop what :meth:`verify` found damaged, so ``collect`` (worlds, episodes) and ``embed encode``
+        (embeddings) write it again."""
+        with self.writing():
+            for episode_id in damaged["episodes"]:
+                self.remove_episode(episode_id)
+            for name in damaged["worlds"]:
+                os.replace(self.path / "worlds" / name, self._stage(f"removed-world-{name}"))
+            for name in damaged["embeddings"]:
+                key, episode_id = name.split("/")
+                folder = self.path / "embeddings" / key / episode_id
+                if folder.exists():
+                    os.replace(folder, self._stage(f"removed-emb-{key}-{episode_id}"))
+
     # ---- summary --------------------------------------------------------
     def info(self) -> dict:
         """Worlds, episodes, samples, hours, outcomes, levels, classes of the worlds
@@ -263,14 +478,15 @@ class DatasetStore:
         for key in worlds:
             meta = self.world_meta(key)
             levels[meta["level"]] = levels.get(meta["level"], 0) + 1
-            classes |= set(np.unique(self.root["worlds"][key]["patch_class"][...]).tolist())
+            classes |= self.world_classes(key)
         driven = np.zeros(NUM_CLASSES, np.int64)
         for eid in attrs:
             ep = self.episode(eid)
             pose = ep.pose[:-1][np.isfinite(ep.pose[:-1]).all(-1)]
             if len(pose):
                 driven += np.bincount(self.world(ep.world).surface_at(pose[:, :2])[0], minlength=NUM_CLASSES)
-        return {"path": str(self.path), "worlds": len(worlds), "episodes": len(attrs), "samples": samples,
+        return {"path": str(self.path), "worlds": len(worlds), "episodes": len(attrs),
+                "incomplete_episodes": len(self.incomplete_episodes()), "samples": samples,
                 "hours": samples * DT_S / 3600.0, "outcomes": dict(sorted(outcomes.items())),
                 "levels": levels, "classes_seen": sorted(classes),
                 "samples_per_class": {CLASS_NAMES[c]: int(n) for c, n in enumerate(driven) if n},
