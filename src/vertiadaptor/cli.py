@@ -84,6 +84,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "train": ("vertiadaptor.models.commands", "train a kinodynamic model (VA)"),
     "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
     "navigate": ("vertiadaptor.navigate.commands", "drive unseen worlds with MPPI and the adapted models"),
+    "report": ("vertiadaptor.report.commands", "report.md and a self-contained report.html from results.json"),
 }
 
 

@@ -1,0 +1,6 @@
+"""The report (issue 11): results.json (plus navigation and embedding checks) -> report.md and report.html."""
+
+from .build import build_sections, write_report
+from .inputs import ReportInputs, load_inputs
+
+__all__ = ["build_sections", "write_report", "ReportInputs", "load_inputs"]

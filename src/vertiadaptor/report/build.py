@@ -1,0 +1,127 @@
+"""Assemble the report from its inputs and write DIR/report.md, DIR/report.html and DIR/figures/*.png."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ..errors import InputError
+from ..files import atomic_write, write_text
+from . import embedding_tables, figures, navigation_tables, tables
+from .document import Figure, Paragraph, Section, Table, number
+from .inputs import ReportInputs, load_inputs
+from .render import to_html, to_markdown
+
+TITLE = "VertiAdaptor: evaluation report"
+
+
+def _blocks(*items) -> list:
+    """The items that exist (tables and figures a results file cannot give are None)."""
+    return [b for b in items if b is not None]
+
+
+def _figure(key: str, caption: str, png: bytes | None) -> Figure | None:
+    return None if png is None else Figure(key, caption, png)
+
+
+def _summary(results: dict, path: Path) -> Paragraph:
+    per_level = {}
+    for w in results["worlds"]:
+        per_level[w.get("level", "?")] = per_level.get(w.get("level", "?"), 0) + 1
+    worlds = ", ".join(f"{n} {lv}" for lv, n in per_level.items())
+    text = (f"From {path}: {len(results['worlds'])} unseen test worlds ({worlds}), "
+            f"{len(results['methods'])} methods, split {results.get('split', '?')!r}.")
+    mse_all = {lb: v["all"]["mean"] for lb, v in results["mse"].items() if "all" in v}
+    if mse_all:
+        lowest = min(mse_all, key=mse_all.get)
+        text += f" Lowest MSE over all test worlds: {lowest} ({number(mse_all[lowest])})"
+        best = tables.best_baseline(results)
+        if "va" in mse_all and best in mse_all:
+            text += f"; VA {number(mse_all['va'])}; best baseline {best} ({number(mse_all[best])})"
+        text += "."
+    return Paragraph(text)
+
+
+def _trajectory_section(results: dict) -> Section:
+    png = figures.trajectories(results)
+    if png is None:
+        return Section("Predicted trajectories", [Paragraph("This results file has no `trajectories` section "
+                                                            "(written by `vertiadaptor evaluate` since it was added).")])
+    traj = results["trajectories"]
+    shown = [lb for lb in ("va", tables.best_baseline(results)) if lb in traj.get("predicted", {})]
+    caption = (f"Open-loop predictions of {' and '.join(shown) or 'no method'} against the ground truth from one "
+               f"query of {traj.get('world', '?')} (the longest-driving query of the highest level), drawn on its "
+               "height map (hillshade) at the prediction horizons shown.")
+    return Section("Predicted trajectories", [Figure("trajectories", caption, png)])
+
+
+def _embedding_section(inputs: ReportInputs) -> Section:
+    blocks: list = []
+    if inputs.probe is not None:
+        blocks += [Paragraph(f"From {inputs.probe_path}."), embedding_tables.probe_table(inputs.probe),
+                   *_blocks(embedding_tables.probe_class_table(inputs.probe),
+                            embedding_tables.reconstruction_table(inputs.probe))]
+    if inputs.embed_figure is not None:
+        blocks.append(Figure("embeddings", f"Patches and their SWAE reconstructions ({inputs.embed_figure.name}, "
+                                           "vertiadaptor embed show).", inputs.embed_figure.read_bytes()))
+    return Section("Embedding quality", blocks or [Paragraph(
+        "No embedding quality check given (probe.json from `vertiadaptor embed probe --out`, or --probe).")])
+
+
+def _navigation_section(inputs: ReportInputs) -> Section:
+    if inputs.navigation is None:
+        return Section("Navigation", [Paragraph("No navigation.json given (`vertiadaptor navigate`).")])
+    table = navigation_tables.navigation_table(inputs.navigation)
+    return Section("Navigation", [Paragraph(f"From {inputs.navigation_path}."), table if table is not None else
+                                  Paragraph("navigation.json holds no per-level table or trials the report can read.")])
+
+
+def build_sections(inputs: ReportInputs) -> list[Section]:
+    """Every section of the report (module docstrings of tables.py and figures.py say what each shows)."""
+    r = inputs.results
+    level = tables.figure_level(r)
+    return [
+        Section("Summary", [_summary(r, inputs.results_path)]),
+        Section("Accuracy", _blocks(tables.accuracy_table(r), tables.paired_table(r), tables.loss_table(r))),
+        Section("Adaptation time and steps", _blocks(tables.adaptation_table(r), tables.tuning_table(r))),
+        Section("One-step error and error growth", _blocks(
+            tables.one_step_table(r),
+            _figure("one_step", f"One-step RMSE per DoF, {level} level (the paper's Fig. 3 left).",
+                    figures.one_step_bars(r)),
+            tables.error_vs_step_table(r),
+            _figure("error_vs_step", f"Position and angle error vs prediction step, {level} level: mean over "
+                                     "seeds × worlds, bands ± one std (Fig. 3 middle and right).",
+                    figures.error_vs_step(r)))),
+        _trajectory_section(r),
+        Section("Ablation", _blocks(tables.ablation_table(r)) or [Paragraph("No VA variants in these results.")]),
+        Section("Adaptation buffer size", _blocks(
+            tables.sweep_table(r),
+            _figure("examples_sweep", "MSE over all test worlds vs the adaptation buffer size.",
+                    figures.examples_sweep(r))) or [Paragraph("No examples sweep (evaluate --examples-sweep).")]),
+        _embedding_section(inputs),
+        _navigation_section(inputs),
+        Section("Protocol and provenance", [tables.protocol_table(r), tables.worlds_table(r), tables.seeds_table(r)]),
+    ]
+
+
+def write_report(directory: Path, out: Path | None = None, navigation: Path | None = None,
+                 probe: Path | None = None, embed_figure: Path | None = None) -> dict:
+    """Write ``report.md``, ``report.html`` and ``figures/*.png`` into ``out`` (default ``directory``);
+    returns the paths, the tables and figures written and the wall time."""
+    started = time.perf_counter()
+    inputs = load_inputs(Path(directory), navigation, probe, embed_figure)
+    try:
+        sections = build_sections(inputs)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+        raise InputError(f"malformed results: {type(e).__name__}: {e}", inputs.results_path) from e
+    out = Path(out or directory)
+    blocks = [b for s in sections for b in s.blocks]
+    for fig in (b for b in blocks if isinstance(b, Figure)):
+        atomic_write(out / "figures" / f"{fig.key}.png", lambda tmp, png=fig.png: Path(tmp).write_bytes(png))
+    wall_s = time.perf_counter() - started
+    sections[-1].blocks.append(Paragraph(f"Report written in {wall_s:.1f} s."))
+    write_text(out / "report.md", to_markdown(TITLE, sections))
+    write_text(out / "report.html", to_html(TITLE, sections))
+    return {"report_md": str(out / "report.md"), "report_html": str(out / "report.html"),
+            "tables": [b.key for b in blocks if isinstance(b, Table)],
+            "figures": [b.key for b in blocks if isinstance(b, Figure)], "wall_s": round(wall_s, 3)}

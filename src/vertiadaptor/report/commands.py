@@ -1,0 +1,35 @@
+"""CLI: ``vertiadaptor report DIR`` (results.json -> report.md and a self-contained report.html)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import tyro
+
+from ..cli import Command, OutputOptions
+from .build import write_report
+
+
+@dataclasses.dataclass(kw_only=True)
+class ReportCommand(OutputOptions):
+    """Turn DIR/results.json (vertiadaptor evaluate) into DIR/report.md and a self-contained DIR/report.html
+    with figures; adds DIR/navigation.json and DIR/probe.json when present (docs/report.md)."""
+
+    directory: tyro.conf.Positional[Path]
+    """directory holding results.json"""
+    out: Path | None = None
+    """directory for report.md, report.html and figures/ (default: DIR)"""
+    navigation: Path | None = None
+    """navigation results (default: DIR/navigation.json when present)"""
+    probe: Path | None = None
+    """embedding quality check, the JSON of `vertiadaptor embed probe --out` (default: DIR/probe.json when present)"""
+    embed_figure: Path | None = None
+    """PNG of `vertiadaptor embed show --out` to include (default: DIR/embeddings.png when present)"""
+
+
+def run_report(cmd: ReportCommand) -> dict:
+    return write_report(cmd.directory, cmd.out, cmd.navigation, cmd.probe, cmd.embed_figure)
+
+
+COMMANDS = {"report": Command(ReportCommand, run_report, "results.json -> report.md and a self-contained report.html")}

@@ -1,0 +1,62 @@
+"""What the report reads: DIR/results.json (required) and, when present, the navigation results, the embedding
+quality check (``embed probe --out``) and the embedding figure (``embed show --out``)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from ..errors import InputError
+from ..evaluate.results import SCHEMA as RESULTS_SCHEMA
+from ..files import read_json
+
+REQUIRED_KEYS = ("protocol", "worlds", "methods", "mse")
+"""keys without which a results file cannot give the accuracy table"""
+
+
+@dataclasses.dataclass
+class ReportInputs:
+    results_path: Path
+    results: dict
+    navigation_path: Path | None = None
+    navigation: dict | None = None
+    probe_path: Path | None = None
+    probe: dict | None = None
+    embed_figure: Path | None = None
+
+
+def _optional(given: Path | None, default: Path) -> Path | None:
+    """``given`` (which must exist), else ``default`` when it exists, else None."""
+    if given is not None:
+        if not given.is_file():
+            raise InputError("missing file", given)
+        return given
+    return default if default.is_file() else None
+
+
+def _json_object(path: Path) -> dict:
+    obj = read_json(path)
+    if not isinstance(obj, dict):
+        raise InputError(f"expected a JSON object, got {type(obj).__name__}", path)
+    return obj
+
+
+def load_inputs(directory: Path, navigation: Path | None = None, probe: Path | None = None,
+                embed_figure: Path | None = None) -> ReportInputs:
+    """The report's inputs from ``directory`` (``results.json``, ``navigation.json``, ``probe.json``,
+    ``embeddings.png``; an explicit path replaces the default and must exist)."""
+    directory = Path(directory)
+    path = directory / "results.json"
+    results = _json_object(path)
+    if results.get("schema") != RESULTS_SCHEMA:
+        raise InputError(f"unsupported results schema {results.get('schema')!r} (expected {RESULTS_SCHEMA})", path)
+    missing = [k for k in REQUIRED_KEYS if not isinstance(results.get(k), (dict, list))]
+    if missing:
+        raise InputError(f"malformed results: missing {', '.join(missing)}", path)
+    inputs = ReportInputs(path, results)
+    inputs.navigation_path = _optional(navigation, directory / "navigation.json")
+    inputs.navigation = _json_object(inputs.navigation_path) if inputs.navigation_path else None
+    inputs.probe_path = _optional(probe, directory / "probe.json")
+    inputs.probe = _json_object(inputs.probe_path) if inputs.probe_path else None
+    inputs.embed_figure = _optional(embed_figure, directory / "embeddings.png")
+    return inputs

@@ -1,0 +1,72 @@
+"""Markdown and self-contained HTML (inline CSS, figures as base64 PNG, no external references) of a report."""
+
+from __future__ import annotations
+
+import base64
+import html
+import re
+
+from .document import Figure, Paragraph, Section, Table
+
+CSS = """
+body { font-family: system-ui, sans-serif; max-width: 1200px; margin: 2em auto; padding: 0 1em; color: #222; }
+table { border-collapse: collapse; margin: 0.5em 0 0.3em; font-size: 0.9em; }
+th, td { border: 1px solid #bbb; padding: 0.25em 0.55em; text-align: right; }
+th:first-child, td:first-child { text-align: left; }
+th { background: #eee; }
+caption { caption-side: top; text-align: left; font-weight: bold; padding: 0.3em 0; }
+p.note { font-size: 0.85em; color: #555; margin-top: 0; }
+figure { margin: 1em 0; } figure img { max-width: 100%; } figcaption { font-size: 0.85em; color: #555; }
+"""
+_BOLD = re.compile(r"\*\*(.+?)\*\*")
+
+
+def _md_cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def to_markdown(title: str, sections: list[Section]) -> str:
+    """The report as Markdown; figure ``k`` is linked as ``figures/k.png``."""
+    lines = [f"# {title}", ""]
+    for section in sections:
+        lines += [f"## {section.title}", ""]
+        for block in section.blocks:
+            if isinstance(block, Paragraph):
+                lines += [block.text, ""]
+            elif isinstance(block, Table):
+                lines += [f"### {block.title}", "", "| " + " | ".join(map(_md_cell, block.header)) + " |",
+                          "|" + "---|" * len(block.header)]
+                lines += ["| " + " | ".join(map(_md_cell, row)) + " |" for row in block.rows]
+                lines += ["", f"*{block.note}*", ""] if block.note else [""]
+            elif isinstance(block, Figure):
+                lines += [f"![{block.caption}](figures/{block.key}.png)", "", f"*{block.caption}*", ""]
+    return "\n".join(lines)
+
+
+def _html_text(text: str) -> str:
+    return _BOLD.sub(r"<b>\1</b>", html.escape(text))
+
+
+def to_html(title: str, sections: list[Section]) -> str:
+    """The report as one HTML page needing nothing else: tables carry ``data-key``, figures are inline PNGs."""
+    out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', f"<title>{html.escape(title)}</title>",
+           f"<style>{CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>"]
+    for section in sections:
+        out.append(f"<h2>{html.escape(section.title)}</h2>")
+        for block in section.blocks:
+            if isinstance(block, Paragraph):
+                out.append(f"<p>{_html_text(block.text)}</p>")
+            elif isinstance(block, Table):
+                out.append(f'<table data-key="{block.key}"><caption>{html.escape(block.title)}</caption><thead><tr>'
+                           + "".join(f"<th>{html.escape(h)}</th>" for h in block.header) + "</tr></thead><tbody>")
+                out += ["<tr>" + "".join(f"<td>{_html_text(c)}</td>" for c in row) + "</tr>" for row in block.rows]
+                out.append("</tbody></table>")
+                if block.note:
+                    out.append(f'<p class="note">{_html_text(block.note)}</p>')
+            elif isinstance(block, Figure):
+                data = base64.b64encode(block.png).decode("ascii")
+                out.append(f'<figure data-key="{block.key}"><img alt="{html.escape(block.caption)}" '
+                           f'src="data:image/png;base64,{data}"><figcaption>{_html_text(block.caption)}'
+                           "</figcaption></figure>")
+    out.append("</body></html>")
+    return "\n".join(out) + "\n"

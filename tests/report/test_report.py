@@ -1,0 +1,299 @@
+"""``vertiadaptor report``: every table's numbers equal the results file's, the HTML needs nothing else, the
+optional inputs are read tolerantly, bad input is one error line."""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import html.parser
+import io
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from vertiadaptor import cli
+from vertiadaptor.report.navigation_tables import navigation_table
+
+LEVELS = ("low", "medium", "high", "all")
+DOFS = ["x [m]", "y [m]", "z [m]", "roll [rad]", "pitch [rad]", "yaw [rad]"]
+
+
+def report(directory, *extra) -> dict:
+    """Run ``vertiadaptor report DIR --json``; its JSON line."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert cli.main(["report", str(directory), "--json", *extra]) == 0
+    return json.loads(out.getvalue().strip().splitlines()[-1])
+
+
+def md_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
+    """(header, rows) of every Markdown table, in order (cells stripped of ** and \\| escapes)."""
+    def cells(row):
+        return [c.strip().replace("**", "").replace("\\|", "|") for c in re.split(r"(?<!\\)\|", row)[1:-1]]
+
+    tables, lines = [], text.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("|---"):
+            body = []
+            for row in lines[i + 1:]:
+                if not row.startswith("|"):
+                    break
+                body.append(cells(row))
+            tables.append((cells(lines[i - 1]), body))
+    return tables
+
+
+def by_key(summary: dict, md: str) -> dict[str, dict[str, dict[str, str]]]:
+    """table key -> {first cell: {header: cell}}."""
+    tables = md_tables(md)
+    assert len(tables) == len(summary["tables"])
+    return {key: {row[0]: dict(zip(header, row)) for row in rows}
+            for key, (header, rows) in zip(summary["tables"], tables)}
+
+
+def close(cell: str, value) -> None:
+    """The cell shows ``value`` to its 4 significant digits ('–' for None / NaN)."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        assert cell == "–", cell
+        return
+    assert math.isclose(float(cell), value, rel_tol=6e-4, abs_tol=1e-12), (cell, value)
+
+
+def close_mean_std(cell: str, summary: dict) -> None:
+    mean, _, std = cell.partition(" ± ")
+    close(mean, summary["mean"])
+    if summary["n"] > 1:
+        close(std, summary["std"])
+
+
+def check_tables(t: dict, results: dict) -> None:
+    """Every number of the results tables against the results file."""
+    levels = [lv for lv in LEVELS if lv in results["mse"]["va"]]
+    labels = [lb for lb in results["mse"] if results["methods"][lb]["method"] != "va" or lb in ("va", "va-fixed")]
+    assert sorted(t["accuracy"]) == sorted(labels) and next(iter(t["accuracy"])) == "va"
+    for label, row in t["accuracy"].items():
+        for lv in levels:
+            close_mean_std(row[f"MSE {lv}"], results["mse"][label][lv])
+            close(row[f"unadapted {lv}"], results["mse_prior"][label][lv]["mean"])
+        assert int(row["n"]) == results["mse"][label]["all"]["n"]
+        assert (row["configuration"] == "paper") == (label in ("mlp", "node", "maml"))
+    assert set(t["paired"]) == set(results["paired_vs_va"])
+    for label, row in t["paired"].items():
+        for lv in levels:
+            d = results["paired_vs_va"][label][lv]
+            mean, lo, hi = re.fullmatch(r"(\S+) \[(\S+), (\S+)\]", row[lv]).groups()
+            close(mean, d["mean"]), close(lo, d["ci95"][0]), close(hi, d["ci95"][1])
+    for label, row in t["loss"].items():
+        for lv in levels:
+            close_mean_std(row[lv], results["loss"][label][lv])
+    assert set(t["adaptation"]) == set(results["adapt_s"])
+    for label, row in t["adaptation"].items():
+        close_mean_std(row["adaptation wall s"], results["adapt_s"][label])
+        close(row["steps kept"], results["adapt_steps"][label]["mean"])
+        close(row["steps computed"], results["adapt_steps_run"][label]["mean"])
+    for label, row in t["one_step"].items():  # the high level, as in the paper's Fig. 3
+        want = results["mse_per_dof_one_step"][label]["high"]
+        for dof, v in zip(DOFS, want):
+            close(row[dof], v)
+        close(row["mean"], float(np.mean(want)))
+    steps = [s for s in (1, 8, 16, 32, 64) if s <= results["protocol"]["max_horizon"]]
+    for label, row in t["error_vs_step"].items():
+        curve = results["error_vs_step"][label]["high"]
+        assert [h for h in row if h.startswith("position")] == [f"position {s} [m]" for s in steps]
+        for s in steps:
+            close(row[f"position {s} [m]"], curve["pos_err_m"]["mean"][s - 1])
+            close(row[f"angle {s} [rad]"], curve["ang_err_rad"]["mean"][s - 1])
+    assert set(t["ablation"]) == set(results["ablation"])
+    for label, row in t["ablation"].items():
+        for lv in levels:
+            close_mean_std(row[lv], results["ablation"][label][lv])
+    for label, row in t["examples_sweep"].items():
+        for m, v in results["examples_sweep"][label]["all"].items():
+            close(row[f"M = {m}" if int(m) else "whole episode"], v)
+    for label, seeds in results["tuning"].items():
+        entry = seeds["0"]
+        chosen = next(r for r in entry["table"] if r["overrides"] == entry["overrides"])
+        close(t["tuning"][label]["validation MSE"], chosen["mse"])
+        assert int(t["tuning"][label]["settings tried"]) == len(entry["table"])
+    for w in results["worlds"]:
+        row = t["worlds"][w["name"]]
+        assert (row["level"], row["kind"], int(row["queries"])) == (w["level"], w["kind"], w["queries"])
+    for name, reason in results["skipped_worlds"].items():
+        assert t["worlds"][name]["queries"] == f"skipped: {reason}"
+    assert {lb: row["seeds"] for lb, row in t["seeds"].items()} == {lb: ", ".join(s)
+                                                                     for lb, s in results["seeds"].items()}
+    assert t["protocol"]["examples"]["value"] == str(results["protocol"]["examples"])
+    assert t["protocol"]["version torch"]["value"] == results["versions"]["torch"]
+    close(t["protocol"]["evaluate wall s"]["value"], results["wall_s"])
+
+
+PROBE = {"schema": "vertiadaptor.embed.probe/1", "samples": {"train": 300, "unseen": 200},
+         "probes": {"semantic_class": {"accuracy": 0.4053, "accuracy_seen_labels": 0.7424, "ceiling": 0.546,
+                                       "majority_accuracy": 0.0, "balanced_accuracy": 0.5521, "train_accuracy": 0.987,
+                                       "per_class": {"dirt": {"train": 80, "unseen": 68, "accuracy": 1.0},
+                                                     "grass": {"train": 0, "unseen": 494, "accuracy": 0.0},
+                                                     "clay": {"train": 322, "unseen": 0, "accuracy": None}}},
+                    "semantic_hardness": {"skipped": "no deformable samples"},
+                    "elevation_class": {"accuracy": 0.25, "accuracy_seen_labels": 0.4, "ceiling": 0.546,
+                                        "majority_accuracy": 0.0, "balanced_accuracy": 0.3, "train_accuracy": 0.6}},
+         "reconstruction": {"units": "normalised", "unseen": {
+             "elevation": {"dirt": {"n": 68, "mse": 0.002245, "mse_rel": 0.1128}},
+             "semantic": {"dirt": {"n": 68, "mse": 0.007551, "mse_rel": 0.8588}}}}}
+NAV_STATS = {("low", "va-once"): {"success": 5, "trials": 5, "time_s": {"mean": 31.2, "std": 2.5, "n": 5},
+                                  "roll_deg": 4.1, "pitch_deg": 6.3},
+             ("low", "maml-once"): {"success": 4, "trials": 5, "time_s": 35.0, "roll_deg": 5.0, "pitch_deg": 7.7},
+             ("high", "va-once"): {"success": 3, "trials": 5, "time_s": 44.4, "roll_deg": 9.9, "pitch_deg": 12.5}}
+
+
+def navigation(layout: str) -> dict:
+    """NAV_STATS as a navigation file: a table by level then method, by method then level, or bare trials."""
+    if layout == "trials":
+        return {"trials": [{"method": m, "level": lv, "success": k < s["success"]}
+                           for (lv, m), s in NAV_STATS.items() for k in range(s["trials"])]}
+    nested: dict = {}
+    for (lv, m), s in NAV_STATS.items():
+        outer, inner = (lv, m) if layout == "level-major" else (m, lv)
+        nested.setdefault(outer, {})[inner] = s
+    return {"schema": "anything", "table": nested, "trials": []}
+
+
+def write_png(path, size=(64, 48)) -> None:
+    Image.new("RGB", size, (200, 100, 50)).save(path)
+
+
+@pytest.fixture(scope="module")
+def reported(tmp_path_factory, results_factory) -> tuple:
+    """(directory, summary line, results) of one report on a hand-made results file with the embedding check, its
+    figure and navigation results beside it."""
+    directory = tmp_path_factory.mktemp("reported")
+    results = results_factory()
+    (directory / "results.json").write_text(json.dumps(results))
+    (directory / "probe.json").write_text(json.dumps(PROBE))
+    (directory / "navigation.json").write_text(json.dumps(navigation("level-major")))
+    write_png(directory / "embeddings.png")
+    return directory, report(directory), results
+
+
+def test_every_table_number_equals_the_results_file(reported):
+    directory, summary, results = reported
+    t = by_key(summary, (directory / "report.md").read_text())
+    assert list(t["accuracy"]) == ["va", "mlp", "mlp-tuned", "bicycle"]
+    assert t["accuracy"]["mlp-tuned"]["configuration"] == "tuned (adapt_solver=ridge)"
+    check_tables(t, results)
+    assert summary["figures"] == ["one_step", "error_vs_step", "trajectories", "examples_sweep", "embeddings"]
+
+
+def test_the_embedding_check_and_navigation_are_tabled(reported):
+    directory, summary, _ = reported
+    t = by_key(summary, (directory / "report.md").read_text())
+    sem, p = t["probe"]["semantic code -> class under the vehicle"], PROBE["probes"]["semantic_class"]
+    for header, key in (("accuracy", "accuracy"), ("ceiling", "ceiling"), ("majority", "majority_accuracy"),
+                        ("balanced", "balanced_accuracy"), ("accuracy, classes seen in training",
+                                                            "accuracy_seen_labels")):
+        close(sem[header], p[key])
+    assert t["probe"]["semantic code -> hardness (mud, sand, snow)"]["accuracy"] == "skipped: no deformable samples"
+    assert t["probe_per_class"]["clay"]["accuracy"] == "–" and t["probe_per_class"]["dirt"]["unseen samples"] == "68"
+    close(t["reconstruction"]["dirt"]["semantic MSE / var"], 0.8588)
+    close(t["reconstruction"]["dirt"]["elevation MSE"], 0.002245)
+    assert (directory / "figures" / "embeddings.png").read_bytes() == (directory / "embeddings.png").read_bytes()
+    header, rows = md_tables((directory / "report.md").read_text())[summary["tables"].index("navigation")]
+    assert header == ["level", "method", "success", "time_s", "roll_deg", "pitch_deg"]
+    assert rows == [["low", "va-once", "5/5", "31.2 ± 2.5", "4.1", "6.3"], ["low", "maml-once", "4/5", "35", "5", "7.7"],
+                    ["high", "va-once", "3/5", "44.4", "9.9", "12.5"]]
+
+
+class Page(html.parser.HTMLParser):
+    """Every tag with its attributes; the cell texts of every table by data-key."""
+
+    def __init__(self):
+        super().__init__()
+        self.tags, self.tables, self._table, self._row, self._cell = [], {}, None, None, None
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append((tag, dict(attrs)))
+        if tag == "table":
+            self._table = self.tables.setdefault(dict(attrs)["data-key"], [])
+        elif tag == "tr":
+            self._row = []
+        elif tag in ("td", "th"):
+            self._cell = ""
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th"):
+            self._row.append(self._cell.strip())
+            self._cell = None
+        elif tag == "tr":
+            self._table.append(self._row)
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell += data
+
+
+def test_the_html_is_self_contained_and_shows_the_markdown_tables_and_figures(reported):
+    directory, summary, _ = reported
+    page = Page()
+    page.feed((directory / "report.html").read_text())
+    for tag, attrs in page.tags:
+        for name in ("src", "href", "srcset", "data", "poster", "action"):
+            assert name not in attrs or attrs[name].startswith("data:"), (tag, attrs)
+        assert tag not in ("link", "script", "iframe", "object", "embed", "base"), tag
+    assert list(page.tables) == summary["tables"]
+    for (header, rows), cells in zip(md_tables((directory / "report.md").read_text()), page.tables.values()):
+        assert cells == [header, *rows]
+    images = [a for tag, a in page.tags if tag == "img"]
+    assert len(images) == len(summary["figures"])
+    for key, img in zip(summary["figures"], images):
+        png = base64.b64decode(img["src"].removeprefix("data:image/png;base64,"))
+        assert png == (directory / "figures" / f"{key}.png").read_bytes()
+        assert Image.open(io.BytesIO(png)).size[0] > (0 if key == "embeddings" else 300)
+
+
+@pytest.mark.parametrize("layout", ["method-major", "trials"])
+def test_the_navigation_table_reads_either_layout_and_bare_trials(layout):
+    table = navigation_table(navigation(layout))
+    assert [r[:3] for r in table.rows] == [["low", "va-once", "5/5"], ["low", "maml-once", "4/5"],
+                                           ["high", "va-once", "3/5"]]
+    if layout == "method-major":
+        assert table.header[3:] == ["time_s", "roll_deg", "pitch_deg"]
+        assert table.rows[0][3:] == ["31.2 ± 2.5", "4.1", "6.3"]
+    assert navigation_table({"trials": [], "anything": 1}) is None
+
+
+def test_results_without_the_optional_sections_still_give_a_report(results_dir, results):
+    for key in ("trajectories", "examples_sweep", "tuning", "paired_vs_va", "loss", "wall_s", "ablation",
+                "error_vs_step", "mse_per_dof_one_step", "adapt_s"):
+        results.pop(key)
+    (results_dir / "results.json").write_text(json.dumps(results))
+    (results_dir / "navigation.json").write_text(json.dumps({"trials": "none yet"}))
+    summary = report(results_dir, "--out", str(results_dir / "elsewhere"))
+    assert summary["tables"] == ["accuracy", "protocol", "worlds", "seeds"] and summary["figures"] == []
+    md = (results_dir / "elsewhere" / "report.md").read_text()
+    assert "no `trajectories` section" in md and "No examples sweep" in md
+    assert "navigation.json holds no per-level table" in md and "No embedding quality check" in md
+
+
+@pytest.mark.parametrize("case", ["missing", "not json", "schema", "no mse", "mse of lists", "probe missing"])
+def test_bad_input_is_one_error_line_naming_the_file(case, results_dir, results, capsys):
+    path = results_dir / "results.json"
+    extra = []
+    if case == "missing":
+        path.unlink()
+    elif case == "not json":
+        path.write_text("{not json")
+    elif case == "schema":
+        path.write_text(json.dumps({**results, "schema": "vertiadaptor.results/0"}))
+    elif case == "no mse":
+        path.write_text(json.dumps({k: v for k, v in results.items() if k != "mse"}))
+    elif case == "mse of lists":
+        path.write_text(json.dumps({**results, "mse": {"va": [1, 2]}}))
+    else:
+        path, extra = results_dir / "nope.json", ["--probe", str(results_dir / "nope.json")]
+    assert cli.main(["report", str(results_dir), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}: ") and err.count("\n") == 1, err
+    assert not (results_dir / "report.html").exists()
