@@ -20,8 +20,10 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ""
 
+VERTI_BENCH ?= ../shared/verti_bench
+
 demo: $(STAMP)
-	bash scripts/demo.sh
+	$(VENV)/bin/vertiadaptor demo --preset demo $(if $(wildcard $(VERTI_BENCH)/Configs),--verti-bench $(VERTI_BENCH))
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done

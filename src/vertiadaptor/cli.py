@@ -85,6 +85,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
     "navigate": ("vertiadaptor.navigate.commands", "drive unseen worlds with MPPI and the adapted models"),
     "report": ("vertiadaptor.report.commands", "report.md and a self-contained report.html from results.json"),
+    "demo": ("vertiadaptor.report.demo", "every stage end to end at one scale (tiny, demo, study, paper), resumable"),
 }
 
 
@@ -158,28 +159,48 @@ def parse(cmd: Command, args: list[str], prog: str) -> Any:
         raise
 
 
+def _resolve(argv: list[str]) -> tuple[Command, list[str], str] | str:
+    """(command, its arguments, prog) of ``GROUP [COMMAND] args...``, or the usage text to show."""
+    group, rest = argv[0], argv[1:]
+    if group not in GROUPS:
+        return f"error: unknown group {group!r}\n{_usage()}"
+    commands = _group_commands(group)
+    if list(commands) == [group]:  # a single-command group: ``vertiadaptor train ...``
+        name = group
+    elif not rest or rest[0] in ("-h", "--help"):
+        return _group_usage(group)
+    else:
+        name, rest = rest[0], rest[1:]
+    if name not in commands:
+        return f"error: unknown command {group} {name!r}\n{_group_usage(group)}"
+    return commands[name], rest, f"vertiadaptor {group}" if name == group else f"vertiadaptor {group} {name}"
+
+
+def invoke(argv: list[str]) -> dict:
+    """Run ``vertiadaptor ARGV...`` in this process and return its result (nothing printed but the
+    command's own progress); every failure raises :class:`VertiAdaptorError`."""
+    resolved = _resolve(argv)
+    if isinstance(resolved, str):
+        raise VertiAdaptorError(resolved.splitlines()[0].removeprefix("error: "))
+    cmd, rest, prog = resolved
+    try:
+        config = parse(cmd, rest, prog)
+    except SystemExit:
+        raise VertiAdaptorError(f"{prog}: arguments rejected: {' '.join(rest)}") from None
+    return _to_jsonable(cmd.run(config))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
-    group, rest = argv[0], argv[1:]
-    if group not in GROUPS:
-        print(f"error: unknown group {group!r}\n{_usage()}", file=sys.stderr)
-        return 2
-    commands = _group_commands(group)
-    if list(commands) == [group]:  # a single-command group: ``vertiadaptor train ...``
-        name = group
-    elif not rest or rest[0] in ("-h", "--help"):
-        print(_group_usage(group))
-        return 0 if rest else 2
-    else:
-        name, rest = rest[0], rest[1:]
-    if name not in commands:
-        print(f"error: unknown command {group} {name!r}\n{_group_usage(group)}", file=sys.stderr)
-        return 2
-    cmd = commands[name]
-    prog = f"vertiadaptor {group}" if name == group else f"vertiadaptor {group} {name}"
+    resolved = _resolve(argv)
+    if isinstance(resolved, str):
+        failed = resolved.startswith("error: ")
+        print(resolved, file=sys.stderr if failed else sys.stdout)
+        return 2 if failed or len(argv) == 1 else 0
+    cmd, rest, prog = resolved
     try:
         config = parse(cmd, rest, prog)
     except SystemExit as e:

@@ -85,6 +85,9 @@ def test_evaluate_writes_results_for_runs_and_the_reference(recorded_dataset, tm
     assert res["adapt_steps"]["node"]["mean"] == 3 and res["adapt_steps"]["va"]["mean"] == 0
     assert set(res["paired_vs_va"]) == {"node", "node-tuned", "bicycle"} and set(res["ablation"]) == {"va"}
     assert all(set(row) >= {"mse", "prior", "adapt_s", "sweep"} for row in res["per_world"]["va"]["0"].values())
+    held = [row["holdout"] for row in res["per_world"]["node-tuned"]["0"].values()]  # recomputed in evaluate
+    assert held and all(h["adapted"] <= h["prior"] + 1e-9 for h in held)
+    assert all("holdout" not in row for row in res["per_world"]["node"]["0"].values())
 
 
 def test_evaluate_refuses_a_seed_given_twice(recorded_dataset, tmp_path, capsys):

@@ -32,7 +32,9 @@ import tyro
 from ..dataset.store import DT_S, DatasetStore
 from ..errors import ConfigError, InputError
 from ..models import Run, load_run
+from ..models.baselines import holdout_windows, split_holdout
 from ..models.bicycle import KinematicBicycle
+from ..models.losses import rollout_errors, weighted_loss
 from .metrics import accuracy
 from .protocol import EvalProtocol, EvalWorld, load_eval_worlds
 from .tuning import TUNED_GRIDS, tune_adaptation, tuned_config
@@ -117,6 +119,9 @@ def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig,
         row = {**accuracy(adapted, w.queries, p.horizon, model.delta_scale), "adapt_s": adapt_s,
                "adapt_steps": adapted.adapt_steps, "adapt_steps_run": getattr(adapted, "steps_run", adapted.adapt_steps),
                "prior": accuracy(model.prior(), w.queries, p.horizon, model.delta_scale)}
+        holdout = getattr(getattr(model, "config", None), "adapt_holdout", 0.0)
+        if holdout > 0:
+            row["holdout"] = _holdout_check(model, adapted, w.buffer(p.examples), holdout)
         row["sweep"] = {str(m): accuracy(model.adapt(w.buffer(m or None)), w.queries, p.horizon,
                                          model.delta_scale)["mse"] for m in cfg.examples_sweep}
         out[w.name] = row
@@ -125,6 +130,15 @@ def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig,
             with torch.no_grad():
                 poses = adapted.rollout(w.queries.pose[q, 0], w.queries.control[q], w.queries.embedding[q])[0]
     return out, poses.tolist()
+
+
+def _holdout_check(model, adapted, buffer, fraction: float) -> dict:
+    """The sigma-weighted held-out rollout loss (the part of the buffer the adaptation held out) of the
+    returned predictor and of the prior, recomputed here: adaptation with a holdout must never be worse."""
+    _, held = split_holdout(buffer, fraction)
+    windows = holdout_windows(held, model.config.adapt_holdout_horizon)
+    return {name: float(weighted_loss(rollout_errors(predictor.predict_delta, *windows), model.delta_scale))
+            for name, predictor in (("adapted", adapted), ("prior", model.prior()))}
 
 
 def _shown_query(worlds: list[EvalWorld]) -> tuple[str, int]:

@@ -1,0 +1,266 @@
+"""``vertiadaptor demo --preset tiny|demo|study|paper``: every stage end to end at one scale.
+
+Stages, in order: worlds (procedural + imported Verti-Bench), collect, split,
+embed (two SWAEs, encode, quality probe), train (every run x seed), evaluate,
+navigate, report. Each stage runs the stage's own CLI command in this process
+(``cli.invoke``), so a preset is nothing but the arguments those commands get.
+A finished stage writes ``OUT/stages/NAME.json`` (the results of its
+commands); a rerun skips finished stages and resumes the unfinished one
+(collect, encode and train resume internally), so a preset finishes across
+interruptions.
+
+Worlds and split: ``procedural_per_level`` mixed worlds per level with seeds
+0..n-1; seed n-1 of every level and every imported Verti-Bench world are test
+worlds, seed n-2 of each ``val_levels`` level a validation world (the tuned
+baselines choose their settings there), the rest train. The generator's class
+cycle (worlds/generate.py) makes every 3 consecutive seeds of a level cover
+all ten classes, so the training worlds do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Literal
+
+from ..cli import Command, OutputOptions, invoke
+from ..errors import ConfigError, InputError
+from ..files import write_json
+from ..worlds.world import LEVELS
+
+PresetName = Literal["tiny", "demo", "study", "paper"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """A trained run: folder ``runs/NAME-sSEED``, the method and its extra ``train`` flags."""
+
+    name: str
+    method: str
+    flags: tuple[str, ...] = ()
+
+
+MAIN_RUNS = (RunSpec("va", "va"), RunSpec("va-fixed", "va", ("--no-adaptive",)), RunSpec("mlp", "mlp"),
+             RunSpec("node", "node"), RunSpec("maml", "maml"))
+ABLATION_RUNS = (RunSpec("va-nosem", "va", ("--no-use-semantic",)),
+                 RunSpec("va-noelev", "va", ("--no-use-elevation",)),
+                 RunSpec("va-noelev-nosem", "va", ("--no-use-semantic", "--no-use-elevation")),
+                 RunSpec("va-unweighted", "va", ("--loss-weighting", "unweighted")),
+                 RunSpec("va-normreg", "va", ("--basis-norm-reg", "1e-3")))
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """One scale of the whole pipeline (see the module docstring for the split)."""
+
+    procedural_per_level: int
+    size_m: float
+    episodes_per_world: int
+    episode_s: float
+    verti_bench_test: tuple[int, ...]
+    """Verti-Bench world ids imported as test worlds (used when --verti-bench is given)"""
+    val_levels: tuple[str, ...]
+    swae_steps: tuple[int, int]
+    """(elevation, semantic) SWAE optimizer steps"""
+    train_preset: str
+    seeds: tuple[int, ...]
+    runs: tuple[RunSpec, ...]
+    ablation_runs: tuple[RunSpec, ...]
+    """trained with the first seed only"""
+    examples_sweep: tuple[int, ...]
+    tuned: bool
+    protocol: tuple[str, ...]
+    """``evaluate`` protocol flags (default: the 281-transition buffer, 64-step queries)"""
+    navigation_trials: int
+    """trials per navigation world (0: no navigation stage)"""
+    cost: str
+    """measured or estimated wall time, and on what"""
+
+
+# Verti-Bench ids by level and kind (terrain_type of Configs/Final/configN_LEVEL.yaml).
+VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)  # low r/d/m, medium r/d/m, high r/d/m
+
+PRESETS: dict[str, Preset] = {
+    "tiny": Preset(procedural_per_level=4, size_m=24.0, episodes_per_world=3, episode_s=30.0, verti_bench_test=(),
+                   val_levels=("medium",), swae_steps=(40, 40), train_preset="tiny", seeds=(0,), runs=MAIN_RUNS,
+                   ablation_runs=(), examples_sweep=(), tuned=True, navigation_trials=0,
+                   protocol=("--examples", "64", "--max-horizon", "32"),
+                   cost="CI end-to-end test: under 3 min on 2 cores"),
+    "demo": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=60.0,
+                   verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000),
+                   train_preset="demo", seeds=(0,), runs=MAIN_RUNS, ablation_runs=(),
+                   examples_sweep=(32, 128, 0), tuned=True, navigation_trials=1, protocol=(),
+                   cost="`make demo`: target 20 min on 2 idle cores"),
+    "study": Preset(procedural_per_level=9, size_m=129.0, episodes_per_world=4, episode_s=60.0,
+                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000),
+                    train_preset="demo", seeds=(0, 1, 2), runs=MAIN_RUNS, ablation_runs=ABLATION_RUNS,
+                    examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True, navigation_trials=5, protocol=(),
+                    cost="README main result: estimated 2 h on 2 idle cores (20 trained runs)"),
+    "paper": Preset(procedural_per_level=30, size_m=129.0, episodes_per_world=10, episode_s=60.0,
+                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000),
+                    train_preset="paper", seeds=(0, 1, 2), runs=MAIN_RUNS, ablation_runs=ABLATION_RUNS,
+                    examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True, navigation_trials=5, protocol=(),
+                    cost="Table I (k = 24, h = 313), 99 worlds: for a GPU; estimated ~1 day on 2 CPU cores"),
+}
+
+
+@dataclasses.dataclass
+class DemoCommand(OutputOptions):
+    """Every stage (worlds, collect, embed, train every method, evaluate, navigate, report) at one scale,
+    resumable stage by stage."""
+
+    preset: PresetName = "demo"
+    """tiny (CI), demo (`make demo`), study (the README's result), paper (Table I, for a GPU)"""
+    out: Path | None = None
+    """output folder (default out/PRESET)"""
+    verti_bench: Path | None = None
+    """Verti-Bench folder (Worlds/, Configs/Final/) for the imported test worlds; without it only procedural worlds"""
+    workers: int = 2
+    """collection worker processes"""
+
+    def __post_init__(self):
+        if self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1 (got {self.workers})")
+
+
+def procedural_name(level: str, seed: int) -> str:
+    return f"{level}-mixed-{seed:04d}"
+
+
+def split_worlds(preset: Preset, imported: list[str]) -> tuple[list[str], list[str]]:
+    """(test, validation) world names of a preset given the imported worlds' names."""
+    n = preset.procedural_per_level
+    test = [procedural_name(level, n - 1) for level in LEVELS] + imported
+    val = [procedural_name(level, n - 2) for level in preset.val_levels]
+    return test, val
+
+
+class Pipeline:
+    """The stages of one preset in OUT; ``run()`` executes the unfinished ones."""
+
+    def __init__(self, cmd: DemoCommand):
+        self.preset = PRESETS[cmd.preset]
+        self.out = cmd.out or Path("out") / cmd.preset
+        self.verti_bench = cmd.verti_bench
+        if self.verti_bench is not None and not self.verti_bench.is_dir():
+            raise InputError("not a folder (--verti-bench)", self.verti_bench)
+        self.workers = cmd.workers
+        self.data = self.out / "data.zarr"
+        self.evaluation = self.out / "evaluation"
+        self.started = time.monotonic()
+
+    def _stage_file(self, name: str) -> Path:
+        return self.out / "stages" / f"{name}.json"
+
+    def stages(self) -> list[tuple[str, Callable[[], dict]]]:
+        stages = [("worlds", self.worlds), ("collect", self.collect), ("split", self.split), ("embed", self.embed)]
+        stages += [(f"train-{name}", lambda r=run: self.train(r)) for name, run in self.run_dirs().items()]
+        stages += [("evaluate", self.evaluate), ("report", self.report)]
+        return stages
+
+    def run(self) -> dict:
+        self.out.mkdir(parents=True, exist_ok=True)
+        stages = self.stages()
+        done = {}
+        for i, (name, stage) in enumerate(stages, 1):
+            path = self._stage_file(name)
+            if path.exists():
+                done[name] = json.loads(path.read_text())
+                self._progress(f"[{i}/{len(stages)}] {name}: done before")
+                continue
+            self._progress(f"[{i}/{len(stages)}] {name} ...")
+            start = time.monotonic()
+            result = {"stage": name, "results": stage()}
+            result["wall_s"] = round(time.monotonic() - start, 1)
+            write_json(path, result)
+            done[name] = result
+        report = self.out / "report.html"
+        self._progress(f"report: {report}")
+        return {"out": str(self.out), "report": str(report), "results": str(self.evaluation / "results.json"),
+                "stage_wall_s": {name: r["wall_s"] for name, r in done.items()}}
+
+    def _progress(self, text: str) -> None:
+        print(f"== {time.monotonic() - self.started:7.1f} s  {text}", file=sys.stderr, flush=True)
+
+    def _imported_names(self) -> list[str]:
+        stage = self._stage_file("worlds")
+        results = json.loads(stage.read_text())["results"]
+        return [w["name"] for w in results.get("verti_bench", {}).get("worlds", [])]
+
+    def worlds(self) -> dict:
+        p = self.preset
+        result = {"procedural": invoke(["worlds", "generate", "--out", str(self.out / "worlds"),
+                                        "--count", str(p.procedural_per_level), "--levels", ",".join(LEVELS),
+                                        "--kind", "mixed", "--seed", "0", "--size-m", str(p.size_m)])}
+        if self.verti_bench is not None and p.verti_bench_test:
+            result["verti_bench"] = invoke(["worlds", "import-verti-bench", str(self.verti_bench),
+                                            "--out", str(self.out / "worlds_vb"),
+                                            "--ids", ",".join(map(str, p.verti_bench_test))])
+        return result
+
+    def collect(self) -> dict:
+        folders = [self.out / "worlds"] + ([self.out / "worlds_vb"] if self._imported_names() else [])
+        return {f.name: invoke(["collect", "--worlds", str(f), "--out", str(self.data),
+                                "--episodes-per-world", str(self.preset.episodes_per_world),
+                                "--seconds", str(self.preset.episode_s), "--workers", str(self.workers),
+                                "--no-progress"]) for f in folders}
+
+    def split(self) -> dict:
+        test, val = split_worlds(self.preset, self._imported_names())
+        return invoke(["dataset", "split", str(self.data), "--test-worlds", ",".join(test),
+                       "--val-worlds", ",".join(val)])
+
+    def _swae(self, modality: str) -> Path:
+        return self.out / f"swae-{modality}"
+
+    def embed(self) -> dict:
+        result = {}
+        for modality, steps in zip(("elevation", "semantic"), self.preset.swae_steps):
+            result[modality] = invoke(["embed", "train", "--data", str(self.data), "--modality", modality,
+                                       "--out", str(self._swae(modality)), "--steps", str(steps), "--no-progress"])
+        codes = ["--data", str(self.data), "--elevation", str(self._swae("elevation")),
+                 "--semantic", str(self._swae("semantic"))]
+        result["encode"] = invoke(["embed", "encode", *codes, "--no-progress"])
+        result["probe"] = invoke(["embed", "probe", *codes, "--out", str(self.evaluation / "probe.json")])
+        return result
+
+    def run_dirs(self) -> dict[str, tuple[RunSpec, int, Path]]:
+        """Run name -> (spec, seed, folder) for every run of the preset."""
+        p = self.preset
+        runs = {}
+        for spec in p.runs:
+            for seed in p.seeds:
+                runs[f"{spec.name}-s{seed}"] = (spec, seed, self.out / "runs" / f"{spec.name}-s{seed}")
+        for spec in p.ablation_runs:
+            runs[f"{spec.name}-s{p.seeds[0]}"] = (spec, p.seeds[0], self.out / "runs" / f"{spec.name}-s{p.seeds[0]}")
+        return runs
+
+    def train(self, run: tuple[RunSpec, int, Path]) -> dict:
+        spec, seed, folder = run
+        resume = ["--resume"] if (folder / "model.safetensors").exists() else []
+        return invoke(["train", "--method", spec.method, "--data", str(self.data), "--out", str(folder),
+                       "--preset", self.preset.train_preset, "--seed", str(seed), "--no-progress",
+                       *resume, *spec.flags])
+
+    def evaluate(self) -> dict:
+        p = self.preset
+        args = ["evaluate", "--runs", *[str(folder) for _, _, folder in self.run_dirs().values()],
+                "--data", str(self.data), "--out", str(self.evaluation), *p.protocol]
+        if p.examples_sweep:
+            args += ["--examples-sweep", *map(str, p.examples_sweep)]
+        if not p.tuned:
+            args.append("--no-tuned")
+        return invoke(args)
+
+    def report(self) -> dict:
+        return invoke(["report", str(self.evaluation), "--out", str(self.out)])
+
+
+def run_demo(cmd: DemoCommand) -> dict:
+    return Pipeline(cmd).run()
+
+
+COMMANDS = {"demo": Command(DemoCommand, run_demo, "every stage end to end at one scale, resumable stage by stage")}

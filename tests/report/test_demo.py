@@ -1,0 +1,82 @@
+import json
+
+import pytest
+
+from vertiadaptor.errors import VertiAdaptorError
+from vertiadaptor.report import demo
+from vertiadaptor.report.demo import PRESETS, DemoCommand, Pipeline, procedural_name, split_worlds
+from vertiadaptor.worlds.classes import NUM_CLASSES
+from vertiadaptor.worlds.generate import world_classes
+from vertiadaptor.worlds.world import LEVELS
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_every_preset_trains_on_every_class_and_tests_every_level(name):
+    preset = PRESETS[name]
+    imported = [f"vb-{i:03d}" for i in preset.verti_bench_test]
+    test, val = split_worlds(preset, imported)
+    train_classes = set()
+    for level in LEVELS:
+        for seed in range(preset.procedural_per_level):
+            if procedural_name(level, seed) not in test + val:
+                train_classes |= set(world_classes("mixed", seed, level))
+    assert train_classes == set(range(NUM_CLASSES))
+    assert not set(test) & set(val)
+    for level in LEVELS:
+        assert procedural_name(level, preset.procedural_per_level - 1) in test
+    if name in ("study", "paper"):
+        assert len(preset.verti_bench_test) == 9 and len(preset.seeds) >= 3  # 1 procedural + 3 imported per level
+
+
+def _fake_invoke(calls, fail_on=None):
+    def invoke(argv):
+        calls.append(argv[:2])
+        if fail_on is not None and argv[:2] == fail_on:
+            raise VertiAdaptorError("boom")
+        if argv[:2] == ["worlds", "import-verti-bench"]:
+            return {"worlds": [{"name": "vb-011-low"}]}
+        return {"ok": True}
+    return invoke
+
+
+def test_a_rerun_resumes_at_the_stage_that_failed_and_skips_finished_ones(tmp_path, monkeypatch):
+    (tmp_path / "vb").mkdir()
+    cmd = DemoCommand(preset="tiny", out=tmp_path / "out", verti_bench=tmp_path / "vb")
+    calls = []
+    monkeypatch.setattr(demo, "invoke", _fake_invoke(calls, fail_on=["dataset", "split"]))
+    with pytest.raises(VertiAdaptorError):
+        Pipeline(cmd).run()
+    assert calls == [["worlds", "generate"], ["collect", "--worlds"], ["dataset", "split"]]
+    assert sorted(p.stem for p in (tmp_path / "out" / "stages").iterdir()) == ["collect", "worlds"]
+
+    calls.clear()
+    monkeypatch.setattr(demo, "invoke", _fake_invoke(calls))
+    result = Pipeline(cmd).run()
+    assert calls[0] == ["dataset", "split"] and calls[-1] == ["report", str(tmp_path / "out" / "evaluation")]
+    trained = [c for c in calls if c[0] == "train"]
+    assert len(trained) == len(PRESETS["tiny"].runs) * len(PRESETS["tiny"].seeds)
+    assert set(result["stage_wall_s"]) == {name for name, _ in Pipeline(cmd).stages()}
+
+    calls.clear()
+    Pipeline(cmd).run()
+    assert calls == []
+
+
+def test_the_split_names_the_imported_worlds_as_test_worlds(tmp_path, monkeypatch):
+    (tmp_path / "vb").mkdir()
+    seen = {}
+
+    def invoke(argv):
+        if argv[:2] == ["dataset", "split"]:
+            seen["test"] = argv[argv.index("--test-worlds") + 1].split(",")
+            raise VertiAdaptorError("stop here")
+        return _fake_invoke([])(argv)
+
+    monkeypatch.setattr(demo, "invoke", invoke)
+    preset = PRESETS["tiny"]
+    monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "verti_bench_test": (11,)}))
+    with pytest.raises(VertiAdaptorError):
+        Pipeline(DemoCommand(preset="tiny", out=tmp_path / "out", verti_bench=tmp_path / "vb")).run()
+    assert seen["test"] == [procedural_name(level, 3) for level in LEVELS] + ["vb-011-low"]
+    stage = json.loads((tmp_path / "out" / "stages" / "worlds.json").read_text())
+    assert stage["results"]["verti_bench"]["worlds"][0]["name"] == "vb-011-low"
