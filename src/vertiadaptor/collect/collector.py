@@ -21,6 +21,7 @@ import numpy as np
 
 from ..dataset.store import DatasetStore, Episode
 from ..errors import ConfigError
+from ..files import check_name
 from ..sim import SimConfig, Simulator, drive
 from ..sim.exploration import SinusoidExploration
 from ..worlds.world import World
@@ -78,7 +79,8 @@ def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig) -> list[
             seed = episode_seed(cfg.seed, key, k)
             rng = np.random.default_rng([seed, 1])
             x, y = rng.uniform(-world.half_m + margin, world.half_m - margin, 2)
-            tasks.append(EpisodeTask(f"{world.name}-{key[:8]}-{k:04d}", str(path), key, seed, cfg.seconds,
+            episode_id = check_name(f"{world.name}-{key[:8]}-{k:04d}", "episode id", path)
+            tasks.append(EpisodeTask(episode_id, str(path), key, seed, cfg.seconds,
                                      (float(x), float(y), float(rng.uniform(-np.pi, np.pi)))))
     return tasks
 

@@ -167,11 +167,11 @@ class DatasetStore:
     def _create(self, attrs: dict) -> None:
         """Write the empty store beside ``path`` and rename it into place, so a store
         killed while being created is either absent or whole."""
+        if self.path.is_file():
+            raise InputError("is a file, not a dataset store directory", self.path)
         if self.path.exists() and any(self.path.iterdir()):
             raise InputError("exists and is not a dataset store (no zarr.json); choose another path", self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.is_file():
-            raise InputError("is a file, not a dataset store directory", self.path)
         tmp = self.path.with_name(f".{self.path.name}.creating-{os.getpid()}")
         shutil.rmtree(tmp, ignore_errors=True)
         root = zarr.open_group(tmp, mode="w", attributes={"schema": SCHEMA, "dt_s": DT_S, **attrs})

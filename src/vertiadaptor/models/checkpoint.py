@@ -76,7 +76,10 @@ def _upgrade_v1(run_dir: Path, meta: dict, state: dict[str, torch.Tensor]) -> tu
     state = {("conditioning." + k if k.startswith(_V1_CONDITIONING) else k): v for k, v in state.items()}
     training = None
     if (run_dir / "trainer.json").exists():
-        training = {k: v for k, v in read_json(run_dir / "trainer.json")["config"].items() if k != "model"}
+        trainer = read_json(run_dir / "trainer.json")
+        if not isinstance(trainer, dict) or not isinstance(trainer.get("config"), dict):
+            raise InputError("a version 1 trainer.json needs its 'config' object", run_dir / "trainer.json")
+        training = {k: v for k, v in trainer["config"].items() if k != "model"}
     return {**meta, "method": method, "model": config, "training": training}, state
 
 
@@ -109,7 +112,10 @@ def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
         model.load_state_dict(state)
     except RuntimeError as e:
         raise InputError(f"weights do not match the config ({e})", run_dir / MODEL_WEIGHTS) from e
-    training = None if meta.get("training") is None else TrainConfig(**meta["training"])
+    try:
+        training = None if meta.get("training") is None else TrainConfig(**meta["training"])
+    except TypeError as e:
+        raise InputError(f"training settings do not fit TrainConfig ({e})", run_dir / MODEL_META) from e
     return Run(model.to(map_location), meta["method"], int(meta["step"]), training, meta)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Iterable
@@ -13,7 +14,7 @@ from ..errors import ConfigError
 from .generate import generate_world
 from .plot import plot_world
 from .verti_bench import find_worlds, import_world
-from .world import LEVELS, Kind, World, resolve_world
+from .world import LEVELS, MIN_SIZE_M, Kind, World, resolve_world
 
 
 def _csv(text: str, flag: str) -> list[str]:
@@ -52,6 +53,10 @@ class GenerateConfig:
                 raise ConfigError(f"--levels: unknown level {level!r}; choose from {', '.join(LEVELS)}")
         if self.count < 1:
             raise ConfigError(f"--count must be >= 1 (got {self.count})")
+        if not (math.isfinite(self.size_m) and self.size_m >= MIN_SIZE_M):
+            raise ConfigError(f"--size-m must be a finite number >= {MIN_SIZE_M:g} (got {self.size_m})")
+        if not (math.isfinite(self.cell_m) and 0 < self.cell_m <= self.size_m / 2):
+            raise ConfigError(f"--cell-m must be positive and at most half of --size-m (got {self.cell_m})")
 
     @property
     def level_names(self) -> list[str]:

@@ -20,6 +20,7 @@ seeded by the world id (recorded in the metadata).
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -63,7 +64,34 @@ def _read_config(path: Path) -> dict:
     for key in ("terrain", "textures", "positions"):
         if not isinstance(cfg, dict) or key not in cfg:
             raise InputError(f"config lacks the '{key}' section", path)
+    for key, kind in (("terrain", dict), ("textures", list), ("positions", list)):
+        if not isinstance(cfg[key], kind):
+            raise InputError(f"'{key}' must be a {'mapping' if kind is dict else 'list'}, got "
+                             f"{type(cfg[key]).__name__}", path)
+    if not all(isinstance(t, dict) for t in cfg["textures"]):
+        raise InputError("every texture entry must be a mapping", path)
+    obstacles = cfg.get("obstacles") or {}
+    rocks = (obstacles.get("rocks") or []) if isinstance(obstacles, dict) else None
+    if not isinstance(rocks, list):
+        raise InputError("obstacles.rocks must be a list", path)
+    for k, rock in enumerate(rocks):
+        position = rock.get("position") if isinstance(rock, dict) else None
+        if not isinstance(position, dict) or not {"x", "y"} <= set(position):
+            raise InputError(f"obstacles.rocks[{k}] lacks its position {{x, y}}", path)
+        for value in (position["x"], position["y"], rock.get("scale", 1.0)):
+            _number(value, f"obstacles.rocks[{k}]", path)
     return cfg
+
+
+def _number(value, what: str, path: Path) -> float:
+    """``value`` as a finite float; InputError naming ``what`` otherwise."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be a number, got {value!r}", path) from None
+    if not math.isfinite(number):
+        raise InputError(f"{what} must be finite, got {value!r}", path)
+    return number
 
 
 def _read_height_image(path: Path) -> np.ndarray:
@@ -81,7 +109,12 @@ def _read_height_image(path: Path) -> np.ndarray:
 def _patch_grid(cfg: dict, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(P, P) class ids, friction and deformable flag from the textures list, row 0 = south."""
     textures = cfg["textures"]
-    idx = np.array([t["index"] for t in textures], dtype=np.int64)
+    try:
+        idx = np.array([t["index"] for t in textures], dtype=np.int64).reshape(len(textures), 2)
+    except (KeyError, TypeError, ValueError):
+        raise InputError("every texture needs an index [row, col] of integers", path) from None
+    if not len(textures):
+        raise InputError("textures is empty", path)
     p = int(idx.max()) + 1
     if len(textures) != p * p or idx.min() < 0:
         raise InputError(f"textures must form a full square grid, got {len(textures)} entries for {p}x{p}", path)
@@ -93,7 +126,9 @@ def _patch_grid(cfg: dict, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarr
         except ValueError as e:
             raise InputError(f"patch {r},{c}: {e}", path) from None
         if "friction" in t:
-            fric[r, c] = t["friction"]
+            fric[r, c] = _number(t["friction"], f"patch {r},{c}: friction", path)
+            if fric[r, c] <= 0:
+                raise InputError(f"patch {r},{c}: friction must be positive, got {t['friction']!r}", path)
         if bool(t.get("is_deformable", False)) != bool(IS_DEFORMABLE[cls[r, c]]):
             raise InputError(f"patch {r},{c}: is_deformable disagrees with class {t['terrain_type']}", path)
     return cls[::-1], fric[::-1], IS_DEFORMABLE[cls[::-1]]
@@ -103,7 +138,7 @@ def _patch_size(cfg: dict) -> float:
     """Patch edge (m) from the spacing of neighbouring texture centres (8 m in Verti-Bench)."""
     centres = {tuple(t["index"]): t.get("center_position") for t in cfg["textures"]}
     a, b = centres.get((0, 0)), centres.get((0, 1))
-    if a and b:
+    if isinstance(a, dict) and isinstance(b, dict) and "x" in a and "x" in b:
         return abs(float(b["x"]) - float(a["x"]))
     return 2 * float(cfg["terrain"]["length"]) / (int(len(cfg["textures"]) ** 0.5))
 
@@ -133,7 +168,8 @@ def _bake_rocks(heights: np.ndarray, cell_m: float, rocks: list[dict], rock_scal
 def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, rock_scale: float = 0.1,
                  cell_m: float = 0.1) -> World:
     """One Verti-Bench world as a World at ``cell_m`` resolution."""
-    if not (terrain_scale > 0 and rock_scale >= 0 and cell_m > 0):
+    if not all(math.isfinite(v) for v in (terrain_scale, rock_scale, cell_m)) or not (
+            terrain_scale > 0 and rock_scale >= 0 and cell_m > 0):
         raise InputError(f"scales and cell size must be positive (terrain_scale={terrain_scale}, "
                          f"rock_scale={rock_scale}, cell_m={cell_m})")
     worlds = find_worlds(src)
@@ -143,11 +179,15 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
     cfg = _read_config(cfg_path)
     level = LEVEL_NAMES[_CONFIG_RE.match(cfg_path.name).group(2)]
     terrain = cfg["terrain"]
-    try:
-        half = float(terrain["length"]) * terrain_scale
-        h_min, h_max = float(terrain["min_height"]), float(terrain["max_height"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise InputError(f"terrain section lacks length/min_height/max_height ({e})", cfg_path) from None
+    missing = [k for k in ("length", "min_height", "max_height") if k not in terrain]
+    if missing:
+        raise InputError(f"terrain section lacks {', '.join(missing)}", cfg_path)
+    half = _number(terrain["length"], "terrain.length", cfg_path) * terrain_scale
+    h_min = _number(terrain["min_height"], "terrain.min_height", cfg_path)
+    h_max = _number(terrain["max_height"], "terrain.max_height", cfg_path)
+    if half <= 0 or h_max < h_min:
+        raise InputError(f"terrain.length must be positive and max_height >= min_height (got length "
+                         f"{terrain['length']!r}, heights {h_min:g}..{h_max:g})", cfg_path)
     img = _read_height_image(image_path)
     src_heights = (h_min + img / 255.0 * (h_max - h_min)) * terrain_scale
     m = img.shape[0]
@@ -168,19 +208,25 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
     pairs = []
     for k, pair in enumerate(cfg["positions"]):
         try:
-            pairs.append([pair["start"][:2], pair["goal"][:2]])
-        except (KeyError, TypeError):
+            pairs.append([[_number(v, f"positions[{k}]", cfg_path) for v in pair[end][:2]] for end in ("start", "goal")])
+        except (KeyError, TypeError, IndexError):
             raise InputError(f"positions[{k}] lacks start/goal", cfg_path) from None
-    world = World(heights=heights.astype(np.float32), patch_class=patch_class, patch_friction=friction,
-                  patch_hardness=hardness, level=level, seed=world_id, kind=str(cfg.get("terrain_type", "rigid")),
-                  cell_m=cell_m, patch_m=_patch_size(cfg) * terrain_scale, source="verti-bench",
-                  name=f"vb-{world_id:03d}-{level}",
-                  metadata={"verti_bench_id": world_id, "config": cfg_path.name, "terrain_scale": terrain_scale,
-                            "rock_scale": rock_scale, "rocks_baked": num_rocks,
-                            "obstacle_density": cfg.get("obstacle_density"),
-                            "deformable_hardness": "sampled per patch, seed = world id (not in Verti-Bench config)"})
-    xy = np.asarray(pairs, dtype=np.float64) * terrain_scale  # (G, 2, 2)
-    world.start_goal = np.concatenate([xy, world.height_at(xy)[..., None]], -1)
+        if any(len(p) != 2 for p in pairs[-1]):
+            raise InputError(f"positions[{k}]: start and goal need x and y", cfg_path)
+    try:
+        world = World(heights=heights.astype(np.float32), patch_class=patch_class, patch_friction=friction,
+                      patch_hardness=hardness, level=level, seed=world_id, kind=str(cfg.get("terrain_type", "rigid")),
+                      cell_m=cell_m, patch_m=_patch_size(cfg) * terrain_scale, source="verti-bench",
+                      name=f"vb-{world_id:03d}-{level}",
+                      metadata={"verti_bench_id": world_id, "config": cfg_path.name, "terrain_scale": terrain_scale,
+                                "rock_scale": rock_scale, "rocks_baked": num_rocks,
+                                "obstacle_density": cfg.get("obstacle_density"),
+                                "deformable_hardness": "sampled per patch, seed = world id (not in Verti-Bench config)"})
+        xy = np.asarray(pairs, dtype=np.float64).reshape(-1, 2, 2) * terrain_scale  # (G, 2, 2)
+        world.start_goal = np.concatenate([xy, world.height_at(xy)[..., None]], -1)
+        world.validate()
+    except InputError as e:
+        raise InputError(e.problem, cfg_path) from None
     return world
 
 

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+import numbers
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -31,7 +33,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError
-from ..files import atomic_write
+from ..files import atomic_write, check_name
 from .classes import IS_DEFORMABLE, NUM_CLASSES, Hardness
 
 SCHEMA = "vertiadaptor.world/1"
@@ -40,6 +42,10 @@ KINDS = ("rigid", "deformable", "mixed")
 Level = Literal["low", "medium", "high"]
 Kind = Literal["rigid", "deformable", "mixed"]
 SUFFIX = ".world.npz"
+MIN_SIZE_M = 4.0
+"""the smallest world edge (m): the 0.42 m vehicle, the 1 m out-of-bounds margin on each side and room to drive"""
+_ARRAY_DTYPES = {"heights": np.float32, "patch_class": np.uint8, "patch_friction": np.float32,
+                 "patch_hardness": np.int8, "start_goal": np.float32}
 
 
 @dataclass(eq=False)
@@ -61,15 +67,25 @@ class World:
     metadata: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        self.heights = np.ascontiguousarray(self.heights, dtype=np.float32)
-        self.patch_class = np.ascontiguousarray(self.patch_class, dtype=np.uint8)
-        self.patch_friction = np.ascontiguousarray(self.patch_friction, dtype=np.float32)
-        self.patch_hardness = np.ascontiguousarray(self.patch_hardness, dtype=np.int8)
-        self.start_goal = np.asarray(self.start_goal, dtype=np.float32).reshape(-1, 2, 3)
+        for name, dtype in _ARRAY_DTYPES.items():
+            value = np.asarray(getattr(self, name))
+            if value.dtype.kind not in "biuf":
+                raise InputError(f"{name} must be a numeric array, got dtype {value.dtype}")
+            setattr(self, name, np.ascontiguousarray(value, dtype=dtype))
+        if self.start_goal.size == 0:
+            self.start_goal = self.start_goal.reshape(0, 2, 3)
+        for name in ("cell_m", "patch_m"):
+            if not isinstance(getattr(self, name), numbers.Real) or isinstance(getattr(self, name), bool):
+                raise InputError(f"{name} must be a number, got {getattr(self, name)!r}")
+        if not isinstance(self.seed, numbers.Integral) or isinstance(self.seed, bool):
+            raise InputError(f"seed must be an integer, got {self.seed!r}")
+        if not isinstance(self.metadata, dict):
+            raise InputError(f"metadata must be a mapping, got {self.metadata!r}")
         self.validate()
 
     def validate(self, path: str | Path | None = None) -> None:
-        """Raise InputError (naming ``path`` when given) if the world is inconsistent."""
+        """Raise InputError (naming ``path`` when given) if the world is inconsistent or physically impossible."""
+        check_name(self.name, "world name", path)
         h = self.heights
         if h.ndim != 2 or h.shape[0] != h.shape[1]:
             raise InputError(f"height map must be square, got shape {h.shape}", path)
@@ -77,7 +93,7 @@ class World:
             raise InputError(f"height map too small: {h.shape}", path)
         if not np.isfinite(h).all():
             raise InputError(f"height map has {int((~np.isfinite(h)).sum())} NaN/inf cells", path)
-        if not (self.cell_m > 0 and self.patch_m > 0):
+        if not (math.isfinite(self.cell_m) and math.isfinite(self.patch_m) and self.cell_m > 0 and self.patch_m > 0):
             raise InputError(f"cell_m and patch_m must be positive (got {self.cell_m}, {self.patch_m})", path)
         p = self.patch_class.shape
         if len(p) != 2 or p[0] != p[1] or self.patch_friction.shape != p or self.patch_hardness.shape != p:
@@ -97,6 +113,15 @@ class World:
             raise InputError(f"level must be one of {LEVELS}, got {self.level!r}", path)
         if self.kind not in KINDS:
             raise InputError(f"kind must be one of {KINDS}, got {self.kind!r}", path)
+        if self.size_m < MIN_SIZE_M:
+            raise InputError(f"the world is {self.size_m:g} m across, smaller than the {MIN_SIZE_M:g} m a vehicle "
+                             "needs to drive", path)
+        sg = self.start_goal
+        if sg.ndim != 3 or sg.shape[1:] != (2, 3):
+            raise InputError(f"start_goal must have shape (G, 2, 3) (start / goal xyz pairs), got {sg.shape}", path)
+        if not np.isfinite(sg).all() or (np.abs(sg[..., :2]) > self.half_m).any():
+            raise InputError(f"start_goal points must be finite and inside the map (|x|, |y| <= {self.half_m:g} m)",
+                             path)
 
     # ---- geometry -------------------------------------------------------
     @property
@@ -213,6 +238,8 @@ class World:
             meta = json.loads(str(arrays["meta"]))
         except json.JSONDecodeError as e:
             raise InputError(f"world metadata is not JSON: {e}", path) from None
+        if not isinstance(meta, dict):
+            raise InputError(f"world metadata must be a JSON object, got {meta!r}", path)
         if meta.get("schema") != SCHEMA:
             raise InputError(f"unsupported world schema {meta.get('schema')!r} (expected {SCHEMA})", path)
         try:
