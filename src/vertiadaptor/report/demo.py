@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import resource
 import sys
 import time
 from pathlib import Path
@@ -138,6 +139,12 @@ def split_worlds(preset: Preset, imported: list[str]) -> tuple[list[str], list[s
     return test, val
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (the collection workers)."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+
+
 class Pipeline:
     """The stages of one preset in OUT; ``run()`` executes the unfinished ones."""
 
@@ -172,15 +179,17 @@ class Pipeline:
                 self._progress(f"[{i}/{len(stages)}] {name}: done before")
                 continue
             self._progress(f"[{i}/{len(stages)}] {name} ...")
-            start = time.monotonic()
+            start, cpu = time.monotonic(), _cpu_s()
             result = {"stage": name, "results": stage()}
             result["wall_s"] = round(time.monotonic() - start, 1)
+            result["cpu_s"] = round(_cpu_s() - cpu, 1)
             write_json(path, result)
             done[name] = result
         report = self.out / "report.html"
         self._progress(f"report: {report}")
         return {"out": str(self.out), "report": str(report), "results": str(self.evaluation / "results.json"),
-                "stage_wall_s": {name: r["wall_s"] for name, r in done.items()}}
+                "stage_wall_s": {name: r["wall_s"] for name, r in done.items()},
+                "stage_cpu_s": {name: r.get("cpu_s") for name, r in done.items()}}
 
     def _progress(self, text: str) -> None:
         print(f"== {time.monotonic() - self.started:7.1f} s  {text}", file=sys.stderr, flush=True)
