@@ -180,7 +180,8 @@ def test_va_on_an_embedding_field_plans_with_the_codes_of_the_field_and_bf16_sta
     goal = torch.tensor([3.0, 3.0])
     runs = {}
     for bf16 in (False, True):
-        planner = MPPI(predictor, field, BOUNDS, MPPIConfig(samples=16, horizon=5, bf16=bf16))
+        # AdaptedVA switches an outer autocast off unless its own flag is set, so set both
+        planner = MPPI(predictor.with_bf16(bf16), field, BOUNDS, MPPIConfig(samples=16, horizon=5, bf16=bf16))
         planner.act(x0, goal, noise=torch.zeros(16, 5, 2))
         runs[bf16] = planner
     # oracle: the predictor stepped by hand, codes at each predicted pose
@@ -192,7 +193,8 @@ def test_va_on_an_embedding_field_plans_with_the_codes_of_the_field_and_bf16_sta
     torch.testing.assert_close(runs[False].rollouts, torch.cat(path), atol=1e-5, rtol=1e-5)
     assert runs[True].rollouts.dtype == torch.float32
     moved = (runs[False].rollouts[-1, :2] - x0[:2]).norm()
-    assert float((runs[True].rollouts - runs[False].rollouts).abs().max()) < 0.05 * max(float(moved), 0.1)
+    gap = float((runs[True].rollouts - runs[False].rollouts).abs().max())
+    assert 0 < gap < 0.05 * max(float(moved), 0.1)  # bf16 really ran, and stays close
 
 
 def test_bf16_autocast_is_on_only_when_asked_and_poses_stay_float32():

@@ -16,9 +16,11 @@ One planning step (:meth:`MPPI.act`), K samples x H steps, all samples at once:
 6. new plan = sum_k w_k v_k (a convex combination, so inside the bounds); apply its first control.
 
 The information-theoretic control term of Williams et al. (lambda U^T Sigma^-1 eps) is not used
-(gamma = 0); control effort and smoothness are explicit cost terms instead. Everything runs under
-``torch.inference_mode``; ``bf16`` runs the rollouts under bfloat16 autocast (world poses and costs
-stay float32).
+(gamma = 0); control effort and smoothness are explicit cost terms instead. ``bf16`` runs the
+rollouts under bfloat16 autocast (world poses and costs stay float32). A planning step runs under
+``torch.no_grad``, not ``torch.inference_mode``: autocast caches the bf16 copies of the weights for
+the whole rollout only outside inference mode (measured: ~1.35x less CPU time for bf16 VA rollouts;
+no difference in fp32).
 """
 
 from __future__ import annotations
@@ -140,7 +142,7 @@ class MPPI:
         sampled noise (its sample 0 is ignored: that one is the nominal). Raises ``DivergedError`` when
         every candidate's cost is non-finite."""
         c = self.config
-        with torch.inference_mode():
+        with torch.no_grad():
             x0 = torch.as_tensor(pose, dtype=torch.float32).to(self.device).reshape(-1)
             target = torch.as_tensor(goal, dtype=torch.float32).to(self.device).reshape(-1)
             if x0.shape != (6,) or target.shape not in ((2,), (3,)):

@@ -1,0 +1,129 @@
+"""Planning speed of the batched MPPI with VA dynamics: ms per planning step, and FLOP/s against the
+machine's batched-matmul peak measured in the same run.
+
+Configurations: K in {256, 512} samples x H in {16, 20} steps x VA at k = 24 / h = 313 (the paper's)
+and k = 12 / h = 221 (the demo's, ``VAConfig.preset("demo")``) x fp32 and bf16 (autocast). ``--quick``:
+K = 256, H = 16 only. Each planning step (``MPPI.act``) rolls out K samples plus the optimised nominal
+plan over H steps, with terrain codes looked up at the predicted poses in an embedding field of random
+codes (the lookup is part of the time). The models are untrained (random weights): speed does not
+depend on the weights' values.
+
+FLOPs count the bases only: 4 RK4 stages x k networks x 2 (in x out) multiply-adds summed over the
+layers, the first layer at its full 24 inputs (the code computes the 18 held inputs' part once per step,
+so it does ~1-2% less), times (K + 1) H model steps; the embedding compressors, the pose composition,
+the field lookup and the costs are not counted. ``achieved_gflops = flops / median time``;
+``peak_fraction = achieved / peak`` of the same dtype, the peak being the best of a few batched matmuls
+(``torch.bmm``, inputs already in that dtype) timed here. ``peak_fraction`` at the top level is the
+best configuration's. Medians of ``--repeats`` planning steps after one warm-up step. Beside the wall
+clock, every time is also taken in process CPU time (``cpu_ms_per_step``, ``peak_fraction_cpu_time``
+against the peak in the same clock): on a shared machine that is what the work costs when the process
+does not get a whole core (with one thread; with more it sums the threads). Last stdout line: one JSON
+object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import torch
+
+from vertiadaptor.devices import select_device
+from vertiadaptor.embed.field import EmbeddingField
+from vertiadaptor.models import VA, VAConfig
+from vertiadaptor.plan import MPPI, MPPIConfig
+
+MODELS = {"paper": VAConfig.preset("paper"), "demo": VAConfig.preset("demo")}
+PEAK_SHAPES = ((24, 256, 313, 313), (12, 256, 221, 221), (8, 1024, 1024, 1024))
+"""(batch, m, k, n) of the peak matmuls: the two VA hidden layers at K = 256, and a large square one"""
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _median_s(fn, repeats: int, device: torch.device) -> tuple[float, float]:
+    """Median wall and process-CPU seconds of ``fn`` over ``repeats`` calls after one warm-up call."""
+    fn()
+    _sync(device)
+    wall, cpu = [], []
+    for _ in range(repeats):
+        start, start_cpu = time.perf_counter(), time.process_time()
+        fn()
+        _sync(device)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def basis_flops_per_step(config: VAConfig) -> int:
+    """FLOPs of one model step of one sample: 4 RK4 stages x k networks x 2 sum(in x out)."""
+    sizes = config.layer_sizes
+    return 4 * config.k * 2 * sum(i * o for i, o in zip(sizes[:-1], sizes[1:]))
+
+
+def matmul_peak(dtype: torch.dtype, device: torch.device, repeats: int) -> dict:
+    """GFLOP/s of ``torch.bmm`` on each of :data:`PEAK_SHAPES` and their best."""
+    rows = {}
+    for b, m, k, n in PEAK_SHAPES:
+        x = torch.randn(b, m, k, device=device).to(dtype)
+        w = torch.randn(b, k, n, device=device).to(dtype)
+        seconds, cpu_seconds = _median_s(lambda: torch.bmm(x, w), repeats, device)
+        rows[f"{b}x{m}x{k}x{n}"] = {"gflops": 2 * b * m * k * n / seconds / 1e9,
+                                     "gflops_cpu_time": 2 * b * m * k * n / cpu_seconds / 1e9}
+    return {key: max(r[key] for r in rows.values()) for key in ("gflops", "gflops_cpu_time")} | {"by_shape": rows}
+
+
+def main() -> dict:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="K = 256, H = 16 only")
+    ap.add_argument("--repeats", type=int, default=3, help="timed planning steps per configuration")
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    ap.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = select_device(args.device)
+    torch.manual_seed(0)
+    samples, horizons = ((256,), (16,)) if args.quick else ((256, 512), (16, 20))
+    dtypes = {"fp32": torch.float32, "bf16": torch.bfloat16}
+    peaks = {tag: matmul_peak(dtype, device, max(5, args.repeats)) for tag, dtype in dtypes.items()}
+    field = EmbeddingField(torch.randn(41, 41, 16, 128, device=device), -10.0, -10.0, 0.5)
+    pose = torch.tensor([0.0, 0.0, 0.0, 0.05, -0.03, 0.2])
+    goal = torch.tensor([8.0, 3.0])
+    rows = []
+    for name, va_config in MODELS.items():
+        model = VA(va_config).to(device).eval()
+        flops = basis_flops_per_step(va_config)
+        for tag in dtypes:
+            bf16 = tag == "bf16"
+            predictor = model.prior().with_bf16(bf16)
+            for K in samples:
+                for H in horizons:
+                    planner = MPPI(predictor, field, (-10.0, 10.0, -10.0, 10.0),
+                                   MPPIConfig(samples=K, horizon=H, bf16=bf16), device)
+                    seconds, cpu_seconds = _median_s(lambda: planner.act(pose, goal), args.repeats, device)
+                    gflop = flops * (K + 1) * H / 1e9
+                    rows.append({"model": name, "k": va_config.k, "hidden": va_config.hidden_dim, "dtype": tag,
+                                 "K": K, "H": H, "ms_per_step": 1e3 * seconds, "hz": 1.0 / seconds,
+                                 "cpu_ms_per_step": 1e3 * cpu_seconds, "gflop_per_step": gflop,
+                                 "achieved_gflops": gflop / seconds,
+                                 "peak_fraction": gflop / seconds / peaks[tag]["gflops"],
+                                 "peak_fraction_cpu_time": gflop / cpu_seconds / peaks[tag]["gflops_cpu_time"]})
+    best = max(rows, key=lambda r: r["peak_fraction"])
+    return {"benchmark": "mppi_speed", "device": str(device), "threads": torch.get_num_threads(),
+            "quick": args.quick, "repeats": args.repeats,
+            "flops_counted": "bases only: 4 RK4 stages x k networks x 2 sum(in*out), first layer at 24 inputs, "
+                             "x (K+1) H model steps (K samples + the nominal plan's rollout)",
+            "peak_gflops": {tag: p["gflops"] for tag, p in peaks.items()},
+            "peak_gflops_cpu_time": {tag: p["gflops_cpu_time"] for tag, p in peaks.items()},
+            "peak_by_shape": {tag: p["by_shape"] for tag, p in peaks.items()},
+            "peak_fraction": best["peak_fraction"], "best": best, "target_peak_fraction": 0.5,
+            "configs": rows}
+
+
+if __name__ == "__main__":
+    print(json.dumps(main()))
