@@ -9,9 +9,10 @@ import re
 from .document import Figure, Paragraph, Section, Table
 
 CSS = """
-body { font-family: system-ui, sans-serif; max-width: 1200px; margin: 2em auto; padding: 0 1em; color: #222; }
-table { border-collapse: collapse; margin: 0.5em 0 0.3em; font-size: 0.9em; }
+body { font-family: system-ui, sans-serif; max-width: 1400px; margin: 2em auto; padding: 0 1em; color: #222; }
+table { border-collapse: collapse; margin: 0.5em 0 0.3em; font-size: 0.9em; display: block; overflow-x: auto; }
 th, td { border: 1px solid #bbb; padding: 0.25em 0.55em; text-align: right; }
+td { white-space: nowrap; }
 th:first-child, td:first-child { text-align: left; }
 th { background: #eee; }
 caption { caption-side: top; text-align: left; font-weight: bold; padding: 0.3em 0; }
