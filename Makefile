@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-all demo bench clean
+.PHONY: venv test test-all test-browser demo bench clean
 
 venv: $(STAMP)
 
@@ -19,6 +19,10 @@ test: $(STAMP)
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ""
+
+# report.html in headless Chromium (needs the Debian package chromium; .ci/run installs it)
+test-browser: $(STAMP)
+	$(PY) -m pytest -q -m slow tests/report/test_browser.py
 
 VERTI_BENCH ?= ../shared/verti_bench
 
