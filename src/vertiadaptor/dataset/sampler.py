@@ -114,7 +114,8 @@ class DatasetSampler:
 
     def sample(self, num_worlds: int, num_trajectories: int, length: int,
                generator: torch.Generator) -> TrajectoryBatch:
-        """TrajectoryBatch of pose (F, N, L+1, 6), control (F, N, L, 2), embedding (F, N, L, E).
+        """TrajectoryBatch of pose (F, N, L+1, 6), control (F, N, L, 2), embedding (F, N, L, E) and
+        previous_pose (F, N, 6) (the pose before each window; its first pose at an episode start).
 
         F distinct worlds (uniformly, among those with room for N disjoint
         windows), then N pairwise disjoint windows of each (:func:`disjoint_windows`).
@@ -133,7 +134,7 @@ class DatasetSampler:
                 f"windows of {length} transitions; {num_worlds} requested (worlds without room, and the windows "
                 f"they hold: {short or 'none'})")
         order = torch.randperm(len(eligible), generator=generator)[:num_worlds].tolist()
-        poses, controls, embs = [], [], []
+        poses, controls, embs, previous = [], [], [], []
         for w in order:
             eps = self.episodes[eligible[w]]
             for i, t0 in disjoint_windows([len(e.control) for e in eps], num_trajectories, length, generator):
@@ -141,13 +142,15 @@ class DatasetSampler:
                 poses.append(e.pose[t0:t0 + length + 1])
                 controls.append(e.control[t0:t0 + length])
                 embs.append(e.embedding[t0:t0 + length])
+                previous.append(e.pose[max(t0 - 1, 0)])  # an episode starts at rest
         F, N, L = num_worlds, num_trajectories, length
         index = {k: i for i, k in enumerate(self.world_keys)}
         return TrajectoryBatch(
             pose=torch.from_numpy(np.stack(poses).astype(np.float32)).view(F, N, L + 1, 6),
             control=torch.from_numpy(np.stack(controls).astype(np.float32)).view(F, N, L, 2),
             embedding=torch.from_numpy(np.stack(embs).astype(np.float32)).view(F, N, L, -1),
-            world_ids=torch.tensor([index[eligible[w]] for w in order]))
+            world_ids=torch.tensor([index[eligible[w]] for w in order]),
+            previous_pose=torch.from_numpy(np.stack(previous).astype(np.float32)).view(F, N, 6))
 
     def transitions(self, world: str) -> dict[str, np.ndarray]:
         """All one-step samples of a world in the gravity-aligned body frame:

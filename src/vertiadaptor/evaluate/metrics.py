@@ -25,10 +25,12 @@ from .protocol import QueryWindows
 @torch.no_grad()
 def accuracy(predictor: Predictor, queries: QueryWindows, horizon: int, delta_scale: torch.Tensor) -> dict:
     """The metrics of the module docstring for ``predictor`` on ``queries``; lists are JSON-ready."""
-    traj = predictor.rollout(queries.pose[:, 0], queries.control, queries.embedding)  # (Q, H+1, 6)
+    traj = predictor.rollout(queries.pose[:, 0], queries.control, queries.embedding,
+                             previous_pose=queries.previous_pose)  # (Q, H+1, 6)
     err = pose_error(traj[:, 1:], queries.pose[:, 1:])  # (Q, H, 6)
     steps = queries.transitions()
-    one = pose_error(predictor.predict(steps.pose, steps.control, steps.embedding), steps.next_pose)
+    one = pose_error(predictor.predict(steps.pose, steps.control, steps.embedding,
+                                       previous_pose=steps.previous_pose), steps.next_pose)
     return {
         "mse": float(err[:, :horizon].pow(2).mean()),
         "loss": float(weighted_loss(err[:, :horizon], delta_scale.to(err.dtype))),

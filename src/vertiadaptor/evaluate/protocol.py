@@ -54,12 +54,14 @@ class EvalProtocol:
 @dataclasses.dataclass
 class QueryWindows:
     """Q windows of H transitions: pose ``(Q, H+1, 6)``, control ``(Q, H, 2)``, embedding ``(Q, H, E)``;
-    ``source`` ``(Q, 2)`` = (episode index in the world, start step)."""
+    ``source`` ``(Q, 2)`` = (episode index in the world, start step); ``previous_pose`` ``(Q, 6)``: the pose
+    one step before each window (its first pose at an episode start), for velocity-aware methods."""
 
     pose: torch.Tensor
     control: torch.Tensor
     embedding: torch.Tensor
     source: np.ndarray
+    previous_pose: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return self.pose.shape[0]
@@ -67,8 +69,10 @@ class QueryWindows:
     def transitions(self) -> Transitions:
         """All one-step samples of the windows, ``(Q*H, ·)``."""
         Q, H = self.control.shape[:2]
+        previous = None if self.previous_pose is None else \
+            torch.cat([self.previous_pose[:, None], self.pose[:, :-2]], dim=1).reshape(Q * H, 6)
         return Transitions(self.pose[:, :-1].reshape(Q * H, 6), self.control.reshape(Q * H, 2),
-                           self.embedding.reshape(Q * H, -1), self.pose[:, 1:].reshape(Q * H, 6))
+                           self.embedding.reshape(Q * H, -1), self.pose[:, 1:].reshape(Q * H, 6), previous)
 
 
 @dataclasses.dataclass
@@ -101,9 +105,12 @@ class EvalWorld:
 
 
 def _transitions(ep: EpisodeArrays, t0: int, n: int) -> Transitions:
+    """Transitions t0 .. t0 + n - 1 of an episode, with the previous poses (an episode starts at rest)."""
     pose = torch.from_numpy(ep.pose[t0:t0 + n + 1].astype(np.float32))
+    before = torch.from_numpy(ep.pose[max(t0 - 1, 0)][None].astype(np.float32))
     return Transitions(pose[:-1], torch.from_numpy(ep.control[t0:t0 + n].astype(np.float32)),
-                       torch.from_numpy(ep.embedding[t0:t0 + n].astype(np.float32)), pose[1:])
+                       torch.from_numpy(ep.embedding[t0:t0 + n].astype(np.float32)), pose[1:],
+                       torch.cat([before, pose[:-2]]))
 
 
 def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol: EvalProtocol) -> QueryWindows:
@@ -119,10 +126,10 @@ def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol:
     E = episodes[0].embedding.shape[-1]
     if not windows:
         return QueryWindows(torch.zeros(0, H + 1, 6), torch.zeros(0, H, 2), torch.zeros(0, H, E),
-                            np.zeros((0, 2), int))
+                            np.zeros((0, 2), int), torch.zeros(0, 6))
     pose = torch.stack([torch.cat([w.pose, w.next_pose[-1:]]) for w in windows])
     return QueryWindows(pose, torch.stack([w.control for w in windows]), torch.stack([w.embedding for w in windows]),
-                        np.array(starts, int))
+                        np.array(starts, int), torch.stack([w.previous_pose[0] for w in windows]))
 
 
 def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | None,
