@@ -139,9 +139,10 @@ class AdaptedBicycle(DeltaPredictor):
         a, b, _ = self._gains(state)
         return self._delta(a * control[..., 1], control[..., 0], b)
 
-    def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor) -> torch.Tensor:
+    def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
+                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         """World poses ``(..., T+1, 6)`` from ``x0`` ``(..., 6)``, controls ``(..., T, 2)``; the speed lag
-        is carried from the steady state a * speed_0."""
+        is carried from the steady state a * speed_0 (``previous_pose`` is not used)."""
         _check_rollout_shapes(x0, controls, embeddings)
         a, b, k = self._gains(x0)
         poses = [x0]

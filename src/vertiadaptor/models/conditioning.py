@@ -35,6 +35,8 @@ HELD_DIM = 2 * COMPRESSED_DIM + 2
 """held inputs: [e_elev (8), e_sem (8), steer, speed]"""
 INPUT_DIM = STATE_DIM + HELD_DIM
 """24"""
+MOTION_DIM = STATE_DIM
+"""velocity-aware methods: the previous step's body-frame delta / sigma, held after the 18 (input 30)"""
 
 _STAT_BUFFERS = ("embedding_mean", "embedding_std", "control_mean", "control_std", "delta_scale")
 
@@ -90,14 +92,25 @@ class Conditioning(nn.Module):
         u = (control - self.control_mean) / self.control_std
         return torch.cat([ee, es, u], dim=-1)
 
-    def inputs(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor):
+    def inputs(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+               previous_pose: torch.Tensor | None = None):
         """Flattened network inputs for poses ``(..., 6)``: returns the leading shape ``...``, the held
-        inputs ``(B, 18)`` and the start state ``s(0) = [0, 0, 0, roll, pitch, 0]`` ``(B, 6)``."""
+        inputs ``(B, 18)`` and the start state ``s(0) = [0, 0, 0, roll, pitch, 0]`` ``(B, 6)``.
+
+        With ``previous_pose`` ``(..., 6)`` (velocity-aware methods) the held inputs are ``(B, 24)``: the
+        18 and the previous step's motion ``world_to_body_delta(previous_pose, pose) / sigma``, in the
+        same gravity-aligned frame and units as the deltas."""
         lead = pose.shape[:-1]
-        if pose.shape[-1] != STATE_DIM or control.shape[:-1] != lead or embedding.shape[:-1] != lead:
+        if pose.shape[-1] != STATE_DIM or control.shape[:-1] != lead or embedding.shape[:-1] != lead \
+                or (previous_pose is not None and previous_pose.shape != pose.shape):
             raise ValueError(f"pose {tuple(pose.shape)}, control {tuple(control.shape)}, embedding "
-                             f"{tuple(embedding.shape)} do not share leading dims")
+                             f"{tuple(embedding.shape)}, previous pose "
+                             f"{None if previous_pose is None else tuple(previous_pose.shape)} do not share "
+                             "leading dims")
         held = self.held_inputs(control, embedding).reshape(-1, HELD_DIM)
+        if previous_pose is not None:
+            motion = world_to_body_delta(previous_pose, pose) / self.delta_scale
+            held = torch.cat([held, motion.reshape(-1, MOTION_DIM)], dim=-1)
         s0 = pose.new_zeros(held.shape[0], STATE_DIM)
         s0[:, 3:5] = pose.reshape(-1, STATE_DIM)[:, 3:5]
         return lead, held, s0

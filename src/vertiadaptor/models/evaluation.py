@@ -17,7 +17,7 @@ import torch
 from ..dataset.contract import TrajectorySampler
 from ..errors import ConfigError
 from .config import TrainConfig
-from .losses import pose_error, query_windows, weighted_loss
+from .losses import motion_query_windows, pose_error, query_windows, weighted_loss
 from .predictor import Adaptable, Predictor
 
 
@@ -53,9 +53,11 @@ class RolloutProtocol:
                    batches, seed)
 
 
-def _errors(predictor: Predictor, poses: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor):
-    """Pose errors ``(F, B, T, 6)`` of ``predictor.rollout`` from ``poses[:, :, 0]``."""
-    return pose_error(predictor.rollout(poses[:, :, 0], controls, embeddings)[:, :, 1:], poses[:, :, 1:])
+def _errors(predictor: Predictor, poses: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
+            previous: torch.Tensor | None = None):
+    """Pose errors ``(F, B, T, 6)`` of ``predictor.rollout`` from ``poses[:, :, 0]`` (and the pose before)."""
+    return pose_error(predictor.rollout(poses[:, :, 0], controls, embeddings, previous_pose=previous)[:, :, 1:],
+                      poses[:, :, 1:])
 
 
 @torch.no_grad()
@@ -73,8 +75,12 @@ def evaluate(model: Adaptable, sampler: TrajectorySampler, protocol: RolloutProt
     adapt_s = adapt_steps = 0.0
     for _ in range(protocol.batches):
         batch = sampler.sample(nw, protocol.num_trajectories, protocol.trajectory_length, gen).to(device)
+        if getattr(model, "motion_input", False):
+            batch = batch.with_previous_pose()
         examples = batch.select(slice(0, protocol.num_examples)).transitions()
-        windows = query_windows(batch.select(slice(protocol.num_examples, None)), protocol.horizon, 1, None)
+        queries = batch.select(slice(protocol.num_examples, None))
+        windows = (motion_query_windows if queries.previous_pose is not None else query_windows)(
+            queries, protocol.horizon, 1, None)
         t0 = time.perf_counter()
         adapted = model.adapt(examples)
         adapt_s += time.perf_counter() - t0

@@ -19,8 +19,8 @@ from ..dataset.contract import TrajectoryBatch, TrajectorySampler
 from ..frames import compose_body_delta, wrap_angle
 from .config import TrainConfig
 
-DeltaFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
-"""(pose (..., 6), control (..., 2), embedding (..., E)) -> body-frame delta (..., 6)"""
+DeltaFn = Callable[..., torch.Tensor]
+"""(pose (..., 6), control (..., 2), embedding (..., E)[, previous pose (..., 6)]) -> body-frame delta (..., 6)"""
 
 
 def pose_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -49,14 +49,33 @@ def query_windows(batch: TrajectoryBatch, horizon: int, rollouts: int, generator
     return take(batch.pose, horizon + 1), take(batch.control, horizon), take(batch.embedding, horizon)
 
 
+def motion_query_windows(batch: TrajectoryBatch, horizon: int, rollouts: int, generator: torch.Generator | None):
+    """:func:`query_windows` of a batch with ``previous_pose`` (the same offsets from the same generator
+    draws), plus the pose one step before each window, ``(F, Nq*S, 6)``: the previous-pose window is
+    prepended to the batch and the windows taken one step longer."""
+    if batch.previous_pose is None:
+        raise ValueError("motion windows need a batch with previous_pose (TrajectoryBatch.with_previous_pose)")
+    pad = lambda x: torch.cat([torch.zeros_like(x[:, :, :1]), x], dim=2)  # noqa: E731
+    longer = TrajectoryBatch(torch.cat([batch.previous_pose[:, :, None], batch.pose], dim=2), pad(batch.control),
+                             pad(batch.embedding))
+    poses, controls, embeddings = query_windows(longer, horizon + 1, rollouts, generator)
+    return poses[..., 1:, :], controls[..., 1:, :], embeddings[..., 1:, :], poses[..., 0, :]
+
+
 def rollout_errors(delta: DeltaFn, poses: torch.Tensor, controls: torch.Tensor,
-                   embeddings: torch.Tensor) -> torch.Tensor:
+                   embeddings: torch.Tensor, previous: torch.Tensor | None = None) -> torch.Tensor:
     """Autoregressive rollout of ``delta`` from ``poses[..., 0, :]``; poses ``(..., T+1, 6)``, controls
-    ``(..., T, 2)``, embeddings ``(..., T, E)``. Returns the world-pose errors ``(..., T, 6)``."""
+    ``(..., T, 2)``, embeddings ``(..., T, E)``. Returns the world-pose errors ``(..., T, 6)``.
+
+    With ``previous`` ``(..., 6)`` (the pose before ``poses[..., 0, :]``), ``delta`` is velocity-aware and
+    called as ``delta(x, u, e, previous_pose)``; each predicted step's start pose is the next one's previous
+    pose, so the predicted motion is fed back."""
     x = poses[..., 0, :]
     errs = []
     for t in range(controls.shape[-2]):
-        x = compose_body_delta(x, delta(x, controls[..., t, :], embeddings[..., t, :]))
+        u, e = controls[..., t, :], embeddings[..., t, :]
+        step = delta(x, u, e) if previous is None else delta(x, u, e, previous)
+        previous, x = (None if previous is None else x), compose_body_delta(x, step)
         errs.append(pose_error(x, poses[..., t + 1, :]))
     return torch.stack(errs, -2)
 
@@ -67,9 +86,12 @@ def weighted_loss(errors: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
 
 
 def rollout_loss(delta: DeltaFn, scale: torch.Tensor, batch: TrajectoryBatch, horizon: int, rollouts: int,
-                 generator: torch.Generator | None) -> torch.Tensor:
-    """The weighted loss of S = ``rollouts`` rollouts of T = ``horizon`` steps on every window of ``batch``."""
-    return weighted_loss(rollout_errors(delta, *query_windows(batch, horizon, rollouts, generator)), scale)
+                 generator: torch.Generator | None, motion: bool = False) -> torch.Tensor:
+    """The weighted loss of S = ``rollouts`` rollouts of T = ``horizon`` steps on every window of ``batch``
+    (``motion``: a velocity-aware ``delta`` on :func:`motion_query_windows`)."""
+    windows = motion_query_windows(batch.with_previous_pose(), horizon, rollouts, generator) if motion \
+        else query_windows(batch, horizon, rollouts, generator)
+    return weighted_loss(rollout_errors(delta, *windows), scale)
 
 
 class Objective(abc.ABC):

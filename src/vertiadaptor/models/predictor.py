@@ -7,6 +7,13 @@
     predictor.rollout(x0 (B, 6), controls (B, T, 2), embeddings (B, T, 128)) -> world poses (B, T+1, 6)
     predictor.adapt_steps                               gradient steps adaptation took (0: closed form)
 
+``predict`` and ``rollout`` also take an optional ``previous_pose`` ``(B, 6)``:
+the world pose one step before ``state`` / ``x0``. Pose-only methods ignore
+it; velocity-aware ones (``motion_input = True``: ``va-vel``, ``node-vel``)
+read the previous step's motion from it (None: at rest), and in a rollout feed
+each predicted step's motion into the next step, so the rollout stays open
+loop from the start state.
+
 Examples with a leading problem dim P (e.g. F worlds) give one predictor for
 all P problems, applied to states ``(P, B, 6)``. A method that predicts
 body-frame deltas subclasses :class:`DeltaPredictor` and implements
@@ -31,11 +38,13 @@ from ..frames import compose_body_delta
 class Predictor(Protocol):
     adapt_steps: int
 
-    def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+    def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         """Next world pose ``(B, 6)`` from world pose, control and terrain embedding."""
         ...
 
-    def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor) -> torch.Tensor:
+    def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
+                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         """World poses ``(B, T+1, 6)`` (``[:, 0] == x0``) under the given controls and embeddings."""
         ...
 
@@ -59,22 +68,35 @@ def _check_rollout_shapes(x0: torch.Tensor, controls: torch.Tensor, embeddings: 
 
 
 class DeltaPredictor(abc.ABC):
-    """Predictor from a body-frame delta model (DESIGN.md section 2)."""
+    """Predictor from a body-frame delta model (DESIGN.md section 2).
+
+    With ``motion_input = True``, ``predict_delta`` takes a fourth argument, the
+    previous world pose ``(..., 6)`` (``state`` itself when none is given: at
+    rest); ``rollout`` passes each step's start pose as the next step's
+    previous pose.
+    """
 
     adapt_steps: int = 0
+    motion_input: bool = False
 
     @abc.abstractmethod
     def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
         """Body-frame delta ``(..., 6)`` for world poses ``(..., 6)``, controls ``(..., 2)``, embeddings ``(..., E)``."""
 
-    def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
-        return compose_body_delta(state, self.predict_delta(state, control, embedding))
+    def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+        if not self.motion_input:
+            return compose_body_delta(state, self.predict_delta(state, control, embedding))
+        previous = state if previous_pose is None else previous_pose
+        return compose_body_delta(state, self.predict_delta(state, control, embedding, previous))
 
-    def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor) -> torch.Tensor:
+    def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
+                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         _check_rollout_shapes(x0, controls, embeddings)
-        poses = [x0]
+        poses, previous = [x0], previous_pose
         for t in range(controls.shape[-2]):
-            poses.append(self.predict(poses[-1], controls[..., t, :], embeddings[..., t, :]))
+            poses.append(self.predict(poses[-1], controls[..., t, :], embeddings[..., t, :], previous))
+            previous = poses[-2]
         return torch.stack(poses, dim=-2)
 
 
@@ -89,10 +111,16 @@ class PerProblem:
         if x.shape[0] != len(self.predictors):
             raise ValueError(f"states lead with {x.shape[0]} problems, predictor has {len(self.predictors)}")
 
-    def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+    def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         self._check(state)
-        return torch.stack([p.predict(state[i], control[i], embedding[i]) for i, p in enumerate(self.predictors)])
+        return torch.stack([p.predict(state[i], control[i], embedding[i],
+                                      None if previous_pose is None else previous_pose[i])
+                            for i, p in enumerate(self.predictors)])
 
-    def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor) -> torch.Tensor:
+    def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
+                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         self._check(x0)
-        return torch.stack([p.rollout(x0[i], controls[i], embeddings[i]) for i, p in enumerate(self.predictors)])
+        return torch.stack([p.rollout(x0[i], controls[i], embeddings[i],
+                                      None if previous_pose is None else previous_pose[i])
+                            for i, p in enumerate(self.predictors)])

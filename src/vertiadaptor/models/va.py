@@ -52,7 +52,7 @@ from .basis import StackedMLP
 from .conditioning import INPUT_DIM, STATE_DIM, Conditioning
 from .config import TrainConfig
 from .least_squares import GramAccumulator
-from .losses import Objective, query_windows, rollout_errors, weighted_loss
+from .losses import Objective, motion_query_windows, query_windows, rollout_errors, weighted_loss
 from .normalization import NormalizerStats
 from .predictor import DeltaPredictor
 from .rk4 import rk4_increment
@@ -120,6 +120,9 @@ class VA(nn.Module):
     pieces the trainer uses.
     """
 
+    motion_input = False
+    """True (``va_vel.VAVel``): the previous step's motion is an input; every method then takes previous poses"""
+
     def __init__(self, config: VAConfig | None = None, stats: NormalizerStats | None = None):
         super().__init__()
         self.config = config = config or VAConfig()
@@ -149,11 +152,23 @@ class VA(nn.Module):
         return self.conditioning.delta_scale
 
     # ----------------------------------------------------------------- forward pieces
-    def basis_increments(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+    def motion_source(self, previous_pose: torch.Tensor | None) -> torch.Tensor | None:
+        """The previous poses a velocity-aware model reads (None for a pose-only one, which ignores them)."""
+        if not self.motion_input:
+            return None
+        if previous_pose is None:
+            raise ValueError(f"{type(self).__name__} reads the previous step's motion: pass previous poses "
+                             "(Transitions.previous_pose, TrajectoryBatch.with_previous_pose)")
+        return previous_pose
+
+    def basis_increments(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                         previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         """G_i / sigma for every basis: pose ``(..., 6)``, control ``(..., 2)``, embedding ``(..., 128)``
-        -> ``(..., k, 6)`` (one RK4 step of each g_i, in units of the target scale)."""
+        (and, velocity-aware, previous pose ``(..., 6)``) -> ``(..., k, 6)`` (one RK4 step of each g_i, in
+        units of the target scale)."""
         k, dt = self.config.k, self.config.dt_s
-        lead, held, s0 = self.conditioning.inputs(pose, control, embedding)  # (B, 18), (B, 6)
+        lead, held, s0 = self.conditioning.inputs(pose, control, embedding,
+                                                  self.motion_source(previous_pose))  # (B, 18 | 24), (B, 6)
         B = held.shape[0]
         pre = self.basis.first_layer_partial(held, STATE_DIM)  # (k, B, h): held inputs, computed once
         rate_scale = self.delta_scale / dt
@@ -180,19 +195,19 @@ class VA(nn.Module):
         acc = GramAccumulator()
         for s in range(0, len(examples), step):
             ex = examples.slice(slice(s, s + step))
-            acc.add(self.basis_increments(ex.pose, ex.control, ex.embedding),
+            acc.add(self.basis_increments(ex.pose, ex.control, ex.embedding, ex.previous_pose),
                     self.conditioning.normalized_targets(ex.pose, ex.next_pose))
         return acc
 
     def predict_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                      alpha: torch.Tensor) -> torch.Tensor:
+                      alpha: torch.Tensor, previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         """Body-frame delta ``(..., 6)`` = sigma * sum_i alpha_i G_i/sigma.
 
         alpha ``(P..., k)`` holds one coefficient vector per leading problem
         index: it applies to poses ``(P..., B..., 6)`` (e.g. alpha ``(F, k)``
         from ``F`` worlds' examples and poses ``(F, B, 6)``; alpha ``(k,)`` for all).
         """
-        G = self.basis_increments(pose, control, embedding)
+        G = self.basis_increments(pose, control, embedding, previous_pose)
         extra = G.dim() - 1 - alpha.dim()
         if extra < 0 or alpha.shape[:-1] != G.shape[:alpha.dim() - 1]:
             raise ValueError(f"alpha {tuple(alpha.shape)} does not lead the pose batch {tuple(pose.shape)}")
@@ -225,10 +240,10 @@ class VA(nn.Module):
         if self.fixed_alpha is not None:
             return self.fixed_alpha.detach()
         dev = self.delta_scale.device
-        pools = [sampler.sample(min(num_worlds, sampler.num_worlds), num_trajectories, length, generator)
-                 .transitions() for _ in range(num_batches)]
-        pooled = Transitions(*(torch.cat([getattr(t, f).reshape(-1, getattr(t, f).shape[-1]) for t in pools]).to(dev)
-                               for f in ("pose", "control", "embedding", "next_pose")))
+        batches = [sampler.sample(min(num_worlds, sampler.num_worlds), num_trajectories, length, generator)
+                   for _ in range(num_batches)]
+        pooled = Transitions.cat([(b.with_previous_pose() if self.motion_input else b).transitions().reshape(-1)
+                                  for b in batches]).to(dev)
         self.alpha_prior.copy_(self.coefficients(pooled))
         return self.alpha_prior
 
@@ -247,14 +262,17 @@ class AdaptedVA(DeltaPredictor):
 
     def __init__(self, model: VA, alpha: torch.Tensor, bf16: bool = False):
         self.model, self.alpha, self.bf16 = model, alpha, bf16
+        self.motion_input = model.motion_input
 
     def with_bf16(self, enabled: bool = True) -> "AdaptedVA":
         return AdaptedVA(self.model, self.alpha, enabled)
 
-    def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+    def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                      previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         dev = self.model.delta_scale.device
+        previous = None if previous_pose is None else previous_pose.to(dev)
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=self.bf16):
-            out = self.model.predict_delta(state.to(dev), control.to(dev), embedding.to(dev), self.alpha)
+            out = self.model.predict_delta(state.to(dev), control.to(dev), embedding.to(dev), self.alpha, previous)
         return out.to(state.dtype if state.is_floating_point() else torch.float32)
 
 
@@ -268,6 +286,8 @@ class VAObjective(Objective):
 
     def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
         model, cfg = self.model, self.cfg
+        if model.motion_input:
+            batch = batch.with_previous_pose()
         examples = batch.select(slice(0, cfg.num_examples)).transitions()
         reg = None
         if model.fixed_alpha is not None:
@@ -283,10 +303,11 @@ class VAObjective(Objective):
                              "gram_cond": float((eig[..., -1] / eig[..., 0].clamp_min(1e-300)).max())}
             if model.config.basis_norm_reg:
                 reg = model.config.basis_norm_reg * (diag - 1).pow(2).mean().to(alpha.dtype)
-        windows = query_windows(batch.select(slice(cfg.num_examples, None)), cfg.horizon, cfg.rollouts_per_query,
-                                generator)
-        loss = weighted_loss(rollout_errors(lambda x, u, e: model.predict_delta(x, u, e, alpha), *windows),
-                             self.scale)
+        queries = batch.select(slice(cfg.num_examples, None))
+        windows = (motion_query_windows if model.motion_input else query_windows)(
+            queries, cfg.horizon, cfg.rollouts_per_query, generator)
+        loss = weighted_loss(rollout_errors(lambda x, u, e, prev=None: model.predict_delta(x, u, e, alpha, prev),
+                                            *windows), self.scale)
         return loss if reg is None else loss + reg
 
     def scalars(self) -> dict[str, float]:
