@@ -1,4 +1,4 @@
-"""CLI: ``vertiadaptor dataset info|split``."""
+"""CLI: ``vertiadaptor dataset info|split|verify|show``."""
 
 from __future__ import annotations
 
@@ -25,6 +25,28 @@ class InfoCommand(OutputOptions):
 
 def run_info(cmd: InfoCommand) -> dict:
     return DatasetStore(cmd.dataset).info()
+
+
+@dataclass
+class VerifyCommand(OutputOptions):
+    """Read every world, episode and cached embedding of a dataset in full (chunk checksums, missing
+    chunks, incomplete folders) and list what is damaged; --repair drops it so that `collect` (worlds,
+    episodes) and `embed encode` (embeddings) write it again."""
+
+    dataset: Annotated[Path, tyro.conf.Positional]
+    """dataset store directory"""
+    repair: bool = False
+    """drop the damaged worlds, episodes and embeddings (needs the store's writer lock)"""
+
+
+def run_verify(cmd: VerifyCommand) -> dict:
+    store = DatasetStore(cmd.dataset)
+    damaged = store.verify()
+    if cmd.repair:
+        store.repair(damaged)
+    count = sum(len(v) for v in damaged.values())
+    return {"path": str(store.path), "ok": count == 0, "damaged": count, "repaired": cmd.repair and count > 0,
+            **{f"damaged_{kind}": items for kind, items in damaged.items()}}
 
 
 @dataclass(kw_only=True)
@@ -123,5 +145,6 @@ def run_show(cmd: ShowCommand) -> dict:
 COMMANDS = {
     "info": Command(InfoCommand, run_info, "summarise a dataset store"),
     "split": Command(SplitCommand, run_split, "world-level train/val/test split"),
+    "verify": Command(VerifyCommand, run_verify, "check every chunk of a dataset; --repair drops the damaged"),
     "show": Command(ShowCommand, run_show, "draw an episode with its terrain patches"),
 }
