@@ -277,7 +277,8 @@ def test_results_without_the_optional_sections_still_give_a_report(results_dir, 
     assert "navigation.json holds no per-level table" in md and "No embedding quality check" in md
 
 
-@pytest.mark.parametrize("case", ["missing", "not json", "schema", "no mse", "mse of lists", "probe missing"])
+@pytest.mark.parametrize("case", ["missing", "not json", "schema", "no mse", "mse of lists", "probe missing",
+                                  "figure not a png"])
 def test_bad_input_is_one_error_line_naming_the_file(case, results_dir, results, capsys):
     path = results_dir / "results.json"
     extra = []
@@ -291,8 +292,11 @@ def test_bad_input_is_one_error_line_naming_the_file(case, results_dir, results,
         path.write_text(json.dumps({k: v for k, v in results.items() if k != "mse"}))
     elif case == "mse of lists":
         path.write_text(json.dumps({**results, "mse": {"va": [1, 2]}}))
-    else:
+    elif case == "probe missing":
         path, extra = results_dir / "nope.json", ["--probe", str(results_dir / "nope.json")]
+    else:
+        path = results_dir / "embeddings.png"
+        path.write_text("a text file")
     assert cli.main(["report", str(results_dir), *extra]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"error: {path}: ") and err.count("\n") == 1, err

@@ -35,6 +35,7 @@ from ..models import Run, load_run
 from ..models.baselines import holdout_windows, split_holdout
 from ..models.bicycle import KinematicBicycle
 from ..models.losses import rollout_errors, weighted_loss
+from ..worlds.world import World
 from .metrics import accuracy
 from .protocol import EvalProtocol, EvalWorld, load_eval_worlds
 from .tuning import TUNED_GRIDS, tune_adaptation, tuned_config
@@ -126,9 +127,10 @@ def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig,
                                          model.delta_scale)["mse"] for m in cfg.examples_sweep}
         out[w.name] = row
         if w.name == shown[0]:
-            q = slice(shown[1], shown[1] + 1)
+            q, previous = slice(shown[1], shown[1] + 1), w.queries.previous_pose
             with torch.no_grad():
-                poses = adapted.rollout(w.queries.pose[q, 0], w.queries.control[q], w.queries.embedding[q])[0]
+                poses = adapted.rollout(w.queries.pose[q, 0], w.queries.control[q], w.queries.embedding[q],
+                                        previous_pose=None if previous is None else previous[q])[0]
     return out, poses.tolist()
 
 
@@ -155,7 +157,7 @@ def _shown_query(worlds: list[EvalWorld]) -> tuple[str, int]:
     return world.name, index
 
 
-def _terrain_crop(world, xy: np.ndarray) -> dict:
+def _terrain_crop(world: World, xy: np.ndarray) -> dict:
     """The height map around the points ``xy`` ``(N, 2)``: a square of at least ``TERRAIN_MIN_SIDE_M`` with
     a 50% margin, clipped to the world, thinned to at most ``TERRAIN_MAX_CELLS`` a side; ``heights[i][j]``
     lies at ``x = x_min + j * cell_m``, ``y = y_min + i * cell_m``."""

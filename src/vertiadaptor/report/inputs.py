@@ -10,6 +10,7 @@ from ..errors import InputError
 from ..evaluate.results import SCHEMA as RESULTS_SCHEMA
 from ..files import read_json
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 REQUIRED_KEYS = ("protocol", "worlds", "methods", "mse")
 """keys without which a results file cannot give the accuracy table"""
 
@@ -59,4 +60,6 @@ def load_inputs(directory: Path, navigation: Path | None = None, probe: Path | N
     inputs.probe_path = _optional(probe, directory / "probe.json")
     inputs.probe = _json_object(inputs.probe_path) if inputs.probe_path else None
     inputs.embed_figure = _optional(embed_figure, directory / "embeddings.png")
+    if inputs.embed_figure is not None and inputs.embed_figure.read_bytes()[:8] != PNG_SIGNATURE:
+        raise InputError("not a PNG file", inputs.embed_figure)
     return inputs
