@@ -132,8 +132,8 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
             writer.add_scalar("train/loss", total, step + 1)
             writer.add_scalar("train/lr", opt.param_groups[0]["lr"], step + 1)
             writer.add_scalar("train/grad_norm", float(grad_norm), step + 1)
-            for name, value in objective.scalars().items():
-                writer.add_scalar(f"train/{name}", value, step + 1)
+            for scalar, value in objective.scalars().items():
+                writer.add_scalar(f"train/{scalar}", value, step + 1)
             bar.set_postfix(loss=f"{loss_ema:.3g}")
             done = step + 1
             if done % cfg.validate_every == 0 or done == cfg.steps:
