@@ -54,7 +54,7 @@ def test_report_html_renders_every_table_and_image_in_chromium(evaluated_dir, tm
     check = json.loads(html.unescape(re.search(r'data-check="([^"]*)"', dom).group(1)))
 
     md_rows = [len(block.split("\n")) - 1 for block in re.findall(r"^\|.*\|(?:\n\|.*\|)+", (tmp_path / "report.md")
-                                                                  .read_text(), flags=re.M)]
+                                                                  .read_text(), flags=re.MULTILINE)]
     assert [t["key"] for t in check["tables"]] == summary["tables"]
     for table, rows in zip(check["tables"], md_rows):  # header + body rows, as in report.md (less its |---| line)
         assert table["rows"] == rows and min(table["box"]) > 0, table

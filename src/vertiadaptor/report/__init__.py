@@ -3,4 +3,4 @@
 from .build import build_sections, write_report
 from .inputs import ReportInputs, load_inputs
 
-__all__ = ["build_sections", "write_report", "ReportInputs", "load_inputs"]
+__all__ = ["ReportInputs", "build_sections", "load_inputs", "write_report"]

@@ -102,8 +102,8 @@ def examples_sweep(results: dict) -> bytes | None:
 
 def trajectories(results: dict) -> bytes | None:
     """Ground truth, VA and the best baseline from one query on its terrain at horizons 16, 32, 64 (Fig. 4)."""
-    from matplotlib.colors import LightSource
     from matplotlib import colormaps
+    from matplotlib.colors import LightSource
 
     traj = results.get("trajectories")
     if not isinstance(traj, dict) or "ground_truth" not in traj:
