@@ -95,7 +95,7 @@ def test_the_tuned_maml_budget_is_its_inner_step_count(stats, worlds):
 
 
 def test_tuned_grids_are_valid_small_configs():
-    assert set(TUNED_GRIDS) == set(METHODS) - {"va"}
+    assert set(TUNED_GRIDS) == set(METHODS) - {"va", "va-vel"}  # least squares: nothing to tune
     for method, grid in TUNED_GRIDS.items():
         for preset in ("tiny", "demo", "paper"):
             config = METHODS[method].config.preset(preset)

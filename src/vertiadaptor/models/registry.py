@@ -17,6 +17,7 @@ from ..errors import InputError
 from .baselines import Baseline, MAMLConfig, MAMLObjective, MLPConfig, NODEConfig, RolloutObjective
 from .losses import Objective
 from .va import VA, VAConfig, VAObjective
+from .va_vel import VAVel, VAVelConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +35,7 @@ METHODS: dict[str, Method] = {
     "mlp": Method(MLPConfig, Baseline, RolloutObjective),
     "node": Method(NODEConfig, Baseline, RolloutObjective),
     "maml": Method(MAMLConfig, Baseline, MAMLObjective),
+    "va-vel": Method(VAVelConfig, VAVel, VAObjective),
 }
 
 

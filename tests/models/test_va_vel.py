@@ -1,0 +1,201 @@
+"""The velocity-aware VA (models/va_vel.py) against hand-written loops and a family whose speed lags."""
+
+import dataclasses
+import json
+import math
+
+import pytest
+import torch
+
+from vertiadaptor import cli
+from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch
+from vertiadaptor.frames import compose_body_delta, world_to_body_delta
+from vertiadaptor.models import METHODS, VA, TrainConfig, VAConfig, load_model
+from vertiadaptor.models.losses import pose_error, weighted_loss
+from vertiadaptor.models.normalization import estimate_stats
+from vertiadaptor.models.rls import RLSAdapter, RLSConfig
+from vertiadaptor.models.va import VAObjective
+from vertiadaptor.models.va_vel import VAVel, VAVelConfig
+
+DT = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class LagSampler:
+    """Straight driving with a first-order speed lag: v_{t+1} = v_t + lag (speed_t - v_t), x += v_{t+1} dt.
+
+    Per world a lag in [0.15, 0.35]; per window a random heading, start speed U(0, 3) and commands U(0, 3)
+    redrawn every step, so the next step's motion depends on the previous one's, which no pose shows.
+    Gives ``previous_pose`` (the pose one step before each window)."""
+
+    num_worlds: int = 6
+
+    def sample(self, num_worlds, num_trajectories, length, generator):
+        F, N, L = num_worlds, num_trajectories, length
+        lag = 0.15 + 0.2 * torch.rand(F, 1, generator=generator)
+        yaw = math.pi * (2 * torch.rand(F, N, generator=generator) - 1)
+        v = v0 = 3 * torch.rand(F, N, generator=generator)
+        speed = 3 * torch.rand(F, N, L, generator=generator)
+        heading = torch.stack([torch.cos(yaw), torch.sin(yaw)], -1)
+        xy, poses = torch.zeros(F, N, 2), []
+        for t in range(L + 1):
+            poses.append(torch.cat([xy, torch.zeros(F, N, 3), yaw[..., None]], -1))
+            if t < L:
+                v = v + lag * (speed[..., t] - v)
+                xy = xy + v[..., None] * DT * heading
+        pose = torch.stack(poses, 2)
+        previous = pose[:, :, 0].clone()
+        previous[..., :2] -= v0[..., None] * DT * heading  # the step into the window, at the start speed
+        control = torch.stack([torch.zeros(F, N, L), speed], -1)
+        return TrajectoryBatch(pose, control, torch.zeros(F, N, L, RAW_EMBED_DIM), torch.arange(F), previous)
+
+
+@pytest.fixture(scope="module")
+def lag():
+    sampler = LagSampler()
+    return sampler, estimate_stats(sampler, torch.Generator().manual_seed(0), num_batches=2)
+
+
+def _models(stats, k=12, seed=0):
+    torch.manual_seed(seed)
+    va = VA(VAConfig(k=k, hidden=32, embed_hidden=8, use_elevation=False, use_semantic=False), stats)
+    torch.manual_seed(seed)
+    vel = VAVel(VAVelConfig(k=k, hidden=32, embed_hidden=8, use_elevation=False, use_semantic=False), stats)
+    return va, vel
+
+
+def test_registry_and_architecture(stats):
+    assert METHODS["va-vel"].config is VAVelConfig and METHODS["va-vel"].model is VAVel
+    cfg = VAVelConfig(k=3, hidden=10, embed_hidden=4)
+    assert cfg.layer_sizes[0] == 30 and VAConfig(k=3, hidden=10, embed_hidden=4).layer_sizes[0] == 24
+    m, base = VAVel(cfg, stats), VA(VAConfig(k=3, hidden=10, embed_hidden=4), stats)
+    assert m.num_parameters() == base.num_parameters() + 3 * 6 * 10  # the 6 motion inputs of each basis
+    assert VAVelConfig.preset("paper").k == 24 and isinstance(VAVelConfig.preset("tiny"), VAVelConfig)
+
+
+def test_the_motion_input_is_the_previous_body_frame_delta(stats):
+    """Only the previous pose's displacement relative to the pose matters, in the frame of the previous pose."""
+    m = VAVel(VAVelConfig(k=2, hidden=8, embed_hidden=4), stats)
+    g = torch.Generator().manual_seed(0)
+    pose, prev = torch.randn(5, 6, generator=g), torch.randn(5, 6, generator=g)
+    u, e = torch.rand(5, 2, generator=g), torch.randn(5, RAW_EMBED_DIM, generator=g)
+    _, held, _ = m.conditioning.inputs(pose, u, e, prev)
+    want = world_to_body_delta(prev, pose) / m.delta_scale
+    torch.testing.assert_close(held[:, 18:], want)
+    with torch.no_grad():
+        shifted = pose.clone(), prev.clone()
+        for p in shifted:
+            p[:, :3] += torch.tensor([4.0, -2.0, 1.0])  # a common translation changes no motion input
+        torch.testing.assert_close(m.basis_increments(*shifted[:1], u, e, shifted[1]),
+                                   m.basis_increments(pose, u, e, prev))
+        with pytest.raises(ValueError, match="previous"):
+            m.basis_increments(pose, u, e)
+
+
+def _trained_one_step_error(model, sampler, steps):
+    """Adam 1e-3 on Algorithm 1 (``VAObjective``) for ``steps`` steps, then the held-out one-step squared
+    forward error after adapting on a buffer of each of 3 worlds, and the variance of that motion."""
+    cfg = dataclasses.replace(TrainConfig.preset("tiny"), num_worlds=4, num_trajectories=6, num_examples=3,
+                              trajectory_length=10, horizon=4, rollouts_per_query=1)
+    objective, opt, g = VAObjective(model, cfg), torch.optim.Adam(model.parameters(), 1e-3), torch.Generator()
+    g.manual_seed(0)
+    for _ in range(steps):
+        loss = objective.loss(sampler.sample(4, 6, 10, g), g)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    batch = sampler.sample(3, 6, 40, torch.Generator().manual_seed(2))
+    queries = batch.select(slice(4, None)).transitions()
+    with torch.no_grad():
+        delta = model.adapt(batch.select(slice(0, 4)).transitions()).predict_delta(
+            queries.pose, queries.control, queries.embedding, queries.previous_pose)
+    truth = world_to_body_delta(queries.pose, queries.next_pose)[..., 0]
+    return float((delta[..., 0] - truth).pow(2).mean()), float(truth.var())
+
+
+@pytest.mark.parametrize("steps, ratio", [(25, 0.3), pytest.param(80, 0.1, marks=pytest.mark.slow)])
+def test_va_vel_recovers_the_speed_lag_where_va_cannot(lag, steps, ratio):
+    """Same architecture, seed, training and buffers: only va-vel's input shows the current speed.
+    Measured: 25 steps va 1.08e-3 vs va-vel 8.2e-5 (forward-motion variance 1.15e-3); 80 steps 7.3e-4 vs 1.6e-5."""
+    sampler, stats = lag
+    va, vel = _models(stats, k=4)
+    err_va, variance = _trained_one_step_error(va, sampler, steps)
+    err_vel, _ = _trained_one_step_error(vel, sampler, steps)
+    assert err_va > 0.5 * variance  # the pose-only model cannot see the speed
+    assert err_vel < ratio * err_va, (err_va, err_vel)
+
+
+def test_rollout_feeds_the_predicted_motion_back(lag):
+    """Oracle: the rollout written out by hand, each step's previous pose the previous *predicted* pose."""
+    sampler, stats = lag
+    batch = sampler.sample(2, 4, 10, torch.Generator().manual_seed(3))
+    _, vel = _models(stats, k=4)
+    pred = vel.adapt(batch.select(slice(0, 2)).transitions())
+    x0, u, e = batch.pose[:, 2:, 0], batch.control[:, 2:], batch.embedding[:, 2:]
+    prev0 = batch.previous_pose[:, 2:]
+    with torch.no_grad():
+        traj = pred.rollout(x0, u, e, previous_pose=prev0)
+        x, prev, want = x0, prev0, [x0]
+        for t in range(u.shape[2]):
+            delta = vel.predict_delta(x, u[:, :, t], e[:, :, t], pred.alpha, prev)
+            prev, x = x, compose_body_delta(x, delta)
+            want.append(x)
+        torch.testing.assert_close(traj, torch.stack(want, 2))
+        assert traj.shape == (2, 2, 11, 6)
+        # open loop: the logged poses after the start do not enter
+        other = batch.pose[:, 2:].clone()
+        other[:, :, 1:, :2] += 5.0
+        torch.testing.assert_close(pred.rollout(other[:, :, 0], u, e, previous_pose=prev0), traj)
+        # without a previous pose the vehicle is taken to be at rest: the first step differs
+        at_rest = pred.rollout(x0, u, e)
+        torch.testing.assert_close(pred.predict(x0, u[:, :, 0], e[:, :, 0]), at_rest[:, :, 1])
+        assert not torch.allclose(at_rest[:, :, 1], traj[:, :, 1])
+
+
+def test_objective_is_algorithm_1_with_the_previous_poses(lag):
+    """Oracle: ridge solve on the examples and hand-rolled query rollouts (T = L, so offsets are 0)."""
+    sampler, stats = lag
+    batch = sampler.sample(2, 4, 6, torch.Generator().manual_seed(4))
+    _, vel = _models(stats, k=3)
+    cfg = dataclasses.replace(TrainConfig.preset("tiny"), num_examples=2, horizon=6, trajectory_length=6,
+                              rollouts_per_query=1)
+    loss = VAObjective(vel, cfg).loss(batch, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        alpha = vel.coefficients(batch.select(slice(0, 2)).transitions())
+        poses, u, e = batch.pose[:, 2:], batch.control[:, 2:], batch.embedding[:, 2:]
+        x, prev, errs = poses[:, :, 0], batch.previous_pose[:, 2:], []
+        for t in range(6):
+            prev, x = x, compose_body_delta(x, vel.predict_delta(x, u[:, :, t], e[:, :, t], alpha, prev))
+            errs.append(pose_error(x, poses[:, :, t + 1]))
+        want = weighted_loss(torch.stack(errs, 2), vel.delta_scale)
+    torch.testing.assert_close(loss.detach(), want)
+    # a batch without previous poses spends each window's first step on it
+    bare = TrajectoryBatch(batch.pose, batch.control, batch.embedding)
+    spent = bare.with_previous_pose()
+    assert spent.length == 5 and torch.equal(spent.previous_pose, batch.pose[:, :, 0])
+
+
+def test_rls_adapts_va_vel(lag):
+    """RLS on va-vel's coefficients (forgetting 1) equals VA* on the same transitions with the prior's ridge."""
+    sampler, stats = lag
+    batch = sampler.sample(1, 2, 30, torch.Generator().manual_seed(5))
+    _, vel = _models(stats, k=4)
+    ex = batch.transitions().problem(0)
+    adapter = RLSAdapter(vel, RLSConfig(forgetting=1.0, prior_samples=len(ex)), examples=ex.slice(slice(0, 20)))
+    for t in range(20, len(ex)):
+        adapter.observe(ex.pose[t], ex.control[t], ex.embedding[t], ex.next_pose[t], ex.previous_pose[t])
+    products = vel.inner_products(ex)
+    # information of the start (20 samples' Gram + 20 lambda I) plus the 40 observed: all 60 with 20 lambda
+    want = torch.linalg.solve(products.gram + 20 * vel.config.ridge * torch.eye(4, dtype=torch.float64),
+                              products.cross)
+    torch.testing.assert_close(adapter.rls.alpha, want, rtol=1e-6, atol=1e-8)
+
+
+def test_cli_train_va_vel(tmp_path, capsys):
+    out = tmp_path / "vel"
+    assert cli.main(["train", "--method", "va-vel", "--data", "synthetic:8,4", "--out", str(out), "--preset", "tiny",
+                     "--steps", "2", "--no-progress", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["method"] == "va-vel" and math.isfinite(result["val_loss"])
+    model = load_model(out)
+    assert isinstance(model, VAVel) and model.prior().motion_input
