@@ -67,6 +67,7 @@ import torch
 from ..dataset.contract import RAW_EMBED_DIM, Transitions, check_finite
 from ..errors import ConfigError
 from .least_squares import ACCUMULATE_DTYPE, GramAccumulator
+from .online import PreviousPoses
 from .va import VA, AdaptedVA
 
 DEFAULT_PRIOR_SAMPLES = 281
@@ -281,18 +282,22 @@ class RLSAdapter:
             check_finite("basis inner products of the examples", products.gram)
             self.rls = RecursiveLeastSquares.from_inner_products(products, ridge, config, dtype)
         self.skipped = 0
+        self._previous = PreviousPoses()
 
     @torch.no_grad()
     def observe(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                next_pose: torch.Tensor) -> bool:
-        """Update alpha with one transition per problem; True if at least one problem was updated."""
+                next_pose: torch.Tensor, previous_pose: torch.Tensor | None = None) -> bool:
+        """Update alpha with one transition per problem; True if at least one problem was updated.
+        ``previous_pose`` (velocity-aware VA): the pose before ``pose``; None: :class:`~.online.PreviousPoses`."""
         dev = self.model.delta_scale.device
         batch = self.rls.alpha.shape[:-1]
         fields = [torch.as_tensor(t, dtype=torch.float32, device=dev).reshape(*batch, n)
                   for t, n in ((pose, 6), (control, 2), (embedding, RAW_EMBED_DIM), (next_pose, 6))]
+        fields.append(self._previous(fields[0], fields[3]) if previous_pose is None else
+                      torch.as_tensor(previous_pose, dtype=torch.float32, device=dev).reshape(*batch, 6))
         valid = torch.stack([torch.isfinite(t).all(-1) for t in fields]).all(0)  # (P...,)
         fields = [torch.where(valid[..., None], t, torch.zeros_like(t)) for t in fields]
-        G = self.model.basis_increments(fields[0], fields[1], fields[2])  # (P..., k, 6)
+        G = self.model.basis_increments(fields[0], fields[1], fields[2], fields[4])  # (P..., k, 6)
         y = self.model.conditioning.normalized_targets(fields[0], fields[3])  # (P..., 6)
         valid = valid & torch.isfinite(G).all(dim=(-2, -1)) & torch.isfinite(y).all(-1)
         self.skipped += int((~valid).sum())
