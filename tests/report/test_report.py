@@ -16,6 +16,7 @@ import pytest
 from PIL import Image
 
 from vertiadaptor import cli
+from vertiadaptor.navigate import table as navigate_table
 from vertiadaptor.report.navigation_tables import navigation_table
 
 LEVELS = ("low", "medium", "high", "all")
@@ -149,6 +150,17 @@ NAV_STATS = {("low", "va-once"): {"success": 5, "trials": 5, "time_s": {"mean": 
              ("high", "va-once"): {"success": 3, "trials": 5, "time_s": 44.4, "roll_deg": 9.9, "pitch_deg": 12.5}}
 
 
+def _trial(level, method, success, time_s, roll, pitch) -> dict:
+    """A trial record as `vertiadaptor navigate` writes it (the keys its table reads)."""
+    return {"level": level, "method": method, "success": success, "failure": None if success else "timeout",
+            "time_s": time_s, "plan_ms": {"mean": 40.0, "steps": 100},
+            "abs_roll_rad": {"mean": roll, "std": 0.01, "n": 100}, "abs_pitch_rad": {"mean": pitch, "std": 0.02, "n": 100}}
+
+
+TRIALS = [_trial("low", "VA*", True, 30.0, 0.05, 0.1), _trial("low", "VA*", True, 34.0, 0.07, 0.1),
+          _trial("low", "MAML*", False, 60.0, 0.09, 0.2), _trial("high", "VA*", True, 41.0, 0.2, 0.3)]
+
+
 def navigation(layout: str) -> dict:
     """NAV_STATS as a navigation file: a table by level then method, by method then level, or bare trials."""
     if layout == "trials":
@@ -173,7 +185,10 @@ def reported(tmp_path_factory, results_factory) -> tuple:
     results = results_factory()
     (directory / "results.json").write_text(json.dumps(results))
     (directory / "probe.json").write_text(json.dumps(PROBE))
-    (directory / "navigation.json").write_text(json.dumps(navigation("level-major")))
+    (directory / "navigation.json").write_text(json.dumps({"table": navigate_table.navigation_table(TRIALS),
+                                                           "trials": TRIALS}))
+    (directory / "figures").mkdir()
+    write_png(directory / "figures" / "paths-high-mixed-0002.png")
     write_png(directory / "embeddings.png")
     return directory, report(directory), results
 
@@ -184,7 +199,8 @@ def test_every_table_number_equals_the_results_file(reported):
     assert list(t["accuracy"]) == ["va", "mlp", "mlp-tuned", "bicycle"]
     assert t["accuracy"]["mlp-tuned"]["configuration"] == "tuned (adapt_solver=ridge)"
     check_tables(t, results)
-    assert summary["figures"] == ["one_step", "error_vs_step", "trajectories", "examples_sweep", "embeddings"]
+    assert summary["figures"] == ["one_step", "error_vs_step", "trajectories", "examples_sweep", "embeddings",
+                                  "navigation-paths-high-mixed-0002"]
 
 
 def test_the_embedding_check_and_navigation_are_tabled(reported):
@@ -201,9 +217,14 @@ def test_the_embedding_check_and_navigation_are_tabled(reported):
     close(t["reconstruction"]["dirt"]["elevation MSE"], 0.002245)
     assert (directory / "figures" / "embeddings.png").read_bytes() == (directory / "embeddings.png").read_bytes()
     header, rows = md_tables((directory / "report.md").read_text())[summary["tables"].index("navigation")]
-    assert header == ["level", "method", "success", "time_s", "roll_deg", "pitch_deg"]
-    assert rows == [["low", "va-once", "5/5", "31.2 ± 2.5", "4.1", "6.3"], ["low", "maml-once", "4/5", "35", "5", "7.7"],
-                    ["high", "va-once", "3/5", "44.4", "9.9", "12.5"]]
+    assert header == ["level", "method", "success", "time_s", "roll_deg", "pitch_deg", "plan_ms", "failures"]
+    assert [r[:3] for r in rows] == [["low", "VA*", "2/2"], ["low", "MAML*", "0/1"], ["high", "VA*", "1/1"]]
+    va_low = dict(zip(header, rows[0]))
+    close_mean_std(va_low["time_s"], {"mean": 32.0, "std": float(np.std([30, 34], ddof=1)), "n": 2})
+    close_mean_std(va_low["roll_deg"], {"mean": math.degrees(0.06), "std": math.degrees(math.sqrt(0.01 ** 2 + 0.01 ** 2)),
+                                        "n": 200})
+    close(va_low["plan_ms"], 40.0)
+    assert dict(zip(header, rows[1]))["time_s"] == "–" and rows[1][-1] == "timeout 1" and rows[0][-1] == "–"
 
 
 class Page(html.parser.HTMLParser):
@@ -250,7 +271,8 @@ def test_the_html_is_self_contained_and_shows_the_markdown_tables_and_figures(re
     for key, img in zip(summary["figures"], images):
         png = base64.b64decode(img["src"].removeprefix("data:image/png;base64,"))
         assert png == (directory / "figures" / f"{key}.png").read_bytes()
-        assert Image.open(io.BytesIO(png)).size[0] > (0 if key == "embeddings" else 300)
+        assert Image.open(io.BytesIO(png)).size[0] > (300 if key in ("one_step", "error_vs_step", "trajectories",
+                                                                     "examples_sweep") else 0)
 
 
 @pytest.mark.parametrize("layout", ["method-major", "trials"])

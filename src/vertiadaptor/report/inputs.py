@@ -11,6 +11,8 @@ from ..evaluate.results import SCHEMA as RESULTS_SCHEMA
 from ..files import read_json
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+NAVIGATION_FIGURES = ("paths-*.png", "frames-*.png")
+"""figures of `vertiadaptor navigate` (in figures/ beside navigation.json): driven paths per world, a frame strip"""
 REQUIRED_KEYS = ("protocol", "worlds", "methods", "mse")
 """keys without which a results file cannot give the accuracy table"""
 
@@ -24,6 +26,7 @@ class ReportInputs:
     probe_path: Path | None = None
     probe: dict | None = None
     embed_figure: Path | None = None
+    navigation_figures: list[Path] = dataclasses.field(default_factory=list)
 
 
 def _optional(given: Path | None, default: Path) -> Path | None:
@@ -44,8 +47,9 @@ def _json_object(path: Path) -> dict:
 
 def load_inputs(directory: Path, navigation: Path | None = None, probe: Path | None = None,
                 embed_figure: Path | None = None) -> ReportInputs:
-    """The report's inputs from ``directory`` (``results.json``, ``navigation.json``, ``probe.json``,
-    ``embeddings.png``; an explicit path replaces the default and must exist)."""
+    """The report's inputs from ``directory`` (``results.json``, ``navigation.json`` and the navigation
+    figures beside it, ``probe.json``, ``embeddings.png``; an explicit path replaces the default and must
+    exist)."""
     directory = Path(directory)
     path = directory / "results.json"
     results = _json_object(path)
@@ -56,7 +60,10 @@ def load_inputs(directory: Path, navigation: Path | None = None, probe: Path | N
         raise InputError(f"malformed results: missing {', '.join(missing)}", path)
     inputs = ReportInputs(path, results)
     inputs.navigation_path = _optional(navigation, directory / "navigation.json")
-    inputs.navigation = _json_object(inputs.navigation_path) if inputs.navigation_path else None
+    if inputs.navigation_path is not None:
+        inputs.navigation = _json_object(inputs.navigation_path)
+        figures = inputs.navigation_path.parent / "figures"
+        inputs.navigation_figures = [p for pattern in NAVIGATION_FIGURES for p in sorted(figures.glob(pattern))]
     inputs.probe_path = _optional(probe, directory / "probe.json")
     inputs.probe = _json_object(inputs.probe_path) if inputs.probe_path else None
     inputs.embed_figure = _optional(embed_figure, directory / "embeddings.png")

@@ -3,10 +3,11 @@
 The paper's layout: per level and method, success out of N trials, traversal
 time, roll and pitch. The report takes the first of ``TABLE_KEYS`` that holds
 a two-level mapping, ``{level: {method: stats}}`` or ``{method: {level:
-stats}}`` (told apart by the level names); failing that, it counts
-successes out of the ``trials`` list (entries with ``method``, ``level``,
-``success``). Whatever statistics an entry holds are shown: numbers, ``{mean,
-std}`` summaries and strings.
+stats}}`` (told apart by the level names) -- ``navigate.table.navigation_table``
+writes the first; failing that, it counts successes out of the ``trials``
+list (entries with ``method``, ``level``, ``success``). Whatever statistics an
+entry holds are shown: numbers, ``{mean, std}`` summaries, counts by name
+(``{"timeout": 2}``) and strings.
 """
 
 from __future__ import annotations
@@ -17,12 +18,17 @@ from .document import MISSING, Table, mean_std, number
 TABLE_KEYS = ("table", "summary", "per_level", "levels", "results")
 SUCCESS_KEYS = ("success", "successes", "succeeded", "success_count")
 COUNT_KEYS = ("trials", "n", "N", "n_trials", "total")
-PREFERRED = ("time_s", "time", "traversal_time_s", "roll", "roll_deg", "roll_rad", "pitch", "pitch_deg", "pitch_rad")
+SHOWN_AS_SUCCESS = ("success_of",)
+"""keys that repeat the success column (``"s/N"``)"""
+PREFERRED = ("time_s", "time", "traversal_time_s", "roll", "roll_deg", "roll_rad", "pitch", "pitch_deg", "pitch_rad",
+             "plan_ms", "failures")
 
 
 def _cell(value) -> str:
     if isinstance(value, dict) and "mean" in value:
         return mean_std(value)
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {_cell(v)}" for k, v in value.items()) or MISSING
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, (int, float)):
@@ -61,7 +67,8 @@ def navigation_table(nav: dict) -> Table | None:
     order = {lv: i for i, lv in enumerate((*LEVELS, "all"))}
     keys = sorted(grid, key=lambda lm: (order.get(lm[0], len(order)), lm[0]))
     fields = list(dict.fromkeys(f for stats in grid.values() for f in stats
-                                if f not in SUCCESS_KEYS + COUNT_KEYS and not isinstance(stats[f], list)))
+                                if f not in SUCCESS_KEYS + COUNT_KEYS + SHOWN_AS_SUCCESS
+                                and not isinstance(stats[f], list)))
     fields.sort(key=lambda f: PREFERRED.index(f) if f in PREFERRED else len(PREFERRED))
     rows = []
     for level, method in keys:
