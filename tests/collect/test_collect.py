@@ -165,7 +165,8 @@ def test_cli_collect_info_split(world_dir, tmp_path, capsys):
     assert {"worlds", "episodes", "samples", "hours", "outcomes"} <= set(info)
     assert info["hours"] == pytest.approx(info["samples"] * 0.1 / 3600)
     assert sum(info["samples_per_class"].values()) == info["samples"]
-    assert main(["dataset", "split", str(out), "--test-worlds", "high-mixed-0002", "--json"]) == 0
+    assert main(["dataset", "split", str(out), "--test-worlds", "high-mixed-0002", "--allow-missing-classes",
+                 "--json"]) == 0
     split = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert split["worlds"]["test"] == ["high-mixed-0002"] and split["train"] == 1
     assert main(["dataset", "show", str(out), "--out", str(tmp_path / "ep.png"), "--json"]) == 0

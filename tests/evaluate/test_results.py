@@ -18,7 +18,7 @@ SMALL = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3, max_
 
 def _split(store, capsys):
     assert cli.main(["dataset", "split", str(store.path), "--test-fraction", "0.34", "--val-fraction", "0.17",
-                     "--json"]) == 0
+                     "--allow-missing-classes", "--json"]) == 0
     capsys.readouterr()
 
 

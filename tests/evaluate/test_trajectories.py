@@ -16,7 +16,7 @@ PROTOCOL = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3)
 def test_trajectories_hold_the_longest_high_query_its_rollouts_and_the_terrain(recorded_dataset, tmp_path, capsys):
     store = recorded_dataset
     assert cli.main(["dataset", "split", str(store.path), "--test-worlds", "high-mixed-0002,high-mixed-0005",
-                     "--val-worlds", "medium-mixed-0001", "--json"]) == 0
+                     "--val-worlds", "medium-mixed-0001", "--allow-missing-classes", "--json"]) == 0
     run, out = tmp_path / "va", tmp_path / "eval"
     assert cli.main(["train", "--data", str(store.path), "--embeddings", "none", "--out", str(run), "--preset", "tiny",
                      "--steps", "1", "--num-trajectories", "4", "--num-examples", "2", "--no-progress"]) == 0

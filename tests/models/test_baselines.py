@@ -200,7 +200,8 @@ def test_presets_keep_the_paper_budgets():
 
 
 def test_cli_train_node_and_evaluate(recorded_dataset, tmp_path, capsys):
-    cli.main(["dataset", "split", str(recorded_dataset.path), "--test-fraction", "0.34", "--val-fraction", "0.17"])
+    cli.main(["dataset", "split", str(recorded_dataset.path), "--test-fraction", "0.34", "--val-fraction", "0.17",
+              "--allow-missing-classes"])
     run = tmp_path / "run"
     assert cli.main(["train", "--method", "node", "--data", str(recorded_dataset.path), "--embeddings", "none",
                      "--out", str(run), "--preset", "tiny", "--steps", "2", "--adapt-steps", "5",

@@ -122,7 +122,8 @@ def test_a_reader_loop_against_a_live_collection(recorded_dataset, recorded_worl
 
 
 def _collect_cli(worlds_dir, out):
-    cmd = [sys.executable, "-c", "import sys; from vertiadaptor.cli import main; sys.exit(main())", "collect", "--worlds", str(worlds_dir), "--out", str(out),
+    cmd = [sys.executable, "-c", "import sys; from vertiadaptor.cli import main; sys.exit(main())", "collect",
+           "--worlds", str(worlds_dir), "--out", str(out),
            "--episodes-per-world", "2", "--seconds", "4", "--seed", "0", "--start-margin-m", "4", "--no-progress",
            "--json"]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

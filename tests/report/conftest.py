@@ -96,7 +96,7 @@ def evaluated_dir(_recorded_dataset_dir, tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("report")
     data = shutil.copytree(_recorded_dataset_dir, root / "data.zarr")
     assert cli.main(["dataset", "split", str(data), "--test-worlds", "low-mixed-0000,high-mixed-0002",
-                     "--val-worlds", "medium-mixed-0001", "--json"]) == 0
+                     "--val-worlds", "medium-mixed-0001", "--allow-missing-classes", "--json"]) == 0
     runs = []
     for method, extra in (("va", []), ("node", ["--adapt-steps", "3"])):
         runs.append(str(root / method))

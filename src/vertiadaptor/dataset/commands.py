@@ -11,6 +11,7 @@ import tyro
 
 from ..cli import Command, OutputOptions
 from ..errors import ConfigError, InputError
+from ..worlds.classes import CLASS_NAMES
 from .patches import plot_patches
 from .store import DatasetStore
 
@@ -63,6 +64,8 @@ class SplitConfig:
     """share of the worlds held out for validation when --val-worlds is not given"""
     seed: int = 0
     """seed of the random world order the fractions are taken from"""
+    allow_missing_classes: bool = False
+    """accept test worlds with surface classes that no training world has (refused by default)"""
 
     def __post_init__(self):
         for flag, value in (("--test-fraction", self.test_fraction), ("--val-fraction", self.val_fraction)):
@@ -109,10 +112,31 @@ def run_split(cmd: SplitCommand) -> dict:
     if not rest:
         raise InputError("split leaves no training worlds", store.path)
     splits = {"train": sorted(rest), "val": sorted(val), "test": sorted(test)}
-    store.set_splits(splits)
     names = {k: store.world_meta(k)["name"] for k in keys}
+    coverage = class_coverage(store, splits)
+    if coverage["test_classes_not_in_train"] and not cfg.allow_missing_classes:
+        missing = coverage["test_classes_not_in_train"]
+        raise InputError(f"the test worlds hold surface classes no training world has: "
+                         f"{', '.join(f'{c} ({w})' for c, w in missing.items())}; move such a world to training, "
+                         "or pass --allow-missing-classes", store.path)
+    store.set_splits(splits)
     return {"train": len(splits["train"]), "val": len(splits["val"]), "test": len(splits["test"]),
-            "worlds": {s: [names[k] for k in v] for s, v in splits.items()}}
+            "worlds": {s: [names[k] for k in v] for s, v in splits.items()}, **coverage}
+
+
+def class_coverage(store: DatasetStore, splits: dict[str, list[str]]) -> dict:
+    """The surface classes of the training worlds (``train_classes``) and, per class that a val or test
+    world has but no training world, the names of those worlds (``val_classes_not_in_train``,
+    ``test_classes_not_in_train``)."""
+    classes = {k: store.world_classes(k) for keys in splits.values() for k in keys}
+    train = set().union(*(classes[k] for k in splits["train"]))
+    out: dict = {"train_classes": [CLASS_NAMES[c] for c in sorted(train)]}
+    for split in ("val", "test"):
+        missing = sorted(set().union(*(classes[k] for k in splits[split])) - train)
+        out[f"{split}_classes_not_in_train"] = {
+            CLASS_NAMES[c]: ",".join(store.world_meta(k)["name"] for k in splits[split] if c in classes[k])
+            for c in missing}
+    return out
 
 
 @dataclass

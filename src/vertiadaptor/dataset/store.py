@@ -66,13 +66,15 @@ LOCK_FILE = "writer.lock"
 STAGING = ".staging"
 _CODECS = (ZstdCodec(level=0), Crc32cCodec())
 """every chunk: zstd, then a crc32c of the compressed bytes"""
+_ALL_CHUNKS = {"write_empty_chunks": True}
+"""write chunks that hold only the fill value too, so that a missing chunk always means damage"""
 
 
 def _create_array(group, name: str, data: np.ndarray, chunks: tuple[int, ...] | None = None) -> None:
     """``data`` as array ``name`` of ``group``, checksummed (one chunk unless ``chunks``)."""
     data = np.ascontiguousarray(data)
     chunks = tuple(max(1, min(c, s)) for c, s in zip(chunks or data.shape, data.shape))
-    group.create_array(name, data=data, chunks=chunks, compressors=_CODECS)
+    group.create_array(name, data=data, chunks=chunks, compressors=_CODECS, config=_ALL_CHUNKS)
 
 
 def read_whole(array, what: str, path: Path) -> np.ndarray:
@@ -226,10 +228,12 @@ class DatasetStore:
     # ---- attributes -----------------------------------------------------
     @property
     def attrs(self) -> dict:
-        return dict(self.root.attrs)
+        """The root attributes as on disk now (another process may have written them since opening)."""
+        return dict((_metadata(self.path) or {}).get("attributes", {}))
 
     def update_attrs(self, **values) -> None:
         with self.writing():
+            self.root = zarr.open_group(self.path, mode="a")  # the attributes as on disk, not as opened
             self.root.attrs.update(values)
 
     # ---- worlds ---------------------------------------------------------
@@ -395,7 +399,7 @@ class DatasetStore:
             staging = self._stage(f"emb-{key}-{episode_id}")
             codes = np.ascontiguousarray(codes, dtype=np.float32)
             zarr.create_array(staging, data=codes, chunks=tuple(max(1, n) for n in codes.shape),
-                              compressors=_CODECS)
+                              compressors=_CODECS, config=_ALL_CHUNKS)
             os.replace(staging, self.path / "embeddings" / key / episode_id)
 
     def read_embeddings(self, key: str, episode_id: str) -> np.ndarray:
@@ -408,7 +412,7 @@ class DatasetStore:
     # ---- splits ---------------------------------------------------------
     def splits(self) -> dict[str, list[str]]:
         """Split name -> world hashes; every world is 'train' until split."""
-        splits = self.root.attrs.get("splits")
+        splits = self.attrs.get("splits")
         return splits if splits else {"train": self.world_hashes(), "val": [], "test": []}
 
     def set_splits(self, splits: dict[str, list[str]]) -> None:

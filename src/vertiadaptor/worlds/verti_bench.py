@@ -208,7 +208,8 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
     pairs = []
     for k, pair in enumerate(cfg["positions"]):
         try:
-            pairs.append([[_number(v, f"positions[{k}]", cfg_path) for v in pair[end][:2]] for end in ("start", "goal")])
+            pairs.append([[_number(v, f"positions[{k}]", cfg_path) for v in pair[end][:2]]
+                          for end in ("start", "goal")])
         except (KeyError, TypeError, IndexError):
             raise InputError(f"positions[{k}] lacks start/goal", cfg_path) from None
         if any(len(p) != 2 for p in pairs[-1]):
@@ -221,7 +222,8 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
                       metadata={"verti_bench_id": world_id, "config": cfg_path.name, "terrain_scale": terrain_scale,
                                 "rock_scale": rock_scale, "rocks_baked": num_rocks,
                                 "obstacle_density": cfg.get("obstacle_density"),
-                                "deformable_hardness": "sampled per patch, seed = world id (not in Verti-Bench config)"})
+                                "deformable_hardness": "sampled per patch, seed = world id "
+                                                       "(not in Verti-Bench config)"})
         xy = np.asarray(pairs, dtype=np.float64).reshape(-1, 2, 2) * terrain_scale  # (G, 2, 2)
         world.start_goal = np.concatenate([xy, world.height_at(xy)[..., None]], -1)
         world.validate()
