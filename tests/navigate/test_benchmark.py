@@ -27,7 +27,8 @@ def small_benchmark(flat_world, stand_in, tmp_path):
 
     def run(settings=None):
         return run_benchmark(worlds, methods, lambda predictor, terrain, bounds: stand_in(2.0),
-                             RouteTerrain(None, FieldSettings()), tmp_path, config, settings or {"case": 1})
+                             RouteTerrain(None, FieldSettings()), tmp_path, config,
+                             settings or {"case": 1, "noise": (0.5, 1.0)})  # a tuple: JSON gives it back as a list
     return run, tmp_path
 
 

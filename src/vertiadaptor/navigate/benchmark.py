@@ -11,6 +11,7 @@ table (``table.py``) and every trial's summary (the driven path stays in the tri
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Callable
@@ -113,9 +114,11 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
                   terrain: RouteTerrain, out: Path, config: BenchmarkConfig, settings: dict,
                   progress: Callable[[dict], None] | None = None) -> dict:
     """Run (or read back) every trial; write and return ``OUT/navigation.json``'s content. ``settings``
-    (JSON-able) describes everything that shapes a trial; it is stored in each trial file and a
-    finished trial is reused only under the same settings."""
+    (JSON-able) describes what shapes every trial besides its method (rules, planner, encoder); with
+    the method's own description it is stored in each trial file, and a finished trial is reused only
+    under the same settings (so methods can be added to an output directory later)."""
     out = Path(out)
+    settings = json.loads(json.dumps(settings))  # as a trial file holds it (tuples become lists)
     chosen = [w for w in worlds if w.level in config.levels]
     if not chosen:
         raise InputError(f"no world of levels {', '.join(config.levels)} among the {len(worlds)} given")
@@ -132,7 +135,8 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
         sim = None
         for k, route in enumerate(routes):
             paths = {m.name: trial_path(out, world.name, m.name, k) for m in methods}
-            done = {m.name: _finished(paths[m.name], settings) for m in methods}
+            own = {m.name: json.loads(json.dumps({**settings, "method": m.describe()})) for m in methods}
+            done = {m.name: _finished(paths[m.name], own[m.name]) for m in methods}
             todo = [m for m in methods if done[m.name] is None]
             if todo:
                 sim = sim or Simulator(world, config.sim)
@@ -141,7 +145,7 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
                 for m in todo:
                     result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config)
                     record = {"method": m.name, "trial": k, **result.record, **extra,
-                              "exploration": exploration.summary(), "settings": settings}
+                              "exploration": exploration.summary(), "settings": own[m.name]}
                     _save_qpos(paths[m.name].with_suffix(".qpos.npy"), result.trajectory.qpos)
                     write_json(paths[m.name], record)
                     done[m.name] = record

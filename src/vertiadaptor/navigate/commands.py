@@ -73,19 +73,19 @@ class NavigateCommand(OutputOptions):
         return BenchmarkConfig(levels, self.trials, self.trial, self.routes, self.field)
 
 
-def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> tuple[list[NavMethod], list[dict]]:
-    methods, runs = [], []
+def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> list[NavMethod]:
+    methods = []
     for path in cmd.run:
         run = load_run(path, device)
         check_run_codes(run.meta, encoder, path)
         run.model.eval()
         label = label_of(run)
-        runs.append({"path": str(path), "label": label, "method": run.method, "step": run.step,
-                     "sha256": run.meta.get("sha256")})
-        methods += [NavMethod(label + mode.suffix, run.model, mode) for mode in cmd.modes]
+        source = {"path": str(path), "label": label, "method": run.method, "step": run.step,
+                  "sha256": run.meta.get("sha256")}
+        methods += [NavMethod(label + mode.suffix, run.model, mode, run=source) for mode in cmd.modes]
     if cmd.reference:
         methods.append(bicycle_method())
-    return methods, runs
+    return methods
 
 
 def _figures(cmd: NavigateCommand, worlds, result: dict) -> dict:
@@ -124,12 +124,11 @@ def run_navigate(cmd: NavigateCommand) -> dict:
         raise ConfigError("give both --elevation and --semantic, or neither")
     if cmd.elevation is not None:
         encoder = TerrainEncoder(cmd.elevation, cmd.semantic, device)
-    methods, runs = _methods(cmd, encoder, device)
-    settings = {"runs": runs, "methods": {m.name: m.describe() for m in methods},
-                "trial": dataclasses.asdict(cmd.trial), "routes": dataclasses.asdict(cmd.routes),
+    methods = _methods(cmd, encoder, device)
+    settings = {"trial": dataclasses.asdict(cmd.trial), "routes": dataclasses.asdict(cmd.routes),
                 "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(cmd.mppi),
                 "encoder": None if encoder is None else encoder.key}
-    terrain = RouteTerrain(encoder, cmd.field, cmd.out / "fields")
+    terrain = RouteTerrain(encoder, cmd.field, cmd.out / "fields", device)
 
     def make_planner(predictor, codes, bounds):
         return MPPI(predictor, codes, bounds, cmd.mppi, device)

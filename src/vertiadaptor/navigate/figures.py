@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import matplotlib
@@ -21,7 +22,7 @@ from .benchmark import load_trajectory  # noqa: E402
 def plot_paths(world: World, trials: list[dict], out_dir: Path, path: Path) -> Path:
     """Hillshaded terrain of ``world`` with the driven path of every trial in ``trials`` (summaries
     of navigation.json, files under ``out_dir``), one colour per method; ends marked by outcome."""
-    fig, ax = plt.subplots(figsize=(8.5, 7), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(7.5, 7.5), constrained_layout=True)
     draw_heights(ax, world)
     methods = list(dict.fromkeys(t["method"] for t in trials))
     colours = {m: plt.cm.tab10(i % 10) for i, m in enumerate(methods)}
@@ -39,11 +40,12 @@ def plot_paths(world: World, trials: list[dict], out_dir: Path, path: Path) -> P
         ax.plot(*route["goal"], "*", color="red", mec="k", ms=13)
         ends = np.array([route["start"], route["goal"]])
         lo, hi = np.minimum(lo, np.vstack([xy, ends]).min(0)), np.maximum(hi, np.vstack([xy, ends]).max(0))
-    if np.isfinite(lo).all():
-        pad, h = 4.0, world.half_m
-        ax.set_xlim(max(-h, lo[0] - pad), min(h, hi[0] + pad))
-        ax.set_ylim(max(-h, lo[1] - pad), min(h, hi[1] + pad))
-    ax.legend(loc="upper left", bbox_to_anchor=(1.25, 1.0), fontsize=8, title="method (o reached, x failed)")
+    if np.isfinite(lo).all():  # a square view of everything driven, never beyond the world
+        side, mid, h = float((hi - lo).max()) + 8.0, (lo + hi) / 2, world.half_m
+        ax.set_xlim(max(-h, mid[0] - side / 2), min(h, mid[0] + side / 2))
+        ax.set_ylim(max(-h, mid[1] - side / 2), min(h, mid[1] + side / 2))
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=4, fontsize=8,
+              title="method (o reached, x failed)")
     ax.set_xlabel("x (east) [m]")
     ax.set_ylabel("y (north) [m]")
     wins = {m: sum(t["success"] for t in trials if t["method"] == m) for m in methods}
@@ -62,5 +64,10 @@ def frame_strip(world: World, trial_file: Path, path: Path, count: int = 6) -> P
     _, traj = load_trajectory(trial_file)
     if traj.qpos is None:
         raise InputError("trial has no recorded state (qpos file missing)", trial_file)
-    frames = render_frames(Simulator(world), traj, every=max(1, len(traj.qpos) // (4 * count)))
+    steps = np.linspace(0, len(traj.qpos) - 1, min(count, len(traj.qpos))).round().astype(int)
+    sim = Simulator(world)
+    # MuJoCo's near clipping plane is znear x the scene extent: 1.8 m on a 129 m world, which hides
+    # the car from its chase camera 1 m behind it; put it 0.2 m in front of the camera instead
+    sim.model.vis.map.znear = 0.2 / sim.model.stat.extent
+    frames = render_frames(sim, dataclasses.replace(traj, qpos=traj.qpos[steps]))
     return save_frame_strip(frames, path, count)

@@ -61,6 +61,8 @@ class NavMethod:
     model: Adaptable
     mode: AdaptMode
     uses_terrain: bool = True
+    run: dict | None = None
+    """where the model comes from (run directory, step, weights hash); None for the reference"""
 
     def initial_predictor(self, examples: Transitions) -> Predictor:
         """The predictor the trial starts with: the prior for ``none`` or without examples, else adapted."""
@@ -77,7 +79,8 @@ class NavMethod:
         return OnlineAdapter(self.model, window=steps, period=steps, min_samples=steps)
 
     def describe(self) -> dict:
-        return {"mode": self.mode.kind, "readapt_period_s": self.mode.period_s, "uses_terrain": self.uses_terrain}
+        return {"mode": self.mode.kind, "readapt_period_s": self.mode.period_s, "uses_terrain": self.uses_terrain,
+                "run": self.run}
 
 
 def bicycle_method() -> NavMethod:

@@ -15,6 +15,8 @@ import hashlib
 import json
 from pathlib import Path
 
+import torch
+
 from ..embed.encoding import TerrainEncoder
 from ..embed.field import EmbeddingField, FieldConfig
 from ..errors import ConfigError, InputError
@@ -50,8 +52,9 @@ def route_region(world: World, route: Route, margin_m: float) -> tuple[float, fl
 class RouteTerrain:
     """Codes of both SWAEs (``encoder``), or zeros without one (models that ignore terrain)."""
 
-    def __init__(self, encoder: TerrainEncoder | None, settings: FieldSettings, cache_dir: Path | None = None):
-        self.encoder, self.settings, self.cache_dir = encoder, settings, cache_dir
+    def __init__(self, encoder: TerrainEncoder | None, settings: FieldSettings, cache_dir: Path | None = None,
+                 device: str | torch.device = "cpu"):
+        self.encoder, self.settings, self.cache_dir, self.device = encoder, settings, cache_dir, torch.device(device)
 
     def exact(self, world: World) -> Terrain:
         """Poses (N, 6) -> codes (N, 128) encoded from their patches."""
@@ -66,7 +69,7 @@ class RouteTerrain:
         config = FieldConfig(self.settings.spacing_m, self.settings.yaw_bins,
                              route_region(world, route, self.settings.margin_m))
         if self.cache_dir is None:
-            return EmbeddingField.build(self.encoder, world, config)
+            return EmbeddingField.build(self.encoder, world, config).to(self.device)
         key = hashlib.sha256(json.dumps([world.content_hash(), self.encoder.key, config.spacing_m, config.yaw_bins,
                                          list(config.region)]).encode()).hexdigest()[:12]
         path = self.cache_dir / f"{world.name}-route{route.index}-{key}.field.safetensors"
@@ -74,10 +77,10 @@ class RouteTerrain:
             field = EmbeddingField.load(path)
             if field.meta.get("world") != world.content_hash() or field.meta.get("cache_key") != self.encoder.key:
                 raise InputError("cached embedding field belongs to another world or encoder; delete it", path)
-            return field
+            return field.to(self.device)
         field = EmbeddingField.build(self.encoder, world, config)
         field.save(path)
-        return field
+        return field.to(self.device)
 
 
 def check_run_codes(run_meta: dict, encoder: TerrainEncoder | None, run_dir: Path) -> None:
