@@ -112,7 +112,7 @@ def trajectories(results: dict) -> bytes | None:
     horizons = [h for h in HORIZONS if h < len(truth)] or [len(truth) - 1]
     shown = [lb for lb in ("va", best_baseline(results)) if lb in traj.get("predicted", {})]
     colours = {"va": "tab:red", **{lb: "tab:blue" for lb in shown if lb != "va"}}
-    fig = _figure((4.2 * len(horizons) + 0.6, 4.4))
+    fig = _figure((4.2 * len(horizons) + 1.4, 4.4))
     axes = np.atleast_1d(fig.subplots(1, len(horizons)))
     terrain = traj.get("terrain")
     for ax, h in zip(axes, horizons):
@@ -136,6 +136,12 @@ def trajectories(results: dict) -> bytes | None:
         ax.set_aspect("equal")
     axes[0].set_ylabel("y (north) [m]")
     axes[0].legend(fontsize=8, loc="best")
+    if terrain:
+        from matplotlib.cm import ScalarMappable
+        from matplotlib.colors import Normalize
+
+        fig.colorbar(ScalarMappable(Normalize(heights.min(), heights.max()), colormaps["terrain"]), ax=list(axes),
+                     shrink=0.8, label="height [m]")
     fig.suptitle(f"{traj.get('world', '')} ({traj.get('level', '')}, {traj.get('kind', '')}): episode "
                  f"{traj.get('episode', '')}, from step {traj.get('start', '')}")
     return _png(fig)
