@@ -8,8 +8,10 @@ from typing import Annotated
 
 import tyro
 
+from ..checkpoints import MODEL_META
 from ..cli import Command, OutputOptions
-from ..files import write_json
+from ..errors import InputError
+from ..files import read_json, write_json
 from .results import EvaluateConfig, evaluate_runs
 
 
@@ -27,8 +29,32 @@ class EvaluateCommand(OutputOptions):
     evaluate: Annotated[EvaluateConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=EvaluateConfig)
 
 
+def runs_embeddings(runs: list[Path], requested: str) -> str:
+    """The embedding cache to evaluate ``runs`` with: the key their model.json records (``data.embeddings``,
+    ``none`` for runs trained without terrain input) when ``requested`` is ``auto``, else ``requested``.
+    InputError naming the model.json if the runs disagree or one was trained with another cache."""
+    recorded: dict[Path, str] = {}
+    for run in runs:
+        data = read_json(Path(run) / MODEL_META).get("data")
+        if isinstance(data, dict) and "embeddings" in data:
+            recorded[Path(run) / MODEL_META] = data["embeddings"] or "none"
+    keys = sorted(set(recorded.values()))
+    if len(keys) > 1:
+        first = {key: next(p for p, k in recorded.items() if k == key) for key in keys}
+        raise InputError("the runs were trained with different embedding caches ("
+                         + ", ".join(f"{p}: {k}" for k, p in first.items()) + "); evaluate them separately")
+    if requested == "auto":
+        return keys[0] if keys else requested
+    for path, key in recorded.items():
+        if key != requested:
+            raise InputError(f"the run was trained with embeddings {key!r}, not --embeddings {requested!r}: its "
+                             "numbers would be meaningless (leave --embeddings out to use the run's)", path)
+    return requested
+
+
 def run_evaluate(cmd: EvaluateCommand) -> dict:
-    results = evaluate_runs(cmd.runs, cmd.data, cmd.evaluate)
+    embeddings = runs_embeddings(cmd.runs, cmd.evaluate.embeddings)
+    results = evaluate_runs(cmd.runs, cmd.data, dataclasses.replace(cmd.evaluate, embeddings=embeddings))
     write_json(cmd.out / "results.json", results)
     mse = {label: {lv: round(v["mean"], 6) for lv, v in levels.items()} for label, levels in results["mse"].items()}
     return {"results": str(cmd.out / "results.json"), "worlds": len(results["worlds"]),
