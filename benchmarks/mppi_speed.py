@@ -13,12 +13,13 @@ layers, the first layer at its full 24 inputs (the code computes the 18 held inp
 so it does ~1-2% less), times (K + 1) H model steps; the embedding compressors, the pose composition,
 the field lookup and the costs are not counted. ``achieved_gflops = flops / median time``;
 ``peak_fraction = achieved / peak`` of the same dtype, the peak being the best of a few batched matmuls
-(``torch.bmm``, inputs already in that dtype) timed here. ``peak_fraction`` at the top level is the
-best configuration's. Medians of ``--repeats`` planning steps after one warm-up step. Beside the wall
-clock, every time is also taken in process CPU time (``cpu_ms_per_step``, ``peak_fraction_cpu_time``
-against the peak in the same clock): on a shared machine that is what the work costs when the process
-does not get a whole core (with one thread; with more it sums the threads). Last stdout line: one JSON
-object.
+(``torch.bmm``, inputs already in that dtype, the fastest of 10 repeats) timed here. ``peak_fraction``
+at the top level is the best configuration's. Planning steps: medians of ``--repeats`` after one
+warm-up step. Beside the wall clock, every time is also taken in process CPU time
+(``cpu_ms_per_step``, ``peak_fraction_cpu_time`` against the peak in the same clock): on a shared
+machine that is what the work costs when the process does not get a whole core (with one thread; with
+more it sums the threads). bf16 sets both ``MPPIConfig.bf16`` and ``AdaptedVA.with_bf16`` (the VA
+predictor switches an outer autocast off otherwise; docs/planning.md). Last stdout line: one JSON object.
 """
 
 from __future__ import annotations
@@ -45,8 +46,8 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _median_s(fn, repeats: int, device: torch.device) -> tuple[float, float]:
-    """Median wall and process-CPU seconds of ``fn`` over ``repeats`` calls after one warm-up call."""
+def _times_s(fn, repeats: int, device: torch.device) -> tuple[list[float], list[float]]:
+    """Wall and process-CPU seconds of ``fn``, ``repeats`` calls after one warm-up call."""
     fn()
     _sync(device)
     wall, cpu = [], []
@@ -56,7 +57,7 @@ def _median_s(fn, repeats: int, device: torch.device) -> tuple[float, float]:
         _sync(device)
         wall.append(time.perf_counter() - start)
         cpu.append(time.process_time() - start_cpu)
-    return statistics.median(wall), statistics.median(cpu)
+    return wall, cpu
 
 
 def basis_flops_per_step(config: VAConfig) -> int:
@@ -66,12 +67,12 @@ def basis_flops_per_step(config: VAConfig) -> int:
 
 
 def matmul_peak(dtype: torch.dtype, device: torch.device, repeats: int) -> dict:
-    """GFLOP/s of ``torch.bmm`` on each of :data:`PEAK_SHAPES` and their best."""
+    """GFLOP/s of ``torch.bmm`` on each of :data:`PEAK_SHAPES` (its fastest repeat) and their best."""
     rows = {}
     for b, m, k, n in PEAK_SHAPES:
         x = torch.randn(b, m, k, device=device).to(dtype)
         w = torch.randn(b, k, n, device=device).to(dtype)
-        seconds, cpu_seconds = _median_s(lambda: torch.bmm(x, w), repeats, device)
+        seconds, cpu_seconds = map(min, _times_s(lambda: torch.bmm(x, w), repeats, device))
         rows[f"{b}x{m}x{k}x{n}"] = {"gflops": 2 * b * m * k * n / seconds / 1e9,
                                      "gflops_cpu_time": 2 * b * m * k * n / cpu_seconds / 1e9}
     return {key: max(r[key] for r in rows.values()) for key in ("gflops", "gflops_cpu_time")} | {"by_shape": rows}
@@ -90,7 +91,7 @@ def main() -> dict:
     torch.manual_seed(0)
     samples, horizons = ((256,), (16,)) if args.quick else ((256, 512), (16, 20))
     dtypes = {"fp32": torch.float32, "bf16": torch.bfloat16}
-    peaks = {tag: matmul_peak(dtype, device, max(5, args.repeats)) for tag, dtype in dtypes.items()}
+    peaks = {tag: matmul_peak(dtype, device, 10) for tag, dtype in dtypes.items()}
     field = EmbeddingField(torch.randn(41, 41, 16, 128, device=device), -10.0, -10.0, 0.5)
     pose = torch.tensor([0.0, 0.0, 0.0, 0.05, -0.03, 0.2])
     goal = torch.tensor([8.0, 3.0])
@@ -105,7 +106,8 @@ def main() -> dict:
                 for H in horizons:
                     planner = MPPI(predictor, field, (-10.0, 10.0, -10.0, 10.0),
                                    MPPIConfig(samples=K, horizon=H, bf16=bf16), device)
-                    seconds, cpu_seconds = _median_s(lambda: planner.act(pose, goal), args.repeats, device)
+                    seconds, cpu_seconds = map(statistics.median,
+                                               _times_s(lambda: planner.act(pose, goal), args.repeats, device))
                     gflop = flops * (K + 1) * H / 1e9
                     rows.append({"model": name, "k": va_config.k, "hidden": va_config.hidden_dim, "dtype": tag,
                                  "K": K, "H": H, "ms_per_step": 1e3 * seconds, "hz": 1.0 / seconds,
@@ -114,6 +116,7 @@ def main() -> dict:
                                  "peak_fraction": gflop / seconds / peaks[tag]["gflops"],
                                  "peak_fraction_cpu_time": gflop / cpu_seconds / peaks[tag]["gflops_cpu_time"]})
     best = max(rows, key=lambda r: r["peak_fraction"])
+    best_cpu = max(rows, key=lambda r: r["peak_fraction_cpu_time"])
     return {"benchmark": "mppi_speed", "device": str(device), "threads": torch.get_num_threads(),
             "quick": args.quick, "repeats": args.repeats,
             "flops_counted": "bases only: 4 RK4 stages x k networks x 2 sum(in*out), first layer at 24 inputs, "
@@ -121,7 +124,9 @@ def main() -> dict:
             "peak_gflops": {tag: p["gflops"] for tag, p in peaks.items()},
             "peak_gflops_cpu_time": {tag: p["gflops_cpu_time"] for tag, p in peaks.items()},
             "peak_by_shape": {tag: p["by_shape"] for tag, p in peaks.items()},
-            "peak_fraction": best["peak_fraction"], "best": best, "target_peak_fraction": 0.5,
+            "peak_fraction": best["peak_fraction"], "best": best,
+            "peak_fraction_cpu_time": best_cpu["peak_fraction_cpu_time"], "best_cpu_time": best_cpu,
+            "target_peak_fraction": 0.5,
             "configs": rows}
 
 
