@@ -106,3 +106,24 @@ def test_cli_user_errors_are_one_line_and_exit_2(case, flat_world, tmp_path, cap
     err = capsys.readouterr().err
     assert err.startswith("error:") and err.count("\n") == 1, err
     assert not (tmp_path / "out" / "navigation.json").exists()
+
+
+def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):
+    flat_world(20.0, name="flat-20").save(tmp_path / "worlds" / "flat-20")
+    out = tmp_path / "out"
+    argv = ["navigate", "--worlds", str(tmp_path / "worlds"), "--out", str(out), "--levels", "low", "--trials", "1",
+            "--explore-s", "2", "--timeout-s", "20", "--mppi.samples", "32", "--mppi.horizon", "10", "--no-figures",
+            "--json"]
+    assert cli.main(argv) == 0
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    nav = json.loads((out / "navigation.json").read_text())
+    (trial,) = nav["trials"]
+    record = json.loads((out / trial["file"]).read_text())
+    assert trial["method"] == "bicycle" and record["route"]["source"] == "hardest-region"
+    assert record["route"]["start"] != record["route"]["goal"]
+    # on flat ground the calibrated bicycle reaches the goal, no faster than the 3 m/s speed limit allows
+    assert record["success"] and line["table"]["low"]["bicycle"]["success"] == "1/1"
+    assert nav["table"]["low"]["bicycle"]["success_of"] == "1/1"
+    assert record["time_s"] >= (math.dist(record["route"]["start"], record["route"]["goal"]) - 1.5) / 3.0
+    assert record["settings"]["mppi"]["samples"] == 32 and record["exploration"]["transitions"] == 20
+    assert record["plan_ms"]["steps"] == len(record["control"]) and record["route"]["world"] == "flat-20"
