@@ -1,4 +1,5 @@
-"""The velocity-aware VA (models/va_vel.py) against hand-written loops and a family whose speed lags."""
+"""The velocity-aware VA and neural ODE (models/va_vel.py, node_vel.py) against hand-written loops and a family
+whose speed lags."""
 
 import dataclasses
 import json
@@ -10,11 +11,13 @@ import torch
 from vertiadaptor import cli
 from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch
 from vertiadaptor.frames import compose_body_delta, world_to_body_delta
-from vertiadaptor.models import METHODS, VA, TrainConfig, VAConfig, load_model
+from vertiadaptor.models import METHODS, VA, Baseline, NODEConfig, PerProblem, TrainConfig, VAConfig, load_model
+from vertiadaptor.models.baselines import RolloutObjective, holdout_loss
 from vertiadaptor.models.losses import pose_error, weighted_loss
 from vertiadaptor.models.normalization import estimate_stats
 from vertiadaptor.models.rls import RLSAdapter, RLSConfig
 from vertiadaptor.models.va import VAObjective
+from vertiadaptor.models.node_vel import NODEVel, NODEVelConfig
 from vertiadaptor.models.va_vel import VAVel, VAVelConfig
 
 DT = 0.1
@@ -199,3 +202,61 @@ def test_cli_train_va_vel(tmp_path, capsys):
     assert result["method"] == "va-vel" and math.isfinite(result["val_loss"])
     model = load_model(out)
     assert isinstance(model, VAVel) and model.prior().motion_input
+
+
+# ---------------------------------------------------------------------- node-vel
+NODE_SMALL = dict(hidden=24, embed_hidden=8, use_elevation=False, use_semantic=False, adapt_steps=10, adapt_window=5)
+
+
+def _node_models(stats, seed=0):
+    torch.manual_seed(seed)
+    node = Baseline(NODEConfig(**NODE_SMALL), stats)
+    torch.manual_seed(seed)
+    return node, NODEVel(NODEVelConfig(**NODE_SMALL), stats)
+
+
+def test_node_vel_registry_and_architecture(stats):
+    assert METHODS["node-vel"].config is NODEVelConfig and METHODS["node-vel"].objective is RolloutObjective
+    node, vel = _node_models(stats)
+    assert vel.num_parameters() == node.num_parameters() + 6 * 24 and vel.config.layer_sizes[0] == 30
+    assert NODEVelConfig.preset("tiny").adapt_steps == NODEConfig.preset("tiny").adapt_steps
+
+
+def test_node_vel_objective_and_rollout_feed_the_predicted_motion_back(lag):
+    """Oracle: the rollout loss written out by hand (T = L, so offsets are 0), from each window's previous pose."""
+    sampler, stats = lag
+    batch = sampler.sample(2, 3, 5, torch.Generator().manual_seed(4))
+    _, vel = _node_models(stats)
+    cfg = dataclasses.replace(TrainConfig.preset("tiny"), horizon=5, trajectory_length=5, rollouts_per_query=1)
+    loss = RolloutObjective(vel, cfg).loss(batch, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        x, prev, errs, poses = batch.pose[:, :, 0], batch.previous_pose, [], [batch.pose[:, :, 0]]
+        for t in range(5):
+            step = vel.predict_delta(x, batch.control[:, :, t], batch.embedding[:, :, t], previous_pose=prev)
+            prev, x = x, compose_body_delta(x, step)
+            errs.append(pose_error(x, batch.pose[:, :, t + 1]))
+            poses.append(x)
+        torch.testing.assert_close(loss.detach(), weighted_loss(torch.stack(errs, 2), vel.delta_scale))
+        traj = vel.prior().rollout(batch.pose[:, :, 0], batch.control, batch.embedding, batch.previous_pose)
+        torch.testing.assert_close(traj, torch.stack(poses, 2))
+
+
+def test_node_vel_adaptation_reads_the_previous_poses(lag):
+    """Fine-tuning per problem keeps each problem's previous poses; the held-out check rolls out from them."""
+    sampler, stats = lag
+    batch = sampler.sample(2, 2, 20, torch.Generator().manual_seed(6))
+    _, vel = _node_models(stats)
+    examples = batch.transitions()
+    adapted = vel.adapt(examples)
+    assert isinstance(adapted, PerProblem) and all(p.motion_input for p in adapted.predictors)
+    one = examples.problem(1)
+    held = one.slice(slice(30, 38))
+    with torch.no_grad():
+        x, prev, errs = held.pose[0], held.previous_pose[0], []
+        for t in range(8):
+            prev, x = x, compose_body_delta(x, vel.predict_delta(x, held.control[t], held.embedding[t],
+                                                                 previous_pose=prev))
+            errs.append(pose_error(x, held.next_pose[t]))
+        first_window = weighted_loss(torch.stack(errs)[None], vel.delta_scale)
+    torch.testing.assert_close(torch.tensor(holdout_loss(vel, held.slice(slice(0, 8)), 8)), first_window.float(),
+                               rtol=1e-5, atol=1e-8)  # 8 contiguous steps: one window of 8

@@ -68,6 +68,7 @@ TUNED_GRIDS: dict[str, dict[str, Any]] = {
     "maml": {"adapt_steps": SameAs("inner_steps"), "adapt_holdout": 0.2, "adapt_lr": [2.5e-3, 5e-3, 1e-2]},
 }
 """the tuned configuration of each baseline (module docstring); VA adapts in closed form and has none"""
+TUNED_GRIDS["node-vel"] = TUNED_GRIDS["node"]  # the velocity-aware neural ODE is tuned as the neural ODE
 
 
 class TuningWorld(Protocol):

@@ -64,7 +64,7 @@ from torch.func import functional_call
 from ..dataset.contract import TrajectoryBatch, Transitions
 from ..errors import ConfigError, DivergedError
 from .basis import StackedMLP
-from .conditioning import INPUT_DIM, STATE_DIM, Conditioning
+from .conditioning import INPUT_DIM, STATE_DIM, Conditioning, motion_source
 from .config import TrainConfig
 from .losses import Objective, rollout_errors, rollout_loss, weighted_loss
 from .normalization import NormalizerStats
@@ -199,6 +199,9 @@ class Baseline(nn.Module):
     evaluates the model at other weights (MAML's fast weights).
     """
 
+    motion_input = False
+    """True (``node_vel.NODEVel``): the previous step's motion is an input; every method then takes previous poses"""
+
     def __init__(self, config: BaselineConfig | None = None, stats: NormalizerStats | None = None):
         super().__init__()
         self.config = config = config or MLPConfig()
@@ -238,10 +241,13 @@ class Baseline(nn.Module):
             x = torch.relu(torch.matmul(x, w[0]) + b[0])
         return x
 
-    def normalized_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
-        """Body-frame delta / sigma ``(..., 6)``: poses ``(..., 6)``, controls ``(..., 2)``, embeddings ``(..., 128)``."""
-        lead, held, s0 = self.conditioning.inputs(pose, control, embedding)
-        if self.config.method == "node":
+    def normalized_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                         previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+        """Body-frame delta / sigma ``(..., 6)``: poses ``(..., 6)``, controls ``(..., 2)``, embeddings ``(..., 128)``
+        (velocity-aware: and previous poses ``(..., 6)``)."""
+        previous = motion_source(self.motion_input, previous_pose, self.config.method)
+        lead, held, s0 = self.conditioning.inputs(pose, control, embedding, previous)
+        if isinstance(self.config, NODEConfig):
             pre = self.net.first_layer_partial(held, STATE_DIM)  # (1, B, h): held inputs, once per step
             rate_scale = self.delta_scale / self.config.dt_s
             out = rk4_increment(lambda s: self.net(s, first_pre=pre) * rate_scale, s0[None],
@@ -253,15 +259,21 @@ class Baseline(nn.Module):
     forward = normalized_delta
 
     def predict_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                      params: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+                      params: dict[str, torch.Tensor] | None = None,
+                      previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         """Body-frame delta ``(..., 6)``, at the model's weights or at ``params`` (name -> tensor)."""
-        out = self(pose, control, embedding) if params is None else \
-            functional_call(self, params, (pose, control, embedding))
+        args = (pose, control, embedding, previous_pose)
+        out = self(*args) if params is None else functional_call(self, params, args)
         return out * self.delta_scale
+
+    def motion_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                     previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`predict_delta` at the model's weights in the ``losses.DeltaFn`` order (previous pose 4th)."""
+        return self.predict_delta(pose, control, embedding, previous_pose=previous_pose)
 
     def example_loss(self, examples: Transitions, params: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
         """One-step loss: mean over samples, sum over outputs, of (pred/sigma - y/sigma)^2."""
-        args = (examples.pose, examples.control, examples.embedding)
+        args = (examples.pose, examples.control, examples.embedding, examples.previous_pose)
         pred = self(*args) if params is None else functional_call(self, params, args)
         return (pred - self.conditioning.normalized_targets(examples.pose, examples.next_pose)).pow(2).sum(-1).mean()
 
@@ -287,9 +299,7 @@ class Baseline(nn.Module):
         problem, as a ``PerProblem``. ``max_steps`` overrides the config's budget.
         """
         if examples.pose.dim() == 3:
-            return PerProblem([self.adapt(Transitions(examples.pose[i], examples.control[i], examples.embedding[i],
-                                                      examples.next_pose[i]), max_steps)
-                               for i in range(examples.pose.shape[0])])
+            return PerProblem([self.adapt(examples.problem(i), max_steps) for i in range(examples.pose.shape[0])])
         if examples.pose.dim() != 2:
             raise ValueError(f"examples must be (M, ·) or (P, M, ·), got pose {tuple(examples.pose.shape)}")
         if len(examples) < 1:
@@ -371,6 +381,13 @@ def holdout_windows(held: Transitions, horizon: int) -> tuple[torch.Tensor, torc
     """Rollout windows of ``held`` ``(n, ·)``: one from every step whose next ``T`` transitions are contiguous
     (``next_pose[t] == pose[t + 1]``), ``T = horizon``, or shorter where no window of that length exists.
     Returns poses ``(W, T+1, 6)``, controls ``(W, T, 2)``, embeddings ``(W, T, E)``."""
+    idx = _holdout_index(held, horizon)
+    poses = torch.cat([held.pose[idx], held.next_pose[idx[:, -1:]]], dim=1)
+    return poses, held.control[idx], held.embedding[idx]
+
+
+def _holdout_index(held: Transitions, horizon: int) -> torch.Tensor:
+    """The transitions ``(W, T)`` of :func:`holdout_windows`."""
     n = len(held)
     joined = torch.isclose(held.next_pose[:-1], held.pose[1:], rtol=1e-6, atol=1e-6).all(-1)
     run = torch.cat([joined.new_zeros(1, dtype=torch.long), (~joined).long().cumsum(0)])  # segment id per step
@@ -378,16 +395,15 @@ def holdout_windows(held: Transitions, horizon: int) -> tuple[torch.Tensor, torc
         starts = torch.nonzero(run[:n - T + 1] == run[T - 1:]).flatten()
         if len(starts):
             break
-    idx = starts[:, None] + torch.arange(T, device=starts.device)
-    poses = torch.cat([held.pose[idx], held.next_pose[idx[:, -1:]]], dim=1)
-    return poses, held.control[idx], held.embedding[idx]
+    return starts[:, None] + torch.arange(T, device=starts.device)
 
 
 @torch.no_grad()
 def holdout_loss(model: Baseline, held: Transitions, horizon: int) -> float:
     """Sigma-weighted rollout loss (``losses.weighted_loss``: sum over steps and DoFs, mean over windows) of
-    ``model`` on the :func:`holdout_windows` of ``held``."""
-    return float(weighted_loss(rollout_errors(model.predict_delta, *holdout_windows(held, horizon)),
+    ``model`` on the :func:`holdout_windows` of ``held`` (velocity-aware: from the pose before each window)."""
+    previous = held.previous_pose[_holdout_index(held, horizon)[:, 0]] if model.motion_input else None
+    return float(weighted_loss(rollout_errors(model.motion_delta, *holdout_windows(held, horizon), previous),
                                model.delta_scale))
 
 
@@ -533,13 +549,17 @@ class AdaptedBaseline(DeltaPredictor):
 
     def __init__(self, model: Baseline, fit: FitResult):
         self.model, self.fit = model, fit
+        self.motion_input = model.motion_input
         self.adapt_steps, self.steps_run = fit.steps, fit.steps_run
         self.loss_first, self.loss_last = fit.loss_first, fit.loss_last
         self.holdout_steps, self.holdout_losses = fit.holdout_steps, fit.holdout_losses
 
-    def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+    def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                      previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         dev = self.model.delta_scale.device
-        return self.model.predict_delta(state.to(dev), control.to(dev), embedding.to(dev)).to(state.dtype)
+        previous = None if previous_pose is None else previous_pose.to(dev)
+        return self.model.predict_delta(state.to(dev), control.to(dev), embedding.to(dev),
+                                        previous_pose=previous).to(state.dtype)
 
 
 # ---------------------------------------------------------------------- training objectives
@@ -547,8 +567,8 @@ class RolloutObjective(Objective):
     """mlp / node: the rollout loss on all N windows of every world (nothing is adapted in training)."""
 
     def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
-        return rollout_loss(self.model.predict_delta, self.scale, batch, self.cfg.horizon,
-                            self.cfg.rollouts_per_query, generator)
+        return rollout_loss(self.model.motion_delta, self.scale, batch, self.cfg.horizon,
+                            self.cfg.rollouts_per_query, generator, motion=self.model.motion_input)
 
 
 class MAMLObjective(Objective):

@@ -41,6 +41,17 @@ MOTION_DIM = STATE_DIM
 _STAT_BUFFERS = ("embedding_mean", "embedding_std", "control_mean", "control_std", "delta_scale")
 
 
+def motion_source(motion_input: bool, previous_pose: torch.Tensor | None, method: str) -> torch.Tensor | None:
+    """The previous poses a model reads: None for a pose-only model (it ignores them); for a velocity-aware
+    one (``motion_input``) the poses themselves, which it needs (``ValueError`` naming ``method`` if None)."""
+    if not motion_input:
+        return None
+    if previous_pose is None:
+        raise ValueError(f"{method} reads the previous step's motion: pass previous poses "
+                         "(Transitions.previous_pose, TrajectoryBatch.with_previous_pose)")
+    return previous_pose
+
+
 def compressor_parameters(embed_hidden: int) -> int:
     """Parameters of one ``64 -> h -> h -> 8`` compressor."""
     h = embed_hidden

@@ -16,6 +16,7 @@ from typing import Any
 from ..errors import InputError
 from .baselines import Baseline, MAMLConfig, MAMLObjective, MLPConfig, NODEConfig, RolloutObjective
 from .losses import Objective
+from .node_vel import NODEVel, NODEVelConfig
 from .va import VA, VAConfig, VAObjective
 from .va_vel import VAVel, VAVelConfig
 
@@ -36,6 +37,7 @@ METHODS: dict[str, Method] = {
     "node": Method(NODEConfig, Baseline, RolloutObjective),
     "maml": Method(MAMLConfig, Baseline, MAMLObjective),
     "va-vel": Method(VAVelConfig, VAVel, VAObjective),
+    "node-vel": Method(NODEVelConfig, NODEVel, RolloutObjective),
 }
 
 

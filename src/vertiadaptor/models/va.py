@@ -49,7 +49,7 @@ from torch import nn
 from ..dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
 from ..errors import ConfigError
 from .basis import StackedMLP
-from .conditioning import INPUT_DIM, STATE_DIM, Conditioning
+from .conditioning import INPUT_DIM, STATE_DIM, Conditioning, motion_source
 from .config import TrainConfig
 from .least_squares import GramAccumulator
 from .losses import Objective, motion_query_windows, query_windows, rollout_errors, weighted_loss
@@ -152,23 +152,14 @@ class VA(nn.Module):
         return self.conditioning.delta_scale
 
     # ----------------------------------------------------------------- forward pieces
-    def motion_source(self, previous_pose: torch.Tensor | None) -> torch.Tensor | None:
-        """The previous poses a velocity-aware model reads (None for a pose-only one, which ignores them)."""
-        if not self.motion_input:
-            return None
-        if previous_pose is None:
-            raise ValueError(f"{type(self).__name__} reads the previous step's motion: pass previous poses "
-                             "(Transitions.previous_pose, TrajectoryBatch.with_previous_pose)")
-        return previous_pose
-
     def basis_increments(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
                          previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         """G_i / sigma for every basis: pose ``(..., 6)``, control ``(..., 2)``, embedding ``(..., 128)``
         (and, velocity-aware, previous pose ``(..., 6)``) -> ``(..., k, 6)`` (one RK4 step of each g_i, in
         units of the target scale)."""
         k, dt = self.config.k, self.config.dt_s
-        lead, held, s0 = self.conditioning.inputs(pose, control, embedding,
-                                                  self.motion_source(previous_pose))  # (B, 18 | 24), (B, 6)
+        previous = motion_source(self.motion_input, previous_pose, type(self).__name__)
+        lead, held, s0 = self.conditioning.inputs(pose, control, embedding, previous)  # (B, 18 | 24), (B, 6)
         B = held.shape[0]
         pre = self.basis.first_layer_partial(held, STATE_DIM)  # (k, B, h): held inputs, computed once
         rate_scale = self.delta_scale / dt
