@@ -11,7 +11,8 @@ from scipy.signal import lfilter
 
 from vertiadaptor.embed.field import EmbeddingField
 from vertiadaptor.errors import ConfigError, DivergedError
-from vertiadaptor.models import VA, KinematicBicycle, VAConfig
+from vertiadaptor.frames import world_to_body_delta
+from vertiadaptor.models import VA, DeltaPredictor, KinematicBicycle, VAConfig
 from vertiadaptor.plan import MPPI, CostConfig, MPPIConfig, smooth_noise, trajectory_cost
 
 BOUNDS = (-10.0, 20.0, -10.0, 10.0)
@@ -26,15 +27,25 @@ class Recording:
     def __init__(self, inner, output=None):
         self.inner, self.output, self.calls = inner, output, []
 
-    def predict(self, state, control, embedding):
+    def predict(self, state, control, embedding, previous_pose=None):
         self.calls.append(dict(state=state.clone(), control=control.clone(), embedding=embedding.clone(),
-                               autocast=torch.is_autocast_enabled("cpu"), dtype=torch.get_autocast_dtype("cpu")))
-        out = self.inner.predict(state, control, embedding)
+                               previous_pose=previous_pose, autocast=torch.is_autocast_enabled("cpu"),
+                               dtype=torch.get_autocast_dtype("cpu")))
+        out = self.inner.predict(state, control, embedding, previous_pose)
         return out if self.output is None else self.output(out)
 
-    def rollout(self, x0, controls, embeddings):
-        self.calls.append(dict(controls=controls.clone(), embeddings=embeddings.clone()))
-        return self.inner.rollout(x0, controls, embeddings)
+    def rollout(self, x0, controls, embeddings, previous_pose=None):
+        self.calls.append(dict(controls=controls.clone(), embeddings=embeddings.clone(), previous_pose=previous_pose))
+        return self.inner.rollout(x0, controls, embeddings, previous_pose)
+
+
+class ConstantMotion(DeltaPredictor):
+    """A velocity-aware stand-in: each step repeats the previous step's body-frame motion (controls ignored)."""
+
+    motion_input = True
+
+    def predict_delta(self, state, control, embedding, previous):
+        return world_to_body_delta(previous, state)
 
 
 def drive(planner, world, pose, goal, steps, radius=0.3):
@@ -168,6 +179,20 @@ def test_terrain_codes_are_looked_up_at_the_predicted_poses():
     torch.testing.assert_close(planner.rollouts, torch.stack(path))
     assert planner.last_cost == pytest.approx(float(trajectory_cost(
         planner.rollouts[None], planner.plan[None], torch.tensor([5.0, 5.0]), BOUNDS, planner.config.costs)[0]))
+
+
+@pytest.mark.parametrize("with_terrain", [False, True])
+def test_velocity_aware_predictors_get_the_previous_pose_and_then_their_own_predictions(with_terrain):
+    terrain = (lambda p: torch.zeros(*p.shape[:-1], 128)) if with_terrain else None
+    planner = MPPI(ConstantMotion(), terrain, BOUNDS, MPPIConfig(samples=8, horizon=5))
+    x0 = torch.tensor([1.0, 2.0, 0.1, 0.0, 0.0, 0.5])
+    previous = x0 - torch.tensor([0.2 * math.cos(0.5), 0.2 * math.sin(0.5), 0.01, 0.0, 0.0, 0.0])
+    planner.act(x0, torch.tensor([5.0, 5.0]), previous_pose=previous)
+    steps = torch.arange(6.0)[:, None]
+    expected = x0 + steps * (x0 - previous)  # constant motion: 0.2 m a step along the heading, 1 cm up
+    torch.testing.assert_close(planner.rollouts, expected)
+    planner.act(x0, torch.tensor([5.0, 5.0]))  # no previous pose: at rest
+    torch.testing.assert_close(planner.rollouts, x0.expand(6, 6))
 
 
 def test_va_on_an_embedding_field_plans_with_the_codes_of_the_field_and_bf16_stays_close():
