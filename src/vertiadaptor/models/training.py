@@ -15,7 +15,10 @@ scalars go to ``out/tensorboard``, validation rows to ``out/metrics.jsonl``.
 The model's initial weights, the normaliser statistics (training worlds
 only), the batches and the rollout offsets all derive from ``cfg.seed``; a
 resumed run continues from its last checkpoint with the same optimizer,
-scheduler and sampler state.
+scheduler, sampler RNG, validation history and training-loss EMA, so a run
+killed and resumed ends bit-identical to an uninterrupted one, summary
+included (but ``wall_s`` and ``resumed_from``). Resuming a finished run
+changes nothing and says so.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from .. import checkpoints
 from ..dataset.contract import SamplerSplits
 from ..devices import select_device
 from ..errors import DivergedError, InputError
-from ..files import optimizer_from_flat, optimizer_to_flat, write_json, write_text
+from ..files import optimizer_from_flat, optimizer_to_flat, read_json, write_json, write_text
 from .checkpoint import FORMAT, model_files, run_from
 from .config import TrainConfig
 from .evaluation import RolloutProtocol, evaluate
@@ -47,6 +50,15 @@ def _validation_protocol(cfg: TrainConfig) -> RolloutProtocol:
 
 def _write_metrics(out: Path, history: list[dict]) -> None:
     write_text(out / "metrics.jsonl", "".join(json.dumps(row) + "\n" for row in history))
+
+
+def _finished_result(out: Path, step: int) -> dict | None:
+    """The run's result.json if it is the summary of checkpoint ``step`` (the run ended there), else None."""
+    path = out / "result.json"
+    if not path.exists():
+        return None
+    result = read_json(path)
+    return result if result.get("steps") == step else None
 
 
 def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | Path, resume: bool = False,
@@ -67,6 +79,7 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
     out = Path(out)
     history: list[dict] = []
     start = 0
+    loss_ema = None
     if resume:
         ckpt = checkpoints.load_latest(out)
         run = run_from(ckpt.model_meta, ckpt.model_tensors, out)
@@ -74,7 +87,12 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
             raise InputError("the model was saved without its training settings; it cannot be resumed", out)
         cfg = dataclasses.replace(run.training, steps=max(cfg.steps, run.training.steps))
         model, model_config, start = run.model, run.model.config, ckpt.step
+        finished = _finished_result(out, start)
+        if start >= cfg.steps and finished is not None:
+            return {**finished, "note": f"already trained to step {start} of {cfg.steps}; nothing changed "
+                                        "(pass a larger --steps to train further)"}
         history = ckpt.trainer_state["history"]
+        loss_ema = ckpt.trainer_state.get("train_loss_ema")
         _write_metrics(out, history)
     else:
         if checkpoints.exists(out):
@@ -103,12 +121,12 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
         tensors, rest = optimizer_to_flat(opt)
         tensors["rng.sampler"] = gen.get_state()
         checkpoints.save(out, step, *model_files(model, cfg, {"data": data.description}), tensors,
-                         {"optimizer": rest, "scheduler": sched.state_dict(), "history": history}, FORMAT)
+                         {"optimizer": rest, "scheduler": sched.state_dict(), "history": history,
+                          "train_loss_ema": loss_ema}, FORMAT)
 
     nw = min(cfg.num_worlds, data.train.num_worlds)
     writer = SummaryWriter(str(out / "tensorboard"), purge_step=start if resume else None)
     t0 = time.perf_counter()
-    loss_ema = None
     end = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
     bar = tqdm(range(start, end), initial=start, total=cfg.steps, disable=not progress,
                file=sys.stderr, desc=f"train {name}", dynamic_ncols=True)
