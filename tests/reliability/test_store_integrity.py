@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import zarr
 
 from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import collect
 from vertiadaptor.collect.executors import LocalExecutor
-from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.dataset.store import EPISODE_ARRAYS, DatasetStore
 from vertiadaptor.errors import InputError
 
 
@@ -73,3 +74,21 @@ def test_verify_reports_the_damage_and_repair_lets_collect_rewrite_it(recorded_d
     assert store_files(path, "episodes", "worlds") == reference
     assert main(["dataset", "verify", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["ok"]
+
+
+def test_episodes_of_stores_written_before_checksums_still_read(recorded_dataset):
+    """An episode as the store wrote it before the crc32c and the completeness mark (attributes first, no
+    chunk for an all-fill-value array) is listed and reads back."""
+    episode_id = recorded_dataset.episode_ids()[0]
+    episode = recorded_dataset.episode(episode_id)
+    episode.speed_cmd_mps[:] = 0.0  # all fill value: zarr writes no chunk
+    recorded_dataset.remove_episode(episode_id)
+    attrs = {k: v for k, v in episode.attrs.items() if k != "arrays"}
+    g = zarr.open_group(recorded_dataset.path / "episodes" / episode_id, mode="w", attributes=attrs)
+    for name in EPISODE_ARRAYS:
+        g.create_array(name, data=getattr(episode, name), chunks=getattr(episode, name).shape)
+    assert not list((recorded_dataset.path / "episodes" / episode_id / "speed_cmd_mps").rglob("c/*"))
+    assert episode_id in DatasetStore(recorded_dataset.path).episode_ids()
+    legacy = DatasetStore(recorded_dataset.path).episode(episode_id)
+    for name in EPISODE_ARRAYS:
+        np.testing.assert_array_equal(getattr(legacy, name), getattr(episode, name))

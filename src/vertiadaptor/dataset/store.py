@@ -79,8 +79,10 @@ def _create_array(group, name: str, data: np.ndarray, chunks: tuple[int, ...] | 
 
 def read_whole(array, what: str, path: Path) -> np.ndarray:
     """Every value of the zarr ``array``: InputError naming ``what`` (the episode or world and the array) and
-    ``path`` if a chunk is missing (zarr would return its fill value) or unreadable (truncated, checksum)."""
-    if array.nchunks_initialized != array.nchunks:
+    ``path`` if a chunk is missing (zarr would return its fill value) or unreadable (truncated, checksum).
+    Arrays of stores written before checksums (no crc32c codec) may lack fill-value chunks: not checked."""
+    checksummed = any(type(codec) is Crc32cCodec for codec in array.metadata.codecs)
+    if checksummed and array.nchunks_initialized != array.nchunks:
         raise InputError(f"{what}: {array.nchunks - array.nchunks_initialized} of {array.nchunks} chunks are "
                          "missing (run `vertiadaptor dataset verify --repair`, then `collect` again)", path)
     try:
@@ -104,14 +106,14 @@ def _episode_problem(folder: Path) -> str | None:
     if meta is None:
         return "no readable zarr.json"
     attrs = meta.get("attributes") or {}
-    shapes = attrs.get("arrays")
-    if not isinstance(shapes, dict) or "outcome" not in attrs or "world" not in attrs:
+    shapes = attrs.get("arrays")  # None: written before the mark (its metadata checked, not its shapes)
+    if not isinstance(shapes, (dict, type(None))) or "outcome" not in attrs or "world" not in attrs:
         return "metadata incomplete (no arrays / outcome / world attribute)"
     for name in EPISODE_ARRAYS:
         array_meta = _metadata(folder / name)
         if array_meta is None:
             return f"array {name} has no readable zarr.json"
-        if array_meta.get("shape") != shapes.get(name):
+        if shapes is not None and array_meta.get("shape") != shapes.get(name):
             return f"array {name} has shape {array_meta.get('shape')}, the episode says {shapes.get(name)}"
     return None
 
