@@ -11,7 +11,8 @@ import torch
 from vertiadaptor import cli
 from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch
 from vertiadaptor.frames import compose_body_delta, world_to_body_delta
-from vertiadaptor.models import METHODS, VA, Baseline, NODEConfig, PerProblem, TrainConfig, VAConfig, load_model
+from vertiadaptor.models import (METHODS, VA, Baseline, NODEConfig, OnlineAdapter, PerProblem, TrainConfig, VAConfig,
+                                 load_model)
 from vertiadaptor.models.baselines import RolloutObjective, holdout_loss
 from vertiadaptor.models.losses import pose_error, weighted_loss
 from vertiadaptor.models.normalization import estimate_stats
@@ -260,3 +261,24 @@ def test_node_vel_adaptation_reads_the_previous_poses(lag):
         first_window = weighted_loss(torch.stack(errs)[None], vel.delta_scale)
     torch.testing.assert_close(torch.tensor(holdout_loss(vel, held.slice(slice(0, 8)), 8)), first_window.float(),
                                rtol=1e-5, atol=1e-8)  # 8 contiguous steps: one window of 8
+
+
+def test_online_adapters_keep_the_pose_before_each_transition(lag):
+    """OnlineAdapter's examples carry the logged previous poses of a contiguous drive (the first one, with no
+    observation before it, at rest) and restart at a jump; RLSAdapter reads the same."""
+    sampler, stats = lag
+    ex = sampler.sample(1, 1, 12, torch.Generator().manual_seed(8)).transitions().problem(0)
+    _, vel = _models(stats, k=3)
+    online = OnlineAdapter(vel, window=12, period=100, min_samples=12)
+    rls = RLSAdapter(vel, RLSConfig(forgetting=1.0))
+    order = list(range(6)) + list(range(8, 12))  # a gap after step 5: step 8 did not follow step 5
+    for t in order:
+        online.observe(ex.pose[t], ex.control[t], ex.embedding[t], ex.next_pose[t])
+        rls.observe(ex.pose[t], ex.control[t], ex.embedding[t], ex.next_pose[t])
+    want = ex.previous_pose[order].clone()
+    want[0], want[6] = ex.pose[0], ex.pose[8]  # nothing observed before them: at rest
+    torch.testing.assert_close(online.examples().previous_pose, want)
+    given = RLSAdapter(vel, RLSConfig(forgetting=1.0))
+    for i, t in enumerate(order):
+        given.observe(ex.pose[t], ex.control[t], ex.embedding[t], ex.next_pose[t], want[i])
+    torch.testing.assert_close(rls.rls.alpha, given.rls.alpha)
