@@ -92,3 +92,13 @@ def test_episodes_of_stores_written_before_checksums_still_read(recorded_dataset
     legacy = DatasetStore(recorded_dataset.path).episode(episode_id)
     for name in EPISODE_ARRAYS:
         np.testing.assert_array_equal(getattr(legacy, name), getattr(episode, name))
+
+
+@pytest.mark.parametrize("metadata", ['{"zarr_format": 3, "node_type": "array"}', "5"])
+def test_malformed_array_metadata_is_an_error_naming_the_folder(metadata, recorded_dataset):
+    world = recorded_dataset.world_hashes()[0]
+    folder = recorded_dataset.path / "worlds" / world
+    (folder / "heights" / "zarr.json").write_text(metadata)
+    with pytest.raises(InputError, match=f"world .* \\({world}\\)") as e:
+        DatasetStore(recorded_dataset.path).world(world)
+    assert e.value.path in (folder, folder / "heights")

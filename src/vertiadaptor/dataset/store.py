@@ -95,9 +95,20 @@ def read_whole(array, what: str, path: Path) -> np.ndarray:
 def _metadata(folder: Path) -> dict | None:
     """The parsed ``zarr.json`` of a group or array folder, None if missing or not JSON."""
     try:
-        return json.loads((folder / "zarr.json").read_text())
+        meta = json.loads((folder / "zarr.json").read_text())
     except (OSError, ValueError):
         return None
+    return meta if isinstance(meta, dict) else None
+
+
+def _open_arrays(folder: Path, names: tuple[str, ...], what: str) -> dict:
+    """The zarr arrays ``names`` of the group at ``folder``; InputError naming ``what`` if zarr refuses
+    their metadata."""
+    try:
+        group = zarr.open_group(folder, mode="r")
+        return {name: group[name] for name in names}
+    except Exception as e:  # zarr raises several types on malformed metadata
+        raise InputError(f"{what}: unreadable metadata ({type(e).__name__}: {e})", folder) from None
 
 
 def _episode_problem(folder: Path) -> str | None:
@@ -240,7 +251,9 @@ class DatasetStore:
 
     # ---- worlds ---------------------------------------------------------
     def world_hashes(self) -> list[str]:
-        return sorted(self.root["worlds"].group_keys()) if "worlds" in self.root else []
+        """The content hashes of the stored worlds (their folders; a damaged one fails when read)."""
+        directory = self.path / "worlds"
+        return sorted(p.name for p in directory.iterdir() if p.is_dir()) if directory.is_dir() else []
 
     def add_world(self, world: World) -> str:
         """Store ``world`` under its content hash (no-op if present); returns the hash. A different world
@@ -270,26 +283,25 @@ class DatasetStore:
 
     def world(self, key: str) -> World:
         if key not in self._world_cache:
-            g, m = self._world_group(key)
-            arrays = {n: read_whole(g[n], f"world {m['name']} ({key}) array {n}", self.path / "worlds" / key / n)
-                      for n in _WORLD_ARRAYS}
+            m = self.world_meta(key)
+            folder = self.path / "worlds" / key
+            what = f"world {m['name']} ({key})"
+            arrays = {n: read_whole(a, f"{what} array {n}", folder / n)
+                      for n, a in _open_arrays(folder, _WORLD_ARRAYS, what).items()}
             self._world_cache[key] = World(**arrays, level=m["level"], seed=m["seed"], name=m["name"],
                                            kind=m["kind"], cell_m=m["cell_m"], patch_m=m["patch_m"],
                                            source=m["source"], metadata=m["metadata"])
         return self._world_cache[key]
 
-    def _world_group(self, key: str):
-        """The zarr group of world ``key`` and its attributes; InputError if absent or damaged."""
+    def world_meta(self, key: str) -> dict:
+        """The attributes of world ``key`` (name, level, ...); InputError if absent or damaged."""
         if key not in self.world_hashes():
             raise InputError(f"world {key} not in the store", self.path)
         folder = self.path / "worlds" / key
         meta = _metadata(folder)
-        if meta is None or "name" not in meta.get("attributes", {}):
+        if meta is None or "name" not in (meta.get("attributes") or {}):
             raise InputError(f"world {key}: metadata missing or unreadable", folder / "zarr.json")
-        return self.root["worlds"][key], meta["attributes"]
-
-    def world_meta(self, key: str) -> dict:
-        return dict(self._world_group(key)[1])
+        return dict(meta["attributes"])
 
     # ---- episodes -------------------------------------------------------
     def _episode_folders(self) -> list[Path]:
@@ -343,9 +355,10 @@ class DatasetStore:
         if problem is not None:
             raise InputError(f"episode {episode_id} is incomplete ({problem}); the next `vertiadaptor collect` "
                              "replaces it", folder)
-        g = zarr.open_group(folder, mode="r")
-        attrs = dict(g.attrs)
-        arrays = {n: read_whole(g[n], f"episode {episode_id} array {n}", folder / n) for n in EPISODE_ARRAYS}
+        what = f"episode {episode_id}"
+        arrays = {n: read_whole(a, f"{what} array {n}", folder / n)
+                  for n, a in _open_arrays(folder, EPISODE_ARRAYS, what).items()}
+        attrs = _metadata(folder)["attributes"]
         return Episode(id=episode_id, world=attrs["world"], attrs=attrs, **arrays)
 
     def episode_attrs(self) -> dict[str, dict]:
