@@ -80,3 +80,49 @@ def test_the_split_names_the_imported_worlds_as_test_worlds(tmp_path, monkeypatc
     assert seen["test"] == [procedural_name(level, 3) for level in LEVELS] + ["vb-011-low"]
     stage = json.loads((tmp_path / "out" / "stages" / "worlds.json").read_text())
     assert stage["results"]["verti_bench"]["worlds"][0]["name"] == "vb-011-low"
+
+
+def test_navigation_drives_va_three_ways_and_maml_once_on_copies_of_the_test_worlds(tmp_path, monkeypatch):
+    preset = PRESETS["tiny"]
+    monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "navigation_trials": 2,
+                                                           "navigation_levels": ("medium",)}))
+    out = tmp_path / "out"
+    (out / "worlds").mkdir(parents=True)
+    for level in LEVELS:
+        for seed in range(preset.procedural_per_level):
+            (out / "worlds" / f"{procedural_name(level, seed)}.world.npz").write_bytes(b"w")
+    calls = []
+
+    def invoke(argv):
+        calls.append(argv)
+        if argv[0] == "navigate":
+            (out / "navigation").mkdir(exist_ok=True)
+            (out / "navigation" / "navigation.json").write_text("{}")
+        return {}
+
+    monkeypatch.setattr(demo, "invoke", invoke)
+    Pipeline(DemoCommand(preset="tiny", out=out)).run()
+    navigate = [c for c in calls if c[0] == "navigate"]
+    assert len(navigate) == 2
+    va, maml = navigate
+    assert va[va.index("--run") + 1].endswith("runs/va-s0") and maml[maml.index("--run") + 1].endswith("runs/maml-s0")
+    assert va[va.index("--adapt") + 1:va.index("--adapt") + 4] == ["once", "every:5s", "none"]
+    assert "--no-reference" in maml and "--no-reference" not in va
+    assert va[va.index("--trials") + 1] == "2" and va[va.index("--levels") + 1] == "medium"
+    copied = sorted(p.name for p in (out / "worlds_navigation").iterdir())
+    assert copied == sorted(f"{procedural_name(level, 3)}.world.npz" for level in LEVELS)  # test worlds only
+    report = calls[-1]
+    assert report[0] == "report" and report[report.index("--navigation") + 1] == str(out / "navigation" / "navigation.json")
+
+
+def test_a_new_run_is_trained_and_everything_after_it_redone(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(demo, "invoke", _fake_invoke(calls))
+    cmd = DemoCommand(preset="tiny", out=tmp_path / "out")
+    Pipeline(cmd).run()
+    preset = PRESETS["tiny"]
+    monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "runs": preset.runs + (
+        demo.RunSpec("va-k4", "va", ("--k", "4")),)}))
+    calls.clear()
+    Pipeline(cmd).run()
+    assert calls == [["train", "--method"], ["evaluate", "--runs"], ["report", str(tmp_path / "out" / "evaluation")]]

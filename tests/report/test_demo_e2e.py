@@ -6,6 +6,7 @@ import math
 import pytest
 
 from vertiadaptor import cli
+from vertiadaptor.evaluate.tuning import TUNED_GRIDS
 from vertiadaptor.report.demo import PRESETS
 
 
@@ -17,11 +18,11 @@ def test_tiny_preset_runs_every_stage_and_gives_finite_results(tmp_path, capsys)
     assert summary["report"] == str(out / "report.html") and (out / "report.html").stat().st_size > 0
     res = json.loads((out / "evaluation" / "results.json").read_text())
     assert {w["level"] for w in res["worlds"]} == {"low", "medium", "high"}
-    labels = {r.name for r in PRESETS["tiny"].runs} | {"mlp-tuned", "node-tuned", "maml-tuned", "bicycle"}
-    assert set(res["mse"]) == labels
+    tuned = {f"{r.name}-tuned" for r in PRESETS["tiny"].runs if r.method in TUNED_GRIDS}
+    assert set(res["mse"]) == {r.name for r in PRESETS["tiny"].runs} | tuned | {"bicycle"}
     for label, levels in res["mse"].items():
         assert all(math.isfinite(v["mean"]) for v in levels.values()), label
-    for label in ("mlp-tuned", "node-tuned", "maml-tuned"):  # never worse than unadapted on the held-out part
+    for label in tuned:  # never worse than unadapted on the held-out part
         for rows in res["per_world"][label].values():
             for world, row in rows.items():
                 if "holdout" in row:

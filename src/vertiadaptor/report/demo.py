@@ -1,13 +1,17 @@
 """``vertiadaptor demo --preset tiny|demo|study|paper``: every stage end to end at one scale.
 
 Stages, in order: worlds (procedural + imported Verti-Bench), collect, split,
-embed (two SWAEs, encode, quality probe), train (every run x seed), evaluate,
-navigate, report. Each stage runs the stage's own CLI command in this process
+embed (two SWAEs, encode, quality probe, reconstructions), train (every run x
+seed), evaluate, navigate (VA*, VA-dagger, the VA prior, MAML* and the
+bicycle on the test worlds of some levels), report. Each stage runs the stage's own CLI command in this process
 (``cli.invoke``), so a preset is nothing but the arguments those commands get.
 A finished stage writes ``OUT/stages/NAME.json`` (the results of its
-commands); a rerun skips finished stages and resumes the unfinished one
-(collect, encode and train resume internally), so a preset finishes across
-interruptions.
+commands, wall and CPU seconds); a rerun skips finished stages and resumes
+the unfinished one (collect, encode and train resume internally), so a preset
+finishes across interruptions. The stages that read everything before them
+(evaluate, navigate, report) are redone whenever an earlier stage ran, so a
+run added to a preset is trained and then evaluated; a finished stage whose
+flags changed is not redone (delete its file under ``stages/``).
 
 Worlds and split: ``procedural_per_level`` mixed worlds per level with seeds
 0..n-1; seed n-1 of every level and every imported Verti-Bench world are test
@@ -22,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import resource
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -45,7 +50,8 @@ class RunSpec:
 
 
 MAIN_RUNS = (RunSpec("va", "va"), RunSpec("va-fixed", "va", ("--no-adaptive",)), RunSpec("mlp", "mlp"),
-             RunSpec("node", "node"), RunSpec("maml", "maml"))
+             RunSpec("node", "node"), RunSpec("maml", "maml"), RunSpec("va-vel", "va-vel"),
+             RunSpec("node-vel", "node-vel"))
 ABLATION_RUNS = (RunSpec("va-nosem", "va", ("--no-use-semantic",)),
                  RunSpec("va-noelev", "va", ("--no-use-elevation",)),
                  RunSpec("va-noelev-nosem", "va", ("--no-use-semantic", "--no-use-elevation")),
@@ -77,9 +83,17 @@ class Preset:
     """``evaluate`` protocol flags (default: the 281-transition buffer, 64-step queries)"""
     navigation_trials: int
     """trials per navigation world (0: no navigation stage)"""
+    navigation_levels: tuple[str, ...]
+    """levels whose test worlds are driven (procedural and imported)"""
+    navigation_flags: tuple[str, ...]
+    """``navigate`` route, trial and MPPI flags"""
     cost: str
     """measured or estimated wall time, and on what"""
 
+
+# MPPI and routes shrunk to what 2 CPU cores plan in about 0.4 s a step (docs/navigation.md); the paper preset
+# keeps the planner's defaults (K = 512, H = 20, 40 m routes, 60 s), for a GPU.
+CPU_NAVIGATION = ("--separation-m", "12", "--timeout-s", "25", "--mppi.samples", "64", "--mppi.horizon", "10")
 
 # Verti-Bench ids by level and kind (terrain_type of Configs/Final/configN_LEVEL.yaml).
 VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)  # low r/d/m, medium r/d/m, high r/d/m
@@ -88,22 +102,26 @@ PRESETS: dict[str, Preset] = {
     "tiny": Preset(procedural_per_level=4, size_m=24.0, episodes_per_world=3, episode_s=30.0, verti_bench_test=(),
                    val_levels=("medium",), swae_steps=(40, 40), train_preset="tiny", seeds=(0,), runs=MAIN_RUNS,
                    ablation_runs=(), examples_sweep=(), tuned=True, navigation_trials=0,
+                   navigation_levels=(), navigation_flags=(),
                    protocol=("--examples", "64", "--max-horizon", "32"),
                    cost="CI end-to-end test: under 3 min on 2 cores"),
     "demo": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=60.0,
                    verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000),
                    train_preset="demo", seeds=(0,), runs=MAIN_RUNS, ablation_runs=(),
                    examples_sweep=(32, 128, 0), tuned=True, navigation_trials=1, protocol=(),
+                   navigation_levels=("medium",), navigation_flags=CPU_NAVIGATION,
                    cost="`make demo`: target 20 min on 2 idle cores"),
     "study": Preset(procedural_per_level=9, size_m=129.0, episodes_per_world=4, episode_s=60.0,
                     verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000),
                     train_preset="demo", seeds=(0, 1, 2), runs=MAIN_RUNS, ablation_runs=ABLATION_RUNS,
                     examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True, navigation_trials=5, protocol=(),
+                    navigation_levels=LEVELS, navigation_flags=CPU_NAVIGATION,
                     cost="README main result: estimated 2 h on 2 idle cores (20 trained runs)"),
     "paper": Preset(procedural_per_level=30, size_m=129.0, episodes_per_world=10, episode_s=60.0,
                     verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000),
                     train_preset="paper", seeds=(0, 1, 2), runs=MAIN_RUNS, ablation_runs=ABLATION_RUNS,
                     examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True, navigation_trials=5, protocol=(),
+                    navigation_levels=LEVELS, navigation_flags=(),
                     cost="Table I (k = 24, h = 313), 99 worlds: for a GPU; estimated ~1 day on 2 CPU cores"),
 }
 
@@ -139,6 +157,10 @@ def split_worlds(preset: Preset, imported: list[str]) -> tuple[list[str], list[s
     return test, val
 
 
+AGGREGATES = ("evaluate", "navigate", "report")
+"""stages that read every earlier stage's output: redone when any stage before them ran (e.g. a run added)"""
+
+
 def _cpu_s() -> float:
     """CPU seconds of this process and its finished children (the collection workers)."""
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -157,6 +179,7 @@ class Pipeline:
         self.workers = cmd.workers
         self.data = self.out / "data.zarr"
         self.evaluation = self.out / "evaluation"
+        self.navigation = self.out / "navigation"
         self.started = time.monotonic()
 
     def _stage_file(self, name: str) -> Path:
@@ -165,16 +188,19 @@ class Pipeline:
     def stages(self) -> list[tuple[str, Callable[[], dict]]]:
         stages = [("worlds", self.worlds), ("collect", self.collect), ("split", self.split), ("embed", self.embed)]
         stages += [(f"train-{name}", lambda r=run: self.train(r)) for name, run in self.run_dirs().items()]
-        stages += [("evaluate", self.evaluate), ("report", self.report)]
+        stages.append(("evaluate", self.evaluate))
+        if self.preset.navigation_trials:
+            stages.append(("navigate", self.navigate))
+        stages.append(("report", self.report))
         return stages
 
     def run(self) -> dict:
         self.out.mkdir(parents=True, exist_ok=True)
         stages = self.stages()
-        done = {}
+        done, ran = {}, False
         for i, (name, stage) in enumerate(stages, 1):
             path = self._stage_file(name)
-            if path.exists():
+            if path.exists() and not (ran and name in AGGREGATES):
                 done[name] = json.loads(path.read_text())
                 self._progress(f"[{i}/{len(stages)}] {name}: done before")
                 continue
@@ -185,6 +211,7 @@ class Pipeline:
             result["cpu_s"] = round(_cpu_s() - cpu, 1)
             write_json(path, result)
             done[name] = result
+            ran = True
         report = self.out / "report.html"
         self._progress(f"report: {report}")
         return {"out": str(self.out), "report": str(report), "results": str(self.evaluation / "results.json"),
@@ -234,6 +261,7 @@ class Pipeline:
                  "--semantic", str(self._swae("semantic"))]
         result["encode"] = invoke(["embed", "encode", *codes, "--no-progress"])
         result["probe"] = invoke(["embed", "probe", *codes, "--out", str(self.evaluation / "probe.json")])
+        result["show"] = invoke(["embed", "show", *codes, "--out", str(self.evaluation / "embeddings.png")])
         return result
 
     def run_dirs(self) -> dict[str, tuple[RunSpec, int, Path]]:
@@ -264,8 +292,33 @@ class Pipeline:
             args.append("--no-tuned")
         return invoke(args)
 
+    def _main_run(self, name: str) -> Path:
+        return self.out / "runs" / f"{name}-s{self.preset.seeds[0]}"
+
+    def navigate(self) -> dict:
+        """VA adapted once (VA*), every 5 s (VA-dagger) and not at all, MAML adapted once (MAML*) and the
+        calibrated bicycle, on the test worlds of the navigation levels, into one navigation.json."""
+        p = self.preset
+        worlds = self.out / "worlds_navigation"
+        worlds.mkdir(parents=True, exist_ok=True)
+        test, _ = split_worlds(p, self._imported_names())
+        for folder in (self.out / "worlds", self.out / "worlds_vb"):
+            for name in test:
+                source = folder / f"{name}.world.npz"
+                if source.is_file():
+                    shutil.copyfile(source, worlds / source.name)
+        common = ["--worlds", str(worlds), "--levels", ",".join(p.navigation_levels),
+                  "--trials", str(p.navigation_trials), "--elevation", str(self._swae("elevation")),
+                  "--semantic", str(self._swae("semantic")), "--out", str(self.navigation), *p.navigation_flags]
+        return {"va": invoke(["navigate", "--run", str(self._main_run("va")), "--adapt", "once", "every:5s", "none",
+                              *common]),
+                "maml": invoke(["navigate", "--run", str(self._main_run("maml")), "--adapt", "once", "--no-reference",
+                                *common])}
+
     def report(self) -> dict:
-        return invoke(["report", str(self.evaluation), "--out", str(self.out)])
+        navigation = self.navigation / "navigation.json"
+        extra = ["--navigation", str(navigation)] if navigation.is_file() else []
+        return invoke(["report", str(self.evaluation), "--out", str(self.out), *extra])
 
 
 def run_demo(cmd: DemoCommand) -> dict:
