@@ -238,15 +238,21 @@ class RecursiveLeastSquares:
         cfg = self.config
         if self._threshold is None:
             self._threshold = float(scipy.stats.chi2.isf(cfg.change_p, D))
-        ok = torch.ones_like(q, dtype=torch.bool) if valid is None else valid.reshape(-1)
-        alarm = ok & (q > self._threshold * self._noise_variance) if self.updates >= cfg.warmup \
-            else torch.zeros_like(ok)
-        alarms = torch.where(alarm, self._alarms + 1, torch.where(ok, 0, self._alarms))
+        ok = None if valid is None else valid.reshape(-1)
+        if self.updates >= cfg.warmup:
+            alarm = q > self._threshold * self._noise_variance
+            alarm = alarm if ok is None else alarm & ok
+        else:
+            alarm = torch.zeros_like(q, dtype=torch.bool)
+        alarms = (self._alarms + 1) * alarm  # consecutive alarms; a passed test resets the count
+        if ok is not None:
+            alarms = torch.where(ok, alarms, self._alarms)  # an invalid transition leaves it as it was
         changed = alarms >= cfg.change_count
-        self._alarms = torch.where(changed, 0, alarms)
-        self._changes += changed.long()
+        self._alarms = alarms * ~changed
+        self._changes += changed
+        learn = ~alarm if ok is None else ok & ~alarm
         weight = max(1.0 / (self.updates + 1), 1.0 - cfg.noise_forgetting)
-        self._noise_variance = torch.where(ok & ~alarm, torch.lerp(self._noise_variance, q / D, weight),
+        self._noise_variance = torch.where(learn, torch.lerp(self._noise_variance, q / D, weight),
                                            self._noise_variance)
         return changed
 
