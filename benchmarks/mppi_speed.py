@@ -15,7 +15,8 @@ the field lookup and the costs are not counted. ``achieved_gflops = flops / medi
 ``peak_fraction = achieved / peak`` of the same dtype, the peak being the best of a few batched matmuls
 (``torch.bmm``, inputs already in that dtype, the fastest of 10 repeats) timed here. ``peak_fraction``
 at the top level is the best configuration's. Planning steps: medians of ``--repeats`` after one
-warm-up step. Beside the wall clock, every time is also taken in process CPU time
+warm-up step with the same K and one step of horizon (every model step has the same shapes). Beside
+the wall clock, every time is also taken in process CPU time
 (``cpu_ms_per_step``, ``peak_fraction_cpu_time`` against the peak in the same clock): on a shared
 machine that is what the work costs when the process does not get a whole core (with one thread; with
 more it sums the threads). bf16 sets both ``MPPIConfig.bf16`` and ``AdaptedVA.with_bf16`` (the VA
@@ -46,9 +47,10 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _times_s(fn, repeats: int, device: torch.device) -> tuple[list[float], list[float]]:
-    """Wall and process-CPU seconds of ``fn``, ``repeats`` calls after one warm-up call."""
-    fn()
+def _times_s(fn, repeats: int, device: torch.device, warmup=None) -> tuple[list[float], list[float]]:
+    """Wall and process-CPU seconds of ``fn``, ``repeats`` calls after one warm-up call (of ``warmup``,
+    default ``fn``)."""
+    (warmup or fn)()
     _sync(device)
     wall, cpu = [], []
     for _ in range(repeats):
@@ -104,10 +106,10 @@ def main() -> dict:
             predictor = model.prior().with_bf16(bf16)
             for K in samples:
                 for H in horizons:
-                    planner = MPPI(predictor, field, (-10.0, 10.0, -10.0, 10.0),
-                                   MPPIConfig(samples=K, horizon=H, bf16=bf16), device)
-                    seconds, cpu_seconds = map(statistics.median,
-                                               _times_s(lambda: planner.act(pose, goal), args.repeats, device))
+                    planner, short = (MPPI(predictor, field, (-10.0, 10.0, -10.0, 10.0),
+                                           MPPIConfig(samples=K, horizon=h, bf16=bf16), device) for h in (H, 1))
+                    seconds, cpu_seconds = map(statistics.median, _times_s(
+                        lambda: planner.act(pose, goal), args.repeats, device, lambda: short.act(pose, goal)))
                     gflop = flops * (K + 1) * H / 1e9
                     rows.append({"model": name, "k": va_config.k, "hidden": va_config.hidden_dim, "dtype": tag,
                                  "K": K, "H": H, "ms_per_step": 1e3 * seconds, "hz": 1.0 / seconds,
@@ -127,6 +129,7 @@ def main() -> dict:
             "peak_fraction": best["peak_fraction"], "best": best,
             "peak_fraction_cpu_time": best_cpu["peak_fraction_cpu_time"], "best_cpu_time": best_cpu,
             "target_peak_fraction": 0.5,
+            "best_hz_at_K512_H20": max((r["hz"] for r in rows if (r["K"], r["H"]) == (512, 20)), default=None),
             "configs": rows}
 
 
