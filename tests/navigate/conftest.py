@@ -16,7 +16,7 @@ class PurePursuit:
 
     def __init__(self, speed_mps: float = 1.5, gain: float = 2.0):
         self.speed_mps, self.gain = speed_mps, gain
-        self.predictors, self.resets = [], 0
+        self.predictors, self.resets, self.previous = [], 0, []
         self.rollouts = None
 
     def reset(self) -> None:
@@ -25,10 +25,11 @@ class PurePursuit:
     def set_predictor(self, predictor) -> None:
         self.predictors.append(predictor)
 
-    def act(self, pose: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    def act(self, pose: torch.Tensor, goal: torch.Tensor, previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         heading = math.atan2(float(goal[1] - pose[1]), float(goal[0] - pose[0]))
         error = math.remainder(heading - float(pose[5]), 2 * math.pi)
         self.rollouts = torch.stack([pose, pose])
+        self.previous.append(previous_pose)
         return torch.tensor([max(-1.0, min(1.0, self.gain * error)), self.speed_mps])
 
 

@@ -25,7 +25,7 @@ def small_benchmark(flat_world, stand_in, tmp_path):
     methods = [bicycle_method(), NavMethod("bicycle-prior", KinematicBicycle(), AdaptMode("none"), uses_terrain=False)]
     config = BenchmarkConfig(levels=("low",), trials=2, trial=TrialConfig(timeout_s=15.0, explore_s=1.0))
 
-    def run(settings=None):
+    def run(settings=None, methods=methods):
         return run_benchmark(worlds, methods, lambda predictor, terrain, bounds: stand_in(2.0),
                              RouteTerrain(None, FieldSettings()), tmp_path, config,
                              settings or {"case": 1, "noise": (0.5, 1.0)})  # a tuple: JSON gives it back as a list
@@ -55,6 +55,13 @@ def test_resume_never_redoes_a_finished_trial(small_benchmark, monkeypatch):
     assert run()["trials_run"] == 1
     with pytest.raises(InputError, match="other settings"):
         run({"case": 2})
+    # a later invocation with another method: the table holds it and the earlier methods' trials
+    only_prior = run(methods=[NavMethod("bicycle-again", KinematicBicycle(), AdaptMode("none"), uses_terrain=False)])
+    assert only_prior["trials_run"] == 2 and only_prior["trials_reused"] == 4
+    assert list(only_prior["table"]["low"]) == ["bicycle-again", "bicycle", "bicycle-prior"]
+    before, now = first["table"]["low"]["bicycle-prior"], only_prior["table"]["low"]["bicycle-prior"]
+    assert now == before  # read back, not driven again (plan_ms included)
+    assert only_prior["methods"]["bicycle-prior"]["mode"] == "none"
 
 
 def _trial(method, level, success, time_s, roll, pitch, failure=None, steps=10, plan_ms=2.0):

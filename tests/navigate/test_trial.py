@@ -39,6 +39,10 @@ def test_a_trial_on_flat_ground_reaches_the_goal(flat_world, stand_in):
     assert r["abs_roll_rad"] == {"mean": pytest.approx(roll.mean()), "std": pytest.approx(roll.std()),
                                  "n": len(path)}
     assert len(result.trajectory.qpos) == len(path)
+    # the planner is told the pose one step before (the start pose itself at the first step)
+    previous = torch.stack(planner.previous).double()
+    torch.testing.assert_close(previous[1:], torch.from_numpy(result.trajectory.pose[:first - 1]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(previous[0], torch.from_numpy(result.trajectory.pose[0]), atol=1e-6, rtol=0)
 
 
 def test_timeout_and_leaving_the_map_are_failures(flat_world, stand_in):
@@ -65,6 +69,8 @@ def test_exploration_examples_follow_the_drive(flat_world):
     torch.testing.assert_close(ex.examples.pose, torch.from_numpy(pose[:-1]).float())
     torch.testing.assert_close(ex.examples.next_pose, torch.from_numpy(pose[1:]).float())
     torch.testing.assert_close(ex.examples.embedding[:, :2], torch.from_numpy(pose[:-1, :2]).float())
+    torch.testing.assert_close(ex.examples.previous_pose[1:], ex.examples.pose[:-1])  # the pose one step before
+    torch.testing.assert_close(ex.examples.previous_pose[0], ex.examples.pose[0])  # from rest
     assert math.isclose(pose[0, 5], route.start_yaw, abs_tol=0.05)
     again = explore(sim, route, 3.0, [3, 0])  # the same drive for every method: deterministic in the seed
     np.testing.assert_array_equal(again.trajectory.pose, pose)

@@ -5,7 +5,9 @@ drive shared by every method (``trial.explore``, seed ``[world seed, k]``), then
 Each finished trial is written at once, atomically, to ``OUT/trials/<world>/<method>/trial-<k>.json``
 (with the replayable MuJoCo state beside it, ``trial-<k>.qpos.npy``) and never redone: a rerun
 reads it back, after checking that it was run with the same settings. ``navigation.json`` holds the
-table (``table.py``) and every trial's summary (the driven path stays in the trial's file).
+table (``table.py``) and every trial's summary (the driven path stays in the trial's file), including
+the trials of other methods an earlier invocation left in OUT under the same settings (so methods can be
+driven by separate invocations into one table).
 """
 
 from __future__ import annotations
@@ -96,6 +98,33 @@ def _finished(path: Path, settings: dict) -> dict | None:
     return record
 
 
+def _summary(record: dict, path: Path, out: Path) -> dict:
+    """A trial's record for navigation.json: without the per-step lists and the settings, with its file."""
+    summary = {k: v for k, v in record.items() if k not in DETAIL_KEYS and k != "settings"}
+    return {**summary, "file": str(path.relative_to(out))}
+
+
+def _earlier_trials(out: Path, worlds: list[dict], current: set[str], trials: int, settings: dict) -> list[dict]:
+    """Summaries of trials of *other* methods already in ``out`` (an earlier invocation's), for the chosen
+    worlds and trial numbers, that ran under the same ``settings`` (their own method aside); each with
+    ``method_settings``."""
+    found = []
+    for world in worlds:
+        folder = out / "trials" / world["name"]
+        others = sorted(d for d in folder.iterdir() if d.is_dir() and d.name not in current) if folder.is_dir() else []
+        for method_dir in others:
+            for k in range(trials):
+                path = method_dir / f"trial-{k:02d}.json"
+                if not path.exists():
+                    continue
+                record = read_json(path)
+                own = dict(record.get("settings") or {})
+                method_settings = own.pop("method", None)
+                if own == settings:
+                    found.append({**_summary(record, path, out), "method_settings": method_settings})
+    return found
+
+
 def _method_trial(sim: Simulator, route: Route, method: NavMethod, exploration: Exploration,
                   field: Terrain | None, make_planner: PlannerFactory,
                   config: BenchmarkConfig) -> tuple[TrialResult, dict]:
@@ -155,9 +184,12 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
                                   "failure": record["failure"], "time_s": record["time_s"],
                                   "plan_ms": record["plan_ms"]["mean"]})
             for m in methods:
-                summary = {k_: v for k_, v in done[m.name].items() if k_ not in DETAIL_KEYS and k_ != "settings"}
-                records.append({**summary, "file": str(paths[m.name].relative_to(out))})
-    result = {"schema": SCHEMA, "settings": settings, "methods": {m.name: m.describe() for m in methods},
+                records.append(_summary(done[m.name], paths[m.name], out))
+    earlier = _earlier_trials(out, described, {method_slug(m.name) for m in methods}, config.trials, settings)
+    records += earlier
+    described_methods = {m.name: m.describe() for m in methods}
+    described_methods.update({r["method"]: r.pop("method_settings") for r in earlier})
+    result = {"schema": SCHEMA, "settings": settings, "methods": described_methods,
               "worlds": described, "table": navigation_table(records), "trials_run": ran,
               "trials_reused": len(records) - ran, "trials": records}
     write_json(out / "navigation.json", result)

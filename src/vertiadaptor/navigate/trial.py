@@ -53,8 +53,9 @@ class Planner(Protocol):
     def set_predictor(self, predictor: Predictor) -> None:
         ...
 
-    def act(self, pose: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        """Command (2,) [steer, speed] for world pose (6,) and goal (2,)."""
+    def act(self, pose: torch.Tensor, goal: torch.Tensor, previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+        """Command (2,) [steer, speed] for world pose (6,) and goal (2,); ``previous_pose`` (6,) is the pose
+        one control step earlier (for velocity-aware predictors)."""
         ...
 
 
@@ -91,14 +92,16 @@ class Exploration:
 def explore(sim: Simulator, route: Route, seconds: float, seed: int | list[int], encode: Terrain = zero_terrain) -> Exploration:
     """Sinusoidal exploration (``sim.SinusoidExploration`` drawn from ``seed``) from the route's start,
     facing the goal; its transitions with codes from ``encode`` (poses (N, 6) -> codes (N, E)), trimmed
-    at the onset of a flip (``dataset.sampler.upright_prefix``)."""
+    at the onset of a flip (``dataset.sampler.upright_prefix``), with the pose before each (the first
+    one's own pose: the drive starts at rest)."""
     policy = SinusoidExploration.sample(np.random.default_rng(seed))
     traj = drive(sim.world, policy, seconds, start=(*route.start, route.start_yaw), sim=sim)
     n = upright_prefix(traj.pose)
     pose = torch.from_numpy(traj.pose[:n].astype(np.float32))
     codes = torch.as_tensor(encode(torch.from_numpy(traj.pose[:n])), dtype=torch.float32).cpu()
     control = torch.from_numpy(traj.control[:max(n - 1, 0)].astype(np.float32))
-    return Exploration(traj, Transitions(pose[:-1], control, codes[:-1], pose[1:]))
+    previous = torch.cat([pose[:1], pose[:-2]]) if n > 1 else pose[:0]
+    return Exploration(traj, Transitions(pose[:-1], control, codes[:-1], pose[1:], previous))
 
 
 @dataclasses.dataclass
@@ -137,7 +140,8 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
             break
         t0 = time.perf_counter()
         try:
-            u = planner.act(torch.as_tensor(pose, dtype=torch.float32), goal)
+            u = planner.act(torch.as_tensor(pose, dtype=torch.float32), goal,
+                            previous_pose=torch.as_tensor(poses[-2] if len(poses) > 1 else pose, dtype=torch.float32))
         except DivergedError as e:
             failure, detail = FAILURES["diverged"], f"planner: {e}"
             break
