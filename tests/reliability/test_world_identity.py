@@ -74,3 +74,18 @@ def test_split_reports_train_classes_and_refuses_test_classes_not_in_train(world
     rc, result = _split(capsys, worlds_store, "--test-worlds", "c,d", "--allow-missing-classes")
     assert rc == 0 and result["test_classes_not_in_train"] == {"dirt": "c", "grass": "c", "rock": "d"}
     assert sorted(result["worlds"]["test"]) == ["c", "d"]
+
+
+def test_collecting_a_regenerated_world_of_the_same_name_is_refused(tmp_path, capsys):
+    """The issue's case: a world regenerated under its old name, collected again into the same store."""
+    worlds, store = tmp_path / "worlds", tmp_path / "data.zarr"
+    _world("w", [0, 1]).save(worlds / "w")
+    argv = ["collect", "--worlds", str(worlds), "--out", str(store), "--episodes-per-world", "1", "--seconds", "1",
+            "--start-margin-m", "1", "--no-progress", "--json"]
+    assert main(argv) == 0
+    _world("w", [0, 1], height=0.5).save(worlds / "w")
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {store}: the store already holds a different world named 'w'")
+    assert len(DatasetStore(store).world_hashes()) == 1
