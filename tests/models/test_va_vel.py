@@ -11,14 +11,23 @@ import torch
 from vertiadaptor import cli
 from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch
 from vertiadaptor.frames import compose_body_delta, world_to_body_delta
-from vertiadaptor.models import (METHODS, VA, Baseline, NODEConfig, OnlineAdapter, PerProblem, TrainConfig, VAConfig,
-                                 load_model)
+from vertiadaptor.models import (
+    METHODS,
+    VA,
+    Baseline,
+    NODEConfig,
+    OnlineAdapter,
+    PerProblem,
+    TrainConfig,
+    VAConfig,
+    load_model,
+)
 from vertiadaptor.models.baselines import RolloutObjective, holdout_loss
 from vertiadaptor.models.losses import pose_error, weighted_loss
+from vertiadaptor.models.node_vel import NODEVel, NODEVelConfig
 from vertiadaptor.models.normalization import estimate_stats
 from vertiadaptor.models.rls import RLSAdapter, RLSConfig
 from vertiadaptor.models.va import VAObjective
-from vertiadaptor.models.node_vel import NODEVel, NODEVelConfig
 from vertiadaptor.models.va_vel import VAVel, VAVelConfig
 
 DT = 0.1
