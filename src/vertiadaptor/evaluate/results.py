@@ -32,9 +32,8 @@ import tyro
 from ..dataset.store import DT_S, DatasetStore
 from ..errors import ConfigError, InputError
 from ..models import Run, load_run
-from ..models.baselines import holdout_windows, split_holdout
+from ..models.baselines import holdout_loss, split_holdout
 from ..models.bicycle import KinematicBicycle
-from ..models.losses import rollout_errors, weighted_loss
 from ..worlds.world import World
 from .metrics import accuracy
 from .protocol import EvalProtocol, EvalWorld, load_eval_worlds
@@ -135,12 +134,11 @@ def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig,
 
 
 def _holdout_check(model, adapted, buffer, fraction: float) -> dict:
-    """The sigma-weighted held-out rollout loss (the part of the buffer the adaptation held out) of the
-    returned predictor and of the prior, recomputed here: adaptation with a holdout must never be worse."""
+    """The sigma-weighted held-out rollout loss (on the part of the buffer the adaptation held out) of the
+    weights adaptation returned and of the trained weights: adaptation with a holdout must never be worse."""
     _, held = split_holdout(buffer, fraction)
-    windows = holdout_windows(held, model.config.adapt_holdout_horizon)
-    return {name: float(weighted_loss(rollout_errors(predictor.predict_delta, *windows), model.delta_scale))
-            for name, predictor in (("adapted", adapted), ("prior", model.prior()))}
+    horizon = model.config.adapt_holdout_horizon
+    return {"adapted": holdout_loss(adapted.model, held, horizon), "prior": holdout_loss(model, held, horizon)}
 
 
 def _shown_query(worlds: list[EvalWorld]) -> tuple[str, int]:
