@@ -65,9 +65,5 @@ def frame_strip(world: World, trial_file: Path, path: Path, count: int = 6) -> P
     if traj.qpos is None:
         raise InputError("trial has no recorded state (qpos file missing)", trial_file)
     steps = np.linspace(0, len(traj.qpos) - 1, min(count, len(traj.qpos))).round().astype(int)
-    sim = Simulator(world)
-    # MuJoCo's near clipping plane is znear x the scene extent: 1.8 m on a 129 m world, which hides
-    # the car from its chase camera 1 m behind it; put it 0.2 m in front of the camera instead
-    sim.model.vis.map.znear = 0.2 / sim.model.stat.extent
-    frames = render_frames(sim, dataclasses.replace(traj, qpos=traj.qpos[steps]))
+    frames = render_frames(Simulator(world), dataclasses.replace(traj, qpos=traj.qpos[steps]))
     return save_frame_strip(frames, path, count)

@@ -69,6 +69,10 @@ def plot_trajectory(world, traj, path: str | Path, title: str | None = None) -> 
     return path
 
 
+NEAR_PLANE_M = 0.2
+"""distance of the near clipping plane from the camera"""
+
+
 def render_frames(sim, traj, every: int = 1, width: int = 480, height: int = 360,
                   camera: str = "chase") -> list[np.ndarray]:
     """RGB frames (height, width, 3) uint8 replaying ``traj.qpos`` in ``sim``'s model.
@@ -80,6 +84,9 @@ def render_frames(sim, traj, every: int = 1, width: int = 480, height: int = 360
 
     if traj.qpos is None:
         raise InputError("trajectory has no recorded state: drive(..., record_state=True)")
+    # MuJoCo's near clipping plane is znear x the scene extent (1.8 m on a 129 m world), which hides the
+    # car from the chase camera 1 m behind it: put it NEAR_PLANE_M in front of the camera instead
+    sim.model.vis.map.znear = NEAR_PLANE_M / sim.model.stat.extent
     try:
         renderer = mujoco.Renderer(sim.model, height, width)
     except Exception as e:  # no GL context
