@@ -40,6 +40,7 @@ are refitted by least squares on pooled transitions of the training worlds
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 
@@ -248,7 +249,8 @@ class AdaptedVA(DeltaPredictor):
     """A VA with fixed coefficients alpha ``(k,)``, or ``(P..., k)`` for states ``(P..., B..., 6)``.
 
     ``bf16=True`` evaluates the bases under CPU/CUDA bfloat16 autocast (for
-    MPPI rollouts; see benchmarks/basis_throughput.py for the accuracy cost).
+    MPPI rollouts; see benchmarks/basis_throughput.py for the accuracy cost);
+    ``bf16=False`` leaves an outer autocast (e.g. the planner's) in effect.
     """
 
     def __init__(self, model: VA, alpha: torch.Tensor, bf16: bool = False):
@@ -262,7 +264,7 @@ class AdaptedVA(DeltaPredictor):
                       previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         dev = self.model.delta_scale.device
         previous = None if previous_pose is None else previous_pose.to(dev)
-        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=self.bf16):
+        with torch.autocast(dev.type, dtype=torch.bfloat16) if self.bf16 else contextlib.nullcontext():
             out = self.model.predict_delta(state.to(dev), control.to(dev), embedding.to(dev), self.alpha, previous)
         return out.to(state.dtype if state.is_floating_point() else torch.float32)
 
