@@ -19,8 +19,7 @@ warm-up step with the same K and one step of horizon (every model step has the s
 the wall clock, every time is also taken in process CPU time
 (``cpu_ms_per_step``, ``peak_fraction_cpu_time`` against the peak in the same clock): on a shared
 machine that is what the work costs when the process does not get a whole core (with one thread; with
-more it sums the threads). bf16 sets both ``MPPIConfig.bf16`` and ``AdaptedVA.with_bf16`` (the VA
-predictor switches an outer autocast off otherwise; docs/planning.md). Last stdout line: one JSON object.
+more it sums the threads). Last stdout line: one JSON object.
 """
 
 from __future__ import annotations
@@ -103,7 +102,7 @@ def main() -> dict:
         flops = basis_flops_per_step(va_config)
         for tag in dtypes:
             bf16 = tag == "bf16"
-            predictor = model.prior().with_bf16(bf16)
+            predictor = model.prior()
             for K in samples:
                 for H in horizons:
                     planner, short = (MPPI(predictor, field, (-10.0, 10.0, -10.0, 10.0),

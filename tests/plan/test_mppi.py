@@ -205,8 +205,7 @@ def test_va_on_an_embedding_field_plans_with_the_codes_of_the_field_and_bf16_sta
     goal = torch.tensor([3.0, 3.0])
     runs = {}
     for bf16 in (False, True):
-        # AdaptedVA switches an outer autocast off unless its own flag is set, so set both
-        planner = MPPI(predictor.with_bf16(bf16), field, BOUNDS, MPPIConfig(samples=16, horizon=5, bf16=bf16))
+        planner = MPPI(predictor, field, BOUNDS, MPPIConfig(samples=16, horizon=5, bf16=bf16))
         planner.act(x0, goal, noise=torch.zeros(16, 5, 2))
         runs[bf16] = planner
     # oracle: the predictor stepped by hand, codes at each predicted pose
