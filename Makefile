@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-all test-browser demo bench clean
+.PHONY: venv test test-all test-browser test-e2e demo bench clean
 
 venv: $(STAMP)
 
@@ -19,6 +19,10 @@ test: $(STAMP)
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ""
+
+# `vertiadaptor demo --preset tiny` end to end (every stage on small worlds, about 2 min on 2 idle cores)
+test-e2e: $(STAMP)
+	$(PY) -m pytest -q -m slow tests/report/test_demo_e2e.py
 
 # report.html in headless Chromium (needs the Debian package chromium; .ci/run installs it)
 test-browser: $(STAMP)
