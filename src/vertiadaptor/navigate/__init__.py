@@ -5,7 +5,7 @@ Public surface::
     world_routes(world, count, RouteConfig())      start/goal routes (Verti-Bench pairs or across the hardest region)
     explore(sim, route, seconds, seed, encode)     the exploration drive and its adaptation examples
     run_trial(sim, route, planner, predictor, TrialConfig(), online, terrain)   one trial -> record
-    NavMethod, AdaptMode, bicycle_method           a model plus when it adapts (once, every:Ns, none)
+    NavMethod, AdaptMode, bicycle_method           a model plus when it adapts (once, every:Ns, none, rls)
     run_benchmark(worlds, methods, make_planner, terrain, out, BenchmarkConfig(), settings)
                                                    every trial, resumable -> navigation.json
     navigation_table(records)                      the paper's table per level

@@ -128,15 +128,21 @@ def _earlier_trials(out: Path, worlds: list[dict], current: set[str], trials: in
 def _method_trial(sim: Simulator, route: Route, method: NavMethod, exploration: Exploration,
                   field: Terrain | None, make_planner: PlannerFactory,
                   config: BenchmarkConfig) -> tuple[TrialResult, dict]:
+    """One trial of ``method``; also returns the record's extra keys: ``adapt_once_ms`` and, for mode rls,
+    ``rls`` (updates, their mean wall time, detected surface changes, skipped transitions)."""
     t0 = time.perf_counter()
-    predictor = method.initial_predictor(exploration.examples)
+    predictor, online = method.start(exploration.examples, config.sim.control_dt_s)
     adapt_once_ms = 1e3 * (time.perf_counter() - t0)
     terrain = field if method.uses_terrain else None
     h = sim.world.half_m
     planner = make_planner(predictor, terrain, (-h, h, -h, h))
-    result = run_trial(sim, route, planner, predictor, config.trial,
-                       method.online_adapter(config.sim.control_dt_s), terrain or zero_terrain)
-    return result, {"adapt_once_ms": adapt_once_ms if method.mode.kind != "none" else 0.0}
+    result = run_trial(sim, route, planner, predictor, config.trial, online, terrain or zero_terrain)
+    extra = {"adapt_once_ms": adapt_once_ms if method.mode.kind != "none" else 0.0}
+    if method.mode.kind == "rls":
+        update_ms = result.record["adapt_ms"]
+        extra["rls"] = {"updates": len(update_ms), "update_ms_mean": float(np.mean(update_ms)) if update_ms else None,
+                        "changes": online.changes, "skipped": online.skipped}
+    return result, extra
 
 
 def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: PlannerFactory,

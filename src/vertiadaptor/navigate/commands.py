@@ -15,6 +15,7 @@ from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
 from ..evaluate.results import label_of
 from ..models.checkpoint import load_run
+from ..models.rls import RLSConfig
 from ..plan import MPPI, MPPIConfig
 from ..worlds.world import load_worlds
 from .benchmark import BenchmarkConfig, run_benchmark, trial_path
@@ -42,7 +43,8 @@ class NavigateCommand(OutputOptions):
     trials: int = 5
     """trials (routes) per world"""
     adapt: tuple[str, ...] = ("once",)
-    """adaptation modes, each run once per mode: once (VA*, MAML*), every:5s (VA-dagger), none (the prior)"""
+    """adaptation modes, each run once per mode: once (VA*, MAML*), every:5s (VA-dagger), none (the prior);
+    rls (VA-double-dagger: recursive least squares after every step, VA and va-vel runs only)"""
     reference: bool = True
     """also drive the calibrated kinematic bicycle (no learning, fitted on the exploration drive)"""
     elevation: Path | None = None
@@ -57,6 +59,8 @@ class NavigateCommand(OutputOptions):
     routes: Annotated[RouteConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RouteConfig)
     field: FieldSettings = dataclasses.field(default_factory=FieldSettings)
     mppi: MPPIConfig = dataclasses.field(default_factory=MPPIConfig)
+    rls: RLSConfig = dataclasses.field(default_factory=RLSConfig)
+    """recursive least squares of --adapt rls (forgetting 0.99, change detection off; docs/models.md)"""
 
     def __post_init__(self) -> None:
         if not self.run and not self.reference:
@@ -82,7 +86,7 @@ def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> li
         label = label_of(run)
         source = {"path": str(path), "label": label, "method": run.method, "step": run.step,
                   "sha256": run.meta.get("sha256")}
-        methods += [NavMethod(label + mode.suffix, run.model, mode, run=source) for mode in cmd.modes]
+        methods += [NavMethod(label + mode.suffix, run.model, mode, run=source, rls=cmd.rls) for mode in cmd.modes]
     if cmd.reference:
         methods.append(bicycle_method())
     return methods

@@ -5,7 +5,10 @@ Adaptation modes (``--adapt``):
 * ``once`` (VA*, MAML*): adapted once on the exploration drive before the trial;
 * ``every:Ns`` (VA-dagger for N = 5): adapted once like ``once``, then re-adapted every N simulated
   seconds from its own driving of the last N seconds (``models.OnlineAdapter``, window = period);
-* ``none``: the model's unadapted prior.
+* ``none``: the model's unadapted prior;
+* ``rls`` (VA-double-dagger; VA and va-vel runs only): adapted once like ``once`` (the VA* solve,
+  ``models.RLSAdapter`` on the exploration drive), then updated by recursive least squares after every
+  simulated step from the transition just driven (``models.RLSConfig``: forgetting, change detection).
 
 The calibrated kinematic bicycle (``models.KinematicBicycle``, gains fitted on the exploration
 drive) is the no-learning reference; it plans without terrain codes.
@@ -17,10 +20,13 @@ import dataclasses
 import re
 
 from ..dataset.contract import Transitions
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..models.bicycle import KinematicBicycle
 from ..models.online import OnlineAdapter
 from ..models.predictor import Adaptable, Predictor
+from ..models.rls import RLSAdapter, RLSConfig
+from ..models.va import VA
+from .trial import ContinualAdapter
 
 REFERENCE = "bicycle"
 _EVERY = re.compile(r"^every:(\d+(?:\.\d+)?)s$")
@@ -28,28 +34,31 @@ _EVERY = re.compile(r"^every:(\d+(?:\.\d+)?)s$")
 
 @dataclasses.dataclass(frozen=True)
 class AdaptMode:
-    """``kind`` once / every / none; ``period_s`` for every."""
+    """``kind`` once / every / none / rls; ``period_s`` for every."""
 
     kind: str
     period_s: float | None = None
 
     @classmethod
     def parse(cls, text: str) -> "AdaptMode":
-        """``once``, ``none`` or ``every:Ns`` (N > 0 seconds); ConfigError otherwise."""
-        if text in ("once", "none"):
+        """``once``, ``none``, ``rls`` or ``every:Ns`` (N > 0 seconds); ConfigError otherwise."""
+        if text in ("once", "none", "rls"):
             return cls(text)
         m = _EVERY.match(text)
         if m and float(m.group(1)) > 0:
             return cls("every", float(m.group(1)))
-        raise ConfigError(f"--adapt: {text!r} is not once, none or every:Ns (e.g. every:5s)")
+        raise ConfigError(f"--adapt: {text!r} is not once, none, rls or every:Ns (e.g. every:5s)")
 
     @property
     def suffix(self) -> str:
-        """The table's name suffix: ``*`` (once), ``-dagger`` (every 5 s), ``-every<N>s``, ``-prior``."""
+        """The table's name suffix: ``*`` (once), ``-dagger`` (every 5 s), ``-every<N>s``, ``-prior``,
+        ``-ddagger`` (rls)."""
         if self.kind == "once":
             return "*"
         if self.kind == "none":
             return "-prior"
+        if self.kind == "rls":
+            return "-ddagger"
         return "-dagger" if self.period_s == 5.0 else f"-every{self.period_s:g}s"
 
 
@@ -63,6 +72,23 @@ class NavMethod:
     uses_terrain: bool = True
     run: dict | None = None
     """where the model comes from (run directory, step, weights hash); None for the reference"""
+    rls: RLSConfig = dataclasses.field(default_factory=RLSConfig)
+    """the recursive least squares of mode ``rls`` (unused by the other modes)"""
+
+    def __post_init__(self) -> None:
+        if self.mode.kind == "rls" and not supports_rls(self.model):
+            made_by = f"a {self.run['method']} run" if self.run else f"a {type(self.model).__name__}"
+            raise InputError(f"--adapt rls updates the least-squares coefficients of an adaptive VA or va-vel "
+                             f"run; {self.name} is {made_by}", self.run["path"] if self.run else None)
+
+    def start(self, examples: Transitions, control_dt_s: float) -> tuple[Predictor, ContinualAdapter | None]:
+        """The predictor a trial starts with and what updates it during the trial (None: nothing). For
+        ``rls`` both are the :class:`~vertiadaptor.models.RLSAdapter` started at VA* on ``examples`` (at
+        the prior without examples)."""
+        if self.mode.kind == "rls":
+            adapter = RLSAdapter(self.model, self.rls, examples if len(examples) else None)
+            return adapter.predictor, adapter
+        return self.initial_predictor(examples), self.online_adapter(control_dt_s)
 
     def initial_predictor(self, examples: Transitions) -> Predictor:
         """The predictor the trial starts with: the prior for ``none`` or without examples, else adapted."""
@@ -79,8 +105,15 @@ class NavMethod:
         return OnlineAdapter(self.model, window=steps, period=steps, min_samples=steps)
 
     def describe(self) -> dict:
-        return {"mode": self.mode.kind, "readapt_period_s": self.mode.period_s, "uses_terrain": self.uses_terrain,
-                "run": self.run}
+        """What the trial files record of the method (resume compares it); ``rls`` for mode rls only."""
+        described = {"mode": self.mode.kind, "readapt_period_s": self.mode.period_s,
+                     "uses_terrain": self.uses_terrain, "run": self.run}
+        return {**described, "rls": dataclasses.asdict(self.rls)} if self.mode.kind == "rls" else described
+
+
+def supports_rls(model: Adaptable) -> bool:
+    """Whether ``model`` has least-squares coefficients for RLS: an adaptive VA or va-vel."""
+    return isinstance(model, VA) and model.fixed_alpha is None
 
 
 def bicycle_method() -> NavMethod:

@@ -2,7 +2,7 @@
 
 The simulator steps at 10 Hz and stands still while the planner thinks, so a
 trial's outcome does not depend on CPU speed; the wall time of every planning
-step (and of every online re-adaptation) is recorded beside it.
+step (and of every online re-adaptation or RLS update) is recorded beside it.
 
 Per control step: if the vehicle is within ``goal_radius_m`` of the goal the
 trial succeeds (traversal time = simulated seconds so far); at
@@ -26,7 +26,6 @@ import torch
 from ..dataset.contract import RAW_EMBED_DIM, Transitions
 from ..dataset.sampler import upright_prefix
 from ..errors import ConfigError, DivergedError
-from ..models.online import OnlineAdapter
 from ..models.predictor import Predictor
 from ..sim.exploration import SinusoidExploration
 from ..sim.simulator import Simulator, Trajectory, drive
@@ -56,6 +55,20 @@ class Planner(Protocol):
     def act(self, pose: torch.Tensor, goal: torch.Tensor, previous_pose: torch.Tensor | None = None) -> torch.Tensor:
         """Command (2,) [steer, speed] for world pose (6,) and goal (2,); ``previous_pose`` (6,) is the pose
         one control step earlier (for velocity-aware predictors)."""
+        ...
+
+
+class ContinualAdapter(Protocol):
+    """What a trial needs of an adapter that learns while driving (``models.OnlineAdapter`` for
+    VA-dagger, ``models.RLSAdapter`` for VA-double-dagger)."""
+
+    @property
+    def predictor(self) -> Predictor:
+        ...
+
+    def observe(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor, next_pose: torch.Tensor,
+                previous_pose: torch.Tensor | None = None) -> bool:
+        """One driven transition ((6,), (2,), (128,), (6,), previous pose (6,)); True if ``predictor`` changed."""
         ...
 
 
@@ -118,10 +131,11 @@ def _abs_stats(values: np.ndarray) -> dict:
 
 
 def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predictor, config: TrialConfig,
-              online: OnlineAdapter | None = None, terrain: Terrain = zero_terrain) -> TrialResult:
+              online: ContinualAdapter | None = None, terrain: Terrain = zero_terrain) -> TrialResult:
     """Drive ``route`` with ``planner`` starting from ``predictor``; ``online`` (with ``terrain`` for
-    the codes of the observed poses) re-adapts from the vehicle's own driving and hands each new
-    predictor to the planner. Returns the record of the module docstring's rules."""
+    the codes of the observed poses) observes every driven transition (with the pose before it; the
+    start pose at the first step) and each new predictor it gives is handed to the planner. Returns
+    the record of the module docstring's rules."""
     cfg = sim.config
     pose = sim.reset(*route.start, route.start_yaw)
     planner.reset()
@@ -157,9 +171,11 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
         if online is not None:
             code = terrain(torch.as_tensor(pose, dtype=torch.float32)[None])[0]
             t0 = time.perf_counter()
-            if online.observe(torch.as_tensor(pose), torch.as_tensor(sim.applied), code, torch.as_tensor(info.pose)):
-                planner.set_predictor(online.predictor)
+            if online.observe(torch.as_tensor(pose), torch.as_tensor(sim.applied), code, torch.as_tensor(info.pose),
+                              previous_pose=torch.as_tensor(poses[-3] if len(poses) > 2 else pose)):
+                updated = online.predictor
                 adapt_ms.append(1e3 * (time.perf_counter() - t0))
+                planner.set_predictor(updated)
         pose = info.pose
         if info.outcome is not None:
             failure, detail = FAILURES[info.outcome], info.detail
