@@ -47,7 +47,7 @@ def test_rls_is_refused_for_a_model_without_least_squares_coefficients():
     with pytest.raises(InputError, match="adaptive VA or va-vel"):
         NavMethod("mlp-ddagger", mlp, AdaptMode("rls"))
     fixed = VA(VAConfig(k=4, hidden=16, embed_hidden=16, adaptive=False), NormalizerStats.identity())
-    with pytest.raises(InputError, match="adaptive VA or va-vel"):
+    with pytest.raises(InputError, match=r"va-fixed-ddagger: its coefficients are fixed \(--no-adaptive\)"):
         NavMethod("va-fixed-ddagger", fixed, AdaptMode("rls"))
 
 
@@ -59,7 +59,7 @@ def test_the_command_refuses_rls_for_a_baseline_run_in_one_line(flat_world, tmp_
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"error: {tmp_path / 'mlp'}: --adapt rls") and err.count("\n") == 1, err
-    assert "mlp-ddagger is a mlp run" in err and not (tmp_path / "out").exists()
+    assert "mlp-ddagger: it is a mlp run" in err and not (tmp_path / "out").exists()
     assert cli.main(argv[:-2] + ["--rls.forgetting", "1.5"]) == 2  # 0 < f <= 1, at parse time
     assert capsys.readouterr().err.count("\n") == 1
 

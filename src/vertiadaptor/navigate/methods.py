@@ -77,9 +77,10 @@ class NavMethod:
 
     def __post_init__(self) -> None:
         if self.mode.kind == "rls" and not supports_rls(self.model):
-            made_by = f"a {self.run['method']} run" if self.run else f"a {type(self.model).__name__}"
+            kind = f"{self.run['method']} run" if self.run else type(self.model).__name__
+            why = "its coefficients are fixed (--no-adaptive)" if isinstance(self.model, VA) else f"it is a {kind}"
             raise InputError(f"--adapt rls updates the least-squares coefficients of an adaptive VA or va-vel "
-                             f"run; {self.name} is {made_by}", self.run["path"] if self.run else None)
+                             f"run; {self.name}: {why}", self.run["path"] if self.run else None)
 
     def start(self, examples: Transitions, control_dt_s: float) -> tuple[Predictor, ContinualAdapter | None]:
         """The predictor a trial starts with and what updates it during the trial (None: nothing). For
