@@ -41,7 +41,7 @@ def _fake_invoke(calls, fail_on=None):
 
 def test_a_rerun_resumes_at_the_stage_that_failed_and_skips_finished_ones(tmp_path, monkeypatch):
     (tmp_path / "vb").mkdir()
-    cmd = DemoCommand(preset="tiny", out=tmp_path / "out", verti_bench=tmp_path / "vb")
+    cmd = DemoCommand(preset="tiny", out=tmp_path / "out", verti_bench=tmp_path / "vb", train_workers=1)
     calls = []
     monkeypatch.setattr(demo, "invoke", _fake_invoke(calls, fail_on=["dataset", "split"]))
     with pytest.raises(VertiAdaptorError):
@@ -76,7 +76,7 @@ def test_the_split_names_the_imported_worlds_as_test_worlds(tmp_path, monkeypatc
     preset = PRESETS["tiny"]
     monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "verti_bench_test": (11,)}))
     with pytest.raises(VertiAdaptorError):
-        Pipeline(DemoCommand(preset="tiny", out=tmp_path / "out", verti_bench=tmp_path / "vb")).run()
+        Pipeline(DemoCommand(preset="tiny", out=tmp_path / "out", verti_bench=tmp_path / "vb", train_workers=1)).run()
     assert seen["test"] == [procedural_name(level, 3) for level in LEVELS] + ["vb-011-low"]
     stage = json.loads((tmp_path / "out" / "stages" / "worlds.json").read_text())
     assert stage["results"]["verti_bench"]["worlds"][0]["name"] == "vb-011-low"
@@ -101,7 +101,7 @@ def test_navigation_drives_va_three_ways_and_maml_once_on_copies_of_the_test_wor
         return {}
 
     monkeypatch.setattr(demo, "invoke", invoke)
-    Pipeline(DemoCommand(preset="tiny", out=out)).run()
+    Pipeline(DemoCommand(preset="tiny", out=out, train_workers=1)).run()
     navigate = [c for c in calls if c[0] == "navigate"]
     assert len(navigate) == 2
     va, maml = navigate
@@ -118,7 +118,7 @@ def test_navigation_drives_va_three_ways_and_maml_once_on_copies_of_the_test_wor
 def test_a_new_run_is_trained_and_everything_after_it_redone(tmp_path, monkeypatch):
     calls = []
     monkeypatch.setattr(demo, "invoke", _fake_invoke(calls))
-    cmd = DemoCommand(preset="tiny", out=tmp_path / "out")
+    cmd = DemoCommand(preset="tiny", out=tmp_path / "out", train_workers=1)
     Pipeline(cmd).run()
     preset = PRESETS["tiny"]
     monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "runs": preset.runs + (

@@ -23,8 +23,10 @@ all ten classes, so the training worlds do.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
+import multiprocessing
 import resource
 import shutil
 import sys
@@ -33,7 +35,7 @@ from pathlib import Path
 from typing import Callable, Literal
 
 from ..cli import Command, OutputOptions, invoke
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError, InputError, VertiAdaptorError
 from ..files import write_json
 from ..worlds.world import LEVELS
 
@@ -139,10 +141,12 @@ class DemoCommand(OutputOptions):
     """Verti-Bench folder (Worlds/, Configs/Final/) for the imported test worlds; without it only procedural worlds"""
     workers: int = 2
     """collection worker processes"""
+    train_workers: int = 2
+    """runs trained at once, each in its own process with one torch thread"""
 
     def __post_init__(self):
-        if self.workers < 1:
-            raise ConfigError(f"--workers must be >= 1 (got {self.workers})")
+        if self.workers < 1 or self.train_workers < 1:
+            raise ConfigError(f"--workers and --train-workers must be >= 1 (got {self.workers}, {self.train_workers})")
 
 
 def procedural_name(level: str, seed: int) -> str:
@@ -161,6 +165,30 @@ AGGREGATES = ("evaluate", "navigate", "report")
 """stages that read every earlier stage's output: redone when any stage before them ran (e.g. a run added)"""
 
 
+@dataclasses.dataclass(frozen=True)
+class TrainStage:
+    """A ``train`` stage: its arguments, so that several can run in worker processes."""
+
+    argv: list[str]
+
+    def __call__(self) -> dict:
+        return invoke(self.argv)
+
+
+def _single_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _timed_invoke(argv: list[str]) -> dict:
+    """``invoke(argv)`` in a worker process: its results, wall and CPU seconds."""
+    start, cpu = time.monotonic(), time.process_time()
+    results = invoke(argv)
+    return {"results": results, "wall_s": round(time.monotonic() - start, 1),
+            "cpu_s": round(time.process_time() - cpu, 1)}
+
+
 def _cpu_s() -> float:
     """CPU seconds of this process and its finished children (the collection workers)."""
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -176,7 +204,7 @@ class Pipeline:
         self.verti_bench = cmd.verti_bench
         if self.verti_bench is not None and not self.verti_bench.is_dir():
             raise InputError("not a folder (--verti-bench)", self.verti_bench)
-        self.workers = cmd.workers
+        self.workers, self.train_workers = cmd.workers, cmd.train_workers
         self.data = self.out / "data.zarr"
         self.evaluation = self.out / "evaluation"
         self.navigation = self.out / "navigation"
@@ -187,7 +215,7 @@ class Pipeline:
 
     def stages(self) -> list[tuple[str, Callable[[], dict]]]:
         stages = [("worlds", self.worlds), ("collect", self.collect), ("split", self.split), ("embed", self.embed)]
-        stages += [(f"train-{name}", lambda r=run: self.train(r)) for name, run in self.run_dirs().items()]
+        stages += [(f"train-{name}", TrainStage(self.train_argv(run))) for name, run in self.run_dirs().items()]
         stages.append(("evaluate", self.evaluate))
         if self.preset.navigation_trials:
             stages.append(("navigate", self.navigate))
@@ -200,23 +228,51 @@ class Pipeline:
         done, ran = {}, False
         for i, (name, stage) in enumerate(stages, 1):
             path = self._stage_file(name)
+            if name in done:  # trained in a batch with an earlier stage
+                continue
             if path.exists() and not (ran and name in AGGREGATES):
                 done[name] = json.loads(path.read_text())
                 self._progress(f"[{i}/{len(stages)}] {name}: done before")
                 continue
-            self._progress(f"[{i}/{len(stages)}] {name} ...")
-            start, cpu = time.monotonic(), _cpu_s()
-            result = {"stage": name, "results": stage()}
-            result["wall_s"] = round(time.monotonic() - start, 1)
-            result["cpu_s"] = round(_cpu_s() - cpu, 1)
-            write_json(path, result)
-            done[name] = result
+            if isinstance(stage, TrainStage) and self.train_workers > 1:
+                batch = [(n, st) for n, st in stages[i - 1:] if isinstance(st, TrainStage)
+                         and not self._stage_file(n).exists()]
+                self._progress(f"[{i}/{len(stages)}] {', '.join(n for n, _ in batch)} ({self.train_workers} at once) ...")
+                done.update(self._train_batch(batch))
+            else:
+                self._progress(f"[{i}/{len(stages)}] {name} ...")
+                start, cpu = time.monotonic(), _cpu_s()
+                result = {"stage": name, "results": stage()}
+                result["wall_s"] = round(time.monotonic() - start, 1)
+                result["cpu_s"] = round(_cpu_s() - cpu, 1)
+                write_json(path, result)
+                done[name] = result
             ran = True
         report = self.out / "report.html"
         self._progress(f"report: {report}")
         return {"out": str(self.out), "report": str(report), "results": str(self.evaluation / "results.json"),
                 "stage_wall_s": {name: r["wall_s"] for name, r in done.items()},
                 "stage_cpu_s": {name: r.get("cpu_s") for name, r in done.items()}}
+
+    def _train_batch(self, batch: list[tuple[str, "TrainStage"]]) -> dict:
+        """Train the runs of ``batch`` in ``train_workers`` processes; each stage file is written as its run
+        finishes (a failure stops the batch after the runs already started)."""
+        done = {}
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(self.train_workers, mp_context=context,
+                                                    initializer=_single_thread) as pool:
+            futures = {pool.submit(_timed_invoke, stage.argv): name for name, stage in batch}
+            for future in concurrent.futures.as_completed(futures):
+                name = futures[future]
+                try:
+                    result = {"stage": name, **future.result()}
+                except concurrent.futures.process.BrokenProcessPool:
+                    raise VertiAdaptorError(f"the worker training {name} died (out of memory or killed); "
+                                            f"run the demo again to resume") from None
+                write_json(self._stage_file(name), result)
+                done[name] = result
+                self._progress(f"{name}: {result['wall_s']} s")
+        return done
 
     def _progress(self, text: str) -> None:
         print(f"== {time.monotonic() - self.started:7.1f} s  {text}", file=sys.stderr, flush=True)
@@ -275,12 +331,11 @@ class Pipeline:
             runs[f"{spec.name}-s{p.seeds[0]}"] = (spec, p.seeds[0], self.out / "runs" / f"{spec.name}-s{p.seeds[0]}")
         return runs
 
-    def train(self, run: tuple[RunSpec, int, Path]) -> dict:
+    def train_argv(self, run: tuple[RunSpec, int, Path]) -> list[str]:
         spec, seed, folder = run
         resume = ["--resume"] if (folder / "model.safetensors").exists() else []
-        return invoke(["train", "--method", spec.method, "--data", str(self.data), "--out", str(folder),
-                       "--preset", self.preset.train_preset, "--seed", str(seed), "--no-progress",
-                       *resume, *spec.flags])
+        return ["train", "--method", spec.method, "--data", str(self.data), "--out", str(folder),
+                "--preset", self.preset.train_preset, "--seed", str(seed), "--no-progress", *resume, *spec.flags]
 
     def evaluate(self) -> dict:
         p = self.preset
