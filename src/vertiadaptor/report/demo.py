@@ -1,10 +1,13 @@
 """``vertiadaptor demo --preset tiny|demo|study|paper``: every stage end to end at one scale.
 
 Stages, in order: worlds (procedural + imported Verti-Bench), collect, split,
-embed (two SWAEs, encode, quality probe, reconstructions), train (every run x
-seed), evaluate, navigate (VA*, VA-dagger, the VA prior, MAML* and the
-bicycle on the test worlds of some levels), report. Each stage runs the stage's own CLI command in this process
-(``cli.invoke``), so a preset is nothing but the arguments those commands get.
+the two SWAEs, embed (encode, quality probe, reconstructions), train (every
+run x seed), evaluate, navigate (VA*, VA-dagger, the VA prior, MAML* and the
+bicycle on the test worlds of some levels), report. Each stage runs the
+stage's own CLI command (``cli.invoke``), so a preset is nothing but the
+arguments those commands get; consecutive training stages (the SWAEs, the
+runs) run ``--train-workers`` at once in worker processes, the rest in this
+process.
 A finished stage writes ``OUT/stages/NAME.json`` (the results of its
 commands, wall and CPU seconds); a rerun skips finished stages and resumes
 the unfinished one (collect, encode and train resume internally), so a preset
@@ -142,7 +145,7 @@ class DemoCommand(OutputOptions):
     workers: int = 2
     """collection worker processes"""
     train_workers: int = 2
-    """runs trained at once, each in its own process with one torch thread"""
+    """runs (and SWAEs) trained at once, each in its own process with one torch thread"""
 
     def __post_init__(self):
         if self.workers < 1 or self.train_workers < 1:
@@ -166,8 +169,9 @@ AGGREGATES = ("evaluate", "navigate", "report")
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainStage:
-    """A ``train`` stage: its arguments, so that several can run in worker processes."""
+class WorkerStage:
+    """A stage that is one command (training a run or an SWAE): its arguments, so that consecutive ones can
+    run in worker processes at once."""
 
     argv: list[str]
 
@@ -214,8 +218,11 @@ class Pipeline:
         return self.out / "stages" / f"{name}.json"
 
     def stages(self) -> list[tuple[str, Callable[[], dict]]]:
-        stages = [("worlds", self.worlds), ("collect", self.collect), ("split", self.split), ("embed", self.embed)]
-        stages += [(f"train-{name}", TrainStage(self.train_argv(run))) for name, run in self.run_dirs().items()]
+        stages = [("worlds", self.worlds), ("collect", self.collect), ("split", self.split)]
+        stages += [(f"swae-{m}", WorkerStage(self.swae_argv(m, steps)))
+                   for m, steps in zip(("elevation", "semantic"), self.preset.swae_steps)]
+        stages.append(("embed", self.embed))
+        stages += [(f"train-{name}", WorkerStage(self.train_argv(run))) for name, run in self.run_dirs().items()]
         stages.append(("evaluate", self.evaluate))
         if self.preset.navigation_trials:
             stages.append(("navigate", self.navigate))
@@ -234,9 +241,13 @@ class Pipeline:
                 done[name] = json.loads(path.read_text())
                 self._progress(f"[{i}/{len(stages)}] {name}: done before")
                 continue
-            if isinstance(stage, TrainStage) and self.train_workers > 1:
-                batch = [(n, st) for n, st in stages[i - 1:] if isinstance(st, TrainStage)
-                         and not self._stage_file(n).exists()]
+            if isinstance(stage, WorkerStage) and self.train_workers > 1:
+                batch = []
+                for n, st in stages[i - 1:]:
+                    if not isinstance(st, WorkerStage):
+                        break
+                    if not self._stage_file(n).exists():
+                        batch.append((n, st))
                 self._progress(f"[{i}/{len(stages)}] {', '.join(n for n, _ in batch)} ({self.train_workers} at once) ...")
                 done.update(self._train_batch(batch))
             else:
@@ -254,9 +265,9 @@ class Pipeline:
                 "stage_wall_s": {name: r["wall_s"] for name, r in done.items()},
                 "stage_cpu_s": {name: r.get("cpu_s") for name, r in done.items()}}
 
-    def _train_batch(self, batch: list[tuple[str, "TrainStage"]]) -> dict:
-        """Train the runs of ``batch`` in ``train_workers`` processes; each stage file is written as its run
-        finishes (a failure stops the batch after the runs already started)."""
+    def _train_batch(self, batch: list[tuple[str, "WorkerStage"]]) -> dict:
+        """Run the stages of ``batch`` in ``train_workers`` processes; each stage file is written as its stage
+        finishes (a failure stops the batch after the stages already started)."""
         done = {}
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(self.train_workers, mp_context=context,
@@ -308,11 +319,12 @@ class Pipeline:
     def _swae(self, modality: str) -> Path:
         return self.out / f"swae-{modality}"
 
+    def swae_argv(self, modality: str, steps: int) -> list[str]:
+        return ["embed", "train", "--data", str(self.data), "--modality", modality, "--out", str(self._swae(modality)),
+                "--steps", str(steps), "--no-progress"]
+
     def embed(self) -> dict:
         result = {}
-        for modality, steps in zip(("elevation", "semantic"), self.preset.swae_steps):
-            result[modality] = invoke(["embed", "train", "--data", str(self.data), "--modality", modality,
-                                       "--out", str(self._swae(modality)), "--steps", str(steps), "--no-progress"])
         codes = ["--data", str(self.data), "--elevation", str(self._swae("elevation")),
                  "--semantic", str(self._swae("semantic"))]
         result["encode"] = invoke(["embed", "encode", *codes, "--no-progress"])
