@@ -82,7 +82,7 @@ def test_the_split_names_the_imported_worlds_as_test_worlds(tmp_path, monkeypatc
     assert stage["results"]["verti_bench"]["worlds"][0]["name"] == "vb-011-low"
 
 
-def test_navigation_drives_va_three_ways_and_maml_once_on_copies_of_the_test_worlds(tmp_path, monkeypatch):
+def test_navigation_drives_va_four_ways_and_maml_once_on_copies_of_the_test_worlds(tmp_path, monkeypatch):
     preset = PRESETS["tiny"]
     monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "navigation_trials": 2,
                                                            "navigation_levels": ("medium",)}))
@@ -106,7 +106,7 @@ def test_navigation_drives_va_three_ways_and_maml_once_on_copies_of_the_test_wor
     assert len(navigate) == 2
     va, maml = navigate
     assert va[va.index("--run") + 1].endswith("runs/va-s0") and maml[maml.index("--run") + 1].endswith("runs/maml-s0")
-    assert va[va.index("--adapt") + 1:va.index("--adapt") + 4] == ["once", "every:5s", "none"]
+    assert va[va.index("--adapt") + 1:va.index("--adapt") + 5] == ["once", "every:5s", "rls", "none"]
     assert "--no-reference" in maml and "--no-reference" not in va
     assert va[va.index("--trials") + 1] == "2" and va[va.index("--levels") + 1] == "medium"
     copied = sorted(p.name for p in (out / "worlds_navigation").iterdir())

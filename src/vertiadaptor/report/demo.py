@@ -2,8 +2,8 @@
 
 Stages, in order: worlds (procedural + imported Verti-Bench), collect, split,
 the two SWAEs, embed (encode, quality probe, reconstructions), train (every
-run x seed), evaluate, navigate (VA*, VA-dagger, the VA prior, MAML* and the
-bicycle on the test worlds of some levels), report. Each stage runs the
+run x seed), evaluate, navigate (VA*, VA-dagger, VA-double-dagger, the VA
+prior, MAML* and the bicycle on the test worlds of some levels), report. Each stage runs the
 stage's own CLI command (``cli.invoke``), so a preset is nothing but the
 arguments those commands get; consecutive training stages (the SWAEs, the
 runs) run ``--train-workers`` at once in worker processes, the rest in this
@@ -363,8 +363,8 @@ class Pipeline:
         return self.out / "runs" / f"{name}-s{self.preset.seeds[0]}"
 
     def navigate(self) -> dict:
-        """VA adapted once (VA*), every 5 s (VA-dagger) and not at all, MAML adapted once (MAML*) and the
-        calibrated bicycle, on the test worlds of the navigation levels, into one navigation.json."""
+        """VA adapted once (VA*), every 5 s (VA-dagger), by recursive least squares (VA-double-dagger) and not at
+        all, MAML adapted once (MAML*) and the calibrated bicycle, on the test worlds of the navigation levels, into one navigation.json."""
         p = self.preset
         worlds = self.out / "worlds_navigation"
         worlds.mkdir(parents=True, exist_ok=True)
@@ -377,7 +377,7 @@ class Pipeline:
         common = ["--worlds", str(worlds), "--levels", ",".join(p.navigation_levels),
                   "--trials", str(p.navigation_trials), "--elevation", str(self._swae("elevation")),
                   "--semantic", str(self._swae("semantic")), "--out", str(self.navigation), *p.navigation_flags]
-        return {"va": invoke(["navigate", "--run", str(self._main_run("va")), "--adapt", "once", "every:5s", "none",
+        return {"va": invoke(["navigate", "--run", str(self._main_run("va")), "--adapt", "once", "every:5s", "rls", "none",
                               *common]),
                 "maml": invoke(["navigate", "--run", str(self._main_run("maml")), "--adapt", "once", "--no-reference",
                                 *common])}
