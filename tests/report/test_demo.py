@@ -112,7 +112,8 @@ def test_navigation_drives_va_four_ways_and_maml_once_on_copies_of_the_test_worl
     copied = sorted(p.name for p in (out / "worlds_navigation").iterdir())
     assert copied == sorted(f"{procedural_name(level, 3)}.world.npz" for level in LEVELS)  # test worlds only
     report = calls[-1]
-    assert report[0] == "report" and report[report.index("--navigation") + 1] == str(out / "navigation" / "navigation.json")
+    assert report[0] == "report"
+    assert report[report.index("--navigation") + 1] == str(out / "navigation" / "navigation.json")
 
 
 def test_a_new_run_is_trained_and_everything_after_it_redone(tmp_path, monkeypatch):

@@ -248,7 +248,8 @@ class Pipeline:
                         break
                     if not self._stage_file(n).exists():
                         batch.append((n, st))
-                self._progress(f"[{i}/{len(stages)}] {', '.join(n for n, _ in batch)} ({self.train_workers} at once) ...")
+                names = ", ".join(n for n, _ in batch)
+                self._progress(f"[{i}/{len(stages)}] {names} ({self.train_workers} at once) ...")
                 done.update(self._train_batch(batch))
             else:
                 self._progress(f"[{i}/{len(stages)}] {name} ...")
@@ -364,7 +365,8 @@ class Pipeline:
 
     def navigate(self) -> dict:
         """VA adapted once (VA*), every 5 s (VA-dagger), by recursive least squares (VA-double-dagger) and not at
-        all, MAML adapted once (MAML*) and the calibrated bicycle, on the test worlds of the navigation levels, into one navigation.json."""
+        all, MAML adapted once (MAML*) and the calibrated bicycle, on the test worlds of the navigation levels,
+        into one navigation.json."""
         p = self.preset
         worlds = self.out / "worlds_navigation"
         worlds.mkdir(parents=True, exist_ok=True)
@@ -377,8 +379,8 @@ class Pipeline:
         common = ["--worlds", str(worlds), "--levels", ",".join(p.navigation_levels),
                   "--trials", str(p.navigation_trials), "--elevation", str(self._swae("elevation")),
                   "--semantic", str(self._swae("semantic")), "--out", str(self.navigation), *p.navigation_flags]
-        return {"va": invoke(["navigate", "--run", str(self._main_run("va")), "--adapt", "once", "every:5s", "rls", "none",
-                              *common]),
+        return {"va": invoke(["navigate", "--run", str(self._main_run("va")),
+                              "--adapt", "once", "every:5s", "rls", "none", *common]),
                 "maml": invoke(["navigate", "--run", str(self._main_run("maml")), "--adapt", "once", "--no-reference",
                                 *common])}
 
