@@ -113,7 +113,7 @@ PRESETS: dict[str, Preset] = {
     "demo": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=60.0,
                    verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000),
                    train_preset="demo", seeds=(0,), runs=MAIN_RUNS, ablation_runs=(),
-                   examples_sweep=(32, 128, 0), tuned=True, navigation_trials=1, protocol=(),
+                   examples_sweep=(), tuned=True, navigation_trials=1, protocol=(),
                    navigation_levels=("medium",), navigation_flags=CPU_NAVIGATION,
                    cost="`make demo`: target 20 min on 2 idle cores"),
     "study": Preset(procedural_per_level=9, size_m=129.0, episodes_per_world=4, episode_s=60.0,
