@@ -187,12 +187,16 @@ def _single_thread() -> None:
     torch.set_num_threads(1)
 
 
+def _timed(stage: Callable[[], dict]) -> dict:
+    """A stage's results, wall and CPU seconds (this process and its finished children)."""
+    start, cpu = time.monotonic(), _cpu_s()
+    results = stage()
+    return {"results": results, "wall_s": round(time.monotonic() - start, 1), "cpu_s": round(_cpu_s() - cpu, 1)}
+
+
 def _timed_invoke(argv: list[str]) -> dict:
-    """``invoke(argv)`` in a worker process: its results, wall and CPU seconds."""
-    start, cpu = time.monotonic(), time.process_time()
-    results = invoke(argv)
-    return {"results": results, "wall_s": round(time.monotonic() - start, 1),
-            "cpu_s": round(time.process_time() - cpu, 1)}
+    """:func:`_timed` ``invoke(argv)``, in a worker process."""
+    return _timed(WorkerStage(argv))
 
 
 def _cpu_s() -> float:
@@ -252,13 +256,10 @@ class Pipeline:
                         batch.append((n, st))
                 names = ", ".join(n for n, _ in batch)
                 self._progress(f"[{i}/{len(stages)}] {names} ({self.train_workers} at once) ...")
-                done.update(self._train_batch(batch))
+                done.update(self._run_batch(batch))
             else:
                 self._progress(f"[{i}/{len(stages)}] {name} ...")
-                start, cpu = time.monotonic(), _cpu_s()
-                result = {"stage": name, "results": stage()}
-                result["wall_s"] = round(time.monotonic() - start, 1)
-                result["cpu_s"] = round(_cpu_s() - cpu, 1)
+                result = {"stage": name, **_timed(stage)}
                 write_json(path, result)
                 done[name] = result
             ran = True
@@ -268,7 +269,7 @@ class Pipeline:
                 "stage_wall_s": {name: r["wall_s"] for name, r in done.items()},
                 "stage_cpu_s": {name: r.get("cpu_s") for name, r in done.items()}}
 
-    def _train_batch(self, batch: list[tuple[str, "WorkerStage"]]) -> dict:
+    def _run_batch(self, batch: list[tuple[str, "WorkerStage"]]) -> dict:
         """Run the stages of ``batch`` in ``train_workers`` processes; each stage file is written as its stage
         finishes (a failure stops the batch after the stages already started)."""
         done = {}
