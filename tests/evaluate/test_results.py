@@ -1,13 +1,14 @@
 """The test protocol, the metrics and results.json on a small recorded dataset."""
 
 import json
+import types
 
 import numpy as np
 import pytest
 import torch
 
 from vertiadaptor import cli
-from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
+from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds, results
 from vertiadaptor.evaluate.metrics import accuracy
 from vertiadaptor.evaluate.protocol import _query_windows
 from vertiadaptor.frames import wrap_angle
@@ -107,3 +108,23 @@ def test_evaluate_refuses_a_seed_given_twice(recorded_dataset, tmp_path, capsys)
 def test_impossible_protocols_are_one_error_line(bad, tmp_path, capsys):
     assert cli.main(["evaluate", "--runs", "x", "--data", "y", "--out", str(tmp_path), *bad]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_ablations_and_pairs_use_the_seeds_both_labels_have():
+    """A variant trained with the first seed only is compared with VA's first seed, never with VA's seed mean;
+    the seedless bicycle is paired with VA's seed mean."""
+    worlds = [types.SimpleNamespace(name=f"w{i}", level="low") for i in range(3)]
+    mse = {("va", "0"): [1.0, 2.0, 3.0], ("va", "1"): [5.0, 6.0, 7.0], ("va-nosem", "0"): [1.5, 2.5, 3.5],
+           ("bicycle", "0"): [4.0, 4.0, 4.0]}
+    per_world = {}
+    for (label, seed), values in mse.items():
+        per_world.setdefault(label, {})[seed] = {
+            w.name: {"mse": v, "prior": {"mse": v}, "loss": v, "one_step_rmse": [0.0] * 6, "pos_err_m": [0.0],
+                     "ang_err_rad": [0.0], "adapt_s": 0.0, "adapt_steps": 0, "adapt_steps_run": 0, "sweep": {}}
+            for w, v in zip(worlds, values)}
+    out = results._aggregate(per_world, worlds, ())
+    assert out["ablation_seeds"] == ["0"] and set(out["ablation"]) == {"va", "va-nosem"}
+    assert out["ablation"]["va"]["all"]["mean"] == pytest.approx(2.0)  # seed 0 only, not (2 + 6) / 2
+    assert out["paired_vs_va"]["va-nosem"]["all"]["mean"] == pytest.approx(0.5)
+    assert out["paired_vs_va"]["bicycle"]["all"]["mean"] == pytest.approx(4.0 - 4.0)  # against (2 + 6) / 2
+    assert out["mse"]["va"]["all"]["n"] == 6

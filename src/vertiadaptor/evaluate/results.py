@@ -217,13 +217,21 @@ def _aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...])
         out["examples_sweep"][label] = {lv: {str(m): float(np.mean(units(names, lambda r: r["sweep"][str(m)])))
                                              for m in sweep} for lv, names in levels.items()}
     if "va" in per_world:
-        def world_mean(label, name):
-            return float(np.mean([per_world[label][s][name]["mse"] for s in per_world[label]]))
+        def world_mean(label, name, seeds):
+            return float(np.mean([per_world[label][s][name]["mse"] for s in seeds]))
         for label in per_world:
-            if label != "va":
-                out["paired_vs_va"][label] = {lv: _paired([world_mean(label, n) - world_mean("va", n) for n in names])
-                                              for lv, names in levels.items()}
-    out["ablation"] = {label: out["mse"][label] for label in per_world if label.startswith("va")}
+            if label == "va":
+                continue
+            common = [s for s in per_world["va"] if s in per_world[label]]
+            ours, theirs = (common, common) if common and label != REFERENCE else (per_world[label], per_world["va"])
+            out["paired_vs_va"][label] = {
+                lv: _paired([world_mean(label, n, ours) - world_mean("va", n, theirs) for n in names])
+                for lv, names in levels.items()}
+    variants = [label for label in per_world if label.startswith("va")]
+    seeds = [s for s in per_world[variants[0]] if all(s in per_world[v] for v in variants)] if variants else []
+    out["ablation_seeds"] = seeds
+    out["ablation"] = {label: {lv: _summary([per_world[label][s][n]["mse"] for s in seeds for n in names])
+                               for lv, names in levels.items()} for label in variants} if seeds else {}
     return out
 
 

@@ -47,16 +47,20 @@ PresetName = Literal["tiny", "demo", "study", "paper"]
 
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
-    """A trained run: folder ``runs/NAME-sSEED``, the method and its extra ``train`` flags."""
+    """A trained run: folder ``runs/NAME-sSEED``, the method, its extra ``train`` flags and its training cost
+    relative to VA's (the demo's measured CPU seconds), which orders the runs longest first so that the
+    ``--train-workers`` finish together."""
 
     name: str
     method: str
     flags: tuple[str, ...] = ()
+    cost: float = 1.0
 
 
-MAIN_RUNS = (RunSpec("va", "va"), RunSpec("va-fixed", "va", ("--no-adaptive",)), RunSpec("mlp", "mlp"),
-             RunSpec("node", "node"), RunSpec("maml", "maml"), RunSpec("va-vel", "va-vel"),
-             RunSpec("node-vel", "node-vel"))
+MAIN_RUNS = (RunSpec("va", "va"), RunSpec("va-fixed", "va", ("--no-adaptive",), 0.63),
+             RunSpec("maml", "maml", cost=0.48), RunSpec("node", "node", cost=0.2), RunSpec("mlp", "mlp", cost=0.09))
+"""VA, the three baselines of the paper and the capacity-matched neural ODE (the bicycle needs no training)"""
+VELOCITY_RUNS = (RunSpec("va-vel", "va-vel"), RunSpec("node-vel", "node-vel", cost=0.23))
 ABLATION_RUNS = (RunSpec("va-nosem", "va", ("--no-use-semantic",)),
                  RunSpec("va-noelev", "va", ("--no-use-elevation",)),
                  RunSpec("va-noelev-nosem", "va", ("--no-use-semantic", "--no-use-elevation")),
@@ -80,8 +84,8 @@ class Preset:
     train_preset: str
     seeds: tuple[int, ...]
     runs: tuple[RunSpec, ...]
-    ablation_runs: tuple[RunSpec, ...]
-    """trained with the first seed only"""
+    first_seed_runs: tuple[RunSpec, ...]
+    """trained with the first seed only (the ablations, the velocity-aware models in the study)"""
     examples_sweep: tuple[int, ...]
     tuned: bool
     protocol: tuple[str, ...]
@@ -89,7 +93,9 @@ class Preset:
     navigation_trials: int
     """trials per navigation world (0: no navigation stage)"""
     navigation_levels: tuple[str, ...]
-    """levels whose test worlds are driven (procedural and imported)"""
+    """levels whose test worlds are driven"""
+    navigation_imported: bool
+    """drive the imported Verti-Bench test worlds of those levels too (not only the procedural ones)"""
     navigation_flags: tuple[str, ...]
     """``navigate`` route, trial and MPPI flags"""
     cost: str
@@ -108,27 +114,29 @@ VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)  # low r/d/m, medium 
 PRESETS: dict[str, Preset] = {
     "tiny": Preset(procedural_per_level=4, size_m=24.0, episodes_per_world=3, episode_s=30.0, verti_bench_test=(),
                    val_levels=("medium",), swae_steps=(40, 40), train_preset="tiny", seeds=(0,), runs=MAIN_RUNS,
-                   ablation_runs=(), examples_sweep=(), tuned=True, navigation_trials=0,
-                   navigation_levels=(), navigation_flags=(),
+                   first_seed_runs=(), examples_sweep=(), tuned=True, navigation_trials=0,
+                   navigation_levels=(), navigation_imported=False, navigation_flags=(),
                    protocol=("--examples", "64", "--max-horizon", "32"),
                    cost="CI end-to-end test: under 3 min on 2 cores"),
     "demo": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=60.0,
                    verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000),
-                   train_preset="demo", seeds=(0,), runs=MAIN_RUNS, ablation_runs=(),
+                   train_preset="demo", seeds=(0,), runs=MAIN_RUNS, first_seed_runs=(),
                    examples_sweep=(), tuned=True, navigation_trials=1, protocol=(),
-                   navigation_levels=("low", "medium"), navigation_flags=CPU_NAVIGATION,
+                   navigation_levels=("low", "medium"), navigation_imported=False, navigation_flags=CPU_NAVIGATION,
                    cost="`make demo`: target 20 min on 2 idle cores"),
     "study": Preset(procedural_per_level=9, size_m=129.0, episodes_per_world=4, episode_s=60.0,
                     verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000),
-                    train_preset="demo", seeds=(0, 1, 2), runs=MAIN_RUNS, ablation_runs=ABLATION_RUNS,
-                    examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True, navigation_trials=5, protocol=(),
-                    navigation_levels=LEVELS, navigation_flags=CPU_NAVIGATION,
+                    train_preset="demo", seeds=(0, 1, 2), runs=MAIN_RUNS,
+                    first_seed_runs=ABLATION_RUNS + VELOCITY_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0),
+                    tuned=True, navigation_trials=1, protocol=(), navigation_levels=LEVELS,
+                    navigation_imported=False, navigation_flags=CPU_NAVIGATION,
                     cost="README main result: estimated 2 h on 2 idle cores (20 trained runs)"),
     "paper": Preset(procedural_per_level=30, size_m=129.0, episodes_per_world=10, episode_s=60.0,
                     verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000),
-                    train_preset="paper", seeds=(0, 1, 2), runs=MAIN_RUNS, ablation_runs=ABLATION_RUNS,
-                    examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True, navigation_trials=5, protocol=(),
-                    navigation_levels=LEVELS, navigation_flags=(),
+                    train_preset="paper", seeds=(0, 1, 2), runs=MAIN_RUNS + VELOCITY_RUNS,
+                    first_seed_runs=ABLATION_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True,
+                    navigation_trials=5, protocol=(), navigation_levels=LEVELS, navigation_imported=True,
+                    navigation_flags=(),
                     cost="Table I (k = 24, h = 313), 99 worlds: for a GPU; estimated ~1 day on 2 CPU cores"),
 }
 
@@ -337,15 +345,11 @@ class Pipeline:
         return result
 
     def run_dirs(self) -> dict[str, tuple[RunSpec, int, Path]]:
-        """Run name -> (spec, seed, folder) for every run of the preset."""
+        """Run name -> (spec, seed, folder) for every run of the preset, the costliest first."""
         p = self.preset
-        runs = {}
-        for spec in p.runs:
-            for seed in p.seeds:
-                runs[f"{spec.name}-s{seed}"] = (spec, seed, self.out / "runs" / f"{spec.name}-s{seed}")
-        for spec in p.ablation_runs:
-            runs[f"{spec.name}-s{p.seeds[0]}"] = (spec, p.seeds[0], self.out / "runs" / f"{spec.name}-s{p.seeds[0]}")
-        return runs
+        runs = [(spec, seed) for spec in p.runs for seed in p.seeds] + [(spec, p.seeds[0]) for spec in p.first_seed_runs]
+        runs.sort(key=lambda run: -run[0].cost)
+        return {f"{spec.name}-s{seed}": (spec, seed, self.out / "runs" / f"{spec.name}-s{seed}") for spec, seed in runs}
 
     def train_argv(self, run: tuple[RunSpec, int, Path]) -> list[str]:
         spec, seed, folder = run
@@ -373,7 +377,7 @@ class Pipeline:
         p = self.preset
         worlds = self.out / "worlds_navigation"
         worlds.mkdir(parents=True, exist_ok=True)
-        test, _ = split_worlds(p, self._imported_names())
+        test, _ = split_worlds(p, self._imported_names() if p.navigation_imported else [])
         for folder in (self.out / "worlds", self.out / "worlds_vb"):
             for name in test:
                 source = folder / f"{name}.world.npz"

@@ -151,15 +151,17 @@ def ablation_table(results: dict) -> Table | None:
     if not ablation:
         return None
     levels = levels_of(results)
-    best = _lowest(results, "mse", list(ablation), levels)
+    best = _lowest(results, "ablation", list(ablation), levels)
     prior = results.get("mse_prior", {})
     rows = [[lb, *_level_cells(ablation[lb], levels, best, lb),
              *(number(prior.get(lb, {}).get(lv, {}).get("mean")) for lv in levels)] for lb in ablation]
     return Table("ablation", "Ablation of VA's inputs and training options (MSE)",
                  ["VA variant", *levels, *(f"unadapted {lv}" for lv in levels)], rows,
-                 "-nosem: without the semantic code, -noelev: without the elevation code, -fixed: not adapted "
-                 "(one trained coefficient vector), -unweighted: the paper's loss, -normreg: basis-norm "
-                 "regulariser, -clip: gradient clipping.")
+                 f"Seeds {', '.join(results.get('ablation_seeds') or ['?'])}, those every variant has (the "
+                 "unadapted columns: all of a variant's seeds). -nosem: without the semantic code, -noelev: "
+                 "without the elevation code, -fixed: not adapted (one trained coefficient vector), -unweighted: "
+                 "the paper's loss, -normreg: basis-norm regulariser, -clip: gradient clipping, -vel: "
+                 "velocity-aware.")
 
 
 def one_step_table(results: dict) -> Table | None:
