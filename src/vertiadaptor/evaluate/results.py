@@ -7,7 +7,7 @@ settings chosen on the validation worlds, ``tuning.py``). Runs are
 grouped by *label* (the method plus its ablation flags, e.g. ``va``,
 ``va-nosem``, ``va-fixed``); runs of one label are seeds. Per label and
 level: mean, spread (std) and count over seeds x worlds; paired differences
-against ``va`` per world (seed-averaged) with a 95% t interval. The results
+against ``va`` per world (averaged over the seeds both have) with a 95% t interval. The results
 file records the protocol, the versions, the seeds and every per-world
 number, and is the only input of the report. ``trajectories`` holds one
 query of one high-level test world (ground truth and every label's predicted

@@ -117,8 +117,9 @@ def paired_table(results: dict) -> Table | None:
             cells.append(MISSING if d is None else f"{signed(d['mean'])} {interval(*d['ci95'])}")
         rows.append([lb, *cells, number(paired[lb].get("all", {}).get("n"))])
     return Table("paired", "Paired differences against VA (method minus VA, MSE)", ["method", *levels, "worlds"],
-                 rows, "Mean of per-world differences (seed-averaged) with a 95% t interval; negative: better than "
-                       "VA. The interval is – with a single world.")
+                 rows, "Mean of per-world differences (each side averaged over the seeds both have; the bicycle "
+                       "against VA's seed mean) with a 95% t interval; negative: better than VA. The interval is – "
+                       "with a single world.")
 
 
 def adaptation_table(results: dict) -> Table | None:
