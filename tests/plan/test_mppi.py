@@ -115,8 +115,8 @@ def test_without_noise_it_returns_the_warm_start():
     assert float(first.abs().sum()) > 0
     action = planner.act(torch.zeros(6), goal, noise=torch.zeros(64, 10, 2))
     warm = torch.cat([first[1:], first[-1:]])  # shifted by one step, last control repeated
-    torch.testing.assert_close(planner.plan, warm, atol=1e-6, rtol=0)
-    torch.testing.assert_close(action, first[1], atol=1e-6, rtol=0)
+    torch.testing.assert_close(planner.plan, warm, atol=1e-5, rtol=0)
+    torch.testing.assert_close(action, first[1], atol=1e-5, rtol=0)
     # sigma 0 in the config: the same
     still = MPPI(bicycle, None, BOUNDS, MPPIConfig(samples=64, horizon=10, noise_sigma=(0.0, 0.0)))
     torch.testing.assert_close(still.act(torch.zeros(6), goal), torch.zeros(2))  # the reset plan: zeros

@@ -61,8 +61,9 @@ class MPPIConfig:
     """lower control bounds [steer, speed]; default the simulator's"""
     control_max: tuple[float, float] = (1.0, _SPEED_RANGE[1])
     """upper control bounds [steer, speed]; default the simulator's"""
-    smoothing: float = 0.0
-    """in [0, 1): AR(1) correlation of the noise between consecutive steps (0: white noise)"""
+    smoothing: float = 0.8
+    """in [0, 1): AR(1) correlation of the noise between consecutive steps (0: white noise, with which the
+    smoothness cost of the samples drowned the goal term on medium routes; docs/planning.md)"""
     bf16: bool = False
     """roll out under bfloat16 autocast"""
     seed: int = 0

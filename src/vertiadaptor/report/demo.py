@@ -102,11 +102,9 @@ class Preset:
     """measured or estimated wall time, and on what"""
 
 
-# MPPI and routes shrunk to what 2 CPU cores plan in about 0.1 s a step (docs/navigation.md), with the noise
-# smoothed along the horizon (AR(1) 0.8: on two training worlds it cut a 12 m low-level trial from 16.7 s to 11.2 s);
-# the paper preset keeps the planner's defaults (K = 512, H = 20, 40 m routes, 60 s), for a GPU.
-CPU_NAVIGATION = ("--separation-m", "12", "--timeout-s", "25", "--mppi.samples", "64", "--mppi.horizon", "10",
-                  "--mppi.smoothing", "0.8")
+# MPPI and routes shrunk to what 2 CPU cores plan in about 0.1 s a step (docs/navigation.md); the paper preset
+# keeps the planner's defaults (K = 512, H = 20, 40 m routes, 60 s), for a GPU.
+CPU_NAVIGATION = ("--separation-m", "12", "--timeout-s", "25", "--mppi.samples", "64", "--mppi.horizon", "10")
 
 # Verti-Bench ids by level and kind (terrain_type of Configs/Final/configN_LEVEL.yaml).
 VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)  # low r/d/m, medium r/d/m, high r/d/m
