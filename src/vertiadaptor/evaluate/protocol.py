@@ -90,9 +90,12 @@ class EvalWorld:
 
     def buffer(self, examples: int | None) -> Transitions:
         """The first ``examples`` transitions of the buffer episode (None: the whole episode), ``(M, ·)``."""
-        ep = self.episodes[self.buffer_episode]
-        n = len(ep.control) if examples is None else examples
-        return _transitions(ep, 0, n)
+        n = len(self.episodes[self.buffer_episode].control) if examples is None else examples
+        return self.stretch(self.buffer_episode, 0, n)
+
+    def stretch(self, episode: int, start: int, n: int) -> Transitions:
+        """Transitions ``start .. start + n - 1`` of episode ``episode`` (an index into ``episodes``), ``(n, ·)``."""
+        return _transitions(self.episodes[episode], start, n)
 
     def buffer_steps(self, examples: int) -> set[tuple[int, int]]:
         """(episode, step) of every transition in the buffer."""
