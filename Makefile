@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-all test-browser test-e2e demo bench clean
+.PHONY: venv test test-all test-browser test-e2e demo bench bench-demo clean
 
 venv: $(STAMP)
 
@@ -33,8 +33,15 @@ VERTI_BENCH ?= ../shared/verti_bench
 demo: $(STAMP)
 	$(VENV)/bin/vertiadaptor demo --preset demo $(if $(wildcard $(VERTI_BENCH)/Configs),--verti-bench $(VERTI_BENCH))
 
+DATA_BENCHMARKS = benchmarks/streaming.py benchmarks/adaptation_ceiling.py
+DEMO_OUT ?= out/demo
+
 bench: $(STAMP)
-	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
+	for b in $(filter-out $(DATA_BENCHMARKS),$(wildcard benchmarks/*.py)); do $(PY) $$b || exit 1; done
+
+bench-demo: $(STAMP)
+	$(PY) benchmarks/streaming.py --run $(DEMO_OUT)/runs/va-s0 --data $(DEMO_OUT)/data.zarr
+	$(PY) benchmarks/adaptation_ceiling.py --runs $(DEMO_OUT)/runs/va-s0 --data $(DEMO_OUT)/data.zarr
 
 clean:
 	rm -rf $(VENV) build *.egg-info
