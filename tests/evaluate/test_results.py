@@ -81,11 +81,19 @@ def test_evaluate_writes_results_for_runs_and_the_reference(recorded_dataset, tm
             assert np.isfinite(res["mse"][label][lv]["mean"]) and res["mse"][label][lv]["n"] >= 1
             assert len(res["mse_per_dof_one_step"][label][lv]) == 6
             assert len(res["error_vs_step"][label][lv]["pos_err_m"]["mean"]) == 8
-            assert set(res["examples_sweep"][label][lv]) == {"6", "0"}
+            if label != "node":  # the paper configuration is not swept when the tuned one is evaluated
+                assert set(res["examples_sweep"][label][lv]) == {"6", "0"}
+    assert "node" not in res["examples_sweep"] and all("sweep" not in r for r in res["per_world"]["node"]["0"].values())
     assert res["mse"]["va"]["all"]["n"] == 2 * len(res["worlds"])  # seeds x worlds
     assert res["adapt_steps"]["node"]["mean"] == 3 and res["adapt_steps"]["va"]["mean"] == 0
     assert set(res["paired_vs_va"]) == {"node", "node-tuned", "bicycle"} and set(res["ablation"]) == {"va"}
     assert all(set(row) >= {"mse", "prior", "adapt_s", "sweep"} for row in res["per_world"]["va"]["0"].values())
+    out12 = tmp_path / "eval12"  # the sweep at the protocol's own buffer size repeats the main number
+    assert cli.main(["evaluate", "--runs", runs[0], "--data", str(recorded_dataset.path), "--out", str(out12),
+                     "--embeddings", "none", "--examples", "12", "--horizon", "4", "--max-horizon", "8",
+                     "--query-stride", "3", "--examples-sweep", "12", "--no-tuned", "--json"]) == 0
+    same = json.loads((out12 / "results.json").read_text())["per_world"]["va"]["0"]
+    assert same and all(row["sweep"]["12"] == pytest.approx(row["mse"], rel=1e-5) for row in same.values())
     held = [row["holdout"] for row in res["per_world"]["node-tuned"]["0"].values()]  # recomputed in evaluate
     assert held and all(h["adapted"] <= h["prior"] + 1e-9 for h in held)
     assert all("holdout" not in row for row in res["per_world"]["node"]["0"].values())

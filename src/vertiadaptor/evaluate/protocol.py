@@ -66,6 +66,11 @@ class QueryWindows:
     def __len__(self) -> int:
         return self.pose.shape[0]
 
+    def head(self, steps: int) -> "QueryWindows":
+        """The same windows cut to their first ``steps`` transitions."""
+        return dataclasses.replace(self, pose=self.pose[:, :steps + 1], control=self.control[:, :steps],
+                                   embedding=self.embedding[:, :steps])
+
     def transitions(self) -> Transitions:
         """All one-step samples of the windows, ``(Q*H, ·)``."""
         Q, H = self.control.shape[:2]

@@ -100,11 +100,12 @@ def _versions() -> dict:
     return out
 
 
-def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig,
-                    shown: tuple[str, int]) -> tuple[dict, list]:
+def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: tuple[str, int],
+                    sweep: bool = True) -> tuple[dict, list]:
     """Per world: adapted and prior accuracy, adaptation wall time (after one warm-up adaptation) and steps,
-    and the sweep's MSE per buffer size; and the adapted rollout ``(H+1, 6)`` of the ``shown`` (world name,
-    query index) query."""
+    and (``sweep``) the sweep's MSE per buffer size, on the queries' first ``horizon`` steps (the same
+    number as on the whole windows, rollouts being causal, at a fraction of the cost); and the adapted
+    rollout ``(H+1, 6)`` of the ``shown`` (world name, query index) query."""
     p = cfg.protocol
     model.eval()
     device = model.delta_scale.device
@@ -122,8 +123,10 @@ def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig,
         holdout = getattr(getattr(model, "config", None), "adapt_holdout", 0.0)
         if holdout > 0:
             row["holdout"] = _holdout_check(model, adapted, w.buffer(p.examples), holdout)
-        row["sweep"] = {str(m): accuracy(model.adapt(w.buffer(m or None)), w.queries, p.horizon,
-                                         model.delta_scale)["mse"] for m in cfg.examples_sweep}
+        if sweep and cfg.examples_sweep:
+            head = w.queries.head(p.horizon)
+            row["sweep"] = {str(m): accuracy(model.adapt(w.buffer(m or None)), head, p.horizon,
+                                             model.delta_scale)["mse"] for m in cfg.examples_sweep}
         out[w.name] = row
         if w.name == shown[0]:
             q, previous = slice(shown[1], shown[1] + 1), w.queries.previous_pose
@@ -214,8 +217,10 @@ def _aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...])
         out["adapt_s"][label] = _summary(units(levels["all"], lambda r: r["adapt_s"]))
         out["adapt_steps"][label] = _summary(units(levels["all"], lambda r: r["adapt_steps"]))
         out["adapt_steps_run"][label] = _summary(units(levels["all"], lambda r: r["adapt_steps_run"]))
-        out["examples_sweep"][label] = {lv: {str(m): float(np.mean(units(names, lambda r: r["sweep"][str(m)])))
-                                             for m in sweep} for lv, names in levels.items()}
+        if sweep and all("sweep" in row for rows in seeds.values() for row in rows.values()):
+            out["examples_sweep"][label] = {
+                lv: {str(m): float(np.mean(units(names, lambda r: r["sweep"][str(m)]))) for m in sweep}
+                for lv, names in levels.items()}
     if "va" in per_world:
         def world_mean(label, name, seeds):
             return float(np.mean([per_world[label][s][name]["mse"] for s in seeds]))
@@ -262,8 +267,8 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     shown = _shown_query(worlds)
     predicted: dict[str, tuple[str, list]] = {}  # label -> (seed, rollout of the shown query)
 
-    def evaluate(label: str, seed: str, model) -> None:
-        per_world.setdefault(label, {})[seed], poses = _evaluate_model(model, worlds, cfg, shown)
+    def evaluate(label: str, seed: str, model, sweep: bool = True) -> None:
+        per_world.setdefault(label, {})[seed], poses = _evaluate_model(model, worlds, cfg, shown, sweep)
         predicted.setdefault(label, (seed, poses))
     for path, run in trained:
         label = label_of(run)
@@ -274,8 +279,9 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
                              f"and {path}); give each seed once", path)
         entry["runs"].append(str(path))
         entry["seeds"].append(seed)
-        evaluate(label, seed, run.model)
-        if tuning_worlds and run.method in TUNED_GRIDS:
+        tuned_too = bool(tuning_worlds) and run.method in TUNED_GRIDS
+        evaluate(label, seed, run.model, sweep=not tuned_too)  # a tuned baseline is swept once, tuned
+        if tuned_too:
             overrides, table = tune_adaptation(run.model, tuning_worlds, cfg.protocol, TUNED_GRIDS[run.method])
             tuned_label = f"{label}-tuned"
             methods.setdefault(tuned_label, {"method": run.method, "runs": [], "seeds": []})
