@@ -141,7 +141,7 @@ def tune_adaptation(model, worlds: Iterable[TuningWorld], protocol: EvalProtocol
                 secs.append(time.perf_counter() - t0)
                 steps.append(pred.adapt_steps)
                 run.append(getattr(pred, "steps_run", pred.adapt_steps))
-                value = accuracy(pred, w.queries, protocol.horizon, model.delta_scale)["mse"]
+                value = accuracy(pred, w.queries.head(protocol.horizon), protocol.horizon, model.delta_scale)["mse"]
                 mse[w.name] = value if math.isfinite(value) else math.inf
             table.append({"overrides": point, "mse": float(np.mean(list(mse.values()))), "mse_worlds": mse,
                           "adapt_steps": float(np.mean(steps)) if steps else math.nan,
