@@ -146,7 +146,7 @@ def test_probe_command_end_to_end(dataset, checkpoints, tmp_path, capsys):
                 "samples_train", "samples_unseen", "checkpoints", "worlds", "samples", "config", "probes",
                 "reconstruction"):
         assert key in res, key
-    assert set(res["probes"]) == {"semantic_class", "semantic_hardness", "elevation_class"}
+    assert set(res["probes"]) == {"semantic_class", "semantic_hardness", "elevation_class", "raw_pixel_class"}
     # the tiny dataset has no splits: one train world is held out, the one the SWAEs validated on
     assert res["worlds"]["unseen_from"].startswith("one train world held out")
     assert len(res["worlds"]["unseen"]) == 1 and res["worlds"]["unseen_in_swae_training"] == []

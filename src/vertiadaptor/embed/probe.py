@@ -22,7 +22,10 @@
    L-BFGS in float64 with an L2 penalty ``l2 * ||W||^2`` on the weights (not
    the biases). Three probes: semantic code -> class, semantic code ->
    hardness (deformable samples only), elevation code -> class (a reference:
-   the elevation patch knows the layout of rocks and slopes, not colours).
+   the elevation patch knows the layout of rocks and slopes, not colours),
+   and a fourth, the semantic patch itself -> class (its normalised RGB
+   mean-pooled to ``RAW_POOL`` x ``RAW_POOL`` cells, 192 numbers): what a
+   linear probe gets without the SWAE, so a gap to it is what the code loses.
    Each reports accuracy on the unseen worlds, on its own training samples,
    the majority-class accuracy (always predicting the most frequent training
    label), the balanced accuracy (mean per-class recall on the unseen worlds),
@@ -58,6 +61,8 @@ from .swae import SWAE
 
 SCHEMA = "vertiadaptor.embed.probe/1"
 HARDNESS_NAMES = {int(h): h.name.lower() for h in Hardness if h != Hardness.RIGID}  # 0 hard, 1 medium, 2 soft
+RAW_POOL = 8
+"""cells a side of the mean-pooled semantic patch the raw-pixel reference probe reads"""
 
 
 @dataclasses.dataclass
@@ -325,12 +330,13 @@ def centre_xy(poses: np.ndarray, patch: PatchConfig) -> np.ndarray:
 def collect_samples(store: DatasetStore, encoder: TerrainEncoder, poses_by_world: dict[str, np.ndarray]) -> dict:
     """Codes, labels and per-class reconstruction statistics at the given poses.
 
-    Returns {"elevation" (N, 64), "semantic" (N, 64) float32 codes, "cls" (N,) class under the
+    Returns {"elevation" (N, 64), "semantic" (N, 64) float32 codes, "raw" (N, 3 RAW_POOL^2) the
+    mean-pooled normalised semantic patch, "cls" (N,) class under the
     vehicle, "hardness" (N,) (-1: rigid or no label), "world" (N,) world names, "disagreements"
     (samples whose world patch class differs from the cutter's centre class), "recon":
     {"elevation": ClassStats, "semantic": ClassStats}}.
     """
-    out = {"elevation": [], "semantic": [], "cls": [], "hardness": [], "world": []}
+    out = {"elevation": [], "semantic": [], "raw": [], "cls": [], "hardness": [], "world": []}
     stats = {"elevation": ClassStats(), "semantic": ClassStats()}
     disagreements = 0
     sem_patch = encoder.semantic.config.patch
@@ -354,6 +360,8 @@ def collect_samples(store: DatasetStore, encoder: TerrainEncoder, poses_by_world
                 z, mse, x = encode_and_reconstruct(model, patches.to(encoder.device))
                 out[modality].append(z.cpu().numpy())
                 stats[modality].add(cls, mse.cpu().numpy(), x.float().cpu().numpy())
+                if modality == "semantic":
+                    out["raw"].append(F.adaptive_avg_pool2d(x.float(), RAW_POOL).flatten(1).cpu().numpy())
             out["cls"].append(cls)
             out["hardness"].append(hard)
             out["world"].append(np.array([name] * len(poses)))
@@ -392,6 +400,7 @@ def probe_embeddings(store: DatasetStore, encoder: TerrainEncoder, config: Probe
     kw = {"l2": config.l2, "max_iter": config.max_iter, "test_groups": unseen["world"]}
     sem_class = probe_report(train["semantic"], train["cls"], unseen["semantic"], unseen["cls"], names, **kw)
     elev_class = probe_report(train["elevation"], train["cls"], unseen["elevation"], unseen["cls"], names, **kw)
+    raw_class = probe_report(train["raw"], train["cls"], unseen["raw"], unseen["cls"], names, **kw)
     mt, mu = train["hardness"] >= 0, unseen["hardness"] >= 0
     if not mt.any():
         sem_hard = {"skipped": "no deformable samples with a hardness label on the train worlds"}
@@ -414,6 +423,7 @@ def probe_embeddings(store: DatasetStore, encoder: TerrainEncoder, config: Probe
         "semantic_class_ceiling": sem_class["ceiling"],
         "semantic_class_majority": sem_class["majority_accuracy"],
         "semantic_hardness_accuracy": sem_hard.get("accuracy"),
+        "raw_pixel_class_accuracy": raw_class["accuracy"],
         "elevation_class_accuracy": elev_class["accuracy"],
         "elevation_class_accuracy_seen_classes": elev_class["accuracy_seen_labels"],
         "samples_train": len(train["cls"]),
@@ -427,7 +437,8 @@ def probe_embeddings(store: DatasetStore, encoder: TerrainEncoder, config: Probe
                     "hardness_train": int(mt.sum()), "hardness_unseen": int(mu.sum()),
                     "label_disagreements": {"train": train["disagreements"], "unseen": unseen["disagreements"]}},
         "config": dataclasses.asdict(config),
-        "probes": {"semantic_class": sem_class, "semantic_hardness": sem_hard, "elevation_class": elev_class},
+        "probes": {"semantic_class": sem_class, "semantic_hardness": sem_hard, "elevation_class": elev_class,
+                   "raw_pixel_class": raw_class},
         "reconstruction": {
             "units": "per-pixel MSE of the SWAE reconstruction in normalised units (elevation: "
                      "(height - centre height) / elevation_scale_m; semantic: RGB / 255); mse_rel = MSE / "
