@@ -6,7 +6,8 @@ from .document import MISSING, Table, number
 
 PROBES = (("semantic_class", "semantic code -> class under the vehicle"),
           ("semantic_hardness", "semantic code -> hardness (mud, sand, snow)"),
-          ("elevation_class", "elevation code -> class (reference)"))
+          ("elevation_class", "elevation code -> class (reference)"),
+          ("raw_pixel_class", "semantic patch, 8 x 8 mean-pooled RGB -> class (reference without the SWAE)"))
 
 
 def probe_table(probe: dict) -> Table:
