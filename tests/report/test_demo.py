@@ -127,3 +127,33 @@ def test_a_new_run_is_trained_and_everything_after_it_redone(tmp_path, monkeypat
     calls.clear()
     Pipeline(cmd).run()
     assert calls == [["train", "--method"], ["evaluate", "--runs"], ["report", str(tmp_path / "out" / "evaluation")]]
+
+
+def test_runs_are_trained_costliest_first_and_first_seed_runs_once(tmp_path):
+    pipeline = Pipeline(DemoCommand(preset="study", out=tmp_path / "out"))
+    runs = pipeline.run_dirs()
+    costs = [spec.cost for spec, _, _ in runs.values()]
+    assert costs == sorted(costs, reverse=True)
+    preset = PRESETS["study"]
+    assert len(runs) == len(preset.runs) * len(preset.seeds) + len(preset.first_seed_runs)
+    assert all(seed == preset.seeds[0] for spec, seed, _ in runs.values() if spec in preset.first_seed_runs)
+    assert {"va-vel-s0", "va-nosem-s0", "va-s2", "mlp-s2"} <= set(runs) and "va-vel-s1" not in runs
+
+
+@pytest.mark.parametrize("imported", [False, True])
+def test_navigation_drives_imported_test_worlds_only_when_the_preset_says_so(tmp_path, monkeypatch, imported):
+    preset = PRESETS["tiny"]
+    monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "navigation_trials": 1,
+                                                           "navigation_levels": ("low",), "verti_bench_test": (11,),
+                                                           "navigation_imported": imported}))
+    out, vb = tmp_path / "out", tmp_path / "vb"
+    vb.mkdir()
+    for folder, name in [("worlds", procedural_name(level, seed)) for level in LEVELS
+                         for seed in range(preset.procedural_per_level)] + [("worlds_vb", "vb-011-low")]:
+        (out / folder).mkdir(parents=True, exist_ok=True)
+        (out / folder / f"{name}.world.npz").write_bytes(b"w")
+    monkeypatch.setattr(demo, "invoke", _fake_invoke([]))
+    Pipeline(DemoCommand(preset="tiny", out=out, verti_bench=vb, train_workers=1)).run()
+    driven = sorted(p.name for p in (out / "worlds_navigation").iterdir())
+    expected = [f"{procedural_name(level, 3)}.world.npz" for level in LEVELS] + ["vb-011-low.world.npz"] * imported
+    assert driven == sorted(expected)
