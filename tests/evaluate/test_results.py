@@ -72,22 +72,28 @@ def test_evaluate_writes_results_for_runs_and_the_reference(recorded_dataset, tm
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     res = json.loads((out / "results.json").read_text())
     assert summary["results"] == str(out / "results.json") and res["schema"] == "vertiadaptor.results/1"
-    assert set(res["methods"]) == {"va", "node", "node-tuned", "bicycle"} and res["seeds"]["va"] == ["0", "1"]
+    assert set(res["methods"]) == {"va", "va-tuned", "node", "node-tuned", "bicycle"}
+    assert res["seeds"]["va"] == res["seeds"]["va-tuned"] == ["0", "1"]
     tuned = res["tuning"]["node-tuned"]["0"]  # chosen on the validation world: the best row of its table
     assert tuned["overrides"] == min(tuned["table"], key=lambda row: row["mse"])["overrides"]
     levels = {w["level"] for w in res["worlds"]}
-    for label in ("va", "node", "node-tuned", "bicycle"):
+    for label in ("va", "va-tuned", "node", "node-tuned", "bicycle"):
         for lv in levels | {"all"}:
             assert np.isfinite(res["mse"][label][lv]["mean"]) and res["mse"][label][lv]["n"] >= 1
             assert len(res["mse_per_dof_one_step"][label][lv]) == 6
             assert len(res["error_vs_step"][label][lv]["pos_err_m"]["mean"]) == 8
-            if label != "node":  # the paper configuration is not swept when the tuned one is evaluated
+            if label not in ("va", "node"):  # a paper configuration is not swept when the tuned one is evaluated
                 assert set(res["examples_sweep"][label][lv]) == {"6", "0"}
-    assert "node" not in res["examples_sweep"] and all("sweep" not in r for r in res["per_world"]["node"]["0"].values())
+    assert not {"va", "node"} & set(res["examples_sweep"])
+    assert all("sweep" not in r for r in res["per_world"]["node"]["0"].values())
     assert res["mse"]["va"]["all"]["n"] == 2 * len(res["worlds"])  # seeds x worlds
     assert res["adapt_steps"]["node"]["mean"] == 3 and res["adapt_steps"]["va"]["mean"] == 0
-    assert set(res["paired_vs_va"]) == {"node", "node-tuned", "bicycle"} and set(res["ablation"]) == {"va"}
-    assert all(set(row) >= {"mse", "prior", "adapt_s", "sweep"} for row in res["per_world"]["va"]["0"].values())
+    assert set(res["paired_vs_va"]) == {"va-tuned", "node", "node-tuned", "bicycle"}
+    assert set(res["ablation"]) == {"va", "va-tuned"}
+    va_tuned = res["tuning"]["va-tuned"]["0"]  # VA's ridge chosen on the validation world like the baselines'
+    assert va_tuned["overrides"] == min(va_tuned["table"], key=lambda row: row["mse"])["overrides"]
+    assert len(va_tuned["table"]) == 12
+    assert all(set(row) >= {"mse", "prior", "adapt_s", "sweep"} for row in res["per_world"]["va-tuned"]["0"].values())
     out12 = tmp_path / "eval12"  # the sweep at the protocol's own buffer size repeats the main number
     assert cli.main(["evaluate", "--runs", runs[0], "--data", str(recorded_dataset.path), "--out", str(out12),
                      "--embeddings", "none", "--examples", "12", "--horizon", "4", "--max-horizon", "8",

@@ -95,12 +95,12 @@ def test_the_tuned_maml_budget_is_its_inner_step_count(stats, worlds):
 
 
 def test_tuned_grids_are_valid_small_configs():
-    assert set(TUNED_GRIDS) == set(METHODS) - {"va", "va-vel"}  # least squares: nothing to tune
+    assert set(TUNED_GRIDS) == set(METHODS)
     for method, grid in TUNED_GRIDS.items():
         for preset in ("tiny", "demo", "paper"):
             config = METHODS[method].config.preset(preset)
             points = grid_points(grid, config)
-            assert 1 <= len(points) <= 6
+            assert 1 <= len(points) <= 12
             for point in points:
                 tuned = tuned_config(config, point)  # validated by __post_init__
                 assert type(tuned) is type(config) and tuned.hidden == config.hidden

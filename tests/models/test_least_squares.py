@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import pytest
@@ -6,6 +7,7 @@ import torch
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.dataset import NonFiniteDataError, Transitions
 from vertiadaptor.models import VA, VAConfig
+from vertiadaptor.errors import ConfigError
 from vertiadaptor.models.least_squares import GramAccumulator, ridge_coefficients, solve_ridge
 
 
@@ -196,3 +198,36 @@ def test_float64_accumulation_on_cuda():
     assert (alpha.double().cpu() - oracle).abs().max() < 1e-6
     with torch.autocast("cuda", dtype=torch.bfloat16):  # autocast never lowers float64 sums
         assert (ridge_coefficients(G.cuda(), y.cuda(), 1e-3).double().cpu() - oracle).abs().max() < 1e-6
+
+
+@pytest.mark.parametrize("ridge", [1e-3, 0.5, 50.0])
+def test_ridge_towards_a_center_matches_lstsq_on_the_shifted_augmented_system(ridge):
+    G, y = _problem()
+    M, k, D = G.shape
+    center = torch.linspace(-1.0, 2.0, k, dtype=torch.float64)
+    A = G.permute(0, 2, 1).reshape(M * D, k) / math.sqrt(M)
+    b = y.reshape(M * D) / math.sqrt(M)
+    A_aug = torch.cat([A, math.sqrt(ridge) * torch.eye(k, dtype=A.dtype)])
+    b_aug = torch.cat([b, math.sqrt(ridge) * center])  # ridge rows pull alpha towards center
+    expect = torch.linalg.lstsq(A_aug, b_aug[:, None]).solution[:, 0]
+    acc = GramAccumulator()
+    acc.add(G, y)
+    torch.testing.assert_close(acc.solve(ridge, center), expect, atol=1e-10, rtol=0)
+
+
+def test_va_adapting_towards_its_prior_shares_weights_and_tends_to_the_prior(small_model, batch):
+    ex = batch.transitions()
+    ex = Transitions(ex.pose[0], ex.control[0], ex.embedding[0], ex.next_pose[0])
+    with torch.no_grad():
+        small_model.alpha_prior.copy_(torch.linspace(0.1, 0.9, small_model.config.k))
+    paper = small_model.adapt(ex).alpha
+    same = small_model.with_adaptation(dataclasses.replace(small_model.config, adapt_ridge=None))
+    torch.testing.assert_close(same.adapt(ex).alpha, paper)
+    assert same.basis is small_model.basis and same.alpha_prior is small_model.alpha_prior
+    strong = small_model.with_adaptation(dataclasses.replace(small_model.config, adapt_towards_prior=True,
+                                                             adapt_ridge=1e8))
+    torch.testing.assert_close(strong.adapt(ex).alpha, small_model.alpha_prior, atol=1e-5, rtol=0)
+    weak = small_model.with_adaptation(dataclasses.replace(small_model.config, adapt_towards_prior=True))
+    torch.testing.assert_close(weak.adapt(ex).alpha, paper, atol=5e-2, rtol=0)  # lambda 1e-3: barely pulled
+    with pytest.raises(ConfigError):
+        small_model.with_adaptation(dataclasses.replace(small_model.config, k=small_model.config.k + 1))

@@ -12,7 +12,7 @@ import pytest
 
 from vertiadaptor import cli
 
-LABELS = {"va": "va", "va-nosem": "va", "mlp": "mlp", "mlp-tuned": "mlp", "bicycle": "bicycle"}
+LABELS = {"va": "va", "va-tuned": "va", "va-nosem": "va", "mlp": "mlp", "mlp-tuned": "mlp", "bicycle": "bicycle"}
 LEVELS = ("low", "high", "all")
 HORIZON = 64
 

@@ -18,7 +18,7 @@ def test_tiny_preset_runs_every_stage_and_gives_finite_results(tmp_path, capsys)
     assert summary["report"] == str(out / "report.html") and (out / "report.html").stat().st_size > 0
     res = json.loads((out / "evaluation" / "results.json").read_text())
     assert {w["level"] for w in res["worlds"]} == {"low", "medium", "high"}
-    tuned = {f"{r.name}-tuned" for r in PRESETS["tiny"].runs if r.method in TUNED_GRIDS}
+    tuned = {f"{r.name}-tuned" for r in PRESETS["tiny"].runs if r.method in TUNED_GRIDS and r.name == r.method}
     assert set(res["mse"]) == {r.name for r in PRESETS["tiny"].runs} | tuned | {"bicycle"}
     for label, levels in res["mse"].items():
         assert all(math.isfinite(v["mean"]) for v in levels.values()), label

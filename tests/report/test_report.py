@@ -74,7 +74,7 @@ def close_mean_std(cell: str, summary: dict) -> None:
 def check_tables(t: dict, results: dict) -> None:
     """Every number of the results tables against the results file."""
     levels = [lv for lv in LEVELS if lv in results["mse"]["va"]]
-    labels = [lb for lb in results["mse"] if results["methods"][lb]["method"] != "va" or lb in ("va", "va-fixed")]
+    labels = [lb for lb in results["mse"] if results["methods"][lb]["method"] != "va" or lb in ("va", "va-tuned", "va-fixed")]
     assert sorted(t["accuracy"]) == sorted(labels) and next(iter(t["accuracy"])) == "va"
     for label, row in t["accuracy"].items():
         for lv in levels:
@@ -196,7 +196,7 @@ def reported(tmp_path_factory, results_factory) -> tuple:
 def test_every_table_number_equals_the_results_file(reported):
     directory, summary, results = reported
     t = by_key(summary, (directory / "report.md").read_text())
-    assert list(t["accuracy"]) == ["va", "mlp", "mlp-tuned", "bicycle"]
+    assert list(t["accuracy"]) == ["va", "va-tuned", "mlp", "mlp-tuned", "bicycle"]
     assert t["accuracy"]["mlp-tuned"]["configuration"] == "tuned (adapt_solver=ridge)"
     check_tables(t, results)
     assert summary["figures"] == ["one_step", "error_vs_step", "trajectories", "examples_sweep", "embeddings",

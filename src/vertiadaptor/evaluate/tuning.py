@@ -36,6 +36,16 @@ Grids (a list is a set of candidates, anything else a fixed value, a
   inner_steps``: what MAML was meta-trained to do), 20% holdout (the prior
   and the adapted weights are the two candidates), SGD lr in {2.5e-3, 5e-3,
   1e-2} (5e-3 = the meta-training inner lr). Three cheap candidates.
+* ``va`` (and ``va-vel``), given the same care as the baselines: the ridge
+  lambda of the least-squares solve in {1e-3 (the paper's), 1e-2, 0.1, 1, 10,
+  100}, pulling the coefficients towards zero (the paper) or towards the
+  prior, the pooled training fit (``adapt_towards_prior``: Bayesian linear
+  regression with the prior as its mean, so that a large lambda keeps the
+  prior where a buffer from elsewhere on the world misleads).
+  Twelve closed-form candidates.
+
+Only a run whose label is its bare method gets a tuned configuration (not
+the ablations or the capacity-matched ``va-fixed``, which does not adapt).
 """
 
 from __future__ import annotations
@@ -67,8 +77,10 @@ TUNED_GRIDS: dict[str, dict[str, Any]] = {
              "adapt_lr": [1e-4, 3e-4, 1e-3], "adapt_steps": [100, 500]},
     "maml": {"adapt_steps": SameAs("inner_steps"), "adapt_holdout": 0.2, "adapt_lr": [2.5e-3, 5e-3, 1e-2]},
 }
-"""the tuned configuration of each baseline (module docstring); VA adapts in closed form and has none"""
+"""the tuned configuration of each method (module docstring)"""
 TUNED_GRIDS["node-vel"] = TUNED_GRIDS["node"]  # the velocity-aware neural ODE is tuned as the neural ODE
+TUNED_GRIDS["va"] = {"adapt_towards_prior": [False, True], "adapt_ridge": [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0]}
+TUNED_GRIDS["va-vel"] = TUNED_GRIDS["va"]
 
 
 class TuningWorld(Protocol):

@@ -55,11 +55,15 @@ class GramAccumulator:
         self.cross = cross if self.cross is None else self.cross + cross
         self.count += G.shape[-3]
 
-    def solve(self, ridge: float) -> torch.Tensor:
+    def solve(self, ridge: float, center: torch.Tensor | None = None) -> torch.Tensor:
+        """alpha = argmin mean ||G alpha - y||^2 + ridge ||alpha - center||^2 (``center`` ``(k,)`` or
+        ``(..., k)``; None: zero)."""
         if self.count == 0 or self.gram is None or self.cross is None:
             raise ValueError("least squares needs at least one sample")
-        alpha = solve_ridge(self.gram / self.count, self.cross / self.count, ridge)
-        return alpha.to(self.dtype)
+        cross = self.cross / self.count
+        if center is not None:
+            cross = cross + ridge * center.to(cross)
+        return solve_ridge(self.gram / self.count, cross, ridge).to(self.dtype)
 
 
 def solve_ridge(gram: torch.Tensor, cross: torch.Tensor, ridge: float) -> torch.Tensor:

@@ -41,6 +41,7 @@ are refitted by least squares on pooled transitions of the training worlds
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import math
 
@@ -85,13 +86,20 @@ class VAConfig:
     """False: no-adaptation ablation, coefficients are one trained vector (a single neural ODE)"""
     basis_norm_reg: float = 0.0
     """weight of the FunctionEncoder library's basis-norm regulariser, mean_i (<G_i, G_i> - 1)^2 (0: off)"""
+    adapt_ridge: float | None = None
+    """lambda of the test-time adaptation (``adapt``; None: ``ridge``, the training value)"""
+    adapt_towards_prior: bool = False
+    """``adapt``'s ridge pulls alpha towards the prior coefficients instead of zero: alpha = (<G, G> +
+    lambda I)^-1 (<G, y> + lambda alpha_prior), Bayesian linear regression with the pooled training fit as the
+    prior mean (False: the paper's ridge towards zero; training always uses that one)"""
 
     def __post_init__(self) -> None:
         if self.k < 1 or self.dt_s <= 0 or self.ridge < 0 or self.hidden_layers < 1 or self.embed_hidden < 1 \
                 or (self.hidden is not None and self.hidden < 1) or self.example_batch_size < 1 \
-                or self.basis_norm_reg < 0:
+                or self.basis_norm_reg < 0 or (self.adapt_ridge is not None and self.adapt_ridge < 0):
             raise ConfigError(f"invalid VAConfig: need k, hidden, hidden_layers, embed_hidden, "
-                              f"example_batch_size >= 1, dt_s > 0, ridge, basis_norm_reg >= 0; got {self}")
+                              f"example_batch_size >= 1, dt_s > 0, ridge, adapt_ridge, basis_norm_reg >= 0; "
+                              f"got {self}")
 
     @classmethod
     def preset(cls, name: str) -> "VAConfig":
@@ -219,9 +227,29 @@ class VA(nn.Module):
         """
         examples.check_finite()
         dev = self.delta_scale.device
-        alpha = self.coefficients(examples.to(dev), batch_size)
+        if self.fixed_alpha is not None:
+            alpha = self.coefficients(examples.to(dev), batch_size)
+        else:
+            c = self.config
+            ridge = c.ridge if c.adapt_ridge is None else c.adapt_ridge
+            alpha = self.inner_products(examples.to(dev), batch_size).solve(
+                ridge, self.alpha_prior if c.adapt_towards_prior else None)
         check_finite("coefficients (basis outputs on the examples are non-finite)", alpha)
         return AdaptedVA(self, alpha)
+
+    def with_adaptation(self, config: VAConfig) -> "VA":
+        """This model (weights shared, not copied) adapting per ``config``, which may differ from the model's
+        own config in the adaptation settings (``adapt_*``) only."""
+        if type(config) is not type(self.config):
+            raise ConfigError(f"{type(self).__name__} of {type(self.config).__name__} cannot adapt with a "
+                              f"{type(config).__name__}")
+        differ = [f.name for f in dataclasses.fields(config) if not f.name.startswith("adapt_")
+                  and getattr(config, f.name) != getattr(self.config, f.name)]
+        if differ:
+            raise ConfigError(f"with_adaptation changes adaptation settings only, not {', '.join(differ)}")
+        view = copy.copy(self)  # a new module object over the same parameter and buffer dicts
+        view.config = config
+        return view
 
     @torch.no_grad()
     def fit_prior(self, sampler: TrajectorySampler, generator: torch.Generator, num_batches: int, num_worlds: int,

@@ -33,12 +33,13 @@ def is_baseline(results: dict, label: str) -> bool:
 
 
 def accuracy_labels(results: dict) -> list[str]:
-    """VA, the capacity-matched reference, each baseline in its paper then tuned configuration, the bicycle."""
+    """VA in its paper then tuned configuration, the capacity-matched reference, each baseline in its paper
+    then tuned configuration, the bicycle."""
     labels = list(results["mse"])
     baselines = [lb for lb in labels if is_baseline(results, lb) and not lb.endswith("-tuned")]
     baselines += [lb for lb in labels if is_baseline(results, lb) and lb.endswith("-tuned")
                   and lb.removesuffix("-tuned") not in baselines]
-    ordered = [lb for lb in ("va", CAPACITY_MATCHED) if lb in labels]
+    ordered = [lb for lb in ("va", "va-tuned", CAPACITY_MATCHED) if lb in labels]
     for lb in baselines:
         ordered += [x for x in (lb, f"{lb}-tuned") if x in labels and x not in ordered]
     return ordered + [lb for lb in labels if lb == REFERENCE]
