@@ -20,10 +20,10 @@
 5. **Linear probes** (``fit_linear_probe``): multinomial logistic regression on
    standardised codes (mean / sd of the probe's training samples), full-batch
    L-BFGS in float64 with an L2 penalty ``l2 * ||W||^2`` on the weights (not
-   the biases). Three probes: semantic code -> class, semantic code ->
+   the biases). Four probes: semantic code -> class, semantic code ->
    hardness (deformable samples only), elevation code -> class (a reference:
    the elevation patch knows the layout of rocks and slopes, not colours),
-   and a fourth, the semantic patch itself -> class (its normalised RGB
+   and the semantic patch itself -> class (its normalised RGB
    mean-pooled to ``RAW_POOL`` x ``RAW_POOL`` cells, 192 numbers): what a
    linear probe gets without the SWAE, so a gap to it is what the code loses.
    Each reports accuracy on the unseen worlds, on its own training samples,

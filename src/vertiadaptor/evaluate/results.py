@@ -90,6 +90,12 @@ def label_of(run: Run) -> str:
     return "-".join(parts)
 
 
+def gets_tuned(run: Run) -> bool:
+    """A run has a tuned configuration too when its method has a grid and its label is the bare method (not
+    an ablation such as ``va-nosem`` or ``va-fixed``)."""
+    return run.method in TUNED_GRIDS and label_of(run) == run.method
+
+
 def _versions() -> dict:
     out = {}
     for name in ("vertiadaptor", "torch", "numpy", "mujoco"):
@@ -256,7 +262,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     if not worlds:
         raise InputError(f"no world of split {cfg.split!r} fits the protocol: {skipped}", store.path)
     tuning_worlds = []
-    if cfg.tuned and any(run.method in TUNED_GRIDS and label_of(run) == run.method for _, run in trained):
+    if cfg.tuned and any(gets_tuned(run) for _, run in trained):
         tuning_worlds, _ = load_eval_worlds(store, splits.get(cfg.tuning_split, []), key, cfg.protocol)
         if not tuning_worlds:
             raise InputError(f"no world of split {cfg.tuning_split!r} fits the protocol to tune the baselines on "
@@ -279,8 +285,8 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
                              f"and {path}); give each seed once", path)
         entry["runs"].append(str(path))
         entry["seeds"].append(seed)
-        tuned_too = bool(tuning_worlds) and run.method in TUNED_GRIDS and label == run.method  # not ablations
-        evaluate(label, seed, run.model, sweep=not tuned_too)  # a tuned baseline is swept once, tuned
+        tuned_too = bool(tuning_worlds) and gets_tuned(run)
+        evaluate(label, seed, run.model, sweep=not tuned_too)  # a tuned method is swept once, tuned
         if tuned_too:
             overrides, table = tune_adaptation(run.model, tuning_worlds, cfg.protocol, TUNED_GRIDS[run.method])
             tuned_label = f"{label}-tuned"

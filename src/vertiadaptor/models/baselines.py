@@ -68,7 +68,7 @@ from .conditioning import INPUT_DIM, STATE_DIM, Conditioning, motion_source
 from .config import TrainConfig
 from .losses import Objective, rollout_errors, rollout_loss, weighted_loss
 from .normalization import NormalizerStats
-from .predictor import DeltaPredictor, PerProblem
+from .predictor import DeltaPredictor, PerProblem, adapting_view
 from .rk4 import rk4_increment
 from .va import VAConfig
 
@@ -281,16 +281,7 @@ class Baseline(nn.Module):
     def with_adaptation(self, config: BaselineConfig) -> "Baseline":
         """This model (weights shared, not copied) adapting per ``config``, which may differ from the
         model's own config in adaptation settings (``adapt_*``) only."""
-        if type(config) is not type(self.config):
-            raise ConfigError(f"{type(self).__name__} of {type(self.config).__name__} cannot adapt with a "
-                              f"{type(config).__name__}")
-        differ = [f.name for f in dataclasses.fields(config) if not f.name.startswith("adapt_")
-                  and getattr(config, f.name) != getattr(self.config, f.name)]
-        if differ:
-            raise ConfigError(f"with_adaptation changes adaptation settings only, not {', '.join(differ)}")
-        view = copy.copy(self)  # a new module object over the same parameter and buffer dicts
-        view.config = config
-        return view
+        return adapting_view(self, config)
 
     def adapt(self, examples: Transitions, max_steps: int | None = None) -> "AdaptedBaseline | PerProblem":
         """Fine-tune on ``examples`` per the method and config; returns a new predictor (the model is unchanged).

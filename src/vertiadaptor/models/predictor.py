@@ -26,11 +26,14 @@ predictors in :class:`PerProblem`.
 from __future__ import annotations
 
 import abc
-from typing import Protocol, Sequence, runtime_checkable
+import copy
+import dataclasses
+from typing import Protocol, Sequence, TypeVar, runtime_checkable
 
 import torch
 
 from ..dataset.contract import Transitions
+from ..errors import ConfigError
 from ..frames import compose_body_delta
 
 
@@ -124,3 +127,21 @@ class PerProblem:
         return torch.stack([p.rollout(x0[i], controls[i], embeddings[i],
                                       None if previous_pose is None else previous_pose[i])
                             for i, p in enumerate(self.predictors)])
+
+
+ModelT = TypeVar("ModelT", bound=torch.nn.Module)
+
+
+def adapting_view(model: ModelT, config) -> ModelT:
+    """``model`` (weights shared, not copied) with ``config``, which may differ from ``model.config`` in the
+    adaptation settings (fields ``adapt_*``) only: what a model's ``with_adaptation`` returns."""
+    if type(config) is not type(model.config):
+        raise ConfigError(f"{type(model).__name__} of {type(model.config).__name__} cannot adapt with a "
+                          f"{type(config).__name__}")
+    differ = [f.name for f in dataclasses.fields(config) if not f.name.startswith("adapt_")
+              and getattr(config, f.name) != getattr(model.config, f.name)]
+    if differ:
+        raise ConfigError(f"with_adaptation changes adaptation settings only, not {', '.join(differ)}")
+    view = copy.copy(model)  # a new module object over the same parameter and buffer dicts
+    view.config = config
+    return view

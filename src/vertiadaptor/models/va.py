@@ -41,7 +41,6 @@ are refitted by least squares on pooled transitions of the training worlds
 from __future__ import annotations
 
 import contextlib
-import copy
 import dataclasses
 import math
 
@@ -56,7 +55,7 @@ from .config import TrainConfig
 from .least_squares import GramAccumulator
 from .losses import Objective, motion_query_windows, query_windows, rollout_errors, weighted_loss
 from .normalization import NormalizerStats
-from .predictor import DeltaPredictor
+from .predictor import DeltaPredictor, adapting_view
 from .rk4 import rk4_increment
 
 
@@ -240,16 +239,7 @@ class VA(nn.Module):
     def with_adaptation(self, config: VAConfig) -> "VA":
         """This model (weights shared, not copied) adapting per ``config``, which may differ from the model's
         own config in the adaptation settings (``adapt_*``) only."""
-        if type(config) is not type(self.config):
-            raise ConfigError(f"{type(self).__name__} of {type(self.config).__name__} cannot adapt with a "
-                              f"{type(config).__name__}")
-        differ = [f.name for f in dataclasses.fields(config) if not f.name.startswith("adapt_")
-                  and getattr(config, f.name) != getattr(self.config, f.name)]
-        if differ:
-            raise ConfigError(f"with_adaptation changes adaptation settings only, not {', '.join(differ)}")
-        view = copy.copy(self)  # a new module object over the same parameter and buffer dicts
-        view.config = config
-        return view
+        return adapting_view(self, config)
 
     @torch.no_grad()
     def fit_prior(self, sampler: TrajectorySampler, generator: torch.Generator, num_batches: int, num_worlds: int,

@@ -128,7 +128,7 @@ PRESETS: dict[str, Preset] = {
                     first_seed_runs=ABLATION_RUNS + VELOCITY_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0),
                     tuned=True, navigation_trials=1, protocol=(), navigation_levels=LEVELS,
                     navigation_imported=False, navigation_flags=CPU_NAVIGATION,
-                    cost="README main result: estimated 2 h on 2 idle cores (20 trained runs)"),
+                    cost="README main result: measured 2 h 23 min to results.json on 2 cores (22 trained runs)"),
     "paper": Preset(procedural_per_level=30, size_m=129.0, episodes_per_world=10, episode_s=60.0,
                     verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000),
                     train_preset="paper", seeds=(0, 1, 2), runs=MAIN_RUNS + VELOCITY_RUNS,
