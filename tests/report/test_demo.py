@@ -1,9 +1,12 @@
+import functools
 import json
+import os
 
 import pytest
 
 from vertiadaptor.errors import VertiAdaptorError
 from vertiadaptor.report import demo
+from vertiadaptor.report.demo import _timed_in_new_process as _real_timed_in_new_process
 from vertiadaptor.report.demo import PRESETS, DemoCommand, Pipeline, procedural_name, split_worlds
 from vertiadaptor.worlds.classes import NUM_CLASSES
 from vertiadaptor.worlds.generate import world_classes
@@ -26,6 +29,17 @@ def test_every_preset_trains_on_every_class_and_tests_every_level(name):
         assert procedural_name(level, preset.procedural_per_level - 1) in test
     if name in ("study", "paper"):
         assert len(preset.verti_bench_test) == 9 and len(preset.seeds) >= 3  # 1 procedural + 3 imported per level
+
+
+@pytest.fixture(autouse=True)
+def _stages_in_this_process(monkeypatch):
+    """The fakes below replace ``demo.invoke`` in this process, so the stages must run here too."""
+    monkeypatch.setattr(demo, "_timed_in_new_process", lambda name, stage: demo._timed(stage))
+
+
+def test_a_stage_runs_in_a_new_process_whose_death_is_one_clear_error():
+    with pytest.raises(VertiAdaptorError, match="stage collect died"):
+        _real_timed_in_new_process("collect", functools.partial(os._exit, 3))
 
 
 def _fake_invoke(calls, fail_on=None):

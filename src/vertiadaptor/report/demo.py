@@ -5,9 +5,11 @@ the two SWAEs, embed (encode, quality probe, reconstructions), train (every
 run x seed), evaluate, navigate (VA*, VA-dagger, VA-double-dagger, the VA
 prior, MAML* and the bicycle on the test worlds of some levels), report. Each stage runs the
 stage's own CLI command (``cli.invoke``), so a preset is nothing but the
-arguments those commands get; consecutive training stages (the SWAEs, the
-runs) run ``--train-workers`` at once in worker processes, the rest in this
-process.
+arguments those commands get. Every stage runs in a new process, which
+imports the code as it is when the stage starts (an edit during a long preset
+reaches the stages after it, never half a stage) and gives its memory back at
+its end; consecutive training stages (the SWAEs, the runs) run
+``--train-workers`` at once.
 A finished stage writes ``OUT/stages/NAME.json`` (the results of its
 commands, wall and CPU seconds); a rerun skips finished stages and resumes
 the unfinished one (collect, encode and train resume internally), so a preset
@@ -205,6 +207,20 @@ def _timed_invoke(argv: list[str]) -> dict:
     return _timed(WorkerStage(argv))
 
 
+def _worker_died(name: str) -> VertiAdaptorError:
+    return VertiAdaptorError(f"the process running stage {name} died (out of memory or killed); "
+                             f"run the demo again to resume")
+
+
+def _timed_in_new_process(name: str, stage: Callable[[], dict]) -> dict:
+    """:func:`_timed` ``stage``, run in a new (spawned) process."""
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        try:
+            return pool.submit(_timed, stage).result()
+        except concurrent.futures.process.BrokenProcessPool:
+            raise _worker_died(name) from None
+
+
 def _cpu_s() -> float:
     """CPU seconds of this process and its finished children (the collection workers)."""
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -265,7 +281,7 @@ class Pipeline:
                 done.update(self._run_batch(batch))
             else:
                 self._progress(f"[{i}/{len(stages)}] {name} ...")
-                result = {"stage": name, **_timed(stage)}
+                result = {"stage": name, **_timed_in_new_process(name, stage)}
                 write_json(path, result)
                 done[name] = result
             ran = True
@@ -288,8 +304,7 @@ class Pipeline:
                 try:
                     result = {"stage": name, **future.result()}
                 except concurrent.futures.process.BrokenProcessPool:
-                    raise VertiAdaptorError(f"the worker training {name} died (out of memory or killed); "
-                                            f"run the demo again to resume") from None
+                    raise _worker_died(name) from None
                 write_json(self._stage_file(name), result)
                 done[name] = result
                 self._progress(f"{name}: {result['wall_s']} s")
