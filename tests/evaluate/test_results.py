@@ -142,3 +142,52 @@ def test_ablations_and_pairs_use_the_seeds_both_labels_have():
     assert out["paired_vs_va"]["va-nosem"]["all"]["mean"] == pytest.approx(0.5)
     assert out["paired_vs_va"]["bicycle"]["all"]["mean"] == pytest.approx(4.0 - 4.0)  # against (2 + 6) / 2
     assert out["mse"]["va"]["all"]["n"] == 6
+
+
+def _strip_timing(res: dict) -> dict:
+    """results.json without what depends on the clock or on how it was computed."""
+    res = {k: v for k, v in res.items() if k not in ("wall_s", "execution", "adapt_s")}
+    res["per_world"] = {label: {seed: {w: {k: v for k, v in row.items() if k != "adapt_s"} for w, row in rows.items()}
+                                for seed, rows in seeds.items()} for label, seeds in res["per_world"].items()}
+    res["tuning"] = {label: {seed: {"overrides": t["overrides"], "table": [
+        {k: v for k, v in row.items() if k != "adapt_s"} for row in t["table"]]} for seed, t in seeds.items()}
+        for label, seeds in res["tuning"].items()}
+    return res
+
+
+def test_workers_and_saved_runs_give_the_results_of_one_process(recorded_dataset, tmp_path, capsys):
+    """Two worker processes, and a rerun that reads every run's saved result back, write the numbers that one
+    process computes; a run trained again (new weights) is evaluated again, the others are not."""
+    _split(recorded_dataset, capsys)
+    runs = []
+    for method, seed in (("va", 0), ("mlp", 0)):
+        run = tmp_path / f"{method}{seed}"
+        assert cli.main(["train", "--method", method, "--data", str(recorded_dataset.path), "--embeddings", "none",
+                         "--out", str(run), "--preset", "tiny", "--steps", "2", "--seed", str(seed),
+                         "--num-trajectories", "5", "--num-examples", "2", "--no-progress"]) == 0
+        runs.append(str(run))
+    capsys.readouterr()
+    protocol = ["--embeddings", "none", "--examples", "12", "--horizon", "4", "--max-horizon", "8",
+                "--query-stride", "3", "--json"]
+
+    def evaluate(out, *extra):
+        assert cli.main(["evaluate", "--runs", *runs, "--data", str(recorded_dataset.path), "--out", str(out),
+                         *protocol, *extra]) == 0
+        capsys.readouterr()
+        return json.loads((out / "results.json").read_text())
+
+    one = evaluate(tmp_path / "one", "--no-resume")
+    two = evaluate(tmp_path / "two", "--workers", "2")
+    assert two["execution"]["workers"] == 2 and two["execution"]["runs_evaluated"] == 3  # va, mlp, bicycle
+    assert _strip_timing(two) == _strip_timing(one)
+    again = evaluate(tmp_path / "two")
+    assert again["execution"]["runs_reused"] == 3 and _strip_timing(again) == _strip_timing(one)
+    assert not (tmp_path / "one" / "per_run").exists() and len(list((tmp_path / "two" / "per_run").iterdir())) == 3
+    assert cli.main(["train", "--method", "va", "--data", str(recorded_dataset.path), "--embeddings", "none",
+                     "--out", runs[0], "--preset", "tiny", "--steps", "3", "--seed", "0", "--num-trajectories", "5",
+                     "--num-examples", "2", "--no-progress", "--resume"]) == 0
+    capsys.readouterr()
+    retrained = evaluate(tmp_path / "two")
+    assert retrained["execution"]["runs_reused"] == 2 and retrained["execution"]["runs_evaluated"] == 1
+    assert retrained["per_world"]["mlp"] == again["per_world"]["mlp"]
+    assert retrained["per_world"]["va"] != again["per_world"]["va"]

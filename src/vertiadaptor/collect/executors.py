@@ -1,4 +1,4 @@
-"""Executors: run independent tasks locally (processes) or on a Ray cluster.
+"""Executors: run independent tasks locally (processes, ``vertiadaptor.parallel``) or on a Ray cluster.
 
 Both expose ``imap_unordered(fn, tasks)``: results arrive as tasks finish, in
 any order, so the caller can write each one as soon as it is done. ``fn``
@@ -7,48 +7,14 @@ must be a module-level function (picklable).
 
 from __future__ import annotations
 
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterable, Iterator, Protocol
 
 from ..errors import InputError
+from ..parallel import LocalExecutor
 
 
 class Executor(Protocol):
     def imap_unordered(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Any]: ...
-
-
-class LocalExecutor:
-    """``workers`` spawned processes (``workers=1`` runs in this process: easiest to debug).
-
-    A worker that dies (or cannot start, e.g. when the main program came from
-    stdin, which spawned processes cannot re-import) raises an InputError
-    instead of hanging the collection.
-    """
-
-    def __init__(self, workers: int = 1):
-        if workers < 1:
-            raise InputError(f"--workers must be >= 1, got {workers}")
-        self.workers = workers
-
-    def imap_unordered(self, fn, tasks):
-        tasks = list(tasks)
-        if self.workers == 1:
-            yield from map(fn, tasks)
-            return
-        ctx = mp.get_context("spawn")  # MuJoCo and torch state is never forked
-        with ProcessPoolExecutor(self.workers, mp_context=ctx) as pool:
-            futures = [pool.submit(fn, t) for t in tasks]
-            try:
-                for future in as_completed(futures):
-                    yield future.result()
-            except BrokenProcessPool as e:
-                raise InputError(f"a worker process died ({e}); run with --workers 1 to see why, or "
-                                 "start Python from a file rather than stdin") from None
-            finally:
-                for f in futures:
-                    f.cancel()
 
 
 class RayExecutor:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -13,6 +14,9 @@ from ..cli import Command, OutputOptions
 from ..errors import InputError
 from ..files import read_json, write_json
 from .results import EvaluateConfig, evaluate_runs
+
+SAVED_RUNS = "per_run"
+"""folder (in DIR) of the per-run results that ``--resume`` reuses"""
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -27,6 +31,13 @@ class EvaluateCommand(OutputOptions):
     out: Path
     """directory for results.json"""
     evaluate: Annotated[EvaluateConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=EvaluateConfig)
+    workers: int = 1
+    """runs evaluated at once, each in its own process with one torch thread (1: in this process)"""
+    resume: bool = True
+    """reuse the per-run results in DIR/per_run/ computed from the same run, data, flags and code (each run's
+    result is written there as it finishes)"""
+    progress: bool = True
+    """print a line on stderr as each run finishes"""
 
 
 def runs_embeddings(runs: list[Path], requested: str) -> str:
@@ -52,9 +63,15 @@ def runs_embeddings(runs: list[Path], requested: str) -> str:
     return requested
 
 
+def _print_progress(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
 def run_evaluate(cmd: EvaluateCommand) -> dict:
     embeddings = runs_embeddings(cmd.runs, cmd.evaluate.embeddings)
-    results = evaluate_runs(cmd.runs, cmd.data, dataclasses.replace(cmd.evaluate, embeddings=embeddings))
+    results = evaluate_runs(cmd.runs, cmd.data, dataclasses.replace(cmd.evaluate, embeddings=embeddings),
+                            workers=cmd.workers, saved=cmd.out / SAVED_RUNS if cmd.resume else None,
+                            progress=_print_progress if cmd.progress else None)
     write_json(cmd.out / "results.json", results)
     mse = {label: {lv: round(v["mean"], 6) for lv, v in levels.items()} for label, levels in results["mse"].items()}
     return {"results": str(cmd.out / "results.json"), "worlds": len(results["worlds"]),

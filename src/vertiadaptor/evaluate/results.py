@@ -13,27 +13,37 @@ number, and is the only input of the report. ``trajectories`` holds one
 query of one high-level test world (ground truth and every label's predicted
 poses, with a crop of the world's height map) for the report's trajectory
 figure.
+
+Runs are independent: ``evaluate_runs`` spreads them over worker processes
+and saves each run's result as it finishes, so an interrupted evaluation
+resumes where it stopped (a saved result counts only for the same run, data,
+flags and code).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib.metadata
+import json
 import math
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Callable
 
 import numpy as np
 import scipy.stats
 import torch
 import tyro
 
+from ..checkpoints import MODEL_META, MODEL_WEIGHTS
 from ..dataset.store import DT_S, DatasetStore
 from ..errors import ConfigError, InputError
+from ..files import write_json
 from ..models import Run, load_run
 from ..models.baselines import holdout_loss, split_holdout
 from ..models.bicycle import KinematicBicycle
+from ..parallel import LocalExecutor, single_torch_thread
 from ..worlds.world import World
 from .metrics import accuracy
 from .protocol import EvalProtocol, EvalWorld, load_eval_worlds
@@ -246,15 +256,28 @@ def _aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...])
     return out
 
 
-def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None = None) -> dict:
-    """The results (module docstring) of ``runs`` on the ``cfg.split`` worlds of ``data``."""
-    cfg = cfg or EvaluateConfig()
-    started = time.perf_counter()
-    if not runs:
-        raise InputError("no runs given (--runs RUN [RUN ...])")
-    trained = [(Path(r), load_run(r)) for r in runs]
-    store = DatasetStore(data)
-    key = store.resolve_embedding_key(cfg.embeddings)
+@dataclasses.dataclass
+class EvalInputs:
+    """What every run is evaluated on: the test worlds, the validation worlds that choose the tuned settings
+    (empty when nothing is tuned), the skipped test worlds (name -> reason) and the trajectory figure's query."""
+
+    worlds: list[EvalWorld]
+    tuning_worlds: list[EvalWorld]
+    skipped: dict[str, str]
+    shown: tuple[str, int]
+
+    def fingerprint(self) -> str:
+        """A digest of every world's name, episode lengths, buffer episode and query windows."""
+        h = hashlib.sha256()
+        for w in self.worlds + [None] + self.tuning_worlds:
+            if w is not None:
+                h.update(json.dumps([w.key, [len(e.control) for e in w.episodes], w.buffer_episode]).encode())
+                h.update(w.queries.pose.numpy().tobytes())
+        return h.hexdigest()
+
+
+def load_inputs(store: DatasetStore, cfg: EvaluateConfig, key: str | None, tuning: bool) -> EvalInputs:
+    """The :class:`EvalInputs` of ``cfg`` (``tuning``: load the validation worlds too)."""
     splits = store.splits()
     if cfg.split not in splits or not splits[cfg.split]:
         raise InputError(f"split {cfg.split!r} has no worlds; run `vertiadaptor dataset split`", store.path)
@@ -262,49 +285,146 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     if not worlds:
         raise InputError(f"no world of split {cfg.split!r} fits the protocol: {skipped}", store.path)
     tuning_worlds = []
-    if cfg.tuned and any(gets_tuned(run) for _, run in trained):
+    if tuning:
         tuning_worlds, _ = load_eval_worlds(store, splits.get(cfg.tuning_split, []), key, cfg.protocol)
         if not tuning_worlds:
             raise InputError(f"no world of split {cfg.tuning_split!r} fits the protocol to tune the baselines on "
                              "(or pass --no-tuned)", store.path)
-    tuning: dict[str, dict] = {}
-    methods: dict[str, dict] = {}
-    per_world: dict[str, dict] = {}
-    shown = _shown_query(worlds)
-    predicted: dict[str, tuple[str, list]] = {}  # label -> (seed, rollout of the shown query)
+    return EvalInputs(worlds, tuning_worlds, skipped, _shown_query(worlds))
 
-    def evaluate(label: str, seed: str, model, sweep: bool = True) -> None:
-        per_world.setdefault(label, {})[seed], poses = _evaluate_model(model, worlds, cfg, shown, sweep)
-        predicted.setdefault(label, (seed, poses))
-    for path, run in trained:
-        label = label_of(run)
+
+@dataclasses.dataclass(frozen=True)
+class RunTask:
+    """One unit of evaluation: a trained run (``path``; None: the calibrated bicycle) on ``inputs``."""
+
+    path: Path | None
+    inputs: EvalInputs
+    cfg: EvaluateConfig
+
+
+def evaluate_run(task: RunTask) -> list[dict]:
+    """Every label one run gives: its own (paper) configuration and, when it :func:`gets_tuned`, the tuned
+    one; each entry holds ``label``, ``method``, ``seed``, ``rows`` (per-world rows of :func:`_evaluate_model`),
+    ``poses`` (the shown query's rollout), ``tuning`` (the tuned label's choice and table, else None) and
+    ``run_wall_s`` (seconds for the whole run)."""
+    started = time.perf_counter()
+    inputs, cfg = task.inputs, task.cfg
+    if task.path is None:
+        method, label, seed, model, tuned_too = REFERENCE, REFERENCE, "0", KinematicBicycle(), False
+    else:
+        run = load_run(task.path)
+        method, label, model = run.method, label_of(run), run.model
         seed = str(run.training.seed if run.training is not None else 0)
-        entry = methods.setdefault(label, {"method": run.method, "runs": [], "seeds": []})
-        if seed in entry["seeds"]:
-            raise InputError(f"two runs of {label!r} with seed {seed} ({entry['runs'][entry['seeds'].index(seed)]} "
-                             f"and {path}); give each seed once", path)
-        entry["runs"].append(str(path))
-        entry["seeds"].append(seed)
-        tuned_too = bool(tuning_worlds) and gets_tuned(run)
-        evaluate(label, seed, run.model, sweep=not tuned_too)  # a tuned method is swept once, tuned
-        if tuned_too:
-            overrides, table = tune_adaptation(run.model, tuning_worlds, cfg.protocol, TUNED_GRIDS[run.method])
-            tuned_label = f"{label}-tuned"
-            methods.setdefault(tuned_label, {"method": run.method, "runs": [], "seeds": []})
-            methods[tuned_label]["runs"].append(str(path))
-            methods[tuned_label]["seeds"].append(seed)
-            tuning.setdefault(tuned_label, {})[seed] = {"overrides": overrides, "table": table}
-            tuned = run.model.with_adaptation(tuned_config(run.model.config, overrides))
-            evaluate(tuned_label, seed, tuned)
-    if cfg.reference:
-        methods[REFERENCE] = {"method": REFERENCE, "runs": [], "seeds": ["0"]}
-        evaluate(REFERENCE, "0", KinematicBicycle())
+        tuned_too = bool(inputs.tuning_worlds) and gets_tuned(run)
+    rows, poses = _evaluate_model(model, inputs.worlds, cfg, inputs.shown, sweep=not tuned_too)
+    entries = [{"label": label, "method": method, "seed": seed, "rows": rows, "poses": poses, "tuning": None}]
+    if tuned_too:
+        overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
+        tuned = model.with_adaptation(tuned_config(model.config, overrides))
+        rows, poses = _evaluate_model(tuned, inputs.worlds, cfg, inputs.shown)
+        entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
+                        "tuning": {"overrides": overrides, "table": table}})
+    for entry in entries:
+        entry["run_wall_s"] = time.perf_counter() - started
+    return entries
+
+
+def _code_digest() -> str:
+    """A digest of this package's source: a saved result is reused only if the same code computed it."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).resolve().parents[1].rglob("*.py")):
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _saved_path(folder: Path, task: RunTask, inputs_digest: str, code: str) -> Path:
+    """``folder/NAME-DIGEST.json``: the digest of the run's weights and config, the evaluation config, the
+    worlds and the code, so that a saved result is reused only for exactly this evaluation."""
+    h = hashlib.sha256((code + inputs_digest).encode())
+    h.update(json.dumps(dataclasses.asdict(task.cfg), sort_keys=True, default=str).encode())
+    if task.path is not None:
+        for name in (MODEL_META, MODEL_WEIGHTS):
+            h.update((task.path / name).read_bytes())
+    return folder / f"{REFERENCE if task.path is None else task.path.name}-{h.hexdigest()[:16]}.json"
+
+
+def _read_saved(path: Path) -> list[dict] | None:
+    try:
+        return json.loads(path.read_text())["entries"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # absent or unreadable: evaluated again
+
+
+def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None = None, workers: int = 1,
+                  saved: Path | None = None, progress: Callable[[str], None] | None = None) -> dict:
+    """The results (module docstring) of ``runs`` on the ``cfg.split`` worlds of ``data``.
+
+    ``workers`` processes (one torch thread each) evaluate the runs at once; ``saved`` is a folder where each
+    run's result is written as it finishes and read back instead of recomputed when the run, the data, the
+    config and the code are unchanged (an interrupted evaluation resumes); ``progress`` gets a line a run.
+    """
+    cfg = cfg or EvaluateConfig()
+    started = time.perf_counter()
+    if not runs:
+        raise InputError("no runs given (--runs RUN [RUN ...])")
+    trained = [(Path(r), load_run(r)) for r in runs]
+    labels: dict[tuple[str, str], Path] = {}
+    for path, run in trained:
+        label, seed = label_of(run), str(run.training.seed if run.training is not None else 0)
+        if (label, seed) in labels:
+            raise InputError(f"two runs of {label!r} with seed {seed} ({labels[label, seed]} and {path}); "
+                             "give each seed once", path)
+        labels[label, seed] = path
+    store = DatasetStore(data)
+    key = store.resolve_embedding_key(cfg.embeddings)
+    inputs = load_inputs(store, cfg, key, cfg.tuned and any(gets_tuned(run) for _, run in trained))
+    tasks = [RunTask(path, inputs, cfg) for path, _ in trained] + ([RunTask(None, inputs, cfg)] if cfg.reference else [])
+    done: dict[int, list[dict]] = {}
+    files = {}
+    if saved is not None:
+        inputs_digest, code = inputs.fingerprint(), _code_digest()
+        files = {i: _saved_path(saved, task, inputs_digest, code) for i, task in enumerate(tasks)}
+        done = {i: entries for i, f in files.items() if (entries := _read_saved(f)) is not None}
+    reused = len(done)
+    pending = [i for i in range(len(tasks)) if i not in done]
+    executor = LocalExecutor(workers, initializer=single_torch_thread)
+    for i, entries in executor.imap_unordered(_indexed_evaluate_run, [(i, tasks[i]) for i in pending]):
+        done[i] = entries
+        if i in files:
+            write_json(files[i], {"run": str(tasks[i].path), "entries": entries})
+        if progress is not None:
+            progress(f"evaluate [{len(done)}/{len(tasks)}] {', '.join(e['label'] for e in entries)} "
+                     f"(seed {entries[0]['seed']}): {entries[0]['run_wall_s']:.0f} s")
+    methods: dict[str, dict] = {}
+    tuning: dict[str, dict] = {}
+    per_world: dict[str, dict] = {}
+    predicted: dict[str, tuple[str, list]] = {}  # label -> (seed, rollout of the shown query)
+    for i, task in enumerate(tasks):
+        for e in done[i]:
+            entry = methods.setdefault(e["label"], {"method": e["method"], "runs": [], "seeds": []})
+            if task.path is not None:
+                entry["runs"].append(str(task.path))
+            entry["seeds"].append(e["seed"])
+            per_world.setdefault(e["label"], {})[e["seed"]] = e["rows"]
+            predicted.setdefault(e["label"], (e["seed"], e["poses"]))
+            if e["tuning"] is not None:
+                tuning.setdefault(e["label"], {})[e["seed"]] = e["tuning"]
+    worlds = inputs.worlds
     return {
-        "schema": SCHEMA, "protocol": dataclasses.asdict(cfg.protocol), "versions": _versions(), "data": str(data), "split": cfg.split, "embeddings": key,
+        "schema": SCHEMA, "protocol": dataclasses.asdict(cfg.protocol), "versions": _versions(), "data": str(data),
+        "split": cfg.split, "embeddings": key,
         "worlds": [{"name": w.name, "level": w.level, "kind": w.kind, "buffer_episode": w.buffer_episode,
                     "episodes": len(w.episodes), "queries": len(w.queries)} for w in worlds],
-        "skipped_worlds": skipped, "methods": methods, "tuning": tuning,
+        "skipped_worlds": inputs.skipped, "methods": methods, "tuning": tuning,
         "seeds": {label: m["seeds"] for label, m in methods.items()},
         **_aggregate(per_world, worlds, cfg.examples_sweep), "per_world": per_world,
-        "trajectories": _trajectories(store, worlds, shown, predicted), "wall_s": time.perf_counter() - started,
+        "trajectories": _trajectories(store, worlds, inputs.shown, predicted),
+        "execution": {"workers": workers, "torch_threads": 1 if workers > 1 else torch.get_num_threads(),
+                      "runs_reused": reused, "runs_evaluated": len(pending),
+                      "run_wall_s": {str(task.path or REFERENCE): done[i][0]["run_wall_s"] for i, task in enumerate(tasks)}},
+        "wall_s": time.perf_counter() - started,
     }
+
+
+def _indexed_evaluate_run(job: tuple[int, RunTask]) -> tuple[int, list[dict]]:
+    return job[0], evaluate_run(job[1])

@@ -42,6 +42,7 @@ from typing import Callable, Literal
 from ..cli import Command, OutputOptions, invoke
 from ..errors import ConfigError, InputError, VertiAdaptorError
 from ..files import write_json
+from ..parallel import single_torch_thread
 from ..worlds.world import LEVELS
 
 PresetName = Literal["tiny", "demo", "study", "paper"]
@@ -189,12 +190,6 @@ class WorkerStage:
         return invoke(self.argv)
 
 
-def _single_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-
-
 def _timed(stage: Callable[[], dict]) -> dict:
     """A stage's results, wall and CPU seconds (this process and its finished children)."""
     start, cpu = time.monotonic(), _cpu_s()
@@ -297,7 +292,7 @@ class Pipeline:
         done = {}
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(self.train_workers, mp_context=context,
-                                                    initializer=_single_thread) as pool:
+                                                    initializer=single_torch_thread) as pool:
             futures = {pool.submit(_timed_invoke, stage.argv): name for name, stage in batch}
             for future in concurrent.futures.as_completed(futures):
                 name = futures[future]
@@ -373,7 +368,8 @@ class Pipeline:
     def evaluate(self) -> dict:
         p = self.preset
         args = ["evaluate", "--runs", *[str(folder) for _, _, folder in self.run_dirs().values()],
-                "--data", str(self.data), "--out", str(self.evaluation), *p.protocol]
+                "--data", str(self.data), "--out", str(self.evaluation), "--workers", str(self.train_workers),
+                *p.protocol]
         if p.examples_sweep:
             args += ["--examples-sweep", *map(str, p.examples_sweep)]
         if not p.tuned:
