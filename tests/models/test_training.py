@@ -174,3 +174,31 @@ def test_loss_weighting_and_the_basis_norm_regulariser(small_model, batch):
         G = small_model.basis_increments(ex.pose, ex.control, ex.embedding).double()  # (F, M, k, 6)
         diag = (G ** 2).sum(-1).mean(-2)  # <G_i, G_i>: mean over samples, sum over outputs
     torch.testing.assert_close(regularised - plain, 0.5 * (diag - 1).pow(2).mean().float(), rtol=1e-4, atol=1e-6)
+
+
+def test_bf16_training_follows_fp32_and_keeps_fp32_weights(splits, tmp_path):
+    """bf16 autocast changes the matrix products of the training loss only: the training loop's first loss is
+    the fp32 loss to bfloat16's precision and the saved weights stay fp32."""
+    data = SamplerSplits(*splits)
+    full = train(SMALL, _cfg(steps=1), data, tmp_path / "fp32", progress=False)
+    half = train(SMALL, _cfg(steps=1, precision="bf16"), data, tmp_path / "bf16", progress=False)
+    assert half["train_loss"] == pytest.approx(full["train_loss"], rel=3e-2)
+    assert half["train_loss"] != full["train_loss"]  # the products did run in bfloat16
+    a, b = load_model(tmp_path / "fp32"), load_model(tmp_path / "bf16")
+    assert all(q.dtype == p.dtype == torch.float32 for p, q in zip(a.state_dict().values(), b.state_dict().values())
+               if p.is_floating_point())
+
+
+def test_the_bf16_gradient_of_the_va_loss_points_where_the_fp32_one_does(small_model, batch):
+    from vertiadaptor.models.va import VAObjective
+
+    cfg = TrainConfig(num_trajectories=6, num_examples=2, trajectory_length=10, horizon=4)
+    grads = []
+    for enabled in (False, True):
+        small_model.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
+            loss = VAObjective(small_model, cfg).loss(batch, torch.Generator().manual_seed(0))
+        loss.backward()
+        grads.append(torch.cat([p.grad.flatten() for p in small_model.parameters() if p.grad is not None]))
+    cosine = torch.nn.functional.cosine_similarity(grads[0], grads[1], dim=0)
+    assert cosine > 0.99 and not torch.equal(grads[0], grads[1])

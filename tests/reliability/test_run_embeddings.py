@@ -29,7 +29,7 @@ def evaluated(monkeypatch):
     """The EvaluateConfig ``evaluate`` hands to ``evaluate_runs`` (which is stubbed out)."""
     seen = {}
 
-    def stub(runs, data, cfg):
+    def stub(runs, data, cfg, **execution):
         seen["cfg"] = cfg
         return {"mse": {}, "worlds": [], "skipped_worlds": [], "adapt_s": {}}
     monkeypatch.setattr(commands, "evaluate_runs", stub)

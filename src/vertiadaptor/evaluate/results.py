@@ -117,11 +117,12 @@ def _versions() -> dict:
 
 
 def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: tuple[str, int],
-                    sweep: bool = True) -> tuple[dict, list]:
+                    sweep: bool = True, priors: dict | None = None) -> tuple[dict, list]:
     """Per world: adapted and prior accuracy, adaptation wall time (after one warm-up adaptation) and steps,
     and (``sweep``) the sweep's MSE per buffer size, on the queries' first ``horizon`` steps (the same
     number as on the whole windows, rollouts being causal, at a fraction of the cost); and the adapted
-    rollout ``(H+1, 6)`` of the ``shown`` (world name, query index) query."""
+    rollout ``(H+1, 6)`` of the ``shown`` (world name, query index) query. ``priors`` (world name -> row):
+    rows whose ``prior`` is this model's (the same trained weights adapted otherwise), not computed again."""
     p = cfg.protocol
     model.eval()
     device = model.delta_scale.device
@@ -135,7 +136,8 @@ def _evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: 
         adapt_s = time.perf_counter() - t0
         row = {**accuracy(adapted, w.queries, p.horizon, model.delta_scale), "adapt_s": adapt_s,
                "adapt_steps": adapted.adapt_steps, "adapt_steps_run": getattr(adapted, "steps_run", adapted.adapt_steps),
-               "prior": accuracy(model.prior(), w.queries, p.horizon, model.delta_scale)}
+               "prior": priors[w.name]["prior"] if priors is not None else
+               accuracy(model.prior(), w.queries, p.horizon, model.delta_scale)}
         holdout = getattr(getattr(model, "config", None), "adapt_holdout", 0.0)
         if holdout > 0:
             row["holdout"] = _holdout_check(model, adapted, w.buffer(p.examples), holdout)
@@ -321,7 +323,7 @@ def evaluate_run(task: RunTask) -> list[dict]:
     if tuned_too:
         overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
         tuned = model.with_adaptation(tuned_config(model.config, overrides))
-        rows, poses = _evaluate_model(tuned, inputs.worlds, cfg, inputs.shown)
+        rows, poses = _evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows)
         entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
                         "tuning": {"overrides": overrides, "table": table}})
     for entry in entries:

@@ -51,6 +51,10 @@ class TrainConfig:
     """seed of the initial weights, the sampler and the rollout offsets"""
     device: str = "auto"
     """auto | cpu | cuda | cuda:N"""
+    precision: Literal["auto", "fp32", "bf16"] = "fp32"
+    """bf16: the training loss's matrix products in bfloat16 (autocast); the weights, the optimizer, the
+    least-squares solves, validation and every later use of the model stay fp32. auto: bf16 where the device
+    multiplies bf16 in hardware (AMX or AVX512-BF16 CPUs, GPUs with bf16), else fp32"""
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_examples < self.num_trajectories:
@@ -73,8 +77,9 @@ class TrainConfig:
         if name == "demo":
             # validation adapts every method on every validation world (monitoring only, no checkpoint is
             # chosen by it): every 100 steps it was measured at half of MAML's and NODE's training time with
-            # one validation world (the demo), three quarters with three (the study)
-            return cls(steps=1000, trajectory_length=16, validate_every=250, checkpoint_every=100)
+            # one validation world (the demo), three quarters with three (the study). bf16 products (where the
+            # hardware has them): VA's step 1.65x faster on the 2-core AMX CPU, demo test MSE .0211 vs .0229 fp32
+            return cls(steps=1000, trajectory_length=16, validate_every=250, checkpoint_every=100, precision="auto")
         if name == "tiny":
             return cls(steps=150, num_worlds=4, trajectory_length=12, validate_every=50, validation_batches=2,
                        checkpoint_every=50, stats_batches=2)

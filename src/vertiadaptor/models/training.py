@@ -34,7 +34,7 @@ import torch
 
 from .. import checkpoints
 from ..dataset.contract import SamplerSplits
-from ..devices import select_device
+from ..devices import resolve_precision, select_device
 from ..errors import DivergedError, InputError
 from ..files import optimizer_from_flat, optimizer_to_flat, read_json, write_json, write_text
 from .checkpoint import FORMAT, model_files, run_from
@@ -105,6 +105,7 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
             model = get_method(method_of(model_config)).model(model_config, stats)
     name = method_of(model_config)
     device = select_device(cfg.device)
+    precision = resolve_precision(cfg.precision, device)
     model.to(device).train()
     objective = get_method(name).objective(model, cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -137,7 +138,8 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
             total = 0.0
             for _ in range(cfg.grad_accum):
                 batch = data.train.sample(nw, cfg.num_trajectories, cfg.trajectory_length, gen).to(device)
-                loss = objective.loss(batch, gen)
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+                    loss = objective.loss(batch, gen)
                 if not torch.isfinite(loss):
                     raise DivergedError(f"training loss is {float(loss)} at step {step} (non-finite data, or "
                                         "a learning rate too large?)")
@@ -168,7 +170,7 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
         writer.close()
     if start >= end:  # nothing to do: already trained that far
         step = start - 1
-    result = {"method": name, "out": str(out), "device": str(device), "steps": step + 1,
+    result = {"method": name, "out": str(out), "device": str(device), "precision": precision, "steps": step + 1,
               "resumed_from": start if resume else None, "wall_s": time.perf_counter() - t0,
               "num_parameters": model.num_parameters(), "model": dataclasses.asdict(model.config),
               "train_loss_ema": loss_ema, **(history[-1] if history else {})}

@@ -1,0 +1,19 @@
+import pytest
+import torch
+
+from vertiadaptor import devices
+from vertiadaptor.errors import InputError
+
+
+def test_auto_precision_is_bf16_exactly_where_the_cpu_multiplies_bf16_in_hardware(monkeypatch):
+    cpu = torch.device("cpu")
+    for amx, avx512_bf16, expected in ((True, False, "bf16"), (False, True, "bf16"), (False, False, "fp32")):
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx, raising=False)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16, raising=False)
+        assert devices.resolve_precision("auto", cpu) == expected
+        assert devices.resolve_precision("fp32", cpu) == "fp32" and devices.resolve_precision("bf16", cpu) == "bf16"
+
+
+def test_an_unknown_precision_is_one_clear_error():
+    with pytest.raises(InputError, match="precision 'fp16'"):
+        devices.resolve_precision("fp16", torch.device("cpu"))
