@@ -67,6 +67,7 @@ def make_results(seed: int = 0) -> dict:
                          "terrain": {"x_min": -6.0, "y_min": -5.0, "cell_m": 0.2,
                                      "heights": (0.3 * np.sin(x) * np.cos(y)).round(3).tolist()}},
         "wall_s": 123.4,
+        "execution": {"workers": 2, "torch_threads": 1, "runs_reused": 1, "runs_evaluated": 3, "run_wall_s": {}},
     }
 
 

@@ -130,6 +130,9 @@ def check_tables(t: dict, results: dict) -> None:
     assert t["protocol"]["examples"]["value"] == str(results["protocol"]["examples"])
     assert t["protocol"]["version torch"]["value"] == results["versions"]["torch"]
     close(t["protocol"]["evaluate wall s"]["value"], results["wall_s"])
+    ex = results["execution"]
+    assert t["protocol"]["evaluate workers x torch threads"]["value"] == f"{ex['workers']} x {ex['torch_threads']}"
+    assert t["protocol"]["runs evaluated / reused"]["value"] == f"{ex['runs_evaluated']} / {ex['runs_reused']}"
 
 
 PROBE = {"schema": "vertiadaptor.embed.probe/1", "samples": {"train": 300, "unseen": 200},

@@ -240,6 +240,10 @@ def protocol_table(results: dict) -> Table:
     rows += [[f"version {k}", str(v)] for k, v in (results.get("versions") or {}).items()]
     if "wall_s" in results:
         rows.append(["evaluate wall s", number(results["wall_s"])])
+    execution = results.get("execution") or {}
+    if execution:
+        rows.append(["evaluate workers x torch threads", f"{execution.get('workers')} x {execution.get('torch_threads')}"])
+        rows.append(["runs evaluated / reused", f"{execution.get('runs_evaluated')} / {execution.get('runs_reused')}"])
     return Table("protocol", "Protocol, data and versions", ["item", "value"], rows,
                  "examples: adaptation buffer transitions (contiguous, one episode); horizon: steps of the MSE; "
                  "max_horizon: query window length; queries come from the world's other episodes "
