@@ -77,9 +77,8 @@ class TrainConfig:
         if name == "demo":
             # validation adapts every method on every validation world (monitoring only, no checkpoint is
             # chosen by it): every 100 steps it was measured at half of MAML's and NODE's training time with
-            # one validation world (the demo), three quarters with three (the study). bf16 products (where the
-            # hardware has them): VA's step 1.65x faster on the 2-core AMX CPU, demo test MSE .0211 vs .0229 fp32
-            return cls(steps=1000, trajectory_length=16, validate_every=250, checkpoint_every=100, precision="auto")
+            # one validation world (the demo), three quarters with three (the study)
+            return cls(steps=1000, trajectory_length=16, validate_every=250, checkpoint_every=100)
         if name == "tiny":
             return cls(steps=150, num_worlds=4, trajectory_length=12, validate_every=50, validation_batches=2,
                        checkpoint_every=50, stats_batches=2)

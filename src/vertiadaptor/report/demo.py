@@ -51,7 +51,7 @@ PresetName = Literal["tiny", "demo", "study", "paper"]
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
     """A trained run: folder ``runs/NAME-sSEED``, the method, its extra ``train`` flags and its training cost
-    relative to VA's (the demo's measured CPU seconds), which orders the runs longest first so that the
+    relative to fp32 VA's (the demo's measured seconds), which orders the runs longest first so that the
     ``--train-workers`` finish together."""
 
     name: str
@@ -60,15 +60,19 @@ class RunSpec:
     cost: float = 1.0
 
 
-MAIN_RUNS = (RunSpec("va", "va"), RunSpec("va-fixed", "va", ("--no-adaptive",), 0.63),
-             RunSpec("maml", "maml", cost=0.48), RunSpec("node", "node", cost=0.2), RunSpec("mlp", "mlp", cost=0.09))
+BF16 = ("--precision", "auto")
+"""VA's k stacked bases are large matrix products: bf16 where the hardware has it (AMX CPU: a training step
+1.65x faster alone, demo test MSE .0211 against .0229 in fp32). The baselines' small networks are slower in bf16
+(cast overhead: MAML 370 s against 243 s in the demo), so they train in fp32."""
+MAIN_RUNS = (RunSpec("va", "va", BF16, 0.8), RunSpec("va-fixed", "va", ("--no-adaptive", *BF16), 0.63),
+             RunSpec("maml", "maml", cost=0.33), RunSpec("node", "node", cost=0.15), RunSpec("mlp", "mlp", cost=0.08))
 """VA, the three baselines of the paper and the capacity-matched neural ODE (the bicycle needs no training)"""
-VELOCITY_RUNS = (RunSpec("va-vel", "va-vel"), RunSpec("node-vel", "node-vel", cost=0.23))
-ABLATION_RUNS = (RunSpec("va-nosem", "va", ("--no-use-semantic",)),
-                 RunSpec("va-noelev", "va", ("--no-use-elevation",)),
-                 RunSpec("va-noelev-nosem", "va", ("--no-use-semantic", "--no-use-elevation")),
-                 RunSpec("va-unweighted", "va", ("--loss-weighting", "unweighted")),
-                 RunSpec("va-normreg", "va", ("--basis-norm-reg", "1e-3")))
+VELOCITY_RUNS = (RunSpec("va-vel", "va-vel", BF16, 0.8), RunSpec("node-vel", "node-vel", cost=0.17))
+ABLATION_RUNS = (RunSpec("va-nosem", "va", ("--no-use-semantic", *BF16), 0.8),
+                 RunSpec("va-noelev", "va", ("--no-use-elevation", *BF16), 0.8),
+                 RunSpec("va-noelev-nosem", "va", ("--no-use-semantic", "--no-use-elevation", *BF16), 0.8),
+                 RunSpec("va-unweighted", "va", ("--loss-weighting", "unweighted", *BF16), 0.8),
+                 RunSpec("va-normreg", "va", ("--basis-norm-reg", "1e-3", *BF16), 0.8))
 
 
 @dataclasses.dataclass(frozen=True)
