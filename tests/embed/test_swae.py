@@ -40,10 +40,11 @@ def linear_probe_accuracy(z: torch.Tensor, y: torch.Tensor) -> float:
     return float(((a[n:] @ w).squeeze(1) > 0).eq(y[n:].bool()).double().mean())
 
 
-@pytest.mark.parametrize("modality,make", [("elevation", planes), ("semantic", colours)])
-def test_small_swae_learns_synthetic_patches(modality, make):
+@pytest.mark.parametrize("modality,make,precision", [("elevation", planes, "fp32"), ("semantic", colours, "fp32"),
+                                                      ("semantic", colours, "bf16")])
+def test_small_swae_learns_synthetic_patches(modality, make, precision):
     cfg = TrainConfig(modality=modality, patch=PatchConfig(size=S), steps=300, batch=64, lr=3e-3,
-                      num_projections=64, channels=(16, 32))
+                      num_projections=64, channels=(16, 32), precision=precision)
     scale = 0.5 if modality == "elevation" else 1.0
     model = SWAE(cfg.model_config(scale), seed=0).to(memory_format=torch.channels_last)
     untrained = SWAE(cfg.model_config(scale), seed=0)
@@ -56,6 +57,7 @@ def test_small_swae_learns_synthetic_patches(modality, make):
     before = evaluate(untrained, val_x)
     result = fit(model, sample, cfg, val_x=val_x)
     after = result["val"]
+    assert result["precision"] == precision
     # reconstruction clearly better than predicting the mean patch (recon_rel = MSE / MSE(mean patch))
     assert after["recon_rel"] < 0.25 < before["recon_rel"], (before, after)
     z = model.encode_patches(val_raw)

@@ -41,6 +41,7 @@ import torch
 from .. import checkpoints
 from ..dataset.patches import PatchConfig, PatchCutter
 from ..dataset.store import DatasetStore
+from ..devices import resolve_precision
 from ..errors import DivergedError, InputError
 from ..files import optimizer_from_flat, optimizer_to_flat
 from .swae import FORMAT, SWAE, SWAEConfig, centre_height, swae_files, swae_loss
@@ -85,6 +86,9 @@ class TrainConfig:
     """steps between redraws of the resident worlds (when there are more than --max-worlds-in-memory)"""
     seed: int = 0
     """seed of the initial weights, the held-out validation world and every step's sampling"""
+    precision: Literal["auto", "fp32", "bf16"] = "fp32"
+    """bf16: the training loss's convolutions and matrix products in bfloat16 (autocast; weights, optimizer,
+    validation and encoding stay fp32); auto: bf16 where the device multiplies it in hardware"""
 
     def model_config(self, elevation_scale_m: float = 1.0) -> SWAEConfig:
         return SWAEConfig(modality=self.modality, patch=self.patch, latent_dim=self.latent_dim,
@@ -219,6 +223,8 @@ def fit(model: SWAE, sample: Callable[[int], torch.Tensor], cfg: TrainConfig, ou
     from tqdm import tqdm
 
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    device = next(model.parameters()).device
+    precision = resolve_precision(cfg.precision, device)
     start = 0
     if out_dir is not None and checkpoints.exists(out_dir):
         start = _resume(model, opt, out_dir)
@@ -233,7 +239,8 @@ def fit(model: SWAE, sample: Callable[[int], torch.Tensor], cfg: TrainConfig, ou
             group["lr"] = lr_at(cfg, step)
         x = sample(step)
         _, gen = _step_rngs(cfg.seed, step)
-        losses = swae_loss(model, x, cfg.sw_weight, cfg.num_projections, gen)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+            losses = swae_loss(model, x, cfg.sw_weight, cfg.num_projections, gen)
         opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         opt.step()
@@ -257,7 +264,7 @@ def fit(model: SWAE, sample: Callable[[int], torch.Tensor], cfg: TrainConfig, ou
             save_checkpoint(model, opt, out_dir, done, cfg, extra_meta)
     bar.close()
     model.eval()
-    return {"steps": cfg.steps, "resumed_from": start, "train": last, "val": val,
+    return {"steps": cfg.steps, "resumed_from": start, "precision": precision, "train": last, "val": val,
             "wall_s": time.perf_counter() - t0}
 
 
@@ -295,7 +302,8 @@ def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, progress: 
         ckpt = checkpoints.load_latest(out_dir)
         saved = ckpt.trainer_state["train"]
         mine = cfg.to_dict()
-        diff = {k for k in mine if k not in ("steps", "val_every", "checkpoint_every") and saved.get(k) != mine[k]}
+        diff = {k for k in mine if k not in ("steps", "val_every", "checkpoint_every", "precision")
+                and saved.get(k) != mine[k]}
         if diff:
             raise InputError(f"cannot resume: options {sorted(diff)} differ from the saved run "
                              f"(use a new --out)", out_dir)

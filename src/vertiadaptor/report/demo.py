@@ -1,8 +1,8 @@
 """``vertiadaptor demo --preset tiny|demo|study|paper``: every stage end to end at one scale.
 
 Stages, in order: worlds (procedural + imported Verti-Bench), collect, split,
-the two SWAEs, embed (encode, quality probe, reconstructions), train (every
-run x seed), evaluate, navigate (VA*, VA-dagger, VA-double-dagger, the VA
+the two SWAEs, embed (encode), train (every run x seed) with the embedding
+checks beside it (quality probe, reconstructions), evaluate, navigate (VA*, VA-dagger, VA-double-dagger, the VA
 prior, MAML* and the bicycle on the test worlds of some levels), report. Each stage runs the
 stage's own CLI command (``cli.invoke``), so a preset is nothing but the
 arguments those commands get. Every stage runs in a new process, which
@@ -88,6 +88,8 @@ class Preset:
     val_levels: tuple[str, ...]
     swae_steps: tuple[int, int]
     """(elevation, semantic) SWAE optimizer steps"""
+    swae_precision: str
+    """``embed train --precision`` of both SWAEs"""
     train_preset: str
     seeds: tuple[int, ...]
     runs: tuple[RunSpec, ...]
@@ -118,26 +120,26 @@ VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)  # low r/d/m, medium 
 
 PRESETS: dict[str, Preset] = {
     "tiny": Preset(procedural_per_level=4, size_m=24.0, episodes_per_world=3, episode_s=30.0, verti_bench_test=(),
-                   val_levels=("medium",), swae_steps=(40, 40), train_preset="tiny", seeds=(0,), runs=MAIN_RUNS,
+                   val_levels=("medium",), swae_steps=(40, 40), swae_precision="fp32", train_preset="tiny", seeds=(0,), runs=MAIN_RUNS,
                    first_seed_runs=(), examples_sweep=(), tuned=True, navigation_trials=0,
                    navigation_levels=(), navigation_imported=False, navigation_flags=(),
                    protocol=("--examples", "64", "--max-horizon", "32"),
                    cost="CI end-to-end test: under 3 min on 2 cores"),
     "demo": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=60.0,
-                   verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000),
+                   verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000), swae_precision="auto",
                    train_preset="demo", seeds=(0,), runs=MAIN_RUNS, first_seed_runs=(),
                    examples_sweep=(), tuned=True, navigation_trials=1, protocol=(),
-                   navigation_levels=("low", "medium"), navigation_imported=False, navigation_flags=CPU_NAVIGATION,
+                   navigation_levels=("medium",), navigation_imported=False, navigation_flags=CPU_NAVIGATION,
                    cost="`make demo`: target 20 min on 2 idle cores"),
     "study": Preset(procedural_per_level=9, size_m=129.0, episodes_per_world=4, episode_s=60.0,
-                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000),
+                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000), swae_precision="fp32",
                     train_preset="demo", seeds=(0, 1, 2), runs=MAIN_RUNS,
                     first_seed_runs=ABLATION_RUNS + VELOCITY_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0),
                     tuned=True, navigation_trials=1, protocol=(), navigation_levels=LEVELS,
                     navigation_imported=False, navigation_flags=CPU_NAVIGATION,
                     cost="README main result: measured 2 h 23 min to results.json on 2 cores (22 trained runs)"),
     "paper": Preset(procedural_per_level=30, size_m=129.0, episodes_per_world=10, episode_s=60.0,
-                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000),
+                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000), swae_precision="fp32",
                     train_preset="paper", seeds=(0, 1, 2), runs=MAIN_RUNS + VELOCITY_RUNS,
                     first_seed_runs=ABLATION_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True,
                     navigation_trials=5, protocol=(), navigation_levels=LEVELS, navigation_imported=True,
@@ -250,6 +252,7 @@ class Pipeline:
                    for m, steps in zip(("elevation", "semantic"), self.preset.swae_steps)]
         stages.append(("embed", self.embed))
         stages += [(f"train-{name}", WorkerStage(self.train_argv(run))) for name, run in self.run_dirs().items()]
+        stages += [(f"embed-{check}", WorkerStage(self.embed_check_argv(check))) for check in ("probe", "show")]
         stages.append(("evaluate", self.evaluate))
         if self.preset.navigation_trials:
             stages.append(("navigate", self.navigate))
@@ -345,16 +348,20 @@ class Pipeline:
 
     def swae_argv(self, modality: str, steps: int) -> list[str]:
         return ["embed", "train", "--data", str(self.data), "--modality", modality, "--out", str(self._swae(modality)),
-                "--steps", str(steps), "--no-progress"]
+                "--steps", str(steps), "--precision", self.preset.swae_precision, "--no-progress"]
+
+    def _codes(self) -> list[str]:
+        return ["--data", str(self.data), "--elevation", str(self._swae("elevation")),
+                "--semantic", str(self._swae("semantic"))]
 
     def embed(self) -> dict:
-        result = {}
-        codes = ["--data", str(self.data), "--elevation", str(self._swae("elevation")),
-                 "--semantic", str(self._swae("semantic"))]
-        result["encode"] = invoke(["embed", "encode", *codes, "--no-progress"])
-        result["probe"] = invoke(["embed", "probe", *codes, "--out", str(self.evaluation / "probe.json")])
-        result["show"] = invoke(["embed", "show", *codes, "--out", str(self.evaluation / "embeddings.png")])
-        return result
+        return {"encode": invoke(["embed", "encode", *self._codes(), "--no-progress"])}
+
+    def embed_check_argv(self, check: str) -> list[str]:
+        """The embedding quality probe or the reconstruction figure: checks nothing later reads but the report,
+        so they run beside the training runs (last, filling the workers' tail)."""
+        out = self.evaluation / ("probe.json" if check == "probe" else "embeddings.png")
+        return ["embed", check, *self._codes(), "--out", str(out)]
 
     def run_dirs(self) -> dict[str, tuple[RunSpec, int, Path]]:
         """Run name -> (spec, seed, folder) for every run of the preset, the costliest first."""
