@@ -100,6 +100,11 @@ def label_of(run: Run) -> str:
     return "-".join(parts)
 
 
+def seed_of(run: Run) -> str:
+    """The run's training seed (0 for a run without a training config), as results.json keys it."""
+    return str(run.training.seed if run.training is not None else 0)
+
+
 def gets_tuned(run: Run) -> bool:
     """A run has a tuned configuration too when its method has a grid and its label is the bare method (not
     an ablation such as ``va-nosem`` or ``va-fixed``)."""
@@ -269,12 +274,13 @@ class EvalInputs:
     shown: tuple[str, int]
 
     def fingerprint(self) -> str:
-        """A digest of every world's name, episode lengths, buffer episode and query windows."""
+        """A digest of every world's key, episode lengths, buffer episode and query poses and embeddings."""
         h = hashlib.sha256()
         for w in self.worlds + [None] + self.tuning_worlds:
             if w is not None:
                 h.update(json.dumps([w.key, [len(e.control) for e in w.episodes], w.buffer_episode]).encode())
                 h.update(w.queries.pose.numpy().tobytes())
+                h.update(w.queries.embedding.numpy().tobytes())
         return h.hexdigest()
 
 
@@ -316,7 +322,7 @@ def evaluate_run(task: RunTask) -> list[dict]:
     else:
         run = load_run(task.path)
         method, label, model = run.method, label_of(run), run.model
-        seed = str(run.training.seed if run.training is not None else 0)
+        seed = seed_of(run)
         tuned_too = bool(inputs.tuning_worlds) and gets_tuned(run)
     rows, poses = _evaluate_model(model, inputs.worlds, cfg, inputs.shown, sweep=not tuned_too)
     entries = [{"label": label, "method": method, "seed": seed, "rows": rows, "poses": poses, "tuning": None}]
@@ -372,7 +378,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     trained = [(Path(r), load_run(r)) for r in runs]
     labels: dict[tuple[str, str], Path] = {}
     for path, run in trained:
-        label, seed = label_of(run), str(run.training.seed if run.training is not None else 0)
+        label, seed = label_of(run), seed_of(run)
         if (label, seed) in labels:
             raise InputError(f"two runs of {label!r} with seed {seed} ({labels[label, seed]} and {path}); "
                              "give each seed once", path)
