@@ -386,7 +386,8 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     store = DatasetStore(data)
     key = store.resolve_embedding_key(cfg.embeddings)
     inputs = load_inputs(store, cfg, key, cfg.tuned and any(gets_tuned(run) for _, run in trained))
-    tasks = [RunTask(path, inputs, cfg) for path, _ in trained] + ([RunTask(None, inputs, cfg)] if cfg.reference else [])
+    tasks = [RunTask(path, inputs, cfg) for path, _ in trained]
+    tasks += [RunTask(None, inputs, cfg)] if cfg.reference else []
     done: dict[int, list[dict]] = {}
     files = {}
     if saved is not None:
@@ -429,7 +430,8 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
         "trajectories": _trajectories(store, worlds, inputs.shown, predicted),
         "execution": {"workers": workers, "torch_threads": 1 if workers > 1 else torch.get_num_threads(),
                       "runs_reused": reused, "runs_evaluated": len(pending),
-                      "run_wall_s": {str(task.path or REFERENCE): done[i][0]["run_wall_s"] for i, task in enumerate(tasks)}},
+                      "run_wall_s": {str(task.path or REFERENCE): done[i][0]["run_wall_s"]
+                                     for i, task in enumerate(tasks)}},
         "wall_s": time.perf_counter() - started,
     }
 

@@ -2,8 +2,9 @@
 
 Stages, in order: worlds (procedural + imported Verti-Bench), collect, split,
 the two SWAEs, embed (encode), train (every run x seed) with the embedding
-checks beside it (quality probe, reconstructions), evaluate, navigate (VA*, VA-dagger, VA-double-dagger, the VA
-prior, MAML* and the bicycle on the test worlds of some levels), report. Each stage runs the
+checks beside it (quality probe, reconstructions), evaluate, navigate (VA*,
+VA-dagger, VA-double-dagger, the VA prior, MAML* and the bicycle on the test
+worlds of some levels), report. Each stage runs the
 stage's own CLI command (``cli.invoke``), so a preset is nothing but the
 arguments those commands get. Every stage runs in a new process, which
 imports the code as it is when the stage starts (an edit during a long preset
@@ -62,8 +63,9 @@ class RunSpec:
 
 BF16 = ("--precision", "auto")
 """VA's k stacked bases are large matrix products: bf16 where the hardware has it (AMX CPU: a training step
-1.65x faster alone, demo test MSE .0211 against .0229 in fp32). The baselines' small networks are slower in bf16
-(cast overhead: MAML 370 s against 243 s in the demo), so they train in fp32."""
+1.65x faster alone, demo test MSE .0211 against .0229 in fp32; VA fixed, whose rollouts are small batches, neither
+gains nor loses). The baselines' small networks are slower in bf16 (cast overhead: MAML 370 s against 243 s in the
+demo), so they train in fp32."""
 MAIN_RUNS = (RunSpec("va", "va", BF16, 0.8), RunSpec("va-fixed", "va", ("--no-adaptive", *BF16), 0.63),
              RunSpec("maml", "maml", cost=0.33), RunSpec("node", "node", cost=0.15), RunSpec("mlp", "mlp", cost=0.08))
 """VA, the three baselines of the paper and the capacity-matched neural ODE (the bicycle needs no training)"""
@@ -120,19 +122,22 @@ VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)  # low r/d/m, medium 
 
 PRESETS: dict[str, Preset] = {
     "tiny": Preset(procedural_per_level=4, size_m=24.0, episodes_per_world=3, episode_s=30.0, verti_bench_test=(),
-                   val_levels=("medium",), swae_steps=(40, 40), swae_precision="fp32", train_preset="tiny", seeds=(0,), runs=MAIN_RUNS,
+                   val_levels=("medium",), swae_steps=(40, 40), swae_precision="fp32", train_preset="tiny", seeds=(0,),
+                   runs=MAIN_RUNS,
                    first_seed_runs=(), examples_sweep=(), tuned=True, navigation_trials=0,
                    navigation_levels=(), navigation_imported=False, navigation_flags=(),
                    protocol=("--examples", "64", "--max-horizon", "32"),
                    cost="CI end-to-end test: under 3 min on 2 cores"),
     "demo": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=60.0,
-                   verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000), swae_precision="auto",
+                   verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000),
+                   swae_precision="auto",
                    train_preset="demo", seeds=(0,), runs=MAIN_RUNS, first_seed_runs=(),
                    examples_sweep=(), tuned=True, navigation_trials=1, protocol=(),
                    navigation_levels=("medium",), navigation_imported=False, navigation_flags=CPU_NAVIGATION,
                    cost="`make demo`: measured 18 min 47 s on 2 idle cores (2026-12-15)"),
     "study": Preset(procedural_per_level=9, size_m=129.0, episodes_per_world=4, episode_s=60.0,
-                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000), swae_precision="fp32",
+                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000),
+                    swae_precision="fp32",
                     train_preset="demo", seeds=(0, 1, 2), runs=MAIN_RUNS,
                     first_seed_runs=ABLATION_RUNS + VELOCITY_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0),
                     tuned=True, navigation_trials=1, protocol=(), navigation_levels=LEVELS,
@@ -140,7 +145,8 @@ PRESETS: dict[str, Preset] = {
                     cost="README main result: measured stage by stage 1 h 53 min on 2 cores (training in fp32 with "
                          "validation every 100 steps; the current preset estimated 1 h 31 min)"),
     "paper": Preset(procedural_per_level=30, size_m=129.0, episodes_per_world=10, episode_s=60.0,
-                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000), swae_precision="fp32",
+                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000),
+                    swae_precision="fp32",
                     train_preset="paper", seeds=(0, 1, 2), runs=MAIN_RUNS + VELOCITY_RUNS,
                     first_seed_runs=ABLATION_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True,
                     navigation_trials=5, protocol=(), navigation_levels=LEVELS, navigation_imported=True,
@@ -359,8 +365,8 @@ class Pipeline:
         return {"encode": invoke(["embed", "encode", *self._codes(), "--no-progress"])}
 
     def embed_check_argv(self, check: str) -> list[str]:
-        """The embedding quality probe or the reconstruction figure: checks nothing later reads but the report,
-        so they run beside the training runs (last, filling the workers' tail)."""
+        """The embedding quality probe or the reconstruction figure: nothing but the report reads them, so they
+        run beside the training runs (last, filling the workers' tail)."""
         out = self.evaluation / ("probe.json" if check == "probe" else "embeddings.png")
         return ["embed", check, *self._codes(), "--out", str(out)]
 

@@ -242,7 +242,8 @@ def protocol_table(results: dict) -> Table:
         rows.append(["evaluate wall s", number(results["wall_s"])])
     execution = results.get("execution") or {}
     if execution:
-        rows.append(["evaluate workers x torch threads", f"{execution.get('workers')} x {execution.get('torch_threads')}"])
+        threads = f"{execution.get('workers')} x {execution.get('torch_threads')}"
+        rows.append(["evaluate workers x torch threads", threads])
         rows.append(["runs evaluated / reused", f"{execution.get('runs_evaluated')} / {execution.get('runs_reused')}"])
     return Table("protocol", "Protocol, data and versions", ["item", "value"], rows,
                  "examples: adaptation buffer transitions (contiguous, one episode); horizon: steps of the MSE; "
