@@ -143,7 +143,7 @@ PRESETS: dict[str, Preset] = {
                     tuned=True, navigation_trials=1, protocol=(), navigation_levels=LEVELS,
                     navigation_imported=False, navigation_flags=CPU_NAVIGATION,
                     cost="README main result: measured stage by stage 1 h 53 min on 2 cores (training in fp32 with "
-                         "validation every 100 steps; the current preset estimated 1 h 31 min)"),
+                         "validation every 100 steps; the current preset estimated 1 h 26 min)"),
     "paper": Preset(procedural_per_level=30, size_m=129.0, episodes_per_world=10, episode_s=60.0,
                     verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000),
                     swae_precision="fp32",
