@@ -6,7 +6,7 @@ import pytest
 
 from vertiadaptor.errors import VertiAdaptorError
 from vertiadaptor.report import demo
-from vertiadaptor.report.demo import _timed_in_new_process as _real_timed_in_new_process
+from vertiadaptor.report.demo import timed_in_new_processes as _real_timed_in_new_processes
 from vertiadaptor.report.demo import PRESETS, DemoCommand, Pipeline, procedural_name, split_worlds
 from vertiadaptor.worlds.classes import NUM_CLASSES
 from vertiadaptor.worlds.generate import world_classes
@@ -34,12 +34,13 @@ def test_every_preset_trains_on_every_class_and_tests_every_level(name):
 @pytest.fixture(autouse=True)
 def _stages_in_this_process(monkeypatch):
     """The fakes below replace ``demo.invoke`` in this process, so the stages must run here too."""
-    monkeypatch.setattr(demo, "_timed_in_new_process", lambda name, stage: demo._timed(stage))
+    monkeypatch.setattr(demo, "timed_in_new_processes",
+                        lambda stages, workers, initializer=None: ((n, demo._timed(st)) for n, st in stages))
 
 
 def test_a_stage_runs_in_a_new_process_whose_death_is_one_clear_error():
     with pytest.raises(VertiAdaptorError, match="stage collect died"):
-        _real_timed_in_new_process("collect", functools.partial(os._exit, 3))
+        list(_real_timed_in_new_processes([("collect", functools.partial(os._exit, 3))], 1))
 
 
 def _fake_invoke(calls, fail_on=None):

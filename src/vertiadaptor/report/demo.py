@@ -38,7 +38,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Callable, Iterator, Literal
 
 from ..cli import Command, OutputOptions, invoke
 from ..errors import ConfigError, InputError, VertiAdaptorError
@@ -210,23 +210,20 @@ def _timed(stage: Callable[[], dict]) -> dict:
     return {"results": results, "wall_s": round(time.monotonic() - start, 1), "cpu_s": round(_cpu_s() - cpu, 1)}
 
 
-def _timed_invoke(argv: list[str]) -> dict:
-    """:func:`_timed` ``invoke(argv)``, in a worker process."""
-    return _timed(WorkerStage(argv))
-
-
-def _worker_died(name: str) -> VertiAdaptorError:
-    return VertiAdaptorError(f"the process running stage {name} died (out of memory or killed); "
-                             f"run the demo again to resume")
-
-
-def _timed_in_new_process(name: str, stage: Callable[[], dict]) -> dict:
-    """:func:`_timed` ``stage``, run in a new (spawned) process."""
-    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        try:
-            return pool.submit(_timed, stage).result()
-        except concurrent.futures.process.BrokenProcessPool:
-            raise _worker_died(name) from None
+def timed_in_new_processes(stages: list[tuple[str, Callable[[], dict]]], workers: int,
+                           initializer: Callable[[], None] | None = None) -> Iterator[tuple[str, dict]]:
+    """(name, :func:`_timed` result) of each stage as it finishes, the stages run in ``workers`` new (spawned)
+    processes; a process that dies is one error naming its stage."""
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=initializer) as pool:
+        futures = {pool.submit(_timed, stage): name for name, stage in stages}
+        for future in concurrent.futures.as_completed(futures):
+            name = futures[future]
+            try:
+                yield name, future.result()
+            except concurrent.futures.process.BrokenProcessPool:
+                raise VertiAdaptorError(f"the process running stage {name} died (out of memory or killed); "
+                                        f"run the demo again to resume") from None
 
 
 def _cpu_s() -> float:
@@ -278,21 +275,16 @@ class Pipeline:
                 done[name] = json.loads(path.read_text())
                 self._progress(f"[{i}/{len(stages)}] {name}: done before")
                 continue
+            batch, workers, at_once = [(name, stage)], 1, ""
             if isinstance(stage, WorkerStage) and self.train_workers > 1:
-                batch = []
+                batch, workers, at_once = [], self.train_workers, f" ({self.train_workers} at once)"
                 for n, st in stages[i - 1:]:
                     if not isinstance(st, WorkerStage):
                         break
                     if not self._stage_file(n).exists():
                         batch.append((n, st))
-                names = ", ".join(n for n, _ in batch)
-                self._progress(f"[{i}/{len(stages)}] {names} ({self.train_workers} at once) ...")
-                done.update(self._run_batch(batch))
-            else:
-                self._progress(f"[{i}/{len(stages)}] {name} ...")
-                result = {"stage": name, **_timed_in_new_process(name, stage)}
-                write_json(path, result)
-                done[name] = result
+            self._progress(f"[{i}/{len(stages)}] {', '.join(n for n, _ in batch)}{at_once} ...")
+            done.update(self._run_batch(batch, workers))
             ran = True
         report = self.out / "report.html"
         self._progress(f"report: {report}")
@@ -300,23 +292,16 @@ class Pipeline:
                 "stage_wall_s": {name: r["wall_s"] for name, r in done.items()},
                 "stage_cpu_s": {name: r.get("cpu_s") for name, r in done.items()}}
 
-    def _run_batch(self, batch: list[tuple[str, "WorkerStage"]]) -> dict:
-        """Run the stages of ``batch`` in ``train_workers`` processes; each stage file is written as its stage
-        finishes (a failure stops the batch after the stages already started)."""
+    def _run_batch(self, batch: list[tuple[str, Callable[[], dict]]], workers: int) -> dict:
+        """Run the stages of ``batch`` in ``workers`` new processes (one torch thread each when several share
+        the cores); each stage file is written as its stage finishes (a failure stops the batch after the
+        stages already started)."""
         done = {}
-        context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(self.train_workers, mp_context=context,
-                                                    initializer=single_torch_thread) as pool:
-            futures = {pool.submit(_timed_invoke, stage.argv): name for name, stage in batch}
-            for future in concurrent.futures.as_completed(futures):
-                name = futures[future]
-                try:
-                    result = {"stage": name, **future.result()}
-                except concurrent.futures.process.BrokenProcessPool:
-                    raise _worker_died(name) from None
-                write_json(self._stage_file(name), result)
-                done[name] = result
-                self._progress(f"{name}: {result['wall_s']} s")
+        for name, timed in timed_in_new_processes(batch, workers, single_torch_thread if workers > 1 else None):
+            result = {"stage": name, **timed}
+            write_json(self._stage_file(name), result)
+            done[name] = result
+            self._progress(f"{name}: {result['wall_s']} s")
         return done
 
     def _progress(self, text: str) -> None:
