@@ -1,76 +1,20 @@
-"""The ``vertiadaptor`` command line: ``vertiadaptor GROUP COMMAND [options]``.
-
-Every command follows one pattern: a command dataclass that subclasses
-:class:`OutputOptions`, holds the command's own inputs and outputs (paths,
-progress) and nests its stage's config dataclass (flags flattened, so
-``--steps`` rather than ``--train.steps``). A command with presets gives
-:class:`Command` a ``defaults`` hook that builds the preset's complete config
-*before* parsing; tyro then applies the flags on top of it, so a config's
-``__post_init__`` validation always sees the final values. The ``run``
-function takes the parsed command and returns a JSON-able dict.
-
-The CLI prints a human summary (unless ``--json``) and always the result as
-one JSON object on the last stdout line; ``--json-out FILE`` also writes it
-(atomically) to a file. Every error a user can cause (a bad flag value, an
-impossible config, a missing or malformed file, a training loss that stops
-being finite) becomes one ``error: ...`` line on stderr and exit code 2.
+"""The ``vertiadaptor`` dispatcher: ``vertiadaptor GROUP COMMAND [options]``.
 
 Stages register their commands below by module path (``GROUPS``), so this
-module imports no stage.
+module imports no stage and nothing imports it (the command pattern itself
+lives in ``vertiadaptor.commandline``). Every error a user can cause (a bad
+flag value, an impossible config, a missing or malformed file, a training
+loss that stops being finite) becomes one ``error: ...`` line on stderr and
+exit code 2.
 """
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import importlib
-import io
-import json
 import sys
-from pathlib import Path
-from typing import Any, Callable
 
-import tyro
-
+from .commandline import Command, OutputOptions, emit, parse, to_jsonable
 from .errors import VertiAdaptorError
-from .files import write_text
-
-
-@dataclasses.dataclass(kw_only=True)
-class OutputOptions:
-    """Options every command that computes results shares: command configs subclass it."""
-
-    json: bool = False
-    """print only the JSON result line on stdout"""
-    json_out: Path | None = None
-    """also write the JSON result to this file"""
-
-
-@dataclasses.dataclass(frozen=True)
-class Command:
-    """A CLI command: its dataclass, the function that runs it, a one-line help.
-
-    ``defaults(argv) -> (dataclass type, default instance)``, when given, picks
-    the type and the preset defaults from the raw arguments before tyro parses
-    them (e.g. ``--method`` and ``--preset`` of ``train``); it raises
-    ``InputError`` for an unknown choice.
-    """
-
-    config: type
-    run: Callable[[Any], dict]
-    help: str
-    defaults: Callable[[list[str]], tuple[type, Any]] | None = None
-
-
-def option_value(argv: list[str], flag: str, default: str) -> str:
-    """The value of ``--flag VALUE`` / ``--flag=VALUE`` in ``argv`` (the last one wins), else ``default``."""
-    value = default
-    for i, a in enumerate(argv):
-        if a == flag and i + 1 < len(argv):
-            value = argv[i + 1]
-        elif a.startswith(flag + "="):
-            value = a.split("=", 1)[1]
-    return value
 
 
 # group -> (module, help). Each module defines COMMANDS: dict[str, Command]; a
@@ -105,60 +49,6 @@ def _group_usage(group: str) -> str:
     return "\n".join(lines)
 
 
-def _to_jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_to_jsonable(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "item") and getattr(obj, "ndim", 1) == 0:
-        return obj.item()
-    return obj
-
-
-def emit(result: dict, options: OutputOptions) -> None:
-    """Print ``result`` (human lines unless --json, then one JSON line) and write --json-out."""
-    result = _to_jsonable(result)
-    line = json.dumps(result, sort_keys=False)
-    if not options.json:
-        for k, v in result.items():
-            if not isinstance(v, (dict, list)):
-                print(f"{k}: {v}")
-    print(line, flush=True)
-    if options.json_out is not None:
-        write_text(options.json_out, line + "\n")
-
-
-_BOX = str.maketrans("", "", "╭╮╰╯│─")
-
-
-def _parse_error_line(text: str) -> str:
-    """tyro's boxed parse error as one line: the message above the box's first rule."""
-    lines = []
-    for raw in text.splitlines()[1:]:
-        if raw.strip().startswith("│ ─") or raw.strip().startswith("╰"):
-            break
-        lines.append(raw.translate(_BOX).strip())
-    return " ".join(x for x in lines if x) or text.strip()
-
-
-def parse(cmd: Command, args: list[str], prog: str) -> Any:
-    """The parsed command dataclass; a rejected flag or config raises ``SystemExit(2)`` after one
-    ``error: ...`` line on stderr (tyro's own box is captured)."""
-    config_type, default = cmd.defaults(args) if cmd.defaults else (cmd.config, tyro.MISSING_NONPROP)
-    captured = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(captured):
-            return tyro.cli(config_type, args=args, prog=prog, description=cmd.help, default=default)
-    except SystemExit as e:
-        if e.code not in (0, None):
-            print(f"error: {prog}: {_parse_error_line(captured.getvalue())} (see {prog} --help)", file=sys.stderr)
-        else:
-            sys.stderr.write(captured.getvalue())
-        raise
-
-
 def _resolve(argv: list[str]) -> tuple[Command, list[str], str] | str:
     """(command, its arguments, prog) of ``GROUP [COMMAND] args...``, or the usage text to show."""
     group, rest = argv[0], argv[1:]
@@ -187,7 +77,7 @@ def invoke(argv: list[str]) -> dict:
         config = parse(cmd, rest, prog)
     except SystemExit:
         raise VertiAdaptorError(f"{prog}: arguments rejected: {' '.join(rest)}") from None
-    return _to_jsonable(cmd.run(config))
+    return to_jsonable(cmd.run(config))
 
 
 def main(argv: list[str] | None = None) -> int:

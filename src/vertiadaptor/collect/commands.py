@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 import tyro
 from tqdm import tqdm
 
-from ..cli import Command, OutputOptions
+from ..commandline import Command, OutputOptions
 from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..worlds.world import SUFFIX, World

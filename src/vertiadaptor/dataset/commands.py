@@ -9,7 +9,7 @@ from typing import Annotated
 import numpy as np
 import tyro
 
-from ..cli import Command, OutputOptions
+from ..commandline import Command, OutputOptions
 from ..errors import ConfigError, InputError
 from ..worlds.classes import CLASS_NAMES
 from .patches import plot_patches

@@ -12,7 +12,7 @@ import torch
 import tyro
 from tqdm import tqdm
 
-from ..cli import Command, OutputOptions
+from ..commandline import Command, OutputOptions
 from ..dataset.store import DatasetStore
 from ..devices import select_device
 from ..errors import ConfigError, InputError

@@ -10,7 +10,7 @@ from typing import Annotated
 import tyro
 
 from ..checkpoints import MODEL_META
-from ..cli import Command, OutputOptions
+from ..commandline import Command, OutputOptions
 from ..errors import InputError
 from ..files import read_json, write_json
 from .results import EvaluateConfig, evaluate_runs

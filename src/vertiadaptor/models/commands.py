@@ -13,7 +13,7 @@ from typing import Annotated, Generic, Literal, TypeVar
 
 import tyro
 
-from ..cli import Command, OutputOptions, option_value
+from ..commandline import Command, OutputOptions, option_value
 from ..dataset.sampler import open_sampler
 from ..errors import InputError
 from .config import PRESETS, TrainConfig

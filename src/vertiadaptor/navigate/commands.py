@@ -9,7 +9,7 @@ from typing import Annotated
 
 import tyro
 
-from ..cli import Command, OutputOptions
+from ..commandline import Command, OutputOptions
 from ..devices import select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import tyro
 
-from ..cli import Command, OutputOptions
+from ..commandline import Command, OutputOptions
 from .build import write_report
 
 

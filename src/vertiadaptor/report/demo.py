@@ -40,7 +40,8 @@ import time
 from pathlib import Path
 from typing import Callable, Iterator, Literal
 
-from ..cli import Command, OutputOptions, invoke
+from ..cli import invoke
+from ..commandline import Command, OutputOptions
 from ..errors import ConfigError, InputError, VertiAdaptorError
 from ..files import write_json
 from ..parallel import single_torch_thread

@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 import numpy as np
 import tyro
 
-from ..cli import Command, OutputOptions
+from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from ..worlds.world import World, resolve_world
 from .exploration import ConstantPolicy, SinusoidExploration

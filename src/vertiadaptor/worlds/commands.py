@@ -9,7 +9,7 @@ from typing import Annotated, Iterable
 
 import tyro
 
-from ..cli import Command, OutputOptions
+from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from .generate import generate_world
 from .plot import plot_world
