@@ -17,7 +17,7 @@ PACKAGE = "vertiadaptor"
 STAGES = ("worlds", "sim", "dataset", "collect", "embed", "models", "evaluate", "plan", "navigate", "report")
 # Top-level modules every stage may import; they import no stage (cli.py loads the stages'
 # command modules by name with importlib, which this parse does not see, by design).
-FOUNDATION = ("errors", "files", "frames", "devices", "checkpoints", "parallel", "cli")
+FOUNDATION = ("errors", "files", "frames", "devices", "checkpoints", "parallel", "commandline", "cli")
 SRC = Path(__file__).resolve().parents[1] / "src"
 
 
