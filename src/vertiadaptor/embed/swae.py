@@ -100,7 +100,12 @@ def _act() -> nn.Module:
 
 
 class SWAE(nn.Module):
-    """Encoder/decoder pair; ``encode_patches`` takes raw cutter output."""
+    """Encoder/decoder pair; ``encode_patches`` takes raw cutter output.
+
+    The convolution weights are channels-last from construction on (as are the
+    inputs, see :meth:`preprocess`), so a trained, a loaded and a new model all
+    run the same kernels.
+    """
 
     def __init__(self, config: SWAEConfig, seed: int = 0):
         super().__init__()
@@ -108,6 +113,7 @@ class SWAE(nn.Module):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self._build(config)
+        self.to(memory_format=torch.channels_last)
 
     def _build(self, config: SWAEConfig) -> None:
         c_in, f, stem = config.in_channels, config.final_size, config.stem_stride
@@ -260,7 +266,7 @@ def load_swae(ckpt_dir: str | Path, map_location: str | torch.device = "cpu") ->
     except RuntimeError as e:
         raise InputError(f"weights do not match the config ({e})", ckpt_dir / WEIGHTS) from e
     model.step = int(meta["step"])
-    return model.to(map_location).to(memory_format=torch.channels_last).eval()
+    return model.to(map_location).eval()
 
 
 def checkpoint_hash(ckpt_dir: str | Path) -> str:

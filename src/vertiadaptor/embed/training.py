@@ -310,7 +310,7 @@ def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, progress: 
         scale = ckpt.model_meta["config"]["elevation_scale_m"]
     elif cfg.modality == "elevation":
         scale = estimate_elevation_scale(src, cfg.scale_samples, cfg.seed)
-    model = SWAE(cfg.model_config(scale), seed=cfg.seed).to(device).to(memory_format=torch.channels_last)
+    model = SWAE(cfg.model_config(scale), seed=cfg.seed).to(device)
 
     val_x = model.preprocess(val_src.sample(cfg.val_samples, np.random.default_rng([cfg.seed, 5])))
     val_src._cutters.clear()
