@@ -106,6 +106,12 @@ def test_first_action_agrees_with_pytorch_mppi_on_the_same_problem_and_noise():
     torch.testing.assert_close(planner.plan, reference.U, atol=1e-4, rtol=1e-4)
 
 
+def _weighted_mean_tolerance(samples: int) -> dict:
+    """assert_close bounds for a plan that is the weights-averaged sum of ``samples`` identical float32 rows:
+    the sum of the normalised weights is 1 within (samples - 1) roundings, relative to the plan's size."""
+    return {"rtol": samples * torch.finfo(torch.float32).eps, "atol": torch.finfo(torch.float32).tiny}
+
+
 def test_without_noise_it_returns_the_warm_start():
     bicycle = KinematicBicycle().prior()
     goal = torch.tensor([6.0, 2.0])
@@ -115,15 +121,15 @@ def test_without_noise_it_returns_the_warm_start():
     assert float(first.abs().sum()) > 0
     action = planner.act(torch.zeros(6), goal, noise=torch.zeros(64, 10, 2))
     warm = torch.cat([first[1:], first[-1:]])  # shifted by one step, last control repeated
-    torch.testing.assert_close(planner.plan, warm, atol=1e-5, rtol=0)
-    torch.testing.assert_close(action, first[1], atol=1e-5, rtol=0)
+    torch.testing.assert_close(planner.plan, warm, **_weighted_mean_tolerance(64))
+    torch.testing.assert_close(action, first[1], **_weighted_mean_tolerance(64))
     # sigma 0 in the config: the same
     still = MPPI(bicycle, None, BOUNDS, MPPIConfig(samples=64, horizon=10, noise_sigma=(0.0, 0.0)))
     torch.testing.assert_close(still.act(torch.zeros(6), goal), torch.zeros(2))  # the reset plan: zeros
     still.act(torch.zeros(6), goal, noise=planner.sample_noise())
     seeded = still.plan.clone()
     still.act(torch.zeros(6), goal)
-    torch.testing.assert_close(still.plan, torch.cat([seeded[1:], seeded[-1:]]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(still.plan, torch.cat([seeded[1:], seeded[-1:]]), **_weighted_mean_tolerance(64))
 
 
 def test_the_unperturbed_nominal_is_always_a_candidate():
@@ -242,7 +248,7 @@ def test_set_predictor_swaps_the_model_and_keeps_the_warm_start():
     slow.speed_gain = torch.tensor(0.5, dtype=torch.float64)  # half the speed for the same command
     planner.set_predictor(slow)
     planner.act(torch.zeros(6), goal, noise=torch.zeros(32, 8, 2))
-    torch.testing.assert_close(planner.plan, torch.cat([first[1:], first[-1:]]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(planner.plan, torch.cat([first[1:], first[-1:]]), **_weighted_mean_tolerance(32))
     expected = slow.rollout(torch.zeros(1, 6), planner.plan[None], torch.zeros(1, 8, 128))[0]
     torch.testing.assert_close(planner.rollouts, expected)
     halved = planner.plan * torch.tensor([1.0, 0.5])  # the nominal bicycle with half the speed commands
