@@ -12,16 +12,15 @@ from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.collect.executors import LocalExecutor
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.worlds import generate_world
+from vertiadaptor.worlds.verti_bench import PACKAGED
 
 VERTI_BENCH = Path(__file__).resolve().parents[2] / "shared" / "verti_bench"
 
 
 @pytest.fixture(scope="session")
 def verti_bench_dir() -> Path:
-    """The shared Verti-Bench folder (skips when this checkout has none beside it)."""
-    if not (VERTI_BENCH / "Configs" / "Final").is_dir():
-        pytest.skip("no ../shared/verti_bench beside this checkout")
-    return VERTI_BENCH
+    """The shared Verti-Bench folder beside this checkout, else the worlds packaged with the project."""
+    return VERTI_BENCH if (VERTI_BENCH / "Configs" / "Final").is_dir() else PACKAGED
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,7 @@ from vertiadaptor.worlds import World, generate_world, import_world
 from vertiadaptor.worlds.classes import CLASSES, FRICTION_RANGE, IS_DEFORMABLE, Hardness, sample_friction
 from vertiadaptor.worlds.generate import world_classes
 from vertiadaptor.worlds.synthetic import plane_world
-from vertiadaptor.worlds.verti_bench import read_label_map
+from vertiadaptor.worlds.verti_bench import PACKAGED, find_worlds, read_label_map
 
 SMALL = dict(size_m=24.0, patch_m=8.0)
 
@@ -151,6 +151,20 @@ def test_verti_bench_deformable_world(verti_bench_dir):
     assert w.kind == "deformable" and IS_DEFORMABLE[w.patch_class].all()
     assert np.isin(w.patch_hardness, [0, 1, 2]).all()
     assert w.content_hash() == import_world(verti_bench_dir, 61).content_hash()
+
+
+def test_the_packaged_verti_bench_worlds_are_verti_bench_s_own(verti_bench_dir):
+    """The packaged copy holds Verti-Bench's files unchanged, so an imported world is the same World."""
+    if verti_bench_dir == PACKAGED:
+        pytest.skip("no Verti-Bench folder beside this checkout to compare the packaged copy with")
+    packaged, full = find_worlds(PACKAGED), find_worlds(verti_bench_dir)
+    assert set(packaged) <= set(full) and (PACKAGED / "LICENSE").read_bytes() == (verti_bench_dir / "LICENSE").read_bytes()
+    for world_id, files in packaged.items():
+        for ours, theirs in zip(files, full[world_id]):
+            assert ours.name == theirs.name and ours.read_bytes() == theirs.read_bytes(), ours
+        np.testing.assert_array_equal(read_label_map(PACKAGED, world_id), read_label_map(verti_bench_dir, world_id))
+    ours, theirs = import_world(PACKAGED, 92), import_world(verti_bench_dir, 92)
+    assert ours.content_hash() == theirs.content_hash() and ours.summary() == theirs.summary()
 
 
 def test_bad_inputs_name_file_and_problem(tmp_path, verti_bench_dir):

@@ -37,6 +37,8 @@ LEVEL_NAMES = {"low": "low", "mid": "medium", "medium": "medium", "high": "high"
 FULL_SIZE_ROCK_M = 4.4
 ROCK_HEIGHT_FRACTION = 0.5  # a baked rock rises half its footprint diameter
 _CONFIG_RE = re.compile(r"^config(\d+)_(low|mid|medium|high)\.yaml$")
+PACKAGED = Path(__file__).resolve().with_name("verti_bench_data")
+"""the Verti-Bench worlds packaged with the project (the presets' test worlds, in Verti-Bench's layout)"""
 
 
 def find_worlds(src: str | Path) -> dict[int, tuple[Path, Path]]:
