@@ -157,7 +157,8 @@ def _strip_timing(res: dict) -> dict:
 
 def test_workers_and_saved_runs_give_the_results_of_one_process(recorded_dataset, tmp_path, capsys):
     """Two worker processes, and a rerun that reads every run's saved result back, write the numbers that one
-    process computes; a run trained again (new weights) is evaluated again, the others are not."""
+    process computes with one torch thread, as each worker has (the same computation; another thread count may
+    round differently); a run trained again (new weights) is evaluated again, the others are not."""
     _split(recorded_dataset, capsys)
     runs = []
     for method, seed in (("va", 0), ("mlp", 0)):
@@ -176,7 +177,12 @@ def test_workers_and_saved_runs_give_the_results_of_one_process(recorded_dataset
         capsys.readouterr()
         return json.loads((out / "results.json").read_text())
 
-    one = evaluate(tmp_path / "one", "--no-resume")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        one = evaluate(tmp_path / "one", "--no-resume")
+    finally:
+        torch.set_num_threads(threads)
     two = evaluate(tmp_path / "two", "--workers", "2")
     assert two["execution"]["workers"] == 2 and two["execution"]["runs_evaluated"] == 3  # va, mlp, bicycle
     assert _strip_timing(two) == _strip_timing(one)
