@@ -4,6 +4,7 @@ import pytest
 
 from vertiadaptor.collect.executors import LocalExecutor, make_executor
 from vertiadaptor.errors import InputError
+from vertiadaptor.parallel import WorkerDied
 
 
 def square(x: int) -> int:
@@ -29,3 +30,16 @@ def test_bad_executor_arguments():
         LocalExecutor(0)
     with pytest.raises(InputError, match="'local' or 'ray'"):
         make_executor("dask", 2)
+
+
+def pid(x: int) -> int:
+    return os.getpid()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_process_per_task_runs_every_task_in_a_new_process_and_names_the_one_that_died(workers):
+    pids = list(LocalExecutor(workers, process_per_task=True).imap_unordered(pid, range(3)))
+    assert len(set(pids)) == 3 and os.getpid() not in pids
+    with pytest.raises(WorkerDied) as died:
+        list(LocalExecutor(workers, process_per_task=True).imap_unordered(die, [7]))
+    assert died.value.task == 7
