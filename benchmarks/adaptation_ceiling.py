@@ -36,9 +36,10 @@ import numpy as np
 import torch
 
 from vertiadaptor.dataset.store import DatasetStore
-from vertiadaptor.evaluate.metrics import accuracy
+from vertiadaptor.devices import describe_machine
 from vertiadaptor.evaluate.protocol import EvalProtocol, QueryWindows, load_eval_worlds
 from vertiadaptor.models import load_run
+from vertiadaptor.models.metrics import accuracy
 
 
 def window(queries: QueryWindows, q: int, steps: int) -> QueryWindows:
@@ -98,7 +99,7 @@ def main() -> dict:
     summary = {lv: {s: float(np.mean([r[s] for r in rows if lv in ("all", r["level"])])) for s in sources}
                for lv in levels}
     helped = {s: int(sum(r[s] < r["prior"] for r in rows)) for s in sources[1:]}
-    return {"benchmark": "adaptation_ceiling", "runs": args.runs, "data": args.data, "examples": args.examples,
+    return {"benchmark": "adaptation_ceiling", "machine": describe_machine(torch.device("cpu")), "runs": args.runs, "data": args.data, "examples": args.examples,
             "horizon": args.horizon, "mse": summary, "better_than_prior": helped, "units": len(rows),
             "per_world": rows, "skipped": skipped, "wall_s": time.perf_counter() - t0}
 

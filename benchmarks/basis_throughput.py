@@ -6,7 +6,9 @@ Both evaluate the k = 24 networks [24, 313, 313, 313, 313, 6] on the same
 several batch sizes; the headline keys are for ``--batch`` (default 256, the
 adaptation mini-batch). bf16_max_rel_error: max |bf16 - fp32| over all outputs
 divided by max |fp32| (relative to the output scale, since element-wise
-relative errors are meaningless near zero). Last stdout line: one JSON object.
+relative errors are meaningless near zero). bf16 is skipped (the reason in
+``bf16_skipped``) where the CPU only emulates it, unless ``--force-bf16``.
+Last stdout line: one JSON object.
 """
 
 from __future__ import annotations
@@ -15,10 +17,12 @@ import argparse
 import json
 import os
 import statistics
+import sys
 import time
 
 import torch
 
+from vertiadaptor.devices import describe_machine, emulated_bf16_reason
 from vertiadaptor.models.basis import StackedMLP
 
 
@@ -41,8 +45,14 @@ def main() -> dict:
     ap.add_argument("--batches", type=int, nargs="*", default=[1, 16, 256, 2048])
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--force-bf16", action="store_true", help="measure bf16 even where it is emulated")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    cpu = torch.device("cpu")
+    bf16_skipped = None if args.force_bf16 else emulated_bf16_reason(cpu)
+    if bf16_skipped:
+        print(f"skipping bf16: {bf16_skipped} (--force-bf16 measures it anyway)", file=sys.stderr)
+    precisions = (("fp32", False),) + (() if bf16_skipped else (("bf16", True),))
     torch.manual_seed(0)
     stacked = StackedMLP(args.k, [24] + [args.hidden] * 4 + [6]).eval()
     loop = stacked.to_sequentials()
@@ -52,7 +62,7 @@ def main() -> dict:
         x = torch.randn(B, 24)
         reps = max(3, args.repeats if B <= 256 else args.repeats // 2)
         row = {}
-        for tag, bf16 in (("fp32", False), ("bf16", True)):
+        for tag, bf16 in precisions:
             def run_stacked():
                 with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
                     return stacked(x)
@@ -67,21 +77,22 @@ def main() -> dict:
             row[f"speedup_vs_loop_{tag}"] = tl / ts
         with torch.no_grad():
             ref = stacked(x)
-            with torch.autocast("cpu", dtype=torch.bfloat16):
-                low = stacked(x).float()
-            rel_err = max(rel_err, float((low - ref).abs().max() / ref.abs().max()))
             for i, net in enumerate(loop[:3]):  # the two implementations agree
                 assert torch.allclose(net(x), ref[i], atol=1e-4, rtol=1e-4)
-        row["stacked_bf16_vs_fp32"] = row["stacked_bf16_per_s"] / row["stacked_fp32_per_s"]
+            if not bf16_skipped:
+                with torch.autocast("cpu", dtype=torch.bfloat16):
+                    low = stacked(x).float()
+                rel_err = max(rel_err, float((low - ref).abs().max() / ref.abs().max()))
+                row["stacked_bf16_vs_fp32"] = row["stacked_bf16_per_s"] / row["stacked_fp32_per_s"]
         rows[B] = row
     head = rows[args.batch]
-    return {"benchmark": "basis_throughput", "k": args.k, "hidden": args.hidden, "batch": args.batch,
-            "threads": torch.get_num_threads(),
+    return {"benchmark": "basis_throughput", "machine": describe_machine(cpu), "k": args.k, "hidden": args.hidden,
+            "batch": args.batch, "threads": torch.get_num_threads(), "bf16_skipped": bf16_skipped,
             "speedup_vs_loop_fp32": head["speedup_vs_loop_fp32"],
-            "speedup_vs_loop_bf16": head["speedup_vs_loop_bf16"],
-            "bf16_max_rel_error": rel_err,
+            "speedup_vs_loop_bf16": head.get("speedup_vs_loop_bf16"),
+            "bf16_max_rel_error": None if bf16_skipped else rel_err,
             "stacked_fp32_samples_bases_per_s": head["stacked_fp32_per_s"],
-            "stacked_bf16_samples_bases_per_s": head["stacked_bf16_per_s"],
+            "stacked_bf16_samples_bases_per_s": head.get("stacked_bf16_per_s"),
             "target_speedup": 10.0, "by_batch": rows}
 
 

@@ -16,11 +16,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import torch
+
 from patch_speed import patch_rate  # a sibling script: benchmarks/ is sys.path[0] when run
 
 from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.collect.executors import LocalExecutor
 from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.devices import describe_machine
 from vertiadaptor.worlds import World, generate_world
 
 
@@ -47,7 +50,7 @@ def main(argv: list[str] | None = None) -> dict:
         for level in ("low", "medium", "high"):
             w = generate_world(level, "mixed", 0, size_m=args.size_m)
             worlds.append((w.save(root / level), w))
-        res: dict = {"worlds": len(worlds), "episodes": len(worlds) * args.episodes_per_world,
+        res: dict = {"benchmark": "collect_speed", "machine": describe_machine(torch.device("cpu")), "worlds": len(worlds), "episodes": len(worlds) * args.episodes_per_world,
                      "seconds_per_episode": args.seconds, "repeats": args.repeats}
         for workers in (1, 2):
             rates = [throughput(worlds, CollectConfig(args.episodes_per_world, args.seconds, seed=r), workers, root,

@@ -14,6 +14,9 @@ trained checkpoints for the real accuracy cost). Measures, median of
 - ``cut_only_per_s``: ``PatchCutter.both``
 - ``bf16_rel_error``: ||codes_bf16 - codes_fp32|| / ||codes_fp32|| (Frobenius)
 
+(the bf16 keys are skipped, the reason in ``bf16_skipped``, where the CPU only
+emulates bf16, unless ``--force-bf16``)
+
 and the estimated wall time to encode a paper-scale dataset (600k samples).
 Prints a table and, as the LAST stdout line, one JSON object.
 """
@@ -35,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from patch_speed import random_world  # noqa: E402
 
 from vertiadaptor.dataset.patches import PatchConfig  # noqa: E402
+from vertiadaptor.devices import describe_machine, emulated_bf16_reason  # noqa: E402
 from vertiadaptor.embed.encoding import TerrainEncoder  # noqa: E402
 from vertiadaptor.embed.swae import SWAE, SWAEConfig, save_swae  # noqa: E402
 
@@ -61,9 +65,14 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--semantic", type=Path)
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch default)")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--force-bf16", action="store_true", help="measure bf16 even where it is emulated")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    cpu = torch.device("cpu")
+    bf16_skipped = None if args.force_bf16 else emulated_bf16_reason(cpu)
+    if bf16_skipped:
+        print(f"skipping bf16: {bf16_skipped} (--force-bf16 measures it anyway)", file=sys.stderr)
 
     tmp = None
     if args.elevation is None or args.semantic is None:
@@ -80,9 +89,10 @@ def main(argv: list[str] | None = None) -> dict:
     poses[..., 5] = rng.uniform(-np.pi, np.pi, poses.shape[:2])
     batches = list(torch.from_numpy(poses))
 
-    res: dict = {"batch": args.batch, "patch_size": args.patch_size, "threads": torch.get_num_threads(),
-                 "repeats": args.repeats, "trained_weights": tmp is None}
-    for bf16 in (False, True):
+    res: dict = {"benchmark": "encode_speed", "machine": describe_machine(cpu), "batch": args.batch,
+                 "patch_size": args.patch_size, "threads": torch.get_num_threads(), "repeats": args.repeats,
+                 "trained_weights": tmp is None, "bf16_skipped": bf16_skipped}
+    for bf16 in (False,) if bf16_skipped else (False, True):
         enc = TerrainEncoder(args.elevation, args.semantic, bf16=bf16, batch_size=args.batch)
         sfx = "_bf16" if bf16 else ""
         res["patches_per_s" + sfx] = _median_rate(lambda p: enc.encode_poses(world, p), batches, args.repeats,
@@ -100,18 +110,20 @@ def main(argv: list[str] | None = None) -> dict:
             res["bf16_max_abs_error"] = float((bf_codes - fp32_codes).abs().max())
     res["paper_samples"] = PAPER_SAMPLES
     res["paper_encode_min"] = PAPER_SAMPLES / res["patches_per_s"] / 60
-    res["paper_encode_min_bf16"] = PAPER_SAMPLES / res["patches_per_s_bf16"] / 60
+    if not bf16_skipped:
+        res["paper_encode_min_bf16"] = PAPER_SAMPLES / res["patches_per_s_bf16"] / 60
     if tmp is not None:
         tmp.cleanup()
 
     print(f"encode speed, B = {args.batch}, {args.patch_size}x{args.patch_size}, {res['threads']} threads, "
           f"median of {args.repeats}")
+    bf16 = (lambda key, fmt: "" if bf16_skipped else format(res[key], fmt))
     print(f"{'':28}{'fp32':>10}{'bf16':>10}   patches/s")
-    print(f"{'cut + encode (both)':28}{res['patches_per_s']:>10.0f}{res['patches_per_s_bf16']:>10.0f}")
-    print(f"{'encode only (both nets)':28}{res['encode_only_per_s']:>10.0f}{res['encode_only_per_s_bf16']:>10.0f}")
+    print(f"{'cut + encode (both)':28}{res['patches_per_s']:>10.0f}{bf16('patches_per_s_bf16', '>10.0f')}")
+    print(f"{'encode only (both nets)':28}{res['encode_only_per_s']:>10.0f}{bf16('encode_only_per_s_bf16', '>10.0f')}")
     print(f"{'cut only (both)':28}{res['cut_only_per_s']:>10.0f}")
-    print(f"600k samples: {res['paper_encode_min']:.1f} min fp32, {res['paper_encode_min_bf16']:.1f} min bf16; "
-          f"bf16 relative code error {res['bf16_rel_error']:.2e}")
+    print(f"600k samples: {res['paper_encode_min']:.1f} min fp32" + ("" if bf16_skipped else
+          f", {res['paper_encode_min_bf16']:.1f} min bf16; bf16 relative code error {res['bf16_rel_error']:.2e}"))
     line = json.dumps(res)
     if args.out is not None:
         args.out.write_text(line + "\n")

@@ -2,7 +2,8 @@
 machine's batched-matmul peak measured in the same run.
 
 Configurations: K in {256, 512} samples x H in {16, 20} steps x VA at k = 24 / h = 313 (the paper's)
-and k = 12 / h = 221 (the demo's, ``VAConfig.preset("demo")``) x fp32 and bf16 (autocast). ``--quick``:
+and k = 12 / h = 221 (the demo's, ``VAConfig.preset("demo")``) x fp32 and bf16 (autocast; skipped, with
+the reason in ``bf16_skipped``, where the hardware only emulates bf16, unless ``--force-bf16``). ``--quick``:
 K = 256, H = 16 only. Each planning step (``MPPI.act``) rolls out K samples plus the optimised nominal
 plan over H steps, with terrain codes looked up at the predicted poses in an embedding field of random
 codes (the lookup is part of the time). The models are untrained (random weights): speed does not
@@ -27,11 +28,12 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 
 import torch
 
-from vertiadaptor.devices import select_device
+from vertiadaptor.devices import describe_machine, emulated_bf16_reason, select_device
 from vertiadaptor.embed.field import EmbeddingField
 from vertiadaptor.models import VA, VAConfig
 from vertiadaptor.plan import MPPI, MPPIConfig
@@ -85,13 +87,17 @@ def main() -> dict:
     ap.add_argument("--repeats", type=int, default=3, help="timed planning steps per configuration")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     ap.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    ap.add_argument("--force-bf16", action="store_true", help="measure bf16 even where it is emulated")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     device = select_device(args.device)
     torch.manual_seed(0)
     samples, horizons = ((256,), (16,)) if args.quick else ((256, 512), (16, 20))
-    dtypes = {"fp32": torch.float32, "bf16": torch.bfloat16}
+    bf16_skipped = None if args.force_bf16 else emulated_bf16_reason(device)
+    dtypes = {"fp32": torch.float32} | ({} if bf16_skipped else {"bf16": torch.bfloat16})
+    if bf16_skipped:
+        print(f"skipping bf16: {bf16_skipped} (--force-bf16 measures it anyway)", file=sys.stderr)
     peaks = {tag: matmul_peak(dtype, device, 10) for tag, dtype in dtypes.items()}
     field = EmbeddingField(torch.randn(41, 41, 16, 128, device=device), -10.0, -10.0, 0.5)
     pose = torch.tensor([0.0, 0.0, 0.0, 0.05, -0.03, 0.2])
@@ -118,8 +124,9 @@ def main() -> dict:
                                  "peak_fraction_cpu_time": gflop / cpu_seconds / peaks[tag]["gflops_cpu_time"]})
     best = max(rows, key=lambda r: r["peak_fraction"])
     best_cpu = max(rows, key=lambda r: r["peak_fraction_cpu_time"])
-    return {"benchmark": "mppi_speed", "device": str(device), "threads": torch.get_num_threads(),
-            "quick": args.quick, "repeats": args.repeats,
+    return {"benchmark": "mppi_speed", "machine": describe_machine(device), "device": str(device),
+            "threads": torch.get_num_threads(), "quick": args.quick, "repeats": args.repeats,
+            "bf16_skipped": bf16_skipped,
             "flops_counted": "bases only: 4 RK4 stages x k networks x 2 sum(in*out), first layer at 24 inputs, "
                              "x (K+1) H model steps (K samples + the nominal plan's rollout)",
             "peak_gflops": {tag: p["gflops"] for tag, p in peaks.items()},

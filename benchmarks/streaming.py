@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.devices import describe_machine
 from vertiadaptor.evaluate.protocol import EvalProtocol, load_eval_worlds
 from vertiadaptor.evaluate.streaming import STREAM_MODES, stream_errors
 from vertiadaptor.files import atomic_write
@@ -110,7 +111,7 @@ def main() -> dict:
         return float(np.mean(vals)) if vals else None
 
     summary = {key: {m: mean(key, m) for m in STREAM_MODES} for key in ("mse", "mse_after_change", "mse_elsewhere")}
-    return {"benchmark": "streaming", "run": args.run, "method": run.method, "data": args.data,
+    return {"benchmark": "streaming", "machine": describe_machine(torch.device("cpu")), "run": args.run, "method": run.method, "data": args.data,
             "buffer": args.buffer, "horizon": args.horizon, "forgetting": args.forgetting,
             "detect_changes": args.detect_changes, "worlds": [{k: v for k, v in r.items() if k != "series"}
                                                               for r in rows],

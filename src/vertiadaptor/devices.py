@@ -1,7 +1,10 @@
-"""The one place that picks a compute device (training, encoding): CUDA when present, else the CPU; and the
-precision of training's matrix products on it."""
+"""The one place that picks a compute device (training, encoding): CUDA when present, else the CPU; the
+precision of training's matrix products on it; and what a benchmark reports of the machine it ran on."""
 
 from __future__ import annotations
+
+import os
+import platform
 
 import torch
 
@@ -28,6 +31,36 @@ def has_fast_bf16(device: torch.device) -> bool:
         return torch.cuda.is_bf16_supported()
     probes = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
     return any(probe is not None and probe() for probe in probes)
+
+
+def emulated_bf16_reason(device: torch.device) -> str | None:
+    """One line saying why bf16 is not worth running on ``device`` (None where :func:`has_fast_bf16`)."""
+    if has_fast_bf16(device):
+        return None
+    if device.type == "cuda":
+        return f"{torch.cuda.get_device_name(device)} has no bf16 support"
+    return (f"{cpu_model()} has neither AMX tiles nor AVX512-BF16: bf16 matrix products are emulated "
+            f"(tens of times slower than fp32)")
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+    try:
+        for line in open("/proc/cpuinfo", encoding="utf-8"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def describe_machine(device: torch.device) -> dict:
+    """What a benchmark's numbers depend on: CPU model and cores, torch threads and version, the device and
+    whether it multiplies bf16 in hardware."""
+    return {"cpu": cpu_model(), "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "torch": torch.__version__, "device": str(device),
+            "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_model(),
+            "fast_bf16": has_fast_bf16(device)}
 
 
 def resolve_precision(preference: str, device: torch.device) -> str:
