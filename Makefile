@@ -22,16 +22,15 @@ test-all: $(STAMP)
 
 # `vertiadaptor demo --preset tiny` end to end (every stage on small worlds, about 2 min on 2 idle cores)
 test-e2e: $(STAMP)
-	$(PY) -m pytest -q -m slow tests/report/test_demo_e2e.py
+	$(PY) -m pytest -q -m slow tests/demo/test_demo_e2e.py
 
 # report.html in headless Chromium (needs the Debian package chromium; .ci/run installs it)
 test-browser: $(STAMP)
 	$(PY) -m pytest -q -m slow tests/report/test_browser.py
 
-VERTI_BENCH ?= ../shared/verti_bench
-
+# the imported test worlds come from the Verti-Bench copy packaged with the project
 demo: $(STAMP)
-	$(VENV)/bin/vertiadaptor demo --preset demo $(if $(wildcard $(VERTI_BENCH)/Configs),--verti-bench $(VERTI_BENCH))
+	$(VENV)/bin/vertiadaptor demo --preset demo
 
 DATA_BENCHMARKS = benchmarks/streaming.py benchmarks/adaptation_ceiling.py
 DEMO_OUT ?= out/demo

@@ -1,8 +1,10 @@
 """Import layers, checked from the source files (DESIGN.md section 1).
 
 A module of a stage imports only from its own stage, lower stages and the
-foundation; the foundation imports no stage; no modules import each other
-in a cycle. Every import counts, function-local ones included.
+foundation; the foundation imports no stage; nothing in the package imports
+the dispatcher ``vertiadaptor.cli`` (tests may call ``cli.main``); no modules
+import each other in a cycle. Every import counts, function-local ones
+included.
 """
 
 from __future__ import annotations
@@ -14,10 +16,12 @@ from collections import deque
 from pathlib import Path
 
 PACKAGE = "vertiadaptor"
-STAGES = ("worlds", "sim", "dataset", "collect", "embed", "models", "evaluate", "plan", "navigate", "report")
-# Top-level modules every stage may import; they import no stage (cli.py loads the stages'
-# command modules by name with importlib, which this parse does not see, by design).
-FOUNDATION = ("errors", "files", "frames", "devices", "checkpoints", "parallel", "commandline", "cli")
+STAGES = ("worlds", "sim", "dataset", "collect", "embed", "models", "evaluate", "plan", "navigate", "report", "demo")
+# Top-level modules every stage may import; they import no stage.
+FOUNDATION = ("errors", "files", "frames", "devices", "checkpoints", "parallel", "commandline")
+# Above every stage: it loads the stages' command modules by name with importlib (which this parse does not
+# see, by design), and nothing imports it.
+DISPATCHER = "cli"
 SRC = Path(__file__).resolve().parents[1] / "src"
 
 
@@ -65,15 +69,18 @@ def _imports(root: Path, file: Path, modules: set[str]) -> list[Import]:
 
 
 def _layer(module: str) -> int | None:
-    """-1 for the foundation, the stage's index for a stage, None for a module in no layer."""
+    """-1 for the foundation, the stage's index for a stage, one above the last stage for the dispatcher,
+    None for a module in no layer."""
     top = module.split(".")[1] if "." in module else None
     if top is None or top in FOUNDATION:
         return -1
+    if top == DISPATCHER:
+        return len(STAGES)
     return STAGES.index(top) if top in STAGES else None
 
 
 def _describe(layer: int) -> str:
-    return "foundation" if layer < 0 else f"stage {STAGES[layer]}"
+    return "foundation" if layer < 0 else "the dispatcher" if layer == len(STAGES) else f"stage {STAGES[layer]}"
 
 
 def _find_cycle(graph: dict[str, set[str]], start: str, within: set[str]) -> list[str]:
@@ -134,7 +141,10 @@ def check_layers(root: Path) -> list[str]:
     problems = []
     for imp in imports:
         have, want = _layer(imp.importer), _layer(imp.target)
-        if have is None:
+        if want == len(STAGES):
+            problems.append(f"{imp}: {imp.importer} imports the dispatcher {imp.target}, which nothing imports "
+                            "(call the stages' Python functions)")
+        elif have is None:
             problems.append(f"{imp.file}: {imp.importer} is in no layer (add it to STAGES or FOUNDATION)")
         elif want is None:
             problems.append(f"{imp}: {imp.target} is in no layer (add it to STAGES or FOUNDATION)")
@@ -172,12 +182,18 @@ def test_the_checker_reports_an_upward_import_and_a_cycle(tmp_path):
         "models/__init__.py": "",
         "models/va.py": "from . import basis\n",
         "models/basis.py": "def fit():\n    from vertiadaptor.models.va import VA\n",
+        "cli.py": "from .errors import E\n",
+        "errors.py": "E = 1\n",
+        "demo/__init__.py": "",
+        "demo/stages.py": "def run():\n    from ..cli import main\n",
     }
     for name, text in sources.items():
         (tmp_path / PACKAGE / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / PACKAGE / name).write_text(text)
     problems = check_layers(tmp_path)
-    assert len(problems) == 4, problems
+    assert len(problems) == 5, problems
+    assert ("vertiadaptor/demo/stages.py:2: from ..cli import main: vertiadaptor.demo.stages imports the "
+            "dispatcher vertiadaptor.cli, which nothing imports (call the stages' Python functions)") in problems
     upward = [p for p in problems if p.startswith("vertiadaptor/sim/x.py:3: from ..collect.exploration import y:")]
     assert upward and "(stage sim) imports vertiadaptor.collect.exploration (stage collect)" in upward[0]
     assert any(p.startswith("vertiadaptor/files.py:2: from .models import va: vertiadaptor.files (foundation)")

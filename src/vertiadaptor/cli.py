@@ -13,7 +13,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-from .commandline import Command, OutputOptions, emit, parse, to_jsonable
+from .commandline import Command, OutputOptions, emit, parse
 from .errors import VertiAdaptorError
 
 
@@ -29,7 +29,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
     "navigate": ("vertiadaptor.navigate.commands", "drive unseen worlds with MPPI and the adapted models"),
     "report": ("vertiadaptor.report.commands", "report.md and a self-contained report.html from results.json"),
-    "demo": ("vertiadaptor.report.demo", "every stage end to end at one scale (tiny, demo, study, paper), resumable"),
+    "demo": ("vertiadaptor.demo.commands", "every stage end to end at one scale (tiny, demo, study, paper), resumable"),
 }
 
 
@@ -64,20 +64,6 @@ def _resolve(argv: list[str]) -> tuple[Command, list[str], str] | str:
     if name not in commands:
         return f"error: unknown command {group} {name!r}\n{_group_usage(group)}"
     return commands[name], rest, f"vertiadaptor {group}" if name == group else f"vertiadaptor {group} {name}"
-
-
-def invoke(argv: list[str]) -> dict:
-    """Run ``vertiadaptor ARGV...`` in this process and return its result (nothing printed but the
-    command's own progress); every failure raises :class:`VertiAdaptorError`."""
-    resolved = _resolve(argv)
-    if isinstance(resolved, str):
-        raise VertiAdaptorError(resolved.splitlines()[0].removeprefix("error: "))
-    cmd, rest, prog = resolved
-    try:
-        config = parse(cmd, rest, prog)
-    except SystemExit:
-        raise VertiAdaptorError(f"{prog}: arguments rejected: {' '.join(rest)}") from None
-    return to_jsonable(cmd.run(config))
 
 
 def main(argv: list[str] | None = None) -> int:

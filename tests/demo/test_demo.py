@@ -1,16 +1,39 @@
+import dataclasses
 import functools
 import json
 import os
 
 import pytest
 
+from vertiadaptor.collect import commands as collect_commands
+from vertiadaptor.dataset import commands as dataset_commands
+from vertiadaptor.demo import pipeline
+from vertiadaptor.demo.commands import DemoCommand, preset_stages, run_demo
+from vertiadaptor.demo.pipeline import run_batch
+from vertiadaptor.demo.presets import PRESETS, RunSpec, procedural_name, split_worlds
+from vertiadaptor.demo.stages import Stage
+from vertiadaptor.embed import commands as embed_commands
 from vertiadaptor.errors import VertiAdaptorError
-from vertiadaptor.report import demo
-from vertiadaptor.report.demo import timed_in_new_processes as _real_timed_in_new_processes
-from vertiadaptor.report.demo import PRESETS, DemoCommand, Pipeline, procedural_name, split_worlds
+from vertiadaptor.evaluate import commands as evaluate_commands
+from vertiadaptor.models import commands as models_commands
+from vertiadaptor.navigate import commands as navigate_commands
+from vertiadaptor.parallel import LocalExecutor
+from vertiadaptor.report import commands as report_commands
+from vertiadaptor.worlds import commands as worlds_commands
 from vertiadaptor.worlds.classes import NUM_CLASSES
 from vertiadaptor.worlds.generate import world_classes
+from vertiadaptor.worlds.verti_bench import PACKAGED, find_worlds
 from vertiadaptor.worlds.world import LEVELS
+
+STAGE_FUNCTIONS = {
+    "worlds generate": (worlds_commands, "run_generate"), "worlds import": (worlds_commands, "run_import"),
+    "collect": (collect_commands, "run_collect"), "split": (dataset_commands, "run_split"),
+    "embed train": (embed_commands, "run_train"), "embed encode": (embed_commands, "run_encode"),
+    "embed probe": (embed_commands, "run_probe"), "embed show": (embed_commands, "run_show"),
+    "train": (models_commands, "run_train"), "evaluate": (evaluate_commands, "run_evaluate"),
+    "navigate": (navigate_commands, "run_navigate"), "report": (report_commands, "run_report"),
+}
+"""every stage function the demo calls"""
 
 
 @pytest.mark.parametrize("name", list(PRESETS))
@@ -31,122 +54,174 @@ def test_every_preset_trains_on_every_class_and_tests_every_level(name):
         assert len(preset.verti_bench_test) == 9 and len(preset.seeds) >= 3  # 1 procedural + 3 imported per level
 
 
+def test_the_packaged_verti_bench_worlds_hold_every_preset_s_imported_worlds():
+    assert {i for p in PRESETS.values() for i in p.verti_bench_test} <= set(find_worlds(PACKAGED))
+
+
+def _stage_names(preset: str) -> list[str]:
+    return [s.name for s in preset_stages(DemoCommand(preset=preset, out=None)).stages()]
+
+
+def test_the_stage_list_of_every_preset():
+    head = ["worlds", "collect", "split", "swae-elevation", "swae-semantic", "embed"]
+    main = ["train-va-s0", "train-va-fixed-s0", "train-maml-s0", "train-node-s0", "train-mlp-s0"]
+    tail = ["embed-probe", "embed-show", "evaluate"]
+    assert _stage_names("tiny") == head + main + tail + ["report"]
+    assert _stage_names("demo") == head + main + tail + ["navigate", "report"]
+    for name in ("study", "paper"):
+        p = PRESETS[name]
+        runs = {f"train-{r.name}-s{s}" for r in p.runs for s in p.seeds} | {f"train-{r.name}-s{p.seeds[0]}"
+                                                                           for r in p.first_seed_runs}
+        names = _stage_names(name)
+        assert names[:6] == head and names[-5:] == tail + ["navigate", "report"]
+        assert sorted(names[6:-5]) == sorted(runs)
+    stages = {s.name: s for s in preset_stages(DemoCommand(preset="demo")).stages()}
+    assert [n for n, s in stages.items() if s.concurrent] == ["swae-elevation", "swae-semantic", *main,
+                                                              "embed-probe", "embed-show"]
+    assert [n for n, s in stages.items() if s.aggregate] == ["evaluate", "navigate", "report"]
+
+
 @pytest.fixture(autouse=True)
 def _stages_in_this_process(monkeypatch):
-    """The fakes below replace ``demo.invoke`` in this process, so the stages must run here too."""
-    monkeypatch.setattr(demo, "timed_in_new_processes",
-                        lambda stages, workers, initializer=None: ((n, demo._timed(st)) for n, st in stages))
+    """The fakes below replace the stage functions in this process, so the stages must run here too."""
+    monkeypatch.setattr(pipeline, "LocalExecutor", lambda workers, *args, **kwargs: LocalExecutor(1))
 
 
-def test_a_stage_runs_in_a_new_process_whose_death_is_one_clear_error():
-    with pytest.raises(VertiAdaptorError, match="stage collect died"):
-        list(_real_timed_in_new_processes([("collect", functools.partial(os._exit, 3))], 1))
+class StageCalls(list):
+    """(label, command) of every stage function called; ``fail_on``: the label whose call raises."""
 
+    fail_on = None
 
-def _fake_invoke(calls, fail_on=None):
-    def invoke(argv):
-        calls.append(argv[:2])
-        if fail_on is not None and argv[:2] == fail_on:
+    def labels(self) -> list[str]:
+        return [label for label, _ in self]
+
+    def of(self, label: str) -> list:
+        return [command for lb, command in self if lb == label]
+
+    def fake(self, label: str, command) -> dict:
+        self.append((label, command))
+        if label == self.fail_on:
             raise VertiAdaptorError("boom")
-        if argv[:2] == ["worlds", "import-verti-bench"]:
-            return {"worlds": [{"name": "vb-011-low"}]}
+        if label == "worlds import":
+            return {"worlds": [{"name": f"vb-{i}"} for i in command.import_.world_ids(())]}
+        if label == "navigate":
+            (command.out / "navigation.json").parent.mkdir(parents=True, exist_ok=True)
+            (command.out / "navigation.json").write_text("{}")
         return {"ok": True}
-    return invoke
 
 
-def test_a_rerun_resumes_at_the_stage_that_failed_and_skips_finished_ones(tmp_path, monkeypatch):
-    (tmp_path / "vb").mkdir()
-    cmd = DemoCommand(preset="tiny", out=tmp_path / "out", verti_bench=tmp_path / "vb", train_workers=1)
-    calls = []
-    monkeypatch.setattr(demo, "invoke", _fake_invoke(calls, fail_on=["dataset", "split"]))
+@pytest.fixture
+def stage_calls(monkeypatch) -> StageCalls:
+    """Every stage function replaced by :meth:`StageCalls.fake`."""
+    calls = StageCalls()
+    for label, (module, name) in STAGE_FUNCTIONS.items():
+        monkeypatch.setattr(module, name, functools.partial(calls.fake, label))
+    return calls
+
+
+def _with(monkeypatch, preset: str, **fields) -> None:
+    monkeypatch.setitem(PRESETS, preset, dataclasses.replace(PRESETS[preset], **fields))
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, name):
+    p = PRESETS[name]
+    result = run_demo(DemoCommand(preset=name, out=tmp_path / "out", train_workers=1))
+    assert set(result["stage_wall_s"]) == set(_stage_names(name))
+    imports = stage_calls.of("worlds import")
+    assert [c.src for c in imports] == ([PACKAGED] if p.verti_bench_test else [])  # the packaged copy by default
+    swae = {c.train.modality: c.train for c in stage_calls.of("embed train")}
+    assert (swae["elevation"].steps, swae["semantic"].steps) == p.swae_steps
+    assert {c.precision for c in swae.values()} == {p.swae_precision}
+    trained = {c.out.name: c for c in stage_calls.of("train")}
+    assert len(trained) == len(p.runs) * len(p.seeds) + len(p.first_seed_runs)
+    specs = {s.name: s for s in p.runs + p.first_seed_runs}
+    for run, c in trained.items():
+        spec = specs[run.rsplit("-s", 1)[0]]
+        assert (c.method, c.preset, c.train.seed) == (spec.method, p.train_preset, int(run.rsplit("-s", 1)[1]))
+        assert c.train.precision == spec.train.get("precision", "fp32") and not c.progress
+        assert all(getattr(c.model, k) == v for k, v in spec.model.items())
+        assert all(getattr(c.train, k) == v for k, v in spec.train.items())
+    if "va-fixed-s0" in trained:
+        assert trained["va-fixed-s0"].model.adaptive is False and trained["va-s0"].model.adaptive is True
+    evaluate, = stage_calls.of("evaluate")
+    assert evaluate.evaluate.protocol == p.protocol and evaluate.evaluate.examples_sweep == p.examples_sweep
+    assert sorted(r.name for r in evaluate.runs) == sorted(trained)
+    navigate = stage_calls.of("navigate")
+    assert len(navigate) == (2 if p.navigation_trials else 0)
+    for c in navigate:
+        assert (c.mppi, c.trial, c.routes) == (p.navigation.mppi, p.navigation.trial, p.navigation.routes)
+
+
+def test_a_rerun_resumes_at_the_stage_that_failed_and_skips_finished_ones(tmp_path, stage_calls):
+    cmd = DemoCommand(preset="tiny", out=tmp_path / "out", train_workers=1)
+    stage_calls.fail_on = "split"
     with pytest.raises(VertiAdaptorError):
-        Pipeline(cmd).run()
-    assert calls == [["worlds", "generate"], ["collect", "--worlds"], ["dataset", "split"]]
+        run_demo(cmd)
+    assert stage_calls.labels() == ["worlds generate", "collect", "split"]
     assert sorted(p.stem for p in (tmp_path / "out" / "stages").iterdir()) == ["collect", "worlds"]
 
-    calls.clear()
-    monkeypatch.setattr(demo, "invoke", _fake_invoke(calls))
-    result = Pipeline(cmd).run()
-    assert calls[0] == ["dataset", "split"] and calls[-1] == ["report", str(tmp_path / "out" / "evaluation")]
-    trained = [c for c in calls if c[0] == "train"]
-    assert len(trained) == len(PRESETS["tiny"].runs) * len(PRESETS["tiny"].seeds)
-    assert set(result["stage_wall_s"]) == {name for name, _ in Pipeline(cmd).stages()}
+    stage_calls.clear()
+    stage_calls.fail_on = None
+    result = run_demo(cmd)
+    assert stage_calls.labels()[0] == "split" and stage_calls.labels()[-1] == "report"
+    assert stage_calls.of("report")[0].directory == tmp_path / "out" / "evaluation"
+    assert len(stage_calls.of("train")) == len(PRESETS["tiny"].runs) * len(PRESETS["tiny"].seeds)
+    assert set(result["stage_wall_s"]) == set(_stage_names("tiny"))
 
-    calls.clear()
-    Pipeline(cmd).run()
-    assert calls == []
+    stage_calls.clear()
+    run_demo(cmd)
+    assert stage_calls == []
 
 
-def test_the_split_names_the_imported_worlds_as_test_worlds(tmp_path, monkeypatch):
-    (tmp_path / "vb").mkdir()
-    seen = {}
-
-    def invoke(argv):
-        if argv[:2] == ["dataset", "split"]:
-            seen["test"] = argv[argv.index("--test-worlds") + 1].split(",")
-            raise VertiAdaptorError("stop here")
-        return _fake_invoke([])(argv)
-
-    monkeypatch.setattr(demo, "invoke", invoke)
-    preset = PRESETS["tiny"]
-    monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "verti_bench_test": (11,)}))
+def test_the_split_names_the_imported_worlds_as_test_worlds(tmp_path, stage_calls, monkeypatch):
+    _with(monkeypatch, "tiny", verti_bench_test=(11,))
+    stage_calls.fail_on = "split"
     with pytest.raises(VertiAdaptorError):
-        Pipeline(DemoCommand(preset="tiny", out=tmp_path / "out", verti_bench=tmp_path / "vb", train_workers=1)).run()
-    assert seen["test"] == [procedural_name(level, 3) for level in LEVELS] + ["vb-011-low"]
+        run_demo(DemoCommand(preset="tiny", out=tmp_path / "out", train_workers=1))
+    split, = stage_calls.of("split")
+    assert split.split.test_worlds.split(",") == [procedural_name(level, 3) for level in LEVELS] + ["vb-11"]
     stage = json.loads((tmp_path / "out" / "stages" / "worlds.json").read_text())
-    assert stage["results"]["verti_bench"]["worlds"][0]["name"] == "vb-011-low"
+    assert stage["results"]["verti_bench"]["worlds"][0]["name"] == "vb-11"
+    assert [c.out.name for c in stage_calls.of("collect")] == ["data.zarr", "data.zarr"]  # both world folders
 
 
-def test_navigation_drives_va_four_ways_and_maml_once_on_copies_of_the_test_worlds(tmp_path, monkeypatch):
-    preset = PRESETS["tiny"]
-    monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "navigation_trials": 2,
-                                                           "navigation_levels": ("medium",)}))
+def _fake_worlds(out, preset, imported=()):
+    for folder, name in [("worlds", procedural_name(level, seed)) for level in LEVELS
+                         for seed in range(preset.procedural_per_level)] + [("worlds_vb", n) for n in imported]:
+        (out / folder).mkdir(parents=True, exist_ok=True)
+        (out / folder / f"{name}.world.npz").write_bytes(b"w")
+
+
+def test_navigation_drives_va_four_ways_and_maml_once_on_copies_of_the_test_worlds(tmp_path, stage_calls,
+                                                                                  monkeypatch):
+    _with(monkeypatch, "tiny", navigation_trials=2, navigation_levels=("medium",))
     out = tmp_path / "out"
-    (out / "worlds").mkdir(parents=True)
-    for level in LEVELS:
-        for seed in range(preset.procedural_per_level):
-            (out / "worlds" / f"{procedural_name(level, seed)}.world.npz").write_bytes(b"w")
-    calls = []
-
-    def invoke(argv):
-        calls.append(argv)
-        if argv[0] == "navigate":
-            (out / "navigation").mkdir(exist_ok=True)
-            (out / "navigation" / "navigation.json").write_text("{}")
-        return {}
-
-    monkeypatch.setattr(demo, "invoke", invoke)
-    Pipeline(DemoCommand(preset="tiny", out=out, train_workers=1)).run()
-    navigate = [c for c in calls if c[0] == "navigate"]
-    assert len(navigate) == 2
-    va, maml = navigate
-    assert va[va.index("--run") + 1].endswith("runs/va-s0") and maml[maml.index("--run") + 1].endswith("runs/maml-s0")
-    assert va[va.index("--adapt") + 1:va.index("--adapt") + 5] == ["once", "every:5s", "rls", "none"]
-    assert "--no-reference" in maml and "--no-reference" not in va
-    assert va[va.index("--trials") + 1] == "2" and va[va.index("--levels") + 1] == "medium"
+    _fake_worlds(out, PRESETS["tiny"])
+    run_demo(DemoCommand(preset="tiny", out=out, train_workers=1))
+    va, maml = stage_calls.of("navigate")
+    assert va.run == [out / "runs" / "va-s0"] and maml.run == [out / "runs" / "maml-s0"]
+    assert va.adapt == ("once", "every:5s", "rls", "none") and maml.adapt == ("once",)
+    assert va.reference and not maml.reference
+    assert (va.trials, va.levels) == (2, "medium")
     copied = sorted(p.name for p in (out / "worlds_navigation").iterdir())
     assert copied == sorted(f"{procedural_name(level, 3)}.world.npz" for level in LEVELS)  # test worlds only
-    report = calls[-1]
-    assert report[0] == "report"
-    assert report[report.index("--navigation") + 1] == str(out / "navigation" / "navigation.json")
+    assert stage_calls.labels()[-1] == "report"
+    assert stage_calls.of("report")[0].navigation == out / "navigation" / "navigation.json"
 
 
-def test_a_new_run_is_trained_and_everything_after_it_redone(tmp_path, monkeypatch):
-    calls = []
-    monkeypatch.setattr(demo, "invoke", _fake_invoke(calls))
+def test_a_new_run_is_trained_and_everything_after_it_redone(tmp_path, stage_calls, monkeypatch):
     cmd = DemoCommand(preset="tiny", out=tmp_path / "out", train_workers=1)
-    Pipeline(cmd).run()
-    preset = PRESETS["tiny"]
-    monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "runs": preset.runs + (
-        demo.RunSpec("va-k4", "va", ("--k", "4")),)}))
-    calls.clear()
-    Pipeline(cmd).run()
-    assert calls == [["train", "--method"], ["evaluate", "--runs"], ["report", str(tmp_path / "out" / "evaluation")]]
+    run_demo(cmd)
+    _with(monkeypatch, "tiny", runs=PRESETS["tiny"].runs + (RunSpec("va-k4", "va", model={"k": 4}),))
+    stage_calls.clear()
+    run_demo(cmd)
+    assert stage_calls.labels() == ["train", "evaluate", "report"]
+    assert stage_calls.of("train")[0].model.k == 4
 
 
 def test_runs_are_trained_costliest_first_and_first_seed_runs_once(tmp_path):
-    pipeline = Pipeline(DemoCommand(preset="study", out=tmp_path / "out"))
-    runs = pipeline.run_dirs()
+    runs = preset_stages(DemoCommand(preset="study", out=tmp_path / "out")).run_dirs()
     costs = [spec.cost for spec, _, _ in runs.values()]
     assert costs == sorted(costs, reverse=True)
     preset = PRESETS["study"]
@@ -156,19 +231,28 @@ def test_runs_are_trained_costliest_first_and_first_seed_runs_once(tmp_path):
 
 
 @pytest.mark.parametrize("imported", [False, True])
-def test_navigation_drives_imported_test_worlds_only_when_the_preset_says_so(tmp_path, monkeypatch, imported):
-    preset = PRESETS["tiny"]
-    monkeypatch.setitem(PRESETS, "tiny", type(preset)(**{**preset.__dict__, "navigation_trials": 1,
-                                                           "navigation_levels": ("low",), "verti_bench_test": (11,),
-                                                           "navigation_imported": imported}))
+def test_navigation_drives_imported_test_worlds_only_when_the_preset_says_so(tmp_path, stage_calls, monkeypatch,
+                                                                             imported):
+    _with(monkeypatch, "tiny", navigation_trials=1, navigation_levels=("low",), verti_bench_test=(11,),
+          navigation_imported=imported)
     out, vb = tmp_path / "out", tmp_path / "vb"
     vb.mkdir()
-    for folder, name in [("worlds", procedural_name(level, seed)) for level in LEVELS
-                         for seed in range(preset.procedural_per_level)] + [("worlds_vb", "vb-011-low")]:
-        (out / folder).mkdir(parents=True, exist_ok=True)
-        (out / folder / f"{name}.world.npz").write_bytes(b"w")
-    monkeypatch.setattr(demo, "invoke", _fake_invoke([]))
-    Pipeline(DemoCommand(preset="tiny", out=out, verti_bench=vb, train_workers=1)).run()
+    _fake_worlds(out, PRESETS["tiny"], ["vb-11"])
+    run_demo(DemoCommand(preset="tiny", out=out, verti_bench=vb, train_workers=1))
+    assert stage_calls.of("worlds import")[0].src == vb
     driven = sorted(p.name for p in (out / "worlds_navigation").iterdir())
-    expected = [f"{procedural_name(level, 3)}.world.npz" for level in LEVELS] + ["vb-011-low.world.npz"] * imported
+    expected = [f"{procedural_name(level, 3)}.world.npz" for level in LEVELS] + ["vb-11.world.npz"] * imported
     assert driven == sorted(expected)
+
+
+def test_a_missing_verti_bench_folder_is_one_error(tmp_path):
+    with pytest.raises(VertiAdaptorError, match="not a folder"):
+        preset_stages(DemoCommand(preset="demo", verti_bench=tmp_path / "missing"))
+
+
+def test_every_stage_runs_in_a_new_process_whose_death_is_one_error_naming_it(monkeypatch):
+    monkeypatch.undo()  # real processes
+    pids = dict(run_batch([Stage("a", os.getpid), Stage("b", os.getpid)], 2))
+    assert len({r["results"] for r in pids.values()} | {os.getpid()}) == 3
+    with pytest.raises(VertiAdaptorError, match="the process running stage collect died"):
+        list(run_batch([Stage("collect", functools.partial(os._exit, 3))], 1))

@@ -6,8 +6,8 @@ import math
 import pytest
 
 from vertiadaptor import cli
+from vertiadaptor.demo.presets import PRESETS
 from vertiadaptor.evaluate.tuning import TUNED_GRIDS
-from vertiadaptor.report.demo import PRESETS
 
 
 @pytest.mark.slow

@@ -1,0 +1,139 @@
+"""The demo's presets: one scale of the whole pipeline each (worlds, collection, training runs, evaluation,
+navigation), and the split of its worlds.
+
+Worlds and split: ``procedural_per_level`` mixed worlds per level with seeds
+0..n-1; seed n-1 of every level and every imported Verti-Bench world are test
+worlds, seed n-2 of each ``val_levels`` level a validation world (the tuned
+baselines choose their settings there), the rest train. The generator's class
+cycle (worlds/generate.py) makes every 3 consecutive seeds of a level cover
+all ten classes, so the training worlds do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from ..evaluate.protocol import EvalProtocol
+from ..navigate.routes import RouteConfig
+from ..navigate.trial import TrialConfig
+from ..plan import MPPIConfig
+from ..worlds.world import LEVELS
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """A trained run: folder ``runs/NAME-sSEED``, the method, the fields its training and model configs change
+    from the training preset's, and its training cost relative to fp32 VA's, which orders the runs longest
+    first so that the ``--train-workers`` finish together."""
+
+    name: str
+    method: str
+    train: dict = dataclasses.field(default_factory=dict)
+    """``models.config.TrainConfig`` fields"""
+    model: dict = dataclasses.field(default_factory=dict)
+    """fields of the method's model config"""
+    cost: float = 1.0
+
+
+BF16 = {"precision": "auto"}
+"""VA's k stacked bases are large matrix products: bf16 where the hardware has it (faster at the same accuracy,
+docs/models.md). The baselines' small networks are slower in bf16 (cast overhead), so they train in fp32."""
+MAIN_RUNS = (RunSpec("va", "va", BF16, cost=0.8), RunSpec("va-fixed", "va", BF16, {"adaptive": False}, 0.63),
+             RunSpec("maml", "maml", cost=0.33), RunSpec("node", "node", cost=0.15), RunSpec("mlp", "mlp", cost=0.08))
+"""VA, the three baselines of the paper and the capacity-matched neural ODE (the bicycle needs no training)"""
+VELOCITY_RUNS = (RunSpec("va-vel", "va-vel", BF16, cost=0.8), RunSpec("node-vel", "node-vel", cost=0.17))
+ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, {"use_semantic": False}, 0.8),
+                 RunSpec("va-noelev", "va", BF16, {"use_elevation": False}, 0.8),
+                 RunSpec("va-noelev-nosem", "va", BF16, {"use_semantic": False, "use_elevation": False}, 0.8),
+                 RunSpec("va-unweighted", "va", {**BF16, "loss_weighting": "unweighted"}, cost=0.8),
+                 RunSpec("va-normreg", "va", BF16, {"basis_norm_reg": 1e-3}, 0.8))
+
+
+@dataclasses.dataclass(frozen=True)
+class Navigation:
+    """``navigate``'s trial, route and MPPI settings."""
+
+    trial: TrialConfig = dataclasses.field(default_factory=TrialConfig)
+    routes: RouteConfig = dataclasses.field(default_factory=RouteConfig)
+    mppi: MPPIConfig = dataclasses.field(default_factory=MPPIConfig)
+
+
+CPU_NAVIGATION = Navigation(TrialConfig(timeout_s=25.0), RouteConfig(separation_m=12.0),
+                            MPPIConfig(samples=64, horizon=10))
+"""MPPI and routes shrunk to what 2 CPU cores plan in about 0.1 s a step (docs/navigation.md); the paper preset
+keeps the planner's defaults (K = 512, H = 20, 40 m routes, 60 s), for a GPU."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """One scale of the whole pipeline (see the module docstring for the split)."""
+
+    procedural_per_level: int
+    size_m: float
+    episodes_per_world: int
+    episode_s: float
+    verti_bench_test: tuple[int, ...]
+    """Verti-Bench world ids imported as test worlds"""
+    val_levels: tuple[str, ...]
+    swae_steps: tuple[int, int]
+    """(elevation, semantic) SWAE optimizer steps"""
+    swae_precision: str
+    """``embed train`` precision of both SWAEs"""
+    train_preset: str
+    seeds: tuple[int, ...]
+    runs: tuple[RunSpec, ...]
+    first_seed_runs: tuple[RunSpec, ...]
+    """trained with the first seed only (the ablations, the velocity-aware models in the study)"""
+    examples_sweep: tuple[int, ...]
+    tuned: bool
+    protocol: EvalProtocol
+    """``evaluate`` protocol (default: the 281-transition buffer, 64-step queries)"""
+    navigation_trials: int
+    """trials per navigation world (0: no navigation stage)"""
+    navigation_levels: tuple[str, ...]
+    """levels whose test worlds are driven"""
+    navigation_imported: bool
+    """drive the imported Verti-Bench test worlds of those levels too (not only the procedural ones)"""
+    navigation: Navigation
+
+
+VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)
+"""Verti-Bench ids by level and kind (terrain_type of Configs/Final/configN_LEVEL.yaml): low rigid, deformable,
+mixed, medium r/d/m, high r/d/m"""
+
+PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README's preset table
+    "tiny": Preset(procedural_per_level=4, size_m=24.0, episodes_per_world=3, episode_s=30.0, verti_bench_test=(),
+                   val_levels=("medium",), swae_steps=(40, 40), swae_precision="fp32", train_preset="tiny", seeds=(0,),
+                   runs=MAIN_RUNS, first_seed_runs=(), examples_sweep=(), tuned=True,
+                   protocol=EvalProtocol(examples=64, max_horizon=32), navigation_trials=0, navigation_levels=(),
+                   navigation_imported=False, navigation=Navigation()),
+    "demo": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=60.0,
+                   verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000),
+                   swae_precision="auto", train_preset="demo", seeds=(0,), runs=MAIN_RUNS, first_seed_runs=(),
+                   examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=1,
+                   navigation_levels=("medium",), navigation_imported=False, navigation=CPU_NAVIGATION),
+    "study": Preset(procedural_per_level=9, size_m=129.0, episodes_per_world=4, episode_s=60.0,
+                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000),
+                    swae_precision="fp32", train_preset="demo", seeds=(0, 1, 2), runs=MAIN_RUNS,
+                    first_seed_runs=ABLATION_RUNS + VELOCITY_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0),
+                    tuned=True, protocol=EvalProtocol(), navigation_trials=1, navigation_levels=LEVELS,
+                    navigation_imported=False, navigation=CPU_NAVIGATION),
+    "paper": Preset(procedural_per_level=30, size_m=129.0, episodes_per_world=10, episode_s=60.0,
+                    verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000),
+                    swae_precision="fp32", train_preset="paper", seeds=(0, 1, 2), runs=MAIN_RUNS + VELOCITY_RUNS,
+                    first_seed_runs=ABLATION_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True,
+                    protocol=EvalProtocol(), navigation_trials=5, navigation_levels=LEVELS, navigation_imported=True,
+                    navigation=Navigation()),
+}
+
+
+def procedural_name(level: str, seed: int) -> str:
+    return f"{level}-mixed-{seed:04d}"
+
+
+def split_worlds(preset: Preset, imported: list[str]) -> tuple[list[str], list[str]]:
+    """(test, validation) world names of a preset given the imported worlds' names."""
+    n = preset.procedural_per_level
+    test = [procedural_name(level, n - 1) for level in LEVELS] + imported
+    val = [procedural_name(level, n - 2) for level in preset.val_levels]
+    return test, val

@@ -1,0 +1,200 @@
+"""The stages of one preset: each one calls its stage's Python entry points (the ``run_*`` functions of the
+stages' ``commands.py``) with typed commands built from the preset.
+
+Stages, in order: worlds (procedural + imported Verti-Bench), collect, split,
+the two SWAEs, embed (encode), train (every run x seed) with the embedding
+checks beside it (quality probe, reconstructions), evaluate, navigate (VA*,
+VA-dagger, VA-double-dagger, the VA prior, MAML* and the bicycle on the test
+worlds of some levels), report. A stage's work builds its commands when it
+starts, so it runs the code as it is then.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import shutil
+from pathlib import Path
+from typing import Callable
+
+from ..collect import commands as collect
+from ..collect.collector import CollectConfig
+from ..dataset import commands as dataset
+from ..embed import commands as embed
+from ..embed.training import TrainConfig as SwaeConfig
+from ..evaluate import commands as evaluate
+from ..evaluate.results import EvaluateConfig
+from ..models import commands as models
+from ..models.config import TrainConfig
+from ..models.registry import get_method
+from ..navigate import commands as navigate
+from ..report import commands as report
+from ..worlds import commands as worlds
+from ..worlds.world import LEVELS
+from .presets import Preset, RunSpec, split_worlds
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    """A stage: its name (its record is ``OUT/stages/NAME.json``) and its work (picklable: it runs in a new
+    process). ``concurrent``: runs beside its concurrent neighbours, ``--train-workers`` at once (training and
+    what only the report reads); ``aggregate``: reads every earlier stage's output, so it is redone whenever an
+    earlier stage ran (a run added to a preset is trained, then evaluated)."""
+
+    name: str
+    work: Callable[[], dict]
+    concurrent: bool = False
+    aggregate: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class PresetStages:
+    """The stages of ``preset`` writing into ``out``; Verti-Bench worlds are imported from ``verti_bench``."""
+
+    preset: Preset
+    out: Path
+    verti_bench: Path
+    workers: int
+    """collection worker processes"""
+    train_workers: int
+    """runs evaluated at once"""
+
+    @property
+    def data(self) -> Path:
+        return self.out / "data.zarr"
+
+    @property
+    def evaluation(self) -> Path:
+        return self.out / "evaluation"
+
+    @property
+    def navigation(self) -> Path:
+        return self.out / "navigation"
+
+    @property
+    def report_html(self) -> Path:
+        return self.out / "report.html"
+
+    def stages(self) -> list[Stage]:
+        stages = [Stage("worlds", self.worlds), Stage("collect", self.collect), Stage("split", self.split)]
+        stages += [Stage(f"swae-{m}", functools.partial(self.swae, m, steps), concurrent=True)
+                   for m, steps in zip(("elevation", "semantic"), self.preset.swae_steps)]
+        stages.append(Stage("embed", self.embed))
+        stages += [Stage(f"train-{name}", functools.partial(self.train, *run), concurrent=True)
+                   for name, run in self.run_dirs().items()]
+        stages += [Stage("embed-probe", self.embed_probe, concurrent=True),
+                   Stage("embed-show", self.embed_show, concurrent=True)]
+        stages.append(Stage("evaluate", self.evaluate, aggregate=True))
+        if self.preset.navigation_trials:
+            stages.append(Stage("navigate", self.navigate, aggregate=True))
+        stages.append(Stage("report", self.report, aggregate=True))
+        return stages
+
+    def _imported_names(self) -> list[str]:
+        """Names of the imported worlds, from the finished worlds stage's record."""
+        results = json.loads((self.out / "stages" / "worlds.json").read_text())["results"]
+        return [w["name"] for w in results.get("verti_bench", {}).get("worlds", [])]
+
+    def worlds(self) -> dict:
+        p = self.preset
+        generate = worlds.GenerateConfig(count=p.procedural_per_level, levels=",".join(LEVELS), kind="mixed", seed=0,
+                                         size_m=p.size_m)
+        result = {"procedural": worlds.run_generate(worlds.GenerateCommand(out=self.out / "worlds",
+                                                                           generate=generate))}
+        if p.verti_bench_test:
+            ids = worlds.ImportConfig(ids=",".join(map(str, p.verti_bench_test)))
+            result["verti_bench"] = worlds.run_import(worlds.ImportCommand(src=self.verti_bench,
+                                                                           out=self.out / "worlds_vb", import_=ids))
+        return result
+
+    def collect(self) -> dict:
+        folders = [self.out / "worlds"] + ([self.out / "worlds_vb"] if self._imported_names() else [])
+        plan = CollectConfig(episodes_per_world=self.preset.episodes_per_world, seconds=self.preset.episode_s)
+        return {f.name: collect.run_collect(collect.CollectCommand(worlds=f, out=self.data, collect=plan,
+                                                                   workers=self.workers, progress=False))
+                for f in folders}
+
+    def split(self) -> dict:
+        test, val = split_worlds(self.preset, self._imported_names())
+        split = dataset.SplitConfig(test_worlds=",".join(test), val_worlds=",".join(val))
+        return dataset.run_split(dataset.SplitCommand(dataset=self.data, split=split))
+
+    def swae_dir(self, modality: str) -> Path:
+        return self.out / f"swae-{modality}"
+
+    def swae(self, modality: str, steps: int) -> dict:
+        config = SwaeConfig(modality=modality, steps=steps, precision=self.preset.swae_precision)
+        return embed.run_train(embed.TrainCommand(data=self.data, out=self.swae_dir(modality), train=config,
+                                                  progress=False))
+
+    def embed(self) -> dict:
+        return {"encode": embed.run_encode(embed.EncodeCommand(data=self.data, elevation=self.swae_dir("elevation"),
+                                                               semantic=self.swae_dir("semantic"), progress=False))}
+
+    def embed_probe(self) -> dict:
+        """The embedding quality probe: nothing but the report reads it, so it runs beside the training runs
+        (last, filling the workers' tail), as does the reconstruction figure."""
+        return embed.run_probe(embed.ProbeCommand(data=self.data, elevation=self.swae_dir("elevation"),
+                                                  semantic=self.swae_dir("semantic"),
+                                                  out=self.evaluation / "probe.json"))
+
+    def embed_show(self) -> dict:
+        return embed.run_show(embed.ShowCommand(data=self.data, elevation=self.swae_dir("elevation"),
+                                                semantic=self.swae_dir("semantic"),
+                                                out=self.evaluation / "embeddings.png"))
+
+    def run_dirs(self) -> dict[str, tuple[RunSpec, int, Path]]:
+        """Run name -> (spec, seed, folder) for every run of the preset, the costliest first."""
+        p = self.preset
+        runs = [(spec, seed) for spec in p.runs for seed in p.seeds] + [(spec, p.seeds[0]) for spec in p.first_seed_runs]
+        runs.sort(key=lambda run: -run[0].cost)
+        return {f"{spec.name}-s{seed}": (spec, seed, self.out / "runs" / f"{spec.name}-s{seed}") for spec, seed in runs}
+
+    def train_command(self, spec: RunSpec, seed: int, folder: Path) -> models.TrainCommand:
+        """``train`` of one run: the training preset's configs with the run's fields and seed."""
+        preset = self.preset.train_preset
+        train = dataclasses.replace(TrainConfig.preset(preset), seed=seed, **spec.train)
+        model = dataclasses.replace(get_method(spec.method).config.preset(preset), **spec.model)
+        return models.TrainCommand(out=folder, method=spec.method, preset=preset, data=str(self.data),
+                                   resume=(folder / "model.safetensors").exists(), progress=False, train=train,
+                                   model=model)
+
+    def train(self, spec: RunSpec, seed: int, folder: Path) -> dict:
+        return models.run_train(self.train_command(spec, seed, folder))
+
+    def evaluate(self) -> dict:
+        p = self.preset
+        config = EvaluateConfig(protocol=p.protocol, examples_sweep=p.examples_sweep, tuned=p.tuned)
+        runs = [folder for _, _, folder in self.run_dirs().values()]
+        return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=runs, data=self.data, out=self.evaluation,
+                                                              evaluate=config, workers=self.train_workers))
+
+    def main_run(self, name: str) -> Path:
+        return self.out / "runs" / f"{name}-s{self.preset.seeds[0]}"
+
+    def navigate(self) -> dict:
+        """VA adapted once (VA*), every 5 s (VA-dagger), by recursive least squares (VA-double-dagger) and not at
+        all, MAML adapted once (MAML*) and the calibrated bicycle, on the test worlds of the navigation levels,
+        into one navigation.json."""
+        p = self.preset
+        drive = self.out / "worlds_navigation"
+        drive.mkdir(parents=True, exist_ok=True)
+        test, _ = split_worlds(p, self._imported_names() if p.navigation_imported else [])
+        for folder in (self.out / "worlds", self.out / "worlds_vb"):
+            for name in test:
+                source = folder / f"{name}.world.npz"
+                if source.is_file():
+                    shutil.copyfile(source, drive / source.name)
+        common = dict(worlds=drive, levels=",".join(p.navigation_levels), trials=p.navigation_trials,
+                      elevation=self.swae_dir("elevation"), semantic=self.swae_dir("semantic"), out=self.navigation,
+                      trial=p.navigation.trial, routes=p.navigation.routes, mppi=p.navigation.mppi)
+        return {"va": navigate.run_navigate(navigate.NavigateCommand(
+                    run=[self.main_run("va")], adapt=("once", "every:5s", "rls", "none"), **common)),
+                "maml": navigate.run_navigate(navigate.NavigateCommand(
+                    run=[self.main_run("maml")], adapt=("once",), reference=False, **common))}
+
+    def report(self) -> dict:
+        navigation = self.navigation / "navigation.json"
+        return report.run_report(report.ReportCommand(directory=self.evaluation, out=self.out,
+                                                      navigation=navigation if navigation.is_file() else None))
