@@ -8,7 +8,9 @@ from pathlib import Path
 from ..errors import InputError
 from ..files import atomic_write, write_text
 from . import embedding_tables, figures, navigation_tables, tables
-from .document import Figure, Paragraph, Section, Table, number
+from .document import Figure, Paragraph, Section, Table
+from .labels import name
+from .numbers import format_value
 from .inputs import ReportInputs, load_inputs
 from .render import to_html, to_markdown
 
@@ -34,10 +36,11 @@ def _summary(results: dict, path: Path) -> Paragraph:
     mse_all = {lb: v["all"]["mean"] for lb, v in results["mse"].items() if "all" in v}
     if mse_all:
         lowest = min(mse_all, key=mse_all.get)
-        text += f" Lowest MSE over all test worlds: {lowest} ({number(mse_all[lowest])})"
+        text += f" Lowest MSE over all test worlds: {name(results, lowest)} ({format_value(mse_all[lowest])})"
         best = tables.best_baseline(results)
         if "va" in mse_all and best in mse_all:
-            text += f"; VA {number(mse_all['va'])}; best baseline {best} ({number(mse_all[best])})"
+            text += (f"; VA {format_value(mse_all['va'])}; best baseline {name(results, best)} "
+                     f"({format_value(mse_all[best])})")
         text += "."
     return Paragraph(text)
 
@@ -48,7 +51,8 @@ def _trajectory_section(results: dict) -> Section:
         return Section("Predicted trajectories", [Paragraph("This results file has no `trajectories` section "
                                                             "(written by `vertiadaptor evaluate` since it was added).")])
     traj = results["trajectories"]
-    shown = [lb for lb in ("va", tables.best_baseline(results)) if lb in traj.get("predicted", {})]
+    shown = [name(results, lb) for lb in ("va", tables.best_baseline(results))
+             if lb in traj.get("predicted", {})]
     caption = (f"Open-loop predictions of {' and '.join(shown) or 'no method'} against the ground truth from one "
                f"query of {traj.get('world', '?')} (the longest-driving query of the highest level), drawn on its "
                "height map (hillshade) at the prediction horizons shown.")

@@ -6,6 +6,7 @@ import io
 
 import numpy as np
 
+from .labels import name
 from .tables import DOFS, accuracy_labels, best_baseline, figure_level, sweep_sizes
 
 HORIZONS = (16, 32, 64)
@@ -44,8 +45,8 @@ def one_step_bars(results: dict) -> bytes | None:
     width = 0.8 / len(labels)
     colours = _colours(labels)
     for i, lb in enumerate(labels):
-        ax.bar(np.arange(6) + (i - (len(labels) - 1) / 2) * width, per_dof[lb][level], width, label=lb,
-               color=colours[lb])
+        ax.bar(np.arange(6) + (i - (len(labels) - 1) / 2) * width, per_dof[lb][level], width,
+               label=name(results, lb), color=colours[lb])
     ax.set_xticks(np.arange(6), DOFS)
     ax.set_ylabel("one-step RMSE")
     ax.set_title(f"One-step error per DoF, {level} level")
@@ -68,7 +69,7 @@ def error_vs_step(results: dict) -> bytes | None:
             mean = np.asarray(curves[lb][level][key]["mean"], float)
             std = np.asarray(curves[lb][level][key]["std"], float)
             t = np.arange(1, len(mean) + 1) * 0.1
-            ax.plot(t, mean, color=colours[lb], label=lb)
+            ax.plot(t, mean, color=colours[lb], label=name(results, lb))
             ax.fill_between(t, mean - std, mean + std, color=colours[lb], alpha=0.15)
         ax.set_xlabel("prediction time [s]")
         ax.set_ylabel(unit)
@@ -91,7 +92,7 @@ def examples_sweep(results: dict) -> bytes | None:
     colours = _colours(labels)
     for lb in labels:
         ax.plot(range(len(sizes)), [sweep[lb]["all"].get(m, np.nan) for m in sizes], "o-", color=colours[lb],
-                label=lb)
+                label=name(results, lb))
     ax.set_xticks(range(len(sizes)), [m if int(m) else "episode" for m in sizes])
     ax.set_xlabel("adaptation buffer M [transitions]")
     ax.set_ylabel("MSE, all test worlds")
@@ -129,7 +130,7 @@ def trajectories(results: dict) -> bytes | None:
         ax.plot(truth[:h + 1, 0], truth[:h + 1, 1], "k-", lw=2, label="ground truth")
         for lb in shown:
             pred = np.asarray(traj["predicted"][lb], float)
-            ax.plot(pred[:h + 1, 0], pred[:h + 1, 1], "--", color=colours[lb], lw=2, label=lb)
+            ax.plot(pred[:h + 1, 0], pred[:h + 1, 1], "--", color=colours[lb], lw=2, label=name(results, lb))
         ax.plot(*truth[0, :2], "wo", mec="k", label="start")
         ax.set_title(f"horizon {h} ({h * traj.get('dt_s', 0.1):.1f} s)")
         ax.set_xlabel("x (east) [m]")

@@ -13,7 +13,8 @@ entry holds are shown: numbers, ``{mean, std}`` summaries, counts by name
 from __future__ import annotations
 
 from ..evaluate.results import LEVELS
-from .document import MISSING, Table, mean_std, number
+from .document import Table, table
+from .numbers import MISSING, format_value, summary
 
 TABLE_KEYS = ("table", "summary", "per_level", "levels", "results")
 SUCCESS_KEYS = ("success", "successes", "succeeded", "success_count")
@@ -24,16 +25,22 @@ PREFERRED = ("time_s", "time", "traversal_time_s", "roll", "roll_deg", "roll_rad
              "plan_ms", "failures")
 
 
-def _cell(value) -> str:
+def _cell(value):
+    """A statistic as a table cell: a number or ``{mean, std}`` summary as such, counts by name as text."""
     if isinstance(value, dict) and "mean" in value:
-        return mean_std(value)
+        return summary(value)
     if isinstance(value, dict):
-        return ", ".join(f"{k} {_cell(v)}" for k, v in value.items()) or MISSING
+        return ", ".join(f"{k} {_text(v)}" for k, v in value.items()) or MISSING
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, (int, float)):
-        return number(value)
-    return value if isinstance(value, str) else MISSING
+        return value
+    return value if isinstance(value, str) else None
+
+
+def _text(value) -> str:
+    cell = _cell(value)
+    return cell if isinstance(cell, str) else format_value(cell)
 
 
 def _grid(nav: dict) -> dict[tuple[str, str], dict] | None:
@@ -75,8 +82,8 @@ def navigation_table(nav: dict) -> Table | None:
         stats = grid[level, method]
         success = next((stats[k] for k in SUCCESS_KEYS if k in stats), None)
         count = next((stats[k] for k in COUNT_KEYS if k in stats), None)
-        shown = f"{_cell(success)}/{_cell(count)}" if success is not None and count is not None else _cell(success)
+        shown = f"{_text(success)}/{_text(count)}" if success is not None and count is not None else _cell(success)
         rows.append([level, method, shown, *(_cell(stats.get(f)) for f in fields)])
-    return Table("navigation", "Navigation on unseen worlds", ["level", "method", "success", *fields], rows,
+    return table("navigation", "Navigation on unseen worlds", ["level", "method", "success", *fields], rows,
                  "From navigation.json (vertiadaptor navigate): success out of N trials, then every statistic "
                  "the file gives per level and method.")

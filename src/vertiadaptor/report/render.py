@@ -10,16 +10,19 @@ from .document import Figure, Paragraph, Section, Table
 
 CSS = """
 body { font-family: system-ui, sans-serif; max-width: 1400px; margin: 2em auto; padding: 0 1em; color: #222; }
-table { border-collapse: collapse; margin: 0.5em 0 0.3em; font-size: 0.9em; display: block; overflow-x: auto; }
-th, td { border: 1px solid #bbb; padding: 0.25em 0.55em; text-align: right; }
-td { white-space: nowrap; }
-th:first-child, td:first-child { text-align: left; }
-th { background: #eee; }
+table { border-collapse: collapse; margin: 0.5em 0 0.3em; font-size: 0.9em; max-width: 100%; }
+th, td { border: 1px solid #bbb; padding: 0.25em 0.55em; text-align: left; vertical-align: top; }
+td { overflow-wrap: anywhere; }
+th { background: #eee; vertical-align: bottom; }
+.num { text-align: right; font-variant-numeric: tabular-nums; }
+td.num { white-space: nowrap; }
 caption { caption-side: top; text-align: left; font-weight: bold; padding: 0.3em 0; }
-p.note { font-size: 0.85em; color: #555; margin-top: 0; }
+p.note { font-size: 0.85em; color: #555; margin-top: 0; max-width: 60em; }
+code { font-size: 0.95em; }
 figure { margin: 1em 0; } figure img { max-width: 100%; } figcaption { font-size: 0.85em; color: #555; }
 """
 _BOLD = re.compile(r"\*\*(.+?)\*\*")
+_CODE = re.compile(r"`([^`]+)`")
 
 
 def _md_cell(text: str) -> str:
@@ -38,14 +41,22 @@ def to_markdown(title: str, sections: list[Section]) -> str:
                 lines += [f"### {block.title}", "", "| " + " | ".join(map(_md_cell, block.header)) + " |",
                           "|" + "---|" * len(block.header)]
                 lines += ["| " + " | ".join(map(_md_cell, row)) + " |" for row in block.rows]
-                lines += ["", f"*{block.note}*", ""] if block.note else [""]
+                lines += [""] + [line for text in ([block.note] if block.note else []) + block.footnotes
+                                 for line in (f"*{text}*", "")]
             elif isinstance(block, Figure):
                 lines += [f"![{block.caption}](figures/{block.key}.png)", "", f"*{block.caption}*", ""]
     return "\n".join(lines)
 
 
 def _html_text(text: str) -> str:
-    return _BOLD.sub(r"<b>\1</b>", html.escape(text))
+    """Escaped text with the Markdown the report writes (bold, inline code) as HTML."""
+    return _CODE.sub(r"<code>\1</code>", _BOLD.sub(r"<b>\1</b>", html.escape(text)))
+
+
+def _html_row(tag: str, cells: list[str], numeric: list[bool]) -> str:
+    """One table row; cells of numeric columns carry ``class="num"`` (right-aligned, not wrapped)."""
+    attrs = [' class="num"' if num else "" for num in numeric or [False] * len(cells)]
+    return "<tr>" + "".join(f"<{tag}{a}>{_html_text(c)}</{tag}>" for c, a in zip(cells, attrs)) + "</tr>"
 
 
 def to_html(title: str, sections: list[Section]) -> str:
@@ -58,12 +69,13 @@ def to_html(title: str, sections: list[Section]) -> str:
             if isinstance(block, Paragraph):
                 out.append(f"<p>{_html_text(block.text)}</p>")
             elif isinstance(block, Table):
-                out.append(f'<table data-key="{block.key}"><caption>{html.escape(block.title)}</caption><thead><tr>'
-                           + "".join(f"<th>{html.escape(h)}</th>" for h in block.header) + "</tr></thead><tbody>")
-                out += ["<tr>" + "".join(f"<td>{_html_text(c)}</td>" for c in row) + "</tr>" for row in block.rows]
+                out.append(f'<table data-key="{block.key}"><caption>{html.escape(block.title)}</caption><thead>'
+                           + _html_row("th", block.header, block.numeric) + "</thead><tbody>")
+                out += [_html_row("td", row, block.numeric) for row in block.rows]
                 out.append("</tbody></table>")
-                if block.note:
-                    out.append(f'<p class="note">{_html_text(block.note)}</p>')
+                notes = ([block.note] if block.note else []) + block.footnotes
+                if notes:
+                    out.append('<p class="note">' + "<br>".join(map(_html_text, notes)) + "</p>")
             elif isinstance(block, Figure):
                 data = base64.b64encode(block.png).decode("ascii")
                 out.append(f'<figure data-key="{block.key}"><img alt="{html.escape(block.caption)}" '
