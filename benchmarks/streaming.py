@@ -1,4 +1,4 @@
-"""Streaming accuracy on unseen worlds whose surface changes along the drive (issue 13, item 3).
+"""Streaming accuracy on unseen worlds whose surface changes along the drive.
 
 For each test world of a dataset, one logged episode (the evaluation
 protocol's buffer episode, ``evaluate.protocol.load_eval_worlds``) is driven

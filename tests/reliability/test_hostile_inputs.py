@@ -1,5 +1,5 @@
 """Hostile or impossible inputs: one line ``error: FILE: problem`` and exit 2, never a traceback, never
-a path outside the output (issue 12, points 2 and 6)."""
+a path outside the output."""
 
 from __future__ import annotations
 

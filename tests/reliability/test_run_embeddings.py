@@ -1,4 +1,4 @@
-"""`evaluate` uses the embedding cache a run was trained with and refuses another (issue 12, point 5)."""
+"""`evaluate` uses the embedding cache a run was trained with and refuses another."""
 
 from __future__ import annotations
 

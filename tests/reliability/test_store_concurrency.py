@@ -1,4 +1,4 @@
-"""Concurrent readers and writers on one dataset store (issue 12, point 1)."""
+"""Concurrent readers and writers on one dataset store."""
 
 from __future__ import annotations
 

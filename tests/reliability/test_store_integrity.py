@@ -1,6 +1,5 @@
 """Damaged stores: checksummed chunks, missing chunks and broken metadata are errors naming the episode
-and the array; ``dataset verify`` finds them and ``--repair`` lets ``collect`` write them again (issue 12,
-point 3)."""
+and the array; ``dataset verify`` finds them and ``--repair`` lets ``collect`` write them again."""
 
 from __future__ import annotations
 

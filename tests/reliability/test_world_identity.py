@@ -1,5 +1,5 @@
 """World names are unique in a store, splits are by world hash and shown by name, and a split whose test
-worlds hold a surface class no training world has is refused (issue 12 point 4, issue 9)."""
+worlds hold a surface class no training world has is refused."""
 
 from __future__ import annotations
 
@@ -77,7 +77,7 @@ def test_split_reports_train_classes_and_refuses_test_classes_not_in_train(world
 
 
 def test_collecting_a_regenerated_world_of_the_same_name_is_refused(tmp_path, capsys):
-    """The issue's case: a world regenerated under its old name, collected again into the same store."""
+    """A world regenerated under its old name, collected again into the same store."""
     worlds, store = tmp_path / "worlds", tmp_path / "data.zarr"
     _world("w", [0, 1]).save(worlds / "w")
     argv = ["collect", "--worlds", str(worlds), "--out", str(store), "--episodes-per-world", "1", "--seconds", "1",
