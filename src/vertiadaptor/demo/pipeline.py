@@ -18,7 +18,7 @@ import json
 import resource
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 from ..commandline import to_jsonable
 from ..errors import VertiAdaptorError
@@ -41,7 +41,7 @@ def timed(stage: Stage) -> tuple[str, dict]:
                         "cpu_s": round(_cpu_s() - cpu, 1)}
 
 
-def run_batch(batch: list[Stage], workers: int):
+def run_batch(batch: list[Stage], workers: int) -> Iterator[tuple[str, dict]]:
     """(name, record) of each stage of ``batch`` as it finishes, each in a new process, ``workers`` at once (a
     failure stops the batch after the stages already started); a process that dies is one error naming its
     stage."""
