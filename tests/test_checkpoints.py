@@ -92,8 +92,24 @@ def test_a_crash_during_the_first_checkpoint_leaves_nothing_to_resume_and_a_new_
     with pytest.raises(KeyboardInterrupt):
         _save(tmp_path, 1)
     assert _trainer_files(tmp_path) == ["trainer-00000001.safetensors"] and not checkpoints.exists(tmp_path)
-    with pytest.raises(InputError, match="without --resume"):
+    with pytest.raises(InputError, match="run it again to start it afresh"):
         checkpoints.load_latest(tmp_path)
     _save(tmp_path, 2)
     assert checkpoints.load_latest(tmp_path).step == 2
     assert _trainer_files(tmp_path) == ["trainer-00000002.safetensors"]
+
+
+def test_temporaries_of_writes_killed_midway_are_removed_on_the_next_write_and_resume(tmp_path):
+    """A SIGKILL inside ``files.atomic_write`` leaves its hidden ``.tmp``; the next save or load removes the
+    ones of this checkpoint's files (and nothing else)."""
+    _save(tmp_path, 1)
+    stale = [tmp_path / ".model.safetensors.k1.tmp", tmp_path / ".model.json.k2.tmp",
+             tmp_path / ".trainer-00000002.safetensors.k3.tmp"]
+    other = tmp_path / ".notes.txt.k4.tmp"
+    for path in [*stale, other]:
+        path.write_bytes(b"")
+    checkpoints.load_latest(tmp_path)
+    assert not any(p.exists() for p in stale) and other.exists()
+    stale[0].write_bytes(b"")
+    _save(tmp_path, 2)
+    assert not stale[0].exists() and other.exists()

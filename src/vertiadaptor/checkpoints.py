@@ -8,7 +8,9 @@ A checkpoint at step S is three atomic writes, in this order:
 2. ``model.safetensors``: the model tensors, with the step and their sha256;
 3. ``model.json``: the model's config and metadata, with the same step and sha256.
 
-Only then are older ``trainer-*.safetensors`` removed. The model files are
+Only then are older ``trainer-*.safetensors`` removed, and with them the
+temporary files a write killed midway left (``files.atomic_write`` stages
+every file as a hidden ``.tmp`` beside it; a SIGKILL cannot remove it). The model files are
 what inference reads (``model.json`` last, so a reader that sees it sees
 matching weights); the weights file is what a resume trusts: it continues
 from the trainer state whose step *and* model hash match
@@ -33,6 +35,7 @@ from .files import read_json, read_tensors, write_json, write_tensors
 
 MODEL_WEIGHTS, MODEL_META = "model.safetensors", "model.json"
 _TRAINER_GLOB = "trainer-*.safetensors"
+_TEMPORARY_GLOBS = tuple(f".{name}.*.tmp" for name in (MODEL_WEIGHTS, MODEL_META, _TRAINER_GLOB))
 
 
 def trainer_file(run_dir: Path, step: int) -> Path:
@@ -66,6 +69,24 @@ def exists(run_dir: str | Path) -> bool:
     return (Path(run_dir) / MODEL_WEIGHTS).exists()
 
 
+def remove_stale_temporaries(run_dir: str | Path) -> None:
+    """Delete the temporary files of checkpoint writes killed midway (none is being written: one trainer a
+    run folder)."""
+    for pattern in _TEMPORARY_GLOBS:
+        for stale in Path(run_dir).glob(pattern):
+            stale.unlink(missing_ok=True)
+
+
+def clear(run_dir: str | Path) -> None:
+    """Delete a run folder's checkpoint (model files, trainer states, their temporaries)."""
+    run_dir = Path(run_dir)
+    for name in (MODEL_META, MODEL_WEIGHTS):
+        (run_dir / name).unlink(missing_ok=True)
+    for old in run_dir.glob(_TRAINER_GLOB):
+        old.unlink(missing_ok=True)
+    remove_stale_temporaries(run_dir)
+
+
 def save(run_dir: str | Path, step: int, model_tensors: dict[str, torch.Tensor], model_meta: dict,
          trainer_tensors: dict[str, torch.Tensor], trainer_state: dict, weights_format: str) -> None:
     """Write a checkpoint at ``step`` in the order of the module docstring.
@@ -86,6 +107,7 @@ def save(run_dir: str | Path, step: int, model_tensors: dict[str, torch.Tensor],
     for old in run_dir.glob(_TRAINER_GLOB):
         if old != this:
             old.unlink(missing_ok=True)
+    remove_stale_temporaries(run_dir)
 
 
 def _metadata(path: Path) -> dict:
@@ -101,10 +123,11 @@ def load_latest(run_dir: str | Path) -> Checkpoint:
     ``model.json`` and removes trainer states that belong to no weights. ``InputError`` says what to do
     when nothing consistent is left."""
     run_dir = Path(run_dir)
+    remove_stale_temporaries(run_dir)
     weights = run_dir / MODEL_WEIGHTS
     if not weights.exists():
         raise InputError("no checkpoint to resume (model.safetensors is missing; the run was stopped before "
-                         "its first checkpoint was complete): start it again without --resume", run_dir)
+                         "its first checkpoint was complete): run it again to start it afresh", run_dir)
     step = int(_metadata(weights).get("step", -1))
     model_tensors = read_tensors(weights, step)
     digest = tensors_digest(model_tensors)
@@ -112,11 +135,12 @@ def load_latest(run_dir: str | Path) -> Checkpoint:
     if not trainer.exists():
         raise InputError(f"model.safetensors is at step {step} but {trainer.name} is missing, so the "
                          "optimizer state of these weights is lost; the model itself is usable, but to "
-                         "train further start a new --out", run_dir)
+                         "train further start a new --out (--no-resume starts this one again)", run_dir)
     meta = _metadata(trainer)
     if meta.get("model_sha256") != digest or meta.get("step") != str(step):
         raise InputError(f"{trainer.name} does not belong to model.safetensors (step {meta.get('step')} vs "
-                         f"{step}, model hash differs: the files come from different runs?); start a new --out",
+                         f"{step}, model hash differs: the files come from different runs?); start a new --out or "
+                         "pass --no-resume",
                          run_dir)
     model_meta = json.loads(meta["model_json"])
     on_disk = read_json(run_dir / MODEL_META) if (run_dir / MODEL_META).exists() else {}

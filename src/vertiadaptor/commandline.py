@@ -1,7 +1,8 @@
 """The command-line foundation every stage's ``commands.py`` builds on.
 
 Every command follows one pattern: a command dataclass that subclasses
-:class:`OutputOptions`, holds the command's own inputs and outputs (paths,
+:class:`OutputOptions` (a long command :class:`LongOptions`: ``--no-resume``,
+``--no-progress``), holds the command's own inputs and outputs (paths,
 progress) and nests its stage's config dataclass (flags flattened, so
 ``--steps`` rather than ``--train.steps``). A command with presets gives
 :class:`Command` a ``defaults`` hook that builds the preset's complete config
@@ -23,7 +24,7 @@ import io
 import json
 import sys
 from pathlib import Path
-from typing import Any, Callable
+from typing import Annotated, Any, Callable
 
 import tyro
 
@@ -38,6 +39,18 @@ class OutputOptions:
     """print only the JSON result line on stdout"""
     json_out: Path | None = None
     """also write the JSON result to this file"""
+
+
+@dataclasses.dataclass(kw_only=True)
+class LongOptions(OutputOptions):
+    """Options every long command shares (train, embed train, embed encode, collect, evaluate, navigate): the
+    one resume rule (``vertiadaptor.resume``) and the one progress reporter (``vertiadaptor.progress``)."""
+
+    resume: Annotated[bool, tyro.conf.FlagCreatePairsOff] = True
+    """--no-resume: recompute from scratch; by default what --out already holds is resumed when it was made
+    with the same configuration, and refused (naming the differing fields) when not"""
+    progress: Annotated[bool, tyro.conf.FlagCreatePairsOff] = True
+    """--no-progress: no progress bar (it goes to stderr, so --json leaves it on)"""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,7 +9,7 @@ import torch
 
 from vertiadaptor import cli
 from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds, results
-from vertiadaptor.evaluate.metrics import accuracy
+from vertiadaptor.models.metrics import accuracy
 from vertiadaptor.evaluate.protocol import _query_windows
 from vertiadaptor.frames import wrap_angle
 from vertiadaptor.models import DeltaPredictor

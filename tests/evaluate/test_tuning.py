@@ -10,7 +10,7 @@ import torch
 from vertiadaptor.dataset import SyntheticFamily, Transitions
 from vertiadaptor.errors import ConfigError
 from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
-from vertiadaptor.evaluate.metrics import accuracy
+from vertiadaptor.models.metrics import accuracy
 from vertiadaptor.evaluate.protocol import QueryWindows
 from vertiadaptor.evaluate.tuning import TUNED_GRIDS, SameAs, grid_points, tune_adaptation, tuned_config
 from vertiadaptor.models import METHODS, Baseline, MAMLConfig, MLPConfig, NODEConfig

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from vertiadaptor import cli
-from vertiadaptor.dataset import Transitions
+from vertiadaptor.dataset import TrajectoryBatch, Transitions
+from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.errors import ConfigError
 from vertiadaptor.models import METHODS as REGISTRY
 from vertiadaptor.models import RolloutProtocol, TrainConfig, evaluate, load_model, save_model
@@ -157,22 +158,27 @@ def _reference_evaluate(model, sampler, protocol):
     """The validation numbers written out for VA alone (coefficients by hand, no predictor interface)."""
     gen = torch.Generator().manual_seed(protocol.seed)
     sums = {}
+    from vertiadaptor.models.losses import pose_error
+
     nw = min(protocol.num_worlds, sampler.num_worlds)
     with torch.no_grad():
         for _ in range(protocol.batches):
             b = sampler.sample(nw, protocol.num_trajectories, protocol.trajectory_length, gen)
             examples = b.select(slice(0, protocol.num_examples)).transitions()
-            windows = query_windows(b.select(slice(protocol.num_examples, None)), protocol.horizon, 1, None)
+            queries = b.select(slice(protocol.num_examples, None))
+            windows = query_windows(queries, protocol.horizon, 1, None)
+            steps = TrajectoryBatch(*windows).transitions()
             for tag, alpha in (("", model.coefficients(examples)), ("_prior", model.alpha_prior)):
                 err = rollout_errors(lambda x, u, e: model.predict_delta(x, u, e, alpha), *windows)
-                last = err[:, :, -1]
-                vals = {"loss": float(weighted_loss(err, model.delta_scale)),
-                        "pos_err_m": float(last[..., :3].norm(dim=-1).mean()),
-                        "yaw_err_rad": float(last[..., 5].abs().mean()),
-                        "rp_err_rad": float(last[..., 3:5].pow(2).mean().sqrt())}
+                one = pose_error(compose_body_delta(steps.pose, model.predict_delta(
+                    steps.pose, steps.control, steps.embedding, alpha)), steps.next_pose)
+                vals = {"mse": err.pow(2).mean().item(), "loss": float(weighted_loss(err, model.delta_scale)),
+                        "one_step_rmse": one.pow(2).mean((0, 1)).sqrt(),
+                        "pos_err_m": err[..., :3].norm(dim=-1).mean((0, 1)),
+                        "ang_err_rad": err[..., 3:].norm(dim=-1).mean((0, 1))}
                 for k, v in vals.items():
                     sums[k + tag] = sums.get(k + tag, 0.0) + v / protocol.batches
-    return sums
+    return {k: v.tolist() if isinstance(v, torch.Tensor) else v for k, v in sums.items()}
 
 
 def test_evaluate_gives_vas_numbers_unchanged(small_model, splits):
@@ -181,7 +187,9 @@ def test_evaluate_gives_vas_numbers_unchanged(small_model, splits):
     new = evaluate(small_model, splits[1], _protocol(2))
     ref = _reference_evaluate(small_model, splits[1], _protocol(2))
     assert new.pop("adapt_steps") == 0 and new.pop("adapt_s") > 0
-    assert new == ref  # bit-identical
+    assert new.keys() == ref.keys()
+    for k in ref:
+        assert new[k] == pytest.approx(ref[k], rel=1e-5, abs=1e-7), k
 
 
 def test_evaluate_a_baseline(stats, splits):
@@ -223,7 +231,7 @@ def test_cli_train_other_baselines(method, tmp_path, capsys):
     assert cli.main(["train", "--method", method, "--data", "synthetic:8,4", "--out", str(out), "--preset", "tiny",
                      "--steps", "2", "--adapt-steps", "5", "--no-progress", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["method"] == method and result["val_adapt_steps"] == 5
+    assert result["method"] == method and result["val"]["adapt_steps"] == 5
     assert isinstance(load_model(out), Baseline)
 
 

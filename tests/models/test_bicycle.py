@@ -93,7 +93,7 @@ def test_evaluate_runs_through_the_shared_interface(splits):
     model = KinematicBicycle()
     res = evaluate(model, splits[1], RolloutProtocol(batches=1))
     assert model.training and res["adapt_steps"] == 0
-    assert res["pos_err_m"] < res["pos_err_m_prior"] and res["yaw_err_rad"] < 0.5 * res["yaw_err_rad_prior"]
+    assert res["pos_err_m"][-1] < res["pos_err_m_prior"][-1] and res["mse"] < 0.5 * res["mse_prior"]
 
 
 def test_problem_dims_equal_per_problem_rollouts(batch):

@@ -45,17 +45,15 @@ def test_resume_continues_from_saved_step(splits, tmp_path):
     data = SamplerSplits(*splits)
     full = train(SMALL, _cfg(steps=4), data, tmp_path / "full", progress=False)
     part = train(SMALL, _cfg(steps=4), data, tmp_path / "part", progress=False, stop_after=2)  # "interrupted"
-    assert part["steps"] == 2
-    with pytest.raises(InputError, match="resume"):
-        train(SMALL, _cfg(steps=4), data, tmp_path / "part", progress=False)
-    resumed = train(SMALL, _cfg(steps=4), data, tmp_path / "part", resume=True, progress=False)
+    assert part["steps"] == 2 and part["resumed_from"] is None
+    resumed = train(SMALL, _cfg(steps=4), data, tmp_path / "part", progress=False)  # resuming is the default
     assert resumed["resumed_from"] == 2 and resumed["steps"] == 4
     a, b = load_model(tmp_path / "full"), load_model(tmp_path / "part")
     for (n, p), (_, q) in zip(a.state_dict().items(), b.state_dict().items()):
         torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5, msg=n)
     assert full["train_loss"] == pytest.approx(resumed["train_loss"], rel=1e-4)
     ckpt = checkpoints.load_latest(tmp_path / "part")
-    assert ckpt.step == 4 and ckpt.trainer_state["scheduler"]["last_epoch"] == 4
+    assert ckpt.step == 4 and ckpt.trainer_state["scheduler"]["steps"] == 4
     assert [h["step"] for h in ckpt.trainer_state["history"]] == [2, 4]
     assert [json.loads(line)["step"] for line in (tmp_path / "part" / "metrics.jsonl").read_text().splitlines()] \
         == [2, 4]
@@ -74,7 +72,7 @@ def test_resume_after_a_crash_between_checkpoint_writes(splits, tmp_path, monkey
     monkeypatch.undo()
     meta = json.loads((tmp_path / "part" / "model.json").read_text())
     assert meta["step"] == 2  # model.json of step 4 was never written
-    resumed = train(SMALL, _cfg(steps=6), data, tmp_path / "part", resume=True, progress=False)
+    resumed = train(SMALL, _cfg(steps=6), data, tmp_path / "part", progress=False)
     assert resumed["resumed_from"] == (2 if crash_after == 1 else 4)
     a, b = load_model(tmp_path / "full"), load_model(tmp_path / "part")
     for (n, p), (_, q) in zip(a.state_dict().items(), b.state_dict().items()):
@@ -88,17 +86,70 @@ def test_resume_refuses_a_trainer_state_of_other_weights(splits, tmp_path):
     train(SMALL, _cfg(steps=2, seed=5), data, tmp_path / "b", progress=False)
     (tmp_path / "a" / "model.safetensors").write_bytes((tmp_path / "b" / "model.safetensors").read_bytes())
     with pytest.raises(InputError, match="does not belong"):
-        train(SMALL, _cfg(steps=4), data, tmp_path / "a", resume=True, progress=False)
+        train(SMALL, _cfg(steps=4), data, tmp_path / "a", progress=False)
     (tmp_path / "a" / "trainer-00000002.safetensors").unlink()
     with pytest.raises(InputError, match="optimizer state"):
-        train(SMALL, _cfg(steps=4), data, tmp_path / "a", resume=True, progress=False)
+        train(SMALL, _cfg(steps=4), data, tmp_path / "a", progress=False)
+
+
+def test_the_resume_rule_same_config_resumes_another_is_refused_no_resume_restarts(splits, tmp_path, capsys):
+    data = SamplerSplits(*splits)
+    out = tmp_path / "run"
+    first = train(SMALL, _cfg(steps=2), data, out, progress=False)
+    with pytest.raises(InputError, match=r"lr: 0\.001 there, 0\.003 here") as refused:
+        train(SMALL, _cfg(steps=4, lr=3e-3), data, out, progress=False)
+    assert "lr_min" not in str(refused.value) and "steps" not in str(refused.value)
+    with pytest.raises(InputError, match="k: 3 there, 4 here"):
+        train(dataclasses.replace(SMALL, k=4), _cfg(steps=4), data, out, progress=False)
+    with pytest.raises(InputError, match=r"method: va there, mlp here"):
+        from vertiadaptor.models import MLPConfig
+        train(MLPConfig(hidden=12, embed_hidden=8), _cfg(steps=4), data, out, progress=False)
+    again = train(SMALL, _cfg(steps=2, lr=3e-3), data, out, resume=False, progress=False)
+    assert again["resumed_from"] is None and again["steps"] == 2 and again["train_loss"] != first["train_loss"]
+    assert json.loads((out / "model.json").read_text())["training"]["lr"] == 3e-3
+    assert [json.loads(line)["step"] for line in (out / "metrics.jsonl").read_text().splitlines()] == [2]
+    rc = cli.main(["train", "--method", "va", "--data", "synthetic:8,4", "--out", str(out), "--preset", "tiny",
+                   "--steps", "3", "--lr", "0.002", "--json"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and err[-1].startswith("error: ") and "lr: " in err[-1] and len(err) == 1
+
+
+def test_a_trainer_state_without_its_schedule_or_history_is_one_error_naming_the_file(splits, tmp_path):
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    data = SamplerSplits(*splits)
+    out = tmp_path / "run"
+    train(SMALL, _cfg(steps=2), data, out, progress=False)
+    trainer_file = out / "trainer-00000002.safetensors"
+    with safe_open(str(trainer_file), framework="pt") as f:
+        meta, tensors = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+    state = json.loads(meta["state"])
+    for key in ("scheduler", "history"):
+        save_file(tensors, str(trainer_file), metadata={**meta, "state": json.dumps(
+            {k: v for k, v in state.items() if k != key})})
+        with pytest.raises(InputError, match=f"trainer-00000002.safetensors: .*no {key}"):
+            train(SMALL, _cfg(steps=4), data, out, progress=False)
+
+
+def test_a_checkpoint_write_killed_midway_leaves_no_temporary_behind(splits, tmp_path):
+    data = SamplerSplits(*splits)
+    out = tmp_path / "run"
+    train(SMALL, _cfg(steps=2), data, out, progress=False)
+    stale = [out / ".model.safetensors.abc123.tmp", out / ".model.json.x.tmp",
+             out / ".trainer-00000004.safetensors.y.tmp"]
+    for path in stale:
+        path.write_bytes(b"")  # what a SIGKILL during a write leaves
+    (out / ".unrelated.tmp").write_bytes(b"")
+    train(SMALL, _cfg(steps=4), data, out, progress=False)
+    assert not any(p.exists() for p in stale) and (out / ".unrelated.tmp").exists()
 
 
 def test_training_reduces_the_validation_loss(splits, tmp_path):
     cfg = _cfg(steps=40, lr=3e-3, validate_every=5, validation_batches=2)
     r = train(VAConfig(k=4, hidden=32, embed_hidden=16), cfg, SamplerSplits(*splits), tmp_path, progress=False)
     hist = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    assert hist[-1]["val_loss"] < 0.7 * hist[0]["val_loss"], [h["val_loss"] for h in hist]
+    assert hist[-1]["val"]["loss"] < 0.7 * hist[0]["val"]["loss"], [h["val"]["loss"] for h in hist]
     assert r["steps"] == 40
 
 

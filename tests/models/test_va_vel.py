@@ -209,7 +209,7 @@ def test_cli_train_va_vel(tmp_path, capsys):
     assert cli.main(["train", "--method", "va-vel", "--data", "synthetic:8,4", "--out", str(out), "--preset", "tiny",
                      "--steps", "2", "--no-progress", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["method"] == "va-vel" and math.isfinite(result["val_loss"])
+    assert result["method"] == "va-vel" and math.isfinite(result["val"]["loss"])
     model = load_model(out)
     assert isinstance(model, VAVel) and model.prior().motion_input
 

@@ -1,5 +1,5 @@
 """Runs killed while checkpointing resume to exactly the uninterrupted run, summary included; resuming a
-finished run changes nothing (issue 12, point 7)."""
+finished run changes nothing."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ from vertiadaptor.models import TrainConfig, VAConfig, train
 SMALL = VAConfig(k=3, hidden=12, embed_hidden=8)
 CFG = TrainConfig(steps=6, num_worlds=3, num_trajectories=5, num_examples=2, trajectory_length=10, validate_every=2,
                   validation_batches=1, checkpoint_every=2, stats_batches=1)
-PER_SESSION = ("wall_s", "resumed_from", "out", "val_adapt_s")
-"""summary and history fields that describe the session (wall times), not the run"""
+PER_SESSION = ("wall_s", "resumed_from", "out")
+"""summary fields that describe the session (wall times), not the run; and the validation's ``adapt_s``"""
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +35,8 @@ def _run_files(out) -> dict[str, bytes]:
 
 
 def _summary(result: dict) -> dict:
-    return {k: v for k, v in result.items() if k not in PER_SESSION}
+    val = {k: v for k, v in result["val"].items() if k != "adapt_s"}
+    return {**{k: v for k, v in result.items() if k not in PER_SESSION}, "val": val}
 
 
 def _history(out) -> list[dict]:
@@ -52,7 +53,7 @@ def test_a_kill_during_a_checkpoint_then_resume_equals_the_uninterrupted_run(wri
     with pytest.raises(KeyboardInterrupt):
         train(SMALL, CFG, data, out, progress=False)
     monkeypatch.undo()
-    resumed = train(SMALL, CFG, data, out, resume=True, progress=False)
+    resumed = train(SMALL, CFG, data, out, progress=False)
     assert resumed["resumed_from"] == (4 if writes == 2 else 2)
     assert _summary(resumed) == _summary(full) and resumed["train_loss_ema"] is not None
     expected = _run_files(full_dir)
@@ -68,7 +69,7 @@ def test_resuming_a_finished_run_changes_nothing_and_says_so(data, uninterrupted
     full_dir, full = uninterrupted
     before = {p.relative_to(full_dir): (p.read_bytes(), p.stat().st_mtime_ns) for p in full_dir.rglob("*")
               if p.is_file()}
-    again = train(SMALL, CFG, data, full_dir, resume=True, progress=False)
+    again = train(SMALL, CFG, data, full_dir, progress=False)
     assert again["note"].startswith("already trained to step 6 of 6; nothing changed")
     assert {k: v for k, v in again.items() if k != "note"} == json.loads((full_dir / "result.json").read_text())
     after = {p.relative_to(full_dir): (p.read_bytes(), p.stat().st_mtime_ns) for p in full_dir.rglob("*")

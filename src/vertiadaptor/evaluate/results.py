@@ -45,7 +45,7 @@ from ..models.baselines import holdout_loss, split_holdout
 from ..models.bicycle import KinematicBicycle
 from ..parallel import LocalExecutor, single_torch_thread
 from ..worlds.world import World
-from .metrics import accuracy
+from ..models.metrics import accuracy
 from .protocol import EvalProtocol, EvalWorld, load_eval_worlds
 from .tuning import TUNED_GRIDS, tune_adaptation, tuned_config
 

@@ -60,7 +60,7 @@ import numpy as np
 
 from ..dataset.contract import Transitions
 from ..errors import ConfigError, DivergedError
-from .metrics import accuracy
+from ..models.metrics import accuracy
 from .protocol import EvalProtocol, QueryWindows
 
 

@@ -13,7 +13,7 @@ from typing import Annotated, Generic, Literal, TypeVar
 
 import tyro
 
-from ..commandline import Command, OutputOptions, option_value
+from ..commandline import Command, LongOptions, option_value
 from ..dataset.sampler import open_sampler
 from ..errors import InputError
 from .config import PRESETS, TrainConfig
@@ -24,7 +24,7 @@ ModelConfig = TypeVar("ModelConfig")
 
 
 @dataclasses.dataclass(kw_only=True)
-class TrainCommand(OutputOptions, Generic[ModelConfig]):
+class TrainCommand(LongOptions, Generic[ModelConfig]):
     """Train a model on a dataset (or the synthetic family) and write the run directory.
     The model options below are those of --method (see `vertiadaptor train --method node --help`)."""
 
@@ -38,10 +38,6 @@ class TrainCommand(OutputOptions, Generic[ModelConfig]):
     """dataset path, or 'synthetic' / 'synthetic:TRAIN,VAL' for the synthetic family"""
     embeddings: str = "auto"
     """embedding cache of the dataset: a key from `embed encode`, auto (the only one) or none (zeros)"""
-    resume: bool = False
-    """continue the run in --out from its last checkpoint (raise --steps to train further)"""
-    progress: bool = True
-    """show a progress bar on stderr"""
     train: Annotated[TrainConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=TrainConfig)
     model: Annotated[ModelConfig, tyro.conf.arg(name="")]
 

@@ -1,4 +1,5 @@
-"""Settings of the one training loop (``training.py``), shared by every method, and its presets."""
+"""Settings of the kinodynamic trainer (``training.py``), shared by every method, and its presets; the loop's
+own options (steps, lr, intervals, precision, seed, device) are ``vertiadaptor.trainer.LoopConfig``'s."""
 
 from __future__ import annotations
 
@@ -6,21 +7,16 @@ import dataclasses
 from typing import Literal
 
 from ..errors import ConfigError
+from ..trainer import LoopConfig
 
 PRESETS = ("tiny", "demo", "paper")
 """``paper``: Table I. ``demo``: ~15 min on 2 CPU cores. ``tiny``: CI, well under a minute."""
 
 
 @dataclasses.dataclass
-class TrainConfig:
-    """Batches, optimizer, schedule and bookkeeping (defaults: the paper's Table I)."""
+class TrainConfig(LoopConfig):
+    """The loop's options plus the batches and the loss of Algorithm 1 (defaults: the paper's Table I)."""
 
-    steps: int = 1000
-    """optimizer steps"""
-    lr: float = 1e-3
-    """Adam learning rate at the start of the cosine schedule"""
-    lr_min: float = 1e-5
-    """learning rate at the end of the cosine schedule"""
     num_worlds: int = 5
     """F: environments per batch"""
     num_trajectories: int = 10
@@ -39,35 +35,22 @@ class TrainConfig:
     """clip the gradient norm (None: off, as in the paper; FunctionEncoder clips at 1)"""
     loss_weighting: Literal["sigma", "unweighted"] = "sigma"
     """rollout loss per DoF: in units of the target scale sigma, or unweighted m^2 + rad^2 (the paper)"""
-    validate_every: int = 100
-    """optimizer steps between validations on the validation worlds"""
     validation_batches: int = 4
     """batches of F worlds per validation"""
-    checkpoint_every: int = 100
-    """optimizer steps between checkpoints (and at the end)"""
     stats_batches: int = 8
     """training batches used to estimate the normaliser"""
-    seed: int = 0
-    """seed of the initial weights, the sampler and the rollout offsets"""
-    device: str = "auto"
-    """auto | cpu | cuda | cuda:N"""
-    precision: Literal["auto", "fp32", "bf16"] = "fp32"
-    """bf16: the training loss's matrix products in bfloat16 (autocast); the weights, the optimizer, the
-    least-squares solves, validation and every later use of the model stay fp32. auto: bf16 where the device
-    multiplies bf16 in hardware (AMX or AVX512-BF16 CPUs, GPUs with bf16), else fp32"""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not 1 <= self.num_examples < self.num_trajectories:
             raise ConfigError(f"need 1 <= num_examples < num_trajectories, got {self.num_examples}, "
                               f"{self.num_trajectories}")
         if not 1 <= self.horizon <= self.trajectory_length:
             raise ConfigError(f"horizon {self.horizon} must be in [1, trajectory_length={self.trajectory_length}]")
-        positive = ("steps", "num_worlds", "rollouts_per_query", "grad_accum", "validate_every",
-                    "validation_batches", "checkpoint_every", "stats_batches")
+        positive = ("num_worlds", "rollouts_per_query", "grad_accum", "validation_batches", "stats_batches")
         bad = [f for f in positive if getattr(self, f) < 1]
-        if bad or not 0 < self.lr_min <= self.lr or (self.grad_clip is not None and self.grad_clip <= 0):
-            raise ConfigError(f"need positive {', '.join(positive)}, 0 < lr_min <= lr and grad_clip > 0 "
-                              f"(or None); got {self}")
+        if bad or (self.grad_clip is not None and self.grad_clip <= 0):
+            raise ConfigError(f"need positive {', '.join(positive)} and grad_clip > 0 (or None); got {self}")
 
     @classmethod
     def preset(cls, name: str) -> "TrainConfig":

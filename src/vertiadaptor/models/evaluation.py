@@ -2,7 +2,8 @@
 
 Per batch: F worlds x N windows of L transitions; the first N_ex windows of a
 world are its adaptation examples, each other window is rolled out T steps
-from its first pose (offset 0). The same numbers are computed for the
+from its first pose (offset 0) and scored by ``metrics.accuracy``, the
+metrics of ``vertiadaptor evaluate``. The same numbers are computed for the
 adapted predictors and for the model's unadapted prior. The trainer
 validates with it; the evaluate stage reports it per level.
 """
@@ -14,11 +15,11 @@ import time
 
 import torch
 
-from ..dataset.contract import TrajectorySampler
+from ..dataset.contract import TrajectoryBatch, TrajectorySampler
 from ..errors import ConfigError
 from .config import TrainConfig
-from .losses import motion_query_windows, pose_error, query_windows, weighted_loss
-from .predictor import Adaptable, Predictor
+from .metrics import accuracy
+from .predictor import Adaptable
 
 
 @dataclasses.dataclass
@@ -53,47 +54,40 @@ class RolloutProtocol:
                    batches, seed)
 
 
-def _errors(predictor: Predictor, poses: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
-            previous: torch.Tensor | None = None):
-    """Pose errors ``(F, B, T, 6)`` of ``predictor.rollout`` from ``poses[:, :, 0]`` (and the pose before)."""
-    return pose_error(predictor.rollout(poses[:, :, 0], controls, embeddings, previous_pose=previous)[:, :, 1:],
-                      poses[:, :, 1:])
-
-
 @torch.no_grad()
 def evaluate(model: Adaptable, sampler: TrajectorySampler, protocol: RolloutProtocol,
              device: torch.device | str = "cpu") -> dict:
-    """Means over ``protocol.batches`` batches: ``loss`` / ``loss_prior`` (sigma-weighted, as in
-    training; adapted / prior), ``pos_err_m`` (position error at the last step), ``yaw_err_rad``,
-    ``rp_err_rad`` (roll/pitch, RMS) and the same for the prior; ``adapt_s`` (wall seconds of
-    adaptation per world) and ``adapt_steps`` (gradient steps per world; 0 for a closed form)."""
+    """Means over ``protocol.batches`` batches of :func:`metrics.accuracy` (the metrics of ``vertiadaptor
+    evaluate``: ``mse``, ``loss``, ``one_step_rmse``, ``pos_err_m`` and ``ang_err_rad`` per step) of the
+    adapted model on the query windows' first T steps, the same with the suffix ``_prior`` for the unadapted
+    prior, ``adapt_s`` (wall seconds of adaptation per world) and ``adapt_steps`` (gradient steps per world;
+    0 for a closed form)."""
     gen = torch.Generator().manual_seed(protocol.seed)
     was_training = model.training
     model.eval()
-    sums: dict[str, float] = {}
+    sums: dict[str, float | list[float]] = {}
     nw = min(protocol.num_worlds, sampler.num_worlds)
     adapt_s = adapt_steps = 0.0
+    T = protocol.horizon
     for _ in range(protocol.batches):
         batch = sampler.sample(nw, protocol.num_trajectories, protocol.trajectory_length, gen).to(device)
         if getattr(model, "motion_input", False):
             batch = batch.with_previous_pose()
         examples = batch.select(slice(0, protocol.num_examples)).transitions()
-        queries = batch.select(slice(protocol.num_examples, None))
-        windows = (motion_query_windows if queries.previous_pose is not None else query_windows)(
-            queries, protocol.horizon, 1, None)
+        q = batch.select(slice(protocol.num_examples, None))
+        queries = TrajectoryBatch(q.pose[:, :, :T + 1], q.control[:, :, :T], q.embedding[:, :, :T],
+                                  q.world_ids, q.previous_pose)
         t0 = time.perf_counter()
         adapted = model.adapt(examples)
         adapt_s += time.perf_counter() - t0
         adapt_steps += adapted.adapt_steps
         for tag, predictor in (("", adapted), ("_prior", model.prior())):
-            err = _errors(predictor, *windows)
-            last = err[:, :, -1]
-            vals = {"loss": float(weighted_loss(err, model.delta_scale)),
-                    "pos_err_m": float(last[..., :3].norm(dim=-1).mean()),
-                    "yaw_err_rad": float(last[..., 5].abs().mean()),
-                    "rp_err_rad": float(last[..., 3:5].pow(2).mean().sqrt())}
-            for k, v in vals.items():
-                sums[k + tag] = sums.get(k + tag, 0.0) + v / protocol.batches
+            for k, v in accuracy(predictor, queries, T, model.delta_scale).items():
+                key = k + tag
+                if isinstance(v, list):
+                    sums[key] = [a + b / protocol.batches for a, b in zip(sums.get(key, [0.0] * len(v)), v)]
+                else:
+                    sums[key] = sums.get(key, 0.0) + v / protocol.batches
     n_adapt = protocol.batches * nw
     sums["adapt_s"], sums["adapt_steps"] = adapt_s / n_adapt, adapt_steps / n_adapt
     model.train(was_training)

@@ -1,0 +1,47 @@
+"""Accuracy of one predictor on query windows, in SI units: the metrics of ``vertiadaptor evaluate``
+(docs/evaluation.md) and of training-time validation alike.
+
+Query windows: pose ``(..., H+1, 6)``, control ``(..., H, 2)``, embedding
+``(..., H, E)``, optional previous_pose ``(..., 6)`` and ``transitions()``
+(``evaluate.protocol.QueryWindows`` ``(Q, ...)``, or a ``TrajectoryBatch``
+``(F, N, ...)`` against a predictor of F problems). Means run over every
+leading dim:
+
+* ``mse``: over query windows, over the first T_pred steps of the
+  open-loop rollout and over the six pose DoFs of the squared world-pose
+  error ``[x, y, z (m), roll, pitch, yaw (rad)]`` (angle errors wrapped):
+  the paper's Table II quantity (units mixed, m^2 and rad^2, as there);
+* ``loss``: the training loss of the same rollouts (sigma-weighted, summed
+  over steps and DoFs, averaged over windows);
+* ``one_step_rmse``: per DoF, the RMS error of one-step predictions from
+  every logged pose of the query windows (Fig. 3 left);
+* ``pos_err_m`` / ``ang_err_rad`` per step 1..H: mean over windows of the
+  position error norm and of the norm of the (roll, pitch, yaw) error
+  (Fig. 3 middle and right).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .losses import pose_error, weighted_loss
+from .predictor import Predictor
+
+
+@torch.no_grad()
+def accuracy(predictor: Predictor, queries, horizon: int, delta_scale: torch.Tensor) -> dict:
+    """The metrics of the module docstring for ``predictor`` on ``queries``; lists are JSON-ready."""
+    traj = predictor.rollout(queries.pose[..., 0, :], queries.control, queries.embedding,
+                             previous_pose=queries.previous_pose)  # (..., H+1, 6)
+    err = pose_error(traj[..., 1:, :], queries.pose[..., 1:, :])  # (..., H, 6)
+    steps = queries.transitions()
+    one = pose_error(predictor.predict(steps.pose, steps.control, steps.embedding,
+                                       previous_pose=steps.previous_pose), steps.next_pose)
+    H = err.shape[-2]
+    return {
+        "mse": float(err[..., :horizon, :].pow(2).mean()),
+        "loss": float(weighted_loss(err[..., :horizon, :], delta_scale.to(err.dtype))),
+        "one_step_rmse": one.reshape(-1, 6).pow(2).mean(0).sqrt().tolist(),
+        "pos_err_m": err[..., :3].norm(dim=-1).reshape(-1, H).mean(0).tolist(),
+        "ang_err_rad": err[..., 3:].norm(dim=-1).reshape(-1, H).mean(0).tolist(),
+    }
