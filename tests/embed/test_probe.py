@@ -13,8 +13,8 @@ from vertiadaptor import cli
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.encoding import TerrainEncoder
-from vertiadaptor.embed.probe import (ProbeConfig, centre_xy, fit_linear_probe, probe_embeddings, probe_report,
-                                      reconstruction_by_class, sample_poses)
+from vertiadaptor.embed.linear_probe import fit_linear_probe, probe_report
+from vertiadaptor.embed.probe import ProbeConfig, centre_xy, probe_embeddings, reconstruction_by_class, sample_poses
 from vertiadaptor.embed.swae import SWAE, SWAEConfig, centre_height
 from vertiadaptor.errors import ConfigError
 from vertiadaptor.worlds.classes import CLASS_NAMES

@@ -17,7 +17,8 @@ CLI: ``vertiadaptor embed train|encode|show|probe`` (``vertiadaptor.embed.comman
 
 from .encoding import TerrainEncoder, encode_dataset
 from .field import EmbeddingField, FieldConfig
-from .probe import ProbeConfig, fit_linear_probe, probe_embeddings, probe_report
+from .linear_probe import fit_linear_probe, probe_report
+from .probe import ProbeConfig, probe_embeddings
 from .sliced_wasserstein import sliced_wasserstein
 from .swae import SWAE, SWAEConfig, load_swae, save_swae
 from .training import TrainConfig, train
