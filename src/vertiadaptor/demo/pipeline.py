@@ -49,8 +49,8 @@ def run_batch(batch: list[Stage], workers: int) -> Iterator[tuple[str, dict]]:
     try:
         yield from executor.imap_unordered(timed, batch)
     except WorkerDied as e:
-        raise VertiAdaptorError(f"the process running stage {e.task.name} died (out of memory or killed); run "
-                                "again to resume") from None
+        raise VertiAdaptorError(f"the process running stage {e.task.name} died (killed, out of memory, or its code "
+                                "failed to import: see above); run again to resume") from None
 
 
 def run_stages(stages: list[Stage], records: Path, workers: int, progress: Callable[[str], None]) -> dict[str, dict]:
