@@ -34,6 +34,10 @@ Rules (docs/data.md):
 
 Nothing time-dependent is stored: the same collection config gives
 byte-identical episode files.
+
+The store is one module, over 350 lines, because these rules are one
+contract: every reader and writer method relies on the same layout, lock and
+staging, and a change to one of them is checked against all of them here.
 """
 
 from __future__ import annotations

@@ -260,7 +260,8 @@ def probe_embeddings(store: DatasetStore, encoder: TerrainEncoder, config: Probe
                      train_worlds: Sequence[str] | None = None, unseen_worlds: Sequence[str] | None = None) -> dict:
     """The quality check of the module docstring; a JSON-able dict.
 
-    ``train_worlds`` / ``unseen_worlds`` (world hashes) override the split layout.
+    ``train_worlds`` / ``unseen_worlds`` (world hashes) override the split layout. Over 60 lines: it is the
+    docstring's six steps in order, most of its length the result's fields.
     """
     config = config or ProbeConfig()
     swae_worlds = _checkpoint_worlds(encoder)

@@ -135,7 +135,10 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
     """Drive ``route`` with ``planner`` starting from ``predictor``; ``online`` (with ``terrain`` for
     the codes of the observed poses) observes every driven transition (with the pose before it; the
     start pose at the first step) and each new predictor it gives is handed to the planner. Returns
-    the record of the module docstring's rules."""
+    the record of the module docstring's rules.
+
+    One function of over 60 lines on purpose: the closed loop's order (plan, step, observe, adapt,
+    check the end) is the thing to read, and it reads in one place."""
     cfg = sim.config
     pose = sim.reset(*route.start, route.start_yaw)
     planner.reset()

@@ -99,6 +99,10 @@ def build_spec(world, vehicle: VehicleConfig, options: dict) -> tuple[mujoco.MjS
     ``options``: timestep, iterations, ls_iterations, cone ("elliptic" default or
     "pyramidal"); solver Newton and integrator implicitfast are fixed. The hfield's elevation data is
     written after compiling (see :func:`build_model`).
+
+    Longer than 60 lines because it is the scene's one declaration, read top to bottom like MJCF (options,
+    terrain, chassis, the four wheel assemblies, actuators, sensors); split, the parts would be read out of
+    order.
     """
     v = vehicle
     spec = mujoco.MjSpec()

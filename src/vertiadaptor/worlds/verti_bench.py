@@ -169,7 +169,10 @@ def _bake_rocks(heights: np.ndarray, cell_m: float, rocks: list[dict], rock_scal
 
 def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, rock_scale: float = 0.1,
                  cell_m: float = 0.1) -> World:
-    """One Verti-Bench world as a World at ``cell_m`` resolution."""
+    """One Verti-Bench world as a World at ``cell_m`` resolution.
+
+    Over 60 lines because it is the import recipe in order (checks, height map, rocks, textures to surface
+    patches, start / goal pairs), each step a few lines on the previous one's arrays."""
     if not all(math.isfinite(v) for v in (terrain_scale, rock_scale, cell_m)) or not (
             terrain_scale > 0 and rock_scale >= 0 and cell_m > 0):
         raise InputError(f"scales and cell size must be positive (terrain_scale={terrain_scale}, "
