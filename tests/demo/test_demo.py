@@ -9,9 +9,8 @@ from vertiadaptor.collect import commands as collect_commands
 from vertiadaptor.dataset import commands as dataset_commands
 from vertiadaptor.demo import pipeline
 from vertiadaptor.demo.commands import DemoCommand, preset_stages, run_demo
-from vertiadaptor.demo.pipeline import run_batch
+from vertiadaptor.demo.pipeline import Stage, run_batch
 from vertiadaptor.demo.presets import PRESETS, RunSpec, procedural_name, split_worlds
-from vertiadaptor.demo.stages import Stage
 from vertiadaptor.embed import commands as embed_commands
 from vertiadaptor.errors import VertiAdaptorError
 from vertiadaptor.evaluate import commands as evaluate_commands

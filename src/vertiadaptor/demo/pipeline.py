@@ -14,6 +14,7 @@ settings changed is not redone (delete its file).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import resource
 import time
@@ -24,7 +25,19 @@ from ..commandline import to_jsonable
 from ..errors import VertiAdaptorError
 from ..files import write_json
 from ..parallel import LocalExecutor, WorkerDied, single_torch_thread
-from .stages import Stage
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    """A stage: its name (its record is ``RECORDS/NAME.json``) and its work (picklable: it runs in a new
+    process). ``concurrent``: runs beside its concurrent neighbours, ``workers`` at once (the demo's training
+    and what only the report reads); ``aggregate``: reads every earlier stage's output, so it is redone whenever
+    an earlier stage ran (a run added to a preset is trained, then evaluated)."""
+
+    name: str
+    work: Callable[[], dict]
+    concurrent: bool = False
+    aggregate: bool = False
 
 
 def _cpu_s() -> float:

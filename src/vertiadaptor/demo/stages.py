@@ -16,7 +16,6 @@ import functools
 import json
 import shutil
 from pathlib import Path
-from typing import Callable
 
 from ..collect import commands as collect
 from ..collect.collector import CollectConfig
@@ -32,20 +31,8 @@ from ..navigate import commands as navigate
 from ..report import commands as report
 from ..worlds import commands as worlds
 from ..worlds.world import LEVELS
+from .pipeline import Stage
 from .presets import Preset, RunSpec, split_worlds
-
-
-@dataclasses.dataclass(frozen=True)
-class Stage:
-    """A stage: its name (its record is ``OUT/stages/NAME.json``) and its work (picklable: it runs in a new
-    process). ``concurrent``: runs beside its concurrent neighbours, ``--train-workers`` at once (training and
-    what only the report reads); ``aggregate``: reads every earlier stage's output, so it is redone whenever an
-    earlier stage ran (a run added to a preset is trained, then evaluated)."""
-
-    name: str
-    work: Callable[[], dict]
-    concurrent: bool = False
-    aggregate: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
