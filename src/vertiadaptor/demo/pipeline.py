@@ -4,8 +4,8 @@ Every stage runs in a new spawned process, which imports the code as it is
 when the stage starts (an edit during a long preset reaches the stages after
 it, never half a stage) and gives its memory back at its end; consecutive
 concurrent stages (the SWAEs, the runs, the embedding checks) run
-``train_workers`` at once, one torch thread each. A finished stage writes
-``STAGES/NAME.json`` (its results, wall and CPU seconds); a rerun skips
+``workers`` at once, one torch thread each. A finished stage writes
+``RECORDS/NAME.json`` (its results, wall and CPU seconds); a rerun skips
 finished stages and resumes the unfinished one (collect, encode and train
 resume internally), so a preset finishes across interruptions. Aggregate
 stages are redone whenever an earlier stage ran; a finished stage whose
