@@ -24,3 +24,8 @@ class ConfigError(InputError, ValueError):
 
 class DivergedError(VertiAdaptorError, FloatingPointError):
     """A training or adaptation loss stopped being finite (usually bad data or a too large step size)."""
+
+
+class DegenerateDataError(InputError):
+    """Data too few or too uniform for a fit (a least-squares Gram matrix that is not positive definite, an empty
+    buffer): the message says what was degenerate and what to change."""

@@ -7,7 +7,7 @@ import pytest
 
 from vertiadaptor import cli
 from vertiadaptor.demo.presets import PRESETS
-from vertiadaptor.evaluate.tuning import TUNED_GRIDS
+from vertiadaptor.models.tuning_grids import TUNED_GRIDS
 
 
 @pytest.mark.slow

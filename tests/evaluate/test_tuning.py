@@ -12,9 +12,10 @@ from vertiadaptor.errors import ConfigError
 from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
 from vertiadaptor.models.metrics import accuracy
 from vertiadaptor.evaluate.protocol import QueryWindows
-from vertiadaptor.evaluate.tuning import TUNED_GRIDS, SameAs, grid_points, tune_adaptation, tuned_config
+from vertiadaptor.evaluate.tuning import grid_points, tune_adaptation, tuned_config
 from vertiadaptor.models import METHODS, Baseline, MAMLConfig, MLPConfig, NODEConfig
 from vertiadaptor.models.normalization import estimate_stats
+from vertiadaptor.models.tuning_grids import TUNED_GRIDS, SameAs
 
 PROTOCOL = EvalProtocol(examples=30, horizon=4, max_horizon=8)
 

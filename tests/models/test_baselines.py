@@ -13,9 +13,11 @@ from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.errors import ConfigError
 from vertiadaptor.models import METHODS as REGISTRY
 from vertiadaptor.models import RolloutProtocol, TrainConfig, evaluate, load_model, save_model
-from vertiadaptor.models.baselines import (RIDGE_LAMBDAS, Baseline, MAMLConfig, MLPConfig, NODEConfig, ridge_cv,
-                                           ridge_solve)
+from vertiadaptor.models.baseline import Baseline
+from vertiadaptor.models.baseline_config import MAMLConfig, MLPConfig, NODEConfig
+from vertiadaptor.models.last_layer import ridge_cv, ridge_solve
 from vertiadaptor.models.losses import query_windows, rollout_errors, weighted_loss
+from vertiadaptor.models.tuning_grids import RIDGE_LAMBDAS
 
 METHODS = ("mlp", "node", "maml")
 
@@ -156,10 +158,10 @@ def test_checkpoint_round_trip_gives_identical_predictions(stats, batch, method,
 
 def _reference_evaluate(model, sampler, protocol):
     """The validation numbers written out for VA alone (coefficients by hand, no predictor interface)."""
-    gen = torch.Generator().manual_seed(protocol.seed)
-    sums = {}
     from vertiadaptor.models.losses import pose_error
 
+    gen = torch.Generator().manual_seed(protocol.seed)
+    sums = {}
     nw = min(protocol.num_worlds, sampler.num_worlds)
     with torch.no_grad():
         for _ in range(protocol.batches):

@@ -1,14 +1,15 @@
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.dataset import NonFiniteDataError, Transitions
 from vertiadaptor.models import VA, VAConfig
-from vertiadaptor.errors import ConfigError
-from vertiadaptor.models.least_squares import GramAccumulator, ridge_coefficients, solve_ridge
+from vertiadaptor.errors import ConfigError, DegenerateDataError, VertiAdaptorError
+from vertiadaptor.models.least_squares import GramAccumulator, ridge_coefficients, solve_ridge, solve_ridge_columns
 
 
 def _problem(M=37, k=5, D=6, seed=0, lead=()):
@@ -115,13 +116,13 @@ def test_non_finite_examples_raise_value_error(small_model, batch):
         nxt = ex.next_pose.clone()
         nxt[0, 0, 0] = float("inf")
         small_model.adapt(Transitions(ex.pose, ex.control, ex.embedding, nxt))
-    with pytest.raises(ValueError, match="at least one"):
+    with pytest.raises(DegenerateDataError, match="at least one"):
         small_model.adapt(ex.slice(slice(0, 0)))
 
 
 def test_singular_without_ridge_is_an_error_not_nan():
     G = torch.zeros(4, 3, 6, dtype=torch.float64)
-    with pytest.raises(ValueError, match="positive definite"):
+    with pytest.raises(DegenerateDataError, match="positive definite.*larger ridge"):
         solve_ridge(torch.zeros(3, 3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64), 0.0)
     acc = GramAccumulator()
     acc.add(G, torch.zeros(4, 6, dtype=torch.float64))
@@ -231,3 +232,43 @@ def test_va_adapting_towards_its_prior_shares_weights_and_tends_to_the_prior(sma
     torch.testing.assert_close(weak.adapt(ex).alpha, paper, atol=5e-2, rtol=0)  # lambda 1e-3: barely pulled
     with pytest.raises(ConfigError):
         small_model.with_adaptation(dataclasses.replace(small_model.config, k=small_model.config.k + 1))
+
+
+def test_a_degenerate_gram_is_a_user_error_naming_the_cause_and_the_remedy(stats, batch):
+    """Constant examples with a zero ridge leave <G, G> of k = 8 bases with rank <= D = 6: DegenerateDataError
+    (a VertiAdaptorError, so the CLI prints one ``error:`` line), never a NaN or a bare ValueError."""
+    assert issubclass(DegenerateDataError, VertiAdaptorError) and not issubclass(DegenerateDataError, ValueError)
+    torch.manual_seed(0)
+    model = VA(VAConfig(k=8, hidden=16, embed_hidden=8, adapt_ridge=0.0), stats)
+    one = batch.transitions().slice(slice(0, 1))
+    same = Transitions(*(t[0].expand(40, -1) for t in (one.pose, one.control, one.embedding, one.next_pose)))
+    assert torch.isfinite(model.with_adaptation(VAConfig(k=8, hidden=16, embed_hidden=8)).adapt(same).alpha).all()
+    zero = model
+    with pytest.raises(DegenerateDataError, match="singular.*more.*adaptation data or a larger ridge"):
+        zero.adapt(same)
+    G = torch.ones(10, 3, 6, dtype=torch.float64)  # three identical bases
+    acc = GramAccumulator()
+    acc.add(G, torch.ones(10, 6, dtype=torch.float64))
+    with pytest.raises(DegenerateDataError, match="singular"):
+        acc.solve(0.0)
+    gram = torch.full((3, 3), float("nan"), dtype=torch.float64)
+    with pytest.raises(DegenerateDataError, match="non-finite"):
+        solve_ridge(gram, torch.zeros(3, dtype=torch.float64), 1e-3)
+    with pytest.raises(DegenerateDataError, match="at least one sample"):
+        GramAccumulator().solve(1e-3)
+
+
+def test_solve_ridge_columns_is_the_augmented_least_squares_per_column():
+    """Oracle: numpy lstsq on ``[F; sqrt(M lam) I] W = [Y; sqrt(M lam) W0]``."""
+    g = torch.Generator().manual_seed(4)
+    M, d, o, lam = 30, 7, 4, 0.2
+    F = torch.randn(M, d, generator=g, dtype=torch.float64)
+    Y = torch.randn(M, o, generator=g, dtype=torch.float64)
+    W0 = torch.randn(d, o, generator=g, dtype=torch.float64)
+    r = math.sqrt(M * lam)
+    want = np.linalg.lstsq(np.concatenate([F.numpy(), r * np.eye(d)]), np.concatenate([Y.numpy(), r * W0.numpy()]),
+                           rcond=None)[0]
+    got = solve_ridge_columns(F.T @ F / M, F.T @ Y / M, lam, W0)
+    np.testing.assert_allclose(got.numpy(), want, rtol=0, atol=1e-10 * np.abs(want).max())
+    one = solve_ridge(F.T @ F / M, (F.T @ Y / M)[:, 1], lam, W0[:, 1])
+    np.testing.assert_allclose(one.numpy(), want[:, 1], rtol=0, atol=1e-10 * np.abs(want).max())

@@ -223,3 +223,42 @@ def test_config_validation():
             RLSConfig(**bad)
     assert RLSConfig(forgetting=0.95).prior_count == pytest.approx(20.0)
     assert RLSConfig(forgetting=1.0).prior_count == 281
+
+
+@pytest.mark.parametrize("towards_prior", [False, True])
+def test_rls_starts_from_the_tuned_ridge_and_centre(stats, drive, towards_prior):
+    """RLS (f = 1) on a tuned view continues the tuned VA* solve: buffer A with ridge lambda (towards the prior
+    coefficients when tuned so), then B, equals the batch ridge solve on A + B with A's ridge term (numpy lstsq
+    on the augmented system as the oracle)."""
+    lam = 0.37
+    torch.manual_seed(3)
+    model = VA(VAConfig(k=6, hidden=16, embed_hidden=16), stats)
+    tuned = model.with_adaptation(VAConfig(k=6, hidden=16, embed_hidden=16, adapt_ridge=lam,
+                                            adapt_towards_prior=towards_prior))
+    with torch.no_grad():
+        tuned.alpha_prior.copy_(torch.linspace(0.5, -0.25, 6))
+    A = Transitions(*(t[1, :60] for t in (drive.pose, drive.control, drive.embedding, drive.next_pose)))
+    B = Transitions(*(t[1, 60:100] for t in (drive.pose, drive.control, drive.embedding, drive.next_pose)))
+    adapter = RLSAdapter(tuned, RLSConfig(forgetting=1.0), examples=A)
+    torch.testing.assert_close(adapter.predictor.alpha, tuned.adapt(A).alpha)
+    for t in range(len(B)):
+        adapter.observe(B.pose[t], B.control[t], B.embedding[t], B.next_pose[t])
+    with torch.no_grad():
+        G = torch.cat([tuned.basis_increments(x.pose, x.control, x.embedding) for x in (A, B)]).double().numpy()
+        y = torch.cat([tuned.conditioning.normalized_targets(x.pose, x.next_pose) for x in (A, B)]).double().numpy()
+    centre = tuned.alpha_prior.double().numpy() if towards_prior else np.zeros(6)
+    r = math.sqrt(len(A) * lam)  # sum ||y - G^T a||^2 + M lam ||a - centre||^2 as one stacked lstsq
+    rows = np.concatenate([G.transpose(0, 2, 1).reshape(-1, 6), r * np.eye(6)])
+    want = np.linalg.lstsq(rows, np.concatenate([y.reshape(-1), r * centre]), rcond=None)[0]
+    np.testing.assert_allclose(adapter.rls.alpha.numpy(), want, rtol=0, atol=1e-6 * np.abs(want).max())
+    untuned = RLSAdapter(model, RLSConfig(forgetting=1.0), examples=A)  # the training ridge differs
+    assert not np.allclose(untuned.rls.alpha.numpy(), tuned.adapt(A).alpha.double().numpy(), rtol=0, atol=1e-4)
+
+
+def test_rls_from_the_prior_uses_the_tuned_ridge(model6):
+    lam = 0.25
+    tuned = model6.with_adaptation(VAConfig(k=6, hidden=16, embed_hidden=16, adapt_ridge=lam))
+    cfg = RLSConfig(forgetting=1.0, prior_samples=10)
+    adapter = RLSAdapter(tuned, cfg)
+    k = 6
+    torch.testing.assert_close(adapter.rls.covariance, torch.eye(k, dtype=F64) / (10 * lam))

@@ -22,7 +22,8 @@ from vertiadaptor.models import (
     VAConfig,
     load_model,
 )
-from vertiadaptor.models.baselines import RolloutObjective, holdout_loss
+from vertiadaptor.models.baseline import RolloutObjective
+from vertiadaptor.models.holdout import holdout_loss
 from vertiadaptor.models.losses import pose_error, weighted_loss
 from vertiadaptor.models.node_vel import NODEVel, NODEVelConfig
 from vertiadaptor.models.normalization import estimate_stats

@@ -13,7 +13,8 @@ from vertiadaptor import cli
 from vertiadaptor.errors import InputError
 from vertiadaptor.models import VA, VAConfig
 from vertiadaptor.models.va_vel import VAVel, VAVelConfig
-from vertiadaptor.models.baselines import Baseline, MLPConfig
+from vertiadaptor.models.baseline import Baseline
+from vertiadaptor.models.baseline_config import MLPConfig
 from vertiadaptor.models.checkpoint import save_model
 from vertiadaptor.models.normalization import NormalizerStats
 from vertiadaptor.models.rls import RLSAdapter, RLSConfig

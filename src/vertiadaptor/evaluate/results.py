@@ -41,13 +41,14 @@ from ..dataset.store import DT_S, DatasetStore
 from ..errors import ConfigError, InputError
 from ..files import write_json
 from ..models import Run, load_run
-from ..models.baselines import holdout_loss, split_holdout
+from ..models.holdout import holdout_loss, split_holdout
 from ..models.bicycle import KinematicBicycle
 from ..parallel import LocalExecutor, single_torch_thread
 from ..worlds.world import World
 from ..models.metrics import accuracy
 from .protocol import EvalProtocol, EvalWorld, load_eval_worlds
-from .tuning import TUNED_GRIDS, tune_adaptation, tuned_config
+from ..models.tuning_grids import TUNED_GRIDS
+from .tuning import tune_adaptation, tuned_config
 
 SCHEMA = "vertiadaptor.results/1"
 LEVELS = ("low", "medium", "high")

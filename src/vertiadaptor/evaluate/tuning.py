@@ -1,48 +1,13 @@
-"""The baselines' *tuned* adaptation: settings chosen on validation worlds only (issue 9, DESIGN.md section 6b).
+"""Tuned adaptation: settings chosen on validation worlds only (DESIGN.md section 6b).
 
 The paper's settings (the configs' defaults, "paper") fine-tune on the whole
 buffer for a fixed budget and early-stop on the example loss, which overfits
-a 281-transition buffer. The "tuned" configuration of each method is
-:data:`TUNED_GRIDS`: a few fixed options plus a small grid of learning rates
-and step budgets, from which :func:`tune_adaptation` picks the point with the
-lowest query MSE on the *validation* worlds (the caller passes
-``EvalWorld``s of the validation split; test worlds never choose anything).
-
-Grids (a list is a set of candidates, anything else a fixed value, a
-:class:`SameAs` a copy of another field of the trained model's config):
-
-* ``mlp``: ``adapt_solver = "ridge"`` (closed-form last layer towards the
-  trained one; lambda by 5-fold contiguous cross-validation over 1e-6..1e3
-  and inf, inside ``Baseline.adapt``, so nothing to grid), with and without
-  a 20% holdout that can reject the ridge layer for the trained one
-  (``adapt_holdout`` in {0, 0.2}). Two candidates, milliseconds each.
-* ``node``: 20% holdout (stop on its 8-step rollout loss, keep the best
-  weights, the prior included), compressors frozen (the 2 x 64 -> 8 embedding
-  MLPs are what carries across terrains; adapting them on one buffer fits
-  that buffer's terrain), an L2 pull of 1e-3 towards the trained weights,
-  Adam lr in {1e-4, 3e-4, 1e-3} (the paper's 5e-3 leaves the prior within
-  tens of steps) and budgets {100, 500} (500 = the paper's). Six candidates.
-  The pull was measured, not gridded (synthetic family, a demo-width NODE
-  trained 300 steps, two unseen worlds, 281-transition buffers, the other
-  settings as here, 500 steps): query MSE 1.31e-3 / 1.28e-3 / 1.35e-3 /
-  2.20e-3 at pull 0 / 1e-3 / 1e-2 / 1e-1 with lr 3e-4 (prior 1.12e-2; lr 1e-3
-  worse at every pull, held-out best at ~230 of 500 steps, ~490 at lr 3e-4):
-  1e-3 costs nothing where adaptation helps and bounds the drift where it
-  does not (the holdout is the main guard there). Cost: at most 1,800 steps
-  per validation world, fewer with the held-out stop; a demo-width NODE step
-  on 281 transitions takes 20-50 ms (1 torch thread, or 2 on an idle 2-core
-  machine; with 2 threads on cores shared with other jobs, 1.5 s).
-* ``maml``: the meta-trained inner loop as a budget (``adapt_steps =
-  inner_steps``: what MAML was meta-trained to do), 20% holdout (the prior
-  and the adapted weights are the two candidates), SGD lr in {2.5e-3, 5e-3,
-  1e-2} (5e-3 = the meta-training inner lr). Three cheap candidates.
-* ``va`` (and ``va-vel``), given the same care as the baselines: the ridge
-  lambda of the least-squares solve in {1e-3 (the paper's), 1e-2, 0.1, 1, 10,
-  100}, pulling the coefficients towards zero (the paper) or towards the
-  prior, the pooled training fit (``adapt_towards_prior``: Bayesian linear
-  regression with the prior as its mean, so that a large lambda keeps the
-  prior where a buffer from elsewhere on the world misleads).
-  Twelve closed-form candidates.
+a 281-transition buffer. The "tuned" configuration of each method is a point
+of its grid in ``models.tuning_grids.TUNED_GRIDS`` (the one place the grids
+are defined; their rationale is there): :func:`tune_adaptation` picks the
+point with the lowest query MSE on the *validation* worlds (the caller
+passes ``EvalWorld``s of the validation split; test worlds never choose
+anything).
 
 Only a run whose label is its bare method gets a tuned configuration (not
 the ablations or the capacity-matched ``va-fixed``, which does not adapt).
@@ -61,26 +26,8 @@ import numpy as np
 from ..dataset.contract import Transitions
 from ..errors import ConfigError, DivergedError
 from ..models.metrics import accuracy
+from ..models.tuning_grids import SameAs
 from .protocol import EvalProtocol, QueryWindows
-
-
-@dataclasses.dataclass(frozen=True)
-class SameAs:
-    """A grid value that copies the field ``field`` of the model's config (e.g. maml's budget = ``inner_steps``)."""
-
-    field: str
-
-
-TUNED_GRIDS: dict[str, dict[str, Any]] = {
-    "mlp": {"adapt_solver": "ridge", "adapt_holdout": [0.0, 0.2]},
-    "node": {"adapt_holdout": 0.2, "adapt_freeze_conditioning": True, "adapt_pull": 1e-3,
-             "adapt_lr": [1e-4, 3e-4, 1e-3], "adapt_steps": [100, 500]},
-    "maml": {"adapt_steps": SameAs("inner_steps"), "adapt_holdout": 0.2, "adapt_lr": [2.5e-3, 5e-3, 1e-2]},
-}
-"""the tuned configuration of each method (module docstring)"""
-TUNED_GRIDS["node-vel"] = TUNED_GRIDS["node"]  # the velocity-aware neural ODE is tuned as the neural ODE
-TUNED_GRIDS["va"] = {"adapt_towards_prior": [False, True], "adapt_ridge": [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0]}
-TUNED_GRIDS["va-vel"] = TUNED_GRIDS["va"]
 
 
 class TuningWorld(Protocol):

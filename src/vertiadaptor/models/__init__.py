@@ -20,7 +20,8 @@ The data contract (``Transitions``, ``TrajectoryBatch``, samplers) lives in
 stable surface.
 """
 
-from .baselines import AdaptedBaseline, Baseline, BaselineConfig, MAMLConfig, MLPConfig, NODEConfig
+from .baseline import AdaptedBaseline, Baseline
+from .baseline_config import BaselineConfig, MAMLConfig, MLPConfig, NODEConfig
 from .bicycle import AdaptedBicycle, KinematicBicycle
 from .checkpoint import Run, load_model, load_run, save_model
 from .conditioning import Conditioning

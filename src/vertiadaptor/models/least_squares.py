@@ -12,6 +12,16 @@ over d is over dimensionless quantities. Sums are accumulated over chunks of
 samples (memory independent of M); the solve is a Cholesky factorisation and
 ``cholesky_solve`` (no explicit inverse), differentiable in G and y.
 
+The same solve with a matrix of right-hand sides (:func:`solve_ridge_columns`)
+fits the MLP baseline's last layer in closed form (``last_layer.py``), and
+:func:`ridge_factor` gives recursive least squares its starting information
+(``rls.py``): this module is the package's only ridge solve.
+
+Degenerate data (no sample, or a Gram matrix that stays singular because the
+ridge is 0 and the examples are too few or constant, or non-finite sums)
+raises :class:`~vertiadaptor.errors.DegenerateDataError`, which names the
+cause and the remedy, never a NaN.
+
 Precision: the sums and the solve are in float64 whatever the dtype of G and y
 (on their device, CPU or CUDA; autocast never lowers float64), and alpha comes
 back in the dtype of the inputs. In float32, sums over hundreds of samples of
@@ -22,6 +32,8 @@ and with them most digits of alpha (tested against a float64 oracle).
 from __future__ import annotations
 
 import torch
+
+from ..errors import DegenerateDataError
 
 ACCUMULATE_DTYPE = torch.float64
 """dtype of the Gram and cross sums and of the Cholesky solve."""
@@ -59,36 +71,56 @@ class GramAccumulator:
         """alpha = argmin mean ||G alpha - y||^2 + ridge ||alpha - center||^2 (``center`` ``(k,)`` or
         ``(..., k)``; None: zero)."""
         if self.count == 0 or self.gram is None or self.cross is None:
-            raise ValueError("least squares needs at least one sample")
-        cross = self.cross / self.count
-        if center is not None:
-            cross = cross + ridge * center.to(cross)
-        return solve_ridge(self.gram / self.count, cross, ridge).to(self.dtype)
+            raise DegenerateDataError("least squares needs at least one sample: give adaptation data (a buffer of "
+                                      "at least one transition)")
+        return solve_ridge(self.gram / self.count, self.cross / self.count, ridge, center).to(self.dtype)
 
 
-def solve_ridge(gram: torch.Tensor, cross: torch.Tensor, ridge: float) -> torch.Tensor:
-    """alpha = (gram + ridge I)^-1 cross by Cholesky. gram ``(..., k, k)``, cross ``(..., k)``.
+def ridge_factor(gram: torch.Tensor, ridge: float) -> torch.Tensor:
+    """Lower Cholesky factor L ``(..., k, k)`` of ``gram + ridge I`` (gram ``(..., k, k)``), in float64.
 
-    Factorises and solves in float64; alpha comes back in the promoted dtype of
-    ``gram`` and ``cross``.
+    With ``ridge > 0`` the matrix is positive definite for any finite data, so even a
+    buffer of one sample or of identical samples factorises. Otherwise (a
+    Gram that is singular to float64 precision with ``ridge == 0``: a pivot
+    below ``k eps`` of the largest diagonal entry; or non-finite sums) this
+    raises :class:`DegenerateDataError` instead of returning NaN or noise.
+    """
+    gram = gram.to(ACCUMULATE_DTYPE)
+    k = gram.shape[-1]
+    a = gram + ridge * torch.eye(k, dtype=gram.dtype, device=gram.device)
+    chol, info = torch.linalg.cholesky_ex(a)
+    pivots = torch.diagonal(chol, dim1=-2, dim2=-1).square()
+    floor = k * torch.finfo(ACCUMULATE_DTYPE).eps * torch.diagonal(a, dim1=-2, dim2=-1).amax(-1, keepdim=True)
+    if bool((info != 0).any()) or not bool((pivots > floor).all()):
+        cause = "non-finite" if not bool(torch.isfinite(gram).all()) else "singular"
+        raise DegenerateDataError(
+            f"the Gram matrix + {ridge:g} I of the adaptation data is not positive definite: the basis outputs "
+            f"on the examples are {cause} (e.g. too few or constant transitions); give more (and more varied) "
+            "adaptation data or a larger ridge")
+    return chol
 
-    With ``ridge > 0`` the matrix is positive definite for any data, so even a
-    buffer of one sample or of identical samples gives a finite answer (the
-    minimum-norm-like ridge solution). If the factorisation still fails
-    (non-finite G, or ``ridge == 0`` with a singular Gram) this raises
-    ``ValueError`` instead of returning NaN.
+
+def solve_ridge_columns(gram: torch.Tensor, cross: torch.Tensor, ridge: float,
+                        center: torch.Tensor | None = None) -> torch.Tensor:
+    """W = (gram + ridge I)^-1 (cross + ridge center) by Cholesky: gram ``(..., k, k)``, cross and center
+    ``(..., k, o)`` (center None: zero), o right-hand sides sharing one factorisation.
+
+    Factorises and solves in float64 (:func:`ridge_factor`); W comes back in the promoted dtype of ``gram``
+    and ``cross``.
     """
     out_dtype = torch.promote_types(gram.dtype, cross.dtype)
-    gram, cross = gram.to(ACCUMULATE_DTYPE), cross.to(ACCUMULATE_DTYPE)
-    k = gram.shape[-1]
-    eye = torch.eye(k, dtype=gram.dtype, device=gram.device)
-    a = gram + ridge * eye
-    chol, info = torch.linalg.cholesky_ex(a)
-    if bool((info != 0).any()):
-        raise ValueError(
-            f"Gram matrix + {ridge:g} I is not positive definite (Cholesky failed at column "
-            f"{int(info.max())}); the basis outputs on these examples are degenerate or non-finite")
-    return torch.cholesky_solve(cross.unsqueeze(-1), chol).squeeze(-1).to(out_dtype)
+    rhs = cross.to(ACCUMULATE_DTYPE)
+    if center is not None:
+        rhs = rhs + ridge * center.to(rhs)
+    return torch.cholesky_solve(rhs, ridge_factor(gram, ridge)).to(out_dtype)
+
+
+def solve_ridge(gram: torch.Tensor, cross: torch.Tensor, ridge: float,
+                center: torch.Tensor | None = None) -> torch.Tensor:
+    """alpha = (gram + ridge I)^-1 (cross + ridge center): gram ``(..., k, k)``, cross and center ``(..., k)``
+    (:func:`solve_ridge_columns` with one right-hand side)."""
+    column = None if center is None else center.to(cross.device).expand(cross.shape).unsqueeze(-1)
+    return solve_ridge_columns(gram, cross.unsqueeze(-1), ridge, column).squeeze(-1)
 
 
 def ridge_coefficients(G: torch.Tensor, y: torch.Tensor, ridge: float = 1e-3,

@@ -4,9 +4,9 @@ The same treatment as ``va_vel`` so the comparison is fair: the network
 ``[30, h, h, h, h, 6]`` receives VA's 24 inputs and the body-frame delta of
 the step before (``world_to_body_delta(pose_{t-1}, pose_t) / sigma``), held over
 the RK4 step with the control and the terrain codes. Training (the rollout
-loss, ``baselines.RolloutObjective``), adaptation (fine-tuning all weights,
+loss, ``baseline.RolloutObjective``), adaptation (fine-tuning all weights,
 the tuned options), the interface and the rollouts that feed predicted motion
-back are the ``node`` baseline's (``baselines.py``).
+back are the ``node`` baseline's (``baseline.py``).
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ from __future__ import annotations
 import dataclasses
 from typing import ClassVar
 
-from .baselines import Baseline, NODEConfig
+from .baseline import Baseline
+from .baseline_config import NODEConfig
 from .conditioning import INPUT_DIM, MOTION_DIM, STATE_DIM
 
 

@@ -14,8 +14,10 @@ import dataclasses
 from typing import Any
 
 from ..errors import InputError
-from .baselines import Baseline, MAMLConfig, MAMLObjective, MLPConfig, NODEConfig, RolloutObjective
+from .baseline import Baseline, RolloutObjective
+from .baseline_config import MAMLConfig, MLPConfig, NODEConfig
 from .losses import Objective
+from .maml import MAMLObjective
 from .node_vel import NODEVel, NODEVelConfig
 from .va import VA, VAConfig, VAObjective
 from .va_vel import VAVel, VAVelConfig

@@ -19,7 +19,8 @@ solution with prior ``(alpha_0, Lambda_0)``.
 Start: from VA* on a buffer of M transitions (:meth:`RecursiveLeastSquares.
 from_inner_products`) the information is the buffer's own, ``sum G G^T + M
 lambda I`` (VA's ridge term in sum form), so RLS continues that batch solve
-exactly; from the prior coefficients (:meth:`RecursiveLeastSquares.from_prior`)
+exactly (towards the prior coefficients instead of zero when the model
+adapts towards them); from the prior coefficients (:meth:`RecursiveLeastSquares.from_prior`)
 it is ``n_0 lambda I``, VA's ridge term for ``n_0 = RLSConfig.prior_samples``
 transitions (default: the forgetting memory ``1 / (1 - f)``).
 
@@ -66,7 +67,7 @@ import torch
 
 from ..dataset.contract import RAW_EMBED_DIM, Transitions, check_finite
 from ..errors import ConfigError
-from .least_squares import ACCUMULATE_DTYPE, GramAccumulator
+from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_factor
 from .online import PreviousPoses
 from .va import VA, AdaptedVA
 
@@ -149,13 +150,16 @@ class RecursiveLeastSquares:
 
     @classmethod
     def from_inner_products(cls, products: GramAccumulator, ridge: float, config: RLSConfig,
-                            dtype: torch.dtype = torch.float64) -> "RecursiveLeastSquares":
-        """Start at VA*: alpha and information ``sum G G^T + M ridge I`` of a buffer's inner products."""
-        alpha = products.solve(ridge).to(ACCUMULATE_DTYPE)
-        gram = products.gram.to(ACCUMULATE_DTYPE)
-        k = gram.shape[-1]
-        eye = torch.eye(k, dtype=gram.dtype, device=gram.device)
-        chol = torch.linalg.cholesky(gram + products.count * ridge * eye)  # Lambda = L L^T
+                            dtype: torch.dtype = torch.float64,
+                            center: torch.Tensor | None = None) -> "RecursiveLeastSquares":
+        """Start at VA*: alpha (the ridge solve towards ``center`` ``(k,)``, None: zero) and information
+        ``sum G G^T + M ridge I`` of a buffer's inner products (``ridge > 0``: it also caps P's trace)."""
+        if ridge <= 0:
+            raise ConfigError(f"RLS needs a ridge > 0 (its covariance cap is the prior's), got {ridge}")
+        alpha = products.solve(ridge, center).to(ACCUMULATE_DTYPE)
+        chol = ridge_factor(products.gram, products.count * ridge)  # Lambda = L L^T, float64
+        k = chol.shape[-1]
+        eye = torch.eye(k, dtype=chol.dtype, device=chol.device)
         sqrt_cov = torch.linalg.solve_triangular(chol.mT, eye.expand_as(chol), upper=True)  # S = L^-T
         return cls(alpha.to(dtype), sqrt_cov.to(dtype), k / (config.prior_count * ridge), config)
 
@@ -261,7 +265,9 @@ class RLSAdapter:
     """VA-double-dagger in a control loop: RLS on a trained VA's coefficients, one transition at a time.
 
     Starts at VA* on ``examples`` ``(M, ·)`` or ``(P, M, ·)`` when given, else at
-    the model's prior coefficients (one problem). ``observe`` takes one
+    the model's prior coefficients (one problem), with the model's adaptation
+    ridge and centre (``VAConfig.adaptation_ridge``, ``VA.adaptation_centre``:
+    the tuned ones for a tuned view, ``VA.with_adaptation``). ``observe`` takes one
     transition per problem (``(6,)``, ``(2,)``, ``(128,)``, ``(6,)``, or with the
     leading ``P``) and updates alpha; ``predictor`` is the current
     :class:`~.va.AdaptedVA` (the shared ``Predictor`` interface, for the
@@ -278,7 +284,7 @@ class RLSAdapter:
                               "without --no-adaptive)")
         config = config or RLSConfig()
         self.model, self.config = model, config
-        ridge = model.config.ridge
+        ridge = model.config.adaptation_ridge
         if examples is None:
             self.rls = RecursiveLeastSquares.from_prior(model.alpha_prior, ridge, config, dtype)
         else:
@@ -286,7 +292,8 @@ class RLSAdapter:
             with torch.no_grad():
                 products = model.inner_products(examples.to(model.delta_scale.device))
             check_finite("basis inner products of the examples", products.gram)
-            self.rls = RecursiveLeastSquares.from_inner_products(products, ridge, config, dtype)
+            self.rls = RecursiveLeastSquares.from_inner_products(products, ridge, config, dtype,
+                                                                 model.adaptation_centre())
         self.skipped = 0
         self._previous = PreviousPoses()
 

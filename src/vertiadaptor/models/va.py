@@ -48,7 +48,8 @@ import torch
 from torch import nn
 
 from ..dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
-from ..errors import ConfigError
+from ..errors import ConfigError, DegenerateDataError
+from ..sim.simulator import DT_S
 from .basis import StackedMLP
 from .conditioning import INPUT_DIM, STATE_DIM, Conditioning, motion_source
 from .config import TrainConfig
@@ -75,7 +76,7 @@ class VAConfig:
     """condition on the elevation code (off: zeros, the ablation)"""
     use_semantic: bool = True
     """condition on the semantic code (off: zeros, the ablation)"""
-    dt_s: float = 0.1
+    dt_s: float = DT_S
     """model step, s (one RK4 step)"""
     ridge: float = 1e-3
     """lambda of the ridge least squares"""
@@ -110,6 +111,11 @@ class VAConfig:
         if name == "tiny":
             return cls(k=6, hidden=48, embed_hidden=32)
         raise ConfigError(f"unknown preset {name!r} (tiny, demo, paper)")
+
+    @property
+    def adaptation_ridge(self) -> float:
+        """lambda of test-time adaptation (VA* and RLS): ``adapt_ridge``, or the training ``ridge`` when None."""
+        return self.ridge if self.adapt_ridge is None else self.adapt_ridge
 
     @property
     def hidden_dim(self) -> int:
@@ -187,7 +193,7 @@ class VA(nn.Module):
     def inner_products(self, examples: Transitions, batch_size: int | None = None) -> GramAccumulator:
         """<G, G> and <G, y> of examples ``(..., M, ·)``, accumulated in chunks of at most ``batch_size``."""
         if len(examples) < 1:
-            raise ValueError("adaptation needs at least one example transition")
+            raise DegenerateDataError("adaptation needs at least one example transition: give a longer buffer")
         cap = batch_size or self.config.example_batch_size
         chunks = -(-len(examples) // cap)
         step = -(-len(examples) // chunks)  # balanced chunks of at most ``cap`` samples (281 -> 141 + 140)
@@ -219,22 +225,27 @@ class VA(nn.Module):
         """VA*: coefficients from ``examples`` ``(M, ·)`` (any M >= 1), or ``(P, M, ·)`` for P problems
         at once (alpha ``(P, k)``), as an :class:`AdaptedVA`.
 
-        Raises ``ValueError`` (``NonFiniteDataError``) if an example field is
-        non-finite and ``ValueError`` if the basis outputs on them are. A
-        buffer of identical samples is fine: the ridge term keeps the Gram
-        matrix positive definite and alpha is the ridge solution.
+        Raises ``NonFiniteDataError`` if an example field or a basis output on
+        them is non-finite, ``DegenerateDataError`` for an empty buffer or a
+        Gram matrix that a zero ridge leaves singular. A buffer of identical
+        samples is fine with a ridge > 0: it keeps the Gram matrix positive
+        definite and alpha is the ridge solution.
         """
         examples.check_finite()
         dev = self.delta_scale.device
         if self.fixed_alpha is not None:
             alpha = self.coefficients(examples.to(dev), batch_size)
         else:
-            c = self.config
-            ridge = c.ridge if c.adapt_ridge is None else c.adapt_ridge
-            alpha = self.inner_products(examples.to(dev), batch_size).solve(
-                ridge, self.alpha_prior if c.adapt_towards_prior else None)
+            products = self.inner_products(examples.to(dev), batch_size)
+            check_finite("basis inner products of the examples", products.gram)
+            alpha = products.solve(self.config.adaptation_ridge, self.adaptation_centre())
         check_finite("coefficients (basis outputs on the examples are non-finite)", alpha)
         return AdaptedVA(self, alpha)
+
+    def adaptation_centre(self) -> torch.Tensor | None:
+        """Centre ``(k,)`` of the adaptation ridge: the prior coefficients with ``adapt_towards_prior``, else
+        None (zero, the paper's)."""
+        return self.alpha_prior if self.config.adapt_towards_prior else None
 
     def with_adaptation(self, config: VAConfig) -> "VA":
         """This model (weights shared, not copied) adapting per ``config``, which may differ from the model's

@@ -18,6 +18,10 @@ any number of episodes. Each control step (``dt = 0.1 s``, 50 physics steps):
 
 Nothing here raises on a bad episode: NaNs, MuJoCo warnings (bad qacc, ...)
 and non-finite commands all end the episode with outcome ``"diverged"``.
+
+:class:`Simulator` is most of this module's length (over 350 lines): reset,
+the control step, the per-wheel contact updates and the outcome checks share
+the compiled model and its per-wheel state, so they stay one class.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ from ..frames import euler_zyx_to_quat, quat_to_euler_zyx, wrap_angle
 from .surfaces import SurfaceConfig, patch_surfaces
 from .vehicle import VehicleConfig, ackermann, build_model
 
+DT_S = 0.1
+"""the model step, s: control, logging and prediction at 10 Hz (DESIGN.md section 2)"""
 OUTCOMES = ("ok", "flipped", "stuck", "out_of_bounds", "diverged")
 _WARNINGS = tuple(int(w) for w in (
     mujoco.mjtWarning.mjWARN_INERTIA, mujoco.mjtWarning.mjWARN_CONTACTFULL,
@@ -47,7 +53,7 @@ _WARNINGS = tuple(int(w) for w in (
 class SimConfig:
     """Simulator settings; defaults are DESIGN.md section 4's."""
 
-    control_dt_s: float = 0.1
+    control_dt_s: float = DT_S
     timestep_s: float = 0.002
     iterations: int = 50
     ls_iterations: int = 20

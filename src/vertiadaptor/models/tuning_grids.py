@@ -1,0 +1,78 @@
+"""The tuned adaptation settings of every method: the one place that defines the tuning grids.
+
+``evaluate.tuning.tune_adaptation`` picks, per trained run, the point of
+:data:`TUNED_GRIDS` with the lowest query MSE on the validation worlds; the
+MLP's closed-form last layer chooses its ridge lambda among
+:data:`RIDGE_LAMBDAS` by cross-validation on the buffer (``last_layer.py``).
+The ridge lambda a model was trained with lives in its config (``VAConfig.ridge``,
+saved in ``model.json``); a grid refers to it with :class:`SameAs` instead of
+repeating its value.
+
+Grids (a list is a set of candidates, anything else a fixed value, a
+:class:`SameAs` a copy of another field of the trained model's config):
+
+* ``mlp``: ``adapt_solver = "ridge"`` (closed-form last layer towards the
+  trained one; lambda by 5-fold contiguous cross-validation over
+  :data:`RIDGE_LAMBDAS`, inside ``Baseline.adapt``, so nothing to grid), with
+  and without a 20% holdout that can reject the ridge layer for the trained
+  one (``adapt_holdout`` in {0, 0.2}). Two candidates, milliseconds each.
+* ``node``: 20% holdout (stop on its 8-step rollout loss, keep the best
+  weights, the prior included), compressors frozen (the 2 x 64 -> 8 embedding
+  MLPs are what carries across terrains; adapting them on one buffer fits
+  that buffer's terrain), an L2 pull of 1e-3 towards the trained weights,
+  Adam lr in {1e-4, 3e-4, 1e-3} (the paper's 5e-3 leaves the prior within
+  tens of steps) and budgets {100, 500} (500 = the paper's). Six candidates.
+  The pull was measured, not gridded (synthetic family, a demo-width NODE
+  trained 300 steps, two unseen worlds, 281-transition buffers, the other
+  settings as here, 500 steps): query MSE 1.31e-3 / 1.28e-3 / 1.35e-3 /
+  2.20e-3 at pull 0 / 1e-3 / 1e-2 / 1e-1 with lr 3e-4 (prior 1.12e-2; lr 1e-3
+  worse at every pull, held-out best at ~230 of 500 steps, ~490 at lr 3e-4):
+  1e-3 costs nothing where adaptation helps and bounds the drift where it
+  does not (the holdout is the main guard there). Cost: at most 1,800 steps
+  per validation world, fewer with the held-out stop; a demo-width NODE step
+  on 281 transitions takes 20-50 ms (1 torch thread, or 2 on an idle 2-core
+  machine; with 2 threads on cores shared with other jobs, 1.5 s).
+* ``maml``: the meta-trained inner loop as a budget (``adapt_steps =
+  inner_steps``: what MAML was meta-trained to do), 20% holdout (the prior
+  and the adapted weights are the two candidates), SGD lr in {2.5e-3, 5e-3,
+  1e-2} (5e-3 = the meta-training inner lr). Three cheap candidates.
+* ``va`` (and ``va-vel``), given the same care as the baselines: the ridge
+  lambda of the least-squares solve, the trained one (``SameAs("ridge")``,
+  1e-3 = the paper's) or one of {1e-2, 0.1, 1, 10, 100}, pulling the
+  coefficients towards zero (the paper) or towards the prior, the pooled
+  training fit (``adapt_towards_prior``: Bayesian linear regression with the
+  prior as its mean, so that a large lambda keeps the prior where a buffer
+  from elsewhere on the world misleads). Twelve closed-form candidates; RLS
+  (``rls.py``) starts from the same lambda and centre.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+
+@dataclasses.dataclass(frozen=True)
+class SameAs:
+    """A grid value that copies the field ``field`` of the model's config (e.g. maml's budget = ``inner_steps``)."""
+
+    field: str
+
+
+RIDGE_LAMBDAS = (*(10.0 ** e for e in range(-6, 4)), math.inf)
+"""lambda grid of the MLP's ridge last layer: 1e-6 .. 1e3, one per decade, and inf (= the trained layer)"""
+
+_NODE = {"adapt_holdout": 0.2, "adapt_freeze_conditioning": True, "adapt_pull": 1e-3,
+         "adapt_lr": [1e-4, 3e-4, 1e-3], "adapt_steps": [100, 500]}
+_VA = {"adapt_towards_prior": [False, True], "adapt_ridge": [SameAs("ridge"), 1e-2, 1e-1, 1.0, 10.0, 100.0]}
+
+TUNED_GRIDS: dict[str, dict[str, Any]] = {
+    "mlp": {"adapt_solver": "ridge", "adapt_holdout": [0.0, 0.2]},
+    "node": _NODE,
+    "maml": {"adapt_steps": SameAs("inner_steps"), "adapt_holdout": 0.2, "adapt_lr": [2.5e-3, 5e-3, 1e-2]},
+    "node-vel": _NODE,
+    "va": _VA,
+    "va-vel": _VA,
+}
+"""the tuned configuration of each registered method (module docstring)"""
