@@ -139,13 +139,13 @@ class PresetStages:
         return {f"{spec.name}-s{seed}": (spec, seed, self.out / "runs" / f"{spec.name}-s{seed}") for spec, seed in runs}
 
     def train_command(self, spec: RunSpec, seed: int, folder: Path) -> models.TrainCommand:
-        """``train`` of one run: the training preset's configs with the run's fields and seed."""
+        """``train`` of one run: the training preset's configs with the run's fields and seed (a run begun
+        before resumes)."""
         preset = self.preset.train_preset
         train = dataclasses.replace(TrainConfig.preset(preset), seed=seed, **spec.train)
         model = dataclasses.replace(get_method(spec.method).config.preset(preset), **spec.model)
-        return models.TrainCommand(out=folder, method=spec.method, preset=preset, data=str(self.data),
-                                   resume=(folder / "model.safetensors").exists(), progress=False, train=train,
-                                   model=model)
+        return models.TrainCommand(out=folder, method=spec.method, preset=preset, data=str(self.data), progress=False,
+                                   train=train, model=model)
 
     def train(self, spec: RunSpec, seed: int, folder: Path) -> dict:
         return models.run_train(self.train_command(spec, seed, folder))
