@@ -18,8 +18,8 @@ PATCH = PatchConfig(size=32)
 
 
 def tiny_train_config(modality: str, **kw) -> TrainConfig:
-    base = dict(modality=modality, patch=PATCH, channels=(8, 16, 32), steps=12, batch=16, val_every=6,
-                val_samples=32, checkpoint_every=6, scale_samples=64, num_projections=32)
+    base = dict(modality=modality, patch=PATCH, channels=(8, 16, 32), steps=12, batch_size=16, validate_every=6,
+                val_samples=32, checkpoint_every=6, scale_samples=64, num_projections=32, tensorboard=False)
     return TrainConfig(**{**base, **kw})
 
 
@@ -57,6 +57,6 @@ def checkpoints(dataset, tmp_path_factory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("embed-ckpt")
     out = {}
     for m in ("elevation", "semantic"):
-        train(DatasetStore(dataset), tiny_train_config(m), d / m, tensorboard=False)
+        train(DatasetStore(dataset), tiny_train_config(m), d / m)
         out[m] = d / m
     return out

@@ -98,32 +98,27 @@ def test_cache_is_keyed_by_checkpoint_and_resumable(checkpoints, store_copy, tmp
     assert batch.embedding.shape == (1, 2, 5, 128) and torch.isfinite(batch.embedding).all()
 
 
-def test_training_resumes_exactly(dataset, tmp_path, tiny_config, monkeypatch):
-    from vertiadaptor.embed import training as tr
+def test_training_resumes_exactly(dataset, tmp_path, tiny_config, kill_checkpoint, monkeypatch):
     from vertiadaptor.errors import InputError
 
     store = DatasetStore(dataset)
     cfg = tiny_config("elevation", steps=8, checkpoint_every=4)
-    full = train(store, cfg, tmp_path / "full", tensorboard=False)
-    real_save = tr.save_checkpoint
-
-    def save_then_die(*args, **kw):  # killed right after the step-4 checkpoint
-        real_save(*args, **kw)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(tr, "save_checkpoint", save_then_die)
+    full = train(store, cfg, tmp_path / "full")
+    kill_checkpoint(8, 0)  # killed right after the step-4 checkpoint, before any file of step 8's
     with pytest.raises(KeyboardInterrupt):
-        train(store, cfg, tmp_path / "part", tensorboard=False)
-    monkeypatch.setattr(tr, "save_checkpoint", real_save)
+        train(store, cfg, tmp_path / "part")
+    monkeypatch.undo()
     assert load_swae(tmp_path / "part").step == 4
-    resumed = train(store, cfg, tmp_path / "part", tensorboard=False)
-    assert resumed["resumed_from"] == 4 and full["resumed_from"] == 0
+    resumed = train(store, cfg, tmp_path / "part")
+    assert resumed["resumed_from"] == 4 and full["resumed_from"] is None
     a, b = load_swae(tmp_path / "full"), load_swae(tmp_path / "part")
     assert b.step == 8
     for (k, v), (_, w) in zip(a.state_dict().items(), b.state_dict().items()):
-        assert torch.allclose(v, w, atol=1e-6), k
-    with pytest.raises(InputError, match="differ"):
-        train(store, tiny_config("elevation", steps=9, batch=8), tmp_path / "part", tensorboard=False)
+        assert torch.equal(v, w), k  # the same computation in the same process: bit-identical
+    with pytest.raises(InputError, match="batch_size: 16 there, 8 here"):
+        train(store, tiny_config("elevation", steps=9, batch_size=8), tmp_path / "part")
+    again = train(store, tiny_config("elevation", steps=4, batch_size=8), tmp_path / "part", resume=False)
+    assert again["resumed_from"] is None and load_swae(tmp_path / "part").step == 4
 
 
 @pytest.mark.parametrize("crash_after", [1, 2])
@@ -132,13 +127,13 @@ def test_training_resumes_after_a_crash_between_checkpoint_writes(dataset, tmp_p
     """A kill after the trainer state (1) or after the weights (2) of step 4: re-running resumes exactly."""
     store = DatasetStore(dataset)
     cfg = tiny_config("elevation", steps=6, checkpoint_every=2)
-    train(store, cfg, tmp_path / "full", tensorboard=False)
+    train(store, cfg, tmp_path / "full")
     kill_checkpoint(4, crash_after)
     with pytest.raises(KeyboardInterrupt):
-        train(store, cfg, tmp_path / "part", tensorboard=False)
+        train(store, cfg, tmp_path / "part")
     monkeypatch.undo()
     assert json.loads((tmp_path / "part" / "model.json").read_text())["step"] == 2  # step 4's never written
-    resumed = train(store, cfg, tmp_path / "part", tensorboard=False)
+    resumed = train(store, cfg, tmp_path / "part")
     assert resumed["resumed_from"] == (2 if crash_after == 1 else 4)
     assert [p.name for p in (tmp_path / "part").glob("trainer-*")] == ["trainer-00000006.safetensors"]
     a, b = load_swae(tmp_path / "full"), load_swae(tmp_path / "part")
@@ -153,12 +148,12 @@ def test_cli_train_encode_show(dataset, tmp_path, monkeypatch, capsys):
     shutil.copytree(dataset, data)
     for m in ("elevation", "semantic"):
         rc = cli.main(["embed", "train", "--data", str(data), "--modality", m, "--out", str(tmp_path / m),
-                       "--steps", "4", "--batch", "8", "--patch.size", "32", "--val-every", "2",
+                       "--steps", "4", "--batch-size", "8", "--patch.size", "32", "--validate-every", "2",
                        "--val-samples", "16", "--no-progress", "--json"])
         assert rc == 0
         res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
         assert res["steps"] == 4 and "recon" in res["val"]
-    assert list((tmp_path / "elevation" / "tb").iterdir())  # TensorBoard event file
+    assert list((tmp_path / "elevation" / "tensorboard").iterdir())  # TensorBoard event file
     args = ["--data", str(data), "--elevation", str(tmp_path / "elevation"), "--semantic", str(tmp_path / "semantic")]
     assert cli.main(["embed", "encode", *args, "--no-progress", "--json"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -166,6 +161,9 @@ def test_cli_train_encode_show(dataset, tmp_path, monkeypatch, capsys):
     assert cli.main(["embed", "encode", *args, "--no-progress", "--json"]) == 0
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert again["written"] == 0 and again["key"] == res["key"]
+    assert cli.main(["embed", "encode", *args, "--no-resume", "--no-progress", "--json"]) == 0
+    redone = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert redone["written"] == res["written"] and redone["skipped"] == 0 and redone["key"] == res["key"]
     out = tmp_path / "fig" / "emb.png"
     assert cli.main(["embed", "show", *args, "--out", str(out), "--samples", "60", "--examples", "3", "--json"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

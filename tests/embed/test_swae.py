@@ -42,9 +42,9 @@ def linear_probe_accuracy(z: torch.Tensor, y: torch.Tensor) -> float:
 
 @pytest.mark.parametrize("modality,make,precision", [("elevation", planes, "fp32"), ("semantic", colours, "fp32"),
                                                       ("semantic", colours, "bf16")])
-def test_small_swae_learns_synthetic_patches(modality, make, precision):
-    cfg = TrainConfig(modality=modality, patch=PatchConfig(size=S), steps=300, batch=64, lr=3e-3,
-                      num_projections=64, channels=(16, 32), precision=precision)
+def test_small_swae_learns_synthetic_patches(modality, make, precision, tmp_path):
+    cfg = TrainConfig(modality=modality, patch=PatchConfig(size=S), steps=300, batch_size=64, lr=3e-3,
+                      num_projections=64, channels=(16, 32), precision=precision, device="cpu", tensorboard=False)
     scale = 0.5 if modality == "elevation" else 1.0
     model = SWAE(cfg.model_config(scale), seed=0).to(memory_format=torch.channels_last)
     untrained = SWAE(cfg.model_config(scale), seed=0)
@@ -52,10 +52,10 @@ def test_small_swae_learns_synthetic_patches(modality, make, precision):
     val_x = model.preprocess(val_raw)
 
     def sample(step):
-        return model.preprocess(make(cfg.batch, torch.Generator().manual_seed(step))[0])
+        return model.preprocess(make(cfg.batch_size, torch.Generator().manual_seed(step))[0])
 
     before = evaluate(untrained, val_x)
-    result = fit(model, sample, cfg, val_x=val_x)
+    result = fit(model, sample, cfg, tmp_path, val_x=val_x)
     after = result["val"]
     assert result["precision"] == precision
     # reconstruction clearly better than predicting the mean patch (recon_rel = MSE / MSE(mean patch))

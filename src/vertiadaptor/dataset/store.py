@@ -411,7 +411,7 @@ class DatasetStore:
         return (self.path / "embeddings" / key / episode_id / "zarr.json").exists()
 
     def write_embeddings(self, key: str, episode_id: str, codes: np.ndarray) -> None:
-        """Cache ``codes`` (T+1, E) float32 for an episode, atomically."""
+        """Cache ``codes`` (T+1, E) float32 for an episode, atomically (replacing a cached one)."""
         check_name(episode_id, "episode id", self.path)
         with self.writing():
             self.embedding_group(key)
@@ -419,7 +419,10 @@ class DatasetStore:
             codes = np.ascontiguousarray(codes, dtype=np.float32)
             zarr.create_array(staging, data=codes, chunks=tuple(max(1, n) for n in codes.shape),
                               compressors=_CODECS, config=_ALL_CHUNKS)
-            os.replace(staging, self.path / "embeddings" / key / episode_id)
+            target = self.path / "embeddings" / key / episode_id
+            if target.exists():
+                os.replace(target, self._stage(f"replaced-emb-{key}-{episode_id}"))
+            os.replace(staging, target)
 
     def read_embeddings(self, key: str, episode_id: str) -> np.ndarray:
         if not self.has_embeddings(key, episode_id):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
@@ -10,46 +9,39 @@ from typing import Annotated
 import numpy as np
 import torch
 import tyro
-from tqdm import tqdm
 
-from ..commandline import Command, OutputOptions
+from ..commandline import Command, LongOptions, OutputOptions
 from ..dataset.store import DatasetStore
 from ..devices import select_device
 from ..errors import ConfigError, InputError
+from ..progress import Progress
 from .probe import ProbeConfig
 from .training import TrainConfig, train
 
 
 @dataclass
-class TrainCommand(OutputOptions):
+class TrainCommand(LongOptions):
     """Train one SWAE (elevation or semantic) on patches cut at random logged poses of the
     train-split worlds; validation on the 'val' split (or one held-out world). Re-running
-    with the same --out resumes (raise --steps to train further)."""
+    with the same --out and options resumes (raise --steps to train further)."""
 
     data: Path
     """dataset store (``vertiadaptor collect --out``)"""
     out: Path
-    """checkpoint directory: model.safetensors + model.json (+ trainer state, tb/ logs)"""
+    """run directory: model.safetensors + model.json (+ trainer state, metrics.jsonl, result.json, tensorboard/)"""
     train: Annotated[TrainConfig, tyro.conf.arg(name="")] = field(default_factory=TrainConfig)
-    device: str = "auto"
-    """compute device: auto (CUDA when present), cpu, cuda, cuda:1, ..."""
-    progress: bool = True
-    """show a progress bar on stderr"""
-    tensorboard: bool = True
-    """write TensorBoard logs to OUT/tb"""
 
 
 def run_train(cmd: TrainCommand) -> dict:
     cmd.train.model_config()  # validate the architecture for this patch size before loading data
-    return train(DatasetStore(cmd.data), cmd.train, cmd.out, progress=cmd.progress,
-                 device=select_device(cmd.device), tensorboard=cmd.tensorboard)
+    return train(DatasetStore(cmd.data), cmd.train, cmd.out, resume=cmd.resume, progress=cmd.progress)
 
 
 @dataclass
-class EncodeCommand(OutputOptions):
+class EncodeCommand(LongOptions):
     """Encode every logged pose (all T+1 poses of each episode) with both SWAEs and cache the
     (T+1, 128) codes in the dataset under a key hashed from both checkpoints. Resumable:
-    episodes already cached under the key are skipped."""
+    episodes already cached under the key are skipped (--no-resume encodes them again)."""
 
     data: Path
     """dataset store whose logged poses are encoded"""
@@ -63,8 +55,6 @@ class EncodeCommand(OutputOptions):
     """bfloat16 autocast for the networks (faster on AMX CPUs; its own cache key)"""
     device: str = "cpu"
     """compute device: cpu, auto (CUDA when present), cuda, cuda:1, ..."""
-    progress: bool = True
-    """show a progress bar on stderr"""
 
     def __post_init__(self):
         if self.batch < 1:
@@ -79,13 +69,11 @@ def run_encode(cmd: EncodeCommand) -> dict:
     store = DatasetStore(cmd.data)
     encoder = TerrainEncoder(cmd.elevation, cmd.semantic, select_device(cmd.device), cmd.bf16, cmd.batch)
     t0 = time.perf_counter()
-    progress = encode_dataset(store, encoder)
-    state = next(progress)
-    with tqdm(total=state["total"], initial=state["skipped"], unit="ep", disable=not cmd.progress,
-              file=sys.stderr, desc=f"embed encode {encoder.key}") as bar:
-        for state in progress:
-            bar.update(1)
-            bar.set_postfix(poses_per_s=f"{state['poses'] / max(time.perf_counter() - t0, 1e-9):.0f}")
+    states = encode_dataset(store, encoder, cmd.resume)
+    state = next(states)
+    with Progress(f"embed encode {encoder.key}", "ep", cmd.progress).start(state["total"], state["skipped"]) as bar:
+        for state in states:
+            bar.advance(1, poses_per_s=round(state["poses"] / max(time.perf_counter() - t0, 1e-9)))
     wall = time.perf_counter() - t0
     return {"key": encoder.key, "episodes": state["total"], "written": state["written"],
             "skipped": state["skipped"], "poses": state["poses"], "wall_s": wall,

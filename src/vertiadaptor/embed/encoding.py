@@ -9,8 +9,10 @@ pose z (swae.py: the patch is centred on its own centre height).
 ``encode_dataset`` writes the codes of every logged pose (all T+1 of each
 episode) to ``embeddings/<key>/<episode id>`` of the store. ``key`` is a
 short hash of both checkpoints' bytes, their patch configs and the precision,
-so a different checkpoint gives a new key and never overwrites; episodes
-already cached under the key are skipped (resumable). The key group's
+so a different checkpoint gives a new key and never overwrites (the key is
+the configuration: output of another configuration is never in the way);
+episodes already cached under the key are skipped (resumable; ``resume=False``
+encodes them again). The key group's
 attributes record the checkpoint paths and hashes.
 """
 
@@ -124,13 +126,13 @@ class TerrainEncoder:
         return out
 
 
-def encode_dataset(store: DatasetStore, encoder: TerrainEncoder) -> Iterator[dict]:
-    """Encode every episode not yet cached under ``encoder.key``; yields progress
-    ``{"episode", "written", "skipped", "total", "poses"}`` after each episode (and
-    once at the start, so callers learn the totals)."""
+def encode_dataset(store: DatasetStore, encoder: TerrainEncoder, resume: bool = True) -> Iterator[dict]:
+    """Encode every episode not yet cached under ``encoder.key`` (``resume=False``: every episode, replacing
+    the cached codes); yields progress ``{"episode", "written", "skipped", "total", "poses"}`` after each
+    episode (and once at the start, so callers learn the totals)."""
     store.embedding_group(encoder.key, encoder.attrs())
     attrs = store.episode_attrs()
-    todo = [e for e in attrs if not store.has_embeddings(encoder.key, e)]
+    todo = [e for e in attrs if not (resume and store.has_embeddings(encoder.key, e))]
     state = {"episode": None, "key": encoder.key, "written": 0, "skipped": len(attrs) - len(todo),
              "total": len(attrs), "poses": 0}
     yield dict(state)
