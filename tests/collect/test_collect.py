@@ -175,7 +175,15 @@ def test_cli_collect_info_split(world_dir, tmp_path, capsys):
     assert main(["dataset", "split", str(out), "--test-worlds", "nope"]) == 2
     assert "unknown world 'nope'" in capsys.readouterr().err
     assert main(["collect", "--worlds", str(world_dir), "--out", str(out), "--seconds", "5", "--no-progress"]) == 2
-    assert "resume with the same values" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "seconds: 2.0 there, 5.0 here" in err[0]
+    assert main(["collect", "--worlds", str(world_dir), "--out", str(out), "--episodes-per-world", "1",
+                 "--seconds", "1", "--no-resume", "--json"]) == 0  # recomputed from scratch with the new plan
+    captured = capsys.readouterr()
+    redone = json.loads(captured.out.strip().splitlines()[-1])
+    assert redone["episodes"] == 2 and redone["new_sim_s"] == pytest.approx(2 * 10 * 0.1, abs=0.25)
+    assert "collect" in captured.err  # the bar goes to stderr, --json or not
+    assert DatasetStore(out).attrs["collect"]["seconds"] == 1.0
     assert main(["dataset", "info", str(tmp_path / "missing")]) == 2
     assert "not a dataset" in capsys.readouterr().err
 

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
 import tyro
-from tqdm import tqdm
 
-from ..commandline import Command, OutputOptions
+from ..commandline import Command, LongOptions
 from ..dataset.store import DatasetStore
 from ..errors import InputError
+from ..progress import Progress
+from ..resume import check_same
 from ..worlds.world import SUFFIX, World
 from .collector import CollectConfig, collect
 from .executors import make_executor
@@ -22,9 +22,9 @@ RESUME_KEYS = ("seconds", "seed", "start_margin_m")
 
 
 @dataclass
-class CollectCommand(OutputOptions):
+class CollectCommand(LongOptions):
     """Drive every world with sinusoidal random exploration; log 10 Hz data into a Zarr store.
-    Re-running the same command resumes a killed collection."""
+    Re-running the same command resumes a killed collection (--no-resume drops the store's episodes first)."""
 
     worlds: Path
     """directory of *.world.npz files"""
@@ -37,8 +37,6 @@ class CollectCommand(OutputOptions):
     """local: spawned processes on this machine; ray: a Ray cluster"""
     ray_address: str | None = None
     """Ray cluster address (executor ray); default starts a local Ray"""
-    progress: bool = True
-    """show a progress bar on stderr"""
 
 
 def run_collect(cmd: CollectCommand) -> dict:
@@ -52,19 +50,20 @@ def run_collect(cmd: CollectCommand) -> dict:
     executor = make_executor(cmd.executor, cmd.workers, cmd.ray_address)
     plan = {k: getattr(cfg, k) for k in RESUME_KEYS}
     store = DatasetStore(cmd.out, create=True, attrs={"collect": plan})
-    recorded = store.attrs.get("collect") or plan
-    recorded = {k: recorded.get(k, getattr(CollectConfig(), k)) for k in RESUME_KEYS}  # older stores: the default
-    if recorded != plan:
-        raise InputError(f"store was collected with {', '.join(f'{k}={v}' for k, v in recorded.items())}; "
-                         f"resume with the same values or use a new --out", cmd.out)
+    if cmd.resume:
+        recorded = store.attrs.get("collect") or plan
+        check_same({k: recorded.get(k, getattr(CollectConfig(), k)) for k in RESUME_KEYS}, plan, cmd.out)
+    else:
+        with store.writing():
+            for episode_id in store.episode_ids():
+                store.remove_episode(episode_id)
+            store.update_attrs(collect=plan)
     last = {"done": len(store.episode_ids()), "replaced": 0, "sim_s": 0.0, "wall_s": 0.0, "outcomes": {}}
     total = len(worlds) * cfg.episodes_per_world
-    with tqdm(total=total, initial=min(last["done"], total), unit="ep", disable=not cmd.progress,
-              file=sys.stderr, desc="collect") as bar:
+    with Progress("collect", "ep", cmd.progress).start(total, min(last["done"], total)) as bar:
         for last in collect(store, worlds, cfg, executor):
-            bar.update(1)
             rate = last["sim_s"] / max(last["wall_s"], 1e-9)
-            bar.set_postfix_str(f"{rate:.0f} sim-s/s " + " ".join(f"{k}={v}" for k, v in last["outcomes"].items()))
+            bar.advance(1, sim_s_per_s=round(rate), **last["outcomes"])
     info = store.info()
     return {**info, "replaced_incomplete": last["replaced"], "new_sim_s": last["sim_s"], "wall_s": last["wall_s"],
             "sim_s_per_wall_s": last["sim_s"] / last["wall_s"] if last["wall_s"] else 0.0}
