@@ -25,10 +25,11 @@ def small_benchmark(flat_world, stand_in, tmp_path):
     methods = [bicycle_method(), NavMethod("bicycle-prior", KinematicBicycle(), AdaptMode("none"), uses_terrain=False)]
     config = BenchmarkConfig(levels=("low",), trials=2, trial=TrialConfig(timeout_s=15.0, explore_s=1.0))
 
-    def run(settings=None, methods=methods):
+    def run(settings=None, methods=methods, resume=True):
         return run_benchmark(worlds, methods, lambda predictor, terrain, bounds: stand_in(2.0),
                              RouteTerrain(None, FieldSettings()), tmp_path, config,
-                             settings or {"case": 1, "noise": (0.5, 1.0)})  # a tuple: JSON gives it back as a list
+                             settings or {"case": 1, "noise": (0.5, 1.0)},  # a tuple: JSON gives it back as a list
+                             resume=resume)
     return run, tmp_path
 
 
@@ -53,7 +54,7 @@ def test_resume_never_redoes_a_finished_trial(small_benchmark, monkeypatch):
     monkeypatch.undo()
     trial_path(out, "flat-low", "bicycle", 1).unlink()
     assert run()["trials_run"] == 1
-    with pytest.raises(InputError, match="other settings"):
+    with pytest.raises(InputError, match=r"case: 1 there, 2 here; noise: \[0.5, 1.0\] there, unset here"):
         run({"case": 2})
     # a later invocation with another method: the table holds it and the earlier methods' trials
     only_prior = run(methods=[NavMethod("bicycle-again", KinematicBicycle(), AdaptMode("none"), uses_terrain=False)])
@@ -62,6 +63,8 @@ def test_resume_never_redoes_a_finished_trial(small_benchmark, monkeypatch):
     before, now = first["table"]["low"]["bicycle-prior"], only_prior["table"]["low"]["bicycle-prior"]
     assert now == before  # read back, not driven again (plan_ms included)
     assert only_prior["methods"]["bicycle-prior"]["mode"] == "none"
+    afresh = run({"case": 2}, methods=[bicycle_method()], resume=False)  # from scratch: nothing else is kept
+    assert afresh["trials_run"] == 2 and afresh["trials_reused"] == 0 and list(afresh["table"]["low"]) == ["bicycle"]
 
 
 def _trial(method, level, success, time_s, roll, pitch, failure=None, steps=10, plan_ms=2.0):
@@ -122,7 +125,9 @@ def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):
             "--explore-s", "2", "--timeout-s", "20", "--mppi.samples", "32", "--mppi.horizon", "10", "--no-figures",
             "--json"]
     assert cli.main(argv) == 0
-    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    captured = capsys.readouterr()
+    line = json.loads(captured.out.strip().splitlines()[-1])
+    assert "navigate: flat-20 trial 0 bicycle: reached" in captured.err  # --json never silences stderr
     nav = json.loads((out / "navigation.json").read_text())
     (trial,) = nav["trials"]
     record = json.loads((out / trial["file"]).read_text())

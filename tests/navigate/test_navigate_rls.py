@@ -115,7 +115,7 @@ def test_the_trial_file_records_the_updates_and_resume_checks_the_rls_settings(f
     assert trial["rls"]["update_ms_mean"] == pytest.approx(sum(record["adapt_ms"]) / steps)
     assert record["settings"]["method"]["rls"] == dataclasses.asdict(RLSConfig(detect_changes=True))
     assert run(RLSConfig(detect_changes=True))["trials_run"] == 0  # the same settings: read back
-    with pytest.raises(InputError, match="other settings"):
+    with pytest.raises(InputError, match="method.rls.detect_changes: True there, False here"):
         run(RLSConfig())  # change detection off: not mixed with the trial run with it on
 
 

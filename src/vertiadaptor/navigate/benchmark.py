@@ -4,7 +4,9 @@ Per world (of the chosen levels) and trial k: route k (``routes.world_routes``),
 drive shared by every method (``trial.explore``, seed ``[world seed, k]``), then one trial per method.
 Each finished trial is written at once, atomically, to ``OUT/trials/<world>/<method>/trial-<k>.json``
 (with the replayable MuJoCo state beside it, ``trial-<k>.qpos.npy``) and never redone: a rerun
-reads it back, after checking that it was run with the same settings. ``navigation.json`` holds the
+reads it back, after checking that it was run with the same settings (``vertiadaptor.resume``: a trial
+of other settings is refused naming the differing fields; ``resume=False`` deletes ``OUT/trials`` and
+drives every trial again). ``navigation.json`` holds the
 table (``table.py``) and every trial's summary (the driven path stays in the trial's file), including
 the trials of other methods an earlier invocation left in OUT under the same settings (so methods can be
 driven by separate invocations into one table).
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import time
 from pathlib import Path
 from typing import Callable
@@ -23,6 +26,8 @@ import numpy as np
 from ..errors import ConfigError, InputError
 from ..files import atomic_write, read_json, write_json
 from ..models.predictor import Predictor
+from ..progress import Progress
+from ..resume import check_same
 from ..sim.simulator import SimConfig, Simulator, Trajectory
 from ..worlds.world import LEVELS, World
 from .methods import NavMethod
@@ -92,9 +97,7 @@ def _finished(path: Path, settings: dict) -> dict | None:
     if not path.exists():
         return None
     record = read_json(path)
-    if record.get("settings") != settings:
-        raise InputError("this trial was run with other settings (runs, planner, rules); use another --out "
-                         "or delete it", path)
+    check_same(record.get("settings") or {}, settings, path)
     return record
 
 
@@ -147,12 +150,14 @@ def _method_trial(sim: Simulator, route: Route, method: NavMethod, exploration: 
 
 def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: PlannerFactory,
                   terrain: RouteTerrain, out: Path, config: BenchmarkConfig, settings: dict,
-                  progress: Callable[[dict], None] | None = None) -> dict:
+                  progress: Progress | None = None, resume: bool = True) -> dict:
     """Run (or read back) every trial; write and return ``OUT/navigation.json``'s content. ``settings``
     (JSON-able) describes what shapes every trial besides its method (rules, planner, encoder); with
     the method's own description it is stored in each trial file, and a finished trial is reused only
-    under the same settings (so methods can be added to an output directory later)."""
+    under the same settings (so methods can be added to an output directory later; ``resume=False``:
+    every trial in OUT is deleted first). ``progress`` counts trials and notes each one driven."""
     out = Path(out)
+    progress = progress or Progress("navigate", "trial", enabled=False)
     settings = json.loads(json.dumps(settings))  # as a trial file holds it (tuples become lists)
     chosen = [w for w in worlds if w.level in config.levels]
     if not chosen:
@@ -162,7 +167,10 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise InputError(f"two methods share a name: {names} (give each run once)")
+    if not resume:
+        shutil.rmtree(out / "trials", ignore_errors=True)
     records, described, ran = [], [], 0
+    progress.start(len(chosen) * config.trials * len(methods))
     for world in chosen:
         routes = world_routes(world, config.trials, config.routes)
         described.append({"name": world.name, "level": world.level, "source": world.source, "kind": world.kind,
@@ -185,12 +193,14 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
                     write_json(paths[m.name], record)
                     done[m.name] = record
                     ran += 1
-                    if progress is not None:
-                        progress({"world": world.name, "trial": k, "method": m.name, "success": record["success"],
-                                  "failure": record["failure"], "time_s": record["time_s"],
-                                  "plan_ms": record["plan_ms"]["mean"]})
+                    status = "reached" if record["success"] else record["failure"]
+                    time_s = f" in {record['time_s']:.1f} s" if record["time_s"] is not None else ""
+                    progress.note(f"{world.name} trial {k} {m.name}: {status}{time_s}, "
+                                  f"{record['plan_ms']['mean']:.0f} ms/plan")
             for m in methods:
                 records.append(_summary(done[m.name], paths[m.name], out))
+            progress.advance(len(methods))
+    progress.close()
     earlier = _earlier_trials(out, described, {method_slug(m.name) for m in methods}, config.trials, settings)
     records += earlier
     described_methods = {m.name: m.describe() for m in methods}

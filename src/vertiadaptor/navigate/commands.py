@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
 from typing import Annotated
 
 import tyro
 
-from ..commandline import Command, OutputOptions
+from ..commandline import Command, LongOptions
 from ..devices import select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
@@ -17,6 +16,7 @@ from ..evaluate.results import label_of
 from ..models.checkpoint import load_run
 from ..models.rls import RLSConfig
 from ..plan import MPPI, MPPIConfig
+from ..progress import Progress
 from ..worlds.world import load_worlds
 from .benchmark import BenchmarkConfig, run_benchmark, trial_path
 from .methods import AdaptMode, NavMethod, bicycle_method
@@ -27,10 +27,11 @@ from .trial import TrialConfig
 
 
 @dataclasses.dataclass(kw_only=True)
-class NavigateCommand(OutputOptions):
+class NavigateCommand(LongOptions):
     """Drive the routes of every world of the chosen levels with MPPI over each run (adapted per --adapt)
     and the calibrated kinematic bicycle; write OUT/navigation.json (the table per level and every trial),
-    the trials' files and figures. Resumable: finished trials are never redone."""
+    the trials' files and figures. Resumable: finished trials of the same settings are never redone
+    (--no-resume drives them all again)."""
 
     run: list[Path] = dataclasses.field(default_factory=list)
     """run directories of `vertiadaptor train` (each one is a method per --adapt mode)"""
@@ -113,13 +114,6 @@ def _figures(cmd: NavigateCommand, worlds, result: dict) -> dict:
     return out
 
 
-def _progress(line: dict) -> None:
-    status = "reached" if line["success"] else line["failure"]
-    time_s = f" in {line['time_s']:.1f} s" if line["time_s"] is not None else ""
-    print(f"{line['world']} trial {line['trial']} {line['method']}: {status}{time_s}, "
-          f"{line['plan_ms']:.0f} ms/plan", file=sys.stderr, flush=True)
-
-
 def run_navigate(cmd: NavigateCommand) -> dict:
     device = select_device(cmd.device)
     worlds = load_worlds(cmd.worlds)
@@ -138,7 +132,7 @@ def run_navigate(cmd: NavigateCommand) -> dict:
         return MPPI(predictor, codes, bounds, cmd.mppi, device)
 
     result = run_benchmark(worlds, methods, make_planner, terrain, cmd.out, cmd.benchmark, settings,
-                           None if cmd.json else _progress)
+                           Progress("navigate", "trial", cmd.progress), cmd.resume)
     summary = {"navigation": str(cmd.out / "navigation.json"), "trials_run": result["trials_run"],
                "trials_reused": result["trials_reused"],
                "table": {lv: {m: {"success": r["success_of"], "time_s": r["time_s"] and round(r["time_s"]["mean"], 2),
