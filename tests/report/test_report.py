@@ -21,6 +21,12 @@ from vertiadaptor.report.navigation_tables import navigation_table
 
 LEVELS = ("low", "medium", "high", "all")
 DOFS = ["x [m]", "y [m]", "z [m]", "roll [rad]", "pitch [rad]", "yaw [rad]"]
+NAMES = {"va": "VA", "va-tuned": "VA (tuned)", "va-nosem": "VA-nosem", "mlp": "MLP (paper)", "mlp-tuned": "MLP (tuned)",
+         "bicycle": "bicycle"}
+"""the results labels of conftest.make_results as the tables name them"""
+MARKER = re.compile(r"([ᵃᵇᶜᵈᵉᶠᵍʰⁱʲᵏˡᵐⁿᵒᵖʳˢᵗᵘᵛʷˣʸᶻ]+)$")
+NUMBER = r"[+-]?\d+(?:\.\d+)?(?:e[+-]\d+)?"
+NUMERIC_CELL = re.compile(rf"({NUMBER}|–)(?: ± ({NUMBER}))?(?: \[({NUMBER}|–), ({NUMBER}|–)\])?")
 
 
 def report(directory, *extra) -> dict:
@@ -48,20 +54,27 @@ def md_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
     return tables
 
 
+def unmarked(cell: str) -> str:
+    """A first cell without its footnote marker."""
+    return MARKER.sub("", cell)
+
+
 def by_key(summary: dict, md: str) -> dict[str, dict[str, dict[str, str]]]:
-    """table key -> {first cell: {header: cell}}."""
+    """table key -> {first cell without its marker: {header: cell}}."""
     tables = md_tables(md)
     assert len(tables) == len(summary["tables"])
-    return {key: {row[0]: dict(zip(header, row)) for row in rows}
+    return {key: {unmarked(row[0]): dict(zip(header, row)) for row in rows}
             for key, (header, rows) in zip(summary["tables"], tables)}
 
 
 def close(cell: str, value) -> None:
-    """The cell shows ``value`` to its 4 significant digits ('–' for None / NaN)."""
+    """The cell shows ``value`` rounded to the digits it shows ('–' for None / NaN)."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         assert cell == "–", cell
         return
-    assert math.isclose(float(cell), value, rel_tol=6e-4, abs_tol=1e-12), (cell, value)
+    mantissa, _, exponent = cell.partition("e")
+    unit = 10.0 ** (int(exponent or 0) - len(mantissa.partition(".")[2]))
+    assert abs(float(cell) - value) <= 0.5 * unit * (1 + 1e-9), (cell, value)
 
 
 def close_mean_std(cell: str, summary: dict) -> None:
@@ -72,7 +85,9 @@ def close_mean_std(cell: str, summary: dict) -> None:
 
 
 def check_tables(t: dict, results: dict) -> None:
-    """Every number of the results tables against the results file."""
+    """Every number of the results tables against the results file (``t`` as ``by_key`` gives it)."""
+    label_of = {shown: label for label, shown in NAMES.items()}
+    t = {key: {label_of.get(first, first): row for first, row in rows.items()} for key, rows in t.items()}
     levels = [lv for lv in LEVELS if lv in results["mse"]["va"]]
     labels = [lb for lb in results["mse"] if results["methods"][lb]["method"] != "va" or lb in ("va", "va-tuned", "va-fixed")]
     assert sorted(t["accuracy"]) == sorted(labels) and next(iter(t["accuracy"])) == "va"
@@ -81,7 +96,6 @@ def check_tables(t: dict, results: dict) -> None:
             close_mean_std(row[f"MSE {lv}"], results["mse"][label][lv])
             close(row[f"unadapted {lv}"], results["mse_prior"][label][lv]["mean"])
         assert int(row["n"]) == results["mse"][label]["all"]["n"]
-        assert (row["configuration"] == "paper") == (label in ("mlp", "node", "maml"))
     assert set(t["paired"]) == set(results["paired_vs_va"])
     for label, row in t["paired"].items():
         for lv in levels:
@@ -115,18 +129,14 @@ def check_tables(t: dict, results: dict) -> None:
     for label, row in t["examples_sweep"].items():
         for m, v in results["examples_sweep"][label]["all"].items():
             close(row[f"M = {m}" if int(m) else "whole episode"], v)
-    for label, seeds in results["tuning"].items():
-        entry = seeds["0"]
-        chosen = next(r for r in entry["table"] if r["overrides"] == entry["overrides"])
-        close(t["tuning"][label]["validation MSE"], chosen["mse"])
-        assert int(t["tuning"][label]["settings tried"]) == len(entry["table"])
     for w in results["worlds"]:
         row = t["worlds"][w["name"]]
         assert (row["level"], row["kind"], int(row["queries"])) == (w["level"], w["kind"], w["queries"])
     for name, reason in results["skipped_worlds"].items():
-        assert t["worlds"][name]["queries"] == f"skipped: {reason}"
+        assert t["worlds"][name]["queries"] == "–"
     assert {lb: row["seeds"] for lb, row in t["seeds"].items()} == {lb: ", ".join(s)
                                                                      for lb, s in results["seeds"].items()}
+    assert all(row["results label"] == lb for lb, row in t["seeds"].items())
     assert t["protocol"]["examples"]["value"] == str(results["protocol"]["examples"])
     assert t["protocol"]["version torch"]["value"] == results["versions"]["torch"]
     close(t["protocol"]["evaluate wall s"]["value"], results["wall_s"])
@@ -199,11 +209,77 @@ def reported(tmp_path_factory, results_factory) -> tuple:
 def test_every_table_number_equals_the_results_file(reported):
     directory, summary, results = reported
     t = by_key(summary, (directory / "report.md").read_text())
-    assert list(t["accuracy"]) == ["va", "va-tuned", "mlp", "mlp-tuned", "bicycle"]
-    assert t["accuracy"]["mlp-tuned"]["configuration"] == "tuned (adapt_solver=ridge)"
+    assert list(t["accuracy"]) == ["VA", "VA (tuned)", "MLP (paper)", "MLP (tuned)", "bicycle"]
     check_tables(t, results)
+    header, rows = md_tables((directory / "report.md").read_text())[summary["tables"].index("worlds")]
+    assert rows[-1][0] == "medium-mixed-0001ᵃ" and notes_after((directory / "report.md").read_text(),
+                                                                "Test worlds") == [
+        "ᵃ Skipped: no episode with 281 usable transitions."]
     assert summary["figures"] == ["one_step", "error_vs_step", "trajectories", "examples_sweep", "embeddings",
                                   "navigation-paths-high-mixed-0002"]
+
+
+def notes_after(md: str, title: str) -> list[str]:
+    """The italic lines (note, then footnotes) between the table titled ``title`` and the next heading."""
+    block = md.split(f"### {title}\n", 1)[1].split("\n#", 1)[0]
+    return [line[1:-1] for line in block.splitlines() if line.startswith("*") and line.endswith("*")]
+
+
+def test_methods_have_short_names_and_their_settings_in_footnotes(reported):
+    directory, summary, _ = reported
+    md = (directory / "report.md").read_text()
+    tables = dict(zip(summary["tables"], md_tables(md)))
+    assert [row[0] for row in tables["accuracy"][1]] == ["VAᵃ", "VA (tuned)ᵇ", "MLP (paper)ᶜ", "MLP (tuned)ᵈ",
+                                                         "bicycleᵉ"]
+    assert tables["accuracy"][0][0] == "method" and "configuration" not in tables["accuracy"][0]
+    notes = notes_after(md, "Accuracy on unseen worlds: MSE of 8-step open-loop rollouts")
+    assert notes[1:] == [
+        "ᵃ Coefficients from one regularised least-squares solve on the buffer (the paper's adaptation).",
+        "ᵇ Tuned on the validation worlds: adapt_towards_prior=true, adapt_ridge=100 (seed 0); "
+        "adapt_towards_prior=false, adapt_ridge=0.001 (seed 1).",
+        "ᶜ The paper's adaptation settings (docs/evaluation.md).",
+        "ᵈ Tuned on the validation worlds: adapt_solver=ridge, adapt_holdout=0.2 (seed 0).",
+        "ᵉ Kinematic bicycle, no learning: speed and steering gains and a speed lag fitted on the buffer."]
+    assert tables["tuning"][1] == [["VA (tuned)", "0", "adapt_towards_prior=true, adapt_ridge=100", "0.0188", "2"],
+                                   ["VA (tuned)", "1", "adapt_towards_prior=false, adapt_ridge=0.001", "0.0171", "2"],
+                                   ["MLP (tuned)ᵃ", "0", "adapt_solver=ridge", "0.0240", "2"]]
+    assert notes_after(md, "Tuned settings, chosen on the validation worlds")[1:] == [
+        "ᵃ Every candidate: adapt_holdout=0.2."]
+    for key in ("paired", "loss", "adaptation", "one_step", "error_vs_step", "ablation", "examples_sweep"):
+        assert {row[0] for row in tables[key][1]} <= set(NAMES.values()), key
+    for header, rows in tables.values():
+        for cell in (c for row in rows for c in row):
+            assert not re.search(r"\w\(\w+=|[{}]", cell), cell  # no config reprs or dicts
+    assert "Lowest MSE over all test worlds: " in md and "best baseline MLP (" in md
+
+
+def sig_digits(number: str) -> int:
+    return len(number.lstrip("+-").replace(".", "").lstrip("0")) or 1
+
+
+def test_every_column_has_one_number_format(reported):
+    """Each column's numbers are all integers, all fixed-point with 3 significant digits on each cell's largest
+    number (its spread and interval at the same decimals), or all scientific with 3 significant digits."""
+    directory, summary, _ = reported
+    checked = 0
+    for key, (header, rows) in zip(summary["tables"], md_tables((directory / "report.md").read_text())):
+        for i, name in enumerate(header):
+            cells = [m for m in (NUMERIC_CELL.fullmatch(row[i]) for row in rows) if m and m[1] != "–"]
+            numbers = [n for m in cells for n in m.groups() if n not in (None, "–")]
+            if not numbers or all(re.fullmatch(r"[+-]?\d+", n) for n in numbers):
+                continue
+            scientific = [bool(re.fullmatch(r"[+-]?\d\.\d\de[+-]\d\d", n)) for n in numbers]
+            assert all(scientific) or not any(scientific), (key, name, numbers)
+            for m in cells:
+                shown = [n for n in m.groups() if n not in (None, "–")]
+                if all(scientific):
+                    continue
+                assert len({len(n.partition(".")[2]) for n in shown}) == 1, (key, name, shown)
+                largest = max(shown, key=lambda n: abs(float(n)))
+                whole = "." not in largest and abs(float(largest)) >= 100  # 3 or more digits, no decimals
+                assert sig_digits(largest) == 3 or largest == "0" or whole, (key, name, shown)
+                checked += 1
+    assert checked > 100
 
 
 def test_the_embedding_check_and_navigation_are_tabled(reported):
@@ -214,7 +290,10 @@ def test_the_embedding_check_and_navigation_are_tabled(reported):
                         ("balanced", "balanced_accuracy"), ("accuracy, classes seen in training",
                                                             "accuracy_seen_labels")):
         close(sem[header], p[key])
-    assert t["probe"]["semantic code -> hardness (mud, sand, snow)"]["accuracy"] == "skipped: no deformable samples"
+    assert t["probe"]["semantic code -> hardness (mud, sand, snow)"]["accuracy"] == "–"
+    md = (directory / "report.md").read_text()
+    assert notes_after(md, "Embedding quality: linear probes on unseen worlds")[1:] == [
+        "ᵃ Skipped: no deformable samples."]
     assert t["probe_per_class"]["clay"]["accuracy"] == "–" and t["probe_per_class"]["dirt"]["unseen samples"] == "68"
     close(t["reconstruction"]["dirt"]["semantic MSE / var"], 0.8588)
     close(t["reconstruction"]["dirt"]["elevation MSE"], 0.002245)
@@ -285,7 +364,8 @@ def test_the_navigation_table_reads_either_layout_and_bare_trials(layout):
                                            ["high", "va-once", "3/5"]]
     if layout == "method-major":
         assert table.header[3:] == ["time_s", "roll_deg", "pitch_deg"]
-        assert table.rows[0][3:] == ["31.2 ± 2.5", "4.1", "6.3"]
+        assert table.rows[0][3:] == ["31.2 ± 2.5", "4.10", "6.30"]
+        assert [r[3] for r in table.rows] == ["31.2 ± 2.5", "35.0", "44.4"]
     assert navigation_table({"trials": [], "anything": 1}) is None
 
 

@@ -19,8 +19,9 @@ class Paragraph:
 @dataclasses.dataclass
 class Table:
     """One table: ``key`` names it in the HTML (``data-key``) and the tests; ``rows`` are formatted cells;
-    ``numeric`` says which columns hold numbers (right-aligned in HTML); ``footnotes`` follow the note, each
-    starting with the marker it explains."""
+    ``numeric`` says which columns hold numbers (right-aligned in HTML), ``wraps`` which hold text long enough
+    to wrap (HTML wraps no other cell, only headers); ``footnotes`` follow the note, each starting with the
+    marker it explains."""
 
     key: str
     title: str
@@ -28,7 +29,19 @@ class Table:
     rows: list[list[str]]
     note: str = ""
     numeric: list[bool] = dataclasses.field(default_factory=list)
+    wraps: list[bool] = dataclasses.field(default_factory=list)
     footnotes: list[str] = dataclasses.field(default_factory=list)
+
+
+MARKERS = "ᵃᵇᶜᵈᵉᶠᵍʰⁱʲᵏˡᵐⁿᵒᵖʳˢᵗᵘᵛʷˣʸᶻ"
+"""footnote markers, in order (doubled after the last)"""
+WRAP_CHARS = 24
+"""text cells up to this long never wrap (method names, levels, settings of one or two values)"""
+
+
+def marker(i: int) -> str:
+    """The ``i``-th footnote marker of a table (from 0)."""
+    return MARKERS[i % len(MARKERS)] * (i // len(MARKERS) + 1)
 
 
 def table(key: str, title: str, header: list[str], rows: list[list], note: str = "",
@@ -36,8 +49,9 @@ def table(key: str, title: str, header: list[str], rows: list[list], note: str =
     """A table from raw cells (numbers, ``Stat``, ``Diff``, text, ``Bold``), every column in its one format."""
     columns = [format_column([row[i] for row in rows]) for i in range(len(header))]
     numeric = [bool(rows) and all(is_numeric(row[i]) for row in rows) for i in range(len(header))]
+    wraps = [not num and any(len(c) > WRAP_CHARS for c in column) for num, column in zip(numeric, columns)]
     return Table(key, title, header, [list(cells) for cells in zip(*columns)] if rows else [], note, numeric,
-                 list(footnotes or []))
+                 wraps, list(footnotes or []))
 
 
 @dataclasses.dataclass

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .document import Table, table
+from .document import Table, marker, table
 from .numbers import format_value
 
 PROBES = (("semantic_class", "semantic code -> class under the vehicle"),
@@ -12,23 +12,24 @@ PROBES = (("semantic_class", "semantic code -> class under the vehicle"),
 
 
 def probe_table(probe: dict) -> Table:
-    rows = []
+    rows, skipped = [], []
     for key, what in PROBES:
         p = probe.get("probes", {}).get(key)
         if not isinstance(p, dict):
             continue
         if "skipped" in p:
-            rows.append([what, f"skipped: {p['skipped']}", *[None] * 5])
+            skipped.append(f"{marker(len(skipped))} Skipped: {p['skipped']}.")
+            rows.append([what + marker(len(skipped) - 1), *[None] * 6])
             continue
         rows.append([what, *(p.get(k) for k in ("accuracy", "accuracy_seen_labels", "ceiling",
-                                                         "majority_accuracy", "balanced_accuracy", "train_accuracy"))])
+                                                "majority_accuracy", "balanced_accuracy", "train_accuracy"))])
     samples = probe.get("samples", {})
     return table("probe", "Embedding quality: linear probes on unseen worlds",
                  ["probe", "accuracy", "accuracy, classes seen in training", "ceiling", "majority", "balanced",
                   "train accuracy"], rows,
                  f"{format_value(samples.get('train'))} training and {format_value(samples.get('unseen'))} unseen "
                  "samples; ceiling: share of unseen samples whose class occurs in training; majority: always the "
-                 "most frequent training label (docs/embeddings.md).")
+                 "most frequent training label (docs/embeddings.md).", skipped)
 
 
 def probe_class_table(probe: dict) -> Table | None:

@@ -10,7 +10,8 @@ superscript marker on the name.
 
 from __future__ import annotations
 
-from ..evaluate.results import REFERENCE
+from ..models.bicycle import REFERENCE
+from .document import marker
 from .numbers import setting
 
 NAMES = {"va": "VA", "va-vel": "VA-vel", "mlp": "MLP", "node": "NODE", "node-vel": "NODE-vel", "maml": "MAML",
@@ -18,8 +19,6 @@ NAMES = {"va": "VA", "va-vel": "VA-vel", "mlp": "MLP", "node": "NODE", "node-vel
 """registry methods (and the reference) as the tables name them"""
 CAPACITY_MATCHED = "va-fixed"
 TUNED = "-tuned"
-MARKERS = "ᵃᵇᶜᵈᵉᶠᵍʰⁱʲᵏˡᵐⁿᵒᵖʳˢᵗᵘᵛʷˣʸᶻ"
-"""footnote markers, in order (doubled after the last)"""
 
 
 def method_of(results: dict, label: str) -> str:
@@ -74,10 +73,6 @@ def configuration(results: dict, label: str) -> str | None:
     if is_baseline(results, label) and name(results, label).endswith("(paper)"):
         return "The paper's adaptation settings (docs/evaluation.md)."
     return None
-
-
-def marker(i: int) -> str:
-    return MARKERS[i % len(MARKERS)] * (i // len(MARKERS) + 1)
 
 
 def marked_names(results: dict, labels: list[str], notes) -> tuple[dict[str, str], list[str]]:

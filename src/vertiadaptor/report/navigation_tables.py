@@ -12,7 +12,7 @@ entry holds are shown: numbers, ``{mean, std}`` summaries, counts by name
 
 from __future__ import annotations
 
-from ..evaluate.results import LEVELS
+from ..worlds.world import LEVELS
 from .document import Table, table
 from .numbers import MISSING, format_value, summary
 

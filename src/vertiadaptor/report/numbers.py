@@ -3,7 +3,8 @@
 Tables are built from raw cells (numbers, :class:`Stat`, :class:`Diff`, text, :class:`Bold` around any of
 them) and formatted a column at a time by :func:`format_column`, so a column never mixes formats:
 
-* a column whose numbers are all integers (counts, steps, seeds) shows them as integers;
+* a column whose numbers are all of type ``int`` (counts: samples, queries, steps) shows them as integers
+  (a float is a measurement, even when it is integral: an accuracy of ``1.00``);
 * otherwise every cell is written in fixed-point notation with **3 significant digits** on the largest
   magnitude of the cell: a number alone (``0.0185``, ``0.000937``, ``1.44``, ``212``; from 1000 up the
   integer part, ``2131``), a mean with its ``± std`` and a difference with its ``[lo, hi]`` interval at
@@ -92,8 +93,7 @@ def _decimals(scale: float) -> int:
 
 
 def _style(cells: list) -> str:
-    values = [v for c in cells for v in _numbers(c)]
-    if all(float(v).is_integer() for v in values):
+    if all(isinstance(v, int) for c in cells for v in _numbers(c)):
         return "integer"
     lo, hi = FIXED_RANGE
     return "scientific" if any(not lo <= _scale(c) < hi for c in cells if _scale(c) > 0) else "fixed"

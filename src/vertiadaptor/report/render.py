@@ -12,10 +12,10 @@ CSS = """
 body { font-family: system-ui, sans-serif; max-width: 1400px; margin: 2em auto; padding: 0 1em; color: #222; }
 table { border-collapse: collapse; margin: 0.5em 0 0.3em; font-size: 0.9em; max-width: 100%; }
 th, td { border: 1px solid #bbb; padding: 0.25em 0.55em; text-align: left; vertical-align: top; }
-td { overflow-wrap: anywhere; }
+td { white-space: nowrap; }
+td.wraps { white-space: normal; overflow-wrap: anywhere; min-width: 12em; }
 th { background: #eee; vertical-align: bottom; }
 .num { text-align: right; font-variant-numeric: tabular-nums; }
-td.num { white-space: nowrap; }
 caption { caption-side: top; text-align: left; font-weight: bold; padding: 0.3em 0; }
 p.note { font-size: 0.85em; color: #555; margin-top: 0; max-width: 60em; }
 code { font-size: 0.95em; }
@@ -53,10 +53,16 @@ def _html_text(text: str) -> str:
     return _CODE.sub(r"<code>\1</code>", _BOLD.sub(r"<b>\1</b>", html.escape(text)))
 
 
-def _html_row(tag: str, cells: list[str], numeric: list[bool]) -> str:
-    """One table row; cells of numeric columns carry ``class="num"`` (right-aligned, not wrapped)."""
-    attrs = [' class="num"' if num else "" for num in numeric or [False] * len(cells)]
-    return "<tr>" + "".join(f"<{tag}{a}>{_html_text(c)}</{tag}>" for c, a in zip(cells, attrs)) + "</tr>"
+def _html_row(tag: str, cells: list[str], block: Table) -> str:
+    """One table row; cells of numeric columns carry ``class="num"`` (right-aligned), of long text
+    ``class="wraps"`` (the only body cells that wrap)."""
+    out = []
+    for i, text in enumerate(cells):
+        classes = [name for name, flags in (("num", block.numeric), ("wraps", block.wraps if tag == "td" else []))
+                   if i < len(flags) and flags[i]]
+        attr = f' class="{" ".join(classes)}"' if classes else ""
+        out.append(f"<{tag}{attr}>{_html_text(text)}</{tag}>")
+    return "<tr>" + "".join(out) + "</tr>"
 
 
 def to_html(title: str, sections: list[Section]) -> str:
@@ -70,8 +76,8 @@ def to_html(title: str, sections: list[Section]) -> str:
                 out.append(f"<p>{_html_text(block.text)}</p>")
             elif isinstance(block, Table):
                 out.append(f'<table data-key="{block.key}"><caption>{html.escape(block.title)}</caption><thead>'
-                           + _html_row("th", block.header, block.numeric) + "</thead><tbody>")
-                out += [_html_row("td", row, block.numeric) for row in block.rows]
+                           + _html_row("th", block.header, block) + "</thead><tbody>")
+                out += [_html_row("td", row, block) for row in block.rows]
                 out.append("</tbody></table>")
                 notes = ([block.note] if block.note else []) + block.footnotes
                 if notes:

@@ -10,8 +10,9 @@ Methods are results labels (docs/evaluation.md): ``va``, its ablations
 
 from __future__ import annotations
 
-from ..evaluate.results import LEVELS, REFERENCE
-from .document import Table, table
+from ..models.bicycle import REFERENCE
+from ..worlds.world import LEVELS
+from .document import Table, marker, table
 from .labels import CAPACITY_MATCHED, TUNED, configuration, is_baseline, marked_names, name, settings
 from .numbers import MISSING, Bold, Diff, format_value, summary
 
@@ -110,13 +111,18 @@ def paired_table(results: dict) -> Table | None:
                        f"{MISSING} with a single world.")
 
 
+def _count(v):
+    """A mean count that is whole (every unit took as many steps) as the integer it is."""
+    return int(v) if isinstance(v, float) and v.is_integer() else v
+
+
 def adaptation_table(results: dict) -> Table | None:
     if not results.get("adapt_s"):
         return None
     rows = [[name(results, lb), summary(results["adapt_s"][lb]),
-             results.get("adapt_steps", {}).get(lb, {}).get("mean"),
-             results.get("adapt_steps_run", {}).get(lb, {}).get("mean")] for lb in _in_order(results,
-                                                                                           results["adapt_s"])]
+             _count(results.get("adapt_steps", {}).get(lb, {}).get("mean")),
+             _count(results.get("adapt_steps_run", {}).get(lb, {}).get("mean"))]
+            for lb in _in_order(results, results["adapt_s"])]
     return table("adaptation", "Adaptation time and steps", ["method", "adaptation wall s", "steps kept",
                                                              "steps computed"], rows,
                  f"One adaptation on each world's {results['protocol'].get('examples', '')}-transition buffer, "
@@ -255,9 +261,12 @@ def protocol_table(results: dict) -> Table:
 def worlds_table(results: dict) -> Table:
     rows = [[w.get("name", ""), w.get("level", ""), w.get("kind", ""), w.get("buffer_episode"),
              w.get("episodes"), w.get("queries")] for w in results["worlds"]]
-    rows += [[world, MISSING, MISSING, None, None, f"skipped: {reason}"]
-             for world, reason in (results.get("skipped_worlds") or {}).items()]
-    return table("worlds", "Test worlds", ["world", "level", "kind", "buffer episode", "episodes", "queries"], rows)
+    skipped = results.get("skipped_worlds") or {}
+    reasons = list(dict.fromkeys(skipped.values()))
+    rows += [[world + marker(reasons.index(reason)), MISSING, MISSING, None, None, None]
+             for world, reason in skipped.items()]
+    return table("worlds", "Test worlds", ["world", "level", "kind", "buffer episode", "episodes", "queries"], rows,
+                 footnotes=[f"{marker(i)} Skipped: {reason}." for i, reason in enumerate(reasons)])
 
 
 def seeds_table(results: dict) -> Table:
