@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from vertiadaptor import cli
-from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds, results
+from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
+from vertiadaptor.evaluate.aggregate import aggregate
 from vertiadaptor.models.metrics import accuracy
 from vertiadaptor.evaluate.protocol import _query_windows
 from vertiadaptor.frames import wrap_angle
@@ -136,7 +137,7 @@ def test_ablations_and_pairs_use_the_seeds_both_labels_have():
             w.name: {"mse": v, "prior": {"mse": v}, "loss": v, "one_step_rmse": [0.0] * 6, "pos_err_m": [0.0],
                      "ang_err_rad": [0.0], "adapt_s": 0.0, "adapt_steps": 0, "adapt_steps_run": 0, "sweep": {}}
             for w, v in zip(worlds, values)}
-    out = results._aggregate(per_world, worlds, ())
+    out = aggregate(per_world, worlds, ())
     assert out["ablation_seeds"] == ["0"] and set(out["ablation"]) == {"va", "va-nosem"}
     assert out["ablation"]["va"]["all"]["mean"] == pytest.approx(2.0)  # seed 0 only, not (2 + 6) / 2
     assert out["paired_vs_va"]["va-nosem"]["all"]["mean"] == pytest.approx(0.5)
@@ -191,7 +192,7 @@ def test_workers_and_saved_runs_give_the_results_of_one_process(recorded_dataset
     assert not (tmp_path / "one" / "per_run").exists() and len(list((tmp_path / "two" / "per_run").iterdir())) == 3
     assert cli.main(["train", "--method", "va", "--data", str(recorded_dataset.path), "--embeddings", "none",
                      "--out", runs[0], "--preset", "tiny", "--steps", "3", "--seed", "0", "--num-trajectories", "5",
-                     "--num-examples", "2", "--no-progress", "--resume"]) == 0
+                     "--num-examples", "2", "--no-progress"]) == 0
     capsys.readouterr()
     retrained = evaluate(tmp_path / "two")
     assert retrained["execution"]["runs_reused"] == 2 and retrained["execution"]["runs_evaluated"] == 1

@@ -58,12 +58,12 @@ from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from ..errors import InputError
 from ..files import check_name
+from ..sim.simulator import DT_S
 from ..worlds.classes import CLASS_NAMES, NUM_CLASSES
 from ..worlds.world import SCHEMA as WORLD_SCHEMA
 from ..worlds.world import World
 
 SCHEMA = "vertiadaptor.dataset/1"
-DT_S = 0.1
 EPISODE_ARRAYS = ("time_s", "pose", "control", "speed_cmd_mps", "speed_mps")
 _WORLD_ARRAYS = ("heights", "patch_class", "patch_friction", "patch_hardness", "start_goal")
 LOCK_FILE = "writer.lock"

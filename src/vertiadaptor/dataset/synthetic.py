@@ -33,6 +33,7 @@ import math
 import torch
 
 from ..frames import wrap_angle
+from ..sim.simulator import DT_S
 from .contract import EMBED_DIM, TrajectoryBatch
 
 WHEELBASE_M = 0.32
@@ -46,7 +47,7 @@ class SyntheticFamily:
     """World parameters and simulation of the synthetic family (module docstring)."""
 
     seed: int = 0
-    dt_s: float = 0.1
+    dt_s: float = DT_S
     substeps: int = 5
     area_m: float = 20.0
     """start positions are uniform in [-area, area]^2"""

@@ -23,7 +23,7 @@ from ..dataset import commands as dataset
 from ..embed import commands as embed
 from ..embed.training import TrainConfig as SwaeConfig
 from ..evaluate import commands as evaluate
-from ..evaluate.results import EvaluateConfig
+from ..evaluate.config import EvaluateConfig
 from ..models import commands as models
 from ..models.config import TrainConfig
 from ..models.registry import get_method

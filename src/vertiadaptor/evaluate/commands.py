@@ -13,7 +13,8 @@ from ..checkpoints import MODEL_META
 from ..commandline import Command, OutputOptions
 from ..errors import InputError
 from ..files import read_json, write_json
-from .results import EvaluateConfig, evaluate_runs
+from .config import EvaluateConfig
+from .results import evaluate_runs
 
 SAVED_RUNS = "per_run"
 """folder (in DIR) of the per-run results that ``--resume`` reuses"""

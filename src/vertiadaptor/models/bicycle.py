@@ -37,9 +37,12 @@ from torch import nn
 
 from ..dataset.contract import Transitions
 from ..frames import compose_body_delta, world_to_body_delta
+from ..sim.simulator import DT_S
 from ..sim.vehicle import VehicleConfig
 from .predictor import DeltaPredictor, _check_rollout_shapes
 
+REFERENCE = "bicycle"
+"""label of the calibrated kinematic bicycle, the no-learning reference, in results and navigation"""
 _TINY = 1e-12
 """sums of squares at or below this are zero (no information on that gain)"""
 
@@ -57,7 +60,7 @@ class KinematicBicycle(nn.Module):
     ``vehicle`` gives the wheelbase (m) and steering limit (rad); ``dt_s`` the step (s); ``max_tau_s``
     the largest speed lag the fit may return (s; 0: never a lag)."""
 
-    def __init__(self, vehicle: VehicleConfig | None = None, dt_s: float = 0.1, max_tau_s: float = 2.0,
+    def __init__(self, vehicle: VehicleConfig | None = None, dt_s: float = DT_S, max_tau_s: float = 2.0,
                  delta_scale: torch.Tensor | None = None):
         super().__init__()
         vehicle = vehicle or VehicleConfig()

@@ -12,7 +12,7 @@ from ..commandline import Command, LongOptions
 from ..devices import select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
-from ..evaluate.results import label_of
+from ..evaluate.labels import label_of
 from ..models.checkpoint import load_run
 from ..models.rls import RLSConfig
 from ..plan import MPPI, MPPIConfig

@@ -21,14 +21,13 @@ import re
 
 from ..dataset.contract import Transitions
 from ..errors import ConfigError, InputError
-from ..models.bicycle import KinematicBicycle
+from ..models.bicycle import REFERENCE, KinematicBicycle
 from ..models.online import OnlineAdapter
 from ..models.predictor import Adaptable, Predictor
 from ..models.rls import RLSAdapter, RLSConfig
 from ..models.va import VA
 from .trial import ContinualAdapter
 
-REFERENCE = "bicycle"
 _EVERY = re.compile(r"^every:(\d+(?:\.\d+)?)s$")
 
 

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-LEVELS = ("low", "medium", "high")
+from ..worlds.world import LEVELS
 
 
 def pooled(stats: list[dict]) -> dict:

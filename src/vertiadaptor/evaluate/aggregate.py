@@ -1,0 +1,60 @@
+"""The tables of results.json: per label and level, mean, spread and count over seeds x worlds.
+
+Per label: the adapted and the prior MSE, the rollout loss, the one-step RMSE
+per DoF, the error against the step, adaptation time and steps, the buffer
+size sweep; per label against ``va``, paired differences per world (averaged
+over the seeds both have) with a 95% t interval; the ablation table over the
+seeds every ``va`` variant has.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..models.bicycle import REFERENCE
+from ..worlds.world import LEVELS
+from .protocol import EvalWorld
+from .statistics import paired, summary
+
+
+def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) -> dict:
+    levels = {lv: [w.name for w in worlds if w.level == lv] for lv in LEVELS}
+    levels = {lv: names for lv, names in levels.items() if names} | {"all": [w.name for w in worlds]}
+    out = {k: {} for k in ("mse", "mse_prior", "loss", "mse_per_dof_one_step", "error_vs_step", "adapt_s",
+                           "adapt_steps", "adapt_steps_run", "paired_vs_va", "examples_sweep")}
+    for label, seeds in per_world.items():
+        def units(names, get):
+            return [get(seeds[s][n]) for s in seeds for n in names]
+        for key, get in (("mse", lambda r: r["mse"]), ("mse_prior", lambda r: r["prior"]["mse"]),
+                         ("loss", lambda r: r["loss"])):
+            out[key][label] = {lv: summary(units(names, get)) for lv, names in levels.items()}
+        out["mse_per_dof_one_step"][label] = {
+            lv: np.mean(units(names, lambda r: r["one_step_rmse"]), 0).tolist() for lv, names in levels.items()}
+        out["error_vs_step"][label] = {lv: {
+            q: {"mean": np.mean(units(names, lambda r: r[q]), 0).tolist(),
+                "std": np.std(units(names, lambda r: r[q]), 0).tolist()} for q in ("pos_err_m", "ang_err_rad")}
+            for lv, names in levels.items()}
+        out["adapt_s"][label] = summary(units(levels["all"], lambda r: r["adapt_s"]))
+        out["adapt_steps"][label] = summary(units(levels["all"], lambda r: r["adapt_steps"]))
+        out["adapt_steps_run"][label] = summary(units(levels["all"], lambda r: r["adapt_steps_run"]))
+        if sweep and all("sweep" in row for rows in seeds.values() for row in rows.values()):
+            out["examples_sweep"][label] = {
+                lv: {str(m): float(np.mean(units(names, lambda r: r["sweep"][str(m)]))) for m in sweep}
+                for lv, names in levels.items()}
+    if "va" in per_world:
+        def world_mean(label, name, seeds):
+            return float(np.mean([per_world[label][s][name]["mse"] for s in seeds]))
+        for label in per_world:
+            if label == "va":
+                continue
+            common = [s for s in per_world["va"] if s in per_world[label]]
+            ours, theirs = (common, common) if common and label != REFERENCE else (per_world[label], per_world["va"])
+            out["paired_vs_va"][label] = {
+                lv: paired([world_mean(label, n, ours) - world_mean("va", n, theirs) for n in names])
+                for lv, names in levels.items()}
+    variants = [label for label in per_world if label.startswith("va")]
+    seeds = [s for s in per_world[variants[0]] if all(s in per_world[v] for v in variants)] if variants else []
+    out["ablation_seeds"] = seeds
+    out["ablation"] = {label: {lv: summary([per_world[label][s][n]["mse"] for s in seeds for n in names])
+                               for lv, names in levels.items()} for label in variants} if seeds else {}
+    return out

@@ -1,0 +1,38 @@
+"""The settings of ``vertiadaptor evaluate``: which worlds, which protocol, which extras."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Annotated
+
+import tyro
+
+from ..errors import ConfigError
+from .protocol import EvalProtocol
+
+
+@dataclasses.dataclass
+class EvaluateConfig:
+    """Which worlds, which protocol, which extras."""
+
+    split: str = "test"
+    """dataset split whose worlds are evaluated (never seen in training)"""
+    embeddings: str = "auto"
+    """embedding cache key, auto or none (must match what the runs were trained with)"""
+    protocol: Annotated[EvalProtocol, tyro.conf.arg(name="")] = dataclasses.field(default_factory=EvalProtocol)
+    examples_sweep: tuple[int, ...] = ()
+    """also adapt on the first M transitions of the buffer episode for each M given (0: the whole episode)"""
+    reference: bool = True
+    """include the calibrated kinematic bicycle"""
+    tuned: bool = True
+    """also evaluate every baseline in its tuned adaptation configuration (tuning.py), chosen on the
+    worlds of --tuning-split"""
+    tuning_split: str = "val"
+    """the split whose worlds choose the tuned settings (never the evaluated split)"""
+
+    def __post_init__(self) -> None:
+        if any(m < 0 for m in self.examples_sweep):
+            raise ConfigError(f"--examples-sweep values must be >= 0 (0: the whole episode), got {self.examples_sweep}")
+        if self.tuned and self.tuning_split == self.split:
+            raise ConfigError(f"--tuning-split must differ from --split ({self.split!r}): settings are never "
+                              "chosen on the evaluated worlds")

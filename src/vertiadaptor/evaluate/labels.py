@@ -1,0 +1,35 @@
+"""How results.json names a trained run: its label (method plus ablation flags) and its seed.
+
+Runs of one label are seeds of one method; a run whose label is its bare
+method also gets a tuned configuration (``<label>-tuned``).
+"""
+
+from __future__ import annotations
+
+from ..models import Run
+from ..models.tuning_grids import TUNED_GRIDS
+
+
+def label_of(run: Run) -> str:
+    """The method plus its ablation flags: ``va``, ``va-fixed`` (adaptive=False), ``-noelev``, ``-nosem``,
+    ``-normreg`` (basis-norm regulariser), ``-unweighted`` (the paper's loss), ``-clip`` (gradient clipping)."""
+    c, t = run.model.config, run.training
+    parts = [run.method] + (["fixed"] if getattr(c, "adaptive", True) is False else [])
+    parts += [] if getattr(c, "use_elevation", True) else ["noelev"]
+    parts += [] if getattr(c, "use_semantic", True) else ["nosem"]
+    parts += ["normreg"] if getattr(c, "basis_norm_reg", 0.0) else []
+    if t is not None:
+        parts += ["unweighted"] if t.loss_weighting == "unweighted" else []
+        parts += ["clip"] if t.grad_clip else []
+    return "-".join(parts)
+
+
+def seed_of(run: Run) -> str:
+    """The run's training seed (0 for a run without a training config), as results.json keys it."""
+    return str(run.training.seed if run.training is not None else 0)
+
+
+def gets_tuned(run: Run) -> bool:
+    """A run has a tuned configuration too when its method has a grid and its label is the bare method (not
+    an ablation such as ``va-nosem`` or ``va-fixed``)."""
+    return run.method in TUNED_GRIDS and label_of(run) == run.method

@@ -1,0 +1,108 @@
+"""One unit of evaluation: a trained run (or the bicycle) adapted and rolled out on every test world.
+
+Per world (:func:`evaluate_model`): the adapted and the prior accuracy on the
+queries, adaptation wall time and steps, the held-out check of a baseline
+adapted with a holdout, the buffer size sweep; a run whose label is its bare
+method is also evaluated in its tuned configuration (:func:`evaluate_run`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import torch
+
+from ..models import load_run
+from ..models.bicycle import REFERENCE, KinematicBicycle
+from ..models.holdout import holdout_loss, split_holdout
+from ..models.metrics import accuracy
+from ..models.tuning_grids import TUNED_GRIDS
+from .config import EvaluateConfig
+from .inputs import EvalInputs
+from .labels import gets_tuned, label_of, seed_of
+from .protocol import EvalWorld
+from .tuning import tune_adaptation, tuned_config
+
+
+def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: tuple[str, int],
+                   sweep: bool = True, priors: dict | None = None) -> tuple[dict, list]:
+    """Per world: adapted and prior accuracy, adaptation wall time (after one warm-up adaptation) and steps,
+    and (``sweep``) the sweep's MSE per buffer size, on the queries' first ``horizon`` steps (the same
+    number as on the whole windows, rollouts being causal, at a fraction of the cost); and the adapted
+    rollout ``(H+1, 6)`` of the ``shown`` (world name, query index) query. ``priors`` (world name -> row):
+    rows whose ``prior`` is this model's (the same trained weights adapted otherwise), not computed again."""
+    p = cfg.protocol
+    model.eval()
+    device = model.delta_scale.device
+    model.adapt(worlds[0].buffer(p.examples))  # warm-up, untimed
+    out = {}
+    for w in worlds:
+        t0 = time.perf_counter()
+        adapted = model.adapt(w.buffer(p.examples))
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        adapt_s = time.perf_counter() - t0
+        row = {**accuracy(adapted, w.queries, p.horizon, model.delta_scale), "adapt_s": adapt_s,
+               "adapt_steps": adapted.adapt_steps, "adapt_steps_run": getattr(adapted, "steps_run", adapted.adapt_steps),
+               "prior": priors[w.name]["prior"] if priors is not None else
+               accuracy(model.prior(), w.queries, p.horizon, model.delta_scale)}
+        holdout = getattr(getattr(model, "config", None), "adapt_holdout", 0.0)
+        if holdout > 0:
+            row["holdout"] = _holdout_check(model, adapted, w.buffer(p.examples), holdout)
+        if sweep and cfg.examples_sweep:
+            head = w.queries.head(p.horizon)
+            row["sweep"] = {str(m): accuracy(model.adapt(w.buffer(m or None)), head, p.horizon,
+                                             model.delta_scale)["mse"] for m in cfg.examples_sweep}
+        out[w.name] = row
+        if w.name == shown[0]:
+            q, previous = slice(shown[1], shown[1] + 1), w.queries.previous_pose
+            with torch.no_grad():
+                poses = adapted.rollout(w.queries.pose[q, 0], w.queries.control[q], w.queries.embedding[q],
+                                        previous_pose=None if previous is None else previous[q])[0]
+    return out, poses.tolist()
+
+
+def _holdout_check(model, adapted, buffer, fraction: float) -> dict:
+    """The sigma-weighted held-out rollout loss (on the part of the buffer the adaptation held out) of the
+    weights adaptation returned and of the trained weights: adaptation with a holdout must never be worse."""
+    _, held = split_holdout(buffer, fraction)
+    horizon = model.config.adapt_holdout_horizon
+    return {"adapted": holdout_loss(adapted.model, held, horizon), "prior": holdout_loss(model, held, horizon)}
+
+
+@dataclasses.dataclass(frozen=True)
+class RunTask:
+    """One unit of evaluation: a trained run (``path``; None: the calibrated bicycle) on ``inputs``."""
+
+    path: Path | None
+    inputs: EvalInputs
+    cfg: EvaluateConfig
+
+
+def evaluate_run(task: RunTask) -> list[dict]:
+    """Every label one run gives: its own (paper) configuration and, when it :func:`gets_tuned`, the tuned
+    one; each entry holds ``label``, ``method``, ``seed``, ``rows`` (per-world rows of :func:`evaluate_model`),
+    ``poses`` (the shown query's rollout), ``tuning`` (the tuned label's choice and table, else None) and
+    ``run_wall_s`` (seconds for the whole run)."""
+    started = time.perf_counter()
+    inputs, cfg = task.inputs, task.cfg
+    if task.path is None:
+        method, label, seed, model, tuned_too = REFERENCE, REFERENCE, "0", KinematicBicycle(), False
+    else:
+        run = load_run(task.path)
+        method, label, model = run.method, label_of(run), run.model
+        seed = seed_of(run)
+        tuned_too = bool(inputs.tuning_worlds) and gets_tuned(run)
+    rows, poses = evaluate_model(model, inputs.worlds, cfg, inputs.shown, sweep=not tuned_too)
+    entries = [{"label": label, "method": method, "seed": seed, "rows": rows, "poses": poses, "tuning": None}]
+    if tuned_too:
+        overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
+        tuned = model.with_adaptation(tuned_config(model.config, overrides))
+        rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows)
+        entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
+                        "tuning": {"overrides": overrides, "table": table}})
+    for entry in entries:
+        entry["run_wall_s"] = time.perf_counter() - started
+    return entries

@@ -1,0 +1,58 @@
+"""Saved per-run results and their fingerprints: what lets an interrupted evaluation resume.
+
+Each run's result is written as it finishes to ``folder/NAME-DIGEST.json``;
+the digest covers the run's weights and config, the evaluation config, the
+worlds (:func:`inputs_digest`) and the package's code, so a saved result is
+reused only for exactly the same evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+from ..checkpoints import MODEL_META, MODEL_WEIGHTS
+from ..models.bicycle import REFERENCE
+from .inputs import EvalInputs
+from .run import RunTask
+
+
+def code_digest() -> str:
+    """A digest of this package's source: a saved result is reused only if the same code computed it."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).resolve().parents[1].rglob("*.py")):
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def inputs_digest(inputs: EvalInputs) -> str:
+    """A digest of every world's key, episode lengths, buffer episode and query poses and embeddings."""
+    h = hashlib.sha256()
+    for w in inputs.worlds + [None] + inputs.tuning_worlds:
+        if w is not None:
+            h.update(json.dumps([w.key, [len(e.control) for e in w.episodes], w.buffer_episode]).encode())
+            h.update(w.queries.pose.numpy().tobytes())
+            h.update(w.queries.embedding.numpy().tobytes())
+    return h.hexdigest()
+
+
+def saved_path(folder: Path, task: RunTask, inputs: str, code: str) -> Path:
+    """``folder/NAME-DIGEST.json``: the digest of the run's weights and config, the evaluation config, the
+    worlds (``inputs``: :func:`inputs_digest`) and the code (:func:`code_digest`), so that a saved result is
+    reused only for exactly this evaluation."""
+    h = hashlib.sha256((code + inputs).encode())
+    h.update(json.dumps(dataclasses.asdict(task.cfg), sort_keys=True, default=str).encode())
+    if task.path is not None:
+        for name in (MODEL_META, MODEL_WEIGHTS):
+            h.update((task.path / name).read_bytes())
+    return folder / f"{REFERENCE if task.path is None else task.path.name}-{h.hexdigest()[:16]}.json"
+
+
+def read_saved(path: Path) -> list[dict] | None:
+    """The entries saved at ``path``; None when absent or unreadable (the run is evaluated again)."""
+    try:
+        return json.loads(path.read_text())["entries"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
