@@ -299,14 +299,14 @@ def test_the_embedding_check_and_navigation_are_tabled(reported):
     close(t["reconstruction"]["dirt"]["elevation MSE"], 0.002245)
     assert (directory / "figures" / "embeddings.png").read_bytes() == (directory / "embeddings.png").read_bytes()
     header, rows = md_tables((directory / "report.md").read_text())[summary["tables"].index("navigation")]
-    assert header == ["level", "method", "success", "time_s", "roll_deg", "pitch_deg", "plan_ms", "failures"]
+    assert header == ["level", "method", "success", "time [s]", "roll [°]", "pitch [°]", "planning [ms]", "failures"]
     assert [r[:3] for r in rows] == [["low", "VA*", "2/2"], ["low", "MAML*", "0/1"], ["high", "VA*", "1/1"]]
     va_low = dict(zip(header, rows[0]))
-    close_mean_std(va_low["time_s"], {"mean": 32.0, "std": float(np.std([30, 34], ddof=1)), "n": 2})
-    close_mean_std(va_low["roll_deg"], {"mean": math.degrees(0.06), "std": math.degrees(math.sqrt(0.01 ** 2 + 0.01 ** 2)),
+    close_mean_std(va_low["time [s]"], {"mean": 32.0, "std": float(np.std([30, 34], ddof=1)), "n": 2})
+    close_mean_std(va_low["roll [°]"], {"mean": math.degrees(0.06), "std": math.degrees(math.sqrt(0.01 ** 2 + 0.01 ** 2)),
                                         "n": 200})
-    close(va_low["plan_ms"], 40.0)
-    assert dict(zip(header, rows[1]))["time_s"] == "–" and rows[1][-1] == "timeout 1" and rows[0][-1] == "–"
+    close(va_low["planning [ms]"], 40.0)
+    assert dict(zip(header, rows[1]))["time [s]"] == "–" and rows[1][-1] == "timeout 1" and rows[0][-1] == "–"
 
 
 class Page(html.parser.HTMLParser):
@@ -363,7 +363,7 @@ def test_the_navigation_table_reads_either_layout_and_bare_trials(layout):
     assert [r[:3] for r in table.rows] == [["low", "va-once", "5/5"], ["low", "maml-once", "4/5"],
                                            ["high", "va-once", "3/5"]]
     if layout == "method-major":
-        assert table.header[3:] == ["time_s", "roll_deg", "pitch_deg"]
+        assert table.header[3:] == ["time [s]", "roll [°]", "pitch [°]"]
         assert table.rows[0][3:] == ["31.2 ± 2.5", "4.10", "6.30"]
         assert [r[3] for r in table.rows] == ["31.2 ± 2.5", "35.0", "44.4"]
     assert navigation_table({"trials": [], "anything": 1}) is None

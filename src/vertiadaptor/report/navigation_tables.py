@@ -23,6 +23,9 @@ SHOWN_AS_SUCCESS = ("success_of",)
 """keys that repeat the success column (``"s/N"``)"""
 PREFERRED = ("time_s", "time", "traversal_time_s", "roll", "roll_deg", "roll_rad", "pitch", "pitch_deg", "pitch_rad",
              "plan_ms", "failures")
+HEADERS = {"time_s": "time [s]", "traversal_time_s": "traversal time [s]", "roll_deg": "roll [°]",
+           "pitch_deg": "pitch [°]", "roll_rad": "roll [rad]", "pitch_rad": "pitch [rad]", "plan_ms": "planning [ms]"}
+"""column headers of the statistics with a unit in their name (others are headed by their key)"""
 
 
 def _cell(value):
@@ -84,6 +87,7 @@ def navigation_table(nav: dict) -> Table | None:
         count = next((stats[k] for k in COUNT_KEYS if k in stats), None)
         shown = f"{_text(success)}/{_text(count)}" if success is not None and count is not None else _cell(success)
         rows.append([level, method, shown, *(_cell(stats.get(f)) for f in fields)])
-    return table("navigation", "Navigation on unseen worlds", ["level", "method", "success", *fields], rows,
+    header = ["level", "method", "success", *(HEADERS.get(f, f) for f in fields)]
+    return table("navigation", "Navigation on unseen worlds", header, rows,
                  "From navigation.json (vertiadaptor navigate): success out of N trials, then every statistic "
                  "the file gives per level and method.")
