@@ -226,7 +226,7 @@ def notes_after(md: str, title: str) -> list[str]:
 
 
 def test_methods_have_short_names_and_their_settings_in_footnotes(reported):
-    directory, summary, _ = reported
+    directory, summary, results = reported
     md = (directory / "report.md").read_text()
     tables = dict(zip(summary["tables"], md_tables(md)))
     assert [row[0] for row in tables["accuracy"][1]] == ["VAᵃ", "VA (tuned)ᵇ", "MLP (paper)ᶜ", "MLP (tuned)ᵈ",
@@ -250,7 +250,11 @@ def test_methods_have_short_names_and_their_settings_in_footnotes(reported):
     for header, rows in tables.values():
         for cell in (c for row in rows for c in row):
             assert not re.search(r"\w\(\w+=|[{}]", cell), cell  # no config reprs or dicts
-    assert "Lowest MSE over all test worlds: " in md and "best baseline MLP (" in md
+    lowest, va, best = re.search(r"Lowest MSE over all test worlds: bicycle (\S+); VA (\S+); best baseline "
+                                 r"MLP \(paper\) (\S+)\.", md).groups()
+    mse_all = {lb: v["all"]["mean"] for lb, v in results["mse"].items()}
+    assert min(mse_all, key=mse_all.get) == "bicycle" and mse_all["mlp"] < mse_all["mlp-tuned"]
+    close(lowest, mse_all["bicycle"]), close(va, mse_all["va"]), close(best, mse_all["mlp"])
 
 
 def sig_digits(number: str) -> int:

@@ -36,11 +36,11 @@ def _summary(results: dict, path: Path) -> Paragraph:
     mse_all = {lb: v["all"]["mean"] for lb, v in results["mse"].items() if "all" in v}
     if mse_all:
         lowest = min(mse_all, key=mse_all.get)
-        text += f" Lowest MSE over all test worlds: {name(results, lowest)} ({format_value(mse_all[lowest])})"
+        text += f" Lowest MSE over all test worlds: {name(results, lowest)} {format_value(mse_all[lowest])}"
         best = tables.best_baseline(results)
         if "va" in mse_all and best in mse_all:
             text += (f"; VA {format_value(mse_all['va'])}; best baseline {name(results, best)} "
-                     f"({format_value(mse_all[best])})")
+                     f"{format_value(mse_all[best])}")
         text += "."
     return Paragraph(text)
 

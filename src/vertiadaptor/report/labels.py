@@ -30,6 +30,13 @@ def is_baseline(results: dict, label: str) -> bool:
     return method_of(results, label) not in ("va", REFERENCE)
 
 
+def _in_paper_configuration(results: dict, label: str) -> bool:
+    """A baseline (MLP, NODE, MAML, NODE-vel) without ablation flags, adapted with the paper's settings; VA-type
+    methods are the paper's own and carry no suffix."""
+    method = method_of(results, label)
+    return label == method and is_baseline(results, label) and not method.startswith("va")
+
+
 def name(results: dict, label: str) -> str:
     """The label as the tables show it: ``VA``, ``VA (tuned)``, ``VA-nosem``, ``NODE (paper)``, ``bicycle``."""
     method = method_of(results, label)
@@ -38,7 +45,7 @@ def name(results: dict, label: str) -> str:
     shown = NAMES.get(method, method) + flags if bare.startswith(method) else bare
     if label.endswith(TUNED):
         return f"{shown} (tuned)"
-    return f"{shown} (paper)" if is_baseline(results, label) and not flags else shown
+    return f"{shown} (paper)" if _in_paper_configuration(results, label) else shown
 
 
 def settings(overrides: dict) -> str:
@@ -62,7 +69,7 @@ def _tuned(results: dict, label: str) -> str:
 def configuration(results: dict, label: str) -> str | None:
     """What a label's configuration is, as its footnote says it (None for an ablation variant, which the
     ablation table's note explains)."""
-    if label == "va":
+    if label == method_of(results, label) and label.startswith("va"):
         return "Coefficients from one regularised least-squares solve on the buffer (the paper's adaptation)."
     if label == CAPACITY_MATCHED:
         return "Capacity-matched neural ODE reference: one trained coefficient vector, not adapted."
@@ -70,7 +77,7 @@ def configuration(results: dict, label: str) -> str | None:
         return "Kinematic bicycle, no learning: speed and steering gains and a speed lag fitted on the buffer."
     if label.endswith(TUNED):
         return _tuned(results, label)
-    if is_baseline(results, label) and name(results, label).endswith("(paper)"):
+    if _in_paper_configuration(results, label):
         return "The paper's adaptation settings (docs/evaluation.md)."
     return None
 
