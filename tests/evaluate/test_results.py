@@ -175,7 +175,8 @@ def test_workers_and_saved_runs_give_the_results_of_one_process(recorded_dataset
     def evaluate(out, *extra):
         assert cli.main(["evaluate", "--runs", *runs, "--data", str(recorded_dataset.path), "--out", str(out),
                          *protocol, *extra]) == 0
-        capsys.readouterr()
+        err = capsys.readouterr().err
+        assert "evaluate: " in err or "--no-resume" not in extra  # each run evaluated noted on stderr, --json or not
         return json.loads((out / "results.json").read_text())
 
     threads = torch.get_num_threads()
@@ -189,7 +190,13 @@ def test_workers_and_saved_runs_give_the_results_of_one_process(recorded_dataset
     assert _strip_timing(two) == _strip_timing(one)
     again = evaluate(tmp_path / "two")
     assert again["execution"]["runs_reused"] == 3 and _strip_timing(again) == _strip_timing(one)
-    assert not (tmp_path / "one" / "per_run").exists() and len(list((tmp_path / "two" / "per_run").iterdir())) == 3
+    assert len(list((tmp_path / "two" / "per_run").iterdir())) == 4  # 3 runs and config.json
+    assert cli.main(["evaluate", "--runs", *runs, "--data", str(recorded_dataset.path), "--out", str(tmp_path / "two"),
+                     *protocol, "--horizon", "3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "protocol.horizon: 4 there, 3 here" in err[0]
+    redone = evaluate(tmp_path / "one", "--no-resume")
+    assert redone["execution"]["runs_reused"] == 0 and _strip_timing(redone) == _strip_timing(one)
     assert cli.main(["train", "--method", "va", "--data", str(recorded_dataset.path), "--embeddings", "none",
                      "--out", runs[0], "--preset", "tiny", "--steps", "3", "--seed", "0", "--num-trajectories", "5",
                      "--num-examples", "2", "--no-progress"]) == 0

@@ -3,25 +3,27 @@
 from __future__ import annotations
 
 import dataclasses
-import sys
+import shutil
 from pathlib import Path
 from typing import Annotated
 
 import tyro
 
 from ..checkpoints import MODEL_META
-from ..commandline import Command, OutputOptions
+from ..commandline import Command, LongOptions
 from ..errors import InputError
 from ..files import read_json, write_json
+from ..progress import Progress
+from ..resume import check_same
 from .config import EvaluateConfig
 from .results import evaluate_runs
 
 SAVED_RUNS = "per_run"
-"""folder (in DIR) of the per-run results that ``--resume`` reuses"""
+"""folder (in DIR) of the per-run results a rerun reuses (and of ``config.json``, the evaluation they belong to)"""
 
 
 @dataclasses.dataclass(kw_only=True)
-class EvaluateCommand(OutputOptions):
+class EvaluateCommand(LongOptions):
     """Adapt every run (and the calibrated kinematic bicycle) on each unseen world's buffer, roll out the
     queries of its other episodes, and write DIR/results.json (protocol in docs/evaluation.md)."""
 
@@ -34,11 +36,6 @@ class EvaluateCommand(OutputOptions):
     evaluate: Annotated[EvaluateConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=EvaluateConfig)
     workers: int = 1
     """runs evaluated at once, each in its own process with one torch thread (1: in this process)"""
-    resume: bool = True
-    """reuse the per-run results in DIR/per_run/ computed from the same run, data, flags and code (each run's
-    result is written there as it finishes)"""
-    progress: bool = True
-    """print a line on stderr as each run finishes"""
 
 
 def runs_embeddings(runs: list[Path], requested: str) -> str:
@@ -64,15 +61,24 @@ def runs_embeddings(runs: list[Path], requested: str) -> str:
     return requested
 
 
-def _print_progress(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)
+def _claim(saved: Path, record: dict, resume: bool) -> None:
+    """Make ``saved`` the per-run results of the evaluation ``record``: the results of the same evaluation are
+    kept (a rerun reuses those of unchanged runs and code), of another one refused naming the differing fields,
+    and deleted for ``resume=False``."""
+    stamp = saved / "config.json"
+    if not resume:
+        shutil.rmtree(saved, ignore_errors=True)
+    elif stamp.exists():
+        check_same(read_json(stamp), record, saved.parent)
+    write_json(stamp, record)
 
 
 def run_evaluate(cmd: EvaluateCommand) -> dict:
     embeddings = runs_embeddings(cmd.runs, cmd.evaluate.embeddings)
-    results = evaluate_runs(cmd.runs, cmd.data, dataclasses.replace(cmd.evaluate, embeddings=embeddings),
-                            workers=cmd.workers, saved=cmd.out / SAVED_RUNS if cmd.resume else None,
-                            progress=_print_progress if cmd.progress else None)
+    cfg = dataclasses.replace(cmd.evaluate, embeddings=embeddings)
+    _claim(cmd.out / SAVED_RUNS, {"data": str(cmd.data), **dataclasses.asdict(cfg)}, cmd.resume)
+    results = evaluate_runs(cmd.runs, cmd.data, cfg, workers=cmd.workers, saved=cmd.out / SAVED_RUNS,
+                            progress=Progress("evaluate", "run", cmd.progress))
     write_json(cmd.out / "results.json", results)
     mse = {label: {lv: round(v["mean"], 6) for lv, v in levels.items()} for label, levels in results["mse"].items()}
     return {"results": str(cmd.out / "results.json"), "worlds": len(results["worlds"]),

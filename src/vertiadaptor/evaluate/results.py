@@ -32,7 +32,6 @@ import dataclasses
 import importlib.metadata
 import time
 from pathlib import Path
-from typing import Callable
 
 import torch
 
@@ -42,6 +41,7 @@ from ..files import write_json
 from ..models import load_run
 from ..models.bicycle import REFERENCE
 from ..parallel import LocalExecutor, single_torch_thread
+from ..progress import Progress
 from .aggregate import aggregate
 from .config import EvaluateConfig
 from .inputs import EvalInputs, load_inputs
@@ -77,7 +77,7 @@ def _check_one_run_a_seed(runs: list[Path]) -> list:
 
 
 def _run_all(tasks: list[RunTask], inputs: EvalInputs, workers: int, saved: Path | None,
-             progress: Callable[[str], None] | None) -> tuple[dict[int, list[dict]], int]:
+             progress: Progress) -> tuple[dict[int, list[dict]], int]:
     """Every task's entries (task index -> entries), read back from ``saved`` where a result of the same
     evaluation is there, the others computed in ``workers`` processes and saved as they finish; and how
     many were reused."""
@@ -88,15 +88,17 @@ def _run_all(tasks: list[RunTask], inputs: EvalInputs, workers: int, saved: Path
         files = {i: saved_path(saved, task, digest, code) for i, task in enumerate(tasks)}
         done = {i: entries for i, f in files.items() if (entries := read_saved(f)) is not None}
     reused = len(done)
+    progress.start(len(tasks), reused)
     pending = [(i, tasks[i]) for i in range(len(tasks)) if i not in done]
     executor = LocalExecutor(workers, initializer=single_torch_thread)
     for i, entries in executor.imap_unordered(_indexed_evaluate_run, pending):
         done[i] = entries
         if i in files:
             write_json(files[i], {"run": str(tasks[i].path), "entries": entries})
-        if progress is not None:
-            progress(f"evaluate [{len(done)}/{len(tasks)}] {', '.join(e['label'] for e in entries)} "
-                     f"(seed {entries[0]['seed']}): {entries[0]['run_wall_s']:.0f} s")
+        progress.note(f"{', '.join(e['label'] for e in entries)} (seed {entries[0]['seed']}): "
+                      f"{entries[0]['run_wall_s']:.0f} s")
+        progress.advance(1)
+    progress.close()
     return done, reused
 
 
@@ -121,12 +123,13 @@ def _by_label(tasks: list[RunTask], done: dict[int, list[dict]]) -> tuple[dict, 
 
 
 def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None = None, workers: int = 1,
-                  saved: Path | None = None, progress: Callable[[str], None] | None = None) -> dict:
+                  saved: Path | None = None, progress: Progress | None = None) -> dict:
     """The results (module docstring) of ``runs`` on the ``cfg.split`` worlds of ``data``.
 
     ``workers`` processes (one torch thread each) evaluate the runs at once; ``saved`` is a folder where each
     run's result is written as it finishes and read back instead of recomputed when the run, the data, the
-    config and the code are unchanged (an interrupted evaluation resumes); ``progress`` gets a line a run.
+    config and the code are unchanged (an interrupted evaluation resumes); ``progress`` counts the runs and
+    notes each one evaluated.
     """
     cfg = cfg or EvaluateConfig()
     started = time.perf_counter()
@@ -138,7 +141,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     key = store.resolve_embedding_key(cfg.embeddings)
     inputs = load_inputs(store, cfg, key, cfg.tuned and any(gets_tuned(run) for run in trained))
     tasks = [RunTask(path, inputs, cfg) for path in paths] + ([RunTask(None, inputs, cfg)] if cfg.reference else [])
-    done, reused = _run_all(tasks, inputs, workers, saved, progress)
+    done, reused = _run_all(tasks, inputs, workers, saved, progress or Progress("evaluate", enabled=False))
     methods, tuning, per_world, predicted = _by_label(tasks, done)
     worlds = inputs.worlds
     return {
