@@ -238,7 +238,7 @@ def fit(out: str | Path, cfg: LoopConfig, record: dict,
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
                     loss, extra = task.loss(step)
                 if not torch.isfinite(loss):
-                    raise DivergedError(f"training loss is {float(loss)} at step {step} (non-finite data, or "
+                    raise DivergedError(f"training loss is {float(loss.detach())} at step {step} (non-finite data, or "
                                         "a learning rate too large?)")
                 (loss / task.micro_batches).backward()
                 total += float(loss.detach()) / task.micro_batches

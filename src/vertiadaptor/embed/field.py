@@ -22,12 +22,12 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 
 from ..errors import InputError
+from ..progress import Progress
 from ..worlds.world import World
 
 FORMAT = "vertiadaptor.embedding-field"
@@ -88,16 +88,18 @@ class EmbeddingField:
 
     @classmethod
     def build(cls, encoder, world: World, config: FieldConfig | None = None, chunk: int = 4096,
-              progress: Callable[[int, int], None] | None = None) -> "EmbeddingField":
-        """Encode every lattice pose with ``encoder.encode_poses`` (a TerrainEncoder)."""
+              progress: Progress | None = None) -> "EmbeddingField":
+        """Encode every lattice pose with ``encoder.encode_poses`` (a TerrainEncoder); ``progress`` counts the
+        poses encoded."""
         config = config or FieldConfig()
         xs, ys, yaws = cls.lattice_axes(world, config)
         poses = cls.lattice_poses(world, config)
         codes = torch.empty(len(poses), encoder.dim)
+        progress = (progress or Progress("field", enabled=False)).start(len(poses))
         for start in range(0, len(poses), chunk):
             codes[start:start + chunk] = encoder.encode_poses(world, poses[start:start + chunk]).cpu()
-            if progress is not None:
-                progress(min(start + chunk, len(poses)), len(poses))
+            progress.advance(min(chunk, len(poses) - start))
+        progress.close()
         meta = {"world": world.content_hash(), "world_name": world.name, "spacing_m": config.spacing_m,
                 "yaw_bins": config.yaw_bins, "region": [float(xs[0]), float(xs[-1]), float(ys[0]), float(ys[-1])],
                 "cache_key": getattr(encoder, "key", None)}
