@@ -35,6 +35,7 @@ import time
 import numpy as np
 import torch
 
+from vertiadaptor.dataset.splits import held_out_worlds
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.devices import describe_machine
 from vertiadaptor.evaluate.protocol import EvalProtocol, QueryWindows, load_eval_worlds
@@ -82,8 +83,8 @@ def main() -> dict:
     torch.set_num_threads(args.threads)
     store = DatasetStore(args.data)
     protocol = EvalProtocol(examples=args.examples, horizon=args.horizon)
-    worlds, skipped = load_eval_worlds(store, store.splits()[args.split], store.resolve_embedding_key(args.embeddings),
-                                       protocol)
+    worlds, skipped = load_eval_worlds(store, held_out_worlds(store, (args.split,)).held,
+                                       store.resolve_embedding_key(args.embeddings), protocol)
     t0, rows = time.perf_counter(), []
     for path in args.runs:
         run = load_run(path)

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vertiadaptor.dataset.splits import held_out_worlds
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.devices import describe_machine
 from vertiadaptor.evaluate.protocol import EvalProtocol, load_eval_worlds
@@ -84,8 +85,8 @@ def main() -> dict:
     store = DatasetStore(args.data)
     run = load_run(args.run)
     protocol = EvalProtocol(examples=args.buffer + args.horizon, max_horizon=args.horizon)
-    worlds, skipped = load_eval_worlds(store, store.splits()[args.split], store.resolve_embedding_key(args.embeddings),
-                                       protocol)
+    worlds, skipped = load_eval_worlds(store, held_out_worlds(store, (args.split,)).held,
+                                       store.resolve_embedding_key(args.embeddings), protocol)
     rls = RLSConfig(forgetting=args.forgetting, detect_changes=args.detect_changes)
     rows, t0 = [], time.perf_counter()
     for w in worlds:

@@ -6,13 +6,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import tyro
 
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError, InputError
-from ..worlds.classes import CLASS_NAMES
 from .patches import plot_patches
+from .splits import TRAIN, class_coverage, draw_splits, resolve_worlds
 from .store import DatasetStore
 
 
@@ -82,36 +81,16 @@ class SplitCommand(OutputOptions):
     split: Annotated[SplitConfig, tyro.conf.arg(name="")] = field(default_factory=SplitConfig)
 
 
-def _resolve(store: DatasetStore, names: str) -> list[str]:
-    by_name = {store.world_meta(k)["name"]: k for k in store.world_hashes()}
-    out = []
-    for item in (t.strip() for t in names.split(",") if t.strip()):
-        key = by_name.get(item, item if item in store.world_hashes() else None)
-        if key is None:
-            raise InputError(f"unknown world {item!r}; known: {', '.join(sorted(by_name))}", store.path)
-        out.append(key)
-    return out
-
-
 def run_split(cmd: SplitCommand) -> dict:
     cfg = cmd.split
     store = DatasetStore(cmd.dataset)
     keys = store.world_hashes()
     if not keys:
         raise InputError("dataset has no worlds", store.path)
-    rng = np.random.default_rng(cfg.seed)
-    test = _resolve(store, cfg.test_worlds)
-    val = _resolve(store, cfg.val_worlds)
-    rest = [k for k in rng.permutation(keys).tolist() if k not in test and k not in val]
-    if not cfg.test_worlds:
-        n = int(round(cfg.test_fraction * len(keys)))
-        test, rest = rest[:n], rest[n:]
-    if not cfg.val_worlds:
-        n = int(round(cfg.val_fraction * len(keys)))
-        val, rest = rest[:n], rest[n:]
-    if not rest:
+    splits = draw_splits(keys, resolve_worlds(store, cfg.test_worlds), resolve_worlds(store, cfg.val_worlds),
+                         cfg.test_fraction, cfg.val_fraction, cfg.seed)
+    if not splits[TRAIN]:
         raise InputError("split leaves no training worlds", store.path)
-    splits = {"train": sorted(rest), "val": sorted(val), "test": sorted(test)}
     names = {k: store.world_meta(k)["name"] for k in keys}
     coverage = class_coverage(store, splits)
     if coverage["test_classes_not_in_train"] and not cfg.allow_missing_classes:
@@ -120,23 +99,8 @@ def run_split(cmd: SplitCommand) -> dict:
                          f"{', '.join(f'{c} ({w})' for c, w in missing.items())}; move such a world to training, "
                          "or pass --allow-missing-classes", store.path)
     store.set_splits(splits)
-    return {"train": len(splits["train"]), "val": len(splits["val"]), "test": len(splits["test"]),
-            "worlds": {s: [names[k] for k in v] for s, v in splits.items()}, **coverage}
-
-
-def class_coverage(store: DatasetStore, splits: dict[str, list[str]]) -> dict:
-    """The surface classes of the training worlds (``train_classes``) and, per class that a val or test
-    world has but no training world, the names of those worlds (``val_classes_not_in_train``,
-    ``test_classes_not_in_train``)."""
-    classes = {k: store.world_classes(k) for keys in splits.values() for k in keys}
-    train = set().union(*(classes[k] for k in splits["train"]))
-    out: dict = {"train_classes": [CLASS_NAMES[c] for c in sorted(train)]}
-    for split in ("val", "test"):
-        missing = sorted(set().union(*(classes[k] for k in splits[split])) - train)
-        out[f"{split}_classes_not_in_train"] = {
-            CLASS_NAMES[c]: ",".join(store.world_meta(k)["name"] for k in splits[split] if c in classes[k])
-            for c in missing}
-    return out
+    return {**{s: len(v) for s, v in splits.items()}, "worlds": {s: [names[k] for k in v] for s, v in splits.items()},
+            **coverage}
 
 
 @dataclass

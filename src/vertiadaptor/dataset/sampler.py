@@ -15,6 +15,7 @@ without terrain input).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -23,6 +24,7 @@ from ..errors import InputError
 from ..frames import world_to_body_delta
 from ..sim.simulator import SimConfig
 from .contract import RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
+from .splits import TRAIN, VALIDATION, held_out_worlds
 from .store import DatasetStore
 from .synthetic import SyntheticFamily
 
@@ -37,6 +39,27 @@ class EpisodeArrays:
     control: np.ndarray  # (T, 2) float32
     embedding: np.ndarray  # (T+1, E) float32
     world_name: str = ""
+
+
+class Window(NamedTuple):
+    """L consecutive transitions of an episode: poses ``(L+1, 6)``, controls ``(L, 2)``, embeddings ``(L, E)``
+    and the pose before the first, ``(6,)``."""
+
+    pose: np.ndarray
+    control: np.ndarray
+    embedding: np.ndarray
+    previous_pose: np.ndarray
+
+
+def episode_window(episode: EpisodeArrays, start: int, length: int) -> Window:
+    """Transitions ``start .. start + length - 1`` of ``episode``: the one place windows (training example and
+    query windows, evaluation buffers and queries) are cut from episodes. The pose before an episode's first
+    is that pose itself (an episode starts at rest)."""
+    if start < 0 or length < 1 or start + length > len(episode.control):
+        raise ValueError(f"window {start} .. {start + length - 1} outside an episode of {len(episode.control)} "
+                         "transitions")
+    return Window(episode.pose[start:start + length + 1], episode.control[start:start + length],
+                  episode.embedding[start:start + length], episode.pose[max(start - 1, 0)])
 
 
 def upright_prefix(pose: np.ndarray, flip_tilt_deg: float = FLIP_TILT_DEG) -> int:
@@ -134,23 +157,19 @@ class DatasetSampler:
                 f"windows of {length} transitions; {num_worlds} requested (worlds without room, and the windows "
                 f"they hold: {short or 'none'})")
         order = torch.randperm(len(eligible), generator=generator)[:num_worlds].tolist()
-        poses, controls, embs, previous = [], [], [], []
+        windows = []
         for w in order:
             eps = self.episodes[eligible[w]]
-            for i, t0 in disjoint_windows([len(e.control) for e in eps], num_trajectories, length, generator):
-                e = eps[i]
-                poses.append(e.pose[t0:t0 + length + 1])
-                controls.append(e.control[t0:t0 + length])
-                embs.append(e.embedding[t0:t0 + length])
-                previous.append(e.pose[max(t0 - 1, 0)])  # an episode starts at rest
+            windows += [episode_window(eps[i], t0, length)
+                        for i, t0 in disjoint_windows([len(e.control) for e in eps], num_trajectories, length,
+                                                      generator)]
         F, N, L = num_worlds, num_trajectories, length
+        pose, control, embedding, previous = stack_windows(windows)
         index = {k: i for i, k in enumerate(self.world_keys)}
-        return TrajectoryBatch(
-            pose=torch.from_numpy(np.stack(poses).astype(np.float32)).view(F, N, L + 1, 6),
-            control=torch.from_numpy(np.stack(controls).astype(np.float32)).view(F, N, L, 2),
-            embedding=torch.from_numpy(np.stack(embs).astype(np.float32)).view(F, N, L, -1),
-            world_ids=torch.tensor([index[eligible[w]] for w in order]),
-            previous_pose=torch.from_numpy(np.stack(previous).astype(np.float32)).view(F, N, 6))
+        return TrajectoryBatch(pose=pose.view(F, N, L + 1, 6), control=control.view(F, N, L, 2),
+                               embedding=embedding.view(F, N, L, -1),
+                               world_ids=torch.tensor([index[eligible[w]] for w in order]),
+                               previous_pose=previous.view(F, N, 6))
 
     def transitions(self, world: str) -> dict[str, np.ndarray]:
         """All one-step samples of a world in the gravity-aligned body frame:
@@ -164,6 +183,12 @@ class DatasetSampler:
         return {"state": state, "control": np.concatenate([e.control for e in eps]),
                 "embedding": np.concatenate([e.embedding[:-1] for e in eps]),
                 "target": world_to_body_delta(pose, nxt)}
+
+
+def stack_windows(windows: list[Window]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """W windows of L transitions as float32 tensors: poses ``(W, L+1, 6)``, controls ``(W, L, 2)``,
+    embeddings ``(W, L, E)``, previous poses ``(W, 6)``."""
+    return tuple(torch.from_numpy(np.stack([w[f] for w in windows]).astype(np.float32)) for f in range(4))
 
 
 def disjoint_windows(lengths: list[int], count: int, length: int,
@@ -231,8 +256,7 @@ def open_sampler(data: str, seed: int = 0, embeddings: str = "auto") -> SamplerS
                                           "validation_worlds": n_val})
     store = DatasetStore(data)
     key = store.resolve_embedding_key(embeddings)
-    if not store.splits()["val"]:
-        raise InputError("dataset has no validation worlds; run `vertiadaptor dataset split` first", data)
-    train, val = DatasetSampler(store, "train", key), DatasetSampler(store, "val", key)
+    held_out_worlds(store, (VALIDATION,))  # validation worlds of the dataset's own, never drawn from train
+    train, val = DatasetSampler(store, TRAIN, key), DatasetSampler(store, VALIDATION, key)
     return SamplerSplits(train, val, {"source": "dataset", "path": str(data), "embeddings": key,
                                       "train_worlds": train.num_worlds, "validation_worlds": val.num_worlds})

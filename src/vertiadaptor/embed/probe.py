@@ -53,6 +53,7 @@ import torch
 import torch.nn.functional as F
 
 from ..dataset.patches import PatchConfig
+from ..dataset.splits import TEST, VALIDATION, HeldOut, held_out_worlds
 from ..dataset.store import DatasetStore
 from ..errors import ConfigError, InputError
 from ..worlds.classes import CLASS_NAMES, IS_DEFORMABLE, NUM_CLASSES, Hardness
@@ -160,23 +161,15 @@ def _checkpoint_worlds(encoder: TerrainEncoder) -> dict[str, list[str]]:
     return out
 
 
-def probe_worlds(store: DatasetStore, seed: int = 0, avoid: Sequence[str] = ()) -> tuple[list[str], list[str], str]:
-    """(probe train worlds, unseen worlds, where the unseen ones come from): the train split against
-    the test split, else the val split, else one train world held out (drawn with ``seed`` among
-    those not in ``avoid`` when there are any)."""
-    splits = store.splits()
-    train = sorted(splits.get("train", []))
-    if not train:
-        raise InputError("the dataset's train split has no worlds", store.path)
-    for name in ("test", "val"):
-        if splits.get(name):
-            return train, sorted(splits[name]), f"{name} split"
-    if len(train) < 2:
+def probe_worlds(store: DatasetStore, seed: int = 0, avoid: Sequence[str] = ()) -> HeldOut:
+    """(probe train worlds, unseen worlds, where the unseen ones come from): ``dataset.splits.held_out_worlds``
+    preferring the test split, then the val split, else one train world held out (drawn with ``seed`` among
+    those not in ``avoid`` when there are any); InputError for a dataset of one world."""
+    split = held_out_worlds(store, (TEST, VALIDATION), seed, avoid)
+    if not split.unseen:
         raise InputError("the probe needs unseen worlds: a test or val split, or at least two train worlds",
                          store.path)
-    candidates = [w for w in train if w not in set(avoid)] or train
-    held = candidates[int(np.random.default_rng([seed, 17]).integers(len(candidates)))]
-    return [w for w in train if w != held], [held], "one train world held out (the dataset has no test or val split)"
+    return split
 
 
 def sample_poses(store: DatasetStore, worlds: Sequence[str], n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:

@@ -37,6 +37,7 @@ import torch
 from .. import trainer
 from ..checkpoints import Checkpoint
 from ..dataset.patches import PatchConfig, PatchCutter
+from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..errors import InputError
 from .swae import FORMAT, SWAE, SWAEConfig, centre_height, swae_files, swae_loss
@@ -142,20 +143,6 @@ class PoseSource:
         return torch.cat(out)
 
 
-def split_worlds(store: DatasetStore, seed: int = 0) -> tuple[list[str], list[str], str]:
-    """(train worlds, validation worlds, how validation was chosen)."""
-    splits = store.splits()
-    train, val = list(splits.get("train", [])), list(splits.get("val", []))
-    if not train:
-        raise InputError("the dataset's train split has no worlds", store.path)
-    if val:
-        return train, val, "val split"
-    if len(train) == 1:
-        return train, train, "train world (dataset has one world; no held-out validation)"
-    held = train[int(np.random.default_rng(seed).integers(len(train)))]
-    return [w for w in train if w != held], [held], "one train world held out"
-
-
 def estimate_elevation_scale(source: PoseSource, n: int, seed: int) -> float:
     """RMS (m) of centred heights over ``n`` random patches (floor 1 cm)."""
     rng = np.random.default_rng([seed, 99])
@@ -231,7 +218,7 @@ def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, resume: bo
     """Train one SWAE on ``store`` (module docstring) in ``out_dir``: a run of the same configuration there is
     resumed (``resume=False``: started again)."""
     out_dir = Path(out_dir)
-    train_w, val_w, val_how = split_worlds(store, cfg.seed)
+    train_w, val_w, val_how = held_out_worlds(store, seed=cfg.seed)
 
     def build(ckpt: Checkpoint | None, device: torch.device) -> SWAETask:
         src = PoseSource(store, train_w, cfg.patch, cfg.modality, device, cfg.max_worlds_in_memory)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..errors import InputError
 from .config import EvaluateConfig
@@ -23,16 +24,15 @@ class EvalInputs:
 
 
 def load_inputs(store: DatasetStore, cfg: EvaluateConfig, key: str | None, tuning: bool) -> EvalInputs:
-    """The :class:`EvalInputs` of ``cfg`` (``tuning``: load the validation worlds too)."""
-    splits = store.splits()
-    if cfg.split not in splits or not splits[cfg.split]:
-        raise InputError(f"split {cfg.split!r} has no worlds; run `vertiadaptor dataset split`", store.path)
-    worlds, skipped = load_eval_worlds(store, splits[cfg.split], key, cfg.protocol)
+    """The :class:`EvalInputs` of ``cfg`` (``tuning``: load the validation worlds too); the dataset must hold
+    both splits (``dataset.splits.held_out_worlds``, never a train world instead)."""
+    worlds, skipped = load_eval_worlds(store, held_out_worlds(store, (cfg.split,)).held, key, cfg.protocol)
     if not worlds:
         raise InputError(f"no world of split {cfg.split!r} fits the protocol: {skipped}", store.path)
     tuning_worlds = []
     if tuning:
-        tuning_worlds, _ = load_eval_worlds(store, splits.get(cfg.tuning_split, []), key, cfg.protocol)
+        tuning_worlds, _ = load_eval_worlds(store, held_out_worlds(store, (cfg.tuning_split,)).held, key,
+                                            cfg.protocol)
         if not tuning_worlds:
             raise InputError(f"no world of split {cfg.tuning_split!r} fits the protocol to tune the baselines on "
                              "(or pass --no-tuned)", store.path)

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from ..dataset.contract import Transitions
-from ..dataset.sampler import EpisodeArrays, load_world_episodes
+from ..dataset.sampler import EpisodeArrays, episode_window, load_world_episodes, stack_windows
 from ..dataset.store import DatasetStore
 from ..errors import ConfigError
 
@@ -113,12 +113,9 @@ class EvalWorld:
 
 
 def _transitions(ep: EpisodeArrays, t0: int, n: int) -> Transitions:
-    """Transitions t0 .. t0 + n - 1 of an episode, with the previous poses (an episode starts at rest)."""
-    pose = torch.from_numpy(ep.pose[t0:t0 + n + 1].astype(np.float32))
-    before = torch.from_numpy(ep.pose[max(t0 - 1, 0)][None].astype(np.float32))
-    return Transitions(pose[:-1], torch.from_numpy(ep.control[t0:t0 + n].astype(np.float32)),
-                       torch.from_numpy(ep.embedding[t0:t0 + n].astype(np.float32)), pose[1:],
-                       torch.cat([before, pose[:-2]]))
+    """Transitions t0 .. t0 + n - 1 of an episode (``dataset.sampler.episode_window``), with the previous poses."""
+    pose, control, embedding, before = (t[0] for t in stack_windows([episode_window(ep, t0, n)]))
+    return Transitions(pose[:-1], control, embedding, pose[1:], torch.cat([before[None], pose[:-2]]))
 
 
 def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol: EvalProtocol) -> QueryWindows:
@@ -130,14 +127,12 @@ def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol:
         starts += [(i, t0) for t0 in range(first, len(episodes[i].control) - H + 1, protocol.query_stride)]
     if len(starts) > protocol.max_queries:
         starts = [starts[j] for j in np.linspace(0, len(starts) - 1, protocol.max_queries).round().astype(int)]
-    windows = [_transitions(episodes[i], t0, H) for i, t0 in starts]
     E = episodes[0].embedding.shape[-1]
-    if not windows:
+    if not starts:
         return QueryWindows(torch.zeros(0, H + 1, 6), torch.zeros(0, H, 2), torch.zeros(0, H, E),
                             np.zeros((0, 2), int), torch.zeros(0, 6))
-    pose = torch.stack([torch.cat([w.pose, w.next_pose[-1:]]) for w in windows])
-    return QueryWindows(pose, torch.stack([w.control for w in windows]), torch.stack([w.embedding for w in windows]),
-                        np.array(starts, int), torch.stack([w.previous_pose[0] for w in windows]))
+    pose, control, embedding, previous = stack_windows([episode_window(episodes[i], t0, H) for i, t0 in starts])
+    return QueryWindows(pose, control, embedding, np.array(starts, int), previous)
 
 
 def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | None,
