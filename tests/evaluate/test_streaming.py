@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from vertiadaptor.dataset import SyntheticFamily, Transitions
+from vertiadaptor.errors import DegenerateDataError
 from vertiadaptor.evaluate.streaming import STREAM_MODES, stream_errors
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.models import VA, RLSConfig, VAConfig
@@ -59,3 +60,17 @@ def test_rls_tracks_the_switch_that_once_and_dagger_lag_behind(model):
     assert max(float(out[m][before].max()) for m in STREAM_MODES) < 1e-6
     rls, once, dagger = (float(out[m][after].mean()) for m in ("rls", "once", "dagger"))
     assert rls < 0.05 * once and rls < 0.05 * dagger, (rls, once, dagger)
+
+
+def test_degenerate_drives_are_user_errors(model):
+    """A drive too short for its buffer, and a standing vehicle (constant transitions: <G, G> of k = 8 bases has
+    rank <= 6) adapted without a ridge, raise DegenerateDataError with what to change, not a ValueError."""
+    drive = _switching_drive(model, length=30, switch=30)
+    with pytest.raises(DegenerateDataError, match="longer drive"):
+        stream_errors(model, drive, buffer=25, horizon=8)
+    torch.manual_seed(2)
+    flat = VA(VAConfig(k=8, hidden=16, embed_hidden=8, adapt_ridge=0.0), model.conditioning.stats())
+    still = Transitions(*(t.expand(40, -1) for t in (torch.zeros(6), torch.zeros(2), torch.zeros(128),
+                                                      torch.zeros(6), torch.zeros(6))))
+    with pytest.raises(DegenerateDataError, match="more .*adaptation data or a larger ridge"):
+        stream_errors(flat, still, buffer=20, horizon=4)

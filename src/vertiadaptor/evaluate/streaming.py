@@ -1,4 +1,4 @@
-"""Streaming evaluation: predict-then-update along one drive whose surface may change (issue 13, item 3).
+"""Streaming evaluation: predict-then-update along one drive whose surface may change.
 
 At every step t of a contiguous drive (10 Hz) each adaptation mode rolls its
 *current* predictor out ``horizon`` steps from the logged pose ``x_t`` (and the
@@ -21,6 +21,7 @@ from __future__ import annotations
 import torch
 
 from ..dataset.contract import Transitions
+from ..errors import DegenerateDataError
 from ..models import VA, OnlineAdapter, RLSAdapter, RLSConfig
 from ..models.losses import pose_error
 
@@ -31,11 +32,16 @@ STREAM_MODES = ("once", "dagger", "rls")
 def stream_errors(model: VA, drive: Transitions, buffer: int, horizon: int = 8, rls: RLSConfig | None = None,
                   window: int = 50, period: int = 50) -> dict[str, torch.Tensor]:
     """Per mode (:data:`STREAM_MODES`), the rollout MSE ``(M - buffer - horizon + 1,)`` at steps
-    ``t = buffer .. M - horizon`` of a contiguous ``drive`` ``(M, ·)`` with previous poses."""
+    ``t = buffer .. M - horizon`` of a contiguous ``drive`` ``(M, ·)`` with previous poses.
+
+    A drive too short for the buffer, or a buffer whose least squares is degenerate (too few or constant
+    transitions for the model's ridge), raises ``DegenerateDataError``."""
     M = len(drive)
-    if drive.previous_pose is None or not 1 <= buffer <= M - horizon:
-        raise ValueError(f"streaming needs a drive with previous poses and 1 <= buffer ({buffer}) <= M - horizon "
-                         f"({M} - {horizon})")
+    if drive.previous_pose is None:
+        raise ValueError("streaming needs a drive with previous poses (Transitions.previous_pose)")
+    if not 1 <= buffer <= M - horizon:
+        raise DegenerateDataError(f"a drive of {M} transitions has no room for a buffer of {buffer} and {horizon}-step "
+                                  "rollouts after it: give a longer drive, or a buffer of 1 .. M - horizon")
     start = drive.slice(slice(0, buffer))
     once = model.adapt(start)
     dagger = OnlineAdapter(model, window=window, period=period, min_samples=min(10, window))
