@@ -20,7 +20,7 @@ class Paragraph:
 class Table:
     """One table: ``key`` names it in the HTML (``data-key``) and the tests; ``rows`` are formatted cells;
     ``numeric`` says which columns hold numbers (right-aligned in HTML), ``wraps`` which hold text long enough
-    to wrap (HTML wraps no other cell, only headers); ``footnotes`` follow the note, each starting with the
+    to wrap (other text cells never wrap in HTML); ``footnotes`` follow the note, each starting with the
     marker it explains."""
 
     key: str
@@ -50,7 +50,7 @@ def table(key: str, title: str, header: list[str], rows: list[list], note: str =
     columns = [format_column([row[i] for row in rows]) for i in range(len(header))]
     numeric = [bool(rows) and all(is_numeric(row[i]) for row in rows) for i in range(len(header))]
     wraps = [not num and any(len(c) > WRAP_CHARS for c in column) for num, column in zip(numeric, columns)]
-    return Table(key, title, header, [list(cells) for cells in zip(*columns)] if rows else [], note, numeric,
+    return Table(key, title, header, [list(cells) for cells in zip(*columns)], note, numeric,
                  wraps, list(footnotes or []))
 
 

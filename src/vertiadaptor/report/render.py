@@ -13,6 +13,7 @@ body { font-family: system-ui, sans-serif; max-width: 1400px; margin: 2em auto; 
 table { border-collapse: collapse; margin: 0.5em 0 0.3em; font-size: 0.9em; max-width: 100%; }
 th, td { border: 1px solid #bbb; padding: 0.25em 0.55em; text-align: left; vertical-align: top; }
 td { white-space: nowrap; }
+td.num { white-space: normal; }
 td.wraps { white-space: normal; overflow-wrap: anywhere; min-width: 12em; }
 th { background: #eee; vertical-align: bottom; }
 .num { text-align: right; font-variant-numeric: tabular-nums; }
@@ -55,7 +56,7 @@ def _html_text(text: str) -> str:
 
 def _html_row(tag: str, cells: list[str], block: Table) -> str:
     """One table row; cells of numeric columns carry ``class="num"`` (right-aligned), of long text
-    ``class="wraps"`` (the only body cells that wrap)."""
+    ``class="wraps"`` (the text cells that may wrap)."""
     out = []
     for i, text in enumerate(cells):
         classes = [name for name, flags in (("num", block.numeric), ("wraps", block.wraps if tag == "td" else []))

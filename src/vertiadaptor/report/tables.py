@@ -107,7 +107,7 @@ def paired_table(results: dict) -> Table | None:
         rows.append([name(results, lb), *cells, paired[lb].get("all", {}).get("n")])
     return table("paired", "Paired differences against VA (method minus VA, MSE)", ["method", *levels, "worlds"],
                  rows, "Mean of per-world differences (each side averaged over the seeds both have; the bicycle "
-                       f"against VA's seed mean) with a 95% t interval; negative: better than VA. The interval is "
+                       "against VA's seed mean) with a 95% t interval; negative: better than VA. The interval is "
                        f"{MISSING} with a single world.")
 
 
