@@ -58,31 +58,17 @@ def fit(loss_fn: Callable[[], torch.Tensor], opt: torch.optim.Optimizer, budget:
     without a strict improvement, or at a non-finite loss (instead of raising), and the weights of the best
     check are written back into the optimizer's parameters (ties go to the earlier check, so to the prior)."""
     params = [p for group in opt.param_groups for p in group["params"]]
-    checks_steps: list[int] = []
-    checks: list[float] = []
-    best: tuple[float, int, list[torch.Tensor]] | None = None
-
-    def check(step: int) -> bool:
-        nonlocal best
-        value = float(holdout())
-        value = value if math.isfinite(value) else math.inf
-        checks_steps.append(step)
-        checks.append(value)
-        if best is None or value < best[0]:
-            best = (value, step, [p.detach().clone() for p in params])
-            return True
-        return False
-
-    steps, first, prev, acc, n, stale, diverged = 0, float("nan"), None, 0.0, 0, 0, False
-    last = float("nan")
-    if holdout is not None:
-        check(0)
+    checks = None if holdout is None else _HeldOutChecks(holdout, params)
+    steps, first, prev, acc, n, stale, diverged = 0, math.nan, None, 0.0, 0, 0, False
+    last = math.nan
+    if checks is not None:
+        checks.check(0)
     while steps < budget:
         opt.zero_grad(set_to_none=True)
         loss = loss_fn()
         value = float(loss.detach())
         if not math.isfinite(value):
-            if holdout is None:
+            if checks is None:
                 raise DivergedError(f"adaptation loss is {value} at step {steps}")
             diverged = True
             break
@@ -95,22 +81,47 @@ def fit(loss_fn: Callable[[], torch.Tensor], opt: torch.optim.Optimizer, budget:
         if n == window:
             last = acc / n
             stop = prev is not None and prev - last < tol * prev
-            if holdout is not None:
-                stale = 0 if check(steps) else stale + 1
+            if checks is not None:
+                stale = 0 if checks.check(steps) else stale + 1
                 stop = stop or stale >= patience
             if stop:
                 break
             prev, acc, n = last, 0.0, 0
     if n and (last != last or n < window):  # partial last window
         last = acc / n
-    if holdout is None:
+    if checks is None:
         return FitResult(steps, steps, first, last)
-    if not diverged and checks_steps[-1] != steps:
-        check(steps)
-    with torch.no_grad():
-        for p, v in zip(params, best[2]):
-            p.copy_(v)
-    return FitResult(best[1], steps, first, last, checks_steps, checks, diverged)
+    if not diverged and checks.steps[-1] != steps:
+        checks.check(steps)
+    return FitResult(checks.restore_best(), steps, first, last, checks.steps, checks.losses, diverged)
+
+
+class _HeldOutChecks:
+    """The held-out checks of :func:`fit`: every check's step and loss, and the weights of the best one."""
+
+    def __init__(self, holdout: Callable[[], float], params: list[torch.Tensor]):
+        self.holdout, self.params = holdout, params
+        self.steps: list[int] = []
+        self.losses: list[float] = []
+        self.best: tuple[float, int, list[torch.Tensor]] | None = None
+
+    def check(self, step: int) -> bool:
+        """Record the held-out loss at ``step`` (non-finite: inf); True if it strictly beats every earlier one."""
+        value = float(self.holdout())
+        value = value if math.isfinite(value) else math.inf
+        self.steps.append(step)
+        self.losses.append(value)
+        if self.best is None or value < self.best[0]:
+            self.best = (value, step, [p.detach().clone() for p in self.params])
+            return True
+        return False
+
+    def restore_best(self) -> int:
+        """Write the best check's weights back into the parameters; returns its step."""
+        with torch.no_grad():
+            for p, v in zip(self.params, self.best[2]):
+                p.copy_(v)
+        return self.best[1]
 
 
 def fine_tune(model: nn.Module, examples: Transitions, budget: int) -> tuple[nn.Module, FitResult]:
