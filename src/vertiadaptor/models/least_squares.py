@@ -123,7 +123,7 @@ def solve_ridge(gram: torch.Tensor, cross: torch.Tensor, ridge: float,
     return solve_ridge_columns(gram, cross.unsqueeze(-1), ridge, column).squeeze(-1)
 
 
-def ridge_coefficients(G: torch.Tensor, y: torch.Tensor, ridge: float = 1e-3,
+def ridge_coefficients(G: torch.Tensor, y: torch.Tensor, ridge: float,
                        batch_size: int | None = 256) -> torch.Tensor:
     """alpha for precomputed G ``(..., M, k, D)`` and y ``(..., M, D)``, summed in chunks of ``batch_size``."""
     acc = GramAccumulator()
