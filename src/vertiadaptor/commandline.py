@@ -47,10 +47,10 @@ class LongOptions(OutputOptions):
     one resume rule (``vertiadaptor.resume``) and the one progress reporter (``vertiadaptor.progress``)."""
 
     resume: Annotated[bool, tyro.conf.FlagCreatePairsOff] = True
-    """--no-resume: recompute from scratch; by default what --out already holds is resumed when it was made
-    with the same configuration, and refused (naming the differing fields) when not"""
+    """resume what --out already holds when it was made with the same configuration (output of another one is
+    refused, naming the differing fields); --no-resume recomputes from scratch"""
     progress: Annotated[bool, tyro.conf.FlagCreatePairsOff] = True
-    """--no-progress: no progress bar (it goes to stderr, so --json leaves it on)"""
+    """a progress bar on stderr (so --json leaves it on); --no-progress: none"""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -183,9 +183,11 @@ def test_va_beats_fixed_model_by_a_margin(splits, family, tmp_path):
 def test_cli_train_command(tmp_path, capsys):
     out = tmp_path / "run"
     rc = cli.main(["train", "--method", "va", "--data", "synthetic:8,4", "--out", str(out), "--preset", "tiny",
-                   "--steps", "3", "--no-progress", "--json"])
+                   "--steps", "3", "--json"])
     assert rc == 0
-    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    captured = capsys.readouterr()
+    result = json.loads(captured.out.strip().splitlines()[-1])
+    assert "train va" in captured.err and "3/3" in captured.err  # the bar goes to stderr, --json or not
     assert result["steps"] == 3 and (out / "model.safetensors").exists() and (out / "result.json").exists()
     rc = cli.main(["train", "--data", "/nonexistent/ds", "--out", str(tmp_path / "x"), "--preset", "tiny"])
     assert rc == 2
