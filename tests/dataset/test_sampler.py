@@ -147,7 +147,7 @@ def test_recorded_windows_of_a_world_never_share_a_step(recorded_dataset):
     for seed in range(40):
         batch = sampler.sample(sampler.num_worlds, N, L, torch.Generator().manual_seed(seed))
         _check_batch(sampler, tags, batch, L)
-    # the demo-like draw the issue measured overlaps in: 4 example + 6 query windows of 8 steps
+    # a demo-like draw, where overlapping windows were once measured: 4 example + 6 query windows of 8 steps
     for seed in range(40):
         _check_batch(sampler, tags, sampler.sample(3, 6, 8, torch.Generator().manual_seed(100 + seed)), 8)
 
