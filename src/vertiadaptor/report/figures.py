@@ -6,6 +6,7 @@ import io
 
 import numpy as np
 
+from ..sim.simulator import DT_S
 from .labels import name
 from .tables import DOFS, accuracy_labels, best_baseline, figure_level, sweep_sizes
 
@@ -68,7 +69,7 @@ def error_vs_step(results: dict) -> bytes | None:
         for lb in labels:
             mean = np.asarray(curves[lb][level][key]["mean"], float)
             std = np.asarray(curves[lb][level][key]["std"], float)
-            t = np.arange(1, len(mean) + 1) * 0.1
+            t = np.arange(1, len(mean) + 1) * DT_S
             ax.plot(t, mean, color=colours[lb], label=name(results, lb))
             ax.fill_between(t, mean - std, mean + std, color=colours[lb], alpha=0.15)
         ax.set_xlabel("prediction time [s]")
