@@ -179,12 +179,15 @@ def test_workers_and_saved_runs_give_the_results_of_one_process(recorded_dataset
         assert "evaluate: " in err or "--no-resume" not in extra  # each run evaluated noted on stderr, --json or not
         return json.loads((out / "results.json").read_text())
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        one = evaluate(tmp_path / "one", "--no-resume")
-    finally:
-        torch.set_num_threads(threads)
+    def in_one_thread(out, *extra):
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return evaluate(out, *extra)
+        finally:
+            torch.set_num_threads(threads)
+
+    one = in_one_thread(tmp_path / "one", "--no-resume")
     two = evaluate(tmp_path / "two", "--workers", "2")
     assert two["execution"]["workers"] == 2 and two["execution"]["runs_evaluated"] == 3  # va, mlp, bicycle
     assert _strip_timing(two) == _strip_timing(one)
@@ -195,7 +198,7 @@ def test_workers_and_saved_runs_give_the_results_of_one_process(recorded_dataset
                      *protocol, "--horizon", "3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and "protocol.horizon: 4 there, 3 here" in err[0]
-    redone = evaluate(tmp_path / "one", "--no-resume")
+    redone = in_one_thread(tmp_path / "one", "--no-resume")
     assert redone["execution"]["runs_reused"] == 0 and _strip_timing(redone) == _strip_timing(one)
     assert cli.main(["train", "--method", "va", "--data", str(recorded_dataset.path), "--embeddings", "none",
                      "--out", runs[0], "--preset", "tiny", "--steps", "3", "--seed", "0", "--num-trajectories", "5",
