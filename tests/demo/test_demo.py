@@ -15,6 +15,7 @@ from vertiadaptor.embed import commands as embed_commands
 from vertiadaptor.errors import VertiAdaptorError
 from vertiadaptor.evaluate import commands as evaluate_commands
 from vertiadaptor.models import commands as models_commands
+from vertiadaptor.models.config import TrainConfig
 from vertiadaptor.navigate import commands as navigate_commands
 from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.report import commands as report_commands
@@ -66,7 +67,8 @@ def test_the_stage_list_of_every_preset():
     main = ["train-va-s0", "train-va-fixed-s0", "train-maml-s0", "train-node-s0", "train-mlp-s0"]
     tail = ["embed-probe", "embed-show", "evaluate"]
     assert _stage_names("tiny") == head + main + tail + ["report"]
-    assert _stage_names("demo") == head + main + tail + ["navigate", "report"]
+    demo = [name for name in main if name != "train-va-fixed-s0"]  # the capacity-matched model is the study's
+    assert _stage_names("demo") == head + demo + tail + ["navigate", "report"]
     for name in ("study", "paper"):
         p = PRESETS[name]
         runs = {f"train-{r.name}-s{s}" for r in p.runs for s in p.seeds} | {f"train-{r.name}-s{p.seeds[0]}"
@@ -75,7 +77,7 @@ def test_the_stage_list_of_every_preset():
         assert names[:6] == head and names[-5:] == tail + ["navigate", "report"]
         assert sorted(names[6:-5]) == sorted(runs)
     stages = {s.name: s for s in preset_stages(DemoCommand(preset="demo")).stages()}
-    assert [n for n, s in stages.items() if s.concurrent] == ["swae-elevation", "swae-semantic", *main,
+    assert [n for n, s in stages.items() if s.concurrent] == ["swae-elevation", "swae-semantic", *demo,
                                                               "embed-probe", "embed-show"]
     assert [n for n, s in stages.items() if s.aggregate] == ["evaluate", "navigate", "report"]
 
@@ -138,6 +140,7 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
     for run, c in trained.items():
         spec = specs[run.rsplit("-s", 1)[0]]
         assert (c.method, c.preset, c.train.seed) == (spec.method, p.train_preset, int(run.rsplit("-s", 1)[1]))
+        assert c.train.steps == (p.train_steps or TrainConfig.preset(p.train_preset).steps)
         assert c.train.precision == spec.train.get("precision", "fp32") and not c.progress
         assert all(getattr(c.model, k) == v for k, v in spec.model.items())
         assert all(getattr(c.train, k) == v for k, v in spec.train.items())

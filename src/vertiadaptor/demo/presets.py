@@ -41,6 +41,8 @@ docs/models.md). The baselines' small networks are slower in bf16 (cast overhead
 MAIN_RUNS = (RunSpec("va", "va", BF16, cost=0.8), RunSpec("va-fixed", "va", BF16, {"adaptive": False}, 0.63),
              RunSpec("maml", "maml", cost=0.33), RunSpec("node", "node", cost=0.15), RunSpec("mlp", "mlp", cost=0.08))
 """VA, the three baselines of the paper and the capacity-matched neural ODE (the bicycle needs no training)"""
+DEMO_RUNS = tuple(run for run in MAIN_RUNS if run.name != "va-fixed")
+"""the demo's: VA and the three baselines (the capacity-matched neural ODE is the study's)"""
 VELOCITY_RUNS = (RunSpec("va-vel", "va-vel", BF16, cost=0.8), RunSpec("node-vel", "node-vel", cost=0.17))
 ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, {"use_semantic": False}, 0.8),
                  RunSpec("va-noelev", "va", BF16, {"use_elevation": False}, 0.8),
@@ -80,6 +82,8 @@ class Preset:
     swae_precision: str
     """``embed train`` precision of both SWAEs"""
     train_preset: str
+    train_steps: int | None
+    """optimizer steps of every run (None: the training preset's)"""
     seeds: tuple[int, ...]
     runs: tuple[RunSpec, ...]
     first_seed_runs: tuple[RunSpec, ...]
@@ -103,24 +107,27 @@ mixed, medium r/d/m, high r/d/m"""
 
 PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README's preset table
     "tiny": Preset(procedural_per_level=4, size_m=24.0, episodes_per_world=3, episode_s=30.0, verti_bench_test=(),
-                   val_levels=("medium",), swae_steps=(40, 40), swae_precision="fp32", train_preset="tiny", seeds=(0,),
+                   val_levels=("medium",), swae_steps=(40, 40), swae_precision="fp32", train_preset="tiny", train_steps=None,
+                   seeds=(0,),
                    runs=MAIN_RUNS, first_seed_runs=(), examples_sweep=(), tuned=True,
                    protocol=EvalProtocol(examples=64, max_horizon=32), navigation_trials=0, navigation_levels=(),
                    navigation_imported=False, navigation=Navigation()),
     "demo": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=60.0,
-                   verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 2000),
-                   swae_precision="auto", train_preset="demo", seeds=(0,), runs=MAIN_RUNS, first_seed_runs=(),
+                   verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 1200),
+                   swae_precision="auto", train_preset="demo", train_steps=600, seeds=(0,), runs=DEMO_RUNS,
+                   first_seed_runs=(),
                    examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=1,
                    navigation_levels=("medium",), navigation_imported=False, navigation=CPU_NAVIGATION),
     "study": Preset(procedural_per_level=9, size_m=129.0, episodes_per_world=4, episode_s=60.0,
                     verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000),
-                    swae_precision="fp32", train_preset="demo", seeds=(0, 1, 2), runs=MAIN_RUNS,
+                    swae_precision="fp32", train_preset="demo", train_steps=None, seeds=(0, 1, 2), runs=MAIN_RUNS,
                     first_seed_runs=ABLATION_RUNS + VELOCITY_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0),
                     tuned=True, protocol=EvalProtocol(), navigation_trials=1, navigation_levels=LEVELS,
                     navigation_imported=False, navigation=CPU_NAVIGATION),
     "paper": Preset(procedural_per_level=30, size_m=129.0, episodes_per_world=10, episode_s=60.0,
                     verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(4000, 4000),
-                    swae_precision="fp32", train_preset="paper", seeds=(0, 1, 2), runs=MAIN_RUNS + VELOCITY_RUNS,
+                    swae_precision="fp32", train_preset="paper", train_steps=None, seeds=(0, 1, 2),
+                    runs=MAIN_RUNS + VELOCITY_RUNS,
                     first_seed_runs=ABLATION_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True,
                     protocol=EvalProtocol(), navigation_trials=5, navigation_levels=LEVELS, navigation_imported=True,
                     navigation=Navigation()),

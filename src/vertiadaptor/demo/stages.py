@@ -142,7 +142,9 @@ class PresetStages:
         """``train`` of one run: the training preset's configs with the run's fields and seed (a run begun
         before resumes)."""
         preset = self.preset.train_preset
-        train = dataclasses.replace(TrainConfig.preset(preset), seed=seed, **spec.train)
+        train = TrainConfig.preset(preset)
+        steps = self.preset.train_steps or train.steps
+        train = dataclasses.replace(train, seed=seed, steps=steps, **spec.train)
         model = dataclasses.replace(get_method(spec.method).config.preset(preset), **spec.model)
         return models.TrainCommand(out=folder, method=spec.method, preset=preset, data=str(self.data), progress=False,
                                    train=train, model=model)
