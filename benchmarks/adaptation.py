@@ -54,7 +54,8 @@ def main() -> dict:
         t = time.perf_counter(); forward(); t_fwd.append(time.perf_counter() - t)  # noqa: E702
         t = time.perf_counter(); adapt(); t_ad.append(time.perf_counter() - t)  # noqa: E702
     fwd, ad = statistics.median(t_fwd), statistics.median(t_ad)
-    return {"benchmark": "adaptation", "machine": describe_machine(torch.device("cpu")), "samples": args.samples, "k": args.k, "hidden": model.config.hidden_dim,
+    return {"benchmark": "adaptation", "machine": describe_machine(torch.device("cpu")),
+            "samples": args.samples, "k": args.k, "hidden": model.config.hidden_dim,
             "threads": torch.get_num_threads(), "repeats": args.repeats,
             "va_adapt_s": ad, "basis_forward_s": fwd, "va_to_forward_ratio": ad / fwd,
             "va_adapt_min_s": min(t_ad), "basis_forward_min_s": min(t_fwd), "target_ratio": 1.3,

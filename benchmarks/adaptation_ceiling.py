@@ -100,7 +100,8 @@ def main() -> dict:
     summary = {lv: {s: float(np.mean([r[s] for r in rows if lv in ("all", r["level"])])) for s in sources}
                for lv in levels}
     helped = {s: int(sum(r[s] < r["prior"] for r in rows)) for s in sources[1:]}
-    return {"benchmark": "adaptation_ceiling", "machine": describe_machine(torch.device("cpu")), "runs": args.runs, "data": args.data, "examples": args.examples,
+    return {"benchmark": "adaptation_ceiling", "machine": describe_machine(torch.device("cpu")),
+            "runs": args.runs, "data": args.data, "examples": args.examples,
             "horizon": args.horizon, "mse": summary, "better_than_prior": helped, "units": len(rows),
             "per_world": rows, "skipped": skipped, "wall_s": time.perf_counter() - t0}
 

@@ -50,7 +50,8 @@ def main(argv: list[str] | None = None) -> dict:
         for level in ("low", "medium", "high"):
             w = generate_world(level, "mixed", 0, size_m=args.size_m)
             worlds.append((w.save(root / level), w))
-        res: dict = {"benchmark": "collect_speed", "machine": describe_machine(torch.device("cpu")), "worlds": len(worlds), "episodes": len(worlds) * args.episodes_per_world,
+        res: dict = {"benchmark": "collect_speed", "machine": describe_machine(torch.device("cpu")),
+                     "worlds": len(worlds), "episodes": len(worlds) * args.episodes_per_world,
                      "seconds_per_episode": args.seconds, "repeats": args.repeats}
         for workers in (1, 2):
             rates = [throughput(worlds, CollectConfig(args.episodes_per_world, args.seconds, seed=r), workers, root,

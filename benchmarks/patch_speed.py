@@ -80,7 +80,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     world = random_world()
     config = PatchConfig(size=args.size, cell_m=args.cell_m)
-    res = {"benchmark": "patch_speed", "machine": describe_machine(torch.device("cpu")), "batch": args.batch, "size": args.size, "cell_m": args.cell_m, "world_n": world.n,
+    res = {"benchmark": "patch_speed", "machine": describe_machine(torch.device("cpu")),
+           "batch": args.batch, "size": args.size, "cell_m": args.cell_m, "world_n": world.n,
            "device": args.device, "torch_threads": torch.get_num_threads(), "repeats": args.repeats}
     for key, modality in (("patches_per_s", "both"), ("patches_per_s_elevation", "elevation"),
                           ("patches_per_s_semantic", "semantic")):

@@ -70,7 +70,8 @@ def main() -> dict:
                 rows.append({"k": k, "dtype": str(dtype).removeprefix("torch."), "batch": batch or 1,
                              "us_per_call": us, "us_per_problem": us / (batch or 1)})
     headline = next(r["us_per_call"] for r in rows if r["k"] == 24 and r["dtype"] == "float64" and r["batch"] == 1)
-    return {"benchmark": "rls_update", "machine": describe_machine(torch.device("cpu")), "threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+    return {"benchmark": "rls_update", "machine": describe_machine(torch.device("cpu")),
+            "threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
             "updates": args.updates, "repeats": args.repeats, "detect_changes": args.detect_changes,
             "rows": rows, "us_per_update": headline, "target_us": TARGET_US, "meets_target": headline < TARGET_US}
 

@@ -100,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"{r['level']:8} {r['world'][:28]:28} {r['n']:5d} {r['build_s']:8.3f} {r['steps_per_s']:9.0f} "
               f"{r['rtf']:6.1f}  {r['outcomes']}")
-    result = {"benchmark": "sim_speed", "machine": describe_machine(torch.device("cpu"))} | {f"rtf_{r['level']}": round(r["rtf"], 2) for r in rows}
+    result = {"benchmark": "sim_speed", "machine": describe_machine(torch.device("cpu"))}
+    result.update({f"rtf_{r['level']}": round(r["rtf"], 2) for r in rows})
     result.update({f"steps_per_s_{r['level']}": round(r["steps_per_s"]) for r in rows})
     result.update({"seconds": args.seconds, "runs": args.runs, "kind": args.kind, "cone": args.cone,
                    "size_m": args.size, "source": rows[0]["source"],

@@ -112,7 +112,8 @@ def main() -> dict:
         return float(np.mean(vals)) if vals else None
 
     summary = {key: {m: mean(key, m) for m in STREAM_MODES} for key in ("mse", "mse_after_change", "mse_elsewhere")}
-    return {"benchmark": "streaming", "machine": describe_machine(torch.device("cpu")), "run": args.run, "method": run.method, "data": args.data,
+    return {"benchmark": "streaming", "machine": describe_machine(torch.device("cpu")),
+            "run": args.run, "method": run.method, "data": args.data,
             "buffer": args.buffer, "horizon": args.horizon, "forgetting": args.forgetting,
             "detect_changes": args.detect_changes, "worlds": [{k: v for k, v in r.items() if k != "series"}
                                                               for r in rows],

@@ -107,8 +107,8 @@ mixed, medium r/d/m, high r/d/m"""
 
 PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README's preset table
     "tiny": Preset(procedural_per_level=4, size_m=24.0, episodes_per_world=3, episode_s=30.0, verti_bench_test=(),
-                   val_levels=("medium",), swae_steps=(40, 40), swae_precision="fp32", train_preset="tiny", train_steps=None,
-                   seeds=(0,),
+                   val_levels=("medium",), swae_steps=(40, 40), swae_precision="fp32", train_preset="tiny",
+                   train_steps=None, seeds=(0,),
                    runs=MAIN_RUNS, first_seed_runs=(), examples_sweep=(), tuned=True,
                    protocol=EvalProtocol(examples=64, max_horizon=32), navigation_trials=0, navigation_levels=(),
                    navigation_imported=False, navigation=Navigation()),
