@@ -1,4 +1,4 @@
-"""The report (issue 11): results.json (plus navigation and embedding checks) -> report.md and report.html."""
+"""The report: results.json (plus navigation and embedding checks) -> report.md and report.html."""
 
 from .build import build_sections, write_report
 from .inputs import ReportInputs, load_inputs
