@@ -4,8 +4,9 @@ Stages register their commands below by module path (``GROUPS``), so this
 module imports no stage and nothing imports it (the command pattern itself
 lives in ``vertiadaptor.commandline``). Every error a user can cause (a bad
 flag value, an impossible config, a missing or malformed file, a training
-loss that stops being finite) becomes one ``error: ...`` line on stderr and
-exit code 2.
+loss that stops being finite, a path the file system refuses to write) becomes
+one ``error: ...`` line on stderr and exit code 2, and so does a result that
+reports a failure (``Command.failure``), after the result is printed.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import sys
 
 from .commandline import Command, OutputOptions, emit, parse
 from .errors import VertiAdaptorError
+from .files import filesystem_error
 
 
 # group -> (module, help). Each module defines COMMANDS: dict[str, Command]; a
@@ -86,13 +88,23 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         result = cmd.run(config)
+        emit(result, config if isinstance(config, OutputOptions) else OutputOptions())
     except VertiAdaptorError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        error = filesystem_error(e)
+        if error is None:
+            raise
+        print(f"error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    emit(result, config if isinstance(config, OutputOptions) else OutputOptions())
+    problem = cmd.failure(result) if cmd.failure else None
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     return 0
 
 

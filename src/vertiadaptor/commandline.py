@@ -61,12 +61,17 @@ class Command:
     the type and the preset defaults from the raw arguments before tyro parses
     them (e.g. ``--method`` and ``--preset`` of ``train``); it raises
     ``InputError`` for an unknown choice.
+
+    ``failure(result) -> problem | None``, when given, says whether a result
+    reports a failure (``dataset verify`` finding damage): the dispatcher then
+    prints ``error: PROBLEM`` after the result and exits 2.
     """
 
     config: type
     run: Callable[[Any], dict]
     help: str
     defaults: Callable[[list[str]], tuple[type, Any]] | None = None
+    failure: Callable[[dict], str | None] | None = None
 
 
 def option_value(argv: list[str], flag: str, default: str) -> str:

@@ -59,14 +59,14 @@ def test_verify_reports_the_damage_and_repair_lets_collect_rewrite_it(recorded_d
     _chunk(recorded_dataset, ids[0], "control").unlink()
     (path / "episodes" / ids[1] / "speed_mps" / "zarr.json").write_text("{broken")
     next(p for p in (path / "worlds" / world / "heights" / "c").rglob("*") if p.is_file()).unlink()
-    assert main(["dataset", "verify", str(path), "--json"]) == 0
+    assert main(["dataset", "verify", str(path), "--json"]) == 2
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert not report["ok"] and report["damaged"] == 3
     assert set(report["damaged_episodes"]) == {ids[0], ids[1]}
     assert "array control: 1 of 1 chunks are missing" in report["damaged_episodes"][ids[0]]
     assert "speed_mps has no readable zarr.json" in report["damaged_episodes"][ids[1]]
     assert list(report["damaged_worlds"]) == [world] and "array heights" in report["damaged_worlds"][world]
-    assert main(["dataset", "verify", str(path), "--repair", "--json"]) == 0
+    assert main(["dataset", "verify", str(path), "--repair", "--json"]) == 2
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["repaired"]
     assert DatasetStore(path).incomplete_episodes() == {} and world not in DatasetStore(path).world_hashes()
     list(collect(DatasetStore(path), recorded_worlds, recorded_config, LocalExecutor(1)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -11,6 +12,7 @@ import tyro
 from ..commandline import Command, LongOptions
 from ..dataset.store import DatasetStore
 from ..errors import InputError
+from ..files import check_output_path
 from ..progress import Progress
 from ..resume import check_same
 from ..worlds.world import SUFFIX, World
@@ -40,6 +42,10 @@ class CollectCommand(LongOptions):
 
 
 def run_collect(cmd: CollectCommand) -> dict:
+    check_output_path(cmd.out)
+    if cmd.out.is_symlink() and not (cmd.out / "zarr.json").exists():
+        raise InputError(f"is a symlink to {os.readlink(cmd.out)}, not a dataset store: a new store is not created "
+                         f"through a link; pass {cmd.out.resolve()} itself", cmd.out)
     if not cmd.worlds.is_dir():
         raise InputError("no such world directory", cmd.worlds)
     files = sorted(cmd.worlds.glob("*" + SUFFIX))

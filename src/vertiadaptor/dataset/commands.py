@@ -30,8 +30,9 @@ def run_info(cmd: InfoCommand) -> dict:
 @dataclass
 class VerifyCommand(OutputOptions):
     """Read every world, episode and cached embedding of a dataset in full (chunk checksums, missing
-    chunks, incomplete folders) and list what is damaged; --repair drops it so that `collect` (worlds,
-    episodes) and `embed encode` (embeddings) write it again."""
+    chunks, incomplete folders; an episode's world and an embedding's episode present and sound) and list
+    what is damaged, exiting 2 if anything is; --repair drops it so that `collect` (worlds, episodes) and
+    `embed encode` (embeddings) write it again."""
 
     dataset: Annotated[Path, tyro.conf.Positional]
     """dataset store directory"""
@@ -47,6 +48,17 @@ def run_verify(cmd: VerifyCommand) -> dict:
     count = sum(len(v) for v in damaged.values())
     return {"path": str(store.path), "ok": count == 0, "damaged": count, "repaired": cmd.repair and count > 0,
             **{f"damaged_{kind}": items for kind, items in damaged.items()}}
+
+
+def verify_failure(result: dict) -> str | None:
+    """What a verify result reports damaged (the command then exits 2, also after --repair), None if nothing."""
+    if result["ok"]:
+        return None
+    counts = {kind: len(result[f"damaged_{kind}"]) for kind in ("worlds", "episodes", "embeddings")}
+    damaged = ", ".join(f"{n} {kind if n > 1 else kind[:-1]}" for kind, n in counts.items() if n)
+    then = ("--repair dropped them: `vertiadaptor collect` and `vertiadaptor embed encode` write them again"
+            if result["repaired"] else "`vertiadaptor dataset verify --repair` drops them")
+    return f"{result['path']}: damaged: {damaged}; {then}"
 
 
 @dataclass(kw_only=True)
@@ -133,6 +145,7 @@ def run_show(cmd: ShowCommand) -> dict:
 COMMANDS = {
     "info": Command(InfoCommand, run_info, "summarise a dataset store"),
     "split": Command(SplitCommand, run_split, "world-level train/val/test split"),
-    "verify": Command(VerifyCommand, run_verify, "check every chunk of a dataset; --repair drops the damaged"),
+    "verify": Command(VerifyCommand, run_verify, "check every chunk of a dataset; --repair drops the damaged",
+                      failure=verify_failure),
     "show": Command(ShowCommand, run_show, "draw an episode with its terrain patches"),
 }

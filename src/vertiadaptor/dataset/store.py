@@ -133,6 +133,17 @@ def _episode_problem(folder: Path) -> str | None:
     return None
 
 
+def _read_or_report(read, problems: dict[str, str], name: str):
+    """``read()``, or None after recording why it failed as ``problems[name]``."""
+    try:
+        return read()
+    except InputError as e:
+        problems[name] = e.problem
+    except Exception as e:  # zarr's own errors on broken metadata
+        problems[name] = f"{type(e).__name__}: {e}"
+    return None
+
+
 @dataclass
 class Episode:
     """One logged episode at 10 Hz. Shapes: time_s (T+1,), pose (T+1, 6),
@@ -455,29 +466,44 @@ class DatasetStore:
 
     # ---- integrity ------------------------------------------------------
     def verify(self) -> dict[str, dict[str, str]]:
-        """Read every world, episode and cached embedding in full (checksums, missing chunks);
+        """Read every world, episode and cached embedding in full (checksums, missing chunks) and check what each
+        names: an episode's world must be stored and sound, an embedding's episode too, with one code a pose.
         ``{"worlds" | "episodes" | "embeddings": {name: problem}}`` of what is damaged (embeddings as
-        ``key/episode``)."""
+        ``key/episode``): what :meth:`repair` drops, after which every reader (``info``, ``collect``) works."""
         damaged: dict[str, dict[str, str]] = {"worlds": {}, "episodes": {}, "embeddings": {}}
-        for kind, names, read in (
-                ("worlds", self.world_hashes(), self.world),
-                ("episodes", [p.name for p in self._episode_folders()], self.episode),
-                ("embeddings", [f"{k}/{p.name}" for k in self.embedding_keys()
-                                for p in sorted((self.path / "embeddings" / k).iterdir()) if p.is_dir()],
-                 lambda name: self.read_embeddings(*name.split("/")))):
-            for name in names:
-                try:
-                    read(name)
-                except InputError as e:
-                    damaged[kind][name] = e.problem
-                except Exception as e:  # zarr's own errors on broken metadata
-                    damaged[kind][name] = f"{type(e).__name__}: {e}"
+        worlds = self.world_hashes()
+        for key in worlds:
+            _read_or_report(lambda: self.world(key), damaged["worlds"], key)
+        poses: dict[str, int] = {}  # sound episode -> its number of poses
+        for folder in self._episode_folders():
+            episode = _read_or_report(lambda: self.episode(folder.name), damaged["episodes"], folder.name)
+            if episode is None:
+                continue
+            if not isinstance(episode.world, str) or episode.world not in worlds:
+                damaged["episodes"][episode.id] = f"its world {episode.world} is not in the store"
+            elif episode.world in damaged["worlds"]:
+                damaged["episodes"][episode.id] = f"its world {episode.world} is damaged"
+            else:
+                poses[episode.id] = len(episode.pose)
+        for key in self.embedding_keys():
+            for folder in sorted(p for p in (self.path / "embeddings" / key).iterdir() if p.is_dir()):
+                name, episode_id = f"{key}/{folder.name}", folder.name
+                codes = _read_or_report(lambda: self.read_embeddings(key, episode_id), damaged["embeddings"], name)
+                if codes is None:
+                    continue
+                if episode_id in damaged["episodes"]:
+                    damaged["embeddings"][name] = f"its episode {episode_id} is damaged"
+                elif episode_id not in poses:
+                    damaged["embeddings"][name] = f"its episode {episode_id} is not in the store"
+                elif len(codes) != poses[episode_id]:
+                    damaged["embeddings"][name] = f"{len(codes)} codes for the {poses[episode_id]} poses of its episode"
         self._world_cache.clear()
         return damaged
 
     def repair(self, damaged: dict[str, dict[str, str]]) -> None:
-        """Drop what :meth:`verify` found damaged, so ``collect`` (worlds, episodes) and ``embed encode``
-        (embeddings) write it again."""
+        """Drop what :meth:`verify` found damaged (with a damaged world its episodes, with a damaged episode its
+        embeddings: verify lists them too), so ``collect`` (worlds, episodes) and ``embed encode`` (embeddings)
+        write it again."""
         with self.writing():
             for episode_id in damaged["episodes"]:
                 self.remove_episode(episode_id)
