@@ -3,17 +3,38 @@
 ``LocalExecutor.imap_unordered(fn, tasks)`` yields results as tasks finish, in
 any order, so the caller can write each one as soon as it is done. ``fn`` must
 be a module-level function (picklable).
+
+Workers die with the process that started them, a ``kill -9`` included: on
+Linux the kernel sends them SIGKILL when their parent ends
+(``PR_SET_PDEATHSIG``; strictly, when the parent's thread that started them
+ends, which is the thread that iterates ``imap_unordered``), elsewhere a
+daemon thread in each worker exits it once ``os.getppid()`` changes. Without
+this they would finish their task and then wait for ever on a task queue that
+no one writes to. The multiprocessing resource tracker needs nothing of its
+own: it exits when the last process holding its pipe (the parent and the
+workers) is gone.
 """
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
+import time
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterable, Iterator
 
 from .errors import InputError
+
+PR_SET_PDEATHSIG = 1
+"""prctl(2) option: the signal this process gets when its parent ends (linux/prctl.h)"""
+PARENT_POLL_S = 0.5
+"""how often a worker without the parent-death signal looks whether its parent is still there"""
 
 
 class WorkerDied(InputError):
@@ -65,8 +86,8 @@ class LocalExecutor:
 
     def _processes(self, workers: int) -> Executor:
         # MuJoCo and torch state is never forked
-        return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=self.initializer,
-                                   initargs=self.initargs)
+        return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_start_worker,
+                                   initargs=(os.getpid(), self.initializer, self.initargs))
 
     def _in_new_process(self, fn: Callable[[Any], Any], task: Any) -> Any:
         with self._processes(1) as pool:
@@ -74,6 +95,47 @@ class LocalExecutor:
                 return pool.submit(fn, task).result()
             except BrokenProcessPool:
                 raise WorkerDied(task) from None
+
+
+def _start_worker(parent_pid: int, initializer: Callable[..., None] | None, initargs: tuple) -> None:
+    """A worker's first call: die with the parent ``parent_pid``, then the caller's ``initializer``."""
+    exit_with_parent(parent_pid)
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def exit_with_parent(parent_pid: int) -> None:
+    """End this process when its parent ``parent_pid`` ends: the parent-death signal SIGKILL on Linux, else a
+    daemon thread that watches the parent; at once if the parent is gone already."""
+    if not _parent_death_signal(signal.SIGKILL):
+        watch_parent(parent_pid)
+    if os.getppid() != parent_pid:  # the parent ended before the signal was armed
+        os._exit(1)
+
+
+def watch_parent(parent_pid: int) -> None:
+    """The portable way: a daemon thread that exits this process (code 1) once ``os.getppid()`` is no longer
+    ``parent_pid`` (the orphan was adopted by init or a subreaper), looking every :data:`PARENT_POLL_S`."""
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
+
+
+def _parent_death_signal(signum: int) -> bool:
+    """Ask the Linux kernel to send ``signum`` to this process when its parent ends; False where there is no
+    such call (not Linux, no libc) or it is refused."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return False
+    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    prctl.restype = ctypes.c_int
+    return prctl(PR_SET_PDEATHSIG, signum, 0, 0, 0) == 0
 
 
 def single_torch_thread() -> None:

@@ -43,11 +43,14 @@ staging, and a change to one of them is checked against all of them here.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
+import secrets
 import shutil
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -67,6 +70,8 @@ SCHEMA = "vertiadaptor.dataset/1"
 EPISODE_ARRAYS = ("time_s", "pose", "control", "speed_cmd_mps", "speed_mps")
 _WORLD_ARRAYS = ("heights", "patch_class", "patch_friction", "patch_hardness", "start_goal")
 LOCK_FILE = "writer.lock"
+LOCK_POLL_S = 0.02
+"""how often a writer that waits for the lock tries it again"""
 STAGING = ".staging"
 _CODECS = (ZstdCodec(level=0), Crc32cCodec())
 """every chunk: zstd, then a crc32c of the compressed bytes"""
@@ -195,29 +200,44 @@ class DatasetStore:
                   "the next `vertiadaptor collect` replaces them", file=sys.stderr)
 
     def _create(self, attrs: dict) -> None:
-        """Write the empty store beside ``path`` and rename it into place, so a store
-        killed while being created is either absent or whole."""
+        """Write the empty store into a folder of its own beside ``path`` and rename it into place, so a
+        store killed while being created is either absent or whole. Of creators racing for one path exactly
+        one rename wins (a rename replaces nothing but an empty directory); the others delete their folder
+        and open the winner's store, whole once visible."""
         if self.path.is_file():
             raise InputError("is a file, not a dataset store directory", self.path)
-        if self.path.exists() and any(self.path.iterdir()):
+        tmp = self.path.with_name(f".{self.path.name[:64]}.creating-{os.getpid()}-{secrets.token_hex(4)}")
+        try:
+            self._write_empty(tmp, attrs)
+            os.replace(tmp, self.path)  # onto nothing or an empty directory the user made
+        except OSError as e:
+            if e.errno not in (errno.ENOTEMPTY, errno.EEXIST, errno.ENOTDIR):  # else the path is taken
+                raise InputError(f"cannot create the dataset store ({e.strerror or e})", self.path) from None
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        if not (self.path / "zarr.json").exists():
             raise InputError("exists and is not a dataset store (no zarr.json); choose another path", self.path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.name}.creating-{os.getpid()}")
-        shutil.rmtree(tmp, ignore_errors=True)
-        root = zarr.open_group(tmp, mode="w", attributes={"schema": SCHEMA, "dt_s": DT_S, **attrs})
-        root.require_group("worlds")
-        root.require_group("episodes")
-        if self.path.exists():
-            self.path.rmdir()  # an empty directory the user made
-        os.replace(tmp, self.path)
+
+    @staticmethod
+    def _write_empty(folder: Path, attrs: dict) -> None:
+        """An empty store (root attributes ``attrs``, no worlds, no episodes) at the new ``folder``."""
+        try:
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            root = zarr.open_group(folder, mode="w-", attributes={"schema": SCHEMA, "dt_s": DT_S, **attrs})
+            root.require_group("worlds")
+            root.require_group("episodes")
+        except OSError as e:
+            raise InputError(f"cannot create the dataset store ({e.strerror or e})", folder.parent) from None
 
     # ---- the writer lock ------------------------------------------------
     @contextlib.contextmanager
-    def writing(self) -> Iterator["DatasetStore"]:
+    def writing(self, wait_s: float = 0.0) -> Iterator["DatasetStore"]:
         """Hold the store's writer lock (re-entrant) while the block runs; InputError naming the holder's
-        pid if another process writes. On taking the lock, staging left by dead writers is removed."""
+        pid if another process writes and has not let go of the lock within ``wait_s`` seconds (for writers
+        that hold it a moment at a time, such as ``embed encode``). On taking the lock, staging left by dead
+        writers is removed."""
         if self._lock_depth == 0:
-            self._acquire()
+            self._acquire(wait_s)
         self._lock_depth += 1
         try:
             yield self
@@ -228,16 +248,22 @@ class DatasetStore:
                 os.close(self._lock_fd)
                 self._lock_fd = None
 
-    def _acquire(self) -> None:
+    def _acquire(self, wait_s: float) -> None:
         lock = self.path / LOCK_FILE
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
-            os.close(fd)
-            raise InputError(f"another process (pid {holder}) is writing this store ({LOCK_FILE}); wait until "
-                             "it ends: one writer at a time", self.path) from None
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() < deadline:
+                    time.sleep(LOCK_POLL_S)
+                    continue
+                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise InputError(f"another process (pid {holder}) is writing this store ({LOCK_FILE}); wait "
+                                 "until it ends: one writer at a time", self.path) from None
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         self._lock_fd = fd

@@ -12,8 +12,9 @@ short hash of both checkpoints' bytes, their patch configs and the precision,
 so a different checkpoint gives a new key and never overwrites (the key is
 the configuration: output of another configuration is never in the way);
 episodes already cached under the key are skipped (resumable; ``resume=False``
-encodes them again). The key group's
-attributes record the checkpoint paths and hashes.
+encodes them again), also those another encoder of the store caches while
+this one runs. The key group's attributes record the checkpoint paths and
+hashes.
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ from .swae import SWAE, checkpoint_hash, load_swae
 
 SCHEMA = "vertiadaptor.embed/1"
 CODE_DIM = 128
+LOCK_WAIT_S = 30.0
+"""how long an encoder waits for the store's writer lock: another encoder or `dataset split` holds it a
+moment; a writer that still holds it then (a running `collect`) is named in the error"""
 
 
 def cache_key(elevation_hash: str, semantic_hash: str, patches: tuple[dict, dict], bf16: bool) -> str:
@@ -129,8 +133,13 @@ class TerrainEncoder:
 def encode_dataset(store: DatasetStore, encoder: TerrainEncoder, resume: bool = True) -> Iterator[dict]:
     """Encode every episode not yet cached under ``encoder.key`` (``resume=False``: every episode, replacing
     the cached codes); yields progress ``{"episode", "written", "skipped", "total", "poses"}`` after each
-    episode (and once at the start, so callers learn the totals)."""
-    store.embedding_group(encoder.key, encoder.attrs())
+    episode (and once at the start, so callers learn the totals).
+
+    Safe beside another encoder of the same store: each write holds the writer lock a moment (waiting up to
+    :data:`LOCK_WAIT_S` for it), and an episode the other encoder cached meanwhile is skipped, so that every
+    episode is written once (two encoders that reach an episode together both compute its codes)."""
+    with store.writing(LOCK_WAIT_S):  # check and create the key group as one step
+        store.embedding_group(encoder.key, encoder.attrs())
     attrs = store.episode_attrs()
     todo = [e for e in attrs if not (resume and store.has_embeddings(encoder.key, e))]
     state = {"episode": None, "key": encoder.key, "written": 0, "skipped": len(attrs) - len(todo),
@@ -142,11 +151,28 @@ def encode_dataset(store: DatasetStore, encoder: TerrainEncoder, resume: bool = 
     for world_key in sorted(by_world):
         world = store.world(world_key)
         for eid in by_world[world_key]:
-            pose = store.episode(eid).pose
-            codes = encoder.encode_poses(world, pose).cpu().numpy().astype(np.float32)
-            if codes.shape != (len(pose), encoder.dim):
-                raise AssertionError(f"codes {codes.shape} for {len(pose)} poses")
-            store.write_embeddings(encoder.key, eid, codes)
-            state.update(episode=eid, written=state["written"] + 1, poses=state["poses"] + len(pose))
+            poses = _encode_episode(store, encoder, world, eid, resume)
+            if poses is None:
+                state.update(episode=eid, skipped=state["skipped"] + 1)
+            else:
+                state.update(episode=eid, written=state["written"] + 1, poses=state["poses"] + poses)
             yield dict(state)
         encoder._cutters.clear()  # one world's maps in memory at a time
+
+
+def _encode_episode(store: DatasetStore, encoder: TerrainEncoder, world: World, episode_id: str,
+                    resume: bool) -> int | None:
+    """Cache the codes of one episode of ``world``: its number of poses, or None if (``resume``) another
+    encoder cached them since the work list was made, seen before encoding or, under the lock, before
+    writing."""
+    if resume and store.has_embeddings(encoder.key, episode_id):
+        return None
+    pose = store.episode(episode_id).pose
+    codes = encoder.encode_poses(world, pose).cpu().numpy().astype(np.float32)
+    if codes.shape != (len(pose), encoder.dim):
+        raise AssertionError(f"codes {codes.shape} for {len(pose)} poses")
+    with store.writing(LOCK_WAIT_S):
+        if resume and store.has_embeddings(encoder.key, episode_id):
+            return None
+        store.write_embeddings(encoder.key, episode_id, codes)
+    return len(pose)
