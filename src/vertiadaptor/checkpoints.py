@@ -30,6 +30,7 @@ from pathlib import Path
 import torch
 from safetensors import safe_open
 
+from . import validate
 from .errors import InputError
 from .files import read_json, read_tensors, write_json, write_tensors
 
@@ -128,7 +129,7 @@ def load_latest(run_dir: str | Path) -> Checkpoint:
     if not weights.exists():
         raise InputError("no checkpoint to resume (model.safetensors is missing; the run was stopped before "
                          "its first checkpoint was complete): run it again to start it afresh", run_dir)
-    step = int(_metadata(weights).get("step", -1))
+    step = _step_of(_metadata(weights), weights)
     model_tensors = read_tensors(weights, step)
     digest = tensors_digest(model_tensors)
     trainer = trainer_file(run_dir, step)
@@ -142,11 +143,30 @@ def load_latest(run_dir: str | Path) -> Checkpoint:
                          f"{step}, model hash differs: the files come from different runs?); start a new --out or "
                          "pass --no-resume",
                          run_dir)
-    model_meta = json.loads(meta["model_json"])
+    model_meta = _json_field(meta, "model_json", trainer)
+    state = _json_field(meta, "state", trainer)
     on_disk = read_json(run_dir / MODEL_META) if (run_dir / MODEL_META).exists() else {}
-    if on_disk.get("step") != step or on_disk.get("sha256") != digest:
+    if not isinstance(on_disk, dict) or on_disk.get("step") != step or on_disk.get("sha256") != digest:
         write_json(run_dir / MODEL_META, model_meta)
     for other in run_dir.glob(_TRAINER_GLOB):
         if other != trainer:
             other.unlink(missing_ok=True)
-    return Checkpoint(step, model_tensors, model_meta, read_tensors(trainer, step), json.loads(meta["state"]))
+    return Checkpoint(step, model_tensors, model_meta, read_tensors(trainer, step), state)
+
+
+def _step_of(meta: dict, path: Path) -> int:
+    """The ``step`` of a safetensors file's metadata: an integer >= 0."""
+    try:
+        step = int(meta.get("step", ""))
+    except ValueError:
+        raise InputError(f"metadata step must be an integer, got {meta.get('step')!r}", path) from None
+    return validate.integer(step, "metadata step", path, at_least=0)
+
+
+def _json_field(meta: dict, name: str, path: Path) -> dict:
+    """The JSON object in the metadata field ``name`` of a trainer state."""
+    try:
+        value = json.loads(validate.text(meta.get(name), f"metadata {name}", path))
+    except json.JSONDecodeError as e:
+        raise InputError(f"metadata {name} is not valid JSON ({e})", path) from None
+    return validate.mapping(value, f"metadata {name}", path)

@@ -40,7 +40,7 @@ from typing import Callable, Literal
 import torch
 from torch import nn
 
-from . import checkpoints
+from . import checkpoints, validate
 from .devices import resolve_precision, select_device
 from .errors import ConfigError, DivergedError, InputError
 from .files import optimizer_from_flat, optimizer_to_flat, read_json, write_json, write_text
@@ -79,6 +79,7 @@ class LoopConfig:
     """write TensorBoard scalars to OUT/tensorboard"""
 
     def __post_init__(self) -> None:
+        validate.seed(self.seed, "--seed")
         bad = [f for f in ("steps", "validate_every", "checkpoint_every") if getattr(self, f) < 1]
         if bad or not 0 < self.lr_min <= self.lr:
             raise ConfigError(f"need positive {', '.join(bad) or 'steps, validate_every, checkpoint_every'} and "
@@ -140,11 +141,25 @@ def clear_run(out: Path) -> None:
 def _resume_from(out: Path, cfg: LoopConfig, record: dict) -> checkpoints.Checkpoint:
     ckpt = checkpoints.load_latest(out)
     trainer = checkpoints.trainer_file(out, ckpt.step)
-    missing = [k for k in ("config", "optimizer", "scheduler", "history") if k not in ckpt.trainer_state]
+    state = ckpt.trainer_state
+    missing = [k for k in ("config", "optimizer", "scheduler", "history") if k not in state]
     if missing:
         raise InputError(f"this trainer state has no {', '.join(missing)} (written by an older version?): it "
                          "cannot be resumed; --no-resume starts the run again", trainer)
-    check_same(ckpt.trainer_state["config"], record, out, ignore=RESUMABLE)
+    validate.mapping(state["config"], "state.config", trainer)
+    optimizer = validate.mapping(state["optimizer"], "state.optimizer", trainer)
+    validate.has_keys(optimizer, ("param_groups", "scalars"), "state.optimizer", trainer)
+    validate.mapping(optimizer["scalars"], "state.optimizer.scalars", trainer)
+    scheduler = validate.has_keys(validate.mapping(state["scheduler"], "state.scheduler", trainer), ("steps",),
+                                  "state.scheduler", trainer)
+    validate.integer(scheduler["steps"], "state.scheduler.steps", trainer, at_least=1)
+    history = state["history"]
+    if not isinstance(history, list) or not all(isinstance(row, dict) for row in history):
+        raise InputError("state.history must be a list of JSON objects", trainer)
+    if state.get("train_loss_ema") is not None:
+        validate.number(state["train_loss_ema"], "state.train_loss_ema", trainer)
+    validate.mapping(state.get("task", {}), "state.task", trainer)
+    check_same(state["config"], record, out, ignore=RESUMABLE)
     return ckpt
 
 
@@ -196,8 +211,12 @@ def fit(out: str | Path, cfg: LoopConfig, record: dict,
     loss_ema = None
     if ckpt is not None:
         state = ckpt.trainer_state
-        optimizer_from_flat(opt, {k: v.to(device) if k.startswith("optimizer.") and v.dim() > 0 else v
-                                  for k, v in ckpt.trainer_tensors.items()}, state["optimizer"])
+        try:
+            optimizer_from_flat(opt, {k: v.to(device) if k.startswith("optimizer.") and v.dim() > 0 else v
+                                      for k, v in ckpt.trainer_tensors.items()}, state["optimizer"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"state.optimizer does not fit the model's parameters ({type(e).__name__}: {e}); "
+                             "--no-resume starts the run again", checkpoints.trainer_file(out, start)) from None
         task.load_state({k.removeprefix("task."): v for k, v in ckpt.trainer_tensors.items()
                          if k.startswith("task.")}, state.get("task", {}))
         history, loss_ema = state["history"], state.get("train_loss_ema")

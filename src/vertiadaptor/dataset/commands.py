@@ -8,6 +8,7 @@ from typing import Annotated
 
 import tyro
 
+from .. import validate
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError, InputError
 from .patches import plot_patches
@@ -82,6 +83,7 @@ class SplitConfig:
         for flag, value in (("--test-fraction", self.test_fraction), ("--val-fraction", self.val_fraction)):
             if not 0 <= value <= 1:
                 raise ConfigError(f"{flag} must be in [0, 1], got {value}")
+        validate.seed(self.seed, "--seed")
 
 
 @dataclass

@@ -258,5 +258,10 @@ def open_sampler(data: str, seed: int = 0, embeddings: str = "auto") -> SamplerS
     key = store.resolve_embedding_key(embeddings)
     held_out_worlds(store, (VALIDATION,))  # validation worlds of the dataset's own, never drawn from train
     train, val = DatasetSampler(store, TRAIN, key), DatasetSampler(store, VALIDATION, key)
+    for sampler in (train, val):
+        if not sampler.num_worlds:
+            raise InputError(f"no world of split {sampler.split!r} ({len(store.splits()[sampler.split])} worlds) has "
+                             "an episode with a transition before a flip: collect episodes into the store "
+                             "(`vertiadaptor collect`) or split it again", store.path)
     return SamplerSplits(train, val, {"source": "dataset", "path": str(data), "embeddings": key,
                                       "train_worlds": train.num_worlds, "validation_worlds": val.num_worlds})

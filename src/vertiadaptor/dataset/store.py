@@ -59,6 +59,7 @@ import numpy as np
 import zarr
 from zarr.codecs import Crc32cCodec, ZstdCodec
 
+from .. import validate
 from ..errors import InputError
 from ..files import check_name
 from ..sim.simulator import DT_S
@@ -149,6 +150,22 @@ def _read_or_report(read, problems: dict[str, str], name: str):
     return None
 
 
+def _checked_attrs(folder: Path, attrs: dict) -> dict:
+    """The attributes of the complete episode at ``folder``, their values checked (``world``, ``outcome``,
+    ``steps`` = its transitions, ``start``); InputError naming its zarr.json and the field otherwise."""
+    path = folder / "zarr.json"
+    validate.text(attrs["world"], "world", path)
+    validate.text(attrs["outcome"], "outcome", path)
+    if "steps" in attrs:
+        shapes = attrs.get("arrays")
+        steps = validate.integer(attrs["steps"], "steps", path, at_least=0)
+        if shapes is not None and steps != shapes["control"][0]:
+            raise InputError(f"steps is {steps}, but the episode holds {shapes['control'][0]} transitions", path)
+    if "start" in attrs:
+        validate.vector(attrs["start"], "start", path, length=3)
+    return attrs
+
+
 @dataclass
 class Episode:
     """One logged episode at 10 Hz. Shapes: time_s (T+1,), pose (T+1, 6),
@@ -191,6 +208,10 @@ class DatasetStore:
         schema = self.root.attrs.get("schema")
         if schema != SCHEMA:
             raise InputError(f"unsupported dataset schema {schema!r} (expected {SCHEMA})", self.path)
+        dt_s = validate.number(self.root.attrs.get("dt_s"), "dt_s", self.path / "zarr.json", above=0)
+        if dt_s != DT_S:
+            raise InputError(f"dt_s must be {DT_S:g} s (the step every stage assumes), got {dt_s:g}",
+                             self.path / "zarr.json")
         self._world_cache: dict[str, World] = {}
         self._lock_fd: int | None = None
         self._lock_depth = 0
@@ -329,9 +350,12 @@ class DatasetStore:
             what = f"world {m['name']} ({key})"
             arrays = {n: read_whole(a, f"{what} array {n}", folder / n)
                       for n, a in _open_arrays(folder, _WORLD_ARRAYS, what).items()}
-            self._world_cache[key] = World(**arrays, level=m["level"], seed=m["seed"], name=m["name"],
-                                           kind=m["kind"], cell_m=m["cell_m"], patch_m=m["patch_m"],
-                                           source=m["source"], metadata=m["metadata"])
+            validate.has_keys(m, ("level", "seed", "kind", "cell_m", "patch_m", "source", "metadata"), what,
+                              folder / "zarr.json")
+            with validate.naming(folder / "zarr.json", what):
+                self._world_cache[key] = World(**arrays, level=m["level"], seed=m["seed"], name=m["name"],
+                                               kind=m["kind"], cell_m=m["cell_m"], patch_m=m["patch_m"],
+                                               source=m["source"], metadata=m["metadata"])
         return self._world_cache[key]
 
     def world_meta(self, key: str) -> dict:
@@ -399,7 +423,7 @@ class DatasetStore:
         what = f"episode {episode_id}"
         arrays = {n: read_whole(a, f"{what} array {n}", folder / n)
                   for n, a in _open_arrays(folder, EPISODE_ARRAYS, what).items()}
-        attrs = _metadata(folder)["attributes"]
+        attrs = _checked_attrs(folder, _metadata(folder)["attributes"])
         return Episode(id=episode_id, world=attrs["world"], attrs=attrs, **arrays)
 
     def episode_attrs(self) -> dict[str, dict]:
@@ -407,7 +431,7 @@ class DatasetStore:
         out = {}
         for folder in self._episode_folders():
             if _episode_problem(folder) is None:
-                out[folder.name] = _metadata(folder)["attributes"]
+                out[folder.name] = _checked_attrs(folder, _metadata(folder)["attributes"])
         return out
 
     def episodes(self, world: str | None = None) -> list[Episode]:

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 import tyro
 
+from .. import validate
 from ..commandline import Command, LongOptions, OutputOptions
 from ..dataset.store import DatasetStore
 from ..devices import select_device
@@ -107,6 +108,7 @@ class ShowCommand(OutputOptions):
     def __post_init__(self):
         if self.examples < 1 or self.samples < 1:
             raise ConfigError(f"--examples and --samples must be >= 1, got {self.examples}, {self.samples}")
+        validate.seed(self.seed, "--seed")
 
 
 def run_show(cmd: ShowCommand) -> dict:

@@ -52,6 +52,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .. import validate
 from ..dataset.patches import PatchConfig
 from ..dataset.splits import TEST, VALIDATION, HeldOut, held_out_worlds
 from ..dataset.store import DatasetStore
@@ -87,6 +88,7 @@ class ProbeConfig:
             raise ConfigError(f"--l2 must be finite and >= 0, got {self.l2}")
         if self.max_iter < 1:
             raise ConfigError(f"--max-iter must be >= 1, got {self.max_iter}")
+        validate.seed(self.seed, "--seed")
 
 
 # ---- reconstructions -----------------------------------------------------------------------------------

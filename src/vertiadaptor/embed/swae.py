@@ -36,8 +36,10 @@ from typing import Literal
 import torch
 from torch import nn
 
+from .. import validate
 from ..dataset.patches import PatchConfig
 from ..errors import InputError
+from ..worlds.world import MAX_HEIGHT_M
 from .sliced_wasserstein import sliced_wasserstein
 
 MODALITIES = ("elevation", "semantic")
@@ -71,8 +73,7 @@ class SWAEConfig:
             raise InputError(f"patch size {s} must be stem_stride ({stem}) x final_size ({f}) x a power of two")
         if len(self.channels) < 1 + self.num_stages:
             raise InputError(f"patch size {s} needs {1 + self.num_stages} channel entries, got {self.channels}")
-        if not self.elevation_scale_m > 0:
-            raise InputError(f"elevation_scale_m must be positive, got {self.elevation_scale_m}")
+        validate.number(self.elevation_scale_m, "elevation_scale_m", above=0, at_most=MAX_HEIGHT_M)
 
     @property
     def in_channels(self) -> int:
@@ -88,11 +89,10 @@ class SWAEConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SWAEConfig":
-        d = dict(d)
-        d["patch"] = PatchConfig(**d["patch"])
-        d["channels"] = tuple(d["channels"])
-        return cls(**d)
+    def from_dict(cls, d: dict, path: Path | None = None) -> "SWAEConfig":
+        """The config of a checkpoint's ``config`` object; InputError naming ``path`` and the field if a value
+        has the wrong type, is not finite or out of range."""
+        return validate.config(cls, d, "config", path)
 
 
 def _act() -> nn.Module:
@@ -255,11 +255,13 @@ def load_swae(ckpt_dir: str | Path, map_location: str | torch.device = "cpu") ->
     ckpt_dir = Path(ckpt_dir)
     if not ckpt_dir.is_dir():
         raise InputError("no such checkpoint directory (train one with `vertiadaptor embed train`)", ckpt_dir)
-    meta = read_json(ckpt_dir / META)
+    meta = validate.mapping(read_json(ckpt_dir / META), "model.json", ckpt_dir / META)
     if meta.get("format") != FORMAT or meta.get("version") != VERSION:
         raise InputError(f"not a {FORMAT} v{VERSION} checkpoint (format {meta.get('format')!r}, "
                          f"version {meta.get('version')!r})", ckpt_dir / META)
-    model = SWAE(SWAEConfig.from_dict(meta["config"]))
+    validate.has_keys(meta, ("config", "step"), "model.json", ckpt_dir / META)
+    validate.integer(meta["step"], "step", ckpt_dir / META, at_least=0)
+    model = SWAE(SWAEConfig.from_dict(meta["config"], ckpt_dir / META))
     state = read_tensors(ckpt_dir / WEIGHTS, meta["step"])
     try:
         model.load_state_dict(state)

@@ -34,7 +34,7 @@ from typing import Callable, Literal
 import numpy as np
 import torch
 
-from .. import trainer
+from .. import checkpoints, trainer, validate
 from ..checkpoints import Checkpoint
 from ..dataset.patches import PatchConfig, PatchCutter
 from ..dataset.splits import held_out_worlds
@@ -224,7 +224,9 @@ def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, resume: bo
         src = PoseSource(store, train_w, cfg.patch, cfg.modality, device, cfg.max_worlds_in_memory)
         val_src = PoseSource(store, val_w, cfg.patch, cfg.modality, device, 2)
         if ckpt is not None:
-            scale = ckpt.model_meta["config"]["elevation_scale_m"]
+            state_file = checkpoints.trainer_file(out_dir, ckpt.step)
+            validate.has_keys(ckpt.model_meta, ("config",), "metadata model_json", state_file)
+            scale = SWAEConfig.from_dict(ckpt.model_meta["config"], state_file).elevation_scale_m
         else:
             scale = estimate_elevation_scale(src, cfg.scale_samples, cfg.seed) if cfg.modality == "elevation" else 1.0
         model = SWAE(cfg.model_config(scale), seed=cfg.seed).to(device)

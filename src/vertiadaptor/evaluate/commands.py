@@ -13,6 +13,7 @@ from ..checkpoints import MODEL_META
 from ..commandline import Command, LongOptions
 from ..errors import InputError
 from ..files import read_json, write_json
+from ..models.checkpoint import read_model_json
 from ..progress import Progress
 from ..resume import check_same
 from .config import EvaluateConfig
@@ -44,7 +45,7 @@ def runs_embeddings(runs: list[Path], requested: str) -> str:
     InputError naming the model.json if the runs disagree or one was trained with another cache."""
     recorded: dict[Path, str] = {}
     for run in runs:
-        data = read_json(Path(run) / MODEL_META).get("data")
+        data = read_model_json(run).get("data")
         if isinstance(data, dict) and "embeddings" in data:
             recorded[Path(run) / MODEL_META] = data["embeddings"] or "none"
     keys = sorted(set(recorded.values()))

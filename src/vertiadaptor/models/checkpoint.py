@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from .. import validate
 from ..checkpoints import MODEL_META, MODEL_WEIGHTS, tensors_digest
 from ..errors import InputError
 from ..files import read_json, read_tensors, write_json, write_tensors
@@ -83,15 +84,28 @@ def _upgrade_v1(run_dir: Path, meta: dict, state: dict[str, torch.Tensor]) -> tu
     return {**meta, "method": method, "model": config, "training": training}, state
 
 
+def read_model_json(run_dir: str | Path) -> dict:
+    """The ``model.json`` of a run directory, its structure checked: an object of this format and a known
+    version, with ``method`` (version 1: optional), ``step`` (an integer >= 0), ``model`` and ``stats``."""
+    path = Path(run_dir) / MODEL_META
+    meta = validate.mapping(read_json(path), "model.json", path)
+    if meta.get("format") != FORMAT or meta.get("version") not in (1, VERSION):
+        raise InputError(f"not a {FORMAT} v{VERSION} model (format {meta.get('format')}, "
+                         f"version {meta.get('version')})", path)
+    validate.has_keys(meta, ("step", "model", "stats") if meta["version"] == 1 else
+                      ("method", "step", "model", "stats"), "model.json", path)
+    validate.integer(meta["step"], "step", path, at_least=0)
+    validate.mapping(meta["model"], "model", path)
+    validate.text(meta.get("method", "va"), "method", path)
+    return meta
+
+
 def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> Run:
     """The model of a run directory (or of a directory holding model.json + model.safetensors)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise InputError("no such run directory (train one with `vertiadaptor train`)", run_dir)
-    meta = read_json(run_dir / MODEL_META)
-    if meta.get("format") != FORMAT or meta.get("version") not in (1, VERSION):
-        raise InputError(f"not a {FORMAT} v{VERSION} model (format {meta.get('format')}, "
-                         f"version {meta.get('version')})", run_dir / MODEL_META)
+    meta = read_model_json(run_dir)
     state = read_tensors(run_dir / MODEL_WEIGHTS, meta["step"])
     if meta["version"] == 1:
         meta, state = _upgrade_v1(run_dir, meta, state)
@@ -101,21 +115,19 @@ def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> R
 def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
              map_location: str | torch.device = "cpu") -> Run:
     """The run described by a model.json ``meta`` (current version) and its tensors ``state``
-    (``run_dir`` names the files in errors)."""
-    method = get_method(meta["method"])
-    try:
-        config = method.config(**meta["model"])
-    except TypeError as e:
-        raise InputError(f"model config does not fit method {meta['method']!r} ({e})", run_dir / MODEL_META) from e
-    model = method.model(config, NormalizerStats(**meta["stats"]))
+    (``run_dir`` names the files in errors): every value type-, finiteness- and range-checked."""
+    path = run_dir / MODEL_META
+    validate.has_keys(meta, ("method", "model", "stats"), "model.json", path)
+    with validate.naming(path):
+        method = get_method(meta["method"])
+    config = validate.config(method.config, meta["model"], "model", path)
+    model = method.model(config, NormalizerStats.from_json(meta["stats"], path))
     try:
         model.load_state_dict(state)
     except RuntimeError as e:
         raise InputError(f"weights do not match the config ({e})", run_dir / MODEL_WEIGHTS) from e
-    try:
-        training = None if meta.get("training") is None else TrainConfig(**meta["training"])
-    except TypeError as e:
-        raise InputError(f"training settings do not fit TrainConfig ({e})", run_dir / MODEL_META) from e
+    training = None if meta.get("training") is None else validate.config(TrainConfig, meta["training"], "training",
+                                                                          path)
     return Run(model.to(map_location), meta["method"], int(meta["step"]), training, meta)
 
 

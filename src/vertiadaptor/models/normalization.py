@@ -22,11 +22,18 @@ plain numbers in its JSON).
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import torch
 
+from .. import validate
 from ..frames import world_to_body_delta
-from ..dataset.contract import TrajectorySampler
+from ..dataset.contract import RAW_EMBED_DIM, TrajectorySampler
+
+
+_LENGTHS = {"embedding_mean": RAW_EMBED_DIM, "embedding_std": RAW_EMBED_DIM, "control_mean": 2, "control_std": 2,
+            "delta_scale": 6}
+"""entries of each statistic: the raw embedding (128), the control [steer, speed], the six delta dimensions"""
 
 
 @dataclasses.dataclass
@@ -37,6 +44,15 @@ class NormalizerStats:
     control_std: list[float]
     delta_scale: list[float]
     """sigma: per-dimension scale of ``[dx, dy, dz, droll, dpitch, dyaw]``"""
+
+    @classmethod
+    def from_json(cls, values: object, path: Path | None = None) -> "NormalizerStats":
+        """The statistics of a model.json's ``stats``: every field a list of finite numbers of its length
+        (the stds and scales positive); InputError naming ``path`` and the field otherwise."""
+        values = validate.has_keys(validate.mapping(values, "stats", path), list(_LENGTHS), "stats", path)
+        return cls(**{name: validate.vector(values[name], f"stats.{name}", path, length=length,
+                                            above=None if name.endswith("_mean") else 0)
+                      for name, length in _LENGTHS.items()})
 
     @classmethod
     def identity(cls, embed_dim: int = 128) -> "NormalizerStats":

@@ -10,6 +10,7 @@ from typing import Annotated, Literal
 import numpy as np
 import tyro
 
+from .. import validate
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from ..worlds.world import World, resolve_world
@@ -49,6 +50,7 @@ class DriveConfig:
             raise ConfigError(f"--settle-s must be >= 0, got {self.settle_s}")
         if not (math.isfinite(self.speed) and math.isfinite(self.steer)):
             raise ConfigError("--speed and --steer must be finite numbers")
+        validate.seed(self.seed, "--seed")
 
     def make_policy(self) -> SinusoidExploration | ConstantPolicy:
         if self.policy == "sinusoid":

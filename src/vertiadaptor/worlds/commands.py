@@ -9,12 +9,13 @@ from typing import Annotated, Iterable
 
 import tyro
 
+from .. import validate
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
-from .generate import generate_world
+from .generate import generate_world, grid_cells
 from .plot import plot_world
 from .verti_bench import find_worlds, import_world
-from .world import LEVELS, MIN_SIZE_M, Kind, World, resolve_world
+from .world import LEVELS, MAX_CELL_M, MIN_SIZE_M, Kind, World, check_grid, resolve_world
 
 
 def _csv(text: str, flag: str) -> list[str]:
@@ -55,8 +56,11 @@ class GenerateConfig:
             raise ConfigError(f"--count must be >= 1 (got {self.count})")
         if not (math.isfinite(self.size_m) and self.size_m >= MIN_SIZE_M):
             raise ConfigError(f"--size-m must be a finite number >= {MIN_SIZE_M:g} (got {self.size_m})")
-        if not (math.isfinite(self.cell_m) and 0 < self.cell_m <= self.size_m / 2):
-            raise ConfigError(f"--cell-m must be positive and at most half of --size-m (got {self.cell_m})")
+        if not (math.isfinite(self.cell_m) and 0 < self.cell_m <= min(self.size_m / 2, MAX_CELL_M)):
+            raise ConfigError(f"--cell-m must be positive and at most half of --size-m and {MAX_CELL_M:g} m "
+                              f"(got {self.cell_m})")
+        validate.seed(self.seed, "--seed")
+        check_grid(grid_cells(self.size_m, self.cell_m), f"--size-m {self.size_m:g} at --cell-m {self.cell_m:g}")
 
     @property
     def level_names(self) -> list[str]:

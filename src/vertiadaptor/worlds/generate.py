@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import InputError
 from .classes import DEFORMABLE_IDS, IS_DEFORMABLE, RIGID_IDS, Hardness, sample_friction
-from .world import KINDS, LEVELS, World
+from .world import KINDS, LEVELS, World, check_grid
 
 
 @dataclass(frozen=True)
@@ -147,6 +147,11 @@ def start_goal_ring(world_half_m: float, heights_at, count: int = NUM_START_GOAL
     return np.concatenate([pairs, z[..., None]], -1).astype(np.float32)
 
 
+def grid_cells(size_m: float, cell_m: float) -> int:
+    """Height-map cells along an edge of a ``size_m`` world at ``cell_m``."""
+    return int(round(size_m / cell_m)) + 1
+
+
 def generate_world(level: str, kind: str = "rigid", seed: int = 0, size_m: float = 129.0,
                    cell_m: float = 0.1, patch_m: float = 8.0, name: str | None = None) -> World:
     """A procedural world of ``level`` (low/medium/high) and ``kind``
@@ -159,7 +164,7 @@ def generate_world(level: str, kind: str = "rigid", seed: int = 0, size_m: float
         raise InputError(f"size_m must be at least 10 cells (got size_m={size_m}, cell_m={cell_m})")
     spec = LEVEL_SPECS[level]
     rng = np.random.default_rng([seed, LEVELS.index(level), KINDS.index(kind)])
-    n = int(round(size_m / cell_m)) + 1
+    n = check_grid(grid_cells(size_m, cell_m), f"a {size_m:g} m world at {cell_m:g} m cells")
     hills = _spectral_noise(n, cell_m, spec.spectral_exponent, rng)
     rough = spec.roughness_m * _spectral_noise(n, cell_m, 0.0, rng) if spec.roughness_m else 0.0
     rest = _bumps(n, cell_m, spec, rng) + rough

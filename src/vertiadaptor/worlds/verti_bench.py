@@ -29,9 +29,10 @@ import yaml
 from PIL import Image
 from scipy.ndimage import map_coordinates
 
+from .. import validate
 from ..errors import InputError
 from .classes import FRICTION_MEAN, IS_DEFORMABLE, Hardness, class_id
-from .world import World
+from .world import World, check_grid
 
 LEVEL_NAMES = {"low": "low", "mid": "medium", "medium": "medium", "high": "high"}
 FULL_SIZE_ROCK_M = 4.4
@@ -61,8 +62,15 @@ def find_worlds(src: str | Path) -> dict[int, tuple[Path, Path]]:
 def _read_config(path: Path) -> dict:
     try:
         cfg = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as e:
-        raise InputError(f"cannot read YAML: {e}", path) from None
+    except OSError as e:
+        raise InputError(f"cannot read the config: {e}", path) from None
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark or e.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise InputError(f"YAML syntax error{where}: {' '.join(str(e.problem or e.context).split())}",
+                         path) from None
+    except yaml.YAMLError as e:
+        raise InputError(f"YAML syntax error: {' '.join(str(e).split())}", path) from None
     for key in ("terrain", "textures", "positions"):
         if not isinstance(cfg, dict) or key not in cfg:
             raise InputError(f"config lacks the '{key}' section", path)
@@ -80,20 +88,10 @@ def _read_config(path: Path) -> dict:
         position = rock.get("position") if isinstance(rock, dict) else None
         if not isinstance(position, dict) or not {"x", "y"} <= set(position):
             raise InputError(f"obstacles.rocks[{k}] lacks its position {{x, y}}", path)
-        for value in (position["x"], position["y"], rock.get("scale", 1.0)):
-            _number(value, f"obstacles.rocks[{k}]", path)
+        for name, value in (("position.x", position["x"]), ("position.y", position["y"])):
+            validate.number(value, f"obstacles.rocks[{k}].{name}", path)
+        validate.number(rock.get("scale", 1.0), f"obstacles.rocks[{k}].scale", path, at_least=0)
     return cfg
-
-
-def _number(value, what: str, path: Path) -> float:
-    """``value`` as a finite float; InputError naming ``what`` otherwise."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{what} must be a number, got {value!r}", path) from None
-    if not math.isfinite(number):
-        raise InputError(f"{what} must be finite, got {value!r}", path)
-    return number
 
 
 def _read_height_image(path: Path) -> np.ndarray:
@@ -122,26 +120,30 @@ def _patch_grid(cfg: dict, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarr
         raise InputError(f"textures must form a full square grid, got {len(textures)} entries for {p}x{p}", path)
     cls = np.zeros((p, p), np.uint8)
     fric = np.full((p, p), np.nan, np.float32)
-    for t, (r, c) in zip(textures, idx):
+    for k, (t, (r, c)) in enumerate(zip(textures, idx)):
+        validate.has_keys(t, ("terrain_type",), f"textures[{k}] (patch {r},{c})", path)
         try:
-            cls[r, c] = class_id(t["terrain_type"])
+            cls[r, c] = class_id(validate.text(t["terrain_type"], f"textures[{k}].terrain_type", path))
         except ValueError as e:
             raise InputError(f"patch {r},{c}: {e}", path) from None
         if "friction" in t:
-            fric[r, c] = _number(t["friction"], f"patch {r},{c}: friction", path)
-            if fric[r, c] <= 0:
-                raise InputError(f"patch {r},{c}: friction must be positive, got {t['friction']!r}", path)
+            fric[r, c] = validate.number(t["friction"], f"patch {r},{c}: friction", path, above=0)
         if bool(t.get("is_deformable", False)) != bool(IS_DEFORMABLE[cls[r, c]]):
             raise InputError(f"patch {r},{c}: is_deformable disagrees with class {t['terrain_type']}", path)
     return cls[::-1], fric[::-1], IS_DEFORMABLE[cls[::-1]]
 
 
-def _patch_size(cfg: dict) -> float:
+def _patch_size(cfg: dict, path: Path) -> float:
     """Patch edge (m) from the spacing of neighbouring texture centres (8 m in Verti-Bench)."""
-    centres = {tuple(t["index"]): t.get("center_position") for t in cfg["textures"]}
-    a, b = centres.get((0, 0)), centres.get((0, 1))
+    centres = {tuple(t["index"]): (k, t.get("center_position")) for k, t in enumerate(cfg["textures"])}
+    (ka, a), (kb, b) = centres.get((0, 0), (0, None)), centres.get((0, 1), (0, None))
     if isinstance(a, dict) and isinstance(b, dict) and "x" in a and "x" in b:
-        return abs(float(b["x"]) - float(a["x"]))
+        size = abs(validate.number(b["x"], f"textures[{kb}].center_position.x", path)
+                   - validate.number(a["x"], f"textures[{ka}].center_position.x", path))
+        if size > 0:
+            return size
+        raise InputError(f"textures[{ka}] and textures[{kb}] (patches 0,0 and 0,1) have the same "
+                         "center_position.x", path)
     return 2 * float(cfg["terrain"]["length"]) / (int(len(cfg["textures"]) ** 0.5))
 
 
@@ -187,16 +189,18 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
     missing = [k for k in ("length", "min_height", "max_height") if k not in terrain]
     if missing:
         raise InputError(f"terrain section lacks {', '.join(missing)}", cfg_path)
-    half = _number(terrain["length"], "terrain.length", cfg_path) * terrain_scale
-    h_min = _number(terrain["min_height"], "terrain.min_height", cfg_path)
-    h_max = _number(terrain["max_height"], "terrain.max_height", cfg_path)
+    length = validate.number(terrain["length"], "terrain.length", cfg_path)
+    half = length * terrain_scale
+    h_min = validate.number(terrain["min_height"], "terrain.min_height", cfg_path)
+    h_max = validate.number(terrain["max_height"], "terrain.max_height", cfg_path)
     if half <= 0 or h_max < h_min:
         raise InputError(f"terrain.length must be positive and max_height >= min_height (got length "
                          f"{terrain['length']!r}, heights {h_min:g}..{h_max:g})", cfg_path)
+    n = check_grid(int(round(2 * half / cell_m)) + 1, f"terrain.length {length:g} m (a {2 * half:g} m world at "
+                   f"terrain scale {terrain_scale:g}) at {cell_m:g} m cells", cfg_path)
     img = _read_height_image(image_path)
     src_heights = (h_min + img / 255.0 * (h_max - h_min)) * terrain_scale
     m = img.shape[0]
-    n = int(round(2 * half / cell_m)) + 1
     coords = (np.arange(n) * cell_m) / (2 * half) * (m - 1)  # output node -> source pixel coordinate
     gi, gj = np.meshgrid(coords, coords, indexing="ij")
     heights = map_coordinates(src_heights, [gi, gj], order=3, mode="nearest")
@@ -213,7 +217,7 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
     pairs = []
     for k, pair in enumerate(cfg["positions"]):
         try:
-            pairs.append([[_number(v, f"positions[{k}]", cfg_path) for v in pair[end][:2]]
+            pairs.append([[validate.number(v, f"positions[{k}].{end}", cfg_path) for v in pair[end][:2]]
                           for end in ("start", "goal")])
         except (KeyError, TypeError, IndexError):
             raise InputError(f"positions[{k}] lacks start/goal", cfg_path) from None
@@ -222,7 +226,7 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
     try:
         world = World(heights=heights.astype(np.float32), patch_class=patch_class, patch_friction=friction,
                       patch_hardness=hardness, level=level, seed=world_id, kind=str(cfg.get("terrain_type", "rigid")),
-                      cell_m=cell_m, patch_m=_patch_size(cfg) * terrain_scale, source="verti-bench",
+                      cell_m=cell_m, patch_m=_patch_size(cfg, cfg_path) * terrain_scale, source="verti-bench",
                       name=f"vb-{world_id:03d}-{level}",
                       metadata={"verti_bench_id": world_id, "config": cfg_path.name, "terrain_scale": terrain_scale,
                                 "rock_scale": rock_scale, "rocks_baked": num_rocks,

@@ -32,6 +32,7 @@ from typing import Literal
 
 import numpy as np
 
+from .. import validate
 from ..errors import InputError
 from ..files import atomic_write, check_name
 from .classes import IS_DEFORMABLE, NUM_CLASSES, Hardness
@@ -44,6 +45,18 @@ Kind = Literal["rigid", "deformable", "mixed"]
 SUFFIX = ".world.npz"
 MIN_SIZE_M = 4.0
 """the smallest world edge (m): the 0.42 m vehicle, the 1 m out-of-bounds margin on each side and room to drive"""
+MAX_CELL_M = 1.0
+"""the coarsest height-map cell (m): Verti-Bench's source resolution; a coarser map cannot hold the rocks and
+pits a 0.12 m wheel meets"""
+MAX_HEIGHT_M = 1000.0
+"""the largest |height| (m) of a world: far above any terrain the vehicle drives, far below where float32 heights
+and MuJoCo's height field lose the centimetres that matter"""
+MAX_HEIGHT_CELLS = 4097 * 4097
+"""the most height-map cells a world may have: 409.6 m at 0.1 m cells, a 64 MiB float32 map (generating one needs
+about 2 GiB); larger maps are refused before anything is allocated"""
+MAX_NAME_CHARS = 114
+"""the longest world name: collect's episode ids ``NAME-<8 hex>-<4 digits>`` must stay within the 128 characters of
+``files.NAME_PATTERN``"""
 _ARRAY_DTYPES = {"heights": np.float32, "patch_class": np.uint8, "patch_friction": np.float32,
                  "patch_hardness": np.int8, "start_goal": np.float32}
 
@@ -77,8 +90,7 @@ class World:
         for name in ("cell_m", "patch_m"):
             if not isinstance(getattr(self, name), numbers.Real) or isinstance(getattr(self, name), bool):
                 raise InputError(f"{name} must be a number, got {getattr(self, name)!r}")
-        if not isinstance(self.seed, numbers.Integral) or isinstance(self.seed, bool):
-            raise InputError(f"seed must be an integer, got {self.seed!r}")
+        validate.integer(self.seed, "seed", at_least=0)
         if not isinstance(self.metadata, dict):
             raise InputError(f"metadata must be a mapping, got {self.metadata!r}")
         self.validate()
@@ -86,6 +98,9 @@ class World:
     def validate(self, path: str | Path | None = None) -> None:
         """Raise InputError (naming ``path`` when given) if the world is inconsistent or physically impossible."""
         check_name(self.name, "world name", path)
+        if len(self.name) > MAX_NAME_CHARS:
+            raise InputError(f"world name {self.name!r} has {len(self.name)} characters, more than the "
+                             f"{MAX_NAME_CHARS} that leave room for its episode ids", path)
         h = self.heights
         if h.ndim != 2 or h.shape[0] != h.shape[1]:
             raise InputError(f"height map must be square, got shape {h.shape}", path)
@@ -93,8 +108,12 @@ class World:
             raise InputError(f"height map too small: {h.shape}", path)
         if not np.isfinite(h).all():
             raise InputError(f"height map has {int((~np.isfinite(h)).sum())} NaN/inf cells", path)
-        if not (math.isfinite(self.cell_m) and math.isfinite(self.patch_m) and self.cell_m > 0 and self.patch_m > 0):
-            raise InputError(f"cell_m and patch_m must be positive (got {self.cell_m}, {self.patch_m})", path)
+        if np.abs(h).max() > MAX_HEIGHT_M:
+            raise InputError(f"heights must lie within +-{MAX_HEIGHT_M:g} m, got {float(h.min()):g} .. "
+                             f"{float(h.max()):g} m", path)
+        validate.number(self.cell_m, "cell_m", path, above=0, at_most=MAX_CELL_M)
+        if not (math.isfinite(self.patch_m) and self.patch_m > 0):
+            raise InputError(f"patch_m must be positive, got {self.patch_m!r}", path)
         p = self.patch_class.shape
         if len(p) != 2 or p[0] != p[1] or self.patch_friction.shape != p or self.patch_hardness.shape != p:
             raise InputError(
@@ -122,6 +141,10 @@ class World:
         if not np.isfinite(sg).all() or (np.abs(sg[..., :2]) > self.half_m).any():
             raise InputError(f"start_goal points must be finite and inside the map (|x|, |y| <= {self.half_m:g} m)",
                              path)
+        low, high = float(h.min()) - 1.0, float(h.max()) + 1.0
+        if ((sg[..., 2] < low) | (sg[..., 2] > high)).any():
+            raise InputError(f"start_goal z must lie on the terrain (within {low:g} .. {high:g} m, the height range "
+                             f"+-1 m), got {float(sg[..., 2].min()):g} .. {float(sg[..., 2].max()):g} m", path)
 
     # ---- geometry -------------------------------------------------------
     @property
@@ -252,6 +275,16 @@ class World:
             raise InputError(e.problem, path) from None
         except KeyError as e:
             raise InputError(f"world metadata lacks key {e}", path) from None
+
+
+def check_grid(n: int, what: str, path: str | Path | None = None) -> int:
+    """``n`` if an ``n`` x ``n`` height map fits :data:`MAX_HEIGHT_CELLS`, else an InputError that says
+    ``what`` asked for it and how large its array would be."""
+    if n * n > MAX_HEIGHT_CELLS:
+        side = math.isqrt(MAX_HEIGHT_CELLS)
+        raise InputError(f"{what} is a {n} x {n} height map ({n * n * 4 / 2**30:.3g} GiB as float32, more to "
+                         f"generate); at most {side} x {side} cells", path)
+    return n
 
 
 def load_worlds(directory: str | Path) -> list[World]:
