@@ -184,6 +184,9 @@ def fit(out: str | Path, cfg: LoopConfig, record: dict,
     ``record`` is the run's configuration (JSON-able, with ``cfg``'s fields); a resume compares it with the
     checkpoint's. ``stop_after`` ends the run early at that step (with a checkpoint) as if interrupted; the
     schedule is still the one of ``cfg.steps``. Returns a JSON-able summary (also ``out/result.json``).
+
+    Over 60 lines on purpose: it is the loop every trainer shares, read in its order (restore, step,
+    validate, checkpoint, summarise); what differs between trainers is the :class:`Task`'s methods.
     """
     out = Path(out)
     checkpoints.remove_stale_temporaries(out)
