@@ -1,13 +1,42 @@
-"""Fixtures of the reliability suite: the worlds and the collection config of the recorded dataset."""
+"""Fixtures of the reliability suite: the worlds and the collection config of the recorded dataset, a refused
+command's one error line, a one-world Verti-Bench folder to damage."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
+import yaml
 
+from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import CollectConfig
 from vertiadaptor.worlds import World
+
+
+@pytest.fixture
+def refused(capsys):
+    """``refused(argv, names)`` runs the CLI, asserts exit 2 and one ``error: NAMES...`` line on stderr, and
+    returns the line."""
+    def run(argv: list[str], names: str) -> str:
+        capsys.readouterr()
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"error: {names}"), err
+        return err[0]
+    return run
+
+
+@pytest.fixture
+def verti_bench_world_11(verti_bench_dir, tmp_path) -> tuple[Path, Path, dict]:
+    """(folder, config file, the config as parsed) of a Verti-Bench folder holding world 11 only, for a test to
+    write a damaged config into."""
+    src = tmp_path / "vb"
+    (src / "Worlds").mkdir(parents=True)
+    (src / "Configs" / "Final").mkdir(parents=True)
+    shutil.copy(verti_bench_dir / "Worlds" / "11.bmp", src / "Worlds" / "11.bmp")
+    config = src / "Configs" / "Final" / "config11_low.yaml"
+    return src, config, yaml.safe_load((verti_bench_dir / "Configs" / "Final" / "config11_low.yaml").read_text())
 
 
 @pytest.fixture

@@ -20,15 +20,6 @@ from vertiadaptor.models import VA, VAConfig, save_model
 from vertiadaptor.worlds import generate_world
 
 
-def _refused(capsys, argv: list[str], names: str) -> str:
-    """Run the CLI; assert exit 2 and one ``error: NAMES...`` line on stderr; the line."""
-    capsys.readouterr()
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"error: {names}"), err
-    return err[0]
-
-
 def _json(path: Path) -> dict:
     return json.loads(path.read_text())
 
@@ -50,9 +41,9 @@ BAD_FLAGS = {
 
 
 @pytest.mark.parametrize("case", list(BAD_FLAGS))
-def test_impossible_flags_are_refused_naming_the_flag(case, tmp_path, capsys):
+def test_impossible_flags_are_refused_naming_the_flag(case, tmp_path, capsys, refused):
     argv, problem = BAD_FLAGS[case]
-    _refused(capsys, [a.replace("OUT", str(tmp_path / "out")) for a in argv], problem)
+    refused([a.replace("OUT", str(tmp_path / "out")) for a in argv], problem)
     assert not (tmp_path / "out").exists()
 
 
@@ -77,7 +68,7 @@ def world_arrays(tmp_path_factory) -> dict:
 
 
 @pytest.mark.parametrize("case", list(BAD_WORLDS))
-def test_bad_world_files_are_refused_before_collecting(case, world_arrays, tmp_path, capsys):
+def test_bad_world_files_are_refused_before_collecting(case, world_arrays, tmp_path, capsys, refused):
     change, problem = BAD_WORLDS[case]
     worlds = tmp_path / "worlds"
     worlds.mkdir()
@@ -85,7 +76,7 @@ def test_bad_world_files_are_refused_before_collecting(case, world_arrays, tmp_p
     path = worlds / "bad.world.npz"
     with open(path, "wb") as f:
         np.savez(f, **{**arrays, "meta": np.array(json.dumps(arrays["meta"]))})
-    line = _refused(capsys, ["collect", "--worlds", str(worlds), "--out", str(tmp_path / "out.zarr"),
+    line = refused(["collect", "--worlds", str(worlds), "--out", str(tmp_path / "out.zarr"),
                              "--episodes-per-world", "1", "--seconds", "1", "--no-progress"], str(path))
     assert problem in line
     assert not (tmp_path / "out.zarr").exists()
@@ -115,16 +106,12 @@ BAD_CONFIGS = {
 
 
 @pytest.mark.parametrize("case", list(BAD_CONFIGS))
-def test_bad_verti_bench_configs_give_one_line_naming_the_field(case, verti_bench_dir, tmp_path, capsys):
+def test_bad_verti_bench_configs_give_one_line_naming_the_field(case, verti_bench_world_11, tmp_path, refused):
     change, problem = BAD_CONFIGS[case]
-    src = tmp_path / "vb"
-    (src / "Worlds").mkdir(parents=True)
-    (src / "Configs" / "Final").mkdir(parents=True)
-    shutil.copy(verti_bench_dir / "Worlds" / "11.bmp", src / "Worlds" / "11.bmp")
-    config = src / "Configs" / "Final" / "config11_low.yaml"
-    config.write_text(change(yaml.safe_load((verti_bench_dir / "Configs" / "Final" / "config11_low.yaml").read_text())))
-    line = _refused(capsys, ["worlds", "import-verti-bench", str(src), "--out", str(tmp_path / "out"), "--ids", "11",
-                             "--terrain-scale", "0.1"], str(config))
+    src, config, cfg = verti_bench_world_11
+    config.write_text(change(cfg))
+    line = refused(["worlds", "import-verti-bench", str(src), "--out", str(tmp_path / "out"), "--ids", "11",
+                    "--terrain-scale", "0.1"], str(config))
     assert problem in line
     assert not (tmp_path / "out").exists()
 
@@ -152,12 +139,12 @@ BAD_MODELS = {
 
 
 @pytest.mark.parametrize("case", list(BAD_MODELS))
-def test_bad_model_json_gives_one_line_naming_the_field(case, recorded_dataset, tmp_path, capsys):
+def test_bad_model_json_gives_one_line_naming_the_field(case, recorded_dataset, tmp_path, capsys, refused):
     change, problem = BAD_MODELS[case]
     run = tmp_path / "run"
     save_model(VA(VAConfig(k=3, hidden=12, embed_hidden=8)), run)
     (run / "model.json").write_text(json.dumps(change(_json(run / "model.json"))))
-    line = _refused(capsys, ["evaluate", "--runs", str(run), "--data", str(recorded_dataset.path),
+    line = refused(["evaluate", "--runs", str(run), "--data", str(recorded_dataset.path),
                              "--out", str(tmp_path / "ev")], str(run / "model.json"))
     assert problem in line
 
@@ -194,14 +181,14 @@ def trained_run(tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize("case", list(BAD_STATES))
-def test_bad_trainer_states_are_refused_on_resume(case, trained_run, tmp_path, capsys):
+def test_bad_trainer_states_are_refused_on_resume(case, trained_run, tmp_path, capsys, refused):
     change, which, problem = BAD_STATES[case]
     run = shutil.copytree(trained_run, tmp_path / "run")
     path = next(run.glob("trainer-*.safetensors")) if which == "trainer" else run / "model.safetensors"
     with safe_open(str(path), framework="pt") as f:
         meta = f.metadata()
     save_file(load_file(str(path)), str(path), metadata=change(meta))
-    assert problem in _refused(capsys, [*TRAIN, "--steps", "4", "--out", str(run)], str(path))
+    assert problem in refused([*TRAIN, "--steps", "4", "--out", str(run)], str(path))
 
 
 # ---- a dataset store's episodes and attributes ---------------------------------------------------------------
@@ -246,13 +233,13 @@ BAD_STORES = {
 
 
 @pytest.mark.parametrize("case", list(BAD_STORES))
-def test_bad_store_attributes_give_one_line_naming_the_file(case, recorded_dataset, tmp_path, capsys):
+def test_bad_store_attributes_give_one_line_naming_the_file(case, recorded_dataset, tmp_path, capsys, refused):
     change, command, problem = BAD_STORES[case]
     path = change(recorded_dataset)
     argv = (["dataset", "info", str(recorded_dataset.path)] if command == "info" else
             ["train", "--method", "va", "--preset", "tiny", "--data", str(recorded_dataset.path), "--embeddings",
              "none", "--out", str(tmp_path / "run"), "--no-progress"])
-    assert problem in _refused(capsys, argv, str(path))
+    assert problem in refused(argv, str(path))
 
 
 # ---- SWAE checkpoints ----------------------------------------------------------------------------------------
@@ -271,13 +258,13 @@ BAD_SWAES = {
 
 
 @pytest.mark.parametrize("case", list(BAD_SWAES))
-def test_bad_swae_configs_give_one_line_naming_the_file(case, recorded_dataset, tmp_path, capsys):
+def test_bad_swae_configs_give_one_line_naming_the_file(case, recorded_dataset, tmp_path, capsys, refused):
     change, problem = BAD_SWAES[case]
     ckpts = {m: save_swae(SWAE(SWAEConfig(modality=m, patch=PatchConfig(size=32))), tmp_path / m)
              for m in ("elevation", "semantic")}
     meta = ckpts["elevation"] / "model.json"
     meta.write_text(json.dumps(change(_json(meta))))
-    line = _refused(capsys, ["embed", "show", "--data", str(recorded_dataset.path), "--elevation",
+    line = refused(["embed", "show", "--data", str(recorded_dataset.path), "--elevation",
                              str(ckpts["elevation"]), "--semantic", str(ckpts["semantic"]), "--out",
                              str(tmp_path / "e.png")], str(meta))
     assert problem in line

@@ -4,25 +4,14 @@ a path outside the output."""
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
 import yaml
 
-from vertiadaptor.cli import main
 from vertiadaptor.errors import InputError
 from vertiadaptor.files import check_name
 from vertiadaptor.worlds import World, generate_world
-
-
-def _refused(capsys, argv: list[str], names: str) -> str:
-    """Run the CLI; assert exit 2 and one ``error: NAMES...`` line on stderr; the line."""
-    capsys.readouterr()
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"error: {names}"), err
-    return err[0]
 
 
 @pytest.fixture(scope="module")
@@ -63,11 +52,11 @@ def _world_kwargs() -> dict:
 
 
 @pytest.mark.parametrize("name", ["../../escaped", "a/b"])
-def test_a_world_named_to_escape_the_store_is_refused(name, world_arrays, tmp_path, capsys):
+def test_a_world_named_to_escape_the_store_is_refused(name, world_arrays, tmp_path, capsys, refused):
     worlds = tmp_path / "worlds"
     worlds.mkdir()
     bad = _world_file(worlds, {**world_arrays, "meta": {**world_arrays["meta"], "name": name}})
-    line = _refused(capsys, ["collect", "--worlds", str(worlds), "--out", str(tmp_path / "deep" / "out.zarr"),
+    line = refused(["collect", "--worlds", str(worlds), "--out", str(tmp_path / "deep" / "out.zarr"),
                              "--episodes-per-world", "1", "--seconds", "1", "--no-progress"], bad)
     assert "world name" in line and "not a safe name" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["worlds"]  # nothing written, inside or outside
@@ -89,17 +78,17 @@ BAD_WORLDS = {
 
 
 @pytest.mark.parametrize("case", list(BAD_WORLDS))
-def test_bad_world_files_give_one_line_naming_the_file(case, world_arrays, tmp_path, capsys):
+def test_bad_world_files_give_one_line_naming_the_file(case, world_arrays, tmp_path, capsys, refused):
     change, problem = BAD_WORLDS[case]
     path = _world_file(tmp_path, change(world_arrays))
-    assert problem in _refused(capsys, ["worlds", "info", path], path)
+    assert problem in refused(["worlds", "info", path], path)
 
 
 @pytest.mark.parametrize("flags, problem", [(["--size-m", "inf"], "--size-m must be a finite number"),
                                             (["--size-m", "1"], "--size-m must be a finite number >= 4"),
                                             (["--cell-m", "nan"], "--cell-m must be positive")])
-def test_impossible_generate_flags(flags, problem, tmp_path, capsys):
-    assert problem in _refused(capsys, ["worlds", "generate", "--out", str(tmp_path), *flags], "")
+def test_impossible_generate_flags(flags, problem, tmp_path, capsys, refused):
+    assert problem in refused(["worlds", "generate", "--out", str(tmp_path), *flags], "")
 
 
 def _edit_texture(cfg, change):
@@ -128,31 +117,26 @@ BAD_CONFIGS = {
 
 
 @pytest.mark.parametrize("case", list(BAD_CONFIGS))
-def test_bad_verti_bench_configs_give_one_line_naming_the_config(case, verti_bench_dir, tmp_path, capsys):
+def test_bad_verti_bench_configs_give_one_line_naming_the_config(case, verti_bench_world_11, tmp_path, refused):
     change, problem = BAD_CONFIGS[case]
-    src = tmp_path / "vb"
-    (src / "Worlds").mkdir(parents=True)
-    (src / "Configs" / "Final").mkdir(parents=True)
-    shutil.copy(verti_bench_dir / "Worlds" / "11.bmp", src / "Worlds" / "11.bmp")
-    config = src / "Configs" / "Final" / "config11_low.yaml"
-    cfg = yaml.safe_load((verti_bench_dir / "Configs" / "Final" / "config11_low.yaml").read_text())
+    src, config, cfg = verti_bench_world_11
     config.write_text(yaml.safe_dump(change(cfg)))
-    line = _refused(capsys, ["worlds", "import-verti-bench", str(src), "--out", str(tmp_path / "out"), "--ids", "11",
-                             "--terrain-scale", "0.1"], str(config))
+    line = refused(["worlds", "import-verti-bench", str(src), "--out", str(tmp_path / "out"), "--ids", "11",
+                    "--terrain-scale", "0.1"], str(config))
     assert problem in line
 
 
-def test_collect_into_a_file_and_unreadable_runs(recorded_dataset, tmp_path, capsys):
+def test_collect_into_a_file_and_unreadable_runs(recorded_dataset, tmp_path, capsys, refused):
     target = tmp_path / "a-file"
     target.write_text("x")
     worlds = tmp_path / "worlds"
     generate_world("low", "rigid", 0, size_m=8.0).save(worlds / "w")
-    assert "is a file" in _refused(capsys, ["collect", "--worlds", str(worlds), "--out", str(target),
+    assert "is a file" in refused(["collect", "--worlds", str(worlds), "--out", str(target),
                                             "--no-progress"], str(target))
     run = tmp_path / "run"
     run.mkdir()
     (run / "model.json").write_text("{broken")
-    assert "not valid JSON" in _refused(capsys, ["evaluate", "--runs", str(run), "--data", str(recorded_dataset.path),
+    assert "not valid JSON" in refused(["evaluate", "--runs", str(run), "--data", str(recorded_dataset.path),
                                                  "--out", str(tmp_path / "ev")], str(run / "model.json"))
-    assert "max_queries" in _refused(capsys, ["evaluate", "--runs", str(run), "--data", str(recorded_dataset.path),
+    assert "max_queries" in refused(["evaluate", "--runs", str(run), "--data", str(recorded_dataset.path),
                                               "--out", str(tmp_path / "ev"), "--max-queries", "0"], "")
