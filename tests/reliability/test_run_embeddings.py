@@ -8,17 +8,21 @@ import pytest
 
 from vertiadaptor.cli import main
 from vertiadaptor.evaluate import commands
+from vertiadaptor.models.checkpoint import FORMAT, VERSION
 
 
 @pytest.fixture
 def runs(tmp_path):
-    """``runs(*keys)``: run directories whose model.json records those embedding keys (None: none)."""
+    """``runs(*keys)``: run directories whose model.json (of the current format, nothing else in it that
+    ``evaluate`` reads first) records those embedding keys (None: none)."""
     def make(*keys):
         out = []
         for k, key in enumerate(keys):
             run = tmp_path / f"run{k}"
             run.mkdir()
-            (run / "model.json").write_text(json.dumps({"data": {"source": "dataset", "embeddings": key}}))
+            (run / "model.json").write_text(json.dumps({"format": FORMAT, "version": VERSION, "method": "va", "step": 0,
+                                                        "model": {}, "stats": {},
+                                                        "data": {"source": "dataset", "embeddings": key}}))
             out.append(run)
         return out
     return make
