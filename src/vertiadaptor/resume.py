@@ -26,19 +26,27 @@ def _flat(record: dict, prefix: str = "") -> dict[str, object]:
     return out
 
 
-def differing_fields(recorded: dict, requested: dict, ignore: Iterable[str] = ()) -> list[str]:
-    """Dotted names of the fields (nested dicts flattened) whose values differ, or that one side lacks;
-    tuples and lists compare alike (as JSON holds them)."""
-    a, b = _flat(json.loads(json.dumps(recorded))), _flat(json.loads(json.dumps(requested)))
+def _as_json(record: dict) -> dict[str, object]:
+    """``record`` flattened to dotted names, its values as JSON holds them (tuples and lists alike)."""
+    return _flat(json.loads(json.dumps(record)))
+
+
+def _differing(a: dict[str, object], b: dict[str, object], ignore: Iterable[str]) -> list[str]:
     skip = set(ignore)
     return sorted(k for k in a.keys() | b.keys() if k not in skip and a.get(k, ...) != b.get(k, ...))
 
 
+def differing_fields(recorded: dict, requested: dict, ignore: Iterable[str] = ()) -> list[str]:
+    """Dotted names of the fields (nested dicts flattened) whose values differ, or that one side lacks;
+    tuples and lists compare alike (as JSON holds them)."""
+    return _differing(_as_json(recorded), _as_json(requested), ignore)
+
+
 def check_same(recorded: dict, requested: dict, path: str | Path, ignore: Iterable[str] = ()) -> None:
     """InputError naming ``path`` and every differing field (with both values) unless the records agree."""
-    fields = differing_fields(recorded, requested, ignore)
+    a, b = _as_json(recorded), _as_json(requested)
+    fields = _differing(a, b, ignore)
     if fields:
-        a, b = _flat(json.loads(json.dumps(recorded))), _flat(json.loads(json.dumps(requested)))
         detail = "; ".join(f"{k}: {a.get(k, 'unset')} there, {b.get(k, 'unset')} here" for k in fields)
         raise InputError(f"holds output of another configuration ({detail}); give the same values, "
                          "--no-resume to recompute from scratch, or another --out", path)
