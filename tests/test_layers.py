@@ -19,7 +19,7 @@ PACKAGE = "vertiadaptor"
 STAGES = ("worlds", "sim", "dataset", "collect", "embed", "models", "evaluate", "plan", "navigate", "report", "demo")
 # Top-level modules every stage may import; they import no stage.
 FOUNDATION = ("errors", "files", "frames", "devices", "checkpoints", "parallel", "commandline", "progress", "resume",
-              "trainer", "validate")
+              "trainer", "validate", "ranges")
 # Above every stage: it loads the stages' command modules by name with importlib (which this parse does not
 # see, by design), and nothing imports it.
 DISPATCHER = "cli"

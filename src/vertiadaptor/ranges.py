@@ -1,0 +1,55 @@
+"""Parameter ranges given as text (``mass=2.7-5.1,friction=0.6-1.4``) and seeded draws from them.
+
+One syntax for every randomised family: the robot family (``--robot random:RANGES``) and a world's
+hidden terrain multipliers (``worlds generate --hidden RANGES``). ``RANGES`` is a comma-separated list
+of ``NAME=LOW-HIGH`` (a uniform draw) or ``NAME=VALUE`` (fixed); names not given keep their default
+range. Numbers may be negative (``offset=-2-2``): the separator is the ``-`` that follows a number.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from .errors import InputError
+
+Ranges = dict[str, tuple[float, float]]
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_ITEM = re.compile(rf"^\s*([a-z_][a-z0-9_]*)\s*=\s*({_NUMBER})(?:\s*-\s*({_NUMBER}))?\s*$")
+
+
+def parse_ranges(text: str, defaults: Ranges, what: str) -> Ranges:
+    """``defaults`` with the ranges ``text`` names replaced; InputError naming ``what`` on an unknown
+    name, a malformed item, a non-finite bound or LOW > HIGH."""
+    out = dict(defaults)
+    if not text.strip():
+        return out
+    seen = set()
+    for item in text.split(","):
+        m = _ITEM.match(item)
+        if m is None:
+            raise InputError(f"{what}: {item.strip()!r} is not NAME=LOW-HIGH or NAME=VALUE")
+        name, low, high = m.group(1), float(m.group(2)), float(m.group(3) if m.group(3) else m.group(2))
+        if name not in defaults:
+            raise InputError(f"{what}: unknown parameter {name!r}; known: {', '.join(sorted(defaults))}")
+        if name in seen:
+            raise InputError(f"{what}: {name!r} is given twice")
+        if not (math.isfinite(low) and math.isfinite(high)) or low > high:
+            raise InputError(f"{what}: {name} range {low:g}-{high:g} must be finite with LOW <= HIGH")
+        seen.add(name)
+        out[name] = (low, high)
+    return out
+
+
+def format_ranges(ranges: Ranges) -> str:
+    """The text :func:`parse_ranges` reads back to ``ranges`` (sorted by name)."""
+    return ",".join(f"{k}={lo:g}" if lo == hi else f"{k}={lo:g}-{hi:g}" for k, (lo, hi) in sorted(ranges.items()))
+
+
+def draw(ranges: Ranges, rng: np.random.Generator) -> dict[str, float]:
+    """One uniform draw per name, in sorted name order (a given seed gives the same draw whatever the order
+    ``ranges`` was built in)."""
+    return {k: float(rng.uniform(lo, hi)) if hi > lo else float(lo) for k, (lo, hi) in sorted(ranges.items())}
