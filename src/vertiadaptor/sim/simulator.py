@@ -3,18 +3,23 @@
 One :class:`Simulator` is built per world (model compiled once) and reused for
 any number of episodes. Each control step (``dt = 0.1 s``, 50 physics steps):
 
-1. the command is clipped and written to the servos (Ackermann steering split,
-   wheel speed = speed / wheel radius on all four wheels);
+1. the command is clipped (this is the command logged), queued for the
+   robot's ``latency_steps`` and the one due is written to the servos
+   (steering: ``steer * max_steer_rad + steer_offset_rad``, Ackermann split;
+   wheel speed = speed / the robot's ``command_radius_m`` on all four wheels);
 2. the surface patch under each wheel is looked up and its contact parameters
-   are written into that wheel's geom (friction, solref, solimp, condim) —
-   only when a wheel changed patch;
-3. physics runs in ``drag_updates`` chunks; between chunks the horizontal drag
-   on wheels over deformable patches is recomputed from their velocity and the
-   sunk wheel radius is moved toward its target at ``sink_rate_mps``. Without
-   drag or a radius in motion the whole period is one ``mj_step(nstep=50)``;
-4. the pose is read and the outcome checks run (diverged, out_of_bounds,
-   flipped, stuck). The first non-ok outcome ends the episode; stepping after
-   that returns the same StepInfo without advancing.
+   are written into that wheel's geom (friction x the robot's tyre scale,
+   solref, solimp, condim) — only when a wheel changed patch;
+3. physics runs in ``drag_updates`` chunks; between chunks the soil's
+   resistance on wheels over deformable patches is recomputed (see
+   :meth:`Simulator._soil_forces`), the sunk wheel radius moves toward its
+   target at ``sink_rate_mps``, the lagged steering set point moves toward its
+   target and the motor curve's torque limits follow the wheel speeds. With
+   none of these the whole period is one ``mj_step(nstep=50)``;
+4. the pose is read, the outcome checks run on it (diverged, out_of_bounds,
+   flipped, stuck) and the robot's pose-estimate noise is added to what is
+   returned (and logged). The first non-ok outcome ends the episode; stepping
+   after that returns the same StepInfo without advancing.
 
 Nothing here raises on a bad episode: NaNs, MuJoCo warnings (bad qacc, ...)
 and non-finite commands all end the episode with outcome ``"diverged"``.
@@ -28,6 +33,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -60,7 +66,8 @@ class SimConfig:
     cone: str = "elliptic"
     """friction cone: "elliptic" (default, the prototype's) or "pyramidal" (~2x faster, approximate)"""
     drag_updates: int = 5
-    """physics chunks per control step between which drag / sinkage are updated"""
+    """physics chunks per control step between which soil forces, sinkage, steering lag and motor limits are
+    updated"""
     sink_rate_mps: float = 0.05
     """maximum rate of change of the sunk wheel radius (avoids vertical spikes at class borders)"""
     settle_s: float = 1.0
@@ -82,7 +89,7 @@ class SimConfig:
 
 @dataclass
 class StepInfo:
-    pose: np.ndarray  # (6,) [x, y, z, roll, pitch, yaw]
+    pose: np.ndarray  # (6,) [x, y, z, roll, pitch, yaw] as logged (with the robot's pose-estimate noise)
     speed_mps: float  # measured forward speed, body frame
     outcome: str | None  # None while ok, else one of OUTCOMES[1:]
     detail: str = ""  # why the outcome happened (human-readable)
@@ -109,7 +116,7 @@ class Simulator:
         self.surfaces = ps = patch_surfaces(world, cfg.surfaces)
         p2 = ps.num_patches ** 2
         # flat per-patch tables for the per-step gather
-        self._fr = ps.friction.reshape(p2, 3)
+        self._fr = ps.friction.reshape(p2, 3) * np.array([cfg.vehicle.tyre_friction_scale, 1.0, 1.0])
         self._solref = ps.solref.reshape(p2, 2)
         self._solimp = ps.solimp.reshape(p2, 5)
         self._condim = ps.condim.reshape(p2).astype(np.int32)
@@ -117,8 +124,12 @@ class Simulator:
         self._drag = ps.drag_nspm.reshape(p2)
         self._wg = self.index.wheel_geoms
         self._wb = self.index.wheel_bodies
+        self._wheel_of_geom = {int(g): i for i, g in enumerate(self._wg)}
         self._offsets = cfg.vehicle.wheel_offsets()
         self._r0 = cfg.vehicle.wheel_radius_m
+        self._force = np.zeros(6)
+        self._motor_curve = math.isfinite(cfg.vehicle.motor_free_speed_radps)
+        self._noise = cfg.vehicle.pose_noise_m > 0 or cfg.vehicle.attitude_noise_rad > 0
         self._nsteps = cfg.steps_per_control
         n = cfg.drag_updates
         self._chunks = [self._nsteps // n + (1 if k < self._nsteps % n else 0) for k in range(n)]
@@ -143,13 +154,16 @@ class Simulator:
         self._last_xy = None
         self._warn0 = self._warnings()
         self._last = None
-        self.applied: np.ndarray | None = None  # the last command applied (clipped), None if rejected
+        self.applied: np.ndarray | None = None  # the last command logged (clipped), None if rejected
+        self._due = deque([np.zeros(2)] * self.vehicle.latency_steps)  # commands queued for the latency
+        self._steer_rad = self.vehicle.steer_offset_rad  # the lagged steering set point (centre angle)
 
-    def reset(self, x: float, y: float, yaw: float, settle_s: float | None = None) -> np.ndarray:
+    def reset(self, x: float, y: float, yaw: float, settle_s: float | None = None, noise_seed: int = 0) -> np.ndarray:
         """Place the car at (x, y) heading ``yaw`` (rad) aligned with the terrain, let it settle
         at zero command for ``settle_s`` (default config.settle_s); the episode clock restarts
-        at 0. Returns the pose (6,)."""
+        at 0. ``noise_seed`` seeds the robot's pose-estimate noise. Returns the logged pose (6,)."""
         cfg, m, d, v = self.config, self.model, self.data, self.vehicle
+        self._rng = np.random.default_rng(noise_seed)
         if not all(map(math.isfinite, (x, y, yaw))):
             raise InputError(f"start pose must be finite, got ({x}, {y}, {yaw})")
         if abs(x) > self.world.half_m or abs(y) > self.world.half_m:
@@ -188,8 +202,8 @@ class Simulator:
         self.time_s = 0.0
         pose, speed = self._pose_speed()
         self._last_xy = pose[:2].copy()
-        self._last = StepInfo(pose, speed, self.outcome, self.detail)
-        return pose
+        self._last = StepInfo(self._observe(pose), speed, self.outcome, self.detail)
+        return self._last.pose
 
     def step(self, u: np.ndarray) -> StepInfo:
         """Advance one control period with command ``u = [steer, speed]`` (steer in [-1, 1],
@@ -209,38 +223,68 @@ class Simulator:
         lo, hi = self.config.speed_range_mps
         speed = min(hi, max(lo, float(u[1])))
         self.applied = np.array([steer, speed])
-        self._advance(steer, speed)
+        self._due.append(self.applied)
+        self._advance(*self._due.popleft())
         self.time_s += self.config.control_dt_s
         self._check_numerics()
         pose, v = self._pose_speed()
         if self.outcome is None:
             self._check_outcomes(pose, speed)
-        self._last = StepInfo(pose, v, self.outcome, self.detail)
+        self._last = StepInfo(self._observe(pose), v, self.outcome, self.detail)
         return self._last
+
+    def finish(self) -> tuple[str, str]:
+        """(outcome, detail) of an episode that ran out of time: a car tilted past the flip limit at the end is
+        ``flipped`` even though the flip timer had not yet run out."""
+        if self.outcome is None and self._flip_s > 0:
+            cfg = self.config
+            self.outcome = "flipped"
+            self.detail = f"tilt > {cfg.flip_tilt_deg} deg when the episode ended ({self._flip_s:.1f} s)"
+        return self.outcome or "ok", self.detail
 
     # ---- internals ------------------------------------------------------
     def _advance(self, steer: float, speed: float) -> None:
         m, d, v = self.model, self.data, self.vehicle
-        left, right = ackermann(steer * v.max_steer_rad, v.wheelbase_m, v.track_m)
-        d.ctrl[self.index.steer_actuators] = (left, right)
-        d.ctrl[self.index.wheel_actuators] = speed / self._r0
+        target_rad = steer * v.max_steer_rad + v.steer_offset_rad
+        d.ctrl[self.index.wheel_actuators] = speed / v.command_radius_m
         self._update_surface(d.xpos[self._wb, :2])
-        drag = self._drag[self._patch]
-        use_drag = bool(drag.any())
-        if not use_drag and np.array_equal(self._radius, self._target_radius):
+        soil = bool(self._drag[self._patch].any() or self._sink[self._patch].any())
+        if not (soil or self._motor_curve or v.steer_lag_s > 0
+                or not np.array_equal(self._radius, self._target_radius)):
+            self._set_steering(target_rad)
             d.xfrc_applied[self._wb, :3] = 0.0
             mujoco.mj_step(m, d, nstep=self._nsteps)
             return
         dt = m.opt.timestep
         for n in self._chunks:
+            if v.steer_lag_s > 0:
+                self._set_steering(self._steer_rad + (target_rad - self._steer_rad)
+                                   * -math.expm1(-n * dt / v.steer_lag_s))
+            else:
+                self._set_steering(target_rad)
             self._ramp_radius(n * dt)
-            if use_drag:
-                vel = self._wheel_velocity()
-                d.xfrc_applied[self._wb, 0] = -drag * vel[:, 0]
-                d.xfrc_applied[self._wb, 1] = -drag * vel[:, 1]
+            if self._motor_curve:
+                self._limit_torques()
+            d.xfrc_applied[self._wb, :3] = self._soil_forces() if soil else 0.0
             mujoco.mj_step(m, d, nstep=n)
-        if not use_drag:
+        if not soil:
             d.xfrc_applied[self._wb, :3] = 0.0
+
+    def _set_steering(self, centre_rad: float) -> None:
+        self._steer_rad = centre_rad
+        self.data.ctrl[self.index.steer_actuators] = ackermann(centre_rad, self.vehicle.wheelbase_m,
+                                                               self.vehicle.track_m)
+
+    def _limit_torques(self) -> None:
+        """The motor curve: a wheel's driving torque falls linearly to 0 at the free speed; braking keeps the full
+        limit."""
+        v = self.vehicle
+        w = self.data.qvel[self.index.wheel_joints_qvel]
+        t = v.wheel_torque_limit_nm
+        ranges = self.model.actuator_forcerange[self.index.wheel_actuators]
+        ranges[:, 1] = t * np.clip(1.0 - np.maximum(w, 0.0) / v.motor_free_speed_radps, 0.0, 1.0)
+        ranges[:, 0] = -t * np.clip(1.0 - np.maximum(-w, 0.0) / v.motor_free_speed_radps, 0.0, 1.0)
+        self.model.actuator_forcerange[self.index.wheel_actuators] = ranges
 
     def _update_surface(self, wheel_xy: np.ndarray, immediate: bool = False) -> None:
         k = self.surfaces.patch_flat_index(wheel_xy)
@@ -264,6 +308,51 @@ class Simulator:
         lim = self.config.sink_rate_mps * dt_s
         self._radius = self._radius + np.clip(diff, -lim, lim)
         self.model.geom_size[self._wg, 0] = self._radius
+
+    def _soil_forces(self) -> np.ndarray:
+        """(4, 3) horizontal world forces of the soil on the wheels, against each wheel's horizontal velocity.
+
+        Per wheel over a deformable patch: the viscous bulldozing drag ``drag_nspm * |v|`` plus a compaction
+        resistance that grows with sinkage and slip, ``soil_resistance * N * z / r`` with the wheel's normal
+        load N (its contact forces), r the nominal wheel radius and the effective sinkage
+        ``z = z0 * (1 + slip_sinkage * |slip|)`` (z0 the patch's sinkage as the wheel has sunk so far; the
+        longitudinal slip ``(w r - v_x) / max(|w r|, |v_x|, 0.1 m/s)`` in [-1, 1]: a spinning wheel digs in).
+        """
+        surf = self.config.surfaces
+        vel = self._wheel_velocity()
+        vh = vel[:, :2]
+        speed = np.hypot(vh[:, 0], vh[:, 1])
+        d = self.data
+        rot = d.xmat[self.index.chassis_body].reshape(3, 3)
+        fwd = rot[:2, 0] / max(float(np.hypot(*rot[:2, 0])), 1e-9)
+        v_long = vh @ fwd
+        rim = d.qvel[self.index.wheel_joints_qvel] * self._radius
+        slip = np.clip((rim - v_long) / np.maximum(np.maximum(np.abs(rim), np.abs(v_long)), 0.1), -1.0, 1.0)
+        z = (self._r0 - self._radius) * (1.0 + surf.slip_sinkage * np.abs(slip))
+        resistance = self._drag[self._patch] * speed + surf.soil_resistance * self._wheel_loads() * z / self._r0
+        out = np.zeros((4, 3))
+        out[:, :2] = -(resistance / np.sqrt(speed * speed + 0.05 ** 2))[:, None] * vh
+        return out
+
+    def _wheel_loads(self) -> np.ndarray:
+        """(4,) normal contact force (N) on each wheel."""
+        d, loads = self.data, np.zeros(4)
+        for k in range(d.ncon):
+            wheel = self._wheel_of_geom.get(int(d.contact.geom[k, 1]), self._wheel_of_geom.get(
+                int(d.contact.geom[k, 0])))
+            if wheel is not None:
+                mujoco.mj_contactForce(self.model, d, k, self._force)
+                loads[wheel] += self._force[0]
+        return loads
+
+    def _observe(self, pose: np.ndarray) -> np.ndarray:
+        """The logged pose: ``pose`` plus the robot's pose-estimate noise (yaw wrapped)."""
+        if not self._noise:
+            return pose
+        v = self.vehicle
+        noisy = pose + self._rng.standard_normal(6) * np.repeat([v.pose_noise_m, v.attitude_noise_rad], 3)
+        noisy[5] = wrap_angle(noisy[5])
+        return noisy
 
     def _wheel_velocity(self) -> np.ndarray:
         """(4, 3) world linear velocity of the wheel centres (rigid-body approximation from the chassis)."""
@@ -357,20 +446,22 @@ Policy = Callable[[float], np.ndarray]
 
 def drive(world, policy: Policy, seconds: float, start: tuple[float, float, float] = (0.0, 0.0, 0.0),
           config: SimConfig | None = None, sim: Simulator | None = None,
-          record_state: bool = False) -> Trajectory:
+          record_state: bool = False, noise_seed: int = 0) -> Trajectory:
     """Run ``policy(t_s) -> [steer, speed]`` for ``seconds`` from ``start = (x, y, yaw)``.
 
     Builds a Simulator unless ``sim`` (for the same world) is given. Stops at the
-    first non-ok outcome. ``wall_s`` (and so rtf) covers the driving loop only,
-    not model building or settling. ``record_state`` also keeps MuJoCo's qpos at
-    every control step (``Trajectory.qpos``, for rendering).
+    first non-ok outcome; a car tilted past the flip limit when time runs out is
+    ``flipped`` (:meth:`Simulator.finish`). ``wall_s`` (and so rtf) covers the
+    driving loop only, not model building or settling. ``record_state`` also
+    keeps MuJoCo's qpos at every control step (``Trajectory.qpos``, for
+    rendering). ``noise_seed`` seeds the robot's pose-estimate noise.
     """
     if not (seconds >= 0 and math.isfinite(seconds)):
         raise InputError(f"seconds must be a non-negative number, got {seconds}")
     if sim is None:
         sim = Simulator(world, config)
     cfg = sim.config
-    pose0 = sim.reset(*map(float, start))
+    pose0 = sim.reset(*map(float, start), noise_seed=noise_seed)
     n = int(round(seconds / cfg.control_dt_s))
     poses, speeds, controls = [pose0], [sim._last.speed_mps], []
     outcome, detail = sim.outcome, sim.detail
@@ -391,6 +482,9 @@ def drive(world, policy: Policy, seconds: float, start: tuple[float, float, floa
         if info.outcome is not None:
             outcome, detail = info.outcome, info.detail
             break
+    else:
+        if outcome is None:
+            outcome, detail = sim.finish()
     wall = time.perf_counter() - t0
     t = len(controls)
     control = np.array(controls, dtype=np.float64).reshape(t, 2)

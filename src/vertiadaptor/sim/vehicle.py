@@ -18,14 +18,25 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from .. import validate
+from ..errors import InputError
+
 GRAVITY = 9.81
 WHEELS = ("fl", "fr", "rl", "rr")  # order of every per-wheel array
+MAX_STEER_JOINT_RAD = 0.8
+"""the steering knuckles' joint range and servo control range, rad"""
 
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """Verti-4-Wheeler-like vehicle (DESIGN.md section 4). Lengths m, masses kg."""
+    """A robot: the Verti-4-Wheeler-like vehicle (DESIGN.md section 4) and what a real one adds between the
+    command and the motion (tyre grip, a motor curve, a speed-gain error, steering lag and offset, latency) and in
+    what it logs (pose-estimate noise). Lengths m, masses kg, angles rad, times s. The defaults are the
+    ``nominal`` robot; named robots and the randomised family are in :mod:`vertiadaptor.sim.robots`. None of
+    these values is ever an input of a model."""
 
+    name: str = "nominal"
+    """what the robot is called in records (``dataset info``, results)"""
     chassis_size_m: tuple[float, float, float] = (0.42, 0.18, 0.10)
     """full box size (length, width, height)"""
     chassis_mass_kg: float = 2.6
@@ -53,6 +64,43 @@ class VehicleConfig:
     wheel_armature: float = 5e-4
     """reflected motor/gear inertia on each wheel hinge, kg m^2"""
     max_wheel_speed_radps: float = 80.0
+    motor_free_speed_radps: float = math.inf
+    """the motor's torque-speed curve: the torque available at wheel speed w is
+    ``wheel_torque_limit_nm * max(0, 1 - |w| / motor_free_speed_radps)``; inf = a flat torque limit"""
+    command_radius_m: float = 0.06
+    """the wheel radius the robot's software converts speed commands with (speed / this = wheel speed): a wheel
+    of another radius gives a speed-gain error of ``wheel_radius_m / command_radius_m``"""
+    tyre_friction_scale: float = 1.0
+    """multiplies every patch's sliding friction under this robot's tyres"""
+    steer_offset_rad: float = 0.0
+    """steering trim error added to every steering angle (positive = left)"""
+    steer_lag_s: float = 0.0
+    """first-order lag (time constant) of the steering servo's set point; 0 = none"""
+    latency_steps: int = 0
+    """whole control steps between a command and the motors acting on it (the car holds zero before)"""
+    pose_noise_m: float = 0.0
+    """standard deviation of white noise on the logged x, y, z"""
+    attitude_noise_rad: float = 0.0
+    """standard deviation of white noise on the logged roll, pitch, yaw"""
+
+    def __post_init__(self):
+        validate.text(self.name, "name")
+        for k, x in enumerate(self.chassis_size_m):
+            validate.number(x, f"chassis_size_m[{k}]", above=0)
+        for name in ("chassis_mass_kg", "corner_mass_kg", "wheel_mass_kg", "wheelbase_m", "track_m", "wheel_radius_m",
+                     "wheel_half_width_m", "spring_npm", "suspension_travel_m", "steer_kp", "wheel_kv",
+                     "wheel_torque_limit_nm", "wheel_armature", "max_wheel_speed_radps", "command_radius_m",
+                     "tyre_friction_scale"):
+            validate.number(getattr(self, name), name, above=0)
+        for name in ("com_offset_z_m", "wheel_drop_m"):
+            validate.number(getattr(self, name), name)
+        for name in ("spring_damping_nspm", "steer_kv", "steer_lag_s", "pose_noise_m", "attitude_noise_rad"):
+            validate.number(getattr(self, name), name, at_least=0)
+        validate.number(self.max_steer_rad, "max_steer_rad", above=0, at_most=MAX_STEER_JOINT_RAD)
+        validate.number(self.steer_offset_rad, "steer_offset_rad", at_least=-0.2, at_most=0.2)
+        validate.integer(self.latency_steps, "latency_steps", at_least=0, at_most=10)
+        if not (self.motor_free_speed_radps > 0):  # inf allowed: a flat torque limit
+            raise InputError(f"motor_free_speed_radps must be positive, got {self.motor_free_speed_radps!r}")
 
     @property
     def total_mass_kg(self) -> float:
@@ -175,7 +223,7 @@ def build_spec(world, vehicle: VehicleConfig, options: dict) -> tuple[mujoco.MjS
             knuckle.inertia = [ic, ic, ic]
             knuckle.add_joint(name=f"steer_{name}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1],
                               damping=[0.05, 0, 0], armature=1e-4, limited=True,
-                              range=[-0.8, 0.8])
+                              range=[-MAX_STEER_JOINT_RAD, MAX_STEER_JOINT_RAD])
             parent = knuckle
         wheel = parent.add_body(name=f"wheel_{name}")
         wheel.explicitinertial = True
@@ -194,7 +242,7 @@ def build_spec(world, vehicle: VehicleConfig, options: dict) -> tuple[mujoco.MjS
                               trntype=mujoco.mjtTrn.mjTRN_JOINT)
         a.set_to_position(kp=v.steer_kp, kv=v.steer_kv)
         a.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        a.ctrlrange = [-0.8, 0.8]
+        a.ctrlrange = [-MAX_STEER_JOINT_RAD, MAX_STEER_JOINT_RAD]
     for name in WHEELS:
         a = spec.add_actuator(name=f"drive_{name}", target=f"spin_{name}",
                               trntype=mujoco.mjtTrn.mjTRN_JOINT)
