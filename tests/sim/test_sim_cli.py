@@ -62,3 +62,24 @@ def test_missing_world_is_one_line_error(tmp_path, capsys):
 def test_start_outside_world_is_input_error(world_file):
     with pytest.raises(InputError, match="outside the world"):
         run_drive(DriveCommand(world=world_file, drive=DriveConfig(seconds=1.0, start_x=50.0, start_y=0.0)))
+
+
+def test_robot_flag_drives_the_named_robot_and_records_it(world_file, tmp_path):
+    def run(robot):
+        return run_drive(DriveCommand(world=world_file, drive=DriveConfig(
+            seconds=3.0, policy="constant", speed=1.0, start_x=-3.0, start_y=0.0, start_yaw=0.0, robot=robot)))
+
+    nominal, target = run("nominal"), run("target")
+    assert nominal["robot"]["name"] == "nominal" and target["robot"]["name"] == "target"
+    assert target["robot"]["latency_steps"] == 1
+    # wheels x1.2 at commands converted for the nominal radius: about 20 % farther, less the latency's 0.1 s
+    assert target["distance_m"] / nominal["distance_m"] == pytest.approx(1.2 * 2.9 / 3.0, rel=0.06)
+    robot_file = tmp_path / "heavy.json"
+    robot_file.write_text(json.dumps({"chassis_mass_kg": 3.5}))
+    assert run(str(robot_file))["robot"] == {**nominal["robot"], "name": "heavy", "chassis_mass_kg": 3.5}
+
+
+def test_unknown_robot_is_a_one_line_error(world_file, capsys):
+    assert main(["sim", "drive", "--world", str(world_file), "--robot", "tank"]) == 2
+    err = capsys.readouterr().err
+    assert "'tank' is not a named robot (nominal, target)" in err and len(err.strip().splitlines()) == 1

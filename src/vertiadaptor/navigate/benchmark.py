@@ -28,6 +28,7 @@ from ..files import atomic_write, read_json, write_json
 from ..models.predictor import Predictor
 from ..progress import Progress
 from ..resume import check_same
+from ..sim.robots import parse_robot
 from ..sim.simulator import SimConfig, Simulator, Trajectory
 from ..worlds.world import LEVELS, World
 from .methods import NavMethod
@@ -55,6 +56,8 @@ class BenchmarkConfig:
     field: FieldSettings = dataclasses.field(default_factory=FieldSettings)
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
     """the simulator (its stuck, rollover and edge rules end a trial)"""
+    robot: str = "nominal"
+    """the robot that drives (``sim.robots.parse_robot``: a name, a file or random[:RANGES], one draw per world)"""
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -62,6 +65,12 @@ class BenchmarkConfig:
         unknown = [lv for lv in self.levels if lv not in LEVELS]
         if unknown or not self.levels:
             raise ConfigError(f"--levels: unknown or no level {unknown} (choose from {', '.join(LEVELS)})")
+        parse_robot(self.robot)
+
+    def sim_for(self, world: World) -> SimConfig:
+        """The simulator settings with the robot that drives ``world``."""
+        robot = parse_robot(self.robot).for_world(f"{world.seed}/{world.content_hash()}")
+        return dataclasses.replace(self.sim, vehicle=robot)
 
 
 def method_slug(name: str) -> str:
@@ -182,7 +191,7 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
             done = {m.name: _finished(paths[m.name], own[m.name]) for m in methods}
             todo = [m for m in methods if done[m.name] is None]
             if todo:
-                sim = sim or Simulator(world, config.sim)
+                sim = sim or Simulator(world, config.sim_for(world))
                 exploration = explore(sim, route, config.trial.explore_s, [int(world.seed), k], terrain.exact(world))
                 field = terrain.field(world, route) if any(m.uses_terrain for m in todo) else None
                 for m in todo:

@@ -17,6 +17,7 @@ from ..models.checkpoint import load_run
 from ..models.rls import RLSConfig
 from ..plan import MPPI, MPPIConfig
 from ..progress import Progress
+from ..sim.robots import parse_robot
 from ..worlds.world import load_worlds
 from .benchmark import BenchmarkConfig, run_benchmark, trial_path
 from .methods import AdaptMode, NavMethod, bicycle_method
@@ -54,6 +55,9 @@ class NavigateCommand(LongOptions):
     """semantic SWAE checkpoint (the one the runs were trained with)"""
     device: str = "cpu"
     """device of the models and the planner: auto, cpu, cuda, cuda:N"""
+    robot: str = "nominal"
+    """the robot that drives: a name (nominal, target), a .json / .toml robot file, or random[:RANGES] (one
+    draw per world); see docs/simulator.md"""
     figures: bool = True
     """draw the driven paths per world and a frame strip of one trial (OUT/figures/)"""
     trial: Annotated[TrialConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=TrialConfig)
@@ -75,7 +79,7 @@ class NavigateCommand(LongOptions):
     @property
     def benchmark(self) -> BenchmarkConfig:
         levels = tuple(lv.strip() for lv in self.levels.split(",") if lv.strip())
-        return BenchmarkConfig(levels, self.trials, self.trial, self.routes, self.field)
+        return BenchmarkConfig(levels, self.trials, self.trial, self.routes, self.field, robot=self.robot)
 
 
 def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> list[NavMethod]:
@@ -125,7 +129,7 @@ def run_navigate(cmd: NavigateCommand) -> dict:
     methods = _methods(cmd, encoder, device)
     settings = {"trial": dataclasses.asdict(cmd.trial), "routes": dataclasses.asdict(cmd.routes),
                 "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(cmd.mppi),
-                "encoder": None if encoder is None else encoder.key}
+                "encoder": None if encoder is None else encoder.key, "robot": parse_robot(cmd.robot).describe()}
     terrain = RouteTerrain(encoder, cmd.field, cmd.out / "fields", device)
 
     def make_planner(predictor, codes, bounds):

@@ -15,6 +15,7 @@ from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from ..worlds.world import World, resolve_world
 from .exploration import ConstantPolicy, SinusoidExploration
+from .robots import parse_robot, robot_record
 from .simulator import SimConfig, Simulator, drive
 
 
@@ -31,7 +32,7 @@ class DriveConfig:
     speed: float = 1.5
     """constant policy: speed command, m/s"""
     steer: float = 0.0
-    """constant policy: steering command in [-1, 1] (fraction of 30 deg, positive = left)"""
+    """constant policy: steering command in [-1, 1] (fraction of the robot's steering limit, positive = left)"""
     start_x: float | None = None
     """start x (m); default: the world's first start of its start/goal pairs, else the centre"""
     start_y: float | None = None
@@ -42,6 +43,9 @@ class DriveConfig:
     """seconds the vehicle settles on its suspension before driving"""
     cone: Literal["elliptic", "pyramidal"] = "elliptic"
     """friction cone: elliptic (accurate) or pyramidal (faster, approximate)"""
+    robot: str = "nominal"
+    """the robot: a name (nominal, target), a .json / .toml file of VehicleConfig fields, or random[:RANGES]
+    (one draw seeded by --seed and the world); see docs/simulator.md"""
 
     def __post_init__(self):
         if not (math.isfinite(self.seconds) and self.seconds > 0):
@@ -51,6 +55,7 @@ class DriveConfig:
         if not (math.isfinite(self.speed) and math.isfinite(self.steer)):
             raise ConfigError("--speed and --steer must be finite numbers")
         validate.seed(self.seed, "--seed")
+        parse_robot(self.robot)
 
     def make_policy(self) -> SinusoidExploration | ConstantPolicy:
         if self.policy == "sinusoid":
@@ -91,10 +96,12 @@ def run_drive(cmd: DriveCommand) -> dict:
     world = World.load(resolve_world(cmd.world))
     policy = cfg.make_policy()
     start = cfg.start(world)
-    sim = Simulator(world, SimConfig(settle_s=cfg.settle_s, cone=cfg.cone))
+    robot = parse_robot(cfg.robot).for_world(f"{cfg.seed}/{world.content_hash()}")
+    sim = Simulator(world, SimConfig(settle_s=cfg.settle_s, cone=cfg.cone, vehicle=robot))
     traj = drive(world, policy, cfg.seconds, start=start, sim=sim,
-                 record_state=cmd.frames is not None or cmd.video is not None)
-    result = {"world": world.name, "policy": policy.to_dict(), "start": list(start), **traj.summary()}
+                 record_state=cmd.frames is not None or cmd.video is not None, noise_seed=cfg.seed)
+    result = {"world": world.name, "robot": robot_record(robot), "policy": policy.to_dict(), "start": list(start),
+              **traj.summary()}
     if traj.detail:
         result["detail"] = traj.detail
     if cmd.plot is not None:
