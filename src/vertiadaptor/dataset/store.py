@@ -6,7 +6,8 @@ Layout::
       zarr.json                  attrs: schema, dt_s, collection config, splits
       worlds/<hash>/             the worlds driven, by content hash (self-contained store)
         heights (n, n) f4, patch_class (P, P) u1, patch_friction (P, P) f4,
-        patch_hardness (P, P) i1, start_goal (G, 2, 3) f4; attrs: world meta
+        patch_hardness (P, P) i1, start_goal (G, 2, 3) f4; attrs: ``World.meta()`` (hidden multipliers
+        included); a world whose content hash is not its folder name is reported as altered
       episodes/<episode id>/     one group an episode, written completely or not at all
         time_s (T+1,) f8, pose (T+1, 6) f8 world [x y z roll pitch yaw],
         control (T, 2) f4 [steer, speed], speed_cmd_mps (T,) f4, speed_mps (T+1,) f4
@@ -64,7 +65,7 @@ from ..errors import InputError
 from ..files import check_name
 from ..sim.simulator import DT_S
 from ..worlds.classes import CLASS_NAMES, NUM_CLASSES
-from ..worlds.world import SCHEMA as WORLD_SCHEMA
+from ..worlds.hidden import HiddenTerrain
 from ..worlds.world import World
 
 SCHEMA = "vertiadaptor.dataset/1"
@@ -330,9 +331,7 @@ class DatasetStore:
             raise InputError(f"the store already holds a different world named {world.name!r} (hash {same_name[0]}, "
                              f"this one {key}; regenerated?): give it another name or collect into a new --out",
                              self.path)
-        meta = {"schema": WORLD_SCHEMA, "name": world.name, "level": world.level, "seed": int(world.seed),
-                "kind": world.kind, "cell_m": float(world.cell_m), "patch_m": float(world.patch_m),
-                "source": world.source, "metadata": world.metadata}
+        meta = world.meta()
         with self.writing():
             staging = self._stage(f"world-{key}")
             g = zarr.open_group(staging, mode="w")
@@ -344,6 +343,9 @@ class DatasetStore:
         return key
 
     def world(self, key: str) -> World:
+        """The stored world ``key``, hidden multipliers included (stores written before them: all ones);
+        InputError naming its folder if an array is damaged, its attributes are invalid or its content hash is
+        not ``key`` (an altered world)."""
         if key not in self._world_cache:
             m = self.world_meta(key)
             folder = self.path / "worlds" / key
@@ -353,9 +355,15 @@ class DatasetStore:
             validate.has_keys(m, ("level", "seed", "kind", "cell_m", "patch_m", "source", "metadata"), what,
                               folder / "zarr.json")
             with validate.naming(folder / "zarr.json", what):
-                self._world_cache[key] = World(**arrays, level=m["level"], seed=m["seed"], name=m["name"],
-                                               kind=m["kind"], cell_m=m["cell_m"], patch_m=m["patch_m"],
-                                               source=m["source"], metadata=m["metadata"])
+                hidden = HiddenTerrain.from_dict(m["hidden"]) if "hidden" in m else HiddenTerrain()
+                world = World(**arrays, level=m["level"], seed=m["seed"], name=m["name"], kind=m["kind"],
+                              cell_m=m["cell_m"], patch_m=m["patch_m"], source=m["source"],
+                              metadata=m["metadata"], hidden=hidden)
+            if world.content_hash() != key:
+                raise InputError(f"{what}: its content hash is {world.content_hash()}, not its folder name: the "
+                                 "world was altered (run `vertiadaptor dataset verify --repair`, then `collect` "
+                                 "again)", folder)
+            self._world_cache[key] = world
         return self._world_cache[key]
 
     def world_meta(self, key: str) -> dict:

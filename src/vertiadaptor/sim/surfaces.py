@@ -122,14 +122,18 @@ class PatchSurfaces:
 
 
 def patch_surfaces(world, cfg: SurfaceConfig | None = None) -> PatchSurfaces:
-    """Per-patch contact parameters of ``world`` (a vertiadaptor World)."""
+    """Per-patch contact parameters of ``world`` (a vertiadaptor World), its hidden multipliers
+    (``world.hidden``, a ``worlds.hidden.HiddenTerrain``) applied: sliding friction x ``friction`` on every
+    patch, ``sink_m`` x ``sinkage``, ``drag_nspm`` x ``drag`` and rolling friction (m) x ``rolling`` (the last
+    three are zero on rigid patches)."""
     table = SurfaceTable.from_config(cfg or SurfaceConfig())
+    hidden = world.hidden
     cls = world.patch_class.astype(np.int64)
     hard = world.patch_hardness.astype(np.int64) + 1
-    fr = np.stack([world.patch_friction.astype(np.float64), table.torsional[cls, hard],
-                   table.rolling_m[cls, hard]], -1)
+    fr = np.stack([world.patch_friction.astype(np.float64) * hidden.friction, table.torsional[cls, hard],
+                   table.rolling_m[cls, hard] * hidden.rolling], -1)
     return PatchSurfaces(
         friction=fr, solref=table.solref[cls, hard], solimp=table.solimp[cls, hard],
-        condim=table.condim[cls, hard], sink_m=table.sink_m[cls, hard],
-        drag_nspm=table.drag_nspm[cls, hard], class_id=cls, hardness=hard - 1,
+        condim=table.condim[cls, hard], sink_m=table.sink_m[cls, hard] * hidden.sinkage,
+        drag_nspm=table.drag_nspm[cls, hard] * hidden.drag, class_id=cls, hardness=hard - 1,
         half_m=float(world.half_m), patch_m=float(world.patch_m))

@@ -13,6 +13,7 @@ from .. import validate
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from .generate import generate_world, grid_cells
+from .hidden import NONE, parse_hidden
 from .plot import plot_world
 from .verti_bench import find_worlds, import_world
 from .world import LEVELS, MAX_CELL_M, MIN_SIZE_M, Kind, World, check_grid, resolve_world
@@ -47,6 +48,10 @@ class GenerateConfig:
     """edge length of the square world in metres"""
     cell_m: float = 0.1
     """height-map cell size in metres"""
+    hidden: str = NONE
+    """hidden terrain multipliers, one seeded draw a world (recorded in the world file, applied by the simulator,
+    never a model input): none (all 1), default (drag=0.5-2,friction=0.6-1.4,rolling=0.5-2,sinkage=0.5-2) or
+    RANGES such as friction=0.6-1.4,sinkage=0.5-2 (names not given keep their default range)"""
 
     def __post_init__(self):
         for level in self.level_names:
@@ -61,6 +66,7 @@ class GenerateConfig:
                               f"(got {self.cell_m})")
         validate.seed(self.seed, "--seed")
         check_grid(grid_cells(self.size_m, self.cell_m), f"--size-m {self.size_m:g} at --cell-m {self.cell_m:g}")
+        parse_hidden(self.hidden)
 
     @property
     def level_names(self) -> list[str]:
@@ -78,7 +84,7 @@ class GenerateCommand(OutputOptions):
 
 def run_generate(cmd: GenerateCommand) -> dict:
     cfg = cmd.generate
-    worlds = (generate_world(level, cfg.kind, cfg.seed + k, cfg.size_m, cfg.cell_m)
+    worlds = (generate_world(level, cfg.kind, cfg.seed + k, cfg.size_m, cfg.cell_m, hidden=cfg.hidden)
               for level in cfg.level_names for k in range(cfg.count))
     return _save_all(worlds, cmd.out)
 
@@ -93,9 +99,14 @@ class ImportConfig:
     """uniform scale of terrain extent, heights and start/goal positions"""
     rock_scale: float = 0.1
     """scale of Verti-Bench's full-size rocks (0 drops rocks)"""
+    hidden: str = NONE
+    """hidden terrain multipliers, one draw a world seeded by its id (recorded in the world file, applied by the
+    simulator, never a model input): none (all 1), default (drag=0.5-2,friction=0.6-1.4,rolling=0.5-2,sinkage=0.5-2) or
+    RANGES such as friction=0.6-1.4,sinkage=0.5-2 (names not given keep their default range)"""
 
     def __post_init__(self):
         self.world_ids(())  # rejects a malformed --ids before anything is read
+        parse_hidden(self.hidden)
 
     def world_ids(self, available: Iterable[int]) -> list[int]:
         """The ids to import: all of ``available``, or the listed ones."""
@@ -121,7 +132,8 @@ class ImportCommand(OutputOptions):
 def run_import(cmd: ImportCommand) -> dict:
     cfg = cmd.import_
     ids = cfg.world_ids(find_worlds(cmd.src))
-    return _save_all((import_world(cmd.src, i, cfg.terrain_scale, cfg.rock_scale) for i in ids), cmd.out)
+    return _save_all((import_world(cmd.src, i, cfg.terrain_scale, cfg.rock_scale, hidden=cfg.hidden) for i in ids),
+                     cmd.out)
 
 
 @dataclass

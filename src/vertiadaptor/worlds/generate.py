@@ -10,7 +10,9 @@ square patches (8 m) grouped into Voronoi clusters of a few classes, which
 walk through a fixed cycle with the seed so that a handful of consecutive
 worlds covers every class (a training set that misses a class cannot learn
 it); rigid patches draw friction ~ N(mean, sd), deformable patches a
-hardness.
+hardness. Hidden terrain multipliers (``worlds.hidden``), when asked for,
+come from a generator of their own seeded by (seed, level, kind), so they
+leave every other draw as it was.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 
 from ..errors import InputError
 from .classes import DEFORMABLE_IDS, IS_DEFORMABLE, RIGID_IDS, Hardness, sample_friction
+from .hidden import HIDDEN_STREAM, NONE, draw_hidden
 from .world import KINDS, LEVELS, World, check_grid
 
 
@@ -153,9 +156,13 @@ def grid_cells(size_m: float, cell_m: float) -> int:
 
 
 def generate_world(level: str, kind: str = "rigid", seed: int = 0, size_m: float = 129.0,
-                   cell_m: float = 0.1, patch_m: float = 8.0, name: str | None = None) -> World:
+                   cell_m: float = 0.1, patch_m: float = 8.0, name: str | None = None,
+                   hidden: str = NONE) -> World:
     """A procedural world of ``level`` (low/medium/high) and ``kind``
-    (rigid/deformable/mixed), deterministic in all arguments."""
+    (rigid/deformable/mixed), deterministic in all arguments. ``hidden`` is a
+    ``--hidden`` text (``none``, ``default`` or ranges, see ``worlds.hidden``):
+    its multipliers are drawn from ``default_rng([seed, level, kind,
+    HIDDEN_STREAM])``."""
     if level not in LEVELS:
         raise InputError(f"unknown level {level!r}; choose from {', '.join(LEVELS)}")
     if kind not in KINDS:
@@ -163,7 +170,9 @@ def generate_world(level: str, kind: str = "rigid", seed: int = 0, size_m: float
     if not (size_m >= 10 * cell_m and cell_m > 0):
         raise InputError(f"size_m must be at least 10 cells (got size_m={size_m}, cell_m={cell_m})")
     spec = LEVEL_SPECS[level]
-    rng = np.random.default_rng([seed, LEVELS.index(level), KINDS.index(kind)])
+    seed_words = [seed, LEVELS.index(level), KINDS.index(kind)]
+    hidden_terrain = draw_hidden(hidden, np.random.default_rng([*seed_words, HIDDEN_STREAM]))
+    rng = np.random.default_rng(seed_words)
     n = check_grid(grid_cells(size_m, cell_m), f"a {size_m:g} m world at {cell_m:g} m cells")
     hills = _spectral_noise(n, cell_m, spec.spectral_exponent, rng)
     rough = spec.roughness_m * _spectral_noise(n, cell_m, 0.0, rng) if spec.roughness_m else 0.0
@@ -181,7 +190,8 @@ def generate_world(level: str, kind: str = "rigid", seed: int = 0, size_m: float
     world = World(heights=heights.astype(np.float32), patch_class=patch_class, patch_friction=friction,
                   patch_hardness=hardness, level=level, seed=seed, kind=kind, cell_m=cell_m, patch_m=patch_m,
                   source="procedural", name=name or f"{level}-{kind}-{seed:04d}",
-                  metadata={"hill_amplitude_m": amp, "generator": "spectral-hills+bumps/2"})
+                  metadata={"hill_amplitude_m": amp, "generator": "spectral-hills+bumps/2"},
+                  hidden=hidden_terrain)
     world.start_goal = start_goal_ring(world.half_m, world.height_at)
     return world
 

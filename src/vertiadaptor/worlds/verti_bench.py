@@ -15,7 +15,9 @@ terrain 1.0 (129 m x 129 m at 0.1 m, as in the paper) and rocks 0.1 (the
 vehicle, as on a physical rock testbed). Rocks are baked into the height map
 as raised-cosine bumps. Verti-Bench's configs hold no soil parameters for
 deformable patches; their hardness is drawn per patch from a generator
-seeded by the world id (recorded in the metadata).
+seeded by the world id (recorded in the metadata). Hidden terrain multipliers
+(``worlds.hidden``), when asked for, are drawn from a generator of their own
+seeded by the world id too.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from scipy.ndimage import map_coordinates
 from .. import validate
 from ..errors import InputError
 from .classes import FRICTION_MEAN, IS_DEFORMABLE, Hardness, class_id
+from .hidden import HIDDEN_STREAM, NONE, draw_hidden
 from .world import World, check_grid
 
 LEVEL_NAMES = {"low": "low", "mid": "medium", "medium": "medium", "high": "high"}
@@ -170,8 +173,10 @@ def _bake_rocks(heights: np.ndarray, cell_m: float, rocks: list[dict], rock_scal
 
 
 def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, rock_scale: float = 0.1,
-                 cell_m: float = 0.1) -> World:
-    """One Verti-Bench world as a World at ``cell_m`` resolution.
+                 cell_m: float = 0.1, hidden: str = NONE) -> World:
+    """One Verti-Bench world as a World at ``cell_m`` resolution; ``hidden`` is a ``--hidden`` text
+    (``none``, ``default`` or ranges, see ``worlds.hidden``) whose multipliers are drawn from
+    ``default_rng([world_id, HIDDEN_STREAM])``.
 
     Over 60 lines because it is the import recipe in order (checks, height map, rocks, textures to surface
     patches, start / goal pairs), each step a few lines on the previous one's arrays."""
@@ -179,6 +184,7 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
             terrain_scale > 0 and rock_scale >= 0 and cell_m > 0):
         raise InputError(f"scales and cell size must be positive (terrain_scale={terrain_scale}, "
                          f"rock_scale={rock_scale}, cell_m={cell_m})")
+    hidden_terrain = draw_hidden(hidden, np.random.default_rng([world_id, HIDDEN_STREAM]))
     worlds = find_worlds(src)
     if world_id not in worlds:
         raise InputError(f"world {world_id} not found; available ids: {_ranges(list(worlds))}", src)
@@ -232,7 +238,8 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
                                 "rock_scale": rock_scale, "rocks_baked": num_rocks,
                                 "obstacle_density": cfg.get("obstacle_density"),
                                 "deformable_hardness": "sampled per patch, seed = world id "
-                                                       "(not in Verti-Bench config)"})
+                                                       "(not in Verti-Bench config)"},
+                      hidden=hidden_terrain)
         xy = np.asarray(pairs, dtype=np.float64).reshape(-1, 2, 2) * terrain_scale  # (G, 2, 2)
         world.start_goal = np.concatenate([xy, world.height_at(xy)[..., None]], -1)
         world.validate()

@@ -16,7 +16,9 @@ File format (``*.world.npz``, an uncompressed-safe numpy archive loaded with
 (P, P) uint8, ``patch_friction`` (P, P) float32, ``patch_hardness`` (P, P)
 int8 (see ``Hardness``), ``start_goal`` (G, 2, 3) float32 (start / goal
 xyz pairs), and ``meta`` — a JSON string with ``schema``, ``name``, ``level``,
-``seed``, ``kind``, ``cell_m``, ``patch_m``, ``source`` and free ``metadata``.
+``seed``, ``kind``, ``cell_m``, ``patch_m``, ``source``, free ``metadata`` and ``hidden`` (the
+:class:`~vertiadaptor.worlds.hidden.HiddenTerrain` multipliers ``{"friction", "sinkage", "drag", "rolling"}``;
+files without it have all ones).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from .. import validate
 from ..errors import InputError
 from ..files import atomic_write, check_name
 from .classes import IS_DEFORMABLE, NUM_CLASSES, Hardness
+from .hidden import HiddenTerrain
 
 SCHEMA = "vertiadaptor.world/1"
 LEVELS = ("low", "medium", "high")
@@ -78,6 +81,8 @@ class World:
     source: str = "procedural"
     start_goal: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 3), np.float32))
     metadata: dict = field(default_factory=dict)
+    hidden: HiddenTerrain = field(default_factory=HiddenTerrain)
+    """terrain multipliers the simulator applies and no model input shows (all ones: none)"""
 
     def __post_init__(self):
         for name, dtype in _ARRAY_DTYPES.items():
@@ -93,6 +98,8 @@ class World:
         validate.integer(self.seed, "seed", at_least=0)
         if not isinstance(self.metadata, dict):
             raise InputError(f"metadata must be a mapping, got {self.metadata!r}")
+        if not isinstance(self.hidden, HiddenTerrain):
+            raise InputError(f"hidden must be a HiddenTerrain, got {self.hidden!r}")
         self.validate()
 
     def validate(self, path: str | Path | None = None) -> None:
@@ -206,35 +213,43 @@ class World:
                 "slope_p95_deg": float(np.percentile(s, 95)), "slope_max_deg": float(s.max())}
 
     def content_hash(self) -> str:
-        """sha256 over the arrays and the physical metadata (hex, 16 chars)."""
+        """sha256 over the arrays and the physical metadata (hex, 16 chars). The hidden multipliers count only
+        when they are not all ones, so a world without them keeps the hash it had before they existed."""
         h = hashlib.sha256()
         for a in (self.heights, self.patch_class, self.patch_friction, self.patch_hardness, self.start_goal):
             h.update(str(a.shape).encode())
             h.update(a.tobytes())
         h.update(json.dumps([self.cell_m, self.patch_m, self.level, self.kind]).encode())
+        if not self.hidden.is_default():
+            h.update(json.dumps({"hidden": self.hidden.to_dict()}, sort_keys=True).encode())
         return h.hexdigest()[:16]
 
     def summary(self) -> dict:
-        """JSON-able description: name, level, kind, size, classes present, slopes."""
+        """JSON-able description: name, level, kind, size, classes present, hidden multipliers, slopes."""
         classes, counts = np.unique(self.patch_class, return_counts=True)
         return {"name": self.name, "level": self.level, "kind": self.kind, "seed": self.seed,
                 "source": self.source, "size_m": self.size_m, "cell_m": self.cell_m,
                 "height_range_m": float(np.ptp(self.heights)),
                 "class_fraction": {int(c): float(k / counts.sum()) for c, k in zip(classes, counts)},
-                "start_goal_pairs": int(len(self.start_goal)), **self.slope_stats()}
+                "start_goal_pairs": int(len(self.start_goal)), "hidden": self.hidden.to_dict(),
+                **self.slope_stats()}
 
     # ---- file format ----------------------------------------------------
+    def meta(self) -> dict:
+        """The JSON-able metadata of the file format (also a dataset store's world attributes)."""
+        return {"schema": SCHEMA, "name": self.name, "level": self.level, "seed": int(self.seed),
+                "kind": self.kind, "cell_m": float(self.cell_m), "patch_m": float(self.patch_m),
+                "source": self.source, "metadata": self.metadata, "hidden": self.hidden.to_dict()}
+
     def save(self, path: str | Path) -> Path:
         """Write atomically to ``path`` (``.world.npz`` appended if missing)."""
         path = Path(path)
         if not path.name.endswith(SUFFIX):
             path = path.with_name(path.name + SUFFIX)
         path.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"schema": SCHEMA, "name": self.name, "level": self.level, "seed": int(self.seed),
-                "kind": self.kind, "cell_m": float(self.cell_m), "patch_m": float(self.patch_m),
-                "source": self.source, "metadata": self.metadata}
         arrays = dict(heights=self.heights, patch_class=self.patch_class, patch_friction=self.patch_friction,
-                      patch_hardness=self.patch_hardness, start_goal=self.start_goal, meta=np.array(json.dumps(meta)))
+                      patch_hardness=self.patch_hardness, start_goal=self.start_goal,
+                      meta=np.array(json.dumps(self.meta())))
 
         def write(tmp: str) -> None:
             with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a path
@@ -266,11 +281,13 @@ class World:
         if meta.get("schema") != SCHEMA:
             raise InputError(f"unsupported world schema {meta.get('schema')!r} (expected {SCHEMA})", path)
         try:
+            hidden = HiddenTerrain.from_dict(meta["hidden"], path) if "hidden" in meta else HiddenTerrain()
             return cls(heights=arrays["heights"], patch_class=arrays["patch_class"],
                        patch_friction=arrays["patch_friction"], patch_hardness=arrays["patch_hardness"],
                        start_goal=arrays["start_goal"], level=meta["level"], seed=meta["seed"],
                        name=meta["name"], kind=meta["kind"], cell_m=meta["cell_m"],
-                       patch_m=meta["patch_m"], source=meta["source"], metadata=meta.get("metadata", {}))
+                       patch_m=meta["patch_m"], source=meta["source"], metadata=meta.get("metadata", {}),
+                       hidden=hidden)
         except InputError as e:
             raise InputError(e.problem, path) from None
         except KeyError as e:

@@ -1,0 +1,100 @@
+"""Hidden terrain multipliers: per-world variation of the contact physics that no model input shows.
+
+A world's ``HiddenTerrain`` scales the surface parameters the simulator derives from its patches
+(``sim.surfaces.patch_surfaces``): the patch grid, the RGB patches and every other model input stay
+as they are, so only adaptation can find them (DESIGN.md section 4b). They are recorded in the world
+file (``meta["hidden"]``) and in a dataset store's copy of the world for analysis, never given to a
+model. All ones (the default) is the plain world.
+
+Ranges are texts of :mod:`vertiadaptor.ranges` (``friction=0.6-1.4,sinkage=0.5-2``): ``worlds generate
+--hidden`` and ``worlds import-verti-bench --hidden`` draw one set a world, seeded per world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from .. import validate
+from ..errors import InputError
+from ..ranges import Ranges, draw, parse_ranges
+
+NONE = "none"
+"""the ``--hidden`` text for no hidden variation (every multiplier 1)"""
+DEFAULT = "default"
+"""the ``--hidden`` text for :data:`DEFAULT_RANGES`"""
+HIDDEN_STREAM = 0x41DE
+"""the last seed word of a world's hidden-multiplier generator, so that it is not its terrain generator"""
+DEFAULT_RANGES: Ranges = {"friction": (0.6, 1.4), "sinkage": (0.5, 2.0), "drag": (0.5, 2.0),
+                          "rolling": (0.5, 2.0)}
+"""the ranges ``--hidden default`` draws from, uniformly and independently:
+
+- friction 0.6-1.4 scales the sliding friction of every patch, rigid and deformable (rigid patches'
+  drawn friction, deformable patches' class value), e.g. concrete's 0.9 becomes 0.54-1.26;
+- sinkage 0.5-2 scales the wheel-radius reduction on deformable patches (soft 20 mm becomes 10-40 mm);
+- drag 0.5-2 scales the horizontal drag per wheel on deformable patches (soft 2 N per m/s becomes 1-4);
+- rolling 0.5-2 scales the rolling friction on deformable patches (soft 12 mm becomes 6-24 mm).
+
+Rigid patches have no sinkage, drag or rolling friction, so only ``friction`` acts on them."""
+
+
+@dataclass(frozen=True)
+class HiddenTerrain:
+    """Multipliers (dimensionless, finite, > 0) of a world's surface parameters; 1 leaves one unchanged."""
+
+    friction: float = 1.0
+    """sliding friction of every patch"""
+    sinkage: float = 1.0
+    """wheel-radius reduction (sink_m) on deformable patches"""
+    drag: float = 1.0
+    """horizontal drag per wheel (drag_nspm) on deformable patches"""
+    rolling: float = 1.0
+    """rolling friction (rolling_m) on deformable patches"""
+
+    def __post_init__(self):
+        for f in fields(self):
+            object.__setattr__(self, f.name, validate.number(getattr(self, f.name), f"hidden.{f.name}", above=0))
+
+    def is_default(self) -> bool:
+        """Whether every multiplier is exactly 1 (the plain world)."""
+        return self == HiddenTerrain()
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, value, path: str | Path | None = None) -> "HiddenTerrain":
+        """The multipliers of a ``{"friction": ..., ...}`` mapping (missing keys are 1); InputError naming
+        ``path`` on an unknown key or a value that is not a finite number > 0."""
+        value = validate.mapping(value, "hidden", path)
+        names = [f.name for f in fields(cls)]
+        unknown = sorted(set(value) - set(names))
+        if unknown:
+            raise InputError(f"hidden: unknown multiplier(s) {unknown}; known: {', '.join(names)}", path)
+        return cls(**{k: validate.number(v, f"hidden.{k}", path, above=0) for k, v in value.items()})
+
+
+def parse_hidden(text: str, what: str = "--hidden") -> Ranges | None:
+    """The ranges of a ``--hidden`` text: None for ``none``, :data:`DEFAULT_RANGES` for ``default``, else
+    ``DEFAULT_RANGES`` with the named ranges replaced; InputError naming ``what`` on a malformed text or a
+    bound that is not > 0."""
+    if not isinstance(text, str) or not text.strip():
+        raise InputError(f"{what} is empty; give {NONE}, {DEFAULT} or NAME=LOW-HIGH,... "
+                         f"(names: {', '.join(DEFAULT_RANGES)})")
+    text = text.strip()
+    if text == NONE:
+        return None
+    ranges = DEFAULT_RANGES if text == DEFAULT else parse_ranges(text, DEFAULT_RANGES, what)
+    for name, (low, high) in ranges.items():
+        if not low > 0:
+            raise InputError(f"{what}: {name} range {low:g}-{high:g} must be positive (a multiplier)")
+    return dict(ranges)
+
+
+def draw_hidden(text: str, rng: np.random.Generator, what: str = "--hidden") -> HiddenTerrain:
+    """One set of multipliers drawn from the ranges of ``text`` (see :func:`parse_hidden`) with ``rng``;
+    ``none`` gives all ones and leaves ``rng`` untouched."""
+    ranges = parse_hidden(text, what)
+    return HiddenTerrain() if ranges is None else HiddenTerrain(**draw(ranges, rng))
