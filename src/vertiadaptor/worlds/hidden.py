@@ -32,10 +32,10 @@ DEFAULT_RANGES: Ranges = {"friction": (0.6, 1.4), "sinkage": (0.5, 2.0), "drag":
 """the ranges ``--hidden default`` draws from, uniformly and independently:
 
 - friction 0.6-1.4 scales the sliding friction of every patch, rigid and deformable (rigid patches'
-  drawn friction, deformable patches' class value), e.g. concrete's 0.9 becomes 0.54-1.26;
-- sinkage 0.5-2 scales the wheel-radius reduction on deformable patches (soft 20 mm becomes 10-40 mm);
-- drag 0.5-2 scales the horizontal drag per wheel on deformable patches (soft 2 N per m/s becomes 1-4);
-- rolling 0.5-2 scales the rolling friction on deformable patches (soft 12 mm becomes 6-24 mm).
+  drawn friction, deformable patches' class value), e.g. concrete's mean 0.85 becomes 0.51-1.19;
+- sinkage 0.5-2 scales the wheel-radius reduction ``SurfaceConfig.sink_m`` on deformable patches;
+- drag 0.5-2 scales the horizontal drag per wheel ``SurfaceConfig.drag_nspm`` on deformable patches;
+- rolling 0.5-2 scales the rolling friction ``SurfaceConfig.rolling_m`` on deformable patches.
 
 Rigid patches have no sinkage, drag or rolling friction, so only ``friction`` acts on them."""
 
