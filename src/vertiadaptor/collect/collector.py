@@ -5,6 +5,14 @@ function of the worlds and the config, so a re-run of the same command skips
 the episodes already in the store: a killed collection resumes without
 losing or duplicating episodes. Workers simulate; the parent process is the
 only writer.
+
+Start rule (:data:`START_RULE`, see :func:`plan_start`): a start is drawn
+uniformly at least ``start_margin_m`` inside the out-of-bounds line (the
+simulator's ``edge_margin_m`` inside the world edge) and kept if its footprint
+slope (the steepest ``World.slope_deg`` cell within :data:`START_FOOTPRINT_M`
+of it) is below ``max_start_slope_deg``; after :data:`START_TRIES` rejected
+draws the flattest of them is taken. The heading is drawn uniformly within
+``start_heading_cone_deg`` of the direction to the world centre.
 """
 
 from __future__ import annotations
@@ -22,14 +30,30 @@ import numpy as np
 from ..dataset.store import DatasetStore, Episode
 from ..errors import ConfigError
 from ..files import check_name
+from ..frames import wrap_angle
 from ..sim import SimConfig, Simulator, drive
 from ..sim.exploration import SinusoidExploration
 from ..worlds.world import World
 
+START_RULE = 2
+"""version of the start rule of :func:`plan_start`, recorded in a store's collect attributes: 1 (stores that
+record none) drew the start uniformly at least ``start_margin_m`` inside the world edge with any heading; 2 adds
+the footprint slope limit, the inward heading and measures the margin from the out-of-bounds line"""
+START_FOOTPRINT_M = 0.5
+"""radius (m) around a start whose cells must all be flatter than ``max_start_slope_deg``: it covers the
+0.42 x 0.25 m vehicle and its first few tenths of a metre of travel"""
+START_TRIES = 256
+"""start positions drawn an episode before the flattest of them is taken"""
+
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """The collection plan: how many episodes a world, how long, from which seed."""
+    """The collection plan: how many episodes a world, how long, from which seed, from which starts.
+
+    Starts (rule :data:`START_RULE`): uniform at least ``start_margin_m`` inside the out-of-bounds line, on a
+    footprint flatter than ``max_start_slope_deg`` (else the flattest of :data:`START_TRIES` draws), heading
+    within ``start_heading_cone_deg`` of the direction to the world centre.
+    """
 
     episodes_per_world: int = 4
     """episodes driven on each world"""
@@ -38,9 +62,16 @@ class CollectConfig:
     seed: int = 0
     """collection seed; each episode's policy and start derive from it, the world and the episode index"""
     start_margin_m: float = 8.0
-    """start positions are drawn at least this far inside the world edge"""
+    """starts lie at least this far (m) inside the out-of-bounds line (the simulator's edge_margin_m inside the
+    world edge); on small worlds at most 40 % of the distance from the centre to that line"""
     episodes_per_task: int = 4
     """episodes of one world a worker runs per task (the simulator is built once a task)"""
+    max_start_slope_deg: float = 20.0
+    """starts lie where every cell within 0.5 m is flatter than this (deg): soft snow, the weakest surface,
+    stalls on a 20 deg ramp, and steeper starts more often flip or stall in their first seconds"""
+    start_heading_cone_deg: float = 90.0
+    """the start heading lies within this angle (deg) of the direction to the world centre (180: any heading),
+    so that a drive leaves the map less often"""
 
     def __post_init__(self):
         if self.episodes_per_world < 1:
@@ -51,6 +82,10 @@ class CollectConfig:
             raise ConfigError(f"--start-margin-m must be >= 0, got {self.start_margin_m}")
         if self.episodes_per_task < 1:
             raise ConfigError(f"--episodes-per-task must be >= 1, got {self.episodes_per_task}")
+        if not (math.isfinite(self.max_start_slope_deg) and 0 < self.max_start_slope_deg <= 90):
+            raise ConfigError(f"--max-start-slope-deg must lie in (0, 90], got {self.max_start_slope_deg}")
+        if not (math.isfinite(self.start_heading_cone_deg) and 0 <= self.start_heading_cone_deg <= 180):
+            raise ConfigError(f"--start-heading-cone-deg must lie in [0, 180], got {self.start_heading_cone_deg}")
 
 
 @dataclass(frozen=True)
@@ -69,19 +104,56 @@ def episode_seed(base_seed: int, world_hash: str, index: int) -> int:
     return int.from_bytes(digest[:8], "little") >> 1
 
 
+def start_half_width(world: World, cfg: CollectConfig) -> float:
+    """Half width (m) of the centred square starts are drawn in: ``start_margin_m`` inside the out-of-bounds
+    line, the margin capped at 40 % of the distance from the centre to that line."""
+    inner = world.half_m - SimConfig().edge_margin_m
+    return inner - min(cfg.start_margin_m, 0.4 * inner)
+
+
+def footprint_slope_deg(world: World, x: float, y: float, radius_m: float = START_FOOTPRINT_M) -> float:
+    """The steepest cell slope (``World.slope_deg``) within ``radius_m`` of ``(x, y)``, its nearest cell always
+    counted; computed on a window of the height map one cell wider than those cells, so it equals the whole
+    map's values."""
+    g = (np.array([x, y], np.float64) + world.half_m) / world.cell_m  # (column, row) grid coordinates
+    r, near = radius_m / world.cell_m, np.round(g).astype(np.int64)
+    lo = np.clip(np.minimum(np.ceil(g - r).astype(np.int64), near) - 1, 0, world.n - 1)
+    hi = np.clip(np.maximum(np.floor(g + r).astype(np.int64), near) + 1, 0, world.n - 1)
+    gy, gx = np.gradient(world.heights[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1].astype(np.float64), world.cell_m)
+    i, j = np.mgrid[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
+    counted = (np.hypot(j - g[0], i - g[1]) <= r) | ((i == near[1]) & (j == near[0]))
+    return float(np.degrees(np.arctan(np.hypot(gx, gy)))[counted].max())
+
+
+def plan_start(world: World, cfg: CollectConfig, rng: np.random.Generator) -> tuple[float, float, float]:
+    """One episode's start ``(x, y, yaw)`` by rule :data:`START_RULE`, drawn from ``rng``: the first of up to
+    :data:`START_TRIES` uniform positions whose footprint slope is below ``max_start_slope_deg``, else the
+    flattest of them; the heading within ``start_heading_cone_deg`` of the direction to the centre."""
+    half = start_half_width(world, cfg)
+    best = (math.inf, 0.0, 0.0)
+    for _ in range(START_TRIES):
+        x, y = rng.uniform(-half, half, 2)
+        slope = footprint_slope_deg(world, x, y)
+        if slope < best[0]:
+            best = (slope, float(x), float(y))
+        if slope < cfg.max_start_slope_deg:
+            break
+    _, x, y = best
+    cone = math.radians(cfg.start_heading_cone_deg)
+    return x, y, float(wrap_angle(math.atan2(-y, -x) + rng.uniform(-cone, cone)))
+
+
 def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig) -> list[EpisodeTask]:
-    """Every episode of the collection, in world order (deterministic)."""
+    """Every episode of the collection, in world order (deterministic: a pure function of the worlds and
+    ``cfg``; starts by :func:`plan_start`)."""
     tasks = []
     for path, world in worlds:
         key = world.content_hash()
-        margin = min(cfg.start_margin_m, 0.4 * world.half_m)
         for k in range(cfg.episodes_per_world):
             seed = episode_seed(cfg.seed, key, k)
-            rng = np.random.default_rng([seed, 1])
-            x, y = rng.uniform(-world.half_m + margin, world.half_m - margin, 2)
+            start = plan_start(world, cfg, np.random.default_rng([seed, 1]))
             episode_id = check_name(f"{world.name}-{key[:8]}-{k:04d}", "episode id", path)
-            tasks.append(EpisodeTask(episode_id, str(path), key, seed, cfg.seconds,
-                                     (float(x), float(y), float(rng.uniform(-np.pi, np.pi)))))
+            tasks.append(EpisodeTask(episode_id, str(path), key, seed, cfg.seconds, start))
     return tasks
 
 

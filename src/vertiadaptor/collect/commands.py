@@ -16,10 +16,10 @@ from ..files import check_output_path
 from ..progress import Progress
 from ..resume import check_same
 from ..worlds.world import SUFFIX, World
-from .collector import CollectConfig, collect
+from .collector import START_RULE, CollectConfig, collect
 from .executors import make_executor
 
-RESUME_KEYS = ("seconds", "seed", "start_margin_m")
+RESUME_KEYS = ("seconds", "seed", "start_margin_m", "max_start_slope_deg", "start_heading_cone_deg")
 """config fields that shape the episodes already in a store: a resume must repeat them"""
 
 
@@ -41,6 +41,15 @@ class CollectCommand(LongOptions):
     """Ray cluster address (executor ray); default starts a local Ray"""
 
 
+def check_start_rule(recorded: object, path: Path) -> None:
+    """InputError unless a store's collect plan used this version's start rule (a plan that records none used
+    rule 1): resuming would mix episodes of two start rules in one plan."""
+    if recorded != START_RULE:
+        raise InputError(f"was collected with start rule {recorded}, and this version plans starts by rule "
+                         f"{START_RULE} (flat footprint, heading inward; docs/data.md), so resuming would mix the "
+                         "two; collect again with --no-resume, or give another --out", path)
+
+
 def run_collect(cmd: CollectCommand) -> dict:
     check_output_path(cmd.out)
     if cmd.out.is_symlink() and not (cmd.out / "zarr.json").exists():
@@ -54,11 +63,12 @@ def run_collect(cmd: CollectCommand) -> dict:
     worlds = [(f, World.load(f)) for f in files]
     cfg = cmd.collect
     executor = make_executor(cmd.executor, cmd.workers, cmd.ray_address)
-    plan = {k: getattr(cfg, k) for k in RESUME_KEYS}
+    plan = {"start_rule": START_RULE, **{k: getattr(cfg, k) for k in RESUME_KEYS}}
     store = DatasetStore(cmd.out, create=True, attrs={"collect": plan})
     if cmd.resume:
         recorded = store.attrs.get("collect") or plan
-        check_same({k: recorded.get(k, getattr(CollectConfig(), k)) for k in RESUME_KEYS}, plan, cmd.out)
+        check_start_rule(recorded.get("start_rule", 1), cmd.out)
+        check_same({k: recorded[k] for k in plan if k in recorded}, plan, cmd.out)
     else:
         with store.writing():
             for episode_id in store.episode_ids():
