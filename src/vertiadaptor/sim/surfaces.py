@@ -9,8 +9,13 @@ step:
   rides lower and the effective rolling radius drops, so the same wheel speed
   moves the car less: slip);
 - rolling resistance: ``condim = 6`` with rolling friction ``rolling_m``;
-- compaction / bulldozing resistance: a horizontal drag ``drag_nspm``
-  (N per m/s) on each wheel in contact with the patch;
+- soil resistance, a horizontal force against each wheel's motion over the
+  patch: a viscous bulldozing drag ``drag_nspm`` (N per m/s) plus a
+  compaction resistance proportional to the wheel's normal load and to its
+  sinkage, which grows with the wheel's slip (``soil_resistance``,
+  ``slip_sinkage``; the simulator's ``_soil_forces``). Calibrated on flat
+  soft sand: a 1.5 m/s command gives 0.74 m/s (the radius-and-drag model
+  before it gave 0.76), 3 m/s gives 1.28 m/s (1.21);
 - a softer contact (longer ``solref`` time constant, lower ``solimp``).
 
 The table is indexed by ``[class_id, hardness + 1]`` (hardness -1 = rigid,
@@ -43,8 +48,13 @@ class SurfaceConfig:
     """wheel radius reduction on deformable patches (hard, medium, soft)"""
     rolling_m: tuple[float, float, float] = (0.003, 0.006, 0.012)
     """rolling friction (m) with condim 6 on deformable patches"""
-    drag_nspm: tuple[float, float, float] = (0.5, 1.0, 2.0)
-    """horizontal drag per wheel, N per m/s"""
+    drag_nspm: tuple[float, float, float] = (0.25, 0.5, 1.0)
+    """viscous bulldozing drag per wheel, N per m/s"""
+    soil_resistance: float = 0.25
+    """compaction resistance per unit of normal load and of relative sinkage (sinkage / wheel radius) on
+    deformable patches; the resistance grows with slip through ``slip_sinkage``"""
+    slip_sinkage: float = 1.0
+    """extra sinkage per unit of |longitudinal slip| in the compaction resistance (a spinning wheel digs in)"""
     deform_torsional: float = 0.01
     deform_solref: tuple[tuple[float, float], ...] = ((0.025, 1.0), (0.03, 1.0), (0.04, 1.0))
     deform_solimp: tuple[tuple[float, ...], ...] = (
