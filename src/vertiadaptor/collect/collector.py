@@ -33,6 +33,7 @@ from ..files import check_name
 from ..frames import wrap_angle
 from ..sim import SimConfig, Simulator, drive
 from ..sim.exploration import SinusoidExploration
+from ..sim.robots import parse_robot, robot_from_mapping, robot_record
 from ..worlds.world import World
 
 START_RULE = 2
@@ -72,8 +73,12 @@ class CollectConfig:
     start_heading_cone_deg: float = 90.0
     """the start heading lies within this angle (deg) of the direction to the world centre (180: any heading),
     so that a drive leaves the map less often"""
+    robot: str = "nominal"
+    """the robot that drives: a name (nominal, target), a .json / .toml robot file, or random[:RANGES] (one
+    draw per world, seeded by --seed and the world); recorded with every episode, never a model input"""
 
     def __post_init__(self):
+        parse_robot(self.robot)
         if self.episodes_per_world < 1:
             raise ConfigError(f"--episodes-per-world must be >= 1, got {self.episodes_per_world}")
         if not (math.isfinite(self.seconds) and self.seconds > 0):
@@ -96,6 +101,8 @@ class EpisodeTask:
     seed: int
     seconds: float
     start: tuple[float, float, float]
+    robot: dict
+    """``sim.robots.robot_record`` of the robot that drives the episode's world"""
 
 
 def episode_seed(base_seed: int, world_hash: str, index: int) -> int:
@@ -147,13 +154,15 @@ def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig) -> list[
     """Every episode of the collection, in world order (deterministic: a pure function of the worlds and
     ``cfg``; starts by :func:`plan_start`)."""
     tasks = []
+    choice = parse_robot(cfg.robot)
     for path, world in worlds:
         key = world.content_hash()
+        robot = robot_record(choice.for_world(f"{cfg.seed}/{key}"))
         for k in range(cfg.episodes_per_world):
             seed = episode_seed(cfg.seed, key, k)
             start = plan_start(world, cfg, np.random.default_rng([seed, 1]))
             episode_id = check_name(f"{world.name}-{key[:8]}-{k:04d}", "episode id", path)
-            tasks.append(EpisodeTask(episode_id, str(path), key, seed, cfg.seconds, start))
+            tasks.append(EpisodeTask(episode_id, str(path), key, seed, cfg.seconds, start, robot))
     return tasks
 
 
@@ -170,7 +179,7 @@ def chunk_tasks(tasks: list[EpisodeTask], per_task: int) -> list[tuple[EpisodeTa
 
 def run_chunk(chunk: tuple[EpisodeTask, ...]) -> list[Episode]:
     """Simulate a chunk of one world's episodes (in a worker), building the simulator once."""
-    sim = Simulator(World.load(chunk[0].world_path), SimConfig())
+    sim = Simulator(World.load(chunk[0].world_path), SimConfig(vehicle=robot_from_mapping(chunk[0].robot)))
     return [run_episode(task, sim) for task in chunk]
 
 
@@ -179,7 +188,7 @@ def run_episode(task: EpisodeTask, sim: Simulator) -> Episode:
     Never raises on a bad episode: failures become its outcome."""
     policy = SinusoidExploration.sample(np.random.default_rng([task.seed, 0]))
     try:
-        traj = drive(sim.world, policy, task.seconds, start=task.start, sim=sim)
+        traj = drive(sim.world, policy, task.seconds, start=task.start, sim=sim, noise_seed=task.seed)
         outcome, detail = traj.outcome, traj.detail
     except Exception as e:  # a simulator failure must not end the collection
         traj, outcome, detail = None, "diverged", f"{type(e).__name__}: {e}"
@@ -194,7 +203,7 @@ def run_episode(task: EpisodeTask, sim: Simulator) -> Episode:
     world = sim.world
     attrs = {"world_name": world.name, "level": world.level, "kind": world.kind, "outcome": outcome,
              "detail": detail, "seed": task.seed, "start": list(task.start),
-             "steps": int(len(arrays["control"])), "policy": dataclasses.asdict(policy)}
+             "steps": int(len(arrays["control"])), "policy": dataclasses.asdict(policy), "robot": task.robot}
     return Episode(id=task.episode_id, world=task.world_hash, attrs=attrs, **arrays)
 
 

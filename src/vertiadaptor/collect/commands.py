@@ -15,12 +15,14 @@ from ..errors import InputError
 from ..files import check_output_path
 from ..progress import Progress
 from ..resume import check_same
+from ..sim.robots import parse_robot
 from ..worlds.world import SUFFIX, World
 from .collector import START_RULE, CollectConfig, collect
 from .executors import make_executor
 
 RESUME_KEYS = ("seconds", "seed", "start_margin_m", "max_start_slope_deg", "start_heading_cone_deg")
-"""config fields that shape the episodes already in a store: a resume must repeat them"""
+"""config fields that shape the episodes already in a store: a resume must repeat them (and the robot, by what
+``--robot`` resolved to: the robot's fields, or the family's ranges)"""
 
 
 @dataclass
@@ -63,7 +65,8 @@ def run_collect(cmd: CollectCommand) -> dict:
     worlds = [(f, World.load(f)) for f in files]
     cfg = cmd.collect
     executor = make_executor(cmd.executor, cmd.workers, cmd.ray_address)
-    plan = {"start_rule": START_RULE, **{k: getattr(cfg, k) for k in RESUME_KEYS}}
+    plan = {"start_rule": START_RULE, **{k: getattr(cfg, k) for k in RESUME_KEYS},
+            "robot": parse_robot(cfg.robot).describe()}
     store = DatasetStore(cmd.out, create=True, attrs={"collect": plan})
     if cmd.resume:
         recorded = store.attrs.get("collect") or plan

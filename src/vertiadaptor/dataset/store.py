@@ -575,18 +575,25 @@ class DatasetStore:
 
     # ---- summary --------------------------------------------------------
     def info(self) -> dict:
-        """Worlds, episodes, samples, hours, outcomes, levels, classes of the worlds
-        (``classes_seen``) and logged samples per class under the vehicle."""
+        """Worlds, episodes, samples, hours, outcomes, episodes per robot (``robots``: the name recorded with each
+        episode, "unrecorded" for stores collected before robots were recorded), worlds with hidden terrain
+        multipliers, levels, classes of the worlds (``classes_seen``) and logged samples per class under the
+        vehicle."""
         attrs = self.episode_attrs()
         samples = sum(int(a.get("steps", 0)) for a in attrs.values())
         outcomes: dict[str, int] = {}
+        robots: dict[str, int] = {}
         for a in attrs.values():
             outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
+            robot = a["robot"].get("name", "unnamed") if isinstance(a.get("robot"), dict) else "unrecorded"
+            robots[robot] = robots.get(robot, 0) + 1
         worlds = self.world_hashes()
         levels: dict[str, int] = {}
         classes: set[int] = set()
+        hidden = 0
         for key in worlds:
             meta = self.world_meta(key)
+            hidden += any(v != 1.0 for v in (meta.get("hidden") or {}).values())
             levels[meta["level"]] = levels.get(meta["level"], 0) + 1
             classes |= self.world_classes(key)
         driven = np.zeros(NUM_CLASSES, np.int64)
@@ -598,6 +605,7 @@ class DatasetStore:
         return {"path": str(self.path), "worlds": len(worlds), "episodes": len(attrs),
                 "incomplete_episodes": len(self.incomplete_episodes()), "samples": samples,
                 "hours": samples * DT_S / 3600.0, "outcomes": dict(sorted(outcomes.items())),
+                "robots": dict(sorted(robots.items())), "hidden_terrain_worlds": hidden,
                 "levels": levels, "classes_seen": sorted(classes),
                 "samples_per_class": {CLASS_NAMES[c]: int(n) for c, n in enumerate(driven) if n},
                 "splits": {k: len(v) for k, v in self.splits().items()}}

@@ -1,0 +1,73 @@
+"""Collection with ``--robot``: the robot drives, is recorded with every episode, and a resume must repeat it."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vertiadaptor.cli import main
+from vertiadaptor.collect.collector import CollectConfig, collect, plan_episodes
+from vertiadaptor.collect.executors import LocalExecutor
+from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.errors import InputError
+from vertiadaptor.sim.robots import named_robots, robot_from_mapping
+from vertiadaptor.worlds import World, generate_world
+
+CFG = dict(episodes_per_world=2, seconds=2.0, seed=3, start_margin_m=4.0)
+
+
+@pytest.fixture(scope="module")
+def world_dir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("worlds")
+    for level, seed in (("low", 1), ("medium", 2)):
+        generate_world(level, "rigid", seed, size_m=20.0).save(d / level)
+    return d
+
+
+def _worlds(d: Path):
+    return [(f, World.load(f)) for f in sorted(d.glob("*.world.npz"))]
+
+
+def test_the_named_robot_drives_and_is_recorded(world_dir, tmp_path):
+    stores = {}
+    for robot in ("nominal", "target"):
+        stores[robot] = store = DatasetStore(tmp_path / f"{robot}.zarr", create=True)
+        list(collect(store, _worlds(world_dir), CollectConfig(**CFG, robot=robot), LocalExecutor(1)))
+    target = stores["target"]
+    assert target.info()["robots"] == {"target": 4}
+    for eid, attrs in target.episode_attrs().items():
+        assert robot_from_mapping(attrs["robot"]) == named_robots()["target"]
+        # same plan (ids, seeds, starts, commands), another robot: another motion
+        assert attrs["start"] == stores["nominal"].episode_attrs()[eid]["start"]
+        assert not np.allclose(target.episode(eid).pose[-1], stores["nominal"].episode(eid).pose[-1], atol=0.05)
+
+
+def test_the_family_draws_one_robot_per_world():
+    worlds = [(Path(f"/w/{k}.world.npz"), w) for k, w in
+              (("a", generate_world("low", "rigid", 1, size_m=20.0)),
+               ("b", generate_world("low", "rigid", 2, size_m=20.0)))]
+    tasks = plan_episodes(worlds, CollectConfig(**CFG, robot="random"))
+    by_world = {}
+    for t in tasks:
+        by_world.setdefault(t.world_hash, []).append(t.robot)
+    assert len(by_world) == 2
+    a, b = by_world.values()
+    assert a[0] == a[1] and b[0] == b[1] and a[0] != b[0]
+    assert tasks == plan_episodes(worlds, CollectConfig(**CFG, robot="random"))
+    again = plan_episodes(worlds, CollectConfig(**{**CFG, "seed": 4}, robot="random"))
+    assert again[0].robot != tasks[0].robot
+
+
+def test_a_resume_with_another_robot_is_refused(world_dir, tmp_path, capsys):
+    out = tmp_path / "ds.zarr"
+    args = ["collect", "--worlds", str(world_dir), "--out", str(out), "--episodes-per-world", "1", "--seconds", "1",
+            "--start-margin-m", "4", "--no-progress"]
+    assert main(args + ["--robot", "target"]) == 0
+    capsys.readouterr()
+    assert main(args + ["--robot", "nominal"]) == 2
+    assert "robot" in capsys.readouterr().err
+
+
+def test_an_unknown_robot_is_refused_at_parse_time():
+    with pytest.raises(InputError, match="not a named robot"):
+        CollectConfig(robot="tank")
