@@ -1,4 +1,4 @@
-"""CLI: ``vertiadaptor dataset info|split|verify|show``."""
+"""CLI: ``vertiadaptor dataset info|split|verify|show|import-rosbag``."""
 
 from __future__ import annotations
 
@@ -11,7 +11,12 @@ import tyro
 from .. import validate
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError, InputError
+from ..files import check_output_path
+from ..sim.robots import parse_robot, robot_record
+from ..sim.simulator import DT_S
+from ..worlds.world import World
 from .patches import plot_patches
+from .rosbag import ImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
 from .splits import TRAIN, class_coverage, draw_splits, resolve_worlds
 from .store import DatasetStore
 
@@ -144,10 +149,60 @@ def run_show(cmd: ShowCommand) -> dict:
             "outcome": episode.outcome}
 
 
+@dataclass
+class ImportRosbagCommand(OutputOptions):
+    """Import a real robot's drive from ROS 1 / ROS 2 bags (one episode a bag, split at gaps) into a dataset
+    store, resampled to its 10 Hz step; re-running skips the episodes already stored (docs/data.md)."""
+
+    bags: Annotated[list[Path], tyro.conf.Positional]
+    """.bag / .mcap / .db3 files, ROS 2 bag folders, folders of ROS 1 bags"""
+    out: Path
+    """dataset store directory (created if missing)"""
+    rosbag: Annotated[ImportConfig, tyro.conf.arg(name="")]
+    world: Path | None = None
+    """the site's .world.npz, in the frame of the poses (instead of --elevation-topic)"""
+    robot: str = ""
+    """the robot that drove (a named robot or a .json / .toml robot file), recorded in the episodes"""
+
+
+def run_import_rosbag(cmd: ImportRosbagCommand) -> dict:
+    cfg = cmd.rosbag
+    if not cmd.bags:
+        raise ConfigError("give at least one bag")
+    if (cmd.world is None) == (not cfg.elevation_topic):
+        raise ConfigError("give exactly one of --world and --elevation-topic")
+    check_output_path(cmd.out)
+    paths = bag_paths(cmd.bags)
+    names = [bag_name(p) for p in paths]
+    for p, name in zip(paths, names):
+        if names.count(name) > 1:
+            raise InputError(f"two bags are named {name}: their episode ids would collide; rename one", p)
+    robot = None
+    if cmd.robot:
+        choice = parse_robot(cmd.robot)
+        if choice.fixed is None:
+            raise ConfigError("--robot: a drive was made by one robot: give its name or file, not a random family")
+        robot = robot_record(choice.fixed)
+    world = World.load(cmd.world) if cmd.world is not None else None
+    imported, dropped = [], []
+    for path in paths:  # every bag read and checked before anything is written
+        bag_world, episodes, short = episodes_of(read_bag(path, cfg), cfg, DT_S, world, robot)
+        imported.append((bag_world, episodes))
+        dropped += short
+    store = DatasetStore(cmd.out, create=True)
+    new, skipped = write_imported(store, imported)
+    steps = sum(e.num_transitions for _, episodes in imported for e in episodes if e.id in new)
+    return {"path": str(store.path), "bags": len(paths), "new_episodes": len(new), "skipped_episodes": len(skipped),
+            "new_steps": steps, "dropped_pieces": len(dropped), "episodes": new, "skipped": skipped,
+            "dropped": dropped, "worlds": sorted({w.name for w, _ in imported})}
+
+
 COMMANDS = {
     "info": Command(InfoCommand, run_info, "summarise a dataset store"),
     "split": Command(SplitCommand, run_split, "world-level train/val/test split"),
     "verify": Command(VerifyCommand, run_verify, "check every chunk of a dataset; --repair drops the damaged",
                       failure=verify_failure),
     "show": Command(ShowCommand, run_show, "draw an episode with its terrain patches"),
+    "import-rosbag": Command(ImportRosbagCommand, run_import_rosbag,
+                             "a real robot's drive from ROS 1 / ROS 2 bags into a dataset store"),
 }
