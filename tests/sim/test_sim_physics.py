@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from vertiadaptor.sim import OUTCOMES, SimConfig, Simulator, drive
+from vertiadaptor.sim.surfaces import SurfaceConfig
 from vertiadaptor.worlds.classes import Hardness
 from vertiadaptor.worlds.synthetic import plane_world
 
@@ -121,6 +122,23 @@ def test_flips_across_50deg_side_slope():
     assert traj.sim_seconds < 8.0  # the episode stopped early
 
 
+def test_tilted_past_the_limit_when_time_runs_out_is_flipped():
+    """Stopped 0.3 s after the tilt first exceeds 70 deg (before the 1 s flip timer): flipped, at the end."""
+    w = plane_world(20.0, 0.1, slope_deg=50.0, slope_dir_rad=math.pi / 2, friction=1.0, flat_margin_m=6.0)
+    full = drive(w, const(0.0, 1.5), 8.0, start=(-6.0, 2.0, 0.0))
+    tilt = np.degrees(np.arccos(np.cos(full.pose[:, 3]) * np.cos(full.pose[:, 4])))  # ZYX: body z . world z
+    first = int(np.argmax(tilt > 70.0))
+    assert first > 0 and full.outcome == "flipped"
+    seconds = (first + 2) * 0.1  # the poses first .. first + 2 are tilted: 0.3 s
+    traj = drive(w, const(0.0, 1.5), seconds, start=(-6.0, 2.0, 0.0))
+    assert traj.sim_seconds == pytest.approx(seconds)
+    assert traj.outcome == "flipped" and "ended" in traj.detail and "0.3 s" in traj.detail
+    sim = Simulator(w)  # the per-step checks alone would call it ok
+    sim.reset(-6.0, 2.0, 0.0)
+    assert all(sim.step(np.array([0.0, 1.5])).outcome is None for _ in range(first + 2))
+    assert sim.finish() == ("flipped", traj.detail)
+
+
 def test_holds_45deg_side_slope_at_mu_1():
     w = plane_world(20.0, 0.1, slope_deg=45.0, slope_dir_rad=math.pi / 2, friction=1.0, flat_margin_m=6.0)
     traj = drive(w, const(0.0, 1.5), 4.0, start=(-6.0, 2.0, 0.0))
@@ -142,6 +160,27 @@ def test_soft_sand_slows_and_sinks():
     assert v_s < v_h < v_c
     assert z_c - z_s == pytest.approx(0.020, abs=0.004)  # 20 mm sinkage (radius reduction)
     assert z_c - z_h == pytest.approx(0.005, abs=0.003)
+
+
+def sand_speed(command, hardness=Hardness.SOFT, surfaces=SurfaceConfig()):
+    w = plane_world(20.0, 0.1, surface="sand", hardness=hardness)
+    traj = drive(w, const(0.0, command), 5.0, start=(-6.0, 0.0, 0.0), config=SimConfig(surfaces=surfaces))
+    assert traj.outcome == "ok"
+    return traj.speed_mps[-10:].mean()
+
+
+def test_soil_resistance_slows_sand():
+    """The compaction resistance is what brings sand to its calibrated speeds (docs/simulator.md); slip-sinkage
+    adds to it."""
+    assert sand_speed(1.5) == pytest.approx(0.74, abs=0.02)
+    assert sand_speed(3.0) == pytest.approx(1.27, abs=0.03)
+    assert sand_speed(1.5, Hardness.MEDIUM) == pytest.approx(1.11, abs=0.03)
+    assert sand_speed(1.5, Hardness.HARD) == pytest.approx(1.35, abs=0.03)
+    without = SurfaceConfig(soil_resistance=0.0)
+    assert sand_speed(1.5, surfaces=without) > sand_speed(1.5) + 0.08
+    assert sand_speed(3.0, surfaces=without) > sand_speed(3.0) + 0.15
+    no_slip_sinkage = sand_speed(3.0, surfaces=SurfaceConfig(slip_sinkage=0.0))
+    assert sand_speed(3.0) + 0.05 < no_slip_sinkage < sand_speed(3.0, surfaces=without) - 0.05
 
 
 def test_sinkage_is_rate_limited_at_a_class_border():

@@ -81,7 +81,7 @@ def robot_from_mapping(values: dict, path: str | Path | None = None) -> VehicleC
         field = _FIELDS[name]
         if name == "name":
             kwargs[name] = validate.text(value, name, path)
-        elif name == "motor_free_speed_radps" and value is None:
+        elif name == "motor_free_speed_radps" and (value is None or value == math.inf):  # TOML has no null
             kwargs[name] = math.inf
         elif isinstance(field.default, tuple):
             if not isinstance(value, (list, tuple)) or len(value) != len(field.default):
