@@ -37,7 +37,7 @@ maps a ``--data`` argument to either.
 from __future__ import annotations
 
 import dataclasses
-from typing import Protocol, runtime_checkable
+from typing import Literal, Protocol, runtime_checkable
 
 import torch
 
@@ -189,15 +189,26 @@ class Transitions:
         return self.slice(slice(max(len(self) - n, 0), None))
 
 
+ExampleSource = Literal["other-drive", "same-drive", "any"]
+EXAMPLE_SOURCES: tuple[str, ...] = ("other-drive", "same-drive", "any")
+"""where a world's example windows come from relative to its query windows: ``other-drive`` (examples from one
+drive, the queries from the world's other drives: the test's buffer is always from another drive),
+``same-drive`` (examples and queries from one drive, every query after every example: the physical experiment's
+adapt-then-score), ``any`` (any drive, disjoint windows)"""
+
+
 @runtime_checkable
 class TrajectorySampler(Protocol):
     """Anything that draws :class:`TrajectoryBatch` windows (module docstring).
 
-    Guarantees of ``sample(F, N, L, generator)``: F distinct worlds; N windows
-    of L consecutive transitions each, pairwise disjoint in time within a world
-    (no shared transition; a sampler that cannot find N disjoint windows in
-    enough worlds raises ``InputError`` naming its split and the worlds);
-    deterministic given the generator's state, which is the only randomness.
+    Guarantees of ``sample(F, N, L, generator, examples, source)``: F distinct
+    worlds; N windows of L consecutive transitions each, pairwise disjoint in
+    time within a world (no shared transition; a sampler that cannot find N
+    disjoint windows in enough worlds raises ``InputError`` naming its split and
+    the worlds); the first ``examples`` windows of a world come from where
+    ``source`` says (:data:`EXAMPLE_SOURCES`) relative to the other N - examples
+    (the queries); deterministic given the generator's state, which is the only
+    randomness.
     """
 
     @property
@@ -205,8 +216,8 @@ class TrajectorySampler(Protocol):
         """Distinct worlds this sampler draws from (>= the num_worlds asked per batch)."""
         ...
 
-    def sample(self, num_worlds: int, num_trajectories: int, length: int,
-               generator: torch.Generator) -> TrajectoryBatch:
+    def sample(self, num_worlds: int, num_trajectories: int, length: int, generator: torch.Generator,
+               examples: int = 0, source: ExampleSource = "any") -> TrajectoryBatch:
         ...
 
 

@@ -5,9 +5,11 @@ Episodes are read once into memory (poses and controls are small), trimmed at
 the onset of a flip (the first pose that is non-finite or tilted beyond the
 simulator's flip threshold, :func:`upright_prefix`), and grouped by world.
 ``sample`` draws F distinct worlds and N pairwise disjoint windows of L
-transitions from each (windows may come from different episodes of a world;
-no two windows of a world share a transition, so example and query windows
-never overlap). Embeddings come from a cache written by the embed stage
+transitions from each (no two windows of a world share a transition, so
+example and query windows never overlap), the first ``examples`` of a world
+from one drive and the rest from its other drives (``other-drive``, what the
+test does), from later in the same drive (``same-drive``) or anywhere
+(``any``). Embeddings come from a cache written by the embed stage
 (``embeddings/<key>``), or are zeros with ``embeddings=None`` (for models
 without terrain input).
 """
@@ -23,7 +25,7 @@ import torch
 from ..errors import InputError
 from ..frames import world_to_body_delta
 from ..sim.simulator import SimConfig
-from .contract import RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
+from .contract import EXAMPLE_SOURCES, RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
 from .splits import TRAIN, VALIDATION, held_out_worlds
 from .store import DatasetStore
 from .synthetic import SyntheticFamily
@@ -127,42 +129,58 @@ class DatasetSampler:
         sub.world_keys = sorted(sub.episodes)
         return sub
 
-    def room(self, world: str, length: int) -> int:
-        """The most pairwise disjoint windows of ``length`` transitions that ``world`` holds."""
-        return sum(len(e.control) // length for e in self.episodes[world])
+    def room(self, world: str, length: int, examples: int = 0, source: str = "any") -> int:
+        """The most pairwise disjoint windows of ``length`` transitions that ``world`` holds with ``examples`` of
+        them from ``source`` (:data:`~.contract.EXAMPLE_SOURCES`): ``any`` and ``same-drive`` count every window
+        (same-drive: of the longest drive), other-drive the windows outside the drive the examples fit in
+        best, plus ``examples``; 0 when no drive holds ``examples`` windows or (other-drive) no other drive
+        holds one."""
+        rooms = [len(e.control) // length for e in self.episodes[world]]
+        if source == "any":
+            return sum(rooms)
+        if source == "same-drive":
+            return max(rooms)
+        fits = [sum(rooms) - r for r in rooms if r >= examples]
+        best = max(fits, default=0)
+        return examples + best if best else 0
 
     def _world_label(self, world: str) -> str:
         name = next((e.world_name for e in self.episodes[world] if e.world_name), "")
         return f"{name} ({world})" if name else world
 
-    def sample(self, num_worlds: int, num_trajectories: int, length: int,
-               generator: torch.Generator) -> TrajectoryBatch:
+    def sample(self, num_worlds: int, num_trajectories: int, length: int, generator: torch.Generator,
+               examples: int = 0, source: str = "any") -> TrajectoryBatch:
         """TrajectoryBatch of pose (F, N, L+1, 6), control (F, N, L, 2), embedding (F, N, L, E) and
         previous_pose (F, N, 6) (the pose before each window; its first pose at an episode start).
 
         F distinct worlds (uniformly, among those with room for N disjoint
-        windows), then N pairwise disjoint windows of each (:func:`disjoint_windows`).
+        windows), then N pairwise disjoint windows of each, the first
+        ``examples`` of them from ``source`` (:func:`world_windows`).
         ``world_ids[f]`` indexes ``world_keys``. Raises ``InputError`` (naming
         the split and the worlds without room) if fewer than F worlds have room.
         """
         if length < 1 or num_trajectories < 1:
             raise InputError(f"need length >= 1 and num_trajectories >= 1, got {length}, {num_trajectories}")
-        rooms = {k: self.room(k, length) for k in self.world_keys}
+        if source not in EXAMPLE_SOURCES or not 0 <= examples < num_trajectories:
+            raise InputError(f"need source in {EXAMPLE_SOURCES} and 0 <= examples < num_trajectories, got "
+                             f"{source!r}, {examples}")
+        rooms = {k: self.room(k, length, examples, source) for k in self.world_keys}
         eligible = [k for k in self.world_keys if rooms[k] >= num_trajectories]
         if len(eligible) < num_worlds:
             short = ", ".join(f"{self._world_label(k)}: {rooms[k]}" for k in self.world_keys
                               if rooms[k] < num_trajectories)
+            where = "" if source == "any" or not examples else f" ({examples} of them from {source})"
             raise InputError(
                 f"split {self.split!r} has {len(eligible)} worlds with room for {num_trajectories} disjoint "
-                f"windows of {length} transitions; {num_worlds} requested (worlds without room, and the windows "
-                f"they hold: {short or 'none'})")
+                f"windows of {length} transitions{where}; {num_worlds} requested (worlds without room, and the "
+                f"windows they hold: {short or 'none'})")
         order = torch.randperm(len(eligible), generator=generator)[:num_worlds].tolist()
         windows = []
         for w in order:
             eps = self.episodes[eligible[w]]
             windows += [episode_window(eps[i], t0, length)
-                        for i, t0 in disjoint_windows([len(e.control) for e in eps], num_trajectories, length,
-                                                      generator)]
+                        for i, t0 in world_windows([len(e.control) for e in eps], num_trajectories, length,
+                                                   generator, examples, source)]
         F, N, L = num_worlds, num_trajectories, length
         pose, control, embedding, previous = stack_windows(windows)
         index = {k: i for i, k in enumerate(self.world_keys)}
@@ -189,6 +207,36 @@ def stack_windows(windows: list[Window]) -> tuple[torch.Tensor, torch.Tensor, to
     """W windows of L transitions as float32 tensors: poses ``(W, L+1, 6)``, controls ``(W, L, 2)``,
     embeddings ``(W, L, E)``, previous poses ``(W, 6)``."""
     return tuple(torch.from_numpy(np.stack([w[f] for w in windows]).astype(np.float32)) for f in range(4))
+
+
+def world_windows(lengths: list[int], count: int, length: int, generator: torch.Generator, examples: int = 0,
+                  source: str = "any") -> list[tuple[int, int]]:
+    """``count`` pairwise disjoint windows ``(episode, start)`` of ``length`` transitions in one world's episodes
+    of ``lengths`` transitions, the first ``examples`` from ``source``:
+
+    - ``any``: :func:`disjoint_windows` over every episode, the examples being the first drawn;
+    - ``other-drive``: one episode (uniform among those that hold ``examples`` windows while the others hold the
+      queries) gives the examples, the other episodes the ``count - examples`` queries;
+    - ``same-drive``: one episode (uniform among those that hold ``count`` windows) gives every window; sorted by
+      start, the first ``examples`` are the examples, so every query lies after every example in the drive.
+    """
+    if source == "any" or examples == 0:
+        return disjoint_windows(lengths, count, length, generator)
+    rooms = [n // length for n in lengths]
+    if source == "same-drive":
+        fits = [i for i, r in enumerate(rooms) if r >= count]
+    else:
+        fits = [i for i, r in enumerate(rooms) if r >= examples and sum(rooms) - r >= count - examples]
+    if not fits:
+        raise ValueError(f"episodes of {lengths} transitions hold no {source} draw of {examples} example and "
+                         f"{count - examples} query windows of {length}")
+    drive = fits[int(torch.randint(0, len(fits), (1,), generator=generator))]
+    if source == "same-drive":
+        return sorted((drive, t0) for _, t0 in disjoint_windows([lengths[drive]], count, length, generator))
+    others = [i for i in range(len(lengths)) if i != drive]
+    queries = disjoint_windows([lengths[i] for i in others], count - examples, length, generator)
+    return ([(drive, t0) for _, t0 in disjoint_windows([lengths[drive]], examples, length, generator)]
+            + [(others[i], t0) for i, t0 in queries])
 
 
 def disjoint_windows(lengths: list[int], count: int, length: int,

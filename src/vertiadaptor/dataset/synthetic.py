@@ -189,8 +189,9 @@ class SyntheticSampler:
     def num_worlds(self) -> int:
         return len(self.world_ids)
 
-    def sample(self, num_worlds: int, num_trajectories: int, length: int,
-               generator: torch.Generator) -> TrajectoryBatch:
+    def sample(self, num_worlds: int, num_trajectories: int, length: int, generator: torch.Generator,
+               examples: int = 0, source: str = "any") -> TrajectoryBatch:
+        """Every window is a drive of its own (simulated from its own start), so every ``source`` holds."""
         if num_worlds > self.num_worlds:
             raise ValueError(f"asked for {num_worlds} worlds, sampler has {self.num_worlds}")
         pick = torch.randperm(self.num_worlds, generator=generator)[:num_worlds]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+from ..dataset.contract import ExampleSource
 from ..errors import ConfigError
 from ..trainer import LoopConfig
 
@@ -23,6 +24,10 @@ class TrainConfig(LoopConfig):
     """N: windows per environment"""
     num_examples: int = 4
     """N_ex: the first N_ex windows give the coefficients, the other N_q = N - N_ex are queries"""
+    example_source: ExampleSource = "other-drive"
+    """where a world's example windows come from: other-drive (one drive; the queries from the world's other
+    drives, as the test's buffer is always another drive's), same-drive (the queries later in the same drive,
+    as the physical experiment), any (any drive, disjoint windows)"""
     rollouts_per_query: int = 2
     """S: rollouts per query window, from random start offsets"""
     horizon: int = 8

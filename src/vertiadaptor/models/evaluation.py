@@ -15,7 +15,7 @@ import time
 
 import torch
 
-from ..dataset.contract import TrajectoryBatch, TrajectorySampler
+from ..dataset.contract import ExampleSource, TrajectoryBatch, TrajectorySampler
 from ..errors import ConfigError
 from .config import TrainConfig
 from .metrics import accuracy
@@ -40,6 +40,8 @@ class RolloutProtocol:
     """batches averaged"""
     seed: int = 1234
     """seed of the window draws"""
+    example_source: ExampleSource = "any"
+    """where a world's adaptation windows come from relative to its queries (``dataset.contract.EXAMPLE_SOURCES``)"""
 
     def __post_init__(self) -> None:
         if not 1 <= self.num_examples < self.num_trajectories or not 1 <= self.horizon <= self.trajectory_length \
@@ -49,9 +51,9 @@ class RolloutProtocol:
 
     @classmethod
     def of_training(cls, cfg: TrainConfig, batches: int, seed: int) -> "RolloutProtocol":
-        """The windows a run was trained on (F, N, N_ex, T_pred, L of its ``TrainConfig``)."""
+        """The windows a run was trained on (F, N, N_ex, T_pred, L and the example source of its ``TrainConfig``)."""
         return cls(cfg.num_worlds, cfg.num_trajectories, cfg.num_examples, cfg.horizon, cfg.trajectory_length,
-                   batches, seed)
+                   batches, seed, cfg.example_source)
 
 
 @torch.no_grad()
@@ -70,7 +72,8 @@ def evaluate(model: Adaptable, sampler: TrajectorySampler, protocol: RolloutProt
     adapt_s = adapt_steps = 0.0
     T = protocol.horizon
     for _ in range(protocol.batches):
-        batch = sampler.sample(nw, protocol.num_trajectories, protocol.trajectory_length, gen).to(device)
+        batch = sampler.sample(nw, protocol.num_trajectories, protocol.trajectory_length, gen, protocol.num_examples,
+                               protocol.example_source).to(device)
         if getattr(model, "motion_input", False):
             batch = batch.with_previous_pose()
         examples = batch.select(slice(0, protocol.num_examples)).transitions()

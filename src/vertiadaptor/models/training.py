@@ -56,7 +56,7 @@ class ModelTask(trainer.Task):
 
     def loss(self, step: int) -> tuple[torch.Tensor, dict[str, float]]:
         batch = self.data.train.sample(self.num_worlds, self.cfg.num_trajectories, self.cfg.trajectory_length,
-                                       self.generator).to(self.device)
+                                       self.generator, self.cfg.num_examples, self.cfg.example_source).to(self.device)
         loss = self.objective.loss(batch, self.generator)
         return loss, self.objective.scalars()
 
