@@ -27,6 +27,7 @@ from ..dataset.contract import Transitions
 from ..dataset.sampler import EpisodeArrays, episode_window, load_world_episodes, stack_windows
 from ..dataset.store import DatasetStore
 from ..errors import ConfigError
+from ..models.api import episode_transitions
 
 
 @dataclasses.dataclass
@@ -100,7 +101,7 @@ class EvalWorld:
 
     def stretch(self, episode: int, start: int, n: int) -> Transitions:
         """Transitions ``start .. start + n - 1`` of episode ``episode`` (an index into ``episodes``), ``(n, ·)``."""
-        return _transitions(self.episodes[episode], start, n)
+        return episode_transitions(self.episodes[episode], start, n)
 
     def buffer_steps(self, examples: int) -> set[tuple[int, int]]:
         """(episode, step) of every transition in the buffer."""
@@ -110,12 +111,6 @@ class EvalWorld:
         """(episode, step) of every transition in a query window."""
         H = self.queries.control.shape[1]
         return {(int(e), int(t0) + t) for e, t0 in self.queries.source for t in range(H)}
-
-
-def _transitions(ep: EpisodeArrays, t0: int, n: int) -> Transitions:
-    """Transitions t0 .. t0 + n - 1 of an episode (``dataset.sampler.episode_window``), with the previous poses."""
-    pose, control, embedding, before = (t[0] for t in stack_windows([episode_window(ep, t0, n)]))
-    return Transitions(pose[:-1], control, embedding, pose[1:], torch.cat([before[None], pose[:-2]]))
 
 
 def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol: EvalProtocol) -> QueryWindows:

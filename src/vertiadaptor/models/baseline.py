@@ -25,6 +25,7 @@ N_ex example windows for ``maml``.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
@@ -32,11 +33,11 @@ from torch import nn
 from torch.func import functional_call
 
 from ..dataset.contract import TrajectoryBatch, Transitions
-from ..errors import DegenerateDataError
+from ..errors import DegenerateDataError, InputError
 from .baseline_config import BaselineConfig, MLPConfig, NODEConfig
 from .basis import StackedMLP
 from .conditioning import STATE_DIM, Conditioning, motion_source
-from .fine_tuning import FitResult, fine_tune
+from .fine_tuning import FitResult, adapted_parameters, fine_tune
 from .losses import Objective, rollout_loss
 from .normalization import NormalizerStats
 from .predictor import DeltaPredictor, PerProblem, adapting_view
@@ -156,6 +157,25 @@ class Baseline(nn.Module):
         """The trained (meta-)model without adaptation."""
         return AdaptedBaseline(self, FitResult(0, 0, math.nan, math.nan))
 
+    def load_adapted_state(self, state: dict[str, torch.Tensor]) -> "AdaptedBaseline":
+        """The :class:`AdaptedBaseline` of :meth:`AdaptedBaseline.adapted_state`: a copy of this model with
+        ``state``'s parameters (``fine_tuning.adapted_parameters``; ``adapt_steps`` 0, the steps are not
+        stored); InputError for other names or shapes, or non-finite values."""
+        fast = copy.deepcopy(self).eval()
+        params = adapted_parameters(fast)
+        want = {n: tuple(p.shape) for n, p in params.items()}
+        got = {n: tuple(t.shape) for n, t in state.items()}
+        if got != want or not all(bool(torch.isfinite(t).all()) for t in state.values()):
+            raise InputError(f"a {self.config.method} adapts {len(want)} finite tensors "
+                             f"({', '.join(f'{n} {s}' for n, s in want.items())}), got "
+                             f"{', '.join(f'{n} {s}' for n, s in got.items()) or 'nothing'}")
+        with torch.no_grad():
+            for p in fast.parameters():
+                p.requires_grad_(False)
+            for n, p in params.items():
+                p.copy_(state[n])
+        return AdaptedBaseline(fast, FitResult(0, 0, math.nan, math.nan))
+
 
 class AdaptedBaseline(DeltaPredictor):
     """A fine-tuned (or the unadapted) baseline network: ``predict`` / ``rollout`` of the shared interface.
@@ -172,6 +192,11 @@ class AdaptedBaseline(DeltaPredictor):
         self.adapt_steps, self.steps_run = fit.steps, fit.steps_run
         self.loss_first, self.loss_last = fit.loss_first, fit.loss_last
         self.holdout_steps, self.holdout_losses = fit.holdout_steps, fit.holdout_losses
+
+    def adapted_state(self) -> dict[str, torch.Tensor]:
+        """The adapted parameters (``fine_tuning.adapted_parameters``), name -> tensor (``Baseline.load_adapted_state``
+        reads them back)."""
+        return {n: p.detach().clone() for n, p in adapted_parameters(self.model).items()}
 
     def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
                       previous_pose: torch.Tensor | None = None) -> torch.Tensor:

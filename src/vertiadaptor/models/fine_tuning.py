@@ -124,6 +124,18 @@ class _HeldOutChecks:
         return self.best[1]
 
 
+def adapted_parameters(model: nn.Module) -> dict[str, nn.Parameter]:
+    """The parameters of a baseline ``model`` that adaptation changes (module docstring), name -> parameter:
+    ``mlp`` its last layer, ``node`` / ``maml`` all (less the embedding compressors with
+    ``adapt_freeze_conditioning``)."""
+    cfg = model.config
+    if cfg.method == "mlp":
+        last = {id(p) for p in model.last_layer()}
+        return {n: p for n, p in model.named_parameters() if id(p) in last}
+    return {n: p for n, p in model.named_parameters()
+            if not (cfg.adapt_freeze_conditioning and n.startswith("conditioning."))}
+
+
 def fine_tune(model: nn.Module, examples: Transitions, budget: int) -> tuple[nn.Module, FitResult]:
     """A copy of the baseline ``model`` fine-tuned on ``examples`` ``(M, ·)`` per its config for at most
     ``budget`` steps (module docstring), and what the adaptation did; ``model`` is unchanged."""
@@ -134,8 +146,7 @@ def fine_tune(model: nn.Module, examples: Transitions, budget: int) -> tuple[nn.
         p.requires_grad_(False)
     holdout = None if held is None else lambda: holdout_loss(fast, held, cfg.adapt_holdout_horizon)  # noqa: E731
     if cfg.method != "mlp":
-        params = [p for n, p in fast.named_parameters()
-                  if not (cfg.adapt_freeze_conditioning and n.startswith("conditioning."))]
+        params = list(adapted_parameters(fast).values())
         return fast, _gradient_fit(cfg, lambda: fast.example_loss(train), params, budget, holdout)
     with torch.no_grad():  # last layer only: the features are fixed, computed once
         feats = fast.features(train.pose, train.control, train.embedding)

@@ -6,6 +6,9 @@
     predictor.predict(state (B, 6), control (B, 2), embedding (B, 128)) -> next world pose (B, 6)
     predictor.rollout(x0 (B, 6), controls (B, T, 2), embeddings (B, T, 128)) -> world poses (B, T+1, 6)
     predictor.adapt_steps                               gradient steps adaptation took (0: closed form)
+    predictor.adapted_state() -> dict[str, Tensor]      what adaptation produced (VA: alpha; a baseline: its
+                                                        adapted parameters), for a safetensors file
+    model.load_adapted_state(state) -> Predictor        the adapted predictor back from that state
 
 ``predict`` and ``rollout`` also take an optional ``previous_pose`` ``(B, 6)``:
 the world pose one step before ``state`` / ``x0``. Pose-only methods ignore

@@ -43,12 +43,13 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+from typing import Literal
 
 import torch
 from torch import nn
 
 from ..dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
-from ..errors import ConfigError, DegenerateDataError
+from ..errors import ConfigError, DegenerateDataError, InputError
 from ..sim.simulator import DT_S
 from .basis import StackedMLP
 from .conditioning import INPUT_DIM, STATE_DIM, Conditioning, motion_source
@@ -92,8 +93,14 @@ class VAConfig:
     """``adapt``'s ridge pulls alpha towards the prior coefficients instead of zero: alpha = (<G, G> +
     lambda I)^-1 (<G, y> + lambda alpha_prior), Bayesian linear regression with the pooled training fit as the
     prior mean (False: the paper's ridge towards zero; training always uses that one)"""
+    ls_weighting: Literal["sigma", "pose"] = "sigma"
+    """the least squares' weight per DoF (training, adaptation, the prior fit and RLS): sigma (each DoF's
+    residual in units of its target scale, so z, roll and pitch count as much as x and y) or pose (the raw
+    body-frame delta in m and rad, the weighting of the pose MSE the evaluation reports)"""
 
     def __post_init__(self) -> None:
+        if self.ls_weighting not in ("sigma", "pose"):
+            raise ConfigError(f"ls_weighting must be 'sigma' or 'pose', got {self.ls_weighting!r}")
         if self.k < 1 or self.dt_s <= 0 or self.ridge < 0 or self.hidden_layers < 1 or self.embed_hidden < 1 \
                 or (self.hidden is not None and self.hidden < 1) or self.example_batch_size < 1 \
                 or self.basis_norm_reg < 0 or (self.adapt_ridge is not None and self.adapt_ridge < 0):
@@ -200,9 +207,20 @@ class VA(nn.Module):
         acc = GramAccumulator()
         for s in range(0, len(examples), step):
             ex = examples.slice(slice(s, s + step))
-            acc.add(self.basis_increments(ex.pose, ex.control, ex.embedding, ex.previous_pose),
-                    self.conditioning.normalized_targets(ex.pose, ex.next_pose))
+            acc.add(*self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose))
         return acc
+
+    def least_squares_terms(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                            next_pose: torch.Tensor, previous_pose: torch.Tensor | None = None
+                            ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The regressors G ``(..., k, 6)`` and targets y ``(..., 6)`` of the least squares for transitions
+        ``(..., ·)``, both per DoF in units of sigma (``ls_weighting`` sigma) or of the pose (pose)."""
+        G = self.basis_increments(pose, control, embedding, previous_pose)
+        y = self.conditioning.normalized_targets(pose, next_pose)
+        if self.config.ls_weighting == "pose":
+            scale = self.delta_scale.to(G.dtype)
+            return G * scale, y * scale.to(y.dtype)
+        return G, y
 
     def predict_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
                       alpha: torch.Tensor, previous_pose: torch.Tensor | None = None) -> torch.Tensor:
@@ -273,6 +291,20 @@ class VA(nn.Module):
         alpha = self.fixed_alpha.detach() if self.fixed_alpha is not None else self.alpha_prior
         return AdaptedVA(self, alpha.clone())
 
+    def load_adapted_state(self, state: dict[str, torch.Tensor]) -> "AdaptedVA":
+        """The :class:`AdaptedVA` of :meth:`AdaptedVA.adapted_state` (``{"alpha": (k,)}``); InputError for
+        other names, shapes or non-finite values."""
+        alpha = state.get("alpha")
+        if set(state) != {"alpha"} or alpha.shape != (self.config.k,) or not alpha.is_floating_point() \
+                or not bool(torch.isfinite(alpha).all()):
+            raise InputError(f"a VA of k = {self.config.k} needs one finite tensor 'alpha' of shape "
+                             f"({self.config.k},), got {_shapes(state)}")
+        return AdaptedVA(self, alpha.to(self.delta_scale.device))
+
+
+def _shapes(state: dict[str, torch.Tensor]) -> str:
+    return ", ".join(f"{n} {tuple(t.shape)}" for n, t in sorted(state.items())) or "nothing"
+
 
 class AdaptedVA(DeltaPredictor):
     """A VA with fixed coefficients alpha ``(k,)``, or ``(P..., k)`` for states ``(P..., B..., 6)``.
@@ -288,6 +320,10 @@ class AdaptedVA(DeltaPredictor):
 
     def with_bf16(self, enabled: bool = True) -> "AdaptedVA":
         return AdaptedVA(self.model, self.alpha, enabled)
+
+    def adapted_state(self) -> dict[str, torch.Tensor]:
+        """The coefficients, ``{"alpha": (k,)}`` (``VA.load_adapted_state`` reads them back)."""
+        return {"alpha": self.alpha.detach().clone()}
 
     def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
                       previous_pose: torch.Tensor | None = None) -> torch.Tensor:

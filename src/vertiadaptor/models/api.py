@@ -1,0 +1,310 @@
+"""The Python API a user's own planner calls: load a run, adapt it, save and reload the adaptation, roll out.
+
+    run = load(RUN, device="cpu")                                      a trained run of any registered method
+    examples = examples_from_arrays(poses (M+1, 6), controls (M, 2), codes (M, E))
+    examples, window = episode_examples(run, DATASET, EPISODE, start_s=0.0, seconds=28.1)
+    predictor = adapt(run, examples)                                   the adapted predictor
+    save_adapted(OUT, run, predictor, record)  /  run, predictor, record = load_adapted(OUT)
+    terrain = terrain_codes(run, world)                                poses (..., 6) -> codes (..., E)
+    world = world_from_heights(heights (n, n), cell_m)                 a World of a height grid
+    poses = rollout(predictor, x0 (6,) | (K, 6), controls (K, H, 2), terrain, precision="fp32")  (K, H+1, 6)
+
+An episode window is cut exactly as evaluation cuts its buffer (:func:`episode_transitions`, which
+``evaluate.protocol`` uses too), with the codes the store caches under the run's embedding key. ``adapt``
+writes nothing; ``vertiadaptor adapt`` is :func:`episode_examples`, :func:`adapt` and :func:`save_adapted`.
+An ADAPTED folder holds ``adapted.safetensors`` (``predictor.adapted_state()``: VA the coefficients, a
+baseline its adapted parameters) and ``adapted.json`` (the run's path and model sha256, the method, where the
+examples came from, the adaptation settings, wall time, the tensors' sha256), written in that order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .. import validate
+from ..checkpoints import MODEL_META, tensors_digest
+from ..dataset.contract import RAW_EMBED_DIM, Transitions
+from ..dataset.sampler import EpisodeArrays, episode_window, stack_windows, upright_prefix
+from ..dataset.store import DatasetStore
+from ..devices import resolve_precision, select_device
+from ..embed.encoding import TerrainEncoder
+from ..errors import InputError
+from ..files import read_json, read_tensors, write_json, write_tensors
+from ..sim.simulator import DT_S
+from ..worlds.classes import CLASSES, Hardness
+from ..worlds.world import World
+from .checkpoint import Run, load_run
+from .predictor import Predictor
+
+ADAPTED_WEIGHTS, ADAPTED_META = "adapted.safetensors", "adapted.json"
+FORMAT = "vertiadaptor.adapted/1"
+Terrain = Callable[[torch.Tensor], torch.Tensor]
+"""poses ``(..., 6)`` -> terrain codes ``(..., E)``"""
+
+
+def load(run_dir: str | Path, device: str = "cpu") -> Run:
+    """The run of ``run_dir`` (``checkpoint.load_run``) on ``device`` (``auto``, ``cpu``, ``cuda[:N]``), in eval mode."""
+    if Path(run_dir).is_dir() and not (Path(run_dir) / MODEL_META).exists():
+        raise InputError("not a run directory: it has no model.json (train one with `vertiadaptor train`)", run_dir)
+    run = load_run(run_dir, select_device(device))
+    run.model.eval()
+    run.meta["run_dir"] = str(Path(run_dir))
+    return run
+
+
+def episode_transitions(episode: EpisodeArrays, start: int, steps: int) -> Transitions:
+    """Transitions ``start .. start + steps - 1`` of ``episode`` (``dataset.sampler.episode_window``) as float32
+    ``(steps, ·)``, each with the pose before it (an episode's first pose before its first transition)."""
+    pose, control, embedding, before = (t[0] for t in stack_windows([episode_window(episode, start, steps)]))
+    return Transitions(pose[:-1], control, embedding, pose[1:], torch.cat([before[None], pose[:-2]]))
+
+
+def examples_from_arrays(poses, controls, codes=None) -> Transitions:
+    """Adaptation examples ``(M, ·)`` from one contiguous drive: world poses ``(M+1, 6)``, controls ``(M, 2)``
+    [steer, speed] and terrain codes ``(M, E)`` at the poses they start from (None: zeros, for runs trained
+    without terrain input); the drive starts at rest. ValueError for other shapes or non-finite values."""
+    poses, controls = np.asarray(poses, np.float64), np.asarray(controls, np.float32)
+    codes = np.zeros((len(controls), RAW_EMBED_DIM), np.float32) if codes is None else np.asarray(codes, np.float32)
+    if poses.ndim != 2 or poses.shape[1] != 6 or controls.shape != (len(poses) - 1, 2) or len(controls) < 1 \
+            or codes.ndim != 2 or len(codes) != len(controls):
+        raise ValueError(f"expected poses (M+1, 6), controls (M, 2), codes (M, E) with M >= 1; got "
+                         f"{poses.shape}, {controls.shape}, {codes.shape}")
+    if not (np.isfinite(poses).all() and np.isfinite(controls).all() and np.isfinite(codes).all()):
+        raise ValueError("poses, controls and codes must be finite")
+    return episode_transitions(EpisodeArrays(poses, controls, codes), 0, len(controls))
+
+
+def embedding_key(run: Run) -> str | None:
+    """The store cache key of the codes the run was trained on (model.json ``data.embeddings``; None: zeros);
+    InputError naming the model.json for a run trained on the synthetic family."""
+    data = run.meta.get("data") or {}
+    if data.get("source") == "synthetic":
+        raise InputError("the run was trained on the synthetic family, not on a dataset's terrain codes",
+                         Path(run.meta.get("run_dir", ".")) / "model.json")
+    return data.get("embeddings")
+
+
+def _encode_hint(run: Run) -> str:
+    """The ``vertiadaptor embed encode`` that caches the run's codes: its SWAE checkpoints as its training
+    store records them, where it can be read."""
+    ckpts = _swae_paths(run)
+    return f"--elevation {ckpts[0]} --semantic {ckpts[1]}" if ckpts else "--elevation CKPT --semantic CKPT"
+
+
+def _swae_paths(run: Run) -> tuple[str, str] | None:
+    """(elevation, semantic) checkpoint paths of the run's embedding key, from its training store's cache."""
+    data, key = run.meta.get("data") or {}, (run.meta.get("data") or {}).get("embeddings")
+    try:
+        attrs = dict(DatasetStore(data["path"]).embedding_group(key).attrs)
+        return attrs["elevation"]["path"], attrs["semantic"]["path"]
+    except (InputError, KeyError, TypeError, OSError):
+        return None
+
+
+def read_episode(store: DatasetStore, episode_id: str, key: str | None) -> EpisodeArrays:
+    """An episode as training and evaluation read it (``dataset.sampler.load_world_episodes``: cut at the onset
+    of a flip) with the codes cached under ``key`` (None: zeros); InputError naming the store for an unknown
+    episode or one without codes under ``key``."""
+    attrs = store.episode_attrs()
+    if episode_id not in attrs:
+        shown = ", ".join(sorted(attrs)[:5]) + (", ..." if len(attrs) > 5 else "")
+        raise InputError(f"no episode {episode_id!r} (have {len(attrs)}: {shown or 'none'})", store.path)
+    ep = store.episode(episode_id)
+    n = upright_prefix(ep.pose)
+    codes = np.zeros((n, RAW_EMBED_DIM), np.float32) if key is None else store.read_embeddings(key, episode_id)[:n]
+    return EpisodeArrays(ep.pose[:n], ep.control[:max(n - 1, 0)], codes, str(attrs[episode_id].get("world_name", "")))
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeWindow:
+    """Where examples came from: the store, the episode, its first step, steps and seconds."""
+
+    data: str
+    episode: str
+    start_step: int
+    steps: int
+    seconds: float
+    embeddings: str | None
+
+
+def episode_examples(run: Run, data: str | Path, episode_id: str, start_s: float = 0.0,
+                     seconds: float | None = 28.1) -> tuple[Transitions, EpisodeWindow]:
+    """The examples of ``seconds`` (None: to the episode's end) of episode ``episode_id`` of the store ``data``
+    from ``start_s`` on (steps of 0.1 s, rounded), with the codes cached under the run's embedding key, and
+    the window. InputError naming the store for an unknown episode, an episode without the run's codes (with
+    the ``embed encode`` to run) or a window past the episode's usable transitions."""
+    store = DatasetStore(data)
+    key = embedding_key(run)
+    if key is not None and episode_id in store.episode_attrs() and not store.has_embeddings(key, episode_id):
+        raise InputError(f"episode {episode_id!r} has no terrain codes under the run's embedding key {key}; run "
+                         f"`vertiadaptor embed encode --data {data} {_encode_hint(run)}`", store.path)
+    ep = read_episode(store, episode_id, key)
+    if not (math.isfinite(start_s) and start_s >= 0) or (seconds is not None and not seconds > 0):
+        raise InputError(f"need start >= 0 s and a window > 0 s, got {start_s:g} s and {seconds} s")
+    start = round(start_s / DT_S)
+    steps = len(ep.control) - start if seconds is None else round(seconds / DT_S)
+    if steps < 1 or start + steps > len(ep.control):
+        raise InputError(f"a window of {steps} transitions from step {start} does not fit episode {episode_id!r}, "
+                         f"which has {len(ep.control)} usable transitions ({len(ep.control) * DT_S:.1f} s)",
+                         store.path)
+    return episode_transitions(ep, start, steps), EpisodeWindow(str(data), episode_id, start, steps,
+                                                                round(steps * DT_S, 6), key)
+
+
+def adaptation_settings(run: Run) -> dict:
+    """The model config's adaptation settings (fields ``adapt_*``, and VA's ridge as applied, ``adaptation_ridge``)."""
+    config = run.model.config
+    out = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.name.startswith("adapt_")}
+    if hasattr(config, "adaptation_ridge"):
+        out["ridge"] = config.adaptation_ridge
+    return {k: v if isinstance(v, (bool, int, float, str, type(None))) else str(v) for k, v in out.items()}
+
+
+def adapt(run: Run, examples: Transitions) -> Predictor:
+    """The predictor of ``run`` adapted on ``examples`` ``(M, ·)`` (``run.model.adapt``; any method)."""
+    return run.model.adapt(examples)
+
+
+def save_adapted(out: str | Path, run: Run, predictor: Predictor, record: dict | None = None) -> dict:
+    """Write ``out/adapted.safetensors`` (``predictor.adapted_state()``) then ``out/adapted.json`` (the run, its
+    method and adaptation settings, ``record``, the tensors' sha256), each atomically; returns the JSON."""
+    out = Path(out)
+    tensors = {k: v.detach().cpu() for k, v in predictor.adapted_state().items()}
+    digest = tensors_digest(tensors)
+    meta = {"format": FORMAT, "run": {"path": run.meta.get("run_dir"), "sha256": run.meta.get("sha256"),
+                                      "step": run.step},
+            "method": run.method, "adaptation": adaptation_settings(run),
+            "adapt_steps": int(predictor.adapt_steps), **(record or {}), "sha256": digest}
+    out.mkdir(parents=True, exist_ok=True)
+    write_tensors(out / ADAPTED_WEIGHTS, tensors, {"format": FORMAT, "sha256": digest})
+    write_json(out / ADAPTED_META, meta)
+    return meta
+
+
+def load_adapted(folder: str | Path, device: str = "cpu", run_dir: str | Path | None = None
+                 ) -> tuple[Run, Predictor, dict]:
+    """The run (``run_dir``, else the path ``adapted.json`` records), the adapted predictor and the JSON of an
+    ADAPTED folder. InputError naming the file for a folder that is not one, tensors that do not match the
+    JSON's sha256, a run whose model is not the one adapted, or tensors that do not fit the model."""
+    folder = Path(folder)
+    meta_path = folder / ADAPTED_META
+    if not folder.is_dir():
+        raise InputError("no such adapted folder (make one with `vertiadaptor adapt`)", folder)
+    meta = validate.mapping(read_json(meta_path), "adapted.json", meta_path)
+    if meta.get("format") != FORMAT:
+        raise InputError(f"not a {FORMAT} file (format {meta.get('format')!r})", meta_path)
+    validate.has_keys(meta, ("run", "method", "sha256"), "adapted.json", meta_path)
+    recorded = validate.mapping(meta["run"], "run", meta_path)
+    run = load(run_dir if run_dir is not None else validate.text(recorded.get("path"), "run.path", meta_path), device)
+    if run.meta.get("sha256") != recorded.get("sha256") or run.method != meta["method"]:
+        raise InputError(f"adapted from the {meta['method']} run {recorded.get('path')} (sha256 "
+                         f"{recorded.get('sha256')}), not from {run.meta['run_dir']} ({run.method}, sha256 "
+                         f"{run.meta.get('sha256')})", meta_path)
+    state = read_tensors(folder / ADAPTED_WEIGHTS)
+    if tensors_digest(state) != meta["sha256"]:
+        raise InputError("the tensors do not match adapted.json's sha256 (written by another adaptation?)",
+                         folder / ADAPTED_WEIGHTS)
+    with validate.naming(folder / ADAPTED_WEIGHTS):
+        predictor = run.model.load_adapted_state(state)
+    predictor.adapt_steps = int(meta.get("adapt_steps", 0))
+    return run, predictor, meta
+
+
+def adapt_episode(run: Run, data: str | Path, episode_id: str, start_s: float = 0.0, seconds: float | None = 28.1,
+                  out: str | Path | None = None) -> tuple[Predictor, dict]:
+    """Adapt ``run`` on a window of an episode (:func:`episode_examples`) and, with ``out``, save it
+    (:func:`save_adapted`); returns the predictor and the record (window, wall time)."""
+    examples, window = episode_examples(run, data, episode_id, start_s, seconds)
+    started = time.perf_counter()
+    predictor = adapt(run, examples)
+    if run.model.delta_scale.device.type == "cuda":
+        torch.cuda.synchronize(run.model.delta_scale.device)
+    record = {"data": window.data, "episode": window.episode, "embeddings": window.embeddings,
+              "window": {"start_step": window.start_step, "steps": window.steps, "seconds": window.seconds},
+              "adapt_wall_s": time.perf_counter() - started}
+    if out is not None:
+        record = save_adapted(out, run, predictor, record)
+    return predictor, record
+
+
+def terrain_codes(run: Run, world: World, elevation: str | Path | None = None, semantic: str | Path | None = None,
+                  bf16: bool = False) -> Terrain:
+    """Poses ``(..., 6)`` -> the terrain codes ``(..., 128)`` of ``world`` through the run's SWAEs (the
+    checkpoints given, else those its training store's cache records), on the run's device; zeros for a run
+    trained without terrain input. InputError when the checkpoints are not the ones the run was trained with."""
+    key = embedding_key(run)
+    device = run.model.delta_scale.device
+    if key is None:
+        return lambda poses: torch.zeros(*poses.shape[:-1], RAW_EMBED_DIM, device=device)
+    paths = (elevation, semantic) if elevation is not None and semantic is not None else _swae_paths(run)
+    if paths is None:
+        raise InputError("the run's training store does not say where its SWAE checkpoints are; give them "
+                         "(elevation=..., semantic=...)", Path(run.meta["run_dir"]) / "model.json")
+    encoder = TerrainEncoder(*paths, device=device, bf16=bf16)
+    if encoder.key != key:
+        raise InputError(f"the run was trained on codes {key}, these checkpoints give {encoder.key}", paths[0])
+
+    def codes(poses: torch.Tensor) -> torch.Tensor:
+        flat = poses.detach().reshape(-1, 6).float()
+        return encoder.encode_poses(world, flat.cpu()).reshape(*poses.shape[:-1], -1)
+    return codes
+
+
+def world_from_heights(heights, cell_m: float, surface: str = "dirt", name: str = "grid") -> World:
+    """A rigid World of a square height grid ``(n, n)`` (m; ``heights[i, j]`` at x = -size/2 + j cell_m,
+    y = -size/2 + i cell_m, the world centred on the origin), one surface class everywhere."""
+    heights = np.asarray(heights, np.float32)
+    by_name = {c.name: c for c in CLASSES}
+    if surface not in by_name:
+        raise InputError(f"unknown surface {surface!r} (known: {', '.join(by_name)})")
+    size = (heights.shape[0] - 1) * cell_m if heights.ndim == 2 else 0.0
+    p = max(1, math.ceil(size / 8.0))
+    cls = by_name[surface]
+    world = World(heights=heights, patch_class=np.full((p, p), cls.id, np.uint8),
+                  patch_friction=np.full((p, p), cls.friction_mean, np.float32),
+                  patch_hardness=np.full((p, p), Hardness.RIGID, np.int8), level="low", seed=0, name=name,
+                  kind="rigid", cell_m=float(cell_m), source="grid")
+    world.validate()
+    return world
+
+
+def rollout(predictor: Predictor, x0: torch.Tensor, controls: torch.Tensor, terrain: Terrain | torch.Tensor | None,
+            previous_pose: torch.Tensor | None = None, precision: str = "fp32") -> torch.Tensor:
+    """World poses ``(K, H+1, 6)`` (float32, on the predictor's device) of K control sequences ``(K, H, 2)``
+    from the pose ``x0`` ``(6,)`` or ``(K, 6)``. ``terrain``: a lookup (:func:`terrain_codes`) called at every
+    predicted pose, as a planner does; codes ``(K, H, E)`` fixed in advance; or None (zeros).
+    ``previous_pose`` ``(6,)`` / ``(K, 6)``: the pose one step before ``x0`` (velocity-aware methods; None: at
+    rest). ``precision``: ``fp32``, ``bf16`` (the predictor under bfloat16 autocast; poses stay float32) or
+    ``auto`` (``devices.resolve_precision``)."""
+    device = _device_of(predictor)
+    controls = torch.as_tensor(controls, dtype=torch.float32).to(device)
+    if controls.ndim != 3 or controls.shape[-1] != 2:
+        raise ValueError(f"controls must be (K, H, 2), got {tuple(controls.shape)}")
+    K, H = controls.shape[:2]
+    x = torch.as_tensor(x0, dtype=torch.float32).to(device).expand(K, 6)
+    before = None if previous_pose is None else torch.as_tensor(previous_pose, dtype=torch.float32).to(device) \
+        .expand(K, 6)
+    bf16 = resolve_precision(precision, device) == "bf16"
+    with torch.no_grad(), (torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()):
+        if not callable(terrain):
+            codes = torch.zeros(K, H, RAW_EMBED_DIM, device=device) if terrain is None else \
+                torch.as_tensor(terrain, dtype=torch.float32).to(device)
+            return predictor.rollout(x, controls, codes, before).float()
+        poses = [x]
+        for t in range(H):
+            poses.append(predictor.predict(poses[-1], controls[:, t], terrain(poses[-1]).to(device), before).float())
+            before = poses[-2]
+        return torch.stack(poses, -2)
+
+
+def _device_of(predictor: Predictor) -> torch.device:
+    model = getattr(predictor, "model", None)
+    return model.delta_scale.device if model is not None else torch.device("cpu")
