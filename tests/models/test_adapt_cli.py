@@ -1,0 +1,86 @@
+"""``vertiadaptor adapt``: the ADAPTED folder, its equality with evaluation's adaptation, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import tiny_adapt_runs
+from vertiadaptor import cli
+from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
+from vertiadaptor.files import read_tensors
+from vertiadaptor.models import api
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def root(tmp_path_factory) -> Path:
+    return tiny_adapt_runs.build(tmp_path_factory.mktemp("adapt-runs"))
+
+
+def _buffer_episode(store: DatasetStore, world) -> str:
+    """The id of the episode an EvalWorld's buffer comes from (matched by its poses)."""
+    ids = [e for e, a in store.episode_attrs().items() if a["world"] == world.key]
+    pose = world.episodes[world.buffer_episode].pose
+    return next(e for e in ids if np.array_equal(store.episode(e).pose[:len(pose)], pose))
+
+
+@pytest.mark.parametrize("method", ["va", "mlp"])
+def test_adapt_on_the_buffer_equals_evaluations_adaptation(root, method, tmp_path, capsys):
+    store = DatasetStore(root / "data.zarr")
+    run = api.load(root / method)
+    protocol = EvalProtocol(examples=25, horizon=4, max_horizon=8, query_stride=3)
+    world = load_eval_worlds(store, store.splits()["test"], api.embedding_key(run), protocol)[0][0]
+    episode = _buffer_episode(store, world)
+    out = tmp_path / "adapted"
+    assert cli.main(["adapt", "--run", str(root / method), "--data", str(store.path), "--episode", episode,
+                     "--seconds", "2.5", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["steps"] == 25 and summary["start_step"] == 0 and summary["method"] == method
+    torch.manual_seed(0)
+    want = run.model.adapt(world.buffer(protocol.examples)).adapted_state()
+    got = read_tensors(out / api.ADAPTED_WEIGHTS)
+    assert set(got) == set(want) and all(torch.equal(got[n], want[n].cpu()) for n in want)
+    meta = json.loads((out / api.ADAPTED_META).read_text())
+    assert meta["run"]["path"] == str(root / method) and meta["data"] == str(store.path)
+    assert meta["episode"] == episode and meta["window"] == {"start_step": 0, "steps": 25, "seconds": 2.5}
+    assert meta["adapt_wall_s"] > 0 and (meta["adaptation"]["ridge"] == run.model.config.adaptation_ridge
+                                         if method == "va" else meta["adaptation"]["adapt_steps"] == 3)
+
+
+def test_adapt_errors_are_one_line_naming_the_file(root, tmp_path, capsys):
+    data = root / "data.zarr"
+    episode = sorted(DatasetStore(data).episode_attrs())[0]
+    base = ["adapt", "--data", str(data), "--out", str(tmp_path / "a")]
+    cases = [
+        (["--run", str(root / "va"), "--episode", "nope"], f"{data}: no episode 'nope'"),
+        (["--run", str(root / "va"), "--episode", episode], f"{data}: a window of 281 transitions from step 0"),
+        (["--run", str(root / "va"), "--episode", episode, "--start-s", "3", "--seconds", "1.5"],
+         "from step 30 does not fit"),
+        (["--run", str(root), "--episode", episode], f"{root}: not a run directory"),
+    ]
+    for args, message in cases:
+        assert cli.main([*base, *args]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("error: ") and message in err, err
+    bare = tmp_path / "bare.zarr"  # the same episodes without their codes: says which embed encode to run
+    shutil.copytree(data, bare, ignore=shutil.ignore_patterns("embeddings"))
+    assert cli.main(["adapt", "--run", str(root / "va"), "--data", str(bare), "--episode", episode,
+                     "--seconds", "1", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{bare}: episode {episode!r} has no terrain codes" in err
+    assert f"vertiadaptor embed encode --data {bare} --elevation {(root / 'elevation').resolve()}" in err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
