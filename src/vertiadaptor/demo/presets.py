@@ -48,7 +48,9 @@ ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, {"use_semantic": False}, 0.8),
                  RunSpec("va-noelev", "va", BF16, {"use_elevation": False}, 0.8),
                  RunSpec("va-noelev-nosem", "va", BF16, {"use_semantic": False, "use_elevation": False}, 0.8),
                  RunSpec("va-unweighted", "va", {**BF16, "loss_weighting": "unweighted"}, cost=0.8),
-                 RunSpec("va-normreg", "va", BF16, {"basis_norm_reg": 1e-3}, 0.8))
+                 RunSpec("va-normreg", "va", BF16, {"basis_norm_reg": 1e-3}, 0.8),
+                 RunSpec("va-posels", "va", BF16, {"ls_weighting": "pose"}, 0.8),
+                 RunSpec("va-anydrive", "va", {**BF16, "example_source": "any"}, cost=0.8))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,15 +12,18 @@ from ..models.tuning_grids import TUNED_GRIDS
 
 def label_of(run: Run) -> str:
     """The method plus its ablation flags: ``va``, ``va-fixed`` (adaptive=False), ``-noelev``, ``-nosem``,
-    ``-normreg`` (basis-norm regulariser), ``-unweighted`` (the paper's loss), ``-clip`` (gradient clipping)."""
+    ``-normreg`` (basis-norm regulariser), ``-posels`` (least squares in pose units), ``-unweighted`` (the paper's
+    loss), ``-clip`` (gradient clipping), ``-anydrive`` / ``-samedrive`` (example windows not from another drive)."""
     c, t = run.model.config, run.training
     parts = [run.method] + (["fixed"] if getattr(c, "adaptive", True) is False else [])
     parts += [] if getattr(c, "use_elevation", True) else ["noelev"]
     parts += [] if getattr(c, "use_semantic", True) else ["nosem"]
     parts += ["normreg"] if getattr(c, "basis_norm_reg", 0.0) else []
+    parts += ["posels"] if getattr(c, "ls_weighting", "sigma") == "pose" else []
     if t is not None:
         parts += ["unweighted"] if t.loss_weighting == "unweighted" else []
         parts += ["clip"] if t.grad_clip else []
+        parts += [] if t.example_source == "other-drive" else [t.example_source.replace("-", "")]
     return "-".join(parts)
 
 

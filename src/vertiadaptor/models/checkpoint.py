@@ -126,8 +126,8 @@ def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
         model.load_state_dict(state)
     except RuntimeError as e:
         raise InputError(f"weights do not match the config ({e})", run_dir / MODEL_WEIGHTS) from e
-    training = None if meta.get("training") is None else validate.config(TrainConfig, meta["training"], "training",
-                                                                          path)
+    training = None if meta.get("training") is None else validate.config(
+        TrainConfig, {"example_source": "any", **meta["training"]}, "training", path)  # runs before the field drew anywhere
     return Run(model.to(map_location), meta["method"], int(meta["step"]), training, meta)
 
 

@@ -310,8 +310,7 @@ class RLSAdapter:
                       torch.as_tensor(previous_pose, dtype=torch.float32, device=dev).reshape(*batch, 6))
         valid = torch.stack([torch.isfinite(t).all(-1) for t in fields]).all(0)  # (P...,)
         fields = [torch.where(valid[..., None], t, torch.zeros_like(t)) for t in fields]
-        G = self.model.basis_increments(fields[0], fields[1], fields[2], fields[4])  # (P..., k, 6)
-        y = self.model.conditioning.normalized_targets(fields[0], fields[3])  # (P..., 6)
+        G, y = self.model.least_squares_terms(*fields[:4], fields[4])  # (P..., k, 6), (P..., 6)
         valid = valid & torch.isfinite(G).all(dim=(-2, -1)) & torch.isfinite(y).all(-1)
         self.skipped += int((~valid).sum())
         self.rls.update(torch.nan_to_num(G), torch.nan_to_num(y), valid)

@@ -155,8 +155,9 @@ def ablation_table(results: dict) -> Table | None:
                  f"Seeds {', '.join(results.get('ablation_seeds') or ['?'])}, those every variant has (the "
                  "unadapted columns: all of a variant's seeds). -nosem: without the semantic code, -noelev: "
                  "without the elevation code, -fixed: not adapted (one trained coefficient vector), -unweighted: "
-                 "the paper's loss, -normreg: basis-norm regulariser, -clip: gradient clipping, -vel: "
-                 "velocity-aware.")
+                 "the paper's loss, -normreg: basis-norm regulariser, -posels: least squares weighted in pose units (m, "
+                 "rad) instead of sigma, -anydrive: example windows from any drive (also the queries'), -clip: "
+                 "gradient clipping, -vel: velocity-aware.")
 
 
 def one_step_table(results: dict) -> Table | None:
