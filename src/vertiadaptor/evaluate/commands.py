@@ -82,7 +82,8 @@ def run_evaluate(cmd: EvaluateCommand) -> dict:
                             progress=Progress("evaluate", "run", cmd.progress))
     write_json(cmd.out / "results.json", results)
     mse = {label: {lv: round(v["mean"], 6) for lv, v in levels.items()} for label, levels in results["mse"].items()}
-    return {"results": str(cmd.out / "results.json"), "worlds": len(results["worlds"]),
+    return {"results": str(cmd.out / "results.json"), "split": results["split"],
+            "tuning_source": results["tuning_source"], "worlds": len(results["worlds"]),
             "skipped_worlds": len(results["skipped_worlds"]), "mse": mse,
             "adapt_s": {label: round(v["mean"], 4) for label, v in results["adapt_s"].items()}}
 

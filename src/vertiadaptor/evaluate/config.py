@@ -16,7 +16,9 @@ class EvaluateConfig:
     """Which worlds, which protocol, which extras."""
 
     split: str = "test"
-    """dataset split whose worlds are evaluated (never seen in training)"""
+    """dataset split whose worlds are evaluated (never seen in training); all: every world of the store (a store
+    without a split: an imported log, new worlds), tuned settings then from --tuned-from or the runs' own
+    validation worlds"""
     embeddings: str = "auto"
     """embedding cache key, auto or none (must match what the runs were trained with)"""
     protocol: Annotated[EvalProtocol, tyro.conf.arg(name="")] = dataclasses.field(default_factory=EvalProtocol)
@@ -28,11 +30,14 @@ class EvaluateConfig:
     """also evaluate every baseline in its tuned adaptation configuration (tuning.py), chosen on the
     worlds of --tuning-split"""
     tuning_split: str = "val"
-    """the split whose worlds choose the tuned settings (never the evaluated split)"""
+    """the split whose worlds choose the tuned settings (never the evaluated split; with --split all, of the
+    store the runs were trained on)"""
+    tuned_from: str | None = None
+    """results.json of an earlier evaluation: its tuned settings (per label and seed) instead of tuning here"""
 
     def __post_init__(self) -> None:
         if any(m < 0 for m in self.examples_sweep):
             raise ConfigError(f"--examples-sweep values must be >= 0 (0: the whole episode), got {self.examples_sweep}")
-        if self.tuned and self.tuning_split == self.split:
+        if self.tuned and self.tuning_split == self.split and self.tuned_from is None:
             raise ConfigError(f"--tuning-split must differ from --split ({self.split!r}): settings are never "
                               "chosen on the evaluated worlds")

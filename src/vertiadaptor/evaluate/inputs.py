@@ -1,39 +1,84 @@
-"""What every run is evaluated on: the test worlds, the validation worlds that tune, the shown query."""
+"""What every run is evaluated on: the test worlds, the tuned settings' source (validation worlds that tune, or
+an earlier evaluation's choices), the shown query."""
 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
+from .. import validate
 from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..errors import InputError
+from ..files import read_json
 from .config import EvaluateConfig
 from .protocol import EvalWorld, load_eval_worlds
 from .trajectories import shown_query
+
+ALL = "all"
+"""``--split all``: every world of the store"""
 
 
 @dataclasses.dataclass
 class EvalInputs:
     """What every run is evaluated on: the test worlds, the validation worlds that choose the tuned settings
-    (empty when nothing is tuned), the skipped test worlds (name -> reason) and the trajectory figure's query."""
+    (empty when nothing is tuned here), the skipped test worlds (name -> reason), the trajectory figure's query,
+    the tuned settings read from an earlier evaluation (tuned label -> seed -> overrides; None: tuned here) and
+    where the tuned settings come from (``tuning_source``)."""
 
     worlds: list[EvalWorld]
     tuning_worlds: list[EvalWorld]
     skipped: dict[str, str]
     shown: tuple[str, int]
+    tuned_from: dict[str, dict[str, dict]] | None = None
+    tuning_source: dict | None = None
 
 
-def load_inputs(store: DatasetStore, cfg: EvaluateConfig, key: str | None, tuning: bool) -> EvalInputs:
-    """The :class:`EvalInputs` of ``cfg`` (``tuning``: load the validation worlds too); the dataset must hold
-    both splits (``dataset.splits.held_out_worlds``, never a train world instead)."""
-    worlds, skipped = load_eval_worlds(store, held_out_worlds(store, (cfg.split,)).held, key, cfg.protocol)
+def tuned_settings(path: Path) -> dict[str, dict[str, dict]]:
+    """Tuned label -> seed -> adaptation overrides of an earlier evaluation's results.json (``tuning``);
+    InputError naming the file when it holds none."""
+    tuning = validate.mapping(validate.mapping(read_json(path), "results.json", path).get("tuning"), "tuning", path)
+    out = {}
+    for label, seeds in tuning.items():
+        for seed, choice in validate.mapping(seeds, f"tuning.{label}", path).items():
+            choice = validate.mapping(choice, f"tuning.{label}.{seed}", path)
+            out.setdefault(label, {})[seed] = validate.mapping(choice.get("overrides"),
+                                                               f"tuning.{label}.{seed}.overrides", path)
+    if not out:
+        raise InputError("holds no tuned settings (evaluated with --no-tuned?)", path)
+    return out
+
+
+def _evaluated_worlds(store: DatasetStore, split: str) -> list[str]:
+    return store.world_hashes() if split == ALL else held_out_worlds(store, (split,)).held
+
+
+def load_inputs(store: DatasetStore, cfg: EvaluateConfig, key: str | None, tuning: bool,
+                tuning_store: DatasetStore | None = None) -> EvalInputs:
+    """The :class:`EvalInputs` of ``cfg``; ``tuning``: also the tuned settings' source, in this order:
+    ``cfg.tuned_from`` (an earlier evaluation's choices), else the ``cfg.tuning_split`` worlds of
+    ``tuning_store`` (with ``--split all``: the store the runs were trained on) or of ``store``. Held-out
+    worlds come from the dataset's own splits (``dataset.splits.held_out_worlds``, never a train world
+    instead), and tuning worlds are never evaluated worlds."""
+    evaluated = _evaluated_worlds(store, cfg.split)
+    worlds, skipped = load_eval_worlds(store, evaluated, key, cfg.protocol)
     if not worlds:
         raise InputError(f"no world of split {cfg.split!r} fits the protocol: {skipped}", store.path)
-    tuning_worlds = []
-    if tuning:
-        tuning_worlds, _ = load_eval_worlds(store, held_out_worlds(store, (cfg.tuning_split,)).held, key,
-                                            cfg.protocol)
-        if not tuning_worlds:
-            raise InputError(f"no world of split {cfg.tuning_split!r} fits the protocol to tune the baselines on "
-                             "(or pass --no-tuned)", store.path)
-    return EvalInputs(worlds, tuning_worlds, skipped, shown_query(worlds))
+    inputs = EvalInputs(worlds, [], skipped, shown_query(worlds))
+    if not tuning:
+        return inputs
+    if cfg.tuned_from is not None:
+        inputs.tuned_from = tuned_settings(Path(cfg.tuned_from))
+        inputs.tuning_source = {"from": "results", "path": str(cfg.tuned_from)}
+        return inputs
+    source = tuning_store or store
+    held = held_out_worlds(source, (cfg.tuning_split,)).held
+    if set(held) & set(evaluated):  # world keys are content hashes: the same world in two stores too
+        raise InputError(f"the {cfg.tuning_split!r} worlds that would choose the tuned settings are among the "
+                         "evaluated worlds; pass --tuned-from RESULTS.json (or --no-tuned)", source.path)
+    inputs.tuning_worlds, _ = load_eval_worlds(source, held, key, cfg.protocol)
+    if not inputs.tuning_worlds:
+        raise InputError(f"no world of split {cfg.tuning_split!r} fits the protocol to tune the baselines on "
+                         "(or pass --no-tuned)", source.path)
+    inputs.tuning_source = {"from": "validation", "data": str(source.path), "split": cfg.tuning_split}
+    return inputs

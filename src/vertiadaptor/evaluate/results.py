@@ -35,6 +35,7 @@ from pathlib import Path
 
 import torch
 
+from ..checkpoints import MODEL_META
 from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..files import write_json
@@ -44,7 +45,7 @@ from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
 from .aggregate import aggregate
 from .config import EvaluateConfig
-from .inputs import EvalInputs, load_inputs
+from .inputs import ALL, EvalInputs, load_inputs
 from .labels import gets_tuned, label_of, seed_of
 from .run import RunTask, evaluate_run
 from .saved import code_digest, inputs_digest, read_saved, saved_path
@@ -74,6 +75,24 @@ def _check_one_run_a_seed(runs: list[Path]) -> list:
                              "give each seed once", path)
         labels[label, seed] = path
     return trained
+
+
+def _training_store(paths: list[Path], trained: list) -> DatasetStore:
+    """The one dataset store the tuned runs were trained on (model.json ``data.path``), whose validation worlds
+    choose their tuned settings under ``--split all``; InputError naming a model.json when a run records none
+    or the runs disagree."""
+    stores: dict[str, Path] = {}
+    for path, run in zip(paths, trained):
+        if gets_tuned(run):
+            data = run.meta.get("data") or {}
+            if data.get("source") != "dataset" or not isinstance(data.get("path"), str):
+                raise InputError("the run records no training dataset whose validation worlds could tune it; "
+                                 "pass --tuned-from RESULTS.json", path / MODEL_META)
+            stores.setdefault(data["path"], path / MODEL_META)
+    if len(stores) > 1:
+        raise InputError("the runs were trained on different stores (" + ", ".join(
+            f"{p}: {s}" for s, p in stores.items()) + "); pass --tuned-from RESULTS.json or evaluate them separately")
+    return DatasetStore(next(iter(stores)))
 
 
 def _run_all(tasks: list[RunTask], inputs: EvalInputs, workers: int, saved: Path | None,
@@ -139,14 +158,17 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     trained = _check_one_run_a_seed(paths)
     store = DatasetStore(data)
     key = store.resolve_embedding_key(cfg.embeddings)
-    inputs = load_inputs(store, cfg, key, cfg.tuned and any(gets_tuned(run) for run in trained))
+    tuning = cfg.tuned and any(gets_tuned(run) for run in trained)
+    tuning_store = _training_store(paths, trained) if tuning and cfg.split == ALL and cfg.tuned_from is None \
+        else None
+    inputs = load_inputs(store, cfg, key, tuning, tuning_store)
     tasks = [RunTask(path, inputs, cfg) for path in paths] + ([RunTask(None, inputs, cfg)] if cfg.reference else [])
     done, reused = _run_all(tasks, inputs, workers, saved, progress or Progress("evaluate", enabled=False))
     methods, tuning, per_world, predicted = _by_label(tasks, done)
     worlds = inputs.worlds
     return {
         "schema": SCHEMA, "protocol": dataclasses.asdict(cfg.protocol), "versions": _versions(), "data": str(data),
-        "split": cfg.split, "embeddings": key,
+        "split": cfg.split, "embeddings": key, "tuning_source": inputs.tuning_source,
         "worlds": [{"name": w.name, "level": w.level, "kind": w.kind, "buffer_episode": w.buffer_episode,
                     "episodes": len(w.episodes), "queries": len(w.queries)} for w in worlds],
         "skipped_worlds": inputs.skipped, "methods": methods, "tuning": tuning,

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from ..errors import InputError
 from ..models import load_run
 from ..models.bicycle import REFERENCE, KinematicBicycle
 from ..models.holdout import holdout_loss, split_holdout
@@ -94,11 +95,14 @@ def evaluate_run(task: RunTask) -> list[dict]:
         run = load_run(task.path)
         method, label, model = run.method, label_of(run), run.model
         seed = seed_of(run)
-        tuned_too = bool(inputs.tuning_worlds) and gets_tuned(run)
+        tuned_too = (bool(inputs.tuning_worlds) or inputs.tuned_from is not None) and gets_tuned(run)
     rows, poses = evaluate_model(model, inputs.worlds, cfg, inputs.shown, sweep=not tuned_too)
     entries = [{"label": label, "method": method, "seed": seed, "rows": rows, "poses": poses, "tuning": None}]
     if tuned_too:
-        overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
+        if inputs.tuned_from is not None:
+            overrides, table = _earlier_choice(inputs.tuned_from, f"{label}-tuned", seed, Path(cfg.tuned_from)), []
+        else:
+            overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
         tuned = model.with_adaptation(tuned_config(model.config, overrides))
         rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows)
         entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
@@ -106,3 +110,14 @@ def evaluate_run(task: RunTask) -> list[dict]:
     for entry in entries:
         entry["run_wall_s"] = time.perf_counter() - started
     return entries
+
+
+def _earlier_choice(tuned_from: dict[str, dict[str, dict]], label: str, seed: str, path: Path) -> dict:
+    """The overrides an earlier evaluation chose for ``label`` and ``seed``; InputError naming its results
+    file when it has none for them."""
+    seeds = tuned_from.get(label)
+    if seeds is None or seed not in seeds:
+        have = ", ".join(f"{lb} seeds {','.join(sorted(s))}" for lb, s in sorted(tuned_from.items()))
+        raise InputError(f"no tuned settings of {label} seed {seed} (has {have}); evaluate that run with its "
+                         "validation worlds first", path)
+    return dict(seeds[seed])
