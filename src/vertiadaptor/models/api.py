@@ -51,7 +51,8 @@ Terrain = Callable[[torch.Tensor], torch.Tensor]
 
 
 def load(run_dir: str | Path, device: str = "cpu") -> Run:
-    """The run of ``run_dir`` (``checkpoint.load_run``) on ``device`` (``auto``, ``cpu``, ``cuda[:N]``), in eval mode."""
+    """The run of ``run_dir`` (``checkpoint.load_run``) on ``device`` (``auto``, ``cpu``, ``cuda[:N]``), in eval
+    mode; InputError naming the folder when it is not a run."""
     if Path(run_dir).is_dir() and not (Path(run_dir) / MODEL_META).exists():
         raise InputError("not a run directory: it has no model.json (train one with `vertiadaptor train`)", run_dir)
     run = load_run(run_dir, select_device(device))
