@@ -2,6 +2,7 @@ import dataclasses
 import functools
 import json
 import os
+from pathlib import Path
 
 import pytest
 
@@ -39,8 +40,9 @@ STAGE_FUNCTIONS = {
 @pytest.mark.parametrize("name", list(PRESETS))
 def test_every_preset_trains_on_every_class_and_tests_every_level(name):
     preset = PRESETS[name]
-    imported = [f"vb-{i:03d}" for i in preset.verti_bench_test]
+    imported = [f"vb-{i:03d}-level" for i in preset.verti_bench_test + preset.verti_bench_train]
     test, val = split_worlds(preset, imported)
+    assert sorted(w for w in test if w.startswith("vb-")) == sorted(imported[:len(preset.verti_bench_test)])
     train_classes = set()
     for level in LEVELS:
         for seed in range(preset.procedural_per_level):
@@ -135,6 +137,8 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
     assert (swae["elevation"].steps, swae["semantic"].steps) == p.swae_steps
     assert {c.precision for c in swae.values()} == {p.swae_precision}
     trained = {c.out.name: c for c in stage_calls.of("train")}
+    reference = trained.pop(f"va-{p.transfer_robot}-s{p.seeds[0]}", None)
+    assert (reference is None) == (p.transfer_robot is None)
     assert len(trained) == len(p.runs) * len(p.seeds) + len(p.first_seed_runs)
     specs = {s.name: s for s in p.runs + p.first_seed_runs}
     for run, c in trained.items():
@@ -146,13 +150,36 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
         assert all(getattr(c.train, k) == v for k, v in spec.train.items())
     if "va-fixed-s0" in trained:
         assert trained["va-fixed-s0"].model.adaptive is False and trained["va-s0"].model.adaptive is True
-    evaluate, = stage_calls.of("evaluate")
+    evaluate = stage_calls.of("evaluate")[0]
+    assert len(stage_calls.of("evaluate")) == (3 if p.transfer_robot else 1)
     assert evaluate.evaluate.protocol == p.protocol and evaluate.evaluate.examples_sweep == p.examples_sweep
     assert sorted(r.name for r in evaluate.runs) == sorted(trained)
     navigate = stage_calls.of("navigate")
     assert len(navigate) == (2 if p.navigation_trials else 0)
     for c in navigate:
         assert (c.mppi, c.trial, c.routes) == (p.navigation.mppi, p.navigation.trial, p.navigation.routes)
+
+
+def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp_path, stage_calls):
+    out = tmp_path / "out"
+    run_demo(DemoCommand(preset="transfer", out=out, train_workers=1))
+    generate, = stage_calls.of("worlds generate")
+    imported, = stage_calls.of("worlds import")
+    assert generate.generate.hidden == imported.import_.hidden == "default"
+    collected = {(c.out.name, c.collect.robot) for c in stage_calls.of("collect")}
+    assert collected == {("data.zarr", "random"), ("data-target.zarr", "target")}
+    assert {c.collect.seconds for c in stage_calls.of("collect")} == {70.3}
+    assert {c.dataset.name for c in stage_calls.of("split")} == {"data.zarr", "data-target.zarr"}
+    assert {c.data.name for c in stage_calls.of("embed encode")} == {"data.zarr", "data-target.zarr"}
+    trained = {c.out.name: c for c in stage_calls.of("train")}
+    assert Path(trained["va-target-s0"].data).name == "data-target.zarr"
+    assert {Path(c.data).name for n, c in trained.items() if n != "va-target-s0"} == {"data.zarr"}
+    main, transfer, reference = stage_calls.of("evaluate")
+    assert (main.data.name, transfer.data.name, reference.data.name) == ("data.zarr",) + ("data-target.zarr",) * 2
+    assert transfer.evaluate.tuned_from == str(out / "evaluation" / "results.json") and main.evaluate.tuned_from is None
+    assert sorted(r.name for r in transfer.runs) == sorted(r.name for r in main.runs)
+    assert [r.name for r in reference.runs] == ["va-target-s0"] and reference.evaluate.tuned_from is None
+    assert [c.directory.name for c in stage_calls.of("report")] == ["evaluation", "evaluation-target"]
 
 
 def test_a_rerun_resumes_at_the_stage_that_failed_and_skips_finished_ones(tmp_path, stage_calls):

@@ -16,7 +16,7 @@ from .pipeline import run_stages
 from .presets import PRESETS
 from .stages import PresetStages
 
-PresetName = Literal["tiny", "demo", "study", "paper"]
+PresetName = Literal["tiny", "demo", "study", "paper", "transfer"]
 
 
 @dataclasses.dataclass
@@ -25,7 +25,8 @@ class DemoCommand(OutputOptions):
     resumable stage by stage."""
 
     preset: PresetName = "demo"
-    """tiny (CI), demo (`make demo`), study (the README's result), paper (Table I, for a GPU)"""
+    """tiny (CI), demo (`make demo`), study (the README's result), paper (Table I, for a GPU), transfer (trained on
+    a robot family, tested on unseen worlds and on a robot no model was trained on)"""
     out: Path | None = None
     """output folder (default out/PRESET)"""
     verti_bench: Path | None = None

@@ -101,6 +101,16 @@ class Preset:
     navigation_imported: bool
     """drive the imported Verti-Bench test worlds of those levels too (not only the procedural ones)"""
     navigation: Navigation
+    verti_bench_train: tuple[int, ...] = ()
+    """Verti-Bench world ids imported as training worlds"""
+    robot: str = "nominal"
+    """the robot that collects the dataset (``--robot``: a name, or ``random`` for the robot family, one draw a
+    world)"""
+    hidden: str = "none"
+    """the worlds' hidden terrain multipliers (``worlds generate --hidden``)"""
+    transfer_robot: str | None = None
+    """a robot no model is trained on: every world driven again by it into its own dataset, every run evaluated
+    there, and a VA trained on its training worlds as the reference a user with its data would reach"""
 
 
 VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)
@@ -133,6 +143,13 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                     first_seed_runs=ABLATION_RUNS, examples_sweep=(16, 32, 64, 128, 281, 0), tuned=True,
                     protocol=EvalProtocol(), navigation_trials=5, navigation_levels=LEVELS, navigation_imported=True,
                     navigation=Navigation()),
+    "transfer": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=70.3,
+                       verti_bench_test=(11, 62, 92), verti_bench_train=(10, 14, 61, 74, 91, 93),
+                       val_levels=("medium",), swae_steps=(800, 1000), swae_precision="auto", train_preset="demo",
+                       train_steps=500, seeds=(0, 1, 2), runs=DEMO_RUNS, first_seed_runs=VELOCITY_RUNS[:1],
+                       examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=0,
+                       navigation_levels=(), navigation_imported=False, navigation=CPU_NAVIGATION,
+                       robot="random", hidden="default", transfer_robot="target"),
 }
 
 
@@ -141,8 +158,10 @@ def procedural_name(level: str, seed: int) -> str:
 
 
 def split_worlds(preset: Preset, imported: list[str]) -> tuple[list[str], list[str]]:
-    """(test, validation) world names of a preset given the imported worlds' names."""
+    """(test, validation) world names of a preset given the imported worlds' names (those of
+    ``verti_bench_train`` ids train, the others test)."""
     n = preset.procedural_per_level
-    test = [procedural_name(level, n - 1) for level in LEVELS] + imported
+    trained = {f"vb-{i:03d}-" for i in preset.verti_bench_train}
+    test = [procedural_name(level, n - 1) for level in LEVELS] + [w for w in imported if w[:7] not in trained]
     val = [procedural_name(level, n - 2) for level in preset.val_levels]
     return test, val

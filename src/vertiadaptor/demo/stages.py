@@ -63,19 +63,43 @@ class PresetStages:
     def report_html(self) -> Path:
         return self.out / "report.html"
 
+    @property
+    def transfer_data(self) -> Path:
+        return self.out / f"data-{self.preset.transfer_robot}.zarr"
+
+    @property
+    def transfer_evaluation(self) -> Path:
+        return self.out / f"evaluation-{self.preset.transfer_robot}"
+
+    @property
+    def reference_run(self) -> Path:
+        return self.out / "runs" / f"va-{self.preset.transfer_robot}-s{self.preset.seeds[0]}"
+
     def stages(self) -> list[Stage]:
-        stages = [Stage("worlds", self.worlds), Stage("collect", self.collect), Stage("split", self.split)]
+        transfer = self.preset.transfer_robot
+        stages = [Stage("worlds", self.worlds), Stage("collect", self.collect)]
+        stages += [Stage("collect-transfer", self.collect_transfer)] if transfer else []
+        stages.append(Stage("split", self.split))
+        stages += [Stage("split-transfer", self.split_transfer)] if transfer else []
         stages += [Stage(f"swae-{m}", functools.partial(self.swae, m, steps), concurrent=True)
                    for m, steps in zip(("elevation", "semantic"), self.preset.swae_steps)]
         stages.append(Stage("embed", self.embed))
-        stages += [Stage(f"train-{name}", functools.partial(self.train, *run), concurrent=True)
-                   for name, run in self.run_dirs().items()]
+        stages += [Stage("embed-transfer", self.embed_transfer)] if transfer else []
+        runs = [Stage(f"train-{name}", functools.partial(self.train, *run), concurrent=True)
+                for name, run in self.run_dirs().items()]
+        if transfer:  # the reference trains beside the runs, at VA's cost
+            runs.insert(1, Stage(f"train-{self.reference_run.name}", self.train_reference, concurrent=True))
+        stages += runs
         stages += [Stage("embed-probe", self.embed_probe, concurrent=True),
                    Stage("embed-show", self.embed_show, concurrent=True)]
         stages.append(Stage("evaluate", self.evaluate, aggregate=True))
+        if transfer:
+            stages += [Stage("evaluate-transfer", self.evaluate_transfer, aggregate=True),
+                       Stage("evaluate-transfer-reference", self.evaluate_transfer_reference, aggregate=True)]
         if self.preset.navigation_trials:
             stages.append(Stage("navigate", self.navigate, aggregate=True))
         stages.append(Stage("report", self.report, aggregate=True))
+        stages += [Stage("report-transfer", self.report_transfer, aggregate=True)] if transfer else []
         return stages
 
     def _imported_names(self) -> list[str]:
@@ -86,26 +110,34 @@ class PresetStages:
     def worlds(self) -> dict:
         p = self.preset
         generate = worlds.GenerateConfig(count=p.procedural_per_level, levels=",".join(LEVELS), kind="mixed", seed=0,
-                                         size_m=p.size_m)
+                                         size_m=p.size_m, hidden=p.hidden)
         result = {"procedural": worlds.run_generate(worlds.GenerateCommand(out=self.out / "worlds",
                                                                            generate=generate))}
-        if p.verti_bench_test:
-            ids = worlds.ImportConfig(ids=",".join(map(str, p.verti_bench_test)))
+        if p.verti_bench_test or p.verti_bench_train:
+            ids = worlds.ImportConfig(ids=",".join(map(str, p.verti_bench_test + p.verti_bench_train)), hidden=p.hidden)
             result["verti_bench"] = worlds.run_import(worlds.ImportCommand(src=self.verti_bench,
                                                                            out=self.out / "worlds_vb", import_=ids))
         return result
 
-    def collect(self) -> dict:
+    def collect(self, data: Path | None = None, robot: str | None = None) -> dict:
+        """Exploration of every world into ``data`` (default the dataset) by ``robot`` (default the preset's)."""
         folders = [self.out / "worlds"] + ([self.out / "worlds_vb"] if self._imported_names() else [])
-        plan = CollectConfig(episodes_per_world=self.preset.episodes_per_world, seconds=self.preset.episode_s)
-        return {f.name: collect.run_collect(collect.CollectCommand(worlds=f, out=self.data, collect=plan,
+        plan = CollectConfig(episodes_per_world=self.preset.episodes_per_world, seconds=self.preset.episode_s,
+                             robot=robot or self.preset.robot)
+        return {f.name: collect.run_collect(collect.CollectCommand(worlds=f, out=data or self.data, collect=plan,
                                                                    workers=self.workers, progress=False))
                 for f in folders}
 
-    def split(self) -> dict:
+    def collect_transfer(self) -> dict:
+        return self.collect(self.transfer_data, self.preset.transfer_robot)
+
+    def split(self, data: Path | None = None) -> dict:
         test, val = split_worlds(self.preset, self._imported_names())
         split = dataset.SplitConfig(test_worlds=",".join(test), val_worlds=",".join(val))
-        return dataset.run_split(dataset.SplitCommand(dataset=self.data, split=split))
+        return dataset.run_split(dataset.SplitCommand(dataset=data or self.data, split=split))
+
+    def split_transfer(self) -> dict:
+        return self.split(self.transfer_data)
 
     def swae_dir(self, modality: str) -> Path:
         return self.out / f"swae-{modality}"
@@ -115,9 +147,13 @@ class PresetStages:
         return embed.run_train(embed.TrainCommand(data=self.data, out=self.swae_dir(modality), train=config,
                                                   progress=False))
 
-    def embed(self) -> dict:
-        return {"encode": embed.run_encode(embed.EncodeCommand(data=self.data, elevation=self.swae_dir("elevation"),
+    def embed(self, data: Path | None = None) -> dict:
+        return {"encode": embed.run_encode(embed.EncodeCommand(data=data or self.data,
+                                                               elevation=self.swae_dir("elevation"),
                                                                semantic=self.swae_dir("semantic"), progress=False))}
+
+    def embed_transfer(self) -> dict:
+        return self.embed(self.transfer_data)
 
     def embed_probe(self) -> dict:
         """The embedding quality probe: nothing but the report reads it, so it runs beside the training runs
@@ -138,19 +174,26 @@ class PresetStages:
         runs.sort(key=lambda run: -run[0].cost)
         return {f"{spec.name}-s{seed}": (spec, seed, self.out / "runs" / f"{spec.name}-s{seed}") for spec, seed in runs}
 
-    def train_command(self, spec: RunSpec, seed: int, folder: Path) -> models.TrainCommand:
-        """``train`` of one run: the training preset's configs with the run's fields and seed (a run begun
-        before resumes)."""
+    def train_command(self, spec: RunSpec, seed: int, folder: Path, data: Path | None = None) -> models.TrainCommand:
+        """``train`` of one run on ``data`` (default the dataset): the training preset's configs with the run's
+        fields and seed (a run begun before resumes)."""
         preset = self.preset.train_preset
         train = TrainConfig.preset(preset)
         steps = self.preset.train_steps or train.steps
         train = dataclasses.replace(train, seed=seed, steps=steps, **spec.train)
         model = dataclasses.replace(get_method(spec.method).config.preset(preset), **spec.model)
-        return models.TrainCommand(out=folder, method=spec.method, preset=preset, data=str(self.data), progress=False,
-                                   train=train, model=model)
+        return models.TrainCommand(out=folder, method=spec.method, preset=preset, data=str(data or self.data),
+                                   progress=False, train=train, model=model)
 
     def train(self, spec: RunSpec, seed: int, folder: Path) -> dict:
         return models.run_train(self.train_command(spec, seed, folder))
+
+    def train_reference(self) -> dict:
+        """VA trained on the transfer robot's own drives of the training worlds: what a user with unlimited data
+        of that robot would reach."""
+        spec = next(s for s in self.preset.runs if s.name == "va")
+        return models.run_train(self.train_command(spec, self.preset.seeds[0], self.reference_run,
+                                                   self.transfer_data))
 
     def evaluate(self) -> dict:
         p = self.preset
@@ -158,6 +201,23 @@ class PresetStages:
         runs = [folder for _, _, folder in self.run_dirs().values()]
         return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=runs, data=self.data, out=self.evaluation,
                                                               evaluate=config, workers=self.train_workers))
+
+    def evaluate_transfer(self) -> dict:
+        """Every run on the transfer robot's drives of the test worlds, tuned as chosen on the dataset's
+        validation worlds (the transfer robot's data never chooses a setting)."""
+        p = self.preset
+        config = EvaluateConfig(protocol=p.protocol, tuned=p.tuned, tuned_from=str(self.evaluation / "results.json"))
+        runs = [folder for _, _, folder in self.run_dirs().values()]
+        return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=runs, data=self.transfer_data,
+                                                              out=self.transfer_evaluation, evaluate=config,
+                                                              workers=self.train_workers))
+
+    def evaluate_transfer_reference(self) -> dict:
+        """The reference VA on the same test drives, tuned on the transfer robot's validation world."""
+        config = EvaluateConfig(protocol=self.preset.protocol, tuned=self.preset.tuned)
+        return evaluate.run_evaluate(evaluate.EvaluateCommand(
+            runs=[self.reference_run], data=self.transfer_data, out=self.out / f"{self.transfer_evaluation.name}"
+            "-reference", evaluate=config, workers=1))
 
     def main_run(self, name: str) -> Path:
         return self.out / "runs" / f"{name}-s{self.preset.seeds[0]}"
@@ -187,3 +247,7 @@ class PresetStages:
         navigation = self.navigation / "navigation.json"
         return report.run_report(report.ReportCommand(directory=self.evaluation, out=self.out,
                                                       navigation=navigation if navigation.is_file() else None))
+
+    def report_transfer(self) -> dict:
+        return report.run_report(report.ReportCommand(directory=self.transfer_evaluation,
+                                                      out=self.transfer_evaluation))
