@@ -136,6 +136,8 @@ def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):
     # on flat ground the calibrated bicycle reaches the goal, no faster than the 3 m/s speed limit allows
     assert record["success"] and line["table"]["low"]["bicycle"]["success"] == "1/1"
     assert nav["table"]["low"]["bicycle"]["success_of"] == "1/1"
+    assert nav["robots"] == ["nominal"] and nav["by_robot"]["nominal"] == nav["table"]
+    assert trial["robot"] == record["settings"]["robot"] and nav["planning"]["bicycle"]["steps"] > 0
     assert record["time_s"] >= (math.dist(record["route"]["start"], record["route"]["goal"]) - 1.5) / 3.0
     assert record["settings"]["mppi"]["samples"] == 32 and record["exploration"]["transitions"] == 20
     assert record["plan_ms"]["steps"] == len(record["control"]) and record["route"]["world"] == "flat-20"

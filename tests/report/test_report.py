@@ -17,7 +17,6 @@ from PIL import Image
 
 from vertiadaptor import cli
 from vertiadaptor.navigate import table as navigate_table
-from vertiadaptor.report.navigation_tables import navigation_table
 
 LEVELS = ("low", "medium", "high", "all")
 DOFS = ["x [m]", "y [m]", "z [m]", "roll [rad]", "pitch [rad]", "yaw [rad]"]
@@ -157,10 +156,6 @@ PROBE = {"schema": "vertiadaptor.embed.probe/1", "samples": {"train": 300, "unse
          "reconstruction": {"units": "normalised", "unseen": {
              "elevation": {"dirt": {"n": 68, "mse": 0.002245, "mse_rel": 0.1128}},
              "semantic": {"dirt": {"n": 68, "mse": 0.007551, "mse_rel": 0.8588}}}}}
-NAV_STATS = {("low", "va-once"): {"success": 5, "trials": 5, "time_s": {"mean": 31.2, "std": 2.5, "n": 5},
-                                  "roll_deg": 4.1, "pitch_deg": 6.3},
-             ("low", "maml-once"): {"success": 4, "trials": 5, "time_s": 35.0, "roll_deg": 5.0, "pitch_deg": 7.7},
-             ("high", "va-once"): {"success": 3, "trials": 5, "time_s": 44.4, "roll_deg": 9.9, "pitch_deg": 12.5}}
 
 
 def _trial(level, method, success, time_s, roll, pitch) -> dict:
@@ -172,18 +167,6 @@ def _trial(level, method, success, time_s, roll, pitch) -> dict:
 
 TRIALS = [_trial("low", "VA*", True, 30.0, 0.05, 0.1), _trial("low", "VA*", True, 34.0, 0.07, 0.1),
           _trial("low", "MAML*", False, 60.0, 0.09, 0.2), _trial("high", "VA*", True, 41.0, 0.2, 0.3)]
-
-
-def navigation(layout: str) -> dict:
-    """NAV_STATS as a navigation file: a table by level then method, by method then level, or bare trials."""
-    if layout == "trials":
-        return {"trials": [{"method": m, "level": lv, "success": k < s["success"]}
-                           for (lv, m), s in NAV_STATS.items() for k in range(s["trials"])]}
-    nested: dict = {}
-    for (lv, m), s in NAV_STATS.items():
-        outer, inner = (lv, m) if layout == "level-major" else (m, lv)
-        nested.setdefault(outer, {})[inner] = s
-    return {"schema": "anything", "table": nested, "trials": []}
 
 
 def write_png(path, size=(64, 48)) -> None:
@@ -198,7 +181,7 @@ def reported(tmp_path_factory, results_factory) -> tuple:
     results = results_factory()
     (directory / "results.json").write_text(json.dumps(results))
     (directory / "probe.json").write_text(json.dumps(PROBE))
-    (directory / "navigation.json").write_text(json.dumps({"table": navigate_table.navigation_table(TRIALS),
+    (directory / "navigation.json").write_text(json.dumps({**navigate_table.navigation_summary(TRIALS),
                                                            "trials": TRIALS}))
     (directory / "figures").mkdir()
     write_png(directory / "figures" / "paths-high-mixed-0002.png")
@@ -303,14 +286,16 @@ def test_the_embedding_check_and_navigation_are_tabled(reported):
     close(t["reconstruction"]["dirt"]["elevation MSE"], 0.002245)
     assert (directory / "figures" / "embeddings.png").read_bytes() == (directory / "embeddings.png").read_bytes()
     header, rows = md_tables((directory / "report.md").read_text())[summary["tables"].index("navigation")]
-    assert header == ["level", "method", "success", "time [s]", "roll [°]", "pitch [°]", "planning [ms]", "failures"]
-    assert [r[:3] for r in rows] == [["low", "VA*", "2/2"], ["low", "MAML*", "0/1"], ["high", "VA*", "1/1"]]
-    va_low = dict(zip(header, rows[0]))
-    close_mean_std(va_low["time [s]"], {"mean": 32.0, "std": float(np.std([30, 34], ddof=1)), "n": 2})
-    close_mean_std(va_low["roll [°]"], {"mean": math.degrees(0.06), "std": math.degrees(math.sqrt(0.01 ** 2 + 0.01 ** 2)),
-                                        "n": 200})
-    close(va_low["planning [ms]"], 40.0)
-    assert dict(zip(header, rows[1]))["time [s]"] == "–" and rows[1][-1] == "timeout 1" and rows[0][-1] == "–"
+    assert header == ["level", "metric", "VA*", "MAML*"]
+    low = {r[1]: dict(zip(header[2:], r[2:])) for r in rows[:rows.index(next(r for r in rows if r[0] == "high"))]}
+    assert low["success [95 % CI, %]"] == {"VA*": "2/2 [34, 100]", "MAML*": "0/1 [0.0, 79.3]"}
+    close_mean_std(low["time [s]"]["VA*"], {"mean": 32.0, "std": float(np.std([30, 34], ddof=1)), "n": 2})
+    close_mean_std(low["roll [°]"]["VA*"], {"mean": math.degrees(0.06), "std": math.degrees(0.01 * math.sqrt(2)),
+                                           "n": 2})
+    close_mean_std(low["roll, every step [°]"]["VA*"], {"mean": math.degrees(0.06),
+                                                       "std": math.degrees(math.sqrt(0.01 ** 2 + 0.01 ** 2)), "n": 200})
+    close(low["planning [ms/step]"]["VA*"], 40.0)
+    assert low["failures"] == {"VA*": "none", "MAML*": "timeout 1"}
 
 
 class Page(html.parser.HTMLParser):
@@ -359,18 +344,6 @@ def test_the_html_is_self_contained_and_shows_the_markdown_tables_and_figures(re
         assert png == (directory / "figures" / f"{key}.png").read_bytes()
         assert Image.open(io.BytesIO(png)).size[0] > (300 if key in ("one_step", "error_vs_step", "trajectories",
                                                                      "examples_sweep") else 0)
-
-
-@pytest.mark.parametrize("layout", ["method-major", "trials"])
-def test_the_navigation_table_reads_either_layout_and_bare_trials(layout):
-    table = navigation_table(navigation(layout))
-    assert [r[:3] for r in table.rows] == [["low", "va-once", "5/5"], ["low", "maml-once", "4/5"],
-                                           ["high", "va-once", "3/5"]]
-    if layout == "method-major":
-        assert table.header[3:] == ["time [s]", "roll [°]", "pitch [°]"]
-        assert table.rows[0][3:] == ["31.2 ± 2.5", "4.10", "6.30"]
-        assert [r[3] for r in table.rows] == ["31.2 ± 2.5", "35.0", "44.4"]
-    assert navigation_table({"trials": [], "anything": 1}) is None
 
 
 def test_results_without_the_optional_sections_still_give_a_report(results_dir, results):

@@ -33,7 +33,7 @@ from ..sim.simulator import SimConfig, Simulator, Trajectory
 from ..worlds.world import LEVELS, World
 from .methods import NavMethod
 from .routes import Route, RouteConfig, world_routes
-from .table import navigation_table
+from .table import navigation_summary
 from .terrain import FieldSettings, RouteTerrain
 from .trial import Exploration, Planner, Terrain, TrialConfig, TrialResult, explore, run_trial, zero_terrain
 
@@ -111,9 +111,11 @@ def _finished(path: Path, settings: dict) -> dict | None:
 
 
 def _summary(record: dict, path: Path, out: Path) -> dict:
-    """A trial's record for navigation.json: without the per-step lists and the settings, with its file."""
+    """A trial's record for navigation.json: without the per-step lists and the settings (but its robot), with its
+    file."""
     summary = {k: v for k, v in record.items() if k not in DETAIL_KEYS and k != "settings"}
-    return {**summary, "file": str(path.relative_to(out))}
+    robot = (record.get("settings") or {}).get("robot")
+    return {**summary, **({"robot": robot} if robot is not None else {}), "file": str(path.relative_to(out))}
 
 
 def _earlier_trials(out: Path, worlds: list[dict], current: set[str], trials: int, settings: dict) -> list[dict]:
@@ -215,7 +217,7 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
     described_methods = {m.name: m.describe() for m in methods}
     described_methods.update({r["method"]: r.pop("method_settings") for r in earlier})
     result = {"schema": SCHEMA, "settings": settings, "methods": described_methods,
-              "worlds": described, "table": navigation_table(records), "trials_run": ran,
+              "worlds": described, **navigation_summary(records), "trials_run": ran,
               "trials_reused": len(records) - ran, "trials": records}
     write_json(out / "navigation.json", result)
     return result

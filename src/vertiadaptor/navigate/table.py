@@ -1,26 +1,51 @@
 """The paper's navigation table from trial records: per level and method, success out of N, time, roll, pitch.
 
-Per (level, method), over its trials:
+Per (level, method), over its trials (``method_row``):
 
-* ``success`` / ``trials`` (and ``"s/N"`` as the paper prints it), failures counted by cause;
-* ``time_s``: mean and std (ddof 1) of the traversal time over the *successful* trials (None without one);
-* ``roll_deg`` / ``pitch_deg``: mean and std of |roll| / |pitch| over every pose driven in the trials
-  (pooled from each trial's mean, std and pose count, so exactly the statistics of the concatenated
-  poses), in degrees;
-* ``plan_ms``: mean wall time of a planning step over every step of the trials.
+* ``success`` / ``trials`` (and ``"k/N"`` as the paper prints it, ``success_of``), ``success_rate`` k/N and
+  ``success_ci``: the Wilson 95 % score interval of the success rate (``wilson``);
+* ``time_s``: mean and std (ddof 1; None with one success) of the traversal time over the *successful*
+  trials (None without one);
+* ``roll_deg_trials`` / ``pitch_deg_trials``: the paper's "roll, pitch mean ± sd": each *successful* trial's
+  mean |roll| / |pitch| over its driven poses, then mean and std (ddof 1) over those trials. The paper's table
+  says so itself: its sd is "-" with one success and the whole cell "-" with none, and its sds (0.04-1.3
+  degrees) are the spread between trials, not over time steps (that spread is as large as the mean);
+* ``roll_deg`` / ``pitch_deg``: mean and population std of |roll| / |pitch| pooled over every pose driven
+  in *every* trial, failed ones included (from each trial's mean, std and pose count, so exactly the
+  statistics of the concatenated poses);
+* ``plan_ms``: mean wall time of a planning step over every step of the trials, ``plan_ms_max`` the longest;
+* ``failures``: the trials' ``failure`` causes counted (most frequent first).
+
+Trials that carry a robot (``settings["robot"]`` in a trial file, ``robot`` in navigation.json's summaries)
+are also tabled per robot (``navigation_summary``). Angles in degrees.
 """
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 
 from ..worlds.world import LEVELS
 
+Z95 = 1.959964
+"""the standard normal's 97.5 % quantile: a two-sided 95 % interval"""
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a success rate k/n: centre (k + z²/2) / (n + z²), half-width
+    z sqrt(k (n - k) / n + z²/4) / (n + z²), clipped to [0, 1]."""
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n and n >= 1, got k = {k}, n = {n}")
+    centre = (k + z * z / 2) / (n + z * z)
+    half = z * math.sqrt(k * (n - k) / n + z * z / 4) / (n + z * z)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
 
 def pooled(stats: list[dict]) -> dict:
     """Mean and population std of the union of samples given per part as {"mean", "std", "n"}."""
+    stats = [s for s in stats if s["n"]]
     n = np.array([s["n"] for s in stats], float)
     if n.sum() == 0:
         return {"mean": None, "std": None, "n": 0}
@@ -31,27 +56,44 @@ def pooled(stats: list[dict]) -> dict:
     return {"mean": mean, "std": math.sqrt(max(var, 0.0)), "n": int(n.sum())}
 
 
+def sample_stats(values: list[float]) -> dict | None:
+    """Mean and sample std (ddof 1; None for one value) of ``values``; None when there are none."""
+    if not values:
+        return None
+    return {"mean": float(np.mean(values)), "std": float(np.std(values, ddof=1)) if len(values) > 1 else None,
+            "n": len(values)}
+
+
 def _degrees(s: dict) -> dict:
     return {k: (math.degrees(v) if k != "n" and v is not None else v) for k, v in s.items()}
 
 
+def _per_trial_degrees(trials: list[dict], key: str) -> dict | None:
+    return sample_stats([math.degrees(t[key]["mean"]) for t in trials if t[key]["n"]])
+
+
 def method_row(trials: list[dict]) -> dict:
     """The table cell of one method on one level (module docstring)."""
-    times = [t["time_s"] for t in trials if t["success"]]
+    wins = [t for t in trials if t["success"]]
+    k, n = len(wins), len(trials)
+    lo, hi = wilson(k, n)
     failures: dict[str, int] = {}
     for t in trials:
         if not t["success"]:
             failures[t["failure"]] = failures.get(t["failure"], 0) + 1
     steps = sum(t["plan_ms"]["steps"] for t in trials)
-    wins = len(times)
+    longest = [t["plan_ms"]["max"] for t in trials if t["plan_ms"].get("max") is not None]
     return {
-        "success": wins, "trials": len(trials), "success_of": f"{wins}/{len(trials)}",
-        "time_s": None if not times else {"mean": float(np.mean(times)),
-                                          "std": float(np.std(times, ddof=1)) if wins > 1 else 0.0, "n": wins},
+        "success": k, "trials": n, "success_of": f"{k}/{n}", "success_rate": k / n,
+        "success_ci": {"lo": lo, "hi": hi, "level": 0.95, "method": "wilson"},
+        "time_s": sample_stats([t["time_s"] for t in wins]),
+        "roll_deg_trials": _per_trial_degrees(wins, "abs_roll_rad"),
+        "pitch_deg_trials": _per_trial_degrees(wins, "abs_pitch_rad"),
         "roll_deg": _degrees(pooled([t["abs_roll_rad"] for t in trials])),
         "pitch_deg": _degrees(pooled([t["abs_pitch_rad"] for t in trials])),
         "plan_ms": (sum(t["plan_ms"]["mean"] * t["plan_ms"]["steps"] for t in trials) / steps) if steps else None,
-        "failures": failures,
+        "plan_ms_max": max(longest) if longest else None,
+        "failures": dict(sorted(failures.items(), key=lambda kv: (-kv[1], str(kv[0])))),
     }
 
 
@@ -66,14 +108,80 @@ def navigation_table(trials: list[dict]) -> dict:
     return table
 
 
-def table_markdown(table: dict) -> str:
-    """The table as Markdown: one row per (level, method): success, time [s], |roll| and |pitch| [deg]."""
-    def pm(s):
-        return "--" if s is None or s.get("mean") is None else f"{s['mean']:.1f} ± {s['std']:.1f}"
+def robot_of(trial: dict) -> dict | str | None:
+    """The robot a trial record carries: ``robot`` (navigation.json's summaries) or ``settings["robot"]``."""
+    return trial["robot"] if "robot" in trial else (trial.get("settings") or {}).get("robot")
 
-    lines = ["| level | method | success | time [s] | roll [deg] | pitch [deg] |", "|---|---|---|---|---|---|"]
+
+def _robot_name(robot: dict | str) -> str:
+    if isinstance(robot, str):
+        return robot
+    if isinstance(robot.get("robot"), dict) and "name" in robot["robot"]:
+        return str(robot["robot"]["name"])
+    if "family" in robot:
+        return f"random:{robot['family']}" if robot["family"] else "random"
+    return "robot"
+
+
+def robot_labels(trials: list[dict]) -> list[str | None]:
+    """Each trial's robot as a short label (its name, ``random:RANGES`` for a family; robots of one name but
+    other fields get ``name #2``, ...), None for a trial without one."""
+    labels: dict[str, str] = {}
+    out = []
+    for t in trials:
+        robot = robot_of(t)
+        if robot is None:
+            out.append(None)
+            continue
+        key = json.dumps(robot, sort_keys=True)
+        if key not in labels:
+            name = _robot_name(robot)
+            same = sum(1 for v in labels.values() if v == name or v.startswith(name + " #"))
+            labels[key] = name if not same else f"{name} #{same + 1}"
+        out.append(labels[key])
+    return out
+
+
+def planning(trials: list[dict]) -> dict:
+    """Per method (first-seen order) over every level: mean and max wall ms of a planning step, steps, trials."""
+    out = {}
+    for m in dict.fromkeys(t["method"] for t in trials):
+        own = [t for t in trials if t["method"] == m]
+        steps = sum(t["plan_ms"]["steps"] for t in own)
+        longest = [t["plan_ms"]["max"] for t in own if t["plan_ms"].get("max") is not None]
+        out[m] = {"mean": sum(t["plan_ms"]["mean"] * t["plan_ms"]["steps"] for t in own) / steps if steps else None,
+                  "max": max(longest) if longest else None, "steps": steps, "trials": len(own)}
+    return out
+
+
+def navigation_summary(trials: list[dict]) -> dict:
+    """navigation.json's tables: ``table`` over every trial ({level: {method: row}}), ``planning`` per method
+    and, when trials carry a robot, ``robots`` (their labels, first-seen) and ``by_robot`` ({robot: table})."""
+    summary = {"table": navigation_table(trials), "planning": planning(trials)}
+    labels = robot_labels(trials)
+    robots = list(dict.fromkeys(lb for lb in labels if lb is not None))
+    if robots:
+        summary["robots"] = robots
+        summary["by_robot"] = {r: navigation_table([t for t, lb in zip(trials, labels) if lb == r]) for r in robots}
+    return summary
+
+
+def table_markdown(table: dict) -> str:
+    """The table as Markdown: one row per (level, method): success with its 95 % interval, time [s], the paper's
+    roll and pitch [deg], planning ms per step and failures."""
+    def pm(s):
+        if s is None or s.get("mean") is None:
+            return "--"
+        return f"{s['mean']:.1f}" + ("" if s.get("std") is None else f" ± {s['std']:.1f}")
+
+    lines = ["| level | method | success [95% CI] | time [s] | roll [deg] | pitch [deg] | plan [ms] | failures |",
+             "|---|---|---|---|---|---|---|---|"]
     for level, rows in table.items():
         for method, r in rows.items():
-            lines.append(f"| {level} | {method} | {r['success_of']} | {pm(r['time_s'])} | {pm(r['roll_deg'])} | "
-                         f"{pm(r['pitch_deg'])} |")
+            ci = r["success_ci"]
+            plan = "--" if r["plan_ms"] is None else f"{r['plan_ms']:.0f}"
+            failures = ", ".join(f"{cause} {count}" for cause, count in r["failures"].items()) or "none"
+            lines.append(f"| {level} | {method} | {r['success_of']} [{100 * ci['lo']:.0f}, {100 * ci['hi']:.0f}]% | "
+                         f"{pm(r['time_s'])} | {pm(r['roll_deg_trials'])} | {pm(r['pitch_deg_trials'])} | {plan} | "
+                         f"{failures} |")
     return "\n".join(lines)

@@ -75,12 +75,11 @@ def _embedding_section(inputs: ReportInputs) -> Section:
 def _navigation_section(inputs: ReportInputs) -> Section:
     if inputs.navigation is None:
         return Section("Navigation", [Paragraph("No navigation.json given (`vertiadaptor navigate`).")])
-    table = navigation_tables.navigation_table(inputs.navigation)
+    shown = navigation_tables.navigation_tables(inputs.navigation) or [
+        Paragraph("navigation.json holds no per-level table or trials the report can read.")]
     drawn = [Figure(f"navigation-{png.stem}", f"{png.name} (vertiadaptor navigate).", png.read_bytes())
                 for png in inputs.navigation_figures]
-    return Section("Navigation", [Paragraph(f"From {inputs.navigation_path}."), table if table is not None else
-                                  Paragraph("navigation.json holds no per-level table or trials the report can read."),
-                                  *drawn])
+    return Section("Navigation", [Paragraph(f"From {inputs.navigation_path}."), *shown, *drawn])
 
 
 def build_sections(inputs: ReportInputs) -> list[Section]:

@@ -1,31 +1,52 @@
-"""The navigation table from DIR/navigation.json (``vertiadaptor navigate``), read tolerantly.
+"""The navigation table from DIR/navigation.json (``vertiadaptor navigate``), read tolerantly, in the paper's layout.
 
-The paper's layout: per level and method, success out of N trials, traversal
-time, roll and pitch. The report takes the first of ``TABLE_KEYS`` that holds
-a two-level mapping, ``{level: {method: stats}}`` or ``{method: {level:
-stats}}`` (told apart by the level names) -- ``navigate.table.navigation_table``
-writes the first; failing that, it counts successes out of the ``trials``
-list (entries with ``method``, ``level``, ``success``). Whatever statistics an
-entry holds are shown: numbers, ``{mean, std}`` summaries, counts by name
-(``{"timeout": 2}``) and strings.
+The paper's layout ("Simulated Navigation Performance"): per level a block of rows (success, traversal time,
+roll, pitch, then planning time and failures), one column per method. Success is ``k/N [lo, hi]``: the
+Wilson 95 % score interval of the success rate in percent (the file's ``success_ci``, else computed from k
+and N). With trials of several robots (``by_robot``) there is one table per robot.
+
+The report takes the first of ``TABLE_KEYS`` that holds a two-level mapping, ``{level: {method: stats}}``
+or ``{method: {level: stats}}`` (told apart by the level names) -- ``navigate.table.navigation_summary``
+writes the first; failing that, it counts successes out of the ``trials`` list (entries with ``method``,
+``level``, ``success``). Whatever statistics an entry holds are shown: numbers, ``{mean, std}`` summaries,
+counts by name (``{"timeout": 2}``) and strings.
 """
 
 from __future__ import annotations
 
+import re
+
+from ..navigate.table import wilson
 from ..worlds.world import LEVELS
 from .document import Table, table
-from .numbers import MISSING, format_value, summary
+from .numbers import MISSING, finite, format_value, setting, span, summary
 
 TABLE_KEYS = ("table", "summary", "per_level", "levels", "results")
 SUCCESS_KEYS = ("success", "successes", "succeeded", "success_count")
 COUNT_KEYS = ("trials", "n", "N", "n_trials", "total")
-SHOWN_AS_SUCCESS = ("success_of",)
-"""keys that repeat the success column (``"s/N"``)"""
-PREFERRED = ("time_s", "time", "traversal_time_s", "roll", "roll_deg", "roll_rad", "pitch", "pitch_deg", "pitch_rad",
-             "plan_ms", "failures")
-HEADERS = {"time_s": "time [s]", "traversal_time_s": "traversal time [s]", "roll_deg": "roll [°]",
-           "pitch_deg": "pitch [°]", "roll_rad": "roll [rad]", "pitch_rad": "pitch [rad]", "plan_ms": "planning [ms]"}
-"""column headers of the statistics with a unit in their name (others are headed by their key)"""
+SHOWN_AS_SUCCESS = ("success_of", "success_rate", "success_ci")
+"""keys that repeat the success row (``"k/N"``, the rate and its interval)"""
+IN_THE_NOTE = ("plan_ms_max",)
+"""statistics the caption gives per method (``planning``) instead of a row per level"""
+PREFERRED = ("time_s", "time", "traversal_time_s", "roll_deg_trials", "pitch_deg_trials", "roll", "roll_deg",
+             "roll_rad", "pitch", "pitch_deg", "pitch_rad", "plan_ms", "failures")
+HEADERS = {"time_s": "time [s]", "traversal_time_s": "traversal time [s]", "roll_deg_trials": "roll [°]",
+           "pitch_deg_trials": "pitch [°]", "roll_deg": "roll [°]", "pitch_deg": "pitch [°]",
+           "roll_rad": "roll [rad]", "pitch_rad": "pitch [rad]", "plan_ms": "planning [ms/step]"}
+"""row labels of the statistics with a unit in their name (others are labelled by their key)"""
+EVERY_STEP = {"roll_deg": "roll, every step [°]", "pitch_deg": "pitch, every step [°]"}
+"""labels of the pooled angles beside the paper's per-trial ones"""
+NOTES = {
+    "time_s": "Time: mean ± sd (ddof 1) of the traversal time over the successful trials.",
+    "roll_deg_trials": "Roll, pitch (the paper's): each successful trial's mean |angle| over its driven steps, "
+                       "mean ± sd (ddof 1) over those trials; – without a success, no ± with one.",
+    "roll_deg": "Every step: |angle| pooled over every driven step of every trial, failed ones included "
+                "(population sd).",
+    "plan_ms": "Planning: wall time of a planning step, mean over every step of the trials (simulated time "
+               "stands still while the planner thinks).",
+    "failures": "Failures: the failed trials by cause.",
+}
+"""what a statistic of ``navigate`` is, said in the caption when the table shows it"""
 
 
 def _cell(value):
@@ -46,16 +67,18 @@ def _text(value) -> str:
     return cell if isinstance(cell, str) else format_value(cell)
 
 
+def _two_level(outer) -> dict[tuple[str, str], dict] | None:
+    """(level, method) -> stats of a two-level mapping, either way round; None for anything else."""
+    if not isinstance(outer, dict) or not outer or not all(
+            isinstance(v, dict) and all(isinstance(s, dict) for s in v.values()) for v in outer.values()):
+        return None
+    level_major = set(outer) <= {*LEVELS, "all"}
+    return {((a, b) if level_major else (b, a)): stats for a, inner in outer.items() for b, stats in inner.items()}
+
+
 def _grid(nav: dict) -> dict[tuple[str, str], dict] | None:
     """(level, method) -> stats, from the first table-like entry."""
-    for key in TABLE_KEYS:
-        outer = nav.get(key)
-        if not isinstance(outer, dict) or not outer or not all(
-                isinstance(v, dict) and all(isinstance(s, dict) for s in v.values()) for v in outer.values()):
-            continue
-        level_major = set(outer) <= {*LEVELS, "all"}
-        return {((a, b) if level_major else (b, a)): stats for a, inner in outer.items() for b, stats in inner.items()}
-    return None
+    return next((g for g in (_two_level(nav.get(key)) for key in TABLE_KEYS) if g), None)
 
 
 def _from_trials(nav: dict) -> dict[tuple[str, str], dict] | None:
@@ -70,24 +93,86 @@ def _from_trials(nav: dict) -> dict[tuple[str, str], dict] | None:
     return grid
 
 
-def navigation_table(nav: dict) -> Table | None:
-    grid = _grid(nav) or _from_trials(nav)
-    if not grid:
+def _success(stats: dict | None):
+    """``k/N [lo, hi]`` (Wilson 95 %, percent), ``k/N`` when no interval can be had, the success alone without N."""
+    if stats is None:
         return None
+    k = next((stats[key] for key in SUCCESS_KEYS if key in stats), None)
+    n = next((stats[key] for key in COUNT_KEYS if key in stats), None)
+    if k is None or n is None:
+        return _cell(k)
+    ci = stats.get("success_ci")
+    if isinstance(ci, dict) and finite(ci.get("lo")) and finite(ci.get("hi")):
+        lo, hi = ci["lo"], ci["hi"]
+    elif isinstance(k, int) and isinstance(n, int) and 0 <= k <= n and n >= 1:
+        lo, hi = wilson(k, n)
+    else:
+        return f"{_text(k)}/{_text(n)}"
+    return f"{_text(k)}/{_text(n)} {span(100 * lo, 100 * hi)}"
+
+
+def _statistic(stats: dict | None, field: str):
+    if stats is None:
+        return None
+    if field == "failures" and stats.get(field) == {}:
+        return "none"
+    return _cell(stats.get(field))
+
+
+def _note(fields: list[str], nav: dict) -> str:
+    parts = ["From navigation.json (vertiadaptor navigate), the paper's layout: a block of rows per level, a column "
+             "per method. Success: successful trials k of N with the Wilson 95 % score interval of the success "
+             "rate, in percent."]
+    parts += [text for field, text in NOTES.items() if field in fields]
+    mppi = (nav.get("settings") or {}).get("mppi")
+    if isinstance(mppi, dict) and "samples" in mppi:
+        sigma = mppi.get("noise_sigma")
+        sigma = ", ".join(setting(v) for v in sigma) if isinstance(sigma, list) else setting(sigma)
+        parts.append(f"MPPI: K = {setting(mppi['samples'])} samples, H = {setting(mppi.get('horizon'))} steps, "
+                     f"λ = {setting(mppi.get('temperature'))}, noise σ = ({sigma}) (steer, speed m/s), smoothing "
+                     f"{setting(mppi.get('smoothing'))}{', bf16 rollouts' if mppi.get('bf16') else ''}.")
+    plan = nav.get("planning")
+    if isinstance(plan, dict) and plan:
+        shown = [f"{m} {format_value(p.get('mean'))} / {format_value(p.get('max'))}" for m, p in plan.items()
+                 if isinstance(p, dict)]
+        parts.append(f"Planning per step over every level (mean / longest, ms): {', '.join(shown)}.")
+    return " ".join(parts)
+
+
+def _paper_table(grid: dict[tuple[str, str], dict], key: str, title: str, nav: dict, robot: str | None) -> Table:
     order = {lv: i for i, lv in enumerate((*LEVELS, "all"))}
-    keys = sorted(grid, key=lambda lm: (order.get(lm[0], len(order)), lm[0]))
+    cells = sorted(grid, key=lambda lm: (order.get(lm[0], len(order)), lm[0]))
+    levels = list(dict.fromkeys(lv for lv, _ in cells))
+    methods = list(dict.fromkeys(m for _, m in cells))
     fields = list(dict.fromkeys(f for stats in grid.values() for f in stats
-                                if f not in SUCCESS_KEYS + COUNT_KEYS + SHOWN_AS_SUCCESS
+                                if f not in SUCCESS_KEYS + COUNT_KEYS + SHOWN_AS_SUCCESS + IN_THE_NOTE
                                 and not isinstance(stats[f], list)))
     fields.sort(key=lambda f: PREFERRED.index(f) if f in PREFERRED else len(PREFERRED))
+    labels = {f: (EVERY_STEP[f] if f in EVERY_STEP and f"{f}_trials" in fields else HEADERS.get(f, f)) for f in fields}
     rows = []
-    for level, method in keys:
-        stats = grid[level, method]
-        success = next((stats[k] for k in SUCCESS_KEYS if k in stats), None)
-        count = next((stats[k] for k in COUNT_KEYS if k in stats), None)
-        shown = f"{_text(success)}/{_text(count)}" if success is not None and count is not None else _cell(success)
-        rows.append([level, method, shown, *(_cell(stats.get(f)) for f in fields)])
-    header = ["level", "method", "success", *(HEADERS.get(f, f) for f in fields)]
-    return table("navigation", "Navigation on unseen worlds", header, rows,
-                 "From navigation.json (vertiadaptor navigate): success out of N trials, then every statistic "
-                 "the file gives per level and method.")
+    for level in levels:
+        rows.append([level, "success [95 % CI, %]", *(_success(grid.get((level, m))) for m in methods)])
+        rows += [["", labels[f], *(_statistic(grid.get((level, m)), f) for m in methods)] for f in fields]
+    note = _note(fields, nav) + (f" Robot: {robot}." if robot else "")
+    return table(key, title, ["level", "metric", *methods], rows, note)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "robot"
+
+
+def navigation_tables(nav: dict) -> list[Table]:
+    """The navigation table(s) of a navigation file: one per robot when ``by_robot`` holds several, else one
+    (key ``navigation``); none when the file holds no table and no trials."""
+    by_robot = nav.get("by_robot")
+    if isinstance(by_robot, dict) and len(by_robot) > 1:
+        grids = {robot: _two_level(t) for robot, t in by_robot.items()}
+        if all(grids.values()):
+            return [_paper_table(g, f"navigation-{_slug(robot)}", f"Navigation on unseen worlds, robot {robot}",
+                                 nav, robot) for robot, g in grids.items()]
+    grid = _grid(nav) or _from_trials(nav)
+    if not grid:
+        return []
+    robots = nav.get("robots")
+    robot = robots[0] if isinstance(robots, list) and len(robots) == 1 else None
+    return [_paper_table(grid, "navigation", "Navigation on unseen worlds", nav, robot)]

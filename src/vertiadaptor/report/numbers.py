@@ -142,6 +142,12 @@ def format_value(v) -> str:
     return format_column([v])[0]
 
 
+def span(lo, hi) -> str:
+    """An interval ``[lo, hi]`` (unsigned) at the decimals of its larger magnitude, as a ``± std`` is written."""
+    d = _decimals(max((abs(v) for v in (lo, hi) if finite(v)), default=0.0))
+    return f"[{_write(lo, 'fixed', d)}, {_write(hi, 'fixed', d)}]"
+
+
 def setting(v) -> str:
     """A configuration value as given (not a measurement, so not rounded): ``0.0001``, ``100``, ``true``."""
     if isinstance(v, bool):

@@ -1,0 +1,128 @@
+"""The navigation table: the Wilson interval against its closed form and scipy, the aggregation against
+hand-computed values on hand-written trial records."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vertiadaptor.navigate.table import Z95, navigation_summary, robot_labels, table_markdown, wilson
+
+NOMINAL = {"robot": {"name": "nominal", "wheelbase_m": 0.32}}
+TARGET = {"robot": {"name": "target", "wheelbase_m": 0.30}}
+
+# Wilson by hand, z = 1.959964, z^2 = 3.841459: n + z^2 = 8.841459 (n = 5), 23.841459 (n = 20).
+# 0/5: centre 1.920729 / 8.841459 = 0.217241 = half-width (z sqrt(0.960365) / 8.841459): [0, 0.434482].
+# 3/5: centre 4.920729 / 8.841459 = 0.556552, half z sqrt(1.2 + 0.960365) / 8.841459 = 0.325827.
+# 5/5: centre 6.920729 / 8.841459 = 0.782759, half 0.217241: [0.565518, 1].
+# 7/20: centre 8.920729 / 23.841459 = 0.374169, half z sqrt(4.55 + 0.960365) / 23.841459 = 0.192977.
+BY_HAND = {(0, 5): (0.0, 0.434482), (3, 5): (0.230724, 0.882379), (5, 5): (0.565518, 1.0),
+           (7, 20): (0.181192, 0.567146)}
+
+
+@pytest.mark.parametrize("kn", list(BY_HAND))
+def test_wilson_against_hand_computed_values(kn):
+    assert wilson(*kn) == pytest.approx(BY_HAND[kn], abs=1e-6)
+
+
+def test_wilson_against_the_closed_form_and_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    z = 1.959964
+    for n in (1, 2, 5, 7, 20, 100):
+        for k in range(n + 1):
+            centre = (k + z ** 2 / 2) / (n + z ** 2)
+            half = z * math.sqrt(k * (n - k) / n + z ** 2 / 4) / (n + z ** 2)
+            lo, hi = wilson(k, n)
+            assert (lo, hi) == pytest.approx((max(centre - half, 0.0), min(centre + half, 1.0)), abs=1e-12)
+            ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+            assert (lo, hi) == pytest.approx((ci.low, ci.high), abs=1e-6), (k, n)
+    assert Z95 == pytest.approx(1.959964, abs=1e-6)
+    for k, n in ((1, 0), (-1, 5), (6, 5)):
+        with pytest.raises(ValueError):
+            wilson(k, n)
+
+
+def _trial(method, level, success, time_s, roll, pitch, failure=None, plan=(2.0, 10, 3.0), robot=None):
+    roll, pitch = np.abs(np.asarray(roll, float)), np.abs(np.asarray(pitch, float))
+    t = {"method": method, "level": level, "success": success, "time_s": time_s, "failure": failure,
+         "abs_roll_rad": {"mean": roll.mean(), "std": roll.std(), "n": roll.size},
+         "abs_pitch_rad": {"mean": pitch.mean(), "std": pitch.std(), "n": pitch.size},
+         "plan_ms": {"mean": plan[0], "steps": plan[1], "max": plan[2]}}
+    if robot is not None:
+        t["settings"] = {"robot": robot}
+    return t
+
+
+R1, R2, R3 = [0.1, -0.2, 0.3], [0.0, 0.4], [0.05, 0.05, -0.05, 0.05]
+P1, P2, P3 = [0.1, 0.1, 0.1], [0.2, 0.0], [0.0] * 4
+TRIALS = [_trial("va*", "medium", True, 20.0, R1, P1, plan=(2.0, 10, 4.0), robot=NOMINAL),
+          _trial("va*", "medium", True, 26.0, R2, P2, plan=(5.0, 30, 9.0), robot=NOMINAL),
+          _trial("va*", "medium", False, None, R3, P3, failure="rollover", robot=TARGET),
+          _trial("va*", "medium", False, None, [0.2], [0.1], failure="timeout", robot=TARGET),
+          _trial("va*", "medium", False, None, [0.1], [0.1], failure="rollover", robot=TARGET),
+          _trial("maml*", "medium", False, None, [0.5], [0.5], failure="stuck", robot=NOMINAL),
+          _trial("va*", "low", True, 10.0, [0.1, 0.3], [0.2], robot=NOMINAL)]
+
+
+def test_the_table_against_hand_computed_values():
+    summary = navigation_summary(TRIALS)
+    table = summary["table"]
+    assert list(table) == ["low", "medium"] and list(table["medium"]) == ["va*", "maml*"]
+    va = table["medium"]["va*"]
+    assert (va["success"], va["trials"], va["success_of"], va["success_rate"]) == (2, 5, "2/5", 0.4)
+    # 2/5: centre 3.920730 / 8.841459, half z sqrt(6/5 + z^2/4) / 8.841459
+    assert (va["success_ci"]["lo"], va["success_ci"]["hi"]) == pytest.approx((0.117621, 0.769276), abs=1e-6)
+    assert va["success_ci"]["level"] == 0.95 and va["success_ci"]["method"] == "wilson"
+    assert va["time_s"] == pytest.approx({"mean": 23.0, "std": math.sqrt(18.0), "n": 2})  # successes only
+    # the paper's roll, pitch: per successful trial the mean |angle|, then mean and sd (ddof 1) over them
+    roll_means = np.degrees([0.2, 0.2])
+    assert va["roll_deg_trials"] == pytest.approx({"mean": roll_means.mean(), "std": 0.0, "n": 2})
+    pitch_means = np.degrees([0.1, 0.1])
+    assert va["pitch_deg_trials"] == pytest.approx({"mean": pitch_means.mean(), "std": 0.0, "n": 2})
+    every = np.degrees(np.abs(np.array(R1 + R2 + R3 + [0.2, 0.1])))  # all 11 poses of the five trials
+    assert va["roll_deg"] == pytest.approx({"mean": every.mean(), "std": every.std(), "n": 11})
+    assert va["pitch_deg"]["mean"] == pytest.approx(math.degrees(0.7 / 11))
+    assert va["plan_ms"] == pytest.approx((2.0 * 10 + 5.0 * 30 + 2.0 * 30) / 70) and va["plan_ms_max"] == 9.0
+    assert va["failures"] == {"rollover": 2, "timeout": 1} and list(va["failures"]) == ["rollover", "timeout"]
+    maml = table["medium"]["maml*"]
+    assert maml["success_of"] == "0/1" and maml["time_s"] is None and maml["failures"] == {"stuck": 1}
+    assert maml["roll_deg_trials"] is None and maml["pitch_deg_trials"] is None
+    assert maml["success_ci"]["lo"] == 0.0 and maml["success_ci"]["hi"] == pytest.approx(0.793451, abs=1e-6)
+    low = table["low"]["va*"]
+    assert low["time_s"] == {"mean": 10.0, "std": None, "n": 1}  # no sd of one success
+    assert low["roll_deg_trials"] == pytest.approx({"mean": math.degrees(0.2), "std": None, "n": 1})
+    assert low["failures"] == {} and low["success_ci"]["hi"] == 1.0
+    assert summary["planning"]["va*"] == pytest.approx({"mean": (20 + 150 + 20 * 3 + 20) / 80, "max": 9.0,
+                                                        "steps": 80, "trials": 6})
+    assert summary["planning"]["maml*"] == {"mean": 2.0, "max": 3.0, "steps": 10, "trials": 1}
+
+
+def test_trials_of_several_robots_are_tabled_per_robot():
+    summary = navigation_summary(TRIALS)
+    assert summary["robots"] == ["nominal", "target"]
+    nominal, target = summary["by_robot"]["nominal"], summary["by_robot"]["target"]
+    assert list(nominal) == ["low", "medium"] and list(nominal["medium"]) == ["va*", "maml*"]
+    assert nominal["medium"]["va*"]["success_of"] == "2/2" and nominal["medium"]["va*"]["failures"] == {}
+    assert list(target) == ["medium"] and list(target["medium"]) == ["va*"]
+    assert target["medium"]["va*"]["success_of"] == "0/3" and target["medium"]["va*"]["time_s"] is None
+    assert target["medium"]["va*"]["failures"] == {"rollover": 2, "timeout": 1}
+    bare = navigation_summary([{k: v for k, v in t.items() if k != "settings"} for t in TRIALS])
+    assert "robots" not in bare and "by_robot" not in bare and bare["table"] == summary["table"]
+
+
+def test_robot_labels():
+    other_nominal = {"robot": {"name": "nominal", "wheelbase_m": 0.5}}
+    trials = [{"robot": NOMINAL}, {"settings": {"robot": NOMINAL}}, {"robot": {"family": "mass=0.8:1.2"}},
+              {"robot": other_nominal}, {}, {"robot": {"family": ""}}]
+    assert robot_labels(trials) == ["nominal", "nominal", "random:mass=0.8:1.2", "nominal #2", None, "random"]
+
+
+def test_the_markdown_shows_the_interval_and_the_papers_angles():
+    text = table_markdown(navigation_summary(TRIALS)["table"])
+    lines = text.splitlines()
+    assert lines[0].startswith("| level | method | success [95% CI] |") and len(lines) == 2 + 3
+    assert f"| medium | va* | 2/5 [12, 77]% | 23.0 ± 4.2 | {math.degrees(0.2):.1f} ± 0.0 |" in text
+    assert "| low | va* | 1/1 [21, 100]% | 10.0 |" in text
+    assert text.endswith("| stuck 1 |") and "| rollover 2, timeout 1 |" in text
