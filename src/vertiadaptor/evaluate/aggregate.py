@@ -18,8 +18,9 @@ from .statistics import paired, summary
 
 
 def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) -> dict:
-    levels = {lv: [w.name for w in worlds if w.level == lv] for lv in LEVELS}
-    levels = {lv: names for lv, names in levels.items() if names} | {"all": [w.name for w in worlds]}
+    world_level = {w.name: w.level for w in worlds}  # a world once, however many problems it has
+    levels = {lv: [n for n, level in world_level.items() if level == lv] for lv in LEVELS}
+    levels = {lv: ns for lv, ns in levels.items() if ns} | {"all": list(world_level)}
     out = {k: {} for k in ("mse", "mse_prior", "loss", "mse_per_dof_one_step", "error_vs_step", "adapt_s",
                            "adapt_steps", "adapt_steps_run", "paired_vs_va", "examples_sweep")}
     for label, seeds in per_world.items():

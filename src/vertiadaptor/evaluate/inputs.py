@@ -24,7 +24,8 @@ class EvalInputs:
     """What every run is evaluated on: the test worlds, the validation worlds that choose the tuned settings
     (empty when nothing is tuned here), the skipped test worlds (name -> reason), the trajectory figure's query,
     the tuned settings read from an earlier evaluation (tuned label -> seed -> overrides; None: tuned here) and
-    where the tuned settings come from (``tuning_source``)."""
+    where the tuned settings come from (``tuning_source``); ``data``: the evaluated store (where a worker reads the
+worlds' maps for ``--terrain-at predicted``)."""
 
     worlds: list[EvalWorld]
     tuning_worlds: list[EvalWorld]
@@ -32,6 +33,7 @@ class EvalInputs:
     shown: tuple[str, int]
     tuned_from: dict[str, dict[str, dict]] | None = None
     tuning_source: dict | None = None
+    data: str | None = None
 
 
 def tuned_settings(path: Path) -> dict[str, dict[str, dict]]:
@@ -64,7 +66,7 @@ def load_inputs(store: DatasetStore, cfg: EvaluateConfig, key: str | None, tunin
     worlds, skipped = load_eval_worlds(store, evaluated, key, cfg.protocol)
     if not worlds:
         raise InputError(f"no world of split {cfg.split!r} fits the protocol: {skipped}", store.path)
-    inputs = EvalInputs(worlds, [], skipped, shown_query(worlds))
+    inputs = EvalInputs(worlds, [], skipped, shown_query(worlds), data=str(store.path))
     if not tuning:
         return inputs
     if cfg.tuned_from is not None:

@@ -1,24 +1,32 @@
-"""The test protocol: per unseen world, one adaptation buffer and query windows that never overlap it.
+"""The test protocol: per unseen world, adaptation buffers and query windows that never overlap them.
 
 Per test world (docs/evaluation.md):
 
 * episodes are read as the trainer reads them (``dataset.sampler``: trimmed at
   the first non-finite pose and at the onset of a flip);
 * the **adaptation buffer** is contiguous driving: the first ``examples``
-  transitions (default 281 = the paper's 28.1 s) of the world's first episode
-  that has that many (episodes in store order); a world without such an
-  episode is skipped and listed in ``skipped``;
-* the **queries** are windows of ``max_horizon`` transitions starting every
-  ``query_stride`` steps in the world's *other* episodes (if it has only one,
-  in that episode after the buffer), evenly thinned to at most
-  ``max_queries``. No query step is a buffer step (tested).
+  transitions (default 281 = the paper's 28.1 s; ``adapt_seconds`` says the
+  same in seconds) of a drive;
+* ``other-drive`` (default): one buffer, from the world's first episode that
+  has ``examples`` transitions (episodes in store order); the **queries** are
+  windows of ``max_horizon`` transitions starting every ``query_stride``
+  steps in the world's *other* episodes (if it has only one, in that episode
+  after the buffer), evenly thinned to at most ``max_queries``;
+* ``same-drive`` (the paper's physical test): one problem per episode that
+  has ``examples + score_steps`` transitions, each adapted on its own first
+  ``examples`` transitions and scored on windows starting at every pose
+  (stride 1) of the next ``score_steps`` whose ``max_horizon`` transitions lie
+  in that scored stretch; the world's numbers are the mean over its problems.
 
-Every method sees the same buffer and the same queries.
+A world without a qualifying episode (or query) is skipped and listed in
+``skipped``. No query step is a buffer step of its problem (tested). Every
+method sees the same buffers and the same queries.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import numpy as np
 import torch
@@ -28,28 +36,59 @@ from ..dataset.sampler import EpisodeArrays, episode_window, load_world_episodes
 from ..dataset.store import DatasetStore
 from ..errors import ConfigError
 from ..models.api import episode_transitions
+from ..sim.simulator import DT_S
+
+DEFAULT_EXAMPLES = 281
+"""the paper's 28.1 s adaptation buffer, in transitions"""
 
 
 @dataclasses.dataclass
 class EvalProtocol:
     """How buffers and queries are cut from a test world."""
 
-    examples: int = 281
-    """M: adaptation buffer transitions (contiguous, from one episode)"""
+    examples: int | None = None
+    """M: adaptation buffer transitions (contiguous, from the start of one episode; default 281 = 28.1 s)"""
+    adapt_seconds: float | None = None
+    """the buffer in seconds instead: sets examples = round(adapt_seconds / 0.1 s) (an --examples other than that
+    and the default is refused); the protocol records examples and clears this"""
+    protocol: Literal["other-drive", "same-drive"] = "other-drive"
+    """other-drive: one buffer per world, queries from its other episodes; same-drive: each long enough episode
+    adapted on its first --examples transitions and scored from every pose of its next --score-seconds"""
+    score_seconds: float = 42.2
+    """same-drive: seconds after the buffer whose poses start the query windows (the paper's 42.2 s)"""
+    terrain_at: Literal["logged", "predicted"] = "logged"
+    """logged: rollouts read the codes at the logged poses (along the true path); predicted: the run's SWAEs at
+    the predicted pose of every rollout step, as a planner does (the deployment number)"""
     horizon: int = 8
     """T_pred: rollout steps of the MSE (the paper's Table II quantity)"""
     max_horizon: int = 64
     """query windows are this many transitions long: error vs step is measured out to it"""
     query_stride: int = 10
-    """steps between the starts of consecutive query windows"""
+    """other-drive: steps between the starts of consecutive query windows"""
     max_queries: int = 64
-    """query windows per world (an evenly spaced subset when there are more)"""
+    """other-drive: query windows per world (an evenly spaced subset when there are more)"""
 
     def __post_init__(self) -> None:
+        if self.adapt_seconds is not None:
+            steps = round(self.adapt_seconds / DT_S)
+            if self.examples not in (None, DEFAULT_EXAMPLES, steps):  # the default: not given
+                raise ConfigError(f"--examples {self.examples} and --adapt-seconds {self.adapt_seconds:g} "
+                                  f"({steps} transitions) disagree: give one of them")
+            self.examples, self.adapt_seconds = steps, None
+        elif self.examples is None:
+            self.examples = DEFAULT_EXAMPLES
         if self.examples < 1 or not 1 <= self.horizon <= self.max_horizon or self.query_stride < 1 \
                 or self.max_queries < 1:
             raise ConfigError(f"invalid EvalProtocol: need examples, query_stride, max_queries >= 1 and "
                               f"1 <= horizon <= max_horizon; got {self}")
+        if self.protocol == "same-drive" and self.score_steps < self.max_horizon:
+            raise ConfigError(f"--score-seconds {self.score_seconds:g} ({self.score_steps} transitions) is shorter "
+                              f"than a query window (--max-horizon {self.max_horizon})")
+
+    @property
+    def score_steps(self) -> int:
+        """same-drive: the scored transitions after the buffer, ``round(score_seconds / 0.1 s)``."""
+        return round(self.score_seconds / DT_S)
 
 
 @dataclasses.dataclass
@@ -83,7 +122,8 @@ class QueryWindows:
 
 @dataclasses.dataclass
 class EvalWorld:
-    """One unseen world: its adaptation buffer and its query windows."""
+    """One problem of an unseen world: its adaptation buffer and its query windows (other-drive: the world's
+    only problem; same-drive: one episode's)."""
 
     key: str
     name: str
@@ -113,15 +153,27 @@ class EvalWorld:
         return {(int(e), int(t0) + t) for e, t0 in self.queries.source for t in range(H)}
 
 
-def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol: EvalProtocol) -> QueryWindows:
-    H = protocol.max_horizon
+def query_starts(episodes: list[EpisodeArrays], buffer_episode: int, protocol: EvalProtocol) -> list[tuple[int, int]]:
+    """(episode, first step) of the query windows of the problem adapted on the start of ``buffer_episode``:
+    other-drive, every ``query_stride`` steps of the other episodes (one episode only: after the buffer), evenly
+    thinned to ``max_queries``; same-drive, every step of ``buffer_episode`` from ``examples`` on whose window
+    ends by ``examples + score_steps``."""
+    H, M = protocol.max_horizon, protocol.examples
+    if protocol.protocol == "same-drive":
+        return [(buffer_episode, t0) for t0 in range(M, M + protocol.score_steps - H + 1)]
     others = [i for i in range(len(episodes)) if i != buffer_episode]
     starts = []
     for i in others or [buffer_episode]:
-        first = protocol.examples if i == buffer_episode else 0  # one episode only: after the buffer
+        first = M if i == buffer_episode else 0  # one episode only: after the buffer
         starts += [(i, t0) for t0 in range(first, len(episodes[i].control) - H + 1, protocol.query_stride)]
     if len(starts) > protocol.max_queries:
         starts = [starts[j] for j in np.linspace(0, len(starts) - 1, protocol.max_queries).round().astype(int)]
+    return starts
+
+
+def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol: EvalProtocol) -> QueryWindows:
+    H = protocol.max_horizon
+    starts = query_starts(episodes, buffer_episode, protocol)
     E = episodes[0].embedding.shape[-1]
     if not starts:
         return QueryWindows(torch.zeros(0, H + 1, 6), torch.zeros(0, H, 2), torch.zeros(0, H, E),
@@ -131,21 +183,25 @@ def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol:
 
 
 def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | None,
-                protocol: EvalProtocol) -> tuple[list[EvalWorld], dict[str, str]]:
-    """The test worlds of ``worlds`` (keys) under ``protocol``, in name order, and the skipped ones
-    (name -> reason)."""
+                     protocol: EvalProtocol) -> tuple[list[EvalWorld], dict[str, str]]:
+    """The problems of the test worlds ``worlds`` (keys) under ``protocol``, in name order (other-drive: one a
+    world; same-drive: one per long enough episode, in episode order, sharing the world's name), and the
+    skipped worlds (name -> reason)."""
     episodes = load_world_episodes(store, worlds, embeddings)
+    same = protocol.protocol == "same-drive"
+    need = protocol.examples + protocol.score_steps if same else protocol.examples
     out, skipped = [], {}
     for key in worlds:
         meta = store.world_meta(key)
         eps = episodes.get(key, [])
-        long_enough = [i for i, e in enumerate(eps) if len(e.control) >= protocol.examples]
+        long_enough = [i for i, e in enumerate(eps) if len(e.control) >= need]
         if not long_enough:
-            skipped[meta["name"]] = f"no episode with {protocol.examples} usable transitions"
+            skipped[meta["name"]] = f"no episode with {need} usable transitions"
             continue
-        queries = _query_windows(eps, long_enough[0], protocol)
-        if not len(queries):
+        problems = [EvalWorld(key, meta["name"], meta["level"], meta["kind"], eps, i, _query_windows(eps, i, protocol))
+                    for i in (long_enough if same else long_enough[:1])]
+        if not len(problems[0].queries):
             skipped[meta["name"]] = f"no query window of {protocol.max_horizon} transitions outside the buffer"
             continue
-        out.append(EvalWorld(key, meta["name"], meta["level"], meta["kind"], eps, long_enough[0], queries))
+        out += problems
     return sorted(out, key=lambda w: w.name), skipped

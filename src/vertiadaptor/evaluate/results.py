@@ -47,6 +47,7 @@ from .aggregate import aggregate
 from .config import EvaluateConfig
 from .inputs import ALL, EvalInputs, load_inputs
 from .labels import gets_tuned, label_of, seed_of
+from .protocol import EvalWorld
 from .run import RunTask, evaluate_run
 from .saved import code_digest, inputs_digest, read_saved, saved_path
 from .trajectories import trajectories
@@ -169,8 +170,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     return {
         "schema": SCHEMA, "protocol": dataclasses.asdict(cfg.protocol), "versions": _versions(), "data": str(data),
         "split": cfg.split, "embeddings": key, "tuning_source": inputs.tuning_source,
-        "worlds": [{"name": w.name, "level": w.level, "kind": w.kind, "buffer_episode": w.buffer_episode,
-                    "episodes": len(w.episodes), "queries": len(w.queries)} for w in worlds],
+        "worlds": _world_entries(worlds),
         "skipped_worlds": inputs.skipped, "methods": methods, "tuning": tuning,
         "seeds": {label: m["seeds"] for label, m in methods.items()},
         **aggregate(per_world, worlds, cfg.examples_sweep), "per_world": per_world,
@@ -181,6 +181,19 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
                                      for i, task in enumerate(tasks)}},
         "wall_s": time.perf_counter() - started,
     }
+
+
+def _world_entries(worlds: list[EvalWorld]) -> list[dict]:
+    """One entry per world: ``buffer_episode`` its first problem's, ``buffer_episodes`` every problem's (same-drive:
+    each episode adapted on), ``queries`` the sum over its problems."""
+    out: dict[str, dict] = {}
+    for w in worlds:
+        entry = out.setdefault(w.name, {"name": w.name, "level": w.level, "kind": w.kind,
+                                        "buffer_episode": w.buffer_episode, "buffer_episodes": [],
+                                        "episodes": len(w.episodes), "queries": 0})
+        entry["buffer_episodes"].append(w.buffer_episode)
+        entry["queries"] += len(w.queries)
+    return list(out.values())
 
 
 def _indexed_evaluate_run(job: tuple[int, RunTask]) -> tuple[int, list[dict]]:

@@ -1,7 +1,8 @@
 """One unit of evaluation: a trained run (or the bicycle) adapted and rolled out on every test world.
 
-Per world (:func:`evaluate_model`): the adapted and the prior accuracy on the
-queries, adaptation wall time and steps, the held-out check of a baseline
+Per world (:func:`evaluate_model`, the mean over its problems): the adapted and
+the prior accuracy on the queries (codes at the logged or at the predicted
+poses), adaptation wall time and steps, the held-out check of a baseline
 adapted with a holdout, the buffer size sweep; a run whose label is its bare
 method is also evaluated in its tuned configuration (:func:`evaluate_run`).
 """
@@ -12,13 +13,15 @@ import dataclasses
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
+from ..dataset.store import DatasetStore
 from ..errors import InputError
-from ..models import load_run
+from ..models import api
 from ..models.bicycle import REFERENCE, KinematicBicycle
 from ..models.holdout import holdout_loss, split_holdout
-from ..models.metrics import accuracy
+from ..models.metrics import Terrain, accuracy, lookup_rollout
 from ..models.tuning_grids import TUNED_GRIDS
 from .config import EvaluateConfig
 from .inputs import EvalInputs
@@ -28,41 +31,66 @@ from .tuning import tune_adaptation, tuned_config
 
 
 def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: tuple[str, int],
-                   sweep: bool = True, priors: dict | None = None) -> tuple[dict, list]:
+                   sweep: bool = True, priors: dict | None = None,
+                   terrain: dict[str, Terrain] | None = None) -> tuple[dict, list]:
     """Per world: adapted and prior accuracy, adaptation wall time (after one warm-up adaptation) and steps,
     and (``sweep``) the sweep's MSE per buffer size, on the queries' first ``horizon`` steps (the same
-    number as on the whole windows, rollouts being causal, at a fraction of the cost); and the adapted
-    rollout ``(H+1, 6)`` of the ``shown`` (world name, query index) query. ``priors`` (world name -> row):
-    rows whose ``prior`` is this model's (the same trained weights adapted otherwise), not computed again."""
+    number as on the whole windows, rollouts being causal, at a fraction of the cost), each the mean over the
+    world's problems (same-drive: its episodes); and the adapted rollout ``(H+1, 6)`` of the ``shown`` (world
+    name, query index of its first problem) query. ``priors`` (world name -> row): rows whose ``prior`` is this
+    model's (the same trained weights adapted otherwise), not computed again. ``terrain`` (world name -> lookup):
+    rollouts read the codes at the predicted poses (``--terrain-at predicted``)."""
     p = cfg.protocol
     model.eval()
     device = model.delta_scale.device
     model.adapt(worlds[0].buffer(p.examples))  # warm-up, untimed
-    out = {}
+    problems: dict[str, list[dict]] = {}
+    poses = None
     for w in worlds:
+        lookup = None if terrain is None else terrain[w.name]
         t0 = time.perf_counter()
         adapted = model.adapt(w.buffer(p.examples))
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         adapt_s = time.perf_counter() - t0
-        row = {**accuracy(adapted, w.queries, p.horizon, model.delta_scale), "adapt_s": adapt_s,
+        row = {**accuracy(adapted, w.queries, p.horizon, model.delta_scale, lookup), "adapt_s": adapt_s,
                "adapt_steps": adapted.adapt_steps, "adapt_steps_run": getattr(adapted, "steps_run", adapted.adapt_steps),
                "prior": priors[w.name]["prior"] if priors is not None else
-               accuracy(model.prior(), w.queries, p.horizon, model.delta_scale)}
+               accuracy(model.prior(), w.queries, p.horizon, model.delta_scale, lookup)}
         holdout = getattr(getattr(model, "config", None), "adapt_holdout", 0.0)
         if holdout > 0:
             row["holdout"] = _holdout_check(model, adapted, w.buffer(p.examples), holdout)
         if sweep and cfg.examples_sweep:
             head = w.queries.head(p.horizon)
             row["sweep"] = {str(m): accuracy(model.adapt(w.buffer(m or None)), head, p.horizon,
-                                             model.delta_scale)["mse"] for m in cfg.examples_sweep}
-        out[w.name] = row
-        if w.name == shown[0]:
+                                             model.delta_scale, lookup)["mse"] for m in cfg.examples_sweep}
+        problems.setdefault(w.name, []).append(row)
+        if w.name == shown[0] and poses is None:
             q, previous = slice(shown[1], shown[1] + 1), w.queries.previous_pose
+            previous = None if previous is None else previous[q]
             with torch.no_grad():
                 poses = adapted.rollout(w.queries.pose[q, 0], w.queries.control[q], w.queries.embedding[q],
-                                        previous_pose=None if previous is None else previous[q])[0]
-    return out, poses.tolist()
+                                        previous_pose=previous)[0] if lookup is None else \
+                    lookup_rollout(adapted, w.queries.pose[q, 0], w.queries.control[q], lookup, previous)[0]
+    return {name: _mean_rows(rows) for name, rows in problems.items()}, poses.tolist()
+
+
+def _mean_rows(rows: list):
+    """The element-wise mean of rows of equal structure (dicts, lists of numbers, numbers); one row as it is."""
+    if len(rows) == 1:
+        return rows[0]
+    if isinstance(rows[0], dict):
+        return {k: _mean_rows([r[k] for r in rows]) for k in rows[0]}
+    if isinstance(rows[0], list):
+        return np.mean(rows, 0).tolist()
+    return float(np.mean(rows))
+
+
+def world_lookups(run, inputs: EvalInputs) -> dict[str, Terrain]:
+    """World name -> the run's terrain lookup (``models.api.terrain_codes``: its SWAEs, as its training store
+    records them) on each evaluated world, built in the process that evaluates the run."""
+    store = DatasetStore(inputs.data)
+    return {w.name: api.terrain_codes(run, store.world(w.key)) for w in {w.name: w for w in inputs.worlds}.values()}
 
 
 def _holdout_check(model, adapted, buffer, fraction: float) -> dict:
@@ -89,14 +117,17 @@ def evaluate_run(task: RunTask) -> list[dict]:
     ``run_wall_s`` (seconds for the whole run)."""
     started = time.perf_counter()
     inputs, cfg = task.inputs, task.cfg
+    terrain = None  # the bicycle reads no terrain
     if task.path is None:
         method, label, seed, model, tuned_too = REFERENCE, REFERENCE, "0", KinematicBicycle(), False
     else:
-        run = load_run(task.path)
+        run = api.load(task.path)
         method, label, model = run.method, label_of(run), run.model
         seed = seed_of(run)
         tuned_too = (bool(inputs.tuning_worlds) or inputs.tuned_from is not None) and gets_tuned(run)
-    rows, poses = evaluate_model(model, inputs.worlds, cfg, inputs.shown, sweep=not tuned_too)
+        if cfg.protocol.terrain_at == "predicted":
+            terrain = world_lookups(run, inputs)
+    rows, poses = evaluate_model(model, inputs.worlds, cfg, inputs.shown, sweep=not tuned_too, terrain=terrain)
     entries = [{"label": label, "method": method, "seed": seed, "rows": rows, "poses": poses, "tuning": None}]
     if tuned_too:
         if inputs.tuned_from is not None:
@@ -104,7 +135,7 @@ def evaluate_run(task: RunTask) -> list[dict]:
         else:
             overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
         tuned = model.with_adaptation(tuned_config(model.config, overrides))
-        rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows)
+        rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows, terrain=terrain)
         entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
                         "tuning": {"overrides": overrides, "table": table}})
     for entry in entries:

@@ -95,13 +95,14 @@ def tune_adaptation(model, worlds: Iterable[TuningWorld], protocol: EvalProtocol
                 try:
                     pred = adapting.adapt(w.buffer(protocol.examples))
                 except DivergedError:
-                    mse[w.name] = math.inf
+                    mse.setdefault(w.name, []).append(math.inf)
                     continue
                 secs.append(time.perf_counter() - t0)
                 steps.append(pred.adapt_steps)
                 run.append(getattr(pred, "steps_run", pred.adapt_steps))
                 value = accuracy(pred, w.queries.head(protocol.horizon), protocol.horizon, model.delta_scale)["mse"]
-                mse[w.name] = value if math.isfinite(value) else math.inf
+                mse.setdefault(w.name, []).append(value if math.isfinite(value) else math.inf)
+            mse = {name: float(np.mean(values)) for name, values in mse.items()}  # a world: its problems' mean
             table.append({"overrides": point, "mse": float(np.mean(list(mse.values()))), "mse_worlds": mse,
                           "adapt_steps": float(np.mean(steps)) if steps else math.nan,
                           "steps_run": float(np.mean(run)) if run else math.nan,

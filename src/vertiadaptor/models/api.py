@@ -42,6 +42,7 @@ from ..sim.simulator import DT_S
 from ..worlds.classes import CLASSES, Hardness
 from ..worlds.world import World
 from .checkpoint import Run, load_run
+from .metrics import lookup_rollout
 from .predictor import Predictor
 
 ADAPTED_WEIGHTS, ADAPTED_META = "adapted.safetensors", "adapted.json"
@@ -299,11 +300,7 @@ def rollout(predictor: Predictor, x0: torch.Tensor, controls: torch.Tensor, terr
             codes = torch.zeros(K, H, RAW_EMBED_DIM, device=device) if terrain is None else \
                 torch.as_tensor(terrain, dtype=torch.float32).to(device)
             return predictor.rollout(x, controls, codes, before).float()
-        poses = [x]
-        for t in range(H):
-            poses.append(predictor.predict(poses[-1], controls[:, t], terrain(poses[-1]).to(device), before).float())
-            before = poses[-2]
-        return torch.stack(poses, -2)
+        return lookup_rollout(predictor, x, controls, terrain, before)
 
 
 def _device_of(predictor: Predictor) -> torch.device:

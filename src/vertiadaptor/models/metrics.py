@@ -18,9 +18,16 @@ leading dim:
 * ``pos_err_m`` / ``ang_err_rad`` per step 1..H: mean over windows of the
   position error norm and of the norm of the (roll, pitch, yaw) error
   (Fig. 3 middle and right).
+
+``terrain`` (optional, poses ``(B, 6)`` -> codes ``(B, E)``): the rollouts read
+the codes at the *predicted* pose of every step (:func:`lookup_rollout`, as a
+planner does) instead of the logged codes along the true path; the one-step
+RMSE starts from logged poses, so it reads the logged codes either way.
 """
 
 from __future__ import annotations
+
+from typing import Callable
 
 import torch
 
@@ -28,11 +35,33 @@ from .losses import pose_error, weighted_loss
 from .predictor import Predictor
 
 
+Terrain = Callable[[torch.Tensor], torch.Tensor]
+"""poses ``(B, 6)`` -> terrain codes ``(B, E)``"""
+
+
+def lookup_rollout(predictor: Predictor, x0: torch.Tensor, controls: torch.Tensor, terrain: Terrain,
+                   previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+    """World poses ``(B, H+1, 6)`` (float32) of ``predict`` from ``x0`` ``(B, 6)`` under ``controls`` ``(B, H, 2)``,
+    the codes of each step looked up at its start pose (``terrain``, one batched call a step); ``previous_pose``
+    ``(B, 6)``: the pose one step before ``x0`` (None: at rest)."""
+    poses, before = [x0], previous_pose
+    for t in range(controls.shape[-2]):
+        codes = terrain(poses[-1]).to(x0.device)
+        poses.append(predictor.predict(poses[-1], controls[..., t, :], codes, before).float())
+        before = poses[-2]
+    return torch.stack(poses, -2)
+
+
 @torch.no_grad()
-def accuracy(predictor: Predictor, queries, horizon: int, delta_scale: torch.Tensor) -> dict:
-    """The metrics of the module docstring for ``predictor`` on ``queries``; lists are JSON-ready."""
-    traj = predictor.rollout(queries.pose[..., 0, :], queries.control, queries.embedding,
-                             previous_pose=queries.previous_pose)  # (..., H+1, 6)
+def accuracy(predictor: Predictor, queries, horizon: int, delta_scale: torch.Tensor,
+             terrain: Terrain | None = None) -> dict:
+    """The metrics of the module docstring for ``predictor`` on ``queries`` (``terrain``: codes looked up at the
+    predicted poses, queries ``(Q, ...)``); lists are JSON-ready."""
+    if terrain is None:
+        traj = predictor.rollout(queries.pose[..., 0, :], queries.control, queries.embedding,
+                                 previous_pose=queries.previous_pose)  # (..., H+1, 6)
+    else:
+        traj = lookup_rollout(predictor, queries.pose[:, 0], queries.control, terrain, queries.previous_pose)
     err = pose_error(traj[..., 1:, :], queries.pose[..., 1:, :])  # (..., H, 6)
     steps = queries.transitions()
     one = pose_error(predictor.predict(steps.pose, steps.control, steps.embedding,

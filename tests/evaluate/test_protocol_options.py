@@ -1,0 +1,140 @@
+"""evaluate's two options: --protocol same-drive (adapt on a drive's start, score its next seconds) and
+--terrain-at predicted (codes looked up at the predicted poses)."""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from vertiadaptor import cli
+from vertiadaptor.errors import ConfigError
+from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
+from vertiadaptor.models import api
+from vertiadaptor.models.metrics import accuracy
+
+SAME = EvalProtocol(adapt_seconds=1.2, score_seconds=2.0, protocol="same-drive", horizon=4, max_horizon=8)
+
+
+def test_adapt_seconds_and_examples_are_one_buffer():
+    assert EvalProtocol(adapt_seconds=28.1).examples == EvalProtocol().examples == 281
+    assert EvalProtocol(examples=12, adapt_seconds=1.2).examples == 12 and SAME.examples == 12
+    assert SAME.score_steps == 20 and EvalProtocol().score_steps == 422
+    with pytest.raises(ConfigError, match="disagree"):
+        EvalProtocol(examples=30, adapt_seconds=1.2)
+    with pytest.raises(ConfigError, match="shorter than a query window"):
+        EvalProtocol(protocol="same-drive", score_seconds=0.5, max_horizon=8)
+
+
+def test_same_drive_adapts_on_each_drive_start_and_scores_every_pose_after_it(recorded_dataset):
+    store = recorded_dataset
+    problems, skipped = load_eval_worlds(store, store.world_hashes(), None, SAME)
+    assert problems and len({w.name for w in problems}) + len(skipped) == 6
+    M, S, H = 12, 20, 8
+    for name in {w.name for w in problems}:
+        mine = [w for w in problems if w.name == name]
+        long_enough = [i for i, e in enumerate(mine[0].episodes) if len(e.control) >= M + S]
+        assert [w.buffer_episode for w in mine] == long_enough  # one problem per long enough drive
+        for w in mine:
+            e = w.buffer_episode
+            assert w.buffer_steps(M) == {(e, t) for t in range(M)}
+            torch.testing.assert_close(w.buffer(M).pose.double(), torch.from_numpy(w.episodes[e].pose[:M]),
+                                       atol=1e-5, rtol=0)
+            want = {(e, t0) for t0 in range(M, M + S - H + 1)}  # every pose whose window ends in the scored S
+            assert {tuple(s) for s in w.queries.source.tolist()} == want and len(w.queries) == len(want)
+            steps = {(e, t0 + t) for e, t0 in want for t in range(H)}
+            assert w.query_steps() == steps and not steps & w.buffer_steps(M)
+            assert max(t for _, t in steps) < M + S
+
+
+class _Replay:
+    """A predictor that steps to the pose its code holds (``code[:6]``): with the logged codes, the logged path."""
+
+    adapt_steps = 0
+
+    def predict(self, state, control, embedding, previous_pose=None):
+        return embedding[..., :6].clone()
+
+    def rollout(self, x0, controls, embeddings, previous_pose=None):
+        return torch.cat([x0[:, None], embeddings[..., :6]], 1)
+
+
+def _replay_queries(recorded_dataset):
+    """Query windows whose code at each step holds the next logged pose, and the lookup of the logged code at a
+    logged pose (nearest logged pose)."""
+    w = load_eval_worlds(recorded_dataset, recorded_dataset.world_hashes(), None,
+                         EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3))[0][0]
+    q = w.queries
+    q.embedding = q.pose[:, 1:].clone()
+    table_pose, table_code = q.pose[:, :-1].reshape(-1, 6), q.embedding.reshape(-1, 6)
+
+    def logged(poses):
+        return table_code[(poses[:, None] - table_pose[None]).abs().sum(-1).argmin(1)]
+    return q, logged
+
+
+def test_predicted_terrain_equals_logged_when_the_prediction_follows_the_logged_path(recorded_dataset):
+    q, logged = _replay_queries(recorded_dataset)
+    at_logged = accuracy(_Replay(), q, 4, torch.ones(6))
+    at_predicted = accuracy(_Replay(), q, 4, torch.ones(6), terrain=logged)
+    assert at_predicted == at_logged and at_logged["mse"] < 1e-10
+    shifted = accuracy(_Replay(), q, 4, torch.ones(6), terrain=lambda p: logged(p) + 0.1 * p[:, :1])
+    assert shifted["mse"] > 1e-4  # a lookup that depends on the predicted pose changes the rollout
+    x0, u = q.pose[:, 0], q.control
+    torch.testing.assert_close(api.rollout(_Replay(), x0, u, logged), q.pose)  # the API's rollout: one helper
+
+
+def _train(store, out, capsys):
+    assert cli.main(["dataset", "split", str(store.path), "--test-fraction", "0.34", "--val-fraction", "0.17",
+                     "--allow-missing-classes", "--json"]) == 0
+    assert cli.main(["train", "--data", str(store.path), "--embeddings", "none", "--out", str(out), "--preset",
+                     "tiny", "--steps", "1", "--num-trajectories", "4", "--num-examples", "2", "--no-progress"]) == 0
+    capsys.readouterr()
+
+
+def test_options_are_recorded_and_resume_refuses_the_other_option(recorded_dataset, tmp_path, capsys):
+    run, out = tmp_path / "va", tmp_path / "eval"
+    _train(recorded_dataset, run, capsys)
+    base = ["evaluate", "--runs", str(run), "--data", str(recorded_dataset.path), "--out", str(out), "--embeddings",
+            "none", "--adapt-seconds", "1.2", "--horizon", "4", "--max-horizon", "8", "--no-tuned", "--json"]
+    assert cli.main(base + ["--protocol", "same-drive", "--score-seconds", "2.0"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["protocol"]["protocol"] == "same-drive" and res["protocol"]["examples"] == 12
+    assert all(w["queries"] == 13 * len(w["buffer_episodes"]) for w in res["worlds"])
+    for flag in (["--protocol", "other-drive"], ["--protocol", "same-drive", "--score-seconds", "2.0",
+                                                 "--terrain-at", "predicted"]):
+        capsys.readouterr()
+        assert cli.main(base + ["--score-seconds", "2.0"] + flag) == 2
+        assert ("protocol" if "other-drive" in flag else "terrain_at") in capsys.readouterr().err
+    logged = tmp_path / "logged"  # without terrain codes, the lookup gives the logged zeros: the same numbers
+    args = base[:6] + [str(logged)] + base[7:]
+    assert cli.main(args) == 0 and cli.main(args[:6] + [str(tmp_path / "pred")] + args[7:] + ["--terrain-at",
+                                                                                               "predicted"]) == 0
+    mse = [json.loads((tmp_path / d / "results.json").read_text())["per_world"]["va"]["0"] for d in ("logged", "pred")]
+    assert all(mse[0][n]["mse"] == pytest.approx(mse[1][n]["mse"], rel=1e-5) for n in mse[0])
+
+
+@pytest.mark.slow
+def test_predicted_terrain_with_the_runs_swaes(tmp_path_factory, capsys):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "models"))
+    import tiny_adapt_runs
+    root = tiny_adapt_runs.build(tmp_path_factory.mktemp("adapt-runs"))
+    wall, res = {}, {}
+    for at in ("logged", "predicted"):
+        out = root / f"eval-{at}"
+        started = time.perf_counter()
+        assert cli.main(["evaluate", "--runs", str(root / "va"), str(root / "node"), "--data", str(root / "data.zarr"),
+                         "--out", str(out), "--examples", "12", "--horizon", "4", "--max-horizon", "8",
+                         "--query-stride", "2", "--no-tuned", "--terrain-at", at, "--json"]) == 0
+        wall[at] = time.perf_counter() - started
+        res[at] = json.loads((out / "results.json").read_text())
+    capsys.readouterr()
+    for label in ("va", "node"):
+        a, b = res["logged"]["mse"][label]["all"]["mean"], res["predicted"]["mse"][label]["all"]["mean"]
+        assert np.isfinite(b) and a != b, label
+        print(f"{label}: mse logged {a:.6g} predicted {b:.6g} ({(b - a) / a:+.1%})")
+    assert res["logged"]["mse"]["bicycle"] == res["predicted"]["mse"]["bicycle"]
+    print(f"wall logged {wall['logged']:.2f} s, predicted {wall['predicted']:.2f} s")
