@@ -117,7 +117,6 @@ def test_options_are_recorded_and_resume_refuses_the_other_option(recorded_datas
     assert all(mse[0][n]["mse"] == pytest.approx(mse[1][n]["mse"], rel=1e-5) for n in mse[0])
 
 
-@pytest.mark.slow
 def test_predicted_terrain_with_the_runs_swaes(tmp_path_factory, capsys):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "models"))
     import tiny_adapt_runs
