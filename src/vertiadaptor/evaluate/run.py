@@ -54,7 +54,8 @@ def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: t
             torch.cuda.synchronize(device)
         adapt_s = time.perf_counter() - t0
         row = {**accuracy(adapted, w.queries, p.horizon, model.delta_scale, lookup), "adapt_s": adapt_s,
-               "adapt_steps": adapted.adapt_steps, "adapt_steps_run": getattr(adapted, "steps_run", adapted.adapt_steps),
+               "adapt_steps": adapted.adapt_steps,
+               "adapt_steps_run": getattr(adapted, "steps_run", adapted.adapt_steps),
                "prior": priors[w.name]["prior"] if priors is not None else
                accuracy(model.prior(), w.queries, p.horizon, model.delta_scale, lookup)}
         holdout = getattr(getattr(model, "config", None), "adapt_holdout", 0.0)
