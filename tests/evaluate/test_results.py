@@ -49,6 +49,7 @@ def test_metrics_against_numpy(recorded_dataset):
     err = pose[:, :1] - pose[:, 1:]
     err[..., 3:] = wrap_angle(err[..., 3:])
     np.testing.assert_allclose(got["mse"], (err[:, :4] ** 2).mean(), rtol=1e-5)
+    np.testing.assert_allclose(got["mse_dof"], (err[:, :4] ** 2).reshape(-1, 6).mean(0), rtol=1e-5)
     np.testing.assert_allclose(got["loss"], (err[:, :4] ** 2).sum((1, 2)).mean(), rtol=1e-5)
     np.testing.assert_allclose(got["pos_err_m"], np.linalg.norm(err[..., :3], axis=-1).mean(0), rtol=1e-5)
     one = pose[:, :-1] - pose[:, 1:]
@@ -134,7 +135,8 @@ def test_ablations_and_pairs_use_the_seeds_both_labels_have():
     per_world = {}
     for (label, seed), values in mse.items():
         per_world.setdefault(label, {})[seed] = {
-            w.name: {"mse": v, "prior": {"mse": v}, "loss": v, "one_step_rmse": [0.0] * 6, "pos_err_m": [0.0],
+            w.name: {"mse": v, "mse_dof": [v] * 6, "prior": {"mse": v, "mse_dof": [v] * 6}, "loss": v,
+                     "one_step_rmse": [0.0] * 6, "pos_err_m": [0.0],
                      "ang_err_rad": [0.0], "adapt_s": 0.0, "adapt_steps": 0, "adapt_steps_run": 0, "sweep": {}}
             for w, v in zip(worlds, values)}
     out = aggregate(per_world, worlds, ())
@@ -143,6 +145,7 @@ def test_ablations_and_pairs_use_the_seeds_both_labels_have():
     assert out["paired_vs_va"]["va-nosem"]["all"]["mean"] == pytest.approx(0.5)
     assert out["paired_vs_va"]["bicycle"]["all"]["mean"] == pytest.approx(4.0 - 4.0)  # against (2 + 6) / 2
     assert out["mse"]["va"]["all"]["n"] == 6
+    assert out["mse_per_dof"]["va"]["all"] == pytest.approx([4.0] * 6)  # (1 + 2 + 3 + 5 + 6 + 7) / 6 per DoF
 
 
 def _strip_timing(res: dict) -> dict:

@@ -1,7 +1,7 @@
 """The tables of results.json: per label and level, mean, spread and count over seeds x worlds.
 
-Per label: the adapted and the prior MSE, the rollout loss, the one-step RMSE
-per DoF, the error against the step, adaptation time and steps, the buffer
+Per label: the adapted and the prior MSE (also per DoF, the paper's physical
+table), the rollout loss, the one-step RMSE per DoF, the error against the step, adaptation time and steps, the buffer
 size sweep; per label against ``va``, paired differences per world (averaged
 over the seeds both have) with a 95% t interval; the ablation table over the
 seeds every ``va`` variant has.
@@ -21,7 +21,8 @@ def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) 
     world_level = {w.name: w.level for w in worlds}  # a world once, however many problems it has
     levels = {lv: [n for n, level in world_level.items() if level == lv] for lv in LEVELS}
     levels = {lv: ns for lv, ns in levels.items() if ns} | {"all": list(world_level)}
-    out = {k: {} for k in ("mse", "mse_prior", "loss", "mse_per_dof_one_step", "error_vs_step", "adapt_s",
+    out = {k: {} for k in ("mse", "mse_prior", "loss", "mse_per_dof", "mse_per_dof_prior", "mse_per_dof_one_step",
+                           "error_vs_step", "adapt_s",
                            "adapt_steps", "adapt_steps_run", "paired_vs_va", "examples_sweep")}
     for label, seeds in per_world.items():
         def units(names, get):
@@ -29,6 +30,9 @@ def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) 
         for key, get in (("mse", lambda r: r["mse"]), ("mse_prior", lambda r: r["prior"]["mse"]),
                          ("loss", lambda r: r["loss"])):
             out[key][label] = {lv: summary(units(names, get)) for lv, names in levels.items()}
+        for key, get in (("mse_per_dof", lambda r: r["mse_dof"]),
+                         ("mse_per_dof_prior", lambda r: r["prior"]["mse_dof"])):
+            out[key][label] = {lv: np.mean(units(names, get), 0).tolist() for lv, names in levels.items()}
         out["mse_per_dof_one_step"][label] = {
             lv: np.mean(units(names, lambda r: r["one_step_rmse"]), 0).tolist() for lv, names in levels.items()}
         out["error_vs_step"][label] = {lv: {

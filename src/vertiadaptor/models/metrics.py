@@ -11,6 +11,8 @@ leading dim:
   open-loop rollout and over the six pose DoFs of the squared world-pose
   error ``[x, y, z (m), roll, pitch, yaw (rad)]`` (angle errors wrapped):
   the paper's Table II quantity (units mixed, m^2 and rad^2, as there);
+* ``mse_dof``: the same per DoF ``[x, y, z, roll, pitch, yaw]`` (their mean
+  is ``mse``; the paper's physical table);
 * ``loss``: the training loss of the same rollouts (sigma-weighted, summed
   over steps and DoFs, averaged over windows);
 * ``one_step_rmse``: per DoF, the RMS error of one-step predictions from
@@ -69,6 +71,7 @@ def accuracy(predictor: Predictor, queries, horizon: int, delta_scale: torch.Ten
     H = err.shape[-2]
     return {
         "mse": float(err[..., :horizon, :].pow(2).mean()),
+        "mse_dof": err[..., :horizon, :].pow(2).reshape(-1, 6).mean(0).tolist(),
         "loss": float(weighted_loss(err[..., :horizon, :], delta_scale.to(err.dtype))),
         "one_step_rmse": one.reshape(-1, 6).pow(2).mean(0).sqrt().tolist(),
         "pos_err_m": err[..., :3].norm(dim=-1).reshape(-1, H).mean(0).tolist(),
