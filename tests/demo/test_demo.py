@@ -151,7 +151,7 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
     if "va-fixed-s0" in trained:
         assert trained["va-fixed-s0"].model.adaptive is False and trained["va-s0"].model.adaptive is True
     evaluate = stage_calls.of("evaluate")[0]
-    assert len(stage_calls.of("evaluate")) == (3 if p.transfer_robot else 1)
+    assert len(stage_calls.of("evaluate")) == (3 if p.transfer_robot else 1) * (1 + len(p.variants))
     assert evaluate.evaluate.protocol == p.protocol and evaluate.evaluate.examples_sweep == p.examples_sweep
     assert sorted(r.name for r in evaluate.runs) == sorted(trained)
     navigate = stage_calls.of("navigate")
@@ -174,7 +174,13 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
     trained = {c.out.name: c for c in stage_calls.of("train")}
     assert Path(trained["va-target-s0"].data).name == "data-target.zarr"
     assert {Path(c.data).name for n, c in trained.items() if n != "va-target-s0"} == {"data.zarr"}
-    main, transfer, reference = stage_calls.of("evaluate")
+    main, transfer, reference, *variants = stage_calls.of("evaluate")
+    protocols = dict(PRESETS["transfer"].variants)
+    for k, name in enumerate(protocols):
+        for c, folder in zip(variants[3 * k:3 * k + 3], ("evaluation", "evaluation-target",
+                                                         "evaluation-target-reference")):
+            assert c.out.name == f"{folder}-{name}" and c.evaluate.protocol == protocols[name]
+        assert variants[3 * k + 1].evaluate.tuned_from == str(out / f"evaluation-{name}" / "results.json")
     assert (main.data.name, transfer.data.name, reference.data.name) == ("data.zarr",) + ("data-target.zarr",) * 2
     assert transfer.evaluate.tuned_from == str(out / "evaluation" / "results.json") and main.evaluate.tuned_from is None
     assert sorted(r.name for r in transfer.runs) == sorted(r.name for r in main.runs)

@@ -111,6 +111,10 @@ class Preset:
     transfer_robot: str | None = None
     """a robot no model is trained on: every world driven again by it into its own dataset, every run evaluated
     there, and a VA trained on its training worlds as the reference a user with its data would reach"""
+    variants: tuple[tuple[str, EvalProtocol], ...] = ()
+    """further evaluations of every run (and on the transfer robot), each under another protocol, into
+    ``evaluation-NAME`` folders: e.g. same-drive (adapt on the first 28.1 s of a drive, score the next 42.2 s)
+    or predicted terrain (the codes looked up at the predicted poses, as a planner does)"""
 
 
 VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)
@@ -149,7 +153,9 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                        train_steps=500, seeds=(0, 1, 2), runs=DEMO_RUNS, first_seed_runs=VELOCITY_RUNS[:1],
                        examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=0,
                        navigation_levels=(), navigation_imported=False, navigation=CPU_NAVIGATION,
-                       robot="random", hidden="default", transfer_robot="target"),
+                       robot="random", hidden="default", transfer_robot="target",
+                       variants=(("same-drive", EvalProtocol(protocol="same-drive", max_horizon=8)),
+                                 ("predicted", EvalProtocol(terrain_at="predicted")))),
 }
 
 

@@ -92,10 +92,14 @@ class PresetStages:
         stages += runs
         stages += [Stage("embed-probe", self.embed_probe, concurrent=True),
                    Stage("embed-show", self.embed_show, concurrent=True)]
-        stages.append(Stage("evaluate", self.evaluate, aggregate=True))
-        if transfer:
-            stages += [Stage("evaluate-transfer", self.evaluate_transfer, aggregate=True),
-                       Stage("evaluate-transfer-reference", self.evaluate_transfer_reference, aggregate=True)]
+        for variant in ("",) + tuple(name for name, _ in self.preset.variants):
+            suffix = f"-{variant}" if variant else ""
+            stages.append(Stage(f"evaluate{suffix}", functools.partial(self.evaluate, variant), aggregate=True))
+            if transfer:
+                stages += [Stage(f"evaluate-transfer{suffix}", functools.partial(self.evaluate_transfer, variant),
+                                 aggregate=True),
+                           Stage(f"evaluate-transfer-reference{suffix}",
+                                 functools.partial(self.evaluate_transfer_reference, variant), aggregate=True)]
         if self.preset.navigation_trials:
             stages.append(Stage("navigate", self.navigate, aggregate=True))
         stages.append(Stage("report", self.report, aggregate=True))
@@ -195,29 +199,39 @@ class PresetStages:
         return models.run_train(self.train_command(spec, self.preset.seeds[0], self.reference_run,
                                                    self.transfer_data))
 
-    def evaluate(self) -> dict:
+    def _protocol(self, variant: str):
+        return dict(self.preset.variants)[variant] if variant else self.preset.protocol
+
+    def _folder(self, base: Path, variant: str) -> Path:
+        return base.with_name(f"{base.name}-{variant}") if variant else base
+
+    def evaluate(self, variant: str = "") -> dict:
+        """Every run on the dataset's test worlds, under the preset's protocol or its ``variant``'s."""
         p = self.preset
-        config = EvaluateConfig(protocol=p.protocol, examples_sweep=p.examples_sweep, tuned=p.tuned)
+        config = EvaluateConfig(protocol=self._protocol(variant), examples_sweep=() if variant else p.examples_sweep,
+                                tuned=p.tuned)
         runs = [folder for _, _, folder in self.run_dirs().values()]
-        return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=runs, data=self.data, out=self.evaluation,
+        return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=runs, data=self.data,
+                                                              out=self._folder(self.evaluation, variant),
                                                               evaluate=config, workers=self.train_workers))
 
-    def evaluate_transfer(self) -> dict:
+    def evaluate_transfer(self, variant: str = "") -> dict:
         """Every run on the transfer robot's drives of the test worlds, tuned as chosen on the dataset's
-        validation worlds (the transfer robot's data never chooses a setting)."""
+        validation worlds under the same protocol (the transfer robot's data never chooses a setting)."""
         p = self.preset
-        config = EvaluateConfig(protocol=p.protocol, tuned=p.tuned, tuned_from=str(self.evaluation / "results.json"))
+        config = EvaluateConfig(protocol=self._protocol(variant), tuned=p.tuned,
+                                tuned_from=str(self._folder(self.evaluation, variant) / "results.json"))
         runs = [folder for _, _, folder in self.run_dirs().values()]
         return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=runs, data=self.transfer_data,
-                                                              out=self.transfer_evaluation, evaluate=config,
-                                                              workers=self.train_workers))
+                                                              out=self._folder(self.transfer_evaluation, variant),
+                                                              evaluate=config, workers=self.train_workers))
 
-    def evaluate_transfer_reference(self) -> dict:
+    def evaluate_transfer_reference(self, variant: str = "") -> dict:
         """The reference VA on the same test drives, tuned on the transfer robot's validation world."""
-        config = EvaluateConfig(protocol=self.preset.protocol, tuned=self.preset.tuned)
-        return evaluate.run_evaluate(evaluate.EvaluateCommand(
-            runs=[self.reference_run], data=self.transfer_data, out=self.out / f"{self.transfer_evaluation.name}"
-            "-reference", evaluate=config, workers=1))
+        config = EvaluateConfig(protocol=self._protocol(variant), tuned=self.preset.tuned)
+        out = self._folder(self.transfer_evaluation.with_name(f"{self.transfer_evaluation.name}-reference"), variant)
+        return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=[self.reference_run], data=self.transfer_data,
+                                                              out=out, evaluate=config, workers=1))
 
     def main_run(self, name: str) -> Path:
         return self.out / "runs" / f"{name}-s{self.preset.seeds[0]}"
