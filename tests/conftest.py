@@ -7,6 +7,9 @@ from pathlib import Path
 
 import pytest
 
+import torch
+
+import tiny_adapt_runs
 from vertiadaptor import checkpoints
 from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.collect.executors import LocalExecutor
@@ -60,3 +63,18 @@ def kill_checkpoint(monkeypatch):
         monkeypatch.setattr(checkpoints, "write_tensors", dying(checkpoints.write_tensors, lambda t, m: int(m["step"])))
         monkeypatch.setattr(checkpoints, "write_json", dying(checkpoints.write_json, lambda obj: obj["step"]))
     return arm
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One torch thread for the module's tests (the same computation as the evaluation's worker processes)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def tiny_runs(tmp_path_factory) -> Path:
+    """The folder of ``tiny_adapt_runs.build``: a small store with codes and 2-step runs of several methods."""
+    return tiny_adapt_runs.build(tmp_path_factory.mktemp("adapt-runs"))

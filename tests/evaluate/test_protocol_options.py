@@ -2,9 +2,6 @@
 --terrain-at predicted (codes looked up at the predicted poses)."""
 
 import json
-import sys
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -117,23 +114,16 @@ def test_options_are_recorded_and_resume_refuses_the_other_option(recorded_datas
     assert all(mse[0][n]["mse"] == pytest.approx(mse[1][n]["mse"], rel=1e-5) for n in mse[0])
 
 
-def test_predicted_terrain_with_the_runs_swaes(tmp_path_factory, capsys):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "models"))
-    import tiny_adapt_runs
-    root = tiny_adapt_runs.build(tmp_path_factory.mktemp("adapt-runs"))
-    wall, res = {}, {}
+def test_predicted_terrain_with_the_runs_swaes(tiny_runs, tmp_path, capsys):
+    res = {}
     for at in ("logged", "predicted"):
-        out = root / f"eval-{at}"
-        started = time.perf_counter()
-        assert cli.main(["evaluate", "--runs", str(root / "va"), str(root / "node"), "--data", str(root / "data.zarr"),
-                         "--out", str(out), "--examples", "12", "--horizon", "4", "--max-horizon", "8",
-                         "--query-stride", "2", "--no-tuned", "--terrain-at", at, "--json"]) == 0
-        wall[at] = time.perf_counter() - started
+        out = tmp_path / f"eval-{at}"
+        assert cli.main(["evaluate", "--runs", str(tiny_runs / "va"), str(tiny_runs / "node"), "--data",
+                         str(tiny_runs / "data.zarr"), "--out", str(out), "--examples", "12", "--horizon", "4",
+                         "--max-horizon", "8", "--query-stride", "2", "--no-tuned", "--terrain-at", at, "--json"]) == 0
         res[at] = json.loads((out / "results.json").read_text())
     capsys.readouterr()
     for label in ("va", "node"):
         a, b = res["logged"]["mse"][label]["all"]["mean"], res["predicted"]["mse"][label]["all"]["mean"]
         assert np.isfinite(b) and a != b, label
-        print(f"{label}: mse logged {a:.6g} predicted {b:.6g} ({(b - a) / a:+.1%})")
     assert res["logged"]["mse"]["bicycle"] == res["predicted"]["mse"]["bicycle"]
-    print(f"wall logged {wall['logged']:.2f} s, predicted {wall['predicted']:.2f} s")

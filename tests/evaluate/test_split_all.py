@@ -4,39 +4,27 @@ results or from the runs' own validation worlds, never from the evaluated worlds
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "models"))
-import tiny_adapt_runs  # noqa: E402
+import tiny_adapt_runs
 
-from vertiadaptor import cli  # noqa: E402
-from vertiadaptor.dataset.store import DatasetStore  # noqa: E402
+from vertiadaptor import cli
+from vertiadaptor.dataset.store import DatasetStore
 
 PROTOCOL = ["--examples", "12", "--horizon", "4", "--max-horizon", "8", "--query-stride", "3"]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="session")
-def root(tmp_path_factory) -> Path:
-    return tiny_adapt_runs.build(tmp_path_factory.mktemp("adapt-runs"))
-
-
-@pytest.fixture(scope="session")
-def unsplit(root, tmp_path_factory) -> Path:
+def unsplit(tiny_runs, tmp_path_factory) -> Path:
     """New worlds (none of the runs' store) in a store with no split, with the runs' codes."""
     data = tiny_adapt_runs.collect_store(tmp_path_factory.mktemp("unsplit"), ("medium", "high"), 40)
-    tiny_adapt_runs.encode(data, root)
+    tiny_adapt_runs.encode(data, tiny_runs)
     return data
 
 
@@ -46,20 +34,20 @@ def _evaluate(capsys, *args) -> tuple[int, dict | None, str]:
     return code, json.loads(out.out.strip().splitlines()[-1]) if code == 0 else None, out.err
 
 
-def test_a_store_without_a_split_is_evaluated_whole(root, unsplit, tmp_path, capsys):
-    runs = [str(root / "va"), str(root / "node")]
+def test_a_store_without_a_split_is_evaluated_whole(tiny_runs, unsplit, tmp_path, capsys):
+    runs = [str(tiny_runs / "va"), str(tiny_runs / "node")]
     code, _, err = _evaluate(capsys, "--runs", *runs, "--data", str(unsplit), "--out", str(tmp_path / "e0"))
     assert code == 2 and "no test worlds" in err, err
     code, summary, _ = _evaluate(capsys, "--runs", *runs, "--data", str(unsplit), "--out", str(tmp_path / "own"),
                                  "--split", "all")
     assert code == 0 and summary["split"] == "all" and summary["worlds"] == 2
-    assert summary["tuning_source"] == {"from": "validation", "data": str(root / "data.zarr"), "split": "val"}
+    assert summary["tuning_source"] == {"from": "validation", "data": str(tiny_runs / "data.zarr"), "split": "val"}
     own = json.loads((tmp_path / "own" / "results.json").read_text())
     names = {DatasetStore(unsplit).world_meta(k)["name"] for k in DatasetStore(unsplit).world_hashes()}
     assert {w["name"] for w in own["worlds"]} == names and own["tuning_source"] == summary["tuning_source"]
-    val = DatasetStore(root / "data.zarr").splits()["val"]
+    val = DatasetStore(tiny_runs / "data.zarr").splits()["val"]
     table = own["tuning"]["node-tuned"]["0"]["table"]
-    assert table and all(set(row["mse_worlds"]) == {DatasetStore(root / "data.zarr").world_meta(k)["name"]
+    assert table and all(set(row["mse_worlds"]) == {DatasetStore(tiny_runs / "data.zarr").world_meta(k)["name"]
                                                     for k in val} for row in table)
 
     results = tmp_path / "own" / "results.json"  # the same choice read back: the same numbers
@@ -73,13 +61,13 @@ def test_a_store_without_a_split_is_evaluated_whole(root, unsplit, tmp_path, cap
         assert again["mse"][label]["all"]["mean"] == pytest.approx(own["mse"][label]["all"]["mean"], rel=1e-6)
 
 
-def test_tuning_never_comes_from_the_evaluated_worlds(root, tmp_path, capsys):
-    code, _, err = _evaluate(capsys, "--runs", str(root / "node"), "--data", str(root / "data.zarr"),
+def test_tuning_never_comes_from_the_evaluated_worlds(tiny_runs, tmp_path, capsys):
+    code, _, err = _evaluate(capsys, "--runs", str(tiny_runs / "node"), "--data", str(tiny_runs / "data.zarr"),
                              "--out", str(tmp_path / "e"), "--split", "all")
     assert code == 2 and err.count("\n") == 1 and "are among the evaluated worlds" in err
-    assert f"{root / 'data.zarr'}:" in err and "--tuned-from" in err
+    assert f"{tiny_runs / 'data.zarr'}:" in err and "--tuned-from" in err
     bad = tmp_path / "results.json"
     bad.write_text(json.dumps({"tuning": {"mlp-tuned": {"0": {"overrides": {}}}}}))
-    code, _, err = _evaluate(capsys, "--runs", str(root / "node"), "--data", str(root / "data.zarr"),
+    code, _, err = _evaluate(capsys, "--runs", str(tiny_runs / "node"), "--data", str(tiny_runs / "data.zarr"),
                              "--out", str(tmp_path / "f"), "--split", "all", "--tuned-from", str(bad))
     assert code == 2 and err.count("\n") == 1 and f"{bad}: no tuned settings of node-tuned seed 0" in err

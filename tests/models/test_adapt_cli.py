@@ -18,17 +18,7 @@ from vertiadaptor.files import read_tensors
 from vertiadaptor.models import api
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture(scope="session")
-def root(tmp_path_factory) -> Path:
-    return tiny_adapt_runs.build(tmp_path_factory.mktemp("adapt-runs"))
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _buffer_episode(store: DatasetStore, world) -> str:
@@ -39,14 +29,14 @@ def _buffer_episode(store: DatasetStore, world) -> str:
 
 
 @pytest.mark.parametrize("method", ["va", "mlp"])
-def test_adapt_on_the_buffer_equals_evaluations_adaptation(root, method, tmp_path, capsys):
-    store = DatasetStore(root / "data.zarr")
-    run = api.load(root / method)
+def test_adapt_on_the_buffer_equals_evaluations_adaptation(tiny_runs, method, tmp_path, capsys):
+    store = DatasetStore(tiny_runs / "data.zarr")
+    run = api.load(tiny_runs / method)
     protocol = EvalProtocol(examples=25, horizon=4, max_horizon=8, query_stride=3)
     world = load_eval_worlds(store, store.splits()["test"], api.embedding_key(run), protocol)[0][0]
     episode = _buffer_episode(store, world)
     out = tmp_path / "adapted"
-    assert cli.main(["adapt", "--run", str(root / method), "--data", str(store.path), "--episode", episode,
+    assert cli.main(["adapt", "--run", str(tiny_runs / method), "--data", str(store.path), "--episode", episode,
                      "--seconds", "2.5", "--out", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["steps"] == 25 and summary["start_step"] == 0 and summary["method"] == method
@@ -55,22 +45,22 @@ def test_adapt_on_the_buffer_equals_evaluations_adaptation(root, method, tmp_pat
     got = read_tensors(out / api.ADAPTED_WEIGHTS)
     assert set(got) == set(want) and all(torch.equal(got[n], want[n].cpu()) for n in want)
     meta = json.loads((out / api.ADAPTED_META).read_text())
-    assert meta["run"]["path"] == str(root / method) and meta["data"] == str(store.path)
+    assert meta["run"]["path"] == str(tiny_runs / method) and meta["data"] == str(store.path)
     assert meta["episode"] == episode and meta["window"] == {"start_step": 0, "steps": 25, "seconds": 2.5}
     assert meta["adapt_wall_s"] > 0 and (meta["adaptation"]["ridge"] == run.model.config.adaptation_ridge
                                          if method == "va" else meta["adaptation"]["adapt_steps"] == 3)
 
 
-def test_adapt_errors_are_one_line_naming_the_file(root, tmp_path, capsys):
-    data = root / "data.zarr"
+def test_adapt_errors_are_one_line_naming_the_file(tiny_runs, tmp_path, capsys):
+    data = tiny_runs / "data.zarr"
     episode = sorted(DatasetStore(data).episode_attrs())[0]
     base = ["adapt", "--data", str(data), "--out", str(tmp_path / "a")]
     cases = [
-        (["--run", str(root / "va"), "--episode", "nope"], f"{data}: no episode 'nope'"),
-        (["--run", str(root / "va"), "--episode", episode], f"{data}: a window of 281 transitions from step 0"),
-        (["--run", str(root / "va"), "--episode", episode, "--start-s", "3", "--seconds", "1.5"],
+        (["--run", str(tiny_runs / "va"), "--episode", "nope"], f"{data}: no episode 'nope'"),
+        (["--run", str(tiny_runs / "va"), "--episode", episode], f"{data}: a window of 281 transitions from step 0"),
+        (["--run", str(tiny_runs / "va"), "--episode", episode, "--start-s", "3", "--seconds", "1.5"],
          "from step 30 does not fit"),
-        (["--run", str(root), "--episode", episode], f"{root}: not a run directory"),
+        (["--run", str(tiny_runs), "--episode", episode], f"{tiny_runs}: not a run directory"),
     ]
     for args, message in cases:
         assert cli.main([*base, *args]) == 2
@@ -78,9 +68,9 @@ def test_adapt_errors_are_one_line_naming_the_file(root, tmp_path, capsys):
         assert err.count("\n") == 1 and err.startswith("error: ") and message in err, err
     bare = tmp_path / "bare.zarr"  # the same episodes without their codes: says which embed encode to run
     shutil.copytree(data, bare, ignore=shutil.ignore_patterns("embeddings"))
-    assert cli.main(["adapt", "--run", str(root / "va"), "--data", str(bare), "--episode", episode,
+    assert cli.main(["adapt", "--run", str(tiny_runs / "va"), "--data", str(bare), "--episode", episode,
                      "--seconds", "1", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"{bare}: episode {episode!r} has no terrain codes" in err
-    assert f"vertiadaptor embed encode --data {bare} --elevation {(root / 'elevation').resolve()}" in err
+    assert f"vertiadaptor embed encode --data {bare} --elevation {(tiny_runs / 'elevation').resolve()}" in err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

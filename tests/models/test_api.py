@@ -19,22 +19,12 @@ from vertiadaptor.models import api
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "adapt_and_rollout.py"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="session")
-def root(tmp_path_factory) -> Path:
-    return tiny_adapt_runs.build(tmp_path_factory.mktemp("adapt-runs"))
-
-
-@pytest.fixture(scope="session")
-def episode(root) -> str:
-    return sorted(DatasetStore(root / "data.zarr").episode_attrs())[0]
+def episode(tiny_runs) -> str:
+    return sorted(DatasetStore(tiny_runs / "data.zarr").episode_attrs())[0]
 
 
 def _controls(k: int = 5, h: int = 6) -> torch.Tensor:
@@ -42,9 +32,9 @@ def _controls(k: int = 5, h: int = 6) -> torch.Tensor:
     return torch.stack([torch.rand(k, h, generator=g) * 2 - 1, torch.rand(k, h, generator=g) * 2], -1)
 
 
-def test_va_coefficients_are_the_ridge_solve_of_the_window(root, episode):
-    run = api.load(root / "va")
-    examples, window = api.episode_examples(run, root / "data.zarr", episode, start_s=0.3, seconds=2.5)
+def test_va_coefficients_are_the_ridge_solve_of_the_window(tiny_runs, episode):
+    run = api.load(tiny_runs / "va")
+    examples, window = api.episode_examples(run, tiny_runs / "data.zarr", episode, start_s=0.3, seconds=2.5)
     assert (window.start_step, window.steps, len(examples)) == (3, 25, 25)
     alpha = api.adapt(run, examples).adapted_state()["alpha"]
     model = run.model
@@ -58,14 +48,14 @@ def test_va_coefficients_are_the_ridge_solve_of_the_window(root, episode):
     torch.testing.assert_close(alpha.double(), want, rtol=1e-6, atol=1e-8)
 
 
-def test_arrays_and_the_episode_window_give_the_same_examples(root, episode):
-    run = api.load(root / "va")
-    store = DatasetStore(root / "data.zarr")
+def test_arrays_and_the_episode_window_give_the_same_examples(tiny_runs, episode):
+    run = api.load(tiny_runs / "va")
+    store = DatasetStore(tiny_runs / "data.zarr")
     key = api.embedding_key(run)
     ep = store.episode(episode)
     codes = store.read_embeddings(key, episode)
     from_arrays = api.examples_from_arrays(ep.pose[:21], ep.control[:20], codes[:20])
-    from_episode, _ = api.episode_examples(run, root / "data.zarr", episode, 0.0, 2.0)
+    from_episode, _ = api.episode_examples(run, tiny_runs / "data.zarr", episode, 0.0, 2.0)
     for field in ("pose", "control", "embedding", "next_pose", "previous_pose"):
         assert torch.equal(getattr(from_arrays, field), getattr(from_episode, field)), field
     with pytest.raises(ValueError, match="poses"):
@@ -73,14 +63,14 @@ def test_arrays_and_the_episode_window_give_the_same_examples(root, episode):
 
 
 @pytest.mark.parametrize("method", tiny_adapt_runs.METHODS)
-def test_a_saved_adaptation_predicts_exactly_what_the_adapted_model_does(root, episode, method, tmp_path):
-    run = api.load(root / method)
-    adapted, record = api.adapt_episode(run, root / "data.zarr", episode, 0.0, 2.0, tmp_path / "adapted")
+def test_a_saved_adaptation_predicts_exactly_what_the_adapted_model_does(tiny_runs, episode, method, tmp_path):
+    run = api.load(tiny_runs / method)
+    adapted, record = api.adapt_episode(run, tiny_runs / "data.zarr", episode, 0.0, 2.0, tmp_path / "adapted")
     run2, loaded, meta = api.load_adapted(tmp_path / "adapted")
     assert meta == record and meta["method"] == method and meta["window"] == {"start_step": 0, "steps": 20,
                                                                               "seconds": 2.0}
-    assert meta["run"]["sha256"] == json.loads((root / method / "model.json").read_text())["sha256"]
-    store = DatasetStore(root / "data.zarr")
+    assert meta["run"]["sha256"] == json.loads((tiny_runs / method / "model.json").read_text())["sha256"]
+    store = DatasetStore(tiny_runs / "data.zarr")
     ep = store.episode(episode)
     world = store.world(ep.attrs["world"])
     terrain = api.terrain_codes(run, world)
@@ -93,10 +83,10 @@ def test_a_saved_adaptation_predicts_exactly_what_the_adapted_model_does(root, e
         assert torch.equal(loaded.adapted_state()[name], t), name
 
 
-def test_rollout_looks_codes_up_at_the_predicted_poses_and_runs_in_bf16(root, episode):
-    run = api.load(root / "va")
-    predictor = api.adapt(run, api.episode_examples(run, root / "data.zarr", episode, 0.0, 2.0)[0])
-    store = DatasetStore(root / "data.zarr")
+def test_rollout_looks_codes_up_at_the_predicted_poses_and_runs_in_bf16(tiny_runs, episode):
+    run = api.load(tiny_runs / "va")
+    predictor = api.adapt(run, api.episode_examples(run, tiny_runs / "data.zarr", episode, 0.0, 2.0)[0])
+    store = DatasetStore(tiny_runs / "data.zarr")
     world = store.world(store.episode(episode).attrs["world"])
     terrain, seen = api.terrain_codes(run, world), []
     x0, u = torch.as_tensor(store.episode(episode).pose[20]), _controls()
@@ -116,44 +106,44 @@ def test_rollout_looks_codes_up_at_the_predicted_poses_and_runs_in_bf16(root, ep
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
-def test_adapt_and_rollout_on_cuda_match_the_cpu(root, episode):
-    cpu, gpu = api.load(root / "va"), api.load(root / "va", "cuda")
-    store = DatasetStore(root / "data.zarr")
+def test_adapt_and_rollout_on_cuda_match_the_cpu(tiny_runs, episode):
+    cpu, gpu = api.load(tiny_runs / "va"), api.load(tiny_runs / "va", "cuda")
+    store = DatasetStore(tiny_runs / "data.zarr")
     world = store.world(store.episode(episode).attrs["world"])
     x0 = torch.as_tensor(store.episode(episode).pose[20])
     out = []
     for run in (cpu, gpu):
-        pred = api.adapt(run, api.episode_examples(run, root / "data.zarr", episode, 0.0, 2.0)[0])
+        pred = api.adapt(run, api.episode_examples(run, tiny_runs / "data.zarr", episode, 0.0, 2.0)[0])
         out.append(api.rollout(pred, x0, _controls(), api.terrain_codes(run, world)).cpu())
     torch.testing.assert_close(out[1], out[0], rtol=1e-3, atol=1e-3)
     gpu_bf16 = api.rollout(pred, x0, _controls(), api.terrain_codes(gpu, world), precision="bf16").cpu()
     assert (gpu_bf16 - out[0]).abs().max() < 0.05
 
 
-def test_refusals_name_the_file(root, episode, tmp_path):
-    run = api.load(root / "va")
+def test_refusals_name_the_file(tiny_runs, episode, tmp_path):
+    run = api.load(tiny_runs / "va")
     with pytest.raises(InputError, match="no episode 'nope'") as e:
-        api.episode_examples(run, root / "data.zarr", "nope")
-    assert e.value.path == root / "data.zarr"
+        api.episode_examples(run, tiny_runs / "data.zarr", "nope")
+    assert e.value.path == tiny_runs / "data.zarr"
     with pytest.raises(InputError, match="does not fit episode"):
-        api.episode_examples(run, root / "data.zarr", episode, 1.0, 3.5)
+        api.episode_examples(run, tiny_runs / "data.zarr", episode, 1.0, 3.5)
     with pytest.raises(InputError, match="not a run directory"):
-        api.load(root)
-    api.adapt_episode(run, root / "data.zarr", episode, 0.0, 1.0, tmp_path / "a")
+        api.load(tiny_runs)
+    api.adapt_episode(run, tiny_runs / "data.zarr", episode, 0.0, 1.0, tmp_path / "a")
     weights = tmp_path / "a" / api.ADAPTED_WEIGHTS
-    api.adapt_episode(run, root / "data.zarr", episode, 1.0, 1.0, tmp_path / "b")
+    api.adapt_episode(run, tiny_runs / "data.zarr", episode, 1.0, 1.0, tmp_path / "b")
     weights.write_bytes((tmp_path / "b" / api.ADAPTED_WEIGHTS).read_bytes())
     with pytest.raises(InputError, match="sha256") as e:
         api.load_adapted(tmp_path / "a")
     assert e.value.path == weights
     with pytest.raises(InputError, match="not from"):
-        api.load_adapted(tmp_path / "b", run_dir=root / "node")
+        api.load_adapted(tmp_path / "b", run_dir=tiny_runs / "node")
 
 
-def test_the_example_script_runs(root, episode, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(sys, "argv", [str(EXAMPLE), "--run", str(root / "node"), "--data", str(root / "data.zarr"),
-                                      "--episode", episode, "--seconds", "2", "--out", str(tmp_path / "adapted"),
-                                      "--samples", "8", "--horizon", "5"])
+def test_the_example_script_runs(tiny_runs, episode, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", [str(EXAMPLE), "--run", str(tiny_runs / "node"), "--data",
+                                      str(tiny_runs / "data.zarr"), "--episode", episode, "--seconds", "2", "--out",
+                                      str(tmp_path / "adapted"), "--samples", "8", "--horizon", "5"])
     runpy.run_path(str(EXAMPLE), run_name="__main__")
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["method"] == "node" and result["poses"] == [8, 6, 6] and result["finite"]
