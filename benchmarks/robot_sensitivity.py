@@ -5,7 +5,8 @@ its dataset's test split, new exploration episodes are driven (the collection pl
 episode seeds, starts and commands in every setting), encoded with the run's SWAEs and scored with the
 evaluation protocol (buffer from one episode, 8-step rollouts from the others). Settings: the nominal robot; each
 parameter of the robot family (``sim.robots.FAMILY_RANGES``) at the low and the high end of its range with every
-other one nominal (an end that is the nominal value is not driven twice); each hidden terrain multiplier (``worlds.hidden.DEFAULT_RANGES``) at both ends on the nominal
+other one nominal (an end that is the nominal value is not driven twice); each hidden terrain multiplier
+(``worlds.hidden.DEFAULT_RANGES``) at both ends on the nominal
 robot; the ``target`` robot. Per setting: the 8-step MSE of the unadapted model (``prior``) and of the model
 adapted on the buffer (``adapted``), the mean over worlds, and the prior's ratio to its nominal MSE.
 
@@ -37,7 +38,7 @@ from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.sim.robots import FAMILY_RANGES, named_robots, robot_record
 from vertiadaptor.sim.simulator import DT_S
 from vertiadaptor.sim.vehicle import VehicleConfig
-from vertiadaptor.worlds.hidden import DEFAULT_RANGES, HiddenTerrain
+from vertiadaptor.worlds.hidden import DEFAULT_RANGES
 
 
 def family_robot(name: str, value: float) -> VehicleConfig:
@@ -46,7 +47,8 @@ def family_robot(name: str, value: float) -> VehicleConfig:
     unsprung = nominal.total_mass_kg - nominal.chassis_mass_kg
     field = {"mass": ("chassis_mass_kg", value - unsprung), "com_height": ("com_offset_z_m", value),
              "friction": ("tyre_friction_scale", value), "torque": ("wheel_torque_limit_nm", value),
-             "free_speed": ("motor_free_speed_radps", value), "radius": ("wheel_radius_m", nominal.wheel_radius_m * value),
+             "free_speed": ("motor_free_speed_radps", value),
+             "radius": ("wheel_radius_m", nominal.wheel_radius_m * value),
              "steering": ("max_steer_rad", math.radians(value)), "offset": ("steer_offset_rad", math.radians(value)),
              "lag": ("steer_lag_s", value), "latency": ("latency_steps", int(round(value))),
              "pose_noise": ("pose_noise_m", value), "attitude_noise": ("attitude_noise_rad", math.radians(value))}[name]
@@ -63,7 +65,7 @@ def settings() -> list[dict]:
                 if dataclasses.replace(family_robot(name, v), name=nominal.name) != nominal]
     for name, (low, high) in DEFAULT_RANGES.items():
         out += [{"setting": f"hidden.{name}={v:g}", "parameter": f"hidden.{name}", "value": v,
-                 "robot": VehicleConfig(), "hidden": HiddenTerrain(**{name: v})} for v in (low, high)]
+                 "robot": VehicleConfig(), "hidden": {name: v}} for v in (low, high)]
     out.append({"setting": "target", "parameter": "target", "value": None, "robot": named_robots()["target"],
                 "hidden": None})
     return out
@@ -73,7 +75,8 @@ def drive_setting(setting: dict, worlds: list, cfg: CollectConfig, folder: Path,
     """A store of the setting's episodes: the nominal plan, driven by the setting's robot on its worlds."""
     files = []
     for world in worlds:
-        changed = world if setting["hidden"] is None else dataclasses.replace(world, hidden=setting["hidden"])
+        changed = world if setting["hidden"] is None else dataclasses.replace(
+            world, hidden=dataclasses.replace(world.hidden, **setting["hidden"]))
         files.append((changed.save(folder / "worlds" / world.name), changed))
     plan = plan_episodes([(path, w) for (path, _), w in zip(files, worlds)], cfg)
     record = robot_record(setting["robot"])

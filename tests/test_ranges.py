@@ -14,6 +14,9 @@ def test_given_names_replace_defaults_and_negative_bounds_parse():
     assert got == {"mass": (3.0, 4.0), "offset": (-1.5, -0.5), "latency": (1.0, 1.0)}
     assert parse_ranges("", DEFAULTS, "--robot") == DEFAULTS
     assert parse_ranges(format_ranges(got), DEFAULTS, "x") == got
+    precise = {"mass": (2.7123456789, 5.1), "offset": (-2.0, 2.0), "latency": (1.0, 1.0)}
+    assert format_ranges(precise) == "latency=1,mass=2.7123456789-5.1,offset=-2-2"
+    assert parse_ranges(format_ranges(precise), DEFAULTS, "x") == precise
 
 
 @pytest.mark.parametrize("text, message", [

@@ -45,8 +45,16 @@ def parse_ranges(text: str, defaults: Ranges, what: str) -> Ranges:
 
 
 def format_ranges(ranges: Ranges) -> str:
-    """The text :func:`parse_ranges` reads back to ``ranges`` (sorted by name)."""
-    return ",".join(f"{k}={lo:g}" if lo == hi else f"{k}={lo:g}-{hi:g}" for k, (lo, hi) in sorted(ranges.items()))
+    """The text :func:`parse_ranges` reads back to exactly ``ranges`` (sorted by name; shortest round-trip
+    floats)."""
+    return ",".join(f"{k}={_exact(lo)}" if lo == hi else f"{k}={_exact(lo)}-{_exact(hi)}"
+                    for k, (lo, hi) in sorted(ranges.items()))
+
+
+def _exact(x: float) -> str:
+    """``x`` in the shortest text that reads back to it exactly (``2.7``, ``60``, ``2.7123456``)."""
+    short = f"{x:g}"
+    return short if float(short) == x else repr(float(x))
 
 
 def draw(ranges: Ranges, rng: np.random.Generator) -> dict[str, float]:

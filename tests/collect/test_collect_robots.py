@@ -71,3 +71,17 @@ def test_a_resume_with_another_robot_is_refused(world_dir, tmp_path, capsys):
 def test_an_unknown_robot_is_refused_at_parse_time():
     with pytest.raises(InputError, match="not a named robot"):
         CollectConfig(robot="tank")
+
+
+def test_a_store_of_episodes_collect_did_not_drive_is_refused(world_dir, tmp_path, capsys):
+    source = DatasetStore(tmp_path / "source.zarr", create=True)
+    list(collect(source, _worlds(world_dir)[:1], CollectConfig(**{**CFG, "episodes_per_world": 1}), LocalExecutor(1)))
+    imported = DatasetStore(tmp_path / "imported.zarr", create=True)  # as `dataset import-rosbag` makes it
+    episode = source.episode(source.episode_ids()[0])
+    with imported.writing():
+        imported.add_world(source.world(episode.world))
+        imported.write_episode(episode)
+    assert "collect" not in imported.attrs
+    assert main(["collect", "--worlds", str(world_dir), "--out", str(imported.path), "--no-progress"]) == 2
+    assert "did not drive" in capsys.readouterr().err
+    assert imported.episode_ids() == [episode.id]

@@ -335,3 +335,28 @@ def test_target_tracks_speed_later_and_worse_than_nominal(slope_deg):
         assert res["target"][2] > 1.5 * res["nominal"][2]
     if slope_deg > 0:
         assert lateral["target"] > 1.5 * lateral["nominal"]
+
+
+def test_soil_forces_act_only_on_wheels_over_deformable_patches():
+    """Sand (x < 0) next to concrete: while the car crosses, a wheel already on concrete (its radius still
+    recovering) feels no soil force, whatever the other wheels are on."""
+    base = plane_world(40.0, 0.1)
+    n = 2  # two columns of patches: sand west, concrete east
+    world = dataclasses.replace(
+        base, patch_class=np.tile(np.array([[8, 1]], np.uint8), (n, 1)),
+        patch_friction=np.tile(np.array([[0.55, 0.85]], np.float32), (n, 1)),
+        patch_hardness=np.tile(np.array([[2, -1]], np.int8), (n, 1)), patch_m=40.1 / n, kind="mixed")
+    sim = Simulator(world, SimConfig())
+    seen = []
+    real = sim._soil_forces
+
+    def recording():
+        forces = real()
+        seen.append((forces.copy(), sim._sink[sim._patch].copy()))
+        return forces
+    sim._soil_forces = recording
+    drive(world, lambda t: np.array([0.0, 1.5]), 6.0, start=(-3.0, 0.0, 0.0), sim=sim)
+    mixed = [(f, sink) for f, sink in seen if (sink > 0).any() and (sink == 0).any()]
+    assert mixed, "the car never straddled the border"
+    for forces, sink in mixed:
+        assert np.all(forces[sink == 0] == 0.0) and np.abs(forces[sink > 0]).sum() > 0

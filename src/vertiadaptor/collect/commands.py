@@ -68,6 +68,9 @@ def run_collect(cmd: CollectCommand) -> dict:
     plan = {"start_rule": START_RULE, **{k: getattr(cfg, k) for k in RESUME_KEYS},
             "robot": parse_robot(cfg.robot).describe()}
     store = DatasetStore(cmd.out, create=True, attrs={"collect": plan})
+    if store.episode_ids() and not store.attrs.get("collect"):
+        raise InputError("holds episodes that `vertiadaptor collect` did not drive (an imported log?): simulated "
+                         "episodes are not added to it; give another --out", cmd.out)
     if cmd.resume:
         recorded = store.attrs.get("collect") or plan
         check_start_rule(recorded.get("start_rule", 1), cmd.out)

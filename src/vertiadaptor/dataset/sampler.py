@@ -136,7 +136,7 @@ class DatasetSampler:
         best, plus ``examples``; 0 when no drive holds ``examples`` windows or (other-drive) no other drive
         holds one."""
         rooms = [len(e.control) // length for e in self.episodes[world]]
-        if source == "any":
+        if source == "any" or examples == 0:
             return sum(rooms)
         if source == "same-drive":
             return max(rooms)

@@ -125,13 +125,16 @@ def draw_robot(ranges: Ranges, seed: int) -> VehicleConfig:
     if x["mass"] <= unsprung:
         raise InputError(f"--robot random: mass {x['mass']:g} kg leaves nothing for the chassis "
                          f"(corners and wheels weigh {unsprung:g} kg)")
-    return VehicleConfig(
-        name=f"{RANDOM}-{seed & 0xFFFFFFFF:08x}", chassis_mass_kg=x["mass"] - unsprung,
-        com_offset_z_m=x["com_height"], tyre_friction_scale=x["friction"], wheel_torque_limit_nm=x["torque"],
-        motor_free_speed_radps=x["free_speed"], wheel_radius_m=nominal.wheel_radius_m * x["radius"],
-        max_steer_rad=math.radians(x["steering"]), steer_offset_rad=math.radians(x["offset"]),
-        steer_lag_s=x["lag"], latency_steps=int(round(x["latency"])), pose_noise_m=x["pose_noise"],
-        attitude_noise_rad=math.radians(x["attitude_noise"]))
+    try:
+        return VehicleConfig(
+            name=f"{RANDOM}-{seed & 0xFFFFFFFF:08x}", chassis_mass_kg=x["mass"] - unsprung,
+            com_offset_z_m=x["com_height"], tyre_friction_scale=x["friction"], wheel_torque_limit_nm=x["torque"],
+            motor_free_speed_radps=x["free_speed"], wheel_radius_m=nominal.wheel_radius_m * x["radius"],
+            max_steer_rad=math.radians(x["steering"]), steer_offset_rad=math.radians(x["offset"]),
+            steer_lag_s=x["lag"], latency_steps=int(round(x["latency"])), pose_noise_m=x["pose_noise"],
+            attitude_noise_rad=math.radians(x["attitude_noise"]))
+    except InputError as e:
+        raise InputError(f"--robot random: {e.problem}") from None
 
 
 @dataclass(frozen=True)
@@ -160,6 +163,8 @@ class RobotChoice:
 def parse_robot(text: str) -> RobotChoice:
     """``--robot NAME|FILE|random[:RANGES]`` (module docstring)."""
     text = text.strip()
+    if not text:
+        raise InputError("--robot is empty: give a named robot, a .json / .toml robot file or random[:RANGES]")
     if text == RANDOM or text.startswith(RANDOM + ":"):
         return RobotChoice(text, ranges=parse_ranges(text[len(RANDOM) + 1:], FAMILY_RANGES, "--robot random"))
     robots = named_robots()

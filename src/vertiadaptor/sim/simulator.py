@@ -329,7 +329,9 @@ class Simulator:
         rim = d.qvel[self.index.wheel_joints_qvel] * self._radius
         slip = np.clip((rim - v_long) / np.maximum(np.maximum(np.abs(rim), np.abs(v_long)), 0.1), -1.0, 1.0)
         z = (self._r0 - self._radius) * (1.0 + surf.slip_sinkage * np.abs(slip))
-        resistance = self._drag[self._patch] * speed + surf.soil_resistance * self._wheel_loads() * z / self._r0
+        on_soil = self._sink[self._patch] > 0  # a wheel back on rigid ground while its radius recovers: none
+        compaction = on_soil * surf.soil_resistance * self._wheel_loads() * z / self._r0
+        resistance = self._drag[self._patch] * speed + compaction
         out = np.zeros((4, 3))
         out[:, :2] = -(resistance / np.sqrt(speed * speed + 0.05 ** 2))[:, None] * vh
         return out

@@ -65,8 +65,9 @@ class VehicleConfig:
     """reflected motor/gear inertia on each wheel hinge, kg m^2"""
     max_wheel_speed_radps: float = 80.0
     motor_free_speed_radps: float = math.inf
-    """the motor's torque-speed curve: the torque available at wheel speed w is
-    ``wheel_torque_limit_nm * max(0, 1 - |w| / motor_free_speed_radps)``; inf = a flat torque limit"""
+    """the motor's torque-speed curve: the driving torque available at wheel speed w is
+    ``wheel_torque_limit_nm * max(0, 1 - |w| / motor_free_speed_radps)`` (braking keeps the full limit); inf = a
+    flat torque limit"""
     command_radius_m: float = 0.06
     """the wheel radius the robot's software converts speed commands with (speed / this = wheel speed): a wheel
     of another radius gives a speed-gain error of ``wheel_radius_m / command_radius_m``"""
