@@ -155,7 +155,7 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                        navigation_levels=(), navigation_imported=False, navigation=CPU_NAVIGATION,
                        robot="random", hidden="default", transfer_robot="target",
                        variants=(("same-drive", EvalProtocol(protocol="same-drive", max_horizon=8)),
-                                 ("predicted", EvalProtocol(terrain_at="predicted")))),
+                                 ("predicted", EvalProtocol(terrain_at="predicted", max_horizon=8)))),
 }
 
 
