@@ -15,6 +15,16 @@ from vertiadaptor import cli
 LABELS = {"va": "va", "va-tuned": "va", "va-nosem": "va", "mlp": "mlp", "mlp-tuned": "mlp", "bicycle": "bicycle"}
 LEVELS = ("low", "high", "all")
 HORIZON = 64
+MSE_PER_DOF = {"va": [0.014236, 0.010449, 0.0021552, 0.066281, 0.041007, 0.024449],
+               "va-tuned": [0.015, 0.0112, 0.0025, 0.0649, 0.0431, 0.0251],
+               "va-nosem": [0.0188, 0.0131, 0.0033, 0.0702, 0.0455, 0.0262],
+               "mlp": [0.0166, 0.2014, 0.0028, 0.0683, 0.0594, 0.0251],
+               "mlp-tuned": [0.0159, 0.1505, 0.0029, 0.0671, 0.0588, 0.0249],
+               "bicycle": [0.0412, 0.0893, 0.0177, 0.0955, 0.0801, 0.0399]}
+"""hand-written MSE per DoF (every level); the bicycle has no prior, VA-nosem's equals its adapted one"""
+VA_PRIOR, MLP_PRIOR = [0.02, 0.0315, 0.0031, 0.0712, 0.05, 0.03], [0.0251, 0.2511, 0.0044, 0.0901, 0.0722, 0.0333]
+MSE_PER_DOF_PRIOR = {"va": VA_PRIOR, "va-tuned": VA_PRIOR, "va-nosem": MSE_PER_DOF["va-nosem"], "mlp": MLP_PRIOR,
+                     "mlp-tuned": MLP_PRIOR}
 
 
 def _summary(rng, scale=0.05, n=4) -> dict:
@@ -75,6 +85,8 @@ def make_results(seed: int = 0) -> dict:
                          "seed": {lb: "0" for lb in LABELS},
                          "terrain": {"x_min": -6.0, "y_min": -5.0, "cell_m": 0.2,
                                      "heights": (0.3 * np.sin(x) * np.cos(y)).round(3).tolist()}},
+        "mse_per_dof": {lb: {lv: list(v) for lv in LEVELS} for lb, v in MSE_PER_DOF.items()},
+        "mse_per_dof_prior": {lb: {lv: list(v) for lv in LEVELS} for lb, v in MSE_PER_DOF_PRIOR.items()},
         "wall_s": 123.4,
         "execution": {"workers": 2, "torch_threads": 1, "runs_reused": 1, "runs_evaluated": 3, "run_wall_s": {}},
     }

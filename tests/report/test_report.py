@@ -186,7 +186,31 @@ def reported(tmp_path_factory, results_factory) -> tuple:
     (directory / "figures").mkdir()
     write_png(directory / "figures" / "paths-high-mixed-0002.png")
     write_png(directory / "embeddings.png")
-    return directory, report(directory), results
+    compare = []
+    for label, compared in COMPARED.items():
+        (directory / label).mkdir()
+        (directory / label / "results.json").write_text(json.dumps(compared(results_factory)))
+        compare.append(f"{label}={directory / label}")
+    return directory, report(directory, "--compare", *compare), results
+
+
+def _same_drive(make) -> dict:
+    """A same-drive evaluation on predicted terrain, written before the per-DoF keys existed."""
+    r = {k: v for k, v in make(2).items() if k not in ("mse_per_dof", "mse_per_dof_prior")}
+    r["protocol"] |= {"protocol": "same-drive", "score_seconds": 42.2, "terrain_at": "predicted"}
+    return r
+
+
+def _target(make) -> dict:
+    """Another robot's evaluation: other seeds' numbers, three times the per-DoF errors."""
+    r = make(1)
+    r["mse_per_dof"] = {lb: {lv: [3 * v for v in dofs] for lv, dofs in by_level.items()}
+                        for lb, by_level in r["mse_per_dof"].items()}
+    return r
+
+
+COMPARED = {"target": _target, "same-drive": _same_drive}
+"""the evaluations the module's report compares with its own (``--compare NAME=DIR``)"""
 
 
 def test_every_table_number_equals_the_results_file(reported):
@@ -200,6 +224,73 @@ def test_every_table_number_equals_the_results_file(reported):
         "ᵃ Skipped: no episode with 281 usable transitions."]
     assert summary["figures"] == ["one_step", "error_vs_step", "trajectories", "examples_sweep", "embeddings",
                                   "navigation-paths-high-mixed-0002"]
+
+
+def test_the_per_dof_table_shows_every_label_adapted_and_unadapted(reported):
+    directory, summary, results = reported
+    md = (directory / "report.md").read_text()
+    header, rows = dict(zip(summary["tables"], md_tables(md)))["per_dof"]
+    assert header == ["method", "x [m²]", "y [m²]", "z [m²]", "roll [rad²]", "pitch [rad²]", "yaw [rad²]",
+                      "overall", "n"]
+    assert [r[0] for r in rows] == ["VA", "VA, unadapted", "VA (tuned)", "VA (tuned), unadapted", "VA-nosem",
+                                    "MLP (paper)", "MLP (paper), unadapted", "MLP (tuned)", "MLP (tuned), unadapted",
+                                    "bicycle"]  # VA-nosem's prior equals it, the bicycle has none
+    assert rows[0][1:] == ["0.0142", "0.0104", "0.00216", "0.0663", "0.0410", "0.0244", "0.0264", "4"]
+    assert rows[1][1:] == ["0.0200", "0.0315", "0.00310", "0.0712", "0.0500", "0.0300", "0.0343", "4"]
+    assert rows[5][1:8] == ["0.0166", "0.201", "0.00280", "0.0683", "0.0594", "0.0251", "0.0623"]
+    label_of = {f"{shown}{suffix}": lb for lb, shown in NAMES.items() for suffix in ("", ", unadapted")}
+    for row in rows:
+        key = "mse_per_dof_prior" if row[0].endswith("unadapted") else "mse_per_dof"
+        want = results[key][label_of[row[0]]]["all"]
+        for cell, v in zip(row[1:7], want):
+            close(cell, v)
+        close(row[7], sum(want) / 6)
+    assert "| VA | **0.0142** | **0.0104** | **0.00216** | 0.0663 |" in md  # lowest adapted per DoF in bold
+    note = notes_after(md, "MSE per DoF of 8-step open-loop rollouts (all test worlds)")[0]
+    for text in ("x, y, z in m², roll, pitch, yaw in rad²", "first 8 steps (0.8 s)", "Mean over 2 test worlds",
+                 "Protocol: other-drive (adapted on the first 281 transitions of one drive, scored on the world's "
+                 "other drives), terrain codes read at the logged poses."):
+        assert text in note, text
+
+
+def test_compared_evaluations_get_their_named_tables(reported, results_factory):
+    directory, summary, _ = reported
+    md = (directory / "report.md").read_text()
+    assert summary["tables"][:6] == ["accuracy", "per_dof", "paired", "loss", "per_dof-target", "accuracy-target"]
+    assert summary["tables"][6] == "accuracy-same-drive" and "per_dof-same-drive" not in summary["tables"]
+    for key, title in (("per_dof-target", "target: MSE per DoF of 8-step open-loop rollouts (all test worlds)"),
+                       ("accuracy-target", "target: Accuracy on unseen worlds: MSE of 8-step open-loop rollouts"),
+                       ("accuracy-same-drive", "same-drive: Accuracy on unseen worlds: MSE of 8-step open-loop "
+                                               "rollouts")):
+        assert md.split("### ")[1:][summary["tables"].index(key)].startswith(f"{title}\n"), key
+    target, same_drive = _target(results_factory), _same_drive(results_factory)
+    t = by_key(summary, md)
+    assert list(t["per_dof-target"]["VA"].values())[1:4] == ["0.0427", "0.0313", "0.00647"]
+    for label, shown in NAMES.items():
+        for cell, v in zip(list(t["per_dof-target"][shown].values())[1:7], target["mse_per_dof"][label]["all"]):
+            close(cell, v)
+        if label == "va-nosem":  # an ablation: in the per-DoF table, not the accuracy table
+            assert shown not in t["accuracy-target"]
+            continue
+        for lv in ("low", "high", "all"):
+            close_mean_std(t["accuracy-target"][shown][f"MSE {lv}"], target["mse"][label][lv])
+            close_mean_std(t["accuracy-same-drive"][shown][f"MSE {lv}"], same_drive["mse"][label][lv])
+    assert f"**same-drive**: From {directory / 'same-drive' / 'results.json'}: 2 unseen test worlds" in md
+    assert ("Protocol: same-drive (each drive adapted on its first 281 transitions and scored from every pose of its "
+            "next 42.2 s), terrain codes read at the predicted poses.") in md
+
+
+@pytest.mark.parametrize("spec", ["target={d}/nowhere", "2x={d}", "target", "a b={d}", "t={d} t={d}"])
+def test_bad_compare_is_one_error_line(spec, results_dir, capsys):
+    specs = spec.format(d=results_dir).split(" ") if spec != "a b={d}" else [spec.format(d=results_dir)]
+    assert cli.main(["report", str(results_dir), "--compare", *specs]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: "), err
+    if "nowhere" in spec:
+        assert err == f"error: {results_dir / 'nowhere' / 'results.json'}: missing file\n"
+    else:
+        assert "--compare" in err, err
+    assert not (results_dir / "report.html").exists()
 
 
 def notes_after(md: str, title: str) -> list[str]:
@@ -334,7 +425,9 @@ def test_the_html_is_self_contained_and_shows_the_markdown_tables_and_figures(re
         for name in ("src", "href", "srcset", "data", "poster", "action"):
             assert name not in attrs or attrs[name].startswith("data:"), (tag, attrs)
         assert tag not in ("link", "script", "iframe", "object", "embed", "base"), tag
-    assert list(page.tables) == summary["tables"]
+    assert list(page.tables) == summary["tables"] and {"per_dof", "per_dof-target"} <= set(page.tables)
+    assert "<caption>target: MSE per DoF of 8-step open-loop rollouts (all test worlds)</caption>" in (
+        directory / "report.html").read_text()
     for (header, rows), cells in zip(md_tables((directory / "report.md").read_text()), page.tables.values()):
         assert cells == [header, *rows]
     images = [a for tag, a in page.tags if tag == "img"]
@@ -348,7 +441,7 @@ def test_the_html_is_self_contained_and_shows_the_markdown_tables_and_figures(re
 
 def test_results_without_the_optional_sections_still_give_a_report(results_dir, results):
     for key in ("trajectories", "examples_sweep", "tuning", "paired_vs_va", "loss", "wall_s", "ablation",
-                "error_vs_step", "mse_per_dof_one_step", "adapt_s"):
+                "error_vs_step", "mse_per_dof_one_step", "adapt_s", "mse_per_dof", "mse_per_dof_prior"):
         results.pop(key)
     (results_dir / "results.json").write_text(json.dumps(results))
     (results_dir / "navigation.json").write_text(json.dumps({"trials": "none yet"}))

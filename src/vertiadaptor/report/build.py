@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -11,10 +12,12 @@ from . import embedding_tables, figures, navigation_tables, tables
 from .document import Figure, Paragraph, Section, Table
 from .labels import name
 from .numbers import format_value
-from .inputs import ReportInputs, load_inputs
+from .inputs import Compared, ReportInputs, load_inputs
 from .render import to_html, to_markdown
 
 TITLE = "VertiAdaptor: evaluation report"
+MALFORMED = (KeyError, TypeError, ValueError, IndexError, AttributeError)
+"""what building a table from a results file of the wrong shape raises"""
 
 
 def _blocks(*items) -> list:
@@ -42,7 +45,37 @@ def _summary(results: dict, path: Path) -> Paragraph:
             text += (f"; VA {format_value(mse_all['va'])}; best baseline {name(results, best)} "
                      f"{format_value(mse_all[best])}")
         text += "."
-    return Paragraph(text)
+    return Paragraph(f"{text} Protocol: {tables.protocol_text(results)}.{_tuning_source(results)}")
+
+
+def _tuning_source(results: dict) -> str:
+    """Where the tuned settings came from (``tuning_source``), as a sentence; empty when the file does not say."""
+    source = results.get("tuning_source") or {}
+    if source.get("from") == "results":
+        return f" Tuned settings: those chosen by the evaluation of {source.get('path')}."
+    if source.get("from") == "validation":
+        return f" Tuned settings: chosen on the {source.get('split')!r} worlds of {source.get('data')}."
+    return ""
+
+
+def _renamed(block: Table | None, compared: Compared) -> Table | None:
+    """A table of a compared evaluation: its key and title name the comparison."""
+    if block is None:
+        return None
+    return dataclasses.replace(block, key=f"{block.key}-{compared.name}", title=f"{compared.name}: {block.title}")
+
+
+def _compared_section(inputs: ReportInputs) -> Section | None:
+    """Per compared evaluation (``--compare``), its summary, its MSE per DoF and its MSE per level."""
+    blocks: list = []
+    for c in inputs.compared:
+        try:
+            blocks += [Paragraph(f"**{c.name}**: {_summary(c.results, c.results_path).text}"),
+                       *_blocks(_renamed(tables.per_dof_table(c.results), c),
+                                _renamed(tables.accuracy_table(c.results), c))]
+        except MALFORMED as e:
+            raise InputError(f"malformed results: {type(e).__name__}: {e}", c.results_path) from e
+    return Section("Compared evaluations", blocks) if blocks else None
 
 
 def _trajectory_section(results: dict) -> Section:
@@ -88,7 +121,9 @@ def build_sections(inputs: ReportInputs) -> list[Section]:
     level = tables.figure_level(r)
     return [
         Section("Summary", [_summary(r, inputs.results_path)]),
-        Section("Accuracy", _blocks(tables.accuracy_table(r), tables.paired_table(r), tables.loss_table(r))),
+        Section("Accuracy", _blocks(tables.accuracy_table(r), tables.per_dof_table(r), tables.paired_table(r),
+                                    tables.loss_table(r))),
+        *_blocks(_compared_section(inputs)),
         Section("Adaptation time and steps", _blocks(tables.adaptation_table(r), tables.tuning_table(r))),
         Section("One-step error and error growth", _blocks(
             tables.one_step_table(r),
@@ -111,14 +146,15 @@ def build_sections(inputs: ReportInputs) -> list[Section]:
 
 
 def write_report(directory: Path, out: Path | None = None, navigation: Path | None = None,
-                 probe: Path | None = None, embed_figure: Path | None = None) -> dict:
-    """Write ``report.md``, ``report.html`` and ``figures/*.png`` into ``out`` (default ``directory``);
-    returns the paths, the tables and figures written and the wall time."""
+                 probe: Path | None = None, embed_figure: Path | None = None, compare: list[str] = ()) -> dict:
+    """Write ``report.md``, ``report.html`` and ``figures/*.png`` into ``out`` (default ``directory``), with the
+    evaluations of ``compare`` (``NAME=DIR``) beside the main one; returns the paths, the tables and figures
+    written and the wall time."""
     started = time.perf_counter()
-    inputs = load_inputs(Path(directory), navigation, probe, embed_figure)
+    inputs = load_inputs(Path(directory), navigation, probe, embed_figure, compare)
     try:
         sections = build_sections(inputs)
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+    except MALFORMED as e:
         raise InputError(f"malformed results: {type(e).__name__}: {e}", inputs.results_path) from e
     out = Path(out or directory)
     blocks = [b for s in sections for b in s.blocks]

@@ -14,7 +14,8 @@ from .build import write_report
 @dataclasses.dataclass(kw_only=True)
 class ReportCommand(OutputOptions):
     """Turn DIR/results.json (vertiadaptor evaluate) into DIR/report.md and a self-contained DIR/report.html
-    with figures; adds DIR/navigation.json and DIR/probe.json when present (docs/report.md)."""
+    with figures; adds DIR/navigation.json and DIR/probe.json when present and the evaluations of --compare
+    (docs/report.md)."""
 
     directory: tyro.conf.Positional[Path]
     """directory holding results.json"""
@@ -26,10 +27,13 @@ class ReportCommand(OutputOptions):
     """embedding quality check, the JSON of `vertiadaptor embed probe --out` (default: DIR/probe.json when present)"""
     embed_figure: Path | None = None
     """PNG of `vertiadaptor embed show --out` to include (default: DIR/embeddings.png when present)"""
+    compare: list[str] = dataclasses.field(default_factory=list)
+    """NAME=DIR ...: further evaluations (DIR/results.json) whose per-DoF and per-level MSE tables the report
+    shows, their titles starting with NAME"""
 
 
 def run_report(cmd: ReportCommand) -> dict:
-    return write_report(cmd.directory, cmd.out, cmd.navigation, cmd.probe, cmd.embed_figure)
+    return write_report(cmd.directory, cmd.out, cmd.navigation, cmd.probe, cmd.embed_figure, cmd.compare)
 
 
 COMMANDS = {"report": Command(ReportCommand, run_report, "results.json -> report.md and a self-contained report.html")}

@@ -1,9 +1,11 @@
 """What the report reads: DIR/results.json (required) and, when present, the navigation results, the embedding
-quality check (``embed probe --out``) and the embedding figure (``embed show --out``)."""
+quality check (``embed probe --out``) and the embedding figure (``embed show --out``); the results.json of each
+evaluation compared with it (``--compare NAME=DIR``)."""
 
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 from ..errors import InputError
@@ -15,6 +17,17 @@ NAVIGATION_FIGURES = ("paths-*.png", "frames-*.png")
 """figures of `vertiadaptor navigate` (in figures/ beside navigation.json): driven paths per world, a frame strip"""
 REQUIRED_KEYS = ("protocol", "worlds", "methods", "mse")
 """keys without which a results file cannot give the accuracy table"""
+COMPARE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]*")
+"""a compared evaluation's name: it goes into table keys and titles"""
+
+
+@dataclasses.dataclass
+class Compared:
+    """An evaluation shown beside the main one: its name, its results file and the results."""
+
+    name: str
+    results_path: Path
+    results: dict
 
 
 @dataclasses.dataclass
@@ -27,6 +40,7 @@ class ReportInputs:
     probe: dict | None = None
     embed_figure: Path | None = None
     navigation_figures: list[Path] = dataclasses.field(default_factory=list)
+    compared: list[Compared] = dataclasses.field(default_factory=list)
 
 
 def _optional(given: Path | None, default: Path) -> Path | None:
@@ -45,20 +59,40 @@ def _json_object(path: Path) -> dict:
     return obj
 
 
-def load_inputs(directory: Path, navigation: Path | None = None, probe: Path | None = None,
-                embed_figure: Path | None = None) -> ReportInputs:
-    """The report's inputs from ``directory`` (``results.json``, ``navigation.json`` and the navigation
-    figures beside it, ``probe.json``, ``embeddings.png``; an explicit path replaces the default and must
-    exist)."""
-    directory = Path(directory)
-    path = directory / "results.json"
+def load_results(path: Path) -> dict:
+    """A results file of ``vertiadaptor evaluate`` (its schema and the keys the accuracy table needs)."""
     results = _json_object(path)
     if results.get("schema") != RESULTS_SCHEMA:
         raise InputError(f"unsupported results schema {results.get('schema')!r} (expected {RESULTS_SCHEMA})", path)
     missing = [k for k in REQUIRED_KEYS if not isinstance(results.get(k), (dict, list))]
     if missing:
         raise InputError(f"malformed results: missing {', '.join(missing)}", path)
-    inputs = ReportInputs(path, results)
+    return results
+
+
+def load_compared(specs: list[str]) -> list[Compared]:
+    """The evaluations of ``--compare NAME=DIR ...``: NAME a simple identifier, given once; DIR/results.json."""
+    compared: list[Compared] = []
+    for spec in specs:
+        label, sep, directory = spec.partition("=")
+        if not sep or not directory or not COMPARE_NAME.fullmatch(label):
+            raise InputError(f"--compare {spec!r}: expected NAME=DIR, NAME letters, digits, _ or - "
+                             "starting with a letter")
+        if label in [c.name for c in compared]:
+            raise InputError(f"--compare: the name {label!r} is given twice")
+        path = Path(directory) / "results.json"
+        compared.append(Compared(label, path, load_results(path)))
+    return compared
+
+
+def load_inputs(directory: Path, navigation: Path | None = None, probe: Path | None = None,
+                embed_figure: Path | None = None, compare: list[str] = ()) -> ReportInputs:
+    """The report's inputs from ``directory`` (``results.json``, ``navigation.json`` and the navigation
+    figures beside it, ``probe.json``, ``embeddings.png``; an explicit path replaces the default and must
+    exist) and the evaluations of ``compare`` (``NAME=DIR``)."""
+    directory = Path(directory)
+    path = directory / "results.json"
+    inputs = ReportInputs(path, load_results(path), compared=load_compared(list(compare)))
     inputs.navigation_path = _optional(navigation, directory / "navigation.json")
     if inputs.navigation_path is not None:
         inputs.navigation = _json_object(inputs.navigation_path)

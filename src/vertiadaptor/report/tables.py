@@ -11,12 +11,14 @@ Methods are results labels (docs/evaluation.md): ``va``, its ablations
 from __future__ import annotations
 
 from ..models.bicycle import REFERENCE
+from ..sim.simulator import DT_S
 from ..worlds.world import LEVELS
 from .document import Table, marker, table
-from .labels import CAPACITY_MATCHED, TUNED, configuration, is_baseline, marked_names, name, settings
-from .numbers import MISSING, Bold, Diff, format_value, summary
+from .labels import CAPACITY_MATCHED, TUNED, configuration, is_baseline, marked_names, method_of, name, settings
+from .numbers import MISSING, Bold, Diff, format_value, setting, summary
 
 DOFS = ("x [m]", "y [m]", "z [m]", "roll [rad]", "pitch [rad]", "yaw [rad]")
+MSE_DOFS = ("x [m²]", "y [m²]", "z [m²]", "roll [rad²]", "pitch [rad²]", "yaw [rad²]")
 ERROR_STEPS = (1, 8, 16, 32, 64)
 """rollout steps the error-vs-step table shows (those within the results' max horizon)"""
 
@@ -49,6 +51,13 @@ def _in_order(results: dict, labels) -> list[str]:
     """``labels`` in the accuracy table's order, the others after them."""
     first = [lb for lb in accuracy_labels(results) if lb in labels]
     return first + [lb for lb in labels if lb not in first]
+
+
+def _variants_after_va(results: dict, labels) -> list[str]:
+    """``labels`` in the accuracy table's order with VA's other variants (VA-nosem, VA-vel, ...) after VA's."""
+    ordered = _in_order(results, labels)
+    va = [lb for lb in ordered if method_of(results, lb).startswith("va")]
+    return va + [lb for lb in ordered if lb not in va]
 
 
 def best_baseline(results: dict) -> str | None:
@@ -91,6 +100,48 @@ def accuracy_table(results: dict) -> Table:
                  "Mean squared 6-DoF pose error (m² and rad² averaged, the paper's Table II quantity) over the "
                  f"first {horizon} steps, mean ± std over seeds × worlds (n); "
                  "'unadapted' is the same model before adaptation (its prior). Bold: lowest per level.", footnotes)
+
+
+def protocol_text(results: dict) -> str:
+    """The protocol in words: which driving adapts and which scores a model, where rollouts read the terrain."""
+    p = results["protocol"]
+    examples = p.get("examples", "?")
+    if p.get("protocol") == "same-drive":
+        drive = (f"same-drive (each drive adapted on its first {examples} transitions and scored from every pose of "
+                 f"its next {setting(p.get('score_seconds', '?'))} s)")
+    else:
+        drive = (f"other-drive (adapted on the first {examples} transitions of one drive, scored on the world's "
+                 "other drives)")
+    return f"{drive}, terrain codes read at the {p.get('terrain_at', 'logged')} poses"
+
+
+def per_dof_table(results: dict, level: str = "all") -> Table | None:
+    """MSE per DoF of every label, adapted and unadapted, in the layout of the paper's physical-experiment table
+    (None for a results file without ``mse_per_dof``)."""
+    adapted, prior = results.get("mse_per_dof") or {}, results.get("mse_per_dof_prior") or {}
+    labels = [lb for lb in _variants_after_va(results, adapted) if level in adapted[lb]]
+    if not labels:
+        return None
+    lowest = [min(adapted[lb][level][i] for lb in labels) for i in range(6)]
+    rows = []
+    for lb in labels:
+        dofs = adapted[lb][level]
+        rows.append([name(results, lb), *(Bold(v) if v == low else v for v, low in zip(dofs, lowest)),
+                     sum(dofs) / 6, results["mse"].get(lb, {}).get(level, {}).get("n")])
+        unadapted = prior.get(lb, {}).get(level)
+        if unadapted is not None and unadapted != dofs:
+            rows.append([f"{name(results, lb)}, unadapted", *unadapted, sum(unadapted) / 6,
+                         (results.get("mse_prior") or {}).get(lb, {}).get(level, {}).get("n")])
+    horizon = results["protocol"].get("horizon", 8)
+    return table("per_dof", f"MSE per DoF of {horizon}-step open-loop rollouts ({level} test worlds)",
+                 ["method", *MSE_DOFS, "overall", "n"], rows,
+                 f"Mean squared pose error per DoF over the first {horizon} steps ({horizon * DT_S:g} s) of each "
+                 "rollout, in the paper's physical-experiment layout: x, y, z in m², roll, pitch, yaw in rad² (angle "
+                 "errors wrapped); overall: the mean of the six (the accuracy table's MSE). Protocol: "
+                 f"{protocol_text(results)}. Mean over {len(results['worlds'])} test worlds × each method's seeds "
+                 "(n: seeds × worlds). 'unadapted': the same model before adaptation, left out where it equals the "
+                 "adapted model (a model that is not adapted) or the file does not hold it. Bold: lowest per DoF "
+                 "after adaptation.")
 
 
 def paired_table(results: dict) -> Table | None:
@@ -255,8 +306,7 @@ def protocol_table(results: dict) -> Table:
         rows.append(["runs evaluated / reused", f"{execution.get('runs_evaluated')} / {execution.get('runs_reused')}"])
     return table("protocol", "Protocol, data and versions", ["item", "value"], rows,
                  "examples: adaptation buffer transitions (contiguous, one episode); horizon: steps of the MSE; "
-                 "max_horizon: query window length; queries come from the world's other episodes "
-                 "(docs/evaluation.md).")
+                 f"max_horizon: query window length; {protocol_text(results)} (docs/evaluation.md).")
 
 
 def worlds_table(results: dict) -> Table:
