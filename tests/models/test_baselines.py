@@ -174,7 +174,8 @@ def _reference_evaluate(model, sampler, protocol):
                 err = rollout_errors(lambda x, u, e: model.predict_delta(x, u, e, alpha), *windows)
                 one = pose_error(compose_body_delta(steps.pose, model.predict_delta(
                     steps.pose, steps.control, steps.embedding, alpha)), steps.next_pose)
-                vals = {"mse": err.pow(2).mean().item(), "loss": float(weighted_loss(err, model.delta_scale)),
+                vals = {"mse": err.pow(2).mean().item(), "mse_dof": err.pow(2).reshape(-1, 6).mean(0),
+                        "loss": float(weighted_loss(err, model.delta_scale)),
                         "one_step_rmse": one.pow(2).mean((0, 1)).sqrt(),
                         "pos_err_m": err[..., :3].norm(dim=-1).mean((0, 1)),
                         "ang_err_rad": err[..., 3:].norm(dim=-1).mean((0, 1))}
