@@ -185,7 +185,13 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
     assert transfer.evaluate.tuned_from == str(out / "evaluation" / "results.json") and main.evaluate.tuned_from is None
     assert sorted(r.name for r in transfer.runs) == sorted(r.name for r in main.runs)
     assert [r.name for r in reference.runs] == ["va-target-s0"] and reference.evaluate.tuned_from is None
-    assert [c.directory.name for c in stage_calls.of("report")] == ["evaluation", "evaluation-target"]
+    report, = stage_calls.of("report")
+    assert report.directory.name == "evaluation" and report.compare == [
+        f"target={out / 'evaluation-target'}", f"target-reference={out / 'evaluation-target-reference'}",
+        f"same-drive={out / 'evaluation-same-drive'}", f"target-same-drive={out / 'evaluation-target-same-drive'}",
+        f"target-reference-same-drive={out / 'evaluation-target-reference-same-drive'}",
+        f"predicted={out / 'evaluation-predicted'}", f"target-predicted={out / 'evaluation-target-predicted'}",
+        f"target-reference-predicted={out / 'evaluation-target-reference-predicted'}"]
 
 
 def test_a_rerun_resumes_at_the_stage_that_failed_and_skips_finished_ones(tmp_path, stage_calls):

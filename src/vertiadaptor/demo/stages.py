@@ -103,7 +103,6 @@ class PresetStages:
         if self.preset.navigation_trials:
             stages.append(Stage("navigate", self.navigate, aggregate=True))
         stages.append(Stage("report", self.report, aggregate=True))
-        stages += [Stage("report-transfer", self.report_transfer, aggregate=True)] if transfer else []
         return stages
 
     def _imported_names(self) -> list[str]:
@@ -257,11 +256,23 @@ class PresetStages:
                 "maml": navigate.run_navigate(navigate.NavigateCommand(
                     run=[self.main_run("maml")], adapt=("once",), reference=False, **common))}
 
+    def compared(self) -> list[str]:
+        """``NAME=DIR`` of every evaluation beside the main one: the variants, and on the transfer robot its runs
+        and its reference, under each protocol."""
+        out = []
+        for variant in ("",) + tuple(name for name, _ in self.preset.variants):
+            suffix = f"-{variant}" if variant else ""
+            if variant:
+                out.append(f"{variant}={self._folder(self.evaluation, variant)}")
+            if self.preset.transfer_robot:
+                robot = self.preset.transfer_robot
+                reference = self.transfer_evaluation.with_name(f"{self.transfer_evaluation.name}-reference")
+                out += [f"{robot}{suffix}={self._folder(self.transfer_evaluation, variant)}",
+                        f"{robot}-reference{suffix}={self._folder(reference, variant)}"]
+        return out
+
     def report(self) -> dict:
         navigation = self.navigation / "navigation.json"
         return report.run_report(report.ReportCommand(directory=self.evaluation, out=self.out,
-                                                      navigation=navigation if navigation.is_file() else None))
-
-    def report_transfer(self) -> dict:
-        return report.run_report(report.ReportCommand(directory=self.transfer_evaluation,
-                                                      out=self.transfer_evaluation))
+                                                      navigation=navigation if navigation.is_file() else None,
+                                                      compare=self.compared()))
