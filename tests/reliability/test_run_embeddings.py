@@ -35,7 +35,7 @@ def evaluated(monkeypatch):
 
     def stub(runs, data, cfg, **execution):
         seen["cfg"] = cfg
-        return {"mse": {}, "worlds": [], "skipped_worlds": [], "adapt_s": {}}
+        return {"mse": {}, "worlds": [], "skipped_worlds": [], "adapt_s": {}, "split": cfg.split, "tuning_source": None}
     monkeypatch.setattr(commands, "evaluate_runs", stub)
     return seen
 
