@@ -126,8 +126,9 @@ def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
         model.load_state_dict(state)
     except RuntimeError as e:
         raise InputError(f"weights do not match the config ({e})", run_dir / MODEL_WEIGHTS) from e
+    # a run saved before example_source existed drew its example windows from any drive
     training = None if meta.get("training") is None else validate.config(
-        TrainConfig, {"example_source": "any", **meta["training"]}, "training", path)  # runs before the field drew anywhere
+        TrainConfig, {"example_source": "any", **meta["training"]}, "training", path)
     return Run(model.to(map_location), meta["method"], int(meta["step"]), training, meta)
 
 

@@ -206,8 +206,8 @@ def ablation_table(results: dict) -> Table | None:
                  f"Seeds {', '.join(results.get('ablation_seeds') or ['?'])}, those every variant has (the "
                  "unadapted columns: all of a variant's seeds). -nosem: without the semantic code, -noelev: "
                  "without the elevation code, -fixed: not adapted (one trained coefficient vector), -unweighted: "
-                 "the paper's loss, -normreg: basis-norm regulariser, -posels: least squares weighted in pose units (m, "
-                 "rad) instead of sigma, -anydrive: example windows from any drive (also the queries'), -clip: "
+                 "the paper's loss, -normreg: basis-norm regulariser, -posels: least squares weighted in pose units "
+                 "(m, rad) instead of sigma, -anydrive: example windows from any drive (also the queries'), -clip: "
                  "gradient clipping, -vel: velocity-aware.")
 
 
