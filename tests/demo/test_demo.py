@@ -18,6 +18,7 @@ from vertiadaptor.evaluate import commands as evaluate_commands
 from vertiadaptor.models import commands as models_commands
 from vertiadaptor.models.config import TrainConfig
 from vertiadaptor.navigate import commands as navigate_commands
+from vertiadaptor.navigate.benchmark import SCHEMA as NAVIGATION_SCHEMA
 from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.report import commands as report_commands
 from vertiadaptor.worlds import commands as worlds_commands
@@ -109,7 +110,9 @@ class StageCalls(list):
             return {"worlds": [{"name": f"vb-{i}"} for i in command.import_.world_ids(())]}
         if label == "navigate":
             (command.out / "navigation.json").parent.mkdir(parents=True, exist_ok=True)
-            (command.out / "navigation.json").write_text("{}")
+            (command.out / "navigation.json").write_text(json.dumps(
+                {"schema": NAVIGATION_SCHEMA, "settings": {"robot": command.robot}, "methods": {}, "worlds": [],
+                 "trials": [], "trials_run": 0, "trials_reused": 0}))
         return {"ok": True}
 
 
@@ -155,7 +158,8 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
     assert evaluate.evaluate.protocol == p.protocol and evaluate.evaluate.examples_sweep == p.examples_sweep
     assert sorted(r.name for r in evaluate.runs) == sorted(trained)
     navigate = stage_calls.of("navigate")
-    assert len(navigate) == (2 if p.navigation_trials else 0)
+    velocity = any(spec.name == "va-vel" for spec in p.runs + p.first_seed_runs)
+    assert len(navigate) == ((3 if velocity else 2) * len(p.navigation_robots) if p.navigation_trials else 0)
     for c in navigate:
         assert (c.mppi, c.trial, c.routes) == (p.navigation.mppi, p.navigation.trial, p.navigation.routes)
 
@@ -192,6 +196,33 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
         f"target-reference-same-drive={out / 'evaluation-target-reference-same-drive'}",
         f"predicted={out / 'evaluation-predicted'}", f"target-predicted={out / 'evaluation-target-predicted'}",
         f"target-reference-predicted={out / 'evaluation-target-reference-predicted'}"]
+
+
+def test_the_navigation_preset_drives_every_method_with_both_robots_on_imported_worlds(tmp_path, stage_calls):
+    out = tmp_path / "out"
+    (out / "worlds").mkdir(parents=True)
+    (out / "worlds_vb").mkdir()
+    for folder, name in (("worlds", "high-mixed-0003"), ("worlds_vb", "vb-11")):
+        (out / folder / f"{name}.world.npz").write_bytes(b"")
+    run_demo(DemoCommand(preset="navigation", out=out, train_workers=2))
+    p = PRESETS["navigation"]
+    assert sorted(p.name for p in (out / "worlds_navigation").iterdir()) == ["vb-11.world.npz"]  # imported only
+    calls = stage_calls.of("navigate")
+    assert [(c.robot, [r.name for r in c.run]) for c in calls] == [
+        (robot, [f"{name}-s0"]) for robot in ("nominal", "target") for name in ("va", "va-vel", "maml")]
+    for c in calls:
+        assert c.out == out / f"navigation-{c.robot}" and c.workers == 2
+        assert (c.levels, c.trials) == (",".join(LEVELS), p.navigation_trials)
+        maml = c.run[0].name == "maml-s0"
+        assert c.tuned_from == (out / "evaluation" / "results.json" if maml else None)
+        assert c.reference == (c.run[0].name == "va-s0")
+        assert c.adapt == (("once", "every:5s", "rls", "none") if c.reference else ("once",))
+    merged = json.loads((out / "navigation" / "navigation.json").read_text())
+    assert [part["navigation"] for part in merged["parts"]] == [f"../navigation-{r}/navigation.json"
+                                                                 for r in ("nominal", "target")]
+    assert [part["settings"] for part in merged["parts"]] == [{"robot": "nominal"}, {"robot": "target"}]
+    report, = stage_calls.of("report")
+    assert report.navigation == out / "navigation" / "navigation.json"
 
 
 def test_a_rerun_resumes_at_the_stage_that_failed_and_skips_finished_ones(tmp_path, stage_calls):

@@ -16,7 +16,7 @@ from .pipeline import run_stages
 from .presets import PRESETS
 from .stages import PresetStages
 
-PresetName = Literal["tiny", "demo", "study", "paper", "transfer"]
+PresetName = Literal["tiny", "demo", "study", "paper", "transfer", "navigation"]
 
 
 @dataclasses.dataclass
@@ -26,7 +26,9 @@ class DemoCommand(OutputOptions):
 
     preset: PresetName = "demo"
     """tiny (CI), demo (`make demo`), study (the README's result), paper (Table I, for a GPU), transfer (trained on
-    a robot family, tested on unseen worlds and on a robot no model was trained on)"""
+    a robot family, tested on unseen worlds and on a robot no model was trained on), navigation (the navigation
+    benchmark on unseen Verti-Bench worlds, trained on the robot family, driven by the nominal and the target
+    robot)"""
     out: Path | None = None
     """output folder (default out/PRESET)"""
     verti_bench: Path | None = None

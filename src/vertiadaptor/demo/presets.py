@@ -111,10 +111,20 @@ class Preset:
     transfer_robot: str | None = None
     """a robot no model is trained on: every world driven again by it into its own dataset, every run evaluated
     there, and a VA trained on its training worlds as the reference a user with its data would reach"""
+    navigation_procedural: bool = True
+    """drive the procedural test worlds of the navigation levels"""
+    navigation_robots: tuple[str, ...] = ("nominal",)
+    """the robots that drive the navigation benchmark (``navigate --robot``), each on every route"""
     variants: tuple[tuple[str, EvalProtocol], ...] = ()
     """further evaluations of every run (and on the transfer robot), each under another protocol, into
     ``evaluation-NAME`` folders: e.g. same-drive (adapt on the first 28.1 s of a drive, score the next 42.2 s)
     or predicted terrain (the codes looked up at the predicted poses, as a planner does)"""
+
+
+NAVIGATION_ROUTES = Navigation(TrialConfig(timeout_s=60.0), RouteConfig(separation_m=24.0),
+                              MPPIConfig(samples=64, horizon=10))
+"""the navigation preset's: the CPU planner of ``CPU_NAVIGATION`` on Verti-Bench's own start/goal pairs shrunk to
+24 m, 25-40 s for the car at its 0.6-1 m/s over rough ground (docs/navigation.md)"""
 
 
 VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)
@@ -156,6 +166,14 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                        robot="random", hidden="default", transfer_robot="target",
                        variants=(("same-drive", EvalProtocol(protocol="same-drive", max_horizon=8)),
                                  ("predicted", EvalProtocol(terrain_at="predicted", max_horizon=8)))),
+    "navigation": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=70.3,
+                         verti_bench_test=(11, 62, 92), verti_bench_train=(10, 14, 61, 74, 91, 93),
+                         val_levels=("medium",), swae_steps=(800, 1000), swae_precision="auto", train_preset="demo",
+                         train_steps=500, seeds=(0,), runs=tuple(r for r in DEMO_RUNS if r.name in ("va", "maml")),
+                         first_seed_runs=VELOCITY_RUNS[:1], examples_sweep=(), tuned=True, protocol=EvalProtocol(),
+                         navigation_trials=5, navigation_levels=LEVELS, navigation_imported=True,
+                         navigation=NAVIGATION_ROUTES, robot="random", hidden="default",
+                         navigation_procedural=False, navigation_robots=("nominal", "target")),
 }
 
 

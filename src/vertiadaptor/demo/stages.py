@@ -28,6 +28,7 @@ from ..models import commands as models
 from ..models.config import TrainConfig
 from ..models.registry import get_method
 from ..navigate import commands as navigate
+from ..navigate.benchmark import merge_navigation
 from ..report import commands as report
 from ..worlds import commands as worlds
 from ..worlds.world import LEVELS
@@ -237,24 +238,40 @@ class PresetStages:
 
     def navigate(self) -> dict:
         """VA adapted once (VA*), every 5 s (VA-dagger), by recursive least squares (VA-double-dagger) and not at
-        all, MAML adapted once (MAML*) and the calibrated bicycle, on the test worlds of the navigation levels,
-        into one navigation.json."""
+        all, VA-vel adapted once where the preset trains it, MAML adapted once with its tuned settings (MAML*) and
+        the calibrated bicycle, on the test worlds of the navigation levels, by every navigation robot (each into
+        ``navigation-ROBOT`` when there are several), into one navigation.json."""
         p = self.preset
         drive = self.out / "worlds_navigation"
         drive.mkdir(parents=True, exist_ok=True)
         test, _ = split_worlds(p, self._imported_names() if p.navigation_imported else [])
-        for folder in (self.out / "worlds", self.out / "worlds_vb"):
+        folders = ((self.out / "worlds",) if p.navigation_procedural else ()) + (self.out / "worlds_vb",)
+        for folder in folders:
             for name in test:
                 source = folder / f"{name}.world.npz"
                 if source.is_file():
                     shutil.copyfile(source, drive / source.name)
-        common = dict(worlds=drive, levels=",".join(p.navigation_levels), trials=p.navigation_trials,
-                      elevation=self.swae_dir("elevation"), semantic=self.swae_dir("semantic"), out=self.navigation,
-                      trial=p.navigation.trial, routes=p.navigation.routes, mppi=p.navigation.mppi)
-        return {"va": navigate.run_navigate(navigate.NavigateCommand(
+        velocity = [self.main_run("va-vel")] if "va-vel" in {spec.name for spec in p.first_seed_runs + p.runs} else []
+        tuned = self.evaluation / "results.json" if p.tuned else None
+        results, files = {}, []
+        for robot in p.navigation_robots:
+            out = self.navigation if len(p.navigation_robots) == 1 else self.out / f"navigation-{robot}"
+            common = dict(worlds=drive, levels=",".join(p.navigation_levels), trials=p.navigation_trials,
+                          elevation=self.swae_dir("elevation"), semantic=self.swae_dir("semantic"), out=out,
+                          trial=p.navigation.trial, routes=p.navigation.routes, mppi=p.navigation.mppi, robot=robot,
+                          workers=self.train_workers, progress=False, fields=self.navigation / "fields")
+            results[robot] = {
+                "va": navigate.run_navigate(navigate.NavigateCommand(
                     run=[self.main_run("va")], adapt=("once", "every:5s", "rls", "none"), **common)),
+                "others": navigate.run_navigate(navigate.NavigateCommand(
+                    run=velocity, adapt=("once",), reference=False, figures=False, **common)) if velocity else None,
                 "maml": navigate.run_navigate(navigate.NavigateCommand(
-                    run=[self.main_run("maml")], adapt=("once",), reference=False, **common))}
+                    run=[self.main_run("maml")], adapt=("once",), reference=False, tuned_from=tuned, **common))}
+            files.append(out / "navigation.json")
+        if len(files) > 1:
+            merged = merge_navigation(files, self.navigation / "navigation.json")
+            results["merged"] = {"navigation": str(self.navigation / "navigation.json"), "robots": merged.get("robots", [])}
+        return results
 
     def compared(self) -> list[str]:
         """``NAME=DIR`` of every evaluation beside the main one: the variants, and on the transfer robot its runs

@@ -51,6 +51,17 @@ def tuned_settings(path: Path) -> dict[str, dict[str, dict]]:
     return out
 
 
+def earlier_choice(tuned_from: dict[str, dict[str, dict]], label: str, seed: str, path: Path) -> dict:
+    """The overrides an earlier evaluation chose for ``label`` and ``seed``; InputError naming its results
+    file when it has none for them."""
+    seeds = tuned_from.get(label)
+    if seeds is None or seed not in seeds:
+        have = ", ".join(f"{lb} seeds {','.join(sorted(s))}" for lb, s in sorted(tuned_from.items()))
+        raise InputError(f"no tuned settings of {label} seed {seed} (has {have}); evaluate that run with its "
+                         "validation worlds first", path)
+    return dict(seeds[seed])
+
+
 def _evaluated_worlds(store: DatasetStore, split: str) -> list[str]:
     return store.world_hashes() if split == ALL else held_out_worlds(store, (split,)).held
 

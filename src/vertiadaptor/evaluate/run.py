@@ -24,7 +24,7 @@ from ..models.holdout import holdout_loss, split_holdout
 from ..models.metrics import Terrain, accuracy, lookup_rollout
 from ..models.tuning_grids import TUNED_GRIDS
 from .config import EvaluateConfig
-from .inputs import EvalInputs
+from .inputs import EvalInputs, earlier_choice
 from .labels import gets_tuned, label_of, seed_of
 from .protocol import EvalWorld
 from .tuning import tune_adaptation, tuned_config
@@ -132,7 +132,7 @@ def evaluate_run(task: RunTask) -> list[dict]:
     entries = [{"label": label, "method": method, "seed": seed, "rows": rows, "poses": poses, "tuning": None}]
     if tuned_too:
         if inputs.tuned_from is not None:
-            overrides, table = _earlier_choice(inputs.tuned_from, f"{label}-tuned", seed, Path(cfg.tuned_from)), []
+            overrides, table = earlier_choice(inputs.tuned_from, f"{label}-tuned", seed, Path(cfg.tuned_from)), []
         else:
             overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
         tuned = model.with_adaptation(tuned_config(model.config, overrides))
@@ -142,14 +142,3 @@ def evaluate_run(task: RunTask) -> list[dict]:
     for entry in entries:
         entry["run_wall_s"] = time.perf_counter() - started
     return entries
-
-
-def _earlier_choice(tuned_from: dict[str, dict[str, dict]], label: str, seed: str, path: Path) -> dict:
-    """The overrides an earlier evaluation chose for ``label`` and ``seed``; InputError naming its results
-    file when it has none for them."""
-    seeds = tuned_from.get(label)
-    if seeds is None or seed not in seeds:
-        have = ", ".join(f"{lb} seeds {','.join(sorted(s))}" for lb, s in sorted(tuned_from.items()))
-        raise InputError(f"no tuned settings of {label} seed {seed} (has {have}); evaluate that run with its "
-                         "validation worlds first", path)
-    return dict(seeds[seed])

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -159,20 +160,30 @@ def _method_trial(sim: Simulator, route: Route, method: NavMethod, exploration: 
     return result, extra
 
 
+def chosen_worlds(worlds: list[World], config: BenchmarkConfig) -> list[World]:
+    """The worlds of the configured levels, in the given order; InputError when there is none."""
+    chosen = [w for w in worlds if w.level in config.levels]
+    if not chosen:
+        raise InputError(f"no world of levels {', '.join(config.levels)} among the {len(worlds)} given")
+    return chosen
+
+
 def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: PlannerFactory,
                   terrain: RouteTerrain, out: Path, config: BenchmarkConfig, settings: dict,
-                  progress: Progress | None = None, resume: bool = True) -> dict:
+                  progress: Progress | None = None, resume: bool = True, only: tuple[str, int] | None = None) -> dict:
     """Run (or read back) every trial; write and return ``OUT/navigation.json``'s content. ``settings``
     (JSON-able) describes what shapes every trial besides its method (rules, planner, encoder); with
     the method's own description it is stored in each trial file, and a finished trial is reused only
     under the same settings (so methods can be added to an output directory later; ``resume=False``:
-    every trial in OUT is deleted first). ``progress`` counts trials and notes each one driven."""
+    every trial in OUT is deleted first). ``progress`` counts trials and notes each one driven.
+    ``only`` = (world name, trial number): drive just that route's trials (one worker's share of a benchmark
+    spread over processes) and return ``{"trials_run": n}`` without writing navigation.json."""
     out = Path(out)
     progress = progress or Progress("navigate", "trial", enabled=False)
     settings = json.loads(json.dumps(settings))  # as a trial file holds it (tuples become lists)
-    chosen = [w for w in worlds if w.level in config.levels]
-    if not chosen:
-        raise InputError(f"no world of levels {', '.join(config.levels)} among the {len(worlds)} given")
+    chosen = chosen_worlds(worlds, config)
+    if only is not None:
+        chosen = [w for w in chosen if w.name == only[0]]
     if not methods:
         raise InputError("no method to run (give --run RUN, or keep the bicycle reference)")
     names = [m.name for m in methods]
@@ -188,6 +199,8 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
                           "routes": [r.to_dict() for r in routes]})
         sim = None
         for k, route in enumerate(routes):
+            if only is not None and k != only[1]:
+                continue
             paths = {m.name: trial_path(out, world.name, m.name, k) for m in methods}
             own = {m.name: json.loads(json.dumps({**settings, "method": m.describe()})) for m in methods}
             done = {m.name: _finished(paths[m.name], own[m.name]) for m in methods}
@@ -212,6 +225,8 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
                 records.append(_summary(done[m.name], paths[m.name], out))
             progress.advance(len(methods))
     progress.close()
+    if only is not None:
+        return {"trials_run": ran}
     earlier = _earlier_trials(out, described, {method_slug(m.name) for m in methods}, config.trials, settings)
     records += earlier
     described_methods = {m.name: m.describe() for m in methods}
@@ -220,4 +235,33 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
               "worlds": described, **navigation_summary(records), "trials_run": ran,
               "trials_reused": len(records) - ran, "trials": records}
     write_json(out / "navigation.json", result)
+    return result
+
+
+def merge_navigation(files: list[Path], out: Path) -> dict:
+    """One navigation.json (written to ``out``) from the navigation.json of several benchmark runs, e.g. one per
+    robot: their trials together (each ``file`` relative to ``out``'s folder), the tables of
+    ``navigation_summary`` over them (per robot too), the settings they share and each part's own."""
+    out = Path(out)
+    parts = [(Path(f), read_json(Path(f))) for f in files]
+    if not parts:
+        raise InputError("no navigation.json to merge")
+    for path, part in parts:
+        if part.get("schema") != SCHEMA or not isinstance(part.get("trials"), list):
+            raise InputError(f"not a navigation result of schema {SCHEMA}", path)
+    first = parts[0][1]["settings"]
+    shared = {k: v for k, v in first.items() if all(p["settings"].get(k) == v for _, p in parts)}
+    trials, methods, worlds = [], {}, []
+    for path, part in parts:
+        for t in part["trials"]:
+            trials.append({**t, "file": os.path.relpath(path.parent / t["file"], out.parent)})
+        methods.update(part["methods"])
+        worlds += [w for w in part["worlds"] if w not in worlds]
+    result = {"schema": SCHEMA, "settings": shared, "methods": methods, "worlds": worlds,
+              **navigation_summary(trials), "trials_run": sum(p["trials_run"] for _, p in parts),
+              "trials_reused": sum(p["trials_reused"] for _, p in parts), "trials": trials,
+              "parts": [{"navigation": os.path.relpath(path, out.parent),
+                         "settings": {k: v for k, v in part["settings"].items() if k not in shared}}
+                        for path, part in parts]}
+    write_json(out, result)
     return result

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
 from pathlib import Path
 from typing import Annotated
 
@@ -12,14 +13,17 @@ from ..commandline import Command, LongOptions
 from ..devices import select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
-from ..evaluate.labels import label_of
+from ..evaluate.inputs import earlier_choice, tuned_settings
+from ..evaluate.labels import label_of, seed_of
+from ..evaluate.tuning import tuned_config
 from ..models.checkpoint import load_run
 from ..models.rls import RLSConfig
+from ..parallel import LocalExecutor, single_torch_thread
 from ..plan import MPPI, MPPIConfig
 from ..progress import Progress
 from ..sim.robots import parse_robot
 from ..worlds.world import load_worlds
-from .benchmark import BenchmarkConfig, run_benchmark, trial_path
+from .benchmark import BenchmarkConfig, chosen_worlds, run_benchmark, trial_path
 from .methods import AdaptMode, NavMethod, bicycle_method
 from .routes import RouteConfig
 from .table import table_markdown
@@ -53,11 +57,19 @@ class NavigateCommand(LongOptions):
     """elevation SWAE checkpoint (the one the runs were trained with)"""
     semantic: Path | None = None
     """semantic SWAE checkpoint (the one the runs were trained with)"""
+    tuned_from: Path | None = None
+    """an evaluation's results.json: every run adapts with the settings that evaluation chose for it on its
+    validation worlds (its NAME-tuned label, e.g. maml-tuned*) instead of the run's own"""
+    workers: int = 1
+    """processes driving routes at once, one torch thread each (a route's trials of every method are one task)"""
     device: str = "cpu"
     """device of the models and the planner: auto, cpu, cuda, cuda:N"""
     robot: str = "nominal"
     """the robot that drives: a name (nominal, target), a .json / .toml robot file, or random[:RANGES] (one
     draw per world); see docs/simulator.md"""
+    fields: Path | None = None
+    """cache of the routes' embedding fields (default OUT/fields; benchmarks of the same worlds, routes and SWAEs
+    can share one)"""
     figures: bool = True
     """draw the driven paths per world and a frame strip of one trial (OUT/figures/)"""
     trial: Annotated[TrialConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=TrialConfig)
@@ -70,6 +82,8 @@ class NavigateCommand(LongOptions):
     def __post_init__(self) -> None:
         if not self.run and not self.reference:
             raise ConfigError("nothing to drive: give --run RUN or keep the bicycle reference")
+        if self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         self.modes, self.benchmark  # noqa: B018 -- validates --adapt, --levels and --trials at parse time
 
     @property
@@ -83,15 +97,21 @@ class NavigateCommand(LongOptions):
 
 
 def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> list[NavMethod]:
+    tuned = None if cmd.tuned_from is None else tuned_settings(cmd.tuned_from)
     methods = []
     for path in cmd.run:
         run = load_run(path, device)
         check_run_codes(run.meta, encoder, path)
         run.model.eval()
-        label = label_of(run)
+        label, model = label_of(run), run.model
         source = {"path": str(path), "label": label, "method": run.method, "step": run.step,
                   "sha256": run.meta.get("sha256")}
-        methods += [NavMethod(label + mode.suffix, run.model, mode, run=source, rls=cmd.rls) for mode in cmd.modes]
+        if tuned is not None:
+            label = f"{label}-tuned"
+            overrides = earlier_choice(tuned, label, seed_of(run), cmd.tuned_from)
+            model = model.with_adaptation(tuned_config(model.config, overrides))
+            source = {**source, "label": label, "tuned": {"from": str(cmd.tuned_from), "overrides": overrides}}
+        methods += [NavMethod(label + mode.suffix, model, mode, run=source, rls=cmd.rls) for mode in cmd.modes]
     if cmd.reference:
         methods.append(bicycle_method())
     return methods
@@ -118,7 +138,33 @@ def _figures(cmd: NavigateCommand, worlds, result: dict) -> dict:
     return out
 
 
+def _drive_route(task: tuple[NavigateCommand, str, int]) -> tuple[str, int, int]:
+    """A worker's task: every method's trial on one route; (world, trial number, trials driven)."""
+    cmd, world, k = task
+    return world, k, _navigate(cmd, only=(world, k))["trials_run"]
+
+
 def run_navigate(cmd: NavigateCommand) -> dict:
+    """The benchmark; with ``--workers N`` the routes are driven by N processes first, then this process reads
+    every trial back into navigation.json (and draws the figures)."""
+    if cmd.workers > 1:
+        if not cmd.resume:
+            shutil.rmtree(cmd.out / "trials", ignore_errors=True)
+        routes = [(w.name, k) for w in chosen_worlds(load_worlds(cmd.worlds), cmd.benchmark)
+                  for k in range(cmd.trials)]
+        share = dataclasses.replace(cmd, workers=1, resume=True, progress=False)
+        progress = Progress("navigate", "route", cmd.progress)
+        progress.start(len(routes))
+        executor = LocalExecutor(cmd.workers, single_torch_thread)
+        for world, k, driven in executor.imap_unordered(_drive_route, [(share, w, k) for w, k in routes]):
+            progress.note(f"{world} route {k}: {driven} trials driven")
+            progress.advance(1)
+        progress.close()
+        cmd = dataclasses.replace(cmd, resume=True)
+    return _navigate(cmd)
+
+
+def _navigate(cmd: NavigateCommand, only: tuple[str, int] | None = None) -> dict:
     device = select_device(cmd.device)
     worlds = load_worlds(cmd.worlds)
     encoder = None
@@ -130,13 +176,15 @@ def run_navigate(cmd: NavigateCommand) -> dict:
     settings = {"trial": dataclasses.asdict(cmd.trial), "routes": dataclasses.asdict(cmd.routes),
                 "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(cmd.mppi),
                 "encoder": None if encoder is None else encoder.key, "robot": parse_robot(cmd.robot).describe()}
-    terrain = RouteTerrain(encoder, cmd.field, cmd.out / "fields", device)
+    terrain = RouteTerrain(encoder, cmd.field, cmd.fields or cmd.out / "fields", device)
 
     def make_planner(predictor, codes, bounds):
         return MPPI(predictor, codes, bounds, cmd.mppi, device)
 
     result = run_benchmark(worlds, methods, make_planner, terrain, cmd.out, cmd.benchmark, settings,
-                           Progress("navigate", "trial", cmd.progress), cmd.resume)
+                           Progress("navigate", "trial", cmd.progress), cmd.resume, only)
+    if only is not None:
+        return result
     summary = {"navigation": str(cmd.out / "navigation.json"), "trials_run": result["trials_run"],
                "trials_reused": result["trials_reused"],
                "table": {lv: {m: {"success": r["success_of"], "time_s": r["time_s"] and round(r["time_s"]["mean"], 2),
