@@ -209,7 +209,7 @@ def test_the_navigation_preset_drives_every_method_with_both_robots_on_imported_
     assert sorted(p.name for p in (out / "worlds_navigation").iterdir()) == ["vb-11.world.npz"]  # imported only
     calls = stage_calls.of("navigate")
     assert [(c.robot, [r.name for r in c.run]) for c in calls] == [
-        (robot, [f"{name}-s0"]) for robot in ("nominal", "target") for name in ("va", "va-vel", "maml")]
+        (robot, [f"{name}-s0"]) for robot in ("target", "nominal") for name in ("va", "va-vel", "maml")]
     for c in calls:
         assert c.out == out / f"navigation-{c.robot}" and c.workers == 2
         assert (c.levels, c.trials) == (",".join(LEVELS), p.navigation_trials)
@@ -219,8 +219,8 @@ def test_the_navigation_preset_drives_every_method_with_both_robots_on_imported_
         assert c.adapt == (("once", "every:5s", "rls", "none") if c.reference else ("once",))
     merged = json.loads((out / "navigation" / "navigation.json").read_text())
     assert [part["navigation"] for part in merged["parts"]] == [f"../navigation-{r}/navigation.json"
-                                                                 for r in ("nominal", "target")]
-    assert [part["settings"] for part in merged["parts"]] == [{"robot": "nominal"}, {"robot": "target"}]
+                                                                 for r in ("target", "nominal")]
+    assert [part["settings"] for part in merged["parts"]] == [{"robot": "target"}, {"robot": "nominal"}]
     report, = stage_calls.of("report")
     assert report.navigation == out / "navigation" / "navigation.json"
 

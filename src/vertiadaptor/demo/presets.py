@@ -173,7 +173,7 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                          first_seed_runs=VELOCITY_RUNS[:1], examples_sweep=(), tuned=True, protocol=EvalProtocol(),
                          navigation_trials=5, navigation_levels=LEVELS, navigation_imported=True,
                          navigation=NAVIGATION_ROUTES, robot="random", hidden="default",
-                         navigation_procedural=False, navigation_robots=("nominal", "target")),
+                         navigation_procedural=False, navigation_robots=("target", "nominal")),
 }
 
 
