@@ -124,7 +124,7 @@ class Preset:
 NAVIGATION_ROUTES = Navigation(TrialConfig(timeout_s=60.0), RouteConfig(separation_m=24.0),
                               MPPIConfig(samples=64, horizon=10))
 """the navigation preset's: the CPU planner of ``CPU_NAVIGATION`` on Verti-Bench's own start/goal pairs shrunk to
-24 m, 25-40 s for the car at its 0.6-1 m/s over rough ground (docs/navigation.md)"""
+24 m (measured: 7-13 s where the car gets through, at up to its 3 m/s; docs/results.md, "Navigation")"""
 
 
 VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)
