@@ -32,7 +32,7 @@ test-browser: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/vertiadaptor demo --preset demo
 
-DATA_BENCHMARKS = benchmarks/streaming.py benchmarks/adaptation_ceiling.py benchmarks/robot_sensitivity.py
+DATA_BENCHMARKS = benchmarks/streaming.py benchmarks/robot_sensitivity.py
 DEMO_OUT ?= out/demo
 
 bench: $(STAMP)
@@ -40,7 +40,7 @@ bench: $(STAMP)
 
 bench-demo: $(STAMP)
 	$(PY) benchmarks/streaming.py --run $(DEMO_OUT)/runs/va-s0 --data $(DEMO_OUT)/data.zarr
-	$(PY) benchmarks/adaptation_ceiling.py --runs $(DEMO_OUT)/runs/va-s0 --data $(DEMO_OUT)/data.zarr
+	$(VENV)/bin/vertiadaptor ceiling --runs $(DEMO_OUT)/runs/va-s0 --data $(DEMO_OUT)/data.zarr --out $(DEMO_OUT)/evaluation
 	$(PY) benchmarks/robot_sensitivity.py --demo $(DEMO_OUT)
 
 clean:

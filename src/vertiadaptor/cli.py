@@ -30,6 +30,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "train": ("vertiadaptor.models.commands", "train a kinodynamic model (VA)"),
     "adapt": ("vertiadaptor.models.adapt_command", "adapt a trained run on a window of a dataset episode"),
     "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
+    "ceiling": ("vertiadaptor.evaluate.ceiling_command", "VA's accuracy per adaptation source, up to its ceiling"),
     "navigate": ("vertiadaptor.navigate.commands", "drive unseen worlds with MPPI and the adapted models"),
     "report": ("vertiadaptor.report.commands", "report.md and a self-contained report.html from results.json"),
     "demo": ("vertiadaptor.demo.commands", "every stage end to end at one scale (tiny, demo, study, paper), resumable"),

@@ -14,6 +14,7 @@ from vertiadaptor.demo.pipeline import Stage, run_batch
 from vertiadaptor.demo.presets import PRESETS, RunSpec, procedural_name, split_worlds
 from vertiadaptor.embed import commands as embed_commands
 from vertiadaptor.errors import VertiAdaptorError
+from vertiadaptor.evaluate import ceiling_command
 from vertiadaptor.evaluate import commands as evaluate_commands
 from vertiadaptor.models import commands as models_commands
 from vertiadaptor.models.config import TrainConfig
@@ -33,6 +34,7 @@ STAGE_FUNCTIONS = {
     "embed train": (embed_commands, "run_train"), "embed encode": (embed_commands, "run_encode"),
     "embed probe": (embed_commands, "run_probe"), "embed show": (embed_commands, "run_show"),
     "train": (models_commands, "run_train"), "evaluate": (evaluate_commands, "run_evaluate"),
+    "ceiling": (ceiling_command, "run_ceiling"),
     "navigate": (navigate_commands, "run_navigate"), "report": (report_commands, "run_report"),
 }
 """every stage function the demo calls"""
@@ -188,6 +190,15 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
     assert (main.data.name, transfer.data.name, reference.data.name) == ("data.zarr",) + ("data-target.zarr",) * 2
     assert transfer.evaluate.tuned_from == str(out / "evaluation" / "results.json") and main.evaluate.tuned_from is None
     assert sorted(r.name for r in transfer.runs) == sorted(r.name for r in main.runs)
+    ceilings = {c.out.name: c for c in stage_calls.of("ceiling")}
+    assert set(ceilings) == {"evaluation", "evaluation-target"}
+    assert (ceilings["evaluation"].data.name, ceilings["evaluation-target"].data.name) == ("data.zarr",
+                                                                                          "data-target.zarr")
+    for c in ceilings.values():
+        assert [r.name for r in c.runs] == [f"va-s{s}" for s in PRESETS["transfer"].seeds]
+        assert c.protocol == PRESETS["transfer"].protocol
+    names = [s.name for s in preset_stages(DemoCommand(preset="transfer", out=out)).stages()]
+    assert names[-3:] == ["ceiling", "ceiling-transfer", "report"]
     assert [r.name for r in reference.runs] == ["va-target-s0"] and reference.evaluate.tuned_from is None
     report, = stage_calls.of("report")
     assert report.directory.name == "evaluation" and report.compare == [

@@ -115,6 +115,9 @@ class Preset:
     """drive the procedural test worlds of the navigation levels"""
     navigation_robots: tuple[str, ...] = ("nominal",)
     """the robots that drive the navigation benchmark (``navigate --robot``), each on every route"""
+    ceiling: bool = False
+    """score every VA seed on the test worlds (and on the transfer robot's) with coefficients from every source
+    up to the L-BFGS ceiling (``vertiadaptor ceiling``), into the evaluation folders' ceiling.json"""
     variants: tuple[tuple[str, EvalProtocol], ...] = ()
     """further evaluations of every run (and on the transfer robot), each under another protocol, into
     ``evaluation-NAME`` folders: e.g. same-drive (adapt on the first 28.1 s of a drive, score the next 42.2 s)
@@ -163,7 +166,7 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                        train_steps=500, seeds=(0, 1, 2), runs=DEMO_RUNS, first_seed_runs=VELOCITY_RUNS[:1],
                        examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=0,
                        navigation_levels=(), navigation_imported=False, navigation=CPU_NAVIGATION,
-                       robot="random", hidden="default", transfer_robot="target",
+                       robot="random", hidden="default", transfer_robot="target", ceiling=True,
                        variants=(("same-drive", EvalProtocol(protocol="same-drive", max_horizon=8)),
                                  ("predicted", EvalProtocol(terrain_at="predicted", max_horizon=8)))),
     "navigation": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=70.3,

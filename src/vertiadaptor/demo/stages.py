@@ -3,7 +3,8 @@ stages' ``commands.py``) with typed commands built from the preset.
 
 Stages, in order: worlds (procedural + imported Verti-Bench), collect, split,
 the two SWAEs, embed (encode), train (every run x seed) with the embedding
-checks beside it (quality probe, reconstructions), evaluate, navigate (VA*,
+checks beside it (quality probe, reconstructions), evaluate, the adaptation
+ceiling (where the preset asks for it), navigate (VA*,
 VA-dagger, VA-double-dagger, the VA prior, MAML* and the bicycle on the test
 worlds of some levels), report. A stage's work builds its commands when it
 starts, so it runs the code as it is then.
@@ -22,6 +23,7 @@ from ..collect.collector import CollectConfig
 from ..dataset import commands as dataset
 from ..embed import commands as embed
 from ..embed.training import TrainConfig as SwaeConfig
+from ..evaluate import ceiling_command as ceiling
 from ..evaluate import commands as evaluate
 from ..evaluate.config import EvaluateConfig
 from ..models import commands as models
@@ -34,6 +36,10 @@ from ..worlds import commands as worlds
 from ..worlds.world import LEVELS
 from .pipeline import Stage
 from .presets import Preset, RunSpec, split_worlds
+
+CEILING_RECENT = (50, 281)
+"""the ceiling stage's recent-N sources: the last 5 s (VA-dagger's window) and the buffer's 28.1 s before each
+query"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +107,9 @@ class PresetStages:
                                  aggregate=True),
                            Stage(f"evaluate-transfer-reference{suffix}",
                                  functools.partial(self.evaluate_transfer_reference, variant), aggregate=True)]
+        if self.preset.ceiling:
+            stages.append(Stage("ceiling", self.ceiling, concurrent=True))
+            stages += [Stage("ceiling-transfer", self.ceiling_transfer, concurrent=True)] if transfer else []
         if self.preset.navigation_trials:
             stages.append(Stage("navigate", self.navigate, aggregate=True))
         stages.append(Stage("report", self.report, aggregate=True))
@@ -232,6 +241,17 @@ class PresetStages:
         out = self._folder(self.transfer_evaluation.with_name(f"{self.transfer_evaluation.name}-reference"), variant)
         return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=[self.reference_run], data=self.transfer_data,
                                                               out=out, evaluate=config, workers=1))
+
+    def ceiling(self, data: Path | None = None, folder: Path | None = None) -> dict:
+        """Every VA seed on the test worlds of ``data`` (default the dataset) with coefficients from every source
+        up to the ceiling, under the preset's protocol, into ``folder`` (default the evaluation's) ceiling.json."""
+        runs = [run for spec, _, run in self.run_dirs().values() if spec.name == "va"]
+        return ceiling.run_ceiling(ceiling.CeilingCommand(runs=runs, data=data or self.data,
+                                                          out=folder or self.evaluation, protocol=self.preset.protocol,
+                                                          recent=CEILING_RECENT))
+
+    def ceiling_transfer(self) -> dict:
+        return self.ceiling(self.transfer_data, self.transfer_evaluation)
 
     def main_run(self, name: str) -> Path:
         return self.out / "runs" / f"{name}-s{self.preset.seeds[0]}"

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..files import atomic_write, write_text
-from . import embedding_tables, figures, navigation_tables, tables
+from . import ceiling_tables, embedding_tables, figures, navigation_tables, tables
 from .document import Figure, Paragraph, Section, Table
 from .labels import name
 from .numbers import format_value
@@ -75,7 +75,17 @@ def _compared_section(inputs: ReportInputs) -> Section | None:
                                 _renamed(tables.accuracy_table(c.results), c))]
         except MALFORMED as e:
             raise InputError(f"malformed results: {type(e).__name__}: {e}", c.results_path) from e
+        if c.ceiling is not None:
+            blocks.append(_ceiling(c.ceiling, c.ceiling_path, f"ceiling-{c.name}", f"{c.name}: "))
     return Section("Compared evaluations", blocks) if blocks else None
+
+
+def _ceiling(ceiling: dict, path: Path, key: str, title_prefix: str = "") -> Table:
+    """The ceiling table of ``path``; a file of the wrong shape is one error naming it."""
+    try:
+        return ceiling_tables.ceiling_table(ceiling, key, title_prefix)
+    except MALFORMED as e:
+        raise InputError(f"malformed ceiling: {type(e).__name__}: {e}", path) from e
 
 
 def _trajectory_section(results: dict) -> Section:
@@ -125,6 +135,9 @@ def build_sections(inputs: ReportInputs) -> list[Section]:
                                     tables.loss_table(r))),
         *_blocks(_compared_section(inputs)),
         Section("Adaptation time and steps", _blocks(tables.adaptation_table(r), tables.tuning_table(r))),
+        *([Section("Adaptation ceiling", [Paragraph(f"From {inputs.ceiling_path}."),
+                                          _ceiling(inputs.ceiling, inputs.ceiling_path, "ceiling")])]
+          if inputs.ceiling is not None else []),
         Section("One-step error and error growth", _blocks(
             tables.one_step_table(r),
             _figure("one_step", f"One-step RMSE per DoF, {level} level (the paper's Fig. 3 left).",

@@ -1,6 +1,7 @@
 """What the report reads: DIR/results.json (required) and, when present, the navigation results, the embedding
-quality check (``embed probe --out``) and the embedding figure (``embed show --out``); the results.json of each
-evaluation compared with it (``--compare NAME=DIR``)."""
+quality check (``embed probe --out``), the embedding figure (``embed show --out``) and the adaptation ceiling
+(``vertiadaptor ceiling``'s ceiling.json); the results.json (and ceiling.json) of each evaluation compared with
+it (``--compare NAME=DIR``)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import re
 from pathlib import Path
 
 from ..errors import InputError
+from ..evaluate.ceiling import CEILING_FILE
+from ..evaluate.ceiling import SCHEMA as CEILING_SCHEMA
 from ..evaluate.results import SCHEMA as RESULTS_SCHEMA
 from ..files import read_json
 
@@ -28,6 +31,8 @@ class Compared:
     name: str
     results_path: Path
     results: dict
+    ceiling_path: Path | None = None
+    ceiling: dict | None = None
 
 
 @dataclasses.dataclass
@@ -39,6 +44,8 @@ class ReportInputs:
     probe_path: Path | None = None
     probe: dict | None = None
     embed_figure: Path | None = None
+    ceiling_path: Path | None = None
+    ceiling: dict | None = None
     navigation_figures: list[Path] = dataclasses.field(default_factory=list)
     compared: list[Compared] = dataclasses.field(default_factory=list)
 
@@ -70,6 +77,17 @@ def load_results(path: Path) -> dict:
     return results
 
 
+def load_ceiling(directory: Path) -> tuple[Path | None, dict | None]:
+    """``directory``'s ceiling.json (its schema checked) and its content, or (None, None) without one."""
+    path = Path(directory) / CEILING_FILE
+    if not path.is_file():
+        return None, None
+    ceiling = _json_object(path)
+    if ceiling.get("schema") != CEILING_SCHEMA:
+        raise InputError(f"unsupported ceiling schema {ceiling.get('schema')!r} (expected {CEILING_SCHEMA})", path)
+    return path, ceiling
+
+
 def load_compared(specs: list[str]) -> list[Compared]:
     """The evaluations of ``--compare NAME=DIR ...``: NAME a simple identifier, given once; DIR/results.json."""
     compared: list[Compared] = []
@@ -81,15 +99,15 @@ def load_compared(specs: list[str]) -> list[Compared]:
         if label in [c.name for c in compared]:
             raise InputError(f"--compare: the name {label!r} is given twice")
         path = Path(directory) / "results.json"
-        compared.append(Compared(label, path, load_results(path)))
+        compared.append(Compared(label, path, load_results(path), *load_ceiling(Path(directory))))
     return compared
 
 
 def load_inputs(directory: Path, navigation: Path | None = None, probe: Path | None = None,
                 embed_figure: Path | None = None, compare: list[str] = ()) -> ReportInputs:
     """The report's inputs from ``directory`` (``results.json``, ``navigation.json`` and the navigation
-    figures beside it, ``probe.json``, ``embeddings.png``; an explicit path replaces the default and must
-    exist) and the evaluations of ``compare`` (``NAME=DIR``)."""
+    figures beside it, ``probe.json``, ``embeddings.png``, ``ceiling.json``; an explicit path replaces the default
+    and must exist) and the evaluations of ``compare`` (``NAME=DIR``)."""
     directory = Path(directory)
     path = directory / "results.json"
     inputs = ReportInputs(path, load_results(path), compared=load_compared(list(compare)))
@@ -100,6 +118,7 @@ def load_inputs(directory: Path, navigation: Path | None = None, probe: Path | N
         inputs.navigation_figures = [p for pattern in NAVIGATION_FIGURES for p in sorted(figures.glob(pattern))]
     inputs.probe_path = _optional(probe, directory / "probe.json")
     inputs.probe = _json_object(inputs.probe_path) if inputs.probe_path else None
+    inputs.ceiling_path, inputs.ceiling = load_ceiling(directory)
     inputs.embed_figure = _optional(embed_figure, directory / "embeddings.png")
     if inputs.embed_figure is not None and inputs.embed_figure.read_bytes()[:8] != PNG_SIGNATURE:
         raise InputError("not a PNG file", inputs.embed_figure)

@@ -1,0 +1,148 @@
+"""How much better VA could be with other adaptation data: where its accuracy on unseen worlds is lost.
+
+For each VA-type run (va, va-vel) and each problem of a dataset's test worlds
+(the evaluation protocol, :func:`~vertiadaptor.evaluate.protocol.load_eval_worlds`),
+the 8-step MSE on the protocol's query windows (the evaluation's ``mse``,
+logged terrain codes) of the run with coefficients from these sources:
+
+* ``prior``: no adaptation data (the coefficients fitted on the pooled training
+  worlds);
+* ``buffer``: the protocol's buffer, what ``evaluate`` reports;
+* ``episode``: the whole buffer episode;
+* ``recent-N``: for each query window, the N transitions just before it in its
+  own episode (causal, never a scored step: what a sliding-window re-adaptation
+  such as VA-dagger, or RLS, can use; windows with fewer than N before them use
+  what there is, those at an episode start the prior);
+* ``queries-one-step``: adaptation's least squares (one-step, in its weighting)
+  on every transition of the query windows. In-sample, yet no bound: it
+  minimises the one-step error, not the scored rollout MSE;
+* ``ceiling``: the coefficients minimising the scored quantity itself, the
+  rollout MSE on the query windows, by L-BFGS from the best of prior, buffer
+  and queries-one-step (:func:`~vertiadaptor.models.ceiling.rollout_optimal_alpha`):
+  the best one coefficient vector per problem can do. In-sample: a diagnostic,
+  never a result.
+
+``buffer_gap_closed`` is (prior - buffer) / (prior - ceiling), per problem and
+pooled (means over units of a level, then the fraction). ``paired`` holds, per
+level, 95 % t intervals over worlds (each world the mean over runs and
+problems) of ``buffer - prior`` (below zero: adaptation helps) and of
+``buffer - midpoint``, midpoint = (prior + ceiling) / 2 (below zero: the buffer
+closes more than half of the gap). The ceiling dominates the cost: every
+L-BFGS evaluation is a float64 rollout of the windows and its backward pass.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from ..dataset.splits import held_out_worlds
+from ..dataset.store import DatasetStore
+from ..devices import describe_machine
+from ..errors import InputError
+from ..models import load_run
+from ..models.ceiling import rollout_optimal_alpha
+from ..models.metrics import accuracy
+from ..worlds.world import LEVELS
+from .protocol import EvalProtocol, EvalWorld, QueryWindows, load_eval_worlds
+from .statistics import paired
+
+SCHEMA = "vertiadaptor.ceiling/1"
+CEILING_FILE = "ceiling.json"
+"""the study's file in an evaluation folder (the report shows it when present)"""
+
+
+def window(queries: QueryWindows, q: int, steps: int) -> QueryWindows:
+    """Query window ``q`` alone, cut to its first ``steps`` transitions."""
+    previous = None if queries.previous_pose is None else queries.previous_pose[q:q + 1]
+    return QueryWindows(queries.pose[q:q + 1, :steps + 1], queries.control[q:q + 1, :steps],
+                        queries.embedding[q:q + 1, :steps], queries.source[q:q + 1], previous)
+
+
+def gap_closed(prior: float, buffer: float, ceiling: float) -> float | None:
+    """(prior - buffer) / (prior - ceiling); None when the ceiling is no better than the prior."""
+    return (prior - buffer) / (prior - ceiling) if prior > ceiling else None
+
+
+def sources(recent: Sequence[int]) -> list[str]:
+    """The coefficient sources of a study with ``recent``, in the tables' order."""
+    return ["prior", "buffer", "episode", *(f"recent-{n}" for n in recent), "queries-one-step", "ceiling"]
+
+
+@torch.no_grad()
+def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Sequence[int],
+                ceiling_iters: int) -> dict:
+    """The ``horizon``-step MSE of ``model`` on ``world``'s queries for every source, the buffer's share of the
+    prior -> ceiling gap and how the ceiling was found."""
+    queries, scale = world.queries, model.delta_scale
+
+    def mse(predictor, on=queries):
+        return accuracy(predictor, on, horizon, scale)["mse"]
+
+    fits = {"prior": model.prior(), "buffer": model.adapt(world.buffer(examples)),
+            "queries-one-step": model.adapt(queries.transitions())}
+    _, ceiling, info = rollout_optimal_alpha(model, queries, horizon, {n: p.alpha for n, p in fits.items()},
+                                             ceiling_iters)
+    out = {"prior": mse(fits["prior"]), "buffer": mse(fits["buffer"]), "episode": mse(model.adapt(world.buffer(None))),
+           "queries-one-step": mse(fits["queries-one-step"]), "ceiling": ceiling}
+    out["buffer_gap_closed"] = gap_closed(out["prior"], out["buffer"], ceiling)
+    out["ceiling_fit"] = {n: info[n] for n in ("start", "iterations", "evaluations", "stopped", "grad_max")}
+    before: dict[int, list[float]] = {n: [] for n in recent}
+    for q, (episode, start) in enumerate(world.queries.source):
+        own = window(queries, q, horizon)
+        for n in recent:
+            m = min(n, int(start))
+            fit = model.adapt(world.stretch(int(episode), int(start) - m, m)) if m else model.prior()
+            before[n].append(mse(fit, own))
+    return out | {f"recent-{n}": float(np.mean(v)) for n, v in before.items()}
+
+
+def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
+    """Per level (and ``all``): the mean MSE of every source over the units (run x problem), the pooled share
+    of the gap the buffer closes, the units below the prior per source, and the paired intervals over worlds."""
+    names = sources(recent)
+    levels = [lv for lv in LEVELS if any(r["level"] == lv for r in rows)] + ["all"]
+    unit = {lv: [r for r in rows if lv in ("all", r["level"])] for lv in levels}
+    mse = {lv: {s: float(np.mean([r[s] for r in rs])) for s in names} for lv, rs in unit.items()}
+    closed = {lv: gap_closed(m["prior"], m["buffer"], m["ceiling"]) for lv, m in mse.items()}
+    better = {lv: {s: int(sum(r[s] < r["prior"] for r in rs)) for s in names[1:]} for lv, rs in unit.items()}
+
+    def per_world(rs: list[dict], value) -> list[float]:
+        worlds = sorted({r["world"] for r in rs})
+        return [float(np.mean([value(r) for r in rs if r["world"] == w])) for w in worlds]
+
+    paired_out = {lv: {"buffer_minus_prior": paired(per_world(rs, lambda r: r["buffer"] - r["prior"])),
+                       "buffer_minus_midpoint": paired(per_world(
+                           rs, lambda r: r["buffer"] - (r["prior"] + r["ceiling"]) / 2))}
+                  for lv, rs in unit.items()}
+    return {"mse": mse, "buffer_gap_closed": closed, "better_than_prior": better, "paired": paired_out,
+            "units": {lv: len(rs) for lv, rs in unit.items()},
+            "worlds": {lv: len({r["world"] for r in rs}) for lv, rs in unit.items()}}
+
+
+def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, split: str = "test",
+                  embeddings: str = "auto", recent: Sequence[int] = (20, 50, 281), ceiling_iters: int = 100) -> dict:
+    """Every source's MSE for each VA-type run of ``runs`` on each problem of ``data``'s ``split`` worlds under
+    ``protocol`` (``rows``), and :func:`summarise` of them. A run that is not VA-type is refused by name."""
+    store = DatasetStore(data)
+    worlds, skipped = load_eval_worlds(store, held_out_worlds(store, (split,)).held,
+                                       store.resolve_embedding_key(embeddings), protocol)
+    started, rows = time.perf_counter(), []
+    for path in runs:
+        run = load_run(path)
+        if not hasattr(run.model, "alpha_prior"):
+            raise InputError(f"not a VA-type run (method {run.method}): the ceiling is over VA's coefficients", path)
+        run.model.eval()
+        for w in worlds:
+            rows.append({"run": str(path), "world": w.name, "level": w.level, "kind": w.kind,
+                         "buffer_episode": w.buffer_episode,
+                         **problem_mse(run.model, w, protocol.horizon, protocol.examples, recent, ceiling_iters)})
+    return {"schema": SCHEMA, "machine": describe_machine(torch.device("cpu")), "runs": [str(r) for r in runs],
+            "data": str(data), "split": split, "protocol": protocol.protocol, "examples": protocol.examples,
+            "horizon": protocol.horizon, "ceiling_iters": ceiling_iters, "sources": sources(recent),
+            **summarise(rows, recent), "per_world": rows, "skipped": skipped,
+            "wall_s": round(time.perf_counter() - started, 1)}

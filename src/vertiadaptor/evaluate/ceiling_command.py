@@ -1,0 +1,52 @@
+"""``vertiadaptor ceiling``: where VA's adaptation loses accuracy on unseen worlds, up to the best one coefficient
+vector per world (a single-command group; the study is ``ceiling.py``)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from ..commandline import Command, OutputOptions
+from ..files import write_json
+from .ceiling import CEILING_FILE, ceiling_study
+from .commands import runs_embeddings
+from .protocol import EvalProtocol
+
+
+@dataclasses.dataclass(kw_only=True)
+class CeilingCommand(OutputOptions):
+    """Score VA-type runs on the unseen worlds of a dataset with coefficients from the prior, the protocol's
+    buffer, the last N transitions before each query, a one-step fit on the queries and the L-BFGS ceiling on
+    the scored MSE itself; write OUT/ceiling.json (docs/evaluation.md)."""
+
+    runs: list[Path]
+    """VA-type run directories (va, va-vel; seeds of one label)"""
+    data: Path
+    """dataset store"""
+    out: Path
+    """directory for ceiling.json (an evaluation folder: the report shows it beside results.json)"""
+    split: str = "test"
+    """dataset split whose worlds are scored"""
+    embeddings: str = "auto"
+    """embedding cache key (auto: the runs')"""
+    protocol: Annotated[EvalProtocol, tyro.conf.arg(name="")] = dataclasses.field(default_factory=EvalProtocol)
+    recent: tuple[int, ...] = (20, 50, 281)
+    """N of the recent-N sources (the N transitions before each query window)"""
+    ceiling_iters: int = 100
+    """L-BFGS iterations of the ceiling at most"""
+
+
+def run_ceiling(cmd: CeilingCommand) -> dict:
+    embeddings = runs_embeddings(cmd.runs, cmd.embeddings)
+    study = ceiling_study(cmd.runs, cmd.data, cmd.protocol, cmd.split, embeddings, cmd.recent, cmd.ceiling_iters)
+    write_json(cmd.out / CEILING_FILE, study)
+    return {"ceiling": str(cmd.out / CEILING_FILE), "units": study["units"]["all"],
+            "mse": {s: round(v, 6) for s, v in study["mse"]["all"].items()},
+            "buffer_gap_closed": study["buffer_gap_closed"]["all"], "wall_s": study["wall_s"]}
+
+
+COMMANDS = {"ceiling": Command(CeilingCommand, run_ceiling,
+                               "VA's MSE per coefficient source on unseen worlds, up to the L-BFGS ceiling")}

@@ -1,0 +1,43 @@
+"""The adaptation ceiling's table, from the ceiling.json of ``vertiadaptor ceiling`` beside an evaluation."""
+
+from __future__ import annotations
+
+from .document import Table, table
+from .numbers import Diff
+
+SOURCE_HEADERS = {"prior": "prior", "buffer": "buffer", "episode": "whole buffer drive",
+                  "queries-one-step": "one-step fit on the queries", "ceiling": "ceiling"}
+
+
+def _source_header(source: str) -> str:
+    if source.startswith("recent-"):
+        return f"last {source.removeprefix('recent-')} before each query"
+    return SOURCE_HEADERS.get(source, source)
+
+
+def _diff(d: dict | None) -> Diff | None:
+    return None if d is None else Diff(d["mean"], *d["ci95"])
+
+
+def ceiling_table(ceiling: dict, key: str = "ceiling", title_prefix: str = "") -> Table:
+    """Per level: the MSE of every coefficient source, the share of the prior -> ceiling gap the buffer closes,
+    and the paired intervals of buffer - prior and buffer - midpoint over worlds."""
+    sources = ceiling["sources"]
+    rows = []
+    for level, mse in ceiling["mse"].items():
+        closed = ceiling["buffer_gap_closed"].get(level)
+        pair = ceiling["paired"].get(level, {})
+        rows.append([level, *(mse.get(s) for s in sources), None if closed is None else 100 * closed,
+                     _diff(pair.get("buffer_minus_prior")), _diff(pair.get("buffer_minus_midpoint")),
+                     ceiling["worlds"].get(level), ceiling["units"].get(level)])
+    runs = len(ceiling["runs"])
+    note = (f"{ceiling['horizon']}-step rollout MSE on the query windows ({ceiling['protocol']} protocol, buffer "
+            f"{ceiling['examples']} transitions) of {runs} VA run{'s' if runs > 1 else ''} with the coefficients "
+            "of each source, mean over runs × problems (units). Ceiling: L-BFGS on the scored MSE of the query "
+            "windows themselves (in-sample: the best one coefficient vector per problem, never a result). Gap "
+            "closed: (prior − buffer) / (prior − ceiling) of the means. Paired: 95% t interval over worlds (each "
+            "the mean over its units); buffer − prior below zero: adaptation helps; buffer − midpoint below zero: "
+            "the buffer closes more than half of the gap, midpoint = (prior + ceiling) / 2.")
+    return table(key, f"{title_prefix}Adaptation ceiling: VA's MSE per coefficient source",
+                 ["level", *map(_source_header, sources), "gap closed [%]", "buffer − prior [95% CI]",
+                  "buffer − midpoint [95% CI]", "worlds", "units"], rows, note)

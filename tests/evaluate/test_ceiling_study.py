@@ -1,0 +1,83 @@
+"""``vertiadaptor ceiling``: every coefficient source scored as the evaluation scores it, the ceiling at most
+every start, and the pooled and paired summaries against hand-computed values."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from vertiadaptor import cli
+from vertiadaptor.evaluate.ceiling import CEILING_FILE, SCHEMA, summarise
+from vertiadaptor.evaluate.config import EvaluateConfig
+from vertiadaptor.evaluate.protocol import EvalProtocol
+from vertiadaptor.evaluate.results import evaluate_runs
+
+PROTOCOL = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3)
+FLAGS = ["--examples", "12", "--horizon", "4", "--max-horizon", "8", "--query-stride", "3"]
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _ceiling(capsys, *args) -> tuple[int, dict | None, str]:
+    code = cli.main(["ceiling", *args, *FLAGS, "--json"])
+    out = capsys.readouterr()
+    return code, json.loads(out.out.strip().splitlines()[-1]) if code == 0 else None, out.err
+
+
+def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beats_every_start(tiny_runs, tmp_path,
+                                                                                            capsys):
+    runs = [tiny_runs / "va", tiny_runs / "va-vel"]
+    code, summary, err = _ceiling(capsys, "--runs", *map(str, runs), "--data", str(tiny_runs / "data.zarr"),
+                                  "--out", str(tmp_path), "--recent", "5", "--ceiling-iters", "10")
+    assert code == 0, err
+    study = json.loads((tmp_path / CEILING_FILE).read_text())
+    assert study["schema"] == SCHEMA and summary["units"] == len(study["per_world"]) == 2
+    assert study["sources"] == ["prior", "buffer", "episode", "recent-5", "queries-one-step", "ceiling"]
+    results = evaluate_runs(runs, tiny_runs / "data.zarr", EvaluateConfig(protocol=PROTOCOL, tuned=False,
+                                                                           reference=False))
+    for row in study["per_world"]:
+        label = "va" if row["run"].endswith("/va") else "va-vel"
+        (evaluated,) = results["per_world"][label].values()
+        assert row["buffer"] == pytest.approx(evaluated[row["world"]]["mse"], rel=1e-6)
+        assert row["prior"] == pytest.approx(results["mse_prior"][label]["all"]["mean"], rel=1e-6)
+        for start in ("prior", "buffer", "queries-one-step"):
+            assert row["ceiling"] <= row[start] * (1 + 1e-6)
+        assert row["buffer_gap_closed"] == pytest.approx((row["prior"] - row["buffer"])
+                                                         / (row["prior"] - row["ceiling"]))
+    assert study["mse"]["all"]["ceiling"] == pytest.approx(np.mean([r["ceiling"] for r in study["per_world"]]))
+
+
+def test_a_run_that_is_not_va_type_is_refused_by_name(tiny_runs, tmp_path, capsys):
+    code, _, err = _ceiling(capsys, "--runs", str(tiny_runs / "mlp"), "--data", str(tiny_runs / "data.zarr"),
+                            "--out", str(tmp_path))
+    assert code == 2 and err.count("\n") == 1 and str(tiny_runs / "mlp") in err and "not a VA-type run" in err
+    assert not (tmp_path / CEILING_FILE).exists()
+
+
+def _row(run: str, world: str, level: str, prior: float, buffer: float, ceiling: float) -> dict:
+    return {"run": run, "world": world, "level": level, "prior": prior, "buffer": buffer, "episode": buffer,
+            "queries-one-step": ceiling, "ceiling": ceiling}
+
+
+def test_pooled_gap_and_paired_intervals_over_worlds_by_hand():
+    rows = [_row("s0", "a", "low", 4.0, 2.0, 1.0), _row("s1", "a", "low", 6.0, 5.0, 2.0),
+            _row("s0", "b", "low", 3.0, 3.5, 2.0), _row("s1", "b", "low", 5.0, 4.5, 3.0),
+            _row("s0", "c", "high", 2.0, 1.0, 0.5), _row("s1", "c", "high", 2.0, 1.5, 1.5)]
+    s = summarise(rows, recent=())
+    assert s["units"] == {"low": 4, "high": 2, "all": 6} and s["worlds"] == {"low": 2, "high": 1, "all": 3}
+    assert s["mse"]["low"]["prior"] == 4.5 and s["mse"]["low"]["buffer"] == 3.75 and s["mse"]["low"]["ceiling"] == 2.0
+    assert s["buffer_gap_closed"]["low"] == pytest.approx((4.5 - 3.75) / (4.5 - 2.0))
+    assert s["better_than_prior"]["all"]["buffer"] == 5
+    per_world = {"a": (-2.0 - 1.0) / 2, "b": (0.5 - 0.5) / 2, "c": (-1.0 - 0.5) / 2}  # buffer - prior, seed mean
+    d = np.array(list(per_world.values()))
+    ci = scipy.stats.ttest_1samp(d, 0.0).confidence_interval(0.95)
+    got = s["paired"]["all"]["buffer_minus_prior"]
+    assert got["mean"] == pytest.approx(d.mean()) and got["n"] == 3
+    assert got["ci95"] == pytest.approx([ci.low, ci.high])
+    midpoint = [np.mean([r["buffer"] - (r["prior"] + r["ceiling"]) / 2 for r in rows if r["world"] == w])
+                for w in "abc"]
+    assert s["paired"]["all"]["buffer_minus_midpoint"]["mean"] == pytest.approx(np.mean(midpoint))
+    assert np.isnan(s["paired"]["high"]["buffer_minus_prior"]["ci95"]).all()  # one world: no interval

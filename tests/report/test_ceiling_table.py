@@ -1,0 +1,80 @@
+"""The adaptation ceiling in the report: DIR/ceiling.json and each compared evaluation's, every number against
+the file, a malformed file one error naming it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from test_report import close, md_tables, report
+
+from vertiadaptor import cli
+from vertiadaptor.evaluate.ceiling import CEILING_FILE, SCHEMA, summarise
+
+HEADER = ["level", "prior", "buffer", "whole buffer drive", "last 281 before each query",
+          "one-step fit on the queries", "ceiling", "gap closed [%]", "buffer − prior [95% CI]",
+          "buffer − midpoint [95% CI]", "worlds", "units"]
+
+
+def _ceiling(scale: float) -> dict:
+    rows = []
+    for k, (world, level) in enumerate((("a", "low"), ("b", "low"), ("c", "high"))):
+        for run in ("s0", "s1"):
+            prior, ceiling = scale * (3 + k), scale * (1 + 0.1 * k)
+            rows.append({"run": run, "world": world, "level": level, "prior": prior, "ceiling": ceiling,
+                         "buffer": prior - scale * (0.5 + 0.4 * k + (run == "s1") * 0.3), "episode": scale * 2.5,
+                         "recent-281": scale * 2.0, "queries-one-step": scale * 1.5})
+    return {"schema": SCHEMA, "runs": ["s0", "s1"], "protocol": "other-drive", "examples": 281, "horizon": 8,
+            "sources": ["prior", "buffer", "episode", "recent-281", "queries-one-step", "ceiling"],
+            **summarise(rows, recent=(281,)), "per_world": rows}
+
+
+def _rows(md: str, title: str) -> tuple[list[str], list[list[str]]]:
+    tables = md_tables(md)
+    titles = [block.split("\n", 1)[0] for block in md.split("### ")[1:]]
+    return tables[titles.index(title)]
+
+
+def test_the_ceiling_tables_show_every_number_of_their_files(results_dir, results):
+    main, target = _ceiling(0.01), _ceiling(0.03)
+    (results_dir / CEILING_FILE).write_text(json.dumps(main))
+    (results_dir / "target").mkdir()
+    (results_dir / "target" / "results.json").write_text(json.dumps(results))
+    (results_dir / "target" / CEILING_FILE).write_text(json.dumps(target))
+    summary = report(results_dir, "--compare", f"target={results_dir / 'target'}")
+    assert {"ceiling", "ceiling-target"} <= set(summary["tables"])
+    md = (results_dir / "report.md").read_text()
+    assert f"From {results_dir / CEILING_FILE}." in md
+    for title, study in (("Adaptation ceiling: VA's MSE per coefficient source", main),
+                         ("target: Adaptation ceiling: VA's MSE per coefficient source", target)):
+        header, rows = _rows(md, title)
+        assert header == HEADER and [r[0] for r in rows] == ["low", "high", "all"]
+        for row in rows:
+            lv = row[0]
+            for cell, source in zip(row[1:7], study["sources"]):
+                close(cell, study["mse"][lv][source])
+            close(row[7], 100 * study["buffer_gap_closed"][lv])
+            for cell, key in zip(row[8:10], ("buffer_minus_prior", "buffer_minus_midpoint")):
+                d = study["paired"][lv][key]
+                mean, _, interval = cell.partition(" [")
+                close(mean, d["mean"])
+                lo, hi = interval.rstrip("]").split(", ")
+                for c, v in zip((lo, hi), d["ci95"]):
+                    close(c, v)
+            assert row[10:] == [str(study["worlds"][lv]), str(study["units"][lv])]
+    assert rows[1][8].endswith("[–, –]")  # one high world: no interval
+
+
+@pytest.mark.parametrize("case", ["schema", "no paired"])
+def test_a_malformed_ceiling_file_is_one_error_naming_it(case, results_dir, capsys):
+    study = _ceiling(0.01)
+    if case == "schema":
+        study["schema"] = "vertiadaptor.ceiling/0"
+    else:
+        del study["paired"]
+    (results_dir / CEILING_FILE).write_text(json.dumps(study))
+    assert cli.main(["report", str(results_dir)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {results_dir / CEILING_FILE}: ") and err.count("\n") == 1, err
+    assert not (results_dir / "report.html").exists()
