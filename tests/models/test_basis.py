@@ -67,3 +67,27 @@ def test_tiled_inference_equals_untiled(monkeypatch):
     with torch.no_grad():
         torch.testing.assert_close(st(x), ref)
         torch.testing.assert_close(st(s, first_pre=st.first_layer_partial(ctx, 6)), ref_split)
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_the_in_place_inference_path_equals_the_autograd_path_and_separate_mlps(shared):
+    """Without gradients the bias and ReLU run in place on the product: the same outputs as the autograd path
+    (baddbmm) and as k separate nn.Sequential MLPs, in fp32 and under bf16 autocast (there within bf16's
+    rounding of the same sums), and the inputs are left untouched."""
+    torch.manual_seed(4)
+    st = StackedMLP(4, [24, 32, 32, 6])
+    nets = st.to_sequentials()
+    x = torch.randn(9, 24) if shared else torch.randn(4, 9, 24)
+    before = x.clone()
+    with torch.enable_grad():
+        autograd = st(x).detach()
+    with torch.no_grad():
+        inference = st(x)
+        separate = torch.stack([net(x if shared else x[i]) for i, net in enumerate(nets)])
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            bf16 = st(x)
+    assert torch.equal(x, before)
+    torch.testing.assert_close(inference, autograd, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(inference, separate, atol=1e-6, rtol=1e-5)
+    assert bf16.dtype == torch.bfloat16
+    torch.testing.assert_close(bf16.float(), inference, atol=0.05, rtol=0.05)

@@ -1,8 +1,8 @@
 """k MLPs evaluated at once with stacked weights (DESIGN.md section 6).
 
 Weights are stored as ``(k, in, out)`` tensors and applied with one batched
-matmul per layer (``torch.baddbmm`` / broadcasting ``torch.matmul``): never a
-Python loop over the k networks. Initialisation matches ``nn.Linear``
+matmul per layer (``torch.baddbmm`` / ``torch.bmm`` / broadcasting
+``torch.matmul``): never a Python loop over the k networks. Initialisation matches ``nn.Linear``
 (uniform in +-1/sqrt(in) for weights and biases), so a stacked MLP is
 statistically the same as k independently initialised ``nn.Sequential``s and
 :meth:`StackedMLP.to_sequentials` / :meth:`StackedMLP.from_sequentials`
@@ -16,6 +16,23 @@ from typing import Sequence
 
 import torch
 from torch import nn
+
+
+def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, relu: bool) -> torch.Tensor:
+    """One stacked layer: x ``(num, B, in)`` or ``(B, in)`` @ w ``(num, in, out)`` + b ``(num, 1|B, out)``, then
+    ReLU if ``relu`` -> ``(num, B, out)``.
+
+    With gradients: ``baddbmm`` and an out-of-place ReLU (what autograd needs). Without (planning,
+    evaluation): the product, then the bias added and the ReLU applied in place on it, which skips
+    ``baddbmm``'s copy of the broadcast bias into its output and the ReLU's new tensor (the element-wise
+    work that dominates once the products run on bf16 matrix units; docs/planning.md). Both compute the
+    same sums; they may differ in rounding only (the product is summed before or after the bias)."""
+    if torch.is_grad_enabled():
+        h = torch.matmul(x, w) + b if x.dim() == 2 else torch.baddbmm(b, x, w)  # (B, in) @ (num, in, out)
+        return torch.relu(h) if relu else h
+    h = torch.matmul(x, w) if x.dim() == 2 else torch.bmm(x, w)
+    h.add_(b)
+    return h.relu_() if relu else h
 
 
 class StackedMLP(nn.Module):
@@ -86,16 +103,9 @@ class StackedMLP(nn.Module):
     def _forward(self, x: torch.Tensor, first_pre: torch.Tensor | None) -> torch.Tensor:
         n_in = x.shape[-1]
         for layer, (w, b) in enumerate(zip(self.weights, self.biases)):
-            if layer == 0:
-                w0 = w if first_pre is None else w[:, :n_in, :]
-                bias = b if first_pre is None else first_pre
-                if x.dim() == 2:
-                    h = torch.matmul(x, w0) + bias  # (B, in) @ (num, in, out) broadcasts
-                else:
-                    h = torch.baddbmm(bias, x, w0)  # bias (num, 1|B, out) broadcasts
-            else:
-                h = torch.baddbmm(b, x, w)
-            x = torch.relu(h) if layer < self.num_layers - 1 else h
+            if layer == 0 and first_pre is not None:
+                w, b = w[:, :n_in, :], first_pre
+            x = _linear(x, w, b, relu=layer < self.num_layers - 1)
         return x
 
     def to_sequentials(self) -> list[nn.Sequential]:
