@@ -42,7 +42,7 @@ def _flat_world(size_m: float = 30.0, name: str = "flat", level: str = "low", ce
                  level=level, seed=3, name=name, kind="rigid", cell_m=cell_m)
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def flat_world():
     """``flat_world(size_m=30, name="flat", level="low")``: a flat rigid (concrete) world."""
     return _flat_world
