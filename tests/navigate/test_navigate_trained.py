@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 import pytest
+import torch
 
 from vertiadaptor import cli
 from vertiadaptor.collect.collector import CollectConfig, collect
@@ -73,3 +74,20 @@ def test_every_method_reaches_the_goal_on_an_unseen_flat_world(trained, flat_wor
         distance = math.dist(record["route"]["start"], record["route"]["goal"])
         assert t["success"], (method, t["failure"])
         assert distance >= 5.0 and t["time_s"] >= (distance - 1.5) / 3.0  # no faster than the speed limit allows
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_on_cuda_every_va_mode_reaches_the_goal_too(trained, flat_world, tmp_path, capsys):
+    """``navigate --device cuda``: models, terrain field and planner on the GPU, the same route reached."""
+    test_world = flat_world(20.0, name="flat-test")
+    test_world.patch_friction[:] = 0.7
+    test_world.save(tmp_path / "worlds" / test_world.name)
+    assert cli.main(["navigate", "--run", str(trained / "va"), "--adapt", "once", "every:5s", "rls", "--device",
+                     "cuda", "--worlds", str(tmp_path / "worlds"), "--levels", "low", "--trials", "1", "--explore-s",
+                     "3", "--timeout-s", str(TIMEOUT_S), "--mppi.samples", "32", "--mppi.horizon", "10",
+                     "--no-figures", "--json", "--elevation", str(trained / "elevation"), "--semantic",
+                     str(trained / "semantic"), "--out", str(tmp_path / "cuda")]) == 0
+    capsys.readouterr()
+    trials = json.loads((tmp_path / "cuda" / "navigation.json").read_text())["trials"]
+    assert sorted(t["method"] for t in trials) == ["bicycle", "va*", "va-dagger", "va-ddagger"]
+    assert all(t["success"] for t in trials), [(t["method"], t["failure"]) for t in trials]

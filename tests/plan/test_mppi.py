@@ -308,3 +308,21 @@ def test_invalid_planner_configs_are_refused(bad):
 def test_invalid_bounds_are_refused():
     with pytest.raises(ConfigError):
         MPPI(KinematicBicycle().prior(), None, (0.0, -1.0, 0.0, 1.0))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_on_cuda_a_planning_step_matches_the_cpu():
+    """The same VA, field, noise and start on the GPU: the same plan and predicted path (fp32 rounding)."""
+    torch.manual_seed(0)
+    va = VA(VAConfig.preset("tiny")).eval()
+    codes = torch.randn(11, 11, 8, 128)
+    x0, goal, noise = torch.tensor([0.5, -0.5, 0.0, 0.05, -0.02, 1.0]), torch.tensor([3.0, 3.0]), torch.randn(16, 5, 2)
+    planned = {}
+    for device in ("cpu", "cuda"):
+        field = EmbeddingField(codes.to(device), -5.0, -5.0, 1.0)
+        planner = MPPI(va.to(device).prior(), field, BOUNDS, MPPIConfig(samples=16, horizon=5), device)
+        u = planner.act(x0, goal, noise=noise.to(device))
+        assert u.device.type == "cpu"
+        planned[device] = (planner.plan.cpu(), planner.rollouts.cpu())
+    for cpu, gpu in zip(planned["cpu"], planned["cuda"]):
+        torch.testing.assert_close(gpu, cpu, atol=1e-4, rtol=1e-4)
