@@ -8,7 +8,8 @@ logged terrain codes) of the run with coefficients from these sources:
 * ``prior``: no adaptation data (the coefficients fitted on the pooled training
   worlds);
 * ``buffer``: the protocol's buffer, what ``evaluate`` reports;
-* ``episode``: the whole buffer episode;
+* ``episode``: the whole buffer episode (under same-drive it holds the scored
+  windows: in-sample);
 * ``recent-N``: for each query window, the N transitions just before it in its
   own episode (causal, never a scored step: what a sliding-window re-adaptation
   such as VA-dagger, or RLS, can use; windows with fewer than N before them use
