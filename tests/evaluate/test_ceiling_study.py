@@ -8,12 +8,16 @@ import json
 import numpy as np
 import pytest
 import scipy.stats
+import torch
 
 from vertiadaptor import cli
-from vertiadaptor.evaluate.ceiling import CEILING_FILE, SCHEMA, summarise
+from vertiadaptor.dataset.splits import held_out_worlds
+from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.evaluate.ceiling import CEILING_FILE, SCHEMA, _rls_predictors, summarise
 from vertiadaptor.evaluate.config import EvaluateConfig
-from vertiadaptor.evaluate.protocol import EvalProtocol
+from vertiadaptor.evaluate.protocol import EvalProtocol, load_eval_worlds
 from vertiadaptor.evaluate.results import evaluate_runs
+from vertiadaptor.models import RLSAdapter, RLSConfig, load_run
 
 PROTOCOL = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3)
 FLAGS = ["--examples", "12", "--horizon", "4", "--max-horizon", "8", "--query-stride", "3"]
@@ -35,7 +39,7 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
     assert code == 0, err
     study = json.loads((tmp_path / CEILING_FILE).read_text())
     assert study["schema"] == SCHEMA and summary["units"] == len(study["per_world"]) == 2
-    assert study["sources"] == ["prior", "buffer", "episode", "recent-5", "queries-one-step", "ceiling"]
+    assert study["sources"] == ["prior", "buffer", "episode", "recent-5", "rls", "queries-one-step", "ceiling"]
     results = evaluate_runs(runs, tiny_runs / "data.zarr", EvaluateConfig(protocol=PROTOCOL, tuned=False,
                                                                            reference=False))
     for row in study["per_world"]:
@@ -47,7 +51,39 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
             assert row["ceiling"] <= row[start] * (1 + 1e-6)
         assert row["buffer_gap_closed"] == pytest.approx((row["prior"] - row["buffer"])
                                                          / (row["prior"] - row["ceiling"]))
+        assert row["dof"]["buffer"] == pytest.approx(evaluated[row["world"]]["mse_dof"], rel=1e-5)
+        assert np.mean(row["dof"]["ceiling"]) == pytest.approx(row["ceiling"], rel=1e-5)
     assert study["mse"]["all"]["ceiling"] == pytest.approx(np.mean([r["ceiling"] for r in study["per_world"]]))
+
+
+def test_rls_at_each_window_has_seen_exactly_the_drive_before_it(tiny_runs):
+    """VA-double-dagger at a window = RLS from VA* fed, in order, the window's episode before its start (after
+    the buffer on the buffer's episode); moving the poses after the window's first one changes nothing."""
+    store = DatasetStore(tiny_runs / "data.zarr")
+    (world,), _ = load_eval_worlds(store, held_out_worlds(store, ("test",)).held, store.resolve_embedding_key("auto"),
+                                   PROTOCOL)
+    model = load_run(tiny_runs / "va").model.eval()
+    rls = RLSConfig(forgetting=0.95)
+    at = _rls_predictors(model, world, PROTOCOL.examples, rls)
+    assert sorted(at) == list(range(len(world.queries)))
+    va_star = model.adapt(world.buffer(PROTOCOL.examples)).alpha
+    for q, (episode, start) in enumerate(world.queries.source):
+        first = PROTOCOL.examples if episode == world.buffer_episode else 0
+        oracle = RLSAdapter(model, rls, examples=world.buffer(PROTOCOL.examples))
+        if start > first:
+            seen = world.stretch(int(episode), first, int(start) - first)
+            for t in range(len(seen)):
+                oracle.observe(seen.pose[t], seen.control[t], seen.embedding[t], seen.next_pose[t],
+                               seen.previous_pose[t])
+        else:
+            torch.testing.assert_close(at[q].alpha, va_star, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(at[q].alpha, oracle.predictor.alpha, atol=0, rtol=0)
+    later = world.queries.source[-1]
+    episode = world.episodes[int(later[0])]
+    episode.pose[int(later[1]) + 1:] += 0.5  # after the window's first pose: never observed before it
+    moved = _rls_predictors(model, world, PROTOCOL.examples, rls)
+    last = len(world.queries) - 1
+    torch.testing.assert_close(moved[last].alpha, at[last].alpha, atol=0, rtol=0)
 
 
 def test_a_run_that_is_not_va_type_is_refused_by_name(tiny_runs, tmp_path, capsys):
@@ -58,8 +94,9 @@ def test_a_run_that_is_not_va_type_is_refused_by_name(tiny_runs, tmp_path, capsy
 
 
 def _row(run: str, world: str, level: str, prior: float, buffer: float, ceiling: float) -> dict:
-    return {"run": run, "world": world, "level": level, "prior": prior, "buffer": buffer, "episode": buffer,
-            "queries-one-step": ceiling, "ceiling": ceiling}
+    mse = {"prior": prior, "buffer": buffer, "episode": buffer, "rls": buffer, "queries-one-step": ceiling,
+           "ceiling": ceiling}
+    return {"run": run, "world": world, "level": level, **mse, "dof": {s: [v] * 6 for s, v in mse.items()}}
 
 
 def test_pooled_gap_and_paired_intervals_over_worlds_by_hand():
@@ -81,3 +118,4 @@ def test_pooled_gap_and_paired_intervals_over_worlds_by_hand():
                 for w in "abc"]
     assert s["paired"]["all"]["buffer_minus_midpoint"]["mean"] == pytest.approx(np.mean(midpoint))
     assert np.isnan(s["paired"]["high"]["buffer_minus_prior"]["ci95"]).all()  # one world: no interval
+    assert s["mse_dof"]["low"]["ceiling"] == [2.0] * 6 and s["paired"]["all"]["rls_minus_buffer"]["mean"] == 0

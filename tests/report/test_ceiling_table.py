@@ -12,9 +12,10 @@ from test_report import close, md_tables, report
 from vertiadaptor import cli
 from vertiadaptor.evaluate.ceiling import CEILING_FILE, SCHEMA, summarise
 
-HEADER = ["level", "prior", "buffer", "whole buffer drive", "last 281 before each query",
-          "one-step fit on the queries", "ceiling", "gap closed [%]", "buffer − prior [95% CI]",
-          "buffer − midpoint [95% CI]", "worlds", "units"]
+HEADER = ["level", "prior", "buffer (VA*)", "whole buffer drive", "last 281 before each query",
+          "RLS along the drive (VA‡)", "one-step fit on the queries", "ceiling", "gap closed [%]",
+          "buffer − prior [95% CI]", "buffer − midpoint [95% CI]", "RLS − buffer [95% CI]", "worlds", "units"]
+DOF_HEADER = ["coefficients", "x [m²]", "y [m²]", "z [m²]", "roll [rad²]", "pitch [rad²]", "yaw [rad²]", "MSE"]
 
 
 def _ceiling(scale: float) -> dict:
@@ -22,11 +23,13 @@ def _ceiling(scale: float) -> dict:
     for k, (world, level) in enumerate((("a", "low"), ("b", "low"), ("c", "high"))):
         for run in ("s0", "s1"):
             prior, ceiling = scale * (3 + k), scale * (1 + 0.1 * k)
-            rows.append({"run": run, "world": world, "level": level, "prior": prior, "ceiling": ceiling,
-                         "buffer": prior - scale * (0.5 + 0.4 * k + (run == "s1") * 0.3), "episode": scale * 2.5,
-                         "recent-281": scale * 2.0, "queries-one-step": scale * 1.5})
+            mse = {"prior": prior, "ceiling": ceiling, "buffer": prior - scale * (0.5 + 0.4 * k + (run == "s1") * 0.3),
+                   "episode": scale * 2.5, "recent-281": scale * 2.0, "rls": scale * (1.8 + 0.2 * k),
+                   "queries-one-step": scale * 1.5}
+            rows.append({"run": run, "world": world, "level": level, **mse,
+                         "dof": {s: [v * (1 + 0.1 * d) for d in range(6)] for s, v in mse.items()}})
     return {"schema": SCHEMA, "runs": ["s0", "s1"], "protocol": "other-drive", "examples": 281, "horizon": 8,
-            "sources": ["prior", "buffer", "episode", "recent-281", "queries-one-step", "ceiling"],
+            "sources": ["prior", "buffer", "episode", "recent-281", "rls", "queries-one-step", "ceiling"],
             **summarise(rows, recent=(281,)), "per_world": rows}
 
 
@@ -43,27 +46,32 @@ def test_the_ceiling_tables_show_every_number_of_their_files(results_dir, result
     (results_dir / "target" / "results.json").write_text(json.dumps(results))
     (results_dir / "target" / CEILING_FILE).write_text(json.dumps(target))
     summary = report(results_dir, "--compare", f"target={results_dir / 'target'}")
-    assert {"ceiling", "ceiling-target"} <= set(summary["tables"])
+    assert {"ceiling", "ceiling_dof", "ceiling-target", "ceiling_dof-target"} <= set(summary["tables"])
     md = (results_dir / "report.md").read_text()
     assert f"From {results_dir / CEILING_FILE}." in md
-    for title, study in (("Adaptation ceiling: VA's MSE per coefficient source", main),
-                         ("target: Adaptation ceiling: VA's MSE per coefficient source", target)):
-        header, rows = _rows(md, title)
+    for prefix, study in (("", main), ("target: ", target)):
+        header, rows = _rows(md, f"{prefix}Adaptation ceiling: VA's MSE per coefficient source")
         assert header == HEADER and [r[0] for r in rows] == ["low", "high", "all"]
         for row in rows:
             lv = row[0]
-            for cell, source in zip(row[1:7], study["sources"]):
+            for cell, source in zip(row[1:8], study["sources"]):
                 close(cell, study["mse"][lv][source])
-            close(row[7], 100 * study["buffer_gap_closed"][lv])
-            for cell, key in zip(row[8:10], ("buffer_minus_prior", "buffer_minus_midpoint")):
+            close(row[8], 100 * study["buffer_gap_closed"][lv])
+            for cell, key in zip(row[9:12], ("buffer_minus_prior", "buffer_minus_midpoint", "rls_minus_buffer")):
                 d = study["paired"][lv][key]
                 mean, _, interval = cell.partition(" [")
                 close(mean, d["mean"])
                 lo, hi = interval.rstrip("]").split(", ")
                 for c, v in zip((lo, hi), d["ci95"]):
                     close(c, v)
-            assert row[10:] == [str(study["worlds"][lv]), str(study["units"][lv])]
-    assert rows[1][8].endswith("[–, –]")  # one high world: no interval
+            assert row[12:] == [str(study["worlds"][lv]), str(study["units"][lv])]
+        assert rows[1][9].endswith("[–, –]")  # one high world: no interval
+        header, rows = _rows(md, f"{prefix}Adaptation ceiling per DoF (all test worlds)")
+        assert header == DOF_HEADER and len(rows) == len(study["sources"])
+        for row, source in zip(rows, study["sources"]):
+            for cell, v in zip(row[1:7], study["mse_dof"]["all"][source]):
+                close(cell, v)
+            close(row[7], sum(study["mse_dof"]["all"][source]) / 6)
 
 
 @pytest.mark.parametrize("case", ["schema", "no paired"])

@@ -14,6 +14,10 @@ logged terrain codes) of the run with coefficients from these sources:
   own episode (causal, never a scored step: what a sliding-window re-adaptation
   such as VA-dagger, or RLS, can use; windows with fewer than N before them use
   what there is, those at an episode start the prior);
+* ``rls``: VA-double-dagger, recursive least squares (``RLSConfig``'s
+  defaults) from the buffer's solve, updated with every transition of the
+  query window's own episode before the window (after the buffer when that
+  is the buffer's episode): adaptation along the drive, causal;
 * ``queries-one-step``: adaptation's least squares (one-step, in its weighting)
   on every transition of the query windows. In-sample, yet no bound: it
   minimises the one-step error, not the scored rollout MSE;
@@ -26,9 +30,10 @@ logged terrain codes) of the run with coefficients from these sources:
 ``buffer_gap_closed`` is (prior - buffer) / (prior - ceiling), per problem and
 pooled (means over units of a level, then the fraction). ``paired`` holds, per
 level, 95 % t intervals over worlds (each world the mean over runs and
-problems) of ``buffer - prior`` (below zero: adaptation helps) and of
+problems) of ``buffer - prior`` (below zero: adaptation helps), of
 ``buffer - midpoint``, midpoint = (prior + ceiling) / 2 (below zero: the buffer
-closes more than half of the gap). The ceiling dominates the cost: every
+closes more than half of the gap) and of ``rls - buffer`` (below zero:
+VA-double-dagger beats VA*). ``mse_dof``: every source's MSE per DoF. The ceiling dominates the cost: every
 L-BFGS evaluation is a float64 rollout of the windows and its backward pass.
 """
 
@@ -45,7 +50,7 @@ from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..devices import describe_machine
 from ..errors import InputError
-from ..models import load_run
+from ..models import RLSAdapter, RLSConfig, load_run
 from ..models.ceiling import rollout_optimal_alpha
 from ..models.metrics import accuracy
 from ..worlds.world import LEVELS
@@ -71,35 +76,65 @@ def gap_closed(prior: float, buffer: float, ceiling: float) -> float | None:
 
 def sources(recent: Sequence[int]) -> list[str]:
     """The coefficient sources of a study with ``recent``, in the tables' order."""
-    return ["prior", "buffer", "episode", *(f"recent-{n}" for n in recent), "queries-one-step", "ceiling"]
+    return ["prior", "buffer", "episode", *(f"recent-{n}" for n in recent), "rls", "queries-one-step", "ceiling"]
+
+
+def _window_scores(model, world: EvalWorld, horizon: int, fit_at) -> tuple[float, list[float]]:
+    """The MSE and MSE per DoF ``(6,)`` over the query windows, each window scored with its own predictor
+    ``fit_at(q, episode, start)`` (a mean over windows: every window has the same steps)."""
+    scores = [accuracy(fit_at(q, int(e), int(s)), window(world.queries, q, horizon), horizon, model.delta_scale)
+              for q, (e, s) in enumerate(world.queries.source)]
+    return float(np.mean([a["mse"] for a in scores])), np.mean([a["mse_dof"] for a in scores], 0).tolist()
+
+
+def _rls_predictors(model, world: EvalWorld, examples: int, rls: RLSConfig) -> dict[int, object]:
+    """VA-double-dagger at each query window's start (by window index): recursive least squares from the
+    buffer's solve (VA*), updated in order with every transition of the window's own episode before the
+    window that is not in the buffer (other-drive: from the episode's start; same-drive: after the buffer)."""
+    out = {}
+    for episode in sorted({int(e) for e, _ in world.queries.source}):
+        windows = sorted((int(s), q) for q, (e, s) in enumerate(world.queries.source) if int(e) == episode)
+        t = examples if episode == world.buffer_episode else 0
+        drive = world.stretch(episode, 0, windows[-1][0]) if windows[-1][0] > t else None
+        adapter = RLSAdapter(model, rls, examples=world.buffer(examples))
+        for start, q in windows:
+            for step in range(t, start):
+                adapter.observe(drive.pose[step], drive.control[step], drive.embedding[step], drive.next_pose[step],
+                                drive.previous_pose[step])
+            t = max(t, start)
+            out[q] = adapter.predictor  # a copy of the coefficients now
+    return out
 
 
 @torch.no_grad()
 def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Sequence[int],
-                ceiling_iters: int) -> dict:
-    """The ``horizon``-step MSE of ``model`` on ``world``'s queries for every source, the buffer's share of the
-    prior -> ceiling gap and how the ceiling was found."""
-    queries, scale = world.queries, model.delta_scale
+                ceiling_iters: int, rls: RLSConfig | None = None) -> dict:
+    """The ``horizon``-step MSE of ``model`` on ``world``'s queries for every source (and per DoF, ``dof``), the
+    buffer's share of the prior -> ceiling gap and how the ceiling was found."""
+    queries = world.queries
 
-    def mse(predictor, on=queries):
-        return accuracy(predictor, on, horizon, scale)["mse"]
+    def scores(predictor) -> tuple[float, list[float]]:
+        a = accuracy(predictor, queries, horizon, model.delta_scale)
+        return a["mse"], a["mse_dof"]
 
     fits = {"prior": model.prior(), "buffer": model.adapt(world.buffer(examples)),
-            "queries-one-step": model.adapt(queries.transitions())}
-    _, ceiling, info = rollout_optimal_alpha(model, queries, horizon, {n: p.alpha for n, p in fits.items()},
-                                             ceiling_iters)
-    out = {"prior": mse(fits["prior"]), "buffer": mse(fits["buffer"]), "episode": mse(model.adapt(world.buffer(None))),
-           "queries-one-step": mse(fits["queries-one-step"]), "ceiling": ceiling}
+            "episode": model.adapt(world.buffer(None)), "queries-one-step": model.adapt(queries.transitions())}
+    starts = {n: fits[n].alpha for n in ("prior", "buffer", "queries-one-step")}
+    alpha, ceiling, info = rollout_optimal_alpha(model, queries, horizon, starts, ceiling_iters)
+    found = {n: scores(p) for n, p in fits.items()}
+    for n in recent:
+        def recent_fit(q, episode, start, n=n):
+            m = min(n, start)
+            return model.adapt(world.stretch(episode, start - m, m)) if m else model.prior()
+        found[f"recent-{n}"] = _window_scores(model, world, horizon, recent_fit)
+    rls_at = _rls_predictors(model, world, examples, rls or RLSConfig())
+    found["rls"] = _window_scores(model, world, horizon, lambda q, e, s: rls_at[q])
+    found["ceiling"] = (ceiling, scores(model.load_adapted_state({"alpha": alpha}))[1])
+    out = {n: v[0] for n, v in found.items()}
+    out["dof"] = {n: v[1] for n, v in found.items()}
     out["buffer_gap_closed"] = gap_closed(out["prior"], out["buffer"], ceiling)
     out["ceiling_fit"] = {n: info[n] for n in ("start", "iterations", "evaluations", "stopped", "grad_max")}
-    before: dict[int, list[float]] = {n: [] for n in recent}
-    for q, (episode, start) in enumerate(world.queries.source):
-        own = window(queries, q, horizon)
-        for n in recent:
-            m = min(n, int(start))
-            fit = model.adapt(world.stretch(int(episode), int(start) - m, m)) if m else model.prior()
-            before[n].append(mse(fit, own))
-    return out | {f"recent-{n}": float(np.mean(v)) for n, v in before.items()}
+    return out
 
 
 def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
@@ -118,9 +153,12 @@ def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
 
     paired_out = {lv: {"buffer_minus_prior": paired(per_world(rs, lambda r: r["buffer"] - r["prior"])),
                        "buffer_minus_midpoint": paired(per_world(
-                           rs, lambda r: r["buffer"] - (r["prior"] + r["ceiling"]) / 2))}
+                           rs, lambda r: r["buffer"] - (r["prior"] + r["ceiling"]) / 2)),
+                       "rls_minus_buffer": paired(per_world(rs, lambda r: r["rls"] - r["buffer"]))}
                   for lv, rs in unit.items()}
-    return {"mse": mse, "buffer_gap_closed": closed, "better_than_prior": better, "paired": paired_out,
+    dof = {lv: {s: np.mean([r["dof"][s] for r in rs], 0).tolist() for s in names} for lv, rs in unit.items()}
+    return {"mse": mse, "mse_dof": dof, "buffer_gap_closed": closed, "better_than_prior": better,
+            "paired": paired_out,
             "units": {lv: len(rs) for lv, rs in unit.items()},
             "worlds": {lv: len({r["world"] for r in rs}) for lv, rs in unit.items()}}
 

@@ -76,14 +76,16 @@ def _compared_section(inputs: ReportInputs) -> Section | None:
         except MALFORMED as e:
             raise InputError(f"malformed results: {type(e).__name__}: {e}", c.results_path) from e
         if c.ceiling is not None:
-            blocks.append(_ceiling(c.ceiling, c.ceiling_path, f"ceiling-{c.name}", f"{c.name}: "))
+            blocks += _ceiling(c.ceiling, c.ceiling_path, f"-{c.name}", f"{c.name}: ")
     return Section("Compared evaluations", blocks) if blocks else None
 
 
-def _ceiling(ceiling: dict, path: Path, key: str, title_prefix: str = "") -> Table:
-    """The ceiling table of ``path``; a file of the wrong shape is one error naming it."""
+def _ceiling(ceiling: dict, path: Path, suffix: str = "", title_prefix: str = "") -> list[Table]:
+    """The ceiling tables of ``path`` (keys ``ceiling`` and ``ceiling_dof``, then ``suffix``); a file of the
+    wrong shape is one error naming it."""
     try:
-        return ceiling_tables.ceiling_table(ceiling, key, title_prefix)
+        return _blocks(ceiling_tables.ceiling_table(ceiling, f"ceiling{suffix}", title_prefix),
+                       ceiling_tables.ceiling_dof_table(ceiling, f"ceiling_dof{suffix}", title_prefix))
     except MALFORMED as e:
         raise InputError(f"malformed ceiling: {type(e).__name__}: {e}", path) from e
 
@@ -136,7 +138,7 @@ def build_sections(inputs: ReportInputs) -> list[Section]:
         *_blocks(_compared_section(inputs)),
         Section("Adaptation time and steps", _blocks(tables.adaptation_table(r), tables.tuning_table(r))),
         *([Section("Adaptation ceiling", [Paragraph(f"From {inputs.ceiling_path}."),
-                                          _ceiling(inputs.ceiling, inputs.ceiling_path, "ceiling")])]
+                                          *_ceiling(inputs.ceiling, inputs.ceiling_path)])]
           if inputs.ceiling is not None else []),
         Section("One-step error and error growth", _blocks(
             tables.one_step_table(r),

@@ -5,8 +5,10 @@ from __future__ import annotations
 from .document import Table, table
 from .numbers import Diff
 
-SOURCE_HEADERS = {"prior": "prior", "buffer": "buffer", "episode": "whole buffer drive",
-                  "queries-one-step": "one-step fit on the queries", "ceiling": "ceiling"}
+SOURCE_HEADERS = {"prior": "prior", "buffer": "buffer (VA*)", "episode": "whole buffer drive",
+                  "rls": "RLS along the drive (VA‡)", "queries-one-step": "one-step fit on the queries",
+                  "ceiling": "ceiling"}
+DOFS = ("x [m²]", "y [m²]", "z [m²]", "roll [rad²]", "pitch [rad²]", "yaw [rad²]")
 
 
 def _source_header(source: str) -> str:
@@ -21,7 +23,7 @@ def _diff(d: dict | None) -> Diff | None:
 
 def ceiling_table(ceiling: dict, key: str = "ceiling", title_prefix: str = "") -> Table:
     """Per level: the MSE of every coefficient source, the share of the prior -> ceiling gap the buffer closes,
-    and the paired intervals of buffer - prior and buffer - midpoint over worlds."""
+    and the paired intervals of buffer - prior, buffer - midpoint and RLS - buffer over worlds."""
     sources = ceiling["sources"]
     rows = []
     for level, mse in ceiling["mse"].items():
@@ -29,7 +31,7 @@ def ceiling_table(ceiling: dict, key: str = "ceiling", title_prefix: str = "") -
         pair = ceiling["paired"].get(level, {})
         rows.append([level, *(mse.get(s) for s in sources), None if closed is None else 100 * closed,
                      _diff(pair.get("buffer_minus_prior")), _diff(pair.get("buffer_minus_midpoint")),
-                     ceiling["worlds"].get(level), ceiling["units"].get(level)])
+                     _diff(pair.get("rls_minus_buffer")), ceiling["worlds"].get(level), ceiling["units"].get(level)])
     runs = len(ceiling["runs"])
     note = (f"{ceiling['horizon']}-step rollout MSE on the query windows ({ceiling['protocol']} protocol, buffer "
             f"{ceiling['examples']} transitions) of {runs} VA run{'s' if runs > 1 else ''} with the coefficients "
@@ -37,7 +39,18 @@ def ceiling_table(ceiling: dict, key: str = "ceiling", title_prefix: str = "") -
             "windows themselves (in-sample: the best one coefficient vector per problem, never a result). Gap "
             "closed: (prior − buffer) / (prior − ceiling) of the means. Paired: 95% t interval over worlds (each "
             "the mean over its units); buffer − prior below zero: adaptation helps; buffer − midpoint below zero: "
-            "the buffer closes more than half of the gap, midpoint = (prior + ceiling) / 2.")
+            "the buffer closes more than half of the gap, midpoint = (prior + ceiling) / 2; RLS − buffer below "
+            "zero: recursive least squares along the query's drive (causal) beats the one buffer solve.")
     return table(key, f"{title_prefix}Adaptation ceiling: VA's MSE per coefficient source",
                  ["level", *map(_source_header, sources), "gap closed [%]", "buffer − prior [95% CI]",
-                  "buffer − midpoint [95% CI]", "worlds", "units"], rows, note)
+                  "buffer − midpoint [95% CI]", "RLS − buffer [95% CI]", "worlds", "units"], rows, note)
+
+
+def ceiling_dof_table(ceiling: dict, key: str = "ceiling_dof", title_prefix: str = "") -> Table | None:
+    """Every source's MSE per DoF over all worlds (the paper's per-DoF layout); None for a file without it."""
+    dofs = (ceiling.get("mse_dof") or {}).get("all")
+    if not dofs:
+        return None
+    rows = [[_source_header(s), *dofs[s], sum(dofs[s]) / 6] for s in ceiling["sources"] if s in dofs]
+    return table(key, f"{title_prefix}Adaptation ceiling per DoF (all test worlds)", ["coefficients", *DOFS, "MSE"],
+                 rows, "The sources of the table above, MSE per DoF of the same rollouts; MSE: the mean of the six.")
