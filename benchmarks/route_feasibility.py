@@ -19,43 +19,11 @@ import math
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
+from vertiadaptor.navigate.guidance import cell_slopes, passable_graph
 from vertiadaptor.navigate.routes import RouteConfig, world_routes
 from vertiadaptor.worlds.world import World
-
-NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
-"""half of the 8-connected steps (the graph is undirected)"""
-
-
-def cell_slopes(world: World, cell_m: float, percentile: float) -> tuple[np.ndarray, int]:
-    """The ``percentile`` of the 0.1 m slopes (deg) in each ``cell_m`` cell ``(n, n)`` and the cell's size in
-    grid samples."""
-    f = max(1, int(round(cell_m / world.cell_m)))
-    n = (world.n - 1) // f
-    blocks = world.slope_deg()[:n * f, :n * f].reshape(n, f, n, f).transpose(0, 2, 1, 3).reshape(n, n, f * f)
-    return np.percentile(blocks, percentile, axis=-1), f
-
-
-def passable_graph(ok: np.ndarray, step_m: float) -> tuple[sp.csr_matrix, np.ndarray]:
-    """The 8-connected graph of the passable cells ``ok`` ``(n, n)`` with edge lengths in m, and each cell's node
-    index (-1: not passable)."""
-    n = ok.shape[0]
-    ids = np.full(ok.shape, -1)
-    ids[ok] = np.arange(int(ok.sum()))
-    rows, cols, lengths = [], [], []
-    for di, dj in NEIGHBOURS:
-        i = np.arange(n - di)[:, None]
-        j = np.arange(max(0, -dj), n - max(0, dj))[None, :]
-        a, b = ids[i, j], ids[i + di, j + dj]
-        both = (a >= 0) & (b >= 0)
-        rows.append(a[both])
-        cols.append(b[both])
-        lengths.append(np.full(int(both.sum()), math.hypot(di, dj) * step_m))
-    size = int(ok.sum())
-    graph = sp.coo_matrix((np.concatenate(lengths), (np.concatenate(rows), np.concatenate(cols))), (size, size))
-    return graph.tocsr(), ids
 
 
 def straight_line_share(world: World, start, goal, limits) -> dict[str, float]:
@@ -71,17 +39,15 @@ def straight_line_share(world: World, start, goal, limits) -> dict[str, float]:
 def world_feasibility(world: World, routes: int, separation_m: float, cell_m: float, percentile: float,
                       limits) -> list[dict]:
     """One row per route of ``world`` (module docstring)."""
-    slopes, f = cell_slopes(world, cell_m, percentile)
-    step_m = f * world.cell_m
-    cell = lambda xy: (int((xy[1] + world.half_m) / step_m), int((xy[0] + world.half_m) / step_m))  # noqa: E731
+    grid = cell_slopes(world, cell_m, percentile)
     rows = [{"world": world.name, "level": world.level, "route": r.index, "start": r.start, "goal": r.goal,
              "straight_m": math.dist(r.start, r.goal), "steeper_on_line": straight_line_share(world, r.start,
                                                                                              r.goal, limits),
              "path": {}} for r in world_routes(world, routes, RouteConfig(separation_m=separation_m))]
     for limit in limits:
-        graph, ids = passable_graph(slopes < limit, step_m)
+        graph, ids = passable_graph(grid.slopes < limit, grid.step_m)
         for row in rows:
-            a, b = cell(row["start"]), cell(row["goal"])
+            a, b = grid.cell_of(row["start"]), grid.cell_of(row["goal"])
             if ids[a] < 0 or ids[b] < 0:
                 row["path"][str(limit)] = "start" if ids[a] < 0 else "goal"
                 continue

@@ -32,14 +32,15 @@ from ..resume import check_same
 from ..sim.robots import parse_robot
 from ..sim.simulator import SimConfig, Simulator, Trajectory
 from ..worlds.world import LEVELS, World
+from .guidance import GlobalPath, GuidanceConfig, PathFollower, plan_path
 from .methods import NavMethod
 from .routes import Route, RouteConfig, world_routes
 from .table import navigation_summary
-from .terrain import FieldSettings, RouteTerrain
+from .terrain import FieldSettings, RouteTerrain, route_region
 from .trial import Exploration, Planner, Terrain, TrialConfig, TrialResult, explore, run_trial, zero_terrain
 
 SCHEMA = "vertiadaptor.navigation/1"
-DETAIL_KEYS = ("path", "control", "speed_mps", "plan_ms_per_step", "adapt_ms")
+DETAIL_KEYS = ("path", "control", "speed_mps", "plan_ms_per_step", "adapt_ms", "guidance")
 """per-step lists kept in the trial files only"""
 
 PlannerFactory = Callable[[Predictor, "Terrain | None", tuple[float, float, float, float]], Planner]
@@ -59,6 +60,8 @@ class BenchmarkConfig:
     """the simulator (its stuck, rollover and edge rules end a trial)"""
     robot: str = "nominal"
     """the robot that drives (``sim.robots.parse_robot``: a name, a file or random[:RANGES], one draw per world)"""
+    guidance: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)
+    """the global path the planner follows (none by default: straight for the goal)"""
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -141,18 +144,21 @@ def _earlier_trials(out: Path, worlds: list[dict], current: set[str], trials: in
 
 
 def _method_trial(sim: Simulator, route: Route, method: NavMethod, exploration: Exploration,
-                  field: Terrain | None, make_planner: PlannerFactory,
-                  config: BenchmarkConfig) -> tuple[TrialResult, dict]:
-    """One trial of ``method``; also returns the record's extra keys: ``adapt_once_ms`` and, for mode rls,
-    ``rls`` (updates, their mean wall time, detected surface changes, skipped transitions)."""
+                  field: Terrain | None, make_planner: PlannerFactory, config: BenchmarkConfig,
+                  path: GlobalPath | None = None) -> tuple[TrialResult, dict]:
+    """One trial of ``method`` (along ``path`` when there is one); also returns the record's extra keys:
+    ``adapt_once_ms``, ``guidance`` (the path, or None) and, for mode rls, ``rls`` (updates, their mean wall
+    time, detected surface changes, skipped transitions)."""
     t0 = time.perf_counter()
     predictor, online = method.start(exploration.examples, config.sim.control_dt_s)
     adapt_once_ms = 1e3 * (time.perf_counter() - t0)
     terrain = field if method.uses_terrain else None
     h = sim.world.half_m
     planner = make_planner(predictor, terrain, (-h, h, -h, h))
-    result = run_trial(sim, route, planner, predictor, config.trial, online, terrain or zero_terrain)
-    extra = {"adapt_once_ms": adapt_once_ms if method.mode.kind != "none" else 0.0}
+    guide = None if path is None else PathFollower(path, config.guidance.lookahead_m)
+    result = run_trial(sim, route, planner, predictor, config.trial, online, terrain or zero_terrain, guide)
+    extra = {"adapt_once_ms": adapt_once_ms if method.mode.kind != "none" else 0.0,
+             "guidance": None if path is None else path.describe()}
     if method.mode.kind == "rls":
         update_ms = result.record["adapt_ms"]
         extra["rls"] = {"updates": len(update_ms), "update_ms_mean": float(np.mean(update_ms)) if update_ms else None,
@@ -209,8 +215,10 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
                 sim = sim or Simulator(world, config.sim_for(world))
                 exploration = explore(sim, route, config.trial.explore_s, [int(world.seed), k], terrain.exact(world))
                 field = terrain.field(world, route) if any(m.uses_terrain for m in todo) else None
+                path = plan_path(world, route.start, route.goal, config.guidance,
+                                 route_region(world, route, config.field.margin_m))
                 for m in todo:
-                    result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config)
+                    result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config, path)
                     record = {"method": m.name, "trial": k, **result.record, **extra,
                               "exploration": exploration.summary(), "settings": own[m.name]}
                     _save_qpos(paths[m.name].with_suffix(".qpos.npy"), result.trajectory.qpos)

@@ -24,6 +24,7 @@ from ..progress import Progress
 from ..sim.robots import parse_robot
 from ..worlds.world import load_worlds
 from .benchmark import BenchmarkConfig, chosen_worlds, run_benchmark, trial_path
+from .guidance import GuidanceConfig
 from .methods import AdaptMode, NavMethod, bicycle_method
 from .routes import RouteConfig
 from .table import table_markdown
@@ -76,6 +77,9 @@ class NavigateCommand(LongOptions):
     routes: Annotated[RouteConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RouteConfig)
     field: FieldSettings = dataclasses.field(default_factory=FieldSettings)
     mppi: MPPIConfig = dataclasses.field(default_factory=MPPIConfig)
+    guidance: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)
+    """a global path through terrain flatter than a slope limit for the planner to follow (off by default;
+    docs/navigation.md)"""
     rls: RLSConfig = dataclasses.field(default_factory=RLSConfig)
     """recursive least squares of --adapt rls (forgetting 0.99, change detection off; docs/models.md)"""
 
@@ -93,7 +97,8 @@ class NavigateCommand(LongOptions):
     @property
     def benchmark(self) -> BenchmarkConfig:
         levels = tuple(lv.strip() for lv in self.levels.split(",") if lv.strip())
-        return BenchmarkConfig(levels, self.trials, self.trial, self.routes, self.field, robot=self.robot)
+        return BenchmarkConfig(levels, self.trials, self.trial, self.routes, self.field, robot=self.robot,
+                               guidance=self.guidance)
 
 
 def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> list[NavMethod]:
@@ -175,6 +180,7 @@ def _navigate(cmd: NavigateCommand, only: tuple[str, int] | None = None) -> dict
     methods = _methods(cmd, encoder, device)
     settings = {"trial": dataclasses.asdict(cmd.trial), "routes": dataclasses.asdict(cmd.routes),
                 "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(cmd.mppi),
+                "guidance": dataclasses.asdict(cmd.guidance),
                 "encoder": None if encoder is None else encoder.key, "robot": parse_robot(cmd.robot).describe()}
     terrain = RouteTerrain(encoder, cmd.field, cmd.fields or cmd.out / "fields", device)
 

@@ -21,7 +21,8 @@ from .benchmark import load_trajectory  # noqa: E402
 
 def plot_paths(world: World, trials: list[dict], out_dir: Path, path: Path) -> Path:
     """Hillshaded terrain of ``world`` with the driven path of every trial in ``trials`` (summaries
-    of navigation.json, files under ``out_dir``), one colour per method; ends marked by outcome."""
+    of navigation.json, files under ``out_dir``), one colour per method; ends marked by outcome; the global
+    path of a guided route dashed."""
     fig, ax = plt.subplots(figsize=(7.5, 7.5), constrained_layout=True)
     draw_heights(ax, world)
     methods = list(dict.fromkeys(t["method"] for t in trials))
@@ -36,6 +37,8 @@ def plot_paths(world: World, trials: list[dict], out_dir: Path, path: Path) -> P
         ax.plot(xy[:, 0], xy[:, 1], color=colours[t["method"]], lw=1.4, label=label)
         ax.plot(*xy[-1], "o" if record["success"] else "x", color=colours[t["method"]], ms=6, mec="k")
         route = record["route"]
+        if record.get("guidance"):
+            ax.plot(*np.array(record["guidance"]["points"]).T, "--", color="white", lw=1.0, zorder=1)
         ax.plot(*route["start"], "o", color="lime", mec="k", ms=7)
         ax.plot(*route["goal"], "*", color="red", mec="k", ms=13)
         ends = np.array([route["start"], route["goal"]])

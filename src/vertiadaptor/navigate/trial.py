@@ -29,6 +29,7 @@ from ..errors import ConfigError, DivergedError
 from ..models.predictor import Predictor
 from ..sim.exploration import SinusoidExploration
 from ..sim.simulator import Simulator, Trajectory, drive
+from .guidance import PathFollower
 from .routes import Route
 
 FAILURES = {"flipped": "rollover", "stuck": "stuck", "out_of_bounds": "left_map", "diverged": "diverged"}
@@ -102,7 +103,8 @@ class Exploration:
                 "outcome": self.trajectory.outcome}
 
 
-def explore(sim: Simulator, route: Route, seconds: float, seed: int | list[int], encode: Terrain = zero_terrain) -> Exploration:
+def explore(sim: Simulator, route: Route, seconds: float, seed: int | list[int],
+            encode: Terrain = zero_terrain) -> Exploration:
     """Sinusoidal exploration (``sim.SinusoidExploration`` drawn from ``seed``) from the route's start,
     facing the goal; its transitions with codes from ``encode`` (poses (N, 6) -> codes (N, E)), trimmed
     at the onset of a flip (``dataset.sampler.upright_prefix``), with the pose before each (the first
@@ -131,11 +133,13 @@ def _abs_stats(values: np.ndarray) -> dict:
 
 
 def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predictor, config: TrialConfig,
-              online: ContinualAdapter | None = None, terrain: Terrain = zero_terrain) -> TrialResult:
+              online: ContinualAdapter | None = None, terrain: Terrain = zero_terrain,
+              guide: PathFollower | None = None) -> TrialResult:
     """Drive ``route`` with ``planner`` starting from ``predictor``; ``online`` (with ``terrain`` for
     the codes of the observed poses) observes every driven transition (with the pose before it; the
-    start pose at the first step) and each new predictor it gives is handed to the planner. Returns
-    the record of the module docstring's rules.
+    start pose at the first step) and each new predictor it gives is handed to the planner; with a
+    ``guide`` the planner steers for its point along a global path instead of the goal. Returns the
+    record of the module docstring's rules.
 
     One function of over 60 lines on purpose: the closed loop's order (plan, step, observe, adapt,
     check the end) is the thing to read, and it reads in one place."""
@@ -157,7 +161,8 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
             break
         t0 = time.perf_counter()
         try:
-            u = planner.act(torch.as_tensor(pose, dtype=torch.float32), goal,
+            steer_for = goal if guide is None else torch.as_tensor(guide.target(pose), dtype=torch.float32)
+            u = planner.act(torch.as_tensor(pose, dtype=torch.float32), steer_for,
                             previous_pose=torch.as_tensor(poses[-2] if len(poses) > 1 else pose, dtype=torch.float32))
         except DivergedError as e:
             failure, detail = FAILURES["diverged"], f"planner: {e}"
