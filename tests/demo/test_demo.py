@@ -198,7 +198,8 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
         assert [r.name for r in c.runs] == [f"va-s{s}" for s in PRESETS["transfer"].seeds]
         assert c.protocol == PRESETS["transfer"].protocol
     names = [s.name for s in preset_stages(DemoCommand(preset="transfer", out=out)).stages()]
-    assert names[-3:] == ["ceiling", "ceiling-transfer", "report"]
+    at = names.index("evaluate-transfer-reference")  # the main protocol's ceiling comes before the variants
+    assert names[at + 1:at + 4] == ["ceiling", "ceiling-transfer", "evaluate-same-drive"] and names[-1] == "report"
     assert [r.name for r in reference.runs] == ["va-target-s0"] and reference.evaluate.tuned_from is None
     report, = stage_calls.of("report")
     assert report.directory.name == "evaluation" and report.compare == [

@@ -51,6 +51,9 @@ ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, {"use_semantic": False}, 0.8),
                  RunSpec("va-normreg", "va", BF16, {"basis_norm_reg": 1e-3}, 0.8),
                  RunSpec("va-posels", "va", BF16, {"ls_weighting": "pose"}, 0.8),
                  RunSpec("va-anydrive", "va", {**BF16, "example_source": "any"}, cost=0.8))
+WEIGHTING_RUNS = ABLATION_RUNS[-2:]
+"""VA whose least squares weighs every DoF in pose units (m, rad: the metric's weighting) instead of sigma's, and VA
+trained with example and query windows from any drive of a world (the sampler before other-drive)"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,7 +166,8 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
     "transfer": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=70.3,
                        verti_bench_test=(11, 62, 92), verti_bench_train=(10, 14, 61, 74, 91, 93),
                        val_levels=("medium",), swae_steps=(800, 1000), swae_precision="auto", train_preset="demo",
-                       train_steps=500, seeds=(0, 1, 2), runs=DEMO_RUNS, first_seed_runs=VELOCITY_RUNS[:1],
+                       train_steps=500, seeds=(0, 1, 2), runs=DEMO_RUNS,
+                       first_seed_runs=VELOCITY_RUNS[:1] + WEIGHTING_RUNS,
                        examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=0,
                        navigation_levels=(), navigation_imported=False, navigation=CPU_NAVIGATION,
                        robot="random", hidden="default", transfer_robot="target", ceiling=True,

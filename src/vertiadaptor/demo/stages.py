@@ -107,9 +107,9 @@ class PresetStages:
                                  aggregate=True),
                            Stage(f"evaluate-transfer-reference{suffix}",
                                  functools.partial(self.evaluate_transfer_reference, variant), aggregate=True)]
-        if self.preset.ceiling:
-            stages.append(Stage("ceiling", self.ceiling, concurrent=True))
-            stages += [Stage("ceiling-transfer", self.ceiling_transfer, concurrent=True)] if transfer else []
+            if self.preset.ceiling and not variant:  # the main protocol's ceiling before the variants
+                stages.append(Stage("ceiling", self.ceiling, concurrent=True))
+                stages += [Stage("ceiling-transfer", self.ceiling_transfer, concurrent=True)] if transfer else []
         if self.preset.navigation_trials:
             stages.append(Stage("navigate", self.navigate, aggregate=True))
         stages.append(Stage("report", self.report, aggregate=True))
