@@ -51,9 +51,8 @@ ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, {"use_semantic": False}, 0.8),
                  RunSpec("va-normreg", "va", BF16, {"basis_norm_reg": 1e-3}, 0.8),
                  RunSpec("va-posels", "va", BF16, {"ls_weighting": "pose"}, 0.8),
                  RunSpec("va-anydrive", "va", {**BF16, "example_source": "any"}, cost=0.8))
-WEIGHTING_RUNS = ABLATION_RUNS[-2:]
-"""VA whose least squares weighs every DoF in pose units (m, rad: the metric's weighting) instead of sigma's, and VA
-trained with example and query windows from any drive of a world (the sampler before other-drive)"""
+WEIGHTING_RUNS = tuple(run for run in ABLATION_RUNS if run.name == "va-posels")
+"""VA whose least squares weighs every DoF in pose units (m, rad: the metric's weighting) instead of sigma's"""
 
 
 @dataclasses.dataclass(frozen=True)
