@@ -123,7 +123,7 @@ def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):
     out = tmp_path / "out"
     argv = ["navigate", "--worlds", str(tmp_path / "worlds"), "--out", str(out), "--levels", "low", "--trials", "1",
             "--explore-s", "2", "--timeout-s", "20", "--mppi.samples", "32", "--mppi.horizon", "10", "--no-figures",
-            "--json"]
+            "--json", "--guidance.slope-limits-deg", "20"]
     assert cli.main(argv) == 0
     captured = capsys.readouterr()
     line = json.loads(captured.out.strip().splitlines()[-1])
@@ -141,3 +141,10 @@ def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):
     assert record["time_s"] >= (math.dist(record["route"]["start"], record["route"]["goal"]) - 1.5) / 3.0
     assert record["settings"]["mppi"]["samples"] == 32 and record["exploration"]["transitions"] == 20
     assert record["plan_ms"]["steps"] == len(record["control"]) and record["route"]["world"] == "flat-20"
+    # flat ground: the global path is found under the first limit and runs from the start to the goal
+    guidance = record["guidance"]
+    assert record["settings"]["guidance"]["slope_limits_deg"] == [20.0] and guidance["limit_deg"] == 20.0
+    assert guidance["points"][0] == pytest.approx(record["route"]["start"], abs=1e-3)
+    assert guidance["points"][-1] == pytest.approx(record["route"]["goal"], abs=1e-3)
+    assert guidance["straight_m"] <= guidance["length_m"] <= 1.09 * guidance["straight_m"] + 1.0
+    assert "guidance" not in trial  # the path stays in the trial's file
