@@ -56,6 +56,28 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
     assert study["mse"]["all"]["ceiling"] == pytest.approx(np.mean([r["ceiling"] for r in study["per_world"]]))
 
 
+def test_two_workers_give_the_rows_of_one_and_a_rerun_reuses_them(tiny_runs, tmp_path, capsys):
+    """Each (run, world) is a task: two worker processes give the rows one process gives, in run order; a rerun
+    of the same study reads every row back; another configuration on the same folder is refused by field."""
+    runs = [str(tiny_runs / "va"), str(tiny_runs / "va-vel")]
+    args = ["--runs", *runs, "--data", str(tiny_runs / "data.zarr"), "--recent", "5", "--ceiling-iters", "10"]
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert _ceiling(capsys, *args, "--out", str(one), "--workers", "1")[0] == 0
+    assert _ceiling(capsys, *args, "--out", str(two), "--workers", "2")[0] == 0
+    first, second = (json.loads((d / CEILING_FILE).read_text()) for d in (one, two))
+    assert [r["run"] for r in second["per_world"]] == runs
+    for a, b in zip(first["per_world"], second["per_world"]):
+        assert b["world"] == a["world"] and b["ceiling"] == pytest.approx(a["ceiling"], rel=1e-6)
+        assert b["buffer"] == pytest.approx(a["buffer"], rel=1e-6) and b["rls"] == pytest.approx(a["rls"], rel=1e-6)
+    assert second["execution"] == {"workers": 2, "tasks": 2, "reused": 0}
+    (two / CEILING_FILE).unlink()
+    assert _ceiling(capsys, *args, "--out", str(two), "--workers", "2")[0] == 0
+    again = json.loads((two / CEILING_FILE).read_text())
+    assert again["execution"]["reused"] == 2 and again["per_world"] == second["per_world"]
+    code, _, err = _ceiling(capsys, *args[:-1], "5", "--out", str(two))
+    assert code == 2 and "ceiling_iters: 10 there, 5 here" in err
+
+
 def test_rls_at_each_window_has_seen_exactly_the_drive_before_it(tiny_runs):
     """VA-double-dagger at a window = RLS from VA* fed, in order, the window's episode before its start (after
     the buffer on the buffer's episode); moving the poses after the window's first one changes nothing."""

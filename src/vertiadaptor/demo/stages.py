@@ -248,7 +248,7 @@ class PresetStages:
         runs = [run for spec, _, run in self.run_dirs().values() if spec.name == "va"]
         return ceiling.run_ceiling(ceiling.CeilingCommand(runs=runs, data=data or self.data,
                                                           out=folder or self.evaluation, protocol=self.preset.protocol,
-                                                          recent=CEILING_RECENT))
+                                                          recent=CEILING_RECENT, progress=False))
 
     def ceiling_transfer(self) -> dict:
         return self.ceiling(self.transfer_data, self.transfer_evaluation)

@@ -39,6 +39,8 @@ L-BFGS evaluation is a float64 rollout of the windows and its backward pass.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Sequence
@@ -50,16 +52,22 @@ from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..devices import describe_machine
 from ..errors import InputError
+from ..files import write_json
 from ..models import RLSAdapter, RLSConfig, load_run
 from ..models.ceiling import rollout_optimal_alpha
 from ..models.metrics import accuracy
+from ..parallel import LocalExecutor, single_torch_thread
+from ..progress import Progress
 from ..worlds.world import LEVELS
 from .protocol import EvalProtocol, EvalWorld, QueryWindows, load_eval_worlds
+from .saved import code_digest, read_saved, saved_path
 from .statistics import paired
 
 SCHEMA = "vertiadaptor.ceiling/1"
 CEILING_FILE = "ceiling.json"
 """the study's file in an evaluation folder (the report shows it when present)"""
+SAVED_ROWS = "ceiling_rows"
+"""folder (beside ceiling.json) of the rows of each run and world a rerun reuses, and of ``config.json``"""
 
 
 def window(queries: QueryWindows, q: int, steps: int) -> QueryWindows:
@@ -163,25 +171,78 @@ def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
             "worlds": {lv: len({r["world"] for r in rs}) for lv, rs in unit.items()}}
 
 
+@dataclasses.dataclass(frozen=True)
+class CeilingTask:
+    """One unit of the study: a VA-type run on one test world (every problem of it under ``protocol``)."""
+
+    run: Path
+    data: Path
+    world: str
+    """the world's key in the dataset"""
+    embeddings: str | None
+    protocol: EvalProtocol
+    recent: tuple[int, ...]
+    ceiling_iters: int
+
+    def record(self) -> str:
+        """The configuration part of the task's saved file name (the run's files and the code are added)."""
+        return json.dumps({**dataclasses.asdict(self), "run": None}, sort_keys=True, default=str)
+
+
+def world_rows(task: CeilingTask) -> list[dict]:
+    """The rows of :func:`problem_mse` of ``task``'s run on every problem of its world (in problem order)."""
+    worlds, _ = load_eval_worlds(DatasetStore(task.data), [task.world], task.embeddings, task.protocol)
+    model = load_run(task.run).model.eval()
+    return [{"run": str(task.run), "world": w.name, "level": w.level, "kind": w.kind,
+             "buffer_episode": w.buffer_episode,
+             **problem_mse(model, w, task.protocol.horizon, task.protocol.examples, task.recent, task.ceiling_iters)}
+            for w in worlds]
+
+
+def _timed_rows(item: tuple[int, CeilingTask]) -> tuple[int, list[dict], float]:
+    started = time.perf_counter()
+    return item[0], world_rows(item[1]), time.perf_counter() - started
+
+
 def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, split: str = "test",
-                  embeddings: str = "auto", recent: Sequence[int] = (20, 50, 281), ceiling_iters: int = 100) -> dict:
+                  embeddings: str = "auto", recent: Sequence[int] = (20, 50, 281), ceiling_iters: int = 100,
+                  workers: int = 1, saved: Path | None = None, progress: Progress | None = None) -> dict:
     """Every source's MSE for each VA-type run of ``runs`` on each problem of ``data``'s ``split`` worlds under
-    ``protocol`` (``rows``), and :func:`summarise` of them. A run that is not VA-type is refused by name."""
+    ``protocol`` (``rows``, in run then world order), and :func:`summarise` of them. A run that is not VA-type
+    is refused by name before any work. Each (run, world) is a task of its own, computed in ``workers``
+    processes (one torch thread each; 1: in this process); with ``saved``, a folder, each task's rows are
+    written there as it finishes and read back by a rerun of the same study with the same code (resume)."""
     store = DatasetStore(data)
-    worlds, skipped = load_eval_worlds(store, held_out_worlds(store, (split,)).held,
-                                       store.resolve_embedding_key(embeddings), protocol)
-    started, rows = time.perf_counter(), []
+    key = store.resolve_embedding_key(embeddings)
+    worlds, skipped = load_eval_worlds(store, held_out_worlds(store, (split,)).held, key, protocol)
     for path in runs:
         run = load_run(path)
         if not hasattr(run.model, "alpha_prior"):
             raise InputError(f"not a VA-type run (method {run.method}): the ceiling is over VA's coefficients", path)
-        run.model.eval()
-        for w in worlds:
-            rows.append({"run": str(path), "world": w.name, "level": w.level, "kind": w.kind,
-                         "buffer_episode": w.buffer_episode,
-                         **problem_mse(run.model, w, protocol.horizon, protocol.examples, recent, ceiling_iters)})
+    names = {w.key: w.name for w in worlds}
+    tasks = [CeilingTask(Path(path), Path(data), world, key, protocol, tuple(recent), ceiling_iters)
+             for path in runs for world in sorted(names, key=names.get)]
+    files, done = {}, {}
+    if saved is not None:
+        code = code_digest()
+        files = {i: saved_path(saved, f"{t.run.name}-{names[t.world]}", t.run, code, t.record())
+                 for i, t in enumerate(tasks)}
+        done = {i: rows for i, f in files.items() if (rows := read_saved(f)) is not None}
+    progress = progress or Progress("ceiling", enabled=False)
+    progress.start(len(tasks), len(done))
+    started = time.perf_counter()
+    pending = [(i, t) for i, t in enumerate(tasks) if i not in done]
+    for i, rows, wall in LocalExecutor(workers, initializer=single_torch_thread).imap_unordered(_timed_rows, pending):
+        done[i] = rows
+        if i in files:
+            write_json(files[i], {"run": str(tasks[i].run), "entries": rows})
+        progress.note(f"{tasks[i].run.name} on {names[tasks[i].world]}: {wall:.0f} s")
+        progress.advance(1)
+    progress.close()
+    rows = [row for i in range(len(tasks)) for row in done[i]]
     return {"schema": SCHEMA, "machine": describe_machine(torch.device("cpu")), "runs": [str(r) for r in runs],
             "data": str(data), "split": split, "protocol": protocol.protocol, "examples": protocol.examples,
             "horizon": protocol.horizon, "ceiling_iters": ceiling_iters, "sources": sources(recent),
             **summarise(rows, recent), "per_world": rows, "skipped": skipped,
+            "execution": {"workers": workers, "tasks": len(tasks), "reused": len(tasks) - len(pending)},
             "wall_s": round(time.perf_counter() - started, 1)}

@@ -9,18 +9,20 @@ from typing import Annotated
 
 import tyro
 
-from ..commandline import Command, OutputOptions
+from ..commandline import Command, LongOptions
 from ..files import write_json
-from .ceiling import CEILING_FILE, ceiling_study
-from .commands import runs_embeddings
+from .ceiling import CEILING_FILE, SAVED_ROWS, ceiling_study
+from ..progress import Progress
+from .commands import claim_saved, runs_embeddings
 from .protocol import EvalProtocol
 
 
 @dataclasses.dataclass(kw_only=True)
-class CeilingCommand(OutputOptions):
+class CeilingCommand(LongOptions):
     """Score VA-type runs on the unseen worlds of a dataset with coefficients from the prior, the protocol's
     buffer, the last N transitions before each query, a one-step fit on the queries and the L-BFGS ceiling on
-    the scored MSE itself; write OUT/ceiling.json (docs/evaluation.md)."""
+    the scored MSE itself; write OUT/ceiling.json (docs/evaluation.md). Each run and world's rows are saved in
+    OUT/ceiling_rows as they finish: a rerun resumes."""
 
     runs: list[Path]
     """VA-type run directories (va, va-vel; seeds of one label)"""
@@ -37,11 +39,18 @@ class CeilingCommand(OutputOptions):
     """N of the recent-N sources (the N transitions before each query window)"""
     ceiling_iters: int = 100
     """L-BFGS iterations of the ceiling at most"""
+    workers: int = 1
+    """(run, world) tasks computed at once, each in its own process with one torch thread (1: in this process)"""
 
 
 def run_ceiling(cmd: CeilingCommand) -> dict:
     embeddings = runs_embeddings(cmd.runs, cmd.embeddings)
-    study = ceiling_study(cmd.runs, cmd.data, cmd.protocol, cmd.split, embeddings, cmd.recent, cmd.ceiling_iters)
+    saved = cmd.out / SAVED_ROWS
+    claim_saved(saved, {"data": str(cmd.data), "split": cmd.split, "embeddings": embeddings,
+                        "protocol": dataclasses.asdict(cmd.protocol), "recent": cmd.recent,
+                        "ceiling_iters": cmd.ceiling_iters}, cmd.resume)
+    study = ceiling_study(cmd.runs, cmd.data, cmd.protocol, cmd.split, embeddings, cmd.recent, cmd.ceiling_iters,
+                          cmd.workers, saved, Progress("ceiling", "world", cmd.progress))
     write_json(cmd.out / CEILING_FILE, study)
     return {"ceiling": str(cmd.out / CEILING_FILE), "units": study["units"]["all"],
             "mse": {s: round(v, 6) for s, v in study["mse"]["all"].items()},

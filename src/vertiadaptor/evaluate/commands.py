@@ -62,10 +62,10 @@ def runs_embeddings(runs: list[Path], requested: str) -> str:
     return requested
 
 
-def _claim(saved: Path, record: dict, resume: bool) -> None:
-    """Make ``saved`` the per-run results of the evaluation ``record``: the results of the same evaluation are
-    kept (a rerun reuses those of unchanged runs and code), of another one refused naming the differing fields,
-    and deleted for ``resume=False``."""
+def claim_saved(saved: Path, record: dict, resume: bool) -> None:
+    """Make ``saved`` the folder of the saved results of the computation ``record`` (evaluate's per run,
+    ceiling's per run and world): those of the same computation are kept (a rerun reuses those of unchanged runs
+    and code), of another one refused naming the differing fields, and deleted for ``resume=False``."""
     stamp = saved / "config.json"
     if not resume:
         shutil.rmtree(saved, ignore_errors=True)
@@ -77,7 +77,7 @@ def _claim(saved: Path, record: dict, resume: bool) -> None:
 def run_evaluate(cmd: EvaluateCommand) -> dict:
     embeddings = runs_embeddings(cmd.runs, cmd.evaluate.embeddings)
     cfg = dataclasses.replace(cmd.evaluate, embeddings=embeddings)
-    _claim(cmd.out / SAVED_RUNS, {"data": str(cmd.data), **dataclasses.asdict(cfg)}, cmd.resume)
+    claim_saved(cmd.out / SAVED_RUNS, {"data": str(cmd.data), **dataclasses.asdict(cfg)}, cmd.resume)
     results = evaluate_runs(cmd.runs, cmd.data, cfg, workers=cmd.workers, saved=cmd.out / SAVED_RUNS,
                             progress=Progress("evaluate", "run", cmd.progress))
     write_json(cmd.out / "results.json", results)

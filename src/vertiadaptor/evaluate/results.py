@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.metadata
+import json
 import time
 from pathlib import Path
 
@@ -105,7 +106,9 @@ def _run_all(tasks: list[RunTask], inputs: EvalInputs, workers: int, saved: Path
     files = {}
     if saved is not None:
         digest, code = inputs_digest(inputs), code_digest()
-        files = {i: saved_path(saved, task, digest, code) for i, task in enumerate(tasks)}
+        files = {i: saved_path(saved, REFERENCE if task.path is None else task.path.name, task.path, code, digest,
+                                json.dumps(dataclasses.asdict(task.cfg), sort_keys=True, default=str))
+                 for i, task in enumerate(tasks)}
         done = {i: entries for i, f in files.items() if (entries := read_saved(f)) is not None}
     reused = len(done)
     progress.start(len(tasks), reused)

@@ -1,22 +1,20 @@
 """Saved per-run results and their fingerprints: what lets an interrupted evaluation resume.
 
-Each run's result is written as it finishes to ``folder/NAME-DIGEST.json``;
-the digest covers the run's weights and config, the evaluation config, the
-worlds (:func:`inputs_digest`) and the package's code, so a saved result is
-reused only for exactly the same evaluation.
+Each run's result (evaluate) or each run and world's (ceiling) is written as
+it finishes to ``folder/NAME-DIGEST.json``; the digest covers the run's
+weights and config, the configuration, the worlds (:func:`inputs_digest` for
+evaluate) and the package's code, so a saved result is reused only for exactly
+the same computation.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 from pathlib import Path
 
 from ..checkpoints import MODEL_META, MODEL_WEIGHTS
-from ..models.bicycle import REFERENCE
 from .inputs import EvalInputs
-from .run import RunTask
 
 
 def code_digest() -> str:
@@ -39,16 +37,15 @@ def inputs_digest(inputs: EvalInputs) -> str:
     return h.hexdigest()
 
 
-def saved_path(folder: Path, task: RunTask, inputs: str, code: str) -> Path:
-    """``folder/NAME-DIGEST.json``: the digest of the run's weights and config, the evaluation config, the
-    worlds (``inputs``: :func:`inputs_digest`) and the code (:func:`code_digest`), so that a saved result is
-    reused only for exactly this evaluation."""
-    h = hashlib.sha256((code + inputs).encode())
-    h.update(json.dumps(dataclasses.asdict(task.cfg), sort_keys=True, default=str).encode())
-    if task.path is not None:
-        for name in (MODEL_META, MODEL_WEIGHTS):
-            h.update((task.path / name).read_bytes())
-    return folder / f"{REFERENCE if task.path is None else task.path.name}-{h.hexdigest()[:16]}.json"
+def saved_path(folder: Path, name: str, run: Path | None, *parts: str) -> Path:
+    """``folder/NAME-DIGEST.json``: the digest of ``parts`` (the code's :func:`code_digest`, the inputs', the
+    configuration's) and of the run's weights and config (``run``; None for a method without a run, the
+    bicycle), so that a saved result is reused only for exactly this computation."""
+    h = hashlib.sha256("".join(parts).encode())
+    if run is not None:
+        for file in (MODEL_META, MODEL_WEIGHTS):
+            h.update((run / file).read_bytes())
+    return folder / f"{name}-{h.hexdigest()[:16]}.json"
 
 
 def read_saved(path: Path) -> list[dict] | None:
