@@ -163,7 +163,8 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
     velocity = any(spec.name == "va-vel" for spec in p.runs + p.first_seed_runs)
     assert len(navigate) == ((3 if velocity else 2) * len(p.navigation_robots) if p.navigation_trials else 0)
     for c in navigate:
-        assert (c.mppi, c.trial, c.routes) == (p.navigation.mppi, p.navigation.trial, p.navigation.routes)
+        assert (c.mppi, c.trial, c.routes, c.guidance) == (p.navigation.mppi, p.navigation.trial,
+                                                           p.navigation.routes, p.navigation.guidance)
 
 
 def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp_path, stage_calls):
@@ -225,6 +226,7 @@ def test_the_navigation_preset_drives_every_method_with_both_robots_on_imported_
     for c in calls:
         assert c.out == out / f"navigation-{c.robot}" and c.workers == 2
         assert (c.levels, c.trials) == (",".join(LEVELS), p.navigation_trials)
+        assert c.guidance.slope_limits_deg == (20, 25, 30, 35)  # every method follows the same global path
         maml = c.run[0].name == "maml-s0"
         assert c.tuned_from == (out / "evaluation" / "results.json" if maml else None)
         assert c.reference == (c.run[0].name == "va-s0")

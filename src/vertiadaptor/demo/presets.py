@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 
 from ..evaluate.protocol import EvalProtocol
+from ..navigate.guidance import GuidanceConfig
 from ..navigate.routes import RouteConfig
 from ..navigate.trial import TrialConfig
 from ..plan import MPPIConfig
@@ -62,6 +63,7 @@ class Navigation:
     trial: TrialConfig = dataclasses.field(default_factory=TrialConfig)
     routes: RouteConfig = dataclasses.field(default_factory=RouteConfig)
     mppi: MPPIConfig = dataclasses.field(default_factory=MPPIConfig)
+    guidance: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)
 
 
 CPU_NAVIGATION = Navigation(TrialConfig(timeout_s=25.0), RouteConfig(separation_m=12.0),
@@ -127,9 +129,11 @@ class Preset:
 
 
 NAVIGATION_ROUTES = Navigation(TrialConfig(timeout_s=60.0), RouteConfig(separation_m=24.0),
-                              MPPIConfig(samples=64, horizon=10))
+                              MPPIConfig(samples=64, horizon=10), GuidanceConfig(slope_limits_deg=(20, 25, 30, 35)))
 """the navigation preset's: the CPU planner of ``CPU_NAVIGATION`` on Verti-Bench's own start/goal pairs shrunk to
-24 m (measured: 7-13 s where the car gets through, at up to its 3 m/s; docs/results.md, "Navigation")"""
+24 m (measured: 7-13 s where the car gets through, at up to its 3 m/s; docs/results.md, "Navigation"), following
+a global path through terrain flatter than the first connecting slope limit (chosen on training worlds: the
+bicycle reached 13 of 20 goals guided, 10 of 20 straight, docs/results.md)"""
 
 
 VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)

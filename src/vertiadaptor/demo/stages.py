@@ -278,7 +278,8 @@ class PresetStages:
             out = self.navigation if len(p.navigation_robots) == 1 else self.out / f"navigation-{robot}"
             common = dict(worlds=drive, levels=",".join(p.navigation_levels), trials=p.navigation_trials,
                           elevation=self.swae_dir("elevation"), semantic=self.swae_dir("semantic"), out=out,
-                          trial=p.navigation.trial, routes=p.navigation.routes, mppi=p.navigation.mppi, robot=robot,
+                          trial=p.navigation.trial, routes=p.navigation.routes, mppi=p.navigation.mppi,
+                          guidance=p.navigation.guidance, robot=robot,
                           workers=self.train_workers, progress=False, fields=self.navigation / "fields")
             results[robot] = {
                 "va": navigate.run_navigate(navigate.NavigateCommand(
