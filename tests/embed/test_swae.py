@@ -2,11 +2,14 @@ import pytest
 import torch
 
 from vertiadaptor.dataset.patches import PatchConfig
+from vertiadaptor.devices import has_fast_bf16
 from vertiadaptor.embed.swae import SWAE, SWAEConfig, centre_height, checkpoint_hash, load_swae, save_swae
 from vertiadaptor.embed.training import TrainConfig, evaluate, fit
 from vertiadaptor.errors import InputError
 
 S = 32
+EMULATED_BF16 = pytest.mark.slow if not has_fast_bf16(torch.device("cpu")) else ()
+"""bf16 training on a CPU without bf16 hardware (emulated, about 4x the fp32 time) runs with the slow tests"""
 
 
 def planes(n: int, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -41,7 +44,7 @@ def linear_probe_accuracy(z: torch.Tensor, y: torch.Tensor) -> float:
 
 
 @pytest.mark.parametrize("modality,make,precision", [("elevation", planes, "fp32"), ("semantic", colours, "fp32"),
-                                                      ("semantic", colours, "bf16")])
+                                                      pytest.param("semantic", colours, "bf16", marks=EMULATED_BF16)])
 def test_small_swae_learns_synthetic_patches(modality, make, precision, tmp_path):
     cfg = TrainConfig(modality=modality, patch=PatchConfig(size=S), steps=300, batch_size=64, lr=3e-3,
                       num_projections=64, channels=(16, 32), precision=precision, device="cpu", tensorboard=False)
