@@ -129,11 +129,12 @@ class Preset:
 
 
 NAVIGATION_ROUTES = Navigation(TrialConfig(timeout_s=60.0), RouteConfig(separation_m=24.0),
-                              MPPIConfig(samples=64, horizon=10), GuidanceConfig(slope_limits_deg=(20, 25, 30, 35)))
-"""the navigation preset's: the CPU planner of ``CPU_NAVIGATION`` on Verti-Bench's own start/goal pairs shrunk to
-24 m (measured: 7-13 s where the car gets through, at up to its 3 m/s; docs/results.md, "Navigation"), following
-a global path through terrain flatter than the first connecting slope limit (chosen on training worlds: the
-bicycle reached 13 of 20 goals guided, 10 of 20 straight, docs/results.md)"""
+                              MPPIConfig(samples=64, horizon=10, temperature=3.0),
+                              GuidanceConfig(slope_limits_deg=(20, 25, 30, 35)))
+"""the navigation preset's: the CPU sizing of ``CPU_NAVIGATION`` (K = 64, H = 10) on Verti-Bench's own start/goal
+pairs shrunk to 24 m (measured: 7-13 s where the car gets through, at up to its 3 m/s), following a global path
+through terrain flatter than the first connecting slope limit; the path and lambda = 3 chosen on the training
+worlds' routes with the bicycle (docs/results.md, "Navigation")"""
 
 
 VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)
