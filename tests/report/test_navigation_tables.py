@@ -70,7 +70,7 @@ def test_the_paper_layout_against_hand_computed_cells():
     assert "each successful trial's mean |angle| over its driven steps, mean ± sd (ddof 1)" in t.note
     assert "MPPI: K = 256 samples, H = 16 steps, λ = 0.5, noise σ = (0.5, 1) (steer, speed m/s), smoothing 0.8, " \
            "bf16 rollouts." in t.note
-    assert "(mean / longest, ms): va* 40.0 / 95.0, maml* 400 / 812." in t.note and t.note.endswith("Robot: nominal.")
+    assert "Planning per step over every level (mean / longest, ms): va* 40.0 / 95.0, maml* 400 / 812." in t.note and t.note.endswith("Robot: nominal.")
 
 
 def test_one_table_per_robot():
@@ -83,6 +83,7 @@ def test_one_table_per_robot():
     assert list(target) == ["low"] and tables[1].header[2:] == ["va*"]
     assert target["low"]["success [95 % CI, %]"] == {"va*": "0/1 [0.0, 79.3]"}
     assert target["low"]["failures"] == {"va*": "stuck 1"}
+    assert all("Planning per step over every level and robot (mean / longest, ms)" in t.note for t in tables)
 
 
 NAV_STATS = {("low", "va-once"): {"success": 5, "trials": 5, "time_s": {"mean": 31.2, "std": 2.5, "n": 5},

@@ -135,7 +135,9 @@ def _note(fields: list[str], nav: dict) -> str:
     if isinstance(plan, dict) and plan:
         shown = [f"{m} {format_value(p.get('mean'))} / {format_value(p.get('max'))}" for m, p in plan.items()
                  if isinstance(p, dict)]
-        parts.append(f"Planning per step over every level (mean / longest, ms): {', '.join(shown)}.")
+        robots = nav.get("by_robot")
+        pooled = "every level and robot" if isinstance(robots, dict) and len(robots) > 1 else "every level"
+        parts.append(f"Planning per step over {pooled} (mean / longest, ms): {', '.join(shown)}.")
     return " ".join(parts)
 
 
