@@ -70,7 +70,8 @@ def test_the_paper_layout_against_hand_computed_cells():
     assert "each successful trial's mean |angle| over its driven steps, mean ± sd (ddof 1)" in t.note
     assert "MPPI: K = 256 samples, H = 16 steps, λ = 0.5, noise σ = (0.5, 1) (steer, speed m/s), smoothing 0.8, " \
            "bf16 rollouts." in t.note
-    assert "Planning per step over every level (mean / longest, ms): va* 40.0 / 95.0, maml* 400 / 812." in t.note and t.note.endswith("Robot: nominal.")
+    assert "Planning per step over every level (mean / longest, ms): va* 40.0 / 95.0, maml* 400 / 812." in t.note
+    assert t.note.endswith("Robot: nominal.")
 
 
 def test_one_table_per_robot():

@@ -132,7 +132,7 @@ NAVIGATION_ROUTES = Navigation(TrialConfig(timeout_s=60.0), RouteConfig(separati
                               MPPIConfig(samples=64, horizon=10, temperature=3.0),
                               GuidanceConfig(slope_limits_deg=(20, 25, 30, 35)))
 """the navigation preset's: the CPU sizing of ``CPU_NAVIGATION`` (K = 64, H = 10) on Verti-Bench's own start/goal
-pairs shrunk to 24 m (measured: 7-13 s where the car gets through, at up to its 3 m/s), following a global path
+pairs shrunk to 24 m (measured: mostly 8-18 s where the car gets through, at up to its 3 m/s), following a global path
 through terrain flatter than the first connecting slope limit; the path and lambda = 3 chosen on the training
 worlds' routes with the bicycle (docs/results.md, "Navigation")"""
 
