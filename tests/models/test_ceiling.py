@@ -6,7 +6,6 @@ from vertiadaptor.evaluate.protocol import QueryWindows
 from vertiadaptor.models import VA, VAConfig, ceiling
 from vertiadaptor.models.ceiling import rollout_mse, rollout_mse_and_grad, rollout_optimal_alpha
 from vertiadaptor.models.metrics import accuracy
-from vertiadaptor.models.va_vel import VAVel, VAVelConfig
 
 HORIZON = 8
 
@@ -18,15 +17,15 @@ def _queries(batch, previous: bool) -> QueryWindows:
                         None if b.previous_pose is None else b.previous_pose[0])
 
 
-def _model(cls, cfg, stats) -> VA:
+def _model(motion, stats) -> VA:
     torch.manual_seed(3)
-    return cls(cfg(k=4, hidden=16, embed_hidden=16), stats).double()
+    return VA(VAConfig(k=4, hidden=16, embed_hidden=16, motion_input=motion), stats).double()
 
 
-@pytest.mark.parametrize("cls, cfg", [(VA, VAConfig), (VAVel, VAVelConfig)])
-def test_recovers_the_alpha_that_generated_the_windows(cls, cfg, stats, splits):
+@pytest.mark.parametrize("motion", [False, True], ids=["va", "va-vel"])
+def test_recovers_the_alpha_that_generated_the_windows(motion, stats, splits):
     """Windows rolled out by the model itself with alpha*: from the prior, L-BFGS finds alpha* and MSE ~ 0."""
-    model = _model(cls, cfg, stats)
+    model = _model(motion, stats)
     batch = splits[1].sample(1, 6, HORIZON + 1, torch.Generator().manual_seed(1)).to(torch.float64)
     logged = _queries(batch, model.motion_input)
     alpha_star = torch.tensor([0.6, -0.2, 0.9, 0.3], dtype=torch.float64)
@@ -67,10 +66,10 @@ def test_ceiling_is_at_most_every_start(stats, splits, monkeypatch):
     assert info["mse_float64"] == pytest.approx(mse, rel=1e-5)
 
 
-@pytest.mark.parametrize("cls, cfg", [(VA, VAConfig), (VAVel, VAVelConfig)])
-def test_gradient_is_the_gradient_of_the_scored_mse(cls, cfg, stats, splits, monkeypatch):
+@pytest.mark.parametrize("motion", [False, True], ids=["va", "va-vel"])
+def test_gradient_is_the_gradient_of_the_scored_mse(motion, stats, splits, monkeypatch):
     """The chunked gradient L-BFGS is given equals central differences of the scored MSE (float64)."""
-    model = _model(cls, cfg, stats)
+    model = _model(motion, stats)
     batch = splits[1].sample(1, 5, HORIZON + 1, torch.Generator().manual_seed(4)).to(torch.float64)
     queries = _queries(batch, model.motion_input)
     monkeypatch.setattr(ceiling, "CHUNK", 2)  # 5 windows: three chunks

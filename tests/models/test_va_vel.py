@@ -1,10 +1,11 @@
-"""The velocity-aware VA and neural ODE (models/va_vel.py, node_vel.py) against hand-written loops and a family
-whose speed lags."""
+"""The velocity-aware methods (``ConditioningConfig.motion_input``: va-vel, mlp-vel, node-vel, maml-vel) against
+hand-written loops and a family whose speed lags."""
 
 import dataclasses
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -15,6 +16,8 @@ from vertiadaptor.models import (
     METHODS,
     VA,
     Baseline,
+    MAMLConfig,
+    MLPConfig,
     NODEConfig,
     OnlineAdapter,
     PerProblem,
@@ -23,13 +26,16 @@ from vertiadaptor.models import (
     load_model,
 )
 from vertiadaptor.models.baseline import RolloutObjective
+from vertiadaptor.models.checkpoint import load_run, read_model_json, save_model
 from vertiadaptor.models.holdout import holdout_loss
 from vertiadaptor.models.losses import pose_error, weighted_loss
-from vertiadaptor.models.node_vel import NODEVel, NODEVelConfig
+from vertiadaptor.models.maml import MAMLObjective
 from vertiadaptor.models.normalization import estimate_stats
+from vertiadaptor.models.registry import method_of
 from vertiadaptor.models.rls import RLSAdapter, RLSConfig
 from vertiadaptor.models.va import VAObjective
-from vertiadaptor.models.va_vel import VAVel, VAVelConfig
+from vertiadaptor.errors import InputError
+from vertiadaptor.files import write_json
 
 DT = 0.1
 
@@ -74,22 +80,44 @@ def _models(stats, k=12, seed=0):
     torch.manual_seed(seed)
     va = VA(VAConfig(k=k, hidden=32, embed_hidden=8, use_elevation=False, use_semantic=False), stats)
     torch.manual_seed(seed)
-    vel = VAVel(VAVelConfig(k=k, hidden=32, embed_hidden=8, use_elevation=False, use_semantic=False), stats)
+    vel = VA(VAConfig(k=k, hidden=32, embed_hidden=8, use_elevation=False, use_semantic=False, motion_input=True),
+             stats)
     return va, vel
 
 
 def test_registry_and_architecture(stats):
-    assert METHODS["va-vel"].config is VAVelConfig and METHODS["va-vel"].model is VAVel
-    cfg = VAVelConfig(k=3, hidden=10, embed_hidden=4)
-    assert cfg.layer_sizes[0] == 30 and VAConfig(k=3, hidden=10, embed_hidden=4).layer_sizes[0] == 24
-    m, base = VAVel(cfg, stats), VA(VAConfig(k=3, hidden=10, embed_hidden=4), stats)
+    """Every method has a -vel entry: its own config, model and objective with the one history setting."""
+    for name in ("va", "mlp", "node", "maml"):
+        plain, vel = METHODS[name], METHODS[f"{name}-vel"]
+        assert (vel.config, vel.model, vel.objective) == (plain.config, plain.model, plain.objective)
+        for preset in ("tiny", "paper"):
+            a, b = plain.preset(preset), vel.preset(preset)
+            assert not a.motion_input and b.motion_input and dataclasses.replace(b, motion_input=False) == a
+            assert (method_of(a), method_of(b)) == (name, f"{name}-vel")
+            assert (a.layer_sizes[0], b.layer_sizes[0]) == (24, 30) and a.layer_sizes[1:] == b.layer_sizes[1:]
+    cfg = VAConfig(k=3, hidden=10, embed_hidden=4, motion_input=True)
+    m, base = VA(cfg, stats), VA(VAConfig(k=3, hidden=10, embed_hidden=4), stats)
     assert m.num_parameters() == base.num_parameters() + 3 * 6 * 10  # the 6 motion inputs of each basis
-    assert VAVelConfig.preset("paper").k == 24 and isinstance(VAVelConfig.preset("tiny"), VAVelConfig)
+    assert m.motion_input and not base.motion_input
+
+
+def test_a_run_names_its_history_and_is_read_back_with_it(tmp_path, stats):
+    """model.json says va-vel; one written before the field existed (no motion_input) is read as its method
+    says; a file whose config contradicts its method is refused naming the file."""
+    save_model(VA(VAConfig(k=2, hidden=8, embed_hidden=4, motion_input=True), stats), tmp_path)
+    meta = read_model_json(tmp_path)
+    assert meta["method"] == "va-vel" and meta["model"]["motion_input"] is True
+    del meta["model"]["motion_input"]
+    write_json(tmp_path / "model.json", meta)
+    assert load_run(tmp_path).model.motion_input
+    write_json(tmp_path / "model.json", {**meta, "method": "va", "model": {**meta["model"], "motion_input": True}})
+    with pytest.raises(InputError, match="model.json.*va-vel|va-vel.*model.json"):
+        load_run(tmp_path)
 
 
 def test_the_motion_input_is_the_previous_body_frame_delta(stats):
     """Only the previous pose's displacement relative to the pose matters, in the frame of the previous pose."""
-    m = VAVel(VAVelConfig(k=2, hidden=8, embed_hidden=4), stats)
+    m = VA(VAConfig(k=2, hidden=8, embed_hidden=4, motion_input=True), stats)
     g = torch.Generator().manual_seed(0)
     pose, prev = torch.randn(5, 6, generator=g), torch.randn(5, 6, generator=g)
     u, e = torch.rand(5, 2, generator=g), torch.randn(5, RAW_EMBED_DIM, generator=g)
@@ -212,7 +240,7 @@ def test_cli_train_va_vel(tmp_path, capsys):
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["method"] == "va-vel" and math.isfinite(result["val"]["loss"])
     model = load_model(out)
-    assert isinstance(model, VAVel) and model.prior().motion_input
+    assert isinstance(model, VA) and model.prior().motion_input
 
 
 # ---------------------------------------------------------------------- node-vel
@@ -223,14 +251,14 @@ def _node_models(stats, seed=0):
     torch.manual_seed(seed)
     node = Baseline(NODEConfig(**NODE_SMALL), stats)
     torch.manual_seed(seed)
-    return node, NODEVel(NODEVelConfig(**NODE_SMALL), stats)
+    return node, Baseline(NODEConfig(**NODE_SMALL, motion_input=True), stats)
 
 
 def test_node_vel_registry_and_architecture(stats):
-    assert METHODS["node-vel"].config is NODEVelConfig and METHODS["node-vel"].objective is RolloutObjective
+    assert METHODS["node-vel"].config is NODEConfig and METHODS["node-vel"].objective is RolloutObjective
     node, vel = _node_models(stats)
     assert vel.num_parameters() == node.num_parameters() + 6 * 24 and vel.config.layer_sizes[0] == 30
-    assert NODEVelConfig.preset("tiny").adapt_steps == NODEConfig.preset("tiny").adapt_steps
+    assert METHODS["node-vel"].preset("tiny").adapt_steps == NODEConfig.preset("tiny").adapt_steps
 
 
 def test_node_vel_objective_and_rollout_feed_the_predicted_motion_back(lag):
@@ -292,3 +320,94 @@ def test_online_adapters_keep_the_pose_before_each_transition(lag):
     for i, t in enumerate(order):
         given.observe(ex.pose[t], ex.control[t], ex.embedding[t], ex.next_pose[t], want[i])
     torch.testing.assert_close(rls.rls.alpha, given.rls.alpha)
+
+
+# ---------------------------------------------------------------------- mlp-vel, maml-vel
+MLP_SMALL = dict(hidden=24, embed_hidden=8, use_elevation=False, use_semantic=False, adapt_steps=10, adapt_window=5)
+
+
+def _train_rollout(model, objective, sampler, steps):
+    """Adam 1e-3 on ``objective`` for ``steps`` steps, then the unadapted held-out one-step squared forward error
+    and the variance of that motion."""
+    cfg = dataclasses.replace(TrainConfig.preset("tiny"), num_worlds=4, num_trajectories=6, num_examples=3,
+                              trajectory_length=10, horizon=4, rollouts_per_query=1)
+    obj, opt, g = objective(model, cfg), torch.optim.Adam(model.parameters(), 1e-3), torch.Generator().manual_seed(0)
+    for _ in range(steps):
+        loss = obj.loss(sampler.sample(4, 6, 10, g), g)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    q = sampler.sample(3, 6, 40, torch.Generator().manual_seed(2)).transitions()
+    with torch.no_grad():
+        delta = model.prior().predict_delta(q.pose, q.control, q.embedding, q.previous_pose)
+    truth = world_to_body_delta(q.pose, q.next_pose)[..., 0]
+    return float((delta[..., 0] - truth).pow(2).mean()), float(truth.var())
+
+
+def test_mlp_vel_recovers_the_speed_lag_where_mlp_cannot(lag):
+    """The baselines get the history VA-vel gets: same architecture, seed and training, only the input differs.
+    Measured (150 steps): mlp 9.2e-4 vs mlp-vel 1.5e-5 (forward-motion variance 1.09e-3). maml-vel's objective
+    is checked against a hand-written loop below."""
+    sampler, stats = lag
+    errors = []
+    for motion in (False, True):
+        torch.manual_seed(0)
+        model = Baseline(MLPConfig(**MLP_SMALL, motion_input=motion), stats)
+        errors.append(_train_rollout(model, RolloutObjective, sampler, 150))
+    (err, variance), (err_vel, _) = errors
+    assert err > 0.5 * variance and err_vel < 0.1 * err, (err, err_vel)
+
+
+def test_maml_vel_objective_is_first_order_maml_with_the_previous_poses(lag):
+    """Oracle: the inner SGD on the examples' one-step loss (with their previous poses) and the query rollouts
+    written out by hand from each window's previous pose (T = L, so offsets are 0)."""
+    sampler, stats = lag
+    batch = sampler.sample(2, 4, 6, torch.Generator().manual_seed(4))
+    torch.manual_seed(0)
+    model = Baseline(MAMLConfig(**MLP_SMALL, motion_input=True, inner_steps=2), stats)
+    cfg = dataclasses.replace(TrainConfig.preset("tiny"), num_examples=2, horizon=6, trajectory_length=6,
+                              rollouts_per_query=1)
+    loss = MAMLObjective(model, cfg).loss(batch, torch.Generator().manual_seed(0))
+    want = 0.0
+    for f in range(2):
+        ex = batch.select(slice(0, 2)).transitions().problem(f)
+        fast = {n: p.detach().clone().requires_grad_(True) for n, p in model.named_parameters()}
+        for _ in range(2):
+            y = model.conditioning.normalized_targets(ex.pose, ex.next_pose)
+            pred = torch.func.functional_call(model, fast, (ex.pose, ex.control, ex.embedding, ex.previous_pose))
+            grads = torch.autograd.grad((pred - y).pow(2).sum(-1).mean(), list(fast.values()))
+            fast = {n: (p - model.config.adapt_lr * g).detach().requires_grad_(True)
+                    for (n, p), g in zip(fast.items(), grads)}
+        with torch.no_grad():
+            poses, u, e = batch.pose[f, 2:], batch.control[f, 2:], batch.embedding[f, 2:]
+            x, prev, errs = poses[:, 0], batch.previous_pose[f, 2:], []
+            for t in range(6):
+                step = model.predict_delta(x, u[:, t], e[:, t], fast, prev)
+                prev, x = x, compose_body_delta(x, step)
+                errs.append(pose_error(x, poses[:, t + 1]))
+            want += float(weighted_loss(torch.stack(errs, 1), model.delta_scale)) / 2
+    assert float(loss.detach()) == pytest.approx(want, rel=1e-5)
+
+
+def test_mlp_vel_closed_form_last_layer_reads_the_previous_poses(lag):
+    """The tuned MLP's ridge last layer is fitted on the velocity-aware features: oracle, the ridge normal
+    equations towards the trained layer written out in float64 numpy at the lambda cross-validation chose."""
+    sampler, stats = lag
+    ex = sampler.sample(1, 4, 40, torch.Generator().manual_seed(9)).transitions().problem(0)
+    torch.manual_seed(0)
+    model = Baseline(MLPConfig(**MLP_SMALL, motion_input=True, adapt_solver="ridge"), stats)
+    adapted = model.adapt(ex)
+    lam = adapted.fit.ridge_lambda
+    assert math.isfinite(lam)
+    with torch.no_grad():
+        feats = model.features(ex.pose, ex.control, ex.embedding, ex.previous_pose)
+        with pytest.raises(ValueError, match="previous"):
+            model.features(ex.pose, ex.control, ex.embedding)
+        y = model.conditioning.normalized_targets(ex.pose, ex.next_pose).double().numpy()
+    f = np.concatenate([feats.double().numpy(), np.ones((len(ex), 1))], 1)
+    w, b = model.last_layer()
+    w0 = np.concatenate([w[0].detach().double().numpy(), b[0].detach().double().numpy()], 0)
+    want = np.linalg.solve(f.T @ f / len(ex) + lam * np.eye(f.shape[1]), f.T @ y / len(ex) + lam * w0)
+    aw, ab = adapted.model.last_layer()
+    got = np.concatenate([aw[0].detach().double().numpy(), ab[0].detach().double().numpy()], 0)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)

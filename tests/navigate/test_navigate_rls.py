@@ -12,7 +12,6 @@ import torch
 from vertiadaptor import cli
 from vertiadaptor.errors import InputError
 from vertiadaptor.models import VA, VAConfig
-from vertiadaptor.models.va_vel import VAVel, VAVelConfig
 from vertiadaptor.models.baseline import Baseline
 from vertiadaptor.models.baseline_config import MLPConfig
 from vertiadaptor.models.checkpoint import save_model
@@ -29,8 +28,7 @@ from vertiadaptor.sim import Simulator
 def _small_va(velocity_aware: bool = False) -> VA:
     """A freshly initialised (untrained) small VA or va-vel, k = 4: its bases are fixed functions for the fit."""
     torch.manual_seed(4)
-    cls, config = (VAVel, VAVelConfig) if velocity_aware else (VA, VAConfig)
-    return cls(config(k=4, hidden=16, embed_hidden=16), NormalizerStats.identity())
+    return VA(VAConfig(k=4, hidden=16, embed_hidden=16, motion_input=velocity_aware), NormalizerStats.identity())
 
 
 def test_the_mode_parses_and_names_the_method():

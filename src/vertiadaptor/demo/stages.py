@@ -194,7 +194,7 @@ class PresetStages:
         train = TrainConfig.preset(preset)
         steps = self.preset.train_steps or train.steps
         train = dataclasses.replace(train, seed=seed, steps=steps, **spec.train)
-        model = dataclasses.replace(get_method(spec.method).config.preset(preset), **spec.model)
+        model = dataclasses.replace(get_method(spec.method).preset(preset), **spec.model)
         return models.TrainCommand(out=folder, method=spec.method, preset=preset, data=str(data or self.data),
                                    progress=False, train=train, model=model)
 

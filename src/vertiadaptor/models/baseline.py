@@ -51,21 +51,19 @@ class Baseline(nn.Module):
     evaluates the model at other weights (MAML's fast weights).
     """
 
-    motion_input = False
-    """True (``node_vel.NODEVel``): the previous step's motion is an input; every method then takes previous poses"""
-
     def __init__(self, config: BaselineConfig | None = None, stats: NormalizerStats | None = None):
         super().__init__()
         self.config = config = config or MLPConfig()
         self.net = StackedMLP(1, config.layer_sizes)
-        self.conditioning = Conditioning(config.embed_hidden, config.use_elevation, config.use_semantic, stats)
+        self.conditioning = config.conditioning(stats)
         expected = self.expected_num_parameters(config)
         if self.num_parameters() != expected:
             raise AssertionError(f"{config.method} has {self.num_parameters()} parameters, expected {expected}")
 
     @property
-    def method(self) -> str:
-        return self.config.method
+    def motion_input(self) -> bool:
+        """The previous step's motion is an input (the ``-vel`` baselines): every call then takes previous poses."""
+        return self.config.motion_input
 
     @property
     def delta_scale(self) -> torch.Tensor:
@@ -85,9 +83,12 @@ class Baseline(nn.Module):
         return self.net.weights[-1], self.net.biases[-1]
 
     # ----------------------------------------------------------------- forward
-    def features(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
-        """mlp / maml: activations ``(B, h)`` entering the last layer (poses flattened to B)."""
-        _, held, s0 = self.conditioning.inputs(pose, control, embedding)
+    def features(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                 previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+        """mlp / maml: activations ``(B, h)`` entering the last layer (poses flattened to B; velocity-aware:
+        and previous poses ``(..., 6)``)."""
+        previous = motion_source(self.motion_input, previous_pose, self.config.method)
+        _, held, s0 = self.conditioning.inputs(pose, control, embedding, previous)
         x = torch.cat([s0, held], dim=-1)
         for w, b in zip(self.net.weights[:-1], self.net.biases[:-1]):
             x = torch.relu(torch.matmul(x, w[0]) + b[0])

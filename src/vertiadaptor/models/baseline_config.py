@@ -24,14 +24,14 @@ from typing import ClassVar, Literal
 import torch
 
 from ..errors import ConfigError
-from ..sim.simulator import DT_S
-from .conditioning import INPUT_DIM, STATE_DIM
+from .conditioning import STATE_DIM, ConditioningConfig
 from .va import VAConfig
 
 
 @dataclasses.dataclass
-class BaselineConfig:
-    """Architecture and adaptation settings shared by the baselines (defaults: the paper's)."""
+class BaselineConfig(ConditioningConfig):
+    """Architecture and adaptation settings shared by the baselines (defaults: the paper's); the inputs are
+    VA's (:class:`~.conditioning.ConditioningConfig`, ``motion_input``: the ``-vel`` baselines)."""
 
     method: ClassVar[str]
     adapt_optimizer: ClassVar[type[torch.optim.Optimizer]] = torch.optim.Adam
@@ -40,14 +40,6 @@ class BaselineConfig:
     """hidden width; 313 = floor(64 sqrt 24), the width of one VA basis at k = 24"""
     hidden_layers: int = 4
     """hidden layers of the network"""
-    embed_hidden: int = 64
-    """hidden width of the 64 -> 8 embedding compressors"""
-    use_elevation: bool = True
-    """condition on the elevation code (off: zeros, the ablation)"""
-    use_semantic: bool = True
-    """condition on the semantic code (off: zeros, the ablation)"""
-    dt_s: float = DT_S
-    """model step, s"""
     adapt_lr: float = 5e-3
     """adaptation learning rate"""
     adapt_steps: int = 40_000
@@ -69,6 +61,7 @@ class BaselineConfig:
     """do not adapt the embedding compressors (conditioning.*)"""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.hidden < 1 or self.hidden_layers < 1 or self.embed_hidden < 1 or self.dt_s <= 0 \
                 or self.adapt_lr <= 0 or self.adapt_window < 1 or self.adapt_tol < 0 or self.adapt_steps < 0:
             raise ConfigError(f"invalid {type(self).__name__}: need hidden, hidden_layers, embed_hidden, "
@@ -82,7 +75,7 @@ class BaselineConfig:
 
     @property
     def layer_sizes(self) -> list[int]:
-        return [INPUT_DIM] + [self.hidden] * self.hidden_layers + [STATE_DIM]
+        return [self.input_dim] + [self.hidden] * self.hidden_layers + [STATE_DIM]
 
     @classmethod
     def preset(cls, name: str) -> "BaselineConfig":

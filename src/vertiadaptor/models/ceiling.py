@@ -1,6 +1,6 @@
 """The adaptation ceiling: the one coefficient vector per world that minimises the scored rollout MSE itself.
 
-For a VA-type model (``va.VA``, ``va_vel.VAVel``) with frozen weights and query
+For a VA-type model (``va.VA``, velocity-aware or not) with frozen weights and query
 windows, :func:`rollout_optimal_alpha` minimises over alpha ``(k,)`` the
 evaluation's ``mse`` (``metrics.accuracy``, logged terrain codes): the squared
 world-pose error of the open-loop rollout (m^2 and rad^2, angle errors

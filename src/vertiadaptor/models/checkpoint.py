@@ -120,7 +120,11 @@ def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
     validate.has_keys(meta, ("method", "model", "stats"), "model.json", path)
     with validate.naming(path):
         method = get_method(meta["method"])
-    config = validate.config(method.config, meta["model"], "model", path)
+    # a run saved before the shared conditioning settings held motion_input took it from its method's name
+    config = validate.config(method.config, {**method.setting, **meta["model"]}, "model", path)
+    if method_of(config) != meta["method"]:
+        raise InputError(f"model.json names method {meta['method']!r} but its config is that of "
+                         f"{method_of(config)!r}", path)
     model = method.model(config, NormalizerStats.from_json(meta["stats"], path))
     try:
         model.load_state_dict(state)

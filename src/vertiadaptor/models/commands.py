@@ -31,7 +31,8 @@ class TrainCommand(LongOptions, Generic[ModelConfig]):
     out: Path
     """run directory (model.safetensors/json, trainer state, tensorboard/, metrics.jsonl, result.json)"""
     method: Literal[tuple(METHODS)] = "va"  # type: ignore[valid-type]
-    """the method (models/registry.py): va, or the baselines mlp, node, maml"""
+    """the method (models/registry.py): va, or the baselines mlp, node, maml; -vel: with the previous step's
+    motion as an input (the same as --motion-input)"""
     preset: Literal[PRESETS] = "demo"  # type: ignore[valid-type]
     """tiny (CI), demo (~15 min on 2 CPU cores) or paper (Table I); flags override it"""
     data: str = "synthetic"
@@ -47,9 +48,9 @@ def train_defaults(argv: list[str]) -> tuple[type, TrainCommand]:
     name, preset = option_value(argv, "--method", "va"), option_value(argv, "--preset", "demo")
     if preset not in PRESETS:
         raise InputError(f"unknown --preset {preset!r} (choose from {', '.join(PRESETS)})")
-    config = get_method(name).config
-    return TrainCommand[config], TrainCommand[config](out=tyro.MISSING, method=name, preset=preset,
-                                                      train=TrainConfig.preset(preset), model=config.preset(preset))
+    method = get_method(name)
+    return TrainCommand[method.config], TrainCommand[method.config](
+        out=tyro.MISSING, method=name, preset=preset, train=TrainConfig.preset(preset), model=method.preset(preset))
 
 
 def run_train(cmd: TrainCommand) -> dict:

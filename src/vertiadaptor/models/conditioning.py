@@ -16,15 +16,32 @@ step. :class:`Conditioning` turns raw inputs into those pieces:
 
 The normaliser statistics are buffers (they travel in the safetensors
 checkpoint) and plain numbers in the model's JSON (:meth:`Conditioning.stats`).
+
+What a model conditions on is one set of settings, :class:`ConditioningConfig`,
+that VA's and every baseline's config extend, so a method and its baselines
+differ in their dynamics model only, never in their inputs. Its history
+option, ``motion_input``, adds the body-frame delta of the step *before* the
+transition, ``world_to_body_delta(pose_{t-1}, pose_t) / sigma`` (the frame and
+units of the outputs), held over the step after the 18 (input 30): the paper's
+state is pose only, so a model cannot see how fast the vehicle already moves,
+nor anything a latency, a servo lag or a torque limit leaves in the motion. In
+a rollout (``predictor.DeltaPredictor.rollout``) the previous pose of step
+t + 1 is the *predicted* pose of step t, so the rollout stays open loop from
+the start state and the pose before it. The registry names a method with it
+on ``<method>-vel`` (``va-vel``, ``mlp-vel``, ``node-vel``, ``maml-vel``).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import torch
 from torch import nn
 
 from ..dataset.contract import EMBED_DIM, RAW_EMBED_DIM
+from ..errors import ConfigError
 from ..frames import world_to_body_delta
+from ..sim.simulator import DT_S
 from .normalization import NormalizerStats
 
 STATE_DIM = 6
@@ -37,6 +54,41 @@ INPUT_DIM = STATE_DIM + HELD_DIM
 """24"""
 MOTION_DIM = STATE_DIM
 """velocity-aware methods: the previous step's body-frame delta / sigma, held after the 18 (input 30)"""
+
+VELOCITY_AWARE = {"motion_input": True}
+"""the registry's ``-vel`` setting of a method (``registry.py``)"""
+
+
+@dataclasses.dataclass
+class ConditioningConfig:
+    """What a model conditions on (module docstring), shared by VA and every baseline."""
+
+    embed_hidden: int = 64
+    """hidden width of the 64 -> 8 embedding compressors"""
+    use_elevation: bool = True
+    """condition on the elevation code (off: zeros, the ablation)"""
+    use_semantic: bool = True
+    """condition on the semantic code (off: zeros, the ablation)"""
+    dt_s: float = DT_S
+    """model step, s"""
+    motion_input: bool = False
+    """history: the previous step's body motion as 6 more inputs (the velocity-aware state, the ``-vel``
+    methods); False: the paper's pose-only state"""
+
+    def __post_init__(self) -> None:
+        if self.embed_hidden < 1 or not self.dt_s > 0:
+            raise ConfigError(f"invalid {type(self).__name__}: need embed_hidden >= 1 and dt_s > 0, got "
+                              f"embed_hidden={self.embed_hidden}, dt_s={self.dt_s}")
+
+    @property
+    def input_dim(self) -> int:
+        """Network input width: 24, or 30 with ``motion_input``."""
+        return INPUT_DIM + MOTION_DIM * int(self.motion_input)
+
+    def conditioning(self, stats: NormalizerStats | None = None) -> "Conditioning":
+        """The :class:`Conditioning` module of these settings."""
+        return Conditioning(self.embed_hidden, self.use_elevation, self.use_semantic, stats)
+
 
 _STAT_BUFFERS = ("embedding_mean", "embedding_std", "control_mean", "control_std", "delta_scale")
 

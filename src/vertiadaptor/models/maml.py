@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 
-from ..dataset.contract import TrajectoryBatch, Transitions
+from ..dataset.contract import TrajectoryBatch
 from ..errors import ConfigError
 from .baseline import Baseline
 from .baseline_config import MAMLConfig
@@ -35,15 +37,18 @@ class MAMLObjective(Objective):
         total = batch.pose.new_zeros(())
         for f in range(F):
             world = TrajectoryBatch(batch.pose[f:f + 1], batch.control[f:f + 1], batch.embedding[f:f + 1])
-            ex = world.select(slice(0, cfg.num_examples)).transitions()
-            ex = Transitions(ex.pose[0], ex.control[0], ex.embedding[0], ex.next_pose[0])
+            if model.motion_input:
+                world = world.with_previous_pose() if batch.previous_pose is None else \
+                    dataclasses.replace(world, previous_pose=batch.previous_pose[f:f + 1])
+            ex = world.select(slice(0, cfg.num_examples)).transitions().problem(0)
             fast = {n: p.detach().clone().requires_grad_(True) for n, p in meta.items()}
             for _ in range(model.config.inner_steps):  # inner SGD, first order: no graph through the updates
                 grads = torch.autograd.grad(model.example_loss(ex, fast), list(fast.values()))
                 fast = {n: (p - model.config.adapt_lr * g).detach().requires_grad_(True)
                         for (n, p), g in zip(fast.items(), grads)}
             at_fast = {n: meta[n] + (fast[n] - meta[n]).detach() for n in meta}
-            delta = lambda x, u, e: model.predict_delta(x, u, e, at_fast)  # noqa: E731
+            delta = lambda x, u, e, prev=None: model.predict_delta(x, u, e, at_fast, prev)  # noqa: E731
             total = total + rollout_loss(delta, self.scale, world.select(slice(cfg.num_examples, None)),
-                                         cfg.horizon, cfg.rollouts_per_query, generator) / F
+                                         cfg.horizon, cfg.rollouts_per_query, generator,
+                                         motion=model.motion_input) / F
         return total

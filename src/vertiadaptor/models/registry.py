@@ -5,22 +5,24 @@ up here. A method is a config dataclass (with a ``preset(name)`` classmethod;
 its flags are the CLI's model options), a model class built as
 ``model(config, stats)`` that offers the shared interface
 (``predictor.Adaptable``) and an ``losses.Objective`` for the training loop.
-Adding a method is one file plus one line below (docs/models.md).
+Adding a method is one file plus one line below (docs/models.md). A method's
+velocity-aware variant (``-vel``: the previous step's motion as an input,
+``conditioning.ConditioningConfig.motion_input``) is one more line: the same
+config, model and objective with that setting.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Mapping
 
 from ..errors import InputError
 from .baseline import Baseline, RolloutObjective
 from .baseline_config import MAMLConfig, MLPConfig, NODEConfig
+from .conditioning import VELOCITY_AWARE
 from .losses import Objective
 from .maml import MAMLObjective
-from .node_vel import NODEVel, NODEVelConfig
 from .va import VA, VAConfig, VAObjective
-from .va_vel import VAVel, VAVelConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,6 +33,21 @@ class Method:
     """``model(config, stats)`` -> an ``nn.Module`` with ``adapt`` / ``prior`` / ``delta_scale``"""
     objective: type[Objective]
     """``objective(model, train_config)``: what the training loop minimises"""
+    setting: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """config values that make this method out of another's config (``-vel``: ``motion_input=True``)"""
+
+    def preset(self, name: str) -> Any:
+        """The config of preset ``name`` with this method's setting."""
+        return dataclasses.replace(self.config.preset(name), **self.setting)
+
+    def describes(self, config: Any) -> bool:
+        """``config`` is this method's: its type, and the setting's values (the other methods of that type:
+        the setting's defaults)."""
+        if type(config) is not self.config:
+            return False
+        wanted = self.setting or {f: getattr(self.config(), f) for m in METHODS.values()
+                                  if m.config is self.config for f in m.setting}
+        return all(getattr(config, f) == v for f, v in wanted.items())
 
 
 METHODS: dict[str, Method] = {
@@ -38,8 +55,10 @@ METHODS: dict[str, Method] = {
     "mlp": Method(MLPConfig, Baseline, RolloutObjective),
     "node": Method(NODEConfig, Baseline, RolloutObjective),
     "maml": Method(MAMLConfig, Baseline, MAMLObjective),
-    "va-vel": Method(VAVelConfig, VAVel, VAObjective),
-    "node-vel": Method(NODEVelConfig, NODEVel, RolloutObjective),
+    "va-vel": Method(VAConfig, VA, VAObjective, VELOCITY_AWARE),
+    "mlp-vel": Method(MLPConfig, Baseline, RolloutObjective, VELOCITY_AWARE),
+    "node-vel": Method(NODEConfig, Baseline, RolloutObjective, VELOCITY_AWARE),
+    "maml-vel": Method(MAMLConfig, Baseline, MAMLObjective, VELOCITY_AWARE),
 }
 
 
@@ -50,8 +69,8 @@ def get_method(name: str) -> Method:
 
 
 def method_of(config: Any) -> str:
-    """The registry name of a model config."""
+    """The registry name of a model config (``VAConfig(motion_input=True)``: ``va-vel``)."""
     for name, method in METHODS.items():
-        if type(config) is method.config:
+        if method.describes(config):
             return name
     raise InputError(f"{type(config).__name__} is not the config of a registered method")

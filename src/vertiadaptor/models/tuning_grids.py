@@ -36,7 +36,7 @@ Grids (a list is a set of candidates, anything else a fixed value, a
   inner_steps``: what MAML was meta-trained to do), 20% holdout (the prior
   and the adapted weights are the two candidates), SGD lr in {2.5e-3, 5e-3,
   1e-2} (5e-3 = the meta-training inner lr). Three cheap candidates.
-* ``va`` (and ``va-vel``), given the same care as the baselines: the ridge
+* ``va``, given the same care as the baselines: the ridge
   lambda of the least-squares solve, the trained one (``SameAs("ridge")``,
   1e-3 = the paper's) or one of {1e-2, 0.1, 1, 10, 100}, pulling the
   coefficients towards zero (the paper) or towards the prior, the pooled
@@ -67,12 +67,15 @@ _NODE = {"adapt_holdout": 0.2, "adapt_freeze_conditioning": True, "adapt_pull": 
          "adapt_lr": [1e-4, 3e-4, 1e-3], "adapt_steps": [100, 500]}
 _VA = {"adapt_towards_prior": [False, True], "adapt_ridge": [SameAs("ridge"), 1e-2, 1e-1, 1.0, 10.0, 100.0]}
 
+_MLP = {"adapt_solver": "ridge", "adapt_holdout": [0.0, 0.2]}
+_MAML = {"adapt_steps": SameAs("inner_steps"), "adapt_holdout": 0.2, "adapt_lr": [2.5e-3, 5e-3, 1e-2]}
+
 TUNED_GRIDS: dict[str, dict[str, Any]] = {
-    "mlp": {"adapt_solver": "ridge", "adapt_holdout": [0.0, 0.2]},
+    "mlp": _MLP,
     "node": _NODE,
-    "maml": {"adapt_steps": SameAs("inner_steps"), "adapt_holdout": 0.2, "adapt_lr": [2.5e-3, 5e-3, 1e-2]},
-    "node-vel": _NODE,
+    "maml": _MAML,
     "va": _VA,
-    "va-vel": _VA,
+    **{f"{name}-vel": grid for name, grid in (("mlp", _MLP), ("node", _NODE), ("maml", _MAML), ("va", _VA))},
 }
-"""the tuned configuration of each registered method (module docstring)"""
+"""the tuned configuration of each registered method (module docstring); a velocity-aware method (``-vel``)
+is tuned on the grid of its pose-only one"""

@@ -50,9 +50,8 @@ from torch import nn
 
 from ..dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
 from ..errors import ConfigError, DegenerateDataError, InputError
-from ..sim.simulator import DT_S
 from .basis import StackedMLP
-from .conditioning import INPUT_DIM, STATE_DIM, Conditioning, motion_source
+from .conditioning import STATE_DIM, Conditioning, ConditioningConfig, motion_source
 from .config import TrainConfig
 from .least_squares import GramAccumulator
 from .losses import Objective, motion_query_windows, query_windows, rollout_errors, weighted_loss
@@ -62,8 +61,9 @@ from .rk4 import rk4_increment
 
 
 @dataclasses.dataclass
-class VAConfig:
-    """Architecture and adaptation settings (defaults: the paper's)."""
+class VAConfig(ConditioningConfig):
+    """Architecture and adaptation settings (defaults: the paper's); the inputs are the shared
+    :class:`~.conditioning.ConditioningConfig` (``motion_input``: VA-vel)."""
 
     k: int = 24
     """number of basis functions"""
@@ -71,14 +71,6 @@ class VAConfig:
     """hidden width; None: floor(64 sqrt(k)) (313 for k = 24)"""
     hidden_layers: int = 4
     """hidden layers of each basis network"""
-    embed_hidden: int = 64
-    """hidden width of the 64 -> 8 embedding compressors"""
-    use_elevation: bool = True
-    """condition on the elevation code (off: zeros, the ablation)"""
-    use_semantic: bool = True
-    """condition on the semantic code (off: zeros, the ablation)"""
-    dt_s: float = DT_S
-    """model step, s (one RK4 step)"""
     ridge: float = 1e-3
     """lambda of the ridge least squares"""
     example_batch_size: int = 256
@@ -99,6 +91,7 @@ class VAConfig:
     body-frame delta in m and rad, the weighting of the pose MSE the evaluation reports)"""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.ls_weighting not in ("sigma", "pose"):
             raise ConfigError(f"ls_weighting must be 'sigma' or 'pose', got {self.ls_weighting!r}")
         if self.k < 1 or self.dt_s <= 0 or self.ridge < 0 or self.hidden_layers < 1 or self.embed_hidden < 1 \
@@ -130,7 +123,7 @@ class VAConfig:
 
     @property
     def layer_sizes(self) -> list[int]:
-        return [INPUT_DIM] + [self.hidden_dim] * self.hidden_layers + [STATE_DIM]
+        return [self.input_dim] + [self.hidden_dim] * self.hidden_layers + [STATE_DIM]
 
 
 class VA(nn.Module):
@@ -141,14 +134,11 @@ class VA(nn.Module):
     pieces the trainer uses.
     """
 
-    motion_input = False
-    """True (``va_vel.VAVel``): the previous step's motion is an input; every method then takes previous poses"""
-
     def __init__(self, config: VAConfig | None = None, stats: NormalizerStats | None = None):
         super().__init__()
         self.config = config = config or VAConfig()
         self.basis = StackedMLP(config.k, config.layer_sizes)
-        self.conditioning = Conditioning(config.embed_hidden, config.use_elevation, config.use_semantic, stats)
+        self.conditioning = config.conditioning(stats)
         self.fixed_alpha = None if config.adaptive else nn.Parameter(torch.ones(config.k))
         self.register_buffer("alpha_prior", torch.full((config.k,), 1.0 / config.k))
         """coefficients used before any adaptation data: least squares on pooled training transitions"""
@@ -157,6 +147,11 @@ class VA(nn.Module):
             raise AssertionError(f"VA has {self.num_parameters()} parameters, expected {expected}")
 
     # ----------------------------------------------------------------- bookkeeping
+    @property
+    def motion_input(self) -> bool:
+        """The previous step's motion is an input (VA-vel): every call then takes previous poses."""
+        return self.config.motion_input
+
     @staticmethod
     def expected_num_parameters(config: VAConfig) -> int:
         s = config.layer_sizes

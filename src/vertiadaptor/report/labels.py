@@ -14,16 +14,18 @@ from ..models.bicycle import REFERENCE
 from .document import marker
 from .numbers import setting
 
-NAMES = {"va": "VA", "va-vel": "VA-vel", "mlp": "MLP", "node": "NODE", "node-vel": "NODE-vel", "maml": "MAML",
-         REFERENCE: "bicycle"}
+NAMES = {"va": "VA", "va-vel": "VA-vel", "mlp": "MLP", "mlp-vel": "MLP-vel", "node": "NODE", "node-vel": "NODE-vel",
+         "maml": "MAML", "maml-vel": "MAML-vel", REFERENCE: "bicycle"}
 """registry methods (and the reference) as the tables name them"""
 CAPACITY_MATCHED = "va-fixed"
 TUNED = "-tuned"
 
 
 def method_of(results: dict, label: str) -> str:
-    """The registry method of a results label (its first dash-separated part when the file does not say)."""
-    return results["methods"].get(label, {}).get("method") or label.split("-")[0]
+    """The registry method of a results label (when the file does not say: its first dash-separated part, with
+    ``-vel`` where it follows)."""
+    parts = label.split("-")
+    return results["methods"].get(label, {}).get("method") or "-".join(parts[:2] if parts[1:2] == ["vel"] else parts[:1])
 
 
 def is_baseline(results: dict, label: str) -> bool:
@@ -31,7 +33,7 @@ def is_baseline(results: dict, label: str) -> bool:
 
 
 def _in_paper_configuration(results: dict, label: str) -> bool:
-    """A baseline (MLP, NODE, MAML, NODE-vel) without ablation flags, adapted with the paper's settings; VA-type
+    """A baseline (MLP, NODE, MAML, their -vel variants) without ablation flags, adapted with the paper's settings; VA-type
     methods are the paper's own and carry no suffix."""
     method = method_of(results, label)
     return label == method and is_baseline(results, label) and not method.startswith("va")
