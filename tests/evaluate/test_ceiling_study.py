@@ -38,20 +38,25 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
                                   "--out", str(tmp_path), "--recent", "5", "--ceiling-iters", "10")
     assert code == 0, err
     study = json.loads((tmp_path / CEILING_FILE).read_text())
-    assert study["schema"] == SCHEMA and summary["units"] == len(study["per_world"]) == 2
+    problems = len(study["per_world"]) // 2  # the buffer rotates over the test world's drives
+    assert study["schema"] == SCHEMA and summary["units"] == len(study["per_world"]) == 2 * problems
+    assert problems > 1 and [r["buffer_episode"] for r in study["per_world"][:problems]] == list(range(problems))
     assert study["sources"] == ["prior", "buffer", "episode", "recent-5", "rls", "queries-one-step", "ceiling"]
     results = evaluate_runs(runs, tiny_runs / "data.zarr", EvaluateConfig(protocol=PROTOCOL, tuned=False,
                                                                            reference=False))
-    for row in study["per_world"]:
-        label = "va" if row["run"].endswith("/va") else "va-vel"
+    for label in ("va", "va-vel"):  # evaluate's world: the mean over its problems
+        rows = [r for r in study["per_world"] if r["run"].endswith(f"/{label}")]
         (evaluated,) = results["per_world"][label].values()
-        assert row["buffer"] == pytest.approx(evaluated[row["world"]]["mse"], rel=1e-6)
-        assert row["prior"] == pytest.approx(results["mse_prior"][label]["all"]["mean"], rel=1e-6)
+        assert np.mean([r["buffer"] for r in rows]) == pytest.approx(evaluated[rows[0]["world"]]["mse"], rel=1e-6)
+        assert np.mean([r["prior"] for r in rows]) == pytest.approx(results["mse_prior"][label]["all"]["mean"],
+                                                                    rel=1e-6)
+        assert np.mean([r["dof"]["buffer"] for r in rows], 0) == pytest.approx(evaluated[rows[0]["world"]]["mse_dof"],
+                                                                               rel=1e-5)
+    for row in study["per_world"]:
         for start in ("prior", "buffer", "queries-one-step"):
             assert row["ceiling"] <= row[start] * (1 + 1e-6)
         assert row["buffer_gap_closed"] == pytest.approx((row["prior"] - row["buffer"])
                                                          / (row["prior"] - row["ceiling"]))
-        assert row["dof"]["buffer"] == pytest.approx(evaluated[row["world"]]["mse_dof"], rel=1e-5)
         assert np.mean(row["dof"]["ceiling"]) == pytest.approx(row["ceiling"], rel=1e-5)
     assert study["mse"]["all"]["ceiling"] == pytest.approx(np.mean([r["ceiling"] for r in study["per_world"]]))
 
@@ -65,7 +70,7 @@ def test_two_workers_give_the_rows_of_one_and_a_rerun_reuses_them(tiny_runs, tmp
     assert _ceiling(capsys, *args, "--out", str(one), "--workers", "1")[0] == 0
     assert _ceiling(capsys, *args, "--out", str(two), "--workers", "2")[0] == 0
     first, second = (json.loads((d / CEILING_FILE).read_text()) for d in (one, two))
-    assert [r["run"] for r in second["per_world"]] == runs
+    assert list(dict.fromkeys(r["run"] for r in second["per_world"])) == runs
     for a, b in zip(first["per_world"], second["per_world"]):
         assert b["world"] == a["world"] and b["ceiling"] == pytest.approx(a["ceiling"], rel=1e-6)
         assert b["buffer"] == pytest.approx(a["buffer"], rel=1e-6) and b["rls"] == pytest.approx(a["rls"], rel=1e-6)
@@ -82,7 +87,7 @@ def test_rls_at_each_window_has_seen_exactly_the_drive_before_it(tiny_runs):
     """VA-double-dagger at a window = RLS from VA* fed, in order, the window's episode before its start (after
     the buffer on the buffer's episode); moving the poses after the window's first one changes nothing."""
     store = DatasetStore(tiny_runs / "data.zarr")
-    (world,), _ = load_eval_worlds(store, held_out_worlds(store, ("test",)).held, store.resolve_embedding_key("auto"),
+    (world, *_), _ = load_eval_worlds(store, held_out_worlds(store, ("test",)).held, store.resolve_embedding_key("auto"),
                                    PROTOCOL)
     model = load_run(tiny_runs / "va").model.eval()
     rls = RLSConfig(forgetting=0.95)
@@ -141,3 +146,20 @@ def test_pooled_gap_and_paired_intervals_over_worlds_by_hand():
     assert s["paired"]["all"]["buffer_minus_midpoint"]["mean"] == pytest.approx(np.mean(midpoint))
     assert np.isnan(s["paired"]["high"]["buffer_minus_prior"]["ci95"]).all()  # one world: no interval
     assert s["mse_dof"]["low"]["ceiling"] == [2.0] * 6 and s["paired"]["all"]["rls_minus_buffer"]["mean"] == 0
+
+
+def test_coefficient_spread_separates_the_drives_of_a_world_from_the_worlds():
+    """Oracle: numpy on coefficients drawn with a known spread, world means far apart, drives close."""
+    from vertiadaptor.evaluate.ceiling import coefficient_spread
+
+    rng = np.random.default_rng(0)
+    centres = rng.normal(0, 1.0, (5, 3))
+    alphas = {(w, d): centres[w] + rng.normal(0, 0.1, 3) for w in range(5) for d in range(4)}
+    rows = [{"run": "r", "world": f"w{w}", "alpha": {"buffer": a.tolist()}} for (w, _), a in alphas.items()]
+    got = coefficient_spread(rows)
+    within = np.mean([np.var([alphas[w, d] for d in range(4)], axis=0, ddof=1).sum() for w in range(5)])
+    between = np.var([np.mean([alphas[w, d] for d in range(4)], axis=0) for w in range(5)], axis=0, ddof=1).sum()
+    assert got["between_drives"] == pytest.approx(within) and got["between_worlds"] == pytest.approx(between)
+    assert got["ratio"] == pytest.approx(within / between) and got["ratio"] < 0.1
+    assert got["per_run"]["r"]["worlds"] == 5 and got["per_run"]["r"]["drives"] == 20
+    assert coefficient_spread([r for r in rows if r["world"] == "w0"]) is None  # one world: no between-world spread

@@ -1,5 +1,6 @@
-"""evaluate's two options: --protocol same-drive (adapt on a drive's start, score its next seconds) and
---terrain-at predicted (codes looked up at the predicted poses)."""
+"""evaluate's protocol options: the other-drive buffer rotating over a world's drives (--buffers), --protocol
+same-drive (adapt on a drive's start, score its next seconds) and --terrain-at predicted (codes looked up at the
+predicted poses)."""
 
 import json
 
@@ -45,6 +46,32 @@ def test_same_drive_adapts_on_each_drive_start_and_scores_every_pose_after_it(re
             steps = {(e, t0 + t) for e, t0 in want for t in range(H)}
             assert w.query_steps() == steps and not steps & w.buffer_steps(M)
             assert max(t for _, t in steps) < M + S
+
+
+def test_other_drive_rotates_the_buffer_over_every_drive_and_scores_the_others(recorded_dataset):
+    """Each long enough drive is the buffer of one problem, scored only on the world's other drives; --buffers 1
+    keeps the first drive's problem alone, the same as before the rotation."""
+    store = recorded_dataset
+    every = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3)
+    problems, _ = load_eval_worlds(store, store.world_hashes(), None, every)
+    first, _ = load_eval_worlds(store, store.world_hashes(), None, EvalProtocol(examples=12, horizon=4, max_horizon=8,
+                                                                              query_stride=3, buffers=1))
+    rotated = 0
+    for name in {w.name for w in problems}:
+        mine = [w for w in problems if w.name == name]
+        long_enough = [i for i, e in enumerate(mine[0].episodes) if len(e.control) >= 12]
+        assert [w.buffer_episode for w in mine] == long_enough
+        for w in mine:
+            episodes = {int(e) for e, _ in w.queries.source}
+            assert episodes and (w.buffer_episode not in episodes or len(w.episodes) == 1)
+            assert not w.buffer_steps(12) & w.query_steps()
+        (one,) = [w for w in first if w.name == name]
+        assert one.buffer_episode == mine[0].buffer_episode
+        np.testing.assert_array_equal(one.queries.source, mine[0].queries.source)
+        rotated += len(mine) > 1
+    assert rotated  # the fixture has worlds of several drives
+    with pytest.raises(ConfigError, match="buffers"):
+        EvalProtocol(buffers=0)
 
 
 class _Replay:

@@ -26,7 +26,7 @@ def _split(store, capsys):
 
 def test_no_query_step_is_in_the_adaptation_buffer(recorded_dataset):
     worlds, skipped = load_eval_worlds(recorded_dataset, recorded_dataset.world_hashes(), None, SMALL)
-    assert len(worlds) + len(skipped) == 6 and worlds
+    assert len({w.name for w in worlds}) + len(skipped) == 6 and worlds
     for w in worlds:
         assert not w.buffer_steps(SMALL.examples) & w.query_steps(), w.name
         assert len(w.buffer(SMALL.examples)) == SMALL.examples and len(w.queries) <= SMALL.max_queries

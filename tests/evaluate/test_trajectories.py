@@ -31,7 +31,7 @@ def test_trajectories_hold_the_longest_high_query_its_rollouts_and_the_terrain(r
 
     store = DatasetStore(store.path)  # reopened: the split was written through another handle
     worlds, _ = load_eval_worlds(store, store.splits()["test"], None, PROTOCOL)
-    high = [w for w in worlds if w.level == "high"]
+    high = list({w.name: w for w in reversed(worlds) if w.level == "high"}.values())  # each world's first problem
     assert high and traj["level"] == "high"
     paths = {(w.name, tuple(w.queries.source[i])): np.linalg.norm(np.diff(w.queries.pose[i, :, :2].numpy(), axis=0),
                                                                  axis=1).sum()

@@ -476,3 +476,26 @@ def test_bad_input_is_one_error_line_naming_the_file(case, results_dir, results,
     err = capsys.readouterr().err
     assert err.startswith(f"error: {path}: ") and err.count("\n") == 1, err
     assert not (results_dir / "report.html").exists()
+
+
+def test_the_prior_table_marks_the_holm_survivors_and_counts_the_intervals(results):
+    """Adapted minus prior per model from results.json, '*' where Holm's correction keeps the difference, the
+    family's size in the note; a file without the table gives none."""
+    from vertiadaptor.evaluate.statistics import holm
+    from vertiadaptor.report.tables import prior_table
+
+    levels = [lv for lv in LEVELS if lv in results["mse"]["va"]]
+    results["paired_vs_prior"] = {
+        "va": {lv: {"mean": -0.004, "ci95": [-0.006, -0.002], "n": 6, "p": 0.001} for lv in levels},
+        "mlp": {lv: {"mean": 0.001, "ci95": [-0.002, 0.004], "n": 6, "p": 0.4} for lv in levels}}
+    results["intervals"] = {"paired_vs_prior": holm(d for by in results["paired_vs_prior"].values()
+                                                    for d in by.values())}
+    t = prior_table(results)
+    rows = {row[0]: row for row in t.rows}
+    assert t.key == "adapted_vs_prior" and set(rows) == {NAMES["va"], NAMES["mlp"]}
+    assert all(cell.endswith("*") for cell in rows[NAMES["va"]][1:-1])
+    assert not any(cell.endswith("*") for cell in rows[NAMES["mlp"]][1:-1])
+    n = 2 * len(levels)
+    assert f"The table holds {n} intervals; * marks the {len(levels)} whose difference survives Holm" in t.note
+    del results["paired_vs_prior"]
+    assert prior_table(results) is None

@@ -2,9 +2,11 @@
 
 Per label: the adapted and the prior MSE (also per DoF, the paper's physical
 table), the rollout loss, the one-step RMSE per DoF, the error against the step, adaptation time and steps, the buffer
-size sweep; per label against ``va``, paired differences per world (averaged
-over the seeds both have) with a 95% t interval; the ablation table over the
-seeds every ``va`` variant has.
+size sweep; per label against ``va``, and per adapted label against its own
+unadapted prior, paired differences per world (averaged over the seeds both
+have) with a 95% t interval and its p value; each of those two tables is one
+family of Holm's correction (``holm`` on every entry, ``intervals`` the count);
+the ablation table over the seeds every ``va`` variant has.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import numpy as np
 from ..models.bicycle import REFERENCE
 from ..worlds.world import LEVELS
 from .protocol import EvalWorld
-from .statistics import paired, summary
+from .statistics import holm, paired, summary
 
 
 def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) -> dict:
@@ -23,7 +25,7 @@ def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) 
     levels = {lv: ns for lv, ns in levels.items() if ns} | {"all": list(world_level)}
     out = {k: {} for k in ("mse", "mse_prior", "loss", "mse_per_dof", "mse_per_dof_prior", "mse_per_dof_one_step",
                            "error_vs_step", "adapt_s",
-                           "adapt_steps", "adapt_steps_run", "paired_vs_va", "examples_sweep")}
+                           "adapt_steps", "adapt_steps_run", "paired_vs_va", "paired_vs_prior", "examples_sweep")}
     for label, seeds in per_world.items():
         def units(names, get):
             return [get(seeds[s][n]) for s in seeds for n in names]
@@ -57,6 +59,13 @@ def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) 
             out["paired_vs_va"][label] = {
                 lv: paired([world_mean(label, n, ours) - world_mean("va", n, theirs) for n in names])
                 for lv, names in levels.items()}
+    for label, seeds in per_world.items():
+        diffs = {n: float(np.mean([seeds[s][n]["mse"] - seeds[s][n]["prior"]["mse"] for s in seeds]))
+                 for n in levels["all"]}
+        if label != REFERENCE and any(d != 0.0 for d in diffs.values()):  # a model that adapts
+            out["paired_vs_prior"][label] = {lv: paired([diffs[n] for n in names]) for lv, names in levels.items()}
+    out["intervals"] = {key: holm(d for by_level in out[key].values() for d in by_level.values())
+                        for key in ("paired_vs_va", "paired_vs_prior")}
     variants = [label for label in per_world if label.startswith("va")]
     seeds = [s for s in per_world[variants[0]] if all(s in per_world[v] for v in variants)] if variants else []
     out["ablation_seeds"] = seeds

@@ -33,7 +33,11 @@ level, 95 % t intervals over worlds (each world the mean over runs and
 problems) of ``buffer - prior`` (below zero: adaptation helps), of
 ``buffer - midpoint``, midpoint = (prior + ceiling) / 2 (below zero: the buffer
 closes more than half of the gap) and of ``rls - buffer`` (below zero:
-VA-double-dagger beats VA*). ``mse_dof``: every source's MSE per DoF. The ceiling dominates the cost: every
+VA-double-dagger beats VA*). ``mse_dof``: every source's MSE per DoF. ``coefficient_spread``: the variance of
+the buffer's coefficients between the drives of one world (under the rotated other-drive protocol every drive is
+a buffer once) against their variance between worlds (in a robot-family store each world has its own robot): a
+between-drive variance as large as the between-world one says the coefficients fit the drive, not the robot and
+the terrain. The ceiling dominates the cost: every
 L-BFGS evaluation is a float64 rollout of the windows and its backward pass.
 """
 
@@ -142,7 +146,32 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
     out["dof"] = {n: v[1] for n, v in found.items()}
     out["buffer_gap_closed"] = gap_closed(out["prior"], out["buffer"], ceiling)
     out["ceiling_fit"] = {n: info[n] for n in ("start", "iterations", "evaluations", "stopped", "grad_max")}
+    out["alpha"] = {"buffer": fits["buffer"].alpha.tolist(), "ceiling": alpha.tolist()}
     return out
+
+
+def coefficient_spread(rows: list[dict], source: str = "buffer") -> dict | None:
+    """Where the ``source`` coefficients vary: per run, the variance (summed over the k coefficients) between
+    the drives of one world (each drive the buffer of one problem; mean over worlds with two or more) against
+    the variance between the worlds' means (each world its own robot in a robot-family store); then the mean
+    over runs. None when no world has two problems or there are fewer than two worlds."""
+    per_run = {}
+    for run in sorted({r["run"] for r in rows}):
+        worlds = {}
+        for r in rows:
+            if r["run"] == run and "alpha" in r:
+                worlds.setdefault(r["world"], []).append(r["alpha"][source])
+        within = [float(np.var(np.asarray(a), axis=0, ddof=1).sum()) for a in worlds.values() if len(a) > 1]
+        means = np.asarray([np.mean(a, axis=0) for a in worlds.values()])
+        if within and len(means) > 1:
+            per_run[run] = {"between_drives": float(np.mean(within)),
+                            "between_worlds": float(np.var(means, axis=0, ddof=1).sum()),
+                            "worlds": len(means), "drives": sum(len(a) for a in worlds.values())}
+    if not per_run:
+        return None
+    mean = {key: float(np.mean([v[key] for v in per_run.values()])) for key in ("between_drives", "between_worlds")}
+    return {"source": source, **mean, "ratio": mean["between_drives"] / mean["between_worlds"]
+            if mean["between_worlds"] > 0 else None, "per_run": per_run}
 
 
 def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
@@ -166,7 +195,7 @@ def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
                   for lv, rs in unit.items()}
     dof = {lv: {s: np.mean([r["dof"][s] for r in rs], 0).tolist() for s in names} for lv, rs in unit.items()}
     return {"mse": mse, "mse_dof": dof, "buffer_gap_closed": closed, "better_than_prior": better,
-            "paired": paired_out,
+            "paired": paired_out, "coefficient_spread": coefficient_spread(rows),
             "units": {lv: len(rs) for lv, rs in unit.items()},
             "worlds": {lv: len({r["world"] for r in rs}) for lv, rs in unit.items()}}
 

@@ -7,11 +7,14 @@ Per test world (docs/evaluation.md):
 * the **adaptation buffer** is contiguous driving: the first ``examples``
   transitions (default 281 = the paper's 28.1 s; ``adapt_seconds`` says the
   same in seconds) of a drive;
-* ``other-drive`` (default): one buffer, from the world's first episode that
-  has ``examples`` transitions (episodes in store order); the **queries** are
-  windows of ``max_horizon`` transitions starting every ``query_stride``
-  steps in the world's *other* episodes (if it has only one, in that episode
-  after the buffer), evenly thinned to at most ``max_queries``;
+* ``other-drive`` (default): the buffer rotates over the world's drives:
+  each episode that has ``examples`` transitions (episodes in store order; the
+  first ``buffers`` of them, default all) is the buffer of one problem, whose
+  **queries** are windows of ``max_horizon`` transitions starting every
+  ``query_stride`` steps in the world's *other* episodes (if it has only one,
+  in that episode after the buffer), evenly thinned to at most
+  ``max_queries``; the world's numbers are the mean over its problems, so no
+  one drive's command spectrum decides what adaptation is credited with;
 * ``same-drive`` (the paper's physical test): one problem per episode that
   has ``examples + score_steps`` transitions, each adapted on its own first
   ``examples`` transitions and scored on windows starting at every pose
@@ -63,6 +66,9 @@ class EvalProtocol:
     """T_pred: rollout steps of the MSE (the paper's Table II quantity)"""
     max_horizon: int = 64
     """query windows are this many transitions long: error vs step is measured out to it"""
+    buffers: int | None = None
+    """other-drive: how many of a world's long enough drives are the buffer in turn, each scored on the world's
+    other drives (None: every one; 1: the first only)"""
     query_stride: int = 10
     """other-drive: steps between the starts of consecutive query windows"""
     max_queries: int = 64
@@ -78,8 +84,8 @@ class EvalProtocol:
         elif self.examples is None:
             self.examples = DEFAULT_EXAMPLES
         if self.examples < 1 or not 1 <= self.horizon <= self.max_horizon or self.query_stride < 1 \
-                or self.max_queries < 1:
-            raise ConfigError(f"invalid EvalProtocol: need examples, query_stride, max_queries >= 1 and "
+                or self.max_queries < 1 or (self.buffers is not None and self.buffers < 1):
+            raise ConfigError(f"invalid EvalProtocol: need examples, query_stride, max_queries, buffers >= 1 and "
                               f"1 <= horizon <= max_horizon; got {self}")
         if self.protocol == "same-drive" and self.score_steps < self.max_horizon:
             raise ConfigError(f"--score-seconds {self.score_seconds:g} ({self.score_steps} transitions) is shorter "
@@ -184,9 +190,9 @@ def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol:
 
 def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | None,
                      protocol: EvalProtocol) -> tuple[list[EvalWorld], dict[str, str]]:
-    """The problems of the test worlds ``worlds`` (keys) under ``protocol``, in name order (other-drive: one a
-    world; same-drive: one per long enough episode, in episode order, sharing the world's name), and the
-    skipped worlds (name -> reason)."""
+    """The problems of the test worlds ``worlds`` (keys) under ``protocol``, in name order (one per buffer
+    drive, in episode order, sharing the world's name: same-drive every long enough episode, other-drive the
+    first ``buffers`` of them), and the skipped worlds (name -> reason)."""
     episodes = load_world_episodes(store, worlds, embeddings)
     same = protocol.protocol == "same-drive"
     need = protocol.examples + protocol.score_steps if same else protocol.examples
@@ -198,9 +204,11 @@ def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | N
         if not long_enough:
             skipped[meta["name"]] = f"no episode with {need} usable transitions"
             continue
+        buffers = long_enough if same else long_enough[:protocol.buffers]
         problems = [EvalWorld(key, meta["name"], meta["level"], meta["kind"], eps, i, _query_windows(eps, i, protocol))
-                    for i in (long_enough if same else long_enough[:1])]
-        if not len(problems[0].queries):
+                    for i in buffers]
+        problems = [p for p in problems if len(p.queries)]
+        if not problems:
             skipped[meta["name"]] = f"no query window of {protocol.max_horizon} transitions outside the buffer"
             continue
         out += problems

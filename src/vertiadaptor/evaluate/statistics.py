@@ -1,11 +1,15 @@
-"""Summaries over seeds x worlds and paired differences with a 95% t interval."""
+"""Summaries over seeds x worlds, paired differences with a 95% t interval, and Holm's correction over a table."""
 
 from __future__ import annotations
 
 import math
+from typing import Iterable
 
 import numpy as np
 import scipy.stats
+
+ALPHA = 0.05
+"""family-wise error rate of :func:`holm`, and 1 - the intervals' coverage"""
 
 
 def summary(values: list[float]) -> dict:
@@ -15,7 +19,28 @@ def summary(values: list[float]) -> dict:
 
 
 def paired(diffs: list[float]) -> dict:
-    """Mean of per-world differences with a 95% t interval."""
+    """Mean of per-world differences with a 95% t interval and the two-sided p of the paired t test (NaN for
+    fewer than two differences; 0 where every difference is the same non-zero value, 1 where all are zero)."""
     d = np.asarray(diffs, float)
-    half = float(scipy.stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.nan
-    return {"mean": float(d.mean()), "ci95": [float(d.mean()) - half, float(d.mean()) + half], "n": len(d)}
+    n, mean = len(d), float(d.mean())
+    if n < 2:
+        return {"mean": mean, "ci95": [math.nan, math.nan], "n": n, "p": math.nan}
+    se = float(d.std(ddof=1) / math.sqrt(n))
+    half = float(scipy.stats.t.ppf(1 - ALPHA / 2, n - 1) * se)
+    p = float(2 * scipy.stats.t.sf(abs(mean) / se, n - 1)) if se > 0 else float(mean == 0.0)
+    return {"mean": mean, "ci95": [mean - half, mean + half], "n": n, "p": p}
+
+
+def holm(intervals: Iterable[dict], alpha: float = ALPHA) -> int:
+    """Holm's step-down correction over one table's :func:`paired` entries: sets each entry's ``holm`` to whether
+    its difference survives at family-wise error ``alpha`` (entries without a p value never do) and returns how
+    many intervals the family holds."""
+    entries = list(intervals)
+    ranked = sorted((e for e in entries if not math.isnan(e["p"])), key=lambda e: e["p"])
+    for e in entries:
+        e["holm"] = False
+    for i, e in enumerate(ranked):
+        if e["p"] > alpha / (len(ranked) - i):
+            break
+        e["holm"] = True
+    return len(entries)

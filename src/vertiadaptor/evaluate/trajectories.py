@@ -21,9 +21,10 @@ TERRAIN_MIN_SIDE_M = 6.0
 
 
 def shown_query(worlds: list[EvalWorld]) -> tuple[str, int]:
-    """(world name, query index) of the trajectory figure's query: on the highest level present, the query
-    whose ground truth drives the longest path."""
+    """(world name, query index of its first problem) of the trajectory figure's query: on the highest level
+    present, the query whose ground truth drives the longest path."""
     level = max((w.level for w in worlds), key=LEVELS.index)
+    worlds = list({w.name: w for w in reversed(worlds)}.values())  # each world's first problem
 
     def path_m(candidate: tuple[EvalWorld, int]) -> float:
         w, i = candidate

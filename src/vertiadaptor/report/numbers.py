@@ -39,11 +39,13 @@ class Stat:
 
 @dataclasses.dataclass(frozen=True)
 class Diff:
-    """A signed difference with its interval ``[lo, hi]`` (None / NaN bounds: ``[–, –]``)."""
+    """A signed difference with its interval ``[lo, hi]`` (None / NaN bounds: ``[–, –]``); ``holm``: it survives
+    Holm's correction over its table (shown with a trailing ``*``)."""
 
     mean: float
     lo: float | None
     hi: float | None
+    holm: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +128,7 @@ def _cell(cell, style: str) -> str:
         return mean if cell.std is None else f"{mean} ± {_write(cell.std, style, d)}"
     if isinstance(cell, Diff):
         return f"{_write(cell.mean, style, d, sign=True)} [{_write(cell.lo, style, d, sign=True)}, " \
-               f"{_write(cell.hi, style, d, sign=True)}]"
+               f"{_write(cell.hi, style, d, sign=True)}]" + ("*" if cell.holm else "")
     return _write(cell, style, d)
 
 

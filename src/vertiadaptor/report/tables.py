@@ -110,7 +110,10 @@ def protocol_text(results: dict) -> str:
         drive = (f"same-drive (each drive adapted on its first {examples} transitions and scored from every pose of "
                  f"its next {setting(p.get('score_seconds', '?'))} s)")
     else:
-        drive = (f"other-drive (adapted on the first {examples} transitions of one drive, scored on the world's "
+        buffers = p.get("buffers", 1) if "buffers" in p else 1  # files before the rotation: the first drive
+        which = "every drive in turn" if buffers is None else \
+            ("one drive" if buffers == 1 else f"each of the first {buffers} drives in turn")
+        drive = (f"other-drive (adapted on the first {examples} transitions of {which}, scored on the world's "
                  "other drives)")
     return f"{drive}, terrain codes read at the {p.get('terrain_at', 'logged')} poses"
 
@@ -144,22 +147,49 @@ def per_dof_table(results: dict, level: str = "all") -> Table | None:
                  "after adaptation.")
 
 
-def paired_table(results: dict) -> Table | None:
-    paired = results.get("paired_vs_va") or {}
-    if not paired:
-        return None
+def _paired_rows(results: dict, key: str) -> tuple[list[str], list[list]]:
+    """The levels and rows (name, a :class:`Diff` per level, worlds) of one paired table of results.json."""
+    paired = results.get(key) or {}
     levels = [lv for lv in levels_of(results) if any(lv in p for p in paired.values())]
     rows = []
     for lb in _in_order(results, paired):
-        cells = []
-        for lv in levels:
-            d = paired[lb].get(lv)
-            cells.append(None if d is None else Diff(d["mean"], *d["ci95"]))
+        cells = [None if (d := paired[lb].get(lv)) is None else Diff(d["mean"], *d["ci95"], d.get("holm", False))
+                 for lv in levels]
         rows.append([name(results, lb), *cells, paired[lb].get("all", {}).get("n")])
+    return levels, rows
+
+
+def _family(results: dict, key: str) -> str:
+    """How many intervals the table holds and which survive Holm's correction (files that say)."""
+    n = (results.get("intervals") or {}).get(key)
+    if n is None:
+        return ""
+    survive = sum(bool(d.get("holm")) for by_level in results[key].values() for d in by_level.values())
+    return (f" The table holds {n} interval{'s' if n != 1 else ''}; * marks the {survive} whose difference "
+            "survives Holm's correction over all of them (family-wise error 5%).")
+
+
+def paired_table(results: dict) -> Table | None:
+    levels, rows = _paired_rows(results, "paired_vs_va")
+    if not rows:
+        return None
     return table("paired", "Paired differences against VA (method minus VA, MSE)", ["method", *levels, "worlds"],
                  rows, "Mean of per-world differences (each side averaged over the seeds both have; the bicycle "
                        "against VA's seed mean) with a 95% t interval; negative: better than VA. The interval is "
-                       f"{MISSING} with a single world.")
+                       f"{MISSING} with a single world." + _family(results, "paired_vs_va"))
+
+
+def prior_table(results: dict) -> Table | None:
+    """Adapted minus unadapted per model: whether adaptation beat the model's own prior."""
+    levels, rows = _paired_rows(results, "paired_vs_prior")
+    if not rows:
+        return None
+    return table("adapted_vs_prior", "Adaptation against each model's own prior (adapted minus unadapted, MSE)",
+                 ["method", *levels, "worlds"], rows,
+                 "Mean of per-world differences between the adapted model and the same trained model before "
+                 "adaptation (both averaged over the model's seeds), with a 95% t interval over worlds; negative: "
+                 f"adaptation helped. Protocol: {protocol_text(results)}. Models that are not adapted are left out."
+                 + _family(results, "paired_vs_prior"))
 
 
 def _count(v):

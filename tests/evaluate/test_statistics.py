@@ -1,0 +1,79 @@
+"""Paired intervals, their p values and Holm's correction against scipy and a brute-force oracle."""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from vertiadaptor.evaluate.aggregate import aggregate
+from vertiadaptor.evaluate.statistics import holm, paired
+
+
+def test_paired_p_is_the_two_sided_one_sample_t_test():
+    rng = np.random.default_rng(0)
+    for n in (2, 5, 12):
+        d = rng.normal(0.3, 1.0, n)
+        got = paired(list(d))
+        want = scipy.stats.ttest_1samp(d, 0.0)
+        assert got["p"] == pytest.approx(want.pvalue, rel=1e-9)
+        lo, hi = want.confidence_interval(0.95)
+        assert got["ci95"] == pytest.approx([lo, hi], rel=1e-9) and got["n"] == n
+    one = paired([0.2])
+    assert one["mean"] == 0.2 and math.isnan(one["p"]) and all(math.isnan(v) for v in one["ci95"])
+    assert paired([0.1, 0.1])["p"] == 0.0 and paired([0.0, 0.0])["p"] == 1.0
+
+
+def _holm_oracle(ps, alpha=0.05):
+    """Holm's adjusted p values, p_adj(i) = max_{j <= i} min(1, (m - j) p_(j)) over the sorted p's."""
+    order = np.argsort(ps)
+    m, adjusted, running = len(ps), np.empty(len(ps)), 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * ps[i]))
+        adjusted[i] = running
+    return adjusted <= alpha
+
+
+def test_holm_marks_what_the_adjusted_p_values_keep():
+    entries = [{"p": p} for p in (0.01, 0.04, 0.03, 0.005)]
+    assert holm(entries) == 4 and [e["holm"] for e in entries] == [True, False, False, True]
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        ps = rng.uniform(0, 0.08, rng.integers(1, 9)) ** rng.uniform(1, 3)
+        entries = [{"p": float(p)} for p in ps] + [{"p": math.nan}]
+        assert holm(entries) == len(ps) + 1
+        assert [e["holm"] for e in entries[:-1]] == list(_holm_oracle(ps)) and not entries[-1]["holm"]
+
+
+def _row(mse, prior):
+    return {"mse": mse, "prior": {"mse": prior, "mse_dof": [prior] * 6}, "loss": 1.0, "mse_dof": [mse] * 6,
+            "one_step_rmse": [0.0] * 6, "pos_err_m": [0.0], "ang_err_rad": [0.0], "adapt_s": 0.0, "adapt_steps": 0,
+            "adapt_steps_run": 0}
+
+
+class _World:
+    def __init__(self, name, level):
+        self.name, self.level = name, level
+
+
+def test_every_adapted_model_is_paired_against_its_own_prior():
+    """adapted - prior per world (the mean over seeds), one Holm family per table; a model that is not adapted
+    (adapted == prior everywhere) and the bicycle are left out."""
+    worlds = [_World(f"w{i}", "low" if i < 3 else "high") for i in range(6)]
+    rng = np.random.default_rng(2)
+    prior = {w.name: float(rng.uniform(0.02, 0.04)) for w in worlds}
+    gain = {s: {w.name: float(rng.normal(-0.004, 0.002)) for w in worlds} for s in ("0", "1")}
+    per_world = {
+        "va": {s: {w.name: _row(prior[w.name] + gain[s][w.name], prior[w.name]) for w in worlds} for s in gain},
+        "va-fixed": {"0": {w.name: _row(prior[w.name], prior[w.name]) for w in worlds}},
+        "bicycle": {"0": {w.name: _row(0.05, 0.18) for w in worlds}},
+    }
+    out = aggregate(per_world, worlds, ())
+    assert set(out["paired_vs_prior"]) == {"va"}
+    diffs = [np.mean([gain[s][w.name] for s in gain]) for w in worlds]
+    got = out["paired_vs_prior"]["va"]
+    want = scipy.stats.ttest_1samp(diffs, 0.0)
+    assert got["all"]["mean"] == pytest.approx(np.mean(diffs)) and got["all"]["p"] == pytest.approx(want.pvalue)
+    assert got["low"]["mean"] == pytest.approx(np.mean(diffs[:3])) and got["low"]["n"] == 3
+    assert out["intervals"] == {"paired_vs_va": 2 * 3, "paired_vs_prior": 3}
+    assert all("holm" in d for d in got.values())
