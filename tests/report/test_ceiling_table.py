@@ -86,3 +86,23 @@ def test_a_malformed_ceiling_file_is_one_error_naming_it(case, results_dir, caps
     err = capsys.readouterr().err
     assert err.startswith(f"error: {results_dir / CEILING_FILE}: ") and err.count("\n") == 1, err
     assert not (results_dir / "report.html").exists()
+
+
+def test_the_coefficient_spread_table_shows_the_file(results_dir):
+    study = _ceiling(0.01)
+    for i, row in enumerate(study["per_world"]):  # two drives of world a, one of b and c for run s0 and s1 alike
+        row["world"] = "a" if i < 4 else row["world"]
+        row["alpha"] = {"buffer": [0.1 * i, 1.0 - 0.05 * i], "ceiling": [0.0, 0.0]}
+    study = {**study, **summarise(study["per_world"], recent=(281,))}
+    spread = study["coefficient_spread"]
+    assert spread is not None and set(spread["per_run"]) == {"s0", "s1"}
+    (results_dir / CEILING_FILE).write_text(json.dumps(study))
+    summary = report(results_dir)
+    assert "coefficient_spread" in summary["tables"]
+    header, rows = _rows((results_dir / "report.md").read_text(),
+                         "Where the adapted coefficients vary: between drives against between worlds")
+    assert header == ["run", "between drives of a world", "between worlds", "ratio", "worlds", "drives"]
+    assert [r[0] for r in rows] == ["s0", "s1", "mean over runs"]
+    for row, run in zip(rows, ("s0", "s1")):
+        close(row[1], spread["per_run"][run]["between_drives"]), close(row[2], spread["per_run"][run]["between_worlds"])
+    close(rows[-1][3], spread["ratio"])

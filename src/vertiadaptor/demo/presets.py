@@ -44,7 +44,10 @@ MAIN_RUNS = (RunSpec("va", "va", BF16, cost=0.8), RunSpec("va-fixed", "va", BF16
 """VA, the three baselines of the paper and the capacity-matched neural ODE (the bicycle needs no training)"""
 DEMO_RUNS = tuple(run for run in MAIN_RUNS if run.name != "va-fixed")
 """the demo's: VA and the three baselines (the capacity-matched neural ODE is the study's)"""
-VELOCITY_RUNS = (RunSpec("va-vel", "va-vel", BF16, cost=0.8), RunSpec("node-vel", "node-vel", cost=0.17))
+VELOCITY_RUNS = (RunSpec("va-vel", "va-vel", BF16, cost=0.8), RunSpec("maml-vel", "maml-vel", cost=0.35),
+                 RunSpec("node-vel", "node-vel", cost=0.17), RunSpec("mlp-vel", "mlp-vel", cost=0.09))
+"""VA and the three baselines with the same history input (the previous step's motion): no gain is credited to
+VA that belongs to its input"""
 ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, {"use_semantic": False}, 0.8),
                  RunSpec("va-noelev", "va", BF16, {"use_elevation": False}, 0.8),
                  RunSpec("va-noelev-nosem", "va", BF16, {"use_semantic": False, "use_elevation": False}, 0.8),
@@ -152,7 +155,7 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                    verti_bench_test=(11, 62, 92), val_levels=("medium",), swae_steps=(800, 1000),
                    swae_precision="auto", train_preset="demo", train_steps=500, seeds=(0,), runs=DEMO_RUNS,
                    first_seed_runs=(),
-                   examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=1,
+                   examples_sweep=(), tuned=True, protocol=EvalProtocol(buffers=2), navigation_trials=1,
                    navigation_levels=("medium",), navigation_imported=False, navigation=CPU_NAVIGATION),
     "study": Preset(procedural_per_level=9, size_m=129.0, episodes_per_world=4, episode_s=60.0,
                     verti_bench_test=VB_ONE_OF_EACH_KIND, val_levels=LEVELS, swae_steps=(800, 2000),
@@ -171,7 +174,7 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                        verti_bench_test=(11, 62, 92), verti_bench_train=(10, 14, 61, 74, 91, 93),
                        val_levels=("medium",), swae_steps=(800, 1000), swae_precision="auto", train_preset="demo",
                        train_steps=500, seeds=(0, 1, 2), runs=DEMO_RUNS + WEIGHTING_RUNS,
-                       first_seed_runs=VELOCITY_RUNS[:1],
+                       first_seed_runs=VELOCITY_RUNS,
                        examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=0,
                        navigation_levels=(), navigation_imported=False, navigation=CPU_NAVIGATION,
                        robot="random", hidden="default", transfer_robot="target", ceiling=True,

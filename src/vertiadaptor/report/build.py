@@ -81,11 +81,12 @@ def _compared_section(inputs: ReportInputs) -> Section | None:
 
 
 def _ceiling(ceiling: dict, path: Path, suffix: str = "", title_prefix: str = "") -> list[Table]:
-    """The ceiling tables of ``path`` (keys ``ceiling`` and ``ceiling_dof``, then ``suffix``); a file of the
-    wrong shape is one error naming it."""
+    """The ceiling tables of ``path`` (keys ``ceiling``, ``ceiling_dof`` and ``coefficient_spread``, then
+    ``suffix``); a file of the wrong shape is one error naming it."""
     try:
         return _blocks(ceiling_tables.ceiling_table(ceiling, f"ceiling{suffix}", title_prefix),
-                       ceiling_tables.ceiling_dof_table(ceiling, f"ceiling_dof{suffix}", title_prefix))
+                       ceiling_tables.ceiling_dof_table(ceiling, f"ceiling_dof{suffix}", title_prefix),
+                       ceiling_tables.coefficient_spread_table(ceiling, f"coefficient_spread{suffix}", title_prefix))
     except MALFORMED as e:
         raise InputError(f"malformed ceiling: {type(e).__name__}: {e}", path) from e
 

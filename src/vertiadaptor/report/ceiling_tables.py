@@ -54,3 +54,21 @@ def ceiling_dof_table(ceiling: dict, key: str = "ceiling_dof", title_prefix: str
     rows = [[_source_header(s), *dofs[s], sum(dofs[s]) / 6] for s in ceiling["sources"] if s in dofs]
     return table(key, f"{title_prefix}Adaptation ceiling per DoF (all test worlds)", ["coefficients", *DOFS, "MSE"],
                  rows, "The sources of the table above, MSE per DoF of the same rollouts; MSE: the mean of the six.")
+
+
+def coefficient_spread_table(ceiling: dict, key: str = "coefficient_spread", title_prefix: str = "") -> Table | None:
+    """Per run: the variance of the buffer's coefficients between the drives of a world against between worlds
+    (``coefficient_spread`` of ceiling.json); None for a file without it."""
+    spread = ceiling.get("coefficient_spread")
+    if not spread:
+        return None
+    rows = [[run.rstrip("/").rsplit("/", 1)[-1], v["between_drives"], v["between_worlds"],
+             v["between_drives"] / v["between_worlds"] if v["between_worlds"] > 0 else None, v["worlds"], v["drives"]]
+            for run, v in spread["per_run"].items()]
+    rows.append(["mean over runs", spread["between_drives"], spread["between_worlds"], spread["ratio"], None, None])
+    return table(key, f"{title_prefix}Where the adapted coefficients vary: between drives against between worlds",
+                 ["run", "between drives of a world", "between worlds", "ratio", "worlds", "drives"], rows,
+                 "Variance of the buffer's least-squares coefficients (summed over the k bases): between the drives "
+                 "of one world, each the buffer of one problem (mean over worlds), and between the worlds' mean "
+                 "coefficients (each world its own robot in a robot-family store). A ratio near or above one: the "
+                 "solve fits the drive's command history, not the robot and the terrain.")
