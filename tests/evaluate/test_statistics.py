@@ -41,7 +41,7 @@ def test_holm_marks_what_the_adjusted_p_values_keep():
     for _ in range(200):
         ps = rng.uniform(0, 0.08, rng.integers(1, 9)) ** rng.uniform(1, 3)
         entries = [{"p": float(p)} for p in ps] + [{"p": math.nan}]
-        assert holm(entries) == len(ps) + 1
+        assert holm(entries) == len(ps)
         assert [e["holm"] for e in entries[:-1]] == list(_holm_oracle(ps)) and not entries[-1]["holm"]
 
 

@@ -33,8 +33,8 @@ def paired(diffs: list[float]) -> dict:
 
 def holm(intervals: Iterable[dict], alpha: float = ALPHA) -> int:
     """Holm's step-down correction over one table's :func:`paired` entries: sets each entry's ``holm`` to whether
-    its difference survives at family-wise error ``alpha`` (entries without a p value never do) and returns how
-    many intervals the family holds."""
+    its difference survives at family-wise error ``alpha`` and returns how many intervals the family holds: those
+    with a p value (an entry of one world has neither interval nor p, is no test and never survives)."""
     entries = list(intervals)
     ranked = sorted((e for e in entries if not math.isnan(e["p"])), key=lambda e: e["p"])
     for e in entries:
@@ -43,4 +43,4 @@ def holm(intervals: Iterable[dict], alpha: float = ALPHA) -> int:
         if e["p"] > alpha / (len(ranked) - i):
             break
         e["holm"] = True
-    return len(entries)
+    return len(ranked)
