@@ -1,4 +1,4 @@
-"""Import layers, checked from the source files (DESIGN.md section 1).
+"""Import layers, checked from the source files (docs/design.md section 1).
 
 A module of a stage imports only from its own stage, lower stages and the
 foundation; the foundation imports no stage; nothing in the package imports
@@ -169,7 +169,7 @@ def check_layers(root: Path) -> list[str]:
 
 def test_the_package_keeps_its_import_layers():
     problems = check_layers(SRC)
-    assert not problems, "import layer violations (DESIGN.md section 1):\n" + "\n".join(problems)
+    assert not problems, "import layer violations (docs/design.md section 1):\n" + "\n".join(problems)
 
 
 def test_the_checker_reports_an_upward_import_and_a_cycle(tmp_path):

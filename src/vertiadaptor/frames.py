@@ -1,4 +1,4 @@
-"""Pose conventions shared by every stage (DESIGN.md section 2).
+"""Pose conventions shared by every stage (docs/design.md section 2).
 
 Pose ``[x, y, z, roll, pitch, yaw]`` in the world frame (x east, y north, z up),
 ZYX Euler angles in radians, yaw wrapped to (-pi, pi]. The model works in the

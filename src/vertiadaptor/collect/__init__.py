@@ -1,1 +1,1 @@
-"""Data collection: exploration episodes on many worlds into one dataset store (DESIGN.md section 5)."""
+"""Data collection: exploration episodes on many worlds into one dataset store (docs/design.md section 5)."""

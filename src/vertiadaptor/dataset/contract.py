@@ -1,4 +1,4 @@
-"""The data contract between datasets and models (DESIGN.md sections 2, 5, 6).
+"""The data contract between datasets and models (docs/design.md sections 2, 5, 6).
 
 A *sampler* draws windows of consecutive 10 Hz samples from several worlds:
 

@@ -1,6 +1,6 @@
 """Heading-aligned terrain patches cut on demand from a World's maps.
 
-The dataset stores poses, not patches (DESIGN.md section 5); this module
+The dataset stores poses, not patches (docs/design.md section 5); this module
 turns a batch of poses ``(B, 6)`` ``[x, y, z, roll, pitch, yaw]`` into
 
 - an elevation patch ``(B, S, S)`` float32, metres: terrain height minus the

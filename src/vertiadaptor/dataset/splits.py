@@ -1,4 +1,4 @@
-"""World-level splits of a dataset (DESIGN.md section 5: by world, never by sample).
+"""World-level splits of a dataset (docs/design.md section 5: by world, never by sample).
 
 A store holds three splits, ``train``, ``val`` and ``test``, as lists of world
 hashes (``DatasetStore.splits``; every world is ``train`` until split).

@@ -21,7 +21,7 @@ with s_f, s_l the terrain slope along / across the heading.
 Embedding (128 floats): elevation half = a fixed random linear map of the local
 slopes and curvatures in the heading frame (+ noise), semantic half = a fixed
 random code per surface class (+ noise). Controls follow the exploration
-policy of DESIGN.md section 5. Deterministic given (family seed, world id,
+policy of docs/design.md section 5. Deterministic given (family seed, world id,
 generator state).
 """
 
@@ -158,7 +158,7 @@ class SyntheticFamily:
         return TrajectoryBatch(pose.float(), controls.float(), emb.float(), world_ids.clone())
 
     def exploration_controls(self, shape: tuple[int, int], length: int, generator: torch.Generator) -> torch.Tensor:
-        """Sinusoidal exploration (DESIGN.md section 5): ``(F, N, L, 2)``."""
+        """Sinusoidal exploration (docs/design.md section 5): ``(F, N, L, 2)``."""
         F, N = shape
         r = lambda *s: torch.rand(F, N, *s, generator=generator)  # noqa: E731
         w_s, w_v = 0.1 + 0.4 * r(1), 0.1 + 2.4 * r(1)

@@ -1,6 +1,6 @@
 """Embedding field: terrain codes precomputed on an (x, y, yaw) lattice, interpolated.
 
-Encoding a patch per MPPI sample per step is far too slow (DESIGN.md section
+Encoding a patch per MPPI sample per step is far too slow (docs/design.md section
 7), so a planner encodes each world once on a lattice
 
     x_i = x0 + i * spacing_m  (i < nx),   y_j = y0 + j * spacing_m  (j < ny),

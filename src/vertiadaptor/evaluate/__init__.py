@@ -1,4 +1,4 @@
-"""Evaluation on unseen worlds (DESIGN.md section 6b): the protocol, the metrics, results.json."""
+"""Evaluation on unseen worlds (docs/design.md section 6b): the protocol, the metrics, results.json."""
 
 from .protocol import EvalProtocol, EvalWorld, load_eval_worlds
 from .config import EvaluateConfig

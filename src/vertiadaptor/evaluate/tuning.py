@@ -1,4 +1,4 @@
-"""Tuned adaptation: settings chosen on validation worlds only (DESIGN.md section 6b).
+"""Tuned adaptation: settings chosen on validation worlds only (docs/design.md section 6b).
 
 The paper's settings (the configs' defaults, "paper") fine-tune on the whole
 buffer for a fixed budget and early-stop on the example loss, which overfits

@@ -1,4 +1,4 @@
-"""The paper's baselines under the shared interface (DESIGN.md section 6, paper section IV-C).
+"""The paper's baselines under the shared interface (docs/design.md section 6, paper section IV-C).
 
 Every baseline is one network ``[24, h, h, h, h, 6]`` (ReLU; the architecture
 of one VA basis, a ``StackedMLP`` with ``num = 1``) with the same input as VA,

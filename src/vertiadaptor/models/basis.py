@@ -1,4 +1,4 @@
-"""k MLPs evaluated at once with stacked weights (DESIGN.md section 6).
+"""k MLPs evaluated at once with stacked weights (docs/design.md section 6).
 
 Weights are stored as ``(k, in, out)`` tensors and applied with one batched
 matmul per layer (``torch.baddbmm`` / ``torch.bmm`` / broadcasting

@@ -1,6 +1,6 @@
 """What every method conditions on, held as one member by VA and the baselines alike.
 
-The model input (24, DESIGN.md section 2) is ``[s (6), held (18)]``, where the
+The model input (24, docs/design.md section 2) is ``[s (6), held (18)]``, where the
 ODE state / pose part ``s`` starts at ``[0, 0, 0, roll_t, pitch_t, 0]`` and the
 held inputs are ``[e_elev (8), e_sem (8), steer, speed]``, constant over a
 step. :class:`Conditioning` turns raw inputs into those pieces:

@@ -1,4 +1,4 @@
-"""Ridge least squares for the basis coefficients (paper Eq. 1, DESIGN.md section 6).
+"""Ridge least squares for the basis coefficients (paper Eq. 1, docs/design.md section 6).
 
 alpha* = (<G, G> + lambda I)^-1 <G, y> with inner products as means over
 samples of sums over the D outputs:

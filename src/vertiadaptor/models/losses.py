@@ -1,4 +1,4 @@
-"""The multi-step rollout loss every method trains on (paper Algorithm 1, DESIGN.md section 6).
+"""The multi-step rollout loss every method trains on (paper Algorithm 1, docs/design.md section 6).
 
 From a window of consecutive samples, S rollout windows of T_pred steps start
 at random offsets; a model rolls out autoregressively from the first pose,

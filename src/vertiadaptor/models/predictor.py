@@ -74,7 +74,7 @@ def _check_rollout_shapes(x0: torch.Tensor, controls: torch.Tensor, embeddings: 
 
 
 class DeltaPredictor(abc.ABC):
-    """Predictor from a body-frame delta model (DESIGN.md section 2).
+    """Predictor from a body-frame delta model (docs/design.md section 2).
 
     With ``motion_input = True``, ``predict_delta`` takes a fourth argument, the
     previous world pose ``(..., 6)`` (``state`` itself when none is given: at

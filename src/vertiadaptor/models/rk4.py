@@ -1,4 +1,4 @@
-"""Classic fourth-order Runge-Kutta, hand-written (DESIGN.md section 6).
+"""Classic fourth-order Runge-Kutta, hand-written (docs/design.md section 6).
 
 The dynamics are integrated over one model step with the control and the
 terrain embedding held (zero-order hold), so the vector field is autonomous

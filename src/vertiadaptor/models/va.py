@@ -1,6 +1,6 @@
 """VertiAdaptor: a function encoder over neural-ODE basis functions (paper section III-C/D).
 
-Model input (24, DESIGN.md section 2) for basis network g_i:
+Model input (24, docs/design.md section 2) for basis network g_i:
 
     [s (6), e_elev (8), e_sem (8), steer, speed]      (normalised controls)
 
@@ -143,7 +143,7 @@ class VA(nn.Module):
         self.register_buffer("alpha_prior", torch.full((config.k,), 1.0 / config.k))
         """coefficients used before any adaptation data: least squares on pooled training transitions"""
         expected = self.expected_num_parameters(config)
-        if self.num_parameters() != expected:  # parameter counts checked at construction (STYLE.md)
+        if self.num_parameters() != expected:  # parameter counts checked at construction (docs/design.md section 2)
             raise AssertionError(f"VA has {self.num_parameters()} parameters, expected {expected}")
 
     # ----------------------------------------------------------------- bookkeeping

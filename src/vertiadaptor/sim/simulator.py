@@ -46,7 +46,7 @@ from .surfaces import SurfaceConfig, patch_surfaces
 from .vehicle import VehicleConfig, ackermann, build_model
 
 DT_S = 0.1
-"""the model step, s: control, logging and prediction at 10 Hz (DESIGN.md section 2)"""
+"""the model step, s: control, logging and prediction at 10 Hz (docs/design.md section 2)"""
 OUTCOMES = ("ok", "flipped", "stuck", "out_of_bounds", "diverged")
 _WARNINGS = tuple(int(w) for w in (
     mujoco.mjtWarning.mjWARN_INERTIA, mujoco.mjtWarning.mjWARN_CONTACTFULL,
@@ -57,7 +57,7 @@ _WARNINGS = tuple(int(w) for w in (
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Simulator settings; defaults are DESIGN.md section 4's."""
+    """Simulator settings; defaults are docs/design.md section 4's."""
 
     control_dt_s: float = DT_S
     timestep_s: float = 0.002

@@ -1,4 +1,4 @@
-"""Contact parameters per terrain class and hardness (DESIGN.md section 4).
+"""Contact parameters per terrain class and hardness (docs/design.md section 4).
 
 MuJoCo has no soil model. Rigid classes are plain frictional contacts with the
 patch's sliding friction. Deformable classes (mud, sand, snow) are emulated
@@ -34,7 +34,7 @@ from ..worlds.classes import CLASSES, NUM_CLASSES
 
 @dataclass(frozen=True)
 class SurfaceConfig:
-    """Contact parameters; defaults are the prototype's values (DESIGN.md section 4).
+    """Contact parameters; defaults are the prototype's values (docs/design.md section 4).
 
     Tuples indexed by hardness (hard, medium, soft) apply to every deformable
     class; the class itself only changes the sliding friction (the patch's).

@@ -29,7 +29,7 @@ MAX_STEER_JOINT_RAD = 0.8
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """A robot: the Verti-4-Wheeler-like vehicle (DESIGN.md section 4) and what a real one adds between the
+    """A robot: the Verti-4-Wheeler-like vehicle (docs/design.md section 4) and what a real one adds between the
     command and the motion (tyre grip, a motor curve, a speed-gain error, steering lag and offset, latency) and in
     what it logs (pose-estimate noise). Lengths m, masses kg, angles rad, times s. The defaults are the
     ``nominal`` robot; named robots and the randomised family are in :mod:`vertiadaptor.sim.robots`. None of

@@ -2,7 +2,7 @@
 
 A world's ``HiddenTerrain`` scales the surface parameters the simulator derives from its patches
 (``sim.surfaces.patch_surfaces``): the patch grid, the RGB patches and every other model input stay
-as they are, so only adaptation can find them (DESIGN.md section 4b). They are recorded in the world
+as they are, so only adaptation can find them (docs/design.md section 4b). They are recorded in the world
 file (``meta["hidden"]``) and in a dataset store's copy of the world for analysis, never given to a
 model. All ones (the default) is the plain world.
 
