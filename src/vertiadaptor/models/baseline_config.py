@@ -62,10 +62,10 @@ class BaselineConfig(ConditioningConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.hidden < 1 or self.hidden_layers < 1 or self.embed_hidden < 1 or self.dt_s <= 0 \
-                or self.adapt_lr <= 0 or self.adapt_window < 1 or self.adapt_tol < 0 or self.adapt_steps < 0:
-            raise ConfigError(f"invalid {type(self).__name__}: need hidden, hidden_layers, embed_hidden, "
-                              f"adapt_window >= 1, dt_s, adapt_lr > 0, adapt_tol, adapt_steps >= 0; got {self}")
+        if self.hidden < 1 or self.hidden_layers < 1 or self.adapt_lr <= 0 or self.adapt_window < 1 \
+                or self.adapt_tol < 0 or self.adapt_steps < 0:
+            raise ConfigError(f"invalid {type(self).__name__}: need hidden, hidden_layers, adapt_window >= 1, "
+                              f"adapt_lr > 0, adapt_tol, adapt_steps >= 0; got {self}")
         if not 0.0 <= self.adapt_holdout < 1.0 or self.adapt_holdout_horizon < 1 or self.adapt_patience < 1 \
                 or not 0.0 <= self.adapt_pull < math.inf:
             raise ConfigError(f"invalid {type(self).__name__}: need 0 <= adapt_holdout < 1, adapt_holdout_horizon, "

@@ -45,8 +45,8 @@ class Method:
         the setting's defaults)."""
         if type(config) is not self.config:
             return False
-        wanted = self.setting or {f: getattr(self.config(), f) for m in METHODS.values()
-                                  if m.config is self.config for f in m.setting}
+        varied = {f for m in METHODS.values() if m.config is self.config for f in m.setting}
+        wanted = self.setting or {f.name: f.default for f in dataclasses.fields(self.config) if f.name in varied}
         return all(getattr(config, f) == v for f, v in wanted.items())
 
 

@@ -94,12 +94,11 @@ class VAConfig(ConditioningConfig):
         super().__post_init__()
         if self.ls_weighting not in ("sigma", "pose"):
             raise ConfigError(f"ls_weighting must be 'sigma' or 'pose', got {self.ls_weighting!r}")
-        if self.k < 1 or self.dt_s <= 0 or self.ridge < 0 or self.hidden_layers < 1 or self.embed_hidden < 1 \
+        if self.k < 1 or self.ridge < 0 or self.hidden_layers < 1 \
                 or (self.hidden is not None and self.hidden < 1) or self.example_batch_size < 1 \
                 or self.basis_norm_reg < 0 or (self.adapt_ridge is not None and self.adapt_ridge < 0):
-            raise ConfigError(f"invalid VAConfig: need k, hidden, hidden_layers, embed_hidden, "
-                              f"example_batch_size >= 1, dt_s > 0, ridge, adapt_ridge, basis_norm_reg >= 0; "
-                              f"got {self}")
+            raise ConfigError(f"invalid VAConfig: need k, hidden, hidden_layers, example_batch_size >= 1, ridge, "
+                              f"adapt_ridge, basis_norm_reg >= 0; got {self}")
 
     @classmethod
     def preset(cls, name: str) -> "VAConfig":

@@ -110,7 +110,7 @@ def protocol_text(results: dict) -> str:
         drive = (f"same-drive (each drive adapted on its first {examples} transitions and scored from every pose of "
                  f"its next {setting(p.get('score_seconds', '?'))} s)")
     else:
-        buffers = p.get("buffers", 1) if "buffers" in p else 1  # files before the rotation: the first drive
+        buffers = p.get("buffers", 1)  # files before the rotation: the first drive
         which = "every drive in turn" if buffers is None else \
             ("one drive" if buffers == 1 else f"each of the first {buffers} drives in turn")
         drive = (f"other-drive (adapted on the first {examples} transitions of {which}, scored on the world's "
