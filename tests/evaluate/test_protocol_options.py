@@ -2,6 +2,7 @@
 same-drive (adapt on a drive's start, score its next seconds) and --terrain-at predicted (codes looked up at the
 predicted poses)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -27,25 +28,33 @@ def test_adapt_seconds_and_examples_are_one_buffer():
         EvalProtocol(protocol="same-drive", score_seconds=0.5, max_horizon=8)
 
 
-def test_same_drive_adapts_on_each_drive_start_and_scores_every_pose_after_it(recorded_dataset):
+@pytest.mark.parametrize("score_s", [2.0, 3.6], ids=["drives-outlast-the-window", "drives-end-early"])
+def test_same_drive_adapts_on_each_drive_start_and_scores_every_pose_after_it(recorded_dataset, score_s):
+    """One problem per drive with a scored window after its buffer; a drive that ended before buffer + score
+    window (the fixture's drives have at most 40 transitions) is kept with the stretch it has."""
     store = recorded_dataset
-    problems, skipped = load_eval_worlds(store, store.world_hashes(), None, SAME)
+    protocol = dataclasses.replace(SAME, score_seconds=score_s)
+    problems, skipped = load_eval_worlds(store, store.world_hashes(), None, protocol)
     assert problems and len({w.name for w in problems}) + len(skipped) == 6
-    M, S, H = 12, 20, 8
+    M, S, H = 12, round(score_s / 0.1), 8
+    ended_early = cut = 0
     for name in {w.name for w in problems}:
         mine = [w for w in problems if w.name == name]
-        long_enough = [i for i, e in enumerate(mine[0].episodes) if len(e.control) >= M + S]
-        assert [w.buffer_episode for w in mine] == long_enough  # one problem per long enough drive
+        long_enough = [i for i, e in enumerate(mine[0].episodes) if len(e.control) >= M + H]
+        assert [w.buffer_episode for w in mine] == long_enough  # one problem per drive with one scored window
         for w in mine:
             e = w.buffer_episode
             assert w.buffer_steps(M) == {(e, t) for t in range(M)}
             torch.testing.assert_close(w.buffer(M).pose.double(), torch.from_numpy(w.episodes[e].pose[:M]),
                                        atol=1e-5, rtol=0)
-            want = {(e, t0) for t0 in range(M, M + S - H + 1)}  # every pose whose window ends in the scored S
+            end = min(M + S, len(w.episodes[e].control))  # a drive that ended early: the stretch it has
+            ended_early, cut = ended_early + (end < M + S), cut + (end < len(w.episodes[e].control))
+            want = {(e, t0) for t0 in range(M, end - H + 1)}  # every pose whose window ends in the scored S
             assert {tuple(s) for s in w.queries.source.tolist()} == want and len(w.queries) == len(want)
             steps = {(e, t0 + t) for e, t0 in want for t in range(H)}
             assert w.query_steps() == steps and not steps & w.buffer_steps(M)
-            assert max(t for _, t in steps) < M + S
+            assert max(t for _, t in steps) < end
+    assert (ended_early > 0) == (score_s == 3.6) and (cut > 0) == (score_s == 2.0)
 
 
 def test_other_drive_rotates_the_buffer_over_every_drive_and_scores_the_others(recorded_dataset):

@@ -277,7 +277,7 @@ def test_compared_evaluations_get_their_named_tables(reported, results_factory):
             close_mean_std(t["accuracy-same-drive"][shown][f"MSE {lv}"], same_drive["mse"][label][lv])
     assert f"**same-drive**: From {directory / 'same-drive' / 'results.json'}: 2 unseen test worlds" in md
     assert ("Protocol: same-drive (each drive adapted on its first 281 transitions and scored from every pose of its "
-            "next 42.2 s), terrain codes read at the predicted poses.") in md
+            "next 42.2 s, or of what it has when it ended earlier), terrain codes read at the predicted poses.") in md
 
 
 @pytest.mark.parametrize("spec", ["target={d}/nowhere", "2x={d}", "target", "a b={d}", "t={d} t={d}"])

@@ -16,10 +16,12 @@ Per test world (docs/evaluation.md):
   ``max_queries``; the world's numbers are the mean over its problems, so no
   one drive's command spectrum decides what adaptation is credited with;
 * ``same-drive`` (the paper's physical test): one problem per episode that
-  has ``examples + score_steps`` transitions, each adapted on its own first
+  has ``examples + max_horizon`` transitions, each adapted on its own first
   ``examples`` transitions and scored on windows starting at every pose
-  (stride 1) of the next ``score_steps`` whose ``max_horizon`` transitions lie
-  in that scored stretch; the world's numbers are the mean over its problems.
+  (stride 1) of the next ``score_steps`` (or of what the drive has, when it
+  ended earlier: a drive that stalled or flipped is kept, not selected away)
+  whose ``max_horizon`` transitions lie in that scored stretch; the world's
+  numbers are the mean over its problems.
 
 A world without a qualifying episode (or query) is skipped and listed in
 ``skipped``. No query step is a buffer step of its problem (tested). Every
@@ -163,10 +165,11 @@ def query_starts(episodes: list[EpisodeArrays], buffer_episode: int, protocol: E
     """(episode, first step) of the query windows of the problem adapted on the start of ``buffer_episode``:
     other-drive, every ``query_stride`` steps of the other episodes (one episode only: after the buffer), evenly
     thinned to ``max_queries``; same-drive, every step of ``buffer_episode`` from ``examples`` on whose window
-    ends by ``examples + score_steps``."""
+    ends by ``examples + score_steps`` and inside the episode."""
     H, M = protocol.max_horizon, protocol.examples
     if protocol.protocol == "same-drive":
-        return [(buffer_episode, t0) for t0 in range(M, M + protocol.score_steps - H + 1)]
+        end = min(M + protocol.score_steps, len(episodes[buffer_episode].control))
+        return [(buffer_episode, t0) for t0 in range(M, end - H + 1)]
     others = [i for i in range(len(episodes)) if i != buffer_episode]
     starts = []
     for i in others or [buffer_episode]:
@@ -195,7 +198,7 @@ def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | N
     first ``buffers`` of them), and the skipped worlds (name -> reason)."""
     episodes = load_world_episodes(store, worlds, embeddings)
     same = protocol.protocol == "same-drive"
-    need = protocol.examples + protocol.score_steps if same else protocol.examples
+    need = protocol.examples + protocol.max_horizon if same else protocol.examples
     out, skipped = [], {}
     for key in worlds:
         meta = store.world_meta(key)

@@ -173,7 +173,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     return {
         "schema": SCHEMA, "protocol": dataclasses.asdict(cfg.protocol), "versions": _versions(), "data": str(data),
         "split": cfg.split, "embeddings": key, "tuning_source": inputs.tuning_source,
-        "worlds": _world_entries(worlds),
+        "worlds": _world_entries(worlds), "problems": len(worlds),
         "skipped_worlds": inputs.skipped, "methods": methods, "tuning": tuning,
         "seeds": {label: m["seeds"] for label, m in methods.items()},
         **aggregate(per_world, worlds, cfg.examples_sweep), "per_world": per_world,

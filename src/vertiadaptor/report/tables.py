@@ -108,7 +108,7 @@ def protocol_text(results: dict) -> str:
     examples = p.get("examples", "?")
     if p.get("protocol") == "same-drive":
         drive = (f"same-drive (each drive adapted on its first {examples} transitions and scored from every pose of "
-                 f"its next {setting(p.get('score_seconds', '?'))} s)")
+                 f"its next {setting(p.get('score_seconds', '?'))} s, or of what it has when it ended earlier)")
     else:
         buffers = p.get("buffers", 1)  # files before the rotation: the first drive
         which = "every drive in turn" if buffers is None else \
