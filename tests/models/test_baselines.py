@@ -15,7 +15,7 @@ from vertiadaptor.models import METHODS as REGISTRY
 from vertiadaptor.models import RolloutProtocol, TrainConfig, evaluate, load_model, save_model
 from vertiadaptor.models.baseline import Baseline
 from vertiadaptor.models.baseline_config import MAMLConfig, MLPConfig, NODEConfig
-from vertiadaptor.models.last_layer import ridge_cv, ridge_solve
+from vertiadaptor.models.least_squares import ridge_cv, ridge_solve
 from vertiadaptor.models.losses import query_windows, rollout_errors, weighted_loss
 from vertiadaptor.models.tuning_grids import RIDGE_LAMBDAS
 

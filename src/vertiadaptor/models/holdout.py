@@ -33,13 +33,14 @@ def holdout_windows(held: Transitions, horizon: int) -> tuple[torch.Tensor, torc
     """Rollout windows of ``held`` ``(n, ·)``: one from every step whose next ``T`` transitions are contiguous
     (``next_pose[t] == pose[t + 1]``), ``T = horizon``, or shorter where no window of that length exists.
     Returns poses ``(W, T+1, 6)``, controls ``(W, T, 2)``, embeddings ``(W, T, E)``."""
-    idx = _holdout_index(held, horizon)
+    idx = contiguous_window_index(held, horizon)
     poses = torch.cat([held.pose[idx], held.next_pose[idx[:, -1:]]], dim=1)
     return poses, held.control[idx], held.embedding[idx]
 
 
-def _holdout_index(held: Transitions, horizon: int) -> torch.Tensor:
-    """The transitions ``(W, T)`` of :func:`holdout_windows`."""
+def contiguous_window_index(held: Transitions, horizon: int) -> torch.Tensor:
+    """The transitions ``(W, T)`` of the windows of ``held`` ``(n, ·)``: one from every step whose next ``T``
+    transitions are contiguous, ``T = horizon`` or shorter where no window of that length exists."""
     n = len(held)
     joined = torch.isclose(held.next_pose[:-1], held.pose[1:], rtol=1e-6, atol=1e-6).all(-1)
     run = torch.cat([joined.new_zeros(1, dtype=torch.long), (~joined).long().cumsum(0)])  # segment id per step
@@ -55,6 +56,6 @@ def holdout_loss(model: nn.Module, held: Transitions, horizon: int) -> float:
     """Sigma-weighted rollout loss (``losses.weighted_loss``: sum over steps and DoFs, mean over windows) of
     ``model`` (a baseline: ``motion_delta``, ``delta_scale``, ``motion_input``) on the :func:`holdout_windows` of
     ``held`` (velocity-aware: from the pose before each window)."""
-    previous = held.previous_pose[_holdout_index(held, horizon)[:, 0]] if model.motion_input else None
+    previous = held.previous_pose[contiguous_window_index(held, horizon)[:, 0]] if model.motion_input else None
     return float(weighted_loss(rollout_errors(model.motion_delta, *holdout_windows(held, horizon), previous),
                                model.delta_scale))

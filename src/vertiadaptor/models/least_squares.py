@@ -13,7 +13,8 @@ samples (memory independent of M); the solve is a Cholesky factorisation and
 ``cholesky_solve`` (no explicit inverse), differentiable in G and y.
 
 The same solve with a matrix of right-hand sides (:func:`solve_ridge_columns`)
-fits the MLP baseline's last layer in closed form (``last_layer.py``), and
+fits the MLP baseline's last layer in closed form (``last_layer.py``); :func:`ridge_cv` chooses a
+ridge by contiguous cross-validation on a buffer (the MLP's last layer, VA's ``adapt_ridge_rule = "cv"``); and
 :func:`ridge_factor` gives recursive least squares its starting information
 (``rls.py``): this module is the package's only ridge solve.
 
@@ -31,12 +32,17 @@ and with them most digits of alpha (tested against a float64 oracle).
 
 from __future__ import annotations
 
+import math
+from typing import Sequence
+
 import torch
 
 from ..errors import DegenerateDataError
 
 ACCUMULATE_DTYPE = torch.float64
 """dtype of the Gram and cross sums and of the Cholesky solve."""
+RIDGE_FOLDS = 5
+"""contiguous cross-validation folds of a buffer (fewer if it has fewer samples)"""
 
 
 class GramAccumulator:
@@ -132,3 +138,49 @@ def ridge_coefficients(G: torch.Tensor, y: torch.Tensor, ridge: float,
     for s in range(0, M, step):
         acc.add(G[..., s:s + step, :, :], y[..., s:s + step, :])
     return acc.solve(ridge)
+
+
+def ridge_solve(feats: torch.Tensor, y: torch.Tensor, w0: torch.Tensor, lam: float) -> torch.Tensor:
+    """``argmin_W sum ||feats W - y||^2 / M + lam ||W - w0||^2`` over M samples: feats ``(M, d)`` or ``(M, r, d)``
+    (r rows a sample, e.g. VA's six DoFs), y ``(M, o)`` or ``(M, r, o)``, w0 ``(d, o)``; ``lam = inf`` gives
+    ``w0``."""
+    gram, cross = _sums(feats, y)
+    return _ridge_from_sums(gram, cross, feats.shape[0], w0, lam)
+
+
+def _sums(feats: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``F^T F`` ``(d, d)`` and ``F^T y`` ``(d, o)`` summed over samples and rows."""
+    f, t = (feats[:, None], y[:, None]) if feats.dim() == 2 else (feats, y)
+    return torch.einsum("mrd,mre->de", f, f), torch.einsum("mrd,mro->do", f, t)
+
+
+def _ridge_from_sums(gram: torch.Tensor, cross: torch.Tensor, m: int, w0: torch.Tensor, lam: float) -> torch.Tensor:
+    """:func:`ridge_solve` from the sums of :func:`_sums` over ``m`` samples."""
+    if math.isinf(lam):
+        return w0.clone()
+    return solve_ridge_columns(gram / m, cross / m, lam, w0)
+
+
+def ridge_cv(feats: torch.Tensor, y: torch.Tensor, w0: torch.Tensor, lambdas: Sequence[float],
+             folds: int = RIDGE_FOLDS) -> tuple[float, list[float]]:
+    """The lambda of ``lambdas`` with the lowest K-fold cross-validated loss of :func:`ridge_solve` (mean over
+    held-out samples of the squared error summed over rows and outputs; folds contiguous in the sample order,
+    ``K = min(folds, M)``), and every lambda's CV loss (ties: the larger lambda, the one closer to ``w0``).
+    With one sample: the largest finite lambda, and no losses."""
+    m = feats.shape[0]
+    k = min(folds, m)
+    if k < 2:
+        finite = [lam for lam in lambdas if math.isfinite(lam)]
+        return max(finite) if finite else math.inf, []
+    parts = [(feats[idx], y[idx]) for idx in torch.arange(m, device=feats.device).tensor_split(k)]
+    sums = [_sums(f, t) for f, t in parts]  # per fold, so each complement is total - fold
+    gram, cross = sum(g for g, _ in sums), sum(c for _, c in sums)
+    cv = []
+    for lam in lambdas:
+        err = 0.0
+        for (f, t), (g, c) in zip(parts, sums):
+            w = _ridge_from_sums(gram - g, cross - c, m - f.shape[0], w0, lam)
+            err += float((f @ w - t).pow(2).sum())
+        cv.append(err / m)
+    best = min(range(len(cv)), key=lambda i: (cv[i], -lambdas[i]))
+    return lambdas[best], cv

@@ -36,14 +36,18 @@ Grids (a list is a set of candidates, anything else a fixed value, a
   inner_steps``: what MAML was meta-trained to do), 20% holdout (the prior
   and the adapted weights are the two candidates), SGD lr in {2.5e-3, 5e-3,
   1e-2} (5e-3 = the meta-training inner lr). Three cheap candidates.
-* ``va``, given the same care as the baselines: the ridge
-  lambda of the least-squares solve, the trained one (``SameAs("ridge")``,
-  1e-3 = the paper's) or one of {1e-2, 0.1, 1, 10, 100}, pulling the
-  coefficients towards zero (the paper) or towards the prior, the pooled
-  training fit (``adapt_towards_prior``: Bayesian linear regression with the
-  prior as its mean, so that a large lambda keeps the prior where a buffer
-  from elsewhere on the world misleads). Twelve closed-form candidates; RLS
-  (``rls.py``) starts from the same lambda and centre.
+* ``va``, given the same care as the baselines, and chosen where they
+  are, on each buffer: the ridge rule, the paper's (the trained lambda,
+  1e-3, towards zero) or cross-validation on the buffer
+  (``adapt_ridge_rule = "cv"``: lambda among :data:`RIDGE_LAMBDAS` and the
+  centre, zero or the prior, by the contiguous 5-fold rule of the MLP's ridge
+  layer; inf keeps the prior, as the baselines' holdout can), each with and
+  without :data:`ROLLOUT_STEPS` Levenberg-Marquardt iterations on the
+  buffer's 8-step rollout MSE (``adapt_rollout_steps``, ``rollout_fit.py``).
+  Four candidates: the validation worlds choose the rule, each buffer its
+  lambda. (A lambda chosen on the validation worlds of one robot did not
+  carry to another: docs/results.md.) RLS (``rls.py``) starts from the
+  trained lambda and centre.
 """
 
 from __future__ import annotations
@@ -60,12 +64,14 @@ class SameAs:
     field: str
 
 
+ROLLOUT_STEPS = 3
+"""Levenberg-Marquardt iterations of VA's rollout-consistent candidates (``rollout_fit.py``)"""
 RIDGE_LAMBDAS = (*(10.0 ** e for e in range(-6, 4)), math.inf)
 """lambda grid of the MLP's ridge last layer: 1e-6 .. 1e3, one per decade, and inf (= the trained layer)"""
 
 _NODE = {"adapt_holdout": 0.2, "adapt_freeze_conditioning": True, "adapt_pull": 1e-3,
          "adapt_lr": [1e-4, 3e-4, 1e-3], "adapt_steps": [100, 500]}
-_VA = {"adapt_towards_prior": [False, True], "adapt_ridge": [SameAs("ridge"), 1e-2, 1e-1, 1.0, 10.0, 100.0]}
+_VA = {"adapt_ridge_rule": ["fixed", "cv"], "adapt_rollout_steps": [0, ROLLOUT_STEPS]}
 
 _MLP = {"adapt_solver": "ridge", "adapt_holdout": [0.0, 0.2]}
 _MAML = {"adapt_steps": SameAs("inner_steps"), "adapt_holdout": 0.2, "adapt_lr": [2.5e-3, 5e-3, 1e-2]}

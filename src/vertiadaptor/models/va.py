@@ -53,11 +53,13 @@ from ..errors import ConfigError, DegenerateDataError, InputError
 from .basis import StackedMLP
 from .conditioning import STATE_DIM, Conditioning, ConditioningConfig, motion_source
 from .config import TrainConfig
-from .least_squares import GramAccumulator
+from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_cv, ridge_solve
 from .losses import Objective, motion_query_windows, query_windows, rollout_errors, weighted_loss
 from .normalization import NormalizerStats
 from .predictor import DeltaPredictor, adapting_view
 from .rk4 import rk4_increment
+from .rollout_fit import RolloutWindows, gauss_newton_alpha
+from .tuning_grids import RIDGE_LAMBDAS
 
 
 @dataclasses.dataclass
@@ -85,6 +87,15 @@ class VAConfig(ConditioningConfig):
     """``adapt``'s ridge pulls alpha towards the prior coefficients instead of zero: alpha = (<G, G> +
     lambda I)^-1 (<G, y> + lambda alpha_prior), Bayesian linear regression with the pooled training fit as the
     prior mean (False: the paper's ridge towards zero; training always uses that one)"""
+    adapt_ridge_rule: Literal["fixed", "cv"] = "fixed"
+    """how ``adapt`` sets its ridge: fixed (``adapt_ridge`` and ``adapt_towards_prior``) or cv, chosen on each
+    buffer: lambda among ``tuning_grids.RIDGE_LAMBDAS`` (inf: the centre itself) and the centre (zero or the
+    prior) with the lowest 5-fold contiguous cross-validated one-step loss, the rule of the MLP's ridge layer"""
+    adapt_rollout_steps: int = 0
+    """Levenberg-Marquardt iterations of ``adapt`` on the buffer's multi-step pose MSE after the least-squares
+    solve (``rollout_fit.py``; 0: the paper's one-step solve only)"""
+    adapt_rollout_horizon: int = 8
+    """steps of the buffer's rollout windows those iterations fit (the evaluation's default horizon)"""
     ls_weighting: Literal["sigma", "pose"] = "sigma"
     """the least squares' weight per DoF (training, adaptation, the prior fit and RLS): sigma (each DoF's
     residual in units of its target scale, so z, roll and pitch count as much as x and y) or pose (the raw
@@ -94,6 +105,13 @@ class VAConfig(ConditioningConfig):
         super().__post_init__()
         if self.ls_weighting not in ("sigma", "pose"):
             raise ConfigError(f"ls_weighting must be 'sigma' or 'pose', got {self.ls_weighting!r}")
+        if self.adapt_ridge_rule not in ("fixed", "cv"):
+            raise ConfigError(f"adapt_ridge_rule must be 'fixed' or 'cv', got {self.adapt_ridge_rule!r}")
+        if isinstance(self.adapt_rollout_steps, bool) or not isinstance(self.adapt_rollout_steps, int) \
+                or self.adapt_rollout_steps < 0 or isinstance(self.adapt_rollout_horizon, bool) \
+                or not isinstance(self.adapt_rollout_horizon, int) or self.adapt_rollout_horizon < 1:
+            raise ConfigError("adapt_rollout_steps must be an integer >= 0 and adapt_rollout_horizon one >= 1, got "
+                              f"{self.adapt_rollout_steps!r} and {self.adapt_rollout_horizon!r}")
         if self.k < 1 or self.ridge < 0 or self.hidden_layers < 1 \
                 or (self.hidden is not None and self.hidden < 1) or self.example_batch_size < 1 \
                 or self.basis_norm_reg < 0 or (self.adapt_ridge is not None and self.adapt_ridge < 0):
@@ -235,7 +253,8 @@ class VA(nn.Module):
     @torch.no_grad()
     def adapt(self, examples: Transitions, batch_size: int | None = None) -> "AdaptedVA":
         """VA*: coefficients from ``examples`` ``(M, ·)`` (any M >= 1), or ``(P, M, ·)`` for P problems
-        at once (alpha ``(P, k)``), as an :class:`AdaptedVA`.
+        at once (alpha ``(P, k)``), as an :class:`AdaptedVA`: the ridge solve (``adapt_ridge_rule``), then
+        ``adapt_rollout_steps`` iterations on the buffer's rollout MSE (``rollout_fit.py``).
 
         Raises ``NonFiniteDataError`` if an example field or a basis output on
         them is non-finite, ``DegenerateDataError`` for an empty buffer or a
@@ -244,15 +263,56 @@ class VA(nn.Module):
         definite and alpha is the ridge solution.
         """
         examples.check_finite()
-        dev = self.delta_scale.device
+        examples = examples.to(self.delta_scale.device)
         if self.fixed_alpha is not None:
-            alpha = self.coefficients(examples.to(dev), batch_size)
+            return AdaptedVA(self, self.coefficients(examples, batch_size))  # trained, not fitted: finite
+        cfg = self.config
+        if examples.pose.dim() > 2 and (cfg.adapt_ridge_rule != "fixed" or cfg.adapt_rollout_steps):
+            parts = [self._adapt_one(examples.problem(p), batch_size) for p in range(examples.pose.shape[0])]
+            return AdaptedVA(self, torch.stack([a for a, _ in parts]), info={"problems": [i for _, i in parts]})
+        alpha, info = self._adapt_one(examples, batch_size)
+        return AdaptedVA(self, alpha, info=info)
+
+    def _adapt_one(self, examples: Transitions, batch_size: int | None) -> tuple[torch.Tensor, dict]:
+        """alpha ``(..., k)`` of :meth:`adapt` for one problem ``(M, ·)`` (any leading shape with the fixed
+        rule and no rollout steps) and what chose it."""
+        cfg = self.config
+        info: dict = {}
+        if cfg.adapt_ridge_rule == "cv":
+            alpha, info = self._cross_validated(examples, batch_size)
         else:
-            products = self.inner_products(examples.to(dev), batch_size)
+            products = self.inner_products(examples, batch_size)
             check_finite("basis inner products of the examples", products.gram)
-            alpha = products.solve(self.config.adaptation_ridge, self.adaptation_centre())
+            alpha = products.solve(cfg.adaptation_ridge, self.adaptation_centre())
         check_finite("coefficients (basis outputs on the examples are non-finite)", alpha)
-        return AdaptedVA(self, alpha)
+        if cfg.adapt_rollout_steps:
+            windows = RolloutWindows.of(examples, cfg.adapt_rollout_horizon, self.motion_input)
+            alpha, info["rollout"] = gauss_newton_alpha(self.pose_increments, alpha, windows,
+                                                        cfg.adapt_rollout_steps)
+        return alpha, info
+
+    def _cross_validated(self, examples: Transitions, batch_size: int | None) -> tuple[torch.Tensor, dict]:
+        """alpha ``(k,)`` with the ridge and centre of ``adapt_ridge_rule = "cv"`` (``least_squares.ridge_cv``
+        over the buffer's transitions, six rows each) and the choice: ``ridge``, ``centre``, ``cv`` (per
+        centre, the CV loss per lambda)."""
+        cap = batch_size or self.config.example_batch_size
+        terms = [self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose)
+                 for ex in (examples.slice(slice(s, s + cap)) for s in range(0, len(examples), cap))]
+        feats = torch.cat([G for G, _ in terms]).transpose(-1, -2).to(ACCUMULATE_DTYPE)  # (M, 6, k)
+        y = torch.cat([t for _, t in terms]).to(ACCUMULATE_DTYPE)[..., None]  # (M, 6, 1)
+        check_finite("basis outputs on the examples", feats)
+        centres = {"zero": torch.zeros_like(self.alpha_prior), "prior": self.alpha_prior}
+        chosen = {name: ridge_cv(feats, y, c.to(feats)[:, None], RIDGE_LAMBDAS) for name, c in centres.items()}
+        centre = min(chosen, key=lambda n: (min(chosen[n][1], default=0.0), n != "prior"))
+        ridge = chosen[centre][0]
+        alpha = ridge_solve(feats, y, centres[centre].to(feats)[:, None], ridge)[:, 0]
+        return alpha.to(self.alpha_prior.dtype), {"ridge": ridge, "centre": centre,
+                                                  "cv": {n: cv for n, (_, cv) in chosen.items()}}
+
+    def pose_increments(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                        previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+        """The bases' body-frame increments in pose units (m, rad) ``(..., k, 6)``: G_i."""
+        return self.basis_increments(pose, control, embedding, previous_pose) * self.delta_scale
 
     def adaptation_centre(self) -> torch.Tensor | None:
         """Centre ``(k,)`` of the adaptation ridge: the prior coefficients with ``adapt_towards_prior``, else
@@ -308,12 +368,15 @@ class AdaptedVA(DeltaPredictor):
     ``bf16=False`` leaves an outer autocast (e.g. the planner's) in effect.
     """
 
-    def __init__(self, model: VA, alpha: torch.Tensor, bf16: bool = False):
+    def __init__(self, model: VA, alpha: torch.Tensor, bf16: bool = False, info: dict | None = None):
         self.model, self.alpha, self.bf16 = model, alpha, bf16
         self.motion_input = model.motion_input
+        self.info = info or {}
+        """how ``VA.adapt`` chose alpha (``_adapt_one``: the cv rule's ridge and centre, the rollout fit's MSEs)"""
+        self.adapt_steps = self.info.get("rollout", {}).get("rollouts", 1) - 1
 
     def with_bf16(self, enabled: bool = True) -> "AdaptedVA":
-        return AdaptedVA(self.model, self.alpha, enabled)
+        return AdaptedVA(self.model, self.alpha, enabled, self.info)
 
     def adapted_state(self) -> dict[str, torch.Tensor]:
         """The coefficients, ``{"alpha": (k,)}`` (``VA.load_adapted_state`` reads them back)."""
