@@ -12,13 +12,16 @@ from __future__ import annotations
 import ast
 import dataclasses
 import itertools
+import os
+import subprocess
+import sys
 from collections import deque
 from pathlib import Path
 
 PACKAGE = "vertiadaptor"
 STAGES = ("worlds", "sim", "dataset", "collect", "embed", "models", "evaluate", "plan", "navigate", "report", "demo")
 # Top-level modules every stage may import; they import no stage.
-FOUNDATION = ("errors", "files", "frames", "devices", "checkpoints", "parallel", "commandline", "progress", "resume",
+FOUNDATION = ("control", "errors", "files", "frames", "devices", "checkpoints", "parallel", "commandline", "progress", "resume",
               "trainer", "validate", "ranges")
 # Above every stage: it loads the stages' command modules by name with importlib (which this parse does not
 # see, by design), and nothing imports it.
@@ -170,6 +173,17 @@ def check_layers(root: Path) -> list[str]:
 def test_the_package_keeps_its_import_layers():
     problems = check_layers(SRC)
     assert not problems, "import layer violations (docs/design.md section 1):\n" + "\n".join(problems)
+
+
+def test_the_planner_api_and_the_planner_import_without_mujoco():
+    """The simulator alone needs MuJoCo: with ``mujoco`` unimportable the API a planner calls still imports."""
+    code = ("import sys; sys.modules['mujoco'] = None\n"
+            "import vertiadaptor.models.api, vertiadaptor.plan\n"
+            "print(sorted(m for m in sys.modules if m.startswith('vertiadaptor.sim.')))")
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "vertiadaptor.sim.simulator" not in done.stdout, done.stdout
 
 
 def test_the_checker_reports_an_upward_import_and_a_cycle(tmp_path):

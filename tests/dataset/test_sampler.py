@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from vertiadaptor.dataset.sampler import (FLIP_TILT_DEG, DatasetSampler, disjoint_windows,
+from vertiadaptor.control import FLIP_TILT_DEG
+from vertiadaptor.dataset.sampler import (DatasetSampler, disjoint_windows,
                                           upright_prefix)
 from vertiadaptor.errors import InputError
 from vertiadaptor.sim.simulator import SimConfig

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from vertiadaptor.sim import SimConfig, Simulator
+from vertiadaptor.sim.scene import build_model, build_spec
 from vertiadaptor.sim.surfaces import SurfaceConfig, patch_surfaces
-from vertiadaptor.sim.vehicle import VehicleConfig, ackermann, build_model, build_spec
+from vertiadaptor.sim.vehicle import VehicleConfig, ackermann
 from vertiadaptor.worlds.classes import Hardness
 from vertiadaptor.worlds.synthetic import plane_world
 

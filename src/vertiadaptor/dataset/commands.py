@@ -10,10 +10,10 @@ import tyro
 
 from .. import validate
 from ..commandline import Command, OutputOptions
+from ..control import DT_S
 from ..errors import ConfigError, InputError
 from ..files import check_output_path
 from ..sim.robots import parse_robot, robot_record
-from ..sim.simulator import DT_S
 from ..worlds.world import World
 from .patches import plot_patches
 from .rosbag import ImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported

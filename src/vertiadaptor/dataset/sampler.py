@@ -22,17 +22,13 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from ..control import FLIP_TILT_DEG
 from ..errors import InputError
 from ..frames import world_to_body_delta
-from ..sim.simulator import SimConfig
 from .contract import EXAMPLE_SOURCES, RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
 from .splits import TRAIN, VALIDATION, held_out_worlds
 from .store import DatasetStore
 from .synthetic import SyntheticFamily
-
-
-FLIP_TILT_DEG = SimConfig.flip_tilt_deg
-"""Tilt (angle between body z and world z) beyond which the simulator counts a pose as flipping."""
 
 
 @dataclass

@@ -61,9 +61,9 @@ import zarr
 from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from .. import validate
+from ..control import DT_S
 from ..errors import InputError
 from ..files import check_name
-from ..sim.simulator import DT_S
 from ..worlds.classes import CLASS_NAMES, NUM_CLASSES
 from ..worlds.hidden import HiddenTerrain
 from ..worlds.world import World

@@ -32,8 +32,8 @@ import math
 
 import torch
 
+from ..control import DT_S
 from ..frames import wrap_angle
-from ..sim.simulator import DT_S
 from .contract import EMBED_DIM, TrajectoryBatch
 
 WHEELBASE_M = 0.32

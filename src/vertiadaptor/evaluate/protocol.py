@@ -36,12 +36,12 @@ from typing import Literal
 import numpy as np
 import torch
 
+from ..control import DT_S
 from ..dataset.contract import Transitions
 from ..dataset.sampler import EpisodeArrays, episode_window, load_world_episodes, stack_windows
 from ..dataset.store import DatasetStore
 from ..errors import ConfigError
 from ..models.api import episode_transitions
-from ..sim.simulator import DT_S
 
 DEFAULT_EXAMPLES = 281
 """the paper's 28.1 s adaptation buffer, in transitions"""

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..control import DT_S
 from ..dataset.store import DatasetStore
-from ..sim.simulator import DT_S
 from ..worlds.world import LEVELS, World
 from .protocol import EvalWorld
 

@@ -31,6 +31,7 @@ import torch
 
 from .. import validate
 from ..checkpoints import MODEL_META, tensors_digest
+from ..control import DT_S
 from ..dataset.contract import RAW_EMBED_DIM, Transitions
 from ..dataset.sampler import EpisodeArrays, episode_window, stack_windows, upright_prefix
 from ..dataset.store import DatasetStore
@@ -38,7 +39,6 @@ from ..devices import resolve_precision, select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import InputError
 from ..files import read_json, read_tensors, write_json, write_tensors
-from ..sim.simulator import DT_S
 from ..worlds.classes import CLASSES, Hardness
 from ..worlds.world import World
 from .checkpoint import Run, load_run

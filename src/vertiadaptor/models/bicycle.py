@@ -35,9 +35,9 @@ import math
 import torch
 from torch import nn
 
+from ..control import DT_S
 from ..dataset.contract import Transitions
 from ..frames import compose_body_delta, world_to_body_delta
-from ..sim.simulator import DT_S
 from ..sim.vehicle import VehicleConfig
 from .predictor import DeltaPredictor, _check_rollout_shapes
 

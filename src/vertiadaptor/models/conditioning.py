@@ -38,10 +38,10 @@ import dataclasses
 import torch
 from torch import nn
 
+from ..control import DT_S
 from ..dataset.contract import EMBED_DIM, RAW_EMBED_DIM
 from ..errors import ConfigError
 from ..frames import world_to_body_delta
-from ..sim.simulator import DT_S
 from .normalization import NormalizerStats
 
 STATE_DIM = 6

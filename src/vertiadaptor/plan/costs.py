@@ -26,14 +26,12 @@ import math
 
 import torch
 
+from ..control import EDGE_MARGIN_M, FLIP_TILT_DEG
 from ..errors import ConfigError
-from ..sim.simulator import SimConfig
 
 TERMS = ("goal_distance", "terminal_distance", "roll", "pitch", "rollover", "off_map", "obstacle", "effort",
          "smoothness")
 """names of :func:`cost_terms`' entries, in order"""
-
-_SIM = SimConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,11 +48,11 @@ class CostConfig:
     """per rad^2 of pitch, per step"""
     rollover: float = 1000.0
     """per step with the tilt past ``tilt_limit_rad``"""
-    tilt_limit_rad: float = math.radians(_SIM.flip_tilt_deg)
+    tilt_limit_rad: float = math.radians(FLIP_TILT_DEG)
     """tilt (rad) past which a step counts as rolling over; default the simulator's flip threshold (70 deg)"""
     off_map: float = 1000.0
     """per step within ``map_margin_m`` of the map's edge or outside the map"""
-    map_margin_m: float = _SIM.edge_margin_m
+    map_margin_m: float = EDGE_MARGIN_M
     """distance to the map edge (m) that counts as leaving it; default the simulator's out-of-bounds margin"""
     obstacle: float = 1000.0
     """per step inside a keep-out circle (per circle)"""

@@ -33,16 +33,14 @@ from typing import Callable
 
 import torch
 
+from ..control import SPEED_RANGE_MPS
 from ..dataset.contract import RAW_EMBED_DIM
 from ..errors import ConfigError, DivergedError
 from ..models.predictor import Predictor
-from ..sim.simulator import SimConfig
 from .costs import CostConfig, trajectory_cost
 
 Terrain = Callable[[torch.Tensor], torch.Tensor]
 """poses ``(..., 6)`` -> terrain codes ``(..., E)`` (e.g. ``embed.field.EmbeddingField``)"""
-
-_SPEED_RANGE = SimConfig().speed_range_mps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,9 +55,9 @@ class MPPIConfig:
     """standard deviation of the control noise, [steer, speed (m/s)]"""
     temperature: float = 1.0
     """lambda: the cost difference (cost units) that makes a sample e times less likely"""
-    control_min: tuple[float, float] = (-1.0, _SPEED_RANGE[0])
+    control_min: tuple[float, float] = (-1.0, SPEED_RANGE_MPS[0])
     """lower control bounds [steer, speed]; default the simulator's"""
-    control_max: tuple[float, float] = (1.0, _SPEED_RANGE[1])
+    control_max: tuple[float, float] = (1.0, SPEED_RANGE_MPS[1])
     """upper control bounds [steer, speed]; default the simulator's"""
     smoothing: float = 0.8
     """in [0, 1): AR(1) correlation of the noise between consecutive steps (0: white noise, with which the

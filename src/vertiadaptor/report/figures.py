@@ -6,7 +6,7 @@ import io
 
 import numpy as np
 
-from ..sim.simulator import DT_S
+from ..control import DT_S
 from .labels import name
 from .tables import DOFS, accuracy_labels, best_baseline, figure_level, sweep_sizes
 

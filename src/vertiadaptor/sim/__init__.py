@@ -7,8 +7,12 @@ Public surface::
     info = sim.step(np.array([steer, speed]))  # StepInfo(pose, speed_mps, outcome)
     policy = SinusoidExploration.sample(rng)  # or ConstantPolicy(steer, speed_mps)
     traj = drive(world, policy, seconds, start=(x, y, yaw))  # Trajectory
+
+The simulator's names (``simulator``) load MuJoCo when first used; the robots (``vehicle``,
+``robots``), surfaces and exploration policies are plain data and import without it.
 """
 
+import importlib
 import os
 
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
@@ -17,9 +21,17 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"
 
 from .exploration import ConstantPolicy, SinusoidExploration
-from .simulator import OUTCOMES, SimConfig, Simulator, StepInfo, Trajectory, drive
 from .surfaces import SurfaceConfig
 from .vehicle import VehicleConfig
 
+_SIMULATOR_NAMES = ("OUTCOMES", "SimConfig", "Simulator", "StepInfo", "Trajectory", "drive")
+
 __all__ = ["OUTCOMES", "ConstantPolicy", "SimConfig", "Simulator", "SinusoidExploration", "StepInfo", "SurfaceConfig",
            "Trajectory", "VehicleConfig", "drive"]
+
+
+def __getattr__(name: str):
+    """``sim.Simulator`` and the other names of ``simulator``, imported (with MuJoCo) on first use."""
+    if name in _SIMULATOR_NAMES:
+        return getattr(importlib.import_module(".simulator", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

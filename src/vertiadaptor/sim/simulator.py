@@ -40,13 +40,13 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from ..control import DT_S, EDGE_MARGIN_M, FLIP_TILT_DEG, SPEED_RANGE_MPS
 from ..errors import InputError
 from ..frames import euler_zyx_to_quat, quat_to_euler_zyx, wrap_angle
+from .scene import build_model
 from .surfaces import SurfaceConfig, patch_surfaces
-from .vehicle import VehicleConfig, ackermann, build_model
+from .vehicle import VehicleConfig, ackermann
 
-DT_S = 0.1
-"""the model step, s: control, logging and prediction at 10 Hz (docs/design.md section 2)"""
 OUTCOMES = ("ok", "flipped", "stuck", "out_of_bounds", "diverged")
 _WARNINGS = tuple(int(w) for w in (
     mujoco.mjtWarning.mjWARN_INERTIA, mujoco.mjtWarning.mjWARN_CONTACTFULL,
@@ -71,14 +71,14 @@ class SimConfig:
     sink_rate_mps: float = 0.05
     """maximum rate of change of the sunk wheel radius (avoids vertical spikes at class borders)"""
     settle_s: float = 1.0
-    speed_range_mps: tuple[float, float] = (0.0, 3.0)
-    flip_tilt_deg: float = 70.0
+    speed_range_mps: tuple[float, float] = SPEED_RANGE_MPS
+    flip_tilt_deg: float = FLIP_TILT_DEG
     flip_time_s: float = 1.0
     stuck_window_s: float = 5.0
     stuck_min_path_m: float = 0.5
     stuck_min_cmd_mps: float = 0.2
     """a window whose mean |speed command| is below this is not "stuck" (the car was told to wait)"""
-    edge_margin_m: float = 1.0
+    edge_margin_m: float = EDGE_MARGIN_M
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     surfaces: SurfaceConfig = field(default_factory=SurfaceConfig)
 
