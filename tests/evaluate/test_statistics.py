@@ -1,4 +1,5 @@
-"""Paired intervals, their p values and Holm's correction against scipy and a brute-force oracle."""
+"""Paired intervals, their p values and Holm's correction against scipy and a brute-force oracle; the Wilson
+interval against hand-computed values, its closed form and scipy."""
 
 import math
 
@@ -7,7 +8,7 @@ import pytest
 import scipy.stats
 
 from vertiadaptor.evaluate.aggregate import aggregate
-from vertiadaptor.evaluate.statistics import holm, paired
+from vertiadaptor.evaluate.statistics import Z95, holm, paired, wilson
 
 
 def test_paired_p_is_the_two_sided_one_sample_t_test():
@@ -77,3 +78,33 @@ def test_every_adapted_model_is_paired_against_its_own_prior():
     assert got["low"]["mean"] == pytest.approx(np.mean(diffs[:3])) and got["low"]["n"] == 3
     assert out["intervals"] == {"paired_vs_va": 2 * 3, "paired_vs_prior": 3}
     assert all("holm" in d for d in got.values())
+
+
+# Wilson by hand, z = 1.959964, z^2 = 3.841459: n + z^2 = 8.841459 (n = 5), 23.841459 (n = 20).
+# 0/5: centre 1.920729 / 8.841459 = 0.217241 = half-width (z sqrt(0.960365) / 8.841459): [0, 0.434482].
+# 3/5: centre 4.920729 / 8.841459 = 0.556552, half z sqrt(1.2 + 0.960365) / 8.841459 = 0.325827.
+# 5/5: centre 6.920729 / 8.841459 = 0.782759, half 0.217241: [0.565518, 1].
+# 7/20: centre 8.920729 / 23.841459 = 0.374169, half z sqrt(4.55 + 0.960365) / 23.841459 = 0.192977.
+BY_HAND = {(0, 5): (0.0, 0.434482), (3, 5): (0.230724, 0.882379), (5, 5): (0.565518, 1.0),
+           (7, 20): (0.181192, 0.567146)}
+
+
+@pytest.mark.parametrize("kn", list(BY_HAND))
+def test_wilson_against_hand_computed_values(kn):
+    assert wilson(*kn) == pytest.approx(BY_HAND[kn], abs=1e-6)
+
+
+def test_wilson_against_the_closed_form_and_scipy():
+    z = 1.959964
+    for n in (1, 2, 5, 7, 20, 100):
+        for k in range(n + 1):
+            centre = (k + z ** 2 / 2) / (n + z ** 2)
+            half = z * math.sqrt(k * (n - k) / n + z ** 2 / 4) / (n + z ** 2)
+            lo, hi = wilson(k, n)
+            assert (lo, hi) == pytest.approx((max(centre - half, 0.0), min(centre + half, 1.0)), abs=1e-12)
+            ci = scipy.stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+            assert (lo, hi) == pytest.approx((ci.low, ci.high), abs=1e-6), (k, n)
+    assert Z95 == pytest.approx(1.959964, abs=1e-6)
+    for k, n in ((1, 0), (-1, 5), (6, 5)):
+        with pytest.raises(ValueError):
+            wilson(k, n)

@@ -1,5 +1,4 @@
-"""The navigation table: the Wilson interval against its closed form and scipy, the aggregation against
-hand-computed values on hand-written trial records."""
+"""The navigation table: the aggregation against hand-computed values on hand-written trial records."""
 
 from __future__ import annotations
 
@@ -8,40 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from vertiadaptor.navigate.table import Z95, navigation_summary, robot_labels, table_markdown, wilson
+from vertiadaptor.navigate.table import navigation_summary, robot_labels, table_markdown
 
 NOMINAL = {"robot": {"name": "nominal", "wheelbase_m": 0.32}}
 TARGET = {"robot": {"name": "target", "wheelbase_m": 0.30}}
-
-# Wilson by hand, z = 1.959964, z^2 = 3.841459: n + z^2 = 8.841459 (n = 5), 23.841459 (n = 20).
-# 0/5: centre 1.920729 / 8.841459 = 0.217241 = half-width (z sqrt(0.960365) / 8.841459): [0, 0.434482].
-# 3/5: centre 4.920729 / 8.841459 = 0.556552, half z sqrt(1.2 + 0.960365) / 8.841459 = 0.325827.
-# 5/5: centre 6.920729 / 8.841459 = 0.782759, half 0.217241: [0.565518, 1].
-# 7/20: centre 8.920729 / 23.841459 = 0.374169, half z sqrt(4.55 + 0.960365) / 23.841459 = 0.192977.
-BY_HAND = {(0, 5): (0.0, 0.434482), (3, 5): (0.230724, 0.882379), (5, 5): (0.565518, 1.0),
-           (7, 20): (0.181192, 0.567146)}
-
-
-@pytest.mark.parametrize("kn", list(BY_HAND))
-def test_wilson_against_hand_computed_values(kn):
-    assert wilson(*kn) == pytest.approx(BY_HAND[kn], abs=1e-6)
-
-
-def test_wilson_against_the_closed_form_and_scipy():
-    stats = pytest.importorskip("scipy.stats")
-    z = 1.959964
-    for n in (1, 2, 5, 7, 20, 100):
-        for k in range(n + 1):
-            centre = (k + z ** 2 / 2) / (n + z ** 2)
-            half = z * math.sqrt(k * (n - k) / n + z ** 2 / 4) / (n + z ** 2)
-            lo, hi = wilson(k, n)
-            assert (lo, hi) == pytest.approx((max(centre - half, 0.0), min(centre + half, 1.0)), abs=1e-12)
-            ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-            assert (lo, hi) == pytest.approx((ci.low, ci.high), abs=1e-6), (k, n)
-    assert Z95 == pytest.approx(1.959964, abs=1e-6)
-    for k, n in ((1, 0), (-1, 5), (6, 5)):
-        with pytest.raises(ValueError):
-            wilson(k, n)
 
 
 def _trial(method, level, success, time_s, roll, pitch, failure=None, plan=(2.0, 10, 3.0), robot=None):

@@ -1,4 +1,5 @@
-"""Summaries over seeds x worlds, paired differences with a 95% t interval, and Holm's correction over a table."""
+"""Summaries over seeds x worlds, paired differences with a 95% t interval, Holm's correction over a table, and
+the Wilson interval of a success rate."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import scipy.stats
 
 ALPHA = 0.05
 """family-wise error rate of :func:`holm`, and 1 - the intervals' coverage"""
+Z95 = 1.959964
+"""the standard normal's 97.5 % quantile: a two-sided 95 % interval"""
 
 
 def summary(values: list[float]) -> dict:
@@ -44,3 +47,13 @@ def holm(intervals: Iterable[dict], alpha: float = ALPHA) -> int:
             break
         e["holm"] = True
     return len(ranked)
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a success rate k/n: centre (k + z²/2) / (n + z²), half-width
+    z sqrt(k (n - k) / n + z²/4) / (n + z²), clipped to [0, 1]."""
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n and n >= 1, got k = {k}, n = {n}")
+    centre = (k + z * z / 2) / (n + z * z)
+    half = z * math.sqrt(k * (n - k) / n + z * z / 4) / (n + z * z)
+    return max(0.0, centre - half), min(1.0, centre + half)

@@ -3,7 +3,7 @@
 Per (level, method), over its trials (``method_row``):
 
 * ``success`` / ``trials`` (and ``"k/N"`` as the paper prints it, ``success_of``), ``success_rate`` k/N and
-  ``success_ci``: the Wilson 95 % score interval of the success rate (``wilson``);
+  ``success_ci``: the Wilson 95 % score interval of the success rate (``evaluate.statistics.wilson``);
 * ``time_s``: mean and std (ddof 1; None with one success) of the traversal time over the *successful*
   trials (None without one);
 * ``roll_deg_trials`` / ``pitch_deg_trials``: the paper's "roll, pitch mean ± sd": each *successful* trial's
@@ -27,20 +27,8 @@ import math
 
 import numpy as np
 
+from ..evaluate.statistics import wilson
 from ..worlds.world import LEVELS
-
-Z95 = 1.959964
-"""the standard normal's 97.5 % quantile: a two-sided 95 % interval"""
-
-
-def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a success rate k/n: centre (k + z²/2) / (n + z²), half-width
-    z sqrt(k (n - k) / n + z²/4) / (n + z²), clipped to [0, 1]."""
-    if n < 1 or not 0 <= k <= n:
-        raise ValueError(f"need 0 <= k <= n and n >= 1, got k = {k}, n = {n}")
-    centre = (k + z * z / 2) / (n + z * z)
-    half = z * math.sqrt(k * (n - k) / n + z * z / 4) / (n + z * z)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def pooled(stats: list[dict]) -> dict:

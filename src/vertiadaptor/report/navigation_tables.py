@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import re
 
-from ..navigate.table import wilson
+from ..evaluate.statistics import wilson
 from ..worlds.world import LEVELS
 from .document import Table, table
 from .numbers import MISSING, finite, format_value, setting, span, summary
