@@ -12,7 +12,7 @@ from vertiadaptor import cli
 from vertiadaptor.errors import InputError
 from vertiadaptor.models.bicycle import KinematicBicycle
 from vertiadaptor.navigate import benchmark as bench
-from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark, trial_path
+from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark, run_route, trial_path
 from vertiadaptor.navigate.methods import AdaptMode, NavMethod, bicycle_method
 from vertiadaptor.navigate.table import navigation_table, pooled
 from vertiadaptor.navigate.terrain import FieldSettings, RouteTerrain
@@ -30,7 +30,19 @@ def small_benchmark(flat_world, stand_in, tmp_path):
                              RouteTerrain(None, FieldSettings()), tmp_path, config,
                              settings or {"case": 1, "noise": (0.5, 1.0)},  # a tuple: JSON gives it back as a list
                              resume=resume)
+    run.route = lambda k: run_route(worlds[0], k, methods, lambda predictor, terrain, bounds: stand_in(2.0),
+                                    RouteTerrain(None, FieldSettings()), tmp_path, config, {"case": 1})
     return run, tmp_path
+
+
+def test_a_workers_route_is_its_trials_alone_and_the_benchmark_reads_them_back(small_benchmark):
+    run, out = small_benchmark
+    assert run.route(1) == 2 and run.route(1) == 0  # driven once, then found finished
+    assert sorted(p.relative_to(out).as_posix() for p in (out / "trials").rglob("*.json")) == [
+        "trials/flat-low/bicycle-prior/trial-01.json", "trials/flat-low/bicycle/trial-01.json"]
+    assert not (out / "navigation.json").exists()
+    table = run({"case": 1})
+    assert table["trials_run"] == 2 and table["trials_reused"] == 2
 
 
 def test_resume_never_redoes_a_finished_trial(small_benchmark, monkeypatch):

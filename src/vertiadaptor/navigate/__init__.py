@@ -8,16 +8,18 @@ Public surface::
     NavMethod, AdaptMode, bicycle_method           a model plus when it adapts (once, every:Ns, none, rls)
     run_benchmark(worlds, methods, make_planner, terrain, out, BenchmarkConfig(), settings)
                                                    every trial, resumable -> navigation.json
+    run_route(world, k, methods, make_planner, terrain, out, BenchmarkConfig(), settings)
+                                                   one route's trials (a worker's share) -> trials driven
     navigation_table(records)                      the paper's table per level
 
 CLI: ``vertiadaptor navigate`` (``vertiadaptor.navigate.commands``); rules in docs/navigation.md.
 """
 
-from .benchmark import BenchmarkConfig, run_benchmark
+from .benchmark import BenchmarkConfig, run_benchmark, run_route
 from .methods import AdaptMode, NavMethod, bicycle_method
 from .routes import Route, RouteConfig, world_routes
 from .table import navigation_table
 from .trial import TrialConfig, explore, run_trial
 
-__all__ = ["BenchmarkConfig", "run_benchmark", "AdaptMode", "NavMethod", "bicycle_method", "Route", "RouteConfig",
-           "world_routes", "navigation_table", "TrialConfig", "explore", "run_trial"]
+__all__ = ["BenchmarkConfig", "run_benchmark", "run_route", "AdaptMode", "NavMethod", "bicycle_method", "Route",
+           "RouteConfig", "world_routes", "navigation_table", "TrialConfig", "explore", "run_trial"]

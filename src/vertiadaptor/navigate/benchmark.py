@@ -174,27 +174,71 @@ def chosen_worlds(worlds: list[World], config: BenchmarkConfig) -> list[World]:
     return chosen
 
 
-def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: PlannerFactory,
-                  terrain: RouteTerrain, out: Path, config: BenchmarkConfig, settings: dict,
-                  progress: Progress | None = None, resume: bool = True, only: tuple[str, int] | None = None) -> dict:
-    """Run (or read back) every trial; write and return ``OUT/navigation.json``'s content. ``settings``
-    (JSON-able) describes what shapes every trial besides its method (rules, planner, encoder); with
-    the method's own description it is stored in each trial file, and a finished trial is reused only
-    under the same settings (so methods can be added to an output directory later; ``resume=False``:
-    every trial in OUT is deleted first). ``progress`` counts trials and notes each one driven.
-    ``only`` = (world name, trial number): drive just that route's trials (one worker's share of a benchmark
-    spread over processes) and return ``{"trials_run": n}`` without writing navigation.json."""
-    out = Path(out)
-    progress = progress or Progress("navigate", "trial", enabled=False)
-    settings = json.loads(json.dumps(settings))  # as a trial file holds it (tuples become lists)
-    chosen = chosen_worlds(worlds, config)
-    if only is not None:
-        chosen = [w for w in chosen if w.name == only[0]]
+def _checked(methods: list[NavMethod], settings: dict) -> dict:
+    """``settings`` as a trial file holds it (tuples become lists); InputError when there is no method or two
+    methods share a name."""
     if not methods:
         raise InputError("no method to run (give --run RUN, or keep the bicycle reference)")
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise InputError(f"two methods share a name: {names} (give each run once)")
+    return json.loads(json.dumps(settings))
+
+
+def _route_trials(world: World, k: int, route: Route, methods: list[NavMethod], make_planner: PlannerFactory,
+                  terrain: RouteTerrain, out: Path, config: BenchmarkConfig, settings: dict,
+                  progress: Progress) -> tuple[list[dict], int]:
+    """Every method's trial on route ``k`` of ``world``: read back when it finished under the same settings,
+    else driven (after one exploration drive shared by the methods) and written at once. Returns the trials'
+    summaries for navigation.json and how many were driven."""
+    paths = {m.name: trial_path(out, world.name, m.name, k) for m in methods}
+    own = {m.name: json.loads(json.dumps({**settings, "method": m.describe()})) for m in methods}
+    done = {m.name: _finished(paths[m.name], own[m.name]) for m in methods}
+    todo = [m for m in methods if done[m.name] is None]
+    if todo:
+        sim = Simulator(world, config.sim_for(world))
+        exploration = explore(sim, route, config.trial.explore_s, [int(world.seed), k], terrain.exact(world))
+        field = terrain.field(world, route) if any(m.uses_terrain for m in todo) else None
+        path = plan_path(world, route.start, route.goal, config.guidance,
+                         route_region(world, route, config.field.margin_m))
+        for m in todo:
+            result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config, path)
+            record = {"method": m.name, "trial": k, **result.record, **extra,
+                      "exploration": exploration.summary(), "settings": own[m.name]}
+            _save_qpos(paths[m.name].with_suffix(".qpos.npy"), result.trajectory.qpos)
+            write_json(paths[m.name], record)
+            done[m.name] = record
+            status = "reached" if record["success"] else record["failure"]
+            time_s = f" in {record['time_s']:.1f} s" if record["time_s"] is not None else ""
+            progress.note(f"{world.name} trial {k} {m.name}: {status}{time_s}, "
+                          f"{record['plan_ms']['mean']:.0f} ms/plan")
+    progress.advance(len(methods))
+    return [_summary(done[m.name], paths[m.name], out) for m in methods], len(todo)
+
+
+def run_route(world: World, k: int, methods: list[NavMethod], make_planner: PlannerFactory, terrain: RouteTerrain,
+              out: Path, config: BenchmarkConfig, settings: dict) -> int:
+    """One worker's share of a benchmark spread over processes: every method's trial on route ``k`` of
+    ``world`` that is not finished in ``out`` under ``settings`` (as :func:`run_benchmark` drives it), without
+    navigation.json. Returns how many trials were driven."""
+    settings = _checked(methods, settings)
+    route = world_routes(world, config.trials, config.routes)[k]
+    progress = Progress("navigate", "trial", enabled=False)
+    return _route_trials(world, k, route, methods, make_planner, terrain, Path(out), config, settings, progress)[1]
+
+
+def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: PlannerFactory,
+                  terrain: RouteTerrain, out: Path, config: BenchmarkConfig, settings: dict,
+                  progress: Progress | None = None, resume: bool = True) -> dict:
+    """Run (or read back) every trial; write and return ``OUT/navigation.json``'s content. ``settings``
+    (JSON-able) describes what shapes every trial besides its method (rules, planner, encoder); with
+    the method's own description it is stored in each trial file, and a finished trial is reused only
+    under the same settings (so methods can be added to an output directory later; ``resume=False``:
+    every trial in OUT is deleted first). ``progress`` counts trials and notes each one driven."""
+    out = Path(out)
+    progress = progress or Progress("navigate", "trial", enabled=False)
+    settings = _checked(methods, settings)
+    chosen = chosen_worlds(worlds, config)
     if not resume:
         shutil.rmtree(out / "trials", ignore_errors=True)
     records, described, ran = [], [], 0
@@ -203,38 +247,12 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
         routes = world_routes(world, config.trials, config.routes)
         described.append({"name": world.name, "level": world.level, "source": world.source, "kind": world.kind,
                           "routes": [r.to_dict() for r in routes]})
-        sim = None
         for k, route in enumerate(routes):
-            if only is not None and k != only[1]:
-                continue
-            paths = {m.name: trial_path(out, world.name, m.name, k) for m in methods}
-            own = {m.name: json.loads(json.dumps({**settings, "method": m.describe()})) for m in methods}
-            done = {m.name: _finished(paths[m.name], own[m.name]) for m in methods}
-            todo = [m for m in methods if done[m.name] is None]
-            if todo:
-                sim = sim or Simulator(world, config.sim_for(world))
-                exploration = explore(sim, route, config.trial.explore_s, [int(world.seed), k], terrain.exact(world))
-                field = terrain.field(world, route) if any(m.uses_terrain for m in todo) else None
-                path = plan_path(world, route.start, route.goal, config.guidance,
-                                 route_region(world, route, config.field.margin_m))
-                for m in todo:
-                    result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config, path)
-                    record = {"method": m.name, "trial": k, **result.record, **extra,
-                              "exploration": exploration.summary(), "settings": own[m.name]}
-                    _save_qpos(paths[m.name].with_suffix(".qpos.npy"), result.trajectory.qpos)
-                    write_json(paths[m.name], record)
-                    done[m.name] = record
-                    ran += 1
-                    status = "reached" if record["success"] else record["failure"]
-                    time_s = f" in {record['time_s']:.1f} s" if record["time_s"] is not None else ""
-                    progress.note(f"{world.name} trial {k} {m.name}: {status}{time_s}, "
-                                  f"{record['plan_ms']['mean']:.0f} ms/plan")
-            for m in methods:
-                records.append(_summary(done[m.name], paths[m.name], out))
-            progress.advance(len(methods))
+            summaries, driven = _route_trials(world, k, route, methods, make_planner, terrain, out, config,
+                                              settings, progress)
+            records += summaries
+            ran += driven
     progress.close()
-    if only is not None:
-        return {"trials_run": ran}
     earlier = _earlier_trials(out, described, {method_slug(m.name) for m in methods}, config.trials, settings)
     records += earlier
     described_methods = {m.name: m.describe() for m in methods}

@@ -22,8 +22,8 @@ from ..parallel import LocalExecutor, single_torch_thread
 from ..plan import MPPI, MPPIConfig
 from ..progress import Progress
 from ..sim.robots import parse_robot
-from ..worlds.world import load_worlds
-from .benchmark import BenchmarkConfig, chosen_worlds, run_benchmark, trial_path
+from ..worlds.world import World, load_worlds
+from .benchmark import BenchmarkConfig, PlannerFactory, chosen_worlds, run_benchmark, run_route, trial_path
 from .guidance import GuidanceConfig
 from .methods import AdaptMode, NavMethod, bicycle_method
 from .routes import RouteConfig
@@ -145,8 +145,10 @@ def _figures(cmd: NavigateCommand, worlds, result: dict) -> dict:
 
 def _drive_route(task: tuple[NavigateCommand, str, int]) -> tuple[str, int, int]:
     """A worker's task: every method's trial on one route; (world, trial number, trials driven)."""
-    cmd, world, k = task
-    return world, k, _navigate(cmd, only=(world, k))["trials_run"]
+    cmd, name, k = task
+    worlds, methods, make_planner, terrain, settings = _benchmark_inputs(cmd)
+    world = next(w for w in worlds if w.name == name)
+    return name, k, run_route(world, k, methods, make_planner, terrain, cmd.out, cmd.benchmark, settings)
 
 
 def run_navigate(cmd: NavigateCommand) -> dict:
@@ -169,7 +171,10 @@ def run_navigate(cmd: NavigateCommand) -> dict:
     return _navigate(cmd)
 
 
-def _navigate(cmd: NavigateCommand, only: tuple[str, int] | None = None) -> dict:
+def _benchmark_inputs(cmd: NavigateCommand) -> tuple[list[World], list[NavMethod], PlannerFactory, RouteTerrain,
+                                                     dict]:
+    """What every trial of ``cmd`` needs: the worlds, the methods, the planner factory, the terrain codes and
+    the settings the trial files record."""
     device = select_device(cmd.device)
     worlds = load_worlds(cmd.worlds)
     encoder = None
@@ -187,10 +192,13 @@ def _navigate(cmd: NavigateCommand, only: tuple[str, int] | None = None) -> dict
     def make_planner(predictor, codes, bounds):
         return MPPI(predictor, codes, bounds, cmd.mppi, device)
 
+    return worlds, methods, make_planner, terrain, settings
+
+
+def _navigate(cmd: NavigateCommand) -> dict:
+    worlds, methods, make_planner, terrain, settings = _benchmark_inputs(cmd)
     result = run_benchmark(worlds, methods, make_planner, terrain, cmd.out, cmd.benchmark, settings,
-                           Progress("navigate", "trial", cmd.progress), cmd.resume, only)
-    if only is not None:
-        return result
+                           Progress("navigate", "trial", cmd.progress), cmd.resume)
     summary = {"navigation": str(cmd.out / "navigation.json"), "trials_run": result["trials_run"],
                "trials_reused": result["trials_reused"],
                "table": {lv: {m: {"success": r["success_of"], "time_s": r["time_s"] and round(r["time_s"]["mean"], 2),
