@@ -12,8 +12,7 @@ import pytest
 import torch
 
 from vertiadaptor.control import FLIP_TILT_DEG
-from vertiadaptor.dataset.sampler import (DatasetSampler, disjoint_windows,
-                                          upright_prefix)
+from vertiadaptor.dataset.sampler import DatasetSampler, disjoint_windows, upright_prefix
 from vertiadaptor.errors import InputError
 from vertiadaptor.sim.simulator import SimConfig
 
