@@ -53,15 +53,19 @@ def _names(cell: str) -> tuple[str, ...]:
 
 
 def read_design(text: str) -> Design:
-    """The layers of the design document ``text`` (its section 1: the foundation sentence and the stage table).
-    Raises ValueError when the table is missing, lists a stage twice, or lets a stage import one not below it."""
+    """The layers of the design document ``text`` (its section 1: the stage order, the foundation sentence and the
+    stage table). Raises ValueError when one is missing, the order is not the table's, the table lists a stage
+    twice or lets a stage import one not below it."""
     section = text.split("\n## 1.", 1)[-1].split("\n## 2.", 1)[0]
     foundation = re.search(r"foundation \(([^)]*)\)", section)
     rows = [[c.strip() for c in line.strip().strip("|").split("|")]
             for line in section.splitlines() if line.startswith("| `")]
-    if foundation is None or not rows:
-        raise ValueError("docs/design.md section 1 has no foundation list or no stage table")
+    order = re.search(r"^```\n(\w+(?: < \w+)*)\n```", section, flags=re.M)
+    if foundation is None or order is None or not rows:
+        raise ValueError("docs/design.md section 1 has no foundation list, stage order or stage table")
     stages = tuple(_names(row[0])[0] for row in rows)
+    if tuple(order.group(1).split(" < ")) != stages:
+        raise ValueError(f"the stage order {order.group(1)!r} is not the table's rows {stages}")
     allowed = {_names(row[0])[0]: _names(row[1]) for row in rows}
     if len(set(stages)) != len(stages):
         raise ValueError(f"the stage table lists a stage twice: {stages}")
@@ -304,6 +308,10 @@ FAKE_DESIGN = """# Design
 
 ## 1. Architecture
 
+```
+sim < collect < models < evaluate < demo
+```
+
 The foundation (`errors`, `files`) imports no stage.
 
 | stage | may import | faced | why |
@@ -327,6 +335,8 @@ def test_the_design_table_is_read_and_must_run_downward():
                         )["demo"] == {"collect"}
     with pytest.raises(ValueError, match=r"lets sim import \['collect'\], which are not rows above it"):
         read_design(FAKE_DESIGN.replace("| `sim` | |", "| `sim` | `collect` |"))
+    with pytest.raises(ValueError, match=r"the stage order 'sim < models < collect < evaluate < demo' is not"):
+        read_design(FAKE_DESIGN.replace("sim < collect < models", "sim < models < collect"))
     drawn = readme_links("text\n```\ndemo  -> collect, sim   runs\nsim         the ground\n```\n", design.stages)
     assert drawn == {"demo": {"collect", "sim"}, "sim": set()}
 
