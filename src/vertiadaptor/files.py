@@ -31,6 +31,29 @@ def check_name(name: object, what: str, path: str | Path | None = None) -> str:
     return name
 
 
+def recorded_path(path: str | Path, folder: str | Path) -> str:
+    """``path`` as a file in ``folder`` records it: a relative ``path`` (to the working directory) relative to
+    ``folder``, so the record stays right wherever ``folder`` and what it names are moved together; an absolute
+    one as given."""
+    if Path(path).is_absolute():
+        return str(path)
+    return os.path.relpath(os.path.realpath(path), os.path.realpath(folder))
+
+
+def resolve_recorded(recorded: str | Path, folder: str | Path) -> Path:
+    """The path a file in ``folder`` records (:func:`recorded_path`): an absolute one as it is; a relative one
+    against ``folder``, or as given (against the working directory: files written before paths were recorded
+    relative to their folder) where only that exists."""
+    recorded = Path(recorded)
+    if recorded.is_absolute():
+        return recorded
+    beside = os.path.join(folder, recorded)
+    if not os.path.exists(beside) and recorded.exists():
+        return recorded
+    tidy = os.path.normpath(beside)  # without "folder/..", where no symlink on the way makes it another path
+    return Path(tidy if os.path.realpath(tidy) == os.path.realpath(beside) else beside)
+
+
 def _temporary_name(name: str) -> str:
     """The hidden name :func:`atomic_write` writes ``name`` under first: ``.NAME.XXXXXXXX.tmp``, random X."""
     return f".{name}.{secrets.token_hex(4)}.tmp"

@@ -12,7 +12,9 @@ Layout::
         time_s (T+1,) f8, pose (T+1, 6) f8 world [x y z roll pitch yaw],
         control (T, 2) f4 [steer, speed], speed_cmd_mps (T,) f4, speed_mps (T+1,) f4
         attrs: world (hash), world_name, level, kind, outcome, seed, start, policy
-      embeddings/<key>/<episode id>  (T+1, 128) f4 terrain codes (the embed stage)
+      embeddings/<key>/<episode id>  (T+1, 128) f4 terrain codes (the embed stage); attrs of <key>: what
+                                 the key stands for, with the SWAE checkpoints' paths (relative to the store
+                                 unless absolute: ``files.recorded_path``)
       writer.lock                the pid of the process writing the store (an flock held while it writes)
       .staging/<pid>/            what that writer is writing
 
@@ -62,7 +64,7 @@ from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from .. import validate
 from ..errors import InputError
-from ..files import check_name
+from ..files import check_name, resolve_recorded
 from ..sim.simulator import DT_S
 from ..worlds.classes import CLASS_NAMES, NUM_CLASSES
 from ..worlds.hidden import HiddenTerrain
@@ -457,6 +459,19 @@ class DatasetStore:
             return self.root["embeddings"][key]
         with self.writing():
             return self.root.require_group("embeddings").create_group(key, attributes=attrs or {})
+
+    def embedding_checkpoints(self, key: str) -> tuple[Path, Path] | None:
+        """The (elevation, semantic) SWAE checkpoints the cache ``key`` was encoded with, as its attributes record
+        them (``files.resolve_recorded`` against the store); None when the store has no such cache or it records
+        no paths."""
+        if key not in self.embedding_keys():
+            return None
+        attrs = dict(self.root["embeddings"][key].attrs)
+        paths = [(attrs.get(m) or {}).get("path") if isinstance(attrs.get(m), dict) else None
+                 for m in ("elevation", "semantic")]
+        if not all(isinstance(p, str) for p in paths):
+            return None
+        return resolve_recorded(paths[0], self.path), resolve_recorded(paths[1], self.path)
 
     def resolve_embedding_key(self, embeddings: str) -> str | None:
         """The embedding cache to read: a key, ``auto`` (the only cache) or ``none`` (None: zeros,

@@ -30,6 +30,7 @@ import torch
 from ..dataset.patches import PatchCutter
 from ..dataset.store import DatasetStore
 from ..errors import InputError
+from ..files import recorded_path
 from ..worlds.world import World
 from .swae import SWAE, checkpoint_hash, load_swae
 
@@ -78,14 +79,16 @@ class TerrainEncoder:
     def dim(self) -> int:
         return self.elevation.config.latent_dim + self.semantic.config.latent_dim
 
-    def attrs(self) -> dict:
-        """What the cache key stands for (stored as the key group's attributes)."""
+    def attrs(self, store_path: Path) -> dict:
+        """What the cache key stands for (stored as the key group's attributes of the store at ``store_path``,
+        the checkpoints' paths relative to it: ``files.recorded_path``)."""
         return {"schema": SCHEMA, "layout": "elevation code then semantic code",
                 "dims": [self.elevation.config.latent_dim, self.semantic.config.latent_dim],
                 "precision": "bf16" if self.bf16 else "fp32",
-                "elevation": {"path": str(self.elevation_ckpt.resolve()), "sha256": self.hashes["elevation"],
+                "elevation": {"path": recorded_path(self.elevation_ckpt, store_path),
+                              "sha256": self.hashes["elevation"],
                               "step": self.elevation.step, "patch": self.elevation.config.patch.to_dict()},
-                "semantic": {"path": str(self.semantic_ckpt.resolve()), "sha256": self.hashes["semantic"],
+                "semantic": {"path": recorded_path(self.semantic_ckpt, store_path), "sha256": self.hashes["semantic"],
                              "step": self.semantic.step, "patch": self.semantic.config.patch.to_dict()}}
 
     def cutters(self, world: World) -> tuple[PatchCutter, PatchCutter | None]:
@@ -139,7 +142,7 @@ def encode_dataset(store: DatasetStore, encoder: TerrainEncoder, resume: bool = 
     :data:`LOCK_WAIT_S` for it), and an episode the other encoder cached meanwhile is skipped, so that every
     episode is written once (two encoders that reach an episode together both compute its codes)."""
     with store.writing(LOCK_WAIT_S):  # check and create the key group as one step
-        store.embedding_group(encoder.key, encoder.attrs())
+        store.embedding_group(encoder.key, encoder.attrs(store.path))
     attrs = store.episode_attrs()
     todo = [e for e in attrs if not (resume and store.has_embeddings(encoder.key, e))]
     state = {"episode": None, "key": encoder.key, "written": 0, "skipped": len(attrs) - len(todo),

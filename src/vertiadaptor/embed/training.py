@@ -40,6 +40,7 @@ from ..dataset.patches import PatchConfig, PatchCutter
 from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..errors import InputError
+from ..files import recorded_path
 from .swae import FORMAT, SWAE, SWAEConfig, centre_height, swae_files, swae_loss
 
 
@@ -243,7 +244,8 @@ def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, resume: bo
             return model.preprocess(src.sample(cfg.batch_size, rng, src.resident(step // cfg.refresh_steps,
                                                                                   cfg.seed)))
 
-        extra = {"dataset": str(store.path), "train_worlds": train_w, "val_worlds": val_w, "validation": val_how}
+        extra = {"dataset": recorded_path(store.path, out_dir), "train_worlds": train_w, "val_worlds": val_w,
+                 "validation": val_how}
         summary = {"modality": cfg.modality, "patch_size": cfg.patch.size,
                    "elevation_scale_m": scale if cfg.modality == "elevation" else None,
                    "parameters": model.num_parameters, "train_worlds": len(train_w), "val_worlds": len(val_w),

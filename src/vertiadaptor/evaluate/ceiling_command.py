@@ -10,7 +10,7 @@ from typing import Annotated
 import tyro
 
 from ..commandline import Command, LongOptions
-from ..files import write_json
+from ..files import recorded_path, write_json
 from .ceiling import CEILING_FILE, SAVED_ROWS, ceiling_study
 from ..progress import Progress
 from .commands import claim_saved, runs_embeddings
@@ -51,7 +51,8 @@ def run_ceiling(cmd: CeilingCommand) -> dict:
                         "ceiling_iters": cmd.ceiling_iters}, cmd.resume)
     study = ceiling_study(cmd.runs, cmd.data, cmd.protocol, cmd.split, embeddings, cmd.recent, cmd.ceiling_iters,
                           cmd.workers, saved, Progress("ceiling", "world", cmd.progress))
-    write_json(cmd.out / CEILING_FILE, study)
+    write_json(cmd.out / CEILING_FILE, {**study, "runs": [recorded_path(r, cmd.out) for r in study["runs"]],
+                                        "data": recorded_path(study["data"], cmd.out)})
     return {"ceiling": str(cmd.out / CEILING_FILE), "units": study["units"]["all"],
             "mse": {s: round(v, 6) for s, v in study["mse"]["all"].items()},
             "buffer_gap_closed": study["buffer_gap_closed"]["all"], "wall_s": study["wall_s"]}

@@ -17,7 +17,7 @@ from ..models.checkpoint import read_model_json
 from ..progress import Progress
 from ..resume import check_same
 from .config import EvaluateConfig
-from .results import evaluate_runs
+from .results import evaluate_runs, recorded_results
 
 SAVED_RUNS = "per_run"
 """folder (in DIR) of the per-run results a rerun reuses (and of ``config.json``, the evaluation they belong to)"""
@@ -80,7 +80,7 @@ def run_evaluate(cmd: EvaluateCommand) -> dict:
     claim_saved(cmd.out / SAVED_RUNS, {"data": str(cmd.data), **dataclasses.asdict(cfg)}, cmd.resume)
     results = evaluate_runs(cmd.runs, cmd.data, cfg, workers=cmd.workers, saved=cmd.out / SAVED_RUNS,
                             progress=Progress("evaluate", "run", cmd.progress))
-    write_json(cmd.out / "results.json", results)
+    write_json(cmd.out / "results.json", recorded_results(results, cmd.out))
     mse = {label: {lv: round(v["mean"], 6) for lv, v in levels.items()} for label, levels in results["mse"].items()}
     return {"results": str(cmd.out / "results.json"), "split": results["split"],
             "tuning_source": results["tuning_source"], "worlds": len(results["worlds"]),

@@ -39,8 +39,9 @@ import torch
 from ..checkpoints import MODEL_META
 from ..dataset.store import DatasetStore
 from ..errors import InputError
-from ..files import write_json
+from ..files import recorded_path, write_json
 from ..models import load_run
+from ..models.checkpoint import training_store
 from ..models.bicycle import REFERENCE
 from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
@@ -80,21 +81,22 @@ def _check_one_run_a_seed(runs: list[Path]) -> list:
 
 
 def _training_store(paths: list[Path], trained: list) -> DatasetStore:
-    """The one dataset store the tuned runs were trained on (model.json ``data.path``), whose validation worlds
-    choose their tuned settings under ``--split all``; InputError naming a model.json when a run records none
-    or the runs disagree."""
-    stores: dict[str, Path] = {}
+    """The one dataset store the tuned runs were trained on (model.json ``data.path``, against the run directory:
+    ``models.checkpoint.training_store``), whose validation worlds choose their tuned settings under ``--split
+    all``; InputError naming a model.json when a run records none or the runs disagree."""
+    stores: dict[Path, tuple[Path, Path]] = {}  # resolved store -> (the store as found, the model.json naming it)
     for path, run in zip(paths, trained):
         if gets_tuned(run):
-            data = run.meta.get("data") or {}
-            if data.get("source") != "dataset" or not isinstance(data.get("path"), str):
+            store = training_store(run.meta, path)
+            if store is None:
                 raise InputError("the run records no training dataset whose validation worlds could tune it; "
                                  "pass --tuned-from RESULTS.json", path / MODEL_META)
-            stores.setdefault(data["path"], path / MODEL_META)
+            stores.setdefault(store.resolve(), (store, path / MODEL_META))
     if len(stores) > 1:
         raise InputError("the runs were trained on different stores (" + ", ".join(
-            f"{p}: {s}" for s, p in stores.items()) + "); pass --tuned-from RESULTS.json or evaluate them separately")
-    return DatasetStore(next(iter(stores)))
+            f"{meta}: {store}" for store, meta in stores.values()) + "); pass --tuned-from RESULTS.json or evaluate "
+            "them separately")
+    return DatasetStore(next(iter(stores.values()))[0])
 
 
 def _run_all(tasks: list[RunTask], inputs: EvalInputs, workers: int, saved: Path | None,
@@ -184,6 +186,19 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
                                      for i, task in enumerate(tasks)}},
         "wall_s": time.perf_counter() - started,
     }
+
+
+def recorded_results(results: dict, folder: Path) -> dict:
+    """``results`` as ``folder``/results.json records them: the store, the runs and the tuned settings' source
+    relative to ``folder`` unless absolute (``files.recorded_path``)."""
+    source = dict(results.get("tuning_source") or {})
+    for key in ("path", "data"):
+        if key in source:
+            source[key] = recorded_path(source[key], folder)
+    methods = {label: {**m, "runs": [recorded_path(r, folder) for r in m["runs"]]}
+               for label, m in results["methods"].items()}
+    return {**results, "data": recorded_path(results["data"], folder), "methods": methods,
+            "tuning_source": source or results.get("tuning_source")}
 
 
 def _world_entries(worlds: list[EvalWorld]) -> list[dict]:

@@ -14,7 +14,9 @@ An episode window is cut exactly as evaluation cuts its buffer (:func:`episode_t
 writes nothing; ``vertiadaptor adapt`` is :func:`episode_examples`, :func:`adapt` and :func:`save_adapted`.
 An ADAPTED folder holds ``adapted.safetensors`` (``predictor.adapted_state()``: VA the coefficients, a
 baseline its adapted parameters) and ``adapted.json`` (the run's path and model sha256, the method, where the
-examples came from, the adaptation settings, wall time, the tensors' sha256), written in that order.
+examples came from, the adaptation settings, wall time, the tensors' sha256), written in that order; its paths
+are relative to the ADAPTED folder unless given absolute (``files.recorded_path``), so that the folder, the run
+and the store can move together.
 """
 
 from __future__ import annotations
@@ -37,11 +39,11 @@ from ..dataset.store import DatasetStore
 from ..devices import resolve_precision, select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import InputError
-from ..files import read_json, read_tensors, write_json, write_tensors
+from ..files import read_json, read_tensors, recorded_path, resolve_recorded, write_json, write_tensors
 from ..sim.simulator import DT_S
 from ..worlds.classes import CLASSES, Hardness
 from ..worlds.world import World
-from .checkpoint import Run, load_run
+from .checkpoint import Run, load_run, training_store
 from .metrics import lookup_rollout
 from .predictor import Predictor
 
@@ -101,13 +103,12 @@ def _encode_hint(run: Run) -> str:
     return f"--elevation {ckpts[0]} --semantic {ckpts[1]}" if ckpts else "--elevation CKPT --semantic CKPT"
 
 
-def _swae_paths(run: Run) -> tuple[str, str] | None:
+def _swae_paths(run: Run) -> tuple[Path, Path] | None:
     """(elevation, semantic) checkpoint paths of the run's embedding key, from its training store's cache."""
-    data, key = run.meta.get("data") or {}, (run.meta.get("data") or {}).get("embeddings")
+    store = training_store(run.meta, run.meta.get("run_dir", "."))
     try:
-        attrs = dict(DatasetStore(data["path"]).embedding_group(key).attrs)
-        return attrs["elevation"]["path"], attrs["semantic"]["path"]
-    except (InputError, KeyError, TypeError, OSError):
+        return None if store is None else DatasetStore(store).embedding_checkpoints(embedding_key(run))
+    except (InputError, OSError):
         return None
 
 
@@ -181,8 +182,9 @@ def save_adapted(out: str | Path, run: Run, predictor: Predictor, record: dict |
     out = Path(out)
     tensors = {k: v.detach().cpu() for k, v in predictor.adapted_state().items()}
     digest = tensors_digest(tensors)
-    meta = {"format": FORMAT, "run": {"path": run.meta.get("run_dir"), "sha256": run.meta.get("sha256"),
-                                      "step": run.step},
+    run_path = run.meta.get("run_dir")
+    meta = {"format": FORMAT, "run": {"path": None if run_path is None else recorded_path(run_path, out),
+                                      "sha256": run.meta.get("sha256"), "step": run.step},
             "method": run.method, "adaptation": adaptation_settings(run),
             "adapt_steps": int(predictor.adapt_steps), **(record or {}), "sha256": digest}
     out.mkdir(parents=True, exist_ok=True)
@@ -205,7 +207,8 @@ def load_adapted(folder: str | Path, device: str = "cpu", run_dir: str | Path | 
         raise InputError(f"not a {FORMAT} file (format {meta.get('format')!r})", meta_path)
     validate.has_keys(meta, ("run", "method", "sha256"), "adapted.json", meta_path)
     recorded = validate.mapping(meta["run"], "run", meta_path)
-    run = load(run_dir if run_dir is not None else validate.text(recorded.get("path"), "run.path", meta_path), device)
+    run = load(run_dir if run_dir is not None else
+               resolve_recorded(validate.text(recorded.get("path"), "run.path", meta_path), folder), device)
     if run.meta.get("sha256") != recorded.get("sha256") or run.method != meta["method"]:
         raise InputError(f"adapted from the {meta['method']} run {recorded.get('path')} (sha256 "
                          f"{recorded.get('sha256')}), not from {run.meta['run_dir']} ({run.method}, sha256 "
@@ -229,7 +232,7 @@ def adapt_episode(run: Run, data: str | Path, episode_id: str, start_s: float = 
     predictor = adapt(run, examples)
     if run.model.delta_scale.device.type == "cuda":
         torch.cuda.synchronize(run.model.delta_scale.device)
-    record = {"data": window.data, "episode": window.episode, "embeddings": window.embeddings,
+    record = {"data": window.data if out is None else recorded_path(window.data, out), "episode": window.episode, "embeddings": window.embeddings,
               "window": {"start_step": window.start_step, "steps": window.steps, "seconds": window.seconds},
               "adapt_wall_s": time.perf_counter() - started}
     if out is not None:

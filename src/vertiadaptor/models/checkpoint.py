@@ -5,6 +5,9 @@ A run directory holds
     model.safetensors   model state (weights + normaliser buffers + alpha prior), with step and sha256
     model.json          {"format", "version", "method", "step", "sha256", "model": the method's config,
                          "stats": NormalizerStats, "training": TrainConfig | null, "data": {...}}
+
+    (``data.path``, the dataset store trained on, is relative to the run directory unless absolute:
+    ``files.recorded_path``).
     trainer-<S>.safetensors   optimizer moments, RNG, history (training only; ``vertiadaptor.checkpoints``)
 
 ``vertiadaptor.checkpoints`` owns the write order and the consistency check
@@ -23,7 +26,7 @@ import torch
 from .. import validate
 from ..checkpoints import MODEL_META, MODEL_WEIGHTS, tensors_digest
 from ..errors import InputError
-from ..files import read_json, read_tensors, write_json, write_tensors
+from ..files import read_json, read_tensors, resolve_recorded, write_json, write_tensors
 from .config import TrainConfig
 from .normalization import NormalizerStats
 from .registry import get_method, method_of
@@ -98,6 +101,15 @@ def read_model_json(run_dir: str | Path) -> dict:
     validate.mapping(meta["model"], "model", path)
     validate.text(meta.get("method", "va"), "method", path)
     return meta
+
+
+def training_store(meta: dict, run_dir: str | Path) -> Path | None:
+    """The dataset store a run was trained on (model.json ``data.path``, resolved against the run directory:
+    ``files.resolve_recorded``); None for a run trained on the synthetic family or recording none."""
+    data = meta.get("data")
+    if not isinstance(data, dict) or data.get("source") != "dataset" or not isinstance(data.get("path"), str):
+        return None
+    return resolve_recorded(data["path"], run_dir)
 
 
 def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> Run:

@@ -31,6 +31,7 @@ from .. import trainer
 from ..checkpoints import Checkpoint
 from ..dataset.contract import SamplerSplits
 from ..errors import InputError
+from ..files import recorded_path
 from .checkpoint import FORMAT, model_files, run_from
 from .config import TrainConfig
 from .evaluation import RolloutProtocol, evaluate
@@ -43,12 +44,16 @@ def _validation_protocol(cfg: TrainConfig) -> RolloutProtocol:
 
 
 class ModelTask(trainer.Task):
-    """One method's objective on F worlds x N windows a micro-batch, validated on held-out worlds."""
+    """One method's objective on F worlds x N windows a micro-batch, validated on held-out worlds; its model.json
+    records the data with a store's path relative to ``run_dir``."""
 
     weights_format = FORMAT
 
-    def __init__(self, model: torch.nn.Module, cfg: TrainConfig, data: SamplerSplits, device: torch.device):
+    def __init__(self, model: torch.nn.Module, cfg: TrainConfig, data: SamplerSplits, device: torch.device,
+                 run_dir: Path):
         self.model, self.cfg, self.data, self.device = model.to(device), cfg, data, device
+        self.recorded_data = {**data.description, **({"path": recorded_path(data.description["path"], run_dir)}
+                                                     if "path" in data.description else {})}
         self.objective = get_method(method_of(model.config)).objective(self.model, cfg)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.micro_batches, self.grad_clip = cfg.grad_accum, cfg.grad_clip
@@ -65,7 +70,7 @@ class ModelTask(trainer.Task):
         return evaluate(self.model, self.data.validation, _validation_protocol(self.cfg), self.device)
 
     def model_files(self) -> tuple[dict[str, torch.Tensor], dict]:
-        return model_files(self.model, self.cfg, {"data": self.data.description})
+        return model_files(self.model, self.cfg, {"data": self.recorded_data})
 
     def state(self) -> tuple[dict[str, torch.Tensor], dict]:
         return {"rng.sampler": self.generator.get_state()}, {}
@@ -99,14 +104,14 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
             run = run_from(ckpt.model_meta, ckpt.model_tensors, out)
             if run.training is None:
                 raise InputError("the model was saved without its training settings; it cannot be resumed", out)
-            return ModelTask(run.model, cfg, data, device)
+            return ModelTask(run.model, cfg, data, device, out)
         stats = estimate_stats(data.train, torch.Generator().manual_seed(cfg.seed + 777), cfg.stats_batches,
                                num_worlds=max(cfg.num_worlds, 8), num_trajectories=cfg.num_trajectories,
                                length=cfg.trajectory_length)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             model = get_method(name).model(model_config, stats)
-        return ModelTask(model, cfg, data, device)
+        return ModelTask(model, cfg, data, device, out)
 
     return trainer.fit(out, cfg, run_record(model_config, cfg, data), build, resume=resume, progress=progress,
                        desc=f"train {name}", stop_after=stop_after)
