@@ -28,7 +28,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "dataset": ("vertiadaptor.dataset.commands", "inspect and split dataset stores"),
     "embed": ("vertiadaptor.embed.commands", "train SWAE terrain embeddings and encode datasets"),
     "train": ("vertiadaptor.models.commands", "train a kinodynamic model (VA)"),
-    "adapt": ("vertiadaptor.models.adapt_command", "adapt a trained run on a window of a dataset episode"),
+    "adapt": ("vertiadaptor.evaluate.adapt_command", "adapt a trained run on a window of a dataset episode"),
     "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
     "ceiling": ("vertiadaptor.evaluate.ceiling_command", "VA's accuracy per adaptation source, up to its ceiling"),
     "navigate": ("vertiadaptor.navigate.commands", "drive unseen worlds with MPPI and the adapted models"),

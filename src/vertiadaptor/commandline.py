@@ -46,11 +46,13 @@ class LongOptions(OutputOptions):
     """Options every long command shares (train, embed train, embed encode, collect, evaluate, navigate): the
     one resume rule (``vertiadaptor.resume``) and the one progress reporter (``vertiadaptor.progress``)."""
 
-    resume: Annotated[bool, tyro.conf.FlagCreatePairsOff] = True
-    """resume what --out already holds when it was made with the same configuration (output of another one is
-    refused, naming the differing fields); --no-resume recomputes from scratch"""
-    progress: Annotated[bool, tyro.conf.FlagCreatePairsOff] = True
-    """a progress bar on stderr (so --json leaves it on); --no-progress: none"""
+    resume: Annotated[bool, tyro.conf.FlagCreatePairsOff, tyro.conf.arg(
+        help="recompute from scratch (without it, what --out already holds is resumed when it was made with the same "
+             "configuration; output of another one is refused, naming the differing fields)",
+        help_behavior_hint="(default: resume)")] = True
+    progress: Annotated[bool, tyro.conf.FlagCreatePairsOff, tyro.conf.arg(
+        help="no progress bar on stderr (without it one is drawn, also under --json)",
+        help_behavior_hint="(default: a progress bar)")] = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,6 +125,26 @@ def _parse_error_line(text: str) -> str:
     return " ".join(x for x in lines if x) or text.strip()
 
 
+_AS_TYRO_MAKES_IT = object()
+"""a marker on a type: its spec as tyro's own rules make it (:data:`_HELP_TEXT` passes it on)"""
+_HELP_TEXT = tyro.constructors.ConstructorRegistry()
+
+
+@_HELP_TEXT.primitive_rule
+def _readable_help(type_info: tyro.constructors.PrimitiveTypeInfo):
+    """tyro's spec of a type with help that reads right: an optional value's metavar without ``{None}|`` (``None``
+    is still accepted where a field's help gives it a meaning) and an empty sequence's default shown as none."""
+    if _AS_TYRO_MAKES_IT in type_info.markers:
+        return None
+    spec = tyro.constructors.ConstructorRegistry.get_primitive_spec(tyro.constructors.PrimitiveTypeInfo.make(
+        type_info.type, {*type_info.markers, _AS_TYRO_MAKES_IT}))
+    if not isinstance(spec, tyro.constructors.PrimitiveConstructorSpec):
+        return spec
+    shown = spec.str_from_instance
+    return dataclasses.replace(spec, metavar=spec.metavar.removeprefix("{None}|"),
+                               str_from_instance=lambda instance: shown(instance) or ["none"])
+
+
 def parse(cmd: Command, args: list[str], prog: str) -> Any:
     """The parsed command dataclass; a rejected flag or config raises ``SystemExit(2)`` after one
     ``error: ...`` line on stderr (tyro's own box is captured)."""
@@ -130,7 +152,8 @@ def parse(cmd: Command, args: list[str], prog: str) -> Any:
     captured = io.StringIO()
     try:
         with contextlib.redirect_stderr(captured):
-            return tyro.cli(config_type, args=args, prog=prog, description=cmd.help, default=default)
+            return tyro.cli(config_type, args=args, prog=prog, description=cmd.help, default=default,
+                            registry=_HELP_TEXT)
     except SystemExit as e:
         if e.code not in (0, None):
             print(f"error: {prog}: {_parse_error_line(captured.getvalue())} (see {prog} --help)", file=sys.stderr)

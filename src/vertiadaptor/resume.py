@@ -42,11 +42,16 @@ def differing_fields(recorded: dict, requested: dict, ignore: Iterable[str] = ()
     return _differing(_as_json(recorded), _as_json(requested), ignore)
 
 
+def differences(recorded: dict, requested: dict, ignore: Iterable[str] = ()) -> str:
+    """The differing fields (:func:`differing_fields`) with both values, ``"NAME: A there, B here; ..."``; empty
+    when the records agree."""
+    a, b = _as_json(recorded), _as_json(requested)
+    return "; ".join(f"{k}: {a.get(k, 'unset')} there, {b.get(k, 'unset')} here" for k in _differing(a, b, ignore))
+
+
 def check_same(recorded: dict, requested: dict, path: str | Path, ignore: Iterable[str] = ()) -> None:
     """InputError naming ``path`` and every differing field (with both values) unless the records agree."""
-    a, b = _as_json(recorded), _as_json(requested)
-    fields = _differing(a, b, ignore)
-    if fields:
-        detail = "; ".join(f"{k}: {a.get(k, 'unset')} there, {b.get(k, 'unset')} here" for k in fields)
+    detail = differences(recorded, requested, ignore)
+    if detail:
         raise InputError(f"holds output of another configuration ({detail}); give the same values, "
                          "--no-resume to recompute from scratch, or another --out", path)

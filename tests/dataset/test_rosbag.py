@@ -262,15 +262,17 @@ def test_gaps_split_and_short_pieces_are_dropped(site, tmp_path, capsys):
 
 def test_resume_adds_nothing_and_refuses_other_settings(site, tmp_path, capsys):
     bag = drive_bag(tmp_path / "drive.bag", 1)
-    argv = [bag, "--out", tmp_path / "d.zarr", "--odom-topic", "/odom", "--cmd-topic", "/cmd", "--world", site]
+    suffixless = str(site).removesuffix(".world.npz")  # a world path resolves without its suffix
+    argv = [bag, "--out", tmp_path / "d.zarr", "--odom-topic", "/odom", "--cmd-topic", "/cmd", "--world", suffixless]
     assert run(argv, capsys)[1]["new_episodes"] == 1
     files = sorted(p for p in (tmp_path / "d.zarr").rglob("*") if p.is_file() and "writer.lock" not in p.name)
     again = run(argv, capsys)[1]
     assert again["new_episodes"] == 0 and again["skipped"] == ["drive-0000"]
     assert sorted(p for p in (tmp_path / "d.zarr").rglob("*")
                   if p.is_file() and "writer.lock" not in p.name) == files
-    code, err = run([*argv, "--speed-scale", "2"], capsys)
-    assert code == 2 and "drive-0000" in err and "speed_scale" in err
+    code, err = run([*argv, "--speed-scale", "2", "--steer-scale", "0.5"], capsys)
+    assert code == 2 and "drive-0000" in err and "{" not in err, err
+    assert "(import.speed_scale: 1.0 there, 2.0 here; import.steer_scale: 1.0 there, 0.5 here)" in err, err
 
 
 def test_elevation_grid_map_becomes_the_world(tmp_path, capsys):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -74,3 +75,34 @@ def test_adapt_errors_are_one_line_naming_the_file(tiny_runs, tmp_path, capsys):
     assert err.count("\n") == 1 and f"{bare}: episode {episode!r} has no terrain codes" in err
     assert f"vertiadaptor embed encode --data {bare} --elevation {(tiny_runs / 'elevation').resolve()}" in err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_adapt_takes_tuned_settings_or_a_ridge(tiny_runs, tmp_path, capsys):
+    data = tiny_runs / "data.zarr"
+    episode = sorted(DatasetStore(data).episode_attrs())[0]
+    base = ["adapt", "--run", str(tiny_runs / "va"), "--data", str(data), "--episode", episode, "--seconds", "2.5",
+            "--json"]
+    results = tmp_path / "results.json"
+    results.write_text(json.dumps({"tuning": {"va-tuned": {"0": {"overrides": {"adapt_ridge": 3.0,
+                                                                               "adapt_towards_prior": True}}}}}))
+    run = api.load(tiny_runs / "va")
+    examples, _ = api.episode_examples(run, data, episode, seconds=2.5)
+    for flags, settings in ((["--tuned-from", str(results)], {"adapt_ridge": 3.0, "adapt_towards_prior": True}),
+                            (["--ridge", "10"], {"adapt_ridge": 10.0}),
+                            (["--tuned-from", str(results), "--ridge", "10"],
+                             {"adapt_ridge": 10.0, "adapt_towards_prior": True})):
+        out = tmp_path / "-".join(flags[::2]).strip("-")
+        assert cli.main([*base, *flags, "--out", str(out)]) == 0
+        summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        meta = json.loads((out / api.ADAPTED_META).read_text())
+        assert summary["adaptation"] == meta["adaptation"] and meta["adaptation"]["ridge"] == settings["adapt_ridge"]
+        assert meta["adaptation"]["adapt_towards_prior"] == settings.get("adapt_towards_prior", False)
+        want = run.model.with_adaptation(dataclasses.replace(run.model.config, **settings)).adapt(examples)
+        assert torch.equal(read_tensors(out / api.ADAPTED_WEIGHTS)["alpha"], want.adapted_state()["alpha"])
+    for args, message in ((["--run", str(tiny_runs / "mlp"), "--ridge", "1"], "--ridge sets VA's least-squares ridge"),
+                          (["--run", str(tiny_runs / "node"), "--tuned-from", str(results)],
+                           f"{results}: no tuned settings of node-tuned seed 0")):
+        assert cli.main(["adapt", "--data", str(data), "--episode", episode, "--seconds", "2.5", "--out",
+                         str(tmp_path / "x"), *args]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, err

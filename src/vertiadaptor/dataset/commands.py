@@ -14,7 +14,7 @@ from ..errors import ConfigError, InputError
 from ..files import check_output_path
 from ..sim.robots import parse_robot, robot_record
 from ..sim.simulator import DT_S
-from ..worlds.world import World
+from ..worlds.world import World, resolve_world
 from .patches import plot_patches
 from .rosbag import ImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
 from .splits import TRAIN, class_coverage, draw_splits, resolve_worlds
@@ -154,13 +154,14 @@ class ImportRosbagCommand(OutputOptions):
     """Import a real robot's drive from ROS 1 / ROS 2 bags (one episode a bag, split at gaps) into a dataset
     store, resampled to its 10 Hz step; re-running skips the episodes already stored (docs/data.md)."""
 
-    bags: Annotated[list[Path], tyro.conf.Positional]
+    bags: Annotated[list[Path], tyro.conf.Positional, tyro.conf.arg(help_behavior_hint="(one at least)")]
     """.bag / .mcap / .db3 files, ROS 2 bag folders, folders of ROS 1 bags"""
     out: Path
     """dataset store directory (created if missing)"""
     rosbag: Annotated[ImportConfig, tyro.conf.arg(name="")]
     world: Path | None = None
-    """the site's .world.npz, in the frame of the poses (instead of --elevation-topic)"""
+    """the site's world file (.world.npz, suffix optional), in the frame of the poses (instead of
+    --elevation-topic)"""
     robot: str = ""
     """the robot that drove (a named robot or a .json / .toml robot file), recorded in the episodes"""
 
@@ -183,7 +184,7 @@ def run_import_rosbag(cmd: ImportRosbagCommand) -> dict:
         if choice.fixed is None:
             raise ConfigError("--robot: a drive was made by one robot: give its name or file, not a random family")
         robot = robot_record(choice.fixed)
-    world = World.load(cmd.world) if cmd.world is not None else None
+    world = World.load(resolve_world(cmd.world)) if cmd.world is not None else None
     imported, dropped = [], []
     for path in paths:  # every bag read and checked before anything is written
         bag_world, episodes, short = episodes_of(read_bag(path, cfg), cfg, DT_S, world, robot)

@@ -26,7 +26,6 @@ folders (``metadata.yaml``) and, where ``rosbags`` reads them, single ``.mcap`` 
 from __future__ import annotations
 
 import functools
-import json
 import math
 import re
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ from scipy import ndimage
 from ..errors import ConfigError, InputError
 from ..files import check_name
 from ..frames import quat_to_euler_zyx, wrap_angle
+from ..resume import differences
 from ..worlds.classes import CLASSES, Hardness
 from ..worlds.world import MAX_CELL_M, MIN_SIZE_M, World, check_grid
 from .store import DatasetStore, Episode
@@ -470,12 +470,11 @@ def write_imported(store: DatasetStore, imported: list[tuple[World, list[Episode
         for world, episodes in imported:
             for episode in episodes:
                 if episode.id in have:
-                    there = have[episode.id]
-                    differ = [f"{k}: {json.dumps(there.get(k))} there, {json.dumps(episode.attrs.get(k))} here"
-                              for k in RESUME_ATTRS if json.dumps(there.get(k)) != json.dumps(episode.attrs.get(k))]
+                    differ = differences({k: have[episode.id].get(k) for k in RESUME_ATTRS},
+                                         {k: episode.attrs.get(k) for k in RESUME_ATTRS})
                     if differ:
                         raise InputError(f"episode {episode.id} was imported from another bag or with other settings "
-                                         f"({'; '.join(differ)}); give the same values or another --out", store.path)
+                                         f"({differ}); give the same values or another --out", store.path)
                     skipped.append(episode.id)
                     continue
                 store.add_world(world)
