@@ -7,12 +7,14 @@ import ast
 import dataclasses
 import importlib
 import inspect
+import re
 import textwrap
 import types
 import typing
 
 import pytest
 
+import vertiadaptor
 from vertiadaptor import cli
 
 
@@ -115,3 +117,36 @@ def test_every_option_has_a_help_line(group):
 def test_usage_line_names_the_command_once(argv, usage, capsys):
     assert cli.main([*argv, "--help"]) == 0
     assert capsys.readouterr().out.splitlines()[0].startswith(usage)
+
+
+@pytest.mark.parametrize("argv", [["evaluate"], ["dataset", "import-rosbag"], ["report"]])
+def test_help_says_what_the_flags_do(argv, capsys):
+    assert cli.main([*argv, "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "{None}" not in text and "(default: )" not in text, text
+    assert "(default: True)" not in text.split("--no-progress")[-1].split("--", 1)[0]
+    if argv == ["evaluate"]:
+        assert "--no-resume recompute from scratch; without it, what --out already holds is resumed" in text, text
+        assert "--no-progress no progress bar on stderr; without it one is drawn, also under --json (default: a " \
+               "progress bar)" in text, text
+        assert "--json-out PATH also write" in text and "(default: none)" in text, text
+
+
+def test_version_and_mistyped_commands(capsys):
+    assert cli.main(["--version"]) == 0
+    assert capsys.readouterr().out == f"vertiadaptor {vertiadaptor.__version__}\n"
+    assert cli.main(["evalute"]) == 2
+    assert capsys.readouterr().err.splitlines()[0] == "error: unknown group 'evalute' (did you mean 'evaluate'?)"
+    assert cli.main(["dataset", "improt-rosbag"]) == 2
+    assert capsys.readouterr().err.splitlines()[0] == \
+        "error: unknown command dataset 'improt-rosbag' (did you mean 'import-rosbag'?)"
+    assert cli.main(["zzz"]) == 2
+    assert capsys.readouterr().err.splitlines()[0] == "error: unknown group 'zzz'"
+
+
+def test_group_blurbs_name_every_method_and_preset():
+    from vertiadaptor.demo.presets import PRESETS
+    from vertiadaptor.models.registry import METHODS
+    for group, names in (("train", METHODS), ("demo", PRESETS)):
+        blurb = cli.GROUPS[group][1]
+        assert all(re.search(rf"\b{re.escape(n)}\b(?!-)", blurb) for n in names), (group, blurb)

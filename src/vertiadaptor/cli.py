@@ -11,9 +11,11 @@ reports a failure (``Command.failure``), after the result is printed.
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import sys
 
+from . import __version__
 from .commandline import Command, OutputOptions, emit, parse
 from .errors import VertiAdaptorError
 from .files import filesystem_error
@@ -25,15 +27,17 @@ GROUPS: dict[str, tuple[str, str]] = {
     "worlds": ("vertiadaptor.worlds.commands", "generate, import and show terrain worlds"),
     "sim": ("vertiadaptor.sim.commands", "drive the MuJoCo vehicle on a world"),
     "collect": ("vertiadaptor.collect.commands", "collect exploration data into a dataset store"),
-    "dataset": ("vertiadaptor.dataset.commands", "inspect and split dataset stores"),
-    "embed": ("vertiadaptor.embed.commands", "train SWAE terrain embeddings and encode datasets"),
-    "train": ("vertiadaptor.models.commands", "train a kinodynamic model (VA)"),
+    "dataset": ("vertiadaptor.dataset.commands", "import robot logs into dataset stores; inspect, split, verify, show"),
+    "embed": ("vertiadaptor.embed.commands", "train SWAE terrain embeddings, encode datasets, show and probe codes"),
+    "train": ("vertiadaptor.models.commands",
+              "train a kinodynamic model (va, mlp, node, maml; va-vel, mlp-vel, node-vel, maml-vel)"),
     "adapt": ("vertiadaptor.evaluate.adapt_command", "adapt a trained run on a window of a dataset episode"),
     "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
     "ceiling": ("vertiadaptor.evaluate.ceiling_command", "VA's accuracy per adaptation source, up to its ceiling"),
     "navigate": ("vertiadaptor.navigate.commands", "drive unseen worlds with MPPI and the adapted models"),
     "report": ("vertiadaptor.report.commands", "report.md and a self-contained report.html from results.json"),
-    "demo": ("vertiadaptor.demo.commands", "every stage end to end at one scale (tiny, demo, study, paper), resumable"),
+    "demo": ("vertiadaptor.demo.commands",
+             "every stage end to end at one scale (tiny, demo, study, paper, transfer, navigation), resumable"),
 }
 
 
@@ -42,7 +46,7 @@ def _group_commands(group: str) -> dict[str, Command]:
 
 
 def _usage() -> str:
-    lines = ["usage: vertiadaptor GROUP COMMAND [options]   (add --help anywhere)", "", "groups:"]
+    lines = ["usage: vertiadaptor GROUP COMMAND [options]   (add --help anywhere; --version)", "", "groups:"]
     lines += [f"  {g:<10} {h}" for g, (_, h) in GROUPS.items()]
     return "\n".join(lines)
 
@@ -53,11 +57,17 @@ def _group_usage(group: str) -> str:
     return "\n".join(lines)
 
 
+def _did_you_mean(word: str, choices) -> str:
+    """`` (did you mean 'X'?)`` with the closest of ``choices`` to a mistyped ``word``; empty when none is close."""
+    close = difflib.get_close_matches(word, list(choices), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def _resolve(argv: list[str]) -> tuple[Command, list[str], str] | str:
     """(command, its arguments, prog) of ``GROUP [COMMAND] args...``, or the usage text to show."""
     group, rest = argv[0], argv[1:]
     if group not in GROUPS:
-        return f"error: unknown group {group!r}\n{_usage()}"
+        return f"error: unknown group {group!r}{_did_you_mean(group, GROUPS)}\n{_usage()}"
     commands = _group_commands(group)
     if list(commands) == [group]:  # a single-command group: ``vertiadaptor train ...``
         name = group
@@ -66,7 +76,7 @@ def _resolve(argv: list[str]) -> tuple[Command, list[str], str] | str:
     else:
         name, rest = rest[0], rest[1:]
     if name not in commands:
-        return f"error: unknown command {group} {name!r}\n{_group_usage(group)}"
+        return f"error: unknown command {group} {name!r}{_did_you_mean(name, commands)}\n{_group_usage(group)}"
     return commands[name], rest, f"vertiadaptor {group}" if name == group else f"vertiadaptor {group} {name}"
 
 
@@ -75,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
+    if argv[0] == "--version":
+        print(f"vertiadaptor {__version__}")
+        return 0
     resolved = _resolve(argv)
     if isinstance(resolved, str):
         failed = resolved.startswith("error: ")

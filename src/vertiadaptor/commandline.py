@@ -44,15 +44,15 @@ class OutputOptions:
 @dataclasses.dataclass(kw_only=True)
 class LongOptions(OutputOptions):
     """Options every long command shares (train, embed train, embed encode, collect, evaluate, navigate): the
-    one resume rule (``vertiadaptor.resume``) and the one progress reporter (``vertiadaptor.progress``)."""
+    one resume rule (``vertiadaptor.resume``) and the one progress reporter (``vertiadaptor.progress``). Each is
+    one flag, ``--no-resume`` / ``--no-progress``, and its help line describes that flag."""
 
-    resume: Annotated[bool, tyro.conf.FlagCreatePairsOff, tyro.conf.arg(
-        help="recompute from scratch (without it, what --out already holds is resumed when it was made with the same "
-             "configuration; output of another one is refused, naming the differing fields)",
-        help_behavior_hint="(default: resume)")] = True
-    progress: Annotated[bool, tyro.conf.FlagCreatePairsOff, tyro.conf.arg(
-        help="no progress bar on stderr (without it one is drawn, also under --json)",
-        help_behavior_hint="(default: a progress bar)")] = True
+    resume: Annotated[bool, tyro.conf.FlagCreatePairsOff, tyro.conf.arg(help_behavior_hint="(default: resume)")] = True
+    """recompute from scratch; without it, what --out already holds is resumed when it was made with the same
+    configuration (output of another one is refused, naming the differing fields)"""
+    progress: Annotated[bool, tyro.conf.FlagCreatePairsOff,
+                        tyro.conf.arg(help_behavior_hint="(default: a progress bar)")] = True
+    """no progress bar on stderr; without it one is drawn, also under --json"""
 
 
 @dataclasses.dataclass(frozen=True)

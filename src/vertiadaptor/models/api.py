@@ -232,7 +232,8 @@ def adapt_episode(run: Run, data: str | Path, episode_id: str, start_s: float = 
     predictor = adapt(run, examples)
     if run.model.delta_scale.device.type == "cuda":
         torch.cuda.synchronize(run.model.delta_scale.device)
-    record = {"data": window.data if out is None else recorded_path(window.data, out), "episode": window.episode, "embeddings": window.embeddings,
+    record = {"data": window.data if out is None else recorded_path(window.data, out), "episode": window.episode,
+              "embeddings": window.embeddings,
               "window": {"start_step": window.start_step, "steps": window.steps, "seconds": window.seconds},
               "adapt_wall_s": time.perf_counter() - started}
     if out is not None:

@@ -59,5 +59,5 @@ def run_train(cmd: TrainCommand) -> dict:
     return {**result, "data": {"arg": cmd.data, **data.description}, "preset": cmd.preset}
 
 
-COMMANDS = {"train": Command(TrainCommand, run_train, "train a kinodynamic model (va, mlp, maml, node) on a dataset",
+COMMANDS = {"train": Command(TrainCommand, run_train, f"train a kinodynamic model ({', '.join(METHODS)}) on a dataset",
                              train_defaults)}
