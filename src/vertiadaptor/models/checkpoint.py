@@ -5,10 +5,10 @@ A run directory holds
     model.safetensors   model state (weights + normaliser buffers + alpha prior), with step and sha256
     model.json          {"format", "version", "method", "step", "sha256", "model": the method's config,
                          "stats": NormalizerStats, "training": TrainConfig | null, "data": {...}}
-
-    (``data.path``, the dataset store trained on, is relative to the run directory unless absolute:
-    ``files.recorded_path``).
     trainer-<S>.safetensors   optimizer moments, RNG, history (training only; ``vertiadaptor.checkpoints``)
+
+(model.json's ``data.path``, the dataset store trained on, is relative to the run directory unless absolute:
+``files.recorded_path``; :func:`training_store` resolves it.)
 
 ``vertiadaptor.checkpoints`` owns the write order and the consistency check
 (trainer state first, model last; resume checks step and hash). The method
