@@ -1,11 +1,15 @@
-"""Streaming predict-then-update evaluation (evaluate/streaming.py) on drives made by known coefficients."""
+"""The streaming protocol (evaluate/streaming.py): predictors in effect at each query start, on drives made by
+known coefficients, and ``evaluate --protocol streaming`` end to end."""
+
+import json
 
 import pytest
 import torch
 
 from vertiadaptor.dataset import SyntheticFamily, Transitions
 from vertiadaptor.errors import DegenerateDataError
-from vertiadaptor.evaluate.streaming import STREAM_MODES, stream_errors
+from vertiadaptor import cli
+from vertiadaptor.evaluate.streaming import STREAM_MODES, WindowPredictors, stream_predictors, streams
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.models import VA, RLSConfig, VAConfig
 from vertiadaptor.models.losses import pose_error
@@ -35,18 +39,44 @@ def _switching_drive(model, length=100, switch=50):
     return Transitions(pose[:-1], controls, embedding, pose[1:], torch.cat([pose[:1], pose[:-2]]))
 
 
-def test_once_is_the_buffer_solve_rolled_out_from_every_step(model):
-    drive = _switching_drive(model)
-    out = stream_errors(model, drive, buffer=25, horizon=8)
-    assert set(out) == set(STREAM_MODES) and all(v.shape == (100 - 25 - 8 + 1,) for v in out.values())
-    pred = model.adapt(drive.slice(slice(0, 25)))
+def _window_mse(predictors, drive, starts, horizon=8):
+    """MSE of each window ``(len(starts),)`` rolled out by its predictor (the oracle: one rollout at a time)."""
     poses = torch.cat([drive.pose, drive.next_pose[-1:]])
+    out = []
     with torch.no_grad():
-        for i, t in ((0, 25), (40, 65)):
-            traj = pred.rollout(drive.pose[t], drive.control[t:t + 8], drive.embedding[t:t + 8])
-            want = pose_error(traj[1:], poses[t + 1:t + 9]).pow(2).mean()
-            torch.testing.assert_close(out["once"][i], want.float())
-    assert out["rls"][0] == pytest.approx(float(out["once"][0]), rel=1e-5)  # nothing observed yet
+        for p, t in zip(predictors, starts):
+            traj = p.rollout(drive.pose[t], drive.control[t:t + horizon], drive.embedding[t:t + horizon])
+            out.append(float(pose_error(traj[1:], poses[t + 1:t + horizon + 1]).pow(2).mean()))
+    return torch.tensor(out)
+
+
+def test_once_and_dagger_are_the_solves_on_what_came_before(model):
+    drive = _switching_drive(model)
+    starts = list(range(25, 100 - 8 + 1))
+    preds, seconds = stream_predictors(model, drive, 25, starts, period=20)
+    assert set(preds) == set(STREAM_MODES) == set(streams(model)) and all(len(v) == len(starts) for v in preds.values())
+    once = model.adapt(drive.slice(slice(0, 25)))
+    for i, t in enumerate(starts):
+        torch.testing.assert_close(preds["once"][i].alpha, once.alpha)
+        tau = 25 + (t - 25) // 20 * 20  # the last re-adaptation at or before t, on the 25 transitions before it
+        torch.testing.assert_close(preds["dagger"][i].alpha, model.adapt(drive.slice(slice(tau - 25, tau))).alpha)
+    assert len(seconds["once"]) == 1 and len(seconds["dagger"]) == len(range(45, 93, 20))
+    assert len(seconds["rls"]) == 1 + (starts[-1] - 25)  # the start, then one update a transition observed
+    torch.testing.assert_close(preds["rls"][0].alpha, once.alpha, rtol=1e-4, atol=1e-5)  # nothing observed yet
+
+
+def test_window_predictors_roll_each_window_out_with_its_own(model):
+    drive = _switching_drive(model)
+    starts = list(range(25, 93, 3))
+    preds, _ = stream_predictors(model, drive, 25, starts, period=10)
+    x0, u, e = (torch.stack([x[t:t + 8] for t in starts]) for x in (drive.pose, drive.control, drive.embedding))
+    with torch.no_grad():
+        got = WindowPredictors(preds["dagger"], 8).rollout(x0[:, 0], u, e)
+        want = torch.stack([p.rollout(x0[i, 0], u[i], e[i]) for i, p in enumerate(preds["dagger"])])
+        torch.testing.assert_close(got, want)
+        one = WindowPredictors(preds["dagger"], 8).predict(x0.reshape(-1, 6), u.reshape(-1, 2), e.reshape(-1, 128))
+        torch.testing.assert_close(one, torch.stack([p.predict(x0[i], u[i], e[i])
+                                                     for i, p in enumerate(preds["dagger"])]).reshape(-1, 6))
 
 
 def test_rls_tracks_the_switch_that_once_and_dagger_lag_behind(model):
@@ -54,7 +84,9 @@ def test_rls_tracks_the_switch_that_once_and_dagger_lag_behind(model):
     forgetting 0.9 predicts 8-step windows far better than VA* (fixed) and VA-dagger (5 s windows, every 5 s).
     Measured: mean MSE 2.5e-6 (rls), 6.0e-4 (once), 3.9e-4 (dagger); before the switch all < 1.4e-7."""
     drive = _switching_drive(model)
-    out = stream_errors(model, drive, buffer=25, horizon=8, rls=RLSConfig(forgetting=0.9))
+    starts = list(range(25, 100 - 8 + 1))
+    preds, _ = stream_predictors(model, drive, 25, starts, period=50, rls=RLSConfig(forgetting=0.9))
+    out = {m: _window_mse(preds[m], drive, starts) for m in STREAM_MODES}
     before = slice(0, 50 - 25 - 8)  # windows that end before the switch
     after = slice(70 - 25, None)  # windows from 20 steps after the switch
     assert max(float(out[m][before].max()) for m in STREAM_MODES) < 1e-6
@@ -67,10 +99,32 @@ def test_degenerate_drives_are_user_errors(model):
     rank <= 6) adapted without a ridge, raise DegenerateDataError with what to change, not a ValueError."""
     drive = _switching_drive(model, length=30, switch=30)
     with pytest.raises(DegenerateDataError, match="longer drive"):
-        stream_errors(model, drive, buffer=25, horizon=8)
+        stream_predictors(model, drive, 40, [40], period=10)
     torch.manual_seed(2)
     flat = VA(VAConfig(k=8, hidden=16, embed_hidden=8, adapt_ridge=0.0), model.conditioning.stats())
     still = Transitions(*(t.expand(40, -1) for t in (torch.zeros(6), torch.zeros(2), torch.zeros(128),
                                                       torch.zeros(6), torch.zeros(6))))
     with pytest.raises(DegenerateDataError, match="more .*adaptation data or a larger ridge"):
-        stream_errors(flat, still, buffer=20, horizon=4)
+        stream_predictors(flat, still, 20, [20, 30], period=10)
+
+
+def test_evaluate_streaming_scores_every_mode_and_its_once_is_same_drive(tiny_runs, tmp_path, capsys):
+    """``evaluate --protocol streaming``: VA streams once, dagger and rls, a baseline once and dagger; the once
+    rows are the same-drive protocol's numbers, and every mode keeps its prior for the paired intervals."""
+    base = ["evaluate", "--runs", str(tiny_runs / "va"), str(tiny_runs / "mlp"), "--data", str(tiny_runs / "data.zarr"),
+            "--examples", "12", "--horizon", "4", "--max-horizon", "8", "--score-seconds", "1.6", "--no-tuned",
+            "--json"]
+    res = {}
+    for protocol in ("same-drive", "streaming"):
+        assert cli.main(base + ["--out", str(tmp_path / protocol), "--protocol", protocol,
+                                "--stream-period-s", "0.5"]) == 0
+        res[protocol] = json.loads((tmp_path / protocol / "results.json").read_text())
+    capsys.readouterr()
+    streamed = res["streaming"]["mse"]
+    assert {"va", "va-dagger", "va-rls", "mlp", "mlp-dagger", "bicycle", "bicycle-dagger"} == set(streamed)
+    for label in ("va", "mlp"):
+        assert streamed[label]["all"]["mean"] == pytest.approx(res["same-drive"]["mse"][label]["all"]["mean"], rel=1e-6)
+    rows = res["streaming"]["per_world"]["va-dagger"]["0"]
+    assert all(r["prior"] == res["streaming"]["per_world"]["va"]["0"][w]["prior"] for w, r in rows.items())
+    assert all(r["updates"] >= 1 and r["update_share"] == pytest.approx(r["update_s"] / 0.1) for r in rows.values())
+    assert "va-rls" in res["streaming"]["paired_vs_prior"]

@@ -56,9 +56,11 @@ class EvalProtocol:
     adapt_seconds: float | None = None
     """the buffer in seconds instead: sets examples = round(adapt_seconds / 0.1 s) (an --examples other than that
     and the default is refused); the protocol records examples and clears this"""
-    protocol: Literal["other-drive", "same-drive"] = "other-drive"
+    protocol: Literal["other-drive", "same-drive", "streaming"] = "other-drive"
     """other-drive: one buffer per world, queries from its other episodes; same-drive: each long enough episode
-    adapted on its first --examples transitions and scored from every pose of its next --score-seconds"""
+    adapted on its first --examples transitions and scored from every pose of its next --score-seconds;
+    streaming: same-drive's windows, each scored by every adaptation mode as it stands when the window starts
+    (``streaming.py``: once, dagger, rls)"""
     score_seconds: float = 42.2
     """same-drive: seconds after the buffer whose poses start the query windows (the paper's 42.2 s)"""
     terrain_at: Literal["logged", "predicted"] = "logged"
@@ -71,6 +73,10 @@ class EvalProtocol:
     buffers: int | None = None
     """other-drive: how many of a world's long enough drives are the buffer in turn, each scored on the world's
     other drives (None: every one; 1: the first only)"""
+    stream_period_s: float = 5.0
+    """streaming: seconds between the dagger mode's re-adaptations (each on the last ``examples`` transitions)"""
+    stream_forgetting: float = 0.99
+    """streaming: the rls mode's forgetting factor (``models.rls.RLSConfig``)"""
     query_stride: int = 10
     """other-drive: steps between the starts of consecutive query windows"""
     max_queries: int = 64
@@ -89,9 +95,22 @@ class EvalProtocol:
                 or self.max_queries < 1 or (self.buffers is not None and self.buffers < 1):
             raise ConfigError(f"invalid EvalProtocol: need examples, query_stride, max_queries, buffers >= 1 and "
                               f"1 <= horizon <= max_horizon; got {self}")
-        if self.protocol == "same-drive" and self.score_steps < self.max_horizon:
+        if not (self.stream_period_s >= DT_S and 0 < self.stream_forgetting <= 1):
+            raise ConfigError(f"invalid EvalProtocol: need stream_period_s >= {DT_S} and 0 < stream_forgetting <= 1; "
+                              f"got {self.stream_period_s!r}, {self.stream_forgetting!r}")
+        if self.same_drive and self.score_steps < self.max_horizon:
             raise ConfigError(f"--score-seconds {self.score_seconds:g} ({self.score_steps} transitions) is shorter "
                               f"than a query window (--max-horizon {self.max_horizon})")
+
+    @property
+    def same_drive(self) -> bool:
+        """Problems and windows of the same-drive protocol (same-drive and streaming)."""
+        return self.protocol in ("same-drive", "streaming")
+
+    @property
+    def stream_period(self) -> int:
+        """streaming: steps between re-adaptations, ``round(stream_period_s / 0.1 s)``."""
+        return round(self.stream_period_s / DT_S)
 
     @property
     def score_steps(self) -> int:
@@ -167,7 +186,7 @@ def query_starts(episodes: list[EpisodeArrays], buffer_episode: int, protocol: E
     thinned to ``max_queries``; same-drive, every step of ``buffer_episode`` from ``examples`` on whose window
     ends by ``examples + score_steps`` and inside the episode."""
     H, M = protocol.max_horizon, protocol.examples
-    if protocol.protocol == "same-drive":
+    if protocol.same_drive:
         end = min(M + protocol.score_steps, len(episodes[buffer_episode].control))
         return [(buffer_episode, t0) for t0 in range(M, end - H + 1)]
     others = [i for i in range(len(episodes)) if i != buffer_episode]
@@ -197,7 +216,7 @@ def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | N
     drive, in episode order, sharing the world's name: same-drive every long enough episode, other-drive the
     first ``buffers`` of them), and the skipped worlds (name -> reason)."""
     episodes = load_world_episodes(store, worlds, embeddings)
-    same = protocol.protocol == "same-drive"
+    same = protocol.same_drive
     need = protocol.examples + protocol.max_horizon if same else protocol.examples
     out, skipped = [], {}
     for key in worlds:

@@ -141,7 +141,8 @@ def _by_label(tasks: list[RunTask], done: dict[int, list[dict]]) -> tuple[dict, 
                 entry["runs"].append(str(task.path))
             entry["seeds"].append(e["seed"])
             per_world.setdefault(e["label"], {})[e["seed"]] = e["rows"]
-            predicted.setdefault(e["label"], (e["seed"], e["poses"]))
+            if e["poses"] is not None:  # a streaming mode's windows have no one shown rollout
+                predicted.setdefault(e["label"], (e["seed"], e["poses"]))
             if e["tuning"] is not None:
                 tuning.setdefault(e["label"], {})[e["seed"]] = e["tuning"]
     return methods, tuning, per_world, predicted

@@ -19,6 +19,7 @@ import torch
 from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..models import api
+from ..models import RLSConfig
 from ..models.bicycle import REFERENCE, KinematicBicycle
 from ..models.holdout import holdout_loss, split_holdout
 from ..models.metrics import Terrain, accuracy, lookup_rollout
@@ -27,6 +28,7 @@ from .config import EvaluateConfig
 from .inputs import EvalInputs, earlier_choice
 from .labels import gets_tuned, label_of, seed_of
 from .protocol import EvalWorld
+from .streaming import STREAM_MODES, WindowPredictors, stream_predictors, streams, update_times
 from .tuning import tune_adaptation, tuned_config
 
 
@@ -58,6 +60,8 @@ def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: t
                "adapt_steps_run": getattr(adapted, "steps_run", adapted.adapt_steps),
                "prior": priors[w.name]["prior"] if priors is not None else
                accuracy(model.prior(), w.queries, p.horizon, model.delta_scale, lookup)}
+        if p.protocol == "streaming":
+            row["stream"] = _stream_rows(model, adapted, w, p, lookup)
         holdout = getattr(getattr(model, "config", None), "adapt_holdout", 0.0)
         if holdout > 0:
             row["holdout"] = _holdout_check(model, adapted, w.buffer(p.examples), holdout)
@@ -74,6 +78,25 @@ def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: t
                                         previous_pose=previous)[0] if lookup is None else \
                     lookup_rollout(adapted, w.queries.pose[q, 0], w.queries.control[q], lookup, previous)[0]
     return {name: _mean_rows(rows) for name, rows in problems.items()}, poses.tolist()
+
+
+def _stream_rows(model, once, world: EvalWorld, p, lookup: Terrain | None) -> dict:
+    """Per streaming mode after ``once`` (``streaming.py``): the accuracy of every window rolled out by the
+    predictor in effect when it starts, and the update times; ``prior`` is the unadapted model's."""
+    ep = world.buffer_episode
+    drive = world.stretch(ep, 0, len(world.episodes[ep].control))
+    predictors, seconds = stream_predictors(model, drive, p.examples, world.queries.source[:, 1], p.stream_period,
+                                            RLSConfig(forgetting=p.stream_forgetting))
+    predictors["once"] = [once] * len(world.queries)
+    H = world.queries.control.shape[1]
+    rows = {}
+    for mode in streams(model)[1:]:
+        windows = WindowPredictors(predictors[mode], H)
+        times = update_times(seconds[mode])
+        steps = float(np.mean([getattr(q, "adapt_steps", 0) for q, _ in windows.groups]))
+        rows[mode] = {**accuracy(windows, world.queries, p.horizon, model.delta_scale, lookup),
+                      "adapt_s": times["update_s"], "adapt_steps": steps, "adapt_steps_run": steps, **times}
+    return rows
 
 
 def _mean_rows(rows: list):
@@ -139,6 +162,19 @@ def evaluate_run(task: RunTask) -> list[dict]:
         rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows, terrain=terrain)
         entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
                         "tuning": {"overrides": overrides, "table": table}})
+    if cfg.protocol.protocol == "streaming":
+        entries = [split for entry in entries for split in _stream_entries(entry)]
     for entry in entries:
         entry["run_wall_s"] = time.perf_counter() - started
     return entries
+
+
+def _stream_entries(entry: dict) -> list[dict]:
+    """An entry of the streaming protocol as one entry a mode: the label itself (``once``) and
+    ``<label>-dagger`` / ``<label>-rls`` (:data:`~.streaming.STREAM_MODES`), whose rows keep the prior."""
+    modes = sorted({m for row in entry["rows"].values() for m in row.get("stream", {})}, key=STREAM_MODES.index)
+    out = [{**entry, "rows": {w: {k: v for k, v in row.items() if k != "stream"} for w, row in entry["rows"].items()}}]
+    for mode in modes:
+        rows = {w: {**row["stream"][mode], "prior": row["prior"]} for w, row in entry["rows"].items()}
+        out.append({**entry, "label": f"{entry['label']}-{mode}", "rows": rows, "poses": None, "tuning": None})
+    return out

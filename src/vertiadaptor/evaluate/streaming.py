@@ -1,63 +1,135 @@
-"""Streaming evaluation: predict-then-update along one drive whose surface may change.
+"""The streaming protocol: along each test drive, every model adapted only on what came before each query.
 
-At every step t of a contiguous drive (10 Hz) each adaptation mode rolls its
-*current* predictor out ``horizon`` steps from the logged pose ``x_t`` (and the
-pose before it) under the logged controls and terrain codes, scores the
-squared 6-DoF pose error against ``x_{t+1..t+H}`` (the paper's MSE over the
-window), and only then observes transition t:
+``evaluate --protocol streaming`` cuts the problems of the same-drive protocol
+(one per long enough drive: the buffer is its first ``examples`` transitions,
+query windows start at every step after it) and scores every query window
+with the predictor each adaptation mode has in effect when the window starts,
+having observed only the transitions before that step:
 
-* ``once`` (VA*): adapted on the first ``buffer`` transitions, then fixed;
-* ``dagger`` (VA-dagger, :class:`~vertiadaptor.models.OnlineAdapter`): the last
-  ``window`` transitions every ``period``;
-* ``rls`` (VA-double-dagger, :class:`~vertiadaptor.models.RLSAdapter`): from
-  VA* on the first ``buffer`` transitions, updated every transition.
+* ``once`` (VA*, and every baseline's one adaptation): adapted on the buffer,
+  then fixed (the same-drive number);
+* ``dagger`` (VA-dagger, and the baselines' dagger variants): adapted again
+  every ``stream_period_s`` on the last ``examples`` transitions, with the
+  model's own settings (tuned ones for a tuned label);
+* ``rls`` (VA-double-dagger, VA-type models only): recursive least squares
+  (``models.rls``) from VA* on the buffer, updated after every transition,
+  forgetting factor ``stream_forgetting``.
 
-Scoring starts after the buffer, so every mode has seen the same data when its
-first window is scored.
+Every mode has seen the same buffer when its first window is scored. Each
+update's wall time is recorded (``update_s``: the mean; ``update_share``: of
+the 100 ms control period).
 """
 
 from __future__ import annotations
 
+import time
+from typing import Sequence
+
 import torch
 
+from ..control import DT_S
 from ..dataset.contract import Transitions
 from ..errors import DegenerateDataError
-from ..models import VA, OnlineAdapter, RLSAdapter, RLSConfig
-from ..models.losses import pose_error
+from ..models import VA, RLSAdapter, RLSConfig
+from ..models.predictor import Predictor
 
 STREAM_MODES = ("once", "dagger", "rls")
 
 
-@torch.no_grad()
-def stream_errors(model: VA, drive: Transitions, buffer: int, horizon: int = 8, rls: RLSConfig | None = None,
-                  window: int = 50, period: int = 50) -> dict[str, torch.Tensor]:
-    """Per mode (:data:`STREAM_MODES`), the rollout MSE ``(M - buffer - horizon + 1,)`` at steps
-    ``t = buffer .. M - horizon`` of a contiguous ``drive`` ``(M, ·)`` with previous poses.
+def streams(model) -> tuple[str, ...]:
+    """The modes a model streams in: all three for an adapting VA-type model, ``once`` and ``dagger`` else."""
+    return STREAM_MODES if isinstance(model, VA) and model.fixed_alpha is None else STREAM_MODES[:2]
 
-    A drive too short for the buffer, or a buffer whose least squares is degenerate (too few or constant
-    transitions for the model's ridge), raises ``DegenerateDataError``."""
-    M = len(drive)
-    if drive.previous_pose is None:
-        raise ValueError("streaming needs a drive with previous poses (Transitions.previous_pose)")
-    if not 1 <= buffer <= M - horizon:
-        raise DegenerateDataError(f"a drive of {M} transitions has no room for a buffer of {buffer} and {horizon}-step "
-                                  "rollouts after it: give a longer drive, or a buffer of 1 .. M - horizon")
-    start = drive.slice(slice(0, buffer))
-    once = model.adapt(start)
-    dagger = OnlineAdapter(model, window=window, period=period, min_samples=min(10, window))
-    recursive = RLSAdapter(model, rls, examples=start)
-    for t in range(buffer):
-        dagger.observe(drive.pose[t], drive.control[t], drive.embedding[t], drive.next_pose[t],
-                       drive.previous_pose[t])
-    truth = torch.cat([drive.pose, drive.next_pose[-1:]])  # poses 0 .. M
-    errors: dict[str, list[float]] = {mode: [] for mode in STREAM_MODES}
-    for t in range(buffer, M - horizon + 1):
-        steps = slice(t, t + horizon)
-        for mode, predictor in (("once", once), ("dagger", dagger.predictor), ("rls", recursive.predictor)):
-            traj = predictor.rollout(drive.pose[t], drive.control[steps], drive.embedding[steps],
-                                     previous_pose=drive.previous_pose[t])
-            errors[mode].append(float(pose_error(traj[1:], truth[t + 1:t + horizon + 1]).pow(2).mean()))
-        for adapter in (dagger, recursive):
-            adapter.observe(drive.pose[t], drive.control[t], drive.embedding[t], drive.next_pose[t],
-                            drive.previous_pose[t])
-    return {mode: torch.tensor(e) for mode, e in errors.items()}
+
+@torch.no_grad()
+def stream_predictors(model, drive: Transitions, buffer: int, starts: Sequence[int], period: int,
+                      rls: RLSConfig | None = None) -> tuple[dict[str, list[Predictor]], dict[str, list[float]]]:
+    """Per mode of :func:`streams`, the predictor in effect at each of ``starts`` (steps of the contiguous
+    ``drive`` ``(M, ·)`` with previous poses, ascending, each at least ``buffer``), and each update's seconds.
+
+    ``dagger`` re-adapts at steps ``buffer + j * period`` on the ``buffer`` transitions before them; ``rls``
+    observes every transition before a start. A drive with no room for the buffer raises
+    ``DegenerateDataError``."""
+    starts = [int(t) for t in starts]
+    if not 1 <= buffer <= len(drive) or any(t < buffer for t in starts) or starts != sorted(starts):
+        raise DegenerateDataError(f"a drive of {len(drive)} transitions has no room for a buffer of {buffer} before "
+                                  "ascending query starts: give a longer drive, or a buffer of 1 .. M")
+    seconds: dict[str, list[float]] = {mode: [] for mode in streams(model)}
+    timed = _timer(seconds)
+    first = drive.slice(slice(0, buffer))
+    once = timed("once", model.adapt, first)
+    out: dict[str, list[Predictor]] = {"once": [once] * len(starts), "dagger": []}
+    current = {buffer: once}
+    for t in starts:
+        tau = buffer + (t - buffer) // period * period
+        if tau not in current:
+            current = {tau: timed("dagger", model.adapt, drive.slice(slice(tau - buffer, tau)))}
+        out["dagger"].append(current[tau])
+    if "rls" in seconds:
+        adapter = timed("rls", RLSAdapter, model, rls, first)
+        out["rls"], seen = [], buffer
+        for t in starts:
+            for s in range(seen, t):
+                timed("rls", adapter.observe, drive.pose[s], drive.control[s], drive.embedding[s], drive.next_pose[s],
+                      drive.previous_pose[s])
+            seen = max(seen, t)
+            out["rls"].append(adapter.predictor)
+    return out, seconds
+
+
+def _timer(seconds: dict[str, list[float]]):
+    def timed(mode: str, fn, *args):
+        t0 = time.perf_counter()
+        result = fn(*args)
+        seconds[mode].append(time.perf_counter() - t0)
+        return result
+    return timed
+
+
+def update_times(seconds: list[float]) -> dict:
+    """``updates`` (count), ``update_s`` (mean seconds) and ``update_share`` (of the control period)."""
+    mean = sum(seconds) / len(seconds) if seconds else 0.0
+    return {"updates": len(seconds), "update_s": mean, "update_share": mean / DT_S}
+
+
+class WindowPredictors:
+    """Q query windows of H steps, each rolled out by its own predictor (``predictors[q]``): the
+    ``rollout`` / ``predict`` of the shared interface on states ``(Q, 6)`` (window q: row q) or ``(Q*H, 6)``
+    (the windows' transitions in order: row // H), as ``models.metrics.accuracy`` calls them."""
+
+    adapt_steps = 0
+
+    def __init__(self, predictors: Sequence[Predictor], steps: int):
+        self.predictors, self.steps = list(predictors), steps
+        self.motion_input = bool(getattr(self.predictors[0], "motion_input", False))
+        groups: dict[int, list[int]] = {}
+        for q, p in enumerate(self.predictors):
+            groups.setdefault(id(p), []).append(q)
+        self.groups = [(self.predictors[qs[0]], torch.tensor(qs)) for qs in groups.values()]
+
+    def _window_of_row(self, rows: int) -> torch.Tensor:
+        Q = len(self.predictors)
+        if rows == Q:
+            return torch.arange(Q)
+        if rows == Q * self.steps:
+            return torch.arange(rows) // self.steps
+        raise ValueError(f"{rows} states are neither the {Q} windows nor their {Q * self.steps} transitions")
+
+    def _by_group(self, call, first: torch.Tensor, *rest: torch.Tensor | None) -> torch.Tensor:
+        window = self._window_of_row(first.shape[0])
+        out = None
+        for predictor, qs in self.groups:
+            rows = torch.isin(window, qs)
+            part = call(predictor, first[rows], *(None if r is None else r[rows] for r in rest))
+            if out is None:
+                out = part.new_zeros(first.shape[0], *part.shape[1:])
+            out[rows] = part
+        return out
+
+    def predict(self, state, control, embedding, previous_pose=None) -> torch.Tensor:
+        return self._by_group(lambda p, x, u, e, prev: p.predict(x, u, e, previous_pose=prev),
+                              state, control, embedding, previous_pose)
+
+    def rollout(self, x0, controls, embeddings, previous_pose=None) -> torch.Tensor:
+        return self._by_group(lambda p, x, u, e, prev: p.rollout(x, u, e, previous_pose=prev),
+                              x0, controls, embeddings, previous_pose)

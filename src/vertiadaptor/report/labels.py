@@ -39,8 +39,16 @@ def _in_paper_configuration(results: dict, label: str) -> bool:
     return label == method and is_baseline(results, label) and not method.startswith("va")
 
 
+STREAMED = {"-dagger": "†", "-rls": "‡"}
+"""the streaming protocol's modes after the first adaptation (``evaluate.streaming``) and their marks"""
+
+
 def name(results: dict, label: str) -> str:
-    """The label as the tables show it: ``VA``, ``VA (tuned)``, ``VA-nosem``, ``NODE (paper)``, ``bicycle``."""
+    """The label as the tables show it: ``VA``, ``VA (tuned)``, ``VA-nosem``, ``NODE (paper)``, ``bicycle``;
+    a streaming mode marked: ``VA (tuned)†`` (re-adapted periodically), ``VA‡`` (recursive least squares)."""
+    for suffix, mark in STREAMED.items():
+        if label.endswith(suffix):
+            return name(results, label.removesuffix(suffix)) + mark
     method = method_of(results, label)
     bare = label.removesuffix(TUNED)
     flags = bare[len(method):] if bare.startswith(method) else ""
@@ -71,6 +79,13 @@ def _tuned(results: dict, label: str) -> str:
 def configuration(results: dict, label: str) -> str | None:
     """What a label's configuration is, as its footnote says it (None for an ablation variant, which the
     ablation table's note explains)."""
+    for suffix in STREAMED:
+        if label.endswith(suffix):
+            p = results.get("protocol", {})
+            how = (f"re-adapted every {setting(p.get('stream_period_s', '?'))} s on the last {p.get('examples', '?')} "
+                   "transitions" if suffix == "-dagger" else
+                   f"recursive least squares after every transition (forgetting {setting(p.get('stream_forgetting', '?'))})")
+            return f"Streaming: {configuration(results, label.removesuffix(suffix)) or name(results, label.removesuffix(suffix))}; then {how}."
     if label == method_of(results, label) and label.startswith("va"):
         return "Coefficients from one regularised least-squares solve on the buffer (the paper's adaptation)."
     if label == CAPACITY_MATCHED:

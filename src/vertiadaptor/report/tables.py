@@ -106,9 +106,14 @@ def protocol_text(results: dict) -> str:
     """The protocol in words: which driving adapts and which scores a model, where rollouts read the terrain."""
     p = results["protocol"]
     examples = p.get("examples", "?")
-    if p.get("protocol") == "same-drive":
+    if p.get("protocol") in ("same-drive", "streaming"):
         drive = (f"same-drive (each drive adapted on its first {examples} transitions and scored from every pose of "
                  f"its next {setting(p.get('score_seconds', '?'))} s, or of what it has when it ended earlier)")
+        if p["protocol"] == "streaming":
+            drive = ("streaming (" + drive[len("same-drive ("):-1] + "; each window scored by the model as it stands "
+                     f"when the window starts: † re-adapted every {setting(p.get('stream_period_s', '?'))} s on the "
+                     f"last {examples} transitions, ‡ recursive least squares after every transition, forgetting "
+                     f"{setting(p.get('stream_forgetting', '?'))})")
     else:
         buffers = p.get("buffers", 1)  # files before the rotation: the first drive
         which = "every drive in turn" if buffers is None else \
@@ -177,6 +182,18 @@ def paired_table(results: dict) -> Table | None:
                  rows, "Mean of per-world differences (each side averaged over the seeds both have; the bicycle "
                        "against VA's seed mean) with a 95% t interval; negative: better than VA. The interval is "
                        f"{MISSING} with a single world." + _family(results, "paired_vs_va"))
+
+
+def rls_table(results: dict) -> Table | None:
+    """Under the streaming protocol: every label minus VA-double-dagger (recursive least squares)."""
+    levels, rows = _paired_rows(results, "paired_vs_rls")
+    if not rows:
+        return None
+    return table("paired_rls", "Paired differences against VA‡ (method minus VA with recursive least squares, MSE)",
+                 ["method", *levels, "worlds"], rows,
+                 "Streaming protocol: every model scored on each window as it stands when the window starts. Mean of "
+                 "per-world differences with a 95% t interval; positive: worse than VA‡. The interval is "
+                 f"{MISSING} with a single world." + _family(results, "paired_vs_rls"))
 
 
 def prior_table(results: dict) -> Table | None:
