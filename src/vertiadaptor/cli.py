@@ -53,6 +53,11 @@ def _group_usage(group: str) -> str:
     return "\n".join(lines)
 
 
+def _print_error(problem: object) -> None:
+    """``error: PROBLEM`` on stderr, one line (a message quoted from another library may span several)."""
+    print("error: " + " ".join(str(problem).split()), file=sys.stderr)
+
+
 def _resolve(argv: list[str]) -> tuple[Command, list[str], str] | str:
     """(command, its arguments, prog) of ``GROUP [COMMAND] args...``, or the usage text to show."""
     group, rest = argv[0], argv[1:]
@@ -86,26 +91,26 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as e:
         return 0 if e.code in (0, None) else 2
     except VertiAdaptorError as e:
-        print(f"error: {e}", file=sys.stderr)
+        _print_error(e)
         return 2
     try:
         result = cmd.run(config)
         emit(result, config if isinstance(config, OutputOptions) else OutputOptions())
     except VertiAdaptorError as e:
-        print(f"error: {e}", file=sys.stderr)
+        _print_error(e)
         return 2
     except OSError as e:
         error = filesystem_error(e)
         if error is None:
             raise
-        print(f"error: {error}", file=sys.stderr)
+        _print_error(error)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     problem = cmd.failure(result) if cmd.failure else None
     if problem is not None:
-        print(f"error: {problem}", file=sys.stderr)
+        _print_error(problem)
         return 2
     return 0
 

@@ -1,4 +1,4 @@
-"""Atomic file writing and safe (never pickled) tensor / JSON files, shared by every stage."""
+"""Atomic file writing and safe (never pickled) tensor / JSON / YAML files, shared by every stage."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import torch
+import yaml
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
@@ -75,11 +76,15 @@ def _name_max(path: Path) -> int:
     return 255
 
 
-def check_output_path(path: str | Path) -> Path:
+def check_output_path(path: str | Path, suffixes: tuple[str, ...] = (), what: str = "the output") -> Path:
     """``path`` if an output can be written there through a temporary name beside it; else an InputError naming it:
-    a folder on the way that is a file or a symlink to nothing, ``path`` itself a symlink to nothing, or a name
+    a name not ending in one of ``suffixes`` (when given: the formats the output can be written in, ``what`` names
+    it), a folder on the way that is a file or a symlink to nothing, ``path`` itself a symlink to nothing, or a name
     (``path``'s with :data:`TEMPORARY_NAME_BYTES` more) longer than the file system allows."""
     path = Path(path)
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise InputError(f"{what} must end in {', '.join(suffixes)} (the formats it is written in), not "
+                         f"{path.suffix or 'no suffix'!r}", path)
     limit = _name_max(path)
     for part in path.parts[:-1]:
         if len(os.fsencode(part)) > limit:
@@ -151,14 +156,92 @@ def write_tensors(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[s
     atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata=metadata))
 
 
-def read_json(path: Path) -> dict:
-    """Parse a JSON file; InputError naming the file if missing or malformed."""
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+"""the formats a figure (matplotlib) is written in, by the output's suffix"""
+
+MAX_YAML_DEPTH = 64
+"""the deepest nesting of mappings and lists a YAML file may have (Verti-Bench configs and ROS 2 bag metadata
+nest 4 deep); deeper is refused before it is built, where Python's recursion would fail"""
+MAX_YAML_NODES = 1_000_000
+"""the most values (scalars, lists, mappings) a YAML file may expand to with its aliases counted as often as they
+are used (a Verti-Bench config of 256 patches and 10 start / goal pairs has a few thousand); more is refused before
+anything is built, so a few lines of nested aliases cannot expand to billions"""
+
+
+def read_text(path: str | Path) -> str:
+    """The text of a UTF-8 file; InputError naming the file if missing, unreadable or not UTF-8."""
+    path = Path(path)
     try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError as e:
-        raise InputError("missing file", path) from e
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError("missing file", path) from None
+    except OSError as e:
+        raise InputError(f"cannot read it ({e.strerror or e})", path) from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start})", path) from None
+
+
+def read_json(path: str | Path) -> Any:
+    """Parse a JSON file (:func:`read_text`); InputError naming the file if missing, not UTF-8 or malformed."""
+    try:
+        return json.loads(read_text(path))
     except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON ({e})", path) from e
+        raise InputError(f"not valid JSON ({e})", path) from None
+    except RecursionError:
+        raise InputError("not readable JSON: nested too deep", path) from None
+
+
+def _check_yaml_size(text: str, path: Path) -> None:
+    """InputError naming ``path`` if the YAML ``text`` nests deeper than :data:`MAX_YAML_DEPTH` or expands to more
+    than :data:`MAX_YAML_NODES` values; one pass over the parser's events, nothing built."""
+    expanded: dict[str, int] = {}  # anchor -> the values its node expands to
+    open_nodes: list[list] = []  # [values so far, anchor] of each mapping / list being read
+    total = 0
+    for event in yaml.parse(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
+        if isinstance(event, yaml.CollectionStartEvent):
+            open_nodes.append([1, event.anchor])
+            if len(open_nodes) > MAX_YAML_DEPTH:
+                raise InputError(f"YAML nested deeper than {MAX_YAML_DEPTH} levels (at line "
+                                 f"{event.start_mark.line + 1})", path)
+            continue
+        if isinstance(event, yaml.CollectionEndEvent):
+            count, anchor = open_nodes.pop()
+        elif isinstance(event, yaml.ScalarEvent):
+            count, anchor = 1, event.anchor
+        elif isinstance(event, yaml.AliasEvent):
+            count, anchor = expanded.get(event.anchor, 1), None
+        else:  # stream and document starts and ends
+            continue
+        if anchor is not None:
+            expanded[anchor] = count
+        if open_nodes:
+            open_nodes[-1][0] += count
+            reached = open_nodes[-1][0]
+        else:  # a document's root
+            total += count
+            reached = total
+        if reached > MAX_YAML_NODES:
+            raise InputError(f"YAML expands to more than {MAX_YAML_NODES:,} values with its aliases (at line "
+                             f"{event.start_mark.line + 1}); refusing to build it", path)
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Parse a YAML file (:func:`read_text`, safe types only), its size bounded first (:data:`MAX_YAML_DEPTH`,
+    :data:`MAX_YAML_NODES`); InputError naming the file if missing, not UTF-8, malformed or too large."""
+    path = Path(path)
+    text = read_text(path)
+    try:
+        _check_yaml_size(text, path)
+        return yaml.safe_load(text)
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark or e.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise InputError(f"YAML syntax error{where}: {' '.join(str(e.problem or e.context).split())}",
+                         path) from None
+    except yaml.YAMLError as e:
+        raise InputError(f"YAML syntax error: {' '.join(str(e).split())}", path) from None
 
 
 def read_tensors(path: Path, step: int | None = None) -> dict[str, torch.Tensor]:

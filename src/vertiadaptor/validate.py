@@ -1,4 +1,4 @@
-"""Checks of values read at a file boundary or from a flag: types, finiteness, ranges, lengths.
+"""Checks of values read at a file boundary or from a flag: types, finiteness, ranges, lengths, sizes.
 
 Every reader of a file a user can hand in (world files, Verti-Bench configs,
 ``model.json``, trainer states, a dataset store's attributes, SWAE configs)
@@ -6,7 +6,9 @@ and every config's ``__post_init__`` checks its values with these functions.
 Each returns the checked value or raises an ``InputError`` whose problem
 starts with the field's name (``terrain.length``, ``stats.control_mean``,
 ``--seed``) and names the file when one is given, so the CLI prints one
-``error: FILE: FIELD ...`` line.
+``error: FILE: FIELD ...`` line. :func:`size` bounds an array a file
+describes (its header, the grid it asks for, the model its config builds)
+before anything is allocated.
 """
 
 from __future__ import annotations
@@ -63,6 +65,19 @@ def integer(value: Any, field: str, path: FilePath = None, *, at_least: int | No
     value = int(value)
     _in_range(value, field, path, None, at_least, at_most)
     return value
+
+
+def size(shape: Sequence[int], field: str, path: FilePath = None, *, at_most: int, item_bytes: int = 4,
+         what: str = "values") -> tuple[int, ...]:
+    """``shape`` of an array about to be read or allocated (a file's header, a grid to resample, a model's
+    parameters) if it holds at most ``at_most`` items, else an InputError naming ``field``, the shape and the
+    memory it would take (``item_bytes`` an item)."""
+    shape = tuple(int(d) for d in shape)
+    count = math.prod(shape)
+    if count > at_most:
+        raise InputError(f"{field} has {' x '.join(str(d) for d in shape)} {what} "
+                         f"({count * item_bytes / 2**30:.3g} GiB); at most {at_most:,} are allowed", path)
+    return shape
 
 
 def seed(value: Any, field: str, path: FilePath = None) -> int:

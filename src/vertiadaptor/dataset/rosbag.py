@@ -15,7 +15,8 @@ folders (``metadata.yaml``) and, where ``rosbags`` reads them, single ``.mcap`` 
 - Resampling: the uniform grid ``t_k = a + k dt`` of the store's ``dt_s`` over each time span where both
   streams run without a gap longer than ``gap_s``; positions interpolated linearly, roll, pitch and yaw each
   unwrapped over the stream, interpolated linearly and wrapped. Pieces shorter than :data:`MIN_STEPS` steps are
-  dropped and reported.
+  dropped and reported; a bag whose pieces add up to more than :data:`MAX_BAG_STEPS` steps is refused before any
+  grid is made.
 - Terrain from an elevation topic (``grid_map_msgs/msg/GridMap`` layer ``elevation``, or a
   ``nav_msgs/msg/OccupancyGrid`` whose values are heights in units of ``grid_height_scale`` metres): the last
   grid of the bag becomes a World centred on the grid (poses shifted by the grid centre, recorded as
@@ -35,8 +36,9 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+from .. import validate
 from ..errors import ConfigError, InputError
-from ..files import check_name
+from ..files import check_name, read_yaml
 from ..frames import quat_to_euler_zyx, wrap_angle
 from ..worlds.classes import CLASSES, Hardness
 from ..worlds.world import MAX_CELL_M, MIN_SIZE_M, World, check_grid
@@ -59,6 +61,9 @@ NEUTRAL_CLASS = 2
 the rigid classes' frictions; its semantic patches show one uniform dirt colour"""
 LEVEL_SLOPE_DEG = (5.5, 13.0)
 """mean-slope limits (deg) between low / medium / high: midway between the procedural levels' targets (3, 8, 18)"""
+MAX_BAG_STEPS = 1_000_000
+"""the most resampled steps one bag may give (27.8 h of driving at 0.1 s): a few poses hours apart joined by a
+large ``gap_s`` would otherwise ask for a grid of billions of steps"""
 GRID_PATCH_M = 8.0
 _NS = 1_000_000_000
 
@@ -200,6 +205,9 @@ def _grid(msg, type_: str, scale: float, path: Path) -> Grid:
     """The elevation grid of a GridMap (layer ``elevation``) or OccupancyGrid message."""
     if type_ == OCCUPANCY:
         info = msg.info
+        if len(msg.data) != info.width * info.height:
+            raise InputError(f"the occupancy grid holds {len(msg.data)} values, not its {info.height} x {info.width} "
+                             "cells", path)
         h = np.asarray(msg.data, np.float64).reshape(info.height, info.width)
         h = np.where(h < 0, np.nan, h * scale)
         res, o = float(info.resolution), info.origin
@@ -209,9 +217,14 @@ def _grid(msg, type_: str, scale: float, path: Path) -> Grid:
     else:
         if "elevation" not in msg.layers:
             raise InputError(f"the grid map has no layer 'elevation' (layers: {', '.join(msg.layers)})", path)
+        if len(msg.data) != len(msg.layers):
+            raise InputError(f"the grid map has {len(msg.layers)} layers but data for {len(msg.data)}", path)
         array = msg.data[list(msg.layers).index("elevation")]
         dims = {d.label: int(d.size) for d in array.layout.dim}
-        rows, cols = dims.get("row_index", 0), dims.get("column_index", 0)
+        if sorted(dims) != ["column_index", "row_index"]:
+            raise InputError(f"the elevation layer's dimensions are {sorted(dims)}, not column_index and row_index",
+                             path)
+        rows, cols = dims["row_index"], dims["column_index"]
         data = np.asarray(array.data, np.float64)
         if rows * cols != data.size:
             raise InputError(f"the elevation layer holds {data.size} values, not {rows} x {cols}", path)
@@ -246,6 +259,8 @@ def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
         wanted[cfg.elevation_topic] = ("elevation grids", GRID_TYPES)
     if len(wanted) < 2 + bool(cfg.elevation_topic):
         raise ConfigError("--odom-topic, --cmd-topic and --elevation-topic must be different topics")
+    if path.is_dir():
+        read_yaml(path / "metadata.yaml")  # what rosbags reads, with this project's bounds and one-line errors
     try:
         with AnyReader([path], default_typestore=typestore()) as reader:
             topics = reader.topics
@@ -264,8 +279,8 @@ def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
                 msg = reader.deserialize(raw, connection.msgtype)
                 stamps[connection.topic].append((_stamp_ns(msg, bag_ns), bag_ns))
                 rows[connection.topic].append((msg, connection.msgtype))
-    except AnyReaderError as e:
-        raise InputError(f"unreadable bag ({e})", path) from None
+    except (AnyReaderError, UnicodeDecodeError) as e:  # rosbags decodes a ROS 1 header's text unchecked
+        raise InputError(f"unreadable bag ({type(e).__name__}: {e})", path) from None
     streams = {}
     for topic in (cfg.odom_topic, cfg.cmd_topic):
         if not rows[topic]:
@@ -361,6 +376,9 @@ def resample(drive: BagDrive, cfg: ImportConfig, dt_s: float) -> tuple[list[Piec
         raise InputError(f"poses ({p.t_ns[0] / _NS:.3f} .. {p.t_ns[-1] / _NS:.3f} s) and commands "
                          f"({c.t_ns[0] / _NS:.3f} .. {c.t_ns[-1] / _NS:.3f} s) never run at the same time "
                          f"(without a gap over {cfg.gap_s:g} s)", drive.path)
+    validate.size((int(((overlap[:, 1] - overlap[:, 0]) // dt_ns + 1).sum()),),
+                  f"the drive resampled every {dt_s:g} s (pauses up to gap_s {cfg.gap_s:g} s bridged)", drive.path,
+                  at_most=MAX_BAG_STEPS, item_bytes=80, what="steps")  # a stamp, pose, control and speed: 10 float64
     pieces, dropped = [], []
     raw = c.values * [cfg.steer_scale, cfg.speed_scale]
     control = np.stack([np.clip(raw[:, 0], -1.0, 1.0), raw[:, 1]], 1)

@@ -125,7 +125,7 @@ def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
     if method_of(config) != meta["method"]:
         raise InputError(f"model.json names method {meta['method']!r} but its config is that of "
                          f"{method_of(config)!r}", path)
-    model = method.model(config, NormalizerStats.from_json(meta["stats"], path))
+    model = method.build(config, NormalizerStats.from_json(meta["stats"], path), path)
     try:
         model.load_state_dict(state)
     except RuntimeError as e:

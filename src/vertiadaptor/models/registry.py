@@ -3,7 +3,7 @@
 The CLI (``train --method``), checkpoint loading and evaluation look methods
 up here. A method is a config dataclass (with a ``preset(name)`` classmethod;
 its flags are the CLI's model options), a model class built as
-``model(config, stats)`` that offers the shared interface
+``model(config, stats)`` (through :meth:`Method.build`, which bounds its size) that offers the shared interface
 (``predictor.Adaptable``) and an ``losses.Objective`` for the training loop.
 Adding a method is one file plus one line below (docs/models.md). A method's
 velocity-aware variant (``-vel``: the previous step's motion as an input,
@@ -14,15 +14,25 @@ config, model and objective with that setting.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any, Mapping
 
+from torch import nn
+
+from .. import validate
 from ..errors import InputError
 from .baseline import Baseline, RolloutObjective
 from .baseline_config import MAMLConfig, MLPConfig, NODEConfig
 from .conditioning import VELOCITY_AWARE
 from .losses import Objective
 from .maml import MAMLObjective
+from .normalization import NormalizerStats
 from .va import VA, VAConfig, VAObjective
+
+
+MAX_PARAMETERS = 100_000_000
+"""the most parameters a model may have (400 MB as float32; the paper's VA has 7.3 M, its baselines 0.3 M): a
+config asking for more, from flags or a model.json, is refused before anything is allocated"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,6 +45,13 @@ class Method:
     """``objective(model, train_config)``: what the training loop minimises"""
     setting: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     """config values that make this method out of another's config (``-vel``: ``motion_input=True``)"""
+
+    def build(self, config: Any, stats: NormalizerStats | None, path: str | Path | None = None) -> nn.Module:
+        """``model(config, stats)``, its parameter count (the model's closed form ``expected_num_parameters``)
+        checked against :data:`MAX_PARAMETERS` first; InputError naming ``path`` (the config's file) if over."""
+        validate.size((self.model.expected_num_parameters(config),), "model", path, at_most=MAX_PARAMETERS,
+                      what="parameters")
+        return self.model(config, stats)
 
     def preset(self, name: str) -> Any:
         """The config of preset ``name`` with this method's setting."""

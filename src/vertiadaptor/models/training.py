@@ -105,7 +105,7 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
                                length=cfg.trajectory_length)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
-            model = get_method(name).model(model_config, stats)
+            model = get_method(name).build(model_config, stats)
         return ModelTask(model, cfg, data, device)
 
     return trainer.fit(out, cfg, run_record(model_config, cfg, data), build, resume=resume, progress=progress,

@@ -22,20 +22,22 @@ seeded by the world id too.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
-import yaml
 from PIL import Image
 from scipy.ndimage import map_coordinates
 
 from .. import validate
 from ..errors import InputError
+from ..files import read_yaml
 from .classes import FRICTION_MEAN, IS_DEFORMABLE, Hardness, class_id
 from .hidden import HIDDEN_STREAM, NONE, draw_hidden
-from .world import World, check_grid
+from .world import MAX_CELL_M, MAX_HEIGHT_CELLS, World, check_grid
 
 LEVEL_NAMES = {"low": "low", "mid": "medium", "medium": "medium", "high": "high"}
 FULL_SIZE_ROCK_M = 4.4
@@ -43,6 +45,9 @@ ROCK_HEIGHT_FRACTION = 0.5  # a baked rock rises half its footprint diameter
 _CONFIG_RE = re.compile(r"^config(\d+)_(low|mid|medium|high)\.yaml$")
 PACKAGED = Path(__file__).resolve().with_name("verti_bench_data")
 """the Verti-Bench worlds packaged with the project (the presets' test worlds, in Verti-Bench's layout)"""
+MAX_EXTENT_M = (math.isqrt(MAX_HEIGHT_CELLS) - 1) * MAX_CELL_M
+"""the largest |x|, |y| (m) a config's rock may have: the edge of the largest world (4096 m); a rock beyond the
+map is left out, one beyond this is a broken config"""
 
 
 def find_worlds(src: str | Path) -> dict[int, tuple[Path, Path]]:
@@ -63,17 +68,7 @@ def find_worlds(src: str | Path) -> dict[int, tuple[Path, Path]]:
 
 
 def _read_config(path: Path) -> dict:
-    try:
-        cfg = yaml.safe_load(path.read_text())
-    except OSError as e:
-        raise InputError(f"cannot read the config: {e}", path) from None
-    except yaml.MarkedYAMLError as e:
-        mark = e.problem_mark or e.context_mark
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise InputError(f"YAML syntax error{where}: {' '.join(str(e.problem or e.context).split())}",
-                         path) from None
-    except yaml.YAMLError as e:
-        raise InputError(f"YAML syntax error: {' '.join(str(e).split())}", path) from None
+    cfg = read_yaml(path)
     for key in ("terrain", "textures", "positions"):
         if not isinstance(cfg, dict) or key not in cfg:
             raise InputError(f"config lacks the '{key}' section", path)
@@ -92,21 +87,39 @@ def _read_config(path: Path) -> dict:
         if not isinstance(position, dict) or not {"x", "y"} <= set(position):
             raise InputError(f"obstacles.rocks[{k}] lacks its position {{x, y}}", path)
         for name, value in (("position.x", position["x"]), ("position.y", position["y"])):
-            validate.number(value, f"obstacles.rocks[{k}].{name}", path)
+            validate.number(value, f"obstacles.rocks[{k}].{name}", path, at_least=-MAX_EXTENT_M,
+                            at_most=MAX_EXTENT_M)
         validate.number(rock.get("scale", 1.0), f"obstacles.rocks[{k}].scale", path, at_least=0)
     return cfg
 
 
 def _read_height_image(path: Path) -> np.ndarray:
+    """The 8-bit height image (rows, cols) as float64, its size checked from the header (at most
+    :data:`MAX_HEIGHT_CELLS` pixels) before any pixel is decoded."""
     if not path.is_file():
         raise InputError("height image missing", path)
     try:
-        img = np.asarray(Image.open(path).convert("L"), dtype=np.float64)
+        with _pillow_size_check_off():  # Pillow's own refuses only past 179 M pixels, with a traceback
+            image = Image.open(path)
+        with image:
+            validate.size(image.size[::-1], "height image", path, at_most=MAX_HEIGHT_CELLS, item_bytes=8,
+                          what="pixels")
+            img = np.asarray(image.convert("L"), dtype=np.float64)
     except OSError as e:
         raise InputError(f"cannot read height image: {e}", path) from None
     if img.ndim != 2 or img.shape[0] != img.shape[1]:
         raise InputError(f"height image must be square, got {img.shape}", path)
     return img[::-1]  # row 0 = south, as World expects
+
+
+@contextlib.contextmanager
+def _pillow_size_check_off() -> Iterator[None]:
+    """Pillow's decompression-bomb check off inside the block (the caller bounds the image's size itself)."""
+    limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, None
+    try:
+        yield
+    finally:
+        Image.MAX_IMAGE_PIXELS = limit
 
 
 def _patch_grid(cfg: dict, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

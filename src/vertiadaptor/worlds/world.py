@@ -27,6 +27,7 @@ import hashlib
 import json
 import math
 import numbers
+import zipfile
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -60,6 +61,8 @@ about 2 GiB); larger maps are refused before anything is allocated"""
 MAX_NAME_CHARS = 114
 """the longest world name: collect's episode ids ``NAME-<8 hex>-<4 digits>`` must stay within the 128 characters of
 ``files.NAME_PATTERN``"""
+MAX_META_BYTES = 2**22
+"""the largest ``meta`` (a JSON string) a world file may hold, 4 MiB; this project's are under 4 KiB"""
 _ARRAY_DTYPES = {"heights": np.float32, "patch_class": np.uint8, "patch_friction": np.float32,
                  "patch_hardness": np.int8, "start_goal": np.float32}
 
@@ -265,13 +268,14 @@ class World:
         if not path.is_file():
             raise InputError("no such world file", path)
         try:
+            with zipfile.ZipFile(path) as archive:
+                members = _array_members(archive, path)
             with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
+                arrays = {k: z[k] for k in members}
+        except InputError:
+            raise
         except Exception as e:  # zipfile / numpy format errors
             raise InputError(f"not a readable world file ({type(e).__name__}: {e})", path) from None
-        missing = {"heights", "patch_class", "patch_friction", "patch_hardness", "start_goal", "meta"} - set(arrays)
-        if missing:
-            raise InputError(f"world file lacks arrays {sorted(missing)}", path)
         try:
             meta = json.loads(str(arrays["meta"]))
         except json.JSONDecodeError as e:
@@ -292,6 +296,30 @@ class World:
             raise InputError(e.problem, path) from None
         except KeyError as e:
             raise InputError(f"world metadata lacks key {e}", path) from None
+
+
+def _array_members(archive: zipfile.ZipFile, path: Path) -> list[str]:
+    """The names of a world file's arrays, each checked from its ``.npy`` header alone (nothing allocated): present,
+    and no larger than a world holds (:data:`MAX_HEIGHT_CELLS` values, a ``meta`` of :data:`MAX_META_BYTES`)."""
+    names = [*_ARRAY_DTYPES, "meta"]
+    stored = set(archive.namelist())
+    missing = [name for name in names if f"{name}.npy" not in stored]
+    if missing:
+        raise InputError(f"world file lacks arrays {sorted(missing)}", path)
+    for name in names:
+        with archive.open(f"{name}.npy") as f:
+            version = np.lib.format.read_magic(f)
+            read_header = {(1, 0): np.lib.format.read_array_header_1_0,
+                           (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+            if read_header is None:
+                raise InputError(f"{name}: unsupported .npy format version {version}", path)
+            shape, _, dtype = read_header(f)
+        if name == "meta":
+            validate.size((math.prod(shape) * dtype.itemsize,), "meta", path, at_most=MAX_META_BYTES, item_bytes=1,
+                          what="bytes")
+        else:
+            validate.size(shape, name, path, at_most=MAX_HEIGHT_CELLS, item_bytes=dtype.itemsize)
+    return names
 
 
 def check_grid(n: int, what: str, path: str | Path | None = None) -> int:
