@@ -11,7 +11,7 @@ import tyro
 from .. import validate
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError, InputError
-from ..files import check_output_path
+from ..files import FIGURE_SUFFIXES, check_output_path
 from ..sim.robots import parse_robot, robot_record
 from ..sim.simulator import DT_S
 from ..worlds.world import World
@@ -134,6 +134,9 @@ class ShowCommand(OutputOptions):
     """episode id (default: the first episode of the store)"""
     patches: int = 3
     """number of poses whose patches are shown"""
+
+    def __post_init__(self):
+        check_output_path(self.out, FIGURE_SUFFIXES, "--out")
 
 
 def run_show(cmd: ShowCommand) -> dict:

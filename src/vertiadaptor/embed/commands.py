@@ -15,6 +15,7 @@ from ..commandline import Command, LongOptions, OutputOptions
 from ..dataset.store import DatasetStore
 from ..devices import select_device
 from ..errors import ConfigError, InputError
+from ..files import FIGURE_SUFFIXES, check_output_path
 from ..progress import Progress
 from .probe import ProbeConfig
 from .training import TrainConfig, train
@@ -109,6 +110,7 @@ class ShowCommand(OutputOptions):
         if self.examples < 1 or self.samples < 1:
             raise ConfigError(f"--examples and --samples must be >= 1, got {self.examples}, {self.samples}")
         validate.seed(self.seed, "--seed")
+        check_output_path(self.out, FIGURE_SUFFIXES, "--out")
 
 
 def run_show(cmd: ShowCommand) -> dict:
@@ -152,7 +154,7 @@ def run_show(cmd: ShowCommand) -> dict:
     rec = plot_reconstructions(encoder, e_all, s_all, cmd.out,
                                f"SWAE reconstructions on {store.path.name} (elevation step {encoder.elevation.step}, "
                                f"semantic step {encoder.semantic.step}; heading to the right)")
-    pca_path = cmd.out.with_name(cmd.out.stem + "_codes" + (cmd.out.suffix or ".png"))
+    pca_path = cmd.out.with_name(cmd.out.stem + "_codes" + cmd.out.suffix)
     pca = plot_code_pca(codes_a, np.concatenate(classes), levels, np.concatenate(slopes), pca_path,
                         f"PCA of terrain codes at {len(codes_a)} logged poses of {store.path.name}")
     return {"reconstructions": str(rec), "codes": str(pca), "samples": len(codes_a), "key": encoder.key}

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from .. import validate
 from ..commandline import Command, OutputOptions
 from ..files import check_output_path
 from . import api
@@ -30,6 +31,10 @@ class AdaptCommand(OutputOptions):
     """length of the window, s (the paper's 28.1 s buffer = 281 transitions)"""
     device: str = "cpu"
     """cpu, cuda, cuda:N or auto"""
+
+    def __post_init__(self):
+        validate.number(self.start_s, "--start-s", at_least=0)
+        validate.number(self.seconds, "--seconds", above=0)
 
 
 def run_adapt(cmd: AdaptCommand) -> dict:

@@ -149,14 +149,21 @@ def episode_examples(run: Run, data: str | Path, episode_id: str, start_s: float
         raise InputError(f"episode {episode_id!r} has no terrain codes under the run's embedding key {key}; run "
                          f"`vertiadaptor embed encode --data {data} {_encode_hint(run)}`", store.path)
     ep = read_episode(store, episode_id, key)
-    if not (math.isfinite(start_s) and start_s >= 0) or (seconds is not None and not seconds > 0):
-        raise InputError(f"need start >= 0 s and a window > 0 s, got {start_s:g} s and {seconds} s")
+    validate.number(start_s, "start_s", at_least=0)
+    if seconds is not None:
+        validate.number(seconds, "seconds", above=0)
+    usable = len(ep.control)
+
+    def misfit(window: str) -> InputError:
+        return InputError(f"a window of {window} does not fit episode {episode_id!r}, which has {usable} usable "
+                          f"transitions ({usable * DT_S:.1f} s)", store.path)
+
+    if start_s + (seconds or 0.0) > (usable + 1) * DT_S:  # in seconds first: 1e308 s is no integer of steps
+        raise misfit(f"{'the rest' if seconds is None else f'{seconds:g} s'} from {start_s:g} s")
     start = round(start_s / DT_S)
-    steps = len(ep.control) - start if seconds is None else round(seconds / DT_S)
-    if steps < 1 or start + steps > len(ep.control):
-        raise InputError(f"a window of {steps} transitions from step {start} does not fit episode {episode_id!r}, "
-                         f"which has {len(ep.control)} usable transitions ({len(ep.control) * DT_S:.1f} s)",
-                         store.path)
+    steps = usable - start if seconds is None else round(seconds / DT_S)
+    if steps < 1 or start + steps > usable:
+        raise misfit(f"{steps} transitions from step {start}")
     return episode_transitions(ep, start, steps), EpisodeWindow(str(data), episode_id, start, steps,
                                                                 round(steps * DT_S, 6), key)
 

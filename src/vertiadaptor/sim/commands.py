@@ -13,6 +13,7 @@ import tyro
 from .. import validate
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
+from ..files import FIGURE_SUFFIXES, check_output_path
 from ..worlds.world import World, resolve_world
 from .exploration import ConstantPolicy, SinusoidExploration
 from .robots import parse_robot, robot_record
@@ -87,8 +88,10 @@ class DriveCommand(OutputOptions):
     """write an animation (.gif via Pillow, .mp4 if imageio-ffmpeg is installed)"""
 
     def __post_init__(self):
-        if self.video is not None and self.video.suffix.lower() not in (".gif", ".mp4"):
-            raise ConfigError("--video must end in .gif or .mp4", self.video)
+        for path, suffixes, flag in ((self.plot, FIGURE_SUFFIXES, "--plot"), (self.frames, (".png",), "--frames"),
+                                     (self.video, (".gif", ".mp4"), "--video")):
+            if path is not None:
+                check_output_path(path, suffixes, flag)
 
 
 def run_drive(cmd: DriveCommand) -> dict:

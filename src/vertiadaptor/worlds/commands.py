@@ -12,6 +12,7 @@ import tyro
 from .. import validate
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
+from ..files import FIGURE_SUFFIXES, check_output_path
 from .generate import generate_world, grid_cells
 from .hidden import NONE, parse_hidden
 from .plot import plot_world
@@ -144,6 +145,9 @@ class ShowCommand(OutputOptions):
     """a *.world.npz file"""
     out: Path
     """PNG to write"""
+
+    def __post_init__(self):
+        check_output_path(self.out, FIGURE_SUFFIXES, "--out")
 
 
 def run_show(cmd: ShowCommand) -> dict:
