@@ -83,8 +83,8 @@ def check_output_path(path: str | Path, suffixes: tuple[str, ...] = (), what: st
     (``path``'s with :data:`TEMPORARY_NAME_BYTES` more) longer than the file system allows."""
     path = Path(path)
     if suffixes and path.suffix.lower() not in suffixes:
-        raise InputError(f"{what} must end in {', '.join(suffixes)} (the formats it is written in), not "
-                         f"{path.suffix or 'no suffix'!r}", path)
+        raise InputError(f"{what} must end in {', '.join(suffixes)} (the formats it is written in)"
+                         + (f", not {path.suffix!r}" if path.suffix else ""), path)
     limit = _name_max(path)
     for part in path.parts[:-1]:
         if len(os.fsencode(part)) > limit:

@@ -28,8 +28,8 @@ from vertiadaptor.models import VA, VAConfig, save_model
 from vertiadaptor.worlds import World, generate_world
 
 ADDRESS_SPACE = 3 * 2**30
-"""the address-space limit of the refused commands: over twice what the largest of them (``adapt``, torch imported)
-reaches, and below what any of the files asks for (3.35 GiB and more)"""
+"""the address-space limit of the refused commands: over three times the 0.85 GiB the seven of them reach in one
+process (torch imported), and below what any of the files asks for (3.35 GiB and more)"""
 
 _CHILD = """
 import contextlib, io, json, sys, traceback
