@@ -49,8 +49,8 @@ def test_bad_values_are_config_errors(kw, msg):
         DriveConfig(**kw)
 
 
-def test_bad_video_suffix_is_config_error(world_file):
-    with pytest.raises(ConfigError, match=".gif or .mp4"):
+def test_bad_video_suffix_is_refused_naming_the_flag(world_file):
+    with pytest.raises(InputError, match=r"--video must end in \.gif, \.mp4 .*, not '\.avi'"):
         DriveCommand(world=world_file, video=Path("out.avi"))
 
 
