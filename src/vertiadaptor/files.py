@@ -161,10 +161,10 @@ FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
 MAX_YAML_DEPTH = 64
 """the deepest nesting of mappings and lists a YAML file may have (Verti-Bench configs and ROS 2 bag metadata
-nest 4 deep); deeper is refused before it is built, where Python's recursion would fail"""
+nest a few levels deep); deeper is refused before it is built, where Python's recursion would fail"""
 MAX_YAML_NODES = 1_000_000
 """the most values (scalars, lists, mappings) a YAML file may expand to with its aliases counted as often as they
-are used (a Verti-Bench config of 256 patches and 10 start / goal pairs has a few thousand); more is refused before
+are used (a Verti-Bench config of 256 patches and 10 start / goal pairs has about 4,000); more is refused before
 anything is built, so a few lines of nested aliases cannot expand to billions"""
 
 

@@ -27,6 +27,10 @@ from .errors import InputError
 MAX_SEED = 2**32 - 1
 """the largest seed a flag takes (numpy and torch generators both accept [0, 2^32))"""
 
+MAX_PARAMETERS = 100_000_000
+"""the most parameters a model may have (400 MB as float32; the paper's VA has 7.3 M, its baselines 0.3 M, the
+SWAEs 0.5 M): a config asking for more, from flags or a file, is refused before anything is allocated"""
+
 FilePath = str | Path | None
 
 

@@ -22,6 +22,7 @@ import yaml
 
 import vertiadaptor
 from bag_files import drive_bag
+from vertiadaptor.embed.swae import SWAE, SWAEConfig, save_swae
 from vertiadaptor.errors import InputError
 from vertiadaptor.files import MAX_YAML_DEPTH, read_yaml
 from vertiadaptor.models import VA, VAConfig, save_model
@@ -236,3 +237,18 @@ def test_yaml_within_the_bounds_reads_as_before(tmp_path):
     while node:
         depth, node = depth + 1, node[0]
     assert depth == deep - 1  # the innermost list is empty
+
+
+@pytest.mark.parametrize("change, problem", [
+    (lambda c: {**c, "channels": [10**5] * len(c["channels"])}, "config has 830209550065 parameters (3.09e+03 GiB)"),
+    (lambda c: {**c, "latent_dim": 10**9}, "config has 4097000273641 parameters"),
+])
+def test_an_swae_model_json_asking_for_a_huge_network_is_refused_before_building_it(change, problem, recorded_dataset,
+                                                                                    tmp_path, refused):
+    ckpts = {m: save_swae(SWAE(SWAEConfig(modality=m)), tmp_path / m) for m in ("elevation", "semantic")}
+    meta_path = ckpts["elevation"] / "model.json"
+    meta = json.loads(meta_path.read_text())
+    meta_path.write_text(json.dumps({**meta, "config": change(meta["config"])}))
+    assert problem in refused(["embed", "show", "--data", str(recorded_dataset.path), "--elevation",
+                               str(ckpts["elevation"]), "--semantic", str(ckpts["semantic"]), "--out",
+                               str(tmp_path / "e.png")], str(meta_path))

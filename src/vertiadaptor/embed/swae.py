@@ -248,6 +248,18 @@ def normalization_info(c: SWAEConfig) -> dict:
     return {"kind": "rgb-unit", "formula": "uint8 / 255"}
 
 
+def build_swae(config: SWAEConfig, seed: int = 0, path: str | Path | None = None) -> SWAE:
+    """``SWAE(config, seed)``, its parameter count (the model built on the meta device first: nothing allocated)
+    checked against :data:`validate.MAX_PARAMETERS`; InputError naming ``path`` (the config's file) if over."""
+    try:
+        with torch.device("meta"):
+            count = sum(p.numel() for p in SWAE(config, seed).parameters())
+    except RuntimeError as e:  # a shape whose size overflows int64
+        raise InputError(f"config asks for a network too large to build ({e})", path) from None
+    validate.size((count,), "config", path, at_most=validate.MAX_PARAMETERS, what="parameters")
+    return SWAE(config, seed)
+
+
 def load_swae(ckpt_dir: str | Path, map_location: str | torch.device = "cpu") -> SWAE:
     """The SWAE of a checkpoint directory written by :func:`save_swae` (eval mode)."""
     from ..files import read_json, read_tensors
@@ -261,7 +273,7 @@ def load_swae(ckpt_dir: str | Path, map_location: str | torch.device = "cpu") ->
                          f"version {meta.get('version')!r})", ckpt_dir / META)
     validate.has_keys(meta, ("config", "step"), "model.json", ckpt_dir / META)
     validate.integer(meta["step"], "step", ckpt_dir / META, at_least=0)
-    model = SWAE(SWAEConfig.from_dict(meta["config"], ckpt_dir / META))
+    model = build_swae(SWAEConfig.from_dict(meta["config"], ckpt_dir / META), path=ckpt_dir / META)
     state = read_tensors(ckpt_dir / WEIGHTS, meta["step"])
     try:
         model.load_state_dict(state)

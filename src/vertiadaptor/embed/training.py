@@ -40,7 +40,7 @@ from ..dataset.patches import PatchConfig, PatchCutter
 from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..errors import InputError
-from .swae import FORMAT, SWAE, SWAEConfig, centre_height, swae_files, swae_loss
+from .swae import FORMAT, SWAE, SWAEConfig, build_swae, centre_height, swae_files, swae_loss
 
 
 @dataclasses.dataclass
@@ -229,7 +229,7 @@ def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, resume: bo
             scale = SWAEConfig.from_dict(ckpt.model_meta["config"], state_file).elevation_scale_m
         else:
             scale = estimate_elevation_scale(src, cfg.scale_samples, cfg.seed) if cfg.modality == "elevation" else 1.0
-        model = SWAE(cfg.model_config(scale), seed=cfg.seed).to(device)
+        model = build_swae(cfg.model_config(scale), cfg.seed).to(device)
         if ckpt is not None:
             try:
                 model.load_state_dict(ckpt.model_tensors)

@@ -158,7 +158,7 @@ def episode_examples(run: Run, data: str | Path, episode_id: str, start_s: float
         return InputError(f"a window of {window} does not fit episode {episode_id!r}, which has {usable} usable "
                           f"transitions ({usable * DT_S:.1f} s)", store.path)
 
-    if start_s + (seconds or 0.0) > (usable + 1) * DT_S:  # in seconds first: 1e308 s is no integer of steps
+    if not math.isfinite((start_s + (seconds or 0.0)) / DT_S):  # 1e308 s: more steps than a float holds
         raise misfit(f"{'the rest' if seconds is None else f'{seconds:g} s'} from {start_s:g} s")
     start = round(start_s / DT_S)
     steps = usable - start if seconds is None else round(seconds / DT_S)

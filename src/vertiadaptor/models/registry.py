@@ -30,11 +30,6 @@ from .normalization import NormalizerStats
 from .va import VA, VAConfig, VAObjective
 
 
-MAX_PARAMETERS = 100_000_000
-"""the most parameters a model may have (400 MB as float32; the paper's VA has 7.3 M, its baselines 0.3 M): a
-config asking for more, from flags or a model.json, is refused before anything is allocated"""
-
-
 @dataclasses.dataclass(frozen=True)
 class Method:
     config: type
@@ -48,9 +43,10 @@ class Method:
 
     def build(self, config: Any, stats: NormalizerStats | None, path: str | Path | None = None) -> nn.Module:
         """``model(config, stats)``, its parameter count (the model's closed form ``expected_num_parameters``)
-        checked against :data:`MAX_PARAMETERS` first; InputError naming ``path`` (the config's file) if over."""
-        validate.size((self.model.expected_num_parameters(config),), "model", path, at_most=MAX_PARAMETERS,
-                      what="parameters")
+        checked against :data:`validate.MAX_PARAMETERS` first; InputError naming ``path`` (the config's file) if
+        over."""
+        validate.size((self.model.expected_num_parameters(config),), "model", path,
+                      at_most=validate.MAX_PARAMETERS, what="parameters")
         return self.model(config, stats)
 
     def preset(self, name: str) -> Any:
