@@ -14,6 +14,7 @@ import yaml
 
 from bag_files import drive_bag, message
 from vertiadaptor import cli
+from vertiadaptor.dataset.rosbag import ImportConfig, read_bag
 from vertiadaptor.errors import InputError
 from vertiadaptor.evaluate.inputs import tuned_settings
 from vertiadaptor.files import read_json
@@ -84,6 +85,22 @@ def test_random_bytes_as_a_bag_name_the_bag(seed, site, tmp_path, refused):
     bag.write_bytes(np.random.default_rng(seed).bytes(2000))
     assert "unreadable bag" in refused(_import(bag, tmp_path / "d.zarr", "--world", str(site)), str(bag))
     assert not (tmp_path / "d.zarr").exists()
+
+
+def test_a_bag_with_a_damaged_byte_is_read_or_refused_naming_it(tmp_path):
+    """One byte of the ROS 2 bag's database inverted at a time, every 512 bytes over its pages 4 to 6 (where the
+    topics' definitions lie: rosbags raised a UnicodeDecodeError there, sqlite its CorruptError)."""
+    bag = drive_bag(tmp_path / "drive", 0.1 * np.arange(30))
+    (database,) = bag.glob("*.db3")
+    intact = database.read_bytes()
+    for offset in range(4 * 4096 - 1, min(6 * 4096, len(intact)), 512):
+        damaged = bytearray(intact)
+        damaged[offset] ^= 0xFF
+        database.write_bytes(bytes(damaged))
+        try:
+            read_bag(bag, ImportConfig("/odom", "/cmd"))
+        except InputError as e:
+            assert e.path == bag, e
 
 
 # ---- numbers too large to count steps with -------------------------------------------------------------------

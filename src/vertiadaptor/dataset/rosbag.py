@@ -253,7 +253,7 @@ def _grid(msg, type_: str, scale: float, path: Path) -> Grid:
 def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
     """Every pose, command and (the last) elevation grid of the bag at ``path``; InputError naming the bag on a
     missing topic, a message type the topic may not carry, or stamps that do not increase."""
-    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.highlevel import AnyReader
     wanted = {cfg.odom_topic: ("poses", POSE_TYPES), cfg.cmd_topic: ("commands", COMMAND_TYPES)}
     if cfg.elevation_topic:
         wanted[cfg.elevation_topic] = ("elevation grids", GRID_TYPES)
@@ -279,7 +279,9 @@ def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
                 msg = reader.deserialize(raw, connection.msgtype)
                 stamps[connection.topic].append((_stamp_ns(msg, bag_ns), bag_ns))
                 rows[connection.topic].append((msg, connection.msgtype))
-    except (AnyReaderError, UnicodeDecodeError) as e:  # rosbags decodes a ROS 1 header's text unchecked
+    except InputError:
+        raise
+    except Exception as e:  # rosbags' reader errors, and what its parsers raise on damaged bytes (KeyError, ...)
         raise InputError(f"unreadable bag ({type(e).__name__}: {e})", path) from None
     streams = {}
     for topic in (cfg.odom_topic, cfg.cmd_topic):
