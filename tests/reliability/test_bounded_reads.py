@@ -1,6 +1,7 @@
 """Small files that describe huge arrays are refused from what they describe, before anything is allocated: one
-line ``error: FILE: FIELD has SHAPE ... (N GiB); at most M are allowed`` and exit 2. Each command runs in a
-process limited to :data:`ADDRESS_SPACE` bytes of address space, where allocating what the file asks for fails."""
+line ``error: FILE: FIELD has SHAPE ... (N GiB); at most M are allowed`` and exit 2. The files that exhausted memory
+(:data:`CASES`) are refused in one process limited to :data:`ADDRESS_SPACE` bytes of address space, where
+allocating what a file asks for fails; the YAML bounds, the other world arrays and SWAE configs in this one."""
 
 from __future__ import annotations
 
