@@ -12,7 +12,7 @@ from .. import validate
 from ..commandline import Command, OutputOptions
 from ..control import DT_S
 from ..errors import ConfigError, InputError
-from ..files import check_output_path
+from ..files import FIGURE_SUFFIXES, check_output_path
 from ..sim.robots import parse_robot, robot_record
 from ..worlds.world import World, resolve_world
 from .patches import plot_patches
@@ -134,6 +134,9 @@ class ShowCommand(OutputOptions):
     """episode id (default: the first episode of the store)"""
     patches: int = 3
     """number of poses whose patches are shown"""
+
+    def __post_init__(self):
+        check_output_path(self.out, FIGURE_SUFFIXES, "--out")
 
 
 def run_show(cmd: ShowCommand) -> dict:

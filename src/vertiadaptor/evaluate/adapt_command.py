@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from .. import validate
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from ..files import check_output_path
@@ -41,6 +42,12 @@ class AdaptCommand(OutputOptions):
     """VA's least-squares ridge lambda of the adaptation (after --tuned-from's settings; default: the run's)"""
     device: str = "cpu"
     """cpu, cuda, cuda:N or auto"""
+
+    def __post_init__(self):
+        validate.number(self.start_s, "--start-s", at_least=0)
+        validate.number(self.seconds, "--seconds", above=0)
+        if self.ridge is not None:
+            validate.number(self.ridge, "--ridge", at_least=0)
 
 
 def adaptation_overrides(cmd: AdaptCommand, run: api.Run) -> dict:
