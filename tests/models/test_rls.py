@@ -262,3 +262,24 @@ def test_rls_from_the_prior_uses_the_tuned_ridge(model6):
     adapter = RLSAdapter(tuned, cfg)
     k = 6
     torch.testing.assert_close(adapter.rls.covariance, torch.eye(k, dtype=F64) / (10 * lam))
+
+
+def test_update_equals_the_forgetting_weighted_batch_solve_to_1e_10():
+    """k = 12, forgetting 0.97, a prior (alpha_0, n_0 lambda I): after every transition alpha and P equal the batch
+    solve of sum_t f^(n-t) ||y_t - G_t^T a||^2 + f^n n_0 lambda ||a - alpha_0||^2 (numpy) to 1e-10 relative."""
+    g = np.random.default_rng(5)
+    k, steps, ridge = 12, 120, 1e-3
+    G, alpha0 = g.standard_normal((steps, k, 6)), g.standard_normal(k)
+    y = np.einsum("tkd,k->td", G, g.standard_normal(k)) + 0.1 * g.standard_normal((steps, 6))
+    cfg = RLSConfig(forgetting=0.97, prior_samples=30)
+    rls = RecursiveLeastSquares.from_prior(torch.from_numpy(alpha0), ridge, cfg)
+    for n in range(1, steps + 1):
+        rls.update(torch.from_numpy(G[n - 1]), torch.from_numpy(y[n - 1]))
+        weights = cfg.forgetting ** np.arange(n - 1, -1, -1)
+        prior = cfg.forgetting ** n * 30 * ridge
+        A = np.einsum("t,tid,tjd->ij", weights, G[:n], G[:n]) + prior * np.eye(k)
+        want = np.linalg.solve(A, np.einsum("t,tid,td->i", weights, G[:n], y[:n]) + prior * alpha0)
+        cov = np.linalg.inv(A)
+        assert np.trace(cov) < k / (30 * ridge)  # the trace cap never binds: the minimiser is exact
+        assert np.linalg.norm(rls.alpha.numpy() - want) <= 1e-10 * np.linalg.norm(want), n
+        assert np.linalg.norm(rls.covariance.numpy() - cov) <= 1e-10 * np.linalg.norm(cov), n

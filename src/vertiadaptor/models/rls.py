@@ -24,25 +24,29 @@ adapts towards them); from the prior coefficients (:meth:`RecursiveLeastSquares.
 it is ``n_0 lambda I``, VA's ridge term for ``n_0 = RLSConfig.prior_samples``
 transitions (default: the forgetting memory ``1 / (1 - f)``).
 
-Square-root covariance form: the state holds alpha and a factor ``S`` with
-``P = Lambda^-1 = S S^T``, so P is symmetric positive semi-definite by
-construction and positive definite while S is non-singular (every update
-multiplies S by a non-singular factor). One update with the D outputs of a
-transition as one vector measurement (Andrews' square-root form of the
-Kalman update; unit measurement noise):
+Information form, in float64 whatever the dtype asked for: the state holds
+the information ``Lambda`` ``(k, k)``, the information vector ``eta = Lambda
+alpha`` ``(k,)``, alpha and P, in numpy buffers allocated once. One update with
+the D outputs of a transition (unit measurement noise):
 
-    S <- S / sqrt(f)                               forgetting: P <- P / f
-    Phi = S^T G (k, D),  W = I + Phi^T Phi = U U^T  (Cholesky, D x D; W >= I always factorises)
-    e = y - G^T alpha                               innovation (D,)
-    alpha <- alpha + S Phi W^-1 e
-    S <- S - S Phi U^-T (U + I)^-1 Phi^T            so that S S^T = P - P G W^-1 G^T P
+    Lambda <- f Lambda + G G^T     (BLAS dsyrk, in place: forgetting, then the transition)
+    eta <- f eta + G y             (BLAS dgemv, in place)
+    [alpha | P] = Lambda^-1 [eta | I]   (LAPACK dposv: one k x k Cholesky, k + 1 right-hand sides)
 
-That is O(D k^2 + D^3) per transition: matrix-vector products and D x D
-factorisations, no k x k factorisation after the start. Forgetting without
-excitation (the vehicle standing still) would grow P without bound
-("wind-up"); the trace of P is therefore capped at the trace of the prior
-covariance ``k / (n_0 lambda)`` (a scalar rescale of S; not applied with
-``f = 1`` and no change detection, where the minimiser above is exact).
+Lambda is a sum of positive semi-definite terms and the prior's positive one,
+so it stays symmetric positive definite, and with ``f = 1`` the update is the
+batch ridge solve's normal equations themselves (equal to rounding). The
+innovation statistic of the change test needs no other factorisation: with
+``e = y - G^T alpha`` before the update and ``e' = y - G^T alpha`` after it,
+``e' = W^-1 e`` for the innovation covariance ``W = I + G^T P G`` (P before the
+transition, forgotten), so ``q = e^T W^-1 e = e . e'``. No torch operation
+runs in an update: a single update is bound by the calls' overhead (a few
+microseconds each), not by its O(k^3) arithmetic; problems are updated one
+after another. Forgetting without excitation (the vehicle standing still)
+would grow P without bound ("wind-up"); the trace of P is therefore capped at
+the trace of the prior covariance ``k / (n_0 lambda)`` (Lambda and eta scaled
+up together, alpha unchanged; not applied with ``f = 1`` and no change
+detection, where the minimiser above is exact).
 
 Change detection (``RLSConfig.detect_changes``, off by default): the innovation
 statistic ``q = e^T W^-1 e`` is ``sigma_n^2 chi^2_D``-distributed under the
@@ -51,8 +55,9 @@ weighted mean of ``q / D`` (after ``warmup`` transitions). When ``q /
 sigma_n^2`` exceeds the ``1 - change_p`` quantile of chi^2_D on
 ``change_count`` consecutive transitions, the surface is taken to have
 changed (counted in ``changes``) and P is inflated back to the prior
-covariance (covariance resetting; alpha is kept), so that the next transitions
-outweigh everything before the change. A uniform inflation ``P <- c P``
+covariance (covariance resetting: Lambda the prior's, eta = Lambda alpha;
+alpha is kept), so that the next transitions outweigh everything before the
+change. A uniform inflation ``P <- c P``
 would not do: with forgetting, the unexcited directions of P sit at the trace
 cap, so the cap would take the inflation back. Transitions that raise an alarm
 do not enter the noise estimate.
@@ -62,11 +67,13 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import scipy.stats
 import torch
+from scipy.linalg import blas, lapack
 
 from ..dataset.contract import RAW_EMBED_DIM, Transitions, check_finite
-from ..errors import ConfigError
+from ..errors import ConfigError, DegenerateDataError
 from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_factor
 from .online import PreviousPoses
 from .va import VA, AdaptedVA
@@ -111,30 +118,40 @@ class RLSConfig:
 
 
 class RecursiveLeastSquares:
-    """RLS state for independent problems ``P...``: alpha ``(P..., k)``, factor ``S`` ``(P..., k, k)``.
+    """RLS state for independent problems ``P...``: alpha ``(P..., k)``, information ``(P..., k, k)``.
 
     ``update(G (P..., k, D), y (P..., D))`` absorbs one transition per problem
-    (module docstring). All state is in ``dtype`` (float32 or float64) on the
-    device of the start values; internally the problems are flattened to one
-    batch dim so that every step is one batched matmul or triangular solve.
+    (module docstring). The state is float64 numpy, allocated at the start
+    (problems flattened to one batch dim); ``alpha``, ``covariance`` and
+    ``sqrt_covariance`` come back as tensors in ``dtype`` on the device of the
+    start values.
     """
 
     def __init__(self, alpha: torch.Tensor, sqrt_covariance: torch.Tensor, max_trace: float,
-                 config: RLSConfig):
+                 config: RLSConfig, dtype: torch.dtype | None = None):
         k = alpha.shape[-1]
         if sqrt_covariance.shape != (*alpha.shape, k):
             raise ValueError(f"alpha {tuple(alpha.shape)} and factor {tuple(sqrt_covariance.shape)} do not match "
                              "(P..., k), (P..., k, k)")
         self.config, self.batch_shape = config, alpha.shape[:-1]
-        self._alpha = alpha.reshape(-1, k, 1).clone()  # (B, k, 1)
-        self._S = sqrt_covariance.reshape(-1, k, k).clone()  # (B, k, k)
-        self._norm_cap = max_trace ** 0.5  # ||S||_F^2 = trace(P)
-        B = self._alpha.shape[0]
-        self._noise_variance = self._alpha.new_zeros(B)
-        self._alarms = torch.zeros(B, dtype=torch.long, device=alpha.device)
-        self._changes = torch.zeros(B, dtype=torch.long, device=alpha.device)
+        self.dtype, self.device = dtype or alpha.dtype, alpha.device
+        a = _float64(alpha).reshape(-1, k)
+        B = a.shape[0]
+        inverse_factor = np.linalg.inv(_float64(sqrt_covariance).reshape(-1, k, k))  # S^-1
+        # per problem b, Fortran-ordered for LAPACK in place: Lambda (lower triangle kept) and [eta | I]
+        self._information = np.empty((B, k, k)).transpose(0, 2, 1)
+        self._information[...] = inverse_factor.transpose(0, 2, 1) @ inverse_factor  # Lambda = S^-T S^-1
+        self._right_sides = np.empty((B, k + 1, k)).transpose(0, 2, 1)
+        self._right_sides[..., 1:] = np.eye(k)
+        self._eta = self._right_sides[..., 0]
+        self._eta[...] = np.einsum("bij,bj->bi", self._information, a)
+        self._alphas = list(a)  # alpha (k,) of each problem: a column of its last dposv solution
+        self._lead = (*self.batch_shape, k)  # G's shape but D
+        self._max_trace = max_trace
+        self._noise_variance = np.zeros(B)
+        self._alarms = np.zeros(B, dtype=np.int64)
+        self._changes = np.zeros(B, dtype=np.int64)
         self._threshold: float | None = None
-        self._eye: torch.Tensor | None = None  # I_D, made at the first update
         self.updates = 0
 
     @classmethod
@@ -145,8 +162,8 @@ class RecursiveLeastSquares:
             raise ConfigError(f"RLS from the prior needs a ridge > 0 (the prior's information), got {ridge}")
         k = alpha.shape[-1]
         information = config.prior_count * ridge
-        eye = torch.eye(k, dtype=dtype, device=alpha.device).expand(*alpha.shape[:-1], k, k)
-        return cls(alpha.to(dtype), eye * information ** -0.5, k / information, config)
+        eye = torch.eye(k, dtype=torch.float64, device=alpha.device).expand(*alpha.shape[:-1], k, k)
+        return cls(alpha, eye * information ** -0.5, k / information, config, dtype)
 
     @classmethod
     def from_inner_products(cls, products: GramAccumulator, ridge: float, config: RLSConfig,
@@ -161,18 +178,28 @@ class RecursiveLeastSquares:
         k = chol.shape[-1]
         eye = torch.eye(k, dtype=chol.dtype, device=chol.device)
         sqrt_cov = torch.linalg.solve_triangular(chol.mT, eye.expand_as(chol), upper=True)  # S = L^-T
-        return cls(alpha.to(dtype), sqrt_cov.to(dtype), k / (config.prior_count * ridge), config)
+        return cls(alpha, sqrt_cov, k / (config.prior_count * ridge), config, dtype)
+
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.array(array)).to(self.device, self.dtype)
 
     @property
     def alpha(self) -> torch.Tensor:
         """Coefficients ``(P..., k)``."""
-        return self._alpha.reshape(*self.batch_shape, -1)
+        return self._tensor(np.stack(self._alphas)).reshape(self._lead)
+
+    @property
+    def information(self) -> np.ndarray:
+        """Lambda ``(B, k, k)`` (float64, problems flattened)."""
+        lower = np.tril(self._information)
+        return lower + np.tril(lower, -1).transpose(0, 2, 1)
 
     @property
     def sqrt_covariance(self) -> torch.Tensor:
-        """S ``(P..., k, k)`` with P = S S^T."""
-        k = self._S.shape[-1]
-        return self._S.reshape(*self.batch_shape, k, k)
+        """S ``(P..., k, k)`` with P = S S^T: S = L^-T for the Cholesky factor L of the information."""
+        k = self._information.shape[-1]
+        inverse = np.linalg.inv(np.linalg.cholesky(self.information))  # L^-1
+        return self._tensor(inverse.transpose(0, 2, 1)).reshape(*self.batch_shape, k, k)
 
     @property
     def covariance(self) -> torch.Tensor:
@@ -183,12 +210,12 @@ class RecursiveLeastSquares:
     def noise_variance(self) -> torch.Tensor:
         """Estimate of the per-output noise variance sigma_n^2 (units of sigma^2), ``(P...,)``; with
         ``detect_changes`` only."""
-        return self._noise_variance.reshape(self.batch_shape)
+        return self._tensor(self._noise_variance).reshape(self.batch_shape)
 
     @property
     def changes(self) -> torch.Tensor:
         """Detected changes per problem ``(P...,)``."""
-        return self._changes.reshape(self.batch_shape)
+        return torch.from_numpy(self._changes.copy()).reshape(self.batch_shape)
 
     @property
     def threshold(self) -> float:
@@ -201,64 +228,84 @@ class RecursiveLeastSquares:
         """Absorb one transition per problem: G ``(P..., k, D)``, y ``(P..., D)``; problems where
         ``valid`` ``(P...,)`` is False keep their state. Returns the detected changes ``(P...,)`` (bool;
         all False without ``detect_changes``)."""
-        cfg, S, alpha = self.config, self._S, self._alpha
-        k, D = G.shape[-2:]
-        if G.shape[:-2] != self.batch_shape or k != S.shape[-1] or y.shape != (*self.batch_shape, D):
+        cfg, (B, k, _) = self.config, self._information.shape
+        if G.shape[:-1] != self._lead or y.shape[:-1] != self.batch_shape or y.shape[-1] != G.shape[-1]:
             raise ValueError(f"G {tuple(G.shape)} and y {tuple(y.shape)} do not match alpha "
                              f"{tuple(self.alpha.shape)}: need (P..., k, D), (P..., D)")
-        G, y = G.to(S.dtype).reshape(-1, k, D), y.to(S.dtype).reshape(-1, D, 1)
-        c = cfg.forgetting ** -0.5  # the forgotten factor is c S
-        if self._eye is None or self._eye.shape[0] != D:
-            self._eye = torch.eye(D, dtype=S.dtype, device=S.device)
-        eye = self._eye
-        phi = torch.baddbmm(G, S.mT, G, beta=0, alpha=c)  # Phi = c S^T G, (B, k, D)
-        U, _ = torch.linalg.cholesky_ex(torch.baddbmm(eye, phi.mT, phi))  # W = I + Phi^T Phi >= I, lower
-        e = torch.baddbmm(y, G.mT, alpha, alpha=-1)  # innovation y - G^T alpha, (B, D, 1)
-        z = torch.linalg.solve_triangular(U, e, upper=False)  # U^-1 e
-        x = torch.linalg.solve_triangular(U + eye, phi.mT, upper=False)  # (U + I)^-1 Phi^T, (B, D, k)
-        back = torch.linalg.solve_triangular(U.mT, torch.cat([x, z], -1), upper=True)  # U^-T [x | z]
-        s_phi = torch.baddbmm(phi, S, phi, beta=0, alpha=c)  # P G (forgotten P), (B, k, D)
-        new_alpha = torch.baddbmm(alpha, s_phi, back[..., k:])  # alpha + P G W^-1 e
-        new_S = torch.baddbmm(S, s_phi, back[..., :k], beta=c, alpha=-1)  # c S - P G U^-T (U + I)^-1 Phi^T
-        changed = torch.zeros(S.shape[0], dtype=torch.bool, device=S.device)
+        D = G.shape[-1]
+        G_t, y_np = _numpy(G).reshape(B, k, D).transpose(0, 2, 1), _numpy(y).reshape(B, D)  # G^T (B, D, k)
+        ok = None if valid is None else _numpy(valid).reshape(B)
+        q = np.zeros(B) if cfg.detect_changes else None
+        for b in range(B):
+            if ok is None or ok[b]:
+                self._update_one(b, G_t[b], y_np[b], q)
+        changed = np.zeros(B, dtype=bool)
         if cfg.detect_changes:
-            changed = self._test(z.square().sum(dim=(-2, -1)), D, valid)
-            if bool(changed.any()):  # covariance resetting: back to the prior covariance (max_trace / k) I
-                prior = torch.eye(k, dtype=S.dtype, device=S.device) * (self._norm_cap / k ** 0.5)
-                new_S = torch.where(changed[:, None, None], prior, new_S)
-        if cfg.forgetting < 1 or cfg.detect_changes:
-            norm = torch.linalg.matrix_norm(new_S)  # Frobenius: sqrt(trace P)
-            new_S = new_S * (self._norm_cap / norm).clamp_(max=1.0)[:, None, None]
-        if valid is None:
-            self._alpha, self._S = new_alpha, new_S
-        else:
-            keep = valid.reshape(-1, 1, 1)
-            self._alpha, self._S = torch.where(keep, new_alpha, alpha), torch.where(keep, new_S, S)
+            changed = self._test(q, D, ok)
+            for b in np.flatnonzero(changed):  # covariance resetting: back to the prior covariance
+                self._reset(b)
         self.updates += 1
-        return changed.reshape(self.batch_shape)
+        return torch.from_numpy(changed.reshape(self._lead[:-1]))
 
-    def _test(self, q: torch.Tensor, D: int, valid: torch.Tensor | None) -> torch.Tensor:
+    def _update_one(self, b: int, G_t: np.ndarray, y: np.ndarray, q: np.ndarray | None) -> None:
+        """Problem ``b`` absorbs G^T ``(D, k)``, y ``(D,)``: four BLAS / LAPACK calls in place (module docstring);
+        with ``q`` ``(B,)``, q[b] = e . e' (the innovation statistic)."""
+        cfg, information, eta = self.config, self._information[b], self._eta[b]
+        if q is not None:
+            residual = blas.dgemv(-1.0, G_t, self._alphas[b], beta=1.0, y=y)  # e = y - G^T alpha
+        blas.dsyrk(1.0, G_t, beta=cfg.forgetting, c=information, trans=1, lower=1, overwrite_c=1)
+        blas.dgemv(1.0, G_t, y, beta=cfg.forgetting, y=eta, trans=1, overwrite_y=1)
+        _, solution, info = lapack.dposv(information, self._right_sides[b], lower=1)  # [alpha | P]
+        if info != 0:
+            raise DegenerateDataError(f"the RLS information of problem {b} is not positive definite (LAPACK "
+                                      f"dposv info {info}): non-finite basis outputs or targets")
+        self._alphas[b] = solution[:, 0]
+        if q is not None:
+            q[b] = residual @ blas.dgemv(-1.0, G_t, solution[:, 0], beta=1.0, y=y)  # e . e', e' = W^-1 e
+        if cfg.forgetting < 1 or cfg.detect_changes:
+            trace = solution.trace(1)
+            if trace > self._max_trace:  # wind-up: the information scaled up, P's trace down to the cap
+                scale = trace / self._max_trace
+                information *= scale
+                eta *= scale
+
+    def _reset(self, b: int) -> None:
+        """Covariance resetting of problem ``b``: P = (max_trace / k) I, alpha kept."""
+        k = self._information.shape[-1]
+        prior = k / self._max_trace
+        self._information[b] = np.eye(k) * prior
+        self._eta[b] = self._alphas[b] * prior
+
+    def _test(self, q: np.ndarray, D: int, ok: np.ndarray | None) -> np.ndarray:
         """Innovation test on q = e^T W^-1 e ``(B,)`` and noise-variance update; returns the changes ``(B,)``."""
         cfg = self.config
         if self._threshold is None:
             self._threshold = float(scipy.stats.chi2.isf(cfg.change_p, D))
-        ok = None if valid is None else valid.reshape(-1)
         if self.updates >= cfg.warmup:
             alarm = q > self._threshold * self._noise_variance
             alarm = alarm if ok is None else alarm & ok
         else:
-            alarm = torch.zeros_like(q, dtype=torch.bool)
+            alarm = np.zeros(q.shape, dtype=bool)
         alarms = (self._alarms + 1) * alarm  # consecutive alarms; a passed test resets the count
         if ok is not None:
-            alarms = torch.where(ok, alarms, self._alarms)  # an invalid transition leaves it as it was
+            alarms = np.where(ok, alarms, self._alarms)  # an invalid transition leaves it as it was
         changed = alarms >= cfg.change_count
         self._alarms = alarms * ~changed
         self._changes += changed
         learn = ~alarm if ok is None else ok & ~alarm
         weight = max(1.0 / (self.updates + 1), 1.0 - cfg.noise_forgetting)
-        self._noise_variance = torch.where(learn, torch.lerp(self._noise_variance, q / D, weight),
-                                           self._noise_variance)
+        self._noise_variance = np.where(learn, self._noise_variance + weight * (q / D - self._noise_variance),
+                                        self._noise_variance)
         return changed
+
+
+def _numpy(x: torch.Tensor) -> np.ndarray:
+    """A CPU numpy view (or copy, from another device) of ``x``."""
+    return x.numpy(force=True) if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+def _float64(x: torch.Tensor) -> np.ndarray:
+    return _numpy(x).astype(np.float64)
 
 
 class RLSAdapter:
