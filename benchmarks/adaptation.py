@@ -1,10 +1,19 @@
-"""Adaptation time of VA (k = 24, h = 313) on 281 transitions vs one evaluation of the integrated bases.
+"""Adaptation time of VA on 281 transitions, its FLOP rate against the matmul peak, and one evaluation of
+the integrated bases.
 
-va_adapt_s: ``VA.adapt(examples)`` (finite checks, chunked Gram accumulation in
-mini-batches of 256, Cholesky solve). basis_forward_s: ``VA.basis_increments``
-on the same 281 samples at once (the RK4 step of all k networks, nothing
-else). Untrained weights (timing only). Medians over interleaved repeats; the
-ratio is of the two medians of this run. Last stdout line: one JSON object.
+Per VA configuration (``demo``: k = 12, h = 221, the demo's training preset; ``paper``: k = 24, h = 313):
+va_adapt_s: ``VA.adapt(examples)`` (finite checks, chunked Gram accumulation in balanced chunks of at most
+256 transitions, 141 + 140 for 281, Cholesky solve), fp32. basis_forward_s: ``VA.basis_increments`` on
+the same samples at once (the RK4 step of all k networks, nothing else). Untrained weights (timing only).
+Medians over interleaved repeats; the ratio is of the two medians of this run.
+
+``basis_gflop``: the bases' work over the buffer (``matmul_peak.basis_flops_per_sample`` x samples: 4
+RK4 stages x k networks x 2 sum(in x out)); ``achieved_gflops = basis_gflop / va_adapt_s``;
+``peak_fraction`` against the fp32 matmul peak over the adaptation's own shapes (every layer at the
+chunks' rows, ``matmul_peak.py``), timed before and after, the best of both, raised to the achieved rate
+where that was faster (``peak_raised``), so no fraction exceeds 1; the same in process CPU time
+(``*_cpu_time``: with more than one thread it sums the threads). The adaptation runs in fp32 only: bf16
+is reported as skipped. ``--quick``: 5 repeats. Last stdout line: one JSON object.
 """
 
 from __future__ import annotations
@@ -13,54 +22,97 @@ import argparse
 import json
 import os
 import statistics
-import time
 
 import torch
 
+from matmul_peak import MODELS, basis_flops_per_sample, best_of, bounded_peak, layer_shapes, matmul_peak, times_s
 from vertiadaptor.dataset import SyntheticFamily
 from vertiadaptor.devices import describe_machine
-from vertiadaptor.models import VA, VAConfig
+from vertiadaptor.models import VA
+from vertiadaptor.models.basis import StackedMLP
 from vertiadaptor.models.normalization import estimate_stats
+
+TARGET_RATIO = 1.3
+"""va_adapt_s at most this times basis_forward_s"""
+
+
+def adaptation_rows(samples: int, chunk_cap: int) -> set[int]:
+    """Rows of the matmuls of one adaptation (``VA.inner_products``' balanced chunks) and of the all-at-once
+    forward (tiles of ``StackedMLP.inference_tile``)."""
+    chunks = -(-samples // chunk_cap)
+    step = -(-samples // chunks)
+    tile = StackedMLP.inference_tile
+    return {step, samples - (chunks - 1) * step, min(samples, tile)} | (
+        {samples % tile} if samples > tile and samples % tile else set())
 
 
 def main() -> dict:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--samples", type=int, default=281)
-    ap.add_argument("--k", type=int, default=24)
+    ap.add_argument("--models", default="demo,paper", help="comma-separated: demo, paper")
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--quick", action="store_true", help="5 repeats")
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    repeats = 5 if args.quick else args.repeats
     fam = SyntheticFamily(seed=0)
     train, _ = fam.splits(16, 4)
     stats = estimate_stats(train, torch.Generator().manual_seed(0), num_batches=1)
-    model = VA(VAConfig(k=args.k), stats).eval()
     b = train.sample(1, 29, 10, torch.Generator().manual_seed(1)).transitions()
     ex = b.slice(slice(0, args.samples))
     ex = type(ex)(ex.pose[0], ex.control[0], ex.embedding[0], ex.next_pose[0])
     assert len(ex) == args.samples, len(ex)
+    device = torch.device("cpu")
+    configs = {name: MODELS[name] for name in args.models.split(",")}
+    shapes = {name: layer_shapes([c], adaptation_rows(args.samples, c.example_batch_size))
+              for name, c in configs.items()}
+    before = {name: matmul_peak(s, torch.float32, device, 10) for name, s in shapes.items()}
+    rows = {}
+    for name, config in configs.items():
+        model = VA(config, stats).eval()
 
-    def forward():
-        with torch.no_grad():
-            return model.basis_increments(ex.pose, ex.control, ex.embedding)
+        def forward():
+            with torch.no_grad():
+                return model.basis_increments(ex.pose, ex.control, ex.embedding)
 
-    def adapt():
-        return model.adapt(ex).alpha
+        def adapt():
+            return model.adapt(ex).alpha
 
-    for _ in range(3):  # warm-up
-        forward(), adapt()
-    t_fwd, t_ad = [], []
-    for _ in range(args.repeats):
-        t = time.perf_counter(); forward(); t_fwd.append(time.perf_counter() - t)  # noqa: E702
-        t = time.perf_counter(); adapt(); t_ad.append(time.perf_counter() - t)  # noqa: E702
-    fwd, ad = statistics.median(t_fwd), statistics.median(t_ad)
-    return {"benchmark": "adaptation", "machine": describe_machine(torch.device("cpu")),
-            "samples": args.samples, "k": args.k, "hidden": model.config.hidden_dim,
-            "threads": torch.get_num_threads(), "repeats": args.repeats,
-            "va_adapt_s": ad, "basis_forward_s": fwd, "va_to_forward_ratio": ad / fwd,
-            "va_adapt_min_s": min(t_ad), "basis_forward_min_s": min(t_fwd), "target_ratio": 1.3,
-            "meets_target": ad / fwd <= 1.3}
+        for _ in range(3):  # warm-up
+            forward(), adapt()
+        t_fwd, t_ad, cpu_ad = [], [], []
+        for _ in range(repeats):
+            t_fwd.append(times_s(forward, 1, device, warmup=lambda: None)[0][0])
+            wall, cpu = times_s(adapt, 1, device, warmup=lambda: None)
+            t_ad.append(wall[0]), cpu_ad.append(cpu[0])
+        fwd, ad, ad_cpu = statistics.median(t_fwd), statistics.median(t_ad), statistics.median(cpu_ad)
+        gflop = basis_flops_per_sample(config) * args.samples / 1e9
+        rows[name] = {"k": config.k, "hidden": config.hidden_dim, "layers": config.hidden_layers,
+                      "va_adapt_s": ad, "va_adapt_cpu_s": ad_cpu, "basis_forward_s": fwd,
+                      "va_to_forward_ratio": ad / fwd, "va_adapt_min_s": min(t_ad), "basis_forward_min_s": min(t_fwd),
+                      "basis_gflop": gflop, "achieved_gflops": gflop / ad, "achieved_gflops_cpu_time": gflop / ad_cpu,
+                      "meets_target": ad / fwd <= TARGET_RATIO}
+    for name, row in rows.items():
+        peak = best_of(before[name], matmul_peak(shapes[name], torch.float32, device, 10))
+        row["peak_gflops_fp32"], row["peak_raised"] = bounded_peak(peak, [row["achieved_gflops"]])
+        row["peak_fraction"] = row["achieved_gflops"] / row["peak_gflops_fp32"]
+        row["peak_gflops_fp32_cpu_time"], row["peak_raised_cpu_time"] = bounded_peak(
+            peak, [row["achieved_gflops_cpu_time"]], "gflops_cpu_time")
+        row["peak_fraction_cpu_time"] = row["achieved_gflops_cpu_time"] / row["peak_gflops_fp32_cpu_time"]
+        row["peak_by_shape"], row["peak_passes"] = peak["by_shape"], peak["passes"]
+    return {"benchmark": "adaptation", "machine": describe_machine(device), "load_average": os.getloadavg(),
+            "samples": args.samples, "threads": torch.get_num_threads(), "repeats": repeats,
+            "precision": "fp32", "bf16_skipped": "VA.adapt runs in fp32", "target_ratio": TARGET_RATIO,
+            "flops_counted": "bases only: 4 RK4 stages x k networks x 2 sum(in*out), first layer at its full "
+                             "inputs, x samples", "models": rows}
 
 
 if __name__ == "__main__":
-    print(json.dumps(main()))
+    result = main()
+    for name, r in result["models"].items():
+        print(f"{name} (k {r['k']}, h {r['hidden']}): adapt {1e3 * r['va_adapt_s']:.1f} ms, forward "
+              f"{1e3 * r['basis_forward_s']:.1f} ms, {r['basis_gflop']:.2f} GFLOP, {r['achieved_gflops']:.1f} GFLOP/s "
+              f"= {r['peak_fraction']:.2f} of the fp32 peak {r['peak_gflops_fp32']:.1f} (CPU time: "
+              f"{r['peak_fraction_cpu_time']:.2f})")
+    print(json.dumps(result))

@@ -9,12 +9,14 @@ plan over H steps, with terrain codes looked up at the predicted poses in an emb
 codes (the lookup is part of the time). The models are untrained (random weights): speed does not
 depend on the weights' values.
 
-FLOPs count the bases only: 4 RK4 stages x k networks x 2 (in x out) multiply-adds summed over the
-layers, the first layer at its full 24 inputs (the code computes the 18 held inputs' part once per step,
-so it does ~1-2% less), times (K + 1) H model steps; the embedding compressors, the pose composition,
-the field lookup and the costs are not counted. ``achieved_gflops = flops / median time``;
-``peak_fraction = achieved / peak`` of the same dtype, the peak being the best of a few batched matmuls
-(``torch.bmm``, inputs already in that dtype, the fastest of 10 repeats) timed here. ``peak_fraction``
+FLOPs count the bases only (``matmul_peak.basis_flops_per_sample``: 4 RK4 stages x k networks x 2
+sum(in x out), the first layer at its full 24 inputs), times (K + 1) H model steps; the embedding
+compressors, the pose composition, the field lookup and the costs are not counted. ``achieved_gflops =
+flops / median time``; ``peak_fraction = achieved / peak`` of the same dtype, the peak being the fastest
+``torch.bmm`` over the planner's own matmul shapes (every layer of both VAs at the rows it runs: tiles of
+at most 256 samples and the 1-row nominal plan; ``matmul_peak.py``), timed before and after the planning
+steps, the best of both; where a configuration still ran faster than that (timing noise on a shared
+machine) its rate is the peak and ``peak_raised`` says so, so no fraction exceeds 1. ``peak_fraction``
 at the top level is the best configuration's. Planning steps: medians of ``--repeats`` after one
 warm-up step with the same K and one step of horizon (every model step has the same shapes). Beside
 the wall clock, every time is also taken in process CPU time
@@ -29,56 +31,21 @@ import argparse
 import json
 import statistics
 import sys
-import time
 
 import torch
 
+from matmul_peak import MODELS, basis_flops_per_sample, best_of, bounded_peak, layer_shapes, matmul_peak, times_s
 from vertiadaptor.devices import describe_machine, emulated_bf16_reason, select_device
 from vertiadaptor.embed.field import EmbeddingField
-from vertiadaptor.models import VA, VAConfig
+from vertiadaptor.models import VA
+from vertiadaptor.models.basis import StackedMLP
 from vertiadaptor.plan import MPPI, MPPIConfig
 
-MODELS = {"paper": VAConfig.preset("paper"), "demo": VAConfig.preset("demo")}
-PEAK_SHAPES = ((24, 256, 313, 313), (12, 256, 221, 221), (8, 1024, 1024, 1024))
-"""(batch, m, k, n) of the peak matmuls: the two VA hidden layers at K = 256, and a large square one"""
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
-def _times_s(fn, repeats: int, device: torch.device, warmup=None) -> tuple[list[float], list[float]]:
-    """Wall and process-CPU seconds of ``fn``, ``repeats`` calls after one warm-up call (of ``warmup``,
-    default ``fn``)."""
-    (warmup or fn)()
-    _sync(device)
-    wall, cpu = [], []
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        fn()
-        _sync(device)
-        wall.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    return wall, cpu
-
-
-def basis_flops_per_step(config: VAConfig) -> int:
-    """FLOPs of one model step of one sample: 4 RK4 stages x k networks x 2 sum(in x out)."""
-    sizes = config.layer_sizes
-    return 4 * config.k * 2 * sum(i * o for i, o in zip(sizes[:-1], sizes[1:]))
-
-
-def matmul_peak(dtype: torch.dtype, device: torch.device, repeats: int) -> dict:
-    """GFLOP/s of ``torch.bmm`` on each of :data:`PEAK_SHAPES` (its fastest repeat) and their best."""
-    rows = {}
-    for b, m, k, n in PEAK_SHAPES:
-        x = torch.randn(b, m, k, device=device).to(dtype)
-        w = torch.randn(b, k, n, device=device).to(dtype)
-        seconds, cpu_seconds = map(min, _times_s(lambda: torch.bmm(x, w), repeats, device))
-        rows[f"{b}x{m}x{k}x{n}"] = {"gflops": 2 * b * m * k * n / seconds / 1e9,
-                                     "gflops_cpu_time": 2 * b * m * k * n / cpu_seconds / 1e9}
-    return {key: max(r[key] for r in rows.values()) for key in ("gflops", "gflops_cpu_time")} | {"by_shape": rows}
+def planner_rows(samples: int) -> set[int]:
+    """Rows of the planner's matmuls: the samples in tiles of at most ``StackedMLP.inference_tile``, and the
+    nominal plan's 1-row rollout."""
+    tile = StackedMLP.inference_tile
+    return {min(samples, tile), 1} | ({samples % tile} if samples > tile and samples % tile else set())
 
 
 def main() -> dict:
@@ -98,14 +65,15 @@ def main() -> dict:
     dtypes = {"fp32": torch.float32} | ({} if bf16_skipped else {"bf16": torch.bfloat16})
     if bf16_skipped:
         print(f"skipping bf16: {bf16_skipped} (--force-bf16 measures it anyway)", file=sys.stderr)
-    peaks = {tag: matmul_peak(dtype, device, 10) for tag, dtype in dtypes.items()}
+    shapes = layer_shapes(MODELS.values(), set().union(*map(planner_rows, samples)))
+    before = {tag: matmul_peak(shapes, dtype, device, 10) for tag, dtype in dtypes.items()}
     field = EmbeddingField(torch.randn(41, 41, 16, 128, device=device), -10.0, -10.0, 0.5)
     pose = torch.tensor([0.0, 0.0, 0.0, 0.05, -0.03, 0.2])
     goal = torch.tensor([8.0, 3.0])
     rows = []
     for name, va_config in MODELS.items():
         model = VA(va_config).to(device).eval()
-        flops = basis_flops_per_step(va_config)
+        flops = basis_flops_per_sample(va_config)
         for tag in dtypes:
             bf16 = tag == "bf16"
             predictor = model.prior()
@@ -113,15 +81,23 @@ def main() -> dict:
                 for H in horizons:
                     planner, short = (MPPI(predictor, field, (-10.0, 10.0, -10.0, 10.0),
                                            MPPIConfig(samples=K, horizon=h, bf16=bf16), device) for h in (H, 1))
-                    seconds, cpu_seconds = map(statistics.median, _times_s(
+                    seconds, cpu_seconds = map(statistics.median, times_s(
                         lambda: planner.act(pose, goal), args.repeats, device, lambda: short.act(pose, goal)))
                     gflop = flops * (K + 1) * H / 1e9
                     rows.append({"model": name, "k": va_config.k, "hidden": va_config.hidden_dim, "dtype": tag,
                                  "K": K, "H": H, "ms_per_step": 1e3 * seconds, "hz": 1.0 / seconds,
                                  "cpu_ms_per_step": 1e3 * cpu_seconds, "gflop_per_step": gflop,
                                  "achieved_gflops": gflop / seconds,
-                                 "peak_fraction": gflop / seconds / peaks[tag]["gflops"],
-                                 "peak_fraction_cpu_time": gflop / cpu_seconds / peaks[tag]["gflops_cpu_time"]})
+                                 "achieved_gflops_cpu_time": gflop / cpu_seconds})
+    peaks = {tag: best_of(before[tag], matmul_peak(shapes, dtype, device, 10)) for tag, dtype in dtypes.items()}
+    raised = {}
+    for tag in dtypes:
+        mine = [r for r in rows if r["dtype"] == tag]
+        for key, rate, fraction in (("gflops", "achieved_gflops", "peak_fraction"),
+                                    ("gflops_cpu_time", "achieved_gflops_cpu_time", "peak_fraction_cpu_time")):
+            peaks[tag][key], raised[f"{tag}_{key}"] = bounded_peak(peaks[tag], (r[rate] for r in mine), key)
+            for r in mine:
+                r[fraction] = r[rate] / peaks[tag][key]
     best = max(rows, key=lambda r: r["peak_fraction"])
     best_cpu = max(rows, key=lambda r: r["peak_fraction_cpu_time"])
     return {"benchmark": "mppi_speed", "machine": describe_machine(device), "device": str(device),
@@ -132,6 +108,7 @@ def main() -> dict:
             "peak_gflops": {tag: p["gflops"] for tag, p in peaks.items()},
             "peak_gflops_cpu_time": {tag: p["gflops_cpu_time"] for tag, p in peaks.items()},
             "peak_by_shape": {tag: p["by_shape"] for tag, p in peaks.items()},
+            "peak_passes": {tag: p["passes"] for tag, p in peaks.items()}, "peak_raised": raised,
             "peak_fraction": best["peak_fraction"], "best": best,
             "peak_fraction_cpu_time": best_cpu["peak_fraction_cpu_time"], "best_cpu_time": best_cpu,
             "target_peak_fraction": 0.5,
