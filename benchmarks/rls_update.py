@@ -1,16 +1,17 @@
-"""Microseconds per recursive-least-squares update of VA's coefficients (models/rls.py).
+"""Microseconds per recursive-least-squares update of VA's coefficients (models/rls.py), and per observed
+transition including the bases.
 
-One update = one transition (D = 6 outputs) absorbed by
-``RecursiveLeastSquares.update`` with forgetting 0.99 (so the trace cap runs
-too) and change detection off (``--detect-changes`` to time it on): k = 12 and
-24, float32 and float64, a single problem and ``--batch`` independent problems
-at once (time per call; divide by the batch for a per-problem figure). The
-basis increments G are precomputed (random, fixed): this times the update
-alone, not the basis networks. Per configuration: ``--repeats`` timings of
-``--updates`` consecutive updates, each call timed; the median over repeats of
-the per-repeat median call is reported. Last stdout line: one
-JSON object; ``us_per_update`` is the k = 24, single-problem, float64 figure
-(target < 100 us on the development CPU).
+``update_us``: one ``RecursiveLeastSquares.update`` call, the k x k algebra alone (k = 12, float64, one
+problem): one transition (D = 6 outputs) absorbed with forgetting 0.99 (so the trace cap runs too) and
+change detection off (``--detect-changes`` to time it on); the basis increments G are precomputed
+(random, fixed). Target: 30 us. ``observe_us``: one ``RLSAdapter.observe`` call with the demo VA (k = 12,
+h = 221, untrained weights): the finite checks, the bases' RK4 step on the transition (``least_squares_terms``)
+and the update; the bases dominate it. ``rows``: the update alone at k = 12 and 24, float32 and float64,
+one problem and ``--batch`` independent problems at once (time per call; the problems are updated one
+after another, so a call costs about the batch times one update). Per configuration: ``--repeats`` timings
+of ``--updates`` consecutive calls, each call timed; the median over repeats of the per-repeat median call
+is reported (per-call medians: the machine may be shared, and a preempted call says nothing about the
+update). ``--quick``: 200 calls x 3 repeats. Last stdout line: one JSON object.
 """
 
 from __future__ import annotations
@@ -24,56 +25,82 @@ import time
 import torch
 
 from vertiadaptor.devices import describe_machine
-from vertiadaptor.models.rls import RecursiveLeastSquares, RLSConfig
+from vertiadaptor.models import VA, VAConfig
+from vertiadaptor.models.rls import RecursiveLeastSquares, RLSAdapter, RLSConfig
 
-TARGET_US = 100.0
+TARGET_US = 30.0
+"""update_us at most this"""
+
+
+def median_call_us(call, make_state, updates: int, repeats: int) -> float:
+    """Median over ``repeats`` (after one warm-up pass) of the median microseconds of ``call(state, i)`` among
+    ``updates`` calls on a fresh ``make_state()``."""
+    times = []
+    for _ in range(repeats + 1):
+        state, calls = make_state(), []
+        for i in range(updates):
+            t = time.perf_counter()
+            call(state, i)
+            calls.append(time.perf_counter() - t)
+        times.append(statistics.median(calls) * 1e6)
+    return statistics.median(times[1:])
 
 
 def time_updates(k: int, batch: int | None, dtype: torch.dtype, updates: int, repeats: int,
                  config: RLSConfig) -> float:
-    """Median over ``repeats`` of the median microseconds of one ``update`` call among ``updates`` calls
-    (per-call medians: the machine is shared, and a preempted call says nothing about the update)."""
+    """Microseconds of one ``update`` call (:func:`median_call_us`) on random transitions of known
+    coefficients."""
     g = torch.Generator().manual_seed(k)
     lead = () if batch is None else (batch,)
     truth = torch.randn(*lead, k, generator=g, dtype=torch.float64)
     G = torch.randn(updates, *lead, k, 6, generator=g, dtype=torch.float64)
     y = torch.einsum("t...kd,...k->t...d", G, truth) + 0.1 * torch.randn(updates, *lead, 6, generator=g,
                                                                         dtype=torch.float64)
-    G, y = G.to(dtype), y.to(dtype)
-    times = []
-    for _ in range(repeats + 1):  # the first pass warms up
-        rls = RecursiveLeastSquares.from_prior(torch.zeros(*lead, k, dtype=dtype), 1e-3, config, dtype)
-        calls = []
-        for i in range(updates):
-            t = time.perf_counter()
-            rls.update(G[i], y[i])
-            calls.append(time.perf_counter() - t)
-        times.append(statistics.median(calls) * 1e6)
-    return statistics.median(times[1:])
+    G, y = list(G.to(dtype)), list(y.to(dtype))  # sliced before the timing
+    return median_call_us(lambda rls, i: rls.update(G[i], y[i]), lambda: RecursiveLeastSquares.from_prior(
+        torch.zeros(*lead, k, dtype=dtype), 1e-3, config, dtype), updates, repeats)
+
+
+def time_observe(updates: int, repeats: int, config: RLSConfig) -> float:
+    """Microseconds of one ``RLSAdapter.observe`` call with the demo VA on random transitions."""
+    torch.manual_seed(0)
+    model = VA(VAConfig.preset("demo")).eval()
+    g = torch.Generator().manual_seed(1)
+    pose, next_pose = (list(0.1 * torch.randn(updates, 6, generator=g)) for _ in range(2))
+    control, embedding = list(torch.randn(updates, 2, generator=g)), list(torch.randn(updates, 128, generator=g))
+    return median_call_us(lambda adapter, i: adapter.observe(pose[i], control[i], embedding[i], next_pose[i]),
+                          lambda: RLSAdapter(model, config), updates, repeats)
 
 
 def main() -> dict:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--updates", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--quick", action="store_true", help="200 updates x 3 repeats")
     ap.add_argument("--batch", type=int, default=64, help="independent problems of the batched runs")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--detect-changes", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    updates, repeats = (200, 3) if args.quick else (args.updates, args.repeats)
     config = RLSConfig(forgetting=0.99, detect_changes=args.detect_changes)
     rows = []
     for k in (12, 24):
         for dtype in (torch.float32, torch.float64):
             for batch in (None, args.batch):
-                us = time_updates(k, batch, dtype, args.updates, args.repeats, config)
+                us = time_updates(k, batch, dtype, updates, repeats, config)
                 rows.append({"k": k, "dtype": str(dtype).removeprefix("torch."), "batch": batch or 1,
                              "us_per_call": us, "us_per_problem": us / (batch or 1)})
-    headline = next(r["us_per_call"] for r in rows if r["k"] == 24 and r["dtype"] == "float64" and r["batch"] == 1)
+    update_us = next(r["us_per_call"] for r in rows if r["k"] == 12 and r["dtype"] == "float64" and r["batch"] == 1)
     return {"benchmark": "rls_update", "machine": describe_machine(torch.device("cpu")),
-            "threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
-            "updates": args.updates, "repeats": args.repeats, "detect_changes": args.detect_changes,
-            "rows": rows, "us_per_update": headline, "target_us": TARGET_US, "meets_target": headline < TARGET_US}
+            "load_average": os.getloadavg(), "threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+            "updates": updates, "repeats": repeats, "detect_changes": args.detect_changes,
+            "update_us": update_us, "update_means": "the k x k algebra of one transition, k = 12, float64, "
+                                                    "G precomputed",
+            "observe_us": time_observe(updates, repeats, config),
+            "observe_means": "RLSAdapter.observe with the demo VA (k = 12, h = 221): the bases' RK4 step on the "
+                             "transition and the update",
+            "target_us": TARGET_US, "meets_target": update_us <= TARGET_US, "rows": rows}
 
 
 if __name__ == "__main__":
@@ -81,4 +108,6 @@ if __name__ == "__main__":
     for row in result["rows"]:
         print(f"k={row['k']:2d} {row['dtype']:7s} batch={row['batch']:3d}: {row['us_per_call']:8.1f} us/call, "
               f"{row['us_per_problem']:7.2f} us/problem")
+    print(f"update_us {result['update_us']:.1f} (target {TARGET_US:.0f}), observe_us {result['observe_us']:.1f} "
+          f"on {result['machine']['cpu']}")
     print(json.dumps(result))

@@ -146,6 +146,8 @@ class RecursiveLeastSquares:
         self._eta = self._right_sides[..., 0]
         self._eta[...] = np.einsum("bij,bj->bi", self._information, a)
         self._alphas = list(a)  # alpha (k,) of each problem: a column of its last dposv solution
+        self._views = list(zip(self._information, self._eta, self._right_sides))  # per problem, for update
+        self._capped = config.forgetting < 1 or config.detect_changes  # the trace cap applies
         self._lead = (*self.batch_shape, k)  # G's shape but D
         self._max_trace = max_trace
         self._noise_variance = np.zeros(B)
@@ -228,41 +230,42 @@ class RecursiveLeastSquares:
         """Absorb one transition per problem: G ``(P..., k, D)``, y ``(P..., D)``; problems where
         ``valid`` ``(P...,)`` is False keep their state. Returns the detected changes ``(P...,)`` (bool;
         all False without ``detect_changes``)."""
-        cfg, (B, k, _) = self.config, self._information.shape
-        if G.shape[:-1] != self._lead or y.shape[:-1] != self.batch_shape or y.shape[-1] != G.shape[-1]:
+        cfg, (B, k, _), shape = self.config, self._information.shape, G.shape
+        if shape[:-1] != self._lead or y.shape != (*self.batch_shape, shape[-1]):
             raise ValueError(f"G {tuple(G.shape)} and y {tuple(y.shape)} do not match alpha "
                              f"{tuple(self.alpha.shape)}: need (P..., k, D), (P..., D)")
-        D = G.shape[-1]
+        D = shape[-1]
         G_t, y_np = _numpy(G).reshape(B, k, D).transpose(0, 2, 1), _numpy(y).reshape(B, D)  # G^T (B, D, k)
         ok = None if valid is None else _numpy(valid).reshape(B)
         q = np.zeros(B) if cfg.detect_changes else None
         for b in range(B):
             if ok is None or ok[b]:
                 self._update_one(b, G_t[b], y_np[b], q)
-        changed = np.zeros(B, dtype=bool)
-        if cfg.detect_changes:
-            changed = self._test(q, D, ok)
-            for b in np.flatnonzero(changed):  # covariance resetting: back to the prior covariance
-                self._reset(b)
+        if not cfg.detect_changes:
+            self.updates += 1
+            return torch.from_numpy(np.zeros(self.batch_shape, dtype=bool))
+        changed = self._test(q, D, ok)
+        for b in np.flatnonzero(changed):  # covariance resetting: back to the prior covariance
+            self._reset(b)
         self.updates += 1
-        return torch.from_numpy(changed.reshape(self._lead[:-1]))
+        return torch.from_numpy(changed.reshape(self.batch_shape))
 
     def _update_one(self, b: int, G_t: np.ndarray, y: np.ndarray, q: np.ndarray | None) -> None:
         """Problem ``b`` absorbs G^T ``(D, k)``, y ``(D,)``: four BLAS / LAPACK calls in place (module docstring);
         with ``q`` ``(B,)``, q[b] = e . e' (the innovation statistic)."""
-        cfg, information, eta = self.config, self._information[b], self._eta[b]
+        cfg, (information, eta, right_sides) = self.config, self._views[b]
         if q is not None:
             residual = blas.dgemv(-1.0, G_t, self._alphas[b], beta=1.0, y=y)  # e = y - G^T alpha
         blas.dsyrk(1.0, G_t, beta=cfg.forgetting, c=information, trans=1, lower=1, overwrite_c=1)
         blas.dgemv(1.0, G_t, y, beta=cfg.forgetting, y=eta, trans=1, overwrite_y=1)
-        _, solution, info = lapack.dposv(information, self._right_sides[b], lower=1)  # [alpha | P]
+        _, solution, info = lapack.dposv(information, right_sides, lower=1)  # [alpha | P]
         if info != 0:
             raise DegenerateDataError(f"the RLS information of problem {b} is not positive definite (LAPACK "
                                       f"dposv info {info}): non-finite basis outputs or targets")
         self._alphas[b] = solution[:, 0]
         if q is not None:
             q[b] = residual @ blas.dgemv(-1.0, G_t, solution[:, 0], beta=1.0, y=y)  # e . e', e' = W^-1 e
-        if cfg.forgetting < 1 or cfg.detect_changes:
+        if self._capped:
             trace = solution.trace(1)
             if trace > self._max_trace:  # wind-up: the information scaled up, P's trace down to the cap
                 scale = trace / self._max_trace
