@@ -4,7 +4,8 @@ import torch
 
 from vertiadaptor.evaluate.protocol import QueryWindows
 from vertiadaptor.models import VA, VAConfig, ceiling
-from vertiadaptor.models.ceiling import rollout_mse, rollout_mse_and_grad, rollout_optimal_alpha
+from vertiadaptor.models.ceiling import (lbfgs_stop_reason, rollout_mse, rollout_mse_and_grad,
+                                         rollout_optimal_alpha, start_points)
 from vertiadaptor.models.metrics import accuracy
 
 HORIZON = 8
@@ -36,8 +37,8 @@ def test_recovers_the_alpha_that_generated_the_windows(motion, stats, splits):
     prior = model.alpha_prior.clone()
     start = rollout_mse(model, prior, queries, HORIZON)
     assert start > 1e-4
-    alpha, mse, info = rollout_optimal_alpha(model, queries, HORIZON, {"prior": prior}, max_iter=100)
-    assert info["start"] == "prior" and info["iterations"] >= 1
+    alpha, mse, info = rollout_optimal_alpha(model, queries, HORIZON, {"prior": prior}, max_iter=100, starts=1)
+    assert info["start"] == "prior" and info["iterations"] >= 1 and len(info["runs"]) == 1
     torch.testing.assert_close(alpha, alpha_star, atol=1e-5, rtol=0)
     assert mse < 1e-9 * start
 
@@ -81,3 +82,84 @@ def test_gradient_is_the_gradient_of_the_scored_mse(motion, stats, splits, monke
                              - rollout_mse(model, alpha - h * e, queries, HORIZON)) / (2 * h) for e in eye],
                            dtype=torch.float64)
     torch.testing.assert_close(grad, central, rtol=1e-6, atol=1e-9 * float(central.abs().max()))
+
+
+def _minimise(value_and_grad, x0, **options) -> str:
+    """One ``torch.optim.LBFGS`` step (strong Wolfe) on ``value_and_grad(x) -> (f, df/dx)``, then its stop reason."""
+    x = x0.clone().requires_grad_(True)
+    opt = torch.optim.LBFGS([x], lr=1.0, line_search_fn="strong_wolfe", **options)
+
+    def closure():
+        f, g = value_and_grad(x.detach())
+        x.grad = g
+        return f
+
+    opt.step(closure)
+    return lbfgs_stop_reason(opt, float(closure()))
+
+
+def _quadratic(x):
+    """f = 1/2 x^T A x - b^T x with A = diag(1, 10, 100), b = 1."""
+    a = torch.tensor([1.0, 10.0, 100.0], dtype=torch.float64)
+    return float(0.5 * (a * x * x).sum() - x.sum()), a * x - 1
+
+
+def test_stop_reason_gradient_tolerance_max_iter_and_a_stalled_line_search():
+    """On the quadratic L-BFGS reaches a largest |gradient| of 3.7e-9 (f's float64 rounding) in 16 iterations: a
+    gradient tolerance of 1e-7 stops it there; below that, the slope of the next direction (-1e-18) is under the
+    change tolerance 1e-14 (no step taken), and with a change tolerance of 1e-20 the line search returns a zero
+    step (stalled, not a tolerance)."""
+    x0 = torch.tensor([3.0, -2.0, 1.0], dtype=torch.float64)
+    assert _minimise(_quadratic, x0, max_iter=100, tolerance_grad=1e-7, tolerance_change=1e-14) == "gradient_tolerance"
+    assert _minimise(_quadratic, x0, max_iter=2, max_eval=10, tolerance_grad=1e-7) == "max_iter"
+    assert _minimise(_quadratic, x0, max_iter=5, max_eval=3, tolerance_grad=1e-7) == "max_eval"
+    assert _minimise(_quadratic, x0, max_iter=100, tolerance_grad=1e-9,
+                     tolerance_change=1e-14) == "direction_tolerance"
+    assert _minimise(_quadratic, x0, max_iter=100, tolerance_grad=1e-9,
+                     tolerance_change=1e-20) == "line_search_stalled"
+    assert _minimise(_quadratic, torch.ones(3, dtype=torch.float64) / torch.tensor([1.0, 10.0, 100.0]),
+                     max_iter=100, tolerance_grad=1e-9) == "gradient_tolerance"  # the start is the optimum
+
+    def wrong_gradient(x):  # f = |x|^2 with the gradient's sign flipped: no step along -g lowers f
+        return float(x.square().sum()), -2 * x
+
+    assert _minimise(wrong_gradient, x0, max_iter=100, tolerance_grad=1e-9,
+                     tolerance_change=1e-12) == "line_search_stalled"
+
+
+def test_start_points_order_and_perturbation_are_fixed():
+    starts = {"prior": torch.zeros(4), "buffer": torch.tensor([1.0, -1.0, 0.5, 0.0]), "one-step": torch.ones(4)}
+    mses = {"prior": 0.3, "buffer": 0.1, "one-step": 0.2}
+    points = start_points(starts, mses, 5)
+    assert list(points) == ["buffer", "perturbed-1", "one-step", "prior", "perturbed-2"]
+    rms = float(starts["buffer"].square().mean().sqrt())
+    for name in ("perturbed-1", "perturbed-2"):
+        assert 0 < float((points[name] - starts["buffer"]).abs().max()) < 0.5 * rms
+    assert not torch.equal(points["perturbed-1"], points["perturbed-2"])
+    again = start_points(starts, mses, 2)
+    assert list(again) == ["buffer", "perturbed-1"] and torch.equal(again["perturbed-1"], points["perturbed-1"])
+
+
+def test_several_starts_are_never_worse_than_one(stats, splits):
+    """The same problem as above: three L-BFGS runs keep the best, the first of them the single-start run."""
+    torch.manual_seed(3)
+    model = VA(VAConfig(k=4, hidden=16, embed_hidden=16), stats)
+    model.fit_prior(splits[0], torch.Generator().manual_seed(0), 1, 8, 6, 10)
+    world = splits[1].sample(1, 10, 12, torch.Generator().manual_seed(2))
+    buffer = world.select(slice(0, 4)).transitions().reshape(-1)
+    queries = _queries(world.select(slice(4, None)), False)
+    starts = {"prior": model.alpha_prior.clone(), "buffer": model.adapt(buffer).alpha}
+    _, one, info_one = rollout_optimal_alpha(model, queries, HORIZON, starts, max_iter=15, starts=1)
+    alpha, three, info = rollout_optimal_alpha(model, queries, HORIZON, starts, max_iter=15, starts=3)
+    assert [r["start"] for r in info["runs"]] == ["buffer" if starts_mse_buffer_lower(info) else "prior",
+                                                  "perturbed-1", "prior" if starts_mse_buffer_lower(info) else "buffer"]
+    assert info["runs"][0]["mse"] == pytest.approx(one, rel=1e-9)
+    assert three <= one and three == min(r["mse"] for r in info["runs"])
+    assert info["evaluations"] == sum(r["evaluations"] for r in info["runs"])
+    assert all(r["stopped"] in ceiling.STOP_REASONS for r in info["runs"])
+    assert accuracy(model.load_adapted_state({"alpha": alpha}), queries, HORIZON,
+                    model.delta_scale)["mse"] == pytest.approx(three, rel=1e-6)
+
+
+def starts_mse_buffer_lower(info) -> bool:
+    return info["starts"]["buffer"] < info["starts"]["prior"]

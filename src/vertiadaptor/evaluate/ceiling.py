@@ -22,10 +22,14 @@ logged terrain codes) of the run with coefficients from these sources:
   on every transition of the query windows. In-sample, yet no bound: it
   minimises the one-step error, not the scored rollout MSE;
 * ``ceiling``: the coefficients minimising the scored quantity itself, the
-  rollout MSE on the query windows, by L-BFGS from the best of prior, buffer
-  and queries-one-step (:func:`~vertiadaptor.models.ceiling.rollout_optimal_alpha`):
-  the best one coefficient vector per problem can do. In-sample: a diagnostic,
-  never a result.
+  rollout MSE on the query windows, by L-BFGS from ``ceiling_starts`` points
+  (the best of prior, buffer and queries-one-step, a perturbation of it, then
+  the others; :func:`~vertiadaptor.models.ceiling.rollout_optimal_alpha`): the
+  best one constant coefficient vector per problem can do. In-sample: a
+  diagnostic, never a result. It bounds the sources with one coefficient
+  vector per problem (prior, buffer, episode, queries-one-step), not ``rls``
+  and ``recent-N``, whose coefficients change along the drive (one per query
+  window): they can beat it (:data:`CEILING_BOUNDS`, written into the study).
 
 ``buffer_gap_closed`` is (prior - buffer) / (prior - ceiling), per problem and
 pooled (means over units of a level, then the fraction). ``paired`` holds, per
@@ -58,7 +62,7 @@ from ..devices import describe_machine
 from ..errors import InputError
 from ..files import write_json
 from ..models import RLSAdapter, RLSConfig, load_run
-from ..models.ceiling import rollout_optimal_alpha
+from ..models.ceiling import DEFAULT_STARTS, rollout_optimal_alpha
 from ..models.metrics import accuracy
 from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
@@ -71,6 +75,10 @@ SCHEMA = "vertiadaptor.ceiling/1"
 CEILING_FILE = "ceiling.json"
 """the study's file in an evaluation folder (the report shows it when present)"""
 SAVED_ROWS = "ceiling_rows"
+CEILING_BOUNDS = ("the ceiling is the best constant coefficient vector per problem (in-sample, L-BFGS on the scored "
+                  "rollout MSE): a bound for prior, buffer, episode and queries-one-step only; rls and recent-N "
+                  "change the coefficients along the drive (time-varying), so they are compared against a "
+                  "constant-coefficient bound they can beat")
 """folder (beside ceiling.json) of the rows of each run and world a rerun reuses, and of ``config.json``"""
 
 
@@ -120,7 +128,7 @@ def _rls_predictors(model, world: EvalWorld, examples: int, rls: RLSConfig) -> d
 
 @torch.no_grad()
 def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Sequence[int],
-                ceiling_iters: int, rls: RLSConfig | None = None) -> dict:
+                ceiling_iters: int, rls: RLSConfig | None = None, ceiling_starts: int = DEFAULT_STARTS) -> dict:
     """The ``horizon``-step MSE of ``model`` on ``world``'s queries for every source (and per DoF, ``dof``), the
     buffer's share of the prior -> ceiling gap and how the ceiling was found."""
     queries = world.queries
@@ -132,7 +140,7 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
     fits = {"prior": model.prior(), "buffer": model.adapt(world.buffer(examples)),
             "episode": model.adapt(world.buffer(None)), "queries-one-step": model.adapt(queries.transitions())}
     starts = {n: fits[n].alpha for n in ("prior", "buffer", "queries-one-step")}
-    alpha, ceiling, info = rollout_optimal_alpha(model, queries, horizon, starts, ceiling_iters)
+    alpha, ceiling, info = rollout_optimal_alpha(model, queries, horizon, starts, ceiling_iters, ceiling_starts)
     found = {n: scores(p) for n, p in fits.items()}
     for n in recent:
         def recent_fit(q, episode, start, n=n):
@@ -145,7 +153,8 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
     out = {n: v[0] for n, v in found.items()}
     out["dof"] = {n: v[1] for n, v in found.items()}
     out["buffer_gap_closed"] = gap_closed(out["prior"], out["buffer"], ceiling)
-    out["ceiling_fit"] = {n: info[n] for n in ("start", "iterations", "evaluations", "stopped", "grad_max")}
+    out["ceiling_fit"] = {n: info[n] for n in ("start", "iterations", "evaluations", "stopped", "grad_max")} | {
+        "runs": [{n: r[n] for n in ("start", "mse", "iterations", "stopped")} for r in info["runs"]]}
     out["alpha"] = {"buffer": fits["buffer"].alpha.tolist(), "ceiling": alpha.tolist()}
     return out
 
@@ -212,6 +221,7 @@ class CeilingTask:
     protocol: EvalProtocol
     recent: tuple[int, ...]
     ceiling_iters: int
+    ceiling_starts: int = DEFAULT_STARTS
 
     def record(self) -> str:
         """The configuration part of the task's saved file name (the run's files and the code are added)."""
@@ -224,7 +234,8 @@ def world_rows(task: CeilingTask) -> list[dict]:
     model = load_run(task.run).model.eval()
     return [{"run": str(task.run), "world": w.name, "level": w.level, "kind": w.kind,
              "buffer_episode": w.buffer_episode,
-             **problem_mse(model, w, task.protocol.horizon, task.protocol.examples, task.recent, task.ceiling_iters)}
+             **problem_mse(model, w, task.protocol.horizon, task.protocol.examples, task.recent, task.ceiling_iters,
+                           ceiling_starts=task.ceiling_starts)}
             for w in worlds]
 
 
@@ -235,7 +246,8 @@ def _timed_rows(item: tuple[int, CeilingTask]) -> tuple[int, list[dict], float]:
 
 def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, split: str = "test",
                   embeddings: str = "auto", recent: Sequence[int] = (20, 50, 281), ceiling_iters: int = 100,
-                  workers: int = 1, saved: Path | None = None, progress: Progress | None = None) -> dict:
+                  workers: int = 1, saved: Path | None = None, progress: Progress | None = None,
+                  ceiling_starts: int = DEFAULT_STARTS) -> dict:
     """Every source's MSE for each VA-type run of ``runs`` on each problem of ``data``'s ``split`` worlds under
     ``protocol`` (``rows``, in run then world order), and :func:`summarise` of them. A run that is not VA-type
     is refused by name before any work. Each (run, world) is a task of its own, computed in ``workers``
@@ -249,7 +261,7 @@ def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, spli
         if not hasattr(run.model, "alpha_prior"):
             raise InputError(f"not a VA-type run (method {run.method}): the ceiling is over VA's coefficients", path)
     names = {w.key: w.name for w in worlds}
-    tasks = [CeilingTask(Path(path), Path(data), world, key, protocol, tuple(recent), ceiling_iters)
+    tasks = [CeilingTask(Path(path), Path(data), world, key, protocol, tuple(recent), ceiling_iters, ceiling_starts)
              for path in runs for world in sorted(names, key=names.get)]
     files, done = {}, {}
     if saved is not None:
@@ -271,7 +283,8 @@ def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, spli
     rows = [row for i in range(len(tasks)) for row in done[i]]
     return {"schema": SCHEMA, "machine": describe_machine(torch.device("cpu")), "runs": [str(r) for r in runs],
             "data": str(data), "split": split, "protocol": protocol.protocol, "examples": protocol.examples,
-            "horizon": protocol.horizon, "ceiling_iters": ceiling_iters, "sources": sources(recent),
+            "horizon": protocol.horizon, "ceiling_iters": ceiling_iters, "ceiling_starts": ceiling_starts,
+            "ceiling_bounds": CEILING_BOUNDS, "sources": sources(recent),
             **summarise(rows, recent), "per_world": rows, "skipped": skipped,
             "execution": {"workers": workers, "tasks": len(tasks), "reused": len(tasks) - len(pending)},
             "wall_s": round(time.perf_counter() - started, 1)}

@@ -10,7 +10,9 @@ from typing import Annotated
 import tyro
 
 from ..commandline import Command, LongOptions
+from ..errors import ConfigError
 from ..files import recorded_path, write_json
+from ..models.ceiling import DEFAULT_STARTS
 from .ceiling import CEILING_FILE, SAVED_ROWS, ceiling_study
 from ..progress import Progress
 from .commands import claim_saved, runs_embeddings
@@ -38,19 +40,24 @@ class CeilingCommand(LongOptions):
     recent: tuple[int, ...] = (20, 50, 281)
     """N of the recent-N sources (the N transitions before each query window)"""
     ceiling_iters: int = 100
-    """L-BFGS iterations of the ceiling at most"""
+    """L-BFGS iterations of the ceiling at most (per start)"""
+    ceiling_starts: int = DEFAULT_STARTS
+    """L-BFGS runs of the ceiling, the best kept: from the best of prior, buffer and queries-one-step, a perturbation
+    of it, then the others"""
     workers: int = 1
     """(run, world) tasks computed at once, each in its own process with one torch thread (1: in this process)"""
 
 
 def run_ceiling(cmd: CeilingCommand) -> dict:
+    if cmd.ceiling_starts < 1:
+        raise ConfigError(f"ceiling_starts must be at least 1 (L-BFGS runs of the ceiling), got {cmd.ceiling_starts}")
     embeddings = runs_embeddings(cmd.runs, cmd.embeddings)
     saved = cmd.out / SAVED_ROWS
     claim_saved(saved, {"data": str(cmd.data), "split": cmd.split, "embeddings": embeddings,
                         "protocol": dataclasses.asdict(cmd.protocol), "recent": cmd.recent,
-                        "ceiling_iters": cmd.ceiling_iters}, cmd.resume)
+                        "ceiling_iters": cmd.ceiling_iters, "ceiling_starts": cmd.ceiling_starts}, cmd.resume)
     study = ceiling_study(cmd.runs, cmd.data, cmd.protocol, cmd.split, embeddings, cmd.recent, cmd.ceiling_iters,
-                          cmd.workers, saved, Progress("ceiling", "world", cmd.progress))
+                          cmd.workers, saved, Progress("ceiling", "world", cmd.progress), cmd.ceiling_starts)
     write_json(cmd.out / CEILING_FILE, {**study, "runs": [recorded_path(r, cmd.out) for r in study["runs"]],
                                         "data": recorded_path(study["data"], cmd.out)})
     return {"ceiling": str(cmd.out / CEILING_FILE), "units": study["units"]["all"],
