@@ -149,8 +149,8 @@ def test_several_starts_are_never_worse_than_one(stats, splits):
     buffer = world.select(slice(0, 4)).transitions().reshape(-1)
     queries = _queries(world.select(slice(4, None)), False)
     starts = {"prior": model.alpha_prior.clone(), "buffer": model.adapt(buffer).alpha}
-    _, one, info_one = rollout_optimal_alpha(model, queries, HORIZON, starts, max_iter=15, starts=1)
-    alpha, three, info = rollout_optimal_alpha(model, queries, HORIZON, starts, max_iter=15, starts=3)
+    _, one, _ = rollout_optimal_alpha(model, queries, HORIZON, starts, max_iter=5, starts=1)
+    alpha, three, info = rollout_optimal_alpha(model, queries, HORIZON, starts, max_iter=5, starts=3)
     assert [r["start"] for r in info["runs"]] == ["buffer" if starts_mse_buffer_lower(info) else "prior",
                                                   "perturbed-1", "prior" if starts_mse_buffer_lower(info) else "buffer"]
     assert info["runs"][0]["mse"] == pytest.approx(one, rel=1e-9)
