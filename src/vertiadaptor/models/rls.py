@@ -235,12 +235,16 @@ class RecursiveLeastSquares:
             raise ValueError(f"G {tuple(G.shape)} and y {tuple(y.shape)} do not match alpha "
                              f"{tuple(self.alpha.shape)}: need (P..., k, D), (P..., D)")
         D = shape[-1]
-        G_t, y_np = _numpy(G).reshape(B, k, D).transpose(0, 2, 1), _numpy(y).reshape(B, D)  # G^T (B, D, k)
         ok = None if valid is None else _numpy(valid).reshape(B)
         q = np.zeros(B) if cfg.detect_changes else None
-        for b in range(B):
-            if ok is None or ok[b]:
-                self._update_one(b, G_t[b], y_np[b], q)
+        if not self.batch_shape:  # one problem: G (k, D), y (D,) as they are
+            if ok is None or ok[0]:
+                self._update_one(0, _numpy(G).T, _numpy(y), q)
+        else:
+            G_t, y_np = _numpy(G).reshape(B, k, D).transpose(0, 2, 1), _numpy(y).reshape(B, D)  # G^T (B, D, k)
+            for b in range(B):
+                if ok is None or ok[b]:
+                    self._update_one(b, G_t[b], y_np[b], q)
         if not cfg.detect_changes:
             self.updates += 1
             return torch.from_numpy(np.zeros(self.batch_shape, dtype=bool))
