@@ -13,11 +13,12 @@ import torch
 from vertiadaptor import cli
 from vertiadaptor.dataset.splits import held_out_worlds
 from vertiadaptor.dataset.store import DatasetStore
-from vertiadaptor.evaluate.ceiling import CEILING_FILE, SCHEMA, _rls_predictors, summarise
+from vertiadaptor.evaluate.ceiling import CEILING_BOUNDS, CEILING_FILE, SCHEMA, _rls_predictors, summarise
 from vertiadaptor.evaluate.config import EvaluateConfig
 from vertiadaptor.evaluate.protocol import EvalProtocol, load_eval_worlds
 from vertiadaptor.evaluate.results import evaluate_runs
 from vertiadaptor.models import RLSAdapter, RLSConfig, load_run
+from vertiadaptor.models.ceiling import STOP_REASONS
 
 PROTOCOL = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3)
 FLAGS = ["--examples", "12", "--horizon", "4", "--max-horizon", "8", "--query-stride", "3"]
@@ -42,6 +43,9 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
     assert study["schema"] == SCHEMA and summary["units"] == len(study["per_world"]) == 2 * problems
     assert problems > 1 and [r["buffer_episode"] for r in study["per_world"][:problems]] == list(range(problems))
     assert study["sources"] == ["prior", "buffer", "episode", "recent-5", "rls", "queries-one-step", "ceiling"]
+    assert study["ceiling_bounds"] == CEILING_BOUNDS and "rls and recent-N" in CEILING_BOUNDS
+    assert study["ceiling_starts"] == 2 and all(len(r["ceiling_fit"]["runs"]) == 2 for r in study["per_world"])
+    assert all(r["ceiling_fit"]["stopped"] in STOP_REASONS for r in study["per_world"])
     results = evaluate_runs(runs, tiny_runs / "data.zarr", EvaluateConfig(protocol=PROTOCOL, tuned=False,
                                                                            reference=False))
     for label in ("va", "va-vel"):  # evaluate's world: the mean over its problems

@@ -75,11 +75,12 @@ SCHEMA = "vertiadaptor.ceiling/1"
 CEILING_FILE = "ceiling.json"
 """the study's file in an evaluation folder (the report shows it when present)"""
 SAVED_ROWS = "ceiling_rows"
+"""folder (beside ceiling.json) of the rows of each run and world a rerun reuses, and of ``config.json``"""
 CEILING_BOUNDS = ("the ceiling is the best constant coefficient vector per problem (in-sample, L-BFGS on the scored "
                   "rollout MSE): a bound for prior, buffer, episode and queries-one-step only; rls and recent-N "
                   "change the coefficients along the drive (time-varying), so they are compared against a "
                   "constant-coefficient bound they can beat")
-"""folder (beside ceiling.json) of the rows of each run and world a rerun reuses, and of ``config.json``"""
+"""what the ceiling bounds, written into the study (``ceiling_bounds``)"""
 
 
 def window(queries: QueryWindows, q: int, steps: int) -> QueryWindows:
