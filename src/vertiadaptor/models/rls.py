@@ -25,13 +25,14 @@ it is ``n_0 lambda I``, VA's ridge term for ``n_0 = RLSConfig.prior_samples``
 transitions (default: the forgetting memory ``1 / (1 - f)``).
 
 Information form, in float64 whatever the dtype asked for: the state holds
-the information ``Lambda`` ``(k, k)``, the information vector ``eta = Lambda
-alpha`` ``(k,)``, alpha and P, in numpy buffers allocated once. One update with
-the D outputs of a transition (unit measurement noise):
+the information ``Lambda`` ``(k, k)`` and the information vector ``eta =
+Lambda alpha`` ``(k,)`` in numpy buffers allocated once, and alpha. One update
+with the D outputs of a transition (unit measurement noise):
 
     Lambda <- f Lambda + G G^T     (BLAS dsyrk, in place: forgetting, then the transition)
     eta <- f eta + G y             (BLAS dgemv, in place)
-    [alpha | P] = Lambda^-1 [eta | I]   (LAPACK dposv: one k x k Cholesky, k + 1 right-hand sides)
+    [alpha | P] = Lambda^-1 [eta | I]   (LAPACK dposv: one k x k Cholesky, k + 1 right-hand sides;
+                                         P for its trace, the cap below)
 
 Lambda is a sum of positive semi-definite terms and the prior's positive one,
 so it stays symmetric positive definite, and with ``f = 1`` the update is the
