@@ -11,7 +11,9 @@ one problem and ``--batch`` independent problems at once (time per call; the pro
 after another, so a call costs about the batch times one update). Per configuration: ``--repeats`` timings
 of ``--updates`` consecutive calls, each call timed; the median over repeats of the per-repeat median call
 is reported (per-call medians: the machine may be shared, and a preempted call says nothing about the
-update). ``--quick``: 200 calls x 3 repeats. Last stdout line: one JSON object.
+update). ``numpy_call_us``: one trivial numpy call timed the same way, the unit of an update's overhead
+(~15 such calls), to read the others by on a loaded machine. ``--quick``: 200 calls x 3 repeats. Last stdout
+line: one JSON object.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import os
 import statistics
 import time
 
+import numpy as np
 import torch
 
 from vertiadaptor.devices import describe_machine
@@ -59,6 +62,13 @@ def time_updates(k: int, batch: int | None, dtype: torch.dtype, updates: int, re
     G, y = list(G.to(dtype)), list(y.to(dtype))  # sliced before the timing
     return median_call_us(lambda rls, i: rls.update(G[i], y[i]), lambda: RecursiveLeastSquares.from_prior(
         torch.zeros(*lead, k, dtype=dtype), 1e-3, config, dtype), updates, repeats)
+
+
+def time_numpy_call(updates: int, repeats: int) -> float:
+    """Microseconds of one trivial numpy call (an in-place add of two 12 x 13 arrays): the unit an update is
+    made of, to read ``update_us`` on a loaded machine by."""
+    a, b = np.ones((12, 13)), np.ones((12, 13))
+    return median_call_us(lambda _, i: np.add(a, b, out=a), lambda: None, updates, repeats)
 
 
 def time_observe(updates: int, repeats: int, config: RLSConfig) -> float:
@@ -100,6 +110,7 @@ def main() -> dict:
             "observe_us": time_observe(updates, repeats, config),
             "observe_means": "RLSAdapter.observe with the demo VA (k = 12, h = 221): the bases' RK4 step on the "
                              "transition and the update",
+            "numpy_call_us": time_numpy_call(updates, repeats),
             "target_us": TARGET_US, "meets_target": update_us <= TARGET_US, "rows": rows}
 
 
@@ -108,6 +119,6 @@ if __name__ == "__main__":
     for row in result["rows"]:
         print(f"k={row['k']:2d} {row['dtype']:7s} batch={row['batch']:3d}: {row['us_per_call']:8.1f} us/call, "
               f"{row['us_per_problem']:7.2f} us/problem")
-    print(f"update_us {result['update_us']:.1f} (target {TARGET_US:.0f}), observe_us {result['observe_us']:.1f} "
-          f"on {result['machine']['cpu']}")
+    print(f"update_us {result['update_us']:.1f} (target {TARGET_US:.0f}), observe_us {result['observe_us']:.1f}, "
+          f"numpy_call_us {result['numpy_call_us']:.2f} on {result['machine']['cpu']}")
     print(json.dumps(result))

@@ -283,3 +283,14 @@ def test_update_equals_the_forgetting_weighted_batch_solve_to_1e_10():
         assert np.trace(cov) < k / (30 * ridge)  # the trace cap never binds: the minimiser is exact
         assert np.linalg.norm(rls.alpha.numpy() - want) <= 1e-10 * np.linalg.norm(want), n
         assert np.linalg.norm(rls.covariance.numpy() - cov) <= 1e-10 * np.linalg.norm(cov), n
+
+
+def test_update_refuses_shapes_that_do_not_match_alpha():
+    rls = RecursiveLeastSquares.from_prior(torch.zeros(4, dtype=F64), 1e-3, RLSConfig())
+    rls.update(torch.ones(4, 6, dtype=F64), torch.zeros(6, dtype=F64))
+    for G, y in ((torch.ones(5, 6, dtype=F64), torch.zeros(6, dtype=F64)),
+                 (torch.ones(4, 6, dtype=F64), torch.zeros(5, dtype=F64)),
+                 (torch.ones(2, 4, 6, dtype=F64), torch.zeros(2, 6, dtype=F64))):
+        with pytest.raises(ValueError, match="do not match alpha"):
+            rls.update(G, y)
+    assert rls.updates == 1

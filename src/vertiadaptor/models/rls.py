@@ -149,7 +149,9 @@ class RecursiveLeastSquares:
         self._alphas = list(a)  # alpha (k,) of each problem: a column of its last dposv solution
         self._views = list(zip(self._information, self._eta, self._right_sides))  # per problem, for update
         self._capped = config.forgetting < 1 or config.detect_changes  # the trace cap applies
+        self._no_changes = torch.zeros(self.batch_shape, dtype=torch.bool)  # update's answer without detection
         self._lead = (*self.batch_shape, k)  # G's shape but D
+        self._shapes = None  # the (G, y) shapes of the last update
         self._max_trace = max_trace
         self._noise_variance = np.zeros(B)
         self._alarms = np.zeros(B, dtype=np.int64)
@@ -230,12 +232,15 @@ class RecursiveLeastSquares:
     def update(self, G: torch.Tensor, y: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
         """Absorb one transition per problem: G ``(P..., k, D)``, y ``(P..., D)``; problems where
         ``valid`` ``(P...,)`` is False keep their state. Returns the detected changes ``(P...,)`` (bool;
-        all False without ``detect_changes``)."""
-        cfg, (B, k, _), shape = self.config, self._information.shape, G.shape
-        if shape[:-1] != self._lead or y.shape != (*self.batch_shape, shape[-1]):
-            raise ValueError(f"G {tuple(G.shape)} and y {tuple(y.shape)} do not match alpha "
-                             f"{tuple(self.alpha.shape)}: need (P..., k, D), (P..., D)")
-        D = shape[-1]
+        without ``detect_changes`` one all-False tensor made at the start, the same on every call: read it,
+        do not write to it)."""
+        cfg, (B, k, _), shapes = self.config, self._information.shape, (G.shape, y.shape)
+        if shapes != self._shapes:  # checked once per pair of shapes
+            if shapes[0][:-1] != self._lead or shapes[1] != (*self.batch_shape, shapes[0][-1]):
+                raise ValueError(f"G {tuple(G.shape)} and y {tuple(y.shape)} do not match alpha "
+                                 f"{tuple(self.alpha.shape)}: need (P..., k, D), (P..., D)")
+            self._shapes = shapes
+        D = shapes[0][-1]
         ok = None if valid is None else _numpy(valid).reshape(B)
         q = np.zeros(B) if cfg.detect_changes else None
         if not self.batch_shape:  # one problem: G (k, D), y (D,) as they are
@@ -248,7 +253,7 @@ class RecursiveLeastSquares:
                     self._update_one(b, G_t[b], y_np[b], q)
         if not cfg.detect_changes:
             self.updates += 1
-            return torch.from_numpy(np.zeros(self.batch_shape, dtype=bool))
+            return self._no_changes
         changed = self._test(q, D, ok)
         for b in np.flatnonzero(changed):  # covariance resetting: back to the prior covariance
             self._reset(b)
@@ -308,8 +313,13 @@ class RecursiveLeastSquares:
 
 
 def _numpy(x: torch.Tensor) -> np.ndarray:
-    """A CPU numpy view (or copy, from another device) of ``x``."""
-    return x.numpy(force=True) if isinstance(x, torch.Tensor) else np.asarray(x)
+    """A CPU numpy view of ``x`` (a copy from another device or of a tensor that requires grad)."""
+    if not isinstance(x, torch.Tensor):
+        return np.asarray(x)
+    try:
+        return x.numpy()  # a plain CPU tensor: no dispatch
+    except (RuntimeError, TypeError):
+        return x.numpy(force=True)
 
 
 def _float64(x: torch.Tensor) -> np.ndarray:
