@@ -153,9 +153,9 @@ class RecursiveLeastSquares:
         self._lead = (*self.batch_shape, k)  # G's shape but D
         self._shapes = None  # the (G, y) shapes of the last update
         self._max_trace = max_trace
-        self._noise_variance = np.zeros(B)
-        self._alarms = np.zeros(B, dtype=np.int64)
-        self._changes = np.zeros(B, dtype=np.int64)
+        self._noise_variance = [0.0] * B  # per problem, for the change test
+        self._alarms = [0] * B
+        self._changes = [0] * B
         self._threshold: float | None = None
         self.updates = 0
 
@@ -215,12 +215,12 @@ class RecursiveLeastSquares:
     def noise_variance(self) -> torch.Tensor:
         """Estimate of the per-output noise variance sigma_n^2 (units of sigma^2), ``(P...,)``; with
         ``detect_changes`` only."""
-        return self._tensor(self._noise_variance).reshape(self.batch_shape)
+        return self._tensor(np.array(self._noise_variance)).reshape(self.batch_shape)
 
     @property
     def changes(self) -> torch.Tensor:
         """Detected changes per problem ``(P...,)``."""
-        return torch.from_numpy(self._changes.copy()).reshape(self.batch_shape)
+        return torch.tensor(self._changes).reshape(self.batch_shape)
 
     @property
     def threshold(self) -> float:
@@ -290,25 +290,25 @@ class RecursiveLeastSquares:
         self._eta[b] = self._alphas[b] * prior
 
     def _test(self, q: np.ndarray, D: int, ok: np.ndarray | None) -> np.ndarray:
-        """Innovation test on q = e^T W^-1 e ``(B,)`` and noise-variance update; returns the changes ``(B,)``."""
+        """Innovation test on q = e^T W^-1 e ``(B,)`` and noise-variance update, problem by problem (a few
+        scalars each); returns the changes ``(B,)``."""
         cfg = self.config
         if self._threshold is None:
             self._threshold = float(scipy.stats.chi2.isf(cfg.change_p, D))
-        if self.updates >= cfg.warmup:
-            alarm = q > self._threshold * self._noise_variance
-            alarm = alarm if ok is None else alarm & ok
-        else:
-            alarm = np.zeros(q.shape, dtype=bool)
-        alarms = (self._alarms + 1) * alarm  # consecutive alarms; a passed test resets the count
-        if ok is not None:
-            alarms = np.where(ok, alarms, self._alarms)  # an invalid transition leaves it as it was
-        changed = alarms >= cfg.change_count
-        self._alarms = alarms * ~changed
-        self._changes += changed
-        learn = ~alarm if ok is None else ok & ~alarm
+        testing = self.updates >= cfg.warmup
         weight = max(1.0 / (self.updates + 1), 1.0 - cfg.noise_forgetting)
-        self._noise_variance = np.where(learn, self._noise_variance + weight * (q / D - self._noise_variance),
-                                        self._noise_variance)
+        changed = np.zeros(len(q), dtype=bool)
+        for b, value in enumerate(q.tolist()):
+            if ok is not None and not ok[b]:
+                continue  # an invalid transition leaves the problem's test as it was
+            alarm = testing and value > self._threshold * self._noise_variance[b]
+            alarms = self._alarms[b] + 1 if alarm else 0  # consecutive alarms; a passed test resets the count
+            if alarms >= cfg.change_count:
+                changed[b], alarms = True, 0
+                self._changes[b] += 1
+            self._alarms[b] = alarms
+            if not alarm:  # alarms do not enter the noise estimate
+                self._noise_variance[b] += weight * (value / D - self._noise_variance[b])
         return changed
 
 
