@@ -42,7 +42,8 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
     problems = len(study["per_world"]) // 2  # the buffer rotates over the test world's drives
     assert study["schema"] == SCHEMA and summary["units"] == len(study["per_world"]) == 2 * problems
     assert problems > 1 and [r["buffer_episode"] for r in study["per_world"][:problems]] == list(range(problems))
-    assert study["sources"] == ["prior", "buffer", "episode", "recent-5", "rls", "queries-one-step", "ceiling"]
+    assert study["sources"] == ["prior", "buffer", "buffer-rollout", "episode", "recent-5", "rls", "queries-one-step",
+                                "queries-rollout", "ceiling"]
     assert study["ceiling_bounds"] == CEILING_BOUNDS and "rls and recent-N" in CEILING_BOUNDS
     assert study["ceiling_starts"] == 2 and all(len(r["ceiling_fit"]["runs"]) == 2 for r in study["per_world"])
     assert all(r["ceiling_fit"]["stopped"] in STOP_REASONS for r in study["per_world"])
@@ -57,8 +58,11 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
         assert np.mean([r["dof"]["buffer"] for r in rows], 0) == pytest.approx(evaluated[rows[0]["world"]]["mse_dof"],
                                                                                rel=1e-5)
     for row in study["per_world"]:
-        for start in ("prior", "buffer", "queries-one-step"):
+        for start in ("prior", "buffer", "queries-one-step", "queries-rollout"):
             assert row["ceiling"] <= row[start] * (1 + 1e-6)
+        assert row["queries-rollout"] <= row["queries-one-step"] * (1 + 1e-6)  # never worse than its start
+        assert row["queries_gap_closed"]["queries-rollout"] == pytest.approx(
+            (row["prior"] - row["queries-rollout"]) / (row["prior"] - row["ceiling"]))
         assert row["buffer_gap_closed"] == pytest.approx((row["prior"] - row["buffer"])
                                                          / (row["prior"] - row["ceiling"]))
         assert np.mean(row["dof"]["ceiling"]) == pytest.approx(row["ceiling"], rel=1e-5)
@@ -125,8 +129,8 @@ def test_a_run_that_is_not_va_type_is_refused_by_name(tiny_runs, tmp_path, capsy
 
 
 def _row(run: str, world: str, level: str, prior: float, buffer: float, ceiling: float) -> dict:
-    mse = {"prior": prior, "buffer": buffer, "episode": buffer, "rls": buffer, "queries-one-step": ceiling,
-           "ceiling": ceiling}
+    mse = {"prior": prior, "buffer": buffer, "buffer-rollout": buffer, "episode": buffer, "rls": buffer,
+           "queries-one-step": ceiling, "queries-rollout": ceiling, "ceiling": ceiling}
     return {"run": run, "world": world, "level": level, **mse, "dof": {s: [v] * 6 for s, v in mse.items()}}
 
 

@@ -12,9 +12,9 @@ from test_report import close, md_tables, report
 from vertiadaptor import cli
 from vertiadaptor.evaluate.ceiling import CEILING_FILE, SCHEMA, summarise
 
-HEADER = ["level", "prior", "buffer (VA*)", "whole buffer drive", "last 281 before each query",
-          "RLS along the drive (VA‡)", "one-step fit on the queries", "ceiling", "gap closed [%]",
-          "buffer − prior [95% CI]", "buffer − midpoint [95% CI]", "RLS − buffer [95% CI]", "worlds", "units"]
+HEADER = ["level", "prior", "buffer (VA*)", "buffer, rollout fit", "whole buffer drive", "last 281 before each query",
+          "RLS along the drive (VA‡)", "one-step fit on the queries", "rollout fit on the queries", "ceiling",
+          "gap closed [%]", "in-sample rollout fit [%]", "buffer − prior [95% CI]", "buffer − midpoint [95% CI]", "RLS − buffer [95% CI]", "worlds", "units"]
 DOF_HEADER = ["coefficients", "x [m²]", "y [m²]", "z [m²]", "roll [rad²]", "pitch [rad²]", "yaw [rad²]", "MSE"]
 
 
@@ -25,11 +25,13 @@ def _ceiling(scale: float) -> dict:
             prior, ceiling = scale * (3 + k), scale * (1 + 0.1 * k)
             mse = {"prior": prior, "ceiling": ceiling, "buffer": prior - scale * (0.5 + 0.4 * k + (run == "s1") * 0.3),
                    "episode": scale * 2.5, "recent-281": scale * 2.0, "rls": scale * (1.8 + 0.2 * k),
-                   "queries-one-step": scale * 1.5}
+                   "queries-one-step": scale * 1.5, "buffer-rollout": prior - scale * 0.6,
+                   "queries-rollout": scale * (1.2 + 0.1 * k)}
             rows.append({"run": run, "world": world, "level": level, **mse,
                          "dof": {s: [v * (1 + 0.1 * d) for d in range(6)] for s, v in mse.items()}})
     return {"schema": SCHEMA, "runs": ["s0", "s1"], "protocol": "other-drive", "examples": 281, "horizon": 8,
-            "sources": ["prior", "buffer", "episode", "recent-281", "rls", "queries-one-step", "ceiling"],
+            "sources": ["prior", "buffer", "buffer-rollout", "episode", "recent-281", "rls", "queries-one-step",
+                        "queries-rollout", "ceiling"],
             **summarise(rows, recent=(281,)), "per_world": rows}
 
 
@@ -54,18 +56,19 @@ def test_the_ceiling_tables_show_every_number_of_their_files(results_dir, result
         assert header == HEADER and [r[0] for r in rows] == ["low", "high", "all"]
         for row in rows:
             lv = row[0]
-            for cell, source in zip(row[1:8], study["sources"]):
+            for cell, source in zip(row[1:10], study["sources"]):
                 close(cell, study["mse"][lv][source])
-            close(row[8], 100 * study["buffer_gap_closed"][lv])
-            for cell, key in zip(row[9:12], ("buffer_minus_prior", "buffer_minus_midpoint", "rls_minus_buffer")):
+            close(row[10], 100 * study["buffer_gap_closed"][lv])
+            close(row[11], 100 * study["queries_gap_closed"][lv]["queries-rollout"])
+            for cell, key in zip(row[12:15], ("buffer_minus_prior", "buffer_minus_midpoint", "rls_minus_buffer")):
                 d = study["paired"][lv][key]
                 mean, _, interval = cell.partition(" [")
                 close(mean, d["mean"])
                 lo, hi = interval.rstrip("]").split(", ")
                 for c, v in zip((lo, hi), d["ci95"]):
                     close(c, v)
-            assert row[12:] == [str(study["worlds"][lv]), str(study["units"][lv])]
-        assert rows[1][9].endswith("[–, –]")  # one high world: no interval
+            assert row[15:] == [str(study["worlds"][lv]), str(study["units"][lv])]
+        assert rows[1][12].endswith("[–, –]")  # one high world: no interval
         header, rows = _rows(md, f"{prefix}Adaptation ceiling per DoF (all test worlds)")
         assert header == DOF_HEADER and len(rows) == len(study["sources"])
         for row, source in zip(rows, study["sources"]):

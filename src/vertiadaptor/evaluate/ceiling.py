@@ -18,9 +18,16 @@ logged terrain codes) of the run with coefficients from these sources:
   defaults) from the buffer's solve, updated with every transition of the
   query window's own episode before the window (after the buffer when that
   is the buffer's episode): adaptation along the drive, causal;
+* ``buffer-rollout``: the buffer's solve followed by
+  ``tuning_grids.ROLLOUT_STEPS`` Levenberg-Marquardt iterations on the
+  buffer's own rollout MSE (``models.rollout_fit``, ``adapt_rollout_steps``);
 * ``queries-one-step``: adaptation's least squares (one-step, in its weighting)
   on every transition of the query windows. In-sample, yet no bound: it
   minimises the one-step error, not the scored rollout MSE;
+* ``queries-rollout``: from ``queries-one-step``, the same iterations on the
+  scored windows themselves (in-sample: how much of the gap the
+  rollout-consistent fit closes where it sees what is scored,
+  ``queries_gap_closed``);
 * ``ceiling``: the coefficients minimising the scored quantity itself, the
   rollout MSE on the query windows, by L-BFGS from ``ceiling_starts`` points
   (the best of prior, buffer and queries-one-step, a perturbation of it, then
@@ -31,7 +38,8 @@ logged terrain codes) of the run with coefficients from these sources:
   and ``recent-N``, whose coefficients change along the drive (one per query
   window): they can beat it (:data:`CEILING_BOUNDS`, written into the study).
 
-``buffer_gap_closed`` is (prior - buffer) / (prior - ceiling), per problem and
+``buffer_gap_closed`` is (prior - buffer) / (prior - ceiling) (``queries_gap_closed`` the same of the two
+in-sample fits), per problem and
 pooled (means over units of a level, then the fraction). ``paired`` holds, per
 level, 95 % t intervals over worlds (each world the mean over runs and
 problems) of ``buffer - prior`` (below zero: adaptation helps), of
@@ -64,6 +72,8 @@ from ..files import write_json
 from ..models import RLSAdapter, RLSConfig, load_run
 from ..models.ceiling import DEFAULT_STARTS, rollout_optimal_alpha
 from ..models.metrics import accuracy
+from ..models.rollout_fit import RolloutWindows, gauss_newton_alpha
+from ..models.tuning_grids import ROLLOUT_STEPS
 from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
 from ..worlds.world import LEVELS
@@ -97,7 +107,14 @@ def gap_closed(prior: float, buffer: float, ceiling: float) -> float | None:
 
 def sources(recent: Sequence[int]) -> list[str]:
     """The coefficient sources of a study with ``recent``, in the tables' order."""
-    return ["prior", "buffer", "episode", *(f"recent-{n}" for n in recent), "rls", "queries-one-step", "ceiling"]
+    return ["prior", "buffer", "buffer-rollout", "episode", *(f"recent-{n}" for n in recent), "rls",
+            "queries-one-step", "queries-rollout", "ceiling"]
+
+
+def _query_rollout_windows(model, queries: QueryWindows, horizon: int) -> RolloutWindows:
+    """The scored query windows as the rollout fit's windows (their first ``horizon`` steps)."""
+    return RolloutWindows(queries.pose[:, :horizon + 1], queries.control[:, :horizon],
+                          queries.embedding[:, :horizon], queries.previous_pose if model.motion_input else None)
 
 
 def _window_scores(model, world: EvalWorld, horizon: int, fit_at) -> tuple[float, list[float]]:
@@ -138,9 +155,14 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
         a = accuracy(predictor, queries, horizon, model.delta_scale)
         return a["mse"], a["mse_dof"]
 
+    rolling = model.with_adaptation(dataclasses.replace(model.config, adapt_rollout_steps=ROLLOUT_STEPS))
     fits = {"prior": model.prior(), "buffer": model.adapt(world.buffer(examples)),
+            "buffer-rollout": rolling.adapt(world.buffer(examples)),
             "episode": model.adapt(world.buffer(None)), "queries-one-step": model.adapt(queries.transitions())}
-    starts = {n: fits[n].alpha for n in ("prior", "buffer", "queries-one-step")}
+    fitted, _ = gauss_newton_alpha(model.pose_increments, fits["queries-one-step"].alpha,
+                                   _query_rollout_windows(model, queries, horizon), ROLLOUT_STEPS)
+    fits["queries-rollout"] = model.load_adapted_state({"alpha": fitted})
+    starts = {n: fits[n].alpha for n in ("prior", "buffer", "queries-one-step", "queries-rollout")}
     alpha, ceiling, info = rollout_optimal_alpha(model, queries, horizon, starts, ceiling_iters, ceiling_starts)
     found = {n: scores(p) for n, p in fits.items()}
     for n in recent:
@@ -154,6 +176,8 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
     out = {n: v[0] for n, v in found.items()}
     out["dof"] = {n: v[1] for n, v in found.items()}
     out["buffer_gap_closed"] = gap_closed(out["prior"], out["buffer"], ceiling)
+    out["queries_gap_closed"] = {n: gap_closed(out["prior"], out[n], ceiling)
+                                 for n in ("queries-one-step", "queries-rollout")}
     out["ceiling_fit"] = {n: info[n] for n in ("start", "iterations", "evaluations", "stopped", "grad_max")} | {
         "runs": [{n: r[n] for n in ("start", "mse", "iterations", "stopped")} for r in info["runs"]]}
     out["alpha"] = {"buffer": fits["buffer"].alpha.tolist(), "ceiling": alpha.tolist()}
@@ -192,6 +216,8 @@ def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
     unit = {lv: [r for r in rows if lv in ("all", r["level"])] for lv in levels}
     mse = {lv: {s: float(np.mean([r[s] for r in rs])) for s in names} for lv, rs in unit.items()}
     closed = {lv: gap_closed(m["prior"], m["buffer"], m["ceiling"]) for lv, m in mse.items()}
+    in_sample = {lv: {n: gap_closed(m["prior"], m[n], m["ceiling"]) for n in ("queries-one-step", "queries-rollout")}
+                 for lv, m in mse.items()}
     better = {lv: {s: int(sum(r[s] < r["prior"] for r in rs)) for s in names[1:]} for lv, rs in unit.items()}
 
     def per_world(rs: list[dict], value) -> list[float]:
@@ -201,10 +227,13 @@ def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
     paired_out = {lv: {"buffer_minus_prior": paired(per_world(rs, lambda r: r["buffer"] - r["prior"])),
                        "buffer_minus_midpoint": paired(per_world(
                            rs, lambda r: r["buffer"] - (r["prior"] + r["ceiling"]) / 2)),
-                       "rls_minus_buffer": paired(per_world(rs, lambda r: r["rls"] - r["buffer"]))}
+                       "rls_minus_buffer": paired(per_world(rs, lambda r: r["rls"] - r["buffer"])),
+                       "buffer_rollout_minus_buffer": paired(per_world(
+                           rs, lambda r: r["buffer-rollout"] - r["buffer"]))}
                   for lv, rs in unit.items()}
     dof = {lv: {s: np.mean([r["dof"][s] for r in rs], 0).tolist() for s in names} for lv, rs in unit.items()}
-    return {"mse": mse, "mse_dof": dof, "buffer_gap_closed": closed, "better_than_prior": better,
+    return {"mse": mse, "mse_dof": dof, "buffer_gap_closed": closed, "queries_gap_closed": in_sample,
+            "better_than_prior": better,
             "paired": paired_out, "coefficient_spread": coefficient_spread(rows),
             "units": {lv: len(rs) for lv, rs in unit.items()},
             "worlds": {lv: len({r["world"] for r in rs}) for lv, rs in unit.items()}}

@@ -5,8 +5,9 @@ from __future__ import annotations
 from .document import Table, table
 from .numbers import Diff
 
-SOURCE_HEADERS = {"prior": "prior", "buffer": "buffer (VA*)", "episode": "whole buffer drive",
-                  "rls": "RLS along the drive (VA‡)", "queries-one-step": "one-step fit on the queries",
+SOURCE_HEADERS = {"prior": "prior", "buffer": "buffer (VA*)", "buffer-rollout": "buffer, rollout fit",
+                  "episode": "whole buffer drive", "rls": "RLS along the drive (VA‡)",
+                  "queries-one-step": "one-step fit on the queries", "queries-rollout": "rollout fit on the queries",
                   "ceiling": "ceiling"}
 DOFS = ("x [m²]", "y [m²]", "z [m²]", "roll [rad²]", "pitch [rad²]", "yaw [rad²]")
 
@@ -28,8 +29,10 @@ def ceiling_table(ceiling: dict, key: str = "ceiling", title_prefix: str = "") -
     rows = []
     for level, mse in ceiling["mse"].items():
         closed = ceiling["buffer_gap_closed"].get(level)
+        in_sample = (ceiling.get("queries_gap_closed") or {}).get(level, {}).get("queries-rollout")
         pair = ceiling["paired"].get(level, {})
         rows.append([level, *(mse.get(s) for s in sources), None if closed is None else 100 * closed,
+                     None if in_sample is None else 100 * in_sample,
                      _diff(pair.get("buffer_minus_prior")), _diff(pair.get("buffer_minus_midpoint")),
                      _diff(pair.get("rls_minus_buffer")), ceiling["worlds"].get(level), ceiling["units"].get(level)])
     runs = len(ceiling["runs"])
@@ -37,12 +40,14 @@ def ceiling_table(ceiling: dict, key: str = "ceiling", title_prefix: str = "") -
             f"{ceiling['examples']} transitions) of {runs} VA run{'s' if runs > 1 else ''} with the coefficients "
             "of each source, mean over runs × problems (units). Ceiling: L-BFGS on the scored MSE of the query "
             "windows themselves (in-sample: the best one coefficient vector per problem, never a result). Gap "
-            "closed: (prior − buffer) / (prior − ceiling) of the means. Paired: 95% t interval over worlds (each "
+            "closed: (prior − buffer) / (prior − ceiling) of the means; in-sample: the same of the rollout fit on the "
+            "queries (Levenberg-Marquardt on the scored windows from their one-step fit). Paired: 95% t interval over worlds (each "
             "the mean over its units); buffer − prior below zero: adaptation helps; buffer − midpoint below zero: "
             "the buffer closes more than half of the gap, midpoint = (prior + ceiling) / 2; RLS − buffer below "
             "zero: recursive least squares along the query's drive (causal) beats the one buffer solve.")
     return table(key, f"{title_prefix}Adaptation ceiling: VA's MSE per coefficient source",
-                 ["level", *map(_source_header, sources), "gap closed [%]", "buffer − prior [95% CI]",
+                 ["level", *map(_source_header, sources), "gap closed [%]", "in-sample rollout fit [%]",
+                  "buffer − prior [95% CI]",
                   "buffer − midpoint [95% CI]", "RLS − buffer [95% CI]", "worlds", "units"], rows, note)
 
 
