@@ -64,7 +64,6 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..devices import describe_machine
 from ..errors import InputError
@@ -77,6 +76,7 @@ from ..models.tuning_grids import ROLLOUT_STEPS
 from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
 from ..worlds.world import LEVELS
+from .inputs import evaluated_worlds
 from .protocol import EvalProtocol, EvalWorld, QueryWindows, load_eval_worlds
 from .saved import code_digest, read_saved, saved_path
 from .statistics import paired
@@ -285,7 +285,7 @@ def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, spli
     written there as it finishes and read back by a rerun of the same study with the same code (resume)."""
     store = DatasetStore(data)
     key = store.resolve_embedding_key(embeddings)
-    worlds, skipped = load_eval_worlds(store, held_out_worlds(store, (split,)).held, key, protocol)
+    worlds, skipped = load_eval_worlds(store, evaluated_worlds(store, split), key, protocol)
     for path in runs:
         run = load_run(path)
         if not hasattr(run.model, "alpha_prior"):

@@ -33,7 +33,7 @@ class CeilingCommand(LongOptions):
     out: Path
     """directory for ceiling.json (an evaluation folder: the report shows it beside results.json)"""
     split: str = "test"
-    """dataset split whose worlds are scored"""
+    """dataset split whose worlds are scored (``all``: every world of a store without a split)"""
     embeddings: str = "auto"
     """embedding cache key (auto: the runs')"""
     protocol: Annotated[EvalProtocol, tyro.conf.arg(name="")] = dataclasses.field(default_factory=EvalProtocol)

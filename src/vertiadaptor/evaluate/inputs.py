@@ -62,7 +62,8 @@ def earlier_choice(tuned_from: dict[str, dict[str, dict]], label: str, seed: str
     return dict(seeds[seed])
 
 
-def _evaluated_worlds(store: DatasetStore, split: str) -> list[str]:
+def evaluated_worlds(store: DatasetStore, split: str) -> list[str]:
+    """The keys of the worlds ``split`` scores (``all``: every world of the store)."""
     return store.world_hashes() if split == ALL else held_out_worlds(store, (split,)).held
 
 
@@ -73,7 +74,7 @@ def load_inputs(store: DatasetStore, cfg: EvaluateConfig, key: str | None, tunin
     ``tuning_store`` (with ``--split all``: the store the runs were trained on) or of ``store``. Held-out
     worlds come from the dataset's own splits (``dataset.splits.held_out_worlds``, never a train world
     instead), and tuning worlds are never evaluated worlds."""
-    evaluated = _evaluated_worlds(store, cfg.split)
+    evaluated = evaluated_worlds(store, cfg.split)
     worlds, skipped = load_eval_worlds(store, evaluated, key, cfg.protocol)
     if not worlds:
         raise InputError(f"no world of split {cfg.split!r} fits the protocol: {skipped}", store.path)
