@@ -448,7 +448,7 @@ def test_results_without_the_optional_sections_still_give_a_report(results_dir, 
     summary = report(results_dir, "--out", str(results_dir / "elsewhere"))
     assert summary["tables"] == ["accuracy", "protocol", "worlds", "seeds"] and summary["figures"] == []
     md = (results_dir / "elsewhere" / "report.md").read_text()
-    assert "no `trajectories` section" in md and "No examples sweep" in md
+    assert "no `trajectories` section" in md and "## Adaptation buffer size" not in md and "## Ablation" not in md
     assert "navigation.json holds no per-level table" in md and "No embedding quality check" in md
 
 
@@ -499,3 +499,20 @@ def test_the_prior_table_marks_the_holm_survivors_and_counts_the_intervals(resul
     assert f"The table holds {n} intervals; * marks the {len(levels)} whose difference survives Holm" in t.note
     del results["paired_vs_prior"]
     assert prior_table(results) is None
+
+
+def test_the_summary_says_whether_the_lead_is_clear_and_which_models_beat_their_prior(results_dir, results):
+    results["worlds"] = results["worlds"][:1]
+    lowest = min(results["mse"], key=lambda lb: results["mse"][lb]["all"]["mean"])
+    assert lowest != "va"
+    results["paired_vs_va"][lowest]["all"] = {"mean": -0.004, "ci95": [-0.006, -0.002], "n": 3, "holm": False}
+    results["paired_vs_prior"] = {"va": {"all": {"mean": 0.003, "ci95": [-0.001, 0.007], "n": 3}},
+                                  "maml-tuned": {"all": {"mean": -0.002, "ci95": [-0.003, -0.001], "n": 3}}}
+    (results_dir / "results.json").write_text(json.dumps(results))
+    report(results_dir)
+    summary = (results_dir / "report.md").read_text().split("## Summary", 1)[1].split("##", 1)[0]
+    assert "1 unseen test world (" in summary and "test worlds (" not in summary
+    assert "Against VA it is -0.00400 [-0.00600, -0.00200] (paired 95% interval over worlds): clear of zero, not after " \
+           "Holm's correction." in summary
+    assert "Adaptation beat its own prior (interval below zero) for MAML (tuned); the adapted model was worse than " \
+           "its prior on average for VA." in summary

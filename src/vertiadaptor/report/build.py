@@ -29,13 +29,17 @@ def _figure(key: str, caption: str, png: bytes | None) -> Figure | None:
     return None if png is None else Figure(key, caption, png)
 
 
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
 def _summary(results: dict, path: Path) -> Paragraph:
     per_level = {}
     for w in results["worlds"]:
         per_level[w.get("level", "?")] = per_level.get(w.get("level", "?"), 0) + 1
     worlds = ", ".join(f"{n} {lv}" for lv, n in per_level.items())
-    text = (f"From {path}: {len(results['worlds'])} unseen test worlds ({worlds}), "
-            f"{len(results['methods'])} methods, split {results.get('split', '?')!r}.")
+    text = (f"From {path}: {_plural(len(results['worlds']), 'unseen test world')} ({worlds}), "
+            f"{_plural(len(results['methods']), 'method')}, split {results.get('split', '?')!r}.")
     mse_all = {lb: v["all"]["mean"] for lb, v in results["mse"].items() if "all" in v}
     if mse_all:
         lowest = min(mse_all, key=mse_all.get)
@@ -44,8 +48,38 @@ def _summary(results: dict, path: Path) -> Paragraph:
         if "va" in mse_all and best in mse_all:
             text += (f"; VA {format_value(mse_all['va'])}; best baseline {name(results, best)} "
                      f"{format_value(mse_all[best])}")
-        text += "."
+        text += "." + _lead(results, lowest) + _against_priors(results)
     return Paragraph(f"{text} Protocol: {tables.protocol_text(results)}.{_tuning_source(results)}")
+
+
+def _interval(d: dict) -> str:
+    return f"{format_value(d['mean'])} [{format_value(d['ci95'][0])}, {format_value(d['ci95'][1])}]"
+
+
+def _lead(results: dict, lowest: str) -> str:
+    """Whether the lowest MSE is ahead of VA by more than its paired interval (the package's, over worlds)."""
+    d = (results.get("paired_vs_va") or {}).get(lowest, {}).get("all")
+    if lowest == "va" or d is None or d.get("ci95", [None])[0] is None:
+        return ""
+    clear = d["ci95"][1] < 0
+    return (f" Against VA it is {_interval(d)} (paired 95% interval over worlds): "
+            + ("clear of zero" + (", and it survives Holm's correction." if d.get("holm") else
+                                  ", not after Holm's correction.") if clear else "not clear of zero."))
+
+
+def _against_priors(results: dict) -> str:
+    """Which adapted models beat their own prior (adapted minus prior, upper bound below zero) and which were
+    worse than it (mean above zero)."""
+    paired = results.get("paired_vs_prior") or {}
+    whole = {lb: by_level["all"] for lb, by_level in paired.items() if "all" in by_level}
+    if not whole:
+        return ""
+    helped = [name(results, lb) for lb, d in whole.items() if d.get("ci95", [None, None])[1] is not None
+              and d["ci95"][1] < 0]
+    worse = [name(results, lb) for lb, d in whole.items() if d["mean"] > 0]
+    text = f" Adaptation beat its own prior (interval below zero) for {', '.join(helped) if helped else 'no model'}"
+    text += f"; the adapted model was worse than its prior on average for {', '.join(worse)}." if worse else "."
+    return text
 
 
 def _tuning_source(results: dict) -> str:
@@ -150,11 +184,11 @@ def build_sections(inputs: ReportInputs) -> list[Section]:
                                      "seeds × worlds, bands ± one std (Fig. 3 middle and right).",
                     figures.error_vs_step(r)))),
         _trajectory_section(r),
-        Section("Ablation", _blocks(tables.ablation_table(r)) or [Paragraph("No VA variants in these results.")]),
-        Section("Adaptation buffer size", _blocks(
-            tables.sweep_table(r),
-            _figure("examples_sweep", "MSE over all test worlds vs the adaptation buffer size.",
-                    figures.examples_sweep(r))) or [Paragraph("No examples sweep (evaluate --examples-sweep).")]),
+        *[Section(title, blocks) for title, blocks in (
+            ("Ablation", _blocks(tables.ablation_table(r))),
+            ("Adaptation buffer size", _blocks(tables.sweep_table(r), _figure(
+                "examples_sweep", "MSE over all test worlds vs the adaptation buffer size.",
+                figures.examples_sweep(r))))) if blocks],
         _embedding_section(inputs),
         _navigation_section(inputs),
         Section("Protocol and provenance", [tables.protocol_table(r), tables.worlds_table(r), tables.seeds_table(r)]),

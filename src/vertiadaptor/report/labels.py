@@ -66,14 +66,17 @@ def settings(overrides: dict) -> str:
 def _tuned(results: dict, label: str) -> str:
     by_seed = {seed: settings(entry.get("overrides", {})) or "the defaults"
                for seed, entry in (results.get("tuning") or {}).get(label, {}).items()}
+    source = results.get("tuning_source") or {}
+    where = (f"Tuned settings chosen by the evaluation of {source.get('path')}" if source.get("from") == "results"
+             else "Tuned on the validation worlds")
     if not by_seed:
-        return "Tuned on the validation worlds (the chosen settings are not in this results file)."
+        return f"{where} (the chosen settings are not in this results file)."
     groups: dict[str, list[str]] = {}
     for seed, chosen in by_seed.items():
         groups.setdefault(chosen, []).append(seed)
     chosen = "; ".join(f"{text} ({'seed' if len(seeds) == 1 else 'seeds'} {', '.join(seeds)})"
                        for text, seeds in groups.items())
-    return f"Tuned on the validation worlds: {chosen}."
+    return f"{where}: {chosen}."
 
 
 def configuration(results: dict, label: str) -> str | None:

@@ -241,7 +241,7 @@ def loss_table(results: dict) -> Table | None:
 
 def ablation_table(results: dict) -> Table | None:
     ablation = results.get("ablation") or {}
-    if not ablation:
+    if not set(ablation) - {"va", "va-tuned"}:  # VA in its two configurations alone is no ablation
         return None
     levels = levels_of(results)
     best = _lowest(results, "ablation", list(ablation), levels)
@@ -341,7 +341,7 @@ def tuning_table(results: dict) -> Table | None:
 
 
 def protocol_table(results: dict) -> Table:
-    rows = [[k, str(v)] for k, v in results["protocol"].items()]
+    rows = [[k, str(v)] for k, v in results["protocol"].items() if v is not None]  # unset options left out
     rows += [[k, str(results[k])] for k in ("data", "split", "embeddings") if k in results]
     rows += [[f"version {k}", str(v)] for k, v in (results.get("versions") or {}).items()]
     if "wall_s" in results:
