@@ -5,7 +5,10 @@ Per VA configuration (``demo``: k = 12, h = 221, the demo's training preset; ``p
 va_adapt_s: ``VA.adapt(examples)`` (finite checks, chunked Gram accumulation in balanced chunks of at most
 256 transitions, 141 + 140 for 281, Cholesky solve), fp32. basis_forward_s: ``VA.basis_increments`` on
 the same samples at once (the RK4 step of all k networks, nothing else). Untrained weights (timing only).
-Medians over interleaved repeats; the ratio is of the two medians of this run.
+cv_adapt_s / rollout_adapt_s: the same adaptation with the ridge chosen on the buffer by
+cross-validation, and with ``ROLLOUT_STEPS`` Levenberg-Marquardt iterations on the buffer's rollout MSE after
+the solve (``*_to_adapt_ratio``: against va_adapt_s). Medians over interleaved repeats; the ratio is of the
+two medians of this run.
 
 ``basis_gflop``: the bases' work over the buffer (``matmul_peak.basis_flops_per_sample`` x samples: 4
 RK4 stages x k networks x 2 sum(in x out)); ``achieved_gflops = basis_gflop / va_adapt_s``;
@@ -19,6 +22,7 @@ is reported as skipped. ``--quick``: 5 repeats. Last stdout line: one JSON objec
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -31,9 +35,12 @@ from vertiadaptor.devices import describe_machine
 from vertiadaptor.models import VA
 from vertiadaptor.models.basis import StackedMLP
 from vertiadaptor.models.normalization import estimate_stats
+from vertiadaptor.models.tuning_grids import ROLLOUT_STEPS
 
 TARGET_RATIO = 1.3
 """va_adapt_s at most this times basis_forward_s"""
+VARIANTS = {"cv": {"adapt_ridge_rule": "cv"}, "rollout": {"adapt_rollout_steps": ROLLOUT_STEPS}}
+"""the adaptation options beside the paper's solve, timed the same way (``*_adapt_s``, ``*_to_adapt_ratio``)"""
 
 
 def adaptation_rows(samples: int, chunk_cap: int) -> set[int]:
@@ -79,20 +86,26 @@ def main() -> dict:
         def adapt():
             return model.adapt(ex).alpha
 
+        variants = {rule: model.with_adaptation(dataclasses.replace(model.config, **setting))
+                    for rule, setting in VARIANTS.items()}
         for _ in range(3):  # warm-up
-            forward(), adapt()
-        t_fwd, t_ad, cpu_ad = [], [], []
+            forward(), adapt(), *(v.adapt(ex) for v in variants.values())
+        t_fwd, t_ad, cpu_ad, t_var = [], [], [], {rule: [] for rule in variants}
         for _ in range(repeats):
             t_fwd.append(times_s(forward, 1, device, warmup=lambda: None)[0][0])
             wall, cpu = times_s(adapt, 1, device, warmup=lambda: None)
             t_ad.append(wall[0]), cpu_ad.append(cpu[0])
+            for rule, v in variants.items():
+                t_var[rule].append(times_s(lambda v=v: v.adapt(ex).alpha, 1, device, warmup=lambda: None)[0][0])
         fwd, ad, ad_cpu = statistics.median(t_fwd), statistics.median(t_ad), statistics.median(cpu_ad)
         gflop = basis_flops_per_sample(config) * args.samples / 1e9
         rows[name] = {"k": config.k, "hidden": config.hidden_dim, "layers": config.hidden_layers,
                       "va_adapt_s": ad, "va_adapt_cpu_s": ad_cpu, "basis_forward_s": fwd,
                       "va_to_forward_ratio": ad / fwd, "va_adapt_min_s": min(t_ad), "basis_forward_min_s": min(t_fwd),
                       "basis_gflop": gflop, "achieved_gflops": gflop / ad, "achieved_gflops_cpu_time": gflop / ad_cpu,
-                      "meets_target": ad / fwd <= TARGET_RATIO}
+                      "meets_target": ad / fwd <= TARGET_RATIO,
+                      **{f"{rule}_adapt_s": statistics.median(t) for rule, t in t_var.items()},
+                      **{f"{rule}_to_adapt_ratio": statistics.median(t) / ad for rule, t in t_var.items()}}
     for name, row in rows.items():
         peak = best_of(before[name], matmul_peak(shapes[name], torch.float32, device, 10))
         row["peak_gflops_fp32"], row["peak_raised"] = bounded_peak(peak, [row["achieved_gflops"]])
@@ -114,5 +127,6 @@ if __name__ == "__main__":
         print(f"{name} (k {r['k']}, h {r['hidden']}): adapt {1e3 * r['va_adapt_s']:.1f} ms, forward "
               f"{1e3 * r['basis_forward_s']:.1f} ms, {r['basis_gflop']:.2f} GFLOP, {r['achieved_gflops']:.1f} GFLOP/s "
               f"= {r['peak_fraction']:.2f} of the fp32 peak {r['peak_gflops_fp32']:.1f} (CPU time: "
-              f"{r['peak_fraction_cpu_time']:.2f})")
+              f"{r['peak_fraction_cpu_time']:.2f}); cv {r['cv_to_adapt_ratio']:.1f}x, rollout fit "
+              f"{r['rollout_to_adapt_ratio']:.1f}x the solve")
     print(json.dumps(result))
