@@ -192,9 +192,11 @@ def run_episode(task: EpisodeTask, sim: Simulator) -> Episode:
         outcome, detail = traj.outcome, traj.detail
     except Exception as e:  # a simulator failure must not end the collection
         traj, outcome, detail = None, "diverged", f"{type(e).__name__}: {e}"
-    if traj is None:
+    if traj is None:  # no transition: the one pose is where the car was to start, on the ground
         empty = np.zeros((0,))
-        arrays = dict(time_s=np.zeros(1), pose=np.full((1, 6), np.nan), control=np.zeros((0, 2), np.float32),
+        x, y, yaw = task.start
+        start = [x, y, float(sim.world.height_at(np.array([[x, y]]))[0]), 0.0, 0.0, yaw]
+        arrays = dict(time_s=np.zeros(1), pose=np.array([start]), control=np.zeros((0, 2), np.float32),
                       speed_cmd_mps=empty.astype(np.float32), speed_mps=np.zeros(1, np.float32))
     else:
         arrays = dict(time_s=traj.time_s.astype(np.float64), pose=traj.pose.astype(np.float64),

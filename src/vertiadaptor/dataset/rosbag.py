@@ -42,7 +42,7 @@ from ..frames import quat_to_euler_zyx, wrap_angle
 from ..resume import differences
 from ..worlds.classes import CLASSES, Hardness
 from ..worlds.world import MAX_CELL_M, MIN_SIZE_M, World, check_grid
-from .store import DatasetStore, Episode
+from .store import DatasetStore, Episode, check_episode_arrays
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
@@ -446,7 +446,9 @@ def check_inside(world: World, pose: np.ndarray, path: Path) -> None:
 def episodes_of(drive: BagDrive, cfg: ImportConfig, dt_s: float, world: World | None,
                 robot: dict | None) -> tuple[World, list[Episode], list[dict]]:
     """The bag's world (``world``, or the one of its elevation grid), its episodes (id ``BAGNAME-PPPP``, P the
-    piece index) and the dropped pieces; InputError naming the bag if a pose lies off the world."""
+    piece index) and the dropped pieces; InputError naming the bag if a pose lies off the world or an episode
+    fails the store's check of its values (``store.check_episode_arrays``: a non-finite or absurd command or
+    speed)."""
     pieces, dropped = resample(drive, cfg, dt_s)
     name = bag_name(drive.path)
     origin = np.zeros(2)
@@ -468,11 +470,13 @@ def episodes_of(drive: BagDrive, cfg: ImportConfig, dt_s: float, world: World | 
                  else "poses", "origin_m": origin.tolist(), "import": cfg.record()}
         if robot is not None:
             attrs["robot"] = robot
-        episodes.append(Episode(
-            id=check_name(f"{name}-{piece.index:04d}", "episode id", drive.path), world=world.content_hash(),
-            time_s=np.arange(steps + 1) * dt_s, pose=pose, control=piece.control.astype(np.float32),
-            speed_cmd_mps=piece.control[:, 1].astype(np.float32), speed_mps=piece.speed_mps.astype(np.float32),
-            attrs=attrs))
+        episode_id = check_name(f"{name}-{piece.index:04d}", "episode id", drive.path)
+        arrays = {"time_s": np.arange(steps + 1) * dt_s, "pose": pose, "control": piece.control,
+                  "speed_cmd_mps": piece.control[:, 1], "speed_mps": piece.speed_mps}
+        check_episode_arrays(episode_id, arrays, drive.path)  # before the float32 casts, which overflow to inf
+        episodes.append(Episode(id=episode_id, world=world.content_hash(), attrs=attrs, **{
+            k: v.astype(np.float32) if k in ("control", "speed_cmd_mps", "speed_mps") else v
+            for k, v in arrays.items()}))
     return world, episodes, dropped
 
 
@@ -482,22 +486,22 @@ RESUME_ATTRS = ("bag_start_ns", "import", "robot")
 
 def write_imported(store: DatasetStore, imported: list[tuple[World, list[Episode]]]) -> tuple[list[str], list[str]]:
     """Write the worlds and the episodes the store lacks (holding its writer lock); ``(new ids, skipped ids)``.
-    InputError if a stored episode of the same id came from another bag or with other settings
-    (:data:`RESUME_ATTRS`)."""
-    new, skipped = [], []
+    InputError, before anything is written, if a stored episode of the same id came from another bag or with
+    other settings (:data:`RESUME_ATTRS`) or the store holds another world of a bag world's name."""
     with store.writing():
         have = store.episode_attrs()
         for world, episodes in imported:
+            if any(e.id not in have for e in episodes):
+                store.check_world(world)
             for episode in episodes:
                 if episode.id in have:
                     differ = differences({k: have[episode.id].get(k) for k in RESUME_ATTRS},
                                          {k: episode.attrs.get(k) for k in RESUME_ATTRS})
                     if differ:
-                        raise InputError(f"episode {episode.id} was imported from another bag or with other settings "
-                                         f"({differ}); give the same values or another --out", store.path)
-                    skipped.append(episode.id)
-                    continue
-                store.add_world(world)
-                store.write_episode(episode)
-                new.append(episode.id)
-    return new, skipped
+                        raise InputError(f"episode {episode.id} was imported from another bag or with other "
+                                         f"settings ({differ}); give the same values or another --out", store.path)
+        new = [(world, e) for world, episodes in imported for e in episodes if e.id not in have]
+        for world, episode in new:
+            store.add_world(world)
+            store.write_episode(episode)
+    return [e.id for _, e in new], [e.id for _, episodes in imported for e in episodes if e.id in have]

@@ -11,6 +11,7 @@ Layout::
       episodes/<episode id>/     one group an episode, written completely or not at all
         time_s (T+1,) f8, pose (T+1, 6) f8 world [x y z roll pitch yaw],
         control (T, 2) f4 [steer, speed], speed_cmd_mps (T,) f4, speed_mps (T+1,) f4
+        (every value finite and plausible, :func:`check_episode_arrays`)
         attrs: world (hash), world_name, level, kind, outcome, seed, start, policy
       embeddings/<key>/<episode id>  (T+1, 128) f4 terrain codes (the embed stage); attrs of <key>: what
                                  the key stands for, with the SWAE checkpoints' paths (relative to the store
@@ -34,6 +35,9 @@ Rules (docs/data.md):
   altered chunk is an error naming the episode (or world) and the array.
 - Names that become folders (episode ids, embedding keys) are checked with
   ``files.check_name``; world names are unique in a store.
+- An episode's arrays are checked by :func:`check_episode_arrays` when it is
+  written (whoever wrote it: ``collect``, ``import-rosbag``) and when it is
+  read, so ``verify`` and every reader agree on what a sound episode is.
 
 Nothing time-dependent is stored: the same collection config gives
 byte-identical episode files.
@@ -49,6 +53,7 @@ import contextlib
 import errno
 import fcntl
 import json
+import math
 import os
 import secrets
 import shutil
@@ -81,6 +86,51 @@ _CODECS = (ZstdCodec(level=0), Crc32cCodec())
 """every chunk: zstd, then a crc32c of the compressed bytes"""
 _ALL_CHUNKS = {"write_empty_chunks": True}
 """write chunks that hold only the fill value too, so that a missing chunk always means damage"""
+MAX_POSITION_M = 1e4
+"""the largest |x|, |y|, |z| (m) of a logged pose: beyond every world (at most 4097 cells of at most 1 m a side,
+heights within 1000 m)"""
+MAX_ANGLE_RAD = 2 * math.pi
+"""the largest |roll|, |pitch|, |yaw| (rad) of a logged pose: wrapped angles plus pose-estimate noise"""
+MAX_SPEED_MPS = 50.0
+"""the largest |speed| (m/s), commanded or measured: ten times what the simulated robot reaches, far above any
+ground robot the models describe"""
+_PLAUSIBLE = (("pose", np.s_[:, 0:3], MAX_POSITION_M, "position", "m"),
+              ("pose", np.s_[:, 3:6], MAX_ANGLE_RAD, "roll / pitch / yaw", "rad"),
+              ("control", np.s_[:, 0], 1.0, "steering command", ""),
+              ("control", np.s_[:, 1], MAX_SPEED_MPS, "speed command", "m/s"),
+              ("speed_cmd_mps", np.s_[:], MAX_SPEED_MPS, "speed command", "m/s"),
+              ("speed_mps", np.s_[:], MAX_SPEED_MPS, "measured speed", "m/s"))
+"""(array, columns, largest magnitude, what, unit) of the values :func:`check_episode_arrays` bounds"""
+
+
+def check_episode_arrays(episode_id: str, arrays: dict[str, np.ndarray], path: str | Path) -> None:
+    """InputError naming ``path`` (the store, or the source of the episode) and the episode unless ``arrays``
+    (:data:`EPISODE_ARRAYS`) are an episode: numeric, shaped time_s (T+1,), pose (T+1, 6), control (T, 2),
+    speed_cmd_mps (T,), speed_mps (T+1,), and every value finite and plausible (times increasing, positions
+    within :data:`MAX_POSITION_M`, angles within :data:`MAX_ANGLE_RAD`, steering in [-1, 1], speeds within
+    :data:`MAX_SPEED_MPS`). The one check of data entering or read from a store."""
+    what = f"episode {episode_id}"
+    for name in EPISODE_ARRAYS:
+        if not (isinstance(arrays[name], np.ndarray) and np.issubdtype(arrays[name].dtype, np.number)):
+            raise InputError(f"{what}: {name} must be a numeric array", path)
+    steps = len(arrays["control"]) if arrays["control"].ndim == 2 else -1
+    shapes = {"time_s": (steps + 1,), "pose": (steps + 1, 6), "control": (steps, 2), "speed_cmd_mps": (steps,),
+              "speed_mps": (steps + 1,)}
+    for name, shape in shapes.items():
+        if arrays[name].shape != shape:
+            raise InputError(f"{what}: {name} has shape {arrays[name].shape}; an episode of T transitions has "
+                             "time_s (T+1,), pose (T+1, 6), control (T, 2), speed_cmd_mps (T,), speed_mps (T+1,)", path)
+    time_s = arrays["time_s"]
+    if not (np.isfinite(time_s).all() and (np.diff(time_s) > 0).all()):
+        raise InputError(f"{what}: time_s must be finite and increasing", path)
+    for name, columns, limit, label, unit in _PLAUSIBLE:
+        values = arrays[name][columns]
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(values) <= limit)
+        if bad.any():
+            index = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise InputError(f"{what}: {name}[{index[0]}] has {label} {float(values[index]):g}; it must be finite "
+                             f"with magnitude at most {limit:g}{' ' + unit if unit else ''}", path)
 
 
 def _create_array(group, name: str, data: np.ndarray, chunks: tuple[int, ...] | None = None) -> None:
@@ -320,9 +370,9 @@ class DatasetStore:
         directory = self.path / "worlds"
         return sorted(p.name for p in directory.iterdir() if p.is_dir()) if directory.is_dir() else []
 
-    def add_world(self, world: World) -> str:
-        """Store ``world`` under its content hash (no-op if present); returns the hash. A different world
-        with the same name is refused: names identify worlds in splits and reports."""
+    def check_world(self, world: World) -> str:
+        """The content hash of ``world``; InputError if the store holds a different world of its name (names
+        identify worlds in splits and reports), so a writer can check every world before writing any."""
         key = world.content_hash()
         known = self.world_hashes()
         if key in known:
@@ -333,6 +383,14 @@ class DatasetStore:
             raise InputError(f"the store already holds a different world named {world.name!r} (hash {same_name[0]}, "
                              f"this one {key}; regenerated?): give it another name or collect into a new --out",
                              self.path)
+        return key
+
+    def add_world(self, world: World) -> str:
+        """Store ``world`` under its content hash (no-op if present); returns the hash. A different world
+        with the same name is refused (:meth:`check_world`)."""
+        key = self.check_world(world)
+        if key in self.world_hashes():
+            return key
         meta = world.meta()
         with self.writing():
             staging = self._stage(f"world-{key}")
@@ -406,6 +464,7 @@ class DatasetStore:
         """Write ``episode`` atomically; a complete episode of that id is left as is, an incomplete
         folder of that id is replaced."""
         check_name(episode.id, "episode id", self.path)
+        check_episode_arrays(episode.id, {name: getattr(episode, name) for name in EPISODE_ARRAYS}, self.path)
         final = self.path / "episodes" / episode.id
         with self.writing():
             if final.exists():
@@ -433,6 +492,7 @@ class DatasetStore:
         what = f"episode {episode_id}"
         arrays = {n: read_whole(a, f"{what} array {n}", folder / n)
                   for n, a in _open_arrays(folder, EPISODE_ARRAYS, what).items()}
+        check_episode_arrays(episode_id, arrays, folder)
         attrs = _checked_attrs(folder, _metadata(folder)["attributes"])
         return Episode(id=episode_id, world=attrs["world"], attrs=attrs, **arrays)
 
@@ -614,9 +674,8 @@ class DatasetStore:
         driven = np.zeros(NUM_CLASSES, np.int64)
         for eid in attrs:
             ep = self.episode(eid)
-            pose = ep.pose[:-1][np.isfinite(ep.pose[:-1]).all(-1)]
-            if len(pose):
-                driven += np.bincount(self.world(ep.world).surface_at(pose[:, :2])[0], minlength=NUM_CLASSES)
+            if ep.num_transitions:
+                driven += np.bincount(self.world(ep.world).surface_at(ep.pose[:-1, :2])[0], minlength=NUM_CLASSES)
         return {"path": str(self.path), "worlds": len(worlds), "episodes": len(attrs),
                 "incomplete_episodes": len(self.incomplete_episodes()), "samples": samples,
                 "hours": samples * DT_S / 3600.0, "outcomes": dict(sorted(outcomes.items())),
