@@ -189,3 +189,18 @@ def config(cls: type, values: Any, field: str, path: FilePath = None) -> Any:
         raise InputError(f"{field} lacks {', '.join(repr(k) for k in missing)}", path)
     with naming(path, field):
         return cls(**checked)
+
+
+def replaced(instance: Any, overrides: Any, field: str, path: FilePath = None) -> Any:
+    """The dataclass ``instance`` with the fields of the mapping ``overrides`` replaced, each checked against its
+    annotation like :func:`config` (unknown fields, wrong types, non-finite numbers refused naming
+    ``field.NAME``); the range checks of ``__post_init__`` name ``path`` and ``field``."""
+    overrides = mapping(overrides, field, path)
+    fields = {f.name for f in dataclasses.fields(instance) if f.init}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise InputError(f"{field} has unknown field(s) {', '.join(unknown)} (not a {type(instance).__name__})", path)
+    hints = typing.get_type_hints(type(instance))
+    checked = {name: _typed(v, hints[name], f"{field}.{name}", path) for name, v in overrides.items()}
+    with naming(path, field):
+        return dataclasses.replace(instance, **checked)

@@ -46,10 +46,11 @@ def test_defaults_are_ones_and_the_default_ranges_are_documented_ones():
 
 
 @pytest.mark.parametrize("value, message", [
-    (0.0, "must be positive"), (-1.0, "must be positive"), (math.nan, "must be finite"), (math.inf, "must be finite"),
+    (0.0, r"must be in \(0, "), (-1.0, r"must be in \(0, "), (1e300, r"must be in \(0, "),
+    (math.nan, "must be finite"), (math.inf, "must be finite"),
     ("1", "must be a number"), (True, "must be a number")])
 @pytest.mark.parametrize("name", NAMES)
-def test_a_multiplier_must_be_a_finite_positive_number(name, value, message):
+def test_a_multiplier_must_be_a_number_in_its_physical_range(name, value, message):
     with pytest.raises(InputError, match=f"hidden.{name} {message}"):
         HiddenTerrain(**{name: value})
     with pytest.raises(InputError, match=f"hidden.{name} {message}") as e:
@@ -78,7 +79,8 @@ def test_range_texts():
 @pytest.mark.parametrize("text, message", [
     ("", "--hidden is empty"), ("  ", "--hidden is empty"), ("grip=1-2", "unknown parameter 'grip'"),
     ("friction=0-1", "friction range 0-1 must be positive"),
-    ("sinkage=-1-2", "sinkage range -1-2 must be positive"),
+    ("sinkage=-1-2", "sinkage range -1-2 must be positive"), ("friction=1e300", "must be at most 10"),
+    ("sinkage=1-3", "sinkage range 1-3 must be at most 2.5"),
     ("drag=2-1", "LOW <= HIGH"), ("defaults", "NAME=LOW-HIGH")])
 def test_bad_range_texts_are_refused_naming_the_flag(text, message):
     with pytest.raises(InputError, match=message) as e:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 from .. import validate
 from ..dataset.splits import held_out_worlds
@@ -14,6 +15,7 @@ from ..files import read_json
 from .config import EvaluateConfig
 from .protocol import EvalWorld, load_eval_worlds
 from .trajectories import shown_query
+from .tuning import tuned_config
 
 ALL = "all"
 """``--split all``: every world of the store"""
@@ -60,6 +62,15 @@ def earlier_choice(tuned_from: dict[str, dict[str, dict]], label: str, seed: str
         raise InputError(f"no tuned settings of {label} seed {seed} (has {have}); evaluate that run with its "
                          "validation worlds first", path)
     return dict(seeds[seed])
+
+
+def earlier_config(tuned_from: dict[str, dict[str, dict]], label: str, seed: str, path: Path,
+                   model_config: Any) -> tuple[dict, Any]:
+    """The overrides an earlier evaluation chose for ``label`` and ``seed`` (:func:`earlier_choice`) and
+    ``model_config`` with them, each checked for type, finiteness and range; InputError naming the results file
+    and the field (``tuning.LABEL.SEED.overrides.NAME``)."""
+    overrides = earlier_choice(tuned_from, label, seed, path)
+    return overrides, tuned_config(model_config, overrides, f"tuning.{label}.{seed}.overrides", path)
 
 
 def evaluated_worlds(store: DatasetStore, split: str) -> list[str]:

@@ -25,7 +25,7 @@ from ..models.holdout import holdout_loss, split_holdout
 from ..models.metrics import Terrain, accuracy, lookup_rollout
 from ..models.tuning_grids import TUNED_GRIDS
 from .config import EvaluateConfig
-from .inputs import EvalInputs, earlier_choice
+from .inputs import EvalInputs, earlier_config
 from .labels import gets_tuned, label_of, seed_of
 from .protocol import EvalWorld
 from .streaming import STREAM_MODES, WindowPredictors, stream_predictors, streams, update_times
@@ -155,10 +155,12 @@ def evaluate_run(task: RunTask) -> list[dict]:
     entries = [{"label": label, "method": method, "seed": seed, "rows": rows, "poses": poses, "tuning": None}]
     if tuned_too:
         if inputs.tuned_from is not None:
-            overrides, table = earlier_choice(inputs.tuned_from, f"{label}-tuned", seed, Path(cfg.tuned_from)), []
+            (overrides, config), table = earlier_config(inputs.tuned_from, f"{label}-tuned", seed,
+                                                        Path(cfg.tuned_from), model.config), []
         else:
             overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
-        tuned = model.with_adaptation(tuned_config(model.config, overrides))
+            config = tuned_config(model.config, overrides)
+        tuned = model.with_adaptation(config)
         rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows, terrain=terrain)
         entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
                         "tuning": {"overrides": overrides, "table": table}})

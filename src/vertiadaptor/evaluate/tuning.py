@@ -15,14 +15,15 @@ the ablations or the capacity-matched ``va-fixed``, which does not adapt).
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 import time
+from pathlib import Path
 from typing import Any, Iterable, Protocol
 
 import numpy as np
 
+from .. import validate
 from ..dataset.contract import Transitions
 from ..errors import ConfigError, DivergedError
 from ..models.metrics import accuracy
@@ -53,13 +54,11 @@ def grid_points(grid: dict[str, Any], config: Any) -> list[dict[str, Any]]:
     return [dict(zip(keys, combo)) for combo in itertools.product(*(values(grid[k]) for k in keys))]
 
 
-def tuned_config(model_config: Any, overrides: dict[str, Any]) -> Any:
-    """``model_config`` with ``overrides`` (``dataclasses.replace``: validated again by ``__post_init__``)."""
-    names = {f.name for f in dataclasses.fields(model_config)}
-    unknown = sorted(set(overrides) - names)
-    if unknown:
-        raise ConfigError(f"{type(model_config).__name__} has no field {', '.join(unknown)}")
-    return dataclasses.replace(model_config, **overrides)
+def tuned_config(model_config: Any, overrides: dict[str, Any], field: str = "overrides",
+                 path: str | Path | None = None) -> Any:
+    """``model_config`` with ``overrides``, each checked for type, finiteness and range (``validate.replaced``;
+    errors name ``field`` and ``path``: the results file the overrides were read from)."""
+    return validate.replaced(model_config, overrides, field, path)
 
 
 def _adapting(model, overrides: dict[str, Any]):

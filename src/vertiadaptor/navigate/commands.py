@@ -13,9 +13,8 @@ from ..commandline import Command, LongOptions
 from ..devices import select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
-from ..evaluate.inputs import earlier_choice, tuned_settings
+from ..evaluate.inputs import earlier_config, tuned_settings
 from ..evaluate.labels import label_of, seed_of
-from ..evaluate.tuning import tuned_config
 from ..models.checkpoint import load_run
 from ..models.rls import RLSConfig
 from ..parallel import LocalExecutor, single_torch_thread
@@ -113,8 +112,8 @@ def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> li
                   "sha256": run.meta.get("sha256")}
         if tuned is not None:
             label = f"{label}-tuned"
-            overrides = earlier_choice(tuned, label, seed_of(run), cmd.tuned_from)
-            model = model.with_adaptation(tuned_config(model.config, overrides))
+            overrides, config = earlier_config(tuned, label, seed_of(run), cmd.tuned_from, model.config)
+            model = model.with_adaptation(config)
             source = {**source, "label": label, "tuned": {"from": str(cmd.tuned_from), "overrides": overrides}}
         methods += [NavMethod(label + mode.suffix, model, mode, run=source, rls=cmd.rls) for mode in cmd.modes]
     if cmd.reference:

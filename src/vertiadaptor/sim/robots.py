@@ -9,7 +9,8 @@
 - a JSON or TOML file of :class:`VehicleConfig` fields (a flat table; a field not given keeps its
   nominal value, an unknown one is refused);
 - ``random`` or ``random:RANGES``: the family, one seeded draw per world (:data:`FAMILY_RANGES`,
-  overridden name by name in the :mod:`vertiadaptor.ranges` syntax).
+  overridden name by name in the :mod:`vertiadaptor.ranges` syntax; ranges that could draw a robot outside
+  ``vehicle.PHYSICAL_RANGES`` are refused when parsed).
 
 A robot is recorded with what it drove (:func:`robot_record`) and is never an input of a model.
 """
@@ -117,9 +118,9 @@ def load_robot_file(path: str | Path) -> VehicleConfig:
     return robot_from_mapping(values, path)
 
 
-def draw_robot(ranges: Ranges, seed: int) -> VehicleConfig:
-    """One robot of the family (``ranges`` as :data:`FAMILY_RANGES`), seeded."""
-    x = draw(ranges, np.random.default_rng(seed))
+def family_robot(x: dict[str, float], name: str) -> VehicleConfig:
+    """The family's robot of the parameters ``x`` (one value for each name of :data:`FAMILY_RANGES`);
+    InputError naming ``--robot random`` and the parameter outside its physical range."""
     nominal = VehicleConfig()
     unsprung = nominal.total_mass_kg - nominal.chassis_mass_kg
     if x["mass"] <= unsprung:
@@ -127,7 +128,7 @@ def draw_robot(ranges: Ranges, seed: int) -> VehicleConfig:
                          f"(corners and wheels weigh {unsprung:g} kg)")
     try:
         return VehicleConfig(
-            name=f"{RANDOM}-{seed & 0xFFFFFFFF:08x}", chassis_mass_kg=x["mass"] - unsprung,
+            name=name, chassis_mass_kg=x["mass"] - unsprung,
             com_offset_z_m=x["com_height"], tyre_friction_scale=x["friction"], wheel_torque_limit_nm=x["torque"],
             motor_free_speed_radps=x["free_speed"], wheel_radius_m=nominal.wheel_radius_m * x["radius"],
             max_steer_rad=math.radians(x["steering"]), steer_offset_rad=math.radians(x["offset"]),
@@ -135,6 +136,20 @@ def draw_robot(ranges: Ranges, seed: int) -> VehicleConfig:
             attitude_noise_rad=math.radians(x["attitude_noise"]))
     except InputError as e:
         raise InputError(f"--robot random: {e.problem}") from None
+
+
+def draw_robot(ranges: Ranges, seed: int) -> VehicleConfig:
+    """One robot of the family (``ranges`` as :data:`FAMILY_RANGES`), seeded."""
+    return family_robot(draw(ranges, np.random.default_rng(seed)), f"{RANDOM}-{seed & 0xFFFFFFFF:08x}")
+
+
+def check_family(ranges: Ranges) -> Ranges:
+    """``ranges`` if every robot they can draw is a valid one, else the InputError of the first invalid end. Each
+    parameter sets its own fields, monotonically, so the robots of all lower and of all upper ends bound every
+    draw."""
+    for end in (0, 1):
+        family_robot({name: bounds[end] for name, bounds in ranges.items()}, RANDOM)
+    return ranges
 
 
 @dataclass(frozen=True)
@@ -166,7 +181,8 @@ def parse_robot(text: str) -> RobotChoice:
     if not text:
         raise InputError("--robot is empty: give a named robot, a .json / .toml robot file or random[:RANGES]")
     if text == RANDOM or text.startswith(RANDOM + ":"):
-        return RobotChoice(text, ranges=parse_ranges(text[len(RANDOM) + 1:], FAMILY_RANGES, "--robot random"))
+        return RobotChoice(text, ranges=check_family(parse_ranges(text[len(RANDOM) + 1:], FAMILY_RANGES,
+                                                                  "--robot random")))
     robots = named_robots()
     if text in robots:
         return RobotChoice(text, fixed=robots[text])

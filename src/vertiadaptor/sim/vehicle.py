@@ -18,6 +18,22 @@ GRAVITY = 9.81
 WHEELS = ("fl", "fr", "rl", "rr")  # order of every per-wheel array
 MAX_STEER_JOINT_RAD = 0.8
 """the steering knuckles' joint range and servo control range, rad"""
+PHYSICAL_RANGES: dict[str, dict[str, float]] = {
+    **{name: {"above": 0.0, "at_most": high} for name, high in (
+        ("chassis_size_m", 2.0), ("chassis_mass_kg", 50.0), ("corner_mass_kg", 10.0), ("wheel_mass_kg", 10.0),
+        ("wheelbase_m", 2.0), ("track_m", 2.0), ("wheel_radius_m", 0.5), ("wheel_half_width_m", 0.25),
+        ("spring_npm", 1e5), ("suspension_travel_m", 0.5), ("steer_kp", 1e3), ("wheel_kv", 100.0),
+        ("wheel_torque_limit_nm", 100.0), ("wheel_armature", 1.0), ("max_wheel_speed_radps", 1e3),
+        ("command_radius_m", 0.5), ("tyre_friction_scale", 10.0), ("max_steer_rad", MAX_STEER_JOINT_RAD))},
+    **{name: {"at_least": 0.0, "at_most": high} for name, high in (
+        ("spring_damping_nspm", 1e4), ("steer_kv", 100.0), ("steer_lag_s", 2.0), ("pose_noise_m", 1.0),
+        ("attitude_noise_rad", 0.5))},
+    **{name: {"at_least": -high, "at_most": high} for name, high in (
+        ("com_offset_z_m", 0.5), ("wheel_drop_m", 0.5), ("steer_offset_rad", 0.2))},
+}
+"""the range (``validate.number``'s bounds) of each number of a :class:`VehicleConfig` (each component of
+``chassis_size_m``): the ground robots the simulator models, up to 2 m and 50 kg a chassis. Sizes, masses,
+stiffnesses, gains and limits are positive; dampings, lags and noises may be 0; offsets are signed."""
 
 
 @dataclass(frozen=True)
@@ -79,19 +95,10 @@ class VehicleConfig:
 
     def __post_init__(self):
         validate.text(self.name, "name")
-        for k, x in enumerate(self.chassis_size_m):
-            validate.number(x, f"chassis_size_m[{k}]", above=0)
-        for name in ("chassis_mass_kg", "corner_mass_kg", "wheel_mass_kg", "wheelbase_m", "track_m", "wheel_radius_m",
-                     "wheel_half_width_m", "spring_npm", "suspension_travel_m", "steer_kp", "wheel_kv",
-                     "wheel_torque_limit_nm", "wheel_armature", "max_wheel_speed_radps", "command_radius_m",
-                     "tyre_friction_scale"):
-            validate.number(getattr(self, name), name, above=0)
-        for name in ("com_offset_z_m", "wheel_drop_m"):
-            validate.number(getattr(self, name), name)
-        for name in ("spring_damping_nspm", "steer_kv", "steer_lag_s", "pose_noise_m", "attitude_noise_rad"):
-            validate.number(getattr(self, name), name, at_least=0)
-        validate.number(self.max_steer_rad, "max_steer_rad", above=0, at_most=MAX_STEER_JOINT_RAD)
-        validate.number(self.steer_offset_rad, "steer_offset_rad", at_least=-0.2, at_most=0.2)
+        for name, bounds in PHYSICAL_RANGES.items():
+            value = getattr(self, name)
+            for k, x in enumerate(value) if isinstance(value, tuple) else [(None, value)]:
+                validate.number(x, name if k is None else f"{name}[{k}]", **bounds)
         validate.integer(self.latency_steps, "latency_steps", at_least=0, at_most=10)
         if not (self.motor_free_speed_radps > 0):  # inf allowed: a flat torque limit
             raise InputError(f"motor_free_speed_radps must be positive, got {self.motor_free_speed_radps!r}")

@@ -38,11 +38,15 @@ DEFAULT_RANGES: Ranges = {"friction": (0.6, 1.4), "sinkage": (0.5, 2.0), "drag":
 - rolling 0.5-2 scales the rolling friction ``SurfaceConfig.rolling_m`` on deformable patches.
 
 Rigid patches have no sinkage, drag or rolling friction, so only ``friction`` acts on them."""
+MAX_MULTIPLIERS = {"friction": 10.0, "sinkage": 2.5, "drag": 10.0, "rolling": 10.0}
+"""the largest multiplier of each name (every one is > 0): a tenfold grip, drag or rolling friction, and the
+sinkage that leaves a 0.06 m wheel 1 cm on the softest class (snow sinks 0.02 m; x2.5 = 0.05 m)"""
 
 
 @dataclass(frozen=True)
 class HiddenTerrain:
-    """Multipliers (dimensionless, finite, > 0) of a world's surface parameters; 1 leaves one unchanged."""
+    """Multipliers (dimensionless, in (0, :data:`MAX_MULTIPLIERS`]) of a world's surface parameters; 1 leaves one
+    unchanged."""
 
     friction: float = 1.0
     """sliding friction of every patch"""
@@ -55,7 +59,8 @@ class HiddenTerrain:
 
     def __post_init__(self):
         for f in fields(self):
-            object.__setattr__(self, f.name, validate.number(getattr(self, f.name), f"hidden.{f.name}", above=0))
+            object.__setattr__(self, f.name, validate.number(getattr(self, f.name), f"hidden.{f.name}", above=0,
+                                                             at_most=MAX_MULTIPLIERS[f.name]))
 
     def is_default(self) -> bool:
         """Whether every multiplier is exactly 1 (the plain world)."""
@@ -73,13 +78,14 @@ class HiddenTerrain:
         unknown = sorted(set(value) - set(names))
         if unknown:
             raise InputError(f"hidden: unknown multiplier(s) {unknown}; known: {', '.join(names)}", path)
-        return cls(**{k: validate.number(v, f"hidden.{k}", path, above=0) for k, v in value.items()})
+        with validate.naming(path):
+            return cls(**value)
 
 
 def parse_hidden(text: str, what: str = "--hidden") -> Ranges | None:
     """The ranges of a ``--hidden`` text: None for ``none``, :data:`DEFAULT_RANGES` for ``default``, else
     ``DEFAULT_RANGES`` with the named ranges replaced; InputError naming ``what`` on a malformed text or a
-    bound that is not > 0."""
+    bound outside (0, :data:`MAX_MULTIPLIERS`]."""
     if not isinstance(text, str) or not text.strip():
         raise InputError(f"{what} is empty; give {NONE}, {DEFAULT} or NAME=LOW-HIGH,... "
                          f"(names: {', '.join(DEFAULT_RANGES)})")
@@ -90,6 +96,8 @@ def parse_hidden(text: str, what: str = "--hidden") -> Ranges | None:
     for name, (low, high) in ranges.items():
         if not low > 0:
             raise InputError(f"{what}: {name} range {low:g}-{high:g} must be positive (a multiplier)")
+        if high > MAX_MULTIPLIERS[name]:
+            raise InputError(f"{what}: {name} range {low:g}-{high:g} must be at most {MAX_MULTIPLIERS[name]:g}")
     return dict(ranges)
 
 
