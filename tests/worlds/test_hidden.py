@@ -130,7 +130,8 @@ def test_a_file_without_hidden_loads_as_ones_and_bad_hidden_names_the_file(tmp_p
     path = plane_world(6.0, 0.1).save(tmp_path / "w")
     _rewrite_meta(path, lambda m: m.pop("hidden"))
     assert World.load(path).hidden.is_default()
-    for bad, message in (({"friction": -0.5}, "hidden.friction must be positive"),
+    for bad, message in (({"friction": -0.5}, r"hidden.friction must be in \(0, 10.0\], got -0.5"),
+                         ({"sinkage": 1e300}, r"hidden.sinkage must be in \(0, 2.5\], got 1e\+300"),
                          ({"friction": 1.0, "mud": 2.0}, r"unknown multiplier\(s\) \['mud'\]"),
                          ("x", "hidden must be a mapping")):
         _rewrite_meta(path, lambda m: m.update(hidden=bad))

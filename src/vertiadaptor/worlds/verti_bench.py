@@ -42,6 +42,8 @@ from .world import MAX_CELL_M, MAX_HEIGHT_CELLS, World, check_grid
 LEVEL_NAMES = {"low": "low", "mid": "medium", "medium": "medium", "high": "high"}
 FULL_SIZE_ROCK_M = 4.4
 ROCK_HEIGHT_FRACTION = 0.5  # a baked rock rises half its footprint diameter
+MAX_ROCK_SCALE = 10.0
+"""the largest ``obstacles.rocks[k].scale``: a 44 m rock at full size (Verti-Bench's are below 1.2)"""
 _CONFIG_RE = re.compile(r"^config(\d+)_(low|mid|medium|high)\.yaml$")
 PACKAGED = Path(__file__).resolve().with_name("verti_bench_data")
 """the Verti-Bench worlds packaged with the project (the presets' test worlds, in Verti-Bench's layout)"""
@@ -89,7 +91,8 @@ def _read_config(path: Path) -> dict:
         for name, value in (("position.x", position["x"]), ("position.y", position["y"])):
             validate.number(value, f"obstacles.rocks[{k}].{name}", path, at_least=-MAX_EXTENT_M,
                             at_most=MAX_EXTENT_M)
-        validate.number(rock.get("scale", 1.0), f"obstacles.rocks[{k}].scale", path, at_least=0)
+        validate.number(rock.get("scale", 1.0), f"obstacles.rocks[{k}].scale", path, at_least=0,
+                        at_most=MAX_ROCK_SCALE)
     return cfg
 
 
@@ -125,14 +128,17 @@ def _pillow_size_check_off() -> Iterator[None]:
 def _patch_grid(cfg: dict, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(P, P) class ids, friction and deformable flag from the textures list, row 0 = south."""
     textures = cfg["textures"]
-    try:
-        idx = np.array([t["index"] for t in textures], dtype=np.int64).reshape(len(textures), 2)
-    except (KeyError, TypeError, ValueError):
-        raise InputError("every texture needs an index [row, col] of integers", path) from None
+    for k, t in enumerate(textures):
+        index = t.get("index")
+        if not isinstance(index, list) or len(index) != 2:
+            raise InputError(f"textures[{k}] needs an index [row, col], got {index!r}", path)
+        for j, v in enumerate(index):
+            validate.integer(v, f"textures[{k}].index[{j}]", path, at_least=0)
+    idx = np.array([t["index"] for t in textures], dtype=np.int64).reshape(len(textures), 2)
     if not len(textures):
         raise InputError("textures is empty", path)
     p = int(idx.max()) + 1
-    if len(textures) != p * p or idx.min() < 0:
+    if len(textures) != p * p:
         raise InputError(f"textures must form a full square grid, got {len(textures)} entries for {p}x{p}", path)
     cls = np.zeros((p, p), np.uint8)
     fric = np.full((p, p), np.nan, np.float32)
