@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterator
 import torch
 import yaml
 from safetensors import safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
 from .errors import InputError
 
@@ -174,9 +174,19 @@ def write_json(path: Path, obj: Any) -> None:
 
 
 def write_tensors(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
-    """Write tensors (moved to the CPU) as safetensors with string ``metadata``, atomically."""
-    tensors = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
-    atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata=metadata))
+    """Write tensors (moved to the CPU) as safetensors with string ``metadata``, atomically. The header's keys
+    are written sorted (safetensors orders the metadata differently in every process), so identical tensors
+    and metadata give identical bytes."""
+    raw = save({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, metadata=metadata)
+    length = int.from_bytes(raw[:8], "little")
+    header = json.dumps(json.loads(raw[8:8 + length]), sort_keys=True, separators=(",", ":")).encode()
+    header += b" " * (-len(header) % 8)  # the tensor data starts 8-byte aligned, as safetensors writes it
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            f.write(len(header).to_bytes(8, "little") + header)
+            f.write(memoryview(raw)[8 + length:])
+    atomic_write(path, write)
 
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")

@@ -3,6 +3,7 @@
 A run directory holds
 
     model.safetensors   model state (weights + normaliser buffers + alpha prior), with step and sha256
+                        (the sha256 is recomputed on every load and must be model.json's)
     model.json          {"format", "version", "method", "step", "sha256", "model": the method's config,
                          "stats": NormalizerStats, "training": TrainConfig | null, "data": {...}}
     trainer-<S>.safetensors   optimizer moments, RNG, history (training only; ``vertiadaptor.checkpoints``)
@@ -89,14 +90,15 @@ def _upgrade_v1(run_dir: Path, meta: dict, state: dict[str, torch.Tensor]) -> tu
 
 def read_model_json(run_dir: str | Path) -> dict:
     """The ``model.json`` of a run directory, its structure checked: an object of this format and a known
-    version, with ``method`` (version 1: optional), ``step`` (an integer >= 0), ``model`` and ``stats``."""
+    version, with ``method`` (version 1: optional), ``step`` (an integer >= 0), ``sha256`` of the weights
+    (version 1: optional), ``model`` and ``stats``."""
     path = Path(run_dir) / MODEL_META
     meta = validate.mapping(read_json(path), "model.json", path)
     if meta.get("format") != FORMAT or meta.get("version") not in (1, VERSION):
         raise InputError(f"not a {FORMAT} v{VERSION} model (format {meta.get('format')}, "
                          f"version {meta.get('version')})", path)
     validate.has_keys(meta, ("step", "model", "stats") if meta["version"] == 1 else
-                      ("method", "step", "model", "stats"), "model.json", path)
+                      ("method", "step", "sha256", "model", "stats"), "model.json", path)
     validate.integer(meta["step"], "step", path, at_least=0)
     validate.mapping(meta["model"], "model", path)
     validate.text(meta.get("method", "va"), "method", path)
@@ -119,9 +121,22 @@ def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> R
         raise InputError("no such run directory (train one with `vertiadaptor train`)", run_dir)
     meta = read_model_json(run_dir)
     state = read_tensors(run_dir / MODEL_WEIGHTS, meta["step"])
+    check_weights(meta, state, run_dir)
     if meta["version"] == 1:
         meta, state = _upgrade_v1(run_dir, meta, state)
     return run_from(meta, state, run_dir, map_location)
+
+
+def check_weights(meta: dict, state: dict[str, torch.Tensor], run_dir: Path) -> None:
+    """InputError naming the weights file unless the sha256 of the tensors ``state`` read from it is the one
+    ``model.json`` (``meta``) records: a weight altered on disk, or a model.json of another run."""
+    recorded = meta.get("sha256")
+    if recorded is None and meta["version"] == 1:  # version 1 files may predate the recorded hash
+        return
+    digest = tensors_digest(state)
+    if digest != recorded:
+        raise InputError(f"the weights' sha256 is {digest}, but model.json records {recorded!r}: the weights were "
+                         "altered, or model.json belongs to another run", run_dir / MODEL_WEIGHTS)
 
 
 def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
