@@ -54,6 +54,13 @@ def _html_text(text: str) -> str:
     return _CODE.sub(r"<code>\1</code>", _BOLD.sub(r"<b>\1</b>", html.escape(text)))
 
 
+def _tag(name: str, attributes: dict[str, str] | None = None) -> str:
+    """The opening tag ``<name key="value" ...>``: the one place attributes are written, every value escaped
+    (``html.escape`` with quotes), so a table key or a figure name cannot leave its attribute."""
+    return f"<{name}" + "".join(f' {key}="{html.escape(value, quote=True)}"'
+                                for key, value in (attributes or {}).items()) + ">"
+
+
 def _html_row(tag: str, cells: list[str], block: Table) -> str:
     """One table row; cells of numeric columns carry ``class="num"`` (right-aligned), of long text
     ``class="wraps"`` (the text cells that may wrap)."""
@@ -61,14 +68,14 @@ def _html_row(tag: str, cells: list[str], block: Table) -> str:
     for i, text in enumerate(cells):
         classes = [name for name, flags in (("num", block.numeric), ("wraps", block.wraps if tag == "td" else []))
                    if i < len(flags) and flags[i]]
-        attr = f' class="{" ".join(classes)}"' if classes else ""
-        out.append(f"<{tag}{attr}>{_html_text(text)}</{tag}>")
+        out.append(_tag(tag, {"class": " ".join(classes)} if classes else None) + f"{_html_text(text)}</{tag}>")
     return "<tr>" + "".join(out) + "</tr>"
 
 
 def to_html(title: str, sections: list[Section]) -> str:
     """The report as one HTML page needing nothing else: tables carry ``data-key``, figures are inline PNGs."""
-    out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', f"<title>{html.escape(title)}</title>",
+    out = ["<!DOCTYPE html>", _tag("html", {"lang": "en"}) + "<head>" + _tag("meta", {"charset": "utf-8"}),
+           f"<title>{html.escape(title)}</title>",
            f"<style>{CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>"]
     for section in sections:
         out.append(f"<h2>{html.escape(section.title)}</h2>")
@@ -76,17 +83,17 @@ def to_html(title: str, sections: list[Section]) -> str:
             if isinstance(block, Paragraph):
                 out.append(f"<p>{_html_text(block.text)}</p>")
             elif isinstance(block, Table):
-                out.append(f'<table data-key="{block.key}"><caption>{html.escape(block.title)}</caption><thead>'
-                           + _html_row("th", block.header, block) + "</thead><tbody>")
+                out.append(_tag("table", {"data-key": block.key}) + f"<caption>{html.escape(block.title)}</caption>"
+                           "<thead>" + _html_row("th", block.header, block) + "</thead><tbody>")
                 out += [_html_row("td", row, block) for row in block.rows]
                 out.append("</tbody></table>")
                 notes = ([block.note] if block.note else []) + block.footnotes
                 if notes:
-                    out.append('<p class="note">' + "<br>".join(map(_html_text, notes)) + "</p>")
+                    out.append(_tag("p", {"class": "note"}) + "<br>".join(map(_html_text, notes)) + "</p>")
             elif isinstance(block, Figure):
                 data = base64.b64encode(block.png).decode("ascii")
-                out.append(f'<figure data-key="{block.key}"><img alt="{html.escape(block.caption)}" '
-                           f'src="data:image/png;base64,{data}"><figcaption>{_html_text(block.caption)}'
-                           "</figcaption></figure>")
+                out.append(_tag("figure", {"data-key": block.key})
+                           + _tag("img", {"alt": block.caption, "src": f"data:image/png;base64,{data}"})
+                           + f"<figcaption>{_html_text(block.caption)}</figcaption></figure>")
     out.append("</body></html>")
     return "\n".join(out) + "\n"
