@@ -62,10 +62,11 @@ def test_an_episode_of_a_world_not_in_the_store_is_damaged_and_repair_drops_it(r
     orphan = ids[2]
     _set_world(path, orphan, MISSING_WORLD)
     code, _, err = _run(capsys, ["dataset", "info", str(path), "--json"])
-    assert code == 2 and f"world {MISSING_WORLD} not in the store" in err[0]
+    problem = f"episode {orphan}: its world {MISSING_WORLD} is not in the store"
+    assert code == 2 and problem in err[0]
     code, report, _ = _verify(capsys, path)
     assert code == 2 and report["damaged"] == 1
-    assert report["damaged_episodes"] == {orphan: f"its world {MISSING_WORLD} is not in the store"}
+    assert report["damaged_episodes"] == {orphan: problem + " (run `vertiadaptor dataset verify --repair`)"}
     assert _verify(capsys, path, "--repair")[0] == 2
     assert _verify(capsys, path)[:2] == (0, {**report, "ok": True, "damaged": 0, "damaged_episodes": {}})
     code, info, _ = _run(capsys, ["dataset", "info", str(path), "--json"])

@@ -92,3 +92,23 @@ def test_an_episode_altered_on_disk_is_refused_alike_by_verify_and_every_reader(
     assert main(["dataset", "verify", str(store.path), "--repair", "--json"]) == 2
     capsys.readouterr()
     assert victim not in store.episode_ids() and main(["dataset", "verify", str(store.path)]) == 0
+
+
+def test_an_episode_naming_a_world_outside_the_store_is_refused_by_train_info_and_verify(recorded_dataset, tmp_path,
+                                                                                        refused, capsys):
+    path = recorded_dataset.path
+    victim = recorded_dataset.episode_ids()[0]
+    meta_file = path / "episodes" / victim / "zarr.json"
+    meta = json.loads(meta_file.read_text())
+    meta["attributes"]["world"] = "../../x"
+    meta_file.write_text(json.dumps(meta))
+    problem = f"episode {victim}: its world ../../x is not in the store"
+    assert main(["dataset", "split", str(path), "--allow-missing-classes"]) == 0  # a split reads worlds only
+    capsys.readouterr()
+    for argv in (["train", "--method", "va", "--data", str(path), "--out", str(tmp_path / "run"), "--preset", "tiny",
+                  "--steps", "1", "--embeddings", "none", "--no-progress"],
+                 ["dataset", "info", str(path)]):
+        assert problem in refused(argv, f"{meta_file}: ")
+    assert not (tmp_path / "run" / "model.json").exists()
+    assert main(["dataset", "verify", str(path), "--json"]) == 2
+    assert problem in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["damaged_episodes"][victim]

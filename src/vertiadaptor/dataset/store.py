@@ -203,11 +203,14 @@ def _read_or_report(read, problems: dict[str, str], name: str):
     return None
 
 
-def _checked_attrs(folder: Path, attrs: dict) -> dict:
-    """The attributes of the complete episode at ``folder``, their values checked (``world``, ``outcome``,
-    ``steps`` = its transitions, ``start``); InputError naming its zarr.json and the field otherwise."""
+def _checked_attrs(folder: Path, attrs: dict, worlds: list[str]) -> dict:
+    """The attributes of the complete episode at ``folder``, their values checked (``world`` one of the stored
+    ``worlds``, ``outcome``, ``steps`` = its transitions, ``start``); InputError naming its zarr.json and the
+    field otherwise."""
     path = folder / "zarr.json"
-    validate.text(attrs["world"], "world", path)
+    if validate.text(attrs["world"], "world", path) not in worlds:
+        raise InputError(f"episode {folder.name}: its world {attrs['world']} is not in the store (run `vertiadaptor "
+                         "dataset verify --repair`)", path)
     validate.text(attrs["outcome"], "outcome", path)
     if "steps" in attrs:
         shapes = attrs.get("arrays")
@@ -493,15 +496,17 @@ class DatasetStore:
         arrays = {n: read_whole(a, f"{what} array {n}", folder / n)
                   for n, a in _open_arrays(folder, EPISODE_ARRAYS, what).items()}
         check_episode_arrays(episode_id, arrays, folder)
-        attrs = _checked_attrs(folder, _metadata(folder)["attributes"])
+        attrs = _checked_attrs(folder, _metadata(folder)["attributes"], self.world_hashes())
         return Episode(id=episode_id, world=attrs["world"], attrs=attrs, **arrays)
 
     def episode_attrs(self) -> dict[str, dict]:
-        """Episode id -> attributes of the complete episodes, read from each episode's metadata only."""
-        out = {}
+        """Episode id -> attributes of the complete episodes, read from each episode's metadata only; InputError
+        for an episode whose attributes are invalid or whose world is not in the store (as :meth:`episode`,
+        so every reader refuses it, none leaves it out)."""
+        out, worlds = {}, self.world_hashes()
         for folder in self._episode_folders():
             if _episode_problem(folder) is None:
-                out[folder.name] = _checked_attrs(folder, _metadata(folder)["attributes"])
+                out[folder.name] = _checked_attrs(folder, _metadata(folder)["attributes"], worlds)
         return out
 
     def episodes(self, world: str | None = None) -> list[Episode]:
@@ -612,9 +617,7 @@ class DatasetStore:
             episode = _read_or_report(lambda: self.episode(folder.name), damaged["episodes"], folder.name)
             if episode is None:
                 continue
-            if not isinstance(episode.world, str) or episode.world not in worlds:
-                damaged["episodes"][episode.id] = f"its world {episode.world} is not in the store"
-            elif episode.world in damaged["worlds"]:
+            if episode.world in damaged["worlds"]:
                 damaged["episodes"][episode.id] = f"its world {episode.world} is damaged"
             else:
                 poses[episode.id] = len(episode.pose)
