@@ -9,6 +9,7 @@ import json
 import pytest
 
 from vertiadaptor.cli import main
+from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.evaluate import results as results_module
 
 PROTOCOL = ["--examples", "12", "--horizon", "4", "--max-horizon", "8", "--query-stride", "3", "--no-progress"]
@@ -30,7 +31,7 @@ def test_an_import_with_one_conflicting_bag_writes_nothing(drive_bag, flat_site,
     assert "bag_start_ns" in line
     assert store_files(store, "episodes", "worlds") == before  # no new-0000
     assert main(_import([new], store, flat_site)) == 0  # the sound bag alone imports
-    assert sorted(p.name for p in (store / "episodes").iterdir()) == ["new-0000", "ok-0000"]
+    assert DatasetStore(store).episode_ids() == ["new-0000", "ok-0000"]
 
 
 BAD_OVERRIDES = {
