@@ -53,6 +53,16 @@ def tensors_digest(tensors: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
+def check_weights(recorded: object, tensors: dict[str, torch.Tensor], path: Path) -> None:
+    """InputError naming ``path`` (the weights file ``tensors`` were read from) unless their sha256
+    (:func:`tensors_digest`) is ``recorded``, the one its model.json holds: a weight altered on disk, or a
+    model.json of another run, is refused on load."""
+    digest = tensors_digest(tensors)
+    if digest != recorded:
+        raise InputError(f"the weights' sha256 is {digest}, but model.json records {recorded!r}: the weights were "
+                         "altered, or model.json belongs to another run", path)
+
+
 @dataclasses.dataclass
 class Checkpoint:
     """A consistent checkpoint read back by :func:`load_latest`."""

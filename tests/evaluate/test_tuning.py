@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from vertiadaptor.dataset import SyntheticFamily, Transitions
-from vertiadaptor.errors import ConfigError
+from vertiadaptor.errors import InputError
 from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
 from vertiadaptor.models.metrics import accuracy
 from vertiadaptor.evaluate.protocol import QueryWindows
@@ -111,10 +111,12 @@ def test_tuned_grids_are_valid_small_configs():
 
 
 def test_tuned_config_rejects_unknown_fields_and_bad_values():
-    with pytest.raises(ConfigError):
+    with pytest.raises(InputError, match=r"overrides has unknown field\(s\) adapt_solver"):
         tuned_config(NODEConfig(), {"adapt_solver": "ridge"})  # the MLP's option only
-    with pytest.raises(ConfigError):
+    with pytest.raises(InputError, match="overrides: "):
         tuned_config(NODEConfig(), {"adapt_holdout": 1.5})
+    with pytest.raises(InputError, match="overrides.adapt_steps must be an integer, got 1.5"):
+        tuned_config(NODEConfig(), {"adapt_steps": 1.5})
     assert tuned_config(NODEConfig(), {"adapt_lr": 1e-4}) == dataclasses.replace(NODEConfig(), adapt_lr=1e-4)
 
 

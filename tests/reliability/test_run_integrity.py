@@ -1,5 +1,6 @@
-"""Run integrity: the weights' sha256 is recomputed on every load and must be the one model.json records (an
-altered weight or a model.json of another run is refused in one line naming the weights file), an adapted folder
+"""Run integrity: the weights' sha256 is recomputed on every load of a run or an SWAE checkpoint and must be the
+one model.json records (an altered weight or a model.json of another run is refused in one line naming the weights
+file), an adapted folder
 loads only against the run it was adapted from, and identical weights give identical file bytes."""
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import pytest
 import torch
 
 from vertiadaptor.checkpoints import MODEL_META, MODEL_WEIGHTS
+from vertiadaptor.dataset.patches import PatchConfig
+from vertiadaptor.embed.swae import SWAE, SWAEConfig, load_swae, save_swae
 from vertiadaptor.errors import InputError
 from vertiadaptor.models import api, save_model
 from vertiadaptor.models.va import VA, VAConfig
@@ -52,6 +55,19 @@ def test_an_altered_run_is_refused_in_one_line_naming_the_weights(damage, tmp_pa
     line = refused(["evaluate", "--runs", str(run), "--data", str(tmp_path / "data.zarr"), "--out",
                     str(tmp_path / "ev")], f"{run / MODEL_WEIGHTS}: the weights' sha256 is ")
     assert "model.json records" in line
+
+
+@pytest.mark.parametrize("damage", [_flip_last_byte, None], ids=["a flipped weight byte", "a replaced sha256"])
+def test_an_altered_swae_checkpoint_is_refused_naming_the_weights(damage, tmp_path):
+    folder = save_swae(SWAE(SWAEConfig(patch=PatchConfig(size=32))), tmp_path / "elevation")
+    load_swae(folder)
+    if damage is None:
+        _replace_sha256(folder / MODEL_META)
+    else:
+        damage(folder / MODEL_WEIGHTS)
+    with pytest.raises(InputError, match="the weights' sha256 is .* but model.json records") as e:
+        load_swae(folder)
+    assert e.value.path == folder / MODEL_WEIGHTS
 
 
 def _adapted(run_dir: Path, out: Path) -> Path:

@@ -261,7 +261,9 @@ def build_swae(config: SWAEConfig, seed: int = 0, path: str | Path | None = None
 
 
 def load_swae(ckpt_dir: str | Path, map_location: str | torch.device = "cpu") -> SWAE:
-    """The SWAE of a checkpoint directory written by :func:`save_swae` (eval mode)."""
+    """The SWAE of a checkpoint directory written by :func:`save_swae` (eval mode); its weights' sha256 must be
+    model.json's (``checkpoints.check_weights``)."""
+    from ..checkpoints import check_weights
     from ..files import read_json, read_tensors
 
     ckpt_dir = Path(ckpt_dir)
@@ -275,6 +277,7 @@ def load_swae(ckpt_dir: str | Path, map_location: str | torch.device = "cpu") ->
     validate.integer(meta["step"], "step", ckpt_dir / META, at_least=0)
     model = build_swae(SWAEConfig.from_dict(meta["config"], ckpt_dir / META), path=ckpt_dir / META)
     state = read_tensors(ckpt_dir / WEIGHTS, meta["step"])
+    check_weights(meta.get("sha256"), state, ckpt_dir / WEIGHTS)
     try:
         model.load_state_dict(state)
     except RuntimeError as e:
@@ -285,8 +288,7 @@ def load_swae(ckpt_dir: str | Path, map_location: str | torch.device = "cpu") ->
 
 def checkpoint_hash(ckpt_dir: str | Path) -> str:
     """sha256 (hex) over the bytes of model.json and the tensors of model.safetensors
-    (names, dtypes, shapes and data in name order; the safetensors header's metadata
-    order is not deterministic, so the file bytes of two identical saves can differ)."""
+    (names, dtypes, shapes and data in name order)."""
     from safetensors import safe_open
 
     ckpt_dir = Path(ckpt_dir)

@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 from .. import validate
-from ..checkpoints import MODEL_META, MODEL_WEIGHTS, tensors_digest
+from ..checkpoints import MODEL_META, MODEL_WEIGHTS, check_weights, tensors_digest
 from ..errors import InputError
 from ..files import read_json, read_tensors, resolve_recorded, write_json, write_tensors
 from .config import TrainConfig
@@ -121,22 +121,11 @@ def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> R
         raise InputError("no such run directory (train one with `vertiadaptor train`)", run_dir)
     meta = read_model_json(run_dir)
     state = read_tensors(run_dir / MODEL_WEIGHTS, meta["step"])
-    check_weights(meta, state, run_dir)
+    if meta["version"] != 1 or "sha256" in meta:  # version 1 files may predate the recorded hash
+        check_weights(meta.get("sha256"), state, run_dir / MODEL_WEIGHTS)
     if meta["version"] == 1:
         meta, state = _upgrade_v1(run_dir, meta, state)
     return run_from(meta, state, run_dir, map_location)
-
-
-def check_weights(meta: dict, state: dict[str, torch.Tensor], run_dir: Path) -> None:
-    """InputError naming the weights file unless the sha256 of the tensors ``state`` read from it is the one
-    ``model.json`` (``meta``) records: a weight altered on disk, or a model.json of another run."""
-    recorded = meta.get("sha256")
-    if recorded is None and meta["version"] == 1:  # version 1 files may predate the recorded hash
-        return
-    digest = tensors_digest(state)
-    if digest != recorded:
-        raise InputError(f"the weights' sha256 is {digest}, but model.json records {recorded!r}: the weights were "
-                         "altered, or model.json belongs to another run", run_dir / MODEL_WEIGHTS)
 
 
 def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
