@@ -11,6 +11,7 @@ import pytest
 from vertiadaptor.cli import main
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.evaluate import results as results_module
+from vertiadaptor.models import api
 
 PROTOCOL = ["--examples", "12", "--horizon", "4", "--max-horizon", "8", "--query-stride", "3", "--no-progress"]
 
@@ -58,6 +59,20 @@ def test_tuned_settings_read_from_results_are_checked_before_any_work(case, tiny
                     str(tmp_path / "e"), "--tuned-from", str(bad), *PROTOCOL],
                    f"{bad}: tuning.node-tuned.0.overrides")
     assert message in line
+
+
+def test_adapt_checks_the_tuned_settings_before_adapting(tiny_runs, tmp_path, refused, monkeypatch):
+    bad = tmp_path / "results.json"
+    bad.write_text(json.dumps({"tuning": {"node-tuned": {"0": {"overrides": {"adapt_lr": float("nan")}}}}}))
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the adaptation started")
+    monkeypatch.setattr(api, "adapt_episode", no_work)
+    episode = DatasetStore(tiny_runs / "data.zarr").episode_ids()[0]
+    refused(["adapt", "--run", str(tiny_runs / "node"), "--data", str(tiny_runs / "data.zarr"), "--episode", episode,
+             "--out", str(tmp_path / "a"), "--tuned-from", str(bad)],
+            f"{bad}: tuning.node-tuned.0.overrides.adapt_lr must be finite, got nan")
+    assert not (tmp_path / "a").exists()
 
 
 def test_a_refused_robot_family_creates_no_store_and_the_corrected_command_runs(tmp_path, recorded_worlds, refused):

@@ -13,7 +13,7 @@ from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from ..files import check_output_path
 from ..models import api
-from .inputs import earlier_choice, tuned_settings
+from .inputs import earlier_config, tuned_settings
 from .labels import label_of, seed_of
 from .tuning import tuned_config
 
@@ -51,9 +51,10 @@ class AdaptCommand(OutputOptions):
 
 
 def adaptation_overrides(cmd: AdaptCommand, run: api.Run) -> dict:
-    """The adaptation settings ``--tuned-from`` and ``--ridge`` set (empty: the run's own)."""
-    overrides = {} if cmd.tuned_from is None else earlier_choice(
-        tuned_settings(cmd.tuned_from), f"{label_of(run)}-tuned", seed_of(run), cmd.tuned_from)
+    """The adaptation settings ``--tuned-from`` (checked against the run's config, naming the file and the field)
+    and ``--ridge`` set (empty: the run's own)."""
+    overrides = {} if cmd.tuned_from is None else earlier_config(
+        tuned_settings(cmd.tuned_from), f"{label_of(run)}-tuned", seed_of(run), cmd.tuned_from, run.model.config)[0]
     if cmd.ridge is not None:
         if not hasattr(run.model.config, "adapt_ridge"):
             raise ConfigError(f"--ridge sets VA's least-squares ridge; a {run.method} run has none")
