@@ -175,7 +175,7 @@ def write_json(path: Path, obj: Any) -> None:
 
 def write_tensors(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
     """Write tensors (moved to the CPU) as safetensors with string ``metadata``, atomically. The header's keys
-    are written sorted (safetensors orders the metadata differently in every process), so identical tensors
+    are written sorted (safetensors orders the metadata at random, per process and per call), so identical tensors
     and metadata give identical bytes."""
     raw = save({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, metadata=metadata)
     length = int.from_bytes(raw[:8], "little")

@@ -17,7 +17,8 @@ HOSTILE = 'paths-x" onmouseover="alert(1)'
 
 def _make_results():
     """``make_results`` of the report tests' conftest (a results file to the schema of docs/evaluation.md)."""
-    spec = importlib.util.spec_from_file_location("report_results", Path(__file__).parents[1] / "report" / "conftest.py")
+    conftest = Path(__file__).parents[1] / "report" / "conftest.py"
+    spec = importlib.util.spec_from_file_location("report_results", conftest)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module.make_results()

@@ -92,8 +92,7 @@ def test_an_adapted_folder_loads_only_against_the_weights_it_was_adapted_from(tm
 
 
 def test_identical_weights_give_identical_bytes(tmp_path):
-    files = {_run(tmp_path / f"run{k}")
-             .joinpath(MODEL_WEIGHTS).read_bytes() for k in range(6)}  # safetensors orders metadata at random
+    files = {(_run(tmp_path / f"run{k}") / MODEL_WEIGHTS).read_bytes() for k in range(6)}  # metadata: random order
     assert len(files) == 1
     assert api.load(tmp_path / "run0").meta["sha256"] == api.load(tmp_path / "run5").meta["sha256"]
 
@@ -106,5 +105,5 @@ def test_identical_weights_give_identical_bytes_in_other_processes(tmp_path):
     for k in range(2):
         env = {**os.environ, "PYTHONPATH": str(SRC), "PYTHONHASHSEED": str(k)}
         subprocess.run([sys.executable, "-c", code, str(tmp_path / f"run{k}")], env=env, check=True, timeout=300)
-    assert (tmp_path / "run0" / MODEL_WEIGHTS).read_bytes() == (tmp_path / "run1" / MODEL_WEIGHTS).read_bytes()
-    assert (tmp_path / "run0" / MODEL_WEIGHTS).read_bytes() == _run(tmp_path / "here").joinpath(MODEL_WEIGHTS).read_bytes()
+    here = _run(tmp_path / "here") / MODEL_WEIGHTS
+    assert {(tmp_path / f"run{k}" / MODEL_WEIGHTS).read_bytes() for k in range(2)} == {here.read_bytes()}
