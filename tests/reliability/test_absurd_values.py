@@ -98,3 +98,16 @@ def test_absurd_verti_bench_values_are_refused_in_one_line_without_warnings(case
         line = refused(["worlds", "import-verti-bench", str(src), "--out", str(tmp_path / "out"), "--ids", "11",
                         "--terrain-scale", "0.1"], f"{config}: ")
     assert message in line and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("flag, message", [("--rock-scale", "rock_scale must be in [0, 10.0], got 1e+300"),
+                                           ("--terrain-scale", "terrain_scale must be in (0, 10.0], got 1e+300")])
+def test_absurd_import_scales_are_refused_in_one_line_without_warnings(flag, message, verti_bench_world_11,
+                                                                      tmp_path, refused):
+    src, config, cfg = verti_bench_world_11
+    config.write_text(yaml.safe_dump(cfg))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        refused(["worlds", "import-verti-bench", str(src), "--out", str(tmp_path / "out"), "--ids", "11", flag,
+                 "1e300"], message)
+    assert not (tmp_path / "out").exists()

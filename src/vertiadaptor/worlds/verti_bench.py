@@ -43,7 +43,10 @@ LEVEL_NAMES = {"low": "low", "mid": "medium", "medium": "medium", "high": "high"
 FULL_SIZE_ROCK_M = 4.4
 ROCK_HEIGHT_FRACTION = 0.5  # a baked rock rises half its footprint diameter
 MAX_ROCK_SCALE = 10.0
-"""the largest ``obstacles.rocks[k].scale``: a 44 m rock at full size (Verti-Bench's are below 1.2)"""
+"""the largest ``obstacles.rocks[k].scale`` and ``rock_scale``: a 44 m rock at full size (Verti-Bench's scales
+are below 1.2)"""
+MAX_TERRAIN_SCALE = 10.0
+"""the largest ``terrain_scale``: Verti-Bench's 129 m worlds tenfold, 1.3 km"""
 _CONFIG_RE = re.compile(r"^config(\d+)_(low|mid|medium|high)\.yaml$")
 PACKAGED = Path(__file__).resolve().with_name("verti_bench_data")
 """the Verti-Bench worlds packaged with the project (the presets' test worlds, in Verti-Bench's layout)"""
@@ -203,6 +206,8 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
             terrain_scale > 0 and rock_scale >= 0 and cell_m > 0):
         raise InputError(f"scales and cell size must be positive (terrain_scale={terrain_scale}, "
                          f"rock_scale={rock_scale}, cell_m={cell_m})")
+    validate.number(rock_scale, "rock_scale", at_least=0, at_most=MAX_ROCK_SCALE)
+    validate.number(terrain_scale, "terrain_scale", above=0, at_most=MAX_TERRAIN_SCALE)
     hidden_terrain = draw_hidden(hidden, np.random.default_rng([world_id, HIDDEN_STREAM]))
     worlds = find_worlds(src)
     if world_id not in worlds:
