@@ -59,7 +59,7 @@ def test_altered_hidden_multipliers_are_found(store):
     assert "was altered" in DatasetStore(store.path).verify()["worlds"][key]
 
 
-@pytest.mark.parametrize("bad, message", [({"friction": 0.0}, "hidden.friction must be positive"),
+@pytest.mark.parametrize("bad, message", [({"friction": 0.0}, r"hidden.friction must be in \(0, 10.0\], got 0.0"),
                                           ({"grip": 1.0}, r"unknown multiplier\(s\) \['grip'\]")])
 def test_invalid_hidden_multipliers_name_the_world_and_its_file(store, bad, message):
     key = store.add_world(_world(HIDDEN))
