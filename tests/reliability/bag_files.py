@@ -36,13 +36,17 @@ def _header(t_s: float) -> dict:
     return {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "odom"}
 
 
-def drive_bag(path: Path, stamps_s, extra: dict | None = None) -> Path:
+def drive_bag(path: Path, stamps_s, extra: dict | None = None, commands: dict | None = None,
+              speeds: dict | None = None) -> Path:
     """A ROS 2 bag folder: at each of ``stamps_s`` (s) a pose at x = 0.1 t (facing +x, 0.1 m/s) and a 0.1 m/s
-    command, plus ``extra`` topics (name -> (type, [(stamp s, message)]))."""
+    command, plus ``extra`` topics (name -> (type, [(stamp s, message)])); ``commands`` (index -> (steer, speed))
+    and ``speeds`` (index -> twist speed) replace those of the messages they index."""
+    commands, speeds = commands or {}, speeds or {}
     odom = [(t, message("nav_msgs/msg/Odometry", header=_header(t), child_frame_id="base",
                         pose={"pose": {"position": {"x": 0.1 * t}, "orientation": {"w": 1.0}}},
-                        twist={"twist": {"linear": {"x": 0.1}}})) for t in stamps_s]
-    cmd = [(t, message("geometry_msgs/msg/Twist", linear={"x": 0.1})) for t in stamps_s]
+                        twist={"twist": {"linear": {"x": speeds.get(k, 0.1)}}})) for k, t in enumerate(stamps_s)]
+    cmd = [(t, message("geometry_msgs/msg/Twist", angular={"z": commands.get(k, (0.0, 0.1))[0]},
+                       linear={"x": commands.get(k, (0.0, 0.1))[1]})) for k, t in enumerate(stamps_s)]
     topics = {"/odom": ("nav_msgs/msg/Odometry", odom), "/cmd": ("geometry_msgs/msg/Twist", cmd), **(extra or {})}
     with Writer(path, version=8) as writer:
         for topic, (type_, messages) in topics.items():

@@ -1,5 +1,5 @@
 """Fixtures of the reliability suite: the worlds and the collection config of the recorded dataset, a refused
-command's one error line, a one-world Verti-Bench folder to damage, small ROS bags of a drive."""
+command's one error line, a one-world Verti-Bench folder to damage, a flat world to import bags onto."""
 
 from __future__ import annotations
 
@@ -65,56 +65,10 @@ def store_files():
     return files
 
 
-def _message(store, name: str, values: dict):
-    """A ROS message of type ``name`` with ``values`` (nested dicts), zeros and empty arrays elsewhere."""
-    kwargs = {}
-    for field, (node, desc) in store.fielddefs[name][1]:
-        if field in values and not isinstance(values[field], dict):
-            kwargs[field] = values[field]
-        elif node == 2:
-            kwargs[field] = _message(store, desc, values.get(field, {}))
-        elif node == 1:
-            kwargs[field] = "" if desc[0] == "string" else 0.0 if desc[0].startswith("float") else 0
-        else:
-            kwargs[field] = np.zeros(desc[1], np.float64)
-    return store.types[name](**kwargs)
-
-
 @pytest.fixture(scope="session")
 def flat_site(tmp_path_factory) -> Path:
-    """A flat 20 m world file for bags of :func:`drive_bag` to be imported onto."""
+    """A flat 20 m world file for the bags of ``bag_files.drive_bag`` to be imported onto."""
     world = World(heights=np.zeros((41, 41), np.float32), patch_class=np.full((3, 3), 1, np.uint8),
                   patch_friction=np.full((3, 3), 0.85, np.float32), patch_hardness=np.full((3, 3), -1, np.int8),
                   level="low", seed=0, name="site", kind="rigid", cell_m=0.5)
     return world.save(tmp_path_factory.mktemp("site") / "site")
-
-
-@pytest.fixture
-def drive_bag():
-    """``drive_bag(path, command=None, speed=None, start_s=0)``: a ROS 1 bag of a 2 s straight drive at 1 m/s
-    (/odom Odometry at 50 Hz, /cmd Twist at 20 Hz, stamps from ``start_s``); ``command`` (steer, speed) replaces
-    commands 5 to 8 (0.25 to 0.4 s), ``speed`` the twist speed of pose 5 (0.1 s)."""
-    from rosbags.rosbag1 import Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS1_NOETIC)
-
-    def write(path: Path, command: tuple[float, float] | None = None, speed: float | None = None,
-              start_s: float = 0.0) -> Path:
-        odom, twist = "nav_msgs/msg/Odometry", "geometry_msgs/msg/Twist"
-        with Writer(path) as writer:
-            poses, commands = writer.add_connection("/odom", odom, typestore=store), \
-                writer.add_connection("/cmd", twist, typestore=store)
-            for k, t in enumerate(np.arange(0.0, 2.0, 0.02)):
-                ns = int(round((100.0 + start_s + t) * 1e9))
-                msg = _message(store, odom, {
-                    "header": {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}},
-                    "pose": {"pose": {"position": {"x": t - 1.0}, "orientation": {"w": 1.0}}},
-                    "twist": {"twist": {"linear": {"x": speed if speed is not None and k == 5 else 1.0}}}})
-                writer.write(poses, ns, store.serialize_ros1(msg, odom))
-            for k, t in enumerate(np.arange(0.0, 2.0, 0.05)):
-                steer, v = command if command is not None and 5 <= k < 9 else (0.1, 1.0)
-                msg = _message(store, twist, {"linear": {"x": v}, "angular": {"z": steer}})
-                writer.write(commands, int(round((100.0 + start_s + t) * 1e9)), store.serialize_ros1(msg, twist))
-        return path
-    return write

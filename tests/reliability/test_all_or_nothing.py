@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
+from bag_files import drive_bag
 from vertiadaptor.cli import main
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.evaluate import results as results_module
@@ -21,12 +23,12 @@ def _import(bags, out, site) -> list[str]:
             "/cmd", "--world", str(site)]
 
 
-def test_an_import_with_one_conflicting_bag_writes_nothing(drive_bag, flat_site, tmp_path, capsys, refused,
-                                                           store_files):
-    store = tmp_path / "d.zarr"
-    assert main(_import([drive_bag(tmp_path / "ok.bag")], store, flat_site)) == 0
+def test_an_import_with_one_conflicting_bag_writes_nothing(flat_site, tmp_path, capsys, refused, store_files):
+    """``import-rosbag new other/ok`` into a store holding another bag named ok."""
+    store, stamps = tmp_path / "d.zarr", 1.0 + 0.05 * np.arange(40)
+    assert main(_import([drive_bag(tmp_path / "ok", stamps)], store, flat_site)) == 0
     (tmp_path / "other").mkdir()
-    new, other = drive_bag(tmp_path / "new.bag"), drive_bag(tmp_path / "other" / "ok.bag", start_s=5.0)
+    new, other = drive_bag(tmp_path / "new", stamps), drive_bag(tmp_path / "other" / "ok", stamps + 5.0)
     before = store_files(store, "episodes", "worlds")
     line = refused(_import([new, other], store, flat_site), f"{store}: episode ok-0000 was imported from another bag")
     assert "bag_start_ns" in line

@@ -11,33 +11,36 @@ import numpy as np
 import pytest
 import zarr
 
+from bag_files import drive_bag
 from vertiadaptor.cli import main
 from vertiadaptor.dataset.sampler import DatasetSampler
 from vertiadaptor.dataset.store import DatasetStore, Episode
 from vertiadaptor.errors import InputError
 
+STAMPS_S = 1.0 + 0.05 * np.arange(40)
+"""a 2 s drive, a pose and a command every 0.05 s (the bad values below at 0.2-0.35 s, where the 0.1 s grid
+samples them)"""
 BAD_BAGS = {
-    "a NaN speed command": ({"command": (0.1, float("nan"))}, "speed command nan"),
-    "an infinite speed command": ({"command": (0.1, float("inf"))}, "speed command inf"),
-    "a 1e300 speed command": ({"command": (0.1, 1e300)}, "speed command 1e+300"),
-    "a NaN steering command": ({"command": (float("nan"), 1.0)}, "steering command nan"),
-    "a NaN twist speed": ({"speed": float("nan")}, "measured speed nan"),
+    "a NaN speed command": ({"commands": dict.fromkeys(range(4, 8), (0.1, float("nan")))}, "speed command nan"),
+    "an infinite speed command": ({"commands": dict.fromkeys(range(4, 8), (0.1, float("inf")))}, "speed command inf"),
+    "a 1e300 speed command": ({"commands": dict.fromkeys(range(4, 8), (0.1, 1e300))}, "speed command 1e+300"),
+    "a NaN steering command": ({"commands": dict.fromkeys(range(4, 8), (float("nan"), 1.0))}, "steering command nan"),
+    "a NaN twist speed": ({"speeds": dict.fromkeys(range(4, 8), float("nan"))}, "measured speed nan"),
 }
 
 
 @pytest.mark.parametrize("case", list(BAD_BAGS))
-def test_a_bag_with_a_non_finite_or_absurd_value_is_refused_at_import(case, drive_bag, flat_site, tmp_path,
-                                                                       refused):
+def test_a_bag_with_a_non_finite_or_absurd_value_is_refused_at_import(case, flat_site, tmp_path, refused):
     change, message = BAD_BAGS[case]
-    bag = drive_bag(tmp_path / "bad.bag", **change)
+    bag = drive_bag(tmp_path / "bad", STAMPS_S, **change)
     line = refused(["dataset", "import-rosbag", str(bag), "--out", str(tmp_path / "d.zarr"), "--odom-topic", "/odom",
                     "--cmd-topic", "/cmd", "--world", str(flat_site)], f"{bag}: episode bad-0000: ")
     assert message in line and "must be finite" in line
     assert not (tmp_path / "d.zarr").exists()
 
 
-def test_the_sound_bag_imports(drive_bag, flat_site, tmp_path, capsys):
-    bag = drive_bag(tmp_path / "ok.bag")
+def test_the_sound_bag_imports(flat_site, tmp_path, capsys):
+    bag = drive_bag(tmp_path / "ok", STAMPS_S)
     assert main(["dataset", "import-rosbag", str(bag), "--out", str(tmp_path / "d.zarr"), "--odom-topic", "/odom",
                  "--cmd-topic", "/cmd", "--world", str(flat_site), "--json"]) == 0
     store = DatasetStore(tmp_path / "d.zarr")
