@@ -1,11 +1,12 @@
 """Fixtures of the reliability suite: the worlds and the collection config of the recorded dataset, a refused
-command's one error line, a one-world Verti-Bench folder to damage."""
+command's one error line, a one-world Verti-Bench folder to damage, a flat world to import bags onto."""
 
 from __future__ import annotations
 
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -62,3 +63,12 @@ def store_files():
     def files(path: Path, *folders: str) -> dict[str, bytes]:
         return {k: v for k, v in _files(path).items() if not folders or k.startswith(tuple(f + "/" for f in folders))}
     return files
+
+
+@pytest.fixture(scope="session")
+def flat_site(tmp_path_factory) -> Path:
+    """A flat 20 m world file for the bags of ``bag_files.drive_bag`` to be imported onto."""
+    world = World(heights=np.zeros((41, 41), np.float32), patch_class=np.full((3, 3), 1, np.uint8),
+                  patch_friction=np.full((3, 3), 0.85, np.float32), patch_hardness=np.full((3, 3), -1, np.int8),
+                  level="low", seed=0, name="site", kind="rigid", cell_m=0.5)
+    return world.save(tmp_path_factory.mktemp("site") / "site")

@@ -46,10 +46,11 @@ def test_defaults_are_ones_and_the_default_ranges_are_documented_ones():
 
 
 @pytest.mark.parametrize("value, message", [
-    (0.0, "must be positive"), (-1.0, "must be positive"), (math.nan, "must be finite"), (math.inf, "must be finite"),
+    (0.0, r"must be in \(0, "), (-1.0, r"must be in \(0, "), (1e300, r"must be in \(0, "),
+    (math.nan, "must be finite"), (math.inf, "must be finite"),
     ("1", "must be a number"), (True, "must be a number")])
 @pytest.mark.parametrize("name", NAMES)
-def test_a_multiplier_must_be_a_finite_positive_number(name, value, message):
+def test_a_multiplier_must_be_a_number_in_its_physical_range(name, value, message):
     with pytest.raises(InputError, match=f"hidden.{name} {message}"):
         HiddenTerrain(**{name: value})
     with pytest.raises(InputError, match=f"hidden.{name} {message}") as e:
@@ -78,7 +79,8 @@ def test_range_texts():
 @pytest.mark.parametrize("text, message", [
     ("", "--hidden is empty"), ("  ", "--hidden is empty"), ("grip=1-2", "unknown parameter 'grip'"),
     ("friction=0-1", "friction range 0-1 must be positive"),
-    ("sinkage=-1-2", "sinkage range -1-2 must be positive"),
+    ("sinkage=-1-2", "sinkage range -1-2 must be positive"), ("friction=1e300", "must be at most 10"),
+    ("sinkage=1-3", "sinkage range 1-3 must be at most 2.5"),
     ("drag=2-1", "LOW <= HIGH"), ("defaults", "NAME=LOW-HIGH")])
 def test_bad_range_texts_are_refused_naming_the_flag(text, message):
     with pytest.raises(InputError, match=message) as e:
@@ -128,7 +130,8 @@ def test_a_file_without_hidden_loads_as_ones_and_bad_hidden_names_the_file(tmp_p
     path = plane_world(6.0, 0.1).save(tmp_path / "w")
     _rewrite_meta(path, lambda m: m.pop("hidden"))
     assert World.load(path).hidden.is_default()
-    for bad, message in (({"friction": -0.5}, "hidden.friction must be positive"),
+    for bad, message in (({"friction": -0.5}, r"hidden.friction must be in \(0, 10.0\], got -0.5"),
+                         ({"sinkage": 1e300}, r"hidden.sinkage must be in \(0, 2.5\], got 1e\+300"),
                          ({"friction": 1.0, "mud": 2.0}, r"unknown multiplier\(s\) \['mud'\]"),
                          ("x", "hidden must be a mapping")):
         _rewrite_meta(path, lambda m: m.update(hidden=bad))

@@ -3,6 +3,7 @@
 A run directory holds
 
     model.safetensors   model state (weights + normaliser buffers + alpha prior), with step and sha256
+                        (the sha256 is recomputed on every load and must be model.json's)
     model.json          {"format", "version", "method", "step", "sha256", "model": the method's config,
                          "stats": NormalizerStats, "training": TrainConfig | null, "data": {...}}
     trainer-<S>.safetensors   optimizer moments, RNG, history (training only; ``vertiadaptor.checkpoints``)
@@ -24,7 +25,7 @@ from pathlib import Path
 import torch
 
 from .. import validate
-from ..checkpoints import MODEL_META, MODEL_WEIGHTS, tensors_digest
+from ..checkpoints import MODEL_META, MODEL_WEIGHTS, check_weights, tensors_digest
 from ..errors import InputError
 from ..files import read_json, read_tensors, resolve_recorded, write_json, write_tensors
 from .config import TrainConfig
@@ -89,14 +90,15 @@ def _upgrade_v1(run_dir: Path, meta: dict, state: dict[str, torch.Tensor]) -> tu
 
 def read_model_json(run_dir: str | Path) -> dict:
     """The ``model.json`` of a run directory, its structure checked: an object of this format and a known
-    version, with ``method`` (version 1: optional), ``step`` (an integer >= 0), ``model`` and ``stats``."""
+    version, with ``method`` (version 1: optional), ``step`` (an integer >= 0), ``sha256`` of the weights
+    (version 1: optional), ``model`` and ``stats``."""
     path = Path(run_dir) / MODEL_META
     meta = validate.mapping(read_json(path), "model.json", path)
     if meta.get("format") != FORMAT or meta.get("version") not in (1, VERSION):
         raise InputError(f"not a {FORMAT} v{VERSION} model (format {meta.get('format')}, "
                          f"version {meta.get('version')})", path)
     validate.has_keys(meta, ("step", "model", "stats") if meta["version"] == 1 else
-                      ("method", "step", "model", "stats"), "model.json", path)
+                      ("method", "step", "sha256", "model", "stats"), "model.json", path)
     validate.integer(meta["step"], "step", path, at_least=0)
     validate.mapping(meta["model"], "model", path)
     validate.text(meta.get("method", "va"), "method", path)
@@ -119,6 +121,8 @@ def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> R
         raise InputError("no such run directory (train one with `vertiadaptor train`)", run_dir)
     meta = read_model_json(run_dir)
     state = read_tensors(run_dir / MODEL_WEIGHTS, meta["step"])
+    if meta["version"] != 1 or "sha256" in meta:  # version 1 files may predate the recorded hash
+        check_weights(meta.get("sha256"), state, run_dir / MODEL_WEIGHTS)
     if meta["version"] == 1:
         meta, state = _upgrade_v1(run_dir, meta, state)
     return run_from(meta, state, run_dir, map_location)
