@@ -94,7 +94,7 @@ def test_evaluate_writes_results_for_runs_and_the_reference(recorded_dataset, tm
     assert set(res["ablation"]) == {"va", "va-tuned"}
     va_tuned = res["tuning"]["va-tuned"]["0"]  # VA's ridge chosen on the validation world like the baselines'
     assert va_tuned["overrides"] == min(va_tuned["table"], key=lambda row: row["mse"])["overrides"]
-    assert len(va_tuned["table"]) == 12
+    assert len(va_tuned["table"]) == 4  # the ridge rule x with and without the rollout fit
     assert all(set(row) >= {"mse", "prior", "adapt_s", "sweep"} for row in res["per_world"]["va-tuned"]["0"].values())
     out12 = tmp_path / "eval12"  # the sweep at the protocol's own buffer size repeats the main number
     assert cli.main(["evaluate", "--runs", runs[0], "--data", str(recorded_dataset.path), "--out", str(out12),

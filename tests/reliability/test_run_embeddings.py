@@ -21,7 +21,7 @@ def runs(tmp_path):
             run = tmp_path / f"run{k}"
             run.mkdir()
             (run / "model.json").write_text(json.dumps({"format": FORMAT, "version": VERSION, "method": "va", "step": 0,
-                                                        "model": {}, "stats": {},
+                                                        "model": {}, "stats": {}, "sha256": "0" * 64,
                                                         "data": {"source": "dataset", "embeddings": key}}))
             out.append(run)
         return out
@@ -35,7 +35,8 @@ def evaluated(monkeypatch):
 
     def stub(runs, data, cfg, **execution):
         seen["cfg"] = cfg
-        return {"mse": {}, "worlds": [], "skipped_worlds": [], "adapt_s": {}, "split": cfg.split, "tuning_source": None}
+        return {"mse": {}, "worlds": [], "skipped_worlds": [], "adapt_s": {}, "split": cfg.split, "tuning_source": None,
+                "methods": {}, "data": str(data)}
     monkeypatch.setattr(commands, "evaluate_runs", stub)
     return seen
 
