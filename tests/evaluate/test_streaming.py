@@ -70,13 +70,16 @@ def test_window_predictors_roll_each_window_out_with_its_own(model):
     starts = list(range(25, 93, 3))
     preds, _ = stream_predictors(model, drive, 25, starts, period=10)
     x0, u, e = (torch.stack([x[t:t + 8] for t in starts]) for x in (drive.pose, drive.control, drive.embedding))
-    with torch.no_grad():
-        got = WindowPredictors(preds["dagger"], 8).rollout(x0[:, 0], u, e)
-        want = torch.stack([p.rollout(x0[i, 0], u[i], e[i]) for i, p in enumerate(preds["dagger"])])
-        torch.testing.assert_close(got, want)
-        one = WindowPredictors(preds["dagger"], 8).predict(x0.reshape(-1, 6), u.reshape(-1, 2), e.reshape(-1, 128))
-        torch.testing.assert_close(one, torch.stack([p.predict(x0[i], u[i], e[i])
-                                                     for i, p in enumerate(preds["dagger"])]).reshape(-1, 6))
+    for mode in ("dagger", "rls"):  # VA windows go through one VA with a coefficient vector per window
+        windows = WindowPredictors(preds[mode], 8)
+        assert windows.stacked is not None and windows.stacked.alpha.shape == (len(starts), model.config.k)
+        with torch.no_grad():
+            got = windows.rollout(x0[:, 0], u, e)
+            want = torch.stack([p.rollout(x0[i, 0], u[i], e[i]) for i, p in enumerate(preds[mode])])
+            torch.testing.assert_close(got, want)
+            one = windows.predict(x0.reshape(-1, 6), u.reshape(-1, 2), e.reshape(-1, 128))
+            torch.testing.assert_close(one, torch.stack([p.predict(x0[i], u[i], e[i])
+                                                         for i, p in enumerate(preds[mode])]).reshape(-1, 6))
 
 
 def test_rls_tracks_the_switch_that_once_and_dagger_lag_behind(model):

@@ -31,6 +31,7 @@ from ..control import DT_S
 from ..dataset.contract import Transitions
 from ..errors import DegenerateDataError
 from ..models import VA, RLSAdapter, RLSConfig
+from ..models.va import AdaptedVA
 from ..models.predictor import Predictor
 
 STREAM_MODES = ("once", "dagger", "rls")
@@ -95,7 +96,9 @@ def update_times(seconds: list[float]) -> dict:
 class WindowPredictors:
     """Q query windows of H steps, each rolled out by its own predictor (``predictors[q]``): the
     ``rollout`` / ``predict`` of the shared interface on states ``(Q, 6)`` (window q: row q) or ``(Q*H, 6)``
-    (the windows' transitions in order: row // H), as ``models.metrics.accuracy`` calls them."""
+    (the windows' transitions in order: row // H), as ``models.metrics.accuracy`` calls them. Windows of one
+    predictor are rolled out together; VA predictors of one model (RLS gives every window its own
+    coefficients) all at once, as one VA with a coefficient vector per window."""
 
     adapt_steps = 0
 
@@ -106,6 +109,12 @@ class WindowPredictors:
         for q, p in enumerate(self.predictors):
             groups.setdefault(id(p), []).append(q)
         self.groups = [(self.predictors[qs[0]], torch.tensor(qs)) for qs in groups.values()]
+        first = self.predictors[0]
+        self.stacked = AdaptedVA(first.model, torch.stack([p.alpha for p in self.predictors]), first.bf16) \
+            if len(self.groups) > 1 and all(isinstance(p, AdaptedVA) and p.model is first.model
+                                            and p.bf16 == first.bf16 and p.alpha.dim() == 1
+                                            for p in self.predictors) else None
+        """one VA with a coefficient vector per window (alpha ``(Q, k)``): every window in one batched call"""
 
     def _window_of_row(self, rows: int) -> torch.Tensor:
         Q = len(self.predictors)
@@ -126,10 +135,22 @@ class WindowPredictors:
             out[rows] = part
         return out
 
+    def _windows_first(self, x: torch.Tensor | None) -> torch.Tensor | None:
+        """Rows ``(Q, ·)`` or ``(Q*H, ·)`` as ``(Q, 1 or H, ·)``: the leading problem index of ``stacked``."""
+        return None if x is None else x.reshape(len(self.predictors), -1, *x.shape[1:])
+
     def predict(self, state, control, embedding, previous_pose=None) -> torch.Tensor:
+        if self.stacked is not None:
+            self._window_of_row(state.shape[0])  # checks the row count
+            return self.stacked.predict(*map(self._windows_first, (state, control, embedding)),
+                                        previous_pose=self._windows_first(previous_pose)).reshape(state.shape)
         return self._by_group(lambda p, x, u, e, prev: p.predict(x, u, e, previous_pose=prev),
                               state, control, embedding, previous_pose)
 
     def rollout(self, x0, controls, embeddings, previous_pose=None) -> torch.Tensor:
+        if self.stacked is not None:
+            self._window_of_row(x0.shape[0])
+            return self.stacked.rollout(x0[:, None], controls[:, None], embeddings[:, None],
+                                        None if previous_pose is None else previous_pose[:, None])[:, 0]
         return self._by_group(lambda p, x, u, e, prev: p.rollout(x, u, e, previous_pose=prev),
                               x0, controls, embeddings, previous_pose)
