@@ -174,39 +174,38 @@ def _family(results: dict, key: str) -> str:
             "survives Holm's correction over all of them (family-wise error 5%).")
 
 
-def paired_table(results: dict) -> Table | None:
-    levels, rows = _paired_rows(results, "paired_vs_va")
+def _paired_table(results: dict, key: str, table_id: str, title: str, note: str) -> Table | None:
+    """One paired table of results.json (``key``), its note followed by the count of intervals it holds."""
+    levels, rows = _paired_rows(results, key)
     if not rows:
         return None
-    return table("paired", "Paired differences against VA (method minus VA, MSE)", ["method", *levels, "worlds"],
-                 rows, "Mean of per-world differences (each side averaged over the seeds both have; the bicycle "
-                       "against VA's seed mean) with a 95% t interval; negative: better than VA. The interval is "
-                       f"{MISSING} with a single world." + _family(results, "paired_vs_va"))
+    return table(table_id, title, ["method", *levels, "worlds"], rows, note + _family(results, key))
+
+
+def paired_table(results: dict) -> Table | None:
+    return _paired_table(results, "paired_vs_va", "paired", "Paired differences against VA (method minus VA, MSE)",
+                         "Mean of per-world differences (each side averaged over the seeds both have; the bicycle "
+                         "against VA's seed mean) with a 95% t interval; negative: better than VA. The interval is "
+                         f"{MISSING} with a single world.")
 
 
 def rls_table(results: dict) -> Table | None:
     """Under the streaming protocol: every label minus VA-double-dagger (recursive least squares)."""
-    levels, rows = _paired_rows(results, "paired_vs_rls")
-    if not rows:
-        return None
-    return table("paired_rls", "Paired differences against VA‡ (method minus VA with recursive least squares, MSE)",
-                 ["method", *levels, "worlds"], rows,
-                 "Streaming protocol: every model scored on each window as it stands when the window starts. Mean of "
-                 "per-world differences with a 95% t interval; positive: worse than VA‡. The interval is "
-                 f"{MISSING} with a single world." + _family(results, "paired_vs_rls"))
+    return _paired_table(results, "paired_vs_rls", "paired_rls",
+                         "Paired differences against VA‡ (method minus VA with recursive least squares, MSE)",
+                         "Streaming protocol: every model scored on each window as it stands when the window starts. "
+                         "Mean of per-world differences with a 95% t interval; positive: worse than VA‡. The interval "
+                         f"is {MISSING} with a single world.")
 
 
 def prior_table(results: dict) -> Table | None:
     """Adapted minus unadapted per model: whether adaptation beat the model's own prior."""
-    levels, rows = _paired_rows(results, "paired_vs_prior")
-    if not rows:
-        return None
-    return table("adapted_vs_prior", "Adaptation against each model's own prior (adapted minus unadapted, MSE)",
-                 ["method", *levels, "worlds"], rows,
-                 "Mean of per-world differences between the adapted model and the same trained model before "
-                 "adaptation (both averaged over the model's seeds), with a 95% t interval over worlds; negative: "
-                 f"adaptation helped. Protocol: {protocol_text(results)}. Models that are not adapted are left out."
-                 + _family(results, "paired_vs_prior"))
+    return _paired_table(results, "paired_vs_prior", "adapted_vs_prior",
+                         "Adaptation against each model's own prior (adapted minus unadapted, MSE)",
+                         "Mean of per-world differences between the adapted model and the same trained model before "
+                         "adaptation (both averaged over the model's seeds), with a 95% t interval over worlds; "
+                         f"negative: adaptation helped. Protocol: {protocol_text(results)}. Models that are not "
+                         "adapted are left out.")
 
 
 def _count(v):
