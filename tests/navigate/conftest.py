@@ -12,12 +12,13 @@ from vertiadaptor.worlds.world import World
 
 
 class PurePursuit:
-    """Steer toward the goal at a constant speed; ``rollouts`` is the straight line it would drive."""
+    """Steer toward the goal at a constant speed; ``rollouts`` is the straight line it would drive, ``plan``
+    ``(1, 2)`` its command (held)."""
 
     def __init__(self, speed_mps: float = 1.5, gain: float = 2.0):
         self.speed_mps, self.gain = speed_mps, gain
         self.predictors, self.resets, self.previous = [], 0, []
-        self.rollouts = None
+        self.rollouts, self.plan = None, torch.zeros(1, 2)
 
     def reset(self) -> None:
         self.resets += 1
@@ -30,7 +31,8 @@ class PurePursuit:
         error = math.remainder(heading - float(pose[5]), 2 * math.pi)
         self.rollouts = torch.stack([pose, pose])
         self.previous.append(previous_pose)
-        return torch.tensor([max(-1.0, min(1.0, self.gain * error)), self.speed_mps])
+        self.plan = torch.tensor([[max(-1.0, min(1.0, self.gain * error)), self.speed_mps]])
+        return self.plan[0].clone()
 
 
 def _flat_world(size_m: float = 30.0, name: str = "flat", level: str = "low", cell_m: float = 0.1) -> World:

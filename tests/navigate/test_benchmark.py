@@ -23,7 +23,8 @@ from vertiadaptor.navigate.trial import TrialConfig
 def small_benchmark(flat_world, stand_in, tmp_path):
     worlds = [flat_world(24.0, name="flat-low", level="low"), flat_world(24.0, name="flat-high", level="high")]
     methods = [bicycle_method(), NavMethod("bicycle-prior", KinematicBicycle(), AdaptMode("none"), uses_terrain=False)]
-    config = BenchmarkConfig(levels=("low",), trials=2, trial=TrialConfig(timeout_s=15.0, explore_s=1.0))
+    config = BenchmarkConfig(levels=("low",), trials=2, trial=TrialConfig(timeout_s=15.0, explore_s=1.0,
+                                                                                timing="wait"))
 
     def run(settings=None, methods=methods, resume=True):
         return run_benchmark(worlds, methods, lambda predictor, terrain, bounds: stand_in(2.0),
@@ -134,8 +135,8 @@ def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):
     flat_world(20.0, name="flat-20").save(tmp_path / "worlds" / "flat-20")
     out = tmp_path / "out"
     argv = ["navigate", "--worlds", str(tmp_path / "worlds"), "--out", str(out), "--levels", "low", "--trials", "1",
-            "--explore-s", "2", "--timeout-s", "20", "--mppi.samples", "32", "--mppi.horizon", "10", "--no-figures",
-            "--json", "--guidance.slope-limits-deg", "20"]
+            "--explore-s", "2", "--timeout-s", "20", "--timing", "wait", "--mppi.samples", "32", "--mppi.horizon", "10",
+            "--no-figures", "--json", "--guidance.slope-limits-deg", "20"]
     assert cli.main(argv) == 0
     captured = capsys.readouterr()
     line = json.loads(captured.out.strip().splitlines()[-1])

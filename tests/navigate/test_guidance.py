@@ -84,7 +84,7 @@ def test_a_guided_trial_gets_through_the_gap_an_unguided_one_stalls_at_the_wall(
     world = walled(flat_world)
     sim = Simulator(world)
     route = Route(world.name, 0, (-8.0, 0.0), (8.0, 0.0), "test")
-    rules = TrialConfig(timeout_s=30.0)
+    rules = TrialConfig(timeout_s=30.0, timing="wait")
     straight = run_trial(sim, route, stand_in(speed_mps=1.5), KinematicBicycle().prior(), rules).record
     assert not straight["success"] and max(p[0] for p in straight["path"]) < 0.0
     path = plan_path(world, route.start, route.goal, GuidanceConfig(slope_limits_deg=(20.0,)))

@@ -73,7 +73,7 @@ def test_every_driven_step_updates_the_coefficients_as_rls_by_hand(velocity_awar
     exploration = explore(sim, route, 1.5, [3, 0])
     predictor, online = method.start(exploration.examples, 0.1)
     planner = stand_in(speed_mps=1.0, gain=0.5)
-    result = run_trial(sim, route, planner, predictor, TrialConfig(timeout_s=2.5), online)
+    result = run_trial(sim, route, planner, predictor, TrialConfig(timeout_s=2.5, timing="wait"), online)
     steps = len(result.trajectory.control)
     assert result.record["failure"] == "timeout" and steps == 25
     assert result.record["adaptations"] == steps and len(planner.predictors) == steps + 1
@@ -96,7 +96,8 @@ def test_every_driven_step_updates_the_coefficients_as_rls_by_hand(velocity_awar
 
 def test_the_trial_file_records_the_updates_and_resume_checks_the_rls_settings(flat_world, stand_in, tmp_path):
     worlds = [flat_world(24.0, name="flat-low", level="low")]
-    config = BenchmarkConfig(levels=("low",), trials=1, trial=TrialConfig(timeout_s=2.0, explore_s=1.0))
+    config = BenchmarkConfig(levels=("low",), trials=1, trial=TrialConfig(timeout_s=2.0, explore_s=1.0,
+                                                                                timing="wait"))
     model = _small_va()
 
     def run(rls: RLSConfig):
@@ -123,7 +124,7 @@ def test_the_command_drives_va_ddagger_with_mppi_and_records_the_rls_flags(flat_
     out = tmp_path / "out"
     argv = ["navigate", "--run", str(tmp_path / "va"), "--worlds", str(tmp_path / "worlds"), "--out", str(out),
             "--levels", "low", "--trials", "1", "--adapt", "rls", "--no-reference", "--explore-s", "1",
-            "--timeout-s", "1", "--mppi.samples", "8", "--mppi.horizon", "3", "--rls.forgetting", "0.97",
+            "--timeout-s", "1", "--timing", "wait", "--mppi.samples", "8", "--mppi.horizon", "3", "--rls.forgetting", "0.97",
             "--rls.detect-changes", "--no-figures", "--json"]
     assert cli.main(argv) == 0, capsys.readouterr().err
     (trial,) = json.loads((out / "navigation.json").read_text())["trials"]

@@ -16,7 +16,8 @@ from vertiadaptor.navigate.table import navigation_table
 
 def _navigate(worlds, out, *extra) -> dict:
     argv = ["navigate", "--worlds", str(worlds), "--out", str(out), "--levels", "low", "--explore-s", "2",
-            "--timeout-s", "12", "--mppi.samples", "16", "--mppi.horizon", "6", "--no-figures", "--json", *extra]
+            "--timeout-s", "12", "--timing", "wait", "--mppi.samples", "16", "--mppi.horizon", "6", "--no-figures",
+            "--json", *extra]
     assert cli.main(argv) == 0
     return json.loads((out / "navigation.json").read_text())
 

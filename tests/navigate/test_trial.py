@@ -22,7 +22,7 @@ def test_a_trial_on_flat_ground_reaches_the_goal(flat_world, stand_in):
     route = Route(world.name, 0, (-8.0, 0.0), (8.0, 2.0), "test")
     planner = stand_in(speed_mps=2.0)
     prior = KinematicBicycle().prior()
-    result = run_trial(sim, route, planner, prior, TrialConfig(goal_radius_m=1.5, timeout_s=30.0))
+    result = run_trial(sim, route, planner, prior, TrialConfig(goal_radius_m=1.5, timeout_s=30.0, timing="wait"))
     r = result.record
     assert r["success"] and r["failure"] is None
     assert planner.resets == 1 and planner.predictors == [prior]
@@ -50,12 +50,12 @@ def test_timeout_and_leaving_the_map_are_failures(flat_world, stand_in):
     sim = Simulator(world)
     waiting = stand_in(speed_mps=0.0)  # never moves: not "stuck" (it was told to wait), so it times out
     r = run_trial(sim, Route(world.name, 0, (0.0, 0.0), (5.0, 0.0), "test"), waiting, KinematicBicycle().prior(),
-                  TrialConfig(timeout_s=2.0)).record
+                  TrialConfig(timeout_s=2.0, timing="wait")).record
     assert not r["success"] and r["failure"] == "timeout" and r["sim_s"] == pytest.approx(2.0)
     assert r["time_s"] is None and len(r["control"]) == 20
     # a goal beyond the edge: the simulator ends the run 1 m from it (x > 9 m on a 20 m world)
     r = run_trial(sim, Route(world.name, 0, (4.0, 0.0), (30.0, 0.0), "test"), stand_in(speed_mps=2.0),
-                  KinematicBicycle().prior(), TrialConfig(timeout_s=20.0)).record
+                  KinematicBicycle().prior(), TrialConfig(timeout_s=20.0, timing="wait")).record
     assert r["failure"] == "left_map" and r["path"][-1][0] > 9.0 and max(p[0] for p in r["path"][:-1]) <= 9.0
 
 
@@ -83,7 +83,7 @@ def test_every_mode_hands_a_readapted_predictor_every_period(flat_world, stand_i
     planner = stand_in(speed_mps=1.0, gain=0.5)
     start = method.model.prior()
     result = run_trial(sim, Route(world.name, 0, (-10.0, 0.0), (10.0, 0.0), "test"), planner, start,
-                       TrialConfig(timeout_s=3.5), method.online_adapter(0.1))
+                       TrialConfig(timeout_s=3.5, timing="wait"), method.online_adapter(0.1))
     r = result.record
     assert r["failure"] == "timeout" and r["adaptations"] == 3  # at 1, 2 and 3 s
     assert planner.predictors[0] is start and len(planner.predictors) == 4

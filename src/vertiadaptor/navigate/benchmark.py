@@ -9,7 +9,9 @@ of other settings is refused naming the differing fields; ``resume=False`` delet
 drives every trial again). ``navigation.json`` holds the
 table (``table.py``) and every trial's summary (the driven path stays in the trial's file), including
 the trials of other methods an earlier invocation left in OUT under the same settings (so methods can be
-driven by separate invocations into one table).
+driven by separate invocations into one table). With a planning budget (``TrialConfig.budget_ms``) every
+method's MPPI sample count is sized once per output folder before its trials (:func:`size_budgets`) and kept
+in ``OUT/trials/budget-<method>.json``; each trial records it (``budget``), navigation.json lists it per method.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import torch
 
 from ..errors import ConfigError, InputError
 from ..files import atomic_write, read_json, write_json
@@ -32,6 +35,7 @@ from ..resume import check_same
 from ..sim.robots import parse_robot
 from ..sim.simulator import SimConfig, Simulator, Trajectory
 from ..worlds.world import LEVELS, World
+from .budget import size_samples
 from .guidance import GlobalPath, GuidanceConfig, PathFollower, plan_path
 from .methods import NavMethod
 from .routes import Route, RouteConfig, world_routes
@@ -40,11 +44,12 @@ from .terrain import FieldSettings, RouteTerrain, route_region
 from .trial import Exploration, Planner, Terrain, TrialConfig, TrialResult, explore, run_trial, zero_terrain
 
 SCHEMA = "vertiadaptor.navigation/1"
-DETAIL_KEYS = ("path", "control", "speed_mps", "plan_ms_per_step", "adapt_ms", "guidance")
+DETAIL_KEYS = ("path", "control", "speed_mps", "plan_ms_per_step", "latency_periods", "adapt_ms", "guidance")
 """per-step lists kept in the trial files only"""
 
-PlannerFactory = Callable[[Predictor, "Terrain | None", tuple[float, float, float, float]], Planner]
-"""(predictor, terrain codes or None, map bounds (x_min, x_max, y_min, y_max)) -> a fresh planner"""
+PlannerFactory = Callable[..., Planner]
+"""(predictor, terrain codes or None, map bounds (x_min, x_max, y_min, y_max)) -> a fresh planner at the configured
+MPPI sample count; under a planning budget called with ``samples=K`` too (the sized count)"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,20 +150,22 @@ def _earlier_trials(out: Path, worlds: list[dict], current: set[str], trials: in
 
 def _method_trial(sim: Simulator, route: Route, method: NavMethod, exploration: Exploration,
                   field: Terrain | None, make_planner: PlannerFactory, config: BenchmarkConfig,
-                  path: GlobalPath | None = None) -> tuple[TrialResult, dict]:
-    """One trial of ``method`` (along ``path`` when there is one); also returns the record's extra keys:
-    ``adapt_once_ms``, ``guidance`` (the path, or None) and, for mode rls, ``rls`` (updates, their mean wall
-    time, detected surface changes, skipped transitions)."""
+                  path: GlobalPath | None = None, sizing: dict | None = None) -> tuple[TrialResult, dict]:
+    """One trial of ``method`` (along ``path`` when there is one; with the budget's K of ``sizing`` when there is
+    one); also returns the record's extra keys: ``adapt_once_ms``, ``guidance`` (the path, or None), ``budget``
+    (``sizing``) and, for mode rls, ``rls`` (updates, their mean wall time, detected surface changes, skipped
+    transitions)."""
     t0 = time.perf_counter()
     predictor, online = method.start(exploration.examples, config.sim.control_dt_s)
     adapt_once_ms = 1e3 * (time.perf_counter() - t0)
     terrain = field if method.uses_terrain else None
     h = sim.world.half_m
-    planner = make_planner(predictor, terrain, (-h, h, -h, h))
+    planner = make_planner(predictor, terrain, (-h, h, -h, h), **({} if sizing is None else
+                                                                   {"samples": sizing["samples"]}))
     guide = None if path is None else PathFollower(path, config.guidance.lookahead_m)
     result = run_trial(sim, route, planner, predictor, config.trial, online, terrain or zero_terrain, guide)
     extra = {"adapt_once_ms": adapt_once_ms if method.mode.kind != "none" else 0.0,
-             "guidance": None if path is None else path.describe()}
+             "guidance": None if path is None else path.describe(), "budget": sizing}
     if method.mode.kind == "rls":
         update_ms = result.record["adapt_ms"]
         extra["rls"] = {"updates": len(update_ms), "update_ms_mean": float(np.mean(update_ms)) if update_ms else None,
@@ -185,12 +192,57 @@ def _checked(methods: list[NavMethod], settings: dict) -> dict:
     return json.loads(json.dumps(settings))
 
 
+def _budget_path(out: Path, method: str) -> Path:
+    return Path(out) / "trials" / f"budget-{method_slug(method)}.json"
+
+
+def size_budgets(worlds: list[World], methods: list[NavMethod], make_planner: PlannerFactory, terrain: RouteTerrain,
+                 out: Path, config: BenchmarkConfig, settings: dict,
+                 clock: Callable[[], float] = time.perf_counter) -> dict[str, dict]:
+    """Under a planning budget (``config.trial.budget_ms``; {} without one): every method's MPPI sample count
+    sized to it (``budget.size_samples``, the configured count ``settings["mppi"]["samples"]``), timed from the
+    start of route 0 of the first chosen world with the predictor the method starts that route with (after its
+    exploration drive). Each sizing is kept in ``OUT/trials/budget-<method>.json`` with the method's settings
+    and read back from there (checked like a trial's), so a rerun and the worker processes drive with the K
+    chosen first. Returns {method: sizing}."""
+    if config.trial.budget_ms is None:
+        return {}
+    settings = _checked(methods, settings)
+    configured = (settings.get("mppi") or {}).get("samples")
+    if not isinstance(configured, int):
+        raise ConfigError("--budget-ms sizes MPPI's sample count, but the settings hold no mppi.samples")
+    sizing, todo = {}, []
+    for m in methods:
+        own = json.loads(json.dumps({**settings, "method": m.describe()}))
+        found = _finished(_budget_path(out, m.name), own)
+        if found is None:
+            todo.append((m, own))
+        else:
+            sizing[m.name] = found["sizing"]
+    if todo:
+        world = chosen_worlds(worlds, config)[0]
+        route = world_routes(world, config.trials, config.routes)[0]
+        sim = Simulator(world, config.sim_for(world))
+        exploration = explore(sim, route, config.trial.explore_s, [int(world.seed), 0], terrain.exact(world))
+        field = terrain.field(world, route) if any(m.uses_terrain for m, _ in todo) else None
+        pose = torch.as_tensor(sim.reset(*route.start, route.start_yaw), dtype=torch.float32)
+        goal = torch.tensor(route.goal, dtype=torch.float32)
+        h = world.half_m
+        for m, own in todo:
+            predictor = m.start(exploration.examples, config.sim.control_dt_s)[0]
+            codes = field if m.uses_terrain else None
+            sizing[m.name] = size_samples(lambda k: make_planner(predictor, codes, (-h, h, -h, h), samples=k),
+                                          configured, config.trial.budget_ms, pose, goal, clock=clock)
+            write_json(_budget_path(out, m.name), {"settings": own, "sizing": sizing[m.name]})
+    return sizing
+
+
 def _route_trials(world: World, k: int, route: Route, methods: list[NavMethod], make_planner: PlannerFactory,
                   terrain: RouteTerrain, out: Path, config: BenchmarkConfig, settings: dict,
-                  progress: Progress) -> tuple[list[dict], int]:
-    """Every method's trial on route ``k`` of ``world``: read back when it finished under the same settings,
-    else driven (after one exploration drive shared by the methods) and written at once. Returns the trials'
-    summaries for navigation.json and how many were driven."""
+                  progress: Progress, sizing: dict[str, dict]) -> tuple[list[dict], int]:
+    """Every method's trial on route ``k`` of ``world`` (with its budget's K of ``sizing`` when it has one):
+    read back when it finished under the same settings, else driven (after one exploration drive shared by the
+    methods) and written at once. Returns the trials' summaries for navigation.json and how many were driven."""
     paths = {m.name: trial_path(out, world.name, m.name, k) for m in methods}
     own = {m.name: json.loads(json.dumps({**settings, "method": m.describe()})) for m in methods}
     done = {m.name: _finished(paths[m.name], own[m.name]) for m in methods}
@@ -202,7 +254,8 @@ def _route_trials(world: World, k: int, route: Route, methods: list[NavMethod], 
         path = plan_path(world, route.start, route.goal, config.guidance,
                          route_region(world, route, config.field.margin_m))
         for m in todo:
-            result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config, path)
+            result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config, path,
+                                          sizing.get(m.name))
             record = {"method": m.name, "trial": k, **result.record, **extra,
                       "exploration": exploration.summary(), "settings": own[m.name]}
             _save_qpos(paths[m.name].with_suffix(".qpos.npy"), result.trajectory.qpos)
@@ -220,11 +273,15 @@ def run_route(world: World, k: int, methods: list[NavMethod], make_planner: Plan
               out: Path, config: BenchmarkConfig, settings: dict) -> int:
     """One worker's share of a benchmark spread over processes: every method's trial on route ``k`` of
     ``world`` that is not finished in ``out`` under ``settings`` (as :func:`run_benchmark` drives it), without
-    navigation.json. Returns how many trials were driven."""
+    navigation.json. Under a planning budget the methods' sizings are read from ``out`` (sized on ``world``
+    where there is none yet: call :func:`size_budgets` once before spreading routes over processes). Returns
+    how many trials were driven."""
     settings = _checked(methods, settings)
     route = world_routes(world, config.trials, config.routes)[k]
     progress = Progress("navigate", "trial", enabled=False)
-    return _route_trials(world, k, route, methods, make_planner, terrain, Path(out), config, settings, progress)[1]
+    sizing = size_budgets([world], methods, make_planner, terrain, Path(out), config, settings)
+    return _route_trials(world, k, route, methods, make_planner, terrain, Path(out), config, settings, progress,
+                         sizing)[1]
 
 
 def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: PlannerFactory,
@@ -241,6 +298,7 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
     chosen = chosen_worlds(worlds, config)
     if not resume:
         shutil.rmtree(out / "trials", ignore_errors=True)
+    sizing = size_budgets(chosen, methods, make_planner, terrain, out, config, settings)
     records, described, ran = [], [], 0
     progress.start(len(chosen) * config.trials * len(methods))
     for world in chosen:
@@ -249,7 +307,7 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
                           "routes": [r.to_dict() for r in routes]})
         for k, route in enumerate(routes):
             summaries, driven = _route_trials(world, k, route, methods, make_planner, terrain, out, config,
-                                              settings, progress)
+                                              settings, progress, sizing)
             records += summaries
             ran += driven
     progress.close()
@@ -257,8 +315,10 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
     records += earlier
     described_methods = {m.name: m.describe() for m in methods}
     described_methods.update({r["method"]: r.pop("method_settings") for r in earlier})
+    budgets = {r["method"]: r["budget"] for r in records if r.get("budget")}
     result = {"schema": SCHEMA, "settings": settings, "methods": described_methods,
-              "worlds": described, **navigation_summary(records), "trials_run": ran,
+              "worlds": described, **navigation_summary(records), **({"budget": budgets} if budgets else {}),
+              "trials_run": ran,
               "trials_reused": len(records) - ran, "trials": records}
     write_json(out / "navigation.json", result)
     return result

@@ -22,7 +22,8 @@ from ..plan import MPPI, MPPIConfig
 from ..progress import Progress
 from ..sim.robots import parse_robot
 from ..worlds.world import World, load_worlds
-from .benchmark import BenchmarkConfig, PlannerFactory, chosen_worlds, run_benchmark, run_route, trial_path
+from .benchmark import (BenchmarkConfig, PlannerFactory, chosen_worlds, run_benchmark, run_route, size_budgets,
+                        trial_path)
 from .guidance import GuidanceConfig
 from .methods import AdaptMode, NavMethod, bicycle_method
 from .routes import RouteConfig
@@ -158,6 +159,9 @@ def run_navigate(cmd: NavigateCommand) -> dict:
             shutil.rmtree(cmd.out / "trials", ignore_errors=True)
         routes = [(w.name, k) for w in chosen_worlds(load_worlds(cmd.worlds), cmd.benchmark)
                   for k in range(cmd.trials)]
+        if cmd.trial.budget_ms is not None:  # one K per method, sized here, read by every worker
+            worlds, methods, make_planner, terrain, settings = _benchmark_inputs(cmd)
+            size_budgets(worlds, methods, make_planner, terrain, cmd.out, cmd.benchmark, settings)
         share = dataclasses.replace(cmd, workers=1, resume=True, progress=False)
         progress = Progress("navigate", "route", cmd.progress)
         progress.start(len(routes))
@@ -188,8 +192,9 @@ def _benchmark_inputs(cmd: NavigateCommand) -> tuple[list[World], list[NavMethod
                 "encoder": None if encoder is None else encoder.key, "robot": parse_robot(cmd.robot).describe()}
     terrain = RouteTerrain(encoder, cmd.field, cmd.fields or cmd.out / "fields", device)
 
-    def make_planner(predictor, codes, bounds):
-        return MPPI(predictor, codes, bounds, cmd.mppi, device)
+    def make_planner(predictor, codes, bounds, samples: int | None = None):
+        config = cmd.mppi if samples is None else dataclasses.replace(cmd.mppi, samples=samples)
+        return MPPI(predictor, codes, bounds, config, device)
 
     return worlds, methods, make_planner, terrain, settings
 

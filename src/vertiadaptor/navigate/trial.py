@@ -1,13 +1,24 @@
 """One navigation trial: an exploration drive, then the planner drives the route in the simulator.
 
-The simulator steps at 10 Hz and stands still while the planner thinks, so a
-trial's outcome does not depend on CPU speed; the wall time of every planning
-step (and of every online re-adaptation or RLS update) is recorded beside it.
+The simulator steps at 10 Hz. Two timings (``TrialConfig.timing``):
+
+* ``realtime`` (default): the simulator keeps driving while the planner computes. A plan started at
+  control step s (from the pose of step s) applies from step s + L, L its measured compute time rounded
+  up to whole control periods (at least one: the command of step s is already out;
+  :func:`latency_periods`); meanwhile the car executes the plan in force, its next control each step
+  (row j of a plan applied from step a at step a + j, its last row held past the horizon), and before the
+  first plan is ready it holds [0 steer, 0 speed]. The planner starts its next plan when the last one
+  applies, so it is always busy. Outcomes depend on the planner's speed on this machine.
+* ``wait``: the simulator stands still while the planner thinks; every step plans from its own pose and
+  applies the plan's first control, so a trial's outcome does not depend on CPU speed.
+
+The wall time of every planning step (and of every online re-adaptation or RLS update) is recorded beside
+it, read from an injectable clock (tests drive it by hand).
 
 Per control step: if the vehicle is within ``goal_radius_m`` of the goal the
 trial succeeds (traversal time = simulated seconds so far); at
-``timeout_s`` it fails with ``timeout``; otherwise the planner acts, the
-simulator steps, and a simulator outcome ends the trial as a failure
+``timeout_s`` it fails with ``timeout``; otherwise the planner acts (when it is free), the
+simulator steps with the control in force, and a simulator outcome ends the trial as a failure
 (``flipped`` -> ``rollover``, ``stuck`` -> ``stuck``, ``out_of_bounds`` ->
 ``left_map``, ``diverged`` -> ``diverged``; rules of ``sim.SimConfig``); a planner that raises
 ``DivergedError`` (every candidate's cost non-finite) also ends it as ``diverged``.
@@ -18,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Callable, Protocol
+from typing import Callable, Literal, Protocol
 
 import numpy as np
 import torch
@@ -46,6 +57,10 @@ def zero_terrain(poses: torch.Tensor) -> torch.Tensor:
 
 class Planner(Protocol):
     """What a trial needs of a planner (``plan.MPPI`` or a test's stand-in)."""
+
+    plan: torch.Tensor
+    """``(H, 2)``: the control sequence the last ``act`` optimised, its row 0 the control ``act`` returned
+    (realtime trials execute its later rows while the next plan is computed)"""
 
     def reset(self) -> None:
         ...
@@ -84,11 +99,23 @@ class TrialConfig:
     explore_s: float = 28.1
     """seconds of sinusoidal exploration before the trial (the adaptation buffer: 281 transitions, as in
     the evaluation protocol), the same drive for every method"""
+    timing: Literal["realtime", "wait"] = "realtime"
+    """realtime: the simulator keeps driving while the planner computes, a plan applies after its compute time
+    rounded up to whole control periods (the previous plan executed meanwhile); wait: the simulator stands
+    still while the planner thinks (outcomes independent of the CPU)"""
+    budget_ms: float | None = None
+    """a planning budget in wall ms: before a method's trials its MPPI sample count K is sized so that a
+    planning step takes about this long on this machine (``navigate.budget``; at most the configured K);
+    None: the configured K"""
 
     def __post_init__(self) -> None:
         if not (self.goal_radius_m > 0 and self.timeout_s > 0 and self.explore_s >= 0):
             raise ConfigError(f"need goal_radius_m > 0, timeout_s > 0, explore_s >= 0; got {self.goal_radius_m}, "
                               f"{self.timeout_s}, {self.explore_s}")
+        if self.timing not in ("realtime", "wait"):
+            raise ConfigError(f"--timing must be realtime or wait, got {self.timing!r}")
+        if self.budget_ms is not None and not (math.isfinite(self.budget_ms) and self.budget_ms > 0):
+            raise ConfigError(f"--budget-ms must be finite and > 0, got {self.budget_ms}")
 
 
 @dataclasses.dataclass
@@ -132,14 +159,29 @@ def _abs_stats(values: np.ndarray) -> dict:
     return {"mean": float(a.mean()), "std": float(a.std()), "n": int(a.size)}
 
 
+def latency_periods(seconds: float, period_s: float) -> int:
+    """Control periods from a plan's start until it applies in a realtime trial: its compute time ``seconds``
+    rounded up to whole periods, at least one (the command of the period it started in is already out).
+    A relative slack of 1e-9 keeps a compute time of exactly one period (as floats subtract) at one."""
+    return max(1, math.ceil(seconds / period_s - 1e-9))
+
+
+def _timing(mode: str, latency: list[int], held: int) -> dict:
+    """The record's ``timing``: mode, the plans' latencies counted by periods, deadline misses, held steps."""
+    histogram = {str(n): latency.count(n) for n in sorted(set(latency))}
+    return {"mode": mode, "latency_histogram": histogram, "deadline_misses": sum(n > 1 for n in latency),
+            "plans": len(latency), "held_steps": held}
+
+
 def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predictor, config: TrialConfig,
               online: ContinualAdapter | None = None, terrain: Terrain = zero_terrain,
-              guide: PathFollower | None = None) -> TrialResult:
-    """Drive ``route`` with ``planner`` starting from ``predictor``; ``online`` (with ``terrain`` for
-    the codes of the observed poses) observes every driven transition (with the pose before it; the
-    start pose at the first step) and each new predictor it gives is handed to the planner; with a
-    ``guide`` the planner steers for its point along a global path instead of the goal. Returns the
-    record of the module docstring's rules.
+              guide: PathFollower | None = None, clock: Callable[[], float] = time.perf_counter) -> TrialResult:
+    """Drive ``route`` with ``planner`` starting from ``predictor``, timed per ``config.timing`` (module
+    docstring) by ``clock`` (seconds); ``online`` (with ``terrain`` for the codes of the observed poses)
+    observes every driven transition (with the pose before it; the start pose at the first step) and each
+    new predictor it gives is handed to the planner (its next plan uses it); with a ``guide`` the planner
+    steers for its point along a global path instead of the goal. Returns the record of the module
+    docstring's rules.
 
     One function of over 60 lines on purpose: the closed loop's order (plan, step, observe, adapt,
     check the end) is the thing to read, and it reads in one place."""
@@ -149,26 +191,45 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
     planner.set_predictor(predictor)
     goal = torch.tensor(route.goal, dtype=torch.float32)
     poses, controls, speeds, qpos = [pose], [], [0.0], [sim.data.qpos.copy()]
-    plan_ms, adapt_ms = [], []
+    plan_ms, adapt_ms, latency = [], [], []
     failure, detail, time_s = None, "", None
     steps_max = int(round(config.timeout_s / cfg.control_dt_s))
+    realtime = config.timing == "realtime"
+    pending: list[tuple[int, torch.Tensor]] = []  # (step it applies from, plan (H, 2)), in step order
+    in_force, since, free_at, held = None, 0, 0, 0
     while True:
+        step = len(controls)
         if math.hypot(pose[0] - route.goal[0], pose[1] - route.goal[1]) <= config.goal_radius_m:
-            time_s = len(controls) * cfg.control_dt_s
+            time_s = step * cfg.control_dt_s
             break
-        if len(controls) >= steps_max:
+        if step >= steps_max:
             failure, detail = "timeout", f"goal not reached in {config.timeout_s} s"
             break
-        t0 = time.perf_counter()
-        try:
-            steer_for = goal if guide is None else torch.as_tensor(guide.target(pose), dtype=torch.float32)
-            u = planner.act(torch.as_tensor(pose, dtype=torch.float32), steer_for,
-                            previous_pose=torch.as_tensor(poses[-2] if len(poses) > 1 else pose, dtype=torch.float32))
-        except DivergedError as e:
-            failure, detail = FAILURES["diverged"], f"planner: {e}"
-            break
-        plan_ms.append(1e3 * (time.perf_counter() - t0))
-        info = sim.step(np.asarray(torch.as_tensor(u, dtype=torch.float64).detach().cpu()))
+        if step >= free_at:  # the planner is free: plan from this step's pose
+            t0 = clock()
+            try:
+                steer_for = goal if guide is None else torch.as_tensor(guide.target(pose), dtype=torch.float32)
+                u = planner.act(torch.as_tensor(pose, dtype=torch.float32), steer_for,
+                                previous_pose=torch.as_tensor(poses[-2] if len(poses) > 1 else pose,
+                                                              dtype=torch.float32))
+            except DivergedError as e:
+                failure, detail = FAILURES["diverged"], f"planner: {e}"
+                break
+            seconds = clock() - t0
+            plan_ms.append(1e3 * seconds)
+            latency.append(latency_periods(seconds, cfg.control_dt_s))
+            sequence = (planner.plan if realtime else torch.as_tensor(u)[None]).detach().cpu().clone()
+            delay = latency[-1] if realtime else 0
+            pending.append((step + delay, sequence))
+            free_at = step + max(delay, 1)
+        while pending and pending[0][0] <= step:
+            (since, in_force), pending = pending[0], pending[1:]
+        if in_force is None:
+            held += 1
+            command = torch.zeros(2)
+        else:
+            command = in_force[min(step - since, len(in_force) - 1)]
+        info = sim.step(np.asarray(torch.as_tensor(command, dtype=torch.float64)))
         if sim.applied is None:
             failure, detail = FAILURES["diverged"], info.detail
             break
@@ -178,11 +239,11 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
         qpos.append(sim.data.qpos.copy())
         if online is not None:
             code = terrain(torch.as_tensor(pose, dtype=torch.float32)[None])[0]
-            t0 = time.perf_counter()
+            t0 = clock()
             if online.observe(torch.as_tensor(pose), torch.as_tensor(sim.applied), code, torch.as_tensor(info.pose),
                               previous_pose=torch.as_tensor(poses[-3] if len(poses) > 2 else pose)):
                 updated = online.predictor
-                adapt_ms.append(1e3 * (time.perf_counter() - t0))
+                adapt_ms.append(1e3 * (clock() - t0))
                 planner.set_predictor(updated)
         pose = info.pose
         if info.outcome is not None:
@@ -205,6 +266,7 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
         "plan_ms": {"mean": float(ms.mean()), "p50": float(np.median(ms)), "max": float(ms.max()),
                     "steps": len(plan_ms)},
         "plan_ms_per_step": [round(v, 3) for v in plan_ms],
+        "timing": _timing(config.timing, latency, held), "latency_periods": latency,
         "adaptations": len(adapt_ms), "adapt_ms": [round(v, 3) for v in adapt_ms],
         "path": np.round(path, 4).tolist(), "control": np.round(control, 4).tolist(),
         "speed_mps": np.round(np.array(speeds), 4).tolist(),
