@@ -8,7 +8,7 @@ import pytest
 import scipy.stats
 
 from vertiadaptor.evaluate.aggregate import aggregate
-from vertiadaptor.evaluate.statistics import Z95, holm, paired, wilson
+from vertiadaptor.evaluate.statistics import Z95, holm, mcnemar_exact, paired, wilson
 
 
 def test_paired_p_is_the_two_sided_one_sample_t_test():
@@ -108,3 +108,18 @@ def test_wilson_against_the_closed_form_and_scipy():
     for k, n in ((1, 0), (-1, 5), (6, 5)):
         with pytest.raises(ValueError):
             wilson(k, n)
+
+
+def test_mcnemar_exact_against_closed_forms_and_scipy():
+    assert mcnemar_exact(0, 0) == 1.0
+    assert mcnemar_exact(0, 1) == 1.0 and mcnemar_exact(1, 1) == 1.0  # min(1, 2 x 1/2), min(1, 2 x 3/4)
+    assert mcnemar_exact(0, 5) == pytest.approx(2 / 32) == mcnemar_exact(5, 0)  # 2 x (1/2)^5: the smallest of 5
+    assert mcnemar_exact(1, 5) == pytest.approx(2 * (1 + 6) / 64)
+    assert mcnemar_exact(2, 8) == pytest.approx(2 * (1 + 10 + 45) / 1024)
+    for b in range(0, 25):
+        for c in range(0, 25):
+            if b + c:
+                want = scipy.stats.binomtest(b, b + c, 0.5, alternative="two-sided").pvalue
+                assert mcnemar_exact(b, c) == pytest.approx(want, rel=1e-12, abs=1e-300), (b, c)
+    with pytest.raises(ValueError):
+        mcnemar_exact(-1, 2)

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from vertiadaptor.navigate.table import navigation_summary, robot_labels, table_markdown
+from vertiadaptor.navigate.table import (by_world_markdown, navigation_summary, pairs_markdown, robot_labels,
+                                         table_markdown)
 
 NOMINAL = {"robot": {"name": "nominal", "wheelbase_m": 0.32}}
 TARGET = {"robot": {"name": "target", "wheelbase_m": 0.30}}
@@ -95,3 +96,61 @@ def test_the_markdown_shows_the_interval_and_the_papers_angles():
     assert f"| medium | va* | 2/5 [12, 77]% | 23.0 ± 4.2 | {math.degrees(0.2):.1f} ± 0.0 |" in text
     assert "| low | va* | 1/1 [21, 100]% | 10.0 |" in text
     assert text.endswith("| stuck 1 |") and "| rollover 2, timeout 1 |" in text
+
+
+def _route_trial(method, world, level, route, success, robot=NOMINAL):
+    return {"method": method, "world": world, "level": level, "route": {"index": route}, "trial": route,
+            "success": bool(success), "time_s": 10.0 if success else None, "failure": None if success else "timeout",
+            "abs_roll_rad": {"mean": 0.1, "std": 0.0, "n": 1}, "abs_pitch_rad": {"mean": 0.1, "std": 0.0, "n": 1},
+            "plan_ms": {"mean": 2.0, "steps": 10, "max": 3.0}, "robot": robot}
+
+
+OUTCOMES = {("A", "w1", "low"): [1, 1, 1, 1, 1], ("B", "w1", "low"): [1, 0, 0, 1, 0], ("C", "w1", "low"): [0, 1, 1],
+            ("A", "w2", "medium"): [1, 1, 0, 1, 1], ("B", "w2", "medium"): [0, 0, 0, 1, 0],
+            ("A", "w3", "medium"): [1] * 5, ("B", "w3", "medium"): [0] * 5}
+PAIRED = [_route_trial(m, w, lv, k, s) for (m, w, lv), wins in OUTCOMES.items() for k, s in enumerate(wins)] + [
+    _route_trial("A", "w1", "low", 0, True, robot=TARGET)]  # no other method drove route 0 with the target robot
+
+
+def test_methods_are_compared_on_the_trials_they_share_with_the_exact_mcnemar_test():
+    pairs = navigation_summary(PAIRED)["pairs"]
+    assert list(pairs) == ["low", "medium", "all"]
+    rows = {block: {(r["a"], r["b"]): r for r in family["rows"]} for block, family in pairs.items()}
+    count = ("paired", "both", "only_a", "only_b", "neither")
+    # by hand from OUTCOMES (the target robot's trial pairs with nothing)
+    assert [rows["low"][("A", "B")][k] for k in count] == [5, 2, 3, 0, 0]
+    assert [rows["low"][("A", "C")][k] for k in count] == [3, 2, 1, 0, 0]
+    assert [rows["low"][("B", "C")][k] for k in count] == [3, 0, 1, 2, 0]
+    assert list(rows["medium"]) == [("A", "B")] and [rows["medium"][("A", "B")][k] for k in count] == [10, 1, 8, 0, 1]
+    assert [rows["all"][("A", "B")][k] for k in count] == [15, 3, 11, 0, 1]
+    # exact two-sided binomial: 2 (1/2)^3 for 3 to 0, 2 (1/2)^8, 2 (1/2)^11; 1 for 1 to 0 and 1 to 2
+    assert rows["low"][("A", "B")]["p"] == pytest.approx(0.25) and rows["low"][("A", "C")]["p"] == 1.0
+    assert rows["low"][("B", "C")]["p"] == 1.0
+    assert rows["medium"][("A", "B")]["p"] == pytest.approx(2 / 2 ** 8)
+    assert rows["all"][("A", "B")]["p"] == pytest.approx(2 / 2 ** 11)
+    # Holm within each block: 3 tests in low and all, 1 in medium
+    assert [pairs[b]["tests"] for b in pairs] == [3, 1, 3]
+    assert {b: [r["holm"] for r in f["rows"]] for b, f in pairs.items()} == {
+        "low": [False, False, False], "medium": [True], "all": [True, False, False]}
+    markdown = pairs_markdown(pairs).splitlines()
+    assert "| all (3) | A | B | 15 | 3 | 11 | 0 | 1 | 0.000977 | yes |" in markdown
+    assert len(markdown) == 2 + 3 + 1 + 3
+
+
+def test_success_per_world_shows_each_world_s_routes_together():
+    by_world = navigation_summary(PAIRED)["by_world"]
+    assert {w: {m: c["success_of"] for m, c in v["methods"].items()} for w, v in by_world.items()} == {
+        "w1": {"A": "6/6", "B": "2/5", "C": "2/3"}, "w2": {"A": "4/5", "B": "1/5"}, "w3": {"A": "5/5", "B": "0/5"}}
+    assert [v["level"] for v in by_world.values()] == ["low", "medium", "medium"]
+    assert by_world_markdown(by_world).splitlines()[-1] == "| w3 | medium | 5/5 | 0/5 | -- |"
+    assert "pairs" not in navigation_summary(TRIALS) and "by_world" not in navigation_summary(TRIALS)  # no worlds
+
+
+def test_planning_sums_the_deadline_misses_and_latencies_of_timed_trials():
+    timed = [{**_trial("va*", "low", True, 10.0, [0.1], [0.1]),
+              "timing": {"mode": "realtime", "latency_histogram": hist, "deadline_misses": misses}}
+             for hist, misses in (({"1": 3, "2": 1}, 1), ({"1": 1, "10": 2}, 2))]
+    plan = navigation_summary(timed + [_trial("maml*", "low", True, 10.0, [0.1], [0.1])])["planning"]
+    assert plan["va*"]["deadline_misses"] == 3 and plan["va*"]["latency_histogram"] == {"1": 4, "2": 1, "10": 2}
+    assert list(plan["va*"]["latency_histogram"]) == ["1", "2", "10"]  # by periods, not as text
+    assert "deadline_misses" not in plan["maml*"]  # a record without timing (an earlier file) claims none

@@ -138,3 +138,30 @@ def test_the_report_shows_a_table_per_robot(results_dir):
     assert {"navigation-nominal", "navigation-target"} <= set(summary["tables"])
     md = (results_dir / "report.md").read_text()
     assert "| low | success [95 % CI, %] | 1/1 [21, 100] |" in md and "MPPI: K = 256 samples" in md
+
+
+def _routed(method, world, level, route, success):
+    return {**_trial(level, method, success, 20.0, 0.1, 0.1), "world": world, "route": {"index": route},
+            "timing": {"mode": "realtime", "latency_histogram": {"1": 8, "3": 2}, "deadline_misses": 2}}
+
+
+def test_the_paired_comparison_and_the_successes_per_world_are_tabled():
+    wins = {("va*", "w1", "low"): [1, 1, 1, 1], ("maml*", "w1", "low"): [0, 0, 1, 0],
+            ("va*", "w2", "high"): [1, 0], ("maml*", "w2", "high"): [0, 0]}
+    trials = [_routed(m, w, lv, k, bool(s)) for (m, w, lv), outcome in wins.items() for k, s in enumerate(outcome)]
+    nav = {**navigation_summary(trials), "trials": trials,
+           "settings": {"mppi": MPPI, "trial": {"timing": "realtime", "budget_ms": 100.0}}}
+    paper, pairs, worlds = navigation_tables(nav)
+    assert [paper.key, pairs.key, worlds.key] == ["navigation", "navigation-pairs", "navigation-worlds"]
+    # low: both 1, only va* 3 -> p = 2 / 2^3; high: only va* 1 -> p = 1; all: only va* 4 -> 2 / 2^4
+    assert pairs.header == ["block", "A", "B", "paired", "both", "only A", "only B", "neither", "McNemar p", "Holm"]
+    assert pairs.rows == [["low", "va*", "maml*", "4", "1", "3", "0", "0", "0.250", "no"],
+                          ["high", "va*", "maml*", "2", "0", "1", "0", "1", "1.00", "no"],
+                          ["all", "va*", "maml*", "6", "1", "4", "0", "1", "0.125", "no"]]
+    assert "The table holds 3 tests (low 1, high 1, all 1); no claim is made across blocks" in pairs.note
+    # Wilson 1/4: centre (1 + z^2/2) / (4 + z^2) = 0.3725, half z sqrt(3/4 + z^2/4) / (4 + z^2) = 0.3269
+    assert worlds.rows[0] == ["w1", "low", f"4/4 {span(51.0, 100)}", f"1/4 {span(4.56, 69.9)}"]
+    assert worlds.rows[1][:2] == ["w2", "high"] and [c.split()[0] for c in worlds.rows[1][2:]] == ["1/2", "0/2"]
+    assert "Timing realtime: the simulator drives on while the planner thinks" in paper.note
+    assert "sized to a planning budget of 100 ms per method" in paper.note
+    assert "Plans that took longer than one control period: va* 12 of 600, maml* 12 of 600." in paper.note

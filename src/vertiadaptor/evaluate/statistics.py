@@ -1,5 +1,5 @@
-"""Summaries over seeds x worlds, paired differences with a 95% t interval, Holm's correction over a table, and
-the Wilson interval of a success rate."""
+"""Summaries over seeds x worlds, paired differences with a 95% t interval, Holm's correction over a table, the
+Wilson interval of a success rate and the exact McNemar test of paired successes."""
 
 from __future__ import annotations
 
@@ -57,3 +57,15 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
     centre = (k + z * z / 2) / (n + z * z)
     half = z * math.sqrt(k * (n - k) / n + z * z / 4) / (n + z * z)
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mcnemar_exact(b: int, c: int) -> float:
+    """Two-sided exact McNemar p of paired binary outcomes from the discordant counts: ``b`` pairs where only
+    the first succeeded, ``c`` where only the second did. Under equal success chances b ~ Binomial(b + c, 1/2),
+    so p = min(1, 2 sum_{i <= min(b, c)} C(b + c, i) / 2^(b + c)) (1 without a discordant pair); exact
+    integers up to the one division."""
+    if b < 0 or c < 0 or int(b) != b or int(c) != c:
+        raise ValueError(f"need whole counts b, c >= 0, got b = {b}, c = {c}")
+    n = int(b) + int(c)
+    tail = sum(math.comb(n, i) for i in range(min(int(b), int(c)) + 1))
+    return min(1.0, 2 * tail / 2 ** n)

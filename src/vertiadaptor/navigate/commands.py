@@ -27,7 +27,7 @@ from .benchmark import (BenchmarkConfig, PlannerFactory, chosen_worlds, run_benc
 from .guidance import GuidanceConfig
 from .methods import AdaptMode, NavMethod, bicycle_method
 from .routes import RouteConfig
-from .table import table_markdown
+from .table import by_world_markdown, pairs_markdown, table_markdown
 from .terrain import FieldSettings, RouteTerrain, check_run_codes
 from .trial import TrialConfig
 
@@ -210,6 +210,9 @@ def _navigate(cmd: NavigateCommand) -> dict:
                          for lv, rows in result["table"].items()}}
     if not cmd.json:
         print(table_markdown(result["table"]))
+        for key, markdown in (("pairs", pairs_markdown), ("by_world", by_world_markdown)):
+            if key in result:
+                print("\n" + markdown(result[key]))
     if cmd.figures:
         summary["figures"] = _figures(cmd, worlds, result)
     return summary

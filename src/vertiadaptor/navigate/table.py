@@ -18,6 +18,14 @@ Per (level, method), over its trials (``method_row``):
 
 Trials that carry a robot (``settings["robot"]`` in a trial file, ``robot`` in navigation.json's summaries)
 are also tabled per robot (``navigation_summary``). Angles in degrees.
+
+Paired comparisons (``paired_outcomes``): the methods drive the same routes, so two methods' trials pair up by
+world, route index and robot. Per pair of methods, on the trials both drove: how many both reached, only the
+first, only the second, neither, and the exact McNemar p of the discordant counts
+(``evaluate.statistics.mcnemar_exact``), per level and over every level. Each block (a level, or all levels)
+is one family of tests: Holm's correction at 5 % within it (``evaluate.statistics.holm``) says which
+differences survive; nothing is claimed across blocks. Routes of one world are not independent (the same
+terrain), so ``success_by_world`` shows each method's successes per world beside it.
 """
 
 from __future__ import annotations
@@ -27,7 +35,7 @@ import math
 
 import numpy as np
 
-from ..evaluate.statistics import wilson
+from ..evaluate.statistics import ALPHA, holm, mcnemar_exact, wilson
 from ..worlds.world import LEVELS
 
 
@@ -131,7 +139,9 @@ def robot_labels(trials: list[dict]) -> list[str | None]:
 
 
 def planning(trials: list[dict]) -> dict:
-    """Per method (first-seen order) over every level: mean and max wall ms of a planning step, steps, trials."""
+    """Per method (first-seen order) over every level: mean and max wall ms of a planning step, steps, trials;
+    for trials that record their timing also ``deadline_misses`` (plans that took over one control period) and
+    ``latency_histogram`` (plans by latency in periods), summed."""
     out = {}
     for m in dict.fromkeys(t["method"] for t in trials):
         own = [t for t in trials if t["method"] == m]
@@ -139,13 +149,85 @@ def planning(trials: list[dict]) -> dict:
         longest = [t["plan_ms"]["max"] for t in own if t["plan_ms"].get("max") is not None]
         out[m] = {"mean": sum(t["plan_ms"]["mean"] * t["plan_ms"]["steps"] for t in own) / steps if steps else None,
                   "max": max(longest) if longest else None, "steps": steps, "trials": len(own)}
+        timed = [t["timing"] for t in own if t.get("timing")]
+        if timed:
+            histogram: dict[str, int] = {}
+            for timing in timed:
+                for periods, count in timing["latency_histogram"].items():
+                    histogram[periods] = histogram.get(periods, 0) + count
+            out[m].update(deadline_misses=sum(timing["deadline_misses"] for timing in timed),
+                          latency_histogram=dict(sorted(histogram.items(), key=lambda kv: int(kv[0]))))
+    return out
+
+
+def _pairing(trials: list[dict]) -> dict[str, dict[tuple, dict]]:
+    """{method: {(world, route index, robot): trial}} of the trials that name their world (the first trial of
+    a key when one repeats)."""
+    out: dict[str, dict[tuple, dict]] = {}
+    for t, robot in zip(trials, robot_labels(trials)):
+        if t.get("world") is None:
+            continue
+        key = (t["world"], (t.get("route") or {}).get("index", t.get("trial")), robot)
+        out.setdefault(t["method"], {}).setdefault(key, t)
+    return out
+
+
+def _pair_row(a: str, b: str, first: list[dict], second: list[dict]) -> dict:
+    both = sum(x["success"] and y["success"] for x, y in zip(first, second))
+    only_a = sum(x["success"] and not y["success"] for x, y in zip(first, second))
+    only_b = sum(y["success"] and not x["success"] for x, y in zip(first, second))
+    return {"a": a, "b": b, "paired": len(first), "both": both, "only_a": only_a, "only_b": only_b,
+            "neither": len(first) - both - only_a - only_b, "p": mcnemar_exact(only_a, only_b)}
+
+
+def paired_outcomes(trials: list[dict]) -> dict:
+    """{block: {"tests", "alpha", "rows"}} for every level present (LEVELS order) and ``all``: a row per pair of
+    methods (first-seen order) with paired trials in the block: ``a``, ``b``, ``paired``, ``both``, ``only_a``,
+    ``only_b``, ``neither``, the exact McNemar ``p`` and ``holm`` (survives Holm at ``alpha`` within the block of
+    ``tests`` rows); {} when no two methods share a trial."""
+    by_method = _pairing(trials)
+    methods = list(by_method)
+    blocks = {}
+    for block in [lv for lv in LEVELS if any(t.get("level") == lv for t in trials)] + ["all"]:
+        rows = []
+        for i, a in enumerate(methods):
+            for b in methods[i + 1:]:
+                keys = [k for k, t in by_method[a].items() if k in by_method[b]
+                        and (block == "all" or t["level"] == block)]
+                if keys:
+                    rows.append(_pair_row(a, b, [by_method[a][k] for k in keys], [by_method[b][k] for k in keys]))
+        if rows:
+            blocks[block] = {"tests": holm(rows, ALPHA), "alpha": ALPHA, "rows": rows}
+    return blocks
+
+
+def success_by_world(trials: list[dict]) -> dict:
+    """{world: {"level", "methods": {method: {"success", "trials", "success_of"}}}} for the trials that name
+    their world (worlds and methods in first-seen order)."""
+    out: dict[str, dict] = {}
+    for t in trials:
+        if t.get("world") is None:
+            continue
+        world = out.setdefault(t["world"], {"level": t["level"], "methods": {}})
+        cell = world["methods"].setdefault(t["method"], {"success": 0, "trials": 0})
+        cell["success"] += int(bool(t["success"]))
+        cell["trials"] += 1
+    for world in out.values():
+        for cell in world["methods"].values():
+            cell["success_of"] = f"{cell['success']}/{cell['trials']}"
     return out
 
 
 def navigation_summary(trials: list[dict]) -> dict:
-    """navigation.json's tables: ``table`` over every trial ({level: {method: row}}), ``planning`` per method
-    and, when trials carry a robot, ``robots`` (their labels, first-seen) and ``by_robot`` ({robot: table})."""
+    """navigation.json's tables: ``table`` over every trial ({level: {method: row}}), ``planning`` per method,
+    ``pairs`` (``paired_outcomes``) and ``by_world`` (``success_by_world``) when trials name their world and,
+    when trials carry a robot, ``robots`` (their labels, first-seen) and ``by_robot`` ({robot: table})."""
     summary = {"table": navigation_table(trials), "planning": planning(trials)}
+    pairs, by_world = paired_outcomes(trials), success_by_world(trials)
+    if pairs:
+        summary["pairs"] = pairs
+    if by_world:
+        summary["by_world"] = by_world
     labels = robot_labels(trials)
     robots = list(dict.fromkeys(lb for lb in labels if lb is not None))
     if robots:
@@ -172,4 +254,27 @@ def table_markdown(table: dict) -> str:
             lines.append(f"| {level} | {method} | {r['success_of']} [{100 * ci['lo']:.0f}, {100 * ci['hi']:.0f}]% | "
                          f"{pm(r['time_s'])} | {pm(r['roll_deg_trials'])} | {pm(r['pitch_deg_trials'])} | {plan} | "
                          f"{failures} |")
+    return "\n".join(lines)
+
+
+
+def pairs_markdown(pairs: dict) -> str:
+    """``paired_outcomes`` as Markdown: a row per block and pair of methods, with the block's number of tests."""
+    lines = ["| block (tests) | A | B | paired | both | only A | only B | neither | McNemar p | Holm 5 % |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for block, family in pairs.items():
+        for r in family["rows"]:
+            lines.append(f"| {block} ({family['tests']}) | {r['a']} | {r['b']} | {r['paired']} | {r['both']} | "
+                         f"{r['only_a']} | {r['only_b']} | {r['neither']} | {r['p']:.3g} | "
+                         f"{'yes' if r['holm'] else 'no'} |")
+    return "\n".join(lines)
+
+
+def by_world_markdown(by_world: dict) -> str:
+    """``success_by_world`` as Markdown: a row per world, a column per method (k/N)."""
+    methods = list(dict.fromkeys(m for w in by_world.values() for m in w["methods"]))
+    lines = ["| world | level | " + " | ".join(methods) + " |", "|---|---|" + "---|" * len(methods)]
+    for name, w in by_world.items():
+        cells = [w["methods"][m]["success_of"] if m in w["methods"] else "--" for m in methods]
+        lines.append(f"| {name} | {w['level']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

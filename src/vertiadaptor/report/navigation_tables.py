@@ -10,6 +10,11 @@ or ``{method: {level: stats}}`` (told apart by the level names) -- ``navigate.ta
 writes the first; failing that, it counts successes out of the ``trials`` list (entries with ``method``,
 ``level``, ``success``). Whatever statistics an entry holds are shown: numbers, ``{mean, std}`` summaries,
 counts by name (``{"timeout": 2}``) and strings.
+
+Beside it, when the file holds them: the paired comparison of every two methods on the trials both drove
+(``pairs``: per block, a level or all levels, the both / only A / only B / neither counts and the exact McNemar
+p with Holm's verdict within the block; the table says how many tests each block and the whole table hold)
+and each method's successes per world (``by_world``).
 """
 
 from __future__ import annotations
@@ -42,11 +47,18 @@ NOTES = {
                        "mean ± sd (ddof 1) over those trials; – without a success, no ± with one.",
     "roll_deg": "Every step: |angle| pooled over every driven step of every trial, failed ones included "
                 "(population sd).",
-    "plan_ms": "Planning: wall time of a planning step, mean over every step of the trials (simulated time "
-               "stands still while the planner thinks).",
+    "plan_ms": "Planning: wall time of a planning step, mean over every step of the trials.",
     "failures": "Failures: the failed trials by cause.",
 }
 """what a statistic of ``navigate`` is, said in the caption when the table shows it"""
+
+
+TIMING = {
+    "realtime": "Timing realtime: the simulator drives on while the planner thinks; a plan applies after its compute "
+                "time rounded up to whole 0.1 s control periods, the car executing the previous plan meanwhile.",
+    "wait": "Timing wait: simulated time stands still while the planner thinks.",
+}
+"""what the trials' timing (``settings.trial.timing``; wait for files without one) says in the caption"""
 
 
 def _cell(value):
@@ -131,6 +143,12 @@ def _note(fields: list[str], nav: dict) -> str:
         parts.append(f"MPPI: K = {setting(mppi['samples'])} samples, H = {setting(mppi.get('horizon'))} steps, "
                      f"λ = {setting(mppi.get('temperature'))}, noise σ = ({sigma}) (steer, speed m/s), smoothing "
                      f"{setting(mppi.get('smoothing'))}{', bf16 rollouts' if mppi.get('bf16') else ''}.")
+    trial = (nav.get("settings") or {}).get("trial")
+    timing = trial.get("timing", "wait") if isinstance(trial, dict) else None
+    if timing in TIMING:
+        budget = trial.get("budget_ms")
+        parts.append(TIMING[timing] + ("" if budget is None else
+                                       f" MPPI's K sized to a planning budget of {setting(budget)} ms per method."))
     plan = nav.get("planning")
     if isinstance(plan, dict) and plan:
         shown = [f"{m} {format_value(p.get('mean'))} / {format_value(p.get('max'))}" for m, p in plan.items()
@@ -138,6 +156,10 @@ def _note(fields: list[str], nav: dict) -> str:
         robots = nav.get("by_robot")
         pooled = "every level and robot" if isinstance(robots, dict) and len(robots) > 1 else "every level"
         parts.append(f"Planning per step over {pooled} (mean / longest, ms): {', '.join(shown)}.")
+        misses = [f"{m} {p['deadline_misses']} of {p.get('steps')}" for m, p in plan.items()
+                  if isinstance(p, dict) and "deadline_misses" in p]
+        if misses:
+            parts.append(f"Plans that took longer than one control period: {', '.join(misses)}.")
     return " ".join(parts)
 
 
@@ -163,9 +185,7 @@ def _slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "robot"
 
 
-def navigation_tables(nav: dict) -> list[Table]:
-    """The navigation table(s) of a navigation file: one per robot when ``by_robot`` holds several, else one
-    (key ``navigation``); none when the file holds no table and no trials."""
+def _paper_tables(nav: dict) -> list[Table]:
     by_robot = nav.get("by_robot")
     if isinstance(by_robot, dict) and len(by_robot) > 1:
         grids = {robot: _two_level(t) for robot, t in by_robot.items()}
@@ -178,3 +198,51 @@ def navigation_tables(nav: dict) -> list[Table]:
     robots = nav.get("robots")
     robot = robots[0] if isinstance(robots, list) and len(robots) == 1 else None
     return [_paper_table(grid, "navigation", "Navigation on unseen worlds", nav, robot)]
+
+
+PAIR_COUNTS = ("paired", "both", "only_a", "only_b", "neither")
+
+
+def _pairs_table(nav: dict) -> Table | None:
+    """The paired comparison (``pairs``: {block: {tests, alpha, rows}}); None when the file has none."""
+    pairs = nav.get("pairs")
+    if not isinstance(pairs, dict):
+        return None
+    families = {b: f for b, f in pairs.items() if isinstance(f, dict) and isinstance(f.get("rows"), list)}
+    rows = [[block, r.get("a"), r.get("b"), *(r.get(k) for k in PAIR_COUNTS), r.get("p"),
+             "yes" if r.get("holm") else "no"]
+            for block, f in families.items() for r in f["rows"] if isinstance(r, dict)]
+    if not rows:
+        return None
+    tests = {b: f.get("tests", len(f["rows"])) for b, f in families.items()}
+    alpha = next((f["alpha"] for f in families.values() if finite(f.get("alpha"))), 0.05)
+    note = (f"Every two methods on the trials both drove, paired by world, route and robot: trials both reached the "
+            f"goal in, only A, only B, neither. p: the exact McNemar test (two-sided binomial on the only-A and "
+            f"only-B counts). Holm: whether the difference survives Holm's correction at {setting(alpha)} within "
+            f"its block. The table holds {sum(tests.values())} tests "
+            f"({', '.join(f'{b} {n}' for b, n in tests.items())}); no claim is made across blocks, and routes of "
+            f"one world share their terrain (see the successes per world).")
+    return table("navigation-pairs", "Navigation: paired success of every two methods",
+                 ["block", "A", "B", "paired", "both", "only A", "only B", "neither", "McNemar p", "Holm"], rows, note)
+
+
+def _by_world_table(nav: dict) -> Table | None:
+    """Successes per world and method (``by_world``); None when the file has none."""
+    by_world = nav.get("by_world")
+    if not isinstance(by_world, dict) or not by_world:
+        return None
+    worlds = {w: v for w, v in by_world.items() if isinstance(v, dict) and isinstance(v.get("methods"), dict)}
+    methods = list(dict.fromkeys(m for v in worlds.values() for m in v["methods"]))
+    rows = [[w, v.get("level"), *(_success(v["methods"].get(m)) for m in methods)] for w, v in worlds.items()]
+    note = "Successful trials k of N per world (its routes, every robot), with the Wilson 95 % interval in percent."
+    return table("navigation-worlds", "Navigation: success per world", ["world", "level", *methods], rows, note)
+
+
+def navigation_tables(nav: dict) -> list[Table]:
+    """The navigation table(s) of a navigation file: one per robot when ``by_robot`` holds several, else one
+    (key ``navigation``), then the paired comparison and the successes per world when the file holds them; none
+    when the file holds no table and no trials."""
+    tables = _paper_tables(nav)
+    if not tables:
+        return []
+    return tables + [t for t in (_pairs_table(nav), _by_world_table(nav)) if t is not None]
