@@ -124,8 +124,8 @@ def test_the_command_drives_va_ddagger_with_mppi_and_records_the_rls_flags(flat_
     out = tmp_path / "out"
     argv = ["navigate", "--run", str(tmp_path / "va"), "--worlds", str(tmp_path / "worlds"), "--out", str(out),
             "--levels", "low", "--trials", "1", "--adapt", "rls", "--no-reference", "--explore-s", "1",
-            "--timeout-s", "1", "--timing", "wait", "--mppi.samples", "8", "--mppi.horizon", "3", "--rls.forgetting", "0.97",
-            "--rls.detect-changes", "--no-figures", "--json"]
+            "--timeout-s", "1", "--timing", "wait", "--mppi.samples", "8", "--mppi.horizon", "3", "--rls.forgetting",
+            "0.97", "--rls.detect-changes", "--no-figures", "--json"]
     assert cli.main(argv) == 0, capsys.readouterr().err
     (trial,) = json.loads((out / "navigation.json").read_text())["trials"]
     record = json.loads((out / trial["file"]).read_text())

@@ -58,8 +58,9 @@ def test_every_method_reaches_the_goal_on_an_unseen_flat_world(trained, flat_wor
     test_world.patch_friction[:] = 0.7  # a friction no training world has
     test_world.save(tmp_path / "worlds" / test_world.name)
     common = ["--worlds", str(tmp_path / "worlds"), "--levels", "low", "--trials", "1", "--explore-s", "3",
-              "--timeout-s", str(TIMEOUT_S), "--timing", "wait", "--mppi.samples", "32", "--mppi.horizon", "10", "--no-figures",
-              "--json", "--elevation", str(trained / "elevation"), "--semantic", str(trained / "semantic")]
+              "--timeout-s", str(TIMEOUT_S), "--timing", "wait", "--mppi.samples", "32", "--mppi.horizon", "10",
+              "--no-figures", "--json", "--elevation", str(trained / "elevation"), "--semantic",
+              str(trained / "semantic")]
     assert cli.main(["navigate", "--run", str(trained / "va"), "--adapt", "once", "every:5s", "rls", "none",
                      "--out", str(tmp_path / "va"), *common]) == 0
     assert cli.main(["navigate", "--run", str(trained / "va-vel"), str(trained / "maml"), "--adapt", "once",
@@ -84,9 +85,9 @@ def test_on_cuda_every_va_mode_reaches_the_goal_too(trained, flat_world, tmp_pat
     test_world.save(tmp_path / "worlds" / test_world.name)
     assert cli.main(["navigate", "--run", str(trained / "va"), "--adapt", "once", "every:5s", "rls", "--device",
                      "cuda", "--worlds", str(tmp_path / "worlds"), "--levels", "low", "--trials", "1", "--explore-s",
-                     "3", "--timeout-s", str(TIMEOUT_S), "--timing", "wait", "--mppi.samples", "32", "--mppi.horizon", "10",
-                     "--no-figures", "--json", "--elevation", str(trained / "elevation"), "--semantic",
-                     str(trained / "semantic"), "--out", str(tmp_path / "cuda")]) == 0
+                     "3", "--timeout-s", str(TIMEOUT_S), "--timing", "wait", "--mppi.samples", "32",
+                     "--mppi.horizon", "10", "--no-figures", "--json", "--elevation", str(trained / "elevation"),
+                     "--semantic", str(trained / "semantic"), "--out", str(tmp_path / "cuda")]) == 0
     capsys.readouterr()
     trials = json.loads((tmp_path / "cuda" / "navigation.json").read_text())["trials"]
     assert sorted(t["method"] for t in trials) == ["bicycle", "va*", "va-dagger", "va-ddagger"]
