@@ -1,4 +1,4 @@
-"""A stand-in planner (pure pursuit, the planner's act/reset/set_predictor interface) and tiny flat worlds."""
+"""A stand-in planner (pure pursuit, the planner's act/reset/set_predictor/plan interface) and tiny flat worlds."""
 
 from __future__ import annotations
 
