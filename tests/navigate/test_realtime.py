@@ -156,24 +156,28 @@ class Timed:
         return self.plan[0].clone()
 
 
-def test_the_budget_scales_k_in_proportion_to_the_median_step_within_its_bounds():
+def test_the_budget_fits_an_affine_cost_to_two_timed_sizes_and_solves_for_k():
     clock = FakeClock()
     pose, goal = torch.zeros(6), torch.tensor([5.0, 0.0])
     made = []
 
     def planner_at(samples):
-        # at the configured K: a slow warm-up, then 250 260 256 900 240 ms (median 256)
-        extra = [5000.0, -6.0, 4.0, 0.0, 644.0, -16.0] if samples == 512 else []
+        # a step costs 0.5 ms a sample (Timed) + 40 ms fixed; at K = 512 the medians of 5 noisy steps
+        extra = [5000.0, 34.0, 44.0, 40.0, 684.0, 24.0] if samples == 512 else [40.0] * 6
         made.append(samples)
         return Timed(clock, samples, extra)
 
-    sized = size_samples(planner_at, 512, 64.0, pose, goal, steps=5, clock=clock)
-    assert sized == {"budget_ms": 64.0, "configured_samples": 512, "configured_ms": pytest.approx(256.0),
-                     "samples": 128, "ms": pytest.approx(64.0), "steps": 5}  # 512 x 64 / 256
-    assert made == [512, 128]
-    assert size_samples(planner_at, 512, 100.0, pose, goal, clock=clock)["samples"] == 200  # floor(512 x 100 / 256)
+    sized = size_samples(planner_at, 512, 104.0, pose, goal, steps=5, clock=clock)
+    # medians: 296 ms at 512, 72 ms at 64 -> b = 224 / 448 = 0.5, a = 40; K' = (104 - 40) / 0.5 = 128
+    assert sized == {"budget_ms": 104.0, "configured_samples": 512, "configured_ms": pytest.approx(296.0),
+                     "probe_samples": 64, "probe_ms": pytest.approx(72.0), "fixed_ms": pytest.approx(40.0),
+                     "per_sample_ms": pytest.approx(0.5), "reachable": True, "samples": 128,
+                     "ms": pytest.approx(104.0), "steps": 5}
+    assert made == [512, 64, 128]
+    assert size_samples(planner_at, 512, 140.0, pose, goal, clock=clock)["samples"] == 200  # (140 - 40) / 0.5
     assert size_samples(planner_at, 512, 1000.0, pose, goal, clock=clock)["samples"] == 512  # never above K
-    assert size_samples(planner_at, 512, 1.0, pose, goal, clock=clock)["samples"] == MIN_SAMPLES
+    unreachable = size_samples(planner_at, 512, 30.0, pose, goal, clock=clock)  # below the fixed 40 ms
+    assert unreachable["samples"] == MIN_SAMPLES and unreachable["reachable"] is False
     with pytest.raises(ConfigError):
         TrialConfig(budget_ms=0.0)
     with pytest.raises(ConfigError):
@@ -195,9 +199,9 @@ def test_the_benchmark_drives_with_the_sized_k_and_records_it(flat_world, tmp_pa
     terrain = RouteTerrain(None, FieldSettings())
     sized = size_budgets(worlds, [bicycle_method()], make_planner, terrain, tmp_path, config, settings, clock=clock)
     assert sized["bicycle"]["samples"] == 32 and sized["bicycle"]["configured_ms"] == pytest.approx(32.0)
-    assert made == [64, 32]
+    assert made == [64, 8, 32]  # the configured K, the probe K / 8, the chosen K
     nav = run_benchmark(worlds, [bicycle_method()], make_planner, terrain, tmp_path, config, settings)
-    assert made == [64, 32, 32]  # the sizing is read back from OUT, the trial planned at K = 32
+    assert made == [64, 8, 32, 32]  # the sizing is read back from OUT, the trial planned at K = 32
     (trial,) = nav["trials"]
     assert trial["budget"] == sized["bicycle"] and nav["budget"] == {"bicycle": sized["bicycle"]}
     assert json.loads((tmp_path / trial["file"]).read_text())["settings"]["mppi"] == {"samples": 64}
