@@ -351,3 +351,79 @@ def test_robot_is_recorded_only_when_given(site, tmp_path, capsys):
     store = imported(drive_bag(tmp_path / "drive.bag", 1), site, tmp_path, capsys, "--robot", name)
     recorded = store.episode(store.episode_ids()[0]).attrs["robot"]
     assert json.dumps(recorded, sort_keys=True) == json.dumps(robot_record(named_robots()[name]), sort_keys=True)
+
+
+def _twist_bag(path: Path, yaw_rate: np.ndarray, speed: np.ndarray) -> Path:
+    """The drive's poses with Twist commands (yaw rate, speed) at :data:`CMD_T`."""
+    store = STORES[1]
+    twists = [(t, _build(store, "geometry_msgs/msg/Twist", {"linear": {"x": float(v)}, "angular": {"z": float(w)}}))
+              for t, w, v in zip(CMD_T, yaw_rate, speed)]
+    return write_bag(path, 1, {"/odom": ("nav_msgs/msg/Odometry", [(t, pose_message(store, "nav_msgs/msg/Odometry", t))
+                                                                    for t in _pose_times(1)]),
+                               "/cmd": ("geometry_msgs/msg/Twist", twists)})
+
+
+def test_wheelbase_turns_yaw_rate_into_the_ackermann_steering_angle(site, tmp_path, capsys):
+    """steer = atan(L omega / v) / max steer, per command (reversing included), held where |v| < 0.05 m/s (the
+    first commands: 0), then held on the grid; oracle: the closed form command by command."""
+    import math
+    yaw_rate = 0.8 * np.sin(1.3 * CMD_T)
+    speed = 1.2 + 0.5 * np.cos(2 * CMD_T)
+    speed[:3] = 0.0
+    speed[50:55] = 0.02
+    speed[80:90] = -1.0
+    wheelbase, limit = 0.32, math.radians(25.0)
+    steer, last = [], 0.0
+    for w, v in zip(yaw_rate, speed):
+        last = math.atan(wheelbase * w / v) / limit if abs(v) >= 0.05 else last
+        steer.append(last)
+    bag = _twist_bag(tmp_path / "drive.bag", yaw_rate, speed)
+    store = imported(bag, site, tmp_path, capsys, "--wheelbase-m", "0.32", "--max-steer-deg", "25")
+    ep = store.episode(store.episode_ids()[0])
+    grid = CMD_T[0] + 0.1 * np.arange(ep.num_transitions)
+    held = np.array([steer[max(i for i, c in enumerate(CMD_T) if c <= t + 1e-12)] for t in grid])
+    assert np.abs(held).max() < 1  # nothing clipped: the comparison is of the relation itself
+    np.testing.assert_allclose(ep.control[:, 0], held, atol=1e-6, rtol=0)
+    assert (ep.control[:2, 0] == 0).all() and (ep.control[:, 0] < 0).any()
+    assert ep.attrs["import"]["wheelbase_m"] == 0.32 and ep.attrs["import"]["max_steer_deg"] == 25.0
+
+
+def test_wheelbase_takes_the_robots_steering_limit(site, tmp_path, capsys):
+    import math
+    from vertiadaptor.sim.robots import named_robots
+    bag = drive_bag(tmp_path / "drive.bag", 1)
+    target = math.degrees(named_robots()["target"].max_steer_rad)
+    by_robot = imported(bag, site, tmp_path / "a", capsys, "--wheelbase-m", "0.4", "--robot", "target")
+    by_flag = imported(bag, site, tmp_path / "b", capsys, "--wheelbase-m", "0.4", "--max-steer-deg", str(target))
+    (a,), (b,) = by_robot.episodes(), by_flag.episodes()
+    np.testing.assert_array_equal(a.control, b.control)
+    assert a.attrs["import"]["max_steer_deg"] == target
+    base = [bag, "--out", tmp_path / "c.zarr", "--odom-topic", "/odom", "--cmd-topic", "/cmd", "--world", site]
+    assert "give --max-steer-deg or --robot" in run([*base, "--wheelbase-m", "0.4"], capsys)[1]
+    assert "give one of --wheelbase-m" in run([*base, "--wheelbase-m", "0.4", "--max-steer-deg", "30",
+                                               "--steer-scale", "2"], capsys)[1]
+    ackermann = drive_bag(tmp_path / "ack.bag", 1, cmd_type="ackermann_msgs/msg/AckermannDriveStamped")
+    code, err = run([ackermann, *base[1:], "--wheelbase-m", "0.4", "--max-steer-deg", "30"], capsys)
+    assert code == 2 and "carries the angle itself" in err and f"{ackermann}: " in err
+
+
+@pytest.mark.parametrize("steer_scale", [1.0, 2.0])
+def test_steering_at_the_limit_is_reported(steer_scale, site, tmp_path, capsys):
+    """With --steer-scale 2 the commands 1.6 sin(1.3 t) sit at +-1 a good share of the time: the result gives
+    that share (oracle: the held commands' definition), stderr one warning; at scale 1 (|0.8 sin| < 1) neither."""
+    bag = drive_bag(tmp_path / "drive.bag", 1)
+    code = cli.main(["dataset", "import-rosbag", str(bag), "--out", str(tmp_path / "d.zarr"), "--odom-topic", "/odom",
+                     "--cmd-topic", "/cmd", "--world", str(site), "--steer-scale", str(steer_scale), "--json"])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    result = json.loads(out.out.strip().splitlines()[-1])
+    grid = CMD_T[0] + 0.1 * np.arange(59)
+    share = float(np.mean(np.abs(expected_controls(grid, steer_scale=steer_scale)[:, 0]) >= 1))
+    stored = DatasetStore(tmp_path / "d.zarr").episode("drive-0000").attrs["steer_clipped"]
+    assert stored == pytest.approx(share, abs=1e-12)
+    if steer_scale == 1.0:
+        assert share == 0 and result["steer_clipped"] == {} and out.err == ""
+    else:
+        assert share > 0.2 and result["steer_clipped"] == {"drive-0000": pytest.approx(share, abs=1e-12)}
+        assert out.err.startswith("warning: 1 episode(s)") and out.err.count("\n") == 1, out.err
+        assert f"up to {share:.0%}, drive-0000" in out.err

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
@@ -16,7 +17,7 @@ from ..files import FIGURE_SUFFIXES, check_output_path
 from ..sim.robots import parse_robot, robot_record
 from ..worlds.world import World, resolve_world
 from .patches import plot_patches
-from .rosbag import ImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
+from .rosbag import CLIPPED_WARN_SHARE, ImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
 from .splits import TRAIN, class_coverage, draw_splits, resolve_worlds
 from .store import DatasetStore
 
@@ -187,6 +188,9 @@ def run_import_rosbag(cmd: ImportRosbagCommand) -> dict:
         if choice.fixed is None:
             raise ConfigError("--robot: a drive was made by one robot: give its name or file, not a random family")
         robot = robot_record(choice.fixed)
+        cfg = cfg.with_robot_limit(choice.fixed.max_steer_rad)
+    if cfg.wheelbase_m is not None:
+        cfg.steering_limit_rad()  # refused before any bag is read when neither flag gives the limit
     world = World.load(resolve_world(cmd.world)) if cmd.world is not None else None
     imported, dropped = [], []
     for path in paths:  # every bag read and checked before anything is written
@@ -196,9 +200,16 @@ def run_import_rosbag(cmd: ImportRosbagCommand) -> dict:
     store = DatasetStore(cmd.out, create=True)
     new, skipped = write_imported(store, imported)
     steps = sum(e.num_transitions for _, episodes in imported for e in episodes if e.id in new)
+    clipped = {e.id: e.attrs["steer_clipped"] for _, episodes in imported for e in episodes
+               if e.attrs["steer_clipped"] > CLIPPED_WARN_SHARE}
+    if clipped:
+        worst = max(clipped, key=clipped.get)
+        print(f"warning: {len(clipped)} episode(s) hold more than {CLIPPED_WARN_SHARE:.0%} of their steering "
+              f"commands at the +-1 limit (up to {clipped[worst]:.0%}, {worst}): the steering scale "
+              "(--steer-scale, --max-steer-deg) may not match the robot", file=sys.stderr)
     return {"path": str(store.path), "bags": len(paths), "new_episodes": len(new), "skipped_episodes": len(skipped),
             "new_steps": steps, "dropped_pieces": len(dropped), "episodes": new, "skipped": skipped,
-            "dropped": dropped, "worlds": sorted({w.name for w, _ in imported})}
+            "dropped": dropped, "steer_clipped": clipped, "worlds": sorted({w.name for w, _ in imported})}
 
 
 COMMANDS = {

@@ -8,8 +8,9 @@ folders (``metadata.yaml``) and, where ``rosbags`` reads them, single ``.mcap`` 
   ``twist.twist.linear.x`` (the child, i.e. body, frame); for PoseStamped the finite differences of the
   resampled positions (central inside, one-sided at the ends) projected on the body x axis.
 - Commands (``geometry_msgs/msg/Twist``, ``TwistStamped``, ``ackermann_msgs/msg/AckermannDriveStamped``):
-  ``steer = clip(steer_scale * (angular.z | steering_angle), -1, 1)``, ``speed = speed_scale * (linear.x |
-  speed)``, each held until the next one (zero-order hold).
+  ``steer = clip(steer_scale * (angular.z | steering_angle), -1, 1)``, or for a Twist with ``wheelbase_m`` the
+  Ackermann relation :func:`ackermann_steer`; ``speed = speed_scale * (linear.x | speed)``, each held until the
+  next one (zero-order hold).
 - Time: a message's header stamp; a topic without headers (Twist) or whose stamps are all zero uses the bag's
   record time. Stamps must increase strictly on each topic.
 - Resampling: the uniform grid ``t_k = a + k dt`` of the store's ``dt_s`` over each time span where both
@@ -29,10 +30,12 @@ from __future__ import annotations
 import functools
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import tyro
 from scipy import ndimage
 
 from .. import validate
@@ -65,6 +68,11 @@ MAX_BAG_STEPS = 1_000_000
 """the most resampled steps one bag may give (27.8 h of driving at 0.1 s): a few poses hours apart joined by a
 large ``gap_s`` would otherwise ask for a grid of billions of steps"""
 GRID_PATCH_M = 8.0
+MIN_STEER_SPEED_MPS = 0.05
+"""below this commanded speed a Twist's yaw rate says nothing about the steering angle (atan(L omega / v) is
+undefined at v = 0): ``--wheelbase-m`` holds the previous command's steer"""
+CLIPPED_WARN_SHARE = 0.05
+"""an episode with more of its steering commands at the +-1 limit than this share is reported (``steer_clipped``)"""
 _NS = 1_000_000_000
 
 _MSG_DEFINITIONS = {
@@ -91,7 +99,12 @@ class ImportConfig:
     """topic of elevation grids (grid_map_msgs/msg/GridMap layer elevation, nav_msgs/msg/OccupancyGrid): the
     last grid of each bag becomes its world (instead of --world)"""
     steer_scale: float = 1.0
-    """steer = clip(S * (angular.z | steering_angle), -1, 1)"""
+    """steer = clip(S * (angular.z | steering_angle), -1, 1) (without --wheelbase-m)"""
+    wheelbase_m: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: the linear --steer-scale)")] = None
+    """a Twist's yaw rate omega to the steering angle of a car of this wheelbase (m): steer = clip(atan(L omega / v)
+    / max steer, -1, 1), v the commanded speed; below 0.05 m/s the previous steer is held"""
+    max_steer_deg: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: the --robot's)")] = None
+    """the robot's steering limit (deg) that --wheelbase-m divides by"""
     speed_scale: float = 1.0
     """speed = V * (linear.x | speed) (m/s)"""
     gap_s: float = 0.5
@@ -101,17 +114,40 @@ class ImportConfig:
 
     def __post_init__(self):
         for flag, value in (("--steer-scale", self.steer_scale), ("--speed-scale", self.speed_scale),
-                            ("--gap-s", self.gap_s), ("--grid-height-scale", self.grid_height_scale)):
-            if not (math.isfinite(value) and value > 0):
+                            ("--gap-s", self.gap_s), ("--grid-height-scale", self.grid_height_scale),
+                            ("--wheelbase-m", self.wheelbase_m)):
+            if value is not None and not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{flag} must be a positive number, got {value}")
+        if self.max_steer_deg is not None and not 0 < self.max_steer_deg < 90:
+            raise ConfigError(f"--max-steer-deg must be in (0, 90) deg, got {self.max_steer_deg}")
+        if self.wheelbase_m is None and self.max_steer_deg is not None:
+            raise ConfigError("--max-steer-deg is the steering limit --wheelbase-m divides by; give both")
+        if self.wheelbase_m is not None and self.steer_scale != 1.0:
+            raise ConfigError("give one of --wheelbase-m (the Ackermann relation) and --steer-scale (linear)")
         if not self.odom_topic or not self.cmd_topic:
             raise ConfigError("--odom-topic and --cmd-topic are required")
 
+    def with_robot_limit(self, max_steer_rad: float | None) -> ImportConfig:
+        """This config with --max-steer-deg set from the robot's steering limit ``max_steer_rad`` (None: no robot
+        given) where --wheelbase-m needs it and --max-steer-deg was not given."""
+        if self.wheelbase_m is None or self.max_steer_deg is not None or max_steer_rad is None:
+            return self
+        return replace(self, max_steer_deg=math.degrees(max_steer_rad))
+
+    def steering_limit_rad(self) -> float:
+        """The steering limit (rad) --wheelbase-m divides by; ConfigError if neither it nor a robot gave one."""
+        if self.max_steer_deg is None:
+            raise ConfigError("--wheelbase-m needs the robot's steering limit: give --max-steer-deg or --robot")
+        return math.radians(self.max_steer_deg)
+
     def record(self) -> dict:
-        """JSON-able settings an episode records (a re-import must repeat them)."""
+        """JSON-able settings an episode records (a re-import must repeat them); the Ackermann relation's only
+        when given, so that episodes imported before it existed still resume."""
+        steering = ({} if self.wheelbase_m is None else
+                    {"wheelbase_m": self.wheelbase_m, "max_steer_deg": self.max_steer_deg})
         return {"odom_topic": self.odom_topic, "cmd_topic": self.cmd_topic, "elevation_topic": self.elevation_topic,
                 "steer_scale": self.steer_scale, "speed_scale": self.speed_scale, "gap_s": self.gap_s,
-                "grid_height_scale": self.grid_height_scale}
+                "grid_height_scale": self.grid_height_scale, **steering}
 
 
 @dataclass
@@ -346,6 +382,17 @@ def hold(t_ns: np.ndarray, values: np.ndarray, grid_ns: np.ndarray) -> np.ndarra
     return values[np.searchsorted(t_ns, grid_ns, side="right") - 1]
 
 
+def ackermann_steer(yaw_rate: np.ndarray, speed: np.ndarray, wheelbase_m: float, max_steer_rad: float) -> np.ndarray:
+    """(M,) steer fractions (not clipped) of (M,) Twist yaw rates (rad/s) at (M,) commanded speeds (m/s):
+    ``atan(L omega / v) / max_steer_rad``, the steering angle of a car of wheelbase ``L`` (bicycle model, reversing
+    included) over its limit. Where ``|v| < MIN_STEER_SPEED_MPS`` the previous command's steer is held (0 before
+    the first moving command)."""
+    moving = np.abs(speed) >= MIN_STEER_SPEED_MPS
+    steer = np.arctan(wheelbase_m * yaw_rate / np.where(moving, speed, 1.0)) / max_steer_rad
+    last = np.maximum.accumulate(np.where(moving, np.arange(len(speed)), -1))
+    return np.where(last >= 0, steer[np.maximum(last, 0)], 0.0)
+
+
 def forward_speed(pose: np.ndarray, dt_s: float) -> np.ndarray:
     """(T+1, 6) poses -> (T+1,) speed along the body x axis from finite differences of the positions
     (central inside, one-sided at the ends)."""
@@ -372,6 +419,9 @@ def resample(drive: BagDrive, cfg: ImportConfig, dt_s: float) -> tuple[list[Piec
     ``gap_s``; returns the pieces of at least :data:`MIN_STEPS` steps and, for the others, ``{start_s, end_s,
     steps}`` (with the bag and the piece index). InputError naming the bag if poses and commands never overlap."""
     p, c = drive.pose, drive.command
+    if cfg.wheelbase_m is not None and c.type == ACKERMANN:
+        raise InputError(f"--wheelbase-m turns a Twist's yaw rate into a steering angle; {c.type} carries the angle "
+                         "itself: give --steer-scale (1 / the steering limit in rad) instead", drive.path)
     gap_ns, dt_ns = int(round(cfg.gap_s * _NS)), int(round(dt_s * _NS))
     overlap = intersect(spans(p.t_ns, gap_ns), spans(c.t_ns, gap_ns))
     if not len(overlap):
@@ -382,8 +432,10 @@ def resample(drive: BagDrive, cfg: ImportConfig, dt_s: float) -> tuple[list[Piec
                   f"the drive resampled every {dt_s:g} s (pauses up to gap_s {cfg.gap_s:g} s bridged)", drive.path,
                   at_most=MAX_BAG_STEPS, item_bytes=80, what="steps")  # a stamp, pose, control and speed: 10 float64
     pieces, dropped = [], []
-    raw = c.values * [cfg.steer_scale, cfg.speed_scale]
-    control = np.stack([np.clip(raw[:, 0], -1.0, 1.0), raw[:, 1]], 1)
+    speed = cfg.speed_scale * c.values[:, 1]
+    steer = (cfg.steer_scale * c.values[:, 0] if cfg.wheelbase_m is None else
+             ackermann_steer(c.values[:, 0], speed, cfg.wheelbase_m, cfg.steering_limit_rad()))
+    control = np.stack([np.clip(steer, -1.0, 1.0), speed], 1)
     for index, (lo, hi) in enumerate(overlap):
         grid = lo + dt_ns * np.arange((hi - lo) // dt_ns + 1, dtype=np.int64)
         steps = len(grid) - 1
@@ -467,7 +519,8 @@ def episodes_of(drive: BagDrive, cfg: ImportConfig, dt_s: float, world: World | 
                  "source": "rosbag", "bag": str(drive.path), "bag_start_ns": bag_start_ns,
                  "piece_start_s": (piece.start_ns - bag_start_ns) / _NS, "pose_type": drive.pose.type,
                  "command_type": drive.command.type, "speed_from": "twist" if drive.pose.type == ODOMETRY
-                 else "poses", "origin_m": origin.tolist(), "import": cfg.record()}
+                 else "poses", "origin_m": origin.tolist(), "import": cfg.record(),
+                 "steer_clipped": float(np.mean(np.abs(piece.control[:, 0]) >= 1.0))}
         if robot is not None:
             attrs["robot"] = robot
         episode_id = check_name(f"{name}-{piece.index:04d}", "episode id", drive.path)
