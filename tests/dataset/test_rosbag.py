@@ -427,3 +427,39 @@ def test_steering_at_the_limit_is_reported(steer_scale, site, tmp_path, capsys):
         assert share > 0.2 and result["steer_clipped"] == {"drive-0000": pytest.approx(share, abs=1e-12)}
         assert out.err.startswith("warning: 1 episode(s)") and out.err.count("\n") == 1, out.err
         assert f"up to {share:.0%}, drive-0000" in out.err
+
+
+@pytest.mark.parametrize("ros", [1, 2])
+def test_odom_origin_moves_the_poses_into_the_worlds_frame(ros, site, tmp_path, capsys):
+    """--odom-origin 2 -1.5 150: every pose is the truth rotated by 150 deg about z and shifted by (2, -1.5)
+    (oracle: the rotation written out), yaw + 150 deg wrapped, roll, pitch, z and speed as logged."""
+    import math
+    bag = drive_bag(tmp_path / ("drive.bag" if ros == 1 else "drive"), ros)
+    store = imported(bag, site, tmp_path, capsys, "--odom-origin", "2", "-1.5", "150")
+    (ep,) = store.episodes()
+    truth = truth_pose(CMD_T[0] + 0.1 * np.arange(ep.num_transitions + 1))
+    a = math.radians(150.0)
+    expected = truth.copy()
+    expected[:, 0] = 2.0 + math.cos(a) * truth[:, 0] - math.sin(a) * truth[:, 1]
+    expected[:, 1] = -1.5 + math.sin(a) * truth[:, 0] + math.cos(a) * truth[:, 1]
+    expected[:, 5] = wrap_angle(truth[:, 5] + a)
+    d = ep.pose - expected
+    d[:, 3:] = wrap_angle(d[:, 3:])
+    assert np.abs(d).max() < 1e-6
+    np.testing.assert_allclose(ep.speed_mps, truth_speed(CMD_T[0] + 0.1 * np.arange(ep.num_transitions + 1)),
+                               atol=1e-6, rtol=0)
+    assert ep.attrs["import"]["odom_origin"] == [2.0, -1.5, 150.0]
+    assert ep.attrs["start"] == pytest.approx([expected[0, 0], expected[0, 1], expected[0, 5]], abs=1e-6)
+
+
+def test_odom_origin_is_checked_and_a_drive_it_moves_off_the_world_is_refused(site, tmp_path, capsys):
+    """The arc (x -3 .. 1.09 m) shifted 9.5 m east leaves the 20 m site; --odom-origin 0 0 0 is the default (not recorded)."""
+    bag = drive_bag(tmp_path / "drive.bag", 1)
+    base = [bag, "--out", tmp_path / "d.zarr", "--odom-topic", "/odom", "--cmd-topic", "/cmd", "--world", site]
+    code, err = run([*base, "--odom-origin", "9.5", "0", "0"], capsys)
+    assert code == 2 and "leaves the world site" in err and "--odom-origin" in err, err
+    for bad in (["0", "0", "200"], ["nan", "0", "0"], ["1e5", "0", "0"]):
+        code, err = run([*base, "--odom-origin", *bad], capsys)
+        assert code == 2 and "--odom-origin takes x and y within 10000 m and a yaw within 180 deg" in err, err
+    store = imported(bag, site, tmp_path, capsys, "--odom-origin", "0", "0", "0")
+    assert "odom_origin" not in store.episodes()[0].attrs["import"]

@@ -4,7 +4,8 @@ Bags are read with the pure-Python ``rosbags`` package (no ROS install): ROS 1 `
 folders (``metadata.yaml``) and, where ``rosbags`` reads them, single ``.mcap`` / ``.db3`` files.
 
 - Poses (``nav_msgs/msg/Odometry``, ``geometry_msgs/msg/PoseStamped``): position and quaternion ->
-  ``[x, y, z, roll, pitch, yaw]`` (ZYX, ``frames.quat_to_euler_zyx``). Forward speed: Odometry's
+  ``[x, y, z, roll, pitch, yaw]`` (ZYX, ``frames.quat_to_euler_zyx``), moved into the world's frame by
+  ``odom_origin`` (``frames.compose_body_delta``). Forward speed: Odometry's
   ``twist.twist.linear.x`` (the child, i.e. body, frame); for PoseStamped the finite differences of the
   resampled positions (central inside, one-sided at the ends) projected on the body x axis.
 - Commands (``geometry_msgs/msg/Twist``, ``TwistStamped``, ``ackermann_msgs/msg/AckermannDriveStamped``):
@@ -41,11 +42,11 @@ from scipy import ndimage
 from .. import validate
 from ..errors import ConfigError, InputError
 from ..files import check_name, read_yaml
-from ..frames import quat_to_euler_zyx, wrap_angle
+from ..frames import compose_body_delta, quat_to_euler_zyx, wrap_angle
 from ..resume import differences
 from ..worlds.classes import CLASSES, Hardness
 from ..worlds.world import MAX_CELL_M, MIN_SIZE_M, World, check_grid
-from .store import DatasetStore, Episode, check_episode_arrays
+from .store import MAX_POSITION_M, DatasetStore, Episode, check_episode_arrays
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
@@ -107,6 +108,9 @@ class ImportConfig:
     """the robot's steering limit (deg) that --wheelbase-m divides by"""
     speed_scale: float = 1.0
     """speed = V * (linear.x | speed) (m/s)"""
+    odom_origin: Annotated[tuple[float, float, float], tyro.conf.arg(metavar="X Y YAW_DEG")] = (0.0, 0.0, 0.0)
+    """the pose of the odometry frame in the world's frame (the map -> odom transform): x, y (m) and yaw (deg);
+    every pose is moved by it before it is matched to the world"""
     gap_s: float = 0.5
     """a pause longer than this (s) in either stream splits the drive into episodes"""
     grid_height_scale: float = 0.01
@@ -118,6 +122,11 @@ class ImportConfig:
                             ("--wheelbase-m", self.wheelbase_m)):
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{flag} must be a positive number, got {value}")
+        x, y, yaw = self.odom_origin
+        if not (all(map(math.isfinite, self.odom_origin)) and max(abs(x), abs(y)) <= MAX_POSITION_M
+                and abs(yaw) <= 180):
+            raise ConfigError(f"--odom-origin takes x and y within {MAX_POSITION_M:g} m and a yaw within 180 deg, "
+                              f"got {x:g} {y:g} {yaw:g}")
         if self.max_steer_deg is not None and not 0 < self.max_steer_deg < 90:
             raise ConfigError(f"--max-steer-deg must be in (0, 90) deg, got {self.max_steer_deg}")
         if self.wheelbase_m is None and self.max_steer_deg is not None:
@@ -142,12 +151,18 @@ class ImportConfig:
 
     def record(self) -> dict:
         """JSON-able settings an episode records (a re-import must repeat them); the Ackermann relation's only
-        when given, so that episodes imported before it existed still resume."""
+        and the odometry origin when given, so that episodes imported before they existed still resume."""
         steering = ({} if self.wheelbase_m is None else
                     {"wheelbase_m": self.wheelbase_m, "max_steer_deg": self.max_steer_deg})
+        origin = {"odom_origin": list(self.odom_origin)} if any(self.odom_origin) else {}
         return {"odom_topic": self.odom_topic, "cmd_topic": self.cmd_topic, "elevation_topic": self.elevation_topic,
                 "steer_scale": self.steer_scale, "speed_scale": self.speed_scale, "gap_s": self.gap_s,
-                "grid_height_scale": self.grid_height_scale, **steering}
+                "grid_height_scale": self.grid_height_scale, **steering, **origin}
+
+    def origin_pose(self) -> np.ndarray:
+        """(6,) the odometry frame's pose in the world's frame ``[x, y, 0, 0, 0, yaw]`` (rad)."""
+        x, y, yaw_deg = self.odom_origin
+        return np.array([x, y, 0.0, 0.0, 0.0, math.radians(yaw_deg)])
 
 
 @dataclass
@@ -343,8 +358,9 @@ def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
     norm = np.linalg.norm(q, axis=1, keepdims=True)
     if not (np.isfinite(pose.values[:, :7]).all() and (norm > 0).all()):
         raise InputError(f"topic {cfg.odom_topic}: poses with non-finite values or a zero quaternion", path)
-    rpy = quat_to_euler_zyx(q / norm)
-    pose = Stream(pose.t_ns, np.concatenate([pose.values[:, :3], rpy, pose.values[:, 7:]], 1), pose.type)
+    odom = np.concatenate([pose.values[:, :3], quat_to_euler_zyx(q / norm)], 1)
+    placed = compose_body_delta(cfg.origin_pose(), odom)  # a rotation about z: roll and pitch are unchanged
+    pose = Stream(pose.t_ns, np.concatenate([placed, pose.values[:, 7:]], 1), pose.type)
     return BagDrive(path, pose, streams[cfg.cmd_topic], grid)
 
 
@@ -492,7 +508,7 @@ def check_inside(world: World, pose: np.ndarray, path: Path) -> None:
     if (np.abs(pose[:, :2]) > world.half_m).any():
         raise InputError(f"the drive (x {x.min():.2f} .. {x.max():.2f} m, y {y.min():.2f} .. {y.max():.2f} m) leaves "
                          f"the world {world.name} (|x|, |y| <= {world.half_m:g} m); give the world of the site, in "
-                         "the frame of the poses", path)
+                         "the frame of the poses, or place the odometry frame on it with --odom-origin", path)
 
 
 def episodes_of(drive: BagDrive, cfg: ImportConfig, dt_s: float, world: World | None,
