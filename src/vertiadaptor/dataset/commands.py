@@ -16,7 +16,7 @@ from ..errors import ConfigError, InputError
 from ..files import FIGURE_SUFFIXES, check_output_path
 from ..sim.robots import parse_robot, robot_record
 from ..worlds.world import World, resolve_world
-from .patches import plot_patches
+from .patches import plot_episode
 from .rosbag import CLIPPED_WARN_SHARE, ImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
 from .splits import TRAIN, class_coverage, draw_splits, resolve_worlds
 from .store import DatasetStore
@@ -28,10 +28,19 @@ class InfoCommand(OutputOptions):
 
     dataset: Annotated[Path, tyro.conf.Positional]
     """dataset store directory"""
+    episodes: bool = False
+    """also list every episode (episode_list: id, world, steps, outcome, source)"""
 
 
 def run_info(cmd: InfoCommand) -> dict:
-    return DatasetStore(cmd.dataset).info()
+    store = DatasetStore(cmd.dataset)
+    info = store.info()
+    if cmd.episodes:
+        names = {key: store.world_meta(key)["name"] for key in store.world_hashes()}
+        info["episode_list"] = [{"id": eid, "world": names[a["world"]], "steps": a["arrays"]["control"][0],
+                                 "outcome": a["outcome"], "source": a.get("source", "collect")}
+                                for eid, a in store.episode_attrs().items()]
+    return info
 
 
 @dataclass
@@ -125,7 +134,8 @@ def run_split(cmd: SplitCommand) -> dict:
 
 @dataclass
 class ShowCommand(OutputOptions):
-    """Draw a logged episode on its world with the elevation and RGB patches at a few poses."""
+    """Draw a logged episode: its path on the world's map (zoomed to the path), its commands, speeds, roll and
+    pitch over time, and the elevation and RGB patches at a few poses."""
 
     dataset: Annotated[Path, tyro.conf.Positional]
     """dataset store directory"""
@@ -147,7 +157,7 @@ def run_show(cmd: ShowCommand) -> dict:
         raise InputError("dataset has no episodes", store.path)
     episode = store.episode(cmd.episode or ids[0])
     world = store.world(episode.world)
-    path = plot_patches(world, episode.pose, cmd.out, num_show=cmd.patches,
+    path = plot_episode(world, episode, cmd.out, num_show=cmd.patches,
                         title=f"{episode.id} on {world.name} ({world.level}, {episode.outcome})")
     return {"figure": str(path), "episode": episode.id, "world": world.name, "steps": episode.num_transitions,
             "outcome": episode.outcome}
@@ -217,7 +227,7 @@ COMMANDS = {
     "split": Command(SplitCommand, run_split, "world-level train/val/test split"),
     "verify": Command(VerifyCommand, run_verify, "check every chunk of a dataset; --repair drops the damaged",
                       failure=verify_failure),
-    "show": Command(ShowCommand, run_show, "draw an episode with its terrain patches"),
+    "show": Command(ShowCommand, run_show, "draw an episode: its path, time series and terrain patches"),
     "import-rosbag": Command(ImportRosbagCommand, run_import_rosbag,
                              "a real robot's drive from ROS 1 / ROS 2 bags into a dataset store"),
 }

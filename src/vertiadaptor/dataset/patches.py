@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -42,6 +43,9 @@ from ..errors import ConfigError
 from ..worlds.classes import NUM_CLASSES, PALETTE, Hardness
 from ..worlds.world import World
 
+if TYPE_CHECKING:
+    from .store import Episode
+
 TEXTURE_TEXEL_M = 0.05  # texture resolution in world metres (fixed: textures are world-anchored)
 TEXTURE_TILE = 64  # texels per tile side: tiles repeat every 3.2 m in x and y
 # Multiplicative shade per Hardness (RIGID, HARD, MEDIUM, SOFT): soft patches darker.
@@ -50,6 +54,9 @@ TEXTURE_TILE = 64  # texels per tile side: tiles repeat every 3.2 m in x and y
 # soft snow (167, 169, 175) the colour of concrete (168, 168, 168).
 HARDNESS_SHADE = {Hardness.RIGID: 1.0, Hardness.HARD: 1.0, Hardness.MEDIUM: 0.9, Hardness.SOFT: 0.8}
 _NUM_SHADES = 4  # table row = class * 4 + (hardness + 1)
+VIEW_MARGIN = 0.75
+"""the figures' map shows the path with this many patch extents around it: a footprint turned 45 deg reaches
+0.71 extents from its pose"""
 
 # Per-class texture recipe: (noise blur sd in texels, noise amplitude, stripe wave
 # vector in cycles per tile (kx, ky), stripe amplitude). Similar palette colours
@@ -291,11 +298,40 @@ def cut_patches(world: World, poses, config: PatchConfig | None = None) -> tuple
     return elev.numpy(), rgb.numpy()
 
 
-def plot_patches(world: World, poses, path: str | Path, config: PatchConfig | None = None,
-                 num_show: int = 3, title: str | None = None) -> Path:
-    """Figure: trajectory ``poses`` (T, 6) on the height map with a class overlay,
-    footprints of the patches at ``num_show`` evenly spaced poses, and those
-    elevation and RGB patches beside it. Saved as PNG at ``path``."""
+def path_view(world: World, poses: np.ndarray, margin_m: float) -> tuple[float, float, float, float]:
+    """``(x0, x1, y0, y1)``: the square around the xy of ``poses`` (T, 6) with ``margin_m`` on every side,
+    shifted (and at most as large as the world) to lie on it."""
+    lo, hi = poses[:, :2].min(0), poses[:, :2].max(0)
+    half = min(float((hi - lo).max()) / 2 + margin_m, world.half_m)
+    centre = np.clip((lo + hi) / 2, -world.half_m + half, world.half_m - half)
+    return centre[0] - half, centre[0] + half, centre[1] - half, centre[1] + half
+
+
+def _draw_series(fig, cells, time_s: np.ndarray, control: np.ndarray, speed_mps: np.ndarray,
+                 poses: np.ndarray) -> None:
+    """Three stacked panels in ``cells`` (a GridSpec slot): the steering command, the commanded and measured
+    speeds, roll and pitch, over ``time_s`` (T+1,) (``control`` (T, 2), ``speed_mps`` (T+1,), ``poses`` (T+1, 6))."""
+    grid = cells.subgridspec(3, 1)
+    steer, speed, tilt = (fig.add_subplot(grid[i]) for i in range(3))
+    held = np.concatenate([control, control[-1:]]) if len(control) else np.zeros((len(time_s), 2))
+    steer.step(time_s, held[:, 0], where="post", color="C0")  # each command held over its step
+    steer.set(ylabel="steer (-1 .. 1)", ylim=(-1.05, 1.05), title="commands and response")
+    speed.step(time_s, held[:, 1], where="post", color="C0", label="commanded")
+    speed.plot(time_s, speed_mps, color="C1", label="measured")
+    speed.set(ylabel="speed (m/s)")
+    speed.legend(loc="upper right", fontsize=8)
+    tilt.plot(time_s, np.degrees(poses[:, 3]), color="C2", label="roll")
+    tilt.plot(time_s, np.degrees(poses[:, 4]), color="C3", label="pitch")
+    tilt.set(xlabel="time (s)", ylabel="angle (deg)")
+    tilt.legend(loc="upper right", fontsize=8)
+    for ax in (steer, speed):
+        ax.sharex(tilt)
+        ax.tick_params(labelbottom=False)
+
+
+def _patches_figure(world: World, poses, config: PatchConfig | None, num_show: int, title: str | None,
+                    episode: Episode | None = None):
+    """The figure of :func:`plot_patches` (with ``episode``: of :func:`episode_figure`)."""
     from matplotlib.figure import Figure  # no pyplot: no global backend state
     from matplotlib.gridspec import GridSpec
 
@@ -308,8 +344,9 @@ def plot_patches(world: World, poses, path: str | Path, config: PatchConfig | No
     cutter = PatchCutter(world, config)
     elev, rgb = (t.numpy() for t in cutter.both(poses[pick]))
 
-    fig = Figure(figsize=(5.5 + 2.6 * len(pick), 6.0), constrained_layout=True)
-    gs = GridSpec(2, 1 + len(pick), figure=fig, width_ratios=[2.2] + [1] * len(pick))
+    series = episode is not None
+    fig = Figure(figsize=(5.5 + 4.0 * series + 2.6 * len(pick), 6.0), constrained_layout=True)
+    gs = GridSpec(2, 1 + series + len(pick), figure=fig, width_ratios=[2.2] + [1.6] * series + [1] * len(pick))
     ax = fig.add_subplot(gs[:, 0])
     h = world.half_m
     ext = (-h, h, -h, h)
@@ -326,20 +363,49 @@ def plot_patches(world: World, poses, path: str | Path, config: PatchConfig | No
         ax.plot(fp[:, 0], fp[:, 1], "r-", lw=0.8)
         ax.annotate("", (x + half * c, y + half * s), (x, y), arrowprops={"arrowstyle": "->", "color": "r"})
         ax.text(x, y, f" {n}", color="r", fontsize=9)
-    ax.set(xlabel="x east (m)", ylabel="y north (m)", title="trajectory, patch footprints (red)")
+    x0, x1, y0, y1 = path_view(world, poses, VIEW_MARGIN * config.extent_m)
+    ax.set(xlabel="x east (m)", ylabel="y north (m)", title="trajectory, patch footprints (red)",
+           xlim=(x0, x1), ylim=(y0, y1))
     ax.legend(loc="upper right", fontsize=8)
+    if series:
+        _draw_series(fig, gs[:, 1], episode.time_s, episode.control, episode.speed_mps, poses)
     pext = (-half, half, -half, half)
     for n in range(len(pick)):
-        a = fig.add_subplot(gs[0, 1 + n])
+        a = fig.add_subplot(gs[0, 1 + series + n])
         e = a.imshow(elev[n], origin="lower", extent=pext, cmap="viridis")
         fig.colorbar(e, ax=a, shrink=0.7, label="height - z (m)")
         a.set(title=f"{n}: elevation (t={pick[n]})", xlabel="forward (m)", ylabel="left (m)")
-        a = fig.add_subplot(gs[1, 1 + n])
+        a = fig.add_subplot(gs[1, 1 + series + n])
         a.imshow(rgb[n], origin="lower", extent=pext)
         a.set(title=f"{n}: semantic RGB", xlabel="forward (m)", ylabel="left (m)")
     fig.suptitle(title or f"patches on world {world.name!r}: {config.size}x{config.size} at "
                  f"{config.cell_m:g} m, heading to the right")
+    return fig
+
+
+def _save(fig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path
+
+
+def plot_patches(world: World, poses, path: str | Path, config: PatchConfig | None = None,
+                 num_show: int = 3, title: str | None = None) -> Path:
+    """Figure: trajectory ``poses`` (T, 6) on the height map with a class overlay, zoomed to the path
+    (:func:`path_view`), footprints of the patches at ``num_show`` evenly spaced poses, and those elevation and
+    RGB patches beside it. Saved at ``path`` (PNG, PDF or SVG by its suffix)."""
+    return _save(_patches_figure(world, poses, config, num_show, title), path)
+
+
+def episode_figure(world: World, episode: Episode, config: PatchConfig | None = None, num_show: int = 3,
+                   title: str | None = None):
+    """The :func:`plot_patches` figure of ``episode``'s poses with its time series beside the map: the steering
+    command, the commanded and measured speeds, roll and pitch (a matplotlib ``Figure``)."""
+    return _patches_figure(world, episode.pose, config, num_show, title, episode)
+
+
+def plot_episode(world: World, episode: Episode, path: str | Path, config: PatchConfig | None = None,
+                 num_show: int = 3, title: str | None = None) -> Path:
+    """:func:`episode_figure` saved at ``path``."""
+    return _save(episode_figure(world, episode, config, num_show, title), path)
