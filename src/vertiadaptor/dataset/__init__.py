@@ -3,10 +3,10 @@
 
 from .contract import (EMBED_DIM, RAW_EMBED_DIM, NonFiniteDataError, SamplerSplits, TrajectoryBatch,
                        TrajectorySampler, Transitions, check_finite)
-from .patches import PatchConfig, PatchCutter, cut_patches, plot_patches, sample_points
+from .patches import PatchConfig, PatchCutter, cut_patches, plot_episode, plot_patches, sample_points
 from .sampler import DatasetSampler, open_sampler
 from .synthetic import SyntheticFamily
 
-__all__ = ["PatchConfig", "PatchCutter", "cut_patches", "plot_patches", "sample_points",
+__all__ = ["PatchConfig", "PatchCutter", "cut_patches", "plot_episode", "plot_patches", "sample_points",
            "EMBED_DIM", "RAW_EMBED_DIM", "NonFiniteDataError", "SamplerSplits", "TrajectoryBatch",
            "TrajectorySampler", "Transitions", "check_finite", "DatasetSampler", "open_sampler", "SyntheticFamily"]
