@@ -79,7 +79,7 @@ def run_evaluate(cmd: EvaluateCommand) -> dict:
     cfg = dataclasses.replace(cmd.evaluate, embeddings=embeddings)
     claim_saved(cmd.out / SAVED_RUNS, {"data": str(cmd.data), **dataclasses.asdict(cfg)}, cmd.resume)
     results = evaluate_runs(cmd.runs, cmd.data, cfg, workers=cmd.workers, saved=cmd.out / SAVED_RUNS,
-                            progress=Progress("evaluate", "run", cmd.progress))
+                            progress=Progress("evaluate", "world", cmd.progress))
     write_json(cmd.out / "results.json", recorded_results(results, cmd.out))
     mse = {label: {lv: round(v["mean"], 6) for lv, v in levels.items()} for label, levels in results["mse"].items()}
     return {"results": str(cmd.out / "results.json"), "split": results["split"],

@@ -33,6 +33,7 @@ import importlib.metadata
 import json
 import time
 from pathlib import Path
+from typing import Callable
 
 import torch
 
@@ -50,7 +51,7 @@ from .config import EvaluateConfig
 from .inputs import ALL, EvalInputs, earlier_config, load_inputs
 from .labels import gets_tuned, label_of, seed_of
 from .protocol import EvalWorld
-from .run import RunTask, evaluate_run
+from .run import RunTask, evaluate_run, world_evaluations
 from .saved import code_digest, inputs_digest, read_saved, saved_path
 from .trajectories import trajectories
 
@@ -100,10 +101,11 @@ def _training_store(paths: list[Path], trained: list) -> DatasetStore:
 
 
 def _run_all(tasks: list[RunTask], inputs: EvalInputs, workers: int, saved: Path | None,
-             progress: Progress) -> tuple[dict[int, list[dict]], int]:
+             progress: Progress, units: list[int]) -> tuple[dict[int, list[dict]], int]:
     """Every task's entries (task index -> entries), read back from ``saved`` where a result of the same
     evaluation is there, the others computed in ``workers`` processes and saved as they finish; and how
-    many were reused."""
+    many were reused. ``progress`` counts world evaluations (``units``: each task's), advanced from the
+    workers as each world is done, so that a slow run moves the bar too."""
     done: dict[int, list[dict]] = {}
     files = {}
     if saved is not None:
@@ -113,16 +115,16 @@ def _run_all(tasks: list[RunTask], inputs: EvalInputs, workers: int, saved: Path
                  for i, task in enumerate(tasks)}
         done = {i: entries for i, f in files.items() if (entries := read_saved(f)) is not None}
     reused = len(done)
-    progress.start(len(tasks), reused)
-    pending = [(i, tasks[i]) for i in range(len(tasks)) if i not in done]
+    progress.start(sum(units), sum(units[i] for i in done))
     executor = LocalExecutor(workers, initializer=single_torch_thread)
-    for i, entries in executor.imap_unordered(_indexed_evaluate_run, pending):
-        done[i] = entries
-        if i in files:
-            write_json(files[i], {"run": str(tasks[i].path), "entries": entries})
-        progress.note(f"{', '.join(e['label'] for e in entries)} (seed {entries[0]['seed']}): "
-                      f"{entries[0]['run_wall_s']:.0f} s")
-        progress.advance(1)
+    with progress.ticks(processes=workers > 1 and reused < len(tasks)) as tick:  # the pool runs in processes
+        pending = [(i, tasks[i], tick) for i in range(len(tasks)) if i not in done]
+        for i, entries in executor.imap_unordered(_indexed_evaluate_run, pending):
+            done[i] = entries
+            if i in files:
+                write_json(files[i], {"run": str(tasks[i].path), "entries": entries})
+            progress.note(f"{', '.join(e['label'] for e in entries)} (seed {entries[0]['seed']}): "
+                          f"{entries[0]['run_wall_s']:.0f} s")
     progress.close()
     return done, reused
 
@@ -154,8 +156,8 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
 
     ``workers`` processes (one torch thread each) evaluate the runs at once; ``saved`` is a folder where each
     run's result is written as it finishes and read back instead of recomputed when the run, the data, the
-    config and the code are unchanged (an interrupted evaluation resumes); ``progress`` counts the runs and
-    notes each one evaluated.
+    config and the code are unchanged (an interrupted evaluation resumes); ``progress`` counts the world
+    evaluations (each run on each world, again in its tuned configuration) and notes each run evaluated.
     """
     cfg = cfg or EvaluateConfig()
     started = time.perf_counter()
@@ -175,7 +177,8 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
                 earlier_config(inputs.tuned_from, f"{label_of(run)}-tuned", seed_of(run), Path(cfg.tuned_from),
                                run.model.config)
     tasks = [RunTask(path, inputs, cfg) for path in paths] + ([RunTask(None, inputs, cfg)] if cfg.reference else [])
-    done, reused = _run_all(tasks, inputs, workers, saved, progress or Progress("evaluate", enabled=False))
+    done, reused = _run_all(tasks, inputs, workers, saved, progress or Progress("evaluate", enabled=False),
+                            world_evaluations(trained, inputs, cfg.reference))
     methods, tuning, per_world, predicted = _by_label(tasks, done)
     worlds = inputs.worlds
     return {
@@ -220,5 +223,5 @@ def _world_entries(worlds: list[EvalWorld]) -> list[dict]:
     return list(out.values())
 
 
-def _indexed_evaluate_run(job: tuple[int, RunTask]) -> tuple[int, list[dict]]:
-    return job[0], evaluate_run(job[1])
+def _indexed_evaluate_run(job: tuple[int, RunTask, Callable[[], None]]) -> tuple[int, list[dict]]:
+    return job[0], evaluate_run(job[1], job[2])

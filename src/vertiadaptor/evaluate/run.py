@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -34,14 +35,16 @@ from .tuning import tune_adaptation, tuned_config
 
 def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: tuple[str, int],
                    sweep: bool = True, priors: dict | None = None,
-                   terrain: dict[str, Terrain] | None = None) -> tuple[dict, list]:
+                   terrain: dict[str, Terrain] | None = None, tick: Callable[[], None] | None = None
+                   ) -> tuple[dict, list]:
     """Per world: adapted and prior accuracy, adaptation wall time (after one warm-up adaptation) and steps,
     and (``sweep``) the sweep's MSE per buffer size, on the queries' first ``horizon`` steps (the same
     number as on the whole windows, rollouts being causal, at a fraction of the cost), each the mean over the
     world's problems (same-drive: its episodes); and the adapted rollout ``(H+1, 6)`` of the ``shown`` (world
     name, query index of its first problem) query. ``priors`` (world name -> row): rows whose ``prior`` is this
     model's (the same trained weights adapted otherwise), not computed again. ``terrain`` (world name -> lookup):
-    rollouts read the codes at the predicted poses (``--terrain-at predicted``)."""
+    rollouts read the codes at the predicted poses (``--terrain-at predicted``). ``tick()`` is called after each
+    world problem (the progress bar)."""
     p = cfg.protocol
     model.eval()
     device = model.delta_scale.device
@@ -70,6 +73,8 @@ def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: t
             row["sweep"] = {str(m): accuracy(model.adapt(w.buffer(m or None)), head, p.horizon,
                                              model.delta_scale, lookup)["mse"] for m in cfg.examples_sweep}
         problems.setdefault(w.name, []).append(row)
+        if tick is not None:
+            tick()
         if w.name == shown[0] and poses is None:
             q, previous = slice(shown[1], shown[1] + 1), w.queries.previous_pose
             previous = None if previous is None else previous[q]
@@ -134,11 +139,24 @@ class RunTask:
     cfg: EvaluateConfig
 
 
-def evaluate_run(task: RunTask) -> list[dict]:
+def tunes_too(run, inputs: EvalInputs) -> bool:
+    """Whether :func:`evaluate_run` also evaluates ``run`` in its tuned configuration."""
+    return (bool(inputs.tuning_worlds) or inputs.tuned_from is not None) and gets_tuned(run)
+
+
+def world_evaluations(runs: list, inputs: EvalInputs, reference: bool) -> list[int]:
+    """How many times :func:`evaluate_run` calls its ``tick`` for each of ``runs`` (loaded) and the bicycle
+    (``reference``): once a world problem, again in the tuned configuration."""
+    passes = [1 + tunes_too(run, inputs) for run in runs] + [1] * reference
+    return [len(inputs.worlds) * n for n in passes]
+
+
+def evaluate_run(task: RunTask, tick: Callable[[], None] | None = None) -> list[dict]:
     """Every label one run gives: its own (paper) configuration and, when it :func:`gets_tuned`, the tuned
     one; each entry holds ``label``, ``method``, ``seed``, ``rows`` (per-world rows of :func:`evaluate_model`),
     ``poses`` (the shown query's rollout), ``tuning`` (the tuned label's choice and table, else None) and
-    ``run_wall_s`` (seconds for the whole run)."""
+    ``run_wall_s`` (seconds for the whole run). ``tick()`` after each world problem evaluated
+    (:func:`world_evaluations` counts them)."""
     started = time.perf_counter()
     inputs, cfg = task.inputs, task.cfg
     terrain = None  # the bicycle reads no terrain
@@ -148,10 +166,11 @@ def evaluate_run(task: RunTask) -> list[dict]:
         run = api.load(task.path)
         method, label, model = run.method, label_of(run), run.model
         seed = seed_of(run)
-        tuned_too = (bool(inputs.tuning_worlds) or inputs.tuned_from is not None) and gets_tuned(run)
+        tuned_too = tunes_too(run, inputs)
         if cfg.protocol.terrain_at == "predicted":
             terrain = world_lookups(run, inputs)
-    rows, poses = evaluate_model(model, inputs.worlds, cfg, inputs.shown, sweep=not tuned_too, terrain=terrain)
+    rows, poses = evaluate_model(model, inputs.worlds, cfg, inputs.shown, sweep=not tuned_too, terrain=terrain,
+                                 tick=tick)
     entries = [{"label": label, "method": method, "seed": seed, "rows": rows, "poses": poses, "tuning": None}]
     if tuned_too:
         if inputs.tuned_from is not None:
@@ -161,7 +180,8 @@ def evaluate_run(task: RunTask) -> list[dict]:
             overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
             config = tuned_config(model.config, overrides)
         tuned = model.with_adaptation(config)
-        rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows, terrain=terrain)
+        rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows, terrain=terrain,
+                                     tick=tick)
         entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
                         "tuning": {"overrides": overrides, "table": table}})
     if cfg.protocol.protocol == "streaming":
