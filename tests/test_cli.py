@@ -132,6 +132,26 @@ def test_help_says_what_the_flags_do(argv, capsys):
         assert "--json-out PATH also write" in text and "(default: none)" in text, text
 
 
+def _options(text: str) -> list[str]:
+    """The help of each option of a ``--help`` text, on one line each."""
+    return [" ".join(o.split()) for o in re.split(r"\n\s*(?=--[a-z])", text)[1:]]
+
+
+@pytest.mark.parametrize("argv", [["demo"], ["report"], ["sim", "drive"], ["collect"], ["dataset", "show"],
+                                  ["dataset", "split"], ["dataset", "import-rosbag"]])
+def test_an_option_whose_help_gives_its_default_shows_only_that_one(argv, capsys):
+    """An optional value (None or '' meaning "derived") names its default once, not again as "(default: None)"."""
+    assert cli.main([*argv, "--help"]) == 0
+    options = _options(capsys.readouterr().out.replace("│", " "))
+    assert options
+    twice = [o for o in options if len(re.findall(r"\(default", o)) > 1 or
+             (re.search(r"\(default: (None|none|'')\)", o) and len(re.findall(r"\bdefault\b", o)) > 1)]
+    assert not twice, twice
+    if argv == ["demo"]:
+        (out,) = [o for o in options if o.startswith("--out ")]
+        assert out.startswith("--out PATH output folder (default: out/PRESET)"), out
+
+
 def test_version_and_mistyped_commands(capsys):
     assert cli.main(["--version"]) == 0
     assert capsys.readouterr().out == f"vertiadaptor {vertiadaptor.__version__}\n"

@@ -39,8 +39,8 @@ class CollectCommand(LongOptions):
     """worker processes (local), or the CPUs of a Ray started here (ray without --ray-address)"""
     executor: Literal["local", "ray"] = "local"
     """local: spawned processes on this machine; ray: a Ray cluster"""
-    ray_address: str | None = None
-    """Ray cluster address (executor ray); default starts a local Ray"""
+    ray_address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a local Ray)")] = None
+    """Ray cluster address (executor ray)"""
 
 
 def check_start_rule(recorded: object, path: Path) -> None:

@@ -81,10 +81,10 @@ def verify_failure(result: dict) -> str | None:
 class SplitConfig:
     """Which worlds go to test and val: named ones, else a seeded random fraction; the rest train."""
 
-    test_worlds: str = ""
-    """comma-separated test worlds (names or content hashes); default: a random --test-fraction"""
-    val_worlds: str = ""
-    """comma-separated validation worlds (names or content hashes); default: a random --val-fraction"""
+    test_worlds: Annotated[str, tyro.conf.arg(help_behavior_hint="(default: a random --test-fraction)")] = ""
+    """comma-separated test worlds (names or content hashes)"""
+    val_worlds: Annotated[str, tyro.conf.arg(help_behavior_hint="(default: a random --val-fraction)")] = ""
+    """comma-separated validation worlds (names or content hashes)"""
     test_fraction: float = 0.2
     """share of the worlds held out for test when --test-worlds is not given"""
     val_fraction: float = 0.1
@@ -141,8 +141,8 @@ class ShowCommand(OutputOptions):
     """dataset store directory"""
     out: Path
     """PNG to write"""
-    episode: str = ""
-    """episode id (default: the first episode of the store)"""
+    episode: Annotated[str, tyro.conf.arg(help_behavior_hint="(default: the first episode of the store)")] = ""
+    """episode id (`dataset info --episodes` lists them)"""
     patches: int = 3
     """number of poses whose patches are shown"""
 

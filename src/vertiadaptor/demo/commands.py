@@ -7,7 +7,9 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
+
+import tyro
 
 from ..commandline import Command, OutputOptions
 from ..errors import ConfigError, InputError
@@ -29,11 +31,11 @@ class DemoCommand(OutputOptions):
     a robot family, tested on unseen worlds and on a robot no model was trained on), navigation (the navigation
     benchmark on unseen Verti-Bench worlds, trained on the robot family, driven by the nominal and the target
     robot)"""
-    out: Path | None = None
-    """output folder (default out/PRESET)"""
-    verti_bench: Path | None = None
-    """Verti-Bench folder (Worlds/, Configs/Final/) the preset's imported test worlds come from (default: the
-    copy packaged with the project, which holds every preset's)"""
+    out: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="(default: out/PRESET)")] = None
+    """output folder"""
+    verti_bench: Annotated[Path | None, tyro.conf.arg(
+        help_behavior_hint="(default: the copy packaged with the project, which holds every preset's)")] = None
+    """Verti-Bench folder (Worlds/, Configs/Final/) the preset's imported test worlds come from"""
     workers: int = 2
     """collection worker processes"""
     train_workers: int = 2

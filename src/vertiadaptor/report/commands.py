@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Annotated
 
 import tyro
 
@@ -19,14 +20,16 @@ class ReportCommand(OutputOptions):
 
     directory: tyro.conf.Positional[Path]
     """directory holding results.json"""
-    out: Path | None = None
-    """directory for report.md, report.html and figures/ (default: DIR)"""
-    navigation: Path | None = None
-    """navigation results (default: DIR/navigation.json when present)"""
-    probe: Path | None = None
-    """embedding quality check, the JSON of `vertiadaptor embed probe --out` (default: DIR/probe.json when present)"""
-    embed_figure: Path | None = None
-    """PNG of `vertiadaptor embed show --out` to include (default: DIR/embeddings.png when present)"""
+    out: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="(default: DIR)")] = None
+    """directory for report.md, report.html and figures/"""
+    navigation: Annotated[Path | None, tyro.conf.arg(
+        help_behavior_hint="(default: DIR/navigation.json when present)")] = None
+    """navigation results"""
+    probe: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="(default: DIR/probe.json when present)")] = None
+    """embedding quality check, the JSON of `vertiadaptor embed probe --out`"""
+    embed_figure: Annotated[Path | None, tyro.conf.arg(
+        help_behavior_hint="(default: DIR/embeddings.png when present)")] = None
+    """PNG of `vertiadaptor embed show --out` to include"""
     compare: list[str] = dataclasses.field(default_factory=list)
     """NAME=DIR ...: further evaluations (DIR/results.json) whose per-DoF and per-level MSE tables the report
     shows, their titles starting with NAME"""

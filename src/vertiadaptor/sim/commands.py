@@ -34,12 +34,14 @@ class DriveConfig:
     """constant policy: speed command, m/s"""
     steer: float = 0.0
     """constant policy: steering command in [-1, 1] (fraction of the robot's steering limit, positive = left)"""
-    start_x: float | None = None
-    """start x (m); default: the world's first start of its start/goal pairs, else the centre"""
-    start_y: float | None = None
-    """start y (m); default as --start-x"""
-    start_yaw: float | None = None
-    """start heading (rad); default: facing the first goal, else 0 (east)"""
+    start_x: Annotated[float | None, tyro.conf.arg(
+        help_behavior_hint="(default: the world's first start of its start/goal pairs, else the centre)")] = None
+    """start x (m)"""
+    start_y: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: as --start-x)")] = None
+    """start y (m)"""
+    start_yaw: Annotated[float | None, tyro.conf.arg(
+        help_behavior_hint="(default: facing the first goal, else 0, east)")] = None
+    """start heading (rad)"""
     settle_s: float = 1.0
     """seconds the vehicle settles on its suspension before driving"""
     cone: Literal["elliptic", "pyramidal"] = "elliptic"
