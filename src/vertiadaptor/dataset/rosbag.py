@@ -150,8 +150,8 @@ class ImportConfig:
         return math.radians(self.max_steer_deg)
 
     def record(self) -> dict:
-        """JSON-able settings an episode records (a re-import must repeat them); the Ackermann relation's only
-        and the odometry origin when given, so that episodes imported before they existed still resume."""
+        """JSON-able settings an episode records (a re-import must repeat them); the Ackermann relation's settings
+        and the odometry origin only when given, so that episodes imported before they existed still resume."""
         steering = ({} if self.wheelbase_m is None else
                     {"wheelbase_m": self.wheelbase_m, "max_steer_deg": self.max_steer_deg})
         origin = {"odom_origin": list(self.odom_origin)} if any(self.odom_origin) else {}
