@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
@@ -15,8 +16,8 @@ from ..errors import ConfigError, InputError
 from ..files import FIGURE_SUFFIXES, check_output_path
 from ..sim.robots import parse_robot, robot_record
 from ..worlds.world import World, resolve_world
-from .patches import plot_patches
-from .rosbag import ImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
+from .patches import plot_episode
+from .rosbag import CLIPPED_WARN_SHARE, ImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
 from .splits import TRAIN, class_coverage, draw_splits, resolve_worlds
 from .store import DatasetStore
 
@@ -27,10 +28,19 @@ class InfoCommand(OutputOptions):
 
     dataset: Annotated[Path, tyro.conf.Positional]
     """dataset store directory"""
+    episodes: bool = False
+    """also list every episode (episode_list: id, world, steps, outcome, source)"""
 
 
 def run_info(cmd: InfoCommand) -> dict:
-    return DatasetStore(cmd.dataset).info()
+    store = DatasetStore(cmd.dataset)
+    info = store.info()
+    if cmd.episodes:
+        names = {key: store.world_meta(key)["name"] for key in store.world_hashes()}
+        info["episode_list"] = [{"id": eid, "world": names[a["world"]], "steps": a["arrays"]["control"][0],
+                                 "outcome": a["outcome"], "source": a.get("source", "collect")}
+                                for eid, a in store.episode_attrs().items()]
+    return info
 
 
 @dataclass
@@ -71,10 +81,10 @@ def verify_failure(result: dict) -> str | None:
 class SplitConfig:
     """Which worlds go to test and val: named ones, else a seeded random fraction; the rest train."""
 
-    test_worlds: str = ""
-    """comma-separated test worlds (names or content hashes); default: a random --test-fraction"""
-    val_worlds: str = ""
-    """comma-separated validation worlds (names or content hashes); default: a random --val-fraction"""
+    test_worlds: Annotated[str, tyro.conf.arg(help_behavior_hint="(default: a random --test-fraction)")] = ""
+    """comma-separated test worlds (names or content hashes)"""
+    val_worlds: Annotated[str, tyro.conf.arg(help_behavior_hint="(default: a random --val-fraction)")] = ""
+    """comma-separated validation worlds (names or content hashes)"""
     test_fraction: float = 0.2
     """share of the worlds held out for test when --test-worlds is not given"""
     val_fraction: float = 0.1
@@ -124,14 +134,15 @@ def run_split(cmd: SplitCommand) -> dict:
 
 @dataclass
 class ShowCommand(OutputOptions):
-    """Draw a logged episode on its world with the elevation and RGB patches at a few poses."""
+    """Draw a logged episode: its path on the world's map (zoomed to the path), its commands, speeds, roll and
+    pitch over time, and the elevation and RGB patches at a few poses."""
 
     dataset: Annotated[Path, tyro.conf.Positional]
     """dataset store directory"""
     out: Path
     """PNG to write"""
-    episode: str = ""
-    """episode id (default: the first episode of the store)"""
+    episode: Annotated[str, tyro.conf.arg(help_behavior_hint="(default: the first episode of the store)")] = ""
+    """episode id (`dataset info --episodes` lists them)"""
     patches: int = 3
     """number of poses whose patches are shown"""
 
@@ -146,7 +157,7 @@ def run_show(cmd: ShowCommand) -> dict:
         raise InputError("dataset has no episodes", store.path)
     episode = store.episode(cmd.episode or ids[0])
     world = store.world(episode.world)
-    path = plot_patches(world, episode.pose, cmd.out, num_show=cmd.patches,
+    path = plot_episode(world, episode, cmd.out, num_show=cmd.patches,
                         title=f"{episode.id} on {world.name} ({world.level}, {episode.outcome})")
     return {"figure": str(path), "episode": episode.id, "world": world.name, "steps": episode.num_transitions,
             "outcome": episode.outcome}
@@ -187,6 +198,9 @@ def run_import_rosbag(cmd: ImportRosbagCommand) -> dict:
         if choice.fixed is None:
             raise ConfigError("--robot: a drive was made by one robot: give its name or file, not a random family")
         robot = robot_record(choice.fixed)
+        cfg = cfg.with_robot_limit(choice.fixed.max_steer_rad)
+    if cfg.wheelbase_m is not None:
+        cfg.steering_limit_rad()  # refused before any bag is read when neither flag gives the limit
     world = World.load(resolve_world(cmd.world)) if cmd.world is not None else None
     imported, dropped = [], []
     for path in paths:  # every bag read and checked before anything is written
@@ -196,9 +210,16 @@ def run_import_rosbag(cmd: ImportRosbagCommand) -> dict:
     store = DatasetStore(cmd.out, create=True)
     new, skipped = write_imported(store, imported)
     steps = sum(e.num_transitions for _, episodes in imported for e in episodes if e.id in new)
+    clipped = {e.id: e.attrs["steer_clipped"] for _, episodes in imported for e in episodes
+               if e.attrs["steer_clipped"] > CLIPPED_WARN_SHARE}
+    if clipped:
+        worst = max(clipped, key=clipped.get)
+        print(f"warning: {len(clipped)} episode(s) hold more than {CLIPPED_WARN_SHARE:.0%} of their steering "
+              f"commands at the +-1 limit (up to {clipped[worst]:.0%}, {worst}): the steering scale "
+              "(--steer-scale, --max-steer-deg) may not match the robot", file=sys.stderr)
     return {"path": str(store.path), "bags": len(paths), "new_episodes": len(new), "skipped_episodes": len(skipped),
             "new_steps": steps, "dropped_pieces": len(dropped), "episodes": new, "skipped": skipped,
-            "dropped": dropped, "worlds": sorted({w.name for w, _ in imported})}
+            "dropped": dropped, "steer_clipped": clipped, "worlds": sorted({w.name for w, _ in imported})}
 
 
 COMMANDS = {
@@ -206,7 +227,7 @@ COMMANDS = {
     "split": Command(SplitCommand, run_split, "world-level train/val/test split"),
     "verify": Command(VerifyCommand, run_verify, "check every chunk of a dataset; --repair drops the damaged",
                       failure=verify_failure),
-    "show": Command(ShowCommand, run_show, "draw an episode with its terrain patches"),
+    "show": Command(ShowCommand, run_show, "draw an episode: its path, time series and terrain patches"),
     "import-rosbag": Command(ImportRosbagCommand, run_import_rosbag,
                              "a real robot's drive from ROS 1 / ROS 2 bags into a dataset store"),
 }
