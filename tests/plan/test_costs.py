@@ -1,5 +1,6 @@
 """The MPPI cost terms (plan/costs.py) on hand-made trajectories, against closed-form values."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,9 +12,9 @@ from vertiadaptor.errors import ConfigError
 from vertiadaptor.plan import TERMS, CostConfig, cost_terms, trajectory_cost
 
 BOUNDS = (0.0, 10.0, 0.0, 10.0)
-ZERO = CostConfig(**{name: 0.0 for name in ("goal_distance", "terminal_distance", "roll", "pitch", "rollover",
-                                            "off_map", "obstacle", "steer_effort", "speed_effort",
-                                            "steer_smoothness", "speed_smoothness")})
+WEIGHTS = ("goal_distance", "terminal_distance", "roll", "pitch", "rollover", "tilt_margin", "stall", "slip", "off_map",
+           "obstacle", "steer_effort", "speed_effort", "steer_smoothness", "speed_smoothness")
+ZERO = CostConfig(**{name: 0.0 for name in WEIGHTS})
 
 
 def path(xy, roll=None, pitch=None):
@@ -105,6 +106,82 @@ def test_effort_and_smoothness_of_the_controls():
         only("smoothness", 3.0 * (1 + 0.25) + 2.0 * (4 + 1 + 0.25))
 
 
+def batch(xy, roll=None, pitch=None, yaw=None):
+    """Poses (K, H+1, 6) through the xy points (K, H+1, 2), with roll, pitch and yaw (K, H+1) per pose."""
+    poses = torch.zeros(*torch.as_tensor(xy).shape[:2], 6, dtype=torch.float64)
+    poses[..., :2] = torch.as_tensor(xy, dtype=torch.float64)
+    for i, angle in ((3, roll), (4, pitch), (5, yaw)):
+        if angle is not None:
+            poses[..., i] = torch.as_tensor(angle, dtype=torch.float64)
+    return poses
+
+
+def batch_terms(poses, goal=(5.0, 5.0), **weights):
+    """Every term (K,) of the K = 2, H = 3 ``poses`` under ``weights`` (the others zero)."""
+    controls = torch.zeros(poses.shape[0], poses.shape[1] - 1, 2, dtype=torch.float64)
+    config = CostConfig(**{**ZERO.__dict__, **weights})
+    return cost_terms(poses, controls, torch.tensor(goal, dtype=torch.float64), BOUNDS, config)
+
+
+def assert_only(out, name, values):
+    for k in TERMS:
+        expected = values if k == name else [0.0] * len(values)
+        assert out[k].tolist() == pytest.approx(expected, abs=1e-12), k
+
+
+def test_tilt_margin_squares_the_tilt_past_the_margin_angle():
+    # sample 0 rolls only (tilt = |roll|): 0.5, 0.8, -1.0 past a 0.6 rad margin: 0, 0.2, 0.4
+    # sample 1 rolls 0.3 and pitches 0.9 at step 1 (tilt acos(cos 0.3 cos 0.9)), pitch -0.7 at step 2, flat at 3
+    roll = [[0.0, 0.5, 0.8, -1.0], [1.2, 0.3, 0.0, 0.0]]  # pose 0 is the current one: not counted
+    pitch = [[0.0, 0.0, 0.0, 0.0], [0.0, 0.9, -0.7, 0.0]]
+    poses = batch([[[5.0, 5.0]] * 4] * 2, roll, pitch)
+    tilt_1 = math.acos(math.cos(0.3) * math.cos(0.9))
+    expected = [0.2 ** 2 + 0.4 ** 2, (tilt_1 - 0.6) ** 2 + 0.1 ** 2]
+    assert_only(batch_terms(poses, tilt_margin=5.0, tilt_margin_rad=0.6), "tilt_margin", [5.0 * e for e in expected])
+    assert CostConfig().tilt_margin_rad == pytest.approx(math.radians(40.0))
+    assert CostConfig().tilt_limit_rad == pytest.approx(math.radians(70.0))  # the hard limit stays at the flip
+
+
+def test_stall_charges_each_step_whose_progress_to_the_goal_falls_short():
+    # goal (5, 5); sample 0 from (5, 1): 0.5 m closer, standing, 0.02 m closer; sample 1 from (5, 1): 0.1 m
+    # away, standing, 0.1 m back; floor 0.05 m a step
+    xy = [[[5.0, 1.0], [5.0, 1.5], [5.0, 1.5], [5.0, 1.52]], [[5.0, 1.0], [5.0, 0.9], [5.0, 0.9], [5.0, 1.0]]]
+    out = batch_terms(batch(xy), stall=4.0, min_progress_m_per_step=0.05)
+    assert_only(out, "stall", [4.0 * (0 + 0.05 + 0.03), 4.0 * (0.15 + 0.05 + 0)])
+    # sideways across the goal direction: the distance from (5, 1) to (5, 5) grows from 4 to 5 in step 1
+    across = batch([[[5.0, 1.0], [8.0, 1.0], [8.0, 1.0], [8.0, 1.0]]] * 2)
+    assert_only(batch_terms(across, stall=1.0, min_progress_m_per_step=0.0), "stall", [1.0, 1.0])
+
+
+def test_slip_is_the_sideways_motion_across_the_no_slip_chord():
+    # sample 0 facing +y (yaw pi/2) slides 0.1 m a step towards -x: body-frame left, 0.1 m a step
+    # sample 1: a no-slip arc (radius 2 m, 0.1 rad a step, heading tangent) then one step sliding 0.05 m right
+    # while moving 0.2 m forward, heading unchanged
+    yaw0 = [math.pi / 2] * 4
+    r = 2.0
+    arc = [(r * math.sin(0.1 * t), r * (1 - math.cos(0.1 * t))) for t in range(3)]
+    heading = 0.2
+    last = (arc[2][0] + 0.2 * math.cos(heading) + 0.05 * math.sin(heading),
+            arc[2][1] + 0.2 * math.sin(heading) - 0.05 * math.cos(heading))
+    xy = [[[5.0, 5.0], [4.9, 5.0], [4.8, 5.0], [4.7, 5.0]], [*arc, last]]
+    poses = batch(xy, yaw=[yaw0, [0.0, 0.1, 0.2, 0.2]])
+    assert_only(batch_terms(poses, slip=3.0), "slip", [3.0 * 0.3, 3.0 * 0.05])
+
+
+def test_a_zero_weight_removes_its_term_from_the_total():
+    g = torch.Generator().manual_seed(1)
+    poses = torch.rand(2, 4, 6, generator=g, dtype=torch.float64) * 8 + 1
+    poses[..., 3:5] = poses[..., 3:5] / 4 - 0.5  # tilts up to ~57 degrees: past the 40-degree margin
+    controls = torch.rand(2, 3, 2, generator=g, dtype=torch.float64)
+    goal = torch.tensor([6.0, 2.0], dtype=torch.float64)
+    full = CostConfig()
+    parts = cost_terms(poses, controls, goal, BOUNDS, full)
+    for name in ("tilt_margin", "stall", "slip"):
+        assert (parts[name] > 0).all(), name  # the defaults weigh every new term
+        without = trajectory_cost(poses, controls, goal, BOUNDS, dataclasses.replace(full, **{name: 0.0}))
+        torch.testing.assert_close(without, trajectory_cost(poses, controls, goal, BOUNDS, full) - parts[name])
+
+
 def test_trajectory_cost_is_the_sum_of_the_terms_per_sample():
     g = torch.Generator().manual_seed(0)
     poses = torch.rand(7, 6, 6, generator=g, dtype=torch.float64) * 12 - 1
@@ -122,7 +199,8 @@ def test_trajectory_cost_is_the_sum_of_the_terms_per_sample():
 
 @pytest.mark.parametrize("bad", [dict(roll=-1.0), dict(goal_distance=math.inf), dict(obstacles=((1.0, 2.0),)),
                                  dict(obstacles=((1.0, 2.0, 0.0),)), dict(tilt_limit_rad=0.0),
-                                 dict(map_margin_m=-0.5)])
+                                 dict(map_margin_m=-0.5), dict(tilt_margin=-1.0), dict(tilt_margin_rad=-0.1),
+                                 dict(stall=math.nan), dict(min_progress_m_per_step=-0.01), dict(slip=-2.0)])
 def test_invalid_cost_configs_are_refused(bad):
     with pytest.raises(ConfigError):
         CostConfig(**bad)

@@ -18,7 +18,7 @@ from ..evaluate.labels import label_of, seed_of
 from ..models.checkpoint import load_run
 from ..models.rls import RLSConfig
 from ..parallel import LocalExecutor, single_torch_thread
-from ..plan import MPPI, MPPIConfig
+from ..plan import MPPI, MPPIConfig, RecoveringPlanner, RecoveryConfig
 from ..progress import Progress
 from ..sim.robots import parse_robot
 from ..worlds.world import World, load_worlds
@@ -76,6 +76,9 @@ class NavigateCommand(LongOptions):
     routes: Annotated[RouteConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RouteConfig)
     field: FieldSettings = dataclasses.field(default_factory=FieldSettings)
     mppi: MPPIConfig = dataclasses.field(default_factory=MPPIConfig)
+    recovery: bool = True
+    """when the car is stuck (< 0.25 m in 2 s while commanded forward), turn away at full lock and full speed for
+    1.5 s, then replan from scratch (`plan.RecoveryConfig`; docs/planning.md)"""
     guidance: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)
     """a global path through terrain flatter than a slope limit for the planner to follow (off by default;
     docs/navigation.md)"""
@@ -185,11 +188,13 @@ def _benchmark_inputs(cmd: NavigateCommand) -> tuple[list[World], list[NavMethod
     settings = {"trial": dataclasses.asdict(cmd.trial), "routes": dataclasses.asdict(cmd.routes),
                 "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(cmd.mppi),
                 "guidance": dataclasses.asdict(cmd.guidance),
+                "recovery": dataclasses.asdict(RecoveryConfig()) if cmd.recovery else None,
                 "encoder": None if encoder is None else encoder.key, "robot": parse_robot(cmd.robot).describe()}
     terrain = RouteTerrain(encoder, cmd.field, cmd.fields or cmd.out / "fields", device)
 
     def make_planner(predictor, codes, bounds):
-        return MPPI(predictor, codes, bounds, cmd.mppi, device)
+        planner = MPPI(predictor, codes, bounds, cmd.mppi, device)
+        return RecoveringPlanner(planner) if cmd.recovery else planner
 
     return worlds, methods, make_planner, terrain, settings
 
