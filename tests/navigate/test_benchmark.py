@@ -152,6 +152,7 @@ def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):
     assert trial["robot"] == record["settings"]["robot"] and nav["planning"]["bicycle"]["steps"] > 0
     assert record["time_s"] >= (math.dist(record["route"]["start"], record["route"]["goal"]) - 1.5) / 3.0
     assert record["settings"]["mppi"]["samples"] == 32 and record["exploration"]["transitions"] == 20
+    assert record["settings"]["recovery"]["window_s"] == 2.0  # recovery on by default, its config recorded
     assert record["plan_ms"]["steps"] == len(record["control"]) and record["route"]["world"] == "flat-20"
     # flat ground: the global path is found under the first limit and runs from the start to the goal
     guidance = record["guidance"]

@@ -77,8 +77,8 @@ class NavigateCommand(LongOptions):
     field: FieldSettings = dataclasses.field(default_factory=FieldSettings)
     mppi: MPPIConfig = dataclasses.field(default_factory=MPPIConfig)
     recovery: bool = True
-    """when the car is stuck (< 0.25 m in 2 s while commanded forward), turn away at full lock and full speed for
-    1.5 s, then replan from scratch (`plan.RecoveryConfig`; docs/planning.md)"""
+    """wrap the planner in `plan.RecoveringPlanner` (its default `RecoveryConfig`): when the car stops advancing
+    while commanded forward, turn away at full lock and full speed, then replan from scratch (docs/planning.md)"""
     guidance: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)
     """a global path through terrain flatter than a slope limit for the planner to follow (off by default;
     docs/navigation.md)"""
