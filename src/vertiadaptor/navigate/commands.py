@@ -18,7 +18,7 @@ from ..evaluate.labels import label_of, seed_of
 from ..models.checkpoint import load_run
 from ..models.rls import RLSConfig
 from ..parallel import LocalExecutor, single_torch_thread
-from ..plan import MPPI, MPPIConfig
+from ..plan import MPPI, MPPIConfig, RecoveringPlanner, RecoveryConfig
 from ..progress import Progress
 from ..sim.robots import parse_robot
 from ..worlds.world import World, load_worlds
@@ -77,6 +77,9 @@ class NavigateCommand(LongOptions):
     routes: Annotated[RouteConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RouteConfig)
     field: FieldSettings = dataclasses.field(default_factory=FieldSettings)
     mppi: MPPIConfig = dataclasses.field(default_factory=MPPIConfig)
+    recovery: bool = True
+    """wrap the planner in `plan.RecoveringPlanner` (its default `RecoveryConfig`): when the car stops advancing
+    while commanded forward, turn away at full lock and full speed, then replan from scratch (docs/planning.md)"""
     guidance: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)
     """a global path through terrain flatter than a slope limit for the planner to follow (off by default;
     docs/navigation.md)"""
@@ -189,12 +192,14 @@ def _benchmark_inputs(cmd: NavigateCommand) -> tuple[list[World], list[NavMethod
     settings = {"trial": dataclasses.asdict(cmd.trial), "routes": dataclasses.asdict(cmd.routes),
                 "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(cmd.mppi),
                 "guidance": dataclasses.asdict(cmd.guidance),
+                "recovery": dataclasses.asdict(RecoveryConfig()) if cmd.recovery else None,
                 "encoder": None if encoder is None else encoder.key, "robot": parse_robot(cmd.robot).describe()}
     terrain = RouteTerrain(encoder, cmd.field, cmd.fields or cmd.out / "fields", device)
 
     def make_planner(predictor, codes, bounds, samples: int | None = None):
         config = cmd.mppi if samples is None else dataclasses.replace(cmd.mppi, samples=samples)
-        return MPPI(predictor, codes, bounds, config, device)
+        planner = MPPI(predictor, codes, bounds, config, device)
+        return RecoveringPlanner(planner) if cmd.recovery else planner
 
     return worlds, methods, make_planner, terrain, settings
 
