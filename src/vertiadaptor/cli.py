@@ -35,6 +35,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
     "ceiling": ("vertiadaptor.evaluate.ceiling_command", "VA's accuracy per adaptation source, up to its ceiling"),
     "navigate": ("vertiadaptor.navigate.commands", "drive unseen worlds with MPPI and the adapted models"),
+    "routes": ("vertiadaptor.navigate.routes_command", "certify drivable navigation routes for a robot and grade them"),
     "report": ("vertiadaptor.report.commands", "report.md and a self-contained report.html from results.json"),
     "demo": ("vertiadaptor.demo.commands",
              "every stage end to end at one scale (tiny, demo, study, paper, transfer, navigation), resumable"),

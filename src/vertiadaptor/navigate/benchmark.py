@@ -1,6 +1,7 @@
 """The benchmark loop: every method on every route of every world, trial by trial, resumable.
 
-Per world (of the chosen levels) and trial k: route k (``routes.world_routes``), one exploration
+Per world (of the chosen levels) and trial k: route k (``routes.world_routes``, or a certified route set's,
+``route_set``), one exploration
 drive shared by every method (``trial.explore``, seed ``[world seed, k]``), then one trial per method.
 Each finished trial is written at once, atomically, to ``OUT/trials/<world>/<method>/trial-<k>.json``
 (with the replayable MuJoCo state beside it, ``trial-<k>.qpos.npy``) and never redone: a rerun
@@ -34,6 +35,7 @@ from ..sim.simulator import SimConfig, Simulator, Trajectory
 from ..worlds.world import LEVELS, World
 from .guidance import GlobalPath, GuidanceConfig, PathFollower, plan_path
 from .methods import NavMethod
+from .route_set import RouteSet
 from .routes import Route, RouteConfig, world_routes
 from .table import navigation_summary
 from .terrain import FieldSettings, RouteTerrain, route_region
@@ -62,6 +64,9 @@ class BenchmarkConfig:
     """the robot that drives (``sim.robots.parse_robot``: a name, a file or random[:RANGES], one draw per world)"""
     guidance: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)
     """the global path the planner follows (none by default: straight for the goal)"""
+    route_set: RouteSet | None = None
+    """certified routes (``route_set.load_route_set``) to drive instead of ``routes.world_routes``, certified for
+    ``robot``; its hash joins every trial's settings"""
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -69,12 +74,28 @@ class BenchmarkConfig:
         unknown = [lv for lv in self.levels if lv not in LEVELS]
         if unknown or not self.levels:
             raise ConfigError(f"--levels: unknown or no level {unknown} (choose from {', '.join(LEVELS)})")
-        parse_robot(self.robot)
+        robot = parse_robot(self.robot).describe()
+        if self.route_set is not None and json.loads(json.dumps(robot)) != self.route_set.robot:
+            raise InputError(f"certified for robot {_robot_label(self.route_set.robot)}, --robot {self.robot} drives "
+                             f"{_robot_label(robot)}", self.route_set.path)
+
+    def routes_of(self, world: World) -> list[Route]:
+        """The ``trials`` routes of ``world``: the route set's (checked against the world's content hash) when one is
+        given, else ``routes.world_routes``."""
+        if self.route_set is not None:
+            return self.route_set.routes_for(world, self.trials)
+        return world_routes(world, self.trials, self.routes)
 
     def sim_for(self, world: World) -> SimConfig:
         """The simulator settings with the robot that drives ``world``."""
         robot = parse_robot(self.robot).for_world(f"{world.seed}/{world.content_hash()}")
         return dataclasses.replace(self.sim, vehicle=robot)
+
+
+def _robot_label(described: dict) -> str:
+    """A robot's name (``RobotChoice.describe``), or its family."""
+    robot = described.get("robot")
+    return robot.get("name", "?") if isinstance(robot, dict) else f"random:{described.get('family', '')}"
 
 
 def method_slug(name: str) -> str:
@@ -174,14 +195,16 @@ def chosen_worlds(worlds: list[World], config: BenchmarkConfig) -> list[World]:
     return chosen
 
 
-def _checked(methods: list[NavMethod], settings: dict) -> dict:
-    """``settings`` as a trial file holds it (tuples become lists); InputError when there is no method or two
-    methods share a name."""
+def _checked(methods: list[NavMethod], settings: dict, config: BenchmarkConfig) -> dict:
+    """``settings`` as a trial file holds it (tuples become lists), with the route set's hash (``route_set``) when
+    one is driven; InputError when there is no method or two methods share a name."""
     if not methods:
         raise InputError("no method to run (give --run RUN, or keep the bicycle reference)")
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise InputError(f"two methods share a name: {names} (give each run once)")
+    if config.route_set is not None:
+        settings = {**settings, "route_set": config.route_set.hash}
     return json.loads(json.dumps(settings))
 
 
@@ -203,7 +226,8 @@ def _route_trials(world: World, k: int, route: Route, methods: list[NavMethod], 
                          route_region(world, route, config.field.margin_m))
         for m in todo:
             result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config, path)
-            record = {"method": m.name, "trial": k, **result.record, **extra,
+            record = {"method": m.name, "trial": k, **result.record, "level": route.level or world.level,
+                      "world_level": world.level, **extra,
                       "exploration": exploration.summary(), "settings": own[m.name]}
             _save_qpos(paths[m.name].with_suffix(".qpos.npy"), result.trajectory.qpos)
             write_json(paths[m.name], record)
@@ -221,8 +245,8 @@ def run_route(world: World, k: int, methods: list[NavMethod], make_planner: Plan
     """One worker's share of a benchmark spread over processes: every method's trial on route ``k`` of
     ``world`` that is not finished in ``out`` under ``settings`` (as :func:`run_benchmark` drives it), without
     navigation.json. Returns how many trials were driven."""
-    settings = _checked(methods, settings)
-    route = world_routes(world, config.trials, config.routes)[k]
+    settings = _checked(methods, settings, config)
+    route = config.routes_of(world)[k]
     progress = Progress("navigate", "trial", enabled=False)
     return _route_trials(world, k, route, methods, make_planner, terrain, Path(out), config, settings, progress)[1]
 
@@ -237,14 +261,14 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
     every trial in OUT is deleted first). ``progress`` counts trials and notes each one driven."""
     out = Path(out)
     progress = progress or Progress("navigate", "trial", enabled=False)
-    settings = _checked(methods, settings)
+    settings = _checked(methods, settings, config)
     chosen = chosen_worlds(worlds, config)
     if not resume:
         shutil.rmtree(out / "trials", ignore_errors=True)
     records, described, ran = [], [], 0
     progress.start(len(chosen) * config.trials * len(methods))
     for world in chosen:
-        routes = world_routes(world, config.trials, config.routes)
+        routes = config.routes_of(world)
         described.append({"name": world.name, "level": world.level, "source": world.source, "kind": world.kind,
                           "routes": [r.to_dict() for r in routes]})
         for k, route in enumerate(routes):

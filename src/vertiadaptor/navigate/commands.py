@@ -25,6 +25,7 @@ from ..worlds.world import World, load_worlds
 from .benchmark import BenchmarkConfig, PlannerFactory, chosen_worlds, run_benchmark, run_route, trial_path
 from .guidance import GuidanceConfig
 from .methods import AdaptMode, NavMethod, bicycle_method
+from .route_set import load_route_set
 from .routes import RouteConfig
 from .table import table_markdown
 from .terrain import FieldSettings, RouteTerrain, check_run_codes
@@ -67,6 +68,9 @@ class NavigateCommand(LongOptions):
     robot: str = "nominal"
     """the robot that drives: a name (nominal, target), a .json / .toml robot file, or random[:RANGES] (one
     draw per world); see docs/simulator.md"""
+    route_set: Path | None = None
+    """a route-set file of `vertiadaptor routes certify` for these worlds and --robot: drive its certified routes
+    (a route's level is its grade) instead of the worlds' own or generated ones"""
     fields: Path | None = None
     """cache of the routes' embedding fields (default OUT/fields; benchmarks of the same worlds, routes and SWAEs
     can share one)"""
@@ -96,8 +100,9 @@ class NavigateCommand(LongOptions):
     @property
     def benchmark(self) -> BenchmarkConfig:
         levels = tuple(lv.strip() for lv in self.levels.split(",") if lv.strip())
+        route_set = None if self.route_set is None else load_route_set(self.route_set)
         return BenchmarkConfig(levels, self.trials, self.trial, self.routes, self.field, robot=self.robot,
-                               guidance=self.guidance)
+                               guidance=self.guidance, route_set=route_set)
 
 
 def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> list[NavMethod]:

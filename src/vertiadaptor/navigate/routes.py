@@ -59,20 +59,26 @@ class RouteConfig:
 
 @dataclasses.dataclass(frozen=True)
 class Route:
-    """One start/goal pair of a world; ``start_yaw`` faces the goal."""
+    """One start/goal pair of a world and the yaw the vehicle starts with."""
 
     world: str
     index: int
     start: tuple[float, float]
     goal: tuple[float, float]
     source: str
-    """"verti-bench" (the world's own pair) or "hardest-region" (generated)"""
+    """"verti-bench" (the world's own pair), "hardest-region" (generated) or "certified" (a route set's,
+    ``navigate.certify``)"""
     crosses: tuple[float, float] | None = None
     """centre of the hardest region the route crosses (generated routes)"""
+    start_yaw: float | None = None
+    """start yaw (rad); None (given or left out) becomes the yaw facing the goal"""
+    level: str | None = None
+    """the route's own difficulty level (a certified route's grade); None: the world's level counts"""
 
-    @property
-    def start_yaw(self) -> float:
-        return math.atan2(self.goal[1] - self.start[1], self.goal[0] - self.start[0])
+    def __post_init__(self) -> None:
+        if self.start_yaw is None:
+            yaw = math.atan2(self.goal[1] - self.start[1], self.goal[0] - self.start[0])
+            object.__setattr__(self, "start_yaw", yaw)
 
     @property
     def length_m(self) -> float:
