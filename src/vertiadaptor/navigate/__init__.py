@@ -3,6 +3,9 @@
 Public surface::
 
     world_routes(world, count, RouteConfig())      start/goal routes (Verti-Bench pairs or across the hardest region)
+    build_route_set(worlds, robot, count, CertifyConfig(), GradeConfig(), calibrate_on=TRAIN_WORLDS)
+                                                   certified routes (drives from rest, replayed), graded -> a route set
+    load_route_set(path)                           a route-set file, checked (BenchmarkConfig(route_set=...) drives it)
     explore(sim, route, seconds, seed, encode)     the exploration drive and its adaptation examples
     run_trial(sim, route, planner, predictor, TrialConfig(), online, terrain)   one trial -> record
     NavMethod, AdaptMode, bicycle_method           a model plus when it adapts (once, every:Ns, none, rls)
@@ -12,14 +15,18 @@ Public surface::
                                                    one route's trials (a worker's share) -> trials driven
     navigation_table(records)                      the paper's table per level
 
-CLI: ``vertiadaptor navigate`` (``vertiadaptor.navigate.commands``); rules in docs/navigation.md.
+CLI: ``vertiadaptor navigate`` (``vertiadaptor.navigate.commands``), ``vertiadaptor routes certify``
+(``vertiadaptor.navigate.routes_command``); rules in docs/navigation.md.
 """
 
 from .benchmark import BenchmarkConfig, run_benchmark, run_route
+from .certify import CertifyConfig
 from .methods import AdaptMode, NavMethod, bicycle_method
+from .route_set import GradeConfig, build_route_set, load_route_set
 from .routes import Route, RouteConfig, world_routes
 from .table import navigation_table
 from .trial import TrialConfig, explore, run_trial
 
-__all__ = ["BenchmarkConfig", "run_benchmark", "run_route", "AdaptMode", "NavMethod", "bicycle_method", "Route",
+__all__ = ["BenchmarkConfig", "run_benchmark", "run_route", "CertifyConfig", "GradeConfig", "build_route_set",
+           "load_route_set", "AdaptMode", "NavMethod", "bicycle_method", "Route",
            "RouteConfig", "world_routes", "navigation_table", "TrialConfig", "explore", "run_trial"]
