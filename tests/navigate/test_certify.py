@@ -6,11 +6,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from vertiadaptor import cli
+from vertiadaptor import cli, navigate
 from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.files import write_json
 from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark
@@ -27,6 +28,7 @@ from vertiadaptor.sim.simulator import SimConfig, Simulator, drive
 from vertiadaptor.worlds.classes import Hardness
 from vertiadaptor.worlds.world import World
 
+SHIPPED = Path(navigate.__file__).with_name("route_sets")
 SMALL = CertifyConfig(length_m=4.0, goal_radius_m=1.0, margin_m=2.5, candidates=3, drive_s=10.0, path_stride=3)
 """routes of 4 m on 16 m worlds: a candidate is ~30 control steps"""
 
@@ -208,6 +210,19 @@ def test_the_command_writes_the_same_file_for_the_same_inputs(calibration_worlds
     assert world["certified_share"] == 1 / world["candidates"] and summary["hash"] == data["hash"]
     assert cli.main(["routes", "certify", "--worlds", str(tmp_path / "test"), "--out", str(tmp_path / "c.json")]) == 2
     assert "--calibrate-on" in capsys.readouterr().err
+    drive = ["navigate", "--worlds", str(tmp_path / "test"), "--out", str(tmp_path / "nav"), "--route-set",
+             str(tmp_path / "a.json"), "--levels", "medium", "--trials", "1", "--explore-s", "1", "--timeout-s", "5",
+             "--goal-radius-m", "1", "--mppi.samples", "8", "--mppi.horizon", "4", "--no-figures", "--no-progress",
+             "--json"]
+    assert cli.main(drive) == 0
+    trial = json.loads((tmp_path / "nav" / "trials" / test_world.name / "bicycle" / "trial-00.json").read_text())
+    route = data["worlds"][0]["routes"][0]
+    assert (trial["route"]["start"], trial["route"]["goal"]) == (route["start"], route["goal"])
+    assert trial["level"] == route["grade"]["level"] and trial["settings"]["route_set"] == data["hash"]
+    capsys.readouterr()
+    assert cli.main([*drive, "--robot", "target"]) == 2
+    assert capsys.readouterr().err == f"error: {tmp_path / 'a.json'}: certified for robot nominal, --robot target " \
+                                      "drives target\n"
 
 
 def test_the_benchmark_drives_exactly_the_route_sets_routes(calibrated, calibration_worlds, stand_in, tmp_path):
@@ -238,3 +253,33 @@ def test_the_benchmark_drives_exactly_the_route_sets_routes(calibrated, calibrat
     with pytest.raises(InputError, match="certified for robot nominal, --robot target"):
         BenchmarkConfig(robot="target", route_set=route_set)
     assert parse_robot("nominal").describe()["robot"]["name"] == "nominal"
+
+
+@pytest.mark.parametrize("robot", ["nominal", "target"])
+def test_the_shipped_route_sets_are_of_the_packaged_unseen_verti_bench_worlds(robot):
+    shipped = SHIPPED / f"verti-bench-test-{robot}.json"
+    data, route_set = read_route_set(shipped)
+    calibration, _ = read_route_set(SHIPPED / f"verti-bench-train-{robot}.json")
+    assert data["grading"]["thresholds"] == calibration["grading"]["thresholds"]
+    assert data["grading"]["calibration"]["route_set"] == calibration["hash"]
+    assert {w["name"] for w in calibration["worlds"]}.isdisjoint(route_set.worlds)
+    BenchmarkConfig(robot=robot, route_set=route_set)  # certified for this robot
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["nominal", "target"])
+def test_the_shipped_route_sets_match_the_imported_worlds_and_replay(robot, tmp_path):
+    from vertiadaptor.worlds.verti_bench import PACKAGED, import_world
+    data, route_set = read_route_set(SHIPPED / f"verti-bench-test-{robot}.json")
+    for world_id in (11, 62, 92):  # the navigation preset's unseen worlds, imported as it imports them
+        # through a file, as navigate reads it (a freshly imported world holds float64 start/goal pairs)
+        world = World.load(import_world(PACKAGED, world_id, hidden="default").save(tmp_path / "w"))
+        if route_set.worlds[world.name][1]:
+            assert route_set.routes_for(world, 1)[0].source == "certified"
+            if world_id == 11:  # one certificate replayed: it still arrives
+                cert = next(w for w in data["worlds"] if w["name"] == world.name)["routes"][0]["certificate"]
+                traj = replay(world, cert)
+                assert traj.outcome == "ok" and math.hypot(*(traj.pose[-1, :2] - cert["goal"])) <= 1.5
+        else:
+            with pytest.raises(InputError, match="no certified route"):
+                route_set.routes_for(world, 1)

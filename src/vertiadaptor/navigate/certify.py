@@ -2,9 +2,9 @@
 "Certified routes").
 
 A **candidate** of a world is a drive from rest: candidate ``c`` draws, from the seed
-``[CertifyConfig.seed, world seed, c]``, a start (x, y) uniform in the square ``margin_m + length_m`` inside the edge (so the goal, less than
-``length_m`` from it, keeps ``margin_m``), a
-start yaw uniform in [-pi, pi) and a policy seed; the policy is the paper's sinusoidal exploration
+``[CertifyConfig.seed, world seed, c]``, a start (x, y) uniform in the square ``margin_m + length_m`` inside
+the edge (so the goal, less than ``length_m`` from it, keeps ``margin_m``), a start yaw uniform in
+[-pi, pi) and a policy seed; the policy is the paper's sinusoidal exploration
 (``sim.SinusoidExploration`` drawn from the policy seed) with its steering scaled to ``steer_amplitude`` (so
 the car wanders but gets somewhere), and the policy seed also seeds the robot's pose noise. The drive stops
 at the first step whose straight-line distance from the start reaches ``length_m``: that pose's (x, y) is the

@@ -3,9 +3,10 @@
 
 **Grade.** A certified route's certified path (``certify``) is resampled every ``GradeConfig.step_m`` along
 its xy polyline; at those points: ``slope_mean_deg`` / ``slope_max_deg`` (``World.slope_deg`` at the nearest
-cell), ``roughness_cm`` (the mean of the local root-mean-square of the height residual from its box mean, both
-boxes ``window_m`` rounded to an odd number of cells), ``deformable_share`` (points over a non-rigid patch) and ``softness`` (mean softness
-step: rigid 0, hard 1, medium 2, soft 3, as ``routes.difficulty_map``). The difficulty score is
+cell), ``roughness_cm`` (the mean of the local root-mean-square of the height residual from its box mean,
+both boxes ``window_m`` rounded to an odd number of cells), ``deformable_share`` (points over a non-rigid
+patch) and ``softness`` (mean softness step: rigid 0, hard 1, medium 2, soft 3, as ``routes.difficulty_map``).
+The difficulty score is
 ``slope_mean_deg + roughness_deg_per_cm * roughness_cm + softness_deg * softness``, and the level ``low``
 below the first threshold, ``medium`` below the second, else ``high``.
 
