@@ -110,9 +110,30 @@ def test_the_planner_gets_the_arguments_and_the_predictor():
     before = pose_at(0.5)
     recovering.act(pose_at(1.0), GOAL, previous_pose=before, history="h")
     pose, previous, options = planner.acts[0]
-    assert torch.equal(pose, pose_at(1.0)) and previous is before and options == {"history": "h"}
+    assert torch.equal(pose, pose_at(1.0)) and previous is before and options == {"history": "h", "elapsed_steps": 1}
     recovering.set_predictor("model")
     assert planner.predictors == ["model"]
+
+
+def test_a_slow_planner_called_every_few_steps_is_judged_over_the_same_seconds():
+    """Called every 4 control steps (a realtime trial whose plans take 4 periods): the 20-step window is 5
+    calls, the 15-step manoeuvre ends on the 4th call after it starts (16 steps), and plan shows it."""
+    planner = Scripted((0.3, 1.0))
+    planner.plan = torch.tensor([[0.3, 1.0]] * 10)
+    recovering = RecoveringPlanner(planner)
+    by_planner = []
+    for call in range(12):
+        before = len(planner.acts)
+        recovering.act(pose_at(3.0), GOAL, elapsed_steps=4)
+        by_planner.append(len(planner.acts) > before)
+        if call == 5:  # the manoeuvre started at this call, at t = 24: 15 steps of it left
+            assert torch.equal(recovering.plan, torch.tensor([[-1.0, 3.0]] * 15))
+    # t = 4, 8, ..., 20: 5 poses; at t = 24 the pose at t = 4 is 20 steps old and 0 m away: stuck
+    assert by_planner[:5] == [True] * 5 and by_planner[5] is False
+    # the manoeuvre: 15 steps left at t = 24, 11 at 28, 7 at 32, 3 at 36, 0 at 40: the planner again
+    assert by_planner[6:9] == [False] * 3 and by_planner[9] is True
+    assert [options["elapsed_steps"] for _, _, options in planner.acts] == [4] * 5 + [1, 4, 4]
+    assert torch.equal(recovering.plan, planner.plan)
 
 
 def test_no_reverse_the_speed_range_starts_at_zero():

@@ -1,17 +1,19 @@
 """Recovery when stuck: a wrapper that takes over from any planner when the car stops advancing.
 
 ``RecoveringPlanner(planner, RecoveryConfig())`` has the planner interface (``act``, ``reset``,
-``set_predictor``) and is called once a control step (``control.DT_S``); it keeps no clock, only the
-poses it is asked to act from and the commands the planner returned. Each call:
+``set_predictor``, ``plan``). It keeps no clock: each ``act`` says how many control steps (``control.DT_S``)
+passed since the call before (``elapsed_steps``, 1 when it plans every step; more in a realtime trial, where
+a slow planner is called only when its last plan applies), and it sees only the poses it is asked to act
+from and the commands the planner returned. Each call, at time t (the sum of the elapsed steps):
 
-1. during a manoeuvre: the manoeuvre's command, for ``manoeuvre_s`` in all (the call that started it
-   included); the call after its last step resets the planner (its warm start was planned for the
-   stuck pose) and hands control back;
-2. otherwise the pose joins a window of the last W + 1 poses (W = ``window_s`` / DT_S) and the
-   planner's commands a window of its last W. With both full, if the xy displacement from the window's
-   first pose to this one is below ``min_progress_m`` while those W commands asked for a mean speed of
-   at least ``min_command_mps``, a manoeuvre starts and both windows are emptied (the next check is
-   W calls after the hand-back); else the planner acts.
+1. during a manoeuvre: the manoeuvre's command, for ``manoeuvre_s`` in all (counted in elapsed steps, the
+   call that started it included); the call after its end resets the planner (its warm start was planned
+   for the stuck pose) and hands control back;
+2. otherwise (t, pose) joins the window of poses and (t, speed) the window of the planner's commands. Once
+   the window spans at least W = ``window_s`` / DT_S steps, if the xy displacement from the latest pose at
+   least W steps old to this one is below ``min_progress_m`` while the commands of those W steps asked
+   for a mean speed of at least ``min_command_mps``, a manoeuvre starts and both windows are emptied (the
+   next check is W steps after the hand-back); else the planner acts.
 
 The manoeuvre is ``[s, speed_mps]`` with s = -``steer`` * sign(the planner's last steer) (+``steer``
 after a straight command): the steering opposite to the last. The simulator's speed range
@@ -91,51 +93,74 @@ class RecoveringPlanner:
     def reset(self) -> None:
         """New trial: reset the planner and forget the windows, any manoeuvre and the count."""
         self.planner.reset()
-        self._xy: collections.deque[tuple[float, float]] = collections.deque(maxlen=self.config.window_steps + 1)
-        self._speeds: collections.deque[float] = collections.deque(maxlen=self.config.window_steps)
+        self._time = 0
+        self._xy: collections.deque[tuple[int, float, float]] = collections.deque()
+        self._speeds: collections.deque[tuple[int, float]] = collections.deque()
         self._last_steer = 0.0
         self._manoeuvre_left = 0
         self._hand_back = False
         self.recoveries = 0
+
+    @property
+    def plan(self) -> torch.Tensor:
+        """The sequence in force ``(H, 2)``: the manoeuvre's command for its remaining steps, else the planner's
+        plan."""
+        if self._manoeuvre_left > 0:
+            return self._command()[None].expand(self._manoeuvre_left, 2).clone()
+        return self.planner.plan
 
     def set_predictor(self, predictor: Predictor) -> None:
         """Hand ``predictor`` to the planner."""
         self.planner.set_predictor(predictor)
 
     def act(self, pose: torch.Tensor, goal: torch.Tensor, previous_pose: torch.Tensor | None = None,
-            **options) -> torch.Tensor:
-        """Command ``(2,)`` [steer, speed] for world pose ``(6,)`` and goal: the manoeuvre's, or the planner's
-        (``act(pose, goal, previous_pose=previous_pose, **options)``)."""
+            elapsed_steps: int = 1, **options) -> torch.Tensor:
+        """Command ``(2,)`` [steer, speed] for world pose ``(6,)`` and goal, ``elapsed_steps`` control steps
+        after the call before: the manoeuvre's, or the planner's (``act(pose, goal,
+        previous_pose=previous_pose, elapsed_steps=elapsed_steps, **options)``)."""
+        if elapsed_steps < 1:
+            raise ValueError(f"elapsed_steps must be >= 1, got {elapsed_steps}")
+        self._time += elapsed_steps
         if self._manoeuvre_left > 0:
-            return self._manoeuvre()
+            self._manoeuvre_left = max(self._manoeuvre_left - elapsed_steps, 0)
+            if self._manoeuvre_left > 0:
+                return self._command()
+            self._hand_back = True
         if self._hand_back:
             self.planner.reset()
             self._hand_back = False
+            self._xy.clear()
+            self._speeds.clear()
+            elapsed_steps = 1  # the planner starts afresh: its warm start was reset
         xy = torch.as_tensor(pose).reshape(-1)[:2].tolist()
-        self._xy.append((xy[0], xy[1]))
+        self._xy.append((self._time, xy[0], xy[1]))
         if self._stuck():
             self._xy.clear()
             self._speeds.clear()
             self.recoveries += 1
             self._manoeuvre_left = self.config.manoeuvre_steps
-            return self._manoeuvre()
-        u = self.planner.act(pose, goal, previous_pose=previous_pose, **options)
+            return self._command()
+        u = self.planner.act(pose, goal, previous_pose=previous_pose, elapsed_steps=elapsed_steps, **options)
         steer, speed = torch.as_tensor(u).reshape(-1).tolist()
         self._last_steer = steer
-        self._speeds.append(speed)
+        self._speeds.append((self._time, speed))
         return u
 
     def _stuck(self) -> bool:
-        c = self.config
-        if len(self._xy) <= c.window_steps:
+        """Whether the window shows W steps of commanded motion with too little displacement (module docstring)."""
+        c, now = self.config, self._time
+        old = [entry for entry in self._xy if entry[0] <= now - c.window_steps]
+        if not old:
             return False
-        (x0, y0), (x1, y1) = self._xy[0], self._xy[-1]
-        return math.hypot(x1 - x0, y1 - y0) < c.min_progress_m and sum(self._speeds) / len(self._speeds) \
-            >= c.min_command_mps
+        while self._xy[0][0] < old[-1][0]:  # keep the latest pose at least W steps old as the window's start
+            self._xy.popleft()
+        _, x0, y0 = self._xy[0]
+        _, x1, y1 = self._xy[-1]
+        commanded = [v for t, v in self._speeds if t >= now - c.window_steps]
+        return bool(commanded) and math.hypot(x1 - x0, y1 - y0) < c.min_progress_m \
+            and sum(commanded) / len(commanded) >= c.min_command_mps
 
-    def _manoeuvre(self) -> torch.Tensor:
-        """One step of the manoeuvre; after its last the next ``act`` hands back to the planner."""
-        self._manoeuvre_left -= 1
-        self._hand_back = self._manoeuvre_left == 0
+    def _command(self) -> torch.Tensor:
+        """The manoeuvre's command: the steering opposite to the last, at the manoeuvre's speed."""
         steer = -math.copysign(self.config.steer, self._last_steer) if self._last_steer != 0 else self.config.steer
         return torch.tensor([steer, self.config.speed_mps], dtype=torch.float32)
