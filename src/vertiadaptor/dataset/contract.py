@@ -25,9 +25,15 @@ step *before* each transition, ``world_to_body_delta(pose_{t-1}, pose_t)``. Insi
 a window that is in the window; for its first pose a batch may carry
 ``previous_pose`` ``(F, N, 6)``: the pose one step before ``pose[:, :, 0]``, or
 ``pose[:, :, 0]`` itself where the window starts an episode (the vehicle starts
-at rest). A sampler that does not provide it leaves it None, and
-:meth:`TrajectoryBatch.with_previous_pose` then spends the first pose of each
-window as the previous one. Pose-only methods ignore it.
+at rest). Methods with a command history (``command_history = n``) read the
+n commands applied before each transition; a batch may carry
+``previous_controls`` ``(F, N, H, 2)``: the H = :data:`COMMAND_HISTORY` commands
+applied before ``control[:, :, 0]``, oldest first, zeros before an episode's
+first step (the robot starts at rest under a zero command, the value the
+simulator's latency queue starts with). A sampler that does not provide them
+leaves them None, and :meth:`TrajectoryBatch.with_history` then spends the
+first transitions of each window as the history. Methods without a history
+ignore both.
 
 Implementations: ``sampler.DatasetSampler`` (a dataset store) and
 ``synthetic.SyntheticSampler`` (a synthetic family); ``sampler.open_sampler``
@@ -47,6 +53,21 @@ EMBED_DIM = 64
 """Raw embedding floats per modality (SWAE latent size)."""
 RAW_EMBED_DIM = 2 * EMBED_DIM
 """Raw embedding floats per sample: elevation (first 64) then semantic (last 64)."""
+COMMAND_HISTORY = 10
+"""commands before each window or transition that the data carries (``previous_controls``); a model with a
+command history of n <= this reads the last n"""
+
+
+def commands_before(history: torch.Tensor, controls: torch.Tensor, n: int) -> torch.Tensor:
+    """The ``n`` commands applied before each of ``controls`` ``(..., T, 2)``, oldest first, ``(..., T, n, 2)``:
+    the last of ``history`` ``(..., H, 2)`` (the commands before ``controls[..., 0, :]``, H >= n) and then the
+    earlier ``controls``."""
+    if history.shape[-2] < n or history.shape[:-2] != controls.shape[:-2] or history.shape[-1] != 2:
+        raise ValueError(f"a history of {n} commands before controls {tuple(controls.shape)} needs (..., >= {n}, 2) "
+                         f"commands, got {tuple(history.shape)}")
+    T = controls.shape[-2]
+    full = torch.cat([history[..., history.shape[-2] - n:, :], controls], dim=-2)  # (..., n + T, 2)
+    return full.unfold(-2, n, 1)[..., :T, :, :].transpose(-1, -2)
 
 
 class NonFiniteDataError(InputError, ValueError):
@@ -71,54 +92,71 @@ class TrajectoryBatch:
     embedding: torch.Tensor  # (F, N, L, 128)
     world_ids: torch.Tensor | None = None  # (F,) optional, for logging
     previous_pose: torch.Tensor | None = None  # (F, N, 6) optional: the pose one step before pose[:, :, 0]
+    previous_controls: torch.Tensor | None = None  # (F, N, H, 2) optional: the commands before control[:, :, 0]
 
     def __post_init__(self) -> None:
         F, N, L1, six = self.pose.shape
         if six != 6 or self.control.shape != (F, N, L1 - 1, 2) or \
                 self.embedding.shape[:3] != (F, N, L1 - 1) or self.embedding.dim() != 4 or \
-                (self.previous_pose is not None and self.previous_pose.shape != (F, N, 6)):
+                (self.previous_pose is not None and self.previous_pose.shape != (F, N, 6)) or \
+                (self.previous_controls is not None and (self.previous_controls.dim() != 4
+                                                         or self.previous_controls.shape[:2] != (F, N)
+                                                         or self.previous_controls.shape[-1] != 2)):
             raise ValueError(
                 f"TrajectoryBatch shapes pose {tuple(self.pose.shape)}, control {tuple(self.control.shape)}, "
                 f"embedding {tuple(self.embedding.shape)}, previous_pose "
-                f"{None if self.previous_pose is None else tuple(self.previous_pose.shape)} do not match "
-                "(F,N,L+1,6), (F,N,L,2), (F,N,L,E), (F,N,6)")
+                f"{None if self.previous_pose is None else tuple(self.previous_pose.shape)}, previous_controls "
+                f"{None if self.previous_controls is None else tuple(self.previous_controls.shape)} do not match "
+                "(F,N,L+1,6), (F,N,L,2), (F,N,L,E), (F,N,6), (F,N,H,2)")
 
     @property
     def length(self) -> int:
         return self.control.shape[2]
 
+    def _map(self, fn) -> "TrajectoryBatch":
+        return TrajectoryBatch(fn(self.pose), fn(self.control), fn(self.embedding), self.world_ids,
+                               None if self.previous_pose is None else fn(self.previous_pose),
+                               None if self.previous_controls is None else fn(self.previous_controls))
+
     def to(self, device: torch.device | str) -> "TrajectoryBatch":
-        return TrajectoryBatch(self.pose.to(device), self.control.to(device), self.embedding.to(device),
-                               None if self.world_ids is None else self.world_ids.to(device),
-                               None if self.previous_pose is None else self.previous_pose.to(device))
+        moved = self._map(lambda t: t.to(device))
+        return moved if self.world_ids is None else dataclasses.replace(moved, world_ids=self.world_ids.to(device))
 
     def select(self, trajectories: slice) -> "TrajectoryBatch":
-        return TrajectoryBatch(self.pose[:, trajectories], self.control[:, trajectories],
-                               self.embedding[:, trajectories], self.world_ids,
-                               None if self.previous_pose is None else self.previous_pose[:, trajectories])
+        return self._map(lambda t: t[:, trajectories])
 
-    def with_previous_pose(self) -> "TrajectoryBatch":
-        """This batch if it has ``previous_pose``; else the windows without their first transition, whose
-        first pose becomes ``previous_pose`` (L - 1 transitions per window; needs L >= 2)."""
-        if self.previous_pose is not None:
+    def with_history(self, commands: int = 0) -> "TrajectoryBatch":
+        """This batch if it has ``previous_pose`` and at least ``commands`` previous commands; else the windows
+        without their first s = max(1, ``commands``) transitions, which become the history: pose s - 1 the
+        previous pose, controls 0 .. s - 1 the last previous commands (L - s transitions per window; needs
+        L > s)."""
+        if self.previous_pose is not None and (commands == 0 or (self.previous_controls is not None
+                                                                 and self.previous_controls.shape[2] >= commands)):
             return self
-        if self.length < 2:
-            raise ValueError("windows of one transition have no previous pose to spare")
-        return TrajectoryBatch(self.pose[:, :, 1:], self.control[:, :, 1:], self.embedding[:, :, 1:],
-                               self.world_ids, self.pose[:, :, 0])
+        spent = max(1, commands)
+        if self.length <= spent:
+            raise ValueError(f"windows of {self.length} transitions have no history of {spent} to spare")
+        history = self.control[:, :, :spent] if self.previous_controls is None else \
+            torch.cat([self.previous_controls, self.control[:, :, :spent]], dim=2)
+        return TrajectoryBatch(self.pose[:, :, spent:], self.control[:, :, spent:], self.embedding[:, :, spent:],
+                               self.world_ids, self.pose[:, :, spent - 1], history)
 
     def transitions(self) -> "Transitions":
-        """All one-step transitions, per world: fields shaped ``(F, N*L, ·)`` (with ``previous_pose`` when
-        the batch has it)."""
+        """All one-step transitions, per world: fields shaped ``(F, N*L, ·)`` (with ``previous_pose`` and
+        ``previous_controls`` ``(F, N*L, H, 2)`` when the batch has them)."""
         F, N, L = self.control.shape[:3]
         previous = None if self.previous_pose is None else \
             torch.cat([self.previous_pose[:, :, None], self.pose[:, :, :-2]], dim=2).reshape(F, N * L, 6)
+        commands = None if self.previous_controls is None else \
+            commands_before(self.previous_controls, self.control, self.previous_controls.shape[2]).reshape(
+                F, N * L, -1, 2)
         return Transitions(
             pose=self.pose[:, :, :-1].reshape(F, N * L, 6),
             control=self.control.reshape(F, N * L, 2),
             embedding=self.embedding.reshape(F, N * L, -1),
             next_pose=self.pose[:, :, 1:].reshape(F, N * L, 6),
             previous_pose=previous,
+            previous_controls=commands,
         )
 
 
@@ -129,8 +167,11 @@ class Transitions:
     pose, next_pose ``(..., M, 6)`` world poses; control ``(..., M, 2)``;
     embedding ``(..., M, 128)``; optional previous_pose ``(..., M, 6)``: the
     world pose one step before ``pose`` (equal to it at an episode start), for
-    velocity-aware methods. Leading dims ``...`` are independent problems
-    (e.g. worlds): each gets its own coefficients.
+    velocity-aware methods; optional previous_controls ``(..., M, H, 2)``: the
+    H commands applied before ``control``, oldest first (zeros before an
+    episode's first step), for methods with a command history. Leading dims
+    ``...`` are independent problems (e.g. worlds): each gets its own
+    coefficients.
     """
 
     pose: torch.Tensor
@@ -138,28 +179,36 @@ class Transitions:
     embedding: torch.Tensor
     next_pose: torch.Tensor
     previous_pose: torch.Tensor | None = None
+    previous_controls: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         lead = self.pose.shape[:-1]
         if (self.pose.shape[-1] != 6 or self.next_pose.shape != self.pose.shape
                 or self.control.shape != (*lead, 2) or self.embedding.shape[:-1] != lead
-                or (self.previous_pose is not None and self.previous_pose.shape != self.pose.shape)):
+                or (self.previous_pose is not None and self.previous_pose.shape != self.pose.shape)
+                or (self.previous_controls is not None and (self.previous_controls.shape[:-2] != lead
+                                                            or self.previous_controls.shape[-1] != 2))):
             raise ValueError(
                 f"Transitions shapes pose {tuple(self.pose.shape)}, control {tuple(self.control.shape)}, "
                 f"embedding {tuple(self.embedding.shape)}, next_pose {tuple(self.next_pose.shape)}, previous_pose "
-                f"{None if self.previous_pose is None else tuple(self.previous_pose.shape)} do not "
-                "match (..., M, 6), (..., M, 2), (..., M, E), (..., M, 6), (..., M, 6)")
+                f"{None if self.previous_pose is None else tuple(self.previous_pose.shape)}, previous_controls "
+                f"{None if self.previous_controls is None else tuple(self.previous_controls.shape)} do not "
+                "match (..., M, 6), (..., M, 2), (..., M, E), (..., M, 6), (..., M, 6), (..., M, H, 2)")
 
     def __len__(self) -> int:
         return self.pose.shape[-2]
 
-    def _map(self, fn) -> "Transitions":
+    def _map(self, fn, commands=None) -> "Transitions":
+        """``fn`` applied to every field; to previous_controls ``commands`` (default ``fn``), which sees them
+        with one more trailing dim."""
+        commands = commands or fn
         return Transitions(fn(self.pose), fn(self.control), fn(self.embedding), fn(self.next_pose),
-                           None if self.previous_pose is None else fn(self.previous_pose))
+                           None if self.previous_pose is None else fn(self.previous_pose),
+                           None if self.previous_controls is None else commands(self.previous_controls))
 
     def check_finite(self) -> None:
         """Raise ``NonFiniteDataError`` (a ``ValueError``) naming the first non-finite field."""
-        for name in ("pose", "control", "embedding", "next_pose", "previous_pose"):
+        for name in ("pose", "control", "embedding", "next_pose", "previous_pose", "previous_controls"):
             if getattr(self, name) is not None:
                 check_finite(f"adaptation examples: {name}", getattr(self, name))
 
@@ -167,11 +216,11 @@ class Transitions:
         return self._map(lambda t: t.to(device))
 
     def slice(self, s: slice) -> "Transitions":
-        return self._map(lambda t: t[..., s, :])
+        return self._map(lambda t: t[..., s, :], lambda t: t[..., s, :, :])
 
     def reshape(self, *lead: int) -> "Transitions":
         """The same samples with leading shape ``lead`` (e.g. ``(-1,)`` pools every problem into one)."""
-        return self._map(lambda t: t.reshape(*lead, t.shape[-1]))
+        return self._map(lambda t: t.reshape(*lead, t.shape[-1]), lambda t: t.reshape(*lead, *t.shape[-2:]))
 
     def problem(self, index: int) -> "Transitions":
         """The samples of one problem of ``(P, M, ·)`` transitions, ``(M, ·)``."""
@@ -179,11 +228,17 @@ class Transitions:
 
     @classmethod
     def cat(cls, parts: list["Transitions"]) -> "Transitions":
-        """Samples of ``parts`` concatenated along M (previous poses kept only if every part has them)."""
-        fields = ["pose", "control", "embedding", "next_pose"]
+        """Samples of ``parts`` concatenated along M (previous poses, and previous commands, kept only if every
+        part has them; the commands cut to the shortest history)."""
+        fields = {f: torch.cat([getattr(p, f) for p in parts], dim=-2)
+                  for f in ("pose", "control", "embedding", "next_pose")}
         if all(p.previous_pose is not None for p in parts):
-            fields.append("previous_pose")
-        return cls(*(torch.cat([getattr(p, f) for p in parts], dim=-2) for f in fields))
+            fields["previous_pose"] = torch.cat([p.previous_pose for p in parts], dim=-2)
+        if all(p.previous_controls is not None for p in parts):
+            h = min(p.previous_controls.shape[-2] for p in parts)
+            fields["previous_controls"] = torch.cat([p.previous_controls[..., p.previous_controls.shape[-2] - h:, :]
+                                                     for p in parts], dim=-3)
+        return cls(**fields)
 
     def last(self, n: int) -> "Transitions":
         return self.slice(slice(max(len(self) - n, 0), None))

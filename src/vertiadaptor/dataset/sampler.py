@@ -25,7 +25,7 @@ import torch
 from ..control import FLIP_TILT_DEG
 from ..errors import InputError
 from ..frames import world_to_body_delta
-from .contract import EXAMPLE_SOURCES, RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
+from .contract import COMMAND_HISTORY, EXAMPLE_SOURCES, RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
 from .splits import TRAIN, VALIDATION, held_out_worlds
 from .store import DatasetStore
 from .synthetic import SyntheticFamily
@@ -40,24 +40,37 @@ class EpisodeArrays:
 
 
 class Window(NamedTuple):
-    """L consecutive transitions of an episode: poses ``(L+1, 6)``, controls ``(L, 2)``, embeddings ``(L, E)``
-    and the pose before the first, ``(6,)``."""
+    """L consecutive transitions of an episode: poses ``(L+1, 6)``, controls ``(L, 2)``, embeddings ``(L, E)``,
+    the pose before the first, ``(6,)``, and the :data:`~.contract.COMMAND_HISTORY` commands before the first,
+    oldest first ``(H, 2)``."""
 
     pose: np.ndarray
     control: np.ndarray
     embedding: np.ndarray
     previous_pose: np.ndarray
+    previous_controls: np.ndarray
 
 
 def episode_window(episode: EpisodeArrays, start: int, length: int) -> Window:
     """Transitions ``start .. start + length - 1`` of ``episode``: the one place windows (training example and
     query windows, evaluation buffers and queries) are cut from episodes. The pose before an episode's first
-    is that pose itself (an episode starts at rest)."""
+    is that pose itself and the commands before it are zeros (an episode starts at rest under a zero command,
+    what the simulator's latency queue holds at the start)."""
     if start < 0 or length < 1 or start + length > len(episode.control):
         raise ValueError(f"window {start} .. {start + length - 1} outside an episode of {len(episode.control)} "
                          "transitions")
     return Window(episode.pose[start:start + length + 1], episode.control[start:start + length],
-                  episode.embedding[start:start + length], episode.pose[max(start - 1, 0)])
+                  episode.embedding[start:start + length], episode.pose[max(start - 1, 0)],
+                  commands_before_step(episode.control, start))
+
+
+def commands_before_step(control: np.ndarray, step: int, count: int = COMMAND_HISTORY) -> np.ndarray:
+    """The ``count`` commands of ``control`` ``(T, 2)`` applied before step ``step``, oldest first ``(count, 2)``;
+    zeros before the first step."""
+    out = np.zeros((count, 2), np.float32)
+    taken = control[max(step - count, 0):step]
+    out[count - len(taken):] = taken
+    return out
 
 
 def upright_prefix(pose: np.ndarray, flip_tilt_deg: float = FLIP_TILT_DEG) -> int:
@@ -146,8 +159,10 @@ class DatasetSampler:
 
     def sample(self, num_worlds: int, num_trajectories: int, length: int, generator: torch.Generator,
                examples: int = 0, source: str = "any") -> TrajectoryBatch:
-        """TrajectoryBatch of pose (F, N, L+1, 6), control (F, N, L, 2), embedding (F, N, L, E) and
-        previous_pose (F, N, 6) (the pose before each window; its first pose at an episode start).
+        """TrajectoryBatch of pose (F, N, L+1, 6), control (F, N, L, 2), embedding (F, N, L, E),
+        previous_pose (F, N, 6) (the pose before each window; its first pose at an episode start) and
+        previous_controls (F, N, H, 2) (the H = ``COMMAND_HISTORY`` commands before each window; zeros before an
+        episode's start).
 
         F distinct worlds (uniformly, among those with room for N disjoint
         windows), then N pairwise disjoint windows of each, the first
@@ -178,12 +193,13 @@ class DatasetSampler:
                         for i, t0 in world_windows([len(e.control) for e in eps], num_trajectories, length,
                                                    generator, examples, source)]
         F, N, L = num_worlds, num_trajectories, length
-        pose, control, embedding, previous = stack_windows(windows)
+        pose, control, embedding, previous, commands = stack_windows(windows)
         index = {k: i for i, k in enumerate(self.world_keys)}
         return TrajectoryBatch(pose=pose.view(F, N, L + 1, 6), control=control.view(F, N, L, 2),
                                embedding=embedding.view(F, N, L, -1),
                                world_ids=torch.tensor([index[eligible[w]] for w in order]),
-                               previous_pose=previous.view(F, N, 6))
+                               previous_pose=previous.view(F, N, 6),
+                               previous_controls=commands.view(F, N, COMMAND_HISTORY, 2))
 
     def transitions(self, world: str) -> dict[str, np.ndarray]:
         """All one-step samples of a world in the gravity-aligned body frame:
@@ -199,10 +215,10 @@ class DatasetSampler:
                 "target": world_to_body_delta(pose, nxt)}
 
 
-def stack_windows(windows: list[Window]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def stack_windows(windows: list[Window]) -> tuple[torch.Tensor, ...]:
     """W windows of L transitions as float32 tensors: poses ``(W, L+1, 6)``, controls ``(W, L, 2)``,
-    embeddings ``(W, L, E)``, previous poses ``(W, 6)``."""
-    return tuple(torch.from_numpy(np.stack([w[f] for w in windows]).astype(np.float32)) for f in range(4))
+    embeddings ``(W, L, E)``, previous poses ``(W, 6)``, previous commands ``(W, H, 2)``."""
+    return tuple(torch.from_numpy(np.stack([w[f] for w in windows]).astype(np.float32)) for f in range(len(Window._fields)))
 
 
 def world_windows(lengths: list[int], count: int, length: int, generator: torch.Generator, examples: int = 0,

@@ -95,9 +95,10 @@ CEILING_BOUNDS = ("the ceiling is the best constant coefficient vector per probl
 
 def window(queries: QueryWindows, q: int, steps: int) -> QueryWindows:
     """Query window ``q`` alone, cut to its first ``steps`` transitions."""
-    previous = None if queries.previous_pose is None else queries.previous_pose[q:q + 1]
+    one = lambda x: None if x is None else x[q:q + 1]  # noqa: E731
     return QueryWindows(queries.pose[q:q + 1, :steps + 1], queries.control[q:q + 1, :steps],
-                        queries.embedding[q:q + 1, :steps], queries.source[q:q + 1], previous)
+                        queries.embedding[q:q + 1, :steps], queries.source[q:q + 1], one(queries.previous_pose),
+                        one(queries.previous_controls))
 
 
 def gap_closed(prior: float, buffer: float, ceiling: float) -> float | None:
@@ -114,7 +115,8 @@ def sources(recent: Sequence[int]) -> list[str]:
 def _query_rollout_windows(model, queries: QueryWindows, horizon: int) -> RolloutWindows:
     """The scored query windows as the rollout fit's windows (their first ``horizon`` steps)."""
     return RolloutWindows(queries.pose[:, :horizon + 1], queries.control[:, :horizon],
-                          queries.embedding[:, :horizon], queries.previous_pose if model.motion_input else None)
+                          queries.embedding[:, :horizon], queries.previous_pose if model.motion_input else None,
+                          queries.previous_controls if model.command_history else None)
 
 
 def _window_scores(model, world: EvalWorld, horizon: int, fit_at) -> tuple[float, list[float]]:
@@ -138,7 +140,7 @@ def _rls_predictors(model, world: EvalWorld, examples: int, rls: RLSConfig) -> d
         for start, q in windows:
             for step in range(t, start):
                 adapter.observe(drive.pose[step], drive.control[step], drive.embedding[step], drive.next_pose[step],
-                                drive.previous_pose[step])
+                                drive.previous_pose[step], drive.previous_controls[step])
             t = max(t, start)
             out[q] = adapter.predictor  # a copy of the coefficients now
     return out

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from ..control import DT_S
-from ..dataset.contract import Transitions
+from ..dataset.contract import COMMAND_HISTORY, TrajectoryBatch, Transitions
 from ..dataset.sampler import EpisodeArrays, episode_window, load_world_episodes, stack_windows
 from ..dataset.store import DatasetStore
 from ..errors import ConfigError
@@ -122,13 +122,16 @@ class EvalProtocol:
 class QueryWindows:
     """Q windows of H transitions: pose ``(Q, H+1, 6)``, control ``(Q, H, 2)``, embedding ``(Q, H, E)``;
     ``source`` ``(Q, 2)`` = (episode index in the world, start step); ``previous_pose`` ``(Q, 6)``: the pose
-    one step before each window (its first pose at an episode start), for velocity-aware methods."""
+    one step before each window (its first pose at an episode start), for velocity-aware methods;
+    ``previous_controls`` ``(Q, C, 2)``: the C commands before each window, oldest first (zeros before an
+    episode's start), for methods with a command history."""
 
     pose: torch.Tensor
     control: torch.Tensor
     embedding: torch.Tensor
     source: np.ndarray
     previous_pose: torch.Tensor | None = None
+    previous_controls: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return self.pose.shape[0]
@@ -139,12 +142,10 @@ class QueryWindows:
                                    embedding=self.embedding[:, :steps])
 
     def transitions(self) -> Transitions:
-        """All one-step samples of the windows, ``(Q*H, ·)``."""
-        Q, H = self.control.shape[:2]
-        previous = None if self.previous_pose is None else \
-            torch.cat([self.previous_pose[:, None], self.pose[:, :-2]], dim=1).reshape(Q * H, 6)
-        return Transitions(self.pose[:, :-1].reshape(Q * H, 6), self.control.reshape(Q * H, 2),
-                           self.embedding.reshape(Q * H, -1), self.pose[:, 1:].reshape(Q * H, 6), previous)
+        """All one-step samples of the windows, ``(Q*H, ·)`` (``TrajectoryBatch.transitions`` of one world)."""
+        first = lambda t: None if t is None else t[None]  # noqa: E731
+        return TrajectoryBatch(self.pose[None], self.control[None], self.embedding[None], None,
+                               first(self.previous_pose), first(self.previous_controls)).transitions().problem(0)
 
 
 @dataclasses.dataclass
@@ -205,9 +206,10 @@ def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol:
     E = episodes[0].embedding.shape[-1]
     if not starts:
         return QueryWindows(torch.zeros(0, H + 1, 6), torch.zeros(0, H, 2), torch.zeros(0, H, E),
-                            np.zeros((0, 2), int), torch.zeros(0, 6))
-    pose, control, embedding, previous = stack_windows([episode_window(episodes[i], t0, H) for i, t0 in starts])
-    return QueryWindows(pose, control, embedding, np.array(starts, int), previous)
+                            np.zeros((0, 2), int), torch.zeros(0, 6), torch.zeros(0, COMMAND_HISTORY, 2))
+    pose, control, embedding, previous, commands = stack_windows([episode_window(episodes[i], t0, H)
+                                                                  for i, t0 in starts])
+    return QueryWindows(pose, control, embedding, np.array(starts, int), previous, commands)
 
 
 def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | None,

@@ -71,12 +71,14 @@ def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: t
                                              model.delta_scale, lookup)["mse"] for m in cfg.examples_sweep}
         problems.setdefault(w.name, []).append(row)
         if w.name == shown[0] and poses is None:
-            q, previous = slice(shown[1], shown[1] + 1), w.queries.previous_pose
-            previous = None if previous is None else previous[q]
+            q = slice(shown[1], shown[1] + 1)
+            previous, commands = (None if h is None else h[q] for h in (w.queries.previous_pose,
+                                                                        w.queries.previous_controls))
             with torch.no_grad():
                 poses = adapted.rollout(w.queries.pose[q, 0], w.queries.control[q], w.queries.embedding[q],
-                                        previous_pose=previous)[0] if lookup is None else \
-                    lookup_rollout(adapted, w.queries.pose[q, 0], w.queries.control[q], lookup, previous)[0]
+                                        previous_pose=previous, previous_controls=commands)[0] if lookup is None \
+                    else lookup_rollout(adapted, w.queries.pose[q, 0], w.queries.control[q], lookup, previous,
+                                        commands)[0]
     return {name: _mean_rows(rows) for name, rows in problems.items()}, poses.tolist()
 
 

@@ -46,7 +46,7 @@ def streams(model) -> tuple[str, ...]:
 def stream_predictors(model, drive: Transitions, buffer: int, starts: Sequence[int], period: int,
                       rls: RLSConfig | None = None) -> tuple[dict[str, list[Predictor]], dict[str, list[float]]]:
     """Per mode of :func:`streams`, the predictor in effect at each of ``starts`` (steps of the contiguous
-    ``drive`` ``(M, ·)`` with previous poses, ascending, each at least ``buffer``), and each update's seconds.
+    ``drive`` ``(M, ·)`` with previous poses and commands, ascending, each at least ``buffer``), and each update's seconds.
 
     ``dagger`` re-adapts at steps ``buffer + j * period`` on the ``buffer`` transitions before them; ``rls``
     observes every transition before a start. A drive with no room for the buffer raises
@@ -72,10 +72,14 @@ def stream_predictors(model, drive: Transitions, buffer: int, starts: Sequence[i
         for t in starts:
             for s in range(seen, t):
                 timed("rls", adapter.observe, drive.pose[s], drive.control[s], drive.embedding[s], drive.next_pose[s],
-                      drive.previous_pose[s])
+                      drive.previous_pose[s], _row(drive.previous_controls, s))
             seen = max(seen, t)
             out["rls"].append(adapter.predictor)
     return out, seconds
+
+
+def _row(x: torch.Tensor | None, index: int) -> torch.Tensor | None:
+    return None if x is None else x[index]
 
 
 def _timer(seconds: dict[str, list[float]]):
@@ -105,6 +109,7 @@ class WindowPredictors:
     def __init__(self, predictors: Sequence[Predictor], steps: int):
         self.predictors, self.steps = list(predictors), steps
         self.motion_input = bool(getattr(self.predictors[0], "motion_input", False))
+        self.command_history = int(getattr(self.predictors[0], "command_history", 0))
         groups: dict[int, list[int]] = {}
         for q, p in enumerate(self.predictors):
             groups.setdefault(id(p), []).append(q)
@@ -139,18 +144,22 @@ class WindowPredictors:
         """Rows ``(Q, ·)`` or ``(Q*H, ·)`` as ``(Q, 1 or H, ·)``: the leading problem index of ``stacked``."""
         return None if x is None else x.reshape(len(self.predictors), -1, *x.shape[1:])
 
-    def predict(self, state, control, embedding, previous_pose=None) -> torch.Tensor:
+    def predict(self, state, control, embedding, previous_pose=None, previous_controls=None) -> torch.Tensor:
         if self.stacked is not None:
             self._window_of_row(state.shape[0])  # checks the row count
             return self.stacked.predict(*map(self._windows_first, (state, control, embedding)),
-                                        previous_pose=self._windows_first(previous_pose)).reshape(state.shape)
-        return self._by_group(lambda p, x, u, e, prev: p.predict(x, u, e, previous_pose=prev),
-                              state, control, embedding, previous_pose)
+                                        previous_pose=self._windows_first(previous_pose),
+                                        previous_controls=self._windows_first(previous_controls)).reshape(state.shape)
+        return self._by_group(lambda p, x, u, e, prev, cmds: p.predict(x, u, e, previous_pose=prev,
+                                                                       previous_controls=cmds),
+                              state, control, embedding, previous_pose, previous_controls)
 
-    def rollout(self, x0, controls, embeddings, previous_pose=None) -> torch.Tensor:
+    def rollout(self, x0, controls, embeddings, previous_pose=None, previous_controls=None) -> torch.Tensor:
         if self.stacked is not None:
             self._window_of_row(x0.shape[0])
-            return self.stacked.rollout(x0[:, None], controls[:, None], embeddings[:, None],
-                                        None if previous_pose is None else previous_pose[:, None])[:, 0]
-        return self._by_group(lambda p, x, u, e, prev: p.rollout(x, u, e, previous_pose=prev),
-                              x0, controls, embeddings, previous_pose)
+            one = lambda x: None if x is None else x[:, None]  # noqa: E731
+            return self.stacked.rollout(x0[:, None], controls[:, None], embeddings[:, None], one(previous_pose),
+                                        one(previous_controls))[:, 0]
+        return self._by_group(lambda p, x, u, e, prev, cmds: p.rollout(x, u, e, previous_pose=prev,
+                                                                       previous_controls=cmds),
+                              x0, controls, embeddings, previous_pose, previous_controls)

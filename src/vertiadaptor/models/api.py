@@ -34,7 +34,7 @@ import torch
 from .. import validate
 from ..checkpoints import MODEL_META, tensors_digest
 from ..control import DT_S
-from ..dataset.contract import RAW_EMBED_DIM, Transitions
+from ..dataset.contract import RAW_EMBED_DIM, TrajectoryBatch, Transitions
 from ..dataset.sampler import EpisodeArrays, episode_window, stack_windows, upright_prefix
 from ..dataset.store import DatasetStore
 from ..devices import resolve_precision, select_device
@@ -66,9 +66,11 @@ def load(run_dir: str | Path, device: str = "cpu") -> Run:
 
 def episode_transitions(episode: EpisodeArrays, start: int, steps: int) -> Transitions:
     """Transitions ``start .. start + steps - 1`` of ``episode`` (``dataset.sampler.episode_window``) as float32
-    ``(steps, ·)``, each with the pose before it (an episode's first pose before its first transition)."""
-    pose, control, embedding, before = (t[0] for t in stack_windows([episode_window(episode, start, steps)]))
-    return Transitions(pose[:-1], control, embedding, pose[1:], torch.cat([before[None], pose[:-2]]))
+    ``(steps, ·)``, each with the pose before it (an episode's first pose before its first transition) and the
+    ``COMMAND_HISTORY`` commands before it (zeros before the episode's first)."""
+    window = stack_windows([episode_window(episode, start, steps)])  # each (1, ·)
+    return TrajectoryBatch(*(t[None] for t in window[:3]), None, *(t[None] for t in window[3:])).transitions() \
+        .problem(0)
 
 
 def examples_from_arrays(poses, controls, codes=None) -> Transitions:
@@ -290,13 +292,15 @@ def world_from_heights(heights, cell_m: float, surface: str = "dirt", name: str 
 
 
 def rollout(predictor: Predictor, x0: torch.Tensor, controls: torch.Tensor, terrain: Terrain | torch.Tensor | None,
-            previous_pose: torch.Tensor | None = None, precision: str = "fp32") -> torch.Tensor:
+            previous_pose: torch.Tensor | None = None, precision: str = "fp32",
+            previous_controls: torch.Tensor | None = None) -> torch.Tensor:
     """World poses ``(K, H+1, 6)`` (float32, on the predictor's device) of K control sequences ``(K, H, 2)``
     from the pose ``x0`` ``(6,)`` or ``(K, 6)``. ``terrain``: a lookup (:func:`terrain_codes`) called at every
     predicted pose, as a planner does; codes ``(K, H, E)`` fixed in advance; or None (zeros).
     ``previous_pose`` ``(6,)`` / ``(K, 6)``: the pose one step before ``x0`` (velocity-aware methods; None: at
     rest). ``precision``: ``fp32``, ``bf16`` (the predictor under bfloat16 autocast; poses stay float32) or
-    ``auto`` (``devices.resolve_precision``)."""
+    ``auto`` (``devices.resolve_precision``). ``previous_controls`` ``(n, 2)`` / ``(K, n, 2)``: the commands
+    applied before ``x0``, oldest first (methods with a command history of n need at least n)."""
     device = _device_of(predictor)
     controls = torch.as_tensor(controls, dtype=torch.float32).to(device)
     if controls.ndim != 3 or controls.shape[-1] != 2:
@@ -305,13 +309,15 @@ def rollout(predictor: Predictor, x0: torch.Tensor, controls: torch.Tensor, terr
     x = torch.as_tensor(x0, dtype=torch.float32).to(device).expand(K, 6)
     before = None if previous_pose is None else torch.as_tensor(previous_pose, dtype=torch.float32).to(device) \
         .expand(K, 6)
+    commands = None if previous_controls is None else \
+        torch.as_tensor(previous_controls, dtype=torch.float32).to(device).expand(K, -1, 2)
     bf16 = resolve_precision(precision, device) == "bf16"
     with torch.no_grad(), (torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()):
         if not callable(terrain):
             codes = torch.zeros(K, H, RAW_EMBED_DIM, device=device) if terrain is None else \
                 torch.as_tensor(terrain, dtype=torch.float32).to(device)
-            return predictor.rollout(x, controls, codes, before).float()
-        return lookup_rollout(predictor, x, controls, terrain, before)
+            return predictor.rollout(x, controls, codes, before, commands).float()
+        return lookup_rollout(predictor, x, controls, terrain, before, commands)
 
 
 def _device_of(predictor: Predictor) -> torch.device:

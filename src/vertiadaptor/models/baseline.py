@@ -36,7 +36,7 @@ from ..dataset.contract import TrajectoryBatch, Transitions
 from ..errors import DegenerateDataError, InputError
 from .baseline_config import BaselineConfig, MLPConfig, NODEConfig
 from .basis import StackedMLP
-from .conditioning import STATE_DIM, Conditioning, motion_source
+from .conditioning import STATE_DIM, Conditioning, history_source, motion_source
 from .fine_tuning import FitResult, adapted_parameters, fine_tune
 from .losses import Objective, rollout_loss
 from .normalization import NormalizerStats
@@ -66,6 +66,18 @@ class Baseline(nn.Module):
         return self.config.motion_input
 
     @property
+    def command_history(self) -> int:
+        """Commands before the step that are inputs (the ``-hist`` baselines: 2): every call then takes them."""
+        return self.config.command_history
+
+    def _inputs(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
+                previous_pose: torch.Tensor | None, previous_controls: torch.Tensor | None):
+        """``Conditioning.inputs`` with the history this baseline reads (``ValueError`` naming it if missing)."""
+        name = self.config.method
+        return self.conditioning.inputs(pose, control, embedding, motion_source(self.motion_input, previous_pose, name),
+                                        history_source(self.command_history, previous_controls, name))
+
+    @property
     def delta_scale(self) -> torch.Tensor:
         """Target scale sigma ``(6,)``."""
         return self.conditioning.delta_scale
@@ -84,22 +96,23 @@ class Baseline(nn.Module):
 
     # ----------------------------------------------------------------- forward
     def features(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                 previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                 previous_pose: torch.Tensor | None = None,
+                 previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """mlp / maml: activations ``(B, h)`` entering the last layer (poses flattened to B; velocity-aware:
-        and previous poses ``(..., 6)``)."""
-        previous = motion_source(self.motion_input, previous_pose, self.config.method)
-        _, held, s0 = self.conditioning.inputs(pose, control, embedding, previous)
+        and previous poses ``(..., 6)``; with a command history: and previous commands ``(..., C, 2)``)."""
+        _, held, s0 = self._inputs(pose, control, embedding, previous_pose, previous_controls)
         x = torch.cat([s0, held], dim=-1)
         for w, b in zip(self.net.weights[:-1], self.net.biases[:-1]):
             x = torch.relu(torch.matmul(x, w[0]) + b[0])
         return x
 
     def normalized_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                         previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                         previous_pose: torch.Tensor | None = None,
+                         previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """Body-frame delta / sigma ``(..., 6)``: poses ``(..., 6)``, controls ``(..., 2)``, embeddings ``(..., 128)``
-        (velocity-aware: and previous poses ``(..., 6)``)."""
-        previous = motion_source(self.motion_input, previous_pose, self.config.method)
-        lead, held, s0 = self.conditioning.inputs(pose, control, embedding, previous)
+        (velocity-aware: and previous poses ``(..., 6)``; with a command history: and previous commands
+        ``(..., C, 2)``)."""
+        lead, held, s0 = self._inputs(pose, control, embedding, previous_pose, previous_controls)
         if isinstance(self.config, NODEConfig):
             pre = self.net.first_layer_partial(held, STATE_DIM)  # (1, B, h): held inputs, once per step
             rate_scale = self.delta_scale / self.config.dt_s
@@ -113,20 +126,24 @@ class Baseline(nn.Module):
 
     def predict_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
                       params: dict[str, torch.Tensor] | None = None,
-                      previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                      previous_pose: torch.Tensor | None = None,
+                      previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """Body-frame delta ``(..., 6)``, at the model's weights or at ``params`` (name -> tensor)."""
-        args = (pose, control, embedding, previous_pose)
+        args = (pose, control, embedding, previous_pose, previous_controls)
         out = self(*args) if params is None else functional_call(self, params, args)
         return out * self.delta_scale
 
     def motion_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                     previous_pose: torch.Tensor | None = None) -> torch.Tensor:
-        """:meth:`predict_delta` at the model's weights in the ``losses.DeltaFn`` order (previous pose 4th)."""
-        return self.predict_delta(pose, control, embedding, previous_pose=previous_pose)
+                     previous_pose: torch.Tensor | None = None,
+                     previous_controls: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`predict_delta` at the model's weights in the ``losses.DeltaFn`` form (the history by keyword)."""
+        return self.predict_delta(pose, control, embedding, previous_pose=previous_pose,
+                                  previous_controls=previous_controls)
 
     def example_loss(self, examples: Transitions, params: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
         """One-step loss: mean over samples, sum over outputs, of (pred/sigma - y/sigma)^2."""
-        args = (examples.pose, examples.control, examples.embedding, examples.previous_pose)
+        args = (examples.pose, examples.control, examples.embedding, examples.previous_pose,
+                examples.previous_controls)
         pred = self(*args) if params is None else functional_call(self, params, args)
         return (pred - self.conditioning.normalized_targets(examples.pose, examples.next_pose)).pow(2).sum(-1).mean()
 
@@ -189,7 +206,7 @@ class AdaptedBaseline(DeltaPredictor):
 
     def __init__(self, model: Baseline, fit: FitResult):
         self.model, self.fit = model, fit
-        self.motion_input = model.motion_input
+        self.motion_input, self.command_history = model.motion_input, model.command_history
         self.adapt_steps, self.steps_run = fit.steps, fit.steps_run
         self.loss_first, self.loss_last = fit.loss_first, fit.loss_last
         self.holdout_steps, self.holdout_losses = fit.holdout_steps, fit.holdout_losses
@@ -200,16 +217,19 @@ class AdaptedBaseline(DeltaPredictor):
         return {n: p.detach().clone() for n, p in adapted_parameters(self.model).items()}
 
     def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                      previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                      previous_pose: torch.Tensor | None = None,
+                      previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         dev = self.model.delta_scale.device
-        previous = None if previous_pose is None else previous_pose.to(dev)
+        previous, commands = (None if h is None else h.to(dev) for h in (previous_pose, previous_controls))
         return self.model.predict_delta(state.to(dev), control.to(dev), embedding.to(dev),
-                                        previous_pose=previous).to(state.dtype)
+                                        previous_pose=previous, previous_controls=commands).to(state.dtype)
 
 
 class RolloutObjective(Objective):
     """mlp / node: the rollout loss on all N windows of every world (nothing is adapted in training)."""
 
     def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
+        cfg = self.model.config
         return rollout_loss(self.model.motion_delta, self.scale, batch, self.cfg.horizon,
-                            self.cfg.rollouts_per_query, generator, motion=self.model.motion_input)
+                            self.cfg.rollouts_per_query, generator,
+                            cfg.command_history if cfg.reads_history else None)

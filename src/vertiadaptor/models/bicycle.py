@@ -143,9 +143,11 @@ class AdaptedBicycle(DeltaPredictor):
         return self._delta(a * control[..., 1], control[..., 0], b)
 
     def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
-                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                previous_pose: torch.Tensor | None = None,
+                previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """World poses ``(..., T+1, 6)`` from ``x0`` ``(..., 6)``, controls ``(..., T, 2)``; the speed lag
-        is carried from the steady state a * speed_0 (``previous_pose`` is not used)."""
+        is carried from the steady state a * speed_0 (``previous_pose`` and ``previous_controls`` are not
+        used)."""
         _check_rollout_shapes(x0, controls, embeddings)
         a, b, k = self._gains(x0)
         poses = [x0]

@@ -48,16 +48,19 @@ CHUNK = 64
 
 def _windows(queries, horizon: int, dtype: torch.dtype, device: torch.device):
     """The first ``horizon`` transitions of the windows: pose ``(Q, h+1, 6)``, control ``(Q, h, 2)``,
-    embedding ``(Q, h, E)``, previous pose ``(Q, 6)`` or None, in ``dtype`` on ``device``."""
+    embedding ``(Q, h, E)``, previous pose ``(Q, 6)`` or None, previous commands ``(Q, C, 2)`` or None, in
+    ``dtype`` on ``device``."""
     cast = lambda x: None if x is None else x.to(device, dtype)  # noqa: E731
     return (cast(queries.pose[:, :horizon + 1]), cast(queries.control[:, :horizon]),
-            cast(queries.embedding[:, :horizon]), cast(queries.previous_pose))
+            cast(queries.embedding[:, :horizon]), cast(queries.previous_pose),
+            cast(queries.previous_controls))
 
 
 def _squared_error_sum(model: VA, alpha: torch.Tensor, windows) -> torch.Tensor:
     """Sum of the squared world-pose errors of the rollouts of ``windows`` with alpha ``(k,)`` (scalar)."""
-    pose, control, embedding, previous = windows
-    traj = AdaptedVA(model, alpha).rollout(pose[:, 0], control, embedding, previous_pose=previous)
+    pose, control, embedding, previous, commands = windows
+    traj = AdaptedVA(model, alpha).rollout(pose[:, 0], control, embedding, previous_pose=previous,
+                                           previous_controls=commands)
     return pose_error(traj[:, 1:], pose[:, 1:]).pow(2).sum()
 
 
@@ -87,7 +90,8 @@ def _mse_and_grad(model: VA, alpha: torch.Tensor, windows) -> tuple[torch.Tensor
 @torch.no_grad()
 def rollout_mse(model: VA, alpha: torch.Tensor, queries, horizon: int) -> float:
     """The evaluation's ``mse`` of ``model`` with alpha ``(k,)`` on ``queries`` (pose ``(Q, H+1, 6)``,
-    control ``(Q, H, 2)``, embedding ``(Q, H, E)``, previous_pose ``(Q, 6)`` or None), steps 1..horizon."""
+    control ``(Q, H, 2)``, embedding ``(Q, H, E)``, previous_pose ``(Q, 6)`` and previous_controls ``(Q, C, 2)``
+    or None), steps 1..horizon."""
     windows = _windows(queries, horizon, model.delta_scale.dtype, model.delta_scale.device)
     return float(sum(_squared_error_sum(model, alpha, w) for w in _chunks(windows)) / _count(windows))
 

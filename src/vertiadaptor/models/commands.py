@@ -32,7 +32,8 @@ class TrainCommand(LongOptions, Generic[ModelConfig]):
     """run directory (model.safetensors/json, trainer state, tensorboard/, metrics.jsonl, result.json)"""
     method: Literal[tuple(METHODS)] = "va"  # type: ignore[valid-type]
     """the method (models/registry.py): va, or the baselines mlp, node, maml; -vel: with the previous step's
-    motion as an input (the same as --motion-input)"""
+    motion as an input (the same as --motion-input); -hist: and the 2 commands before the step (with
+    --command-history 2)"""
     preset: Literal[PRESETS] = "demo"  # type: ignore[valid-type]
     """tiny (CI), demo (~15 min on 2 CPU cores) or paper (Table I); flags override it"""
     data: str = "synthetic"

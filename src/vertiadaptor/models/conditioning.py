@@ -29,6 +29,24 @@ a rollout (``predictor.DeltaPredictor.rollout``) the previous pose of step
 t + 1 is the *predicted* pose of step t, so the rollout stays open loop from
 the start state and the pose before it. The registry names a method with it
 on ``<method>-vel`` (``va-vel``, ``mlp-vel``, ``node-vel``, ``maml-vel``).
+
+The second history option, ``command_history = n``, adds the n commands
+applied *before* the transition's own, oldest first, ``(..., n, 2)``,
+standardised with the control statistics like the current command and held
+after the 18 (and after the 6 motion inputs with ``motion_input``): input
+width ``24 + 6 * motion_input + 2 n``. The robots' latency delays the command
+and their steering servo low-passes it, so the motion of a step depends on the
+commands before it, which neither the pose nor the previous motion carries.
+Before a drive's first step the commands are zeros (the robot starts at rest
+under a zero command, the value the simulator's latency queue starts with).
+The data carries ``dataset.contract.COMMAND_HISTORY`` commands before every
+transition (``previous_controls``); a model reads the last n (fewer, or none,
+is a ``ValueError`` naming the method, :func:`history_source`). In a rollout
+the commands before step t + j are the rollout's own earlier controls and,
+before its start, the given history (``contract.commands_before``), so it stays
+open loop from its start state and history. The registry names a method with
+both options (:data:`HISTORY_COMMANDS` commands) ``<method>-hist``
+(``va-hist``, ``mlp-hist``, ``node-hist``, ``maml-hist``).
 """
 
 from __future__ import annotations
@@ -39,7 +57,7 @@ import torch
 from torch import nn
 
 from ..control import DT_S
-from ..dataset.contract import EMBED_DIM, RAW_EMBED_DIM
+from ..dataset.contract import COMMAND_HISTORY, EMBED_DIM, RAW_EMBED_DIM
 from ..errors import ConfigError
 from ..frames import world_to_body_delta
 from .normalization import NormalizerStats
@@ -57,6 +75,11 @@ MOTION_DIM = STATE_DIM
 
 VELOCITY_AWARE = {"motion_input": True}
 """the registry's ``-vel`` setting of a method (``registry.py``)"""
+HISTORY_COMMANDS = 2
+"""commands before the step that the ``-hist`` methods read: the family's control latency is up to one step
+(one for the held-out robot) and its steering servo lag up to 0.15 s, 1.5 steps (``sim.robots.FAMILY_RANGES``)"""
+HISTORY_AWARE = {"motion_input": True, "command_history": HISTORY_COMMANDS}
+"""the registry's ``-hist`` setting of a method: the previous step's motion and the commands before the step"""
 
 
 @dataclasses.dataclass
@@ -74,16 +97,27 @@ class ConditioningConfig:
     motion_input: bool = False
     """history: the previous step's body motion as 6 more inputs (the velocity-aware state, the ``-vel``
     methods); False: the paper's pose-only state"""
+    command_history: int = 0
+    """history: the n commands applied before the step as 2 n more inputs, oldest first (``-hist``: 2, with
+    ``motion_input``); 0: none"""
 
     def __post_init__(self) -> None:
-        if self.embed_hidden < 1 or not self.dt_s > 0:
-            raise ConfigError(f"invalid {type(self).__name__}: need embed_hidden >= 1 and dt_s > 0, got "
-                              f"embed_hidden={self.embed_hidden}, dt_s={self.dt_s}")
+        if self.embed_hidden < 1 or not self.dt_s > 0 or isinstance(self.command_history, bool) \
+                or not isinstance(self.command_history, int) or not 0 <= self.command_history <= COMMAND_HISTORY:
+            raise ConfigError(f"invalid {type(self).__name__}: need embed_hidden >= 1, dt_s > 0 and an integer "
+                              f"0 <= command_history <= {COMMAND_HISTORY}, got embed_hidden={self.embed_hidden}, "
+                              f"dt_s={self.dt_s}, command_history={self.command_history!r}")
 
     @property
     def input_dim(self) -> int:
-        """Network input width: 24, or 30 with ``motion_input``."""
-        return INPUT_DIM + MOTION_DIM * int(self.motion_input)
+        """Network input width: 24, + 6 with ``motion_input``, + 2 n with ``command_history = n``."""
+        return INPUT_DIM + MOTION_DIM * int(self.motion_input) + 2 * self.command_history
+
+    @property
+    def reads_history(self) -> bool:
+        """The inputs reach before the transition (``motion_input`` or ``command_history``): windows then need
+        the pose and commands before them (``TrajectoryBatch.with_history``)."""
+        return self.motion_input or self.command_history > 0
 
     def conditioning(self, stats: NormalizerStats | None = None) -> "Conditioning":
         """The :class:`Conditioning` module of these settings."""
@@ -102,6 +136,21 @@ def motion_source(motion_input: bool, previous_pose: torch.Tensor | None, method
         raise ValueError(f"{method} reads the previous step's motion: pass previous poses "
                          "(Transitions.previous_pose, TrajectoryBatch.with_previous_pose)")
     return previous_pose
+
+
+def history_source(command_history: int, previous_controls: torch.Tensor | None,
+                   method: str) -> torch.Tensor | None:
+    """The commands before each transition a model reads: None for ``command_history = 0`` (it ignores them);
+    else the last n of ``previous_controls`` ``(..., H, 2)``, ``(..., n, 2)``, which it needs (``ValueError``
+    naming ``method`` if None or H < n)."""
+    if not command_history:
+        return None
+    if previous_controls is None or previous_controls.dim() < 2 or previous_controls.shape[-2] < command_history:
+        got = "none" if previous_controls is None else f"{tuple(previous_controls.shape)}"
+        raise ValueError(f"{method} reads the {command_history} commands before each step: pass at least "
+                         f"{command_history} previous commands (..., {command_history}, 2) (Transitions."
+                         f"previous_controls, TrajectoryBatch.with_history), got {got}")
+    return previous_controls[..., previous_controls.shape[-2] - command_history:, :]
 
 
 def compressor_parameters(embed_hidden: int) -> int:
@@ -156,24 +205,32 @@ class Conditioning(nn.Module):
         return torch.cat([ee, es, u], dim=-1)
 
     def inputs(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-               previous_pose: torch.Tensor | None = None):
+               previous_pose: torch.Tensor | None = None, previous_controls: torch.Tensor | None = None):
         """Flattened network inputs for poses ``(..., 6)``: returns the leading shape ``...``, the held
         inputs ``(B, 18)`` and the start state ``s(0) = [0, 0, 0, roll, pitch, 0]`` ``(B, 6)``.
 
-        With ``previous_pose`` ``(..., 6)`` (velocity-aware methods) the held inputs are ``(B, 24)``: the
-        18 and the previous step's motion ``world_to_body_delta(previous_pose, pose) / sigma``, in the
-        same gravity-aligned frame and units as the deltas."""
+        With ``previous_pose`` ``(..., 6)`` (velocity-aware methods) 6 more held inputs follow the 18: the
+        previous step's motion ``world_to_body_delta(previous_pose, pose) / sigma``, in the same
+        gravity-aligned frame and units as the deltas. With ``previous_controls`` ``(..., n, 2)`` (the
+        commands before the step, oldest first) 2 n more follow: those commands standardised like the
+        current one, flattened oldest first."""
         lead = pose.shape[:-1]
         if pose.shape[-1] != STATE_DIM or control.shape[:-1] != lead or embedding.shape[:-1] != lead \
-                or (previous_pose is not None and previous_pose.shape != pose.shape):
+                or (previous_pose is not None and previous_pose.shape != pose.shape) \
+                or (previous_controls is not None and (previous_controls.shape[:-2] != lead
+                                                       or previous_controls.shape[-1] != 2)):
             raise ValueError(f"pose {tuple(pose.shape)}, control {tuple(control.shape)}, embedding "
                              f"{tuple(embedding.shape)}, previous pose "
-                             f"{None if previous_pose is None else tuple(previous_pose.shape)} do not share "
-                             "leading dims")
+                             f"{None if previous_pose is None else tuple(previous_pose.shape)}, previous controls "
+                             f"{None if previous_controls is None else tuple(previous_controls.shape)} do not "
+                             "share leading dims")
         held = self.held_inputs(control, embedding).reshape(-1, HELD_DIM)
         if previous_pose is not None:
             motion = world_to_body_delta(previous_pose, pose) / self.delta_scale
             held = torch.cat([held, motion.reshape(-1, MOTION_DIM)], dim=-1)
+        if previous_controls is not None:
+            commands = (previous_controls - self.control_mean) / self.control_std
+            held = torch.cat([held, commands.reshape(-1, 2 * commands.shape[-2])], dim=-1)
         s0 = pose.new_zeros(held.shape[0], STATE_DIM)
         s0[:, 3:5] = pose.reshape(-1, STATE_DIM)[:, 3:5]
         return lead, held, s0

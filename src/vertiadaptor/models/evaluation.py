@@ -74,12 +74,13 @@ def evaluate(model: Adaptable, sampler: TrajectorySampler, protocol: RolloutProt
     for _ in range(protocol.batches):
         batch = sampler.sample(nw, protocol.num_trajectories, protocol.trajectory_length, gen, protocol.num_examples,
                                protocol.example_source).to(device)
-        if getattr(model, "motion_input", False):
-            batch = batch.with_previous_pose()
+        commands = getattr(model, "command_history", 0)
+        if getattr(model, "motion_input", False) or commands:
+            batch = batch.with_history(commands)
         examples = batch.select(slice(0, protocol.num_examples)).transitions()
         q = batch.select(slice(protocol.num_examples, None))
         queries = TrajectoryBatch(q.pose[:, :, :T + 1], q.control[:, :, :T], q.embedding[:, :, :T],
-                                  q.world_ids, q.previous_pose)
+                                  q.world_ids, q.previous_pose, q.previous_controls)
         t0 = time.perf_counter()
         adapted = model.adapt(examples)
         adapt_s += time.perf_counter() - t0

@@ -149,7 +149,8 @@ def fine_tune(model: nn.Module, examples: Transitions, budget: int) -> tuple[nn.
         params = list(adapted_parameters(fast).values())
         return fast, _gradient_fit(cfg, lambda: fast.example_loss(train), params, budget, holdout)
     with torch.no_grad():  # last layer only: the features are fixed, computed once
-        feats = fast.features(train.pose, train.control, train.embedding, train.previous_pose)
+        feats = fast.features(train.pose, train.control, train.embedding, train.previous_pose,
+                              train.previous_controls)
         y = fast.conditioning.normalized_targets(train.pose, train.next_pose)
     w, b = fast.last_layer()
     if cfg.adapt_solver == "ridge":

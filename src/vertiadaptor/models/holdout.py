@@ -55,7 +55,11 @@ def contiguous_window_index(held: Transitions, horizon: int) -> torch.Tensor:
 def holdout_loss(model: nn.Module, held: Transitions, horizon: int) -> float:
     """Sigma-weighted rollout loss (``losses.weighted_loss``: sum over steps and DoFs, mean over windows) of
     ``model`` (a baseline: ``motion_delta``, ``delta_scale``, ``motion_input``) on the :func:`holdout_windows` of
-    ``held`` (velocity-aware: from the pose before each window)."""
-    previous = held.previous_pose[contiguous_window_index(held, horizon)[:, 0]] if model.motion_input else None
-    return float(weighted_loss(rollout_errors(model.motion_delta, *holdout_windows(held, horizon), previous),
-                               model.delta_scale))
+    ``held`` (velocity-aware: from the pose before each window; with a command history: from the commands
+    before it)."""
+    first = contiguous_window_index(held, horizon)[:, 0]
+    previous = held.previous_pose[first] if model.motion_input else None
+    commands = held.previous_controls[first] if model.command_history and held.previous_controls is not None \
+        else None
+    return float(weighted_loss(rollout_errors(model.motion_delta, *holdout_windows(held, horizon), previous,
+                                              commands), model.delta_scale))

@@ -15,12 +15,13 @@ from typing import Callable
 import torch
 from torch import nn
 
-from ..dataset.contract import TrajectoryBatch, TrajectorySampler
+from ..dataset.contract import TrajectoryBatch, TrajectorySampler, commands_before
 from ..frames import compose_body_delta, wrap_angle
 from .config import TrainConfig
 
 DeltaFn = Callable[..., torch.Tensor]
-"""(pose (..., 6), control (..., 2), embedding (..., E)[, previous pose (..., 6)]) -> body-frame delta (..., 6)"""
+"""(pose (..., 6), control (..., 2), embedding (..., E)[, previous_pose=(..., 6)][, previous_controls=(..., C, 2)])
+-> body-frame delta (..., 6)"""
 
 
 def pose_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -39,42 +40,65 @@ def query_windows(batch: TrajectoryBatch, horizon: int, rollouts: int, generator
     else:
         off = torch.randint(0, L - horizon + 1, (F, Nq, rollouts), generator=generator)
     off = off.to(batch.pose.device)
-    ar = torch.arange(horizon + 1, device=off.device)
-
-    def take(x: torch.Tensor, n: int) -> torch.Tensor:
-        idx = (off[..., None] + ar[:n])[..., None].expand(F, Nq, rollouts, n, x.shape[-1])
-        src = x[:, :, None].expand(F, Nq, rollouts, *x.shape[2:])
-        return torch.gather(src, 3, idx).reshape(F, Nq * rollouts, n, x.shape[-1])
-
+    take = lambda x, n: _take(x, off, n)  # noqa: E731
     return take(batch.pose, horizon + 1), take(batch.control, horizon), take(batch.embedding, horizon)
 
 
-def motion_query_windows(batch: TrajectoryBatch, horizon: int, rollouts: int, generator: torch.Generator | None):
+def _take(x: torch.Tensor, off: torch.Tensor, n: int) -> torch.Tensor:
+    """``n`` consecutive entries of ``x`` ``(F, N, L', ·)`` from each offset of ``off`` ``(F, N, S)``:
+    ``(F, N*S, n, ·)``."""
+    F, N, S = off.shape
+    idx = (off[..., None] + torch.arange(n, device=off.device))[..., None].expand(F, N, S, n, x.shape[-1])
+    src = x[:, :, None].expand(F, N, S, *x.shape[2:])
+    return torch.gather(src, 3, idx).reshape(F, N * S, n, x.shape[-1])
+
+
+def history_query_windows(batch: TrajectoryBatch, horizon: int, rollouts: int, generator: torch.Generator | None):
     """:func:`query_windows` of a batch with ``previous_pose`` (the same offsets from the same generator
-    draws), plus the pose one step before each window, ``(F, Nq*S, 6)``: the previous-pose window is
-    prepended to the batch and the windows taken one step longer."""
+    draws), plus the pose one step before each window, ``(F, Nq*S, 6)``, and, when the batch has
+    ``previous_controls`` ``(F, Nq, C, 2)``, the C commands before each window, ``(F, Nq*S, C, 2)`` (else None):
+    the previous pose and commands are prepended to the batch's poses and controls and the windows taken
+    longer."""
     if batch.previous_pose is None:
-        raise ValueError("motion windows need a batch with previous_pose (TrajectoryBatch.with_previous_pose)")
+        raise ValueError("history windows need a batch with previous_pose (TrajectoryBatch.with_history)")
     pad = lambda x: torch.cat([torch.zeros_like(x[:, :, :1]), x], dim=2)  # noqa: E731
     longer = TrajectoryBatch(torch.cat([batch.previous_pose[:, :, None], batch.pose], dim=2), pad(batch.control),
                              pad(batch.embedding))
-    poses, controls, embeddings = query_windows(longer, horizon + 1, rollouts, generator)
-    return poses[..., 1:, :], controls[..., 1:, :], embeddings[..., 1:, :], poses[..., 0, :]
+    F, Nq, L = batch.control.shape[:3]
+    off = torch.zeros(F, Nq, rollouts, dtype=torch.long) if generator is None else \
+        torch.randint(0, L - horizon + 1, (F, Nq, rollouts), generator=generator)
+    off = off.to(batch.pose.device)
+    poses, controls, embeddings = (_take(x, off, n) for x, n in ((longer.pose, horizon + 2),
+                                                                  (longer.control, horizon + 1),
+                                                                  (longer.embedding, horizon + 1)))
+    commands = None
+    if batch.previous_controls is not None:
+        C = batch.previous_controls.shape[2]
+        commands = _take(torch.cat([batch.previous_controls, batch.control], dim=2), off, C)
+    return poses[..., 1:, :], controls[..., 1:, :], embeddings[..., 1:, :], poses[..., 0, :], commands
 
 
-def rollout_errors(delta: DeltaFn, poses: torch.Tensor, controls: torch.Tensor,
-                   embeddings: torch.Tensor, previous: torch.Tensor | None = None) -> torch.Tensor:
+def rollout_errors(delta: DeltaFn, poses: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
+                   previous: torch.Tensor | None = None,
+                   previous_controls: torch.Tensor | None = None) -> torch.Tensor:
     """Autoregressive rollout of ``delta`` from ``poses[..., 0, :]``; poses ``(..., T+1, 6)``, controls
     ``(..., T, 2)``, embeddings ``(..., T, E)``. Returns the world-pose errors ``(..., T, 6)``.
 
-    With ``previous`` ``(..., 6)`` (the pose before ``poses[..., 0, :]``), ``delta`` is velocity-aware and
-    called as ``delta(x, u, e, previous_pose)``; each predicted step's start pose is the next one's previous
-    pose, so the predicted motion is fed back."""
+    With ``previous`` ``(..., 6)`` (the pose before ``poses[..., 0, :]``), ``delta`` is called with
+    ``previous_pose=``; each predicted step's start pose is the next one's previous pose, so the predicted
+    motion is fed back. With ``previous_controls`` ``(..., C, 2)`` (the commands before the first step) it is
+    called with ``previous_controls=``, the C commands before each step (``contract.commands_before``: the
+    given ones, then the rollout's own)."""
+    commands = None if previous_controls is None else \
+        commands_before(previous_controls, controls, previous_controls.shape[-2])
     x = poses[..., 0, :]
     errs = []
     for t in range(controls.shape[-2]):
         u, e = controls[..., t, :], embeddings[..., t, :]
-        step = delta(x, u, e) if previous is None else delta(x, u, e, previous)
+        history = {} if previous is None else {"previous_pose": previous}
+        if commands is not None:
+            history["previous_controls"] = commands[..., t, :, :]
+        step = delta(x, u, e, **history)
         previous, x = (None if previous is None else x), compose_body_delta(x, step)
         errs.append(pose_error(x, poses[..., t + 1, :]))
     return torch.stack(errs, -2)
@@ -86,11 +110,12 @@ def weighted_loss(errors: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
 
 
 def rollout_loss(delta: DeltaFn, scale: torch.Tensor, batch: TrajectoryBatch, horizon: int, rollouts: int,
-                 generator: torch.Generator | None, motion: bool = False) -> torch.Tensor:
+                 generator: torch.Generator | None, history: int | None = None) -> torch.Tensor:
     """The weighted loss of S = ``rollouts`` rollouts of T = ``horizon`` steps on every window of ``batch``
-    (``motion``: a velocity-aware ``delta`` on :func:`motion_query_windows`)."""
-    windows = motion_query_windows(batch.with_previous_pose(), horizon, rollouts, generator) if motion \
-        else query_windows(batch, horizon, rollouts, generator)
+    (``history``: None for a ``delta`` without history inputs; else the commands before a step it reads, 0 for
+    the motion only: :func:`history_query_windows` of ``batch.with_history(history)``)."""
+    windows = query_windows(batch, horizon, rollouts, generator) if history is None else \
+        history_query_windows(batch.with_history(history), horizon, rollouts, generator)
     return weighted_loss(rollout_errors(delta, *windows), scale)
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 
 import torch
 
@@ -36,10 +35,10 @@ class MAMLObjective(Objective):
         F = batch.pose.shape[0]
         total = batch.pose.new_zeros(())
         for f in range(F):
-            world = TrajectoryBatch(batch.pose[f:f + 1], batch.control[f:f + 1], batch.embedding[f:f + 1])
-            if model.motion_input:
-                world = world.with_previous_pose() if batch.previous_pose is None else \
-                    dataclasses.replace(world, previous_pose=batch.previous_pose[f:f + 1])
+            world = TrajectoryBatch(*(None if t is None else t[f:f + 1] for t in (
+                batch.pose, batch.control, batch.embedding, None, batch.previous_pose, batch.previous_controls)))
+            if model.config.reads_history:
+                world = world.with_history(model.command_history)
             ex = world.select(slice(0, cfg.num_examples)).transitions().problem(0)
             fast = {n: p.detach().clone().requires_grad_(True) for n, p in meta.items()}
             for _ in range(model.config.inner_steps):  # inner SGD, first order: no graph through the updates
@@ -47,8 +46,8 @@ class MAMLObjective(Objective):
                 fast = {n: (p - model.config.adapt_lr * g).detach().requires_grad_(True)
                         for (n, p), g in zip(fast.items(), grads)}
             at_fast = {n: meta[n] + (fast[n] - meta[n]).detach() for n in meta}
-            delta = lambda x, u, e, prev=None: model.predict_delta(x, u, e, at_fast, prev)  # noqa: E731
+            delta = lambda x, u, e, **history: model.predict_delta(x, u, e, at_fast, **history)  # noqa: E731
             total = total + rollout_loss(delta, self.scale, world.select(slice(cfg.num_examples, None)),
                                          cfg.horizon, cfg.rollouts_per_query, generator,
-                                         motion=model.motion_input) / F
+                                         model.command_history if model.config.reads_history else None) / F
         return total

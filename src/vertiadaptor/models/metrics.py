@@ -2,7 +2,8 @@
 (docs/evaluation.md) and of training-time validation alike.
 
 Query windows: pose ``(..., H+1, 6)``, control ``(..., H, 2)``, embedding
-``(..., H, E)``, optional previous_pose ``(..., 6)`` and ``transitions()``
+``(..., H, E)``, optional previous_pose ``(..., 6)`` and previous_controls
+``(..., C, 2)`` (the commands before each window) and ``transitions()``
 (``evaluate.protocol.QueryWindows`` ``(Q, ...)``, or a ``TrajectoryBatch``
 ``(F, N, ...)`` against a predictor of F problems). Means run over every
 leading dim:
@@ -33,6 +34,7 @@ from typing import Callable
 
 import torch
 
+from ..dataset.contract import commands_before
 from .losses import pose_error, weighted_loss
 from .predictor import Predictor
 
@@ -42,14 +44,19 @@ Terrain = Callable[[torch.Tensor], torch.Tensor]
 
 
 def lookup_rollout(predictor: Predictor, x0: torch.Tensor, controls: torch.Tensor, terrain: Terrain,
-                   previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                   previous_pose: torch.Tensor | None = None,
+                   previous_controls: torch.Tensor | None = None) -> torch.Tensor:
     """World poses ``(B, H+1, 6)`` (float32) of ``predict`` from ``x0`` ``(B, 6)`` under ``controls`` ``(B, H, 2)``,
     the codes of each step looked up at its start pose (``terrain``, one batched call a step); ``previous_pose``
-    ``(B, 6)``: the pose one step before ``x0`` (None: at rest)."""
+    ``(B, 6)``: the pose one step before ``x0`` (None: at rest); ``previous_controls`` ``(B, C, 2)``: the commands
+    before ``x0``, followed by the rollout's own (``contract.commands_before``), as in ``predictor.rollout``."""
+    commands = None if previous_controls is None else \
+        commands_before(previous_controls, controls, previous_controls.shape[-2])
     poses, before = [x0], previous_pose
     for t in range(controls.shape[-2]):
         codes = terrain(poses[-1]).to(x0.device)
-        poses.append(predictor.predict(poses[-1], controls[..., t, :], codes, before).float())
+        poses.append(predictor.predict(poses[-1], controls[..., t, :], codes, before,
+                                       None if commands is None else commands[..., t, :, :]).float())
         before = poses[-2]
     return torch.stack(poses, -2)
 
@@ -61,13 +68,16 @@ def accuracy(predictor: Predictor, queries, horizon: int, delta_scale: torch.Ten
     predicted poses, queries ``(Q, ...)``); lists are JSON-ready."""
     if terrain is None:
         traj = predictor.rollout(queries.pose[..., 0, :], queries.control, queries.embedding,
-                                 previous_pose=queries.previous_pose)  # (..., H+1, 6)
+                                 previous_pose=queries.previous_pose,
+                                 previous_controls=queries.previous_controls)  # (..., H+1, 6)
     else:
-        traj = lookup_rollout(predictor, queries.pose[:, 0], queries.control, terrain, queries.previous_pose)
+        traj = lookup_rollout(predictor, queries.pose[:, 0], queries.control, terrain, queries.previous_pose,
+                              queries.previous_controls)
     err = pose_error(traj[..., 1:, :], queries.pose[..., 1:, :])  # (..., H, 6)
     steps = queries.transitions()
     one = pose_error(predictor.predict(steps.pose, steps.control, steps.embedding,
-                                       previous_pose=steps.previous_pose), steps.next_pose)
+                                       previous_pose=steps.previous_pose, previous_controls=steps.previous_controls),
+                    steps.next_pose)
     H = err.shape[-2]
     return {
         "mse": float(err[..., :horizon, :].pow(2).mean()),

@@ -9,26 +9,32 @@ import collections
 
 import torch
 
-from ..dataset.contract import Transitions
+from ..dataset.contract import COMMAND_HISTORY, Transitions
 from .predictor import Adaptable, Predictor
 
 
-class PreviousPoses:
-    """The pose before each observed transition, for velocity-aware methods in a control loop: the pose of
-    the previous observation when that one led here (its next pose is this pose, to 1e-5), else this pose
-    (the vehicle taken to be at rest)."""
+class ObservedHistory:
+    """The pose and the ``COMMAND_HISTORY`` commands before each observed transition, for methods with history
+    inputs in a control loop: while each observation leads on from the previous one (its pose is the previous
+    next pose, to 1e-5, and the commands kept are finite), the previous observation's pose and the commands
+    observed before this one, oldest first; else this pose and zeros (a drive taken to start here at rest)."""
 
     def __init__(self) -> None:
-        self.last: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.last: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+        """the last observation's pose, next pose and the commands before the next one"""
 
-    def __call__(self, pose: torch.Tensor, next_pose: torch.Tensor) -> torch.Tensor:
-        """pose, next_pose ``(..., 6)`` of this observation -> previous pose ``(..., 6)``."""
-        previous = pose
+    def __call__(self, pose: torch.Tensor, control: torch.Tensor,
+                 next_pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """pose ``(..., 6)``, control ``(..., 2)``, next_pose ``(..., 6)`` of this observation -> previous pose
+        ``(..., 6)`` and previous commands ``(..., COMMAND_HISTORY, 2)``."""
+        previous, commands = pose, pose.new_zeros(*pose.shape[:-1], COMMAND_HISTORY, 2)
         if self.last is not None and self.last[1].shape == pose.shape:
             led_here = torch.isclose(self.last[1], pose, rtol=0, atol=1e-5).all(-1, keepdim=True)
             previous = torch.where(led_here, self.last[0], pose)
-        self.last = (pose, next_pose)
-        return previous
+            kept = led_here & torch.isfinite(self.last[2]).flatten(-2).all(-1, keepdim=True)
+            commands = torch.where(kept[..., None], self.last[2], commands)
+        self.last = (pose, next_pose, torch.cat([commands[..., 1:, :], control[..., None, :].to(commands)], dim=-2))
+        return previous, commands
 
 
 class OnlineAdapter:
@@ -40,8 +46,9 @@ class OnlineAdapter:
     as soon as ``min_samples`` are buffered -- ``predictor`` is ``model.prior()``.
     A transition with NaN/Inf is dropped (counted in ``skipped``) rather than
     raising inside a control loop; ``adapt`` itself raises on such data. Each
-    sample keeps the pose before it (:class:`PreviousPoses`, or ``previous_pose``
-    when given), which velocity-aware methods read.
+    sample keeps the pose and the commands before it (:class:`ObservedHistory`,
+    or ``previous_pose`` / ``previous_controls`` when given), which methods with
+    history inputs read.
     """
 
     def __init__(self, model: Adaptable, window: int = 50, period: int = 50, min_samples: int = 10):
@@ -54,17 +61,21 @@ class OnlineAdapter:
         self.adaptations = 0
         self.skipped = 0
         self._since = 0
-        self._previous = PreviousPoses()
+        self._history = ObservedHistory()
 
     def observe(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                next_pose: torch.Tensor, previous_pose: torch.Tensor | None = None) -> bool:
-        """Add one transition ((6,), (2,), (128,), (6,); optional previous pose (6,)); returns True if alpha
-        was recomputed."""
+                next_pose: torch.Tensor, previous_pose: torch.Tensor | None = None,
+                previous_controls: torch.Tensor | None = None) -> bool:
+        """Add one transition ((6,), (2,), (128,), (6,); optional previous pose (6,) and previous commands
+        (C, 2), oldest first); returns True if alpha was recomputed."""
         sample = tuple(torch.as_tensor(t, dtype=torch.float32).reshape(-1) for t in
                        (pose, control, embedding, next_pose))
-        before = self._previous(sample[0], sample[3]) if previous_pose is None else \
-            torch.as_tensor(previous_pose, dtype=torch.float32).reshape(-1)
-        sample = (*sample, before)
+        before, commands = self._history(sample[0], sample[1], sample[3])
+        if previous_pose is not None:
+            before = torch.as_tensor(previous_pose, dtype=torch.float32).reshape(-1)
+        if previous_controls is not None:
+            commands = torch.as_tensor(previous_controls, dtype=torch.float32).reshape(-1, 2)
+        sample = (*sample, before, commands)
         if not all(bool(torch.isfinite(t).all()) for t in sample):
             self.skipped += 1
             return False

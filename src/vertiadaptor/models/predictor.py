@@ -15,7 +15,11 @@ the world pose one step before ``state`` / ``x0``. Pose-only methods ignore
 it; velocity-aware ones (``motion_input = True``: ``va-vel``, ``node-vel``)
 read the previous step's motion from it (None: at rest), and in a rollout feed
 each predicted step's motion into the next step, so the rollout stays open
-loop from the start state.
+loop from the start state. They take an optional ``previous_controls``
+``(B, C, 2)`` too: the commands applied before ``state`` / ``x0``, oldest
+first. Methods with a command history of n (``-hist``) read the last n (and
+need them); in a rollout the commands before step j are the given ones
+followed by the rollout's own first j controls (``contract.commands_before``).
 
 Examples with a leading problem dim P (e.g. F worlds) give one predictor for
 all P problems, applied to states ``(P, B, 6)``. A method that predicts
@@ -35,7 +39,7 @@ from typing import Protocol, Sequence, TypeVar, runtime_checkable
 
 import torch
 
-from ..dataset.contract import Transitions
+from ..dataset.contract import Transitions, commands_before
 from ..errors import ConfigError
 from ..frames import compose_body_delta
 
@@ -45,12 +49,14 @@ class Predictor(Protocol):
     adapt_steps: int
 
     def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                previous_pose: torch.Tensor | None = None,
+                previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """Next world pose ``(B, 6)`` from world pose, control and terrain embedding."""
         ...
 
     def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
-                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                previous_pose: torch.Tensor | None = None,
+                previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """World poses ``(B, T+1, 6)`` (``[:, 0] == x0``) under the given controls and embeddings."""
         ...
 
@@ -76,32 +82,40 @@ def _check_rollout_shapes(x0: torch.Tensor, controls: torch.Tensor, embeddings: 
 class DeltaPredictor(abc.ABC):
     """Predictor from a body-frame delta model (docs/design.md section 2).
 
-    With ``motion_input = True``, ``predict_delta`` takes a fourth argument, the
-    previous world pose ``(..., 6)`` (``state`` itself when none is given: at
-    rest); ``rollout`` passes each step's start pose as the next step's
-    previous pose.
+    With ``motion_input = True``, ``predict_delta`` takes a fourth argument,
+    the previous world pose ``(..., 6)`` (``state`` itself when none is given:
+    at rest); with ``command_history = n > 0`` the keyword
+    ``previous_controls``, the commands before the step ``(..., C, 2)`` (the
+    model reads the last n and raises without them). ``rollout`` passes each
+    step's start pose as the next step's previous pose and the given commands
+    followed by its own earlier controls as the next step's previous commands.
     """
 
     adapt_steps: int = 0
     motion_input: bool = False
+    command_history: int = 0
 
     @abc.abstractmethod
     def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
         """Body-frame delta ``(..., 6)`` for world poses ``(..., 6)``, controls ``(..., 2)``, embeddings ``(..., E)``."""
 
     def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
-        if not self.motion_input:
-            return compose_body_delta(state, self.predict_delta(state, control, embedding))
-        previous = state if previous_pose is None else previous_pose
-        return compose_body_delta(state, self.predict_delta(state, control, embedding, previous))
+                previous_pose: torch.Tensor | None = None,
+                previous_controls: torch.Tensor | None = None) -> torch.Tensor:
+        motion = (state if previous_pose is None else previous_pose,) if self.motion_input else ()
+        commands = {"previous_controls": previous_controls} if self.command_history else {}
+        return compose_body_delta(state, self.predict_delta(state, control, embedding, *motion, **commands))
 
     def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
-                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                previous_pose: torch.Tensor | None = None,
+                previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         _check_rollout_shapes(x0, controls, embeddings)
+        commands = None if not self.command_history or previous_controls is None else \
+            commands_before(previous_controls, controls, min(previous_controls.shape[-2], self.command_history))
         poses, previous = [x0], previous_pose
         for t in range(controls.shape[-2]):
-            poses.append(self.predict(poses[-1], controls[..., t, :], embeddings[..., t, :], previous))
+            poses.append(self.predict(poses[-1], controls[..., t, :], embeddings[..., t, :], previous,
+                                      None if commands is None else commands[..., t, :, :]))
             previous = poses[-2]
         return torch.stack(poses, dim=-2)
 
@@ -118,18 +132,23 @@ class PerProblem:
             raise ValueError(f"states lead with {x.shape[0]} problems, predictor has {len(self.predictors)}")
 
     def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                previous_pose: torch.Tensor | None = None,
+                previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         self._check(state)
-        return torch.stack([p.predict(state[i], control[i], embedding[i],
-                                      None if previous_pose is None else previous_pose[i])
+        return torch.stack([p.predict(state[i], control[i], embedding[i], *_problem(i, previous_pose, previous_controls))
                             for i, p in enumerate(self.predictors)])
 
     def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
-                previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                previous_pose: torch.Tensor | None = None,
+                previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         self._check(x0)
-        return torch.stack([p.rollout(x0[i], controls[i], embeddings[i],
-                                      None if previous_pose is None else previous_pose[i])
+        return torch.stack([p.rollout(x0[i], controls[i], embeddings[i], *_problem(i, previous_pose, previous_controls))
                             for i, p in enumerate(self.predictors)])
+
+
+def _problem(index: int, *history: torch.Tensor | None) -> list[torch.Tensor | None]:
+    """Problem ``index`` of each optional history tensor (previous poses, previous commands)."""
+    return [None if h is None else h[index] for h in history]
 
 
 ModelT = TypeVar("ModelT", bound=torch.nn.Module)

@@ -8,7 +8,9 @@ its flags are the CLI's model options), a model class built as
 Adding a method is one file plus one line below (docs/models.md). A method's
 velocity-aware variant (``-vel``: the previous step's motion as an input,
 ``conditioning.ConditioningConfig.motion_input``) is one more line: the same
-config, model and objective with that setting.
+config, model and objective with that setting; so is its history variant
+(``-hist``: the motion and the ``HISTORY_COMMANDS`` commands before the step,
+``ConditioningConfig.command_history``).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from .. import validate
 from ..errors import InputError
 from .baseline import Baseline, RolloutObjective
 from .baseline_config import MAMLConfig, MLPConfig, NODEConfig
-from .conditioning import VELOCITY_AWARE
+from .conditioning import HISTORY_AWARE, VELOCITY_AWARE
 from .losses import Objective
 from .maml import MAMLObjective
 from .normalization import NormalizerStats
@@ -39,7 +41,8 @@ class Method:
     objective: type[Objective]
     """``objective(model, train_config)``: what the training loop minimises"""
     setting: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-    """config values that make this method out of another's config (``-vel``: ``motion_input=True``)"""
+    """config values that make this method out of another's config (``-vel``: ``motion_input=True``; ``-hist``:
+    that and ``command_history=2``)"""
 
     def build(self, config: Any, stats: NormalizerStats | None, path: str | Path | None = None) -> nn.Module:
         """``model(config, stats)``, its parameter count (the model's closed form ``expected_num_parameters``)
@@ -54,13 +57,13 @@ class Method:
         return dataclasses.replace(self.config.preset(name), **self.setting)
 
     def describes(self, config: Any) -> bool:
-        """``config`` is this method's: its type, and the setting's values (the other methods of that type:
-        the setting's defaults)."""
+        """``config`` is this method's: its type, and every field some method of that type sets at this
+        method's value (the setting's, else the field's default)."""
         if type(config) is not self.config:
             return False
         varied = {f for m in METHODS.values() if m.config is self.config for f in m.setting}
-        wanted = self.setting or {f.name: f.default for f in dataclasses.fields(self.config) if f.name in varied}
-        return all(getattr(config, f) == v for f, v in wanted.items())
+        defaults = {f.name: f.default for f in dataclasses.fields(self.config) if f.name in varied}
+        return all(getattr(config, f) == self.setting.get(f, v) for f, v in defaults.items())
 
 
 METHODS: dict[str, Method] = {
@@ -72,6 +75,10 @@ METHODS: dict[str, Method] = {
     "mlp-vel": Method(MLPConfig, Baseline, RolloutObjective, VELOCITY_AWARE),
     "node-vel": Method(NODEConfig, Baseline, RolloutObjective, VELOCITY_AWARE),
     "maml-vel": Method(MAMLConfig, Baseline, MAMLObjective, VELOCITY_AWARE),
+    "va-hist": Method(VAConfig, VA, VAObjective, HISTORY_AWARE),
+    "mlp-hist": Method(MLPConfig, Baseline, RolloutObjective, HISTORY_AWARE),
+    "node-hist": Method(NODEConfig, Baseline, RolloutObjective, HISTORY_AWARE),
+    "maml-hist": Method(MAMLConfig, Baseline, MAMLObjective, HISTORY_AWARE),
 }
 
 
@@ -86,4 +93,6 @@ def method_of(config: Any) -> str:
     for name, method in METHODS.items():
         if method.describes(config):
             return name
-    raise InputError(f"{type(config).__name__} is not the config of a registered method")
+    settings = "; ".join(f"{n}: {dict(m.setting)}" for n, m in METHODS.items() if m.setting and m.config is type(config))
+    raise InputError(f"{type(config).__name__} is not the config of a registered method (the history settings "
+                     f"are those of the bare method or of {settings or 'none'})")

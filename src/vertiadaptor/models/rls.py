@@ -76,7 +76,7 @@ from scipy.linalg import blas, lapack
 from ..dataset.contract import RAW_EMBED_DIM, Transitions, check_finite
 from ..errors import ConfigError, DegenerateDataError
 from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_factor
-from .online import PreviousPoses
+from .online import ObservedHistory
 from .va import VA, AdaptedVA
 
 DEFAULT_PRIOR_SAMPLES = 281
@@ -360,22 +360,30 @@ class RLSAdapter:
             self.rls = RecursiveLeastSquares.from_inner_products(products, ridge, config, dtype,
                                                                  model.adaptation_centre())
         self.skipped = 0
-        self._previous = PreviousPoses()
+        self._history = ObservedHistory()
 
     @torch.no_grad()
     def observe(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                next_pose: torch.Tensor, previous_pose: torch.Tensor | None = None) -> bool:
+                next_pose: torch.Tensor, previous_pose: torch.Tensor | None = None,
+                previous_controls: torch.Tensor | None = None) -> bool:
         """Update alpha with one transition per problem; True if at least one problem was updated.
-        ``previous_pose`` (velocity-aware VA): the pose before ``pose``; None: :class:`~.online.PreviousPoses`."""
+        ``previous_pose`` (velocity-aware VA): the pose before ``pose``; ``previous_controls`` ``(P..., C, 2)``
+        (VA with a command history): the commands before ``control``, oldest first; None: those
+        :class:`~.online.ObservedHistory` keeps from the observations."""
         dev = self.model.delta_scale.device
         batch = self.rls.alpha.shape[:-1]
         fields = [torch.as_tensor(t, dtype=torch.float32, device=dev).reshape(*batch, n)
                   for t, n in ((pose, 6), (control, 2), (embedding, RAW_EMBED_DIM), (next_pose, 6))]
-        fields.append(self._previous(fields[0], fields[3]) if previous_pose is None else
-                      torch.as_tensor(previous_pose, dtype=torch.float32, device=dev).reshape(*batch, 6))
-        valid = torch.stack([torch.isfinite(t).all(-1) for t in fields]).all(0)  # (P...,)
-        fields = [torch.where(valid[..., None], t, torch.zeros_like(t)) for t in fields]
-        G, y = self.model.least_squares_terms(*fields[:4], fields[4])  # (P..., k, 6), (P..., 6)
+        before, commands = self._history(fields[0], fields[1], fields[3])
+        if previous_pose is not None:
+            before = torch.as_tensor(previous_pose, dtype=torch.float32, device=dev).reshape(*batch, 6)
+        if previous_controls is not None:
+            commands = torch.as_tensor(previous_controls, dtype=torch.float32, device=dev).reshape(*batch, -1, 2)
+        fields += [before, commands]
+        valid = torch.stack([torch.isfinite(t).reshape(*batch, -1).all(-1) for t in fields]).all(0)  # (P...,)
+        fields = [torch.where(valid.reshape(*batch, *[1] * (t.dim() - len(batch))), t, torch.zeros_like(t))
+                  for t in fields]
+        G, y = self.model.least_squares_terms(*fields)  # (P..., k, 6), (P..., 6)
         valid = valid & torch.isfinite(G).all(dim=(-2, -1)) & torch.isfinite(y).all(-1)
         self.skipped += int((~valid).sum())
         self.rls.update(torch.nan_to_num(G), torch.nan_to_num(y), valid)

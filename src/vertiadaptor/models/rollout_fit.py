@@ -30,7 +30,7 @@ import dataclasses
 
 import torch
 
-from ..dataset.contract import Transitions
+from ..dataset.contract import Transitions, commands_before
 from ..errors import DegenerateDataError
 from ..frames import compose_body_delta
 from .holdout import contiguous_window_index
@@ -43,22 +43,26 @@ INITIAL_DAMPING = 1e-3
 @dataclasses.dataclass(frozen=True)
 class RolloutWindows:
     """Non-overlapping windows of a buffer: pose ``(W, T+1, 6)``, control ``(W, T, 2)``, embedding
-    ``(W, T, E)``, previous pose ``(W, 6)`` (the logged pose before each window) or None."""
+    ``(W, T, E)``, previous pose ``(W, 6)`` (the logged pose before each window) or None, previous commands
+    ``(W, C, 2)`` (the logged commands before each window) or None."""
 
     pose: torch.Tensor
     control: torch.Tensor
     embedding: torch.Tensor
     previous_pose: torch.Tensor | None
+    previous_controls: torch.Tensor | None = None
 
     @classmethod
-    def of(cls, buffer: Transitions, horizon: int, motion: bool) -> "RolloutWindows":
+    def of(cls, buffer: Transitions, horizon: int, history: bool) -> "RolloutWindows":
         """The windows of ``buffer`` ``(M, ·)``: from every ``T``-th step whose next ``T = horizon`` transitions
-        are contiguous (shorter where no window of that length exists)."""
+        are contiguous (shorter where no window of that length exists); ``history``: with the buffer's previous
+        pose and commands before each window (those it has)."""
         idx = contiguous_window_index(buffer, horizon)
         idx = idx[::idx.shape[1]]
         pose = torch.cat([buffer.pose[idx], buffer.next_pose[idx[:, -1:]]], dim=1)
-        previous = buffer.previous_pose[idx[:, 0]] if motion else None
-        return cls(pose, buffer.control[idx], buffer.embedding[idx], previous)
+        first = lambda t: t[idx[:, 0]] if history and t is not None else None  # noqa: E731
+        return cls(pose, buffer.control[idx], buffer.embedding[idx], first(buffer.previous_pose),
+                   first(buffer.previous_controls))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,17 +76,22 @@ class Linearisation:
 
 
 def linearise(increments, alpha: torch.Tensor, windows: RolloutWindows) -> Linearisation:
-    """Roll ``windows`` out with alpha ``(k,)``; ``increments(pose, control, embedding, previous)`` gives the
-    bases' body-frame increments in pose units ``(W, k, 6)`` (``VA.pose_increments``)."""
+    """Roll ``windows`` out with alpha ``(k,)``; ``increments(pose, control, embedding[, previous pose][,
+    previous_controls=commands])`` gives the bases' body-frame increments in pose units ``(W, k, 6)``
+    (``VA.pose_increments``); the commands before step t are the windows' previous ones, then their controls."""
     a = alpha.to(torch.float64)
     x = windows.pose[:, 0].to(torch.float64)
     previous = None if windows.previous_pose is None else windows.previous_pose.to(x)
+    commands = None if windows.previous_controls is None else \
+        commands_before(windows.previous_controls, windows.control, windows.previous_controls.shape[-2])
     W, T = windows.control.shape[:2]
     J = x.new_zeros(W, 6, a.shape[0])
     residuals, jacobians = [], []
     for t in range(T):
+        history = {} if commands is None else {"previous_controls": commands[:, t]}
         D = increments(x.to(windows.pose.dtype), windows.control[:, t], windows.embedding[:, t],
-                       None if previous is None else previous.to(windows.pose.dtype)).to(x).transpose(1, 2)
+                       None if previous is None else previous.to(windows.pose.dtype), **history
+                       ).to(x).transpose(1, 2)
         delta = D @ a  # (W, 6)
         c, s = torch.cos(x[:, 5]), torch.sin(x[:, 5])
         turn = torch.stack([-s * delta[:, 0] - c * delta[:, 1], c * delta[:, 0] - s * delta[:, 1]], 1)  # d(x,y)/dyaw

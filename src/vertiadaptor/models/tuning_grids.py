@@ -81,7 +81,8 @@ TUNED_GRIDS: dict[str, dict[str, Any]] = {
     "node": _NODE,
     "maml": _MAML,
     "va": _VA,
-    **{f"{name}-vel": grid for name, grid in (("mlp", _MLP), ("node", _NODE), ("maml", _MAML), ("va", _VA))},
+    **{f"{name}{variant}": grid for name, grid in (("mlp", _MLP), ("node", _NODE), ("maml", _MAML), ("va", _VA))
+       for variant in ("-vel", "-hist")},
 }
-"""the tuned configuration of each registered method (module docstring); a velocity-aware method (``-vel``)
-is tuned on the grid of its pose-only one"""
+"""the tuned configuration of each registered method (module docstring); a method with history inputs (``-vel``,
+``-hist``) is tuned on the grid of its pose-only one"""

@@ -51,10 +51,10 @@ from torch import nn
 from ..dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
 from ..errors import ConfigError, DegenerateDataError, InputError
 from .basis import StackedMLP
-from .conditioning import STATE_DIM, Conditioning, ConditioningConfig, motion_source
+from .conditioning import STATE_DIM, Conditioning, ConditioningConfig, history_source, motion_source
 from .config import TrainConfig
 from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_cv, ridge_solve
-from .losses import Objective, motion_query_windows, query_windows, rollout_errors, weighted_loss
+from .losses import Objective, history_query_windows, query_windows, rollout_errors, weighted_loss
 from .normalization import NormalizerStats
 from .predictor import DeltaPredictor, adapting_view
 from .rk4 import rk4_increment
@@ -65,7 +65,7 @@ from .tuning_grids import RIDGE_LAMBDAS
 @dataclasses.dataclass
 class VAConfig(ConditioningConfig):
     """Architecture and adaptation settings (defaults: the paper's); the inputs are the shared
-    :class:`~.conditioning.ConditioningConfig` (``motion_input``: VA-vel)."""
+    :class:`~.conditioning.ConditioningConfig` (``motion_input``: VA-vel; with ``command_history``: VA-hist)."""
 
     k: int = 24
     """number of basis functions"""
@@ -169,6 +169,11 @@ class VA(nn.Module):
         """The previous step's motion is an input (VA-vel): every call then takes previous poses."""
         return self.config.motion_input
 
+    @property
+    def command_history(self) -> int:
+        """Commands before the step that are inputs (VA-hist: 2): every call then takes previous commands."""
+        return self.config.command_history
+
     @staticmethod
     def expected_num_parameters(config: VAConfig) -> int:
         s = config.layer_sizes
@@ -186,13 +191,16 @@ class VA(nn.Module):
 
     # ----------------------------------------------------------------- forward pieces
     def basis_increments(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                         previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                         previous_pose: torch.Tensor | None = None,
+                         previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """G_i / sigma for every basis: pose ``(..., 6)``, control ``(..., 2)``, embedding ``(..., 128)``
-        (and, velocity-aware, previous pose ``(..., 6)``) -> ``(..., k, 6)`` (one RK4 step of each g_i, in
-        units of the target scale)."""
+        (and, velocity-aware, previous pose ``(..., 6)``; with a command history, previous commands
+        ``(..., C, 2)``) -> ``(..., k, 6)`` (one RK4 step of each g_i, in units of the target scale)."""
         k, dt = self.config.k, self.config.dt_s
-        previous = motion_source(self.motion_input, previous_pose, type(self).__name__)
-        lead, held, s0 = self.conditioning.inputs(pose, control, embedding, previous)  # (B, 18 | 24), (B, 6)
+        name = type(self).__name__
+        previous = motion_source(self.motion_input, previous_pose, name)
+        commands = history_source(self.command_history, previous_controls, name)
+        lead, held, s0 = self.conditioning.inputs(pose, control, embedding, previous, commands)  # (B, input - 6)
         B = held.shape[0]
         pre = self.basis.first_layer_partial(held, STATE_DIM)  # (k, B, h): held inputs, computed once
         rate_scale = self.delta_scale / dt
@@ -219,15 +227,16 @@ class VA(nn.Module):
         acc = GramAccumulator()
         for s in range(0, len(examples), step):
             ex = examples.slice(slice(s, s + step))
-            acc.add(*self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose))
+            acc.add(*self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose,
+                                              ex.previous_controls))
         return acc
 
     def least_squares_terms(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                            next_pose: torch.Tensor, previous_pose: torch.Tensor | None = None
-                            ) -> tuple[torch.Tensor, torch.Tensor]:
+                            next_pose: torch.Tensor, previous_pose: torch.Tensor | None = None,
+                            previous_controls: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """The regressors G ``(..., k, 6)`` and targets y ``(..., 6)`` of the least squares for transitions
         ``(..., ·)``, both per DoF in units of sigma (``ls_weighting`` sigma) or of the pose (pose)."""
-        G = self.basis_increments(pose, control, embedding, previous_pose)
+        G = self.basis_increments(pose, control, embedding, previous_pose, previous_controls)
         y = self.conditioning.normalized_targets(pose, next_pose)
         if self.config.ls_weighting == "pose":
             scale = self.delta_scale.to(G.dtype)
@@ -235,14 +244,15 @@ class VA(nn.Module):
         return G, y
 
     def predict_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                      alpha: torch.Tensor, previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                      alpha: torch.Tensor, previous_pose: torch.Tensor | None = None,
+                      previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """Body-frame delta ``(..., 6)`` = sigma * sum_i alpha_i G_i/sigma.
 
         alpha ``(P..., k)`` holds one coefficient vector per leading problem
         index: it applies to poses ``(P..., B..., 6)`` (e.g. alpha ``(F, k)``
         from ``F`` worlds' examples and poses ``(F, B, 6)``; alpha ``(k,)`` for all).
         """
-        G = self.basis_increments(pose, control, embedding, previous_pose)
+        G = self.basis_increments(pose, control, embedding, previous_pose, previous_controls)
         extra = G.dim() - 1 - alpha.dim()
         if extra < 0 or alpha.shape[:-1] != G.shape[:alpha.dim() - 1]:
             raise ValueError(f"alpha {tuple(alpha.shape)} does not lead the pose batch {tuple(pose.shape)}")
@@ -286,7 +296,7 @@ class VA(nn.Module):
             alpha = products.solve(cfg.adaptation_ridge, self.adaptation_centre())
         check_finite("coefficients (basis outputs on the examples are non-finite)", alpha)
         if cfg.adapt_rollout_steps:
-            windows = RolloutWindows.of(examples, cfg.adapt_rollout_horizon, self.motion_input)
+            windows = RolloutWindows.of(examples, cfg.adapt_rollout_horizon, cfg.reads_history)
             alpha, info["rollout"] = gauss_newton_alpha(self.pose_increments, alpha, windows,
                                                         cfg.adapt_rollout_steps)
         return alpha, info
@@ -296,7 +306,8 @@ class VA(nn.Module):
         over the buffer's transitions, six rows each) and the choice: ``ridge``, ``centre``, ``cv`` (per
         centre, the CV loss per lambda)."""
         cap = batch_size or self.config.example_batch_size
-        terms = [self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose)
+        terms = [self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose,
+                                          ex.previous_controls)
                  for ex in (examples.slice(slice(s, s + cap)) for s in range(0, len(examples), cap))]
         feats = torch.cat([G for G, _ in terms]).transpose(-1, -2).to(ACCUMULATE_DTYPE)  # (M, 6, k)
         y = torch.cat([t for _, t in terms]).to(ACCUMULATE_DTYPE)[..., None]  # (M, 6, 1)
@@ -310,9 +321,10 @@ class VA(nn.Module):
                                                   "cv": {n: cv for n, (_, cv) in chosen.items()}}
 
     def pose_increments(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                        previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                        previous_pose: torch.Tensor | None = None,
+                        previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """The bases' body-frame increments in pose units (m, rad) ``(..., k, 6)``: G_i."""
-        return self.basis_increments(pose, control, embedding, previous_pose) * self.delta_scale
+        return self.basis_increments(pose, control, embedding, previous_pose, previous_controls) * self.delta_scale
 
     def adaptation_centre(self) -> torch.Tensor | None:
         """Centre ``(k,)`` of the adaptation ridge: the prior coefficients with ``adapt_towards_prior``, else
@@ -335,8 +347,8 @@ class VA(nn.Module):
         dev = self.delta_scale.device
         batches = [sampler.sample(min(num_worlds, sampler.num_worlds), num_trajectories, length, generator)
                    for _ in range(num_batches)]
-        pooled = Transitions.cat([(b.with_previous_pose() if self.motion_input else b).transitions().reshape(-1)
-                                  for b in batches]).to(dev)
+        pooled = Transitions.cat([(b.with_history(self.command_history) if self.config.reads_history else b)
+                                  .transitions().reshape(-1) for b in batches]).to(dev)
         self.alpha_prior.copy_(self.coefficients(pooled))
         return self.alpha_prior
 
@@ -370,7 +382,7 @@ class AdaptedVA(DeltaPredictor):
 
     def __init__(self, model: VA, alpha: torch.Tensor, bf16: bool = False, info: dict | None = None):
         self.model, self.alpha, self.bf16 = model, alpha, bf16
-        self.motion_input = model.motion_input
+        self.motion_input, self.command_history = model.motion_input, model.command_history
         self.info = info or {}
         """how ``VA.adapt`` chose alpha (``_adapt_one``: the cv rule's ridge and centre, the rollout fit's MSEs)"""
         self.adapt_steps = self.info.get("rollout", {}).get("rollouts", 1) - 1
@@ -383,11 +395,13 @@ class AdaptedVA(DeltaPredictor):
         return {"alpha": self.alpha.detach().clone()}
 
     def predict_delta(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
-                      previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+                      previous_pose: torch.Tensor | None = None,
+                      previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         dev = self.model.delta_scale.device
-        previous = None if previous_pose is None else previous_pose.to(dev)
+        previous, commands = (None if h is None else h.to(dev) for h in (previous_pose, previous_controls))
         with torch.autocast(dev.type, dtype=torch.bfloat16) if self.bf16 else contextlib.nullcontext():
-            out = self.model.predict_delta(state.to(dev), control.to(dev), embedding.to(dev), self.alpha, previous)
+            out = self.model.predict_delta(state.to(dev), control.to(dev), embedding.to(dev), self.alpha, previous,
+                                           commands)
         return out.to(state.dtype if state.is_floating_point() else torch.float32)
 
 
@@ -401,8 +415,8 @@ class VAObjective(Objective):
 
     def loss(self, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
         model, cfg = self.model, self.cfg
-        if model.motion_input:
-            batch = batch.with_previous_pose()
+        if model.config.reads_history:
+            batch = batch.with_history(model.command_history)
         examples = batch.select(slice(0, cfg.num_examples)).transitions()
         reg = None
         if model.fixed_alpha is not None:
@@ -419,9 +433,9 @@ class VAObjective(Objective):
             if model.config.basis_norm_reg:
                 reg = model.config.basis_norm_reg * (diag - 1).pow(2).mean().to(alpha.dtype)
         queries = batch.select(slice(cfg.num_examples, None))
-        windows = (motion_query_windows if model.motion_input else query_windows)(
+        windows = (history_query_windows if model.config.reads_history else query_windows)(
             queries, cfg.horizon, cfg.rollouts_per_query, generator)
-        loss = weighted_loss(rollout_errors(lambda x, u, e, prev=None: model.predict_delta(x, u, e, alpha, prev),
+        loss = weighted_loss(rollout_errors(lambda x, u, e, **history: model.predict_delta(x, u, e, alpha, **history),
                                             *windows), self.scale)
         return loss if reg is None else loss + reg
 

@@ -23,7 +23,7 @@ from typing import Callable, Protocol
 import numpy as np
 import torch
 
-from ..dataset.contract import RAW_EMBED_DIM, Transitions
+from ..dataset.contract import COMMAND_HISTORY, RAW_EMBED_DIM, Transitions, commands_before
 from ..dataset.sampler import upright_prefix
 from ..errors import ConfigError, DivergedError
 from ..models.predictor import Predictor
@@ -108,7 +108,8 @@ def explore(sim: Simulator, route: Route, seconds: float, seed: int | list[int],
     """Sinusoidal exploration (``sim.SinusoidExploration`` drawn from ``seed``) from the route's start,
     facing the goal; its transitions with codes from ``encode`` (poses (N, 6) -> codes (N, E)), trimmed
     at the onset of a flip (``dataset.sampler.upright_prefix``), with the pose before each (the first
-    one's own pose: the drive starts at rest)."""
+    one's own pose: the drive starts at rest) and the ``COMMAND_HISTORY`` commands before each (zeros before
+    the first: it starts under a zero command)."""
     policy = SinusoidExploration.sample(np.random.default_rng(seed))
     traj = drive(sim.world, policy, seconds, start=(*route.start, route.start_yaw), sim=sim)
     n = upright_prefix(traj.pose)
@@ -116,7 +117,8 @@ def explore(sim: Simulator, route: Route, seconds: float, seed: int | list[int],
     codes = torch.as_tensor(encode(torch.from_numpy(traj.pose[:n])), dtype=torch.float32).cpu()
     control = torch.from_numpy(traj.control[:max(n - 1, 0)].astype(np.float32))
     previous = torch.cat([pose[:1], pose[:-2]]) if n > 1 else pose[:0]
-    return Exploration(traj, Transitions(pose[:-1], control, codes[:-1], pose[1:], previous))
+    commands = commands_before(control.new_zeros(COMMAND_HISTORY, 2), control, COMMAND_HISTORY)
+    return Exploration(traj, Transitions(pose[:-1], control, codes[:-1], pose[1:], previous, commands))
 
 
 @dataclasses.dataclass

@@ -10,7 +10,9 @@ One planning step (:meth:`MPPI.act`), K samples x H steps, all samples at once:
 3. controls v_k = clamp(U + eps_k, control_min, control_max);
 4. rollout: poses_{t+1} = predictor.predict(poses_t, v_t, terrain(poses_t), poses_{t-1}), the
    terrain codes looked up at the *predicted* poses, poses_{-1} the ``previous_pose`` given to ``act``
-   (velocity-aware models read the motion from it; pose-only ones ignore it). Without terrain: the
+   (velocity-aware models read the motion from it; pose-only ones ignore it), and the commands before
+   step t the ``previous_controls`` given to ``act`` followed by v_0 .. v_{t-1} (models with a command
+   history read the last n of them; the others ignore them). Without terrain: the
    predictor's own ``rollout`` with zero codes, so a model that carries state across steps, like the
    bicycle's speed lag, keeps it. The predictors compose their body-frame deltas into world poses
    (``frames.compose_body_delta``);
@@ -34,7 +36,7 @@ from typing import Callable
 import torch
 
 from ..control import SPEED_RANGE_MPS
-from ..dataset.contract import RAW_EMBED_DIM
+from ..dataset.contract import COMMAND_HISTORY, RAW_EMBED_DIM, commands_before
 from ..errors import ConfigError, DivergedError
 from ..models.predictor import Predictor
 from .costs import CostConfig, trajectory_cost
@@ -138,11 +140,14 @@ class MPPI:
         return smooth_noise(white, c.smoothing) * self._sigma
 
     def act(self, pose: torch.Tensor, goal: torch.Tensor, noise: torch.Tensor | None = None,
-            previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+            previous_pose: torch.Tensor | None = None,
+            previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         """One planning step from world pose ``(6,)`` towards goal ``(2,)`` or ``(3,)`` (world xy(z), m):
         the control ``(2,)`` [steer, speed] to apply now, on the CPU. ``noise`` ``(K, H, 2)`` replaces the
         sampled noise (its sample 0 is ignored: that one is the nominal). ``previous_pose`` ``(6,)``: the
         world pose one control step before ``pose``, for velocity-aware predictors (None: at rest).
+        ``previous_controls`` ``(n, 2)``: the commands applied before ``pose``, oldest first, for predictors
+        with a command history (None: ``COMMAND_HISTORY`` zeros, at rest under a zero command).
         Raises ``DivergedError`` when every candidate's cost is non-finite."""
         c = self.config
         with torch.no_grad():
@@ -150,16 +155,19 @@ class MPPI:
             target = torch.as_tensor(goal, dtype=torch.float32).to(self.device).reshape(-1)
             before = None if previous_pose is None else \
                 torch.as_tensor(previous_pose, dtype=torch.float32).to(self.device).reshape(-1)
-            if x0.shape != (6,) or target.shape not in ((2,), (3,)) or (before is not None and before.shape != (6,)):
-                raise ValueError(f"act expects pose (6,), goal (2,) or (3,) and previous_pose (6,), got "
-                                 f"{tuple(x0.shape)}, {tuple(target.shape)}, "
-                                 f"{None if before is None else tuple(before.shape)}")
+            commands = torch.zeros(COMMAND_HISTORY, 2, device=self.device) if previous_controls is None else \
+                torch.as_tensor(previous_controls, dtype=torch.float32).to(self.device)
+            if x0.shape != (6,) or target.shape not in ((2,), (3,)) or (before is not None and before.shape != (6,)) \
+                    or commands.dim() != 2 or commands.shape[-1] != 2:
+                raise ValueError(f"act expects pose (6,), goal (2,) or (3,), previous_pose (6,) and previous_controls "
+                                 f"(n, 2), got {tuple(x0.shape)}, {tuple(target.shape)}, "
+                                 f"{None if before is None else tuple(before.shape)}, {tuple(commands.shape)}")
             eps = self.sample_noise() if noise is None else noise.to(self.device, torch.float32).clone()
             if eps.shape != (c.samples, c.horizon, 2):
                 raise ValueError(f"noise must be (K, H, 2) = ({c.samples}, {c.horizon}, 2), got {tuple(eps.shape)}")
             eps[0] = 0
             controls = (self._nominal + eps).clamp(self._min, self._max)
-            poses = self._rollout(x0.expand(c.samples, 6), controls, before)
+            poses = self._rollout(x0.expand(c.samples, 6), controls, before, commands)
             cost = self._cost(poses, controls, target)
             cost = torch.where(torch.isfinite(cost), cost, torch.full_like(cost, math.inf))
             best = cost.min()
@@ -167,7 +175,7 @@ class MPPI:
                 raise DivergedError("every MPPI candidate has a non-finite cost (the predictor diverged)")
             weights = torch.exp(-(cost - best) / c.temperature)
             plan = torch.einsum("k,khc->hc", weights / weights.sum(), controls)
-            path = self._rollout(x0[None], plan[None], before)
+            path = self._rollout(x0[None], plan[None], before, commands)
             plan_cost = self._cost(path, plan[None], target)[0]
         self.plan, self.rollouts, self.last_cost = plan.clone(), path[0].clone(), float(plan_cost)
         self._previous_control = self.plan[0].clone()
@@ -177,18 +185,22 @@ class MPPI:
     def _cost(self, poses: torch.Tensor, controls: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         return trajectory_cost(poses, controls, goal, self.bounds, self.config.costs, self._previous_control)
 
-    def _rollout(self, x0: torch.Tensor, controls: torch.Tensor, previous_pose: torch.Tensor | None) -> torch.Tensor:
+    def _rollout(self, x0: torch.Tensor, controls: torch.Tensor, previous_pose: torch.Tensor | None,
+                 previous_controls: torch.Tensor) -> torch.Tensor:
         """World poses ``(B, H+1, 6)`` (float32) from ``x0`` ``(B, 6)`` under controls ``(B, H, 2)``;
-        ``previous_pose`` ``(6,)`` or None: the pose one step before ``x0``."""
+        ``previous_pose`` ``(6,)`` or None: the pose one step before ``x0``; ``previous_controls`` ``(n, 2)``:
+        the commands before ``x0``."""
         before = None if previous_pose is None else previous_pose.expand_as(x0)
+        history = previous_controls.expand(x0.shape[0], *previous_controls.shape)
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
             if self.terrain is None:
                 codes = torch.zeros(*controls.shape[:-1], RAW_EMBED_DIM, device=self.device)
-                return self.predictor.rollout(x0, controls, codes, before).float()
+                return self.predictor.rollout(x0, controls, codes, before, history).float()
+            commands = commands_before(history, controls, history.shape[-2])  # (B, H, n, 2)
             poses = [x0]
             for t in range(controls.shape[-2]):
                 codes = self.terrain(poses[-1]).to(self.device)
                 # world poses stay float32: bf16 would round metres to ~0.25 m at 60 m from the origin
-                poses.append(self.predictor.predict(poses[-1], controls[:, t], codes, before).float())
+                poses.append(self.predictor.predict(poses[-1], controls[:, t], codes, before, commands[:, t]).float())
                 before = poses[-2]
             return torch.stack(poses, -2)

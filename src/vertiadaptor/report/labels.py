@@ -14,8 +14,9 @@ from ..models.bicycle import REFERENCE
 from .document import marker
 from .numbers import setting
 
-NAMES = {"va": "VA", "va-vel": "VA-vel", "mlp": "MLP", "mlp-vel": "MLP-vel", "node": "NODE", "node-vel": "NODE-vel",
-         "maml": "MAML", "maml-vel": "MAML-vel", REFERENCE: "bicycle"}
+NAMES = {"va": "VA", "va-vel": "VA-vel", "va-hist": "VA-hist", "mlp": "MLP", "mlp-vel": "MLP-vel",
+         "mlp-hist": "MLP-hist", "node": "NODE", "node-vel": "NODE-vel", "node-hist": "NODE-hist", "maml": "MAML",
+         "maml-vel": "MAML-vel", "maml-hist": "MAML-hist", REFERENCE: "bicycle"}
 """registry methods (and the reference) as the tables name them"""
 CAPACITY_MATCHED = "va-fixed"
 TUNED = "-tuned"
@@ -23,9 +24,10 @@ TUNED = "-tuned"
 
 def method_of(results: dict, label: str) -> str:
     """The registry method of a results label (when the file does not say: its first dash-separated part, with
-    ``-vel`` where it follows)."""
+    ``-vel`` or ``-hist`` where it follows)."""
     parts = label.split("-")
-    return results["methods"].get(label, {}).get("method") or "-".join(parts[:2] if parts[1:2] == ["vel"] else parts[:1])
+    return results["methods"].get(label, {}).get("method") or \
+        "-".join(parts[:2] if parts[1:2] in (["vel"], ["hist"]) else parts[:1])
 
 
 def is_baseline(results: dict, label: str) -> bool:

@@ -254,7 +254,7 @@ def ablation_table(results: dict) -> Table | None:
                  "without the elevation code, -fixed: not adapted (one trained coefficient vector), -unweighted: "
                  "the paper's loss, -normreg: basis-norm regulariser, -posels: least squares weighted in pose units "
                  "(m, rad) instead of sigma, -anydrive: example windows from any drive (also the queries'), -clip: "
-                 "gradient clipping, -vel: velocity-aware.")
+                 "gradient clipping, -vel: velocity-aware, -hist: the motion and the commands before each step.")
 
 
 def one_step_table(results: dict) -> Table | None:
