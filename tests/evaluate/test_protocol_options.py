@@ -88,10 +88,10 @@ class _Replay:
 
     adapt_steps = 0
 
-    def predict(self, state, control, embedding, previous_pose=None):
+    def predict(self, state, control, embedding, previous_pose=None, previous_controls=None):
         return embedding[..., :6].clone()
 
-    def rollout(self, x0, controls, embeddings, previous_pose=None):
+    def rollout(self, x0, controls, embeddings, previous_pose=None, previous_controls=None):
         return torch.cat([x0[:, None], embeddings[..., :6]], 1)
 
 

@@ -13,7 +13,7 @@ HORIZON = 8
 
 def _queries(batch, previous: bool) -> QueryWindows:
     """The trajectories of one world of ``batch`` as query windows ``(N, L+1, 6)``."""
-    b = batch.with_previous_pose() if previous else batch
+    b = batch.with_history() if previous else batch
     return QueryWindows(b.pose[0], b.control[0], b.embedding[0], np.zeros((b.pose.shape[1], 2), dtype=int),
                         None if b.previous_pose is None else b.previous_pose[0])
 

@@ -213,7 +213,7 @@ def test_objective_is_algorithm_1_with_the_previous_poses(lag):
     torch.testing.assert_close(loss.detach(), want)
     # a batch without previous poses spends each window's first step on it
     bare = TrajectoryBatch(batch.pose, batch.control, batch.embedding)
-    spent = bare.with_previous_pose()
+    spent = bare.with_history()
     assert spent.length == 5 and torch.equal(spent.previous_pose, batch.pose[:, :, 0])
 
 

@@ -27,16 +27,17 @@ class Recording:
     def __init__(self, inner, output=None):
         self.inner, self.output, self.calls = inner, output, []
 
-    def predict(self, state, control, embedding, previous_pose=None):
+    def predict(self, state, control, embedding, previous_pose=None, previous_controls=None):
         self.calls.append(dict(state=state.clone(), control=control.clone(), embedding=embedding.clone(),
-                               previous_pose=previous_pose, autocast=torch.is_autocast_enabled("cpu"),
-                               dtype=torch.get_autocast_dtype("cpu")))
-        out = self.inner.predict(state, control, embedding, previous_pose)
+                               previous_pose=previous_pose, previous_controls=previous_controls,
+                               autocast=torch.is_autocast_enabled("cpu"), dtype=torch.get_autocast_dtype("cpu")))
+        out = self.inner.predict(state, control, embedding, previous_pose, previous_controls)
         return out if self.output is None else self.output(out)
 
-    def rollout(self, x0, controls, embeddings, previous_pose=None):
-        self.calls.append(dict(controls=controls.clone(), embeddings=embeddings.clone(), previous_pose=previous_pose))
-        return self.inner.rollout(x0, controls, embeddings, previous_pose)
+    def rollout(self, x0, controls, embeddings, previous_pose=None, previous_controls=None):
+        self.calls.append(dict(controls=controls.clone(), embeddings=embeddings.clone(), previous_pose=previous_pose,
+                               previous_controls=previous_controls))
+        return self.inner.rollout(x0, controls, embeddings, previous_pose, previous_controls)
 
 
 class ConstantMotion(DeltaPredictor):

@@ -218,7 +218,8 @@ class DatasetSampler:
 def stack_windows(windows: list[Window]) -> tuple[torch.Tensor, ...]:
     """W windows of L transitions as float32 tensors: poses ``(W, L+1, 6)``, controls ``(W, L, 2)``,
     embeddings ``(W, L, E)``, previous poses ``(W, 6)``, previous commands ``(W, H, 2)``."""
-    return tuple(torch.from_numpy(np.stack([w[f] for w in windows]).astype(np.float32)) for f in range(len(Window._fields)))
+    return tuple(torch.from_numpy(np.stack([w[f] for w in windows]).astype(np.float32))
+                 for f in range(len(Window._fields)))
 
 
 def world_windows(lengths: list[int], count: int, length: int, generator: torch.Generator, examples: int = 0,

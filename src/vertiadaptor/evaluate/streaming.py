@@ -46,7 +46,8 @@ def streams(model) -> tuple[str, ...]:
 def stream_predictors(model, drive: Transitions, buffer: int, starts: Sequence[int], period: int,
                       rls: RLSConfig | None = None) -> tuple[dict[str, list[Predictor]], dict[str, list[float]]]:
     """Per mode of :func:`streams`, the predictor in effect at each of ``starts`` (steps of the contiguous
-    ``drive`` ``(M, ·)`` with previous poses and commands, ascending, each at least ``buffer``), and each update's seconds.
+    ``drive`` ``(M, ·)`` with previous poses and commands, ascending, each at least ``buffer``), and each update's
+    seconds.
 
     ``dagger`` re-adapts at steps ``buffer + j * period`` on the ``buffer`` transitions before them; ``rls``
     observes every transition before a start. A drive with no room for the buffer raises

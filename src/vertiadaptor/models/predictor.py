@@ -135,14 +135,16 @@ class PerProblem:
                 previous_pose: torch.Tensor | None = None,
                 previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         self._check(state)
-        return torch.stack([p.predict(state[i], control[i], embedding[i], *_problem(i, previous_pose, previous_controls))
+        history = (previous_pose, previous_controls)
+        return torch.stack([p.predict(state[i], control[i], embedding[i], *_problem(i, *history))
                             for i, p in enumerate(self.predictors)])
 
     def rollout(self, x0: torch.Tensor, controls: torch.Tensor, embeddings: torch.Tensor,
                 previous_pose: torch.Tensor | None = None,
                 previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         self._check(x0)
-        return torch.stack([p.rollout(x0[i], controls[i], embeddings[i], *_problem(i, previous_pose, previous_controls))
+        history = (previous_pose, previous_controls)
+        return torch.stack([p.rollout(x0[i], controls[i], embeddings[i], *_problem(i, *history))
                             for i, p in enumerate(self.predictors)])
 
 

@@ -93,6 +93,7 @@ def method_of(config: Any) -> str:
     for name, method in METHODS.items():
         if method.describes(config):
             return name
-    settings = "; ".join(f"{n}: {dict(m.setting)}" for n, m in METHODS.items() if m.setting and m.config is type(config))
+    settings = "; ".join(f"{n}: {dict(m.setting)}" for n, m in METHODS.items()
+                         if m.setting and m.config is type(config))
     raise InputError(f"{type(config).__name__} is not the config of a registered method (the history settings "
                      f"are those of the bare method or of {settings or 'none'})")
