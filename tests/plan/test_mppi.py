@@ -202,6 +202,35 @@ def test_velocity_aware_predictors_get_the_previous_pose_and_then_their_own_pred
     torch.testing.assert_close(planner.rollouts, x0.expand(6, 6))
 
 
+class LatentSpeed(DeltaPredictor):
+    """A command-history stand-in: each step moves forward by the speed commanded one step earlier."""
+
+    command_history = 2
+
+    def predict_delta(self, state, control, embedding, previous_controls=None):
+        if previous_controls is None or previous_controls.shape[-2] < 2:
+            raise ValueError("LatentSpeed reads 2 commands")
+        delta = torch.zeros_like(state)
+        delta[..., 0] = 0.1 * previous_controls[..., -1, 1]
+        return delta
+
+
+@pytest.mark.parametrize("with_terrain", [False, True])
+def test_history_predictors_get_the_given_commands_and_then_the_candidates_own(with_terrain):
+    """Step t of every candidate sees [previous_controls, v_0 .. v_{t-1}][-2:] (oracle: the one-step-late speed
+    summed by hand); no previous controls: zeros."""
+    terrain = (lambda p: torch.zeros(*p.shape[:-1], 128)) if with_terrain else None
+    planner = MPPI(LatentSpeed(), terrain, BOUNDS, MPPIConfig(samples=8, horizon=5))
+    x0 = torch.zeros(6)
+    given = torch.tensor([[0.0, 0.7], [0.0, 1.3]])
+    planner.act(x0, torch.tensor([5.0, 0.0]), noise=torch.zeros(8, 5, 2), previous_controls=given)
+    speeds = torch.cat([given[-1:, 1], planner.plan[:-1, 1]])  # the speed applied before each step
+    torch.testing.assert_close(planner.rollouts[1:, 0], torch.cumsum(0.1 * speeds, 0))
+    planner.reset()
+    planner.act(x0, torch.tensor([5.0, 0.0]), noise=torch.zeros(8, 5, 2))
+    assert float(planner.rollouts[1, 0]) == 0.0
+
+
 def test_va_on_an_embedding_field_plans_with_the_codes_of_the_field_and_bf16_stays_close():
     torch.manual_seed(0)
     va = VA(VAConfig.preset("tiny")).eval()
