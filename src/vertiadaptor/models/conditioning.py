@@ -134,7 +134,7 @@ def motion_source(motion_input: bool, previous_pose: torch.Tensor | None, method
         return None
     if previous_pose is None:
         raise ValueError(f"{method} reads the previous step's motion: pass previous poses "
-                         "(Transitions.previous_pose, TrajectoryBatch.with_previous_pose)")
+                         "(Transitions.previous_pose, TrajectoryBatch.with_history)")
     return previous_pose
 
 
