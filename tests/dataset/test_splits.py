@@ -86,11 +86,12 @@ def test_evaluation_buffers_and_queries_are_the_same_windows():
     queries = _query_windows(eps, 0, protocol)
     world = EvalWorld("k", "name", "low", "mixed", eps, 0, queries)
     for q, (e, t0) in enumerate(queries.source):
-        pose, control, embedding, previous = stack_windows([episode_window(eps[e], int(t0), 8)])
+        pose, control, embedding, previous, commands = stack_windows([episode_window(eps[e], int(t0), 8)])
         torch.testing.assert_close(queries.pose[q], pose[0], rtol=0, atol=0)
         torch.testing.assert_close(queries.control[q], control[0], rtol=0, atol=0)
         torch.testing.assert_close(queries.embedding[q], embedding[0], rtol=0, atol=0)
         torch.testing.assert_close(queries.previous_pose[q], previous[0], rtol=0, atol=0)
+        torch.testing.assert_close(queries.previous_controls[q], commands[0], rtol=0, atol=0)
     buffer = world.buffer(12)
     w = episode_window(eps[0], 0, 12)
     np.testing.assert_array_equal(buffer.pose.numpy(), w.pose[:-1].astype(np.float32))

@@ -97,7 +97,7 @@ def test_va_rollout_steps_lower_the_buffers_rollout_mse_and_never_raise_it():
     fitted = model.with_adaptation(dataclasses.replace(model.config, adapt_rollout_steps=3)).adapt(drive)
     windows = RolloutWindows.of(drive, 8, False)
     queries = type("Q", (), {"pose": windows.pose, "control": windows.control, "embedding": windows.embedding,
-                             "previous_pose": None})
+                             "previous_pose": None, "previous_controls": None})
     before, after = (rollout_mse(model, a.alpha, queries, 8) for a in (one_step, fitted))
     info = fitted.info["rollout"]
     assert info["start_mse"] == pytest.approx(before, rel=1e-4)
