@@ -26,7 +26,8 @@ class PurePursuit:
     def set_predictor(self, predictor) -> None:
         self.predictors.append(predictor)
 
-    def act(self, pose: torch.Tensor, goal: torch.Tensor, previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+    def act(self, pose: torch.Tensor, goal: torch.Tensor, previous_pose: torch.Tensor | None = None,
+            previous_controls: torch.Tensor | None = None, elapsed_steps: int = 1) -> torch.Tensor:
         heading = math.atan2(float(goal[1] - pose[1]), float(goal[0] - pose[0]))
         error = math.remainder(heading - float(pose[5]), 2 * math.pi)
         self.rollouts = torch.stack([pose, pose])

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from vertiadaptor.dataset.contract import COMMAND_HISTORY
+
 from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.models.bicycle import KinematicBicycle
 from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark, size_budgets
@@ -36,7 +38,7 @@ class Scripted:
 
     def __init__(self, clock: FakeClock, compute: list[float], horizon: int = 3):
         self.clock, self.compute, self.horizon = clock, compute, horizon
-        self.starts, self.plan = [], torch.zeros(horizon, 2)
+        self.starts, self.plan, self.elapsed, self.histories = [], torch.zeros(horizon, 2), [], []
 
     def reset(self) -> None:
         pass
@@ -44,9 +46,11 @@ class Scripted:
     def set_predictor(self, predictor) -> None:
         pass
 
-    def act(self, pose, goal, previous_pose=None):
+    def act(self, pose, goal, previous_pose=None, previous_controls=None, elapsed_steps=1):
         i = len(self.starts)
         self.starts.append(pose.clone())
+        self.elapsed.append(elapsed_steps)
+        self.histories.append(previous_controls.clone())
         self.clock.now += self.compute[i]
         self.plan = torch.tensor([[0.1 * (i + 1) + 0.01 * j, 0.5 + 0.1 * j] for j in range(self.horizon)])
         return self.plan[0].clone()
@@ -76,11 +80,12 @@ def test_realtime_applies_each_plan_after_its_latency_and_executes_the_last_one_
     planner = Scripted(clock, [0.13, 0.05, 0.1, 0.35, 0.02, 0.3, 0.05])
     result = _drive(flat_world, planner, clock, "realtime")
     r = result.record
-    # by hand: plan 0 (step 0, 2 periods) from step 2; plan 1 (step 2, 1) at 3; plan 2 (step 3, 1) at 4-7 (its
-    # last row held past the 3-step horizon); plan 3 (step 4, 4 periods) at 8; plan 4 (step 8, 1) at 9-11;
-    # plan 5 (step 9, 3 periods) would apply at 12: the timeout comes first
-    want = [[0, 0], [0, 0], row(0, 0), row(1, 0), row(2, 0), row(2, 1), row(2, 2), row(2, 2), row(3, 0), row(4, 0),
-            row(4, 1), row(4, 2)]
+    # by hand, each plan on its own time base (row a - s at step a for a plan started at step s): plan 0 (step 0,
+    # 2 periods) at step 2 with its row 2; plan 1 (step 2, 1) at 3, row 1; plan 2 (step 3, 1) at 4-7, rows 1, 2 and
+    # then its last row held past the 3-step horizon; plan 3 (step 4, 4 periods) at 8: row 4, so its last; plan 4
+    # (step 8, 1) at 9-11, rows 1, 2, 2; plan 5 (step 9, 3 periods) would apply at 12: the timeout comes first
+    want = [[0, 0], [0, 0], row(0, 2), row(1, 1), row(2, 1), row(2, 2), row(2, 2), row(2, 2), row(3, 2), row(4, 1),
+            row(4, 2), row(4, 2)]
     np.testing.assert_allclose(r["control"], want, atol=1e-6, rtol=0)
     np.testing.assert_allclose(result.trajectory.control, want, atol=1e-6, rtol=0)
     assert r["failure"] == "timeout" and len(r["control"]) == 12
@@ -90,6 +95,12 @@ def test_realtime_applies_each_plan_after_its_latency_and_executes_the_last_one_
     for pose, step in zip(planner.starts, started):
         torch.testing.assert_close(pose, torch.from_numpy(result.trajectory.pose[step]).float())
     assert r["latency_periods"] == [2, 1, 1, 4, 1, 3]
+    assert planner.elapsed == [1, 2, 1, 1, 4, 1]  # steps since the plan before: its warm start moves on by as many
+    for history, step in zip(planner.histories, started):  # the commands applied before each start, zeros before
+        assert history.shape == (COMMAND_HISTORY, 2)
+        np.testing.assert_allclose(history[COMMAND_HISTORY - step:], np.reshape(want[:step], (-1, 2)), atol=1e-6,
+                                   rtol=0)
+        assert not history[:COMMAND_HISTORY - step].any()
     assert r["timing"] == {"mode": "realtime", "latency_histogram": {"1": 3, "2": 1, "3": 1, "4": 1},
                            "deadline_misses": 3, "plans": 6, "held_steps": 2}
     assert r["plan_ms_per_step"] == pytest.approx([130, 50, 100, 350, 20, 300])
@@ -122,15 +133,15 @@ class SlowMPPI(MPPI):
         return u
 
 
-def test_mppi_is_a_realtime_planner_its_plans_applied_two_periods_late(flat_world):
+def test_mppi_is_a_realtime_planner_its_plans_applied_two_periods_late_on_their_own_time(flat_world):
     clock = FakeClock()
     planner = SlowMPPI(clock, KinematicBicycle().prior(), None, (-15.0, 15.0, -15.0, 15.0),
                        MPPIConfig(samples=16, horizon=5))
     result = _drive(flat_world, planner, clock, "realtime", timeout_s=1.0)
     control = result.trajectory.control  # the record rounds to 1e-4
     np.testing.assert_array_equal(control[:2], 0.0)
-    for k in range(1, 5):  # plan k - 1 (started at step 2k - 2) drives steps 2k and 2k + 1 with its rows 0 and 1
-        np.testing.assert_allclose(control[2 * k:2 * k + 2], planner.plans[k - 1][:2].numpy(), atol=1e-6, rtol=0)
+    for k in range(1, 5):  # plan k - 1 (started at step 2k - 2) drives steps 2k and 2k + 1 with its rows 2 and 3
+        np.testing.assert_allclose(control[2 * k:2 * k + 2], planner.plans[k - 1][2:4].numpy(), atol=1e-6, rtol=0)
     assert result.record["timing"]["latency_histogram"] == {"2": 5}
 
 
@@ -148,7 +159,7 @@ class Timed:
     def set_predictor(self, predictor) -> None:
         pass
 
-    def act(self, pose, goal, previous_pose=None):
+    def act(self, pose, goal, previous_pose=None, previous_controls=None, elapsed_steps=1):
         extra = self.extra_ms[self.steps] if self.steps < len(self.extra_ms) else 0.0
         self.clock.now += 1e-3 * (0.5 * self.samples + extra)
         self.steps += 1

@@ -133,6 +133,23 @@ def test_without_noise_it_returns_the_warm_start():
     torch.testing.assert_close(still.plan, torch.cat([seeded[1:], seeded[-1:]]), **_weighted_mean_tolerance(64))
 
 
+@pytest.mark.parametrize("elapsed", [3, 10, 25])
+def test_the_warm_start_moves_on_by_the_steps_that_passed_since_the_last_plan(elapsed):
+    """A realtime trial calls a slow planner every few steps: without noise the plan is the last one shifted by
+    ``elapsed`` rows, its last row repeated (all rows past the horizon)."""
+    bicycle = KinematicBicycle().prior()
+    goal = torch.tensor([6.0, 2.0])
+    planner = MPPI(bicycle, None, BOUNDS, MPPIConfig(samples=64, horizon=10))
+    planner.act(torch.zeros(6), goal)
+    first = planner.plan.clone()
+    planner.act(torch.zeros(6), goal, noise=torch.zeros(64, 10, 2), elapsed_steps=elapsed)
+    shift = min(elapsed, 10)
+    warm = torch.cat([first[shift:], first[-1:].expand(shift, 2)])
+    torch.testing.assert_close(planner.plan, warm, **_weighted_mean_tolerance(64))
+    with pytest.raises(ValueError, match="elapsed_steps"):
+        planner.act(torch.zeros(6), goal, elapsed_steps=0)
+
+
 def test_the_unperturbed_nominal_is_always_a_candidate():
     bicycle = KinematicBicycle().prior()
     goal = torch.tensor([6.0, 0.0])

@@ -5,10 +5,13 @@ The simulator steps at 10 Hz. Two timings (``TrialConfig.timing``):
 * ``realtime`` (default): the simulator keeps driving while the planner computes. A plan started at
   control step s (from the pose of step s) applies from step s + L, L its measured compute time rounded
   up to whole control periods (at least one: the command of step s is already out;
-  :func:`latency_periods`); meanwhile the car executes the plan in force, its next control each step
-  (row j of a plan applied from step a at step a + j, its last row held past the horizon), and before the
-  first plan is ready it holds [0 steer, 0 speed]. The planner starts its next plan when the last one
-  applies, so it is always busy. Outcomes depend on the planner's speed on this machine.
+  :func:`latency_periods`), and it applies on its own time base: at step a it gives its row a - s (the
+  rows for the steps that passed while it was computed are skipped; its last row is held past the
+  horizon). Until then the plan in force goes on the same way, and before the first plan is ready the car
+  holds [0 steer, 0 speed]. The planner starts its next plan when the last one applies, so it is always
+  busy, and is told how many steps passed since its last call (``elapsed_steps``: its warm start moves on
+  by as many). A planner slower than its horizon runs out of plan: outcomes depend on the planner's speed
+  on this machine.
 * ``wait``: the simulator stands still while the planner thinks; every step plans from its own pose and
   applies the plan's first control, so a trial's outcome does not depend on CPU speed.
 
@@ -68,9 +71,12 @@ class Planner(Protocol):
     def set_predictor(self, predictor: Predictor) -> None:
         ...
 
-    def act(self, pose: torch.Tensor, goal: torch.Tensor, previous_pose: torch.Tensor | None = None) -> torch.Tensor:
+    def act(self, pose: torch.Tensor, goal: torch.Tensor, previous_pose: torch.Tensor | None = None,
+            previous_controls: torch.Tensor | None = None, elapsed_steps: int = 1) -> torch.Tensor:
         """Command (2,) [steer, speed] for world pose (6,) and goal (2,); ``previous_pose`` (6,) is the pose
-        one control step earlier (for velocity-aware predictors)."""
+        one control step earlier (for velocity-aware predictors), ``previous_controls`` (COMMAND_HISTORY, 2) the
+        commands applied before ``pose``, oldest first (for predictors with a command history),
+        ``elapsed_steps`` the control steps since the last call."""
         ...
 
 
@@ -175,6 +181,16 @@ def _timing(mode: str, latency: list[int], held: int) -> dict:
             "plans": len(latency), "held_steps": held}
 
 
+def _applied_before(controls: list[np.ndarray]) -> torch.Tensor:
+    """The ``COMMAND_HISTORY`` commands applied before the current step, oldest first, zeros before the
+    trial's first (it starts at rest) ``(COMMAND_HISTORY, 2)``."""
+    last = controls[-COMMAND_HISTORY:]
+    history = torch.zeros(COMMAND_HISTORY, 2)
+    if last:
+        history[COMMAND_HISTORY - len(last):] = torch.as_tensor(np.array(last), dtype=torch.float32)
+    return history
+
+
 def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predictor, config: TrialConfig,
               online: ContinualAdapter | None = None, terrain: Terrain = zero_terrain,
               guide: PathFollower | None = None, clock: Callable[[], float] = time.perf_counter) -> TrialResult:
@@ -197,8 +213,8 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
     failure, detail, time_s = None, "", None
     steps_max = int(round(config.timeout_s / cfg.control_dt_s))
     realtime = config.timing == "realtime"
-    pending: list[tuple[int, torch.Tensor]] = []  # (step it applies from, plan (H, 2)), in step order
-    in_force, since, free_at, held = None, 0, 0, 0
+    pending: list[tuple[int, int, torch.Tensor]] = []  # (step it applies from, step planned at, plan (H, 2))
+    in_force, since, free_at, held, last_act = None, 0, 0, 0, -1
     while True:
         step = len(controls)
         if math.hypot(pose[0] - route.goal[0], pose[1] - route.goal[1]) <= config.goal_radius_m:
@@ -213,7 +229,9 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
                 steer_for = goal if guide is None else torch.as_tensor(guide.target(pose), dtype=torch.float32)
                 u = planner.act(torch.as_tensor(pose, dtype=torch.float32), steer_for,
                                 previous_pose=torch.as_tensor(poses[-2] if len(poses) > 1 else pose,
-                                                              dtype=torch.float32))
+                                                              dtype=torch.float32),
+                                previous_controls=_applied_before(controls), elapsed_steps=step - last_act if
+                                last_act >= 0 else 1)
             except DivergedError as e:
                 failure, detail = FAILURES["diverged"], f"planner: {e}"
                 break
@@ -222,10 +240,10 @@ def run_trial(sim: Simulator, route: Route, planner: Planner, predictor: Predict
             latency.append(latency_periods(seconds, cfg.control_dt_s))
             sequence = (planner.plan if realtime else torch.as_tensor(u)[None]).detach().cpu().clone()
             delay = latency[-1] if realtime else 0
-            pending.append((step + delay, sequence))
-            free_at = step + max(delay, 1)
+            pending.append((step + delay, step, sequence))
+            free_at, last_act = step + max(delay, 1), step
         while pending and pending[0][0] <= step:
-            (since, in_force), pending = pending[0], pending[1:]
+            (_, since, in_force), pending = pending[0], pending[1:]
         if in_force is None:
             held += 1
             command = torch.zeros(2)

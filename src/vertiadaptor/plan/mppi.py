@@ -2,8 +2,9 @@
 
 One planning step (:meth:`MPPI.act`), K samples x H steps, all samples at once:
 
-1. nominal plan U ``(H, 2)``: the previous optimised plan shifted by one step, its last control
-   repeated (after :meth:`MPPI.reset`: zeros clamped to the control bounds);
+1. nominal plan U ``(H, 2)``: the previous optimised plan shifted by the control steps since it was made
+   (``elapsed_steps``, 1 when the planner plans every step), its last control repeated (after
+   :meth:`MPPI.reset`: zeros clamped to the control bounds);
 2. noise eps ``(K, H, 2)``: standard normal, optionally low-passed along the horizon
    (:func:`smooth_noise`), times the per-channel sigma; sample 0 gets no noise, so the nominal plan
    is always one of the candidates;
@@ -123,9 +124,8 @@ class MPPI:
     def reset(self) -> None:
         """Forget the warm start and the last control, and restart the noise stream from the seed."""
         self._generator.manual_seed(self.config.seed)
-        self._nominal = torch.zeros(self.config.horizon, 2, device=self.device).clamp(self._min, self._max)
         self._previous_control: torch.Tensor | None = None
-        self.plan = self._nominal.clone()
+        self.plan = torch.zeros(self.config.horizon, 2, device=self.device).clamp(self._min, self._max)
         self.rollouts: torch.Tensor | None = None
         self.last_cost = math.nan
 
@@ -141,13 +141,15 @@ class MPPI:
 
     def act(self, pose: torch.Tensor, goal: torch.Tensor, noise: torch.Tensor | None = None,
             previous_pose: torch.Tensor | None = None,
-            previous_controls: torch.Tensor | None = None) -> torch.Tensor:
+            previous_controls: torch.Tensor | None = None, elapsed_steps: int = 1) -> torch.Tensor:
         """One planning step from world pose ``(6,)`` towards goal ``(2,)`` or ``(3,)`` (world xy(z), m):
         the control ``(2,)`` [steer, speed] to apply now, on the CPU. ``noise`` ``(K, H, 2)`` replaces the
         sampled noise (its sample 0 is ignored: that one is the nominal). ``previous_pose`` ``(6,)``: the
         world pose one control step before ``pose``, for velocity-aware predictors (None: at rest).
         ``previous_controls`` ``(n, 2)``: the commands applied before ``pose``, oldest first, for predictors
-        with a command history (None: ``COMMAND_HISTORY`` zeros, at rest under a zero command).
+        with a command history (None: ``COMMAND_HISTORY`` zeros, at rest under a zero command); its last row is
+        the control the smoothness cost starts from (None: the first control of the last plan).
+        ``elapsed_steps``: control steps since the last call (the warm start moves on by as many).
         Raises ``DivergedError`` when every candidate's cost is non-finite."""
         c = self.config
         with torch.no_grad():
@@ -165,8 +167,14 @@ class MPPI:
             eps = self.sample_noise() if noise is None else noise.to(self.device, torch.float32).clone()
             if eps.shape != (c.samples, c.horizon, 2):
                 raise ValueError(f"noise must be (K, H, 2) = ({c.samples}, {c.horizon}, 2), got {tuple(eps.shape)}")
+            if elapsed_steps < 1:
+                raise ValueError(f"elapsed_steps must be >= 1, got {elapsed_steps}")
+            shift = min(elapsed_steps, c.horizon)
+            nominal = torch.cat([self.plan[shift:], self.plan[-1:].expand(shift, 2)])
+            if previous_controls is not None:
+                self._previous_control = commands[-1].clone()
             eps[0] = 0
-            controls = (self._nominal + eps).clamp(self._min, self._max)
+            controls = (nominal + eps).clamp(self._min, self._max)
             poses = self._rollout(x0.expand(c.samples, 6), controls, before, commands)
             cost = self._cost(poses, controls, target)
             cost = torch.where(torch.isfinite(cost), cost, torch.full_like(cost, math.inf))
@@ -179,7 +187,6 @@ class MPPI:
             plan_cost = self._cost(path, plan[None], target)[0]
         self.plan, self.rollouts, self.last_cost = plan.clone(), path[0].clone(), float(plan_cost)
         self._previous_control = self.plan[0].clone()
-        self._nominal = torch.cat([self.plan[1:], self.plan[-1:]])
         return self.plan[0].cpu().clone()
 
     def _cost(self, poses: torch.Tensor, controls: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
