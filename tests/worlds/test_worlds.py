@@ -153,6 +153,12 @@ def test_verti_bench_deformable_world(verti_bench_dir):
     assert w.content_hash() == import_world(verti_bench_dir, 61).content_hash()
 
 
+def test_an_imported_world_has_the_content_hash_it_has_once_saved_and_loaded(verti_bench_dir, tmp_path):
+    w = import_world(verti_bench_dir, 11)
+    assert w.start_goal.dtype == np.float32
+    assert World.load(w.save(tmp_path / "w.world.npz")).content_hash() == w.content_hash()
+
+
 def test_the_packaged_verti_bench_worlds_are_verti_bench_s_own(verti_bench_dir):
     """The packaged copy holds Verti-Bench's files unchanged, so an imported world is the same World."""
     if verti_bench_dir == PACKAGED:

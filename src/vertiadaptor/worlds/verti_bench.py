@@ -265,7 +265,7 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
                                                        "(not in Verti-Bench config)"},
                       hidden=hidden_terrain)
         xy = np.asarray(pairs, dtype=np.float64).reshape(-1, 2, 2) * terrain_scale  # (G, 2, 2)
-        world.start_goal = np.concatenate([xy, world.height_at(xy)[..., None]], -1)
+        world.start_goal = np.concatenate([xy, world.height_at(xy)[..., None]], -1).astype(np.float32)  # as stored
         world.validate()
     except InputError as e:
         raise InputError(e.problem, cfg_path) from None
