@@ -1,4 +1,5 @@
-"""Sinusoidal random exploration over many worlds into one dataset store.
+"""Random exploration (the paper's sinusoid, or a broad-band identification drive) over many worlds into one
+dataset store.
 
 The plan (which episodes exist, with which seeds and start poses) is a pure
 function of the worlds and the config, so a re-run of the same command skips
@@ -17,13 +18,12 @@ draws the flattest of them is taken. The heading is drawn uniformly within
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Literal
 
 import numpy as np
 
@@ -32,7 +32,7 @@ from ..errors import ConfigError
 from ..files import check_name
 from ..frames import wrap_angle
 from ..sim import SimConfig, Simulator, drive
-from ..sim.exploration import SinusoidExploration
+from ..sim.exploration import EXPLORATIONS
 from ..sim.robots import parse_robot, robot_from_mapping, robot_record
 from ..worlds.world import World
 
@@ -76,9 +76,14 @@ class CollectConfig:
     robot: str = "nominal"
     """the robot that drives: a name (nominal, target), a .json / .toml robot file, or random[:RANGES] (one
     draw per world, seeded by --seed and the world); recorded with every episode, never a model input"""
+    policy: Literal["sinusoid", "identification"] = "sinusoid"
+    """the exploration: sinusoid (the paper's, one frequency a channel) or identification (chirps, steps and sums
+    of sines over 0.1-2.5 Hz in every drive; docs/data.md); recorded with every episode's drawn parameters"""
 
     def __post_init__(self):
         parse_robot(self.robot)
+        if self.policy not in EXPLORATIONS:
+            raise ConfigError(f"--policy must be one of {', '.join(EXPLORATIONS)}, got {self.policy!r}")
         if self.episodes_per_world < 1:
             raise ConfigError(f"--episodes-per-world must be >= 1, got {self.episodes_per_world}")
         if not (math.isfinite(self.seconds) and self.seconds > 0):
@@ -103,6 +108,8 @@ class EpisodeTask:
     start: tuple[float, float, float]
     robot: dict
     """``sim.robots.robot_record`` of the robot that drives the episode's world"""
+    policy: str = "sinusoid"
+    """the exploration's name in ``sim.exploration.EXPLORATIONS``"""
 
 
 def episode_seed(base_seed: int, world_hash: str, index: int) -> int:
@@ -162,7 +169,7 @@ def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig) -> list[
             seed = episode_seed(cfg.seed, key, k)
             start = plan_start(world, cfg, np.random.default_rng([seed, 1]))
             episode_id = check_name(f"{world.name}-{key[:8]}-{k:04d}", "episode id", path)
-            tasks.append(EpisodeTask(episode_id, str(path), key, seed, cfg.seconds, start, robot))
+            tasks.append(EpisodeTask(episode_id, str(path), key, seed, cfg.seconds, start, robot, cfg.policy))
     return tasks
 
 
@@ -186,7 +193,7 @@ def run_chunk(chunk: tuple[EpisodeTask, ...]) -> list[Episode]:
 def run_episode(task: EpisodeTask, sim: Simulator) -> Episode:
     """Simulate one episode on ``sim`` (built for the task's world).
     Never raises on a bad episode: failures become its outcome."""
-    policy = SinusoidExploration.sample(np.random.default_rng([task.seed, 0]))
+    policy = EXPLORATIONS[task.policy].sample(np.random.default_rng([task.seed, 0]))
     try:
         traj = drive(sim.world, policy, task.seconds, start=task.start, sim=sim, noise_seed=task.seed)
         outcome, detail = traj.outcome, traj.detail
@@ -205,7 +212,7 @@ def run_episode(task: EpisodeTask, sim: Simulator) -> Episode:
     world = sim.world
     attrs = {"world_name": world.name, "level": world.level, "kind": world.kind, "outcome": outcome,
              "detail": detail, "seed": task.seed, "start": list(task.start),
-             "steps": int(len(arrays["control"])), "policy": dataclasses.asdict(policy), "robot": task.robot}
+             "steps": int(len(arrays["control"])), "policy": policy.to_dict(), "robot": task.robot}
     return Episode(id=task.episode_id, world=task.world_hash, attrs=attrs, **arrays)
 
 

@@ -20,14 +20,16 @@ from ..worlds.world import SUFFIX, World
 from .collector import START_RULE, CollectConfig, collect
 from .executors import make_executor
 
-RESUME_KEYS = ("seconds", "seed", "start_margin_m", "max_start_slope_deg", "start_heading_cone_deg")
+RESUME_KEYS = ("seconds", "seed", "start_margin_m", "max_start_slope_deg", "start_heading_cone_deg", "policy")
 """config fields that shape the episodes already in a store: a resume must repeat them (and the robot, by what
 ``--robot`` resolved to: the robot's fields, or the family's ranges)"""
+RECORDED_DEFAULTS = {"policy": "sinusoid"}
+"""what a store's collect plan that lacks a field used (stores collected before the field existed)"""
 
 
 @dataclass
 class CollectCommand(LongOptions):
-    """Drive every world with sinusoidal random exploration; log 10 Hz data into a Zarr store.
+    """Drive every world with random exploration (--policy); log 10 Hz data into a Zarr store.
     Re-running the same command resumes a killed collection (--no-resume drops the store's episodes first)."""
 
     worlds: Path
@@ -72,7 +74,7 @@ def run_collect(cmd: CollectCommand) -> dict:
         raise InputError("holds episodes that `vertiadaptor collect` did not drive (an imported log?): simulated "
                          "episodes are not added to it; give another --out", cmd.out)
     if cmd.resume:
-        recorded = store.attrs.get("collect") or plan
+        recorded = {**RECORDED_DEFAULTS, **(store.attrs.get("collect") or plan)}
         check_start_rule(recorded.get("start_rule", 1), cmd.out)
         check_same({k: recorded[k] for k in plan if k in recorded}, plan, cmd.out)
     else:

@@ -5,7 +5,7 @@ Public surface::
     sim = Simulator(world, SimConfig())
     pose = sim.reset(x, y, yaw)            # (6,) [x, y, z, roll, pitch, yaw]
     info = sim.step(np.array([steer, speed]))  # StepInfo(pose, speed_mps, outcome)
-    policy = SinusoidExploration.sample(rng)  # or ConstantPolicy(steer, speed_mps)
+    policy = SinusoidExploration.sample(rng)  # or IdentificationExploration.sample(rng), ConstantPolicy(...)
     traj = drive(world, policy, seconds, start=(x, y, yaw))  # Trajectory
 
 The simulator's names (``simulator``) load MuJoCo when first used; the robots (``vehicle``,
@@ -20,14 +20,14 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     # so it only takes effect when this package is what first imports mujoco.
     os.environ["MUJOCO_GL"] = "egl"
 
-from .exploration import ConstantPolicy, SinusoidExploration
+from .exploration import ConstantPolicy, IdentificationExploration, SinusoidExploration
 from .surfaces import SurfaceConfig
 from .vehicle import VehicleConfig
 
 _SIMULATOR_NAMES = ("OUTCOMES", "SimConfig", "Simulator", "StepInfo", "Trajectory", "drive")
 
-__all__ = ["OUTCOMES", "ConstantPolicy", "SimConfig", "Simulator", "SinusoidExploration", "StepInfo", "SurfaceConfig",
-           "Trajectory", "VehicleConfig", "drive"]
+__all__ = ["OUTCOMES", "ConstantPolicy", "IdentificationExploration", "SimConfig", "Simulator", "SinusoidExploration",
+           "StepInfo", "SurfaceConfig", "Trajectory", "VehicleConfig", "drive"]
 
 
 def __getattr__(name: str):

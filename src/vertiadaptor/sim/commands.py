@@ -15,7 +15,7 @@ from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from ..files import FIGURE_SUFFIXES, check_output_path
 from ..worlds.world import World, resolve_world
-from .exploration import ConstantPolicy, SinusoidExploration
+from .exploration import EXPLORATIONS, ConstantPolicy, IdentificationExploration, SinusoidExploration
 from .robots import parse_robot, robot_record
 from .simulator import SimConfig, Simulator, drive
 
@@ -26,10 +26,11 @@ class DriveConfig:
 
     seconds: float = 20.0
     """simulated seconds to drive (stops early on flipped / stuck / out_of_bounds / diverged)"""
-    policy: Literal["sinusoid", "constant"] = "sinusoid"
-    """sinusoid (the paper's exploration, sampled from --seed) or constant (--steer, --speed)"""
+    policy: Literal["sinusoid", "identification", "constant"] = "sinusoid"
+    """sinusoid (the paper's exploration, sampled from --seed), identification (chirps, steps and sums of sines
+    over 0.1-2.5 Hz, sampled from --seed) or constant (--steer, --speed)"""
     seed: int = 0
-    """sinusoid policy: seed its frequencies, minimum speed and phases are drawn from"""
+    """seed the exploration's parameters are drawn from (also the sensor noise and a random robot)"""
     speed: float = 1.5
     """constant policy: speed command, m/s"""
     steer: float = 0.0
@@ -60,9 +61,9 @@ class DriveConfig:
         validate.seed(self.seed, "--seed")
         parse_robot(self.robot)
 
-    def make_policy(self) -> SinusoidExploration | ConstantPolicy:
-        if self.policy == "sinusoid":
-            return SinusoidExploration.sample(np.random.default_rng(self.seed))
+    def make_policy(self) -> SinusoidExploration | IdentificationExploration | ConstantPolicy:
+        if self.policy in EXPLORATIONS:
+            return EXPLORATIONS[self.policy].sample(np.random.default_rng(self.seed))
         return ConstantPolicy(self.steer, self.speed)
 
     def start(self, world: World) -> tuple[float, float, float]:
