@@ -8,6 +8,7 @@ import pytest
 
 from vertiadaptor.cli import main
 from vertiadaptor.errors import ConfigError, InputError
+from vertiadaptor.sim import IdentificationExploration
 from vertiadaptor.sim.commands import DriveCommand, DriveConfig, run_drive
 from vertiadaptor.worlds.synthetic import plane_world
 
@@ -83,3 +84,9 @@ def test_unknown_robot_is_a_one_line_error(world_file, capsys):
     assert main(["sim", "drive", "--world", str(world_file), "--robot", "tank"]) == 2
     err = capsys.readouterr().err
     assert "'tank' is not a named robot (nominal, target)" in err and len(err.strip().splitlines()) == 1
+
+
+def test_identification_drive_is_seeded_and_recorded(world_file):
+    res = run_drive(DriveCommand(world=world_file, drive=DriveConfig(seconds=1.0, seed=7, policy="identification")))
+    expected = IdentificationExploration.sample(np.random.default_rng(7)).to_dict()
+    assert res["policy"] == expected and res["policy"]["type"] == "identification"
