@@ -49,7 +49,7 @@ START_TRIES = 256
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """The collection plan: how many episodes a world, how long, from which seed, from which starts.
+    """The collection plan: how many episodes a world, how long, from which seed, from which starts, which policy.
 
     Starts (rule :data:`START_RULE`): uniform at least ``start_margin_m`` inside the out-of-bounds line, on a
     footprint flatter than ``max_start_slope_deg`` (else the flattest of :data:`START_TRIES` draws), heading
