@@ -108,7 +108,7 @@ class EpisodeTask:
     start: tuple[float, float, float]
     robot: dict
     """``sim.robots.robot_record`` of the robot that drives the episode's world"""
-    policy: str = "sinusoid"
+    policy: str
     """the exploration's name in ``sim.exploration.EXPLORATIONS``"""
 
 

@@ -164,8 +164,11 @@ class IdentificationExploration:
     seed: int
     """seeds the segments (steering from ``[seed, 0]``, speed from ``[seed, 1]``)"""
     min_speed_mps: float
+    """the lowest speed command, m/s (``v_min``)"""
     max_speed_mps: float = MAX_SPEED_MPS
+    """the highest speed command, m/s (``v_max``)"""
     steer_amplitude: float = 1.0
+    """the steering signal's scale, a fraction of the steering limit"""
     band_hz: tuple[float, float] = IDENT_BAND_HZ
     """the frequencies chirps sweep and sines cover, Hz"""
     segment_s: tuple[float, float] = IDENT_SEGMENT_S
