@@ -5,9 +5,11 @@
     examples, window = episode_examples(run, DATASET, EPISODE, start_s=0.0, seconds=28.1)
     predictor = adapt(run, examples)                                   the adapted predictor
     save_adapted(OUT, run, predictor, record)  /  run, predictor, record = load_adapted(OUT)
-    terrain = terrain_codes(run, world)                                poses (..., 6) -> codes (..., E)
+    terrain = terrain_codes(run, world)                                poses (..., 6) -> codes (..., E), exact
+    field = terrain_field(run, world, FieldConfig(region=...))         the same, encoded once on a lattice
     world = world_from_heights(heights (n, n), cell_m)                 a World of a height grid
     poses = rollout(predictor, x0 (6,) | (K, 6), controls (K, H, 2), terrain, precision="fp32")  (K, H+1, 6)
+    dynamics = MPPIDynamics(predictor, field)                          pytorch_mppi's dynamics(state, action)
 
 An episode window is cut exactly as evaluation cuts its buffer (:func:`episode_transitions`, which
 ``evaluate.protocol`` uses too), with the codes the store caches under the run's embedding key. ``adapt``
@@ -39,6 +41,7 @@ from ..dataset.sampler import EpisodeArrays, episode_window, stack_windows, upri
 from ..dataset.store import DatasetStore
 from ..devices import resolve_precision, select_device
 from ..embed.encoding import TerrainEncoder
+from ..embed.field import EmbeddingField, FieldConfig
 from ..errors import InputError
 from ..files import read_json, read_tensors, recorded_path, resolve_recorded, write_json, write_tensors
 from ..worlds.classes import CLASSES, Hardness
@@ -253,24 +256,48 @@ def adapt_episode(run: Run, data: str | Path, episode_id: str, start_s: float = 
 def terrain_codes(run: Run, world: World, elevation: str | Path | None = None, semantic: str | Path | None = None,
                   bf16: bool = False) -> Terrain:
     """Poses ``(..., 6)`` -> the terrain codes ``(..., 128)`` of ``world`` through the run's SWAEs (the
-    checkpoints given, else those its training store's cache records), on the run's device; zeros for a run
-    trained without terrain input. InputError when the checkpoints are not the ones the run was trained with."""
-    key = embedding_key(run)
+    checkpoints given, else those its training store's cache records), on the run's device, each pose's patch
+    cut and encoded on every call; zeros for a run trained without terrain input. InputError when the
+    checkpoints are not the ones the run was trained with."""
+    encoder = _run_encoder(run, elevation, semantic, bf16)
     device = run.model.delta_scale.device
-    if key is None:
+    if encoder is None:
         return lambda poses: torch.zeros(*poses.shape[:-1], RAW_EMBED_DIM, device=device)
-    paths = (elevation, semantic) if elevation is not None and semantic is not None else _swae_paths(run)
-    if paths is None:
-        raise InputError("the run's training store does not say where its SWAE checkpoints are; give them "
-                         "(elevation=..., semantic=...)", Path(run.meta["run_dir"]) / "model.json")
-    encoder = TerrainEncoder(*paths, device=device, bf16=bf16)
-    if encoder.key != key:
-        raise InputError(f"the run was trained on codes {key}, these checkpoints give {encoder.key}", paths[0])
 
     def codes(poses: torch.Tensor) -> torch.Tensor:
         flat = poses.detach().reshape(-1, 6).float()
         return encoder.encode_poses(world, flat.cpu()).reshape(*poses.shape[:-1], -1)
     return codes
+
+
+def terrain_field(run: Run, world: World, config: FieldConfig | None = None, elevation: str | Path | None = None,
+                  semantic: str | Path | None = None, bf16: bool = False) -> EmbeddingField | None:
+    """The run's codes of ``world`` encoded once on the (x, y, yaw) lattice of ``config`` (default
+    ``FieldConfig()``: the whole world at 0.5 m x 16 headings) and interpolated at any pose
+    (``embed.field.EmbeddingField``: poses ``(..., 6)`` -> codes ``(..., 128)``, on the run's device); the
+    SWAEs as :func:`terrain_codes` finds them. None for a run trained without terrain input (the planners pass
+    zeros). InputError when the checkpoints are not the ones the run was trained with."""
+    encoder = _run_encoder(run, elevation, semantic, bf16)
+    if encoder is None:
+        return None
+    return EmbeddingField.build(encoder, world, config).to(run.model.delta_scale.device)
+
+
+def _run_encoder(run: Run, elevation: str | Path | None, semantic: str | Path | None,
+                 bf16: bool) -> TerrainEncoder | None:
+    """The run's two SWAEs (the checkpoints given, else its training store's) on its device; None for a run
+    trained without terrain input."""
+    key = embedding_key(run)
+    if key is None:
+        return None
+    paths = (elevation, semantic) if elevation is not None and semantic is not None else _swae_paths(run)
+    if paths is None:
+        raise InputError("the run's training store does not say where its SWAE checkpoints are; give them "
+                         "(elevation=..., semantic=...)", Path(run.meta["run_dir"]) / "model.json")
+    encoder = TerrainEncoder(*paths, device=run.model.delta_scale.device, bf16=bf16)
+    if encoder.key != key:
+        raise InputError(f"the run was trained on codes {key}, these checkpoints give {encoder.key}", paths[0])
+    return encoder
 
 
 def world_from_heights(heights, cell_m: float, surface: str = "dirt", name: str = "grid") -> World:
@@ -323,3 +350,76 @@ def rollout(predictor: Predictor, x0: torch.Tensor, controls: torch.Tensor, terr
 def _device_of(predictor: Predictor) -> torch.device:
     model = getattr(predictor, "model", None)
     return model.delta_scale.device if model is not None else torch.device("cpu")
+
+
+class MPPIDynamics:
+    """``dynamics(state (..., nx), action (..., 2)) -> next state (..., nx)``, the interface of
+    ``pytorch_mppi.MPPI``, over ``predictor.predict`` (no gradients), with the terrain codes looked up at each
+    step's start pose (``terrain``: an :class:`EmbeddingField` or any lookup; None: zeros), as ``plan.MPPI``
+    does. The next state has the state's dtype and device; the predictor runs in float32 on its own device.
+
+    The flat state carries what the predictor reads (its ``motion_input`` and ``command_history``; a
+    predictor without them reads the pose only)::
+
+        [pose (6) | previous pose (6), velocity-aware predictors | last n commands, oldest first (2 n), -hist]
+
+    so ``nx`` = 6, 12 or 12 + 2 n for the registry's methods. A step moves the pose into the previous pose and
+    appends the action to the commands. Build the start state with :meth:`state`, read poses with :meth:`pose`.
+    Only these are carried across steps: an adapted bicycle's speed lag is not (each step is a ``predict``
+    step at its steady speed, as in ``plan.MPPI`` with terrain)."""
+
+    def __init__(self, predictor: Predictor, terrain: Terrain | None = None):
+        self.predictor, self.terrain = predictor, terrain
+        self.motion = bool(getattr(predictor, "motion_input", False))
+        self.commands = int(getattr(predictor, "command_history", 0))
+        self.nx = 6 + 6 * self.motion + 2 * self.commands
+        self.device = _device_of(predictor)
+
+    def state(self, pose: torch.Tensor, previous_pose: torch.Tensor | None = None,
+              previous_controls: torch.Tensor | None = None) -> torch.Tensor:
+        """The flat state ``(nx,)`` (or ``(K, nx)``) of world pose ``(6,)`` / ``(K, 6)``, the pose one step
+        before it (None: the pose itself, at rest) and the commands applied before it ``(m, 2)`` / ``(K, m, 2)``,
+        oldest first, of which it keeps the last n (None: zeros, at rest under a zero command), float32."""
+        pose = torch.as_tensor(pose, dtype=torch.float32)
+        parts = [pose]
+        if self.motion:
+            parts.append(pose if previous_pose is None else
+                         torch.as_tensor(previous_pose, dtype=torch.float32).expand_as(pose))
+        if self.commands:
+            commands = torch.zeros(*pose.shape[:-1], self.commands, 2) if previous_controls is None else \
+                torch.as_tensor(previous_controls, dtype=torch.float32)
+            if commands.shape[-1] != 2 or commands.shape[-2] < self.commands:
+                raise ValueError(f"previous_controls must be (m, 2) with m >= {self.commands}, got "
+                                 f"{tuple(commands.shape)}")
+            parts.append(commands[..., -self.commands:, :].expand(*pose.shape[:-1], -1, -1).flatten(-2))
+        return torch.cat(parts, -1)
+
+    def pose(self, state: torch.Tensor) -> torch.Tensor:
+        """World poses ``(..., 6)`` of states ``(..., nx)``."""
+        return state[..., :6]
+
+    def previous_pose(self, state: torch.Tensor) -> torch.Tensor | None:
+        """The poses one step before ``(..., 6)`` (None for a pose-only predictor)."""
+        return state[..., 6:12] if self.motion else None
+
+    def previous_controls(self, state: torch.Tensor) -> torch.Tensor | None:
+        """The last n commands ``(..., n, 2)``, oldest first (None without a command history)."""
+        start = 6 + 6 * self.motion
+        return state[..., start:].unflatten(-1, (self.commands, 2)) if self.commands else None
+
+    def __call__(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        if state.shape[-1] != self.nx or action.shape[-1] != 2 or state.shape[:-1] != action.shape[:-1]:
+            raise ValueError(f"dynamics expects state (..., {self.nx}) and action (..., 2) of the same batch, got "
+                             f"{tuple(state.shape)}, {tuple(action.shape)}")
+        flat = state.reshape(-1, self.nx).to(self.device, torch.float32)
+        u = action.reshape(-1, 2).to(self.device, torch.float32)
+        pose, before, commands = self.pose(flat), self.previous_pose(flat), self.previous_controls(flat)
+        with torch.no_grad():
+            codes = torch.zeros(len(flat), RAW_EMBED_DIM, device=self.device) if self.terrain is None else \
+                self.terrain(pose).to(self.device)
+            parts = [self.predictor.predict(pose, u, codes, before, commands).float()]
+        if self.motion:
+            parts.append(pose)
+        if self.commands:
+            parts.append(torch.cat([commands[:, 1:], u[:, None]], 1).flatten(1))
+        return torch.cat(parts, -1).reshape(state.shape).to(state)
