@@ -17,6 +17,7 @@ from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.field import EmbeddingField, FieldConfig
 from vertiadaptor.models import VA, KinematicBicycle, VAConfig, api
 
+pytestmark = pytest.mark.usefixtures("one_thread")
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "plan_with_pytorch_mppi.py"
 U_MIN, U_MAX = torch.tensor([-1.0, SPEED_RANGE_MPS[0]]), torch.tensor([1.0, SPEED_RANGE_MPS[1]])
 
@@ -141,13 +142,25 @@ def test_the_field_returns_the_exact_codes_at_its_lattice(tiny_runs):
     assert api.terrain_field(run, world, config) is None
 
 
-def test_the_planner_example_runs_and_gets_closer(tiny_runs, capsys, monkeypatch):
-    episode = sorted(DatasetStore(tiny_runs / "data.zarr").episode_attrs())[0]
-    monkeypatch.setattr(sys, "argv", [str(EXAMPLE), "--run", str(tiny_runs / "va"), "--data",
-                                      str(tiny_runs / "data.zarr"), "--episode", episode, "--seconds", "2",
-                                      "--samples", "16", "--horizon", "5", "--steps", "3", "--spacing-m", "2",
-                                      "--yaw-bins", "4"])
+def test_the_planner_example_plans_from_the_window_end_within_the_bounds(tiny_runs, capsys, monkeypatch):
+    """The example's poses are the run's rollout of its actions from the pose the adaptation window ends at."""
+    data = tiny_runs / "data.zarr"
+    episode = sorted(DatasetStore(data).episode_attrs())[0]
+    monkeypatch.setattr(sys, "argv", [str(EXAMPLE), "--run", str(tiny_runs / "va"), "--data", str(data),
+                                      "--episode", episode, "--seconds", "2", "--samples", "16", "--horizon", "5",
+                                      "--steps", "3", "--spacing-m", "2", "--yaw-bins", "4", "--margin-m", "2"])
     runpy.run_path(str(EXAMPLE), run_name="__main__")
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["method"] == "va" and result["nx"] == 6 and len(result["poses"]) == 4
-    assert result["field"]["poses"] > 0
+    assert (result["method"], result["nx"], len(result["poses"]), len(result["actions"])) == ("va", 6, 4, 3)
+    store = DatasetStore(data)
+    start = torch.as_tensor(store.episode(episode).pose[20], dtype=torch.float32)
+    torch.testing.assert_close(torch.tensor(result["poses"][0]), start)
+    actions = torch.tensor(result["actions"])
+    assert bool(((actions >= U_MIN) & (actions <= U_MAX)).all()) and result["field"]["poses"] > 0
+    run = api.load(tiny_runs / "va")
+    predictor, _ = api.adapt_episode(run, data, episode, seconds=2.0)
+    world = store.world(store.episode(episode).attrs["world"])
+    region = tuple(float(v) for v in result["field"]["region"])
+    field = api.terrain_field(run, world, FieldConfig(2.0, 4, region))
+    expected = api.rollout(predictor, start, actions[None], field)[0]
+    torch.testing.assert_close(torch.tensor(result["poses"]), expected, rtol=1e-5, atol=1e-5)
