@@ -408,6 +408,7 @@ class MPPIDynamics:
         return state[..., start:].unflatten(-1, (self.commands, 2)) if self.commands else None
 
     def __call__(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Next states ``(..., nx)`` of states ``(..., nx)`` under actions ``(..., 2)`` [steer, speed]."""
         if state.shape[-1] != self.nx or action.shape[-1] != 2 or state.shape[:-1] != action.shape[:-1]:
             raise ValueError(f"dynamics expects state (..., {self.nx}) and action (..., 2) of the same batch, got "
                              f"{tuple(state.shape)}, {tuple(action.shape)}")
