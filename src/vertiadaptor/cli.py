@@ -30,7 +30,8 @@ GROUPS: dict[str, tuple[str, str]] = {
     "dataset": ("vertiadaptor.dataset.commands", "import robot logs into dataset stores; inspect, split, verify, show"),
     "embed": ("vertiadaptor.embed.commands", "train SWAE terrain embeddings, encode datasets, show and probe codes"),
     "train": ("vertiadaptor.models.commands",
-              "train a kinodynamic model (va, mlp, node, maml; their -vel and -hist variants)"),
+              "train a kinodynamic model (va, mlp, node, maml; va-vel, mlp-vel, node-vel, maml-vel; va-hist, "
+              "mlp-hist, node-hist, maml-hist)"),
     "adapt": ("vertiadaptor.evaluate.adapt_command", "adapt a trained run on a window of a dataset episode"),
     "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
     "ceiling": ("vertiadaptor.evaluate.ceiling_command", "VA's accuracy per adaptation source, up to its ceiling"),
