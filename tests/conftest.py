@@ -12,7 +12,7 @@ import torch
 import tiny_adapt_runs
 from vertiadaptor import checkpoints
 from vertiadaptor.collect.collector import CollectConfig, collect
-from vertiadaptor.collect.executors import LocalExecutor
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.worlds import generate_world
 from vertiadaptor.worlds.verti_bench import PACKAGED

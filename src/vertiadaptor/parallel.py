@@ -1,8 +1,11 @@
-"""Independent tasks in spawned worker processes, shared by the stages that fan out (collect, evaluate, demo).
+"""Independent tasks in spawned worker processes or on a Ray cluster, shared by the stages that fan out
+(collect, evaluate, navigate, demo).
 
-``LocalExecutor.imap_unordered(fn, tasks)`` yields results as tasks finish, in
-any order, so the caller can write each one as soon as it is done. ``fn`` must
-be a module-level function (picklable).
+Every executor's ``imap_unordered(fn, tasks)`` yields results as tasks finish,
+in any order, so the caller can write each one as soon as it is done. ``fn``
+must be a module-level function (picklable). ``LocalExecutor``: processes on
+this machine; ``RayExecutor``: Ray tasks (the optional extra ``ray``);
+``make_executor`` picks one for a command's ``--executor``.
 
 Workers die with the process that started them, a ``kill -9`` included: on
 Linux the kernel sends them SIGKILL when their parent ends
@@ -27,7 +30,7 @@ import threading
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator, Literal, Protocol
 
 from .errors import InputError
 
@@ -35,6 +38,10 @@ PR_SET_PDEATHSIG = 1
 """prctl(2) option: the signal this process gets when its parent ends (linux/prctl.h)"""
 PARENT_POLL_S = 0.5
 """how often a worker without the parent-death signal looks whether its parent is still there"""
+
+
+class TaskExecutor(Protocol):
+    def imap_unordered(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Any]: ...
 
 
 class WorkerDied(InputError):
@@ -95,6 +102,51 @@ class LocalExecutor:
                 return pool.submit(fn, task).result()
             except BrokenProcessPool:
                 raise WorkerDied(task) from None
+
+
+class RayExecutor:
+    """Tasks as Ray remote functions, at most ``max_in_flight`` submitted at once; joins the Ray this process
+    has initialised, else the cluster at ``address``, else starts a local Ray with ``num_cpus``. Each task runs
+    ``initializer(*initargs)`` first (a Ray worker process serves many tasks, so it must be idempotent)."""
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, max_in_flight: int = 64,
+                 initializer: Callable[..., None] | None = None, initargs: tuple = ()):
+        try:
+            import ray
+        except ImportError:
+            raise InputError("the Ray executor needs ray: pip install 'vertiadaptor[ray]'") from None
+        self.ray = ray
+        if not ray.is_initialized():
+            ray.init(address=address, num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+        self.max_in_flight, self.initializer, self.initargs = max_in_flight, initializer, initargs
+
+    def imap_unordered(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Any]:
+        remote = self.ray.remote(_initialized_call)
+        pending, queue = [], list(tasks)
+        while queue or pending:
+            while queue and len(pending) < self.max_in_flight:
+                pending.append(remote.remote(self.initializer, self.initargs, fn, queue.pop(0)))
+            done, pending = self.ray.wait(pending, num_returns=1)
+            yield self.ray.get(done[0])
+
+
+def _initialized_call(initializer: Callable[..., None] | None, initargs: tuple, fn: Callable[[Any], Any],
+                      task: Any) -> Any:
+    """A Ray task: ``initializer(*initargs)``, then ``fn(task)``."""
+    if initializer is not None:
+        initializer(*initargs)
+    return fn(task)
+
+
+def make_executor(kind: Literal["local", "ray"], workers: int, address: str | None = None,
+                  initializer: Callable[..., None] | None = None) -> TaskExecutor:
+    """The executor of ``--executor kind``: ``workers`` local processes, or Ray (the cluster at ``address``;
+    without one a Ray started here with ``workers`` CPUs); ``initializer`` runs in every worker first."""
+    if kind == "local":
+        return LocalExecutor(workers, initializer)
+    if kind == "ray":
+        return RayExecutor(address=address, num_cpus=None if address else workers, initializer=initializer)
+    raise InputError(f"--executor must be 'local' or 'ray', got {kind!r}")
 
 
 def _start_worker(parent_pid: int, initializer: Callable[..., None] | None, initargs: tuple) -> None:

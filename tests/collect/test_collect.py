@@ -11,7 +11,7 @@ import torch
 
 from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import CollectConfig, collect, plan_episodes
-from vertiadaptor.collect.executors import LocalExecutor
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.sampler import DatasetSampler
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.errors import InputError
@@ -191,7 +191,7 @@ def test_cli_collect_info_split(world_dir, tmp_path, capsys):
 @pytest.mark.slow
 def test_ray_executor_gives_the_same_episodes(world_dir, full_store, tmp_path):
     ray = pytest.importorskip("ray")
-    from vertiadaptor.collect.executors import RayExecutor
+    from vertiadaptor.parallel import RayExecutor
 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:

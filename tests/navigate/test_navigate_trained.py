@@ -14,7 +14,7 @@ import torch
 
 from vertiadaptor import cli
 from vertiadaptor.collect.collector import CollectConfig, collect
-from vertiadaptor.collect.executors import LocalExecutor
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.training import TrainConfig, train

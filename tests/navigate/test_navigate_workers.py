@@ -1,14 +1,16 @@
-"""``navigate --workers``: routes spread over processes give the trials of one process; ``--tuned-from``: a run
-drives with the adaptation settings an evaluation chose for it; ``merge_navigation``: tables over several runs."""
+"""``navigate --workers`` / ``--executor``: routes spread over processes or Ray tasks give the trials of one process;
+``--tuned-from``: a run drives with the adaptation settings an evaluation chose for it; ``merge_navigation``: tables
+over several runs."""
 
 from __future__ import annotations
 
 import json
+import sys
 
 import numpy as np
 import pytest
 
-from vertiadaptor import cli
+from vertiadaptor import cli, parallel
 from vertiadaptor.errors import InputError
 from vertiadaptor.navigate.benchmark import SCHEMA, merge_navigation
 from vertiadaptor.navigate.table import navigation_table
@@ -29,15 +31,71 @@ def test_routes_driven_by_two_workers_give_the_trials_of_one_process(flat_world,
     spread = _navigate(tmp_path / "worlds", tmp_path / "spread", "--trials", "2", "--workers", "2")
     assert "navigate: flat-b route 1: 1 trials driven" in capsys.readouterr().err
     assert spread["trials_run"] == 0 and spread["trials_reused"] == 4  # the workers drove them, the parent read them
-    key = [(t["world"], t["trial"], t["method"]) for t in serial["trials"]]
-    assert [(t["world"], t["trial"], t["method"]) for t in spread["trials"]] == key and len(key) == 4
-    for a, b in zip(serial["trials"], spread["trials"]):
-        path_a = np.array(json.loads((tmp_path / "serial" / a["file"]).read_text())["path"])
-        path_b = np.array(json.loads((tmp_path / "spread" / b["file"]).read_text())["path"])
-        assert a["success"] == b["success"] and path_a.shape == path_b.shape
-        np.testing.assert_allclose(path_b, path_a, atol=1e-4)  # one torch thread there, maybe more here
+    assert len(serial["trials"]) == 4
+    _assert_same_trials(tmp_path / "serial", serial, tmp_path / "spread", spread)  # one torch thread there
     again = _navigate(tmp_path / "worlds", tmp_path / "spread", "--trials", "2", "--workers", "2")
     assert again["trials_reused"] == 4 and again["table"] == spread["table"]
+
+
+def _assert_same_trials(a_out, a: dict, b_out, b: dict) -> None:
+    """The trials of navigation.json ``a`` (folder ``a_out``) and ``b``: same keys and outcomes, paths within 1e-4 m."""
+    assert [(t["world"], t["trial"], t["method"]) for t in b["trials"]] == [(t["world"], t["trial"], t["method"])
+                                                                            for t in a["trials"]]
+    for ta, tb in zip(a["trials"], b["trials"]):
+        path_a = np.array(json.loads((a_out / ta["file"]).read_text())["path"])
+        path_b = np.array(json.loads((b_out / tb["file"]).read_text())["path"])
+        assert ta["success"] == tb["success"] and path_a.shape == path_b.shape
+        np.testing.assert_allclose(path_b, path_a, atol=1e-4)
+
+
+class InProcessRay:
+    """Stands in for ``parallel.RayExecutor``: records how it was made and runs the tasks here, last first."""
+
+    made: list[dict] = []
+
+    def __init__(self, **kwargs):
+        self.made.append(kwargs)
+
+    def imap_unordered(self, fn, tasks):
+        return map(fn, reversed(list(tasks)))
+
+
+def test_executor_ray_drives_the_routes_as_tasks_of_the_ray_executor(flat_world, tmp_path, monkeypatch, capsys):
+    flat_world(20.0, name="flat").save(tmp_path / "worlds" / "flat")
+    serial = _navigate(tmp_path / "worlds", tmp_path / "serial", "--trials", "2")
+    monkeypatch.setattr(parallel, "RayExecutor", InProcessRay)
+    InProcessRay.made.clear()
+    spread = _navigate(tmp_path / "worlds", tmp_path / "ray", "--trials", "2", "--executor", "ray", "--ray-address",
+                       "ray://head:10001")
+    assert InProcessRay.made == [{"address": "ray://head:10001", "num_cpus": None,
+                                  "initializer": parallel.single_torch_thread}]
+    assert "navigate: flat route 0: 1 trials driven" in capsys.readouterr().err
+    assert spread["trials_run"] == 0 and spread["trials_reused"] == 2  # the tasks drove them, the parent read them
+    _assert_same_trials(tmp_path / "serial", serial, tmp_path / "ray", spread)
+
+
+def test_executor_ray_without_ray_stops_naming_the_extra(flat_world, tmp_path, monkeypatch, capsys):
+    flat_world(20.0, name="flat").save(tmp_path / "worlds" / "flat")
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    argv = ["navigate", "--worlds", str(tmp_path / "worlds"), "--out", str(tmp_path / "out"), "--executor", "ray"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "pip install 'vertiadaptor[ray]'" in err and err.count("\n") == 1
+    assert not (tmp_path / "out" / "trials").exists()
+
+
+@pytest.mark.slow
+def test_routes_driven_on_a_local_ray_give_the_trials_of_the_local_executor(flat_world, tmp_path):
+    ray = pytest.importorskip("ray")
+    flat_world(20.0, name="flat").save(tmp_path / "worlds" / "flat")
+    local = _navigate(tmp_path / "worlds", tmp_path / "local", "--trials", "2")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        spread = _navigate(tmp_path / "worlds", tmp_path / "ray", "--trials", "2", "--executor", "ray")
+    finally:
+        ray.shutdown()
+    assert spread["trials_run"] == 0 and spread["trials_reused"] == 2
+    _assert_same_trials(tmp_path / "local", local, tmp_path / "ray", spread)
 
 
 def test_tuned_from_drives_the_run_with_the_evaluation_s_choice(tiny_runs, tmp_path, capsys):

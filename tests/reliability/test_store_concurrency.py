@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from vertiadaptor.collect.collector import collect
-from vertiadaptor.collect.executors import LocalExecutor
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import LOCK_FILE, DatasetStore
 from vertiadaptor.errors import InputError
 

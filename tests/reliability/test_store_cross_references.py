@@ -11,7 +11,7 @@ import numpy as np
 
 from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import collect
-from vertiadaptor.collect.executors import LocalExecutor
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import DatasetStore
 
 MISSING_WORLD = "0" * 16

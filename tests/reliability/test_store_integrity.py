@@ -11,7 +11,7 @@ import zarr
 
 from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import collect
-from vertiadaptor.collect.executors import LocalExecutor
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import EPISODE_ARRAYS, DatasetStore
 from vertiadaptor.errors import InputError
 

@@ -13,12 +13,12 @@ from ..commandline import Command, LongOptions
 from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..files import check_output_path
+from ..parallel import make_executor
 from ..progress import Progress
 from ..resume import check_same
 from ..sim.robots import parse_robot
 from ..worlds.world import SUFFIX, World
 from .collector import START_RULE, CollectConfig, collect
-from .executors import make_executor
 
 RESUME_KEYS = ("seconds", "seed", "start_margin_m", "max_start_slope_deg", "start_heading_cone_deg")
 """config fields that shape the episodes already in a store: a resume must repeat them (and the robot, by what

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import shutil
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
@@ -17,7 +17,7 @@ from ..evaluate.inputs import earlier_config, tuned_settings
 from ..evaluate.labels import label_of, seed_of
 from ..models.checkpoint import load_run
 from ..models.rls import RLSConfig
-from ..parallel import LocalExecutor, single_torch_thread
+from ..parallel import make_executor, single_torch_thread
 from ..plan import MPPI, MPPIConfig, RecoveringPlanner, RecoveryConfig
 from ..progress import Progress
 from ..sim.robots import parse_robot
@@ -63,7 +63,13 @@ class NavigateCommand(LongOptions):
     """an evaluation's results.json: every run adapts with the settings that evaluation chose for it on its
     validation worlds (its NAME-tuned label, e.g. maml-tuned*) instead of the run's own"""
     workers: int = 1
-    """processes driving routes at once, one torch thread each (a route's trials of every method are one task)"""
+    """processes driving routes at once, one torch thread each (a route's trials of every method are one task),
+    or the CPUs of a Ray started here (ray without --ray-address)"""
+    executor: Literal["local", "ray"] = "local"
+    """local: spawned processes on this machine; ray: a Ray cluster (its workers read the inputs and write the
+    trials into OUT by the paths given: absolute paths of a filesystem every node sees)"""
+    ray_address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a local Ray)")] = None
+    """Ray cluster address (executor ray)"""
     device: str = "cpu"
     """device of the models and the planner: auto, cpu, cuda, cuda:N"""
     robot: str = "nominal"
@@ -160,9 +166,11 @@ def _drive_route(task: tuple[NavigateCommand, str, int]) -> tuple[str, int, int]
 
 
 def run_navigate(cmd: NavigateCommand) -> dict:
-    """The benchmark; with ``--workers N`` the routes are driven by N processes first, then this process reads
-    every trial back into navigation.json (and draws the figures)."""
-    if cmd.workers > 1:
+    """The benchmark; with ``--workers N`` or ``--executor ray`` the routes are tasks of that executor first
+    (each worker writes its trials into OUT), then this process reads every trial back into navigation.json
+    (and draws the figures)."""
+    if cmd.workers > 1 or cmd.executor == "ray":
+        executor = make_executor(cmd.executor, cmd.workers, cmd.ray_address, single_torch_thread)
         if not cmd.resume:
             shutil.rmtree(cmd.out / "trials", ignore_errors=True)
         routes = [(w.name, k) for w in chosen_worlds(load_worlds(cmd.worlds), cmd.benchmark)
@@ -173,7 +181,6 @@ def run_navigate(cmd: NavigateCommand) -> dict:
         share = dataclasses.replace(cmd, workers=1, resume=True, progress=False)
         progress = Progress("navigate", "route", cmd.progress)
         progress.start(len(routes))
-        executor = LocalExecutor(cmd.workers, single_torch_thread)
         for world, k, driven in executor.imap_unordered(_drive_route, [(share, w, k) for w, k in routes]):
             progress.note(f"{world} route {k}: {driven} trials driven")
             progress.advance(1)
