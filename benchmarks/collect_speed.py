@@ -21,9 +21,9 @@ import torch
 from patch_speed import patch_rate  # a sibling script: benchmarks/ is sys.path[0] when run
 
 from vertiadaptor.collect.collector import CollectConfig, collect
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.devices import describe_machine
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import World, generate_world
 
 

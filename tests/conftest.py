@@ -12,8 +12,8 @@ import torch
 import tiny_adapt_runs
 from vertiadaptor import checkpoints
 from vertiadaptor.collect.collector import CollectConfig, collect
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import generate_world
 from vertiadaptor.worlds.verti_bench import PACKAGED
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 from vertiadaptor import cli
 from vertiadaptor.collect.collector import CollectConfig, collect
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.training import TrainConfig, train
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import generate_world
 
 METHODS = ("va", "mlp", "node", "maml", "va-vel")

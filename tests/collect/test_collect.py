@@ -11,11 +11,11 @@ import torch
 
 from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import CollectConfig, collect, plan_episodes
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.sampler import DatasetSampler
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.errors import InputError
 from vertiadaptor.frames import compose_body_delta
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import World, generate_world
 
 CFG = CollectConfig(episodes_per_world=3, seconds=3.0, seed=11, start_margin_m=4.0)

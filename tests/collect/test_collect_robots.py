@@ -7,9 +7,9 @@ import pytest
 
 from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import CollectConfig, collect, plan_episodes
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.errors import InputError
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.sim.robots import named_robots, robot_from_mapping
 from vertiadaptor.worlds import World, generate_world
 

@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from vertiadaptor.collect.collector import CollectConfig, collect
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.training import TrainConfig, train
+from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import generate_world
 
 PATCH = PatchConfig(size=32)

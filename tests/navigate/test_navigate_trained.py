@@ -14,10 +14,10 @@ import torch
 
 from vertiadaptor import cli
 from vertiadaptor.collect.collector import CollectConfig, collect
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.training import TrainConfig, train
+from vertiadaptor.parallel import LocalExecutor
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_thread")]
 

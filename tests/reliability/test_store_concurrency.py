@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from vertiadaptor.collect.collector import collect
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import LOCK_FILE, DatasetStore
 from vertiadaptor.errors import InputError
+from vertiadaptor.parallel import LocalExecutor
 
 HOLD_LOCK = """
 import fcntl, os, sys

@@ -11,8 +11,8 @@ import numpy as np
 
 from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import collect
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.parallel import LocalExecutor
 
 MISSING_WORLD = "0" * 16
 

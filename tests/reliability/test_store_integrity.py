@@ -11,9 +11,9 @@ import zarr
 
 from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import collect
-from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.dataset.store import EPISODE_ARRAYS, DatasetStore
 from vertiadaptor.errors import InputError
+from vertiadaptor.parallel import LocalExecutor
 
 
 def _chunk(store: DatasetStore, episode_id: str, array: str):
