@@ -34,9 +34,11 @@ demo: $(STAMP)
 
 DATA_BENCHMARKS = benchmarks/streaming.py benchmarks/robot_sensitivity.py
 DEMO_OUT ?= out/demo
+# needs the optional extra: pip install -e ".[ray]"
+RAY_BENCHMARKS = benchmarks/navigate_ray_scaling.py
 
 bench: $(STAMP)
-	for b in $(filter-out $(DATA_BENCHMARKS),$(wildcard benchmarks/*.py)); do $(PY) $$b || exit 1; done
+	for b in $(filter-out $(DATA_BENCHMARKS) $(RAY_BENCHMARKS),$(wildcard benchmarks/*.py)); do $(PY) $$b || exit 1; done
 
 bench-demo: $(STAMP)
 	$(PY) benchmarks/streaming.py --run $(DEMO_OUT)/runs/va-s0 --data $(DEMO_OUT)/data.zarr
