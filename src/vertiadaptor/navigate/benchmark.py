@@ -194,6 +194,17 @@ def _method_trial(sim: Simulator, route: Route, method: NavMethod, exploration: 
     return result, extra
 
 
+def guide_path(method: NavMethod, route: Route, global_path: GlobalPath | None) -> GlobalPath | None:
+    """The path ``method``'s planner follows on ``route``: the route's certified path for guide ``certificate``,
+    else the benchmark's ``global_path`` (None: straight for the goal); InputError for a route without one."""
+    if method.guide == "global":
+        return global_path
+    if route.certified_path is None:
+        raise InputError(f"{method.name} steers along a certified route's path; route {route.index} of world "
+                         f"{route.world} is {route.source}, not certified")
+    return GlobalPath(np.array(route.certified_path, dtype=np.float64), None)
+
+
 def chosen_worlds(worlds: list[World], config: BenchmarkConfig) -> list[World]:
     """The worlds of the configured levels, in the given order; InputError when there is none."""
     chosen = [w for w in worlds if w.level in config.levels]
@@ -210,6 +221,9 @@ def _checked(methods: list[NavMethod], settings: dict, config: BenchmarkConfig) 
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise InputError(f"two methods share a name: {names} (give each run once)")
+    if config.route_set is None and any(m.guide == "certificate" for m in methods):
+        raise ConfigError(f"{', '.join(m.name for m in methods if m.guide == 'certificate')} steers along the "
+                          "certified routes' paths: give a route set (--route-set ROUTES.json)")
     if config.route_set is not None:
         settings = {**settings, "route_set": config.route_set.hash}
     return json.loads(json.dumps(settings))
@@ -277,8 +291,8 @@ def _route_trials(world: World, k: int, route: Route, methods: list[NavMethod], 
         path = plan_path(world, route.start, route.goal, config.guidance,
                          route_region(world, route, config.field.margin_m))
         for m in todo:
-            result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config, path,
-                                          sizing.get(m.name))
+            result, extra = _method_trial(sim, route, m, exploration, field, make_planner, config,
+                                          guide_path(m, route, path), sizing.get(m.name))
             record = {"method": m.name, "trial": k, **result.record, "level": route.level or world.level,
                       "world_level": world.level, **extra,
                       "exploration": exploration.summary(), "settings": own[m.name]}

@@ -152,10 +152,12 @@ def certify_candidate(sim: Simulator, cand: Candidate, config: CertifyConfig) ->
 
 
 def certified_route(certificate: dict, index: int, level: str | None = None) -> Route:
-    """The route of a certificate: its start, start yaw and goal."""
+    """The route of a certificate: its start, start yaw, goal and certified path (the path's xy, then the goal)."""
     x, y, yaw = certificate["start"]
-    return Route(certificate["world"], index, (float(x), float(y)), tuple(map(float, certificate["goal"])),
-                 "certified", start_yaw=float(yaw), level=level)
+    goal = tuple(map(float, certificate["goal"]))
+    way = tuple((float(p[0]), float(p[1])) for p in certificate["path"]) + (goal,)
+    return Route(certificate["world"], index, (float(x), float(y)), goal, "certified", start_yaw=float(yaw),
+                 level=level, certified_path=way)
 
 
 def replay(world: World, certificate: dict, sim: Simulator | None = None):

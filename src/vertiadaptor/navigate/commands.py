@@ -25,7 +25,7 @@ from ..worlds.world import World, load_worlds
 from .benchmark import (BenchmarkConfig, PlannerFactory, chosen_worlds, run_benchmark, run_route, size_budgets,
                         trial_path)
 from .guidance import GuidanceConfig
-from .methods import AdaptMode, NavMethod, bicycle_method
+from .methods import AdaptMode, NavMethod, bicycle_method, privileged_method
 from .route_set import load_route_set
 from .routes import RouteConfig
 from .table import by_world_markdown, pairs_markdown, table_markdown
@@ -55,6 +55,9 @@ class NavigateCommand(LongOptions):
     rls (VA-double-dagger: recursive least squares after every step, VA and va-vel runs only)"""
     reference: bool = True
     """also drive the calibrated kinematic bicycle (no learning, fitted on the exploration drive)"""
+    privileged: bool = False
+    """also drive the privileged method: the calibrated bicycle steering along each route's certified path (with
+    --route-set only)"""
     elevation: Path | None = None
     """elevation SWAE checkpoint (the one the runs were trained with)"""
     semantic: Path | None = None
@@ -91,8 +94,10 @@ class NavigateCommand(LongOptions):
     """recursive least squares of --adapt rls (forgetting 0.99, change detection off; docs/models.md)"""
 
     def __post_init__(self) -> None:
-        if not self.run and not self.reference:
+        if not self.run and not self.reference and not self.privileged:
             raise ConfigError("nothing to drive: give --run RUN or keep the bicycle reference")
+        if self.privileged and self.route_set is None:
+            raise ConfigError("--privileged steers along the certified routes' paths: give --route-set ROUTES.json")
         if self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         self.modes, self.benchmark  # noqa: B018 -- validates --adapt, --levels and --trials at parse time
@@ -127,6 +132,8 @@ def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> li
         methods += [NavMethod(label + mode.suffix, model, mode, run=source, rls=cmd.rls) for mode in cmd.modes]
     if cmd.reference:
         methods.append(bicycle_method())
+    if cmd.privileged:
+        methods.append(privileged_method())
     return methods
 
 

@@ -137,10 +137,11 @@ def shortest_cells(ok: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
 
 @dataclasses.dataclass(frozen=True)
 class GlobalPath:
-    """A path ``points`` ``(N, 2)`` world xy from the start to the goal, found under ``limit_deg``."""
+    """A path ``points`` ``(N, 2)`` world xy from the start to the goal, found under ``limit_deg`` (None: not a
+    slope path, a certified route's driven one)."""
 
     points: np.ndarray
-    limit_deg: float
+    limit_deg: float | None
 
     @property
     def length_m(self) -> float:

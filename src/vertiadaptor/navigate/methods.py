@@ -11,7 +11,10 @@ Adaptation modes (``--adapt``):
   simulated step from the transition just driven (``models.RLSConfig``: forgetting, change detection).
 
 The calibrated kinematic bicycle (``models.KinematicBicycle``, gains fitted on the exploration
-drive) is the no-learning reference; it plans without terrain codes.
+drive) is the no-learning reference; it plans without terrain codes. The *privileged* method is the same
+bicycle steering along the route's certified path (``guide="certificate"``: a way this robot has driven to the
+goal, ``Route.certified_path``) instead of the benchmark's global path or the goal: the upper row of a
+benchmark on certified routes.
 """
 
 from __future__ import annotations
@@ -29,6 +32,12 @@ from ..models.va import VA
 from .trial import ContinualAdapter
 
 _EVERY = re.compile(r"^every:(\d+(?:\.\d+)?)s$")
+PRIVILEGED = "privileged"
+"""the name of the privileged method (:func:`privileged_method`)"""
+GUIDES = {"global": "the goal, and the benchmark's global path when there is one",
+          "certificate": "the route's certified path: the way from the start to the goal that this robot drove "
+                         "from rest when the route was certified"}
+"""what a method's planner steers for (``NavMethod.guide``), as its description says what it knows"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,8 +82,13 @@ class NavMethod:
     """where the model comes from (run directory, step, weights hash); None for the reference"""
     rls: RLSConfig = dataclasses.field(default_factory=RLSConfig)
     """the recursive least squares of mode ``rls`` (unused by the other modes)"""
+    guide: str = "global"
+    """what the planner steers for: ``global``, the benchmark's global path (``GuidanceConfig``; the goal without
+    one), or ``certificate``, the route's certified path (certified routes only)"""
 
     def __post_init__(self) -> None:
+        if self.guide not in GUIDES:
+            raise ConfigError(f"{self.name}: guide must be one of {', '.join(GUIDES)}, got {self.guide!r}")
         if self.mode.kind == "rls" and not supports_rls(self.model):
             kind = f"{self.run['method']} run" if self.run else type(self.model).__name__
             why = "its coefficients are fixed (--no-adaptive)" if isinstance(self.model, VA) else f"it is a {kind}"
@@ -105,9 +119,12 @@ class NavMethod:
         return OnlineAdapter(self.model, window=steps, period=steps, min_samples=steps)
 
     def describe(self) -> dict:
-        """What the trial files record of the method (resume compares it); ``rls`` for mode rls only."""
+        """What the trial files record of the method (resume compares it); ``rls`` for mode rls only, ``guide``
+        and what it knows (``knows``) for a guide other than ``global``."""
         described = {"mode": self.mode.kind, "readapt_period_s": self.mode.period_s,
                      "uses_terrain": self.uses_terrain, "run": self.run}
+        if self.guide != "global":
+            described = {**described, "guide": self.guide, "knows": GUIDES[self.guide]}
         return {**described, "rls": dataclasses.asdict(self.rls)} if self.mode.kind == "rls" else described
 
 
@@ -119,3 +136,8 @@ def supports_rls(model: Adaptable) -> bool:
 def bicycle_method() -> NavMethod:
     """The calibrated kinematic bicycle, fitted on the exploration drive, without terrain codes."""
     return NavMethod(REFERENCE, KinematicBicycle(), AdaptMode("once"), uses_terrain=False)
+
+
+def privileged_method() -> NavMethod:
+    """The calibrated bicycle (as :func:`bicycle_method`) steering along the route's certified path."""
+    return NavMethod(PRIVILEGED, KinematicBicycle(), AdaptMode("once"), uses_terrain=False, guide="certificate")

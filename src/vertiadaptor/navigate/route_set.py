@@ -164,6 +164,10 @@ def _check_route(entry: object, field: str, world: str, path: Path) -> Route:
             cert["goal"], f"{field}.certificate.goal", path, length=2) != goal:
         raise InputError(f"{field}: the route's world, start, start_yaw or goal differ from its certificate's", path)
     validate.integer(cert["steps_to_arrival"], f"{field}.certificate.steps_to_arrival", path, at_least=0)
+    if not isinstance(cert["path"], list) or not cert["path"]:
+        raise InputError(f"{field}.certificate.path must be a non-empty list of poses", path)
+    for i, pose in enumerate(cert["path"]):
+        validate.vector(pose, f"{field}.certificate.path[{i}]", path, length=6)
     return certified_route(cert, index, grade["level"])
 
 

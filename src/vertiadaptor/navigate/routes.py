@@ -74,6 +74,9 @@ class Route:
     """start yaw (rad); None (given or left out) becomes the yaw facing the goal"""
     level: str | None = None
     """the route's own difficulty level (a certified route's grade); None: the world's level counts"""
+    certified_path: tuple[tuple[float, float], ...] | None = None
+    """a certified route's known drivable way: the xy of its certificate's path, then the goal (the privileged
+    method's guide, ``methods.privileged_method``); None for other routes"""
 
     def __post_init__(self) -> None:
         if self.start_yaw is None:
