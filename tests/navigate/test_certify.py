@@ -170,8 +170,9 @@ def test_the_route_set_file_round_trips_and_a_damaged_one_names_its_field(calibr
     routes = loaded.routes_for(world, 3)
     first = calibrated["worlds"][1]["routes"]
     assert [r.index for r in routes] == [0, 1, 0]  # repeated in order past its own count
+    way = tuple(tuple(p[:2]) for p in first[0]["certificate"]["path"]) + (tuple(first[0]["goal"]),)
     assert routes[0] == Route(world.name, 0, tuple(first[0]["start"]), tuple(first[0]["goal"]), "certified",
-                              start_yaw=first[0]["start_yaw"], level=first[0]["grade"]["level"])
+                              start_yaw=first[0]["start_yaw"], level=first[0]["grade"]["level"], certified_path=way)
     other = _hilly(world.name, 0.2, seed=9)
     with pytest.raises(InputError, match="content hash"):
         loaded.routes_for(other, 1)
@@ -181,6 +182,12 @@ def test_the_route_set_file_round_trips_and_a_damaged_one_names_its_field(calibr
     with pytest.raises(InputError) as e:
         load_route_set(path)
     assert str(e.value) == f"{path}: worlds[0].routes[1].goal must have 2 entries, got 1"
+    broken = json.loads(json.dumps(calibrated))
+    broken["worlds"][0]["routes"][0]["certificate"]["path"][2] = [0.0, 1.0]
+    write_json(path, broken)
+    with pytest.raises(InputError) as e:
+        load_route_set(path)
+    assert str(e.value) == f"{path}: worlds[0].routes[0].certificate.path[2] must have 6 entries, got 2"
     edited = json.loads(json.dumps(calibrated))
     edited["worlds"][0]["routes"][0]["grade"]["level"] = "high" if \
         edited["worlds"][0]["routes"][0]["grade"]["level"] != "high" else "low"
