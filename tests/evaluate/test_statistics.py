@@ -80,6 +80,25 @@ def test_every_adapted_model_is_paired_against_its_own_prior():
     assert all("holm" in d for d in got.values())
 
 
+def test_every_history_label_is_paired_against_its_motion_only_counterpart():
+    """va-hist - va-vel and mlp-hist-tuned - mlp-vel-tuned per world (seed means), one Holm family; a -hist label
+    without its -vel counterpart is left out."""
+    worlds = [_World(f"w{i}", "low" if i < 2 else "high") for i in range(5)]
+    rng = np.random.default_rng(3)
+    mse = {label: {w.name: float(rng.uniform(0.01, 0.05)) for w in worlds}
+           for label in ("va-vel", "va-hist", "mlp-vel-tuned", "mlp-hist-tuned", "maml-hist")}
+    per_world = {label: {"0": {n: _row(v, v + 0.01) for n, v in rows.items()}} for label, rows in mse.items()}
+    out = aggregate(per_world, worlds, ())
+    assert set(out["paired_vs_vel"]) == {"va-hist", "mlp-hist-tuned"}
+    for hist, vel in (("va-hist", "va-vel"), ("mlp-hist-tuned", "mlp-vel-tuned")):
+        diffs = [mse[hist][w.name] - mse[vel][w.name] for w in worlds]
+        got = out["paired_vs_vel"][hist]
+        assert got["all"]["mean"] == pytest.approx(np.mean(diffs))
+        assert got["all"]["p"] == pytest.approx(scipy.stats.ttest_1samp(diffs, 0.0).pvalue)
+        assert got["high"]["mean"] == pytest.approx(np.mean(diffs[2:])) and got["high"]["n"] == 3
+    assert out["intervals"]["paired_vs_vel"] == 2 * 3
+
+
 # Wilson by hand, z = 1.959964, z^2 = 3.841459: n + z^2 = 8.841459 (n = 5), 23.841459 (n = 20).
 # 0/5: centre 1.920729 / 8.841459 = 0.217241 = half-width (z sqrt(0.960365) / 8.841459): [0, 0.434482].
 # 3/5: centre 4.920729 / 8.841459 = 0.556552, half z sqrt(1.2 + 0.960365) / 8.841459 = 0.325827.

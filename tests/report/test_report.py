@@ -501,6 +501,20 @@ def test_the_prior_table_marks_the_holm_survivors_and_counts_the_intervals(resul
     assert prior_table(results) is None
 
 
+def test_the_history_table_shows_each_hist_label_against_its_vel_counterpart(results):
+    from vertiadaptor.evaluate.statistics import holm
+    from vertiadaptor.report.tables import history_table
+
+    assert history_table(results) is None  # no -hist label: no table
+    levels = [lv for lv in LEVELS if lv in results["mse"]["va"]]
+    results["paired_vs_vel"] = {"va-hist": {lv: {"mean": -0.003, "ci95": [-0.005, -0.001], "n": 6, "p": 0.002}
+                                            for lv in levels}}
+    results["intervals"] = {"paired_vs_vel": holm(d for by in results["paired_vs_vel"].values() for d in by.values())}
+    t = history_table(results)
+    assert t.key == "paired_history" and len(t.rows) == 1 and t.rows[0][1].startswith("-0.0030")
+    assert f"The table holds {len(levels)} interval" in t.note and "-hist minus -vel" in t.title
+
+
 def test_the_summary_says_whether_the_lead_is_clear_and_which_models_beat_their_prior(results_dir, results):
     results["worlds"] = results["worlds"][:1]
     lowest = min(results["mse"], key=lambda lb: results["mse"][lb]["all"]["mean"])

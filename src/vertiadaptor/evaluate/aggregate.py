@@ -3,7 +3,8 @@
 Per label: the adapted and the prior MSE (also per DoF, the paper's physical
 table), the rollout loss, the one-step RMSE per DoF, the error against the step, adaptation time and steps, the buffer
 size sweep; per label against ``va`` (and, streaming, against ``va-rls``:
-:data:`ANCHORS`), and per adapted label against its own unadapted prior,
+:data:`ANCHORS`), per adapted label against its own unadapted prior, and per ``-hist`` label against its
+``-vel`` counterpart (``paired_vs_vel``: what the command history adds),
 paired differences per world (averaged over the seeds both have) with a 95% t
 interval and its p value; each of those tables is one family of Holm's
 correction (``holm`` on every entry, ``intervals`` the count);
@@ -20,26 +21,35 @@ from .protocol import EvalWorld
 from .statistics import holm, paired, summary
 
 
+HISTORY, VELOCITY = "-hist", "-vel"
+"""the registry's suffixes of the command-history and the motion-only inputs (``models.registry``)"""
 ANCHORS = {"va": "paired_vs_va", "va-rls": "paired_vs_rls"}
 """labels every other label is paired against (per world, same seeds), and the key of those intervals: VA with
 the paper's settings, and under the streaming protocol VA-double-dagger (recursive least squares)"""
 
 
+def _paired(per_world: dict, label: str, anchor: str, levels: dict[str, list[str]]) -> dict:
+    """level -> paired interval of (``label`` - ``anchor``) over the level's worlds (each world's mean over the
+    seeds both have; the bicycle, one seed, against every seed of the anchor)."""
+    def world_mean(name, seeds, of):
+        return float(np.mean([per_world[of][s][name]["mse"] for s in seeds]))
+    common = [s for s in per_world[anchor] if s in per_world[label]]
+    reference = label.split("-")[0] == REFERENCE
+    ours, theirs = (common, common) if common and not reference else (per_world[label], per_world[anchor])
+    return {lv: paired([world_mean(n, ours, label) - world_mean(n, theirs, anchor) for n in names])
+            for lv, names in levels.items()}
+
+
 def _paired_against(per_world: dict, anchor: str, levels: dict[str, list[str]]) -> dict:
-    """label -> level -> paired interval of (label - ``anchor``) over the level's worlds (each world's mean over
-    the seeds both have; the bicycle, one seed, against every seed of the anchor)."""
-    def world_mean(label, name, seeds):
-        return float(np.mean([per_world[label][s][name]["mse"] for s in seeds]))
-    out = {}
-    for label in per_world:
-        if label == anchor:
-            continue
-        common = [s for s in per_world[anchor] if s in per_world[label]]
-        reference = label.split("-")[0] == REFERENCE
-        ours, theirs = (common, common) if common and not reference else (per_world[label], per_world[anchor])
-        out[label] = {lv: paired([world_mean(label, n, ours) - world_mean(anchor, n, theirs) for n in names])
-                      for lv, names in levels.items()}
-    return out
+    """label -> level -> paired interval of (label - ``anchor``) for every other label (:func:`_paired`)."""
+    return {label: _paired(per_world, label, anchor, levels) for label in per_world if label != anchor}
+
+
+def _history_pairs(per_world: dict, levels: dict[str, list[str]]) -> dict:
+    """label -> level -> paired interval of (a ``-hist`` label - its ``-vel`` counterpart, the same label with
+    ``-vel`` for ``-hist``): what the command history adds to each method, the motion input being the same."""
+    return {label: _paired(per_world, label, label.replace(HISTORY, VELOCITY, 1), levels) for label in per_world
+            if HISTORY in label and label.replace(HISTORY, VELOCITY, 1) in per_world}
 
 
 def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) -> dict:
@@ -74,13 +84,17 @@ def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) 
     for anchor, key in ANCHORS.items():
         if anchor in per_world:
             out[key] = _paired_against(per_world, anchor, levels)
+    history = _history_pairs(per_world, levels)
+    if history:
+        out["paired_vs_vel"] = history
     for label, seeds in per_world.items():
         diffs = {n: float(np.mean([seeds[s][n]["mse"] - seeds[s][n]["prior"]["mse"] for s in seeds]))
                  for n in levels["all"]}
         if label.split("-")[0] != REFERENCE and any(d != 0.0 for d in diffs.values()):  # a model that adapts
             out["paired_vs_prior"][label] = {lv: paired([diffs[n] for n in names]) for lv, names in levels.items()}
     out["intervals"] = {key: holm(d for by_level in out[key].values() for d in by_level.values())
-                        for key in ("paired_vs_va", "paired_vs_prior", *ANCHORS.values()) if key in out}
+                        for key in ("paired_vs_va", "paired_vs_prior", "paired_vs_vel", *ANCHORS.values())
+                        if key in out}
     variants = [label for label in per_world if label.startswith("va")]
     seeds = [s for s in per_world[variants[0]] if all(s in per_world[v] for v in variants)] if variants else []
     out["ablation_seeds"] = seeds

@@ -169,7 +169,7 @@ def build_sections(inputs: ReportInputs) -> list[Section]:
     return [
         Section("Summary", [_summary(r, inputs.results_path)]),
         Section("Accuracy", _blocks(tables.accuracy_table(r), tables.per_dof_table(r), tables.paired_table(r),
-                                    tables.rls_table(r), tables.prior_table(r), tables.loss_table(r))),
+                                    tables.rls_table(r), tables.history_table(r), tables.prior_table(r), tables.loss_table(r))),
         *_blocks(_compared_section(inputs)),
         Section("Adaptation time and steps", _blocks(tables.adaptation_table(r), tables.tuning_table(r))),
         *([Section("Adaptation ceiling", [Paragraph(f"From {inputs.ceiling_path}."),

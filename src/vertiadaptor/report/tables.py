@@ -198,6 +198,15 @@ def rls_table(results: dict) -> Table | None:
                          f"is {MISSING} with a single world.")
 
 
+def history_table(results: dict) -> Table | None:
+    """Every ``-hist`` label minus its ``-vel`` counterpart: what the last commands add to the motion input."""
+    return _paired_table(results, "paired_vs_vel", "paired_history",
+                         "What the command history adds (-hist minus -vel of the same method, MSE)",
+                         "Both with the previous step's motion as input; -hist also reads the last commands. Mean of "
+                         "per-world differences with a 95% t interval; negative: the history helped. The interval "
+                         f"is {MISSING} with a single world.")
+
+
 def prior_table(results: dict) -> Table | None:
     """Adapted minus unadapted per model: whether adaptation beat the model's own prior."""
     return _paired_table(results, "paired_vs_prior", "adapted_vs_prior",
