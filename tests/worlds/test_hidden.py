@@ -22,9 +22,10 @@ NAMES = ("friction", "sinkage", "drag", "rolling")
 HASHES_BEFORE_HIDDEN = {
     ("low", "rigid", 0): "7fe191a1ff97274e", ("medium", "mixed", 7): "53154c268c1b4f98",
     ("high", "deformable", 3): "e3774418f256707c"}
-PACKAGED_HASHES = {10: "aeba82550a708e94", 11: "291a5ca7d94bf36e", 14: "277610319796f719", 61: "006e858e508f3f4d",
-                   62: "50d8841ac1742b0d", 74: "077548147cac2d2a", 91: "9043c98c072545df", 92: "3355daf03b0a14f5",
-                   93: "5be480148dedf5fa"}
+PACKAGED_HASHES = {10: "b9898eceb4cfa265", 11: "074d96dc4fd6327c", 14: "bff69c9796652b89", 61: "cd4807f14a47e009",
+                   62: "9ec51497d6e259cb", 74: "787834f53d67a30b", 91: "44abab56d3c1a749", 92: "7a6fa7e7146d04b8",
+                   93: "8e9d11c74c4289fc"}
+"""as imported, start/goal pairs float32 (the hashes of the saved files, which never changed)"""
 PLANE_HASH = "3c381a55369153a0"
 
 
