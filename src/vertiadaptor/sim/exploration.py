@@ -29,8 +29,24 @@ MIN_SPEED_MPS = (0.0, 2.0)
 MAX_SPEED_MPS = 3.0
 
 
+class SpeedBand:
+    """The speed command's centre and amplitude of a policy whose speed spans [``min_speed_mps``,
+    ``max_speed_mps``]."""
+
+    min_speed_mps: float
+    max_speed_mps: float
+
+    @property
+    def speed_centre_mps(self) -> float:
+        return 0.5 * (self.max_speed_mps + self.min_speed_mps)
+
+    @property
+    def speed_amplitude_mps(self) -> float:
+        return 0.5 * (self.max_speed_mps - self.min_speed_mps)
+
+
 @dataclass(frozen=True)
-class SinusoidExploration:
+class SinusoidExploration(SpeedBand):
     """Sinusoidal steering and speed; see the module docstring for the distributions."""
 
     steer_freq_hz: float
@@ -50,14 +66,6 @@ class SinusoidExploration:
         ps, pv = rng.uniform(0.0, 2 * math.pi, size=2)
         return cls(steer_freq_hz=float(fs), speed_freq_hz=float(fv), min_speed_mps=float(vmin),
                    max_speed_mps=float(max_speed_mps), steer_phase_rad=float(ps), speed_phase_rad=float(pv))
-
-    @property
-    def speed_centre_mps(self) -> float:
-        return 0.5 * (self.max_speed_mps + self.min_speed_mps)
-
-    @property
-    def speed_amplitude_mps(self) -> float:
-        return 0.5 * (self.max_speed_mps - self.min_speed_mps)
 
     def __call__(self, t_s: float) -> np.ndarray:
         steer = self.steer_amplitude * math.sin(2 * math.pi * self.steer_freq_hz * t_s + self.steer_phase_rad)
@@ -142,7 +150,7 @@ def draw_segment(rng: np.random.Generator, start_s: float, band_hz: tuple[float,
 
 
 @dataclass(frozen=True)
-class IdentificationExploration:
+class IdentificationExploration(SpeedBand):
     """A broad-band drive for system identification: steering and speed each a chain of segments.
 
     Every drive excites the whole band ``band_hz`` (0.1-2.5 Hz) in both channels, where a sinusoid drive
@@ -182,14 +190,6 @@ class IdentificationExploration:
         """Draw one policy: the segments' seed and the minimum speed (uniform as the sinusoid's)."""
         seed = int(rng.integers(2**63))
         return cls(seed=seed, min_speed_mps=float(rng.uniform(*MIN_SPEED_MPS)), max_speed_mps=float(max_speed_mps))
-
-    @property
-    def speed_centre_mps(self) -> float:
-        return 0.5 * (self.max_speed_mps + self.min_speed_mps)
-
-    @property
-    def speed_amplitude_mps(self) -> float:
-        return 0.5 * (self.max_speed_mps - self.min_speed_mps)
 
     def segments(self, channel: int, until_s: float) -> list[Segment]:
         """The segments of ``channel`` (0 steering, 1 speed) up to the one in force at ``until_s``, in order."""
