@@ -190,7 +190,7 @@ def test_least_squares_recovers_a_one_step_latency_only_with_the_history():
         adapted = model.adapt(examples)
         pred = adapted.predict(examples.pose, examples.control, examples.embedding, examples.previous_pose,
                                examples.previous_controls)
-        errors[n] = float((pred - examples.next_pose).pow(2).mean())
+        errors[n] = float((pred - examples.next_pose).pow(2).mean().detach())
         alphas[n] = adapted.alpha
     assert errors[2] < 1e-10 and errors[0] > 1e-3
     want = torch.zeros(12)
