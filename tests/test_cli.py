@@ -138,7 +138,7 @@ def _options(text: str) -> list[str]:
 
 
 @pytest.mark.parametrize("argv", [["demo"], ["report"], ["sim", "drive"], ["collect"], ["dataset", "show"],
-                                  ["dataset", "split"], ["dataset", "import-rosbag"]])
+                                  ["dataset", "split"], ["dataset", "import-rosbag"], ["navigate"], ["adapt"]])
 def test_an_option_whose_help_gives_its_default_shows_only_that_one(argv, capsys):
     """An optional value (None or '' meaning "derived") names its default once, not again as "(default: None)"."""
     assert cli.main([*argv, "--help"]) == 0

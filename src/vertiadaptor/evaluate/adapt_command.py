@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Annotated
+
+import tyro
 
 from .. import validate
 from ..commandline import Command, OutputOptions
@@ -38,8 +41,8 @@ class AdaptCommand(OutputOptions):
     tuned_from: Path | None = None
     """results.json of an earlier evaluation: adapt in the settings it chose for this run's label and seed (its
     LABEL-tuned entry) instead of the run's own"""
-    ridge: float | None = None
-    """VA's least-squares ridge lambda of the adaptation (after --tuned-from's settings; default: the run's)"""
+    ridge: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: the run's)")] = None
+    """VA's least-squares ridge lambda of the adaptation (after --tuned-from's settings)"""
     device: str = "cpu"
     """cpu, cuda, cuda:N or auto"""
 

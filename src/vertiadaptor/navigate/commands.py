@@ -81,9 +81,8 @@ class NavigateCommand(LongOptions):
     route_set: Path | None = None
     """a route-set file of `vertiadaptor routes certify` for these worlds and --robot: drive its certified routes
     (a route's level is its grade) instead of the worlds' own or generated ones"""
-    fields: Path | None = None
-    """cache of the routes' embedding fields (default OUT/fields; benchmarks of the same worlds, routes and SWAEs
-    can share one)"""
+    fields: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="(default: OUT/fields)")] = None
+    """cache of the routes' embedding fields (benchmarks of the same worlds, routes and SWAEs can share one)"""
     figures: bool = True
     """draw the driven paths per world and a frame strip of one trial (OUT/figures/)"""
     trial: Annotated[TrialConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=TrialConfig)
