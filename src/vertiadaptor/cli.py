@@ -38,6 +38,8 @@ GROUPS: dict[str, tuple[str, str]] = {
     "navigate": ("vertiadaptor.navigate.commands", "drive unseen worlds with MPPI and the adapted models"),
     "routes": ("vertiadaptor.navigate.routes_command", "certify drivable navigation routes for a robot and grade them"),
     "report": ("vertiadaptor.report.commands", "report.md and a self-contained report.html from results.json"),
+    "export": ("vertiadaptor.report.export_command",
+               "drives, evaluation rollouts and navigation trials as MCAP files for Foxglove Studio"),
     "demo": ("vertiadaptor.demo.commands",
              "every stage end to end at one scale (tiny, demo, study, paper, transfer, navigation), resumable"),
 }

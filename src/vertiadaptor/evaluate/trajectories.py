@@ -35,15 +35,15 @@ def shown_query(worlds: list[EvalWorld]) -> tuple[str, int]:
     return world.name, index
 
 
-def terrain_crop(world: World, xy: np.ndarray) -> dict:
+def terrain_crop(world: World, xy: np.ndarray, max_cells: int = TERRAIN_MAX_CELLS) -> dict:
     """The height map around the points ``xy`` ``(N, 2)``: a square of at least ``TERRAIN_MIN_SIDE_M`` with
-    a 50% margin, clipped to the world, thinned to at most ``TERRAIN_MAX_CELLS`` a side; ``heights[i][j]``
+    a 50% margin, clipped to the world, thinned to at most ``max_cells`` a side; ``heights[i][j]``
     lies at ``x = x_min + j * cell_m``, ``y = y_min + i * cell_m``."""
     centre = (xy.min(0) + xy.max(0)) / 2
     half = max(TERRAIN_MIN_SIDE_M, 1.5 * float((xy.max(0) - xy.min(0)).max())) / 2
     lo = np.clip(np.floor((centre - half + world.half_m) / world.cell_m).astype(int), 0, world.n - 1)
     hi = np.clip(np.ceil((centre + half + world.half_m) / world.cell_m).astype(int), 0, world.n - 1)
-    step = max(1, -(-int((hi - lo).max() + 1) // TERRAIN_MAX_CELLS))
+    step = max(1, -(-int((hi - lo).max() + 1) // max_cells))
     heights = world.heights[lo[1]:hi[1] + 1:step, lo[0]:hi[0] + 1:step]
     return {"x_min": float(lo[0] * world.cell_m - world.half_m), "y_min": float(lo[1] * world.cell_m - world.half_m),
             "cell_m": float(world.cell_m * step), "heights": heights.astype(float).round(3).tolist()}
