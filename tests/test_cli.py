@@ -28,6 +28,7 @@ USER_ERRORS = {
     "worlds info (missing file)": ["worlds", "info", "{missing}.world.npz"],
     "train --k": ["train", "--data", "synthetic", "--out", "{missing}", "--k", "0"],
     "evaluate --run": ["evaluate", "--run", "{missing}", "--data", "{dataset}"],
+    "export mcap --episode": ["export", "mcap", "--data", "{dataset}", "--episode", "nope", "--out", "{missing}.mcap"],
 }
 
 
@@ -138,7 +139,8 @@ def _options(text: str) -> list[str]:
 
 
 @pytest.mark.parametrize("argv", [["demo"], ["report"], ["sim", "drive"], ["collect"], ["dataset", "show"],
-                                  ["dataset", "split"], ["dataset", "import-rosbag"], ["navigate"], ["adapt"]])
+                                  ["dataset", "split"], ["dataset", "import-rosbag"], ["navigate"], ["adapt"],
+                                  ["export", "mcap"]])
 def test_an_option_whose_help_gives_its_default_shows_only_that_one(argv, capsys):
     """An optional value (None or '' meaning "derived") names its default once, not again as "(default: None)"."""
     assert cli.main([*argv, "--help"]) == 0

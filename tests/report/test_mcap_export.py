@@ -39,6 +39,7 @@ def read_mcap(path: Path) -> dict:
             if schema.name not in validators:
                 definition = json.loads(schema.data)
                 jsonschema.Draft7Validator.check_schema(definition)
+                assert definition["title"] == schema.name
                 validators[schema.name] = jsonschema.Draft7Validator(definition)
             data = json.loads(message.data)
             validators[schema.name].validate(data)

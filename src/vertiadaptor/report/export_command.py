@@ -42,7 +42,8 @@ class McapCommand(OutputOptions):
         given = [flag for flag, value in (("--data", self.data), ("--evaluation", self.evaluation),
                                           ("--navigation", self.navigation)) if value is not None]
         if len(given) != 1:
-            raise ConfigError(f"give exactly one of --data, --evaluation, --navigation (got {', '.join(given) or 'none'})")
+            raise ConfigError("give exactly one of --data, --evaluation, --navigation "
+                              f"(got {', '.join(given) or 'none'})")
         if (self.data is None) != (self.episode is None):
             raise ConfigError("--episode goes with --data, and --data needs it")
         stray = [flag for flag, value in (("--world", self.world), ("--trial", self.trial), ("--worlds", self.worlds))

@@ -46,7 +46,6 @@ WORLD_FRAME = "world"
 BODY_FRAME = "base_link"
 TERRAIN_MAX_CELLS = 512
 """the terrain grid of a drive or a navigation trial is thinned to at most this many cells a side"""
-FOXGLOVE_SCHEMAS = ("foxglove.PoseInFrame", "foxglove.PosesInFrame", "foxglove.FrameTransform", "foxglove.Grid")
 FLOAT32 = 7
 """``foxglove.NumericType`` FLOAT32"""
 
@@ -239,18 +238,18 @@ def drive_scene(store_path: Path, episode_id: str) -> Scene:
         raise InputError(f"episode {episode_id} starts at {episode.time_s[0]} s, before 0",
                          Path(store_path) / "episodes" / episode_id)
     world = store.world(episode.world)
-    track = Track("drive", BODY_FRAME, episode.time_s, episode.pose, control=episode.control, speed_mps=episode.speed_mps,
-                  about={"episode": episode_id, **{k: v for k, v in episode.attrs.items() if k != "arrays"}})
+    attrs = {k: v for k, v in episode.attrs.items() if k != "arrays"}
+    track = Track("drive", BODY_FRAME, episode.time_s, episode.pose, control=episode.control,
+                  speed_mps=episode.speed_mps, about={"episode": episode_id, **attrs})
     return Scene([track], terrain_crop(world, episode.pose[:, :2], TERRAIN_MAX_CELLS),
                  {"source": "drive", "store": str(store_path), "episode": episode_id, "world": world.name,
                   "level": world.level})
 
 
-def _poses_of(value: object, field: str, path: Path, length: int | None = None) -> np.ndarray:
-    """A file's list of poses ``(N, 6)``, each finite (N at least 1, or ``length``)."""
-    if not isinstance(value, list) or not value or (length is not None and len(value) != length):
-        raise InputError(f"{field} must be a non-empty list of poses" if length is None else
-                         f"{field} must hold {length} poses", path)
+def _poses_of(value: object, field: str, path: Path) -> np.ndarray:
+    """A file's non-empty list of poses ``(N, 6)``, each finite."""
+    if not isinstance(value, list) or not value:
+        raise InputError(f"{field} must be a non-empty list of poses", path)
     return np.array([validate.vector(p, f"{field}[{i}]", path, length=6) for i, p in enumerate(value)])
 
 
@@ -350,8 +349,8 @@ def navigation_scene(given: Path, world_name: str | None = None, trial: int | No
     several_robots = len({t.get("robot") for t in chosen}) > 1
     tracks, markers = [], {}
     for t in chosen:
-        trial_file = path.parent / t["file"]
-        name = f"{Path(t['file']).parent.name}/trial-{t['trial']}"
+        trial_file = path.parent / validate.text(t["file"], "trials[].file", path)
+        name = f"{trial_file.parent.name}/trial-{validate.integer(t['trial'], 'trials[].trial', path)}"
         name = f"{t.get('robot')}/{name}" if several_robots else name
         if name in [k.name for k in tracks]:
             raise InputError(f"lists trial {name} twice", path)
