@@ -16,9 +16,8 @@ schemas of their own. Per track (a pose sequence named NAME, with its body frame
 The terrain under the tracks is ``/terrain`` (``foxglove.Grid``, field ``elevation`` in metres, its cells centred
 on the height samples, the plane at the lowest height), once at the scene's first time; a navigation trial adds its
 start and goal and its global path (``/NAME/route``, ``/NAME/guidance``: ``foxglove.PosesInFrame``, once). A
-message's log and
-publish time is its step's time in nanoseconds from 0 (step ``k`` at ``k * DT_S``), so every channel's times
-increase. Each file carries metadata records: ``source`` (what it was exported from) and one per track.
+message's log and publish time is its step's time in nanoseconds from 0 (step ``k`` at ``k * DT_S``), so every
+channel's times increase. Each file carries metadata records: ``source`` (what it was exported from) and one per track.
 """
 
 from __future__ import annotations
