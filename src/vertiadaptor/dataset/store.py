@@ -42,9 +42,12 @@ Rules (docs/data.md):
 Nothing time-dependent is stored: the same collection config gives
 byte-identical episode files.
 
-The store is one module, over 350 lines, because these rules are one
-contract: every reader and writer method relies on the same layout, lock and
-staging, and a change to one of them is checked against all of them here.
+These rules are one contract, kept by one class, :class:`DatasetStore`:
+this module holds its lock and staging, worlds, episodes and splits; its
+embedding cache (``embedding_cache.py``) and its ``verify`` / ``repair``
+(``integrity.py``) are parts of it in modules of their own, on the same
+layout, lock and staging; ``zarr_files.py`` keeps their arrays (checksummed
+chunks, read whole).
 """
 
 from __future__ import annotations
@@ -52,7 +55,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
-import json
 import math
 import os
 import secrets
@@ -65,15 +67,17 @@ from typing import Iterator
 
 import numpy as np
 import zarr
-from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from .. import validate
 from ..control import DT_S
 from ..errors import InputError
-from ..files import check_name, resolve_recorded
+from ..files import check_name
 from ..worlds.classes import CLASS_NAMES, NUM_CLASSES
 from ..worlds.hidden import HiddenTerrain
 from ..worlds.world import World
+from .embedding_cache import EmbeddingCache
+from .integrity import Integrity
+from .zarr_files import create_array, open_arrays, read_metadata, read_whole
 
 SCHEMA = "vertiadaptor.dataset/1"
 EPISODE_ARRAYS = ("time_s", "pose", "control", "speed_cmd_mps", "speed_mps")
@@ -82,10 +86,6 @@ LOCK_FILE = "writer.lock"
 LOCK_POLL_S = 0.02
 """how often a writer that waits for the lock tries it again"""
 STAGING = ".staging"
-_CODECS = (ZstdCodec(level=0), Crc32cCodec())
-"""every chunk: zstd, then a crc32c of the compressed bytes"""
-_ALL_CHUNKS = {"write_empty_chunks": True}
-"""write chunks that hold only the fill value too, so that a missing chunk always means damage"""
 MAX_POSITION_M = 1e4
 """the largest |x|, |y|, |z| (m) of a logged pose: beyond every world (at most 4097 cells of at most 1 m a side,
 heights within 1000 m)"""
@@ -133,50 +133,9 @@ def check_episode_arrays(episode_id: str, arrays: dict[str, np.ndarray], path: s
                              f"with magnitude at most {limit:g}{' ' + unit if unit else ''}", path)
 
 
-def _create_array(group, name: str, data: np.ndarray, chunks: tuple[int, ...] | None = None) -> None:
-    """``data`` as array ``name`` of ``group``, checksummed (one chunk unless ``chunks``)."""
-    data = np.ascontiguousarray(data)
-    chunks = tuple(max(1, min(c, s)) for c, s in zip(chunks or data.shape, data.shape))
-    group.create_array(name, data=data, chunks=chunks, compressors=_CODECS, config=_ALL_CHUNKS)
-
-
-def read_whole(array, what: str, path: Path) -> np.ndarray:
-    """Every value of the zarr ``array``: InputError naming ``what`` (the episode or world and the array) and
-    ``path`` if a chunk is missing (zarr would return its fill value) or unreadable (truncated, checksum).
-    Arrays of stores written before checksums (no crc32c codec) may lack fill-value chunks: not checked."""
-    checksummed = any(type(codec) is Crc32cCodec for codec in array.metadata.codecs)
-    if checksummed and array.nchunks_initialized != array.nchunks:
-        raise InputError(f"{what}: {array.nchunks - array.nchunks_initialized} of {array.nchunks} chunks are "
-                         "missing (run `vertiadaptor dataset verify --repair`, then `collect` again)", path)
-    try:
-        return array[...]
-    except Exception as e:  # zstd, crc32c and JSON errors of a damaged chunk
-        raise InputError(f"{what}: unreadable chunk ({type(e).__name__}: {e}); run `vertiadaptor dataset verify "
-                         "--repair`, then `collect` again", path) from None
-
-
-def _metadata(folder: Path) -> dict | None:
-    """The parsed ``zarr.json`` of a group or array folder, None if missing or not JSON."""
-    try:
-        meta = json.loads((folder / "zarr.json").read_text())
-    except (OSError, ValueError):
-        return None
-    return meta if isinstance(meta, dict) else None
-
-
-def _open_arrays(folder: Path, names: tuple[str, ...], what: str) -> dict:
-    """The zarr arrays ``names`` of the group at ``folder``; InputError naming ``what`` if zarr refuses
-    their metadata."""
-    try:
-        group = zarr.open_group(folder, mode="r")
-        return {name: group[name] for name in names}
-    except Exception as e:  # zarr raises several types on malformed metadata
-        raise InputError(f"{what}: unreadable metadata ({type(e).__name__}: {e})", folder) from None
-
-
 def _episode_problem(folder: Path) -> str | None:
     """Why the episode folder is not a complete episode (metadata only), or None."""
-    meta = _metadata(folder)
+    meta = read_metadata(folder)
     if meta is None:
         return "no readable zarr.json"
     attrs = meta.get("attributes") or {}
@@ -184,22 +143,11 @@ def _episode_problem(folder: Path) -> str | None:
     if not isinstance(shapes, (dict, type(None))) or "outcome" not in attrs or "world" not in attrs:
         return "metadata incomplete (no arrays / outcome / world attribute)"
     for name in EPISODE_ARRAYS:
-        array_meta = _metadata(folder / name)
+        array_meta = read_metadata(folder / name)
         if array_meta is None:
             return f"array {name} has no readable zarr.json"
         if shapes is not None and array_meta.get("shape") != shapes.get(name):
             return f"array {name} has shape {array_meta.get('shape')}, the episode says {shapes.get(name)}"
-    return None
-
-
-def _read_or_report(read, problems: dict[str, str], name: str):
-    """``read()``, or None after recording why it failed as ``problems[name]``."""
-    try:
-        return read()
-    except InputError as e:
-        problems[name] = e.problem
-    except Exception as e:  # zarr's own errors on broken metadata
-        problems[name] = f"{type(e).__name__}: {e}"
     return None
 
 
@@ -245,8 +193,9 @@ class Episode:
         return self.attrs["outcome"]
 
 
-class DatasetStore:
-    """Read/append access to a dataset directory (see the module docstring)."""
+class DatasetStore(EmbeddingCache, Integrity):
+    """Read/append access to a dataset directory (see the module docstring); the embedding cache's methods come
+    from :class:`EmbeddingCache`, ``verify`` and ``repair`` from :class:`Integrity`."""
 
     def __init__(self, path: str | Path, create: bool = False, attrs: dict | None = None):
         """Open the store at ``path`` (``create``: make it with root ``attrs`` if missing). Opening writes
@@ -360,7 +309,7 @@ class DatasetStore:
     @property
     def attrs(self) -> dict:
         """The root attributes as on disk now (another process may have written them since opening)."""
-        return dict((_metadata(self.path) or {}).get("attributes", {}))
+        return dict((read_metadata(self.path) or {}).get("attributes", {}))
 
     def update_attrs(self, **values) -> None:
         with self.writing():
@@ -399,7 +348,7 @@ class DatasetStore:
             staging = self._stage(f"world-{key}")
             g = zarr.open_group(staging, mode="w")
             for name in _WORLD_ARRAYS:
-                _create_array(g, name, getattr(world, name), (512, 512) if name == "heights" else None)
+                create_array(g, name, getattr(world, name), (512, 512) if name == "heights" else None)
             g.attrs.update(meta)
             self.root.require_group("worlds")
             os.replace(staging, self.path / "worlds" / key)
@@ -414,7 +363,7 @@ class DatasetStore:
             folder = self.path / "worlds" / key
             what = f"world {m['name']} ({key})"
             arrays = {n: read_whole(a, f"{what} array {n}", folder / n)
-                      for n, a in _open_arrays(folder, _WORLD_ARRAYS, what).items()}
+                      for n, a in open_arrays(folder, _WORLD_ARRAYS, what).items()}
             validate.has_keys(m, ("level", "seed", "kind", "cell_m", "patch_m", "source", "metadata"), what,
                               folder / "zarr.json")
             with validate.naming(folder / "zarr.json", what):
@@ -434,7 +383,7 @@ class DatasetStore:
         if key not in self.world_hashes():
             raise InputError(f"world {key} not in the store", self.path)
         folder = self.path / "worlds" / key
-        meta = _metadata(folder)
+        meta = read_metadata(folder)
         if meta is None or "name" not in (meta.get("attributes") or {}):
             raise InputError(f"world {key}: metadata missing or unreadable", folder / "zarr.json")
         return dict(meta["attributes"])
@@ -477,7 +426,7 @@ class DatasetStore:
             staging = self._stage(episode.id)
             g = zarr.open_group(staging, mode="w")
             for name in EPISODE_ARRAYS:
-                _create_array(g, name, getattr(episode, name))
+                create_array(g, name, getattr(episode, name))
             shapes = {name: list(getattr(episode, name).shape) for name in EPISODE_ARRAYS}
             g.attrs.update({"world": episode.world, **episode.attrs, "arrays": shapes})  # last: the mark
             self.root.require_group("episodes")
@@ -494,9 +443,9 @@ class DatasetStore:
                              "replaces it", folder)
         what = f"episode {episode_id}"
         arrays = {n: read_whole(a, f"{what} array {n}", folder / n)
-                  for n, a in _open_arrays(folder, EPISODE_ARRAYS, what).items()}
+                  for n, a in open_arrays(folder, EPISODE_ARRAYS, what).items()}
         check_episode_arrays(episode_id, arrays, folder)
-        attrs = _checked_attrs(folder, _metadata(folder)["attributes"], self.world_hashes())
+        attrs = _checked_attrs(folder, read_metadata(folder)["attributes"], self.world_hashes())
         return Episode(id=episode_id, world=attrs["world"], attrs=attrs, **arrays)
 
     def episode_attrs(self) -> dict[str, dict]:
@@ -506,79 +455,12 @@ class DatasetStore:
         out, worlds = {}, self.world_hashes()
         for folder in self._episode_folders():
             if _episode_problem(folder) is None:
-                out[folder.name] = _checked_attrs(folder, _metadata(folder)["attributes"], worlds)
+                out[folder.name] = _checked_attrs(folder, read_metadata(folder)["attributes"], worlds)
         return out
 
     def episodes(self, world: str | None = None) -> list[Episode]:
         attrs = self.episode_attrs()
         return [self.episode(e) for e, a in attrs.items() if world is None or a["world"] == world]
-
-    # ---- embedding caches -----------------------------------------------
-    def embedding_keys(self) -> list[str]:
-        return sorted(self.root["embeddings"].group_keys()) if "embeddings" in self.root else []
-
-    def embedding_group(self, key: str, attrs: dict | None = None):
-        """The cache group ``embeddings/<key>`` (created with ``attrs`` if missing)."""
-        check_name(key, "embedding key", self.path)
-        if key in self.embedding_keys():
-            return self.root["embeddings"][key]
-        with self.writing():
-            return self.root.require_group("embeddings").create_group(key, attributes=attrs or {})
-
-    def embedding_checkpoints(self, key: str) -> tuple[Path, Path] | None:
-        """The (elevation, semantic) SWAE checkpoints the cache ``key`` was encoded with, as its attributes record
-        them (``files.resolve_recorded`` against the store); None when the store has no such cache or it records
-        no paths."""
-        if key not in self.embedding_keys():
-            return None
-        attrs = dict(self.root["embeddings"][key].attrs)
-        paths = [(attrs.get(m) or {}).get("path") if isinstance(attrs.get(m), dict) else None
-                 for m in ("elevation", "semantic")]
-        if not all(isinstance(p, str) for p in paths):
-            return None
-        return resolve_recorded(paths[0], self.path), resolve_recorded(paths[1], self.path)
-
-    def resolve_embedding_key(self, embeddings: str) -> str | None:
-        """The embedding cache to read: a key, ``auto`` (the only cache) or ``none`` (None: zeros,
-        for models trained without terrain input)."""
-        if embeddings == "none":
-            return None
-        keys = self.embedding_keys()
-        if embeddings == "auto":
-            if len(keys) == 1:
-                return keys[0]
-            raise InputError(
-                "no embedding cache; run `vertiadaptor embed encode` (or pass --embeddings none)" if not keys
-                else f"several embedding caches ({', '.join(keys)}); choose one with --embeddings", self.path)
-        if embeddings not in keys:
-            raise InputError(f"no embedding cache {embeddings!r}; have {', '.join(keys) or 'none'}", self.path)
-        return embeddings
-
-    def has_embeddings(self, key: str, episode_id: str) -> bool:
-        check_name(key, "embedding key", self.path)
-        check_name(episode_id, "episode id", self.path)
-        return (self.path / "embeddings" / key / episode_id / "zarr.json").exists()
-
-    def write_embeddings(self, key: str, episode_id: str, codes: np.ndarray) -> None:
-        """Cache ``codes`` (T+1, E) float32 for an episode, atomically (replacing a cached one)."""
-        check_name(episode_id, "episode id", self.path)
-        with self.writing():
-            self.embedding_group(key)
-            staging = self._stage(f"emb-{key}-{episode_id}")
-            codes = np.ascontiguousarray(codes, dtype=np.float32)
-            zarr.create_array(staging, data=codes, chunks=tuple(max(1, n) for n in codes.shape),
-                              compressors=_CODECS, config=_ALL_CHUNKS)
-            target = self.path / "embeddings" / key / episode_id
-            if target.exists():
-                os.replace(target, self._stage(f"replaced-emb-{key}-{episode_id}"))
-            os.replace(staging, target)
-
-    def read_embeddings(self, key: str, episode_id: str) -> np.ndarray:
-        if not self.has_embeddings(key, episode_id):
-            raise InputError(f"no cached embeddings {key} for episode {episode_id}; run `vertiadaptor embed "
-                             f"encode`", self.path)
-        folder = self.path / "embeddings" / key / episode_id
-        return read_whole(zarr.open_array(folder, mode="r"), f"embeddings {key} of episode {episode_id}", folder)
 
     # ---- splits ---------------------------------------------------------
     def splits(self) -> dict[str, list[str]]:
@@ -601,55 +483,6 @@ class DatasetStore:
     def world_classes(self, key: str) -> set[int]:
         """The surface class ids (``worlds.classes``) of world ``key``'s patches."""
         return set(np.unique(self.world(key).patch_class).tolist())
-
-    # ---- integrity ------------------------------------------------------
-    def verify(self) -> dict[str, dict[str, str]]:
-        """Read every world, episode and cached embedding in full (checksums, missing chunks) and check what each
-        names: an episode's world must be stored and sound, an embedding's episode too, with one code a pose.
-        ``{"worlds" | "episodes" | "embeddings": {name: problem}}`` of what is damaged (embeddings as
-        ``key/episode``): what :meth:`repair` drops, after which every reader (``info``, ``collect``) works."""
-        damaged: dict[str, dict[str, str]] = {"worlds": {}, "episodes": {}, "embeddings": {}}
-        worlds = self.world_hashes()
-        for key in worlds:
-            _read_or_report(lambda: self.world(key), damaged["worlds"], key)
-        poses: dict[str, int] = {}  # sound episode -> its number of poses
-        for folder in self._episode_folders():
-            episode = _read_or_report(lambda: self.episode(folder.name), damaged["episodes"], folder.name)
-            if episode is None:
-                continue
-            if episode.world in damaged["worlds"]:
-                damaged["episodes"][episode.id] = f"its world {episode.world} is damaged"
-            else:
-                poses[episode.id] = len(episode.pose)
-        for key in self.embedding_keys():
-            for folder in sorted(p for p in (self.path / "embeddings" / key).iterdir() if p.is_dir()):
-                name, episode_id = f"{key}/{folder.name}", folder.name
-                codes = _read_or_report(lambda: self.read_embeddings(key, episode_id), damaged["embeddings"], name)
-                if codes is None:
-                    continue
-                if episode_id in damaged["episodes"]:
-                    damaged["embeddings"][name] = f"its episode {episode_id} is damaged"
-                elif episode_id not in poses:
-                    damaged["embeddings"][name] = f"its episode {episode_id} is not in the store"
-                elif len(codes) != poses[episode_id]:
-                    damaged["embeddings"][name] = f"{len(codes)} codes for the {poses[episode_id]} poses of its episode"
-        self._world_cache.clear()
-        return damaged
-
-    def repair(self, damaged: dict[str, dict[str, str]]) -> None:
-        """Drop what :meth:`verify` found damaged (with a damaged world its episodes, with a damaged episode its
-        embeddings: verify lists them too), so ``collect`` (worlds, episodes) and ``embed encode`` (embeddings)
-        write it again."""
-        with self.writing():
-            for episode_id in damaged["episodes"]:
-                self.remove_episode(episode_id)
-            for name in damaged["worlds"]:
-                os.replace(self.path / "worlds" / name, self._stage(f"removed-world-{name}"))
-            for name in damaged["embeddings"]:
-                key, episode_id = name.split("/")
-                folder = self.path / "embeddings" / key / episode_id
-                if folder.exists():
-                    os.replace(folder, self._stage(f"removed-emb-{key}-{episode_id}"))
 
     # ---- summary --------------------------------------------------------
     def info(self) -> dict:

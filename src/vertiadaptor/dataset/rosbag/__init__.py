@@ -1,0 +1,12 @@
+"""A real robot's drive from ROS 1 / ROS 2 bags, resampled into the store's episode format (docs/data.md):
+``reading`` (bag messages -> time series), ``resampling`` (to the store's step, gaps, steering from a Twist),
+``writing`` (an elevation grid -> a World, the pieces -> episodes, into the store), on the settings of
+``config``."""
+
+from .config import ImportConfig
+from .reading import bag_name, bag_paths, read_bag, typestore
+from .resampling import MAX_BAG_STEPS, MIN_STEER_SPEED_MPS
+from .writing import CLIPPED_WARN_SHARE, episodes_of, write_imported
+
+__all__ = ["ImportConfig", "bag_name", "bag_paths", "read_bag", "typestore", "MAX_BAG_STEPS", "MIN_STEER_SPEED_MPS",
+           "CLIPPED_WARN_SHARE", "episodes_of", "write_imported"]

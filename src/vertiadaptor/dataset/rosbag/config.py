@@ -1,0 +1,91 @@
+"""The settings of a ROS-bag import (``vertiadaptor dataset import-rosbag``'s flags): which topics carry the drive
+and how commands map to the store's ``[steer, speed]`` (docs/data.md)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Annotated
+
+import numpy as np
+import tyro
+
+from ...errors import ConfigError
+from ..store import MAX_POSITION_M
+
+
+@dataclass(frozen=True)
+class ImportConfig:
+    """Which topics carry the drive and how commands map to the store's ``[steer, speed]``."""
+
+    odom_topic: str
+    """topic of the poses (nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped)"""
+    cmd_topic: str
+    """topic of the commands (geometry_msgs/msg/Twist, TwistStamped or ackermann_msgs/msg/AckermannDriveStamped)"""
+    elevation_topic: str = ""
+    """topic of elevation grids (grid_map_msgs/msg/GridMap layer elevation, nav_msgs/msg/OccupancyGrid): the
+    last grid of each bag becomes its world (instead of --world)"""
+    steer_scale: float = 1.0
+    """steer = clip(S * (angular.z | steering_angle), -1, 1) (without --wheelbase-m)"""
+    wheelbase_m: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: the linear --steer-scale)")] = None
+    """a Twist's yaw rate omega to the steering angle of a car of this wheelbase (m): steer = clip(atan(L omega / v)
+    / max steer, -1, 1), v the commanded speed; below 0.05 m/s the previous steer is held"""
+    max_steer_deg: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: the --robot's)")] = None
+    """the robot's steering limit (deg) that --wheelbase-m divides by"""
+    speed_scale: float = 1.0
+    """speed = V * (linear.x | speed) (m/s)"""
+    odom_origin: Annotated[tuple[float, float, float], tyro.conf.arg(metavar="X Y YAW_DEG")] = (0.0, 0.0, 0.0)
+    """the pose of the odometry frame in the world's frame (the map -> odom transform): x, y (m) and yaw (deg);
+    every pose is moved by it before it is matched to the world"""
+    gap_s: float = 0.5
+    """a pause longer than this (s) in either stream splits the drive into episodes"""
+    grid_height_scale: float = 0.01
+    """metres per unit of an OccupancyGrid's values (unknown, -1, is filled from the nearest known cell)"""
+
+    def __post_init__(self):
+        for flag, value in (("--steer-scale", self.steer_scale), ("--speed-scale", self.speed_scale),
+                            ("--gap-s", self.gap_s), ("--grid-height-scale", self.grid_height_scale),
+                            ("--wheelbase-m", self.wheelbase_m)):
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{flag} must be a positive number, got {value}")
+        x, y, yaw = self.odom_origin
+        if not (all(map(math.isfinite, self.odom_origin)) and max(abs(x), abs(y)) <= MAX_POSITION_M
+                and abs(yaw) <= 180):
+            raise ConfigError(f"--odom-origin takes x and y within {MAX_POSITION_M:g} m and a yaw within 180 deg, "
+                              f"got {x:g} {y:g} {yaw:g}")
+        if self.max_steer_deg is not None and not 0 < self.max_steer_deg < 90:
+            raise ConfigError(f"--max-steer-deg must be in (0, 90) deg, got {self.max_steer_deg}")
+        if self.wheelbase_m is None and self.max_steer_deg is not None:
+            raise ConfigError("--max-steer-deg is the steering limit --wheelbase-m divides by; give both")
+        if self.wheelbase_m is not None and self.steer_scale != 1.0:
+            raise ConfigError("give one of --wheelbase-m (the Ackermann relation) and --steer-scale (linear)")
+        if not self.odom_topic or not self.cmd_topic:
+            raise ConfigError("--odom-topic and --cmd-topic are required")
+
+    def with_robot_limit(self, max_steer_rad: float | None) -> ImportConfig:
+        """This config with --max-steer-deg set from the robot's steering limit ``max_steer_rad`` (None: no robot
+        given) where --wheelbase-m needs it and --max-steer-deg was not given."""
+        if self.wheelbase_m is None or self.max_steer_deg is not None or max_steer_rad is None:
+            return self
+        return replace(self, max_steer_deg=math.degrees(max_steer_rad))
+
+    def steering_limit_rad(self) -> float:
+        """The steering limit (rad) --wheelbase-m divides by; ConfigError if neither it nor a robot gave one."""
+        if self.max_steer_deg is None:
+            raise ConfigError("--wheelbase-m needs the robot's steering limit: give --max-steer-deg or --robot")
+        return math.radians(self.max_steer_deg)
+
+    def record(self) -> dict:
+        """JSON-able settings an episode records (a re-import must repeat them); the Ackermann relation's settings
+        and the odometry origin only when given, so that episodes imported before they existed still resume."""
+        steering = ({} if self.wheelbase_m is None else
+                    {"wheelbase_m": self.wheelbase_m, "max_steer_deg": self.max_steer_deg})
+        origin = {"odom_origin": list(self.odom_origin)} if any(self.odom_origin) else {}
+        return {"odom_topic": self.odom_topic, "cmd_topic": self.cmd_topic, "elevation_topic": self.elevation_topic,
+                "steer_scale": self.steer_scale, "speed_scale": self.speed_scale, "gap_s": self.gap_s,
+                "grid_height_scale": self.grid_height_scale, **steering, **origin}
+
+    def origin_pose(self) -> np.ndarray:
+        """(6,) the odometry frame's pose in the world's frame ``[x, y, 0, 0, 0, yaw]`` (rad)."""
+        x, y, yaw_deg = self.odom_origin
+        return np.array([x, y, 0.0, 0.0, 0.0, math.radians(yaw_deg)])
