@@ -55,6 +55,7 @@ _MSG_DEFINITIONS = {
 }
 """the ROS 2 definitions of the message types that ``rosbags`` does not ship"""
 
+
 @dataclass
 class Stream:
     """Messages of one topic: stamps ``t_ns`` (N,) int64, ``values`` (N, D) float64, message ``type``."""
