@@ -92,15 +92,15 @@ def main(argv: list[str] | None = None) -> dict:
     res: dict = {"benchmark": "encode_speed", "machine": describe_machine(cpu), "batch": args.batch,
                  "patch_size": args.patch_size, "threads": torch.get_num_threads(), "repeats": args.repeats,
                  "trained_weights": tmp is None, "bf16_skipped": bf16_skipped}
-    for bf16 in (False,) if bf16_skipped else (False, True):
-        enc = TerrainEncoder(args.elevation, args.semantic, bf16=bf16, batch_size=args.batch)
-        sfx = "_bf16" if bf16 else ""
+    for precision in ("fp32",) if bf16_skipped else ("fp32", "bf16"):
+        enc = TerrainEncoder(args.elevation, args.semantic, precision=precision, batch_size=args.batch)
+        sfx = "_bf16" if precision == "bf16" else ""
         res["patches_per_s" + sfx] = _median_rate(lambda p: enc.encode_poses(world, p), batches, args.repeats,
                                                   args.batch)
         pre = [enc.patches(world, p) for p in batches]
         res["encode_only_per_s" + sfx] = _median_rate(lambda ab: enc.encode_patches(*ab), pre, args.repeats,
                                                       args.batch)
-        if not bf16:
+        if precision == "fp32":
             cutter = enc.cutters(world)[0]
             res["cut_only_per_s"] = _median_rate(cutter.both, batches, args.repeats, args.batch)
             fp32_codes = enc.encode_patches(*pre[0])

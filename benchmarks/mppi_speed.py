@@ -75,12 +75,11 @@ def main() -> dict:
         model = VA(va_config).to(device).eval()
         flops = basis_flops_per_sample(va_config)
         for tag in dtypes:
-            bf16 = tag == "bf16"
             predictor = model.prior()
             for K in samples:
                 for H in horizons:
                     planner, short = (MPPI(predictor, field, (-10.0, 10.0, -10.0, 10.0),
-                                           MPPIConfig(samples=K, horizon=h, bf16=bf16), device) for h in (H, 1))
+                                           MPPIConfig(samples=K, horizon=h, precision=tag), device) for h in (H, 1))
                     seconds, cpu_seconds = map(statistics.median, times_s(
                         lambda: planner.act(pose, goal), args.repeats, device, lambda: short.act(pose, goal)))
                     gflop = flops * (K + 1) * H / 1e9

@@ -65,6 +65,16 @@ def kill_checkpoint(monkeypatch):
     return arm
 
 
+@pytest.fixture
+def cpu_bf16(monkeypatch):
+    """``cpu_bf16(fast)``: this CPU reports bf16 matrix units (AMX tiles) when ``fast``, else neither AMX nor
+    AVX512-BF16, whatever the machine has (the probes ``devices.has_fast_bf16`` reads)."""
+    def report(fast: bool) -> None:
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: fast, raising=False)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
+    return report
+
+
 @pytest.fixture(scope="module")
 def one_thread():
     """One torch thread for the module's tests (the same computation as the evaluation's worker processes)."""

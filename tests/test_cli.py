@@ -15,7 +15,7 @@ import typing
 import pytest
 
 import vertiadaptor
-from vertiadaptor import cli
+from vertiadaptor import cli, devices
 
 
 # a sample of commands, each given one value a user could get wrong ({missing}: a path that does not exist)
@@ -107,6 +107,44 @@ def test_every_option_has_a_help_line(group):
         config_type = cmd.defaults([])[0] if cmd.defaults else cmd.config
         missing += [f"{group} {name}: {field}" for field in _undocumented(config_type)]
     assert not missing, "options without a docstring help line:\n" + "\n".join(missing)
+
+
+def _options_of(tp: typing.Any, prefix: str = "") -> list[tuple[str, typing.Any]]:
+    """(dotted name, type) of every field of dataclass ``tp`` and of the dataclasses it nests."""
+    origin = typing.get_origin(tp) or tp
+    subst = _type_vars(tp)
+    hints = typing.get_type_hints(origin, include_extras=True)
+    found = []
+    for f in dataclasses.fields(origin):
+        if f.init:
+            hint = _resolve(hints[f.name], subst)
+            found.append((f"{prefix}{f.name}", hint))
+            for inner in _dataclasses_in(hint):
+                found += _options_of(inner, f"{prefix}{f.name}.")
+    return found
+
+
+def test_every_precision_option_is_the_one_precision_type_and_no_command_has_a_bf16_flag():
+    precision, bf16 = {}, []
+    for group, (module, _) in cli.GROUPS.items():
+        for name, cmd in importlib.import_module(module).COMMANDS.items():
+            config_type = cmd.defaults([])[0] if cmd.defaults else cmd.config
+            for option, hint in _options_of(config_type):
+                if option.rsplit(".", 1)[-1] == "precision":
+                    precision[f"{group} {name} {option}"] = hint
+                bf16 += [f"{group} {name} {option}"] if "bf16" in option else []
+    assert not bf16, bf16
+    assert {"embed train train.precision", "embed encode precision", "train train train.precision",
+            "navigate navigate mppi.precision"} <= set(precision), sorted(precision)
+    assert all(hint == devices.Precision for hint in precision.values()), precision
+
+
+@pytest.mark.parametrize("argv,flag", [(["train"], "--precision"), (["embed", "train"], "--precision"),
+                                       (["embed", "encode"], "--precision"), (["navigate"], "--mppi.precision")])
+def test_a_precision_flag_takes_auto_fp32_or_bf16(argv, flag, capsys):
+    assert cli.main([*argv, "--help"]) == 0
+    options = _options(capsys.readouterr().out.replace("│", " "))
+    assert any(o.startswith(f"{flag} {{auto,fp32,bf16}}") for o in options), [o for o in options if "precision" in o]
 
 
 @pytest.mark.parametrize("argv,usage", [

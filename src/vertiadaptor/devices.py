@@ -1,14 +1,33 @@
 """The one place that picks a compute device (training, encoding): CUDA when present, else the CPU; the
-precision of training's matrix products on it; and what a benchmark reports of the machine it ran on."""
+precision of the matrix products on it (training, encoding, rollouts, planning); and what a benchmark reports
+of the machine it ran on.
+
+Every config and function that chooses a precision takes a :data:`Precision` (``auto``, ``fp32``, ``bf16``)
+and resolves it once where its device is known::
+
+    precision = resolve_precision(config.precision, device)      # "fp32" or "bf16"
+    with precision_autocast(precision, device):                  # bfloat16 autocast for bf16
+        out = model(x)
+
+and records the resolved one.
+"""
 
 from __future__ import annotations
 
 import os
 import platform
+from typing import Literal
 
 import torch
 
 from .errors import InputError
+
+Precision = Literal["auto", "fp32", "bf16"]
+"""a precision choice: fp32; bf16 (the matrix products and convolutions under bfloat16 autocast, the weights
+float32); auto: bf16 where the device multiplies bf16 in hardware (:func:`has_fast_bf16`),
+else fp32"""
+ResolvedPrecision = Literal["fp32", "bf16"]
+"""what :func:`resolve_precision` makes of a :data:`Precision` on a device: what a run records"""
 
 
 def select_device(preference: str = "auto") -> torch.device:
@@ -63,10 +82,19 @@ def describe_machine(device: torch.device) -> dict:
             "fast_bf16": has_fast_bf16(device)}
 
 
-def resolve_precision(preference: str, device: torch.device) -> str:
+def resolve_precision(precision: Precision, device: torch.device) -> ResolvedPrecision:
     """``fp32`` or ``bf16``; ``auto`` is bf16 where :func:`has_fast_bf16`, else fp32."""
-    if preference == "auto":
+    if precision == "auto":
         return "bf16" if has_fast_bf16(device) else "fp32"
-    if preference not in ("fp32", "bf16"):
-        raise InputError(f"unknown precision {preference!r} (auto, fp32, bf16)")
-    return preference
+    if precision not in ("fp32", "bf16"):
+        raise InputError(f"unknown precision {precision!r} (auto, fp32, bf16)")
+    return precision
+
+
+def precision_autocast(precision: ResolvedPrecision, device: torch.device) -> torch.autocast:
+    """The autocast of a resolved ``precision`` on ``device``: bfloat16 for ``bf16``; for ``fp32`` autocast off,
+    also inside a caller's (fp32 codes must be fp32 under a bf16 planner). ValueError for a precision not
+    resolved (:func:`resolve_precision`)."""
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision_autocast takes a resolved precision (fp32, bf16), got {precision!r}")
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")

@@ -35,13 +35,13 @@ import math
 import shutil
 import time
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Callable
 
 import torch
 from torch import nn
 
 from . import checkpoints, validate
-from .devices import resolve_precision, select_device
+from .devices import Precision, precision_autocast, resolve_precision, select_device
 from .errors import ConfigError, DivergedError, InputError
 from .files import optimizer_from_flat, optimizer_to_flat, read_json, write_json, write_text
 from .progress import Progress
@@ -67,7 +67,7 @@ class LoopConfig:
     """optimizer steps between validations (also run at the last step)"""
     checkpoint_every: int = 100
     """optimizer steps between checkpoints (also written at the end)"""
-    precision: Literal["auto", "fp32", "bf16"] = "fp32"
+    precision: Precision = "fp32"
     """bf16: the training loss's matrix products and convolutions in bfloat16 (autocast); the weights, the
     optimizer, validation and every later use of the model stay fp32. auto: bf16 where the device multiplies
     bf16 in hardware (AMX or AVX512-BF16 CPUs, GPUs with bf16), else fp32"""
@@ -257,7 +257,7 @@ def fit(out: str | Path, cfg: LoopConfig, record: dict,
             opt.zero_grad(set_to_none=True)
             total, extra = 0.0, {}
             for _ in range(task.micro_batches):
-                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+                with precision_autocast(precision, device):
                     loss, extra = task.loss(step)
                 if not torch.isfinite(loss):
                     raise DivergedError(f"training loss is {float(loss.detach())} at step {step} (non-finite data, or "

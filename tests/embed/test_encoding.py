@@ -91,11 +91,50 @@ def test_cache_is_keyed_by_checkpoint_and_resumable(checkpoints, store_copy, tmp
     a, b = store.read_embeddings(enc.key, eid), store.read_embeddings(enc2.key, eid)
     assert not np.array_equal(a[:, :64], b[:, :64]) and np.array_equal(a[:, 64:], b[:, 64:])
     # bf16 is its own key
-    assert TerrainEncoder(checkpoints["elevation"], checkpoints["semantic"], bf16=True).key != enc.key
+    assert TerrainEncoder(checkpoints["elevation"], checkpoints["semantic"], precision="bf16").key != enc.key
     # the cache feeds the models' sampler
     sampler = DatasetSampler(DatasetStore(store_copy), "train", embeddings=enc.key)
     batch = sampler.sample(1, 2, 5, torch.Generator().manual_seed(0))
     assert batch.embedding.shape == (1, 2, 5, 128) and torch.isfinite(batch.embedding).all()
+
+
+BF16_CODE_TOLERANCE = 0.03
+"""bound on ||codes_bf16 - codes_fp32|| / ||codes_fp32||: bfloat16 keeps 8 significant bits (relative rounding
+0.4 %), and a few layers of such roundings stay well inside 3 %"""
+
+
+def test_auto_precision_encodes_as_the_device_decides_and_bf16_codes_follow_fp32(checkpoints, dataset, cpu_bf16):
+    """The oracle is the fp32 encoder: auto is it on a CPU without bf16 hardware; where the CPU has bf16 units
+    auto is the bf16 encoder (its key, its codes), whose codes stay within the tolerance of the fp32 ones."""
+    store = DatasetStore(dataset)
+    world = store.world(store.world_hashes()[0])
+    poses = store.episodes(store.world_hashes()[0])[0].pose[:24]
+    paths = checkpoints["elevation"], checkpoints["semantic"]
+    fp32, bf16 = TerrainEncoder(*paths), TerrainEncoder(*paths, precision="bf16")
+    want = fp32.encode_poses(world, poses)
+    cpu_bf16(False)
+    slow = TerrainEncoder(*paths, precision="auto")
+    assert (slow.precision, slow.key) == ("fp32", fp32.key) and torch.equal(slow.encode_poses(world, poses), want)
+    cpu_bf16(True)
+    fast = TerrainEncoder(*paths, precision="auto")
+    assert (fast.precision, fast.key) == ("bf16", bf16.key) and fast.key != fp32.key
+    assert fast.attrs(dataset)["precision"] == "bf16" and fp32.attrs(dataset)["precision"] == "fp32"
+    codes = fast.encode_poses(world, poses)
+    assert torch.equal(codes, bf16.encode_poses(world, poses)) and codes.dtype == torch.float32
+    rel = float((codes - want).norm() / want.norm())
+    assert 0 < rel < BF16_CODE_TOLERANCE, rel
+
+
+def test_embed_encode_precision_auto_records_the_resolved_precision(checkpoints, store_copy, cpu_bf16, capsys):
+    args = ["embed", "encode", "--data", str(store_copy), "--elevation", str(checkpoints["elevation"]),
+            "--semantic", str(checkpoints["semantic"]), "--precision", "auto", "--no-progress", "--json"]
+    for fast, precision in ((False, "fp32"), (True, "bf16")):
+        cpu_bf16(fast)
+        assert cli.main(args) == 0
+        res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        key = TerrainEncoder(checkpoints["elevation"], checkpoints["semantic"], precision=precision).key
+        assert (res["precision"], res["key"]) == (precision, key)
+        assert DatasetStore(store_copy).embedding_group(key).attrs["precision"] == precision
 
 
 def test_training_resumes_exactly(dataset, tmp_path, tiny_config, kill_checkpoint, monkeypatch):

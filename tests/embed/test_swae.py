@@ -140,7 +140,7 @@ def test_load_rejects_bad_checkpoints(tmp_path):
 def test_bf16_codes_close_to_fp32():
     m = SWAE(SWAEConfig(modality="semantic", patch=PatchConfig(size=32)), seed=2).eval()
     raw, _ = colours(32, torch.Generator().manual_seed(0))
-    a, b = m.encode_patches(raw), m.encode_patches(raw, bf16=True)
+    a, b = m.encode_patches(raw), m.encode_patches(raw, precision="bf16")
     assert b.dtype == torch.float32
     rel = float((a - b).norm() / a.norm())
     assert 0 < rel < 0.05, rel

@@ -13,6 +13,7 @@ import torch
 
 import tiny_adapt_runs
 from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.embed.field import FieldConfig
 from vertiadaptor.errors import InputError
 from vertiadaptor.models import api
 
@@ -103,6 +104,31 @@ def test_rollout_looks_codes_up_at_the_predicted_poses_and_runs_in_bf16(tiny_run
     flat = api.world_from_heights(np.zeros((81, 81)), 0.1)
     on_flat = api.rollout(predictor, torch.zeros(6), u, api.terrain_codes(run, flat))
     assert on_flat.shape == (5, 7, 6) and torch.isfinite(on_flat).all()
+
+
+def test_the_terrain_functions_and_rollout_resolve_auto_on_the_runs_device(tiny_runs, episode, cpu_bf16):
+    """On a CPU without bf16 hardware auto is fp32: the default's codes and rollout exactly. On one with bf16
+    units auto is bf16: the rollout is the bf16 one, and the terrain functions encode in bf16, whose codes have
+    a cache key of their own, so a run trained on fp32 codes refuses them, naming the precision."""
+    run = api.load(tiny_runs / "va")
+    predictor = api.adapt(run, api.episode_examples(run, tiny_runs / "data.zarr", episode, 0.0, 2.0)[0])
+    store = DatasetStore(tiny_runs / "data.zarr")
+    world = store.world(store.episode(episode).attrs["world"])
+    config = FieldConfig(spacing_m=2.0, yaw_bins=2, region=(-2.0, 0.0, -2.0, 0.0))
+    x0, u = torch.as_tensor(store.episode(episode).pose[20]), _controls()
+    poses = torch.as_tensor(store.episode(episode).pose[:8], dtype=torch.float32)
+    codes, field = api.terrain_codes(run, world), api.terrain_field(run, world, config)
+    cpu_bf16(False)
+    assert torch.equal(api.terrain_codes(run, world, precision="auto")(poses), codes(poses))
+    assert torch.equal(api.terrain_field(run, world, config, precision="auto").codes, field.codes)
+    assert torch.equal(api.rollout(predictor, x0, u, codes, precision="auto"), api.rollout(predictor, x0, u, codes))
+    cpu_bf16(True)
+    assert torch.equal(api.rollout(predictor, x0, u, codes, precision="auto"),
+                       api.rollout(predictor, x0, u, codes, precision="bf16"))
+    for encode in (lambda: api.terrain_codes(run, world, precision="auto"),
+                   lambda: api.terrain_field(run, world, config, precision="auto")):
+        with pytest.raises(InputError, match=f"trained on codes {api.embedding_key(run)}.* in bf16 give"):
+            encode()
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")

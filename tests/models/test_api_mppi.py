@@ -128,6 +128,30 @@ def test_closed_loop_pytorch_mppi_with_the_adapter_drives_the_bicycle_to_the_goa
     assert min(distances) < 0.5, f"closest {min(distances):.2f} m"
 
 
+def test_the_adapter_takes_auto_and_its_bf16_steps_follow_the_fp32_ones(stats, cpu_bf16):
+    """auto is fp32 on a CPU without bf16 hardware (the fp32 steps exactly) and bf16 on one with it; a bf16
+    step's pose is the fp32 step's (the oracle) to within 5 % of the distance the step moves."""
+    predictor, field = _va(stats, True, 2), _field()
+    fp32 = api.MPPIDynamics(predictor, field)
+    g = torch.Generator().manual_seed(6)
+    poses = torch.cat([torch.rand(32, 2, generator=g) * 4, torch.zeros(32, 3), torch.rand(32, 1, generator=g)], 1)
+    state = fp32.state(poses, poses - 0.05, torch.rand(32, COMMAND_HISTORY, 2, generator=g))
+    action = torch.stack([torch.rand(32, generator=g) * 2 - 1, torch.rand(32, generator=g) * 2 + 0.5], 1)
+    want = fp32(state, action)
+    cpu_bf16(False)
+    slow = api.MPPIDynamics(predictor, field, precision="auto")
+    assert (fp32.precision, slow.precision) == ("fp32", "fp32") and torch.equal(slow(state, action), want)
+    cpu_bf16(True)
+    fast = api.MPPIDynamics(predictor, field, precision="auto")
+    got = fast(state, action)
+    assert fast.precision == "bf16" and got.dtype == torch.float32
+    assert torch.equal(got, api.MPPIDynamics(predictor, field, precision="bf16")(state, action))
+    assert torch.equal(got[:, 6:], want[:, 6:])  # the previous pose and the commands are carried, not computed
+    moved = (want[:, :2] - state[:, :2]).norm(dim=-1).min()
+    gap = (got[:, :6] - want[:, :6]).abs().max()
+    assert 0 < gap < 0.05 * moved, (float(gap), float(moved))
+
+
 def test_the_field_returns_the_exact_codes_at_its_lattice(tiny_runs):
     """At its lattice poses the run's field gives terrain_codes' exact encodings; a run without terrain gets None."""
     run = api.load(tiny_runs / "va")

@@ -52,9 +52,13 @@ def test_adapted_predictor_interface(small_model, batch):
             batch.pose[1, :, 0], batch.control[1, :, :T], batch.embedding[1, :, :T]), atol=1e-5, rtol=1e-5)
         # bf16 autocast stays close to fp32
         d32 = p.predict_delta(x0, u[:, 0], e[:, 0])
-        d16 = p.with_bf16().predict_delta(x0, u[:, 0], e[:, 0])
+        d16 = p.with_precision("bf16").predict_delta(x0, u[:, 0], e[:, 0])
         assert d16.dtype == torch.float32
         assert (d16 - d32).abs().max() < 0.05 * d32.abs().max() + 1e-3
+        # its own precision wins over a caller's autocast; without one (None) the caller's is in effect
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            assert torch.equal(p.with_precision("fp32").predict_delta(x0, u[:, 0], e[:, 0]), d32)
+            assert torch.equal(p.predict_delta(x0, u[:, 0], e[:, 0]), d16)
 
 
 def test_modality_switches_drop_inputs(stats, batch):

@@ -257,32 +257,45 @@ def test_va_on_an_embedding_field_plans_with_the_codes_of_the_field_and_bf16_sta
     x0 = torch.tensor([0.5, -0.5, 0.0, 0.05, -0.02, 1.0])
     goal = torch.tensor([3.0, 3.0])
     runs = {}
-    for bf16 in (False, True):
-        planner = MPPI(predictor, field, BOUNDS, MPPIConfig(samples=16, horizon=5, bf16=bf16))
+    for precision in ("fp32", "bf16"):
+        planner = MPPI(predictor, field, BOUNDS, MPPIConfig(samples=16, horizon=5, precision=precision))
         planner.act(x0, goal, noise=torch.zeros(16, 5, 2))
-        runs[bf16] = planner
+        runs[precision] = planner
     # oracle: the predictor stepped by hand, codes at each predicted pose
     pose, path = x0[None], [x0[None]]
     with torch.no_grad():
         for t in range(5):
-            pose = predictor.predict(pose, runs[False].plan[t][None], field(pose))
+            pose = predictor.predict(pose, runs["fp32"].plan[t][None], field(pose))
             path.append(pose)
-    torch.testing.assert_close(runs[False].rollouts, torch.cat(path), atol=1e-5, rtol=1e-5)
-    assert runs[True].rollouts.dtype == torch.float32
-    moved = (runs[False].rollouts[-1, :2] - x0[:2]).norm()
-    gap = float((runs[True].rollouts - runs[False].rollouts).abs().max())
-    assert 0 < gap < 0.05 * max(float(moved), 0.1)  # bf16 really ran, and stays close
+    torch.testing.assert_close(runs["fp32"].rollouts, torch.cat(path), atol=1e-5, rtol=1e-5)
+    assert runs["bf16"].rollouts.dtype == torch.float32
+    moved = (runs["fp32"].rollouts[-1, :2] - x0[:2]).norm()
+    gap = float((runs["bf16"].rollouts - runs["fp32"].rollouts).abs().max())
+    assert 0 < gap < 0.05 * max(float(moved), 0.1)  # bf16 really ran, and stays within 5 % of the distance moved
 
 
 def test_bf16_autocast_is_on_only_when_asked_and_poses_stay_float32():
-    for bf16 in (False, True):
+    for precision in ("fp32", "bf16"):
         recorder = Recording(KinematicBicycle().prior(), output=lambda p: p.to(torch.bfloat16))
         planner = MPPI(recorder, lambda p: torch.zeros(*p.shape[:-1], 128), BOUNDS,
-                       MPPIConfig(samples=8, horizon=3, bf16=bf16))
+                       MPPIConfig(samples=8, horizon=3, precision=precision))
         planner.act(torch.zeros(6), torch.tensor([3.0, 0.0]))
-        assert all(call["autocast"] == bf16 for call in recorder.calls)
-        assert all(call["dtype"] == torch.bfloat16 for call in recorder.calls if bf16)
+        assert all(call["autocast"] == (precision == "bf16") for call in recorder.calls)
+        assert all(call["dtype"] == torch.bfloat16 for call in recorder.calls if precision == "bf16")
         assert all(call["state"].dtype == torch.float32 for call in recorder.calls)
+
+
+def test_auto_precision_is_resolved_once_on_the_planners_device(cpu_bf16):
+    """auto is fp32 on a CPU without bf16 hardware and bf16 on one with it, decided when the planner is built."""
+    for fast, want in ((False, "fp32"), (True, "bf16")):
+        cpu_bf16(fast)
+        recorder = Recording(KinematicBicycle().prior())
+        planner = MPPI(recorder, lambda p: torch.zeros(*p.shape[:-1], 128), BOUNDS,
+                       MPPIConfig(samples=8, horizon=3, precision="auto"))
+        assert planner.precision == want and planner.config.precision == "auto"
+        cpu_bf16(not fast)
+        planner.act(torch.zeros(6), torch.tensor([3.0, 0.0]))
+        assert recorder.calls and all(call["autocast"] == (want == "bf16") for call in recorder.calls)
 
 
 def test_set_predictor_swaps_the_model_and_keeps_the_warm_start():

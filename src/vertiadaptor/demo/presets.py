@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from ..devices import Precision
 from ..evaluate.protocol import EvalProtocol
 from ..navigate.guidance import GuidanceConfig
 from ..navigate.routes import RouteConfig
@@ -88,7 +89,7 @@ class Preset:
     val_levels: tuple[str, ...]
     swae_steps: tuple[int, int]
     """(elevation, semantic) SWAE optimizer steps"""
-    swae_precision: str
+    swae_precision: Precision
     """``embed train`` precision of both SWAEs"""
     train_preset: str
     train_steps: int | None

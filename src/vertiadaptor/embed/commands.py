@@ -13,7 +13,7 @@ import tyro
 from .. import validate
 from ..commandline import Command, LongOptions, OutputOptions
 from ..dataset.store import DatasetStore
-from ..devices import select_device
+from ..devices import Precision, select_device
 from ..errors import ConfigError, InputError
 from ..files import FIGURE_SUFFIXES, check_output_path
 from ..progress import Progress
@@ -53,8 +53,9 @@ class EncodeCommand(LongOptions):
     """semantic SWAE checkpoint directory"""
     batch: int = 256
     """patches per forward pass (bounds memory)"""
-    bf16: bool = False
-    """bfloat16 autocast for the networks (faster on AMX CPUs; its own cache key)"""
+    precision: Precision = "fp32"
+    """bf16: the networks under bfloat16 autocast (faster on AMX CPUs; codes of their own cache key); auto: bf16
+    where the device multiplies bf16 in hardware, else fp32"""
     device: str = "cpu"
     """compute device: cpu, auto (CUDA when present), cuda, cuda:1, ..."""
 
@@ -69,7 +70,7 @@ def run_encode(cmd: EncodeCommand) -> dict:
     from .encoding import TerrainEncoder, encode_dataset
 
     store = DatasetStore(cmd.data)
-    encoder = TerrainEncoder(cmd.elevation, cmd.semantic, select_device(cmd.device), cmd.bf16, cmd.batch)
+    encoder = TerrainEncoder(cmd.elevation, cmd.semantic, select_device(cmd.device), cmd.precision, cmd.batch)
     t0 = time.perf_counter()
     states = encode_dataset(store, encoder, cmd.resume)
     state = next(states)
@@ -80,7 +81,7 @@ def run_encode(cmd: EncodeCommand) -> dict:
     return {"key": encoder.key, "episodes": state["total"], "written": state["written"],
             "skipped": state["skipped"], "poses": state["poses"], "wall_s": wall,
             "poses_per_s": state["poses"] / wall if wall > 0 else 0.0,
-            "precision": "bf16" if cmd.bf16 else "fp32", "dataset": str(store.path)}
+            "precision": encoder.precision, "dataset": str(store.path)}
 
 
 @dataclass

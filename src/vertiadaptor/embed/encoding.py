@@ -29,6 +29,7 @@ import torch
 
 from ..dataset.patches import PatchCutter
 from ..dataset.store import DatasetStore
+from ..devices import Precision, ResolvedPrecision, resolve_precision
 from ..errors import InputError
 from ..files import recorded_path
 from ..worlds.world import World
@@ -41,23 +42,26 @@ LOCK_WAIT_S = 30.0
 moment; a writer that still holds it then (a running `collect`) is named in the error"""
 
 
-def cache_key(elevation_hash: str, semantic_hash: str, patches: tuple[dict, dict], bf16: bool) -> str:
-    """16 hex chars of sha256 over both checkpoint hashes, patch configs and precision."""
+def cache_key(elevation_hash: str, semantic_hash: str, patches: tuple[dict, dict],
+              precision: ResolvedPrecision) -> str:
+    """16 hex chars of sha256 over both checkpoint hashes, patch configs and the resolved precision."""
     blob = json.dumps({"schema": SCHEMA, "elevation": elevation_hash, "semantic": semantic_hash,
-                       "patch": list(patches), "precision": "bf16" if bf16 else "fp32"}, sort_keys=True)
+                       "patch": list(patches), "precision": precision}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 class TerrainEncoder:
     """Both SWAE encoders plus per-world patch cutters (the planner's and the cache's API).
 
-    ``bf16``: run the networks under bfloat16 autocast (about 2x faster on
-    AMX CPUs; codes differ slightly, see docs/embeddings.md, and get their own
-    cache key). ``batch_size`` bounds the memory of one forward pass.
+    ``precision`` (``devices.Precision``, resolved once on ``device`` into
+    the attribute ``precision``, fp32 or bf16): bf16 runs the networks under
+    bfloat16 autocast (about 2x faster on AMX CPUs; codes differ slightly, see
+    docs/embeddings.md, and get their own cache key). ``batch_size`` bounds
+    the memory of one forward pass.
     """
 
     def __init__(self, elevation_ckpt: str | Path, semantic_ckpt: str | Path, device: str | torch.device = "cpu",
-                 bf16: bool = False, batch_size: int = 256, max_cutters: int = 2):
+                 precision: Precision = "fp32", batch_size: int = 256, max_cutters: int = 2):
         self.device = torch.device(device)
         self.elevation_ckpt, self.semantic_ckpt = Path(elevation_ckpt), Path(semantic_ckpt)
         self.elevation: SWAE = load_swae(self.elevation_ckpt, self.device)
@@ -66,13 +70,14 @@ class TerrainEncoder:
             if m.config.modality != want:
                 raise InputError(f"the {name} checkpoint is a {m.config.modality} model",
                                  getattr(self, f"{name}_ckpt"))
-        self.bf16 = bool(bf16)
+        self.precision = resolve_precision(precision, self.device)
         self.batch_size = int(batch_size)
         self.max_cutters = max(1, int(max_cutters))
         self.hashes = {"elevation": checkpoint_hash(self.elevation_ckpt),
                        "semantic": checkpoint_hash(self.semantic_ckpt)}
         self.key = cache_key(self.hashes["elevation"], self.hashes["semantic"],
-                             (self.elevation.config.patch.to_dict(), self.semantic.config.patch.to_dict()), self.bf16)
+                             (self.elevation.config.patch.to_dict(), self.semantic.config.patch.to_dict()),
+                             self.precision)
         self._cutters: dict[int, tuple[World, PatchCutter, PatchCutter | None]] = {}
 
     @property
@@ -84,7 +89,7 @@ class TerrainEncoder:
         the checkpoints' paths relative to it: ``files.recorded_path``)."""
         return {"schema": SCHEMA, "layout": "elevation code then semantic code",
                 "dims": [self.elevation.config.latent_dim, self.semantic.config.latent_dim],
-                "precision": "bf16" if self.bf16 else "fp32",
+                "precision": self.precision,
                 "elevation": {"path": recorded_path(self.elevation_ckpt, store_path),
                               "sha256": self.hashes["elevation"],
                               "step": self.elevation.step, "patch": self.elevation.config.patch.to_dict()},
@@ -113,8 +118,8 @@ class TerrainEncoder:
     @torch.no_grad()
     def encode_patches(self, elevation: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
         """Raw patches -> codes (B, 128) float32 [elevation 64 | semantic 64]."""
-        return torch.cat([self.elevation.encode_patches(elevation.to(self.device), self.bf16),
-                          self.semantic.encode_patches(rgb.to(self.device), self.bf16)], -1)
+        return torch.cat([self.elevation.encode_patches(elevation.to(self.device), self.precision),
+                          self.semantic.encode_patches(rgb.to(self.device), self.precision)], -1)
 
     @torch.no_grad()
     def encode_poses(self, world: World, poses) -> torch.Tensor:

@@ -38,6 +38,7 @@ from torch import nn
 
 from .. import validate
 from ..dataset.patches import PatchConfig
+from ..devices import Precision, precision_autocast, resolve_precision
 from ..errors import InputError
 from ..worlds.world import MAX_HEIGHT_M
 from .sliced_wasserstein import sliced_wasserstein
@@ -181,11 +182,12 @@ class SWAE(nn.Module):
         return x.permute(0, 2, 3, 1).clamp(0, 1)
 
     @torch.no_grad()
-    def encode_patches(self, patches: torch.Tensor, bf16: bool = False) -> torch.Tensor:
+    def encode_patches(self, patches: torch.Tensor, precision: Precision = "fp32") -> torch.Tensor:
         """Raw patches (see ``preprocess``) -> codes (B, latent_dim) float32.
-        ``bf16``: run the network under bfloat16 autocast (faster on AMX CPUs)."""
+        ``precision`` (``devices.resolve_precision`` on the patches' device): bf16 runs the network under
+        bfloat16 autocast (faster on AMX CPUs)."""
         x = self.preprocess(patches)
-        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
+        with precision_autocast(resolve_precision(precision, x.device), x.device):
             z = self.encode(x)
         return z.float()
 

@@ -116,9 +116,9 @@ class WindowPredictors:
             groups.setdefault(id(p), []).append(q)
         self.groups = [(self.predictors[qs[0]], torch.tensor(qs)) for qs in groups.values()]
         first = self.predictors[0]
-        self.stacked = AdaptedVA(first.model, torch.stack([p.alpha for p in self.predictors]), first.bf16) \
+        self.stacked = AdaptedVA(first.model, torch.stack([p.alpha for p in self.predictors]), first.precision) \
             if len(self.groups) > 1 and all(isinstance(p, AdaptedVA) and p.model is first.model
-                                            and p.bf16 == first.bf16 and p.alpha.dim() == 1
+                                            and p.precision == first.precision and p.alpha.dim() == 1
                                             for p in self.predictors) else None
         """one VA with a coefficient vector per window (alpha ``(Q, k)``): every window in one batched call"""
 

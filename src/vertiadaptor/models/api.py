@@ -5,11 +5,14 @@
     examples, window = episode_examples(run, DATASET, EPISODE, start_s=0.0, seconds=28.1)
     predictor = adapt(run, examples)                                   the adapted predictor
     save_adapted(OUT, run, predictor, record)  /  run, predictor, record = load_adapted(OUT)
-    terrain = terrain_codes(run, world)                                poses (..., 6) -> codes (..., E), exact
+    terrain = terrain_codes(run, world, precision="fp32")              poses (..., 6) -> codes (..., E), exact
     field = terrain_field(run, world, FieldConfig(region=...))         the same, encoded once on a lattice
     world = world_from_heights(heights (n, n), cell_m)                 a World of a height grid
     poses = rollout(predictor, x0 (6,) | (K, 6), controls (K, H, 2), terrain, precision="fp32")  (K, H+1, 6)
-    dynamics = MPPIDynamics(predictor, field)                          pytorch_mppi's dynamics(state, action)
+    dynamics = MPPIDynamics(predictor, field, precision="fp32")        pytorch_mppi's dynamics(state, action)
+
+``precision`` is a ``devices.Precision`` everywhere (``auto``, ``fp32``, ``bf16``), resolved once on the run's
+device (``devices.resolve_precision``: auto is bf16 only where the hardware multiplies bf16).
 
 An episode window is cut exactly as evaluation cuts its buffer (:func:`episode_transitions`, which
 ``evaluate.protocol`` uses too), with the codes the store caches under the run's embedding key. ``adapt``
@@ -23,7 +26,6 @@ and the store can move together.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import time
@@ -39,7 +41,7 @@ from ..control import DT_S
 from ..dataset.contract import RAW_EMBED_DIM, TrajectoryBatch, Transitions
 from ..dataset.sampler import EpisodeArrays, episode_window, stack_windows, upright_prefix
 from ..dataset.store import DatasetStore
-from ..devices import resolve_precision, select_device
+from ..devices import Precision, precision_autocast, resolve_precision, select_device
 from ..embed.encoding import TerrainEncoder
 from ..embed.field import EmbeddingField, FieldConfig
 from ..errors import InputError
@@ -254,12 +256,13 @@ def adapt_episode(run: Run, data: str | Path, episode_id: str, start_s: float = 
 
 
 def terrain_codes(run: Run, world: World, elevation: str | Path | None = None, semantic: str | Path | None = None,
-                  bf16: bool = False) -> Terrain:
+                  precision: Precision = "fp32") -> Terrain:
     """Poses ``(..., 6)`` -> the terrain codes ``(..., 128)`` of ``world`` through the run's SWAEs (the
     checkpoints given, else those its training store's cache records), on the run's device, each pose's patch
-    cut and encoded on every call; zeros for a run trained without terrain input. InputError when the
-    checkpoints are not the ones the run was trained with."""
-    encoder = _run_encoder(run, elevation, semantic, bf16)
+    cut and encoded on every call, the networks in ``precision``; zeros for a run trained without terrain
+    input. InputError when the checkpoints (and ``precision``: its codes have a cache key of their own) do not
+    give the codes the run was trained on."""
+    encoder = _run_encoder(run, elevation, semantic, precision)
     device = run.model.delta_scale.device
     if encoder is None:
         return lambda poses: torch.zeros(*poses.shape[:-1], RAW_EMBED_DIM, device=device)
@@ -271,22 +274,22 @@ def terrain_codes(run: Run, world: World, elevation: str | Path | None = None, s
 
 
 def terrain_field(run: Run, world: World, config: FieldConfig | None = None, elevation: str | Path | None = None,
-                  semantic: str | Path | None = None, bf16: bool = False) -> EmbeddingField | None:
+                  semantic: str | Path | None = None, precision: Precision = "fp32") -> EmbeddingField | None:
     """The run's codes of ``world`` encoded once on the (x, y, yaw) lattice of ``config`` (default
     ``FieldConfig()``: the whole world at 0.5 m x 16 headings) and interpolated at any pose
     (``embed.field.EmbeddingField``: poses ``(..., 6)`` -> codes ``(..., 128)``, on the run's device); the
     SWAEs as :func:`terrain_codes` finds them. None for a run trained without terrain input (the planners pass
-    zeros). InputError when the checkpoints are not the ones the run was trained with."""
-    encoder = _run_encoder(run, elevation, semantic, bf16)
+    zeros). InputError when the checkpoints (and ``precision``) do not give the codes the run was trained on."""
+    encoder = _run_encoder(run, elevation, semantic, precision)
     if encoder is None:
         return None
     return EmbeddingField.build(encoder, world, config).to(run.model.delta_scale.device)
 
 
 def _run_encoder(run: Run, elevation: str | Path | None, semantic: str | Path | None,
-                 bf16: bool) -> TerrainEncoder | None:
-    """The run's two SWAEs (the checkpoints given, else its training store's) on its device; None for a run
-    trained without terrain input."""
+                 precision: Precision) -> TerrainEncoder | None:
+    """The run's two SWAEs (the checkpoints given, else its training store's) on its device, in ``precision``
+    resolved there; None for a run trained without terrain input."""
     key = embedding_key(run)
     if key is None:
         return None
@@ -294,9 +297,10 @@ def _run_encoder(run: Run, elevation: str | Path | None, semantic: str | Path | 
     if paths is None:
         raise InputError("the run's training store does not say where its SWAE checkpoints are; give them "
                          "(elevation=..., semantic=...)", Path(run.meta["run_dir"]) / "model.json")
-    encoder = TerrainEncoder(*paths, device=run.model.delta_scale.device, bf16=bf16)
+    encoder = TerrainEncoder(*paths, device=run.model.delta_scale.device, precision=precision)
     if encoder.key != key:
-        raise InputError(f"the run was trained on codes {key}, these checkpoints give {encoder.key}", paths[0])
+        raise InputError(f"the run was trained on codes {key}, these checkpoints in {encoder.precision} give "
+                         f"{encoder.key}", paths[0])
     return encoder
 
 
@@ -319,7 +323,7 @@ def world_from_heights(heights, cell_m: float, surface: str = "dirt", name: str 
 
 
 def rollout(predictor: Predictor, x0: torch.Tensor, controls: torch.Tensor, terrain: Terrain | torch.Tensor | None,
-            previous_pose: torch.Tensor | None = None, precision: str = "fp32",
+            previous_pose: torch.Tensor | None = None, precision: Precision = "fp32",
             previous_controls: torch.Tensor | None = None) -> torch.Tensor:
     """World poses ``(K, H+1, 6)`` (float32, on the predictor's device) of K control sequences ``(K, H, 2)``
     from the pose ``x0`` ``(6,)`` or ``(K, 6)``. ``terrain``: a lookup (:func:`terrain_codes`) called at every
@@ -338,8 +342,7 @@ def rollout(predictor: Predictor, x0: torch.Tensor, controls: torch.Tensor, terr
         .expand(K, 6)
     commands = None if previous_controls is None else \
         torch.as_tensor(previous_controls, dtype=torch.float32).to(device).expand(K, -1, 2)
-    bf16 = resolve_precision(precision, device) == "bf16"
-    with torch.no_grad(), (torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()):
+    with torch.no_grad(), precision_autocast(resolve_precision(precision, device), device):
         if not callable(terrain):
             codes = torch.zeros(K, H, RAW_EMBED_DIM, device=device) if terrain is None else \
                 torch.as_tensor(terrain, dtype=torch.float32).to(device)
@@ -356,7 +359,8 @@ class MPPIDynamics:
     """``dynamics(state (..., nx), action (..., 2)) -> next state (..., nx)``, the interface of
     ``pytorch_mppi.MPPI``, over ``predictor.predict`` (no gradients), with the terrain codes looked up at each
     step's start pose (``terrain``: an :class:`EmbeddingField` or any lookup; None: zeros), as ``plan.MPPI``
-    does. The next state has the state's dtype and device; the predictor runs in float32 on its own device.
+    does. The next state has the state's dtype and device; the predictor runs on its own device in
+    ``precision``, resolved there once (``self.precision``: fp32, or bf16 autocast with float32 poses).
 
     The flat state carries what the predictor reads (its ``motion_input`` and ``command_history``; a
     predictor without them reads the pose only)::
@@ -368,12 +372,13 @@ class MPPIDynamics:
     Only these are carried across steps: an adapted bicycle's speed lag is not (each step is a ``predict``
     step at its steady speed, as in ``plan.MPPI`` with terrain)."""
 
-    def __init__(self, predictor: Predictor, terrain: Terrain | None = None):
+    def __init__(self, predictor: Predictor, terrain: Terrain | None = None, precision: Precision = "fp32"):
         self.predictor, self.terrain = predictor, terrain
         self.motion = bool(getattr(predictor, "motion_input", False))
         self.commands = int(getattr(predictor, "command_history", 0))
         self.nx = 6 + 6 * self.motion + 2 * self.commands
         self.device = _device_of(predictor)
+        self.precision = resolve_precision(precision, self.device)
 
     def state(self, pose: torch.Tensor, previous_pose: torch.Tensor | None = None,
               previous_controls: torch.Tensor | None = None) -> torch.Tensor:
@@ -415,7 +420,7 @@ class MPPIDynamics:
         flat = state.reshape(-1, self.nx).to(self.device, torch.float32)
         u = action.reshape(-1, 2).to(self.device, torch.float32)
         pose, before, commands = self.pose(flat), self.previous_pose(flat), self.previous_controls(flat)
-        with torch.no_grad():
+        with torch.no_grad(), precision_autocast(self.precision, self.device):
             codes = torch.zeros(len(flat), RAW_EMBED_DIM, device=self.device) if self.terrain is None else \
                 self.terrain(pose).to(self.device)
             parts = [self.predictor.predict(pose, u, codes, before, commands).float()]

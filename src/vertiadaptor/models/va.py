@@ -49,6 +49,7 @@ import torch
 from torch import nn
 
 from ..dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
+from ..devices import Precision, precision_autocast, resolve_precision
 from ..errors import ConfigError, DegenerateDataError, InputError
 from .basis import StackedMLP
 from .conditioning import STATE_DIM, Conditioning, ConditioningConfig, history_source, motion_source
@@ -375,20 +376,25 @@ def _shapes(state: dict[str, torch.Tensor]) -> str:
 class AdaptedVA(DeltaPredictor):
     """A VA with fixed coefficients alpha ``(k,)``, or ``(P..., k)`` for states ``(P..., B..., 6)``.
 
-    ``bf16=True`` evaluates the bases under CPU/CUDA bfloat16 autocast (for
-    MPPI rollouts; see benchmarks/basis_throughput.py for the accuracy cost);
-    ``bf16=False`` leaves an outer autocast (e.g. the planner's) in effect.
+    ``precision`` (``devices.Precision``, resolved once on the model's device
+    into the attribute ``precision``): bf16 evaluates the bases under CPU/CUDA
+    bfloat16 autocast (for MPPI rollouts; see benchmarks/basis_throughput.py
+    for the accuracy cost), fp32 without; None (the default) opens no autocast
+    of its own, so the caller's (e.g. the planner's) is in effect.
     """
 
-    def __init__(self, model: VA, alpha: torch.Tensor, bf16: bool = False, info: dict | None = None):
-        self.model, self.alpha, self.bf16 = model, alpha, bf16
+    def __init__(self, model: VA, alpha: torch.Tensor, precision: Precision | None = None,
+                 info: dict | None = None):
+        self.model, self.alpha = model, alpha
+        self.precision = None if precision is None else resolve_precision(precision, model.delta_scale.device)
         self.motion_input, self.command_history = model.motion_input, model.command_history
         self.info = info or {}
         """how ``VA.adapt`` chose alpha (``_adapt_one``: the cv rule's ridge and centre, the rollout fit's MSEs)"""
         self.adapt_steps = self.info.get("rollout", {}).get("rollouts", 1) - 1
 
-    def with_bf16(self, enabled: bool = True) -> "AdaptedVA":
-        return AdaptedVA(self.model, self.alpha, enabled, self.info)
+    def with_precision(self, precision: Precision | None) -> "AdaptedVA":
+        """The same coefficients evaluated in ``precision`` (None: the caller's)."""
+        return AdaptedVA(self.model, self.alpha, precision, self.info)
 
     def adapted_state(self) -> dict[str, torch.Tensor]:
         """The coefficients, ``{"alpha": (k,)}`` (``VA.load_adapted_state`` reads them back)."""
@@ -399,7 +405,7 @@ class AdaptedVA(DeltaPredictor):
                       previous_controls: torch.Tensor | None = None) -> torch.Tensor:
         dev = self.model.delta_scale.device
         previous, commands = (None if h is None else h.to(dev) for h in (previous_pose, previous_controls))
-        with torch.autocast(dev.type, dtype=torch.bfloat16) if self.bf16 else contextlib.nullcontext():
+        with contextlib.nullcontext() if self.precision is None else precision_autocast(self.precision, dev):
             out = self.model.predict_delta(state.to(dev), control.to(dev), embedding.to(dev), self.alpha, previous,
                                            commands)
         return out.to(state.dtype if state.is_floating_point() else torch.float32)

@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 import tyro
 
 from ..commandline import Command, LongOptions
-from ..devices import select_device
+from ..devices import resolve_precision, select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
 from ..evaluate.inputs import earlier_config, tuned_settings
@@ -207,15 +207,16 @@ def _benchmark_inputs(cmd: NavigateCommand) -> tuple[list[World], list[NavMethod
     if cmd.elevation is not None:
         encoder = TerrainEncoder(cmd.elevation, cmd.semantic, device)
     methods = _methods(cmd, encoder, device)
+    mppi = dataclasses.replace(cmd.mppi, precision=resolve_precision(cmd.mppi.precision, device))
     settings = {"trial": dataclasses.asdict(cmd.trial), "routes": dataclasses.asdict(cmd.routes),
-                "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(cmd.mppi),
+                "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(mppi),
                 "guidance": dataclasses.asdict(cmd.guidance),
                 "recovery": dataclasses.asdict(RecoveryConfig()) if cmd.recovery else None,
                 "encoder": None if encoder is None else encoder.key, "robot": parse_robot(cmd.robot).describe()}
     terrain = RouteTerrain(encoder, cmd.field, cmd.fields or cmd.out / "fields", device)
 
     def make_planner(predictor, codes, bounds, samples: int | None = None):
-        config = cmd.mppi if samples is None else dataclasses.replace(cmd.mppi, samples=samples)
+        config = mppi if samples is None else dataclasses.replace(mppi, samples=samples)
         planner = MPPI(predictor, codes, bounds, config, device)
         return RecoveringPlanner(planner) if cmd.recovery else planner
 

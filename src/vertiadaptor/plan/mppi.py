@@ -21,7 +21,8 @@ One planning step (:meth:`MPPI.act`), K samples x H steps, all samples at once:
 6. new plan = sum_k w_k v_k (a convex combination, so inside the bounds); apply its first control.
 
 The information-theoretic control term of Williams et al. (lambda U^T Sigma^-1 eps) is not used
-(gamma = 0); control effort and smoothness are explicit cost terms instead. ``bf16`` runs the
+(gamma = 0); control effort and smoothness are explicit cost terms instead. ``precision``
+(``devices.Precision``, resolved once on the planner's device into ``MPPI.precision``): bf16 runs the
 rollouts under bfloat16 autocast (world poses and costs stay float32). A planning step runs under
 ``torch.no_grad``, not ``torch.inference_mode``: autocast caches the bf16 copies of the weights for
 the whole rollout only outside inference mode (measured: ~1.35x less CPU time for bf16 VA rollouts;
@@ -38,6 +39,7 @@ import torch
 
 from ..control import SPEED_RANGE_MPS
 from ..dataset.contract import COMMAND_HISTORY, RAW_EMBED_DIM, commands_before
+from ..devices import Precision, precision_autocast, resolve_precision
 from ..errors import ConfigError, DivergedError
 from ..models.predictor import Predictor
 from .costs import CostConfig, trajectory_cost
@@ -65,8 +67,9 @@ class MPPIConfig:
     smoothing: float = 0.8
     """in [0, 1): AR(1) correlation of the noise between consecutive steps (0: white noise, with which the
     smoothness cost of the samples drowned the goal term on medium routes; docs/planning.md)"""
-    bf16: bool = False
-    """roll out under bfloat16 autocast"""
+    precision: Precision = "fp32"
+    """bf16: the rollouts under bfloat16 autocast (poses and costs stay float32); auto: bf16 where the device
+    multiplies bf16 in hardware, else fp32"""
     seed: int = 0
     """seed of the noise generator (re-seeded by ``reset``)"""
     costs: CostConfig = dataclasses.field(default_factory=CostConfig)
@@ -113,6 +116,8 @@ class MPPI:
         if len(bounds) != 4 or not (bounds[0] < bounds[1] and bounds[2] < bounds[3]):
             raise ConfigError(f"bounds must be (x_min, x_max, y_min, y_max) with min < max, got {bounds}")
         self.config, self.device = config, torch.device(device)
+        self.precision = resolve_precision(config.precision, self.device)
+        """the precision the rollouts run in, fp32 or bf16"""
         self.predictor, self.terrain = predictor, terrain
         self.bounds = tuple(float(b) for b in bounds)
         self._sigma = torch.tensor(config.noise_sigma, device=self.device)
@@ -199,7 +204,7 @@ class MPPI:
         the commands before ``x0``."""
         before = None if previous_pose is None else previous_pose.expand_as(x0)
         history = previous_controls.expand(x0.shape[0], *previous_controls.shape)
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
+        with precision_autocast(self.precision, self.device):
             if self.terrain is None:
                 codes = torch.zeros(*controls.shape[:-1], RAW_EMBED_DIM, device=self.device)
                 return self.predictor.rollout(x0, controls, codes, before, history).float()

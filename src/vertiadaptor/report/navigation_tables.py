@@ -142,7 +142,7 @@ def _note(fields: list[str], nav: dict) -> str:
         sigma = ", ".join(setting(v) for v in sigma) if isinstance(sigma, list) else setting(sigma)
         parts.append(f"MPPI: K = {setting(mppi['samples'])} samples, H = {setting(mppi.get('horizon'))} steps, "
                      f"λ = {setting(mppi.get('temperature'))}, noise σ = ({sigma}) (steer, speed m/s), smoothing "
-                     f"{setting(mppi.get('smoothing'))}{', bf16 rollouts' if mppi.get('bf16') else ''}.")
+                     f"{setting(mppi.get('smoothing'))}{', bf16 rollouts' if mppi.get('precision') == 'bf16' else ''}.")
     trial = (nav.get("settings") or {}).get("trial")
     timing = trial.get("timing", "wait") if isinstance(trial, dict) else None
     if timing in TIMING:
