@@ -131,12 +131,13 @@ def test_cli_user_errors_are_one_line_and_exit_2(case, flat_world, tmp_path, cap
     assert not (tmp_path / "out" / "navigation.json").exists()
 
 
-def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):
+def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys, cpu_bf16):
     flat_world(20.0, name="flat-20").save(tmp_path / "worlds" / "flat-20")
     out = tmp_path / "out"
+    cpu_bf16(False)
     argv = ["navigate", "--worlds", str(tmp_path / "worlds"), "--out", str(out), "--levels", "low", "--trials", "1",
             "--explore-s", "2", "--timeout-s", "20", "--timing", "wait", "--mppi.samples", "32", "--mppi.horizon", "10",
-            "--no-figures", "--json", "--guidance.slope-limits-deg", "20"]
+            "--mppi.precision", "auto", "--no-figures", "--json", "--guidance.slope-limits-deg", "20"]
     assert cli.main(argv) == 0
     captured = capsys.readouterr()
     line = json.loads(captured.out.strip().splitlines()[-1])
@@ -153,6 +154,7 @@ def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):
     assert trial["robot"] == record["settings"]["robot"] and nav["planning"]["bicycle"]["steps"] > 0
     assert record["time_s"] >= (math.dist(record["route"]["start"], record["route"]["goal"]) - 1.5) / 3.0
     assert record["settings"]["mppi"]["samples"] == 32 and record["exploration"]["transitions"] == 20
+    assert record["settings"]["mppi"]["precision"] == "fp32"  # auto, resolved on a CPU without bf16 hardware
     assert record["settings"]["recovery"]["window_s"] == 2.0  # recovery on by default, its config recorded
     assert record["plan_ms"]["steps"] == len(record["control"]) and record["route"]["world"] == "flat-20"
     # flat ground: the global path is found under the first limit and runs from the start to the goal

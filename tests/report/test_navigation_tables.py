@@ -15,7 +15,7 @@ from vertiadaptor.navigate.table import navigation_summary
 from vertiadaptor.report.navigation_tables import navigation_tables
 from vertiadaptor.report.numbers import span
 
-MPPI = {"samples": 256, "horizon": 16, "noise_sigma": [0.5, 1.0], "temperature": 0.5, "smoothing": 0.8, "bf16": True}
+MPPI = {"samples": 256, "horizon": 16, "noise_sigma": [0.5, 1.0], "temperature": 0.5, "smoothing": 0.8, "precision": "bf16"}
 NOMINAL = {"robot": {"name": "nominal"}}
 TARGET = {"robot": {"name": "target"}}
 
