@@ -2,14 +2,14 @@
 precision of the matrix products on it (training, encoding, rollouts, planning); and what a benchmark reports
 of the machine it ran on.
 
-Every config and function that chooses a precision takes a :data:`Precision` (``auto``, ``fp32``, ``bf16``)
-and resolves it once where its device is known::
+Every config and function that chooses a precision takes ``precision=`` a :data:`Precision` (``auto``,
+``fp32``, ``bf16``; e.g. ``LoopConfig(precision="auto")``, ``TerrainEncoder(..., precision="bf16")``,
+``MPPIConfig(precision="auto")``, ``api.rollout(..., precision="auto")``), resolves it once where its device is
+known and records the resolved one::
 
     precision = resolve_precision(config.precision, device)      # "fp32" or "bf16"
     with precision_autocast(precision, device):                  # bfloat16 autocast for bf16
         out = model(x)
-
-and records the resolved one.
 """
 
 from __future__ import annotations
@@ -24,8 +24,7 @@ from .errors import InputError
 
 Precision = Literal["auto", "fp32", "bf16"]
 """a precision choice: fp32; bf16 (the matrix products and convolutions under bfloat16 autocast, the weights
-float32); auto: bf16 where the device multiplies bf16 in hardware (:func:`has_fast_bf16`),
-else fp32"""
+float32); auto: bf16 where the device multiplies bf16 in hardware (:func:`has_fast_bf16`), else fp32"""
 ResolvedPrecision = Literal["fp32", "bf16"]
 """what :func:`resolve_precision` makes of a :data:`Precision` on a device: what a run records"""
 
