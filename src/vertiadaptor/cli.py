@@ -32,6 +32,8 @@ GROUPS: dict[str, tuple[str, str]] = {
     "train": ("vertiadaptor.models.commands",
               "train a kinodynamic model (va, mlp, node, maml; va-vel, mlp-vel, node-vel, maml-vel; va-hist, "
               "mlp-hist, node-hist, maml-hist)"),
+    "pretrained": ("vertiadaptor.models.pretrained_command",
+                   "pack a trained run for inference (the shipped prior: --run pretrained), verify a packed one"),
     "adapt": ("vertiadaptor.evaluate.adapt_command", "adapt a trained run on a window of a dataset episode"),
     "evaluate": ("vertiadaptor.evaluate.commands", "accuracy of a trained run on held-out worlds"),
     "ceiling": ("vertiadaptor.evaluate.ceiling_command", "VA's accuracy per adaptation source, up to its ceiling"),

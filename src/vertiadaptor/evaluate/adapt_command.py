@@ -27,7 +27,7 @@ class AdaptCommand(OutputOptions):
     store's cached codes under the run's embedding key) and write OUT/adapted.safetensors + adapted.json."""
 
     run: Path
-    """run directory of `vertiadaptor train` (any method)"""
+    """run directory of `vertiadaptor train` (any method), or pretrained: the prior shipped with the package"""
     data: Path
     """dataset store holding the episode (e.g. from `vertiadaptor dataset import-rosbag`)"""
     episode: str

@@ -29,7 +29,8 @@ class EvaluateCommand(LongOptions):
     queries of its other episodes, and write DIR/results.json (protocol in docs/evaluation.md)."""
 
     runs: list[Path]
-    """run directories of `vertiadaptor train` (runs of one method and flags with different seeds are seeds)"""
+    """run directories of `vertiadaptor train` (runs of one method and flags with different seeds are seeds;
+    pretrained: the prior shipped with the package)"""
     data: Path
     """dataset store"""
     out: Path

@@ -42,7 +42,7 @@ from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..files import recorded_path, write_json
 from ..models import load_run
-from ..models.checkpoint import training_store
+from ..models.checkpoint import run_folder, training_store
 from ..models.bicycle import REFERENCE
 from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
@@ -163,7 +163,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     started = time.perf_counter()
     if not runs:
         raise InputError("no runs given (--runs RUN [RUN ...])")
-    paths = [Path(r) for r in runs]
+    paths = [run_folder(r) for r in runs]  # the name pretrained: the shipped prior
     trained = _check_one_run_a_seed(paths)
     store = DatasetStore(data)
     key = store.resolve_embedding_key(cfg.embeddings)

@@ -1,6 +1,7 @@
 """The Python API a user's own planner calls: load a run, adapt it, save and reload the adaptation, roll out.
 
     run = load(RUN, device="cpu")                                      a trained run of any registered method
+    run = load("pretrained")                                           the prior shipped with the package
     examples = examples_from_arrays(poses (M+1, 6), controls (M, 2), codes (M, E))
     examples, window = episode_examples(run, DATASET, EPISODE, start_s=0.0, seconds=28.1)
     predictor = adapt(run, examples)                                   the adapted predictor
@@ -46,7 +47,7 @@ from ..errors import InputError
 from ..files import read_json, read_tensors, recorded_path, resolve_recorded, write_json, write_tensors
 from ..worlds.classes import CLASSES, Hardness
 from ..worlds.world import World
-from .checkpoint import Run, load_run, training_store
+from .checkpoint import Run, load_run, run_folder, training_store
 from .metrics import lookup_rollout
 from .predictor import Predictor
 
@@ -57,13 +58,15 @@ Terrain = Callable[[torch.Tensor], torch.Tensor]
 
 
 def load(run_dir: str | Path, device: str = "cpu") -> Run:
-    """The run of ``run_dir`` (``checkpoint.load_run``) on ``device`` (``auto``, ``cpu``, ``cuda[:N]``), in eval
-    mode; InputError naming the folder when it is not a run."""
-    if Path(run_dir).is_dir() and not (Path(run_dir) / MODEL_META).exists():
+    """The run of ``run_dir`` (``checkpoint.load_run``; ``pretrained``: the prior shipped with the package,
+    ``checkpoint.run_folder``) on ``device`` (``auto``, ``cpu``, ``cuda[:N]``), in eval mode; InputError naming
+    the folder when it is not a run."""
+    run_dir = run_folder(run_dir)
+    if run_dir.is_dir() and not (run_dir / MODEL_META).exists():
         raise InputError("not a run directory: it has no model.json (train one with `vertiadaptor train`)", run_dir)
     run = load_run(run_dir, select_device(device))
     run.model.eval()
-    run.meta["run_dir"] = str(Path(run_dir))
+    run.meta["run_dir"] = str(run_dir)
     return run
 
 
@@ -102,15 +105,21 @@ def embedding_key(run: Run) -> str | None:
 
 
 def _encode_hint(run: Run) -> str:
-    """The ``vertiadaptor embed encode`` that caches the run's codes: its SWAE checkpoints as its training
-    store records them, where it can be read."""
+    """The ``vertiadaptor embed encode`` options that cache the run's codes: its SWAE checkpoints
+    (:func:`_swae_paths`), where they can be found."""
     ckpts = _swae_paths(run)
-    return f"--elevation {ckpts[0]} --semantic {ckpts[1]}" if ckpts else "--elevation CKPT --semantic CKPT"
+    bf16 = " --bf16" if (run.meta.get("swae") or {}).get("bf16") else ""
+    return f"--elevation {ckpts[0]} --semantic {ckpts[1]}{bf16}" if ckpts else "--elevation CKPT --semantic CKPT"
 
 
 def _swae_paths(run: Run) -> tuple[Path, Path] | None:
-    """(elevation, semantic) checkpoint paths of the run's embedding key, from its training store's cache."""
-    store = training_store(run.meta, run.meta.get("run_dir", "."))
+    """(elevation, semantic) checkpoint paths of the run's embedding key: a packed run's own (model.json
+    ``swae``, relative to the run), else as its training store's cache records them."""
+    run_dir = run.meta.get("run_dir", ".")
+    own = run.meta.get("swae")
+    if isinstance(own, dict) and all(isinstance(own.get(m), str) for m in ("elevation", "semantic")):
+        return resolve_recorded(own["elevation"], run_dir), resolve_recorded(own["semantic"], run_dir)
+    store = training_store(run.meta, run_dir)
     try:
         return None if store is None else DatasetStore(store).embedding_checkpoints(embedding_key(run))
     except (InputError, OSError):
@@ -256,9 +265,9 @@ def adapt_episode(run: Run, data: str | Path, episode_id: str, start_s: float = 
 def terrain_codes(run: Run, world: World, elevation: str | Path | None = None, semantic: str | Path | None = None,
                   bf16: bool = False) -> Terrain:
     """Poses ``(..., 6)`` -> the terrain codes ``(..., 128)`` of ``world`` through the run's SWAEs (the
-    checkpoints given, else those its training store's cache records), on the run's device, each pose's patch
-    cut and encoded on every call; zeros for a run trained without terrain input. InputError when the
-    checkpoints are not the ones the run was trained with."""
+    checkpoints given, else the run's own or those its training store's cache records), on the run's device,
+    each pose's patch cut and encoded on every call; zeros for a run trained without terrain input. InputError
+    when the checkpoints are not the ones the run was trained with."""
     encoder = _run_encoder(run, elevation, semantic, bf16)
     device = run.model.delta_scale.device
     if encoder is None:
@@ -285,14 +294,14 @@ def terrain_field(run: Run, world: World, config: FieldConfig | None = None, ele
 
 def _run_encoder(run: Run, elevation: str | Path | None, semantic: str | Path | None,
                  bf16: bool) -> TerrainEncoder | None:
-    """The run's two SWAEs (the checkpoints given, else its training store's) on its device; None for a run
+    """The run's two SWAEs (the checkpoints given, else :func:`_swae_paths`) on its device; None for a run
     trained without terrain input."""
     key = embedding_key(run)
     if key is None:
         return None
     paths = (elevation, semantic) if elevation is not None and semantic is not None else _swae_paths(run)
     if paths is None:
-        raise InputError("the run's training store does not say where its SWAE checkpoints are; give them "
+        raise InputError("neither the run nor its training store says where its SWAE checkpoints are; give them "
                          "(elevation=..., semantic=...)", Path(run.meta["run_dir"]) / "model.json")
     encoder = TerrainEncoder(*paths, device=run.model.delta_scale.device, bf16=bf16)
     if encoder.key != key:

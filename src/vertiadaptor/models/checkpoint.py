@@ -9,7 +9,12 @@ A run directory holds
     trainer-<S>.safetensors   optimizer moments, RNG, history (training only; ``vertiadaptor.checkpoints``)
 
 (model.json's ``data.path``, the dataset store trained on, is relative to the run directory unless absolute:
-``files.recorded_path``; :func:`training_store` resolves it.)
+``files.recorded_path``; :func:`training_store` resolves it. A packed run, ``models.packing``, records none:
+its ``swae`` names its own SWAE checkpoints, relative to it, and ``data.trained_on`` the store as provenance.
+Its weights may be stored in bfloat16: they are read back as float32.)
+
+Every reader of a run directory takes it through :func:`run_folder`, where the name ``pretrained`` is the prior
+shipped with the package (:data:`PRETRAINED_DIR`).
 
 ``vertiadaptor.checkpoints`` owns the write order and the consistency check
 (trainer state first, model last; resume checks step and hash). The method
@@ -34,6 +39,9 @@ from .registry import get_method, method_of
 
 FORMAT = "vertiadaptor.va"
 VERSION = 2
+PRETRAINED = "pretrained"
+PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+"""the pretrained prior shipped with the package, a packed run (``make pretrained`` builds it)"""
 _V1_CONDITIONING = ("elevation_encoder.", "semantic_encoder.", "embedding_mean", "embedding_std", "control_mean",
                     "control_std", "delta_scale")
 
@@ -88,11 +96,22 @@ def _upgrade_v1(run_dir: Path, meta: dict, state: dict[str, torch.Tensor]) -> tu
     return {**meta, "method": method, "model": config, "training": training}, state
 
 
+def run_folder(run_dir: str | Path) -> Path:
+    """``run_dir`` as a path, but the name ``pretrained`` (where no such folder is in the working directory) is
+    the shipped prior :data:`PRETRAINED_DIR`; InputError naming that folder when nothing is shipped there."""
+    if str(run_dir) != PRETRAINED or Path(run_dir).exists():
+        return Path(run_dir)
+    if not (PRETRAINED_DIR / MODEL_META).is_file():
+        raise InputError("no pretrained prior is shipped in this folder; build it with `make pretrained` in a "
+                         "checkout of the project", PRETRAINED_DIR)
+    return PRETRAINED_DIR
+
+
 def read_model_json(run_dir: str | Path) -> dict:
-    """The ``model.json`` of a run directory, its structure checked: an object of this format and a known
-    version, with ``method`` (version 1: optional), ``step`` (an integer >= 0), ``sha256`` of the weights
-    (version 1: optional), ``model`` and ``stats``."""
-    path = Path(run_dir) / MODEL_META
+    """The ``model.json`` of a run directory (:func:`run_folder`), its structure checked: an object of this
+    format and a known version, with ``method`` (version 1: optional), ``step`` (an integer >= 0), ``sha256`` of
+    the weights (version 1: optional), ``model`` and ``stats``."""
+    path = run_folder(run_dir) / MODEL_META
     meta = validate.mapping(read_json(path), "model.json", path)
     if meta.get("format") != FORMAT or meta.get("version") not in (1, VERSION):
         raise InputError(f"not a {FORMAT} v{VERSION} model (format {meta.get('format')}, "
@@ -115,8 +134,9 @@ def training_store(meta: dict, run_dir: str | Path) -> Path | None:
 
 
 def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> Run:
-    """The model of a run directory (or of a directory holding model.json + model.safetensors)."""
-    run_dir = Path(run_dir)
+    """The model of a run directory (:func:`run_folder`; or of a directory holding model.json +
+    model.safetensors)."""
+    run_dir = run_folder(run_dir)
     if not run_dir.is_dir():
         raise InputError("no such run directory (train one with `vertiadaptor train`)", run_dir)
     meta = read_model_json(run_dir)
@@ -142,8 +162,8 @@ def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
         raise InputError(f"model.json names method {meta['method']!r} but its config is that of "
                          f"{method_of(config)!r}", path)
     model = method.build(config, NormalizerStats.from_json(meta["stats"], path), path)
-    try:
-        model.load_state_dict(state)
+    try:  # a packed run's bfloat16 weights are read back as float32
+        model.load_state_dict({k: v.float() if v.dtype == torch.bfloat16 else v for k, v in state.items()})
     except RuntimeError as e:
         raise InputError(f"weights do not match the config ({e})", run_dir / MODEL_WEIGHTS) from e
     # a run saved before example_source existed drew its example windows from any drive
