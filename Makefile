@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-all test-browser test-e2e demo bench bench-demo clean
+.PHONY: venv test test-all test-browser test-e2e demo pretrained bench bench-demo clean
 
 venv: $(STAMP)
 
@@ -31,6 +31,10 @@ test-browser: $(STAMP)
 # the imported test worlds come from the Verti-Bench copy packaged with the project
 demo: $(STAMP)
 	$(VENV)/bin/vertiadaptor demo --preset demo
+
+# the prior shipped in src/vertiadaptor/models/pretrained/ (hours on 2 cores; resumes in out/pretrained)
+pretrained: $(STAMP)
+	VERTIADAPTOR=$(VENV)/bin/vertiadaptor scripts/pretrained.sh out/pretrained src/vertiadaptor/models/pretrained
 
 DATA_BENCHMARKS = benchmarks/streaming.py benchmarks/robot_sensitivity.py
 DEMO_OUT ?= out/demo
