@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -194,3 +195,22 @@ def test_the_shipped_prior_verifies_and_fits_its_budget():
     assert found.ok, found
     recipe = json.loads((checkpoint.PRETRAINED_DIR / "recipe.json").read_text())
     assert recipe["size_bytes"] <= 15 * 2**20 and api.load("pretrained").method == recipe["run"]["method"]
+
+
+@pytest.mark.slow
+def test_evaluate_takes_the_shipped_prior_by_name(packed, hist_run, tiny_runs, tmp_path, monkeypatch, capsys):
+    """``evaluate --runs pretrained`` scores the shipped folder, recorded by its path, exactly as the run it was
+    packed from (fp32: the same predictions)."""
+    monkeypatch.setattr(checkpoint, "PRETRAINED_DIR", packed["fp32"])
+    monkeypatch.chdir(tmp_path)
+    protocol = ["--examples", "12", "--horizon", "4", "--max-horizon", "8", "--query-stride", "3", "--no-progress"]
+    for name, run in (("shipped", "pretrained"), ("original", str(hist_run))):
+        assert cli.main(["evaluate", "--runs", run, "--data", str(tiny_runs / "data.zarr"), "--out", name,
+                         *protocol, "--json"]) == 0
+    capsys.readouterr()
+    shipped, original = (json.loads((tmp_path / name / "results.json").read_text())["methods"]
+                         for name in ("shipped", "original"))
+    assert shipped["va-hist"]["runs"] == [os.path.relpath(packed["fp32"], tmp_path / "shipped")]
+    for label in original:
+        assert {k: v for k, v in shipped[label].items() if k != "runs"} == \
+            {k: v for k, v in original[label].items() if k != "runs"}, label
