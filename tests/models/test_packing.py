@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -199,8 +198,8 @@ def test_the_shipped_prior_verifies_and_fits_its_budget():
 
 @pytest.mark.slow
 def test_evaluate_takes_the_shipped_prior_by_name(packed, hist_run, tiny_runs, tmp_path, monkeypatch, capsys):
-    """``evaluate --runs pretrained`` scores the shipped folder, recorded by its path, exactly as the run it was
-    packed from (fp32: the same predictions)."""
+    """``evaluate --runs pretrained`` scores the shipped folder, recorded by its absolute path, exactly as the run
+    it was packed from (fp32: the same predictions)."""
     monkeypatch.setattr(checkpoint, "PRETRAINED_DIR", packed["fp32"])
     monkeypatch.chdir(tmp_path)
     protocol = ["--examples", "12", "--horizon", "4", "--max-horizon", "8", "--query-stride", "3", "--no-progress"]
@@ -210,7 +209,7 @@ def test_evaluate_takes_the_shipped_prior_by_name(packed, hist_run, tiny_runs, t
     capsys.readouterr()
     shipped, original = (json.loads((tmp_path / name / "results.json").read_text())["methods"]
                          for name in ("shipped", "original"))
-    assert shipped["va-hist"]["runs"] == [os.path.relpath(packed["fp32"], tmp_path / "shipped")]
+    assert shipped["va-hist"]["runs"] == [str(packed["fp32"])]  # the shipped folder, absolute
     for label in original:
         assert {k: v for k, v in shipped[label].items() if k != "runs"} == \
             {k: v for k, v in original[label].items() if k != "runs"}, label
