@@ -202,11 +202,14 @@ def run_import_rosbag(cmd: ImportRosbagCommand) -> dict:
     if cfg.wheelbase_m is not None:
         cfg.steering_limit_rad()  # refused before any bag is read when neither flag gives the limit
     world = World.load(resolve_world(cmd.world)) if cmd.world is not None else None
-    imported, dropped = [], []
+    imported, dropped, transforms = [], [], []
     for path in paths:  # every bag read and checked before anything is written
-        bag_world, episodes, short = episodes_of(read_bag(path, cfg), cfg, DT_S, world, robot)
+        drive = read_bag(path, cfg)
+        bag_world, episodes, short = episodes_of(drive, cfg, DT_S, world, robot)
         imported.append((bag_world, episodes))
         dropped += short
+        if drive.transform is not None:
+            transforms.append({"bag": str(path), **drive.transform})
     store = DatasetStore(cmd.out, create=True)
     new, skipped = write_imported(store, imported)
     steps = sum(e.num_transitions for _, episodes in imported for e in episodes if e.id in new)
@@ -219,7 +222,8 @@ def run_import_rosbag(cmd: ImportRosbagCommand) -> dict:
               "(--steer-scale, --max-steer-deg) may not match the robot", file=sys.stderr)
     return {"path": str(store.path), "bags": len(paths), "new_episodes": len(new), "skipped_episodes": len(skipped),
             "new_steps": steps, "dropped_pieces": len(dropped), "episodes": new, "skipped": skipped,
-            "dropped": dropped, "steer_clipped": clipped, "worlds": sorted({w.name for w, _ in imported})}
+            "dropped": dropped, "steer_clipped": clipped, "worlds": sorted({w.name for w, _ in imported}),
+            "odom_transforms": transforms}
 
 
 COMMANDS = {

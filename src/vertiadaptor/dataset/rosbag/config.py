@@ -11,6 +11,7 @@ import numpy as np
 import tyro
 
 from ...errors import ConfigError
+from ...frames import euler_zyx_to_quat
 from ..store import MAX_POSITION_M
 
 
@@ -37,6 +38,11 @@ class ImportConfig:
     odom_origin: Annotated[tuple[float, float, float], tyro.conf.arg(metavar="X Y YAW_DEG")] = (0.0, 0.0, 0.0)
     """the pose of the odometry frame in the world's frame (the map -> odom transform): x, y (m) and yaw (deg);
     every pose is moved by it before it is matched to the world"""
+    odom_origin_from_tf: Annotated[str, tyro.conf.arg(metavar="WORLD_FRAME",
+                                                      help_behavior_hint="(default: none, --odom-origin applies)")] = ""
+    """the map -> odom transform from the bag's /tf_static and /tf instead: the chain of transforms from this frame
+    (e.g. map) to the poses' header.frame_id, in 3-D, a dynamic one interpolated at each pose's stamp (instead
+    of --odom-origin)"""
     gap_s: float = 0.5
     """a pause longer than this (s) in either stream splits the drive into episodes"""
     grid_height_scale: float = 0.01
@@ -53,6 +59,11 @@ class ImportConfig:
                 and abs(yaw) <= 180):
             raise ConfigError(f"--odom-origin takes x and y within {MAX_POSITION_M:g} m and a yaw within 180 deg, "
                               f"got {x:g} {y:g} {yaw:g}")
+        if self.odom_origin_from_tf and any(self.odom_origin):
+            raise ConfigError("give one of --odom-origin (the transform by hand) and --odom-origin-from-tf (from the "
+                              "bag's /tf_static and /tf)")
+        if self.odom_origin_from_tf and not self.odom_origin_from_tf.strip("/ "):
+            raise ConfigError(f"--odom-origin-from-tf takes a frame name (e.g. map), got {self.odom_origin_from_tf!r}")
         if self.max_steer_deg is not None and not 0 < self.max_steer_deg < 90:
             raise ConfigError(f"--max-steer-deg must be in (0, 90) deg, got {self.max_steer_deg}")
         if self.wheelbase_m is None and self.max_steer_deg is not None:
@@ -77,15 +88,18 @@ class ImportConfig:
 
     def record(self) -> dict:
         """JSON-able settings an episode records (a re-import must repeat them); the Ackermann relation's settings
-        and the odometry origin only when given, so that episodes imported before they existed still resume."""
+        and the odometry origin (or its world frame) only when given, so that episodes imported before they existed
+        still resume."""
         steering = ({} if self.wheelbase_m is None else
                     {"wheelbase_m": self.wheelbase_m, "max_steer_deg": self.max_steer_deg})
-        origin = {"odom_origin": list(self.odom_origin)} if any(self.odom_origin) else {}
+        origin = ({"odom_origin": list(self.odom_origin)} if any(self.odom_origin) else
+                  {"odom_origin_from_tf": self.odom_origin_from_tf} if self.odom_origin_from_tf else {})
         return {"odom_topic": self.odom_topic, "cmd_topic": self.cmd_topic, "elevation_topic": self.elevation_topic,
                 "steer_scale": self.steer_scale, "speed_scale": self.speed_scale, "gap_s": self.gap_s,
                 "grid_height_scale": self.grid_height_scale, **steering, **origin}
 
-    def origin_pose(self) -> np.ndarray:
-        """(6,) the odometry frame's pose in the world's frame ``[x, y, 0, 0, 0, yaw]`` (rad)."""
+    def origin_transform(self) -> tuple[np.ndarray, np.ndarray]:
+        """--odom-origin as the odometry frame's pose in the world's frame: translation (1, 3) ``[x, y, 0]`` and
+        rotation (1, 4), the quaternion ``[w, x, y, z]`` of the yaw."""
         x, y, yaw_deg = self.odom_origin
-        return np.array([x, y, 0.0, 0.0, 0.0, math.radians(yaw_deg)])
+        return np.array([[x, y, 0.0]]), euler_zyx_to_quat(np.array([[0.0, 0.0, math.radians(yaw_deg)]]))

@@ -3,10 +3,10 @@
 Bags are read with the pure-Python ``rosbags`` package (no ROS install): ROS 1 ``.bag`` files, ROS 2 bag
 folders (``metadata.yaml``) and, where ``rosbags`` reads them, single ``.mcap`` / ``.db3`` files.
 
-- Poses (``nav_msgs/msg/Odometry``, ``geometry_msgs/msg/PoseStamped``): position and quaternion ->
-  ``[x, y, z, roll, pitch, yaw]`` (ZYX, ``frames.quat_to_euler_zyx``), moved into the world's frame by
-  ``odom_origin`` (``frames.compose_body_delta``); Odometry's forward speed ``twist.twist.linear.x`` (the child,
-  i.e. body, frame) beside them.
+- Poses (``nav_msgs/msg/Odometry``, ``geometry_msgs/msg/PoseStamped``): position and quaternion moved into the
+  world's frame by ``odom_origin`` or by the bag's transforms from ``odom_origin_from_tf`` to the poses'
+  ``header.frame_id`` (``transforms``), then ``[x, y, z, roll, pitch, yaw]`` (ZYX, ``frames.quat_to_euler_zyx``);
+  Odometry's forward speed ``twist.twist.linear.x`` (the child, i.e. body, frame) beside them.
 - Commands (``geometry_msgs/msg/Twist``, ``TwistStamped``, ``ackermann_msgs/msg/AckermannDriveStamped``): the raw
   ``[angular.z | steering_angle, linear.x | speed]``.
 - Time: a message's header stamp; a topic without headers (Twist) or whose stamps are all zero uses the bag's
@@ -27,9 +27,10 @@ import numpy as np
 
 from ...errors import ConfigError, InputError
 from ...files import check_name, read_yaml
-from ...frames import compose_body_delta, quat_to_euler_zyx
+from ...frames import quat_to_euler_zyx
 from ...worlds.world import MAX_CELL_M
 from .config import ImportConfig
+from .transforms import TF, TF_STATIC, TF_TYPES, frame_name, odom_placement, place, tf_edges
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
@@ -78,12 +79,14 @@ class Grid:
 @dataclass
 class BagDrive:
     """A bag's drive: poses (N, 7) ``[x, y, z, roll, pitch, yaw, speed]`` (speed NaN without a twist), raw
-    commands (M, 2) ``[angular.z | steering_angle, linear.x | speed]``, the last elevation grid (or None)."""
+    commands (M, 2) ``[angular.z | steering_angle, linear.x | speed]``, the last elevation grid (or None), the
+    record of the transform taken from the bag's /tf_static and /tf (``transforms.odom_placement``, or None)."""
 
     path: Path
     pose: Stream
     command: Stream
     grid: Grid | None
+    transform: dict | None = None
 
 
 @functools.cache
@@ -133,6 +136,13 @@ def _pose_row(msg, type_: str) -> list[float]:
     p, q = pose.position, pose.orientation
     speed = msg.twist.twist.linear.x if type_ == ODOMETRY else math.nan
     return [p.x, p.y, p.z, q.w, q.x, q.y, q.z, speed]
+
+
+def _transform_row(tf, is_static: bool, bag_ns: int) -> tuple:
+    """``(parent, child, static, header stamp ns, bag time ns, x, y, z, qw, qx, qy, qz)`` of a TransformStamped."""
+    t, r = tf.transform.translation, tf.transform.rotation
+    return (tf.header.frame_id, tf.child_frame_id, is_static, _stamp_ns(tf, bag_ns), bag_ns, t.x, t.y, t.z, r.w,
+            r.x, r.y, r.z)
 
 
 def _command_row(msg, type_: str) -> list[float]:
@@ -193,8 +203,9 @@ def _grid(msg, type_: str, scale: float, path: Path) -> Grid:
 
 
 def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
-    """Every pose, command and (the last) elevation grid of the bag at ``path``; InputError naming the bag on a
-    missing topic, a message type the topic may not carry, or stamps that do not increase."""
+    """Every pose, command and (the last) elevation grid of the bag at ``path``, the poses in the world's frame;
+    InputError naming the bag on a missing topic, a message type the topic may not carry, stamps that do not
+    increase, or (``odom_origin_from_tf``) no chain of transforms to the poses' frame."""
     from rosbags.highlevel import AnyReader
     wanted = {cfg.odom_topic: ("poses", POSE_TYPES), cfg.cmd_topic: ("commands", COMMAND_TYPES)}
     if cfg.elevation_topic:
@@ -213,12 +224,22 @@ def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
                 msgtype = topics[topic].msgtype
                 if msgtype not in types:
                     raise InputError(f"topic {topic} carries {msgtype}, not {what} ({', '.join(types)})", path)
+            tf_topics = [t for t in (TF_STATIC, TF) if cfg.odom_origin_from_tf and t in topics and t not in wanted]
+            for topic in tf_topics:
+                if topics[topic].msgtype not in TF_TYPES:
+                    raise InputError(f"topic {topic} carries {topics[topic].msgtype}, not transforms "
+                                     f"({', '.join(TF_TYPES)})", path)
             missing = {k: v for k, v in typestore().fielddefs.items() if k not in reader.typestore.fielddefs}
             reader.typestore.register(missing)  # types the bag defines for none of its topics
             rows: dict[str, list] = {t: [] for t in wanted}
             stamps: dict[str, list] = {t: [] for t in wanted}
-            for connection, bag_ns, raw in reader.messages([c for c in reader.connections if c.topic in wanted]):
+            transforms: list[tuple] = []
+            read = [c for c in reader.connections if c.topic in wanted or c.topic in tf_topics]
+            for connection, bag_ns, raw in reader.messages(read):
                 msg = reader.deserialize(raw, connection.msgtype)
+                if connection.topic in tf_topics:
+                    transforms += [_transform_row(tf, connection.topic == TF_STATIC, bag_ns) for tf in msg.transforms]
+                    continue
                 stamps[connection.topic].append((_stamp_ns(msg, bag_ns), bag_ns))
                 rows[connection.topic].append((msg, connection.msgtype))
     except InputError:
@@ -249,7 +270,16 @@ def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
     norm = np.linalg.norm(q, axis=1, keepdims=True)
     if not (np.isfinite(pose.values[:, :7]).all() and (norm > 0).all()):
         raise InputError(f"topic {cfg.odom_topic}: poses with non-finite values or a zero quaternion", path)
-    odom = np.concatenate([pose.values[:, :3], quat_to_euler_zyx(q / norm)], 1)
-    placed = compose_body_delta(cfg.origin_pose(), odom)  # a rotation about z: roll and pitch are unchanged
+    record = None
+    if cfg.odom_origin_from_tf:
+        frames = sorted({frame_name(m.header.frame_id) for m, _ in rows[cfg.odom_topic]})
+        if len(frames) > 1 or not frames[0]:
+            raise InputError(f"topic {cfg.odom_topic}: --odom-origin-from-tf needs the poses in one named frame "
+                             f"(header.frame_id), they are in {', '.join(map(repr, frames))}", path)
+        placement = odom_placement(tf_edges(transforms, path), cfg.odom_origin_from_tf, frames[0], pose.t_ns, path)
+        translation, rotation, record = placement.translation, placement.rotation, placement.record
+    else:
+        translation, rotation = cfg.origin_transform()
+    placed = place(pose.values[:, :3], q / norm, translation, rotation)
     pose = Stream(pose.t_ns, np.concatenate([placed, pose.values[:, 7:]], 1), pose.type)
-    return BagDrive(path, pose, streams[cfg.cmd_topic], grid)
+    return BagDrive(path, pose, streams[cfg.cmd_topic], grid, record)

@@ -77,7 +77,8 @@ def check_inside(world: World, pose: np.ndarray, path: Path) -> None:
     if (np.abs(pose[:, :2]) > world.half_m).any():
         raise InputError(f"the drive (x {x.min():.2f} .. {x.max():.2f} m, y {y.min():.2f} .. {y.max():.2f} m) leaves "
                          f"the world {world.name} (|x|, |y| <= {world.half_m:g} m); give the world of the site, in "
-                         "the frame of the poses, or place the odometry frame on it with --odom-origin", path)
+                         "the frame of the poses, or place the odometry frame on it with --odom-origin or "
+                         "--odom-origin-from-tf", path)
 
 
 def episodes_of(drive: BagDrive, cfg: ImportConfig, dt_s: float, world: World | None,
@@ -106,6 +107,8 @@ def episodes_of(drive: BagDrive, cfg: ImportConfig, dt_s: float, world: World | 
                  "command_type": drive.command.type, "speed_from": "twist" if drive.pose.type == ODOMETRY
                  else "poses", "origin_m": origin.tolist(), "import": cfg.record(),
                  "steer_clipped": float(np.mean(np.abs(piece.control[:, 0]) >= 1.0))}
+        if drive.transform is not None:
+            attrs["odom_transform"] = drive.transform
         if robot is not None:
             attrs["robot"] = robot
         episode_id = check_name(f"{name}-{piece.index:04d}", "episode id", drive.path)
