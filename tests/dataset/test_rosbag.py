@@ -39,6 +39,7 @@ def _noetic():
                                       "float32 acceleration\nfloat32 jerk\n", "ackermann_msgs/msg/AckermannDrive"))
     store.register(get_types_from_msg("Header header\nackermann_msgs/AckermannDrive drive\n",
                                       "ackermann_msgs/msg/AckermannDriveStamped"))
+    store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms\n", "tf2_msgs/msg/TFMessage"))
     return store
 
 
