@@ -1,7 +1,7 @@
 """A real robot's drive from ROS 1 / ROS 2 bags, resampled into the store's episode format (docs/data.md):
-``reading`` (bag messages -> time series), ``resampling`` (to the store's step, gaps, steering from a Twist),
-``writing`` (an elevation grid -> a World, the pieces -> episodes, into the store), on the settings of
-``config``."""
+``reading`` (bag messages -> time series), ``transforms`` (the odometry frame's pose in the world from the bag's
+/tf_static and /tf), ``resampling`` (to the store's step, gaps, steering from a Twist), ``writing`` (an elevation
+grid -> a World, the pieces -> episodes, into the store), on the settings of ``config``."""
 
 from .config import ImportConfig
 from .reading import bag_name, bag_paths, read_bag, typestore

@@ -40,9 +40,8 @@ class ImportConfig:
     every pose is moved by it before it is matched to the world"""
     odom_origin_from_tf: Annotated[str, tyro.conf.arg(metavar="WORLD_FRAME",
                                                       help_behavior_hint="(default: none, --odom-origin applies)")] = ""
-    """the map -> odom transform from the bag's /tf_static and /tf instead: the chain of transforms from this frame
-    (e.g. map) to the poses' header.frame_id, in 3-D, a dynamic one interpolated at each pose's stamp (instead
-    of --odom-origin)"""
+    """the map -> odom transform from the bag's /tf_static and /tf: the chain of transforms from this world frame
+    (e.g. map) to the poses' header.frame_id, in 3-D, a dynamic one interpolated at each pose's stamp"""
     gap_s: float = 0.5
     """a pause longer than this (s) in either stream splits the drive into episodes"""
     grid_height_scale: float = 0.01
