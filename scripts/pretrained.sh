@@ -26,5 +26,5 @@ $va embed train --data family.zarr --out swae-semantic --modality semantic --ste
 $va embed encode --data family.zarr --elevation swae-elevation --semantic swae-semantic --no-progress
 $va train --method va-hist --data family.zarr --out runs/va-hist-s0 --preset demo --steps 400 --precision fp32 \
     --seed 0 --no-progress
-$va pretrained pack --run runs/va-hist-s0 --out "$out" --precision fp32 --recipe "$recipe"
+$va pretrained pack --run runs/va-hist-s0 --out "$out" --weights fp32 --recipe "$recipe"
 $va pretrained verify "$out"

@@ -39,10 +39,10 @@ def packed(hist_run, tmp_path_factory) -> dict[str, Path]:
     """The run packed in fp32 and in bf16, each then copied to another folder (the packs themselves removed)."""
     root = tmp_path_factory.mktemp("packed")
     out = {}
-    for precision in ("fp32", "bf16"):
-        pack(hist_run, root / f"pack-{precision}", precision)
-        out[precision] = Path(shutil.copytree(root / f"pack-{precision}", root / "moved" / precision))
-        shutil.rmtree(root / f"pack-{precision}")
+    for weights in ("fp32", "bf16"):
+        pack(hist_run, root / f"pack-{weights}", weights)
+        out[weights] = Path(shutil.copytree(root / f"pack-{weights}", root / "moved" / weights))
+        shutil.rmtree(root / f"pack-{weights}")
     return out
 
 
@@ -76,7 +76,7 @@ def test_a_packed_folder_holds_what_inference_needs_and_its_record(packed, hist_
     recipe = json.loads((folder / "recipe.json").read_text())
     assert recipe["run"]["method"] == "va-hist" and recipe["run"]["step"] == run_meta["step"] == 2
     assert recipe["run"]["seed"] == run_meta["training"]["seed"] and recipe["run"]["steps"] == 2
-    assert recipe["run"]["data"]["path"] == run_meta["data"]["path"] and recipe["precision"] == "fp32"
+    assert recipe["run"]["data"]["path"] == run_meta["data"]["path"] and recipe["weights"] == "fp32"
     listed = {name: {"bytes": (folder / name).stat().st_size,
                      "sha256": hashlib.sha256((folder / name).read_bytes()).hexdigest()} for name in files
               if name != "recipe.json"}

@@ -1,8 +1,8 @@
 """Packed runs: what inference needs of a trained run in one self-contained folder, and its check.
 
-``pack(run_dir, out, precision)`` writes into ``out``
+``pack(run_dir, out, weights)`` writes into ``out``
 
-    model.json, model.safetensors    the run's model: its tensors in float32 or, with ``bf16``, its parameters in
+    model.json, model.safetensors    the run's model: its tensors in float32 or, with ``weights="bf16"``, its parameters in
                                      bfloat16 (read back as float32, ``checkpoint.run_from``; the normaliser's
                                      buffers and the prior coefficients stay float32); ``swae`` names the two SWAE
                                      folders below relative to it, with the precision the codes were encoded in,
@@ -14,7 +14,7 @@
     recipe.sh                        the commands that made the run (``recipe``; absent without one)
     README.md                        what recipe.json says, for a person
     recipe.json                      (last) the run's training record, the commit of the checkout that packed
-                                     it, the machine, the precision, the size and each other file's bytes and
+                                     it, the machine, the weights dtype, the size and each other file's bytes and
                                      sha256
 
 and nothing of the training (trainer states, metrics, TensorBoard). Everything but README.md and recipe.json
@@ -48,7 +48,8 @@ from .checkpoint import load_run, run_folder, training_store
 FORMAT = "vertiadaptor.packed/1"
 RECIPE, README, RECIPE_SCRIPT = "recipe.json", "README.md", "recipe.sh"
 SWAE_FOLDERS = {"elevation": "swae-elevation", "semantic": "swae-semantic"}
-PRECISIONS = ("fp32", "bf16")
+WEIGHTS = ("fp32", "bf16")
+"""the dtypes a pack stores its weights in"""
 _PACKED_NAMES = {MODEL_META, MODEL_WEIGHTS, RECIPE, README, RECIPE_SCRIPT, *SWAE_FOLDERS.values()}
 
 
@@ -88,17 +89,17 @@ def _swae_sources(run, run_dir: Path) -> tuple[dict[str, Path], str] | None:
     if paths is None:
         raise InputError(f"the run's training store ({store}) does not say where the SWAE checkpoints of its codes "
                          f"{key} are; pack it where that store is", run_dir / MODEL_META)
-    for precision in PRECISIONS:
+    for precision in ("fp32", "bf16"):
         if TerrainEncoder(*paths, precision=precision).key == key:
             return dict(zip(SWAE_FOLDERS, paths)), precision
     raise InputError(f"the SWAE checkpoints {paths[0]} and {paths[1]} give other codes than the run's {key}",
                      run_dir / MODEL_META)
 
 
-def _packed_tensors(run, precision: str) -> dict[str, torch.Tensor]:
-    """The run's model tensors, its float32 parameters in bfloat16 with ``bf16``."""
+def _packed_tensors(run, weights: str) -> dict[str, torch.Tensor]:
+    """The run's model tensors, its float32 parameters in bfloat16 with ``weights == "bf16"``."""
     state = {k: v.detach().cpu().contiguous() for k, v in run.model.state_dict().items()}
-    if precision == "bf16":
+    if weights == "bf16":
         for name, _ in run.model.named_parameters():
             if state[name].dtype == torch.float32:
                 state[name] = state[name].to(torch.bfloat16)
@@ -118,11 +119,11 @@ def _check_out(out: Path) -> None:
                          "another --out", out)
 
 
-def pack(run_dir: str | Path, out: str | Path, precision: str = "fp32", recipe: str | Path | None = None) -> dict:
-    """Pack the run ``run_dir`` into ``out`` (module docstring) with its weights in ``precision`` (``fp32`` or
+def pack(run_dir: str | Path, out: str | Path, weights: str = "fp32", recipe: str | Path | None = None) -> dict:
+    """Pack the run ``run_dir`` into ``out`` (module docstring) with its weights stored in ``weights`` (``fp32`` or
     ``bf16``) and the commands of the file ``recipe``; returns recipe.json's content."""
-    if precision not in PRECISIONS:
-        raise InputError(f"unknown precision {precision!r} (fp32, bf16)")
+    if weights not in WEIGHTS:
+        raise InputError(f"unknown weights dtype {weights!r} (fp32, bf16)")
     run_dir, out = run_folder(run_dir), Path(out)
     run = load_run(run_dir)
     if "swae" in run.meta:
@@ -130,7 +131,7 @@ def pack(run_dir: str | Path, out: str | Path, precision: str = "fp32", recipe: 
     _check_out(out)
     sources = _swae_sources(run, run_dir)
     commands = None if recipe is None else read_text(recipe)
-    tensors = _packed_tensors(run, precision)
+    tensors = _packed_tensors(run, weights)
     digest = tensors_digest(tensors)
     data = dict(run.meta.get("data") or {})
     trained_on = data.pop("path", None)
@@ -141,7 +142,7 @@ def pack(run_dir: str | Path, out: str | Path, precision: str = "fp32", recipe: 
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
         write_tensors(staging / MODEL_WEIGHTS, tensors, {"step": str(run.step), "sha256": digest,
-                                                         "format": MODEL_FORMAT, "precision": precision})
+                                                         "format": MODEL_FORMAT, "weights": weights})
         write_json(staging / MODEL_META, meta)
         for modality, folder in ({} if sources is None else SWAE_FOLDERS).items():
             (staging / folder).mkdir()
@@ -149,7 +150,7 @@ def pack(run_dir: str | Path, out: str | Path, precision: str = "fp32", recipe: 
                 shutil.copyfile(sources[0][modality] / name, staging / folder / name)
         if commands is not None:
             write_text(staging / RECIPE_SCRIPT, commands)
-        record = _record(run, run_dir, precision, sources, trained_on, commands)
+        record = _record(run, run_dir, weights, sources, trained_on, commands)
         record["files"] = _files(staging, exclude=(README, RECIPE))
         write_text(staging / README, readme(record))
         record["files"] = _files(staging, exclude=(RECIPE,))
@@ -164,7 +165,7 @@ def pack(run_dir: str | Path, out: str | Path, precision: str = "fp32", recipe: 
     return record
 
 
-def _record(run, run_dir: Path, precision: str, sources, trained_on, commands: str | None) -> dict:
+def _record(run, run_dir: Path, weights: str, sources, trained_on, commands: str | None) -> dict:
     """recipe.json's content but the files: the run's training record, the commit, the machine."""
     training = run.meta.get("training") or {}
     return {"format": FORMAT, "run": {
@@ -173,7 +174,7 @@ def _record(run, run_dir: Path, precision: str, sources, trained_on, commands: s
         "data": {**(run.meta.get("data") or {}), "path": trained_on}, "sha256": run.meta.get("sha256"),
         "folder": str(run_dir.resolve())},
         "swae": None if sources is None else {m: str(p.resolve()) for m, p in sources[0].items()},
-        "precision": precision, **checkout_commit(), "machine": describe_machine(torch.device("cpu")),
+        "weights": weights, **checkout_commit(), "machine": describe_machine(torch.device("cpu")),
         "recipe": None if commands is None else RECIPE_SCRIPT, "rebuild": "make pretrained"}
 
 
@@ -191,7 +192,7 @@ def readme(record: dict) -> str:
     lines = [f"# Packed {run['method']} run", "",
              f"A `{run['method']}` model trained {run['step']} steps (seed {run['seed']}, {run['precision']}) on "
              f"{data.get('train_worlds')} training worlds of `{data.get('path')}` (codes {data.get('embeddings')}), "
-             f"packed with its weights in {record['precision']} together with the two SWAEs its terrain codes come "
+             f"packed with its weights in {record['weights']} together with the two SWAEs its terrain codes come "
              "from. Load it with `vertiadaptor.models.api.load(FOLDER)`; the shipped prior is "
              "`api.load(\"pretrained\")` and `vertiadaptor adapt --run pretrained`.", "",
              f"- commit: `{record['commit']}`{dirty}",

@@ -24,8 +24,8 @@ class PackCommand(OutputOptions):
     """run directory of `vertiadaptor train`"""
     out: Path
     """the packed folder to write (absent, empty or an earlier pack: it is replaced)"""
-    precision: Literal["fp32", "bf16"] = "fp32"
-    """the weights' precision in the folder (bf16: the parameters rounded to bfloat16, half the bytes; read back
+    weights: Literal["fp32", "bf16"] = "fp32"
+    """the dtype the weights are stored in (bf16: the parameters rounded to bfloat16, half the bytes; read back
     as float32)"""
     recipe: Path | None = None
     """a file of the commands that made the run, copied into OUT as recipe.sh"""
@@ -33,9 +33,9 @@ class PackCommand(OutputOptions):
 
 def run_pack(cmd: PackCommand) -> dict:
     check_output_path(cmd.out)
-    record = pack(cmd.run, cmd.out, cmd.precision, cmd.recipe)
+    record = pack(cmd.run, cmd.out, cmd.weights, cmd.recipe)
     return {"out": str(cmd.out), "method": record["run"]["method"], "step": record["run"]["step"],
-            "precision": record["precision"], "commit": record["commit"], "size_bytes": record["size_bytes"],
+            "weights": record["weights"], "commit": record["commit"], "size_bytes": record["size_bytes"],
             "files": len(record["files"])}
 
 
