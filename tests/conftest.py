@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -16,6 +17,9 @@ from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import generate_world
 from vertiadaptor.worlds.verti_bench import PACKAGED
+
+if os.environ.get("PYTEST_XDIST_WORKER"):  # `make test` runs one worker per core: one torch thread each
+    torch.set_num_threads(1)
 
 VERTI_BENCH = Path(__file__).resolve().parents[2] / "shared" / "verti_bench"
 
