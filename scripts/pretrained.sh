@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The recipe of the pretrained prior shipped in src/vertiadaptor/models/pretrained/ (`make pretrained` runs it):
-# family worlds driven by robots of the random family, two SWAEs (the demo preset's steps and precision), their
-# codes, a history-aware VA, packed for inference. Every step resumes (or redoes deterministically) what BUILD
-# already holds, so an interrupted build is run again; at the same commit on the same CPU kind the packed files
+# the demo preset's two SWAEs (`vertiadaptor demo --preset demo`, trained on its nominal robot's drives), family
+# worlds with hidden terrain driven by robots of the random family, their codes, a history-aware VA (`va-hist`,
+# the demo preset's model, 400 steps, fp32), packed for inference with fp32 weights. Every step resumes (or
+# redoes deterministically) what BUILD already holds, so an interrupted build is run again; at the same commit on the same CPU kind the packed files
 # but README.md and recipe.json come out byte for byte as shipped (`git diff --stat` shows it).
 #
 #   scripts/pretrained.sh [BUILD [OUT]]   BUILD: working folder (out/pretrained), OUT: the packed folder (the
@@ -19,11 +20,8 @@ $va worlds generate --out worlds --count 12 --kind mixed --size-m 48 --seed 500 
 $va collect --worlds worlds --out family.zarr --episodes-per-world 3 --seconds 40 --robot random --seed 7 \
     --start-margin-m 4 --no-progress
 $va dataset split family.zarr --test-fraction 0 --val-fraction 0.1
-$va embed train --data family.zarr --out swae-elevation --modality elevation --steps 800 --precision auto \
-    --no-progress
-$va embed train --data family.zarr --out swae-semantic --modality semantic --steps 1000 --precision auto \
-    --no-progress
-$va embed encode --data family.zarr --elevation swae-elevation --semantic swae-semantic --no-progress
+$va demo --preset demo --out demo --json > /dev/null
+$va embed encode --data family.zarr --elevation demo/swae-elevation --semantic demo/swae-semantic --no-progress
 $va train --method va-hist --data family.zarr --out runs/va-hist-s0 --preset demo --steps 400 --precision fp32 \
     --seed 0 --no-progress
 $va pretrained pack --run runs/va-hist-s0 --out "$out" --weights fp32 --recipe "$recipe"
