@@ -3,8 +3,9 @@
 # the demo preset's two SWAEs (`vertiadaptor demo --preset demo`, trained on its nominal robot's drives), family
 # worlds with hidden terrain driven by robots of the random family, their codes, a history-aware VA (`va-hist`,
 # the demo preset's model, 400 steps, fp32), packed for inference with fp32 weights. Every step resumes (or
-# redoes deterministically) what BUILD already holds, so an interrupted build is run again; at the same commit on the same CPU kind the packed files
-# but README.md and recipe.json come out byte for byte as shipped (`git diff --stat` shows it).
+# redoes deterministically) what BUILD already holds, so an interrupted build is run again; at the same commit
+# on the same CPU kind the packed files but README.md and recipe.json are meant to come out byte for byte as
+# shipped (`git diff --stat` shows whether they do).
 #
 #   scripts/pretrained.sh [BUILD [OUT]]   BUILD: working folder (out/pretrained), OUT: the packed folder (the
 #                                         shipped one); VERTIADAPTOR: the command (vertiadaptor)
