@@ -17,7 +17,7 @@ import sys
 
 from . import __version__
 from .commandline import Command, OutputOptions, emit, parse
-from .errors import VertiAdaptorError
+from .errors import InputError, VertiAdaptorError
 from .files import filesystem_error
 
 
@@ -67,8 +67,16 @@ def _did_you_mean(word: str, choices) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
+def _flag(field: str) -> str:
+    """The flag of a config field: ``steer_scale`` -> ``--steer-scale`` (config fields are flattened into flags)."""
+    return "--" + field.replace("_", "-")
+
+
 def _print_error(problem: object) -> None:
-    """``error: PROBLEM`` on stderr, one line (a message quoted from another library may span several)."""
+    """``error: PROBLEM`` on stderr, one line (a message quoted from another library may span several); the
+    config field an ``InputError`` names is called by its flag."""
+    if isinstance(problem, InputError) and problem.field is not None:
+        problem = problem.naming(_flag(problem.field))
     print("error: " + " ".join(str(problem).split()), file=sys.stderr)
 
 

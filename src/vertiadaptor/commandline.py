@@ -130,10 +130,22 @@ _AS_TYRO_MAKES_IT = object()
 _HELP_TEXT = tyro.constructors.ConstructorRegistry()
 
 
+def _from_flag_spec(kind: type) -> tyro.constructors.PrimitiveConstructorSpec:
+    """The spec of a typed flag value: a type with a ``from_flag(text)`` classmethod, which parses the flag's one
+    value (its errors reach the dispatcher as they are), and a ``spec`` attribute, the text it was parsed from
+    (``sim.robots.RobotChoice``). A config field of such a type is parsed once, when its flag is read."""
+    return tyro.constructors.PrimitiveConstructorSpec(
+        nargs=1, metavar="STR", instance_from_str=lambda args: kind.from_flag(args[0]),
+        is_instance=lambda instance: isinstance(instance, kind), str_from_instance=lambda instance: [instance.spec])
+
+
 @_HELP_TEXT.primitive_rule
 def _readable_help(type_info: tyro.constructors.PrimitiveTypeInfo):
     """tyro's spec of a type with help that reads right: an optional value's metavar without ``{None}|`` (``None``
-    is still accepted where a field's help gives it a meaning) and an empty sequence's default shown as none."""
+    is still accepted where a field's help gives it a meaning) and an empty sequence's default shown as none;
+    a typed flag value's by :func:`_from_flag_spec`."""
+    if isinstance(type_info.type, type) and hasattr(type_info.type, "from_flag"):
+        return _from_flag_spec(type_info.type)
     if _AS_TYRO_MAKES_IT in type_info.markers:
         return None
     spec = tyro.constructors.ConstructorRegistry.get_primitive_spec(tyro.constructors.PrimitiveTypeInfo.make(

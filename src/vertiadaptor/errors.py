@@ -10,12 +10,24 @@ class VertiAdaptorError(Exception):
 
 
 class InputError(VertiAdaptorError):
-    """Bad input file or value: the message names the file (if any) and the problem."""
+    """Bad input file or value: the message names the file (if any) and the problem. A problem with a config
+    field's value names the field (``field``) at its start (``steer_scale must be > 0``); the command line
+    names its flag there instead (:meth:`naming`)."""
 
-    def __init__(self, problem: str, path: str | Path | None = None):
+    def __init__(self, problem: str, path: str | Path | None = None, field: str | None = None):
         self.path = None if path is None else Path(path)
         self.problem = problem
-        super().__init__(f"{self.path}: {problem}" if self.path is not None else problem)
+        self.field = field
+        super().__init__(self._line(problem))
+
+    def _line(self, problem: str) -> str:
+        return f"{self.path}: {problem}" if self.path is not None else problem
+
+    def naming(self, name: str) -> str:
+        """The message with the field at the problem's start called ``name`` (a flag, ``--steer-scale``)."""
+        if self.field is None or not self.problem.startswith(self.field):
+            return str(self)
+        return self._line(name + self.problem[len(self.field):])
 
 
 class ConfigError(InputError, ValueError):

@@ -21,9 +21,10 @@ _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _ITEM = re.compile(rf"^\s*([a-z_][a-z0-9_]*)\s*=\s*({_NUMBER})(?:\s*-\s*({_NUMBER}))?\s*$")
 
 
-def parse_ranges(text: str, defaults: Ranges, what: str) -> Ranges:
-    """``defaults`` with the ranges ``text`` names replaced; InputError naming ``what`` on an unknown
-    name, a malformed item, a non-finite bound or LOW > HIGH."""
+def parse_ranges(text: str, defaults: Ranges, what: str, field: str | None = None) -> Ranges:
+    """``defaults`` with the ranges ``text`` names replaced; InputError naming ``what`` (of the config field
+    ``field``, when given: ``errors.InputError``) on an unknown name, a malformed item, a non-finite bound or
+    LOW > HIGH."""
     out = dict(defaults)
     if not text.strip():
         return out
@@ -31,14 +32,14 @@ def parse_ranges(text: str, defaults: Ranges, what: str) -> Ranges:
     for item in text.split(","):
         m = _ITEM.match(item)
         if m is None:
-            raise InputError(f"{what}: {item.strip()!r} is not NAME=LOW-HIGH or NAME=VALUE")
+            raise InputError(f"{what}: {item.strip()!r} is not NAME=LOW-HIGH or NAME=VALUE", field=field)
         name, low, high = m.group(1), float(m.group(2)), float(m.group(3) if m.group(3) else m.group(2))
         if name not in defaults:
-            raise InputError(f"{what}: unknown parameter {name!r}; known: {', '.join(sorted(defaults))}")
+            raise InputError(f"{what}: unknown parameter {name!r}; known: {', '.join(sorted(defaults))}", field=field)
         if name in seen:
-            raise InputError(f"{what}: {name!r} is given twice")
+            raise InputError(f"{what}: {name!r} is given twice", field=field)
         if not (math.isfinite(low) and math.isfinite(high)) or low > high:
-            raise InputError(f"{what}: {name} range {low:g}-{high:g} must be finite with LOW <= HIGH")
+            raise InputError(f"{what}: {name} range {low:g}-{high:g} must be finite with LOW <= HIGH", field=field)
         seen.add(name)
         out[name] = (low, high)
     return out

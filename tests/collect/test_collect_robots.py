@@ -10,7 +10,7 @@ from vertiadaptor.collect.collector import CollectConfig, collect, plan_episodes
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.errors import InputError
 from vertiadaptor.parallel import LocalExecutor
-from vertiadaptor.sim.robots import named_robots, robot_from_mapping
+from vertiadaptor.sim.robots import named_robots, parse_robot, robot_from_mapping
 from vertiadaptor.worlds import World, generate_world
 
 CFG = dict(episodes_per_world=2, seconds=2.0, seed=3, start_margin_m=4.0)
@@ -32,7 +32,7 @@ def test_the_named_robot_drives_and_is_recorded(world_dir, tmp_path):
     stores = {}
     for robot in ("nominal", "target"):
         stores[robot] = store = DatasetStore(tmp_path / f"{robot}.zarr", create=True)
-        list(collect(store, _worlds(world_dir), CollectConfig(**CFG, robot=robot), LocalExecutor(1)))
+        list(collect(store, _worlds(world_dir), CollectConfig(**CFG, robot=parse_robot(robot)), LocalExecutor(1)))
     target = stores["target"]
     assert target.info()["robots"] == {"target": 4}
     for eid, attrs in target.episode_attrs().items():
@@ -46,15 +46,15 @@ def test_the_family_draws_one_robot_per_world():
     worlds = [(Path(f"/w/{k}.world.npz"), w) for k, w in
               (("a", generate_world("low", "rigid", 1, size_m=20.0)),
                ("b", generate_world("low", "rigid", 2, size_m=20.0)))]
-    tasks = plan_episodes(worlds, CollectConfig(**CFG, robot="random"))
+    tasks = plan_episodes(worlds, CollectConfig(**CFG, robot=parse_robot("random")))
     by_world = {}
     for t in tasks:
         by_world.setdefault(t.world_hash, []).append(t.robot)
     assert len(by_world) == 2
     a, b = by_world.values()
     assert a[0] == a[1] and b[0] == b[1] and a[0] != b[0]
-    assert tasks == plan_episodes(worlds, CollectConfig(**CFG, robot="random"))
-    again = plan_episodes(worlds, CollectConfig(**{**CFG, "seed": 4}, robot="random"))
+    assert tasks == plan_episodes(worlds, CollectConfig(**CFG, robot=parse_robot("random")))
+    again = plan_episodes(worlds, CollectConfig(**{**CFG, "seed": 4}, robot=parse_robot("random")))
     assert again[0].robot != tasks[0].robot
 
 
@@ -68,8 +68,11 @@ def test_a_resume_with_another_robot_is_refused(world_dir, tmp_path, capsys):
     assert "robot" in capsys.readouterr().err
 
 
-def test_an_unknown_robot_is_refused_at_parse_time():
-    with pytest.raises(InputError, match="not a named robot"):
+def test_an_unknown_robot_is_refused_at_parse_time(world_dir, tmp_path, capsys):
+    assert main(["collect", "--worlds", str(world_dir), "--out", str(tmp_path / "ds.zarr"), "--robot", "tank"]) == 2
+    assert capsys.readouterr().err.startswith("error: --robot: 'tank' is not a named robot")
+    assert not (tmp_path / "ds.zarr").exists()
+    with pytest.raises(TypeError, match="RobotChoice"):  # the library takes the parsed robot only
         CollectConfig(robot="tank")
 
 

@@ -60,7 +60,7 @@ def test_world():
 @pytest.fixture(scope="module")
 def calibrated(calibration_worlds):
     """The calibration worlds' own route set (graded with their terciles)."""
-    return build_route_set(calibration_worlds, "nominal", 2, SMALL, GradeConfig(), calibrate_on=calibration_worlds)
+    return build_route_set(calibration_worlds, parse_robot("nominal"), 2, SMALL, GradeConfig(), calibrate_on=calibration_worlds)
 
 
 def test_a_certified_route_replays_to_its_goal(flat_world):
@@ -147,18 +147,18 @@ def test_thresholds_are_the_calibration_terciles_and_test_worlds_never_move_them
     assert [r["grade"]["level"] for w in calibrated["worlds"] for r in w["routes"]] == \
         ["low" if s < q[0] else "medium" if s < q[1] else "high" for s in scores
          for q in [calibrated["grading"]["thresholds"]]]
-    graded = build_route_set([test_world], "nominal", 2, SMALL, GradeConfig(), calibrate_on=calibration_worlds)
+    graded = build_route_set([test_world], parse_robot("nominal"), 2, SMALL, GradeConfig(), calibrate_on=calibration_worlds)
     assert graded["grading"] == calibrated["grading"]  # the same thresholds, whatever the test world's scores
     write_json(tmp_path / "cal.json", calibrated)
-    reused = build_route_set([test_world], "nominal", 1, SMALL, GradeConfig(), thresholds_from=tmp_path / "cal.json")
+    reused = build_route_set([test_world], parse_robot("nominal"), 1, SMALL, GradeConfig(), thresholds_from=tmp_path / "cal.json")
     assert reused["grading"]["thresholds"] == calibrated["grading"]["thresholds"]
     assert reused["grading"]["calibration"]["route_set"] == calibrated["hash"]
     assert reused["worlds"][0]["routes"][0] == graded["worlds"][0]["routes"][0]
     with pytest.raises(InputError, match="grading.config"):
-        build_route_set([test_world], "nominal", 3, SMALL, GradeConfig(softness_deg=1.0),
+        build_route_set([test_world], parse_robot("nominal"), 3, SMALL, GradeConfig(softness_deg=1.0),
                         thresholds_from=tmp_path / "cal.json")
     with pytest.raises(ConfigError, match="--calibrate-on"):
-        build_route_set([test_world], "nominal", 3, SMALL, GradeConfig())
+        build_route_set([test_world], parse_robot("nominal"), 3, SMALL, GradeConfig())
 
 
 def test_the_route_set_file_round_trips_and_a_damaged_one_names_its_field(calibrated, calibration_worlds, tmp_path):
@@ -258,7 +258,7 @@ def test_the_benchmark_drives_exactly_the_route_sets_routes(calibrated, calibrat
                       RouteTerrain(None, FieldSettings()), tmp_path / "out",
                       dataclasses.replace(config, route_set=other), {"case": 1})
     with pytest.raises(InputError, match="certified for robot nominal, --robot target"):
-        BenchmarkConfig(robot="target", route_set=route_set)
+        BenchmarkConfig(robot=parse_robot("target"), route_set=route_set)
     assert parse_robot("nominal").describe()["robot"]["name"] == "nominal"
 
 
@@ -270,7 +270,7 @@ def test_the_shipped_route_sets_are_of_the_packaged_unseen_verti_bench_worlds(ro
     assert data["grading"]["thresholds"] == calibration["grading"]["thresholds"]
     assert data["grading"]["calibration"]["route_set"] == calibration["hash"]
     assert {w["name"] for w in calibration["worlds"]}.isdisjoint(route_set.worlds)
-    BenchmarkConfig(robot=robot, route_set=route_set)  # certified for this robot
+    BenchmarkConfig(robot=parse_robot(robot), route_set=route_set)  # certified for this robot
 
 
 @pytest.mark.slow

@@ -16,6 +16,7 @@ from vertiadaptor.navigate.methods import bicycle_method, privileged_method
 from vertiadaptor.navigate.route_set import GradeConfig, build_route_set, load_route_set
 from vertiadaptor.navigate.terrain import FieldSettings, RouteTerrain
 from vertiadaptor.navigate.trial import TrialConfig
+from vertiadaptor.sim.robots import parse_robot
 
 SMALL = CertifyConfig(length_m=4.0, goal_radius_m=1.0, margin_m=2.5, candidates=3, drive_s=10.0, path_stride=3)
 """4 m routes on a 16 m world: a candidate is ~30 control steps"""
@@ -36,7 +37,7 @@ def route_file(tmp_path_factory, flat_world):
     world = flat_world(16.0, name="flat-16", level="low")
     (folder / "worlds").mkdir()
     world.save(folder / "worlds" / world.name)
-    write_json(folder / "routes.json", build_route_set([world], "nominal", 2, SMALL, GradeConfig(),
+    write_json(folder / "routes.json", build_route_set([world], parse_robot("nominal"), 2, SMALL, GradeConfig(),
                                                        calibrate_on=[world]))
     return world, folder
 

@@ -15,6 +15,7 @@ from vertiadaptor.sim.vehicle import VehicleConfig, ackermann
 from vertiadaptor.worlds.synthetic import plane_world
 
 NOMINAL = VehicleConfig()
+PLANE = plane_world(20.0, 0.1)
 
 
 def const(steer, speed):
@@ -89,7 +90,7 @@ def test_target_lies_outside_the_family_and_nominal_inside():
 @pytest.mark.parametrize("suffix", [".json", ".toml"])
 @pytest.mark.parametrize("spec", ["nominal", "target", "random"])
 def test_robot_file_round_trip(tmp_path, suffix, spec):
-    robot = parse_robot(spec).for_world("file")  # the draw has a finite free speed, the named robots none
+    robot = parse_robot(spec).for_world(PLANE, 0)  # the draw has a finite free speed, the named robots none
     record = robot_record(robot)
     path = tmp_path / f"robot{suffix}"
     path.write_text(json.dumps(record) if suffix == ".json" else to_toml(record))
@@ -145,12 +146,12 @@ def test_robot_from_mapping_refuses_a_non_table():
 
 # ---- the family ------------------------------------------------------------
 
-def test_family_draw_is_deterministic_per_key_and_inside_its_ranges():
+def test_family_draw_is_deterministic_per_seed_and_inside_its_ranges():
     assert set(family_values(NOMINAL)) == set(FAMILY_RANGES)
     family = parse_robot("random")
-    robots = [family.for_world(f"world-{k}") for k in range(60)]
-    assert [family.for_world(f"world-{k}") for k in range(60)] == robots
-    assert parse_robot("random").for_world("world-0") == robots[0]
+    robots = [family.for_world(PLANE, k) for k in range(60)]
+    assert [family.for_world(PLANE, k) for k in range(60)] == robots
+    assert parse_robot("random").for_world(PLANE, 0) == robots[0]
     assert len({dataclasses.replace(r, name="") for r in robots}) == len(robots)
     assert len({r.name for r in robots}) == len(robots)
     for robot in robots:
@@ -165,7 +166,7 @@ def test_family_draw_is_deterministic_per_key_and_inside_its_ranges():
 
 def test_family_ranges_fix_parameters():
     family = parse_robot("random:latency=1,friction=0.8")
-    robots = [family.for_world(str(k)) for k in range(20)]
+    robots = [family.for_world(PLANE, k) for k in range(20)]
     assert {r.latency_steps for r in robots} == {1}
     assert {r.tyre_friction_scale for r in robots} == {0.8}
     assert len({r.chassis_mass_kg for r in robots}) == 20  # the rest still drawn

@@ -10,6 +10,7 @@ from vertiadaptor.cli import main
 from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.sim import IdentificationExploration
 from vertiadaptor.sim.commands import DriveCommand, DriveConfig, run_drive
+from vertiadaptor.sim.robots import parse_robot
 from vertiadaptor.worlds.synthetic import plane_world
 
 
@@ -68,7 +69,7 @@ def test_start_outside_world_is_input_error(world_file):
 def test_robot_flag_drives_the_named_robot_and_records_it(world_file, tmp_path):
     def run(robot):
         return run_drive(DriveCommand(world=world_file, drive=DriveConfig(
-            seconds=3.0, policy="constant", speed=1.0, start_x=-3.0, start_y=0.0, start_yaw=0.0, robot=robot)))
+            seconds=3.0, policy="constant", speed=1.0, start_x=-3.0, start_y=0.0, start_yaw=0.0, robot=parse_robot(robot))))
 
     nominal, target = run("nominal"), run("target")
     assert nominal["robot"]["name"] == "nominal" and target["robot"]["name"] == "target"

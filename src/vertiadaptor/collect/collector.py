@@ -33,7 +33,7 @@ from ..files import check_name
 from ..frames import wrap_angle
 from ..sim import SimConfig, Simulator, drive
 from ..sim.exploration import EXPLORATIONS
-from ..sim.robots import parse_robot, robot_from_mapping, robot_record
+from ..sim.robots import NOMINAL, RobotChoice, robot_from_mapping, robot_record
 from ..worlds.world import World
 
 START_RULE = 2
@@ -73,29 +73,35 @@ class CollectConfig:
     start_heading_cone_deg: float = 90.0
     """the start heading lies within this angle (deg) of the direction to the world centre (180: any heading),
     so that a drive leaves the map less often"""
-    robot: str = "nominal"
-    """the robot that drives: a name (nominal, target), a .json / .toml robot file, or random[:RANGES] (one
-    draw per world, seeded by --seed and the world); recorded with every episode, never a model input"""
+    robot: RobotChoice = NOMINAL
+    """the robot that drives (``sim.robots.parse_robot``): a name (nominal, target), a .json / .toml robot file,
+    or random[:RANGES] (one draw per world, seeded by the collection's seed and the world); recorded with every
+    episode, never a model input"""
     policy: Literal["sinusoid", "identification"] = "sinusoid"
     """the exploration: sinusoid (the paper's, one frequency a channel) or identification (chirps, steps and sums
     of sines over 0.1-2.5 Hz in every drive; docs/data.md); recorded with every episode's drawn parameters"""
 
     def __post_init__(self):
-        parse_robot(self.robot)
+        if not isinstance(self.robot, RobotChoice):
+            raise TypeError(f"robot must be a sim.robots.RobotChoice (parse_robot), got {self.robot!r}")
         if self.policy not in EXPLORATIONS:
-            raise ConfigError(f"--policy must be one of {', '.join(EXPLORATIONS)}, got {self.policy!r}")
+            raise ConfigError(f"policy must be one of {', '.join(EXPLORATIONS)}, got {self.policy!r}", field="policy")
         if self.episodes_per_world < 1:
-            raise ConfigError(f"--episodes-per-world must be >= 1, got {self.episodes_per_world}")
+            raise ConfigError(f"episodes_per_world must be >= 1, got {self.episodes_per_world}",
+                              field="episodes_per_world")
         if not (math.isfinite(self.seconds) and self.seconds > 0):
-            raise ConfigError(f"--seconds must be a positive number, got {self.seconds}")
+            raise ConfigError(f"seconds must be a positive number, got {self.seconds}", field="seconds")
         if not (math.isfinite(self.start_margin_m) and self.start_margin_m >= 0):
-            raise ConfigError(f"--start-margin-m must be >= 0, got {self.start_margin_m}")
+            raise ConfigError(f"start_margin_m must be >= 0, got {self.start_margin_m}", field="start_margin_m")
         if self.episodes_per_task < 1:
-            raise ConfigError(f"--episodes-per-task must be >= 1, got {self.episodes_per_task}")
+            raise ConfigError(f"episodes_per_task must be >= 1, got {self.episodes_per_task}",
+                              field="episodes_per_task")
         if not (math.isfinite(self.max_start_slope_deg) and 0 < self.max_start_slope_deg <= 90):
-            raise ConfigError(f"--max-start-slope-deg must lie in (0, 90], got {self.max_start_slope_deg}")
+            raise ConfigError(f"max_start_slope_deg must lie in (0, 90], got {self.max_start_slope_deg}",
+                              field="max_start_slope_deg")
         if not (math.isfinite(self.start_heading_cone_deg) and 0 <= self.start_heading_cone_deg <= 180):
-            raise ConfigError(f"--start-heading-cone-deg must lie in [0, 180], got {self.start_heading_cone_deg}")
+            raise ConfigError(f"start_heading_cone_deg must lie in [0, 180], got {self.start_heading_cone_deg}",
+                              field="start_heading_cone_deg")
 
 
 @dataclass(frozen=True)
@@ -161,10 +167,9 @@ def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig) -> list[
     """Every episode of the collection, in world order (deterministic: a pure function of the worlds and
     ``cfg``; starts by :func:`plan_start`)."""
     tasks = []
-    choice = parse_robot(cfg.robot)
     for path, world in worlds:
         key = world.content_hash()
-        robot = robot_record(choice.for_world(f"{cfg.seed}/{key}"))
+        robot = robot_record(cfg.robot.for_world(world, cfg.seed))
         for k in range(cfg.episodes_per_world):
             seed = episode_seed(cfg.seed, key, k)
             start = plan_start(world, cfg, np.random.default_rng([seed, 1]))

@@ -16,7 +16,6 @@ from ..files import check_output_path
 from ..parallel import make_executor
 from ..progress import Progress
 from ..resume import check_same
-from ..sim.robots import parse_robot
 from ..worlds.world import SUFFIX, World
 from .collector import START_RULE, CollectConfig, collect
 
@@ -68,7 +67,7 @@ def run_collect(cmd: CollectCommand) -> dict:
     cfg = cmd.collect
     executor = make_executor(cmd.executor, cmd.workers, cmd.ray_address)
     plan = {"start_rule": START_RULE, **{k: getattr(cfg, k) for k in RESUME_KEYS},
-            "robot": parse_robot(cfg.robot).describe()}
+            "robot": cfg.robot.describe()}
     store = DatasetStore(cmd.out, create=True, attrs={"collect": plan})
     if store.episode_ids() and not store.attrs.get("collect"):
         raise InputError("holds episodes that `vertiadaptor collect` did not drive (an imported log?): simulated "

@@ -32,6 +32,7 @@ from ..models.registry import get_method
 from ..navigate import commands as navigate
 from ..navigate.benchmark import merge_navigation
 from ..report import commands as report
+from ..sim.robots import parse_robot
 from ..worlds import commands as worlds
 from ..worlds.world import LEVELS
 from .pipeline import Stage
@@ -136,7 +137,7 @@ class PresetStages:
         """Exploration of every world into ``data`` (default the dataset) by ``robot`` (default the preset's)."""
         folders = [self.out / "worlds"] + ([self.out / "worlds_vb"] if self._imported_names() else [])
         plan = CollectConfig(episodes_per_world=self.preset.episodes_per_world, seconds=self.preset.episode_s,
-                             robot=robot or self.preset.robot)
+                             robot=parse_robot(robot or self.preset.robot))
         return {f.name: collect.run_collect(collect.CollectCommand(worlds=f, out=data or self.data, collect=plan,
                                                                    workers=self.workers, progress=False))
                 for f in folders}
@@ -279,7 +280,7 @@ class PresetStages:
             common = dict(worlds=drive, levels=",".join(p.navigation_levels), trials=p.navigation_trials,
                           elevation=self.swae_dir("elevation"), semantic=self.swae_dir("semantic"), out=out,
                           trial=p.navigation.trial, routes=p.navigation.routes, mppi=p.navigation.mppi,
-                          guidance=p.navigation.guidance, robot=robot,
+                          guidance=p.navigation.guidance, robot=parse_robot(robot),
                           workers=self.train_workers, progress=False, fields=self.navigation / "fields")
             results[robot] = {
                 "va": navigate.run_navigate(navigate.NavigateCommand(

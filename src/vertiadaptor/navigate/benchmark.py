@@ -33,7 +33,7 @@ from ..files import atomic_write, read_json, write_json
 from ..models.predictor import Predictor
 from ..progress import Progress
 from ..resume import check_same
-from ..sim.robots import parse_robot
+from ..sim.robots import NOMINAL, RobotChoice
 from ..sim.simulator import SimConfig, Simulator, Trajectory
 from ..worlds.world import LEVELS, World
 from .budget import size_samples
@@ -65,7 +65,7 @@ class BenchmarkConfig:
     field: FieldSettings = dataclasses.field(default_factory=FieldSettings)
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
     """the simulator (its stuck, rollover and edge rules end a trial)"""
-    robot: str = "nominal"
+    robot: RobotChoice = NOMINAL
     """the robot that drives (``sim.robots.parse_robot``: a name, a file or random[:RANGES], one draw per world)"""
     guidance: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)
     """the global path the planner follows (none by default: straight for the goal)"""
@@ -74,15 +74,18 @@ class BenchmarkConfig:
     ``robot``; its hash joins every trial's settings"""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.robot, RobotChoice):
+            raise TypeError(f"robot must be a sim.robots.RobotChoice (parse_robot), got {self.robot!r}")
         if self.trials < 1:
-            raise ConfigError(f"--trials must be >= 1, got {self.trials}")
+            raise ConfigError(f"trials must be >= 1, got {self.trials}", field="trials")
         unknown = [lv for lv in self.levels if lv not in LEVELS]
         if unknown or not self.levels:
-            raise ConfigError(f"--levels: unknown or no level {unknown} (choose from {', '.join(LEVELS)})")
-        robot = parse_robot(self.robot).describe()
+            raise ConfigError(f"levels: unknown or no level {unknown} (choose from {', '.join(LEVELS)})",
+                              field="levels")
+        robot = self.robot.describe()
         if self.route_set is not None and json.loads(json.dumps(robot)) != self.route_set.robot:
-            raise InputError(f"certified for robot {_robot_label(self.route_set.robot)}, --robot {self.robot} drives "
-                             f"{_robot_label(robot)}", self.route_set.path)
+            raise InputError(f"certified for robot {_robot_label(self.route_set.robot)}, --robot {self.robot.spec} "
+                             f"drives {_robot_label(robot)}", self.route_set.path)
 
     def routes_of(self, world: World) -> list[Route]:
         """The ``trials`` routes of ``world``: the route set's (checked against the world's content hash) when one is
@@ -93,8 +96,7 @@ class BenchmarkConfig:
 
     def sim_for(self, world: World) -> SimConfig:
         """The simulator settings with the robot that drives ``world``."""
-        robot = parse_robot(self.robot).for_world(f"{world.seed}/{world.content_hash()}")
-        return dataclasses.replace(self.sim, vehicle=robot)
+        return dataclasses.replace(self.sim, vehicle=self.robot.for_world(world, world.seed))
 
 
 def _robot_label(described: dict) -> str:

@@ -20,7 +20,7 @@ from ..models.rls import RLSConfig
 from ..parallel import make_executor, single_torch_thread
 from ..plan import MPPI, MPPIConfig, RecoveringPlanner, RecoveryConfig
 from ..progress import Progress
-from ..sim.robots import parse_robot
+from ..sim.robots import NOMINAL, RobotChoice
 from ..worlds.world import World, load_worlds
 from .benchmark import (BenchmarkConfig, PlannerFactory, chosen_worlds, run_benchmark, run_route, size_budgets,
                         trial_path)
@@ -75,7 +75,7 @@ class NavigateCommand(LongOptions):
     """Ray cluster address (executor ray)"""
     device: str = "cpu"
     """device of the models and the planner: auto, cpu, cuda, cuda:N"""
-    robot: str = "nominal"
+    robot: RobotChoice = NOMINAL
     """the robot that drives: a name (nominal, target), a .json / .toml robot file, or random[:RANGES] (one
     draw per world); see docs/simulator.md"""
     route_set: Path | None = None
@@ -211,7 +211,7 @@ def _benchmark_inputs(cmd: NavigateCommand) -> tuple[list[World], list[NavMethod
                 "field": dataclasses.asdict(cmd.field), "mppi": dataclasses.asdict(cmd.mppi),
                 "guidance": dataclasses.asdict(cmd.guidance),
                 "recovery": dataclasses.asdict(RecoveryConfig()) if cmd.recovery else None,
-                "encoder": None if encoder is None else encoder.key, "robot": parse_robot(cmd.robot).describe()}
+                "encoder": None if encoder is None else encoder.key, "robot": cmd.robot.describe()}
     terrain = RouteTerrain(encoder, cmd.field, cmd.fields or cmd.out / "fields", device)
 
     def make_planner(predictor, codes, bounds, samples: int | None = None):

@@ -35,7 +35,7 @@ from .. import validate
 from ..errors import ConfigError, InputError
 from ..files import read_json
 from ..progress import Progress
-from ..sim.robots import RobotChoice, parse_robot
+from ..sim.robots import RobotChoice
 from ..worlds.classes import Hardness
 from ..worlds.world import LEVELS, World
 from .certify import CertifyConfig, certified_route, certify_world
@@ -208,7 +208,7 @@ def load_route_set(path: str | Path) -> RouteSet:
 def _graded_entry(world: World, robot: RobotChoice, certify: CertifyConfig, grade: GradeConfig, count: int) -> dict:
     """``certify.certify_world`` of ``world`` (the robot ``robot`` gives it) with each certificate's grade features
     and score (no level yet)."""
-    entry = certify_world(world, robot.for_world(f"{world.seed}/{world.content_hash()}"), certify, count)
+    entry = certify_world(world, robot.for_world(world, world.seed), certify, count)
     maps = TerrainMaps(world, grade)
     entry["graded"] = [maps.grade(np.array(c["path"])[:, :2]) for c in entry["certificates"]]
     return entry
@@ -224,18 +224,17 @@ def _calibration_from(path: Path, grade: GradeConfig) -> tuple[list[float], dict
     return list(data["grading"]["thresholds"]), {**data["grading"]["calibration"], "route_set": data["hash"]}
 
 
-def build_route_set(worlds: list[World], robot: str, count: int, certify: CertifyConfig, grade: GradeConfig,
+def build_route_set(worlds: list[World], robot: RobotChoice, count: int, certify: CertifyConfig, grade: GradeConfig,
                     calibrate_on: list[World] | None = None, thresholds_from: Path | None = None,
                     progress: Progress | None = None) -> dict:
-    """The route-set content (module docstring) of ``worlds`` for ``robot`` (``--robot``: a name, file or
-    random[:RANGES], one draw a world as the benchmark draws it): up to ``count`` certified routes a world,
+    """The route-set content (module docstring) of ``worlds`` for ``robot`` (``sim.robots.parse_robot``: a name,
+    file or random[:RANGES], one draw a world as the benchmark draws it): up to ``count`` certified routes a world,
     graded with the terciles of the routes certified on ``calibrate_on`` (a world also among ``worlds`` is
     certified once) or the thresholds of the route-set file ``thresholds_from``."""
     if (calibrate_on is None) == (thresholds_from is None):
         raise ConfigError("give the grade thresholds' source: --calibrate-on TRAIN_WORLDS or --thresholds ROUTES.json")
     if count < 1:
-        raise ConfigError(f"--routes-per-world must be >= 1, got {count}")
-    choice = parse_robot(robot)
+        raise ConfigError(f"routes_per_world must be >= 1, got {count}", field="routes_per_world")
     progress = progress or Progress("routes", "world", enabled=False)
     progress.start(len(worlds) + len(calibrate_on or []))
     done: dict[str, dict] = {}
@@ -243,7 +242,7 @@ def build_route_set(worlds: list[World], robot: str, count: int, certify: Certif
     def entry_of(world: World) -> dict:
         key = world.content_hash()
         if key not in done:
-            done[key] = _graded_entry(world, choice, certify, grade, count)
+            done[key] = _graded_entry(world, robot, certify, grade, count)
             progress.note(f"{world.name}: {done[key]['certified']} of {done[key]['candidates']} candidates certified")
         progress.advance(1)
         return done[key]
@@ -265,7 +264,7 @@ def build_route_set(worlds: list[World], robot: str, count: int, certify: Certif
         listed.append({**{k: entry[k] for k in ("name", "content_hash", "level", "candidates", "certified",
                                                 "rejected")}, "routes": routes})
     progress.close()
-    body = {"schema": SCHEMA, "robot": choice.describe(), "certify": dataclasses.asdict(certify),
+    body = {"schema": SCHEMA, "robot": robot.describe(), "certify": dataclasses.asdict(certify),
             "grading": {"config": dataclasses.asdict(grade), "thresholds": cuts, "calibration": calibration},
             "worlds": listed}
     return {**body, "hash": content_hash(body)}

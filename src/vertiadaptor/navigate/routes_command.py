@@ -12,6 +12,7 @@ import tyro
 from ..commandline import Command, OutputOptions
 from ..files import check_output_path, write_json
 from ..progress import Progress
+from ..sim.robots import NOMINAL, RobotChoice
 from ..worlds.world import load_worlds
 from .certify import CertifyConfig
 from .route_set import GradeConfig, build_route_set
@@ -27,7 +28,7 @@ class CertifyCommand(OutputOptions):
     """directory of *.world.npz worlds whose routes are certified"""
     out: Path
     """the route-set file to write (.json)"""
-    robot: str = "nominal"
+    robot: RobotChoice = NOMINAL
     """the robot that drives: a name (nominal, target), a .json / .toml robot file, or random[:RANGES] (one draw
     per world, as navigate draws it)"""
     routes_per_world: int = 5

@@ -16,7 +16,7 @@ from ..errors import ConfigError
 from ..files import FIGURE_SUFFIXES, check_output_path
 from ..worlds.world import World, resolve_world
 from .exploration import EXPLORATIONS, ConstantPolicy, IdentificationExploration, SinusoidExploration
-from .robots import parse_robot, robot_record
+from .robots import NOMINAL, RobotChoice, robot_record
 from .simulator import SimConfig, Simulator, drive
 
 
@@ -47,7 +47,7 @@ class DriveConfig:
     """seconds the vehicle settles on its suspension before driving"""
     cone: Literal["elliptic", "pyramidal"] = "elliptic"
     """friction cone: elliptic (accurate) or pyramidal (faster, approximate)"""
-    robot: str = "nominal"
+    robot: RobotChoice = NOMINAL
     """the robot: a name (nominal, target), a .json / .toml file of VehicleConfig fields, or random[:RANGES]
     (one draw seeded by --seed and the world); see docs/simulator.md"""
 
@@ -59,7 +59,6 @@ class DriveConfig:
         if not (math.isfinite(self.speed) and math.isfinite(self.steer)):
             raise ConfigError("--speed and --steer must be finite numbers")
         validate.seed(self.seed, "--seed")
-        parse_robot(self.robot)
 
     def make_policy(self) -> SinusoidExploration | IdentificationExploration | ConstantPolicy:
         if self.policy in EXPLORATIONS:
@@ -102,7 +101,7 @@ def run_drive(cmd: DriveCommand) -> dict:
     world = World.load(resolve_world(cmd.world))
     policy = cfg.make_policy()
     start = cfg.start(world)
-    robot = parse_robot(cfg.robot).for_world(f"{cfg.seed}/{world.content_hash()}")
+    robot = cfg.robot.for_world(world, cfg.seed)
     sim = Simulator(world, SimConfig(settle_s=cfg.settle_s, cone=cfg.cone, vehicle=robot))
     traj = drive(world, policy, cfg.seconds, start=start, sim=sim,
                  record_state=cmd.frames is not None or cmd.video is not None, noise_seed=cfg.seed)
@@ -124,7 +123,7 @@ def run_drive(cmd: DriveCommand) -> dict:
             result["frames"] = str(save_frame_strip(frames, cmd.frames))
         if cmd.video is not None:
             result["video"] = str(save_video(frames, cmd.video, fps=1.0 / sim.config.control_dt_s))
-    result["config"] = {"world": str(cmd.world), **asdict(cfg)}
+    result["config"] = {"world": str(cmd.world), **asdict(cfg), "robot": cfg.robot.spec}
     return result
 
 

@@ -24,6 +24,7 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +32,9 @@ from .. import validate
 from ..errors import InputError
 from ..ranges import Ranges, draw, format_ranges, parse_ranges
 from .vehicle import VehicleConfig
+
+if TYPE_CHECKING:
+    from ..worlds.world import World
 
 ROBOTS_FILE = Path(__file__).with_name("robots.toml")
 RANDOM = "random"
@@ -120,12 +124,12 @@ def load_robot_file(path: str | Path) -> VehicleConfig:
 
 def family_robot(x: dict[str, float], name: str) -> VehicleConfig:
     """The family's robot of the parameters ``x`` (one value for each name of :data:`FAMILY_RANGES`);
-    InputError naming ``--robot random`` and the parameter outside its physical range."""
+    InputError of the field ``robot`` naming the parameter outside its physical range."""
     nominal = VehicleConfig()
     unsprung = nominal.total_mass_kg - nominal.chassis_mass_kg
     if x["mass"] <= unsprung:
-        raise InputError(f"--robot random: mass {x['mass']:g} kg leaves nothing for the chassis "
-                         f"(corners and wheels weigh {unsprung:g} kg)")
+        raise InputError(f"robot random: mass {x['mass']:g} kg leaves nothing for the chassis "
+                         f"(corners and wheels weigh {unsprung:g} kg)", field="robot")
     try:
         return VehicleConfig(
             name=name, chassis_mass_kg=x["mass"] - unsprung,
@@ -135,7 +139,7 @@ def family_robot(x: dict[str, float], name: str) -> VehicleConfig:
             steer_lag_s=x["lag"], latency_steps=int(round(x["latency"])), pose_noise_m=x["pose_noise"],
             attitude_noise_rad=math.radians(x["attitude_noise"]))
     except InputError as e:
-        raise InputError(f"--robot random: {e.problem}") from None
+        raise InputError(f"robot random: {e.problem}", field="robot") from None
 
 
 def draw_robot(ranges: Ranges, seed: int) -> VehicleConfig:
@@ -154,17 +158,26 @@ def check_family(ranges: Ranges) -> Ranges:
 
 @dataclass(frozen=True)
 class RobotChoice:
-    """What ``--robot`` asked for: one robot (``fixed``), or the family (``ranges``) to draw a robot per world from."""
+    """What ``--robot`` asked for (:func:`parse_robot`): one robot (``fixed``), or the family (``ranges``) to draw a
+    robot per world from. The command line parses a config field of this type from its flag's text
+    (``vertiadaptor.commandline``: :meth:`from_flag`, ``spec``)."""
 
     spec: str
+    """the text it was parsed from"""
     fixed: VehicleConfig | None = None
     ranges: Ranges | None = None
 
-    def for_world(self, key: str) -> VehicleConfig:
-        """The robot that drives the world ``key`` (a world hash and the collection's seed, say): the fixed robot,
-        or the family's draw seeded by ``key``."""
+    @classmethod
+    def from_flag(cls, text: str) -> RobotChoice:
+        return parse_robot(text)
+
+    def for_world(self, world: World, seed: int) -> VehicleConfig:
+        """The robot that drives ``world``: the fixed robot, or the family's draw seeded by ``seed`` and the
+        world's content hash. Callers differ in the seed: ``sim drive`` and ``collect`` give their config's
+        seed, the navigation benchmark and route certification the world's own (``world.seed``)."""
         if self.fixed is not None:
             return self.fixed
+        key = f"{seed}/{world.content_hash()}"
         digest = hashlib.sha256(f"robot/{format_ranges(self.ranges)}/{key}".encode()).digest()
         return draw_robot(self.ranges, int.from_bytes(digest[:8], "little") >> 1)
 
@@ -176,20 +189,21 @@ class RobotChoice:
 
 
 def parse_robot(text: str) -> RobotChoice:
-    """``--robot NAME|FILE|random[:RANGES]`` (module docstring)."""
+    """``--robot NAME|FILE|random[:RANGES]`` (module docstring); InputError of the field ``robot``."""
     text = text.strip()
     if not text:
-        raise InputError("--robot is empty: give a named robot, a .json / .toml robot file or random[:RANGES]")
+        raise InputError("robot is empty: give a named robot, a .json / .toml robot file or random[:RANGES]",
+                         field="robot")
     if text == RANDOM or text.startswith(RANDOM + ":"):
         return RobotChoice(text, ranges=check_family(parse_ranges(text[len(RANDOM) + 1:], FAMILY_RANGES,
-                                                                  "--robot random")))
+                                                                  "robot random", field="robot")))
     robots = named_robots()
     if text in robots:
         return RobotChoice(text, fixed=robots[text])
     if text.lower().endswith((".json", ".toml")) or Path(text).exists():
         return RobotChoice(text, fixed=load_robot_file(text))
-    raise InputError(f"--robot: {text!r} is not a named robot ({', '.join(sorted(robots))}), a .json / .toml "
-                     f"robot file or {RANDOM}[:RANGES]")
+    raise InputError(f"robot: {text!r} is not a named robot ({', '.join(sorted(robots))}), a .json / .toml "
+                     f"robot file or {RANDOM}[:RANGES]", field="robot")
 
 
 def robot_record(robot: VehicleConfig) -> dict:
@@ -199,3 +213,7 @@ def robot_record(robot: VehicleConfig) -> dict:
     if not math.isfinite(robot.motor_free_speed_radps):
         record["motor_free_speed_radps"] = None
     return record
+
+
+NOMINAL = RobotChoice("nominal", fixed=named_robots()["nominal"])
+"""``--robot nominal``: the default of every config's ``robot``"""
