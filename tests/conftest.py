@@ -78,3 +78,23 @@ def one_thread():
 def tiny_runs(tmp_path_factory) -> Path:
     """The folder of ``tiny_adapt_runs.build``: a small store with codes and 2-step runs of several methods."""
     return tiny_adapt_runs.build(tmp_path_factory.mktemp("adapt-runs"))
+
+
+@pytest.fixture
+def parse_robot_calls(monkeypatch) -> list[str]:
+    """The texts ``sim.robots.parse_robot`` is called with from now on, by any module (each module's own binding
+    of the function is replaced by a counting one)."""
+    import sys
+
+    from vertiadaptor.sim import robots
+
+    calls, original = [], robots.parse_robot
+
+    def counting(text: str):
+        calls.append(text)
+        return original(text)
+
+    for name, module in list(sys.modules.items()):
+        if name.startswith("vertiadaptor") and getattr(module, "parse_robot", None) is original:
+            monkeypatch.setattr(module, "parse_robot", counting)
+    return calls

@@ -59,13 +59,14 @@ def _type_vars(tp: typing.Any) -> dict:
 
 
 def _dataclasses_in(hint: typing.Any) -> list[typing.Any]:
-    """The dataclass types a field type nests: ``X``, ``X | None``, ``Annotated[X, ...]``, unions."""
+    """The dataclass types a field type nests: ``X``, ``X | None``, ``Annotated[X, ...]``, unions (a typed flag
+    value, with ``from_flag``, is one option: ``commandline``)."""
     origin = typing.get_origin(hint)
     if origin is typing.Annotated:
         return _dataclasses_in(typing.get_args(hint)[0])
     if origin in (typing.Union, types.UnionType):
         return [c for a in typing.get_args(hint) for c in _dataclasses_in(a)]
-    return [hint] if dataclasses.is_dataclass(origin or hint) else []
+    return [hint] if dataclasses.is_dataclass(origin or hint) and not hasattr(origin or hint, "from_flag") else []
 
 
 def _has_docstring(cls: type) -> dict[str, bool]:

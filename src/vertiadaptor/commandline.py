@@ -28,6 +28,7 @@ from typing import Annotated, Any, Callable
 
 import tyro
 
+from .errors import VertiAdaptorError
 from .files import write_text
 
 
@@ -158,8 +159,9 @@ def _readable_help(type_info: tyro.constructors.PrimitiveTypeInfo):
 
 
 def parse(cmd: Command, args: list[str], prog: str) -> Any:
-    """The parsed command dataclass; a rejected flag or config raises ``SystemExit(2)`` after one
-    ``error: ...`` line on stderr (tyro's own box is captured)."""
+    """The parsed command dataclass; a rejected flag raises ``SystemExit(2)`` after one ``error: ...`` line on
+    stderr (tyro's own box is captured), a rejected config its ``VertiAdaptorError`` (which tyro boxes when the
+    command's own dataclass raises it: the dispatcher prints it as one line, its field named by the flag)."""
     config_type, default = cmd.defaults(args) if cmd.defaults else (cmd.config, tyro.MISSING_NONPROP)
     captured = io.StringIO()
     try:
@@ -167,6 +169,11 @@ def parse(cmd: Command, args: list[str], prog: str) -> Any:
             return tyro.cli(config_type, args=args, prog=prog, description=cmd.help, default=default,
                             registry=_HELP_TEXT)
     except SystemExit as e:
+        cause = e.__context__
+        while cause is not None and not isinstance(cause, VertiAdaptorError):
+            cause = cause.__context__
+        if cause is not None:
+            raise cause from None
         if e.code not in (0, None):
             print(f"error: {prog}: {_parse_error_line(captured.getvalue())} (see {prog} --help)", file=sys.stderr)
         else:

@@ -1,5 +1,7 @@
 """Collection with ``--robot``: the robot drives, is recorded with every episode, and a resume must repeat it."""
 
+import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
@@ -8,9 +10,10 @@ import pytest
 from vertiadaptor.cli import main
 from vertiadaptor.collect.collector import CollectConfig, collect, plan_episodes
 from vertiadaptor.dataset.store import DatasetStore
-from vertiadaptor.errors import InputError
+from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.parallel import LocalExecutor
-from vertiadaptor.sim.robots import named_robots, parse_robot, robot_from_mapping
+from vertiadaptor.ranges import format_ranges
+from vertiadaptor.sim.robots import draw_robot, named_robots, parse_robot, robot_from_mapping, robot_record
 from vertiadaptor.worlds import World, generate_world
 
 CFG = dict(episodes_per_world=2, seconds=2.0, seed=3, start_margin_m=4.0)
@@ -88,3 +91,35 @@ def test_a_store_of_episodes_collect_did_not_drive_is_refused(world_dir, tmp_pat
     assert main(["collect", "--worlds", str(world_dir), "--out", str(imported.path), "--no-progress"]) == 2
     assert "did not drive" in capsys.readouterr().err
     assert imported.episode_ids() == [episode.id]
+
+
+def test_the_robot_is_parsed_once_a_collection(world_dir, tmp_path, parse_robot_calls):
+    args = ["collect", "--worlds", str(world_dir), "--out", str(tmp_path / "ds.zarr"), "--episodes-per-world", "1",
+            "--seconds", "1", "--start-margin-m", "4", "--no-progress", "--robot", "random:latency=1"]
+    assert main(args) == 0
+    assert parse_robot_calls == ["random:latency=1"]  # where the flag is read; the plan and the store take it typed
+
+
+def test_the_plan_draws_the_robot_of_the_collection_seed_and_the_world():
+    """The seed recipe of the collected stores: ``f"{collection seed}/{world content hash}"``, written out."""
+    worlds = [(Path("/w/a.world.npz"), generate_world("low", "rigid", 1, size_m=20.0))]
+    choice = parse_robot("random")
+    for seed in (0, 7):
+        digest = hashlib.sha256(f"robot/{format_ranges(choice.ranges)}/{seed}/{worlds[0][1].content_hash()}"
+                                .encode()).digest()
+        expected = draw_robot(choice.ranges, int.from_bytes(digest[:8], "little") >> 1)
+        tasks = plan_episodes(worlds, CollectConfig(**{**CFG, "seed": seed}, robot=choice))
+        assert {json.dumps(t.robot) for t in tasks} == {json.dumps(robot_record(expected))}
+
+
+def test_a_config_error_names_the_field_and_the_command_line_its_flag(world_dir, tmp_path, capsys):
+    with pytest.raises(ConfigError) as e:
+        CollectConfig(max_start_slope_deg=95.0)
+    assert str(e.value) == "max_start_slope_deg must lie in (0, 90], got 95.0"
+    with pytest.raises(InputError) as e:
+        parse_robot("random:mass=0.5")
+    assert str(e.value).startswith("robot random: mass 0.5 kg leaves nothing for the chassis") and "--" not in str(e.value)
+    for flags, line in ((["--max-start-slope-deg", "95"], "--max-start-slope-deg must lie in (0, 90], got 95.0"),
+                        (["--robot", "random:mass=0.5"], "--robot random: mass 0.5 kg leaves nothing for the chassis")):
+        assert main(["collect", "--worlds", str(world_dir), "--out", str(tmp_path / "ds.zarr"), *flags]) == 2
+        assert capsys.readouterr().err.startswith("error: " + line)

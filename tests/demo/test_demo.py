@@ -113,7 +113,7 @@ class StageCalls(list):
         if label == "navigate":
             (command.out / "navigation.json").parent.mkdir(parents=True, exist_ok=True)
             (command.out / "navigation.json").write_text(json.dumps(
-                {"schema": NAVIGATION_SCHEMA, "settings": {"robot": command.robot}, "methods": {}, "worlds": [],
+                {"schema": NAVIGATION_SCHEMA, "settings": {"robot": command.robot.describe()}, "methods": {}, "worlds": [],
                  "trials": [], "trials_run": 0, "trials_reused": 0}))
         return {"ok": True}
 
@@ -173,7 +173,7 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
     generate, = stage_calls.of("worlds generate")
     imported, = stage_calls.of("worlds import")
     assert generate.generate.hidden == imported.import_.hidden == "default"
-    collected = {(c.out.name, c.collect.robot) for c in stage_calls.of("collect")}
+    collected = {(c.out.name, c.collect.robot.spec) for c in stage_calls.of("collect")}
     assert collected == {("data.zarr", "random"), ("data-target.zarr", "target")}
     assert {c.collect.seconds for c in stage_calls.of("collect")} == {70.3}
     assert {c.dataset.name for c in stage_calls.of("split")} == {"data.zarr", "data-target.zarr"}
@@ -221,10 +221,10 @@ def test_the_navigation_preset_drives_every_method_with_both_robots_on_imported_
     p = PRESETS["navigation"]
     assert sorted(p.name for p in (out / "worlds_navigation").iterdir()) == ["vb-11.world.npz"]  # imported only
     calls = stage_calls.of("navigate")
-    assert [(c.robot, [r.name for r in c.run]) for c in calls] == [
+    assert [(c.robot.spec, [r.name for r in c.run]) for c in calls] == [
         (robot, [f"{name}-s0"]) for robot in ("target", "nominal") for name in ("va", "va-vel", "maml")]
     for c in calls:
-        assert c.out == out / f"navigation-{c.robot}" and c.workers == 2
+        assert c.out == out / f"navigation-{c.robot.spec}" and c.workers == 2
         assert (c.levels, c.trials) == (",".join(LEVELS), p.navigation_trials)
         assert c.guidance.slope_limits_deg == (20, 25, 30, 35)  # every method follows the same global path
         maml = c.run[0].name == "maml-s0"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import math
 
@@ -9,14 +11,19 @@ import numpy as np
 import pytest
 
 from vertiadaptor import cli
-from vertiadaptor.errors import InputError
+from vertiadaptor.commandline import parse
+from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.models.bicycle import KinematicBicycle
 from vertiadaptor.navigate import benchmark as bench
 from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark, run_route, trial_path
+from vertiadaptor.navigate.commands import COMMANDS
 from vertiadaptor.navigate.methods import AdaptMode, NavMethod, bicycle_method
 from vertiadaptor.navigate.table import navigation_table, pooled
 from vertiadaptor.navigate.terrain import FieldSettings, RouteTerrain
 from vertiadaptor.navigate.trial import TrialConfig
+from vertiadaptor.ranges import format_ranges
+from vertiadaptor.sim.robots import draw_robot
+from vertiadaptor.worlds import generate_world
 
 
 @pytest.fixture
@@ -129,6 +136,29 @@ def test_cli_user_errors_are_one_line_and_exit_2(case, flat_world, tmp_path, cap
     err = capsys.readouterr().err
     assert err.startswith("error:") and err.count("\n") == 1, err
     assert not (tmp_path / "out" / "navigation.json").exists()
+
+
+def test_the_robot_is_parsed_once_a_command_and_drawn_from_the_worlds_seed(tmp_path, parse_robot_calls):
+    """``navigate --robot`` is parsed where the flag is read, however often the benchmark settings are built; the
+    seed recipe of the benchmark (and of certified route sets): ``f"{world seed}/{world content hash}"``."""
+    cmd = parse(COMMANDS["navigate"], ["--worlds", str(tmp_path), "--out", str(tmp_path / "out"), "--robot",
+                                       "random:latency=1"], "vertiadaptor navigate")
+    world = generate_world("low", "rigid", 9, size_m=20.0)
+    configs = [cmd.benchmark, cmd.benchmark, dataclasses.replace(cmd, workers=1).benchmark]
+    vehicles = [c.sim_for(world).vehicle for c in configs]
+    assert parse_robot_calls == ["random:latency=1"]
+    choice = configs[0].robot
+    digest = hashlib.sha256(f"robot/{format_ranges(choice.ranges)}/{world.seed}/{world.content_hash()}"
+                            .encode()).digest()
+    assert vehicles == 3 * [draw_robot(choice.ranges, int.from_bytes(digest[:8], "little") >> 1)]
+
+
+def test_a_config_error_names_the_field_and_the_command_line_its_flag(tmp_path, capsys):
+    with pytest.raises(ConfigError) as e:
+        BenchmarkConfig(trials=0)
+    assert str(e.value) == "trials must be >= 1, got 0" and e.value.field == "trials"
+    assert cli.main(["navigate", "--worlds", str(tmp_path), "--out", str(tmp_path / "out"), "--trials", "0"]) == 2
+    assert capsys.readouterr().err == "error: --trials must be >= 1, got 0\n"
 
 
 def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys):

@@ -1,6 +1,7 @@
 """Robots: the named ones, robot files, the randomised family, and what each robot field does to the motion."""
 
 import dataclasses
+import hashlib
 import json
 import math
 
@@ -9,9 +10,12 @@ import pytest
 
 from vertiadaptor.errors import InputError
 from vertiadaptor.sim import SimConfig, Simulator, SinusoidExploration, drive
-from vertiadaptor.sim.robots import (FAMILY_RANGES, load_robot_file, named_robots, parse_robot, robot_from_mapping,
-                                     robot_record)
+from vertiadaptor.ranges import format_ranges
+from vertiadaptor.sim.robots import NOMINAL as NOMINAL_CHOICE
+from vertiadaptor.sim.robots import (FAMILY_RANGES, draw_robot, load_robot_file, named_robots, parse_robot,
+                                     robot_from_mapping, robot_record)
 from vertiadaptor.sim.vehicle import VehicleConfig, ackermann
+from vertiadaptor.worlds import generate_world
 from vertiadaptor.worlds.synthetic import plane_world
 
 NOMINAL = VehicleConfig()
@@ -162,6 +166,26 @@ def test_family_draw_is_deterministic_per_seed_and_inside_its_ranges():
     assert {r.latency_steps for r in robots} == {0, 1}  # the draw is rounded to whole steps
     spread = {k: np.ptp([family_values(r)[k] for r in robots]) for k in FAMILY_RANGES}
     assert all(spread[k] > 0.5 * (hi - lo) for k, (lo, hi) in FAMILY_RANGES.items()), spread
+
+
+def _todays_draw(choice, key: str) -> VehicleConfig:
+    """The family's robot of a world key as drawn before ``RobotChoice.for_world`` took a world and a seed."""
+    digest = hashlib.sha256(f"robot/{format_ranges(choice.ranges)}/{key}".encode()).digest()
+    return draw_robot(choice.ranges, int.from_bytes(digest[:8], "little") >> 1)
+
+
+@pytest.mark.parametrize("spec", ["random", "random:latency=1,mass=3-4"])
+def test_the_robot_of_a_world_is_the_draw_of_the_seed_and_the_worlds_content_hash(spec):
+    world = generate_world("low", "rigid", 5, size_m=20.0)
+    choice = parse_robot(spec)
+    for seed in (0, 3, world.seed):  # sim drive and collect give their config's seed, navigate the world's
+        assert choice.for_world(world, seed) == _todays_draw(choice, f"{seed}/{world.content_hash()}")
+    assert choice.for_world(world, 0) != choice.for_world(world, 3)
+    assert parse_robot("target").for_world(world, 3) == named_robots()["target"]
+
+
+def test_the_nominal_default_is_the_named_nominal_robot():
+    assert NOMINAL_CHOICE == parse_robot("nominal") and NOMINAL_CHOICE.fixed == NOMINAL
 
 
 def test_family_ranges_fix_parameters():

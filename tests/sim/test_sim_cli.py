@@ -1,5 +1,6 @@
 """``vertiadaptor sim drive`` and the trajectory plot."""
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -10,7 +11,9 @@ from vertiadaptor.cli import main
 from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.sim import IdentificationExploration
 from vertiadaptor.sim.commands import DriveCommand, DriveConfig, run_drive
-from vertiadaptor.sim.robots import parse_robot
+from vertiadaptor.ranges import format_ranges
+from vertiadaptor.sim.robots import draw_robot, parse_robot, robot_record
+from vertiadaptor.worlds import World
 from vertiadaptor.worlds.synthetic import plane_world
 
 
@@ -85,6 +88,20 @@ def test_unknown_robot_is_a_one_line_error(world_file, capsys):
     assert main(["sim", "drive", "--world", str(world_file), "--robot", "tank"]) == 2
     err = capsys.readouterr().err
     assert "'tank' is not a named robot (nominal, target)" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_random_robot_is_parsed_once_and_drawn_from_the_drives_seed_and_the_world(world_file, capsys,
+                                                                                      parse_robot_calls):
+    """The seed recipe of ``sim drive``: ``f"{--seed}/{world content hash}"``, written out."""
+    assert main(["sim", "drive", "--world", str(world_file), "--seconds", "0.5", "--seed", "4", "--robot", "random",
+                 "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert parse_robot_calls == ["random"]
+    choice = parse_robot("random")
+    digest = hashlib.sha256(f"robot/{format_ranges(choice.ranges)}/4/{World.load(world_file).content_hash()}"
+                            .encode()).digest()
+    assert res["robot"] == robot_record(draw_robot(choice.ranges, int.from_bytes(digest[:8], "little") >> 1))
+    assert res["config"]["robot"] == "random"  # the flag's text, as before the config held the parsed robot
 
 
 def test_identification_drive_is_seeded_and_recorded(world_file):

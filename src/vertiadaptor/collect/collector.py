@@ -74,9 +74,8 @@ class CollectConfig:
     """the start heading lies within this angle (deg) of the direction to the world centre (180: any heading),
     so that a drive leaves the map less often"""
     robot: RobotChoice = NOMINAL
-    """the robot that drives (``sim.robots.parse_robot``): a name (nominal, target), a .json / .toml robot file,
-    or random[:RANGES] (one draw per world, seeded by the collection's seed and the world); recorded with every
-    episode, never a model input"""
+    """the robot that drives: a name (nominal, target), a .json / .toml robot file, or random[:RANGES] (one
+    draw per world, seeded by --seed and the world); recorded with every episode, never a model input"""
     policy: Literal["sinusoid", "identification"] = "sinusoid"
     """the exploration: sinusoid (the paper's, one frequency a channel) or identification (chirps, steps and sums
     of sines over 0.1-2.5 Hz in every drive; docs/data.md); recorded with every episode's drawn parameters"""
