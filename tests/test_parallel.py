@@ -30,7 +30,7 @@ def test_dead_worker_raises_instead_of_hanging():
 
 
 def test_bad_executor_arguments():
-    with pytest.raises(InputError, match="--workers"):
+    with pytest.raises(InputError, match="^workers must be >= 1"):
         LocalExecutor(0)
     with pytest.raises(InputError, match="'local' or 'ray'"):
         make_executor("dask", 2)

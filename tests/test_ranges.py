@@ -22,10 +22,11 @@ def test_given_names_replace_defaults_and_negative_bounds_parse():
 @pytest.mark.parametrize("text, message", [
     ("weight=1-2", "unknown parameter 'weight'"), ("mass=2-1", "LOW <= HIGH"), ("mass", "NAME=LOW-HIGH"),
     ("mass=1-2,mass=2-3", "given twice"), ("mass=inf", "NAME=LOW-HIGH")])
-def test_bad_text_is_refused_naming_the_flag(text, message):
+def test_bad_text_is_refused_naming_the_field(text, message):
     with pytest.raises(InputError, match=message) as e:
-        parse_ranges(text, DEFAULTS, "--robot")
-    assert str(e.value).startswith("--robot")
+        parse_ranges(text, DEFAULTS, "robot random", field="robot")
+    assert str(e.value).startswith("robot random: ") and e.value.field == "robot"
+    assert e.value.naming("--robot").startswith("--robot random: ")
 
 
 def test_draws_lie_in_their_ranges_and_repeat_with_the_seed():

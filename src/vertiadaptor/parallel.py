@@ -67,7 +67,7 @@ class LocalExecutor:
     def __init__(self, workers: int = 1, initializer: Callable[..., None] | None = None, initargs: tuple = (),
                  process_per_task: bool = False):
         if workers < 1:
-            raise InputError(f"--workers must be >= 1, got {workers}")
+            raise InputError(f"workers must be >= 1, got {workers}", field="workers")
         self.workers, self.initializer, self.initargs = workers, initializer, initargs
         self.process_per_task = process_per_task
 
@@ -146,7 +146,7 @@ def make_executor(kind: Literal["local", "ray"], workers: int, address: str | No
         return LocalExecutor(workers, initializer)
     if kind == "ray":
         return RayExecutor(address=address, num_cpus=None if address else workers, initializer=initializer)
-    raise InputError(f"--executor must be 'local' or 'ray', got {kind!r}")
+    raise InputError(f"executor must be 'local' or 'ray', got {kind!r}", field="executor")
 
 
 def _start_worker(parent_pid: int, initializer: Callable[..., None] | None, initargs: tuple) -> None:

@@ -64,5 +64,5 @@ def test_a_store_that_records_no_policy_was_collected_by_the_sinusoid(worlds, tm
 
 
 def test_an_unknown_policy_is_a_config_error():
-    with pytest.raises(ConfigError, match="--policy must be one of sinusoid, identification"):
+    with pytest.raises(ConfigError, match="^policy must be one of sinusoid, identification"):
         CollectConfig(policy="chirp")

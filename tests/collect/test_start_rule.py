@@ -90,9 +90,9 @@ def test_small_worlds_cap_the_margin():
         assert max(abs(t.start[0]), abs(t.start[1])) <= 0.6 * (world.half_m - SimConfig().edge_margin_m) + 1e-9
 
 
-@pytest.mark.parametrize("field, value, match", [("max_start_slope_deg", 0.0, "--max-start-slope-deg"),
-                                                 ("max_start_slope_deg", math.nan, "--max-start-slope-deg"),
-                                                 ("start_heading_cone_deg", 181.0, "--start-heading-cone-deg")])
+@pytest.mark.parametrize("field, value, match", [("max_start_slope_deg", 0.0, "^max_start_slope_deg must"),
+                                                 ("max_start_slope_deg", math.nan, "^max_start_slope_deg must"),
+                                                 ("start_heading_cone_deg", 181.0, "^start_heading_cone_deg must")])
 def test_bad_start_rule_settings(field, value, match):
     with pytest.raises(ConfigError, match=match):
         CollectConfig(**{field: value})

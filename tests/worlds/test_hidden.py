@@ -78,15 +78,15 @@ def test_range_texts():
 
 
 @pytest.mark.parametrize("text, message", [
-    ("", "--hidden is empty"), ("  ", "--hidden is empty"), ("grip=1-2", "unknown parameter 'grip'"),
+    ("", "^hidden is empty"), ("  ", "^hidden is empty"), ("grip=1-2", "unknown parameter 'grip'"),
     ("friction=0-1", "friction range 0-1 must be positive"),
     ("sinkage=-1-2", "sinkage range -1-2 must be positive"), ("friction=1e300", "must be at most 10"),
     ("sinkage=1-3", "sinkage range 1-3 must be at most 2.5"),
     ("drag=2-1", "LOW <= HIGH"), ("defaults", "NAME=LOW-HIGH")])
-def test_bad_range_texts_are_refused_naming_the_flag(text, message):
+def test_bad_range_texts_are_refused_naming_the_field(text, message):
     with pytest.raises(InputError, match=message) as e:
         parse_hidden(text)
-    assert str(e.value).startswith("--hidden")
+    assert str(e.value).startswith("hidden") and e.value.field == "hidden"
 
 
 def test_draws_follow_the_ranges_and_the_seed():
@@ -187,7 +187,7 @@ def test_imported_hidden_multipliers_are_seeded_by_the_world_id():
     np.testing.assert_array_equal(a.heights, plain.heights)
     np.testing.assert_array_equal(a.patch_friction, plain.patch_friction)
     assert import_world(PACKAGED, 93, cell_m=0.5, hidden="default").hidden != a.hidden
-    with pytest.raises(InputError, match="--hidden: unknown parameter 'grip'"):
+    with pytest.raises(InputError, match="^hidden: unknown parameter 'grip'"):
         import_world(PACKAGED, 11, cell_m=0.5, hidden="grip=1")
 
 

@@ -83,11 +83,11 @@ class ProbeConfig:
 
     def __post_init__(self):
         if self.samples < 2:
-            raise ConfigError(f"--samples must be >= 2, got {self.samples}")
+            raise ConfigError(f"samples must be >= 2, got {self.samples}", field="samples")
         if not (self.l2 >= 0 and np.isfinite(self.l2)):
-            raise ConfigError(f"--l2 must be finite and >= 0, got {self.l2}")
+            raise ConfigError(f"l2 must be finite and >= 0, got {self.l2}", field="l2")
         if self.max_iter < 1:
-            raise ConfigError(f"--max-iter must be >= 1, got {self.max_iter}")
+            raise ConfigError(f"max_iter must be >= 1, got {self.max_iter}", field="max_iter")
         validate.seed(self.seed, "--seed")
 
 

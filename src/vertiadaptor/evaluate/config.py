@@ -37,7 +37,8 @@ class EvaluateConfig:
 
     def __post_init__(self) -> None:
         if any(m < 0 for m in self.examples_sweep):
-            raise ConfigError(f"--examples-sweep values must be >= 0 (0: the whole episode), got {self.examples_sweep}")
+            raise ConfigError(f"examples_sweep values must be >= 0 (0: the whole episode), got {self.examples_sweep}",
+                              field="examples_sweep")
         if self.tuned and self.tuning_split == self.split and self.tuned_from is None:
             raise ConfigError(f"--tuning-split must differ from --split ({self.split!r}): settings are never "
                               "chosen on the evaluated worlds")

@@ -249,7 +249,8 @@ def size_budgets(worlds: list[World], methods: list[NavMethod], make_planner: Pl
     settings = _checked(methods, settings, config)
     configured = (settings.get("mppi") or {}).get("samples")
     if not isinstance(configured, int):
-        raise ConfigError("--budget-ms sizes MPPI's sample count, but the settings hold no mppi.samples")
+        raise ConfigError("budget_ms sizes MPPI's sample count, but the settings hold no mppi.samples",
+                          field="budget_ms")
     sizing, todo = {}, []
     for m in methods:
         own = json.loads(json.dumps({**settings, "method": m.describe()}))

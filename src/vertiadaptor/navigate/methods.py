@@ -55,7 +55,7 @@ class AdaptMode:
         m = _EVERY.match(text)
         if m and float(m.group(1)) > 0:
             return cls("every", float(m.group(1)))
-        raise ConfigError(f"--adapt: {text!r} is not once, none, rls or every:Ns (e.g. every:5s)")
+        raise ConfigError(f"adapt: {text!r} is not once, none, rls or every:Ns (e.g. every:5s)", field="adapt")
 
     @property
     def suffix(self) -> str:

@@ -119,9 +119,9 @@ class TrialConfig:
             raise ConfigError(f"need goal_radius_m > 0, timeout_s > 0, explore_s >= 0; got {self.goal_radius_m}, "
                               f"{self.timeout_s}, {self.explore_s}")
         if self.timing not in ("realtime", "wait"):
-            raise ConfigError(f"--timing must be realtime or wait, got {self.timing!r}")
+            raise ConfigError(f"timing must be realtime or wait, got {self.timing!r}", field="timing")
         if self.budget_ms is not None and not (math.isfinite(self.budget_ms) and self.budget_ms > 0):
-            raise ConfigError(f"--budget-ms must be finite and > 0, got {self.budget_ms}")
+            raise ConfigError(f"budget_ms must be finite and > 0, got {self.budget_ms}", field="budget_ms")
 
 
 @dataclasses.dataclass

@@ -94,10 +94,10 @@ def load_compared(specs: list[str]) -> list[Compared]:
     for spec in specs:
         label, sep, directory = spec.partition("=")
         if not sep or not directory or not COMPARE_NAME.fullmatch(label):
-            raise InputError(f"--compare {spec!r}: expected NAME=DIR, NAME letters, digits, _ or - "
-                             "starting with a letter")
+            raise InputError(f"compare {spec!r}: expected NAME=DIR, NAME letters, digits, _ or - "
+                             "starting with a letter", field="compare")
         if label in [c.name for c in compared]:
-            raise InputError(f"--compare: the name {label!r} is given twice")
+            raise InputError(f"compare: the name {label!r} is given twice", field="compare")
         path = Path(directory) / "results.json"
         compared.append(Compared(label, path, load_results(path), *load_ceiling(Path(directory))))
     return compared

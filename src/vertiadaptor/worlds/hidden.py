@@ -82,26 +82,27 @@ class HiddenTerrain:
             return cls(**value)
 
 
-def parse_hidden(text: str, what: str = "--hidden") -> Ranges | None:
+def parse_hidden(text: str, what: str = "hidden") -> Ranges | None:
     """The ranges of a ``--hidden`` text: None for ``none``, :data:`DEFAULT_RANGES` for ``default``, else
-    ``DEFAULT_RANGES`` with the named ranges replaced; InputError naming ``what`` on a malformed text or a
-    bound outside (0, :data:`MAX_MULTIPLIERS`]."""
+    ``DEFAULT_RANGES`` with the named ranges replaced; InputError of the config field ``what`` on a malformed
+    text or a bound outside (0, :data:`MAX_MULTIPLIERS`]."""
     if not isinstance(text, str) or not text.strip():
         raise InputError(f"{what} is empty; give {NONE}, {DEFAULT} or NAME=LOW-HIGH,... "
-                         f"(names: {', '.join(DEFAULT_RANGES)})")
+                         f"(names: {', '.join(DEFAULT_RANGES)})", field=what)
     text = text.strip()
     if text == NONE:
         return None
-    ranges = DEFAULT_RANGES if text == DEFAULT else parse_ranges(text, DEFAULT_RANGES, what)
+    ranges = DEFAULT_RANGES if text == DEFAULT else parse_ranges(text, DEFAULT_RANGES, what, field=what)
     for name, (low, high) in ranges.items():
         if not low > 0:
-            raise InputError(f"{what}: {name} range {low:g}-{high:g} must be positive (a multiplier)")
+            raise InputError(f"{what}: {name} range {low:g}-{high:g} must be positive (a multiplier)", field=what)
         if high > MAX_MULTIPLIERS[name]:
-            raise InputError(f"{what}: {name} range {low:g}-{high:g} must be at most {MAX_MULTIPLIERS[name]:g}")
+            raise InputError(f"{what}: {name} range {low:g}-{high:g} must be at most {MAX_MULTIPLIERS[name]:g}",
+                             field=what)
     return dict(ranges)
 
 
-def draw_hidden(text: str, rng: np.random.Generator, what: str = "--hidden") -> HiddenTerrain:
+def draw_hidden(text: str, rng: np.random.Generator, what: str = "hidden") -> HiddenTerrain:
     """One set of multipliers drawn from the ranges of ``text`` (see :func:`parse_hidden`) with ``rng``;
     ``none`` gives all ones and leaves ``rng`` untouched."""
     ranges = parse_hidden(text, what)

@@ -43,18 +43,17 @@ class ImportConfig:
     """metres per unit of an OccupancyGrid's values (unknown, -1, is filled from the nearest known cell)"""
 
     def __post_init__(self):
-        for flag, value in (("--steer-scale", self.steer_scale), ("--speed-scale", self.speed_scale),
-                            ("--gap-s", self.gap_s), ("--grid-height-scale", self.grid_height_scale),
-                            ("--wheelbase-m", self.wheelbase_m)):
+        for name in ("steer_scale", "speed_scale", "gap_s", "grid_height_scale", "wheelbase_m"):
+            value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"{flag} must be a positive number, got {value}")
+                raise ConfigError(f"{name} must be a positive number, got {value}", field=name)
         x, y, yaw = self.odom_origin
         if not (all(map(math.isfinite, self.odom_origin)) and max(abs(x), abs(y)) <= MAX_POSITION_M
                 and abs(yaw) <= 180):
-            raise ConfigError(f"--odom-origin takes x and y within {MAX_POSITION_M:g} m and a yaw within 180 deg, "
-                              f"got {x:g} {y:g} {yaw:g}")
+            raise ConfigError(f"odom_origin takes x and y within {MAX_POSITION_M:g} m and a yaw within 180 deg, "
+                              f"got {x:g} {y:g} {yaw:g}", field="odom_origin")
         if self.max_steer_deg is not None and not 0 < self.max_steer_deg < 90:
-            raise ConfigError(f"--max-steer-deg must be in (0, 90) deg, got {self.max_steer_deg}")
+            raise ConfigError(f"max_steer_deg must be in (0, 90) deg, got {self.max_steer_deg}", field="max_steer_deg")
         if self.wheelbase_m is None and self.max_steer_deg is not None:
             raise ConfigError("--max-steer-deg is the steering limit --wheelbase-m divides by; give both")
         if self.wheelbase_m is not None and self.steer_scale != 1.0:
