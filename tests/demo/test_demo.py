@@ -113,7 +113,7 @@ class StageCalls(list):
         if label == "navigate":
             (command.out / "navigation.json").parent.mkdir(parents=True, exist_ok=True)
             (command.out / "navigation.json").write_text(json.dumps(
-                {"schema": NAVIGATION_SCHEMA, "settings": {"robot": command.robot.describe()}, "methods": {}, "worlds": [],
+                {"schema": NAVIGATION_SCHEMA, "settings": {"robot": command.robot.spec}, "methods": {}, "worlds": [],
                  "trials": [], "trials_run": 0, "trials_reused": 0}))
         return {"ok": True}
 
