@@ -26,7 +26,7 @@ def test_bad_text_is_refused_naming_the_field(text, message):
     with pytest.raises(InputError, match=message) as e:
         parse_ranges(text, DEFAULTS, "robot random", field="robot")
     assert str(e.value).startswith("robot random: ") and e.value.field == "robot"
-    assert e.value.naming("--robot").startswith("--robot random: ")
+    assert e.value.naming(lambda field: "--" + field).startswith("--robot random: ")
 
 
 def test_draws_lie_in_their_ranges_and_repeat_with_the_seed():

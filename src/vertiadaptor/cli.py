@@ -75,8 +75,8 @@ def _flag(field: str) -> str:
 def _print_error(problem: object) -> None:
     """``error: PROBLEM`` on stderr, one line (a message quoted from another library may span several); the
     config field an ``InputError`` names is called by its flag."""
-    if isinstance(problem, InputError) and problem.field is not None:
-        problem = problem.naming(_flag(problem.field))
+    if isinstance(problem, InputError) and problem.fields:
+        problem = problem.naming(_flag)
     print("error: " + " ".join(str(problem).split()), file=sys.stderr)
 
 

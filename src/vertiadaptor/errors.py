@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+from typing import Callable
 
 
 class VertiAdaptorError(Exception):
@@ -10,24 +12,32 @@ class VertiAdaptorError(Exception):
 
 
 class InputError(VertiAdaptorError):
-    """Bad input file or value: the message names the file (if any) and the problem. A problem with a config
-    field's value names the field (``field``) at its start (``steer_scale must be > 0``); the command line
-    names its flag there instead (:meth:`naming`)."""
+    """Bad input file or value: the message names the file (if any) and the problem. A problem with config
+    fields' values names each of the fields (``field``: one name or several) by its name
+    (``steer_scale must be > 0``); the command line names each one's flag at its first mention instead
+    (:meth:`naming`)."""
 
-    def __init__(self, problem: str, path: str | Path | None = None, field: str | None = None):
+    def __init__(self, problem: str, path: str | Path | None = None, field: str | tuple[str, ...] | None = None):
         self.path = None if path is None else Path(path)
         self.problem = problem
-        self.field = field
+        self.fields = () if field is None else (field,) if isinstance(field, str) else tuple(field)
         super().__init__(self._line(problem))
+
+    @property
+    def field(self) -> str | None:
+        """The (first) config field the problem is of; None for a problem of no field."""
+        return self.fields[0] if self.fields else None
 
     def _line(self, problem: str) -> str:
         return f"{self.path}: {problem}" if self.path is not None else problem
 
-    def naming(self, name: str) -> str:
-        """The message with the field at the problem's start called ``name`` (a flag, ``--steer-scale``)."""
-        if self.field is None or not self.problem.startswith(self.field):
-            return str(self)
-        return self._line(name + self.problem[len(self.field):])
+    def naming(self, name_of: Callable[[str], str]) -> str:
+        """The message with each field's first mention (a whole word) called ``name_of(field)`` (its flag,
+        ``--steer-scale``)."""
+        problem = self.problem
+        for field in self.fields:
+            problem = re.sub(rf"(?<![\w.-]){re.escape(field)}(?![\w'-])", lambda _: name_of(field), problem, count=1)
+        return self._line(problem)
 
 
 class ConfigError(InputError, ValueError):

@@ -79,7 +79,8 @@ class LoopConfig:
     """write TensorBoard scalars to OUT/tensorboard"""
 
     def __post_init__(self) -> None:
-        validate.seed(self.seed, "--seed")
+        with validate.of_field("seed"):
+            validate.seed(self.seed, "seed")
         bad = [f for f in ("steps", "validate_every", "checkpoint_every") if getattr(self, f) < 1]
         if bad or not 0 < self.lr_min <= self.lr:
             raise ConfigError(f"need positive {', '.join(bad) or 'steps, validate_every, checkpoint_every'} and "

@@ -121,6 +121,19 @@ def vector(value: Any, field: str, path: FilePath = None, *, length: int | None 
 
 
 @contextlib.contextmanager
+def of_field(field: str) -> Iterator[None]:
+    """Make an ``InputError`` raised inside the block that names no file and no field one of the config field
+    ``field`` (``errors.InputError``: the command line names its flag), e.g. ``validate.seed(self.seed, "seed")``
+    in a config's ``__post_init__``."""
+    try:
+        yield
+    except InputError as e:
+        if e.path is not None or e.fields:
+            raise
+        raise InputError(e.problem, field=field) from None
+
+
+@contextlib.contextmanager
 def naming(path: FilePath, field: str | None = None) -> Iterator[None]:
     """Give an ``InputError`` raised inside the block that names no file ``path`` (and the prefix
     ``field: ``), e.g. a config's ``__post_init__`` check of values read from that file."""

@@ -28,6 +28,19 @@ def test_adapt_seconds_and_examples_are_one_buffer():
         EvalProtocol(protocol="same-drive", score_seconds=0.5, max_horizon=8)
 
 
+def test_an_error_of_two_fields_names_both_and_the_command_line_their_flags(tmp_path, capsys):
+    with pytest.raises(ConfigError) as e:
+        EvalProtocol(examples=5, adapt_seconds=1.0)
+    assert str(e.value) == "examples 5 and adapt_seconds 1 (10 transitions) disagree: give one of them"
+    assert e.value.fields == ("examples", "adapt_seconds")
+    argv = ["--data", str(tmp_path / "d"), "--runs", str(tmp_path / "r"), "--out", str(tmp_path / "o"),
+            "--examples", "5", "--adapt-seconds", "1"]
+    for command in ("evaluate", "ceiling"):
+        assert cli.main([command, *argv]) == 2
+        assert capsys.readouterr().err == ("error: --examples 5 and --adapt-seconds 1 (10 transitions) disagree: "
+                                           "give one of them\n")
+
+
 @pytest.mark.parametrize("score_s", [2.0, 3.6], ids=["drives-outlast-the-window", "drives-end-early"])
 def test_same_drive_adapts_on_each_drive_start_and_scores_every_pose_after_it(recorded_dataset, score_s):
     """One problem per drive with a scored window after its buffer; a drive that ended before buffer + score

@@ -88,7 +88,8 @@ class ProbeConfig:
             raise ConfigError(f"l2 must be finite and >= 0, got {self.l2}", field="l2")
         if self.max_iter < 1:
             raise ConfigError(f"max_iter must be >= 1, got {self.max_iter}", field="max_iter")
-        validate.seed(self.seed, "--seed")
+        with validate.of_field("seed"):
+            validate.seed(self.seed, "seed")
 
 
 # ---- reconstructions -----------------------------------------------------------------------------------

@@ -40,5 +40,5 @@ class EvaluateConfig:
             raise ConfigError(f"examples_sweep values must be >= 0 (0: the whole episode), got {self.examples_sweep}",
                               field="examples_sweep")
         if self.tuned and self.tuning_split == self.split and self.tuned_from is None:
-            raise ConfigError(f"--tuning-split must differ from --split ({self.split!r}): settings are never "
-                              "chosen on the evaluated worlds")
+            raise ConfigError(f"tuning_split must differ from split ({self.split!r}): settings are never "
+                              "chosen on the evaluated worlds", field=("tuning_split", "split"))

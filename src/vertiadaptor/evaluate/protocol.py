@@ -86,8 +86,9 @@ class EvalProtocol:
         if self.adapt_seconds is not None:
             steps = round(self.adapt_seconds / DT_S)
             if self.examples not in (None, DEFAULT_EXAMPLES, steps):  # the default: not given
-                raise ConfigError(f"--examples {self.examples} and --adapt-seconds {self.adapt_seconds:g} "
-                                  f"({steps} transitions) disagree: give one of them")
+                raise ConfigError(f"examples {self.examples} and adapt_seconds {self.adapt_seconds:g} "
+                                  f"({steps} transitions) disagree: give one of them",
+                                  field=("examples", "adapt_seconds"))
             self.examples, self.adapt_seconds = steps, None
         elif self.examples is None:
             self.examples = DEFAULT_EXAMPLES
@@ -99,8 +100,9 @@ class EvalProtocol:
             raise ConfigError(f"invalid EvalProtocol: need stream_period_s >= {DT_S} and 0 < stream_forgetting <= 1; "
                               f"got {self.stream_period_s!r}, {self.stream_forgetting!r}")
         if self.same_drive and self.score_steps < self.max_horizon:
-            raise ConfigError(f"--score-seconds {self.score_seconds:g} ({self.score_steps} transitions) is shorter "
-                              f"than a query window (--max-horizon {self.max_horizon})")
+            raise ConfigError(f"score_seconds {self.score_seconds:g} ({self.score_steps} transitions) is shorter "
+                              f"than a query window (max_horizon {self.max_horizon})",
+                              field=("score_seconds", "max_horizon"))
 
     @property
     def same_drive(self) -> bool:

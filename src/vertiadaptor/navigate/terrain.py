@@ -90,9 +90,9 @@ def check_run_codes(run_meta: dict, encoder: TerrainEncoder | None, run_dir: Pat
     if key is None:
         return
     if encoder is None:
-        raise InputError("this run uses terrain codes: give --elevation and --semantic (the SWAE checkpoints "
-                         "it was trained with)", run_dir)
+        raise InputError("this run uses terrain codes: give elevation and semantic (the SWAE checkpoints "
+                         "it was trained with)", run_dir, field=("elevation", "semantic"))
     if key != encoder.key:
-        raise InputError(f"trained on codes of other SWAE checkpoints (cache key {key}, --elevation/--semantic "
-                         f"give {encoder.key})", run_dir)
+        raise InputError(f"trained on codes of other SWAE checkpoints (cache key {key}, elevation/semantic "
+                         f"give {encoder.key})", run_dir, field=("elevation", "semantic"))
 

@@ -55,11 +55,13 @@ class ImportConfig:
         if self.max_steer_deg is not None and not 0 < self.max_steer_deg < 90:
             raise ConfigError(f"max_steer_deg must be in (0, 90) deg, got {self.max_steer_deg}", field="max_steer_deg")
         if self.wheelbase_m is None and self.max_steer_deg is not None:
-            raise ConfigError("--max-steer-deg is the steering limit --wheelbase-m divides by; give both")
+            raise ConfigError("max_steer_deg is the steering limit wheelbase_m divides by; give both",
+                              field=("max_steer_deg", "wheelbase_m"))
         if self.wheelbase_m is not None and self.steer_scale != 1.0:
-            raise ConfigError("give one of --wheelbase-m (the Ackermann relation) and --steer-scale (linear)")
+            raise ConfigError("give one of wheelbase_m (the Ackermann relation) and steer_scale (linear)",
+                              field=("wheelbase_m", "steer_scale"))
         if not self.odom_topic or not self.cmd_topic:
-            raise ConfigError("--odom-topic and --cmd-topic are required")
+            raise ConfigError("odom_topic and cmd_topic are required", field=("odom_topic", "cmd_topic"))
 
     def with_robot_limit(self, max_steer_rad: float | None) -> ImportConfig:
         """This config with --max-steer-deg set from the robot's steering limit ``max_steer_rad`` (None: no robot
@@ -71,7 +73,8 @@ class ImportConfig:
     def steering_limit_rad(self) -> float:
         """The steering limit (rad) --wheelbase-m divides by; ConfigError if neither it nor a robot gave one."""
         if self.max_steer_deg is None:
-            raise ConfigError("--wheelbase-m needs the robot's steering limit: give --max-steer-deg or --robot")
+            raise ConfigError("wheelbase_m needs the robot's steering limit: give max_steer_deg or robot",
+                              field=("wheelbase_m", "max_steer_deg", "robot"))
         return math.radians(self.max_steer_deg)
 
     def record(self) -> dict:

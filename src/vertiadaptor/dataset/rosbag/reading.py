@@ -200,7 +200,8 @@ def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
     if cfg.elevation_topic:
         wanted[cfg.elevation_topic] = ("elevation grids", GRID_TYPES)
     if len(wanted) < 2 + bool(cfg.elevation_topic):
-        raise ConfigError("--odom-topic, --cmd-topic and --elevation-topic must be different topics")
+        raise ConfigError("odom_topic, cmd_topic and elevation_topic must be different topics",
+                          field=("odom_topic", "cmd_topic", "elevation_topic"))
     if path.is_dir():
         read_yaml(path / "metadata.yaml")  # what rosbags reads, with this project's bounds and one-line errors
     try:

@@ -104,8 +104,9 @@ def resample(drive: BagDrive, cfg: ImportConfig, dt_s: float) -> tuple[list[Piec
     steps}`` (with the bag and the piece index). InputError naming the bag if poses and commands never overlap."""
     p, c = drive.pose, drive.command
     if cfg.wheelbase_m is not None and c.type == ACKERMANN:
-        raise InputError(f"--wheelbase-m turns a Twist's yaw rate into a steering angle; {c.type} carries the angle "
-                         "itself: give --steer-scale (1 / the steering limit in rad) instead", drive.path)
+        raise InputError(f"wheelbase_m turns a Twist's yaw rate into a steering angle; {c.type} carries the angle "
+                         "itself: give steer_scale (1 / the steering limit in rad) instead", drive.path,
+                         field=("wheelbase_m", "steer_scale"))
     gap_ns, dt_ns = int(round(cfg.gap_s * NS_PER_S)), int(round(dt_s * NS_PER_S))
     overlap = intersect(spans(p.t_ns, gap_ns), spans(c.t_ns, gap_ns))
     if not len(overlap):
