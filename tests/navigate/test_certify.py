@@ -228,8 +228,8 @@ def test_the_command_writes_the_same_file_for_the_same_inputs(calibration_worlds
     assert trial["level"] == route["grade"]["level"] and trial["settings"]["route_set"] == data["hash"]
     capsys.readouterr()
     assert cli.main([*drive, "--robot", "target"]) == 2
-    assert capsys.readouterr().err == f"error: {tmp_path / 'a.json'}: certified for robot nominal, --robot target " \
-                                      "drives target\n"
+    assert capsys.readouterr().err == f"error: {tmp_path / 'a.json'}: --robot target drives target, and the route " \
+                                      "set was certified for robot nominal\n"
 
 
 def test_the_benchmark_drives_exactly_the_route_sets_routes(calibrated, calibration_worlds, stand_in, tmp_path):
@@ -257,7 +257,8 @@ def test_the_benchmark_drives_exactly_the_route_sets_routes(calibrated, calibrat
         run_benchmark(calibration_worlds, [bicycle_method()], lambda p, t, b: stand_in(1.5),
                       RouteTerrain(None, FieldSettings()), tmp_path / "out",
                       dataclasses.replace(config, route_set=other), {"case": 1})
-    with pytest.raises(InputError, match="certified for robot nominal, --robot target"):
+    with pytest.raises(InputError, match="robot target drives target, and the route set was certified for robot "
+                                         "nominal"):
         BenchmarkConfig(robot=parse_robot("target"), route_set=route_set)
     assert parse_robot("nominal").describe()["robot"]["name"] == "nominal"
 

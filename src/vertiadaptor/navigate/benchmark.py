@@ -84,8 +84,8 @@ class BenchmarkConfig:
                               field="levels")
         robot = self.robot.describe()
         if self.route_set is not None and json.loads(json.dumps(robot)) != self.route_set.robot:
-            raise InputError(f"certified for robot {_robot_label(self.route_set.robot)}, --robot {self.robot.spec} "
-                             f"drives {_robot_label(robot)}", self.route_set.path)
+            raise InputError(f"robot {self.robot.spec} drives {_robot_label(robot)}, and the route set was certified "
+                             f"for robot {_robot_label(self.route_set.robot)}", self.route_set.path, field="robot")
 
     def routes_of(self, world: World) -> list[Route]:
         """The ``trials`` routes of ``world``: the route set's (checked against the world's content hash) when one is

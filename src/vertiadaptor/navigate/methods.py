@@ -92,8 +92,8 @@ class NavMethod:
         if self.mode.kind == "rls" and not supports_rls(self.model):
             kind = f"{self.run['method']} run" if self.run else type(self.model).__name__
             why = "its coefficients are fixed (--no-adaptive)" if isinstance(self.model, VA) else f"it is a {kind}"
-            raise InputError(f"--adapt rls updates the least-squares coefficients of an adaptive VA or va-vel "
-                             f"run; {self.name}: {why}", self.run["path"] if self.run else None)
+            raise InputError(f"adapt rls updates the least-squares coefficients of an adaptive VA or va-vel "
+                             f"run; {self.name}: {why}", self.run["path"] if self.run else None, field="adapt")
 
     def start(self, examples: Transitions, control_dt_s: float) -> tuple[Predictor, ContinualAdapter | None]:
         """The predictor a trial starts with and what updates it during the trial (None: nothing). For
