@@ -118,7 +118,8 @@ def test_a_config_error_names_the_field_and_the_command_line_its_flag(world_dir,
     assert str(e.value) == "max_start_slope_deg must lie in (0, 90], got 95.0"
     with pytest.raises(InputError) as e:
         parse_robot("random:mass=0.5")
-    assert str(e.value).startswith("robot random: mass 0.5 kg leaves nothing for the chassis") and "--" not in str(e.value)
+    message = str(e.value)
+    assert message.startswith("robot random: mass 0.5 kg leaves nothing for the chassis") and "--" not in message
     for flags, line in ((["--max-start-slope-deg", "95"], "--max-start-slope-deg must lie in (0, 90], got 95.0"),
                         (["--robot", "random:mass=0.5"], "--robot random: mass 0.5 kg leaves nothing for the chassis")):
         assert main(["collect", "--worlds", str(world_dir), "--out", str(tmp_path / "ds.zarr"), *flags]) == 2

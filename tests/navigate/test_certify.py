@@ -23,7 +23,7 @@ from vertiadaptor.navigate.route_set import (GradeConfig, TerrainMaps, build_rou
 from vertiadaptor.navigate.routes import Route
 from vertiadaptor.navigate.terrain import FieldSettings, RouteTerrain
 from vertiadaptor.navigate.trial import TrialConfig
-from vertiadaptor.sim.robots import named_robots, parse_robot
+from vertiadaptor.sim.robots import NOMINAL, named_robots, parse_robot
 from vertiadaptor.sim.simulator import SimConfig, Simulator, drive
 from vertiadaptor.worlds.classes import Hardness
 from vertiadaptor.worlds.world import World
@@ -60,7 +60,7 @@ def test_world():
 @pytest.fixture(scope="module")
 def calibrated(calibration_worlds):
     """The calibration worlds' own route set (graded with their terciles)."""
-    return build_route_set(calibration_worlds, parse_robot("nominal"), 2, SMALL, GradeConfig(), calibrate_on=calibration_worlds)
+    return build_route_set(calibration_worlds, NOMINAL, 2, SMALL, GradeConfig(), calibrate_on=calibration_worlds)
 
 
 def test_a_certified_route_replays_to_its_goal(flat_world):
@@ -147,18 +147,18 @@ def test_thresholds_are_the_calibration_terciles_and_test_worlds_never_move_them
     assert [r["grade"]["level"] for w in calibrated["worlds"] for r in w["routes"]] == \
         ["low" if s < q[0] else "medium" if s < q[1] else "high" for s in scores
          for q in [calibrated["grading"]["thresholds"]]]
-    graded = build_route_set([test_world], parse_robot("nominal"), 2, SMALL, GradeConfig(), calibrate_on=calibration_worlds)
+    graded = build_route_set([test_world], NOMINAL, 2, SMALL, GradeConfig(), calibrate_on=calibration_worlds)
     assert graded["grading"] == calibrated["grading"]  # the same thresholds, whatever the test world's scores
     write_json(tmp_path / "cal.json", calibrated)
-    reused = build_route_set([test_world], parse_robot("nominal"), 1, SMALL, GradeConfig(), thresholds_from=tmp_path / "cal.json")
+    reused = build_route_set([test_world], NOMINAL, 1, SMALL, GradeConfig(), thresholds_from=tmp_path / "cal.json")
     assert reused["grading"]["thresholds"] == calibrated["grading"]["thresholds"]
     assert reused["grading"]["calibration"]["route_set"] == calibrated["hash"]
     assert reused["worlds"][0]["routes"][0] == graded["worlds"][0]["routes"][0]
     with pytest.raises(InputError, match="grading.config"):
-        build_route_set([test_world], parse_robot("nominal"), 3, SMALL, GradeConfig(softness_deg=1.0),
+        build_route_set([test_world], NOMINAL, 3, SMALL, GradeConfig(softness_deg=1.0),
                         thresholds_from=tmp_path / "cal.json")
     with pytest.raises(ConfigError, match="--calibrate-on"):
-        build_route_set([test_world], parse_robot("nominal"), 3, SMALL, GradeConfig())
+        build_route_set([test_world], NOMINAL, 3, SMALL, GradeConfig())
 
 
 def test_the_route_set_file_round_trips_and_a_damaged_one_names_its_field(calibrated, calibration_worlds, tmp_path):

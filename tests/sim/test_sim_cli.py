@@ -72,7 +72,8 @@ def test_start_outside_world_is_input_error(world_file):
 def test_robot_flag_drives_the_named_robot_and_records_it(world_file, tmp_path):
     def run(robot):
         return run_drive(DriveCommand(world=world_file, drive=DriveConfig(
-            seconds=3.0, policy="constant", speed=1.0, start_x=-3.0, start_y=0.0, start_yaw=0.0, robot=parse_robot(robot))))
+            seconds=3.0, policy="constant", speed=1.0, start_x=-3.0, start_y=0.0, start_yaw=0.0,
+            robot=parse_robot(robot))))
 
     nominal, target = run("nominal"), run("target")
     assert nominal["robot"]["name"] == "nominal" and target["robot"]["name"] == "target"

@@ -3,7 +3,7 @@
 Public surface::
 
     world_routes(world, count, RouteConfig())      start/goal routes (Verti-Bench pairs or across the hardest region)
-    build_route_set(worlds, parse_robot(text), count, CertifyConfig(), GradeConfig(), calibrate_on=TRAIN_WORLDS)
+    build_route_set(worlds, robot, count, CertifyConfig(), GradeConfig(), calibrate_on=TRAIN_WORLDS)
                                                    certified routes (drives from rest, replayed), graded -> a route set
     load_route_set(path)                           a route-set file, checked (BenchmarkConfig(route_set=...) drives it)
     explore(sim, route, seconds, seed, encode)     the exploration drive and its adaptation examples
