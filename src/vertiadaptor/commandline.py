@@ -28,6 +28,7 @@ from typing import Annotated, Any, Callable
 
 import tyro
 
+from .errors import VertiAdaptorError
 from .files import write_text
 
 
@@ -130,10 +131,22 @@ _AS_TYRO_MAKES_IT = object()
 _HELP_TEXT = tyro.constructors.ConstructorRegistry()
 
 
+def _from_flag_spec(kind: type) -> tyro.constructors.PrimitiveConstructorSpec:
+    """The spec of a typed flag value: a type with a ``from_flag(text)`` classmethod, which parses the flag's one
+    value (its errors reach the dispatcher as they are), and a ``spec`` attribute, the text it was parsed from
+    (``sim.robots.RobotChoice``). A config field of such a type is parsed once, when its flag is read."""
+    return tyro.constructors.PrimitiveConstructorSpec(
+        nargs=1, metavar="STR", instance_from_str=lambda args: kind.from_flag(args[0]),
+        is_instance=lambda instance: isinstance(instance, kind), str_from_instance=lambda instance: [instance.spec])
+
+
 @_HELP_TEXT.primitive_rule
 def _readable_help(type_info: tyro.constructors.PrimitiveTypeInfo):
     """tyro's spec of a type with help that reads right: an optional value's metavar without ``{None}|`` (``None``
-    is still accepted where a field's help gives it a meaning) and an empty sequence's default shown as none."""
+    is still accepted where a field's help gives it a meaning) and an empty sequence's default shown as none;
+    a typed flag value's by :func:`_from_flag_spec`."""
+    if isinstance(type_info.type, type) and hasattr(type_info.type, "from_flag"):
+        return _from_flag_spec(type_info.type)
     if _AS_TYRO_MAKES_IT in type_info.markers:
         return None
     spec = tyro.constructors.ConstructorRegistry.get_primitive_spec(tyro.constructors.PrimitiveTypeInfo.make(
@@ -146,8 +159,9 @@ def _readable_help(type_info: tyro.constructors.PrimitiveTypeInfo):
 
 
 def parse(cmd: Command, args: list[str], prog: str) -> Any:
-    """The parsed command dataclass; a rejected flag or config raises ``SystemExit(2)`` after one
-    ``error: ...`` line on stderr (tyro's own box is captured)."""
+    """The parsed command dataclass; a rejected flag raises ``SystemExit(2)`` after one ``error: ...`` line on
+    stderr (tyro's own box is captured), a rejected config its ``VertiAdaptorError`` (which tyro boxes when the
+    command's own dataclass raises it: the dispatcher prints it as one line, its field named by the flag)."""
     config_type, default = cmd.defaults(args) if cmd.defaults else (cmd.config, tyro.MISSING_NONPROP)
     captured = io.StringIO()
     try:
@@ -155,6 +169,11 @@ def parse(cmd: Command, args: list[str], prog: str) -> Any:
             return tyro.cli(config_type, args=args, prog=prog, description=cmd.help, default=default,
                             registry=_HELP_TEXT)
     except SystemExit as e:
+        cause = e.__context__
+        while cause is not None and not isinstance(cause, VertiAdaptorError):
+            cause = cause.__context__
+        if cause is not None:
+            raise cause from None
         if e.code not in (0, None):
             print(f"error: {prog}: {_parse_error_line(captured.getvalue())} (see {prog} --help)", file=sys.stderr)
         else:

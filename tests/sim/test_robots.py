@@ -1,6 +1,7 @@
 """Robots: the named ones, robot files, the randomised family, and what each robot field does to the motion."""
 
 import dataclasses
+import hashlib
 import json
 import math
 
@@ -9,12 +10,16 @@ import pytest
 
 from vertiadaptor.errors import InputError
 from vertiadaptor.sim import SimConfig, Simulator, SinusoidExploration, drive
-from vertiadaptor.sim.robots import (FAMILY_RANGES, load_robot_file, named_robots, parse_robot, robot_from_mapping,
-                                     robot_record)
+from vertiadaptor.ranges import format_ranges
+from vertiadaptor.sim.robots import NOMINAL as NOMINAL_CHOICE
+from vertiadaptor.sim.robots import (FAMILY_RANGES, draw_robot, load_robot_file, named_robots, parse_robot,
+                                     robot_from_mapping, robot_record)
 from vertiadaptor.sim.vehicle import VehicleConfig, ackermann
+from vertiadaptor.worlds import generate_world
 from vertiadaptor.worlds.synthetic import plane_world
 
 NOMINAL = VehicleConfig()
+PLANE = plane_world(20.0, 0.1)
 
 
 def const(steer, speed):
@@ -89,7 +94,7 @@ def test_target_lies_outside_the_family_and_nominal_inside():
 @pytest.mark.parametrize("suffix", [".json", ".toml"])
 @pytest.mark.parametrize("spec", ["nominal", "target", "random"])
 def test_robot_file_round_trip(tmp_path, suffix, spec):
-    robot = parse_robot(spec).for_world("file")  # the draw has a finite free speed, the named robots none
+    robot = parse_robot(spec).for_world(PLANE, 0)  # the draw has a finite free speed, the named robots none
     record = robot_record(robot)
     path = tmp_path / f"robot{suffix}"
     path.write_text(json.dumps(record) if suffix == ".json" else to_toml(record))
@@ -145,12 +150,12 @@ def test_robot_from_mapping_refuses_a_non_table():
 
 # ---- the family ------------------------------------------------------------
 
-def test_family_draw_is_deterministic_per_key_and_inside_its_ranges():
+def test_family_draw_is_deterministic_per_seed_and_inside_its_ranges():
     assert set(family_values(NOMINAL)) == set(FAMILY_RANGES)
     family = parse_robot("random")
-    robots = [family.for_world(f"world-{k}") for k in range(60)]
-    assert [family.for_world(f"world-{k}") for k in range(60)] == robots
-    assert parse_robot("random").for_world("world-0") == robots[0]
+    robots = [family.for_world(PLANE, k) for k in range(60)]
+    assert [family.for_world(PLANE, k) for k in range(60)] == robots
+    assert parse_robot("random").for_world(PLANE, 0) == robots[0]
     assert len({dataclasses.replace(r, name="") for r in robots}) == len(robots)
     assert len({r.name for r in robots}) == len(robots)
     for robot in robots:
@@ -163,9 +168,29 @@ def test_family_draw_is_deterministic_per_key_and_inside_its_ranges():
     assert all(spread[k] > 0.5 * (hi - lo) for k, (lo, hi) in FAMILY_RANGES.items()), spread
 
 
+def _todays_draw(choice, key: str) -> VehicleConfig:
+    """The family's robot of a world key as drawn before ``RobotChoice.for_world`` took a world and a seed."""
+    digest = hashlib.sha256(f"robot/{format_ranges(choice.ranges)}/{key}".encode()).digest()
+    return draw_robot(choice.ranges, int.from_bytes(digest[:8], "little") >> 1)
+
+
+@pytest.mark.parametrize("spec", ["random", "random:latency=1,mass=3-4"])
+def test_the_robot_of_a_world_is_the_draw_of_the_seed_and_the_worlds_content_hash(spec):
+    world = generate_world("low", "rigid", 5, size_m=20.0)
+    choice = parse_robot(spec)
+    for seed in (0, 3, world.seed):  # sim drive and collect give their config's seed, navigate the world's
+        assert choice.for_world(world, seed) == _todays_draw(choice, f"{seed}/{world.content_hash()}")
+    assert choice.for_world(world, 0) != choice.for_world(world, 3)
+    assert parse_robot("target").for_world(world, 3) == named_robots()["target"]
+
+
+def test_the_nominal_default_is_the_named_nominal_robot():
+    assert NOMINAL_CHOICE == parse_robot("nominal") and NOMINAL_CHOICE.fixed == NOMINAL
+
+
 def test_family_ranges_fix_parameters():
     family = parse_robot("random:latency=1,friction=0.8")
-    robots = [family.for_world(str(k)) for k in range(20)]
+    robots = [family.for_world(PLANE, k) for k in range(20)]
     assert {r.latency_steps for r in robots} == {1}
     assert {r.tyre_friction_scale for r in robots} == {0.8}
     assert len({r.chassis_mass_kg for r in robots}) == 20  # the rest still drawn

@@ -48,29 +48,31 @@ class ImportConfig:
     """metres per unit of an OccupancyGrid's values (unknown, -1, is filled from the nearest known cell)"""
 
     def __post_init__(self):
-        for flag, value in (("--steer-scale", self.steer_scale), ("--speed-scale", self.speed_scale),
-                            ("--gap-s", self.gap_s), ("--grid-height-scale", self.grid_height_scale),
-                            ("--wheelbase-m", self.wheelbase_m)):
+        for name in ("steer_scale", "speed_scale", "gap_s", "grid_height_scale", "wheelbase_m"):
+            value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"{flag} must be a positive number, got {value}")
+                raise ConfigError(f"{name} must be a positive number, got {value}", field=name)
         x, y, yaw = self.odom_origin
         if not (all(map(math.isfinite, self.odom_origin)) and max(abs(x), abs(y)) <= MAX_POSITION_M
                 and abs(yaw) <= 180):
-            raise ConfigError(f"--odom-origin takes x and y within {MAX_POSITION_M:g} m and a yaw within 180 deg, "
-                              f"got {x:g} {y:g} {yaw:g}")
+            raise ConfigError(f"odom_origin takes x and y within {MAX_POSITION_M:g} m and a yaw within 180 deg, "
+                              f"got {x:g} {y:g} {yaw:g}", field="odom_origin")
         if self.odom_origin_from_tf and any(self.odom_origin):
-            raise ConfigError("give one of --odom-origin (the transform by hand) and --odom-origin-from-tf (from the "
-                              "bag's /tf_static and /tf)")
+            raise ConfigError("give one of odom_origin (the transform by hand) and odom_origin_from_tf (from the "
+                              "bag's /tf_static and /tf)", field=("odom_origin", "odom_origin_from_tf"))
         if self.odom_origin_from_tf and not self.odom_origin_from_tf.strip("/ "):
-            raise ConfigError(f"--odom-origin-from-tf takes a frame name (e.g. map), got {self.odom_origin_from_tf!r}")
+            raise ConfigError(f"odom_origin_from_tf takes a frame name (e.g. map), got {self.odom_origin_from_tf!r}",
+                              field="odom_origin_from_tf")
         if self.max_steer_deg is not None and not 0 < self.max_steer_deg < 90:
-            raise ConfigError(f"--max-steer-deg must be in (0, 90) deg, got {self.max_steer_deg}")
+            raise ConfigError(f"max_steer_deg must be in (0, 90) deg, got {self.max_steer_deg}", field="max_steer_deg")
         if self.wheelbase_m is None and self.max_steer_deg is not None:
-            raise ConfigError("--max-steer-deg is the steering limit --wheelbase-m divides by; give both")
+            raise ConfigError("max_steer_deg is the steering limit wheelbase_m divides by; give both",
+                              field=("max_steer_deg", "wheelbase_m"))
         if self.wheelbase_m is not None and self.steer_scale != 1.0:
-            raise ConfigError("give one of --wheelbase-m (the Ackermann relation) and --steer-scale (linear)")
+            raise ConfigError("give one of wheelbase_m (the Ackermann relation) and steer_scale (linear)",
+                              field=("wheelbase_m", "steer_scale"))
         if not self.odom_topic or not self.cmd_topic:
-            raise ConfigError("--odom-topic and --cmd-topic are required")
+            raise ConfigError("odom_topic and cmd_topic are required", field=("odom_topic", "cmd_topic"))
 
     def with_robot_limit(self, max_steer_rad: float | None) -> ImportConfig:
         """This config with --max-steer-deg set from the robot's steering limit ``max_steer_rad`` (None: no robot
@@ -82,7 +84,8 @@ class ImportConfig:
     def steering_limit_rad(self) -> float:
         """The steering limit (rad) --wheelbase-m divides by; ConfigError if neither it nor a robot gave one."""
         if self.max_steer_deg is None:
-            raise ConfigError("--wheelbase-m needs the robot's steering limit: give --max-steer-deg or --robot")
+            raise ConfigError("wheelbase_m needs the robot's steering limit: give max_steer_deg or robot",
+                              field=("wheelbase_m", "max_steer_deg", "robot"))
         return math.radians(self.max_steer_deg)
 
     def record(self) -> dict:
