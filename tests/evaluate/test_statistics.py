@@ -99,6 +99,31 @@ def test_every_history_label_is_paired_against_its_motion_only_counterpart():
     assert out["intervals"]["paired_vs_vel"] == 2 * 3
 
 
+def test_every_label_is_paired_against_the_va_with_its_input():
+    """mlp-hist-tuned and maml-hist against va-hist, node-vel against va-vel, va-hist and va-vel themselves, mlp
+    and the bicycle against va; a -hist label whose VA-hist is absent falls back to va (the values: per-world
+    differences of seed means, scipy's one-sample t test as the oracle)."""
+    worlds = [_World(f"w{i}", "low" if i < 2 else "high") for i in range(5)]
+    rng = np.random.default_rng(4)
+    labels = ("va", "va-vel", "va-hist", "mlp", "mlp-hist-tuned", "maml-hist", "node-vel", "bicycle")
+    mse = {label: {w.name: float(rng.uniform(0.01, 0.05)) for w in worlds} for label in labels}
+    per_world = {label: {"0": {n: _row(v, v + 0.01) for n, v in rows.items()}} for label, rows in mse.items()}
+    out = aggregate(per_world, worlds, ())
+    want = {"va-vel": "va", "va-hist": "va", "mlp": "va", "mlp-hist-tuned": "va-hist", "maml-hist": "va-hist",
+            "node-vel": "va-vel", "bicycle": "va"}
+    assert out["paired_vs_va_anchor"] == want
+    for label, anchor in want.items():
+        diffs = [mse[label][w.name] - mse[anchor][w.name] for w in worlds]
+        got = out["paired_vs_va"][label]["all"]
+        assert got["mean"] == pytest.approx(np.mean(diffs))
+        assert got["p"] == pytest.approx(scipy.stats.ttest_1samp(diffs, 0.0).pvalue)
+    assert out["intervals"]["paired_vs_va"] == len(want) * 3
+    without = aggregate({lb: rows for lb, rows in per_world.items() if lb != "va-hist"}, worlds, ())
+    assert without["paired_vs_va_anchor"]["maml-hist"] == "va"
+    alone = aggregate({lb: per_world[lb] for lb in ("va-hist", "mlp-hist-tuned")}, worlds, ())
+    assert alone["paired_vs_va_anchor"] == {"mlp-hist-tuned": "va-hist"}
+
+
 # Wilson by hand, z = 1.959964, z^2 = 3.841459: n + z^2 = 8.841459 (n = 5), 23.841459 (n = 20).
 # 0/5: centre 1.920729 / 8.841459 = 0.217241 = half-width (z sqrt(0.960365) / 8.841459): [0, 0.434482].
 # 3/5: centre 4.920729 / 8.841459 = 0.556552, half z sqrt(1.2 + 0.960365) / 8.841459 = 0.325827.

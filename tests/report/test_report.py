@@ -515,6 +515,18 @@ def test_the_history_table_shows_each_hist_label_against_its_vel_counterpart(res
     assert f"The table holds {len(levels)} interval" in t.note and "-hist minus -vel" in t.title
 
 
+def test_the_paired_table_names_the_va_each_method_is_paired_against(results):
+    from vertiadaptor.report.labels import name
+    from vertiadaptor.report.tables import paired_table
+
+    labels = list(results["paired_vs_va"])
+    results["paired_vs_va_anchor"] = {lb: "va" for lb in labels}
+    results["paired_vs_va_anchor"][labels[0]] = "va-hist"
+    note = paired_table(results).note
+    rest = ", ".join(name(results, lb) for lb in labels[1:])
+    assert f"{name(results, labels[0])} against {name(results, 'va-hist')}; {rest} against VA." in note, note
+
+
 def test_the_summary_says_whether_the_lead_is_clear_and_which_models_beat_their_prior(results_dir, results):
     results["worlds"] = results["worlds"][:1]
     lowest = min(results["mse"], key=lambda lb: results["mse"][lb]["all"]["mean"])

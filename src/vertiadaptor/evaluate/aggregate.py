@@ -2,8 +2,9 @@
 
 Per label: the adapted and the prior MSE (also per DoF, the paper's physical
 table), the rollout loss, the one-step RMSE per DoF, the error against the step, adaptation time and steps, the buffer
-size sweep; per label against ``va`` (and, streaming, against ``va-rls``:
-:data:`ANCHORS`), per adapted label against its own unadapted prior, and per ``-hist`` label against its
+size sweep; per label against the VA with the same input (``va``, ``va-vel``, ``va-hist``; :func:`va_anchor`)
+and, streaming, against ``va-rls`` (:data:`ANCHORS`), per adapted label against its own unadapted prior, and
+per ``-hist`` label against its
 ``-vel`` counterpart (``paired_vs_vel``: what the command history adds),
 paired differences per world (averaged over the seeds both have) with a 95% t
 interval and its p value; each of those tables is one family of Holm's
@@ -23,9 +24,21 @@ from .statistics import holm, paired, summary
 
 HISTORY, VELOCITY = "-hist", "-vel"
 """the registry's suffixes of the command-history and the motion-only inputs (``models.registry``)"""
-ANCHORS = {"va": "paired_vs_va", "va-rls": "paired_vs_rls"}
-"""labels every other label is paired against (per world, same seeds), and the key of those intervals: VA with
-the paper's settings, and under the streaming protocol VA-double-dagger (recursive least squares)"""
+ANCHORS = {"va-rls": "paired_vs_rls"}
+"""under the streaming protocol, the label every other label is paired against (per world, same seeds) and the
+key of those intervals: VA-double-dagger (recursive least squares)"""
+VA = "va"
+
+
+def va_anchor(label: str, labels) -> str | None:
+    """The VA ``label`` is paired against in ``paired_vs_va``: the VA with the same input (``va-hist`` for
+    ``mlp-hist-tuned``, ``va-vel`` for ``node-vel``; the inputs are the registry's suffixes, a method's gain then
+    never being its input's), else the paper's ``va``; the VA of an input (``va-vel``, ``va-hist``), the bicycle
+    and every label whose input's VA is absent against ``va``; None when that is absent or is ``label``."""
+    parts = label.split("-")
+    same_input = next((f"{VA}-{s}" for s in (HISTORY[1:], VELOCITY[1:]) if s in parts[1:]), None)
+    anchor = same_input if same_input in labels and same_input != label else VA
+    return anchor if anchor in labels and anchor != label else None
 
 
 def _paired(per_world: dict, label: str, anchor: str, levels: dict[str, list[str]]) -> dict:
@@ -81,6 +94,10 @@ def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) 
             out["examples_sweep"][label] = {
                 lv: {str(m): float(np.mean(units(names, lambda r: r["sweep"][str(m)]))) for m in sweep}
                 for lv, names in levels.items()}
+    anchors = {label: va_anchor(label, per_world) for label in per_world}
+    out["paired_vs_va"] = {label: _paired(per_world, label, anchor, levels) for label, anchor in anchors.items()
+                           if anchor is not None}
+    out["paired_vs_va_anchor"] = {label: anchor for label, anchor in anchors.items() if anchor is not None}
     for anchor, key in ANCHORS.items():
         if anchor in per_world:
             out[key] = _paired_against(per_world, anchor, levels)

@@ -57,12 +57,14 @@ def _interval(d: dict) -> str:
 
 
 def _lead(results: dict, lowest: str) -> str:
-    """Whether the lowest MSE is ahead of VA by more than its paired interval (the package's, over worlds)."""
+    """Whether the lowest MSE is ahead of its VA (the one with the same input, ``paired_vs_va_anchor``) by more
+    than its paired interval (the package's, over worlds)."""
     d = (results.get("paired_vs_va") or {}).get(lowest, {}).get("all")
     if lowest == "va" or d is None or d.get("ci95", [None])[0] is None:
         return ""
     clear = d["ci95"][1] < 0
-    return (f" Against VA it is {_interval(d)} (paired 95% interval over worlds): "
+    anchor = (results.get("paired_vs_va_anchor") or {}).get(lowest, "va")
+    return (f" Against {name(results, anchor)} it is {_interval(d)} (paired 95% interval over worlds): "
             + ("clear of zero" + (", and it survives Holm's correction." if d.get("holm") else
                                   ", not after Holm's correction.") if clear else "not clear of zero."))
 

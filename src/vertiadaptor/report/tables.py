@@ -183,10 +183,18 @@ def _paired_table(results: dict, key: str, table_id: str, title: str, note: str)
 
 
 def paired_table(results: dict) -> Table | None:
-    return _paired_table(results, "paired_vs_va", "paired", "Paired differences against VA (method minus VA, MSE)",
-                         "Mean of per-world differences (each side averaged over the seeds both have; the bicycle "
-                         "against VA's seed mean) with a 95% t interval; negative: better than VA. The interval is "
-                         f"{MISSING} with a single world.")
+    anchors = results.get("paired_vs_va_anchor") or {}
+    by_anchor = {}
+    for lb, anchor in anchors.items():
+        by_anchor.setdefault(anchor, []).append(name(results, lb))
+    against = "; ".join(f"{', '.join(lbs)} against {name(results, anchor)}" for anchor, lbs in by_anchor.items())
+    return _paired_table(results, "paired_vs_va", "paired",
+                         "Paired differences against VA (method minus the VA with the same input, MSE)",
+                         "Each method against the VA that reads the same input (a -vel or -hist method against "
+                         "VA-vel or VA-hist where the file holds it, the others against VA)"
+                         + (f": {against}" if against else "") + ". Mean of per-world differences (each side averaged "
+                         "over the seeds both have; the bicycle against VA's seed mean) with a 95% t interval; "
+                         f"negative: better than that VA. The interval is {MISSING} with a single world.")
 
 
 def rls_table(results: dict) -> Table | None:
