@@ -191,7 +191,7 @@ def readme(record: dict) -> str:
     dirty = " (with uncommitted changes)" if record.get("dirty") else ""
     lines = [f"# Packed {run['method']} run", "",
              f"A `{run['method']}` model trained {run['step']} steps (seed {run['seed']}, {run['precision']}) on "
-             f"{data.get('train_worlds')} training worlds of `{data.get('path')}` (codes {data.get('embeddings')}), "
+             f"{data.get('train_worlds')} training worlds of `{Path(str(data.get('path'))).name}` (codes {data.get('embeddings')}), "
              f"packed with its weights in {record['weights']} together with the two SWAEs its terrain codes come "
              "from. Load it with `vertiadaptor.models.api.load(FOLDER)`; the shipped prior is "
              "`api.load(\"pretrained\")` and `vertiadaptor adapt --run pretrained`.", "",
@@ -199,8 +199,9 @@ def readme(record: dict) -> str:
              f"- machine: {record['machine']['cpu']}, {record['machine']['cpu_count']} CPUs, torch "
              f"{record['machine']['torch']}",
              f"- recipe: {'`' + record['recipe'] + '`' if record['recipe'] else 'not recorded'}; rebuild with "
-             f"`{record['rebuild']}` at that commit on the same CPU kind (the files but this one and recipe.json "
-             "come out byte for byte the same); `vertiadaptor pretrained verify FOLDER` checks every file "
+             f"`{record['rebuild']}` at that commit on the same CPU kind (meant to give every file but this one and "
+             "recipe.json byte for byte; `git diff --stat` shows whether it did); `vertiadaptor pretrained verify "
+             "FOLDER` checks every file "
              "against recipe.json", "", "| file | bytes | sha256 |", "|---|---|---|"]
     lines += [f"| `{name}` | {f['bytes']} | `{f['sha256']}` |" for name, f in record["files"].items()]
     return "\n".join(lines) + "\n"
