@@ -205,6 +205,33 @@ def test_terrain_codes_are_looked_up_at_the_predicted_poses():
         planner.rollouts[None], planner.plan[None], torch.tensor([5.0, 5.0]), BOUNDS, planner.config.costs)[0]))
 
 
+def test_the_planner_rolls_out_through_the_apis_rollout(monkeypatch):
+    """One rollout path: the planner's candidates and ``models.api.rollout`` are the same function
+    (``models.metrics.lookup_rollout``); every call the planner makes goes through it, and the reported path is
+    what ``api.rollout`` gives for the plan."""
+    from vertiadaptor.models import api, metrics
+    from vertiadaptor.plan import mppi as mppi_module
+
+    assert mppi_module.lookup_rollout is metrics.lookup_rollout is api.lookup_rollout
+    calls = []
+
+    def counting(*args, **kwargs):
+        calls.append(args[1].shape)
+        return metrics.lookup_rollout(*args, **kwargs)
+
+    monkeypatch.setattr(mppi_module, "lookup_rollout", counting)
+
+    def terrain(poses):
+        return torch.cat([poses[..., [0, 1, 5]], torch.ones(*poses.shape[:-1], 125)], -1)
+
+    bicycle = KinematicBicycle().prior()
+    planner = MPPI(bicycle, terrain, BOUNDS, MPPIConfig(samples=16, horizon=5))
+    x0 = torch.tensor([1.0, 2.0, 0.0, 0.0, 0.0, 0.5])
+    planner.act(x0, torch.tensor([5.0, 5.0]))
+    assert calls == [(16, 6), (1, 6)]  # the candidates, then the plan's reported path
+    torch.testing.assert_close(planner.rollouts, api.rollout(bicycle, x0, planner.plan[None], terrain)[0])
+
+
 @pytest.mark.parametrize("with_terrain", [False, True])
 def test_velocity_aware_predictors_get_the_previous_pose_and_then_their_own_predictions(with_terrain):
     terrain = (lambda p: torch.zeros(*p.shape[:-1], 128)) if with_terrain else None

@@ -38,9 +38,10 @@ from typing import Callable
 import torch
 
 from ..control import SPEED_RANGE_MPS
-from ..dataset.contract import COMMAND_HISTORY, RAW_EMBED_DIM, commands_before
+from ..dataset.contract import COMMAND_HISTORY, RAW_EMBED_DIM
 from ..devices import Precision, precision_autocast, resolve_precision
 from ..errors import ConfigError, DivergedError
+from ..models.metrics import lookup_rollout
 from ..models.predictor import Predictor
 from .costs import CostConfig, trajectory_cost
 
@@ -208,11 +209,6 @@ class MPPI:
             if self.terrain is None:
                 codes = torch.zeros(*controls.shape[:-1], RAW_EMBED_DIM, device=self.device)
                 return self.predictor.rollout(x0, controls, codes, before, history).float()
-            commands = commands_before(history, controls, history.shape[-2])  # (B, H, n, 2)
-            poses = [x0]
-            for t in range(controls.shape[-2]):
-                codes = self.terrain(poses[-1]).to(self.device)
-                # world poses stay float32: bf16 would round metres to ~0.25 m at 60 m from the origin
-                poses.append(self.predictor.predict(poses[-1], controls[:, t], codes, before, commands[:, t]).float())
-                before = poses[-2]
-            return torch.stack(poses, -2)
+            # the rollout of models.api.rollout; world poses stay float32 (bf16 would round metres to ~0.25 m at
+            # 60 m from the origin)
+            return lookup_rollout(self.predictor, x0, controls, self.terrain, before, history)
