@@ -153,6 +153,25 @@ def test_the_robot_is_parsed_once_a_command_and_drawn_from_the_worlds_seed(tmp_p
     assert vehicles == 3 * [draw_robot(choice.ranges, int.from_bytes(digest[:8], "little") >> 1)]
 
 
+def test_the_route_set_is_read_once_a_command(tmp_path, monkeypatch):
+    from vertiadaptor.navigate import commands as navigate_commands
+    from vertiadaptor.navigate.route_set import load_route_set
+
+    shipped = navigate_commands.__file__.replace("commands.py", "route_sets/verti-bench-test-nominal.json")
+    reads = []
+
+    def counting(path):
+        reads.append(path)
+        return load_route_set(path)
+
+    monkeypatch.setattr(navigate_commands, "load_route_set", counting)
+    cmd = parse(COMMANDS["navigate"], ["--worlds", str(tmp_path), "--out", str(tmp_path / "out"), "--route-set",
+                                       shipped], "vertiadaptor navigate")
+    configs = [cmd.benchmark, cmd.benchmark, cmd.benchmark]
+    assert len(reads) == 1 and all(c is configs[0] for c in configs)
+    assert configs[0].route_set == load_route_set(shipped)
+
+
 def test_a_config_error_names_the_field_and_the_command_line_its_flag(tmp_path, capsys):
     with pytest.raises(ConfigError) as e:
         BenchmarkConfig(trials=0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import shutil
 from pathlib import Path
 from typing import Annotated, Literal
@@ -111,8 +112,9 @@ class NavigateCommand(LongOptions):
     def modes(self) -> list[AdaptMode]:
         return [AdaptMode.parse(a) for a in self.adapt]
 
-    @property
+    @functools.cached_property
     def benchmark(self) -> BenchmarkConfig:
+        """The benchmark's settings, built (and the route set read) once per command."""
         levels = tuple(lv.strip() for lv in self.levels.split(",") if lv.strip())
         route_set = None if self.route_set is None else load_route_set(self.route_set)
         return BenchmarkConfig(levels, self.trials, self.trial, self.routes, self.field, robot=self.robot,
