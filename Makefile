@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-all test-browser test-e2e demo pretrained bench bench-demo clean
+.PHONY: venv test test-all test-browser test-e2e test-slow demo pretrained bench bench-demo clean
 
 venv: $(STAMP)
 
@@ -28,6 +28,10 @@ test-e2e: $(STAMP)
 # report.html in headless Chromium (needs the Debian package chromium; .ci/run installs it)
 test-browser: $(STAMP)
 	$(PY) -m pytest -q -m slow tests/report/test_browser.py
+
+# test-e2e and test-browser side by side, one pytest-xdist worker each (what .ci/run runs after make test)
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -n 2 -m slow tests/demo/test_demo_e2e.py tests/report/test_browser.py
 
 # the imported test worlds come from the Verti-Bench copy packaged with the project
 demo: $(STAMP)
