@@ -48,7 +48,7 @@ def test_adapt_on_the_buffer_equals_evaluations_adaptation(tiny_runs, method, tm
     meta = json.loads((out / api.ADAPTED_META).read_text())
     assert meta["run"]["path"] == str(tiny_runs / method) and meta["data"] == str(store.path)
     assert meta["episode"] == episode and meta["window"] == {"start_step": 0, "steps": 25, "seconds": 2.5}
-    assert meta["adapt_wall_s"] > 0 and (meta["adaptation"]["ridge"] == run.model.config.adaptation_ridge
+    assert meta["adapt_wall_s"] > 0 and (meta["adaptation"]["adaptation_ridge"] == run.model.config.adaptation_ridge
                                          if method == "va" else meta["adaptation"]["adapt_steps"] == 3)
 
 
@@ -95,7 +95,7 @@ def test_adapt_takes_tuned_settings_or_a_ridge(tiny_runs, tmp_path, capsys):
         assert cli.main([*base, *flags, "--out", str(out)]) == 0
         summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
         meta = json.loads((out / api.ADAPTED_META).read_text())
-        assert summary["adaptation"] == meta["adaptation"] and meta["adaptation"]["ridge"] == settings["adapt_ridge"]
+        assert summary["adaptation"] == meta["adaptation"] and meta["adaptation"]["adaptation_ridge"] == settings["adapt_ridge"]
         assert meta["adaptation"]["adapt_towards_prior"] == settings.get("adapt_towards_prior", False)
         want = run.model.with_adaptation(dataclasses.replace(run.model.config, **settings)).adapt(examples)
         assert torch.equal(read_tensors(out / api.ADAPTED_WEIGHTS)["alpha"], want.adapted_state()["alpha"])

@@ -186,11 +186,12 @@ def episode_examples(run: Run, data: str | Path, episode_id: str, start_s: float
 
 
 def adaptation_settings(run: Run) -> dict:
-    """The model config's adaptation settings (fields ``adapt_*``, and VA's ridge as applied, ``adaptation_ridge``)."""
+    """The model config's adaptation settings (fields ``adapt_*``, and VA's ridge as applied under its own name,
+    ``adaptation_ridge``: ``adapt_ridge``, else the training ``ridge``)."""
     config = run.model.config
     out = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.name.startswith("adapt_")}
     if hasattr(config, "adaptation_ridge"):
-        out["ridge"] = config.adaptation_ridge
+        out["adaptation_ridge"] = config.adaptation_ridge
     return {k: v if isinstance(v, (bool, int, float, str, type(None))) else str(v) for k, v in out.items()}
 
 
