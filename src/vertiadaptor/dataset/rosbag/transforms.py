@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 
 from ...errors import InputError
 from ...frames import quat_to_euler_zyx
@@ -56,37 +57,14 @@ def frame_name(name: str) -> str:
     return name.lstrip("/")
 
 
-def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of quaternions (..., 4): the rotation ``b`` then ``a``."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+def _rotations(q: np.ndarray) -> Rotation:
+    """scipy rotations of unit quaternions ``q`` (N, 4) ``[w, x, y, z]``, the project's order (``frames``)."""
+    return Rotation.from_quat(np.roll(q, -1, -1))
 
 
-def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Vectors ``v`` (..., 3) rotated by unit quaternions ``q`` (..., 4)."""
-    w, u = q[..., :1], q[..., 1:]
-    t = 2 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
-def conjugate(q: np.ndarray) -> np.ndarray:
-    """The inverse rotation of unit quaternions ``q`` (..., 4)."""
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Unit quaternions (N, 4) a fraction ``f`` (N,) in [0, 1] of the shortest arc from ``q0`` to ``q1`` (N, 4)."""
-    dot = (q0 * q1).sum(-1)
-    q1 = np.where(dot[:, None] < 0, -q1, q1)
-    angle = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))
-    s = np.sin(angle)
-    tiny = s < 1e-9  # (nearly) the same rotation: linear, normalised below
-    w0 = np.where(tiny, 1 - f, np.sin((1 - f) * angle) / np.where(tiny, 1.0, s))
-    w1 = np.where(tiny, f, np.sin(f * angle) / np.where(tiny, 1.0, s))
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+def _quaternions(r: Rotation) -> np.ndarray:
+    """The quaternions (N, 4) ``[w, x, y, z]`` of scipy rotations ``r``."""
+    return np.roll(r.as_quat(), 1, -1)
 
 
 def place(position: np.ndarray, orientation: np.ndarray, translation: np.ndarray,
@@ -94,8 +72,9 @@ def place(position: np.ndarray, orientation: np.ndarray, translation: np.ndarray
     """Poses given in the odometry frame, ``position`` (N, 3) and unit quaternions ``orientation`` (N, 4), in the
     world frame whose pose of the odometry frame is ``translation`` (N | 1, 3), ``rotation`` (N | 1, 4): (N, 6)
     ``[x, y, z, roll, pitch, yaw]`` (ZYX)."""
-    q = multiply(rotation, orientation)
-    return np.concatenate([translation + rotate(rotation, position), quat_to_euler_zyx(q)], 1)
+    frame = _rotations(np.broadcast_to(rotation, orientation.shape))
+    q = _quaternions(frame * _rotations(orientation))
+    return np.concatenate([translation + frame.apply(position), quat_to_euler_zyx(q)], 1)
 
 
 def tf_edges(rows: list[tuple], path: Path) -> dict[tuple[str, str], Edge]:
@@ -172,7 +151,8 @@ def _edge_at(edge: Edge, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     i = np.clip(np.searchsorted(edge.t_ns, t_ns, side="right") - 1, 0, k - 2)
     f = np.clip((t_ns - edge.t_ns[i]) / (edge.t_ns[i + 1] - edge.t_ns[i]), 0.0, 1.0)
     translation = edge.translation[i] + f[:, None] * (edge.translation[i + 1] - edge.translation[i])
-    return translation, slerp(edge.rotation[i], edge.rotation[i + 1], f), outside
+    rotation = Slerp(edge.t_ns, _rotations(edge.rotation))(np.clip(t_ns, edge.t_ns[0], edge.t_ns[-1]))
+    return translation, _quaternions(rotation), outside
 
 
 def _describe(translation: np.ndarray, rotation: np.ndarray) -> dict:
@@ -191,16 +171,18 @@ def odom_placement(edges: dict[tuple[str, str], Edge], world: str, frame: str, t
     world, frame = frame_name(world), frame_name(frame)
     chain = _chain(edges, world, frame, path)
     n = len(t_ns)
-    translation, rotation = np.zeros((n, 3)), np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    translation, rotation = np.zeros((n, 3)), Rotation.identity(n)
     held = np.zeros(n, bool)
     for edge, forward in chain:
         t, q, outside = _edge_at(edge, t_ns)
+        q = _rotations(q)
         if not forward:
-            q = conjugate(q)
-            t = -rotate(q, t)
-        translation = translation + rotate(rotation, t)
-        rotation = multiply(rotation, q)
+            q = q.inv()
+            t = -q.apply(t)
+        translation = translation + rotation.apply(t)
+        rotation = rotation * q
         held |= outside
+    rotation = _quaternions(rotation)
     frames = [world] + [e.child if forward else e.parent for e, forward in chain]
     dynamic = [e for e, _ in chain if not e.static]
     record = {"world_frame": world, "odom_frame": frame, "chain": frames,
