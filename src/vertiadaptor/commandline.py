@@ -140,6 +140,56 @@ def _from_flag_spec(kind: type) -> tyro.constructors.PrimitiveConstructorSpec:
         is_instance=lambda instance: isinstance(instance, kind), str_from_instance=lambda instance: [instance.spec])
 
 
+def _element_spec(element: Any) -> tyro.constructors.PrimitiveConstructorSpec:
+    """tyro's spec of one item of a sequence or mapping flag (a ``Literal``'s choices, an ``int``, a ``Path``)."""
+    return tyro.constructors.ConstructorRegistry.get_primitive_spec(
+        tyro.constructors.PrimitiveTypeInfo.make(element, set()))
+
+
+def _item(spec: tyro.constructors.PrimitiveConstructorSpec, text: str) -> Any:
+    """One item parsed by ``spec``; ``ValueError`` (tyro's ``Error parsing --flag: ...``) for a bad one."""
+    if spec.choices is not None and text not in spec.choices:
+        raise ValueError(f"{text!r} is not one of {', '.join(spec.choices)}")
+    return spec.instance_from_str([text])
+
+
+def comma_separated(element: Any) -> tyro.constructors.PrimitiveConstructorSpec:
+    """The spec of a ``tuple[element, ...]`` field given as one comma-separated flag value (``--levels
+    low,high``; an empty value is no items), each item parsed by tyro's rule for ``element``:
+    ``Annotated[tuple[Level, ...], comma_separated(Level)]``. The library sees the tuple."""
+
+    def parse_items(args: list[str]) -> tuple:
+        spec = _element_spec(element)
+        return tuple(_item(spec, text) for text in (t.strip() for t in args[0].split(",")) if text)
+
+    return tyro.constructors.PrimitiveConstructorSpec(
+        nargs=1, metavar=f"{_element_spec(element).metavar},...", instance_from_str=parse_items,
+        is_instance=lambda instance: isinstance(instance, tuple),
+        str_from_instance=lambda instance: [",".join(map(str, instance)) or "none"])
+
+
+def name_equals(value: Any) -> tyro.constructors.PrimitiveConstructorSpec:
+    """The spec of a ``dict[str, value]`` field given as ``NAME=VALUE ...`` (each NAME once, each VALUE parsed
+    by tyro's rule for ``value``): ``Annotated[dict[str, Path], name_equals(Path)]``. The library sees the
+    mapping."""
+
+    def parse_pairs(args: list[str]) -> dict:
+        spec, pairs = _element_spec(value), {}
+        for text in args:
+            name, sep, item = text.partition("=")
+            if not sep or not name or not item:
+                raise ValueError(f"{text!r}: expected NAME=VALUE")
+            if name in pairs:
+                raise ValueError(f"the name {name!r} is given twice")
+            pairs[name] = _item(spec, item)
+        return pairs
+
+    return tyro.constructors.PrimitiveConstructorSpec(
+        nargs="*", metavar="NAME=VALUE", instance_from_str=parse_pairs,
+        is_instance=lambda instance: isinstance(instance, dict),
+        str_from_instance=lambda instance: [f"{k}={v}" for k, v in instance.items()] or ["none"])
+
+
 @_HELP_TEXT.primitive_rule
 def _readable_help(type_info: tyro.constructors.PrimitiveTypeInfo):
     """tyro's spec of a type with help that reads right: an optional value's metavar without ``{None}|`` (``None``

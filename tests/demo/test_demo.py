@@ -11,13 +11,17 @@ from vertiadaptor.dataset import commands as dataset_commands
 from vertiadaptor.demo import pipeline
 from vertiadaptor.demo.commands import DemoCommand, preset_stages, run_demo
 from vertiadaptor.demo.pipeline import Stage, run_batch
-from vertiadaptor.demo.presets import PRESETS, RunSpec, procedural_name, split_worlds
+from vertiadaptor.demo.presets import PRESETS, RunSpec, overrides, procedural_name, split_worlds
+from vertiadaptor.demo.stages import PresetStages
 from vertiadaptor.embed import commands as embed_commands
 from vertiadaptor.errors import VertiAdaptorError
 from vertiadaptor.evaluate import ceiling_command
 from vertiadaptor.evaluate import commands as evaluate_commands
 from vertiadaptor.models import commands as models_commands
+from vertiadaptor.models.baseline_config import MAMLConfig
 from vertiadaptor.models.config import TrainConfig
+from vertiadaptor.models.registry import get_method
+from vertiadaptor.models.va import VAConfig
 from vertiadaptor.navigate import commands as navigate_commands
 from vertiadaptor.navigate.benchmark import SCHEMA as NAVIGATION_SCHEMA
 from vertiadaptor.parallel import LocalExecutor
@@ -57,6 +61,43 @@ def test_every_preset_trains_on_every_class_and_tests_every_level(name):
         assert procedural_name(level, preset.procedural_per_level - 1) in test
     if name in ("study", "paper"):
         assert len(preset.verti_bench_test) == 9 and len(preset.seeds) >= 3  # 1 procedural + 3 imported per level
+
+
+RUN_CHANGES = {
+    "va": ({"precision": "auto"}, {}), "va-fixed": ({"precision": "auto"}, {"adaptive": False}),
+    "va-vel": ({"precision": "auto"}, {}), "va-nosem": ({"precision": "auto"}, {"use_semantic": False}),
+    "va-noelev": ({"precision": "auto"}, {"use_elevation": False}),
+    "va-noelev-nosem": ({"precision": "auto"}, {"use_semantic": False, "use_elevation": False}),
+    "va-unweighted": ({"precision": "auto", "loss_weighting": "unweighted"}, {}),
+    "va-normreg": ({"precision": "auto"}, {"basis_norm_reg": 1e-3}),
+    "va-posels": ({"precision": "auto"}, {"ls_weighting": "pose"}),
+    "va-anydrive": ({"precision": "auto", "example_source": "any"}, {}),
+    **{name: ({}, {}) for name in ("maml", "node", "mlp", "maml-vel", "node-vel", "mlp-vel")}}
+"""(training, model) fields each run changes from its training preset's configs, as the presets have always set
+them"""
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_every_run_trains_its_training_preset_s_configs_with_its_listed_changes(name):
+    p = PRESETS[name]
+    stages = PresetStages(p, Path("out"), PACKAGED, 1, 1)
+    preset = TrainConfig.preset(p.train_preset)
+    for spec, seed, folder in stages.run_dirs().values():
+        train, model = RUN_CHANGES[spec.name]
+        c = stages.train_command(spec, seed, folder)
+        assert c.train == dataclasses.replace(preset, seed=seed, steps=p.train_steps or preset.steps, **train)
+        assert c.model == dataclasses.replace(get_method(spec.method).preset(p.train_preset), **model)
+
+
+def test_a_misspelt_or_misplaced_override_fails_where_it_is_defined():
+    with pytest.raises(TypeError, match="VAConfig has no field adaptve"):
+        overrides(VAConfig, adaptve=False)
+    with pytest.raises(TypeError, match="method maml's config is MAMLConfig, not VAConfig"):
+        RunSpec("maml-k4", "maml", model=overrides(VAConfig, k=4))
+    with pytest.raises(TypeError, match="train overrides of MAMLConfig"):
+        RunSpec("maml-x", "maml", overrides(MAMLConfig, hidden=8))
+    with pytest.raises(TypeError, match="applied to a TrainConfig"):
+        overrides(VAConfig, k=4).apply(TrainConfig())
 
 
 def test_the_packaged_verti_bench_worlds_hold_every_preset_s_imported_worlds():
@@ -150,9 +191,9 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
         spec = specs[run.rsplit("-s", 1)[0]]
         assert (c.method, c.preset, c.train.seed) == (spec.method, p.train_preset, int(run.rsplit("-s", 1)[1]))
         assert c.train.steps == (p.train_steps or TrainConfig.preset(p.train_preset).steps)
-        assert c.train.precision == spec.train.get("precision", "fp32") and not c.progress
-        assert all(getattr(c.model, k) == v for k, v in spec.model.items())
-        assert all(getattr(c.train, k) == v for k, v in spec.train.items())
+        assert c.train.precision == dict(spec.train.changes).get("precision", "fp32") and not c.progress
+        assert all(getattr(c.model, k) == v for k, v in spec.model.changes)
+        assert all(getattr(c.train, k) == v for k, v in spec.train.changes)
     if "va-fixed-s0" in trained:
         assert trained["va-fixed-s0"].model.adaptive is False and trained["va-s0"].model.adaptive is True
     evaluate = stage_calls.of("evaluate")[0]
@@ -179,17 +220,17 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
     assert {c.dataset.name for c in stage_calls.of("split")} == {"data.zarr", "data-target.zarr"}
     assert {c.data.name for c in stage_calls.of("embed encode")} == {"data.zarr", "data-target.zarr"}
     trained = {c.out.name: c for c in stage_calls.of("train")}
-    assert Path(trained["va-target-s0"].data).name == "data-target.zarr"
-    assert {Path(c.data).name for n, c in trained.items() if n != "va-target-s0"} == {"data.zarr"}
+    assert trained["va-target-s0"].data.name == "data-target.zarr"
+    assert {c.data.name for n, c in trained.items() if n != "va-target-s0"} == {"data.zarr"}
     main, transfer, reference, *variants = stage_calls.of("evaluate")
     protocols = dict(PRESETS["transfer"].variants)
     for k, name in enumerate(protocols):
         for c, folder in zip(variants[3 * k:3 * k + 3], ("evaluation", "evaluation-target",
                                                          "evaluation-target-reference")):
             assert c.out.name == f"{folder}-{name}" and c.evaluate.protocol == protocols[name]
-        assert variants[3 * k + 1].evaluate.tuned_from == str(out / f"evaluation-{name}" / "results.json")
+        assert variants[3 * k + 1].evaluate.tuned_from == out / f"evaluation-{name}" / "results.json"
     assert (main.data.name, transfer.data.name, reference.data.name) == ("data.zarr",) + ("data-target.zarr",) * 2
-    assert transfer.evaluate.tuned_from == str(out / "evaluation" / "results.json") and main.evaluate.tuned_from is None
+    assert transfer.evaluate.tuned_from == out / "evaluation" / "results.json" and main.evaluate.tuned_from is None
     assert sorted(r.name for r in transfer.runs) == sorted(r.name for r in main.runs)
     ceilings = {c.out.name: c for c in stage_calls.of("ceiling")}
     assert set(ceilings) == {"evaluation", "evaluation-target"}
@@ -203,12 +244,10 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
     assert names[at + 1:at + 4] == ["ceiling", "ceiling-transfer", "evaluate-same-drive"] and names[-1] == "report"
     assert [r.name for r in reference.runs] == ["va-target-s0"] and reference.evaluate.tuned_from is None
     report, = stage_calls.of("report")
-    assert report.directory.name == "evaluation" and report.compare == [
-        f"target={out / 'evaluation-target'}", f"target-reference={out / 'evaluation-target-reference'}",
-        f"same-drive={out / 'evaluation-same-drive'}", f"target-same-drive={out / 'evaluation-target-same-drive'}",
-        f"target-reference-same-drive={out / 'evaluation-target-reference-same-drive'}",
-        f"predicted={out / 'evaluation-predicted'}", f"target-predicted={out / 'evaluation-target-predicted'}",
-        f"target-reference-predicted={out / 'evaluation-target-reference-predicted'}"]
+    names = ["target", "target-reference", "same-drive", "target-same-drive", "target-reference-same-drive",
+             "predicted", "target-predicted", "target-reference-predicted"]
+    assert report.directory.name == "evaluation"
+    assert list(report.compare.items()) == [(name, out / f"evaluation-{name}") for name in names]
 
 
 def test_the_navigation_preset_drives_every_method_with_both_robots_on_imported_worlds(tmp_path, stage_calls):
@@ -225,7 +264,7 @@ def test_the_navigation_preset_drives_every_method_with_both_robots_on_imported_
         (robot, [f"{name}-s0"]) for robot in ("target", "nominal") for name in ("va", "va-vel", "maml")]
     for c in calls:
         assert c.out == out / f"navigation-{c.robot.spec}" and c.workers == 2
-        assert (c.levels, c.trials) == (",".join(LEVELS), p.navigation_trials)
+        assert (c.levels, c.trials) == (LEVELS, p.navigation_trials)
         assert c.guidance.slope_limits_deg == (20, 25, 30, 35)  # every method follows the same global path
         maml = c.run[0].name == "maml-s0"
         assert c.tuned_from == (out / "evaluation" / "results.json" if maml else None)
@@ -266,7 +305,7 @@ def test_the_split_names_the_imported_worlds_as_test_worlds(tmp_path, stage_call
     with pytest.raises(VertiAdaptorError):
         run_demo(DemoCommand(preset="tiny", out=tmp_path / "out", train_workers=1))
     split, = stage_calls.of("split")
-    assert split.split.test_worlds.split(",") == [procedural_name(level, 3) for level in LEVELS] + ["vb-11"]
+    assert split.split.test_worlds == tuple(procedural_name(level, 3) for level in LEVELS) + ("vb-11",)
     stage = json.loads((tmp_path / "out" / "stages" / "worlds.json").read_text())
     assert stage["results"]["verti_bench"]["worlds"][0]["name"] == "vb-11"
     assert [c.out.name for c in stage_calls.of("collect")] == ["data.zarr", "data.zarr"]  # both world folders
@@ -289,7 +328,7 @@ def test_navigation_drives_va_four_ways_and_maml_once_on_copies_of_the_test_worl
     assert va.run == [out / "runs" / "va-s0"] and maml.run == [out / "runs" / "maml-s0"]
     assert va.adapt == ("once", "every:5s", "rls", "none") and maml.adapt == ("once",)
     assert va.reference and not maml.reference
-    assert (va.trials, va.levels) == (2, "medium")
+    assert (va.trials, va.levels) == (2, ("medium",))
     copied = sorted(p.name for p in (out / "worlds_navigation").iterdir())
     assert copied == sorted(f"{procedural_name(level, 3)}.world.npz" for level in LEVELS)  # test worlds only
     assert stage_calls.labels()[-1] == "report"
@@ -299,7 +338,7 @@ def test_navigation_drives_va_four_ways_and_maml_once_on_copies_of_the_test_worl
 def test_a_new_run_is_trained_and_everything_after_it_redone(tmp_path, stage_calls, monkeypatch):
     cmd = DemoCommand(preset="tiny", out=tmp_path / "out", train_workers=1)
     run_demo(cmd)
-    _with(monkeypatch, "tiny", runs=PRESETS["tiny"].runs + (RunSpec("va-k4", "va", model={"k": 4}),))
+    _with(monkeypatch, "tiny", runs=PRESETS["tiny"].runs + (RunSpec("va-k4", "va", model=overrides(VAConfig, k=4)),))
     stage_calls.clear()
     run_demo(cmd)
     assert stage_calls.labels() == ["train", "evaluate", "report"]

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from vertiadaptor import checkpoints, cli
-from vertiadaptor.dataset import SamplerSplits, Transitions, open_sampler
+from vertiadaptor.dataset import SamplerSplits, SyntheticWorlds, Transitions, open_sampler
 from vertiadaptor.errors import InputError
 from vertiadaptor.models import RolloutProtocol, TrainConfig, VAConfig, evaluate, load_model, load_run, save_model, train
 
@@ -195,10 +195,14 @@ def test_cli_train_command(tmp_path, capsys):
 
 
 def test_open_sampler_hook():
-    s = open_sampler("synthetic:5,3")
+    s = open_sampler(SyntheticWorlds.from_flag("synthetic:5,3"))
     assert s.train.num_worlds == 5 and s.validation.num_worlds == 3
-    with pytest.raises(InputError):
-        open_sampler("synthetic:x")
+    assert SyntheticWorlds.from_flag("synthetic") == SyntheticWorlds(64, 16)
+    with pytest.raises(InputError, match="data: expected synthetic:TRAIN,VAL") as refused:
+        SyntheticWorlds.from_flag("synthetic:x")
+    assert refused.value.field == "data"
+    with pytest.raises(ValueError):  # not synthetic: the command line tries it as a path next
+        SyntheticWorlds.from_flag("runs/store")
 
 
 def test_loss_weighting_and_the_basis_norm_regulariser(small_model, batch):

@@ -10,7 +10,7 @@ from typing import Annotated
 import tyro
 
 from .. import validate
-from ..commandline import Command, OutputOptions
+from ..commandline import Command, OutputOptions, comma_separated
 from ..control import DT_S
 from ..errors import ConfigError, InputError
 from ..files import FIGURE_SUFFIXES, check_output_path
@@ -81,9 +81,11 @@ def verify_failure(result: dict) -> str | None:
 class SplitConfig:
     """Which worlds go to test and val: named ones, else a seeded random fraction; the rest train."""
 
-    test_worlds: Annotated[str, tyro.conf.arg(help_behavior_hint="(default: a random --test-fraction)")] = ""
+    test_worlds: Annotated[tuple[str, ...], comma_separated(str),
+                           tyro.conf.arg(help_behavior_hint="(default: a random --test-fraction)")] = ()
     """comma-separated test worlds (names or content hashes)"""
-    val_worlds: Annotated[str, tyro.conf.arg(help_behavior_hint="(default: a random --val-fraction)")] = ""
+    val_worlds: Annotated[tuple[str, ...], comma_separated(str),
+                          tyro.conf.arg(help_behavior_hint="(default: a random --val-fraction)")] = ()
     """comma-separated validation worlds (names or content hashes)"""
     test_fraction: float = 0.2
     """share of the worlds held out for test when --test-worlds is not given"""

@@ -1,5 +1,5 @@
 """Training samples from a dataset store: the ``TrajectorySampler`` of the models
-(``contract.py``), and ``open_sampler``, which maps a ``--data`` argument to samplers.
+(``contract.py``), and ``open_sampler``, the samplers of a store or of the synthetic family.
 
 Episodes are read once into memory (poses and controls are small), trimmed at
 the onset of a flip (the first pose that is non-finite or tilted beyond the
@@ -17,6 +17,7 @@ without terrain input).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -28,7 +29,7 @@ from ..frames import world_to_body_delta
 from .contract import COMMAND_HISTORY, EXAMPLE_SOURCES, RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
 from .splits import TRAIN, VALIDATION, held_out_worlds
 from .store import DatasetStore
-from .synthetic import SyntheticFamily
+from .synthetic import SyntheticFamily, SyntheticWorlds
 
 
 @dataclass
@@ -297,24 +298,15 @@ def disjoint_windows(lengths: list[int], count: int, length: int,
     return out
 
 
-def open_sampler(data: str, seed: int = 0, embeddings: str = "auto") -> SamplerSplits:
-    """Map a ``--data`` argument to train/validation samplers with disjoint world sets.
-
-    ``"synthetic"`` (optionally ``"synthetic:TRAIN,VAL"`` world counts) gives
-    the synthetic family of ``synthetic.py``. Otherwise ``data`` is a dataset
-    store: samplers over its 'train' and 'val' world splits, with terrain codes
-    from the embedding cache ``embeddings`` (``DatasetStore.resolve_embedding_key``).
+def open_sampler(data: Path | SyntheticWorlds, seed: int = 0, embeddings: str = "auto") -> SamplerSplits:
+    """Train/validation samplers with disjoint world sets: of the synthetic family (``synthetic.py``), or of
+    the dataset store at ``data``, over its 'train' and 'val' world splits with terrain codes from the embedding
+    cache ``embeddings`` (``DatasetStore.resolve_embedding_key``).
     """
-    if data == "synthetic" or data.startswith("synthetic:"):
-        n_train, n_val = 64, 16
-        if ":" in data:
-            try:
-                n_train, n_val = (int(v) for v in data.split(":", 1)[1].split(","))
-            except ValueError as e:
-                raise InputError(f"expected synthetic:TRAIN,VAL world counts, got {data!r}") from e
-        train, val = SyntheticFamily(seed=seed).splits(n_train, n_val)
-        return SamplerSplits(train, val, {"source": "synthetic", "seed": seed, "train_worlds": n_train,
-                                          "validation_worlds": n_val})
+    if isinstance(data, SyntheticWorlds):
+        train, val = SyntheticFamily(seed=seed).splits(data.train, data.val)
+        return SamplerSplits(train, val, {"source": "synthetic", "seed": seed, "train_worlds": data.train,
+                                          "validation_worlds": data.val})
     store = DatasetStore(data)
     key = store.resolve_embedding_key(embeddings)
     held_out_worlds(store, (VALIDATION,))  # validation worlds of the dataset's own, never drawn from train

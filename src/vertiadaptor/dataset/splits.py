@@ -68,11 +68,11 @@ def held_out_worlds(store: DatasetStore, prefer: Sequence[str] = (VALIDATION,), 
     return HeldOut([w for w in train if w != held], [held], "one train world held out")
 
 
-def resolve_worlds(store: DatasetStore, names: str) -> list[str]:
-    """The world hashes of comma-separated world names or hashes; InputError naming an unknown one."""
+def resolve_worlds(store: DatasetStore, names: Sequence[str]) -> list[str]:
+    """The world hashes of world names or hashes; InputError naming an unknown one."""
     by_name = {store.world_meta(k)["name"]: k for k in store.world_hashes()}
     out = []
-    for item in (t.strip() for t in names.split(",") if t.strip()):
+    for item in names:
         key = by_name.get(item, item if item in store.world_hashes() else None)
         if key is None:
             raise InputError(f"unknown world {item!r}; known: {', '.join(sorted(by_name))}", store.path)

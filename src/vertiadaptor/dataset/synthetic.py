@@ -33,6 +33,7 @@ import math
 import torch
 
 from ..control import DT_S
+from ..errors import InputError
 from ..frames import wrap_angle
 from .contract import EMBED_DIM, TrajectoryBatch
 
@@ -207,3 +208,34 @@ class SyntheticSampler:
         x0[..., 4] = (-torch.atan(s_f) + 0.05 * torch.randn(F, N, generator=generator, dtype=torch.float64)).float()
         controls = fam.exploration_controls((F, N), length, generator)
         return fam.simulate(ids, x0, controls, generator)
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticWorlds:
+    """The synthetic family as training data (``sampler.open_sampler``): ``train`` and ``val`` worlds. The
+    command line parses a field of this type from ``synthetic`` or ``synthetic:TRAIN,VAL``
+    (``vertiadaptor.commandline``: :meth:`from_flag`, ``spec``)."""
+
+    train: int = 64
+    val: int = 16
+
+    @property
+    def spec(self) -> str:
+        return f"synthetic:{self.train},{self.val}"
+
+    def __str__(self) -> str:
+        return self.spec
+
+    @classmethod
+    def from_flag(cls, text: str) -> SyntheticWorlds:
+        """``synthetic[:TRAIN,VAL]``; ``ValueError`` for other text (a union's next type, a path, is tried), the
+        ``InputError`` of the field ``data`` for malformed counts."""
+        if text != "synthetic" and not text.startswith("synthetic:"):
+            raise ValueError(f"{text!r} is not synthetic[:TRAIN,VAL]")
+        if text == "synthetic":
+            return cls()
+        try:
+            n_train, n_val = (int(v) for v in text.split(":", 1)[1].split(","))
+        except ValueError as e:
+            raise InputError(f"data: expected synthetic:TRAIN,VAL world counts, got {text!r}", field="data") from e
+        return cls(n_train, n_val)

@@ -12,14 +12,49 @@ all ten classes, so the training worlds do.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 from ..devices import Precision
 from ..evaluate.protocol import EvalProtocol
+from ..models.config import TrainConfig
+from ..models.registry import get_method
+from ..models.va import VAConfig
 from ..navigate.guidance import GuidanceConfig
 from ..navigate.routes import RouteConfig
 from ..navigate.trial import TrialConfig
 from ..plan import MPPIConfig
 from ..worlds.world import LEVELS
+
+
+@dataclasses.dataclass(frozen=True)
+class Overrides:
+    """Fields of a ``config`` dataclass changed from a preset's (:func:`overrides`); every name is checked against
+    the config's fields when the overrides are defined, so a misspelt one fails at import."""
+
+    config: type
+    changes: tuple[tuple[str, Any], ...] = ()
+    """(field, value) pairs"""
+
+    def __post_init__(self) -> None:
+        known = {f.name for f in dataclasses.fields(self.config)}
+        unknown = [name for name, _ in self.changes if name not in known]
+        if unknown:
+            raise TypeError(f"{self.config.__name__} has no field {', '.join(unknown)}")
+
+    def also(self, **changes: Any) -> Overrides:
+        """These overrides and ``changes`` (which win)."""
+        return overrides(self.config, **{**dict(self.changes), **changes})
+
+    def apply(self, config: Any) -> Any:
+        """``config`` (of the overridden type) with the changed fields, validated as its constructor validates."""
+        if type(config) is not self.config:
+            raise TypeError(f"overrides of {self.config.__name__} applied to a {type(config).__name__}")
+        return dataclasses.replace(config, **dict(self.changes))
+
+
+def overrides(config: type, **changes: Any) -> Overrides:
+    """The fields ``changes`` of ``config``: ``overrides(TrainConfig, precision="auto")``."""
+    return Overrides(config, tuple(changes.items()))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,17 +65,27 @@ class RunSpec:
 
     name: str
     method: str
-    train: dict = dataclasses.field(default_factory=dict)
+    train: Overrides = overrides(TrainConfig)
     """``models.config.TrainConfig`` fields"""
-    model: dict = dataclasses.field(default_factory=dict)
-    """fields of the method's model config"""
+    model: Overrides | None = None
+    """fields of the method's model config (its ``registry.Method.config``; None: none)"""
     cost: float = 1.0
 
+    def __post_init__(self) -> None:
+        if self.train.config is not TrainConfig:
+            raise TypeError(f"run {self.name}: train overrides of {self.train.config.__name__}, not TrainConfig")
+        if self.model is None:
+            object.__setattr__(self, "model", overrides(get_method(self.method).config))
+        elif self.model.config is not get_method(self.method).config:
+            raise TypeError(f"run {self.name}: method {self.method}'s config is "
+                            f"{get_method(self.method).config.__name__}, not {self.model.config.__name__}")
 
-BF16 = {"precision": "auto"}
+
+BF16 = overrides(TrainConfig, precision="auto")
 """VA's k stacked bases are large matrix products: bf16 where the hardware has it (faster at the same accuracy,
 docs/models.md). The baselines' small networks are slower in bf16 (cast overhead), so they train in fp32."""
-MAIN_RUNS = (RunSpec("va", "va", BF16, cost=0.8), RunSpec("va-fixed", "va", BF16, {"adaptive": False}, 0.63),
+FIXED = overrides(VAConfig, adaptive=False)
+MAIN_RUNS = (RunSpec("va", "va", BF16, cost=0.8), RunSpec("va-fixed", "va", BF16, FIXED, 0.63),
              RunSpec("maml", "maml", cost=0.33), RunSpec("node", "node", cost=0.15), RunSpec("mlp", "mlp", cost=0.08))
 """VA, the three baselines of the paper and the capacity-matched neural ODE (the bicycle needs no training)"""
 DEMO_RUNS = tuple(run for run in MAIN_RUNS if run.name != "va-fixed")
@@ -49,13 +94,14 @@ VELOCITY_RUNS = (RunSpec("va-vel", "va-vel", BF16, cost=0.8), RunSpec("maml-vel"
                  RunSpec("node-vel", "node-vel", cost=0.17), RunSpec("mlp-vel", "mlp-vel", cost=0.09))
 """VA and the three baselines with the same history input (the previous step's motion): no gain is credited to
 VA that belongs to its input"""
-ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, {"use_semantic": False}, 0.8),
-                 RunSpec("va-noelev", "va", BF16, {"use_elevation": False}, 0.8),
-                 RunSpec("va-noelev-nosem", "va", BF16, {"use_semantic": False, "use_elevation": False}, 0.8),
-                 RunSpec("va-unweighted", "va", {**BF16, "loss_weighting": "unweighted"}, cost=0.8),
-                 RunSpec("va-normreg", "va", BF16, {"basis_norm_reg": 1e-3}, 0.8),
-                 RunSpec("va-posels", "va", BF16, {"ls_weighting": "pose"}, 0.8),
-                 RunSpec("va-anydrive", "va", {**BF16, "example_source": "any"}, cost=0.8))
+ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, overrides(VAConfig, use_semantic=False), 0.8),
+                 RunSpec("va-noelev", "va", BF16, overrides(VAConfig, use_elevation=False), 0.8),
+                 RunSpec("va-noelev-nosem", "va", BF16, overrides(VAConfig, use_semantic=False, use_elevation=False),
+                         0.8),
+                 RunSpec("va-unweighted", "va", BF16.also(loss_weighting="unweighted"), cost=0.8),
+                 RunSpec("va-normreg", "va", BF16, overrides(VAConfig, basis_norm_reg=1e-3), 0.8),
+                 RunSpec("va-posels", "va", BF16, overrides(VAConfig, ls_weighting="pose"), 0.8),
+                 RunSpec("va-anydrive", "va", BF16.also(example_source="any"), cost=0.8))
 WEIGHTING_RUNS = tuple(run for run in ABLATION_RUNS if run.name == "va-posels")
 """VA whose least squares weighs every DoF in pose units (m, rad: the metric's weighting) instead of sigma's"""
 

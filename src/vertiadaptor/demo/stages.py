@@ -123,12 +123,12 @@ class PresetStages:
 
     def worlds(self) -> dict:
         p = self.preset
-        generate = worlds.GenerateConfig(count=p.procedural_per_level, levels=",".join(LEVELS), kind="mixed", seed=0,
+        generate = worlds.GenerateConfig(count=p.procedural_per_level, levels=LEVELS, kind="mixed", seed=0,
                                          size_m=p.size_m, hidden=p.hidden)
         result = {"procedural": worlds.run_generate(worlds.GenerateCommand(out=self.out / "worlds",
                                                                            generate=generate))}
         if p.verti_bench_test or p.verti_bench_train:
-            ids = worlds.ImportConfig(ids=",".join(map(str, p.verti_bench_test + p.verti_bench_train)), hidden=p.hidden)
+            ids = worlds.ImportConfig(ids=p.verti_bench_test + p.verti_bench_train, hidden=p.hidden)
             result["verti_bench"] = worlds.run_import(worlds.ImportCommand(src=self.verti_bench,
                                                                            out=self.out / "worlds_vb", import_=ids))
         return result
@@ -147,7 +147,7 @@ class PresetStages:
 
     def split(self, data: Path | None = None) -> dict:
         test, val = split_worlds(self.preset, self._imported_names())
-        split = dataset.SplitConfig(test_worlds=",".join(test), val_worlds=",".join(val))
+        split = dataset.SplitConfig(test_worlds=tuple(test), val_worlds=tuple(val))
         return dataset.run_split(dataset.SplitCommand(dataset=data or self.data, split=split))
 
     def split_transfer(self) -> dict:
@@ -194,9 +194,9 @@ class PresetStages:
         preset = self.preset.train_preset
         train = TrainConfig.preset(preset)
         steps = self.preset.train_steps or train.steps
-        train = dataclasses.replace(train, seed=seed, steps=steps, **spec.train)
-        model = dataclasses.replace(get_method(spec.method).preset(preset), **spec.model)
-        return models.TrainCommand(out=folder, method=spec.method, preset=preset, data=str(data or self.data),
+        train = spec.train.apply(dataclasses.replace(train, seed=seed, steps=steps))
+        model = spec.model.apply(get_method(spec.method).preset(preset))
+        return models.TrainCommand(out=folder, method=spec.method, preset=preset, data=data or self.data,
                                    progress=False, train=train, model=model)
 
     def train(self, spec: RunSpec, seed: int, folder: Path) -> dict:
@@ -230,7 +230,7 @@ class PresetStages:
         validation worlds under the same protocol (the transfer robot's data never chooses a setting)."""
         p = self.preset
         config = EvaluateConfig(protocol=self._protocol(variant), tuned=p.tuned,
-                                tuned_from=str(self._folder(self.evaluation, variant) / "results.json"))
+                                tuned_from=self._folder(self.evaluation, variant) / "results.json")
         runs = [folder for _, _, folder in self.run_dirs().values()]
         return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=runs, data=self.transfer_data,
                                                               out=self._folder(self.transfer_evaluation, variant),
@@ -277,7 +277,7 @@ class PresetStages:
         results, files = {}, []
         for robot in p.navigation_robots:
             out = self.navigation if len(p.navigation_robots) == 1 else self.out / f"navigation-{robot}"
-            common = dict(worlds=drive, levels=",".join(p.navigation_levels), trials=p.navigation_trials,
+            common = dict(worlds=drive, levels=p.navigation_levels, trials=p.navigation_trials,
                           elevation=self.swae_dir("elevation"), semantic=self.swae_dir("semantic"), out=out,
                           trial=p.navigation.trial, routes=p.navigation.routes, mppi=p.navigation.mppi,
                           guidance=p.navigation.guidance, robot=parse_robot(robot),
@@ -295,19 +295,19 @@ class PresetStages:
             results["merged"] = {"navigation": str(self.navigation / "navigation.json"), "robots": merged.get("robots", [])}
         return results
 
-    def compared(self) -> list[str]:
-        """``NAME=DIR`` of every evaluation beside the main one: the variants, and on the transfer robot its runs
+    def compared(self) -> dict[str, Path]:
+        """Name -> folder of every evaluation beside the main one: the variants, and on the transfer robot its runs
         and its reference, under each protocol."""
-        out = []
+        out = {}
         for variant in ("",) + tuple(name for name, _ in self.preset.variants):
             suffix = f"-{variant}" if variant else ""
             if variant:
-                out.append(f"{variant}={self._folder(self.evaluation, variant)}")
+                out[variant] = self._folder(self.evaluation, variant)
             if self.preset.transfer_robot:
                 robot = self.preset.transfer_robot
                 reference = self.transfer_evaluation.with_name(f"{self.transfer_evaluation.name}-reference")
-                out += [f"{robot}{suffix}={self._folder(self.transfer_evaluation, variant)}",
-                        f"{robot}-reference{suffix}={self._folder(reference, variant)}"]
+                out[f"{robot}{suffix}"] = self._folder(self.transfer_evaluation, variant)
+                out[f"{robot}-reference{suffix}"] = self._folder(reference, variant)
         return out
 
     def report(self) -> dict:

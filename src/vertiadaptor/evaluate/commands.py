@@ -10,7 +10,7 @@ from typing import Annotated
 import tyro
 
 from ..checkpoints import MODEL_META
-from ..commandline import Command, LongOptions
+from ..commandline import Command, LongOptions, to_jsonable
 from ..errors import InputError
 from ..files import read_json, write_json
 from ..models.checkpoint import read_model_json
@@ -78,7 +78,7 @@ def claim_saved(saved: Path, record: dict, resume: bool) -> None:
 def run_evaluate(cmd: EvaluateCommand) -> dict:
     embeddings = runs_embeddings(cmd.runs, cmd.evaluate.embeddings)
     cfg = dataclasses.replace(cmd.evaluate, embeddings=embeddings)
-    claim_saved(cmd.out / SAVED_RUNS, {"data": str(cmd.data), **dataclasses.asdict(cfg)}, cmd.resume)
+    claim_saved(cmd.out / SAVED_RUNS, {"data": str(cmd.data), **to_jsonable(dataclasses.asdict(cfg))}, cmd.resume)
     results = evaluate_runs(cmd.runs, cmd.data, cfg, workers=cmd.workers, saved=cmd.out / SAVED_RUNS,
                             progress=Progress("evaluate", "world", cmd.progress))
     write_json(cmd.out / "results.json", recorded_results(results, cmd.out))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Annotated
 
 import tyro
@@ -32,7 +33,7 @@ class EvaluateConfig:
     tuning_split: str = "val"
     """the split whose worlds choose the tuned settings (never the evaluated split; with --split all, of the
     store the runs were trained on)"""
-    tuned_from: str | None = None
+    tuned_from: Path | None = None
     """results.json of an earlier evaluation: its tuned settings (per label and seed) instead of tuning here"""
 
     def __post_init__(self) -> None:

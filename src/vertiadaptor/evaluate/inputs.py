@@ -93,7 +93,7 @@ def load_inputs(store: DatasetStore, cfg: EvaluateConfig, key: str | None, tunin
     if not tuning:
         return inputs
     if cfg.tuned_from is not None:
-        inputs.tuned_from = tuned_settings(Path(cfg.tuned_from))
+        inputs.tuned_from = tuned_settings(cfg.tuned_from)
         inputs.tuning_source = {"from": "results", "path": str(cfg.tuned_from)}
         return inputs
     source = tuning_store or store

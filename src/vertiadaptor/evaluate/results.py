@@ -174,7 +174,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     if inputs.tuned_from is not None:  # every run's tuned settings checked before any work
         for run in trained:
             if gets_tuned(run):
-                earlier_config(inputs.tuned_from, f"{label_of(run)}-tuned", seed_of(run), Path(cfg.tuned_from),
+                earlier_config(inputs.tuned_from, f"{label_of(run)}-tuned", seed_of(run), cfg.tuned_from,
                                run.model.config)
     tasks = [RunTask(path, inputs, cfg) for path in paths] + ([RunTask(None, inputs, cfg)] if cfg.reference else [])
     done, reused = _run_all(tasks, inputs, workers, saved, progress or Progress("evaluate", enabled=False),

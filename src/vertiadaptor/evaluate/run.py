@@ -177,7 +177,7 @@ def evaluate_run(task: RunTask, tick: Callable[[], None] | None = None) -> list[
     if tuned_too:
         if inputs.tuned_from is not None:
             (overrides, config), table = earlier_config(inputs.tuned_from, f"{label}-tuned", seed,
-                                                        Path(cfg.tuned_from), model.config), []
+                                                        cfg.tuned_from, model.config), []
         else:
             overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
             config = tuned_config(model.config, overrides)

@@ -15,6 +15,7 @@ import tyro
 
 from ..commandline import Command, LongOptions, option_value
 from ..dataset.sampler import open_sampler
+from ..dataset.synthetic import SyntheticWorlds
 from ..errors import InputError
 from .config import PRESETS, TrainConfig
 from .registry import METHODS, get_method
@@ -36,8 +37,8 @@ class TrainCommand(LongOptions, Generic[ModelConfig]):
     --command-history 2)"""
     preset: Literal[PRESETS] = "demo"  # type: ignore[valid-type]
     """tiny (CI), demo (~15 min on 2 CPU cores) or paper (Table I); flags override it"""
-    data: str = "synthetic"
-    """dataset path, or 'synthetic' / 'synthetic:TRAIN,VAL' for the synthetic family"""
+    data: SyntheticWorlds | Path = SyntheticWorlds()
+    """dataset path, or synthetic / synthetic:TRAIN,VAL (world counts) for the synthetic family"""
     embeddings: str = "auto"
     """embedding cache of the dataset: a key from `embed encode`, auto (the only one) or none (zeros)"""
     train: Annotated[TrainConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=TrainConfig)
@@ -57,7 +58,7 @@ def train_defaults(argv: list[str]) -> tuple[type, TrainCommand]:
 def run_train(cmd: TrainCommand) -> dict:
     data = open_sampler(cmd.data, seed=cmd.train.seed, embeddings=cmd.embeddings)
     result = train(cmd.model, cmd.train, data, cmd.out, resume=cmd.resume, progress=cmd.progress)
-    return {**result, "data": {"arg": cmd.data, **data.description}, "preset": cmd.preset}
+    return {**result, "data": {"arg": str(cmd.data), **data.description}, "preset": cmd.preset}
 
 
 COMMANDS = {"train": Command(TrainCommand, run_train, f"train a kinodynamic model ({', '.join(METHODS)}) on a dataset",

@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 
 import tyro
 
-from ..commandline import Command, LongOptions
+from ..commandline import Command, LongOptions, comma_separated
 from ..devices import resolve_precision, select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
@@ -22,7 +22,7 @@ from ..parallel import make_executor, single_torch_thread
 from ..plan import MPPI, MPPIConfig, RecoveringPlanner, RecoveryConfig
 from ..progress import Progress
 from ..sim.robots import NOMINAL, RobotChoice
-from ..worlds.world import World, load_worlds
+from ..worlds.world import LEVELS, Level, World, load_worlds
 from .benchmark import (BenchmarkConfig, PlannerFactory, chosen_worlds, run_benchmark, run_route, size_budgets,
                         trial_path)
 from .guidance import GuidanceConfig
@@ -47,7 +47,7 @@ class NavigateCommand(LongOptions):
     """directory of *.world.npz worlds (procedural or imported from Verti-Bench)"""
     out: Path
     """output directory (navigation.json, trials/, fields/, figures/)"""
-    levels: str = "low,medium,high"
+    levels: Annotated[tuple[Level, ...], comma_separated(Level)] = LEVELS
     """comma-separated levels among low, medium, high"""
     trials: int = 5
     """trials (routes) per world"""
@@ -115,9 +115,8 @@ class NavigateCommand(LongOptions):
     @functools.cached_property
     def benchmark(self) -> BenchmarkConfig:
         """The benchmark's settings, built (and the route set read) once per command."""
-        levels = tuple(lv.strip() for lv in self.levels.split(",") if lv.strip())
         route_set = None if self.route_set is None else load_route_set(self.route_set)
-        return BenchmarkConfig(levels, self.trials, self.trial, self.routes, self.field, robot=self.robot,
+        return BenchmarkConfig(self.levels, self.trials, self.trial, self.routes, self.field, robot=self.robot,
                                guidance=self.guidance, route_set=route_set)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
+from typing import Mapping
 
 from ..errors import InputError
 from ..files import atomic_write, write_text
@@ -198,9 +199,10 @@ def build_sections(inputs: ReportInputs) -> list[Section]:
 
 
 def write_report(directory: Path, out: Path | None = None, navigation: Path | None = None,
-                 probe: Path | None = None, embed_figure: Path | None = None, compare: list[str] = ()) -> dict:
+                 probe: Path | None = None, embed_figure: Path | None = None,
+                 compare: Mapping[str, Path] | None = None) -> dict:
     """Write ``report.md``, ``report.html`` and ``figures/*.png`` into ``out`` (default ``directory``), with the
-    evaluations of ``compare`` (``NAME=DIR``) beside the main one; returns the paths, the tables and figures
+    evaluations of ``compare`` (name -> DIR) beside the main one; returns the paths, the tables and figures
     written and the wall time."""
     started = time.perf_counter()
     inputs = load_inputs(Path(directory), navigation, probe, embed_figure, compare)

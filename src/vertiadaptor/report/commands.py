@@ -8,7 +8,7 @@ from typing import Annotated
 
 import tyro
 
-from ..commandline import Command, OutputOptions
+from ..commandline import Command, OutputOptions, name_equals
 from .build import write_report
 
 
@@ -30,7 +30,7 @@ class ReportCommand(OutputOptions):
     embed_figure: Annotated[Path | None, tyro.conf.arg(
         help_behavior_hint="(default: DIR/embeddings.png when present)")] = None
     """PNG of `vertiadaptor embed show --out` to include"""
-    compare: list[str] = dataclasses.field(default_factory=list)
+    compare: Annotated[dict[str, Path], name_equals(Path)] = dataclasses.field(default_factory=dict)
     """NAME=DIR ...: further evaluations (DIR/results.json) whose per-DoF and per-level MSE tables the report
     shows, their titles starting with NAME"""
 

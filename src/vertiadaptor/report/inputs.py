@@ -1,13 +1,14 @@
 """What the report reads: DIR/results.json (required) and, when present, the navigation results, the embedding
 quality check (``embed probe --out``), the embedding figure (``embed show --out``) and the adaptation ceiling
 (``vertiadaptor ceiling``'s ceiling.json); the results.json (and ceiling.json) of each evaluation compared with
-it (``--compare NAME=DIR``)."""
+it (name -> folder)."""
 
 from __future__ import annotations
 
 import dataclasses
 import re
 from pathlib import Path
+from typing import Mapping
 
 from ..errors import InputError
 from ..evaluate.ceiling import CEILING_FILE
@@ -88,29 +89,26 @@ def load_ceiling(directory: Path) -> tuple[Path | None, dict | None]:
     return path, ceiling
 
 
-def load_compared(specs: list[str]) -> list[Compared]:
-    """The evaluations of ``--compare NAME=DIR ...``: NAME a simple identifier, given once; DIR/results.json."""
+def load_compared(compare: Mapping[str, Path]) -> list[Compared]:
+    """The evaluations of ``compare`` (name -> DIR): each name a simple identifier; DIR/results.json."""
     compared: list[Compared] = []
-    for spec in specs:
-        label, sep, directory = spec.partition("=")
-        if not sep or not directory or not COMPARE_NAME.fullmatch(label):
-            raise InputError(f"compare {spec!r}: expected NAME=DIR, NAME letters, digits, _ or - "
-                             "starting with a letter", field="compare")
-        if label in [c.name for c in compared]:
-            raise InputError(f"compare: the name {label!r} is given twice", field="compare")
+    for label, directory in compare.items():
+        if not COMPARE_NAME.fullmatch(label):
+            raise InputError(f"compare name {label!r}: letters, digits, _ or - starting with a letter",
+                             field="compare")
         path = Path(directory) / "results.json"
         compared.append(Compared(label, path, load_results(path), *load_ceiling(Path(directory))))
     return compared
 
 
 def load_inputs(directory: Path, navigation: Path | None = None, probe: Path | None = None,
-                embed_figure: Path | None = None, compare: list[str] = ()) -> ReportInputs:
+                embed_figure: Path | None = None, compare: Mapping[str, Path] | None = None) -> ReportInputs:
     """The report's inputs from ``directory`` (``results.json``, ``navigation.json`` and the navigation
     figures beside it, ``probe.json``, ``embeddings.png``, ``ceiling.json``; an explicit path replaces the default
-    and must exist) and the evaluations of ``compare`` (``NAME=DIR``)."""
+    and must exist) and the evaluations of ``compare`` (name -> DIR)."""
     directory = Path(directory)
     path = directory / "results.json"
-    inputs = ReportInputs(path, load_results(path), compared=load_compared(list(compare)))
+    inputs = ReportInputs(path, load_results(path), compared=load_compared(compare or {}))
     inputs.navigation_path = _optional(navigation, directory / "navigation.json")
     if inputs.navigation_path is not None:
         inputs.navigation = _json_object(inputs.navigation_path)

@@ -10,21 +10,14 @@ from typing import Annotated, Iterable
 import tyro
 
 from .. import validate
-from ..commandline import Command, OutputOptions
+from ..commandline import Command, OutputOptions, comma_separated
 from ..errors import ConfigError
 from ..files import FIGURE_SUFFIXES, check_output_path
 from .generate import generate_world, grid_cells
 from .hidden import NONE, parse_hidden
 from .plot import plot_world
 from .verti_bench import find_worlds, import_world
-from .world import LEVELS, MAX_CELL_M, MIN_SIZE_M, Kind, World, check_grid, resolve_world
-
-
-def _csv(text: str, flag: str) -> list[str]:
-    items = [t.strip() for t in text.split(",") if t.strip()]
-    if not items:
-        raise ConfigError(f"{flag} is empty")
-    return items
+from .world import LEVELS, MAX_CELL_M, MIN_SIZE_M, Kind, Level, World, check_grid, resolve_world
 
 
 def _save_all(worlds: Iterable[World], out: Path) -> dict:
@@ -39,7 +32,7 @@ class GenerateConfig:
 
     count: int = 1
     """worlds per level"""
-    levels: str = "low,medium,high"
+    levels: Annotated[tuple[Level, ...], comma_separated(Level)] = LEVELS
     """comma-separated levels among low, medium, high"""
     kind: Kind = "rigid"
     """surface kind: rigid, deformable or mixed"""
@@ -55,7 +48,9 @@ class GenerateConfig:
     RANGES such as friction=0.6-1.4,sinkage=0.5-2 (names not given keep their default range)"""
 
     def __post_init__(self):
-        for level in self.level_names:
+        if not self.levels:
+            raise ConfigError("--levels is empty")
+        for level in self.levels:
             if level not in LEVELS:
                 raise ConfigError(f"--levels: unknown level {level!r}; choose from {', '.join(LEVELS)}")
         if self.count < 1:
@@ -68,10 +63,6 @@ class GenerateConfig:
         validate.seed(self.seed, "--seed")
         check_grid(grid_cells(self.size_m, self.cell_m), f"--size-m {self.size_m:g} at --cell-m {self.cell_m:g}")
         parse_hidden(self.hidden)
-
-    @property
-    def level_names(self) -> list[str]:
-        return _csv(self.levels, "--levels")
 
 
 @dataclass
@@ -86,7 +77,7 @@ class GenerateCommand(OutputOptions):
 def run_generate(cmd: GenerateCommand) -> dict:
     cfg = cmd.generate
     worlds = (generate_world(level, cfg.kind, cfg.seed + k, cfg.size_m, cfg.cell_m, hidden=cfg.hidden)
-              for level in cfg.level_names for k in range(cfg.count))
+              for level in cfg.levels for k in range(cfg.count))
     return _save_all(worlds, cmd.out)
 
 
@@ -94,8 +85,9 @@ def run_generate(cmd: GenerateCommand) -> dict:
 class ImportConfig:
     """Which Verti-Bench worlds to import and how to scale them."""
 
-    ids: str = "all"
-    """comma-separated world ids (e.g. 1,2,5) or 'all'"""
+    ids: Annotated[tuple[int, ...], comma_separated(int),
+                   tyro.conf.arg(help_behavior_hint="(default: every world)")] = ()
+    """comma-separated world ids (e.g. 1,2,5)"""
     terrain_scale: float = 1.0
     """uniform scale of terrain extent, heights and start/goal positions"""
     rock_scale: float = 0.1
@@ -106,17 +98,11 @@ class ImportConfig:
     RANGES such as friction=0.6-1.4,sinkage=0.5-2 (names not given keep their default range)"""
 
     def __post_init__(self):
-        self.world_ids(())  # rejects a malformed --ids before anything is read
         parse_hidden(self.hidden)
 
     def world_ids(self, available: Iterable[int]) -> list[int]:
-        """The ids to import: all of ``available``, or the listed ones."""
-        if self.ids == "all":
-            return list(available)
-        try:
-            return [int(t) for t in _csv(self.ids, "--ids")]
-        except ValueError:
-            raise ConfigError(f"--ids must be comma-separated integers or 'all', got {self.ids!r}") from None
+        """The ids to import: the listed ones, else all of ``available``."""
+        return list(self.ids) if self.ids else list(available)
 
 
 @dataclass
