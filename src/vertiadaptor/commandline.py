@@ -10,6 +10,12 @@ progress) and nests its stage's config dataclass (flags flattened, so
 ``__post_init__`` validation always sees the final values. The ``run``
 function takes the parsed command and returns a JSON-able dict.
 
+Flags are parsed into typed values here, once, and the library takes only
+those: a list given as one comma-separated value (:func:`comma_separated`:
+``--levels low,high`` is a tuple of levels), ``NAME=VALUE`` pairs
+(:func:`name_equals`: ``--compare NAME=DIR`` is a ``dict[str, Path]``), and a
+type with a ``from_flag`` classmethod (``sim.robots.RobotChoice``).
+
 :func:`emit` prints a human summary (unless ``--json``) and always the result
 as one JSON object on the last stdout line; ``--json-out FILE`` also writes it
 (atomically) to a file. The dispatcher (``vertiadaptor.cli``) is the only
@@ -149,7 +155,7 @@ def _element_spec(element: Any) -> tyro.constructors.PrimitiveConstructorSpec:
 def _item(spec: tyro.constructors.PrimitiveConstructorSpec, text: str) -> Any:
     """One item parsed by ``spec``; ``ValueError`` (tyro's ``Error parsing --flag: ...``) for a bad one."""
     if spec.choices is not None and text not in spec.choices:
-        raise ValueError(f"{text!r} is not one of {', '.join(spec.choices)}")
+        raise ValueError(f"unknown value {text!r}; choose from {', '.join(spec.choices)}")
     return spec.instance_from_str([text])
 
 

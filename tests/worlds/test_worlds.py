@@ -205,6 +205,6 @@ def test_cli_generate_show_and_errors(tmp_path, capsys):
     assert (tmp_path / "w.png").stat().st_size > 10_000
     capsys.readouterr()
     assert main(["worlds", "generate", "--out", str(tmp_path), "--levels", "steep"]) == 2
-    assert "unknown level 'steep'" in capsys.readouterr().err
+    assert "--levels: unknown value 'steep'; choose from low, medium, high" in capsys.readouterr().err
     assert main(["worlds", "info", str(tmp_path / "nope.world.npz")]) == 2
     assert "no such world file" in capsys.readouterr().err
