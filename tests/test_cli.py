@@ -16,6 +16,11 @@ import pytest
 
 import vertiadaptor
 from vertiadaptor import cli, devices
+from vertiadaptor.commandline import parse
+from vertiadaptor.dataset import SyntheticWorlds
+from vertiadaptor.models.commands import COMMANDS as TRAIN_COMMANDS
+from vertiadaptor.models.config import TrainConfig
+from vertiadaptor.models.registry import get_method
 
 
 # a sample of commands, each given one value a user could get wrong ({missing}: a path that does not exist)
@@ -27,6 +32,7 @@ USER_ERRORS = {
     "embed train --modality": ["embed", "train", "--data", "{dataset}", "--out", "{missing}", "--modality", "lidar"],
     "worlds info (missing file)": ["worlds", "info", "{missing}.world.npz"],
     "train --k": ["train", "--data", "synthetic", "--out", "{missing}", "--k", "0"],
+    "train --method": ["train", "--method", "vae", "--out", "{missing}"],
     "evaluate --run": ["evaluate", "--run", "{missing}", "--data", "{dataset}"],
     "export mcap --episode": ["export", "mcap", "--data", "{dataset}", "--episode", "nope", "--out", "{missing}.mcap"],
 }
@@ -106,7 +112,7 @@ def test_every_option_has_a_help_line(group):
     commands = importlib.import_module(cli.GROUPS[group][0]).COMMANDS
     missing = []
     for name, cmd in commands.items():
-        config_type = cmd.defaults([])[0] if cmd.defaults else cmd.config
+        config_type = cmd.chosen([])[0]
         missing += [f"{group} {name}: {field}" for field in _undocumented(config_type)]
     assert not missing, "options without a docstring help line:\n" + "\n".join(missing)
 
@@ -130,7 +136,7 @@ def test_every_precision_option_is_the_one_precision_type_and_no_command_has_a_b
     precision, bf16 = {}, []
     for group, (module, _) in cli.GROUPS.items():
         for name, cmd in importlib.import_module(module).COMMANDS.items():
-            config_type = cmd.defaults([])[0] if cmd.defaults else cmd.config
+            config_type = cmd.chosen([])[0]
             for option, hint in _options_of(config_type):
                 if option.rsplit(".", 1)[-1] == "precision":
                     precision[f"{group} {name} {option}"] = hint
@@ -211,3 +217,11 @@ def test_group_blurbs_name_every_method_and_preset():
     for group, names in (("train", METHODS), ("demo", PRESETS)):
         blurb = cli.GROUPS[group][1]
         assert all(re.search(rf"\b{re.escape(n)}\b(?!-)", blurb) for n in names), (group, blurb)
+
+
+def test_train_s_method_and_preset_pick_the_model_flags_and_the_defaults_under_the_other_flags():
+    cmd = parse(TRAIN_COMMANDS["train"], ["--hidden", "7", "--method=node", "--out", "run", "--preset", "tiny",
+                                    "--steps", "3"], "vertiadaptor train")
+    assert (cmd.method, cmd.preset, cmd.data) == ("node", "tiny", SyntheticWorlds())
+    assert cmd.model == dataclasses.replace(get_method("node").preset("tiny"), hidden=7)
+    assert cmd.train == dataclasses.replace(TrainConfig.preset("tiny"), steps=3)

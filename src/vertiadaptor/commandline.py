@@ -66,10 +66,11 @@ class LongOptions(OutputOptions):
 class Command:
     """A CLI command: its dataclass, the function that runs it, a one-line help.
 
-    ``defaults(argv) -> (dataclass type, default instance)``, when given, picks
-    the type and the preset defaults from the raw arguments before tyro parses
-    them (e.g. ``--method`` and ``--preset`` of ``train``); it raises
-    ``InputError`` for an unknown choice.
+    ``choice``, when given, is a dataclass of the flags that pick the command's
+    type and preset defaults (``--method`` and ``--preset`` of ``train``): tyro
+    parses those flags first, leaving the rest, and ``defaults(choice) ->
+    (dataclass type, default instance)`` gives what the full parse then applies
+    every flag on top of (:meth:`chosen`).
 
     ``failure(result) -> problem | None``, when given, says whether a result
     reports a failure (``dataset verify`` finding damage): the dispatcher then
@@ -79,19 +80,18 @@ class Command:
     config: type
     run: Callable[[Any], dict]
     help: str
-    defaults: Callable[[list[str]], tuple[type, Any]] | None = None
+    choice: type | None = None
+    defaults: Callable[[Any], tuple[type, Any]] | None = None
     failure: Callable[[dict], str | None] | None = None
 
-
-def option_value(argv: list[str], flag: str, default: str) -> str:
-    """The value of ``--flag VALUE`` / ``--flag=VALUE`` in ``argv`` (the last one wins), else ``default``."""
-    value = default
-    for i, a in enumerate(argv):
-        if a == flag and i + 1 < len(argv):
-            value = argv[i + 1]
-        elif a.startswith(flag + "="):
-            value = a.split("=", 1)[1]
-    return value
+    def chosen(self, args: list[str], prog: str | None = None) -> tuple[type, Any]:
+        """(command type, defaults) for ``args``: ``defaults`` of the ``choice`` tyro parses from them, else the
+        config without defaults."""
+        if self.choice is None:
+            return self.config, tyro.MISSING_NONPROP
+        choice, _ = tyro.cli(self.choice, args=args, prog=prog, add_help=False, return_unknown_args=True,
+                             registry=_HELP_TEXT)
+        return self.defaults(choice)
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -218,10 +218,10 @@ def parse(cmd: Command, args: list[str], prog: str) -> Any:
     """The parsed command dataclass; a rejected flag raises ``SystemExit(2)`` after one ``error: ...`` line on
     stderr (tyro's own box is captured), a rejected config its ``VertiAdaptorError`` (which tyro boxes when the
     command's own dataclass raises it: the dispatcher prints it as one line, its field named by the flag)."""
-    config_type, default = cmd.defaults(args) if cmd.defaults else (cmd.config, tyro.MISSING_NONPROP)
     captured = io.StringIO()
     try:
         with contextlib.redirect_stderr(captured):
+            config_type, default = cmd.chosen(args, prog)
             return tyro.cli(config_type, args=args, prog=prog, description=cmd.help, default=default,
                             registry=_HELP_TEXT)
     except SystemExit as e:

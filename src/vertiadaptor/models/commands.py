@@ -1,8 +1,8 @@
 """``vertiadaptor train``: the models stage's CLI (a single-command group).
 
-``--method`` and ``--preset`` are read before parsing: they pick the model
-config of the method (its fields are the model flags) and the preset values
-that every other flag then overrides.
+``--method`` and ``--preset`` are parsed first (``TrainChoice``): they pick
+the model config of the method (its fields are the model flags) and the
+preset values that every other flag then overrides.
 """
 
 from __future__ import annotations
@@ -13,10 +13,9 @@ from typing import Annotated, Generic, Literal, TypeVar
 
 import tyro
 
-from ..commandline import Command, LongOptions, option_value
+from ..commandline import Command, LongOptions
 from ..dataset.sampler import open_sampler
 from ..dataset.synthetic import SyntheticWorlds
-from ..errors import InputError
 from .config import PRESETS, TrainConfig
 from .registry import METHODS, get_method
 from .training import train
@@ -45,14 +44,22 @@ class TrainCommand(LongOptions, Generic[ModelConfig]):
     model: Annotated[ModelConfig, tyro.conf.arg(name="")]
 
 
-def train_defaults(argv: list[str]) -> tuple[type, TrainCommand]:
-    """The command type of ``--method`` and its defaults under ``--preset`` (``Command.defaults``)."""
-    name, preset = option_value(argv, "--method", "va"), option_value(argv, "--preset", "demo")
-    if preset not in PRESETS:
-        raise InputError(f"unknown --preset {preset!r} (choose from {', '.join(PRESETS)})")
-    method = get_method(name)
+@dataclasses.dataclass
+class TrainChoice:
+    """The flags that pick ``train``'s model options and defaults, parsed before the others."""
+
+    method: Literal[tuple(METHODS)] = "va"  # type: ignore[valid-type]
+    """the method, whose model config gives the model flags"""
+    preset: Literal[PRESETS] = "demo"  # type: ignore[valid-type]
+    """the preset every other flag overrides"""
+
+
+def train_defaults(choice: TrainChoice) -> tuple[type, TrainCommand]:
+    """The command type of the chosen method and its defaults under the chosen preset (``Command.defaults``)."""
+    method = get_method(choice.method)
     return TrainCommand[method.config], TrainCommand[method.config](
-        out=tyro.MISSING, method=name, preset=preset, train=TrainConfig.preset(preset), model=method.preset(preset))
+        out=tyro.MISSING, method=choice.method, preset=choice.preset, train=TrainConfig.preset(choice.preset),
+        model=method.preset(choice.preset))
 
 
 def run_train(cmd: TrainCommand) -> dict:
@@ -62,4 +69,4 @@ def run_train(cmd: TrainCommand) -> dict:
 
 
 COMMANDS = {"train": Command(TrainCommand, run_train, f"train a kinodynamic model ({', '.join(METHODS)}) on a dataset",
-                             train_defaults)}
+                             TrainChoice, train_defaults)}
