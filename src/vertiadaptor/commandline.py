@@ -5,8 +5,9 @@ Every command follows one pattern: a command dataclass that subclasses
 ``--no-progress``), holds the command's own inputs and outputs (paths,
 progress) and nests its stage's config dataclass (flags flattened, so
 ``--steps`` rather than ``--train.steps``). A command with presets gives
-:class:`Command` a ``defaults`` hook that builds the preset's complete config
-*before* parsing; tyro then applies the flags on top of it, so a config's
+:class:`Command` a ``choice`` (the flags that pick the preset, parsed first)
+and a ``defaults`` hook that builds the preset's complete config from it
+*before* the full parse; tyro then applies the flags on top of it, so a config's
 ``__post_init__`` validation always sees the final values. The ``run``
 function takes the parsed command and returns a JSON-able dict.
 
