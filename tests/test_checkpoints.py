@@ -66,10 +66,10 @@ def test_a_trainer_state_of_other_weights_is_refused(tmp_path):
     _save(a, 1)
     _save(b, 1, value=0.5)
     shutil.copy(b / "model.safetensors", a / "model.safetensors")
-    with pytest.raises(InputError, match="does not belong to model.safetensors.*start a new --out"):
+    with pytest.raises(InputError, match="does not belong to model.safetensors.*new out folder or pass resume=False"):
         checkpoints.load_latest(a)
     (a / "trainer-00000001.safetensors").unlink()
-    with pytest.raises(InputError, match="optimizer state.*start a new --out"):
+    with pytest.raises(InputError, match=r"optimizer state.*start a new out folder \(resume=False starts"):
         checkpoints.load_latest(a)
     (a / "model.safetensors").unlink()
     with pytest.raises(InputError, match="no checkpoint to resume"):

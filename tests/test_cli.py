@@ -18,9 +18,12 @@ import vertiadaptor
 from vertiadaptor import cli, devices
 from vertiadaptor.commandline import parse
 from vertiadaptor.dataset import SyntheticWorlds
+from vertiadaptor.errors import InputError
+from vertiadaptor.evaluate.inputs import tuned_settings
 from vertiadaptor.models.commands import COMMANDS as TRAIN_COMMANDS
 from vertiadaptor.models.config import TrainConfig
 from vertiadaptor.models.registry import get_method
+from vertiadaptor.resume import check_same
 
 
 # a sample of commands, each given one value a user could get wrong ({missing}: a path that does not exist)
@@ -225,3 +228,17 @@ def test_train_s_method_and_preset_pick_the_model_flags_and_the_defaults_under_t
     assert (cmd.method, cmd.preset, cmd.data) == ("node", "tiny", SyntheticWorlds())
     assert cmd.model == dataclasses.replace(get_method("node").preset("tiny"), hidden=7)
     assert cmd.train == dataclasses.replace(TrainConfig.preset("tiny"), steps=3)
+
+
+def test_a_library_error_s_fields_and_remedies_are_printed_as_flags(tmp_path, capsys):
+    (tmp_path / "results.json").write_text('{"tuning": {}}')
+    for refuse, line in ((lambda: check_same({"steps": 3}, {"steps": 5}, tmp_path),
+                          f"error: {tmp_path}: holds output of another configuration (steps: 3 there, 5 here); give "
+                          "the same values, --no-resume to recompute from scratch, or another --out folder\n"),
+                         (lambda: tuned_settings(tmp_path / "results.json"),
+                          f"error: {tmp_path / 'results.json'}: holds no tuned settings (evaluated with --no-tuned?)\n")):
+        with pytest.raises(InputError) as refused:
+            refuse()
+        assert "--" not in str(refused.value)  # a Python caller is told the fields
+        cli._print_error(refused.value)
+        assert capsys.readouterr().err == line

@@ -146,13 +146,13 @@ def load_latest(run_dir: str | Path) -> Checkpoint:
     if not trainer.exists():
         raise InputError(f"model.safetensors is at step {step} but {trainer.name} is missing, so the "
                          "optimizer state of these weights is lost; the model itself is usable, but to "
-                         "train further start a new --out (--no-resume starts this one again)", run_dir)
+                         "train further start a new out folder (resume=False starts this one again)", run_dir,
+                         field=("out", "resume"))
     meta = _metadata(trainer)
     if meta.get("model_sha256") != digest or meta.get("step") != str(step):
         raise InputError(f"{trainer.name} does not belong to model.safetensors (step {meta.get('step')} vs "
-                         f"{step}, model hash differs: the files come from different runs?); start a new --out or "
-                         "pass --no-resume",
-                         run_dir)
+                         f"{step}, model hash differs: the files come from different runs?); start a new out "
+                         "folder or pass resume=False", run_dir, field=("out", "resume"))
     model_meta = _json_field(meta, "model_json", trainer)
     state = _json_field(meta, "state", trainer)
     on_disk = read_json(run_dir / MODEL_META) if (run_dir / MODEL_META).exists() else {}

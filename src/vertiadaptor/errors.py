@@ -14,8 +14,9 @@ class VertiAdaptorError(Exception):
 class InputError(VertiAdaptorError):
     """Bad input file or value: the message names the file (if any) and the problem. A problem with config
     fields' values names each of the fields (``field``: one name or several) by its name
-    (``steer_scale must be > 0``); the command line names each one's flag at its first mention instead
-    (:meth:`naming`)."""
+    (``steer_scale must be > 0``), and so does a remedy that changes a field (``resume=False starts the run
+    again``, ``choose another out folder``): the command line names each one's flag at its first mention
+    instead (:meth:`naming`), so a message never names a flag."""
 
     def __init__(self, problem: str, path: str | Path | None = None, field: str | tuple[str, ...] | None = None):
         self.path = None if path is None else Path(path)
@@ -33,10 +34,15 @@ class InputError(VertiAdaptorError):
 
     def naming(self, name_of: Callable[[str], str]) -> str:
         """The message with each field's first mention (a whole word) called ``name_of(field)`` (its flag,
-        ``--steer-scale``)."""
+        ``--steer-scale``); a switch's ``FIELD=False`` (``resume=False``), its mention wherever it is, is called
+        ``name_of("no_FIELD")`` (``--no-resume``), and ``FIELD=True`` ``name_of(FIELD)``."""
         problem = self.problem
         for field in self.fields:
-            problem = re.sub(rf"(?<![\w.-]){re.escape(field)}(?![\w'-])", lambda _: name_of(field), problem, count=1)
+            word = rf"(?<![\w.-]){re.escape(field)}"
+            problem, switched = re.subn(rf"{word}=(True|False)(?![\w'-])", lambda m: name_of(
+                f"no_{field}" if m.group(1) == "False" else field), problem, count=1)
+            if not switched:
+                problem = re.sub(rf"{word}(?![\w'-])", lambda _: name_of(field), problem, count=1)
         return self._line(problem)
 
 

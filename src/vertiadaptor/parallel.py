@@ -50,8 +50,8 @@ class WorkerDied(InputError):
 
     def __init__(self, task: Any = None):
         self.task = task
-        super().__init__("a worker process died (killed, out of memory, or it could not start); run with "
-                         "--workers 1 to see why, or start Python from a file rather than stdin")
+        super().__init__("a worker process died (killed, out of memory, or it could not start); run with one "
+                         "worker to see why, or start Python from a file rather than stdin")
 
 
 class LocalExecutor:

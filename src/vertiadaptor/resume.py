@@ -54,4 +54,4 @@ def check_same(recorded: dict, requested: dict, path: str | Path, ignore: Iterab
     detail = differences(recorded, requested, ignore)
     if detail:
         raise InputError(f"holds output of another configuration ({detail}); give the same values, "
-                         "--no-resume to recompute from scratch, or another --out", path)
+                         "resume=False to recompute from scratch, or another out folder", path, field=("resume", "out"))

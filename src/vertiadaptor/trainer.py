@@ -146,7 +146,7 @@ def _resume_from(out: Path, cfg: LoopConfig, record: dict) -> checkpoints.Checkp
     missing = [k for k in ("config", "optimizer", "scheduler", "history") if k not in state]
     if missing:
         raise InputError(f"this trainer state has no {', '.join(missing)} (written by an older version?): it "
-                         "cannot be resumed; --no-resume starts the run again", trainer)
+                         "cannot be resumed; resume=False starts the run again", trainer, field="resume")
     validate.mapping(state["config"], "state.config", trainer)
     optimizer = validate.mapping(state["optimizer"], "state.optimizer", trainer)
     validate.has_keys(optimizer, ("param_groups", "scalars"), "state.optimizer", trainer)
@@ -204,7 +204,7 @@ def fit(out: str | Path, cfg: LoopConfig, record: dict,
         finished = _finished_result(out, start)
         if start >= cfg.steps and finished is not None:
             return {**finished, "note": f"already trained to step {start} of {cfg.steps}; nothing changed "
-                                        "(pass a larger --steps to train further)"}
+                                        "(more steps train it further)"}
     device = select_device(cfg.device)
     precision = resolve_precision(cfg.precision, device)
     task = build(ckpt, device)
@@ -220,7 +220,8 @@ def fit(out: str | Path, cfg: LoopConfig, record: dict,
                                       for k, v in ckpt.trainer_tensors.items()}, state["optimizer"])
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"state.optimizer does not fit the model's parameters ({type(e).__name__}: {e}); "
-                             "--no-resume starts the run again", checkpoints.trainer_file(out, start)) from None
+                             "resume=False starts the run again", checkpoints.trainer_file(out, start),
+                             field="resume") from None
         task.load_state({k.removeprefix("task."): v for k, v in ckpt.trainer_tensors.items()
                          if k.startswith("task.")}, state.get("task", {}))
         history, loss_ema = state["history"], state.get("train_loss_ema")

@@ -157,7 +157,7 @@ def test_thresholds_are_the_calibration_terciles_and_test_worlds_never_move_them
     with pytest.raises(InputError, match="grading.config"):
         build_route_set([test_world], NOMINAL, 3, SMALL, GradeConfig(softness_deg=1.0),
                         thresholds_from=tmp_path / "cal.json")
-    with pytest.raises(ConfigError, match="--calibrate-on"):
+    with pytest.raises(ConfigError, match=r"calibrate_on \(training worlds\) or thresholds \(a route-set file\)"):
         build_route_set([test_world], NOMINAL, 3, SMALL, GradeConfig())
 
 

@@ -53,8 +53,9 @@ class EmbeddingCache:
             if len(keys) == 1:
                 return keys[0]
             raise InputError(
-                "no embedding cache; run `vertiadaptor embed encode` (or pass --embeddings none)" if not keys
-                else f"several embedding caches ({', '.join(keys)}); choose one with --embeddings", self.path)
+                "no embedding cache; run `vertiadaptor embed encode` (or pass embeddings=none)" if not keys
+                else f"several embedding caches ({', '.join(keys)}); choose one with embeddings", self.path,
+                field="embeddings")
         if embeddings not in keys:
             raise InputError(f"no embedding cache {embeddings!r}; have {', '.join(keys) or 'none'}", self.path)
         return embeddings

@@ -333,8 +333,8 @@ class DatasetStore(EmbeddingCache, Integrity):
         same_name = [k for k in known if self.world_meta(k)["name"] == world.name]
         if same_name:
             raise InputError(f"the store already holds a different world named {world.name!r} (hash {same_name[0]}, "
-                             f"this one {key}; regenerated?): give it another name or collect into a new --out",
-                             self.path)
+                             f"this one {key}; regenerated?): give it another name or collect into a new out folder",
+                             self.path, field="out")
         return key
 
     def add_world(self, world: World) -> str:

@@ -49,7 +49,7 @@ def tuned_settings(path: Path) -> dict[str, dict[str, dict]]:
             out.setdefault(label, {})[seed] = validate.mapping(choice.get("overrides"),
                                                                f"tuning.{label}.{seed}.overrides", path)
     if not out:
-        raise InputError("holds no tuned settings (evaluated with --no-tuned?)", path)
+        raise InputError("holds no tuned settings (evaluated with tuned=False?)", path, field="tuned")
     return out
 
 
@@ -100,10 +100,11 @@ def load_inputs(store: DatasetStore, cfg: EvaluateConfig, key: str | None, tunin
     held = held_out_worlds(source, (cfg.tuning_split,)).held
     if set(held) & set(evaluated):  # world keys are content hashes: the same world in two stores too
         raise InputError(f"the {cfg.tuning_split!r} worlds that would choose the tuned settings are among the "
-                         "evaluated worlds; pass --tuned-from RESULTS.json (or --no-tuned)", source.path)
+                         "evaluated worlds; pass tuned_from (an earlier results.json) or tuned=False", source.path,
+                         field=("tuned_from", "tuned"))
     inputs.tuning_worlds, _ = load_eval_worlds(source, held, key, cfg.protocol)
     if not inputs.tuning_worlds:
         raise InputError(f"no world of split {cfg.tuning_split!r} fits the protocol to tune the baselines on "
-                         "(or pass --no-tuned)", source.path)
+                         "(or pass tuned=False)", source.path, field="tuned")
     inputs.tuning_source = {"from": "validation", "data": str(source.path), "split": cfg.tuning_split}
     return inputs

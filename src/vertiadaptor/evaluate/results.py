@@ -91,12 +91,12 @@ def _training_store(paths: list[Path], trained: list) -> DatasetStore:
             store = training_store(run.meta, path)
             if store is None:
                 raise InputError("the run records no training dataset whose validation worlds could tune it; "
-                                 "pass --tuned-from RESULTS.json", path / MODEL_META)
+                                 "pass tuned_from (an earlier results.json)", path / MODEL_META, field="tuned_from")
             stores.setdefault(store.resolve(), (store, path / MODEL_META))
     if len(stores) > 1:
         raise InputError("the runs were trained on different stores (" + ", ".join(
-            f"{meta}: {store}" for store, meta in stores.values()) + "); pass --tuned-from RESULTS.json or evaluate "
-            "them separately")
+            f"{meta}: {store}" for store, meta in stores.values()) + "); pass tuned_from (an earlier results.json) "
+            "or evaluate them separately", field="tuned_from")
     return DatasetStore(next(iter(stores.values()))[0])
 
 
@@ -162,7 +162,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     cfg = cfg or EvaluateConfig()
     started = time.perf_counter()
     if not runs:
-        raise InputError("no runs given (--runs RUN [RUN ...])")
+        raise InputError("no runs given", field="runs")
     paths = [run_folder(r) for r in runs]  # the name pretrained: the shipped prior
     trained = _check_one_run_a_seed(paths)
     store = DatasetStore(data)

@@ -110,13 +110,14 @@ def _check_out(out: Path) -> None:
     """InputError unless ``out`` may be replaced: absent, empty, an earlier pack or holding only a README.md (the
     shipped folder's placeholder)."""
     if out.exists() and not out.is_dir():
-        raise InputError("--out must be a folder", out)
+        raise InputError("out must be a folder", out, field="out")
     names = {p.name for p in out.iterdir()} if out.is_dir() else set()
     if names and RECIPE not in names and names != {README}:
-        raise InputError(f"not an earlier pack (no {RECIPE}) and not empty: choose another --out", out)
+        raise InputError(f"not an earlier pack (no {RECIPE}) and not empty: choose another out folder", out,
+                         field="out")
     if names - _PACKED_NAMES:
         raise InputError(f"holds files a pack does not write ({', '.join(sorted(names - _PACKED_NAMES))}): choose "
-                         "another --out", out)
+                         "another out folder", out, field="out")
 
 
 def pack(run_dir: str | Path, out: str | Path, weights: str = "fp32", recipe: str | Path | None = None) -> dict:

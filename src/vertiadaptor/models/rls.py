@@ -345,8 +345,7 @@ class RLSAdapter:
     def __init__(self, model: VA, config: RLSConfig | None = None, examples: Transitions | None = None,
                  dtype: torch.dtype = torch.float64):
         if not isinstance(model, VA) or model.fixed_alpha is not None:
-            raise ConfigError("RLS adapts the coefficients of an adaptive VA (a run of --method va "
-                              "without --no-adaptive)")
+            raise ConfigError("RLS adapts the coefficients of an adaptive VA (a va run trained with adaptive=True)")
         config = config or RLSConfig()
         self.model, self.config = model, config
         ridge = model.config.adaptation_ridge

@@ -219,13 +219,14 @@ def _checked(methods: list[NavMethod], settings: dict, config: BenchmarkConfig) 
     """``settings`` as a trial file holds it (tuples become lists), with the route set's hash (``route_set``) when
     one is driven; InputError when there is no method or two methods share a name."""
     if not methods:
-        raise InputError("no method to run (give --run RUN, or keep the bicycle reference)")
+        raise InputError("no method to drive: give run (trained run folders) or reference=True (the bicycle)",
+                         field=("run", "reference"))
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise InputError(f"two methods share a name: {names} (give each run once)")
     if config.route_set is None and any(m.guide == "certificate" for m in methods):
         raise ConfigError(f"{', '.join(m.name for m in methods if m.guide == 'certificate')} steers along the "
-                          "certified routes' paths: give a route set (--route-set ROUTES.json)")
+                          "certified routes' paths: give route_set (a route-set file)", field="route_set")
     if config.route_set is not None:
         settings = {**settings, "route_set": config.route_set.hash}
     return json.loads(json.dumps(settings))

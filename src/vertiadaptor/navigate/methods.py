@@ -91,7 +91,8 @@ class NavMethod:
             raise ConfigError(f"{self.name}: guide must be one of {', '.join(GUIDES)}, got {self.guide!r}")
         if self.mode.kind == "rls" and not supports_rls(self.model):
             kind = f"{self.run['method']} run" if self.run else type(self.model).__name__
-            why = "its coefficients are fixed (--no-adaptive)" if isinstance(self.model, VA) else f"it is a {kind}"
+            why = "its coefficients are fixed (trained with adaptive=False)" if isinstance(self.model, VA) \
+                else f"it is a {kind}"
             raise InputError(f"adapt rls updates the least-squares coefficients of an adaptive VA or va-vel "
                              f"run; {self.name}: {why}", self.run["path"] if self.run else None, field="adapt")
 

@@ -107,7 +107,8 @@ def thresholds(scores: list[float]) -> list[float]:
     """The score terciles of the calibration routes; InputError without any."""
     if not scores:
         raise InputError("no route was certified on the calibration worlds: nothing to take the grade thresholds "
-                         "from (more --candidates, a shorter --length-m, or other worlds)")
+                         "from (more candidates, a shorter length_m, or other worlds)",
+                         field=("candidates", "length_m"))
     return [float(q) for q in np.quantile(np.asarray(scores, np.float64), TERCILES)]
 
 
@@ -232,7 +233,8 @@ def build_route_set(worlds: list[World], robot: RobotChoice, count: int, certify
     graded with the terciles of the routes certified on ``calibrate_on`` (a world also among ``worlds`` is
     certified once) or the thresholds of the route-set file ``thresholds_from``."""
     if (calibrate_on is None) == (thresholds_from is None):
-        raise ConfigError("give the grade thresholds' source: --calibrate-on TRAIN_WORLDS or --thresholds ROUTES.json")
+        raise ConfigError("give the grade thresholds' source: calibrate_on (training worlds) or thresholds (a "
+                          "route-set file)", field=("calibrate_on", "thresholds"))
     if count < 1:
         raise ConfigError(f"routes_per_world must be >= 1, got {count}", field="routes_per_world")
     progress = progress or Progress("routes", "world", enabled=False)

@@ -340,7 +340,7 @@ def navigation_scene(given: Path, world_name: str | None = None, trial: int | No
     if world_name is None:
         if len(worlds) != 1:
             raise InputError(f"holds the trials of {len(worlds)} worlds ({', '.join(worlds) or 'none'}): "
-                             "choose one with --world", path)
+                             "choose one with world", path, field="world")
         world_name = worlds[0]
     chosen = [t for t in trials if t["world"] == world_name and (trial is None or t["trial"] == trial)]
     if not chosen:

@@ -275,8 +275,9 @@ def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
     if cfg.odom_origin_from_tf:
         frames = sorted({frame_name(m.header.frame_id) for m, _ in rows[cfg.odom_topic]})
         if len(frames) > 1 or not frames[0]:
-            raise InputError(f"topic {cfg.odom_topic}: --odom-origin-from-tf needs the poses in one named frame "
-                             f"(header.frame_id), they are in {', '.join(map(repr, frames))}", path)
+            raise InputError(f"topic {cfg.odom_topic}: odom_origin_from_tf needs the poses in one named frame "
+                             f"(header.frame_id), they are in {', '.join(map(repr, frames))}", path,
+                             field="odom_origin_from_tf")
         placement = odom_placement(tf_edges(transforms, path), cfg.odom_origin_from_tf, frames[0], pose.t_ns, path)
         translation, rotation, record = placement.translation, placement.rotation, placement.record
     else:

@@ -118,10 +118,10 @@ def _chain(edges: dict[tuple[str, str], Edge], world: str, frame: str, path: Pat
     frames = ", ".join(sorted(steps)) or "none"
     where = f"the bag's /tf_static and /tf (frames: {frames})"
     if world not in steps and world != frame:
-        raise InputError(f"--odom-origin-from-tf: no frame {world} in {where}", path)
+        raise InputError(f"odom_origin_from_tf: no frame {world} in {where}", path, field="odom_origin_from_tf")
     if frame not in steps and world != frame:
-        raise InputError(f"--odom-origin-from-tf: the poses' frame {frame} (their header.frame_id) is not in {where}",
-                         path)
+        raise InputError(f"odom_origin_from_tf: the poses' frame {frame} (their header.frame_id) is not in {where}",
+                         path, field="odom_origin_from_tf")
     came: dict[str, tuple[str, Edge, bool] | None] = {world: None}
     queue = deque([world])
     while queue and frame not in came:
@@ -131,8 +131,8 @@ def _chain(edges: dict[tuple[str, str], Edge], world: str, frame: str, path: Pat
                 came[to] = (at, edge, forward)
                 queue.append(to)
     if frame not in came:
-        raise InputError(f"--odom-origin-from-tf: no chain of transforms joins {world} and the poses' frame {frame} "
-                         f"in {where}", path)
+        raise InputError(f"odom_origin_from_tf: no chain of transforms joins {world} and the poses' frame {frame} "
+                         f"in {where}", path, field="odom_origin_from_tf")
     chain, at = [], frame
     while came[at] is not None:
         at, edge, forward = came[at]

@@ -77,8 +77,8 @@ def check_inside(world: World, pose: np.ndarray, path: Path) -> None:
     if (np.abs(pose[:, :2]) > world.half_m).any():
         raise InputError(f"the drive (x {x.min():.2f} .. {x.max():.2f} m, y {y.min():.2f} .. {y.max():.2f} m) leaves "
                          f"the world {world.name} (|x|, |y| <= {world.half_m:g} m); give the world of the site, in "
-                         "the frame of the poses, or place the odometry frame on it with --odom-origin or "
-                         "--odom-origin-from-tf", path)
+                         "the frame of the poses, or place the odometry frame on it with odom_origin or "
+                         "odom_origin_from_tf", path, field=("odom_origin", "odom_origin_from_tf"))
 
 
 def episodes_of(drive: BagDrive, cfg: ImportConfig, dt_s: float, world: World | None,
@@ -140,7 +140,8 @@ def write_imported(store: DatasetStore, imported: list[tuple[World, list[Episode
                                          {k: episode.attrs.get(k) for k in RESUME_ATTRS})
                     if differ:
                         raise InputError(f"episode {episode.id} was imported from another bag or with other "
-                                         f"settings ({differ}); give the same values or another --out", store.path)
+                                         f"settings ({differ}); give the same values or another out folder", store.path,
+                                         field="out")
         new = [(world, e) for world, episodes in imported for e in episodes if e.id not in have]
         for world, episode in new:
             store.add_world(world)
