@@ -236,7 +236,8 @@ def test_a_library_error_s_fields_and_remedies_are_printed_as_flags(tmp_path, ca
                           f"error: {tmp_path}: holds output of another configuration (steps: 3 there, 5 here); give "
                           "the same values, --no-resume to recompute from scratch, or another --out folder\n"),
                          (lambda: tuned_settings(tmp_path / "results.json"),
-                          f"error: {tmp_path / 'results.json'}: holds no tuned settings (evaluated with --no-tuned?)\n")):
+                          f"error: {tmp_path / 'results.json'}: holds no tuned settings (evaluated with "
+                          "--no-tuned?)\n")):
         with pytest.raises(InputError) as refused:
             refuse()
         assert "--" not in str(refused.value)  # a Python caller is told the fields

@@ -46,7 +46,7 @@ def test_rls_is_refused_for_a_model_without_least_squares_coefficients():
     with pytest.raises(InputError, match="adaptive VA or va-vel"):
         NavMethod("mlp-ddagger", mlp, AdaptMode("rls"))
     fixed = VA(VAConfig(k=4, hidden=16, embed_hidden=16, adaptive=False), NormalizerStats.identity())
-    with pytest.raises(InputError, match=r"va-fixed-ddagger: its coefficients are fixed \(--no-adaptive\)"):
+    with pytest.raises(InputError, match=r"va-fixed-ddagger: its coefficients are fixed \(trained with adaptive=Fal"):
         NavMethod("va-fixed-ddagger", fixed, AdaptMode("rls"))
 
 
