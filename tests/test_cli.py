@@ -11,6 +11,7 @@ import re
 import textwrap
 import types
 import typing
+from pathlib import Path
 
 import pytest
 
@@ -243,3 +244,16 @@ def test_a_library_error_s_fields_and_remedies_are_printed_as_flags(tmp_path, ca
         assert "--" not in str(refused.value)  # a Python caller is told the fields
         cli._print_error(refused.value)
         assert capsys.readouterr().err == line
+
+
+def test_list_and_pair_flags_are_parsed_into_tuples_and_mappings(tmp_path):
+    def parsed(group: str, name: str, *argv: str):
+        module = importlib.import_module(cli.GROUPS[group][0])
+        return parse(module.COMMANDS[name], list(argv), f"vertiadaptor {group} {name}")
+
+    split = parsed("dataset", "split", str(tmp_path), "--test-worlds", "a, b,", "--val-worlds", "").split
+    assert (split.test_worlds, split.val_worlds) == (("a", "b"), ())
+    assert parsed("worlds", "import-verti-bench", str(tmp_path), "--out", "o", "--ids", "11,62").import_.ids == (11, 62)
+    assert parsed("worlds", "generate", "--out", "o", "--levels", "high,low").generate.levels == ("high", "low")
+    assert parsed("report", "report", str(tmp_path), "--compare", "a=x", "b=y/z").compare == {"a": Path("x"),
+                                                                                                "b": Path("y/z")}

@@ -192,7 +192,7 @@ def name_equals(value: Any) -> tyro.constructors.PrimitiveConstructorSpec:
         return pairs
 
     return tyro.constructors.PrimitiveConstructorSpec(
-        nargs="*", metavar="NAME=VALUE", instance_from_str=parse_pairs,
+        nargs="*", metavar=f"NAME={_element_spec(value).metavar}", instance_from_str=parse_pairs,
         is_instance=lambda instance: isinstance(instance, dict),
         str_from_instance=lambda instance: [f"{k}={v}" for k, v in instance.items()] or ["none"])
 
