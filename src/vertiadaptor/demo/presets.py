@@ -84,8 +84,8 @@ class RunSpec:
 BF16 = overrides(TrainConfig, precision="auto")
 """VA's k stacked bases are large matrix products: bf16 where the hardware has it (faster at the same accuracy,
 docs/models.md). The baselines' small networks are slower in bf16 (cast overhead), so they train in fp32."""
-FIXED = overrides(VAConfig, adaptive=False)
-MAIN_RUNS = (RunSpec("va", "va", BF16, cost=0.8), RunSpec("va-fixed", "va", BF16, FIXED, 0.63),
+MAIN_RUNS = (RunSpec("va", "va", BF16, cost=0.8), RunSpec("va-fixed", "va", BF16, overrides(VAConfig, adaptive=False),
+                                                           0.63),
              RunSpec("maml", "maml", cost=0.33), RunSpec("node", "node", cost=0.15), RunSpec("mlp", "mlp", cost=0.08))
 """VA, the three baselines of the paper and the capacity-matched neural ODE (the bicycle needs no training)"""
 DEMO_RUNS = tuple(run for run in MAIN_RUNS if run.name != "va-fixed")
