@@ -4,16 +4,18 @@ transition including the bases.
 ``update_us``: one ``RecursiveLeastSquares.update`` call, the k x k algebra alone (k = 12, float64, one
 problem): one transition (D = 6 outputs) absorbed with forgetting 0.99 (so the trace cap runs too) and
 change detection off (``--detect-changes`` to time it on); the basis increments G are precomputed
-(random, fixed). Target: 30 us. ``observe_us``: one ``RLSAdapter.observe`` call with the demo VA (k = 12,
-h = 221, untrained weights): the finite checks, the bases' RK4 step on the transition (``least_squares_terms``)
-and the update; the bases dominate it. ``rows``: the update alone at k = 12 and 24, float32 and float64,
-one problem and ``--batch`` independent problems at once (time per call; the problems are updated one
-after another, so a call costs about the batch times one update). Per configuration: ``--repeats`` timings
+(random, fixed). The update is one compiled call (``models/rls_kernel.py``, numba; compiled, or loaded from
+its cache, before the timing); ``compile_s``: that first call in this process (the on-disk cache's load
+when one exists; a cold compile takes seconds). Target: 30 us. ``observe_us``: one ``RLSAdapter.observe``
+call with the demo VA (k = 12, h = 221, untrained weights): the finite checks, the bases' RK4 step on the
+transition (``least_squares_terms``) and the update; the bases dominate it. ``rows``: the update alone at
+k = 12 and 24, float32 and float64, one problem and ``--batch`` independent problems at once (time per
+call; one compiled call updates the problems one after another). Per configuration: ``--repeats`` timings
 of ``--updates`` consecutive calls, each call timed; the median over repeats of the per-repeat median call
 is reported (per-call medians: the machine may be shared, and a preempted call says nothing about the
-update). ``numpy_call_us``: one trivial numpy call timed the same way, the unit of an update's overhead
-(~15 such calls), to read the others by on a loaded machine. ``--quick``: 200 calls x 3 repeats. Last stdout
-line: one JSON object.
+update). ``numpy_call_us``: one trivial numpy call timed the same way, the unit of Python-level overhead
+an update is made of, to read the others by on a loaded machine. ``--quick``: 200 calls x 3 repeats. Last
+stdout line: one JSON object.
 """
 
 from __future__ import annotations
@@ -64,6 +66,14 @@ def time_updates(k: int, batch: int | None, dtype: torch.dtype, updates: int, re
         torch.zeros(*lead, k, dtype=dtype), 1e-3, config, dtype), updates, repeats)
 
 
+def time_first_update(k: int, config: RLSConfig) -> float:
+    """Seconds of this process's first ``update`` call: numba compiles the kernel or loads it from its cache."""
+    rls = RecursiveLeastSquares.from_prior(torch.zeros(k, dtype=torch.float64), 1e-3, config)
+    start = time.perf_counter()
+    rls.update(torch.zeros(k, 6, dtype=torch.float64), torch.zeros(6, dtype=torch.float64))
+    return time.perf_counter() - start
+
+
 def time_numpy_call(updates: int, repeats: int) -> float:
     """Microseconds of one trivial numpy call (an in-place add of two 12 x 13 arrays): the unit an update is
     made of, to read ``update_us`` on a loaded machine by."""
@@ -94,6 +104,7 @@ def main() -> dict:
     torch.set_num_threads(args.threads)
     updates, repeats = (200, 3) if args.quick else (args.updates, args.repeats)
     config = RLSConfig(forgetting=0.99, detect_changes=args.detect_changes)
+    compile_s = time_first_update(12, config)
     rows = []
     for k in (12, 24):
         for dtype in (torch.float32, torch.float64):
@@ -105,8 +116,8 @@ def main() -> dict:
     return {"benchmark": "rls_update", "machine": describe_machine(torch.device("cpu")),
             "load_average": os.getloadavg(), "threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
             "updates": updates, "repeats": repeats, "detect_changes": args.detect_changes,
-            "update_us": update_us, "update_means": "the k x k algebra of one transition, k = 12, float64, "
-                                                    "G precomputed",
+            "compile_s": compile_s, "update_us": update_us,
+            "update_means": "the k x k algebra of one transition, k = 12, float64, G precomputed",
             "observe_us": time_observe(updates, repeats, config),
             "observe_means": "RLSAdapter.observe with the demo VA (k = 12, h = 221): the bases' RK4 step on the "
                              "transition and the update",
@@ -119,6 +130,7 @@ if __name__ == "__main__":
     for row in result["rows"]:
         print(f"k={row['k']:2d} {row['dtype']:7s} batch={row['batch']:3d}: {row['us_per_call']:8.1f} us/call, "
               f"{row['us_per_problem']:7.2f} us/problem")
-    print(f"update_us {result['update_us']:.1f} (target {TARGET_US:.0f}), observe_us {result['observe_us']:.1f}, "
+    print(f"update_us {result['update_us']:.1f} (target {TARGET_US:.0f}), compile_s {result['compile_s']:.2f}, "
+          f"observe_us {result['observe_us']:.1f}, "
           f"numpy_call_us {result['numpy_call_us']:.2f} on {result['machine']['cpu']}")
     print(json.dumps(result))

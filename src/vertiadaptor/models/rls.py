@@ -25,14 +25,14 @@ it is ``n_0 lambda I``, VA's ridge term for ``n_0 = RLSConfig.prior_samples``
 transitions (default: the forgetting memory ``1 / (1 - f)``).
 
 Information form, in float64 whatever the dtype asked for: the state holds
-the information ``Lambda`` ``(k, k)`` and the information vector ``eta =
-Lambda alpha`` ``(k,)`` in numpy buffers allocated once, and alpha. One update
-with the D outputs of a transition (unit measurement noise):
+the information ``Lambda`` ``(k, k)`` (its lower triangle), the information
+vector ``eta = Lambda alpha`` ``(k,)`` and alpha in numpy buffers allocated
+once. One update with the D outputs of a transition (unit measurement noise):
 
-    Lambda <- f Lambda + G G^T     (BLAS dsyrk, in place: forgetting, then the transition)
-    eta <- f eta + G y             (BLAS dgemv, in place)
-    [alpha | P] = Lambda^-1 [eta | I]   (LAPACK dposv: one k x k Cholesky, k + 1 right-hand sides;
-                                         P for its trace, the cap below)
+    Lambda <- f Lambda + G G^T     (in place: forgetting, then the transition)
+    eta <- f eta + G y
+    alpha = Lambda^-1 eta          (one k x k Cholesky factor L, two triangular solves;
+                                    trace P = ||L^-1||_F^2 for the cap below)
 
 Lambda is a sum of positive semi-definite terms and the prior's positive one,
 so it stays symmetric positive definite, and with ``f = 1`` the update is the
@@ -40,10 +40,12 @@ batch ridge solve's normal equations themselves (equal to rounding). The
 innovation statistic of the change test needs no other factorisation: with
 ``e = y - G^T alpha`` before the update and ``e' = y - G^T alpha`` after it,
 ``e' = W^-1 e`` for the innovation covariance ``W = I + G^T P G`` (P before the
-transition, forgotten), so ``q = e^T W^-1 e = e . e'``. No torch operation
-runs in an update: a single update is bound by the calls' overhead (a few
-microseconds each), not by its O(k^3) arithmetic; problems are updated one
-after another. Forgetting without excitation (the vehicle standing still)
+transition, forgotten), so ``q = e^T W^-1 e = e . e'``. The whole update, the
+change test and reset below included, is one compiled call
+(``rls_kernel.update_problems``, numba) over all problems, one after another:
+no torch operation and no allocation in it; a single update costs that
+call's overhead and the torch-to-numpy views of G and y, not its O(k^3)
+arithmetic. Forgetting without excitation (the vehicle standing still)
 would grow P without bound ("wind-up"); the trace of P is therefore capped at
 the trace of the prior covariance ``k / (n_0 lambda)`` (Lambda and eta scaled
 up together, alpha unchanged; not applied with ``f = 1`` and no change
@@ -71,7 +73,6 @@ import dataclasses
 import numpy as np
 import scipy.stats
 import torch
-from scipy.linalg import blas, lapack
 
 from ..dataset.contract import RAW_EMBED_DIM, Transitions, check_finite
 from ..errors import ConfigError, DegenerateDataError
@@ -130,32 +131,31 @@ class RecursiveLeastSquares:
 
     def __init__(self, alpha: torch.Tensor, sqrt_covariance: torch.Tensor, max_trace: float,
                  config: RLSConfig, dtype: torch.dtype | None = None):
+        from .rls_kernel import update_problems  # numba loads with the first RLS state, not with the package
+
         k = alpha.shape[-1]
         if sqrt_covariance.shape != (*alpha.shape, k):
             raise ValueError(f"alpha {tuple(alpha.shape)} and factor {tuple(sqrt_covariance.shape)} do not match "
                              "(P..., k), (P..., k, k)")
         self.config, self.batch_shape = config, alpha.shape[:-1]
         self.dtype, self.device = dtype or alpha.dtype, alpha.device
-        a = _float64(alpha).reshape(-1, k)
-        B = a.shape[0]
+        self._alpha = _float64(alpha).reshape(-1, k).copy()  # (B, k), written in place by the kernel
+        B = self._alpha.shape[0]
         inverse_factor = np.linalg.inv(_float64(sqrt_covariance).reshape(-1, k, k))  # S^-1
-        # per problem b, Fortran-ordered for LAPACK in place: Lambda (lower triangle kept) and [eta | I]
-        self._information = np.empty((B, k, k)).transpose(0, 2, 1)
-        self._information[...] = inverse_factor.transpose(0, 2, 1) @ inverse_factor  # Lambda = S^-T S^-1
-        self._right_sides = np.empty((B, k + 1, k)).transpose(0, 2, 1)
-        self._right_sides[..., 1:] = np.eye(k)
-        self._eta = self._right_sides[..., 0]
-        self._eta[...] = np.einsum("bij,bj->bi", self._information, a)
-        self._alphas = list(a)  # alpha (k,) of each problem: a column of its last dposv solution
-        self._views = list(zip(self._information, self._eta, self._right_sides))  # per problem, for update
+        self._information = np.tril(inverse_factor.transpose(0, 2, 1) @ inverse_factor)  # Lambda = S^-T S^-1, lower
+        self._eta = np.einsum("bij,bj->bi", self.information, self._alpha)
+        self._kernel = update_problems
         self._capped = config.forgetting < 1 or config.detect_changes  # the trace cap applies
         self._no_changes = torch.zeros(self.batch_shape, dtype=torch.bool)  # update's answer without detection
+        self._all_valid = np.ones(B, dtype=bool)
         self._lead = (*self.batch_shape, k)  # G's shape but D
         self._shapes = None  # the (G, y) shapes of the last update
         self._max_trace = max_trace
-        self._noise_variance = [0.0] * B  # per problem, for the change test
-        self._alarms = [0] * B
-        self._changes = [0] * B
+        self._noise_variance = np.zeros(B)  # per problem, for the change test
+        self._alarms = np.zeros(B, dtype=np.int64)
+        self._changes = np.zeros(B, dtype=np.int64)
+        self._changed = np.zeros(B, dtype=bool)  # the kernel's output without detection (stays False)
+        self._factor, self._inverse, self._work = np.empty((k, k)), np.empty((k, k)), np.empty((2, k))  # scratch
         self._threshold: float | None = None
         self.updates = 0
 
@@ -191,7 +191,7 @@ class RecursiveLeastSquares:
     @property
     def alpha(self) -> torch.Tensor:
         """Coefficients ``(P..., k)``."""
-        return self._tensor(np.stack(self._alphas)).reshape(self._lead)
+        return self._tensor(self._alpha).reshape(self._lead)
 
     @property
     def information(self) -> np.ndarray:
@@ -215,12 +215,12 @@ class RecursiveLeastSquares:
     def noise_variance(self) -> torch.Tensor:
         """Estimate of the per-output noise variance sigma_n^2 (units of sigma^2), ``(P...,)``; with
         ``detect_changes`` only."""
-        return self._tensor(np.array(self._noise_variance)).reshape(self.batch_shape)
+        return self._tensor(self._noise_variance).reshape(self.batch_shape)
 
     @property
     def changes(self) -> torch.Tensor:
         """Detected changes per problem ``(P...,)``."""
-        return torch.tensor(self._changes).reshape(self.batch_shape)
+        return torch.from_numpy(self._changes.copy()).reshape(self.batch_shape)
 
     @property
     def threshold(self) -> float:
@@ -233,7 +233,7 @@ class RecursiveLeastSquares:
         """Absorb one transition per problem: G ``(P..., k, D)``, y ``(P..., D)``; problems where
         ``valid`` ``(P...,)`` is False keep their state. Returns the detected changes ``(P...,)`` (bool;
         without ``detect_changes`` one all-False tensor made at the start, the same on every call: read it,
-        do not write to it)."""
+        do not write to it). One compiled call (``rls_kernel.update_problems``), problems one after another."""
         cfg, (B, k, _), shapes = self.config, self._information.shape, (G.shape, y.shape)
         if shapes != self._shapes:  # checked once per pair of shapes
             if shapes[0][:-1] != self._lead or shapes[1] != (*self.batch_shape, shapes[0][-1]):
@@ -241,75 +241,25 @@ class RecursiveLeastSquares:
                                  f"{tuple(self.alpha.shape)}: need (P..., k, D), (P..., D)")
             self._shapes = shapes
         D = shapes[0][-1]
-        ok = None if valid is None else _numpy(valid).reshape(B)
-        q = np.zeros(B) if cfg.detect_changes else None
-        if not self.batch_shape:  # one problem: G (k, D), y (D,) as they are
-            if ok is None or ok[0]:
-                self._update_one(0, _numpy(G).T, _numpy(y), q)
-        else:
-            G_t, y_np = _numpy(G).reshape(B, k, D).transpose(0, 2, 1), _numpy(y).reshape(B, D)  # G^T (B, D, k)
-            for b in range(B):
-                if ok is None or ok[b]:
-                    self._update_one(b, G_t[b], y_np[b], q)
-        if not cfg.detect_changes:
-            self.updates += 1
-            return self._no_changes
-        changed = self._test(q, D, ok)
-        for b in np.flatnonzero(changed):  # covariance resetting: back to the prior covariance
-            self._reset(b)
+        ok = self._all_valid if valid is None else np.ascontiguousarray(_numpy(valid), dtype=bool).reshape(B)
+        detect = cfg.detect_changes
+        if detect:
+            if self._threshold is None:
+                self._threshold = float(scipy.stats.chi2.isf(cfg.change_p, D))
+            self._changed = np.zeros(B, dtype=bool)  # returned: a new array every call
+        failed = self._kernel(
+            self._information, self._eta, self._alpha, _float64(G).reshape(B, k, D), _float64(y).reshape(B, D), ok,
+            cfg.forgetting, self._capped, self._max_trace, detect, self._threshold or 0.0,
+            self.updates >= cfg.warmup, max(1.0 / (self.updates + 1), 1.0 - cfg.noise_forgetting), cfg.change_count,
+            self._noise_variance, self._alarms, self._changes, self._changed,
+            self._factor, self._inverse, self._work)
+        if failed >= 0:
+            raise DegenerateDataError(f"the RLS information of problem {failed} is not positive definite: "
+                                      "non-finite basis outputs or targets")
         self.updates += 1
-        return torch.from_numpy(changed.reshape(self.batch_shape))
-
-    def _update_one(self, b: int, G_t: np.ndarray, y: np.ndarray, q: np.ndarray | None) -> None:
-        """Problem ``b`` absorbs G^T ``(D, k)``, y ``(D,)``: four BLAS / LAPACK calls in place (module docstring);
-        with ``q`` ``(B,)``, q[b] = e . e' (the innovation statistic)."""
-        cfg, (information, eta, right_sides) = self.config, self._views[b]
-        if q is not None:
-            residual = blas.dgemv(-1.0, G_t, self._alphas[b], beta=1.0, y=y)  # e = y - G^T alpha
-        blas.dsyrk(1.0, G_t, beta=cfg.forgetting, c=information, trans=1, lower=1, overwrite_c=1)
-        blas.dgemv(1.0, G_t, y, beta=cfg.forgetting, y=eta, trans=1, overwrite_y=1)
-        _, solution, info = lapack.dposv(information, right_sides, lower=1)  # [alpha | P]
-        if info != 0:
-            raise DegenerateDataError(f"the RLS information of problem {b} is not positive definite (LAPACK "
-                                      f"dposv info {info}): non-finite basis outputs or targets")
-        self._alphas[b] = solution[:, 0]
-        if q is not None:
-            q[b] = residual @ blas.dgemv(-1.0, G_t, solution[:, 0], beta=1.0, y=y)  # e . e', e' = W^-1 e
-        if self._capped:
-            trace = solution.trace(1)
-            if trace > self._max_trace:  # wind-up: the information scaled up, P's trace down to the cap
-                scale = trace / self._max_trace
-                information *= scale
-                eta *= scale
-
-    def _reset(self, b: int) -> None:
-        """Covariance resetting of problem ``b``: P = (max_trace / k) I, alpha kept."""
-        k = self._information.shape[-1]
-        prior = k / self._max_trace
-        self._information[b] = np.eye(k) * prior
-        self._eta[b] = self._alphas[b] * prior
-
-    def _test(self, q: np.ndarray, D: int, ok: np.ndarray | None) -> np.ndarray:
-        """Innovation test on q = e^T W^-1 e ``(B,)`` and noise-variance update, problem by problem (a few
-        scalars each); returns the changes ``(B,)``."""
-        cfg = self.config
-        if self._threshold is None:
-            self._threshold = float(scipy.stats.chi2.isf(cfg.change_p, D))
-        testing = self.updates >= cfg.warmup
-        weight = max(1.0 / (self.updates + 1), 1.0 - cfg.noise_forgetting)
-        changed = np.zeros(len(q), dtype=bool)
-        for b, value in enumerate(q.tolist()):
-            if ok is not None and not ok[b]:
-                continue  # an invalid transition leaves the problem's test as it was
-            alarm = testing and value > self._threshold * self._noise_variance[b]
-            alarms = self._alarms[b] + 1 if alarm else 0  # consecutive alarms; a passed test resets the count
-            if alarms >= cfg.change_count:
-                changed[b], alarms = True, 0
-                self._changes[b] += 1
-            self._alarms[b] = alarms
-            if not alarm:  # alarms do not enter the noise estimate
-                self._noise_variance[b] += weight * (value / D - self._noise_variance[b])
-        return changed
+        if not detect:
+            return self._no_changes
+        return torch.from_numpy(self._changed.reshape(self.batch_shape))
 
 
 def _numpy(x: torch.Tensor) -> np.ndarray:
@@ -323,7 +273,8 @@ def _numpy(x: torch.Tensor) -> np.ndarray:
 
 
 def _float64(x: torch.Tensor) -> np.ndarray:
-    return _numpy(x).astype(np.float64)
+    """``x`` as a C-contiguous float64 numpy array (a view where it is one already)."""
+    return np.ascontiguousarray(_numpy(x), dtype=np.float64)
 
 
 class RLSAdapter:
