@@ -14,7 +14,7 @@ from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.models.ceiling import rollout_mse
 from vertiadaptor.models.least_squares import ridge_solve
 from vertiadaptor.models.losses import pose_error
-from vertiadaptor.models.rollout_fit import RolloutWindows, gauss_newton_alpha, linearise
+from vertiadaptor.models.rollout_fit import RolloutWindows, first_increments, gauss_newton_alpha, linearise
 from vertiadaptor.models.tuning_grids import RIDGE_LAMBDAS
 from vertiadaptor.models.va import VA, VAConfig
 
@@ -163,3 +163,30 @@ def test_config_refuses_bad_rollout_settings():
                 {"adapt_rollout_horizon": 0}, {"adapt_ridge_rule": "gcv"}):
         with pytest.raises(Exception, match="adapt_r"):
             VAConfig(**bad)
+
+
+def test_first_step_increments_are_computed_once_for_all_iterations():
+    """The rollouts start at logged poses: gauss_newton_alpha evaluates the bases there once, not once a rollout,
+    and linearise with them given equals linearise computing them (a VA with a command history, whose
+    increments read the pose, the previous pose and the commands)."""
+    torch.manual_seed(0)
+    model = VA(dataclasses.replace(VAConfig.preset("tiny"), command_history=2)).eval()
+    drive = _drive(30)
+    previous_controls = torch.cat([torch.zeros(2, 2), drive.control])
+    drive = dataclasses.replace(drive, previous_controls=torch.stack(
+        [previous_controls[t:t + 2] for t in range(len(drive))]))
+    windows = RolloutWindows.of(drive, 6, history=True)
+    calls = []
+
+    def counting(*args, **kwargs):
+        calls.append(args[0].shape[0])
+        return model.pose_increments(*args, **kwargs)
+
+    with torch.no_grad():
+        _, info = gauss_newton_alpha(counting, model.alpha_prior, windows, steps=3)
+        T = windows.control.shape[1]
+        assert len(calls) == 1 + info["rollouts"] * (T - 1) and info["rollouts"] == 4
+        alpha = 0.3 * torch.randn(model.config.k)
+        given = linearise(model.pose_increments, alpha, windows, first_increments(model.pose_increments, windows))
+        computed = linearise(model.pose_increments, alpha, windows)
+    assert given.loss == computed.loss and torch.equal(given.jacobian, computed.jacobian)

@@ -19,7 +19,10 @@ with D_t held at its value along the rollout (the bases' dependence on the
 predicted roll, pitch and motion is kept in the loss, left out of the
 Jacobian: it would cost k network JVPs a step). Each iteration is one rollout
 (which gives the loss, the residuals, D_t and J at once) and one k x k solve
-in float64: delta = -(J^T J + mu mean(diag) I)^-1 J^T r. A step that does not
+in float64: delta = -(J^T J + mu mean(diag) I)^-1 J^T r. Every rollout starts
+at the windows' logged poses, so its first step's increments do not depend on
+alpha: they are computed once for all iterations (1 / T of each rollout's
+work; :func:`first_increments`). A step that does not
 lower L is refused and mu grows tenfold; an accepted one divides mu by three.
 The result is never worse on the buffer than the start.
 """
@@ -75,10 +78,22 @@ class Linearisation:
     jacobian: torch.Tensor
 
 
-def linearise(increments, alpha: torch.Tensor, windows: RolloutWindows) -> Linearisation:
+def first_increments(increments, windows: RolloutWindows) -> torch.Tensor:
+    """The bases' increments at the windows' logged first poses ``(W, k, 6)`` (the first step of every rollout,
+    the same for every alpha: :func:`linearise` takes them instead of computing them again)."""
+    commands = None if windows.previous_controls is None else \
+        commands_before(windows.previous_controls, windows.control, windows.previous_controls.shape[-2])[:, 0]
+    history = {} if commands is None else {"previous_controls": commands}
+    return increments(windows.pose[:, 0], windows.control[:, 0], windows.embedding[:, 0], windows.previous_pose,
+                      **history)
+
+
+def linearise(increments, alpha: torch.Tensor, windows: RolloutWindows, first: torch.Tensor | None = None
+              ) -> Linearisation:
     """Roll ``windows`` out with alpha ``(k,)``; ``increments(pose, control, embedding[, previous pose][,
     previous_controls=commands])`` gives the bases' body-frame increments in pose units ``(W, k, 6)``
-    (``VA.pose_increments``); the commands before step t are the windows' previous ones, then their controls."""
+    (``VA.pose_increments``); the commands before step t are the windows' previous ones, then their controls.
+    ``first``: :func:`first_increments` (None: computed here)."""
     a = alpha.to(torch.float64)
     x = windows.pose[:, 0].to(torch.float64)
     previous = None if windows.previous_pose is None else windows.previous_pose.to(x)
@@ -89,9 +104,12 @@ def linearise(increments, alpha: torch.Tensor, windows: RolloutWindows) -> Linea
     residuals, jacobians = [], []
     for t in range(T):
         history = {} if commands is None else {"previous_controls": commands[:, t]}
-        D = increments(x.to(windows.pose.dtype), windows.control[:, t], windows.embedding[:, t],
-                       None if previous is None else previous.to(windows.pose.dtype), **history
-                       ).to(x).transpose(1, 2)
+        if t == 0:
+            D = first_increments(increments, windows) if first is None else first
+        else:
+            D = increments(x.to(windows.pose.dtype), windows.control[:, t], windows.embedding[:, t],
+                           None if previous is None else previous.to(windows.pose.dtype), **history)
+        D = D.to(x).transpose(1, 2)
         delta = D @ a  # (W, 6)
         c, s = torch.cos(x[:, 5]), torch.sin(x[:, 5])
         turn = torch.stack([-s * delta[:, 0] - c * delta[:, 1], c * delta[:, 0] - s * delta[:, 1]], 1)  # d(x,y)/dyaw
@@ -103,6 +121,14 @@ def linearise(increments, alpha: torch.Tensor, windows: RolloutWindows) -> Linea
         jacobians.append(J)
     r = torch.stack(residuals, 1).reshape(-1)
     return Linearisation(float(r.detach().square().mean()), r, torch.stack(jacobians, 1).reshape(-1, a.shape[0]))
+
+
+def damped_step(current: Linearisation, mu: float) -> torch.Tensor:
+    """The Levenberg-Marquardt step ``(k,)`` from ``current``: -(J^T J + mu mean(diag) I)^-1 J^T r (float64)."""
+    JtJ = current.jacobian.T @ current.jacobian
+    g = current.jacobian.T @ current.residual
+    scale = float(torch.diagonal(JtJ).mean().clamp_min(torch.finfo(torch.float64).tiny))
+    return torch.linalg.solve(JtJ + mu * scale * torch.eye(JtJ.shape[0], dtype=JtJ.dtype), -g)
 
 
 def _rotate(c: torch.Tensor, s: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
@@ -119,17 +145,14 @@ def gauss_newton_alpha(increments, alpha: torch.Tensor, windows: RolloutWindows,
     ``accepted`` steps, ``rollouts`` run)."""
     if windows.control.shape[0] < 1:
         raise DegenerateDataError("rollout-consistent adaptation needs at least one window in the buffer")
-    current = linearise(increments, alpha, windows)
+    first = first_increments(increments, windows)
+    current = linearise(increments, alpha, windows, first)
     best = alpha.to(torch.float64)
     start_mse, accepted, rollouts = current.loss, 0, 1
-    mu = None
+    mu = INITIAL_DAMPING
     for _ in range(steps):
-        JtJ = current.jacobian.T @ current.jacobian
-        g = current.jacobian.T @ current.residual
-        scale = float(torch.diagonal(JtJ).mean().clamp_min(torch.finfo(torch.float64).tiny))
-        mu = INITIAL_DAMPING if mu is None else mu
-        step = torch.linalg.solve(JtJ + mu * scale * torch.eye(JtJ.shape[0], dtype=JtJ.dtype), -g)
-        trial = linearise(increments, best + step, windows)
+        step = damped_step(current, mu)
+        trial = linearise(increments, best + step, windows, first)
         rollouts += 1
         if trial.loss < current.loss:
             best, current, mu, accepted = best + step, trial, mu / 3, accepted + 1
