@@ -10,6 +10,14 @@ cross-validation, and with ``ROLLOUT_STEPS`` Levenberg-Marquardt iterations on t
 the solve (``*_to_adapt_ratio``: against va_adapt_s). Medians over interleaved repeats; the ratio is of the
 two medians of this run.
 
+``gauss_newton``: one Levenberg-Marquardt iteration of the rollout fit (``models/rollout_fit.py``: the
+damped k x k solve and the trial rollout with its Jacobian; the first step's increments, at the logged
+poses, computed once beforehand as the fit does), on two buffers of the same size: ``trajectories`` (the
+timed buffer above: 29 trajectories of 10 transitions, so few windows of ``adapt_rollout_horizon`` steps) and
+``drive`` (one contiguous drive: floor(281 / T) windows). ``gflop``: the bases on the rollouts' states (W
+windows x (T - 1) steps x the bases' FLOPs a sample); ``peak_fraction`` against the fp32 matmul peak at the
+rollout's own shapes (every layer at W rows), bounded as above. Target: ``GAUSS_NEWTON_TARGET_S``.
+
 ``basis_gflop``: the bases' work over the buffer (``matmul_peak.basis_flops_per_sample`` x samples: 4
 RK4 stages x k networks x 2 sum(in x out)); ``achieved_gflops = basis_gflop / va_adapt_s``;
 ``peak_fraction`` against the fp32 matmul peak over the adaptation's own shapes (every layer at the
@@ -35,10 +43,13 @@ from vertiadaptor.devices import describe_machine
 from vertiadaptor.models import VA
 from vertiadaptor.models.basis import StackedMLP
 from vertiadaptor.models.normalization import estimate_stats
+from vertiadaptor.models.rollout_fit import INITIAL_DAMPING, RolloutWindows, damped_step, first_increments, linearise
 from vertiadaptor.models.tuning_grids import ROLLOUT_STEPS
 
 TARGET_RATIO = 1.3
 """va_adapt_s at most this times basis_forward_s"""
+GAUSS_NEWTON_TARGET_S = 0.05
+"""seconds of one Levenberg-Marquardt iteration of the rollout fit at most this"""
 VARIANTS = {"cv": {"adapt_ridge_rule": "cv"}, "rollout": {"adapt_rollout_steps": ROLLOUT_STEPS}}
 """the adaptation options beside the paper's solve, timed the same way (``*_adapt_s``, ``*_to_adapt_ratio``)"""
 
@@ -51,6 +62,21 @@ def adaptation_rows(samples: int, chunk_cap: int) -> set[int]:
     tile = StackedMLP.inference_tile
     return {step, samples - (chunks - 1) * step, min(samples, tile)} | (
         {samples % tile} if samples > tile and samples % tile else set())
+
+
+def gauss_newton_step(model: VA, buffer):
+    """One Levenberg-Marquardt iteration on ``buffer``'s rollout windows from the least-squares coefficients
+    (a closure), and the windows."""
+    windows = RolloutWindows.of(buffer, model.config.adapt_rollout_horizon, model.config.reads_history)
+    with torch.no_grad():
+        alpha = model.adapt(buffer).alpha
+        first = first_increments(model.pose_increments, windows)
+        current = linearise(model.pose_increments, alpha, windows, first)
+
+    def step():
+        with torch.no_grad():
+            return linearise(model.pose_increments, alpha + damped_step(current, INITIAL_DAMPING), windows, first)
+    return step, windows
 
 
 def main() -> dict:
@@ -70,6 +96,9 @@ def main() -> dict:
     ex = b.slice(slice(0, args.samples))
     ex = type(ex)(ex.pose[0], ex.control[0], ex.embedding[0], ex.next_pose[0])
     assert len(ex) == args.samples, len(ex)
+    drive = train.sample(1, 1, args.samples, torch.Generator().manual_seed(2)).transitions()
+    drive = type(drive)(drive.pose[0], drive.control[0], drive.embedding[0], drive.next_pose[0])
+    buffers = {"trajectories": ex, "drive": drive}
     device = torch.device("cpu")
     configs = {name: MODELS[name] for name in args.models.split(",")}
     shapes = {name: layer_shapes([c], adaptation_rows(args.samples, c.example_batch_size))
@@ -88,15 +117,19 @@ def main() -> dict:
 
         variants = {rule: model.with_adaptation(dataclasses.replace(model.config, **setting))
                     for rule, setting in VARIANTS.items()}
+        steps = {buffer: gauss_newton_step(model, data) for buffer, data in buffers.items()}
         for _ in range(3):  # warm-up
-            forward(), adapt(), *(v.adapt(ex) for v in variants.values())
+            forward(), adapt(), *(v.adapt(ex) for v in variants.values()), *(s() for s, _ in steps.values())
         t_fwd, t_ad, cpu_ad, t_var = [], [], [], {rule: [] for rule in variants}
+        t_gn = {buffer: [] for buffer in steps}
         for _ in range(repeats):
             t_fwd.append(times_s(forward, 1, device, warmup=lambda: None)[0][0])
             wall, cpu = times_s(adapt, 1, device, warmup=lambda: None)
             t_ad.append(wall[0]), cpu_ad.append(cpu[0])
             for rule, v in variants.items():
                 t_var[rule].append(times_s(lambda v=v: v.adapt(ex).alpha, 1, device, warmup=lambda: None)[0][0])
+            for buffer, (step, _) in steps.items():
+                t_gn[buffer].append(times_s(step, 1, device, warmup=lambda: None)[0][0])
         fwd, ad, ad_cpu = statistics.median(t_fwd), statistics.median(t_ad), statistics.median(cpu_ad)
         gflop = basis_flops_per_sample(config) * args.samples / 1e9
         rows[name] = {"k": config.k, "hidden": config.hidden_dim, "layers": config.hidden_layers,
@@ -106,6 +139,16 @@ def main() -> dict:
                       "meets_target": ad / fwd <= TARGET_RATIO,
                       **{f"{rule}_adapt_s": statistics.median(t) for rule, t in t_var.items()},
                       **{f"{rule}_to_adapt_ratio": statistics.median(t) / ad for rule, t in t_var.items()}}
+        rows[name]["gauss_newton"] = {}
+        for buffer, (_, windows) in steps.items():
+            W, T = windows.control.shape[:2]
+            step_s, step_gflop = statistics.median(t_gn[buffer]), basis_flops_per_sample(config) * W * (T - 1) / 1e9
+            peak, _ = bounded_peak(matmul_peak(layer_shapes([config], {W}), torch.float32, device, 10),
+                                   [step_gflop / step_s])
+            rows[name]["gauss_newton"][buffer] = {
+                "windows": W, "horizon": T, "step_s": step_s, "step_min_s": min(t_gn[buffer]), "gflop": step_gflop,
+                "gflops": step_gflop / step_s, "peak_gflops_fp32": peak, "peak_fraction": step_gflop / step_s / peak,
+                "meets_target": step_s <= GAUSS_NEWTON_TARGET_S}
     for name, row in rows.items():
         peak = best_of(before[name], matmul_peak(shapes[name], torch.float32, device, 10))
         row["peak_gflops_fp32"], row["peak_raised"] = bounded_peak(peak, [row["achieved_gflops"]])
@@ -117,6 +160,7 @@ def main() -> dict:
     return {"benchmark": "adaptation", "machine": describe_machine(device), "load_average": os.getloadavg(),
             "samples": args.samples, "threads": torch.get_num_threads(), "repeats": repeats,
             "precision": "fp32", "bf16_skipped": "VA.adapt runs in fp32", "target_ratio": TARGET_RATIO,
+            "gauss_newton_target_s": GAUSS_NEWTON_TARGET_S,
             "flops_counted": "bases only: 4 RK4 stages x k networks x 2 sum(in*out), first layer at its full "
                              "inputs, x samples", "models": rows}
 
@@ -129,4 +173,9 @@ if __name__ == "__main__":
               f"= {r['peak_fraction']:.2f} of the fp32 peak {r['peak_gflops_fp32']:.1f} (CPU time: "
               f"{r['peak_fraction_cpu_time']:.2f}); cv {r['cv_to_adapt_ratio']:.1f}x, rollout fit "
               f"{r['rollout_to_adapt_ratio']:.1f}x the solve")
+        for buffer, g in r["gauss_newton"].items():
+            print(f"  one Gauss-Newton step, {buffer} ({g['windows']} windows x {g['horizon']}): "
+                  f"{1e3 * g['step_s']:.1f} ms (target {1e3 * GAUSS_NEWTON_TARGET_S:.0f}), {g['gflop']:.2f} GFLOP, "
+                  f"{g['gflops']:.1f} GFLOP/s = {g['peak_fraction']:.2f} of the peak at its shapes "
+                  f"{g['peak_gflops_fp32']:.1f}")
     print(json.dumps(result))

@@ -234,7 +234,9 @@ class RecursiveLeastSquares:
         ``valid`` ``(P...,)`` is False keep their state. Returns the detected changes ``(P...,)`` (bool;
         without ``detect_changes`` one all-False tensor made at the start, the same on every call: read it,
         do not write to it). One compiled call (``rls_kernel.update_problems``), problems one after another."""
-        cfg, (B, k, _), shapes = self.config, self._information.shape, (G.shape, y.shape)
+        cfg, (B, k, _) = self.config, self._information.shape
+        G_np, y_np = _float64(G), _float64(y)
+        shapes = G_np.shape, y_np.shape
         if shapes != self._shapes:  # checked once per pair of shapes
             if shapes[0][:-1] != self._lead or shapes[1] != (*self.batch_shape, shapes[0][-1]):
                 raise ValueError(f"G {tuple(G.shape)} and y {tuple(y.shape)} do not match alpha "
@@ -242,17 +244,17 @@ class RecursiveLeastSquares:
             self._shapes = shapes
         D = shapes[0][-1]
         ok = self._all_valid if valid is None else np.ascontiguousarray(_numpy(valid), dtype=bool).reshape(B)
-        detect = cfg.detect_changes
+        detect, threshold, testing, noise_weight = cfg.detect_changes, 0.0, False, 0.0
         if detect:
             if self._threshold is None:
                 self._threshold = float(scipy.stats.chi2.isf(cfg.change_p, D))
+            threshold, testing = self._threshold, self.updates >= cfg.warmup
+            noise_weight = max(1.0 / (self.updates + 1), 1.0 - cfg.noise_forgetting)
             self._changed = np.zeros(B, dtype=bool)  # returned: a new array every call
         failed = self._kernel(
-            self._information, self._eta, self._alpha, _float64(G).reshape(B, k, D), _float64(y).reshape(B, D), ok,
-            cfg.forgetting, self._capped, self._max_trace, detect, self._threshold or 0.0,
-            self.updates >= cfg.warmup, max(1.0 / (self.updates + 1), 1.0 - cfg.noise_forgetting), cfg.change_count,
-            self._noise_variance, self._alarms, self._changes, self._changed,
-            self._factor, self._inverse, self._work)
+            self._information, self._eta, self._alpha, G_np.reshape(B, k, D), y_np.reshape(B, D), ok,
+            cfg.forgetting, self._capped, self._max_trace, detect, threshold, testing, noise_weight, cfg.change_count,
+            self._noise_variance, self._alarms, self._changes, self._changed, self._factor, self._inverse, self._work)
         if failed >= 0:
             raise DegenerateDataError(f"the RLS information of problem {failed} is not positive definite: "
                                       "non-finite basis outputs or targets")
