@@ -9,7 +9,8 @@ from vertiadaptor import cli
 from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
-from vertiadaptor.embed.training import TrainConfig, train
+from vertiadaptor.embed.swae import SWAEConfig
+from vertiadaptor.embed.training import SWAETrainConfig, train
 from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import generate_world
 
@@ -38,10 +39,10 @@ def build(root: Path) -> Path:
     if "root" in _BUILT:
         return _BUILT["root"]
     data = collect_store(root, ("low", "medium", "high", "low"), 0)
-    patch = dict(patch=PatchConfig(size=32), channels=(8, 16, 32), steps=4, batch_size=16, validate_every=4,
-                 val_samples=16, checkpoint_every=4, scale_samples=32, num_projections=16, tensorboard=False)
+    loop = dict(steps=4, batch_size=16, validate_every=4, val_samples=16, checkpoint_every=4, scale_samples=32,
+                num_projections=16, tensorboard=False)
     for modality in ("elevation", "semantic"):
-        train(DatasetStore(data), TrainConfig(modality=modality, **patch), root / modality)
+        train(DatasetStore(data), SWAETrainConfig(swae=SWAEConfig(modality, PatchConfig(size=32), channels=(8, 16, 32)), **loop), root / modality)
     encode(data, root)
     assert cli.main(["dataset", "split", str(data), "--test-fraction", "0.25", "--val-fraction", "0.25",
                      "--allow-missing-classes", "--json"]) == 0

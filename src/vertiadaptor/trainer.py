@@ -139,7 +139,8 @@ def clear_run(out: Path) -> None:
     shutil.rmtree(out / "tensorboard", ignore_errors=True)
 
 
-def _resume_from(out: Path, cfg: LoopConfig, record: dict) -> checkpoints.Checkpoint:
+def _resume_from(out: Path, cfg: LoopConfig, record: dict,
+                 upgrade_record: Callable[[dict], dict]) -> checkpoints.Checkpoint:
     ckpt = checkpoints.load_latest(out)
     trainer = checkpoints.trainer_file(out, ckpt.step)
     state = ckpt.trainer_state
@@ -160,7 +161,7 @@ def _resume_from(out: Path, cfg: LoopConfig, record: dict) -> checkpoints.Checkp
     if state.get("train_loss_ema") is not None:
         validate.number(state["train_loss_ema"], "state.train_loss_ema", trainer)
     validate.mapping(state.get("task", {}), "state.task", trainer)
-    check_same(state["config"], record, out, ignore=RESUMABLE)
+    check_same(upgrade_record(state["config"]), record, out, ignore=RESUMABLE)
     return ckpt
 
 
@@ -179,11 +180,13 @@ def _scalars(values: dict) -> dict[str, float]:
 
 def fit(out: str | Path, cfg: LoopConfig, record: dict,
         build: Callable[[checkpoints.Checkpoint | None, torch.device], Task], *, resume: bool = True,
-        progress: bool = True, desc: str = "train", stop_after: int | None = None) -> dict:
+        progress: bool = True, desc: str = "train", stop_after: int | None = None,
+        upgrade_record: Callable[[dict], dict] = lambda recorded: recorded) -> dict:
     """Run the task ``build(checkpoint or None, device)`` per ``cfg`` in ``out`` (module docstring).
 
     ``record`` is the run's configuration (JSON-able, with ``cfg``'s fields); a resume compares it with the
-    checkpoint's. ``stop_after`` ends the run early at that step (with a checkpoint) as if interrupted; the
+    checkpoint's, read by ``upgrade_record`` (a record an older version wrote, in the current layout).
+    ``stop_after`` ends the run early at that step (with a checkpoint) as if interrupted; the
     schedule is still the one of ``cfg.steps``. Returns a JSON-able summary (also ``out/result.json``).
 
     Over 60 lines on purpose: it is the loop every trainer shares, read in its order (restore, step,
@@ -194,7 +197,7 @@ def fit(out: str | Path, cfg: LoopConfig, record: dict,
     ckpt = None
     if checkpoints.exists(out):
         if resume:
-            ckpt = _resume_from(out, cfg, record)
+            ckpt = _resume_from(out, cfg, record, upgrade_record)
         else:
             clear_run(out)
     start = 0 if ckpt is None else ckpt.step

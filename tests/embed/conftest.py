@@ -10,17 +10,18 @@ import torch
 from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
-from vertiadaptor.embed.training import TrainConfig, train
+from vertiadaptor.embed.swae import SWAEConfig
+from vertiadaptor.embed.training import SWAETrainConfig, train
 from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import generate_world
 
 PATCH = PatchConfig(size=32)
 
 
-def tiny_train_config(modality: str, **kw) -> TrainConfig:
-    base = dict(modality=modality, patch=PATCH, channels=(8, 16, 32), steps=12, batch_size=16, validate_every=6,
+def tiny_train_config(modality: str, **kw) -> SWAETrainConfig:
+    base = dict(swae=SWAEConfig(modality, PATCH, channels=(8, 16, 32)), steps=12, batch_size=16, validate_every=6,
                 val_samples=32, checkpoint_every=6, scale_samples=64, num_projections=32, tensorboard=False)
-    return TrainConfig(**{**base, **kw})
+    return SWAETrainConfig(**{**base, **kw})
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -4,7 +4,7 @@ import torch
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.devices import has_fast_bf16
 from vertiadaptor.embed.swae import SWAE, SWAEConfig, centre_height, checkpoint_hash, load_swae, save_swae
-from vertiadaptor.embed.training import TrainConfig, evaluate, fit
+from vertiadaptor.embed.training import SWAETrainConfig, evaluate, train_on_batches
 from vertiadaptor.errors import InputError
 
 S = 32
@@ -46,8 +46,8 @@ def linear_probe_accuracy(z: torch.Tensor, y: torch.Tensor) -> float:
 @pytest.mark.parametrize("modality,make,precision", [("elevation", planes, "fp32"), ("semantic", colours, "fp32"),
                                                       pytest.param("semantic", colours, "bf16", marks=EMULATED_BF16)])
 def test_small_swae_learns_synthetic_patches(modality, make, precision, tmp_path):
-    cfg = TrainConfig(modality=modality, patch=PatchConfig(size=S), steps=300, batch_size=64, lr=3e-3,
-                      num_projections=64, channels=(16, 32), precision=precision, device="cpu", tensorboard=False)
+    cfg = SWAETrainConfig(swae=SWAEConfig(modality, PatchConfig(size=S), channels=(16, 32)), steps=300, batch_size=64,
+                          lr=3e-3, num_projections=64, precision=precision, device="cpu", tensorboard=False)
     scale = 0.5 if modality == "elevation" else 1.0
     model = SWAE(cfg.model_config(scale), seed=0).to(memory_format=torch.channels_last)
     untrained = SWAE(cfg.model_config(scale), seed=0)
@@ -58,7 +58,7 @@ def test_small_swae_learns_synthetic_patches(modality, make, precision, tmp_path
         return model.preprocess(make(cfg.batch_size, torch.Generator().manual_seed(step))[0])
 
     before = evaluate(untrained, val_x)
-    result = fit(model, sample, cfg, tmp_path, val_x=val_x)
+    result = train_on_batches(model, sample, cfg, tmp_path, val_x=val_x)
     after = result["val"]
     assert result["precision"] == precision
     # reconstruction clearly better than predicting the mean patch (recon_rel = MSE / MSE(mean patch))

@@ -16,7 +16,8 @@ from vertiadaptor import cli
 from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
-from vertiadaptor.embed.training import TrainConfig, train
+from vertiadaptor.embed.swae import SWAEConfig
+from vertiadaptor.embed.training import SWAETrainConfig, train
 from vertiadaptor.parallel import LocalExecutor
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_thread")]
@@ -38,10 +39,10 @@ def trained(flat_world, tmp_path_factory) -> Path:
         worlds.append((w.save(root / "worlds" / w.name), w))
     store = DatasetStore(root / "data.zarr", create=True)
     list(collect(store, worlds, CollectConfig(3, 20.0, seed=0, start_margin_m=5.0), LocalExecutor(1), progress=False))
-    patch = dict(patch=PatchConfig(size=32), channels=(8, 16, 32), steps=4, batch_size=16, validate_every=4,
-                 val_samples=16, checkpoint_every=4, scale_samples=32, num_projections=16, tensorboard=False)
+    loop = dict(steps=4, batch_size=16, validate_every=4, val_samples=16, checkpoint_every=4, scale_samples=32,
+                num_projections=16, tensorboard=False)
     for modality in ("elevation", "semantic"):
-        train(DatasetStore(root / "data.zarr"), TrainConfig(modality=modality, **patch), root / modality)
+        train(DatasetStore(root / "data.zarr"), SWAETrainConfig(swae=SWAEConfig(modality, PatchConfig(size=32), channels=(8, 16, 32)), **loop), root / modality)
     data = str(root / "data.zarr")
     assert cli.main(["embed", "encode", "--data", data, "--elevation", str(root / "elevation"), "--semantic",
                      str(root / "semantic"), "--no-progress", "--json"]) == 0

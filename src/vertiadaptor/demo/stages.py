@@ -22,7 +22,8 @@ from ..collect import commands as collect
 from ..collect.collector import CollectConfig
 from ..dataset import commands as dataset
 from ..embed import commands as embed
-from ..embed.training import TrainConfig as SwaeConfig
+from ..embed.swae import SWAEConfig
+from ..embed.training import SWAETrainConfig
 from ..evaluate import ceiling_command as ceiling
 from ..evaluate import commands as evaluate
 from ..evaluate.config import EvaluateConfig
@@ -157,9 +158,9 @@ class PresetStages:
         return self.out / f"swae-{modality}"
 
     def swae(self, modality: str, steps: int) -> dict:
-        config = SwaeConfig(modality=modality, steps=steps, precision=self.preset.swae_precision)
-        return embed.run_train(embed.TrainCommand(data=self.data, out=self.swae_dir(modality), train=config,
-                                                  progress=False))
+        config = SWAETrainConfig(swae=SWAEConfig(modality=modality), steps=steps, precision=self.preset.swae_precision)
+        return embed.run_swae_train(embed.SWAETrainCommand(data=self.data, out=self.swae_dir(modality), train=config,
+                                                           progress=False))
 
     def embed(self, data: Path | None = None) -> dict:
         return {"encode": embed.run_encode(embed.EncodeCommand(data=data or self.data,

@@ -18,11 +18,11 @@ from ..errors import ConfigError, InputError
 from ..files import FIGURE_SUFFIXES, check_output_path
 from ..progress import Progress
 from .probe import ProbeConfig
-from .training import TrainConfig, train
+from .training import SWAETrainConfig, train
 
 
 @dataclass
-class TrainCommand(LongOptions):
+class SWAETrainCommand(LongOptions):
     """Train one SWAE (elevation or semantic) on patches cut at random logged poses of the
     train-split worlds; validation on the 'val' split (or one held-out world). Re-running
     with the same --out and options resumes (raise --steps to train further)."""
@@ -31,11 +31,10 @@ class TrainCommand(LongOptions):
     """dataset store (``vertiadaptor collect --out``)"""
     out: Path
     """run directory: model.safetensors + model.json (+ trainer state, metrics.jsonl, result.json, tensorboard/)"""
-    train: Annotated[TrainConfig, tyro.conf.arg(name="")] = field(default_factory=TrainConfig)
+    train: Annotated[SWAETrainConfig, tyro.conf.arg(name="")] = field(default_factory=SWAETrainConfig)
 
 
-def run_train(cmd: TrainCommand) -> dict:
-    cmd.train.model_config()  # validate the architecture for this patch size before loading data
+def run_swae_train(cmd: SWAETrainCommand) -> dict:
     return train(DatasetStore(cmd.data), cmd.train, cmd.out, resume=cmd.resume, progress=cmd.progress)
 
 
@@ -202,7 +201,7 @@ def run_probe(cmd: ProbeCommand) -> dict:
 
 
 COMMANDS = {
-    "train": Command(TrainCommand, run_train, "train an elevation or semantic SWAE on a dataset"),
+    "train": Command(SWAETrainCommand, run_swae_train, "train an elevation or semantic SWAE on a dataset"),
     "encode": Command(EncodeCommand, run_encode, "cache 64 + 64 terrain codes for every logged pose"),
     "show": Command(ShowCommand, run_show, "figures: reconstructions and a PCA of the codes"),
     "probe": Command(ProbeCommand, run_probe, "quality check: linear probes of the codes, reconstruction error "

@@ -31,9 +31,10 @@ import dataclasses
 import hashlib
 import math
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
+import tyro
 from torch import nn
 
 from .. import validate
@@ -49,19 +50,23 @@ Modality = Literal["elevation", "semantic"]
 
 @dataclasses.dataclass(frozen=True)
 class SWAEConfig:
-    """Network + input normalisation of one SWAE (serialised into the checkpoint JSON)."""
+    """Network + input normalisation of one SWAE (serialised into the checkpoint JSON; the network flags of
+    ``vertiadaptor embed train``)."""
 
     modality: Modality = "elevation"
+    """input of this SWAE: elevation (height patches) or semantic (RGB patches)"""
     patch: PatchConfig = dataclasses.field(default_factory=PatchConfig)
     latent_dim: int = 64
+    """size of the code per patch"""
     channels: tuple[int, ...] = (16, 32, 64, 128)
-    """c0 (stem) then one entry per stride-2 stage; extra entries are unused for small patches"""
+    """conv channels: c0 (stem) then one entry per stride-2 stage; extra entries are unused for small patches"""
     stem_stride: int = 4
     """kernel = stride of the first (patchify) conv; a power of two"""
     final_size: int = 4
     """spatial size of the last feature map before the linear layer"""
-    elevation_scale_m: float = 1.0
-    """elevation only: metres per unit of network input (fixed per dataset)"""
+    elevation_scale_m: Annotated[float, tyro.conf.Suppress] = 1.0
+    """elevation only: metres per unit of network input (fixed per dataset; training estimates it from its
+    patches, so it is no flag)"""
 
     def __post_init__(self):
         if self.modality not in MODALITIES:

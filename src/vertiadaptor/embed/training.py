@@ -29,24 +29,25 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Annotated, Callable
 
 import numpy as np
 import torch
+import tyro
 
 from .. import checkpoints, trainer, validate
 from ..checkpoints import Checkpoint
 from ..dataset.patches import PatchConfig, PatchCutter
 from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from ..files import recorded_path
 from .swae import FORMAT, SWAE, SWAEConfig, build_swae, centre_height, swae_files, swae_loss
 
 
 @dataclasses.dataclass
-class TrainConfig(trainer.LoopConfig):
-    """SWAE training: the loop's options plus the network and the patches (``vertiadaptor embed train`` flags)."""
+class SWAETrainConfig(trainer.LoopConfig):
+    """SWAE training: the loop's options, the network and its patches (``vertiadaptor embed train`` flags)."""
 
     steps: int = 2000
     """optimizer steps (raise it and run the same command again to train further)"""
@@ -54,15 +55,8 @@ class TrainConfig(trainer.LoopConfig):
     """learning rate at the end of the cosine schedule"""
     checkpoint_every: int = 500
     """optimizer steps between checkpoints (also written at the end)"""
-    modality: Literal["elevation", "semantic"] = "elevation"
-    """input of this SWAE: elevation (height patches) or semantic (RGB patches)"""
-    patch: PatchConfig = dataclasses.field(default_factory=PatchConfig)
-    latent_dim: int = 64
-    """size of the code per patch"""
-    channels: tuple[int, ...] = (16, 32, 64, 128)
-    """conv channels: c0 (stem) then one entry per stride-2 stage; extra entries are unused for small patches"""
-    stem_stride: int = 4
-    """kernel = stride of the first (patchify) conv; a power of two"""
+    swae: Annotated[SWAEConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=SWAEConfig)
+    """the network and its patches; its ``elevation_scale_m`` is estimated from the training patches"""
     batch_size: int = 64
     """patches per step"""
     sw_weight: float = 1.0
@@ -78,15 +72,36 @@ class TrainConfig(trainer.LoopConfig):
     refresh_steps: int = 200
     """steps between redraws of the resident worlds (when there are more than --max-worlds-in-memory)"""
 
-    def model_config(self, elevation_scale_m: float = 1.0) -> SWAEConfig:
-        return SWAEConfig(modality=self.modality, patch=self.patch, latent_dim=self.latent_dim,
-                          channels=tuple(self.channels), stem_stride=self.stem_stride,
-                          elevation_scale_m=elevation_scale_m)
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.swae.elevation_scale_m != SWAEConfig.elevation_scale_m:
+            raise ConfigError("swae.elevation_scale_m is estimated from the training patches (scale_samples), "
+                              "not given")
+
+    def model_config(self, elevation_scale_m: float) -> SWAEConfig:
+        """The network of this training with the input scale ``elevation_scale_m`` (m)."""
+        return dataclasses.replace(self.swae, elevation_scale_m=elevation_scale_m)
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["channels"] = list(self.channels)
-        return d
+        """The run's record: every field, the network's but the estimated ``elevation_scale_m`` (the model's)."""
+        network = self.swae.to_dict()
+        del network["elevation_scale_m"]
+        return {**dataclasses.asdict(self), "swae": network}
+
+
+FLAT_NETWORK_FIELDS = ("modality", "patch", "latent_dim", "channels", "stem_stride")
+"""the network fields a run recorded at the top level before they were :class:`SWAETrainConfig`'s ``swae``"""
+
+
+def current_record(recorded: dict) -> dict:
+    """A run's recorded configuration in the layout of :meth:`SWAETrainConfig.to_dict`: one recorded with the
+    network fields at the top level (:data:`FLAT_NETWORK_FIELDS`) gets them under ``swae``, with the
+    ``final_size`` 4 every such run was built with."""
+    if "swae" in recorded:
+        return recorded
+    network = {k: recorded[k] for k in FLAT_NETWORK_FIELDS if k in recorded}
+    rest = {k: v for k, v in recorded.items() if k not in network}
+    return {**rest, "swae": {**network, "final_size": 4}}
 
 
 def _step_rngs(seed: int, step: int) -> tuple[np.random.Generator, torch.Generator]:
@@ -185,7 +200,7 @@ class SWAETask(trainer.Task):
 
     weights_format = FORMAT
 
-    def __init__(self, model: SWAE, sample: Callable[[int], torch.Tensor], cfg: TrainConfig,
+    def __init__(self, model: SWAE, sample: Callable[[int], torch.Tensor], cfg: SWAETrainConfig,
                  val_x: torch.Tensor | None = None, extra_meta: dict | None = None, summary: dict | None = None):
         self.model, self.sample, self.cfg, self.val_x = model, sample, cfg, val_x
         self.extra_meta, self._summary = extra_meta or {}, summary or {}
@@ -206,30 +221,33 @@ class SWAETask(trainer.Task):
         return self._summary
 
 
-def fit(model: SWAE, sample: Callable[[int], torch.Tensor], cfg: TrainConfig, out_dir: str | Path,
-        val_x: torch.Tensor | None = None, progress: bool = False) -> dict:
+def train_on_batches(model: SWAE, sample: Callable[[int], torch.Tensor], cfg: SWAETrainConfig, out_dir: str | Path,
+                     val_x: torch.Tensor | None = None, progress: bool = False) -> dict:
     """Train ``model`` (on ``cfg.device``) with batches ``sample(step)`` -> normalised (B, C, S, S) in
     ``out_dir`` (``trainer.fit``); returns the run's summary."""
     return trainer.fit(out_dir, cfg, cfg.to_dict(), lambda ckpt, device: SWAETask(model.to(device), sample, cfg, val_x),
-                       progress=progress, desc=f"embed train {cfg.modality}")
+                       progress=progress, desc=f"embed train {model.config.modality}",
+                       upgrade_record=current_record)
 
 
-def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, resume: bool = True,
+def train(store: DatasetStore, cfg: SWAETrainConfig, out_dir: str | Path, resume: bool = True,
           progress: bool = False) -> dict:
     """Train one SWAE on ``store`` (module docstring) in ``out_dir``: a run of the same configuration there is
     resumed (``resume=False``: started again)."""
     out_dir = Path(out_dir)
+    net = cfg.swae
     train_w, val_w, val_how = held_out_worlds(store, seed=cfg.seed)
 
     def build(ckpt: Checkpoint | None, device: torch.device) -> SWAETask:
-        src = PoseSource(store, train_w, cfg.patch, cfg.modality, device, cfg.max_worlds_in_memory)
-        val_src = PoseSource(store, val_w, cfg.patch, cfg.modality, device, 2)
+        src = PoseSource(store, train_w, net.patch, net.modality, device, cfg.max_worlds_in_memory)
+        val_src = PoseSource(store, val_w, net.patch, net.modality, device, 2)
         if ckpt is not None:
             state_file = checkpoints.trainer_file(out_dir, ckpt.step)
             validate.has_keys(ckpt.model_meta, ("config",), "metadata model_json", state_file)
             scale = SWAEConfig.from_dict(ckpt.model_meta["config"], state_file).elevation_scale_m
         else:
-            scale = estimate_elevation_scale(src, cfg.scale_samples, cfg.seed) if cfg.modality == "elevation" else 1.0
+            scale = estimate_elevation_scale(src, cfg.scale_samples, cfg.seed) if net.modality == "elevation" \
+                else net.elevation_scale_m
         model = build_swae(cfg.model_config(scale), cfg.seed).to(device)
         if ckpt is not None:
             try:
@@ -246,12 +264,12 @@ def train(store: DatasetStore, cfg: TrainConfig, out_dir: str | Path, resume: bo
 
         extra = {"dataset": recorded_path(store.path, out_dir), "train_worlds": train_w, "val_worlds": val_w,
                  "validation": val_how}
-        summary = {"modality": cfg.modality, "patch_size": cfg.patch.size,
-                   "elevation_scale_m": scale if cfg.modality == "elevation" else None,
+        summary = {"modality": net.modality, "patch_size": net.patch.size,
+                   "elevation_scale_m": scale if net.modality == "elevation" else None,
                    "parameters": model.num_parameters, "train_worlds": len(train_w), "val_worlds": len(val_w),
                    "train_poses": src.num_poses, "validation": val_how}
         return SWAETask(model, sample, cfg, val_x, extra, summary)
 
     record = {**cfg.to_dict(), "train_worlds": train_w, "val_worlds": val_w}
     return trainer.fit(out_dir, cfg, record, build, resume=resume, progress=progress,
-                       desc=f"embed train {cfg.modality}")
+                       desc=f"embed train {net.modality}", upgrade_record=current_record)
