@@ -31,7 +31,7 @@ from vertiadaptor.worlds.world import LEVELS
 STAGE_FUNCTIONS = {
     "worlds generate": (worlds_commands, "run_generate"), "worlds import": (worlds_commands, "run_import"),
     "collect": (collect_commands, "run_collect"), "split": (dataset_commands, "run_split"),
-    "embed train": (embed_commands, "run_train"), "embed encode": (embed_commands, "run_encode"),
+    "embed train": (embed_commands, "run_swae_train"), "embed encode": (embed_commands, "run_encode"),
     "embed probe": (embed_commands, "run_probe"), "embed show": (embed_commands, "run_show"),
     "train": (models_commands, "run_train"), "evaluate": (evaluate_commands, "run_evaluate"),
     "ceiling": (ceiling_command, "run_ceiling"),

@@ -14,7 +14,7 @@ import yaml
 
 from bag_files import drive_bag, message
 from vertiadaptor import cli
-from vertiadaptor.dataset.rosbag import ImportConfig, read_bag
+from vertiadaptor.dataset.rosbag import RosbagImportConfig, read_bag
 from vertiadaptor.errors import InputError
 from vertiadaptor.evaluate.inputs import tuned_settings
 from vertiadaptor.files import read_json
@@ -98,7 +98,7 @@ def test_a_bag_with_a_damaged_byte_is_read_or_refused_naming_it(tmp_path):
         damaged[offset] ^= 0xFF
         database.write_bytes(bytes(damaged))
         try:
-            read_bag(bag, ImportConfig("/odom", "/cmd"))
+            read_bag(bag, RosbagImportConfig("/odom", "/cmd"))
         except InputError as e:
             assert e.path == bag, e
 

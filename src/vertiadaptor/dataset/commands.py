@@ -17,7 +17,7 @@ from ..files import FIGURE_SUFFIXES, check_output_path
 from ..sim.robots import parse_robot, robot_record
 from ..worlds.world import World, resolve_world
 from .patches import plot_episode
-from .rosbag import CLIPPED_WARN_SHARE, ImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
+from .rosbag import CLIPPED_WARN_SHARE, RosbagImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
 from .splits import TRAIN, class_coverage, draw_splits, resolve_worlds
 from .store import DatasetStore
 
@@ -172,7 +172,7 @@ class ImportRosbagCommand(OutputOptions):
     """.bag / .mcap / .db3 files, ROS 2 bag folders, folders of ROS 1 bags"""
     out: Path
     """dataset store directory (created if missing)"""
-    rosbag: Annotated[ImportConfig, tyro.conf.arg(name="")]
+    rosbag: Annotated[RosbagImportConfig, tyro.conf.arg(name="")]
     world: Path | None = None
     """the site's world file (.world.npz, suffix optional), in the frame of the poses (instead of
     --elevation-topic)"""

@@ -129,7 +129,8 @@ class PresetStages:
         result = {"procedural": worlds.run_generate(worlds.GenerateCommand(out=self.out / "worlds",
                                                                            generate=generate))}
         if p.verti_bench_test or p.verti_bench_train:
-            ids = worlds.ImportConfig(ids=",".join(map(str, p.verti_bench_test + p.verti_bench_train)), hidden=p.hidden)
+            ids = worlds.WorldImportConfig(ids=",".join(map(str, p.verti_bench_test + p.verti_bench_train)),
+                                           hidden=p.hidden)
             result["verti_bench"] = worlds.run_import(worlds.ImportCommand(src=self.verti_bench,
                                                                            out=self.out / "worlds_vb", import_=ids))
         return result

@@ -91,7 +91,7 @@ def run_generate(cmd: GenerateCommand) -> dict:
 
 
 @dataclass(kw_only=True)
-class ImportConfig:
+class WorldImportConfig:
     """Which Verti-Bench worlds to import and how to scale them."""
 
     ids: str = "all"
@@ -127,7 +127,7 @@ class ImportCommand(OutputOptions):
     """Verti-Bench folder, e.g. verti-bench/envs/data/BenchMaps/sampled_maps"""
     out: Path
     """output directory for *.world.npz files"""
-    import_: Annotated[ImportConfig, tyro.conf.arg(name="")] = field(default_factory=ImportConfig)
+    import_: Annotated[WorldImportConfig, tyro.conf.arg(name="")] = field(default_factory=WorldImportConfig)
 
 
 def run_import(cmd: ImportCommand) -> dict:

@@ -3,10 +3,10 @@
 /tf_static and /tf), ``resampling`` (to the store's step, gaps, steering from a Twist), ``writing`` (an elevation
 grid -> a World, the pieces -> episodes, into the store), on the settings of ``config``."""
 
-from .config import ImportConfig
+from .config import RosbagImportConfig
 from .reading import bag_name, bag_paths, read_bag, typestore
 from .resampling import MAX_BAG_STEPS, MIN_STEER_SPEED_MPS
 from .writing import CLIPPED_WARN_SHARE, episodes_of, write_imported
 
-__all__ = ["ImportConfig", "bag_name", "bag_paths", "read_bag", "typestore", "MAX_BAG_STEPS", "MIN_STEER_SPEED_MPS",
-           "CLIPPED_WARN_SHARE", "episodes_of", "write_imported"]
+__all__ = ["RosbagImportConfig", "bag_name", "bag_paths", "read_bag", "typestore", "MAX_BAG_STEPS",
+           "MIN_STEER_SPEED_MPS", "CLIPPED_WARN_SHARE", "episodes_of", "write_imported"]

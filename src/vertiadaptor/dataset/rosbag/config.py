@@ -16,7 +16,7 @@ from ..store import MAX_POSITION_M
 
 
 @dataclass(frozen=True)
-class ImportConfig:
+class RosbagImportConfig:
     """Which topics carry the drive and how commands map to the store's ``[steer, speed]``."""
 
     odom_topic: str
@@ -74,7 +74,7 @@ class ImportConfig:
         if not self.odom_topic or not self.cmd_topic:
             raise ConfigError("odom_topic and cmd_topic are required", field=("odom_topic", "cmd_topic"))
 
-    def with_robot_limit(self, max_steer_rad: float | None) -> ImportConfig:
+    def with_robot_limit(self, max_steer_rad: float | None) -> RosbagImportConfig:
         """This config with --max-steer-deg set from the robot's steering limit ``max_steer_rad`` (None: no robot
         given) where --wheelbase-m needs it and --max-steer-deg was not given."""
         if self.wheelbase_m is None or self.max_steer_deg is not None or max_steer_rad is None:

@@ -29,7 +29,7 @@ from ...errors import ConfigError, InputError
 from ...files import check_name, read_yaml
 from ...frames import quat_to_euler_zyx
 from ...worlds.world import MAX_CELL_M
-from .config import ImportConfig
+from .config import RosbagImportConfig
 from .transforms import TF, TF_STATIC, TF_TYPES, frame_name, odom_placement, place, tf_edges
 
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -202,7 +202,7 @@ def _grid(msg, type_: str, scale: float, path: Path) -> Grid:
     return Grid(h, res, centre)
 
 
-def read_bag(path: Path, cfg: ImportConfig) -> BagDrive:
+def read_bag(path: Path, cfg: RosbagImportConfig) -> BagDrive:
     """Every pose, command and (the last) elevation grid of the bag at ``path``, the poses in the world's frame;
     InputError naming the bag on a missing topic, a message type the topic may not carry, stamps that do not
     increase, or (``odom_origin_from_tf``) no chain of transforms to the poses' frame."""

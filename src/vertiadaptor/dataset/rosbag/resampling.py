@@ -19,7 +19,7 @@ import numpy as np
 from ... import validate
 from ...errors import InputError
 from ...frames import wrap_angle
-from .config import ImportConfig
+from .config import RosbagImportConfig
 from .reading import ACKERMANN, NS_PER_S, ODOMETRY, BagDrive
 
 MIN_STEPS = 2
@@ -98,7 +98,7 @@ class Piece:
     speed_mps: np.ndarray
 
 
-def resample(drive: BagDrive, cfg: ImportConfig, dt_s: float) -> tuple[list[Piece], list[dict]]:
+def resample(drive: BagDrive, cfg: RosbagImportConfig, dt_s: float) -> tuple[list[Piece], list[dict]]:
     """The drive on the ``dt_s`` grid, one piece a span where both streams run without a gap longer than
     ``gap_s``; returns the pieces of at least :data:`MIN_STEPS` steps and, for the others, ``{start_s, end_s,
     steps}`` (with the bag and the piece index). InputError naming the bag if poses and commands never overlap."""

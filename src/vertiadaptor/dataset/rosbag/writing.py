@@ -21,7 +21,7 @@ from ...resume import differences
 from ...worlds.classes import CLASSES, Hardness
 from ...worlds.world import MIN_SIZE_M, World, check_grid
 from ..store import DatasetStore, Episode, check_episode_arrays
-from .config import ImportConfig
+from .config import RosbagImportConfig
 from .reading import NS_PER_S, ODOMETRY, BagDrive, Grid, bag_name
 from .resampling import resample
 
@@ -81,7 +81,7 @@ def check_inside(world: World, pose: np.ndarray, path: Path) -> None:
                          "--odom-origin-from-tf", path)
 
 
-def episodes_of(drive: BagDrive, cfg: ImportConfig, dt_s: float, world: World | None,
+def episodes_of(drive: BagDrive, cfg: RosbagImportConfig, dt_s: float, world: World | None,
                 robot: dict | None) -> tuple[World, list[Episode], list[dict]]:
     """The bag's world (``world``, or the one of its elevation grid), its episodes (id ``BAGNAME-PPPP``, P the
     piece index) and the dropped pieces; InputError naming the bag if a pose lies off the world or an episode
