@@ -48,8 +48,9 @@ class FitResult:
     ridge_cv: list[float] = dataclasses.field(default_factory=list)
 
 
-def fit(loss_fn: Callable[[], torch.Tensor], opt: torch.optim.Optimizer, budget: int, window: int,
-        tol: float, holdout: Callable[[], float] | None = None, patience: int = 3) -> FitResult:
+def descend_with_early_stop(loss_fn: Callable[[], torch.Tensor], opt: torch.optim.Optimizer, budget: int,
+                            window: int, tol: float, holdout: Callable[[], float] | None = None,
+                            patience: int = 3) -> FitResult:
     """Minimise ``loss_fn`` with ``opt`` for at most ``budget`` steps, stopping early when the mean loss
     of a window of ``window`` steps improves on the previous window's by less than ``tol`` (relative).
 
@@ -97,7 +98,7 @@ def fit(loss_fn: Callable[[], torch.Tensor], opt: torch.optim.Optimizer, budget:
 
 
 class _HeldOutChecks:
-    """The held-out checks of :func:`fit`: every check's step and loss, and the weights of the best one."""
+    """The held-out checks of :func:`descend_with_early_stop`: every check's step and loss, and the weights of the best one."""
 
     def __init__(self, holdout: Callable[[], float], params: list[torch.Tensor]):
         self.holdout, self.params = holdout, params
@@ -163,7 +164,7 @@ def fine_tune(model: nn.Module, examples: Transitions, budget: int) -> tuple[nn.
 
 def _gradient_fit(cfg, loss_fn: Callable[[], torch.Tensor], params: list[nn.Parameter], budget: int,
                   holdout: Callable[[], float] | None) -> FitResult:
-    """:func:`fit` of ``params`` with the config's optimizer, learning rate, early stop and L2 pull."""
+    """:func:`descend_with_early_stop` of ``params`` with the config's optimizer, learning rate, early stop and L2 pull."""
     if cfg.adapt_pull > 0:
         anchors = [p.detach().clone() for p in params]
         data_loss = loss_fn
@@ -172,8 +173,8 @@ def _gradient_fit(cfg, loss_fn: Callable[[], torch.Tensor], params: list[nn.Para
     with torch.enable_grad():
         for p in params:
             p.requires_grad_(True)
-        result = fit(loss_fn, cfg.adapt_optimizer(params, lr=cfg.adapt_lr), budget, cfg.adapt_window,
-                     cfg.adapt_tol, holdout, cfg.adapt_patience)
+        result = descend_with_early_stop(loss_fn, cfg.adapt_optimizer(params, lr=cfg.adapt_lr), budget,
+                                         cfg.adapt_window, cfg.adapt_tol, holdout, cfg.adapt_patience)
         for p in params:
             p.requires_grad_(False)
     return result
