@@ -26,7 +26,7 @@ from .bicycle import AdaptedBicycle, KinematicBicycle
 from .checkpoint import Run, load_model, load_run, save_model
 from .conditioning import Conditioning
 from .config import TrainConfig
-from .evaluation import RolloutProtocol, evaluate
+from .rollout_protocol import RolloutProtocol, evaluate
 from .normalization import NormalizerStats
 from .online import OnlineAdapter
 from .predictor import Adaptable, DeltaPredictor, PerProblem, Predictor

@@ -34,7 +34,7 @@ from ..errors import InputError
 from ..files import recorded_path
 from .checkpoint import FORMAT, model_files, run_from
 from .config import TrainConfig
-from .evaluation import RolloutProtocol, evaluate
+from .rollout_protocol import RolloutProtocol, evaluate
 from .normalization import estimate_stats
 from .registry import get_method, method_of
 
