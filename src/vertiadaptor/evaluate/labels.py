@@ -8,18 +8,21 @@ from __future__ import annotations
 
 from ..models import Run
 from ..models.tuning_grids import TUNED_GRIDS
+from ..models.va import VAConfig
 
 
 def label_of(run: Run) -> str:
     """The method plus its ablation flags: ``va``, ``va-fixed`` (adaptive=False), ``-noelev``, ``-nosem``,
     ``-normreg`` (basis-norm regulariser), ``-posels`` (least squares in pose units), ``-unweighted`` (the paper's
-    loss), ``-clip`` (gradient clipping), ``-anydrive`` / ``-samedrive`` (example windows not from another drive)."""
+    loss), ``-clip`` (gradient clipping), ``-anydrive`` / ``-samedrive`` (example windows not from another drive).
+    Every method's config is a ``ConditioningConfig`` (the terrain flags); the others are VA's (``VAConfig``)."""
     c, t = run.model.config, run.training
-    parts = [run.method] + (["fixed"] if getattr(c, "adaptive", True) is False else [])
-    parts += [] if getattr(c, "use_elevation", True) else ["noelev"]
-    parts += [] if getattr(c, "use_semantic", True) else ["nosem"]
-    parts += ["normreg"] if getattr(c, "basis_norm_reg", 0.0) else []
-    parts += ["posels"] if getattr(c, "ls_weighting", "sigma") == "pose" else []
+    va = isinstance(c, VAConfig)
+    parts = [run.method] + (["fixed"] if va and not c.adaptive else [])
+    parts += [] if c.use_elevation else ["noelev"]
+    parts += [] if c.use_semantic else ["nosem"]
+    parts += ["normreg"] if va and c.basis_norm_reg else []
+    parts += ["posels"] if va and c.ls_weighting == "pose" else []
     if t is not None:
         parts += ["unweighted"] if t.loss_weighting == "unweighted" else []
         parts += ["clip"] if t.grad_clip else []

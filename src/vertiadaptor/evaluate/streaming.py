@@ -109,8 +109,8 @@ class WindowPredictors:
 
     def __init__(self, predictors: Sequence[Predictor], steps: int):
         self.predictors, self.steps = list(predictors), steps
-        self.motion_input = bool(getattr(self.predictors[0], "motion_input", False))
-        self.command_history = int(getattr(self.predictors[0], "command_history", 0))
+        self.motion_input = self.predictors[0].motion_input
+        self.command_history = self.predictors[0].command_history
         groups: dict[int, list[int]] = {}
         for q, p in enumerate(self.predictors):
             groups.setdefault(id(p), []).append(q)

@@ -372,8 +372,7 @@ class MPPIDynamics:
     does. The next state has the state's dtype and device; the predictor runs on its own device in
     ``precision``, resolved there once (``self.precision``: fp32, or bf16 autocast with float32 poses).
 
-    The flat state carries what the predictor reads (its ``motion_input`` and ``command_history``; a
-    predictor without them reads the pose only)::
+    The flat state carries what the predictor reads (its ``motion_input`` and ``command_history``)::
 
         [pose (6) | previous pose (6), velocity-aware predictors | last n commands, oldest first (2 n), -hist]
 
@@ -384,8 +383,8 @@ class MPPIDynamics:
 
     def __init__(self, predictor: Predictor, terrain: Terrain | None = None, precision: Precision = "fp32"):
         self.predictor, self.terrain = predictor, terrain
-        self.motion = bool(getattr(predictor, "motion_input", False))
-        self.commands = int(getattr(predictor, "command_history", 0))
+        self.motion = predictor.motion_input
+        self.commands = predictor.command_history
         self.nx = 6 + 6 * self.motion + 2 * self.commands
         self.device = _device_of(predictor)
         self.precision = resolve_precision(precision, self.device)

@@ -60,6 +60,11 @@ class KinematicBicycle(nn.Module):
     ``vehicle`` gives the wheelbase (m) and steering limit (rad); ``dt_s`` the step (s); ``max_tau_s``
     the largest speed lag the fit may return (s; 0: never a lag)."""
 
+    motion_input = False
+    """the bicycle has no ``ConditioningConfig``: it reads the pose only, neither the previous pose ..."""
+    command_history = 0
+    """... nor the commands before the step"""
+
     def __init__(self, vehicle: VehicleConfig | None = None, dt_s: float = DT_S, max_tau_s: float = 2.0,
                  delta_scale: torch.Tensor | None = None):
         super().__init__()
@@ -118,6 +123,7 @@ class AdaptedBicycle(DeltaPredictor):
                  tau_s: torch.Tensor):
         self.model, self.speed_gain, self.steer_gain, self.tau_s = model, speed_gain, steer_gain, tau_s
         self.adapt_steps = 0
+        self.motion_input, self.command_history = model.motion_input, model.command_history
 
     def _gains(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """a, b and the lag factor k = 1 - exp(-dt / tau), shaped to broadcast with ``x[..., 0]``."""

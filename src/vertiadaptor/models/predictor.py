@@ -3,6 +3,8 @@
     model.adapt(examples: Transitions) -> Predictor     examples (M, ·), or (P, M, ·) for P problems
     model.prior() -> Predictor                          the model before any adaptation data
     model.delta_scale                                   target scale sigma (6,) the losses are measured in
+    model.motion_input, model.command_history           what it reads before the step (as do its predictors):
+                                                        its ``ConditioningConfig``'s (the bicycle: the pose only)
     predictor.predict(state (B, 6), control (B, 2), embedding (B, 128)) -> next world pose (B, 6)
     predictor.rollout(x0 (B, 6), controls (B, T, 2), embeddings (B, T, 128)) -> world poses (B, T+1, 6)
     predictor.adapt_steps                               gradient steps adaptation took (0: closed form)
@@ -47,6 +49,10 @@ from ..frames import compose_body_delta
 @runtime_checkable
 class Predictor(Protocol):
     adapt_steps: int
+    motion_input: bool
+    """reads the previous pose (the previous step's motion)"""
+    command_history: int
+    """reads the last n commands before the step"""
 
     def predict(self, state: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
                 previous_pose: torch.Tensor | None = None,
@@ -64,6 +70,10 @@ class Predictor(Protocol):
 @runtime_checkable
 class Adaptable(Protocol):
     delta_scale: torch.Tensor
+    motion_input: bool
+    """reads the previous pose, as its predictors do"""
+    command_history: int
+    """reads the last n commands before the step, as its predictors do"""
 
     def adapt(self, examples: Transitions) -> Predictor:
         ...
@@ -121,11 +131,13 @@ class DeltaPredictor(abc.ABC):
 
 
 class PerProblem:
-    """P predictors, one per leading problem index: states ``(P, B..., 6)``; ``adapt_steps`` is their sum."""
+    """P predictors of one model, one per leading problem index: states ``(P, B..., 6)``; ``adapt_steps`` is their
+    sum, what they read before the step (``motion_input``, ``command_history``) the first one's."""
 
     def __init__(self, predictors: Sequence[Predictor]):
         self.predictors = list(predictors)
         self.adapt_steps = sum(p.adapt_steps for p in self.predictors)
+        self.motion_input, self.command_history = self.predictors[0].motion_input, self.predictors[0].command_history
 
     def _check(self, x: torch.Tensor) -> None:
         if x.shape[0] != len(self.predictors):

@@ -74,9 +74,8 @@ def evaluate(model: Adaptable, sampler: TrajectorySampler, protocol: RolloutProt
     for _ in range(protocol.batches):
         batch = sampler.sample(nw, protocol.num_trajectories, protocol.trajectory_length, gen, protocol.num_examples,
                                protocol.example_source).to(device)
-        commands = getattr(model, "command_history", 0)
-        if getattr(model, "motion_input", False) or commands:
-            batch = batch.with_history(commands)
+        if model.motion_input or model.command_history:
+            batch = batch.with_history(model.command_history)
         examples = batch.select(slice(0, protocol.num_examples)).transitions()
         q = batch.select(slice(protocol.num_examples, None))
         queries = TrajectoryBatch(q.pose[:, :, :T + 1], q.control[:, :, :T], q.embedding[:, :, :T],
