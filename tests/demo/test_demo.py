@@ -138,7 +138,7 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
     assert set(result["stage_wall_s"]) == set(_stage_names(name))
     imports = stage_calls.of("worlds import")
     assert [c.src for c in imports] == ([PACKAGED] if p.verti_bench_test else [])  # the packaged copy by default
-    swae = {c.train.modality: c.train for c in stage_calls.of("embed train")}
+    swae = {c.train.swae.modality: c.train for c in stage_calls.of("embed train")}
     assert (swae["elevation"].steps, swae["semantic"].steps) == p.swae_steps
     assert {c.precision for c in swae.values()} == {p.swae_precision}
     trained = {c.out.name: c for c in stage_calls.of("train")}
