@@ -22,7 +22,8 @@ from ..collect import commands as collect
 from ..collect.collector import CollectConfig
 from ..dataset import commands as dataset
 from ..embed import commands as embed
-from ..embed.training import TrainConfig as SwaeConfig
+from ..embed.swae import SWAEConfig
+from ..embed.training import SWAETrainConfig
 from ..evaluate import ceiling_command as ceiling
 from ..evaluate import commands as evaluate
 from ..evaluate.config import EvaluateConfig
@@ -128,7 +129,7 @@ class PresetStages:
         result = {"procedural": worlds.run_generate(worlds.GenerateCommand(out=self.out / "worlds",
                                                                            generate=generate))}
         if p.verti_bench_test or p.verti_bench_train:
-            ids = worlds.ImportConfig(ids=p.verti_bench_test + p.verti_bench_train, hidden=p.hidden)
+            ids = worlds.WorldImportConfig(ids=p.verti_bench_test + p.verti_bench_train, hidden=p.hidden)
             result["verti_bench"] = worlds.run_import(worlds.ImportCommand(src=self.verti_bench,
                                                                            out=self.out / "worlds_vb", import_=ids))
         return result
@@ -157,9 +158,9 @@ class PresetStages:
         return self.out / f"swae-{modality}"
 
     def swae(self, modality: str, steps: int) -> dict:
-        config = SwaeConfig(modality=modality, steps=steps, precision=self.preset.swae_precision)
-        return embed.run_train(embed.TrainCommand(data=self.data, out=self.swae_dir(modality), train=config,
-                                                  progress=False))
+        config = SWAETrainConfig(swae=SWAEConfig(modality=modality), steps=steps, precision=self.preset.swae_precision)
+        return embed.run_swae_train(embed.SWAETrainCommand(data=self.data, out=self.swae_dir(modality), train=config,
+                                                           progress=False))
 
     def embed(self, data: Path | None = None) -> dict:
         return {"encode": embed.run_encode(embed.EncodeCommand(data=data or self.data,
