@@ -39,7 +39,7 @@ from vertiadaptor.models.tuning_grids import ROLLOUT_STEPS
 
 TARGET_RATIO = 1.3
 """va_adapt_s at most this times basis_forward_s"""
-VARIANTS = {"cv": {"adapt_ridge_rule": "cv"}, "rollout": {"adapt_rollout_steps": ROLLOUT_STEPS}}
+VARIANTS = {"cv": {"rule": "cv"}, "rollout": {"rollout_steps": ROLLOUT_STEPS}}
 """the adaptation options beside the paper's solve, timed the same way (``*_adapt_s``, ``*_to_adapt_ratio``)"""
 
 
@@ -86,7 +86,7 @@ def main() -> dict:
         def adapt():
             return model.adapt(ex).alpha
 
-        variants = {rule: model.with_adaptation(dataclasses.replace(model.config, **setting))
+        variants = {rule: model.with_adaptation(dataclasses.replace(model.config.adaptation, **setting))
                     for rule, setting in VARIANTS.items()}
         for _ in range(3):  # warm-up
             forward(), adapt(), *(v.adapt(ex) for v in variants.values())

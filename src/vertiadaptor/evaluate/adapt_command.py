@@ -16,9 +16,10 @@ from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from ..files import check_output_path
 from ..models import api
-from .inputs import earlier_config, tuned_settings
+from ..models.adaptation_config import VAAdaptation
+from .inputs import earlier_adaptation, tuned_settings
 from .labels import label_of, seed_of
-from .tuning import tuned_config
+from .tuning import tuned_adaptation
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -42,7 +43,7 @@ class AdaptCommand(OutputOptions):
     """results.json of an earlier evaluation: adapt in the settings it chose for this run's label and seed (its
     LABEL-tuned entry) instead of the run's own"""
     ridge: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: the run's)")] = None
-    """VA's least-squares ridge lambda of the adaptation (after --tuned-from's settings)"""
+    """VA's least-squares ridge lambda of the adaptation, its adaptation.ridge (after --tuned-from's settings)"""
     device: str = "cpu"
     """cpu, cuda, cuda:N or auto"""
 
@@ -55,13 +56,13 @@ class AdaptCommand(OutputOptions):
 
 def adaptation_overrides(cmd: AdaptCommand, run: api.Run) -> dict:
     """The adaptation settings ``--tuned-from`` (checked against the run's config, naming the file and the field)
-    and ``--ridge`` set (empty: the run's own)."""
-    overrides = {} if cmd.tuned_from is None else earlier_config(
+    and ``--ridge`` (VA's ``adaptation.ridge``) set, by their field names (empty: the run's own)."""
+    overrides = {} if cmd.tuned_from is None else earlier_adaptation(
         tuned_settings(cmd.tuned_from), f"{label_of(run)}-tuned", seed_of(run), cmd.tuned_from, run.model.config)[0]
     if cmd.ridge is not None:
-        if not hasattr(run.model.config, "adapt_ridge"):
+        if not isinstance(run.model.config.adaptation, VAAdaptation):
             raise ConfigError(f"--ridge sets VA's least-squares ridge; a {run.method} run has none")
-        overrides["adapt_ridge"] = cmd.ridge
+        overrides["ridge"] = cmd.ridge
     return overrides
 
 
@@ -70,7 +71,7 @@ def run_adapt(cmd: AdaptCommand) -> dict:
     run = api.load(cmd.run, cmd.device)
     overrides = adaptation_overrides(cmd, run)
     if overrides:
-        run.model = run.model.with_adaptation(tuned_config(run.model.config, overrides))
+        run.model = run.model.with_adaptation(tuned_adaptation(run.model.config, overrides))
     _, record = api.adapt_episode(run, cmd.data, cmd.episode, cmd.start_s, cmd.seconds, cmd.out)
     return {"out": str(cmd.out), "method": record["method"], "episode": record["episode"],
             **record["window"], "adaptation": record["adaptation"], "adapt_steps": record["adapt_steps"],

@@ -20,7 +20,7 @@ logged terrain codes) of the run with coefficients from these sources:
   is the buffer's episode): adaptation along the drive, causal;
 * ``buffer-rollout``: the buffer's solve followed by
   ``tuning_grids.ROLLOUT_STEPS`` Levenberg-Marquardt iterations on the
-  buffer's own rollout MSE (``models.rollout_fit``, ``adapt_rollout_steps``);
+  buffer's own rollout MSE (``models.rollout_fit``, ``adaptation.rollout_steps``);
 * ``queries-one-step``: adaptation's least squares (one-step, in its weighting)
   on every transition of the query windows. In-sample, yet no bound: it
   minimises the one-step error, not the scored rollout MSE;
@@ -157,7 +157,7 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
         a = accuracy(predictor, queries, horizon, model.delta_scale)
         return a["mse"], a["mse_dof"]
 
-    rolling = model.with_adaptation(dataclasses.replace(model.config, adapt_rollout_steps=ROLLOUT_STEPS))
+    rolling = model.with_adaptation(dataclasses.replace(model.config.adaptation, rollout_steps=ROLLOUT_STEPS))
     fits = {"prior": model.prior(), "buffer": model.adapt(world.buffer(examples)),
             "buffer-rollout": rolling.adapt(world.buffer(examples)),
             "episode": model.adapt(world.buffer(None)), "queries-one-step": model.adapt(queries.transitions())}

@@ -12,10 +12,11 @@ from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..files import read_json
+from ..models.adaptation_config import from_flat_names
 from .config import EvaluateConfig
 from .protocol import EvalWorld, load_eval_worlds
 from .trajectories import shown_query
-from .tuning import tuned_config
+from .tuning import tuned_adaptation
 
 ALL = "all"
 """``--split all``: every world of the store"""
@@ -39,15 +40,16 @@ worlds' maps for ``--terrain-at predicted``)."""
 
 
 def tuned_settings(path: Path) -> dict[str, dict[str, dict]]:
-    """Tuned label -> seed -> adaptation overrides of an earlier evaluation's results.json (``tuning``);
-    InputError naming the file when it holds none."""
+    """Tuned label -> seed -> adaptation overrides of an earlier evaluation's results.json (``tuning``), under
+    the names of the adaptation settings (a file of before they were one field names them ``adapt_*``:
+    ``adaptation_config.from_flat_names``); InputError naming the file when it holds none."""
     tuning = validate.mapping(validate.mapping(read_json(path), "results.json", path).get("tuning"), "tuning", path)
     out = {}
     for label, seeds in tuning.items():
         for seed, choice in validate.mapping(seeds, f"tuning.{label}", path).items():
             choice = validate.mapping(choice, f"tuning.{label}.{seed}", path)
-            out.setdefault(label, {})[seed] = validate.mapping(choice.get("overrides"),
-                                                               f"tuning.{label}.{seed}.overrides", path)
+            overrides = validate.mapping(choice.get("overrides"), f"tuning.{label}.{seed}.overrides", path)
+            out.setdefault(label, {})[seed] = from_flat_names(overrides)
     if not out:
         raise InputError("holds no tuned settings (evaluated with --no-tuned?)", path)
     return out
@@ -64,13 +66,13 @@ def earlier_choice(tuned_from: dict[str, dict[str, dict]], label: str, seed: str
     return dict(seeds[seed])
 
 
-def earlier_config(tuned_from: dict[str, dict[str, dict]], label: str, seed: str, path: Path,
-                   model_config: Any) -> tuple[dict, Any]:
+def earlier_adaptation(tuned_from: dict[str, dict[str, dict]], label: str, seed: str, path: Path,
+                       model_config: Any) -> tuple[dict, Any]:
     """The overrides an earlier evaluation chose for ``label`` and ``seed`` (:func:`earlier_choice`) and
-    ``model_config`` with them, each checked for type, finiteness and range; InputError naming the results file
-    and the field (``tuning.LABEL.SEED.overrides.NAME``)."""
+    the adaptation settings of ``model_config`` with them, each checked for type, finiteness and range;
+    InputError naming the results file and the field (``tuning.LABEL.SEED.overrides.NAME``)."""
     overrides = earlier_choice(tuned_from, label, seed, path)
-    return overrides, tuned_config(model_config, overrides, f"tuning.{label}.{seed}.overrides", path)
+    return overrides, tuned_adaptation(model_config, overrides, f"tuning.{label}.{seed}.overrides", path)
 
 
 def evaluated_worlds(store: DatasetStore, split: str) -> list[str]:

@@ -48,7 +48,7 @@ from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
 from .aggregate import aggregate
 from .config import EvaluateConfig
-from .inputs import ALL, EvalInputs, earlier_config, load_inputs
+from .inputs import ALL, EvalInputs, earlier_adaptation, load_inputs
 from .labels import gets_tuned, label_of, seed_of
 from .protocol import EvalWorld
 from .run import RunTask, evaluate_run, world_evaluations
@@ -174,8 +174,8 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
     if inputs.tuned_from is not None:  # every run's tuned settings checked before any work
         for run in trained:
             if gets_tuned(run):
-                earlier_config(inputs.tuned_from, f"{label_of(run)}-tuned", seed_of(run), Path(cfg.tuned_from),
-                               run.model.config)
+                earlier_adaptation(inputs.tuned_from, f"{label_of(run)}-tuned", seed_of(run),
+                                   Path(cfg.tuned_from), run.model.config)
     tasks = [RunTask(path, inputs, cfg) for path in paths] + ([RunTask(None, inputs, cfg)] if cfg.reference else [])
     done, reused = _run_all(tasks, inputs, workers, saved, progress or Progress("evaluate", enabled=False),
                             world_evaluations(trained, inputs, cfg.reference))

@@ -26,11 +26,11 @@ from ..models.holdout import holdout_loss, split_holdout
 from ..models.metrics import Terrain, accuracy, lookup_rollout
 from ..models.tuning_grids import TUNED_GRIDS
 from .config import EvaluateConfig
-from .inputs import EvalInputs, earlier_config
+from .inputs import EvalInputs, earlier_adaptation
 from .labels import gets_tuned, label_of, seed_of
 from .protocol import EvalWorld
 from .streaming import STREAM_MODES, WindowPredictors, stream_predictors, streams, update_times
-from .tuning import tune_adaptation, tuned_config
+from .tuning import tune_adaptation, tuned_adaptation
 
 
 def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: tuple[str, int],
@@ -65,7 +65,7 @@ def evaluate_model(model, worlds: list[EvalWorld], cfg: EvaluateConfig, shown: t
                accuracy(model.prior(), w.queries, p.horizon, model.delta_scale, lookup)}
         if p.protocol == "streaming":
             row["stream"] = _stream_rows(model, adapted, w, p, lookup)
-        holdout = getattr(getattr(model, "config", None), "adapt_holdout", 0.0)
+        holdout = getattr(getattr(getattr(model, "config", None), "adaptation", None), "holdout", 0.0)
         if holdout > 0:
             row["holdout"] = _holdout_check(model, adapted, w.buffer(p.examples), holdout)
         if sweep and cfg.examples_sweep:
@@ -128,7 +128,7 @@ def _holdout_check(model, adapted, buffer, fraction: float) -> dict:
     """The sigma-weighted held-out rollout loss (on the part of the buffer the adaptation held out) of the
     weights adaptation returned and of the trained weights: adaptation with a holdout must never be worse."""
     _, held = split_holdout(buffer, fraction)
-    horizon = model.config.adapt_holdout_horizon
+    horizon = model.config.adaptation.holdout_horizon
     return {"adapted": holdout_loss(adapted.model, held, horizon), "prior": holdout_loss(model, held, horizon)}
 
 
@@ -176,12 +176,12 @@ def evaluate_run(task: RunTask, tick: Callable[[], None] | None = None) -> list[
     entries = [{"label": label, "method": method, "seed": seed, "rows": rows, "poses": poses, "tuning": None}]
     if tuned_too:
         if inputs.tuned_from is not None:
-            (overrides, config), table = earlier_config(inputs.tuned_from, f"{label}-tuned", seed,
-                                                        Path(cfg.tuned_from), model.config), []
+            (overrides, adaptation), table = earlier_adaptation(inputs.tuned_from, f"{label}-tuned", seed,
+                                                                Path(cfg.tuned_from), model.config), []
         else:
             overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
-            config = tuned_config(model.config, overrides)
-        tuned = model.with_adaptation(config)
+            adaptation = tuned_adaptation(model.config, overrides)
+        tuned = model.with_adaptation(adaptation)
         rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows, terrain=terrain,
                                      tick=tick)
         entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,

@@ -43,7 +43,7 @@ class TuningWorld(Protocol):
 
 def grid_points(grid: dict[str, Any], config: Any) -> list[dict[str, Any]]:
     """Every point of ``grid`` (Cartesian product in key order; lists / tuples are candidates, other values
-    fixed, :class:`SameAs` read from ``config``) as a dict of config overrides."""
+    fixed, :class:`SameAs` read from the model config ``config``) as a dict of adaptation overrides."""
     def values(v: Any) -> list:
         v = list(v) if isinstance(v, (list, tuple)) else [v]
         if not v:
@@ -54,11 +54,12 @@ def grid_points(grid: dict[str, Any], config: Any) -> list[dict[str, Any]]:
     return [dict(zip(keys, combo)) for combo in itertools.product(*(values(grid[k]) for k in keys))]
 
 
-def tuned_config(model_config: Any, overrides: dict[str, Any], field: str = "overrides",
-                 path: str | Path | None = None) -> Any:
-    """``model_config`` with ``overrides``, each checked for type, finiteness and range (``validate.replaced``;
-    errors name ``field`` and ``path``: the results file the overrides were read from)."""
-    return validate.replaced(model_config, overrides, field, path)
+def tuned_adaptation(model_config: Any, overrides: dict[str, Any], field: str = "overrides",
+                     path: str | Path | None = None) -> Any:
+    """The adaptation settings of ``model_config`` (its ``adaptation``) with ``overrides`` (their field names),
+    each checked for type, finiteness and range (``validate.replaced``; errors name ``field`` and ``path``: the
+    results file the overrides were read from)."""
+    return validate.replaced(model_config.adaptation, overrides, field, path)
 
 
 def _adapting(model, overrides: dict[str, Any]):
@@ -66,7 +67,7 @@ def _adapting(model, overrides: dict[str, Any]):
         return model
     if not hasattr(model, "with_adaptation"):
         raise ConfigError(f"{type(model).__name__} has no adaptation settings to tune ({sorted(overrides)})")
-    return model.with_adaptation(tuned_config(model.config, overrides))
+    return model.with_adaptation(tuned_adaptation(model.config, overrides))
 
 
 def tune_adaptation(model, worlds: Iterable[TuningWorld], protocol: EvalProtocol,
@@ -76,7 +77,7 @@ def tune_adaptation(model, worlds: Iterable[TuningWorld], protocol: EvalProtocol
     For each grid point, every world's buffer (``world.buffer(protocol.examples)``) adapts the model and the
     query MSE is ``metrics.accuracy(...)["mse"]`` (T_pred = ``protocol.horizon``). A point whose adaptation
     diverges or whose MSE is not finite scores inf; ties go to the earlier point. Returns the chosen overrides
-    (fixed and swept values; feed them to :func:`tuned_config`) and one row per point: ``overrides``, ``mse``
+    (fixed and swept values; feed them to :func:`tuned_adaptation`) and one row per point: ``overrides``, ``mse``
     (mean over worlds), ``mse_worlds`` (name -> MSE), ``adapt_steps`` / ``steps_run`` / ``adapt_s`` (means).
     """
     worlds = list(worlds)

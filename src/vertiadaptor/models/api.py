@@ -186,13 +186,14 @@ def episode_examples(run: Run, data: str | Path, episode_id: str, start_s: float
 
 
 def adaptation_settings(run: Run) -> dict:
-    """The model config's adaptation settings (fields ``adapt_*``, and VA's ridge as applied under its own name,
-    ``adaptation_ridge``: ``adapt_ridge``, else the training ``ridge``)."""
+    """The model config's adaptation settings (its ``adaptation``), VA's ridge as applied under its own name,
+    ``adaptation_ridge`` (``VAConfig.adaptation_ridge``: ``adaptation.ridge``, else the training ``ridge``)."""
     config = run.model.config
-    out = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.name.startswith("adapt_")}
+    out = dataclasses.asdict(config.adaptation)
     if hasattr(config, "adaptation_ridge"):
+        del out["ridge"]
         out["adaptation_ridge"] = config.adaptation_ridge
-    return {k: v if isinstance(v, (bool, int, float, str, type(None))) else str(v) for k, v in out.items()}
+    return out
 
 
 def adapt(run: Run, examples: Transitions) -> Predictor:

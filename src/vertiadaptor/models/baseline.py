@@ -26,6 +26,7 @@ N_ex example windows for ``maml``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import torch
@@ -34,6 +35,7 @@ from torch.func import functional_call
 
 from ..dataset.contract import TrajectoryBatch, Transitions
 from ..errors import DegenerateDataError, InputError
+from .adaptation_config import FineTuneAdaptation
 from .baseline_config import BaselineConfig, MLPConfig, NODEConfig
 from .basis import StackedMLP
 from .conditioning import STATE_DIM, Conditioning, history_source, motion_source
@@ -148,10 +150,10 @@ class Baseline(nn.Module):
         return (pred - self.conditioning.normalized_targets(examples.pose, examples.next_pose)).pow(2).sum(-1).mean()
 
     # ----------------------------------------------------------------- adaptation
-    def with_adaptation(self, config: BaselineConfig) -> "Baseline":
-        """This model (weights shared, not copied) adapting per ``config``, which may differ from the
-        model's own config in adaptation settings (``adapt_*``) only."""
-        return adapting_view(self, config)
+    def with_adaptation(self, adaptation: FineTuneAdaptation) -> "Baseline":
+        """This model (weights shared, not copied) adapting per ``adaptation`` instead of its config's (of the
+        same type: an ``MLPAdaptation`` for the MLP)."""
+        return adapting_view(self, dataclasses.replace(self.config, adaptation=adaptation))
 
     def adapt(self, examples: Transitions, max_steps: int | None = None) -> "AdaptedBaseline | PerProblem":
         """Fine-tune on ``examples`` per the method and config (``fine_tuning.py``); returns a new predictor
@@ -168,7 +170,7 @@ class Baseline(nn.Module):
         if len(examples) < 1:
             raise DegenerateDataError("adaptation needs at least one example transition: give a longer buffer")
         examples.check_finite()
-        fast, result = fine_tune(self, examples, self.config.adapt_steps if max_steps is None else max_steps)
+        fast, result = fine_tune(self, examples, self.config.adaptation.steps if max_steps is None else max_steps)
         return AdaptedBaseline(fast, result)
 
     def prior(self) -> "AdaptedBaseline":

@@ -19,7 +19,9 @@ shipped with the package (:data:`PRETRAINED_DIR`).
 ``vertiadaptor.checkpoints`` owns the write order and the consistency check
 (trainer state first, model last; resume checks step and hash). The method
 named in model.json is looked up in the registry. Version 1 files (before
-the shared conditioning module) are read by renaming their tensors.
+the shared conditioning module) are read by renaming their tensors; version 1
+and 2 files hold the adaptation settings flat in ``model`` (``adapt_*``),
+:func:`nested_adaptation` reads them into the config's ``adaptation`` field.
 """
 
 from __future__ import annotations
@@ -33,12 +35,14 @@ from .. import validate
 from ..checkpoints import MODEL_META, MODEL_WEIGHTS, check_weights, tensors_digest
 from ..errors import InputError
 from ..files import read_json, read_tensors, resolve_recorded, write_json, write_tensors
+from .adaptation_config import FLAT_NAMES, from_flat_names
 from .config import TrainConfig
 from .normalization import NormalizerStats
 from .registry import get_method, method_of
 
 FORMAT = "vertiadaptor.va"
-VERSION = 2
+VERSION = 3
+"""3: the config's adaptation settings in its field ``adaptation``; 2: flat ``adapt_*`` fields"""
 PRETRAINED = "pretrained"
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 """the pretrained prior shipped with the package, a packed run (``make pretrained`` builds it)"""
@@ -96,6 +100,18 @@ def _upgrade_v1(run_dir: Path, meta: dict, state: dict[str, torch.Tensor]) -> tu
     return {**meta, "method": method, "model": config, "training": training}, state
 
 
+def nested_adaptation(model: dict, path: Path | None = None) -> dict:
+    """A model config as model.json holds it (``model``), with adaptation settings saved flat (versions 1 and 2:
+    ``adapt_ridge``, ``adapt_lr``, ...; ``adaptation_config.FLAT_NAMES``) moved into its ``adaptation`` field
+    under their names now; a config without flat ones as it is. InputError naming ``path`` for both forms."""
+    flat = {k: v for k, v in model.items() if k in FLAT_NAMES}
+    if not flat:
+        return model
+    if "adaptation" in model:
+        raise InputError(f"model has both adaptation and the flat {', '.join(sorted(flat))}", path)
+    return {**{k: v for k, v in model.items() if k not in flat}, "adaptation": from_flat_names(flat)}
+
+
 def run_folder(run_dir: str | Path) -> Path:
     """``run_dir`` as a path, but the name ``pretrained`` (where no such folder is in the working directory) is
     the shipped prior :data:`PRETRAINED_DIR`; InputError naming that folder when nothing is shipped there."""
@@ -113,7 +129,7 @@ def read_model_json(run_dir: str | Path) -> dict:
     the weights (version 1: optional), ``model`` and ``stats``."""
     path = run_folder(run_dir) / MODEL_META
     meta = validate.mapping(read_json(path), "model.json", path)
-    if meta.get("format") != FORMAT or meta.get("version") not in (1, VERSION):
+    if meta.get("format") != FORMAT or meta.get("version") not in (1, 2, VERSION):
         raise InputError(f"not a {FORMAT} v{VERSION} model (format {meta.get('format')}, "
                          f"version {meta.get('version')})", path)
     validate.has_keys(meta, ("step", "model", "stats") if meta["version"] == 1 else
@@ -150,14 +166,15 @@ def load_run(run_dir: str | Path, map_location: str | torch.device = "cpu") -> R
 
 def run_from(meta: dict, state: dict[str, torch.Tensor], run_dir: Path,
              map_location: str | torch.device = "cpu") -> Run:
-    """The run described by a model.json ``meta`` (current version) and its tensors ``state``
+    """The run described by a model.json ``meta`` (version 2 or 3) and its tensors ``state``
     (``run_dir`` names the files in errors): every value type-, finiteness- and range-checked."""
     path = run_dir / MODEL_META
     validate.has_keys(meta, ("method", "model", "stats"), "model.json", path)
     with validate.naming(path):
         method = get_method(meta["method"])
+    saved = nested_adaptation(validate.mapping(meta["model"], "model", path), path)
     # a run saved before the shared conditioning settings held motion_input took it from its method's name
-    config = validate.config(method.config, {**method.setting, **meta["model"]}, "model", path)
+    config = validate.config(method.config, {**method.setting, **saved}, "model", path)
     if method_of(config) != meta["method"]:
         raise InputError(f"model.json names method {meta['method']!r} but its config is that of "
                          f"{method_of(config)!r}", path)

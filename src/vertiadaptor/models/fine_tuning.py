@@ -2,15 +2,16 @@
 
 Adaptation minimises the one-step loss on the examples: mean over samples,
 sum over the six outputs, of ``(pred/sigma - y/sigma)^2`` (the residual that
-VA's least squares minimises), plus ``adapt_pull * sum ||p - p_trained||^2``
+VA's least squares minimises), plus ``pull * sum ||p - p_trained||^2``
 over the adapted weights. It stops early when the mean loss over a window of
-``adapt_window`` steps improves on the previous window's by less than
-``adapt_tol`` (relative); with a holdout (``holdout.py``) also after
-``adapt_patience`` held-out checks without improvement, keeping the best
+``window`` steps improves on the previous window's by less than
+``tol`` (relative); with a holdout (``holdout.py``) also after
+``patience`` held-out checks without improvement, keeping the best
 weights seen. What is adapted: ``mlp`` the last layer only (by Adam, or in
-closed form with ``adapt_solver = "ridge"``, ``last_layer.py``); ``node`` and
+closed form with ``solver = "ridge"``, ``last_layer.py``); ``node`` and
 ``maml`` all weights (less the embedding compressors with
-``adapt_freeze_conditioning``), by the config's optimizer.
+``freeze_conditioning``), by the config's optimizer. The settings are the
+config's ``adaptation`` (``adaptation_config.FineTuneAdaptation``).
 """
 
 from __future__ import annotations
@@ -127,24 +128,24 @@ class _HeldOutChecks:
 def adapted_parameters(model: nn.Module) -> dict[str, nn.Parameter]:
     """The parameters of a baseline ``model`` that adaptation changes (module docstring), name -> parameter:
     ``mlp`` its last layer, ``node`` / ``maml`` all (less the embedding compressors with
-    ``adapt_freeze_conditioning``)."""
+    ``adaptation.freeze_conditioning``)."""
     cfg = model.config
     if cfg.method == "mlp":
         last = {id(p) for p in model.last_layer()}
         return {n: p for n, p in model.named_parameters() if id(p) in last}
     return {n: p for n, p in model.named_parameters()
-            if not (cfg.adapt_freeze_conditioning and n.startswith("conditioning."))}
+            if not (cfg.adaptation.freeze_conditioning and n.startswith("conditioning."))}
 
 
 def fine_tune(model: nn.Module, examples: Transitions, budget: int) -> tuple[nn.Module, FitResult]:
     """A copy of the baseline ``model`` fine-tuned on ``examples`` ``(M, ·)`` per its config for at most
     ``budget`` steps (module docstring), and what the adaptation did; ``model`` is unchanged."""
-    cfg = model.config
-    train, held = split_holdout(examples.to(model.delta_scale.device), cfg.adapt_holdout)
+    cfg, settings = model.config, model.config.adaptation
+    train, held = split_holdout(examples.to(model.delta_scale.device), settings.holdout)
     fast = copy.deepcopy(model).eval()
     for p in fast.parameters():
         p.requires_grad_(False)
-    holdout = None if held is None else lambda: holdout_loss(fast, held, cfg.adapt_holdout_horizon)  # noqa: E731
+    holdout = None if held is None else lambda: holdout_loss(fast, held, settings.holdout_horizon)  # noqa: E731
     if cfg.method != "mlp":
         params = list(adapted_parameters(fast).values())
         return fast, _gradient_fit(cfg, lambda: fast.example_loss(train), params, budget, holdout)
@@ -153,7 +154,7 @@ def fine_tune(model: nn.Module, examples: Transitions, budget: int) -> tuple[nn.
                               train.previous_controls)
         y = fast.conditioning.normalized_targets(train.pose, train.next_pose)
     w, b = fast.last_layer()
-    if cfg.adapt_solver == "ridge":
+    if settings.solver == "ridge":
         lam, cv, losses = ridge_last_layer(feats, y, w, b, holdout)
         return fast, FitResult(0, 0, math.nan, math.nan, [0, 0] if losses else [], losses, ridge_lambda=lam,
                                ridge_cv=cv)
@@ -163,17 +164,19 @@ def fine_tune(model: nn.Module, examples: Transitions, budget: int) -> tuple[nn.
 
 def _gradient_fit(cfg, loss_fn: Callable[[], torch.Tensor], params: list[nn.Parameter], budget: int,
                   holdout: Callable[[], float] | None) -> FitResult:
-    """:func:`fit` of ``params`` with the config's optimizer, learning rate, early stop and L2 pull."""
-    if cfg.adapt_pull > 0:
+    """:func:`fit` of ``params`` with the config's optimizer and its adaptation's learning rate, early stop and L2
+    pull."""
+    settings = cfg.adaptation
+    if settings.pull > 0:
         anchors = [p.detach().clone() for p in params]
         data_loss = loss_fn
-        loss_fn = lambda: data_loss() + cfg.adapt_pull * sum(  # noqa: E731
+        loss_fn = lambda: data_loss() + settings.pull * sum(  # noqa: E731
             (p - a).pow(2).sum() for p, a in zip(params, anchors))
     with torch.enable_grad():
         for p in params:
             p.requires_grad_(True)
-        result = fit(loss_fn, cfg.adapt_optimizer(params, lr=cfg.adapt_lr), budget, cfg.adapt_window,
-                     cfg.adapt_tol, holdout, cfg.adapt_patience)
+        result = fit(loss_fn, cfg.adapt_optimizer(params, lr=settings.lr), budget, settings.window,
+                     settings.tol, holdout, settings.patience)
         for p in params:
             p.requires_grad_(False)
     return result

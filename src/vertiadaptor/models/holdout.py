@@ -1,6 +1,6 @@
 """The hold-out check of fine-tuning: the last part of a buffer, never trained on, scores the weights.
 
-With ``adapt_holdout > 0`` (``baseline_config.py``) adaptation trains on the
+With ``adaptation.holdout > 0`` (``baseline_config.py``) adaptation trains on the
 first part of the buffer and measures :func:`holdout_loss` on the rest
 (rollouts from every held-out step, sigma-weighted as in training), so that
 it can stop and keep the best weights seen, the unadapted model included; the
@@ -24,8 +24,8 @@ def split_holdout(examples: Transitions, fraction: float) -> tuple[Transitions, 
     m = len(examples)
     n_held = max(1, round(fraction * m))
     if m - n_held < 1:
-        raise DegenerateDataError(f"adapt_holdout {fraction} leaves no training example in a buffer of {m} "
-                                  "transitions: give a longer buffer or a smaller adapt_holdout")
+        raise DegenerateDataError(f"adaptation.holdout {fraction} leaves no training example in a buffer of "
+                                  f"{m} transitions: give a longer buffer or a smaller adaptation.holdout")
     return examples.slice(slice(0, m - n_held)), examples.slice(slice(m - n_held, None))
 
 

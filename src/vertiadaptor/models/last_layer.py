@@ -1,4 +1,4 @@
-"""The MLP baseline's last layer in closed form (``adapt_solver = "ridge"``, the tuned configuration).
+"""The MLP baseline's last layer in closed form (``adaptation.solver = "ridge"``, the tuned configuration).
 
 The features entering the last layer are fixed during last-layer adaptation,
 so the layer (bias as a ones column) has a closed form towards the trained

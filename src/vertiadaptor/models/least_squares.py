@@ -14,9 +14,10 @@ samples (memory independent of M); the solve is a Cholesky factorisation and
 
 The same solve with a matrix of right-hand sides (:func:`solve_ridge_columns`)
 fits the MLP baseline's last layer in closed form (``last_layer.py``); :func:`ridge_cv` chooses a
-ridge by contiguous cross-validation on a buffer (the MLP's last layer, VA's ``adapt_ridge_rule = "cv"``); and
+ridge by contiguous cross-validation on a buffer (the MLP's last layer, VA's ``adaptation.rule = "cv"``); and
 :func:`ridge_factor` gives recursive least squares its starting information
-(``rls.py``): this module is the package's only ridge solve.
+(``rls.py``), the ridge in sum form (:func:`sum_form_ridge`): this module is the package's only ridge solve and
+the one meaning of lambda, the mean form above.
 
 Degenerate data (no sample, or a Gram matrix that stays singular because the
 ridge is 0 and the examples are too few or constant, or non-finite sums)
@@ -80,6 +81,17 @@ class GramAccumulator:
             raise DegenerateDataError("least squares needs at least one sample: give adaptation data (a buffer of "
                                       "at least one transition)")
         return solve_ridge(self.gram / self.count, self.cross / self.count, ridge, center).to(self.dtype)
+
+
+def sum_form_ridge(ridge: float, samples: float) -> float:
+    """The information ``samples * ridge`` (times I) that the ridge adds in sum form over ``samples`` transitions.
+
+    ``ridge`` is lambda of the mean form that every solve here uses, argmin mean_m ||G_m alpha - y_m||^2 +
+    lambda ||alpha - c||^2 (VA's training ``ridge``, its adaptation's ``VAConfig.adaptation_ridge``). Times
+    the sample count that objective is the sum form sum_m ||G_m alpha - y_m||^2 + samples lambda ||alpha - c||^2,
+    whose information matrix is sum_m G_m G_m^T + samples lambda I: what recursive least squares (``rls.py``)
+    carries, for the M transitions of a buffer it starts from and for the n_0 its prior is worth."""
+    return samples * ridge
 
 
 def ridge_factor(gram: torch.Tensor, ridge: float) -> torch.Tensor:

@@ -14,7 +14,7 @@ from .losses import Objective, rollout_loss
 
 
 class MAMLObjective(Objective):
-    """First-order MAML: per world, ``inner_steps`` SGD steps (lr ``adapt_lr``) on the one-step loss of
+    """First-order MAML: per world, ``inner_steps`` SGD steps (lr ``adaptation.lr``) on the one-step loss of
     its N_ex example windows, then the rollout loss of its N_q query windows at the adapted (fast)
     weights, averaged over worlds.
 
@@ -43,7 +43,7 @@ class MAMLObjective(Objective):
             fast = {n: p.detach().clone().requires_grad_(True) for n, p in meta.items()}
             for _ in range(model.config.inner_steps):  # inner SGD, first order: no graph through the updates
                 grads = torch.autograd.grad(model.example_loss(ex, fast), list(fast.values()))
-                fast = {n: (p - model.config.adapt_lr * g).detach().requires_grad_(True)
+                fast = {n: (p - model.config.adaptation.lr * g).detach().requires_grad_(True)
                         for (n, p), g in zip(fast.items(), grads)}
             at_fast = {n: meta[n] + (fast[n] - meta[n]).detach() for n in meta}
             delta = lambda x, u, e, **history: model.predict_delta(x, u, e, at_fast, **history)  # noqa: E731

@@ -157,15 +157,16 @@ ModelT = TypeVar("ModelT", bound=torch.nn.Module)
 
 
 def adapting_view(model: ModelT, config) -> ModelT:
-    """``model`` (weights shared, not copied) with ``config``, which may differ from ``model.config`` in the
-    adaptation settings (fields ``adapt_*``) only: what a model's ``with_adaptation`` returns."""
-    if type(config) is not type(model.config):
-        raise ConfigError(f"{type(model).__name__} of {type(model.config).__name__} cannot adapt with a "
-                          f"{type(config).__name__}")
-    differ = [f.name for f in dataclasses.fields(config) if not f.name.startswith("adapt_")
+    """``model`` (weights shared, not copied) with ``config``, which may differ from ``model.config`` in its
+    ``adaptation`` field only, of the same type: what a model's ``with_adaptation`` returns."""
+    if type(config) is not type(model.config) or type(config.adaptation) is not type(model.config.adaptation):
+        raise ConfigError(f"{type(model).__name__} of {type(model.config).__name__} adapts with a "
+                          f"{type(model.config.adaptation).__name__}, not a {type(config).__name__} with a "
+                          f"{type(config.adaptation).__name__}")
+    differ = [f.name for f in dataclasses.fields(config) if f.name != "adaptation"
               and getattr(config, f.name) != getattr(model.config, f.name)]
     if differ:
-        raise ConfigError(f"with_adaptation changes adaptation settings only, not {', '.join(differ)}")
+        raise ConfigError(f"with_adaptation changes the adaptation settings only, not {', '.join(differ)}")
     view = copy.copy(model)  # a new module object over the same parameter and buffer dicts
     view.config = config
     return view

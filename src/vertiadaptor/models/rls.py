@@ -22,7 +22,9 @@ lambda I`` (VA's ridge term in sum form), so RLS continues that batch solve
 exactly (towards the prior coefficients instead of zero when the model
 adapts towards them); from the prior coefficients (:meth:`RecursiveLeastSquares.from_prior`)
 it is ``n_0 lambda I``, VA's ridge term for ``n_0 = RLSConfig.prior_samples``
-transitions (default: the forgetting memory ``1 / (1 - f)``).
+transitions (default: the forgetting memory ``1 / (1 - f)``). lambda is the
+mean-form ridge of the batch solve (``VAConfig.adaptation_ridge``), turned into
+sum-form information by ``least_squares.sum_form_ridge`` alone.
 
 Information form, in float64 whatever the dtype asked for: the state holds
 the information ``Lambda`` ``(k, k)`` and the information vector ``eta =
@@ -75,7 +77,7 @@ from scipy.linalg import blas, lapack
 
 from ..dataset.contract import RAW_EMBED_DIM, Transitions, check_finite
 from ..errors import ConfigError, DegenerateDataError
-from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_factor
+from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_factor, sum_form_ridge
 from .online import ObservedHistory
 from .va import VA, AdaptedVA
 
@@ -166,7 +168,7 @@ class RecursiveLeastSquares:
         if ridge <= 0:
             raise ConfigError(f"RLS from the prior needs a ridge > 0 (the prior's information), got {ridge}")
         k = alpha.shape[-1]
-        information = config.prior_count * ridge
+        information = sum_form_ridge(ridge, config.prior_count)
         eye = torch.eye(k, dtype=torch.float64, device=alpha.device).expand(*alpha.shape[:-1], k, k)
         return cls(alpha, eye * information ** -0.5, k / information, config, dtype)
 
@@ -179,11 +181,11 @@ class RecursiveLeastSquares:
         if ridge <= 0:
             raise ConfigError(f"RLS needs a ridge > 0 (its covariance cap is the prior's), got {ridge}")
         alpha = products.solve(ridge, center).to(ACCUMULATE_DTYPE)
-        chol = ridge_factor(products.gram, products.count * ridge)  # Lambda = L L^T, float64
+        chol = ridge_factor(products.gram, sum_form_ridge(ridge, products.count))  # Lambda = L L^T, float64
         k = chol.shape[-1]
         eye = torch.eye(k, dtype=chol.dtype, device=chol.device)
         sqrt_cov = torch.linalg.solve_triangular(chol.mT, eye.expand_as(chol), upper=True)  # S = L^-T
-        return cls(alpha, sqrt_cov, k / (config.prior_count * ridge), config, dtype)
+        return cls(alpha, sqrt_cov, k / sum_form_ridge(ridge, config.prior_count), config, dtype)
 
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.array(array)).to(self.device, self.dtype)

@@ -4,18 +4,19 @@
 :data:`TUNED_GRIDS` with the lowest query MSE on the validation worlds; the
 MLP's closed-form last layer chooses its ridge lambda among
 :data:`RIDGE_LAMBDAS` by cross-validation on the buffer (``last_layer.py``).
-The ridge lambda a model was trained with lives in its config (``VAConfig.ridge``,
-saved in ``model.json``); a grid refers to it with :class:`SameAs` instead of
-repeating its value.
+A grid's keys are fields of the method's adaptation settings (the config's
+``adaptation``, ``adaptation_config.py``); a value that another field of the
+trained model's config holds (maml's ``inner_steps``, saved in ``model.json``)
+is referred to with :class:`SameAs` instead of repeated.
 
 Grids (a list is a set of candidates, anything else a fixed value, a
 :class:`SameAs` a copy of another field of the trained model's config):
 
-* ``mlp``: ``adapt_solver = "ridge"`` (closed-form last layer towards the
+* ``mlp``: ``solver = "ridge"`` (closed-form last layer towards the
   trained one; lambda by 5-fold contiguous cross-validation over
   :data:`RIDGE_LAMBDAS`, inside ``Baseline.adapt``, so nothing to grid), with
   and without a 20% holdout that can reject the ridge layer for the trained
-  one (``adapt_holdout`` in {0, 0.2}). Two candidates, milliseconds each.
+  one (``holdout`` in {0, 0.2}). Two candidates, milliseconds each.
 * ``node``: 20% holdout (stop on its 8-step rollout loss, keep the best
   weights, the prior included), compressors frozen (the 2 x 64 -> 8 embedding
   MLPs are what carries across terrains; adapting them on one buffer fits
@@ -32,22 +33,22 @@ Grids (a list is a set of candidates, anything else a fixed value, a
   per validation world, fewer with the held-out stop; a demo-width NODE step
   on 281 transitions takes 20-50 ms (1 torch thread, or 2 on an idle 2-core
   machine; with 2 threads on cores shared with other jobs, 1.5 s).
-* ``maml``: the meta-trained inner loop as a budget (``adapt_steps =
+* ``maml``: the meta-trained inner loop as a budget (``steps =
   inner_steps``: what MAML was meta-trained to do), 20% holdout (the prior
   and the adapted weights are the two candidates), SGD lr in {2.5e-3, 5e-3,
   1e-2} (5e-3 = the meta-training inner lr). Three cheap candidates.
 * ``va``, given the same care as the baselines, and chosen where they
   are, on each buffer: the ridge rule, the paper's (the trained lambda,
   1e-3, towards zero) or cross-validation on the buffer
-  (``adapt_ridge_rule = "cv"``: lambda among :data:`RIDGE_LAMBDAS` and the
+  (``rule = "cv"``: lambda among :data:`RIDGE_LAMBDAS` and the
   centre, zero or the prior, by the contiguous 5-fold rule of the MLP's ridge
   layer; inf keeps the prior, as the baselines' holdout can), each with and
   without :data:`ROLLOUT_STEPS` Levenberg-Marquardt iterations on the
-  buffer's 8-step rollout MSE (``adapt_rollout_steps``, ``rollout_fit.py``).
+  buffer's 8-step rollout MSE (``rollout_steps``, ``rollout_fit.py``).
   Four candidates: the validation worlds choose the rule, each buffer its
   lambda. (A lambda chosen on the validation worlds of one robot did not
   carry to another: docs/results.md.) RLS (``rls.py``) starts from the
-  trained lambda and centre.
+  trained lambda and centre (``VAConfig.adaptation_ridge``).
 """
 
 from __future__ import annotations
@@ -69,12 +70,11 @@ ROLLOUT_STEPS = 3
 RIDGE_LAMBDAS = (*(10.0 ** e for e in range(-6, 4)), math.inf)
 """lambda grid of the MLP's ridge last layer: 1e-6 .. 1e3, one per decade, and inf (= the trained layer)"""
 
-_NODE = {"adapt_holdout": 0.2, "adapt_freeze_conditioning": True, "adapt_pull": 1e-3,
-         "adapt_lr": [1e-4, 3e-4, 1e-3], "adapt_steps": [100, 500]}
-_VA = {"adapt_ridge_rule": ["fixed", "cv"], "adapt_rollout_steps": [0, ROLLOUT_STEPS]}
+_NODE = {"holdout": 0.2, "freeze_conditioning": True, "pull": 1e-3, "lr": [1e-4, 3e-4, 1e-3], "steps": [100, 500]}
+_VA = {"rule": ["fixed", "cv"], "rollout_steps": [0, ROLLOUT_STEPS]}
 
-_MLP = {"adapt_solver": "ridge", "adapt_holdout": [0.0, 0.2]}
-_MAML = {"adapt_steps": SameAs("inner_steps"), "adapt_holdout": 0.2, "adapt_lr": [2.5e-3, 5e-3, 1e-2]}
+_MLP = {"solver": "ridge", "holdout": [0.0, 0.2]}
+_MAML = {"steps": SameAs("inner_steps"), "holdout": 0.2, "lr": [2.5e-3, 5e-3, 1e-2]}
 
 TUNED_GRIDS: dict[str, dict[str, Any]] = {
     "mlp": _MLP,

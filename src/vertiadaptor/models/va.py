@@ -57,6 +57,7 @@ from .config import TrainConfig
 from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_cv, ridge_solve
 from .losses import Objective, history_query_windows, query_windows, rollout_errors, weighted_loss
 from .normalization import NormalizerStats
+from .adaptation_config import VAAdaptation
 from .predictor import DeltaPredictor, adapting_view
 from .rk4 import rk4_increment
 from .rollout_fit import RolloutWindows, gauss_newton_alpha
@@ -75,28 +76,15 @@ class VAConfig(ConditioningConfig):
     hidden_layers: int = 4
     """hidden layers of each basis network"""
     ridge: float = 1e-3
-    """lambda of the ridge least squares"""
+    """lambda of the ridge least squares of training (its mean form, ``least_squares.py``)"""
     example_batch_size: int = 256
     """samples per chunk when accumulating the Gram matrix"""
     adaptive: bool = True
     """False: no-adaptation ablation, coefficients are one trained vector (a single neural ODE)"""
     basis_norm_reg: float = 0.0
     """weight of the FunctionEncoder library's basis-norm regulariser, mean_i (<G_i, G_i> - 1)^2 (0: off)"""
-    adapt_ridge: float | None = None
-    """lambda of the test-time adaptation (``adapt``; None: ``ridge``, the training value)"""
-    adapt_towards_prior: bool = False
-    """``adapt``'s ridge pulls alpha towards the prior coefficients instead of zero: alpha = (<G, G> +
-    lambda I)^-1 (<G, y> + lambda alpha_prior), Bayesian linear regression with the pooled training fit as the
-    prior mean (False: the paper's ridge towards zero; training always uses that one)"""
-    adapt_ridge_rule: Literal["fixed", "cv"] = "fixed"
-    """how ``adapt`` sets its ridge: fixed (``adapt_ridge`` and ``adapt_towards_prior``) or cv, chosen on each
-    buffer: lambda among ``tuning_grids.RIDGE_LAMBDAS`` (inf: the centre itself) and the centre (zero or the
-    prior) with the lowest 5-fold contiguous cross-validated one-step loss, the rule of the MLP's ridge layer"""
-    adapt_rollout_steps: int = 0
-    """Levenberg-Marquardt iterations of ``adapt`` on the buffer's multi-step pose MSE after the least-squares
-    solve (``rollout_fit.py``; 0: the paper's one-step solve only)"""
-    adapt_rollout_horizon: int = 8
-    """steps of the buffer's rollout windows those iterations fit (the evaluation's default horizon)"""
+    adaptation: VAAdaptation = dataclasses.field(default_factory=VAAdaptation)
+    """test-time adaptation settings (``adaptation_config.py``): ridge, centre, rule, rollout iterations"""
     ls_weighting: Literal["sigma", "pose"] = "sigma"
     """the least squares' weight per DoF (training, adaptation, the prior fit and RLS): sigma (each DoF's
     residual in units of its target scale, so z, roll and pitch count as much as x and y) or pose (the raw
@@ -106,18 +94,14 @@ class VAConfig(ConditioningConfig):
         super().__post_init__()
         if self.ls_weighting not in ("sigma", "pose"):
             raise ConfigError(f"ls_weighting must be 'sigma' or 'pose', got {self.ls_weighting!r}")
-        if self.adapt_ridge_rule not in ("fixed", "cv"):
-            raise ConfigError(f"adapt_ridge_rule must be 'fixed' or 'cv', got {self.adapt_ridge_rule!r}")
-        if isinstance(self.adapt_rollout_steps, bool) or not isinstance(self.adapt_rollout_steps, int) \
-                or self.adapt_rollout_steps < 0 or isinstance(self.adapt_rollout_horizon, bool) \
-                or not isinstance(self.adapt_rollout_horizon, int) or self.adapt_rollout_horizon < 1:
-            raise ConfigError("adapt_rollout_steps must be an integer >= 0 and adapt_rollout_horizon one >= 1, got "
-                              f"{self.adapt_rollout_steps!r} and {self.adapt_rollout_horizon!r}")
+        if not isinstance(self.adaptation, VAAdaptation):
+            raise ConfigError(f"adaptation must be a VAAdaptation, got {type(self.adaptation).__name__}",
+                              field="adaptation")
         if self.k < 1 or self.ridge < 0 or self.hidden_layers < 1 \
                 or (self.hidden is not None and self.hidden < 1) or self.example_batch_size < 1 \
-                or self.basis_norm_reg < 0 or (self.adapt_ridge is not None and self.adapt_ridge < 0):
+                or self.basis_norm_reg < 0:
             raise ConfigError(f"invalid VAConfig: need k, hidden, hidden_layers, example_batch_size >= 1, ridge, "
-                              f"adapt_ridge, basis_norm_reg >= 0; got {self}")
+                              f"basis_norm_reg >= 0; got {self}")
 
     @classmethod
     def preset(cls, name: str) -> "VAConfig":
@@ -132,8 +116,9 @@ class VAConfig(ConditioningConfig):
 
     @property
     def adaptation_ridge(self) -> float:
-        """lambda of test-time adaptation (VA* and RLS): ``adapt_ridge``, or the training ``ridge`` when None."""
-        return self.ridge if self.adapt_ridge is None else self.adapt_ridge
+        """lambda of test-time adaptation (VA*, RLS), the one place it is resolved: ``adaptation.ridge``, or the
+        training ``ridge`` when None."""
+        return self.ridge if self.adaptation.ridge is None else self.adaptation.ridge
 
     @property
     def hidden_dim(self) -> int:
@@ -264,8 +249,8 @@ class VA(nn.Module):
     @torch.no_grad()
     def adapt(self, examples: Transitions, batch_size: int | None = None) -> "AdaptedVA":
         """VA*: coefficients from ``examples`` ``(M, ·)`` (any M >= 1), or ``(P, M, ·)`` for P problems
-        at once (alpha ``(P, k)``), as an :class:`AdaptedVA`: the ridge solve (``adapt_ridge_rule``), then
-        ``adapt_rollout_steps`` iterations on the buffer's rollout MSE (``rollout_fit.py``).
+        at once (alpha ``(P, k)``), as an :class:`AdaptedVA`: the ridge solve (``adaptation.rule``), then
+        ``adaptation.rollout_steps`` iterations on the buffer's rollout MSE (``rollout_fit.py``).
 
         Raises ``NonFiniteDataError`` if an example field or a basis output on
         them is non-finite, ``DegenerateDataError`` for an empty buffer or a
@@ -277,8 +262,8 @@ class VA(nn.Module):
         examples = examples.to(self.delta_scale.device)
         if self.fixed_alpha is not None:
             return AdaptedVA(self, self.coefficients(examples, batch_size))  # trained, not fitted: finite
-        cfg = self.config
-        if examples.pose.dim() > 2 and (cfg.adapt_ridge_rule != "fixed" or cfg.adapt_rollout_steps):
+        settings = self.config.adaptation
+        if examples.pose.dim() > 2 and (settings.rule != "fixed" or settings.rollout_steps):
             parts = [self._adapt_one(examples.problem(p), batch_size) for p in range(examples.pose.shape[0])]
             return AdaptedVA(self, torch.stack([a for a, _ in parts]), info={"problems": [i for _, i in parts]})
         alpha, info = self._adapt_one(examples, batch_size)
@@ -287,23 +272,23 @@ class VA(nn.Module):
     def _adapt_one(self, examples: Transitions, batch_size: int | None) -> tuple[torch.Tensor, dict]:
         """alpha ``(..., k)`` of :meth:`adapt` for one problem ``(M, ·)`` (any leading shape with the fixed
         rule and no rollout steps) and what chose it."""
-        cfg = self.config
+        cfg, settings = self.config, self.config.adaptation
         info: dict = {}
-        if cfg.adapt_ridge_rule == "cv":
+        if settings.rule == "cv":
             alpha, info = self._cross_validated(examples, batch_size)
         else:
             products = self.inner_products(examples, batch_size)
             check_finite("basis inner products of the examples", products.gram)
             alpha = products.solve(cfg.adaptation_ridge, self.adaptation_centre())
         check_finite("coefficients (basis outputs on the examples are non-finite)", alpha)
-        if cfg.adapt_rollout_steps:
-            windows = RolloutWindows.of(examples, cfg.adapt_rollout_horizon, cfg.reads_history)
+        if settings.rollout_steps:
+            windows = RolloutWindows.of(examples, settings.rollout_horizon, cfg.reads_history)
             alpha, info["rollout"] = gauss_newton_alpha(self.pose_increments, alpha, windows,
-                                                        cfg.adapt_rollout_steps)
+                                                        settings.rollout_steps)
         return alpha, info
 
     def _cross_validated(self, examples: Transitions, batch_size: int | None) -> tuple[torch.Tensor, dict]:
-        """alpha ``(k,)`` with the ridge and centre of ``adapt_ridge_rule = "cv"`` (``least_squares.ridge_cv``
+        """alpha ``(k,)`` with the ridge and centre of ``adaptation.rule = "cv"`` (``least_squares.ridge_cv``
         over the buffer's transitions, six rows each) and the choice: ``ridge``, ``centre``, ``cv`` (per
         centre, the CV loss per lambda)."""
         cap = batch_size or self.config.example_batch_size
@@ -328,14 +313,13 @@ class VA(nn.Module):
         return self.basis_increments(pose, control, embedding, previous_pose, previous_controls) * self.delta_scale
 
     def adaptation_centre(self) -> torch.Tensor | None:
-        """Centre ``(k,)`` of the adaptation ridge: the prior coefficients with ``adapt_towards_prior``, else
-        None (zero, the paper's)."""
-        return self.alpha_prior if self.config.adapt_towards_prior else None
+        """Centre ``(k,)`` of the adaptation ridge: the prior coefficients with ``adaptation.centre = "prior"``,
+        else None (zero, the paper's)."""
+        return self.alpha_prior if self.config.adaptation.centre == "prior" else None
 
-    def with_adaptation(self, config: VAConfig) -> "VA":
-        """This model (weights shared, not copied) adapting per ``config``, which may differ from the model's
-        own config in the adaptation settings (``adapt_*``) only."""
-        return adapting_view(self, config)
+    def with_adaptation(self, adaptation: VAAdaptation) -> "VA":
+        """This model (weights shared, not copied) adapting per ``adaptation`` instead of its config's."""
+        return adapting_view(self, dataclasses.replace(self.config, adaptation=adaptation))
 
     @torch.no_grad()
     def fit_prior(self, sampler: TrajectorySampler, generator: torch.Generator, num_batches: int, num_worlds: int,

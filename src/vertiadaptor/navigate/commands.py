@@ -14,7 +14,7 @@ from ..commandline import Command, LongOptions
 from ..devices import resolve_precision, select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
-from ..evaluate.inputs import earlier_config, tuned_settings
+from ..evaluate.inputs import earlier_adaptation, tuned_settings
 from ..evaluate.labels import label_of, seed_of
 from ..models.checkpoint import load_run
 from ..models.rls import RLSConfig
@@ -133,8 +133,8 @@ def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> li
                   "sha256": run.meta.get("sha256")}
         if tuned is not None:
             label = f"{label}-tuned"
-            overrides, config = earlier_config(tuned, label, seed_of(run), cmd.tuned_from, model.config)
-            model = model.with_adaptation(config)
+            overrides, adaptation = earlier_adaptation(tuned, label, seed_of(run), cmd.tuned_from, model.config)
+            model = model.with_adaptation(adaptation)
             source = {**source, "label": label, "tuned": {"from": str(cmd.tuned_from), "overrides": overrides}}
         methods += [NavMethod(label + mode.suffix, model, mode, run=source, rls=cmd.rls) for mode in cmd.modes]
     if cmd.reference:
