@@ -46,7 +46,7 @@ def build(root: Path) -> Path:
     assert cli.main(["dataset", "split", str(data), "--test-fraction", "0.25", "--val-fraction", "0.25",
                      "--allow-missing-classes", "--json"]) == 0
     for method in METHODS:
-        extra = [] if method.startswith("va") else ["--adapt-steps", "3"]
+        extra = [] if method.startswith("va") else ["--adaptation.steps", "3"]
         assert cli.main(["train", "--method", method, "--data", str(data), "--out", str(root / method),
                          "--preset", "tiny", "--steps", "2", "--num-trajectories", "5", "--num-examples", "2",
                          "--no-progress", "--json", *extra]) == 0

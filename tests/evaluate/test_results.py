@@ -60,7 +60,7 @@ def test_metrics_against_numpy(recorded_dataset):
 def test_evaluate_writes_results_for_runs_and_the_reference(recorded_dataset, tmp_path, capsys):
     _split(recorded_dataset, capsys)
     runs = []
-    for method, seed, extra in (("va", 0, []), ("va", 1, []), ("node", 0, ["--adapt-steps", "3"])):
+    for method, seed, extra in (("va", 0, []), ("va", 1, []), ("node", 0, ["--adaptation.steps", "3"])):
         run = tmp_path / f"{method}{seed}"
         assert cli.main(["train", "--method", method, "--data", str(recorded_dataset.path), "--embeddings", "none",
                          "--out", str(run), "--preset", "tiny", "--steps", "2", "--seed", str(seed),

@@ -11,7 +11,7 @@ from vertiadaptor.errors import DegenerateDataError
 from vertiadaptor import cli
 from vertiadaptor.evaluate.streaming import STREAM_MODES, WindowPredictors, stream_predictors, streams
 from vertiadaptor.frames import compose_body_delta
-from vertiadaptor.models import VA, RLSConfig, VAConfig
+from vertiadaptor.models import VA, RLSConfig, VAAdaptation, VAConfig
 from vertiadaptor.models.losses import pose_error
 from vertiadaptor.models.normalization import estimate_stats
 
@@ -104,7 +104,7 @@ def test_degenerate_drives_are_user_errors(model):
     with pytest.raises(DegenerateDataError, match="longer drive"):
         stream_predictors(model, drive, 40, [40], period=10)
     torch.manual_seed(2)
-    flat = VA(VAConfig(k=8, hidden=16, embed_hidden=8, adapt_ridge=0.0), model.conditioning.stats())
+    flat = VA(VAConfig(k=8, hidden=16, embed_hidden=8, adaptation=VAAdaptation(ridge=0.0)), model.conditioning.stats())
     still = Transitions(*(t.expand(40, -1) for t in (torch.zeros(6), torch.zeros(2), torch.zeros(128),
                                                       torch.zeros(6), torch.zeros(6))))
     with pytest.raises(DegenerateDataError, match="more .*adaptation data or a larger ridge"):

@@ -12,8 +12,8 @@ from vertiadaptor.errors import InputError
 from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
 from vertiadaptor.models.metrics import accuracy
 from vertiadaptor.evaluate.protocol import QueryWindows
-from vertiadaptor.evaluate.tuning import grid_points, tune_adaptation, tuned_config
-from vertiadaptor.models import METHODS, Baseline, MAMLConfig, MLPConfig, NODEConfig
+from vertiadaptor.evaluate.tuning import grid_points, tune_adaptation, tuned_adaptation
+from vertiadaptor.models import METHODS, Baseline, FineTuneAdaptation, MAMLConfig, MLPConfig, NODEConfig
 from vertiadaptor.models.normalization import estimate_stats
 from vertiadaptor.models.tuning_grids import TUNED_GRIDS, SameAs
 
@@ -62,17 +62,18 @@ def _model(stats, config):
 
 
 def test_tune_adaptation_picks_the_lowest_mean_query_mse(stats, worlds):
-    model = _model(stats, NODEConfig(hidden=16, embed_hidden=8, adapt_window=5))
-    grid = {"adapt_lr": [1e-4, 3e-3], "adapt_steps": [0, 15], "adapt_tol": 0.0}
+    model = _model(stats, NODEConfig(hidden=16, embed_hidden=8, adaptation=FineTuneAdaptation(steps=500, window=5)))
+    grid = {"lr": [1e-4, 3e-3], "steps": [0, 15], "tol": 0.0}
     best, table = tune_adaptation(model, worlds, PROTOCOL, grid)
     brute = []  # a fresh model per point, built with the overridden config and the same weights
     for lr in (1e-4, 3e-3):
         for steps in (0, 15):
-            m = Baseline(dataclasses.replace(model.config, adapt_lr=lr, adapt_steps=steps, adapt_tol=0.0), stats)
+            settings = dataclasses.replace(model.config.adaptation, lr=lr, steps=steps, tol=0.0)
+            m = Baseline(dataclasses.replace(model.config, adaptation=settings), stats)
             m.load_state_dict(model.state_dict())
             mse = [accuracy(m.adapt(w.buffer(PROTOCOL.examples)), w.queries, PROTOCOL.horizon,
                             m.delta_scale)["mse"] for w in worlds]
-            brute.append(({"adapt_lr": lr, "adapt_steps": steps, "adapt_tol": 0.0}, float(np.mean(mse))))
+            brute.append(({"lr": lr, "steps": steps, "tol": 0.0}, float(np.mean(mse))))
     assert [r["overrides"] for r in table] == [p for p, _ in brute]
     assert [r["mse"] for r in table] == pytest.approx([v for _, v in brute], rel=1e-6)
     assert len({round(v, 12) for _, v in brute}) > 2  # the points differ: the choice means something
@@ -84,14 +85,14 @@ def test_tune_adaptation_picks_the_lowest_mean_query_mse(stats, worlds):
 
 def test_a_diverging_point_scores_inf_and_is_not_chosen(stats, worlds):
     model = _model(stats, MAMLConfig(hidden=16, embed_hidden=8, inner_steps=2))
-    best, table = tune_adaptation(model, worlds, PROTOCOL, {"adapt_lr": [1e4, 1e-3], "adapt_steps": 20})
-    assert math.isinf(table[0]["mse"]) and math.isfinite(table[1]["mse"]) and best["adapt_lr"] == 1e-3
+    best, table = tune_adaptation(model, worlds, PROTOCOL, {"lr": [1e4, 1e-3], "steps": 20})
+    assert math.isinf(table[0]["mse"]) and math.isfinite(table[1]["mse"]) and best["lr"] == 1e-3
 
 
 def test_the_tuned_maml_budget_is_its_inner_step_count(stats, worlds):
     model = _model(stats, MAMLConfig(hidden=16, embed_hidden=8, inner_steps=3))
     best, table = tune_adaptation(model, worlds, PROTOCOL, TUNED_GRIDS["maml"])
-    assert best["adapt_steps"] == 3 and all(r["overrides"]["adapt_steps"] == 3 for r in table)
+    assert best["steps"] == 3 and all(r["overrides"]["steps"] == 3 for r in table)
     assert all(r["steps_run"] == 3 for r in table) and len(table) == 3
 
 
@@ -103,21 +104,21 @@ def test_tuned_grids_are_valid_small_configs():
             points = grid_points(grid, config)
             assert 1 <= len(points) <= 12
             for point in points:
-                tuned = tuned_config(config, point)  # validated by __post_init__
-                assert type(tuned) is type(config) and tuned.hidden == config.hidden
-    assert tuned_config(MLPConfig(), grid_points(TUNED_GRIDS["mlp"], MLPConfig())[0]).adapt_solver == "ridge"
+                tuned = tuned_adaptation(config, point)  # validated by __post_init__
+                assert type(tuned) is type(config.adaptation)
+    assert tuned_adaptation(MLPConfig(), grid_points(TUNED_GRIDS["mlp"], MLPConfig())[0]).solver == "ridge"
     assert grid_points({"a": [1, 2], "b": "x", "c": SameAs("inner_steps")}, MAMLConfig(inner_steps=4)) == [
         {"a": 1, "b": "x", "c": 4}, {"a": 2, "b": "x", "c": 4}]
 
 
-def test_tuned_config_rejects_unknown_fields_and_bad_values():
-    with pytest.raises(InputError, match=r"overrides has unknown field\(s\) adapt_solver"):
-        tuned_config(NODEConfig(), {"adapt_solver": "ridge"})  # the MLP's option only
-    with pytest.raises(InputError, match="overrides: "):
-        tuned_config(NODEConfig(), {"adapt_holdout": 1.5})
-    with pytest.raises(InputError, match="overrides.adapt_steps must be an integer, got 1.5"):
-        tuned_config(NODEConfig(), {"adapt_steps": 1.5})
-    assert tuned_config(NODEConfig(), {"adapt_lr": 1e-4}) == dataclasses.replace(NODEConfig(), adapt_lr=1e-4)
+def test_tuned_adaptation_rejects_unknown_fields_and_bad_values():
+    with pytest.raises(InputError, match=r"overrides has unknown field\(s\) solver \(not a FineTuneAdaptation\)"):
+        tuned_adaptation(NODEConfig(), {"solver": "ridge"})  # the MLP's option only
+    with pytest.raises(InputError, match="overrides: adaptation.holdout must be"):
+        tuned_adaptation(NODEConfig(), {"holdout": 1.5})
+    with pytest.raises(InputError, match="overrides.steps must be an integer, got 1.5"):
+        tuned_adaptation(NODEConfig(), {"steps": 1.5})
+    assert tuned_adaptation(NODEConfig(), {"lr": 1e-4}) == FineTuneAdaptation(lr=1e-4, steps=500)
 
 
 def test_tune_on_recorded_eval_worlds(recorded_dataset):

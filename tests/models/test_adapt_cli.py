@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -17,6 +16,7 @@ from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
 from vertiadaptor.files import read_tensors
 from vertiadaptor.models import api
+from vertiadaptor.models.adaptation_config import VAAdaptation
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -49,7 +49,8 @@ def test_adapt_on_the_buffer_equals_evaluations_adaptation(tiny_runs, method, tm
     assert meta["run"]["path"] == str(tiny_runs / method) and meta["data"] == str(store.path)
     assert meta["episode"] == episode and meta["window"] == {"start_step": 0, "steps": 25, "seconds": 2.5}
     assert meta["adapt_wall_s"] > 0 and (meta["adaptation"]["adaptation_ridge"] == run.model.config.adaptation_ridge
-                                         if method == "va" else meta["adaptation"]["adapt_steps"] == 3)
+                                         if method == "va" else meta["adaptation"]["steps"] == 3)
+    assert "ridge" not in meta["adaptation"]  # VA's adapted ridge under its own name only
 
 
 def test_adapt_errors_are_one_line_naming_the_file(tiny_runs, tmp_path, capsys):
@@ -78,26 +79,29 @@ def test_adapt_errors_are_one_line_naming_the_file(tiny_runs, tmp_path, capsys):
 
 
 def test_adapt_takes_tuned_settings_or_a_ridge(tiny_runs, tmp_path, capsys):
+    """--tuned-from reads a results file's tuned settings, named as now or flat as before they were one field."""
     data = tiny_runs / "data.zarr"
     episode = sorted(DatasetStore(data).episode_attrs())[0]
     base = ["adapt", "--run", str(tiny_runs / "va"), "--data", str(data), "--episode", episode, "--seconds", "2.5",
             "--json"]
-    results = tmp_path / "results.json"
-    results.write_text(json.dumps({"tuning": {"va-tuned": {"0": {"overrides": {"adapt_ridge": 3.0,
-                                                                               "adapt_towards_prior": True}}}}}))
+    results, flat = tmp_path / "results.json", tmp_path / "flat-results.json"
+    results.write_text(json.dumps({"tuning": {"va-tuned": {"0": {"overrides": {"ridge": 3.0, "centre": "prior"}}}}}))
+    flat.write_text(json.dumps({"tuning": {"va-tuned": {"0": {"overrides": {"adapt_ridge": 3.0,
+                                                                            "adapt_towards_prior": True}}}}}))
     run = api.load(tiny_runs / "va")
     examples, _ = api.episode_examples(run, data, episode, seconds=2.5)
-    for flags, settings in ((["--tuned-from", str(results)], {"adapt_ridge": 3.0, "adapt_towards_prior": True}),
-                            (["--ridge", "10"], {"adapt_ridge": 10.0}),
-                            (["--tuned-from", str(results), "--ridge", "10"],
-                             {"adapt_ridge": 10.0, "adapt_towards_prior": True})):
-        out = tmp_path / "-".join(flags[::2]).strip("-")
+    for i, (flags, settings) in enumerate(((["--tuned-from", str(results)], {"ridge": 3.0, "centre": "prior"}),
+                                           (["--tuned-from", str(flat)], {"ridge": 3.0, "centre": "prior"}),
+                                           (["--ridge", "10"], {"ridge": 10.0}),
+                                           (["--tuned-from", str(results), "--ridge", "10"],
+                                            {"ridge": 10.0, "centre": "prior"}))):
+        out = tmp_path / f"adapted-{i}"
         assert cli.main([*base, *flags, "--out", str(out)]) == 0
         summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
         meta = json.loads((out / api.ADAPTED_META).read_text())
-        assert summary["adaptation"] == meta["adaptation"] and meta["adaptation"]["adaptation_ridge"] == settings["adapt_ridge"]
-        assert meta["adaptation"]["adapt_towards_prior"] == settings.get("adapt_towards_prior", False)
-        want = run.model.with_adaptation(dataclasses.replace(run.model.config, **settings)).adapt(examples)
+        assert summary["adaptation"] == meta["adaptation"] and meta["adaptation"]["adaptation_ridge"] == settings["ridge"]
+        assert meta["adaptation"]["centre"] == settings.get("centre", "zero")
+        want = run.model.with_adaptation(VAAdaptation(**settings)).adapt(examples)
         assert torch.equal(read_tensors(out / api.ADAPTED_WEIGHTS)["alpha"], want.adapted_state()["alpha"])
     for args, message in ((["--run", str(tiny_runs / "mlp"), "--ridge", "1"], "--ridge sets VA's least-squares ridge"),
                           (["--run", str(tiny_runs / "node"), "--tuned-from", str(results)],

@@ -14,7 +14,9 @@ from vertiadaptor.errors import ConfigError
 from vertiadaptor.models import METHODS as REGISTRY
 from vertiadaptor.models import RolloutProtocol, TrainConfig, evaluate, load_model, save_model
 from vertiadaptor.models.baseline import Baseline
+from vertiadaptor.models.adaptation_config import FineTuneAdaptation, MLPAdaptation, VAAdaptation
 from vertiadaptor.models.baseline_config import MAMLConfig, MLPConfig, NODEConfig
+from vertiadaptor.models.predictor import adapting_view
 from vertiadaptor.models.least_squares import ridge_cv, ridge_solve
 from vertiadaptor.models.losses import query_windows, rollout_errors, weighted_loss
 from vertiadaptor.models.tuning_grids import RIDGE_LAMBDAS
@@ -22,10 +24,13 @@ from vertiadaptor.models.tuning_grids import RIDGE_LAMBDAS
 METHODS = ("mlp", "node", "maml")
 
 
-def _model(stats, method, **kw):
+def _model(stats, method, **adaptation):
+    """A small baseline of ``method``, its adaptation settings the defaults but ``adaptation``."""
     torch.manual_seed(2)
+    config = REGISTRY[method].config
     extra = {"inner_steps": 2} if method == "maml" else {}
-    return Baseline(REGISTRY[method].config(hidden=16, embed_hidden=8, **extra, **kw), stats)
+    settings = dataclasses.replace(config().adaptation, **adaptation)
+    return Baseline(config(hidden=16, embed_hidden=8, adaptation=settings, **extra), stats)
 
 
 def _cfg():
@@ -60,7 +65,7 @@ def test_training_reduces_the_loss_on_a_fixed_batch(stats, batch, method):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_adaptation_reduces_the_example_loss_and_stops_early(stats, batch, method):
-    model = _model(stats, method, adapt_steps=5000, adapt_window=20, adapt_tol=1e-2)
+    model = _model(stats, method, steps=5000, window=20, tol=1e-2)
     ex = _world(batch, 1)
     before = {n: p.detach().clone() for n, p in model.state_dict().items()}
     pred = model.adapt(ex)
@@ -88,7 +93,7 @@ def test_first_order_maml_gradient_is_the_query_gradient_at_the_fast_weights(sta
     REGISTRY["maml"].objective(model, cfg).loss(world, torch.Generator().manual_seed(3)).backward()
     got = {n: p.grad.clone() for n, p in model.named_parameters()}
     fast = copy.deepcopy(model)
-    inner = torch.optim.SGD(fast.parameters(), lr=model.config.adapt_lr)
+    inner = torch.optim.SGD(fast.parameters(), lr=model.config.adaptation.lr)
     ex = _world(world.select(slice(0, cfg.num_examples)), 0)
     for _ in range(model.config.inner_steps):
         inner.zero_grad()
@@ -103,7 +108,7 @@ def test_first_order_maml_gradient_is_the_query_gradient_at_the_fast_weights(sta
 
 
 def test_mlp_fine_tuning_changes_only_the_last_layer(stats, batch):
-    model = _model(stats, "mlp", adapt_steps=30)
+    model = _model(stats, "mlp", steps=30)
     pred = model.adapt(_world(batch))
     n_last = model.net.num_layers - 1  # 4 hidden layers: 5 linear layers
     last = {f"net.weights.{n_last}", f"net.biases.{n_last}"}
@@ -144,7 +149,7 @@ def test_node_is_rk4_of_its_network(stats, batch):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_checkpoint_round_trip_gives_identical_predictions(stats, batch, method, tmp_path):
-    model = _model(stats, method, adapt_steps=20)
+    model = _model(stats, method, steps=20)
     save_model(model, tmp_path, step=3)
     loaded = load_model(tmp_path)
     assert type(loaded) is Baseline and loaded.config == model.config
@@ -196,7 +201,7 @@ def test_evaluate_gives_vas_numbers_unchanged(small_model, splits):
 
 
 def test_evaluate_a_baseline(stats, splits):
-    model = _model(stats, "node", adapt_steps=30)
+    model = _model(stats, "node", steps=30)
     res = evaluate(model, splits[1], _protocol())
     assert res["adapt_steps"] == 30 and res["adapt_s"] > 0
     assert res["loss"] < res["loss_prior"]  # fine-tuning on the examples helps the untrained network
@@ -205,8 +210,8 @@ def test_evaluate_a_baseline(stats, splits):
 def test_presets_keep_the_paper_budgets():
     for config, n in ((MLPConfig, 40_000), (MAMLConfig, 20_000), (NODEConfig, 500)):
         paper = config.preset("paper")
-        assert paper.adapt_steps == config().adapt_steps == n and paper.hidden == 313
-        assert config.preset("demo").hidden == 221 and config.preset("tiny").adapt_steps < n
+        assert paper.adaptation.steps == config().adaptation.steps == n and paper.hidden == 313
+        assert config.preset("demo").hidden == 221 and config.preset("tiny").adaptation.steps < n
     assert MAMLConfig.preset("tiny").inner_steps == 2 and TrainConfig.preset("paper").steps == 1000
 
 
@@ -215,7 +220,7 @@ def test_cli_train_node_and_evaluate(recorded_dataset, tmp_path, capsys):
               "--allow-missing-classes"])
     run = tmp_path / "run"
     assert cli.main(["train", "--method", "node", "--data", str(recorded_dataset.path), "--embeddings", "none",
-                     "--out", str(run), "--preset", "tiny", "--steps", "2", "--adapt-steps", "5",
+                     "--out", str(run), "--preset", "tiny", "--steps", "2", "--adaptation.steps", "5",
                      "--num-trajectories", "5", "--num-examples", "2", "--no-progress", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["method"] == "node" and result["steps"] == 2
@@ -232,7 +237,7 @@ def test_cli_train_node_and_evaluate(recorded_dataset, tmp_path, capsys):
 def test_cli_train_other_baselines(method, tmp_path, capsys):
     out = tmp_path / method
     assert cli.main(["train", "--method", method, "--data", "synthetic:8,4", "--out", str(out), "--preset", "tiny",
-                     "--steps", "2", "--adapt-steps", "5", "--no-progress", "--json"]) == 0
+                     "--steps", "2", "--adaptation.steps", "5", "--no-progress", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["method"] == method and result["val"]["adapt_steps"] == 5
     assert isinstance(load_model(out), Baseline)
@@ -262,17 +267,22 @@ def _heldout_loss_by_hand(model, held, horizon):
 
 
 def test_new_adaptation_options_are_validated():
-    for bad in ({"adapt_holdout": 1.0}, {"adapt_holdout": -0.1}, {"adapt_holdout_horizon": 0},
-                {"adapt_patience": 0}, {"adapt_pull": -1.0}, {"adapt_pull": float("inf")}):
-        for config in (MLPConfig, NODEConfig, MAMLConfig):
-            with pytest.raises(ConfigError):
-                config(**bad)
-    with pytest.raises(ConfigError):
-        MLPConfig(adapt_solver="sgd")
+    for bad in ({"holdout": 1.0}, {"holdout": -0.1}, {"holdout_horizon": 0}, {"patience": 0}, {"pull": -1.0},
+                {"pull": float("inf")}, {"lr": 0.0}, {"window": 0}, {"steps": -1}, {"steps": 1.5}):
+        for adaptation in (FineTuneAdaptation, MLPAdaptation):
+            with pytest.raises(ConfigError, match=f"adaptation.{next(iter(bad))} must be") as caught:
+                adaptation(**bad)
+            assert caught.value.field == f"adaptation.{next(iter(bad))}"
+    with pytest.raises(ConfigError, match="adaptation.solver"):
+        MLPAdaptation(solver="sgd")
+    with pytest.raises(ConfigError, match="adaptation of a NODEConfig must be a FineTuneAdaptation"):
+        NODEConfig(adaptation=MLPAdaptation())  # the closed-form last layer is the MLP's only
+    with pytest.raises(ConfigError, match="adaptation of a MLPConfig must be a MLPAdaptation"):
+        MLPConfig(adaptation=FineTuneAdaptation())
     for config in (MLPConfig, NODEConfig, MAMLConfig):  # defaults: the paper's adaptation, nothing held out
-        c = config()
-        assert (c.adapt_holdout, c.adapt_pull, c.adapt_freeze_conditioning) == (0.0, 0.0, False)
-    assert MLPConfig().adapt_solver == "adam"
+        c = config().adaptation
+        assert (c.holdout, c.pull, c.freeze_conditioning) == (0.0, 0.0, False)
+    assert MLPConfig().adaptation.solver == "adam"
 
 
 def test_ridge_solve_is_the_augmented_least_squares():
@@ -312,7 +322,7 @@ def test_ridge_solve_is_the_augmented_least_squares():
 
 
 def test_ridge_last_layer_adaptation(stats, family):
-    model = _model(stats, "mlp", adapt_solver="ridge")
+    model = _model(stats, "mlp", solver="ridge")
     ex = _trajectory(family, 40, 60)
     pred = model.adapt(ex)
     assert pred.adapt_steps == 0 and pred.steps_run == 0 and pred.fit.ridge_lambda in RIDGE_LAMBDAS
@@ -337,8 +347,8 @@ def test_ridge_last_layer_adaptation(stats, family):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_holdout_from_another_world_never_returns_worse_than_the_prior(stats, family, method):
-    model = _model(stats, method, adapt_holdout=0.2, adapt_holdout_horizon=4, adapt_lr=5e-3, adapt_steps=200,
-                   adapt_window=10, adapt_patience=2)
+    model = _model(stats, method, holdout=0.2, holdout_horizon=4, lr=5e-3, steps=200,
+                   window=10, patience=2)
     held = _trajectory(family, 45, 10, seed=1)  # the last 20 % of the buffer: another world
     ex = _cat(_trajectory(family, 40, 40), held)
     pred = model.adapt(ex)
@@ -361,17 +371,17 @@ def _driven_by(model, drive):
 @pytest.mark.parametrize("method", METHODS)
 def test_holdout_keeps_the_prior_where_it_is_exact(stats, family, method):
     """Held-out transitions that the prior predicts exactly: any adapted weights are worse there."""
-    model = _model(stats, method, adapt_holdout=0.25, adapt_lr=3e-3, adapt_steps=60, adapt_window=10)
+    model = _model(stats, method, holdout=0.25, lr=3e-3, steps=60, window=10)
     buffer = _cat(_trajectory(family, 41, 30), _driven_by(model, _trajectory(family, 40, 10, seed=2)))
     pred = model.adapt(buffer)
     assert pred.holdout_losses[0] < 1e-8 and all(h > 1e-6 for h in pred.holdout_losses[1:])
     assert pred.steps_run > 0 and pred.adapt_steps == 0
     for n, p in model.state_dict().items():
         assert torch.equal(pred.model.state_dict()[n], p), n
-    no_holdout = model.with_adaptation(dataclasses.replace(model.config, adapt_holdout=0.0)).adapt(buffer)
+    no_holdout = model.with_adaptation(dataclasses.replace(model.config.adaptation, holdout=0.0)).adapt(buffer)
     assert no_holdout.adapt_steps > 0  # without the holdout the same buffer changes the weights
     if method == "mlp":  # the ridge layer is rejected the same way
-        ridge = model.with_adaptation(dataclasses.replace(model.config, adapt_solver="ridge")).adapt(buffer)
+        ridge = model.with_adaptation(dataclasses.replace(model.config.adaptation, solver="ridge")).adapt(buffer)
         assert ridge.holdout_losses[0] < 1e-8 < ridge.holdout_losses[1]
         assert torch.equal(ridge.model.last_layer()[0], model.last_layer()[0])
 
@@ -382,8 +392,8 @@ def _max_change(a, b, prefix="net."):
 
 def test_a_strong_pull_keeps_the_pretrained_weights(stats, family):
     ex = _trajectory(family, 40, 40)
-    free = _model(stats, "node", adapt_lr=1e-3, adapt_steps=40, adapt_tol=0.0)
-    pulled = _model(stats, "node", adapt_lr=1e-3, adapt_steps=40, adapt_tol=0.0, adapt_pull=1e6)
+    free = _model(stats, "node", lr=1e-3, steps=40, tol=0.0)
+    pulled = _model(stats, "node", lr=1e-3, steps=40, tol=0.0, pull=1e6)
     w0 = free.state_dict()
     moved = _max_change(free.adapt(ex).model.state_dict(), w0)
     kept = _max_change(pulled.adapt(ex).model.state_dict(), w0)
@@ -393,7 +403,7 @@ def test_a_strong_pull_keeps_the_pretrained_weights(stats, family):
 def test_frozen_conditioning_is_not_adapted(stats, family):
     ex = _trajectory(family, 40, 40)
     for freeze in (True, False):
-        model = _model(stats, "node", adapt_steps=10, adapt_freeze_conditioning=freeze)
+        model = _model(stats, "node", steps=10, freeze_conditioning=freeze)
         before = model.state_dict()
         after = model.adapt(ex).model.state_dict()
         cond = [n for n in before if n.startswith("conditioning.") and "encoder" in n]
@@ -403,10 +413,12 @@ def test_frozen_conditioning_is_not_adapted(stats, family):
 
 def test_maml_adapts_with_its_inner_step_count(stats, family):
     model = _model(stats, "maml")
-    tuned = model.with_adaptation(dataclasses.replace(model.config, adapt_steps=model.config.inner_steps,
-                                                      adapt_holdout=0.2))
-    assert tuned.net is model.net and tuned.config.adapt_steps == 2 and model.config.adapt_steps == 20_000
+    tuned = model.with_adaptation(dataclasses.replace(model.config.adaptation, steps=model.config.inner_steps,
+                                                      holdout=0.2))
+    assert tuned.net is model.net and tuned.config.adaptation.steps == 2 and model.config.adaptation.steps == 20_000
     pred = tuned.adapt(_trajectory(family, 40, 40))
     assert pred.steps_run == 2 and pred.holdout_steps == [0, 2] and pred.adapt_steps in (0, 2)
     with pytest.raises(ConfigError):
-        model.with_adaptation(dataclasses.replace(model.config, hidden=8))
+        adapting_view(model, dataclasses.replace(model.config, hidden=8))
+    with pytest.raises(ConfigError):
+        model.with_adaptation(VAAdaptation())

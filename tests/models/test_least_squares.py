@@ -7,9 +7,10 @@ import torch
 
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.dataset import NonFiniteDataError, Transitions
-from vertiadaptor.models import VA, VAConfig
+from vertiadaptor.models import VA, FineTuneAdaptation, VAAdaptation, VAConfig
 from vertiadaptor.errors import ConfigError, DegenerateDataError, VertiAdaptorError
 from vertiadaptor.models.least_squares import GramAccumulator, ridge_coefficients, solve_ridge, solve_ridge_columns
+from vertiadaptor.models.predictor import adapting_view
 
 
 def _problem(M=37, k=5, D=6, seed=0, lead=()):
@@ -222,16 +223,33 @@ def test_va_adapting_towards_its_prior_shares_weights_and_tends_to_the_prior(sma
     with torch.no_grad():
         small_model.alpha_prior.copy_(torch.linspace(0.1, 0.9, small_model.config.k))
     paper = small_model.adapt(ex).alpha
-    same = small_model.with_adaptation(dataclasses.replace(small_model.config, adapt_ridge=None))
+    same = small_model.with_adaptation(VAAdaptation(ridge=None))
     torch.testing.assert_close(same.adapt(ex).alpha, paper)
     assert same.basis is small_model.basis and same.alpha_prior is small_model.alpha_prior
-    strong = small_model.with_adaptation(dataclasses.replace(small_model.config, adapt_towards_prior=True,
-                                                             adapt_ridge=1e8))
+    strong = small_model.with_adaptation(VAAdaptation(centre="prior", ridge=1e8))
     torch.testing.assert_close(strong.adapt(ex).alpha, small_model.alpha_prior, atol=1e-5, rtol=0)
-    weak = small_model.with_adaptation(dataclasses.replace(small_model.config, adapt_towards_prior=True))
+    weak = small_model.with_adaptation(VAAdaptation(centre="prior"))
     torch.testing.assert_close(weak.adapt(ex).alpha, paper, atol=5e-2, rtol=0)  # lambda 1e-3: barely pulled
-    with pytest.raises(ConfigError):
-        small_model.with_adaptation(dataclasses.replace(small_model.config, k=small_model.config.k + 1))
+    assert strong.config == dataclasses.replace(small_model.config, adaptation=VAAdaptation(centre="prior", ridge=1e8))
+
+
+def test_with_adaptation_changes_the_adaptation_field_only(small_model):
+    with pytest.raises(ConfigError, match="adaptation settings only, not k"):
+        adapting_view(small_model, dataclasses.replace(small_model.config, k=small_model.config.k + 1))
+    with pytest.raises(ConfigError, match="adaptation must be a VAAdaptation, got FineTuneAdaptation"):
+        small_model.with_adaptation(FineTuneAdaptation())
+    assert small_model.config.adaptation == VAAdaptation()  # the model itself is unchanged
+
+
+def test_the_adaptation_ridge_is_the_training_ridge_unless_set():
+    assert VAConfig(ridge=0.25).adaptation_ridge == 0.25
+    assert VAConfig(ridge=0.25, adaptation=VAAdaptation(ridge=4.0)).adaptation_ridge == 4.0
+    assert VAConfig(ridge=0.25, adaptation=VAAdaptation(ridge=0.0)).adaptation_ridge == 0.0
+    for bad, field in (({"ridge": -1.0}, "adaptation.ridge"), ({"ridge": float("nan")}, "adaptation.ridge"),
+                       ({"centre": "one"}, "adaptation.centre"), ({"rule": "gcv"}, "adaptation.rule")):
+        with pytest.raises(ConfigError, match=field) as caught:
+            VAAdaptation(**bad)
+        assert caught.value.field == field
 
 
 def test_a_degenerate_gram_is_a_user_error_naming_the_cause_and_the_remedy(stats, batch):
@@ -239,10 +257,10 @@ def test_a_degenerate_gram_is_a_user_error_naming_the_cause_and_the_remedy(stats
     (a VertiAdaptorError, so the CLI prints one ``error:`` line), never a NaN or a bare ValueError."""
     assert issubclass(DegenerateDataError, VertiAdaptorError) and not issubclass(DegenerateDataError, ValueError)
     torch.manual_seed(0)
-    model = VA(VAConfig(k=8, hidden=16, embed_hidden=8, adapt_ridge=0.0), stats)
+    model = VA(VAConfig(k=8, hidden=16, embed_hidden=8, adaptation=VAAdaptation(ridge=0.0)), stats)
     one = batch.transitions().slice(slice(0, 1))
     same = Transitions(*(t[0].expand(40, -1) for t in (one.pose, one.control, one.embedding, one.next_pose)))
-    assert torch.isfinite(model.with_adaptation(VAConfig(k=8, hidden=16, embed_hidden=8)).adapt(same).alpha).all()
+    assert torch.isfinite(model.with_adaptation(VAAdaptation()).adapt(same).alpha).all()
     zero = model
     with pytest.raises(DegenerateDataError, match="singular.*more.*adaptation data or a larger ridge"):
         zero.adapt(same)

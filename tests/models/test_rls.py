@@ -8,7 +8,7 @@ import torch
 
 from vertiadaptor.dataset import Transitions
 from vertiadaptor.errors import ConfigError
-from vertiadaptor.models import VA, AdaptedVA, Predictor, VAConfig
+from vertiadaptor.models import VA, AdaptedVA, Predictor, VAAdaptation, VAConfig
 from vertiadaptor.models.rls import RecursiveLeastSquares, RLSAdapter, RLSConfig
 
 F64 = torch.float64
@@ -233,8 +233,7 @@ def test_rls_starts_from_the_tuned_ridge_and_centre(stats, drive, towards_prior)
     lam = 0.37
     torch.manual_seed(3)
     model = VA(VAConfig(k=6, hidden=16, embed_hidden=16), stats)
-    tuned = model.with_adaptation(VAConfig(k=6, hidden=16, embed_hidden=16, adapt_ridge=lam,
-                                            adapt_towards_prior=towards_prior))
+    tuned = model.with_adaptation(VAAdaptation(ridge=lam, centre="prior" if towards_prior else "zero"))
     with torch.no_grad():
         tuned.alpha_prior.copy_(torch.linspace(0.5, -0.25, 6))
     A = Transitions(*(t[1, :60] for t in (drive.pose, drive.control, drive.embedding, drive.next_pose)))
@@ -257,11 +256,22 @@ def test_rls_starts_from_the_tuned_ridge_and_centre(stats, drive, towards_prior)
 
 def test_rls_from_the_prior_uses_the_tuned_ridge(model6):
     lam = 0.25
-    tuned = model6.with_adaptation(VAConfig(k=6, hidden=16, embed_hidden=16, adapt_ridge=lam))
+    tuned = model6.with_adaptation(VAAdaptation(ridge=lam))
     cfg = RLSConfig(forgetting=1.0, prior_samples=10)
     adapter = RLSAdapter(tuned, cfg)
     k = 6
     torch.testing.assert_close(adapter.rls.covariance, torch.eye(k, dtype=F64) / (10 * lam))
+
+
+@pytest.mark.parametrize("ridge,forgetting", [(None, 0.99), (0.3, 1.0)])
+def test_rls_prior_information_is_n0_times_the_adaptation_ridge(model6, ridge, forgetting):
+    """The prior's information is n_0 lambda I (closed form) for lambda the model's adaptation ridge, the
+    mean-form one of the batch solve (None: the training ridge, 1e-3), n_0 = 1 / (1 - f), or 281 at f = 1."""
+    view = model6.with_adaptation(VAAdaptation(ridge=ridge))
+    lam = model6.config.ridge if ridge is None else ridge
+    n0 = 281 if forgetting == 1.0 else 1 / (1 - forgetting)
+    adapter = RLSAdapter(view, RLSConfig(forgetting=forgetting))
+    np.testing.assert_allclose(adapter.rls.information[0], n0 * lam * np.eye(6), rtol=1e-12, atol=0)
 
 
 def test_update_equals_the_forgetting_weighted_batch_solve_to_1e_10():

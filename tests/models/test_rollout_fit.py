@@ -10,12 +10,14 @@ import scipy.optimize
 import torch
 
 from vertiadaptor.dataset.contract import Transitions
+from vertiadaptor.errors import ConfigError
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.models.ceiling import rollout_mse
 from vertiadaptor.models.least_squares import ridge_solve
 from vertiadaptor.models.losses import pose_error
 from vertiadaptor.models.rollout_fit import RolloutWindows, gauss_newton_alpha, linearise
 from vertiadaptor.models.tuning_grids import RIDGE_LAMBDAS
+from vertiadaptor.models.adaptation_config import VAAdaptation
 from vertiadaptor.models.va import VA, VAConfig
 
 
@@ -94,7 +96,7 @@ def test_va_rollout_steps_lower_the_buffers_rollout_mse_and_never_raise_it():
     model = VA(VAConfig.preset("tiny")).eval()
     drive = _drive(48)
     one_step = model.adapt(drive)
-    fitted = model.with_adaptation(dataclasses.replace(model.config, adapt_rollout_steps=3)).adapt(drive)
+    fitted = model.with_adaptation(VAAdaptation(rollout_steps=3)).adapt(drive)
     windows = RolloutWindows.of(drive, 8, False)
     queries = type("Q", (), {"pose": windows.pose, "control": windows.control, "embedding": windows.embedding,
                              "previous_pose": None, "previous_controls": None})
@@ -104,14 +106,15 @@ def test_va_rollout_steps_lower_the_buffers_rollout_mse_and_never_raise_it():
     assert after == pytest.approx(info["mse"], rel=1e-4) and after <= before
     assert fitted.adapt_steps == info["rollouts"] - 1 == 3
     # velocity-aware: the windows start from the logged previous pose
-    vel = VA(dataclasses.replace(VAConfig.preset("tiny"), motion_input=True, adapt_rollout_steps=2)).eval()
+    vel = VA(dataclasses.replace(VAConfig.preset("tiny"), motion_input=True,
+                                 adaptation=VAAdaptation(rollout_steps=2))).eval()
     out = vel.adapt(drive)
     assert out.info["rollout"]["mse"] <= out.info["rollout"]["start_mse"]
 
 
 def test_cv_rule_picks_the_lambda_and_centre_a_hand_written_cross_validation_picks():
     torch.manual_seed(0)
-    config = dataclasses.replace(VAConfig.preset("tiny"), adapt_ridge_rule="cv")
+    config = dataclasses.replace(VAConfig.preset("tiny"), adaptation=VAAdaptation(rule="cv"))
     model = VA(config).double().eval()
     model.alpha_prior.copy_(0.2 * torch.randn(config.k, dtype=torch.float64))
     drive = _drive(50)
@@ -149,7 +152,7 @@ def test_cv_rule_picks_the_lambda_and_centre_a_hand_written_cross_validation_pic
 
 def test_per_problem_adaptation_equals_one_problem_at_a_time():
     torch.manual_seed(0)
-    config = dataclasses.replace(VAConfig.preset("tiny"), adapt_ridge_rule="cv", adapt_rollout_steps=1)
+    config = dataclasses.replace(VAConfig.preset("tiny"), adaptation=VAAdaptation(rule="cv", rollout_steps=1))
     model = VA(config).eval()
     a, b = _drive(24, seed=1), _drive(24, seed=2)
     both = Transitions(*(torch.stack([getattr(a, f), getattr(b, f)])
@@ -159,7 +162,7 @@ def test_per_problem_adaptation_equals_one_problem_at_a_time():
 
 
 def test_config_refuses_bad_rollout_settings():
-    for bad in ({"adapt_rollout_steps": -1}, {"adapt_rollout_steps": 1.5}, {"adapt_rollout_steps": True},
-                {"adapt_rollout_horizon": 0}, {"adapt_ridge_rule": "gcv"}):
-        with pytest.raises(Exception, match="adapt_r"):
-            VAConfig(**bad)
+    for bad in ({"rollout_steps": -1}, {"rollout_steps": 1.5}, {"rollout_steps": True}, {"rollout_horizon": 0},
+                {"rule": "gcv"}):
+        with pytest.raises(ConfigError, match=f"adaptation.{next(iter(bad))} must be"):
+            VAAdaptation(**bad)

@@ -25,6 +25,7 @@ from vertiadaptor.models import (
     VAConfig,
     load_model,
 )
+from vertiadaptor.models.adaptation_config import FineTuneAdaptation, MLPAdaptation
 from vertiadaptor.models.baseline import RolloutObjective
 from vertiadaptor.models.checkpoint import load_run, read_model_json, save_model
 from vertiadaptor.models.holdout import holdout_loss
@@ -244,7 +245,8 @@ def test_cli_train_va_vel(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------- node-vel
-NODE_SMALL = dict(hidden=24, embed_hidden=8, use_elevation=False, use_semantic=False, adapt_steps=10, adapt_window=5)
+NODE_SMALL = dict(hidden=24, embed_hidden=8, use_elevation=False, use_semantic=False,
+                  adaptation=FineTuneAdaptation(steps=10, window=5))
 
 
 def _node_models(stats, seed=0):
@@ -323,7 +325,8 @@ def test_online_adapters_keep_the_pose_before_each_transition(lag):
 
 
 # ---------------------------------------------------------------------- mlp-vel, maml-vel
-MLP_SMALL = dict(hidden=24, embed_hidden=8, use_elevation=False, use_semantic=False, adapt_steps=10, adapt_window=5)
+MLP_SMALL = dict(hidden=24, embed_hidden=8, use_elevation=False, use_semantic=False)
+MLP_ADAPTATION = dict(steps=10, window=5)
 
 
 def _train_rollout(model, objective, sampler, steps):
@@ -352,7 +355,8 @@ def test_mlp_vel_recovers_the_speed_lag_where_mlp_cannot(lag):
     errors = []
     for motion in (False, True):
         torch.manual_seed(0)
-        model = Baseline(MLPConfig(**MLP_SMALL, motion_input=motion), stats)
+        model = Baseline(MLPConfig(**MLP_SMALL, motion_input=motion, adaptation=MLPAdaptation(**MLP_ADAPTATION)),
+                         stats)
         errors.append(_train_rollout(model, RolloutObjective, sampler, 150))
     (err, variance), (err_vel, _) = errors
     assert err > 0.5 * variance and err_vel < 0.1 * err, (err, err_vel)
@@ -364,7 +368,8 @@ def test_maml_vel_objective_is_first_order_maml_with_the_previous_poses(lag):
     sampler, stats = lag
     batch = sampler.sample(2, 4, 6, torch.Generator().manual_seed(4))
     torch.manual_seed(0)
-    model = Baseline(MAMLConfig(**MLP_SMALL, motion_input=True, inner_steps=2), stats)
+    model = Baseline(MAMLConfig(**MLP_SMALL, motion_input=True, inner_steps=2,
+                                adaptation=FineTuneAdaptation(**MLP_ADAPTATION)), stats)
     cfg = dataclasses.replace(TrainConfig.preset("tiny"), num_examples=2, horizon=6, trajectory_length=6,
                               rollouts_per_query=1)
     loss = MAMLObjective(model, cfg).loss(batch, torch.Generator().manual_seed(0))
@@ -376,7 +381,7 @@ def test_maml_vel_objective_is_first_order_maml_with_the_previous_poses(lag):
             y = model.conditioning.normalized_targets(ex.pose, ex.next_pose)
             pred = torch.func.functional_call(model, fast, (ex.pose, ex.control, ex.embedding, ex.previous_pose))
             grads = torch.autograd.grad((pred - y).pow(2).sum(-1).mean(), list(fast.values()))
-            fast = {n: (p - model.config.adapt_lr * g).detach().requires_grad_(True)
+            fast = {n: (p - model.config.adaptation.lr * g).detach().requires_grad_(True)
                     for (n, p), g in zip(fast.items(), grads)}
         with torch.no_grad():
             poses, u, e = batch.pose[f, 2:], batch.control[f, 2:], batch.embedding[f, 2:]
@@ -395,7 +400,8 @@ def test_mlp_vel_closed_form_last_layer_reads_the_previous_poses(lag):
     sampler, stats = lag
     ex = sampler.sample(1, 4, 40, torch.Generator().manual_seed(9)).transitions().problem(0)
     torch.manual_seed(0)
-    model = Baseline(MLPConfig(**MLP_SMALL, motion_input=True, adapt_solver="ridge"), stats)
+    model = Baseline(MLPConfig(**MLP_SMALL, motion_input=True,
+                               adaptation=MLPAdaptation(**MLP_ADAPTATION, solver="ridge")), stats)
     adapted = model.adapt(ex)
     lam = adapted.fit.ridge_lambda
     assert math.isfinite(lam)

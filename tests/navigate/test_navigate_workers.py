@@ -99,6 +99,7 @@ def test_routes_driven_on_a_local_ray_give_the_trials_of_the_local_executor(flat
 
 
 def test_tuned_from_drives_the_run_with_the_evaluation_s_choice(tiny_runs, tmp_path, capsys):
+    """A results file of before the adaptation settings were one field (flat ``adapt_*`` names) is read too."""
     results = tmp_path / "results.json"
     results.write_text(json.dumps({"tuning": {"maml-tuned": {"0": {"overrides": {"adapt_lr": 0.0025,
                                                                                  "adapt_holdout": 0.2}}}}}))
@@ -107,8 +108,7 @@ def test_tuned_from_drives_the_run_with_the_evaluation_s_choice(tiny_runs, tmp_p
     nav = _navigate(tiny_runs / "worlds", tmp_path / "out", *common, "--tuned-from", str(results), "--timeout-s", "2")
     assert set(nav["methods"]) == {"maml-tuned*"}
     source = nav["methods"]["maml-tuned*"]["run"]
-    assert source["label"] == "maml-tuned" and source["tuned"]["overrides"] == {"adapt_lr": 0.0025,
-                                                                                 "adapt_holdout": 0.2}
+    assert source["label"] == "maml-tuned" and source["tuned"]["overrides"] == {"lr": 0.0025, "holdout": 0.2}
     results.write_text(json.dumps({"tuning": {"maml-tuned": {"7": {"overrides": {}}}}}))
     capsys.readouterr()
     argv = ["navigate", "--worlds", str(tiny_runs / "worlds"), "--out", str(tmp_path / "other"), *common,

@@ -38,12 +38,12 @@ def test_an_import_with_one_conflicting_bag_writes_nothing(flat_site, tmp_path, 
 
 
 BAD_OVERRIDES = {
-    "adapt_lr NaN": ({"adapt_lr": float("nan")}, "adapt_lr must be finite, got nan"),
-    "adapt_holdout a string": ({"adapt_holdout": "abc"}, "adapt_holdout must be a number, got 'abc'"),
-    "adapt_steps 1.5": ({"adapt_steps": 1.5}, "adapt_steps must be an integer, got 1.5"),
-    "adapt_steps true": ({"adapt_steps": True}, "adapt_steps must be an integer, got True"),
-    "adapt_holdout 1.5": ({"adapt_holdout": 1.5}, "adapt_holdout"),
-    "an unknown field": ({"adapt_speed": 1}, "unknown field(s) adapt_speed"),
+    "lr NaN": ({"lr": float("nan")}, "lr must be finite, got nan"),
+    "holdout a string": ({"holdout": "abc"}, "holdout must be a number, got 'abc'"),
+    "steps 1.5": ({"steps": 1.5}, "steps must be an integer, got 1.5"),
+    "steps true": ({"steps": True}, "steps must be an integer, got True"),
+    "holdout 1.5": ({"holdout": 1.5}, "adaptation.holdout must be a number in [0, 1)"),
+    "an unknown field": ({"speed": 1}, "unknown field(s) speed"),
 }
 
 
@@ -65,7 +65,7 @@ def test_tuned_settings_read_from_results_are_checked_before_any_work(case, tiny
 
 def test_adapt_checks_the_tuned_settings_before_adapting(tiny_runs, tmp_path, refused, monkeypatch):
     bad = tmp_path / "results.json"
-    bad.write_text(json.dumps({"tuning": {"node-tuned": {"0": {"overrides": {"adapt_lr": float("nan")}}}}}))
+    bad.write_text(json.dumps({"tuning": {"node-tuned": {"0": {"overrides": {"lr": float("nan")}}}}}))
 
     def no_work(*args, **kwargs):
         raise AssertionError("the adaptation started")
@@ -73,7 +73,7 @@ def test_adapt_checks_the_tuned_settings_before_adapting(tiny_runs, tmp_path, re
     episode = DatasetStore(tiny_runs / "data.zarr").episode_ids()[0]
     refused(["adapt", "--run", str(tiny_runs / "node"), "--data", str(tiny_runs / "data.zarr"), "--episode", episode,
              "--out", str(tmp_path / "a"), "--tuned-from", str(bad)],
-            f"{bad}: tuning.node-tuned.0.overrides.adapt_lr must be finite, got nan")
+            f"{bad}: tuning.node-tuned.0.overrides.lr must be finite, got nan")
     assert not (tmp_path / "a").exists()
 
 

@@ -60,18 +60,14 @@ def make_results(seed: int = 0) -> dict:
         "adapt_s": {lb: _summary(rng, 0.1, 4) for lb in LABELS},
         "adapt_steps": {lb: {"mean": 0.0 if lb != "mlp" else 2130.0, "std": 0.0, "n": 4} for lb in LABELS},
         "adapt_steps_run": {lb: {"mean": 0.0 if lb != "mlp" else 2130.5, "std": 0.0, "n": 4} for lb in LABELS},
-        "tuning": {"va-tuned": {seed: {"overrides": {"adapt_towards_prior": chosen, "adapt_ridge": ridge},
-                                       "table": [{"overrides": {"adapt_towards_prior": False, "adapt_ridge": 0.001},
-                                                  "mse": mse[0]},
-                                                 {"overrides": {"adapt_towards_prior": True, "adapt_ridge": 100.0},
-                                                  "mse": mse[1]}]}
-                                for seed, chosen, ridge, mse in (("0", True, 100.0, (0.0215, 0.0188)),
-                                                                 ("1", False, 0.001, (0.0171, 0.0192)))},
-                   "mlp-tuned": {"0": {"overrides": {"adapt_solver": "ridge", "adapt_holdout": 0.2},
-                                       "table": [{"overrides": {"adapt_solver": "adam", "adapt_holdout": 0.2},
-                                                  "mse": 0.031},
-                                                 {"overrides": {"adapt_solver": "ridge", "adapt_holdout": 0.2},
-                                                  "mse": 0.024}]}}},
+        "tuning": {"va-tuned": {seed: {"overrides": {"centre": chosen, "ridge": ridge},
+                                       "table": [{"overrides": {"centre": "zero", "ridge": 0.001}, "mse": mse[0]},
+                                                 {"overrides": {"centre": "prior", "ridge": 100.0}, "mse": mse[1]}]}
+                                for seed, chosen, ridge, mse in (("0", "prior", 100.0, (0.0215, 0.0188)),
+                                                                 ("1", "zero", 0.001, (0.0171, 0.0192)))},
+                   "mlp-tuned": {"0": {"overrides": {"solver": "ridge", "holdout": 0.2},
+                                       "table": [{"overrides": {"solver": "adam", "holdout": 0.2}, "mse": 0.031},
+                                                 {"overrides": {"solver": "ridge", "holdout": 0.2}, "mse": 0.024}]}}},
         "paired_vs_va": {lb: {lv: {"mean": float(m), "ci95": [float(m) - 0.01, float(m) + 0.02], "n": 2}
                               for lv, m in zip(LEVELS, rng.normal(0, 0.01, 3))} for lb in LABELS if lb != "va"},
         "ablation": {lb: per_label["mse"][lb] for lb in ("va", "va-nosem")},
@@ -120,7 +116,7 @@ def evaluated_dir(_recorded_dataset_dir, tmp_path_factory) -> Path:
     assert cli.main(["dataset", "split", str(data), "--test-worlds", "low-mixed-0000,high-mixed-0002",
                      "--val-worlds", "medium-mixed-0001", "--allow-missing-classes", "--json"]) == 0
     runs = []
-    for method, extra in (("va", []), ("node", ["--adapt-steps", "3"])):
+    for method, extra in (("va", []), ("node", ["--adaptation.steps", "3"])):
         runs.append(str(root / method))
         assert cli.main(["train", "--method", method, "--data", str(data), "--embeddings", "none", "--out", runs[-1],
                          "--preset", "tiny", "--steps", "1", "--num-trajectories", "4", "--num-examples", "2",

@@ -108,9 +108,8 @@ def test_the_embedding_and_navigation_tables_and_long_settings_fit_too(results_d
     """The hand-written results with tuned settings as long as the neural ODE's, an embedding check and
     navigation results beside them: the tables the evaluated runs do not give fit the content width too."""
     browser = _chromium()
-    long = {"adapt_holdout": 0.2, "adapt_freeze_conditioning": True, "adapt_pull": 1e-3, "adapt_lr": 1e-4,
-            "adapt_steps": 500}
-    results["tuning"]["mlp-tuned"]["0"] = {"overrides": long, "table": [{"overrides": {**long, "adapt_lr": lr},
+    long = {"holdout": 0.2, "freeze_conditioning": True, "pull": 1e-3, "lr": 1e-4, "steps": 500}
+    results["tuning"]["mlp-tuned"]["0"] = {"overrides": long, "table": [{"overrides": {**long, "lr": lr},
                                                                         "mse": 0.02} for lr in (1e-4, 3e-4)]}
     (results_dir / "results.json").write_text(json.dumps(results))
     probe = {"samples": {"train": 300, "unseen": 200},

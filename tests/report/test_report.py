@@ -309,16 +309,15 @@ def test_methods_have_short_names_and_their_settings_in_footnotes(reported):
     notes = notes_after(md, "Accuracy on unseen worlds: MSE of 8-step open-loop rollouts")
     assert notes[1:] == [
         "ᵃ Coefficients from one regularised least-squares solve on the buffer (the paper's adaptation).",
-        "ᵇ Tuned on the validation worlds: adapt_towards_prior=true, adapt_ridge=100 (seed 0); "
-        "adapt_towards_prior=false, adapt_ridge=0.001 (seed 1).",
+        "ᵇ Tuned on the validation worlds: centre=prior, ridge=100 (seed 0); centre=zero, ridge=0.001 (seed 1).",
         "ᶜ The paper's adaptation settings (docs/evaluation.md).",
-        "ᵈ Tuned on the validation worlds: adapt_solver=ridge, adapt_holdout=0.2 (seed 0).",
+        "ᵈ Tuned on the validation worlds: solver=ridge, holdout=0.2 (seed 0).",
         "ᵉ Kinematic bicycle, no learning: speed and steering gains and a speed lag fitted on the buffer."]
-    assert tables["tuning"][1] == [["VA (tuned)", "0", "adapt_towards_prior=true, adapt_ridge=100", "0.0188", "2"],
-                                   ["VA (tuned)", "1", "adapt_towards_prior=false, adapt_ridge=0.001", "0.0171", "2"],
-                                   ["MLP (tuned)ᵃ", "0", "adapt_solver=ridge", "0.0240", "2"]]
+    assert tables["tuning"][1] == [["VA (tuned)", "0", "centre=prior, ridge=100", "0.0188", "2"],
+                                   ["VA (tuned)", "1", "centre=zero, ridge=0.001", "0.0171", "2"],
+                                   ["MLP (tuned)ᵃ", "0", "solver=ridge", "0.0240", "2"]]
     assert notes_after(md, "Tuned settings, chosen on the validation worlds")[1:] == [
-        "ᵃ Every candidate: adapt_holdout=0.2."]
+        "ᵃ Every candidate: holdout=0.2."]
     for key in ("paired", "loss", "adaptation", "one_step", "error_vs_step", "ablation", "examples_sweep"):
         assert {row[0] for row in tables[key][1]} <= set(NAMES.values()), key
     for header, rows in tables.values():

@@ -6,6 +6,8 @@ Public surface::
     VA, VAConfig                  the model (k neural-ODE bases + the shared conditioning)
     model.adapt(examples)         -> Predictor: predict / rollout (VA*: one least-squares solve)
     model.prior()                 -> Predictor before any adaptation data
+    VAAdaptation, FineTuneAdaptation, MLPAdaptation   test-time adaptation settings (``config.adaptation``;
+                                  ``model.with_adaptation(settings)``: the same weights adapting otherwise)
     OnlineAdapter                 periodic re-adaptation from the last 5 s (VA-dagger), any method
     RLSAdapter, RLSConfig         recursive least squares on VA's coefficients per transition (VA-double-dagger)
     Predictor, Adaptable, DeltaPredictor, PerProblem   the method-agnostic interface
@@ -20,6 +22,7 @@ The data contract (``Transitions``, ``TrajectoryBatch``, samplers) lives in
 stable surface.
 """
 
+from .adaptation_config import FineTuneAdaptation, MLPAdaptation, VAAdaptation
 from .baseline import AdaptedBaseline, Baseline
 from .baseline_config import BaselineConfig, MAMLConfig, MLPConfig, NODEConfig
 from .bicycle import AdaptedBicycle, KinematicBicycle
@@ -40,5 +43,5 @@ __all__ = [
     "DeltaPredictor", "PerProblem", "Baseline", "BaselineConfig", "MLPConfig", "NODEConfig", "MAMLConfig",
     "AdaptedBaseline", "Conditioning", "NormalizerStats", "TrainConfig", "train", "RolloutProtocol", "evaluate",
     "Run", "save_model", "load_model", "load_run", "KinematicBicycle", "AdaptedBicycle", "RLSAdapter", "RLSConfig",
-    "RecursiveLeastSquares",
+    "RecursiveLeastSquares", "VAAdaptation", "FineTuneAdaptation", "MLPAdaptation",
 ]
