@@ -23,6 +23,7 @@ import dataclasses
 import io
 import json
 import sys
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Callable
 
@@ -140,6 +141,15 @@ def _from_flag_spec(kind: type) -> tyro.constructors.PrimitiveConstructorSpec:
         is_instance=lambda instance: isinstance(instance, kind), str_from_instance=lambda instance: [instance.spec])
 
 
+def _from_flags_spec(kind: type) -> tyro.constructors.PrimitiveConstructorSpec:
+    """:func:`_from_flag_spec` of a tuple of typed flag values (``tuple[AdaptMode, ...]``): each value parsed
+    by ``kind.from_flag``, its errors reaching the dispatcher as they are."""
+    return tyro.constructors.PrimitiveConstructorSpec(
+        nargs="*", metavar="[STR [STR ...]]", instance_from_str=lambda args: tuple(kind.from_flag(a) for a in args),
+        is_instance=lambda instance: isinstance(instance, tuple) and all(isinstance(i, kind) for i in instance),
+        str_from_instance=lambda instance: [i.spec for i in instance])
+
+
 @_HELP_TEXT.primitive_rule
 def _readable_help(type_info: tyro.constructors.PrimitiveTypeInfo):
     """tyro's spec of a type with help that reads right: an optional value's metavar without ``{None}|`` (``None``
@@ -147,6 +157,10 @@ def _readable_help(type_info: tyro.constructors.PrimitiveTypeInfo):
     a typed flag value's by :func:`_from_flag_spec`."""
     if isinstance(type_info.type, type) and hasattr(type_info.type, "from_flag"):
         return _from_flag_spec(type_info.type)
+    items = typing.get_args(type_info.type)
+    if typing.get_origin(type_info.type) is tuple and len(items) == 2 and items[1] is Ellipsis \
+            and hasattr(items[0], "from_flag"):
+        return _from_flags_spec(items[0])
     if _AS_TYRO_MAKES_IT in type_info.markers:
         return None
     spec = tyro.constructors.ConstructorRegistry.get_primitive_spec(tyro.constructors.PrimitiveTypeInfo.make(

@@ -20,6 +20,7 @@ from vertiadaptor.models import commands as models_commands
 from vertiadaptor.models.config import TrainConfig
 from vertiadaptor.navigate import commands as navigate_commands
 from vertiadaptor.navigate.benchmark import SCHEMA as NAVIGATION_SCHEMA
+from vertiadaptor.navigate.methods import AdaptMode
 from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.report import commands as report_commands
 from vertiadaptor.worlds import commands as worlds_commands
@@ -230,7 +231,7 @@ def test_the_navigation_preset_drives_every_method_with_both_robots_on_imported_
         maml = c.run[0].name == "maml-s0"
         assert c.tuned_from == (out / "evaluation" / "results.json" if maml else None)
         assert c.reference == (c.run[0].name == "va-s0")
-        assert c.adapt == (("once", "every:5s", "rls", "none") if c.reference else ("once",))
+        assert [m.spec for m in c.adapt] == (["once", "every:5s", "rls", "none"] if c.reference else ["once"])
     merged = json.loads((out / "navigation" / "navigation.json").read_text())
     assert [part["navigation"] for part in merged["parts"]] == [f"../navigation-{r}/navigation.json"
                                                                  for r in ("target", "nominal")]
@@ -287,7 +288,7 @@ def test_navigation_drives_va_four_ways_and_maml_once_on_copies_of_the_test_worl
     run_demo(DemoCommand(preset="tiny", out=out, train_workers=1))
     va, maml = stage_calls.of("navigate")
     assert va.run == [out / "runs" / "va-s0"] and maml.run == [out / "runs" / "maml-s0"]
-    assert va.adapt == ("once", "every:5s", "rls", "none") and maml.adapt == ("once",)
+    assert [m.spec for m in va.adapt] == ["once", "every:5s", "rls", "none"] and maml.adapt == (AdaptMode("once"),)
     assert va.reference and not maml.reference
     assert (va.trials, va.levels) == (2, "medium")
     copied = sorted(p.name for p in (out / "worlds_navigation").iterdir())

@@ -32,7 +32,7 @@ def _small_va(velocity_aware: bool = False) -> VA:
 
 
 def test_the_mode_parses_and_names_the_method():
-    mode = AdaptMode.parse("rls")
+    mode = AdaptMode.from_flag("rls")
     assert mode == AdaptMode("rls") and mode.suffix == "-ddagger"
     method = NavMethod("va" + mode.suffix, _small_va(), mode, rls=RLSConfig(forgetting=0.97, detect_changes=True))
     described = method.describe()

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from vertiadaptor.dataset.contract import Transitions
+from vertiadaptor.errors import ConfigError
 from vertiadaptor.models.bicycle import KinematicBicycle
 from vertiadaptor.navigate.methods import AdaptMode, NavMethod
 from vertiadaptor.navigate.routes import Route
@@ -79,7 +80,7 @@ def test_exploration_examples_follow_the_drive(flat_world):
 def test_every_mode_hands_a_readapted_predictor_every_period(flat_world, stand_in):
     world = flat_world(30.0)
     sim = Simulator(world)
-    method = NavMethod("bicycle-dagger", KinematicBicycle(), AdaptMode.parse("every:1s"), uses_terrain=False)
+    method = NavMethod("bicycle-dagger", KinematicBicycle(), AdaptMode.from_flag("every:1s"), uses_terrain=False)
     planner = stand_in(speed_mps=1.0, gain=0.5)
     start = method.model.prior()
     result = run_trial(sim, Route(world.name, 0, (-10.0, 0.0), (10.0, 0.0), "test"), planner, start,
@@ -95,4 +96,19 @@ def test_every_mode_hands_a_readapted_predictor_every_period(flat_world, stand_i
         want = method.model.adapt(Transitions(pose[s], control[s], torch.zeros(10, 128), pose[10 * k + 1:10 * k + 11]))
         for name in ("speed_gain", "steer_gain", "tau_s"):
             torch.testing.assert_close(getattr(got, name), getattr(want, name))
-    assert AdaptMode.parse("every:5s").suffix == "-dagger" and AdaptMode.parse("once").suffix == "*"
+    assert AdaptMode.from_flag("every:5s").suffix == "-dagger" and AdaptMode.from_flag("once").suffix == "*"
+
+
+def test_an_adaptation_mode_is_parsed_once_into_its_kind_and_period():
+    modes = {"once": ("once", None), "none": ("none", None), "rls": ("rls", None), "every:5s": ("every", 5.0),
+             "every:2.5s": ("every", 2.5)}
+    for text, (kind, period) in modes.items():
+        mode = AdaptMode.from_flag(text)
+        assert (mode.kind, mode.period_s, mode.spec) == (kind, period, text)
+    for bad in ("sometimes", "every:0s", "every:5", "every:-1s", "Once"):
+        with pytest.raises(ConfigError, match="is not once, none, rls or every:Ns") as caught:
+            AdaptMode.from_flag(bad)
+        assert caught.value.field == "adapt"
+    for kind, period in (("every", None), ("once", 5.0), ("every", 0.0), ("sometimes", None)):
+        with pytest.raises(ConfigError, match="with a period > 0 s"):
+            AdaptMode(kind, period)

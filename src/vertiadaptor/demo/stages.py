@@ -31,6 +31,7 @@ from ..models.config import TrainConfig
 from ..models.registry import get_method
 from ..navigate import commands as navigate
 from ..navigate.benchmark import merge_navigation
+from ..navigate.methods import AdaptMode
 from ..report import commands as report
 from ..sim.robots import parse_robot
 from ..worlds import commands as worlds
@@ -41,6 +42,8 @@ from .presets import Preset, RunSpec, split_worlds
 CEILING_RECENT = (50, 281)
 """the ceiling stage's recent-N sources: the last 5 s (VA-dagger's window) and the buffer's 28.1 s before each
 query"""
+NAVIGATION_MODES = (AdaptMode("once"), AdaptMode("every", 5.0), AdaptMode("rls"), AdaptMode("none"))
+"""the navigation stage's modes of VA: VA*, VA-dagger (every 5 s), VA-double-dagger and the prior"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -284,11 +287,11 @@ class PresetStages:
                           workers=self.train_workers, progress=False, fields=self.navigation / "fields")
             results[robot] = {
                 "va": navigate.run_navigate(navigate.NavigateCommand(
-                    run=[self.main_run("va")], adapt=("once", "every:5s", "rls", "none"), **common)),
+                    run=[self.main_run("va")], adapt=NAVIGATION_MODES, **common)),
                 "others": navigate.run_navigate(navigate.NavigateCommand(
-                    run=velocity, adapt=("once",), reference=False, figures=False, **common)) if velocity else None,
+                    run=velocity, adapt=(AdaptMode("once"),), reference=False, figures=False, **common)) if velocity else None,
                 "maml": navigate.run_navigate(navigate.NavigateCommand(
-                    run=[self.main_run("maml")], adapt=("once",), reference=False, tuned_from=tuned, **common))}
+                    run=[self.main_run("maml")], adapt=(AdaptMode("once"),), reference=False, tuned_from=tuned, **common))}
             files.append(out / "navigation.json")
         if len(files) > 1:
             merged = merge_navigation(files, self.navigation / "navigation.json")

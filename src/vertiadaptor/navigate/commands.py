@@ -51,7 +51,7 @@ class NavigateCommand(LongOptions):
     """comma-separated levels among low, medium, high"""
     trials: int = 5
     """trials (routes) per world"""
-    adapt: tuple[str, ...] = ("once",)
+    adapt: tuple[AdaptMode, ...] = (AdaptMode("once"),)
     """adaptation modes, each run once per mode: once (VA*, MAML*), every:5s (VA-dagger), none (the prior);
     rls (VA-double-dagger: recursive least squares after every step, VA and va-vel runs only)"""
     reference: bool = True
@@ -106,11 +106,7 @@ class NavigateCommand(LongOptions):
             raise ConfigError("--privileged steers along the certified routes' paths: give --route-set ROUTES.json")
         if self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
-        self.modes, self.benchmark  # noqa: B018 -- validates --adapt, --levels and --trials at parse time
-
-    @property
-    def modes(self) -> list[AdaptMode]:
-        return [AdaptMode.parse(a) for a in self.adapt]
+        self.benchmark  # noqa: B018 -- validates --levels and --trials at parse time
 
     @functools.cached_property
     def benchmark(self) -> BenchmarkConfig:
@@ -136,7 +132,7 @@ def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> li
             overrides, adaptation = earlier_adaptation(tuned, label, seed_of(run), cmd.tuned_from, model.config)
             model = model.with_adaptation(adaptation)
             source = {**source, "label": label, "tuned": {"from": str(cmd.tuned_from), "overrides": overrides}}
-        methods += [NavMethod(label + mode.suffix, model, mode, run=source, rls=cmd.rls) for mode in cmd.modes]
+        methods += [NavMethod(label + mode.suffix, model, mode, run=source, rls=cmd.rls) for mode in cmd.adapt]
     if cmd.reference:
         methods.append(bicycle_method())
     if cmd.privileged:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from typing import Literal
 
 from ..dataset.contract import Transitions
 from ..errors import ConfigError, InputError
@@ -42,13 +43,21 @@ GUIDES = {"global": "the goal, and the benchmark's global path when there is one
 
 @dataclasses.dataclass(frozen=True)
 class AdaptMode:
-    """``kind`` once / every / none / rls; ``period_s`` for every."""
+    """When a method adapts during a trial (module docstring): ``kind``, and for ``every`` its re-adaptation
+    period ``period_s`` (> 0 s; None for the others). The value of ``--adapt``, parsed once where the flag is read
+    (``from_flag``; ``spec`` is its text)."""
 
-    kind: str
+    kind: Literal["once", "every", "none", "rls"]
     period_s: float | None = None
 
+    def __post_init__(self) -> None:
+        if self.kind not in ("once", "every", "none", "rls") or (self.kind == "every") != (self.period_s is not None) \
+                or (self.period_s is not None and not self.period_s > 0):
+            raise ConfigError(f"adapt: kind {self.kind!r} with period {self.period_s!r} is not once, none, rls or "
+                              "every with a period > 0 s", field="adapt")
+
     @classmethod
-    def parse(cls, text: str) -> "AdaptMode":
+    def from_flag(cls, text: str) -> "AdaptMode":
         """``once``, ``none``, ``rls`` or ``every:Ns`` (N > 0 seconds); ConfigError otherwise."""
         if text in ("once", "none", "rls"):
             return cls(text)
@@ -56,6 +65,11 @@ class AdaptMode:
         if m and float(m.group(1)) > 0:
             return cls("every", float(m.group(1)))
         raise ConfigError(f"adapt: {text!r} is not once, none, rls or every:Ns (e.g. every:5s)", field="adapt")
+
+    @property
+    def spec(self) -> str:
+        """The flag's text: ``once``, ``none``, ``rls``, ``every:5s``."""
+        return self.kind if self.period_s is None else f"every:{self.period_s:g}s"
 
     @property
     def suffix(self) -> str:
