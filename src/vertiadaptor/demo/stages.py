@@ -289,9 +289,11 @@ class PresetStages:
                 "va": navigate.run_navigate(navigate.NavigateCommand(
                     run=[self.main_run("va")], adapt=NAVIGATION_MODES, **common)),
                 "others": navigate.run_navigate(navigate.NavigateCommand(
-                    run=velocity, adapt=(AdaptMode("once"),), reference=False, figures=False, **common)) if velocity else None,
+                    run=velocity, adapt=(AdaptMode("once"),), reference=False, figures=False, **common))
+                if velocity else None,
                 "maml": navigate.run_navigate(navigate.NavigateCommand(
-                    run=[self.main_run("maml")], adapt=(AdaptMode("once"),), reference=False, tuned_from=tuned, **common))}
+                    run=[self.main_run("maml")], adapt=(AdaptMode("once"),), reference=False, tuned_from=tuned,
+                    **common))}
             files.append(out / "navigation.json")
         if len(files) > 1:
             merged = merge_navigation(files, self.navigation / "navigation.json")
