@@ -260,7 +260,7 @@ def test_node_vel_registry_and_architecture(stats):
     assert METHODS["node-vel"].config is NODEConfig and METHODS["node-vel"].objective is RolloutObjective
     node, vel = _node_models(stats)
     assert vel.num_parameters() == node.num_parameters() + 6 * 24 and vel.config.layer_sizes[0] == 30
-    assert METHODS["node-vel"].preset("tiny").adapt_steps == NODEConfig.preset("tiny").adapt_steps
+    assert METHODS["node-vel"].preset("tiny").adaptation == NODEConfig.preset("tiny").adaptation
 
 
 def test_node_vel_objective_and_rollout_feed_the_predicted_motion_back(lag):
