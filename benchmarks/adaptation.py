@@ -13,7 +13,7 @@ two medians of this run.
 ``gauss_newton``: one Levenberg-Marquardt iteration of the rollout fit (``models/rollout_fit.py``: the
 damped k x k solve and the trial rollout with its Jacobian; the first step's increments, at the logged
 poses, computed once beforehand as the fit does), on two buffers of the same size: ``trajectories`` (the
-timed buffer above: 29 trajectories of 10 transitions, so few windows of ``adapt_rollout_horizon`` steps) and
+timed buffer above: 29 trajectories of 10 transitions, so few windows of ``adaptation.rollout_horizon`` steps) and
 ``drive`` (one contiguous drive: floor(281 / T) windows). ``gflop``: the bases on the rollouts' states (W
 windows x (T - 1) steps x the bases' FLOPs a sample); ``peak_fraction`` against the fp32 matmul peak at the
 rollout's own shapes (every layer at W rows), bounded as above. Target: ``GAUSS_NEWTON_TARGET_S``.
@@ -50,7 +50,7 @@ TARGET_RATIO = 1.3
 """va_adapt_s at most this times basis_forward_s"""
 GAUSS_NEWTON_TARGET_S = 0.05
 """seconds of one Levenberg-Marquardt iteration of the rollout fit at most this"""
-VARIANTS = {"cv": {"adapt_ridge_rule": "cv"}, "rollout": {"adapt_rollout_steps": ROLLOUT_STEPS}}
+VARIANTS = {"cv": {"rule": "cv"}, "rollout": {"rollout_steps": ROLLOUT_STEPS}}
 """the adaptation options beside the paper's solve, timed the same way (``*_adapt_s``, ``*_to_adapt_ratio``)"""
 
 
@@ -67,7 +67,7 @@ def adaptation_rows(samples: int, chunk_cap: int) -> set[int]:
 def gauss_newton_step(model: VA, buffer):
     """One Levenberg-Marquardt iteration on ``buffer``'s rollout windows from the least-squares coefficients
     (a closure), and the windows."""
-    windows = RolloutWindows.of(buffer, model.config.adapt_rollout_horizon, model.config.reads_history)
+    windows = RolloutWindows.of(buffer, model.config.adaptation.rollout_horizon, model.config.reads_history)
     with torch.no_grad():
         alpha = model.adapt(buffer).alpha
         first = first_increments(model.pose_increments, windows)
@@ -115,7 +115,7 @@ def main() -> dict:
         def adapt():
             return model.adapt(ex).alpha
 
-        variants = {rule: model.with_adaptation(dataclasses.replace(model.config, **setting))
+        variants = {rule: model.with_adaptation(dataclasses.replace(model.config.adaptation, **setting))
                     for rule, setting in VARIANTS.items()}
         steps = {buffer: gauss_newton_step(model, data) for buffer, data in buffers.items()}
         for _ in range(3):  # warm-up
