@@ -3,6 +3,7 @@ import json
 
 import pytest
 import torch
+from recorded_runs import rewrite_recorded_config
 
 from vertiadaptor import checkpoints, cli
 from vertiadaptor.dataset import SamplerSplits, SyntheticWorlds, Transitions, open_sampler
@@ -60,6 +61,24 @@ def test_resume_continues_from_saved_step(splits, tmp_path):
     assert [p.name for p in (tmp_path / "part").glob("trainer-*")] == ["trainer-00000004.safetensors"]
     assert (tmp_path / "part" / "tensorboard").is_dir()
 
+
+
+def test_a_run_recorded_with_flat_adaptation_settings_resumes(splits, tmp_path):
+    """A run whose trainer state recorded the adaptation settings flat (``adapt_ridge``, ``adapt_towards_prior``,
+    ...: model.json versions 1 and 2) resumes; a flat setting that differs is named by its field now."""
+    data = SamplerSplits(*splits)
+    train(SMALL, _cfg(steps=4), data, tmp_path / "run", progress=False, stop_after=2)
+    record = checkpoints.load_latest(tmp_path / "run").trainer_state["config"]
+    settings = record.pop("adaptation")
+    assert settings["centre"] == "zero"
+    flat = {**record, "adapt_ridge": settings["ridge"], "adapt_towards_prior": False,
+            "adapt_ridge_rule": settings["rule"], "adapt_rollout_steps": settings["rollout_steps"],
+            "adapt_rollout_horizon": settings["rollout_horizon"]}
+    rewrite_recorded_config(tmp_path / "run", flat)
+    assert train(SMALL, _cfg(steps=4), data, tmp_path / "run", progress=False)["resumed_from"] == 2
+    rewrite_recorded_config(tmp_path / "run", {**flat, "adapt_towards_prior": True})
+    with pytest.raises(InputError, match="adaptation.centre"):
+        train(SMALL, _cfg(steps=6), data, tmp_path / "run", progress=False)
 
 @pytest.mark.parametrize("crash_after", [1, 2])
 def test_resume_after_a_crash_between_checkpoint_writes(splits, tmp_path, monkeypatch, kill_checkpoint, crash_after):

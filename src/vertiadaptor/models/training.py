@@ -32,7 +32,7 @@ from ..checkpoints import Checkpoint
 from ..dataset.contract import SamplerSplits
 from ..errors import InputError
 from ..files import recorded_path
-from .checkpoint import FORMAT, model_files, run_from
+from .checkpoint import FORMAT, model_files, nested_adaptation, run_from
 from .config import TrainConfig
 from .rollout_protocol import RolloutProtocol, evaluate
 from .normalization import estimate_stats
@@ -114,4 +114,4 @@ def train(model_config: Any, cfg: TrainConfig, data: SamplerSplits, out: str | P
         return ModelTask(model, cfg, data, device, out)
 
     return trainer.fit(out, cfg, run_record(model_config, cfg, data), build, resume=resume, progress=progress,
-                       desc=f"train {name}", stop_after=stop_after)
+                       desc=f"train {name}", stop_after=stop_after, upgrade_record=nested_adaptation)

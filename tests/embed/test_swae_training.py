@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
-from safetensors import safe_open
+from recorded_runs import rewrite_recorded_config
 
 from vertiadaptor import checkpoints, cli
 from vertiadaptor.dataset.patches import PatchConfig
@@ -15,7 +15,6 @@ from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.swae import SWAEConfig, load_swae
 from vertiadaptor.embed.training import SWAETrainConfig, current_record, train
 from vertiadaptor.errors import ConfigError, InputError
-from vertiadaptor.files import read_tensors, write_tensors
 from vertiadaptor.resume import differing_fields
 
 PRIOR = Path(__file__).resolve().parents[2] / "src" / "vertiadaptor" / "models" / "pretrained"
@@ -50,27 +49,17 @@ def _flat_record(cfg: SWAETrainConfig, worlds: dict) -> dict:
                                   "stem_stride": net.stem_stride, **worlds}))
 
 
-def _rewrite_recorded_config(run: Path, record: dict) -> None:
-    """Replace the configuration the run's trainer state recorded (the run then looks as an older version left it)."""
-    ckpt = checkpoints.load_latest(run)
-    path = checkpoints.trainer_file(run, ckpt.step)
-    with safe_open(str(path), framework="pt") as f:
-        meta = f.metadata()
-    write_tensors(path, read_tensors(path, ckpt.step), {**meta, "state": json.dumps({**ckpt.trainer_state,
-                                                                                      "config": record})})
-
-
 def test_a_run_recorded_with_the_network_fields_at_the_top_level_resumes(dataset, tmp_path, tiny_config):
     store = DatasetStore(dataset)
     cfg = tiny_config("elevation", steps=4, checkpoint_every=4)
     train(store, cfg, tmp_path / "run")
     state = checkpoints.load_latest(tmp_path / "run").trainer_state["config"]
     worlds = {k: state[k] for k in ("train_worlds", "val_worlds")}
-    _rewrite_recorded_config(tmp_path / "run", _flat_record(cfg, worlds))
+    rewrite_recorded_config(tmp_path / "run", _flat_record(cfg, worlds))
     resumed = train(store, dataclasses.replace(cfg, steps=6), tmp_path / "run")
     assert resumed["resumed_from"] == 4 and load_swae(tmp_path / "run").step == 6
     other = dataclasses.replace(cfg, swae=dataclasses.replace(cfg.swae, latent_dim=32))
-    _rewrite_recorded_config(tmp_path / "run", _flat_record(other, worlds))
+    rewrite_recorded_config(tmp_path / "run", _flat_record(other, worlds))
     with pytest.raises(InputError, match="swae.latent_dim: 32 there, 64 here"):
         train(store, dataclasses.replace(cfg, steps=8), tmp_path / "run")
 
