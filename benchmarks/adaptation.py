@@ -10,7 +10,7 @@ cross-validation, and with ``ROLLOUT_STEPS`` Levenberg-Marquardt iterations on t
 the solve (``*_to_adapt_ratio``: against va_adapt_s). Medians over interleaved repeats; the ratio is of the
 two medians of this run.
 
-``gauss_newton``: one Levenberg-Marquardt iteration of the rollout fit (``models/rollout_fit.py``: the
+``gauss_newton``: one Levenberg-Marquardt iteration of the rollout fit (``models/adaptation/rollout_fit.py``: the
 damped k x k solve and the trial rollout with its Jacobian; the first step's increments, at the logged
 poses, computed once beforehand as the fit does), on two buffers of the same size: ``trajectories`` (the
 timed buffer above: 29 trajectories of 10 transitions, so few windows of ``adaptation.rollout_horizon`` steps) and
@@ -43,7 +43,7 @@ from vertiadaptor.devices import describe_machine
 from vertiadaptor.models import VA
 from vertiadaptor.models.basis import StackedMLP
 from vertiadaptor.models.normalization import estimate_stats
-from vertiadaptor.models.rollout_fit import INITIAL_DAMPING, RolloutWindows, damped_step, first_increments, linearise
+from vertiadaptor.models.adaptation.rollout_fit import INITIAL_DAMPING, RolloutWindows, damped_step, first_increments, linearise
 from vertiadaptor.models.tuning_grids import ROLLOUT_STEPS
 
 TARGET_RATIO = 1.3

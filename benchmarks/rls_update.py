@@ -1,10 +1,10 @@
-"""Microseconds per recursive-least-squares update of VA's coefficients (models/rls.py), and per observed
+"""Microseconds per recursive-least-squares update of VA's coefficients (models/va/rls.py), and per observed
 transition including the bases.
 
 ``update_us``: one ``RecursiveLeastSquares.update`` call, the k x k algebra alone (k = 12, float64, one
 problem): one transition (D = 6 outputs) absorbed with forgetting 0.99 (so the trace cap runs too) and
 change detection off (``--detect-changes`` to time it on); the basis increments G are precomputed
-(random, fixed). The update is one compiled call (``models/rls_kernel.py``, numba; compiled, or loaded from
+(random, fixed). The update is one compiled call (``models/va/rls_kernel.py``, numba; compiled, or loaded from
 its cache, before the timing); ``compile_s``: that first call in this process (the on-disk cache's load
 when one exists; a cold compile takes seconds). Target: 30 us. ``observe_us``: one ``RLSAdapter.observe``
 call with the demo VA (k = 12, h = 221, untrained weights): the finite checks, the bases' RK4 step on the
@@ -31,7 +31,7 @@ import torch
 
 from vertiadaptor.devices import describe_machine
 from vertiadaptor.models import VA, VAConfig
-from vertiadaptor.models.rls import RecursiveLeastSquares, RLSAdapter, RLSConfig
+from vertiadaptor.models.va.rls import RecursiveLeastSquares, RLSAdapter, RLSConfig
 
 TARGET_US = 30.0
 """update_us at most this"""

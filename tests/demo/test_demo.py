@@ -18,10 +18,10 @@ from vertiadaptor.errors import VertiAdaptorError
 from vertiadaptor.evaluate import ceiling_command
 from vertiadaptor.evaluate import commands as evaluate_commands
 from vertiadaptor.models import commands as models_commands
-from vertiadaptor.models.baseline_config import MAMLConfig
+from vertiadaptor.models.baselines.config import MAMLConfig
 from vertiadaptor.models.config import TrainConfig
 from vertiadaptor.models.registry import get_method
-from vertiadaptor.models.va import VAConfig
+from vertiadaptor.models.va.model import VAConfig
 from vertiadaptor.navigate import commands as navigate_commands
 from vertiadaptor.navigate.benchmark import SCHEMA as NAVIGATION_SCHEMA
 from vertiadaptor.navigate.methods import AdaptMode

@@ -18,7 +18,7 @@ from vertiadaptor.evaluate.config import EvaluateConfig
 from vertiadaptor.evaluate.protocol import EvalProtocol, load_eval_worlds
 from vertiadaptor.evaluate.results import evaluate_runs
 from vertiadaptor.models import RLSAdapter, RLSConfig, load_run
-from vertiadaptor.models.ceiling import STOP_REASONS
+from vertiadaptor.models.va.ceiling import STOP_REASONS
 
 PROTOCOL = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3)
 FLAGS = ["--examples", "12", "--horizon", "4", "--max-horizon", "8", "--query-stride", "3"]

@@ -10,7 +10,7 @@ import pytest
 
 from vertiadaptor.evaluate.labels import label_of
 from vertiadaptor.models import METHODS, MLPConfig, Run, TrainConfig, VAConfig
-from vertiadaptor.models.baseline_config import MAMLConfig, NODEConfig
+from vertiadaptor.models.baselines.config import MAMLConfig, NODEConfig
 from vertiadaptor.models.conditioning import ConditioningConfig
 
 

@@ -8,7 +8,7 @@ import torch
 from vertiadaptor import cli
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
-from vertiadaptor.models.bicycle import KinematicBicycle
+from vertiadaptor.models.baselines.bicycle import KinematicBicycle
 
 PROTOCOL = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3)
 

@@ -16,7 +16,7 @@ from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
 from vertiadaptor.files import read_tensors
 from vertiadaptor.models import api
-from vertiadaptor.models.adaptation_config import VAAdaptation
+from vertiadaptor.models.adaptation.settings import VAAdaptation
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")

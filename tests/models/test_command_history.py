@@ -16,7 +16,7 @@ from vertiadaptor.models.checkpoint import load_run, read_model_json, save_model
 from vertiadaptor.models.conditioning import HISTORY_COMMANDS, ConditioningConfig
 from vertiadaptor.models.normalization import NormalizerStats
 from vertiadaptor.models.registry import method_of
-from vertiadaptor.models.va import VAObjective
+from vertiadaptor.models.va.model import VAObjective
 from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.files import write_json
 from vertiadaptor.report.labels import method_of as label_method, name as label_name

@@ -230,7 +230,7 @@ def test_loss_weighting_and_the_basis_norm_regulariser(small_model, batch):
     import dataclasses as dc
 
     from vertiadaptor.models.losses import query_windows, rollout_errors, weighted_loss
-    from vertiadaptor.models.va import VAObjective
+    from vertiadaptor.models.va.model import VAObjective
 
     cfg = _cfg(num_trajectories=6, num_examples=3, horizon=4)
     with torch.no_grad():
@@ -266,7 +266,7 @@ def test_bf16_training_follows_fp32_and_keeps_fp32_weights(splits, tmp_path):
 
 
 def test_the_bf16_gradient_of_the_va_loss_points_where_the_fp32_one_does(small_model, batch):
-    from vertiadaptor.models.va import VAObjective
+    from vertiadaptor.models.va.model import VAObjective
 
     cfg = TrainConfig(num_trajectories=6, num_examples=2, trajectory_length=10, horizon=4)
     grads = []

@@ -13,7 +13,7 @@ import pytest
 from vertiadaptor import cli
 from vertiadaptor.commandline import parse
 from vertiadaptor.errors import ConfigError, InputError
-from vertiadaptor.models.bicycle import KinematicBicycle
+from vertiadaptor.models.baselines.bicycle import KinematicBicycle
 from vertiadaptor.navigate import benchmark as bench
 from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark, run_route, trial_path
 from vertiadaptor.navigate.commands import COMMANDS

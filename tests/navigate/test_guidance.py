@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vertiadaptor.errors import ConfigError
-from vertiadaptor.models.bicycle import KinematicBicycle
+from vertiadaptor.models.baselines.bicycle import KinematicBicycle
 from vertiadaptor.navigate.guidance import GlobalPath, GuidanceConfig, PathFollower, plan_path, shortest_cells
 from vertiadaptor.navigate.routes import Route
 from vertiadaptor.navigate.trial import TrialConfig, run_trial

@@ -12,11 +12,11 @@ import torch
 from vertiadaptor import cli
 from vertiadaptor.errors import InputError
 from vertiadaptor.models import VA, VAConfig
-from vertiadaptor.models.baseline import Baseline
-from vertiadaptor.models.baseline_config import MLPConfig
+from vertiadaptor.models.baselines.networks import Baseline
+from vertiadaptor.models.baselines.config import MLPConfig
 from vertiadaptor.models.checkpoint import save_model
 from vertiadaptor.models.normalization import NormalizerStats
-from vertiadaptor.models.rls import RLSAdapter, RLSConfig
+from vertiadaptor.models.va.rls import RLSAdapter, RLSConfig
 from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark
 from vertiadaptor.navigate.methods import AdaptMode, NavMethod
 from vertiadaptor.navigate.routes import Route

@@ -11,7 +11,7 @@ import torch
 from vertiadaptor.dataset.contract import COMMAND_HISTORY
 
 from vertiadaptor.errors import ConfigError, InputError
-from vertiadaptor.models.bicycle import KinematicBicycle
+from vertiadaptor.models.baselines.bicycle import KinematicBicycle
 from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark, size_budgets
 from vertiadaptor.navigate.budget import MIN_SAMPLES, size_samples
 from vertiadaptor.navigate.methods import bicycle_method

@@ -10,7 +10,7 @@ import torch
 
 from vertiadaptor.dataset.contract import Transitions
 from vertiadaptor.errors import ConfigError
-from vertiadaptor.models.bicycle import KinematicBicycle
+from vertiadaptor.models.baselines.bicycle import KinematicBicycle
 from vertiadaptor.navigate.methods import AdaptMode, NavMethod
 from vertiadaptor.navigate.routes import Route
 from vertiadaptor.navigate.trial import TrialConfig, explore, run_trial

@@ -20,7 +20,7 @@ from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.embed.swae import SWAE, SWAEConfig, load_swae, save_swae
 from vertiadaptor.errors import InputError
 from vertiadaptor.models import api, save_model
-from vertiadaptor.models.va import VA, VAConfig
+from vertiadaptor.models.va.model import VA, VAConfig
 
 SRC = Path(api.__file__).resolve().parents[2]
 
@@ -100,7 +100,7 @@ def test_identical_weights_give_identical_bytes(tmp_path):
 @pytest.mark.slow
 def test_identical_weights_give_identical_bytes_in_other_processes(tmp_path):
     code = ("import sys, torch; from vertiadaptor.models import save_model; "
-            "from vertiadaptor.models.va import VA, VAConfig; torch.manual_seed(0); "
+            "from vertiadaptor.models.va.model import VA, VAConfig; torch.manual_seed(0); "
             "save_model(VA(VAConfig(k=3, hidden=12, embed_hidden=8)), sys.argv[1])")
     for k in range(2):
         env = {**os.environ, "PYTHONPATH": str(SRC), "PYTHONHASHSEED": str(k)}

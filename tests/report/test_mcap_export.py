@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from scipy.spatial.transform import Rotation
 
 from vertiadaptor import cli
-from vertiadaptor.models.bicycle import KinematicBicycle
+from vertiadaptor.models.baselines.bicycle import KinematicBicycle
 from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark
 from vertiadaptor.navigate.methods import AdaptMode, NavMethod, bicycle_method
 from vertiadaptor.navigate.terrain import FieldSettings, RouteTerrain

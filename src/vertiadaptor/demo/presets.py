@@ -18,7 +18,7 @@ from ..devices import Precision
 from ..evaluate.protocol import EvalProtocol
 from ..models.config import TrainConfig
 from ..models.registry import get_method
-from ..models.va import VAConfig
+from ..models.va.model import VAConfig
 from ..navigate.guidance import GuidanceConfig
 from ..navigate.routes import RouteConfig
 from ..navigate.trial import TrialConfig

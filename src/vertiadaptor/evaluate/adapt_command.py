@@ -16,7 +16,7 @@ from ..commandline import Command, OutputOptions
 from ..errors import ConfigError
 from ..files import check_output_path
 from ..models import api
-from ..models.adaptation_config import VAAdaptation
+from ..models.adaptation.settings import VAAdaptation
 from .inputs import earlier_adaptation, tuned_settings
 from .labels import label_of, seed_of
 from .tuning import tuned_adaptation

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..models.bicycle import REFERENCE
+from ..models.baselines.bicycle import REFERENCE
 from ..worlds.world import LEVELS
 from .protocol import EvalWorld
 from .statistics import holm, paired, summary

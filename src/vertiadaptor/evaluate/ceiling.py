@@ -20,7 +20,7 @@ logged terrain codes) of the run with coefficients from these sources:
   is the buffer's episode): adaptation along the drive, causal;
 * ``buffer-rollout``: the buffer's solve followed by
   ``tuning_grids.ROLLOUT_STEPS`` Levenberg-Marquardt iterations on the
-  buffer's own rollout MSE (``models.rollout_fit``, ``adaptation.rollout_steps``);
+  buffer's own rollout MSE (``models.adaptation.rollout_fit``, ``adaptation.rollout_steps``);
 * ``queries-one-step``: adaptation's least squares (one-step, in its weighting)
   on every transition of the query windows. In-sample, yet no bound: it
   minimises the one-step error, not the scored rollout MSE;
@@ -31,7 +31,7 @@ logged terrain codes) of the run with coefficients from these sources:
 * ``ceiling``: the coefficients minimising the scored quantity itself, the
   rollout MSE on the query windows, by L-BFGS from ``ceiling_starts`` points
   (the best of prior, buffer and queries-one-step, a perturbation of it, then
-  the others; :func:`~vertiadaptor.models.ceiling.rollout_optimal_alpha`): the
+  the others; :func:`~vertiadaptor.models.va.ceiling.rollout_optimal_alpha`): the
   best one constant coefficient vector per problem can do. In-sample: a
   diagnostic, never a result. It bounds the sources with one coefficient
   vector per problem (prior, buffer, episode, queries-one-step), not ``rls``
@@ -69,9 +69,9 @@ from ..devices import describe_machine
 from ..errors import InputError
 from ..files import write_json
 from ..models import RLSAdapter, RLSConfig, load_run
-from ..models.ceiling import DEFAULT_STARTS, rollout_optimal_alpha
+from ..models.va.ceiling import DEFAULT_STARTS, rollout_optimal_alpha
 from ..models.metrics import accuracy
-from ..models.rollout_fit import RolloutWindows, gauss_newton_alpha
+from ..models.adaptation.rollout_fit import RolloutWindows, gauss_newton_alpha
 from ..models.tuning_grids import ROLLOUT_STEPS
 from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress

@@ -12,7 +12,7 @@ import tyro
 from ..commandline import Command, LongOptions
 from ..errors import ConfigError
 from ..files import recorded_path, write_json
-from ..models.ceiling import DEFAULT_STARTS
+from ..models.va.ceiling import DEFAULT_STARTS
 from .ceiling import CEILING_FILE, SAVED_ROWS, ceiling_study
 from ..progress import Progress
 from .commands import claim_saved, runs_embeddings

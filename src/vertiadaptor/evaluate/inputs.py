@@ -12,7 +12,7 @@ from ..dataset.splits import held_out_worlds
 from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..files import read_json
-from ..models.adaptation_config import from_flat_names
+from ..models.adaptation.settings import from_flat_names
 from .config import EvaluateConfig
 from .protocol import EvalWorld, load_eval_worlds
 from .trajectories import shown_query

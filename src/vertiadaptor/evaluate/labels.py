@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from ..models import Run
 from ..models.tuning_grids import TUNED_GRIDS
-from ..models.va import VAConfig
+from ..models.va.model import VAConfig
 
 
 def label_of(run: Run) -> str:

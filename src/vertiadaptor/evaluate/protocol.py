@@ -76,7 +76,7 @@ class EvalProtocol:
     stream_period_s: float = 5.0
     """streaming: seconds between the dagger mode's re-adaptations (each on the last ``examples`` transitions)"""
     stream_forgetting: float = 0.99
-    """streaming: the rls mode's forgetting factor (``models.rls.RLSConfig``)"""
+    """streaming: the rls mode's forgetting factor (``models.va.rls.RLSConfig``)"""
     query_stride: int = 10
     """other-drive: steps between the starts of consecutive query windows"""
     max_queries: int = 64

@@ -21,8 +21,8 @@ from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..models import api
 from ..models import RLSConfig
-from ..models.bicycle import REFERENCE, KinematicBicycle
-from ..models.holdout import holdout_loss, split_holdout
+from ..models.baselines.bicycle import REFERENCE, KinematicBicycle
+from ..models.adaptation.holdout import holdout_loss, split_holdout
 from ..models.metrics import Terrain, accuracy, lookup_rollout
 from ..models.tuning_grids import TUNED_GRIDS
 from .config import EvaluateConfig

@@ -12,7 +12,7 @@ having observed only the transitions before that step:
   every ``stream_period_s`` on the last ``examples`` transitions, with the
   model's own settings (tuned ones for a tuned label);
 * ``rls`` (VA-double-dagger, VA-type models only): recursive least squares
-  (``models.rls``) from VA* on the buffer, updated after every transition,
+  (``models.va.rls``) from VA* on the buffer, updated after every transition,
   forgetting factor ``stream_forgetting``.
 
 Every mode has seen the same buffer when its first window is scored. Each
@@ -31,7 +31,7 @@ from ..control import DT_S
 from ..dataset.contract import Transitions
 from ..errors import DegenerateDataError
 from ..models import VA, RLSAdapter, RLSConfig
-from ..models.va import AdaptedVA
+from ..models.va.model import AdaptedVA
 from ..models.predictor import Predictor
 
 STREAM_MODES = ("once", "dagger", "rls")

@@ -22,21 +22,21 @@ The data contract (``Transitions``, ``TrajectoryBatch``, samplers) lives in
 stable surface.
 """
 
-from .adaptation_config import FineTuneAdaptation, MLPAdaptation, VAAdaptation
-from .baseline import AdaptedBaseline, Baseline
-from .baseline_config import BaselineConfig, MAMLConfig, MLPConfig, NODEConfig
-from .bicycle import AdaptedBicycle, KinematicBicycle
+from .adaptation.settings import FineTuneAdaptation, MLPAdaptation, VAAdaptation
+from .baselines.networks import AdaptedBaseline, Baseline
+from .baselines.config import BaselineConfig, MAMLConfig, MLPConfig, NODEConfig
+from .baselines.bicycle import AdaptedBicycle, KinematicBicycle
 from .checkpoint import Run, load_model, load_run, save_model
 from .conditioning import Conditioning
 from .config import TrainConfig
 from .rollout_protocol import RolloutProtocol, evaluate
 from .normalization import NormalizerStats
-from .online import OnlineAdapter
+from .adaptation.online import OnlineAdapter
 from .predictor import Adaptable, DeltaPredictor, PerProblem, Predictor
 from .registry import METHODS, Method, get_method
-from .rls import RecursiveLeastSquares, RLSAdapter, RLSConfig
+from .va.rls import RecursiveLeastSquares, RLSAdapter, RLSConfig
 from .training import train
-from .va import VA, AdaptedVA, VAConfig
+from .va.model import VA, AdaptedVA, VAConfig
 
 __all__ = [
     "METHODS", "Method", "get_method", "VA", "VAConfig", "AdaptedVA", "OnlineAdapter", "Predictor", "Adaptable",

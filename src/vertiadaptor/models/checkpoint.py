@@ -35,7 +35,7 @@ from .. import validate
 from ..checkpoints import MODEL_META, MODEL_WEIGHTS, check_weights, tensors_digest
 from ..errors import InputError
 from ..files import read_json, read_tensors, resolve_recorded, write_json, write_tensors
-from .adaptation_config import FLAT_NAMES, from_flat_names
+from .adaptation.settings import FLAT_NAMES, from_flat_names
 from .config import TrainConfig
 from .normalization import NormalizerStats
 from .registry import get_method, method_of

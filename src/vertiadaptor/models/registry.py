@@ -23,13 +23,13 @@ from torch import nn
 
 from .. import validate
 from ..errors import InputError
-from .baseline import Baseline, RolloutObjective
-from .baseline_config import MAMLConfig, MLPConfig, NODEConfig
+from .baselines.networks import Baseline, RolloutObjective
+from .baselines.config import MAMLConfig, MLPConfig, NODEConfig
 from .conditioning import HISTORY_AWARE, VELOCITY_AWARE
 from .losses import Objective
-from .maml import MAMLObjective
+from .baselines.maml import MAMLObjective
 from .normalization import NormalizerStats
-from .va import VA, VAConfig, VAObjective
+from .va.model import VA, VAConfig, VAObjective
 
 
 @dataclasses.dataclass(frozen=True)

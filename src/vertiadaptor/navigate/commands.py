@@ -17,7 +17,7 @@ from ..errors import ConfigError, InputError
 from ..evaluate.inputs import earlier_adaptation, tuned_settings
 from ..evaluate.labels import label_of, seed_of
 from ..models.checkpoint import load_run
-from ..models.rls import RLSConfig
+from ..models.va.rls import RLSConfig
 from ..parallel import make_executor, single_torch_thread
 from ..plan import MPPI, MPPIConfig, RecoveringPlanner, RecoveryConfig
 from ..progress import Progress

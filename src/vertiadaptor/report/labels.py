@@ -10,7 +10,7 @@ superscript marker on the name.
 
 from __future__ import annotations
 
-from ..models.bicycle import REFERENCE
+from ..models.baselines.bicycle import REFERENCE
 from .document import marker
 from .numbers import setting
 

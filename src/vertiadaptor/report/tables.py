@@ -11,7 +11,7 @@ Methods are results labels (docs/evaluation.md): ``va``, its ablations
 from __future__ import annotations
 
 from ..control import DT_S
-from ..models.bicycle import REFERENCE
+from ..models.baselines.bicycle import REFERENCE
 from ..worlds.world import LEVELS
 from .document import Table, marker, table
 from .labels import CAPACITY_MATCHED, TUNED, configuration, is_baseline, marked_names, method_of, name, settings

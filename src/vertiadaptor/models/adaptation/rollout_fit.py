@@ -33,11 +33,11 @@ import dataclasses
 
 import torch
 
-from ..dataset.contract import Transitions, commands_before
-from ..errors import DegenerateDataError
-from ..frames import compose_body_delta
+from ...dataset.contract import Transitions, commands_before
+from ...errors import DegenerateDataError
+from ...frames import compose_body_delta
 from .holdout import contiguous_window_index
-from .losses import pose_error
+from ..losses import pose_error
 
 INITIAL_DAMPING = 1e-3
 """mu of the first step, relative to the mean diagonal of J^T J"""

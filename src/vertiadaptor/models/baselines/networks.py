@@ -33,17 +33,17 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from ..dataset.contract import TrajectoryBatch, Transitions
-from ..errors import DegenerateDataError, InputError
-from .adaptation_config import FineTuneAdaptation
-from .baseline_config import BaselineConfig, MLPConfig, NODEConfig
-from .basis import StackedMLP
-from .conditioning import STATE_DIM, Conditioning, history_source, motion_source
-from .fine_tuning import FitResult, adapted_parameters, fine_tune
-from .losses import Objective, rollout_loss
-from .normalization import NormalizerStats
-from .predictor import DeltaPredictor, PerProblem, adapting_view
-from .rk4 import rk4_increment
+from ...dataset.contract import TrajectoryBatch, Transitions
+from ...errors import DegenerateDataError, InputError
+from ..adaptation.settings import FineTuneAdaptation
+from .config import BaselineConfig, MLPConfig, NODEConfig
+from ..basis import StackedMLP
+from ..conditioning import STATE_DIM, Conditioning, history_source, motion_source
+from ..adaptation.fine_tuning import FitResult, adapted_parameters, fine_tune
+from ..losses import Objective, rollout_loss
+from ..normalization import NormalizerStats
+from ..predictor import DeltaPredictor, PerProblem, adapting_view
+from ..rk4 import rk4_increment
 
 
 class Baseline(nn.Module):

@@ -9,8 +9,8 @@ import collections
 
 import torch
 
-from ..dataset.contract import COMMAND_HISTORY, Transitions
-from .predictor import Adaptable, Predictor
+from ...dataset.contract import COMMAND_HISTORY, Transitions
+from ..predictor import Adaptable, Predictor
 
 
 class ObservedHistory:

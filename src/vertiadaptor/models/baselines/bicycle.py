@@ -35,11 +35,11 @@ import math
 import torch
 from torch import nn
 
-from ..control import DT_S
-from ..dataset.contract import Transitions
-from ..frames import compose_body_delta, world_to_body_delta
-from ..sim.vehicle import VehicleConfig
-from .predictor import DeltaPredictor, _check_rollout_shapes
+from ...control import DT_S
+from ...dataset.contract import Transitions
+from ...frames import compose_body_delta, world_to_body_delta
+from ...sim.vehicle import VehicleConfig
+from ..predictor import DeltaPredictor, _check_rollout_shapes
 
 REFERENCE = "bicycle"
 """label of the calibrated kinematic bicycle, the no-learning reference, in results and navigation"""

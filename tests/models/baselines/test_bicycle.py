@@ -1,4 +1,4 @@
-"""The calibrated kinematic bicycle (models/bicycle.py) against independent oracles."""
+"""The calibrated kinematic bicycle (models/baselines/bicycle.py) against independent oracles."""
 
 import math
 

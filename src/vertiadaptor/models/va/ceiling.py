@@ -35,8 +35,8 @@ from typing import Mapping
 
 import torch
 
-from .losses import pose_error
-from .va import VA, AdaptedVA
+from ..losses import pose_error
+from .model import VA, AdaptedVA
 
 TOLERANCE_GRAD = 1e-9
 """stop when the largest |d f / d alpha_i| of the relative MSE f = mse / mse(start) is at most this"""

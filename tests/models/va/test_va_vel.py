@@ -25,16 +25,16 @@ from vertiadaptor.models import (
     VAConfig,
     load_model,
 )
-from vertiadaptor.models.adaptation_config import FineTuneAdaptation, MLPAdaptation
-from vertiadaptor.models.baseline import RolloutObjective
+from vertiadaptor.models.adaptation.settings import FineTuneAdaptation, MLPAdaptation
+from vertiadaptor.models.baselines.networks import RolloutObjective
 from vertiadaptor.models.checkpoint import load_run, read_model_json, save_model
-from vertiadaptor.models.holdout import holdout_loss
+from vertiadaptor.models.adaptation.holdout import holdout_loss
 from vertiadaptor.models.losses import pose_error, weighted_loss
-from vertiadaptor.models.maml import MAMLObjective
+from vertiadaptor.models.baselines.maml import MAMLObjective
 from vertiadaptor.models.normalization import estimate_stats
 from vertiadaptor.models.registry import method_of
-from vertiadaptor.models.rls import RLSAdapter, RLSConfig
-from vertiadaptor.models.va import VAObjective
+from vertiadaptor.models.va.rls import RLSAdapter, RLSConfig
+from vertiadaptor.models.va.model import VAObjective
 from vertiadaptor.errors import InputError
 from vertiadaptor.files import write_json
 

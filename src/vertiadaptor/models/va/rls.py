@@ -76,11 +76,11 @@ import numpy as np
 import scipy.stats
 import torch
 
-from ..dataset.contract import RAW_EMBED_DIM, Transitions, check_finite
-from ..errors import ConfigError, DegenerateDataError
-from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_factor, sum_form_ridge
-from .online import ObservedHistory
-from .va import VA, AdaptedVA
+from ...dataset.contract import RAW_EMBED_DIM, Transitions, check_finite
+from ...errors import ConfigError, DegenerateDataError
+from ..adaptation.least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_factor, sum_form_ridge
+from ..adaptation.online import ObservedHistory
+from .model import VA, AdaptedVA
 
 DEFAULT_PRIOR_SAMPLES = 281
 """transitions the prior is worth when ``forgetting == 1`` (the paper's 28.1 s buffer)"""

@@ -24,8 +24,8 @@ from typing import Callable
 import torch
 from torch import nn
 
-from ..dataset.contract import Transitions
-from ..errors import DivergedError
+from ...dataset.contract import Transitions
+from ...errors import DivergedError
 from .holdout import holdout_loss, split_holdout
 from .last_layer import ridge_last_layer
 

@@ -25,7 +25,7 @@ import dataclasses
 import math
 from typing import Any, Literal, Mapping
 
-from ..errors import ConfigError
+from ...errors import ConfigError
 
 
 def _count(value: Any, name: str, at_least: int) -> None:

@@ -25,10 +25,10 @@ from typing import ClassVar
 
 import torch
 
-from ..errors import ConfigError
-from .adaptation_config import FineTuneAdaptation, MLPAdaptation
-from .conditioning import STATE_DIM, ConditioningConfig
-from .va import VAConfig
+from ...errors import ConfigError
+from ..adaptation.settings import FineTuneAdaptation, MLPAdaptation
+from ..conditioning import STATE_DIM, ConditioningConfig
+from ..va.model import VAConfig
 
 
 @dataclasses.dataclass

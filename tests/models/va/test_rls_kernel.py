@@ -1,4 +1,4 @@
-"""The compiled RLS update (models/rls_kernel.py) against the BLAS / LAPACK sequence it replaced, written plainly
+"""The compiled RLS update (models/va/rls_kernel.py) against the BLAS / LAPACK sequence it replaced, written plainly
 here, and its on-disk cache falling back where no cache directory is writable."""
 
 import os
@@ -13,13 +13,13 @@ import torch
 from scipy.linalg import blas, lapack
 
 from vertiadaptor.errors import DegenerateDataError
-from vertiadaptor.models.rls import RecursiveLeastSquares, RLSConfig
+from vertiadaptor.models.va.rls import RecursiveLeastSquares, RLSConfig
 
 F64 = torch.float64
 
 
 class _BlasOracle:
-    """One problem's RLS in information form, update by update with scipy's BLAS and LAPACK (models/rls.py's
+    """One problem's RLS in information form, update by update with scipy's BLAS and LAPACK (models/va/rls.py's
     module docstring): dsyrk and dgemv in place, dposv for [alpha | P], the trace cap, the innovation test and the
     covariance reset."""
 
@@ -128,7 +128,7 @@ def test_kernel_compiles_in_memory_where_no_cache_directory_can_be_made(tmp_path
     permission bit would not stop root), with the user cache directory the same and no NUMBA_CACHE_DIR: numba
     finds no cache directory, the kernel compiles in memory and the update runs (checked against numpy's solve).
     Slow: a cold numba compile."""
-    import vertiadaptor.models.rls_kernel as kernel
+    import vertiadaptor.models.va.rls_kernel as kernel
 
     shutil.copy(kernel.__file__, tmp_path / "rls_kernel.py")
     (tmp_path / "__pycache__").write_text("")

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from .least_squares import ridge_cv, ridge_solve
-from .tuning_grids import RIDGE_LAMBDAS
+from ..tuning_grids import RIDGE_LAMBDAS
 
 
 def ridge_last_layer(feats: torch.Tensor, y: torch.Tensor, w: nn.Parameter, b: nn.Parameter,

@@ -38,7 +38,7 @@ from typing import Sequence
 
 import torch
 
-from ..errors import DegenerateDataError
+from ...errors import DegenerateDataError
 
 ACCUMULATE_DTYPE = torch.float64
 """dtype of the Gram and cross sums and of the Cholesky solve."""

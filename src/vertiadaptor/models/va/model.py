@@ -48,20 +48,20 @@ from typing import Literal
 import torch
 from torch import nn
 
-from ..dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
-from ..devices import Precision, precision_autocast, resolve_precision
-from ..errors import ConfigError, DegenerateDataError, InputError
-from .adaptation_config import VAAdaptation
-from .basis import StackedMLP
-from .conditioning import STATE_DIM, Conditioning, ConditioningConfig, history_source, motion_source
-from .config import TrainConfig
-from .least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_cv, ridge_solve
-from .losses import Objective, history_query_windows, query_windows, rollout_errors, weighted_loss
-from .normalization import NormalizerStats
-from .predictor import DeltaPredictor, adapting_view
-from .rk4 import rk4_increment
-from .rollout_fit import RolloutWindows, gauss_newton_alpha
-from .tuning_grids import RIDGE_LAMBDAS
+from ...dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
+from ...devices import Precision, precision_autocast, resolve_precision
+from ...errors import ConfigError, DegenerateDataError, InputError
+from ..adaptation.settings import VAAdaptation
+from ..basis import StackedMLP
+from ..conditioning import STATE_DIM, Conditioning, ConditioningConfig, history_source, motion_source
+from ..config import TrainConfig
+from ..adaptation.least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_cv, ridge_solve
+from ..losses import Objective, history_query_windows, query_windows, rollout_errors, weighted_loss
+from ..normalization import NormalizerStats
+from ..predictor import DeltaPredictor, adapting_view
+from ..rk4 import rk4_increment
+from ..adaptation.rollout_fit import RolloutWindows, gauss_newton_alpha
+from ..tuning_grids import RIDGE_LAMBDAS
 
 
 @dataclasses.dataclass

@@ -12,9 +12,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..dataset.contract import Transitions
-from ..errors import DegenerateDataError
-from .losses import rollout_errors, weighted_loss
+from ...dataset.contract import Transitions
+from ...errors import DegenerateDataError
+from ..losses import rollout_errors, weighted_loss
 
 def split_holdout(examples: Transitions, fraction: float) -> tuple[Transitions, Transitions | None]:
     """(training part, held-out part = the last ``round(fraction * M)`` transitions, at least one); no holdout

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import torch
 
-from ..dataset.contract import TrajectoryBatch
-from ..errors import ConfigError
-from .baseline import Baseline
-from .baseline_config import MAMLConfig
-from .config import TrainConfig
-from .losses import Objective, rollout_loss
+from ...dataset.contract import TrajectoryBatch
+from ...errors import ConfigError
+from .networks import Baseline
+from .config import MAMLConfig
+from ..config import TrainConfig
+from ..losses import Objective, rollout_loss
 
 
 class MAMLObjective(Objective):

@@ -1,4 +1,4 @@
-"""Recursive least squares (models/rls.py) against batch solves, known coefficients and closed forms."""
+"""Recursive least squares (models/va/rls.py) against batch solves, known coefficients and closed forms."""
 
 import math
 
@@ -9,7 +9,7 @@ import torch
 from vertiadaptor.dataset import Transitions
 from vertiadaptor.errors import ConfigError
 from vertiadaptor.models import VA, AdaptedVA, Predictor, VAAdaptation, VAConfig
-from vertiadaptor.models.rls import RecursiveLeastSquares, RLSAdapter, RLSConfig
+from vertiadaptor.models.va.rls import RecursiveLeastSquares, RLSAdapter, RLSConfig
 
 F64 = torch.float64
 
