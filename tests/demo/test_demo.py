@@ -30,6 +30,7 @@ from vertiadaptor.report import commands as report_commands
 from vertiadaptor.worlds import commands as worlds_commands
 from vertiadaptor.worlds.classes import NUM_CLASSES
 from vertiadaptor.worlds.generate import world_classes
+from vertiadaptor.worlds.hidden import DEFAULT_RANGES
 from vertiadaptor.worlds.verti_bench import PACKAGED, find_worlds
 from vertiadaptor.worlds.world import LEVELS
 
@@ -184,7 +185,7 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
     assert (swae["elevation"].steps, swae["semantic"].steps) == p.swae_steps
     assert {c.precision for c in swae.values()} == {p.swae_precision}
     trained = {c.out.name: c for c in stage_calls.of("train")}
-    reference = trained.pop(f"va-{p.transfer_robot}-s{p.seeds[0]}", None)
+    reference = trained.pop(f"va-{p.transfer_robot.spec}-s{p.seeds[0]}", None) if p.transfer_robot else None
     assert (reference is None) == (p.transfer_robot is None)
     assert len(trained) == len(p.runs) * len(p.seeds) + len(p.first_seed_runs)
     specs = {s.name: s for s in p.runs + p.first_seed_runs}
@@ -214,7 +215,8 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
     run_demo(DemoCommand(preset="transfer", out=out, train_workers=1))
     generate, = stage_calls.of("worlds generate")
     imported, = stage_calls.of("worlds import")
-    assert generate.generate.hidden == imported.import_.hidden == "default"
+    assert generate.generate.hidden.spec == imported.import_.hidden.spec == "default"
+    assert generate.generate.hidden.ranges == DEFAULT_RANGES
     collected = {(c.out.name, c.collect.robot.spec) for c in stage_calls.of("collect")}
     assert collected == {("data.zarr", "random"), ("data-target.zarr", "target")}
     assert {c.collect.seconds for c in stage_calls.of("collect")} == {70.3}

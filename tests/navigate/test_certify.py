@@ -26,6 +26,7 @@ from vertiadaptor.navigate.trial import TrialConfig
 from vertiadaptor.sim.robots import NOMINAL, named_robots, parse_robot
 from vertiadaptor.sim.simulator import SimConfig, Simulator, drive
 from vertiadaptor.worlds.classes import Hardness
+from vertiadaptor.worlds.hidden import DEFAULT_HIDDEN
 from vertiadaptor.worlds.world import World
 
 SHIPPED = Path(navigate.__file__).with_name("route_sets")
@@ -281,7 +282,7 @@ def test_the_shipped_route_sets_match_the_imported_worlds_and_replay(robot, tmp_
     data, route_set = read_route_set(SHIPPED / f"verti-bench-test-{robot}.json")
     for world_id in (11, 62, 92):  # the navigation preset's unseen worlds, imported as it imports them
         # through a file, as navigate reads it (a freshly imported world holds float64 start/goal pairs)
-        world = World.load(import_world(PACKAGED, world_id, hidden="default").save(tmp_path / "w"))
+        world = World.load(import_world(PACKAGED, world_id, hidden=DEFAULT_HIDDEN).save(tmp_path / "w"))
         if route_set.worlds[world.name][1]:
             assert route_set.routes_for(world, 1)[0].source == "certified"
             if world_id == 11:  # one certificate replayed: it still arrives

@@ -11,7 +11,8 @@ from vertiadaptor.cli import main
 from vertiadaptor.errors import InputError
 from vertiadaptor.ranges import format_ranges
 from vertiadaptor.worlds import World, generate_world, import_world
-from vertiadaptor.worlds.hidden import DEFAULT_RANGES, HIDDEN_STREAM, HiddenTerrain, draw_hidden, parse_hidden
+from vertiadaptor.worlds.hidden import (DEFAULT_HIDDEN, DEFAULT_RANGES, HIDDEN_STREAM, HiddenChoice, HiddenTerrain,
+                                       parse_hidden)
 from vertiadaptor.worlds.synthetic import plane_world
 from vertiadaptor.worlds.verti_bench import PACKAGED, find_worlds
 
@@ -90,17 +91,17 @@ def test_bad_range_texts_are_refused_naming_the_field(text, message):
 
 
 def test_draws_follow_the_ranges_and_the_seed():
-    got = draw_hidden("default", np.random.default_rng(5))
+    got = HiddenChoice.from_flag("default").draw(np.random.default_rng(5))
     assert got.to_dict() == pytest.approx(_uniform_draws([5]))
-    assert draw_hidden("default", np.random.default_rng(5)) == got
-    assert draw_hidden("default", np.random.default_rng(6)) != got
-    fixed = draw_hidden("friction=0.7,sinkage=1.5", np.random.default_rng(0))
+    assert HiddenChoice.from_flag("default").draw(np.random.default_rng(5)) == got
+    assert HiddenChoice.from_flag("default").draw(np.random.default_rng(6)) != got
+    fixed = HiddenChoice.from_flag("friction=0.7,sinkage=1.5").draw(np.random.default_rng(0))
     assert (fixed.friction, fixed.sinkage) == (0.7, 1.5)
     assert 0.5 <= fixed.drag <= 2.0 and 0.5 <= fixed.rolling <= 2.0
     rng = np.random.default_rng(1)
-    assert draw_hidden("none", rng).is_default() and rng.random() == np.random.default_rng(1).random()
+    assert HiddenChoice.from_flag("none").draw(rng).is_default() and rng.random() == np.random.default_rng(1).random()
     for s in range(50):
-        d = draw_hidden("default", np.random.default_rng(s)).to_dict()
+        d = HiddenChoice.from_flag("default").draw(np.random.default_rng(s)).to_dict()
         assert all(DEFAULT_RANGES[k][0] <= v <= DEFAULT_RANGES[k][1] for k, v in d.items())
 
 
@@ -164,16 +165,16 @@ def test_hidden_multipliers_change_the_hash_only_when_not_ones():
 
 def test_generated_hidden_multipliers_are_seeded_per_world_and_leave_the_terrain_alone():
     plain = generate_world("medium", "mixed", 7, **SMALL)
-    a = generate_world("medium", "mixed", 7, hidden="default", **SMALL)
+    a = generate_world("medium", "mixed", 7, hidden=HiddenChoice.from_flag("default"), **SMALL)
     assert a.hidden.to_dict() == pytest.approx(_uniform_draws([7, 1, 2, HIDDEN_STREAM]))  # seed, medium, mixed
-    assert generate_world("medium", "mixed", 7, hidden="default", **SMALL).hidden == a.hidden
+    assert generate_world("medium", "mixed", 7, hidden=DEFAULT_HIDDEN, **SMALL).hidden == a.hidden
     for name in ("heights", "patch_class", "patch_friction", "patch_hardness", "start_goal"):
         np.testing.assert_array_equal(getattr(a, name), getattr(plain, name))
     assert plain.hidden.is_default() and a.content_hash() != plain.content_hash()
-    others = [generate_world(lv, "mixed", s, hidden="default", **SMALL).hidden
+    others = [generate_world(lv, "mixed", s, hidden=HiddenChoice.from_flag("default"), **SMALL).hidden
               for lv, s in (("medium", 8), ("low", 7), ("high", 7))]
     assert len({a, *others}) == 4
-    fixed = generate_world("low", "rigid", 0, hidden="friction=1.3", **SMALL).hidden
+    fixed = generate_world("low", "rigid", 0, hidden=HiddenChoice.from_flag("friction=1.3"), **SMALL).hidden
     # a fixed value takes no draw: drag, rolling and sinkage take the first three
     drag, rolling, sinkage = 0.5 + 1.5 * np.random.default_rng([0, 0, 0, HIDDEN_STREAM]).random(3)
     assert fixed == HiddenTerrain(friction=1.3, sinkage=sinkage, drag=drag, rolling=rolling)
@@ -181,14 +182,14 @@ def test_generated_hidden_multipliers_are_seeded_per_world_and_leave_the_terrain
 
 def test_imported_hidden_multipliers_are_seeded_by_the_world_id():
     plain = import_world(PACKAGED, 11, cell_m=0.5)
-    a = import_world(PACKAGED, 11, cell_m=0.5, hidden="default")
+    a = import_world(PACKAGED, 11, cell_m=0.5, hidden=HiddenChoice.from_flag("default"))
     assert a.hidden.to_dict() == pytest.approx(_uniform_draws([11, HIDDEN_STREAM]))
-    assert import_world(PACKAGED, 11, cell_m=0.5, hidden="default").hidden == a.hidden
+    assert import_world(PACKAGED, 11, cell_m=0.5, hidden=HiddenChoice.from_flag("default")).hidden == a.hidden
     np.testing.assert_array_equal(a.heights, plain.heights)
     np.testing.assert_array_equal(a.patch_friction, plain.patch_friction)
-    assert import_world(PACKAGED, 93, cell_m=0.5, hidden="default").hidden != a.hidden
+    assert import_world(PACKAGED, 93, cell_m=0.5, hidden=HiddenChoice.from_flag("default")).hidden != a.hidden
     with pytest.raises(InputError, match="^hidden: unknown parameter 'grip'"):
-        import_world(PACKAGED, 11, cell_m=0.5, hidden="grip=1")
+        HiddenChoice.from_flag("grip=1")
 
 
 # ---- the CLI ----------------------------------------------------------------------------------------------

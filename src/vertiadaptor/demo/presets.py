@@ -23,6 +23,8 @@ from ..navigate.guidance import GuidanceConfig
 from ..navigate.routes import RouteConfig
 from ..navigate.trial import TrialConfig
 from ..plan import MPPIConfig
+from ..sim.robots import NOMINAL, RobotChoice, parse_robot
+from ..worlds.hidden import DEFAULT_HIDDEN, NO_HIDDEN, HiddenChoice
 from ..worlds.world import LEVELS
 
 
@@ -157,17 +159,17 @@ class Preset:
     navigation: Navigation
     verti_bench_train: tuple[int, ...] = ()
     """Verti-Bench world ids imported as training worlds"""
-    robot: str = "nominal"
+    robot: RobotChoice = NOMINAL
     """the robot that collects the dataset (``--robot``: a name, or ``random`` for the robot family, one draw a
     world)"""
-    hidden: str = "none"
+    hidden: HiddenChoice = NO_HIDDEN
     """the worlds' hidden terrain multipliers (``worlds generate --hidden``)"""
-    transfer_robot: str | None = None
+    transfer_robot: RobotChoice | None = None
     """a robot no model is trained on: every world driven again by it into its own dataset, every run evaluated
     there, and a VA trained on its training worlds as the reference a user with its data would reach"""
     navigation_procedural: bool = True
     """drive the procedural test worlds of the navigation levels"""
-    navigation_robots: tuple[str, ...] = ("nominal",)
+    navigation_robots: tuple[RobotChoice, ...] = (NOMINAL,)
     """the robots that drive the navigation benchmark (``navigate --robot``), each on every route"""
     ceiling: bool = False
     """score every VA seed on the test worlds (and on the transfer robot's) with coefficients from every source
@@ -190,6 +192,11 @@ worlds' routes with the bicycle (docs/results.md, "Navigation")"""
 VB_ONE_OF_EACH_KIND = (11, 74, 93, 14, 62, 91, 10, 61, 92)
 """Verti-Bench ids by level and kind (terrain_type of Configs/Final/configN_LEVEL.yaml): low rigid, deformable,
 mixed, medium r/d/m, high r/d/m"""
+
+FAMILY = parse_robot("random")
+"""the robot family, one draw a world (``--robot random``)"""
+TARGET = parse_robot("target")
+"""the held-out robot no model is trained on (``sim/robots.toml``)"""
 
 PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README's preset table
     "tiny": Preset(procedural_per_level=4, size_m=24.0, episodes_per_world=3, episode_s=30.0, verti_bench_test=(),
@@ -225,7 +232,7 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                        first_seed_runs=VELOCITY_RUNS,
                        examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=0,
                        navigation_levels=(), navigation_imported=False, navigation=CPU_NAVIGATION,
-                       robot="random", hidden="default", transfer_robot="target", ceiling=True,
+                       robot=FAMILY, hidden=DEFAULT_HIDDEN, transfer_robot=TARGET, ceiling=True,
                        variants=(("same-drive", EvalProtocol(protocol="same-drive", max_horizon=8)),
                                  ("predicted", EvalProtocol(terrain_at="predicted", max_horizon=8)))),
     "navigation": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=70.3,
@@ -234,8 +241,8 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                          train_steps=500, seeds=(0,), runs=tuple(r for r in DEMO_RUNS if r.name in ("va", "maml")),
                          first_seed_runs=VELOCITY_RUNS[:1], examples_sweep=(), tuned=True, protocol=EvalProtocol(),
                          navigation_trials=5, navigation_levels=LEVELS, navigation_imported=True,
-                         navigation=NAVIGATION_ROUTES, robot="random", hidden="default",
-                         navigation_procedural=False, navigation_robots=("target", "nominal")),
+                         navigation=NAVIGATION_ROUTES, robot=FAMILY, hidden=DEFAULT_HIDDEN,
+                         navigation_procedural=False, navigation_robots=(TARGET, NOMINAL)),
 }
 
 

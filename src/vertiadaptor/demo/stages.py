@@ -34,7 +34,7 @@ from ..navigate import commands as navigate
 from ..navigate.benchmark import merge_navigation
 from ..navigate.methods import AdaptMode
 from ..report import commands as report
-from ..sim.robots import parse_robot
+from ..sim.robots import RobotChoice
 from ..worlds import commands as worlds
 from ..worlds.world import LEVELS
 from .pipeline import Stage
@@ -77,15 +77,15 @@ class PresetStages:
 
     @property
     def transfer_data(self) -> Path:
-        return self.out / f"data-{self.preset.transfer_robot}.zarr"
+        return self.out / f"data-{self.preset.transfer_robot.spec}.zarr"
 
     @property
     def transfer_evaluation(self) -> Path:
-        return self.out / f"evaluation-{self.preset.transfer_robot}"
+        return self.out / f"evaluation-{self.preset.transfer_robot.spec}"
 
     @property
     def reference_run(self) -> Path:
-        return self.out / "runs" / f"va-{self.preset.transfer_robot}-s{self.preset.seeds[0]}"
+        return self.out / "runs" / f"va-{self.preset.transfer_robot.spec}-s{self.preset.seeds[0]}"
 
     def stages(self) -> list[Stage]:
         transfer = self.preset.transfer_robot
@@ -137,11 +137,11 @@ class PresetStages:
                                                                            out=self.out / "worlds_vb", import_=ids))
         return result
 
-    def collect(self, data: Path | None = None, robot: str | None = None) -> dict:
+    def collect(self, data: Path | None = None, robot: RobotChoice | None = None) -> dict:
         """Exploration of every world into ``data`` (default the dataset) by ``robot`` (default the preset's)."""
         folders = [self.out / "worlds"] + ([self.out / "worlds_vb"] if self._imported_names() else [])
         plan = CollectConfig(episodes_per_world=self.preset.episodes_per_world, seconds=self.preset.episode_s,
-                             robot=parse_robot(robot or self.preset.robot))
+                             robot=robot or self.preset.robot)
         return {f.name: collect.run_collect(collect.CollectCommand(worlds=f, out=data or self.data, collect=plan,
                                                                    workers=self.workers, progress=False))
                 for f in folders}
@@ -280,13 +280,13 @@ class PresetStages:
         tuned = self.evaluation / "results.json" if p.tuned else None
         results, files = {}, []
         for robot in p.navigation_robots:
-            out = self.navigation if len(p.navigation_robots) == 1 else self.out / f"navigation-{robot}"
+            out = self.navigation if len(p.navigation_robots) == 1 else self.out / f"navigation-{robot.spec}"
             common = dict(worlds=drive, levels=p.navigation_levels, trials=p.navigation_trials,
                           elevation=self.swae_dir("elevation"), semantic=self.swae_dir("semantic"), out=out,
                           trial=p.navigation.trial, routes=p.navigation.routes, mppi=p.navigation.mppi,
-                          guidance=p.navigation.guidance, robot=parse_robot(robot),
+                          guidance=p.navigation.guidance, robot=robot,
                           workers=self.train_workers, progress=False, fields=self.navigation / "fields")
-            results[robot] = {
+            results[robot.spec] = {
                 "va": navigate.run_navigate(navigate.NavigateCommand(
                     run=[self.main_run("va")], adapt=NAVIGATION_MODES, **common)),
                 "others": navigate.run_navigate(navigate.NavigateCommand(
@@ -310,7 +310,7 @@ class PresetStages:
             if variant:
                 out[variant] = self._folder(self.evaluation, variant)
             if self.preset.transfer_robot:
-                robot = self.preset.transfer_robot
+                robot = self.preset.transfer_robot.spec
                 reference = self.transfer_evaluation.with_name(f"{self.transfer_evaluation.name}-reference")
                 out[f"{robot}{suffix}"] = self._folder(self.transfer_evaluation, variant)
                 out[f"{robot}-reference{suffix}"] = self._folder(reference, variant)

@@ -14,7 +14,7 @@ from ..commandline import Command, OutputOptions, comma_separated
 from ..errors import ConfigError
 from ..files import FIGURE_SUFFIXES, check_output_path
 from .generate import generate_world, grid_cells
-from .hidden import NONE, parse_hidden
+from .hidden import NO_HIDDEN, HiddenChoice
 from .plot import plot_world
 from .verti_bench import find_worlds, import_world
 from .world import LEVELS, MAX_CELL_M, MIN_SIZE_M, Kind, Level, World, check_grid, resolve_world
@@ -42,7 +42,7 @@ class GenerateConfig:
     """edge length of the square world in metres"""
     cell_m: float = 0.1
     """height-map cell size in metres"""
-    hidden: str = NONE
+    hidden: HiddenChoice = NO_HIDDEN
     """hidden terrain multipliers, one seeded draw a world (recorded in the world file, applied by the simulator,
     never a model input): none (all 1), default (drag=0.5-2,friction=0.6-1.4,rolling=0.5-2,sinkage=0.5-2) or
     RANGES such as friction=0.6-1.4,sinkage=0.5-2 (names not given keep their default range)"""
@@ -62,7 +62,6 @@ class GenerateConfig:
                               f"(got {self.cell_m})")
         validate.seed(self.seed, "--seed")
         check_grid(grid_cells(self.size_m, self.cell_m), f"--size-m {self.size_m:g} at --cell-m {self.cell_m:g}")
-        parse_hidden(self.hidden)
 
 
 @dataclass
@@ -92,13 +91,10 @@ class WorldImportConfig:
     """uniform scale of terrain extent, heights and start/goal positions"""
     rock_scale: float = 0.1
     """scale of Verti-Bench's full-size rocks (0 drops rocks)"""
-    hidden: str = NONE
+    hidden: HiddenChoice = NO_HIDDEN
     """hidden terrain multipliers, one draw a world seeded by its id (recorded in the world file, applied by the
     simulator, never a model input): none (all 1), default (drag=0.5-2,friction=0.6-1.4,rolling=0.5-2,sinkage=0.5-2) or
     RANGES such as friction=0.6-1.4,sinkage=0.5-2 (names not given keep their default range)"""
-
-    def __post_init__(self):
-        parse_hidden(self.hidden)
 
     def world_ids(self, available: Iterable[int]) -> list[int]:
         """The ids to import: the listed ones, else all of ``available``."""

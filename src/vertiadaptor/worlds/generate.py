@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import InputError
 from .classes import DEFORMABLE_IDS, IS_DEFORMABLE, RIGID_IDS, Hardness, sample_friction
-from .hidden import HIDDEN_STREAM, NONE, draw_hidden
+from .hidden import HIDDEN_STREAM, NO_HIDDEN, HiddenChoice
 from .world import KINDS, LEVELS, World, check_grid
 
 
@@ -157,12 +157,11 @@ def grid_cells(size_m: float, cell_m: float) -> int:
 
 def generate_world(level: str, kind: str = "rigid", seed: int = 0, size_m: float = 129.0,
                    cell_m: float = 0.1, patch_m: float = 8.0, name: str | None = None,
-                   hidden: str = NONE) -> World:
+                   hidden: HiddenChoice = NO_HIDDEN) -> World:
     """A procedural world of ``level`` (low/medium/high) and ``kind``
-    (rigid/deformable/mixed), deterministic in all arguments. ``hidden`` is a
-    ``--hidden`` text (``none``, ``default`` or ranges, see ``worlds.hidden``):
-    its multipliers are drawn from ``default_rng([seed, level, kind,
-    HIDDEN_STREAM])``."""
+    (rigid/deformable/mixed), deterministic in all arguments. Its hidden
+    multipliers are drawn from the ranges of ``hidden`` (``worlds.hidden``)
+    with ``default_rng([seed, level, kind, HIDDEN_STREAM])``."""
     if level not in LEVELS:
         raise InputError(f"unknown level {level!r}; choose from {', '.join(LEVELS)}")
     if kind not in KINDS:
@@ -171,7 +170,7 @@ def generate_world(level: str, kind: str = "rigid", seed: int = 0, size_m: float
         raise InputError(f"size_m must be at least 10 cells (got size_m={size_m}, cell_m={cell_m})")
     spec = LEVEL_SPECS[level]
     seed_words = [seed, LEVELS.index(level), KINDS.index(kind)]
-    hidden_terrain = draw_hidden(hidden, np.random.default_rng([*seed_words, HIDDEN_STREAM]))
+    hidden_terrain = hidden.draw(np.random.default_rng([*seed_words, HIDDEN_STREAM]))
     rng = np.random.default_rng(seed_words)
     n = check_grid(grid_cells(size_m, cell_m), f"a {size_m:g} m world at {cell_m:g} m cells")
     hills = _spectral_noise(n, cell_m, spec.spectral_exponent, rng)

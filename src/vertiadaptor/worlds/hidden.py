@@ -102,8 +102,28 @@ def parse_hidden(text: str, what: str = "hidden") -> Ranges | None:
     return dict(ranges)
 
 
-def draw_hidden(text: str, rng: np.random.Generator, what: str = "hidden") -> HiddenTerrain:
-    """One set of multipliers drawn from the ranges of ``text`` (see :func:`parse_hidden`) with ``rng``;
-    ``none`` gives all ones and leaves ``rng`` untouched."""
-    ranges = parse_hidden(text, what)
-    return HiddenTerrain() if ranges is None else HiddenTerrain(**draw(ranges, rng))
+@dataclass(frozen=True)
+class HiddenChoice:
+    """What ``--hidden`` asked for (:func:`parse_hidden`): no variation (``ranges`` None) or the ranges one set of
+    multipliers a world is drawn from. The command line parses a config field of this type from its flag's text
+    (``vertiadaptor.commandline``: :meth:`from_flag`, ``spec``)."""
+
+    spec: str
+    """the text it was parsed from"""
+    ranges: Ranges | None = None
+
+    @classmethod
+    def from_flag(cls, text: str, what: str = "hidden") -> "HiddenChoice":
+        """The choice of a ``--hidden`` text; InputError of the field ``what`` (:func:`parse_hidden`)."""
+        return cls(text.strip() if isinstance(text, str) else text, parse_hidden(text, what))
+
+    def draw(self, rng: np.random.Generator) -> HiddenTerrain:
+        """One set of multipliers drawn from the ranges with ``rng``; no variation gives all ones and leaves
+        ``rng`` untouched."""
+        return HiddenTerrain() if self.ranges is None else HiddenTerrain(**draw(self.ranges, rng))
+
+
+NO_HIDDEN = HiddenChoice(NONE)
+"""``--hidden none``: the default of every config's ``hidden``"""
+DEFAULT_HIDDEN = HiddenChoice(DEFAULT, dict(DEFAULT_RANGES))
+"""``--hidden default``: :data:`DEFAULT_RANGES`"""

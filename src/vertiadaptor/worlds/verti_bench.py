@@ -36,7 +36,7 @@ from .. import validate
 from ..errors import InputError
 from ..files import read_yaml
 from .classes import FRICTION_MEAN, IS_DEFORMABLE, Hardness, class_id
-from .hidden import HIDDEN_STREAM, NONE, draw_hidden
+from .hidden import HIDDEN_STREAM, NO_HIDDEN, HiddenChoice
 from .world import MAX_CELL_M, MAX_HEIGHT_CELLS, World, check_grid
 
 LEVEL_NAMES = {"low": "low", "mid": "medium", "medium": "medium", "high": "high"}
@@ -195,10 +195,9 @@ def _bake_rocks(heights: np.ndarray, cell_m: float, rocks: list[dict], rock_scal
 
 
 def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, rock_scale: float = 0.1,
-                 cell_m: float = 0.1, hidden: str = NONE) -> World:
-    """One Verti-Bench world as a World at ``cell_m`` resolution; ``hidden`` is a ``--hidden`` text
-    (``none``, ``default`` or ranges, see ``worlds.hidden``) whose multipliers are drawn from
-    ``default_rng([world_id, HIDDEN_STREAM])``.
+                 cell_m: float = 0.1, hidden: HiddenChoice = NO_HIDDEN) -> World:
+    """One Verti-Bench world as a World at ``cell_m`` resolution, its hidden multipliers drawn from the ranges
+    of ``hidden`` (``worlds.hidden``) with ``default_rng([world_id, HIDDEN_STREAM])``.
 
     Over 60 lines because it is the import recipe in order (checks, height map, rocks, textures to surface
     patches, start / goal pairs), each step a few lines on the previous one's arrays."""
@@ -208,7 +207,7 @@ def import_world(src: str | Path, world_id: int, terrain_scale: float = 1.0, roc
                          f"rock_scale={rock_scale}, cell_m={cell_m})")
     validate.number(rock_scale, "rock_scale", at_least=0, at_most=MAX_ROCK_SCALE)
     validate.number(terrain_scale, "terrain_scale", above=0, at_most=MAX_TERRAIN_SCALE)
-    hidden_terrain = draw_hidden(hidden, np.random.default_rng([world_id, HIDDEN_STREAM]))
+    hidden_terrain = hidden.draw(np.random.default_rng([world_id, HIDDEN_STREAM]))
     worlds = find_worlds(src)
     if world_id not in worlds:
         raise InputError(f"world {world_id} not found; available ids: {_ranges(list(worlds))}", src)
