@@ -8,16 +8,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tiny_adapt_runs
 import torch
 
-import tiny_adapt_runs
 from vertiadaptor import cli
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
 from vertiadaptor.files import read_tensors
 from vertiadaptor.models import api
 from vertiadaptor.models.adaptation.settings import VAAdaptation
-
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

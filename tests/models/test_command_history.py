@@ -10,6 +10,8 @@ import torch
 from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch
 from vertiadaptor.dataset.contract import COMMAND_HISTORY, Transitions, commands_before
 from vertiadaptor.dataset.sampler import DatasetSampler, EpisodeArrays, episode_window
+from vertiadaptor.errors import ConfigError, InputError
+from vertiadaptor.files import write_json
 from vertiadaptor.frames import world_to_body_delta
 from vertiadaptor.models import METHODS, VA, Baseline, MLPConfig, TrainConfig, VAConfig
 from vertiadaptor.models.checkpoint import load_run, read_model_json, save_model
@@ -17,9 +19,8 @@ from vertiadaptor.models.conditioning import HISTORY_COMMANDS, ConditioningConfi
 from vertiadaptor.models.normalization import NormalizerStats
 from vertiadaptor.models.registry import method_of
 from vertiadaptor.models.va.model import VAObjective
-from vertiadaptor.errors import ConfigError, InputError
-from vertiadaptor.files import write_json
-from vertiadaptor.report.labels import method_of as label_method, name as label_name
+from vertiadaptor.report.labels import method_of as label_method
+from vertiadaptor.report.labels import name as label_name
 
 
 def _episode(T: int, seed: int) -> EpisodeArrays:

@@ -8,7 +8,16 @@ from recorded_runs import rewrite_recorded_config
 from vertiadaptor import checkpoints, cli
 from vertiadaptor.dataset import SamplerSplits, SyntheticWorlds, Transitions, open_sampler
 from vertiadaptor.errors import InputError
-from vertiadaptor.models import RolloutProtocol, TrainConfig, VAConfig, evaluate, load_model, load_run, save_model, train
+from vertiadaptor.models import (
+    RolloutProtocol,
+    TrainConfig,
+    VAConfig,
+    evaluate,
+    load_model,
+    load_run,
+    save_model,
+    train,
+)
 
 SMALL = VAConfig(k=3, hidden=12, embed_hidden=8)
 

@@ -12,8 +12,8 @@ import torch
 from vertiadaptor import cli
 from vertiadaptor.errors import InputError
 from vertiadaptor.models import VA, VAConfig
-from vertiadaptor.models.baselines.networks import Baseline
 from vertiadaptor.models.baselines.config import MLPConfig
+from vertiadaptor.models.baselines.networks import Baseline
 from vertiadaptor.models.checkpoint import save_model
 from vertiadaptor.models.normalization import NormalizerStats
 from vertiadaptor.models.va.rls import RLSAdapter, RLSConfig

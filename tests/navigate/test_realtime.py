@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from vertiadaptor.dataset.contract import COMMAND_HISTORY
-
 from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.models.baselines.bicycle import KinematicBicycle
 from vertiadaptor.navigate.benchmark import BenchmarkConfig, run_benchmark, size_budgets

@@ -21,7 +21,6 @@ from ..worlds.world import LEVELS
 from .protocol import EvalWorld
 from .statistics import holm, paired, summary
 
-
 HISTORY, VELOCITY = "-hist", "-vel"
 """the registry's suffixes of the command-history and the motion-only inputs (``models.registry``)"""
 ANCHORS = {"va-rls": "paired_vs_rls"}

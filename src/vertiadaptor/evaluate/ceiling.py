@@ -69,10 +69,10 @@ from ..devices import describe_machine
 from ..errors import InputError
 from ..files import write_json
 from ..models import RLSAdapter, RLSConfig, load_run
-from ..models.va.ceiling import DEFAULT_STARTS, rollout_optimal_alpha
-from ..models.metrics import accuracy
 from ..models.adaptation.rollout_fit import RolloutWindows, gauss_newton_alpha
+from ..models.metrics import accuracy
 from ..models.tuning_grids import ROLLOUT_STEPS
+from ..models.va.ceiling import DEFAULT_STARTS, rollout_optimal_alpha
 from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
 from ..worlds.world import LEVELS

@@ -13,8 +13,8 @@ from ..commandline import Command, LongOptions
 from ..errors import ConfigError
 from ..files import recorded_path, write_json
 from ..models.va.ceiling import DEFAULT_STARTS
-from .ceiling import CEILING_FILE, SAVED_ROWS, ceiling_study
 from ..progress import Progress
+from .ceiling import CEILING_FILE, SAVED_ROWS, ceiling_study
 from .commands import claim_saved, runs_embeddings
 from .protocol import EvalProtocol
 

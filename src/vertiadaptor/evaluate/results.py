@@ -42,8 +42,8 @@ from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..files import recorded_path, write_json
 from ..models import load_run
-from ..models.checkpoint import run_folder, training_store
 from ..models.baselines.bicycle import REFERENCE
+from ..models.checkpoint import run_folder, training_store
 from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
 from .aggregate import aggregate

@@ -19,10 +19,9 @@ import torch
 
 from ..dataset.store import DatasetStore
 from ..errors import InputError
-from ..models import api
-from ..models import RLSConfig
-from ..models.baselines.bicycle import REFERENCE, KinematicBicycle
+from ..models import RLSConfig, api
 from ..models.adaptation.holdout import holdout_loss, split_holdout
+from ..models.baselines.bicycle import REFERENCE, KinematicBicycle
 from ..models.metrics import Terrain, accuracy, lookup_rollout
 from ..models.tuning_grids import TUNED_GRIDS
 from .config import EvaluateConfig

@@ -31,8 +31,8 @@ from ..control import DT_S
 from ..dataset.contract import Transitions
 from ..errors import DegenerateDataError
 from ..models import VA, RLSAdapter, RLSConfig
-from ..models.va.model import AdaptedVA
 from ..models.predictor import Predictor
+from ..models.va.model import AdaptedVA
 
 STREAM_MODES = ("once", "dagger", "rls")
 

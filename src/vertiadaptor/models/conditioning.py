@@ -124,6 +124,22 @@ class ConditioningConfig:
         return Conditioning(self.embed_hidden, self.use_elevation, self.use_semantic, stats)
 
 
+
+class ReadsConditioning:
+    """What a model of a :class:`ConditioningConfig` (``self.config``) reads before the step, as the
+    ``Predictor`` and ``Adaptable`` interfaces ask: the previous step's motion (``-vel``, ``-hist``) and the
+    commands before the step (``-hist``); every call then takes previous poses and commands."""
+
+    config: ConditioningConfig
+
+    @property
+    def motion_input(self) -> bool:
+        return self.config.motion_input
+
+    @property
+    def command_history(self) -> int:
+        return self.config.command_history
+
 _STAT_BUFFERS = ("embedding_mean", "embedding_std", "control_mean", "control_std", "delta_scale")
 
 

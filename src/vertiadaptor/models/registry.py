@@ -23,11 +23,11 @@ from torch import nn
 
 from .. import validate
 from ..errors import InputError
-from .baselines.networks import Baseline, RolloutObjective
 from .baselines.config import MAMLConfig, MLPConfig, NODEConfig
+from .baselines.maml import MAMLObjective
+from .baselines.networks import Baseline, RolloutObjective
 from .conditioning import HISTORY_AWARE, VELOCITY_AWARE
 from .losses import Objective
-from .baselines.maml import MAMLObjective
 from .normalization import NormalizerStats
 from .va.model import VA, VAConfig, VAObjective
 

@@ -25,11 +25,11 @@ from typing import Literal
 
 from ..dataset.contract import Transitions
 from ..errors import ConfigError, InputError
-from ..models.baselines.bicycle import REFERENCE, KinematicBicycle
 from ..models.adaptation.online import OnlineAdapter
+from ..models.baselines.bicycle import REFERENCE, KinematicBicycle
 from ..models.predictor import Adaptable, Predictor
-from ..models.va.rls import RLSAdapter, RLSConfig
 from ..models.va.model import VA
+from ..models.va.rls import RLSAdapter, RLSConfig
 from .trial import ContinualAdapter
 
 _EVERY = re.compile(r"^every:(\d+(?:\.\d+)?)s$")

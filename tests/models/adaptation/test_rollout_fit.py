@@ -12,12 +12,12 @@ import torch
 from vertiadaptor.dataset.contract import Transitions
 from vertiadaptor.errors import ConfigError
 from vertiadaptor.frames import compose_body_delta
-from vertiadaptor.models.va.ceiling import rollout_mse
 from vertiadaptor.models.adaptation.least_squares import ridge_solve
-from vertiadaptor.models.losses import pose_error
 from vertiadaptor.models.adaptation.rollout_fit import RolloutWindows, first_increments, gauss_newton_alpha, linearise
-from vertiadaptor.models.tuning_grids import RIDGE_LAMBDAS
 from vertiadaptor.models.adaptation.settings import VAAdaptation
+from vertiadaptor.models.losses import pose_error
+from vertiadaptor.models.tuning_grids import RIDGE_LAMBDAS
+from vertiadaptor.models.va.ceiling import rollout_mse
 from vertiadaptor.models.va.model import VA, VAConfig
 
 

@@ -9,16 +9,16 @@ import torch
 
 from vertiadaptor import cli
 from vertiadaptor.dataset import TrajectoryBatch, Transitions
-from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.errors import ConfigError
+from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.models import METHODS as REGISTRY
 from vertiadaptor.models import RolloutProtocol, TrainConfig, evaluate, load_model, save_model
-from vertiadaptor.models.baselines.networks import Baseline
+from vertiadaptor.models.adaptation.least_squares import ridge_cv, ridge_solve
 from vertiadaptor.models.adaptation.settings import FineTuneAdaptation, MLPAdaptation, VAAdaptation
 from vertiadaptor.models.baselines.config import MAMLConfig, MLPConfig, NODEConfig
-from vertiadaptor.models.predictor import adapting_view
-from vertiadaptor.models.adaptation.least_squares import ridge_cv, ridge_solve
+from vertiadaptor.models.baselines.networks import Baseline
 from vertiadaptor.models.losses import query_windows, rollout_errors, weighted_loss
+from vertiadaptor.models.predictor import adapting_view
 from vertiadaptor.models.tuning_grids import RIDGE_LAMBDAS
 
 METHODS = ("mlp", "node", "maml")

@@ -1,8 +1,8 @@
 import torch
 
-from vertiadaptor.frames import world_to_body_delta, wrap_angle
 from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch, Transitions
-from vertiadaptor.models import DeltaPredictor, OnlineAdapter, Predictor, VA, VAConfig
+from vertiadaptor.frames import world_to_body_delta, wrap_angle
+from vertiadaptor.models import VA, DeltaPredictor, OnlineAdapter, Predictor, VAConfig
 
 
 class _TrueDeltas(DeltaPredictor):

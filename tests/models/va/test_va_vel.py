@@ -11,6 +11,8 @@ import torch
 
 from vertiadaptor import cli
 from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch
+from vertiadaptor.errors import InputError
+from vertiadaptor.files import write_json
 from vertiadaptor.frames import compose_body_delta, world_to_body_delta
 from vertiadaptor.models import (
     METHODS,
@@ -25,18 +27,16 @@ from vertiadaptor.models import (
     VAConfig,
     load_model,
 )
+from vertiadaptor.models.adaptation.holdout import holdout_loss
 from vertiadaptor.models.adaptation.settings import FineTuneAdaptation, MLPAdaptation
+from vertiadaptor.models.baselines.maml import MAMLObjective
 from vertiadaptor.models.baselines.networks import RolloutObjective
 from vertiadaptor.models.checkpoint import load_run, read_model_json, save_model
-from vertiadaptor.models.adaptation.holdout import holdout_loss
 from vertiadaptor.models.losses import pose_error, weighted_loss
-from vertiadaptor.models.baselines.maml import MAMLObjective
 from vertiadaptor.models.normalization import estimate_stats
 from vertiadaptor.models.registry import method_of
-from vertiadaptor.models.va.rls import RLSAdapter, RLSConfig
 from vertiadaptor.models.va.model import VAObjective
-from vertiadaptor.errors import InputError
-from vertiadaptor.files import write_json
+from vertiadaptor.models.va.rls import RLSAdapter, RLSConfig
 
 DT = 0.1
 

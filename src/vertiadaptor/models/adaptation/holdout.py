@@ -16,6 +16,7 @@ from ...dataset.contract import Transitions
 from ...errors import DegenerateDataError
 from ..losses import rollout_errors, weighted_loss
 
+
 def split_holdout(examples: Transitions, fraction: float) -> tuple[Transitions, Transitions | None]:
     """(training part, held-out part = the last ``round(fraction * M)`` transitions, at least one); no holdout
     (None) for ``fraction = 0``."""

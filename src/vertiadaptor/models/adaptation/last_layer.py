@@ -15,8 +15,8 @@ from typing import Callable
 import torch
 from torch import nn
 
-from .least_squares import ridge_cv, ridge_solve
 from ..tuning_grids import RIDGE_LAMBDAS
+from .least_squares import ridge_cv, ridge_solve
 
 
 def ridge_last_layer(feats: torch.Tensor, y: torch.Tensor, w: nn.Parameter, b: nn.Parameter,

@@ -36,8 +36,8 @@ import torch
 from ...dataset.contract import Transitions, commands_before
 from ...errors import DegenerateDataError
 from ...frames import compose_body_delta
-from .holdout import contiguous_window_index
 from ..losses import pose_error
+from .holdout import contiguous_window_index
 
 INITIAL_DAMPING = 1e-3
 """mu of the first step, relative to the mean diagonal of J^T J"""

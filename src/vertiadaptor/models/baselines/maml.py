@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-
 import torch
 
 from ...dataset.contract import TrajectoryBatch
 from ...errors import ConfigError
-from .networks import Baseline
-from .config import MAMLConfig
 from ..config import TrainConfig
 from ..losses import Objective, rollout_loss
+from .config import MAMLConfig
+from .networks import Baseline
 
 
 class MAMLObjective(Objective):

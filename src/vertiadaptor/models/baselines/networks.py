@@ -35,18 +35,18 @@ from torch.func import functional_call
 
 from ...dataset.contract import TrajectoryBatch, Transitions
 from ...errors import DegenerateDataError, InputError
-from ..adaptation.settings import FineTuneAdaptation
-from .config import BaselineConfig, MLPConfig, NODEConfig
-from ..basis import StackedMLP
-from ..conditioning import STATE_DIM, Conditioning, history_source, motion_source
 from ..adaptation.fine_tuning import FitResult, adapted_parameters, fine_tune
+from ..adaptation.settings import FineTuneAdaptation
+from ..basis import StackedMLP
+from ..conditioning import STATE_DIM, Conditioning, ReadsConditioning, history_source, motion_source
 from ..losses import Objective, rollout_loss
 from ..normalization import NormalizerStats
 from ..predictor import DeltaPredictor, PerProblem, adapting_view
 from ..rk4 import rk4_increment
+from .config import BaselineConfig, MLPConfig, NODEConfig
 
 
-class Baseline(nn.Module):
+class Baseline(ReadsConditioning, nn.Module):
     """One network + the shared conditioning; ``adapt(examples) -> AdaptedBaseline`` (or ``PerProblem``).
 
     ``forward`` is :meth:`normalized_delta`, so ``torch.func.functional_call``
@@ -61,16 +61,6 @@ class Baseline(nn.Module):
         expected = self.expected_num_parameters(config)
         if self.num_parameters() != expected:
             raise AssertionError(f"{config.method} has {self.num_parameters()} parameters, expected {expected}")
-
-    @property
-    def motion_input(self) -> bool:
-        """The previous step's motion is an input (the ``-vel`` baselines): every call then takes previous poses."""
-        return self.config.motion_input
-
-    @property
-    def command_history(self) -> int:
-        """Commands before the step that are inputs (the ``-hist`` baselines: 2): every call then takes them."""
-        return self.config.command_history
 
     def _inputs(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
                 previous_pose: torch.Tensor | None, previous_controls: torch.Tensor | None):

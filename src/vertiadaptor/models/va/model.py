@@ -51,16 +51,16 @@ from torch import nn
 from ...dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
 from ...devices import Precision, precision_autocast, resolve_precision
 from ...errors import ConfigError, DegenerateDataError, InputError
+from ..adaptation.least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_cv, ridge_solve
+from ..adaptation.rollout_fit import RolloutWindows, gauss_newton_alpha
 from ..adaptation.settings import VAAdaptation
 from ..basis import StackedMLP
-from ..conditioning import STATE_DIM, Conditioning, ConditioningConfig, history_source, motion_source
+from ..conditioning import STATE_DIM, Conditioning, ConditioningConfig, ReadsConditioning, history_source, motion_source
 from ..config import TrainConfig
-from ..adaptation.least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_cv, ridge_solve
 from ..losses import Objective, history_query_windows, query_windows, rollout_errors, weighted_loss
 from ..normalization import NormalizerStats
 from ..predictor import DeltaPredictor, adapting_view
 from ..rk4 import rk4_increment
-from ..adaptation.rollout_fit import RolloutWindows, gauss_newton_alpha
 from ..tuning_grids import RIDGE_LAMBDAS
 
 
@@ -129,7 +129,7 @@ class VAConfig(ConditioningConfig):
         return [self.input_dim] + [self.hidden_dim] * self.hidden_layers + [STATE_DIM]
 
 
-class VA(nn.Module):
+class VA(ReadsConditioning, nn.Module):
     """The VertiAdaptor model: k neural-ODE bases + embedding compressors + normaliser.
 
     ``adapt(examples)`` returns an :class:`AdaptedVA` (the shared predictor
@@ -150,16 +150,6 @@ class VA(nn.Module):
             raise AssertionError(f"VA has {self.num_parameters()} parameters, expected {expected}")
 
     # ----------------------------------------------------------------- bookkeeping
-    @property
-    def motion_input(self) -> bool:
-        """The previous step's motion is an input (VA-vel): every call then takes previous poses."""
-        return self.config.motion_input
-
-    @property
-    def command_history(self) -> int:
-        """Commands before the step that are inputs (VA-hist: 2): every call then takes previous commands."""
-        return self.config.command_history
-
     @staticmethod
     def expected_num_parameters(config: VAConfig) -> int:
         s = config.layer_sizes
