@@ -41,13 +41,8 @@ from matmul_peak import MODELS, basis_flops_per_sample, best_of, bounded_peak, l
 from vertiadaptor.dataset import SyntheticFamily
 from vertiadaptor.devices import describe_machine
 from vertiadaptor.models import VA
-from vertiadaptor.models.adaptation.rollout_fit import (
-    INITIAL_DAMPING,
-    RolloutWindows,
-    damped_step,
-    first_increments,
-    linearise,
-)
+from vertiadaptor.models.adaptation.rollout_fit import (INITIAL_DAMPING, RolloutWindows, damped_step, first_increments,
+                                                        linearise)
 from vertiadaptor.models.basis import StackedMLP
 from vertiadaptor.models.normalization import estimate_stats
 from vertiadaptor.models.tuning_grids import ROLLOUT_STEPS

@@ -10,7 +10,7 @@ from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.swae import SWAEConfig
-from vertiadaptor.embed.training import SWAETrainConfig, train
+from vertiadaptor.embed.training import SWAETrainConfig, train_swae
 from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import generate_world
 
@@ -42,7 +42,7 @@ def build(root: Path) -> Path:
     loop = dict(steps=4, batch_size=16, validate_every=4, val_samples=16, checkpoint_every=4, scale_samples=32,
                 num_projections=16, tensorboard=False)
     for modality in ("elevation", "semantic"):
-        train(DatasetStore(data), SWAETrainConfig(swae=SWAEConfig(modality, PatchConfig(size=32), channels=(8, 16, 32)), **loop), root / modality)
+        train_swae(DatasetStore(data), SWAETrainConfig(swae=SWAEConfig(modality, PatchConfig(size=32), channels=(8, 16, 32)), **loop), root / modality)
     encode(data, root)
     assert cli.main(["dataset", "split", str(data), "--test-fraction", "0.25", "--val-fraction", "0.25",
                      "--allow-missing-classes", "--json"]) == 0

@@ -11,7 +11,7 @@ from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.swae import SWAEConfig
-from vertiadaptor.embed.training import SWAETrainConfig, train
+from vertiadaptor.embed.training import SWAETrainConfig, train_swae
 from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.worlds import generate_world
 
@@ -58,6 +58,6 @@ def checkpoints(dataset, tmp_path_factory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("embed-ckpt")
     out = {}
     for m in ("elevation", "semantic"):
-        train(DatasetStore(dataset), tiny_train_config(m), d / m)
+        train_swae(DatasetStore(dataset), tiny_train_config(m), d / m)
         out[m] = d / m
     return out

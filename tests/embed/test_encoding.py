@@ -10,7 +10,7 @@ from vertiadaptor.dataset.sampler import DatasetSampler
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.encoding import TerrainEncoder, encode_dataset
 from vertiadaptor.embed.swae import load_swae, save_swae
-from vertiadaptor.embed.training import train
+from vertiadaptor.embed.training import train_swae
 
 
 @pytest.fixture
@@ -142,21 +142,21 @@ def test_training_resumes_exactly(dataset, tmp_path, tiny_config, kill_checkpoin
 
     store = DatasetStore(dataset)
     cfg = tiny_config("elevation", steps=8, checkpoint_every=4)
-    full = train(store, cfg, tmp_path / "full")
+    full = train_swae(store, cfg, tmp_path / "full")
     kill_checkpoint(8, 0)  # killed right after the step-4 checkpoint, before any file of step 8's
     with pytest.raises(KeyboardInterrupt):
-        train(store, cfg, tmp_path / "part")
+        train_swae(store, cfg, tmp_path / "part")
     monkeypatch.undo()
     assert load_swae(tmp_path / "part").step == 4
-    resumed = train(store, cfg, tmp_path / "part")
+    resumed = train_swae(store, cfg, tmp_path / "part")
     assert resumed["resumed_from"] == 4 and full["resumed_from"] is None
     a, b = load_swae(tmp_path / "full"), load_swae(tmp_path / "part")
     assert b.step == 8
     for (k, v), (_, w) in zip(a.state_dict().items(), b.state_dict().items()):
         assert torch.equal(v, w), k  # the same computation in the same process: bit-identical
     with pytest.raises(InputError, match="batch_size: 16 there, 8 here"):
-        train(store, tiny_config("elevation", steps=9, batch_size=8), tmp_path / "part")
-    again = train(store, tiny_config("elevation", steps=4, batch_size=8), tmp_path / "part", resume=False)
+        train_swae(store, tiny_config("elevation", steps=9, batch_size=8), tmp_path / "part")
+    again = train_swae(store, tiny_config("elevation", steps=4, batch_size=8), tmp_path / "part", resume=False)
     assert again["resumed_from"] is None and load_swae(tmp_path / "part").step == 4
 
 
@@ -166,13 +166,13 @@ def test_training_resumes_after_a_crash_between_checkpoint_writes(dataset, tmp_p
     """A kill after the trainer state (1) or after the weights (2) of step 4: re-running resumes exactly."""
     store = DatasetStore(dataset)
     cfg = tiny_config("elevation", steps=6, checkpoint_every=2)
-    train(store, cfg, tmp_path / "full")
+    train_swae(store, cfg, tmp_path / "full")
     kill_checkpoint(4, crash_after)
     with pytest.raises(KeyboardInterrupt):
-        train(store, cfg, tmp_path / "part")
+        train_swae(store, cfg, tmp_path / "part")
     monkeypatch.undo()
     assert json.loads((tmp_path / "part" / "model.json").read_text())["step"] == 2  # step 4's never written
-    resumed = train(store, cfg, tmp_path / "part")
+    resumed = train_swae(store, cfg, tmp_path / "part")
     assert resumed["resumed_from"] == (2 if crash_after == 1 else 4)
     assert [p.name for p in (tmp_path / "part").glob("trainer-*")] == ["trainer-00000006.safetensors"]
     a, b = load_swae(tmp_path / "full"), load_swae(tmp_path / "part")

@@ -4,7 +4,7 @@ import torch
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.devices import has_fast_bf16
 from vertiadaptor.embed.swae import SWAE, SWAEConfig, centre_height, checkpoint_hash, load_swae, save_swae
-from vertiadaptor.embed.training import SWAETrainConfig, evaluate, train_on_batches
+from vertiadaptor.embed.training import SWAETrainConfig, swae_metrics, train_on_batches
 from vertiadaptor.errors import InputError
 
 S = 32
@@ -57,7 +57,7 @@ def test_small_swae_learns_synthetic_patches(modality, make, precision, tmp_path
     def sample(step):
         return model.preprocess(make(cfg.batch_size, torch.Generator().manual_seed(step))[0])
 
-    before = evaluate(untrained, val_x)
+    before = swae_metrics(untrained, val_x)
     result = train_on_batches(model, sample, cfg, tmp_path, val_x=val_x)
     after = result["val"]
     assert result["precision"] == precision

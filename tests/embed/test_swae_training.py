@@ -13,7 +13,7 @@ from vertiadaptor import checkpoints, cli
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.swae import SWAEConfig, load_swae
-from vertiadaptor.embed.training import SWAETrainConfig, current_record, train
+from vertiadaptor.embed.training import SWAETrainConfig, current_record, train_swae
 from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.resume import differing_fields
 
@@ -52,16 +52,16 @@ def _flat_record(cfg: SWAETrainConfig, worlds: dict) -> dict:
 def test_a_run_recorded_with_the_network_fields_at_the_top_level_resumes(dataset, tmp_path, tiny_config):
     store = DatasetStore(dataset)
     cfg = tiny_config("elevation", steps=4, checkpoint_every=4)
-    train(store, cfg, tmp_path / "run")
+    train_swae(store, cfg, tmp_path / "run")
     state = checkpoints.load_latest(tmp_path / "run").trainer_state["config"]
     worlds = {k: state[k] for k in ("train_worlds", "val_worlds")}
     rewrite_recorded_config(tmp_path / "run", _flat_record(cfg, worlds))
-    resumed = train(store, dataclasses.replace(cfg, steps=6), tmp_path / "run")
+    resumed = train_swae(store, dataclasses.replace(cfg, steps=6), tmp_path / "run")
     assert resumed["resumed_from"] == 4 and load_swae(tmp_path / "run").step == 6
     other = dataclasses.replace(cfg, swae=dataclasses.replace(cfg.swae, latent_dim=32))
     rewrite_recorded_config(tmp_path / "run", _flat_record(other, worlds))
     with pytest.raises(InputError, match="swae.latent_dim: 32 there, 64 here"):
-        train(store, dataclasses.replace(cfg, steps=8), tmp_path / "run")
+        train_swae(store, dataclasses.replace(cfg, steps=8), tmp_path / "run")
 
 
 def test_the_shipped_swaes_training_records_read_as_the_configs_they_were_trained_with():

@@ -8,16 +8,8 @@ from recorded_runs import rewrite_recorded_config
 from vertiadaptor import checkpoints, cli
 from vertiadaptor.dataset import SamplerSplits, SyntheticWorlds, Transitions, open_sampler
 from vertiadaptor.errors import InputError
-from vertiadaptor.models import (
-    RolloutProtocol,
-    TrainConfig,
-    VAConfig,
-    evaluate,
-    load_model,
-    load_run,
-    save_model,
-    train,
-)
+from vertiadaptor.models import (RolloutProtocol, TrainConfig, VAConfig, load_model, load_run, protocol_metrics,
+                                 save_model, train)
 
 SMALL = VAConfig(k=3, hidden=12, embed_hidden=8)
 
@@ -191,7 +183,7 @@ def _va_vs_fixed(splits, family, tmp_path, steps, hidden):
         model = dataclasses.replace(VAConfig.preset("tiny"), hidden=hidden, adaptive=adaptive)
         train(model, cfg, data, tmp_path / str(adaptive), progress=False)
         run = load_run(tmp_path / str(adaptive))
-        results[adaptive] = evaluate(run.model, unseen, RolloutProtocol.of_training(run.training, 4, 7))
+        results[adaptive] = protocol_metrics(run.model, unseen, RolloutProtocol.of_training(run.training, 4, 7))
     return results[True], results[False]
 
 

@@ -17,7 +17,7 @@ from vertiadaptor.collect.collector import CollectConfig, collect
 from vertiadaptor.dataset.patches import PatchConfig
 from vertiadaptor.dataset.store import DatasetStore
 from vertiadaptor.embed.swae import SWAEConfig
-from vertiadaptor.embed.training import SWAETrainConfig, train
+from vertiadaptor.embed.training import SWAETrainConfig, train_swae
 from vertiadaptor.parallel import LocalExecutor
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_thread")]
@@ -42,7 +42,7 @@ def trained(flat_world, tmp_path_factory) -> Path:
     loop = dict(steps=4, batch_size=16, validate_every=4, val_samples=16, checkpoint_every=4, scale_samples=32,
                 num_projections=16, tensorboard=False)
     for modality in ("elevation", "semantic"):
-        train(DatasetStore(root / "data.zarr"), SWAETrainConfig(swae=SWAEConfig(modality, PatchConfig(size=32), channels=(8, 16, 32)), **loop), root / modality)
+        train_swae(DatasetStore(root / "data.zarr"), SWAETrainConfig(swae=SWAEConfig(modality, PatchConfig(size=32), channels=(8, 16, 32)), **loop), root / modality)
     data = str(root / "data.zarr")
     assert cli.main(["embed", "encode", "--data", data, "--elevation", str(root / "elevation"), "--semantic",
                      str(root / "semantic"), "--no-progress", "--json"]) == 0

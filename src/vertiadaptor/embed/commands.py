@@ -18,7 +18,7 @@ from ..errors import ConfigError, InputError
 from ..files import FIGURE_SUFFIXES, check_output_path
 from ..progress import Progress
 from .probe import ProbeConfig
-from .training import SWAETrainConfig, train
+from .training import SWAETrainConfig, train_swae
 
 
 @dataclass
@@ -35,7 +35,7 @@ class SWAETrainCommand(LongOptions):
 
 
 def run_swae_train(cmd: SWAETrainCommand) -> dict:
-    return train(DatasetStore(cmd.data), cmd.train, cmd.out, resume=cmd.resume, progress=cmd.progress)
+    return train_swae(DatasetStore(cmd.data), cmd.train, cmd.out, resume=cmd.resume, progress=cmd.progress)
 
 
 @dataclass

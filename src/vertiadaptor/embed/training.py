@@ -1,7 +1,7 @@
 """Training an SWAE on patches cut on the fly at logged poses of a dataset: a task of the one training loop
 (``vertiadaptor.trainer``).
 
-``train(store, config, out_dir)``:
+``train_swae(store, config, out_dir)``:
 
 1. poses: every finite logged pose of the train-split worlds; validation
    worlds are the dataset's 'val' split, or (if empty) one train world held
@@ -173,7 +173,7 @@ def estimate_elevation_scale(source: PoseSource, n: int, seed: int) -> float:
 
 # ---- the task -------------------------------------------------------------------------------------------
 @torch.no_grad()
-def evaluate(model: SWAE, x: torch.Tensor, num_projections: int = 128, chunk: int = 128) -> dict[str, float]:
+def swae_metrics(model: SWAE, x: torch.Tensor, num_projections: int = 128, chunk: int = 128) -> dict[str, float]:
     """Validation metrics on normalised patches x (N, C, S, S): recon (MSE), recon_rel
     (MSE / MSE of the mean patch), sw (SW_2^2 of the codes to N(0, I), fixed seed)."""
     from .sliced_wasserstein import sliced_wasserstein
@@ -212,7 +212,7 @@ class SWAETask(trainer.Task):
         return losses["loss"], {k: float(v.detach()) for k, v in losses.items() if k != "loss"}
 
     def validate(self) -> dict:
-        return {} if self.val_x is None else evaluate(self.model, self.val_x, self.cfg.num_projections)
+        return {} if self.val_x is None else swae_metrics(self.model, self.val_x, self.cfg.num_projections)
 
     def model_files(self) -> tuple[dict[str, torch.Tensor], dict]:
         return swae_files(self.model, {"training": self.cfg.to_dict(), **self.extra_meta})
@@ -230,7 +230,7 @@ def train_on_batches(model: SWAE, sample: Callable[[int], torch.Tensor], cfg: SW
                        upgrade_record=current_record)
 
 
-def train(store: DatasetStore, cfg: SWAETrainConfig, out_dir: str | Path, resume: bool = True,
+def train_swae(store: DatasetStore, cfg: SWAETrainConfig, out_dir: str | Path, resume: bool = True,
           progress: bool = False) -> dict:
     """Train one SWAE on ``store`` (module docstring) in ``out_dir``: a run of the same configuration there is
     resumed (``resume=False``: started again)."""

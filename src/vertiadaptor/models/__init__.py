@@ -13,7 +13,7 @@ Public surface::
     Predictor, Adaptable, DeltaPredictor, PerProblem   the method-agnostic interface
     Baseline, MLPConfig, NODEConfig, MAMLConfig        the paper's baselines
     TrainConfig, train            the one training loop (per-method objectives)
-    RolloutProtocol, evaluate     adapt-then-roll-out accuracy on held-out worlds
+    RolloutProtocol, protocol_metrics   adapt-then-roll-out accuracy on held-out worlds
     save_model, load_model, load_run   safetensors + JSON model files
 
 The data contract (``Transitions``, ``TrajectoryBatch``, samplers) lives in
@@ -29,7 +29,7 @@ from .baselines.bicycle import AdaptedBicycle, KinematicBicycle
 from .checkpoint import Run, load_model, load_run, save_model
 from .conditioning import Conditioning
 from .config import TrainConfig
-from .rollout_protocol import RolloutProtocol, evaluate
+from .rollout_protocol import RolloutProtocol, protocol_metrics
 from .normalization import NormalizerStats
 from .adaptation.online import OnlineAdapter
 from .predictor import Adaptable, DeltaPredictor, PerProblem, Predictor
@@ -41,7 +41,7 @@ from .va.model import VA, AdaptedVA, VAConfig
 __all__ = [
     "METHODS", "Method", "get_method", "VA", "VAConfig", "AdaptedVA", "OnlineAdapter", "Predictor", "Adaptable",
     "DeltaPredictor", "PerProblem", "Baseline", "BaselineConfig", "MLPConfig", "NODEConfig", "MAMLConfig",
-    "AdaptedBaseline", "Conditioning", "NormalizerStats", "TrainConfig", "train", "RolloutProtocol", "evaluate",
+    "AdaptedBaseline", "Conditioning", "NormalizerStats", "TrainConfig", "train", "RolloutProtocol", "protocol_metrics",
     "Run", "save_model", "load_model", "load_run", "KinematicBicycle", "AdaptedBicycle", "RLSAdapter", "RLSConfig",
     "RecursiveLeastSquares", "VAAdaptation", "FineTuneAdaptation", "MLPAdaptation",
 ]

@@ -57,7 +57,7 @@ class RolloutProtocol:
 
 
 @torch.no_grad()
-def evaluate(model: Adaptable, sampler: TrajectorySampler, protocol: RolloutProtocol,
+def protocol_metrics(model: Adaptable, sampler: TrajectorySampler, protocol: RolloutProtocol,
              device: torch.device | str = "cpu") -> dict:
     """Means over ``protocol.batches`` batches of :func:`metrics.accuracy` (the metrics of ``vertiadaptor
     evaluate``: ``mse``, ``loss``, ``one_step_rmse``, ``pos_err_m`` and ``ang_err_rad`` per step) of the

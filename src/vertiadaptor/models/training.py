@@ -34,7 +34,7 @@ from ..errors import InputError
 from ..files import recorded_path
 from .checkpoint import FORMAT, model_files, nested_adaptation, run_from
 from .config import TrainConfig
-from .rollout_protocol import RolloutProtocol, evaluate
+from .rollout_protocol import RolloutProtocol, protocol_metrics
 from .normalization import estimate_stats
 from .registry import get_method, method_of
 
@@ -67,7 +67,7 @@ class ModelTask(trainer.Task):
 
     def validate(self) -> dict:
         self.objective.refresh(self.data.train)
-        return evaluate(self.model, self.data.validation, _validation_protocol(self.cfg), self.device)
+        return protocol_metrics(self.model, self.data.validation, _validation_protocol(self.cfg), self.device)
 
     def model_files(self) -> tuple[dict[str, torch.Tensor], dict]:
         return model_files(self.model, self.cfg, {"data": self.recorded_data})

@@ -23,15 +23,8 @@ from ..plan import MPPI, MPPIConfig, RecoveringPlanner, RecoveryConfig
 from ..progress import Progress
 from ..sim.robots import NOMINAL, RobotChoice
 from ..worlds.world import LEVELS, Level, World, load_worlds
-from .benchmark import (
-    BenchmarkConfig,
-    PlannerFactory,
-    chosen_worlds,
-    run_benchmark,
-    run_route,
-    size_budgets,
-    trial_path,
-)
+from .benchmark import (BenchmarkConfig, PlannerFactory, chosen_worlds, run_benchmark, run_route, size_budgets,
+                        trial_path)
 from .guidance import GuidanceConfig
 from .methods import AdaptMode, NavMethod, bicycle_method, privileged_method
 from .route_set import load_route_set

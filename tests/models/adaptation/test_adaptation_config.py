@@ -9,20 +9,8 @@ import pytest
 import torch
 
 from vertiadaptor.errors import InputError
-from vertiadaptor.models import (
-    VA,
-    Baseline,
-    FineTuneAdaptation,
-    MAMLConfig,
-    MLPAdaptation,
-    MLPConfig,
-    NODEConfig,
-    VAAdaptation,
-    VAConfig,
-    api,
-    load_run,
-    save_model,
-)
+from vertiadaptor.models import (VA, Baseline, FineTuneAdaptation, MAMLConfig, MLPAdaptation, MLPConfig, NODEConfig,
+                                 VAAdaptation, VAConfig, api, load_run, save_model)
 from vertiadaptor.models.checkpoint import nested_adaptation
 
 FLAT_VA = {"k": 4, "hidden": 16, "embed_hidden": 16, "ridge": 0.002, "adapt_ridge": 0.5, "adapt_towards_prior": True,

@@ -9,12 +9,8 @@ from vertiadaptor.dataset import NonFiniteDataError, Transitions
 from vertiadaptor.errors import ConfigError, DegenerateDataError, VertiAdaptorError
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.models import VA, FineTuneAdaptation, VAAdaptation, VAConfig
-from vertiadaptor.models.adaptation.least_squares import (
-    GramAccumulator,
-    ridge_coefficients,
-    solve_ridge,
-    solve_ridge_columns,
-)
+from vertiadaptor.models.adaptation.least_squares import (GramAccumulator, ridge_coefficients, solve_ridge,
+                                                          solve_ridge_columns)
 from vertiadaptor.models.predictor import adapting_view
 
 

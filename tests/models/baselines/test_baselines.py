@@ -12,7 +12,7 @@ from vertiadaptor.dataset import TrajectoryBatch, Transitions
 from vertiadaptor.errors import ConfigError
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.models import METHODS as REGISTRY
-from vertiadaptor.models import RolloutProtocol, TrainConfig, evaluate, load_model, save_model
+from vertiadaptor.models import RolloutProtocol, TrainConfig, load_model, protocol_metrics, save_model
 from vertiadaptor.models.adaptation.least_squares import ridge_cv, ridge_solve
 from vertiadaptor.models.adaptation.settings import FineTuneAdaptation, MLPAdaptation, VAAdaptation
 from vertiadaptor.models.baselines.config import MAMLConfig, MLPConfig, NODEConfig
@@ -192,7 +192,7 @@ def _reference_evaluate(model, sampler, protocol):
 def test_evaluate_gives_vas_numbers_unchanged(small_model, splits):
     with torch.no_grad():
         small_model.alpha_prior.copy_(torch.tensor([0.4, 0.3, 0.2, 0.1]))
-    new = evaluate(small_model, splits[1], _protocol(2))
+    new = protocol_metrics(small_model, splits[1], _protocol(2))
     ref = _reference_evaluate(small_model, splits[1], _protocol(2))
     assert new.pop("adapt_steps") == 0 and new.pop("adapt_s") > 0
     assert new.keys() == ref.keys()
@@ -202,7 +202,7 @@ def test_evaluate_gives_vas_numbers_unchanged(small_model, splits):
 
 def test_evaluate_a_baseline(stats, splits):
     model = _model(stats, "node", steps=30)
-    res = evaluate(model, splits[1], _protocol())
+    res = protocol_metrics(model, splits[1], _protocol())
     assert res["adapt_steps"] == 30 and res["adapt_s"] > 0
     assert res["loss"] < res["loss_prior"]  # fine-tuning on the examples helps the untrained network
 

@@ -7,7 +7,7 @@ import torch
 
 from vertiadaptor.dataset import Transitions
 from vertiadaptor.dataset.contract import NonFiniteDataError
-from vertiadaptor.models import KinematicBicycle, RolloutProtocol, evaluate
+from vertiadaptor.models import KinematicBicycle, RolloutProtocol, protocol_metrics
 from vertiadaptor.models.losses import query_windows
 
 DT, WHEELBASE, MAX_STEER = 0.1, 0.32, math.radians(30.0)
@@ -91,7 +91,7 @@ def test_synthetic_family_gains_are_recovered_and_beat_the_prior(splits, family)
 
 def test_evaluate_runs_through_the_shared_interface(splits):
     model = KinematicBicycle()
-    res = evaluate(model, splits[1], RolloutProtocol(batches=1))
+    res = protocol_metrics(model, splits[1], RolloutProtocol(batches=1))
     assert model.training and res["adapt_steps"] == 0
     assert res["pos_err_m"][-1] < res["pos_err_m_prior"][-1] and res["mse"] < 0.5 * res["mse_prior"]
 

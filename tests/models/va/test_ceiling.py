@@ -6,13 +6,8 @@ from vertiadaptor.evaluate.protocol import QueryWindows
 from vertiadaptor.models import VA, VAConfig
 from vertiadaptor.models.metrics import accuracy
 from vertiadaptor.models.va import ceiling
-from vertiadaptor.models.va.ceiling import (
-    lbfgs_stop_reason,
-    rollout_mse,
-    rollout_mse_and_grad,
-    rollout_optimal_alpha,
-    start_points,
-)
+from vertiadaptor.models.va.ceiling import (lbfgs_stop_reason, rollout_mse, rollout_mse_and_grad, rollout_optimal_alpha,
+                                            start_points)
 
 HORIZON = 8
 

@@ -14,19 +14,8 @@ from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch
 from vertiadaptor.errors import InputError
 from vertiadaptor.files import write_json
 from vertiadaptor.frames import compose_body_delta, world_to_body_delta
-from vertiadaptor.models import (
-    METHODS,
-    VA,
-    Baseline,
-    MAMLConfig,
-    MLPConfig,
-    NODEConfig,
-    OnlineAdapter,
-    PerProblem,
-    TrainConfig,
-    VAConfig,
-    load_model,
-)
+from vertiadaptor.models import (METHODS, VA, Baseline, MAMLConfig, MLPConfig, NODEConfig, OnlineAdapter, PerProblem,
+                                 TrainConfig, VAConfig, load_model)
 from vertiadaptor.models.adaptation.holdout import holdout_loss
 from vertiadaptor.models.adaptation.settings import FineTuneAdaptation, MLPAdaptation
 from vertiadaptor.models.baselines.maml import MAMLObjective
