@@ -7,8 +7,12 @@ evaluation protocol (buffer from one episode, 8-step rollouts from the others). 
 parameter of the robot family (``sim.robots.FAMILY_RANGES``) at the low and the high end of its range with every
 other one nominal (an end that is the nominal value is not driven twice); each hidden terrain multiplier
 (``worlds.hidden.DEFAULT_RANGES``) at both ends on the nominal
-robot; the ``target`` robot. Per setting: the 8-step MSE of the unadapted model (``prior``) and of the model
-adapted on the buffer (``adapted``), the mean over worlds, and the prior's ratio to its nominal MSE.
+robot; the ``target`` robot. Per setting and run (``--run`` takes several: each setting's episodes are driven
+once and scored by every run): the 8-step MSE of the unadapted model (``prior``), of the model adapted on the
+buffer (``adapted``) and, for a VA-type run, the ceiling (``ceiling``: the one coefficient vector per world that
+minimises the scored rollout MSE on the query windows themselves, ``models.va.ceiling.rollout_optimal_alpha``
+from the prior's and the buffer's coefficients; in-sample: whether the run's bases can represent the setting at
+all, not a result), the means over worlds, and the prior's ratio to the run's nominal MSE.
 
 Last stdout line: one JSON object (``machine`` says which CPU ran it).
 """
@@ -34,6 +38,8 @@ from vertiadaptor.embed.encoding import TerrainEncoder, encode_dataset
 from vertiadaptor.evaluate.protocol import EvalProtocol, load_eval_worlds
 from vertiadaptor.models import load_run
 from vertiadaptor.models.metrics import accuracy
+from vertiadaptor.models.va.ceiling import rollout_optimal_alpha
+from vertiadaptor.models.va.model import VA
 from vertiadaptor.parallel import LocalExecutor
 from vertiadaptor.sim.robots import FAMILY_RANGES, named_robots, robot_record
 from vertiadaptor.sim.simulator import DT_S
@@ -96,43 +102,55 @@ def drive_setting(setting: dict, worlds: list, cfg: CollectConfig, folder: Path,
     return store
 
 
-def score(store: DatasetStore, encoder: TerrainEncoder, model, protocol: EvalProtocol) -> dict:
-    """Mean over worlds of the prior's and the adapted model's 8-step MSE, and the episodes' outcomes."""
+def score(store: DatasetStore, encoder: TerrainEncoder, model, protocol: EvalProtocol, ceiling: dict | None) -> dict:
+    """Mean over the problems (a world and a buffer drive) of the prior's, the adapted model's and (a VA-type
+    ``model`` with ``ceiling`` given: L-BFGS's ``max_iter`` and ``starts``) the ceiling's 8-step MSE, and the
+    episodes' outcomes."""
     for _ in encode_dataset(store, encoder):
         pass
     worlds, skipped = load_eval_worlds(store, store.world_hashes(), encoder.key, protocol)
-    prior, adapted = [], []
-    with torch.no_grad():
-        for w in worlds:
-            prior.append(accuracy(model.prior(), w.queries, protocol.horizon, model.delta_scale)["mse"])
-            adapted.append(accuracy(model.adapt(w.buffer(protocol.examples)), w.queries, protocol.horizon,
-                                    model.delta_scale)["mse"])
+    mse: dict[str, list[float]] = {"prior": [], "adapted": []}
+    bound = ceiling is not None and isinstance(model, VA) and model.fixed_alpha is None
+    if bound:
+        mse["ceiling"] = []
+    for w in worlds:
+        with torch.no_grad():
+            fits = {"prior": model.prior(), "adapted": model.adapt(w.buffer(protocol.examples))}
+            for name, fit in fits.items():
+                mse[name].append(accuracy(fit, w.queries, protocol.horizon, model.delta_scale)["mse"])
+        if bound:
+            starts = {name: fit.alpha for name, fit in fits.items()}
+            mse["ceiling"].append(rollout_optimal_alpha(model, w.queries, protocol.horizon, starts, **ceiling)[1])
     outcomes: dict[str, int] = {}
     for a in store.episode_attrs().values():
         outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
-    return {"prior": float(np.mean(prior)) if prior else None, "adapted": float(np.mean(adapted)) if adapted else None,
-            "worlds": len(worlds), "skipped": skipped, "outcomes": outcomes}
+    means = {name: float(np.mean(v)) if v else None for name, v in mse.items()}
+    return {**means, "problems": len(worlds), "skipped": skipped, "outcomes": outcomes}
 
 
 def main() -> dict:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--demo", type=Path, default=Path("out/demo"), help="a `vertiadaptor demo` output folder")
-    ap.add_argument("--run", type=Path, default=None, help="trained run (default: DEMO/runs/va-s0)")
+    ap.add_argument("--run", type=Path, nargs="+", default=None,
+                    help="trained runs, each scored on the same episodes (default: DEMO/runs/va-s0)")
     ap.add_argument("--episodes", type=int, default=3, help="episodes per test world and setting")
     ap.add_argument("--seconds", type=float, default=45.0, help="seconds per episode")
     ap.add_argument("--seed", type=int, default=100, help="collection seed (another plan than the dataset's)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default="", help="comma-separated setting names (default: every setting)")
+    ap.add_argument("--no-ceiling", action="store_true", help="skip the VA-type runs' ceilings (the costly part)")
+    ap.add_argument("--ceiling-iters", type=int, default=100, help="L-BFGS iterations of a ceiling run")
+    ap.add_argument("--ceiling-starts", type=int, default=2, help="L-BFGS starts of a ceiling")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    run_dir = args.run or args.demo / "runs" / "va-s0"
-    run = load_run(run_dir)
-    run.model.eval()
+    run_dirs = args.run or [args.demo / "runs" / "va-s0"]
+    models = {str(run_dir): load_run(run_dir).model.eval() for run_dir in run_dirs}
     data = DatasetStore(args.demo / "data.zarr")
     worlds = [data.world(key) for key in held_out_worlds(data, ("test",)).held]
     encoder = TerrainEncoder(args.demo / "swae-elevation", args.demo / "swae-semantic")
     protocol = EvalProtocol(examples=min(281, int(0.6 * args.seconds / DT_S)))
     cfg = CollectConfig(episodes_per_world=args.episodes, seconds=args.seconds, seed=args.seed)
+    ceiling = None if args.no_ceiling else {"max_iter": args.ceiling_iters, "starts": args.ceiling_starts}
     chosen = [s for s in settings() if not args.only or s["setting"] in args.only.split(",")]
     executor = LocalExecutor(args.workers)
     rows, t0 = [], time.perf_counter()
@@ -140,23 +158,27 @@ def main() -> dict:
         for k, setting in enumerate(chosen):
             t1 = time.perf_counter()
             store = drive_setting(setting, worlds, cfg, Path(tmp) / f"setting-{k:02d}", executor)
-            row = {"setting": setting["setting"], "parameter": setting["parameter"], "value": setting["value"],
-                   **score(store, encoder, run.model, protocol), "wall_s": time.perf_counter() - t1}
-            rows.append(row)
-            print(json.dumps({k: row[k] for k in ("setting", "prior", "adapted", "outcomes", "wall_s")}), flush=True)
-    nominal = next((r["prior"] for r in rows if r["setting"] == "nominal"), None)
-    for r in rows:
-        r["prior_vs_nominal"] = r["prior"] / nominal if nominal and r["prior"] is not None else None
-    by_parameter = {}
-    for r in rows:
-        if r["parameter"] is not None and r["prior_vs_nominal"] is not None:
-            by_parameter.setdefault(r["parameter"], {})[f"{r['value']:g}" if r["value"] is not None else "robot"] = \
-                round(r["prior_vs_nominal"], 3)
-    return {"benchmark": "robot_sensitivity", "machine": describe_machine(torch.device("cpu")), "run": str(run_dir),
-            "data": str(args.demo / "data.zarr"), "test_worlds": [w.name for w in worlds],
+            for run, model in models.items():
+                row = {"setting": setting["setting"], "parameter": setting["parameter"], "value": setting["value"],
+                       "run": run, **score(store, encoder, model, protocol, ceiling),
+                       "wall_s": time.perf_counter() - t1}
+                rows.append(row)
+                print(json.dumps({k: row.get(k) for k in ("setting", "run", "prior", "adapted", "ceiling", "outcomes",
+                                                          "wall_s")}), flush=True)
+    by_parameter: dict[str, dict] = {}
+    for run in models:
+        mine = [r for r in rows if r["run"] == run]
+        nominal = next((r["prior"] for r in mine if r["setting"] == "nominal"), None)
+        for r in mine:
+            r["prior_vs_nominal"] = r["prior"] / nominal if nominal and r["prior"] is not None else None
+            if r["parameter"] is not None and r["prior_vs_nominal"] is not None:
+                key = f"{r['value']:g}" if r["value"] is not None else "robot"
+                by_parameter.setdefault(run, {}).setdefault(r["parameter"], {})[key] = round(r["prior_vs_nominal"], 3)
+    return {"benchmark": "robot_sensitivity", "machine": describe_machine(torch.device("cpu")),
+            "runs": list(models), "data": str(args.demo / "data.zarr"), "test_worlds": [w.name for w in worlds],
             "episodes_per_world": args.episodes, "seconds": args.seconds, "seed": args.seed,
-            "protocol": dataclasses.asdict(protocol), "nominal_prior_mse": nominal,
-            "prior_vs_nominal": by_parameter, "rows": rows, "wall_s": time.perf_counter() - t0}
+            "protocol": dataclasses.asdict(protocol), "ceiling": ceiling, "prior_vs_nominal": by_parameter,
+            "rows": rows, "wall_s": time.perf_counter() - t0}
 
 
 if __name__ == "__main__":
