@@ -31,6 +31,7 @@ certified global one; ``info`` says which rule stopped each run
 from __future__ import annotations
 
 import copy
+import math
 from typing import Mapping
 
 import torch
@@ -57,17 +58,20 @@ def _windows(queries, horizon: int, dtype: torch.dtype, device: torch.device):
 
 
 def _squared_error_sum(model: VA, alpha: torch.Tensor, windows) -> torch.Tensor:
-    """Sum of the squared world-pose errors of the rollouts of ``windows`` with alpha ``(k,)`` (scalar)."""
+    """Sum of the squared world-pose errors of the rollouts of ``windows`` with alpha ``(k,)``, or ``(Q, k)`` one
+    per window (scalar)."""
     pose, control, embedding, previous, commands = windows
     traj = AdaptedVA(model, alpha).rollout(pose[:, 0], control, embedding, previous_pose=previous,
                                            previous_controls=commands)
     return pose_error(traj[:, 1:], pose[:, 1:]).pow(2).sum()
 
 
-def _chunks(windows):
-    """The windows in chunks of at most :data:`CHUNK`."""
+def _chunks(alpha: torch.Tensor, windows):
+    """Alpha and the windows in chunks of at most :data:`CHUNK` windows (alpha ``(k,)`` whole in each, ``(Q, k)``
+    cut with the windows)."""
     for s in range(0, windows[0].shape[0], CHUNK):
-        yield tuple(None if x is None else x[s:s + CHUNK] for x in windows)
+        yield (alpha if alpha.dim() == 1 else alpha[s:s + CHUNK],
+               tuple(None if x is None else x[s:s + CHUNK] for x in windows))
 
 
 def _count(windows) -> int:
@@ -76,12 +80,13 @@ def _count(windows) -> int:
 
 
 def _mse_and_grad(model: VA, alpha: torch.Tensor, windows) -> tuple[torch.Tensor, torch.Tensor]:
-    """The MSE (scalar) of ``windows`` with alpha ``(k,)`` and its gradient ``(k,)``, chunk by chunk."""
+    """The MSE (scalar) of ``windows`` with alpha ``(k,)`` or ``(Q, k)`` and its gradient (alpha's shape), chunk
+    by chunk."""
     a = alpha.detach().requires_grad_(True)
     total, grad = a.new_zeros(()), torch.zeros_like(a)
     with torch.enable_grad():
-        for w in _chunks(windows):
-            part = _squared_error_sum(model, a, w) / _count(windows)
+        for part_alpha, w in _chunks(a, windows):
+            part = _squared_error_sum(model, part_alpha, w) / _count(windows)
             grad += torch.autograd.grad(part, a)[0]
             total += part.detach()
     return total, grad
@@ -89,15 +94,17 @@ def _mse_and_grad(model: VA, alpha: torch.Tensor, windows) -> tuple[torch.Tensor
 
 @torch.no_grad()
 def rollout_mse(model: VA, alpha: torch.Tensor, queries, horizon: int) -> float:
-    """The evaluation's ``mse`` of ``model`` with alpha ``(k,)`` on ``queries`` (pose ``(Q, H+1, 6)``,
-    control ``(Q, H, 2)``, embedding ``(Q, H, E)``, previous_pose ``(Q, 6)`` and previous_controls ``(Q, C, 2)``
-    or None), steps 1..horizon."""
+    """The evaluation's ``mse`` of ``model`` with alpha ``(k,)`` (or ``(Q, k)``, one per window) on ``queries``
+    (pose ``(Q, H+1, 6)``, control ``(Q, H, 2)``, embedding ``(Q, H, E)``, previous_pose ``(Q, 6)`` and
+    previous_controls ``(Q, C, 2)`` or None), steps 1..horizon."""
     windows = _windows(queries, horizon, model.delta_scale.dtype, model.delta_scale.device)
-    return float(sum(_squared_error_sum(model, alpha, w) for w in _chunks(windows)) / _count(windows))
+    alpha = alpha.to(windows[0].device)
+    return float(sum(_squared_error_sum(model, a, w) for a, w in _chunks(alpha, windows)) / _count(windows))
 
 
 def rollout_mse_and_grad(model: VA, alpha: torch.Tensor, queries, horizon: int) -> tuple[float, torch.Tensor]:
-    """:func:`rollout_mse` and its gradient in alpha ``(k,)``, in the model's dtype: what L-BFGS minimises."""
+    """:func:`rollout_mse` and its gradient in alpha ``(k,)`` or ``(Q, k)``, in the model's dtype: what L-BFGS
+    minimises."""
     windows = _windows(queries, horizon, model.delta_scale.dtype, model.delta_scale.device)
     value, grad = _mse_and_grad(model, alpha.to(windows[0]), windows)
     return float(value), grad
@@ -143,11 +150,11 @@ def lbfgs_stop_reason(optimizer: torch.optim.LBFGS, loss: float) -> str:
     return "change_tolerance"
 
 
-def _lbfgs(work: VA, windows, alpha0: torch.Tensor, norm: float, max_iter: int) -> tuple[torch.Tensor, float, dict]:
-    """One L-BFGS run on f = mse / ``norm`` from ``alpha0`` ``(k,)``: the optimum (float64), f there and how it
-    stopped."""
-    alpha = alpha0.detach().to(windows[0]).clone().requires_grad_(True)
-    opt = torch.optim.LBFGS([alpha], lr=1.0, max_iter=max_iter, max_eval=2 * max_iter,
+def _lbfgs(value_and_grad, x0: torch.Tensor, norm: float, max_iter: int) -> tuple[torch.Tensor, float, dict]:
+    """One L-BFGS run on f = value / ``norm`` from ``x0`` (float64, any shape), ``value_and_grad(x) -> (value,
+    its gradient)``: the optimum, f there and how it stopped."""
+    x = x0.detach().clone().requires_grad_(True)
+    opt = torch.optim.LBFGS([x], lr=1.0, max_iter=max_iter, max_eval=2 * max_iter,
                             tolerance_grad=TOLERANCE_GRAD, tolerance_change=TOLERANCE_CHANGE, history_size=20,
                             line_search_fn="strong_wolfe")
     evaluations = 0
@@ -155,15 +162,15 @@ def _lbfgs(work: VA, windows, alpha0: torch.Tensor, norm: float, max_iter: int) 
     def closure() -> torch.Tensor:
         nonlocal evaluations
         evaluations += 1
-        value, grad = _mse_and_grad(work, alpha, windows)
-        alpha.grad = grad / norm
+        value, grad = value_and_grad(x.detach())
+        x.grad = grad / norm
         return value / norm
 
     opt.step(closure)
     f = float(closure())
-    state = opt.state[alpha]
-    return alpha.detach(), f, {"iterations": int(state.get("n_iter", 0)), "evaluations": evaluations,
-                               "stopped": lbfgs_stop_reason(opt, f), "grad_max": float(alpha.grad.abs().max())}
+    state = opt.state[x]
+    return x.detach(), f, {"iterations": int(state.get("n_iter", 0)), "evaluations": evaluations,
+                           "stopped": lbfgs_stop_reason(opt, f), "grad_max": float(x.grad.abs().max())}
 
 
 def start_points(start_alphas: Mapping[str, torch.Tensor], mses: Mapping[str, float], count: int,
@@ -213,7 +220,7 @@ def rollout_optimal_alpha(model: VA, queries, horizon: int, start_alphas: Mappin
     norm = max(given[best_start], torch.finfo(torch.float64).tiny)
     found, mse, winner, runs = start_alphas[best_start].detach().clone(), given[best_start], None, []
     for name, point in start_points(start_alphas, given, starts).items():
-        alpha, f, run = _lbfgs(work, windows, point, norm, max_iter)
+        alpha, f, run = _lbfgs(lambda a: _mse_and_grad(work, a, windows), point.to(windows[0]), norm, max_iter)
         alpha = alpha.to(model.delta_scale)
         run = {"start": name, "mse": rollout_mse(model, alpha, queries, horizon), "mse_float64": f * norm, **run}
         runs.append(run)
@@ -223,4 +230,182 @@ def rollout_optimal_alpha(model: VA, queries, horizon: int, start_alphas: Mappin
             "starts": given, "runs": runs, "evaluations": sum(r["evaluations"] for r in runs)}
     chosen = winner or min(runs, key=lambda r: r["mse"])
     info |= {key: chosen[key] for key in ("iterations", "stopped", "grad_max", "mse_float64")}
+    return found, mse, info
+
+
+RATE_SLACK = 1e-6
+""":func:`path_rate`'s default margin: the start path's own rate times 1 + this, so that its fastest increment
+lies inside the ball of :func:`path_optimal_alpha`'s parametrisation (at s = asin(1 / (1 + 1e-6)), about
+pi/2 - 1.4e-3, where the radial derivative cos(s) is about 1.4e-3, not zero)"""
+
+
+def _chains(source) -> list[list[int]]:
+    """The window indices of each episode of ``source`` ``(Q, 2)`` (episode, start step) in start order, episodes
+    ascending."""
+    pairs = sorted((int(e), int(t), q) for q, (e, t) in enumerate(source))
+    chains: dict[int, list[int]] = {}
+    for e, _, q in pairs:
+        chains.setdefault(e, []).append(q)
+    return list(chains.values())
+
+
+def path_rate(alpha: torch.Tensor, source, slack: float = RATE_SLACK) -> dict[int, float]:
+    """Per episode of ``source`` ``(Q, 2)`` (episode, start step), the largest change per step of the path alpha
+    ``(Q, k)`` between consecutive windows, ||alpha_w - alpha_prev||_2 / (t_w - t_prev), times 1 + ``slack``
+    (0 for an episode of one window; windows of one start step are skipped: the path must not change there)."""
+    steps = {q: int(t) for q, (_, t) in enumerate(source)}
+    rates = {}
+    for chain in _chains(source):
+        pairs = [(a, b) for a, b in zip(chain, chain[1:]) if steps[b] > steps[a]]
+        change = [float((alpha[b].double() - alpha[a].double()).norm()) / (steps[b] - steps[a]) for a, b in pairs]
+        rates[int(source[chain[0]][0])] = max(change, default=0.0) * (1 + slack)
+    return rates
+
+
+def _ball(z: torch.Tensor) -> torch.Tensor:
+    """phi(z) = z sin(|z|) / |z| ``(..., k)``: R^k onto the closed unit ball (phi(0) = 0, smooth everywhere)."""
+    s2 = z.square().sum(-1, keepdim=True)
+    s = torch.where(s2 > 0, s2, torch.ones_like(s2)).sqrt()  # the norm with a finite gradient at z = 0
+    return z * torch.where(s2 > 0, torch.sin(s) / s, torch.ones_like(s))
+
+
+class _Path:
+    """The coefficient paths of windows ``source`` ``(Q, 2)`` whose change per step is at most ``rate`` (per
+    episode), as a map from free parameters z ``(Q, k)`` in alpha's units: the first window of an episode takes
+    its row of z itself, each later one moves from the previous window's alpha towards its row, squashed into the
+    ball of radius rate x (t_w - t_prev): alpha_w = alpha_prev + radius x :func:`_ball` ((z_w - alpha_prev) /
+    radius) (no move where the radius is 0)."""
+
+    def __init__(self, source, rate: float | Mapping[int, float], device: torch.device):
+        chains = _chains(source)
+        self.rate = {}
+        """b per episode"""
+        radius = torch.zeros(len(source), dtype=torch.float64)
+        for chain in chains:
+            episode = int(source[chain[0]][0])
+            b = self.rate[episode] = float(rate[episode] if isinstance(rate, Mapping) else rate)
+            if b < 0:
+                raise ValueError(f"path rate must be >= 0, got {b} for episode {episode}")
+            for a, w in zip(chain, chain[1:]):
+                radius[w] = b * (int(source[w][1]) - int(source[a][1]))
+        self.radius = radius.to(device)[:, None]
+        self.first = torch.tensor([c[0] for c in chains], device=device)
+        self.steps = []
+        """per position i >= 1 along the chains: (the chains that long, their i-th windows)"""
+        for i in range(1, max(map(len, chains))):
+            long = [j for j, c in enumerate(chains) if len(c) > i]
+            self.steps.append((torch.tensor(long, device=device), torch.tensor([chains[j][i] for j in long],
+                                                                               device=device)))
+        order = torch.cat([self.first, *(w for _, w in self.steps)])
+        self.inverse = torch.argsort(order)
+        self.previous = {w: a for c in chains for a, w in zip(c, c[1:])}
+
+    def alphas(self, z: torch.Tensor) -> torch.Tensor:
+        """The path ``(Q, k)`` of parameters z ``(Q, k)`` (differentiable)."""
+        radius = self.radius.to(z.dtype)
+        current = z[self.first]  # (chains, k): each chain's alpha at its last window so far
+        rows = [current]
+        for long, windows in self.steps:
+            rho, previous = radius[windows], current[long]
+            moved = previous + rho * _ball((z[windows] - previous) / torch.where(rho > 0, rho, 1.0))
+            current = current.index_copy(0, long, moved)
+            rows.append(moved)
+        return torch.cat(rows)[self.inverse]
+
+    def parameters(self, alpha: torch.Tensor) -> torch.Tensor:
+        """Parameters z ``(Q, k)`` whose path is alpha ``(Q, k)`` (float64): each increment d = alpha_w -
+        alpha_prev as z_w = alpha_prev + d / |d| x radius x asin(|d| / radius); ValueError for an increment
+        beyond its radius (beyond rounding, 1e-9 relative)."""
+        alpha = alpha.double()
+        z = alpha.clone()
+        for w, a in self.previous.items():
+            d, r = alpha[w] - alpha[a], float(self.radius[w])
+            norm = float(d.norm())
+            if norm > r * (1 + 1e-9):
+                raise ValueError(f"the start path changes by {norm:.6g} between windows {a} and {w}, beyond the "
+                                 f"bound {r:.6g}")
+            if norm > 0:
+                z[w] = alpha[a] + d / norm * r * math.asin(min(norm / r, 1.0))
+        return z
+
+    def ratio(self, alpha: torch.Tensor) -> torch.Tensor:
+        """|alpha_w - alpha_prev| / radius of every window after the first of its episode (``(n,)``; 0 / 0 = 0)."""
+        out = [float((alpha[w] - alpha[a]).norm()) / float(self.radius[w]) if float(self.radius[w]) > 0
+               else (0.0 if bool((alpha[w] == alpha[a]).all()) else float("inf")) for w, a in self.previous.items()]
+        return torch.tensor(out, dtype=torch.float64)
+
+
+AT_BOUND = 1 - 1e-3
+"""an increment of :func:`path_optimal_alpha`'s result counts as at its bound from this fraction of the radius"""
+
+
+def path_optimal_alpha(model: VA, queries, horizon: int, start_paths: Mapping[str, torch.Tensor],
+                       rate: float | Mapping[int, float], max_iter: int = 100) -> tuple[torch.Tensor, float, dict]:
+    """The coefficient path alpha ``(Q, k)``, one vector per query window, minimising :func:`rollout_mse` on
+    ``queries`` among the paths whose change between consecutive windows of an episode (``queries.source``
+    ``(Q, 2)``: episode, start step; a chain per episode in start order) is bounded,
+    ||alpha_w - alpha_prev||_2 <= b (t_w - t_prev), b = ``rate`` per step (one for every episode, or a mapping
+    episode -> b, e.g. :func:`path_rate` of a start); the first window of an episode is free. Its MSE and how it
+    was found.
+
+    Parametrisation (unconstrained, for L-BFGS): z ``(Q, k)`` in alpha's units; the first window of an episode
+    is its z, each later window alpha_w = alpha_prev + rho phi((z_w - alpha_prev) / rho), rho = b (t_w - t_prev),
+    with phi(x) = x sin(|x|) / |x|. Where the bound is loose (|z_w - alpha_prev| << rho) alpha_w ~ z_w: the
+    windows keep their own, uncoupled scaling (increments as parameters would couple every window to all before
+    it through their sum, with a condition number growing as the chain length squared). phi is smooth (sin(s) / s
+    is an even entire function of s), maps R^k onto the closed unit ball (|phi| = |sin|x|| <= 1 along x / |x|),
+    and reaches the sphere at the finite |x| = pi / 2 with a vanishing radial derivative: an optimum with an
+    active bound is an ordinary stationary point (a minimum along |x|) that L-BFGS converges to, where a map onto
+    the open ball (x tanh|x| / |x|) would send |x| to infinity with gradients vanishing like exp(-2|x|). Every z
+    is feasible. An increment exactly at the bound maps to |x| = pi / 2 (asin(1)) where its radial gradient is
+    zero, so the optimiser could not move it inward by the gradient: give a start strictly inside
+    (:func:`path_rate`'s slack). b = 0 leaves one constant vector per episode.
+
+    L-BFGS as :func:`rollout_optimal_alpha` (float64 copy of the model, windows in chunks, f = mse / mse(best
+    start), its tolerances, at most ``max_iter`` iterations) from each of ``start_paths`` (each ``(Q, k)`` and
+    feasible, else ValueError), the best kept; the result is never worse than the best start: a start no run
+    beats is returned itself. In-sample and a local optimum, as the constant ceiling. The path is float64 (the
+    model casts it when it rolls out; scored in the model's dtype). ``info``: ``starts`` (each start's MSE),
+    ``start`` (the winning run's start or the start no run beat), ``start_mse`` (the best start's), ``runs``
+    (per start: ``mse``, ``mse_float64``, ``iterations``, ``evaluations``, ``stopped``, ``grad_max``), the
+    winning run's ``iterations``, ``stopped`` and ``grad_max``, ``evaluations`` over all runs, ``rate`` (b per
+    episode), ``max_ratio`` (the largest |increment| / its bound, at most 1) and ``at_bound`` (the share of
+    increments at :data:`AT_BOUND` of their bound or more).
+    """
+    if not start_paths:
+        raise ValueError("path_optimal_alpha needs at least one start path")
+    source = queries.source
+    device = model.delta_scale.device
+    path = _Path(source, rate, device)
+    points = {name: path.parameters(p.to(device)) for name, p in start_paths.items()}  # refuses infeasible starts
+    given = {name: rollout_mse(model, p, queries, horizon) for name, p in start_paths.items()}
+    best_start = min(given, key=given.get)
+    work = copy.deepcopy(model).double().requires_grad_(False)
+    windows = _windows(queries, horizon, torch.float64, device)
+    norm = max(given[best_start], torch.finfo(torch.float64).tiny)
+
+    def value_and_grad(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = z.detach().requires_grad_(True)
+        with torch.enable_grad():
+            alpha = path.alphas(z)
+            value, grad_alpha = _mse_and_grad(work, alpha, windows)
+            return value, torch.autograd.grad(alpha, z, grad_alpha)[0]
+
+    found, mse = start_paths[best_start].detach().double().to(device), given[best_start]
+    winner, runs = None, []
+    for name in sorted(points, key=given.get):
+        z, f, run = _lbfgs(value_and_grad, points[name], norm, max_iter)
+        alpha = path.alphas(z).detach()
+        run = {"start": name, "mse": rollout_mse(model, alpha, queries, horizon), "mse_float64": f * norm, **run}
+        runs.append(run)
+        if run["mse"] < mse:
+            found, mse, winner = alpha, run["mse"], run
+    ratio = path.ratio(found)
+    chosen = winner or min(runs, key=lambda r: r["mse"])
+    info = {"start": best_start if winner is None else winner["start"], "start_mse": given[best_start],
+            "starts": given, "runs": runs, "evaluations": sum(r["evaluations"] for r in runs),
+            **{key: chosen[key] for key in ("iterations", "stopped", "grad_max")},
+            "rate": path.rate,
+            "max_ratio": float(ratio.max()) if len(ratio) else 0.0,
+            "at_bound": float((ratio >= AT_BOUND).double().mean()) if len(ratio) else 0.0}
     return found, mse, info
