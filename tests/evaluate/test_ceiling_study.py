@@ -43,8 +43,9 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
     assert study["schema"] == SCHEMA and summary["units"] == len(study["per_world"]) == 2 * problems
     assert problems > 1 and [r["buffer_episode"] for r in study["per_world"][:problems]] == list(range(problems))
     assert study["sources"] == ["prior", "buffer", "buffer-rollout", "episode", "recent-5", "rls", "queries-one-step",
-                                "queries-rollout", "ceiling"]
-    assert study["ceiling_bounds"] == CEILING_BOUNDS and "rls and recent-N" in CEILING_BOUNDS
+                                "queries-rollout", "ceiling", "path-ceiling"]
+    assert study["ceiling_bounds"] == CEILING_BOUNDS and "a bound for rls and the ceiling" in CEILING_BOUNDS
+    assert study["path_ceiling"] is True and summary["rls_gap_closed"] == study["rls_gap_closed"]["all"]
     assert study["ceiling_starts"] == 2 and all(len(r["ceiling_fit"]["runs"]) == 2 for r in study["per_world"])
     assert all(r["ceiling_fit"]["stopped"] in STOP_REASONS for r in study["per_world"])
     results = evaluate_runs(runs, tiny_runs / "data.zarr", EvaluateConfig(protocol=PROTOCOL, tuned=False,
@@ -66,6 +67,19 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
         assert row["buffer_gap_closed"] == pytest.approx((row["prior"] - row["buffer"])
                                                          / (row["prior"] - row["ceiling"]))
         assert np.mean(row["dof"]["ceiling"]) == pytest.approx(row["ceiling"], rel=1e-5)
+        # the path ceiling: at most rls (its start) and the ceiling, at rls's own rate of change
+        assert row["path-ceiling"] <= min(row["rls"], row["ceiling"]) * (1 + 1e-6)
+        assert np.mean(row["dof"]["path-ceiling"]) == pytest.approx(row["path-ceiling"], rel=1e-5)
+        assert row["rls_gap_closed"] == pytest.approx((row["prior"] - row["rls"])
+                                                      / (row["prior"] - row["path-ceiling"]))
+        fit = row["path_ceiling_fit"]
+        assert fit["stopped"] in STOP_REASONS and [r["start"] for r in fit["runs"]] == sorted(
+            ["rls", "ceiling"], key=lambda s: row[s])
+        assert fit["max_ratio"] <= 1 + 1e-9 and 0 <= fit["at_bound"] <= 1
+        assert max(fit["rate"].values()) == pytest.approx(row["rate"]["rls"] * (1 + 1e-6), rel=1e-9)
+        assert row["rate"]["rls"] > 0 and row["rate"]["recent-5"] > 0
+    assert study["mse"]["all"]["path-ceiling"] == pytest.approx(np.mean([r["path-ceiling"]
+                                                                        for r in study["per_world"]]))
     assert study["mse"]["all"]["ceiling"] == pytest.approx(np.mean([r["ceiling"] for r in study["per_world"]]))
 
 
@@ -89,6 +103,8 @@ def test_two_workers_give_the_rows_of_one_and_a_rerun_reuses_them(tiny_runs, tmp
     assert again["execution"]["reused"] == 2 and again["per_world"] == second["per_world"]
     code, _, err = _ceiling(capsys, *args[:-1], "5", "--out", str(two))
     assert code == 2 and "ceiling_iters: 10 there, 5 here" in err
+    code, _, err = _ceiling(capsys, *args, "--no-path-ceiling", "--out", str(two))
+    assert code == 2 and "path_ceiling: True there, False here" in err
 
 
 def test_rls_at_each_window_has_seen_exactly_the_drive_before_it(tiny_runs):
@@ -128,9 +144,12 @@ def test_a_run_that_is_not_va_type_is_refused_by_name(tiny_runs, tmp_path, capsy
     assert not (tmp_path / CEILING_FILE).exists()
 
 
-def _row(run: str, world: str, level: str, prior: float, buffer: float, ceiling: float) -> dict:
+def _row(run: str, world: str, level: str, prior: float, buffer: float, ceiling: float,
+         path_ceiling: float | None = None) -> dict:
     mse = {"prior": prior, "buffer": buffer, "buffer-rollout": buffer, "episode": buffer, "rls": buffer,
            "queries-one-step": ceiling, "queries-rollout": ceiling, "ceiling": ceiling}
+    if path_ceiling is not None:
+        mse["path-ceiling"] = path_ceiling
     return {"run": run, "world": world, "level": level, **mse, "dof": {s: [v] * 6 for s, v in mse.items()}}
 
 
@@ -154,6 +173,21 @@ def test_pooled_gap_and_paired_intervals_over_worlds_by_hand():
     assert s["paired"]["all"]["buffer_minus_midpoint"]["mean"] == pytest.approx(np.mean(midpoint))
     assert np.isnan(s["paired"]["high"]["buffer_minus_prior"]["ci95"]).all()  # one world: no interval
     assert s["mse_dof"]["low"]["ceiling"] == [2.0] * 6 and s["paired"]["all"]["rls_minus_buffer"]["mean"] == 0
+    assert "rls_gap_closed" not in s and "path_ceiling_minus_ceiling" not in s["paired"]["all"]  # not computed
+
+
+def test_rls_share_of_the_path_ceiling_gap_by_hand():
+    """With the path ceiling in every row: (prior - rls) / (prior - path-ceiling) of the level means, and
+    path-ceiling - ceiling over worlds."""
+    rows = [_row("s0", "a", "low", 4.0, 2.0, 1.0, 0.5), _row("s0", "b", "low", 3.0, 2.5, 2.0, 1.0),
+            _row("s0", "c", "high", 2.0, 1.0, 0.5, 0.5)]
+    s = summarise(rows, recent=())
+    assert s["mse"]["low"]["path-ceiling"] == 0.75 and "path-ceiling" in s["mse_dof"]["all"]
+    assert s["rls_gap_closed"]["low"] == pytest.approx((3.5 - 2.25) / (3.5 - 0.75))
+    assert s["rls_gap_closed"]["high"] == pytest.approx(1.0 / 1.5)
+    assert s["paired"]["all"]["path_ceiling_minus_ceiling"]["mean"] == pytest.approx((-0.5 - 1.0 + 0.0) / 3)
+    mixed = summarise(rows + [_row("s1", "a", "low", 4.0, 2.0, 1.0)], recent=())  # a row without it: none
+    assert "rls_gap_closed" not in mixed and "path-ceiling" not in mixed["mse"]["all"]
 
 
 def test_coefficient_spread_separates_the_drives_of_a_world_from_the_worlds():

@@ -36,20 +36,32 @@ logged terrain codes) of the run with coefficients from these sources:
   diagnostic, never a result. It bounds the sources with one coefficient
   vector per problem (prior, buffer, episode, queries-one-step), not ``rls``
   and ``recent-N``, whose coefficients change along the drive (one per query
-  window): they can beat it (:data:`CEILING_BOUNDS`, written into the study).
+  window): they can beat it;
+* ``path-ceiling`` (optional, on by default): the best coefficient path, one
+  vector per query window, whose change between consecutive windows of a
+  drive is at most rls's own largest change per step on that drive (times
+  1 + ``RATE_SLACK``), by L-BFGS from rls's path and from the ceiling (each
+  window's vector the ceiling's), never worse than either
+  (:func:`~vertiadaptor.models.va.ceiling.path_optimal_alpha`): it bounds
+  rls and the ceiling. In-sample, a diagnostic. ``recent-N`` re-solves
+  change the coefficients faster than rls (``rate`` in each row: the largest
+  change per step of rls's and each recent-N's coefficients along a drive)
+  and are bounded by neither ceiling (:data:`CEILING_BOUNDS`, written into
+  the study).
 
 ``buffer_gap_closed`` is (prior - buffer) / (prior - ceiling) (``queries_gap_closed`` the same of the two
-in-sample fits), per problem and
+in-sample fits, ``rls_gap_closed`` (prior - rls) / (prior - path-ceiling)), per problem and
 pooled (means over units of a level, then the fraction). ``paired`` holds, per
 level, 95 % t intervals over worlds (each world the mean over runs and
 problems) of ``buffer - prior`` (below zero: adaptation helps), of
 ``buffer - midpoint``, midpoint = (prior + ceiling) / 2 (below zero: the buffer
-closes more than half of the gap) and of ``rls - buffer`` (below zero:
-VA-double-dagger beats VA*). ``mse_dof``: every source's MSE per DoF. ``coefficient_spread``: the variance of
+closes more than half of the gap), of ``rls - buffer`` (below zero:
+VA-double-dagger beats VA*) and of ``path-ceiling - ceiling`` (at most zero: what coefficients changing along the
+drive at rls's rate can gain over the best constant ones). ``mse_dof``: every source's MSE per DoF. ``coefficient_spread``: the variance of
 the buffer's coefficients between the drives of one world (under the rotated other-drive protocol every drive is
 a buffer once) against their variance between worlds (in a robot-family store each world has its own robot): a
 between-drive variance as large as the between-world one says the coefficients fit the drive, not the robot and
-the terrain. The ceiling dominates the cost: every
+the terrain. The two ceilings dominate the cost: every
 L-BFGS evaluation is a float64 rollout of the windows and its backward pass.
 """
 
@@ -72,7 +84,7 @@ from ..models import RLSAdapter, RLSConfig, load_run
 from ..models.adaptation.rollout_fit import RolloutWindows, gauss_newton_alpha
 from ..models.metrics import accuracy
 from ..models.tuning_grids import ROLLOUT_STEPS
-from ..models.va.ceiling import DEFAULT_STARTS, rollout_optimal_alpha
+from ..models.va.ceiling import DEFAULT_STARTS, path_optimal_alpha, path_rate, rollout_optimal_alpha
 from ..parallel import LocalExecutor, single_torch_thread
 from ..progress import Progress
 from ..worlds.world import LEVELS
@@ -86,10 +98,13 @@ CEILING_FILE = "ceiling.json"
 """the study's file in an evaluation folder (the report shows it when present)"""
 SAVED_ROWS = "ceiling_rows"
 """folder (beside ceiling.json) of the rows of each run and world a rerun reuses, and of ``config.json``"""
-CEILING_BOUNDS = ("the ceiling is the best constant coefficient vector per problem (in-sample, L-BFGS on the scored "
-                  "rollout MSE): a bound for prior, buffer, episode and queries-one-step only; rls and recent-N "
-                  "change the coefficients along the drive (time-varying), so they are compared against a "
-                  "constant-coefficient bound they can beat")
+CEILING_BOUNDS = ("ceiling: the best constant coefficient vector per problem (in-sample, L-BFGS on the scored rollout "
+                  "MSE), a bound for the constant sources prior, buffer, buffer-rollout, episode, queries-one-step "
+                  "and queries-rollout; path-ceiling: the best coefficient path, one vector per query window, whose "
+                  "change between consecutive windows of a drive is at most rls's own largest change per step on "
+                  "that drive (in-sample, L-BFGS from rls's path and from the ceiling, never worse than either), a "
+                  "bound for rls and the ceiling; recent-N changes its coefficients faster (each row's rate) and is "
+                  "bounded by neither; every bound up to L-BFGS's local optimum")
 """what the ceiling bounds, written into the study (``ceiling_bounds``)"""
 
 
@@ -106,10 +121,10 @@ def gap_closed(prior: float, buffer: float, ceiling: float) -> float | None:
     return (prior - buffer) / (prior - ceiling) if prior > ceiling else None
 
 
-def sources(recent: Sequence[int]) -> list[str]:
-    """The coefficient sources of a study with ``recent``, in the tables' order."""
+def sources(recent: Sequence[int], path_ceiling: bool = True) -> list[str]:
+    """The coefficient sources of a study with ``recent`` (and the path ceiling), in the tables' order."""
     return ["prior", "buffer", "buffer-rollout", "episode", *(f"recent-{n}" for n in recent), "rls",
-            "queries-one-step", "queries-rollout", "ceiling"]
+            "queries-one-step", "queries-rollout", "ceiling", *(["path-ceiling"] if path_ceiling else [])]
 
 
 def _query_rollout_windows(model, queries: QueryWindows, horizon: int) -> RolloutWindows:
@@ -146,11 +161,20 @@ def _rls_predictors(model, world: EvalWorld, examples: int, rls: RLSConfig) -> d
     return out
 
 
+def _path(at: dict[int, object]) -> torch.Tensor:
+    """The coefficients ``(Q, k)`` of per-window predictors ``at`` (by window index)."""
+    return torch.stack([at[q].alpha for q in range(len(at))])
+
+
 @torch.no_grad()
 def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Sequence[int],
-                ceiling_iters: int, rls: RLSConfig | None = None, ceiling_starts: int = DEFAULT_STARTS) -> dict:
+                ceiling_iters: int, rls: RLSConfig | None = None, ceiling_starts: int = DEFAULT_STARTS,
+                path_ceiling: bool = True) -> dict:
     """The ``horizon``-step MSE of ``model`` on ``world``'s queries for every source (and per DoF, ``dof``), the
-    buffer's share of the prior -> ceiling gap and how the ceiling was found."""
+    buffer's share of the prior -> ceiling gap and how the ceiling was found; with ``path_ceiling``, the
+    path ceiling (at most ``ceiling_iters`` L-BFGS iterations per start), RLS's share of the prior -> path
+    ceiling gap and how the path ceiling was found. ``rate``: the largest change of the coefficients per step
+    along a drive of rls and each recent-N."""
     queries = world.queries
 
     def scores(predictor) -> tuple[float, list[float]]:
@@ -167,21 +191,38 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
     starts = {n: fits[n].alpha for n in ("prior", "buffer", "queries-one-step", "queries-rollout")}
     alpha, ceiling, info = rollout_optimal_alpha(model, queries, horizon, starts, ceiling_iters, ceiling_starts)
     found = {n: scores(p) for n, p in fits.items()}
+    at = {}
     for n in recent:
         def recent_fit(q, episode, start, n=n):
             m = min(n, start)
             return model.adapt(world.stretch(episode, start - m, m)) if m else model.prior()
-        found[f"recent-{n}"] = _window_scores(model, world, horizon, recent_fit)
-    rls_at = _rls_predictors(model, world, examples, rls or RLSConfig())
-    found["rls"] = _window_scores(model, world, horizon, lambda q, e, s: rls_at[q])
+        at[f"recent-{n}"] = {q: recent_fit(q, int(e), int(s)) for q, (e, s) in enumerate(queries.source)}
+    at["rls"] = _rls_predictors(model, world, examples, rls or RLSConfig())
+    for n, predictors in at.items():
+        found[n] = _window_scores(model, world, horizon, lambda q, e, s, p=predictors: p[q])
     found["ceiling"] = (ceiling, scores(model.load_adapted_state({"alpha": alpha}))[1])
+    if path_ceiling:
+        rls_path = _path(at["rls"])
+        path, path_mse, path_info = path_optimal_alpha(
+            model, queries, horizon, {"rls": rls_path, "ceiling": alpha.expand_as(rls_path)},
+            path_rate(rls_path, queries.source), ceiling_iters)
+        path = path.to(model.alpha_prior.dtype)
+        found["path-ceiling"] = (path_mse, _window_scores(
+            model, world, horizon, lambda q, e, s: model.load_adapted_state({"alpha": path[q]}))[1])
     out = {n: v[0] for n, v in found.items()}
     out["dof"] = {n: v[1] for n, v in found.items()}
+    out["rate"] = {n: max(path_rate(_path(p), queries.source, slack=0.0).values()) for n, p in at.items()}
     out["buffer_gap_closed"] = gap_closed(out["prior"], out["buffer"], ceiling)
     out["queries_gap_closed"] = {n: gap_closed(out["prior"], out[n], ceiling)
                                  for n in ("queries-one-step", "queries-rollout")}
     out["ceiling_fit"] = {n: info[n] for n in ("start", "iterations", "evaluations", "stopped", "grad_max")} | {
         "runs": [{n: r[n] for n in ("start", "mse", "iterations", "stopped")} for r in info["runs"]]}
+    if path_ceiling:
+        out["rls_gap_closed"] = gap_closed(out["prior"], out["rls"], path_mse)
+        out["path_ceiling_fit"] = {n: path_info[n] for n in ("start", "iterations", "evaluations", "stopped",
+                                                              "grad_max", "max_ratio", "at_bound")} | {
+            "rate": {str(e): b for e, b in path_info["rate"].items()},
+            "runs": [{n: r[n] for n in ("start", "mse", "iterations", "stopped")} for r in path_info["runs"]]}
     out["alpha"] = {"buffer": fits["buffer"].alpha.tolist(), "ceiling": alpha.tolist()}
     return out
 
@@ -212,8 +253,10 @@ def coefficient_spread(rows: list[dict], source: str = "buffer") -> dict | None:
 
 def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
     """Per level (and ``all``): the mean MSE of every source over the units (run x problem), the pooled share
-    of the gap the buffer closes, the units below the prior per source, and the paired intervals over worlds."""
-    names = sources(recent)
+    of the gap the buffer closes (and, with the path ceiling in every row, the share of the prior -> path ceiling
+    gap rls closes), the units below the prior per source, and the paired intervals over worlds."""
+    path_ceiling = all("path-ceiling" in r for r in rows)
+    names = sources(recent, path_ceiling)
     levels = [lv for lv in LEVELS if any(r["level"] == lv for r in rows)] + ["all"]
     unit = {lv: [r for r in rows if lv in ("all", r["level"])] for lv in levels}
     mse = {lv: {s: float(np.mean([r[s] for r in rs])) for s in names} for lv, rs in unit.items()}
@@ -231,10 +274,15 @@ def summarise(rows: list[dict], recent: Sequence[int]) -> dict:
                            rs, lambda r: r["buffer"] - (r["prior"] + r["ceiling"]) / 2)),
                        "rls_minus_buffer": paired(per_world(rs, lambda r: r["rls"] - r["buffer"])),
                        "buffer_rollout_minus_buffer": paired(per_world(
-                           rs, lambda r: r["buffer-rollout"] - r["buffer"]))}
+                           rs, lambda r: r["buffer-rollout"] - r["buffer"])),
+                       **({"path_ceiling_minus_ceiling": paired(per_world(
+                           rs, lambda r: r["path-ceiling"] - r["ceiling"]))} if path_ceiling else {})}
                   for lv, rs in unit.items()}
     dof = {lv: {s: np.mean([r["dof"][s] for r in rs], 0).tolist() for s in names} for lv, rs in unit.items()}
+    rls_closed = {lv: gap_closed(m["prior"], m["rls"], m["path-ceiling"]) for lv, m in mse.items()} \
+        if path_ceiling else None
     return {"mse": mse, "mse_dof": dof, "buffer_gap_closed": closed, "queries_gap_closed": in_sample,
+            **({"rls_gap_closed": rls_closed} if path_ceiling else {}),
             "better_than_prior": better,
             "paired": paired_out, "coefficient_spread": coefficient_spread(rows),
             "units": {lv: len(rs) for lv, rs in unit.items()},
@@ -254,6 +302,7 @@ class CeilingTask:
     recent: tuple[int, ...]
     ceiling_iters: int
     ceiling_starts: int = DEFAULT_STARTS
+    path_ceiling: bool = True
 
     def record(self) -> str:
         """The configuration part of the task's saved file name (the run's files and the code are added)."""
@@ -267,7 +316,7 @@ def world_rows(task: CeilingTask) -> list[dict]:
     return [{"run": str(task.run), "world": w.name, "level": w.level, "kind": w.kind,
              "buffer_episode": w.buffer_episode,
              **problem_mse(model, w, task.protocol.horizon, task.protocol.examples, task.recent, task.ceiling_iters,
-                           ceiling_starts=task.ceiling_starts)}
+                           ceiling_starts=task.ceiling_starts, path_ceiling=task.path_ceiling)}
             for w in worlds]
 
 
@@ -279,12 +328,13 @@ def _timed_rows(item: tuple[int, CeilingTask]) -> tuple[int, list[dict], float]:
 def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, split: str = "test",
                   embeddings: str = "auto", recent: Sequence[int] = (20, 50, 281), ceiling_iters: int = 100,
                   workers: int = 1, saved: Path | None = None, progress: Progress | None = None,
-                  ceiling_starts: int = DEFAULT_STARTS) -> dict:
+                  ceiling_starts: int = DEFAULT_STARTS, path_ceiling: bool = True) -> dict:
     """Every source's MSE for each VA-type run of ``runs`` on each problem of ``data``'s ``split`` worlds under
     ``protocol`` (``rows``, in run then world order), and :func:`summarise` of them. A run that is not VA-type
     is refused by name before any work. Each (run, world) is a task of its own, computed in ``workers``
     processes (one torch thread each; 1: in this process); with ``saved``, a folder, each task's rows are
-    written there as it finishes and read back by a rerun of the same study with the same code (resume)."""
+    written there as it finishes and read back by a rerun of the same study with the same code (resume).
+    ``path_ceiling``: compute the ``path-ceiling`` source (:func:`problem_mse`)."""
     store = DatasetStore(data)
     key = store.resolve_embedding_key(embeddings)
     worlds, skipped = load_eval_worlds(store, evaluated_worlds(store, split), key, protocol)
@@ -293,8 +343,8 @@ def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, spli
         if not hasattr(run.model, "alpha_prior"):
             raise InputError(f"not a VA-type run (method {run.method}): the ceiling is over VA's coefficients", path)
     names = {w.key: w.name for w in worlds}
-    tasks = [CeilingTask(Path(path), Path(data), world, key, protocol, tuple(recent), ceiling_iters, ceiling_starts)
-             for path in runs for world in sorted(names, key=names.get)]
+    tasks = [CeilingTask(Path(path), Path(data), world, key, protocol, tuple(recent), ceiling_iters, ceiling_starts,
+                         path_ceiling) for path in runs for world in sorted(names, key=names.get)]
     files, done = {}, {}
     if saved is not None:
         code = code_digest()
@@ -316,7 +366,7 @@ def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, spli
     return {"schema": SCHEMA, "machine": describe_machine(torch.device("cpu")), "runs": [str(r) for r in runs],
             "data": str(data), "split": split, "protocol": protocol.protocol, "examples": protocol.examples,
             "horizon": protocol.horizon, "ceiling_iters": ceiling_iters, "ceiling_starts": ceiling_starts,
-            "ceiling_bounds": CEILING_BOUNDS, "sources": sources(recent),
+            "path_ceiling": path_ceiling, "ceiling_bounds": CEILING_BOUNDS, "sources": sources(recent, path_ceiling),
             **summarise(rows, recent), "per_world": rows, "skipped": skipped,
             "execution": {"workers": workers, "tasks": len(tasks), "reused": len(tasks) - len(pending)},
             "wall_s": round(time.perf_counter() - started, 1)}

@@ -22,8 +22,9 @@ from .protocol import EvalProtocol
 @dataclasses.dataclass(kw_only=True)
 class CeilingCommand(LongOptions):
     """Score VA-type runs on the unseen worlds of a dataset with coefficients from the prior, the protocol's
-    buffer, the last N transitions before each query, a one-step fit on the queries and the L-BFGS ceiling on
-    the scored MSE itself; write OUT/ceiling.json (docs/evaluation.md). Each run and world's rows are saved in
+    buffer, the last N transitions before each query, RLS along the drive, a one-step fit on the queries, the
+    L-BFGS ceiling on the scored MSE itself and the path ceiling (the best coefficient path at RLS's rate of
+    change); write OUT/ceiling.json (docs/evaluation.md). Each run and world's rows are saved in
     OUT/ceiling_rows as they finish: a rerun resumes."""
 
     runs: list[Path]
@@ -44,6 +45,9 @@ class CeilingCommand(LongOptions):
     ceiling_starts: int = DEFAULT_STARTS
     """L-BFGS runs of the ceiling, the best kept: from the best of prior, buffer and queries-one-step, a perturbation
     of it, then the others"""
+    path_ceiling: bool = True
+    """also the path ceiling: one coefficient vector per query window, changing along the drive at most as fast as
+    RLS's, by L-BFGS (at most ``ceiling_iters`` iterations) from RLS's path and from the ceiling"""
     workers: int = 1
     """(run, world) tasks computed at once, each in its own process with one torch thread (1: in this process)"""
 
@@ -55,14 +59,18 @@ def run_ceiling(cmd: CeilingCommand) -> dict:
     saved = cmd.out / SAVED_ROWS
     claim_saved(saved, {"data": str(cmd.data), "split": cmd.split, "embeddings": embeddings,
                         "protocol": dataclasses.asdict(cmd.protocol), "recent": cmd.recent,
-                        "ceiling_iters": cmd.ceiling_iters, "ceiling_starts": cmd.ceiling_starts}, cmd.resume)
+                        "ceiling_iters": cmd.ceiling_iters, "ceiling_starts": cmd.ceiling_starts,
+                        "path_ceiling": cmd.path_ceiling}, cmd.resume)
     study = ceiling_study(cmd.runs, cmd.data, cmd.protocol, cmd.split, embeddings, cmd.recent, cmd.ceiling_iters,
-                          cmd.workers, saved, Progress("ceiling", "world", cmd.progress), cmd.ceiling_starts)
+                          cmd.workers, saved, Progress("ceiling", "world", cmd.progress), cmd.ceiling_starts,
+                          cmd.path_ceiling)
     write_json(cmd.out / CEILING_FILE, {**study, "runs": [recorded_path(r, cmd.out) for r in study["runs"]],
                                         "data": recorded_path(study["data"], cmd.out)})
     return {"ceiling": str(cmd.out / CEILING_FILE), "units": study["units"]["all"],
             "mse": {s: round(v, 6) for s, v in study["mse"]["all"].items()},
-            "buffer_gap_closed": study["buffer_gap_closed"]["all"], "wall_s": study["wall_s"]}
+            "buffer_gap_closed": study["buffer_gap_closed"]["all"],
+            **({"rls_gap_closed": study["rls_gap_closed"]["all"]} if cmd.path_ceiling else {}),
+            "wall_s": study["wall_s"]}
 
 
 COMMANDS = {"ceiling": Command(CeilingCommand, run_ceiling,
