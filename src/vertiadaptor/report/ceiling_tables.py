@@ -8,7 +8,7 @@ from .numbers import Diff
 SOURCE_HEADERS = {"prior": "prior", "buffer": "buffer (VA*)", "buffer-rollout": "buffer, rollout fit",
                   "episode": "whole buffer drive", "rls": "RLS along the drive (VA‡)",
                   "queries-one-step": "one-step fit on the queries", "queries-rollout": "rollout fit on the queries",
-                  "ceiling": "ceiling"}
+                  "ceiling": "ceiling", "path-ceiling": "path ceiling (at RLS's rate)"}
 DOFS = ("x [m²]", "y [m²]", "z [m²]", "roll [rad²]", "pitch [rad²]", "yaw [rad²]")
 
 

@@ -21,7 +21,12 @@ dtype, as the evaluation scores it.
 Fitted to the very windows it is scored on, the result is in-sample: a
 ceiling for "one constant coefficient vector per world", never a result, and
 no bound for adaptation that changes the coefficients along the drive
-(recursive least squares, recent-N re-solves), which can beat it. The MSE is
+(recursive least squares, recent-N re-solves), which can beat it.
+:func:`path_optimal_alpha` is that bound for a given speed: the same MSE over
+coefficient paths, one vector per query window, whose change between
+consecutive windows of a drive is at most b per step (b from a start path,
+:func:`path_rate`: a path at most as fast as recursive least squares' own,
+started there, is never beaten by it). The MSE is
 not convex in alpha and, through the ReLU bases, only piecewise smooth, so
 L-BFGS finds a local optimum from each start (at worst that start), not a
 certified global one; ``info`` says which rule stopped each run
