@@ -57,7 +57,8 @@ problems) of ``buffer - prior`` (below zero: adaptation helps), of
 ``buffer - midpoint``, midpoint = (prior + ceiling) / 2 (below zero: the buffer
 closes more than half of the gap), of ``rls - buffer`` (below zero:
 VA-double-dagger beats VA*) and of ``path-ceiling - ceiling`` (at most zero: what coefficients changing along the
-drive at rls's rate can gain over the best constant ones). ``mse_dof``: every source's MSE per DoF. ``coefficient_spread``: the variance of
+drive at rls's rate can gain over the best constant ones). ``mse_dof``: every source's MSE per DoF.
+``coefficient_spread``: the variance of
 the buffer's coefficients between the drives of one world (under the rotated other-drive protocol every drive is
 a buffer once) against their variance between worlds (in a robot-family store each world has its own robot): a
 between-drive variance as large as the between-world one says the coefficients fit the drive, not the robot and
