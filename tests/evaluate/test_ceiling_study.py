@@ -36,7 +36,8 @@ def test_the_buffer_and_the_prior_are_what_evaluate_reports_and_the_ceiling_beat
                                                                                             capsys):
     runs = [tiny_runs / "va", tiny_runs / "va-vel"]
     code, summary, err = _ceiling(capsys, "--runs", *map(str, runs), "--data", str(tiny_runs / "data.zarr"),
-                                  "--out", str(tmp_path), "--recent", "5", "--ceiling-iters", "10")
+                                  "--out", str(tmp_path), "--recent", "5", "--ceiling-iters", "10",
+                                  "--path-ceiling")
     assert code == 0, err
     study = json.loads((tmp_path / CEILING_FILE).read_text())
     problems = len(study["per_world"]) // 2  # the buffer rotates over the test world's drives
@@ -103,8 +104,8 @@ def test_two_workers_give_the_rows_of_one_and_a_rerun_reuses_them(tiny_runs, tmp
     assert again["execution"]["reused"] == 2 and again["per_world"] == second["per_world"]
     code, _, err = _ceiling(capsys, *args[:-1], "5", "--out", str(two))
     assert code == 2 and "ceiling_iters: 10 there, 5 here" in err
-    code, _, err = _ceiling(capsys, *args, "--no-path-ceiling", "--out", str(two))
-    assert code == 2 and "path_ceiling: True there, False here" in err
+    code, _, err = _ceiling(capsys, *args, "--path-ceiling", "--out", str(two))
+    assert code == 2 and "path_ceiling: False there, True here" in err
 
 
 def test_rls_at_each_window_has_seen_exactly_the_drive_before_it(tiny_runs):

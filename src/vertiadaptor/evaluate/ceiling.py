@@ -37,8 +37,9 @@ logged terrain codes) of the run with coefficients from these sources:
   vector per problem (prior, buffer, episode, queries-one-step), not ``rls``
   and ``recent-N``, whose coefficients change along the drive (one per query
   window): they can beat it;
-* ``path-ceiling`` (optional, on by default): the best coefficient path, one
-  vector per query window, whose change between consecutive windows of a
+* ``path-ceiling`` (``path_ceiling``, off by default: it about doubles the
+  study's cost): the best coefficient path, one vector per query window,
+  whose change between consecutive windows of a
   drive is at most rls's own largest change per step on that drive (times
   1 + ``RATE_SLACK``), by L-BFGS from rls's path and from the ceiling (each
   window's vector the ceiling's), never worse than either
@@ -122,7 +123,7 @@ def gap_closed(prior: float, buffer: float, ceiling: float) -> float | None:
     return (prior - buffer) / (prior - ceiling) if prior > ceiling else None
 
 
-def sources(recent: Sequence[int], path_ceiling: bool = True) -> list[str]:
+def sources(recent: Sequence[int], path_ceiling: bool = False) -> list[str]:
     """The coefficient sources of a study with ``recent`` (and the path ceiling), in the tables' order."""
     return ["prior", "buffer", "buffer-rollout", "episode", *(f"recent-{n}" for n in recent), "rls",
             "queries-one-step", "queries-rollout", "ceiling", *(["path-ceiling"] if path_ceiling else [])]
@@ -170,7 +171,7 @@ def _path(at: dict[int, object]) -> torch.Tensor:
 @torch.no_grad()
 def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Sequence[int],
                 ceiling_iters: int, rls: RLSConfig | None = None, ceiling_starts: int = DEFAULT_STARTS,
-                path_ceiling: bool = True) -> dict:
+                path_ceiling: bool = False) -> dict:
     """The ``horizon``-step MSE of ``model`` on ``world``'s queries for every source (and per DoF, ``dof``), the
     buffer's share of the prior -> ceiling gap and how the ceiling was found; with ``path_ceiling``, the
     path ceiling (at most ``ceiling_iters`` L-BFGS iterations per start), RLS's share of the prior -> path
@@ -303,7 +304,7 @@ class CeilingTask:
     recent: tuple[int, ...]
     ceiling_iters: int
     ceiling_starts: int = DEFAULT_STARTS
-    path_ceiling: bool = True
+    path_ceiling: bool = False
 
     def record(self) -> str:
         """The configuration part of the task's saved file name (the run's files and the code are added)."""
@@ -329,7 +330,7 @@ def _timed_rows(item: tuple[int, CeilingTask]) -> tuple[int, list[dict], float]:
 def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, split: str = "test",
                   embeddings: str = "auto", recent: Sequence[int] = (20, 50, 281), ceiling_iters: int = 100,
                   workers: int = 1, saved: Path | None = None, progress: Progress | None = None,
-                  ceiling_starts: int = DEFAULT_STARTS, path_ceiling: bool = True) -> dict:
+                  ceiling_starts: int = DEFAULT_STARTS, path_ceiling: bool = False) -> dict:
     """Every source's MSE for each VA-type run of ``runs`` on each problem of ``data``'s ``split`` worlds under
     ``protocol`` (``rows``, in run then world order), and :func:`summarise` of them. A run that is not VA-type
     is refused by name before any work. Each (run, world) is a task of its own, computed in ``workers``

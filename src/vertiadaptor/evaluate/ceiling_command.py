@@ -45,9 +45,10 @@ class CeilingCommand(LongOptions):
     ceiling_starts: int = DEFAULT_STARTS
     """L-BFGS runs of the ceiling, the best kept: from the best of prior, buffer and queries-one-step, a perturbation
     of it, then the others"""
-    path_ceiling: bool = True
+    path_ceiling: bool = False
     """also the path ceiling: one coefficient vector per query window, changing along the drive at most as fast as
-    RLS's, by L-BFGS (at most ``ceiling_iters`` iterations) from RLS's path and from the ceiling"""
+    RLS's, by L-BFGS (at most ``ceiling_iters`` iterations) from RLS's path and from the ceiling (about doubles
+    the study's time)"""
     workers: int = 1
     """(run, world) tasks computed at once, each in its own process with one torch thread (1: in this process)"""
 
