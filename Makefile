@@ -41,7 +41,7 @@ demo: $(STAMP)
 pretrained: $(STAMP)
 	VERTIADAPTOR=$(VENV)/bin/vertiadaptor scripts/pretrained.sh out/pretrained src/vertiadaptor/models/pretrained
 
-DATA_BENCHMARKS = benchmarks/streaming.py benchmarks/robot_sensitivity.py
+DATA_BENCHMARKS = benchmarks/streaming.py benchmarks/robot_sensitivity.py benchmarks/coefficient_spread.py
 DEMO_OUT ?= out/demo
 # needs the optional extra: pip install -e ".[ray]"
 RAY_BENCHMARKS = benchmarks/navigate_ray_scaling.py
@@ -53,6 +53,7 @@ bench-demo: $(STAMP)
 	$(PY) benchmarks/streaming.py --run $(DEMO_OUT)/runs/va-s0 --data $(DEMO_OUT)/data.zarr
 	$(VENV)/bin/vertiadaptor ceiling --runs $(DEMO_OUT)/runs/va-s0 --data $(DEMO_OUT)/data.zarr --out $(DEMO_OUT)/evaluation
 	$(PY) benchmarks/robot_sensitivity.py --demo $(DEMO_OUT)
+	$(PY) benchmarks/coefficient_spread.py --runs $(DEMO_OUT)/runs/va-s0 --data $(DEMO_OUT)/data.zarr --split test
 
 clean:
 	rm -rf $(VENV) build *.egg-info
