@@ -31,19 +31,16 @@ from vertiadaptor.evaluate.protocol import EvalProtocol, load_eval_worlds
 from vertiadaptor.models import load_run
 
 
-def buffer_rows(run_dir: Path, store: DatasetStore, worlds: list[str], protocol: EvalProtocol) -> tuple[list, dict]:
-    """One row per problem: the run, the world's name and the buffer's coefficients ``alpha["buffer"]`` (k,), and
-    the skipped worlds."""
+def buffer_rows(run_dir: Path, problems: list, examples: int) -> list[dict]:
+    """One row per problem: the run, the world's name and the coefficients ``alpha["buffer"]`` (k,) adaptation
+    fits on the problem's buffer of ``examples`` transitions."""
     run = load_run(run_dir)
     model = run.model.eval()
     if not hasattr(model, "alpha_prior"):
         raise SystemExit(f"error: {run_dir}: not a VA-type run (method {run.method}): it has no coefficients")
-    key = store.resolve_embedding_key("auto")
-    problems, skipped = load_eval_worlds(store, worlds, key, protocol)
     with torch.no_grad():
-        rows = [{"run": str(run_dir), "world": w.name,
-                 "alpha": {"buffer": model.adapt(w.buffer(protocol.examples)).alpha.tolist()}} for w in problems]
-    return rows, skipped
+        return [{"run": str(run_dir), "world": w.name,
+                 "alpha": {"buffer": model.adapt(w.buffer(examples)).alpha.tolist()}} for w in problems]
 
 
 def main() -> dict:
@@ -57,10 +54,9 @@ def main() -> dict:
     store = DatasetStore(args.data)
     worlds = store.world_hashes() if args.split == "all" else list(held_out_worlds(store, (args.split,)).held)
     protocol = EvalProtocol(examples=args.examples, max_horizon=8)
-    rows, skipped, t0 = [], {}, time.perf_counter()
-    for run_dir in args.runs:
-        mine, skipped = buffer_rows(run_dir, store, worlds, protocol)
-        rows += mine
+    t0 = time.perf_counter()
+    problems, skipped = load_eval_worlds(store, worlds, store.resolve_embedding_key("auto"), protocol)
+    rows = [row for run_dir in args.runs for row in buffer_rows(run_dir, problems, protocol.examples)]
     spread = coefficient_spread(rows)
     if spread is not None:
         for entry in spread["per_run"].values():

@@ -102,13 +102,21 @@ def drive_setting(setting: dict, worlds: list, cfg: CollectConfig, folder: Path,
     return store
 
 
-def score(store: DatasetStore, encoder: TerrainEncoder, model, protocol: EvalProtocol, ceiling: dict | None) -> dict:
-    """Mean over the problems (a world and a buffer drive) of the prior's, the adapted model's and (a VA-type
-    ``model`` with ``ceiling`` given: L-BFGS's ``max_iter`` and ``starts``) the ceiling's 8-step MSE, and the
-    episodes' outcomes."""
+def setting_problems(store: DatasetStore, encoder: TerrainEncoder, protocol: EvalProtocol) -> tuple[list, dict]:
+    """The setting's store encoded and cut into the protocol's problems: the problems, and the skipped worlds and
+    the episodes' outcomes (``{"skipped": ..., "outcomes": ...}``)."""
     for _ in encode_dataset(store, encoder):
         pass
     worlds, skipped = load_eval_worlds(store, store.world_hashes(), encoder.key, protocol)
+    outcomes: dict[str, int] = {}
+    for a in store.episode_attrs().values():
+        outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
+    return worlds, {"problems": len(worlds), "skipped": skipped, "outcomes": outcomes}
+
+
+def score(worlds: list, model, protocol: EvalProtocol, ceiling: dict | None) -> dict:
+    """Mean over the problems (a world and a buffer drive) of the prior's, the adapted model's and (a VA-type
+    ``model`` with ``ceiling`` given: L-BFGS's ``max_iter`` and ``starts``) the ceiling's 8-step MSE."""
     mse: dict[str, list[float]] = {"prior": [], "adapted": []}
     bound = ceiling is not None and isinstance(model, VA) and model.fixed_alpha is None
     if bound:
@@ -121,11 +129,7 @@ def score(store: DatasetStore, encoder: TerrainEncoder, model, protocol: EvalPro
         if bound:
             starts = {name: fit.alpha for name, fit in fits.items()}
             mse["ceiling"].append(rollout_optimal_alpha(model, w.queries, protocol.horizon, starts, **ceiling)[1])
-    outcomes: dict[str, int] = {}
-    for a in store.episode_attrs().values():
-        outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
-    means = {name: float(np.mean(v)) if v else None for name, v in mse.items()}
-    return {**means, "problems": len(worlds), "skipped": skipped, "outcomes": outcomes}
+    return {name: float(np.mean(v)) if v else None for name, v in mse.items()}
 
 
 def main() -> dict:
@@ -158,9 +162,10 @@ def main() -> dict:
         for k, setting in enumerate(chosen):
             t1 = time.perf_counter()
             store = drive_setting(setting, worlds, cfg, Path(tmp) / f"setting-{k:02d}", executor)
+            problems, described = setting_problems(store, encoder, protocol)
             for run, model in models.items():
                 row = {"setting": setting["setting"], "parameter": setting["parameter"], "value": setting["value"],
-                       "run": run, **score(store, encoder, model, protocol, ceiling),
+                       "run": run, **score(problems, model, protocol, ceiling), **described,
                        "wall_s": time.perf_counter() - t1}
                 rows.append(row)
                 print(json.dumps({k: row.get(k) for k in ("setting", "run", "prior", "adapted", "ceiling", "outcomes",
