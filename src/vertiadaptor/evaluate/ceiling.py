@@ -203,8 +203,9 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
     for n, predictors in at.items():
         found[n] = _window_scores(model, world, horizon, lambda q, e, s, p=predictors: p[q])
     found["ceiling"] = (ceiling, scores(model.load_adapted_state({"alpha": alpha}))[1])
+    paths = {n: _path(p) for n, p in at.items()}
     if path_ceiling:
-        rls_path = _path(at["rls"])
+        rls_path = paths["rls"]
         path, path_mse, path_info = path_optimal_alpha(
             model, queries, horizon, {"rls": rls_path, "ceiling": alpha.expand_as(rls_path)},
             path_rate(rls_path, queries.source), ceiling_iters)
@@ -213,7 +214,7 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
             model, world, horizon, lambda q, e, s: model.load_adapted_state({"alpha": path[q]}))[1])
     out = {n: v[0] for n, v in found.items()}
     out["dof"] = {n: v[1] for n, v in found.items()}
-    out["rate"] = {n: max(path_rate(_path(p), queries.source, slack=0.0).values()) for n, p in at.items()}
+    out["rate"] = {n: max(path_rate(p, queries.source, slack=0.0).values()) for n, p in paths.items()}
     out["buffer_gap_closed"] = gap_closed(out["prior"], out["buffer"], ceiling)
     out["queries_gap_closed"] = {n: gap_closed(out["prior"], out[n], ceiling)
                                  for n in ("queries-one-step", "queries-rollout")}
