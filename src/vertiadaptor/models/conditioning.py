@@ -124,7 +124,6 @@ class ConditioningConfig:
         return Conditioning(self.embed_hidden, self.use_elevation, self.use_semantic, stats)
 
 
-
 class ReadsConditioning:
     """What a model of a :class:`ConditioningConfig` (``self.config``) reads before the step, as the
     ``Predictor`` and ``Adaptable`` interfaces ask: the previous step's motion (``-vel``, ``-hist``) and the
@@ -139,6 +138,7 @@ class ReadsConditioning:
     @property
     def command_history(self) -> int:
         return self.config.command_history
+
 
 _STAT_BUFFERS = ("embedding_mean", "embedding_std", "control_mean", "control_std", "delta_scale")
 
