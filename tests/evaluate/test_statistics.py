@@ -124,6 +124,31 @@ def test_every_label_is_paired_against_the_va_with_its_input():
     assert alone["paired_vs_va_anchor"] == {"mlp-hist-tuned": "va-hist"}
 
 
+def test_a_va_scored_only_tuned_stands_in_for_its_paper_configuration():
+    """``evaluate --no-paper``: mlp-hist-tuned against va-hist-tuned (va-hist absent), never a label against
+    itself; under streaming every label against the same-input VA's rls label (its tuned one standing in),
+    the values per-world differences as above."""
+    worlds = [_World(f"w{i}", "low" if i < 2 else "high") for i in range(4)]
+    rng = np.random.default_rng(5)
+    labels = ("va-hist-tuned", "va-hist-tuned-dagger", "va-hist-tuned-rls", "mlp-hist-tuned",
+              "mlp-hist-tuned-dagger", "va", "va-rls", "bicycle-dagger")
+    mse = {label: {w.name: float(rng.uniform(0.01, 0.05)) for w in worlds} for label in labels}
+    per_world = {label: {"0": {n: _row(v, v + 0.01) for n, v in rows.items()}} for label, rows in mse.items()}
+    out = aggregate(per_world, worlds, ())
+    assert out["paired_vs_va_anchor"]["mlp-hist-tuned"] == "va-hist-tuned"
+    assert out["paired_vs_va_anchor"]["va-hist-tuned"] == "va"
+    assert "va" not in out["paired_vs_va_anchor"]
+    want = {"va-hist-tuned": "va-hist-tuned-rls", "va-hist-tuned-dagger": "va-hist-tuned-rls",
+            "mlp-hist-tuned": "va-hist-tuned-rls", "mlp-hist-tuned-dagger": "va-hist-tuned-rls",
+            "va-hist-tuned-rls": "va-rls", "va": "va-rls", "bicycle-dagger": "va-rls"}
+    assert out["paired_vs_rls_anchor"] == want
+    for label, anchor in want.items():
+        diffs = [mse[label][w.name] - mse[anchor][w.name] for w in worlds]
+        assert out["paired_vs_rls"][label]["all"]["mean"] == pytest.approx(np.mean(diffs))
+    assert out["intervals"]["paired_vs_rls"] == len(want) * 3
+    assert "paired_vs_rls" not in aggregate({lb: per_world[lb] for lb in ("va", "mlp-hist-tuned")}, worlds, ())
+
+
 # Wilson by hand, z = 1.959964, z^2 = 3.841459: n + z^2 = 8.841459 (n = 5), 23.841459 (n = 20).
 # 0/5: centre 1.920729 / 8.841459 = 0.217241 = half-width (z sqrt(0.960365) / 8.841459): [0, 0.434482].
 # 3/5: centre 4.920729 / 8.841459 = 0.556552, half z sqrt(1.2 + 0.960365) / 8.841459 = 0.325827.

@@ -3,7 +3,7 @@
 Per label: the adapted and the prior MSE (also per DoF, the paper's physical
 table), the rollout loss, the one-step RMSE per DoF, the error against the step, adaptation time and steps, the buffer
 size sweep; per label against the VA with the same input (``va``, ``va-vel``, ``va-hist``; :func:`va_anchor`)
-and, streaming, against ``va-rls`` (:data:`ANCHORS`), per adapted label against its own unadapted prior, and
+and, streaming, against that VA's recursive least squares (``va-hist-rls``), per adapted label against its own unadapted prior, and
 per ``-hist`` label against its
 ``-vel`` counterpart (``paired_vs_vel``: what the command history adds),
 paired differences per world (averaged over the seeds both have) with a 95% t
@@ -23,21 +23,28 @@ from .statistics import holm, paired, summary
 
 HISTORY, VELOCITY = "-hist", "-vel"
 """the registry's suffixes of the command-history and the motion-only inputs (``models.registry``)"""
-ANCHORS = {"va-rls": "paired_vs_rls"}
-"""under the streaming protocol, the label every other label is paired against (per world, same seeds) and the
-key of those intervals: VA-double-dagger (recursive least squares)"""
+RLS = "-rls"
+"""the streaming label suffix of VA-double-dagger (recursive least squares, ``streaming.STREAM_MODES``)"""
+TUNED = "-tuned"
 VA = "va"
 
 
-def va_anchor(label: str, labels) -> str | None:
-    """The VA ``label`` is paired against in ``paired_vs_va``: the VA with the same input (``va-hist`` for
-    ``mlp-hist-tuned``, ``va-vel`` for ``node-vel``; the inputs are the registry's suffixes, a method's gain then
-    never being its input's), else the paper's ``va``; the VA of an input (``va-vel``, ``va-hist``), the bicycle
-    and every label whose input's VA is absent against ``va``; None when that is absent or is ``label``."""
+def va_anchor(label: str, labels, mode: str = "") -> str | None:
+    """The VA ``label`` is paired against: the VA with the same input (``va-hist`` for ``mlp-hist-tuned``,
+    ``va-vel`` for ``node-vel``; the inputs are the registry's suffixes, a method's gain then never being its
+    input's), else the paper's ``va``; the VA of an input (``va-vel``, ``va-hist``), the bicycle and every label
+    whose input's VA is absent against ``va``. ``mode`` (``-rls``): that VA's label in that streaming mode
+    (``va-hist-rls``). A VA evaluated only in its tuned configuration (``evaluate --no-paper``) stands in for
+    its paper one (``va-hist-tuned``, ``va-hist-tuned-rls``). None when none is present but ``label`` itself."""
     parts = label.split("-")
     same_input = next((f"{VA}-{s}" for s in (HISTORY[1:], VELOCITY[1:]) if s in parts[1:]), None)
-    anchor = same_input if same_input in labels and same_input != label else VA
-    return anchor if anchor in labels and anchor != label else None
+    for base in ([same_input] if same_input else []) + [VA]:
+        for candidate in (base + mode, base + TUNED + mode):
+            if candidate in labels:
+                if candidate != label:
+                    return candidate
+                break
+    return None
 
 
 def _paired(per_world: dict, label: str, anchor: str, levels: dict[str, list[str]]) -> dict:
@@ -50,11 +57,6 @@ def _paired(per_world: dict, label: str, anchor: str, levels: dict[str, list[str
     ours, theirs = (common, common) if common and not reference else (per_world[label], per_world[anchor])
     return {lv: paired([world_mean(n, ours, label) - world_mean(n, theirs, anchor) for n in names])
             for lv, names in levels.items()}
-
-
-def _paired_against(per_world: dict, anchor: str, levels: dict[str, list[str]]) -> dict:
-    """label -> level -> paired interval of (label - ``anchor``) for every other label (:func:`_paired`)."""
-    return {label: _paired(per_world, label, anchor, levels) for label in per_world if label != anchor}
 
 
 def _history_pairs(per_world: dict, levels: dict[str, list[str]]) -> dict:
@@ -97,9 +99,11 @@ def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) 
     out["paired_vs_va"] = {label: _paired(per_world, label, anchor, levels) for label, anchor in anchors.items()
                            if anchor is not None}
     out["paired_vs_va_anchor"] = {label: anchor for label, anchor in anchors.items() if anchor is not None}
-    for anchor, key in ANCHORS.items():
-        if anchor in per_world:
-            out[key] = _paired_against(per_world, anchor, levels)
+    rls = {label: va_anchor(label, per_world, RLS) for label in per_world}
+    if any(label.endswith(RLS) for label in per_world):
+        out["paired_vs_rls"] = {label: _paired(per_world, label, anchor, levels) for label, anchor in rls.items()
+                                if anchor is not None}
+        out["paired_vs_rls_anchor"] = {label: anchor for label, anchor in rls.items() if anchor is not None}
     history = _history_pairs(per_world, levels)
     if history:
         out["paired_vs_vel"] = history
@@ -109,7 +113,7 @@ def aggregate(per_world: dict, worlds: list[EvalWorld], sweep: tuple[int, ...]) 
         if label.split("-")[0] != REFERENCE and any(d != 0.0 for d in diffs.values()):  # a model that adapts
             out["paired_vs_prior"][label] = {lv: paired([diffs[n] for n in names]) for lv, names in levels.items()}
     out["intervals"] = {key: holm(d for by_level in out[key].values() for d in by_level.values())
-                        for key in ("paired_vs_va", "paired_vs_prior", "paired_vs_vel", *ANCHORS.values())
+                        for key in ("paired_vs_va", "paired_vs_prior", "paired_vs_vel", "paired_vs_rls")
                         if key in out}
     variants = [label for label in per_world if label.startswith("va")]
     seeds = [s for s in per_world[variants[0]] if all(s in per_world[v] for v in variants)] if variants else []

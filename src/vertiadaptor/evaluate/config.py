@@ -35,11 +35,18 @@ class EvaluateConfig:
     store the runs were trained on)"""
     tuned_from: Path | None = None
     """results.json of an earlier evaluation: its tuned settings (per label and seed) instead of tuning here"""
+    paper: bool = True
+    """also evaluate every run that gets a tuned configuration in its own (the paper's) configuration;
+    --no-paper scores only their tuned one (the baselines' paper configurations fine-tune for up to 2000 steps
+    an adaptation); runs without a tuned configuration (ablations) and the bicycle are scored as always"""
 
     def __post_init__(self) -> None:
         if any(m < 0 for m in self.examples_sweep):
             raise ConfigError(f"examples_sweep values must be >= 0 (0: the whole episode), got {self.examples_sweep}",
                               field="examples_sweep")
+        if not self.paper and not self.tuned:
+            raise ConfigError("--no-paper scores only the tuned configurations: it needs tuned=True",
+                              field=("paper", "tuned"))
         if self.tuned and self.tuning_split == self.split and self.tuned_from is None:
             raise ConfigError(f"tuning_split must differ from split ({self.split!r}): settings are never "
                               "chosen on the evaluated worlds", field=("tuning_split", "split"))

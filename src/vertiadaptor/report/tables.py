@@ -182,28 +182,34 @@ def _paired_table(results: dict, key: str, table_id: str, title: str, note: str)
     return table(table_id, title, ["method", *levels, "worlds"], rows, note + _family(results, key))
 
 
-def paired_table(results: dict) -> Table | None:
-    anchors = results.get("paired_vs_va_anchor") or {}
-    by_anchor = {}
-    for lb, anchor in anchors.items():
+def _against(results: dict, key: str) -> str:
+    """``: A, B against C; D against E`` from the anchors of a paired table (label -> anchor), or nothing."""
+    by_anchor: dict[str, list[str]] = {}
+    for lb, anchor in (results.get(key) or {}).items():
         by_anchor.setdefault(anchor, []).append(name(results, lb))
     against = "; ".join(f"{', '.join(lbs)} against {name(results, anchor)}" for anchor, lbs in by_anchor.items())
+    return f": {against}" if against else ""
+
+
+def paired_table(results: dict) -> Table | None:
     return _paired_table(results, "paired_vs_va", "paired",
                          "Paired differences against VA (method minus the VA with the same input, MSE)",
                          "Each method against the VA that reads the same input (a -vel or -hist method against "
                          "VA-vel or VA-hist where the file holds it, the others against VA)"
-                         + (f": {against}" if against else "") + ". Mean of per-world differences (each side averaged "
+                         + _against(results, "paired_vs_va_anchor") + ". Mean of per-world differences (each side averaged "
                          "over the seeds both have; the bicycle against VA's seed mean) with a 95% t interval; "
                          f"negative: better than that VA. The interval is {MISSING} with a single world.")
 
 
 def rls_table(results: dict) -> Table | None:
-    """Under the streaming protocol: every label minus VA-double-dagger (recursive least squares)."""
+    """Under the streaming protocol: every label minus VA-double-dagger (recursive least squares) of the VA
+    with the same input (``paired_vs_rls_anchor``)."""
     return _paired_table(results, "paired_vs_rls", "paired_rls",
                          "Paired differences against VA‡ (method minus VA with recursive least squares, MSE)",
-                         "Streaming protocol: every model scored on each window as it stands when the window starts. "
-                         "Mean of per-world differences with a 95% t interval; positive: worse than VA‡. The interval "
-                         f"is {MISSING} with a single world.")
+                         "Streaming protocol: every model scored on each window as it stands when the window starts, "
+                         "against the VA‡ that reads the same input" + _against(results, "paired_vs_rls_anchor")
+                         + ". Mean of per-world differences with a 95% t interval; positive: worse than that VA‡. "
+                         f"The interval is {MISSING} with a single world.")
 
 
 def history_table(results: dict) -> Table | None:
