@@ -3,13 +3,23 @@ known coefficients, and ``evaluate --protocol streaming`` end to end."""
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
 from vertiadaptor.dataset import SyntheticFamily, Transitions
 from vertiadaptor.errors import DegenerateDataError
 from vertiadaptor import cli
-from vertiadaptor.evaluate.streaming import STREAM_MODES, WindowPredictors, stream_predictors, streams
+from vertiadaptor.dataset.splits import held_out_worlds
+from vertiadaptor.dataset.store import DatasetStore
+from vertiadaptor.evaluate.config import EvaluateConfig
+from vertiadaptor.evaluate.protocol import EvalProtocol, load_eval_worlds
+from vertiadaptor.evaluate.results import evaluate_runs
+from vertiadaptor.evaluate.streaming import (STREAM_MODES, WindowPredictors, rls_predictors, stream_predictors,
+                                             streams, tune_forgetting)
+from vertiadaptor.models import api
+from vertiadaptor.models.metrics import accuracy
+from vertiadaptor.models.tuning_grids import RLS_FORGETTING
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.models import VA, RLSConfig, VAAdaptation, VAConfig
 from vertiadaptor.models.losses import pose_error
@@ -131,3 +141,58 @@ def test_evaluate_streaming_scores_every_mode_and_its_once_is_same_drive(tiny_ru
     assert all(r["prior"] == res["streaming"]["per_world"]["va"]["0"][w]["prior"] for w, r in rows.items())
     assert all(r["updates"] >= 1 and r["update_share"] == pytest.approx(r["update_s"] / 0.1) for r in rows.values())
     assert "va-rls" in res["streaming"]["paired_vs_prior"]
+
+
+def test_rls_predictors_are_the_streamed_rls_for_every_setting(model):
+    """One batched pass of the bases over the drive serves every forgetting factor: each path is what the
+    streamed rls mode (one observe a transition) gives with that factor, to rounding."""
+    drive = _switching_drive(model)
+    starts = list(range(25, 92, 3))
+    paths = rls_predictors(model, drive, 25, starts, [RLSConfig(forgetting=f) for f in (0.9, 1.0)])
+    for f, path in zip((0.9, 1.0), paths):
+        streamed, _ = stream_predictors(model, drive, 25, starts, period=20, rls=RLSConfig(forgetting=f))
+        assert len(path) == len(starts)
+        torch.testing.assert_close(torch.stack([p.alpha for p in path]),
+                                   torch.stack([p.alpha for p in streamed["rls"]]), rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(paths[0][-1].alpha, paths[1][-1].alpha)  # the factors differ where it matters
+
+
+def test_tune_forgetting_chooses_the_lowest_streamed_rls_mse(tiny_runs):
+    """On the tiny store's validation drives: every candidate's MSE is the streamed rls mode's with that factor
+    (an independent path: stream_predictors, one observe a transition), and the choice is the lowest."""
+    store = DatasetStore(tiny_runs / "data.zarr")
+    run = api.load(tiny_runs / "va")
+    protocol = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3, protocol="streaming",
+                            score_seconds=1.6)
+    worlds, _ = load_eval_worlds(store, held_out_worlds(store, ("val",)).held, store.resolve_embedding_key("auto"),
+                                 protocol)
+    candidates = (0.8, 0.95, 1.0)
+    choice, table = tune_forgetting(run.model, worlds, protocol, candidates)
+    assert worlds and [row["forgetting"] for row in table] == list(candidates)
+    for f, row in zip(candidates, table):
+        by_world = {}
+        for w in worlds:
+            drive = w.stretch(w.buffer_episode, 0, len(w.episodes[w.buffer_episode].control))
+            preds, _ = stream_predictors(run.model, drive, 12, w.queries.source[:, 1], 10**6,
+                                         RLSConfig(forgetting=f))
+            head = w.queries.head(4)
+            by_world.setdefault(w.name, []).append(
+                accuracy(WindowPredictors(preds["rls"], 4), head, 4, run.model.delta_scale)["mse"])
+        want = np.mean([np.mean(v) for v in by_world.values()])
+        assert row["mse"] == pytest.approx(want, rel=1e-4)
+    assert choice == candidates[int(np.argmin([row["mse"] for row in table]))]
+
+
+def test_the_tuned_rls_forgetting_is_chosen_on_the_validation_drives(tiny_runs):
+    """``evaluate --protocol streaming`` with tuning: the tuned VA's rls mode runs with the factor of
+    RLS_FORGETTING its validation table scores lowest, recorded beside the tuned overrides; --no-paper keeps
+    the same choice."""
+    protocol = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3, protocol="streaming",
+                            score_seconds=1.6, stream_period_s=0.5)
+    res = evaluate_runs([tiny_runs / "va"], tiny_runs / "data.zarr", EvaluateConfig(protocol=protocol, paper=False,
+                                                                                    reference=False))
+    chosen = res["tuning"]["va-tuned"]["0"]["stream_forgetting"]
+    assert [row["forgetting"] for row in chosen["table"]] == list(RLS_FORGETTING)
+    assert chosen["choice"] == RLS_FORGETTING[int(np.argmin([row["mse"] for row in chosen["table"]]))]
+    assert set(res["mse"]) == {"va-tuned", "va-tuned-dagger", "va-tuned-rls"}
+    assert res["paired_vs_rls_anchor"] == {"va-tuned": "va-tuned-rls", "va-tuned-dagger": "va-tuned-rls"}

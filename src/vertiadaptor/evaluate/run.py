@@ -23,12 +23,12 @@ from ..models import RLSConfig, api
 from ..models.adaptation.holdout import holdout_loss, split_holdout
 from ..models.baselines.bicycle import REFERENCE, KinematicBicycle
 from ..models.metrics import Terrain, accuracy, lookup_rollout
-from ..models.tuning_grids import TUNED_GRIDS
+from ..models.tuning_grids import RLS_FORGETTING, TUNED_GRIDS
 from .config import EvaluateConfig
 from .inputs import EvalInputs, earlier_adaptation
 from .labels import gets_tuned, label_of, seed_of
 from .protocol import EvalWorld
-from .streaming import STREAM_MODES, WindowPredictors, stream_predictors, streams, update_times
+from .streaming import STREAM_MODES, WindowPredictors, stream_predictors, streams, tune_forgetting, update_times
 from .tuning import tune_adaptation, tuned_adaptation
 
 
@@ -184,10 +184,17 @@ def evaluate_run(task: RunTask, tick: Callable[[], None] | None = None) -> list[
             overrides, table = tune_adaptation(model, inputs.tuning_worlds, cfg.protocol, TUNED_GRIDS[method])
             adaptation = tuned_adaptation(model.config, overrides)
         tuned = model.with_adaptation(adaptation)
-        rows, poses = evaluate_model(tuned, inputs.worlds, cfg, inputs.shown, priors=rows, terrain=terrain,
+        tuning = {"overrides": overrides, "table": table}
+        tuned_cfg = cfg
+        if cfg.protocol.protocol == "streaming" and "rls" in streams(tuned) and inputs.tuning_worlds:
+            forgetting, forgetting_table = tune_forgetting(tuned, inputs.tuning_worlds, cfg.protocol, RLS_FORGETTING)
+            tuning["stream_forgetting"] = {"choice": forgetting, "table": forgetting_table}
+            tuned_cfg = dataclasses.replace(cfg, protocol=dataclasses.replace(cfg.protocol,
+                                                                              stream_forgetting=forgetting))
+        rows, poses = evaluate_model(tuned, inputs.worlds, tuned_cfg, inputs.shown, priors=rows, terrain=terrain,
                                      tick=tick)
         entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
-                        "tuning": {"overrides": overrides, "table": table}})
+                        "tuning": tuning})
     if cfg.protocol.protocol == "streaming":
         entries = [split for entry in entries for split in _stream_entries(entry)]
     for entry in entries:

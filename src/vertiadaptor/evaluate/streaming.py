@@ -22,17 +22,21 @@ the 100 ms control period).
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from ..control import DT_S
 from ..dataset.contract import Transitions
 from ..errors import DegenerateDataError
 from ..models import VA, RLSAdapter, RLSConfig
+from ..models.metrics import accuracy
 from ..models.predictor import Predictor
 from ..models.va.model import AdaptedVA
+from .protocol import EvalProtocol, EvalWorld
 
 STREAM_MODES = ("once", "dagger", "rls")
 
@@ -77,6 +81,58 @@ def stream_predictors(model, drive: Transitions, buffer: int, starts: Sequence[i
             seen = max(seen, t)
             out["rls"].append(adapter.predictor)
     return out, seconds
+
+
+@torch.no_grad()
+def rls_predictors(model: VA, drive: Transitions, buffer: int, starts: Sequence[int],
+                   configs: Sequence[RLSConfig]) -> list[list[AdaptedVA]]:
+    """Per RLS setting of ``configs``, the predictor :func:`stream_predictors`' ``rls`` mode has in effect at
+    each of ``starts`` (ascending, each at least ``buffer``), the buffer's inner products and the drive's
+    least-squares terms computed once for all settings (one batched call of the bases; equal to the per-transition
+    ones to rounding). What chooses the forgetting factor on validation drives (:func:`tune_forgetting`)."""
+    starts = [int(t) for t in starts]
+    if not 1 <= buffer <= len(drive) or any(t < buffer for t in starts) or starts != sorted(starts):
+        raise DegenerateDataError(f"a drive of {len(drive)} transitions has no room for a buffer of {buffer} before "
+                                  "ascending query starts: give a longer drive, or a buffer of 1 .. M")
+    first = drive.slice(slice(0, buffer))
+    first.check_finite()
+    products = model.inner_products(first)
+    rows = drive.slice(slice(buffer, max(starts, default=buffer)))
+    G, y = model.least_squares_terms(rows.pose, rows.control, rows.embedding, rows.next_pose, rows.previous_pose,
+                                     rows.previous_controls) if len(rows) else (None, None)
+    out = []
+    for config in configs:
+        adapter, path, seen = RLSAdapter(model, config, products=products), [], buffer
+        for t in starts:
+            for s in range(seen, t):
+                adapter.absorb(G[s - buffer], y[s - buffer])
+            seen = max(seen, t)
+            path.append(adapter.predictor)
+        out.append(path)
+    return out
+
+
+def tune_forgetting(model: VA, worlds: Sequence[EvalWorld], protocol: EvalProtocol, candidates: Sequence[float]) -> tuple[float, list[dict]]:
+    """The forgetting factor of ``candidates`` with the lowest mean streaming ``rls`` MSE over ``worlds``
+    (validation worlds under the streaming protocol, ``protocol``: each problem's drive from its buffer on, the
+    first ``protocol.horizon`` steps of its windows scored); ties go to the earlier candidate. Returns the choice
+    and one row per candidate: ``forgetting``, ``mse`` (mean over worlds), ``mse_worlds`` (name -> MSE)."""
+    scores: dict[float, dict[str, list[float]]] = {f: {} for f in candidates}
+    for w in worlds:
+        ep = w.buffer_episode
+        drive = w.stretch(ep, 0, len(w.episodes[ep].control))
+        paths = rls_predictors(model, drive, protocol.examples, w.queries.source[:, 1],
+                               [RLSConfig(forgetting=f) for f in candidates])
+        head = w.queries.head(protocol.horizon)
+        for f, path in zip(candidates, paths):
+            mse = accuracy(WindowPredictors(path, protocol.horizon), head, protocol.horizon, model.delta_scale)["mse"]
+            scores[f].setdefault(w.name, []).append(mse if math.isfinite(mse) else math.inf)
+    table = [{"forgetting": f, "mse_worlds": {n: float(np.mean(v)) for n, v in by_world.items()}}
+             for f, by_world in scores.items()]
+    for row in table:
+        row["mse"] = float(np.mean(list(row["mse_worlds"].values())))
+    best = min(range(len(table)), key=lambda i: table[i]["mse"])
+    return float(table[best]["forgetting"]), table
 
 
 def _row(x: torch.Tensor | None, index: int) -> torch.Tensor | None:

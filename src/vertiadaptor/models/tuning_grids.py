@@ -67,6 +67,9 @@ class SameAs:
 
 ROLLOUT_STEPS = 3
 """Levenberg-Marquardt iterations of VA's rollout-consistent candidates (``rollout_fit.py``)"""
+RLS_FORGETTING = (0.95, 0.98, 0.99, 0.995, 1.0)
+"""forgetting factors of VA-double-dagger's tuned configuration under the streaming protocol (memory 2 s, 5 s,
+10 s, 20 s at 10 Hz, and none): the validation worlds' drives choose one (``evaluate.streaming.tune_forgetting``)"""
 RIDGE_LAMBDAS = (*(10.0 ** e for e in range(-6, 4)), math.inf)
 """lambda grid of the MLP's ridge last layer: 1e-6 .. 1e3, one per decade, and inf (= the trained layer)"""
 

@@ -298,18 +298,19 @@ class RLSAdapter:
     """
 
     def __init__(self, model: VA, config: RLSConfig | None = None, examples: Transitions | None = None,
-                 dtype: torch.dtype = torch.float64):
+                 dtype: torch.dtype = torch.float64, products: GramAccumulator | None = None):
         if not isinstance(model, VA) or model.fixed_alpha is not None:
             raise ConfigError("RLS adapts the coefficients of an adaptive VA (a va run trained with adaptive=True)")
         config = config or RLSConfig()
         self.model, self.config = model, config
         ridge = model.config.adaptation_ridge
-        if examples is None:
+        if examples is None and products is None:
             self.rls = RecursiveLeastSquares.from_prior(model.alpha_prior, ridge, config, dtype)
         else:
-            examples.check_finite()
-            with torch.no_grad():
-                products = model.inner_products(examples.to(model.delta_scale.device))
+            if products is None:  # else the examples' inner products, computed already (``model.inner_products``)
+                examples.check_finite()
+                with torch.no_grad():
+                    products = model.inner_products(examples.to(model.delta_scale.device))
             check_finite("basis inner products of the examples", products.gram)
             self.rls = RecursiveLeastSquares.from_inner_products(products, ridge, config, dtype,
                                                                  model.adaptation_centre())
@@ -337,8 +338,14 @@ class RLSAdapter:
         valid = torch.stack([torch.isfinite(t).reshape(*batch, -1).all(-1) for t in fields]).all(0)  # (P...,)
         fields = [torch.where(valid.reshape(*batch, *[1] * (t.dim() - len(batch))), t, torch.zeros_like(t))
                   for t in fields]
-        G, y = self.model.least_squares_terms(*fields)  # (P..., k, 6), (P..., 6)
-        valid = valid & torch.isfinite(G).all(dim=(-2, -1)) & torch.isfinite(y).all(-1)
+        return self.absorb(*self.model.least_squares_terms(*fields), valid)
+
+    def absorb(self, G: torch.Tensor, y: torch.Tensor, valid: torch.Tensor | None = None) -> bool:
+        """Update alpha with one transition per problem given as its least-squares terms (``G`` ``(P..., k, 6)``,
+        ``y`` ``(P..., 6)``, ``VA.least_squares_terms``; computed for a whole drive at once, they serve several
+        RLS settings); problems with non-finite terms or ``valid`` False are skipped. True if one was updated."""
+        ok = torch.isfinite(G).all(dim=(-2, -1)) & torch.isfinite(y).all(-1)
+        valid = ok if valid is None else valid & ok
         self.skipped += int((~valid).sum())
         self.rls.update(torch.nan_to_num(G), torch.nan_to_num(y), valid)
         return bool(valid.any())
