@@ -223,19 +223,32 @@ def rollout_optimal_alpha(model: VA, queries, horizon: int, start_alphas: Mappin
     work = copy.deepcopy(model).double().requires_grad_(False)
     windows = _windows(queries, horizon, torch.float64, work.delta_scale.device)
     norm = max(given[best_start], torch.finfo(torch.float64).tiny)
-    found, mse, winner, runs = start_alphas[best_start].detach().clone(), given[best_start], None, []
-    for name, point in start_points(start_alphas, given, starts).items():
-        alpha, f, run = _lbfgs(lambda a: _mse_and_grad(work, a, windows), point.to(windows[0]), norm, max_iter)
-        alpha = alpha.to(model.delta_scale)
+    points = {name: p.to(windows[0]) for name, p in start_points(start_alphas, given, starts).items()}
+    return _best_run(model, queries, horizon, points, lambda a: _mse_and_grad(work, a, windows),
+                     lambda a: a.to(model.delta_scale), given, norm, max_iter,
+                     start_alphas[best_start].detach().clone())
+
+
+def _best_run(model: VA, queries, horizon: int, points: Mapping[str, torch.Tensor], value_and_grad,
+              to_alpha, given: Mapping[str, float], norm: float, max_iter: int,
+              start: torch.Tensor) -> tuple[torch.Tensor, float, dict]:
+    """L-BFGS (:func:`_lbfgs`) from each of ``points`` (name -> parameters, in order), each optimum mapped to
+    coefficients by ``to_alpha`` and scored by :func:`rollout_mse` in the model's dtype; the lowest kept, never
+    worse than the best given start (``given``: start name -> MSE; ``start``: its coefficients), a tie going to
+    the earlier run. Returns the coefficients, their MSE and the ``info`` of :func:`rollout_optimal_alpha`."""
+    best_start = min(given, key=given.get)
+    found, mse, winner, runs = start, given[best_start], None, []
+    for name, point in points.items():
+        x, f, run = _lbfgs(value_and_grad, point, norm, max_iter)
+        alpha = to_alpha(x)
         run = {"start": name, "mse": rollout_mse(model, alpha, queries, horizon), "mse_float64": f * norm, **run}
         runs.append(run)
-        if run["mse"] < mse or (winner is None and run["mse"] <= mse):  # a tie keeps the earlier start
+        if run["mse"] < mse or (winner is None and run["mse"] <= mse):
             found, mse, winner = alpha, run["mse"], run
-    info = {"start": best_start if winner is None else winner["start"], "start_mse": given[best_start],
-            "starts": given, "runs": runs, "evaluations": sum(r["evaluations"] for r in runs)}
     chosen = winner or min(runs, key=lambda r: r["mse"])
-    info |= {key: chosen[key] for key in ("iterations", "stopped", "grad_max", "mse_float64")}
-    return found, mse, info
+    return found, mse, {"start": best_start if winner is None else winner["start"], "start_mse": given[best_start],
+                        "starts": dict(given), "runs": runs, "evaluations": sum(r["evaluations"] for r in runs),
+                        **{key: chosen[key] for key in ("iterations", "stopped", "grad_max", "mse_float64")}}
 
 
 RATE_SLACK = 1e-6
@@ -368,14 +381,15 @@ def path_optimal_alpha(model: VA, queries, horizon: int, start_paths: Mapping[st
 
     L-BFGS as :func:`rollout_optimal_alpha` (float64 copy of the model, windows in chunks, f = mse / mse(best
     start), its tolerances, at most ``max_iter`` iterations) from each of ``start_paths`` (each ``(Q, k)`` and
-    feasible, else ValueError), the best kept; the result is never worse than the best start: a start no run
-    beats is returned itself. In-sample and a local optimum, as the constant ceiling. The path is float64 (the
-    model casts it when it rolls out; scored in the model's dtype). ``info``: ``starts`` (each start's MSE),
-    ``start`` (the winning run's start or the start no run beat), ``start_mse`` (the best start's), ``runs``
-    (per start: ``mse``, ``mse_float64``, ``iterations``, ``evaluations``, ``stopped``, ``grad_max``), the
-    winning run's ``iterations``, ``stopped`` and ``grad_max``, ``evaluations`` over all runs, ``rate`` (b per
-    episode), ``max_ratio`` (the largest |increment| / its bound, at most 1) and ``at_bound`` (the share of
-    increments at :data:`AT_BOUND` of their bound or more).
+    feasible, else ValueError; in MSE order), the best kept (:func:`_best_run`, the same rule); the result is
+    never worse than the best start: a start no run beats is returned itself. In-sample and a local optimum, as
+    the constant ceiling. The path is float64 (the model casts it when it rolls out; scored in the model's
+    dtype). ``info``: ``starts`` (each start's MSE), ``start`` (the winning run's start or the start no run
+    beat), ``start_mse`` (the best start's), ``runs`` (per start: ``mse``, ``mse_float64``, ``iterations``,
+    ``evaluations``, ``stopped``, ``grad_max``), the winning run's ``iterations``, ``stopped``, ``grad_max`` and
+    ``mse_float64``, ``evaluations`` over all runs, ``rate`` (b per episode), ``max_ratio`` (the largest
+    |increment| / its bound, at most 1) and ``at_bound`` (the share of increments at :data:`AT_BOUND` of their
+    bound or more).
     """
     if not start_paths:
         raise ValueError("path_optimal_alpha needs at least one start path")
@@ -396,21 +410,9 @@ def path_optimal_alpha(model: VA, queries, horizon: int, start_paths: Mapping[st
             value, grad_alpha = _mse_and_grad(work, alpha, windows)
             return value, torch.autograd.grad(alpha, z, grad_alpha)[0]
 
-    found, mse = start_paths[best_start].detach().double().to(device), given[best_start]
-    winner, runs = None, []
-    for name in sorted(points, key=given.get):
-        z, f, run = _lbfgs(value_and_grad, points[name], norm, max_iter)
-        alpha = path.alphas(z).detach()
-        run = {"start": name, "mse": rollout_mse(model, alpha, queries, horizon), "mse_float64": f * norm, **run}
-        runs.append(run)
-        if run["mse"] < mse:
-            found, mse, winner = alpha, run["mse"], run
+    found, mse, info = _best_run(model, queries, horizon, {name: points[name] for name in sorted(points, key=given.get)},
+                                 value_and_grad, lambda z: path.alphas(z).detach(), given, norm, max_iter,
+                                 start_paths[best_start].detach().double().to(device))
     ratio = path.ratio(found)
-    chosen = winner or min(runs, key=lambda r: r["mse"])
-    info = {"start": best_start if winner is None else winner["start"], "start_mse": given[best_start],
-            "starts": given, "runs": runs, "evaluations": sum(r["evaluations"] for r in runs),
-            **{key: chosen[key] for key in ("iterations", "stopped", "grad_max")},
-            "rate": path.rate,
-            "max_ratio": float(ratio.max()) if len(ratio) else 0.0,
-            "at_bound": float((ratio >= AT_BOUND).double().mean()) if len(ratio) else 0.0}
-    return found, mse, info
+    return found, mse, {**info, "rate": path.rate, "max_ratio": float(ratio.max()) if len(ratio) else 0.0,
+                        "at_bound": float((ratio >= AT_BOUND).double().mean()) if len(ratio) else 0.0}
