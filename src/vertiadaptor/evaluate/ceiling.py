@@ -93,6 +93,7 @@ from ..worlds.world import LEVELS
 from .inputs import evaluated_worlds
 from .protocol import EvalProtocol, EvalWorld, QueryWindows, load_eval_worlds
 from .saved import code_digest, read_saved, saved_path
+from .streaming import WindowPredictors
 from .statistics import paired
 
 SCHEMA = "vertiadaptor.ceiling/1"
@@ -108,14 +109,6 @@ CEILING_BOUNDS = ("ceiling: the best constant coefficient vector per problem (in
                   "bound for rls and the ceiling; recent-N changes its coefficients faster (each row's rate) and is "
                   "bounded by neither; every bound up to L-BFGS's local optimum")
 """what the ceiling bounds, written into the study (``ceiling_bounds``)"""
-
-
-def window(queries: QueryWindows, q: int, steps: int) -> QueryWindows:
-    """Query window ``q`` alone, cut to its first ``steps`` transitions."""
-    one = lambda x: None if x is None else x[q:q + 1]  # noqa: E731
-    return QueryWindows(queries.pose[q:q + 1, :steps + 1], queries.control[q:q + 1, :steps],
-                        queries.embedding[q:q + 1, :steps], queries.source[q:q + 1], one(queries.previous_pose),
-                        one(queries.previous_controls))
 
 
 def gap_closed(prior: float, buffer: float, ceiling: float) -> float | None:
@@ -136,12 +129,11 @@ def _query_rollout_windows(model, queries: QueryWindows, horizon: int) -> Rollou
                           queries.previous_controls if model.command_history else None)
 
 
-def _window_scores(model, world: EvalWorld, horizon: int, fit_at) -> tuple[float, list[float]]:
-    """The MSE and MSE per DoF ``(6,)`` over the query windows, each window scored with its own predictor
-    ``fit_at(q, episode, start)`` (a mean over windows: every window has the same steps)."""
-    scores = [accuracy(fit_at(q, int(e), int(s)), window(world.queries, q, horizon), horizon, model.delta_scale)
-              for q, (e, s) in enumerate(world.queries.source)]
-    return float(np.mean([a["mse"] for a in scores])), np.mean([a["mse_dof"] for a in scores], 0).tolist()
+def _window_scores(model, world: EvalWorld, horizon: int, predictors: Sequence) -> tuple[float, list[float]]:
+    """The MSE and MSE per DoF ``(6,)`` over the query windows, window q scored with ``predictors[q]`` (VA
+    predictors of one model in one batched rollout, ``streaming.WindowPredictors``)."""
+    a = accuracy(WindowPredictors(predictors, horizon), world.queries.head(horizon), horizon, model.delta_scale)
+    return a["mse"], a["mse_dof"]
 
 
 def _rls_predictors(model, world: EvalWorld, examples: int, rls: RLSConfig) -> dict[int, object]:
@@ -201,7 +193,7 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
         at[f"recent-{n}"] = {q: recent_fit(q, int(e), int(s)) for q, (e, s) in enumerate(queries.source)}
     at["rls"] = _rls_predictors(model, world, examples, rls or RLSConfig())
     for n, predictors in at.items():
-        found[n] = _window_scores(model, world, horizon, lambda q, e, s, p=predictors: p[q])
+        found[n] = _window_scores(model, world, horizon, [predictors[q] for q in range(len(predictors))])
     found["ceiling"] = (ceiling, scores(model.load_adapted_state({"alpha": alpha}))[1])
     paths = {n: _path(p) for n, p in at.items()}
     if path_ceiling:
@@ -210,8 +202,8 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
             model, queries, horizon, {"rls": rls_path, "ceiling": alpha.expand_as(rls_path)},
             path_rate(rls_path, queries.source), ceiling_iters)
         path = path.to(model.alpha_prior.dtype)
-        found["path-ceiling"] = (path_mse, _window_scores(
-            model, world, horizon, lambda q, e, s: model.load_adapted_state({"alpha": path[q]}))[1])
+        found["path-ceiling"] = (path_mse, _window_scores(model, world, horizon,
+                                                          [model.load_adapted_state({"alpha": a}) for a in path])[1])
     out = {n: v[0] for n, v in found.items()}
     out["dof"] = {n: v[1] for n, v in found.items()}
     out["rate"] = {n: max(path_rate(p, queries.source, slack=0.0).values()) for n, p in paths.items()}
