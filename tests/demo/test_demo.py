@@ -67,14 +67,15 @@ def test_every_preset_trains_on_every_class_and_tests_every_level(name):
 
 RUN_CHANGES = {
     "va": ({"precision": "auto"}, {}), "va-fixed": ({"precision": "auto"}, {"adaptive": False}),
-    "va-vel": ({"precision": "auto"}, {}), "va-nosem": ({"precision": "auto"}, {"use_semantic": False}),
+    "va-vel": ({"precision": "auto"}, {}), "va-hist": ({"precision": "auto"}, {}), "va-nosem": ({"precision": "auto"}, {"use_semantic": False}),
     "va-noelev": ({"precision": "auto"}, {"use_elevation": False}),
     "va-noelev-nosem": ({"precision": "auto"}, {"use_semantic": False, "use_elevation": False}),
     "va-unweighted": ({"precision": "auto", "loss_weighting": "unweighted"}, {}),
     "va-normreg": ({"precision": "auto"}, {"basis_norm_reg": 1e-3}),
     "va-posels": ({"precision": "auto"}, {"ls_weighting": "pose"}),
     "va-anydrive": ({"precision": "auto", "example_source": "any"}, {}),
-    **{name: ({}, {}) for name in ("maml", "node", "mlp", "maml-vel", "node-vel", "mlp-vel")}}
+    **{name: ({}, {}) for name in ("maml", "node", "mlp", "maml-vel", "node-vel", "mlp-vel", "maml-hist", "node-hist",
+                                   "mlp-hist")}}
 """(training, model) fields each run changes from its training preset's configs, as the presets have always set
 them"""
 

@@ -96,6 +96,10 @@ VELOCITY_RUNS = (RunSpec("va-vel", "va-vel", BF16, cost=0.8), RunSpec("maml-vel"
                  RunSpec("node-vel", "node-vel", cost=0.17), RunSpec("mlp-vel", "mlp-vel", cost=0.09))
 """VA and the three baselines with the same history input (the previous step's motion): no gain is credited to
 VA that belongs to its input"""
+HISTORY_RUNS = (RunSpec("va-hist", "va-hist", BF16, cost=0.8), RunSpec("maml-hist", "maml-hist", cost=0.35),
+                RunSpec("node-hist", "node-hist", cost=0.17), RunSpec("mlp-hist", "mlp-hist", cost=0.09))
+"""VA and the three baselines with the command history in their state (the previous step's motion and the last
+commands, ``ConditioningConfig.command_history``): the state that can carry latency and servo lag"""
 ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, overrides(VAConfig, use_semantic=False), 0.8),
                  RunSpec("va-noelev", "va", BF16, overrides(VAConfig, use_elevation=False), 0.8),
                  RunSpec("va-noelev-nosem", "va", BF16, overrides(VAConfig, use_semantic=False, use_elevation=False),
@@ -104,6 +108,8 @@ ABLATION_RUNS = (RunSpec("va-nosem", "va", BF16, overrides(VAConfig, use_semanti
                  RunSpec("va-normreg", "va", BF16, overrides(VAConfig, basis_norm_reg=1e-3), 0.8),
                  RunSpec("va-posels", "va", BF16, overrides(VAConfig, ls_weighting="pose"), 0.8),
                  RunSpec("va-anydrive", "va", BF16.also(example_source="any"), cost=0.8))
+ANYDRIVE_RUNS = tuple(run for run in ABLATION_RUNS if run.name == "va-anydrive")
+"""VA whose training examples come from any drive of the world (the query's own included), not another drive"""
 WEIGHTING_RUNS = tuple(run for run in ABLATION_RUNS if run.name == "va-posels")
 """VA whose least squares weighs every DoF in pose units (m, rad: the metric's weighting) instead of sigma's"""
 
@@ -229,7 +235,7 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                        verti_bench_test=(11, 62, 92), verti_bench_train=(10, 14, 61, 74, 91, 93),
                        val_levels=("medium",), swae_steps=(800, 1000), swae_precision="auto", train_preset="demo",
                        train_steps=500, seeds=(0, 1, 2), runs=DEMO_RUNS + WEIGHTING_RUNS,
-                       first_seed_runs=VELOCITY_RUNS,
+                       first_seed_runs=VELOCITY_RUNS + HISTORY_RUNS + ANYDRIVE_RUNS,
                        examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=0,
                        navigation_levels=(), navigation_imported=False, navigation=CPU_NAVIGATION,
                        robot=FAMILY, hidden=DEFAULT_HIDDEN, transfer_robot=TARGET, ceiling=True,
