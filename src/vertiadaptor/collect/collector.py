@@ -14,6 +14,14 @@ slope (the steepest ``World.slope_deg`` cell within :data:`START_FOOTPRINT_M`
 of it) is below ``max_start_slope_deg``; after :data:`START_TRIES` rejected
 draws the flattest of them is taken. The heading is drawn uniformly within
 ``start_heading_cone_deg`` of the direction to the world centre.
+
+Policies (:func:`recorded_plans`): a store holds drives of several
+exploration policies, each collected by its own ``collect --policy`` run with
+its own plan (recorded and resume-checked per policy). The drives of the
+store's first policy (its ``collect`` plan's; ``sinusoid`` for a store that
+records none) have ids ``WORLD-KEY8-kkkk`` and seeds of the collection seed,
+the world and the index; every other policy's have ids
+``WORLD-KEY8-POLICY-kkkk`` and seeds that also derive from its name.
 """
 
 from __future__ import annotations
@@ -45,6 +53,12 @@ START_FOOTPRINT_M = 0.5
 0.42 x 0.25 m vehicle and its first few tenths of a metre of travel"""
 START_TRIES = 256
 """start positions drawn an episode before the flattest of them is taken"""
+DEFAULT_POLICY = "sinusoid"
+"""the policy of a store whose collect plan records none (collected before the field existed), and the first
+policy of a store that records no plan"""
+OTHER_PLANS = "collect_policies"
+"""store attribute: policy name -> collect plan of each policy collected after the store's first (whose plan is
+the store's ``collect`` attribute)"""
 
 
 @dataclass(frozen=True)
@@ -117,9 +131,11 @@ class EpisodeTask:
     """the exploration's name in ``sim.exploration.EXPLORATIONS``"""
 
 
-def episode_seed(base_seed: int, world_hash: str, index: int) -> int:
-    """A 63-bit seed per (collection seed, world, episode index)."""
-    digest = hashlib.sha256(f"{base_seed}/{world_hash}/{index}".encode()).digest()
+def episode_seed(base_seed: int, world_hash: str, index: int, policy: str | None = None) -> int:
+    """A 63-bit seed per (collection seed, world, episode index) and, but for a store's first policy (None),
+    per policy name."""
+    base = f"{base_seed}" if policy is None else f"{base_seed}/{policy}"
+    digest = hashlib.sha256(f"{base}/{world_hash}/{index}".encode()).digest()
     return int.from_bytes(digest[:8], "little") >> 1
 
 
@@ -162,17 +178,35 @@ def plan_start(world: World, cfg: CollectConfig, rng: np.random.Generator) -> tu
     return x, y, float(wrap_angle(math.atan2(-y, -x) + rng.uniform(-cone, cone)))
 
 
-def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig) -> list[EpisodeTask]:
-    """Every episode of the collection, in world order (deterministic: a pure function of the worlds and
-    ``cfg``; starts by :func:`plan_start`)."""
+def first_policy(attrs: dict) -> str:
+    """The policy of a store's first collect plan (store attributes ``attrs``), whose drives keep the plain ids;
+    :data:`DEFAULT_POLICY` when it records none."""
+    return (attrs.get("collect") or {}).get("policy", DEFAULT_POLICY)
+
+
+def recorded_plans(attrs: dict) -> dict[str, dict]:
+    """Policy name -> the collect plan recorded for it in a store's attributes ``attrs`` (the first plan's
+    policy :data:`DEFAULT_POLICY` when it records none); empty for a store no collect plan was recorded in."""
+    if not attrs.get("collect"):
+        return {}
+    return {first_policy(attrs): {"policy": DEFAULT_POLICY, **attrs["collect"]}, **attrs.get(OTHER_PLANS, {})}
+
+
+def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig,
+                  first: str = DEFAULT_POLICY) -> list[EpisodeTask]:
+    """Every episode of the collection, in world order (deterministic: a pure function of the worlds, ``cfg``
+    and the store's first policy ``first``, whose drives have the plain ids and seeds; starts by
+    :func:`plan_start`)."""
     tasks = []
+    named = None if cfg.policy == first else cfg.policy
     for path, world in worlds:
         key = world.content_hash()
         robot = robot_record(cfg.robot.for_world(world, cfg.seed))
         for k in range(cfg.episodes_per_world):
-            seed = episode_seed(cfg.seed, key, k)
+            seed = episode_seed(cfg.seed, key, k, named)
             start = plan_start(world, cfg, np.random.default_rng([seed, 1]))
-            episode_id = check_name(f"{world.name}-{key[:8]}-{k:04d}", "episode id", path)
+            middle = f"{key[:8]}" if named is None else f"{key[:8]}-{named}"
+            episode_id = check_name(f"{world.name}-{middle}-{k:04d}", "episode id", path)
             tasks.append(EpisodeTask(episode_id, str(path), key, seed, cfg.seconds, start, robot, cfg.policy))
     return tasks
 
@@ -222,9 +256,9 @@ def run_episode(task: EpisodeTask, sim: Simulator) -> Episode:
 
 def collect(store: DatasetStore, worlds: list[tuple[Path, World]], cfg: CollectConfig, executor,
             progress: bool = True) -> Iterator[dict]:
-    """Run the missing episodes of the plan, writing each as it finishes, holding the store's writer
-    lock throughout. Incomplete episode folders (a writer killed mid-rename, a damaged copy) are
-    written again.
+    """Run the missing episodes of ``cfg``'s plan (:func:`plan_episodes` for the store's :func:`first_policy`),
+    writing each as it finishes, holding the store's writer lock throughout. Incomplete episode folders (a writer
+    killed mid-rename, a damaged copy) are written again.
 
     Yields a progress dict after each episode: done, total, new, replaced (incomplete folders
     written again so far), sim_s, wall_s, outcomes.
@@ -232,13 +266,15 @@ def collect(store: DatasetStore, worlds: list[tuple[Path, World]], cfg: CollectC
     with store.writing():
         for _, world in worlds:
             store.add_world(world)
-        plan = plan_episodes(worlds, cfg)
+        plan = plan_episodes(worlds, cfg, first_policy(store.attrs))
         have = set(store.episode_ids())
         incomplete = set(store.incomplete_episodes())
         todo = [t for t in plan if t.episode_id not in have]
+        planned = {t.episode_id for t in plan}
         outcomes: dict[str, int] = {}
-        for a in store.episode_attrs().values():
-            outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
+        for eid, a in store.episode_attrs().items():
+            if eid in planned:
+                outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
         done, replaced, sim_s, t0 = len(plan) - len(todo), 0, 0.0, time.perf_counter()
         dt_s = store.attrs["dt_s"]
         for episodes in executor.imap_unordered(run_chunk, chunk_tasks(todo, cfg.episodes_per_task)):

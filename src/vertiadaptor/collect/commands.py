@@ -10,26 +10,25 @@ from typing import Annotated, Literal
 import tyro
 
 from ..commandline import Command, LongOptions
-from ..dataset.store import DatasetStore
+from ..dataset.store import DatasetStore, episode_policy
 from ..errors import InputError
 from ..files import check_output_path
 from ..parallel import make_executor
 from ..progress import Progress
 from ..resume import check_same
 from ..worlds.world import SUFFIX, World
-from .collector import START_RULE, CollectConfig, collect
+from .collector import OTHER_PLANS, START_RULE, CollectConfig, collect, recorded_plans
 
 RESUME_KEYS = ("seconds", "seed", "start_margin_m", "max_start_slope_deg", "start_heading_cone_deg", "policy")
-"""config fields that shape the episodes already in a store: a resume must repeat them (and the robot, by what
-``--robot`` resolved to: the robot's fields, or the family's ranges)"""
-RECORDED_DEFAULTS = {"policy": "sinusoid"}
-"""what a store's collect plan that lacks a field used (stores collected before the field existed)"""
+"""config fields that shape a policy's episodes already in a store: a resume of that policy must repeat them (and
+the robot, by what ``--robot`` resolved to: the robot's fields, or the family's ranges)"""
 
 
 @dataclass
 class CollectCommand(LongOptions):
-    """Drive every world with random exploration (--policy); log 10 Hz data into a Zarr store.
-    Re-running the same command resumes a killed collection (--no-resume drops the store's episodes first)."""
+    """Drive every world with random exploration (--policy); log 10 Hz data into a Zarr store. A store holds the
+    drives of several policies, each added by its own run. Re-running the same command resumes a killed
+    collection (--no-resume drops the store's episodes of that policy first)."""
 
     worlds: Path
     """directory of *.world.npz files"""
@@ -53,6 +52,16 @@ def check_start_rule(recorded: object, path: Path) -> None:
                          "two; collect again with --no-resume, or give another --out", path)
 
 
+def record_plan(store: DatasetStore, plan: dict) -> None:
+    """Record ``plan`` as its policy's collect plan: the store's ``collect`` attribute when that is the store's
+    first policy (or the store records no plan yet), else its entry in :data:`~.collector.OTHER_PLANS`."""
+    attrs = store.attrs
+    if not attrs.get("collect") or plan["policy"] == next(iter(recorded_plans(attrs))):
+        store.update_attrs(collect=plan)
+    else:
+        store.update_attrs(**{OTHER_PLANS: {**attrs.get(OTHER_PLANS, {}), plan["policy"]: plan}})
+
+
 def run_collect(cmd: CollectCommand) -> dict:
     check_output_path(cmd.out)
     if cmd.out.is_symlink() and not (cmd.out / "zarr.json").exists():
@@ -72,16 +81,18 @@ def run_collect(cmd: CollectCommand) -> dict:
     if store.episode_ids() and not store.attrs.get("collect"):
         raise InputError("holds episodes that `vertiadaptor collect` did not drive (an imported log?): simulated "
                          "episodes are not added to it; give another --out", cmd.out)
-    if cmd.resume:
-        recorded = {**RECORDED_DEFAULTS, **(store.attrs.get("collect") or plan)}
+    recorded = recorded_plans(store.attrs).get(cfg.policy)
+    if cmd.resume and recorded is not None:
         check_start_rule(recorded.get("start_rule", 1), cmd.out)
         check_same({k: recorded[k] for k in plan if k in recorded}, plan, cmd.out)
-    else:
+    else:  # a policy the store does not hold yet, or --no-resume: (re)start this policy's drives
         with store.writing():
-            for episode_id in store.episode_ids():
-                store.remove_episode(episode_id)
-            store.update_attrs(collect=plan)
-    last = {"done": len(store.episode_ids()), "replaced": 0, "sim_s": 0.0, "wall_s": 0.0, "outcomes": {}}
+            for episode_id, attrs in store.episode_attrs().items():
+                if episode_policy(attrs) == cfg.policy:
+                    store.remove_episode(episode_id)
+            record_plan(store, plan)
+    have = sum(episode_policy(a) == cfg.policy for a in store.episode_attrs().values())
+    last = {"done": have, "replaced": 0, "sim_s": 0.0, "wall_s": 0.0, "outcomes": {}}
     total = len(worlds) * cfg.episodes_per_world
     with Progress("collect", "ep", cmd.progress).start(total, min(last["done"], total)) as bar:
         for last in collect(store, worlds, cfg, executor):

@@ -28,7 +28,7 @@ from ..errors import InputError
 from ..frames import world_to_body_delta
 from .contract import COMMAND_HISTORY, EXAMPLE_SOURCES, RAW_EMBED_DIM, SamplerSplits, TrajectoryBatch
 from .splits import TRAIN, VALIDATION, held_out_worlds
-from .store import DatasetStore
+from .store import DatasetStore, episode_policy
 from .synthetic import SyntheticFamily, SyntheticWorlds
 
 
@@ -38,6 +38,8 @@ class EpisodeArrays:
     control: np.ndarray  # (T, 2) float32
     embedding: np.ndarray  # (T+1, E) float32
     world_name: str = ""
+    policy: str = ""
+    """the exploration policy that drove the episode (``store.episode_policy``)"""
 
 
 class Window(NamedTuple):
@@ -106,7 +108,7 @@ def load_world_episodes(store: DatasetStore, worlds: list[str], embeddings: str 
         emb = (store.read_embeddings(embeddings, eid)[:n] if embeddings
                else np.zeros((n, RAW_EMBED_DIM), np.float32))
         out[attrs["world"]].append(EpisodeArrays(ep.pose[:n], ep.control[: n - 1], emb,
-                                                 str(attrs.get("world_name", ""))))
+                                                 str(attrs.get("world_name", "")), episode_policy(attrs)))
     return {w: eps for w, eps in out.items() if eps}
 
 

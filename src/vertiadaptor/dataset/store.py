@@ -170,6 +170,12 @@ def _checked_attrs(folder: Path, attrs: dict, worlds: list[str]) -> dict:
     return attrs
 
 
+def episode_policy(attrs: dict) -> str:
+    """The name of the exploration policy that drove an episode (its attributes ``attrs``: ``policy.type``);
+    "" for one that records none (an imported log)."""
+    return (attrs.get("policy") or {}).get("type", "")
+
+
 @dataclass
 class Episode:
     """One logged episode at 10 Hz. Shapes: time_s (T+1,), pose (T+1, 6),

@@ -309,7 +309,8 @@ def world_rows(task: CeilingTask) -> list[dict]:
     worlds, _ = load_eval_worlds(DatasetStore(task.data), [task.world], task.embeddings, task.protocol)
     model = load_run(task.run).model.eval()
     return [{"run": str(task.run), "world": w.name, "level": w.level, "kind": w.kind,
-             "buffer_episode": w.buffer_episode,
+             "buffer_episode": w.buffer_episode, "buffer_policy": w.episodes[w.buffer_episode].policy,
+             "query_policies": w.query_policies(),
              **problem_mse(model, w, task.protocol.horizon, task.protocol.examples, task.recent, task.ceiling_iters,
                            ceiling_starts=task.ceiling_starts, path_ceiling=task.path_ceiling)}
             for w in worlds]
@@ -359,7 +360,8 @@ def ceiling_study(runs: Sequence[Path], data: Path, protocol: EvalProtocol, spli
     progress.close()
     rows = [row for i in range(len(tasks)) for row in done[i]]
     return {"schema": SCHEMA, "machine": describe_machine(torch.device("cpu")), "runs": [str(r) for r in runs],
-            "data": str(data), "split": split, "protocol": protocol.protocol, "examples": protocol.examples,
+            "data": str(data), "split": split, "protocol": protocol.protocol, "buffer_policy": protocol.buffer_policy,
+            "query_policy": protocol.query_policy, "examples": protocol.examples,
             "horizon": protocol.horizon, "ceiling_iters": ceiling_iters, "ceiling_starts": ceiling_starts,
             "path_ceiling": path_ceiling, "ceiling_bounds": CEILING_BOUNDS, "sources": sources(recent, path_ceiling),
             **summarise(rows, recent), "per_world": rows, "skipped": skipped,

@@ -15,15 +15,22 @@ Per test world (docs/evaluation.md):
   in that episode after the buffer), evenly thinned to at most
   ``max_queries``; the world's numbers are the mean over its problems, so no
   one drive's command spectrum decides what adaptation is credited with;
+  ``buffer_policy`` keeps the buffers to drives of that exploration policy
+  and ``query_policy`` the queries (the one-episode case included) to drives
+  of that one, so a buffer of identification drives can be scored on the
+  sinusoid drives;
 * ``same-drive`` (the paper's physical test): one problem per episode that
   has ``examples + max_horizon`` transitions, each adapted on its own first
   ``examples`` transitions and scored on windows starting at every pose
   (stride 1) of the next ``score_steps`` (or of what the drive has, when it
   ended earlier: a drive that stalled or flipped is kept, not selected away)
   whose ``max_horizon`` transitions lie in that scored stretch; the world's
-  numbers are the mean over its problems.
+  numbers are the mean over its problems; ``buffer_policy`` keeps the drives
+  of that policy (``query_policy`` is refused: the queries are the buffer's
+  drive).
 
-A world without a qualifying episode (or query) is skipped and listed in
+A world without a qualifying episode (of the buffer policy) or query (of the
+query policy) is skipped and listed in
 ``skipped``. No query step is a buffer step of its problem (tested). Every
 method sees the same buffers and the same queries.
 """
@@ -77,6 +84,12 @@ class EvalProtocol:
     """streaming: seconds between the dagger mode's re-adaptations (each on the last ``examples`` transitions)"""
     stream_forgetting: float = 0.99
     """streaming: the rls mode's forgetting factor (``models.va.rls.RLSConfig``)"""
+    buffer_policy: str | None = None
+    """the exploration policy of the buffer drives (an episode's ``policy.type``: sinusoid, identification; None:
+    any); same-drive and streaming: of the drives adapted and scored"""
+    query_policy: str | None = None
+    """other-drive: the exploration policy of the drives the queries come from (None: any); refused by
+    same-drive and streaming, whose queries lie in the buffer's drive"""
     query_stride: int = 10
     """other-drive: steps between the starts of consecutive query windows"""
     max_queries: int = 64
@@ -99,6 +112,10 @@ class EvalProtocol:
         if not (self.stream_period_s >= DT_S and 0 < self.stream_forgetting <= 1):
             raise ConfigError(f"invalid EvalProtocol: need stream_period_s >= {DT_S} and 0 < stream_forgetting <= 1; "
                               f"got {self.stream_period_s!r}, {self.stream_forgetting!r}")
+        if self.same_drive and self.query_policy is not None:
+            raise ConfigError(f"query_policy {self.query_policy!r} is for other-drive: the {self.protocol} "
+                              "protocol scores each drive on itself (buffer_policy chooses the drives)",
+                              field="query_policy")
         if self.same_drive and self.score_steps < self.max_horizon:
             raise ConfigError(f"score_seconds {self.score_seconds:g} ({self.score_steps} transitions) is shorter "
                               f"than a query window (max_horizon {self.max_horizon})",
@@ -177,24 +194,35 @@ class EvalWorld:
         """(episode, step) of every transition in the buffer."""
         return {(self.buffer_episode, t) for t in range(examples)}
 
+    def query_policies(self) -> list[str]:
+        """The exploration policies of the episodes the query windows come from, sorted."""
+        return sorted({self.episodes[int(e)].policy for e in self.queries.source[:, 0]})
+
     def query_steps(self) -> set[tuple[int, int]]:
         """(episode, step) of every transition in a query window."""
         H = self.queries.control.shape[1]
         return {(int(e), int(t0) + t) for e, t0 in self.queries.source for t in range(H)}
 
 
+def of_policy(episode: EpisodeArrays, policy: str | None) -> bool:
+    """Whether ``episode`` was driven by the exploration ``policy`` (None: any)."""
+    return policy is None or episode.policy == policy
+
+
 def query_starts(episodes: list[EpisodeArrays], buffer_episode: int, protocol: EvalProtocol) -> list[tuple[int, int]]:
     """(episode, first step) of the query windows of the problem adapted on the start of ``buffer_episode``:
-    other-drive, every ``query_stride`` steps of the other episodes (one episode only: after the buffer), evenly
-    thinned to ``max_queries``; same-drive, every step of ``buffer_episode`` from ``examples`` on whose window
-    ends by ``examples + score_steps`` and inside the episode."""
+    other-drive, every ``query_stride`` steps of the other episodes of ``query_policy`` (none: after the buffer
+    in the buffer's episode, if it is of ``query_policy``), evenly thinned to ``max_queries``; same-drive, every
+    step of ``buffer_episode`` from ``examples`` on whose window ends by ``examples + score_steps`` and inside
+    the episode."""
     H, M = protocol.max_horizon, protocol.examples
     if protocol.same_drive:
         end = min(M + protocol.score_steps, len(episodes[buffer_episode].control))
         return [(buffer_episode, t0) for t0 in range(M, end - H + 1)]
-    others = [i for i in range(len(episodes)) if i != buffer_episode]
+    sources = [i for i, e in enumerate(episodes) if of_policy(e, protocol.query_policy)]
+    others = [i for i in sources if i != buffer_episode]
     starts = []
-    for i in others or [buffer_episode]:
+    for i in others or [i for i in sources if i == buffer_episode]:
         first = M if i == buffer_episode else 0  # one episode only: after the buffer
         starts += [(i, t0) for t0 in range(first, len(episodes[i].control) - H + 1, protocol.query_stride)]
     if len(starts) > protocol.max_queries:
@@ -217,8 +245,8 @@ def _query_windows(episodes: list[EpisodeArrays], buffer_episode: int, protocol:
 def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | None,
                      protocol: EvalProtocol) -> tuple[list[EvalWorld], dict[str, str]]:
     """The problems of the test worlds ``worlds`` (keys) under ``protocol``, in name order (one per buffer
-    drive, in episode order, sharing the world's name: same-drive every long enough episode, other-drive the
-    first ``buffers`` of them), and the skipped worlds (name -> reason)."""
+    drive, in episode order, sharing the world's name: same-drive every long enough episode of ``buffer_policy``,
+    other-drive the first ``buffers`` of them), and the skipped worlds (name -> reason)."""
     episodes = load_world_episodes(store, worlds, embeddings)
     same = protocol.same_drive
     need = protocol.examples + protocol.max_horizon if same else protocol.examples
@@ -226,16 +254,18 @@ def load_eval_worlds(store: DatasetStore, worlds: list[str], embeddings: str | N
     for key in worlds:
         meta = store.world_meta(key)
         eps = episodes.get(key, [])
-        long_enough = [i for i, e in enumerate(eps) if len(e.control) >= need]
+        long_enough = [i for i, e in enumerate(eps) if len(e.control) >= need and of_policy(e, protocol.buffer_policy)]
         if not long_enough:
-            skipped[meta["name"]] = f"no episode with {need} usable transitions"
+            of = "" if protocol.buffer_policy is None else f" of policy {protocol.buffer_policy}"
+            skipped[meta["name"]] = f"no episode{of} with {need} usable transitions"
             continue
         buffers = long_enough if same else long_enough[:protocol.buffers]
         problems = [EvalWorld(key, meta["name"], meta["level"], meta["kind"], eps, i, _query_windows(eps, i, protocol))
                     for i in buffers]
         problems = [p for p in problems if len(p.queries)]
         if not problems:
-            skipped[meta["name"]] = f"no query window of {protocol.max_horizon} transitions outside the buffer"
+            of = "" if protocol.query_policy is None else f" in an episode of policy {protocol.query_policy}"
+            skipped[meta["name"]] = f"no query window of {protocol.max_horizon} transitions{of} outside the buffer"
             continue
         out += problems
     return sorted(out, key=lambda w: w.name), skipped

@@ -212,13 +212,17 @@ def recorded_results(results: dict, folder: Path) -> dict:
 
 def _world_entries(worlds: list[EvalWorld]) -> list[dict]:
     """One entry per world: ``buffer_episode`` its first problem's, ``buffer_episodes`` every problem's (same-drive:
-    each episode adapted on), ``queries`` the sum over its problems."""
+    each episode adapted on) and ``buffer_policies`` their exploration policies, ``query_policies`` the policies
+    of the drives its queries come from, ``queries`` the sum over its problems."""
     out: dict[str, dict] = {}
     for w in worlds:
         entry = out.setdefault(w.name, {"name": w.name, "level": w.level, "kind": w.kind,
                                         "buffer_episode": w.buffer_episode, "buffer_episodes": [],
+                                        "buffer_policies": [], "query_policies": [],
                                         "episodes": len(w.episodes), "queries": 0})
         entry["buffer_episodes"].append(w.buffer_episode)
+        entry["buffer_policies"].append(w.episodes[w.buffer_episode].policy)
+        entry["query_policies"] = sorted({*entry["query_policies"], *w.query_policies()})
         entry["queries"] += len(w.queries)
     return list(out.values())
 
