@@ -78,15 +78,15 @@ class EvalProtocol:
     max_horizon: int = 64
     """query windows are this many transitions long: error vs step is measured out to it"""
     buffers: int | None = None
-    """other-drive: how many of a world's long enough drives are the buffer in turn, each scored on the world's
-    other drives (None: every one; 1: the first only)"""
+    """other-drive: how many of a world's long enough drives (of buffer_policy) are the buffer in turn, each scored
+    on the world's other drives (None: every one; 1: the first only)"""
     stream_period_s: float = 5.0
     """streaming: seconds between the dagger mode's re-adaptations (each on the last ``examples`` transitions)"""
     stream_forgetting: float = 0.99
     """streaming: the rls mode's forgetting factor (``models.va.rls.RLSConfig``)"""
     buffer_policy: str | None = None
-    """the exploration policy of the buffer drives (an episode's ``policy.type``: sinusoid, identification; None:
-    any); same-drive and streaming: of the drives adapted and scored"""
+    """the exploration policy of the buffer drives (an episode's policy.type, e.g. sinusoid or identification;
+    None: any); same-drive and streaming: of the drives adapted and scored"""
     query_policy: str | None = None
     """other-drive: the exploration policy of the drives the queries come from (None: any); refused by
     same-drive and streaming, whose queries lie in the buffer's drive"""
