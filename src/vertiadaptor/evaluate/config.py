@@ -45,7 +45,7 @@ class EvaluateConfig:
             raise ConfigError(f"examples_sweep values must be >= 0 (0: the whole episode), got {self.examples_sweep}",
                               field="examples_sweep")
         if not self.paper and not self.tuned:
-            raise ConfigError("--no-paper scores only the tuned configurations: it needs tuned=True",
+            raise ConfigError("paper=False scores only the tuned configurations: it needs tuned=True",
                               field=("paper", "tuned"))
         if self.tuned and self.tuning_split == self.split and self.tuned_from is None:
             raise ConfigError(f"tuning_split must differ from split ({self.split!r}): settings are never "
