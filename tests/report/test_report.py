@@ -541,3 +541,15 @@ def test_the_summary_says_whether_the_lead_is_clear_and_which_models_beat_their_
            "Holm's correction." in summary
     assert "Adaptation beat its own prior (interval below zero) for MAML (tuned); the adapted model was worse than " \
            "its prior on average for VA." in summary
+
+
+def test_the_tuning_table_shows_the_chosen_rls_forgetting():
+    """Under streaming the tuned VA's forgetting factor is chosen on validation too: the table says which."""
+    from vertiadaptor.report.tables import tuning_table
+
+    entry = {"overrides": {"rule": "fixed"}, "table": [{"overrides": {"rule": "fixed"}, "mse": 0.02},
+                                                       {"overrides": {"rule": "cv"}, "mse": 0.03}],
+             "stream_forgetting": {"choice": 0.95, "table": []}}
+    got = tuning_table({"tuning": {"va-hist-tuned": {"0": entry}}, "methods": {}})
+    assert got is not None
+    assert [row[2] for row in got.rows] == ["rule=fixed, rls forgetting=0.95"]

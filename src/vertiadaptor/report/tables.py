@@ -353,6 +353,8 @@ def tuning_table(results: dict) -> Table | None:
             fixed = _fixed_settings(entry)
             row = next((r for r in entry.get("table", []) if r.get("overrides") == chosen), {})
             varied = settings({k: v for k, v in chosen.items() if k not in fixed})
+            if "stream_forgetting" in entry:  # streaming: VA-double-dagger's forgetting factor, chosen too
+                varied = ", ".join(filter(None, [varied, f"rls forgetting={entry['stream_forgetting']['choice']:g}"]))
             rows.append([shown[label], seed, varied or "(one candidate)", row.get("mse"), len(entry.get("table", []))])
     if not rows:
         return None
