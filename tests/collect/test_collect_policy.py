@@ -136,3 +136,13 @@ def test_a_store_that_records_no_policy_was_collected_by_the_sinusoid(worlds, tm
 def test_an_unknown_policy_is_a_config_error():
     with pytest.raises(ConfigError, match="^policy must be one of sinusoid, identification"):
         CollectConfig(policy="chirp")
+
+
+def test_an_episode_policy_recorded_without_its_type_is_the_sinusoid():
+    """Stores collected before policies recorded their type hold sinusoid drives (the only exploration then):
+    the evaluation's drive roles and collect's per-policy resume read them as such; a log records none."""
+    from vertiadaptor.dataset.store import episode_policy
+
+    assert episode_policy({"policy": {"amplitude": 0.5, "frequency_hz": 0.2}}) == "sinusoid"
+    assert episode_policy({"policy": {"type": "identification", "band_hz": [0.1, 2.5]}}) == "identification"
+    assert episode_policy({"policy": {}}) == episode_policy({}) == ""

@@ -170,10 +170,16 @@ def _checked_attrs(folder: Path, attrs: dict, worlds: list[str]) -> dict:
     return attrs
 
 
+LEGACY_POLICY = "sinusoid"
+"""the policy of an episode whose recorded policy has no ``type`` (collected before policies recorded it, when
+the sinusoid was the only exploration)"""
+
+
 def episode_policy(attrs: dict) -> str:
-    """The name of the exploration policy that drove an episode (its attributes ``attrs``: ``policy.type``);
-    "" for one that records none (an imported log)."""
-    return (attrs.get("policy") or {}).get("type", "")
+    """The name of the exploration policy that drove an episode (its attributes ``attrs``: ``policy.type``;
+    :data:`LEGACY_POLICY` for a policy recorded without one); "" for one that records none (an imported log)."""
+    policy = attrs.get("policy")
+    return policy.get("type", LEGACY_POLICY) if isinstance(policy, dict) and policy else ""
 
 
 @dataclass
