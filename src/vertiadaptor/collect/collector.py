@@ -35,7 +35,7 @@ from typing import Iterator, Literal
 
 import numpy as np
 
-from ..dataset.store import DatasetStore, Episode
+from ..dataset.store import LEGACY_POLICY, DatasetStore, Episode
 from ..errors import ConfigError
 from ..files import check_name
 from ..frames import wrap_angle
@@ -53,9 +53,6 @@ START_FOOTPRINT_M = 0.5
 0.42 x 0.25 m vehicle and its first few tenths of a metre of travel"""
 START_TRIES = 256
 """start positions drawn an episode before the flattest of them is taken"""
-DEFAULT_POLICY = "sinusoid"
-"""the policy of a store whose collect plan records none (collected before the field existed), and the first
-policy of a store that records no plan"""
 OTHER_PLANS = "collect_policies"
 """store attribute: policy name -> collect plan of each policy collected after the store's first (whose plan is
 the store's ``collect`` attribute)"""
@@ -180,20 +177,20 @@ def plan_start(world: World, cfg: CollectConfig, rng: np.random.Generator) -> tu
 
 def first_policy(attrs: dict) -> str:
     """The policy of a store's first collect plan (store attributes ``attrs``), whose drives keep the plain ids;
-    :data:`DEFAULT_POLICY` when it records none."""
-    return (attrs.get("collect") or {}).get("policy", DEFAULT_POLICY)
+    :data:`LEGACY_POLICY` when it records none."""
+    return (attrs.get("collect") or {}).get("policy", LEGACY_POLICY)
 
 
 def recorded_plans(attrs: dict) -> dict[str, dict]:
     """Policy name -> the collect plan recorded for it in a store's attributes ``attrs`` (the first plan's
-    policy :data:`DEFAULT_POLICY` when it records none); empty for a store no collect plan was recorded in."""
+    policy :data:`LEGACY_POLICY` when it records none); empty for a store no collect plan was recorded in."""
     if not attrs.get("collect"):
         return {}
-    return {first_policy(attrs): {"policy": DEFAULT_POLICY, **attrs["collect"]}, **attrs.get(OTHER_PLANS, {})}
+    return {first_policy(attrs): {"policy": LEGACY_POLICY, **attrs["collect"]}, **attrs.get(OTHER_PLANS, {})}
 
 
 def plan_episodes(worlds: list[tuple[Path, World]], cfg: CollectConfig,
-                  first: str = DEFAULT_POLICY) -> list[EpisodeTask]:
+                  first: str = LEGACY_POLICY) -> list[EpisodeTask]:
     """Every episode of the collection, in world order (deterministic: a pure function of the worlds, ``cfg``
     and the store's first policy ``first``, whose drives have the plain ids and seeds; starts by
     :func:`plan_start`)."""

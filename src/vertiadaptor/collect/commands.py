@@ -17,7 +17,7 @@ from ..parallel import make_executor
 from ..progress import Progress
 from ..resume import check_same
 from ..worlds.world import SUFFIX, World
-from .collector import OTHER_PLANS, START_RULE, CollectConfig, collect, recorded_plans
+from .collector import OTHER_PLANS, START_RULE, CollectConfig, collect, first_policy, recorded_plans
 
 RESUME_KEYS = ("seconds", "seed", "start_margin_m", "max_start_slope_deg", "start_heading_cone_deg", "policy")
 """config fields that shape a policy's episodes already in a store: a resume of that policy must repeat them (and
@@ -56,7 +56,7 @@ def record_plan(store: DatasetStore, plan: dict) -> None:
     """Record ``plan`` as its policy's collect plan: the store's ``collect`` attribute when that is the store's
     first policy (or the store records no plan yet), else its entry in :data:`~.collector.OTHER_PLANS`."""
     attrs = store.attrs
-    if not attrs.get("collect") or plan["policy"] == next(iter(recorded_plans(attrs))):
+    if not attrs.get("collect") or plan["policy"] == first_policy(attrs):
         store.update_attrs(collect=plan)
     else:
         store.update_attrs(**{OTHER_PLANS: {**attrs.get(OTHER_PLANS, {}), plan["policy"]: plan}})

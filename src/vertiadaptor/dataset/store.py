@@ -171,8 +171,9 @@ def _checked_attrs(folder: Path, attrs: dict, worlds: list[str]) -> dict:
 
 
 LEGACY_POLICY = "sinusoid"
-"""the policy of an episode whose recorded policy has no ``type`` (collected before policies recorded it, when
-the sinusoid was the only exploration)"""
+"""the policy of what was collected before policies were recorded, when the sinusoid was the only exploration:
+an episode whose recorded policy has no ``type``, a store whose collect plan names none (and the first policy
+of a store that records no plan)"""
 
 
 def episode_policy(attrs: dict) -> str:

@@ -1,15 +1,14 @@
 """The tables of results.json: per label and level, mean, spread and count over seeds x worlds.
 
 Per label: the adapted and the prior MSE (also per DoF, the paper's physical
-table), the rollout loss, the one-step RMSE per DoF, the error against the step, adaptation time and steps, the buffer
-size sweep; per label against the VA with the same input (``va``, ``va-vel``, ``va-hist``; :func:`va_anchor`)
-and, streaming, against that VA's recursive least squares (``va-hist-rls``), per adapted label against its own unadapted prior, and
-per ``-hist`` label against its
-``-vel`` counterpart (``paired_vs_vel``: what the command history adds),
-paired differences per world (averaged over the seeds both have) with a 95% t
-interval and its p value; each of those tables is one family of Holm's
-correction (``holm`` on every entry, ``intervals`` the count);
-the ablation table over the seeds every ``va`` variant has.
+table), the rollout loss, the one-step RMSE per DoF, the error against the step, adaptation time and steps,
+the buffer size sweep; per label against the VA with the same input (``va``, ``va-vel``, ``va-hist``;
+:func:`va_anchor`) and, streaming, against that VA's recursive least squares (``va-hist-rls``), per adapted
+label against its own unadapted prior, and per ``-hist`` label against its ``-vel`` counterpart
+(``paired_vs_vel``: what the command history adds), paired differences per world (averaged over the seeds
+both have) with a 95% t interval and its p value; each of those tables is one family of Holm's correction
+(``holm`` on every entry, ``intervals`` the count); the ablation table over the seeds every ``va`` variant
+has.
 """
 
 from __future__ import annotations

@@ -178,7 +178,7 @@ def evaluate_runs(runs: list[Path], data: str | Path, cfg: EvaluateConfig | None
                                    run.model.config)
     tasks = [RunTask(path, inputs, cfg) for path in paths] + ([RunTask(None, inputs, cfg)] if cfg.reference else [])
     done, reused = _run_all(tasks, inputs, workers, saved, progress or Progress("evaluate", enabled=False),
-                            world_evaluations(trained, inputs, cfg, cfg.reference))
+                            world_evaluations(trained, inputs, cfg))
     methods, tuning, per_world, predicted = _by_label(tasks, done)
     worlds = inputs.worlds
     return {

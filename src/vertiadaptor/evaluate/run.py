@@ -145,19 +145,19 @@ def tunes_too(run, inputs: EvalInputs) -> bool:
     return (bool(inputs.tuning_worlds) or inputs.tuned_from is not None) and gets_tuned(run)
 
 
-def world_evaluations(runs: list, inputs: EvalInputs, cfg: EvaluateConfig, reference: bool) -> list[int]:
+def world_evaluations(runs: list, inputs: EvalInputs, cfg: EvaluateConfig) -> list[int]:
     """How many times :func:`evaluate_run` calls its ``tick`` for each of ``runs`` (loaded) and the bicycle
-    (``reference``): once a world problem, again in the tuned configuration (once, ``cfg.paper`` off)."""
-    passes = [1 + tunes_too(run, inputs) if cfg.paper else 1 for run in runs] + [1] * reference
+    (``cfg.reference``): once a world problem, again in the tuned configuration (once, ``cfg.paper`` off)."""
+    passes = [1 + tunes_too(run, inputs) if cfg.paper else 1 for run in runs] + [1] * cfg.reference
     return [len(inputs.worlds) * n for n in passes]
 
 
 def evaluate_run(task: RunTask, tick: Callable[[], None] | None = None) -> list[dict]:
     """Every label one run gives: its own (paper) configuration (unless ``cfg.paper`` is off and it has a tuned
-    one) and, when it :func:`gets_tuned`, the tuned one; each entry holds ``label``, ``method``, ``seed``, ``rows`` (per-world rows of :func:`evaluate_model`),
-    ``poses`` (the shown query's rollout), ``tuning`` (the tuned label's choice and table, else None) and
-    ``run_wall_s`` (seconds for the whole run). ``tick()`` after each world problem evaluated
-    (:func:`world_evaluations` counts them)."""
+    one) and, when it :func:`gets_tuned`, the tuned one; each entry holds ``label``, ``method``, ``seed``,
+    ``rows`` (per-world rows of :func:`evaluate_model`), ``poses`` (the shown query's rollout), ``tuning`` (the
+    tuned label's choice and table, else None) and ``run_wall_s`` (seconds for the whole run). ``tick()`` after
+    each world problem evaluated (:func:`world_evaluations` counts them)."""
     started = time.perf_counter()
     inputs, cfg = task.inputs, task.cfg
     terrain = None  # the bicycle reads no terrain

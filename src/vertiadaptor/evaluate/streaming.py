@@ -56,10 +56,7 @@ def stream_predictors(model, drive: Transitions, buffer: int, starts: Sequence[i
     ``dagger`` re-adapts at steps ``buffer + j * period`` on the ``buffer`` transitions before them; ``rls``
     observes every transition before a start. A drive with no room for the buffer raises
     ``DegenerateDataError``."""
-    starts = [int(t) for t in starts]
-    if not 1 <= buffer <= len(drive) or any(t < buffer for t in starts) or starts != sorted(starts):
-        raise DegenerateDataError(f"a drive of {len(drive)} transitions has no room for a buffer of {buffer} before "
-                                  "ascending query starts: give a longer drive, or a buffer of 1 .. M")
+    starts = _checked_starts(drive, buffer, starts)
     seconds: dict[str, list[float]] = {mode: [] for mode in streams(model)}
     timed = _timer(seconds)
     first = drive.slice(slice(0, buffer))
@@ -90,10 +87,7 @@ def rls_predictors(model: VA, drive: Transitions, buffer: int, starts: Sequence[
     each of ``starts`` (ascending, each at least ``buffer``), the buffer's inner products and the drive's
     least-squares terms computed once for all settings (one batched call of the bases; equal to the per-transition
     ones to rounding). What chooses the forgetting factor on validation drives (:func:`tune_forgetting`)."""
-    starts = [int(t) for t in starts]
-    if not 1 <= buffer <= len(drive) or any(t < buffer for t in starts) or starts != sorted(starts):
-        raise DegenerateDataError(f"a drive of {len(drive)} transitions has no room for a buffer of {buffer} before "
-                                  "ascending query starts: give a longer drive, or a buffer of 1 .. M")
+    starts = _checked_starts(drive, buffer, starts)
     first = drive.slice(slice(0, buffer))
     first.check_finite()
     products = model.inner_products(first)
@@ -112,7 +106,8 @@ def rls_predictors(model: VA, drive: Transitions, buffer: int, starts: Sequence[
     return out
 
 
-def tune_forgetting(model: VA, worlds: Sequence[EvalWorld], protocol: EvalProtocol, candidates: Sequence[float]) -> tuple[float, list[dict]]:
+def tune_forgetting(model: VA, worlds: Sequence[EvalWorld], protocol: EvalProtocol,
+                    candidates: Sequence[float]) -> tuple[float, list[dict]]:
     """The forgetting factor of ``candidates`` with the lowest mean streaming ``rls`` MSE over ``worlds``
     (validation worlds under the streaming protocol, ``protocol``: each problem's drive from its buffer on, the
     first ``protocol.horizon`` steps of its windows scored); ties go to the earlier candidate. Returns the choice
@@ -133,6 +128,16 @@ def tune_forgetting(model: VA, worlds: Sequence[EvalWorld], protocol: EvalProtoc
         row["mse"] = float(np.mean(list(row["mse_worlds"].values())))
     best = min(range(len(table)), key=lambda i: table[i]["mse"])
     return float(table[best]["forgetting"]), table
+
+
+def _checked_starts(drive: Transitions, buffer: int, starts: Sequence[int]) -> list[int]:
+    """``starts`` as ints; DegenerateDataError unless the drive has room for the buffer and the starts ascend
+    from it."""
+    starts = [int(t) for t in starts]
+    if not 1 <= buffer <= len(drive) or any(t < buffer for t in starts) or starts != sorted(starts):
+        raise DegenerateDataError(f"a drive of {len(drive)} transitions has no room for a buffer of {buffer} before "
+                                  "ascending query starts: give a longer drive, or a buffer of 1 .. M")
+    return starts
 
 
 def _row(x: torch.Tensor | None, index: int) -> torch.Tensor | None:

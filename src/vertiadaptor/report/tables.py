@@ -196,9 +196,9 @@ def paired_table(results: dict) -> Table | None:
                          "Paired differences against VA (method minus the VA with the same input, MSE)",
                          "Each method against the VA that reads the same input (a -vel or -hist method against "
                          "VA-vel or VA-hist where the file holds it, the others against VA)"
-                         + _against(results, "paired_vs_va_anchor") + ". Mean of per-world differences (each side averaged "
-                         "over the seeds both have; the bicycle against VA's seed mean) with a 95% t interval; "
-                         f"negative: better than that VA. The interval is {MISSING} with a single world.")
+                         + _against(results, "paired_vs_va_anchor") + ". Mean of per-world differences (each side "
+                         "averaged over the seeds both have; the bicycle against VA's seed mean) with a 95% t "
+                         f"interval; negative: better than that VA. The interval is {MISSING} with a single world.")
 
 
 def rls_table(results: dict) -> Table | None:

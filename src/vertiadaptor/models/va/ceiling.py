@@ -410,9 +410,9 @@ def path_optimal_alpha(model: VA, queries, horizon: int, start_paths: Mapping[st
             value, grad_alpha = _mse_and_grad(work, alpha, windows)
             return value, torch.autograd.grad(alpha, z, grad_alpha)[0]
 
-    found, mse, info = _best_run(model, queries, horizon, {name: points[name] for name in sorted(points, key=given.get)},
-                                 value_and_grad, lambda z: path.alphas(z).detach(), given, norm, max_iter,
-                                 start_paths[best_start].detach().double().to(device))
+    in_order = {name: points[name] for name in sorted(points, key=given.get)}
+    found, mse, info = _best_run(model, queries, horizon, in_order, value_and_grad, lambda z: path.alphas(z).detach(),
+                                 given, norm, max_iter, start_paths[best_start].detach().double().to(device))
     ratio = path.ratio(found)
     return found, mse, {**info, "rate": path.rate, "max_ratio": float(ratio.max()) if len(ratio) else 0.0,
                         "at_bound": float((ratio >= AT_BOUND).double().mean()) if len(ratio) else 0.0}
