@@ -12,6 +12,7 @@ import pytest
 
 from vertiadaptor import cli
 from vertiadaptor.commandline import parse
+from vertiadaptor.dataset.store import DatasetStore, episode_policy
 from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.models.baselines.bicycle import KinematicBicycle
 from vertiadaptor.navigate import benchmark as bench
@@ -186,7 +187,8 @@ def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys, 
     cpu_bf16(False)
     argv = ["navigate", "--worlds", str(tmp_path / "worlds"), "--out", str(out), "--levels", "low", "--trials", "1",
             "--explore-s", "2", "--timeout-s", "20", "--timing", "wait", "--mppi.samples", "32", "--mppi.horizon", "10",
-            "--mppi.precision", "auto", "--no-figures", "--json", "--guidance.slope-limits-deg", "20"]
+            "--mppi.precision", "auto", "--no-figures", "--json", "--guidance.slope-limits-deg", "20",
+            "--record", str(tmp_path / "drives.zarr")]
     assert cli.main(argv) == 0
     captured = capsys.readouterr()
     line = json.loads(captured.out.strip().splitlines()[-1])
@@ -198,6 +200,10 @@ def test_the_command_drives_the_bicycle_with_mppi(flat_world, tmp_path, capsys, 
     assert record["route"]["start"] != record["route"]["goal"]
     # on flat ground the calibrated bicycle reaches the goal, no faster than the 3 m/s speed limit allows
     assert record["success"] and line["table"]["low"]["bicycle"]["success"] == "1/1"
+    # --record: the trial is a drive of policy planner in the store it names (tests/navigate/test_record.py)
+    assert line["record"]["new"] == 1
+    (attrs,) = DatasetStore(tmp_path / "drives.zarr").episode_attrs().values()
+    assert episode_policy(attrs) == "planner" and attrs["steps"] == len(record["control"])
     assert nav["table"]["low"]["bicycle"]["success_of"] == "1/1"
     assert nav["robots"] == ["nominal"] and nav["by_robot"]["nominal"] == nav["table"]
     assert trial["robot"] == record["settings"]["robot"] and nav["planning"]["bicycle"]["steps"] > 0

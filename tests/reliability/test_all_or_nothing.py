@@ -30,7 +30,7 @@ def test_an_import_with_one_conflicting_bag_writes_nothing(flat_site, tmp_path, 
     (tmp_path / "other").mkdir()
     new, other = drive_bag(tmp_path / "new", stamps), drive_bag(tmp_path / "other" / "ok", stamps + 5.0)
     before = store_files(store, "episodes", "worlds")
-    line = refused(_import([new, other], store, flat_site), f"{store}: episode ok-0000 was imported from another bag")
+    line = refused(_import([new, other], store, flat_site), f"{store}: episode ok-0000 came from another bag")
     assert "bag_start_ns" in line
     assert store_files(store, "episodes", "worlds") == before  # no new-0000
     assert main(_import([new], store, flat_site)) == 0  # the sound bag alone imports

@@ -17,7 +17,7 @@ from ..files import FIGURE_SUFFIXES, check_output_path
 from ..sim.robots import parse_robot, robot_record
 from ..worlds.world import World, resolve_world
 from .patches import plot_episode
-from .rosbag import CLIPPED_WARN_SHARE, RosbagImportConfig, bag_name, bag_paths, episodes_of, read_bag, write_imported
+from .rosbag import CLIPPED_WARN_SHARE, RESUME_ATTRS, RosbagImportConfig, bag_name, bag_paths, episodes_of, read_bag
 from .splits import TRAIN, class_coverage, draw_splits, resolve_worlds
 from .store import DatasetStore
 
@@ -213,7 +213,7 @@ def run_import_rosbag(cmd: ImportRosbagCommand) -> dict:
         if drive.transform is not None:
             transforms.append({"bag": str(path), **drive.transform})
     store = DatasetStore(cmd.out, create=True)
-    new, skipped = write_imported(store, imported)
+    new, skipped = store.write_missing(imported, RESUME_ATTRS, "another bag")
     steps = sum(e.num_transitions for _, episodes in imported for e in episodes if e.id in new)
     clipped = {e.id: e.attrs["steer_clipped"] for _, episodes in imported for e in episodes
                if e.attrs["steer_clipped"] > CLIPPED_WARN_SHARE}

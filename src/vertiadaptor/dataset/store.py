@@ -72,6 +72,7 @@ from .. import validate
 from ..control import DT_S
 from ..errors import InputError
 from ..files import check_name
+from ..resume import differences
 from ..worlds.classes import CLASS_NAMES, NUM_CLASSES
 from ..worlds.hidden import HiddenTerrain
 from ..worlds.world import World
@@ -444,6 +445,31 @@ class DatasetStore(EmbeddingCache, Integrity):
             g.attrs.update({"world": episode.world, **episode.attrs, "arrays": shapes})  # last: the mark
             self.root.require_group("episodes")
             os.replace(staging, final)
+
+    def write_missing(self, drives: list[tuple[World, list[Episode]]], same: tuple[str, ...], other: str,
+                      field: str | tuple[str, ...] = "out") -> tuple[list[str], list[str]]:
+        """Write the worlds and the episodes of ``drives`` the store lacks, holding its writer lock; returns
+        ``(new ids, skipped ids)``. InputError, before anything is written, if a stored episode of the same id
+        differs in an attribute of ``same`` (it came from ``other``, e.g. "another bag", or with other settings)
+        or the store holds another world of a new episode's world name."""
+        with self.writing():
+            have = self.episode_attrs()
+            for world, episodes in drives:
+                if any(e.id not in have for e in episodes):
+                    self.check_world(world)
+                for episode in episodes:
+                    if episode.id in have:
+                        differ = differences({k: have[episode.id].get(k) for k in same},
+                                             {k: episode.attrs.get(k) for k in same})
+                        if differ:
+                            raise InputError(f"episode {episode.id} came from {other} or with other settings "
+                                             f"({differ}); give the same values or another store", self.path,
+                                             field=field)
+            new = [(world, e) for world, episodes in drives for e in episodes if e.id not in have]
+            for world, episode in new:
+                self.add_world(world)
+                self.write_episode(episode)
+        return [e.id for _, e in new], [e.id for _, episodes in drives for e in episodes if e.id in have]
 
     def episode(self, episode_id: str) -> Episode:
         check_name(episode_id, "episode id", self.path)

@@ -11,6 +11,7 @@ from typing import Annotated, Literal
 import tyro
 
 from ..commandline import Command, LongOptions, comma_separated
+from ..dataset.store import DatasetStore
 from ..devices import resolve_precision, select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
@@ -27,6 +28,7 @@ from .benchmark import (BenchmarkConfig, PlannerFactory, chosen_worlds, run_benc
                         trial_path)
 from .guidance import GuidanceConfig
 from .methods import AdaptMode, NavMethod, bicycle_method, privileged_method
+from .record import record_trials
 from .route_set import load_route_set
 from .routes import RouteConfig
 from .table import by_world_markdown, pairs_markdown, table_markdown
@@ -98,6 +100,9 @@ class NavigateCommand(LongOptions):
     docs/navigation.md)"""
     rls: RLSConfig = dataclasses.field(default_factory=RLSConfig)
     """recursive least squares of --adapt rls (forgetting 0.99, change detection off; docs/models.md)"""
+    record: Path | None = None
+    """a dataset store (made if missing) to write every trial into as a drive of policy planner, beside the
+    store's exploration drives (embed encode then evaluate --query-policy planner scores models on them)"""
 
     def __post_init__(self) -> None:
         if not self.run and not self.reference and not self.privileged:
@@ -234,6 +239,9 @@ def _navigate(cmd: NavigateCommand) -> dict:
         for key, markdown in (("pairs", pairs_markdown), ("by_world", by_world_markdown)):
             if key in result:
                 print("\n" + markdown(result[key]))
+    if cmd.record is not None:
+        summary["record"] = record_trials(DatasetStore(cmd.record, create=True), cmd.out, result["trials"], worlds,
+                                          cmd.benchmark)
     if cmd.figures:
         summary["figures"] = _figures(cmd, worlds, result)
     return summary

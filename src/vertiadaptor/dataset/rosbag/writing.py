@@ -1,5 +1,5 @@
-"""Writing an import: a bag's elevation grid as a World, its resampled pieces as episodes, both into the store
-(docs/data.md).
+"""Writing an import: a bag's elevation grid as a World, its resampled pieces as episodes, for the store's
+``write_missing`` (docs/data.md).
 
 The last grid of the bag becomes a World centred on the grid (poses shifted by the grid centre, recorded as
 ``origin_m``), unknown cells filled with the nearest known height, every patch :data:`NEUTRAL_CLASS` with its
@@ -17,10 +17,9 @@ from scipy import ndimage
 
 from ...errors import InputError
 from ...files import check_name
-from ...resume import differences
 from ...worlds.classes import CLASSES, Hardness
 from ...worlds.world import MIN_SIZE_M, World, check_grid
-from ..store import DatasetStore, Episode, check_episode_arrays
+from ..store import Episode, check_episode_arrays
 from .config import RosbagImportConfig
 from .reading import NS_PER_S, ODOMETRY, BagDrive, Grid, bag_name
 from .resampling import resample
@@ -123,27 +122,3 @@ def episodes_of(drive: BagDrive, cfg: RosbagImportConfig, dt_s: float, world: Wo
 
 RESUME_ATTRS = ("bag_start_ns", "import", "robot")
 """what an episode already in the store must share with the re-import that would write it"""
-
-
-def write_imported(store: DatasetStore, imported: list[tuple[World, list[Episode]]]) -> tuple[list[str], list[str]]:
-    """Write the worlds and the episodes the store lacks (holding its writer lock); ``(new ids, skipped ids)``.
-    InputError, before anything is written, if a stored episode of the same id came from another bag or with
-    other settings (:data:`RESUME_ATTRS`) or the store holds another world of a bag world's name."""
-    with store.writing():
-        have = store.episode_attrs()
-        for world, episodes in imported:
-            if any(e.id not in have for e in episodes):
-                store.check_world(world)
-            for episode in episodes:
-                if episode.id in have:
-                    differ = differences({k: have[episode.id].get(k) for k in RESUME_ATTRS},
-                                         {k: episode.attrs.get(k) for k in RESUME_ATTRS})
-                    if differ:
-                        raise InputError(f"episode {episode.id} was imported from another bag or with other "
-                                         f"settings ({differ}); give the same values or another out folder", store.path,
-                                         field="out")
-        new = [(world, e) for world, episodes in imported for e in episodes if e.id not in have]
-        for world, episode in new:
-            store.add_world(world)
-            store.write_episode(episode)
-    return [e.id for _, e in new], [e.id for _, episodes in imported for e in episodes if e.id in have]
