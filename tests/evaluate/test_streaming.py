@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from vertiadaptor.dataset import SyntheticFamily, Transitions
-from vertiadaptor.errors import DegenerateDataError
+from vertiadaptor.errors import DegenerateDataError, InputError
 from vertiadaptor import cli
 from vertiadaptor.dataset.splits import held_out_worlds
 from vertiadaptor.dataset.store import DatasetStore
@@ -196,3 +196,34 @@ def test_the_tuned_rls_forgetting_is_chosen_on_the_validation_drives(tiny_runs):
     assert chosen["choice"] == RLS_FORGETTING[int(np.argmin([row["mse"] for row in chosen["table"]]))]
     assert set(res["mse"]) == {"va-tuned", "va-tuned-dagger", "va-tuned-rls"}
     assert res["paired_vs_rls_anchor"] == {"va-tuned": "va-tuned-rls", "va-tuned-dagger": "va-tuned-rls"}
+
+
+def test_a_tuned_from_evaluation_gives_its_chosen_forgetting_factor(tiny_runs, tmp_path):
+    """With ``tuned_from`` the tuned VA's rls mode runs with the factor that evaluation chose on its validation
+    drives (recorded with where it came from), and scores as it did there; a factor outside (0, 1] is refused
+    naming the file and the field; an evaluation that chose none leaves the protocol's."""
+    protocol = EvalProtocol(examples=12, horizon=4, max_horizon=8, query_stride=3, protocol="streaming",
+                            score_seconds=1.6, stream_period_s=0.5, stream_forgetting=0.5)
+    tuned_here = evaluate_runs([tiny_runs / "va"], tiny_runs / "data.zarr",
+                               EvaluateConfig(protocol=protocol, paper=False, reference=False))
+    earlier = tmp_path / "results.json"
+    earlier.write_text(json.dumps(tuned_here))
+    chosen = tuned_here["tuning"]["va-tuned"]["0"]["stream_forgetting"]["choice"]
+    read = evaluate_runs([tiny_runs / "va"], tiny_runs / "data.zarr",
+                         EvaluateConfig(protocol=protocol, paper=False, reference=False, tuned_from=earlier))
+    assert read["tuning"]["va-tuned"]["0"]["stream_forgetting"] == {"choice": chosen, "from": str(earlier)}
+    rls = read["mse"]["va-tuned-rls"]["all"]["mean"]
+    assert rls == pytest.approx(tuned_here["mse"]["va-tuned-rls"]["all"]["mean"], rel=1e-6)
+    bad = json.loads(earlier.read_text())
+    bad["tuning"]["va-tuned"]["0"]["stream_forgetting"]["choice"] = 1.5
+    earlier.write_text(json.dumps(bad))
+    with pytest.raises(InputError, match=r"results.json: tuning.va-tuned.0.stream_forgetting.choice must be in \(0, 1\], got 1.5"):
+        evaluate_runs([tiny_runs / "va"], tiny_runs / "data.zarr",
+                      EvaluateConfig(protocol=protocol, paper=False, reference=False, tuned_from=earlier))
+    del bad["tuning"]["va-tuned"]["0"]["stream_forgetting"]
+    earlier.write_text(json.dumps(bad))
+    none = evaluate_runs([tiny_runs / "va"], tiny_runs / "data.zarr",
+                         EvaluateConfig(protocol=protocol, paper=False, reference=False, tuned_from=earlier))
+    assert "stream_forgetting" not in none["tuning"]["va-tuned"]["0"]
+    if chosen != 0.5:  # the protocol's factor scores otherwise
+        assert none["mse"]["va-tuned-rls"]["all"]["mean"] != pytest.approx(rls, rel=1e-9)

@@ -37,6 +37,9 @@ worlds' maps for ``--terrain-at predicted``)."""
     tuned_from: dict[str, dict[str, dict]] | None = None
     tuning_source: dict | None = None
     data: str | None = None
+    forgetting_from: dict[str, dict[str, float]] | None = None
+    """the streaming rls forgetting factors an earlier evaluation chose (tuned label -> seed -> factor; only those
+    it recorded)"""
 
 
 def tuned_settings(path: Path) -> dict[str, dict[str, dict]]:
@@ -52,6 +55,22 @@ def tuned_settings(path: Path) -> dict[str, dict[str, dict]]:
             out.setdefault(label, {})[seed] = from_flat_names(overrides)
     if not out:
         raise InputError("holds no tuned settings (evaluated with tuned=False?)", path, field="tuned")
+    return out
+
+
+def tuned_forgetting(path: Path) -> dict[str, dict[str, float]]:
+    """Tuned label -> seed -> the streaming rls forgetting factor an earlier evaluation's results.json chose on
+    its validation drives (``tuning.LABEL.SEED.stream_forgetting.choice``), for the labels that record one;
+    InputError naming the file and the field for a factor that is not a number in (0, 1]."""
+    out = {}
+    for label, seeds in read_json(path)["tuning"].items():
+        for seed, choice in seeds.items():
+            chosen = choice.get("stream_forgetting")
+            if chosen is not None:
+                where = f"tuning.{label}.{seed}.stream_forgetting.choice"
+                chosen = validate.mapping(chosen, where.rsplit(".", 1)[0], path)
+                out.setdefault(label, {})[seed] = validate.number(chosen.get("choice"), where, path, above=0,
+                                                                  at_most=1)
     return out
 
 
@@ -96,6 +115,7 @@ def load_inputs(store: DatasetStore, cfg: EvaluateConfig, key: str | None, tunin
         return inputs
     if cfg.tuned_from is not None:
         inputs.tuned_from = tuned_settings(cfg.tuned_from)
+        inputs.forgetting_from = tuned_forgetting(cfg.tuned_from)
         inputs.tuning_source = {"from": "results", "path": str(cfg.tuned_from)}
         return inputs
     source = tuning_store or store

@@ -186,11 +186,12 @@ def evaluate_run(task: RunTask, tick: Callable[[], None] | None = None) -> list[
         tuned = model.with_adaptation(adaptation)
         tuning = {"overrides": overrides, "table": table}
         tuned_cfg = cfg
-        if cfg.protocol.protocol == "streaming" and "rls" in streams(tuned) and inputs.tuning_worlds:
-            forgetting, forgetting_table = tune_forgetting(tuned, inputs.tuning_worlds, cfg.protocol, RLS_FORGETTING)
-            tuning["stream_forgetting"] = {"choice": forgetting, "table": forgetting_table}
-            tuned_cfg = dataclasses.replace(cfg, protocol=dataclasses.replace(cfg.protocol,
-                                                                              stream_forgetting=forgetting))
+        if cfg.protocol.protocol == "streaming" and "rls" in streams(tuned):
+            forgetting = _tuned_forgetting(tuned, inputs, cfg, f"{label}-tuned", seed)
+            if forgetting is not None:
+                tuning["stream_forgetting"] = forgetting
+                tuned_cfg = dataclasses.replace(cfg, protocol=dataclasses.replace(
+                    cfg.protocol, stream_forgetting=forgetting["choice"]))
         rows, poses = evaluate_model(tuned, inputs.worlds, tuned_cfg, inputs.shown, priors=rows, terrain=terrain,
                                      tick=tick)
         entries.append({"label": f"{label}-tuned", "method": method, "seed": seed, "rows": rows, "poses": poses,
@@ -200,6 +201,17 @@ def evaluate_run(task: RunTask, tick: Callable[[], None] | None = None) -> list[
     for entry in entries:
         entry["run_wall_s"] = time.perf_counter() - started
     return entries
+
+
+def _tuned_forgetting(tuned, inputs: EvalInputs, cfg: EvaluateConfig, label: str, seed: str) -> dict | None:
+    """The tuned label's streaming rls forgetting factor and where it comes from: chosen here on the validation
+    drives (``{choice, table}``), or the one the ``--tuned-from`` evaluation chose for it (``{choice, from}``);
+    None (the protocol's factor) when that evaluation recorded none."""
+    if inputs.tuning_worlds:
+        choice, table = tune_forgetting(tuned, inputs.tuning_worlds, cfg.protocol, RLS_FORGETTING)
+        return {"choice": choice, "table": table}
+    earlier = (inputs.forgetting_from or {}).get(label, {}).get(seed)
+    return None if earlier is None else {"choice": earlier, "from": str(cfg.tuned_from)}
 
 
 def _stream_entries(entry: dict) -> list[dict]:

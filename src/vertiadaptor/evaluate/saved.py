@@ -27,8 +27,8 @@ def code_digest() -> str:
 
 def inputs_digest(inputs: EvalInputs) -> str:
     """A digest of every world's key, episode lengths, buffer episode and query poses and embeddings, and of
-    the tuned settings read from an earlier evaluation."""
-    h = hashlib.sha256(json.dumps(inputs.tuned_from, sort_keys=True).encode())
+    the tuned settings (and forgetting factors) read from an earlier evaluation."""
+    h = hashlib.sha256(json.dumps([inputs.tuned_from, inputs.forgetting_from], sort_keys=True).encode())
     for w in inputs.worlds + [None] + inputs.tuning_worlds:
         if w is not None:
             h.update(json.dumps([w.key, [len(e.control) for e in w.episodes], w.buffer_episode]).encode())
