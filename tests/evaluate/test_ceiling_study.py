@@ -13,7 +13,8 @@ import torch
 from vertiadaptor import cli
 from vertiadaptor.dataset.splits import held_out_worlds
 from vertiadaptor.dataset.store import DatasetStore
-from vertiadaptor.evaluate.ceiling import CEILING_BOUNDS, CEILING_FILE, SCHEMA, _rls_predictors, summarise
+from vertiadaptor.evaluate.ceiling import (CEILING_BOUNDS, CEILING_FILE, SCHEMA, _recent_fits, _rls_predictors,
+                                           summarise)
 from vertiadaptor.evaluate.config import EvaluateConfig
 from vertiadaptor.evaluate.protocol import EvalProtocol, load_eval_worlds
 from vertiadaptor.evaluate.results import evaluate_runs
@@ -136,6 +137,23 @@ def test_rls_at_each_window_has_seen_exactly_the_drive_before_it(tiny_runs):
     moved = _rls_predictors(model, world, PROTOCOL.examples, rls)
     last = len(world.queries) - 1
     torch.testing.assert_close(moved[last].alpha, at[last].alpha, atol=0, rtol=0)
+
+
+def test_recent_n_at_each_window_is_va_star_on_the_n_transitions_before_it(tiny_runs):
+    """recent-N at a window = VA* adapted on the (at most) N transitions of its episode before its start, each
+    window adapted on its own (the prior at an episode's first step), for two N at once."""
+    store = DatasetStore(tiny_runs / "data.zarr")
+    (world, *_), _ = load_eval_worlds(store, held_out_worlds(store, ("test",)).held, store.resolve_embedding_key("auto"),
+                                   PROTOCOL)
+    model = load_run(tiny_runs / "va").model.eval()
+    fits = _recent_fits(model, world, (5, 9))
+    assert sorted(fits) == ["recent-5", "recent-9"]
+    for n in (5, 9):
+        assert sorted(fits[f"recent-{n}"]) == list(range(len(world.queries)))
+        for q, (episode, start) in enumerate(world.queries.source.tolist()):
+            m = min(n, start)
+            want = model.adapt(world.stretch(episode, start - m, m)).alpha if m else model.prior().alpha
+            torch.testing.assert_close(fits[f"recent-{n}"][q].alpha, want, rtol=1e-4, atol=1e-6)
 
 
 def test_a_run_that_is_not_va_type_is_refused_by_name(tiny_runs, tmp_path, capsys):

@@ -14,6 +14,7 @@ from vertiadaptor.errors import ConfigError, InputError
 from vertiadaptor.files import write_json
 from vertiadaptor.frames import world_to_body_delta
 from vertiadaptor.models import METHODS, VA, Baseline, MLPConfig, TrainConfig, VAConfig
+from vertiadaptor.models.api import episode_transitions
 from vertiadaptor.models.checkpoint import load_run, read_model_json, save_model
 from vertiadaptor.models.conditioning import HISTORY_COMMANDS, ConditioningConfig
 from vertiadaptor.models.normalization import NormalizerStats
@@ -228,3 +229,21 @@ def test_online_adapters_keep_the_commands_they_observed(stats):
     adapter.observe(torch.ones(6) * 9, torch.ones(2), torch.zeros(RAW_EMBED_DIM), torch.ones(6))  # a new drive
     assert float(adapter.examples().previous_controls[-1].abs().sum()) == 0.0
     assert isinstance(adapter.examples(), Transitions)
+
+
+def test_adapt_windows_is_adapting_on_each_window(stats):
+    """``VA.adapt_windows`` (the bases once over the drive, each window a difference of running sums) gives each
+    window the coefficients ``adapt`` finds on that window's own transitions, history included; rule cv adapts
+    window by window."""
+    model = _history_va(stats, 2)
+    ep = _episode(40, 1)
+    drive = episode_transitions(ep, 0, len(ep.control))
+    windows = [(0, 40), (3, 10), (5, 6), (20, 40), (3, 10)]
+    fits = model.adapt_windows(drive, windows)
+    for (lo, hi), fit in zip(windows, fits):
+        want = model.adapt(episode_transitions(ep, lo, hi - lo)).alpha
+        torch.testing.assert_close(fit.alpha, want, rtol=1e-4, atol=1e-6)
+    assert not torch.allclose(fits[0].alpha, fits[1].alpha)
+    cv = model.with_adaptation(dataclasses.replace(model.config.adaptation, rule="cv"))
+    for (lo, hi), fit in zip(windows[:2], cv.adapt_windows(drive, windows[:2])):
+        torch.testing.assert_close(fit.alpha, cv.adapt(episode_transitions(ep, lo, hi - lo)).alpha)

@@ -155,6 +155,25 @@ def _rls_predictors(model, world: EvalWorld, examples: int, rls: RLSConfig) -> d
     return out
 
 
+def _recent_fits(model, world: EvalWorld, recent: Sequence[int]) -> dict[str, dict[int, object]]:
+    """recent-N for every N of ``recent``: VA* on the N transitions before each query window (fewer at a drive's
+    start; the prior before its first), by window index; the bases run once over each drive for every N
+    (``VA.adapt_windows``)."""
+    fits: dict[str, dict[int, object]] = {f"recent-{n}": {} for n in recent}
+    by_episode: dict[int, list[tuple[str, int, int, int]]] = {}
+    for q, (e, s) in enumerate(world.queries.source.tolist()):
+        for n in recent:
+            if s == 0:
+                fits[f"recent-{n}"][q] = model.prior()
+            else:
+                by_episode.setdefault(e, []).append((f"recent-{n}", q, s - min(n, s), s))
+    for e, wanted in by_episode.items():
+        drive = world.stretch(e, 0, max(hi for *_, hi in wanted))
+        for (name, q, _, _), fit in zip(wanted, model.adapt_windows(drive, [(lo, hi) for *_, lo, hi in wanted])):
+            fits[name][q] = fit
+    return fits
+
+
 def _path(at: dict[int, object]) -> torch.Tensor:
     """The coefficients ``(Q, k)`` of per-window predictors ``at`` (by window index)."""
     return torch.stack([at[q].alpha for q in range(len(at))])
@@ -185,12 +204,7 @@ def problem_mse(model, world: EvalWorld, horizon: int, examples: int, recent: Se
     starts = {n: fits[n].alpha for n in ("prior", "buffer", "queries-one-step", "queries-rollout")}
     alpha, ceiling, info = rollout_optimal_alpha(model, queries, horizon, starts, ceiling_iters, ceiling_starts)
     found = {n: scores(p) for n, p in fits.items()}
-    at = {}
-    for n in recent:
-        def recent_fit(q, episode, start, n=n):
-            m = min(n, start)
-            return model.adapt(world.stretch(episode, start - m, m)) if m else model.prior()
-        at[f"recent-{n}"] = {q: recent_fit(q, int(e), int(s)) for q, (e, s) in enumerate(queries.source)}
+    at = _recent_fits(model, world, recent)
     at["rls"] = _rls_predictors(model, world, examples, rls or RLSConfig())
     for n, predictors in at.items():
         found[n] = _window_scores(model, world, horizon, [predictors[q] for q in range(len(predictors))])

@@ -10,7 +10,7 @@ from vertiadaptor.errors import ConfigError, DegenerateDataError, VertiAdaptorEr
 from vertiadaptor.frames import compose_body_delta
 from vertiadaptor.models import VA, FineTuneAdaptation, VAAdaptation, VAConfig
 from vertiadaptor.models.adaptation.least_squares import (GramAccumulator, ridge_coefficients, solve_ridge,
-                                                          solve_ridge_columns)
+                                                          solve_ridge_columns, windowed_solutions)
 from vertiadaptor.models.predictor import adapting_view
 
 
@@ -291,3 +291,19 @@ def test_solve_ridge_columns_is_the_augmented_least_squares_per_column():
     np.testing.assert_allclose(got.numpy(), want, rtol=0, atol=1e-10 * np.abs(want).max())
     one = solve_ridge(F.T @ F / M, (F.T @ Y / M)[:, 1], lam, W0[:, 1])
     np.testing.assert_allclose(one.numpy(), want[:, 1], rtol=0, atol=1e-10 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("centred", [False, True])
+def test_windowed_solutions_equal_each_windows_own_solve(centred):
+    """Running-sum differences give every window the accumulator's solve on that window alone (float64)."""
+    G, y = _problem(M=40)
+    center = torch.linspace(-1, 1, G.shape[1], dtype=torch.float64) if centred else None
+    windows = [(0, 40), (3, 10), (5, 6), (20, 40), (3, 10), (39, 40)]
+    got = windowed_solutions(G, y, torch.tensor(windows), 0.05, center)
+    for (lo, hi), alpha in zip(windows, got):
+        acc = GramAccumulator()
+        acc.add(G[lo:hi], y[lo:hi])
+        torch.testing.assert_close(alpha, acc.solve(0.05, center), rtol=1e-10, atol=1e-12)
+    for bad in ([(3, 3)], [(-1, 4)], [(0, 41)]):
+        with pytest.raises(ValueError, match="0 <= lo < hi <= 40"):
+            windowed_solutions(G, y, torch.tensor(bad), 0.05)

@@ -141,6 +141,26 @@ def solve_ridge(gram: torch.Tensor, cross: torch.Tensor, ridge: float,
     return solve_ridge_columns(gram, cross.unsqueeze(-1), ridge, column).squeeze(-1)
 
 
+def windowed_solutions(G: torch.Tensor, y: torch.Tensor, windows: torch.Tensor, ridge: float,
+                       center: torch.Tensor | None = None) -> torch.Tensor:
+    """The ridge solution (:meth:`GramAccumulator.solve`) of every window ``[lo, hi)`` of the samples G ``(M, k, D)``,
+    y ``(M, D)``: windows ``(Q, 2)`` (0 <= lo < hi <= M) -> alpha ``(Q, k)``. The per-sample products are
+    formed once and summed in float64 running sums, so each window's sums are one difference: a pass over the
+    samples for every window, however many overlap (the recent-N fits along a drive)."""
+    lo, hi = windows[:, 0].long(), windows[:, 1].long()
+    if len(windows) and not (bool((lo >= 0).all()) and bool((lo < hi).all()) and bool((hi <= G.shape[0]).all())):
+        raise ValueError(f"windows must satisfy 0 <= lo < hi <= {G.shape[0]}, got {windows.tolist()}")
+    G64, y64 = G.to(ACCUMULATE_DTYPE), y.to(ACCUMULATE_DTYPE)
+    zero = lambda x: torch.zeros_like(x[:1])  # noqa: E731 -- the running sums start at nothing
+    gram = torch.einsum("mid,mjd->mij", G64, G64).cumsum(0)
+    cross = torch.einsum("mid,md->mi", G64, y64).cumsum(0)
+    gram, cross = torch.cat([zero(gram), gram]), torch.cat([zero(cross), cross])
+    count = (hi - lo).to(ACCUMULATE_DTYPE)
+    alpha = solve_ridge((gram[hi] - gram[lo]) / count[:, None, None], (cross[hi] - cross[lo]) / count[:, None],
+                        ridge, center)
+    return alpha.to(torch.promote_types(G.dtype, y.dtype))
+
+
 def ridge_coefficients(G: torch.Tensor, y: torch.Tensor, ridge: float,
                        batch_size: int | None = 256) -> torch.Tensor:
     """alpha for precomputed G ``(..., M, k, D)`` and y ``(..., M, D)``, summed in chunks of ``batch_size``."""

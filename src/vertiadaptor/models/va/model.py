@@ -51,7 +51,7 @@ from torch import nn
 from ...dataset.contract import TrajectoryBatch, TrajectorySampler, Transitions, check_finite
 from ...devices import Precision, precision_autocast, resolve_precision
 from ...errors import ConfigError, DegenerateDataError, InputError
-from ..adaptation.least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_cv, ridge_solve
+from ..adaptation.least_squares import ACCUMULATE_DTYPE, GramAccumulator, ridge_cv, ridge_solve, windowed_solutions
 from ..adaptation.rollout_fit import RolloutWindows, gauss_newton_alpha
 from ..adaptation.settings import VAAdaptation
 from ..basis import StackedMLP
@@ -258,6 +258,31 @@ class VA(ReadsConditioning, nn.Module):
             return AdaptedVA(self, torch.stack([a for a, _ in parts]), info={"problems": [i for _, i in parts]})
         alpha, info = self._adapt_one(examples, batch_size)
         return AdaptedVA(self, alpha, info=info)
+
+    @torch.no_grad()
+    def adapt_windows(self, drive: Transitions, windows: list[tuple[int, int]]) -> list["AdaptedVA"]:
+        """VA* on each window ``[lo, hi)`` of the contiguous ``drive`` ``(M, ·)``, as ``adapt(drive.slice(lo, hi))``
+        (equal to rounding): with the fixed rule and no rollout steps the bases run once over the windows' span and
+        each window is a difference of running sums (``least_squares.windowed_solutions``); a per-buffer choice
+        (rule cv) or rollout steps adapt window by window."""
+        settings = self.config.adaptation
+        if not windows:
+            return []
+        if self.fixed_alpha is not None or settings.rule != "fixed" or settings.rollout_steps:
+            return [self.adapt(drive.slice(slice(lo, hi))) for lo, hi in windows]
+        first, last = min(lo for lo, _ in windows), max(hi for _, hi in windows)
+        span = drive.slice(slice(first, last))
+        span.check_finite()
+        span = span.to(self.delta_scale.device)
+        cap = self.config.example_batch_size
+        terms = [self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose,
+                                          ex.previous_controls)
+                 for ex in (span.slice(slice(s, s + cap)) for s in range(0, len(span), cap))]
+        G, y = torch.cat([g for g, _ in terms]), torch.cat([t for _, t in terms])
+        check_finite("basis outputs on the examples", G)
+        bounds = torch.tensor(windows, dtype=torch.long) - first
+        alpha = windowed_solutions(G, y, bounds, self.config.adaptation_ridge, self.adaptation_centre())
+        return [AdaptedVA(self, a.to(self.alpha_prior.dtype)) for a in alpha]
 
     def _adapt_one(self, examples: Transitions, batch_size: int | None) -> tuple[torch.Tensor, dict]:
         """alpha ``(..., k)`` of :meth:`adapt` for one problem ``(M, ·)`` (any leading shape with the fixed
