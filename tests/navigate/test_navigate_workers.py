@@ -99,7 +99,8 @@ def test_routes_driven_on_a_local_ray_give_the_trials_of_the_local_executor(flat
 
 
 def test_tuned_from_drives_the_run_with_the_evaluation_s_choice(tiny_runs, tmp_path, capsys):
-    """A results file of before the adaptation settings were one field (flat ``adapt_*`` names) is read too."""
+    """A results file of before the adaptation settings were one field (flat ``adapt_*`` names) is read too; a
+    tuned label's rls runs with the forgetting factor the file records for it."""
     results = tmp_path / "results.json"
     results.write_text(json.dumps({"tuning": {"maml-tuned": {"0": {"overrides": {"adapt_lr": 0.0025,
                                                                                  "adapt_holdout": 0.2}}}}}))
@@ -116,6 +117,14 @@ def test_tuned_from_drives_the_run_with_the_evaluation_s_choice(tiny_runs, tmp_p
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and str(results) in err and "seed 0" in err and err.count("\n") == 1
+    # --adapt rls of a tuned label: the forgetting factor that evaluation chose on its validation drives
+    results.write_text(json.dumps({"tuning": {"va-tuned": {"0": {"overrides": {}, "stream_forgetting": {
+        "choice": 0.95, "table": []}}}}}))
+    nav = _navigate(tiny_runs / "worlds", tmp_path / "rls", "--run", str(tiny_runs / "va"), "--elevation",
+                    str(tiny_runs / "elevation"), "--semantic", str(tiny_runs / "semantic"), "--trials", "1",
+                    "--no-reference", "--adapt", "rls", "--tuned-from", str(results), "--timeout-s", "2")
+    method = nav["methods"]["va-tuned-ddagger"]
+    assert method["rls"]["forgetting"] == 0.95 and method["run"]["tuned"]["stream_forgetting"] == 0.95
 
 
 def _part(tmp_path, robot: str, trials: list[dict]) -> dict:

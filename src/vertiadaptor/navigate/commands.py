@@ -15,7 +15,7 @@ from ..dataset.store import DatasetStore
 from ..devices import resolve_precision, select_device
 from ..embed.encoding import TerrainEncoder
 from ..errors import ConfigError, InputError
-from ..evaluate.inputs import earlier_adaptation, tuned_settings
+from ..evaluate.inputs import earlier_adaptation, tuned_forgetting, tuned_settings
 from ..evaluate.labels import label_of, seed_of
 from ..models.checkpoint import load_run
 from ..models.va.rls import RLSConfig
@@ -99,7 +99,8 @@ class NavigateCommand(LongOptions):
     """a global path through terrain flatter than a slope limit for the planner to follow (off by default;
     docs/navigation.md)"""
     rls: RLSConfig = dataclasses.field(default_factory=RLSConfig)
-    """recursive least squares of --adapt rls (forgetting 0.99, change detection off; docs/models.md)"""
+    """recursive least squares of --adapt rls (forgetting 0.99, change detection off; docs/models.md); with
+    --tuned-from, a tuned label runs with the forgetting factor that evaluation chose for it, if it chose one"""
     record: Path | None = None
     """a dataset store (made if missing) to write every trial into as a drive of policy planner, beside the
     store's exploration drives (embed encode then evaluate --query-policy planner scores models on them)"""
@@ -123,6 +124,7 @@ class NavigateCommand(LongOptions):
 
 def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> list[NavMethod]:
     tuned = None if cmd.tuned_from is None else tuned_settings(cmd.tuned_from)
+    forgetting = {} if cmd.tuned_from is None else tuned_forgetting(cmd.tuned_from)
     methods = []
     for path in cmd.run:
         run = load_run(path, device)
@@ -131,12 +133,17 @@ def _methods(cmd: NavigateCommand, encoder: TerrainEncoder | None, device) -> li
         label, model = label_of(run), run.model
         source = {"path": str(path), "label": label, "method": run.method, "step": run.step,
                   "sha256": run.meta.get("sha256")}
+        rls = cmd.rls
         if tuned is not None:
             label = f"{label}-tuned"
             overrides, adaptation = earlier_adaptation(tuned, label, seed_of(run), cmd.tuned_from, model.config)
             model = model.with_adaptation(adaptation)
             source = {**source, "label": label, "tuned": {"from": str(cmd.tuned_from), "overrides": overrides}}
-        methods += [NavMethod(label + mode.suffix, model, mode, run=source, rls=cmd.rls) for mode in cmd.adapt]
+            chosen = forgetting.get(label, {}).get(seed_of(run))
+            if chosen is not None:  # the factor that evaluation chose on its validation drives
+                rls = dataclasses.replace(rls, forgetting=chosen)
+                source["tuned"]["stream_forgetting"] = chosen
+        methods += [NavMethod(label + mode.suffix, model, mode, run=source, rls=rls) for mode in cmd.adapt]
     if cmd.reference:
         methods.append(bicycle_method())
     if cmd.privileged:
