@@ -200,7 +200,8 @@ def test_every_preset_builds_every_stage_s_typed_command(tmp_path, stage_calls, 
     if "va-fixed-s0" in trained:
         assert trained["va-fixed-s0"].model.adaptive is False and trained["va-s0"].model.adaptive is True
     evaluate = stage_calls.of("evaluate")[0]
-    assert len(stage_calls.of("evaluate")) == (3 if p.transfer_robot else 1) * (1 + len(p.variants))
+    assert len(stage_calls.of("evaluate")) == (3 if p.transfer_robot else 1) * (1 + len(p.variants)) + (
+        1 if p.transfer_identification else 0)
     assert evaluate.evaluate.protocol == p.protocol and evaluate.evaluate.examples_sweep == p.examples_sweep
     assert sorted(r.name for r in evaluate.runs) == sorted(trained)
     navigate = stage_calls.of("navigate")
@@ -218,21 +219,35 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
     imported, = stage_calls.of("worlds import")
     assert generate.generate.hidden.spec == imported.import_.hidden.spec == "default"
     assert generate.generate.hidden.ranges == DEFAULT_RANGES
-    collected = {(c.out.name, c.collect.robot.spec) for c in stage_calls.of("collect")}
-    assert collected == {("data.zarr", "random"), ("data-target.zarr", "target")}
+    collected = {(c.out.name, c.collect.robot.spec, c.collect.policy, c.collect.episodes_per_world)
+                 for c in stage_calls.of("collect")}
+    assert collected == {("data.zarr", "random", "sinusoid", 4), ("data-target.zarr", "target", "sinusoid", 4),
+                         ("data-target.zarr", "target", "identification", 2)}
     assert {c.collect.seconds for c in stage_calls.of("collect")} == {70.3}
     assert {c.dataset.name for c in stage_calls.of("split")} == {"data.zarr", "data-target.zarr"}
     assert {c.data.name for c in stage_calls.of("embed encode")} == {"data.zarr", "data-target.zarr"}
     trained = {c.out.name: c for c in stage_calls.of("train")}
     assert trained["va-target-s0"].data.name == "data-target.zarr"
     assert {c.data.name for n, c in trained.items() if n != "va-target-s0"} == {"data.zarr"}
-    main, transfer, reference, *variants = stage_calls.of("evaluate")
+    main, transfer, reference, *variants, identification = stage_calls.of("evaluate")
     protocols = dict(PRESETS["transfer"].variants)
     for k, name in enumerate(protocols):
         for c, folder in zip(variants[3 * k:3 * k + 3], ("evaluation", "evaluation-target",
                                                          "evaluation-target-reference")):
-            assert c.out.name == f"{folder}-{name}" and c.evaluate.protocol == protocols[name]
+            # on the target's store, beside its identification drives, only the exploration drives are used
+            only = {} if folder == "evaluation" else {"buffer_policy": "sinusoid", "query_policy": None if
+                                                      protocols[name].same_drive else "sinusoid"}
+            assert c.out.name == f"{folder}-{name}"
+            assert c.evaluate.protocol == dataclasses.replace(protocols[name], **only)
         assert variants[3 * k + 1].evaluate.tuned_from == out / f"evaluation-{name}" / "results.json"
+    sinusoid = dataclasses.replace(PRESETS["transfer"].protocol, buffer_policy="sinusoid", query_policy="sinusoid")
+    assert main.evaluate.protocol == PRESETS["transfer"].protocol
+    assert transfer.evaluate.protocol == reference.evaluate.protocol == sinusoid
+    assert identification.out.name == "evaluation-target-identification"
+    assert identification.data.name == "data-target.zarr"
+    assert identification.evaluate.protocol == dataclasses.replace(sinusoid, buffer_policy="identification")
+    assert identification.evaluate.tuned_from == out / "evaluation" / "results.json"
+    assert sorted(r.name for r in identification.runs) == sorted(r.name for r in main.runs)
     assert (main.data.name, transfer.data.name, reference.data.name) == ("data.zarr",) + ("data-target.zarr",) * 2
     assert transfer.evaluate.tuned_from == out / "evaluation" / "results.json" and main.evaluate.tuned_from is None
     assert sorted(r.name for r in transfer.runs) == sorted(r.name for r in main.runs)
@@ -242,14 +257,17 @@ def test_the_transfer_preset_trains_on_the_family_and_tests_the_target_robot(tmp
                                                                                           "data-target.zarr")
     for c in ceilings.values():
         assert [r.name for r in c.runs] == [f"va-s{s}" for s in PRESETS["transfer"].seeds]
-        assert c.protocol == PRESETS["transfer"].protocol
+    assert ceilings["evaluation"].protocol == PRESETS["transfer"].protocol
+    assert ceilings["evaluation-target"].protocol == sinusoid
     names = [s.name for s in preset_stages(DemoCommand(preset="transfer", out=out)).stages()]
     at = names.index("evaluate-transfer-reference")  # the main protocol's ceiling comes before the variants
-    assert names[at + 1:at + 4] == ["ceiling", "ceiling-transfer", "evaluate-same-drive"] and names[-1] == "report"
+    assert names[at + 1:at + 4] == ["ceiling", "ceiling-transfer", "evaluate-same-drive"]
+    assert names[-2:] == ["evaluate-transfer-identification", "report"]
+    assert names[names.index("collect-transfer") + 1] == "collect-transfer-identification"
     assert [r.name for r in reference.runs] == ["va-target-s0"] and reference.evaluate.tuned_from is None
     report, = stage_calls.of("report")
     names = ["target", "target-reference", "same-drive", "target-same-drive", "target-reference-same-drive",
-             "predicted", "target-predicted", "target-reference-predicted"]
+             "predicted", "target-predicted", "target-reference-predicted", "target-identification"]
     assert report.directory.name == "evaluation"
     assert list(report.compare.items()) == [(name, out / f"evaluation-{name}") for name in names]
 

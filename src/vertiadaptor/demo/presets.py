@@ -173,6 +173,10 @@ class Preset:
     transfer_robot: RobotChoice | None = None
     """a robot no model is trained on: every world driven again by it into its own dataset, every run evaluated
     there, and a VA trained on its training worlds as the reference a user with its data would reach"""
+    transfer_identification: int = 0
+    """identification drives (``collect --policy identification``) the transfer robot adds to its dataset on every
+    world beside its exploration drives (0: none); with them every run is also evaluated adapting on those and
+    scored on the exploration drives (``evaluation-ROBOT-identification``, tuned as the main evaluation chose)"""
     navigation_procedural: bool = True
     """drive the procedural test worlds of the navigation levels"""
     navigation_robots: tuple[RobotChoice, ...] = (NOMINAL,)
@@ -238,7 +242,8 @@ PRESETS: dict[str, Preset] = {  # what each is for and what it costs: the README
                        first_seed_runs=VELOCITY_RUNS + HISTORY_RUNS + ANYDRIVE_RUNS,
                        examples_sweep=(), tuned=True, protocol=EvalProtocol(), navigation_trials=0,
                        navigation_levels=(), navigation_imported=False, navigation=CPU_NAVIGATION,
-                       robot=FAMILY, hidden=DEFAULT_HIDDEN, transfer_robot=TARGET, ceiling=True,
+                       robot=FAMILY, hidden=DEFAULT_HIDDEN, transfer_robot=TARGET, transfer_identification=2,
+                       ceiling=True,
                        variants=(("same-drive", EvalProtocol(protocol="same-drive", max_horizon=8)),
                                  ("predicted", EvalProtocol(terrain_at="predicted", max_horizon=8)))),
     "navigation": Preset(procedural_per_level=4, size_m=129.0, episodes_per_world=4, episode_s=70.3,

@@ -91,6 +91,9 @@ class PresetStages:
         transfer = self.preset.transfer_robot
         stages = [Stage("worlds", self.worlds), Stage("collect", self.collect)]
         stages += [Stage("collect-transfer", self.collect_transfer)] if transfer else []
+        identification = transfer is not None and self.preset.transfer_identification > 0
+        stages += [Stage("collect-transfer-identification", self.collect_transfer_identification)] \
+            if identification else []
         stages.append(Stage("split", self.split))
         stages += [Stage("split-transfer", self.split_transfer)] if transfer else []
         stages += [Stage(f"swae-{m}", functools.partial(self.swae, m, steps), concurrent=True)
@@ -115,6 +118,9 @@ class PresetStages:
             if self.preset.ceiling and not variant:  # the main protocol's ceiling before the variants
                 stages.append(Stage("ceiling", self.ceiling, concurrent=True))
                 stages += [Stage("ceiling-transfer", self.ceiling_transfer, concurrent=True)] if transfer else []
+        if identification:
+            stages.append(Stage("evaluate-transfer-identification", self.evaluate_transfer_identification,
+                                aggregate=True))
         if self.preset.navigation_trials:
             stages.append(Stage("navigate", self.navigate, aggregate=True))
         stages.append(Stage("report", self.report, aggregate=True))
@@ -137,17 +143,23 @@ class PresetStages:
                                                                            out=self.out / "worlds_vb", import_=ids))
         return result
 
-    def collect(self, data: Path | None = None, robot: RobotChoice | None = None) -> dict:
-        """Exploration of every world into ``data`` (default the dataset) by ``robot`` (default the preset's)."""
+    def collect(self, data: Path | None = None, robot: RobotChoice | None = None, policy: str = "sinusoid",
+                episodes: int | None = None) -> dict:
+        """Exploration of every world into ``data`` (default the dataset) by ``robot`` (default the preset's) with
+        ``policy``, ``episodes`` drives a world (default the preset's)."""
         folders = [self.out / "worlds"] + ([self.out / "worlds_vb"] if self._imported_names() else [])
-        plan = CollectConfig(episodes_per_world=self.preset.episodes_per_world, seconds=self.preset.episode_s,
-                             robot=robot or self.preset.robot)
+        plan = CollectConfig(episodes_per_world=episodes or self.preset.episodes_per_world,
+                             seconds=self.preset.episode_s, robot=robot or self.preset.robot, policy=policy)
         return {f.name: collect.run_collect(collect.CollectCommand(worlds=f, out=data or self.data, collect=plan,
                                                                    workers=self.workers, progress=False))
                 for f in folders}
 
     def collect_transfer(self) -> dict:
         return self.collect(self.transfer_data, self.preset.transfer_robot)
+
+    def collect_transfer_identification(self) -> dict:
+        return self.collect(self.transfer_data, self.preset.transfer_robot, "identification",
+                            self.preset.transfer_identification)
 
     def split(self, data: Path | None = None) -> dict:
         test, val = split_worlds(self.preset, self._imported_names())
@@ -207,14 +219,24 @@ class PresetStages:
         return models.run_train(self.train_command(spec, seed, folder))
 
     def train_reference(self) -> dict:
-        """VA trained on the transfer robot's own drives of the training worlds: what a user with unlimited data
-        of that robot would reach."""
+        """VA trained on the transfer robot's own drives of the training worlds (its identification drives
+        included, when the preset collects them): what a user with unlimited data of that robot would reach."""
         spec = next(s for s in self.preset.runs if s.name == "va")
         return models.run_train(self.train_command(spec, self.preset.seeds[0], self.reference_run,
                                                    self.transfer_data))
 
     def _protocol(self, variant: str):
         return dict(self.preset.variants)[variant] if variant else self.preset.protocol
+
+    def _transfer_protocol(self, variant: str = ""):
+        """The protocol of ``variant`` on the transfer robot's dataset: with its identification drives beside the
+        exploration drives, buffers (and other-drive queries) from the exploration drives only, as on the main
+        dataset."""
+        protocol = self._protocol(variant)
+        if not self.preset.transfer_identification:
+            return protocol
+        return dataclasses.replace(protocol, buffer_policy="sinusoid",
+                                   query_policy=None if protocol.same_drive else "sinusoid")
 
     def _folder(self, base: Path, variant: str) -> Path:
         return base.with_name(f"{base.name}-{variant}") if variant else base
@@ -233,30 +255,47 @@ class PresetStages:
         """Every run on the transfer robot's drives of the test worlds, tuned as chosen on the dataset's
         validation worlds under the same protocol (the transfer robot's data never chooses a setting)."""
         p = self.preset
-        config = EvaluateConfig(protocol=self._protocol(variant), tuned=p.tuned,
+        config = EvaluateConfig(protocol=self._transfer_protocol(variant), tuned=p.tuned,
                                 tuned_from=self._folder(self.evaluation, variant) / "results.json")
         runs = [folder for _, _, folder in self.run_dirs().values()]
         return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=runs, data=self.transfer_data,
                                                               out=self._folder(self.transfer_evaluation, variant),
                                                               evaluate=config, workers=self.train_workers))
 
+    @property
+    def identification_evaluation(self) -> Path:
+        return self._folder(self.transfer_evaluation, "identification")
+
+    def evaluate_transfer_identification(self) -> dict:
+        """Every run on the transfer robot's test worlds adapting on its identification drives (each once the
+        buffer) and scored on its exploration drives, tuned as the main evaluation chose (sinusoid buffers)."""
+        p = self.preset
+        protocol = dataclasses.replace(p.protocol, buffer_policy="identification", query_policy="sinusoid")
+        config = EvaluateConfig(protocol=protocol, tuned=p.tuned, tuned_from=self.evaluation / "results.json")
+        runs = [folder for _, _, folder in self.run_dirs().values()]
+        return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=runs, data=self.transfer_data,
+                                                              out=self.identification_evaluation, evaluate=config,
+                                                              workers=self.train_workers))
+
     def evaluate_transfer_reference(self, variant: str = "") -> dict:
         """The reference VA on the same test drives, tuned on the transfer robot's validation world."""
-        config = EvaluateConfig(protocol=self._protocol(variant), tuned=self.preset.tuned)
+        config = EvaluateConfig(protocol=self._transfer_protocol(variant), tuned=self.preset.tuned)
         out = self._folder(self.transfer_evaluation.with_name(f"{self.transfer_evaluation.name}-reference"), variant)
         return evaluate.run_evaluate(evaluate.EvaluateCommand(runs=[self.reference_run], data=self.transfer_data,
                                                               out=out, evaluate=config, workers=1))
 
-    def ceiling(self, data: Path | None = None, folder: Path | None = None) -> dict:
+    def ceiling(self, data: Path | None = None, folder: Path | None = None, protocol=None) -> dict:
         """Every VA seed on the test worlds of ``data`` (default the dataset) with coefficients from every source
-        up to the ceiling, under the preset's protocol, into ``folder`` (default the evaluation's) ceiling.json."""
+        up to the ceiling, under ``protocol`` (default the preset's), into ``folder`` (default the evaluation's)
+        ceiling.json."""
         runs = [run for spec, _, run in self.run_dirs().values() if spec.name == "va"]
         return ceiling.run_ceiling(ceiling.CeilingCommand(runs=runs, data=data or self.data,
-                                                          out=folder or self.evaluation, protocol=self.preset.protocol,
+                                                          out=folder or self.evaluation,
+                                                          protocol=protocol or self.preset.protocol,
                                                           recent=CEILING_RECENT, progress=False))
 
     def ceiling_transfer(self) -> dict:
-        return self.ceiling(self.transfer_data, self.transfer_evaluation)
+        return self.ceiling(self.transfer_data, self.transfer_evaluation, self._transfer_protocol())
 
     def main_run(self, name: str) -> Path:
         return self.out / "runs" / f"{name}-s{self.preset.seeds[0]}"
@@ -303,7 +342,7 @@ class PresetStages:
 
     def compared(self) -> dict[str, Path]:
         """Name -> folder of every evaluation beside the main one: the variants, and on the transfer robot its runs
-        and its reference, under each protocol."""
+        and its reference, under each protocol, and its runs on identification buffers."""
         out = {}
         for variant in ("",) + tuple(name for name, _ in self.preset.variants):
             suffix = f"-{variant}" if variant else ""
@@ -314,6 +353,8 @@ class PresetStages:
                 reference = self.transfer_evaluation.with_name(f"{self.transfer_evaluation.name}-reference")
                 out[f"{robot}{suffix}"] = self._folder(self.transfer_evaluation, variant)
                 out[f"{robot}-reference{suffix}"] = self._folder(reference, variant)
+        if self.preset.transfer_robot and self.preset.transfer_identification:
+            out[f"{self.preset.transfer_robot.spec}-identification"] = self.identification_evaluation
         return out
 
     def report(self) -> dict:
