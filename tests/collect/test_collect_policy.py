@@ -74,6 +74,7 @@ def test_a_second_policy_adds_its_drives_and_each_policy_resumes_and_refuses_alo
              for k in range(2)}
     assert both == {**sinusoid, **ident}
     store = DatasetStore(out)
+    assert store.info()["policies"] == {"identification": 2, "sinusoid": 2}
     for eid in ident:
         ep = store.episode(eid)
         policy = IdentificationExploration.sample(np.random.default_rng([ep.attrs["seed"], 0]))

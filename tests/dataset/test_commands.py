@@ -68,6 +68,7 @@ def test_info_lists_every_episode_with_its_world_steps_and_source(store, capsys)
         assert e["steps"] == episode.num_transitions and e["outcome"] == "ok"
     assert {e["id"]: e["source"] for e in listed} == {"alpha-0": "collect", "alpha-1": "collect",
                                                      "site-0000": "rosbag"}
+    assert {e["policy"] for e in listed} == {"none"}  # none of these drives records an exploration policy
     assert "episode_list" not in _json(["dataset", "info", str(store.path)], capsys)
 
 

@@ -56,6 +56,7 @@ def test_a_recorded_trial_is_the_drive_and_a_second_recording_skips_it(driven):
             poses.append(sim.step(u.astype(np.float64)).pose)
         np.testing.assert_allclose(np.array(poses), episode.pose, atol=2e-3)
         assert len(episode.control) > 20  # a real drive, not an empty one
+    assert store.info()["policies"] == {"planner": 2}
     again = record_trials(store, tmp / "nav", result["trials"], worlds, config)
     assert again["new"] == 0 and again["skipped"] == 2
     other = run(tmp / "nav-other", {"case": 2})

@@ -19,7 +19,7 @@ from ..worlds.world import World, resolve_world
 from .patches import plot_episode
 from .rosbag import CLIPPED_WARN_SHARE, RESUME_ATTRS, RosbagImportConfig, bag_name, bag_paths, episodes_of, read_bag
 from .splits import TRAIN, class_coverage, draw_splits, resolve_worlds
-from .store import DatasetStore
+from .store import NO_POLICY, DatasetStore, episode_policy
 
 
 @dataclass
@@ -38,7 +38,8 @@ def run_info(cmd: InfoCommand) -> dict:
     if cmd.episodes:
         names = {key: store.world_meta(key)["name"] for key in store.world_hashes()}
         info["episode_list"] = [{"id": eid, "world": names[a["world"]], "steps": a["arrays"]["control"][0],
-                                 "outcome": a["outcome"], "source": a.get("source", "collect")}
+                                 "outcome": a["outcome"], "source": a.get("source", "collect"),
+                                 "policy": episode_policy(a) or NO_POLICY}
                                 for eid, a in store.episode_attrs().items()]
     return info
 

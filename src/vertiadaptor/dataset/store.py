@@ -184,6 +184,10 @@ def episode_policy(attrs: dict) -> str:
     return policy.get("type", LEGACY_POLICY) if isinstance(policy, dict) and policy else ""
 
 
+NO_POLICY = "none"
+"""the policy name ``info`` gives a drive that records no exploration policy (an imported log)"""
+
+
 @dataclass
 class Episode:
     """One logged episode at 10 Hz. Shapes: time_s (T+1,), pose (T+1, 6),
@@ -526,15 +530,19 @@ class DatasetStore(EmbeddingCache, Integrity):
     # ---- summary --------------------------------------------------------
     def info(self) -> dict:
         """Worlds, episodes, samples, hours, outcomes, episodes per robot (``robots``: the name recorded with each
-        episode, "unrecorded" for stores collected before robots were recorded), worlds with hidden terrain
-        multipliers, levels, classes of the worlds (``classes_seen``) and logged samples per class under the
+        episode, "unrecorded" for stores collected before robots were recorded), episodes per exploration policy
+        (``policies``: :func:`episode_policy`, :data:`NO_POLICY` for a drive that records none), worlds with hidden
+        terrain multipliers, levels, classes of the worlds (``classes_seen``) and logged samples per class under the
         vehicle."""
         attrs = self.episode_attrs()
         samples = sum(int(a.get("steps", 0)) for a in attrs.values())
         outcomes: dict[str, int] = {}
         robots: dict[str, int] = {}
+        policies: dict[str, int] = {}
         for a in attrs.values():
             outcomes[a["outcome"]] = outcomes.get(a["outcome"], 0) + 1
+            policy = episode_policy(a) or NO_POLICY
+            policies[policy] = policies.get(policy, 0) + 1
             robot = a["robot"].get("name", "unnamed") if isinstance(a.get("robot"), dict) else "unrecorded"
             robots[robot] = robots.get(robot, 0) + 1
         worlds = self.world_hashes()
@@ -554,7 +562,8 @@ class DatasetStore(EmbeddingCache, Integrity):
         return {"path": str(self.path), "worlds": len(worlds), "episodes": len(attrs),
                 "incomplete_episodes": len(self.incomplete_episodes()), "samples": samples,
                 "hours": samples * DT_S / 3600.0, "outcomes": dict(sorted(outcomes.items())),
-                "robots": dict(sorted(robots.items())), "hidden_terrain_worlds": hidden,
+                "robots": dict(sorted(robots.items())), "policies": dict(sorted(policies.items())),
+                "hidden_terrain_worlds": hidden,
                 "levels": levels, "classes_seen": sorted(classes),
                 "samples_per_class": {CLASS_NAMES[c]: int(n) for c, n in enumerate(driven) if n},
                 "splits": {k: len(v) for k, v in self.splits().items()}}

@@ -63,7 +63,7 @@ def trial_episode(record: dict, world: World, robot: dict, source: Path) -> Epis
     start = [float(pose[0, 0]), float(pose[0, 1]), float(pose[0, 5])]
     attrs = {"world_name": world.name, "level": world.level, "kind": world.kind,
              "outcome": OUTCOMES.get(record["failure"], "ok"), "detail": record["detail"], "seed": 0, "start": start,
-             "steps": steps, "policy": policy, "robot": robot, "success": bool(record["success"])}
+             "steps": steps, "policy": policy, "robot": robot, "success": bool(record["success"]), "source": "navigate"}
     return Episode(id=episode_id, world=key, time_s=np.arange(steps + 1) * DT_S, pose=pose,
                    control=control.astype(np.float32), speed_cmd_mps=control[:, 1].astype(np.float32),
                    speed_mps=speed.astype(np.float32), attrs=attrs)
