@@ -4,7 +4,7 @@ models on what a planner makes the robot do (``evaluate --query-policy planner``
 
 An episode holds the trial as driven (the exploration drive before it is not recorded): the logged poses,
 the applied commands and the measured speed of its file (``OUT/trials/...json``, at its 4-decimal resolution:
-1e-4 m and 1e-4 rad, far below the pose noise), the route's start as ``start``. Its id is
+1e-4 m and 1e-4 rad, far below the pose noise), its first logged pose as ``start``. Its id is
 ``WORLD-KEY8-planner-METHOD-kkkk`` (``METHOD`` the method's file-name form, ``k`` the trial); its ``policy``
 attribute names the planner's method, the trial, the route and a digest of the trial's settings, so that a
 second recording of the same trials skips them and one of other settings is refused. A trial the simulator
