@@ -85,15 +85,14 @@ def rls_predictors(model: VA, drive: Transitions, buffer: int, starts: Sequence[
                    configs: Sequence[RLSConfig]) -> list[list[AdaptedVA]]:
     """Per RLS setting of ``configs``, the predictor :func:`stream_predictors`' ``rls`` mode has in effect at
     each of ``starts`` (ascending, each at least ``buffer``), the buffer's inner products and the drive's
-    least-squares terms computed once for all settings (one batched call of the bases; equal to the per-transition
-    ones to rounding). What chooses the forgetting factor on validation drives (:func:`tune_forgetting`)."""
+    least-squares terms computed once for all settings (``VA.transition_terms``; equal to the per-transition ones to
+    rounding). What chooses the forgetting factor on validation drives (:func:`tune_forgetting`)."""
     starts = _checked_starts(drive, buffer, starts)
     first = drive.slice(slice(0, buffer))
     first.check_finite()
     products = model.inner_products(first)
     rows = drive.slice(slice(buffer, max(starts, default=buffer)))
-    G, y = model.least_squares_terms(rows.pose, rows.control, rows.embedding, rows.next_pose, rows.previous_pose,
-                                     rows.previous_controls) if len(rows) else (None, None)
+    G, y = model.transition_terms(rows) if len(rows) else (None, None)
     out = []
     for config in configs:
         adapter, path, seen = RLSAdapter(model, config, products=products), [], buffer

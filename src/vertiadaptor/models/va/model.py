@@ -219,6 +219,16 @@ class VA(ReadsConditioning, nn.Module):
             return G * scale, y * scale.to(y.dtype)
         return G, y
 
+    def transition_terms(self, examples: Transitions,
+                         batch_size: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`least_squares_terms` of every transition of ``examples`` ``(M, ·)``: G ``(M, k, 6)`` and y
+        ``(M, 6)``, computed in chunks of at most ``batch_size`` (default the config's ``example_batch_size``)."""
+        cap = batch_size or self.config.example_batch_size
+        terms = [self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose,
+                                          ex.previous_controls)
+                 for ex in (examples.slice(slice(s, s + cap)) for s in range(0, len(examples), cap))]
+        return torch.cat([G for G, _ in terms]), torch.cat([y for _, y in terms])
+
     def predict_delta(self, pose: torch.Tensor, control: torch.Tensor, embedding: torch.Tensor,
                       alpha: torch.Tensor, previous_pose: torch.Tensor | None = None,
                       previous_controls: torch.Tensor | None = None) -> torch.Tensor:
@@ -273,12 +283,7 @@ class VA(ReadsConditioning, nn.Module):
         first, last = min(lo for lo, _ in windows), max(hi for _, hi in windows)
         span = drive.slice(slice(first, last))
         span.check_finite()
-        span = span.to(self.delta_scale.device)
-        cap = self.config.example_batch_size
-        terms = [self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose,
-                                          ex.previous_controls)
-                 for ex in (span.slice(slice(s, s + cap)) for s in range(0, len(span), cap))]
-        G, y = torch.cat([g for g, _ in terms]), torch.cat([t for _, t in terms])
+        G, y = self.transition_terms(span.to(self.delta_scale.device))
         check_finite("basis outputs on the examples", G)
         bounds = torch.tensor(windows, dtype=torch.long) - first
         alpha = windowed_solutions(G, y, bounds, self.config.adaptation_ridge, self.adaptation_centre())
@@ -306,12 +311,9 @@ class VA(ReadsConditioning, nn.Module):
         """alpha ``(k,)`` with the ridge and centre of ``adaptation.rule = "cv"`` (``least_squares.ridge_cv``
         over the buffer's transitions, six rows each) and the choice: ``ridge``, ``centre``, ``cv`` (per
         centre, the CV loss per lambda)."""
-        cap = batch_size or self.config.example_batch_size
-        terms = [self.least_squares_terms(ex.pose, ex.control, ex.embedding, ex.next_pose, ex.previous_pose,
-                                          ex.previous_controls)
-                 for ex in (examples.slice(slice(s, s + cap)) for s in range(0, len(examples), cap))]
-        feats = torch.cat([G for G, _ in terms]).transpose(-1, -2).to(ACCUMULATE_DTYPE)  # (M, 6, k)
-        y = torch.cat([t for _, t in terms]).to(ACCUMULATE_DTYPE)[..., None]  # (M, 6, 1)
+        G, y = self.transition_terms(examples, batch_size)
+        feats = G.transpose(-1, -2).to(ACCUMULATE_DTYPE)  # (M, 6, k)
+        y = y.to(ACCUMULATE_DTYPE)[..., None]  # (M, 6, 1)
         check_finite("basis outputs on the examples", feats)
         centres = {"zero": torch.zeros_like(self.alpha_prior), "prior": self.alpha_prior}
         chosen = {name: ridge_cv(feats, y, c.to(feats)[:, None], RIDGE_LAMBDAS) for name, c in centres.items()}
