@@ -8,6 +8,7 @@ from typing import Annotated
 
 import tyro
 
+from ..devices import Precision
 from ..errors import ConfigError
 from .protocol import EvalProtocol
 
@@ -35,12 +36,19 @@ class EvaluateConfig:
     store the runs were trained on)"""
     tuned_from: Path | None = None
     """results.json of an earlier evaluation: its tuned settings (per label and seed) instead of tuning here"""
+    adaptation_precision: Precision = "fp32"
+    """the precision of every VA adaptation (its bases' products over the buffer; the sums and solves stay
+    float64): fp32, bf16, or auto (bf16 where the CPU multiplies it in hardware); the baselines fine-tune in
+    fp32, and every prediction scored is fp32"""
     paper: bool = True
     """also evaluate every run that gets a tuned configuration in its own (the paper's) configuration;
     --no-paper scores only their tuned one (the baselines' paper configurations fine-tune for up to 2000 steps
     an adaptation); runs without a tuned configuration (ablations) and the bicycle are scored as always"""
 
     def __post_init__(self) -> None:
+        if self.adaptation_precision not in ("auto", "fp32", "bf16"):
+            raise ConfigError(f"adaptation_precision must be auto, fp32 or bf16, got {self.adaptation_precision!r}",
+                              field="adaptation_precision")
         if any(m < 0 for m in self.examples_sweep):
             raise ConfigError(f"examples_sweep values must be >= 0 (0: the whole episode), got {self.examples_sweep}",
                               field="examples_sweep")

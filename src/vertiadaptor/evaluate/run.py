@@ -21,6 +21,7 @@ from ..dataset.store import DatasetStore
 from ..errors import InputError
 from ..models import RLSConfig, api
 from ..models.adaptation.holdout import holdout_loss, split_holdout
+from ..models.adaptation.settings import VAAdaptation
 from ..models.baselines.bicycle import REFERENCE, KinematicBicycle
 from ..models.metrics import Terrain, accuracy, lookup_rollout
 from ..models.tuning_grids import RLS_FORGETTING, TUNED_GRIDS
@@ -165,7 +166,7 @@ def evaluate_run(task: RunTask, tick: Callable[[], None] | None = None) -> list[
         method, label, seed, model, tuned_too = REFERENCE, REFERENCE, "0", KinematicBicycle(), False
     else:
         run = api.load(task.path)
-        method, label, model = run.method, label_of(run), run.model
+        method, label, model = run.method, label_of(run), adapting_in(run.model, cfg.adaptation_precision)
         seed = seed_of(run)
         tuned_too = tunes_too(run, inputs)
         if cfg.protocol.terrain_at == "predicted":
@@ -201,6 +202,15 @@ def evaluate_run(task: RunTask, tick: Callable[[], None] | None = None) -> list[
     for entry in entries:
         entry["run_wall_s"] = time.perf_counter() - started
     return entries
+
+
+def adapting_in(model, precision: str):
+    """``model`` adapting in ``precision`` where it has a precision of adaptation (the VA family's
+    ``VAAdaptation.precision``); other models as they are."""
+    adaptation = getattr(getattr(model, "config", None), "adaptation", None)
+    if not isinstance(adaptation, VAAdaptation) or adaptation.precision == precision:
+        return model
+    return model.with_adaptation(dataclasses.replace(adaptation, precision=precision))
 
 
 def _tuned_forgetting(tuned, inputs: EvalInputs, cfg: EvaluateConfig, label: str, seed: str) -> dict | None:

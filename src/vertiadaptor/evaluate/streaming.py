@@ -90,9 +90,10 @@ def rls_predictors(model: VA, drive: Transitions, buffer: int, starts: Sequence[
     starts = _checked_starts(drive, buffer, starts)
     first = drive.slice(slice(0, buffer))
     first.check_finite()
-    products = model.inner_products(first)
     rows = drive.slice(slice(buffer, max(starts, default=buffer)))
-    G, y = model.transition_terms(rows) if len(rows) else (None, None)
+    with model.adaptation_autocast():
+        products = model.inner_products(first)
+        G, y = model.transition_terms(rows) if len(rows) else (None, None)
     out = []
     for config in configs:
         adapter, path, seen = RLSAdapter(model, config, products=products), [], buffer

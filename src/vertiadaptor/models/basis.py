@@ -23,15 +23,20 @@ def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, relu: bool) -> to
     ReLU if ``relu`` -> ``(num, B, out)``.
 
     With gradients: ``baddbmm`` and an out-of-place ReLU (what autograd needs). Without (planning,
-    evaluation): the product, then the bias added and the ReLU applied in place on it, which skips
-    ``baddbmm``'s copy of the broadcast bias into its output and the ReLU's new tensor (the element-wise
-    work that dominates once the products run on bf16 matrix units; docs/planning.md). Both compute the
-    same sums; they may differ in rounding only (the product is summed before or after the bias)."""
+    evaluation, adaptation) the bias is added where it is cheapest, then the ReLU applied in place: in full
+    precision after the product, in place on it (skipping ``baddbmm``'s copy of the broadcast bias into its
+    output); under a lower-precision autocast (bf16) inside ``baddbmm``, whose one bias copy costs a quarter of
+    a broadcast in-place add in bf16 (``benchmarks/adaptation.py``, docs/models.md), so every activation stays
+    in bf16 from layer to layer. All compute the same sums; they may differ in rounding only (the product is
+    summed before or after the bias)."""
     if torch.is_grad_enabled():
         h = torch.matmul(x, w) + b if x.dim() == 2 else torch.baddbmm(b, x, w)  # (B, in) @ (num, in, out)
         return torch.relu(h) if relu else h
-    h = torch.matmul(x, w) if x.dim() == 2 else torch.bmm(x, w)
-    h.add_(b)
+    if x.dim() == 3 and torch.is_autocast_enabled(x.device.type):
+        h = torch.baddbmm(b, x, w)
+    else:
+        h = torch.matmul(x, w) if x.dim() == 2 else torch.bmm(x, w)
+        h.add_(b)
     return h.relu_() if relu else h
 
 
@@ -70,7 +75,9 @@ class StackedMLP(nn.Module):
         the first layer that does not change between RK4 stages only once.
         """
         w = self.weights[0][:, start:, :]
-        return torch.matmul(x, w) + self.biases[0]
+        if torch.is_grad_enabled():
+            return torch.matmul(x, w) + self.biases[0]
+        return torch.matmul(x, w).add_(self.biases[0])  # in the product's dtype: bf16 under a bf16 autocast
 
     def forward(self, x: torch.Tensor, first_pre: torch.Tensor | None = None) -> torch.Tensor:
         """x: ``(num, B, in)`` or ``(B, in)``.

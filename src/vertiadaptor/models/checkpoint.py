@@ -35,7 +35,7 @@ from .. import validate
 from ..checkpoints import MODEL_META, MODEL_WEIGHTS, check_weights, tensors_digest
 from ..errors import InputError
 from ..files import read_json, read_tensors, resolve_recorded, write_json, write_tensors
-from .adaptation.settings import FLAT_NAMES, from_flat_names
+from .adaptation.settings import FLAT_NAMES, from_flat_names, with_added_fields
 from .config import TrainConfig
 from .normalization import NormalizerStats
 from .registry import get_method, method_of
@@ -103,13 +103,19 @@ def _upgrade_v1(run_dir: Path, meta: dict, state: dict[str, torch.Tensor]) -> tu
 def nested_adaptation(model: dict, path: Path | None = None) -> dict:
     """A model config as model.json holds it (``model``), with adaptation settings saved flat (versions 1 and 2:
     ``adapt_ridge``, ``adapt_lr``, ...; ``adaptation_config.FLAT_NAMES``) moved into its ``adaptation`` field
-    under their names now; a config without flat ones as it is. InputError naming ``path`` for both forms."""
+    under their names now, and VA settings added since at the value the run adapted with
+    (``settings.with_added_fields``: a run recorded before ``adaptation.precision`` adapted in fp32); a config
+    with none of these as it is. InputError naming ``path`` for both forms."""
     flat = {k: v for k, v in model.items() if k in FLAT_NAMES}
-    if not flat:
-        return model
-    if "adaptation" in model:
+    if flat and "adaptation" in model:
         raise InputError(f"model has both adaptation and the flat {', '.join(sorted(flat))}", path)
-    return {**{k: v for k, v in model.items() if k not in flat}, "adaptation": from_flat_names(flat)}
+    recorded = from_flat_names(flat) if flat else model.get("adaptation")
+    if not isinstance(recorded, dict):
+        return model
+    adaptation = with_added_fields(recorded)
+    if not flat and adaptation is recorded:
+        return model
+    return {**{k: v for k, v in model.items() if k not in flat}, "adaptation": adaptation}
 
 
 def run_folder(run_dir: str | Path) -> Path:

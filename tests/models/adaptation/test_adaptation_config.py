@@ -22,12 +22,16 @@ def test_a_flat_va_config_reads_into_the_nested_one():
     nested = nested_adaptation(FLAT_VA)
     assert nested == {"k": 4, "hidden": 16, "embed_hidden": 16, "ridge": 0.002,
                       "adaptation": {"ridge": 0.5, "centre": "prior", "rule": "cv", "rollout_steps": 2,
-                                     "rollout_horizon": 5}}
+                                     "rollout_horizon": 5, "precision": "fp32"}}
     assert VAConfig(**{**nested, "adaptation": VAAdaptation(**nested["adaptation"])}) == VAConfig(
         k=4, hidden=16, embed_hidden=16, ridge=0.002,
         adaptation=VAAdaptation(ridge=0.5, centre="prior", rule="cv", rollout_steps=2, rollout_horizon=5))
     assert nested_adaptation({**FLAT_VA, "adapt_towards_prior": False})["adaptation"]["centre"] == "zero"
     assert nested_adaptation(nested) is nested  # the new form as it is
+    before_precision = {**nested, "adaptation": {k: v for k, v in nested["adaptation"].items() if k != "precision"}}
+    assert nested_adaptation(before_precision) == nested  # recorded before the field: it adapted in fp32
+    fine_tuning = {"hidden": 8, "adaptation": {"lr": 0.1, "steps": 3}}
+    assert nested_adaptation(fine_tuning) is fine_tuning  # a baseline's settings gain nothing
     with pytest.raises(InputError, match="both adaptation and the flat adapt_ridge"):
         nested_adaptation({**nested, "adapt_ridge": 1.0})
 
@@ -68,4 +72,4 @@ def test_the_shipped_prior_reads_into_the_paper_adaptation():
     assert run.model.config.adaptation == VAAdaptation()
     assert run.model.config.adaptation_ridge == run.model.config.ridge == 1e-3
     assert api.adaptation_settings(run) == {"adaptation_ridge": 1e-3, "centre": "zero", "rule": "fixed",
-                                            "rollout_steps": 0, "rollout_horizon": 8}
+                                            "rollout_steps": 0, "rollout_horizon": 8, "precision": "fp32"}

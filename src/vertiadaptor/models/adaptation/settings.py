@@ -25,6 +25,7 @@ import dataclasses
 import math
 from typing import Any, Literal, Mapping
 
+from ...devices import Precision
 from ...errors import ConfigError
 
 
@@ -69,8 +70,14 @@ class VAAdaptation:
     (``rollout_fit.py``; 0: the paper's one-step solve only)"""
     rollout_horizon: int = 8
     """steps of the buffer's rollout windows those iterations fit (the evaluation's default horizon)"""
+    precision: Precision = "fp32"
+    """the precision of the bases' matrix products over the buffer (``devices.py``; auto: bf16 where the device
+    multiplies it in hardware): the regressors come out in float32 from bf16 products, the Gram sums, the solves
+    and the rollout fit's algebra stay float64; RLS's updates too. fp32 (the default) is the same computation on
+    every CPU kind; the predictor that comes out evaluates in its own precision either way"""
 
     def __post_init__(self) -> None:
+        _choice(self.precision, "precision", ("auto", "fp32", "bf16"))
         if self.ridge is not None:
             _number(self.ridge, "ridge", 0.0)
         _choice(self.centre, "centre", ("zero", "prior"))
@@ -136,6 +143,19 @@ FLAT_NAMES = {"adapt_ridge": "ridge", "adapt_towards_prior": "centre", "adapt_ri
               "adapt_holdout": "holdout", "adapt_holdout_horizon": "holdout_horizon", "adapt_patience": "patience",
               "adapt_pull": "pull", "adapt_freeze_conditioning": "freeze_conditioning", "adapt_solver": "solver"}
 """the name of each adaptation setting as saved flat in a model config before it was one field -> its name now"""
+
+
+ADDED_VA_FIELDS = {"precision": "fp32"}
+"""each :class:`VAAdaptation` setting added after runs were recorded without it -> what those runs adapted with"""
+
+
+def with_added_fields(values: Mapping[str, Any]) -> Mapping[str, Any]:
+    """VA adaptation settings as a run recorded them (names now), with every :data:`ADDED_VA_FIELDS` setting the
+    record lacks at its value from before it existed; ``values`` itself when nothing is added (a baseline's
+    settings, or a record that has them all)."""
+    names = {f.name for f in dataclasses.fields(VAAdaptation)}
+    missing = {k: v for k, v in ADDED_VA_FIELDS.items() if k not in values}
+    return {**values, **missing} if missing and set(values) <= names else values
 
 
 def from_flat_names(values: Mapping[str, Any]) -> dict[str, Any]:

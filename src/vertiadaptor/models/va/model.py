@@ -263,11 +263,18 @@ class VA(ReadsConditioning, nn.Module):
         if self.fixed_alpha is not None:
             return AdaptedVA(self, self.coefficients(examples, batch_size))  # trained, not fitted: finite
         settings = self.config.adaptation
-        if examples.pose.dim() > 2 and (settings.rule != "fixed" or settings.rollout_steps):
-            parts = [self._adapt_one(examples.problem(p), batch_size) for p in range(examples.pose.shape[0])]
-            return AdaptedVA(self, torch.stack([a for a, _ in parts]), info={"problems": [i for _, i in parts]})
-        alpha, info = self._adapt_one(examples, batch_size)
+        with self.adaptation_autocast():
+            if examples.pose.dim() > 2 and (settings.rule != "fixed" or settings.rollout_steps):
+                parts = [self._adapt_one(examples.problem(p), batch_size) for p in range(examples.pose.shape[0])]
+                return AdaptedVA(self, torch.stack([a for a, _ in parts]), info={"problems": [i for _, i in parts]})
+            alpha, info = self._adapt_one(examples, batch_size)
         return AdaptedVA(self, alpha, info=info)
+
+    def adaptation_autocast(self) -> torch.autocast:
+        """The autocast the bases run under while adapting: ``adaptation.precision`` resolved on the model's device
+        (float64 sums and solves are never lowered by it)."""
+        device = self.delta_scale.device
+        return precision_autocast(resolve_precision(self.config.adaptation.precision, device), device)
 
     @torch.no_grad()
     def adapt_windows(self, drive: Transitions, windows: list[tuple[int, int]]) -> list["AdaptedVA"]:
@@ -283,7 +290,8 @@ class VA(ReadsConditioning, nn.Module):
         first, last = min(lo for lo, _ in windows), max(hi for _, hi in windows)
         span = drive.slice(slice(first, last))
         span.check_finite()
-        G, y = self.transition_terms(span.to(self.delta_scale.device))
+        with self.adaptation_autocast():
+            G, y = self.transition_terms(span.to(self.delta_scale.device))
         check_finite("basis outputs on the examples", G)
         bounds = torch.tensor(windows, dtype=torch.long) - first
         alpha = windowed_solutions(G, y, bounds, self.config.adaptation_ridge, self.adaptation_centre())

@@ -309,7 +309,7 @@ class RLSAdapter:
         else:
             if products is None:  # else the examples' inner products, computed already (``model.inner_products``)
                 examples.check_finite()
-                with torch.no_grad():
+                with torch.no_grad(), model.adaptation_autocast():
                     products = model.inner_products(examples.to(model.delta_scale.device))
             check_finite("basis inner products of the examples", products.gram)
             self.rls = RecursiveLeastSquares.from_inner_products(products, ridge, config, dtype,
@@ -338,7 +338,9 @@ class RLSAdapter:
         valid = torch.stack([torch.isfinite(t).reshape(*batch, -1).all(-1) for t in fields]).all(0)  # (P...,)
         fields = [torch.where(valid.reshape(*batch, *[1] * (t.dim() - len(batch))), t, torch.zeros_like(t))
                   for t in fields]
-        return self.absorb(*self.model.least_squares_terms(*fields), valid)
+        with self.model.adaptation_autocast():
+            terms = self.model.least_squares_terms(*fields)
+        return self.absorb(*terms, valid)
 
     def absorb(self, G: torch.Tensor, y: torch.Tensor, valid: torch.Tensor | None = None) -> bool:
         """Update alpha with one transition per problem given as its least-squares terms (``G`` ``(P..., k, 6)``,
