@@ -11,7 +11,7 @@ import torch
 
 from vertiadaptor import cli
 from vertiadaptor.errors import ConfigError
-from vertiadaptor.evaluate import EvalProtocol, load_eval_worlds
+from vertiadaptor.evaluate import EvalProtocol, EvaluateConfig, load_eval_worlds
 from vertiadaptor.models import api
 from vertiadaptor.models.metrics import accuracy
 
@@ -176,3 +176,27 @@ def test_predicted_terrain_with_the_runs_swaes(tiny_runs, tmp_path, capsys):
         a, b = res["logged"]["mse"][label]["all"]["mean"], res["predicted"]["mse"][label]["all"]["mean"]
         assert np.isfinite(b) and a != b, label
     assert res["logged"]["mse"]["bicycle"] == res["predicted"]["mse"]["bicycle"]
+
+
+def test_adaptation_precision_runs_the_va_adaptations_in_bf16_and_nothing_else(tiny_runs, tmp_path, capsys):
+    """--adaptation-precision bf16: VA's adaptations in bf16 (other digits, within bf16's rounding of fp32's
+    scores); the baselines, which fine-tune in fp32, and the bicycle score exactly as in fp32 (the same
+    computation); the choice is recorded and a resume with the other one is refused."""
+    res = {}
+    for precision in ("fp32", "bf16"):
+        out = tmp_path / f"eval-{precision}"
+        assert cli.main(["evaluate", "--runs", str(tiny_runs / "va"), str(tiny_runs / "node"), "--data",
+                         str(tiny_runs / "data.zarr"), "--out", str(out), "--examples", "12", "--horizon", "4",
+                         "--max-horizon", "8", "--query-stride", "2", "--no-tuned", "--adaptation-precision",
+                         precision, "--json"]) == 0
+        res[precision] = json.loads((out / "results.json").read_text())
+    capsys.readouterr()
+    mse = {p: {label: r["mse"][label]["all"]["mean"] for label in ("va", "node", "bicycle")} for p, r in res.items()}
+    assert mse["bf16"]["va"] != mse["fp32"]["va"] and mse["bf16"]["va"] == pytest.approx(mse["fp32"]["va"], rel=0.02)
+    assert mse["bf16"]["node"] == mse["fp32"]["node"] and mse["bf16"]["bicycle"] == mse["fp32"]["bicycle"]
+    assert cli.main(["evaluate", "--runs", str(tiny_runs / "va"), "--data", str(tiny_runs / "data.zarr"), "--out",
+                     str(tmp_path / "eval-bf16"), "--examples", "12", "--horizon", "4", "--max-horizon", "8",
+                     "--query-stride", "2", "--no-tuned", "--adaptation-precision", "fp32"]) == 2
+    assert "adaptation_precision" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="adaptation_precision"):
+        EvaluateConfig(adaptation_precision="fp16")

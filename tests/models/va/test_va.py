@@ -1,8 +1,11 @@
+import dataclasses
+
 import torch
 
 from vertiadaptor.dataset import RAW_EMBED_DIM, TrajectoryBatch, Transitions
+from vertiadaptor.devices import resolve_precision
 from vertiadaptor.frames import world_to_body_delta, wrap_angle
-from vertiadaptor.models import VA, DeltaPredictor, OnlineAdapter, Predictor, VAConfig
+from vertiadaptor.models import VA, DeltaPredictor, OnlineAdapter, Predictor, RLSAdapter, RLSConfig, VAConfig
 
 
 class _TrueDeltas(DeltaPredictor):
@@ -120,3 +123,51 @@ def test_prior_is_the_least_squares_fit_on_pooled_training_transitions(small_mod
     want = np.linalg.solve(A, np.einsum("mid,md->i", G, y) / M)
     np.testing.assert_allclose(alpha.double().numpy(), want, rtol=1e-4, atol=1e-6)
     assert torch.equal(small_model.prior().alpha, alpha)
+
+
+def test_adapting_in_bf16_reaches_the_fp32_optimum_within_bf16_rounding(small_model, batch):
+    """``adaptation.precision = "bf16"``: the bases' products over the buffer in bf16, the sums and the solve in
+    float64. Its coefficients, scored by the fp32 least-squares objective they are meant to minimise, lose at
+    most 1 % to the fp32 solve (that objective's exact optimum); it really ran in bf16 (other digits), fp32 is the
+    default, auto is whichever of the two the CPU resolves it to (the same computation, so bit for bit), and the
+    adapted predictor evaluates in fp32 unless told otherwise."""
+    ex = batch.transitions()
+    flat = Transitions(*(t.reshape(-1, t.shape[-1]) for t in (ex.pose, ex.control, ex.embedding, ex.next_pose)))
+    in_precision = {p: small_model.with_adaptation(dataclasses.replace(small_model.config.adaptation, precision=p))
+                    for p in ("fp32", "bf16", "auto")}
+    alpha = {p: m.adapt(flat).alpha for p, m in in_precision.items()}
+    ridge = small_model.config.adaptation_ridge
+    with torch.no_grad():
+        G, y = small_model.transition_terms(flat)  # fp32: the objective scored
+
+    def objective(a):
+        residual = torch.einsum("mkd,k->md", G.double(), a.double()) - y.double()
+        return float(residual.square().sum(-1).mean() + ridge * a.double().square().sum())
+
+    assert small_model.config.adaptation.precision == "fp32"
+    assert torch.equal(alpha["fp32"], small_model.adapt(flat).alpha)
+    assert not torch.equal(alpha["bf16"], alpha["fp32"])
+    assert objective(alpha["fp32"]) <= objective(alpha["bf16"]) <= 1.01 * objective(alpha["fp32"])
+    assert torch.equal(alpha["auto"], alpha[resolve_precision("auto", torch.device("cpu"))])
+    assert in_precision["bf16"].adapt(flat).precision is None and alpha["bf16"].dtype == torch.float32
+
+
+def test_rls_observes_in_the_adaptation_precision(small_model, batch, monkeypatch):
+    """RLS in ``adaptation.precision`` too: started from a buffer it is the batch adaptation in that precision,
+    and each observed transition's regressors are the bases' bf16 ones (the same computation as under a bf16
+    autocast), not fp32's."""
+    ex = batch.transitions()
+    flat = Transitions(*(t.reshape(-1, t.shape[-1]) for t in (ex.pose, ex.control, ex.embedding, ex.next_pose)))
+    bf16 = small_model.with_adaptation(dataclasses.replace(small_model.config.adaptation, precision="bf16"))
+    online = RLSAdapter(bf16, RLSConfig(), examples=flat.slice(slice(0, 40)))
+    start = bf16.adapt(flat.slice(slice(0, 40))).alpha
+    torch.testing.assert_close(online.predictor.alpha.float(), start, atol=1e-5, rtol=1e-5)
+    seen = []
+    monkeypatch.setattr(online, "absorb", lambda G, y, valid=None: seen.append(G) or True)
+    one = [t[40] for t in (flat.pose, flat.control, flat.embedding, flat.next_pose)]
+    online.observe(*one)
+    with torch.no_grad():
+        fp32, _ = small_model.least_squares_terms(*one)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            expected, _ = small_model.least_squares_terms(*one)
+    assert torch.equal(seen[0], expected) and not torch.equal(seen[0], fp32)
