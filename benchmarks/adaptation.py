@@ -1,5 +1,5 @@
 """Adaptation time of VA on 281 transitions, its FLOP rate against the matmul peak, and one evaluation of
-the integrated bases.
+the integrated bases, in fp32 and (where the CPU multiplies it in hardware) bf16.
 
 Per VA configuration (``demo``: k = 12, h = 221, the demo's training preset; ``paper``: k = 24, h = 313):
 va_adapt_s: ``VA.adapt(examples)`` (finite checks, chunked Gram accumulation in balanced chunks of at most
@@ -23,8 +23,13 @@ RK4 stages x k networks x 2 sum(in x out)); ``achieved_gflops = basis_gflop / va
 ``peak_fraction`` against the fp32 matmul peak over the adaptation's own shapes (every layer at the
 chunks' rows, ``matmul_peak.py``), timed before and after, the best of both, raised to the achieved rate
 where that was faster (``peak_raised``), so no fraction exceeds 1; the same in process CPU time
-(``*_cpu_time``: with more than one thread it sums the threads). The adaptation runs in fp32 only: bf16
-is reported as skipped. ``--quick``: 5 repeats. Last stdout line: one JSON object.
+(``*_cpu_time``: with more than one thread it sums the threads).
+
+``bf16`` (per model; skipped with the reason in ``bf16_skipped`` where the CPU only emulates bf16, unless
+``--force-bf16``): the same adaptation with ``adaptation.precision = "bf16"`` (the bases' products in bf16, the
+sums and solve float64), its forward, its Gauss-Newton steps, their rates against the bf16 peak at the same
+shapes and ``speedup`` over fp32 (ratio of this run's medians); ``meets_target``: the demo VA's adaptation
+within ``BF16_TARGET_S``. ``--quick``: 5 repeats. Last stdout line: one JSON object.
 """
 
 from __future__ import annotations
@@ -35,11 +40,13 @@ import json
 import os
 import statistics
 
+import sys
+
 import torch
 from matmul_peak import MODELS, basis_flops_per_sample, best_of, bounded_peak, layer_shapes, matmul_peak, times_s
 
 from vertiadaptor.dataset import SyntheticFamily
-from vertiadaptor.devices import describe_machine
+from vertiadaptor.devices import describe_machine, emulated_bf16_reason
 from vertiadaptor.models import VA
 from vertiadaptor.models.adaptation.rollout_fit import (INITIAL_DAMPING, RolloutWindows, damped_step, first_increments,
                                                         linearise)
@@ -51,6 +58,9 @@ TARGET_RATIO = 1.3
 """va_adapt_s at most this times basis_forward_s"""
 GAUSS_NEWTON_TARGET_S = 0.05
 """seconds of one Levenberg-Marquardt iteration of the rollout fit at most this"""
+BF16_TARGET_S = 0.010
+"""seconds of one demo-VA adaptation in bf16 on 2 cores of a CPU with AMX or Zen 5's AVX512-BF16 at most this
+(0.025 on Zen 4, whose bf16 units are half as wide)"""
 VARIANTS = {"cv": {"rule": "cv"}, "rollout": {"rollout_steps": ROLLOUT_STEPS}}
 """the adaptation options beside the paper's solve, timed the same way (``*_adapt_s``, ``*_to_adapt_ratio``)"""
 
@@ -67,17 +77,54 @@ def adaptation_rows(samples: int, chunk_cap: int) -> set[int]:
 
 def gauss_newton_step(model: VA, buffer):
     """One Levenberg-Marquardt iteration on ``buffer``'s rollout windows from the least-squares coefficients
-    (a closure), and the windows."""
+    (a closure, the bases in the model's ``adaptation.precision`` as ``VA.adapt`` runs them), and the windows."""
     windows = RolloutWindows.of(buffer, model.config.adaptation.rollout_horizon, model.config.reads_history)
-    with torch.no_grad():
+    with torch.no_grad(), model.adaptation_autocast():
         alpha = model.adapt(buffer).alpha
         first = first_increments(model.pose_increments, windows)
         current = linearise(model.pose_increments, alpha, windows, first)
 
     def step():
-        with torch.no_grad():
+        with torch.no_grad(), model.adaptation_autocast():
             return linearise(model.pose_increments, alpha + damped_step(current, INITIAL_DAMPING), windows, first)
     return step, windows
+
+
+def timed(fns: dict, repeats: int, device: torch.device) -> dict[str, list[float]]:
+    """Wall seconds of each of ``fns`` (name -> closure), ``repeats`` interleaved rounds after 3 warm-up ones."""
+    for _ in range(3):
+        for fn in fns.values():
+            fn()
+    out = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            out[name].append(times_s(fn, 1, device, warmup=lambda: None)[0][0])
+    return out
+
+
+def precision_row(model: VA, config, ex, steps: dict, shapes, samples: int, repeats: int, device) -> dict:
+    """The bf16 adaptation of ``model``: its times, rates against the bf16 peak at ``shapes`` and Gauss-Newton
+    steps (``steps``: buffer -> (step, windows) of the bf16 view)."""
+    def forward():
+        with torch.no_grad(), model.adaptation_autocast():
+            return model.basis_increments(ex.pose, ex.control, ex.embedding)
+
+    t = timed({"adapt": lambda: model.adapt(ex).alpha, "forward": forward,
+               **{buffer: step for buffer, (step, _) in steps.items()}}, repeats, device)
+    ad, fwd = statistics.median(t["adapt"]), statistics.median(t["forward"])
+    gflop = basis_flops_per_sample(config) * samples / 1e9
+    peak, raised = bounded_peak(matmul_peak(shapes, torch.bfloat16, device, 10), [gflop / ad])
+    row = {"va_adapt_s": ad, "va_adapt_min_s": min(t["adapt"]), "basis_forward_s": fwd, "achieved_gflops": gflop / ad,
+           "peak_gflops_bf16": peak, "peak_raised": raised, "peak_fraction": gflop / ad / peak, "gauss_newton": {}}
+    for buffer, (_, windows) in steps.items():
+        W, T = windows.control.shape[:2]
+        step_s, step_gflop = statistics.median(t[buffer]), basis_flops_per_sample(config) * W * (T - 1) / 1e9
+        step_peak, _ = bounded_peak(matmul_peak(layer_shapes([config], {W}), torch.bfloat16, device, 10),
+                                    [step_gflop / step_s])
+        row["gauss_newton"][buffer] = {"windows": W, "step_s": step_s, "gflops": step_gflop / step_s,
+                                       "peak_gflops_bf16": step_peak, "peak_fraction": step_gflop / step_s / step_peak,
+                                       "meets_target": step_s <= GAUSS_NEWTON_TARGET_S}
+    return row
 
 
 def main() -> dict:
@@ -87,6 +134,7 @@ def main() -> dict:
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--quick", action="store_true", help="5 repeats")
     ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--force-bf16", action="store_true", help="measure bf16 even where it is emulated")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     repeats = 5 if args.quick else args.repeats
@@ -101,6 +149,9 @@ def main() -> dict:
     drive = type(drive)(drive.pose[0], drive.control[0], drive.embedding[0], drive.next_pose[0])
     buffers = {"trajectories": ex, "drive": drive}
     device = torch.device("cpu")
+    bf16_skipped = None if args.force_bf16 else emulated_bf16_reason(device)
+    if bf16_skipped:
+        print(f"skipping bf16: {bf16_skipped} (--force-bf16 measures it anyway)", file=sys.stderr)
     configs = {name: MODELS[name] for name in args.models.split(",")}
     shapes = {name: layer_shapes([c], adaptation_rows(args.samples, c.example_batch_size))
               for name, c in configs.items()}
@@ -150,6 +201,13 @@ def main() -> dict:
                 "windows": W, "horizon": T, "step_s": step_s, "step_min_s": min(t_gn[buffer]), "gflop": step_gflop,
                 "gflops": step_gflop / step_s, "peak_gflops_fp32": peak, "peak_fraction": step_gflop / step_s / peak,
                 "meets_target": step_s <= GAUSS_NEWTON_TARGET_S}
+        if not bf16_skipped:
+            low = model.with_adaptation(dataclasses.replace(model.config.adaptation, precision="bf16"))
+            row = precision_row(low, config, ex, {buffer: gauss_newton_step(low, data) for buffer, data in
+                                                  buffers.items()}, shapes[name], args.samples, repeats, device)
+            row["speedup"] = ad / row["va_adapt_s"]
+            row["meets_target"] = row["va_adapt_s"] <= BF16_TARGET_S if name == "demo" else None
+            rows[name]["bf16"] = row
     for name, row in rows.items():
         peak = best_of(before[name], matmul_peak(shapes[name], torch.float32, device, 10))
         row["peak_gflops_fp32"], row["peak_raised"] = bounded_peak(peak, [row["achieved_gflops"]])
@@ -160,8 +218,9 @@ def main() -> dict:
         row["peak_by_shape"], row["peak_passes"] = peak["by_shape"], peak["passes"]
     return {"benchmark": "adaptation", "machine": describe_machine(device), "load_average": os.getloadavg(),
             "samples": args.samples, "threads": torch.get_num_threads(), "repeats": repeats,
-            "precision": "fp32", "bf16_skipped": "VA.adapt runs in fp32", "target_ratio": TARGET_RATIO,
-            "gauss_newton_target_s": GAUSS_NEWTON_TARGET_S,
+            "precisions": ["fp32"] + ([] if bf16_skipped else ["bf16"]), "bf16_skipped": bf16_skipped,
+            "target_ratio": TARGET_RATIO, "gauss_newton_target_s": GAUSS_NEWTON_TARGET_S,
+            "bf16_target_s": BF16_TARGET_S,
             "flops_counted": "bases only: 4 RK4 stages x k networks x 2 sum(in*out), first layer at its full "
                              "inputs, x samples", "models": rows}
 
@@ -179,4 +238,10 @@ if __name__ == "__main__":
                   f"{1e3 * g['step_s']:.1f} ms (target {1e3 * GAUSS_NEWTON_TARGET_S:.0f}), {g['gflop']:.2f} GFLOP, "
                   f"{g['gflops']:.1f} GFLOP/s = {g['peak_fraction']:.2f} of the peak at its shapes "
                   f"{g['peak_gflops_fp32']:.1f}")
+        if "bf16" in r:
+            low = r["bf16"]
+            print(f"  bf16: adapt {1e3 * low['va_adapt_s']:.1f} ms ({low['speedup']:.1f}x fp32), "
+                  f"{low['achieved_gflops']:.1f} GFLOP/s = {low['peak_fraction']:.2f} of the bf16 peak "
+                  f"{low['peak_gflops_bf16']:.1f}; Gauss-Newton step " + ", ".join(
+                      f"{buffer} {1e3 * g['step_s']:.1f} ms" for buffer, g in low["gauss_newton"].items()))
     print(json.dumps(result))
