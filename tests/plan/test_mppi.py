@@ -12,7 +12,7 @@ from scipy.signal import lfilter
 from vertiadaptor.embed.field import EmbeddingField
 from vertiadaptor.errors import ConfigError, DivergedError
 from vertiadaptor.frames import world_to_body_delta
-from vertiadaptor.models import VA, DeltaPredictor, KinematicBicycle, VAConfig
+from vertiadaptor.models import VA, AdaptedBicycle, DeltaPredictor, KinematicBicycle, VAConfig
 from vertiadaptor.plan import MPPI, CostConfig, MPPIConfig, smooth_noise, trajectory_cost
 
 BOUNDS = (-10.0, 20.0, -10.0, 10.0)
@@ -187,6 +187,8 @@ def test_terrain_codes_are_looked_up_at_the_predicted_poses():
     planner = MPPI(recorder, terrain, BOUNDS, MPPIConfig(samples=32, horizon=6))
     x0 = torch.tensor([1.0, 2.0, 0.0, 0.0, 0.0, 0.5])
     planner.act(x0, torch.tensor([5.0, 5.0]))
+    assert len(recorder.calls) == 6  # the candidates only: the plan's own path waits until it is read
+    planner.rollouts  # noqa: B018 -- reading it rolls the plan out
     sampled, nominal = recorder.calls[:6], recorder.calls[6:]
     assert len(nominal) == 6 and all(call["state"].shape == (32, 6) for call in sampled)
     for t, call in enumerate(sampled):
@@ -228,8 +230,9 @@ def test_the_planner_rolls_out_through_the_apis_rollout(monkeypatch):
     planner = MPPI(bicycle, terrain, BOUNDS, MPPIConfig(samples=16, horizon=5))
     x0 = torch.tensor([1.0, 2.0, 0.0, 0.0, 0.0, 0.5])
     planner.act(x0, torch.tensor([5.0, 5.0]))
-    assert calls == [(16, 6), (1, 6)]  # the candidates, then the plan's reported path
+    assert calls == [(16, 6)]  # the candidates; the plan's reported path is rolled out when it is read
     torch.testing.assert_close(planner.rollouts, api.rollout(bicycle, x0, planner.plan[None], terrain)[0])
+    assert calls == [(16, 6), (1, 6)]
 
 
 @pytest.mark.parametrize("with_terrain", [False, True])
@@ -413,3 +416,18 @@ def test_on_cuda_a_planning_step_matches_the_cpu():
         planned[device] = (planner.plan.cpu(), planner.rollouts.cpu())
     for cpu, gpu in zip(planned["cpu"], planned["cuda"]):
         torch.testing.assert_close(gpu, cpu, atol=1e-4, rtol=1e-4)
+
+
+def test_the_plans_path_is_the_one_of_the_step_that_planned_it():
+    """``rollouts`` and ``last_cost`` read after the predictor changed (RLS hands a new one every step) are still
+    those of the step's own predictor, start, goal and previous control: equal to reading them at once."""
+    x0, goal = torch.tensor([1.0, 2.0, 0.0, 0.0, 0.0, 0.5]), torch.tensor([5.0, 5.0])
+    eager, lazy = (MPPI(KinematicBicycle().prior(), None, BOUNDS, MPPIConfig(samples=16, horizon=5)) for _ in "ab")
+    for planner in (eager, lazy):
+        planner.act(x0, goal)
+    expected = eager.rollouts.clone(), eager.last_cost
+    prior = KinematicBicycle().prior()
+    lazy.set_predictor(AdaptedBicycle(prior.model, 2.0 * prior.speed_gain, prior.steer_gain, prior.tau_s))
+    assert torch.equal(lazy.rollouts, expected[0]) and lazy.last_cost == expected[1]
+    lazy.act(x0, goal, elapsed_steps=1)  # the next step plans with the new predictor
+    assert not torch.allclose(lazy.rollouts, expected[0])

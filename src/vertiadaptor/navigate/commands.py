@@ -55,7 +55,7 @@ class NavigateCommand(LongOptions):
     """trials (routes) per world"""
     adapt: tuple[AdaptMode, ...] = (AdaptMode("once"),)
     """adaptation modes, each run once per mode: once (VA*, MAML*), every:5s (VA-dagger), none (the prior);
-    rls (VA-double-dagger: recursive least squares after every step, VA and va-vel runs only)"""
+    rls (VA-double-dagger: recursive least squares after every step; adaptive va, va-vel, va-hist runs)"""
     reference: bool = True
     """also drive the calibrated kinematic bicycle (no learning, fitted on the exploration drive)"""
     privileged: bool = False

@@ -6,7 +6,7 @@ Adaptation modes (``--adapt``):
 * ``every:Ns`` (VA-dagger for N = 5): adapted once like ``once``, then re-adapted every N simulated
   seconds from its own driving of the last N seconds (``models.OnlineAdapter``, window = period);
 * ``none``: the model's unadapted prior;
-* ``rls`` (VA-double-dagger; VA and va-vel runs only): adapted once like ``once`` (the VA* solve,
+* ``rls`` (VA-double-dagger; adaptive va, va-vel and va-hist runs): adapted once like ``once`` (the VA* solve,
   ``models.RLSAdapter`` on the exploration drive), then updated by recursive least squares after every
   simulated step from the transition just driven (``models.RLSConfig``: forgetting, change detection).
 

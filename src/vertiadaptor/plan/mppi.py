@@ -106,7 +106,10 @@ def smooth_noise(noise: torch.Tensor, smoothing: float) -> torch.Tensor:
 class MPPI:
     """The planner (module docstring). ``act(pose, goal)`` returns the control to apply now and leaves
     ``plan`` ``(H, 2)`` (the optimised nominal sequence), ``last_cost`` (its cost, a float) and
-    ``rollouts`` ``(H+1, 6)`` (its predicted poses) for inspection.
+    ``rollouts`` ``(H+1, 6)`` (its predicted poses) for inspection; those two are computed on first access
+    after the step (with the predictor and the state of that step), so a control loop that never reads them
+    does not pay the plan's own rollout (at K = 64 a 1-row rollout of H steps costs about a fifth of the K
+    samples' one: its matmuls stream every weight for one row).
 
     predictor: any ``models.predictor.Predictor``; terrain: poses ``(..., 6)`` -> codes ``(..., E)``, or
     None for models that ignore the terrain (zeros of width ``RAW_EMBED_DIM`` are passed); bounds:
@@ -132,8 +135,33 @@ class MPPI:
         self._generator.manual_seed(self.config.seed)
         self._previous_control: torch.Tensor | None = None
         self.plan = torch.zeros(self.config.horizon, 2, device=self.device).clamp(self._min, self._max)
-        self.rollouts: torch.Tensor | None = None
-        self.last_cost = math.nan
+        self._planned: tuple | None = None
+        self._rollouts: torch.Tensor | None = None
+        self._last_cost = math.nan
+
+    @property
+    def rollouts(self) -> torch.Tensor | None:
+        """The last plan's predicted poses ``(H+1, 6)`` (None before the first step)."""
+        self._roll_out_plan()
+        return self._rollouts
+
+    @property
+    def last_cost(self) -> float:
+        """The last plan's cost (nan before the first step)."""
+        self._roll_out_plan()
+        return self._last_cost
+
+    def _roll_out_plan(self) -> None:
+        """Roll the last step's plan out and cost it, once, as that step would have (its predictor, start, goal
+        and previous control)."""
+        if self._planned is None:
+            return
+        predictor, x0, plan, before, commands, target, previous = self._planned
+        self._planned = None
+        with torch.no_grad():
+            path = self._rollout(x0[None], plan[None], before, commands, predictor)
+            cost = trajectory_cost(path, plan[None], target, self.bounds, self.config.costs, previous)[0]
+        self._rollouts, self._last_cost = path[0], float(cost)
 
     def set_predictor(self, predictor: Predictor) -> None:
         """Plan with ``predictor`` from now on (e.g. re-adapted); the warm start is kept."""
@@ -189,9 +217,8 @@ class MPPI:
                 raise DivergedError("every MPPI candidate has a non-finite cost (the predictor diverged)")
             weights = torch.exp(-(cost - best) / c.temperature)
             plan = torch.einsum("k,khc->hc", weights / weights.sum(), controls)
-            path = self._rollout(x0[None], plan[None], before, commands)
-            plan_cost = self._cost(path, plan[None], target)[0]
-        self.plan, self.rollouts, self.last_cost = plan.clone(), path[0].clone(), float(plan_cost)
+        self.plan = plan.clone()
+        self._planned = (self.predictor, x0, self.plan, before, commands, target, self._previous_control)
         self._previous_control = self.plan[0].clone()
         return self.plan[0].cpu().clone()
 
@@ -199,16 +226,17 @@ class MPPI:
         return trajectory_cost(poses, controls, goal, self.bounds, self.config.costs, self._previous_control)
 
     def _rollout(self, x0: torch.Tensor, controls: torch.Tensor, previous_pose: torch.Tensor | None,
-                 previous_controls: torch.Tensor) -> torch.Tensor:
+                 previous_controls: torch.Tensor, predictor: Predictor | None = None) -> torch.Tensor:
         """World poses ``(B, H+1, 6)`` (float32) from ``x0`` ``(B, 6)`` under controls ``(B, H, 2)``;
         ``previous_pose`` ``(6,)`` or None: the pose one step before ``x0``; ``previous_controls`` ``(n, 2)``:
-        the commands before ``x0``."""
+        the commands before ``x0``; ``predictor``: the planner's (None) or the one a past step planned with."""
+        predictor = self.predictor if predictor is None else predictor
         before = None if previous_pose is None else previous_pose.expand_as(x0)
         history = previous_controls.expand(x0.shape[0], *previous_controls.shape)
         with precision_autocast(self.precision, self.device):
             if self.terrain is None:
                 codes = torch.zeros(*controls.shape[:-1], RAW_EMBED_DIM, device=self.device)
-                return self.predictor.rollout(x0, controls, codes, before, history).float()
+                return predictor.rollout(x0, controls, codes, before, history).float()
             # the rollout of models.api.rollout; world poses stay float32 (bf16 would round metres to ~0.25 m at
             # 60 m from the origin)
-            return lookup_rollout(self.predictor, x0, controls, self.terrain, before, history)
+            return lookup_rollout(predictor, x0, controls, self.terrain, before, history)
