@@ -30,11 +30,11 @@ def test_routes_driven_by_two_workers_give_the_trials_of_one_process(flat_world,
     serial = _navigate(tmp_path / "worlds", tmp_path / "serial", "--trials", "2")
     spread = _navigate(tmp_path / "worlds", tmp_path / "spread", "--trials", "2", "--workers", "2")
     assert "navigate: flat-b route 1: 1 trials driven" in capsys.readouterr().err
-    assert spread["trials_run"] == 0 and spread["trials_reused"] == 4  # the workers drove them, the parent read them
+    assert spread["trials_run"] == 4 and spread["trials_reused"] == 0  # driven by this command (in its workers)
     assert len(serial["trials"]) == 4
     _assert_same_trials(tmp_path / "serial", serial, tmp_path / "spread", spread)  # one torch thread there
     again = _navigate(tmp_path / "worlds", tmp_path / "spread", "--trials", "2", "--workers", "2")
-    assert again["trials_reused"] == 4 and again["table"] == spread["table"]
+    assert again["trials_run"] == 0 and again["trials_reused"] == 4 and again["table"] == spread["table"]
 
 
 def _assert_same_trials(a_out, a: dict, b_out, b: dict) -> None:
@@ -70,7 +70,7 @@ def test_executor_ray_drives_the_routes_as_tasks_of_the_ray_executor(flat_world,
     assert InProcessRay.made == [{"address": "ray://head:10001", "num_cpus": None,
                                   "initializer": parallel.single_torch_thread}]
     assert "navigate: flat route 0: 1 trials driven" in capsys.readouterr().err
-    assert spread["trials_run"] == 0 and spread["trials_reused"] == 2  # the tasks drove them, the parent read them
+    assert spread["trials_run"] == 2 and spread["trials_reused"] == 0  # the tasks of this command drove them
     _assert_same_trials(tmp_path / "serial", serial, tmp_path / "ray", spread)
 
 
@@ -94,7 +94,7 @@ def test_routes_driven_on_a_local_ray_give_the_trials_of_the_local_executor(flat
         spread = _navigate(tmp_path / "worlds", tmp_path / "ray", "--trials", "2", "--executor", "ray")
     finally:
         ray.shutdown()
-    assert spread["trials_run"] == 0 and spread["trials_reused"] == 2
+    assert spread["trials_run"] == 2 and spread["trials_reused"] == 0
     _assert_same_trials(tmp_path / "local", local, tmp_path / "ray", spread)
 
 

@@ -328,8 +328,10 @@ def run_route(world: World, k: int, methods: list[NavMethod], make_planner: Plan
 
 def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: PlannerFactory,
                   terrain: RouteTerrain, out: Path, config: BenchmarkConfig, settings: dict,
-                  progress: Progress | None = None, resume: bool = True) -> dict:
-    """Run (or read back) every trial; write and return ``OUT/navigation.json``'s content. ``settings``
+                  progress: Progress | None = None, resume: bool = True, driven_elsewhere: int = 0) -> dict:
+    """Run (or read back) every trial; write and return ``OUT/navigation.json``'s content (``trials_run``: those
+    driven here plus ``driven_elsewhere``, the ones worker processes just wrote; ``trials_reused``: the rest,
+    read back from earlier runs). ``settings``
     (JSON-able) describes what shapes every trial besides its method (rules, planner, encoder); with
     the method's own description it is stored in each trial file, and a finished trial is reused only
     under the same settings (so methods can be added to an output directory later; ``resume=False``:
@@ -341,7 +343,7 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
     if not resume:
         shutil.rmtree(out / "trials", ignore_errors=True)
     sizing = size_budgets(chosen, methods, make_planner, terrain, out, config, settings)
-    records, described, ran = [], [], 0
+    records, described, ran = [], [], driven_elsewhere
     progress.start(len(chosen) * config.trials * len(methods))
     for world in chosen:
         routes = config.routes_of(world)

@@ -184,6 +184,7 @@ def run_navigate(cmd: NavigateCommand) -> dict:
     """The benchmark; with ``--workers N`` or ``--executor ray`` the routes are tasks of that executor first
     (each worker writes its trials into OUT), then this process reads every trial back into navigation.json
     (and draws the figures)."""
+    driven_by_workers = 0
     if cmd.workers > 1 or cmd.executor == "ray":
         executor = make_executor(cmd.executor, cmd.workers, cmd.ray_address, single_torch_thread)
         if not cmd.resume:
@@ -199,9 +200,10 @@ def run_navigate(cmd: NavigateCommand) -> dict:
         for world, k, driven in executor.imap_unordered(_drive_route, [(share, w, k) for w, k in routes]):
             progress.note(f"{world} route {k}: {driven} trials driven")
             progress.advance(1)
+            driven_by_workers += driven
         progress.close()
         cmd = dataclasses.replace(cmd, resume=True)
-    return _navigate(cmd)
+    return _navigate(cmd, driven_by_workers)
 
 
 def _benchmark_inputs(cmd: NavigateCommand) -> tuple[list[World], list[NavMethod], PlannerFactory, RouteTerrain,
@@ -232,10 +234,12 @@ def _benchmark_inputs(cmd: NavigateCommand) -> tuple[list[World], list[NavMethod
     return worlds, methods, make_planner, terrain, settings
 
 
-def _navigate(cmd: NavigateCommand) -> dict:
+def _navigate(cmd: NavigateCommand, driven_by_workers: int = 0) -> dict:
+    """The benchmark in this process (every trial the workers drove is read back: ``driven_by_workers`` of them
+    count as run, not reused)."""
     worlds, methods, make_planner, terrain, settings = _benchmark_inputs(cmd)
     result = run_benchmark(worlds, methods, make_planner, terrain, cmd.out, cmd.benchmark, settings,
-                           Progress("navigate", "trial", cmd.progress), cmd.resume)
+                           Progress("navigate", "trial", cmd.progress), cmd.resume, driven_by_workers)
     summary = {"navigation": str(cmd.out / "navigation.json"), "trials_run": result["trials_run"],
                "trials_reused": result["trials_reused"],
                "table": {lv: {m: {"success": r["success_of"], "time_s": r["time_s"] and round(r["time_s"]["mean"], 2),
