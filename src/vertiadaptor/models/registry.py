@@ -9,8 +9,8 @@ Adding a method is one file plus one line below (docs/models.md). A method's
 velocity-aware variant (``-vel``: the previous step's motion as an input,
 ``conditioning.ConditioningConfig.motion_input``) is one more line: the same
 config, model and objective with that setting; so is its history variant
-(``-hist``: the motion and the ``HISTORY_COMMANDS`` commands before the step,
-``ConditioningConfig.command_history``).
+(``-hist``: the motion and the n commands before the step, ``ConditioningConfig.command_history``;
+``HISTORY_COMMANDS`` by its presets, any n >= 1 given, e.g. ``train --method va-hist --command-history 4``).
 """
 
 from __future__ import annotations
@@ -27,6 +27,9 @@ from .baselines.config import MAMLConfig, MLPConfig, NODEConfig
 from .baselines.maml import MAMLObjective
 from .baselines.networks import Baseline, RolloutObjective
 from .conditioning import HISTORY_AWARE, VELOCITY_AWARE
+
+HISTORY_LENGTH = ("command_history",)
+"""the setting of the ``-hist`` methods that may take any n >= 1 (``Method.free``)"""
 from .losses import Objective
 from .normalization import NormalizerStats
 from .va.model import VA, VAConfig, VAObjective
@@ -43,6 +46,10 @@ class Method:
     setting: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     """config values that make this method out of another's config (``-vel``: ``motion_input=True``; ``-hist``:
     that and ``command_history=2``)"""
+    free: tuple[str, ...] = ()
+    """fields of ``setting`` a config may hold at another value than the setting's, only not at the field's
+    default, and still be this method: ``-hist``'s ``command_history``, any n >= 1 commands (n chosen on
+    validation; the setting's 2 is its presets' value)"""
 
     def build(self, config: Any, stats: NormalizerStats | None, path: str | Path | None = None) -> nn.Module:
         """``model(config, stats)``, its parameter count (the model's closed form ``expected_num_parameters``)
@@ -63,7 +70,8 @@ class Method:
             return False
         varied = {f for m in METHODS.values() if m.config is self.config for f in m.setting}
         defaults = {f.name: f.default for f in dataclasses.fields(self.config) if f.name in varied}
-        return all(getattr(config, f) == self.setting.get(f, v) for f, v in defaults.items())
+        return all(getattr(config, f) == self.setting.get(f, v) or (f in self.free and getattr(config, f) != v)
+                   for f, v in defaults.items())
 
 
 METHODS: dict[str, Method] = {
@@ -75,10 +83,10 @@ METHODS: dict[str, Method] = {
     "mlp-vel": Method(MLPConfig, Baseline, RolloutObjective, VELOCITY_AWARE),
     "node-vel": Method(NODEConfig, Baseline, RolloutObjective, VELOCITY_AWARE),
     "maml-vel": Method(MAMLConfig, Baseline, MAMLObjective, VELOCITY_AWARE),
-    "va-hist": Method(VAConfig, VA, VAObjective, HISTORY_AWARE),
-    "mlp-hist": Method(MLPConfig, Baseline, RolloutObjective, HISTORY_AWARE),
-    "node-hist": Method(NODEConfig, Baseline, RolloutObjective, HISTORY_AWARE),
-    "maml-hist": Method(MAMLConfig, Baseline, MAMLObjective, HISTORY_AWARE),
+    "va-hist": Method(VAConfig, VA, VAObjective, HISTORY_AWARE, HISTORY_LENGTH),
+    "mlp-hist": Method(MLPConfig, Baseline, RolloutObjective, HISTORY_AWARE, HISTORY_LENGTH),
+    "node-hist": Method(NODEConfig, Baseline, RolloutObjective, HISTORY_AWARE, HISTORY_LENGTH),
+    "maml-hist": Method(MAMLConfig, Baseline, MAMLObjective, HISTORY_AWARE, HISTORY_LENGTH),
 }
 
 
@@ -93,7 +101,12 @@ def method_of(config: Any) -> str:
     for name, method in METHODS.items():
         if method.describes(config):
             return name
-    settings = "; ".join(f"{n}: {dict(m.setting)}" for n, m in METHODS.items()
-                         if m.setting and m.config is type(config))
+    settings = "; ".join(f"{n}: {dict(m.setting)}" + "".join(f" ({f} any value but {_default(m.config, f)!r})"
+                                                             for f in m.free)
+                         for n, m in METHODS.items() if m.setting and m.config is type(config))
     raise InputError(f"{type(config).__name__} is not the config of a registered method (the history settings "
                      f"are those of the bare method or of {settings or 'none'})")
+
+
+def _default(config: type, name: str) -> Any:
+    return next(f.default for f in dataclasses.fields(config) if f.name == name)
