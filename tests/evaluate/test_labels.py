@@ -29,6 +29,9 @@ def test_every_methods_config_is_a_conditioning_config():
     (MLPConfig(use_semantic=False), "mlp", "mlp-nosem"),
     (NODEConfig(use_elevation=False, use_semantic=False), "node", "node-noelev-nosem"),
     (MAMLConfig(), "maml", "maml"),
+    (VAConfig(motion_input=True, command_history=2), "va-hist", "va-hist"),
+    (VAConfig(motion_input=True, command_history=4), "va-hist", "va-hist-n4"),
+    (MLPConfig(motion_input=True, command_history=1, use_semantic=False), "mlp-hist", "mlp-hist-n1-nosem"),
 ])
 def test_label_of_names_the_ablations_of_the_config(config, method, label):
     assert label_of(_run(config, method)) == label

@@ -53,7 +53,11 @@ def test_config_width_bound_and_registry():
         results = {"methods": {}}
         assert label_method(results, f"{name}-hist-tuned") == f"{name}-hist"
         assert label_name(results, f"{name}-hist-tuned").endswith("-hist (tuned)")
+        for n in (1, 4, 10):  # n is the -hist methods' own setting, chosen on validation
+            assert method_of(dataclasses.replace(hist, command_history=n)) == f"{name}-hist"
     with pytest.raises(InputError, match="not the config of a registered method"):
+        method_of(VAConfig(command_history=3))  # commands without the motion: no method's
+    with pytest.raises(InputError, match=r"command_history any value but 0"):
         method_of(VAConfig(command_history=3))
 
 

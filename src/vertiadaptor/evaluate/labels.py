@@ -7,18 +7,22 @@ method also gets a tuned configuration (``<label>-tuned``).
 from __future__ import annotations
 
 from ..models import Run
+from ..models.conditioning import HISTORY_COMMANDS
 from ..models.tuning_grids import TUNED_GRIDS
 from ..models.va.model import VAConfig
 
 
 def label_of(run: Run) -> str:
-    """The method plus its ablation flags: ``va``, ``va-fixed`` (adaptive=False), ``-noelev``, ``-nosem``,
-    ``-normreg`` (basis-norm regulariser), ``-posels`` (least squares in pose units), ``-unweighted`` (the paper's
-    loss), ``-clip`` (gradient clipping), ``-anydrive`` / ``-samedrive`` (example windows not from another drive).
-    Every method's config is a ``ConditioningConfig`` (the terrain flags); the others are VA's (``VAConfig``)."""
+    """The method plus its ablation flags: ``va``, ``va-fixed`` (adaptive=False), ``-nN`` (a ``-hist`` method with
+    a command history of N other than its presets' ``HISTORY_COMMANDS``), ``-noelev``, ``-nosem``, ``-normreg``
+    (basis-norm regulariser), ``-posels`` (least squares in pose units), ``-unweighted`` (the paper's loss),
+    ``-clip`` (gradient clipping), ``-anydrive`` / ``-samedrive`` (example windows not from another drive).
+    Every method's config is a ``ConditioningConfig`` (the terrain and history flags); the others are VA's
+    (``VAConfig``)."""
     c, t = run.model.config, run.training
     va = isinstance(c, VAConfig)
     parts = [run.method] + (["fixed"] if va and not c.adaptive else [])
+    parts += [f"n{c.command_history}"] if c.command_history not in (0, HISTORY_COMMANDS) else []
     parts += [] if c.use_elevation else ["noelev"]
     parts += [] if c.use_semantic else ["nosem"]
     parts += ["normreg"] if va and c.basis_norm_reg else []
