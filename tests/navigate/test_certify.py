@@ -3,6 +3,7 @@ closed forms, thresholds from the calibration worlds only, the route-set file, a
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -292,3 +293,26 @@ def test_the_shipped_route_sets_match_the_imported_worlds_and_replay(robot, tmp_
         else:
             with pytest.raises(InputError, match="no certified route"):
                 route_set.routes_for(world, 1)
+
+
+def test_a_world_the_set_certified_no_route_on_is_left_out_and_listed(calibrated, calibration_worlds, stand_in,
+                                                                      tmp_path):
+    """A world the route set holds with no certified route (none was drivable) is not driven, the others are, and
+    navigation.json names it; a world the set lacks is still refused."""
+    emptied = copy.deepcopy(calibrated)
+    emptied["worlds"][1]["routes"], emptied["worlds"][1]["certified"] = [], 0
+    emptied["hash"] = content_hash(emptied)
+    write_json(tmp_path / "routes.json", emptied)
+    route_set = load_route_set(tmp_path / "routes.json")
+    config = BenchmarkConfig(levels=("medium",), trials=1, trial=TrialConfig(timeout_s=15.0, explore_s=1.0,
+                                                                             goal_radius_m=SMALL.goal_radius_m),
+                             route_set=route_set)
+    result = run_benchmark(calibration_worlds, [bicycle_method()], lambda p, t, b: stand_in(1.5),
+                           RouteTerrain(None, FieldSettings()), tmp_path / "out", config, {"case": 1})
+    assert result["uncertified_worlds"] == [calibration_worlds[1].name]
+    assert {t["world"] for t in result["trials"]} == {calibration_worlds[0].name}
+    with pytest.raises(InputError, match="no world of levels medium with a route"):
+        run_benchmark(calibration_worlds[1:], [bicycle_method()], lambda p, t, b: stand_in(1.5),
+                      RouteTerrain(None, FieldSettings()), tmp_path / "out2", config, {"case": 1})
+    with pytest.raises(InputError, match="has no routes for world"):
+        route_set.routes_for(_hilly("elsewhere", 0.1, seed=9), 1)

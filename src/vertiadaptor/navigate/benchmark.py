@@ -208,11 +208,21 @@ def guide_path(method: NavMethod, route: Route, global_path: GlobalPath | None) 
 
 
 def chosen_worlds(worlds: list[World], config: BenchmarkConfig) -> list[World]:
-    """The worlds of the configured levels, in the given order; InputError when there is none."""
-    chosen = [w for w in worlds if w.level in config.levels]
+    """The worlds of the configured levels, in the given order, but those the route set certified no route on
+    (:func:`uncertified`); InputError when there is none."""
+    left_out = set(uncertified(worlds, config))
+    chosen = [w for w in worlds if w.level in config.levels and w.name not in left_out]
     if not chosen:
-        raise InputError(f"no world of levels {', '.join(config.levels)} among the {len(worlds)} given")
+        raise InputError(f"no world of levels {', '.join(config.levels)} with a route among the {len(worlds)} given")
     return chosen
+
+
+def uncertified(worlds: list[World], config: BenchmarkConfig) -> list[str]:
+    """The names of the worlds of the configured levels that the route set holds with no certified route (none was
+    drivable for its robot): the benchmark drives the others and lists these in navigation.json."""
+    if config.route_set is None:
+        return []
+    return [w.name for w in worlds if w.level in config.levels and config.route_set.certified_none_on(w)]
 
 
 def _checked(methods: list[NavMethod], settings: dict, config: BenchmarkConfig) -> dict:
@@ -361,7 +371,8 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
     described_methods.update({r["method"]: r.pop("method_settings") for r in earlier})
     budgets = {r["method"]: r["budget"] for r in records if r.get("budget")}
     result = {"schema": SCHEMA, "settings": settings, "methods": described_methods,
-              "worlds": described, **navigation_summary(records), **({"budget": budgets} if budgets else {}),
+              "worlds": described, "uncertified_worlds": uncertified(worlds, config),
+              **navigation_summary(records), **({"budget": budgets} if budgets else {}),
               "trials_run": ran,
               "trials_reused": len(records) - ran, "trials": records}
     write_json(out / "navigation.json", result)

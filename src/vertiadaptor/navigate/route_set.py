@@ -132,6 +132,12 @@ class RouteSet:
     robot: dict
     worlds: dict[str, tuple[str, list[Route]]]
 
+    def certified_none_on(self, world: World) -> bool:
+        """Whether the set holds this very ``world`` (its content hash) with no certified route: the certification
+        found none this robot could drive, so the benchmark leaves the world out (``benchmark.uncertified``)."""
+        recorded = self.worlds.get(world.name)
+        return recorded is not None and recorded[0] == world.content_hash() and not recorded[1]
+
     def routes_for(self, world: World, count: int) -> list[Route]:
         """``count`` routes of ``world`` (its certified ones repeated in order when it has fewer); InputError when
         the set lacks the world, holds another version of it or has no route on it."""
