@@ -39,7 +39,6 @@ import dataclasses
 import json
 import os
 import statistics
-
 import sys
 
 import torch
@@ -102,6 +101,18 @@ def timed(fns: dict, repeats: int, device: torch.device) -> dict[str, list[float
     return out
 
 
+def gauss_newton_row(step_times: list[float], windows, config, dtype: torch.dtype, device) -> dict:
+    """One Gauss-Newton step's row: its median time over ``step_times`` on ``windows``, the bases' GFLOP and
+    their rate against the ``dtype`` peak at the rollout's shapes (every layer at W rows), bounded as above."""
+    W, T = windows.control.shape[:2]
+    step_s, gflop = statistics.median(step_times), basis_flops_per_sample(config) * W * (T - 1) / 1e9
+    peak, _ = bounded_peak(matmul_peak(layer_shapes([config], {W}), dtype, device, 10), [gflop / step_s])
+    tag = "bf16" if dtype == torch.bfloat16 else "fp32"
+    return {"windows": W, "horizon": T, "step_s": step_s, "step_min_s": min(step_times), "gflop": gflop,
+            "gflops": gflop / step_s, f"peak_gflops_{tag}": peak, "peak_fraction": gflop / step_s / peak,
+            "meets_target": step_s <= GAUSS_NEWTON_TARGET_S}
+
+
 def precision_row(model: VA, config, ex, steps: dict, shapes, samples: int, repeats: int, device) -> dict:
     """The bf16 adaptation of ``model``: its times, rates against the bf16 peak at ``shapes`` and Gauss-Newton
     steps (``steps``: buffer -> (step, windows) of the bf16 view)."""
@@ -115,15 +126,9 @@ def precision_row(model: VA, config, ex, steps: dict, shapes, samples: int, repe
     gflop = basis_flops_per_sample(config) * samples / 1e9
     peak, raised = bounded_peak(matmul_peak(shapes, torch.bfloat16, device, 10), [gflop / ad])
     row = {"va_adapt_s": ad, "va_adapt_min_s": min(t["adapt"]), "basis_forward_s": fwd, "achieved_gflops": gflop / ad,
-           "peak_gflops_bf16": peak, "peak_raised": raised, "peak_fraction": gflop / ad / peak, "gauss_newton": {}}
-    for buffer, (_, windows) in steps.items():
-        W, T = windows.control.shape[:2]
-        step_s, step_gflop = statistics.median(t[buffer]), basis_flops_per_sample(config) * W * (T - 1) / 1e9
-        step_peak, _ = bounded_peak(matmul_peak(layer_shapes([config], {W}), torch.bfloat16, device, 10),
-                                    [step_gflop / step_s])
-        row["gauss_newton"][buffer] = {"windows": W, "step_s": step_s, "gflops": step_gflop / step_s,
-                                       "peak_gflops_bf16": step_peak, "peak_fraction": step_gflop / step_s / step_peak,
-                                       "meets_target": step_s <= GAUSS_NEWTON_TARGET_S}
+           "peak_gflops_bf16": peak, "peak_raised": raised, "peak_fraction": gflop / ad / peak,
+           "gauss_newton": {buffer: gauss_newton_row(t[buffer], windows, config, torch.bfloat16, device)
+                            for buffer, (_, windows) in steps.items()}}
     return row
 
 
@@ -191,16 +196,8 @@ def main() -> dict:
                       "meets_target": ad / fwd <= TARGET_RATIO,
                       **{f"{rule}_adapt_s": statistics.median(t) for rule, t in t_var.items()},
                       **{f"{rule}_to_adapt_ratio": statistics.median(t) / ad for rule, t in t_var.items()}}
-        rows[name]["gauss_newton"] = {}
-        for buffer, (_, windows) in steps.items():
-            W, T = windows.control.shape[:2]
-            step_s, step_gflop = statistics.median(t_gn[buffer]), basis_flops_per_sample(config) * W * (T - 1) / 1e9
-            peak, _ = bounded_peak(matmul_peak(layer_shapes([config], {W}), torch.float32, device, 10),
-                                   [step_gflop / step_s])
-            rows[name]["gauss_newton"][buffer] = {
-                "windows": W, "horizon": T, "step_s": step_s, "step_min_s": min(t_gn[buffer]), "gflop": step_gflop,
-                "gflops": step_gflop / step_s, "peak_gflops_fp32": peak, "peak_fraction": step_gflop / step_s / peak,
-                "meets_target": step_s <= GAUSS_NEWTON_TARGET_S}
+        rows[name]["gauss_newton"] = {buffer: gauss_newton_row(t_gn[buffer], windows, config, torch.float32, device)
+                                      for buffer, (_, windows) in steps.items()}
         if not bf16_skipped:
             low = model.with_adaptation(dataclasses.replace(model.config.adaptation, precision="bf16"))
             row = precision_row(low, config, ex, {buffer: gauss_newton_step(low, data) for buffer, data in

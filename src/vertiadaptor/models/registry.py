@@ -27,12 +27,12 @@ from .baselines.config import MAMLConfig, MLPConfig, NODEConfig
 from .baselines.maml import MAMLObjective
 from .baselines.networks import Baseline, RolloutObjective
 from .conditioning import HISTORY_AWARE, VELOCITY_AWARE
-
-HISTORY_LENGTH = ("command_history",)
-"""the setting of the ``-hist`` methods that may take any n >= 1 (``Method.free``)"""
 from .losses import Objective
 from .normalization import NormalizerStats
 from .va.model import VA, VAConfig, VAObjective
+
+HISTORY_LENGTH = ("command_history",)
+"""the setting of the ``-hist`` methods that may take any n >= 1 (``Method.free``)"""
 
 
 @dataclasses.dataclass(frozen=True)

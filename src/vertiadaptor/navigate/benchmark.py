@@ -365,13 +365,15 @@ def run_benchmark(worlds: list[World], methods: list[NavMethod], make_planner: P
             records += summaries
             ran += driven
     progress.close()
+    kept = {w.name for w in chosen}  # the configured levels' worlds but the uncertified ones
     earlier = _earlier_trials(out, described, {method_slug(m.name) for m in methods}, config.trials, settings)
     records += earlier
     described_methods = {m.name: m.describe() for m in methods}
     described_methods.update({r["method"]: r.pop("method_settings") for r in earlier})
     budgets = {r["method"]: r["budget"] for r in records if r.get("budget")}
     result = {"schema": SCHEMA, "settings": settings, "methods": described_methods,
-              "worlds": described, "uncertified_worlds": uncertified(worlds, config),
+              "worlds": described, "uncertified_worlds": [w.name for w in worlds if w.level in config.levels
+                                                          and w.name not in kept],
               **navigation_summary(records), **({"budget": budgets} if budgets else {}),
               "trials_run": ran,
               "trials_reused": len(records) - ran, "trials": records}
